@@ -1,0 +1,305 @@
+"""Plant specs: which FMU variables play which role, their bounds, and the products.
+
+A plant spec is a TOML file (see ``plant_models/siso_cstr/plant.toml``) that maps the roles
+the controllers need (states x, manipulated inputs u, state-disturbance inputs, feed
+conditions, outputs) to variable names of an FMU, with bounds and the nominal operating
+points (the products).  Swapping in another process means writing another spec.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import SpecError
+from .tomlcheck import TomlTable, read_toml
+
+__all__ = [
+    "StateSpec",
+    "InputSpec",
+    "DisturbanceSpec",
+    "FeedSpec",
+    "Product",
+    "PlantSpec",
+    "load_spec",
+    "builtin_spec",
+    "builtin_plants",
+]
+
+PLANTS_DIR = Path(__file__).resolve().parent
+
+
+@dataclass(frozen=True)
+class StateSpec:
+    """A continuous state x_i of the plant."""
+
+    name: str
+    """FMU variable holding the state (it must be readable after every step)."""
+    min: float
+    """Lower bound used for identification and as a (soft) control constraint."""
+    max: float
+    """Upper bound."""
+
+
+@dataclass(frozen=True)
+class InputSpec:
+    """A manipulated input u_j."""
+
+    name: str
+    """FMU input variable."""
+    min: float
+    """Lower bound u_min (eq. 25)."""
+    max: float
+    """Upper bound u_max (eq. 25)."""
+    max_move: float | None = None
+    """Largest |u(k) - u(k-1)| per control step (eq. 26), or None for no move bound."""
+
+
+@dataclass(frozen=True)
+class DisturbanceSpec:
+    """An input that adds to one state's time derivative (a state disturbance)."""
+
+    name: str
+    """FMU input variable."""
+    state: str
+    """Name of the state whose derivative it enters."""
+
+
+@dataclass(frozen=True)
+class FeedSpec:
+    """A feed condition: an FMU input held at a value unless an event changes it."""
+
+    name: str
+    """FMU input variable."""
+    value: float
+    """Nominal value."""
+
+
+@dataclass(frozen=True)
+class Product:
+    """A product: a steady operating point (x_p, u_p) of the plant (Tables 2 and 4)."""
+
+    name: str
+    """Product label, e.g. ``"A"``."""
+    x: np.ndarray
+    """Steady state, ordered as the spec's states."""
+    u: np.ndarray
+    """Steady input, ordered as the spec's inputs."""
+
+
+@dataclass(frozen=True)
+class PlantSpec:
+    """Everything the controllers need to know about a plant, and where its FMU is."""
+
+    name: str
+    """Short name of the plant."""
+    fmu: str
+    """Built-in plant name (built by ``orchestrator export``) or a path to a ``.fmu``."""
+    states: tuple[StateSpec, ...]
+    """States, in the order of x."""
+    inputs: tuple[InputSpec, ...]
+    """Manipulated inputs, in the order of u."""
+    disturbances: tuple[DisturbanceSpec, ...] = ()
+    """State-disturbance inputs."""
+    feeds: tuple[FeedSpec, ...] = ()
+    """Feed-condition inputs and their nominal values."""
+    outputs: tuple[str, ...] = ()
+    """Measured outputs (defaults to the states)."""
+    parameters: dict[str, float] = field(default_factory=dict)
+    """FMU parameter values that override the FMU's start values."""
+    products: tuple[Product, ...] = ()
+    """Nominal operating points."""
+    description: str = ""
+    """Free text."""
+    time_unit: str = "h"
+    """Unit of the FMU's time (every time in this project is in this unit)."""
+    path: Path | None = None
+    """File the spec was read from (relative FMU paths are resolved against it)."""
+
+    @property
+    def state_names(self) -> list[str]:
+        return [s.name for s in self.states]
+
+    @property
+    def input_names(self) -> list[str]:
+        return [u.name for u in self.inputs]
+
+    @property
+    def x_min(self) -> np.ndarray:
+        return np.array([s.min for s in self.states])
+
+    @property
+    def x_max(self) -> np.ndarray:
+        return np.array([s.max for s in self.states])
+
+    @property
+    def u_min(self) -> np.ndarray:
+        return np.array([u.min for u in self.inputs])
+
+    @property
+    def u_max(self) -> np.ndarray:
+        return np.array([u.max for u in self.inputs])
+
+    @property
+    def du_max(self) -> np.ndarray:
+        """Move bounds per control step (inf where none)."""
+        return np.array([np.inf if u.max_move is None else u.max_move for u in self.inputs])
+
+    def product(self, name: str) -> Product:
+        """The product called `name`."""
+        for product in self.products:
+            if product.name == name:
+                return product
+        known = ", ".join(p.name for p in self.products) or "none"
+        raise SpecError(f"plant {self.name}: no product '{name}' (products: {known})")
+
+    def is_builtin(self) -> bool:
+        """True when the FMU is one of the project's own plants, built from C sources."""
+        return self.fmu in builtin_plants()
+
+    def fmu_file(self) -> Path:
+        """Path of a user-supplied FMU (resolved against the spec's folder)."""
+        path = Path(self.fmu)
+        if not path.is_absolute() and self.path is not None:
+            path = self.path.parent / path
+        return path
+
+
+def builtin_plants() -> list[str]:
+    """Names of the plants that live in this package (a folder with model.c and a model description)."""
+    return sorted(
+        d.name for d in PLANTS_DIR.iterdir() if (d / "model.c").is_file() and (d / "modelDescription.xml").is_file()
+    )
+
+
+def builtin_spec(name: str) -> PlantSpec:
+    """The plant spec of a built-in plant (``siso_cstr`` or ``mimo_cstr``)."""
+    if name not in builtin_plants():
+        raise SpecError(f"unknown plant '{name}' (built-in plants: {', '.join(builtin_plants())})")
+    return load_spec(PLANTS_DIR / name / "plant.toml")
+
+
+def load_spec(path: str | Path) -> PlantSpec:
+    """Read and check a plant spec TOML file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The spec file.
+
+    Returns
+    -------
+    PlantSpec
+
+    Raises
+    ------
+    SpecError
+        On any malformed field; the message names the file and the field.
+    """
+    path = Path(path)
+    root = TomlTable(read_toml(path), f"{path}:")
+    spec = _parse(root, path)
+    root.finish()
+    return spec
+
+
+def _parse(root: TomlTable, path: Path) -> PlantSpec:
+    plant = root.table("plant", required=True)
+    name = plant.string("name", required=True)
+    fmu = plant.string("fmu", required=True)
+    description = plant.string("description", "")
+    time_unit = plant.string("time_unit", "h")
+    plant.finish()
+
+    states = tuple(_state(t) for t in root.tables("states", required=True))
+    inputs = tuple(_input(t) for t in root.tables("inputs", required=True))
+    disturbances = tuple(_disturbance(t) for t in root.tables("disturbances"))
+    feeds = tuple(_feed(t) for t in root.tables("feeds"))
+    parameters = root.numbers_by_name("parameters")
+    outputs = tuple(root.strings("outputs") or (s.name for s in states))
+    if not states or not inputs:
+        raise SpecError(f"{path}: a plant needs at least one [[states]] and one [[inputs]] entry")
+    _check_unique(path, [s.name for s in states] + [u.name for u in inputs] + [d.name for d in disturbances]
+                  + [f.name for f in feeds])
+    state_names = [s.name for s in states]
+    for i, d in enumerate(disturbances):
+        if d.state not in state_names:
+            raise SpecError(f"{path}: disturbances[{i}].state: '{d.state}' is not a state (states: {', '.join(state_names)})")
+    products = tuple(_product(t, states, inputs) for t in root.tables("products"))
+    _check_unique(path, [p.name for p in products], what="product")
+    return PlantSpec(
+        name=name,
+        fmu=fmu,
+        states=states,
+        inputs=inputs,
+        disturbances=disturbances,
+        feeds=feeds,
+        outputs=outputs,
+        parameters=parameters,
+        products=products,
+        description=description,
+        time_unit=time_unit,
+        path=path.resolve(),
+    )
+
+
+def _bounded(table: TomlTable, cls):
+    name = table.string("name", required=True)
+    lo = table.number("min", required=True)
+    hi = table.number("max", required=True)
+    if not lo < hi:
+        raise SpecError(f"{table.where}: min must be below max, got min = {lo:g}, max = {hi:g}")
+    return name, lo, hi, cls
+
+
+def _finish_bounded(parsed, table: TomlTable, **extra):
+    name, lo, hi, cls = parsed
+    table.finish()
+    return cls(name=name, min=lo, max=hi, **extra)
+
+
+def _state(table: TomlTable) -> StateSpec:
+    return _finish_bounded(_bounded(table, StateSpec), table)
+
+
+def _input(table: TomlTable) -> InputSpec:
+    parsed = _bounded(table, InputSpec)
+    max_move = table.number("max_move", positive=True)
+    return _finish_bounded(parsed, table, max_move=max_move)
+
+
+def _disturbance(table: TomlTable) -> DisturbanceSpec:
+    result = DisturbanceSpec(name=table.string("name", required=True), state=table.string("state", required=True))
+    table.finish()
+    return result
+
+
+def _feed(table: TomlTable) -> FeedSpec:
+    result = FeedSpec(name=table.string("name", required=True), value=table.number("value", required=True))
+    table.finish()
+    return result
+
+
+def _product(table: TomlTable, states, inputs) -> Product:
+    name = table.string("name", required=True)
+    x = _ordered(table, "x", [s.name for s in states])
+    u = _ordered(table, "u", [i.name for i in inputs])
+    table.finish()
+    return Product(name=name, x=x, u=u)
+
+
+def _ordered(table: TomlTable, key: str, names: list[str]) -> np.ndarray:
+    values = table.numbers_by_name(key, required=True)
+    if set(values) != set(names):
+        raise SpecError(f"{table.where}.{key}: expected values for exactly {', '.join(names)}, got {', '.join(values)}")
+    return np.array([values[n] for n in names])
+
+
+def _check_unique(path: Path, names: list[str], what: str = "variable") -> None:
+    seen = set()
+    for n in names:
+        if n in seen:
+            raise SpecError(f"{path}: {what} '{n}' appears twice")
+        seen.add(n)

@@ -1,0 +1,167 @@
+"""Checked reading of TOML tables: every error names the file and the field.
+
+Used for plant specs here and for scenarios in :mod:`orchestrator.scenario`.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from .errors import SpecError
+
+__all__ = ["TomlTable", "read_toml"]
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """Parse a TOML file, turning every I/O or syntax problem into a one-line `SpecError`."""
+    path = Path(path)
+    try:
+        with path.open("rb") as handle:
+            return tomllib.load(handle)
+    except FileNotFoundError:
+        raise SpecError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise SpecError(f"{path}: is a directory, expected a TOML file") from None
+    except tomllib.TOMLDecodeError as error:
+        raise SpecError(f"{path}: invalid TOML: {error}") from None
+    except OSError as error:
+        raise SpecError(f"{path}: cannot read: {error.strerror}") from None
+
+
+class TomlTable:
+    """A TOML table read field by field; unknown fields are refused with a suggestion.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed table.
+    where : str
+        Location prefix for messages, e.g. ``"plant.toml: states[0]"``.
+    """
+
+    def __init__(self, data: Any, where: str):
+        if not isinstance(data, dict):
+            raise SpecError(f"{where}: expected a table, got {_type_name(data)}")
+        self.data = data
+        self.where = where
+        self._used: set[str] = set()
+
+    def _field(self, key: str) -> str:
+        return f"{self.where}.{key}" if not self.where.endswith(":") else f"{self.where} {key}"
+
+    def _get(self, key: str, required: bool) -> Any:
+        self._used.add(key)
+        if key not in self.data:
+            if required:
+                raise SpecError(f"{self._field(key)}: missing required field")
+            return None
+        return self.data[key]
+
+    def string(self, key: str, default: str | None = None, *, required: bool = False) -> str | None:
+        """A string field."""
+        value = self._get(key, required)
+        if value is None:
+            return default
+        if not isinstance(value, str) or not value:
+            raise SpecError(f"{self._field(key)}: expected a non-empty string, got {_show(value)}")
+        return value
+
+    def number(
+        self,
+        key: str,
+        default: float | None = None,
+        *,
+        required: bool = False,
+        positive: bool = False,
+        nonnegative: bool = False,
+    ) -> float | None:
+        """A finite real field (integers accepted), optionally checked for sign."""
+        value = self._get(key, required)
+        if value is None:
+            return default
+        return check_number(value, self._field(key), positive=positive, nonnegative=nonnegative)
+
+    def integer(self, key: str, default: int | None = None, *, required: bool = False, minimum: int | None = None):
+        """An integer field, optionally bounded below."""
+        value = self._get(key, required)
+        if value is None:
+            return default
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise SpecError(f"{self._field(key)}: expected an integer, got {_show(value)}")
+        if minimum is not None and value < minimum:
+            raise SpecError(f"{self._field(key)}: expected an integer >= {minimum}, got {value}")
+        return value
+
+    def boolean(self, key: str, default: bool | None = None) -> bool | None:
+        """A boolean field."""
+        value = self._get(key, False)
+        if value is None:
+            return default
+        if not isinstance(value, bool):
+            raise SpecError(f"{self._field(key)}: expected true or false, got {_show(value)}")
+        return value
+
+    def strings(self, key: str, *, required: bool = False) -> list[str]:
+        """An array of non-empty strings (empty when absent and not required)."""
+        value = self._get(key, required)
+        if value is None:
+            return []
+        if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
+            raise SpecError(f"{self._field(key)}: expected an array of strings, got {_show(value)}")
+        return list(value)
+
+    def table(self, key: str, *, required: bool = False) -> "TomlTable":
+        """A sub-table (an empty one when absent and not required)."""
+        value = self._get(key, required)
+        return TomlTable({} if value is None else value, self._field(key))
+
+    def tables(self, key: str, *, required: bool = False) -> list["TomlTable"]:
+        """An array of tables (``[[key]]``)."""
+        value = self._get(key, required)
+        if value is None:
+            return []
+        if not isinstance(value, list):
+            raise SpecError(f"{self._field(key)}: expected an array of tables, got {_type_name(value)}")
+        return [TomlTable(item, f"{self._field(key)}[{i}]") for i, item in enumerate(value)]
+
+    def numbers_by_name(self, key: str, *, required: bool = False) -> dict[str, float]:
+        """A table mapping names to finite numbers, e.g. ``{ Q = 10.0 }``."""
+        sub = self.table(key, required=required)
+        return {name: sub.number(name, required=True) for name in list(sub.data)}
+
+    def finish(self) -> None:
+        """Refuse any field that was not read, suggesting the closest known one."""
+        for key in self.data:
+            if key not in self._used:
+                close = difflib.get_close_matches(key, sorted(self._used), n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                known = ", ".join(sorted(self._used)) or "none"
+                raise SpecError(f"{self._field(key)}: unknown field{hint}; known fields: {known}")
+
+
+def check_number(value: Any, field: str, *, positive: bool = False, nonnegative: bool = False) -> float:
+    """Check that `value` is a finite real number (with optional sign) and return it as float."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SpecError(f"{field}: expected a number, got {_show(value)}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise SpecError(f"{field}: expected a finite number, got {value}")
+    if positive and value <= 0:
+        raise SpecError(f"{field}: expected a number > 0, got {value:g}")
+    if nonnegative and value < 0:
+        raise SpecError(f"{field}: expected a number >= 0, got {value:g}")
+    return value
+
+
+def _type_name(value: Any) -> str:
+    return {dict: "a table", list: "an array", str: "a string", bool: "a boolean"}.get(
+        type(value), type(value).__name__
+    )
+
+
+def _show(value: Any) -> str:
+    return f"{_type_name(value)} {value!r}" if not isinstance(value, (dict, list)) else _type_name(value)
