@@ -1,0 +1,32 @@
+"""Plants as FMUs: the project's CSTRs built from C, plant specs, and `FmuPlant` for any FMI 2.0 FMU."""
+
+from .errors import ExportError, FmuError, PlantModelError, PlantStepError, SpecError
+from .export import build_fmu, default_build_dir, ensure_fmu, export_all
+from .fmu_plant import FmuPlant, PlantState
+from .spec import PlantSpec, Product, builtin_plants, builtin_spec, load_spec
+
+__all__ = [
+    "ExportError",
+    "FmuError",
+    "PlantModelError",
+    "PlantStepError",
+    "SpecError",
+    "build_fmu",
+    "default_build_dir",
+    "ensure_fmu",
+    "export_all",
+    "FmuPlant",
+    "PlantState",
+    "PlantSpec",
+    "Product",
+    "builtin_plants",
+    "builtin_spec",
+    "load_spec",
+    "open_plant",
+]
+
+
+def open_plant(spec: PlantSpec, **kwargs) -> FmuPlant:
+    """An `FmuPlant` for `spec`: built-in plants are built when missing or stale."""
+    fmu = ensure_fmu(spec.fmu) if spec.is_builtin() else spec.fmu_file()
+    return FmuPlant(fmu, spec, **kwargs)

@@ -1,0 +1,37 @@
+# Two entry points (see README): `make run` and `make test`. Each creates .venv, installs the
+# project with its dependencies, and installs the system build tools (cmake, a C compiler)
+# when they are missing.
+VENV ?= .venv
+PYTHON ?= python3
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+
+.PHONY: run test bench tools install clean
+
+run: install
+	$(VENV)/bin/orchestrator export
+	mkdir -p runs
+	$(VENV)/bin/orchestrator simulate siso_paper --product B --input Q=2500 --t-end 2 --csv runs/siso_open_loop.csv
+
+test: install
+	$(PY) -m pytest -q
+
+bench: install
+	$(PY) -m benchmarks
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml | tools
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e ".[test]"
+	touch $(STAMP)
+
+tools:
+	@command -v cmake >/dev/null 2>&1 && command -v cc >/dev/null 2>&1 || { \
+	  echo "installing cmake and a C compiler"; \
+	  $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq cmake gcc libc6-dev >/dev/null; }
+
+clean:
+	rm -rf build runs

@@ -1,0 +1,119 @@
+"""Command-line interface: ``orchestrator <command> [SCENARIO] ...``.
+
+Every command prints a human summary; user errors print one line to stderr and exit with
+status 2 (no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from plant_models import PlantModelError, export_all, open_plant
+
+from .errors import UserError
+from .scenario import DEFAULT_SCENARIO, load_scenario
+from .output import check_writable, write_atomically
+from .simulate import read_input_csv, simulate_open_loop
+
+__all__ = ["main", "build_parser"]
+
+EXIT_USER_ERROR = 2
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    for path in export_all(args.out):
+        print(path)
+    return 0
+
+
+def _parse_assignments(items: list[str]) -> dict[str, float]:
+    values = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or not name:
+            raise UserError(f"--input {item!r}: expected NAME=VALUE")
+        try:
+            values[name.strip()] = float(text)
+        except ValueError:
+            raise UserError(f"--input {item!r}: '{text}' is not a number") from None
+    return values
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    spec = scenario.plant
+    product_name = args.product or scenario.simulation.initial_product
+    product = spec.product(product_name) if product_name else None
+    constants = _parse_assignments(args.input)
+    schedule = read_input_csv(args.input_csv) if args.input_csv else None
+    step = args.step if args.step is not None else scenario.control.sample_time
+    for path in (args.csv, args.json):
+        if path:
+            check_writable(path)  # fail before the run, not after it
+    started = time.perf_counter()
+    with open_plant(spec, x0=None if product is None else product.x,
+                    u0=None if product is None else product.u) as plant:
+        trajectory = simulate_open_loop(plant, t_end=args.t_end, step=step, constants=constants, schedule=schedule)
+    wall = time.perf_counter() - started
+    if args.csv:
+        trajectory.write_csv(args.csv)
+    final = {name: float(series[-1]) for name, series in trajectory.columns.items()}
+    print(f"{scenario.name}: plant {spec.name}, {len(trajectory.time) - 1} steps of {step:g} {spec.time_unit} "
+          f"from {'product ' + product_name if product_name else 'the FMU start values'} ({wall:.3f} s wall)")
+    for name in spec.state_names:
+        series = trajectory.columns[name]
+        print(f"  {name}: start {series[0]:.6g}, end {series[-1]:.6g}, min {np.min(series):.6g}, max {np.max(series):.6g}")
+    if args.csv:
+        print(f"  trajectory written to {args.csv}")
+    if args.json:
+        summary = {"scenario": scenario.name, "plant": spec.name, "steps": len(trajectory.time) - 1, "step": step,
+                   "t_end": float(trajectory.time[-1]), "final": final, "wall_time_s": wall}
+        write_atomically(args.json, lambda handle: json.dump(summary, handle, indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``orchestrator`` command."""
+    parser = argparse.ArgumentParser(
+        prog="orchestrator",
+        description="Integrated scheduling and control of continuous processes against FMU plants.",
+    )
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    export = commands.add_parser("export", help="build every plant's FMU from its C sources and validate it")
+    export.add_argument("--out", type=Path, default=None, help="output folder (default: build/fmus)")
+    export.set_defaults(handler=_cmd_export)
+
+    simulate = commands.add_parser("simulate", help="run the plant open loop and write the trajectory")
+    simulate.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
+                          help=f"scenario file or name (default: {DEFAULT_SCENARIO})")
+    simulate.add_argument("--input", action="append", default=[], metavar="NAME=VALUE",
+                          help="hold an FMU input at a value (repeatable)")
+    simulate.add_argument("--input-csv", type=Path, metavar="CSV",
+                          help="piecewise-constant input schedule: columns time,NAME,...")
+    simulate.add_argument("--product", help="start at this product's steady state (default: the scenario's)")
+    simulate.add_argument("--t-end", type=float, default=1.0, help="final time (default 1)")
+    simulate.add_argument("--step", type=float, default=None, help="communication step (default: the sample time)")
+    simulate.add_argument("--csv", type=Path, help="write the trajectory to this CSV file")
+    simulate.add_argument("--json", type=Path, help="write a JSON summary")
+    simulate.set_defaults(handler=_cmd_simulate)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.handler(args)
+    except (UserError, PlantModelError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130

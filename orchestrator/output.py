@@ -1,0 +1,49 @@
+"""Writing result files: atomically, with one-line errors for unusable paths."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+from .errors import UserError
+
+__all__ = ["check_writable", "write_atomically"]
+
+
+def check_writable(path: str | Path) -> Path:
+    """Check, without creating anything, that `path` can be written as a file.
+
+    Raises
+    ------
+    UserError
+        If `path` is a directory, or its folder is missing or not writable.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise UserError(f"{path}: is a directory, expected a file path")
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise UserError(f"{path}: folder {folder} does not exist")
+    if not os.access(folder, os.W_OK):
+        raise UserError(f"{path}: folder {folder} is not writable")
+    return path
+
+
+def write_atomically(path: str | Path, write) -> None:
+    """Call ``write(handle)`` on a temporary file beside `path`, then rename it into place.
+
+    Raises
+    ------
+    UserError
+        If the folder is missing or not writable, or `path` is a directory.
+    """
+    path = check_writable(path)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".partial")
+    try:
+        with os.fdopen(handle, "w", newline="") as stream:
+            write(stream)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise

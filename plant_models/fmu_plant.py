@@ -1,0 +1,551 @@
+"""`FmuPlant`: any FMI 2.0 FMU, reached through the roles of a plant spec.
+
+Co-Simulation FMUs are stepped with ``fmi2DoStep``; Model-Exchange-only FMUs are integrated
+with scipy's ``solve_ivp`` (LSODA) over each communication step.  The instance is created
+once; the hot path (set inputs, step, read states) goes through FMPy's loaded ``fmi2*``
+function pointers with preallocated ctypes buffers.  When the FMU has a Model Exchange
+interface, a second (ME) instance evaluates the right-hand side f(x, u) at arbitrary points,
+which the PWA identification samples.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import FmuError, PlantStepError
+from .fmu_archive import OpenedFmu, open_fmu
+from .spec import PlantSpec
+
+__all__ = ["FmuPlant", "PlantState"]
+
+_STATUS = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
+_INPUT = "input"
+
+
+@dataclass
+class PlantState:
+    """A saved FMU state (``fmi2GetFMUstate``) and the time it belongs to."""
+
+    handle: ctypes.c_void_p
+    time: float
+    owner: int
+
+
+class _Instance:
+    """One FMI 2.0 instance (CS or ME) with a logger that keeps the last messages."""
+
+    def __init__(self, opened: OpenedFmu, kind: str, name: str):
+        from fmpy.fmi2 import FMU2Model, FMU2Slave
+
+        description = opened.model_description
+        interface = description.coSimulation if kind == "cs" else description.modelExchange
+        cls = FMU2Slave if kind == "cs" else FMU2Model
+        self.messages: deque[str] = deque(maxlen=8)
+        self.fmu = cls(
+            guid=description.guid,
+            unzipDirectory=str(opened.unzipdir),
+            modelIdentifier=interface.modelIdentifier,
+            instanceName=name,
+        )
+        self.callbacks = _make_callbacks(self.messages)
+        try:
+            self.fmu.instantiate(callbacks=self.callbacks)
+        except Exception as error:
+            raise FmuError(f"{opened.path}: fmi2Instantiate failed: {self.last_message() or error}") from None
+        self.c = self.fmu.component
+        self.lib = self.fmu.dll
+        self.kind = kind
+
+    def last_message(self) -> str:
+        return self.messages[-1] if self.messages else ""
+
+    def call(self, name: str, *args) -> None:
+        """Call ``fmi2<name>`` through FMPy, turning a failure into a one-line PlantStepError."""
+        try:
+            getattr(self.fmu, name)(*args)
+        except Exception as error:
+            detail = self.last_message() or str(error)
+            raise PlantStepError(f"fmi2{name[0].upper() + name[1:]} failed: {detail}") from None
+
+    def free(self) -> None:
+        try:
+            self.fmu.terminate()
+        except Exception:
+            pass  # terminating an instance that already failed is allowed to fail
+        self.fmu.freeInstance()
+
+
+def _make_callbacks(messages: deque):
+    from fmpy.fmi2 import (
+        fmi2CallbackFreeMemoryTYPE,
+        fmi2CallbackFunctions,
+        fmi2CallbackLoggerTYPE,
+        fmi2CallbackAllocateMemoryTYPE,
+    )
+    from fmpy import calloc, free
+
+    def logger(env, instance, status, category, message):
+        text = message.decode("utf-8", errors="replace") if message else ""
+        messages.append(f"[{_STATUS[status] if 0 <= status < len(_STATUS) else status}] {text}")
+
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    try:
+        from fmpy.logging import addLoggerProxy
+
+        addLoggerProxy(ctypes.byref(callbacks))  # formats printf-style messages of other FMUs
+    except Exception:
+        pass  # without the proxy, messages arrive unformatted but are still recorded
+    return callbacks
+
+
+def _buffer(values) -> ctypes.Array:
+    values = list(values)
+    return (ctypes.c_double * len(values))(*values)
+
+
+def _vr_buffer(refs) -> ctypes.Array:
+    refs = list(refs)
+    return (ctypes.c_uint * len(refs))(*refs)
+
+
+class FmuPlant:
+    """A plant simulated by an FMU, addressed through a :class:`~plant_models.spec.PlantSpec`.
+
+    Parameters
+    ----------
+    fmu : str or Path
+        An FMI 2.0 ``.fmu`` file.
+    spec : PlantSpec
+        Maps states, inputs, disturbance inputs, feeds, outputs and parameters to FMU variables.
+    x0 : array_like, optional
+        Initial state (default: the FMU's start values).
+    u0 : array_like, optional
+        Initial manipulated inputs (default: the FMU's start values).
+    tolerance : float, optional
+        Relative tolerance passed to ``fmi2SetupExperiment`` (the project's FMUs use it for
+        their internal integrator) and used by the ME integrator.  Default 1e-8.
+    start_time : float
+        Initial time, in the spec's time unit.
+    instance_name : str
+        FMI instance name (appears in log messages).
+
+    Raises
+    ------
+    FmuError
+        If the FMU cannot be opened or a spec variable is missing or has the wrong causality.
+    """
+
+    def __init__(
+        self,
+        fmu: str | Path,
+        spec: PlantSpec,
+        *,
+        x0=None,
+        u0=None,
+        tolerance: float = 1e-8,
+        start_time: float = 0.0,
+        instance_name: str = "plant",
+    ):
+        self.spec = spec
+        self.path = Path(fmu)
+        self.tolerance = float(tolerance)
+        self._opened = open_fmu(self.path)
+        if self._opened.fmi_version != "2.0":
+            self._opened.tempdir.cleanup()
+            raise FmuError(f"{self.path}: FMI {self._opened.fmi_version} FMUs are not supported yet (FMI 2.0 only)")
+        self._variables = {v.name: v for v in self._opened.model_description.modelVariables}
+        self._check_roles()
+        self._me_index = self._state_indices()
+        self.uses_co_simulation = self._opened.has_co_simulation
+        self._instance: _Instance | None = None
+        self._evaluator: _Instance | None = None
+        self._fmu_states: list[PlantState] = []
+        self._prepare_buffers()
+        self.initialize(x0=x0, u0=u0, start_time=start_time, instance_name=instance_name)
+
+    # ------------------------------------------------------------------ set-up
+
+    def _vr(self, name: str) -> int:
+        return self._variables[name].valueReference
+
+    def _require(self, name: str, role: str, causalities: tuple[str, ...]) -> None:
+        variable = self._variables.get(name)
+        where = f"{self.path}: plant spec {self.spec.name}: {role} '{name}'"
+        if variable is None:
+            raise FmuError(f"{where} is not a variable of the FMU")
+        if variable.type not in ("Real", "Float64"):
+            raise FmuError(f"{where} has type {variable.type}, expected Real")
+        if variable.causality not in causalities:
+            raise FmuError(f"{where} has causality '{variable.causality}', expected {' or '.join(causalities)}")
+
+    def _check_roles(self) -> None:
+        spec = self.spec
+        for s in spec.states:
+            self._require(s.name, "state", ("output", "local"))
+        for role, items in (("input", spec.inputs), ("disturbance input", spec.disturbances), ("feed", spec.feeds)):
+            for item in items:
+                self._require(item.name, role, (_INPUT,))
+        for name in spec.outputs:
+            self._require(name, "output", ("output", "local"))
+        for name in spec.parameters:
+            self._require(name, "parameter", ("parameter",))
+
+    def _state_indices(self) -> list[int] | None:
+        """Index of each spec state in the ME continuous-state vector (None without ME)."""
+        description = self._opened.model_description
+        if description.modelExchange is None:
+            return None
+        continuous = [d.variable.derivative.name for d in description.derivatives]
+        missing = [s for s in self.spec.state_names if s not in continuous]
+        if missing:
+            raise FmuError(
+                f"{self.path}: plant spec {self.spec.name}: state '{missing[0]}' is not a continuous state of the FMU "
+                f"(continuous states: {', '.join(continuous)})"
+            )
+        return [continuous.index(s) for s in self.spec.state_names]
+
+    def _prepare_buffers(self) -> None:
+        spec = self.spec
+        self._x_vr = _vr_buffer(self._vr(n) for n in spec.state_names)
+        self._u_vr = _vr_buffer(self._vr(n) for n in spec.input_names)
+        self._d_vr = _vr_buffer(self._vr(d.name) for d in spec.disturbances)
+        self._y_vr = _vr_buffer(self._vr(n) for n in spec.outputs)
+        self._x_buf = _buffer([0.0] * len(spec.states))
+        self._u_buf = _buffer([0.0] * len(spec.inputs))
+        self._d_buf = _buffer([0.0] * len(spec.disturbances))
+        self._y_buf = _buffer([0.0] * len(spec.outputs))
+        self._x_view = np.ctypeslib.as_array(self._x_buf)
+        self._u_view = np.ctypeslib.as_array(self._u_buf)
+        self._one_vr = (ctypes.c_uint * 1)()
+        self._one_value = (ctypes.c_double * 1)()
+
+    def initialize(self, *, x0=None, u0=None, start_time: float = 0.0, instance_name: str = "plant") -> None:
+        """(Re)create the instance and initialize it at `start_time` from `x0`, `u0`."""
+        self.close_instances()
+        kind = "cs" if self.uses_co_simulation else "me"
+        self._instance = _Instance(self._opened, kind, instance_name)
+        start = self._start_values()
+        if x0 is not None:
+            start.update(zip(self.spec.state_names, self._vector(x0, len(self.spec.states), "x0")))
+        if u0 is not None:
+            start.update(zip(self.spec.input_names, self._vector(u0, len(self.spec.inputs), "u0")))
+        _enter_step_mode(self._instance, self.tolerance, start_time, start, self._vr)
+        self.t = float(start_time)
+        self._bind_hot_path(self._instance)
+        if kind == "me":
+            self._me_x = np.zeros(len(self._opened.model_description.derivatives))
+            self._instance.fmu.getContinuousStates(self._me_x.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), self._me_x.size)
+
+    def _bind_hot_path(self, instance: _Instance) -> None:
+        lib = instance.lib
+        self._c = instance.c
+        self._set_real = lib.fmi2SetReal
+        self._get_real = lib.fmi2GetReal
+        self._do_step_fn = lib.fmi2DoStep if instance.kind == "cs" else None
+
+    @staticmethod
+    def _vector(values, n: int, name: str) -> np.ndarray:
+        array = np.asarray(values, dtype=float).reshape(-1)
+        if array.size != n:
+            raise ValueError(f"{name}: expected {n} value(s), got {array.size}")
+        if not np.all(np.isfinite(array)):
+            raise ValueError(f"{name}: values must be finite, got {array.tolist()}")
+        return array
+
+    # ------------------------------------------------------------------ stepping
+
+    @property
+    def n_states(self) -> int:
+        return len(self.spec.states)
+
+    @property
+    def n_inputs(self) -> int:
+        return len(self.spec.inputs)
+
+    def _fail(self, what: str, status: int) -> None:
+        detail = self._instance.last_message() if self._instance else ""
+        label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
+        raise PlantStepError(f"{self.path.name}: {what} returned {label} at t = {self.t:g}: {detail or 'no message'}")
+
+    def _write(self, vr: ctypes.Array, buf: ctypes.Array, names, values) -> None:
+        n = len(buf)
+        for i in range(n):
+            buf[i] = values[i]
+        total = sum(buf)
+        if total != total or total in (math.inf, -math.inf):
+            bad = next(i for i in range(n) if not math.isfinite(buf[i]))
+            raise PlantStepError(f"{self.path.name}: input '{names[bad]}' = {buf[bad]} is not finite")
+        status = self._set_real(self._c, vr, n, buf)
+        if status > 1:
+            self._fail("fmi2SetReal", status)
+
+    def set_inputs(self, u) -> None:
+        """Set the manipulated inputs u (ordered as the spec's inputs)."""
+        self._write(self._u_vr, self._u_buf, self.spec.input_names, u)
+
+    def set_disturbances(self, d) -> None:
+        """Set the state-disturbance inputs (ordered as the spec's disturbances).
+
+        A disturbance input adds to its state's derivative: holding it at ``delta / h`` for
+        one step of length h moves that state by about ``delta``.
+        """
+        self._write(self._d_vr, self._d_buf, [d.name for d in self.spec.disturbances], d)
+
+    def set_input(self, name: str, value: float) -> None:
+        """Set any input of the FMU by name (a feed condition, for instance)."""
+        variable = self._variables.get(name)
+        if variable is None or variable.causality != _INPUT:
+            inputs = ", ".join(v.name for v in self._variables.values() if v.causality == _INPUT)
+            raise FmuError(f"{self.path.name}: '{name}' is not an input of the FMU (inputs: {inputs})")
+        self._one_vr[0] = variable.valueReference
+        self._write(self._one_vr, self._one_value, [name], [value])
+
+    def do_step(self, h: float) -> np.ndarray:
+        """Advance the plant by `h` and return the states x(t + h).
+
+        The returned array is a view of an internal buffer, overwritten by the next step:
+        copy it to keep it.
+        """
+        if self._do_step_fn is not None:
+            status = self._do_step_fn(self._c, self.t, h, 1)
+            if status > 1:
+                self._fail("fmi2DoStep", status)
+        else:
+            self._me_step(h)
+        self.t += h
+        status = self._get_real(self._c, self._x_vr, len(self._x_buf), self._x_buf)
+        if status > 1:
+            self._fail("fmi2GetReal", status)
+        return self._x_view
+
+    def step(self, u, h: float) -> np.ndarray:
+        """Set the inputs `u`, advance by `h`, and return x(t + h) (see :meth:`do_step`)."""
+        self.set_inputs(u)
+        return self.do_step(h)
+
+    @property
+    def x(self) -> np.ndarray:
+        """Current states (a copy)."""
+        status = self._get_real(self._c, self._x_vr, len(self._x_buf), self._x_buf)
+        if status > 1:
+            self._fail("fmi2GetReal", status)
+        return self._x_view.copy()
+
+    @property
+    def u(self) -> np.ndarray:
+        """Manipulated inputs last set (a copy)."""
+        return self._u_view.copy()
+
+    def values(self, names) -> np.ndarray:
+        """Current values of FMU variables by name (any causality)."""
+        names = list(names)
+        unknown = [n for n in names if n not in self._variables]
+        if unknown:
+            raise FmuError(f"{self.path.name}: '{unknown[0]}' is not a variable of the FMU")
+        vr = _vr_buffer(self._vr(n) for n in names)
+        out = _buffer([0.0] * len(names))
+        status = self._get_real(self._c, vr, len(names), out)
+        if status > 1:
+            self._fail("fmi2GetReal", status)
+        return np.array(out[:])
+
+    def outputs(self) -> np.ndarray:
+        """Current values of the spec's outputs."""
+        status = self._get_real(self._c, self._y_vr, len(self._y_buf), self._y_buf)
+        if status > 1:
+            self._fail("fmi2GetReal", status)
+        return np.ctypeslib.as_array(self._y_buf).copy()
+
+    def _me_step(self, h: float) -> None:
+        from scipy.integrate import solve_ivp
+
+        fmu = self._instance.fmu
+        x = self._me_x
+        derivative = np.zeros_like(x)
+        x_ptr = x.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+        dx_ptr = derivative.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+        def rhs(t, state):
+            x[:] = state
+            fmu.setTime(t)
+            fmu.setContinuousStates(x_ptr, x.size)
+            fmu.getDerivatives(dx_ptr, x.size)
+            return derivative.copy()
+
+        try:
+            solution = solve_ivp(rhs, (self.t, self.t + h), x.copy(), method="LSODA", rtol=self.tolerance,
+                                 atol=self.tolerance * 1e-2)
+        except Exception as error:
+            raise PlantStepError(f"{self.path.name}: Model Exchange step failed at t = {self.t:g}: "
+                                 f"{self._instance.last_message() or error}") from None
+        if not solution.success or not np.all(np.isfinite(solution.y[:, -1])):
+            raise PlantStepError(f"{self.path.name}: Model Exchange integration failed at t = {self.t:g}: "
+                                 f"{solution.message}")
+        x[:] = solution.y[:, -1]
+        fmu.setTime(self.t + h)
+        fmu.setContinuousStates(x_ptr, x.size)
+        fmu.completedIntegratorStep()
+
+    # ------------------------------------------------------------------ FMU state
+
+    def get_state(self) -> PlantState:
+        """Save the FMU state (``fmi2GetFMUstate``) with the current time."""
+        try:
+            handle = self._instance.fmu.getFMUstate()
+        except Exception as error:
+            raise PlantStepError(f"{self.path.name}: fmi2GetFMUstate failed: {self._instance.last_message() or error}") from None
+        state = PlantState(handle=handle, time=self.t, owner=id(self._instance))
+        self._fmu_states.append(state)
+        return state
+
+    def set_state(self, state: PlantState) -> None:
+        """Restore a state saved by :meth:`get_state` or :meth:`deserialize_state`."""
+        if state.owner != id(self._instance):
+            raise FmuError(f"{self.path.name}: this state belongs to another instance")
+        self._instance.call("setFMUstate", state.handle)
+        self.t = state.time
+        if not self.uses_co_simulation:
+            self._instance.fmu.getContinuousStates(self._me_x.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
+                                                   self._me_x.size)
+
+    def serialize_state(self, state: PlantState) -> bytes:
+        """The state as bytes (``fmi2SerializeFMUstate``), time first."""
+        data = bytes(self._instance.fmu.serializeFMUstate(state.handle))
+        return np.float64(state.time).tobytes() + data
+
+    def deserialize_state(self, data: bytes) -> PlantState:
+        """A state from :meth:`serialize_state` output."""
+        time = float(np.frombuffer(data[:8], dtype=np.float64)[0])
+        try:
+            handle = self._instance.fmu.deSerializeFMUstate(bytes(data[8:]))
+        except Exception as error:
+            raise PlantStepError(f"{self.path.name}: fmi2DeSerializeFMUstate failed: "
+                                 f"{self._instance.last_message() or error}") from None
+        state = PlantState(handle=handle, time=time, owner=id(self._instance))
+        self._fmu_states.append(state)
+        return state
+
+    # ------------------------------------------------------------------ right-hand side
+
+    @property
+    def can_evaluate_derivatives(self) -> bool:
+        """True when the FMU has a Model Exchange interface (f(x, u) at arbitrary points)."""
+        return self._me_index is not None
+
+    def derivatives(self, x, u, d=None) -> np.ndarray:
+        """Evaluate dx/dt = f(x, u, d) through the Model Exchange interface.
+
+        Parameters
+        ----------
+        x : array_like, shape (n_x,) or (m, n_x)
+            States, ordered as the spec's states.
+        u : array_like, shape (n_u,) or (m, n_u)
+            Manipulated inputs.
+        d : array_like, optional
+            Disturbance inputs (default zero).
+
+        Returns
+        -------
+        ndarray, shape (n_x,) or (m, n_x)
+            The spec states' derivatives.  Feeds are at the spec's nominal values and
+            parameters at the spec's values.
+        """
+        if not self.can_evaluate_derivatives:
+            raise FmuError(f"{self.path.name}: has no Model Exchange interface; derivatives cannot be evaluated")
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        u = np.atleast_2d(np.asarray(u, dtype=float))
+        single = np.ndim(x) == 2 and x.shape[0] == 1 and u.shape[0] == 1
+        if x.shape[1] != self.n_states or u.shape[1] != self.n_inputs or (x.shape[0] != u.shape[0]):
+            raise ValueError(f"derivatives: x must be (m, {self.n_states}) and u (m, {self.n_inputs}), "
+                             f"got {x.shape} and {u.shape}")
+        d = np.zeros((x.shape[0], len(self.spec.disturbances))) if d is None else np.atleast_2d(np.asarray(d, float))
+        evaluator = self._ensure_evaluator()
+        out = np.empty_like(x)
+        lib, c = evaluator.lib, evaluator.c
+        n_me = len(self._opened.model_description.derivatives)
+        full_x = (ctypes.c_double * n_me)()
+        full_dx = (ctypes.c_double * n_me)()
+        lib.fmi2GetContinuousStates(c, full_x, n_me)
+        u_buf = _buffer([0.0] * self.n_inputs)
+        d_buf = _buffer([0.0] * len(self.spec.disturbances))
+        for k in range(x.shape[0]):
+            for i, j in enumerate(self._me_index):
+                full_x[j] = x[k, i]
+            for i in range(self.n_inputs):
+                u_buf[i] = u[k, i]
+            for i in range(len(d_buf)):
+                d_buf[i] = d[k, i]
+            status = max(
+                lib.fmi2SetReal(c, self._u_vr, self.n_inputs, u_buf),
+                lib.fmi2SetReal(c, self._d_vr, len(d_buf), d_buf),
+                lib.fmi2SetContinuousStates(c, full_x, n_me),
+                lib.fmi2GetDerivatives(c, full_dx, n_me),
+            )
+            if status > 1:
+                raise PlantStepError(f"{self.path.name}: evaluating f(x, u) at x = {x[k].tolist()}, "
+                                     f"u = {u[k].tolist()} failed: {evaluator.last_message() or _STATUS[status]}")
+            out[k] = [full_dx[j] for j in self._me_index]
+        return out[0] if single else out
+
+    def _ensure_evaluator(self) -> _Instance:
+        if self._evaluator is None:
+            self._evaluator = _Instance(self._opened, "me", "evaluator")
+            _enter_step_mode(self._evaluator, self.tolerance, 0.0, self._start_values(), self._vr)
+        return self._evaluator
+
+    def _start_values(self) -> dict[str, float]:
+        """Parameter overrides and nominal feeds of the spec."""
+        start = dict(self.spec.parameters)
+        start.update({f.name: f.value for f in self.spec.feeds})
+        return start
+
+    # ------------------------------------------------------------------ clean-up
+
+    def close_instances(self) -> None:
+        for state in self._fmu_states:
+            try:
+                self._instance.fmu.freeFMUstate(state.handle)
+            except Exception:
+                pass  # the instance may already be gone
+        self._fmu_states.clear()
+        for instance in (self._instance, self._evaluator):
+            if instance is not None:
+                instance.free()
+        self._instance = self._evaluator = None
+
+    def close(self) -> None:
+        """Free the FMU instances and delete the extraction folder."""
+        self.close_instances()
+        self._opened.tempdir.cleanup()
+
+    def __enter__(self) -> "FmuPlant":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _enter_step_mode(instance: _Instance, tolerance: float, start_time: float, start: dict, vr) -> None:
+    """Set up the experiment, apply start values, and leave initialization (ME: into continuous time)."""
+    fmu = instance.fmu
+    instance.call("setupExperiment", tolerance, start_time)
+    instance.call("enterInitializationMode")
+    if start:
+        instance.call("setReal", [vr(n) for n in start], list(start.values()))
+    instance.call("exitInitializationMode")
+    if instance.kind == "me":
+        needed, _, _, _, time_event, _ = fmu.newDiscreteStates()
+        while needed:
+            needed, _, _, _, time_event, _ = fmu.newDiscreteStates()
+        if time_event:
+            raise FmuError("Model-Exchange-only FMUs with time events are not supported")
+        fmu.enterContinuousTimeMode()
