@@ -1,0 +1,1 @@
+"""Benchmarks: side-by-side measurements in one run, written as JSON (``python -m benchmarks``)."""

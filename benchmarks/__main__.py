@@ -1,0 +1,40 @@
+"""Run the benchmarks and write their JSON: ``python -m benchmarks [--only NAME ...] [--out FILE]``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+from orchestrator.output import write_atomically
+
+from . import bench_fmu
+
+BENCHMARKS = {"fmu": bench_fmu.run}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__)
+    parser.add_argument("--only", action="append", choices=sorted(BENCHMARKS), help="run only these")
+    parser.add_argument("--out", type=Path, default=Path("results/benchmarks.json"), help="JSON output file")
+    args = parser.parse_args(argv)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    results = {"machine": {"python": sys.version.split()[0], "platform": platform.platform(),
+                           "processor": platform.processor()},
+               "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    for name in args.only or sorted(BENCHMARKS):
+        started = time.perf_counter()
+        results[name] = BENCHMARKS[name]()
+        results[name + "_wall_s"] = time.perf_counter() - started
+    text = json.dumps(results, indent=2)
+    write_atomically(args.out, lambda handle: handle.write(text + "\n"))
+    print(text)
+    print(f"written to {args.out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Solvers on plain data: PWA identification, integrated scheduling, MPC. None imports the orchestrator or viz."""

@@ -1,0 +1,1 @@
+"""Visualization sinks (Rerun). Turning them off changes no result."""
