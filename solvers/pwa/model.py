@@ -1,0 +1,357 @@
+"""The piecewise-affine model every other part uses: grid, pieces, locate, evaluate, discretize.
+
+A `PWAModel` approximates f: R^n -> R^p by affine pieces
+``f_i(z) = W_i z + w_i`` (paper eq. 4, ``a_ij x1 + b_ij x2 + c_ij``) on a partition of a box:
+
+- ``"rectangular"``: the paper's grid; cell (i_1, ..., i_k) covers
+  ``[b_{d, i_d}, b_{d, i_d + 1}]`` in every partitioned dimension d (eq. 3) and the whole
+  range of the other dimensions.  Pieces are cells, numbered in C order.
+- ``"simplicial"``: every grid cell is split into n! simplices (Kuhn triangulation) so that
+  the interpolant of vertex values is continuous and not separable.  Piece index is
+  ``cell * n! + rank of the permutation that sorts the cell-local coordinates``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.linalg import expm
+
+from ..errors import SolverInputError
+
+__all__ = ["PWAModel", "DiscretePWA"]
+
+PARTITIONS = ("rectangular", "simplicial")
+
+
+@dataclass
+class PWAModel:
+    """A continuous piecewise-affine approximation on a rectangular or simplicial partition.
+
+    Attributes
+    ----------
+    bounds : ndarray, shape (n, 2)
+        The domain box [lo, hi] of every input dimension.
+    partitioned : tuple of int
+        Input dimensions split by the grid (the others are not partitioned).
+    breakpoints : tuple of ndarray
+        For each partitioned dimension, the grid points x_int,0 < ... < x_int,N including the
+        bounds (paper's "intermediate points").
+    coefficients : ndarray, shape (n_pieces, p, n + 1)
+        ``coefficients[i, o, :n] @ z + coefficients[i, o, n]`` is output o on piece i.
+    partition : str
+        ``"rectangular"`` or ``"simplicial"``.
+    continuity : str
+        ``"full"`` (continuous everywhere) or ``"reference"`` (continuous at the grid vertices
+        with the unpartitioned inputs at `reference`, as the paper's MIMO model).
+    reference : ndarray, shape (n,)
+        Point of the unpartitioned inputs used by ``"reference"`` continuity.
+    input_names, output_names : tuple of str
+        Names of z's components and of the outputs.
+    n_states : int or None
+        When the model is the right-hand side of dx/dt = f(x, u), the number of leading
+        inputs that are states (then p == n_states and :meth:`discretize` applies).
+    metrics : dict
+        Fit metrics (RMS and maximum error per output, solver status, wall time).
+    provenance : dict
+        Where the model came from (e.g. the source FMU's sha256 and the settings).
+    """
+
+    bounds: np.ndarray
+    partitioned: tuple[int, ...]
+    breakpoints: tuple[np.ndarray, ...]
+    coefficients: np.ndarray
+    partition: str = "rectangular"
+    continuity: str = "full"
+    reference: np.ndarray | None = None
+    input_names: tuple[str, ...] = ()
+    output_names: tuple[str, ...] = ()
+    n_states: int | None = None
+    metrics: dict = field(default_factory=dict)
+    provenance: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.bounds = np.asarray(self.bounds, dtype=float)
+        self.breakpoints = tuple(np.asarray(b, dtype=float) for b in self.breakpoints)
+        self.coefficients = np.asarray(self.coefficients, dtype=float)
+        self.partitioned = tuple(int(d) for d in self.partitioned)
+        if self.reference is None:
+            self.reference = self.bounds.mean(axis=1)
+        self.reference = np.asarray(self.reference, dtype=float)
+        if self.partition not in PARTITIONS:
+            raise SolverInputError(f"partition: expected one of {PARTITIONS}, got {self.partition!r}")
+        if self.partition == "simplicial" and len(self.partitioned) != self.n_inputs:
+            raise SolverInputError("partition: a simplicial partition must split every input dimension")
+        if self.coefficients.shape[0] != self.n_pieces or self.coefficients.shape[2] != self.n_inputs + 1:
+            raise SolverInputError(f"coefficients: expected shape ({self.n_pieces}, p, {self.n_inputs + 1}), "
+                                   f"got {self.coefficients.shape}")
+        self._inner = [b[1:-1] for b in self.breakpoints]
+        if self.partition == "simplicial":
+            self._rank_table = _permutation_rank_table(self.n_inputs)
+
+    # ------------------------------------------------------------------ sizes
+
+    @property
+    def n_inputs(self) -> int:
+        return self.bounds.shape[0]
+
+    @property
+    def n_outputs(self) -> int:
+        return self.coefficients.shape[1]
+
+    @property
+    def cells_shape(self) -> tuple[int, ...]:
+        """Number of intervals N_d of every partitioned dimension."""
+        return tuple(len(b) - 1 for b in self.breakpoints)
+
+    @property
+    def n_cells(self) -> int:
+        return int(np.prod(self.cells_shape))
+
+    @property
+    def pieces_per_cell(self) -> int:
+        return math.factorial(self.n_inputs) if self.partition == "simplicial" else 1
+
+    @property
+    def n_pieces(self) -> int:
+        return self.n_cells * self.pieces_per_cell
+
+    # ------------------------------------------------------------------ locating and evaluating
+
+    def _as_points(self, z) -> tuple[np.ndarray, bool]:
+        z = np.asarray(z, dtype=float)
+        single = z.ndim == 1
+        z = np.atleast_2d(z)
+        if z.shape[1] != self.n_inputs:
+            raise SolverInputError(f"z: expected points with {self.n_inputs} coordinates, got shape {z.shape}")
+        return z, single
+
+    def interval_indices(self, z) -> np.ndarray:
+        """Interval index i_d of every point in every partitioned dimension (binary search), shape (m, k).
+
+        Points outside the domain are clamped to the boundary cells.
+        """
+        z, _ = self._as_points(z)
+        return np.column_stack(
+            [np.searchsorted(inner, z[:, d], side="right") for inner, d in zip(self._inner, self.partitioned)]
+        )
+
+    def locate_cells(self, z) -> np.ndarray:
+        """Grid cell of every point (C-order flat index), shape (m,)."""
+        return np.ravel_multi_index(self.interval_indices(z).T, self.cells_shape)
+
+    def locate(self, z) -> np.ndarray | int:
+        """Piece index of every point (an int for a single point).
+
+        A point on a breakpoint belongs to the cell above it; points outside the domain are
+        located in the nearest boundary cell (use :meth:`contains` to detect them).
+        """
+        z, single = self._as_points(z)
+        intervals = self.interval_indices(z)
+        cells = np.ravel_multi_index(intervals.T, self.cells_shape)
+        if self.partition == "rectangular":
+            pieces = cells
+        else:
+            local = self._local_coordinates(z, intervals)
+            pieces = cells * self.pieces_per_cell + self._simplex_rank(local)
+        return int(pieces[0]) if single else pieces
+
+    def contains(self, z) -> np.ndarray:
+        """Whether each point lies inside the domain box."""
+        z, _ = self._as_points(z)
+        return np.all((z >= self.bounds[:, 0]) & (z <= self.bounds[:, 1]), axis=1)
+
+    def evaluate(self, z) -> np.ndarray:
+        """The PWA value at every point, shape (m, p), or (p,) for a single point."""
+        z, single = self._as_points(z)
+        pieces = np.atleast_1d(self.locate(z))
+        W = self.coefficients[pieces]
+        values = np.einsum("mon,mn->mo", W[:, :, :-1], z) + W[:, :, -1]
+        return values[0] if single else values
+
+    def _local_coordinates(self, z, intervals) -> np.ndarray:
+        lo = np.column_stack([b[intervals[:, j]] for j, b in enumerate(self.breakpoints)])
+        hi = np.column_stack([b[intervals[:, j] + 1] for j, b in enumerate(self.breakpoints)])
+        return np.clip((z[:, list(self.partitioned)] - lo) / (hi - lo), 0.0, 1.0)
+
+    def _simplex_rank(self, local) -> np.ndarray:
+        order = np.argsort(-local, axis=1, kind="stable")
+        code = (order * (self.n_inputs ** np.arange(self.n_inputs))).sum(axis=1)
+        return self._rank_table[code]
+
+    # ------------------------------------------------------------------ checks
+
+    def continuity_error(self) -> float:
+        """Largest difference between the pieces that meet at any grid vertex.
+
+        For ``"full"`` continuity the unpartitioned inputs are taken at every corner of their
+        bounds; for ``"reference"`` continuity at the reference point.  Simplicial models are
+        checked at the vertices of every simplex.
+        """
+        vertex_points = self._vertex_points()
+        worst = 0.0
+        for vertex_index in itertools.product(*(range(len(b)) for b in self.breakpoints)):
+            adjacent = self._adjacent_pieces(vertex_index)
+            vertex = [b[i] for b, i in zip(self.breakpoints, vertex_index)]
+            for z in vertex_points(vertex):
+                values = self.coefficients[adjacent, :, :-1] @ z + self.coefficients[adjacent, :, -1]
+                worst = max(worst, float(np.max(values.max(axis=0) - values.min(axis=0))))
+        return worst
+
+    def _vertex_points(self):
+        unpartitioned = [d for d in range(self.n_inputs) if d not in self.partitioned]
+        if self.continuity == "full":
+            corners = list(itertools.product(*(self.bounds[d] for d in unpartitioned)))
+        else:
+            corners = [tuple(self.reference[d] for d in unpartitioned)]
+
+        def points(vertex):
+            for corner in corners:
+                z = np.empty(self.n_inputs)
+                z[list(self.partitioned)] = vertex
+                z[unpartitioned] = corner
+                yield z
+
+        return points
+
+    def _adjacent_pieces(self, vertex_index) -> list[int]:
+        """Pieces that contain the grid vertex with this index."""
+        choices = [[i for i in (j - 1, j) if 0 <= i < n] for j, n in zip(vertex_index, self.cells_shape)]
+        pieces = []
+        for cell in itertools.product(*choices):
+            flat = int(np.ravel_multi_index(cell, self.cells_shape))
+            if self.partition == "rectangular":
+                pieces.append(flat)
+                continue
+            corner = {d for d, (j, i) in enumerate(zip(vertex_index, cell)) if j == i + 1}
+            for rank, perm in enumerate(itertools.permutations(range(self.n_inputs))):
+                if set(perm[: len(corner)]) == corner:  # Kuhn simplex `perm` has this corner
+                    pieces.append(flat * self.pieces_per_cell + rank)
+        return pieces
+
+    # ------------------------------------------------------------------ dynamics
+
+    def discretize(self, h: float) -> "DiscretePWA":
+        """Exact zero-order-hold discretization of every piece of dx/dt = A_i x + B_i u + c_i.
+
+        Parameters
+        ----------
+        h : float
+            Sample step.
+
+        Returns
+        -------
+        DiscretePWA
+            x(k+1) = A_d x(k) + B_d u(k) + C_d on each piece, with
+            [A_d B_d C_d] the top rows of expm([[A, B, c], [0, 0, 0]] h).
+        """
+        if self.n_states is None or self.n_outputs != self.n_states:
+            raise SolverInputError("discretize: the model is not a state-space right-hand side (n_states unset)")
+        if not h > 0:
+            raise SolverInputError(f"h: expected a positive sample step, got {h}")
+        nx, n = self.n_states, self.n_inputs
+        A = np.empty((self.n_pieces, nx, nx))
+        B = np.empty((self.n_pieces, nx, n - nx))
+        C = np.empty((self.n_pieces, nx))
+        augmented = np.zeros((n + 1, n + 1))
+        for i, W in enumerate(self.coefficients):
+            augmented[:nx, :] = W
+            Phi = expm(augmented * h)
+            A[i], B[i], C[i] = Phi[:nx, :nx], Phi[:nx, nx:n], Phi[:nx, n]
+        return DiscretePWA(A=A, B=B, C=C, h=float(h), model=self)
+
+    # ------------------------------------------------------------------ persistence
+
+    def to_dict(self) -> dict:
+        """A JSON-ready description of the model."""
+        return {
+            "format": "pwa-model/1",
+            "partition": self.partition,
+            "continuity": self.continuity,
+            "bounds": self.bounds.tolist(),
+            "partitioned": list(self.partitioned),
+            "breakpoints": [b.tolist() for b in self.breakpoints],
+            "coefficients": self.coefficients.tolist(),
+            "reference": self.reference.tolist(),
+            "input_names": list(self.input_names),
+            "output_names": list(self.output_names),
+            "n_states": self.n_states,
+            "metrics": self.metrics,
+            "provenance": self.provenance,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "PWAModel":
+        """The inverse of :meth:`to_dict`."""
+        if data.get("format") != "pwa-model/1":
+            raise SolverInputError(f"not a PWA model file (format {data.get('format')!r})")
+        return cls(
+            bounds=np.array(data["bounds"]),
+            partitioned=tuple(data["partitioned"]),
+            breakpoints=tuple(np.array(b) for b in data["breakpoints"]),
+            coefficients=np.array(data["coefficients"]),
+            partition=data["partition"],
+            continuity=data["continuity"],
+            reference=np.array(data["reference"]),
+            input_names=tuple(data["input_names"]),
+            output_names=tuple(data["output_names"]),
+            n_states=data["n_states"],
+            metrics=data["metrics"],
+            provenance=data["provenance"],
+        )
+
+    def save(self, path: str | Path) -> None:
+        """Write the model as JSON (atomically: a temporary file renamed into place)."""
+        path = Path(path)
+        temporary = path.with_name(f".{path.name}.partial")
+        temporary.write_text(json.dumps(self.to_dict()))
+        temporary.replace(path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "PWAModel":
+        """Read a model written by :meth:`save`."""
+        path = Path(path)
+        try:
+            return cls.from_dict(json.loads(path.read_text()))
+        except (OSError, json.JSONDecodeError, KeyError) as error:
+            raise SolverInputError(f"{path}: cannot read PWA model: {error}") from None
+
+
+@dataclass
+class DiscretePWA:
+    """Discrete-time PWA dynamics x(k+1) = A_i x(k) + B_i u(k) + C_i (paper eq. 19)."""
+
+    A: np.ndarray
+    """State matrices, shape (n_pieces, n_x, n_x)."""
+    B: np.ndarray
+    """Input matrices, shape (n_pieces, n_x, n_u)."""
+    C: np.ndarray
+    """Offsets, shape (n_pieces, n_x)."""
+    h: float
+    """Sample step."""
+    model: PWAModel
+    """The continuous-time model it came from (its partition locates the pieces)."""
+
+    def locate(self, x, u) -> np.ndarray | int:
+        """Piece index of (x, u) (rows of x and u for many points)."""
+        x, u = np.asarray(x, float), np.asarray(u, float)
+        return self.model.locate(np.concatenate([x, u], axis=-1))
+
+    def step(self, x, u) -> np.ndarray:
+        """One step of the PWA dynamics from (x, u)."""
+        i = self.locate(x, u)
+        return self.A[i] @ x + self.B[i] @ u + self.C[i]
+
+
+def _permutation_rank_table(n: int) -> np.ndarray:
+    """Lookup from a permutation's base-n code to its rank among the n! permutations."""
+    table = np.full(n**n, -1, dtype=np.int64)
+    weights = n ** np.arange(n)
+    for rank, perm in enumerate(itertools.permutations(range(n))):
+        table[int(np.dot(perm, weights))] = rank
+    return table
