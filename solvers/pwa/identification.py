@@ -65,6 +65,9 @@ class IdentificationSettings:
     `max_quadrature_points` points in all."""
     quadrature_per_axis: int = 24
     """Target number of quadrature points along a partitioned axis (automatic choice)."""
+    quadrature_unpartitioned: int = 3
+    """Gauss-Legendre points along each unpartitioned input (exact for residuals up to
+    quadratic in those inputs, such as the bilinear terms of the CSTRs)."""
     max_quadrature_points: int = 60000
     """Budget of quadrature points for the automatic choice."""
     min_width: float = 0.1
@@ -88,7 +91,7 @@ class IdentificationSettings:
         if self.continuity not in ("full", "reference"):
             raise SolverInputError(f"continuity: expected 'full' or 'reference', got {self.continuity!r}")
         for name in ("samples_per_axis", "quadrature", "validation_points", "max_iter",
-                     "max_quadrature_points", "quadrature_per_axis"):
+                     "max_quadrature_points", "quadrature_per_axis", "quadrature_unpartitioned"):
             value = getattr(self, name)
             if value is not None and int(value) < (2 if name.startswith("samples") else 1):
                 raise SolverInputError(f"{name}: expected a larger integer, got {getattr(self, name)}")
@@ -329,24 +332,30 @@ def _quadrature_order(settings: IdentificationSettings, cells_shape, n: int) -> 
     return int(max(2, min(12, wanted, affordable)))
 
 
-def _layout(bounds, partitioned, cells_shape, quadrature) -> _Layout:
-    nodes, weights = np.polynomial.legendre.leggauss(quadrature)
-    nodes, weights = (nodes + 1) / 2, weights / 2
+def _gauss(order: int):
+    nodes, weights = np.polynomial.legendre.leggauss(order)
+    return (nodes + 1) / 2, weights / 2
+
+
+def _layout(bounds, partitioned, cells_shape, quadrature, quadrature_unpartitioned) -> _Layout:
+    nodes, weights = _gauss(quadrature)
+    u_nodes_1d, u_weights_1d = _gauss(quadrature_unpartitioned)
     n = bounds.shape[0]
     unpartitioned = [d for d in range(n) if d not in partitioned]
-    local_nodes = list(itertools.product(range(quadrature), repeat=n))
-    u_tuples = list(itertools.product(range(quadrature), repeat=len(unpartitioned)))
-    u_nodes = np.array([[bounds[d, 0] + nodes[i] * (bounds[d, 1] - bounds[d, 0]) for d, i in zip(unpartitioned, t)]
+    local_nodes = list(itertools.product(range(quadrature), repeat=len(partitioned)))
+    u_tuples = list(itertools.product(range(quadrature_unpartitioned), repeat=len(unpartitioned)))
+    u_nodes = np.array([[bounds[d, 0] + u_nodes_1d[i] * (bounds[d, 1] - bounds[d, 0]) for d, i in zip(unpartitioned, t)]
                         for t in u_tuples]).reshape(len(u_tuples), len(unpartitioned))
-    group_of = {t: g for g, t in enumerate(u_tuples)}
+    u_weights = [float(np.prod([u_weights_1d[i] for i in t])) for t in u_tuples]
     rows_interval, rows_local, rows_w, rows_cell, rows_group = [], [], [], [], []
     for flat, cell in enumerate(itertools.product(*(range(c) for c in cells_shape))):
         for q in local_nodes:
-            rows_cell.append(flat)
-            rows_interval.append(cell)
-            rows_local.append([nodes[q[d]] for d in partitioned])
-            rows_group.append(group_of[tuple(q[d] for d in unpartitioned)])
-            rows_w.append(np.prod([weights[i] for i in q]))
+            for g, u_weight in enumerate(u_weights):
+                rows_cell.append(flat)
+                rows_interval.append(cell)
+                rows_local.append([nodes[i] for i in q])
+                rows_group.append(g)
+                rows_w.append(np.prod([weights[i] for i in q]) * u_weight)
     m = len(rows_cell)
     group = np.array(rows_group)
     return _Layout(cells_shape=tuple(cells_shape), cell_of_point=np.array(rows_cell),
@@ -380,7 +389,8 @@ def _fit_rectangular(f, bounds, partitioned, initial, reference, settings, meta)
     cells_shape = tuple(len(b) - 1 for b in initial)
     unpartitioned = [d for d in range(n) if d not in partitioned]
     per_cell = settings.continuity == "reference"
-    layout = _layout(bounds, partitioned, cells_shape, _quadrature_order(settings, cells_shape, n))
+    layout = _layout(bounds, partitioned, cells_shape, _quadrature_order(settings, cells_shape, len(partitioned)),
+                     settings.quadrature_unpartitioned)
     design = _design_matrix(layout, cells_shape, reference[unpartitioned], per_cell)
     structure = dict(bounds=bounds, partitioned=partitioned, cells_shape=cells_shape, unpartitioned=unpartitioned,
                      reference=reference, per_cell=per_cell, settings=settings, meta=meta)
