@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from plant_models import PlantModelError, export_all, open_plant
+from solvers.errors import SolverFailure, SolverInputError
 
 from .errors import UserError
 from .scenario import DEFAULT_SCENARIO, load_scenario
@@ -78,6 +79,53 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_identify(args: argparse.Namespace) -> int:
+    from .identification import fit_report, identify_plant
+
+    scenario = load_scenario(args.scenario)
+    for path in (args.json, args.plot):
+        if path:
+            check_writable(path)
+    with open_plant(scenario.plant) as plant:
+        result = identify_plant(scenario, plant, cache_dir=args.cache_dir, use_cache=not args.no_cache)
+        model = result.model
+        report = fit_report(model, scenario.control.sample_time)
+        if args.plot:
+            from viz.figures import plot_pwa_fit
+
+            nx = plant.n_states
+            plot_pwa_fit(model, lambda z: plant.derivatives(z[:, :nx], z[:, nx:]), args.plot,
+                         title=f"{scenario.name}: right-hand side and its PWA")
+    _print_fit_report(scenario, model, report, result)
+    if args.json:
+        document = {"scenario": scenario.name, "report": report, "cached": result.cached, "model": model.to_dict()}
+        write_atomically(args.json, lambda handle: json.dump(document, handle, indent=1))
+    return 0
+
+
+def _print_fit_report(scenario, model, report, result) -> None:
+    source = f"read from the cache {result.cache_file}" if result.cached else f"fitted in {report['wall_time_s']:.2f} s"
+    cells = " x ".join(str(c) for c in model.cells_shape)
+    print(f"{scenario.name}: PWA of plant {scenario.plant.name} ({source})")
+    print(f"  {model.partition} partition, {cells} cells on {', '.join(report['partitioned'])} "
+          f"({model.n_pieces} pieces, continuity {model.continuity}, max vertex jump {report['continuity_error']:.1e})")
+    if report["ipopt_status"]:
+        kept = "" if report["optimized_breakpoints_accepted"] else " (uniform breakpoints kept: optimizing did not help)"
+        print(f"  IPOPT: {report['ipopt_status']}, {report['ipopt_iterations']} iterations{kept}")
+    print(f"  {'equation':<12} {'pieces':>6} {'RMS error':>11} {'max |error|':>12} {'uniform RMS':>12}")
+    for row in report["equations"]:
+        uniform = f"{row['uniform_rms']:.4g}" if row["uniform_rms"] is not None else "-"
+        print(f"  {row['equation']:<12} {row['pieces']:>6} {row['rms']:>11.4g} {row['max_abs']:>12.4g} {uniform:>12}")
+    stability = report["stability"]
+    print(f"  discrete pieces at h = {stability['sample_time']:g}: max spectral radius "
+          f"{stability['max_spectral_radius']:.4f}")
+    if stability["unstable_pieces"]:
+        print(f"  warning: {len(stability['unstable_pieces'])} piece(s) unstable at this sample step: "
+              f"{stability['unstable_pieces'][:10]}")
+    if stability["pieces_failing_eq54"]:
+        print(f"  warning: {len(stability['pieces_failing_eq54'])} piece(s) fail the necessary condition (eq. 54)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``orchestrator`` command."""
     parser = argparse.ArgumentParser(
@@ -103,6 +151,15 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--csv", type=Path, help="write the trajectory to this CSV file")
     simulate.add_argument("--json", type=Path, help="write a JSON summary")
     simulate.set_defaults(handler=_cmd_simulate)
+
+    identify = commands.add_parser("identify", help="fit the PWA model of the plant's right-hand side")
+    identify.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
+                          help=f"scenario file or name (default: {DEFAULT_SCENARIO})")
+    identify.add_argument("--json", type=Path, help="write the fit report and the model as JSON")
+    identify.add_argument("--plot", type=Path, help="write the original surface and the PWA as PNG (Fig. 7)")
+    identify.add_argument("--no-cache", action="store_true", help="fit again even when a cached model exists")
+    identify.add_argument("--cache-dir", type=Path, default=None, help="folder of cached models (default: build/pwa)")
+    identify.set_defaults(handler=_cmd_identify)
     return parser
 
 
@@ -111,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.handler(args)
-    except (UserError, PlantModelError) as error:
+    except (UserError, PlantModelError, SolverInputError, SolverFailure) as error:
         print(f"error: {error}", file=sys.stderr)
         return EXIT_USER_ERROR
     except KeyboardInterrupt:

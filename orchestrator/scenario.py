@@ -6,7 +6,7 @@ A scenario argument is a path to a TOML file or the name of one in ``scenarios/`
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from plant_models import PlantSpec, SpecError, builtin_plants, builtin_spec, load_spec
@@ -14,7 +14,7 @@ from plant_models.tomlcheck import TomlTable, read_toml
 
 from .errors import UserError
 
-__all__ = ["Scenario", "ControlSettings", "SimulationSettings", "load_scenario", "resolve_scenario",
+__all__ = ["Scenario", "ControlSettings", "SimulationSettings", "IdentificationConfig", "load_scenario", "resolve_scenario",
            "SCENARIOS_DIR", "DEFAULT_SCENARIO"]
 
 SCENARIOS_DIR = Path(__file__).resolve().parent.parent / "scenarios"
@@ -38,6 +38,20 @@ class SimulationSettings:
 
 
 @dataclass(frozen=True)
+class IdentificationConfig:
+    """How the plant's right-hand side is approximated (see :func:`solvers.pwa.identify`)."""
+
+    cells: dict[str, int] = field(default_factory=dict)
+    """Cells per partitioned variable (a state or input name); unnamed variables are not split."""
+    partition: str = "rectangular"
+    """``"rectangular"`` (the paper) or ``"simplicial"``."""
+    continuity: str = "full"
+    """``"full"`` or ``"reference"`` (continuity at the centre of the unpartitioned inputs)."""
+    optimize_breakpoints: bool = True
+    """Optimize the breakpoints (problem 7) or keep them uniform."""
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A checked scenario."""
 
@@ -49,6 +63,8 @@ class Scenario:
     """Control-loop settings."""
     simulation: SimulationSettings
     """Open-loop simulation settings."""
+    identification: IdentificationConfig = field(default_factory=IdentificationConfig)
+    """PWA identification settings."""
     description: str = ""
     """Free text."""
     path: Path | None = None
@@ -88,9 +104,33 @@ def load_scenario(argument: str | Path | None = None) -> Scenario:
         plant.product(initial)  # raises with the known products
     simulation = SimulationSettings(initial_product=initial)
     simulation_table.finish()
+    identification = _identification(root.table("identification"), plant)
     root.finish()
-    return Scenario(name=name, plant=plant, control=control, simulation=simulation, description=description,
-                    path=path.resolve())
+    return Scenario(name=name, plant=plant, control=control, simulation=simulation, identification=identification,
+                    description=description, path=path.resolve())
+
+
+def _identification(table: TomlTable, plant: PlantSpec) -> IdentificationConfig:
+    cells_table = table.table("cells")
+    names = plant.state_names + plant.input_names
+    cells = {}
+    for name in list(cells_table.data):
+        if name not in names:
+            raise SpecError(f"{cells_table.where}.{name}: not a state or input of plant {plant.name} "
+                            f"({', '.join(names)})")
+        cells[name] = cells_table.integer(name, required=True, minimum=1)
+    if not cells:
+        cells = {name: 10 for name in names}
+    partition = table.string("partition", "rectangular")
+    continuity = table.string("continuity", "full")
+    for key, value, allowed in (("partition", partition, ("rectangular", "simplicial")),
+                                ("continuity", continuity, ("full", "reference"))):
+        if value not in allowed:
+            raise SpecError(f"{table.where}.{key}: expected one of {', '.join(allowed)}, got '{value}'")
+    config = IdentificationConfig(cells=cells, partition=partition, continuity=continuity,
+                                  optimize_breakpoints=table.boolean("optimize_breakpoints", True))
+    table.finish()
+    return config
 
 
 def _plant_spec(value: str, scenario_path: Path, table: TomlTable) -> PlantSpec:

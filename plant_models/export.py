@@ -37,20 +37,25 @@ def plant_sources(plant: str) -> list[Path]:
     return [folder / "model.c", folder / "modelDescription.xml", GLUE_DIR / "glue.c", GLUE_DIR / "model.h"]
 
 
-def _fmu_name(plant: str, model_exchange_only: bool) -> str:
-    return f"{plant}_me.fmu" if model_exchange_only else f"{plant}.fmu"
+INTERFACES = {"both": "", "me": "_me", "cs": "_cs"}
 
 
-def ensure_fmu(plant: str, out_dir: str | Path | None = None, *, model_exchange_only: bool = False) -> Path:
+def _fmu_name(plant: str, interfaces: str) -> str:
+    if interfaces not in INTERFACES:
+        raise ExportError(f"interfaces: expected one of {', '.join(INTERFACES)}, got {interfaces!r}")
+    return f"{plant}{INTERFACES[interfaces]}.fmu"
+
+
+def ensure_fmu(plant: str, out_dir: str | Path | None = None, *, interfaces: str = "both") -> Path:
     """Return the FMU of a built-in plant, building it when missing or older than its sources."""
     out_dir = Path(out_dir) if out_dir is not None else default_build_dir()
-    fmu = out_dir / _fmu_name(plant, model_exchange_only)
+    fmu = out_dir / _fmu_name(plant, interfaces)
     if plant not in builtin_plants():
         raise ExportError(f"unknown plant '{plant}' (built-in plants: {', '.join(builtin_plants())})")
     newest_source = max(p.stat().st_mtime for p in plant_sources(plant))
     if fmu.is_file() and fmu.stat().st_mtime >= newest_source:
         return fmu
-    return build_fmu(plant, out_dir, model_exchange_only=model_exchange_only)
+    return build_fmu(plant, out_dir, interfaces=interfaces)
 
 
 def export_all(out_dir: str | Path | None = None) -> list[Path]:
@@ -58,7 +63,7 @@ def export_all(out_dir: str | Path | None = None) -> list[Path]:
     return [build_fmu(plant, out_dir) for plant in builtin_plants()]
 
 
-def build_fmu(plant: str, out_dir: str | Path | None = None, *, model_exchange_only: bool = False) -> Path:
+def build_fmu(plant: str, out_dir: str | Path | None = None, *, interfaces: str = "both") -> Path:
     """Compile, zip and validate the FMU of a built-in plant.
 
     Parameters
@@ -67,9 +72,9 @@ def build_fmu(plant: str, out_dir: str | Path | None = None, *, model_exchange_o
         Plant folder name, e.g. ``"siso_cstr"``.
     out_dir : path, optional
         Destination folder (default :func:`default_build_dir`).
-    model_exchange_only : bool
-        Drop the Co-Simulation interface (used to exercise ME-only FMUs); the file is
-        then ``<plant>_me.fmu``.
+    interfaces : {"both", "me", "cs"}
+        Keep both interfaces (``<plant>.fmu``), or only Model Exchange (``<plant>_me.fmu``)
+        or only Co-Simulation (``<plant>_cs.fmu``), to exercise FMUs of other tools.
 
     Returns
     -------
@@ -89,10 +94,10 @@ def build_fmu(plant: str, out_dir: str | Path | None = None, *, model_exchange_o
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as error:
         raise ExportError(f"{out_dir}: cannot create the output folder: {error.strerror}") from None
-    target = out_dir / _fmu_name(plant, model_exchange_only)
+    target = out_dir / _fmu_name(plant, interfaces)
     with tempfile.TemporaryDirectory(prefix=f"{plant}-build-") as tmp:
         tmp = Path(tmp).resolve()
-        unzipdir = _stage(plant, tmp / "fmu", model_exchange_only)
+        unzipdir = _stage(plant, tmp / "fmu", interfaces)
         _compile(plant, unzipdir, tmp / "cmake")
         staged_fmu = tmp / target.name
         _zip(unzipdir, staged_fmu)
@@ -113,18 +118,18 @@ def _check_tools() -> None:
             raise ExportError(f"'{tool}' not found on PATH: it is needed to build FMUs (run `make tools`)")
 
 
-def _stage(plant: str, unzipdir: Path, model_exchange_only: bool) -> Path:
+def _stage(plant: str, unzipdir: Path, interfaces: str) -> Path:
     sources = unzipdir / "sources"
     sources.mkdir(parents=True)
     model_c, description, glue_c, model_h = plant_sources(plant)
     for path in (model_c, glue_c, model_h):
         shutil.copyfile(path, sources / path.name)
-    if not model_exchange_only:
+    if interfaces == "both":
         shutil.copyfile(description, unzipdir / "modelDescription.xml")
         return unzipdir
     tree = ET.parse(description)
     root = tree.getroot()
-    root.remove(root.find("CoSimulation"))
+    root.remove(root.find("CoSimulation" if interfaces == "me" else "ModelExchange"))
     tree.write(unzipdir / "modelDescription.xml", encoding="UTF-8", xml_declaration=True)
     return unzipdir
 

@@ -345,6 +345,20 @@ class FmuPlant:
         """Manipulated inputs last set (a copy)."""
         return self._u_view.copy()
 
+    def limits(self, name: str) -> tuple[float | None, float | None]:
+        """The FMU's declared (min, max) of a variable (None where it declares none)."""
+        variable = self._variables.get(name)
+        if variable is None:
+            raise FmuError(f"{self.path.name}: '{name}' is not a variable of the FMU")
+        as_float = lambda v: None if v is None else float(v)
+        return as_float(variable.min), as_float(variable.max)
+
+    def sha256(self) -> str:
+        """SHA-256 of the FMU file (identifies the plant in caches and provenance)."""
+        import hashlib
+
+        return hashlib.sha256(self.path.read_bytes()).hexdigest()
+
     def values(self, names) -> np.ndarray:
         """Current values of FMU variables by name (any causality)."""
         names = list(names)
@@ -441,8 +455,12 @@ class FmuPlant:
         """True when the FMU has a Model Exchange interface (f(x, u) at arbitrary points)."""
         return self._me_index is not None
 
-    def derivatives(self, x, u, d=None) -> np.ndarray:
+    def derivatives(self, x, u, d=None, *, response_step: float = 1e-5) -> np.ndarray:
         """Evaluate dx/dt = f(x, u, d) through the Model Exchange interface.
+
+        A Co-Simulation-only FMU is probed instead: a second instance is initialized at
+        (x, u, d) and stepped by `response_step` and by half of it; the Richardson
+        combination 2 D(h/2) - D(h) of the two difference quotients is f to O(h^2).
 
         Parameters
         ----------
@@ -459,8 +477,6 @@ class FmuPlant:
             The spec states' derivatives.  Feeds are at the spec's nominal values and
             parameters at the spec's values.
         """
-        if not self.can_evaluate_derivatives:
-            raise FmuError(f"{self.path.name}: has no Model Exchange interface; derivatives cannot be evaluated")
         x = np.atleast_2d(np.asarray(x, dtype=float))
         u = np.atleast_2d(np.asarray(u, dtype=float))
         single = np.ndim(x) == 2 and x.shape[0] == 1 and u.shape[0] == 1
@@ -468,6 +484,9 @@ class FmuPlant:
             raise ValueError(f"derivatives: x must be (m, {self.n_states}) and u (m, {self.n_inputs}), "
                              f"got {x.shape} and {u.shape}")
         d = np.zeros((x.shape[0], len(self.spec.disturbances))) if d is None else np.atleast_2d(np.asarray(d, float))
+        if not self.can_evaluate_derivatives:
+            out = self._response_derivatives(x, u, d, response_step)
+            return out[0] if single else out
         evaluator = self._ensure_evaluator()
         out = np.empty_like(x)
         lib, c = evaluator.lib, evaluator.c
@@ -495,6 +514,23 @@ class FmuPlant:
                                      f"u = {u[k].tolist()} failed: {evaluator.last_message() or _STATUS[status]}")
             out[k] = [full_dx[j] for j in self._me_index]
         return out[0] if single else out
+
+    def _response_derivatives(self, x, u, d, h: float) -> np.ndarray:
+        if self._evaluator is None:
+            self._evaluator = _Instance(self._opened, "cs", "probe")
+        probe = self._evaluator
+        names = self.spec.state_names + self.spec.input_names + [s.name for s in self.spec.disturbances]
+        out = np.empty_like(x)
+        for k in range(x.shape[0]):
+            start = {**self._start_values(), **dict(zip(names, np.concatenate([x[k], u[k], d[k]])))}
+            quotients = []
+            for step in (h, h / 2):
+                probe.call("reset")
+                _enter_step_mode(probe, self.tolerance, 0.0, start, self._vr)
+                probe.call("doStep", 0.0, step)
+                quotients.append((np.array(probe.fmu.getReal(list(self._x_vr))) - x[k]) / step)
+            out[k] = 2 * quotients[1] - quotients[0]
+        return out
 
     def _ensure_evaluator(self) -> _Instance:
         if self._evaluator is None:

@@ -75,7 +75,7 @@ def test_stale_fmu_is_rebuilt(tmp_path):
 
 
 def test_model_exchange_only_variant(tmp_path):
-    description = read_model_description(str(build_fmu("siso_cstr", tmp_path, model_exchange_only=True)))
+    description = read_model_description(str(build_fmu("siso_cstr", tmp_path, interfaces="me")))
     assert description.coSimulation is None and description.modelExchange is not None
 
 

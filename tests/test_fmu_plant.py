@@ -121,7 +121,7 @@ def test_state_disturbance_pulse(siso_spec, siso_fmu):
 
 
 def test_model_exchange_only_fmu_is_integrated_by_scipy(siso_spec, siso_fmu):
-    me_fmu = ensure_fmu("siso_cstr", model_exchange_only=True)
+    me_fmu = ensure_fmu("siso_cstr", interfaces="me")
     start, target = siso_spec.product("B"), siso_spec.product("E")
     with FmuPlant(me_fmu, siso_spec, x0=start.x, u0=start.u) as me, \
             FmuPlant(siso_fmu, siso_spec, x0=start.x, u0=start.u) as cs:
@@ -142,3 +142,16 @@ def test_mimo_step_is_accurate_for_a_single_long_step(mimo_spec, mimo_fmu):
         x = plant.step(target.u, 0.2).copy()
     reference = _reference(mimo_rhs, start.x, target.u, 10)[-1]
     np.testing.assert_allclose(x, reference, rtol=1e-6)
+
+
+def test_co_simulation_only_fmu_is_probed_for_derivatives(mimo_spec, mimo_fmu):
+    """Without Model Exchange, f(x, u) comes from short responses (Richardson-combined)."""
+    cs_fmu = ensure_fmu("mimo_cstr", interfaces="cs")
+    rng = np.random.default_rng(4)
+    x = np.column_stack([rng.uniform(0.5, 2.5, 10), rng.uniform(280, 350, 10)])
+    u = np.column_stack([rng.uniform(0, 2500, 10), rng.uniform(0, 1000, 10)])
+    with FmuPlant(cs_fmu, mimo_spec) as probed:
+        assert not probed.can_evaluate_derivatives
+        estimate = probed.derivatives(x, u)
+    expected = np.array([mimo_rhs(xi, ui) for xi, ui in zip(x, u)])
+    np.testing.assert_allclose(estimate, expected, rtol=1e-5, atol=1e-4)

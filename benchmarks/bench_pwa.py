@@ -1,0 +1,134 @@
+"""PWA identification: fit times against the paper's, Table 1 (locating a piece), error versus pieces.
+
+- ``siso_fit``: the SISO right-hand side sampled from the FMU, 10 x 10 cells (paper: 3.4 s with
+  GAMS/IPOPT; target 1 s or less here).
+- ``fit_3d``: a 3-D analytic function on 10 x 10 x 10 cells (target 60 s or less).
+- ``table1``: locating points in a 3-D grid with 10, 100 and 200 points per axis, binary search
+  (`PWAModel.locate`) against enumeration of every cell, in the same run (target 2 us or less
+  per point on the 200-point grid).
+- ``error_vs_pieces``: RMS error against number of pieces for the paper's rectangular grid
+  (optimized and uniform breakpoints) and the simplicial alternative, on both plants.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from plant_models import builtin_spec, open_plant
+from solvers.pwa import PWAModel, identify
+
+THREE_D_BOUNDS = [[0.0, 3.0], [-1.0, 1.0], [0.0, 2.0]]
+
+
+def three_d_function(z):
+    return np.exp(z[:, 0]) + z[:, 1] ** 3 + np.sin(2 * z[:, 2]) + 0.2 * z[:, 0] * z[:, 1]
+
+
+def _plant_function(plant):
+    nx = plant.n_states
+    return lambda z: plant.derivatives(z[:, :nx], z[:, nx:])
+
+
+def _plant_bounds(spec):
+    return np.array([(s.min, s.max) for s in spec.states] + [(u.min, u.max) for u in spec.inputs])
+
+
+def siso_fit() -> dict:
+    spec = builtin_spec("siso_cstr")
+    with open_plant(spec) as plant:
+        f = _plant_function(plant)
+        started = time.perf_counter()
+        model = identify(f, _plant_bounds(spec), 10, n_states=1)
+        wall = time.perf_counter() - started
+    return {"cells": [10, 10], "pieces": model.n_pieces, "wall_time_s": wall, "nlp_time_s": model.metrics["nlp_time_s"],
+            "ipopt_iterations": model.metrics["ipopt_iterations"], "rms": model.metrics["rms"][0],
+            "paper_time_s": 3.4, "target_s": 1.0, "meets_target": wall <= 1.0}
+
+
+def fit_3d() -> dict:
+    started = time.perf_counter()
+    model = identify(three_d_function, THREE_D_BOUNDS, 10)
+    wall = time.perf_counter() - started
+    return {"cells": [10, 10, 10], "pieces": model.n_pieces, "wall_time_s": wall,
+            "nlp_time_s": model.metrics["nlp_time_s"], "ipopt_iterations": model.metrics["ipopt_iterations"],
+            "rms": model.metrics["rms"][0], "uniform_rms": model.metrics["uniform"]["rms"][0],
+            "target_s": 60.0, "meets_target": wall <= 60.0}
+
+
+def _grid_model(points_per_axis: int) -> PWAModel:
+    breakpoints = tuple(np.sort(np.concatenate([[lo, hi], np.random.default_rng(d).uniform(lo, hi, points_per_axis - 2)]))
+                        for d, (lo, hi) in enumerate(THREE_D_BOUNDS))
+    cells = (points_per_axis - 1) ** 3
+    return PWAModel(bounds=np.array(THREE_D_BOUNDS), partitioned=(0, 1, 2), breakpoints=breakpoints,
+                    coefficients=np.zeros((cells, 1, 4)))
+
+
+def _enumerate(model: PWAModel, points: np.ndarray) -> np.ndarray:
+    """Reference: test every cell's box (what Table 1 calls enumeration)."""
+    cells = np.array(np.meshgrid(*(np.arange(len(b) - 1) for b in model.breakpoints), indexing="ij")).reshape(3, -1).T
+    lo = np.column_stack([b[cells[:, d]] for d, b in enumerate(model.breakpoints)])
+    hi = np.column_stack([b[cells[:, d] + 1] for d, b in enumerate(model.breakpoints)])
+    found = np.empty(len(points), dtype=np.int64)
+    for k, z in enumerate(points):
+        found[k] = np.flatnonzero(np.all((lo <= z) & (z < hi), axis=1))[0]
+    return found
+
+
+def table1() -> list[dict]:
+    paper = {10: (0.016, 0.016), 100: (0.036, 1.922), 200: (0.047, 14.266)}
+    rows = []
+    rng = np.random.default_rng(0)
+    lo, hi = np.array(THREE_D_BOUNDS).T
+    for points_per_axis in (10, 100, 200):
+        model = _grid_model(points_per_axis)
+        points = lo + rng.random((100000, 3)) * (hi - lo) * 0.999999
+        started = time.perf_counter()
+        located = model.locate(points)
+        binary_us = (time.perf_counter() - started) / len(points) * 1e6
+        sample = points[:20]
+        started = time.perf_counter()
+        enumerated = _enumerate(model, sample)
+        enumeration_us = (time.perf_counter() - started) / len(sample) * 1e6
+        assert np.array_equal(enumerated, located[:20])
+        rows.append({"points_per_axis": points_per_axis, "cells": model.n_cells,
+                     "binary_search_us_per_point": binary_us, "enumeration_us_per_point": enumeration_us,
+                     "speedup": enumeration_us / binary_us,
+                     "paper_binary_s": paper[points_per_axis][0], "paper_enumeration_s": paper[points_per_axis][1],
+                     "target_us": 2.0 if points_per_axis == 200 else None})
+    return rows
+
+
+def error_vs_pieces() -> list[dict]:
+    rows = []
+    studies = {
+        "siso_cstr": [("rectangular", dict(partitioned=None), [2, 4, 6, 10, 16]),
+                      ("simplicial", dict(partition="simplicial"), [2, 4, 6, 10, 16])],
+        "mimo_cstr": [("rectangular C_b only (paper)", dict(partitioned=[0], continuity="reference"), [3, 6, 10]),
+                      ("rectangular all inputs", dict(partitioned=None), [2, 3, 4]),
+                      ("simplicial all inputs", dict(partition="simplicial"), [2, 3, 4])],
+    }
+    for plant_name, methods in studies.items():
+        spec = builtin_spec(plant_name)
+        with open_plant(spec) as plant:
+            f = _plant_function(plant)
+            bounds = _plant_bounds(spec)
+            for method, options, cell_counts in methods:
+                for cells in cell_counts:
+                    started = time.perf_counter()
+                    model = identify(f, bounds, cells, n_states=plant.n_states, validation_points=5000, **options)
+                    uniform = model.metrics.get("uniform") or {}
+                    rows.append({"plant": plant_name, "method": method, "cells_per_axis": cells,
+                                 "pieces": model.n_pieces, "rms": model.metrics["rms"],
+                                 "max_abs": model.metrics["max_abs"], "uniform_rms": uniform.get("rms"),
+                                 "wall_time_s": time.perf_counter() - started})
+    return rows
+
+
+def run() -> dict:
+    return {"siso_fit": siso_fit(), "fit_3d": fit_3d(), "table1": table1()}
+
+
+def run_study() -> dict:
+    return {"error_vs_pieces": error_vs_pieces()}

@@ -1,0 +1,88 @@
+"""`orchestrator identify`: the plant's PWA sampled from the FMU, the cache, the fit report."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator import load_scenario
+from orchestrator.identification import identify_plant
+from plant_models import open_plant
+from reference_models import siso_rhs
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "orchestrator", *map(str, args)], capture_output=True, text=True,
+                          timeout=300)
+
+
+def test_identify_siso_from_the_fmu(tmp_path):
+    out = tmp_path / "siso.json"
+    result = _cli("identify", "--json", out, "--plot", tmp_path / "fig7.png", "--cache-dir", tmp_path / "cache")
+    assert result.returncode == 0, result.stderr
+    assert "der(C_R)" in result.stdout and "100" in result.stdout
+    document = json.loads(out.read_text())
+    row = document["report"]["equations"][0]
+    assert row["pieces"] == 100 and row["rms"] < 0.06 and row["max_abs"] < 0.2
+    assert document["model"]["provenance"]["fmu_sha256"] and document["report"]["ipopt_status"] == "Solve_Succeeded"
+    assert (tmp_path / "fig7.png").stat().st_size > 10000
+    again = _cli("identify", "--cache-dir", tmp_path / "cache")
+    assert again.returncode == 0 and "read from the cache" in again.stdout
+
+
+def test_identified_model_against_the_equations(tmp_path):
+    """The PWA built from FMU samples approximates eq. 56 itself (an independent reference)."""
+    scenario = load_scenario("siso_paper")
+    with open_plant(scenario.plant) as plant:
+        model = identify_plant(scenario, plant, cache_dir=tmp_path).model
+    rng = np.random.default_rng(5)
+    z = np.column_stack([rng.uniform(0, 1, 2000), rng.uniform(0, 3000, 2000)])
+    exact = np.array([siso_rhs(p[:1], p[1:]) for p in z])
+    error = model.evaluate(z) - exact
+    assert np.sqrt(np.mean(error**2)) < 0.06
+    assert model.n_states == 1 and model.input_names == ("C_R", "Q")
+
+
+def test_cache_key_follows_the_settings(tmp_path):
+    scenario_file = tmp_path / "coarse.toml"
+    scenario_file.write_text((ROOT / "scenarios" / "siso_paper.toml").read_text()
+                             .replace("cells = { C_R = 10, Q = 10 }", "cells = { C_R = 4, Q = 3 }"))
+    coarse = _cli("identify", scenario_file, "--cache-dir", tmp_path / "cache")
+    assert coarse.returncode == 0 and "4 x 3 cells" in coarse.stdout and "fitted" in coarse.stdout
+    assert len(list((tmp_path / "cache").glob("*.json"))) == 1
+
+
+def _scenario_with(tmp_path, scenario_edit=None, spec_edit=None):
+    spec_text = (ROOT / "plant_models" / "siso_cstr" / "plant.toml").read_text()
+    if spec_edit:
+        spec_text = spec_edit(spec_text)
+    (tmp_path / "plant.toml").write_text(spec_text)
+    scenario_text = (ROOT / "scenarios" / "siso_paper.toml").read_text().replace('spec = "siso_cstr"',
+                                                                              'spec = "plant.toml"')
+    if scenario_edit:
+        scenario_text = scenario_edit(scenario_text)
+    path = tmp_path / "scenario.toml"
+    path.write_text(scenario_text)
+    return path
+
+
+@pytest.mark.parametrize("scenario_edit, spec_edit, message", [
+    (lambda s: s.replace("C_R = 10, Q = 10", "C_X = 10"), None, "identification.cells.C_X: not a state or input"),
+    (lambda s: s.replace("C_R = 10", "C_R = 0"), None, "identification.cells.C_R: expected an integer >= 1"),
+    (lambda s: s.replace('continuity = "full"', 'continuity = "some"'), None, "identification.continuity"),
+    (None, lambda s: s.replace("min = 0.0            # problem (57): 0 <= x", "min = -0.5  #"),
+     "C_R: sample bound min = -0.5 is below the FMU's min 0"),
+])
+def test_bad_identification_input(tmp_path, scenario_edit, spec_edit, message):
+    scenario = _scenario_with(tmp_path, scenario_edit, spec_edit)
+    out = tmp_path / "model.json"
+    result = _cli("identify", scenario, "--json", out, "--cache-dir", tmp_path / "cache")
+    assert result.returncode == 2, result.stderr
+    assert message in result.stderr and "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert not out.exists() and not (tmp_path / "cache").exists()  # no model file written
