@@ -1,110 +1,40 @@
-"""`FmuPlant`: any FMI 2.0 FMU, reached through the roles of a plant spec.
+"""`FmuPlant`: any FMI 2.0 or 3.0 FMU, reached through the roles of a plant spec.
 
-Co-Simulation FMUs are stepped with ``fmi2DoStep``; Model-Exchange-only FMUs are integrated
-with scipy's ``solve_ivp`` (LSODA) over each communication step.  The instance is created
-once; the hot path (set inputs, step, read states) goes through FMPy's loaded ``fmi2*``
+Co-Simulation FMUs are stepped with ``doStep``; FMI 2.0 Model-Exchange-only FMUs are
+integrated with scipy's ``solve_ivp`` (LSODA) over each communication step.  The instance is
+created once; the hot path (set inputs, step, read states) goes through FMPy's loaded
 function pointers with preallocated ctypes buffers.  When the FMU has a Model Exchange
 interface, a second (ME) instance evaluates the right-hand side f(x, u) at arbitrary points,
-which the PWA identification samples.
+which the PWA identification samples; otherwise short responses of a probe instance do.
 """
 
 from __future__ import annotations
 
 import ctypes
 import math
-from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .errors import FmuError, PlantStepError
-from .fmu_archive import OpenedFmu, open_fmu
+from .fmi_instance import STATUS as _STATUS
+from .fmi_instance import FmiInstance
+from .fmu_archive import open_fmu
 from .spec import PlantSpec
 
 __all__ = ["FmuPlant", "PlantState"]
 
-_STATUS = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
 _INPUT = "input"
 
 
 @dataclass
 class PlantState:
-    """A saved FMU state (``fmi2GetFMUstate``) and the time it belongs to."""
+    """A saved FMU state (``getFMUState``) and the time it belongs to."""
 
     handle: ctypes.c_void_p
     time: float
     owner: int
-
-
-class _Instance:
-    """One FMI 2.0 instance (CS or ME) with a logger that keeps the last messages."""
-
-    def __init__(self, opened: OpenedFmu, kind: str, name: str):
-        from fmpy.fmi2 import FMU2Model, FMU2Slave
-
-        description = opened.model_description
-        interface = description.coSimulation if kind == "cs" else description.modelExchange
-        cls = FMU2Slave if kind == "cs" else FMU2Model
-        self.messages: deque[str] = deque(maxlen=8)
-        self.fmu = cls(
-            guid=description.guid,
-            unzipDirectory=str(opened.unzipdir),
-            modelIdentifier=interface.modelIdentifier,
-            instanceName=name,
-        )
-        self.callbacks = _make_callbacks(self.messages)
-        try:
-            self.fmu.instantiate(callbacks=self.callbacks)
-        except Exception as error:
-            raise FmuError(f"{opened.path}: fmi2Instantiate failed: {self.last_message() or error}") from None
-        self.c = self.fmu.component
-        self.lib = self.fmu.dll
-        self.kind = kind
-
-    def last_message(self) -> str:
-        return self.messages[-1] if self.messages else ""
-
-    def call(self, name: str, *args) -> None:
-        """Call ``fmi2<name>`` through FMPy, turning a failure into a one-line PlantStepError."""
-        try:
-            getattr(self.fmu, name)(*args)
-        except Exception as error:
-            detail = self.last_message() or str(error)
-            raise PlantStepError(f"fmi2{name[0].upper() + name[1:]} failed: {detail}") from None
-
-    def free(self) -> None:
-        try:
-            self.fmu.terminate()
-        except Exception:
-            pass  # terminating an instance that already failed is allowed to fail
-        self.fmu.freeInstance()
-
-
-def _make_callbacks(messages: deque):
-    from fmpy.fmi2 import (
-        fmi2CallbackFreeMemoryTYPE,
-        fmi2CallbackFunctions,
-        fmi2CallbackLoggerTYPE,
-        fmi2CallbackAllocateMemoryTYPE,
-    )
-    from fmpy import calloc, free
-
-    def logger(env, instance, status, category, message):
-        text = message.decode("utf-8", errors="replace") if message else ""
-        messages.append(f"[{_STATUS[status] if 0 <= status < len(_STATUS) else status}] {text}")
-
-    callbacks = fmi2CallbackFunctions()
-    callbacks.logger = fmi2CallbackLoggerTYPE(logger)
-    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-    try:
-        from fmpy.logging import addLoggerProxy
-
-        addLoggerProxy(ctypes.byref(callbacks))  # formats printf-style messages of other FMUs
-    except Exception:
-        pass  # without the proxy, messages arrive unformatted but are still recorded
-    return callbacks
 
 
 def _buffer(values) -> ctypes.Array:
@@ -123,7 +53,7 @@ class FmuPlant:
     Parameters
     ----------
     fmu : str or Path
-        An FMI 2.0 ``.fmu`` file.
+        An FMI 2.0 or 3.0 ``.fmu`` file (FMI 3.0: Co-Simulation).
     spec : PlantSpec
         Maps states, inputs, disturbance inputs, feeds, outputs and parameters to FMU variables.
     x0 : array_like, optional
@@ -131,7 +61,7 @@ class FmuPlant:
     u0 : array_like, optional
         Initial manipulated inputs (default: the FMU's start values).
     tolerance : float, optional
-        Relative tolerance passed to ``fmi2SetupExperiment`` (the project's FMUs use it for
+        Relative tolerance passed at initialization (the project's FMUs use it for
         their internal integrator) and used by the ME integrator.  Default 1e-8.
     start_time : float
         Initial time, in the spec's time unit.
@@ -159,15 +89,13 @@ class FmuPlant:
         self.path = Path(fmu)
         self.tolerance = float(tolerance)
         self._opened = open_fmu(self.path)
-        if self._opened.fmi_version != "2.0":
-            self._opened.tempdir.cleanup()
-            raise FmuError(f"{self.path}: FMI {self._opened.fmi_version} FMUs are not supported yet (FMI 2.0 only)")
+        self.fmi_version = self._opened.fmi_version
         self._variables = {v.name: v for v in self._opened.model_description.modelVariables}
         self._check_roles()
         self._me_index = self._state_indices()
         self.uses_co_simulation = self._opened.has_co_simulation
-        self._instance: _Instance | None = None
-        self._evaluator: _Instance | None = None
+        self._instance: FmiInstance | None = None
+        self._evaluator: FmiInstance | None = None
         self._fmu_states: list[PlantState] = []
         self._prepare_buffers()
         self.initialize(x0=x0, u0=u0, start_time=start_time, instance_name=instance_name)
@@ -202,7 +130,7 @@ class FmuPlant:
     def _state_indices(self) -> list[int] | None:
         """Index of each spec state in the ME continuous-state vector (None without ME)."""
         description = self._opened.model_description
-        if description.modelExchange is None:
+        if description.modelExchange is None or self.fmi_version != "2.0":
             return None
         continuous = [d.variable.derivative.name for d in description.derivatives]
         missing = [s for s in self.spec.state_names if s not in continuous]
@@ -232,25 +160,24 @@ class FmuPlant:
         """(Re)create the instance and initialize it at `start_time` from `x0`, `u0`."""
         self.close_instances()
         kind = "cs" if self.uses_co_simulation else "me"
-        self._instance = _Instance(self._opened, kind, instance_name)
+        self._instance = FmiInstance(self._opened, kind, instance_name)
         start = self._start_values()
         if x0 is not None:
             start.update(zip(self.spec.state_names, self._vector(x0, len(self.spec.states), "x0")))
         if u0 is not None:
             start.update(zip(self.spec.input_names, self._vector(u0, len(self.spec.inputs), "u0")))
-        _enter_step_mode(self._instance, self.tolerance, start_time, start, self._vr)
+        self._instance.setup(self.tolerance, start_time, self._by_reference(start))
         self.t = float(start_time)
-        self._bind_hot_path(self._instance)
+        self._c = self._instance.c
+        self._set_real = self._instance.set_real
+        self._get_real = self._instance.get_real
+        self._do_step_fn = self._instance.do_step
         if kind == "me":
             self._me_x = np.zeros(len(self._opened.model_description.derivatives))
             self._instance.fmu.getContinuousStates(self._me_x.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), self._me_x.size)
 
-    def _bind_hot_path(self, instance: _Instance) -> None:
-        lib = instance.lib
-        self._c = instance.c
-        self._set_real = lib.fmi2SetReal
-        self._get_real = lib.fmi2GetReal
-        self._do_step_fn = lib.fmi2DoStep if instance.kind == "cs" else None
+    def _by_reference(self, values: dict[str, float]) -> dict[int, float]:
+        return {self._vr(name): value for name, value in values.items()}
 
     @staticmethod
     def _vector(values, n: int, name: str) -> np.ndarray:
@@ -274,7 +201,8 @@ class FmuPlant:
     def _fail(self, what: str, status: int) -> None:
         detail = self._instance.last_message() if self._instance else ""
         label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
-        raise PlantStepError(f"{self.path.name}: {what} returned {label} at t = {self.t:g}: {detail or 'no message'}")
+        function = f"fmi{self.fmi_version[0]}{what}"
+        raise PlantStepError(f"{self.path.name}: {function} returned {label} at t = {self.t:g}: {detail or 'no message'}")
 
     def _write(self, vr: ctypes.Array, buf: ctypes.Array, names, values) -> None:
         n = len(buf)
@@ -286,7 +214,7 @@ class FmuPlant:
             raise PlantStepError(f"{self.path.name}: input '{names[bad]}' = {buf[bad]} is not finite")
         status = self._set_real(self._c, vr, n, buf)
         if status > 1:
-            self._fail("fmi2SetReal", status)
+            self._fail("SetReal", status)
 
     def set_inputs(self, u) -> None:
         """Set the manipulated inputs u (ordered as the spec's inputs)."""
@@ -318,13 +246,13 @@ class FmuPlant:
         if self._do_step_fn is not None:
             status = self._do_step_fn(self._c, self.t, h, 1)
             if status > 1:
-                self._fail("fmi2DoStep", status)
+                self._fail("DoStep", status)
         else:
             self._me_step(h)
         self.t += h
         status = self._get_real(self._c, self._x_vr, len(self._x_buf), self._x_buf)
         if status > 1:
-            self._fail("fmi2GetReal", status)
+            self._fail("GetReal", status)
         return self._x_view
 
     def step(self, u, h: float) -> np.ndarray:
@@ -337,7 +265,7 @@ class FmuPlant:
         """Current states (a copy)."""
         status = self._get_real(self._c, self._x_vr, len(self._x_buf), self._x_buf)
         if status > 1:
-            self._fail("fmi2GetReal", status)
+            self._fail("GetReal", status)
         return self._x_view.copy()
 
     @property
@@ -369,14 +297,14 @@ class FmuPlant:
         out = _buffer([0.0] * len(names))
         status = self._get_real(self._c, vr, len(names), out)
         if status > 1:
-            self._fail("fmi2GetReal", status)
+            self._fail("GetReal", status)
         return np.array(out[:])
 
     def outputs(self) -> np.ndarray:
         """Current values of the spec's outputs."""
         status = self._get_real(self._c, self._y_vr, len(self._y_buf), self._y_buf)
         if status > 1:
-            self._fail("fmi2GetReal", status)
+            self._fail("GetReal", status)
         return np.ctypeslib.as_array(self._y_buf).copy()
 
     def _me_step(self, h: float) -> None:
@@ -412,11 +340,8 @@ class FmuPlant:
     # ------------------------------------------------------------------ FMU state
 
     def get_state(self) -> PlantState:
-        """Save the FMU state (``fmi2GetFMUstate``) with the current time."""
-        try:
-            handle = self._instance.fmu.getFMUstate()
-        except Exception as error:
-            raise PlantStepError(f"{self.path.name}: fmi2GetFMUstate failed: {self._instance.last_message() or error}") from None
+        """Save the FMU state (``getFMUState``) with the current time."""
+        handle = self._instance.get_state()
         state = PlantState(handle=handle, time=self.t, owner=id(self._instance))
         self._fmu_states.append(state)
         return state
@@ -425,25 +350,21 @@ class FmuPlant:
         """Restore a state saved by :meth:`get_state` or :meth:`deserialize_state`."""
         if state.owner != id(self._instance):
             raise FmuError(f"{self.path.name}: this state belongs to another instance")
-        self._instance.call("setFMUstate", state.handle)
+        self._instance.set_state(state.handle)
         self.t = state.time
         if not self.uses_co_simulation:
             self._instance.fmu.getContinuousStates(self._me_x.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
                                                    self._me_x.size)
 
     def serialize_state(self, state: PlantState) -> bytes:
-        """The state as bytes (``fmi2SerializeFMUstate``), time first."""
-        data = bytes(self._instance.fmu.serializeFMUstate(state.handle))
+        """The state as bytes (``serializeFMUState``), time first."""
+        data = self._instance.serialize_state(state.handle)
         return np.float64(state.time).tobytes() + data
 
     def deserialize_state(self, data: bytes) -> PlantState:
         """A state from :meth:`serialize_state` output."""
         time = float(np.frombuffer(data[:8], dtype=np.float64)[0])
-        try:
-            handle = self._instance.fmu.deSerializeFMUstate(bytes(data[8:]))
-        except Exception as error:
-            raise PlantStepError(f"{self.path.name}: fmi2DeSerializeFMUstate failed: "
-                                 f"{self._instance.last_message() or error}") from None
+        handle = self._instance.deserialize_state(data[8:])
         state = PlantState(handle=handle, time=time, owner=id(self._instance))
         self._fmu_states.append(state)
         return state
@@ -517,7 +438,7 @@ class FmuPlant:
 
     def _response_derivatives(self, x, u, d, h: float) -> np.ndarray:
         if self._evaluator is None:
-            self._evaluator = _Instance(self._opened, "cs", "probe")
+            self._evaluator = FmiInstance(self._opened, "cs", "probe")
         probe = self._evaluator
         names = self.spec.state_names + self.spec.input_names + [s.name for s in self.spec.disturbances]
         out = np.empty_like(x)
@@ -525,17 +446,17 @@ class FmuPlant:
             start = {**self._start_values(), **dict(zip(names, np.concatenate([x[k], u[k], d[k]])))}
             quotients = []
             for step in (h, h / 2):
-                probe.call("reset")
-                _enter_step_mode(probe, self.tolerance, 0.0, start, self._vr)
+                probe.reset()
+                probe.setup(self.tolerance, 0.0, self._by_reference(start))
                 probe.call("doStep", 0.0, step)
-                quotients.append((np.array(probe.fmu.getReal(list(self._x_vr))) - x[k]) / step)
+                quotients.append((np.array(probe.get_values(self._x_vr)) - x[k]) / step)
             out[k] = 2 * quotients[1] - quotients[0]
         return out
 
-    def _ensure_evaluator(self) -> _Instance:
+    def _ensure_evaluator(self) -> FmiInstance:
         if self._evaluator is None:
-            self._evaluator = _Instance(self._opened, "me", "evaluator")
-            _enter_step_mode(self._evaluator, self.tolerance, 0.0, self._start_values(), self._vr)
+            self._evaluator = FmiInstance(self._opened, "me", "evaluator")
+            self._evaluator.setup(self.tolerance, 0.0, self._by_reference(self._start_values()))
         return self._evaluator
 
     def _start_values(self) -> dict[str, float]:
@@ -549,7 +470,7 @@ class FmuPlant:
     def close_instances(self) -> None:
         for state in self._fmu_states:
             try:
-                self._instance.fmu.freeFMUstate(state.handle)
+                self._instance.free_state(state.handle)
             except Exception:
                 pass  # the instance may already be gone
         self._fmu_states.clear()
@@ -568,20 +489,3 @@ class FmuPlant:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def _enter_step_mode(instance: _Instance, tolerance: float, start_time: float, start: dict, vr) -> None:
-    """Set up the experiment, apply start values, and leave initialization (ME: into continuous time)."""
-    fmu = instance.fmu
-    instance.call("setupExperiment", tolerance, start_time)
-    instance.call("enterInitializationMode")
-    if start:
-        instance.call("setReal", [vr(n) for n in start], list(start.values()))
-    instance.call("exitInitializationMode")
-    if instance.kind == "me":
-        needed, _, _, _, time_event, _ = fmu.newDiscreteStates()
-        while needed:
-            needed, _, _, _, time_event, _ = fmu.newDiscreteStates()
-        if time_event:
-            raise FmuError("Model-Exchange-only FMUs with time events are not supported")
-        fmu.enterContinuousTimeMode()
