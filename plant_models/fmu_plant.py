@@ -408,33 +408,33 @@ class FmuPlant:
         if not self.can_evaluate_derivatives:
             out = self._response_derivatives(x, u, d, response_step)
             return out[0] if single else out
+        out = self._me_derivatives(x, np.hstack([u, d]))
+        return out[0] if single else out
+
+    def _me_derivatives(self, x: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+        """f at every row of x, with the manipulated and disturbance inputs of each row of `inputs`."""
         evaluator = self._ensure_evaluator()
-        out = np.empty_like(x)
         lib, c = evaluator.lib, evaluator.c
         n_me = len(self._opened.model_description.derivatives)
-        full_x = (ctypes.c_double * n_me)()
-        full_dx = (ctypes.c_double * n_me)()
+        full_x, full_dx = _buffer([0.0] * n_me), _buffer([0.0] * n_me)
         lib.fmi2GetContinuousStates(c, full_x, n_me)
-        u_buf = _buffer([0.0] * self.n_inputs)
-        d_buf = _buffer([0.0] * len(self.spec.disturbances))
+        x_view, dx_view = np.ctypeslib.as_array(full_x), np.ctypeslib.as_array(full_dx)
+        vr = _vr_buffer(list(self._u_vr) + list(self._d_vr))
+        n_in = len(vr)
+        in_buf = _buffer([0.0] * n_in)
+        in_view = np.ctypeslib.as_array(in_buf)
+        index = np.array(self._me_index)
+        set_real, set_states, get_derivatives = lib.fmi2SetReal, lib.fmi2SetContinuousStates, lib.fmi2GetDerivatives
+        out = np.empty_like(x)
         for k in range(x.shape[0]):
-            for i, j in enumerate(self._me_index):
-                full_x[j] = x[k, i]
-            for i in range(self.n_inputs):
-                u_buf[i] = u[k, i]
-            for i in range(len(d_buf)):
-                d_buf[i] = d[k, i]
-            status = max(
-                lib.fmi2SetReal(c, self._u_vr, self.n_inputs, u_buf),
-                lib.fmi2SetReal(c, self._d_vr, len(d_buf), d_buf),
-                lib.fmi2SetContinuousStates(c, full_x, n_me),
-                lib.fmi2GetDerivatives(c, full_dx, n_me),
-            )
+            x_view[index] = x[k]
+            in_view[:] = inputs[k]
+            status = max(set_real(c, vr, n_in, in_buf), set_states(c, full_x, n_me), get_derivatives(c, full_dx, n_me))
             if status > 1:
                 raise PlantStepError(f"{self.path.name}: evaluating f(x, u) at x = {x[k].tolist()}, "
-                                     f"u = {u[k].tolist()} failed: {evaluator.last_message() or _STATUS[status]}")
-            out[k] = [full_dx[j] for j in self._me_index]
-        return out[0] if single else out
+                                     f"u = {inputs[k].tolist()} failed: {evaluator.last_message() or _STATUS[status]}")
+            out[k] = dx_view[index]
+        return out
 
     def _response_derivatives(self, x, u, d, h: float) -> np.ndarray:
         if self._evaluator is None:

@@ -72,7 +72,7 @@ class IdentificationSettings:
     """Budget of quadrature points for the automatic choice."""
     min_width: float = 0.1
     """Smallest cell width, as a fraction of the uniform width range / N_d."""
-    validation_points: int = 20000
+    validation_points: int = 10000
     """Random points (seeded) at which the errors are measured on f itself."""
     seed: int = 0
     """Seed of the validation points."""
