@@ -79,11 +79,14 @@ def test_optimized_breakpoints_beat_uniform_ones(fitted):
     assert model.metrics["rms"][0] < model.metrics["uniform"]["rms"][0], name
 
 
+def _random_points(model, m, seed):
+    lo, hi = model.bounds[:, 0], model.bounds[:, 1]
+    return lo + np.random.default_rng(seed).random((m, model.n_inputs)) * (hi - lo)
+
+
 def test_locate_agrees_with_brute_force(fitted):
     _, _, model = fitted
-    rng = np.random.default_rng(1)
-    lo, hi = model.bounds[:, 0], model.bounds[:, 1]
-    points = lo + rng.random((500, model.n_inputs)) * (hi - lo)
+    points = _random_points(model, 500, 1)
     pieces = model.locate(points)
     for point, piece in zip(points, pieces):
         inside = []
@@ -96,9 +99,7 @@ def test_locate_agrees_with_brute_force(fitted):
 
 def test_evaluate_is_the_located_affine_piece(fitted):
     _, f, model = fitted
-    rng = np.random.default_rng(2)
-    lo, hi = model.bounds[:, 0], model.bounds[:, 1]
-    points = lo + rng.random((200, model.n_inputs)) * (hi - lo)
+    points = _random_points(model, 200, 2)
     pieces = model.locate(points)
     expected = np.array([model.coefficients[i, 0, :-1] @ z + model.coefficients[i, 0, -1] for z, i in zip(points, pieces)])
     np.testing.assert_allclose(model.evaluate(points)[:, 0], expected, rtol=1e-12)
