@@ -13,6 +13,7 @@ A `PWAModel` approximates f: R^n -> R^p by affine pieces
 
 from __future__ import annotations
 
+import bisect
 import itertools
 import json
 import math
@@ -91,6 +92,10 @@ class PWAModel:
             raise SolverInputError(f"coefficients: expected shape ({self.n_pieces}, p, {self.n_inputs + 1}), "
                                    f"got {self.coefficients.shape}")
         self._inner = [b[1:-1] for b in self.breakpoints]
+        strides = np.cumprod((self.cells_shape[1:] + (1,))[::-1])[::-1] if self.breakpoints else []
+        self._locate_tables = [(inner.tolist(), d, int(stride))
+                               for inner, d, stride in zip(self._inner, self.partitioned, strides)]
+        self._bounds_list = [(d, float(lo), float(hi)) for d, (lo, hi) in enumerate(self.bounds)]
         if self.partition == "simplicial":
             self._rank_table = _permutation_rank_table(self.n_inputs)
 
@@ -160,6 +165,26 @@ class PWAModel:
             local = self._local_coordinates(z, intervals)
             pieces = cells * self.pieces_per_cell + self._simplex_rank(local)
         return int(pieces[0]) if single else pieces
+
+    def locate_point(self, z) -> tuple[int, bool]:
+        """Piece of one point and whether it lies in the domain: the hot-path version of :meth:`locate`.
+
+        Binary search with :mod:`bisect` on Python lists, which is several times cheaper than
+        NumPy for a single point; simplicial partitions use :meth:`locate`.
+        """
+        if self.partition != "rectangular":
+            point = np.asarray(z, dtype=float)[None, :]
+            return int(self.locate(point)[0]), bool(self.contains(point)[0])
+        index = 0
+        inside = True
+        for inner, d, stride in self._locate_tables:
+            value = z[d]
+            index += bisect.bisect_right(inner, value) * stride
+        for d, lo, hi in self._bounds_list:
+            value = z[d]
+            if value < lo or value > hi:
+                inside = False
+        return index, inside
 
     def contains(self, z) -> np.ndarray:
         """Whether each point lies inside the domain box."""

@@ -1,0 +1,435 @@
+"""Fast MPC on the local PWA piece (paper section "Fast MPC for PWA systems", problem 49).
+
+Every control step the piece i of the measured (x, u_prev) is located and the tracking QP
+
+    min  sum_k ||x_k - x_ref,k||^2_Q  (Q_N = P from the DARE)  + sum_j ||du_j||^2_R + rho 1's
+    s.t. x_{k+1} = A_i x_k + B_i u_k + C_i + d_hat            (PWA piece, eq. 19)
+         u_k = u_prev + du_0 + ... + du_min(k, Nc-1)
+         u_min <= u_k <= u_max,  |du_j| <= du_max              (eqs. 25-26)
+         x_min - s <= x_k <= x_max + s,  s >= 0                (soft state bounds, exact penalty)
+
+is solved in condensed form (decision variables: the scaled moves and one slack per state).
+The Hessian and the constraint matrix depend only on the piece, so they are built once per
+piece, with one PIQP solver set up per piece; each step only the linear term and the bounds
+are updated (``solver.update(c=..., h_l=..., h_u=...)``).  d_hat is an optional bias estimate
+(the last prediction error, filtered) that removes the steady offset the PWA error would leave.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import SolverInputError
+from ..pwa.model import DiscretePWA
+
+__all__ = ["MPCSettings", "ControlInfo", "FastMPC"]
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Settings of the tracking MPC (checked by :meth:`check`)."""
+
+    horizon: int = 20
+    """Prediction horizon N (sample steps)."""
+    control_horizon: int | None = 5
+    """Moves optimized, Nc <= N (the input is held after the last); None: N."""
+    state_constraint_stride: int = 4
+    """Soft state bounds are imposed at every this many prediction steps (and at step N)."""
+    state_weight: tuple[float, ...] | None = None
+    """Diagonal of Q on x - x_ref in scaled units (x / range); None: ones."""
+    move_weight: tuple[float, ...] | None = None
+    """Diagonal of R on the moves in scaled units (du / range); None: 1e-3."""
+    terminal: str = "dare"
+    """Terminal weight: ``"dare"`` (python-control's DARE on the incremental system) or ``"stage"`` (Q)."""
+    slack_penalty: float = 1e3
+    """rho: linear (exact) penalty on the scaled state-bound violation."""
+    bias_gain: float = 1.0
+    """Filter gain of the bias estimate d_hat in [0, 1] (0 switches it off)."""
+    mode: str = "local"
+    """``"local"``: one piece over the horizon (the paper); ``"ltv"``: the pieces along the reference."""
+    max_iter: int = 100
+    """PIQP iteration limit."""
+
+    def check(self, n_states: int, n_inputs: int) -> None:
+        """Raise `SolverInputError` naming the first invalid field."""
+        if int(self.horizon) < 1:
+            raise SolverInputError(f"horizon: expected N >= 1, got {self.horizon}")
+        if self.control_horizon is not None and not 1 <= self.control_horizon <= self.horizon:
+            raise SolverInputError(f"control_horizon: expected 1 <= Nc <= N = {self.horizon}, got {self.control_horizon}")
+        for name, size in (("state_weight", n_states), ("move_weight", n_inputs)):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            array = np.asarray(value, dtype=float)
+            if array.shape != (size,) or not np.all(np.isfinite(array)):
+                raise SolverInputError(f"{name}: expected {size} finite value(s), got {list(np.atleast_1d(array))}")
+            if np.any(array < 0) or (name == "move_weight" and np.any(array <= 0)):
+                raise SolverInputError(f"{name}: weights must be positive semidefinite"
+                                       f"{' (R positive definite)' if name == 'move_weight' else ''}, got {array.tolist()}")
+        if int(self.state_constraint_stride) < 1:
+            raise SolverInputError(f"state_constraint_stride: expected an integer >= 1, got {self.state_constraint_stride}")
+        if self.terminal not in ("dare", "stage"):
+            raise SolverInputError(f"terminal: expected 'dare' or 'stage', got {self.terminal!r}")
+        if self.mode not in ("local", "ltv"):
+            raise SolverInputError(f"mode: expected 'local' or 'ltv', got {self.mode!r}")
+        if not self.slack_penalty > 0:
+            raise SolverInputError(f"slack_penalty: expected a positive number, got {self.slack_penalty}")
+        if not 0 <= self.bias_gain <= 1:
+            raise SolverInputError(f"bias_gain: expected a number in [0, 1], got {self.bias_gain}")
+
+
+@dataclass
+class ControlInfo:
+    """What one control step did."""
+
+    piece: int
+    """PWA piece of the measured (x, u_prev)."""
+    status: str
+    """Solver status (``"solved"`` or the solver's word), or the fallback used."""
+    solve_time_s: float
+    """The QP solver's own time."""
+    step_time_s: float
+    """Wall time of the whole control step."""
+    region: int | None = None
+    """Region of the explicit solution (explicit MPC only)."""
+    fallback: str | None = None
+    """None, or the law used instead of the QP solution (``"previous input"``)."""
+    outside_domain: bool = False
+    """The measured point lay outside the PWA domain (it was located in the nearest boundary piece)."""
+    slack: float = 0.0
+    """Largest scaled state-bound violation the QP had to accept."""
+    iterations: int = 0
+    """Solver iterations."""
+
+
+@dataclass
+class _Piece:
+    """Condensed prediction matrices of one piece, and its solver (set up on first use)."""
+
+    F: np.ndarray        # (N nx, 2 nx + nu): free response to v = [x0, u_prev, C + d_hat]
+    F_bounded: np.ndarray  # rows of F at the steps with state bounds
+    S: np.ndarray        # (N nx, Nc nu) effect of the scaled moves
+    K: np.ndarray        # (Nc nu, N nx) 2 S' Qbar
+    KF: np.ndarray       # K @ F
+    K_constant: np.ndarray  # K @ (1_N (x) I): K applied to a constant reference
+    P: np.ndarray        # QP Hessian over [moves, slacks]
+    G: np.ndarray        # constraint matrix
+    solver: object = field(default=None)
+
+
+class FastMPC:
+    """Tracking MPC on a discretized PWA model, solved with PIQP's set-up-once API.
+
+    Parameters
+    ----------
+    model : DiscretePWA
+        The discrete PWA dynamics (``PWAModel.discretize(h)``).
+    x_bounds, u_bounds : array_like, shape (n, 2)
+        State bounds (soft) and input bounds (hard).
+    du_max : array_like, shape (n_u,)
+        Largest move per step (inf for none).
+    settings : MPCSettings, optional
+    """
+
+    def __init__(self, model: DiscretePWA, x_bounds, u_bounds, du_max, settings: MPCSettings | None = None):
+        self.model = model
+        self.settings = settings or MPCSettings()
+        nx, nu = model.A.shape[1], model.B.shape[2]
+        self.nx, self.nu = nx, nu
+        self.settings.check(nx, nu)
+        self.x_bounds = _bounds(x_bounds, nx, "x_bounds")
+        self.u_bounds = _bounds(u_bounds, nu, "u_bounds")
+        self.du_max = np.broadcast_to(np.asarray(du_max, dtype=float), (nu,)).copy()
+        if np.any(self.du_max <= 0):
+            raise SolverInputError(f"du_max: expected positive move bounds, got {self.du_max.tolist()}")
+        self.N = int(self.settings.horizon)
+        self.Nc = int(self.settings.control_horizon or self.N)
+        self.x_scale = self.x_bounds[:, 1] - self.x_bounds[:, 0]
+        self.u_scale = self.u_bounds[:, 1] - self.u_bounds[:, 0]
+        q = np.ones(nx) if self.settings.state_weight is None else np.asarray(self.settings.state_weight, float)
+        r = np.full(nu, 1e-3) if self.settings.move_weight is None else np.asarray(self.settings.move_weight, float)
+        self.Q = np.diag(q / self.x_scale**2)
+        self.R = np.diag(r)
+        self._pieces: dict[int, _Piece] = {}
+        self._ltv_solver = None
+        self._AB = np.concatenate([model.A, model.B], axis=2)
+        self._M = _move_matrix(self.N, self.Nc, self.u_scale)
+        steps = sorted(set(range(self.settings.state_constraint_stride - 1, self.N,
+                                 self.settings.state_constraint_stride)) | {self.N - 1})
+        self._bounded_rows = np.array([k * nx + i for k in steps for i in range(nx)])
+        self._allocate_vectors(len(steps))
+        self.reset()
+
+    def _allocate_vectors(self, n_bounded_steps: int) -> None:
+        """Buffers of the per-step QP vectors (the same sizes for every piece)."""
+        n_moves, nx, nu = self.Nc * self.nu, self.nx, self.nu
+        n_x_rows = n_bounded_steps * nx
+        self._c = np.empty(n_moves + nx)
+        self._c[n_moves:] = self.settings.slack_penalty
+        self._h_l = np.empty(n_moves + 2 * n_x_rows)
+        self._h_u = np.empty(n_moves + 2 * n_x_rows)
+        self._h_l[n_moves:n_moves + n_x_rows] = -np.inf
+        self._h_u[n_moves + n_x_rows:] = np.inf
+        self._x_min = np.tile(self.x_bounds[:, 0], n_bounded_steps)
+        self._x_max = np.tile(self.x_bounds[:, 1], n_bounded_steps)
+        self._u_min = np.tile(self.u_bounds[:, 0], self.Nc)
+        self._u_max = np.tile(self.u_bounds[:, 1], self.Nc)
+        self._v = np.empty(2 * nx + nu)
+        self._slices = (slice(0, n_moves), slice(n_moves, n_moves + n_x_rows), slice(n_moves + n_x_rows, None))
+        self._h_l_moves = self._h_l[:n_moves].reshape(self.Nc, nu)  # views: one row per move
+        self._h_u_moves = self._h_u[:n_moves].reshape(self.Nc, nu)
+
+    # ------------------------------------------------------------------ state
+
+    def reset(self) -> None:
+        """Forget the bias estimate and the last prediction."""
+        self.bias = np.zeros(self.nx)
+        self._last = None
+
+    # ------------------------------------------------------------------ control law
+
+    def control(self, x, u_prev, x_ref, u_ref=None) -> tuple[np.ndarray, ControlInfo]:
+        """One control step: the input to apply now, and what was done.
+
+        Parameters
+        ----------
+        x : array_like, shape (n_x,)
+            Measured state.
+        u_prev : array_like, shape (n_u,)
+            Input applied over the previous step.
+        x_ref : array_like, shape (n_x,) or (m, n_x)
+            State reference for steps 1..N; a shorter trajectory is padded with its last row.
+        u_ref : array_like, optional
+            Input reference (used by the LTV mode to locate the pieces along the reference).
+
+        Returns
+        -------
+        u : ndarray
+            Input for the next step; never raises on a solver failure (the previous input,
+            clipped to the bounds, is applied and ``info.fallback`` says so).
+        info : ControlInfo
+        """
+        started = time.perf_counter()
+        x = np.asarray(x, dtype=float)
+        u_prev = np.asarray(u_prev, dtype=float)
+        reference = self._reference(x_ref)
+        self._update_bias(x)
+        z = np.concatenate([x, u_prev])
+        piece, inside = self.model.model.locate_point(z)
+        outside = not inside
+        if self.settings.mode == "ltv":
+            pieces = self._reference_pieces(piece, reference, u_ref, u_prev)
+            data, solver = self._ltv_problem(pieces)
+        else:
+            pieces = [piece] * self.N
+            data = self._piece(piece)
+            solver = data.solver
+        u, info = self._solve(data, solver, x, u_prev, reference, pieces)
+        info.piece, info.outside_domain = piece, outside
+        z[self.nx:] = u
+        self._last = (z, piece)
+        info.step_time_s = time.perf_counter() - started
+        return u, info
+
+    def _reference(self, x_ref) -> np.ndarray:
+        """The reference over steps 1..N, flattened; a single row stays a row (a constant reference)."""
+        reference = np.asarray(x_ref, dtype=float)
+        if reference.shape == (self.nx,):
+            return reference
+        reference = np.atleast_2d(reference)
+        if reference.shape[1] != self.nx:
+            raise SolverInputError(f"x_ref: expected rows of {self.nx} values, got shape {reference.shape}")
+        if reference.shape[0] < self.N:  # documented padding: hold the last reference value
+            reference = np.vstack([reference, np.repeat(reference[-1:], self.N - reference.shape[0], axis=0)])
+        return reference[: self.N].ravel()
+
+    def _update_bias(self, x: np.ndarray) -> None:
+        if self._last is None or self.settings.bias_gain == 0:
+            return
+        z_prev, piece = self._last
+        predicted = self._AB[piece] @ z_prev + self.model.C[piece]
+        gain = self.settings.bias_gain
+        self.bias = (1 - gain) * self.bias + gain * (x - predicted)
+
+    def _full_reference(self, reference: np.ndarray) -> np.ndarray:
+        return np.tile(reference, self.N) if reference.shape == (self.nx,) else reference
+
+    def _reference_pieces(self, piece, reference, u_ref, u_prev) -> list[int]:
+        rows = self._full_reference(reference).reshape(self.N, self.nx)
+        inputs = np.tile(u_prev, (self.N, 1)) if u_ref is None else np.atleast_2d(np.asarray(u_ref, float))
+        if inputs.shape[0] < self.N:
+            inputs = np.vstack([inputs, np.repeat(inputs[-1:], self.N - inputs.shape[0], axis=0)])
+        along = self.model.locate(rows[: self.N - 1], inputs[: self.N - 1])
+        return [piece] + [int(p) for p in np.atleast_1d(along)]
+
+    # ------------------------------------------------------------------ QP data
+
+    def _piece(self, piece: int) -> _Piece:
+        data = self._pieces.get(piece)
+        if data is None:
+            data = self._condense([piece] * self.N)
+            self._pieces[piece] = data
+        return data
+
+    def _ltv_problem(self, pieces):
+        data = self._condense(pieces)
+        data.solver = self._ltv_solver
+        return data, self._ltv_solver
+
+    def _condense(self, pieces) -> _Piece:
+        nx, nu, N, Nc = self.nx, self.nu, self.N, self.Nc
+        m = self.model
+        Phi = np.zeros((N * nx, nx))
+        Gamma = np.zeros((N * nx, N * nu))
+        Lam = np.zeros((N * nx, nx))
+        transition = np.eye(nx)
+        accumulated = np.zeros((nx, nx))
+        for k in range(N):
+            A, B = m.A[pieces[k]], m.B[pieces[k]]
+            rows = slice(k * nx, (k + 1) * nx)
+            if k > 0:
+                Gamma[rows, : k * nu] = A @ Gamma[(k - 1) * nx: k * nx, : k * nu]
+            Gamma[rows, k * nu:(k + 1) * nu] = B
+            transition = A @ transition
+            accumulated = A @ accumulated + np.eye(nx)
+            Phi[rows] = transition
+            Lam[rows] = accumulated
+        Psi = Gamma @ np.tile(np.eye(nu), (N, 1))
+        S = Gamma @ self._M
+        F = np.hstack([Phi, Psi, Lam])
+        Qbar = np.kron(np.eye(N), self.Q)
+        Qbar[-nx:, -nx:] = self._terminal_weight(pieces[-1])
+        K = 2 * S.T @ Qbar
+        n_moves = Nc * nu
+        P = np.zeros((n_moves + nx, n_moves + nx))
+        P[:n_moves, :n_moves] = K @ S + 2 * np.kron(np.eye(Nc), self.R)
+        P[n_moves:, n_moves:] = 2e-6 * np.eye(nx)  # keeps the Hessian positive definite
+        rows = self._bounded_rows
+        slack = np.tile(np.diag(self.x_scale), (len(rows) // nx, 1))
+        G = np.vstack([
+            np.hstack([self._M[: Nc * nu], np.zeros((Nc * nu, nx))]),  # input bounds
+            np.hstack([S[rows], -slack]),                               # x <= x_max + s
+            np.hstack([S[rows], slack]),                                # x >= x_min - s
+        ])
+        return _Piece(F=F, F_bounded=np.ascontiguousarray(F[rows]), S=S, K=K, KF=K @ F,
+                      K_constant=K @ np.tile(np.eye(nx), (N, 1)), P=np.asfortranarray(P), G=np.asfortranarray(G))
+
+    def _terminal_weight(self, piece: int) -> np.ndarray:
+        if self.settings.terminal == "stage":
+            return self.Q
+        import control as ct
+
+        A, B = self.model.A[piece], self.model.B[piece] * self.u_scale
+        nx, nu = self.nx, self.nu
+        A_aug = np.block([[A, B], [np.zeros((nu, nx)), np.eye(nu)]])
+        B_aug = np.vstack([B, np.eye(nu)])
+        Q_aug = np.zeros((nx + nu, nx + nu))
+        Q_aug[:nx, :nx] = self.Q
+        Q_aug[nx:, nx:] = 1e-6 * np.eye(nu)
+        try:
+            X, _, _ = ct.dare(A_aug, B_aug, Q_aug, self.R)
+        except Exception:  # not stabilizable: the stage weight is the documented fallback
+            return self.Q
+        return X[:nx, :nx]
+
+    def _new_solver(self, data: _Piece, c, h_l, h_u):
+        """A PIQP dense solver set up with the piece's matrices (once per piece)."""
+        import piqp
+
+        solver = piqp.DenseSolver()
+        solver.settings.compute_timings = True
+        solver.settings.max_iter = self.settings.max_iter
+        solver.settings.preconditioner_reuse_on_update = True
+        x_l, x_u = self._variable_bounds()
+        solver.setup(data.P, c, None, None, data.G, h_l, h_u, x_l, x_u)
+        return solver
+
+    def _variable_bounds(self):
+        """Bounds on the scaled moves and slacks, all finite: no move can exceed the input range,
+        and a slack of a million ranges is no bound in practice (PIQP drops infinite boxes with a warning)."""
+        step = np.tile(np.minimum(self.du_max, self.u_scale) / self.u_scale, self.Nc)
+        return (np.concatenate([-step, np.zeros(self.nx)]), np.concatenate([step, np.full(self.nx, 1e6)]))
+
+    # ------------------------------------------------------------------ solving
+
+    def qp_vectors(self, data: _Piece, x, u_prev, reference, pieces):
+        """Linear term and constraint bounds of the step's QP (views of buffers reused every step)."""
+        nx, nu = self.nx, self.nu
+        v = self._v
+        v[:nx] = x
+        v[nx:nx + nu] = u_prev
+        v[nx + nu:] = self.model.C[pieces[0]] + self.bias
+        moves, upper, lower = self._slices
+        if self.settings.mode == "ltv":
+            free = data.F @ v + self._ltv_offsets(pieces)
+            self._c[moves] = data.K @ (free - self._full_reference(reference))
+            bounded = free[self._bounded_rows]
+        else:
+            K_ref = data.K_constant if reference.shape == (nx,) else data.K
+            self._c[moves] = data.KF @ v - K_ref @ reference
+            bounded = data.F_bounded @ v
+        np.subtract(self.u_bounds[:, 0], u_prev, out=self._h_l_moves)
+        np.subtract(self.u_bounds[:, 1], u_prev, out=self._h_u_moves)
+        np.subtract(self._x_max, bounded, out=self._h_u[upper])
+        np.subtract(self._x_min, bounded, out=self._h_l[lower])
+        return self._c, self._h_l, self._h_u
+
+    def _ltv_offsets(self, pieces) -> np.ndarray:
+        """Extra offsets when the pieces differ along the horizon (the first piece's is in Lam)."""
+        m = self.model
+        nx = self.nx
+        extra = np.zeros(self.N * nx)
+        state = np.zeros(nx)
+        for k in range(self.N):
+            state = m.A[pieces[k]] @ state + (m.C[pieces[k]] - m.C[pieces[0]])
+            extra[k * nx:(k + 1) * nx] = state
+        return extra
+
+    def _solve(self, data, solver, x, u_prev, reference, pieces):
+        import piqp
+
+        c, h_l, h_u = self.qp_vectors(data, x, u_prev, reference, pieces)
+        if solver is None:
+            solver = self._new_solver(data, c, h_l, h_u)
+            if self.settings.mode == "ltv":
+                self._ltv_solver = solver
+            else:
+                data.solver = solver
+        elif self.settings.mode == "ltv":
+            solver.update(P=data.P, c=c, G=data.G, h_l=h_l, h_u=h_u)
+        else:
+            solver.update(c=c, h_l=h_l, h_u=h_u)
+        status = solver.solve()
+        result = solver.result
+        info = ControlInfo(piece=pieces[0], status="solved" if status == piqp.PIQP_SOLVED else str(status),
+                           solve_time_s=float(result.info.solve_time), step_time_s=0.0,
+                           iterations=int(result.info.iter))
+        if status != piqp.PIQP_SOLVED or not np.all(np.isfinite(result.x)):
+            info.fallback = "previous input"
+            return np.clip(u_prev, self.u_bounds[:, 0], self.u_bounds[:, 1]), info
+        solution = result.x
+        moves = solution[: self.nu] * self.u_scale
+        info.slack = float(solution[self.Nc * self.nu:].max())
+        u = u_prev + np.minimum(np.maximum(moves, -self.du_max), self.du_max)  # guard the solver's tolerance
+        return np.minimum(np.maximum(u, self.u_bounds[:, 0]), self.u_bounds[:, 1]), info
+
+
+def _bounds(bounds, n: int, name: str) -> np.ndarray:
+    array = np.asarray(bounds, dtype=float)
+    if array.shape != (n, 2) or not np.all(np.isfinite(array)) or not np.all(array[:, 0] < array[:, 1]):
+        raise SolverInputError(f"{name}: expected {n} finite [lo, hi] pairs with lo < hi")
+    return array
+
+
+def _move_matrix(N: int, Nc: int, u_scale: np.ndarray) -> np.ndarray:
+    """M with U = 1 (x) u_prev + M moves: u_k is the sum of the (scaled) moves 0..min(k, Nc-1)."""
+    nu = len(u_scale)
+    M = np.zeros((N * nu, Nc * nu))
+    D = np.diag(u_scale)
+    for k in range(N):
+        for j in range(min(k, Nc - 1) + 1):
+            M[k * nu:(k + 1) * nu, j * nu:(j + 1) * nu] = D
+    return M

@@ -1,0 +1,152 @@
+"""FastMPC: closed loop on the PWA model and on the FMU, bounds, an independent QP solver, bad input."""
+
+import numpy as np
+import pytest
+
+from orchestrator import load_scenario
+from orchestrator.identification import identify_plant
+from plant_models import open_plant
+from solvers.errors import SolverInputError
+from solvers.mpc import FastMPC, MPCSettings
+
+TRANSITIONS = {"siso_paper": [("B", "E"), ("E", "D")], "mimo_paper": [("C", "A"), ("A", "B")]}
+
+
+@pytest.fixture(scope="module", params=list(TRANSITIONS))
+def case(request, tmp_path_factory):
+    scenario = load_scenario(request.param)
+    with open_plant(scenario.plant) as plant:
+        model = identify_plant(scenario, plant, cache_dir=tmp_path_factory.mktemp("pwa")).model
+    return scenario, model.discretize(scenario.control.sample_time)
+
+
+def _controller(case, **settings):
+    scenario, discrete = case
+    spec = scenario.plant
+    return FastMPC(discrete, np.column_stack([spec.x_min, spec.x_max]), np.column_stack([spec.u_min, spec.u_max]),
+                   spec.du_max, MPCSettings(**settings))
+
+
+def _band(product):
+    """Quality band used by these tests: 1 % of the target (0.001 at least)."""
+    return np.maximum(0.01 * np.abs(product.x), 1e-3)
+
+
+def _check_inputs(case, inputs, u0):
+    spec = case[0].plant
+    assert np.all(inputs >= spec.u_min - 1e-9) and np.all(inputs <= spec.u_max + 1e-9)
+    moves = np.abs(np.diff(np.vstack([u0, inputs]), axis=0))
+    assert np.all(moves <= spec.du_max + 1e-9)
+
+
+def test_transitions_on_the_fmu_reach_the_band(case):
+    scenario, _ = case
+    spec, h = scenario.plant, scenario.control.sample_time
+    with open_plant(spec) as plant:
+        for start, target in (tuple(spec.product(p) for p in pair) for pair in TRANSITIONS[scenario.name]):
+            mpc = _controller(case)
+            plant.initialize(x0=start.x, u0=start.u)
+            x, u, states, inputs = start.x.copy(), start.u.copy(), [], []
+            for _ in range(150):  # 3 h
+                u, info = mpc.control(x, u, target.x)
+                assert info.status == "solved" and info.fallback is None
+                x = plant.step(u, h).copy()
+                states.append(x)
+                inputs.append(u)
+            states = np.array(states)
+            assert np.all(np.abs(states[-20:] - target.x) <= _band(target)), (start.name, target.name, states[-1])
+            _check_inputs(case, np.array(inputs), start.u)
+
+
+def test_transitions_on_the_pwa_model_reach_the_band(case):
+    scenario, discrete = case
+    spec = scenario.plant
+    for start, target in (tuple(spec.product(p) for p in pair) for pair in TRANSITIONS[scenario.name]):
+        mpc = _controller(case, bias_gain=0.0)
+        x, u = start.x.copy(), start.u.copy()
+        for _ in range(150):
+            u, _ = mpc.control(x, u, target.x)
+            x = discrete.step(x, u)
+        # on its own model the controller converges to the model's equilibrium nearest the target
+        assert np.all(np.abs(x - target.x) <= 5 * _band(target)), (start.name, target.name, x)
+
+
+def test_moves_equal_an_independent_qp_solver(case):
+    """The same condensed QP solved by qpOASES (through CasADi) gives the same first move."""
+    import casadi as ca
+
+    scenario, discrete = case
+    spec = scenario.plant
+    start, target = (spec.product(p) for p in TRANSITIONS[scenario.name][0])
+    mpc = _controller(case)
+    u, info = mpc.control(start.x, start.u, target.x)
+    data = mpc._piece(info.piece)
+    c, h_l, h_u = (v.copy() for v in mpc.qp_vectors(data, start.x, start.u, target.x, [info.piece] * mpc.N))
+    x_l, x_u = mpc._variable_bounds()
+    big = 1e20
+    solver = ca.conic("check", "qpoases", {"h": ca.Sparsity.dense(*data.P.shape), "a": ca.Sparsity.dense(*data.G.shape)},
+                      {"printLevel": "none"})
+    solution = solver(h=data.P, g=c, a=data.G, lba=np.maximum(h_l, -big), uba=np.minimum(h_u, big),
+                      lbx=x_l, ubx=np.minimum(x_u, big))
+    reference_move = np.asarray(solution["x"]).ravel()[: mpc.nu] * mpc.u_scale
+    assert np.all(np.abs((u - start.u) - reference_move) <= 1e-6 * mpc.u_scale), (u - start.u, reference_move)
+
+
+def test_ltv_mode_runs_and_tracks(case):
+    scenario, discrete = case
+    spec = scenario.plant
+    start, target = (spec.product(p) for p in TRANSITIONS[scenario.name][0])
+    mpc = _controller(case, mode="ltv")
+    x, u = start.x.copy(), start.u.copy()
+    for _ in range(100):
+        u, info = mpc.control(x, u, target.x, target.u)
+        x = discrete.step(x, u)
+    assert info.status == "solved"
+    assert np.all(np.abs(x - target.x) <= 5 * _band(target))
+
+
+def test_solver_failure_falls_back_to_the_previous_input(case):
+    scenario, _ = case
+    spec = scenario.plant
+    start, target = (spec.product(p) for p in TRANSITIONS[scenario.name][0])
+    mpc = _controller(case, max_iter=1)
+    u, info = mpc.control(start.x, start.u, target.x)
+    assert info.fallback == "previous input" and info.status != "solved"
+    np.testing.assert_array_equal(u, start.u)
+
+
+def test_short_reference_is_padded_with_its_last_row(case):
+    scenario, _ = case
+    spec = scenario.plant
+    start, target = (spec.product(p) for p in TRANSITIONS[scenario.name][0])
+    short = np.vstack([start.x, target.x])
+    padded = np.vstack([start.x] + [target.x] * 19)
+    u_short, _ = _controller(case).control(start.x, start.u, short)
+    u_padded, _ = _controller(case).control(start.x, start.u, padded)
+    np.testing.assert_allclose(u_short, u_padded, rtol=1e-9)
+
+
+def test_state_outside_the_domain_is_clamped_and_reported(case):
+    scenario, _ = case
+    spec = scenario.plant
+    target = spec.products[0]
+    x = spec.x_max + 0.1 * (spec.x_max - spec.x_min)
+    u, info = _controller(case).control(x, target.u, target.x)
+    assert info.outside_domain and np.all(np.isfinite(u))
+    assert np.all(u >= spec.u_min) and np.all(u <= spec.u_max)
+
+
+@pytest.mark.parametrize("settings, message", [
+    (dict(horizon=0), "horizon: expected N >= 1"),
+    (dict(control_horizon=30), "control_horizon"),
+    (dict(state_weight=(-1.0,)), "state_weight: weights must be positive semidefinite"),
+    (dict(move_weight=(0.0,)), "move_weight: weights must be positive semidefinite"),
+    (dict(mode="global"), "mode: expected"),
+])
+def test_bad_settings(case, settings, message):
+    scenario, _ = case
+    if "weight" in next(iter(settings)):
+        size = len(scenario.plant.states) if "state" in next(iter(settings)) else len(scenario.plant.inputs)
+        settings = {k: v * size for k, v in settings.items()}
+    with pytest.raises(SolverInputError, match=message):
+        _controller(case, **settings)
