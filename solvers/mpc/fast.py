@@ -52,6 +52,8 @@ class MPCSettings:
     """``"local"``: one piece over the horizon (the paper); ``"ltv"``: the pieces along the reference."""
     max_iter: int = 100
     """PIQP iteration limit."""
+    tolerance: float = 1e-8
+    """PIQP's absolute and relative tolerances (eps_abs, eps_rel)."""
 
     def check(self, n_states: int, n_inputs: int) -> None:
         """Raise `SolverInputError` naming the first invalid field."""
@@ -75,6 +77,8 @@ class MPCSettings:
             raise SolverInputError(f"terminal: expected 'dare' or 'stage', got {self.terminal!r}")
         if self.mode not in ("local", "ltv"):
             raise SolverInputError(f"mode: expected 'local' or 'ltv', got {self.mode!r}")
+        if not 0 < self.tolerance < 1:
+            raise SolverInputError(f"tolerance: expected a number in (0, 1), got {self.tolerance}")
         if not self.slack_penalty > 0:
             raise SolverInputError(f"slack_penalty: expected a positive number, got {self.slack_penalty}")
         if not 0 <= self.bias_gain <= 1:
@@ -343,6 +347,8 @@ class FastMPC:
         solver.settings.compute_timings = True
         solver.settings.max_iter = self.settings.max_iter
         solver.settings.preconditioner_reuse_on_update = True
+        solver.settings.eps_abs = solver.settings.eps_rel = self.settings.tolerance
+        solver.settings.eps_duality_gap_abs = solver.settings.eps_duality_gap_rel = self.settings.tolerance
         x_l, x_u = self._variable_bounds()
         solver.setup(data.P, c, None, None, data.G, h_l, h_u, x_l, x_u)
         return solver

@@ -1,0 +1,178 @@
+"""Explicit (multiparametric) MPC: the FastMPC QP solved offline over the parameters (x, u_prev).
+
+For a piece i and a fixed target x_ref, the condensed QP of :class:`~solvers.mpc.FastMPC`
+(same weights, horizon, bounds, soft state bounds, bias estimate) is a multiparametric QP in
+theta = (x, u_prev, d_hat):
+
+    min_z 1/2 z' P z + (H theta + c)' z   s.t.  A z <= b + F theta,   theta in the state/input box
+
+PPOPT solves it offline (open-source sub-solvers only: daqp for QPs, GLPK through cvxopt for
+LPs) into critical regions {E_r theta <= f_r} with affine laws z = A_r theta + b_r.  Online,
+every region's inequalities are stacked into one matrix, so locating theta is one
+matrix-vector product and a segmented maximum; the region's law gives the move.  The bias
+estimate d_hat (FastMPC's offset-free correction) is a parameter, bounded by `bias_bound`
+times the state ranges.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import SolverFailure, SolverInputError
+from .fast import ControlInfo, FastMPC, MPCSettings
+
+__all__ = ["ExplicitMPC", "ExplicitLaw"]
+
+
+@dataclass
+class ExplicitLaw:
+    """The explicit solution of one (piece, target) mpQP."""
+
+    E: np.ndarray          # stacked region inequalities E theta <= f, shape (rows, n_theta)
+    f: np.ndarray          # shape (rows,)
+    starts: np.ndarray     # first row of every region
+    gains: np.ndarray      # first move's law per region: (regions, n_u, n_theta)
+    offsets: np.ndarray    # (regions, n_u)
+    offline_time_s: float  # PPOPT's solve time
+    n_regions: int
+
+    def locate(self, theta: np.ndarray) -> tuple[int, float]:
+        """Region containing theta (or the least violated one) and its largest violation."""
+        violation = self.E @ theta - self.f
+        worst = np.maximum.reduceat(violation, self.starts)
+        region = int(np.argmin(worst))
+        return region, float(worst[region])
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.E.nbytes + self.f.nbytes + self.gains.nbytes + self.offsets.nbytes + self.starts.nbytes)
+
+
+class ExplicitMPC:
+    """Explicit MPC with the same interface as :class:`FastMPC` (``control(x, u_prev, x_ref, u_ref)``).
+
+    Laws are built per (piece, target) the first time they are needed, or ahead of time with
+    :meth:`prepare`; the target is the last row of the reference (a transition's fixed target).
+
+    Parameters
+    ----------
+    model, x_bounds, u_bounds, du_max, settings
+        As for :class:`FastMPC` (``mode`` must be ``"local"``).
+    algorithm : str
+        PPOPT's mpQP algorithm: ``"geometric"`` (default), ``"combinatorial"`` or ``"graph"`` (the
+        latter two call a Gurobi-based full-dimensionality check inside PPOPT 1.6).
+    tolerance : float
+        Largest violation of a region's inequalities still taken as inside.
+    bias_bound : float
+        Range of the bias parameter, as a fraction of each state's range (per step).
+    """
+
+    def __init__(self, model, x_bounds, u_bounds, du_max, settings: MPCSettings | None = None, *,
+                 algorithm: str = "geometric", tolerance: float = 1e-7, bias_bound: float = 0.1):
+        settings = settings or MPCSettings()
+        if settings.mode != "local":
+            raise SolverInputError("mode: explicit MPC solves the local-piece problem only ('local')")
+        self.fast = FastMPC(model, x_bounds, u_bounds, du_max, settings)
+        self.algorithm = algorithm
+        self.tolerance = tolerance
+        self.bias_bound = bias_bound * self.fast.x_scale
+        self.laws: dict[tuple, ExplicitLaw] = {}
+
+    def prepare(self, piece: int, target) -> ExplicitLaw:
+        """Solve (offline) the mpQP of `piece` with the fixed `target`; cached."""
+        target = np.asarray(target, dtype=float)
+        key = (int(piece), tuple(np.round(target, 12)))
+        law = self.laws.get(key)
+        if law is None:
+            law = self._solve_mpqp(int(piece), target)
+            self.laws[key] = law
+        return law
+
+    def control(self, x, u_prev, x_ref, u_ref=None) -> tuple[np.ndarray, ControlInfo]:
+        """One step: locate the region of (x, u_prev) and apply its affine law (see FastMPC.control)."""
+        started = time.perf_counter()
+        fast = self.fast
+        x = np.asarray(x, dtype=float)
+        u_prev = np.asarray(u_prev, dtype=float)
+        target = np.atleast_2d(np.asarray(x_ref, dtype=float))[-1]
+        fast._update_bias(x)
+        bias = np.minimum(np.maximum(fast.bias, -self.bias_bound), self.bias_bound)
+        z = np.concatenate([x, u_prev])
+        piece, inside = fast.model.model.locate_point(z)
+        theta = np.concatenate([z, bias])
+        law = self.prepare(piece, target)
+        located = time.perf_counter()
+        region, violation = law.locate(theta)
+        move = (law.gains[region] @ theta + law.offsets[region]) * fast.u_scale
+        u = u_prev + np.minimum(np.maximum(move, -fast.du_max), fast.du_max)
+        u = np.minimum(np.maximum(u, fast.u_bounds[:, 0]), fast.u_bounds[:, 1])
+        info = ControlInfo(piece=piece, status="solved", solve_time_s=time.perf_counter() - located, step_time_s=0.0,
+                           region=region, outside_domain=not inside)
+        if violation > self.tolerance:
+            info.status = "outside every region"
+            info.fallback = "nearest region"
+        z[fast.nx:] = u
+        fast._last = (z, piece)
+        info.step_time_s = time.perf_counter() - started
+        return u, info
+
+    # ------------------------------------------------------------------ offline
+
+    def _solve_mpqp(self, piece: int, target: np.ndarray) -> ExplicitLaw:
+        from ppopt.mp_solvers.solve_mpqp import mpqp_algorithm, solve_mpqp
+        from ppopt.mpqp_program import MPQP_Program
+        from ppopt.solver import Solver
+
+        fast = self.fast
+        data = fast._piece(piece)
+        nx, nu, Nc = fast.nx, fast.nu, fast.Nc
+        n_theta, n_moves = 2 * nx + nu, Nc * nu  # theta = (x, u_prev, d_hat)
+        offset = fast.model.C[piece]
+        rows = fast._bounded_rows
+        F_bounded = data.F_bounded
+        nz = data.P.shape[0]
+        H = np.zeros((nz, n_theta))
+        H[:n_moves] = data.KF[:, :n_theta]
+        c = np.zeros(nz)
+        c[:n_moves] = data.KF[:, n_theta - nx:] @ offset - data.K_constant @ target
+        c[n_moves:] = fast.settings.slack_penalty
+        move_rows = data.G[:n_moves]
+        upper_rows = data.G[n_moves:n_moves + len(rows)]
+        lower_rows = data.G[n_moves + len(rows):]
+        tile_u = np.zeros((n_moves, n_theta))
+        tile_u[:, nx:nx + nu] = np.tile(np.eye(nu), (Nc, 1))
+        free_offset = F_bounded[:, n_theta - nx:] @ offset  # F's last columns act on C + d_hat
+        x_l, x_u = fast._variable_bounds()
+        A = np.vstack([move_rows, -move_rows, upper_rows, -lower_rows, np.eye(nz), -np.eye(nz)])
+        b = np.concatenate([fast._u_max, -fast._u_min, fast._x_max - free_offset, -fast._x_min + free_offset, x_u, -x_l])
+        F = np.vstack([-tile_u, tile_u, -F_bounded[:, :n_theta], F_bounded[:, :n_theta], np.zeros((2 * nz, n_theta))])
+        box = np.concatenate([fast.x_bounds, fast.u_bounds, np.column_stack([-self.bias_bound, self.bias_bound])])
+        A_t = np.vstack([np.eye(n_theta), -np.eye(n_theta)])
+        b_t = np.concatenate([box[:, 1], -box[:, 0]])
+        solver = Solver({"qp": "daqp", "lp": "glpk"})
+        program = MPQP_Program(A, b[:, None], c[:, None], H, np.asarray(data.P), A_t, b_t[:, None], F, solver=solver)
+        algorithms = {"graph": mpqp_algorithm.graph, "combinatorial": mpqp_algorithm.combinatorial,
+                      "geometric": mpqp_algorithm.geometric}
+        if self.algorithm not in algorithms:
+            raise SolverInputError(f"algorithm: expected one of {', '.join(algorithms)}, got {self.algorithm!r}")
+        began = time.perf_counter()
+        solution = solve_mpqp(program, algorithms[self.algorithm])
+        elapsed = time.perf_counter() - began
+        regions = solution.critical_regions
+        if not regions:
+            raise SolverFailure(f"explicit MPC: PPOPT found no critical region for piece {piece}", status="empty")
+        return _stack(regions, nu, elapsed)
+
+
+def _stack(regions, nu: int, elapsed: float) -> ExplicitLaw:
+    E = np.vstack([r.E for r in regions])
+    f = np.concatenate([np.asarray(r.f).ravel() for r in regions])
+    sizes = [r.E.shape[0] for r in regions]
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
+    gains = np.array([r.A[:nu] for r in regions])
+    offsets = np.array([np.asarray(r.b).ravel()[:nu] for r in regions])
+    return ExplicitLaw(E=np.ascontiguousarray(E), f=f, starts=starts, gains=gains, offsets=offsets,
+                       offline_time_s=elapsed, n_regions=len(regions))
