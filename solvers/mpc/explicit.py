@@ -16,6 +16,8 @@ times the state ranges.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import time
 from dataclasses import dataclass
 
@@ -159,7 +161,8 @@ class ExplicitMPC:
         if self.algorithm not in algorithms:
             raise SolverInputError(f"algorithm: expected one of {', '.join(algorithms)}, got {self.algorithm!r}")
         began = time.perf_counter()
-        solution = solve_mpqp(program, algorithms[self.algorithm])
+        with contextlib.redirect_stdout(io.StringIO()):  # PPOPT prints its progress
+            solution = solve_mpqp(program, algorithms[self.algorithm])
         elapsed = time.perf_counter() - began
         regions = solution.critical_regions
         if not regions:

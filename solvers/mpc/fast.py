@@ -119,6 +119,7 @@ class _Piece:
     K: np.ndarray        # (Nc nu, N nx) 2 S' Qbar
     KF: np.ndarray       # K @ F
     K_constant: np.ndarray  # K @ (1_N (x) I): K applied to a constant reference
+    W: np.ndarray        # [[KF, -K_constant], [F_bounded, 0]]: all step vectors from one product with [v, x_ref]
     P: np.ndarray        # QP Hessian over [moves, slacks]
     G: np.ndarray        # constraint matrix
     solver: object = field(default=None)
@@ -181,7 +182,8 @@ class FastMPC:
         self._x_max = np.tile(self.x_bounds[:, 1], n_bounded_steps)
         self._u_min = np.tile(self.u_bounds[:, 0], self.Nc)
         self._u_max = np.tile(self.u_bounds[:, 1], self.Nc)
-        self._v = np.empty(2 * nx + nu)
+        self._w = np.empty(3 * nx + nu)
+        self._y = np.empty(n_moves + n_x_rows)
         self._slices = (slice(0, n_moves), slice(n_moves, n_moves + n_x_rows), slice(n_moves + n_x_rows, None))
         self._h_l_moves = self._h_l[:n_moves].reshape(self.Nc, nu)  # views: one row per move
         self._h_u_moves = self._h_u[:n_moves].reshape(self.Nc, nu)
@@ -318,8 +320,10 @@ class FastMPC:
             np.hstack([S[rows], -slack]),                               # x <= x_max + s
             np.hstack([S[rows], slack]),                                # x >= x_min - s
         ])
-        return _Piece(F=F, F_bounded=np.ascontiguousarray(F[rows]), S=S, K=K, KF=K @ F,
-                      K_constant=K @ np.tile(np.eye(nx), (N, 1)), P=np.asfortranarray(P), G=np.asfortranarray(G))
+        KF, K_constant, F_bounded = K @ F, K @ np.tile(np.eye(nx), (N, 1)), np.ascontiguousarray(F[rows])
+        W = np.block([[KF, -K_constant], [F_bounded, np.zeros((len(rows), nx))]])
+        return _Piece(F=F, F_bounded=F_bounded, S=S, K=K, KF=KF, K_constant=K_constant, W=W,
+                      P=np.asfortranarray(P), G=np.asfortranarray(G))
 
     def _terminal_weight(self, piece: int) -> np.ndarray:
         if self.settings.terminal == "stage":
@@ -364,18 +368,24 @@ class FastMPC:
     def qp_vectors(self, data: _Piece, x, u_prev, reference, pieces):
         """Linear term and constraint bounds of the step's QP (views of buffers reused every step)."""
         nx, nu = self.nx, self.nu
-        v = self._v
-        v[:nx] = x
-        v[nx:nx + nu] = u_prev
-        v[nx + nu:] = self.model.C[pieces[0]] + self.bias
+        w = self._w  # [x, u_prev, C + d_hat, x_ref]
+        w[:nx] = x
+        w[nx:nx + nu] = u_prev
+        np.add(self.model.C[pieces[0]], self.bias, out=w[nx + nu:2 * nx + nu])
+        v = w[:2 * nx + nu]
         moves, upper, lower = self._slices
+        n_moves = self.Nc * nu
         if self.settings.mode == "ltv":
             free = data.F @ v + self._ltv_offsets(pieces)
             self._c[moves] = data.K @ (free - self._full_reference(reference))
             bounded = free[self._bounded_rows]
+        elif reference.shape == (nx,):  # the hot path: one product gives every vector
+            w[2 * nx + nu:] = reference
+            y = np.dot(data.W, w, out=self._y)
+            self._c[moves] = y[:n_moves]
+            bounded = y[n_moves:]
         else:
-            K_ref = data.K_constant if reference.shape == (nx,) else data.K
-            self._c[moves] = data.KF @ v - K_ref @ reference
+            self._c[moves] = data.KF @ v - data.K @ reference
             bounded = data.F_bounded @ v
         np.subtract(self.u_bounds[:, 0], u_prev, out=self._h_l_moves)
         np.subtract(self.u_bounds[:, 1], u_prev, out=self._h_u_moves)
