@@ -78,7 +78,7 @@ def test_moves_equal_an_independent_qp_solver(case):
     scenario, discrete = case
     spec = scenario.plant
     start, target = (spec.product(p) for p in TRANSITIONS[scenario.name][0])
-    mpc = _controller(case)
+    mpc = _controller(case, tolerance=3e-11, max_iter=500)
     u, info = mpc.control(start.x, start.u, target.x)
     data = mpc._piece(info.piece)
     c, h_l, h_u = (v.copy() for v in mpc.qp_vectors(data, start.x, start.u, target.x, [info.piece] * mpc.N))
