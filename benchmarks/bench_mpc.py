@@ -96,8 +96,10 @@ def bench_case(name: str) -> dict:
     short = MPCSettings(horizon=4, control_horizon=2)
     explicit = ExplicitMPC(discrete, *bounds, short)
     offline_started = time.perf_counter()
-    explicit_runs = [_closed_loop(scenario, explicit, a, b) for a, b in pairs]
+    for a, b in pairs:  # offline: build the laws of the pieces the transitions visit
+        _closed_loop(scenario, explicit, a, b)
     explicit_total = time.perf_counter() - offline_started
+    explicit_runs = [_closed_loop(scenario, explicit, a, b) for a, b in pairs]
     offline = float(sum(law.offline_time_s for law in explicit.laws.values()))
     short_fast_runs = [_closed_loop(scenario, FastMPC(discrete, *bounds, short), a, b) for a, b in pairs]
     fast_step = _summary(fast_runs, "step_times")
@@ -117,7 +119,7 @@ def bench_case(name: str) -> dict:
                             "transition": _transition_summary(explicit_runs),
                             "laws": len(explicit.laws),
                             "regions": [law.n_regions for law in explicit.laws.values()],
-                            "offline_time_s": offline, "wall_time_including_offline_s": explicit_total},
+                            "offline_time_s": offline, "offline_run_wall_s": explicit_total},
         "fast_mpc_N4": {"step": _summary(short_fast_runs, "step_times"),
                         "piqp_solve": _summary(short_fast_runs, "solve_times")},
         "paper": {"siso_paper": {"fast_step_s": 0.000279, "fast_transition_s": 0.0636},
@@ -126,7 +128,7 @@ def bench_case(name: str) -> dict:
     }
 
 
-def scaling_study(max_offline_s: float = 120.0) -> list[dict]:
+def scaling_study(max_offline_s: float = 60.0) -> list[dict]:
     """Explicit regions, offline and online time, memory against FastMPC over the horizon (MIMO, 3 -> 1)."""
     scenario, discrete, bounds = _setup("mimo_paper")
     spec = scenario.plant
@@ -136,7 +138,7 @@ def scaling_study(max_offline_s: float = 120.0) -> list[dict]:
     rng = np.random.default_rng(0)
     box = np.concatenate([bounds[0], bounds[1]])
     for N in (1, 2, 4, 8, 16):
-        settings = MPCSettings(horizon=N, control_horizon=min(N, 2), state_constraint_stride=1)
+        settings = MPCSettings(horizon=N, control_horizon=N, state_constraint_stride=1)
         explicit = ExplicitMPC(discrete, *bounds, settings)
         started = time.perf_counter()
         law = explicit.prepare(piece, target.x)

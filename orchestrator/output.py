@@ -8,7 +8,14 @@ from pathlib import Path
 
 from .errors import UserError
 
-__all__ = ["check_writable", "write_atomically"]
+__all__ = ["check_writable", "write_atomically", "default_file_mode"]
+
+
+def default_file_mode() -> int:
+    """The mode an ordinary new file gets under the current umask (mkstemp's files are 0600)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
 
 
 def check_writable(path: str | Path) -> Path:
@@ -43,6 +50,7 @@ def write_atomically(path: str | Path, write) -> None:
     try:
         with os.fdopen(handle, "w", newline="") as stream:
             write(stream)
+        os.chmod(temporary, default_file_mode())
         os.replace(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)

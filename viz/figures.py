@@ -18,6 +18,9 @@ def save_figure(figure, path: str | Path) -> None:
     os.close(handle)
     try:
         figure.savefig(temporary, dpi=120, bbox_inches="tight")
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(temporary, 0o666 & ~mask)  # mkstemp creates 0600 files
         os.replace(temporary, path)
     finally:
         Path(temporary).unlink(missing_ok=True)
