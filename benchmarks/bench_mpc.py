@@ -36,11 +36,17 @@ def _setup(name):
 
 
 def _naive(controller, x, u_prev, target):
-    """Time one fresh qpsolvers call on the QP the controller would solve at (x, u_prev)."""
+    """Two naive steps on the QP the controller would solve at (x, u_prev), timed.
+
+    Returns (a fresh ``qpsolvers.solve_qp`` on prebuilt matrices, the same with the QP also
+    built for the step, as a controller that sets nothing up in advance does).
+    """
     import qpsolvers
 
     piece, _ = controller.model.model.locate_point(np.concatenate([x, u_prev]))
-    data = controller._piece(piece)
+    started = time.perf_counter()
+    data = controller._condense([piece] * controller.N)
+    built = time.perf_counter() - started
     c, h_l, h_u = (v.copy() for v in controller.qp_vectors(data, x, u_prev, target, [piece] * controller.N))
     lower, upper = np.isfinite(h_l), np.isfinite(h_u)
     G = np.vstack([data.G[upper], -data.G[lower]])
@@ -48,7 +54,8 @@ def _naive(controller, x, u_prev, target):
     x_l, x_u = controller._variable_bounds()
     started = time.perf_counter()
     qpsolvers.solve_qp(np.asarray(data.P), c, G, h, lb=x_l, ub=x_u, solver="piqp")
-    return time.perf_counter() - started
+    solved = time.perf_counter() - started
+    return solved, solved + built
 
 
 def _closed_loop(scenario, controller, start, target, *, naive=False):
@@ -59,7 +66,7 @@ def _closed_loop(scenario, controller, start, target, *, naive=False):
         x, u = start.x.copy(), start.u.copy()
         for _ in range(STEPS):
             if naive:
-                naive_times.append(_naive(controller, x, u, target.x))
+                naive_times.append(_naive(controller, x, u, target.x))  # uses the buffers only
             u, info = controller.control(x, u, target.x, target.u)
             step_times.append(info.step_time_s)
             solve_times.append(info.solve_time_s)
@@ -69,7 +76,9 @@ def _closed_loop(scenario, controller, start, target, *, naive=False):
     outside = np.flatnonzero(np.any(np.abs(states - target.x) > band, axis=1))
     settle = int(outside[-1]) + 1 if len(outside) else 0
     scale = controller.x_scale if hasattr(controller, "x_scale") else controller.fast.x_scale
-    return {"step_times": step_times, "solve_times": solve_times, "naive_times": naive_times,
+    naive = np.array(naive_times).reshape(-1, 2)
+    return {"step_times": step_times, "solve_times": solve_times, "naive_times": naive[:, 0],
+            "naive_rebuild_times": naive[:, 1],
             "settle_steps": settle, "transition_time_s": float(np.sum(step_times[:max(settle, 1)])),
             "tracking_cost": float(np.sum(((states - target.x) / scale) ** 2)), "final_state": states[-1].tolist()}
 
@@ -104,14 +113,17 @@ def bench_case(name: str) -> dict:
     short_fast_runs = [_closed_loop(scenario, FastMPC(discrete, *bounds, short), a, b) for a, b in pairs]
     fast_step = _summary(fast_runs, "step_times")
     naive_step = _summary(fast_runs, "naive_times")
+    rebuild_step = _summary(fast_runs, "naive_rebuild_times")
     piqp = _summary(fast_runs, "solve_times")
     return {
         "case": name,
         "transitions": TRANSITIONS[name],
         "fast_mpc_N20": {"step": fast_step, "piqp_solve": piqp, "transition": _transition_summary(fast_runs),
                          "step_over_piqp_solve": fast_step["median_us"] / piqp["median_us"],
-                         "naive_over_fast": naive_step["median_us"] / fast_step["median_us"]},
+                         "naive_over_fast": naive_step["median_us"] / fast_step["median_us"],
+                         "naive_rebuild_over_fast": rebuild_step["median_us"] / fast_step["median_us"]},
         "naive_solve_qp_N20": {"step": naive_step},
+        "naive_build_and_solve_qp_N20": {"step": rebuild_step},
         "ltv_fast_mpc_N20": {"step": _summary(ltv_runs, "step_times"), "transition": _transition_summary(ltv_runs),
                              "tracking_cost": [r["tracking_cost"] for r in ltv_runs]},
         "local_tracking_cost": [r["tracking_cost"] for r in fast_runs],
