@@ -36,17 +36,21 @@ class ExplicitLaw:
     E: np.ndarray          # stacked region inequalities E theta <= f, shape (rows, n_theta)
     f: np.ndarray          # shape (rows,)
     starts: np.ndarray     # first row of every region
-    gains: np.ndarray      # first move's law per region: (regions, n_u, n_theta)
+    gains: np.ndarray      # first move's law per region, in input units: (regions, n_u, n_theta)
     offsets: np.ndarray    # (regions, n_u)
     offline_time_s: float  # PPOPT's solve time
     n_regions: int
 
+    def __post_init__(self):
+        self._violation = np.empty(len(self.f))
+
     def locate(self, theta: np.ndarray) -> tuple[int, float]:
         """Region containing theta (or the least violated one) and its largest violation."""
-        violation = self.E @ theta - self.f
+        violation = np.dot(self.E, theta, out=self._violation)
+        violation -= self.f
         worst = np.maximum.reduceat(violation, self.starts)
-        region = int(np.argmin(worst))
-        return region, float(worst[region])
+        region = worst.argmin()
+        return int(region), worst[region]
 
     @property
     def nbytes(self) -> int:
@@ -81,12 +85,14 @@ class ExplicitMPC:
         self.algorithm = algorithm
         self.tolerance = tolerance
         self.bias_bound = bias_bound * self.fast.x_scale
+        self._move_bounded = bool(np.all(np.isfinite(self.fast.du_max)))
+        self._u_min, self._u_max = self.fast.u_bounds[:, 0].copy(), self.fast.u_bounds[:, 1].copy()
         self.laws: dict[tuple, ExplicitLaw] = {}
 
     def prepare(self, piece: int, target) -> ExplicitLaw:
         """Solve (offline) the mpQP of `piece` with the fixed `target`; cached."""
         target = np.asarray(target, dtype=float)
-        key = (int(piece), tuple(np.round(target, 12)))
+        key = (int(piece), target.tobytes())
         law = self.laws.get(key)
         if law is None:
             law = self._solve_mpqp(int(piece), target)
@@ -97,26 +103,33 @@ class ExplicitMPC:
         """One step: locate the region of (x, u_prev) and apply its affine law (see FastMPC.control)."""
         started = time.perf_counter()
         fast = self.fast
-        x = np.asarray(x, dtype=float)
-        u_prev = np.asarray(u_prev, dtype=float)
-        target = np.atleast_2d(np.asarray(x_ref, dtype=float))[-1]
+        nx, nu = fast.nx, fast.nu
+        theta = np.empty(2 * nx + nu)
+        theta[:nx] = x
+        theta[nx:nx + nu] = u_prev
+        x, u_prev = theta[:nx], theta[nx:nx + nu].copy()
+        target = np.asarray(x_ref, dtype=float)
+        if target.ndim > 1:
+            target = target[-1]
         fast._update_bias(x)
-        bias = np.minimum(np.maximum(fast.bias, -self.bias_bound), self.bias_bound)
-        z = np.concatenate([x, u_prev])
+        np.minimum(np.maximum(fast.bias, -self.bias_bound), self.bias_bound, out=theta[nx + nu:])
+        z = theta[:nx + nu]
         piece, inside = fast.model.model.locate_point(z)
-        theta = np.concatenate([z, bias])
         law = self.prepare(piece, target)
         located = time.perf_counter()
         region, violation = law.locate(theta)
-        move = (law.gains[region] @ theta + law.offsets[region]) * fast.u_scale
-        u = u_prev + np.minimum(np.maximum(move, -fast.du_max), fast.du_max)
-        u = np.minimum(np.maximum(u, fast.u_bounds[:, 0]), fast.u_bounds[:, 1])
+        u = law.gains[region] @ theta  # the first move, in input units
+        u += law.offsets[region]
+        if self._move_bounded:  # the law meets the bounds to PPOPT's accuracy; guard them exactly
+            np.minimum(np.maximum(u, -fast.du_max, out=u), fast.du_max, out=u)
+        u += u_prev
+        np.minimum(np.maximum(u, self._u_min, out=u), self._u_max, out=u)
         info = ControlInfo(piece=piece, status="solved", solve_time_s=time.perf_counter() - located, step_time_s=0.0,
                            region=region, outside_domain=not inside)
         if violation > self.tolerance:
             info.status = "outside every region"
             info.fallback = "nearest region"
-        z[fast.nx:] = u
+        z[nx:] = u  # theta is new every call: its head can be kept as the last (x, u)
         fast._last = (z, piece)
         info.step_time_s = time.perf_counter() - started
         return u, info
@@ -167,15 +180,16 @@ class ExplicitMPC:
         regions = solution.critical_regions
         if not regions:
             raise SolverFailure(f"explicit MPC: PPOPT found no critical region for piece {piece}", status="empty")
-        return _stack(regions, nu, elapsed)
+        return _stack(regions, nu, elapsed, fast.u_scale)
 
 
-def _stack(regions, nu: int, elapsed: float) -> ExplicitLaw:
+def _stack(regions, nu: int, elapsed: float, u_scale: np.ndarray) -> ExplicitLaw:
+    """Stack the regions for point location; the first move's law in input units (not scaled)."""
     E = np.vstack([r.E for r in regions])
     f = np.concatenate([np.asarray(r.f).ravel() for r in regions])
     sizes = [r.E.shape[0] for r in regions]
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
-    gains = np.array([r.A[:nu] for r in regions])
-    offsets = np.array([np.asarray(r.b).ravel()[:nu] for r in regions])
+    gains = np.array([r.A[:nu] for r in regions]) * u_scale[None, :, None]
+    offsets = np.array([np.asarray(r.b).ravel()[:nu] for r in regions]) * u_scale
     return ExplicitLaw(E=np.ascontiguousarray(E), f=f, starts=starts, gains=gains, offsets=offsets,
                        offline_time_s=elapsed, n_regions=len(regions))

@@ -256,9 +256,9 @@ class FastMPC:
         if self._last is None or self.settings.bias_gain == 0:
             return
         z_prev, piece = self._last
-        predicted = self._AB[piece] @ z_prev + self.model.C[piece]
+        error = x - (self._AB[piece] @ z_prev + self.model.C[piece])
         gain = self.settings.bias_gain
-        self.bias = (1 - gain) * self.bias + gain * (x - predicted)
+        self.bias = error if gain == 1 else (1 - gain) * self.bias + gain * error
 
     def _full_reference(self, reference: np.ndarray) -> np.ndarray:
         return np.tile(reference, self.N) if reference.shape == (self.nx,) else reference
