@@ -17,6 +17,7 @@ are updated (``solver.update(c=..., h_l=..., h_u=...)``).  d_hat is an optional 
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -161,6 +162,11 @@ class FastMPC:
         self._pieces: dict[int, _Piece] = {}
         self._ltv_solver = None
         self._AB = np.concatenate([model.A, model.B], axis=2)
+        import piqp
+
+        self._solved = piqp.PIQP_SOLVED
+        self._move_bounded = bool(np.all(np.isfinite(self.du_max)))
+        self._u_lo, self._u_hi = self.u_bounds[:, 0].copy(), self.u_bounds[:, 1].copy()
         self._M = _move_matrix(self.N, self.Nc, self.u_scale)
         steps = sorted(set(range(self.settings.state_constraint_stride - 1, self.N,
                                  self.settings.state_constraint_stride)) | {self.N - 1})
@@ -405,8 +411,6 @@ class FastMPC:
         return extra
 
     def _solve(self, data, solver, x, u_prev, reference, pieces):
-        import piqp
-
         c, h_l, h_u = self.qp_vectors(data, x, u_prev, reference, pieces)
         if solver is None:
             solver = self._new_solver(data, c, h_l, h_u)
@@ -420,17 +424,19 @@ class FastMPC:
             solver.update(c=c, h_l=h_l, h_u=h_u)
         status = solver.solve()
         result = solver.result
-        info = ControlInfo(piece=pieces[0], status="solved" if status == piqp.PIQP_SOLVED else str(status),
-                           solve_time_s=float(result.info.solve_time), step_time_s=0.0,
-                           iterations=int(result.info.iter))
-        if status != piqp.PIQP_SOLVED or not np.all(np.isfinite(result.x)):
+        solution, result_info = result.x, result.info
+        solved = status == self._solved and math.isfinite(solution.sum())
+        info = ControlInfo(piece=pieces[0], status="solved" if solved else str(status),
+                           solve_time_s=result_info.solve_time, step_time_s=0.0, iterations=result_info.iter)
+        if not solved:
             info.fallback = "previous input"
-            return np.clip(u_prev, self.u_bounds[:, 0], self.u_bounds[:, 1]), info
-        solution = result.x
-        moves = solution[: self.nu] * self.u_scale
-        info.slack = float(solution[self.Nc * self.nu:].max())
-        u = u_prev + np.minimum(np.maximum(moves, -self.du_max), self.du_max)  # guard the solver's tolerance
-        return np.minimum(np.maximum(u, self.u_bounds[:, 0]), self.u_bounds[:, 1]), info
+            return np.minimum(np.maximum(u_prev, self._u_lo), self._u_hi), info
+        info.slack = max(solution[self.Nc * self.nu:])
+        u = solution[: self.nu] * self.u_scale
+        if self._move_bounded:  # guard the solver's tolerance on the move bounds
+            np.minimum(np.maximum(u, -self.du_max, out=u), self.du_max, out=u)
+        u += u_prev
+        return np.minimum(np.maximum(u, self._u_lo, out=u), self._u_hi, out=u), info
 
 
 def _bounds(bounds, n: int, name: str) -> np.ndarray:
