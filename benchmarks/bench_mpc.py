@@ -51,7 +51,7 @@ def _naive(controller, x, u_prev, target):
     lower, upper = np.isfinite(h_l), np.isfinite(h_u)
     G = np.vstack([data.G[upper], -data.G[lower]])
     h = np.concatenate([h_u[upper], -h_l[lower]])
-    x_l, x_u = controller._variable_bounds()
+    x_l, x_u = (v.copy() for v in controller.variable_bounds(u_prev))
     started = time.perf_counter()
     qpsolvers.solve_qp(np.asarray(data.P), c, G, h, lb=x_l, ub=x_u, solver="piqp")
     solved = time.perf_counter() - started

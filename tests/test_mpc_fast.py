@@ -82,7 +82,7 @@ def test_moves_equal_an_independent_qp_solver(case):
     u, info = mpc.control(start.x, start.u, target.x)
     data = mpc._piece(info.piece)
     c, h_l, h_u = (v.copy() for v in mpc.qp_vectors(data, start.x, start.u, target.x, [info.piece] * mpc.N))
-    x_l, x_u = mpc._variable_bounds()
+    x_l, x_u = (v.copy() for v in mpc.variable_bounds(start.u))
     big = 1e20
     solver = ca.conic("check", "qpoases", {"h": ca.Sparsity.dense(*data.P.shape), "a": ca.Sparsity.dense(*data.G.shape)},
                       {"printLevel": "none"})

@@ -154,16 +154,27 @@ class ExplicitMPC:
         c = np.zeros(nz)
         c[:n_moves] = data.KF[:, n_theta - nx:] @ offset - data.K_constant @ target
         c[n_moves:] = fast.settings.slack_penalty
-        move_rows = data.G[:n_moves]
-        upper_rows = data.G[n_moves:n_moves + len(rows)]
-        lower_rows = data.G[n_moves + len(rows):]
-        tile_u = np.zeros((n_moves, n_theta))
-        tile_u[:, nx:nx + nu] = np.tile(np.eye(nu), (Nc, 1))
+        n_move_rows, n_bounded = fast._n_move_rows, len(rows)
+        move_rows = data.G[:n_move_rows]
+        upper_rows = data.G[n_move_rows:n_move_rows + n_bounded]
+        lower_rows = data.G[n_move_rows + n_bounded:]
         free_offset = F_bounded[:, n_theta - nx:] @ offset  # F's last columns act on C + d_hat
-        x_l, x_u = fast._variable_bounds()
-        A = np.vstack([move_rows, -move_rows, upper_rows, -lower_rows, np.eye(nz), -np.eye(nz)])
-        b = np.concatenate([fast._u_max, -fast._u_min, fast._x_max - free_offset, -fast._x_min + free_offset, x_u, -x_l])
-        F = np.vstack([-tile_u, tile_u, -F_bounded[:, :n_theta], F_bounded[:, :n_theta], np.zeros((2 * nz, n_theta))])
+        hold = np.zeros((n_moves, n_theta))  # w_j's input bounds move with u_prev
+        hold[:, nx:nx + nu] = np.tile(np.diag(1.0 / fast.u_scale), (Nc, 1))
+        w_rows = np.hstack([np.eye(n_moves), np.zeros((n_moves, nx))])
+        first = np.hstack([np.eye(nu), np.zeros((nu, nz - nu))])
+        slack_rows = np.hstack([np.zeros((nx, n_moves)), np.eye(nx)])
+        step = fast._step
+        bounded_first = fast._move_bounded
+        A = np.vstack([move_rows, -move_rows, upper_rows, -lower_rows, w_rows, -w_rows]
+                      + ([first, -first] if bounded_first else []) + [slack_rows, -slack_rows])
+        b = np.concatenate([fast._h_u[:n_move_rows], -fast._h_l[:n_move_rows],
+                            fast._x_max - free_offset, -fast._x_min + free_offset,
+                            np.tile(fast.u_bounds[:, 1] / fast.u_scale, Nc), -np.tile(fast.u_bounds[:, 0] / fast.u_scale, Nc)]
+                           + ([step, step] if bounded_first else []) + [np.full(nx, 1e6), np.zeros(nx)])
+        F = np.vstack([np.zeros((2 * n_move_rows, n_theta)), -F_bounded[:, :n_theta], F_bounded[:, :n_theta],
+                       -hold, hold] + ([np.zeros((2 * nu, n_theta))] if bounded_first else [])
+                      + [np.zeros((2 * nx, n_theta))])
         box = np.concatenate([fast.x_bounds, fast.u_bounds, np.column_stack([-self.bias_bound, self.bias_bound])])
         A_t = np.vstack([np.eye(n_theta), -np.eye(n_theta)])
         b_t = np.concatenate([box[:, 1], -box[:, 0]])

@@ -8,11 +8,18 @@ Every control step the piece i of the measured (x, u_prev) is located and the tr
          u_min <= u_k <= u_max,  |du_j| <= du_max              (eqs. 25-26)
          x_min - s <= x_k <= x_max + s,  s >= 0                (soft state bounds, exact penalty)
 
-is solved in condensed form (decision variables: the scaled moves and one slack per state).
-The Hessian and the constraint matrix depend only on the piece, so they are built once per
-piece, with one PIQP solver set up per piece; each step only the linear term and the bounds
-are updated (``solver.update(c=..., h_l=..., h_u=...)``).  d_hat is an optional bias estimate
-(the last prediction error, filtered) that removes the steady offset the PWA error would leave.
+is solved in condensed form.  The decision variables are the first Nc inputs as scaled offsets
+from u_prev, w_j = (u_j - u_prev) / range (held after Nc), and one slack per state: input
+bounds are then bounds on the variables, and the move bounds rows only where they are finite.
+The Hessian and the constraint matrices depend only on the piece, so they are built once per
+piece, with PIQP solvers set up once per piece; each step only the linear term and the bounds
+are updated (``solver.update(c=..., x_l=..., x_u=..., ...)``).
+
+State-bound screening: each step first solves the QP without the state-bound rows and slacks;
+if its predicted states satisfy the bounds, that solution is optimal for the full QP (the
+feasible set only shrank and the slacks are zero) and is applied; otherwise the full QP is
+solved.  d_hat is an optional bias estimate (the last prediction error, filtered) that removes
+the steady offset the PWA error would leave.
 """
 
 from __future__ import annotations
@@ -116,14 +123,18 @@ class _Piece:
 
     F: np.ndarray        # (N nx, 2 nx + nu): free response to v = [x0, u_prev, C + d_hat]
     F_bounded: np.ndarray  # rows of F at the steps with state bounds
-    S: np.ndarray        # (N nx, Nc nu) effect of the scaled moves
+    S: np.ndarray        # (N nx, Nc nu) effect of the scaled input offsets w
     K: np.ndarray        # (Nc nu, N nx) 2 S' Qbar
     KF: np.ndarray       # K @ F
     K_constant: np.ndarray  # K @ (1_N (x) I): K applied to a constant reference
     W: np.ndarray        # [[KF, -K_constant], [F_bounded, 0]]: all step vectors from one product with [v, x_ref]
-    P: np.ndarray        # QP Hessian over [moves, slacks]
-    G: np.ndarray        # constraint matrix
+    S_bounded: np.ndarray  # rows of S at the steps with state bounds
+    P: np.ndarray        # full QP Hessian over [w, slacks]
+    G: np.ndarray        # full QP constraint matrix: [move rows; x <= x_max + s; x >= x_min - s]
+    P_relaxed: np.ndarray  # Hessian over w alone (state bounds dropped)
+    G_relaxed: np.ndarray | None  # move rows alone (None without move bounds)
     solver: object = field(default=None)
+    relaxed_solver: object = field(default=None)
 
 
 class FastMPC:
@@ -167,7 +178,8 @@ class FastMPC:
         self._solved = piqp.PIQP_SOLVED
         self._move_bounded = bool(np.all(np.isfinite(self.du_max)))
         self._u_lo, self._u_hi = self.u_bounds[:, 0].copy(), self.u_bounds[:, 1].copy()
-        self._M = _move_matrix(self.N, self.Nc, self.u_scale)
+        self._M = _hold_matrix(self.N, self.Nc, self.u_scale)
+        self._n_move_rows = (self.Nc - 1) * nu if self._move_bounded else 0
         steps = sorted(set(range(self.settings.state_constraint_stride - 1, self.N,
                                  self.settings.state_constraint_stride)) | {self.N - 1})
         self._bounded_rows = np.array([k * nx + i for k in steps for i in range(nx)])
@@ -176,23 +188,23 @@ class FastMPC:
 
     def _allocate_vectors(self, n_bounded_steps: int) -> None:
         """Buffers of the per-step QP vectors (the same sizes for every piece)."""
-        n_moves, nx, nu = self.Nc * self.nu, self.nx, self.nu
+        n_w, nx, nu, n_moves = self.Nc * self.nu, self.nx, self.nu, self._n_move_rows
         n_x_rows = n_bounded_steps * nx
-        self._c = np.empty(n_moves + nx)
-        self._c[n_moves:] = self.settings.slack_penalty
-        self._h_l = np.empty(n_moves + 2 * n_x_rows)
-        self._h_u = np.empty(n_moves + 2 * n_x_rows)
-        self._h_l[n_moves:n_moves + n_x_rows] = -np.inf
-        self._h_u[n_moves + n_x_rows:] = np.inf
+        self._c = np.empty(n_w + nx)
+        self._c[n_w:] = self.settings.slack_penalty
+        step = np.minimum(self.du_max, self.u_scale) / self.u_scale
+        self._h_l = np.concatenate([np.tile(-step, self.Nc - 1)[:n_moves], np.full(n_x_rows, -np.inf), np.zeros(n_x_rows)])
+        self._h_u = np.concatenate([np.tile(step, self.Nc - 1)[:n_moves], np.zeros(n_x_rows), np.full(n_x_rows, np.inf)])
+        self._x_l = np.concatenate([np.zeros(n_w), np.zeros(nx)])
+        self._x_u = np.concatenate([np.zeros(n_w), np.full(nx, 1e6)])  # a million ranges: no bound in practice
+        self._step = step
         self._x_min = np.tile(self.x_bounds[:, 0], n_bounded_steps)
         self._x_max = np.tile(self.x_bounds[:, 1], n_bounded_steps)
-        self._u_min = np.tile(self.u_bounds[:, 0], self.Nc)
-        self._u_max = np.tile(self.u_bounds[:, 1], self.Nc)
         self._w = np.empty(3 * nx + nu)
-        self._y = np.empty(n_moves + n_x_rows)
-        self._slices = (slice(0, n_moves), slice(n_moves, n_moves + n_x_rows), slice(n_moves + n_x_rows, None))
-        self._h_l_moves = self._h_l[:n_moves].reshape(self.Nc, nu)  # views: one row per move
-        self._h_u_moves = self._h_u[:n_moves].reshape(self.Nc, nu)
+        self._y = np.empty(n_w + n_x_rows)
+        self._slices = (slice(0, n_w), slice(n_moves, n_moves + n_x_rows), slice(n_moves + n_x_rows, None))
+        self._x_l_rows = self._x_l[:n_w].reshape(self.Nc, nu)  # views: one row per held input
+        self._x_u_rows = self._x_u[:n_w].reshape(self.Nc, nu)
 
     # ------------------------------------------------------------------ state
 
@@ -315,21 +327,26 @@ class FastMPC:
         Qbar = np.kron(np.eye(N), self.Q)
         Qbar[-nx:, -nx:] = self._terminal_weight(pieces[-1])
         K = 2 * S.T @ Qbar
-        n_moves = Nc * nu
-        P = np.zeros((n_moves + nx, n_moves + nx))
-        P[:n_moves, :n_moves] = K @ S + 2 * np.kron(np.eye(Nc), self.R)
-        P[n_moves:, n_moves:] = 2e-6 * np.eye(nx)  # keeps the Hessian positive definite
+        n_w = Nc * nu
+        difference = np.eye(n_w) - np.eye(n_w, k=-nu)  # moves: w_0, w_1 - w_0, ...
+        P_w = K @ S + 2 * difference.T @ np.kron(np.eye(Nc), self.R) @ difference
+        P = np.zeros((n_w + nx, n_w + nx))
+        P[:n_w, :n_w] = P_w
+        P[n_w:, n_w:] = 2e-6 * np.eye(nx)  # keeps the Hessian positive definite
         rows = self._bounded_rows
         slack = np.tile(np.diag(self.x_scale), (len(rows) // nx, 1))
+        move_rows = difference[nu:] if self._n_move_rows else np.zeros((0, n_w))
+        S_bounded = np.ascontiguousarray(S[rows])
         G = np.vstack([
-            np.hstack([self._M[: Nc * nu], np.zeros((Nc * nu, nx))]),  # input bounds
-            np.hstack([S[rows], -slack]),                               # x <= x_max + s
-            np.hstack([S[rows], slack]),                                # x >= x_min - s
+            np.hstack([move_rows, np.zeros((len(move_rows), nx))]),  # |u_j - u_j-1| <= du_max
+            np.hstack([S_bounded, -slack]),                          # x <= x_max + s
+            np.hstack([S_bounded, slack]),                           # x >= x_min - s
         ])
         KF, K_constant, F_bounded = K @ F, K @ np.tile(np.eye(nx), (N, 1)), np.ascontiguousarray(F[rows])
         W = np.block([[KF, -K_constant], [F_bounded, np.zeros((len(rows), nx))]])
-        return _Piece(F=F, F_bounded=F_bounded, S=S, K=K, KF=KF, K_constant=K_constant, W=W,
-                      P=np.asfortranarray(P), G=np.asfortranarray(G))
+        return _Piece(F=F, F_bounded=F_bounded, S=S, K=K, KF=KF, K_constant=K_constant, W=W, S_bounded=S_bounded,
+                      P=np.asfortranarray(P), G=np.asfortranarray(G), P_relaxed=np.asfortranarray(P_w),
+                      G_relaxed=np.asfortranarray(move_rows) if len(move_rows) else None)
 
     def _terminal_weight(self, piece: int) -> np.ndarray:
         if self.settings.terminal == "stage":
@@ -349,8 +366,8 @@ class FastMPC:
             return self.Q
         return X[:nx, :nx]
 
-    def _new_solver(self, data: _Piece, c, h_l, h_u):
-        """A PIQP dense solver set up with the piece's matrices (once per piece)."""
+    def _new_solver(self, P, c, G, h_l, h_u, x_l, x_u):
+        """A PIQP dense solver set up with a piece's matrices (once per piece and QP)."""
         import piqp
 
         solver = piqp.DenseSolver()
@@ -359,15 +376,21 @@ class FastMPC:
         solver.settings.preconditioner_reuse_on_update = True
         solver.settings.eps_abs = solver.settings.eps_rel = self.settings.tolerance
         solver.settings.eps_duality_gap_abs = solver.settings.eps_duality_gap_rel = self.settings.tolerance
-        x_l, x_u = self._variable_bounds()
-        solver.setup(data.P, c, None, None, data.G, h_l, h_u, x_l, x_u)
+        solver.setup(P, c, None, None, G, h_l, h_u, x_l, x_u)
         return solver
 
-    def _variable_bounds(self):
-        """Bounds on the scaled moves and slacks, all finite: no move can exceed the input range,
-        and a slack of a million ranges is no bound in practice (PIQP drops infinite boxes with a warning)."""
-        step = np.tile(np.minimum(self.du_max, self.u_scale) / self.u_scale, self.Nc)
-        return (np.concatenate([-step, np.zeros(self.nx)]), np.concatenate([step, np.full(self.nx, 1e6)]))
+    def variable_bounds(self, u_prev) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of [w, slacks] for this u_prev (views of buffers reused every step).
+
+        w_j lies in [(u_min - u_prev), (u_max - u_prev)] / range, and the first move also within
+        the move bound; the slacks in [0, 1e6].
+        """
+        lo, hi = self.u_bounds[:, 0], self.u_bounds[:, 1]
+        np.divide(lo - u_prev, self.u_scale, out=self._x_l_rows)
+        np.divide(hi - u_prev, self.u_scale, out=self._x_u_rows)
+        np.maximum(self._x_l_rows[0], -self._step, out=self._x_l_rows[0])
+        np.minimum(self._x_u_rows[0], self._step, out=self._x_u_rows[0])
+        return self._x_l, self._x_u
 
     # ------------------------------------------------------------------ solving
 
@@ -380,7 +403,7 @@ class FastMPC:
         np.add(self.model.C[pieces[0]], self.bias, out=w[nx + nu:2 * nx + nu])
         v = w[:2 * nx + nu]
         moves, upper, lower = self._slices
-        n_moves = self.Nc * nu
+        n_moves = self.Nc * nu  # the w part of c
         if self.settings.mode == "ltv":
             free = data.F @ v + self._ltv_offsets(pieces)
             self._c[moves] = data.K @ (free - self._full_reference(reference))
@@ -393,10 +416,9 @@ class FastMPC:
         else:
             self._c[moves] = data.KF @ v - data.K @ reference
             bounded = data.F_bounded @ v
-        np.subtract(self.u_bounds[:, 0], u_prev, out=self._h_l_moves)
-        np.subtract(self.u_bounds[:, 1], u_prev, out=self._h_u_moves)
         np.subtract(self._x_max, bounded, out=self._h_u[upper])
         np.subtract(self._x_min, bounded, out=self._h_l[lower])
+        self._bounded = bounded
         return self._c, self._h_l, self._h_u
 
     def _ltv_offsets(self, pieces) -> np.ndarray:
@@ -412,26 +434,58 @@ class FastMPC:
 
     def _solve(self, data, solver, x, u_prev, reference, pieces):
         c, h_l, h_u = self.qp_vectors(data, x, u_prev, reference, pieces)
+        x_l, x_u = self.variable_bounds(u_prev)
+        ltv = self.settings.mode == "ltv"
+        if not ltv:
+            solution, status, result_info = self._solve_relaxed(data, c, h_l, h_u, x_l, x_u)
+            if solution is not None:
+                return self._finish(solution, status, result_info, pieces, u_prev, slack=0.0)
         if solver is None:
-            solver = self._new_solver(data, c, h_l, h_u)
-            if self.settings.mode == "ltv":
+            solver = self._new_solver(data.P, c, data.G, h_l, h_u, x_l, x_u)
+            if ltv:
                 self._ltv_solver = solver
             else:
                 data.solver = solver
-        elif self.settings.mode == "ltv":
-            solver.update(P=data.P, c=c, G=data.G, h_l=h_l, h_u=h_u)
+        elif ltv:
+            solver.update(P=data.P, c=c, G=data.G, h_l=h_l, h_u=h_u, x_l=x_l, x_u=x_u)
         else:
-            solver.update(c=c, h_l=h_l, h_u=h_u)
+            solver.update(c=c, h_l=h_l, h_u=h_u, x_l=x_l, x_u=x_u)
         status = solver.solve()
         result = solver.result
-        solution, result_info = result.x, result.info
+        solution = result.x
+        return self._finish(solution, status, result.info, pieces, u_prev, slack=max(solution[self.Nc * self.nu:]))
+
+    def _solve_relaxed(self, data, c, h_l, h_u, x_l, x_u):
+        """The QP without state bounds; its solution if that keeps the predicted states in bounds."""
+        n_w, n_moves = self.Nc * self.nu, self._n_move_rows
+        rows = slice(0, n_moves)
+        solver = data.relaxed_solver
+        if solver is None:
+            G = data.G_relaxed
+            solver = self._new_solver(data.P_relaxed, c[:n_w], G, h_l[rows] if G is not None else None,
+                                      h_u[rows] if G is not None else None, x_l[:n_w], x_u[:n_w])
+            data.relaxed_solver = solver
+        else:
+            solver.update(c=c[:n_w], x_l=x_l[:n_w], x_u=x_u[:n_w])
+        status = solver.solve()
+        result = solver.result
+        w = result.x
+        if status != self._solved:
+            return None, status, result.info
+        predicted = self._bounded + data.S_bounded @ w
+        margin = self.settings.tolerance * 10
+        if np.all(predicted <= self._x_max + margin) and np.all(predicted >= self._x_min - margin):
+            return w, status, result.info
+        return None, status, result.info
+
+    def _finish(self, solution, status, result_info, pieces, u_prev, slack):
         solved = status == self._solved and math.isfinite(solution.sum())
         info = ControlInfo(piece=pieces[0], status="solved" if solved else str(status),
                            solve_time_s=result_info.solve_time, step_time_s=0.0, iterations=result_info.iter)
         if not solved:
             info.fallback = "previous input"
             return np.minimum(np.maximum(u_prev, self._u_lo), self._u_hi), info
-        info.slack = max(solution[self.Nc * self.nu:])
+        info.slack = slack
         u = solution[: self.nu] * self.u_scale
         if self._move_bounded:  # guard the solver's tolerance on the move bounds
             np.minimum(np.maximum(u, -self.du_max, out=u), self.du_max, out=u)
@@ -446,12 +500,12 @@ def _bounds(bounds, n: int, name: str) -> np.ndarray:
     return array
 
 
-def _move_matrix(N: int, Nc: int, u_scale: np.ndarray) -> np.ndarray:
-    """M with U = 1 (x) u_prev + M moves: u_k is the sum of the (scaled) moves 0..min(k, Nc-1)."""
+def _hold_matrix(N: int, Nc: int, u_scale: np.ndarray) -> np.ndarray:
+    """M with U = 1 (x) u_prev + M w: u_k = u_prev + range * w_min(k, Nc-1) (held after Nc)."""
     nu = len(u_scale)
     M = np.zeros((N * nu, Nc * nu))
     D = np.diag(u_scale)
     for k in range(N):
-        for j in range(min(k, Nc - 1) + 1):
-            M[k * nu:(k + 1) * nu, j * nu:(j + 1) * nu] = D
+        j = min(k, Nc - 1)
+        M[k * nu:(k + 1) * nu, j * nu:(j + 1) * nu] = D
     return M
