@@ -198,6 +198,10 @@ class FastMPC:
         self._x_l = np.concatenate([np.zeros(n_w), np.zeros(nx)])
         self._x_u = np.concatenate([np.zeros(n_w), np.full(nx, 1e6)])  # a million ranges: no bound in practice
         self._step = step
+        self._inverse_scale = 1.0 / self.u_scale
+        self._scaled_lo = self.u_bounds[:, 0] * self._inverse_scale
+        self._scaled_hi = self.u_bounds[:, 1] * self._inverse_scale
+        self._x_scale_max = float(self.x_scale.max())
         self._x_min = np.tile(self.x_bounds[:, 0], n_bounded_steps)
         self._x_max = np.tile(self.x_bounds[:, 1], n_bounded_steps)
         self._w = np.empty(3 * nx + nu)
@@ -385,11 +389,12 @@ class FastMPC:
         w_j lies in [(u_min - u_prev), (u_max - u_prev)] / range, and the first move also within
         the move bound; the slacks in [0, 1e6].
         """
-        lo, hi = self.u_bounds[:, 0], self.u_bounds[:, 1]
-        np.divide(lo - u_prev, self.u_scale, out=self._x_l_rows)
-        np.divide(hi - u_prev, self.u_scale, out=self._x_u_rows)
-        np.maximum(self._x_l_rows[0], -self._step, out=self._x_l_rows[0])
-        np.minimum(self._x_u_rows[0], self._step, out=self._x_u_rows[0])
+        offset = u_prev * self._inverse_scale
+        self._x_l_rows[...] = self._scaled_lo - offset
+        self._x_u_rows[...] = self._scaled_hi - offset
+        if self._move_bounded:
+            np.maximum(self._x_l_rows[0], -self._step, out=self._x_l_rows[0])
+            np.minimum(self._x_u_rows[0], self._step, out=self._x_u_rows[0])
         return self._x_l, self._x_u
 
     # ------------------------------------------------------------------ solving
@@ -472,9 +477,10 @@ class FastMPC:
         w = result.x
         if status != self._solved:
             return None, status, result.info
-        predicted = self._bounded + data.S_bounded @ w
-        margin = self.settings.tolerance * 10
-        if np.all(predicted <= self._x_max + margin) and np.all(predicted >= self._x_min - margin):
+        predicted = data.S_bounded @ w
+        predicted += self._bounded
+        excess = np.maximum(predicted - self._x_max, self._x_min - predicted).max()
+        if excess <= self.settings.tolerance * 10 * self._x_scale_max:
             return w, status, result.info
         return None, status, result.info
 
