@@ -295,6 +295,11 @@ class FastMPC:
 
     # ------------------------------------------------------------------ QP data
 
+    def prepare(self, pieces=None) -> None:
+        """Build the QP matrices of `pieces` (default: every piece) now instead of at first use."""
+        for piece in range(len(self.model.A)) if pieces is None else pieces:
+            self._piece(int(piece))
+
     def _piece(self, piece: int) -> _Piece:
         data = self._pieces.get(piece)
         if data is None:
