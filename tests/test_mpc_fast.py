@@ -150,3 +150,24 @@ def test_bad_settings(case, settings, message):
         settings = {k: v * size for k, v in settings.items()}
     with pytest.raises(SolverInputError, match=message):
         _controller(case, **settings)
+
+
+def test_state_bound_screening_is_exact(case):
+    """Screened steps equal the full QP's solution, also where the state bounds bind."""
+    scenario, _ = case
+    spec = scenario.plant
+    target = spec.products[-1]
+    screened = _controller(case, bias_gain=0.0, tolerance=1e-10, max_iter=300)
+    full = _controller(case, bias_gain=0.0, tolerance=1e-10, max_iter=300, screen_state_bounds=False)
+    screened.prepare()
+    rng = np.random.default_rng(11)
+    for _ in range(60):
+        # states near and beyond the bounds make the soft state rows bind (full solve) now and then
+        x = spec.x_min + rng.uniform(-0.05, 1.05, len(spec.states)) * (spec.x_max - spec.x_min)
+        u = spec.u_min + rng.random(len(spec.inputs)) * (spec.u_max - spec.u_min)
+        u_screened, _ = screened.control(x, u, target.x)
+        u_full, info = full.control(x, u, target.x)
+        assert np.all(np.abs(u_screened - u_full) <= 1e-5 * screened.u_scale), (x, u, u_screened, u_full)
+    pieces = screened._pieces.values()
+    assert any(p.solver is not None for p in pieces)  # some steps needed the full QP
+    assert any(p.relaxed_solver is not None for p in pieces)  # and some were settled by the relaxed one

@@ -62,6 +62,8 @@ class MPCSettings:
     """PIQP iteration limit."""
     tolerance: float = 1e-8
     """PIQP's absolute and relative tolerances (eps_abs, eps_rel)."""
+    screen_state_bounds: bool = True
+    """Solve the QP without state bounds first and keep its solution when it respects them."""
 
     def check(self, n_states: int, n_inputs: int) -> None:
         """Raise `SolverInputError` naming the first invalid field."""
@@ -446,7 +448,7 @@ class FastMPC:
         c, h_l, h_u = self.qp_vectors(data, x, u_prev, reference, pieces)
         x_l, x_u = self.variable_bounds(u_prev)
         ltv = self.settings.mode == "ltv"
-        if not ltv:
+        if not ltv and self.settings.screen_state_bounds:
             solution, status, result_info = self._solve_relaxed(data, c, h_l, h_u, x_l, x_u)
             if solution is not None:
                 return self._finish(solution, status, result_info, pieces, u_prev, slack=0.0)
