@@ -154,20 +154,22 @@ def test_bad_settings(case, settings, message):
 
 def test_state_bound_screening_is_exact(case):
     """Screened steps equal the full QP's solution, also where the state bounds bind."""
-    scenario, _ = case
+    scenario, discrete = case
     spec = scenario.plant
-    target = spec.products[-1]
-    screened = _controller(case, bias_gain=0.0, tolerance=1e-10, max_iter=300)
-    full = _controller(case, bias_gain=0.0, tolerance=1e-10, max_iter=300, screen_state_bounds=False)
-    screened.prepare()
+    span = spec.x_max - spec.x_min
+    narrow = np.column_stack([spec.x_min + 0.2 * span, spec.x_max - 0.2 * span])  # so that they bind
+    u_bounds = np.column_stack([spec.u_min, spec.u_max])
+    settings = dict(bias_gain=0.0, tolerance=1e-10, max_iter=300)
+    screened = FastMPC(discrete, narrow, u_bounds, spec.du_max, MPCSettings(**settings))
+    full = FastMPC(discrete, narrow, u_bounds, spec.du_max, MPCSettings(screen_state_bounds=False, **settings))
     rng = np.random.default_rng(11)
-    for _ in range(60):
-        # states near and beyond the bounds make the soft state rows bind (full solve) now and then
-        x = spec.x_min + rng.uniform(-0.05, 1.05, len(spec.states)) * (spec.x_max - spec.x_min)
+    for k in range(60):
+        x = spec.x_min + rng.random(len(spec.states)) * span
         u = spec.u_min + rng.random(len(spec.inputs)) * (spec.u_max - spec.u_min)
-        u_screened, _ = screened.control(x, u, target.x)
-        u_full, info = full.control(x, u, target.x)
+        reference = spec.products[k % len(spec.products)].x
+        u_screened, _ = screened.control(x, u, reference)
+        u_full, _ = full.control(x, u, reference)
         assert np.all(np.abs(u_screened - u_full) <= 1e-5 * screened.u_scale), (x, u, u_screened, u_full)
     pieces = screened._pieces.values()
     assert any(p.solver is not None for p in pieces)  # some steps needed the full QP
-    assert any(p.relaxed_solver is not None for p in pieces)  # and some were settled by the relaxed one
+    assert all(p.relaxed_solver is not None for p in pieces)  # every step tried the relaxed QP first
