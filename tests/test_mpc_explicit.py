@@ -64,3 +64,26 @@ def test_explicit_closed_loop_on_the_fmu(mimo):
                 x = plant.step(u, h).copy()
             assert np.all(np.abs(x - target.x) <= 0.01 * np.abs(target.x)), (target.name, x)
     assert sum(law.n_regions for law in controller.laws.values()) >= 2
+
+
+def test_compiled_point_location_equals_the_vectorized_one(mimo):
+    """The numba kernel that applies a law finds the same region as ExplicitLaw.locate."""
+    from solvers.mpc.explicit import _apply_law
+
+    scenario, _ = mimo
+    spec = scenario.plant
+    explicit = ExplicitMPC(*_args(mimo), MPCSettings(horizon=4, control_horizon=4))
+    fast = explicit.fast
+    law = explicit.prepare(0, spec.product("A").x)
+    assert law.n_regions > 3
+    rng = np.random.default_rng(3)
+    box = np.concatenate([fast.x_bounds, fast.u_bounds, np.column_stack([-explicit.bias_bound, explicit.bias_bound])])
+    for _ in range(300):
+        theta = box[:, 0] + rng.random(len(box)) * (box[:, 1] - box[:, 0])
+        u = np.empty(fast.nu)
+        region, violation = _apply_law(law.E, law.f, law.starts, law.gains, law.offsets, theta, theta[2:4],
+                                       fast.du_max, explicit._u_min, explicit._u_max, u)
+        reference_region, reference_violation = law.locate(theta)
+        assert abs(violation - reference_violation) < 1e-12
+        if violation <= 0:
+            assert region == reference_region

@@ -117,13 +117,9 @@ class ExplicitMPC:
         piece, inside = fast.model.model.locate_point(z)
         law = self.prepare(piece, target)
         located = time.perf_counter()
-        region, violation = law.locate(theta)
-        u = law.gains[region] @ theta  # the first move, in input units
-        u += law.offsets[region]
-        if self._move_bounded:  # the law meets the bounds to PPOPT's accuracy; guard them exactly
-            np.minimum(np.maximum(u, -fast.du_max, out=u), fast.du_max, out=u)
-        u += u_prev
-        np.minimum(np.maximum(u, self._u_min, out=u), self._u_max, out=u)
+        u = np.empty(nu)
+        region, violation = _apply_law(law.E, law.f, law.starts, law.gains, law.offsets, theta, u_prev,
+                                       fast.du_max, self._u_min, self._u_max, u)
         info = ControlInfo(piece=piece, status="solved", solve_time_s=time.perf_counter() - located, step_time_s=0.0,
                            region=region, outside_domain=not inside)
         if violation > self.tolerance:
@@ -192,6 +188,45 @@ class ExplicitMPC:
         if not regions:
             raise SolverFailure(f"explicit MPC: PPOPT found no critical region for piece {piece}", status="empty")
         return _stack(regions, nu, elapsed, fast.u_scale)
+
+
+def _apply_law_python(E, f, starts, gains, offsets, theta, u_prev, du_max, u_min, u_max, u):
+    """Locate theta's region (least violated if none contains it) and write its input to u.
+
+    Compiled with numba when available: one pass over the stacked region inequalities, then
+    the region's affine first move, clipped to the move and input bounds (the law meets them to
+    PPOPT's accuracy; clipping makes them exact).
+    """
+    n_regions = len(starts)
+    best, best_violation = 0, np.inf
+    for r in range(n_regions):
+        end = starts[r + 1] if r + 1 < n_regions else len(f)
+        worst = -np.inf
+        for row in range(starts[r], end):
+            value = -f[row]
+            for j in range(len(theta)):
+                value += E[row, j] * theta[j]
+            if value > worst:
+                worst = value
+                if worst >= best_violation:
+                    break
+        if worst < best_violation:
+            best, best_violation = r, worst
+    for i in range(len(u)):
+        move = offsets[best, i]
+        for j in range(len(theta)):
+            move += gains[best, i, j] * theta[j]
+        move = min(max(move, -du_max[i]), du_max[i])
+        u[i] = min(max(u_prev[i] + move, u_min[i]), u_max[i])
+    return best, best_violation
+
+
+try:
+    import numba
+
+    _apply_law = numba.njit(cache=True)(_apply_law_python)
+except ImportError:  # numba comes with PPOPT; without it the same loop runs in Python
+    _apply_law = _apply_law_python
 
 
 def _stack(regions, nu: int, elapsed: float, u_scale: np.ndarray) -> ExplicitLaw:
