@@ -464,7 +464,9 @@ def _optimize_breakpoints(surrogates, layout, design, initial, theta0, structure
     x = ca.vertcat(*inner, ca.vec(theta))
     constraints = ca.vertcat(*[ca.diff(b) for b in full])
     options = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes", "ipopt.max_iter": settings.max_iter,
-               "ipopt.tol": settings.tol}
+               "ipopt.tol": settings.tol,
+               # the start is the least-squares fit on the initial grid: begin near the central path
+               "ipopt.mu_init": 1e-5, "ipopt.warm_start_init_point": "yes"}
     if settings.hessian == "gauss-newton":
         options["hess_lag"] = _gauss_newton_hessian(x, residual, constraints.shape[0])
     solver = ca.nlpsol("pwa_fit", "ipopt", {"x": x, "f": ca.sumsqr(residual), "g": constraints}, options)
