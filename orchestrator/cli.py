@@ -16,6 +16,7 @@ import numpy as np
 
 from plant_models import PlantModelError, export_all, open_plant
 from solvers.errors import SolverFailure, SolverInputError
+from viz.inspect import RecordingError
 
 from .errors import UserError
 from .scenario import DEFAULT_SCENARIO, load_scenario
@@ -126,6 +127,31 @@ def _print_fit_report(scenario, model, report, result) -> None:
         print(f"  warning: {len(stability['pieces_failing_eq54'])} piece(s) fail the necessary condition (eq. 54)")
 
 
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    from viz.inspect import export_csv, read_recording, summarize
+
+    recording = read_recording(args.recording)
+    summary = summarize(recording)
+    if args.csv:
+        written = export_csv(recording, args.csv)
+        summary["csv_files"] = [str(p) for p in written]
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return 0
+    print(f"{args.recording}: {summary['steps']} steps over {summary['duration_h']:.3g} h")
+    print(f"  products made (indices): {summary['products_made']}; PWA piece switches: {summary['piece_switches']}")
+    for event in summary["events"]:
+        print(f"  {event['time_h']:8.3f} h  {event['level']:<5} {event['text']}")
+    for name, worst in summary["largest_deviation"].items():
+        print(f"  largest |{name} - reference|: {worst['max_abs']:.4g} at {worst['at_h']:.3g} h")
+    timing = summary["controller_time_us"]
+    if timing:
+        print(f"  controller time: median {timing['median']:.1f} us, p99 {timing['p99']:.1f} us")
+    if args.csv:
+        print(f"  {len(summary['csv_files'])} CSV files written to {args.csv}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``orchestrator`` command."""
     parser = argparse.ArgumentParser(
@@ -160,6 +186,12 @@ def build_parser() -> argparse.ArgumentParser:
     identify.add_argument("--no-cache", action="store_true", help="fit again even when a cached model exists")
     identify.add_argument("--cache-dir", type=Path, default=None, help="folder of cached models (default: build/pwa)")
     identify.set_defaults(handler=_cmd_identify)
+
+    inspect = commands.add_parser("inspect", help="summarize a run's Rerun recording (read from the .rrd itself)")
+    inspect.add_argument("recording", type=Path, help="the .rrd file")
+    inspect.add_argument("--json", action="store_true", help="print the summary as JSON")
+    inspect.add_argument("--csv", type=Path, metavar="DIR", help="export every series as CSV into DIR")
+    inspect.set_defaults(handler=_cmd_inspect)
     return parser
 
 
@@ -168,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.handler(args)
-    except (UserError, PlantModelError, SolverInputError, SolverFailure) as error:
+    except (UserError, PlantModelError, SolverInputError, SolverFailure, RecordingError) as error:
         print(f"error: {error}", file=sys.stderr)
         return EXIT_USER_ERROR
     except KeyboardInterrupt:

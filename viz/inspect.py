@@ -1,0 +1,138 @@
+"""Reading a run's recording back (the ``.rrd`` itself, not a side file): series, events, summary."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .recording import SECONDS_PER_HOUR
+
+__all__ = ["Recording", "RecordingError", "Series", "read_recording", "summarize", "export_csv"]
+
+
+@dataclass
+class Series:
+    """One scalar series: steps, simulated hours and values, sorted by step."""
+
+    step: np.ndarray
+    time_h: np.ndarray
+    value: np.ndarray
+
+
+@dataclass
+class Recording:
+    """What a recording holds, by entity path (without the leading slash)."""
+
+    series: dict[str, Series] = field(default_factory=dict)
+    events: list[tuple[float, str, str]] = field(default_factory=list)
+    """(simulated hours, level, text), in time order."""
+    documents: dict[str, str] = field(default_factory=dict)
+
+
+class RecordingError(ValueError):
+    """The file is not a readable Rerun recording."""
+
+
+def read_recording(path) -> Recording:
+    """Read the series, events and documents of a recording written by :class:`RunRecorder`.
+
+    Raises
+    ------
+    RecordingError
+        If the file is missing or not a Rerun recording.
+    """
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+
+    path = Path(path)
+    if path.is_dir():
+        raise RecordingError(f"{path}: is a directory, expected a .rrd recording")
+    if not path.is_file():
+        raise RecordingError(f"{path}: recording not found")
+    try:
+        chunks = list(RrdReader(str(path)).stream())
+    except Exception as error:  # the reader raises its own exception types for foreign files
+        raise RecordingError(f"{path}: not a readable Rerun recording ({error})") from None
+    gathered: dict[str, list] = {}
+    events = []
+    recording = Recording()
+    for chunk in chunks:
+        entity = chunk.entity_path.lstrip("/")
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+        if "TextDocument:text" in names:
+            recording.documents[entity] = batch.column("TextDocument:text").to_pylist()[-1][0]
+        if chunk.is_static:
+            continue
+        if "TextLog:text" in names:
+            times = _hours(batch.column("sim_time"), pa)
+            levels = [v[0] if v else "INFO" for v in batch.column("TextLog:level").to_pylist()]
+            texts = [v[0] for v in batch.column("TextLog:text").to_pylist()]
+            events.extend(zip(times.tolist(), levels, texts))
+        if "Scalars:scalars" in names and "step" in names:
+            values = np.array([v[0] for v in batch.column("Scalars:scalars").to_pylist()])
+            gathered.setdefault(entity, []).append(
+                (np.asarray(batch.column("step").to_pylist(), dtype=np.int64), _hours(batch.column("sim_time"), pa), values))
+    for entity, parts in gathered.items():
+        step = np.concatenate([p[0] for p in parts])
+        order = np.argsort(step, kind="stable")
+        recording.series[entity] = Series(step=step[order], time_h=np.concatenate([p[1] for p in parts])[order],
+                                          value=np.concatenate([p[2] for p in parts])[order])
+    recording.events = sorted(events, key=lambda e: e[0])
+    return recording
+
+
+def _hours(column, pa) -> np.ndarray:
+    nanoseconds = np.asarray(column.cast(pa.int64()).to_pylist(), dtype=float)
+    return nanoseconds * 1e-9 / SECONDS_PER_HOUR
+
+
+def summarize(recording: Recording) -> dict:
+    """Duration, events, largest deviation per state, piece switches, controller time statistics."""
+    series = recording.series
+    states = sorted({k.split("/")[1] for k in series if k.startswith("states/")})
+    deviations = {}
+    for name in states:
+        plant, reference = series.get(f"states/{name}/plant"), series.get(f"states/{name}/reference")
+        if plant is not None and reference is not None:
+            deviation = np.abs(plant.value - reference.value)
+            worst = int(np.argmax(deviation))
+            deviations[name] = {"max_abs": float(deviation[worst]), "at_h": float(plant.time_h[worst])}
+    piece = series.get("pwa/piece")
+    solve = series.get("controller/solve_time_us")
+    product = series.get("schedule/product")
+    any_series = next(iter(series.values()), None)
+    return {
+        "steps": int(len(any_series.step)) if any_series is not None else 0,
+        "duration_h": float(any_series.time_h[-1] - any_series.time_h[0]) if any_series is not None else 0.0,
+        "events": [{"time_h": t, "level": level, "text": text} for t, level, text in recording.events],
+        "reschedules": [{"time_h": t, "text": text} for t, _, text in recording.events if "reschedule" in text.lower()],
+        "largest_deviation": deviations,
+        "piece_switches": int(np.count_nonzero(np.diff(piece.value))) if piece is not None else 0,
+        "products_made": sorted({int(v) for v in product.value}) if product is not None else [],
+        "controller_time_us": ({"median": float(np.median(solve.value)), "p99": float(np.percentile(solve.value, 99)),
+                                "max": float(np.max(solve.value))} if solve is not None and len(solve.value) else None),
+    }
+
+
+def export_csv(recording: Recording, folder) -> list[Path]:
+    """One CSV per series (step, time_h, value) in `folder`; returns the files written."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for entity, series in sorted(recording.series.items()):
+        path = folder / (entity.replace("/", "__") + ".csv")
+        with path.open("w", newline="") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(["step", "time_h", "value"])
+            writer.writerows(zip(series.step.tolist(), series.time_h.tolist(), series.value.tolist()))
+        written.append(path)
+    events = folder / "events.csv"
+    with events.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["time_h", "level", "text"])
+        writer.writerows(recording.events)
+    return written + [events]

@@ -1,0 +1,162 @@
+"""Streaming a run to Rerun: batched series on `step` and `sim_time`, events, the schedule.
+
+Entity layout (every path under the recording root):
+
+- ``states/<name>/plant`` and ``states/<name>/reference``: x and x_ref;
+- ``inputs/<name>/plant`` and ``inputs/<name>/reference``: u and u_ref;
+- ``pwa/piece``: the active PWA piece; ``schedule/slot`` and ``schedule/product``: the slot and
+  the product index being made (both as step-interpolated scalars);
+- ``controller/solve_time_us``: the inner loop's solver time;
+- ``events``: a text log with levels (reschedules, disturbances, market events);
+- ``schedule/plan``: the current schedule as a Markdown document.
+
+Series are buffered and sent with ``send_columns`` in batches (about 1 us a row instead of
+~85 us a ``log`` call); a blueprint is sent with the recording so the viewer opens on a useful
+layout.  Viz is a sink: nothing here changes a result.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["RunRecorder", "SECONDS_PER_HOUR"]
+
+SECONDS_PER_HOUR = 3600.0
+
+
+class RunRecorder:
+    """Records one run to a ``.rrd`` file (written to a temporary file, renamed on close).
+
+    Parameters
+    ----------
+    path : path
+        The recording to write.
+    state_names, input_names : sequence of str
+        Names of x and u (entity names).
+    app_id : str
+        Rerun application id.
+    batch : int
+        Steps buffered before they are sent.
+    """
+
+    def __init__(self, path, *, state_names, input_names, app_id: str = "cstr-orchestrator", batch: int = 500):
+        import rerun as rr
+
+        self.path = Path(path)
+        self.state_names = list(state_names)
+        self.input_names = list(input_names)
+        self.batch = int(batch)
+        handle, temporary = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".partial")
+        os.close(handle)
+        self._temporary = Path(temporary)
+        self.rec = rr.RecordingStream(app_id)
+        self.rec.save(str(self._temporary))
+        self._rows: list[tuple] = []
+        self._closed = False
+        self._declare_series()
+        self.rec.send_blueprint(self.blueprint())
+
+    # ------------------------------------------------------------------ layout
+
+    def _declare_series(self) -> None:
+        import rerun as rr
+
+        for group, names in (("states", self.state_names), ("inputs", self.input_names)):
+            for name in names:
+                self.rec.log(f"{group}/{name}/plant", rr.SeriesLines(names=[f"{name}"]), static=True)
+                self.rec.log(f"{group}/{name}/reference", rr.SeriesLines(names=[f"{name} reference"]), static=True)
+        for path, label in (("pwa/piece", "PWA piece"), ("schedule/slot", "slot"), ("schedule/product", "product"),
+                            ("controller/solve_time_us", "solve time (us)")):
+            self.rec.log(path, rr.SeriesLines(names=[label]), static=True)
+
+    def blueprint(self):
+        """Viewer layout: states with their references, inputs, piece and slot, events and plan."""
+        import rerun.blueprint as rrb
+
+        states = [rrb.TimeSeriesView(origin=f"/states/{n}", name=n) for n in self.state_names]
+        inputs = [rrb.TimeSeriesView(origin=f"/inputs/{n}", name=n) for n in self.input_names]
+        return rrb.Blueprint(
+            rrb.Horizontal(
+                rrb.Vertical(*states, *inputs, rrb.TimeSeriesView(origin="/pwa", name="PWA piece"),
+                             rrb.TimeSeriesView(origin="/schedule", contents=["/schedule/slot", "/schedule/product"],
+                                                name="slot and product")),
+                rrb.Vertical(rrb.TextLogView(origin="/events", name="events"),
+                             rrb.TextDocumentView(origin="/schedule/plan", name="schedule"),
+                             rrb.TimeSeriesView(origin="/controller", name="controller")),
+                column_shares=[3, 2],
+            ),
+            collapse_panels=True,
+        )
+
+    # ------------------------------------------------------------------ logging
+
+    def log_step(self, step: int, time_h: float, x, x_ref, u, u_ref, *, piece: int, slot: int = 0,
+                 product: int = 0, solve_time_s: float = 0.0) -> None:
+        """Buffer one control step (sent in batches)."""
+        self._rows.append((step, time_h, np.array(x, float), np.array(x_ref, float), np.array(u, float),
+                           np.array(u_ref, float), piece, slot, product, solve_time_s))
+        if len(self._rows) >= self.batch:
+            self.flush()
+
+    def log_event(self, time_h: float, text: str, level: str = "INFO") -> None:
+        """An event (reschedule, disturbance, market event) on the sim_time timeline."""
+        import rerun as rr
+
+        self.flush()  # keep the series up to the event in the file before it
+        self.rec.set_time("sim_time", duration=time_h * SECONDS_PER_HOUR)
+        self.rec.log("events", rr.TextLog(text, level=level))
+
+    def log_schedule(self, markdown: str, time_h: float | None = None) -> None:
+        """The schedule as a Markdown document (static, or at a time when it is replaced)."""
+        import rerun as rr
+
+        document = rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN)
+        if time_h is None:
+            self.rec.log("schedule/plan", document, static=True)
+        else:
+            self.rec.set_time("sim_time", duration=time_h * SECONDS_PER_HOUR)
+            self.rec.log("schedule/plan", document)
+
+    def flush(self) -> None:
+        """Send the buffered steps as columns."""
+        if not self._rows:
+            return
+        import rerun as rr
+
+        steps = np.array([r[0] for r in self._rows], dtype=np.int64)
+        times = np.array([r[1] for r in self._rows]) * SECONDS_PER_HOUR
+        indexes = [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=times)]
+        columns = {
+            **{f"states/{n}/plant": [r[2][i] for r in self._rows] for i, n in enumerate(self.state_names)},
+            **{f"states/{n}/reference": [r[3][i] for r in self._rows] for i, n in enumerate(self.state_names)},
+            **{f"inputs/{n}/plant": [r[4][i] for r in self._rows] for i, n in enumerate(self.input_names)},
+            **{f"inputs/{n}/reference": [r[5][i] for r in self._rows] for i, n in enumerate(self.input_names)},
+            "pwa/piece": [r[6] for r in self._rows],
+            "schedule/slot": [r[7] for r in self._rows],
+            "schedule/product": [r[8] for r in self._rows],
+            "controller/solve_time_us": [r[9] * 1e6 for r in self._rows],
+        }
+        for path, values in columns.items():
+            self.rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=np.asarray(values, float)))
+        self._rows.clear()
+
+    def close(self) -> Path:
+        """Flush, finish the file and move it into place; returns the recording's path."""
+        if self._closed:
+            return self.path
+        self.flush()
+        self.rec.flush()
+        self.rec.disconnect()
+        os.replace(self._temporary, self.path)
+        self._closed = True
+        return self.path
+
+    def __enter__(self) -> "RunRecorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
