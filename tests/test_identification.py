@@ -86,3 +86,23 @@ def test_bad_identification_input(tmp_path, scenario_edit, spec_edit, message):
     assert message in result.stderr and "Traceback" not in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
     assert not out.exists() and not (tmp_path / "cache").exists()  # no model file written
+
+
+def test_fit_report_flags_unstable_pieces(capsys):
+    """A piece with dx/dt = +2 x is unstable at any step: the report lists it and identify warns."""
+    from orchestrator.cli import _print_fit_report
+    from orchestrator.identification import IdentificationResult, fit_report
+    from solvers.pwa import PWAModel
+
+    coefficients = np.array([[[-1.0, 0.5, 0.0]], [[2.0, 0.5, 0.0]]])  # pieces over x in [0, 1] and [1, 2]
+    model = PWAModel(bounds=np.array([[0.0, 2.0], [0.0, 1.0]]), partitioned=(0,),
+                     breakpoints=(np.array([0.0, 1.0, 2.0]),), coefficients=coefficients, input_names=("x", "u"),
+                     output_names=("der(x)",), n_states=1,
+                     metrics={"rms": [0.0], "max_abs": [0.0], "uniform": None, "continuity_error": 0.0,
+                              "wall_time_s": 0.0})
+    report = fit_report(model, 0.02)
+    assert report["stability"]["unstable_pieces"] == [1] and report["stability"]["pieces_failing_eq54"] == [1]
+    scenario = load_scenario("siso_paper")
+    _print_fit_report(scenario, model, report, IdentificationResult(model=model, cached=False, cache_file=Path(".")))
+    out = capsys.readouterr().out
+    assert "warning: 1 piece(s) unstable at this sample step: [1]" in out and "eq. 54" in out
