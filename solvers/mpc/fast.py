@@ -420,11 +420,12 @@ class FastMPC:
             free = data.F @ v + self._ltv_offsets(pieces)
             self._c[moves] = data.K @ (free - self._full_reference(reference))
             bounded = free[self._bounded_rows]
-        elif reference.shape == (nx,):  # the hot path: one product gives every vector
+        elif reference.shape == (nx,):  # the hot path: one compiled pass gives every vector
             w[2 * nx + nu:] = reference
-            y = np.dot(data.W, w, out=self._y)
-            self._c[moves] = y[:n_moves]
-            bounded = y[n_moves:]
+            _fill_vectors(data.W, w, n_moves, self._x_min, self._x_max, self._c, self._h_u, self._h_l,
+                          upper.start, lower.start, self._y)
+            self._bounded = self._y[n_moves:]
+            return self._c, self._h_l, self._h_u
         else:
             self._c[moves] = data.KF @ v - data.K @ reference
             bounded = data.F_bounded @ v
@@ -484,9 +485,7 @@ class FastMPC:
         w = result.x
         if status != self._solved:
             return None, status, result.info
-        predicted = data.S_bounded @ w
-        predicted += self._bounded
-        excess = np.maximum(predicted - self._x_max, self._x_min - predicted).max()
+        excess = _bound_excess(data.S_bounded, w, self._bounded, self._x_min, self._x_max)
         if excess <= self.settings.tolerance * 10 * self._x_scale_max:
             return w, status, result.info
         return None, status, result.info
@@ -504,6 +503,40 @@ class FastMPC:
             np.minimum(np.maximum(u, -self.du_max, out=u), self.du_max, out=u)
         u += u_prev
         return np.minimum(np.maximum(u, self._u_lo, out=u), self._u_hi, out=u), info
+
+
+def _fill_vectors_python(W, w, n_w, x_min, x_max, c, h_u, h_l, upper_start, lower_start, y):
+    """y = W w; c[:n_w] = y[:n_w]; the state-row bounds x_max - y[n_w:] and x_min - y[n_w:]."""
+    for i in range(W.shape[0]):
+        total = 0.0
+        for j in range(W.shape[1]):
+            total += W[i, j] * w[j]
+        y[i] = total
+    for i in range(n_w):
+        c[i] = y[i]
+    for r in range(W.shape[0] - n_w):
+        h_u[upper_start + r] = x_max[r] - y[n_w + r]
+        h_l[lower_start + r] = x_min[r] - y[n_w + r]
+
+
+def _bound_excess_python(S, w, bounded, x_min, x_max):
+    """Largest violation of x_min <= bounded + S w <= x_max (negative when inside)."""
+    worst = -np.inf
+    for i in range(S.shape[0]):
+        value = bounded[i]
+        for j in range(S.shape[1]):
+            value += S[i, j] * w[j]
+        worst = max(worst, value - x_max[i], x_min[i] - value)
+    return worst
+
+
+try:
+    import numba
+
+    _fill_vectors = numba.njit(cache=True)(_fill_vectors_python)
+    _bound_excess = numba.njit(cache=True)(_bound_excess_python)
+except ImportError:  # numba comes with PPOPT; without it the same loops run in Python
+    _fill_vectors, _bound_excess = _fill_vectors_python, _bound_excess_python
 
 
 def _bounds(bounds, n: int, name: str) -> np.ndarray:
