@@ -55,7 +55,16 @@ class RunRecorder:
         self._temporary = Path(temporary)
         self.rec = rr.RecordingStream(app_id)
         self.rec.save(str(self._temporary))
-        self._rows: list[tuple] = []
+        nx, nu = len(self.state_names), len(self.input_names)
+        self._columns = {"x": slice(0, nx), "x_ref": slice(nx, 2 * nx), "u": slice(2 * nx, 2 * nx + nu),
+                         "u_ref": slice(2 * nx + nu, 2 * nx + 2 * nu)}
+        base = 2 * nx + 2 * nu
+        self._scalar_columns = {"pwa/piece": base, "schedule/slot": base + 1, "schedule/product": base + 2,
+                                "controller/solve_time_us": base + 3}
+        self._buffer = np.empty((self.batch, base + 4))
+        self._steps = np.empty(self.batch, dtype=np.int64)
+        self._times = np.empty(self.batch)
+        self._count = 0
         self._closed = False
         self._declare_series()
         self.rec.send_blueprint(self.blueprint())
@@ -97,9 +106,18 @@ class RunRecorder:
     def log_step(self, step: int, time_h: float, x, x_ref, u, u_ref, *, piece: int, slot: int = 0,
                  product: int = 0, solve_time_s: float = 0.0) -> None:
         """Buffer one control step (sent in batches)."""
-        self._rows.append((step, time_h, np.array(x, float), np.array(x_ref, float), np.array(u, float),
-                           np.array(u_ref, float), piece, slot, product, solve_time_s))
-        if len(self._rows) >= self.batch:
+        i = self._count
+        row = self._buffer[i]
+        columns = self._columns
+        row[columns["x"]] = x
+        row[columns["x_ref"]] = x_ref
+        row[columns["u"]] = u
+        row[columns["u_ref"]] = u_ref
+        row[-4:] = (piece, slot, product, solve_time_s * 1e6)
+        self._steps[i] = step
+        self._times[i] = time_h
+        self._count = i + 1
+        if self._count == self.batch:
             self.flush()
 
     def log_event(self, time_h: float, text: str, level: str = "INFO") -> None:
@@ -123,26 +141,25 @@ class RunRecorder:
 
     def flush(self) -> None:
         """Send the buffered steps as columns."""
-        if not self._rows:
+        n = self._count
+        if not n:
             return
         import rerun as rr
 
-        steps = np.array([r[0] for r in self._rows], dtype=np.int64)
-        times = np.array([r[1] for r in self._rows]) * SECONDS_PER_HOUR
-        indexes = [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=times)]
-        columns = {
-            **{f"states/{n}/plant": [r[2][i] for r in self._rows] for i, n in enumerate(self.state_names)},
-            **{f"states/{n}/reference": [r[3][i] for r in self._rows] for i, n in enumerate(self.state_names)},
-            **{f"inputs/{n}/plant": [r[4][i] for r in self._rows] for i, n in enumerate(self.input_names)},
-            **{f"inputs/{n}/reference": [r[5][i] for r in self._rows] for i, n in enumerate(self.input_names)},
-            "pwa/piece": [r[6] for r in self._rows],
-            "schedule/slot": [r[7] for r in self._rows],
-            "schedule/product": [r[8] for r in self._rows],
-            "controller/solve_time_us": [r[9] * 1e6 for r in self._rows],
-        }
-        for path, values in columns.items():
-            self.rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=np.asarray(values, float)))
-        self._rows.clear()
+        # copies: Rerun may read the arrays after this returns, and the buffers are reused
+        indexes = [rr.TimeColumn("step", sequence=self._steps[:n].copy()),
+                   rr.TimeColumn("sim_time", duration=self._times[:n] * SECONDS_PER_HOUR)]
+        data = self._buffer[:n]
+        paths = []
+        for group, names, plant, reference in (("states", self.state_names, "x", "x_ref"),
+                                               ("inputs", self.input_names, "u", "u_ref")):
+            for i, name in enumerate(names):
+                paths.append((f"{group}/{name}/plant", self._columns[plant].start + i))
+                paths.append((f"{group}/{name}/reference", self._columns[reference].start + i))
+        paths.extend(self._scalar_columns.items())
+        for path, column in paths:
+            self.rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=data[:, column].copy()))
+        self._count = 0
 
     def close(self) -> Path:
         """Flush, finish the file and move it into place; returns the recording's path."""
