@@ -11,8 +11,9 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 run: install
 	$(VENV)/bin/orchestrator export
-	mkdir -p runs
-	$(VENV)/bin/orchestrator simulate siso_paper --product B --input Q=2500 --t-end 2 --csv runs/siso_open_loop.csv
+	$(VENV)/bin/orchestrator identify siso_paper
+	$(VENV)/bin/orchestrator track siso_paper
+	$(VENV)/bin/orchestrator inspect runs/siso_paper_track.rrd
 
 test: install
 	$(PY) -m pytest -q

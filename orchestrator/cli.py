@@ -127,6 +127,61 @@ def _print_fit_report(scenario, model, report, result) -> None:
         print(f"  warning: {len(stability['pieces_failing_eq54'])} piece(s) fail the necessary condition (eq. 54)")
 
 
+def _cmd_track(args: argparse.Namespace) -> int:
+    from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
+    from viz.recording import RunRecorder
+
+    from .cosim import track_campaign
+    from .identification import identify_plant
+
+    scenario = load_scenario(args.scenario)
+    spec = scenario.plant
+    if not scenario.campaign:
+        raise UserError(f"{scenario.path}: no [[campaign]] entries to track")
+    save = args.save or Path("runs") / f"{scenario.name}_track.rrd"
+    if args.save is None:
+        save.parent.mkdir(parents=True, exist_ok=True)
+    for path in (save, args.json):
+        if path:
+            check_writable(path)
+    first = spec.product(scenario.campaign[0].product)
+    with open_plant(spec, x0=first.x, u0=first.u) as plant:
+        model = identify_plant(scenario, plant).model
+        bounds = (model.discretize(scenario.control.sample_time), np.column_stack([spec.x_min, spec.x_max]),
+                  np.column_stack([spec.u_min, spec.u_max]), spec.du_max)
+        if args.controller == "explicit":
+            controller = ExplicitMPC(*bounds, MPCSettings(horizon=4, control_horizon=2))
+        else:
+            controller = FastMPC(*bounds, MPCSettings(horizon=scenario.control.horizon))
+            controller.prepare()
+        with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
+                         product_names=[p.name for p in spec.products]) as recorder:
+            recorder.log_schedule(_campaign_markdown(scenario))
+            result = track_campaign(scenario, plant, controller, recorder=recorder)
+    hours = result.time_h[-1] if len(result.time_h) else 0.0
+    print(f"{scenario.name}: tracked {len(result.time_h)} steps ({hours:g} h) with {args.controller} MPC in "
+          f"{result.wall_time_s:.2f} s wall ({hours / max(result.wall_time_s, 1e-9):.0f} simulated h per s)"
+          + (" - interrupted" if result.interrupted else ""))
+    for product, reached in result.reached_h.items():
+        print(f"  product {product}: " + (f"band reached at {reached:.3g} h" if reached is not None else "band not reached"))
+    for t, level, text in result.events:
+        if level != "INFO":
+            print(f"  {t:8.3f} h  {level:<5} {text}")
+    print(f"  controller solve time: median {np.median(result.solve_time_s) * 1e6:.0f} us; recording: {save}")
+    if args.json:
+        summary = {"scenario": scenario.name, "steps": len(result.time_h), "hours": float(hours),
+                   "wall_time_s": result.wall_time_s, "reached_h": result.reached_h, "interrupted": result.interrupted,
+                   "events": [{"time_h": t, "level": level, "text": text} for t, level, text in result.events],
+                   "recording": str(save)}
+        write_atomically(args.json, lambda handle: json.dump(summary, handle, indent=2))
+    return 130 if result.interrupted else 0
+
+
+def _campaign_markdown(scenario) -> str:
+    rows = [f"| {i + 1} | {step.product} | {step.hours:g} |" for i, step in enumerate(scenario.campaign)]
+    return "\n".join([f"## {scenario.name}: tracked campaign", "", "| slot | product | hours |", "|---|---|---|", *rows])
+
+
 def _cmd_inspect(args: argparse.Namespace) -> int:
     from viz.inspect import export_csv, read_recording, summarize
 
@@ -139,7 +194,7 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
         print(json.dumps(summary, indent=2))
         return 0
     print(f"{args.recording}: {summary['steps']} steps over {summary['duration_h']:.3g} h")
-    print(f"  products made (indices): {summary['products_made']}; PWA piece switches: {summary['piece_switches']}")
+    print(f"  products made, in order: {summary['products_made']}; PWA piece switches: {summary['piece_switches']}")
     for event in summary["events"]:
         print(f"  {event['time_h']:8.3f} h  {event['level']:<5} {event['text']}")
     for name, worst in summary["largest_deviation"].items():
@@ -186,6 +241,14 @@ def build_parser() -> argparse.ArgumentParser:
     identify.add_argument("--no-cache", action="store_true", help="fit again even when a cached model exists")
     identify.add_argument("--cache-dir", type=Path, default=None, help="folder of cached models (default: build/pwa)")
     identify.set_defaults(handler=_cmd_identify)
+
+    track = commands.add_parser("track", help="run the inner loop (MPC) on the FMU along the scenario's campaign")
+    track.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
+                       help=f"scenario file or name (default: {DEFAULT_SCENARIO})")
+    track.add_argument("--controller", choices=("fast", "explicit"), default="fast", help="inner-loop controller")
+    track.add_argument("--save", type=Path, help="recording to write (default: runs/<scenario>_track.rrd)")
+    track.add_argument("--json", type=Path, help="write a JSON summary")
+    track.set_defaults(handler=_cmd_track)
 
     inspect = commands.add_parser("inspect", help="summarize a run's Rerun recording (read from the .rrd itself)")
     inspect.add_argument("recording", type=Path, help="the .rrd file")

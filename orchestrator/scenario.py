@@ -14,7 +14,7 @@ from plant_models.tomlcheck import TomlTable, read_toml
 
 from .errors import UserError
 
-__all__ = ["Scenario", "ControlSettings", "SimulationSettings", "IdentificationConfig", "load_scenario", "resolve_scenario",
+__all__ = ["Scenario", "ControlSettings", "SimulationSettings", "IdentificationConfig", "CampaignStep", "Disturbance", "load_scenario", "resolve_scenario",
            "SCENARIOS_DIR", "DEFAULT_SCENARIO"]
 
 SCENARIOS_DIR = Path(__file__).resolve().parent.parent / "scenarios"
@@ -27,6 +27,11 @@ class ControlSettings:
 
     sample_time: float = 0.02
     """Control (and co-simulation communication) step h, in the plant's time unit."""
+    threshold: float = 0.08
+    """Deviation above which the outer loop is told (paper: 0.08 mol/L): the largest
+    |x_i - x_ref,i| / range_i, times the first state's range (so in the first state's unit)."""
+    horizon: int = 20
+    """Prediction horizon N of the inner loop."""
 
 
 @dataclass(frozen=True)
@@ -52,6 +57,31 @@ class IdentificationConfig:
 
 
 @dataclass(frozen=True)
+class CampaignStep:
+    """One product of a tracked campaign: its steady state is the reference for `hours`."""
+
+    product: str
+    """Product name (from the plant spec)."""
+    hours: float
+    """How long it is the reference (transition plus production)."""
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """A disturbance entering through an FMU input."""
+
+    input: str
+    """FMU input (a state-disturbance input, a feed, or any other input)."""
+    time: float
+    """When it starts (h)."""
+    size: float
+    """Pulse: the state change it causes (the input is held at size / h for one step);
+    step: the change of the input's value from `time` on."""
+    kind: str = "pulse"
+    """``"pulse"`` or ``"step"``."""
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A checked scenario."""
 
@@ -65,6 +95,10 @@ class Scenario:
     """Open-loop simulation settings."""
     identification: IdentificationConfig = field(default_factory=IdentificationConfig)
     """PWA identification settings."""
+    campaign: tuple[CampaignStep, ...] = ()
+    """Products tracked by ``orchestrator track``, in order."""
+    disturbances: tuple[Disturbance, ...] = ()
+    """Disturbances injected during closed-loop runs."""
     description: str = ""
     """Free text."""
     path: Path | None = None
@@ -96,7 +130,9 @@ def load_scenario(argument: str | Path | None = None) -> Scenario:
     plant = _plant_spec(plant_table.string("spec", required=True), path, plant_table)
     plant_table.finish()
     control_table = root.table("control")
-    control = ControlSettings(sample_time=control_table.number("sample_time", 0.02, positive=True))
+    control = ControlSettings(sample_time=control_table.number("sample_time", 0.02, positive=True),
+                              threshold=control_table.number("threshold", 0.08, positive=True),
+                              horizon=control_table.integer("horizon", 20, minimum=1))
     control_table.finish()
     simulation_table = root.table("simulation")
     initial = simulation_table.string("initial_product")
@@ -105,9 +141,35 @@ def load_scenario(argument: str | Path | None = None) -> Scenario:
     simulation = SimulationSettings(initial_product=initial)
     simulation_table.finish()
     identification = _identification(root.table("identification"), plant)
+    campaign = tuple(_campaign_step(t, plant) for t in root.tables("campaign"))
+    disturbances = tuple(_disturbance(t, plant) for t in root.tables("disturbances"))
     root.finish()
     return Scenario(name=name, plant=plant, control=control, simulation=simulation, identification=identification,
-                    description=description, path=path.resolve())
+                    campaign=campaign, disturbances=disturbances, description=description, path=path.resolve())
+
+
+def _campaign_step(table: TomlTable, plant: PlantSpec) -> CampaignStep:
+    product = table.string("product", required=True)
+    if product not in [p.name for p in plant.products]:
+        raise SpecError(f"{table.where}.product: '{product}' is not a product of plant {plant.name} "
+                        f"({', '.join(p.name for p in plant.products)})")
+    step = CampaignStep(product=product, hours=table.number("hours", required=True, positive=True))
+    table.finish()
+    return step
+
+
+def _disturbance(table: TomlTable, plant: PlantSpec) -> Disturbance:
+    name = table.string("input", required=True)
+    inputs = [d.name for d in plant.disturbances] + [f.name for f in plant.feeds] + plant.input_names
+    if name not in inputs:
+        raise SpecError(f"{table.where}.input: '{name}' is not an input of plant {plant.name} ({', '.join(inputs)})")
+    kind = table.string("kind", "pulse")
+    if kind not in ("pulse", "step"):
+        raise SpecError(f"{table.where}.kind: expected 'pulse' or 'step', got '{kind}'")
+    disturbance = Disturbance(input=name, time=table.number("time", required=True, nonnegative=True),
+                              size=table.number("size", required=True), kind=kind)
+    table.finish()
+    return disturbance
 
 
 def _identification(table: TomlTable, plant: PlantSpec) -> IdentificationConfig:

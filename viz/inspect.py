@@ -112,10 +112,19 @@ def summarize(recording: Recording) -> dict:
         "reschedules": [{"time_h": t, "text": text} for t, _, text in recording.events if "reschedule" in text.lower()],
         "largest_deviation": deviations,
         "piece_switches": int(np.count_nonzero(np.diff(piece.value))) if piece is not None else 0,
-        "products_made": sorted({int(v) for v in product.value}) if product is not None else [],
+        "products_made": _product_names(recording, product),
         "controller_time_us": ({"median": float(np.median(solve.value)), "p99": float(np.percentile(solve.value, 99)),
                                 "max": float(np.max(solve.value))} if solve is not None and len(solve.value) else None),
     }
+
+
+def _product_names(recording: Recording, product: Series | None) -> list:
+    """Products in the order they were made (names when the recording lists them, else indices)."""
+    if product is None or not len(product.value):
+        return []
+    names = recording.documents.get("schedule/products", "").splitlines()
+    order = [int(product.value[0])] + [int(v) for a, v in zip(product.value[:-1], product.value[1:]) if v != a]
+    return [names[i] if i < len(names) else i for i in order]
 
 
 def export_csv(recording: Recording, folder) -> list[Path]:

@@ -39,11 +39,15 @@ class RunRecorder:
         Names of x and u (entity names).
     app_id : str
         Rerun application id.
+    product_names : sequence of str
+        Names of the products by index (``schedule/product`` holds the index); stored in the
+        recording as the document ``schedule/products``, one name a line.
     batch : int
         Steps buffered before they are sent.
     """
 
-    def __init__(self, path, *, state_names, input_names, app_id: str = "cstr-orchestrator", batch: int = 500):
+    def __init__(self, path, *, state_names, input_names, product_names=(), app_id: str = "cstr-orchestrator",
+                 batch: int = 500):
         import rerun as rr
 
         self.path = Path(path)
@@ -67,6 +71,8 @@ class RunRecorder:
         self._count = 0
         self._closed = False
         self._declare_series()
+        if product_names:
+            self.rec.log("schedule/products", rr.TextDocument("\n".join(product_names)), static=True)
         self.rec.send_blueprint(self.blueprint())
 
     # ------------------------------------------------------------------ layout

@@ -1,0 +1,144 @@
+"""Co-simulation master for the inner loop: the FMU plant, the MPC, disturbances, the recording.
+
+Every sample step h: measure x from the FMU, take the reference of the current campaign step
+(a product's steady state), let the controller choose u, step the FMU with it, record.
+Disturbances enter through the FMU's inputs: a pulse holds a state-disturbance input at
+size / h for one step (the state moves by about `size`), a step changes an input's value from
+its time on.  Once the state has reached the current product's band, a deviation above the
+threshold is reported as an event (the outer loop will act on it; see issue 6).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from plant_models import FmuPlant
+
+from .scenario import Disturbance, Scenario
+
+__all__ = ["TrackResult", "track_campaign", "BAND_FRACTION"]
+
+BAND_FRACTION = 0.01
+"""A product is reached when every state is within 1 % of its steady state (0.001 at least)."""
+
+
+@dataclass
+class TrackResult:
+    """What a tracked campaign did."""
+
+    time_h: np.ndarray
+    """Times of the states, t_1 ... t_K."""
+    x: np.ndarray
+    """States after every step, shape (K, n_x)."""
+    u: np.ndarray
+    """Inputs applied over every step, shape (K, n_u)."""
+    x_ref: np.ndarray
+    """References, shape (K, n_x)."""
+    pieces: np.ndarray
+    """PWA piece of every step."""
+    solve_time_s: np.ndarray
+    """Controller solver time of every step."""
+    events: list[tuple[float, str, str]] = field(default_factory=list)
+    """(time h, level, text)."""
+    reached_h: dict[str, float | None] = field(default_factory=dict)
+    """When each campaign product's band was first reached (None if never)."""
+    interrupted: bool = False
+    """True when Ctrl-C ended the run early (everything up to then is kept)."""
+    wall_time_s: float = 0.0
+    """Wall time of the loop."""
+
+
+def _band(x_ss: np.ndarray) -> np.ndarray:
+    return np.maximum(BAND_FRACTION * np.abs(x_ss), 1e-3)
+
+
+def _disturbance_inputs(disturbances: tuple[Disturbance, ...], t: float, h: float) -> dict[str, float]:
+    """Values to set on the FMU's inputs over the step starting at t (only the ones that change)."""
+    values = {}
+    for d in disturbances:
+        if d.kind == "pulse":
+            if d.time <= t + 1e-9 < d.time + h:
+                values[d.input] = values.get(d.input, 0.0) + d.size / h
+            elif d.time + h <= t + 1e-9 < d.time + 2 * h:
+                values.setdefault(d.input, 0.0)  # the pulse ends: back to zero
+    return values
+
+
+def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=None) -> TrackResult:
+    """Run the inner loop against the FMU along the scenario's campaign.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Supplies the campaign, disturbances, sample time and threshold.
+    plant : FmuPlant
+        Initialized at the first campaign product's steady state.
+    controller : FastMPC or ExplicitMPC
+        Anything with ``control(x, u_prev, x_ref, u_ref) -> (u, info)``.
+    recorder : viz.recording.RunRecorder, optional
+        Where the run is streamed (a sink: it changes nothing).
+    """
+    spec, h = scenario.plant, scenario.control.sample_time
+    products = [spec.product(step.product) for step in scenario.campaign]
+    ends = np.cumsum([step.hours for step in scenario.campaign])
+    n_steps = int(round(ends[-1] / h))
+    scale = spec.x_max - spec.x_min
+    steps = {name: [] for name in ("x", "u", "x_ref", "piece", "solve")}
+    result = TrackResult(time_h=np.empty(0), x=np.empty(0), u=np.empty(0), x_ref=np.empty(0), pieces=np.empty(0),
+                         solve_time_s=np.empty(0), reached_h={p.name: None for p in products})
+    feed_steps = {d.input: d for d in scenario.disturbances if d.kind == "step"}
+    x, u = plant.x, products[0].u.copy()
+    slot, reached, warned = 0, False, False
+    started = time.perf_counter()
+
+    def event(t, level, text):
+        result.events.append((t, level, text))
+        if recorder is not None:
+            recorder.log_event(t, text, level)
+
+    try:
+        for k in range(n_steps):
+            t = k * h
+            while slot < len(products) - 1 and t >= ends[slot] - 1e-9:
+                slot, reached, warned = slot + 1, False, False
+                event(t, "INFO", f"slot {slot + 1}: reference is now product {products[slot].name}")
+            product = products[slot]
+            for name, value in _disturbance_inputs(scenario.disturbances, t, h).items():
+                plant.set_input(name, value)
+                if value:
+                    event(t, "WARN", f"disturbance on {name}: {value * h:+g} over one step")
+            for name, d in list(feed_steps.items()):
+                if t + 1e-9 >= d.time:
+                    plant.set_input(name, plant.values([name])[0] + d.size)
+                    event(t, "WARN", f"step disturbance on {name}: {d.size:+g}")
+                    del feed_steps[name]
+            u, info = controller.control(x, u, product.x, product.u)
+            x = plant.step(u, h).copy()
+            deviation = float(np.max(np.abs(x - product.x) / scale * scale[0]))
+            if not reached and np.all(np.abs(x - product.x) <= _band(product.x)):
+                reached = True
+                if result.reached_h[product.name] is None:
+                    result.reached_h[product.name] = t + h
+            elif reached and deviation > scenario.control.threshold and not warned:
+                warned = True
+                event(t + h, "WARN", f"deviation {deviation:.3g} exceeds the threshold "
+                                     f"{scenario.control.threshold:g} while making {product.name}")
+            for name, value in (("x", x), ("u", u), ("x_ref", product.x), ("piece", info.piece),
+                                ("solve", info.solve_time_s)):
+                steps[name].append(value)
+            if recorder is not None:
+                recorder.log_step(k + 1, t + h, x, product.x, u, product.u, piece=info.piece, slot=slot + 1,
+                                  product=spec.products.index(product), solve_time_s=info.solve_time_s)
+    except KeyboardInterrupt:
+        result.interrupted = True
+        event(len(steps["x"]) * h, "ERROR", "interrupted")
+    result.wall_time_s = time.perf_counter() - started
+    count = len(steps["x"])
+    result.time_h = h * np.arange(1, count + 1)
+    result.x, result.u, result.x_ref = (np.array(steps[n]).reshape(count, -1) for n in ("x", "u", "x_ref"))
+    result.pieces = np.array(steps["piece"], dtype=int)
+    result.solve_time_s = np.array(steps["solve"])
+    return result

@@ -1,0 +1,91 @@
+"""The inner loop against the FMU along a campaign: bands, disturbances, threshold events, recording."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator import load_scenario
+from orchestrator.cosim import track_campaign
+from orchestrator.identification import identify_plant
+from plant_models import SpecError, open_plant
+from solvers.mpc import FastMPC, MPCSettings
+from viz.inspect import read_recording
+from viz.recording import RunRecorder
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _scenario(tmp_path, extra=""):
+    text = (ROOT / "scenarios" / "siso_paper.toml").read_text()
+    text = text.split("[[disturbances]]")[0] + extra
+    path = tmp_path / "scenario.toml"
+    path.write_text(text)
+    return load_scenario(path)
+
+
+def _track(scenario, tmp_path, recorder=None):
+    spec = scenario.plant
+    first = spec.product(scenario.campaign[0].product)
+    with open_plant(spec, x0=first.x, u0=first.u) as plant:
+        model = identify_plant(scenario, plant, cache_dir=tmp_path / "pwa").model
+        controller = FastMPC(model.discretize(scenario.control.sample_time), np.column_stack([spec.x_min, spec.x_max]),
+                             np.column_stack([spec.u_min, spec.u_max]), spec.du_max, MPCSettings())
+        return track_campaign(scenario, plant, controller, recorder=recorder)
+
+
+PULSE = '''
+[[disturbances]]
+input = "d_C_R"
+time = {time}
+size = {size}
+'''
+
+
+@pytest.mark.parametrize("size, expect_event", [(0.05, False), (-0.09, True)])
+def test_disturbance_in_production_and_the_threshold(tmp_path, size, expect_event):
+    """Paper Figs. 10-12: +0.05 during production stays under the 0.08 threshold, -0.09 exceeds it."""
+    scenario = _scenario(tmp_path, PULSE.format(time=2.3, size=size))
+    result = _track(scenario, tmp_path)
+    assert all(t is not None for t in result.reached_h.values())
+    warnings = [text for _, level, text in result.events if "threshold" in text]
+    assert bool(warnings) == expect_event
+    after = (result.time_h > 2.3) & (result.time_h < 2.5)
+    assert abs(np.max(np.abs(result.x[after, 0] - 0.5)) - abs(size)) < 0.02  # the pulse moved C_R by ~size
+    assert np.all(np.abs(result.x[-5:, 0] - 0.393) <= 0.004)  # D reached at the end
+
+
+def test_track_records_a_readable_run(tmp_path):
+    scenario = _scenario(tmp_path, PULSE.format(time=0.7, size=-0.04))
+    spec = scenario.plant
+    with RunRecorder(tmp_path / "run.rrd", state_names=spec.state_names, input_names=spec.input_names) as recorder:
+        result = _track(scenario, tmp_path, recorder)
+    recording = read_recording(tmp_path / "run.rrd")
+    np.testing.assert_array_equal(recording.series["states/C_R/plant"].value, result.x[:, 0])
+    texts = [text for _, _, text in recording.events]
+    assert any("disturbance on d_C_R: -0.04" in t for t in texts)
+    assert any("reference is now product E" in t for t in texts)
+    u = result.u[:, 0]
+    assert np.all((u >= 0) & (u <= 3000)) and np.all(np.abs(np.diff(u)) <= 200 + 1e-9)
+
+
+@pytest.mark.parametrize("extra, message", [
+    ('\n[[campaign]]\nproduct = "Z"\nhours = 1.0\n', "campaign[3].product: 'Z' is not a product"),
+    (PULSE.format(time=1.0, size=0.1).replace("d_C_R", "d_X"), "disturbances[0].input: 'd_X' is not an input"),
+    (PULSE.format(time=1.0, size=0.1) + 'kind = "ramp"\n', "disturbances[0].kind: expected 'pulse' or 'step'"),
+])
+def test_bad_campaign_and_disturbances(tmp_path, extra, message):
+    with pytest.raises(SpecError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        _scenario(tmp_path, extra)
+
+
+def test_track_command(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "orchestrator", "track", "mimo_paper", "--save", tmp_path / "m.rrd",
+                             "--json", tmp_path / "m.json"], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert "product A: band reached" in result.stdout and (tmp_path / "m.rrd").is_file()
+    bad = subprocess.run([sys.executable, "-m", "orchestrator", "track", "--save", tmp_path], capture_output=True,
+                         text=True, timeout=120)
+    assert bad.returncode == 2 and "is a directory" in bad.stderr
