@@ -47,7 +47,7 @@ class RunRecorder:
     """
 
     def __init__(self, path, *, state_names, input_names, product_names=(), app_id: str = "cstr-orchestrator",
-                 batch: int = 500):
+                 batch: int = 2000):
         import rerun as rr
 
         self.path = Path(path)

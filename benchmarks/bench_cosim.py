@@ -1,0 +1,72 @@
+"""The inner loop over one SISO cycle's length (116 h, about 5,800 control steps) on the FMU.
+
+Identification and set-up are timed apart from the loop; after a warm-up run the loop runs
+with the recording on and off in the same run, so the logging overhead is a ratio (issue 6's targets: one full
+cycle in 3 s or less; logging 10 % of the loop or less).  The campaign follows the paper's
+sequence D-E-A-B-C with the hold times of its Table 3 (transition + production per slot).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from orchestrator import load_scenario
+from orchestrator.cosim import track_campaign
+from orchestrator.identification import identify_plant
+from orchestrator.scenario import CampaignStep
+from plant_models import open_plant
+from solvers.mpc import FastMPC, MPCSettings
+from viz.recording import RunRecorder
+
+# Table 3 (PWA column): transition + production hours per slot, sequence D-E-A-B-C
+CAMPAIGN = (("D", 0.600 + 0.198), ("E", 1.000 + 0.880), ("A", 52.200 + 44.282), ("B", 0.500 + 13.750),
+            ("C", 0.600 + 2.511))
+
+
+def _loop(scenario, model, recorder_path=None):
+    spec = scenario.plant
+    first = spec.product(scenario.campaign[0].product)
+    with open_plant(spec, x0=first.x, u0=first.u) as plant:
+        controller = FastMPC(model.discretize(scenario.control.sample_time), np.column_stack([spec.x_min, spec.x_max]),
+                             np.column_stack([spec.u_min, spec.u_max]), spec.du_max, MPCSettings())
+        controller.prepare()
+        if recorder_path is None:
+            result = track_campaign(scenario, plant, controller)
+        else:
+            with RunRecorder(recorder_path, state_names=spec.state_names, input_names=spec.input_names) as recorder:
+                result = track_campaign(scenario, plant, controller, recorder=recorder)
+    return result
+
+
+def run() -> dict:
+    scenario = load_scenario("siso_paper")
+    scenario = dataclasses.replace(scenario, campaign=tuple(CampaignStep(p, h) for p, h in CAMPAIGN))
+    started = time.perf_counter()
+    with open_plant(scenario.plant) as plant:
+        model = identify_plant(scenario, plant).model
+    identification = time.perf_counter() - started
+    _loop(scenario, model)  # warm-up: compiled kernels, solver set-ups, imports
+    with tempfile.TemporaryDirectory() as folder:
+        recorded_started = time.perf_counter()
+        recorded = _loop(scenario, model, Path(folder) / "cycle.rrd")
+        recorded_wall = time.perf_counter() - recorded_started
+        size = (Path(folder) / "cycle.rrd").stat().st_size
+    plain_started = time.perf_counter()
+    plain = _loop(scenario, model)
+    plain_wall = time.perf_counter() - plain_started
+    hours = float(recorded.time_h[-1])
+    return {
+        "steps": int(len(recorded.time_h)), "simulated_h": hours,
+        "identification_s": identification,
+        "loop_with_recording_s": recorded.wall_time_s, "loop_without_recording_s": plain.wall_time_s,
+        "including_setup_with_recording_s": recorded_wall, "including_setup_without_recording_s": plain_wall,
+        "simulated_h_per_wall_s": hours / recorded.wall_time_s,
+        "logging_overhead_fraction": recorded.wall_time_s / plain.wall_time_s - 1,
+        "recording_bytes": size, "reached_h": recorded.reached_h,
+        "target_cycle_s": 3.0, "meets_target": recorded.wall_time_s <= 3.0,
+    }
