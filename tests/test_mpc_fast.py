@@ -142,6 +142,7 @@ def test_state_outside_the_domain_is_clamped_and_reported(case):
     (dict(state_weight=(-1.0,)), "state_weight: weights must be positive semidefinite"),
     (dict(move_weight=(0.0,)), "move_weight: weights must be positive semidefinite"),
     (dict(mode="global"), "mode: expected"),
+    (dict(backend="osqp"), "backend: expected"),
 ])
 def test_bad_settings(case, settings, message):
     scenario, _ = case
@@ -173,3 +174,19 @@ def test_state_bound_screening_is_exact(case):
     pieces = screened._pieces.values()
     assert any(p.solver is not None for p in pieces)  # some steps needed the full QP
     assert all(p.relaxed_solver is not None for p in pieces)  # every step tried the relaxed QP first
+
+
+def test_qpsolvers_backend_gives_the_same_moves(case):
+    """The reference path through qpsolvers.solve_qp equals PIQP's set-up-once path."""
+    scenario, _ = case
+    spec = scenario.plant
+    start, target = (spec.product(p) for p in TRANSITIONS[scenario.name][0])
+    direct = _controller(case, tolerance=1e-10, max_iter=300, bias_gain=0.0)
+    through = _controller(case, tolerance=1e-10, max_iter=300, bias_gain=0.0, backend="qpsolvers")
+    x, u = start.x.copy(), start.u.copy()
+    for _ in range(10):
+        u_direct, _ = direct.control(x, u, target.x)
+        u_through, info = through.control(x, u, target.x)
+        assert info.status == "solved"
+        assert np.all(np.abs(u_direct - u_through) <= 1e-5 * direct.u_scale)
+        x, u = case[1].step(x, u_direct), u_direct

@@ -64,6 +64,9 @@ class MPCSettings:
     """PIQP's absolute and relative tolerances (eps_abs, eps_rel)."""
     screen_state_bounds: bool = True
     """Solve the QP without state bounds first and keep its solution when it respects them."""
+    backend: str = "piqp"
+    """``"piqp"``: PIQP's own set-up-once/update API (the hot loop); ``"qpsolvers"``: the full QP
+    handed to ``qpsolvers.solve_qp(..., solver="piqp")`` every step (a reference path)."""
 
     def check(self, n_states: int, n_inputs: int) -> None:
         """Raise `SolverInputError` naming the first invalid field."""
@@ -85,6 +88,8 @@ class MPCSettings:
             raise SolverInputError(f"state_constraint_stride: expected an integer >= 1, got {self.state_constraint_stride}")
         if self.terminal not in ("dare", "stage"):
             raise SolverInputError(f"terminal: expected 'dare' or 'stage', got {self.terminal!r}")
+        if self.backend not in ("piqp", "qpsolvers"):
+            raise SolverInputError(f"backend: expected 'piqp' or 'qpsolvers', got {self.backend!r}")
         if self.mode not in ("local", "ltv"):
             raise SolverInputError(f"mode: expected 'local' or 'ltv', got {self.mode!r}")
         if not 0 < self.tolerance < 1:
@@ -448,6 +453,8 @@ class FastMPC:
     def _solve(self, data, solver, x, u_prev, reference, pieces):
         c, h_l, h_u = self.qp_vectors(data, x, u_prev, reference, pieces)
         x_l, x_u = self.variable_bounds(u_prev)
+        if self.settings.backend == "qpsolvers":
+            return self._solve_with_qpsolvers(data, c, h_l, h_u, x_l, x_u, pieces, u_prev)
         ltv = self.settings.mode == "ltv"
         if not ltv and self.settings.screen_state_bounds:
             solution, status, result_info = self._solve_relaxed(data, c, h_l, h_u, x_l, x_u)
@@ -467,6 +474,23 @@ class FastMPC:
         result = solver.result
         solution = result.x
         return self._finish(solution, status, result.info, pieces, u_prev, slack=max(solution[self.Nc * self.nu:]))
+
+    def _solve_with_qpsolvers(self, data, c, h_l, h_u, x_l, x_u, pieces, u_prev):
+        """The full QP through ``qpsolvers.solve_qp`` (one-sided rows G z <= h), built every step."""
+        import qpsolvers
+
+        upper, lower = np.isfinite(h_u), np.isfinite(h_l)
+        G = np.vstack([data.G[upper], -data.G[lower]])
+        h = np.concatenate([h_u[upper], -h_l[lower]])
+        started = time.perf_counter()
+        solution = qpsolvers.solve_qp(np.asarray(data.P), c, G, h, lb=x_l, ub=x_u, solver="piqp",
+                                      eps_abs=self.settings.tolerance, eps_rel=self.settings.tolerance,
+                                      max_iter=self.settings.max_iter)
+        elapsed = time.perf_counter() - started
+        result_info = _QpsolversInfo(solve_time=elapsed, iter=0)
+        if solution is None:
+            return self._finish(np.full(len(c), np.nan), "qpsolvers: no solution", result_info, pieces, u_prev, 0.0)
+        return self._finish(solution, self._solved, result_info, pieces, u_prev, slack=max(solution[self.Nc * self.nu:]))
 
     def _solve_relaxed(self, data, c, h_l, h_u, x_l, x_u):
         """The QP without state bounds; its solution if that keeps the predicted states in bounds."""
@@ -503,6 +527,14 @@ class FastMPC:
             np.minimum(np.maximum(u, -self.du_max, out=u), self.du_max, out=u)
         u += u_prev
         return np.minimum(np.maximum(u, self._u_lo, out=u), self._u_hi, out=u), info
+
+
+@dataclass
+class _QpsolversInfo:
+    """The solve statistics the qpsolvers path can report (wall time of the call)."""
+
+    solve_time: float
+    iter: int
 
 
 def _fill_vectors_python(W, w, n_w, x_min, x_max, c, h_u, h_l, upper_start, lower_start, y):
