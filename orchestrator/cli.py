@@ -177,6 +177,66 @@ def _cmd_track(args: argparse.Namespace) -> int:
     return 130 if result.interrupted else 0
 
 
+def _cmd_schedule(args: argparse.Namespace) -> int:
+    from .identification import identify_plant
+    from .planning import milp_settings, plan_cycle, replay_plan, schedule_table
+
+    scenario = load_scenario(args.scenario)
+    if scenario.scheduling is None:
+        raise UserError(f"{scenario.path}: no [scheduling] table")
+    if args.json:
+        check_writable(args.json)
+    if args.time_limit is not None and not args.time_limit > 0:
+        raise UserError(f"--time-limit: expected a positive number of seconds, got {args.time_limit}")
+    if args.gap is not None and not 0 <= args.gap < 1:
+        raise UserError(f"--gap: expected a relative gap in [0, 1), got {args.gap}")
+    spec = scenario.plant
+    with open_plant(spec) as plant:
+        model = identify_plant(scenario, plant).model
+        settings = milp_settings(scenario, time_limit=args.time_limit, gap=args.gap)
+        schedule = plan_cycle(scenario, model, settings=settings, progress=_progress_printer())
+        margin = np.array([scenario.scheduling.quality_margin[n] for n in spec.state_names])
+        replay = replay_plan(schedule, plant, scenario.control.sample_time, margin)
+    print(f"\r{scenario.name}: integrated schedule ({schedule.solver['method']}, {schedule.solver['name']})" + " " * 30)
+    print(schedule_table(schedule, replay))
+    if args.json:
+        data = schedule.to_dict(scenario.control.sample_time)
+        data["replay"] = [{"product": r.product, "transition_end_state": r.transition_end_state.tolist(),
+                           "transition_end_excess": r.transition_end_excess.tolist(),
+                           "slot_end_state": r.production_end_state.tolist(),
+                           "slot_end_excess": r.production_end_excess.tolist()} for r in replay]
+        write_atomically(args.json, lambda handle: json.dump(_jsonable(data), handle, indent=1))
+        print(f"  schedule written to {args.json}")
+    return 0
+
+
+def _jsonable(value):
+    """NumPy scalars and arrays to plain JSON types."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
+def _progress_printer():
+    """A one-line progress display for long solves (transitions, then HiGHS's bound and gap)."""
+    def show(info: dict) -> None:
+        if info.get("stage") == "transitions":
+            a, b = info["pair"]
+            text = f"transitions {info['done']}/{info['total']} ({a} -> {b}), {info['time']:.1f} s"
+        else:
+            text = f"HiGHS {info['time']:.1f} s: profit {info['objective']:.6g}, bound {info['bound']:.6g}, gap {info['gap'] * 100:.2f} %"
+        print(f"\r  {text:<78}", end="", file=sys.stderr, flush=True)
+    return show
+
+
 def _campaign_markdown(scenario) -> str:
     rows = [f"| {i + 1} | {step.product} | {step.hours:g} |" for i, step in enumerate(scenario.campaign)]
     return "\n".join([f"## {scenario.name}: tracked campaign", "", "| slot | product | hours |", "|---|---|---|", *rows])
@@ -249,6 +309,14 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--save", type=Path, help="recording to write (default: runs/<scenario>_track.rrd)")
     track.add_argument("--json", type=Path, help="write a JSON summary")
     track.set_defaults(handler=_cmd_track)
+
+    schedule = commands.add_parser("schedule", help="solve the integrated scheduling and control problem (outer loop)")
+    schedule.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
+                          help=f"scenario file or name (default: {DEFAULT_SCENARIO})")
+    schedule.add_argument("--json", type=Path, help="write the schedule (with x_ref, u_ref on the control grid) as JSON")
+    schedule.add_argument("--time-limit", type=float, default=None, help="HiGHS time limit, s (default: the scenario's)")
+    schedule.add_argument("--gap", type=float, default=None, help="relative MIP gap (default: the scenario's)")
+    schedule.set_defaults(handler=_cmd_schedule)
 
     inspect = commands.add_parser("inspect", help="summarize a run's Rerun recording (read from the .rrd itself)")
     inspect.add_argument("recording", type=Path, help="the .rrd file")

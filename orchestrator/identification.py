@@ -35,11 +35,14 @@ class IdentificationResult:
     """The cache entry."""
 
 
-def plant_bounds(plant: FmuPlant) -> np.ndarray:
-    """Identification box from the plant spec, checked against the FMU's declared limits."""
+def plant_bounds(plant: FmuPlant, box: dict | None = None) -> np.ndarray:
+    """Identification box from the plant spec (or the scenario's narrower `box`), checked against the FMU's limits."""
     spec = plant.spec
     bounds = []
     for item in list(spec.states) + list(spec.inputs):
+        if box and item.name in box:
+            bounds.append(box[item.name])
+            continue
         lo, hi = plant.limits(item.name)
         if lo is not None and item.min < lo:
             raise UserError(f"{spec.path}: {item.name}: sample bound min = {item.min:g} is below the FMU's min {lo:g}")
@@ -76,7 +79,7 @@ def identify_plant(scenario: Scenario, plant: FmuPlant, *, cache_dir: Path | Non
     spec = plant.spec
     config = scenario.identification
     names = spec.state_names + spec.input_names
-    bounds = plant_bounds(plant)
+    bounds = plant_bounds(plant, config.bounds)
     fmu_hash, key = _cache_key(plant, scenario, bounds)
     cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     cache_file = cache_dir / f"{spec.name}_{key}.json"
@@ -84,6 +87,11 @@ def identify_plant(scenario: Scenario, plant: FmuPlant, *, cache_dir: Path | Non
         return IdentificationResult(model=PWAModel.load(cache_file), cached=True, cache_file=cache_file)
     partitioned = [names.index(n) for n in config.cells]
     nx = plant.n_states
+    reference = None
+    if config.reference:
+        reference = bounds.mean(axis=1)
+        for name, value in config.reference.items():
+            reference[names.index(name)] = value
     model = identify(
         lambda z: plant.derivatives(z[:, :nx], z[:, nx:]),
         bounds,
@@ -95,6 +103,7 @@ def identify_plant(scenario: Scenario, plant: FmuPlant, *, cache_dir: Path | Non
         partition=config.partition,
         continuity=config.continuity,
         optimize_breakpoints=config.optimize_breakpoints,
+        reference=reference,
     )
     model.provenance.update({"plant": spec.name, "fmu": str(plant.path), "fmu_sha256": fmu_hash,
                              "scenario": scenario.name, "cache_key": key})

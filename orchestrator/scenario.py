@@ -14,7 +14,7 @@ from plant_models.tomlcheck import TomlTable, read_toml
 
 from .errors import UserError
 
-__all__ = ["Scenario", "ControlSettings", "SimulationSettings", "IdentificationConfig", "CampaignStep", "Disturbance", "load_scenario", "resolve_scenario",
+__all__ = ["Scenario", "SchedulingConfig", "ProductEconomics", "InputCost", "ControlSettings", "SimulationSettings", "IdentificationConfig", "CampaignStep", "Disturbance", "load_scenario", "resolve_scenario",
            "SCENARIOS_DIR", "DEFAULT_SCENARIO"]
 
 SCENARIOS_DIR = Path(__file__).resolve().parent.parent / "scenarios"
@@ -54,6 +54,62 @@ class IdentificationConfig:
     """``"full"`` or ``"reference"`` (continuity at the centre of the unpartitioned inputs)."""
     optimize_breakpoints: bool = True
     """Optimize the breakpoints (problem 7) or keep them uniform."""
+    reference: dict[str, float] = field(default_factory=dict)
+    """``"reference"`` continuity: where the unpartitioned variables are held (default: box centre)."""
+    bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
+    """Sampling box per variable, within the plant spec's bounds (default: the spec's bounds)."""
+
+
+@dataclass(frozen=True)
+class SchedulingConfig:
+    """The outer loop's settings (see :class:`solvers.scheduling.SchedulingProblem`)."""
+
+    slots: int | None = None
+    """Number of slots N_s (default: one per product)."""
+    cycle_time: float | None = None
+    """T_c in h; None (``"free"`` in the file) leaves it free in `cycle_time_bounds`."""
+    cycle_time_bounds: tuple[float, float] | None = None
+    """[T_min, T_max] for a free cycle time."""
+    first_product: str | None = None
+    """Product fixed in slot 1 (removes rotations of a cyclic schedule)."""
+    quality_margin: dict[str, float] = field(default_factory=dict)
+    """x_margin per state (eqs. 27-29)."""
+    transition_steps: int = 40
+    """K: steps of every transition's grid."""
+    max_transition_time: float = 1.0
+    """Span of the K steps (h): the longest transition the plan can hold."""
+    encoding: str = "hull"
+    """Piece selection in the MILP: ``"hull"`` or ``"bigm"``."""
+    time_limit: float = 60.0
+    """HiGHS time limit of the sequencing MILP, s."""
+    transition_time_limit: float = 1.0
+    """HiGHS time limit of each transition MILP, s."""
+    mip_gap: float = 0.01
+    """Relative gap at which HiGHS stops."""
+
+
+@dataclass(frozen=True)
+class ProductEconomics:
+    """A product's economics (eqs. 10-11, 40; Table 6's inventory)."""
+
+    production_rate: float
+    """G_p, amount per hour of production."""
+    demand_rate: float
+    """d_p, demand per hour of cycle (D_p = d_p T_c)."""
+    price: float
+    """P_p per unit amount."""
+    inventory_cost: float = 0.0
+    """c_p of c_p (G_p - W_p / T_c) Theta_p / 2."""
+
+
+@dataclass(frozen=True)
+class InputCost:
+    """The price of an input flow (eq. 41)."""
+
+    price: float
+    """Cost per unit flow and hour."""
+    label: str = "raw material"
+    """Category it is reported under."""
 
 
 @dataclass(frozen=True)
@@ -99,6 +155,12 @@ class Scenario:
     """Products tracked by ``orchestrator track``, in order."""
     disturbances: tuple[Disturbance, ...] = ()
     """Disturbances injected during closed-loop runs."""
+    scheduling: SchedulingConfig | None = None
+    """Outer-loop settings (None: the scenario has no [scheduling] table)."""
+    products: dict[str, ProductEconomics] = field(default_factory=dict)
+    """Economics per product ([economics.products.NAME])."""
+    input_costs: dict[str, InputCost] = field(default_factory=dict)
+    """Priced inputs ([economics.inputs.NAME])."""
     description: str = ""
     """Free text."""
     path: Path | None = None
@@ -143,9 +205,89 @@ def load_scenario(argument: str | Path | None = None) -> Scenario:
     identification = _identification(root.table("identification"), plant)
     campaign = tuple(_campaign_step(t, plant) for t in root.tables("campaign"))
     disturbances = tuple(_disturbance(t, plant) for t in root.tables("disturbances"))
+    scheduling = _scheduling(root.table("scheduling"), plant) if "scheduling" in root.data else None
+    products, input_costs = _economics(root.table("economics"), plant, required=scheduling is not None)
     root.finish()
     return Scenario(name=name, plant=plant, control=control, simulation=simulation, identification=identification,
-                    campaign=campaign, disturbances=disturbances, description=description, path=path.resolve())
+                    campaign=campaign, disturbances=disturbances, description=description, path=path.resolve(),
+                    scheduling=scheduling, products=products, input_costs=input_costs)
+
+
+def _scheduling(table: TomlTable, plant: PlantSpec) -> SchedulingConfig:
+    names = [p.name for p in plant.products]
+    slots = table.integer("slots", len(names), minimum=1)
+    if slots < len(names):
+        raise SpecError(f"{table.where}.slots: {slots} slots cannot hold the {len(names)} products of plant {plant.name}")
+    raw = table.data.get("cycle_time")
+    if raw == "free":
+        table._used.add("cycle_time")
+        cycle_time = None
+    else:
+        cycle_time = table.number("cycle_time", required=True, positive=True)
+    bounds = None
+    if "cycle_time_bounds" in table.data:
+        value = table.data["cycle_time_bounds"]
+        table._used.add("cycle_time_bounds")
+        if not (isinstance(value, list) and len(value) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+                and 0 < value[0] < value[1]):
+            raise SpecError(f"{table.where}.cycle_time_bounds: expected [min, max] with 0 < min < max, got {value!r}")
+        bounds = (float(value[0]), float(value[1]))
+    if cycle_time is None and bounds is None:
+        raise SpecError(f"{table.where}.cycle_time_bounds: required when cycle_time = \"free\"")
+    first = table.string("first_product")
+    if first is not None and first not in names:
+        raise SpecError(f"{table.where}.first_product: '{first}' is not a product of plant {plant.name} ({', '.join(names)})")
+    margins = table.numbers_by_name("quality_margin", required=True)
+    for state in plant.state_names:
+        if state not in margins:
+            raise SpecError(f"{table.where}.quality_margin.{state}: missing (one margin per state: {', '.join(plant.state_names)})")
+    for state, value in margins.items():
+        if state not in plant.state_names:
+            raise SpecError(f"{table.where}.quality_margin.{state}: not a state of plant {plant.name} ({', '.join(plant.state_names)})")
+        if value <= 0:
+            raise SpecError(f"{table.where}.quality_margin.{state}: expected a number > 0, got {value:g}")
+    encoding = table.string("encoding", "hull")
+    if encoding not in ("hull", "bigm"):
+        raise SpecError(f"{table.where}.encoding: expected 'hull' or 'bigm', got '{encoding}'")
+    config = SchedulingConfig(
+        slots=slots, cycle_time=cycle_time, cycle_time_bounds=bounds, first_product=first, quality_margin=margins,
+        transition_steps=table.integer("transition_steps", 40, minimum=1),
+        max_transition_time=table.number("max_transition_time", 1.0, positive=True),
+        encoding=encoding, time_limit=table.number("time_limit", 60.0, positive=True),
+        transition_time_limit=table.number("transition_time_limit", 1.0, positive=True),
+        mip_gap=table.number("mip_gap", 0.01, nonnegative=True))
+    table.finish()
+    return config
+
+
+def _economics(table: TomlTable, plant: PlantSpec, *, required: bool):
+    names = [p.name for p in plant.products]
+    products_table = table.table("products", required=required)
+    products = {}
+    for name in list(products_table.data):
+        if name not in names:
+            raise SpecError(f"{products_table.where}.{name}: unknown product (plant {plant.name} has {', '.join(names)})")
+        item = products_table.table(name)
+        products[name] = ProductEconomics(
+            production_rate=item.number("production_rate", required=True, positive=True),
+            demand_rate=item.number("demand_rate", required=True, nonnegative=True),
+            price=item.number("price", required=True, nonnegative=True),
+            inventory_cost=item.number("inventory_cost", 0.0, nonnegative=True))
+        item.finish()
+    missing = [n for n in names if n not in products]
+    if required and missing:
+        raise SpecError(f"{products_table.where}: missing economics for product(s) {', '.join(missing)}")
+    inputs_table = table.table("inputs")
+    input_costs = {}
+    for name in list(inputs_table.data):
+        if name not in plant.input_names:
+            raise SpecError(f"{inputs_table.where}.{name}: not an input of plant {plant.name} ({', '.join(plant.input_names)})")
+        item = inputs_table.table(name)
+        input_costs[name] = InputCost(price=item.number("price", required=True, nonnegative=True),
+                                      label=item.string("label", "raw material"))
+        item.finish()
+    table.finish()
+    return products, input_costs
 
 
 def _campaign_step(table: TomlTable, plant: PlantSpec) -> CampaignStep:
@@ -189,10 +331,33 @@ def _identification(table: TomlTable, plant: PlantSpec) -> IdentificationConfig:
                                 ("continuity", continuity, ("full", "reference"))):
         if value not in allowed:
             raise SpecError(f"{table.where}.{key}: expected one of {', '.join(allowed)}, got '{value}'")
+    reference = table.numbers_by_name("reference")
+    for name in reference:
+        if name not in names:
+            raise SpecError(f"{table.where}.reference.{name}: not a state or input of plant {plant.name} ({', '.join(names)})")
     config = IdentificationConfig(cells=cells, partition=partition, continuity=continuity,
-                                  optimize_breakpoints=table.boolean("optimize_breakpoints", True))
+                                  optimize_breakpoints=table.boolean("optimize_breakpoints", True),
+                                  reference=reference, bounds=_identification_box(table.table("bounds"), plant))
     table.finish()
     return config
+
+
+def _identification_box(table: TomlTable, plant: PlantSpec) -> dict[str, tuple[float, float]]:
+    limits = {v.name: (v.min, v.max) for v in list(plant.states) + list(plant.inputs)}
+    box = {}
+    for name in list(table.data):
+        where = f"{table.where}.{name}"
+        if name not in limits:
+            raise SpecError(f"{where}: not a state or input of plant {plant.name} ({', '.join(limits)})")
+        value = table.data[name]
+        if not (isinstance(value, list) and len(value) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
+            raise SpecError(f"{where}: expected [min, max], got {value!r}")
+        lo, hi = float(value[0]), float(value[1])
+        if not limits[name][0] <= lo < hi <= limits[name][1]:
+            raise SpecError(f"{where}: expected min < max within the plant's bounds {list(limits[name])}, got {value}")
+        box[name] = (lo, hi)
+    table._used.update(table.data)
+    return box
 
 
 def _plant_spec(value: str, scenario_path: Path, table: TomlTable) -> PlantSpec:

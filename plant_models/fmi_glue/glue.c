@@ -328,6 +328,10 @@ static fmi2Status check_settable(ModelInstance *m, fmi2ValueReference vr, double
         return fmi2Error;
     default: /* states and fixed parameters: only before initialization ends */
         if (m->s.mode == MODE_INSTANTIATED || m->s.mode == MODE_INITIALIZATION) return fmi2OK;
+        /* Lenient beyond FMI 2.0: in Model Exchange a continuous state may also be set in
+           continuous-time mode, with the effect of fmi2SetContinuousStates (CasADi's
+           FmuFunction sets states this way). */
+        if (v->kind == KIND_STATE && m->type == fmi2ModelExchange && m->s.mode == MODE_STEP) return fmi2OK;
         log_message(m, fmi2Error, "logStatusError",
                     "fmi2SetReal: %s can only be set before fmi2ExitInitializationMode", v->name);
         return fmi2Error;

@@ -1,0 +1,134 @@
+"""The outer loop from a scenario: the scheduling problem's data, its solution, and the plan replayed on the FMU."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from plant_models import FmuPlant
+from solvers.pwa import PWAModel
+from solvers.scheduling import (InputPrice, MILPSettings, ProductData, Schedule, SchedulingProblem, TransitionGrid,
+                                solve_schedule)
+
+from .errors import UserError
+from .scenario import Scenario
+
+__all__ = ["scheduling_problem", "milp_settings", "plan_cycle", "replay_plan", "ReplaySlot", "schedule_table"]
+
+
+def scheduling_problem(scenario: Scenario, model: PWAModel, *, cycle_time: float | None = None,
+                       products: dict | None = None) -> SchedulingProblem:
+    """The integrated problem's data: the plant spec's steady states and bounds, the scenario's economics.
+
+    State and input bounds are the plant spec's, narrowed to the PWA model's domain (the
+    model is not valid outside it).  `cycle_time` and `products` (economics by name) override
+    the scenario's, for re-planning after a market event.
+    """
+    config = scenario.scheduling
+    if config is None:
+        raise UserError(f"{scenario.path}: no [scheduling] table (needed by the outer loop)")
+    spec = scenario.plant
+    economics = products or scenario.products
+    nx = len(spec.state_names)
+    lo, hi = model.bounds[:, 0], model.bounds[:, 1]
+    data = tuple(ProductData(name=p.name, x_ss=p.x, u_ss=p.u, production_rate=economics[p.name].production_rate,
+                             demand_rate=economics[p.name].demand_rate, price=economics[p.name].price,
+                             inventory_cost=economics[p.name].inventory_cost) for p in spec.products)
+    return SchedulingProblem(
+        products=data, n_slots=config.slots, state_names=tuple(spec.state_names), input_names=tuple(spec.input_names),
+        x_min=np.maximum(spec.x_min, lo[:nx]), x_max=np.minimum(spec.x_max, hi[:nx]),
+        u_min=np.maximum(spec.u_min, lo[nx:]), u_max=np.minimum(spec.u_max, hi[nx:]), du_max=spec.du_max,
+        quality_margin=np.array([config.quality_margin[n] for n in spec.state_names]),
+        grid=TransitionGrid(scenario.control.sample_time, config.transition_steps, config.max_transition_time),
+        cycle_time=cycle_time if cycle_time is not None else config.cycle_time,
+        cycle_time_bounds=config.cycle_time_bounds,
+        input_prices={n: InputPrice(c.price, c.label) for n, c in scenario.input_costs.items()},
+        first_product=config.first_product)
+
+
+def milp_settings(scenario: Scenario, *, time_limit: float | None = None, gap: float | None = None) -> MILPSettings:
+    """HiGHS settings from the scenario, with command-line overrides."""
+    config = scenario.scheduling
+    return MILPSettings(encoding=config.encoding, time_limit=time_limit or config.time_limit,
+                        mip_gap=config.mip_gap if gap is None else gap,
+                        transition_time_limit=config.transition_time_limit).check()
+
+
+def plan_cycle(scenario: Scenario, model: PWAModel, *, settings: MILPSettings | None = None, progress=None,
+               **overrides) -> Schedule:
+    """Solve the scenario's integrated problem on `model` (see :func:`solvers.scheduling.solve_schedule`)."""
+    problem = scheduling_problem(scenario, model, **overrides)
+    return solve_schedule(problem, model, settings or milp_settings(scenario), progress=progress)
+
+
+@dataclass
+class ReplaySlot:
+    """How the plant followed the plan's inputs open loop through one slot."""
+
+    product: str
+    transition_end_state: np.ndarray
+    """Plant state at the planned end of the transition."""
+    transition_end_excess: np.ndarray
+    """How far each state lies outside the band there (0 inside), in the state's unit."""
+    production_end_state: np.ndarray
+    """Plant state at the end of the slot."""
+    production_end_excess: np.ndarray
+
+
+def replay_plan(schedule: Schedule, plant: FmuPlant, h: float, margin: np.ndarray) -> list[ReplaySlot]:
+    """Apply u_ref open loop on the FMU over one cycle from the last product's steady state.
+
+    The plant is initialized at the steady state of the last slot's product; the states at
+    each planned transition end and slot end are compared with the product's band, so the PWA
+    model's mismatch is visible (no feedback corrects it here).
+    """
+    refs = schedule.references(h)
+    last = schedule.slots[-1].product
+    plant.initialize(x0=schedule.x_ss[last], u0=schedule.u_ss[last])
+    states = np.empty_like(refs.x_ref)
+    for j, u in enumerate(refs.u_ref):
+        states[j] = plant.step(u, h)
+    report = []
+    times = refs.time + h  # states[j] is the state at t_j + h
+    for slot in schedule.slots:
+        target = schedule.x_ss[slot.product]
+        marks = []
+        for t in (slot.start + slot.transition_time, slot.end):
+            j = int(np.clip(np.searchsorted(times, t - 1e-9), 0, len(times) - 1))
+            marks.append((states[j], np.maximum(np.abs(states[j] - target) - margin, 0.0)))
+        report.append(ReplaySlot(slot.product, marks[0][0], marks[0][1], marks[1][0], marks[1][1]))
+    return report
+
+
+def schedule_table(schedule: Schedule, replay: list[ReplaySlot] | None = None) -> str:
+    """The schedule in the form of the paper's Tables 3 and 6."""
+    solver = schedule.solver
+    size = solver.get("model_size", {})
+    econ = schedule.economics
+    lines = [
+        f"sequence            {'-'.join(schedule.sequence)}",
+        f"cycle time (h)      {schedule.cycle_time:.3f}" + (f"   (idle {schedule.idle_time:.3f})" if schedule.idle_time > 1e-6 else ""),
+        "transition times    " + ", ".join(f"{s.transition_time:.3f}" for s in schedule.slots),
+        "production times    " + ", ".join(f"{s.production_time:.3f}" for s in schedule.slots),
+        f"revenue ($/h)       {econ['revenue']:.2f}",
+    ]
+    for label, value in econ["costs"].items():
+        lines.append(f"{label + ' ($/h)':<20}{value:.2f}")
+    if econ.get("inventory"):
+        lines.append(f"{'inventory ($/h)':<20}{econ['inventory']:.2f}")
+    lines += [
+        f"profit ($/h)        {econ['profit']:.2f}",
+        f"gap                 {solver['mip_gap'] * 100:.2f} % (bound {solver.get('profit_bound', float('nan')):.2f} $/h)"
+        + ("   [time limit: best schedule found]" if solver.get("time_limited") else ""),
+        f"solve time (s)      {solver.get('wall_time', solver.get('solve_time', 0.0)):.2f}"
+        f" (transitions {solver.get('transition_time', 0.0):.2f}, sequencing {solver.get('solve_time', 0.0):.3f})",
+        f"model size          {size.get('variables', 0)} variables ({size.get('binaries', 0)} binary), "
+        f"{size.get('constraints', 0)} constraints",
+    ]
+    if replay:
+        lines.append("plan replayed open loop on the FMU (distance outside the band):")
+        for r in replay:
+            lines.append(f"  {r.product}: transition end {np.array2string(r.transition_end_excess, precision=4)}, "
+                         f"slot end {np.array2string(r.production_end_excess, precision=4)}")
+    return "\n".join(lines)

@@ -1,0 +1,13 @@
+"""Outer loop: the integrated scheduling and control problem (paper problem 43).
+
+`IntegratedMILP` on the PWA model (HiGHS) and `IntegratedMINLP`, the original problem on the
+nonlinear dynamics (CasADi + Bonmin), take the same `SchedulingProblem` and return a `Schedule`.
+"""
+
+from .decomposition import SequencingMILP, plan_transitions, solve_schedule, time_value
+from .milp import GROUPS, IntegratedMILP, cycle_economics
+from .problem import InputPrice, MILPSettings, ProductData, SchedulingProblem, TransitionGrid
+from .schedule import References, Schedule, SlotPlan
+
+__all__ = ["SequencingMILP", "plan_transitions", "solve_schedule", "time_value", "GROUPS", "IntegratedMILP", "cycle_economics", "InputPrice", "MILPSettings",
+           "ProductData", "SchedulingProblem", "TransitionGrid", "References", "Schedule", "SlotPlan"]

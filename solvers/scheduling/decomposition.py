@@ -1,0 +1,246 @@
+"""Solving problem (43) by its structure: transitions per product pair, then the sequence.
+
+Every slot's transition starts at the previous product's steady state and ends in the next
+product's band (eqs. 31-38), so its trajectory depends on the pair (p, q) alone; the slots are
+coupled only through the time they take (eqs. 15-18) and what they cost (eq. 41).  Hence:
+
+1. every p -> q transition is planned by the slot block of (43) alone (the same rows:
+   dynamics 19-23, bounds 24-26, end of transition 27-30, linking, cost), minimizing
+   mu theta + input cost, where mu is the value of an hour of production (the largest
+   production margin: spare time goes to the most profitable product);
+2. the sequencing MILP (assignment, production, demand, timing, inventory, profit) selects
+   one planned transition per slot through z_pqs = y_p,s-1 y_q,s.
+
+The plan is feasible for (43) by construction.  A valid upper bound comes from the same
+sequencing MILP with every transition replaced by its bounds (theta >= tau_pq from the
+reachable sets, mu theta + cost >= the pair MILP's dual bound): the gap reported is
+(bound - profit) / profit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import multiprocessing
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import SolverFailure
+from ..pwa.model import PWAModel
+from .linear import INF, LinearModel
+from .milp import _HIGHS_VERSION, IntegratedMILP, cycle_economics
+from .problem import MILPSettings, SchedulingProblem
+from .schedule import Schedule, SlotPlan
+from .transitions import TransitionResult, heuristic_transition
+
+__all__ = ["plan_transitions", "plan_transition", "SequencingMILP", "solve_schedule", "time_value"]
+
+
+def time_value(problem: SchedulingProblem) -> float:
+    """mu: the largest production margin P_p G_p - c . u_ss,p (value of one more hour of production)."""
+    prices = problem.input_price_vector
+    return max(q.price * q.production_rate - prices @ q.u_ss for q in problem.products)
+
+
+def plan_transitions(problem: SchedulingProblem, model: PWAModel, settings: MILPSettings | None = None, *,
+                     progress=None) -> dict[tuple[int, int], TransitionResult]:
+    """Plan every ordered pair's transition on the PWA model (one small MILP each).
+
+    Each MILP starts from the simulated :func:`heuristic_transition` and stops at an absolute
+    gap of ``1e-4 mu T_c`` (negligible against the cycle's value) or its time limit.  With
+    ``settings.workers > 1`` the pairs are solved in that many processes (one HiGHS thread each).
+    """
+    settings = (settings or MILPSettings()).check()
+    P = len(problem.products)
+    pairs = list(itertools.permutations(range(P), 2))
+    results = {}
+    started = time.perf_counter()
+
+    def done(result):
+        results[(result.prev, result.nxt)] = result
+        if progress is not None:
+            progress({"stage": "transitions", "done": len(results), "total": len(pairs),
+                      "pair": (problem.products[result.prev].name, problem.products[result.nxt].name),
+                      "time": time.perf_counter() - started})
+
+    if settings.workers > 1 and len(pairs) > 1:
+        single = dataclasses.replace(settings, threads=1)
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=settings.workers, mp_context=context) as pool:
+            futures = [pool.submit(plan_transition, problem, model, single, a, b) for a, b in pairs]
+            for future in as_completed(futures):
+                done(future.result())
+    else:
+        for a, b in pairs:
+            done(plan_transition(problem, model, settings, a, b))
+    return {pair: results[pair] for pair in pairs}
+
+
+def plan_transition(problem: SchedulingProblem, model: PWAModel, settings: MILPSettings, a: int, b: int) -> TransitionResult:
+    """The a -> b transition minimizing mu theta + input cost (see :func:`plan_transitions`)."""
+    started = time.perf_counter()
+    mu = time_value(problem)
+    milp = IntegratedMILP(problem, model, settings, pair=(a, b), time_value=mu, transition_bounds=None)
+    tau = milp.time_bound
+    if not np.isfinite(tau):
+        return TransitionResult(a, b, "Unreachable", None, None, None, np.inf, np.inf, np.inf, np.inf,
+                                time.perf_counter() - started)
+    guess = heuristic_transition(problem, milp._discrete, a, b)
+    start = milp.start_vector([(b, *guess)]) if guess is not None else None
+    run = milp._run(milp.profit_cost, start=start, gap=settings.mip_gap / 10, abs_gap=1e-4 * mu * problem.max_cycle_time,
+                    time_limit=settings.transition_time_limit)
+    values = run["values"]
+    if values is None:
+        return TransitionResult(a, b, run["status"], None, None, None, np.inf, np.inf, tau, -run["bound"],
+                                time.perf_counter() - started)
+    slot = milp.slots[0]
+    end = int(np.argmax(values[slot.y4])) + 1
+    theta = float(problem.grid.times[end])
+    objective = -run["objective"]
+    return TransitionResult(a, b, run["status"], values[slot.x], values[slot.u], end, theta, objective - mu * theta,
+                            tau, min(-run["bound"], objective), time.perf_counter() - started)
+
+
+@dataclass
+class _SequencedSlot:
+    theta: int
+    cost: int
+
+
+class SequencingMILP(IntegratedMILP):
+    """The scheduling level of (43) over planned transitions (``relaxation``: over their bounds)."""
+
+    def __init__(self, problem: SchedulingProblem, transitions: dict, settings: MILPSettings | None = None, *,
+                 relaxation: bool = False):
+        self.problem = problem
+        self.settings = (settings or MILPSettings()).check()
+        self.pair = None
+        self.transitions = transitions
+        self.relaxation = relaxation
+        self.time_value = time_value(problem)
+        started = time.perf_counter()
+        self._build()
+        self.build_time = time.perf_counter() - started
+
+    def _build(self):
+        p = self.problem
+        lm = self.lm = LinearModel()
+        P, S = len(p.products), p.n_slots
+        self.n_slots = S
+        T_max = p.max_cycle_time
+        self.T = lm.variables((), p.cycle_time, p.cycle_time) if p.cycle_time is not None else lm.variables((), *p.cycle_time_bounds)
+        self.y = lm.binaries((P, S))
+        self.Th = lm.variables((P, S), 0.0, T_max)
+        self.slots = [_SequencedSlot(theta=int(lm.variables((), 0.0, INF)), cost=int(lm.variables((), 0.0, INF)))
+                      for _ in range(S)]
+        theta = np.full((P, P), np.inf)
+        cost = np.zeros((P, P))
+        for (a, b), result in self.transitions.items():
+            if self.relaxation:
+                theta[a, b], cost[a, b] = result.time_bound, result.objective_bound
+            else:
+                theta[a, b], cost[a, b] = result.transition_time, result.input_cost
+        possible = np.isfinite(theta) & np.isfinite(cost)
+        theta, cost = np.where(possible, theta, 0.0), np.where(possible, cost, 0.0)
+        self._assignment_rows(P, S)
+        self._production_rows(P, S, T_max)
+        self.z = self._pair_flow(P, S, possible)
+        mu = self.time_value
+        for s, slot in enumerate(self.slots):
+            z = self.z[:, :, s].ravel()
+            if self.relaxation:
+                lm.row(np.append(slot.theta, z), np.append(1.0, -theta.ravel()), 0.0, INF, "cuts")
+                lm.row(np.concatenate([[slot.theta, slot.cost], z]), np.concatenate([[mu, 1.0], -cost.ravel()]),
+                       0.0, INF, "cuts")
+            else:
+                lm.row(np.append(slot.theta, z), np.append(1.0, -theta.ravel()), 0.0, 0.0, "end")
+                lm.row(np.append(slot.cost, z), np.append(1.0, -cost.ravel()), 0.0, 0.0, "cost")
+        self._inventory = self._inventory_rows(P, S)
+        objective = np.zeros(lm.n_cols)
+        self._production_objective(objective)
+        for slot in self.slots:
+            objective[slot.cost] -= 1.0
+        self._inventory_objective(objective)
+        self.profit_cost = objective
+
+    def profit_bound(self) -> float:
+        """An upper bound on the profit per hour (valid when the model is the relaxation).
+
+        Fixed T_c: HiGHS's dual bound over T_c.  Free T_c: after Dinkelbach's iterations
+        converge at lambda*, N - lambda* T <= B for every plan, so N / T <= lambda* + max(B, 0) / T_min.
+        """
+        p = self.problem
+        if p.cycle_time is not None:
+            result = self._checked(self._run(self.profit_cost))
+            return float(result["bound"]) / p.cycle_time
+        ratio = 0.0
+        for _ in range(20):
+            cost = self.profit_cost.copy()
+            cost[self.T] -= ratio
+            result = self._checked(self._run(cost))
+            values = result["values"]
+            numerator, T = float(self.profit_cost @ values), float(values[self.T])
+            if numerator - ratio * T <= 1e-6 * max(1.0, abs(numerator)):
+                break
+            ratio = numerator / T
+        return ratio + max(float(result["bound"]), 0.0) / p.cycle_time_bounds[0]
+
+    def _schedule(self, result: dict) -> Schedule:
+        p = self.problem
+        v = result["values"]
+        T = float(v[self.T])
+        sequence = [int(np.argmax(v[self.y[:, s]])) for s in range(self.n_slots)]
+        plans, start = [], 0.0
+        for s, prod in enumerate(sequence):
+            planned = self.transitions[(sequence[s - 1], prod)]
+            production = float(v[self.Th[:, s]].sum())
+            plans.append(SlotPlan(product=p.products[prod].name, start=start, transition_time=planned.transition_time,
+                                  production_time=production, amount=production * p.products[prod].production_rate,
+                                  grid_times=p.grid.times.copy(), x=planned.x, u=planned.u, end_index=planned.end_index))
+            start += planned.transition_time + production
+        solver = {"name": f"HiGHS {_HIGHS_VERSION}", "status": result["status"], "mip_gap": result["gap"],
+                  "objective": result["objective"], "bound": result["bound"], "nodes": result["nodes"],
+                  "solve_time": result["time"], "model_size": self.size(), "time_limited": result["status"] != "Optimal"}
+        return Schedule(products=p.product_names, state_names=list(p.state_names), input_names=list(p.input_names),
+                        slots=plans, cycle_time=T, economics=cycle_economics(p, plans, T), solver=solver,
+                        x_ss={q.name: q.x_ss for q in p.products}, u_ss={q.name: q.u_ss for q in p.products})
+
+
+def solve_schedule(problem: SchedulingProblem, model: PWAModel, settings: MILPSettings | None = None, *,
+                   progress=None) -> Schedule:
+    """Plan the cycle: transitions per pair, the sequencing MILP, and the bound that certifies the gap.
+
+    Returns
+    -------
+    Schedule
+        ``solver["mip_gap"]`` is the certified gap of the integrated problem (bound from the
+        relaxed sequencing MILP), ``solver["sequencing"]`` the sequencing MILP's own report,
+        ``solver["transitions"]`` each pair's status, times and bounds.
+    """
+    settings = (settings or MILPSettings()).check()
+    started = time.perf_counter()
+    transitions = plan_transitions(problem, model, settings, progress=progress)
+    transition_time = time.perf_counter() - started
+    if not any(t.x is not None for t in transitions.values()):
+        raise SolverFailure("no product-to-product transition reaches its target band on the PWA model "
+                            "(check the quality margins and the transition grid's max_time)", "infeasible")
+    schedule = SequencingMILP(problem, transitions, settings).solve(progress=progress)
+    upper = SequencingMILP(problem, transitions, settings, relaxation=True).profit_bound()
+    profit = schedule.profit
+    gap = max(0.0, upper - profit) / max(abs(profit), 1e-9)
+    schedule.solver.update({
+        "method": "decomposition",
+        "sequencing_gap": schedule.solver["mip_gap"],
+        "mip_gap": gap,
+        "profit_bound": upper,
+        "transition_time": transition_time,
+        "wall_time": time.perf_counter() - started,
+        "time_value": time_value(problem),
+        "transitions": [{"from": problem.products[t.prev].name, "to": problem.products[t.nxt].name, "status": t.status,
+                         "theta": t.transition_time, "theta_bound": t.time_bound, "input_cost": t.input_cost,
+                         "solve_time": t.solve_time} for t in transitions.values()],
+    })
+    return schedule

@@ -1,0 +1,759 @@
+"""The integrated scheduling and control MILP on a PWA model (paper problem 43), solved by HiGHS.
+
+Built once from a :class:`SchedulingProblem` and a continuous-time :class:`PWAModel`; every
+transition uses the problem's :class:`TransitionGrid`, on which each piece is discretized
+exactly (zero-order hold) for every step length.
+
+Variables per slot s: the assignment y_ps (eqs. 8-9), production times Theta_ps (12-14), the
+transition time theta_s (30), states x_s,k on the grid points k = 0..K and inputs u_s,k on the
+steps k = 0..K-1 (19, 24-26), the end-of-transition binaries y4_s,k (27-28) and y5_s (29), the
+piece selection (20-23) and, for priced inputs, w_s,k = u_s,k while the transition lasts (the
+transition term of eq. 41).  The linking rows (31-36) start every transition from the previous
+slot's product (slot 1 from the last: the cycle repeats); the targets (37-38) are the product's
+steady state.
+
+Objective: the cycle's revenue minus input costs (transition and production) minus inventory
+(Table 6's term, with Theta_p^2 as a PWL); divided by T_c it is the profit per unit time (39).
+With T_c free, Dinkelbach's iterations maximize the ratio exactly.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import os
+import sys
+import itertools
+import time
+from dataclasses import dataclass
+
+import highspy
+import numpy as np
+
+from ..errors import SolverFailure, SolverInputError
+from ..pwa.model import PWAModel
+from .linear import INF, LinearModel
+from .problem import MILPSettings, SchedulingProblem
+from .schedule import Schedule, SlotPlan
+from .transitions import earliest_entry, reachable_boxes
+
+__all__ = ["IntegratedMILP", "cycle_economics", "GROUPS"]
+
+try:
+    _HIGHS_VERSION = importlib.metadata.version("highspy")
+except importlib.metadata.PackageNotFoundError:  # pragma: no cover
+    _HIGHS_VERSION = "?"
+
+GROUPS = {
+    "assignment": "product assignment (eqs. 8-9)",
+    "demand": "production and demand (eqs. 10-11)",
+    "production": "production time (eqs. 12-14)",
+    "timing": "timing (eqs. 15-18)",
+    "dynamics": "PWA dynamics and piece selection (eqs. 19-23)",
+    "moves": "input moves (eq. 26)",
+    "end": "end of transition (eqs. 27-30)",
+    "linking": "linking (eqs. 31-38)",
+    "cost": "transition input cost (eqs. 41-42)",
+    "inventory": "inventory cost",
+    "cuts": "transition-time bounds",
+}
+
+
+@dataclass
+class _SlotVariables:
+    x: np.ndarray       # (K + 1, nx)
+    u: np.ndarray       # (K, nu)
+    y4: np.ndarray      # (K,) end at grid point k + 1
+    y5: np.ndarray      # (nx, 2) which state left which side of the band last
+    theta: int
+    w: np.ndarray       # (K, nu) or empty
+    selection: list = None  # per step: (lam, xi) for "hull", list of interval binaries for "bigm"
+
+
+class IntegratedMILP:
+    """Problem (43) with the PWA dynamics, built once; :meth:`solve` runs HiGHS.
+
+    Parameters
+    ----------
+    problem : SchedulingProblem
+        Products, economics, bounds, grid.
+    model : PWAModel
+        Rectangular PWA right-hand side dx/dt = f(x, u) (``n_states`` set).
+    settings : MILPSettings, optional
+    transition_bounds : ndarray, shape (P, P), optional
+        tau_pq, lower bounds on the transition times (see :func:`minimum_transition_times`);
+        computed when ``settings.transition_cuts`` and not given.
+    pair : tuple of int, optional
+        Internal: build a single transition p -> q (one slot) minimizing its time.
+    """
+
+    def __init__(self, problem: SchedulingProblem, model: PWAModel, settings: MILPSettings | None = None, *,
+                 transition_bounds: np.ndarray | None = None, pair: tuple[int, int] | None = None,
+                 time_value: float = 0.0):
+        self.problem = problem
+        self.model = model
+        self.settings = (settings or MILPSettings()).check()
+        self._check_model()
+        self.pair = pair
+        self.time_value = time_value
+        started = time.perf_counter()
+        self._discrete = self._discretize()
+        self.piece_lo, self.piece_hi = self._piece_boxes()
+        if pair is None and self.settings.transition_cuts and transition_bounds is None:
+            transition_bounds = self.minimum_transition_times()
+        self.transition_bounds = transition_bounds
+        self._build()
+        self.build_time = time.perf_counter() - started
+
+    def minimum_transition_times(self) -> np.ndarray:
+        """tau_pq from the reachable boxes (+inf where q's band is out of reach from p)."""
+        p = self.problem
+        P = len(p.products)
+        tau = np.zeros((P, P))
+        for a, b in itertools.permutations(range(P), 2):
+            L, U, _, _ = reachable_boxes(p, self._discrete, self.piece_lo, self.piece_hi, p.products[a].x_ss,
+                                         p.products[a].u_ss)
+            k = earliest_entry(p, L, U, p.products[b].x_ss)
+            tau[a, b] = np.inf if k is None else p.grid.times[k]
+        return tau
+
+    # ------------------------------------------------------------------ model checks
+
+    def _check_model(self):
+        m, p = self.model, self.problem
+        nx, nu = len(p.state_names), len(p.input_names)
+        if m.partition != "rectangular":
+            raise SolverInputError(f"model: the MILP encodes rectangular partitions, got '{m.partition}'")
+        if m.n_states != nx or m.n_inputs != nx + nu:
+            raise SolverInputError(f"model: expected a right-hand side of {nx} states and {nu} inputs, "
+                                   f"got {m.n_states} states and {m.n_inputs} inputs")
+        lo = np.maximum(np.concatenate([p.x_min, p.u_min]), m.bounds[:, 0])
+        hi = np.minimum(np.concatenate([p.x_max, p.u_max]), m.bounds[:, 1])
+        if np.any(lo > hi):
+            raise SolverInputError("model: its domain does not overlap the problem's bounds")
+        self.z_lo, self.z_hi = lo, hi
+        for prod in p.products:
+            z = np.concatenate([prod.x_ss, prod.u_ss])
+            if np.any(z < lo - 1e-9) or np.any(z > hi + 1e-9):
+                raise SolverInputError(f"products.{prod.name}: its steady state lies outside the PWA model's domain "
+                                       f"{m.bounds.tolist()}")
+
+    def _discretize(self) -> list:
+        steps = self.problem.grid.step_lengths
+        cache = {}
+        for h in steps:
+            key = round(float(h), 12)
+            if key not in cache:
+                cache[key] = self.model.discretize(float(h))
+        return [cache[round(float(h), 12)] for h in steps]
+
+    def _piece_boxes(self) -> tuple[np.ndarray, np.ndarray]:
+        """[lo, hi] of every piece in every dimension of z, intersected with the problem's bounds."""
+        m = self.model
+        n = m.n_inputs
+        lo = np.tile(self.z_lo, (m.n_pieces, 1))
+        hi = np.tile(self.z_hi, (m.n_pieces, 1))
+        for piece, cell in enumerate(np.ndindex(*m.cells_shape)):
+            for axis, d in enumerate(m.partitioned):
+                lo[piece, d] = max(lo[piece, d], m.breakpoints[axis][cell[axis]])
+                hi[piece, d] = min(hi[piece, d], m.breakpoints[axis][cell[axis] + 1])
+        del n
+        return lo, hi
+
+    # ------------------------------------------------------------------ building
+
+    def _build(self):
+        p, s = self.problem, self.settings
+        lm = self.lm = LinearModel()
+        P = len(p.products)
+        S = 1 if self.pair is not None else p.n_slots
+        self.n_slots = S
+        K = p.grid.steps
+        nx, nu = len(p.state_names), len(p.input_names)
+        T_max = p.max_cycle_time
+        t_grid = p.grid.times
+        if self.pair is not None:
+            self.T = lm.variables((), 0.0, 0.0)
+        elif p.cycle_time is not None:
+            self.T = lm.variables((), p.cycle_time, p.cycle_time)
+        else:
+            self.T = lm.variables((), *p.cycle_time_bounds)
+        self.y = lm.binaries((P, S))
+        self.Th = lm.variables((P, S), 0.0, T_max)
+        self.slots = []
+        prices = p.input_price_vector
+        for _ in range(S):
+            x = lm.variables((K + 1, nx), p.x_min, p.x_max)
+            u = lm.variables((K, nu), p.u_min, p.u_max)
+            y4 = lm.binaries(K)
+            y5 = lm.binaries((nx, 2))
+            theta = int(lm.variables((), 0.0, t_grid[-1]))
+            w = lm.variables((K, nu), 0.0, p.u_max) if np.any(prices > 0) else np.empty((K, 0), int)
+            self.slots.append(_SlotVariables(x=x, u=u, y4=y4, y5=y5, theta=theta, w=w, selection=[]))
+        if self.pair is not None:
+            self._fix_pair()
+        self._assignment_rows(P, S)
+        self._production_rows(P, S, T_max)
+        for index, slot in enumerate(self.slots):
+            self._dynamics_rows(slot)
+            self._move_rows(slot)
+            self._end_rows(index, slot)
+            self._linking_rows(index, slot)
+            self._cost_rows(slot)
+        self._cuts = None
+        if self.transition_bounds is not None and self.pair is None:
+            self._cuts = self._cut_rows(P, S)
+        self._inventory = self._inventory_rows(P, S) if self.pair is None else None
+        self._objective()
+
+    def _fix_pair(self):
+        """One transition p -> q: fixed assignment, the reachable boxes as state bounds."""
+        lm, p = self.lm, self.problem
+        prev, nxt = self.pair
+        lm.fix(self.y, 0.0)
+        lm.fix(self.y[nxt, 0], 1.0)
+        slot = self.slots[0]
+        L, U, uL, uU = reachable_boxes(p, self._discrete, self.piece_lo, self.piece_hi, p.products[prev].x_ss,
+                                       p.products[prev].u_ss)
+        lm.tighten(slot.x, L, U)
+        lm.tighten(slot.u, uL, uU)
+        first = earliest_entry(p, L, U, p.products[nxt].x_ss)
+        self.time_bound = np.inf if first is None else float(p.grid.times[first])
+        if first is not None and first > 1:
+            lm.fix(slot.y4[: first - 1], 0.0)
+
+    def _previous(self, slot_index: int) -> np.ndarray:
+        """y_p,s-1 columns (the last slot for slot 1); for a pair problem, the fixed product."""
+        if self.pair is not None:
+            return None
+        return self.y[:, (slot_index - 1) % self.n_slots]
+
+    def _assignment_rows(self, P, S):
+        lm, p = self.lm, self.problem
+        if self.pair is not None:
+            return
+        for prod in range(P):
+            if S == P:
+                lm.row(self.y[prod], 1.0, 1.0, 1.0, "assignment")
+            else:
+                lm.row(self.y[prod], 1.0, 1.0, INF, "assignment")
+                for s in range(S):
+                    lm.row([self.y[prod, s], self.y[prod, s - 1]], 1.0, -INF, 1.0, "assignment")
+        for s in range(S):
+            lm.row(self.y[:, s], 1.0, 1.0, 1.0, "assignment")
+        if p.first_product is not None:
+            lm.fix(self.y[p.product_names.index(p.first_product), 0], 1.0)
+
+    def _production_rows(self, P, S, T_max):
+        lm, p = self.lm, self.problem
+        if self.pair is not None:
+            lm.fix(self.Th, 0.0)
+            return
+        for prod in range(P):
+            for s in range(S):
+                lm.row([self.Th[prod, s], self.y[prod, s]], [1.0, -T_max], -INF, 0.0, "production")
+            G, d = p.products[prod].production_rate, p.products[prod].demand_rate
+            lm.row(np.append(self.Th[prod], self.T), np.append(np.full(S, G), -d), 0.0, INF, "demand")
+        cols = np.concatenate([[sl.theta for sl in self.slots], self.Th.ravel(), [self.T]])
+        vals = np.concatenate([np.ones(S), np.ones(P * S), [-1.0]])
+        lm.row(cols, vals, -INF, 0.0, "timing")
+
+    def _dynamics_rows(self, slot: _SlotVariables):
+        if self.settings.encoding == "hull":
+            self._hull_rows(slot)
+        else:
+            self._bigm_rows(slot)
+
+    def _hull_rows(self, slot):
+        lm, nx = self.lm, len(self.problem.state_names)
+        n_pieces = self.model.n_pieces
+        lo, hi = self.piece_lo, self.piece_hi
+        valid = np.all(lo <= hi, axis=1)
+        pieces = np.flatnonzero(valid)
+        n = self.model.n_inputs
+        for k, disc in enumerate(self._discrete):
+            lam = lm.binaries(len(pieces))
+            xi = lm.variables((len(pieces), n), np.minimum(lo[pieces], 0.0), np.maximum(hi[pieces], 0.0))
+            slot.selection.append((lam, xi, pieces))
+            lm.row(lam, 1.0, 1.0, 1.0, "dynamics")
+            z = np.concatenate([slot.x[k], slot.u[k]])
+            for d in range(n):
+                lm.row(np.append(xi[:, d], z[d]), np.append(-np.ones(len(pieces)), 1.0), 0.0, 0.0, "dynamics")
+                for j, piece in enumerate(pieces):
+                    lm.row([xi[j, d], lam[j]], [1.0, -lo[piece, d]], 0.0, INF, "dynamics")
+                    lm.row([xi[j, d], lam[j]], [1.0, -hi[piece, d]], -INF, 0.0, "dynamics")
+            for i in range(nx):
+                cols, vals = [slot.x[k + 1, i]], [1.0]
+                for j, piece in enumerate(pieces):
+                    row = np.concatenate([disc.A[piece, i], disc.B[piece, i]])
+                    cols.extend(xi[j].tolist())
+                    vals.extend((-row).tolist())
+                    cols.append(lam[j])
+                    vals.append(-disc.C[piece, i])
+                lm.row(cols, vals, 0.0, 0.0, "dynamics")
+        del n_pieces
+
+    def _bigm_rows(self, slot):
+        lm, m = self.lm, self.model
+        p = self.problem
+        nx = len(p.state_names)
+        n_part = len(m.partitioned)
+        z_lo, z_hi = self.z_lo, self.z_hi
+        for k, disc in enumerate(self._discrete):
+            z = np.concatenate([slot.x[k], slot.u[k]])
+            intervals = []
+            for axis, d in enumerate(m.partitioned):
+                bp = m.breakpoints[axis]
+                b = lm.binaries(len(bp) - 1)
+                intervals.append(b)
+                lm.row(b, 1.0, 1.0, 1.0, "dynamics")
+                lm.row(np.append(b, z[d]), np.append(-bp[:-1], 1.0), 0.0, INF, "dynamics")
+                lm.row(np.append(b, z[d]), np.append(-bp[1:], 1.0), -INF, 0.0, "dynamics")
+            slot.selection.append(intervals)
+            for piece, cell in enumerate(np.ndindex(*m.cells_shape)):
+                if np.any(self.piece_lo[piece] > self.piece_hi[piece]):
+                    lm.row([intervals[a][cell[a]] for a in range(n_part)], 1.0, -INF, n_part - 1, "dynamics")
+                    continue
+                selectors = [intervals[a][cell[a]] for a in range(n_part)]
+                for i in range(nx):
+                    a = np.concatenate([disc.A[piece, i], disc.B[piece, i]])
+                    c = disc.C[piece, i]
+                    low = c + np.minimum(a * z_lo, a * z_hi).sum()
+                    high = c + np.maximum(a * z_lo, a * z_hi).sum()
+                    m_up = p.x_max[i] - low      # max of x' - a z - c
+                    m_down = high - p.x_min[i]   # max of a z + c - x'
+                    cols = np.concatenate([[slot.x[k + 1, i]], z, selectors])
+                    lm.row(cols, np.concatenate([[1.0], -a, np.full(n_part, m_up)]), -INF, c + n_part * m_up, "dynamics")
+                    lm.row(cols, np.concatenate([[1.0], -a, np.full(n_part, -m_down)]), c - n_part * m_down, INF, "dynamics")
+
+    def _move_rows(self, slot):
+        lm, p = self.lm, self.problem
+        h = p.grid.step_lengths
+        h0 = p.grid.first_step
+        for k in range(len(h) - 1):
+            limit = p.du_max * (h[k] + h[k + 1]) / (2 * h0)
+            for i in range(len(p.input_names)):
+                if np.isfinite(limit[i]):
+                    lm.row([slot.u[k + 1, i], slot.u[k, i]], [1.0, -1.0], -limit[i], limit[i], "moves")
+
+    def _end_rows(self, index, slot):
+        lm, p = self.lm, self.problem
+        K = p.grid.steps
+        t = p.grid.times
+        lm.row(slot.y4, 1.0, 1.0, 1.0, "end")
+        lm.row(np.append(slot.y4, slot.theta), np.append(-t[1:], 1.0), 0.0, 0.0, "end")
+        lm.row(slot.y5.ravel(), 1.0, 1.0, 1.0, "end")
+        y = self.y[:, index]
+        margin = p.quality_margin
+        x_ss = np.array([prod.x_ss for prod in p.products])  # (P, nx)
+        for j in range(len(p.state_names)):
+            M = p.x_max[j] - p.x_min[j] + margin[j]
+            for k in range(1, K + 1):
+                e = slot.y4[k - 1]
+                # (27): x_k within the band of the slot's product when the transition ends at k
+                lm.row(np.concatenate([[slot.x[k, j]], y, [e]]), np.concatenate([[1.0], -(x_ss[:, j] - margin[j]), [-M]]),
+                       -M, INF, "end")
+                lm.row(np.concatenate([[slot.x[k, j]], y, [e]]), np.concatenate([[1.0], -(x_ss[:, j] + margin[j]), [M]]),
+                       -INF, M, "end")
+                # (29): x_k-1 above (y5 = 1) or below (y5 = 0) the band
+                lm.row(np.concatenate([[slot.x[k - 1, j]], y, [e, slot.y5[j, 1]]]),
+                       np.concatenate([[1.0], -(x_ss[:, j] + margin[j]), [-M, -M]]), -2 * M, INF, "end")
+                lm.row(np.concatenate([[slot.x[k - 1, j]], y, [e, slot.y5[j, 0]]]),
+                       np.concatenate([[1.0], -(x_ss[:, j] - margin[j]), [M, M]]), -INF, 2 * M, "end")
+
+    def _linking_rows(self, index, slot):
+        lm, p = self.lm, self.problem
+        prev = self._previous(index)
+        x_ss = np.array([prod.x_ss for prod in p.products])
+        u_ss = np.array([prod.u_ss for prod in p.products])
+        move0 = p.du_max * p.grid.step_lengths[0] / p.grid.first_step
+        for j in range(len(p.state_names)):
+            if prev is None:
+                lm.fix(slot.x[0, j], x_ss[self.pair[0], j])
+            else:
+                lm.row(np.append(slot.x[0, j], prev), np.append(1.0, -x_ss[:, j]), 0.0, 0.0, "linking")
+        for i in range(len(p.input_names)):
+            limit = move0[i] if np.isfinite(move0[i]) else INF
+            if prev is None:
+                u0 = u_ss[self.pair[0], i]
+                lm.row([slot.u[0, i]], 1.0, u0 - limit, u0 + limit, "linking")
+            else:
+                lm.row(np.append(slot.u[0, i], prev), np.append(1.0, -u_ss[:, i]), -limit, limit, "linking")
+
+    def _cost_rows(self, slot):
+        lm, p = self.lm, self.problem
+        K = p.grid.steps
+        if slot.w.shape[1] == 0:
+            return
+        prices = p.input_price_vector
+        _, u_upper = self.lm.bounds()
+        for k in range(K):
+            later = slot.y4[k:]  # the transition still runs on step k when it ends at point k + 1 or later
+            for i in np.flatnonzero(prices > 0):
+                U = u_upper[slot.u[k, i]]
+                lm.row(np.concatenate([[slot.w[k, i], slot.u[k, i]], later]),
+                       np.concatenate([[1.0, -1.0], np.full(len(later), -U)]), -U, INF, "cost")
+
+    def _pair_flow(self, P, S, possible: np.ndarray) -> np.ndarray:
+        """z_pqs = y_p,s-1 y_q,s (exact for binary y through the two flow rows); impossible pairs fixed to 0."""
+        lm = self.lm
+        z = lm.variables((P, P, S), 0.0, 1.0)
+        lm.fix(z[~possible | np.eye(P, dtype=bool)], 0.0)
+        for s in range(S):
+            for prod in range(P):
+                lm.row(np.append(z[prod, :, s], self.y[prod, s - 1]), np.append(np.ones(P), -1.0), 0.0, 0.0, "assignment")
+                lm.row(np.append(z[:, prod, s], self.y[prod, s]), np.append(np.ones(P), -1.0), 0.0, 0.0, "assignment")
+        return z
+
+    def _cut_rows(self, P, S):
+        tau = np.asarray(self.transition_bounds, float)
+        possible = np.isfinite(tau)
+        z = self._pair_flow(P, S, possible)
+        tau = np.where(possible, tau, 0.0)
+        for s in range(S):
+            self.lm.row(np.append(self.slots[s].theta, z[:, :, s].ravel()), np.append(1.0, -tau.ravel()), 0.0, INF, "cuts")
+        return z
+
+    def _inventory_rows(self, P, S):
+        """sq_p <= PWL of Theta_p^2 on [0, T_c] (incremental form) for products with an inventory cost."""
+        lm, p = self.lm, self.problem
+        if not any(prod.inventory_cost > 0 for prod in p.products):
+            return None
+        n = self.settings.inventory_segments
+        width = p.cycle_time / n
+        sq = {}
+        for prod in range(P):
+            if p.products[prod].inventory_cost <= 0:
+                continue
+            delta = lm.variables(n, 0.0, 1.0)
+            order = lm.binaries(n - 1)
+            for j in range(n - 1):
+                lm.row([delta[j + 1], order[j]], [1.0, -1.0], -INF, 0.0, "inventory")
+                lm.row([order[j], delta[j]], [1.0, -1.0], -INF, 0.0, "inventory")
+            lm.row(np.append(self.Th[prod], delta), np.append(np.ones(S), -width * np.ones(n)), 0.0, 0.0, "inventory")
+            sq[prod] = (delta, width**2 * (2 * np.arange(n) + 1), order)
+        return sq
+
+    def _objective(self):
+        """Cost vector of the cycle's profit N (to be maximized); the Dinkelbach term is added in solve."""
+        lm, p = self.lm, self.problem
+        cost = np.zeros(lm.n_cols)
+        prices = p.input_price_vector
+        if self.pair is not None:
+            cost[self.slots[0].theta] = -self.time_value
+            for i in np.flatnonzero(prices > 0):
+                cost[self.slots[0].w[:, i]] -= prices[i] * p.grid.step_lengths
+            self.profit_cost = cost
+            return
+        self._production_objective(cost)
+        h = p.grid.step_lengths
+        for slot in self.slots:
+            for i in np.flatnonzero(prices > 0):
+                cost[slot.w[:, i]] -= prices[i] * h
+        self._inventory_objective(cost)
+        self.profit_cost = cost
+
+    def _production_objective(self, cost: np.ndarray) -> None:
+        """Revenue minus the steady input cost of every hour of production (eqs. 40-41)."""
+        p = self.problem
+        prices = p.input_price_vector
+        for prod_index, prod in enumerate(p.products):
+            cost[self.Th[prod_index]] += prod.price * prod.production_rate - prices @ prod.u_ss
+
+    def _inventory_objective(self, cost: np.ndarray) -> None:
+        """- sum_p c_p G_p (Theta_p T_c - Theta_p^2) / 2 per cycle, Theta_p^2 through its PWL."""
+        p = self.problem
+        for prod_index, (delta, slopes, _order) in (self._inventory or {}).items():
+            prod = p.products[prod_index]
+            factor = prod.inventory_cost * prod.production_rate / 2
+            cost[self.Th[prod_index]] -= factor * p.cycle_time
+            cost[delta] += factor * slopes
+
+    # ------------------------------------------------------------------ starting solutions
+
+    def start_vector(self, transitions: list, production: np.ndarray | None = None) -> np.ndarray:
+        """Column values of a complete solution from one (product, x, u, end_index) per slot.
+
+        `production` (P, S) gives the production times (full model only).  Binaries are exact;
+        HiGHS checks the vector and uses it as its first incumbent when it is feasible.
+        """
+        lower, upper = self.lm.bounds()
+        values = np.clip(np.zeros(self.lm.n_cols), lower, upper)
+        products = [t[0] for t in transitions]
+        for s, (prod, x, u, end) in enumerate(transitions):
+            self._slot_start(values, self.slots[s], x, u, end, self.problem.products[prod].x_ss)
+        if self.pair is None:
+            values[self.y] = 0.0
+            values[self.y[products, np.arange(self.n_slots)]] = 1.0
+            values[self.Th] = production
+            if self._cuts is not None:
+                values[self._cuts] = 0.0
+                for s, prod in enumerate(products):
+                    values[self._cuts[products[s - 1], prod, s]] = 1.0
+            if self._inventory:
+                width = self.problem.cycle_time / self.settings.inventory_segments
+                for prod, (delta, _slopes, order) in self._inventory.items():
+                    filled = np.clip(production[prod].sum() / width - np.arange(len(delta)), 0.0, 1.0)
+                    values[delta] = filled
+                    values[order] = (filled[1:] > 0).astype(float)
+        return values
+
+    def _slot_start(self, values, slot, x, u, end, target):
+        p, m = self.problem, self.model
+        values[slot.x] = x
+        values[slot.u] = u
+        values[slot.y4] = 0.0
+        values[slot.y4[end - 1]] = 1.0
+        values[slot.theta] = p.grid.times[end]
+        values[slot.y5] = 0.0
+        before = x[end - 1]
+        outside = np.flatnonzero(np.abs(before - target) > p.quality_margin)
+        j = int(outside[0]) if outside.size else 0
+        values[slot.y5[j, 1 if before[j] > target[j] else 0]] = 1.0
+        if slot.w.size:
+            w = u.copy()
+            w[end:] = 0.0
+            values[slot.w] = w
+        for k, selection in enumerate(slot.selection):
+            z = np.concatenate([x[k], u[k]])
+            if self.settings.encoding == "hull":
+                lam, xi, pieces = selection
+                values[lam] = 0.0
+                values[xi] = 0.0
+                j = int(np.searchsorted(pieces, m.locate(z)))
+                values[lam[j]] = 1.0
+                values[xi[j]] = z
+            else:
+                index = m.interval_indices(z)[0]
+                for axis, binaries in enumerate(selection):
+                    values[binaries] = 0.0
+                    values[binaries[index[axis]]] = 1.0
+
+    # ------------------------------------------------------------------ solving
+
+    def size(self) -> dict:
+        """Variables, binaries, constraints and nonzeros of the model."""
+        return self.lm.size()
+
+    def _highs(self, cost: np.ndarray, relaxed_groups=(), time_limit=None, gap=None, abs_gap=None, progress=None):
+        lm = self.lm
+        h = _new_highs()
+        h.setOptionValue("output_flag", bool(self.settings.verbose))
+        h.setOptionValue("time_limit", float(time_limit if time_limit is not None else self.settings.time_limit))
+        h.setOptionValue("mip_rel_gap", float(gap if gap is not None else self.settings.mip_gap))
+        h.setOptionValue("threads", int(self.settings.threads))
+        if abs_gap is not None:
+            h.setOptionValue("mip_abs_gap", float(abs_gap))
+        h.setOptionValue("random_seed", 0)
+        lp = highspy.HighsLp()
+        lp.num_col_ = lm.n_cols
+        lp.num_row_ = lm.n_rows
+        lb, ub = lm.bounds()
+        lp.col_cost_ = -cost  # HiGHS minimizes
+        lp.col_lower_ = lb
+        lp.col_upper_ = ub
+        row_lo = np.array(lm.row_lo)
+        row_hi = np.array(lm.row_hi)
+        if relaxed_groups:
+            mask = np.isin(np.array(lm.row_group), list(relaxed_groups))
+            row_lo[mask], row_hi[mask] = -INF, INF
+        lp.row_lower_ = row_lo
+        lp.row_upper_ = row_hi
+        A = self._csc if hasattr(self, "_csc") else lm.matrix()
+        self._csc = A
+        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+        lp.a_matrix_.start_ = A.indptr
+        lp.a_matrix_.index_ = A.indices
+        lp.a_matrix_.value_ = A.data
+        lp.integrality_ = [highspy.HighsVarType.kInteger if flag else highspy.HighsVarType.kContinuous
+                           for flag in lm.integrality]
+        h.passModel(lp)
+        if progress is not None:
+            _subscribe_progress(h, progress)
+        return h
+
+    def _run(self, cost, start: np.ndarray | None = None, **options):
+        h = self._highs(cost, **options)
+        if start is not None:
+            solution = highspy.HighsSolution()
+            solution.col_value = list(start)
+            solution.value_valid = True
+            h.setSolution(solution)
+        started = time.perf_counter()
+        h.run()
+        elapsed = time.perf_counter() - started
+        status = h.modelStatusToString(h.getModelStatus())
+        info = h.getInfo()
+        has_solution = info.primal_solution_status == 2
+        values = np.array(h.getSolution().col_value) if has_solution else None
+        return {"status": status, "values": values, "time": elapsed, "gap": info.mip_gap,
+                "objective": -info.objective_function_value if has_solution else None,
+                "bound": -info.mip_dual_bound, "nodes": info.mip_node_count}
+
+    def solve(self, *, progress=None) -> Schedule:
+        """Solve with HiGHS; a free cycle time runs Dinkelbach's iterations (each a MILP).
+
+        Parameters
+        ----------
+        progress : callable, optional
+            Called with a dict (time, objective, bound, gap[, nodes]) while HiGHS works.
+
+        Returns
+        -------
+        Schedule
+            With ``solver["status"]`` HiGHS's model status (``"Optimal"``, or ``"Time limit
+            reached"`` for a best-found schedule with its gap).
+
+        Raises
+        ------
+        SolverFailure
+            No schedule was found (infeasible data: the message names the constraint groups
+            whose relaxation makes the model feasible; or the time limit without a schedule).
+        """
+        started = time.perf_counter()
+        iterations = []
+        if self.problem.cycle_time is None and self.pair is None:
+            ratio = 0.0
+            for _ in range(20):
+                cost = self.profit_cost.copy()
+                cost[self.T] -= ratio
+                result = self._checked(self._run(cost, progress=progress))
+                values = result["values"]
+                numerator = float(self.profit_cost @ values)
+                T = float(values[self.T])
+                iterations.append({"lambda": ratio, "cycle_time": T, "profit_rate": numerator / T,
+                                   "status": result["status"], "time": result["time"]})
+                if numerator - ratio * T <= 1e-6 * max(1.0, abs(numerator)):
+                    break
+                ratio = numerator / T
+        else:
+            result = self._checked(self._run(self.profit_cost, progress=progress))
+        schedule = self._schedule(result)
+        schedule.solver.update({"wall_time": time.perf_counter() - started, "build_time": self.build_time,
+                                "dinkelbach": iterations})
+        return schedule
+
+    def _checked(self, result: dict) -> dict:
+        if result["values"] is not None:
+            return result
+        status = result["status"]
+        if status == "Infeasible":
+            raise SolverFailure(f"HiGHS: the integrated MILP is infeasible; {self.diagnose()}", status)
+        raise SolverFailure(f"HiGHS: no schedule found (status: {status}, {result['time']:.1f} s)", status)
+
+    def diagnose(self) -> str:
+        """Which constraint groups, each relaxed alone, make the model feasible."""
+        culprits = []
+        present = sorted(set(self.lm.row_group))
+        for group in present:
+            result = self._run(np.zeros(self.lm.n_cols), relaxed_groups=(group,), time_limit=10.0, gap=1.0)
+            if result["values"] is not None:
+                culprits.append(GROUPS.get(group, group))
+        if not culprits:
+            return "no single constraint group explains it (bounds or several groups together)"
+        return "relaxing any one of these makes it feasible: " + "; ".join(culprits)
+
+    # ------------------------------------------------------------------ reading the solution
+
+    def _schedule(self, result: dict) -> Schedule:
+        p = self.problem
+        v = result["values"]
+        T = float(v[self.T])
+        y = v[self.y] > 0.5
+        Th = v[self.Th]
+        grid_t = p.grid.times
+        plans, start = [], 0.0
+        for s, slot in enumerate(self.slots):
+            prod = int(np.argmax(y[:, s]))
+            end_index = int(np.argmax(v[slot.y4])) + 1
+            theta = float(grid_t[end_index])
+            production = float(Th[:, s].sum())
+            plans.append(SlotPlan(product=p.products[prod].name, start=start, transition_time=theta,
+                                  production_time=production, amount=production * p.products[prod].production_rate,
+                                  grid_times=grid_t.copy(), x=v[slot.x], u=v[slot.u], end_index=end_index))
+            start += theta + production
+        economics = self._economics(plans, T) if self.pair is None else {}
+        solver = {"name": f"HiGHS {_HIGHS_VERSION}",
+                  "status": result["status"], "mip_gap": result["gap"], "objective": result["objective"],
+                  "bound": result["bound"], "nodes": result["nodes"], "solve_time": result["time"],
+                  "encoding": self.settings.encoding, "model_size": self.size(),
+                  "time_limited": result["status"] != "Optimal"}
+        return Schedule(products=p.product_names, state_names=list(p.state_names), input_names=list(p.input_names),
+                        slots=plans, cycle_time=T, economics=economics, solver=solver,
+                        x_ss={q.name: q.x_ss for q in p.products}, u_ss={q.name: q.u_ss for q in p.products})
+
+    def _economics(self, plans, T) -> dict:
+        return cycle_economics(self.problem, plans, T)
+
+
+_BANNER_SHOWN = [False]
+
+
+def _new_highs() -> highspy.Highs:
+    """A HiGHS instance; the first one of the process prints a banner on stdout before any
+    option applies, so it is created with the C-level stdout sent to /dev/null."""
+    if _BANNER_SHOWN[0]:
+        return highspy.Highs()
+    _BANNER_SHOWN[0] = True
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as sink:
+            os.dup2(sink.fileno(), 1)
+            return highspy.Highs()
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def _subscribe_progress(h, progress, every: float = 0.5) -> None:
+    """Report improving solutions at once and the search state at most every `every` seconds."""
+    last = [-every]
+
+    def report(out, force=False):
+        if force or out.running_time - last[0] >= every:
+            last[0] = out.running_time
+            progress({"time": out.running_time, "objective": -out.mip_primal_bound, "bound": -out.mip_dual_bound,
+                      "gap": out.mip_gap, "nodes": out.mip_node_count})
+
+    h.cbMipImprovingSolution.subscribe(lambda event: report(event.data_out, force=True))
+    h.cbMipInterrupt.subscribe(lambda event: report(event.data_out))
+
+
+def cycle_economics(problem: SchedulingProblem, plans: list[SlotPlan], T: float) -> dict:
+    """Revenue, costs by category, inventory and profit per hour of cycle (and per cycle) of a plan.
+
+    Transition input costs integrate the planned inputs over the transition (eq. 42);
+    production costs use the product's steady input; inventory is
+    sum_p c_p (G_p - W_p / T_c) Theta_p / 2 evaluated exactly.
+    """
+    products = {q.name: q for q in problem.products}
+    prices = problem.input_price_vector
+    revenue = 0.0
+    costs: dict[str, float] = {}
+    inventory = 0.0
+    produced = {name: 0.0 for name in products}
+    for plan in plans:
+        q = products[plan.product]
+        produced[plan.product] += plan.production_time
+        h = np.diff(plan.grid_times)[: plan.end_index]
+        transition_use = (plan.u[: plan.end_index] * h[:, None]).sum(axis=0)
+        for i, name in enumerate(problem.input_names):
+            if prices[i] > 0:
+                label = problem.input_prices[name].label
+                costs[label] = costs.get(label, 0.0) + prices[i] * (transition_use[i] + q.u_ss[i] * plan.production_time)
+    for name, theta in produced.items():
+        q = products[name]
+        revenue += q.price * q.production_rate * theta
+        amount = q.production_rate * theta
+        inventory += q.inventory_cost * (q.production_rate - amount / T) * theta / 2
+    per_hour = {label: value / T for label, value in costs.items()}
+    profit = (revenue - sum(costs.values())) / T - inventory
+    return {
+        "revenue": revenue / T,
+        "costs": per_hour,
+        "inventory": inventory,
+        "profit": profit,
+        "per_cycle": {"revenue": revenue, "costs": costs, "inventory": inventory * T, "profit": profit * T},
+        "amounts": {name: products[name].production_rate * theta for name, theta in produced.items()},
+        "demands": {name: q.demand_rate * T for name, q in products.items()},
+    }

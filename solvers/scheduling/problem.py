@@ -1,0 +1,246 @@
+"""Plain data of the integrated scheduling and control problem (paper eqs. 8-43) and its time grid.
+
+Nothing here knows about FMUs or files: the orchestrator fills these dataclasses from a
+scenario and the plant spec, and :mod:`.milp` / :mod:`.minlp` solve them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import SolverInputError
+
+__all__ = ["ProductData", "InputPrice", "TransitionGrid", "SchedulingProblem", "MILPSettings"]
+
+
+@dataclass(frozen=True)
+class ProductData:
+    """One product p: its steady state and its economics."""
+
+    name: str
+    """Product name."""
+    x_ss: np.ndarray
+    """Steady state x_ss,p (eq. 31)."""
+    u_ss: np.ndarray
+    """Steady input u_ss,p (eq. 34)."""
+    production_rate: float
+    """G_p: amount made per hour of production (eq. 10, W_p = G_p Theta_p)."""
+    demand_rate: float
+    """d_p: demand per hour of cycle; the demand of a cycle is D_p = d_p T_c (eq. 11)."""
+    price: float
+    """P_p: price per unit amount (eq. 40)."""
+    inventory_cost: float = 0.0
+    """c_p of the inventory cost rate c_p (G_p - W_p / T_c) Theta_p / 2 (Table 6); 0: none."""
+
+
+@dataclass(frozen=True)
+class InputPrice:
+    """The cost of an input (raw material, utility) per unit of input per hour (eq. 41)."""
+
+    price: float
+    """P_r or P_u: cost per unit input flow and hour."""
+    label: str = "raw material"
+    """Cost category it is reported under."""
+
+
+@dataclass(frozen=True)
+class TransitionGrid:
+    """The time grid of every transition: K steps growing geometrically from the control step.
+
+    Step k lasts ``h_k = h_0 r^k`` with r chosen so that the K steps span `max_time` (r = 1,
+    a uniform grid, when K h_0 already does).  Short transitions are resolved at the control
+    step; a transition of tens of hours still fits in K steps (at a relative resolution r - 1).
+    """
+
+    first_step: float
+    """h_0: the first (and shortest) step, normally the control sample step."""
+    steps: int
+    """K: number of steps of every transition."""
+    max_time: float
+    """The span of the K steps: the longest transition the problem can represent."""
+
+    def __post_init__(self):
+        if not self.first_step > 0:
+            raise SolverInputError(f"first_step: expected a positive step, got {self.first_step}")
+        if self.steps < 1:
+            raise SolverInputError(f"steps: expected at least 1 step, got {self.steps}")
+        if not self.max_time >= self.first_step:
+            raise SolverInputError(f"max_time: expected at least the first step {self.first_step:g}, got {self.max_time}")
+
+    @property
+    def ratio(self) -> float:
+        """The growth ratio r of consecutive steps."""
+        K, h0, span = self.steps, self.first_step, self.max_time
+        if K * h0 >= span:
+            return 1.0
+        lo, hi = 1.0, 2.0
+        while h0 * (hi**K - 1) / (hi - 1) < span:
+            hi *= 2
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            if h0 * (mid**K - 1) / (mid - 1) < span:
+                lo = mid
+            else:
+                hi = mid
+        return hi
+
+    @property
+    def step_lengths(self) -> np.ndarray:
+        """h_k, k = 0..K-1."""
+        r = self.ratio
+        if r == 1.0:
+            return np.full(self.steps, self.first_step)
+        return self.first_step * r ** np.arange(self.steps)
+
+    @property
+    def times(self) -> np.ndarray:
+        """t_k, k = 0..K: the grid points from the start of the transition."""
+        return np.concatenate([[0.0], np.cumsum(self.step_lengths)])
+
+
+@dataclass(frozen=True)
+class MILPSettings:
+    """How the integrated MILP is encoded and solved."""
+
+    encoding: str = "hull"
+    """PWA piece selection (eqs. 19-23): ``"hull"``, one binary per piece and disaggregated
+    (convex-hull) variables; ``"bigm"``, one binary per interval of each partitioned dimension
+    and big-M rows per piece with M computed from the bounds (the paper's form)."""
+    time_limit: float = 60.0
+    """Wall-time limit of HiGHS, s."""
+    mip_gap: float = 0.01
+    """Relative MIP gap at which HiGHS stops."""
+    threads: int = 2
+    """HiGHS threads."""
+    transition_time_limit: float = 1.0
+    """Wall-time limit of each p -> q transition MILP, s."""
+    workers: int = 1
+    """Processes that solve the p -> q transition MILPs side by side."""
+    transition_cuts: bool = True
+    """Add theta_s >= sum_pq tau_pq z_pqs with tau_pq a lower bound on the p -> q transition time
+    (each from a one-slot MILP on the same model): valid, and it tightens the relaxation."""
+    inventory_segments: int = 16
+    """Segments of the PWL Theta^2 in the inventory cost (only when inventory costs are set)."""
+    verbose: bool = False
+    """Let HiGHS print its log."""
+
+    def check(self) -> "MILPSettings":
+        if self.encoding not in ("hull", "bigm"):
+            raise SolverInputError(f"encoding: expected 'hull' or 'bigm', got '{self.encoding}'")
+        if not self.time_limit > 0:
+            raise SolverInputError(f"time_limit: expected a positive number of seconds, got {self.time_limit}")
+        if not self.transition_time_limit > 0:
+            raise SolverInputError(f"transition_time_limit: expected a positive number of seconds, got {self.transition_time_limit}")
+        if self.workers < 1:
+            raise SolverInputError(f"workers: expected at least 1, got {self.workers}")
+        if not 0 <= self.mip_gap < 1:
+            raise SolverInputError(f"mip_gap: expected a gap in [0, 1), got {self.mip_gap}")
+        if self.inventory_segments < 1:
+            raise SolverInputError(f"inventory_segments: expected at least 1, got {self.inventory_segments}")
+        return self
+
+
+@dataclass(frozen=True)
+class SchedulingProblem:
+    """The data of the integrated problem (43), checked on construction.
+
+    Cycle time: a number fixes T_c (the paper's MILP); ``None`` leaves it free in
+    `cycle_time_bounds`, and the profit per unit time is then maximized exactly by
+    Dinkelbach's iterations.
+    """
+
+    products: tuple[ProductData, ...]
+    """The products (each made in at least one slot)."""
+    n_slots: int
+    """Number of slots N_s >= number of products."""
+    state_names: tuple[str, ...]
+    """Names of x's components."""
+    input_names: tuple[str, ...]
+    """Names of u's components."""
+    x_min: np.ndarray
+    """State bounds (eq. 24)."""
+    x_max: np.ndarray
+    u_min: np.ndarray
+    """Input bounds (eq. 25)."""
+    u_max: np.ndarray
+    du_max: np.ndarray
+    """Largest input move per control step (eq. 26); scaled by the step length on the grid."""
+    quality_margin: np.ndarray
+    """x_margin per state: a state within x_ss +- margin meets the product's quality (eqs. 27-29)."""
+    grid: TransitionGrid
+    """Time grid of the transitions."""
+    cycle_time: float | None = None
+    """T_c (None: free)."""
+    cycle_time_bounds: tuple[float, float] | None = None
+    """[T_min, T_max] when the cycle time is free."""
+    input_prices: dict[str, InputPrice] = field(default_factory=dict)
+    """Cost of each priced input (unpriced inputs cost nothing)."""
+    first_product: str | None = None
+    """Fix this product in slot 1 (a cyclic schedule has no first slot: this only removes
+    rotated copies of every solution)."""
+
+    def __post_init__(self):
+        self._check()
+
+    def _check(self):
+        names = [p.name for p in self.products]
+        if not names:
+            raise SolverInputError("products: expected at least one product")
+        if len(set(names)) != len(names):
+            raise SolverInputError(f"products: duplicate names in {names}")
+        if self.n_slots < len(names):
+            raise SolverInputError(f"slots: {self.n_slots} slots cannot hold {len(names)} products (each is made once per cycle)")
+        if len(names) < 2:
+            raise SolverInputError("products: a cyclic schedule needs at least two products")
+        nx, nu = len(self.state_names), len(self.input_names)
+        for label, value, n in (("x_min", self.x_min, nx), ("x_max", self.x_max, nx), ("u_min", self.u_min, nu),
+                                ("u_max", self.u_max, nu), ("du_max", self.du_max, nu),
+                                ("quality_margin", self.quality_margin, nx)):
+            if np.shape(value) != (n,):
+                raise SolverInputError(f"{label}: expected {n} values, got shape {np.shape(value)}")
+        if np.any(np.asarray(self.quality_margin) <= 0):
+            raise SolverInputError(f"quality_margin: expected positive margins, got {list(self.quality_margin)}")
+        for p in self.products:
+            for label in ("production_rate", "demand_rate", "price", "inventory_cost"):
+                value = getattr(p, label)
+                if not math.isfinite(value) or value < 0:
+                    raise SolverInputError(f"products.{p.name}.{label}: expected a number >= 0, got {value}")
+            if not p.production_rate > 0:
+                raise SolverInputError(f"products.{p.name}.production_rate: expected a number > 0, got {p.production_rate}")
+            for label, value, lo, hi in (("x_ss", p.x_ss, self.x_min, self.x_max), ("u_ss", p.u_ss, self.u_min, self.u_max)):
+                if np.any(value < lo) or np.any(value > hi):
+                    raise SolverInputError(f"products.{p.name}.{label}: {list(value)} lies outside the bounds [{list(lo)}, {list(hi)}]")
+        for name, cost in self.input_prices.items():
+            if name not in self.input_names:
+                raise SolverInputError(f"input_prices.{name}: not an input ({', '.join(self.input_names)})")
+            if not math.isfinite(cost.price) or cost.price < 0:
+                raise SolverInputError(f"input_prices.{name}.price: expected a number >= 0, got {cost.price}")
+        if self.first_product is not None and self.first_product not in names:
+            raise SolverInputError(f"first_product: '{self.first_product}' is not a product ({', '.join(names)})")
+        if self.cycle_time is None:
+            if self.cycle_time_bounds is None:
+                raise SolverInputError("cycle_time_bounds: needed when the cycle time is free")
+            lo, hi = self.cycle_time_bounds
+            if not 0 < lo < hi:
+                raise SolverInputError(f"cycle_time_bounds: expected 0 < min < max, got {self.cycle_time_bounds}")
+            if any(p.inventory_cost > 0 for p in self.products):
+                raise SolverInputError("cycle_time: a free cycle time with inventory costs is not supported "
+                                       "(the inventory term is not a linear ratio in T_c); fix the cycle time")
+        elif not self.cycle_time > 0:
+            raise SolverInputError(f"cycle_time: expected a positive time, got {self.cycle_time}")
+
+    @property
+    def product_names(self) -> list[str]:
+        return [p.name for p in self.products]
+
+    @property
+    def input_price_vector(self) -> np.ndarray:
+        """Price of every input (0 where unpriced)."""
+        return np.array([self.input_prices[n].price if n in self.input_prices else 0.0 for n in self.input_names])
+
+    @property
+    def max_cycle_time(self) -> float:
+        return self.cycle_time if self.cycle_time is not None else self.cycle_time_bounds[1]

@@ -1,0 +1,146 @@
+"""The outer loop's answer: sequence, times, economics and the reference trajectories."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["SlotPlan", "Schedule", "References"]
+
+
+@dataclass
+class SlotPlan:
+    """One slot s of the cycle."""
+
+    product: str
+    """Product made in the slot."""
+    start: float
+    """t_s^s: start of the slot (its transition), h from the start of the cycle (eqs. 15-17)."""
+    transition_time: float
+    """theta_s: from the previous product's steady state into this product's quality band (eq. 30)."""
+    production_time: float
+    """Theta_s: time spent producing (eq. 14)."""
+    amount: float
+    """G_p Theta_s: amount made."""
+    grid_times: np.ndarray
+    """t_k of the transition grid, k = 0..K (relative to `start`)."""
+    x: np.ndarray
+    """Planned states on the transition grid, shape (K + 1, n_x)."""
+    u: np.ndarray
+    """Planned inputs on the transition grid, shape (K, n_u) (u[k] held on [t_k, t_k+1))."""
+    end_index: int
+    """k at which the transition ends (theta_s = t_k)."""
+
+    @property
+    def end(self) -> float:
+        """t_s^e: end of the slot (eq. 16)."""
+        return self.start + self.transition_time + self.production_time
+
+
+@dataclass
+class References:
+    """x_ref(t), u_ref(t) for a whole cycle on the control sample grid."""
+
+    time: np.ndarray
+    """t_j = j h, j = 0..n-1 (h from the cycle start)."""
+    x_ref: np.ndarray
+    """Shape (n, n_x)."""
+    u_ref: np.ndarray
+    """Shape (n, n_u)."""
+    slot: np.ndarray
+    """Slot index active at t_j."""
+    producing: np.ndarray
+    """True where the slot's transition has ended (production), False during the transition."""
+
+
+@dataclass
+class Schedule:
+    """A solved integrated problem (a MILP's or the MINLP comparator's)."""
+
+    products: list[str]
+    """All products, in the problem's order."""
+    state_names: list[str]
+    input_names: list[str]
+    slots: list[SlotPlan]
+    """The slots in order; slot 1 starts at t = 0 from the last slot's product (cyclic)."""
+    cycle_time: float
+    """T_c (h)."""
+    economics: dict
+    """Per hour of cycle: revenue, each cost category, inventory, profit; plus per-cycle totals."""
+    solver: dict
+    """Solver name, status, MIP gap, objective bound, solve time, iterations, model size."""
+    x_ss: dict = field(default_factory=dict)
+    """Product name -> steady state (for the references' production phases)."""
+    u_ss: dict = field(default_factory=dict)
+
+    @property
+    def sequence(self) -> list[str]:
+        return [slot.product for slot in self.slots]
+
+    @property
+    def profit(self) -> float:
+        """Profit per unit time (eq. 39)."""
+        return self.economics["profit"]
+
+    @property
+    def idle_time(self) -> float:
+        """T_c minus the end of the last slot (eq. 18 allows slack)."""
+        return self.cycle_time - self.slots[-1].end
+
+    def references(self, h: float) -> References:
+        """x_ref, u_ref on the grid j h over one cycle.
+
+        During a transition the states are interpolated linearly between the planned grid
+        points and the input is the planned one held on its grid step; during production both
+        are the product's steady state; idle time at the end of the cycle holds the last one.
+        """
+        n = int(round(self.cycle_time / h))
+        t = np.arange(n) * h
+        nx, nu = len(self.state_names), len(self.input_names)
+        x_ref, u_ref = np.empty((n, nx)), np.empty((n, nu))
+        slot_index = np.full(n, len(self.slots) - 1)
+        producing = np.ones(n, dtype=bool)
+        for s, plan in enumerate(self.slots):
+            active = (t >= plan.start - 1e-9) & (t < plan.end - 1e-9) if s < len(self.slots) - 1 else t >= plan.start - 1e-9
+            slot_index[active] = s
+            local = t[active] - plan.start
+            transition = local < plan.transition_time - 1e-9
+            producing[np.flatnonzero(active)[transition]] = False
+            k = np.clip(np.searchsorted(plan.grid_times, local[transition], side="right") - 1, 0, len(plan.u) - 1)
+            for j in range(nx):
+                x_ref[np.flatnonzero(active)[transition], j] = np.interp(local[transition], plan.grid_times, plan.x[:, j])
+            u_ref[np.flatnonzero(active)[transition]] = plan.u[k]
+            x_ref[np.flatnonzero(active)[~transition]] = self.x_ss[plan.product]
+            u_ref[np.flatnonzero(active)[~transition]] = self.u_ss[plan.product]
+        return References(time=t, x_ref=x_ref, u_ref=u_ref, slot=slot_index, producing=producing)
+
+    def to_dict(self, h: float | None = None) -> dict:
+        """JSON-ready form; with `h`, the references on that grid are included."""
+        data = {
+            "format": "schedule/1",
+            "products": self.products,
+            "states": self.state_names,
+            "inputs": self.input_names,
+            "sequence": self.sequence,
+            "cycle_time": self.cycle_time,
+            "idle_time": self.idle_time,
+            "slots": [{
+                "product": p.product, "start": p.start, "transition_time": p.transition_time,
+                "production_time": p.production_time, "end": p.end, "amount": p.amount,
+                "transition": {"t": p.grid_times[: p.end_index + 1].tolist(), "x": p.x[: p.end_index + 1].tolist(),
+                               "u": p.u[: max(p.end_index, 1)].tolist()},
+            } for p in self.slots],
+            "economics": self.economics,
+            "solver": self.solver,
+        }
+        if h is not None:
+            refs = self.references(h)
+            data["references"] = {"h": h, "t": refs.time.tolist(), "x_ref": refs.x_ref.tolist(),
+                                  "u_ref": refs.u_ref.tolist(), "slot": refs.slot.tolist(),
+                                  "producing": refs.producing.tolist()}
+        return data
+
+    def to_json(self, h: float | None = None) -> str:
+        return json.dumps(self.to_dict(h), indent=1)

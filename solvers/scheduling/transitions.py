@@ -1,0 +1,153 @@
+"""Transitions on the PWA model: reachable sets, a feasible first guess, and the one-slot MILP.
+
+- :func:`reachable_boxes`: interval over-approximation of the states reachable k grid steps
+  after leaving a steady state (every piece the box touches, every input the move bounds
+  allow).  The first grid point whose box meets the target band is a valid lower bound on
+  the transition time; the boxes are valid bounds on the planned states.
+- :func:`heuristic_transition`: a feasible transition found by simulation (hold an extreme
+  input, then move to the target's steady input), used as HiGHS's starting solution.
+- :func:`solve_transition`: the slot block of problem (43) alone, from p's steady state into
+  q's band, minimizing mu theta + transition input cost (mu: the value of an hour of
+  production), with the reachable boxes as state bounds and the heuristic as a start.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from .problem import SchedulingProblem
+
+__all__ = ["reachable_boxes", "earliest_entry", "simulate", "heuristic_transition", "TransitionResult"]
+
+
+def _move_limits(problem: SchedulingProblem) -> np.ndarray:
+    """Largest move into each grid step k (k = 0: from the previous steady input), shape (K, nu)."""
+    h = problem.grid.step_lengths
+    h0 = problem.grid.first_step
+    scale = np.concatenate([[h[0]], 0.5 * (h[:-1] + h[1:])]) / h0
+    return scale[:, None] * problem.du_max[None, :]
+
+
+def reachable_boxes(problem: SchedulingProblem, discrete: list, piece_lo: np.ndarray, piece_hi: np.ndarray,
+                    x0: np.ndarray, u0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """[L_k, U_k] containing every state reachable at grid point k from (x0, u0), k = 0..K,
+    and [uL_k, uU_k] every input the move bounds allow on step k, k = 0..K-1."""
+    K, nx = problem.grid.steps, len(x0)
+    L, U = np.empty((K + 1, nx)), np.empty((K + 1, nx))
+    uL, uU = np.empty((K, len(u0))), np.empty((K, len(u0)))
+    L[0] = U[0] = x0
+    u_lo, u_hi = np.array(u0, float), np.array(u0, float)
+    moves = _move_limits(problem)
+    for k, disc in enumerate(discrete):
+        u_lo = np.maximum(problem.u_min, u_lo - moves[k])
+        u_hi = np.minimum(problem.u_max, u_hi + moves[k])
+        uL[k], uU[k] = u_lo, u_hi
+        z_lo = np.concatenate([L[k], u_lo])
+        z_hi = np.concatenate([U[k], u_hi])
+        lo = np.maximum(piece_lo, z_lo)
+        hi = np.minimum(piece_hi, z_hi)
+        touched = np.all(lo <= hi, axis=1)
+        G = np.concatenate([disc.A, disc.B], axis=2)[touched]        # (m, nx, n)
+        c = disc.C[touched]
+        lo, hi = lo[touched][:, None, :], hi[touched][:, None, :]
+        low = c + np.minimum(G * lo, G * hi).sum(axis=2)
+        high = c + np.maximum(G * lo, G * hi).sum(axis=2)
+        L[k + 1] = np.maximum(problem.x_min, low.min(axis=0))
+        U[k + 1] = np.minimum(problem.x_max, high.max(axis=0))
+    return L, U, uL, uU
+
+
+def earliest_entry(problem: SchedulingProblem, L: np.ndarray, U: np.ndarray, target: np.ndarray) -> int | None:
+    """First grid point k >= 1 whose reachable box meets the band target +- margin (None: never)."""
+    lo, hi = target - problem.quality_margin, target + problem.quality_margin
+    meets = np.all((U[1:] >= lo) & (L[1:] <= hi), axis=1)
+    hits = np.flatnonzero(meets)
+    return int(hits[0]) + 1 if hits.size else None
+
+
+def simulate(discrete: list, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """States of the PWA grid model under the inputs u (K, nu), shape (K + 1, nx)."""
+    x = np.empty((len(u) + 1, len(x0)))
+    x[0] = x0
+    for k, disc in enumerate(discrete):
+        i = disc.locate(x[k], u[k])
+        x[k + 1] = disc.A[i] @ x[k] + disc.B[i] @ u[k] + disc.C[i]
+    return x
+
+
+def _first_entry(problem, x: np.ndarray, target: np.ndarray) -> int | None:
+    inside = np.all(np.abs(x - target) <= problem.quality_margin * (1 - 1e-6), axis=1)
+    hits = np.flatnonzero(inside[1:]) + 1
+    for k in hits:
+        if not inside[k - 1]:
+            return int(k)
+    return None
+
+
+def _ramp(u0, goals, moves, u_min, u_max) -> np.ndarray:
+    """Inputs that move from u0 toward goals[k] by at most moves[k] per step."""
+    u = np.empty_like(goals)
+    current = np.array(u0, float)
+    for k in range(len(goals)):
+        current = np.clip(current + np.clip(goals[k] - current, -moves[k], moves[k]), u_min, u_max)
+        u[k] = current
+    return u
+
+
+def heuristic_transition(problem: SchedulingProblem, discrete: list, prev: int, nxt: int):
+    """A feasible p -> q transition by simulation, or None.
+
+    Candidates: hold one corner of the input box for j steps, then head for q's steady input
+    (j = 0 is the plain move to u_ss,q); the one that enters q's band first wins (ties: the
+    cheaper in priced input).
+    """
+    p, q = problem.products[prev], problem.products[nxt]
+    K = problem.grid.steps
+    moves = _move_limits(problem)
+    prices = problem.input_price_vector
+    h = problem.grid.step_lengths
+    best = None
+    corners = [np.array(c) for c in itertools.product(*zip(problem.u_min, problem.u_max))]
+    for corner in corners:
+        for hold in range(0, K + 1):
+            goals = np.tile(q.u_ss, (K, 1))
+            goals[:hold] = corner
+            u = _ramp(p.u_ss, goals, moves, problem.u_min, problem.u_max)
+            x = simulate(discrete, p.x_ss, u)
+            end = _first_entry(problem, x, q.x_ss)
+            if end is not None:
+                cost = float((prices * u[:end] * h[:end, None]).sum())
+                key = (end, cost)
+                if best is None or key < best[0]:
+                    best = (key, x, u, end)
+            if hold > 0 and end is not None and end <= hold:
+                break
+    if best is None:
+        return None
+    _, x, u, end = best
+    return x, u, end
+
+
+@dataclass
+class TransitionResult:
+    """A p -> q transition planned on the PWA model."""
+
+    prev: int
+    nxt: int
+    status: str
+    """HiGHS model status of the one-slot MILP (or ``"Heuristic"``/``"Unreachable"``)."""
+    x: np.ndarray | None
+    u: np.ndarray | None
+    end_index: int | None
+    transition_time: float
+    """theta (inf when unreachable)."""
+    input_cost: float
+    """Priced inputs used during the transition."""
+    time_bound: float
+    """Valid lower bound on theta (earliest grid point the reachable boxes meet the band)."""
+    objective_bound: float
+    """Valid lower bound on mu theta + input cost."""
+    solve_time: float
