@@ -25,10 +25,10 @@ def test_identify_siso_from_the_fmu(tmp_path):
     out = tmp_path / "siso.json"
     result = _cli("identify", "--json", out, "--plot", tmp_path / "fig7.png", "--cache-dir", tmp_path / "cache")
     assert result.returncode == 0, result.stderr
-    assert "der(C_R)" in result.stdout and "100" in result.stdout
+    assert "der(C_R)" in result.stdout and "40 cells on C_R" in result.stdout
     document = json.loads(out.read_text())
     row = document["report"]["equations"][0]
-    assert row["pieces"] == 100 and row["rms"] < 0.06 and row["max_abs"] < 0.2
+    assert row["pieces"] == 40 and row["rms"] < 0.004 and row["max_abs"] < 0.015
     assert document["model"]["provenance"]["fmu_sha256"] and document["report"]["ipopt_status"] == "Solve_Succeeded"
     assert (tmp_path / "fig7.png").stat().st_size > 10000
     again = _cli("identify", "--cache-dir", tmp_path / "cache")
@@ -44,14 +44,17 @@ def test_identified_model_against_the_equations(tmp_path):
     z = np.column_stack([rng.uniform(0, 1, 2000), rng.uniform(0, 3000, 2000)])
     exact = np.array([siso_rhs(p[:1], p[1:]) for p in z])
     error = model.evaluate(z) - exact
-    assert np.sqrt(np.mean(error**2)) < 0.06
+    assert np.sqrt(np.mean(error**2)) < 0.004
+    # the scenario's partition is continuous where Q = 0 (reference continuity, docs/scheduling.md)
+    assert model.continuity == "reference" and model.reference[1] == 0.0
     assert model.n_states == 1 and model.input_names == ("C_R", "Q")
 
 
 def test_cache_key_follows_the_settings(tmp_path):
     scenario_file = tmp_path / "coarse.toml"
     scenario_file.write_text((ROOT / "scenarios" / "siso_paper.toml").read_text()
-                             .replace("cells = { C_R = 10, Q = 10 }", "cells = { C_R = 4, Q = 3 }"))
+                             .replace("cells = { C_R = 40 }", "cells = { C_R = 4, Q = 3 }")
+                             .replace("continuity = \"reference\"", "continuity = \"full\""))
     coarse = _cli("identify", scenario_file, "--cache-dir", tmp_path / "cache")
     assert coarse.returncode == 0 and "4 x 3 cells" in coarse.stdout and "fitted" in coarse.stdout
     assert len(list((tmp_path / "cache").glob("*.json"))) == 1
@@ -72,9 +75,10 @@ def _scenario_with(tmp_path, scenario_edit=None, spec_edit=None):
 
 
 @pytest.mark.parametrize("scenario_edit, spec_edit, message", [
-    (lambda s: s.replace("C_R = 10, Q = 10", "C_X = 10"), None, "identification.cells.C_X: not a state or input"),
-    (lambda s: s.replace("C_R = 10", "C_R = 0"), None, "identification.cells.C_R: expected an integer >= 1"),
-    (lambda s: s.replace('continuity = "full"', 'continuity = "some"'), None, "identification.continuity"),
+    (lambda s: s.replace("cells = { C_R = 40 }", "cells = { C_X = 10 }"), None, "identification.cells.C_X: not a state or input"),
+    (lambda s: s.replace("C_R = 40", "C_R = 0"), None, "identification.cells.C_R: expected an integer >= 1"),
+    (lambda s: s.replace('continuity = "reference"', 'continuity = "some"'), None, "identification.continuity"),
+    (lambda s: s.replace("reference = { Q = 0.0 }", "reference = { Z = 0.0 }"), None, "identification.reference.Z"),
     (None, lambda s: s.replace("min = 0.0            # problem (57): 0 <= x", "min = -0.5  #"),
      "C_R: sample bound min = -0.5 is below the FMU's min 0"),
 ])

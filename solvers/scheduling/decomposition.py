@@ -100,7 +100,9 @@ def plan_transition(problem: SchedulingProblem, model: PWAModel, settings: MILPS
     end = int(np.argmax(values[slot.y4])) + 1
     theta = float(problem.grid.times[end])
     objective = -run["objective"]
-    return TransitionResult(a, b, run["status"], values[slot.x], values[slot.u], end, theta, objective - mu * theta,
+    x = np.clip(values[slot.x], problem.x_min, problem.x_max)  # within HiGHS's feasibility tolerance
+    u = np.clip(values[slot.u], problem.u_min, problem.u_max)
+    return TransitionResult(a, b, run["status"], x, u, end, theta, objective - mu * theta,
                             tau, min(-run["bound"], objective), time.perf_counter() - started)
 
 

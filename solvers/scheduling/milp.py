@@ -669,7 +669,8 @@ class IntegratedMILP:
             production = float(Th[:, s].sum())
             plans.append(SlotPlan(product=p.products[prod].name, start=start, transition_time=theta,
                                   production_time=production, amount=production * p.products[prod].production_rate,
-                                  grid_times=grid_t.copy(), x=v[slot.x], u=v[slot.u], end_index=end_index))
+                                  grid_times=grid_t.copy(), x=np.clip(v[slot.x], p.x_min, p.x_max),
+                                  u=np.clip(v[slot.u], p.u_min, p.u_max), end_index=end_index))
             start += theta + production
         economics = self._economics(plans, T) if self.pair is None else {}
         solver = {"name": f"HiGHS {_HIGHS_VERSION}",

@@ -1,0 +1,234 @@
+"""The integrated problem (43): data checks, the transition grid, reachability, the decomposition
+against the full MILP (two encodings), Dinkelbach, infeasibility diagnosis and time limits."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from orchestrator.identification import identify_plant
+from orchestrator.planning import milp_settings, replay_plan, scheduling_problem
+from orchestrator.scenario import load_scenario
+from plant_models import open_plant
+from solvers.errors import SolverFailure, SolverInputError
+from solvers.scheduling import (IntegratedMILP, MILPSettings, ProductData, SchedulingProblem, SequencingMILP,
+                                TransitionGrid, cycle_economics, plan_transitions, solve_schedule)
+from solvers.scheduling.transitions import heuristic_transition, reachable_boxes, simulate
+
+
+@pytest.fixture(scope="module")
+def mimo():
+    scenario = load_scenario("mimo_paper")
+    with open_plant(scenario.plant) as plant:
+        model = identify_plant(scenario, plant).model
+    problem = scheduling_problem(scenario, model)
+    return scenario, model, problem
+
+
+@pytest.fixture(scope="module")
+def mimo_transitions(mimo):
+    scenario, model, problem = mimo
+    return plan_transitions(problem, model, milp_settings(scenario))
+
+
+@pytest.fixture(scope="module")
+def mimo_schedule(mimo):
+    scenario, model, problem = mimo
+    return solve_schedule(problem, model, milp_settings(scenario))
+
+
+# ---------------------------------------------------------------------- data
+
+
+def test_grid_spans_max_time_geometrically():
+    grid = TransitionGrid(0.02, 40, 40.0)
+    h = grid.step_lengths
+    assert h[0] == pytest.approx(0.02)
+    assert np.allclose(h[1:] / h[:-1], grid.ratio)
+    assert grid.times[-1] == pytest.approx(40.0, rel=1e-9)
+    uniform = TransitionGrid(0.02, 20, 0.4)
+    assert uniform.ratio == 1.0 and np.allclose(uniform.step_lengths, 0.02)
+
+
+def _change(problem, **fields):
+    return dataclasses.replace(problem, **fields)
+
+
+def test_bad_data_names_the_field(mimo):
+    _, _, problem = mimo
+    first = problem.products[0]
+    cases = [
+        (dict(products=(dataclasses.replace(first, price=-1.0),) + problem.products[1:]), "products.A.price"),
+        (dict(products=(dataclasses.replace(first, demand_rate=-5.0),) + problem.products[1:]), "products.A.demand_rate"),
+        (dict(n_slots=2), "slots"),
+        (dict(first_product="Z"), "first_product"),
+        (dict(quality_margin=np.array([0.0, 1.0])), "quality_margin"),
+        (dict(cycle_time=None, cycle_time_bounds=(5.0, 20.0)), "inventory"),
+        (dict(cycle_time=-1.0), "cycle_time"),
+    ]
+    for fields, text in cases:
+        with pytest.raises(SolverInputError, match=text):
+            _change(problem, **fields)
+
+
+def test_bad_settings():
+    for fields, text in ((dict(encoding="sos"), "encoding"), (dict(time_limit=0), "time_limit"),
+                         (dict(mip_gap=1.5), "mip_gap"), (dict(workers=0), "workers")):
+        with pytest.raises(SolverInputError, match=text):
+            MILPSettings(**fields).check()
+
+
+# ---------------------------------------------------------------------- transitions
+
+
+def test_reachable_boxes_contain_simulated_trajectories(mimo):
+    _, model, problem = mimo
+    milp = IntegratedMILP(problem, model, pair=(0, 1), time_value=1.0)
+    start = problem.products[2]
+    L, U, uL, uU = reachable_boxes(problem, milp._discrete, milp.piece_lo, milp.piece_hi, start.x_ss, start.u_ss)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        u = np.empty((problem.grid.steps, 2))
+        current = start.u_ss.copy()
+        for k in range(len(u)):
+            move = rng.uniform(-1, 1, 2) * problem.du_max
+            current = np.clip(current + move, np.maximum(problem.u_min, uL[k]), np.minimum(problem.u_max, uU[k]))
+            u[k] = current
+        x = simulate(milp._discrete, start.x_ss, u)
+        inside = np.all((x >= problem.x_min) & (x <= problem.x_max), axis=1)
+        n = len(x) if inside.all() else int(np.argmin(inside))  # the boxes hold the trajectory within the bounds
+        assert n > 1
+        assert np.all(x[:n] >= L[:n] - 1e-9) and np.all(x[:n] <= U[:n] + 1e-9)
+
+
+def test_planned_transitions_follow_the_pwa_model(mimo, mimo_transitions):
+    _, model, problem = mimo
+    milp = IntegratedMILP(problem, model, pair=(0, 1), time_value=1.0)
+    for (a, b), result in mimo_transitions.items():
+        assert result.x is not None, (a, b, result.status)
+        # the MILP's states are the PWA model's response to its inputs (independent simulation)
+        replayed = simulate(milp._discrete, problem.products[a].x_ss, result.u)
+        assert np.allclose(replayed[: result.end_index + 1], result.x[: result.end_index + 1], atol=1e-5, rtol=1e-6)
+        target, margin = problem.products[b].x_ss, problem.quality_margin
+        assert np.all(np.abs(result.x[result.end_index] - target) <= margin + 1e-6)
+        assert np.any(np.abs(result.x[result.end_index - 1] - target) >= margin - 1e-6)
+        assert result.time_bound <= result.transition_time + 1e-9
+        moves = np.abs(np.diff(np.vstack([problem.products[a].u_ss, result.u]), axis=0))
+        assert np.all(moves <= problem.du_max * 1.0 + 1e-6)
+        heuristic = heuristic_transition(problem, milp._discrete, a, b)
+        if heuristic is not None:  # the MILP is never worse in time than the simulated first guess
+            assert result.transition_time <= problem.grid.times[heuristic[2]] + 1e-9
+
+
+# ---------------------------------------------------------------------- the cycle
+
+
+def test_mimo_schedule_is_consistent(mimo, mimo_schedule):
+    _, _, problem = mimo
+    schedule = mimo_schedule
+    assert sorted(schedule.sequence) == sorted(problem.product_names)
+    assert schedule.slots[-1].end <= problem.cycle_time + 1e-6
+    econ = schedule.economics
+    for q in problem.products:
+        assert econ["amounts"][q.name] >= q.demand_rate * problem.cycle_time - 1e-6
+    # independent arithmetic of the objective (eqs. 39-41 and Table 6's inventory)
+    revenue = sum(q.price * econ["amounts"][q.name] for q in problem.products) / problem.cycle_time
+    assert econ["revenue"] == pytest.approx(revenue)
+    assert econ["profit"] == pytest.approx(econ["revenue"] - sum(econ["costs"].values()) - econ["inventory"])
+    assert schedule.solver["mip_gap"] <= 0.01
+    assert schedule.profit <= schedule.solver["profit_bound"] + 1e-6
+
+
+def test_full_milp_agrees_with_the_decomposition(mimo, mimo_schedule):
+    """The full problem (43) in both encodings, started from the decomposition's plan, lies
+    between the plan's profit and the decomposition's certified bound."""
+    _, model, problem = mimo
+    names = problem.product_names
+    order = [names.index(n) for n in mimo_schedule.sequence]
+    production = np.zeros((len(names), problem.n_slots))
+    for s, slot in enumerate(mimo_schedule.slots):
+        production[order[s], s] = slot.production_time
+    profits = {}
+    for encoding in ("hull", "bigm"):
+        full = IntegratedMILP(problem, model, MILPSettings(encoding=encoding, time_limit=30, mip_gap=0.01))
+        start = full.start_vector([(order[s], slot.x, slot.u, slot.end_index) for s, slot in enumerate(mimo_schedule.slots)],
+                                  production)
+        result = full._run(full.profit_cost, start=start)
+        assert result["values"] is not None
+        profits[encoding] = result["objective"] / problem.cycle_time
+        schedule = full._schedule(result)
+        assert schedule.profit == pytest.approx(profits[encoding], rel=1e-3)
+    for profit in profits.values():
+        assert mimo_schedule.profit - 1e-6 <= profit <= mimo_schedule.solver["profit_bound"] * (1 + 1e-6)
+    assert full.size()["constraints"] > 0
+
+
+def test_free_cycle_time_beats_every_fixed_one(mimo, mimo_transitions):
+    _, _, problem = mimo
+    products = tuple(dataclasses.replace(q, inventory_cost=0.0) for q in problem.products)
+    free = dataclasses.replace(problem, products=products, cycle_time=None, cycle_time_bounds=(2.0, 20.0))
+    best = SequencingMILP(free, mimo_transitions, MILPSettings(mip_gap=0.0)).solve()
+    assert best.solver["dinkelbach"], "Dinkelbach iterations ran"
+    for T in (2.0, 5.0, 10.0, 20.0):
+        fixed = dataclasses.replace(free, cycle_time=T)
+        assert SequencingMILP(fixed, mimo_transitions, MILPSettings(mip_gap=0.0)).solve().profit <= best.profit + 1e-6
+
+
+def test_infeasible_demand_names_the_groups(mimo, mimo_transitions):
+    _, _, problem = mimo
+    greedy = (dataclasses.replace(problem.products[0], demand_rate=5000.0),) + problem.products[1:]
+    with pytest.raises(SolverFailure, match="production and demand"):
+        SequencingMILP(dataclasses.replace(problem, products=greedy), mimo_transitions).solve()
+
+
+def test_time_limit_returns_the_best_schedule_marked(mimo):
+    _, model, problem = mimo
+    full = IntegratedMILP(problem, model, MILPSettings(time_limit=0.05, mip_gap=0.0))
+    try:
+        schedule = full.solve()
+    except SolverFailure as error:  # no schedule within the limit: a clear error with the status
+        assert "Time limit" in str(error)
+    else:
+        assert schedule.solver["time_limited"] == (schedule.solver["status"] != "Optimal")
+
+
+def test_references_cover_the_cycle(mimo, mimo_schedule):
+    _, _, problem = mimo
+    h = 0.02
+    refs = mimo_schedule.references(h)
+    assert len(refs.time) == round(problem.cycle_time / h)
+    assert not refs.producing[0]
+    for s, slot in enumerate(mimo_schedule.slots):
+        j = int(round((slot.start + slot.transition_time + 0.5 * slot.production_time) / h))
+        assert refs.slot[j] == s and refs.producing[j]
+        assert np.allclose(refs.x_ref[j], mimo_schedule.x_ss[slot.product])
+    assert np.all(refs.u_ref >= problem.u_min - 1e-9) and np.all(refs.u_ref <= problem.u_max + 1e-9)
+    data = mimo_schedule.to_dict(h)
+    assert len(data["references"]["x_ref"]) == len(refs.time)
+
+
+def test_plan_replayed_on_the_fmu_ends_every_slot_in_band(mimo, mimo_schedule):
+    scenario, _, problem = mimo
+    with open_plant(scenario.plant) as plant:
+        replay = replay_plan(mimo_schedule, plant, scenario.control.sample_time, problem.quality_margin)
+    assert [r.product for r in replay] == mimo_schedule.sequence
+    for r in replay:  # open loop: the transition ends may miss the band (PWA mismatch); production settles
+        assert np.all(r.production_end_excess <= 1e-3)
+
+
+def test_cycle_economics_matches_table_6_arithmetic():
+    """With Table 6's own times the economics reproduce its revenue and inventory (docs/scheduling.md)."""
+    scenario = load_scenario("mimo_paper")
+    spec = scenario.plant
+    data = tuple(ProductData(p.name, p.x, p.u, scenario.products[p.name].production_rate, scenario.products[p.name].demand_rate,
+                             scenario.products[p.name].price, scenario.products[p.name].inventory_cost) for p in spec.products)
+    problem = SchedulingProblem(products=data, n_slots=3, state_names=tuple(spec.state_names),
+                                input_names=tuple(spec.input_names), x_min=spec.x_min, x_max=spec.x_max, u_min=spec.u_min,
+                                u_max=spec.u_max, du_max=spec.du_max, quality_margin=np.array([0.05, 2.0]),
+                                grid=TransitionGrid(0.02, 1, 0.02), cycle_time=10.0)
+    from solvers.scheduling import SlotPlan
+    plans = [SlotPlan(name, 0.0, 0.0, theta, 0.0, np.array([0.0, 0.02]), np.zeros((2, 2)), np.zeros((1, 2)), 0)
+             for name, theta in (("C", 1.15), ("A", 0.60), ("B", 7.93))]
+    econ = cycle_economics(problem, plans, 10.0)
+    assert econ["revenue"] == pytest.approx(29211.73, rel=2e-3)
+    assert econ["inventory"] == pytest.approx(3513.85, rel=2e-3)
