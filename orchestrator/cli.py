@@ -197,7 +197,7 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
         schedule = plan_cycle(scenario, model, settings=settings, progress=_progress_printer())
         margin = np.array([scenario.scheduling.quality_margin[n] for n in spec.state_names])
         replay = replay_plan(schedule, plant, scenario.control.sample_time, margin)
-    print(f"\r{scenario.name}: integrated schedule ({schedule.solver['method']}, {schedule.solver['name']})" + " " * 30)
+    print(f"{scenario.name}: integrated schedule ({schedule.solver['method']}, {schedule.solver['name']})")
     print(schedule_table(schedule, replay))
     if args.json:
         data = schedule.to_dict(scenario.control.sample_time)
@@ -226,7 +226,10 @@ def _jsonable(value):
 
 
 def _progress_printer():
-    """A one-line progress display for long solves (transitions, then HiGHS's bound and gap)."""
+    """A one-line progress display for long solves (transitions, then HiGHS's bound and gap), on a terminal only."""
+    if not sys.stderr.isatty():
+        return None
+
     def show(info: dict) -> None:
         if info.get("stage") == "transitions":
             a, b = info["pair"]
@@ -234,6 +237,8 @@ def _progress_printer():
         else:
             text = f"HiGHS {info['time']:.1f} s: profit {info['objective']:.6g}, bound {info['bound']:.6g}, gap {info['gap'] * 100:.2f} %"
         print(f"\r  {text:<78}", end="", file=sys.stderr, flush=True)
+        if info.get("stage") == "transitions" and info["done"] == info["total"]:
+            print(file=sys.stderr)
     return show
 
 

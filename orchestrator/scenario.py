@@ -6,7 +6,7 @@ A scenario argument is a path to a TOML file or the name of one in ``scenarios/`
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from plant_models import PlantSpec, SpecError, builtin_plants, builtin_spec, load_spec
@@ -214,6 +214,7 @@ def load_scenario(argument: str | Path | None = None) -> Scenario:
 
 
 def _scheduling(table: TomlTable, plant: PlantSpec) -> SchedulingConfig:
+    table.check_known([f.name for f in fields(SchedulingConfig)])
     names = [p.name for p in plant.products]
     slots = table.integer("slots", len(names), minimum=1)
     if slots < len(names):

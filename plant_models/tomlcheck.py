@@ -133,6 +133,14 @@ class TomlTable:
         sub = self.table(key, required=required)
         return {name: sub.number(name, required=True) for name in list(sub.data)}
 
+    def check_known(self, keys) -> None:
+        """Refuse unknown fields before reading any (so a misspelt required field gets a suggestion)."""
+        for key in self.data:
+            if key not in keys:
+                close = difflib.get_close_matches(key, sorted(keys), n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                raise SpecError(f"{self._field(key)}: unknown field{hint}; known fields: {', '.join(sorted(keys))}")
+
     def finish(self) -> None:
         """Refuse any field that was not read, suggesting the closest known one."""
         for key in self.data:

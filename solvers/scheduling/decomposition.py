@@ -32,7 +32,7 @@ from ..errors import SolverFailure
 from ..pwa.model import PWAModel
 from .linear import INF, LinearModel
 from .milp import _HIGHS_VERSION, IntegratedMILP, cycle_economics
-from .problem import MILPSettings, SchedulingProblem
+from .problem import MILPSettings, SchedulingProblem, TransitionGrid
 from .schedule import Schedule, SlotPlan
 from .transitions import TransitionResult, heuristic_transition
 
@@ -89,21 +89,51 @@ def plan_transition(problem: SchedulingProblem, model: PWAModel, settings: MILPS
         return TransitionResult(a, b, "Unreachable", None, None, None, np.inf, np.inf, np.inf, np.inf,
                                 time.perf_counter() - started)
     guess = heuristic_transition(problem, milp._discrete, a, b)
+    if guess is not None:
+        milp = _truncated(problem, model, settings, milp, guess, (a, b), mu)
+        K = milp.problem.grid.steps
+        guess = (guess[0][: K + 1], guess[1][:K], guess[2])
     start = milp.start_vector([(b, *guess)]) if guess is not None else None
     run = milp._run(milp.profit_cost, start=start, gap=settings.mip_gap / 10, abs_gap=1e-4 * mu * problem.max_cycle_time,
                     time_limit=settings.transition_time_limit)
+    # mu theta + cost >= mu tau (cost >= 0) and >= HiGHS's dual bound: both valid
+    dual = -run["bound"] if run["bound"] is not None and np.isfinite(run["bound"]) else -np.inf
+    bound = max(mu * tau, dual)
     values = run["values"]
-    if values is None:
-        return TransitionResult(a, b, run["status"], None, None, None, np.inf, np.inf, tau, -run["bound"],
+    if values is None and guess is None:
+        return TransitionResult(a, b, run["status"], None, None, None, np.inf, np.inf, tau, bound,
                                 time.perf_counter() - started)
-    slot = milp.slots[0]
-    end = int(np.argmax(values[slot.y4])) + 1
+    if values is None:  # HiGHS found nothing better in time: the simulated plan is feasible for the slot block
+        x, u, end = guess
+        status = f"{run['status']} (simulated plan)"
+    else:
+        slot = milp.slots[0]
+        end = int(np.argmax(values[slot.y4])) + 1
+        x = np.clip(values[slot.x], problem.x_min, problem.x_max)  # within HiGHS's feasibility tolerance
+        u = np.clip(values[slot.u], problem.u_min, problem.u_max)
+        status = run["status"]
     theta = float(problem.grid.times[end])
-    objective = -run["objective"]
-    x = np.clip(values[slot.x], problem.x_min, problem.x_max)  # within HiGHS's feasibility tolerance
-    u = np.clip(values[slot.u], problem.u_min, problem.u_max)
-    return TransitionResult(a, b, run["status"], x, u, end, theta, objective - mu * theta,
-                            tau, min(-run["bound"], objective), time.perf_counter() - started)
+    cost = _input_cost(problem, u, end)
+    return TransitionResult(a, b, status, x, u, end, theta, cost, tau, min(bound, mu * theta + cost),
+                            time.perf_counter() - started)
+
+
+def _truncated(problem, model, settings, milp, guess, pair, mu) -> IntegratedMILP:
+    """The pair's MILP on the grid points a better plan could end at: mu theta <= the guess's objective."""
+    x, u, end = guess
+    value = mu * problem.grid.times[end] + _input_cost(problem, u, end)
+    last = int(np.searchsorted(problem.grid.times, value / mu * (1 + 1e-9), side="right")) - 1
+    if last >= problem.grid.steps:
+        return milp
+    grid = TransitionGrid(problem.grid.first_step, max(last, end), float(problem.grid.times[max(last, end)]))
+    return IntegratedMILP(dataclasses.replace(problem, grid=grid), model, settings, pair=pair, time_value=mu,
+                          transition_bounds=None)
+
+
+def _input_cost(problem: SchedulingProblem, u: np.ndarray, end: int) -> float:
+    """Priced inputs over the transition's steps (eq. 42)."""
+    h = problem.grid.step_lengths[:end]
+    return float((problem.input_price_vector * u[:end] * h[:, None]).sum())
 
 
 @dataclass
@@ -201,7 +231,7 @@ class SequencingMILP(IntegratedMILP):
             production = float(v[self.Th[:, s]].sum())
             plans.append(SlotPlan(product=p.products[prod].name, start=start, transition_time=planned.transition_time,
                                   production_time=production, amount=production * p.products[prod].production_rate,
-                                  grid_times=p.grid.times.copy(), x=planned.x, u=planned.u, end_index=planned.end_index))
+                                  grid_times=p.grid.times[: len(planned.x)].copy(), x=planned.x, u=planned.u, end_index=planned.end_index))
             start += planned.transition_time + production
         solver = {"name": f"HiGHS {_HIGHS_VERSION}", "status": result["status"], "mip_gap": result["gap"],
                   "objective": result["objective"], "bound": result["bound"], "nodes": result["nodes"],

@@ -34,7 +34,7 @@ from ..pwa.model import PWAModel
 from .linear import INF, LinearModel
 from .problem import MILPSettings, SchedulingProblem
 from .schedule import Schedule, SlotPlan
-from .transitions import earliest_entry, reachable_boxes
+from .transitions import earliest_entry, reachable_boxes, simulate
 
 __all__ = ["IntegratedMILP", "cycle_economics", "GROUPS"]
 
@@ -499,6 +499,10 @@ class IntegratedMILP:
 
     def _slot_start(self, values, slot, x, u, end, target):
         p, m = self.problem, self.model
+        K = p.grid.steps
+        if len(u) < K:  # a plan on a shorter grid: hold its last input, follow the PWA model
+            u = np.vstack([u, np.repeat(u[-1:], K - len(u), axis=0)])
+            x = simulate(self._discrete, x[0], u)
         values[slot.x] = x
         values[slot.u] = u
         values[slot.y4] = 0.0

@@ -98,22 +98,23 @@ class Schedule:
         """
         n = int(round(self.cycle_time / h))
         t = np.arange(n) * h
-        nx, nu = len(self.state_names), len(self.input_names)
-        x_ref, u_ref = np.empty((n, nx)), np.empty((n, nu))
-        slot_index = np.full(n, len(self.slots) - 1)
+        x_ref = np.empty((n, len(self.state_names)))
+        u_ref = np.empty((n, len(self.input_names)))
+        starts = np.array([plan.start for plan in self.slots])
+        slot_index = np.clip(np.searchsorted(starts, t + 1e-9, side="right") - 1, 0, len(self.slots) - 1)
+        local = t - starts[slot_index]
         producing = np.ones(n, dtype=bool)
         for s, plan in enumerate(self.slots):
-            active = (t >= plan.start - 1e-9) & (t < plan.end - 1e-9) if s < len(self.slots) - 1 else t >= plan.start - 1e-9
-            slot_index[active] = s
-            local = t[active] - plan.start
-            transition = local < plan.transition_time - 1e-9
-            producing[np.flatnonzero(active)[transition]] = False
-            k = np.clip(np.searchsorted(plan.grid_times, local[transition], side="right") - 1, 0, len(plan.u) - 1)
-            for j in range(nx):
-                x_ref[np.flatnonzero(active)[transition], j] = np.interp(local[transition], plan.grid_times, plan.x[:, j])
-            u_ref[np.flatnonzero(active)[transition]] = plan.u[k]
-            x_ref[np.flatnonzero(active)[~transition]] = self.x_ss[plan.product]
-            u_ref[np.flatnonzero(active)[~transition]] = self.u_ss[plan.product]
+            mine = slot_index == s
+            moving = np.flatnonzero(mine & (local < plan.transition_time - 1e-9))
+            still = np.flatnonzero(mine & (local >= plan.transition_time - 1e-9))
+            producing[moving] = False
+            for j in range(x_ref.shape[1]):
+                x_ref[moving, j] = np.interp(local[moving], plan.grid_times, plan.x[:, j])
+            step = np.clip(np.searchsorted(plan.grid_times, local[moving], side="right") - 1, 0, len(plan.u) - 1)
+            u_ref[moving] = plan.u[step]
+            x_ref[still] = self.x_ss[plan.product]
+            u_ref[still] = self.u_ss[plan.product]
         return References(time=t, x_ref=x_ref, u_ref=u_ref, slot=slot_index, producing=producing)
 
     def to_dict(self, h: float | None = None) -> dict:

@@ -72,7 +72,7 @@ def simulate(discrete: list, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
     """States of the PWA grid model under the inputs u (K, nu), shape (K + 1, nx)."""
     x = np.empty((len(u) + 1, len(x0)))
     x[0] = x0
-    for k, disc in enumerate(discrete):
+    for k, disc in zip(range(len(u)), discrete):
         i = disc.locate(x[k], u[k])
         x[k + 1] = disc.A[i] @ x[k] + disc.B[i] @ u[k] + disc.C[i]
     return x
