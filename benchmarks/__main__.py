@@ -11,9 +11,10 @@ from pathlib import Path
 
 from orchestrator.output import write_atomically
 
-from . import bench_cosim, bench_fmu, bench_mpc, bench_pwa
+from . import bench_cosim, bench_fmu, bench_mpc, bench_pwa, bench_schedule
 
-BENCHMARKS = {"cosim": bench_cosim.run, "fmu": bench_fmu.run, "mpc": bench_mpc.run, "pwa": bench_pwa.run, "pwa_study": bench_pwa.run_study}
+BENCHMARKS = {"cosim": bench_cosim.run, "fmu": bench_fmu.run, "mpc": bench_mpc.run, "pwa": bench_pwa.run, "pwa_study": bench_pwa.run_study,
+              "schedule": bench_schedule.run}
 
 
 def main(argv=None) -> int:

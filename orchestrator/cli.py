@@ -210,6 +210,93 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    from viz.recording import RunRecorder
+
+    from .identification import identify_plant
+    from .planning import milp_settings, plan_cycle, scheduling_problem
+    from .run import run_cycles, schedule_markdown
+
+    scenario = load_scenario(args.scenario)
+    if scenario.scheduling is None:
+        raise UserError(f"{scenario.path}: no [scheduling] table (the run needs the outer loop)")
+    if args.cycles < 1:
+        raise UserError(f"--cycles: expected at least 1, got {args.cycles}")
+    save = args.save or Path("runs") / f"{scenario.name}.rrd"
+    if args.save is None:
+        save.parent.mkdir(parents=True, exist_ok=True)
+    for path in (save, args.json):
+        if path:
+            check_writable(path)
+    spec = scenario.plant
+    progress = _progress_printer()
+    with open_plant(spec) as plant:
+        started = time.perf_counter()
+        model = identify_plant(scenario, plant).model
+        identified = time.perf_counter() - started
+        settings = milp_settings(scenario)
+        started = time.perf_counter()
+        nominal = plan_cycle(scenario, model, settings=settings, progress=progress)
+        planned = time.perf_counter() - started
+        problem = scheduling_problem(scenario, model)
+        controller = _controller(args.controller, scenario, model)
+        live = _live_sink(args)
+        with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
+                         product_names=[p.name for p in spec.products], live=live) as recorder:
+            recorder.log_schedule(schedule_markdown(nominal, "nominal schedule"))
+            result = run_cycles(scenario, plant, model, controller, nominal, problem, settings, cycles=args.cycles,
+                                recorder=recorder, known_transitions=nominal.transitions)
+    hours = float(result.time_h[-1]) if len(result.time_h) else 0.0
+    loop = result.wall_time_s - result.plan_time_s
+    print(f"{scenario.name}: {args.cycles} cycle(s) of {nominal.cycle_time:g} h, nominal sequence "
+          f"{'-'.join(nominal.sequence)} (profit {nominal.profit:.2f} $/h, gap {nominal.solver['mip_gap'] * 100:.2f} %)")
+    print(f"  identification {identified:.2f} s, first schedule {planned:.2f} s, loop {loop:.2f} s for {len(result.time_h)} "
+          f"steps ({hours / max(loop, 1e-9):.0f} simulated h per s), re-planning {result.plan_time_s:.2f} s"
+          + (" - interrupted" if result.interrupted else ""))
+    for t, level, text in result.events:
+        if level != "INFO":
+            print(f"  {t:9.3f} h  {level:<5} {text}")
+    print(f"  reschedules: {len(result.reschedules)}; largest deviation {result.max_deviation:.3g}; recording: {save}")
+    if args.json:
+        summary = {"scenario": scenario.name, "cycles": args.cycles, "steps": len(result.time_h), "hours": hours,
+                   "nominal": nominal.to_dict(), "identification_s": identified, "first_schedule_s": planned,
+                   "loop_s": loop, "replan_s": result.plan_time_s, "reschedules": result.reschedules,
+                   "made": result.made, "max_deviation": result.max_deviation, "interrupted": result.interrupted,
+                   "events": [{"time_h": t, "level": level, "text": text} for t, level, text in result.events],
+                   "recording": str(save)}
+        write_atomically(args.json, lambda handle: json.dump(_jsonable(summary), handle, indent=1))
+    return 130 if result.interrupted else 0
+
+
+def _controller(kind: str, scenario, model):
+    from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
+
+    spec = scenario.plant
+    bounds = (model.discretize(scenario.control.sample_time), np.column_stack([spec.x_min, spec.x_max]),
+              np.column_stack([spec.u_min, spec.u_max]), spec.du_max)
+    if kind == "explicit":
+        return ExplicitMPC(*bounds, MPCSettings(horizon=4, control_horizon=2))
+    controller = FastMPC(*bounds, MPCSettings(horizon=scenario.control.horizon))
+    controller.prepare()
+    return controller
+
+
+def _live_sink(args) -> str | None:
+    """The live viewer sink asked for: spawn (only with a display), connect URL, or serve."""
+    import os
+
+    if args.spawn:
+        if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            print("note: --spawn needs a display and none is available; the recording is saved only", file=sys.stderr)
+            return None
+        return "spawn"
+    if args.connect:
+        return f"connect:{args.connect}"
+    if args.serve:
+        return f"serve:{args.serve}"
+    return None
+
+
 def _jsonable(value):
     """NumPy scalars and arrays to plain JSON types."""
     if isinstance(value, dict):
@@ -322,6 +409,19 @@ def build_parser() -> argparse.ArgumentParser:
     schedule.add_argument("--time-limit", type=float, default=None, help="HiGHS time limit, s (default: the scenario's)")
     schedule.add_argument("--gap", type=float, default=None, help="relative MIP gap (default: the scenario's)")
     schedule.set_defaults(handler=_cmd_schedule)
+
+    run = commands.add_parser("run", help="co-simulate both loops against the FMU: schedule, MPC, rescheduling")
+    run.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
+                     help=f"scenario file or name (default: {DEFAULT_SCENARIO})")
+    run.add_argument("--cycles", type=int, default=1, help="production cycles to run (default 1)")
+    run.add_argument("--controller", choices=("fast", "explicit"), default="fast", help="inner-loop controller")
+    run.add_argument("--save", type=Path, help="recording to write (default: runs/<scenario>.rrd)")
+    run.add_argument("--spawn", action="store_true", help="also stream to a spawned Rerun viewer (needs a display)")
+    run.add_argument("--connect", metavar="URL", help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    run.add_argument("--serve", nargs="?", const="127.0.0.1:9876", metavar="HOST:PORT",
+                     help="also serve the stream over gRPC (default 127.0.0.1:9876)")
+    run.add_argument("--json", type=Path, help="write a JSON summary")
+    run.set_defaults(handler=_cmd_run)
 
     inspect = commands.add_parser("inspect", help="summarize a run's Rerun recording (read from the .rrd itself)")
     inspect.add_argument("recording", type=Path, help="the .rrd file")

@@ -14,7 +14,7 @@ from plant_models.tomlcheck import TomlTable, read_toml
 
 from .errors import UserError
 
-__all__ = ["Scenario", "SchedulingConfig", "ProductEconomics", "InputCost", "ControlSettings", "SimulationSettings", "IdentificationConfig", "CampaignStep", "Disturbance", "load_scenario", "resolve_scenario",
+__all__ = ["Scenario", "MarketEvent", "SchedulingConfig", "ProductEconomics", "InputCost", "ControlSettings", "SimulationSettings", "IdentificationConfig", "CampaignStep", "Disturbance", "load_scenario", "resolve_scenario",
            "SCENARIOS_DIR", "DEFAULT_SCENARIO"]
 
 SCENARIOS_DIR = Path(__file__).resolve().parent.parent / "scenarios"
@@ -138,6 +138,25 @@ class Disturbance:
 
 
 @dataclass(frozen=True)
+class MarketEvent:
+    """A change of a product's price or demand rate at a time (the outer loop re-plans)."""
+
+    time: float
+    """When it happens (h from the start of the run)."""
+    product: str
+    """The product it concerns."""
+    price: float | None = None
+    """New price P_p (None: unchanged)."""
+    demand_rate: float | None = None
+    """New demand rate d_p (None: unchanged)."""
+
+    def describe(self) -> str:
+        changes = [f"{key} = {value:g}" for key, value in (("price", self.price), ("demand_rate", self.demand_rate))
+                   if value is not None]
+        return f"{self.product}: " + ", ".join(changes)
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A checked scenario."""
 
@@ -161,6 +180,8 @@ class Scenario:
     """Economics per product ([economics.products.NAME])."""
     input_costs: dict[str, InputCost] = field(default_factory=dict)
     """Priced inputs ([economics.inputs.NAME])."""
+    market_events: tuple[MarketEvent, ...] = ()
+    """Price or demand changes during a run ([[market_events]])."""
     description: str = ""
     """Free text."""
     path: Path | None = None
@@ -207,10 +228,25 @@ def load_scenario(argument: str | Path | None = None) -> Scenario:
     disturbances = tuple(_disturbance(t, plant) for t in root.tables("disturbances"))
     scheduling = _scheduling(root.table("scheduling"), plant) if "scheduling" in root.data else None
     products, input_costs = _economics(root.table("economics"), plant, required=scheduling is not None)
+    market_events = tuple(_market_event(t, plant) for t in root.tables("market_events"))
     root.finish()
     return Scenario(name=name, plant=plant, control=control, simulation=simulation, identification=identification,
                     campaign=campaign, disturbances=disturbances, description=description, path=path.resolve(),
-                    scheduling=scheduling, products=products, input_costs=input_costs)
+                    scheduling=scheduling, products=products, input_costs=input_costs, market_events=market_events)
+
+
+def _market_event(table: TomlTable, plant: PlantSpec) -> MarketEvent:
+    names = [p.name for p in plant.products]
+    product = table.string("product", required=True)
+    if product not in names:
+        raise SpecError(f"{table.where}.product: '{product}' is not a product of plant {plant.name} ({', '.join(names)})")
+    event = MarketEvent(time=table.number("time", required=True, nonnegative=True), product=product,
+                        price=table.number("price", nonnegative=True),
+                        demand_rate=table.number("demand_rate", nonnegative=True))
+    if event.price is None and event.demand_rate is None:
+        raise SpecError(f"{table.where}: a market event changes price or demand_rate (neither given)")
+    table.finish()
+    return event
 
 
 def _scheduling(table: TomlTable, plant: PlantSpec) -> SchedulingConfig:

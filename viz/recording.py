@@ -47,7 +47,7 @@ class RunRecorder:
     """
 
     def __init__(self, path, *, state_names, input_names, product_names=(), app_id: str = "cstr-orchestrator",
-                 batch: int = 2000):
+                 batch: int = 2000, live: str | None = None):
         import rerun as rr
 
         self.path = Path(path)
@@ -58,7 +58,7 @@ class RunRecorder:
         os.close(handle)
         self._temporary = Path(temporary)
         self.rec = rr.RecordingStream(app_id)
-        self.rec.save(str(self._temporary))
+        self._sinks(live)
         nx, nu = len(self.state_names), len(self.input_names)
         self._columns = {"x": slice(0, nx), "x_ref": slice(nx, 2 * nx), "u": slice(2 * nx, 2 * nx + nu),
                          "u_ref": slice(2 * nx + nu, 2 * nx + 2 * nu)}
@@ -74,6 +74,26 @@ class RunRecorder:
         if product_names:
             self.rec.log("schedule/products", rr.TextDocument("\n".join(product_names)), static=True)
         self.rec.send_blueprint(self.blueprint())
+
+    def _sinks(self, live: str | None) -> None:
+        """The file, plus a live viewer: ``"spawn"``, ``"connect:URL"`` or ``"serve:HOST:PORT"``."""
+        import rerun as rr
+
+        if live is None:
+            self.rec.save(str(self._temporary))
+            return
+        sinks = [rr.FileSink(str(self._temporary))]
+        if live == "spawn":
+            rr.spawn(connect=False, recording=self.rec)
+            sinks.append(rr.GrpcSink())
+        elif live.startswith("connect:"):
+            sinks.append(rr.GrpcSink(live.split(":", 1)[1]))
+        elif live.startswith("serve:"):
+            host, _, port = live.split(":", 1)[1].rpartition(":")
+            sinks.append(rr.GrpcServerSink(bind_ip=host or "127.0.0.1", port=int(port)))
+        else:
+            raise ValueError(f"live: expected 'spawn', 'connect:URL' or 'serve:HOST:PORT', got '{live}'")
+        self.rec.set_sinks(*sinks)
 
     # ------------------------------------------------------------------ layout
 

@@ -28,15 +28,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import SolverFailure
+from ..errors import SolverFailure, SolverInputError
 from ..pwa.model import PWAModel
 from .linear import INF, LinearModel
 from .milp import _HIGHS_VERSION, IntegratedMILP, cycle_economics
-from .problem import MILPSettings, SchedulingProblem, TransitionGrid
+from .problem import MILPSettings, ProductData, SchedulingProblem, TransitionGrid
 from .schedule import Schedule, SlotPlan
 from .transitions import TransitionResult, heuristic_transition
 
-__all__ = ["plan_transitions", "plan_transition", "SequencingMILP", "solve_schedule", "time_value"]
+__all__ = ["START", "replan", "plan_transitions", "plan_transition", "SequencingMILP", "solve_schedule", "time_value"]
 
 
 def time_value(problem: SchedulingProblem) -> float:
@@ -262,6 +262,8 @@ def solve_schedule(problem: SchedulingProblem, model: PWAModel, settings: MILPSe
     schedule = SequencingMILP(problem, transitions, settings).solve(progress=progress)
     upper = SequencingMILP(problem, transitions, settings, relaxation=True).profit_bound()
     profit = schedule.profit
+    names = problem.product_names
+    schedule.transitions = {(names[a], names[b]): result for (a, b), result in transitions.items()}
     gap = max(0.0, upper - profit) / max(abs(profit), 1e-9)
     schedule.solver.update({
         "method": "decomposition",
@@ -275,4 +277,64 @@ def solve_schedule(problem: SchedulingProblem, model: PWAModel, settings: MILPSe
                          "theta": t.transition_time, "theta_bound": t.time_bound, "input_cost": t.input_cost,
                          "solve_time": t.solve_time} for t in transitions.values()],
     })
+    return schedule
+
+
+START = "start"
+"""Name of the virtual first product of a re-plan: the measured state."""
+
+
+def replan(problem: SchedulingProblem, model: PWAModel, x0, u0, remaining: dict[str, float], horizon: float,
+           settings: MILPSettings | None = None, *, known: dict | None = None, progress=None) -> Schedule:
+    """The rest of a cycle from a measured state (the outer loop's re-planning).
+
+    Parameters
+    ----------
+    problem : SchedulingProblem
+        The cycle's data (products, economics, bounds, grid).
+    x0, u0 : array_like
+        Measured state and the input applied last; the plan starts there (clipped to the bounds).
+    remaining : dict
+        Product name -> amount still due in this cycle; only these products are planned.
+    horizon : float
+        Hours left in the cycle (the re-plan's T_c).
+    known : dict, optional
+        Transitions already planned between products, keyed by (from name, to name); the
+        others are planned here.
+
+    Returns
+    -------
+    Schedule
+        Slots from t = 0 (the re-plan's start), the measured state's slot removed.
+    """
+    settings = (settings or MILPSettings()).check()
+    if not remaining:
+        raise SolverInputError("remaining: no product left to plan")
+    if not horizon > 0:
+        raise SolverInputError(f"horizon: expected a positive time, got {horizon}")
+    x0 = np.clip(np.asarray(x0, float), problem.x_min, problem.x_max)
+    u0 = np.clip(np.asarray(u0, float), problem.u_min, problem.u_max)
+    start = ProductData(START, x0, u0, production_rate=1.0, demand_rate=0.0, price=0.0, makeable=False)
+    chosen = [dataclasses.replace(q, demand_rate=remaining[q.name] / horizon) for q in problem.products if q.name in remaining]
+    sub = dataclasses.replace(problem, products=(start, *chosen), n_slots=len(chosen) + 1, cycle_time=horizon,
+                              cycle_time_bounds=None, first_product=START)
+    names = sub.product_names
+    transitions = {}
+    for a, b in itertools.permutations(range(len(names)), 2):
+        if b == 0:  # back to the start: the cycle's end, no transition
+            last = sub.products[a]
+            transitions[(a, b)] = TransitionResult(a, b, "virtual", last.x_ss[None, :], np.zeros((0, len(u0))), 0, 0.0,
+                                                   0.0, 0.0, 0.0, 0.0)
+        elif known and a > 0 and (names[a], names[b]) in known:
+            transitions[(a, b)] = dataclasses.replace(known[(names[a], names[b])], prev=a, nxt=b)
+        else:
+            transitions[(a, b)] = plan_transition(sub, model, settings, a, b)
+    schedule = SequencingMILP(sub, transitions, settings).solve(progress=progress)
+    upper = SequencingMILP(sub, transitions, settings, relaxation=True).profit_bound()
+    schedule.slots = schedule.slots[1:]
+    for name in ("amounts", "demands"):
+        schedule.economics[name].pop(START, None)
+    schedule.products = [n for n in schedule.products if n != START]
+    gap = max(0.0, upper - schedule.profit) / max(abs(schedule.profit), 1e-9)
+    schedule.solver.update({"method": "re-plan", "mip_gap": gap, "profit_bound": upper, "start_state": x0.tolist()})
     return schedule

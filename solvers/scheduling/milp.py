@@ -249,6 +249,8 @@ class IntegratedMILP:
             lm.fix(self.Th, 0.0)
             return
         for prod in range(P):
+            if not p.products[prod].makeable:
+                lm.fix(self.Th[prod], 0.0)
             for s in range(S):
                 lm.row([self.Th[prod, s], self.y[prod, s]], [1.0, -T_max], -INF, 0.0, "production")
             G, d = p.products[prod].production_rate, p.products[prod].demand_rate

@@ -34,6 +34,8 @@ class ProductData:
     """P_p: price per unit amount (eq. 40)."""
     inventory_cost: float = 0.0
     """c_p of the inventory cost rate c_p (G_p - W_p / T_c) Theta_p / 2 (Table 6); 0: none."""
+    makeable: bool = True
+    """False for the starting point of a re-plan (a measured state, not a product: never produced)."""
 
 
 @dataclass(frozen=True)

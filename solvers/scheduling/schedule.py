@@ -74,6 +74,8 @@ class Schedule:
     x_ss: dict = field(default_factory=dict)
     """Product name -> steady state (for the references' production phases)."""
     u_ss: dict = field(default_factory=dict)
+    transitions: dict = field(default_factory=dict, repr=False)
+    """(from, to) product names -> the planned transition (decomposition only; reused by re-plans)."""
 
     @property
     def sequence(self) -> list[str]:

@@ -1,0 +1,203 @@
+"""The co-simulation master with both loops (paper Fig. 1, framework steps 1-6).
+
+Every control step h: the FMU's state is measured, the inner loop (fast or explicit MPC on
+the local PWA piece) tracks the current schedule's reference x_ref(t), u_ref(t), and the FMU
+is stepped with its input.  The deviation |x - x_ref| (scaled per state by its range, in
+the first state's unit) is compared with the threshold: above it the outer loop re-plans the
+rest of the cycle from the measured state (remaining demands, remaining time) and the
+references are replaced.  Market events (a product's price or demand rate changing at a
+time) re-plan as well.  At the end of a cycle the next one starts: with the nominal schedule
+when the plant is in its last product's band, otherwise re-planned from the measured state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from plant_models import FmuPlant
+from solvers.errors import SolverFailure, SolverInputError
+from solvers.pwa import PWAModel
+from solvers.scheduling import MILPSettings, Schedule, SchedulingProblem, replan
+
+from .cosim import _disturbance_inputs
+from .scenario import Scenario
+
+__all__ = ["RunResult", "run_cycles", "schedule_markdown"]
+
+
+@dataclass
+class RunResult:
+    """What a two-loop run did."""
+
+    time_h: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    x_ref: np.ndarray
+    events: list[tuple[float, str, str]] = field(default_factory=list)
+    """(time h, level, text)."""
+    reschedules: list[dict] = field(default_factory=list)
+    """Each re-plan: time, cause, new sequence, solve time."""
+    made: list[dict] = field(default_factory=list)
+    """Per cycle: product -> amount made in its band during production."""
+    max_deviation: float = 0.0
+    interrupted: bool = False
+    wall_time_s: float = 0.0
+    plan_time_s: float = 0.0
+    """Wall time spent re-planning (the outer loop) inside the run."""
+
+
+def schedule_markdown(schedule: Schedule, title: str) -> str:
+    """The schedule as a Markdown table (Rerun's schedule document)."""
+    rows = ["| slot | product | start (h) | transition (h) | production (h) | amount |", "|---|---|---|---|---|---|"]
+    for s, slot in enumerate(schedule.slots):
+        rows.append(f"| {s + 1} | {slot.product} | {slot.start:.3f} | {slot.transition_time:.3f} | "
+                    f"{slot.production_time:.3f} | {slot.amount:.4g} |")
+    econ = schedule.economics
+    return (f"## {title}\n\nsequence {'-'.join(schedule.sequence)}, profit {econ['profit']:.2f} $/h, "
+            f"gap {schedule.solver['mip_gap'] * 100:.2f} %\n\n" + "\n".join(rows))
+
+
+class _Plan:
+    """A schedule placed on the run's step grid: references from step `first` on."""
+
+    def __init__(self, schedule: Schedule, first: int, h: float, product_names: list[str]):
+        self.schedule = schedule
+        self.first = first
+        refs = schedule.references(h)
+        self.x_ref, self.u_ref = refs.x_ref, refs.u_ref
+        self.slot, self.producing = refs.slot, refs.producing
+        self.product_index = np.array([product_names.index(schedule.slots[s].product) for s in refs.slot])
+        self.length = len(refs.time)
+
+    def at(self, step: int, horizon: int):
+        j = min(step - self.first, self.length - 1)
+        end = min(j + 1 + horizon, self.length)
+        window = self.x_ref[j + 1:end] if j + 1 < self.length else self.x_ref[-1:]
+        return j, window
+
+
+def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller, nominal: Schedule,
+               problem: SchedulingProblem, settings: MILPSettings, *, cycles: int = 1, recorder=None,
+               progress=None, known_transitions: dict | None = None) -> RunResult:
+    """Run `cycles` cycles of the two loops against the FMU (see the module docstring).
+
+    `plant` is initialized here at the steady state of the nominal schedule's last product
+    (where a cyclic schedule starts).  Ctrl-C ends the run cleanly: the result holds every
+    step until then and ``interrupted`` is set.
+    """
+    spec, h = scenario.plant, scenario.control.sample_time
+    names = [p.name for p in spec.products]
+    scale = (spec.x_max - spec.x_min)
+    scale = scale / scale[0]
+    threshold = scenario.control.threshold
+    T = nominal.cycle_time
+    steps_per_cycle = int(round(T / h))
+    horizon = scenario.control.horizon
+    last = nominal.slots[-1].product
+    plant.initialize(x0=nominal.x_ss[last], u0=nominal.u_ss[last])
+    x, u = plant.x, nominal.u_ss[last].copy()
+    result = RunResult(time_h=np.empty(0), x=np.empty(0), u=np.empty(0), x_ref=np.empty(0))
+    economics = {p.name: p for p in problem.products}
+    market = sorted(scenario.market_events, key=lambda e: e.time)
+    feed_steps = {d.input: d for d in scenario.disturbances if d.kind == "step"}
+    xs, us, refs = [], [], []
+    started = time.perf_counter()
+
+    def event(t, level, text):
+        result.events.append((t, level, text))
+        if recorder is not None:
+            recorder.log_event(t, text, level)
+
+    def replace_plan(k, cause, t, cycle_end, made):
+        nonlocal plan, problem
+        remaining = {n: max(0.0, economics[n].demand_rate * T - made.get(n, 0.0)) for n in names}
+        remaining = {n: a for n, a in remaining.items() if a > 1e-9} or {last: 0.0}
+        begun = time.perf_counter()
+        try:
+            new = replan(problem, model, x, u, remaining, cycle_end - t, settings, known=known_transitions)
+        except (SolverFailure, SolverInputError) as error:
+            event(t, "ERROR", f"reschedule failed ({cause}): {error}; keeping the current schedule")
+            return
+        spent = time.perf_counter() - begun
+        result.plan_time_s += spent
+        plan = _Plan(new, k, h, names)
+        result.reschedules.append({"time_h": t, "cause": cause, "sequence": new.sequence, "solve_s": spent,
+                                   "profit": new.profit})
+        event(t, "WARN", f"reschedule ({cause}): remaining sequence {'-'.join(new.sequence)}, "
+                         f"profit {new.profit:.2f} $/h, solved in {spent:.2f} s")
+        if recorder is not None:
+            recorder.log_schedule(schedule_markdown(new, f"re-plan at {t:.3f} h ({cause})"), time_h=t)
+
+    plan = _Plan(nominal, 0, h, names)
+    k = 0
+    armed = True  # a deviation triggers one re-plan; the trigger re-arms once it is back below the threshold
+    try:
+        for cycle in range(cycles):
+            made: dict[str, float] = {}
+            cycle_end = (cycle + 1) * T
+            if cycle > 0:
+                at_last = np.all(np.abs(x - nominal.x_ss[last]) <= problem.quality_margin)
+                if at_last:
+                    plan = _Plan(nominal, k, h, names)
+                    event(k * h, "INFO", f"cycle {cycle + 1}: nominal schedule {'-'.join(nominal.sequence)}")
+                else:
+                    replace_plan(k, f"cycle {cycle + 1} starts away from {last}", k * h, cycle_end, made)
+            for _ in range(steps_per_cycle):
+                t = k * h
+                while market and market[0].time <= t + 1e-9:
+                    change = market.pop(0)
+                    economics[change.product] = dataclasses.replace(
+                        economics[change.product],
+                        **{key: value for key, value in (("price", change.price), ("demand_rate", change.demand_rate))
+                           if value is not None})
+                    problem = dataclasses.replace(problem, products=tuple(economics[n] for n in names))
+                    event(t, "WARN", f"market event: {change.describe()}")
+                    replace_plan(k, f"market event on {change.product}", t, cycle_end, made)
+                for name, value in _disturbance_inputs(scenario.disturbances, t, h).items():
+                    plant.set_input(name, value)
+                    if value:
+                        event(t, "WARN", f"disturbance on {name}: {value * h:+g} over one step")
+                for name, d in list(feed_steps.items()):
+                    if t + 1e-9 >= d.time:
+                        plant.set_input(name, plant.values([name])[0] + d.size)
+                        event(t, "WARN", f"step disturbance on {name}: {d.size:+g}")
+                        del feed_steps[name]
+                j, window = plan.at(k, horizon)
+                u, info = controller.control(x, u, window, plan.u_ref[j])
+                x = plant.step(u, h).copy()
+                k += 1
+                j_next = min(k - plan.first, plan.length - 1)
+                x_ref = plan.x_ref[j_next]
+                deviation = float(np.max(np.abs(x - x_ref) / scale))
+                result.max_deviation = max(result.max_deviation, deviation)
+                slot = plan.slot[j_next]
+                product = plan.schedule.slots[slot].product
+                if plan.producing[j_next] and np.all(np.abs(x - x_ref) <= problem.quality_margin):
+                    made[product] = made.get(product, 0.0) + economics[product].production_rate * h
+                xs.append(x)
+                us.append(u)
+                refs.append(x_ref)
+                if recorder is not None:
+                    recorder.log_step(k, k * h, x, x_ref, u, plan.u_ref[j_next], piece=info.piece, slot=int(slot) + 1,
+                                      product=names.index(product), solve_time_s=info.solve_time_s)
+                if deviation > threshold and armed:
+                    armed = False
+                    event(k * h, "WARN", f"deviation {deviation:.3g} exceeds the threshold {threshold:g}")
+                    replace_plan(k, f"deviation {deviation:.3g} > threshold {threshold:g}", k * h, cycle_end, made)
+                elif deviation <= threshold:
+                    armed = True
+                if progress is not None and k % 500 == 0:
+                    progress(k, cycles * steps_per_cycle)
+            result.made.append(made)
+    except KeyboardInterrupt:
+        result.interrupted = True
+        event(k * h, "ERROR", "interrupted")
+    result.wall_time_s = time.perf_counter() - started
+    n = len(xs)
+    result.time_h = h * np.arange(1, n + 1)
+    result.x, result.u, result.x_ref = (np.array(v).reshape(n, -1) for v in (xs, us, refs))
+    return result
