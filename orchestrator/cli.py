@@ -128,11 +128,11 @@ def _print_fit_report(scenario, model, report, result) -> None:
 
 
 def _cmd_track(args: argparse.Namespace) -> int:
-    from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
     from viz.recording import RunRecorder
 
     from .cosim import track_campaign
     from .identification import identify_plant
+    from .run import inner_controller
 
     scenario = load_scenario(args.scenario)
     spec = scenario.plant
@@ -147,13 +147,7 @@ def _cmd_track(args: argparse.Namespace) -> int:
     first = spec.product(scenario.campaign[0].product)
     with open_plant(spec, x0=first.x, u0=first.u) as plant:
         model = identify_plant(scenario, plant).model
-        bounds = (model.discretize(scenario.control.sample_time), np.column_stack([spec.x_min, spec.x_max]),
-                  np.column_stack([spec.u_min, spec.u_max]), spec.du_max)
-        if args.controller == "explicit":
-            controller = ExplicitMPC(*bounds, MPCSettings(horizon=4, control_horizon=2))
-        else:
-            controller = FastMPC(*bounds, MPCSettings(horizon=scenario.control.horizon))
-            controller.prepare()
+        controller = inner_controller(args.controller, scenario, model)
         with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
                          product_names=[p.name for p in spec.products]) as recorder:
             recorder.log_schedule(_campaign_markdown(scenario))
@@ -215,7 +209,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     from .identification import identify_plant
     from .planning import milp_settings, plan_cycle, scheduling_problem
-    from .run import run_cycles, schedule_markdown
+    from .run import inner_controller, run_cycles, schedule_markdown
 
     scenario = load_scenario(args.scenario)
     if scenario.scheduling is None:
@@ -239,7 +233,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         nominal = plan_cycle(scenario, model, settings=settings, progress=progress)
         planned = time.perf_counter() - started
         problem = scheduling_problem(scenario, model)
-        controller = _controller(args.controller, scenario, model)
+        controller = inner_controller(args.controller, scenario, model)
         live = _live_sink(args)
         with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
                          product_names=[p.name for p in spec.products], live=live) as recorder:
@@ -266,19 +260,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
                    "recording": str(save)}
         write_atomically(args.json, lambda handle: json.dump(_jsonable(summary), handle, indent=1))
     return 130 if result.interrupted else 0
-
-
-def _controller(kind: str, scenario, model):
-    from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
-
-    spec = scenario.plant
-    bounds = (model.discretize(scenario.control.sample_time), np.column_stack([spec.x_min, spec.x_max]),
-              np.column_stack([spec.u_min, spec.u_max]), spec.du_max)
-    if kind == "explicit":
-        return ExplicitMPC(*bounds, MPCSettings(horizon=4, control_horizon=2))
-    controller = FastMPC(*bounds, MPCSettings(horizon=scenario.control.horizon))
-    controller.prepare()
-    return controller
 
 
 def _live_sink(args) -> str | None:

@@ -20,13 +20,14 @@ import numpy as np
 
 from plant_models import FmuPlant
 from solvers.errors import SolverFailure, SolverInputError
+from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 from solvers.pwa import PWAModel
 from solvers.scheduling import MILPSettings, Schedule, SchedulingProblem, replan
 
 from .cosim import _disturbance_inputs
 from .scenario import Scenario
 
-__all__ = ["RunResult", "run_cycles", "schedule_markdown"]
+__all__ = ["RunResult", "run_cycles", "schedule_markdown", "inner_controller"]
 
 
 @dataclass
@@ -48,6 +49,21 @@ class RunResult:
     wall_time_s: float = 0.0
     plan_time_s: float = 0.0
     """Wall time spent re-planning (the outer loop) inside the run."""
+
+
+def inner_controller(kind: str, scenario, model):
+    """The inner loop's MPC (``"fast"`` or ``"explicit"``), the plant's bounds narrowed to the PWA model's domain."""
+    spec = scenario.plant
+    nx = len(spec.state_names)
+    lo, hi = model.bounds[:, 0], model.bounds[:, 1]
+    bounds = (model.discretize(scenario.control.sample_time),
+              np.column_stack([np.maximum(spec.x_min, lo[:nx]), np.minimum(spec.x_max, hi[:nx])]),
+              np.column_stack([np.maximum(spec.u_min, lo[nx:]), np.minimum(spec.u_max, hi[nx:])]), spec.du_max)
+    if kind == "explicit":
+        return ExplicitMPC(*bounds, MPCSettings(horizon=4, control_horizon=2))
+    controller = FastMPC(*bounds, MPCSettings(horizon=scenario.control.horizon))
+    controller.prepare()
+    return controller
 
 
 def schedule_markdown(schedule: Schedule, title: str) -> str:
@@ -114,8 +130,10 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
 
     def replace_plan(k, cause, t, cycle_end, made):
         nonlocal plan, problem
-        remaining = {n: max(0.0, economics[n].demand_rate * T - made.get(n, 0.0)) for n in names}
-        remaining = {n: a for n, a in remaining.items() if a > 1e-9} or {last: 0.0}
+        demand = {n: economics[n].demand_rate * T for n in names}
+        remaining = {n: max(0.0, demand[n] - made.get(n, 0.0)) for n in names}
+        # a product whose demand is met to 1 % is done (in-band accounting misses the band's edges)
+        remaining = {n: a for n, a in remaining.items() if a > 0.01 * demand[n] + 1e-9} or {last: 0.0}
         begun = time.perf_counter()
         try:
             new = replan(problem, model, x, u, remaining, cycle_end - t, settings, known=known_transitions)

@@ -204,10 +204,11 @@ def resolve_scenario(argument: str | None) -> Path:
 def load_scenario(argument: str | Path | None = None) -> Scenario:
     """Read and check a scenario; every error names the file and the field."""
     path = resolve_scenario(str(argument) if argument is not None else None)
-    root = TomlTable(read_toml(path), f"{path}:")
+    root = TomlTable(_with_base(read_toml(path), path), f"{path}:")
     meta = root.table("scenario")
     name = meta.string("name", path.stem)
     description = meta.string("description", "")
+    meta.string("base")
     meta.finish()
     plant_table = root.table("plant", required=True)
     plant = _plant_spec(plant_table.string("spec", required=True), path, plant_table)
@@ -325,6 +326,32 @@ def _economics(table: TomlTable, plant: PlantSpec, *, required: bool):
         item.finish()
     table.finish()
     return products, input_costs
+
+
+def _with_base(data: dict, path: Path, seen: tuple = ()) -> dict:
+    """A scenario with ``[scenario] base = "other"`` is the other one with this file's tables on top:
+    tables merge key by key, arrays of tables (disturbances, campaign, market events) replace."""
+    base = data.get("scenario", {}).get("base") if isinstance(data.get("scenario"), dict) else None
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise SpecError(f"{path}: scenario.base: expected a scenario name or path, got {base!r}")
+    base_path = resolve_scenario(base if Path(base).suffix != ".toml" or Path(base).is_absolute()
+                                 else str(path.parent / base))
+    if base_path.resolve() in seen:
+        raise SpecError(f"{path}: scenario.base: '{base}' includes itself")
+    merged = _with_base(read_toml(base_path), base_path, seen + (path.resolve(),))
+    merged = _merge(merged, data)
+    merged["scenario"].pop("base", None)
+    merged["scenario"]["base"] = base
+    return merged
+
+
+def _merge(base: dict, top: dict) -> dict:
+    out = dict(base)
+    for key, value in top.items():
+        out[key] = _merge(base[key], value) if isinstance(value, dict) and isinstance(base.get(key), dict) else value
+    return out
 
 
 def _campaign_step(table: TomlTable, plant: PlantSpec) -> CampaignStep:

@@ -68,4 +68,4 @@ def test_simulate_refuses_unusable_output_paths(tmp_path, target, message):
 
 def test_unknown_scenario():
     result = _cli("simulate", "nosuch")
-    assert result.returncode == 2 and "not a known scenario (mimo_paper, siso_paper)" in result.stderr
+    assert result.returncode == 2 and "not a known scenario (" in result.stderr and "siso_paper" in result.stderr

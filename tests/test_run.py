@@ -1,0 +1,145 @@
+"""`orchestrator run`: both loops against the FMU, asserted on the recording read back."""
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator import load_scenario
+from orchestrator.identification import identify_plant
+from orchestrator.planning import milp_settings, plan_cycle, scheduling_problem
+from orchestrator.run import inner_controller, run_cycles
+from plant_models import SpecError, builtin_spec, open_plant
+from viz.inspect import read_recording, summarize
+from viz.recording import RunRecorder
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "orchestrator", *map(str, args)], capture_output=True, text=True,
+                          timeout=600)
+
+
+def _bands_reached(recording, spec, margins) -> dict:
+    """Product name -> whether the plant was in its band while it was the slot's product."""
+    product = recording.series["schedule/product"].value
+    reached = {}
+    for index, p in enumerate(spec.products):
+        mine = product == index
+        inside = np.ones(len(product), dtype=bool)
+        for j, name in enumerate(spec.state_names):
+            x = recording.series[f"states/{name}/plant"].value
+            inside &= np.abs(x - p.x[j]) <= margins[j]
+        reached[p.name] = bool(np.any(mine & inside))
+    return reached
+
+
+@pytest.mark.parametrize("scenario, reschedules", [("siso_fig11", True), ("siso_fig10", False)])
+def test_run_siso_disturbances(tmp_path, scenario, reschedules):
+    save, summary = tmp_path / "run.rrd", tmp_path / "run.json"
+    result = _cli("run", scenario, "--save", save, "--json", summary)
+    assert result.returncode == 0, result.stderr
+    recording = read_recording(save)
+    found = summarize(recording)["reschedules"]
+    assert bool(found) == reschedules
+    if reschedules:
+        assert "threshold" in found[0]["text"] and 1.2 <= found[0]["time_h"] <= 1.3
+    spec = builtin_spec("siso_cstr")
+    assert all(_bands_reached(recording, spec, [0.01]).values())
+    data = json.loads(summary.read_text())
+    assert data["steps"] == 5826 and len(data["reschedules"]) == (1 if reschedules else 0)
+
+
+def test_run_mimo_reaches_every_band_and_replans_on_a_market_event(tmp_path):
+    save = tmp_path / "run.rrd"
+    result = _cli("run", "mimo_market", "--save", save)
+    assert result.returncode == 0, result.stderr
+    recording = read_recording(save)
+    assert all(_bands_reached(recording, builtin_spec("mimo_cstr"), [0.05, 2.0]).values())
+    causes = [text for _, _, text in recording.events if "reschedule" in text]
+    assert causes and "market event" in causes[0]
+
+
+@pytest.fixture(scope="module")
+def mimo_setup():
+    scenario = load_scenario("mimo_paper")
+    with open_plant(scenario.plant) as plant:
+        model = identify_plant(scenario, plant).model
+    nominal = plan_cycle(scenario, model)
+    return scenario, model, nominal
+
+
+def test_interrupted_run_leaves_a_readable_recording(tmp_path, mimo_setup):
+    scenario, model, nominal = mimo_setup
+    spec = scenario.plant
+
+    inner = inner_controller("fast", scenario, model)
+
+    class Interrupting:
+        calls = 0
+
+        def control(self, *args, **kwargs):  # Ctrl-C after 50 steps
+            Interrupting.calls += 1
+            if Interrupting.calls > 50:
+                raise KeyboardInterrupt
+            return inner.control(*args, **kwargs)
+
+    controller = Interrupting()
+    save = tmp_path / "cut.rrd"
+    with open_plant(spec) as plant, RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names) as rec:
+        result = run_cycles(scenario, plant, model, controller, nominal, scheduling_problem(scenario, model),
+                            milp_settings(scenario), recorder=rec)
+    assert result.interrupted and len(result.time_h) == 50
+    recording = read_recording(save)
+    assert len(recording.series["states/C_b/plant"].value) == 50
+    assert any("interrupted" in text for _, _, text in recording.events)
+
+
+def test_two_cycles_continue_from_the_plant(tmp_path, mimo_setup):
+    scenario, model, nominal = mimo_setup
+    spec = scenario.plant
+    controller = inner_controller("fast", scenario, model)
+    with open_plant(spec) as plant:
+        result = run_cycles(scenario, plant, model, controller, nominal, scheduling_problem(scenario, model),
+                            milp_settings(scenario), cycles=2)
+    assert len(result.time_h) == 2 * 500 and len(result.made) == 2
+    for made in result.made:  # every product is made in its band in both cycles
+        assert set(made) == {"A", "B", "C"}
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda s: s.replace("[control]", "[control]\nthreshold = 0.0"), "control.threshold: expected a number > 0"),
+    (lambda s: s.replace('input = "d_C_R"', 'input = "d_T"'), "disturbances[0].input: 'd_T' is not an input"),
+    (lambda s: s.replace("[control]", "[control]\nthreshhold = 0.1"), "did you mean 'threshold'"),
+])
+def test_bad_run_input(tmp_path, edit, message):
+    path = tmp_path / "scenario.toml"
+    path.write_text(edit((ROOT / "scenarios" / "siso_paper.toml").read_text()))
+    with pytest.raises(SpecError, match=re.escape(message)):
+        load_scenario(path)
+    result = _cli("run", path)
+    assert result.returncode == 2 and message in result.stderr and "Traceback" not in result.stderr
+
+
+def test_bad_run_outputs(tmp_path):
+    (tmp_path / "adir.rrd").mkdir()
+    for args, text in ((["--save", tmp_path / "adir.rrd"], "adir.rrd"),
+                       (["--json", tmp_path / "no" / "such" / "s.json"], "s.json"),
+                       (["--cycles", "0"], "--cycles")):
+        result = _cli("run", "mimo_paper", *args)
+        assert result.returncode == 2, result.stderr
+        assert text in result.stderr and "Traceback" not in result.stderr
+
+
+def test_missing_fmu_is_a_one_line_error(tmp_path):
+    spec = (ROOT / "plant_models" / "mimo_cstr" / "plant.toml").read_text().replace('fmu = "mimo_cstr"', 'fmu = "nowhere.fmu"')
+    (tmp_path / "plant.toml").write_text(spec)
+    scenario = (ROOT / "scenarios" / "mimo_paper.toml").read_text().replace('spec = "mimo_cstr"', 'spec = "plant.toml"')
+    (tmp_path / "scenario.toml").write_text(scenario)
+    result = _cli("run", tmp_path / "scenario.toml")
+    assert result.returncode == 2 and "nowhere.fmu" in result.stderr and "Traceback" not in result.stderr
