@@ -11,9 +11,8 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 run: install
 	$(VENV)/bin/orchestrator export
-	$(VENV)/bin/orchestrator identify siso_paper
-	$(VENV)/bin/orchestrator track siso_paper
-	$(VENV)/bin/orchestrator inspect runs/siso_paper_track.rrd
+	$(VENV)/bin/orchestrator run siso_paper
+	$(VENV)/bin/orchestrator inspect runs/siso_paper.rrd
 
 test: install
 	$(PY) -m pytest -q

@@ -18,6 +18,8 @@ import numpy as np
 from orchestrator import load_scenario
 from orchestrator.cosim import track_campaign
 from orchestrator.identification import identify_plant
+from orchestrator.planning import milp_settings, plan_cycle, scheduling_problem
+from orchestrator.run import inner_controller, run_cycles
 from orchestrator.scenario import CampaignStep
 from plant_models import open_plant
 from solvers.mpc import FastMPC, MPCSettings
@@ -69,4 +71,55 @@ def run() -> dict:
         "logging_overhead_fraction": recorded.wall_time_s / plain.wall_time_s - 1,
         "recording_bytes": size, "reached_h": recorded.reached_h,
         "target_cycle_s": 3.0, "meets_target": recorded.wall_time_s <= 3.0,
+    }
+
+
+ROUNDS = 5
+
+
+def _two_loop(scenario, model, nominal, problem, settings, recorder_path=None):
+    spec = scenario.plant
+    with open_plant(spec) as plant:
+        controller = inner_controller("fast", scenario, model)
+        if recorder_path is None:
+            return run_cycles(scenario, plant, model, controller, nominal, problem, settings)
+        with RunRecorder(recorder_path, state_names=spec.state_names, input_names=spec.input_names,
+                         product_names=[p.name for p in spec.products]) as recorder:
+            return run_cycles(scenario, plant, model, controller, nominal, problem, settings, recorder=recorder)
+
+
+def run_two_loops() -> dict:
+    """`orchestrator run` on siso_paper: one full cycle of both loops against the FMU (issue 6).
+
+    Identification and the first schedule are timed apart; after a warm-up the cycle runs with
+    the recording on and off in the same run (logging overhead as a ratio).
+    """
+    scenario = load_scenario("siso_paper")
+    started = time.perf_counter()
+    with open_plant(scenario.plant) as plant:
+        model = identify_plant(scenario, plant).model
+    identification = time.perf_counter() - started
+    settings = milp_settings(scenario)
+    started = time.perf_counter()
+    nominal = plan_cycle(scenario, model, settings=settings)
+    first_schedule = time.perf_counter() - started
+    problem = scheduling_problem(scenario, model)
+    _two_loop(scenario, model, nominal, problem, settings)  # warm-up
+    with_recording, without = [], []
+    with tempfile.TemporaryDirectory() as folder:
+        for round_ in range(ROUNDS):  # alternate, then take medians: single runs differ by +-15 % here
+            recorded = _two_loop(scenario, model, nominal, problem, settings, Path(folder) / f"cycle{round_}.rrd")
+            with_recording.append(recorded.wall_time_s - recorded.plan_time_s)
+            plain = _two_loop(scenario, model, nominal, problem, settings)
+            without.append(plain.wall_time_s - plain.plan_time_s)
+        size = (Path(folder) / "cycle0.rrd").stat().st_size
+    hours = float(recorded.time_h[-1])
+    loop, bare = float(np.median(with_recording)), float(np.median(without))
+    return {
+        "steps": int(len(recorded.time_h)), "simulated_h": hours, "identification_s": identification,
+        "first_schedule_s": first_schedule, "reschedules": len(recorded.reschedules),
+        "rounds": ROUNDS, "cycle_with_recording_s": loop, "cycle_without_recording_s": bare,
+        "cycle_with_recording_all_s": with_recording, "cycle_without_recording_all_s": without,
+        "simulated_h_per_wall_s": hours / loop, "logging_overhead_fraction": loop / bare - 1,
+        "recording_bytes": size, "target_cycle_s": 3.0, "meets_target": bool(loop <= 3.0),
     }

@@ -143,3 +143,14 @@ def test_missing_fmu_is_a_one_line_error(tmp_path):
     (tmp_path / "scenario.toml").write_text(scenario)
     result = _cli("run", tmp_path / "scenario.toml")
     assert result.returncode == 2 and "nowhere.fmu" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_swapped_plant_runs_through_its_spec_alone(tmp_path):
+    """scenarios/mimo_k26.toml: the same FMU with another parameter set, no code change."""
+    save = tmp_path / "k26.rrd"
+    result = _cli("run", "mimo_k26", "--save", save)
+    assert result.returncode == 0, result.stderr
+    recording = read_recording(save)
+    spec = load_scenario("mimo_k26").plant
+    assert spec.parameters == {"k": 26.0}
+    assert all(_bands_reached(recording, spec, [0.05, 2.0]).values())
