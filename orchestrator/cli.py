@@ -239,7 +239,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                          product_names=[p.name for p in spec.products], live=live) as recorder:
             recorder.log_schedule(schedule_markdown(nominal, "nominal schedule"))
             result = run_cycles(scenario, plant, model, controller, nominal, problem, settings, cycles=args.cycles,
-                                recorder=recorder, known_transitions=nominal.transitions)
+                                recorder=recorder, known_transitions=nominal.transitions,
+                                progress=_step_printer(scenario.control.sample_time))
     hours = float(result.time_h[-1]) if len(result.time_h) else 0.0
     loop = result.wall_time_s - result.plan_time_s
     print(f"{scenario.name}: {args.cycles} cycle(s) of {nominal.cycle_time:g} h, nominal sequence "
@@ -307,6 +308,17 @@ def _progress_printer():
         print(f"\r  {text:<78}", end="", file=sys.stderr, flush=True)
         if info.get("stage") == "transitions" and info["done"] == info["total"]:
             print(file=sys.stderr)
+    return show
+
+
+def _step_printer(h: float):
+    """Progress of a co-simulation on a terminal: step count and simulated time."""
+    if not sys.stderr.isatty():
+        return None
+
+    def show(step: int, total: int) -> None:
+        end = "\n" if step >= total else ""
+        print(f"\r  co-simulation: step {step}/{total} ({step * h:.1f} h)", end=end, file=sys.stderr, flush=True)
     return show
 
 

@@ -19,7 +19,7 @@ from plant_models import FmuPlant
 
 from .scenario import Disturbance, Scenario
 
-__all__ = ["TrackResult", "track_campaign", "BAND_FRACTION"]
+__all__ = ["TrackResult", "track_campaign", "apply_disturbances", "BAND_FRACTION"]
 
 BAND_FRACTION = 0.01
 """A product is reached when every state is within 1 % of its steady state (0.001 at least)."""
@@ -55,7 +55,7 @@ def _band(x_ss: np.ndarray) -> np.ndarray:
     return np.maximum(BAND_FRACTION * np.abs(x_ss), 1e-3)
 
 
-def _disturbance_inputs(disturbances: tuple[Disturbance, ...], t: float, h: float) -> dict[str, float]:
+def _disturbance_inputs(disturbances: tuple[Disturbance, ...], t: float, h: float, step: int) -> dict[str, float]:
     """Values to set on the FMU's inputs over the step starting at t (only the ones that change)."""
     values = {}
     for d in disturbances:
@@ -64,7 +64,33 @@ def _disturbance_inputs(disturbances: tuple[Disturbance, ...], t: float, h: floa
                 values[d.input] = values.get(d.input, 0.0) + d.size / h
             elif d.time + h <= t + 1e-9 < d.time + 2 * h:
                 values.setdefault(d.input, 0.0)  # the pulse ends: back to zero
+        elif d.kind == "random":
+            if d.time <= t + 1e-9 < d.end:
+                noise = np.random.default_rng([d.seed, step]).normal(0.0, d.size)  # reproducible per step
+                values[d.input] = values.get(d.input, 0.0) + noise / h
+            elif d.end <= t + 1e-9 < d.end + h:
+                values.setdefault(d.input, 0.0)
     return values
+
+
+def apply_disturbances(plant: FmuPlant, disturbances: tuple[Disturbance, ...], pending_steps: dict, t: float, h: float,
+                       step: int, event) -> None:
+    """Set the FMU's disturbance inputs for the step starting at t, reporting each through `event`.
+
+    `pending_steps` maps input names to the step disturbances not applied yet (emptied as they fire).
+    """
+    for name, value in _disturbance_inputs(disturbances, t, h, step).items():
+        plant.set_input(name, value)
+    for d in disturbances:
+        if d.kind == "pulse" and d.time <= t + 1e-9 < d.time + h:
+            event(t, "WARN", f"disturbance on {d.input}: {d.size:+g} over one step")
+        elif d.kind == "random" and d.time <= t + 1e-9 < d.time + h:
+            event(t, "WARN", f"random disturbance on {d.input}: std {d.size:g} per step until {d.end:g} h (seed {d.seed})")
+    for name, d in list(pending_steps.items()):
+        if t + 1e-9 >= d.time:
+            plant.set_input(name, plant.values([name])[0] + d.size)
+            event(t, "WARN", f"step disturbance on {name}: {d.size:+g}")
+            del pending_steps[name]
 
 
 def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=None) -> TrackResult:
@@ -106,15 +132,7 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
                 slot, reached, warned = slot + 1, False, False
                 event(t, "INFO", f"slot {slot + 1}: reference is now product {products[slot].name}")
             product = products[slot]
-            for name, value in _disturbance_inputs(scenario.disturbances, t, h).items():
-                plant.set_input(name, value)
-                if value:
-                    event(t, "WARN", f"disturbance on {name}: {value * h:+g} over one step")
-            for name, d in list(feed_steps.items()):
-                if t + 1e-9 >= d.time:
-                    plant.set_input(name, plant.values([name])[0] + d.size)
-                    event(t, "WARN", f"step disturbance on {name}: {d.size:+g}")
-                    del feed_steps[name]
+            apply_disturbances(plant, scenario.disturbances, feed_steps, t, h, k, event)
             u, info = controller.control(x, u, product.x, product.u)
             x = plant.step(u, h).copy()
             deviation = float(np.max(np.abs(x - product.x) / scale * scale[0]))

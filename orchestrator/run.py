@@ -24,7 +24,7 @@ from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 from solvers.pwa import PWAModel
 from solvers.scheduling import MILPSettings, Schedule, SchedulingProblem, replan
 
-from .cosim import _disturbance_inputs
+from .cosim import apply_disturbances
 from .scenario import Scenario
 
 __all__ = ["RunResult", "run_cycles", "schedule_markdown", "inner_controller"]
@@ -175,15 +175,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                     problem = dataclasses.replace(problem, products=tuple(economics[n] for n in names))
                     event(t, "WARN", f"market event: {change.describe()}")
                     replace_plan(k, f"market event on {change.product}", t, cycle_end, made)
-                for name, value in _disturbance_inputs(scenario.disturbances, t, h).items():
-                    plant.set_input(name, value)
-                    if value:
-                        event(t, "WARN", f"disturbance on {name}: {value * h:+g} over one step")
-                for name, d in list(feed_steps.items()):
-                    if t + 1e-9 >= d.time:
-                        plant.set_input(name, plant.values([name])[0] + d.size)
-                        event(t, "WARN", f"step disturbance on {name}: {d.size:+g}")
-                        del feed_steps[name]
+                apply_disturbances(plant, scenario.disturbances, feed_steps, t, h, k, event)
                 j, window = plan.at(k, horizon)
                 u, info = controller.control(x, u, window, plan.u_ref[j])
                 x = plant.step(u, h).copy()

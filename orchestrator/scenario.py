@@ -132,9 +132,18 @@ class Disturbance:
     """When it starts (h)."""
     size: float
     """Pulse: the state change it causes (the input is held at size / h for one step);
-    step: the change of the input's value from `time` on."""
+    step: the change of the input's value from `time` on; random: the standard deviation of
+    the state change of every step (white noise)."""
     kind: str = "pulse"
-    """``"pulse"`` or ``"step"``."""
+    """``"pulse"``, ``"step"`` or ``"random"``."""
+    duration: float = float("inf")
+    """Random: how long the noise lasts (h)."""
+    seed: int = 0
+    """Random: the seed (the noise of step k is drawn from the generator seeded with (seed, k))."""
+
+    @property
+    def end(self) -> float:
+        return self.time + self.duration
 
 
 @dataclass(frozen=True)
@@ -370,10 +379,15 @@ def _disturbance(table: TomlTable, plant: PlantSpec) -> Disturbance:
     if name not in inputs:
         raise SpecError(f"{table.where}.input: '{name}' is not an input of plant {plant.name} ({', '.join(inputs)})")
     kind = table.string("kind", "pulse")
-    if kind not in ("pulse", "step"):
-        raise SpecError(f"{table.where}.kind: expected 'pulse' or 'step', got '{kind}'")
+    if kind not in ("pulse", "step", "random"):
+        raise SpecError(f"{table.where}.kind: expected 'pulse', 'step' or 'random', got '{kind}'")
+    size = table.number("size", required=True, positive=kind == "random")
+    extra = {}
+    if kind == "random":
+        extra = {"duration": table.number("duration", float("inf"), positive=True),
+                 "seed": table.integer("seed", 0, minimum=0)}
     disturbance = Disturbance(input=name, time=table.number("time", required=True, nonnegative=True),
-                              size=table.number("size", required=True), kind=kind)
+                              size=size, kind=kind, **extra)
     table.finish()
     return disturbance
 

@@ -74,7 +74,7 @@ def test_track_records_a_readable_run(tmp_path):
 @pytest.mark.parametrize("extra, message", [
     ('\n[[campaign]]\nproduct = "Z"\nhours = 1.0\n', "campaign[3].product: 'Z' is not a product"),
     (PULSE.format(time=1.0, size=0.1).replace("d_C_R", "d_X"), "disturbances[0].input: 'd_X' is not an input"),
-    (PULSE.format(time=1.0, size=0.1) + 'kind = "ramp"\n', "disturbances[0].kind: expected 'pulse' or 'step'"),
+    (PULSE.format(time=1.0, size=0.1) + 'kind = "ramp"\n', "disturbances[0].kind: expected 'pulse', 'step' or 'random'"),
 ])
 def test_bad_campaign_and_disturbances(tmp_path, extra, message):
     with pytest.raises(SpecError, match=message.replace("[", r"\[").replace("]", r"\]")):
@@ -89,3 +89,25 @@ def test_track_command(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "orchestrator", "track", "--save", tmp_path], capture_output=True,
                          text=True, timeout=120)
     assert bad.returncode == 2 and "is a directory" in bad.stderr
+
+
+def test_random_disturbance_is_reproducible_and_bounded_in_time():
+    from orchestrator.cosim import _disturbance_inputs
+    from orchestrator.scenario import Disturbance
+
+    noise = (Disturbance(input="d_C_R", time=1.0, size=0.01, kind="random", duration=2.0, seed=3),)
+    h = 0.02
+    first = [_disturbance_inputs(noise, k * h, h, k).get("d_C_R") for k in range(200)]
+    again = [_disturbance_inputs(noise, k * h, h, k).get("d_C_R") for k in range(200)]
+    other = [_disturbance_inputs(noise[:0] + (Disturbance("d_C_R", 1.0, 0.01, "random", 2.0, 4),), k * h, h, k).get("d_C_R")
+             for k in range(200)]
+    assert first == again and first != other
+    active = np.array([v for v in first[50:150]]) * h  # the state change of every step, for 2 h from 1 h
+    assert first[49] is None and first[150] == 0.0 and first[151] is None
+    assert 0.006 < np.std(active) < 0.014
+
+
+def test_random_disturbance_needs_a_positive_size(tmp_path):
+    extra = '\n[[disturbances]]\ninput = "d_C_R"\ntime = 0.0\nsize = -0.01\nkind = "random"\n'
+    with pytest.raises(SpecError, match="size: expected a number > 0"):
+        _scenario(tmp_path, extra)

@@ -86,3 +86,20 @@ def test_inspect_command(recorded, tmp_path):
 def test_reading_errors(tmp_path):
     with pytest.raises(RecordingError, match="recording not found"):
         read_recording(tmp_path / "absent.rrd")
+
+
+def test_recorder_serves_live_and_still_saves(tmp_path):
+    """--serve: a gRPC server on 127.0.0.1 beside the file sink; the file is complete on close."""
+    import socket
+
+    from viz.inspect import read_recording
+    from viz.recording import RunRecorder
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    path = tmp_path / "live.rrd"
+    with RunRecorder(path, state_names=["x"], input_names=["u"], live=f"serve:127.0.0.1:{port}") as recorder:
+        for k in range(10):
+            recorder.log_step(k + 1, 0.02 * (k + 1), [0.1 * k], [0.0], [1.0], [1.0], piece=0)
+    assert len(read_recording(path).series["states/x/plant"].value) == 10
