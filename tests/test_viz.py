@@ -99,7 +99,16 @@ def test_recorder_serves_live_and_still_saves(tmp_path):
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
     path = tmp_path / "live.rrd"
-    with RunRecorder(path, state_names=["x"], input_names=["u"], live=f"serve:127.0.0.1:{port}") as recorder:
+    with RunRecorder(path, state_names=["x"], input_names=["u"], product_names=["P", "Q"],
+                     live=f"serve:127.0.0.1:{port}") as recorder:
         for k in range(10):
-            recorder.log_step(k + 1, 0.02 * (k + 1), [0.1 * k], [0.0], [1.0], [1.0], piece=0)
+            recorder.log_step(k + 1, 0.02 * (k + 1), [0.1 * k], [0.0], [1.0], [1.0], piece=k // 4, product=k // 5)
     assert len(read_recording(path).series["states/x/plant"].value) == 10
+    from rerun.chunk import RrdReader
+
+    lanes = {}
+    for chunk in RrdReader(str(path)).stream():
+        if chunk.entity_path.startswith("/lanes/"):
+            lanes[chunk.entity_path] = lanes.get(chunk.entity_path, 0) + chunk.num_rows
+    # state lanes hold only the changes: pieces 0, 1, 2 and products P, Q
+    assert lanes == {"/lanes/pwa_piece": 3, "/lanes/product": 2}

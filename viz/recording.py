@@ -70,6 +70,8 @@ class RunRecorder:
         self._times = np.empty(self.batch)
         self._count = 0
         self._closed = False
+        self.product_names = list(product_names)
+        self._last_lane: dict[str, float] = {}
         self._declare_series()
         if product_names:
             self.rec.log("schedule/products", rr.TextDocument("\n".join(product_names)), static=True)
@@ -116,7 +118,8 @@ class RunRecorder:
         inputs = [rrb.TimeSeriesView(origin=f"/inputs/{n}", name=n) for n in self.input_names]
         return rrb.Blueprint(
             rrb.Horizontal(
-                rrb.Vertical(*states, *inputs, rrb.TimeSeriesView(origin="/pwa", name="PWA piece"),
+                rrb.Vertical(*states, *inputs, rrb.StateTimelineView(origin="/lanes", name="PWA piece and product"),
+                             rrb.TimeSeriesView(origin="/pwa", name="PWA piece"),
                              rrb.TimeSeriesView(origin="/schedule", contents=["/schedule/slot", "/schedule/product"],
                                                 name="slot and product")),
                 rrb.Vertical(rrb.TextLogView(origin="/events", name="events"),
@@ -185,7 +188,31 @@ class RunRecorder:
         paths.extend(self._scalar_columns.items())
         for path, column in paths:
             self.rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=data[:, column].copy()))
+        self._send_lanes(data)
         self._count = 0
+
+    def _send_lanes(self, data: np.ndarray) -> None:
+        """The active PWA piece and the product as state lanes, sent only where they change."""
+        import rerun as rr
+
+        for path, column, label in (("lanes/pwa_piece", self._scalar_columns["pwa/piece"], self._piece_label),
+                                    ("lanes/product", self._scalar_columns["schedule/product"], self._product_label)):
+            values = data[:, column]
+            previous = self._last_lane.get(path)
+            changed = np.flatnonzero(np.r_[previous is None or values[0] != previous, values[1:] != values[:-1]])
+            if changed.size:
+                self._last_lane[path] = values[-1]
+                self.rec.send_columns(path, indexes=[
+                    rr.TimeColumn("step", sequence=self._steps[changed].copy()),
+                    rr.TimeColumn("sim_time", duration=self._times[changed] * SECONDS_PER_HOUR)],
+                    columns=rr.StateChange.columns(state=[label(v) for v in values[changed]]))
+
+    def _piece_label(self, value: float) -> str:
+        return f"piece {int(value)}"
+
+    def _product_label(self, value: float) -> str:
+        index = int(value)
+        return self.product_names[index] if 0 <= index < len(self.product_names) else str(index)
 
     def close(self) -> Path:
         """Flush, finish the file and move it into place; returns the recording's path."""
