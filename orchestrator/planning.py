@@ -132,4 +132,3 @@ def schedule_table(schedule: Schedule, replay: list[ReplaySlot] | None = None) -
             lines.append(f"  {r.product}: transition end {np.array2string(r.transition_end_excess, precision=4)}, "
                          f"slot end {np.array2string(r.production_end_excess, precision=4)}")
     return "\n".join(lines)
-
