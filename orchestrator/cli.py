@@ -20,7 +20,7 @@ from viz.inspect import RecordingError
 
 from .errors import UserError
 from .scenario import DEFAULT_SCENARIO, load_scenario
-from .output import check_writable, write_atomically
+from .output import check_writable, jsonable, write_atomically
 from .simulate import read_input_csv, simulate_open_loop
 
 __all__ = ["main", "build_parser"]
@@ -199,7 +199,7 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
                            "transition_end_excess": r.transition_end_excess.tolist(),
                            "slot_end_state": r.production_end_state.tolist(),
                            "slot_end_excess": r.production_end_excess.tolist()} for r in replay]
-        write_atomically(args.json, lambda handle: json.dump(_jsonable(data), handle, indent=1))
+        write_atomically(args.json, lambda handle: json.dump(jsonable(data), handle, indent=1))
         print(f"  schedule written to {args.json}")
     return 0
 
@@ -259,7 +259,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                    "made": result.made, "max_deviation": result.max_deviation, "interrupted": result.interrupted,
                    "events": [{"time_h": t, "level": level, "text": text} for t, level, text in result.events],
                    "recording": str(save)}
-        write_atomically(args.json, lambda handle: json.dump(_jsonable(summary), handle, indent=1))
+        write_atomically(args.json, lambda handle: json.dump(jsonable(summary), handle, indent=1))
     return 130 if result.interrupted else 0
 
 
@@ -279,21 +279,6 @@ def _live_sink(args) -> str | None:
     return None
 
 
-def _jsonable(value):
-    """NumPy scalars and arrays to plain JSON types."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    return value
-
-
 def _progress_printer():
     """A one-line progress display for long solves (transitions, then HiGHS's bound and gap), on a terminal only."""
     if not sys.stderr.isatty():
@@ -309,6 +294,19 @@ def _progress_printer():
         if info.get("stage") == "transitions" and info["done"] == info["total"]:
             print(file=sys.stderr)
     return show
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from .reproduce import reproduce
+
+    if args.out.exists() and not args.out.is_dir():
+        raise UserError(f"--out {args.out}: exists and is not a folder")
+    if not args.out.exists():
+        check_writable(args.out)  # its parent must exist and be writable; the folder itself is created
+    data = reproduce(args.out, quick=args.quick, progress=lambda text: print(f"  {text}", file=sys.stderr))
+    print(f"report written to {args.out / 'report.md'} ({len(data['sections'])} sections, "
+          f"{data['wall_time_s']:.0f} s); numbers in {args.out / 'report.json'}")
+    return 0
 
 
 def _step_printer(h: float):
@@ -415,6 +413,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="also serve the stream over gRPC (default 127.0.0.1:9876)")
     run.add_argument("--json", type=Path, help="write a JSON summary")
     run.set_defaults(handler=_cmd_run)
+
+    reproduce = commands.add_parser("reproduce", help="regenerate the paper's tables and figures beside its numbers")
+    reproduce.add_argument("--out", type=Path, default=Path("results/reproduce"), help="report folder")
+    reproduce.add_argument("--quick", action="store_true", help="small variants (about a minute)")
+    reproduce.set_defaults(handler=_cmd_reproduce)
 
     inspect = commands.add_parser("inspect", help="summarize a run's Rerun recording (read from the .rrd itself)")
     inspect.add_argument("recording", type=Path, help="the .rrd file")

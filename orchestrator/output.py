@@ -8,7 +8,7 @@ from pathlib import Path
 
 from .errors import UserError
 
-__all__ = ["check_writable", "write_atomically", "default_file_mode"]
+__all__ = ["check_writable", "write_atomically", "default_file_mode", "jsonable"]
 
 
 def default_file_mode() -> int:
@@ -55,3 +55,22 @@ def write_atomically(path: str | Path, write) -> None:
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
         raise
+
+
+def jsonable(value):
+    """NumPy scalars and arrays to plain JSON types; non-finite floats to null."""
+    import math
+
+    import numpy as np
+
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value

@@ -1,0 +1,274 @@
+"""`orchestrator reproduce`: the paper's tables and figures regenerated beside its numbers.
+
+Writes DIR/report.md (tables: paper, this project, ratio or difference, note), PNG figures and
+DIR/report.json with every number.  ``quick`` shrinks the expensive parts (Table 1's largest
+grid, the length of the disturbance runs) so that it fits in the test suite.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from plant_models import open_plant
+from solvers.pwa import PWAModel, identify
+
+from .identification import identify_plant
+from .output import jsonable, write_atomically
+from .planning import milp_settings, plan_cycle, scheduling_problem
+from .run import inner_controller, run_cycles
+from .scenario import load_scenario
+
+__all__ = ["reproduce", "locate_study"]
+
+# The paper's numbers (cases.md): Table 3 (PWA MILP column), Table 6.
+PAPER_TABLE3 = {"sequence": "D-E-A-B-C", "cycle_time": 116.52, "transition_total": 54.9, "production_total": 61.62,
+                "revenue": 4639.03, "raw material": 1174.48, "profit": 3464.55, "gap": 0.0119, "time_s": 334.64}
+PAPER_TABLE6 = {"sequence": "C-A-B", "cycle_time": 10.0, "transition_total": 0.32, "production_total": 9.68,
+                "revenue": 29211.73, "raw material": 12222.46, "utility": 829.03, "inventory": 3513.85,
+                "profit": 12646.39, "gap": 0.0, "time_s": 14.1}
+PAPER_TABLE1 = {10: (0.016, 0.016), 100: (0.036, 1.922), 200: (0.047, 14.266)}
+
+
+def _row(quantity, paper, project, note=""):
+    if isinstance(paper, (int, float)) and isinstance(project, (int, float)) and paper:
+        compare = f"{project / paper:.3g}x"
+    else:
+        compare = "same" if paper == project else "differs"
+    return {"quantity": quantity, "paper": paper, "project": project, "compare": compare, "note": note}
+
+
+def _table_md(title, rows):
+    lines = [f"### {title}", "", "| quantity | paper | this project | ratio | note |", "|---|---|---|---|---|"]
+    for r in rows:
+        show = [f"{v:.4g}" if isinstance(v, float) else str(v) for v in (r["paper"], r["project"])]
+        lines.append(f"| {r['quantity']} | {show[0]} | {show[1]} | {r['compare']} | {r['note']} |")
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------- Fig. 2
+
+
+def fig2(out: Path) -> dict:
+    """The 3-piece continuous PWA of x^3 on [-2, 2] with free inner breakpoints (problem 1, formula 2)."""
+    model = identify(lambda z: z[:, :1] ** 3, [[-2.0, 2.0]], [3])
+    inner = model.breakpoints[0][1:-1]
+    slopes = model.coefficients[:, 0, 0]
+    intercepts = model.coefficients[:, 0, 1]
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from viz.figures import save_figure
+
+    x = np.linspace(-2, 2, 401)
+    figure, axis = plt.subplots(figsize=(6, 4))
+    axis.plot(x, x**3, label="f(x) = x^3")
+    axis.plot(x, model.evaluate(x[:, None])[:, 0], "--", label="continuous PWA, 3 pieces")
+    for b in inner:
+        axis.axvline(b, color="grey", lw=0.6)
+    axis.set_xlabel("x")
+    axis.set_ylabel("f(x)")
+    axis.set_title("Fig. 2: PWA approximation of a cubic (breakpoints optimized)")
+    axis.legend()
+    save_figure(figure, out / "fig2_cubic_pwa.png")
+    plt.close(figure)
+    rows = [_row("inner breakpoints", "-1.123, 1.123", f"{inner[0]:.4f}, {inner[1]:.4f}"),
+            _row("outer slope", 7.431, float(slopes[0])), _row("middle slope", 0.757, float(slopes[1])),
+            _row("left intercept", 7.495, float(intercepts[0])),
+            _row("right intercept", -7.459, float(intercepts[2]),
+                 "the paper's -7.459 is a slip: continuity at 1.123 needs -7.495")]
+    return {"title": "Fig. 2 / formula 2", "rows": rows, "figures": ["fig2_cubic_pwa.png"]}
+
+
+# ---------------------------------------------------------------------- Fig. 7 and Table 1
+
+
+def fig7(out: Path, scenario_name: str = "siso_paper") -> dict:
+    """The SISO right-hand side (from the FMU) and the scenario's PWA."""
+    from viz.figures import plot_pwa_fit
+
+    scenario = load_scenario(scenario_name)
+    with open_plant(scenario.plant) as plant:
+        model = identify_plant(scenario, plant).model
+        nx = plant.n_states
+        plot_pwa_fit(model, lambda z: plant.derivatives(z[:, :nx], z[:, nx:]), out / "fig7_siso_pwa.png",
+                     title="Fig. 7: SISO right-hand side and its PWA")
+    rows = [_row("pieces", 100, model.n_pieces, "40 cells on C_R, affine in Q (docs/scheduling.md)"),
+            _row("RMS error of dC_R/dt", None, float(model.metrics["rms"][0]), "the paper gives none")]
+    return {"title": "Fig. 7", "rows": rows, "figures": ["fig7_siso_pwa.png"]}
+
+
+def locate_study(points_per_axis: int, n_points: int = 100000, n_enumerated: int = 20, seed: int = 0) -> dict:
+    """Table 1: locating points in a 3-D grid by binary search against testing every cell."""
+    rng = np.random.default_rng(seed)
+    bounds = np.array([[0.0, 1.0]] * 3)
+    breakpoints = tuple(np.sort(np.concatenate([[0.0, 1.0], rng.uniform(0.0, 1.0, points_per_axis - 2)])) for _ in range(3))
+    model = PWAModel(bounds=bounds, partitioned=(0, 1, 2), breakpoints=breakpoints,
+                     coefficients=np.zeros(((points_per_axis - 1) ** 3, 1, 4)))
+    points = rng.random((n_points, 3)) * 0.999999
+    started = time.perf_counter()
+    located = model.locate(points)
+    binary_us = (time.perf_counter() - started) / n_points * 1e6
+    cells = np.array(np.meshgrid(*(np.arange(len(b) - 1) for b in breakpoints), indexing="ij")).reshape(3, -1).T
+    lo = np.column_stack([b[cells[:, d]] for d, b in enumerate(breakpoints)])
+    hi = np.column_stack([b[cells[:, d] + 1] for d, b in enumerate(breakpoints)])
+    started = time.perf_counter()
+    enumerated = [int(np.flatnonzero(np.all((lo <= z) & (z < hi), axis=1))[0]) for z in points[:n_enumerated]]
+    enumeration_us = (time.perf_counter() - started) / n_enumerated * 1e6
+    if enumerated != located[:n_enumerated].tolist():
+        raise AssertionError("binary search and enumeration disagree")
+    return {"points_per_axis": points_per_axis, "cells": model.n_cells, "binary_search_us_per_point": binary_us,
+            "enumeration_us_per_point": enumeration_us, "speedup": enumeration_us / binary_us}
+
+
+def table1(quick: bool) -> dict:
+    rows, numbers = [], []
+    for n in ((10, 50) if quick else (10, 100, 200)):
+        result = locate_study(n, n_points=20000 if quick else 100000)
+        numbers.append(result)
+        paper = PAPER_TABLE1.get(n)
+        note = "paper: seconds for an unstated number of points; here us per point" if paper else "(quick grid)"
+        rows.append(_row(f"{n} points per axis: enumeration / binary search",
+                         paper[1] / paper[0] if paper else None, result["speedup"], note))
+    return {"title": "Table 1: locating the LTI of a 3-D PWA", "rows": rows, "numbers": numbers, "figures": []}
+
+
+# ---------------------------------------------------------------------- Tables 3 and 6
+
+
+def _schedule_rows(schedule, paper: dict) -> list[dict]:
+    econ = schedule.economics
+    rows = [_row("sequence", paper["sequence"], "-".join(schedule.sequence), "cyclic: rotations are the same schedule"),
+            _row("cycle time (h)", paper["cycle_time"], schedule.cycle_time),
+            _row("total transition time (h)", paper["transition_total"], sum(s.transition_time for s in schedule.slots)),
+            _row("total production time (h)", paper["production_total"], sum(s.production_time for s in schedule.slots)),
+            _row("revenue ($/h)", paper["revenue"], econ["revenue"], "economics: docs/scheduling.md")]
+    for label, value in econ["costs"].items():
+        rows.append(_row(f"{label} ($/h)", paper.get(label), value))
+    if "inventory" in paper:
+        rows.append(_row("inventory ($/h)", paper["inventory"], econ["inventory"]))
+    rows += [_row("profit ($/h)", paper["profit"], econ["profit"]),
+             _row("gap", paper["gap"], schedule.solver["mip_gap"], "this project's gap is certified"),
+             _row("solve time (s)", paper["time_s"], schedule.solver["wall_time"], "paper: 1.86 GHz PC; here 2 cores")]
+    return rows
+
+
+def schedules() -> tuple[dict, dict, dict]:
+    out = {}
+    for name, paper, title in (("siso_paper", PAPER_TABLE3, "Table 3: SISO integrated problem"),
+                               ("mimo_paper", PAPER_TABLE6, "Table 6: MIMO integrated problem")):
+        scenario = load_scenario(name)
+        with open_plant(scenario.plant) as plant:
+            model = identify_plant(scenario, plant).model
+        schedule = plan_cycle(scenario, model)
+        out[name] = (scenario, model, schedule,
+                     {"title": title, "rows": _schedule_rows(schedule, paper), "figures": [],
+                      "numbers": schedule.to_dict()})
+    return out
+
+
+# ---------------------------------------------------------------------- Figs. 8-15: runs
+
+
+def _plot_run(result, schedule, spec, path: Path, title: str, hours: float) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from viz.figures import save_figure
+
+    n = int(np.searchsorted(result.time_h, hours))
+    rows = len(spec.state_names) + len(spec.input_names)
+    figure, axes = plt.subplots(rows, 1, figsize=(7, 2.2 * rows), sharex=True)
+    for j, name in enumerate(spec.state_names):
+        axes[j].plot(result.time_h[:n], result.x[:n, j], label=f"{name} (plant)")
+        axes[j].plot(result.time_h[:n], result.x_ref[:n, j], "--", label=f"{name} reference")
+        axes[j].set_ylabel(name)
+        axes[j].legend(loc="best", fontsize=8)
+    for i, name in enumerate(spec.input_names):
+        axis = axes[len(spec.state_names) + i]
+        axis.step(result.time_h[:n], result.u[:n, i], where="pre", label=f"{name} (MPC)")
+        axis.set_ylabel(name)
+        axis.legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel("time (h)")
+    axes[0].set_title(title)
+    for t, level, text in result.events:
+        if t <= hours and level != "INFO":
+            for axis in axes:
+                axis.axvline(t, color="red", lw=0.6)
+    save_figure(figure, path)
+    plt.close(figure)
+
+
+def runs(out: Path, planned: dict) -> dict:
+    """Figs. 8-9 / 14-15 (transition profiles) and 10-12 (disturbances), from `run` on the FMU."""
+    rows, figures, numbers = [], [], {}
+    cases = (("siso_fig10", "Fig. 10: -0.04 mol/L at 0.7 h", "absorbed", "siso_paper"),
+             ("siso_fig11", "Fig. 11: -0.09 mol/L at 1.2 h", "rescheduled (to D)", "siso_paper"),
+             ("siso_fig12", "Fig. 12: +0.05 mol/L at 2.6 h", "absorbed", "siso_paper"),
+             ("mimo_paper", "Figs. 14-15: MIMO transitions C -> A -> B", "", "mimo_paper"))
+    for name, title, paper_outcome, base in cases:
+        scenario = load_scenario(name)
+        _, model, nominal, _ = planned[base]
+        with open_plant(scenario.plant) as plant:
+            result = run_cycles(scenario, plant, model, inner_controller("fast", scenario, model), nominal,
+                                scheduling_problem(scenario, model), milp_settings(scenario),
+                                known_transitions=nominal.transitions)
+        figure = f"{name}.png"
+        hours = 6.0 if name.startswith("siso") else 2.0
+        _plot_run(result, nominal, scenario.plant, out / figure, title, hours)
+        figures.append(figure)
+        outcome = ("rescheduled: " + ", ".join("-".join(r["sequence"]) for r in result.reschedules)) if result.reschedules else "absorbed"
+        numbers[name] = {"reschedules": result.reschedules, "max_deviation": result.max_deviation}
+        if paper_outcome:
+            rows.append(_row(title, paper_outcome, outcome, f"largest deviation {result.max_deviation:.3g}"))
+    return {"title": "Figs. 10-15: the two loops on the FMU", "rows": rows, "figures": figures, "numbers": numbers}
+
+
+# ---------------------------------------------------------------------- the report
+
+
+NOT_YET = ("Table 9 (fast against explicit MPC per step and per transition) and the threshold study "
+           "(disturbance magnitudes and times swept, the share of cases where rescheduling raises the "
+           "cycle's profit) are not in this report yet; Table 9's numbers are in `python -m benchmarks "
+           "--only mpc` (docs/mpc.md).")
+
+
+def reproduce(out: Path, *, quick: bool = False, progress=None) -> dict:
+    """Regenerate the paper's tables and figures into `out` (see the module docstring)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    sections = []
+
+    def done(section):
+        sections.append(section)
+        if progress is not None:
+            progress(f"{section['title']} ({time.perf_counter() - started:.0f} s)")
+
+    done(fig2(out))
+    done(fig7(out))
+    done(table1(quick))
+    planned = schedules()
+    for name in ("siso_paper", "mimo_paper"):
+        done(planned[name][3])
+    done(runs(out, planned))
+    wall = time.perf_counter() - started
+    markdown = ["# Zhuge & Ierapetritou (2015) reproduced", "",
+                f"Generated by `orchestrator reproduce{' --quick' if quick else ''}` in {wall:.0f} s. "
+                "Ratios are this project over the paper; every assumption is in docs/scheduling.md.", ""]
+    for section in sections:
+        markdown.append(_table_md(section["title"], section["rows"]))
+        markdown.extend(f"![{f}]({f})\n" for f in section["figures"])
+    markdown += ["### Not reproduced yet", "", NOT_YET, ""]
+    data = {"quick": quick, "wall_time_s": wall, "sections": sections, "not_yet": NOT_YET}
+    write_atomically(out / "report.json", lambda handle: json.dump(jsonable(data), handle, indent=1))
+    write_atomically(out / "report.md", lambda handle: handle.write("\n".join(markdown)))
+    return data
+

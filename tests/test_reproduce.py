@@ -1,0 +1,36 @@
+"""`orchestrator reproduce --quick`: the report, its figures and its numbers."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+def test_reproduce_quick_writes_the_report(tmp_path):
+    out = tmp_path / "report"
+    result = subprocess.run([sys.executable, "-m", "orchestrator", "reproduce", "--quick", "--out", str(out)],
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    markdown = (out / "report.md").read_text()
+    for title in ("Fig. 2", "Fig. 7", "Table 1", "Table 3", "Table 6", "Figs. 10-15", "Not reproduced yet"):
+        assert title in markdown
+    for figure in ("fig2_cubic_pwa.png", "fig7_siso_pwa.png", "siso_fig10.png", "siso_fig11.png", "siso_fig12.png",
+                   "mimo_paper.png"):
+        assert (out / figure).stat().st_size > 10000 and f"]({figure})" in markdown
+    data = json.loads((out / "report.json").read_text())
+    sections = {s["title"]: s for s in data["sections"]}
+    fig2 = {r["quantity"]: r["project"] for r in sections["Fig. 2 / formula 2"]["rows"]}
+    assert fig2["outer slope"] == pytest.approx(7.431, abs=2e-3) and fig2["middle slope"] == pytest.approx(0.757, abs=2e-3)
+    runs = sections["Figs. 10-15: the two loops on the FMU"]["numbers"]
+    assert not runs["siso_fig10"]["reschedules"] and runs["siso_fig11"]["reschedules"]
+    mimo = {r["quantity"]: r["project"] for r in sections["Table 6: MIMO integrated problem"]["rows"]}
+    assert mimo["sequence"] == "C-A-B"
+
+
+def test_reproduce_refuses_a_file_as_folder(tmp_path):
+    target = tmp_path / "file"
+    target.write_text("x")
+    result = subprocess.run([sys.executable, "-m", "orchestrator", "reproduce", "--quick", "--out", str(target)],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and "not a folder" in result.stderr
