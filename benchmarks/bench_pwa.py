@@ -16,8 +16,9 @@ import time
 
 import numpy as np
 
+from orchestrator.reproduce import PAPER_TABLE1, locate_study
 from plant_models import builtin_spec, open_plant
-from solvers.pwa import PWAModel, identify
+from solvers.pwa import identify
 
 THREE_D_BOUNDS = [[0.0, 3.0], [-1.0, 1.0], [0.0, 2.0]]
 
@@ -57,46 +58,15 @@ def fit_3d() -> dict:
             "target_s": 60.0, "meets_target": wall <= 60.0}
 
 
-def _grid_model(points_per_axis: int) -> PWAModel:
-    breakpoints = tuple(np.sort(np.concatenate([[lo, hi], np.random.default_rng(d).uniform(lo, hi, points_per_axis - 2)]))
-                        for d, (lo, hi) in enumerate(THREE_D_BOUNDS))
-    cells = (points_per_axis - 1) ** 3
-    return PWAModel(bounds=np.array(THREE_D_BOUNDS), partitioned=(0, 1, 2), breakpoints=breakpoints,
-                    coefficients=np.zeros((cells, 1, 4)))
-
-
-def _enumerate(model: PWAModel, points: np.ndarray) -> np.ndarray:
-    """Reference: test every cell's box (what Table 1 calls enumeration)."""
-    cells = np.array(np.meshgrid(*(np.arange(len(b) - 1) for b in model.breakpoints), indexing="ij")).reshape(3, -1).T
-    lo = np.column_stack([b[cells[:, d]] for d, b in enumerate(model.breakpoints)])
-    hi = np.column_stack([b[cells[:, d] + 1] for d, b in enumerate(model.breakpoints)])
-    found = np.empty(len(points), dtype=np.int64)
-    for k, z in enumerate(points):
-        found[k] = np.flatnonzero(np.all((lo <= z) & (z < hi), axis=1))[0]
-    return found
-
-
 def table1() -> list[dict]:
-    paper = {10: (0.016, 0.016), 100: (0.036, 1.922), 200: (0.047, 14.266)}
+    """Table 1 through :func:`orchestrator.reproduce.locate_study` (100,000 points per grid)."""
     rows = []
-    rng = np.random.default_rng(0)
-    lo, hi = np.array(THREE_D_BOUNDS).T
     for points_per_axis in (10, 100, 200):
-        model = _grid_model(points_per_axis)
-        points = lo + rng.random((100000, 3)) * (hi - lo) * 0.999999
-        started = time.perf_counter()
-        located = model.locate(points)
-        binary_us = (time.perf_counter() - started) / len(points) * 1e6
-        sample = points[:20]
-        started = time.perf_counter()
-        enumerated = _enumerate(model, sample)
-        enumeration_us = (time.perf_counter() - started) / len(sample) * 1e6
-        assert np.array_equal(enumerated, located[:20])
-        rows.append({"points_per_axis": points_per_axis, "cells": model.n_cells,
-                     "binary_search_us_per_point": binary_us, "enumeration_us_per_point": enumeration_us,
-                     "speedup": enumeration_us / binary_us,
-                     "paper_binary_s": paper[points_per_axis][0], "paper_enumeration_s": paper[points_per_axis][1],
-                     "target_us": 2.0 if points_per_axis == 200 else None})
+        row = locate_study(points_per_axis)
+        paper = PAPER_TABLE1[points_per_axis]
+        row.update({"paper_binary_s": paper[0], "paper_enumeration_s": paper[1],
+                    "target_us": 2.0 if points_per_axis == 200 else None})
+        rows.append(row)
     return rows
 
 

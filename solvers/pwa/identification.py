@@ -442,9 +442,9 @@ def _optimize_breakpoints(surrogates, layout, design, initial, theta0, structure
     import casadi as ca
 
     bounds, partitioned = structure["bounds"], structure["partitioned"]
-    cells_shape, unpartitioned, settings = structure["cells_shape"], structure["unpartitioned"], structure["settings"]
+    cells_shape, settings = structure["cells_shape"], structure["settings"]
     interpolants, scale = surrogates
-    n, p = bounds.shape[0], theta0.shape[1]
+    p = theta0.shape[1]
     inner = [ca.MX.sym(f"b{d}", c - 1) for d, c in zip(partitioned, cells_shape)]
     full = [ca.vertcat(bounds[d, 0], b, bounds[d, 1]) for d, b in zip(partitioned, inner)]
     theta = ca.MX.sym("theta", design.shape[1], p)

@@ -149,20 +149,18 @@ class IntegratedMILP:
     def _piece_boxes(self) -> tuple[np.ndarray, np.ndarray]:
         """[lo, hi] of every piece in every dimension of z, intersected with the problem's bounds."""
         m = self.model
-        n = m.n_inputs
         lo = np.tile(self.z_lo, (m.n_pieces, 1))
         hi = np.tile(self.z_hi, (m.n_pieces, 1))
         for piece, cell in enumerate(np.ndindex(*m.cells_shape)):
             for axis, d in enumerate(m.partitioned):
                 lo[piece, d] = max(lo[piece, d], m.breakpoints[axis][cell[axis]])
                 hi[piece, d] = min(hi[piece, d], m.breakpoints[axis][cell[axis] + 1])
-        del n
         return lo, hi
 
     # ------------------------------------------------------------------ building
 
     def _build(self):
-        p, s = self.problem, self.settings
+        p = self.problem
         lm = self.lm = LinearModel()
         P = len(p.products)
         S = 1 if self.pair is not None else p.n_slots
@@ -267,7 +265,6 @@ class IntegratedMILP:
 
     def _hull_rows(self, slot):
         lm, nx = self.lm, len(self.problem.state_names)
-        n_pieces = self.model.n_pieces
         lo, hi = self.piece_lo, self.piece_hi
         valid = np.all(lo <= hi, axis=1)
         pieces = np.flatnonzero(valid)
@@ -292,7 +289,6 @@ class IntegratedMILP:
                     cols.append(lam[j])
                     vals.append(-disc.C[piece, i])
                 lm.row(cols, vals, 0.0, 0.0, "dynamics")
-        del n_pieces
 
     def _bigm_rows(self, slot):
         lm, m = self.lm, self.model
