@@ -7,8 +7,11 @@ grid, the length of the disturbance runs) so that it fits in the test suite.
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +23,7 @@ from .identification import identify_plant
 from .output import jsonable, write_atomically
 from .planning import milp_settings, plan_cycle, scheduling_problem
 from .run import inner_controller, run_cycles
-from .scenario import load_scenario
+from .scenario import Disturbance, load_scenario
 
 __all__ = ["reproduce", "locate_study"]
 
@@ -231,13 +234,75 @@ def runs(out: Path, planned: dict) -> dict:
     return {"title": "Figs. 10-15: the two loops on the FMU", "rows": rows, "figures": figures, "numbers": numbers}
 
 
+# ---------------------------------------------------------------------- the threshold study
+
+
+def realized_profit(result, problem, hours: float) -> float:
+    """Profit per hour a run actually made: in-band production sold, all input used paid."""
+    prices = {q.name: q.price for q in problem.products}
+    revenue = sum(prices[name] * amount for made in result.made for name, amount in made.items())
+    h = problem.grid.first_step
+    spent = float((result.u * problem.input_price_vector).sum() * h)
+    return (revenue - spent) / hours
+
+
+def _threshold_case(case: tuple) -> dict:
+    """One (magnitude, time) of the sweep: the run without and with rescheduling (in a worker process)."""
+    size, at, nominal = case
+    base = load_scenario("siso_paper")
+    with open_plant(base.plant) as plant:
+        model = identify_plant(base, plant).model
+    problem = scheduling_problem(base, model)
+    out = {"size": size, "time_h": at}
+    for label, threshold in (("mpc_only", 1e9), ("rescheduled", 0.8 * abs(size))):
+        scenario = dataclasses.replace(
+            base, disturbances=(Disturbance(input="d_C_R", time=at, size=size, kind="pulse"),),
+            control=dataclasses.replace(base.control, threshold=threshold))
+        with open_plant(scenario.plant) as plant:
+            result = run_cycles(scenario, plant, model, inner_controller("fast", scenario, model), nominal, problem,
+                                milp_settings(scenario), known_transitions=nominal.transitions)
+        out[label] = realized_profit(result, problem, nominal.cycle_time)
+        out[label + "_reschedules"] = len(result.reschedules)
+    out["rescheduling_helps"] = bool(out["rescheduled"] > out["mpc_only"])
+    return out
+
+
+def threshold_study(nominal, quick: bool, workers: int = 2) -> dict:
+    """Disturbance magnitudes and times swept on the SISO case (paper: 0.05-0.09, 0.08 chosen).
+
+    Each case runs one cycle twice on the FMU: the MPC alone (no rescheduling), and with a
+    re-plan as soon as the disturbance is seen; the realized profits are compared.  The
+    suggested threshold is the smallest magnitude at which rescheduling raises the profit in
+    at least half of the cases.  The cases run in parallel over local processes.
+    """
+    sizes = (-0.09, 0.09) if quick else (-0.09, -0.06, -0.03, 0.03, 0.06, 0.09)
+    times = (1.2,) if quick else (0.7, 1.2, 2.6)
+    cases = [(size, at, nominal) for size in sizes for at in times]
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        outcomes = list(pool.map(_threshold_case, cases))
+    share = {}
+    for magnitude in sorted({abs(s) for s in sizes}):
+        mine = [o for o in outcomes if abs(o["size"]) == magnitude]
+        share[magnitude] = sum(o["rescheduling_helps"] for o in mine) / len(mine)
+    helping = [m for m, fraction in share.items() if fraction >= 0.5]
+    suggested = min(helping) if helping else None
+    rows = [_row(f"|disturbance| = {m:g} mol/L: share of cases where rescheduling raises the profit", None, f,
+                 "paper: below 0.05 rarely, above 0.09 usually") for m, f in share.items()]
+    rows += [_row(f"{o['size']:+g} mol/L at {o['time_h']:g} h: profit ($/h) MPC only / rescheduled", None,
+                  f"{o['mpc_only']:.0f} / {o['rescheduled']:.0f}",
+                  "realized: in-band production sold, all input paid; both runs end the cycle at the nominal last product")
+             for o in outcomes]
+    rows.append(_row("suggested threshold (mol/L)", 0.08, suggested if suggested is not None else "none",
+                     "smallest magnitude where rescheduling helps in at least half of the cases"))
+    return {"title": "Threshold study (SISO)", "rows": rows, "figures": [], "numbers": {"cases": outcomes, "share": share}}
+
+
 # ---------------------------------------------------------------------- the report
 
 
-NOT_YET = ("Table 9 (fast against explicit MPC per step and per transition) and the threshold study "
-           "(disturbance magnitudes and times swept, the share of cases where rescheduling raises the "
-           "cycle's profit) are not in this report yet; Table 9's numbers are in `python -m benchmarks "
-           "--only mpc` (docs/mpc.md).")
+NOT_YET = ("Table 9 (fast against explicit MPC per step and per transition) is not in this report yet; its "
+           "numbers are in `python -m benchmarks --only mpc` (docs/mpc.md).")
 
 
 def reproduce(out: Path, *, quick: bool = False, progress=None) -> dict:
@@ -259,6 +324,7 @@ def reproduce(out: Path, *, quick: bool = False, progress=None) -> dict:
     for name in ("siso_paper", "mimo_paper"):
         done(planned[name][3])
     done(runs(out, planned))
+    done(threshold_study(planned["siso_paper"][2], quick))
     wall = time.perf_counter() - started
     markdown = ["# Zhuge & Ierapetritou (2015) reproduced", "",
                 f"Generated by `orchestrator reproduce{' --quick' if quick else ''}` in {wall:.0f} s. "

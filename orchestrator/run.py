@@ -133,10 +133,11 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
         demand = {n: economics[n].demand_rate * T for n in names}
         remaining = {n: max(0.0, demand[n] - made.get(n, 0.0)) for n in names}
         # a product whose demand is met to 1 % is done (in-band accounting misses the band's edges)
-        remaining = {n: a for n, a in remaining.items() if a > 0.01 * demand[n] + 1e-9} or {last: 0.0}
+        remaining = {n: a for n, a in remaining.items() if a > 0.01 * demand[n] + 1e-9}
         begun = time.perf_counter()
         try:
-            new = replan(problem, model, x, u, remaining, cycle_end - t, settings, known=known_transitions)
+            new = replan(problem, model, x, u, remaining, cycle_end - t, settings, known=known_transitions,
+                         last_product=last)
         except (SolverFailure, SolverInputError) as error:
             event(t, "ERROR", f"reschedule failed ({cause}): {error}; keeping the current schedule")
             return

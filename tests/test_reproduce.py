@@ -13,7 +13,8 @@ def test_reproduce_quick_writes_the_report(tmp_path):
                             capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
     markdown = (out / "report.md").read_text()
-    for title in ("Fig. 2", "Fig. 7", "Table 1", "Table 3", "Table 6", "Figs. 10-15", "Not reproduced yet"):
+    for title in ("Fig. 2", "Fig. 7", "Table 1", "Table 3", "Table 6", "Figs. 10-15", "Threshold study",
+                  "Not reproduced yet"):
         assert title in markdown
     for figure in ("fig2_cubic_pwa.png", "fig7_siso_pwa.png", "siso_fig10.png", "siso_fig11.png", "siso_fig12.png",
                    "mimo_paper.png"):
@@ -26,6 +27,8 @@ def test_reproduce_quick_writes_the_report(tmp_path):
     assert not runs["siso_fig10"]["reschedules"] and runs["siso_fig11"]["reschedules"]
     mimo = {r["quantity"]: r["project"] for r in sections["Table 6: MIMO integrated problem"]["rows"]}
     assert mimo["sequence"] == "C-A-B"
+    cases = sections["Threshold study (SISO)"]["numbers"]["cases"]
+    assert len(cases) == 2 and all(c["rescheduled_reschedules"] >= 1 and c["mpc_only_reschedules"] == 0 for c in cases)
 
 
 def test_reproduce_refuses_a_file_as_folder(tmp_path):

@@ -285,7 +285,8 @@ START = "start"
 
 
 def replan(problem: SchedulingProblem, model: PWAModel, x0, u0, remaining: dict[str, float], horizon: float,
-           settings: MILPSettings | None = None, *, known: dict | None = None, progress=None) -> Schedule:
+           settings: MILPSettings | None = None, *, known: dict | None = None, last_product: str | None = None,
+           progress=None) -> Schedule:
     """The rest of a cycle from a measured state (the outer loop's re-planning).
 
     Parameters
@@ -301,6 +302,9 @@ def replan(problem: SchedulingProblem, model: PWAModel, x0, u0, remaining: dict[
     known : dict, optional
         Transitions already planned between products, keyed by (from name, to name); the
         others are planned here.
+    last_product : str, optional
+        The product the plan must end with (where the next cycle starts); it is planned even
+        when nothing of it is due.
 
     Returns
     -------
@@ -312,12 +316,15 @@ def replan(problem: SchedulingProblem, model: PWAModel, x0, u0, remaining: dict[
         raise SolverInputError("remaining: no product left to plan")
     if not horizon > 0:
         raise SolverInputError(f"horizon: expected a positive time, got {horizon}")
+    if last_product is not None:
+        remaining = {**remaining, last_product: remaining.get(last_product, 0.0)}
     x0 = np.clip(np.asarray(x0, float), problem.x_min, problem.x_max)
     u0 = np.clip(np.asarray(u0, float), problem.u_min, problem.u_max)
     start = ProductData(START, x0, u0, production_rate=1.0, demand_rate=0.0, price=0.0, makeable=False)
     chosen = [dataclasses.replace(q, demand_rate=remaining[q.name] / horizon) for q in problem.products if q.name in remaining]
     sub = dataclasses.replace(problem, products=(start, *chosen), n_slots=len(chosen) + 1, cycle_time=horizon,
-                              cycle_time_bounds=None, first_product=START)
+                              cycle_time_bounds=None, first_product=START,
+                              last_product=last_product if len(chosen) > 1 else None)
     names = sub.product_names
     transitions = {}
     for a, b in itertools.permutations(range(len(names)), 2):

@@ -240,6 +240,8 @@ class IntegratedMILP:
             lm.row(self.y[:, s], 1.0, 1.0, 1.0, "assignment")
         if p.first_product is not None:
             lm.fix(self.y[p.product_names.index(p.first_product), 0], 1.0)
+        if p.last_product is not None:
+            lm.fix(self.y[p.product_names.index(p.last_product), S - 1], 1.0)
 
     def _production_rows(self, P, S, T_max):
         lm, p = self.lm, self.problem

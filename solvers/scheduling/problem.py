@@ -183,6 +183,8 @@ class SchedulingProblem:
     first_product: str | None = None
     """Fix this product in slot 1 (a cyclic schedule has no first slot: this only removes
     rotated copies of every solution)."""
+    last_product: str | None = None
+    """Fix this product in the last slot (a re-plan ends where the next cycle starts)."""
 
     def __post_init__(self):
         self._check()
@@ -220,8 +222,10 @@ class SchedulingProblem:
                 raise SolverInputError(f"input_prices.{name}: not an input ({', '.join(self.input_names)})")
             if not math.isfinite(cost.price) or cost.price < 0:
                 raise SolverInputError(f"input_prices.{name}.price: expected a number >= 0, got {cost.price}")
-        if self.first_product is not None and self.first_product not in names:
-            raise SolverInputError(f"first_product: '{self.first_product}' is not a product ({', '.join(names)})")
+        for label in ("first_product", "last_product"):
+            value = getattr(self, label)
+            if value is not None and value not in names:
+                raise SolverInputError(f"{label}: '{value}' is not a product ({', '.join(names)})")
         if self.cycle_time is None:
             if self.cycle_time_bounds is None:
                 raise SolverInputError("cycle_time_bounds: needed when the cycle time is free")
