@@ -263,15 +263,27 @@ def _threshold_case(case: tuple) -> dict:
                                 milp_settings(scenario), known_transitions=nominal.transitions)
         out[label] = realized_profit(result, problem, nominal.cycle_time)
         out[label + "_reschedules"] = len(result.reschedules)
+        made = result.made[0] if result.made else {}
+        out[label + "_shortfall"] = {q.name: max(0.0, q.demand_rate * nominal.cycle_time - made.get(q.name, 0.0))
+                                     for q in problem.products}
     out["rescheduling_helps"] = bool(out["rescheduled"] > out["mpc_only"])
     return out
+
+
+def _shortfall(outcome: dict) -> str:
+    parts = []
+    for label in ("mpc_only", "rescheduled"):
+        missing = {n: a for n, a in outcome[label + "_shortfall"].items() if a > 1e-6}
+        parts.append(", ".join(f"{n} {a:.3g}" for n, a in missing.items()) or "none")
+    return " / ".join(parts)
 
 
 def threshold_study(nominal, quick: bool, workers: int = 2) -> dict:
     """Disturbance magnitudes and times swept on the SISO case (paper: 0.05-0.09, 0.08 chosen).
 
     Each case runs one cycle twice on the FMU: the MPC alone (no rescheduling), and with a
-    re-plan as soon as the disturbance is seen; the realized profits are compared.  The
+    re-plan as soon as the disturbance is seen; the realized profits (in-band production sold,
+    all input paid) are compared, with what each leaves undelivered of the cycle's demands.  The
     suggested threshold is the smallest magnitude at which rescheduling raises the profit in
     at least half of the cases.  The cases run in parallel over local processes.
     """
@@ -291,7 +303,7 @@ def threshold_study(nominal, quick: bool, workers: int = 2) -> dict:
                  "paper: below 0.05 rarely, above 0.09 usually") for m, f in share.items()]
     rows += [_row(f"{o['size']:+g} mol/L at {o['time_h']:g} h: profit ($/h) MPC only / rescheduled", None,
                   f"{o['mpc_only']:.0f} / {o['rescheduled']:.0f}",
-                  "realized: in-band production sold, all input paid; both runs end the cycle at the nominal last product")
+                  "undelivered (MPC only / rescheduled): " + _shortfall(o))
              for o in outcomes]
     rows.append(_row("suggested threshold (mol/L)", 0.08, suggested if suggested is not None else "none",
                      "smallest magnitude where rescheduling helps in at least half of the cases"))
