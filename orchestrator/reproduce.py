@@ -189,15 +189,15 @@ def _plot_run(result, schedule, spec, path: Path, title: str, hours: float) -> N
     n = int(np.searchsorted(result.time_h, hours))
     rows = len(spec.state_names) + len(spec.input_names)
     figure, axes = plt.subplots(rows, 1, figsize=(7, 2.2 * rows), sharex=True)
-    for j, name in enumerate(spec.state_names):
-        axes[j].plot(result.time_h[:n], result.x[:n, j], label=f"{name} (plant)")
-        axes[j].plot(result.time_h[:n], result.x_ref[:n, j], "--", label=f"{name} reference")
-        axes[j].set_ylabel(name)
+    for j, state in enumerate(spec.states):
+        axes[j].plot(result.time_h[:n], result.x[:n, j], label=f"{state.name} (plant)")
+        axes[j].plot(result.time_h[:n], result.x_ref[:n, j], "--", label=f"{state.name} reference")
+        axes[j].set_ylabel(f"{state.name} ({state.unit})" if state.unit else state.name)
         axes[j].legend(loc="best", fontsize=8)
-    for i, name in enumerate(spec.input_names):
+    for i, item in enumerate(spec.inputs):
         axis = axes[len(spec.state_names) + i]
-        axis.step(result.time_h[:n], result.u[:n, i], where="pre", label=f"{name} (MPC)")
-        axis.set_ylabel(name)
+        axis.step(result.time_h[:n], result.u[:n, i], where="pre", label=f"{item.name} (MPC)")
+        axis.set_ylabel(f"{item.name} ({item.unit})" if item.unit else item.name)
         axis.legend(loc="best", fontsize=8)
     axes[-1].set_xlabel("time (h)")
     axes[0].set_title(title)

@@ -41,6 +41,8 @@ class StateSpec:
     """Lower bound used for identification and as a (soft) control constraint."""
     max: float
     """Upper bound."""
+    unit: str = ""
+    """Unit shown on plots and reports (free text, e.g. ``"mol/L"``)."""
 
 
 @dataclass(frozen=True)
@@ -55,6 +57,8 @@ class InputSpec:
     """Upper bound u_max (eq. 25)."""
     max_move: float | None = None
     """Largest |u(k) - u(k-1)| per control step (eq. 26), or None for no move bound."""
+    unit: str = ""
+    """Unit shown on plots and reports."""
 
 
 @dataclass(frozen=True)
@@ -256,8 +260,9 @@ def _bounded(table: TomlTable, cls):
 
 def _finish_bounded(parsed, table: TomlTable, **extra):
     name, lo, hi, cls = parsed
+    unit = table.string("unit", "")
     table.finish()
-    return cls(name=name, min=lo, max=hi, **extra)
+    return cls(name=name, min=lo, max=hi, unit=unit, **extra)
 
 
 def _state(table: TomlTable) -> StateSpec:
