@@ -71,3 +71,39 @@ def run() -> dict:
             full["gap_ratio_vs_decomposition"] = full["gap"] / max(gap, 1e-12) if full["gap"] is not None else None
         out[name] = entry
     return out
+
+
+def run_minlp() -> dict:
+    """The PWA MILP against the original MINLP (Bonmin on the FMU's f) in the same run, both cases.
+
+    Targets (issue 4): profits within 1 % of each other, the MILP 10 times faster or more
+    (the paper: 2.3 times, 334.6 s against 785.7 s).  Both plans are also replayed open loop on
+    the FMU (how far each transition ends from its band).
+    """
+    from orchestrator.planning import plan_cycle, plan_cycle_original, replay_plan
+
+    out = {}
+    for name in ("siso_paper", "mimo_paper"):
+        scenario = load_scenario(name)
+        with open_plant(scenario.plant) as plant:
+            model = identify_plant(scenario, plant).model
+        entry = {}
+        for label, solve in (("milp", plan_cycle), ("minlp", plan_cycle_original)):
+            started = time.perf_counter()
+            schedule = solve(scenario, model)
+            wall = time.perf_counter() - started
+            margin = np.array([scenario.scheduling.quality_margin[n] for n in scenario.plant.state_names])
+            with open_plant(scenario.plant) as plant:
+                replay = replay_plan(schedule, plant, scenario.control.sample_time, margin)
+            entry[label] = {"wall_s": wall, "profit": float(schedule.profit), "sequence": schedule.sequence,
+                            "transition_times": [s.transition_time for s in schedule.slots],
+                            "production_times": [s.production_time for s in schedule.slots],
+                            "status": schedule.solver.get("status"), "model_size": schedule.solver.get("model_size"),
+                            "replay_transition_end_excess": [r.transition_end_excess.tolist() for r in replay]}
+        milp, minlp = entry["milp"], entry["minlp"]
+        entry["profit_difference"] = (minlp["profit"] - milp["profit"]) / abs(minlp["profit"])
+        entry["minlp_over_milp_time"] = minlp["wall_s"] / milp["wall_s"]
+        entry["met"] = {"profits_within_1pc": bool(abs(entry["profit_difference"]) <= 0.01),
+                        "milp_10x_faster": bool(entry["minlp_over_milp_time"] >= 10.0)}
+        out[name] = entry
+    return out

@@ -173,7 +173,7 @@ def _cmd_track(args: argparse.Namespace) -> int:
 
 def _cmd_schedule(args: argparse.Namespace) -> int:
     from .identification import identify_plant
-    from .planning import milp_settings, plan_cycle, replay_plan, schedule_table
+    from .planning import milp_settings, minlp_settings, plan_cycle, plan_cycle_original, replay_plan, schedule_table
 
     scenario = load_scenario(args.scenario)
     if scenario.scheduling is None:
@@ -187,8 +187,13 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
     spec = scenario.plant
     with open_plant(spec) as plant:
         model = identify_plant(scenario, plant).model
-        settings = milp_settings(scenario, time_limit=args.time_limit, gap=args.gap)
-        schedule = plan_cycle(scenario, model, settings=settings, progress=_progress_printer())
+        if args.original:
+            print(f"{scenario.name}: solving the original MINLP (CasADi + Bonmin on the FMU's f) ...", flush=True)
+            schedule = plan_cycle_original(scenario, model,
+                                           settings=minlp_settings(scenario, time_limit=args.time_limit, gap=args.gap))
+        else:
+            settings = milp_settings(scenario, time_limit=args.time_limit, gap=args.gap)
+            schedule = plan_cycle(scenario, model, settings=settings, progress=_progress_printer())
         margin = np.array([scenario.scheduling.quality_margin[n] for n in spec.state_names])
         replay = replay_plan(schedule, plant, scenario.control.sample_time, margin)
     print(f"{scenario.name}: integrated schedule ({schedule.solver['method']}, {schedule.solver['name']})")
@@ -397,8 +402,10 @@ def build_parser() -> argparse.ArgumentParser:
     schedule.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
                           help=f"scenario file or name (default: {DEFAULT_SCENARIO})")
     schedule.add_argument("--json", type=Path, help="write the schedule (with x_ref, u_ref on the control grid) as JSON")
-    schedule.add_argument("--time-limit", type=float, default=None, help="HiGHS time limit, s (default: the scenario's)")
+    schedule.add_argument("--time-limit", type=float, default=None, help="solver time limit, s (default: the scenario's time_limit, or minlp_time_limit with --original)")
     schedule.add_argument("--gap", type=float, default=None, help="relative MIP gap (default: the scenario's)")
+    schedule.add_argument("--original", action="store_true",
+                          help="solve the original MINLP on the FMU's nonlinear f (CasADi + Bonmin) instead of the PWA MILP")
     schedule.set_defaults(handler=_cmd_schedule)
 
     run = commands.add_parser("run", help="co-simulate both loops against the FMU: schedule, MPC, rescheduling")

@@ -7,14 +7,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from plant_models import FmuPlant
+from plant_models.casadi_dynamics import casadi_dynamics
 from solvers.pwa import PWAModel
-from solvers.scheduling import (InputPrice, MILPSettings, ProductData, Schedule, SchedulingProblem, TransitionGrid,
-                                solve_schedule)
+from solvers.scheduling import (InputPrice, IntegratedMINLP, MILPSettings, MINLPSettings, ProductData, Schedule,
+                                SchedulingProblem, TransitionGrid, solve_schedule)
 
 from .errors import UserError
 from .scenario import Scenario
 
-__all__ = ["scheduling_problem", "milp_settings", "plan_cycle", "replay_plan", "ReplaySlot", "schedule_table"]
+__all__ = ["scheduling_problem", "milp_settings", "minlp_settings", "plan_cycle", "plan_cycle_original", "replay_plan",
+           "ReplaySlot", "schedule_table"]
 
 
 def scheduling_problem(scenario: Scenario, model: PWAModel, *, cycle_time: float | None = None,
@@ -53,6 +55,26 @@ def milp_settings(scenario: Scenario, *, time_limit: float | None = None, gap: f
     return MILPSettings(encoding=config.encoding, time_limit=time_limit or config.time_limit,
                         mip_gap=config.mip_gap if gap is None else gap,
                         transition_time_limit=config.transition_time_limit).check()
+
+
+def minlp_settings(scenario: Scenario, *, time_limit: float | None = None, gap: float | None = None) -> MINLPSettings:
+    """Bonmin settings for the original MINLP: the scenario's gap, a time limit of its own."""
+    config = scenario.scheduling
+    return MINLPSettings(elements=config.minlp_elements, time_limit=time_limit or config.minlp_time_limit,
+                         mip_gap=config.mip_gap if gap is None else gap).check()
+
+
+def plan_cycle_original(scenario: Scenario, model: PWAModel, *, settings: MINLPSettings | None = None) -> Schedule:
+    """Solve the scenario's original integrated MINLP (the plant's own f from its FMU, CasADi + Bonmin).
+
+    `model` only narrows the bounds as for the MILP, so that both solve the same data.
+    """
+    problem = scheduling_problem(scenario, model)
+    rhs, opened = casadi_dynamics(scenario.plant)
+    try:
+        return IntegratedMINLP(problem, rhs, settings or minlp_settings(scenario)).solve()
+    finally:
+        opened.tempdir.cleanup()
 
 
 def plan_cycle(scenario: Scenario, model: PWAModel, *, settings: MILPSettings | None = None, progress=None,
@@ -119,10 +141,12 @@ def schedule_table(schedule: Schedule, replay: list[ReplaySlot] | None = None) -
         lines.append(f"{'inventory ($/h)':<20}{econ['inventory']:.2f}")
     lines += [
         f"profit ($/h)        {econ['profit']:.2f}",
-        f"gap                 {solver['mip_gap'] * 100:.2f} % (bound {solver.get('profit_bound', float('nan')):.2f} $/h)"
+        (f"gap                 {solver['mip_gap'] * 100:.2f} % (bound {solver.get('profit_bound', float('nan')):.2f} $/h)"
+         if solver.get("mip_gap") is not None else "gap                 none certified (a local optimum of a nonconvex MINLP)")
         + ("   [time limit: best schedule found]" if solver.get("time_limited") else ""),
         f"solve time (s)      {solver.get('wall_time', solver.get('solve_time', 0.0)):.2f}"
-        f" (transitions {solver.get('transition_time', 0.0):.2f}, sequencing {solver.get('solve_time', 0.0):.3f})",
+        + (f" (transitions {solver.get('transition_time', 0.0):.2f}, sequencing {solver.get('solve_time', 0.0):.3f})"
+           if "transition_time" in solver else ""),
         f"model size          {size.get('variables', 0)} variables ({size.get('binaries', 0)} binary), "
         f"{size.get('constraints', 0)} constraints",
     ]

@@ -24,6 +24,7 @@ from .output import jsonable, write_atomically
 from .planning import milp_settings, plan_cycle, scheduling_problem
 from .run import inner_controller, run_cycles
 from .scenario import Disturbance, load_scenario
+from .transition_study import PAPER_TABLE9, compare_controllers
 
 __all__ = ["reproduce", "locate_study"]
 
@@ -39,6 +40,8 @@ PAPER_TABLE1 = {10: (0.016, 0.016), 100: (0.036, 1.922), 200: (0.047, 14.266)}
 def _row(quantity, paper, project, note=""):
     if isinstance(paper, (int, float)) and isinstance(project, (int, float)) and paper:
         compare = f"{project / paper:.3g}x"
+    elif paper is None:
+        compare = "-"
     else:
         compare = "same" if paper == project else "differs"
     return {"quantity": quantity, "paper": paper, "project": project, "compare": compare, "note": note}
@@ -47,7 +50,7 @@ def _row(quantity, paper, project, note=""):
 def _table_md(title, rows):
     lines = [f"### {title}", "", "| quantity | paper | this project | ratio | note |", "|---|---|---|---|---|"]
     for r in rows:
-        show = [f"{v:.4g}" if isinstance(v, float) else str(v) for v in (r["paper"], r["project"])]
+        show = [f"{v:.4g}" if isinstance(v, float) else "-" if v is None else str(v) for v in (r["paper"], r["project"])]
         lines.append(f"| {r['quantity']} | {show[0]} | {show[1]} | {r['compare']} | {r['note']} |")
     return "\n".join(lines) + "\n"
 
@@ -234,6 +237,76 @@ def runs(out: Path, planned: dict) -> dict:
     return {"title": "Figs. 10-15: the two loops on the FMU", "rows": rows, "figures": figures, "numbers": numbers}
 
 
+# ---------------------------------------------------------------------- Table 9, Figs. 8-9 and 14-15
+
+
+def _plot_transition(run, spec, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from viz.figures import save_figure
+
+    n_states = len(spec.states)
+    figure, axes = plt.subplots(n_states + len(spec.inputs), 1, figsize=(7, 2.2 * (n_states + len(spec.inputs))),
+                                sharex=True)
+    for j, state in enumerate(spec.states):
+        axes[j].plot(run.time_h, run.x[:, j], label=f"{state.name} (plant)")
+        axes[j].axhline(run.x_target[j], color="k", ls="--", lw=0.8, label=f"{state.name} target steady state")
+    for i, item in enumerate(spec.inputs):
+        axis = axes[n_states + i]
+        axis.step(run.time_h[:-1], run.u[:, i], where="post", label=f"{item.name} (fast MPC)")
+        axis.axhline(run.u_target[i], color="k", ls="--", lw=0.8, label=f"{item.name} target steady state")
+    for axis, item in zip(axes, (*spec.states, *spec.inputs)):
+        axis.set_ylabel(f"{item.name} ({item.unit})" if item.unit else item.name)
+        axis.legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel("time (h)")
+    axes[0].set_title(title)
+    save_figure(figure, path)
+    plt.close(figure)
+
+
+def table9(out: Path) -> dict:
+    """Fast against explicit MPC per step and per transition (Table 9), and the transition figures.
+
+    Both cases run the paper's transitions on the FMU under each controller (see
+    `orchestrator.transition_study`); FastMPC's trajectories are Figs. 8-9 (SISO 2 -> 5,
+    5 -> 4) and 14-15 (MIMO 3 -> 1, 1 -> 2).
+    """
+    figures, numbers, rows = [], {}, []
+    names = {("B", "E"): "Fig. 8", ("E", "D"): "Fig. 9", ("C", "A"): "Fig. 14", ("A", "B"): "Fig. 15"}
+    for case in ("siso_paper", "mimo_paper"):
+        scenario = load_scenario(case)
+        result, trajectories = compare_controllers(case)
+        numbers[case] = result
+        for (a, b), run in trajectories.items():
+            figure = f"{names[a, b].lower().replace('. ', '')}_{case.split('_')[0]}_{a}_to_{b}.png"
+            _plot_transition(run, scenario.plant, out / figure,
+                             f"{names[a, b]}: {case.split('_')[0].upper()} transition {a} -> {b}, fast MPC on the FMU")
+            figures.append(figure)
+        paper, fast, explicit = PAPER_TABLE9[case], result["fast_mpc_N20"], result["explicit_mpc_N4"]
+        label = case.split("_")[0].upper()
+        rows += [_row(f"{label} fast MPC, one step (s, median)", paper["fast_step_s"], fast["step"]["median_us"] * 1e-6,
+                      "N = 20, PIQP set up once per piece; paper: 1.86 GHz PC"),
+                 _row(f"{label} fast MPC, whole transition (s, median)", paper["fast_transition_s"],
+                      fast["transition"]["median_us"] * 1e-6,
+                      f"until the state stays in a 1 % band: {fast['transition']['settle_steps']} steps"),
+                 _row(f"{label} fast MPC step over PIQP's own solve", None, fast["step_over_piqp_solve"],
+                      "the rest is Python overhead (docs/mpc.md)"),
+                 _row(f"{label} naive step (fresh qpsolvers.solve_qp) over fast MPC", None, fast["naive_over_fast"]),
+                 _row(f"{label} explicit MPC, one step (s, median)", paper.get("mp_step_s"),
+                      explicit["step"]["median_us"] * 1e-6,
+                      "N = 4, control horizon 2 (the paper's horizon is not stated); numba point location"),
+                 _row(f"{label} explicit MPC, whole transition (s, median)", paper.get("mp_transition_s"),
+                      explicit["transition"]["median_us"] * 1e-6, f"{explicit['transition']['settle_steps']} steps"),
+                 _row(f"{label} explicit MPC regions per law (max)", paper.get("regions_3_to_1"), max(explicit["regions"]),
+                      f"{explicit['laws']} laws (piece, target), {explicit['offline_time_s']:.2g} s offline (PPOPT); "
+                      "paper: 38 regions for 3 -> 1")]
+    return {"title": "Table 9: fast against explicit MPC, and the transition profiles (Figs. 8-9, 14-15)",
+            "rows": rows, "figures": figures, "numbers": numbers}
+
+
 # ---------------------------------------------------------------------- the threshold study
 
 
@@ -266,8 +339,28 @@ def _threshold_case(case: tuple) -> dict:
         made = result.made[0] if result.made else {}
         out[label + "_shortfall"] = {q.name: max(0.0, q.demand_rate * nominal.cycle_time - made.get(q.name, 0.0))
                                      for q in problem.products}
-    out["rescheduling_helps"] = bool(out["rescheduled"] > out["mpc_only"])
+    demand = {q.name: q.demand_rate * nominal.cycle_time for q in problem.products}
+    for label in ("mpc_only", "rescheduled"):
+        out[label + "_undelivered"] = max(out[label + "_shortfall"][n] / demand[n] for n in demand if demand[n] > 0)
+    out["rescheduling_helps"] = rescheduling_helps(out)
     return out
+
+
+#: Undelivered share of a product's cycle demand below which the demand counts as met (as `run` re-plans).
+DELIVERY_TOLERANCE = 0.01
+
+
+def rescheduling_helps(outcome: dict) -> bool:
+    """Whether the re-planned run did better: demand first (constraint 11 is hard), then realized profit.
+
+    A run delivers its cycle when no product misses more than `DELIVERY_TOLERANCE` of its demand.
+    The re-planned run wins when it delivers more of the worst-served product's demand (by more
+    than the tolerance), or delivers as much and makes more profit.
+    """
+    mpc, replanned = outcome["mpc_only_undelivered"], outcome["rescheduled_undelivered"]
+    if max(mpc, replanned) > DELIVERY_TOLERANCE and abs(mpc - replanned) > DELIVERY_TOLERANCE:
+        return replanned < mpc
+    return outcome["rescheduled"] > outcome["mpc_only"]
 
 
 def _shortfall(outcome: dict) -> str:
@@ -282,12 +375,12 @@ def threshold_study(nominal, quick: bool, workers: int = 2) -> dict:
     """Disturbance magnitudes and times swept on the SISO case (paper: 0.05-0.09, 0.08 chosen).
 
     Each case runs one cycle twice on the FMU: the MPC alone (no rescheduling), and with a
-    re-plan as soon as the disturbance is seen; the realized profits (in-band production sold,
-    all input paid) are compared, with what each leaves undelivered of the cycle's demands.  The
-    suggested threshold is the smallest magnitude at which rescheduling raises the profit in
+    re-plan as soon as the disturbance is seen.  Rescheduling helps when the re-planned run
+    delivers more of the cycle's demands, or as much at a higher realized profit (in-band
+    production sold, all input paid; see `rescheduling_helps`).  The suggested threshold is the smallest magnitude at which rescheduling raises the profit in
     at least half of the cases.  The cases run in parallel over local processes.
     """
-    sizes = (-0.09, 0.09) if quick else (-0.09, -0.06, -0.03, 0.03, 0.06, 0.09)
+    sizes = (-0.09, 0.09) if quick else (-0.09, -0.06, -0.03, -0.01, 0.01, 0.03, 0.06, 0.09)
     times = (1.2,) if quick else (0.7, 1.2, 2.6)
     cases = [(size, at, nominal) for size in sizes for at in times]
     context = multiprocessing.get_context("spawn")
@@ -299,22 +392,24 @@ def threshold_study(nominal, quick: bool, workers: int = 2) -> dict:
         share[magnitude] = sum(o["rescheduling_helps"] for o in mine) / len(mine)
     helping = [m for m, fraction in share.items() if fraction >= 0.5]
     suggested = min(helping) if helping else None
-    rows = [_row(f"|disturbance| = {m:g} mol/L: share of cases where rescheduling raises the profit", None, f,
+    rows = [_row(f"disturbance magnitude {m:g} mol/L: share of cases where rescheduling helps", None, f,
                  "paper: below 0.05 rarely, above 0.09 usually") for m, f in share.items()]
     rows += [_row(f"{o['size']:+g} mol/L at {o['time_h']:g} h: profit ($/h) MPC only / rescheduled", None,
                   f"{o['mpc_only']:.0f} / {o['rescheduled']:.0f}",
-                  "undelivered (MPC only / rescheduled): " + _shortfall(o))
+                  f"undelivered (MPC only / rescheduled): {_shortfall(o)}; worst product "
+                  f"{o['mpc_only_undelivered']:.1%} / {o['rescheduled_undelivered']:.1%}; "
+                  f"{'rescheduling helps' if o['rescheduling_helps'] else 'MPC alone is better'}")
              for o in outcomes]
     rows.append(_row("suggested threshold (mol/L)", 0.08, suggested if suggested is not None else "none",
-                     "smallest magnitude where rescheduling helps in at least half of the cases"))
+                     "smallest magnitude where rescheduling helps (demand first, then profit) in at least half of the cases"))
     return {"title": "Threshold study (SISO)", "rows": rows, "figures": [], "numbers": {"cases": outcomes, "share": share}}
 
 
 # ---------------------------------------------------------------------- the report
 
 
-NOT_YET = ("Table 9 (fast against explicit MPC per step and per transition) is not in this report yet; its "
-           "numbers are in `python -m benchmarks --only mpc` (docs/mpc.md).")
+NOT_YET = ("Table 3's MINLP column (the original problem on the nonlinear dynamics, CasADi + Bonmin) is not "
+           "in this report: the comparator does not solve yet (docs/scheduling.md, 'Not done').")
 
 
 def reproduce(out: Path, *, quick: bool = False, progress=None) -> dict:
@@ -335,6 +430,7 @@ def reproduce(out: Path, *, quick: bool = False, progress=None) -> dict:
     planned = schedules()
     for name in ("siso_paper", "mimo_paper"):
         done(planned[name][3])
+    done(table9(out))
     done(runs(out, planned))
     done(threshold_study(planned["siso_paper"][2], quick))
     wall = time.perf_counter() - started

@@ -85,7 +85,11 @@ class SchedulingConfig:
     transition_time_limit: float = 1.0
     """HiGHS time limit of each transition MILP, s."""
     mip_gap: float = 0.01
-    """Relative gap at which HiGHS stops."""
+    """Relative gap at which HiGHS (and Bonmin, for the MINLP comparator) stops."""
+    minlp_time_limit: float = 600.0
+    """Bonmin time limit of the original MINLP (``orchestrator schedule --original``), s."""
+    minlp_elements: int = 20
+    """Finite elements per transition in the original MINLP (the paper: 20 steps)."""
 
 
 @dataclass(frozen=True)
@@ -302,7 +306,9 @@ def _scheduling(table: TomlTable, plant: PlantSpec) -> SchedulingConfig:
         max_transition_time=table.number("max_transition_time", 1.0, positive=True),
         encoding=encoding, time_limit=table.number("time_limit", 60.0, positive=True),
         transition_time_limit=table.number("transition_time_limit", 1.0, positive=True),
-        mip_gap=table.number("mip_gap", 0.01, nonnegative=True))
+        mip_gap=table.number("mip_gap", 0.01, nonnegative=True),
+        minlp_time_limit=table.number("minlp_time_limit", 600.0, positive=True),
+        minlp_elements=table.integer("minlp_elements", 20, minimum=1))
     table.finish()
     return config
 

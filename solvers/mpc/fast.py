@@ -306,6 +306,21 @@ class FastMPC:
         """Build the QP matrices of `pieces` (default: every piece) now instead of at first use."""
         for piece in range(len(self.model.A)) if pieces is None else pieces:
             self._piece(int(piece))
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Load the compiled step kernels now (numba's first call costs about 0.5 s), on scratch buffers."""
+        if not self._pieces or self.settings.mode == "ltv":
+            return
+        data = next(iter(self._pieces.values()))
+        moves, upper, lower = self._slices
+        n_moves = self.Nc * self.nu
+        _fill_vectors(data.W, self._w, n_moves, self._x_min, self._x_max, self._c, self._h_u, self._h_l,
+                      upper.start, lower.start, self._y)
+        if getattr(data, "S_bounded", None) is not None:
+            solution = np.zeros(data.S_bounded.shape[1])
+            solution.flags.writeable = False  # as PIQP's result.x
+            _bound_excess(data.S_bounded, solution, self._y[n_moves:], self._x_min, self._x_max)
 
     def _piece(self, piece: int) -> _Piece:
         data = self._pieces.get(piece)

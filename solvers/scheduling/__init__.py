@@ -6,8 +6,9 @@ nonlinear dynamics (CasADi + Bonmin), take the same `SchedulingProblem` and retu
 
 from .decomposition import START, SequencingMILP, plan_transition, plan_transitions, replan, solve_schedule, time_value
 from .milp import GROUPS, IntegratedMILP, cycle_economics
+from .minlp import IntegratedMINLP, MINLPSettings
 from .problem import InputPrice, MILPSettings, ProductData, SchedulingProblem, TransitionGrid
 from .schedule import References, Schedule, SlotPlan
 
-__all__ = ["START", "replan", "plan_transition", "SequencingMILP", "plan_transitions", "solve_schedule", "time_value", "GROUPS", "IntegratedMILP", "cycle_economics", "InputPrice", "MILPSettings",
+__all__ = ["START", "replan", "plan_transition", "SequencingMILP", "plan_transitions", "solve_schedule", "time_value", "GROUPS", "IntegratedMILP", "cycle_economics", "IntegratedMINLP", "MINLPSettings", "InputPrice", "MILPSettings",
            "ProductData", "SchedulingProblem", "TransitionGrid", "References", "Schedule", "SlotPlan"]

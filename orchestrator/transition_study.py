@@ -1,0 +1,220 @@
+"""The paper's product transitions under each inner controller, on the FMU (Table 9, Figs. 8-9, 14-15).
+
+One closed loop per transition: the plant starts at one product's steady state and the
+controller drives it to the next one's (a fixed target, as in the paper's figures).  Each run
+records the trajectory and the time every control step took; ``compare_controllers`` runs the
+paper's transitions for FastMPC (N = 20, PIQP set up once per piece), the naive baselines,
+LTV FastMPC and ExplicitMPC (N = 4) and returns the Table 9 numbers.  Shared by
+``python -m benchmarks --only mpc`` and ``orchestrator reproduce``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from plant_models import open_plant
+from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
+
+from .identification import identify_plant
+from .scenario import load_scenario
+
+__all__ = ["PAPER_TABLE9", "TRANSITIONS", "TransitionRun", "closed_loop_transition", "compare_controllers", "discrete_setup"]
+
+#: The paper's transition figures: SISO 2 -> 5 and 5 -> 4 (Figs. 8-9), MIMO 3 -> 1 and 1 -> 2 (Figs. 14-15).
+TRANSITIONS = {"siso_paper": [("B", "E"), ("E", "D")], "mimo_paper": [("C", "A"), ("A", "B")]}
+#: The paper's numbers (1.86 GHz PC): SISO in the text before Fig. 8, MIMO in Table 9 and Fig. 17.
+PAPER_TABLE9 = {"siso_paper": {"fast_step_s": 0.000279, "fast_transition_s": 0.0636},
+                "mimo_paper": {"fast_step_s": 0.00045, "fast_transition_s": 0.028, "mp_step_s": 0.016,
+                               "mp_transition_s": 0.437, "regions_3_to_1": 38}}
+#: Control steps per transition run (2.4 h SISO, long past settling on both cases).
+STEPS = 120
+
+
+@dataclass
+class TransitionRun:
+    """One closed-loop transition on the FMU.
+
+    Attributes
+    ----------
+    time_h : ndarray (steps + 1,)
+        Sample times from the start, h.
+    x, u : ndarray
+        Plant states (steps + 1, n) and applied inputs (steps, m).
+    x_target, u_target : ndarray
+        The target product's steady state.
+    step_times, solve_times : ndarray (steps,)
+        Wall time of each controller step and the QP solver's own time, s.
+    naive_times, naive_rebuild_times : ndarray
+        The naive baselines on the visited points (empty unless asked for), s.
+    settle_steps : int
+        Steps until the state stays in a 1 % band of the target.
+    tracking_cost : float
+        Sum over the run of the squared scaled state error.
+    """
+
+    time_h: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    x_target: np.ndarray
+    u_target: np.ndarray
+    step_times: np.ndarray
+    solve_times: np.ndarray
+    naive_times: np.ndarray
+    naive_rebuild_times: np.ndarray
+    settle_steps: int
+    tracking_cost: float
+
+    @property
+    def transition_time_s(self) -> float:
+        """Controller time summed over the transition (its settling steps), s."""
+        return float(np.sum(self.step_times[:max(self.settle_steps, 1)]))
+
+
+def discrete_setup(name: str):
+    """The scenario, its PWA model discretized at the control step, and (x bounds, u bounds, move bounds)."""
+    scenario = load_scenario(name)
+    with open_plant(scenario.plant) as plant:
+        model = identify_plant(scenario, plant).model
+    spec = scenario.plant
+    bounds = (np.column_stack([spec.x_min, spec.x_max]), np.column_stack([spec.u_min, spec.u_max]), spec.du_max)
+    return scenario, model.discretize(scenario.control.sample_time), bounds
+
+
+def _naive(controller, x, u_prev, target):
+    """Two naive steps on the QP the controller would solve at (x, u_prev), timed.
+
+    Returns (a fresh ``qpsolvers.solve_qp`` on prebuilt matrices, the same with the QP also
+    built for the step, as a controller that sets nothing up in advance does).
+    """
+    import qpsolvers
+
+    piece, _ = controller.model.model.locate_point(np.concatenate([x, u_prev]))
+    started = time.perf_counter()
+    data = controller._condense([piece] * controller.N)
+    built = time.perf_counter() - started
+    c, h_l, h_u = (v.copy() for v in controller.qp_vectors(data, x, u_prev, target, [piece] * controller.N))
+    lower, upper = np.isfinite(h_l), np.isfinite(h_u)
+    G = np.vstack([data.G[upper], -data.G[lower]])
+    h = np.concatenate([h_u[upper], -h_l[lower]])
+    x_l, x_u = (v.copy() for v in controller.variable_bounds(u_prev))
+    started = time.perf_counter()
+    qpsolvers.solve_qp(np.asarray(data.P), c, G, h, lb=x_l, ub=x_u, solver="piqp")
+    solved = time.perf_counter() - started
+    return solved, solved + built
+
+
+def closed_loop_transition(scenario, controller, start, target, *, steps: int = STEPS,
+                           naive: bool = False) -> TransitionRun:
+    """Drive the FMU from product `start` to product `target` with `controller` for `steps` steps.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Gives the plant spec and the control step.
+    controller : FastMPC or ExplicitMPC
+        Any inner controller with ``control(x, u_prev, x_ref, u_ref)``.
+    start, target : Product
+        Steady states of the two products (``spec.product(name)``).
+    steps : int
+        Control steps to run.
+    naive : bool
+        Also time the naive baselines on the visited points, after the loop so that they do
+        not disturb it (FastMPC only).
+    """
+    spec, h = scenario.plant, scenario.control.sample_time
+    band = np.maximum(0.01 * np.abs(target.x), 1e-3)
+    step_times, solve_times, states, inputs = [], [], [start.x.copy()], []
+    with open_plant(spec, x0=start.x, u0=start.u) as plant:
+        x, u = start.x.copy(), start.u.copy()
+        for _ in range(steps):
+            u, info = controller.control(x, u, target.x, target.u)
+            step_times.append(info.step_time_s)
+            solve_times.append(info.solve_time_s)
+            inputs.append(u.copy())
+            x = plant.step(u, h).copy()
+            states.append(x)
+    states, inputs = np.array(states), np.array(inputs)
+    baselines = np.array([_naive(controller, x, u, target.x) for x, u in zip(states[:-1], [start.u, *inputs[:-1]])]
+                         if naive else np.empty((0, 2)))
+    outside = np.flatnonzero(np.any(np.abs(states[1:] - target.x) > band, axis=1))
+    scale = controller.x_scale if hasattr(controller, "x_scale") else controller.fast.x_scale
+    return TransitionRun(time_h=np.arange(steps + 1) * h, x=states, u=inputs, x_target=target.x, u_target=target.u,
+                         step_times=np.array(step_times), solve_times=np.array(solve_times),
+                         naive_times=baselines[:, 0], naive_rebuild_times=baselines[:, 1],
+                         settle_steps=int(outside[-1]) + 1 if len(outside) else 0,
+                         tracking_cost=float(np.sum(((states[1:] - target.x) / scale) ** 2)))
+
+
+def _summary(runs, key):
+    values = np.concatenate([getattr(r, key) for r in runs]) * 1e6
+    return {"median_us": float(np.median(values)), "p99_us": float(np.percentile(values, 99))} if len(values) else None
+
+
+def _transition_summary(runs):
+    values = np.array([r.transition_time_s for r in runs]) * 1e6
+    return {"median_us": float(np.median(values)), "max_us": float(np.max(values)),
+            "settle_steps": [r.settle_steps for r in runs]}
+
+
+def _prepared(discrete, bounds, settings):
+    controller = FastMPC(discrete, *bounds, settings)
+    controller.prepare()  # every piece's matrices and solvers up front, as a controller deployed
+    return controller
+
+
+def compare_controllers(name: str, *, steps: int = STEPS) -> tuple[dict, dict]:
+    """Table 9 on one case: the paper's transitions under each controller, timed per step and per transition.
+
+    Returns
+    -------
+    numbers : dict
+        Median and 99th-percentile us per step and per transition for FastMPC (N = 20) with
+        PIQP's own solve time, the naive baselines (a fresh ``qpsolvers.solve_qp`` per step on
+        prebuilt matrices, and with the QP also built), LTV FastMPC, ExplicitMPC (N = 4, with
+        its offline time and region counts) and FastMPC with that same horizon.
+    runs : dict
+        ``{(start, target): TransitionRun}`` of FastMPC N = 20, for the transition figures.
+    """
+    scenario, discrete, bounds = discrete_setup(name)
+    spec = scenario.plant
+    pairs = [(spec.product(a), spec.product(b)) for a, b in TRANSITIONS[name]]
+    fast_runs = [closed_loop_transition(scenario, _prepared(discrete, bounds, MPCSettings(horizon=20)), a, b,
+                                        steps=steps, naive=True) for a, b in pairs]
+    ltv_runs = [closed_loop_transition(scenario, FastMPC(discrete, *bounds, MPCSettings(horizon=20, mode="ltv")),
+                                       a, b, steps=steps) for a, b in pairs]
+    short = MPCSettings(horizon=4, control_horizon=2)
+    explicit = ExplicitMPC(discrete, *bounds, short)
+    offline_started = time.perf_counter()
+    for a, b in pairs:  # offline: build the laws of the pieces the transitions visit
+        closed_loop_transition(scenario, explicit, a, b, steps=steps)
+    explicit_total = time.perf_counter() - offline_started
+    explicit_runs = [closed_loop_transition(scenario, explicit, a, b, steps=steps) for a, b in pairs]
+    short_fast_runs = [closed_loop_transition(scenario, _prepared(discrete, bounds, short), a, b, steps=steps)
+                       for a, b in pairs]
+    fast_step, piqp = _summary(fast_runs, "step_times"), _summary(fast_runs, "solve_times")
+    naive_step, rebuild_step = _summary(fast_runs, "naive_times"), _summary(fast_runs, "naive_rebuild_times")
+    numbers = {
+        "case": name,
+        "transitions": TRANSITIONS[name],
+        "fast_mpc_N20": {"step": fast_step, "piqp_solve": piqp, "transition": _transition_summary(fast_runs),
+                         "step_over_piqp_solve": fast_step["median_us"] / piqp["median_us"],
+                         "naive_over_fast": naive_step["median_us"] / fast_step["median_us"],
+                         "naive_rebuild_over_fast": rebuild_step["median_us"] / fast_step["median_us"]},
+        "naive_solve_qp_N20": {"step": naive_step},
+        "naive_build_and_solve_qp_N20": {"step": rebuild_step},
+        "ltv_fast_mpc_N20": {"step": _summary(ltv_runs, "step_times"), "transition": _transition_summary(ltv_runs),
+                             "tracking_cost": [r.tracking_cost for r in ltv_runs]},
+        "local_tracking_cost": [r.tracking_cost for r in fast_runs],
+        "explicit_mpc_N4": {"step": _summary(explicit_runs, "step_times"),
+                            "transition": _transition_summary(explicit_runs),
+                            "laws": len(explicit.laws),
+                            "regions": [law.n_regions for law in explicit.laws.values()],
+                            "offline_time_s": float(sum(law.offline_time_s for law in explicit.laws.values())),
+                            "offline_run_wall_s": explicit_total},
+        "fast_mpc_N4": {"step": _summary(short_fast_runs, "step_times"),
+                        "piqp_solve": _summary(short_fast_runs, "solve_times")},
+    }
+    return numbers, {pair: run for pair, run in zip(TRANSITIONS[name], fast_runs)}
