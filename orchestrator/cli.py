@@ -96,7 +96,7 @@ def _cmd_identify(args: argparse.Namespace) -> int:
 
             nx = plant.n_states
             plot_pwa_fit(model, lambda z: plant.derivatives(z[:, :nx], z[:, nx:]), args.plot,
-                         title=f"{scenario.name}: right-hand side and its PWA")
+                         title=f"{scenario.name}: right-hand side and its PWA", units=scenario.plant.units())
     _print_fit_report(scenario, model, report, result)
     if args.json:
         document = {"scenario": scenario.name, "report": report, "cached": result.cached, "model": model.to_dict()}

@@ -21,7 +21,7 @@ from solvers.pwa import PWAModel, identify
 
 from .identification import identify_plant
 from .output import jsonable, write_atomically
-from .planning import milp_settings, plan_cycle, scheduling_problem
+from .planning import milp_settings, plan_cycle, plan_cycle_original, scheduling_problem
 from .run import inner_controller, run_cycles
 from .scenario import Disturbance, load_scenario
 from .transition_study import PAPER_TABLE9, compare_controllers
@@ -34,6 +34,8 @@ PAPER_TABLE3 = {"sequence": "D-E-A-B-C", "cycle_time": 116.52, "transition_total
 PAPER_TABLE6 = {"sequence": "C-A-B", "cycle_time": 10.0, "transition_total": 0.32, "production_total": 9.68,
                 "revenue": 29211.73, "raw material": 12222.46, "utility": 829.03, "inventory": 3513.85,
                 "profit": 12646.39, "gap": 0.0, "time_s": 14.1}
+PAPER_TABLE3_MINLP = {"sequence": "D-E-C-A-B", "cycle_time": 116.02, "transition_total": 60.54, "production_total": 55.46,
+                      "revenue": 4458.95, "raw material": 993.12, "profit": 3465.83, "gap": 0.0116, "time_s": 785.72}
 PAPER_TABLE1 = {10: (0.016, 0.016), 100: (0.036, 1.922), 200: (0.047, 14.266)}
 
 
@@ -103,7 +105,7 @@ def fig7(out: Path, scenario_name: str = "siso_paper") -> dict:
         model = identify_plant(scenario, plant).model
         nx = plant.n_states
         plot_pwa_fit(model, lambda z: plant.derivatives(z[:, :nx], z[:, nx:]), out / "fig7_siso_pwa.png",
-                     title="Fig. 7: SISO right-hand side and its PWA")
+                     title="Fig. 7: SISO right-hand side and its PWA", units=scenario.plant.units())
     rows = [_row("pieces", 100, model.n_pieces, "40 cells on C_R, affine in Q (docs/scheduling.md)"),
             _row("RMS error of dC_R/dt", None, float(model.metrics["rms"][0]), "the paper gives none")]
     return {"title": "Fig. 7", "rows": rows, "figures": ["fig7_siso_pwa.png"]}
@@ -149,32 +151,56 @@ def table1(quick: bool) -> dict:
 
 def _schedule_rows(schedule, paper: dict) -> list[dict]:
     econ = schedule.economics
-    rows = [_row("sequence", paper["sequence"], "-".join(schedule.sequence), "cyclic: rotations are the same schedule"),
-            _row("cycle time (h)", paper["cycle_time"], schedule.cycle_time),
-            _row("total transition time (h)", paper["transition_total"], sum(s.transition_time for s in schedule.slots)),
-            _row("total production time (h)", paper["production_total"], sum(s.production_time for s in schedule.slots)),
-            _row("revenue ($/h)", paper["revenue"], econ["revenue"], "economics: docs/scheduling.md")]
+    rows = [_row("sequence", paper.get("sequence"), "-".join(schedule.sequence), "cyclic: rotations are the same schedule"),
+            _row("cycle time (h)", paper.get("cycle_time"), schedule.cycle_time),
+            _row("total transition time (h)", paper.get("transition_total"), sum(s.transition_time for s in schedule.slots)),
+            _row("total production time (h)", paper.get("production_total"), sum(s.production_time for s in schedule.slots)),
+            _row("revenue ($/h)", paper.get("revenue"), econ["revenue"], "economics: docs/scheduling.md")]
     for label, value in econ["costs"].items():
         rows.append(_row(f"{label} ($/h)", paper.get(label), value))
     if "inventory" in paper:
-        rows.append(_row("inventory ($/h)", paper["inventory"], econ["inventory"]))
-    rows += [_row("profit ($/h)", paper["profit"], econ["profit"]),
-             _row("gap", paper["gap"], schedule.solver["mip_gap"], "this project's gap is certified"),
-             _row("solve time (s)", paper["time_s"], schedule.solver["wall_time"], "paper: 1.86 GHz PC; here 2 cores")]
+        rows.append(_row("inventory ($/h)", paper.get("inventory"), econ["inventory"]))
+    rows += [_row("profit ($/h)", paper.get("profit"), econ["profit"]),
+             _row("gap", paper.get("gap"), schedule.solver.get("mip_gap"), "this project's gap is certified"),
+             _row("solve time (s)", paper.get("time_s"), schedule.solver["wall_time"], "paper: 1.86 GHz PC; here 2 cores")]
     return rows
 
 
-def schedules() -> tuple[dict, dict, dict]:
+def _comparison_rows(milp, minlp, paper_minlp: dict | None) -> list[dict]:
+    """The original MINLP's column beside the paper's, and the MILP against it (same data, same run)."""
+    rows = [_row("MINLP: " + r["quantity"], r["paper"], r["project"],
+                 "Bonmin B-BB on a nonconvex MINLP certifies no gap" if r["quantity"] == "gap" else r["note"])
+            for r in _schedule_rows(minlp, paper_minlp or {})
+            if paper_minlp is not None or r["quantity"] in ("sequence", "profit ($/h)", "solve time (s)")]
+    difference = (minlp.profit - milp.profit) / abs(minlp.profit)
+    paper_difference = ((PAPER_TABLE3["profit"] - PAPER_TABLE3_MINLP["profit"]) / PAPER_TABLE3_MINLP["profit"]
+                        if paper_minlp is not None else None)
+    speed = minlp.solver["wall_time"] / milp.solver["wall_time"]
+    return rows + [
+        _row("MILP profit below the MINLP's (relative)", paper_difference, -difference,
+             "the MILP's long transitions end on its geometric grid (steps of about 2 h near 16 h) and its PWA "
+             "model differs from f; the MINLP's transition times are free (docs/scheduling.md)"),
+        _row("MINLP time over MILP time", 785.72 / 334.64 if paper_minlp is not None else None, speed,
+             "target: 10 or more; the MINLP's f is the FMU through CasADi, derivatives by finite differences")]
+
+
+def schedules(original: bool = True) -> dict:
+    """Tables 3 and 6: the MILP (and, with `original`, the original MINLP) on both cases."""
     out = {}
-    for name, paper, title in (("siso_paper", PAPER_TABLE3, "Table 3: SISO integrated problem"),
-                               ("mimo_paper", PAPER_TABLE6, "Table 6: MIMO integrated problem")):
+    for name, paper, paper_minlp, title in (
+            ("siso_paper", PAPER_TABLE3, PAPER_TABLE3_MINLP, "Table 3: SISO integrated problem"),
+            ("mimo_paper", PAPER_TABLE6, None, "Table 6: MIMO integrated problem")):
         scenario = load_scenario(name)
         with open_plant(scenario.plant) as plant:
             model = identify_plant(scenario, plant).model
         schedule = plan_cycle(scenario, model)
-        out[name] = (scenario, model, schedule,
-                     {"title": title, "rows": _schedule_rows(schedule, paper), "figures": [],
-                      "numbers": schedule.to_dict()})
+        section = {"title": title, "rows": _schedule_rows(schedule, paper), "figures": [],
+                   "numbers": {"milp": schedule.to_dict()}}
+        if original:
+            minlp = plan_cycle_original(scenario, model)
+            section["rows"] += _comparison_rows(schedule, minlp, paper_minlp)
+            section["numbers"]["minlp"] = minlp.to_dict()
+        out[name] = (scenario, model, schedule, section)
     return out
 
 
@@ -249,14 +275,15 @@ def _plot_transition(run, spec, path: Path, title: str) -> None:
     from viz.figures import save_figure
 
     n_states = len(spec.states)
+    n = min(len(run.u), max(25, 4 * run.settle_steps))  # the transition and some settled time after it
     figure, axes = plt.subplots(n_states + len(spec.inputs), 1, figsize=(7, 2.2 * (n_states + len(spec.inputs))),
                                 sharex=True)
     for j, state in enumerate(spec.states):
-        axes[j].plot(run.time_h, run.x[:, j], label=f"{state.name} (plant)")
+        axes[j].plot(run.time_h[:n + 1], run.x[:n + 1, j], label=f"{state.name} (plant)")
         axes[j].axhline(run.x_target[j], color="k", ls="--", lw=0.8, label=f"{state.name} target steady state")
     for i, item in enumerate(spec.inputs):
         axis = axes[n_states + i]
-        axis.step(run.time_h[:-1], run.u[:, i], where="post", label=f"{item.name} (fast MPC)")
+        axis.step(run.time_h[:n], run.u[:n, i], where="post", label=f"{item.name} (fast MPC)")
         axis.axhline(run.u_target[i], color="k", ls="--", lw=0.8, label=f"{item.name} target steady state")
     for axis, item in zip(axes, (*spec.states, *spec.inputs)):
         axis.set_ylabel(f"{item.name} ({item.unit})" if item.unit else item.name)
@@ -408,8 +435,8 @@ def threshold_study(nominal, quick: bool, workers: int = 2) -> dict:
 # ---------------------------------------------------------------------- the report
 
 
-NOT_YET = ("Table 3's MINLP column (the original problem on the nonlinear dynamics, CasADi + Bonmin) is not "
-           "in this report: the comparator does not solve yet (docs/scheduling.md, 'Not done').")
+QUICK_LEAVES_OUT = ("The original MINLP (Tables 3 and 6, CasADi + Bonmin, about 3 minutes on SISO), Table 1's largest "
+                    "grids and most of the threshold sweep; run without --quick for them.")
 
 
 def reproduce(out: Path, *, quick: bool = False, progress=None) -> dict:
@@ -427,7 +454,7 @@ def reproduce(out: Path, *, quick: bool = False, progress=None) -> dict:
     done(fig2(out))
     done(fig7(out))
     done(table1(quick))
-    planned = schedules()
+    planned = schedules(original=not quick)
     for name in ("siso_paper", "mimo_paper"):
         done(planned[name][3])
     done(table9(out))
@@ -440,8 +467,9 @@ def reproduce(out: Path, *, quick: bool = False, progress=None) -> dict:
     for section in sections:
         markdown.append(_table_md(section["title"], section["rows"]))
         markdown.extend(f"![{f}]({f})\n" for f in section["figures"])
-    markdown += ["### Not reproduced yet", "", NOT_YET, ""]
-    data = {"quick": quick, "wall_time_s": wall, "sections": sections, "not_yet": NOT_YET}
+    if quick:
+        markdown += ["### Left out of --quick", "", QUICK_LEAVES_OUT, ""]
+    data = {"quick": quick, "wall_time_s": wall, "sections": sections}
     write_atomically(out / "report.json", lambda handle: json.dump(jsonable(data), handle, indent=1))
     write_atomically(out / "report.md", lambda handle: handle.write("\n".join(markdown)))
     return data

@@ -126,6 +126,12 @@ class PlantSpec:
     def state_names(self) -> list[str]:
         return [s.name for s in self.states]
 
+    def units(self) -> dict[str, str]:
+        """Unit of every state, input and state derivative ``der(x)`` that has one."""
+        units = {v.name: v.unit for v in (*self.states, *self.inputs) if v.unit}
+        units.update({f"der({s.name})": f"{s.unit}/{self.time_unit}" for s in self.states if s.unit})
+        return units
+
     @property
     def input_names(self) -> list[str]:
         return [u.name for u in self.inputs]

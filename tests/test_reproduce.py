@@ -14,7 +14,7 @@ def test_reproduce_quick_writes_the_report(tmp_path):
     assert result.returncode == 0, result.stderr
     markdown = (out / "report.md").read_text()
     for title in ("Fig. 2", "Fig. 7", "Table 1", "Table 3", "Table 6", "Figs. 10-15", "Threshold study",
-                  "Not reproduced yet"):
+                  "Left out of --quick", "Table 9", "fig8_siso_B_to_E.png"):
         assert title in markdown
     for figure in ("fig2_cubic_pwa.png", "fig7_siso_pwa.png", "siso_fig10.png", "siso_fig11.png", "siso_fig12.png",
                    "mimo_paper.png"):

@@ -101,6 +101,55 @@ def test_reachable_boxes_contain_simulated_trajectories(mimo):
         assert np.all(x[:n] >= L[:n] - 1e-9) and np.all(x[:n] <= U[:n] + 1e-9)
 
 
+def test_batched_simulation_equals_one_trajectory_at_a_time(mimo):
+    _, model, problem = mimo
+    milp = IntegratedMILP(problem, model, pair=(0, 1), time_value=1.0, build=False)
+    rng = np.random.default_rng(3)
+    u = problem.u_min + rng.random((5, problem.grid.steps, 2)) * (problem.u_max - problem.u_min)
+    batch = simulate(milp._discrete, problem.products[2].x_ss, u)
+    for j in range(len(u)):
+        single = problem.products[2].x_ss.copy()
+        for k, disc in enumerate(milp._discrete):
+            single = disc.step(single, u[j, k])
+            np.testing.assert_allclose(batch[j, k + 1], single, rtol=1e-12, atol=1e-12)
+
+
+def test_heuristic_transition_enters_the_band_first_time_at_its_end(mimo):
+    _, model, problem = mimo
+    milp = IntegratedMILP(problem, model, pair=(2, 0), time_value=1.0, build=False)
+    x, u, end = heuristic_transition(problem, milp._discrete, 2, 0)
+    np.testing.assert_allclose(simulate(milp._discrete, problem.products[2].x_ss, u), x)
+    band = np.abs(x - problem.products[0].x_ss) <= problem.quality_margin
+    assert band[end].all() and not band[end - 1].all()
+    assert np.all(np.abs(np.diff(np.vstack([problem.products[2].u_ss, u]), axis=0)) <= problem.du_max * 1.000001
+                  * np.concatenate([[1.0], problem.grid.step_lengths[1:]])[:, None] / problem.grid.first_step + 1e-9)
+
+
+def test_highs_thread_pool_conflict_is_reported_not_swallowed(tmp_path):
+    """HiGHS keeps one thread pool per process: a second solve with other threads fails with a message."""
+    script = tmp_path / "threads.py"
+    script.write_text(
+        "import dataclasses\n"
+        "from orchestrator.identification import identify_plant\n"
+        "from orchestrator.planning import milp_settings, plan_cycle\n"
+        "from orchestrator.scenario import load_scenario\n"
+        "from plant_models import open_plant\n"
+        "from solvers.errors import SolverFailure\n"
+        "scenario = load_scenario('mimo_paper')\n"
+        "with open_plant(scenario.plant) as plant:\n"
+        "    model = identify_plant(scenario, plant).model\n"
+        "plan_cycle(scenario, model, settings=dataclasses.replace(milp_settings(scenario), threads=2))\n"
+        "try:\n"
+        "    plan_cycle(scenario, model, settings=dataclasses.replace(milp_settings(scenario), threads=1))\n"
+        "except SolverFailure as error:\n"
+        "    print('FAILED:', error)\n")
+    import subprocess
+    import sys
+    result = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert "FAILED: HiGHS refused to run" in result.stdout and "threads" in result.stdout
+
+
 def test_planned_transitions_follow_the_pwa_model(mimo, mimo_transitions):
     _, model, problem = mimo
     milp = IntegratedMILP(problem, model, pair=(0, 1), time_value=1.0)

@@ -26,7 +26,7 @@ def save_figure(figure, path: str | Path) -> None:
         Path(temporary).unlink(missing_ok=True)
 
 
-def plot_pwa_fit(model, f, path: str | Path, *, title: str = "") -> None:
+def plot_pwa_fit(model, f, path: str | Path, *, title: str = "", units: dict[str, str] | None = None) -> None:
     """The original function and its PWA approximation (paper Fig. 7).
 
     Two partitioned inputs: the original as a coloured surface, the PWA as a wire grid on
@@ -41,6 +41,10 @@ def plot_pwa_fit(model, f, path: str | Path, *, title: str = "") -> None:
         The original function, (m, n) -> (m, p).
     path : path
         PNG file to write.
+    title : str
+        Figure title.
+    units : dict, optional
+        Variable name -> unit, shown on the axes (``PlantSpec.units()``).
     """
     import matplotlib
 
@@ -50,21 +54,28 @@ def plot_pwa_fit(model, f, path: str | Path, *, title: str = "") -> None:
     p = model.n_outputs
     surface = len(model.partitioned) == 2 and model.n_inputs == 2
     figure = plt.figure(figsize=(6 * p, 5))
+    units = units or {}
+
+    def label(name):
+        return f"{name} ({units[name]})" if name in units else name
+
     names = model.input_names or tuple(f"z{d}" for d in range(model.n_inputs))
     outputs = model.output_names or tuple(f"f{o}" for o in range(p))
     for o in range(p):
         if surface:
             axis = figure.add_subplot(1, p, o + 1, projection="3d")
             _surface_panel(axis, model, f, o)
-            axis.set_xlabel(names[0])
-            axis.set_ylabel(names[1])
-            axis.set_zlabel(outputs[o])
+            axis.set_xlabel(label(names[0]))
+            axis.set_ylabel(label(names[1]))
+            axis.set_zlabel(label(outputs[o]))
         else:
             axis = figure.add_subplot(1, p, o + 1)
             _slice_panel(axis, model, f, o)
-            axis.set_xlabel(names[model.partitioned[0]])
-            axis.set_ylabel(outputs[o])
-            axis.legend()
+            axis.set_xlabel(label(names[model.partitioned[0]]))
+            axis.set_ylabel(label(outputs[o]))
+            held = [f"{names[d]} = {model.reference[d]:.4g}" + (f" {units[names[d]]}" if names[d] in units else "")
+                    for d in range(model.n_inputs) if d != model.partitioned[0]]
+            axis.legend(title=("at " + ", ".join(held)) if held else None)
         axis.set_title(f"{outputs[o]}: RMS error {model.metrics.get('rms', [np.nan] * p)[o]:.3g}")
     if title:
         figure.suptitle(title)

@@ -83,14 +83,14 @@ def plan_transition(problem: SchedulingProblem, model: PWAModel, settings: MILPS
     """The a -> b transition minimizing mu theta + input cost (see :func:`plan_transitions`)."""
     started = time.perf_counter()
     mu = time_value(problem)
-    milp = IntegratedMILP(problem, model, settings, pair=(a, b), time_value=mu, transition_bounds=None)
-    tau = milp.time_bound
+    probe = IntegratedMILP(problem, model, settings, pair=(a, b), time_value=mu, transition_bounds=None, build=False)
+    tau = probe.time_bound
     if not np.isfinite(tau):
         return TransitionResult(a, b, "Unreachable", None, None, None, np.inf, np.inf, np.inf, np.inf,
                                 time.perf_counter() - started)
-    guess = heuristic_transition(problem, milp._discrete, a, b)
+    guess = heuristic_transition(problem, probe._discrete, a, b)
+    milp = _truncated(problem, model, settings, guess, (a, b), mu)
     if guess is not None:
-        milp = _truncated(problem, model, settings, milp, guess, (a, b), mu)
         K = milp.problem.grid.steps
         guess = (guess[0][: K + 1], guess[1][:K], guess[2])
     start = milp.start_vector([(b, *guess)]) if guess is not None else None
@@ -118,16 +118,17 @@ def plan_transition(problem: SchedulingProblem, model: PWAModel, settings: MILPS
                             time.perf_counter() - started)
 
 
-def _truncated(problem, model, settings, milp, guess, pair, mu) -> IntegratedMILP:
-    """The pair's MILP on the grid points a better plan could end at: mu theta <= the guess's objective."""
-    x, u, end = guess
-    value = mu * problem.grid.times[end] + _input_cost(problem, u, end)
-    last = int(np.searchsorted(problem.grid.times, value / mu * (1 + 1e-9), side="right")) - 1
-    if last >= problem.grid.steps:
-        return milp
-    grid = TransitionGrid(problem.grid.first_step, max(last, end), float(problem.grid.times[max(last, end)]))
-    return IntegratedMILP(dataclasses.replace(problem, grid=grid), model, settings, pair=pair, time_value=mu,
-                          transition_bounds=None)
+def _truncated(problem, model, settings, guess, pair, mu) -> IntegratedMILP:
+    """The pair's MILP on the grid points a better plan than the guess could end at (mu theta <= its
+    objective); on the whole grid without a guess."""
+    if guess is not None:
+        x, u, end = guess
+        value = mu * problem.grid.times[end] + _input_cost(problem, u, end)
+        last = int(np.searchsorted(problem.grid.times, value / mu * (1 + 1e-9), side="right")) - 1
+        if last < problem.grid.steps:
+            grid = TransitionGrid(problem.grid.first_step, max(last, end), float(problem.grid.times[max(last, end)]))
+            problem = dataclasses.replace(problem, grid=grid)
+    return IntegratedMILP(problem, model, settings, pair=pair, time_value=mu, transition_bounds=None)
 
 
 def _input_cost(problem: SchedulingProblem, u: np.ndarray, end: int) -> float:

@@ -20,8 +20,6 @@ With T_c free, Dinkelbach's iterations maximize the ratio exactly.
 from __future__ import annotations
 
 import importlib.metadata
-import os
-import sys
 import itertools
 import time
 from dataclasses import dataclass
@@ -31,6 +29,7 @@ import numpy as np
 
 from ..errors import SolverFailure, SolverInputError
 from ..pwa.model import PWAModel
+from ..quiet import native_stdout_silenced
 from .linear import INF, LinearModel
 from .problem import MILPSettings, SchedulingProblem
 from .schedule import Schedule, SlotPlan
@@ -84,11 +83,14 @@ class IntegratedMILP:
         computed when ``settings.transition_cuts`` and not given.
     pair : tuple of int, optional
         Internal: build a single transition p -> q (one slot) minimizing its time.
+    build : bool
+        False: only the grid's discretization, the piece boxes and (with `pair`) the
+        reachable-set bound ``time_bound``; no rows, nothing to solve.
     """
 
     def __init__(self, problem: SchedulingProblem, model: PWAModel, settings: MILPSettings | None = None, *,
                  transition_bounds: np.ndarray | None = None, pair: tuple[int, int] | None = None,
-                 time_value: float = 0.0):
+                 time_value: float = 0.0, build: bool = True):
         self.problem = problem
         self.model = model
         self.settings = (settings or MILPSettings()).check()
@@ -101,7 +103,14 @@ class IntegratedMILP:
         if pair is None and self.settings.transition_cuts and transition_bounds is None:
             transition_bounds = self.minimum_transition_times()
         self.transition_bounds = transition_bounds
-        self._build()
+        if pair is not None:
+            self._pair_boxes = reachable_boxes(problem, self._discrete, self.piece_lo, self.piece_hi,
+                                               problem.products[pair[0]].x_ss, problem.products[pair[0]].u_ss)
+            L, U, _, _ = self._pair_boxes
+            self._first_entry = earliest_entry(problem, L, U, problem.products[pair[1]].x_ss)
+            self.time_bound = np.inf if self._first_entry is None else float(problem.grid.times[self._first_entry])
+        if build:
+            self._build()
         self.build_time = time.perf_counter() - started
 
     def minimum_transition_times(self) -> np.ndarray:
@@ -210,12 +219,10 @@ class IntegratedMILP:
         lm.fix(self.y, 0.0)
         lm.fix(self.y[nxt, 0], 1.0)
         slot = self.slots[0]
-        L, U, uL, uU = reachable_boxes(p, self._discrete, self.piece_lo, self.piece_hi, p.products[prev].x_ss,
-                                       p.products[prev].u_ss)
+        L, U, uL, uU = self._pair_boxes
         lm.tighten(slot.x, L, U)
         lm.tighten(slot.u, uL, uU)
-        first = earliest_entry(p, L, U, p.products[nxt].x_ss)
-        self.time_bound = np.inf if first is None else float(p.grid.times[first])
+        first = self._first_entry
         if first is not None and first > 1:
             lm.fix(slot.y4[: first - 1], 0.0)
 
@@ -583,7 +590,9 @@ class IntegratedMILP:
             solution.value_valid = True
             h.setSolution(solution)
         started = time.perf_counter()
-        h.run()
+        if h.run() == highspy.HighsStatus.kError:
+            raise SolverFailure("HiGHS refused to run (status Error): for instance a `threads` setting other than "
+                                "the first solve's in this process (HiGHS keeps one thread pool per process)", "Error")
         elapsed = time.perf_counter() - started
         status = h.modelStatusToString(h.getModelStatus())
         info = h.getInfo()
@@ -699,15 +708,8 @@ def _new_highs() -> highspy.Highs:
     if _BANNER_SHOWN[0]:
         return highspy.Highs()
     _BANNER_SHOWN[0] = True
-    sys.stdout.flush()
-    saved = os.dup(1)
-    try:
-        with open(os.devnull, "w") as sink:
-            os.dup2(sink.fileno(), 1)
-            return highspy.Highs()
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
+    with native_stdout_silenced():
+        return highspy.Highs()
 
 
 def _subscribe_progress(h, progress, every: float = 0.5) -> None:

@@ -33,6 +33,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import SolverFailure, SolverInputError
+from ..quiet import native_stdout_silenced
 from .milp import cycle_economics
 from .problem import SchedulingProblem
 from .schedule import Schedule, SlotPlan
@@ -283,8 +284,9 @@ class IntegratedMINLP:
         solver = ca.nlpsol("original_minlp", "bonmin", self._nlp, options)
         started = time.perf_counter()
         try:
-            result = solver(x0=self._vars.stacked(4), lbx=self._vars.stacked(2), ubx=self._vars.stacked(3),
-                            lbg=self._g_bounds[0], ubg=self._g_bounds[1])
+            with native_stdout_silenced(not s.verbose):  # Bonmin logs every node whatever its log levels
+                result = solver(x0=self._vars.stacked(4), lbx=self._vars.stacked(2), ubx=self._vars.stacked(3),
+                                lbg=self._g_bounds[0], ubg=self._g_bounds[1])
         except RuntimeError as error:  # CasADi raises when an evaluation fails inside Bonmin
             reason = str(error).strip().splitlines()[-1]
             raise SolverFailure(f"Bonmin failed after {time.perf_counter() - started:.1f} s: {reason}") from None

@@ -69,31 +69,37 @@ def earliest_entry(problem: SchedulingProblem, L: np.ndarray, U: np.ndarray, tar
 
 
 def simulate(discrete: list, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """States of the PWA grid model under the inputs u (K, nu), shape (K + 1, nx)."""
-    x = np.empty((len(u) + 1, len(x0)))
-    x[0] = x0
-    for k, disc in zip(range(len(u)), discrete):
-        i = disc.locate(x[k], u[k])
-        x[k + 1] = disc.A[i] @ x[k] + disc.B[i] @ u[k] + disc.C[i]
-    return x
+    """States of the PWA grid model under the inputs u, from x0.
+
+    u of shape (K, nu) gives (K + 1, nx); a batch (m, K, nu) gives (m, K + 1, nx), all
+    trajectories stepped together (one vectorized piece location per step).
+    """
+    u = np.asarray(u, float)
+    batch = u[None] if u.ndim == 2 else u
+    m, K, _ = batch.shape
+    x = np.empty((m, K + 1, len(x0)))
+    x[:, 0] = x0
+    for k, disc in zip(range(K), discrete):
+        i = disc.locate(x[:, k], batch[:, k])
+        x[:, k + 1] = (np.einsum("mij,mj->mi", disc.A[i], x[:, k]) + np.einsum("mij,mj->mi", disc.B[i], batch[:, k])
+                       + disc.C[i])
+    return x[0] if u.ndim == 2 else x
 
 
-def _first_entry(problem, x: np.ndarray, target: np.ndarray) -> int | None:
-    inside = np.all(np.abs(x - target) <= problem.quality_margin * (1 - 1e-6), axis=1)
-    hits = np.flatnonzero(inside[1:]) + 1
-    for k in hits:
-        if not inside[k - 1]:
-            return int(k)
-    return None
+def _first_entry(problem, x: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """First k >= 1 with x_k in the band and x_k-1 outside, per trajectory of x (m, K + 1, nx); -1: none."""
+    inside = np.all(np.abs(x - target) <= problem.quality_margin * (1 - 1e-6), axis=2)
+    entering = inside[:, 1:] & ~inside[:, :-1]
+    return np.where(entering.any(axis=1), entering.argmax(axis=1) + 1, -1)
 
 
 def _ramp(u0, goals, moves, u_min, u_max) -> np.ndarray:
-    """Inputs that move from u0 toward goals[k] by at most moves[k] per step."""
+    """Inputs that move from u0 toward goals[:, k] by at most moves[k] per step, goals (m, K, nu)."""
     u = np.empty_like(goals)
-    current = np.array(u0, float)
-    for k in range(len(goals)):
-        current = np.clip(current + np.clip(goals[k] - current, -moves[k], moves[k]), u_min, u_max)
-        u[k] = current
+    current = np.broadcast_to(np.asarray(u0, float), goals[:, 0].shape).copy()
+    for k in range(goals.shape[1]):
+        current = np.clip(current + np.clip(goals[:, k] - current, -moves[k], moves[k]), u_min, u_max)
+        u[:, k] = current
     return u
 
 
@@ -102,33 +108,28 @@ def heuristic_transition(problem: SchedulingProblem, discrete: list, prev: int, 
 
     Candidates: hold one corner of the input box for j steps, then head for q's steady input
     (j = 0 is the plain move to u_ss,q); the one that enters q's band first wins (ties: the
-    cheaper in priced input).
+    cheaper in priced input, then the shorter hold).  All candidates are simulated together.
     """
     p, q = problem.products[prev], problem.products[nxt]
     K = problem.grid.steps
-    moves = _move_limits(problem)
-    prices = problem.input_price_vector
     h = problem.grid.step_lengths
-    best = None
-    corners = [np.array(c) for c in itertools.product(*zip(problem.u_min, problem.u_max))]
-    for corner in corners:
-        for hold in range(0, K + 1):
-            goals = np.tile(q.u_ss, (K, 1))
-            goals[:hold] = corner
-            u = _ramp(p.u_ss, goals, moves, problem.u_min, problem.u_max)
-            x = simulate(discrete, p.x_ss, u)
-            end = _first_entry(problem, x, q.x_ss)
-            if end is not None:
-                cost = float((prices * u[:end] * h[:end, None]).sum())
-                key = (end, cost)
-                if best is None or key < best[0]:
-                    best = (key, x, u, end)
-            if hold > 0 and end is not None and end <= hold:
-                break
-    if best is None:
+    corners = np.array(list(itertools.product(*zip(problem.u_min, problem.u_max))))
+    holds = np.arange(K + 1)
+    goals = np.tile(q.u_ss, (len(corners), K + 1, K, 1))  # (corner, hold, step, nu)
+    held = np.arange(K)[None, :] < holds[:, None]  # (hold, step)
+    goals[:, held] = np.repeat(corners[:, None, :], held.sum(), axis=1)
+    goals = goals.reshape(-1, K, len(q.u_ss))
+    u = _ramp(p.u_ss, goals, _move_limits(problem), problem.u_min, problem.u_max)
+    x = simulate(discrete, p.x_ss, u)
+    end = _first_entry(problem, x, q.x_ss)
+    found = np.flatnonzero(end > 0)
+    if not found.size:
         return None
-    _, x, u, end = best
-    return x, u, end
+    spent = problem.input_price_vector * u * h[None, :, None]  # (m, K, nu)
+    before_end = np.arange(K)[None, :] < end[:, None]
+    cost = (spent.sum(axis=2) * before_end).sum(axis=1)
+    best = found[np.lexsort((found, cost[found], end[found]))[0]]
+    return x[best], u[best], int(end[best])
 
 
 @dataclass
