@@ -106,3 +106,17 @@ def test_cli_schedule_original_writes_json(tmp_path):
     assert "original MINLP" in result.stdout and "plan replayed open loop" in result.stdout
     data = json.loads(out.read_text())
     assert data["solver"]["method"] == "original MINLP" and len(data["references"]["t"]) == 500
+
+
+def test_minlp_started_from_the_milp_plan(mimo):
+    scenario, model = mimo
+    milp = plan_cycle(scenario, model)
+    rhs, opened = casadi_dynamics(scenario.plant)
+    try:
+        minlp = IntegratedMINLP(scheduling_problem(scenario, model), rhs, MINLPSettings(time_limit=120))
+        minlp.start_from(milp)
+        started = minlp.solve()
+    finally:
+        opened.tempdir.cleanup()
+    assert started.sequence == milp.sequence
+    assert started.profit >= milp.profit * (1 - 1e-3)

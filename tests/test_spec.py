@@ -72,3 +72,10 @@ def test_fmu_path_is_relative_to_the_spec(tmp_path):
     path = _write(tmp_path, SISO.read_text().replace('fmu = "siso_cstr"', 'fmu = "models/x.fmu"'))
     spec = load_spec(path)
     assert not spec.is_builtin() and spec.fmu_file() == tmp_path.resolve() / "models" / "x.fmu"
+
+
+def test_units_of_states_inputs_and_derivatives():
+    from plant_models.spec import builtin_spec
+
+    units = builtin_spec("mimo_cstr").units()
+    assert units["C_b"] == "mol/L" and units["F_l"] == "m3/h" and units["der(T_l)"] == "K/h"

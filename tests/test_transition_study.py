@@ -1,0 +1,23 @@
+"""The paper's transitions under the inner controllers on the FMU (Table 9's measurements)."""
+
+import numpy as np
+
+from orchestrator.transition_study import TRANSITIONS, closed_loop_transition, discrete_setup
+from solvers.mpc import FastMPC, MPCSettings
+
+
+def test_mimo_transition_run_settles_and_records_its_steps():
+    scenario, discrete, bounds = discrete_setup("mimo_paper")
+    start, target = (scenario.plant.product(n) for n in TRANSITIONS["mimo_paper"][0])
+    controller = FastMPC(discrete, *bounds, MPCSettings(horizon=20))
+    controller.prepare()
+    run = closed_loop_transition(scenario, controller, start, target, steps=40, naive=True)
+    assert run.x.shape == (41, 2) and run.u.shape == (40, 2) and run.time_h[-1] == 40 * scenario.control.sample_time
+    np.testing.assert_allclose(run.x[0], start.x)
+    assert 0 < run.settle_steps < 20
+    band = np.maximum(0.01 * np.abs(target.x), 1e-3)
+    assert np.all(np.abs(run.x[run.settle_steps + 1:] - target.x) <= band)
+    assert np.all(run.step_times > 0) and np.all(run.solve_times > 0) and np.all(run.solve_times <= run.step_times)
+    assert len(run.naive_times) == 40 and np.all(run.naive_rebuild_times >= run.naive_times)
+    assert run.transition_time_s == np.sum(run.step_times[:run.settle_steps])
+    assert np.all(run.u >= bounds[1][:, 0] - 1e-9) and np.all(run.u <= bounds[1][:, 1] + 1e-9)
