@@ -204,7 +204,7 @@ def schedules(original: bool = True) -> dict:
     return out
 
 
-# ---------------------------------------------------------------------- Figs. 8-15: runs
+# ---------------------------------------------------------------------- Figs. 10-12: runs of both loops
 
 
 def _plot_run(result, schedule, spec, path: Path, title: str, hours: float) -> None:
@@ -239,12 +239,12 @@ def _plot_run(result, schedule, spec, path: Path, title: str, hours: float) -> N
 
 
 def runs(out: Path, planned: dict) -> dict:
-    """Figs. 8-9 / 14-15 (transition profiles) and 10-12 (disturbances), from `run` on the FMU."""
+    """Figs. 10-12 (the disturbances) and the MIMO cycle, from `run` on the FMU (both loops)."""
     rows, figures, numbers = [], [], {}
     cases = (("siso_fig10", "Fig. 10: -0.04 mol/L at 0.7 h", "absorbed", "siso_paper"),
              ("siso_fig11", "Fig. 11: -0.09 mol/L at 1.2 h", "rescheduled (to D)", "siso_paper"),
              ("siso_fig12", "Fig. 12: +0.05 mol/L at 2.6 h", "absorbed", "siso_paper"),
-             ("mimo_paper", "Figs. 14-15: MIMO transitions C -> A -> B", "", "mimo_paper"))
+             ("mimo_paper", "The MIMO cycle C -> A -> B under both loops", "", "mimo_paper"))
     for name, title, paper_outcome, base in cases:
         scenario = load_scenario(name)
         _, model, nominal, _ = planned[base]
@@ -260,7 +260,7 @@ def runs(out: Path, planned: dict) -> dict:
         numbers[name] = {"reschedules": result.reschedules, "max_deviation": result.max_deviation}
         if paper_outcome:
             rows.append(_row(title, paper_outcome, outcome, f"largest deviation {result.max_deviation:.3g}"))
-    return {"title": "Figs. 10-15: the two loops on the FMU", "rows": rows, "figures": figures, "numbers": numbers}
+    return {"title": "Figs. 10-12: the two loops on the FMU (and the MIMO cycle)", "rows": rows, "figures": figures, "numbers": numbers}
 
 
 # ---------------------------------------------------------------------- Table 9, Figs. 8-9 and 14-15

@@ -13,7 +13,7 @@ def test_reproduce_quick_writes_the_report(tmp_path):
                             capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
     markdown = (out / "report.md").read_text()
-    for title in ("Fig. 2", "Fig. 7", "Table 1", "Table 3", "Table 6", "Figs. 10-15", "Threshold study",
+    for title in ("Fig. 2", "Fig. 7", "Table 1", "Table 3", "Table 6", "Figs. 10-12", "Threshold study",
                   "Left out of --quick", "Table 9", "fig8_siso_B_to_E.png"):
         assert title in markdown
     for figure in ("fig2_cubic_pwa.png", "fig7_siso_pwa.png", "siso_fig10.png", "siso_fig11.png", "siso_fig12.png",
@@ -23,7 +23,7 @@ def test_reproduce_quick_writes_the_report(tmp_path):
     sections = {s["title"]: s for s in data["sections"]}
     fig2 = {r["quantity"]: r["project"] for r in sections["Fig. 2 / formula 2"]["rows"]}
     assert fig2["outer slope"] == pytest.approx(7.431, abs=2e-3) and fig2["middle slope"] == pytest.approx(0.757, abs=2e-3)
-    runs = sections["Figs. 10-15: the two loops on the FMU"]["numbers"]
+    runs = sections["Figs. 10-12: the two loops on the FMU (and the MIMO cycle)"]["numbers"]
     assert not runs["siso_fig10"]["reschedules"] and runs["siso_fig11"]["reschedules"]
     mimo = {r["quantity"]: r["project"] for r in sections["Table 6: MIMO integrated problem"]["rows"]}
     assert mimo["sequence"] == "C-A-B"
