@@ -31,8 +31,8 @@ def _full(problem, model, schedule, encoding: str, time_limit: float) -> dict:
     started = time.perf_counter()
     full = IntegratedMILP(problem, model, MILPSettings(encoding=encoding, time_limit=time_limit))
     build = time.perf_counter() - started
-    start = full.start_vector([(order[s], slot.x, slot.u, slot.end_index) for s, slot in enumerate(schedule.slots)],
-                              production)
+    start = full.start_vector([(order[s], slot.x, slot.u, slot.end_index, slot.grid_times)
+                               for s, slot in enumerate(schedule.slots)], production)
     result = full._run(full.profit_cost, start=start)
     T = problem.cycle_time
     return {"encoding": encoding, "model_size": full.size(), "build_s": build, "solve_s": result["time"],

@@ -189,8 +189,10 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
         model = identify_plant(scenario, plant).model
         if args.original:
             print(f"{scenario.name}: solving the original MINLP (CasADi + Bonmin on the FMU's f) ...", flush=True)
-            schedule = plan_cycle_original(scenario, model,
+            schedule = plan_cycle_original(scenario, model, progress=_progress_printer(),
                                            settings=minlp_settings(scenario, time_limit=args.time_limit, gap=args.gap))
+            if sys.stderr.isatty():
+                print(file=sys.stderr)  # end the progress line
         else:
             settings = milp_settings(scenario, time_limit=args.time_limit, gap=args.gap)
             schedule = plan_cycle(scenario, model, settings=settings, progress=_progress_printer())
@@ -293,6 +295,8 @@ def _progress_printer():
         if info.get("stage") == "transitions":
             a, b = info["pair"]
             text = f"transitions {info['done']}/{info['total']} ({a} -> {b}), {info['time']:.1f} s"
+        elif info.get("stage") == "bonmin":
+            text = f"Bonmin branch and bound, {info['time']:.0f} s"
         else:
             text = f"HiGHS {info['time']:.1f} s: profit {info['objective']:.6g}, bound {info['bound']:.6g}, gap {info['gap'] * 100:.2f} %"
         print(f"\r  {text:<78}", end="", file=sys.stderr, flush=True)

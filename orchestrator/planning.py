@@ -54,7 +54,8 @@ def milp_settings(scenario: Scenario, *, time_limit: float | None = None, gap: f
     config = scenario.scheduling
     return MILPSettings(encoding=config.encoding, time_limit=time_limit or config.time_limit,
                         mip_gap=config.mip_gap if gap is None else gap,
-                        transition_time_limit=config.transition_time_limit).check()
+                        transition_time_limit=config.transition_time_limit,
+                        refine_transition_ends=config.refine_transition_ends).check()
 
 
 def minlp_settings(scenario: Scenario, *, time_limit: float | None = None, gap: float | None = None) -> MINLPSettings:
@@ -64,7 +65,8 @@ def minlp_settings(scenario: Scenario, *, time_limit: float | None = None, gap: 
                          mip_gap=config.mip_gap if gap is None else gap).check()
 
 
-def plan_cycle_original(scenario: Scenario, model: PWAModel, *, settings: MINLPSettings | None = None) -> Schedule:
+def plan_cycle_original(scenario: Scenario, model: PWAModel, *, settings: MINLPSettings | None = None,
+                        progress=None) -> Schedule:
     """Solve the scenario's original integrated MINLP (the plant's own f from its FMU, CasADi + Bonmin).
 
     `model` only narrows the bounds as for the MILP, so that both solve the same data.
@@ -72,7 +74,7 @@ def plan_cycle_original(scenario: Scenario, model: PWAModel, *, settings: MINLPS
     problem = scheduling_problem(scenario, model)
     rhs, opened = casadi_dynamics(scenario.plant)
     try:
-        return IntegratedMINLP(problem, rhs, settings or minlp_settings(scenario)).solve()
+        return IntegratedMINLP(problem, rhs, settings or minlp_settings(scenario)).solve(progress=progress)
     finally:
         opened.tempdir.cleanup()
 

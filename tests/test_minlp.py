@@ -49,9 +49,20 @@ def mimo():
 
 
 @pytest.fixture(scope="module")
-def mimo_original(mimo):
+def mimo_progress():
+    return []
+
+
+@pytest.fixture(scope="module")
+def mimo_original(mimo, mimo_progress):
     scenario, model = mimo
-    return plan_cycle_original(scenario, model)
+    return plan_cycle_original(scenario, model, progress=mimo_progress.append)
+
+
+def test_minlp_reports_progress_while_bonmin_works(mimo_original, mimo_progress):
+    assert mimo_progress and all(p["stage"] == "bonmin" for p in mimo_progress)
+    times = [p["time"] for p in mimo_progress]
+    assert times == sorted(times) and times[-1] <= mimo_original.solver["wall_time"] + 1.0
 
 
 def test_mimo_minlp_agrees_with_the_milp(mimo, mimo_original):

@@ -11,7 +11,7 @@ from orchestrator.planning import milp_settings, replay_plan, scheduling_problem
 from orchestrator.scenario import load_scenario
 from plant_models import open_plant
 from solvers.errors import SolverFailure, SolverInputError
-from solvers.scheduling import (IntegratedMILP, MILPSettings, ProductData, SchedulingProblem, SequencingMILP,
+from solvers.scheduling import (IntegratedMILP, plan_transition, time_value, MILPSettings, ProductData, SchedulingProblem, SequencingMILP,
                                 TransitionGrid, cycle_economics, plan_transitions, solve_schedule)
 from solvers.scheduling.transitions import heuristic_transition, reachable_boxes, simulate
 
@@ -48,6 +48,37 @@ def test_grid_spans_max_time_geometrically():
     assert grid.times[-1] == pytest.approx(40.0, rel=1e-9)
     uniform = TransitionGrid(0.02, 20, 0.4)
     assert uniform.ratio == 1.0 and np.allclose(uniform.step_lengths, 0.02)
+
+
+def test_grid_split_keeps_the_points_and_adds_parts():
+    grid = TransitionGrid(0.02, 10, 4.0)
+    fine = grid.split(6, 4, last=8)
+    assert fine.steps == 8 - 1 + 4 and fine.first_step == 0.02
+    assert np.allclose(fine.times[:7], grid.times[:7]) and fine.times[-1] == pytest.approx(grid.times[8])
+    assert np.allclose(np.diff(fine.times[6:11]), grid.step_lengths[6] / 4)
+    with pytest.raises(SolverInputError, match="lengths"):
+        TransitionGrid(0.02, 2, 1.0, (0.5, 0.4))
+
+
+def test_refined_transition_ends_no_later_and_keeps_valid_bounds(mimo):
+    """On a coarse grid (0.02, 0.054, 0.143, 0.383 h steps), the second pass ends C -> A earlier."""
+    scenario, model, problem = mimo
+    coarse = dataclasses.replace(problem, grid=TransitionGrid(0.02, 4, 0.6))
+    mu = time_value(coarse)
+    results = {}
+    for refine in (False, True):
+        settings = dataclasses.replace(milp_settings(scenario), refine_transition_ends=refine, transition_time_limit=5.0)
+        results[refine] = plan_transition(coarse, model, settings, 2, 0)
+    plain, refined = results[False], results[True]
+    assert refined.transition_time <= plain.transition_time + 1e-9
+    for r in (plain, refined):
+        objective = mu * r.transition_time + r.input_cost
+        assert r.objective_bound <= objective + 1e-6 and r.time_bound <= r.transition_time + 1e-9
+        assert r.grid_times[-1] == pytest.approx(r.transition_time) and len(r.grid_times) == r.end_index + 1
+        band = np.abs(r.x - problem.products[0].x_ss) <= problem.quality_margin * (1 + 1e-6)
+        assert band[r.end_index].all() and not band[r.end_index - 1].all()
+    assert plain.transition_time == pytest.approx(coarse.grid.times[2])
+    assert refined.transition_time < plain.transition_time - 0.02  # between grid points 0.02 and 0.074 h
 
 
 def _change(problem, **fields):
@@ -281,3 +312,17 @@ def test_cycle_economics_matches_table_6_arithmetic():
     econ = cycle_economics(problem, plans, 10.0)
     assert econ["revenue"] == pytest.approx(29211.73, rel=2e-3)
     assert econ["inventory"] == pytest.approx(3513.85, rel=2e-3)
+
+
+def test_start_vector_resamples_a_plan_on_another_grid(mimo):
+    scenario, model, problem = mimo
+    coarse = dataclasses.replace(problem, grid=TransitionGrid(0.02, 4, 0.6))
+    settings = dataclasses.replace(milp_settings(scenario), refine_transition_ends=True, transition_time_limit=5.0)
+    refined = plan_transition(coarse, model, settings, 2, 0)
+    full = IntegratedMILP(coarse, model, settings, pair=(2, 0), time_value=time_value(coarse))
+    x, u, end = full._on_this_grid(refined.x, refined.u, refined.end_index, refined.grid_times, problem.products[0].x_ss)
+    assert u.shape == (4, 2) and x.shape == (5, 2) and 1 <= end <= 4
+    np.testing.assert_allclose(u[0], refined.u[0])  # held from the plan's step that covers t = 0
+    np.testing.assert_allclose(x, simulate(full._discrete, refined.x[0], u))
+    start = full.start_vector([(0, refined.x, refined.u, refined.end_index, refined.grid_times)])
+    assert start.shape == (full.lm.n_cols,)

@@ -34,7 +34,7 @@ from .linear import INF, LinearModel
 from .milp import _HIGHS_VERSION, IntegratedMILP, cycle_economics
 from .problem import MILPSettings, ProductData, SchedulingProblem, TransitionGrid
 from .schedule import Schedule, SlotPlan
-from .transitions import TransitionResult, heuristic_transition
+from .transitions import TransitionResult, _first_entry, heuristic_transition, simulate
 
 __all__ = ["START", "replan", "plan_transitions", "plan_transition", "SequencingMILP", "solve_schedule", "time_value"]
 
@@ -79,30 +79,72 @@ def plan_transitions(problem: SchedulingProblem, model: PWAModel, settings: MILP
     return {pair: results[pair] for pair in pairs}
 
 
+#: Parts the last step of a planned transition is cut into for the second pass (at most; each
+#: part at least one control step).
+END_REFINEMENT_PARTS = 8
+
+
 def plan_transition(problem: SchedulingProblem, model: PWAModel, settings: MILPSettings, a: int, b: int) -> TransitionResult:
-    """The a -> b transition minimizing mu theta + input cost (see :func:`plan_transitions`)."""
+    """The a -> b transition minimizing mu theta + input cost (see :func:`plan_transitions`).
+
+    The pair MILP on the problem's grid; with ``settings.refine_transition_ends`` (and where
+    the step the transition ended in spans two control steps or more) a second pass on that
+    grid with the step cut into parts, so that a transition ending between two coarse grid
+    points is not rounded up to the later one.  The bounds returned are valid for both grids.
+    """
     started = time.perf_counter()
     mu = time_value(problem)
     probe = IntegratedMILP(problem, model, settings, pair=(a, b), time_value=mu, transition_bounds=None, build=False)
-    tau = probe.time_bound
-    if not np.isfinite(tau):
+    if not np.isfinite(probe.time_bound):
         return TransitionResult(a, b, "Unreachable", None, None, None, np.inf, np.inf, np.inf, np.inf,
                                 time.perf_counter() - started)
     guess = heuristic_transition(problem, probe._discrete, a, b)
-    milp = _truncated(problem, model, settings, guess, (a, b), mu)
+    first = _solve_pair(problem, model, settings, (a, b), mu, guess)
+    if first.x is None:
+        return TransitionResult(a, b, first.status, None, None, None, np.inf, np.inf, first.tau, first.bound,
+                                time.perf_counter() - started)
+    second = _refine_end(problem, model, settings, (a, b), mu, first) if settings.refine_transition_ends else None
+    best = second if second is not None and second.x is not None and second.objective <= first.objective else first
+    tau = first.tau if second is None else min(first.tau, second.tau)
+    bound = first.bound if second is None else min(first.bound, second.bound)
+    return TransitionResult(a, b, best.status, best.x, best.u, best.end, best.theta, best.cost, tau,
+                            min(bound, best.objective), time.perf_counter() - started, best.grid.times[: best.end + 1])
+
+
+@dataclass
+class _PairSolution:
+    """One pass of a pair MILP: its grid, its plan (None when it found none) and its valid bounds."""
+
+    grid: TransitionGrid
+    status: str
+    x: np.ndarray | None
+    u: np.ndarray | None
+    end: int | None
+    theta: float
+    cost: float
+    tau: float
+    """Lower bound on theta on this grid."""
+    bound: float
+    """Lower bound on mu theta + cost on this grid."""
+    objective: float
+
+
+def _solve_pair(problem, model, settings, pair, mu, guess) -> _PairSolution:
+    """The pair MILP on `problem`'s grid, truncated by and started from `guess` when there is one."""
+    milp = _truncated(problem, model, settings, guess, pair, mu)
+    grid = milp.problem.grid
     if guess is not None:
-        K = milp.problem.grid.steps
-        guess = (guess[0][: K + 1], guess[1][:K], guess[2])
-    start = milp.start_vector([(b, *guess)]) if guess is not None else None
+        guess = (guess[0][: grid.steps + 1], guess[1][: grid.steps], guess[2])
+    start = milp.start_vector([(pair[1], *guess)]) if guess is not None else None
     run = milp._run(milp.profit_cost, start=start, gap=settings.mip_gap / 10, abs_gap=1e-4 * mu * problem.max_cycle_time,
                     time_limit=settings.transition_time_limit)
     # mu theta + cost >= mu tau (cost >= 0) and >= HiGHS's dual bound: both valid
     dual = -run["bound"] if run["bound"] is not None and np.isfinite(run["bound"]) else -np.inf
+    tau = milp.time_bound
     bound = max(mu * tau, dual)
     values = run["values"]
     if values is None and guess is None:
-        return TransitionResult(a, b, run["status"], None, None, None, np.inf, np.inf, tau, bound,
-                                time.perf_counter() - started)
+        return _PairSolution(grid, run["status"], None, None, None, np.inf, np.inf, tau, bound, np.inf)
     if values is None:  # HiGHS found nothing better in time: the simulated plan is feasible for the slot block
         x, u, end = guess
         status = f"{run['status']} (simulated plan)"
@@ -112,29 +154,49 @@ def plan_transition(problem: SchedulingProblem, model: PWAModel, settings: MILPS
         x = np.clip(values[slot.x], problem.x_min, problem.x_max)  # within HiGHS's feasibility tolerance
         u = np.clip(values[slot.u], problem.u_min, problem.u_max)
         status = run["status"]
-    theta = float(problem.grid.times[end])
-    cost = _input_cost(problem, u, end)
-    return TransitionResult(a, b, status, x, u, end, theta, cost, tau, min(bound, mu * theta + cost),
-                            time.perf_counter() - started)
+    theta = float(grid.times[end])
+    cost = _input_cost(grid, problem.input_price_vector, u, end)
+    return _PairSolution(grid, status, x, u, end, theta, cost, tau, bound, mu * theta + cost)
+
+
+def _refine_end(problem, model, settings, pair, mu, first: _PairSolution) -> _PairSolution | None:
+    """The second pass: `first`'s grid with the step its transition ended in cut into parts.
+
+    Started from `first`'s inputs held over the parts (simulated on the finer grid); None
+    where that step is already no longer than about two control steps.
+    """
+    k = first.end
+    h = first.grid.step_lengths[k - 1]
+    parts = min(END_REFINEMENT_PARTS, int(h / problem.grid.first_step + 1e-9))
+    if parts < 2:
+        return None
+    fine = dataclasses.replace(problem, grid=first.grid.split(k - 1, parts))
+    probe = IntegratedMILP(fine, model, settings, pair=pair, time_value=mu, transition_bounds=None, build=False)
+    steps = np.concatenate([np.arange(k - 1), np.full(parts, k - 1), np.arange(k, first.grid.steps)])
+    u = first.u[np.minimum(steps, len(first.u) - 1)]
+    x = simulate(probe._discrete, problem.products[pair[0]].x_ss, u)
+    end = int(_first_entry(problem, x[None], problem.products[pair[1]].x_ss)[0])
+    return _solve_pair(fine, model, settings, pair, mu, (x, u, end) if end > 0 else None)
 
 
 def _truncated(problem, model, settings, guess, pair, mu) -> IntegratedMILP:
     """The pair's MILP on the grid points a better plan than the guess could end at (mu theta <= its
     objective); on the whole grid without a guess."""
+    grid = problem.grid
     if guess is not None:
         x, u, end = guess
-        value = mu * problem.grid.times[end] + _input_cost(problem, u, end)
-        last = int(np.searchsorted(problem.grid.times, value / mu * (1 + 1e-9), side="right")) - 1
-        if last < problem.grid.steps:
-            grid = TransitionGrid(problem.grid.first_step, max(last, end), float(problem.grid.times[max(last, end)]))
-            problem = dataclasses.replace(problem, grid=grid)
+        value = mu * grid.times[end] + _input_cost(grid, problem.input_price_vector, u, end)
+        last = max(int(np.searchsorted(grid.times, value / mu * (1 + 1e-9), side="right")) - 1, end)
+        if last < grid.steps:
+            lengths = tuple(float(h) for h in grid.step_lengths[:last])
+            problem = dataclasses.replace(problem, grid=TransitionGrid(grid.first_step, last, float(sum(lengths)), lengths))
     return IntegratedMILP(problem, model, settings, pair=pair, time_value=mu, transition_bounds=None)
 
 
-def _input_cost(problem: SchedulingProblem, u: np.ndarray, end: int) -> float:
-    """Priced inputs over the transition's steps (eq. 42)."""
-    h = problem.grid.step_lengths[:end]
-    return float((problem.input_price_vector * u[:end] * h[:, None]).sum())
+def _input_cost(grid: TransitionGrid, prices: np.ndarray, u: np.ndarray, end: int) -> float:
+    """Priced inputs over the transition's first `end` steps of `grid` (eq. 42)."""
+    h = grid.step_lengths[:end]
+    return float((prices * u[:end] * h[:, None]).sum())
 
 
 @dataclass
@@ -232,7 +294,8 @@ class SequencingMILP(IntegratedMILP):
             production = float(v[self.Th[:, s]].sum())
             plans.append(SlotPlan(product=p.products[prod].name, start=start, transition_time=planned.transition_time,
                                   production_time=production, amount=production * p.products[prod].production_rate,
-                                  grid_times=p.grid.times[: len(planned.x)].copy(), x=planned.x, u=planned.u, end_index=planned.end_index))
+                                  grid_times=planned.grid_times.copy(), x=planned.x[: planned.end_index + 1],
+                                  u=planned.u[: max(planned.end_index, 1)], end_index=planned.end_index))
             start += planned.transition_time + production
         solver = {"name": f"HiGHS {_HIGHS_VERSION}", "status": result["status"], "mip_gap": result["gap"],
                   "objective": result["objective"], "bound": result["bound"], "nodes": result["nodes"],
@@ -332,7 +395,7 @@ def replan(problem: SchedulingProblem, model: PWAModel, x0, u0, remaining: dict[
         if b == 0:  # back to the start: the cycle's end, no transition
             last = sub.products[a]
             transitions[(a, b)] = TransitionResult(a, b, "virtual", last.x_ss[None, :], np.zeros((0, len(u0))), 0, 0.0,
-                                                   0.0, 0.0, 0.0, 0.0)
+                                                   0.0, 0.0, 0.0, 0.0, np.zeros(1))
         elif known and a > 0 and (names[a], names[b]) in known:
             transitions[(a, b)] = dataclasses.replace(known[(names[a], names[b])], prev=a, nxt=b)
         else:

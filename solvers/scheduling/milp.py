@@ -33,7 +33,7 @@ from ..quiet import native_stdout_silenced
 from .linear import INF, LinearModel
 from .problem import MILPSettings, SchedulingProblem
 from .schedule import Schedule, SlotPlan
-from .transitions import earliest_entry, reachable_boxes, simulate
+from .transitions import _first_entry, earliest_entry, reachable_boxes, simulate
 
 __all__ = ["IntegratedMILP", "cycle_economics", "GROUPS"]
 
@@ -480,14 +480,19 @@ class IntegratedMILP:
     def start_vector(self, transitions: list, production: np.ndarray | None = None) -> np.ndarray:
         """Column values of a complete solution from one (product, x, u, end_index) per slot.
 
+        A fifth element, the plan's grid times, marks a plan on another grid (a refined one):
+        its inputs are then sampled at this grid's steps and the states simulated on it.
         `production` (P, S) gives the production times (full model only).  Binaries are exact;
         HiGHS checks the vector and uses it as its first incumbent when it is feasible.
         """
         lower, upper = self.lm.bounds()
         values = np.clip(np.zeros(self.lm.n_cols), lower, upper)
         products = [t[0] for t in transitions]
-        for s, (prod, x, u, end) in enumerate(transitions):
-            self._slot_start(values, self.slots[s], x, u, end, self.problem.products[prod].x_ss)
+        for s, (prod, x, u, end, *grid_times) in enumerate(transitions):
+            target = self.problem.products[prod].x_ss
+            if grid_times:
+                x, u, end = self._on_this_grid(x, u, end, np.asarray(grid_times[0]), target)
+            self._slot_start(values, self.slots[s], x, u, end, target)
         if self.pair is None:
             values[self.y] = 0.0
             values[self.y[products, np.arange(self.n_slots)]] = 1.0
@@ -503,6 +508,18 @@ class IntegratedMILP:
                     values[delta] = filled
                     values[order] = (filled[1:] > 0).astype(float)
         return values
+
+    def _on_this_grid(self, x, u, end, grid_times, target):
+        """A plan on `grid_times` resampled to this problem's grid (inputs held, states simulated)."""
+        times = self.problem.grid.times
+        if len(grid_times) <= len(times) and np.allclose(grid_times, times[: len(grid_times)]):
+            return x, u, end
+        K = self.problem.grid.steps
+        index = np.clip(np.searchsorted(grid_times, times[:K], side="right") - 1, 0, max(end, 1) - 1)
+        u = u[index]
+        x = simulate(self._discrete, x[0], u)
+        entry = int(_first_entry(self.problem, x[None], target)[0])
+        return x, u, entry if entry > 0 else min(end, K)
 
     def _slot_start(self, values, slot, x, u, end, target):
         p, m = self.problem, self.model

@@ -26,6 +26,8 @@ optimum and its gap a heuristic one, as SBB's in the paper.
 
 from __future__ import annotations
 
+import contextlib
+import threading
 import time
 from dataclasses import dataclass
 
@@ -39,6 +41,27 @@ from .problem import SchedulingProblem
 from .schedule import Schedule, SlotPlan
 
 __all__ = ["MINLPSettings", "IntegratedMINLP"]
+
+
+@contextlib.contextmanager
+def _ticking(progress, started: float, every: float = 0.5):
+    """Call progress({"stage": "bonmin", "time": elapsed}) from a thread while the block runs."""
+    if progress is None:
+        yield
+        return
+    done = threading.Event()
+
+    def tick():
+        while not done.wait(every):
+            progress({"stage": "bonmin", "time": time.perf_counter() - started})
+
+    thread = threading.Thread(target=tick, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        done.set()
+        thread.join()
 
 
 @dataclass(frozen=True)
@@ -272,7 +295,11 @@ class IntegratedMINLP:
             self._vars.blocks[index] = (*block[:4], np.clip(start[block[0]], block[2], block[3]), block[5])
 
     def solve(self, *, progress=None) -> Schedule:
-        """Solve with Bonmin; the best integer solution found as a `Schedule` (raises when there is none)."""
+        """Solve with Bonmin; the best integer solution found as a `Schedule` (raises when there is none).
+
+        `progress`, if given, is called about every half second with ``{"stage": "bonmin",
+        "time": seconds}`` from a helper thread while Bonmin works (CasADi releases the GIL).
+        """
         s = self.settings
         options = {"discrete": self._vars.discrete(), "print_time": False,
                    "bonmin": {"algorithm": s.algorithm, "time_limit": s.time_limit, "node_limit": s.node_limit,
@@ -284,7 +311,7 @@ class IntegratedMINLP:
         solver = ca.nlpsol("original_minlp", "bonmin", self._nlp, options)
         started = time.perf_counter()
         try:
-            with native_stdout_silenced(not s.verbose):  # Bonmin logs every node whatever its log levels
+            with native_stdout_silenced(not s.verbose), _ticking(progress, started):  # Bonmin logs every node
                 result = solver(x0=self._vars.stacked(4), lbx=self._vars.stacked(2), ubx=self._vars.stacked(3),
                                 lbg=self._g_bounds[0], ubg=self._g_bounds[1])
         except RuntimeError as error:  # CasADi raises when an evaluation fails inside Bonmin

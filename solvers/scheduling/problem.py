@@ -55,14 +55,19 @@ class TransitionGrid:
     Step k lasts ``h_k = h_0 r^k`` with r chosen so that the K steps span `max_time` (r = 1,
     a uniform grid, when K h_0 already does).  Short transitions are resolved at the control
     step; a transition of tens of hours still fits in K steps (at a relative resolution r - 1).
+    A grid can instead list its step lengths (`lengths`, see :meth:`split`): the
+    decomposition refines one transition's grid around the end it found.
     """
 
     first_step: float
-    """h_0: the first (and shortest) step, normally the control sample step."""
+    """h_0: the first (and shortest) step, normally the control sample step (move bounds
+    scale with h_k / h_0)."""
     steps: int
     """K: number of steps of every transition."""
     max_time: float
     """The span of the K steps: the longest transition the problem can represent."""
+    lengths: tuple[float, ...] | None = None
+    """Explicit step lengths (None: the geometric grid)."""
 
     def __post_init__(self):
         if not self.first_step > 0:
@@ -71,6 +76,15 @@ class TransitionGrid:
             raise SolverInputError(f"steps: expected at least 1 step, got {self.steps}")
         if not self.max_time >= self.first_step:
             raise SolverInputError(f"max_time: expected at least the first step {self.first_step:g}, got {self.max_time}")
+        if self.lengths is not None and (len(self.lengths) != self.steps or min(self.lengths) <= 0
+                                         or not math.isclose(sum(self.lengths), self.max_time, rel_tol=1e-9)):
+            raise SolverInputError(f"lengths: expected {self.steps} positive steps spanning {self.max_time:g}")
+
+    def split(self, step: int, parts: int, last: int | None = None) -> "TransitionGrid":
+        """This grid's first `last` steps (default all) with step `step` cut into `parts` equal steps."""
+        h = list(self.step_lengths[: self.steps if last is None else last])
+        lengths = tuple(h[:step] + [h[step] / parts] * parts + h[step + 1:])
+        return TransitionGrid(self.first_step, len(lengths), float(sum(lengths)), lengths)
 
     @property
     def ratio(self) -> float:
@@ -92,6 +106,8 @@ class TransitionGrid:
     @property
     def step_lengths(self) -> np.ndarray:
         """h_k, k = 0..K-1."""
+        if self.lengths is not None:
+            return np.array(self.lengths)
         r = self.ratio
         if r == 1.0:
             return np.full(self.steps, self.first_step)
@@ -124,6 +140,11 @@ class MILPSettings:
     transition_cuts: bool = True
     """Add theta_s >= sum_pq tau_pq z_pqs with tau_pq a lower bound on the p -> q transition time
     (each from a one-slot MILP on the same model): valid, and it tightens the relaxation."""
+    refine_transition_ends: bool = False
+    """Solve each p -> q transition MILP a second time with the grid step its transition ended
+    in cut into parts (at most 8, each at least a control step), so that a transition ending
+    between two coarse grid points is not rounded up to the later one (decomposition only; see
+    docs/scheduling.md for its measured effect)."""
     inventory_segments: int = 16
     """Segments of the PWL Theta^2 in the inventory cost (only when inventory costs are set)."""
     verbose: bool = False

@@ -152,3 +152,5 @@ class TransitionResult:
     objective_bound: float
     """Valid lower bound on mu theta + input cost."""
     solve_time: float
+    grid_times: np.ndarray | None = None
+    """t_k of the transition's own grid, k = 0..end_index (the problem's grid, refined near the end)."""
