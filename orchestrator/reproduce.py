@@ -353,6 +353,8 @@ def _threshold_case(case: tuple) -> dict:
     with open_plant(base.plant) as plant:
         model = identify_plant(base, plant).model
     problem = scheduling_problem(base, model)
+    # one HiGHS thread per worker process: the workers share the machine's cores
+    single_thread = dataclasses.replace(milp_settings(base), threads=1)
     out = {"size": size, "time_h": at}
     for label, threshold in (("mpc_only", 1e9), ("rescheduled", 0.8 * abs(size))):
         scenario = dataclasses.replace(
@@ -360,7 +362,7 @@ def _threshold_case(case: tuple) -> dict:
             control=dataclasses.replace(base.control, threshold=threshold))
         with open_plant(scenario.plant) as plant:
             result = run_cycles(scenario, plant, model, inner_controller("fast", scenario, model), nominal, problem,
-                                milp_settings(scenario), known_transitions=nominal.transitions)
+                                single_thread, known_transitions=nominal.transitions)
         out[label] = realized_profit(result, problem, nominal.cycle_time)
         out[label + "_reschedules"] = len(result.reschedules)
         made = result.made[0] if result.made else {}
