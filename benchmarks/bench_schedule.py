@@ -74,36 +74,57 @@ def run() -> dict:
 
 
 def run_minlp() -> dict:
-    """The PWA MILP against the original MINLP (Bonmin on the FMU's f) in the same run, both cases.
+    """The PWA MILP against the original MINLP (Bonmin on the FMU's f) in the same run.
 
-    Targets (issue 4): profits within 1 % of each other, the MILP 10 times faster or more
-    (the paper: 2.3 times, 334.6 s against 785.7 s).  Both plans are also replayed open loop on
-    the FMU (how far each transition ends from its band).
+    Cases: siso_paper, mimo_paper, and siso_fine (the SISO case planned on a finer PWA model
+    with refined transition ends, compared with the same MINLP: both problems hold the same
+    data, checked).  Targets (issue 4): profits within 1 % of each other, the MILP 10 times
+    faster or more (the paper: 2.3 times, 334.6 s against 785.7 s).  Every plan is also replayed
+    open loop on the FMU (how far each transition ends from its band).
     """
-    from orchestrator.planning import plan_cycle, plan_cycle_original, replay_plan
+    from orchestrator.planning import plan_cycle, plan_cycle_original
 
-    out = {}
-    for name in ("siso_paper", "mimo_paper"):
+    out, originals = {}, {}
+    for name, original in (("siso_paper", "siso_paper"), ("mimo_paper", "mimo_paper"), ("siso_fine", "siso_paper")):
         scenario = load_scenario(name)
         with open_plant(scenario.plant) as plant:
             model = identify_plant(scenario, plant).model
-        entry = {}
-        for label, solve in (("milp", plan_cycle), ("minlp", plan_cycle_original)):
-            started = time.perf_counter()
-            schedule = solve(scenario, model)
-            wall = time.perf_counter() - started
-            margin = np.array([scenario.scheduling.quality_margin[n] for n in scenario.plant.state_names])
-            with open_plant(scenario.plant) as plant:
-                replay = replay_plan(schedule, plant, scenario.control.sample_time, margin)
-            entry[label] = {"wall_s": wall, "profit": float(schedule.profit), "sequence": schedule.sequence,
-                            "transition_times": [s.transition_time for s in schedule.slots],
-                            "production_times": [s.production_time for s in schedule.slots],
-                            "status": schedule.solver.get("status"), "model_size": schedule.solver.get("model_size"),
-                            "replay_transition_end_excess": [r.transition_end_excess.tolist() for r in replay]}
-        milp, minlp = entry["milp"], entry["minlp"]
+        entry = {"milp": _timed_plan(scenario, model, plan_cycle)}
+        if original not in originals:
+            originals[original] = _timed_plan(scenario, model, plan_cycle_original)
+            originals[original]["problem"] = scheduling_problem(scenario, model)
+        minlp = originals[original]
+        _check_same_data(scheduling_problem(scenario, model), minlp["problem"], name)
+        entry["minlp"] = {k: v for k, v in minlp.items() if k != "problem"}
+        entry["minlp_from"] = original
+        milp = entry["milp"]
         entry["profit_difference"] = (minlp["profit"] - milp["profit"]) / abs(minlp["profit"])
         entry["minlp_over_milp_time"] = minlp["wall_s"] / milp["wall_s"]
         entry["met"] = {"profits_within_1pc": bool(abs(entry["profit_difference"]) <= 0.01),
                         "milp_10x_faster": bool(entry["minlp_over_milp_time"] >= 10.0)}
         out[name] = entry
     return out
+
+
+def _timed_plan(scenario, model, solve) -> dict:
+    from orchestrator.planning import replay_plan
+
+    started = time.perf_counter()
+    schedule = solve(scenario, model)
+    wall = time.perf_counter() - started
+    margin = np.array([scenario.scheduling.quality_margin[n] for n in scenario.plant.state_names])
+    with open_plant(scenario.plant) as plant:
+        replay = replay_plan(schedule, plant, scenario.control.sample_time, margin)
+    return {"wall_s": wall, "profit": float(schedule.profit), "sequence": schedule.sequence,
+            "transition_times": [s.transition_time for s in schedule.slots],
+            "production_times": [s.production_time for s in schedule.slots],
+            "status": schedule.solver.get("status"), "gap": schedule.solver.get("mip_gap"),
+            "model_size": schedule.solver.get("model_size"),
+            "replay_transition_end_excess": [r.transition_end_excess.tolist() for r in replay]}
+
+
+def _check_same_data(a, b, name: str) -> None:
+    same = (a.product_names == b.product_names and a.cycle_time == b.cycle_time
+            and all(np.allclose(getattr(a, f), getattr(b, f)) for f in ("x_min", "x_max", "u_min", "u_max", "quality_margin")))
+    if not same:
+        raise AssertionError(f"{name}: its scheduling data differ from the MINLP's; the comparison would not be fair")
