@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from orchestrator import load_scenario
+from orchestrator.planning import milp_settings
 from plant_models import SpecError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -89,3 +90,14 @@ def test_bad_command_line_values(tmp_path):
                        (["--json", tmp_path / "missing" / "s.json"], "s.json")):
         result = _cli("schedule", "mimo_paper", *args)
         assert result.returncode == 2 and text in result.stderr.splitlines()[-1]
+
+
+@pytest.mark.parametrize("path", sorted(Path("scenarios").glob("*.toml")), ids=lambda p: p.stem)
+def test_every_shipped_scenario_loads(path):
+    scenario = load_scenario(str(path))
+    assert scenario.name == path.stem
+
+
+def test_siso_fine_refines_the_transition_ends():
+    settings = milp_settings(load_scenario("siso_fine"))
+    assert settings.refine_transition_ends and not milp_settings(load_scenario("siso_paper")).refine_transition_ends
