@@ -173,15 +173,33 @@ def _comparison_rows(milp, minlp, paper_minlp: dict | None) -> list[dict]:
             for r in _schedule_rows(minlp, paper_minlp or {})
             if paper_minlp is not None or r["quantity"] in ("sequence", "profit ($/h)", "solve time (s)")]
     difference = (minlp.profit - milp.profit) / abs(minlp.profit)
-    paper_difference = ((PAPER_TABLE3["profit"] - PAPER_TABLE3_MINLP["profit"]) / PAPER_TABLE3_MINLP["profit"]
+    paper_difference = ((PAPER_TABLE3_MINLP["profit"] - PAPER_TABLE3["profit"]) / PAPER_TABLE3_MINLP["profit"]
                         if paper_minlp is not None else None)
     speed = minlp.solver["wall_time"] / milp.solver["wall_time"]
     return rows + [
-        _row("MILP profit below the MINLP's (relative)", paper_difference, -difference,
-             "the MILP's long transitions end on its geometric grid (steps of about 2 h near 16 h) and its PWA "
-             "model differs from f; the MINLP's transition times are free (docs/scheduling.md)"),
+        _row("MILP profit below the MINLP's (relative)", paper_difference, difference,
+             ("the MILP's long transitions end on its geometric grid (steps of about 2 h near 16 h) and its PWA "
+              "model differs from f; the MINLP's transition times are free (docs/scheduling.md)")
+             if paper_minlp is not None else
+             "the MINLP's elements (0.001 h) are shorter than the control step that the MILP's grid starts at"),
         _row("MINLP time over MILP time", 785.72 / 334.64 if paper_minlp is not None else None, speed,
              "target: 10 or more; the MINLP's f is the FMU through CasADi, derivatives by finite differences")]
+
+
+def _finer_model_rows(minlp, numbers: dict) -> list[dict]:
+    """The SISO MILP planned on the finer model (scenario siso_fine) against the same MINLP."""
+    scenario = load_scenario("siso_fine")
+    with open_plant(scenario.plant) as plant:
+        model = identify_plant(scenario, plant).model
+    fine = plan_cycle(scenario, model)
+    numbers["milp_siso_fine"] = fine.to_dict()
+    note = "siso_fine: 64 PWA cells, transition ends refined (docs/scheduling.md)"
+    return [_row("MILP on the finer model: profit ($/h)", None, fine.profit, note),
+            _row("MILP on the finer model: profit below the MINLP's (relative)", None,
+                 (minlp.profit - fine.profit) / abs(minlp.profit), "target: within 1 %"),
+            _row("MILP on the finer model: certified gap", None, fine.solver["mip_gap"]),
+            _row("MINLP time over the finer MILP's", None, minlp.solver["wall_time"] / fine.solver["wall_time"],
+                 "target: 10 or more")]
 
 
 def schedules(original: bool = True) -> dict:
@@ -200,6 +218,8 @@ def schedules(original: bool = True) -> dict:
             minlp = plan_cycle_original(scenario, model)
             section["rows"] += _comparison_rows(schedule, minlp, paper_minlp)
             section["numbers"]["minlp"] = minlp.to_dict()
+            if name == "siso_paper":
+                section["rows"] += _finer_model_rows(minlp, section["numbers"])
         out[name] = (scenario, model, schedule, section)
     return out
 
