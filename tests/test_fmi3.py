@@ -44,3 +44,11 @@ def test_fmi3_non_finite_input_is_refused(fmi3_plant):
     with FmuPlant(fmi3_plant.fmu_file(), fmi3_plant) as plant:
         with pytest.raises(Exception, match="input 'Q' = nan is not finite"):
             plant.step([np.nan], 0.02)
+
+
+def test_minlp_refuses_a_co_simulation_only_fmu_by_name(fmi3_plant):
+    from plant_models.casadi_dynamics import casadi_dynamics
+    from plant_models.errors import FmuError
+
+    with pytest.raises(FmuError, match="needs f\\(x, u\\) from a Model Exchange FMU"):
+        casadi_dynamics(fmi3_plant)
