@@ -1,6 +1,6 @@
 # Two entry points (see README): `make run` and `make test`. Each creates .venv, installs the
-# project with its dependencies, and installs the system build tools (cmake, a C compiler)
-# when they are missing.
+# project with its dependencies, and installs the system build tools (cmake, C and C++
+# compilers, Eigen 3 for the compiled MPC step) when they are missing.
 VENV ?= .venv
 PYTHON ?= python3
 PY := $(VENV)/bin/python
@@ -26,12 +26,14 @@ $(STAMP): pyproject.toml | tools
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e ".[test]"
+	$(PY) -c "from solvers.mpc.native import library_path; library_path()"
 	touch $(STAMP)
 
 tools:
-	@command -v cmake >/dev/null 2>&1 && command -v cc >/dev/null 2>&1 || { \
-	  echo "installing cmake and a C compiler"; \
-	  $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq cmake gcc libc6-dev >/dev/null; }
+	@command -v cmake >/dev/null 2>&1 && command -v cc >/dev/null 2>&1 && command -v c++ >/dev/null 2>&1 \
+	  && [ -f /usr/include/eigen3/Eigen/Dense ] || { \
+	  echo "installing cmake, C and C++ compilers and Eigen 3"; \
+	  $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq cmake gcc g++ libc6-dev libeigen3-dev >/dev/null; }
 
 clean:
 	rm -rf build runs

@@ -159,6 +159,11 @@ def _transition_summary(runs):
             "settle_steps": [r.settle_steps for r in runs]}
 
 
+def _same_moves(runs, other_runs) -> bool:
+    """Whether two controllers applied the same inputs (to 1e-9 of the input range) on the same transitions."""
+    return all(np.allclose(a.u, b.u, rtol=0, atol=1e-9 * float(np.max(np.abs(a.u)) + 1)) for a, b in zip(runs, other_runs))
+
+
 def _prepared(discrete, bounds, settings):
     controller = FastMPC(discrete, *bounds, settings)
     controller.prepare()  # every piece's matrices and solvers up front, as a controller deployed
@@ -171,8 +176,9 @@ def compare_controllers(name: str, *, steps: int = STEPS) -> tuple[dict, dict]:
     Returns
     -------
     numbers : dict
-        Median and 99th-percentile us per step and per transition for FastMPC (N = 20) with
-        PIQP's own solve time, the naive baselines (a fresh ``qpsolvers.solve_qp`` per step on
+        Median and 99th-percentile us per step and per transition for FastMPC (N = 20, the
+        compiled step) with PIQP's own solve time, the same controller stepped from Python
+        (backend ``"piqp"``, with its moves checked equal), the naive baselines (a fresh ``qpsolvers.solve_qp`` per step on
         prebuilt matrices, and with the QP also built), LTV FastMPC, ExplicitMPC (N = 4, with
         its offline time and region counts) and FastMPC with that same horizon.
     runs : dict
@@ -183,6 +189,8 @@ def compare_controllers(name: str, *, steps: int = STEPS) -> tuple[dict, dict]:
     pairs = [(spec.product(a), spec.product(b)) for a, b in TRANSITIONS[name]]
     fast_runs = [closed_loop_transition(scenario, _prepared(discrete, bounds, MPCSettings(horizon=20)), a, b,
                                         steps=steps, naive=True) for a, b in pairs]
+    python_runs = [closed_loop_transition(scenario, _prepared(discrete, bounds, MPCSettings(horizon=20, backend="piqp")),
+                                          a, b, steps=steps) for a, b in pairs]
     ltv_runs = [closed_loop_transition(scenario, FastMPC(discrete, *bounds, MPCSettings(horizon=20, mode="ltv")),
                                        a, b, steps=steps) for a, b in pairs]
     short = MPCSettings(horizon=4, control_horizon=2)
@@ -196,6 +204,7 @@ def compare_controllers(name: str, *, steps: int = STEPS) -> tuple[dict, dict]:
                        for a, b in pairs]
     fast_step, piqp = _summary(fast_runs, "step_times"), _summary(fast_runs, "solve_times")
     naive_step, rebuild_step = _summary(fast_runs, "naive_times"), _summary(fast_runs, "naive_rebuild_times")
+    python_step, python_piqp = _summary(python_runs, "step_times"), _summary(python_runs, "solve_times")
     numbers = {
         "case": name,
         "transitions": TRANSITIONS[name],
@@ -203,6 +212,10 @@ def compare_controllers(name: str, *, steps: int = STEPS) -> tuple[dict, dict]:
                          "step_over_piqp_solve": fast_step["median_us"] / piqp["median_us"],
                          "naive_over_fast": naive_step["median_us"] / fast_step["median_us"],
                          "naive_rebuild_over_fast": rebuild_step["median_us"] / fast_step["median_us"]},
+        "fast_mpc_N20_python": {"step": python_step, "piqp_solve": python_piqp,
+                                "step_over_piqp_solve": python_step["median_us"] / python_piqp["median_us"],
+                                "step_over_compiled_step": python_step["median_us"] / fast_step["median_us"],
+                                "same_moves": _same_moves(fast_runs, python_runs)},
         "naive_solve_qp_N20": {"step": naive_step},
         "naive_build_and_solve_qp_N20": {"step": rebuild_step},
         "ltv_fast_mpc_N20": {"step": _summary(ltv_runs, "step_times"), "transition": _transition_summary(ltv_runs),

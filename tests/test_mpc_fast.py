@@ -153,27 +153,29 @@ def test_bad_settings(case, settings, message):
         _controller(case, **settings)
 
 
-def test_state_bound_screening_is_exact(case):
+@pytest.mark.parametrize("backend", ["native", "piqp"])
+def test_state_bound_screening_is_exact(case, backend):
     """Screened steps equal the full QP's solution, also where the state bounds bind."""
     scenario, discrete = case
     spec = scenario.plant
     span = spec.x_max - spec.x_min
     narrow = np.column_stack([spec.x_min + 0.2 * span, spec.x_max - 0.2 * span])  # so that they bind
     u_bounds = np.column_stack([spec.u_min, spec.u_max])
-    settings = dict(bias_gain=0.0, tolerance=1e-10, max_iter=300)
+    settings = dict(bias_gain=0.0, tolerance=1e-10, max_iter=300, backend=backend)
     screened = FastMPC(discrete, narrow, u_bounds, spec.du_max, MPCSettings(**settings))
     full = FastMPC(discrete, narrow, u_bounds, spec.du_max, MPCSettings(screen_state_bounds=False, **settings))
     rng = np.random.default_rng(11)
+    needed_full = []
     for k in range(60):
         x = spec.x_min + rng.random(len(spec.states)) * span
         u = spec.u_min + rng.random(len(spec.inputs)) * (spec.u_max - spec.u_min)
         reference = spec.products[k % len(spec.products)].x
-        u_screened, _ = screened.control(x, u, reference)
-        u_full, _ = full.control(x, u, reference)
+        u_screened, info = screened.control(x, u, reference)
+        u_full, full_info = full.control(x, u, reference)
         assert np.all(np.abs(u_screened - u_full) <= 1e-5 * screened.u_scale), (x, u, u_screened, u_full)
-    pieces = screened._pieces.values()
-    assert any(p.solver is not None for p in pieces)  # some steps needed the full QP
-    assert all(p.relaxed_solver is not None for p in pieces)  # every step tried the relaxed QP first
+        assert full_info.full_qp
+        needed_full.append(info.full_qp)
+    assert any(needed_full) and not all(needed_full)  # the screened QP sufficed on some steps only
 
 
 def test_qpsolvers_backend_gives_the_same_moves(case):

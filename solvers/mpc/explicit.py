@@ -112,7 +112,7 @@ class ExplicitMPC:
         if target.ndim > 1:
             target = target[-1]
         fast._update_bias(x)
-        np.minimum(np.maximum(fast.bias, -self.bias_bound), self.bias_bound, out=theta[nx + nu:])
+        np.minimum(np.maximum(fast._bias, -self.bias_bound), self.bias_bound, out=theta[nx + nu:])
         z = theta[:nx + nu]
         piece, inside = fast.model.model.locate_point(z)
         law = self.prepare(piece, target)

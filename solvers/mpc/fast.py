@@ -64,9 +64,11 @@ class MPCSettings:
     """PIQP's absolute and relative tolerances (eps_abs, eps_rel)."""
     screen_state_bounds: bool = True
     """Solve the QP without state bounds first and keep its solution when it respects them."""
-    backend: str = "piqp"
-    """``"piqp"``: PIQP's own set-up-once/update API (the hot loop); ``"qpsolvers"``: the full QP
-    handed to ``qpsolvers.solve_qp(..., solver="piqp")`` every step (a reference path)."""
+    backend: str = "native"
+    """``"native"``: the whole step compiled (C++ with PIQP's own C++ solver, built once; see
+    :mod:`solvers.mpc.native`); the LTV mode, whose QP changes every step, then runs as
+    ``"piqp"``; ``"piqp"``: PIQP's set-up-once/update API from Python; ``"qpsolvers"``: the full
+    QP handed to ``qpsolvers.solve_qp(..., solver="piqp")`` every step (a reference path)."""
 
     def check(self, n_states: int, n_inputs: int) -> None:
         """Raise `SolverInputError` naming the first invalid field."""
@@ -88,8 +90,8 @@ class MPCSettings:
             raise SolverInputError(f"state_constraint_stride: expected an integer >= 1, got {self.state_constraint_stride}")
         if self.terminal not in ("dare", "stage"):
             raise SolverInputError(f"terminal: expected 'dare' or 'stage', got {self.terminal!r}")
-        if self.backend not in ("piqp", "qpsolvers"):
-            raise SolverInputError(f"backend: expected 'piqp' or 'qpsolvers', got {self.backend!r}")
+        if self.backend not in ("native", "piqp", "qpsolvers"):
+            raise SolverInputError(f"backend: expected 'native', 'piqp' or 'qpsolvers', got {self.backend!r}")
         if self.mode not in ("local", "ltv"):
             raise SolverInputError(f"mode: expected 'local' or 'ltv', got {self.mode!r}")
         if not 0 < self.tolerance < 1:
@@ -100,7 +102,7 @@ class MPCSettings:
             raise SolverInputError(f"bias_gain: expected a number in [0, 1], got {self.bias_gain}")
 
 
-@dataclass
+@dataclass(slots=True)
 class ControlInfo:
     """What one control step did."""
 
@@ -122,6 +124,8 @@ class ControlInfo:
     """Largest scaled state-bound violation the QP had to accept."""
     iterations: int = 0
     """Solver iterations."""
+    full_qp: bool = False
+    """The QP with the state bounds was solved (the screened QP's predicted states left them)."""
 
 
 @dataclass
@@ -191,6 +195,8 @@ class FastMPC:
                                  self.settings.state_constraint_stride)) | {self.N - 1})
         self._bounded_rows = np.array([k * nx + i for k in steps for i in range(nx)])
         self._allocate_vectors(len(steps))
+        self._native = None  # the compiled step, created on first use (backend "native")
+        self._compiled = self.settings.backend == "native" and self.settings.mode == "local"
         self.reset()
 
     def _allocate_vectors(self, n_bounded_steps: int) -> None:
@@ -221,8 +227,19 @@ class FastMPC:
 
     def reset(self) -> None:
         """Forget the bias estimate and the last prediction."""
-        self.bias = np.zeros(self.nx)
+        self._bias = np.zeros(self.nx)
         self._last = None
+        if self._native is not None:
+            self._native.reset()
+
+    @property
+    def bias(self) -> np.ndarray:
+        """The bias estimate d_hat (the last prediction error, filtered)."""
+        return self._native.bias() if self._native is not None else self._bias
+
+    @bias.setter
+    def bias(self, value) -> None:
+        self._bias = np.asarray(value, dtype=float)
 
     # ------------------------------------------------------------------ control law
 
@@ -247,7 +264,9 @@ class FastMPC:
             clipped to the bounds, is applied and ``info.fallback`` says so).
         info : ControlInfo
         """
-        started = time.perf_counter()
+        started = _clock()
+        if self._compiled:
+            return self._control_native(x, u_prev, x_ref, started)
         x = np.asarray(x, dtype=float)
         u_prev = np.asarray(u_prev, dtype=float)
         reference = self._reference(x_ref)
@@ -269,6 +288,45 @@ class FastMPC:
         info.step_time_s = time.perf_counter() - started
         return u, info
 
+    def _control_native(self, x, u_prev, x_ref, started: float):
+        """The compiled step: the same QP and logic as the "piqp" backend, in one C++ call."""
+        native = self._native or self._start_native()
+        piece, inside = -1, True
+        if not native.locates:
+            piece, inside = self.model.model.locate_point(np.concatenate([x, u_prev]).astype(float))
+        try:
+            u, values = native.step(x, u_prev, x_ref, piece)
+        except (TypeError, ValueError):  # not float64 arrays of the right shapes: convert, or say which
+            u, values = native.step(*self._native_arguments(x, u_prev, x_ref), piece)
+        piece, status, solve_time, iterations, slack, outside, fallback, full_qp = values.tolist()[:8]
+        info = ControlInfo(int(piece), "solved" if status == 1 else str(_piqp_status(status)), solve_time, 0.0,
+                           None, "previous input" if fallback else None, outside == 1 or not inside, slack,
+                           int(iterations), full_qp == 1)
+        u = u.copy()
+        info.step_time_s = _clock() - started
+        return u, info
+
+    def _native_arguments(self, x, u_prev, x_ref):
+        """x, u_prev and x_ref as float64 arrays of the expected shapes (SolverInputError otherwise)."""
+        arrays = []
+        for name, value, size in (("x", x, self.nx), ("u_prev", u_prev, self.nu)):
+            array = np.ascontiguousarray(value, dtype=float)
+            if array.shape != (size,):
+                raise SolverInputError(f"{name}: expected {size} value(s), got shape {array.shape}")
+            arrays.append(array)
+        reference = np.ascontiguousarray(x_ref, dtype=float)
+        if reference.shape != (self.nx,) and (reference.ndim != 2 or reference.shape[1] != self.nx or not len(reference)):
+            raise SolverInputError(f"x_ref: expected rows of {self.nx} values, got shape {reference.shape}")
+        return arrays[0], arrays[1], reference
+
+    def _start_native(self):
+        from .native import NativeStep
+
+        self._native = NativeStep(self)
+        for piece in self._pieces:
+            self._native.add_piece(piece)
+        return self._native
+
     def _reference(self, x_ref) -> np.ndarray:
         """The reference over steps 1..N, flattened; a single row stays a row (a constant reference)."""
         reference = np.asarray(x_ref, dtype=float)
@@ -287,7 +345,7 @@ class FastMPC:
         z_prev, piece = self._last
         error = x - (self._AB[piece] @ z_prev + self.model.C[piece])
         gain = self.settings.bias_gain
-        self.bias = error if gain == 1 else (1 - gain) * self.bias + gain * error
+        self._bias = error if gain == 1 else (1 - gain) * self._bias + gain * error
 
     def _full_reference(self, reference: np.ndarray) -> np.ndarray:
         return np.tile(reference, self.N) if reference.shape == (self.nx,) else reference
@@ -306,7 +364,10 @@ class FastMPC:
         """Build the QP matrices of `pieces` (default: every piece) now instead of at first use."""
         for piece in range(len(self.model.A)) if pieces is None else pieces:
             self._piece(int(piece))
-        self._warm_up()
+        if self._compiled:
+            self._native or self._start_native()
+        else:
+            self._warm_up()
 
     def _warm_up(self) -> None:
         """Load the compiled step kernels now (numba's first call costs about 0.5 s), on scratch buffers."""
@@ -471,10 +532,12 @@ class FastMPC:
         if self.settings.backend == "qpsolvers":
             return self._solve_with_qpsolvers(data, c, h_l, h_u, x_l, x_u, pieces, u_prev)
         ltv = self.settings.mode == "ltv"
+        screened_time, screened_iterations = 0.0, 0
         if not ltv and self.settings.screen_state_bounds:
             solution, status, result_info = self._solve_relaxed(data, c, h_l, h_u, x_l, x_u)
             if solution is not None:
-                return self._finish(solution, status, result_info, pieces, u_prev, slack=0.0)
+                return self._finish(solution, status, result_info, pieces, u_prev, slack=0.0, full_qp=False)
+            screened_time, screened_iterations = result_info.solve_time, result_info.iter
         if solver is None:
             solver = self._new_solver(data.P, c, data.G, h_l, h_u, x_l, x_u)
             if ltv:
@@ -488,7 +551,10 @@ class FastMPC:
         status = solver.solve()
         result = solver.result
         solution = result.x
-        return self._finish(solution, status, result.info, pieces, u_prev, slack=max(solution[self.Nc * self.nu:]))
+        u, info = self._finish(solution, status, result.info, pieces, u_prev, slack=max(solution[self.Nc * self.nu:]))
+        info.solve_time_s += screened_time  # both QPs count as the solver's time
+        info.iterations += screened_iterations
+        return u, info
 
     def _solve_with_qpsolvers(self, data, c, h_l, h_u, x_l, x_u, pieces, u_prev):
         """The full QP through ``qpsolvers.solve_qp`` (one-sided rows G z <= h), built every step."""
@@ -529,10 +595,11 @@ class FastMPC:
             return w, status, result.info
         return None, status, result.info
 
-    def _finish(self, solution, status, result_info, pieces, u_prev, slack):
+    def _finish(self, solution, status, result_info, pieces, u_prev, slack, full_qp=True):
         solved = status == self._solved and math.isfinite(solution.sum())
         info = ControlInfo(piece=pieces[0], status="solved" if solved else str(status),
-                           solve_time_s=result_info.solve_time, step_time_s=0.0, iterations=result_info.iter)
+                           solve_time_s=result_info.solve_time, step_time_s=0.0, iterations=result_info.iter,
+                           full_qp=full_qp)
         if not solved:
             info.fallback = "previous input"
             return np.minimum(np.maximum(u_prev, self._u_lo), self._u_hi), info
@@ -550,6 +617,15 @@ class _QpsolversInfo:
 
     solve_time: float
     iter: int
+
+
+_clock = time.perf_counter
+
+
+def _piqp_status(code: float):
+    import piqp
+
+    return piqp.Status(int(code))
 
 
 def _fill_vectors_python(W, w, n_w, x_min, x_max, c, h_u, h_l, upper_start, lower_start, y):

@@ -1,0 +1,237 @@
+"""The compiled FastMPC step: build, load and call ``native/fast_step.cpp``.
+
+The C++ step does in one call what :meth:`FastMPC.control` does on the ``"piqp"`` backend
+(bias update, piece location, QP vectors, the screened QP, the full QP when needed, the clipped
+input) with PIQP's own C++ dense solver, so that the time of a step is PIQP's solve plus a few
+microseconds.  PIQP is used header-only, from the source distribution of the *installed* piqp
+version (downloaded from PyPI with pip once), on the system's Eigen 3 (Debian: libeigen3-dev).
+The library is built with CMake into ``build/native`` beside the packages (or
+``$ORCHESTRATOR_NATIVE_DIR``), named by a hash of its sources and the PIQP version, and moved into
+place only when complete.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import fcntl
+import functools
+import hashlib
+import importlib.util
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+import tarfile
+import tempfile
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import SolverFailure, SolverInputError
+
+__all__ = ["NativeBuildError", "NativeStep", "library_path"]
+
+SOURCE_DIR = Path(__file__).with_name("native")
+SOURCES = ("fast_step.cpp", "CMakeLists.txt")
+INFO_FIELDS = ("piece", "status", "solve_time", "iterations", "slack", "outside", "fallback", "full_qp", "qps",
+               "update_time", "step_time")
+_library = None
+
+
+class NativeBuildError(SolverInputError):
+    """The compiled step cannot be built here; the message says what is missing."""
+
+
+def default_native_dir() -> Path:
+    """``$ORCHESTRATOR_NATIVE_DIR`` or ``build/native`` beside the packages."""
+    env = os.environ.get("ORCHESTRATOR_NATIVE_DIR")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "build" / "native"
+
+
+def library_path(out_dir: str | Path | None = None) -> Path:
+    """The compiled step's extension module, built first when missing (about 30 s).
+
+    Raises
+    ------
+    NativeBuildError
+        When a tool or header is missing, naming it (and the way to install it).
+    """
+    out_dir = Path(out_dir) if out_dir is not None else default_native_dir()
+    version = metadata.version("piqp")
+    digest = hashlib.sha256(f"{version} {sys.version}".encode())
+    for name in SOURCES:
+        digest.update((SOURCE_DIR / name).read_bytes())
+    library = out_dir / digest.hexdigest()[:12] / f"_fastmpc{sysconfig.get_config_var('EXT_SUFFIX')}"
+    if library.is_file():
+        return library
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with open(out_dir / ".lock", "w") as lock:  # one build at a time (parallel workers wait for it)
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not library.is_file():
+            _build(out_dir, version, library)
+    return library
+
+
+def _build(out_dir: Path, version: str, library: Path) -> None:
+    include = _piqp_headers(out_dir, version)
+    cmake = shutil.which("cmake")
+    if cmake is None:
+        raise NativeBuildError("native FastMPC: cmake not found (apt-get install cmake), or use backend='piqp'")
+    print(f"building the compiled MPC step into {library.parent} (once, about 30 s)", file=sys.stderr)
+    with tempfile.TemporaryDirectory(dir=out_dir) as scratch:
+        _run([cmake, "-S", str(SOURCE_DIR), "-B", scratch, f"-DPIQP_INCLUDE_DIR={include}",
+              f"-DPython3_EXECUTABLE={sys.executable}"], "configure")
+        _run([cmake, "--build", scratch], "build")
+        (built,) = Path(scratch).glob("_fastmpc*.so")
+        library.parent.mkdir(exist_ok=True)
+        staged = library.with_suffix(".part")
+        shutil.copyfile(built, staged)
+        os.replace(staged, library)
+
+
+def _piqp_headers(out_dir: Path, version: str) -> Path:
+    """``include/`` of PIQP `version`, unpacked from its sdist (downloaded with pip) when missing."""
+    include = out_dir / f"piqp-{version}" / "include"
+    if (include / "piqp" / "piqp.hpp").is_file():
+        return include
+    with tempfile.TemporaryDirectory(dir=out_dir) as scratch:
+        _run([sys.executable, "-m", "pip", "download", "--quiet", "--no-deps", "--no-binary", ":all:",
+              f"piqp=={version}", "-d", scratch], f"download of the piqp {version} sources")
+        archives = list(Path(scratch).glob("piqp-*.tar.gz"))
+        if not archives:
+            raise NativeBuildError(f"native FastMPC: pip gave no piqp {version} source archive")
+        staged = Path(scratch) / "unpacked"
+        with tarfile.open(archives[0]) as archive:
+            members = [m for m in archive.getmembers() if "/include/" in m.name and m.isfile()]
+            archive.extractall(staged, members=members, filter="data")
+        (top,) = list(staged.iterdir())
+        include.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(top / "include", include)
+    return include
+
+
+def _run(command: list[str], what: str) -> None:
+    done = subprocess.run(command, capture_output=True, text=True)
+    if done.returncode == 0:
+        return
+    output = done.stdout + done.stderr
+    if what == "configure":
+        for missing, package in (("Eigen3", "libeigen3-dev"), ("Python3", "python3-dev")):
+            if f"Could NOT find {missing}" in output or f"package configuration file provided by \"{missing}\"" in output:
+                raise NativeBuildError(f"native FastMPC: {missing} not found (apt-get install {package}), "
+                                       "or use backend='piqp'")
+    last = [line for line in output.splitlines() if line.strip()][-1:] or ["(no output)"]
+    raise NativeBuildError(f"native FastMPC: {what} failed: {last[0].strip()}")
+
+
+def _load():
+    """(the extension module, the same library through ctypes for the set-up calls)."""
+    global _library
+    if _library is None:
+        path = library_path()
+        spec = importlib.util.spec_from_file_location("_fastmpc", path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        lib = ctypes.CDLL(str(path))
+        p, i = ctypes.c_void_p, ctypes.c_int
+        lib.fastmpc_create.restype = p
+        lib.fastmpc_create.argtypes = [p] * 7
+        lib.fastmpc_set_slack_penalty.argtypes = [p, ctypes.c_double]
+        lib.fastmpc_set_locator.argtypes = [p, i] + [p] * 6
+        lib.fastmpc_set_piece.argtypes = [p, i, i] + [p] * 10
+        lib.fastmpc_set_outputs.argtypes = [p, p, p]
+        lib.fastmpc_reset.argtypes = [p]
+        lib.fastmpc_bias.argtypes = [p, p]
+        lib.fastmpc_destroy.argtypes = [p]
+        if lib.fastmpc_info_size() != len(INFO_FIELDS):
+            raise SolverFailure("native FastMPC: the library's info layout differs from native.py", "mismatch")
+        _library = module, lib
+    return _library
+
+
+def _pointer(array: np.ndarray) -> int:
+    return array.ctypes.data
+
+
+class NativeStep:
+    """One compiled controller: the C++ twin of a local-mode :class:`FastMPC`.
+
+    Parameters
+    ----------
+    mpc : FastMPC
+        The controller whose settings, bounds and condensed pieces it uses.
+    """
+
+    def __init__(self, mpc):
+        module, self._lib = _load()
+        lib = self._lib
+        self._mpc = mpc
+        n_pieces = len(mpc.model.A)
+        sizes = np.array([mpc.nx, mpc.nu, mpc.N, mpc.Nc, mpc._n_move_rows, len(mpc._x_min), n_pieces,
+                          int(mpc.settings.screen_state_bounds)], dtype=np.intc)
+        reals = np.array([mpc.settings.tolerance, mpc.settings.bias_gain, mpc._x_scale_max])
+        arrays = [sizes, reals, mpc._u_lo, mpc._u_hi, mpc.du_max, mpc._x_min, mpc._x_max]
+        self._handle = lib.fastmpc_create(*(_pointer(np.ascontiguousarray(a)) for a in arrays))
+        lib.fastmpc_set_slack_penalty(self._handle, float(mpc.settings.slack_penalty))
+        self.locates = mpc.model.model.partition == "rectangular"
+        if self.locates:
+            self._set_locator(mpc.model.model)
+        self._u = np.zeros(mpc.nu)
+        self._info = np.zeros(len(INFO_FIELDS))
+        lib.fastmpc_set_outputs(self._handle, _pointer(self._u), _pointer(self._info))
+        self._step = functools.partial(module.step, self._handle)
+        self._ready: set[int] = set()
+
+    def _set_locator(self, grid) -> None:
+        tables = grid._locate_tables  # (inner breakpoints, input index, stride) per partitioned dimension
+        dims = np.array([d for _, d, _ in tables], dtype=np.intc)
+        strides = np.array([s for _, _, s in tables], dtype=np.intc)
+        counts = np.array([len(inner) for inner, _, _ in tables], dtype=np.intc)
+        inner = np.concatenate([np.asarray(b, float) for b, _, _ in tables] + [np.zeros(1)])
+        lo, hi = np.ascontiguousarray(grid.bounds[:, 0]), np.ascontiguousarray(grid.bounds[:, 1])
+        self._lib.fastmpc_set_locator(self._handle, len(dims), *(_pointer(a) for a in (dims, strides, counts, inner, lo, hi)))
+
+    def add_piece(self, piece: int) -> None:
+        """Hand the condensed matrices of `piece` over (PIQP's solvers are set up there)."""
+        mpc = self._mpc
+        data = mpc._piece(piece)
+        n_w = mpc.Nc * mpc.nu
+        G_relaxed = data.G_relaxed if data.G_relaxed is not None else np.zeros((0, n_w))
+        AB = mpc._AB[piece]
+        C = mpc.model.C[piece]
+        arrays = [np.ascontiguousarray(a, dtype=float) for a in
+                  (data.KF, data.K, data.F_bounded, data.S_bounded, data.P, data.G, data.P_relaxed, G_relaxed, AB, C)]
+        code = self._lib.fastmpc_set_piece(self._handle, piece, int(mpc.settings.max_iter), *(_pointer(a) for a in arrays))
+        if code != 0:
+            raise SolverInputError(f"piece: expected an index below {len(mpc.model.A)}, got {piece}")
+        self._ready.add(piece)
+
+    def step(self, x, u_prev, reference: np.ndarray, piece: int = -1) -> tuple[np.ndarray, np.ndarray]:
+        """u and the info vector (fields `INFO_FIELDS`) of one step (buffers reused every step).
+
+        `x`, `u_prev` and `reference` are float64 arrays; `reference` is one row of n_x values
+        (constant) or rows for steps 1..N (fewer are padded with the last, more are cut).
+        `piece` < 0 locates (x, u_prev) in the compiled code (rectangular grids: `locates`),
+        else it is the caller's piece.
+        """
+        step = self._step
+        while step(x, u_prev, reference, piece):
+            self.add_piece(int(self._info[0]))
+        return self._u, self._info
+
+    def reset(self) -> None:
+        """Forget the bias estimate and the last prediction."""
+        self._lib.fastmpc_reset(self._handle)
+
+    def bias(self) -> np.ndarray:
+        """The current bias estimate d_hat."""
+        out = np.zeros(self._mpc.nx)
+        self._lib.fastmpc_bias(self._handle, _pointer(out))
+        return out
+
+    def __del__(self):
+        handle, self._handle = getattr(self, "_handle", None), None
+        if handle:
+            self._lib.fastmpc_destroy(handle)

@@ -1,0 +1,15 @@
+# The compiled FastMPC step, a Python extension module (_fastmpc): PIQP header-only (its sources
+# from the sdist of the installed piqp version) on Eigen 3.  Built by solvers/mpc/native.py.
+cmake_minimum_required(VERSION 3.18)
+project(fastmpc CXX)
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+find_package(Python3 REQUIRED COMPONENTS Interpreter Development.Module)
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+Python3_add_library(_fastmpc MODULE WITH_SOABI fast_step.cpp)
+target_include_directories(_fastmpc PRIVATE ${PIQP_INCLUDE_DIR})
+target_link_libraries(_fastmpc PRIVATE Eigen3::Eigen)
+target_compile_options(_fastmpc PRIVATE -march=native)

@@ -1,0 +1,406 @@
+// The whole FastMPC control step in one compiled call (see solvers/mpc/native.py).
+//
+// Python condenses the tracking QP (49) of each PWA piece once (solvers/mpc/fast.py) and hands
+// the matrices over with fastmpc_set_piece (through ctypes); PIQP's dense solvers are set up
+// once per piece.  The Python-callable `step` of the extension module _fastmpc then does what
+// FastMPC.control does on the "piqp" backend without leaving C++: bias update, piece location
+// (rectangular grids), the step's QP vectors, the QP without state bounds, the exact screening
+// of its predicted states, the full QP when needed, and the clipped input.  Every matrix is
+// passed row-major (C order), as NumPy stores it.
+
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+
+#include <piqp/piqp.hpp>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <memory>
+#include <vector>
+
+namespace {
+
+using Mat = Eigen::MatrixXd;
+using Vec = Eigen::VectorXd;
+using RowMajorMap = Eigen::Map<const Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>;
+using VecMap = Eigen::Map<const Vec>;
+using Solver = piqp::DenseSolver<double>;
+using CRef = piqp::CVecRef<double>;
+
+Mat from_rows(const double* data, int rows, int cols) { return RowMajorMap(data, rows, cols); }
+
+struct Piece {
+    Mat KF;         // (n_w, 2 nx + nu): linear term from v = [x, u_prev, C + d_hat]
+    Mat K;          // (n_w, N nx): linear term from the reference
+    Mat F_bounded;  // (n_x_rows, 2 nx + nu): free response at the bounded steps
+    Mat S_bounded;  // (n_x_rows, n_w): effect of w at the bounded steps
+    Mat AB;         // (nx, nx + nu) and C (nx): the piece's dynamics, for the bias estimate
+    Vec C;
+    Solver full;
+    Solver relaxed;
+};
+
+struct Controller {
+    int nx, nu, N, Nc, n_w, n_moves, n_x_rows;
+    bool screen;
+    double tolerance, bias_gain, x_scale_max;
+    Vec u_lo, u_hi, u_scale, du_max, step, x_min, x_max;
+    bool move_bounded;
+    // rectangular location: per partitioned dimension its input index, stride and inner breakpoints
+    std::vector<int> locate_dims, locate_strides;
+    std::vector<std::vector<double>> inner;
+    Vec domain_lo, domain_hi;
+    std::vector<std::unique_ptr<Piece>> pieces;
+    // state
+    Vec bias, z_last;
+    int piece_last = -1;
+    // per-step buffers
+    Vec v, reference, c, h_l, h_u, x_l, x_u, bounded, predicted, error, z;
+    // inputs read by `step`, and the caller's output buffers (fastmpc_set_outputs)
+    Vec x_in, u_prev_in, reference_in;
+    double* u_out = nullptr;
+    double* info_out = nullptr;
+
+    void configure(Solver& solver, int max_iter) const {
+        auto& s = solver.settings();
+        s.verbose = false;
+        s.compute_timings = true;
+        s.max_iter = max_iter;
+        s.preconditioner_reuse_on_update = true;
+        s.eps_abs = s.eps_rel = tolerance;
+        s.eps_duality_gap_abs = s.eps_duality_gap_rel = tolerance;
+    }
+
+    int locate(const Vec& point, bool& outside) const {
+        int index = 0;
+        for (size_t j = 0; j < locate_dims.size(); ++j) {
+            const auto& b = inner[j];
+            const double value = point[locate_dims[j]];
+            index += int(std::upper_bound(b.begin(), b.end(), value) - b.begin()) * locate_strides[j];
+        }
+        outside = false;
+        for (int d = 0; d < domain_lo.size(); ++d)
+            if (point[d] < domain_lo[d] || point[d] > domain_hi[d]) outside = true;
+        return index;
+    }
+
+    void variable_bounds(const double* u_prev) {
+        for (int j = 0; j < Nc; ++j)
+            for (int i = 0; i < nu; ++i) {
+                const double offset = u_prev[i] / u_scale[i];
+                x_l[j * nu + i] = u_lo[i] / u_scale[i] - offset;
+                x_u[j * nu + i] = u_hi[i] / u_scale[i] - offset;
+            }
+        if (move_bounded)
+            for (int i = 0; i < nu; ++i) {
+                x_l[i] = std::max(x_l[i], -step[i]);
+                x_u[i] = std::min(x_u[i], step[i]);
+            }
+    }
+};
+
+// info layout shared with native.py
+enum Info { PIECE, STATUS, SOLVE_TIME, ITERATIONS, SLACK, OUTSIDE, FALLBACK, FULL_QP, QPS, UPDATE_TIME, STEP_TIME, INFO_SIZE };
+
+}  // namespace
+
+extern "C" {
+
+int fastmpc_info_size() { return INFO_SIZE; }
+
+// sizes: nx, nu, N, Nc, n_moves, n_x_rows, n_pieces, screen (0/1)
+// reals: tolerance, bias_gain, x_scale_max
+void* fastmpc_create(const int* sizes, const double* reals, const double* u_lo, const double* u_hi,
+                     const double* du_max, const double* x_min, const double* x_max) {
+    auto* m = new Controller();
+    m->nx = sizes[0]; m->nu = sizes[1]; m->N = sizes[2]; m->Nc = sizes[3];
+    m->n_moves = sizes[4]; m->n_x_rows = sizes[5];
+    m->pieces.resize(sizes[6]);
+    m->screen = sizes[7] != 0;
+    m->n_w = m->Nc * m->nu;
+    m->tolerance = reals[0]; m->bias_gain = reals[1]; m->x_scale_max = reals[2];
+    const int nx = m->nx, nu = m->nu;
+    m->u_lo = VecMap(u_lo, nu); m->u_hi = VecMap(u_hi, nu);
+    m->u_scale = m->u_hi - m->u_lo;
+    m->du_max = VecMap(du_max, nu);
+    m->move_bounded = m->du_max.allFinite();
+    m->step = m->du_max.cwiseMin(m->u_scale).cwiseQuotient(m->u_scale);
+    m->x_min = VecMap(x_min, m->n_x_rows); m->x_max = VecMap(x_max, m->n_x_rows);
+    m->bias = Vec::Zero(nx);
+    m->z_last = Vec::Zero(nx + nu);
+    m->z = Vec::Zero(nx + nu);
+    m->v = Vec::Zero(2 * nx + nu);
+    m->reference = Vec::Zero(m->N * nx);
+    m->x_in = Vec::Zero(nx);
+    m->u_prev_in = Vec::Zero(nu);
+    m->reference_in = Vec::Zero(m->N * nx);
+    m->c = Vec::Constant(m->n_w + nx, 0.0);
+    m->bounded = Vec::Zero(m->n_x_rows);
+    m->predicted = Vec::Zero(m->n_x_rows);
+    m->error = Vec::Zero(nx);
+    const double inf = std::numeric_limits<double>::infinity();
+    const int rows = m->n_moves + 2 * m->n_x_rows;
+    m->h_l = Vec::Zero(rows); m->h_u = Vec::Zero(rows);
+    for (int r = 0; r < m->n_moves; ++r) {
+        m->h_l[r] = -m->step[r % nu];
+        m->h_u[r] = m->step[r % nu];
+    }
+    m->h_l.segment(m->n_moves, m->n_x_rows).setConstant(-inf);
+    m->h_u.segment(m->n_moves + m->n_x_rows, m->n_x_rows).setConstant(inf);
+    m->x_l = Vec::Zero(m->n_w + nx);
+    m->x_u = Vec::Zero(m->n_w + nx);
+    m->x_u.tail(nx).setConstant(1e6);  // a million ranges: no bound in practice
+    return m;
+}
+
+// The slack penalty rho is the tail of the linear term (constant).
+void fastmpc_set_slack_penalty(void* handle, double penalty) {
+    auto* m = static_cast<Controller*>(handle);
+    m->c.tail(m->nx).setConstant(penalty);
+}
+
+// n_dims partitioned input dimensions: dims, strides, inner-breakpoint counts, the concatenated
+// inner breakpoints; then the domain box over all nx + nu inputs.
+void fastmpc_set_locator(void* handle, int n_dims, const int* dims, const int* strides, const int* counts,
+                         const double* inner, const double* lo, const double* hi) {
+    auto* m = static_cast<Controller*>(handle);
+    m->locate_dims.assign(dims, dims + n_dims);
+    m->locate_strides.assign(strides, strides + n_dims);
+    m->inner.clear();
+    for (int j = 0; j < n_dims; ++j) {
+        m->inner.emplace_back(inner, inner + counts[j]);
+        inner += counts[j];
+    }
+    m->domain_lo = VecMap(lo, m->nx + m->nu);
+    m->domain_hi = VecMap(hi, m->nx + m->nu);
+}
+
+int fastmpc_set_piece(void* handle, int index, int max_iter, const double* KF, const double* K,
+                      const double* F_bounded, const double* S_bounded, const double* P, const double* G,
+                      const double* P_relaxed, const double* G_relaxed, const double* AB, const double* C) {
+    auto* m = static_cast<Controller*>(handle);
+    if (index < 0 || index >= int(m->pieces.size())) return -1;
+    const int nx = m->nx, nu = m->nu, n_w = m->n_w, n_v = 2 * nx + nu;
+    auto piece = std::make_unique<Piece>();
+    piece->KF = from_rows(KF, n_w, n_v);
+    piece->K = from_rows(K, n_w, m->N * nx);
+    piece->F_bounded = from_rows(F_bounded, m->n_x_rows, n_v);
+    piece->S_bounded = from_rows(S_bounded, m->n_x_rows, n_w);
+    piece->AB = from_rows(AB, nx, nx + nu);
+    piece->C = VecMap(C, nx);
+    const Mat P_full = from_rows(P, n_w + nx, n_w + nx);
+    const Mat G_full = from_rows(G, m->n_moves + 2 * m->n_x_rows, n_w + nx);
+    m->configure(piece->full, max_iter);
+    piece->full.setup(P_full, m->c, piqp::nullopt, piqp::nullopt, G_full, m->h_l, m->h_u, m->x_l, m->x_u);
+    const Mat P_w = from_rows(P_relaxed, n_w, n_w);
+    m->configure(piece->relaxed, max_iter);
+    const Vec c_w = m->c.head(n_w), x_l = m->x_l.head(n_w), x_u = m->x_u.head(n_w);
+    if (m->n_moves > 0) {
+        const Mat G_w = from_rows(G_relaxed, m->n_moves, n_w);
+        const Vec h_l = m->h_l.head(m->n_moves), h_u = m->h_u.head(m->n_moves);
+        piece->relaxed.setup(P_w, c_w, piqp::nullopt, piqp::nullopt, G_w, h_l, h_u, x_l, x_u);
+    } else {
+        piece->relaxed.setup(P_w, c_w, piqp::nullopt, piqp::nullopt, piqp::nullopt, piqp::nullopt,
+                             piqp::nullopt, x_l, x_u);
+    }
+    m->pieces[index] = std::move(piece);
+    return 0;
+}
+
+// Where `step` writes the input (nu values) and the info vector (INFO_SIZE values).
+void fastmpc_set_outputs(void* handle, double* u_out, double* info) {
+    auto* m = static_cast<Controller*>(handle);
+    m->u_out = u_out;
+    m->info_out = info;
+}
+
+void fastmpc_reset(void* handle) {
+    auto* m = static_cast<Controller*>(handle);
+    m->bias.setZero();
+    m->piece_last = -1;
+}
+
+void fastmpc_bias(void* handle, double* out) {
+    auto* m = static_cast<Controller*>(handle);
+    Eigen::Map<Vec>(out, m->nx) = m->bias;
+}
+
+}  // extern "C"
+
+namespace {
+
+// One control step on the inputs in m->x_in, m->u_prev_in and the first ref_rows rows of
+// m->reference_in (1 row: constant; fewer than N: the last row is held).  piece_in < 0: locate
+// (x, u_prev) on the rectangular grid here.  Returns 0 with the input and the info written,
+// or 1 when the piece info[PIECE] has not been handed over yet (nothing else changed).
+int control_step(Controller* m, int ref_rows, int piece_in) {
+    const double* x = m->x_in.data();
+    const double* u_prev = m->u_prev_in.data();
+    const double* reference = m->reference_in.data();
+    double* u_out = m->u_out;
+    double* info = m->info_out;
+    const auto started = std::chrono::steady_clock::now();
+    const int nx = m->nx, nu = m->nu, n_w = m->n_w;
+    for (int i = 0; i < nx; ++i) m->z[i] = x[i];
+    for (int i = 0; i < nu; ++i) m->z[nx + i] = u_prev[i];
+    bool outside = false;
+    int index = piece_in;
+    if (index < 0) index = m->locate(m->z, outside);  // else the caller located it (and knows `outside`)
+    info[PIECE] = index;
+    if (index >= int(m->pieces.size()) || !m->pieces[index]) return 1;
+    Piece& p = *m->pieces[index];
+
+    if (m->piece_last >= 0 && m->bias_gain != 0.0) {  // d_hat: the last prediction error, filtered
+        const Piece& last = *m->pieces[m->piece_last];
+        m->error.noalias() = last.AB * m->z_last;
+        m->error = m->z.head(nx) - m->error - last.C;
+        m->bias = (1 - m->bias_gain) * m->bias + m->bias_gain * m->error;
+    }
+    m->v.head(nx) = m->z.head(nx);
+    m->v.segment(nx, nu) = m->z.tail(nu);
+    m->v.tail(nx) = p.C + m->bias;
+    for (int k = 0; k < m->N; ++k) {
+        const int row = std::min(k, ref_rows - 1);
+        for (int i = 0; i < nx; ++i) m->reference[k * nx + i] = reference[row * nx + i];
+    }
+    m->c.head(n_w).noalias() = p.KF * m->v;
+    m->c.head(n_w).noalias() -= p.K * m->reference;
+    m->bounded.noalias() = p.F_bounded * m->v;
+    m->h_u.segment(m->n_moves, m->n_x_rows) = m->x_max - m->bounded;
+    m->h_l.segment(m->n_moves + m->n_x_rows, m->n_x_rows) = m->x_min - m->bounded;
+    m->variable_bounds(u_prev);
+
+    double solve_time = 0.0, update_time = 0.0, slack = 0.0;
+    int iterations = 0, qps = 0;
+    piqp::Status status = piqp::Status::PIQP_UNSOLVED;
+    const double* solution = nullptr;
+    bool accepted = false;
+    if (m->screen) {
+        p.relaxed.update(piqp::nullopt, CRef(m->c.head(n_w)), piqp::nullopt, piqp::nullopt, piqp::nullopt,
+                         piqp::nullopt, piqp::nullopt, CRef(m->x_l.head(n_w)), CRef(m->x_u.head(n_w)));
+        status = p.relaxed.solve();
+        const auto& r = p.relaxed.result();
+        solve_time += r.info.solve_time;
+        update_time += r.info.update_time;
+        iterations += int(r.info.iter);
+        ++qps;
+        if (status == piqp::Status::PIQP_SOLVED) {
+            m->predicted.noalias() = p.S_bounded * r.x;
+            m->predicted += m->bounded;
+            const double excess =
+                std::max((m->predicted - m->x_max).maxCoeff(), (m->x_min - m->predicted).maxCoeff());
+            if (excess <= m->tolerance * 10 * m->x_scale_max) {
+                accepted = true;
+                solution = r.x.data();
+            }
+        }
+    }
+    if (!accepted) {
+        p.full.update(piqp::nullopt, CRef(m->c), piqp::nullopt, piqp::nullopt, piqp::nullopt, CRef(m->h_l),
+                      CRef(m->h_u), CRef(m->x_l), CRef(m->x_u));
+        status = p.full.solve();
+        const auto& r = p.full.result();
+        solve_time += r.info.solve_time;
+        update_time += r.info.update_time;
+        iterations += int(r.info.iter);
+        ++qps;
+        solution = r.x.data();
+        slack = r.x.tail(nx).maxCoeff();
+    }
+    bool solved = status == piqp::Status::PIQP_SOLVED;
+    for (int i = 0; solved && i < n_w + (accepted ? 0 : nx); ++i)
+        if (!std::isfinite(solution[i])) solved = false;
+    for (int i = 0; i < nu; ++i) {
+        double u = u_prev[i];
+        if (solved) {
+            double move = solution[i] * m->u_scale[i];
+            if (m->move_bounded) move = std::min(std::max(move, -m->du_max[i]), m->du_max[i]);
+            u += move;
+        }
+        u_out[i] = std::min(std::max(u, m->u_lo[i]), m->u_hi[i]);
+        m->z[nx + i] = u_out[i];
+    }
+    m->z_last = m->z;
+    m->piece_last = index;
+    info[STATUS] = double(int(status));
+    info[SOLVE_TIME] = solve_time;
+    info[ITERATIONS] = iterations;
+    info[SLACK] = solved ? slack : 0.0;
+    info[OUTSIDE] = outside ? 1.0 : 0.0;
+    info[FALLBACK] = solved ? 0.0 : 1.0;
+    info[FULL_QP] = accepted ? 0.0 : 1.0;
+    info[QPS] = qps;
+    info[UPDATE_TIME] = update_time;
+    info[STEP_TIME] = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+    return 0;
+}
+
+// Reads a float64 array of shape (n,) or (rows, n) into out (at most max_rows rows, row-major).
+// Returns the rows read, or -1 with a Python exception set.
+Py_ssize_t read_rows(PyObject* object, Py_ssize_t n, Py_ssize_t max_rows, double* out, const char* name) {
+    Py_buffer view;
+    if (PyObject_GetBuffer(object, &view, PyBUF_RECORDS_RO) != 0) return -1;
+    const char* format = view.format ? view.format : "B";
+    if (*format == '<' || *format == '=' || *format == '@') ++format;
+    const bool is_double = format[0] == 'd' && format[1] == 0 && view.itemsize == sizeof(double);
+    const bool shape_ok = (view.ndim == 1 && view.shape[0] == n) ||
+                          (view.ndim == 2 && view.shape[0] >= 1 && view.shape[1] == n && max_rows > 1);
+    if (!is_double || !shape_ok) {
+        PyBuffer_Release(&view);
+        PyErr_Format(PyExc_ValueError, "%s: expected float64 values of shape (%zd,)%s", name, n,
+                     max_rows > 1 ? " or (rows, n)" : "");
+        return -1;
+    }
+    const Py_ssize_t rows = view.ndim == 1 ? 1 : std::min(view.shape[0], max_rows);
+    const Py_ssize_t row_stride = view.ndim == 1 ? 0 : view.strides[0];
+    const Py_ssize_t column_stride = view.strides[view.ndim - 1];
+    const char* base = static_cast<const char*>(view.buf);
+    for (Py_ssize_t r = 0; r < rows; ++r)
+        for (Py_ssize_t i = 0; i < n; ++i)
+            out[r * n + i] = *reinterpret_cast<const double*>(base + r * row_stride + i * column_stride);
+    PyBuffer_Release(&view);
+    return rows;
+}
+
+// step(handle, x, u_prev, x_ref, piece) -> 0 (input and info written) or 1 (piece missing)
+PyObject* py_step(PyObject*, PyObject* const* args, Py_ssize_t nargs) {
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "step(handle, x, u_prev, x_ref, piece) takes 5 arguments");
+        return nullptr;
+    }
+    auto* m = static_cast<Controller*>(PyLong_AsVoidPtr(args[0]));
+    const long piece = PyLong_AsLong(args[4]);
+    if (!m || PyErr_Occurred()) return nullptr;
+    if (!m->u_out || !m->info_out) {
+        PyErr_SetString(PyExc_RuntimeError, "step: output buffers not set (fastmpc_set_outputs)");
+        return nullptr;
+    }
+    if (read_rows(args[1], m->nx, 1, m->x_in.data(), "x") < 0) return nullptr;
+    if (read_rows(args[2], m->nu, 1, m->u_prev_in.data(), "u_prev") < 0) return nullptr;
+    const Py_ssize_t rows = read_rows(args[3], m->nx, m->N, m->reference_in.data(), "x_ref");
+    if (rows < 0) return nullptr;
+    int code;
+    Py_BEGIN_ALLOW_THREADS
+    code = control_step(m, int(rows), int(piece));
+    Py_END_ALLOW_THREADS
+    return PyLong_FromLong(code);
+}
+
+PyMethodDef methods[] = {
+    {"step", reinterpret_cast<PyCFunction>(reinterpret_cast<void (*)(void)>(py_step)), METH_FASTCALL,
+     "step(handle, x, u_prev, x_ref, piece) -> 0, or 1 when the located piece is missing"},
+    {nullptr, nullptr, 0, nullptr}};
+
+PyModuleDef module = {PyModuleDef_HEAD_INIT, "_fastmpc", "The compiled FastMPC step.", -1, methods};
+
+}  // namespace
+
+extern "C" {
+
+void fastmpc_destroy(void* handle) { delete static_cast<Controller*>(handle); }
+
+}  // extern "C"
+
+PyMODINIT_FUNC PyInit__fastmpc(void) { return PyModule_Create(&module); }

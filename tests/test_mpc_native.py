@@ -1,0 +1,115 @@
+"""The compiled FastMPC step: the same moves and reports as PIQP's Python API, input handling, build errors."""
+
+import numpy as np
+import pytest
+
+from orchestrator.transition_study import TRANSITIONS, discrete_setup
+from plant_models import open_plant
+from solvers.errors import SolverInputError
+from solvers.mpc import FastMPC, MPCSettings
+from solvers.mpc import native
+from solvers.pwa import identify
+
+
+@pytest.fixture(scope="module", params=list(TRANSITIONS))
+def setup(request):
+    return discrete_setup(request.param)
+
+
+def _pair(discrete, bounds, **settings):
+    return (FastMPC(discrete, *bounds, MPCSettings(backend="native", **settings)),
+            FastMPC(discrete, *bounds, MPCSettings(backend="piqp", **settings)))
+
+
+def _same(step_a, step_b, u_scale):
+    (u_a, info_a), (u_b, info_b) = step_a, step_b
+    assert np.all(np.abs(u_a - u_b) <= 1e-9 * u_scale), (u_a, u_b)
+    for field in ("piece", "status", "fallback", "outside_domain", "full_qp"):
+        assert getattr(info_a, field) == getattr(info_b, field), field
+    assert info_a.solve_time_s > 0 and info_a.step_time_s >= info_a.solve_time_s
+
+
+def test_closed_loop_on_the_fmu_equals_the_python_path(setup):
+    """The paper's first transition of each case, with the bias estimate on: identical moves and reports."""
+    scenario, discrete, bounds = setup
+    spec, h = scenario.plant, scenario.control.sample_time
+    start, target = (spec.product(p) for p in TRANSITIONS[scenario.name][0])
+    compiled, python = _pair(discrete, bounds)
+    with open_plant(spec, x0=start.x, u0=start.u) as plant:
+        x, u = start.x.copy(), start.u.copy()
+        for _ in range(60):
+            step = compiled.control(x, u, target.x)
+            _same(step, python.control(x, u, target.x), compiled.u_scale)
+            np.testing.assert_allclose(compiled.bias, python.bias, rtol=0, atol=1e-9 * compiled.x_scale.max())
+            u = step[0]
+            x = plant.step(u, h).copy()
+    assert np.any(compiled.bias != 0)
+    compiled.reset()
+    np.testing.assert_array_equal(compiled.bias, np.zeros(compiled.nx))
+
+
+def test_trajectory_references_are_padded_and_cut_as_in_python(setup):
+    scenario, discrete, bounds = setup
+    spec = scenario.plant
+    start, target = (spec.product(p) for p in TRANSITIONS[scenario.name][0])
+    ramp = np.linspace(start.x, target.x, 30)
+    for reference in (ramp[:3], ramp, ramp[::-1][:20], ramp[:, :][::2]):  # short, long, exact, strided
+        compiled, python = _pair(discrete, bounds, bias_gain=0.0)
+        _same(compiled.control(start.x, start.u, reference), python.control(start.x, start.u, reference),
+              compiled.u_scale)
+
+
+def test_inputs_are_converted_or_named(setup):
+    scenario, discrete, bounds = setup
+    spec = scenario.plant
+    start, target = (spec.product(p) for p in TRANSITIONS[scenario.name][0])
+    compiled, python = _pair(discrete, bounds, bias_gain=0.0)
+    as_lists = compiled.control(list(start.x), list(start.u), list(target.x))
+    _same(as_lists, python.control(start.x, start.u, target.x), compiled.u_scale)
+    for arguments, name in (((start.x[:-1], start.u, target.x), "x"), ((start.x, np.append(start.u, 1.0), target.x), "u_prev"),
+                            ((start.x, start.u, np.ones((2, compiled.nx + 1))), "x_ref")):
+        with pytest.raises(SolverInputError, match=f"^{name}: expected"):
+            compiled.control(*arguments)
+
+
+def test_solver_failure_and_outside_domain_as_in_python(setup):
+    scenario, discrete, bounds = setup
+    spec = scenario.plant
+    target = spec.products[0]
+    compiled, python = _pair(discrete, bounds, max_iter=1)
+    step = compiled.control(target.x * 0.5, target.u, target.x)
+    _same(step, python.control(target.x * 0.5, target.u, target.x), compiled.u_scale)
+    assert step[1].fallback == "previous input" and step[1].status.startswith("Status.")
+    outside = spec.x_max + 0.1 * (spec.x_max - spec.x_min)
+    compiled, python = _pair(discrete, bounds)
+    step = compiled.control(outside, target.u, target.x)
+    _same(step, python.control(outside, target.u, target.x), compiled.u_scale)
+    assert step[1].outside_domain
+
+
+def test_simplicial_models_are_located_in_python():
+    """A non-separable toy system on a simplicial partition (pieces located by PWAModel)."""
+    def f(z):
+        x, u = z[:, 0], z[:, 1]
+        return -x + u + 0.8 * x * u
+
+    model = identify(f, [[0.0, 1.0], [0.0, 1.0]], 3, partition="simplicial", n_states=1)
+    discrete = model.discretize(0.1)
+    bounds = (np.array([[0.0, 1.0]]), np.array([[0.0, 1.0]]), np.array([0.2]))
+    compiled, python = _pair(discrete, bounds, horizon=6, control_horizon=2)
+    x, u = np.array([0.1]), np.array([0.1])
+    for _ in range(15):
+        step = compiled.control(x, u, np.array([0.7]))
+        _same(step, python.control(x, u, np.array([0.7])), np.ones(1))
+        u = step[0]
+        x = discrete.step(x, u)
+    assert abs(x[0] - 0.7) < 0.05
+
+
+def test_build_errors_name_what_is_missing(tmp_path, monkeypatch):
+    monkeypatch.setattr(native, "_piqp_headers", lambda out_dir, version: tmp_path / "include")
+    monkeypatch.setattr(native.shutil, "which", lambda name: None)
+    with pytest.raises(native.NativeBuildError, match="cmake not found .* backend='piqp'"):
+        native.library_path(tmp_path)
+    with pytest.raises(native.NativeBuildError, match="^native FastMPC: build failed: no such target"):
+        native._run(["sh", "-c", "echo; echo 'no such target' >&2; exit 2"], "build")
