@@ -35,7 +35,7 @@ def scaling_study(max_offline_s: float = 60.0) -> list[dict]:
     rows = []
     rng = np.random.default_rng(0)
     box = np.concatenate([bounds[0], bounds[1]])
-    for N in (1, 2, 4, 8, 16):
+    for N in (1, 2, 4, 8, 16, 32, 64):
         settings = MPCSettings(horizon=N, control_horizon=N, state_constraint_stride=1)
         explicit = ExplicitMPC(discrete, *bounds, settings)
         started = time.perf_counter()

@@ -87,3 +87,26 @@ def test_compiled_point_location_equals_the_vectorized_one(mimo):
         assert abs(violation - reference_violation) < 1e-12
         if violation <= 0:
             assert region == reference_region
+
+
+@pytest.mark.parametrize("gain", [1.0, 0.5])
+def test_bias_estimate_is_fast_mpc_s_clipped_to_its_bound(mimo, gain):
+    """d_hat, updated inside the compiled step, equals the filtered last prediction error of the PWA model."""
+    scenario, discrete = mimo
+    spec = scenario.plant
+    explicit = ExplicitMPC(*_args(mimo), MPCSettings(horizon=4, control_horizon=2, bias_gain=gain))
+    fast = explicit.fast
+    start, target = spec.product("C"), spec.product("A")
+    x, u = start.x.copy(), start.u.copy()
+    expected = np.zeros(fast.nx)
+    with open_plant(spec, x0=start.x, u0=start.u) as plant:
+        for step in range(8):
+            last = fast._last
+            u, _ = explicit.control(x, u, target.x)
+            if last is not None:
+                z, piece = last
+                error = x - (discrete.A[piece] @ z[:fast.nx] + discrete.B[piece] @ z[fast.nx:] + discrete.C[piece])
+                expected = (1 - gain) * expected + gain * error
+            np.testing.assert_allclose(fast._bias, expected, rtol=1e-12, atol=1e-12)
+            x = plant.step(u, scenario.control.sample_time).copy()
+    assert np.any(expected != 0)

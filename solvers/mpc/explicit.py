@@ -104,28 +104,27 @@ class ExplicitMPC:
         started = time.perf_counter()
         fast = self.fast
         nx, nu = fast.nx, fast.nu
-        theta = np.empty(2 * nx + nu)
+        theta = np.empty(2 * nx + nu)  # (x, u_prev, d_hat); its head is kept as the last (x, u)
         theta[:nx] = x
         theta[nx:nx + nu] = u_prev
-        x, u_prev = theta[:nx], theta[nx:nx + nu].copy()
+        z = theta[:nx + nu]
+        u_prev = z[nx:].copy()
         target = np.asarray(x_ref, dtype=float)
         if target.ndim > 1:
             target = target[-1]
-        fast._update_bias(x)
-        np.minimum(np.maximum(fast._bias, -self.bias_bound), self.bias_bound, out=theta[nx + nu:])
-        z = theta[:nx + nu]
         piece, inside = fast.model.model.locate_point(z)
         law = self.prepare(piece, target)
+        last_z, last_piece = fast._last if fast._last is not None else (z, -1)
         located = time.perf_counter()
         u = np.empty(nu)
-        region, violation = _apply_law(law.E, law.f, law.starts, law.gains, law.offsets, theta, u_prev,
-                                       fast.du_max, self._u_min, self._u_max, u)
-        info = ControlInfo(piece=piece, status="solved", solve_time_s=time.perf_counter() - located, step_time_s=0.0,
-                           region=region, outside_domain=not inside)
+        region, violation = _explicit_step(theta, last_z, fast._AB, fast.model.C, last_piece, fast.settings.bias_gain,
+                                           fast._bias, self.bias_bound, law.E, law.f, law.starts, law.gains,
+                                           law.offsets, u_prev, fast.du_max, self._u_min, self._u_max, u)
+        info = ControlInfo(piece, "solved", time.perf_counter() - located, 0.0, region, None, not inside)
         if violation > self.tolerance:
             info.status = "outside every region"
             info.fallback = "nearest region"
-        z[nx:] = u  # theta is new every call: its head can be kept as the last (x, u)
+        z[nx:] = u
         fast._last = (z, piece)
         info.step_time_s = time.perf_counter() - started
         return u, info
@@ -221,12 +220,32 @@ def _apply_law_python(E, f, starts, gains, offsets, theta, u_prev, du_max, u_min
     return best, best_violation
 
 
+def _explicit_step_python(theta, last_z, AB, C, last_piece, gain, bias, bias_bound, E, f, starts, gains, offsets,
+                          u_prev, du_max, u_min, u_max, u):
+    """The bias estimate d_hat (as FastMPC's, updated in place), clipped into theta, then the law.
+
+    theta holds (x, u_prev) on entry; `last_piece` < 0: no last prediction yet.
+    """
+    nx = len(bias)
+    n_z = AB.shape[2]
+    if last_piece >= 0 and gain != 0.0:
+        for i in range(nx):
+            predicted = C[last_piece, i]
+            for j in range(n_z):
+                predicted += AB[last_piece, i, j] * last_z[j]
+            bias[i] = (1.0 - gain) * bias[i] + gain * (theta[i] - predicted)
+    for i in range(nx):
+        theta[n_z + i] = min(max(bias[i], -bias_bound[i]), bias_bound[i])
+    return _apply_law(E, f, starts, gains, offsets, theta, u_prev, du_max, u_min, u_max, u)
+
+
 try:
     import numba
 
     _apply_law = numba.njit(cache=True)(_apply_law_python)
-except ImportError:  # numba comes with PPOPT; without it the same loop runs in Python
-    _apply_law = _apply_law_python
+    _explicit_step = numba.njit(cache=True)(_explicit_step_python)
+except ImportError:  # numba comes with PPOPT; without it the same loops run in Python
+    _apply_law, _explicit_step = _apply_law_python, _explicit_step_python
 
 
 def _stack(regions, nu: int, elapsed: float, u_scale: np.ndarray) -> ExplicitLaw:
