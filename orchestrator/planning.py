@@ -55,7 +55,7 @@ def milp_settings(scenario: Scenario, *, time_limit: float | None = None, gap: f
     return MILPSettings(encoding=config.encoding, time_limit=time_limit or config.time_limit,
                         mip_gap=config.mip_gap if gap is None else gap,
                         transition_time_limit=config.transition_time_limit,
-                        refine_transition_ends=config.refine_transition_ends).check()
+                        refine_transition_ends=config.refine_transition_ends, workers=config.workers).check()
 
 
 def minlp_settings(scenario: Scenario, *, time_limit: float | None = None, gap: float | None = None) -> MINLPSettings:

@@ -9,14 +9,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import multiprocessing
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 from plant_models import open_plant
+from solvers.parallel import process_pool
 from solvers.pwa import PWAModel, identify
 
 from .identification import identify_plant
@@ -436,8 +435,7 @@ def threshold_study(nominal, quick: bool, workers: int = 2) -> dict:
     sizes = (-0.09, 0.09) if quick else (-0.09, -0.06, -0.03, -0.01, 0.01, 0.03, 0.06, 0.09)
     times = (1.2,) if quick else (0.7, 1.2, 2.6)
     cases = [(size, at, nominal) for size in sizes for at in times]
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+    with process_pool(workers) as pool:
         outcomes = list(pool.map(_threshold_case, cases))
     share = {}
     for magnitude in sorted({abs(s) for s in sizes}):

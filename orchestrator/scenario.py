@@ -88,6 +88,8 @@ class SchedulingConfig:
     """Relative gap at which HiGHS (and Bonmin, for the MINLP comparator) stops."""
     refine_transition_ends: bool = False
     """Second pass of every transition MILP on a grid refined around its end (slower, better plans)."""
+    workers: int = 1
+    """Processes solving the transition MILPs of a full plan in parallel (one HiGHS thread each)."""
     minlp_time_limit: float = 600.0
     """Bonmin time limit of the original MINLP (``orchestrator schedule --original``), s."""
     minlp_elements: int = 20
@@ -310,6 +312,7 @@ def _scheduling(table: TomlTable, plant: PlantSpec) -> SchedulingConfig:
         transition_time_limit=table.number("transition_time_limit", 1.0, positive=True),
         mip_gap=table.number("mip_gap", 0.01, nonnegative=True),
         refine_transition_ends=table.boolean("refine_transition_ends", False),
+        workers=table.integer("workers", 1, minimum=1),
         minlp_time_limit=table.number("minlp_time_limit", 600.0, positive=True),
         minlp_elements=table.integer("minlp_elements", 20, minimum=1))
     table.finish()

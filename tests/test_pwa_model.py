@@ -27,6 +27,22 @@ def test_zero_order_hold_matches_integrating_the_affine_piece(mimo_model):
     np.testing.assert_allclose(discrete.step(x0, u), reference, rtol=1e-9)
 
 
+def test_batched_discretization_equals_one_piece_at_a_time_and_is_kept_per_step(mimo_model):
+    from scipy.linalg import expm
+
+    for h in (0.02, 1.7):
+        discrete = mimo_model.discretize(h)
+        assert mimo_model.discretize(h) is discrete  # kept: the MILPs ask for the same steps again
+        for piece, W in enumerate(mimo_model.coefficients):
+            augmented = np.zeros((5, 5))
+            augmented[:2] = W
+            Phi = expm(augmented * h)
+            np.testing.assert_allclose(discrete.A[piece], Phi[:2, :2], rtol=1e-13, atol=0)
+            np.testing.assert_allclose(discrete.B[piece], Phi[:2, 2:4], rtol=1e-13, atol=1e-300)
+            np.testing.assert_allclose(discrete.C[piece], Phi[:2, 4], rtol=1e-13, atol=0)
+    assert mimo_model.discretize(0.02) is not mimo_model.discretize(1.7)
+
+
 def test_forward_euler_would_be_unstable_but_zoh_is_not():
     """cases.md section 3: near SS1 the 35 s time constant is shorter than the 72 s step."""
     h = 0.02

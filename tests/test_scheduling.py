@@ -156,6 +156,33 @@ def test_heuristic_transition_enters_the_band_first_time_at_its_end(mimo):
                   * np.concatenate([[1.0], problem.grid.step_lengths[1:]])[:, None] / problem.grid.first_step + 1e-9)
 
 
+def test_linear_model_rows_in_bulk_equal_rows_one_by_one():
+    from solvers.scheduling.linear import INF, LinearModel
+
+    rng = np.random.default_rng(5)
+    cols, vals = rng.integers(0, 6, size=(4, 3)), rng.normal(size=(4, 3))
+    lo, hi = np.array([0.0, -INF, 1.0, -2.0]), np.array([INF, 0.0, 1.0, 3.0])
+    one, bulk = LinearModel(), LinearModel()
+    for model in (one, bulk):
+        model.variables(6)
+    for r in range(4):
+        one.row(cols[r], vals[r], lo[r], hi[r], "g")
+    bulk.rows(cols, vals, lo, hi, "g")
+    assert (one.matrix() != bulk.matrix()).nnz == 0
+    assert (one.row_lo, one.row_hi, one.row_group) == (bulk.row_lo, bulk.row_hi, bulk.row_group)
+
+
+def test_transitions_planned_in_two_processes_equal_one_process(mimo, mimo_transitions):
+    scenario, model, problem = mimo
+    parallel = plan_transitions(problem, model, dataclasses.replace(milp_settings(scenario), workers=2))
+    assert list(parallel) == list(mimo_transitions)
+    for pair, result in parallel.items():
+        serial = mimo_transitions[pair]
+        assert result.status == serial.status and result.end_index == serial.end_index
+        assert result.transition_time == pytest.approx(serial.transition_time, rel=1e-9)
+        assert result.input_cost == pytest.approx(serial.input_cost, rel=1e-6)
+
+
 def test_highs_thread_pool_conflict_is_reported_not_swallowed(tmp_path):
     """HiGHS keeps one thread pool per process: a second solve with other threads fails with a message."""
     script = tmp_path / "threads.py"

@@ -96,6 +96,7 @@ class PWAModel:
         self._locate_tables = [(inner.tolist(), d, int(stride))
                                for inner, d, stride in zip(self._inner, self.partitioned, strides)]
         self._bounds_list = [(d, float(lo), float(hi)) for d, (lo, hi) in enumerate(self.bounds)]
+        self._discretized: dict[float, DiscretePWA] = {}
         if self.partition == "simplicial":
             self._rank_table = _permutation_rank_table(self.n_inputs)
 
@@ -273,22 +274,26 @@ class PWAModel:
         -------
         DiscretePWA
             x(k+1) = A_d x(k) + B_d u(k) + C_d on each piece, with
-            [A_d B_d C_d] the top rows of expm([[A, B, c], [0, 0, 0]] h).
+            [A_d B_d C_d] the top rows of expm([[A, B, c], [0, 0, 0]] h).  Kept per h (the
+            transition MILPs discretize at the same grid steps again and again): the same
+            object is returned for the same h, so treat its arrays as read-only.
         """
         if self.n_states is None or self.n_outputs != self.n_states:
             raise SolverInputError("discretize: the model is not a state-space right-hand side (n_states unset)")
         if not h > 0:
             raise SolverInputError(f"h: expected a positive sample step, got {h}")
+        key = float(h)
+        cached = self._discretized.get(key)
+        if cached is not None:
+            return cached
         nx, n = self.n_states, self.n_inputs
-        A = np.empty((self.n_pieces, nx, nx))
-        B = np.empty((self.n_pieces, nx, n - nx))
-        C = np.empty((self.n_pieces, nx))
-        augmented = np.zeros((n + 1, n + 1))
-        for i, W in enumerate(self.coefficients):
-            augmented[:nx, :] = W
-            Phi = expm(augmented * h)
-            A[i], B[i], C[i] = Phi[:nx, :nx], Phi[:nx, nx:n], Phi[:nx, n]
-        return DiscretePWA(A=A, B=B, C=C, h=float(h), model=self)
+        augmented = np.zeros((self.n_pieces, n + 1, n + 1))
+        augmented[:, :nx, :] = self.coefficients
+        Phi = expm(augmented * h)  # every piece in one batched call
+        discrete = DiscretePWA(A=Phi[:, :nx, :nx].copy(), B=Phi[:, :nx, nx:n].copy(), C=Phi[:, :nx, n].copy(),
+                               h=key, model=self)
+        self._discretized[key] = discrete
+        return discrete
 
     # ------------------------------------------------------------------ persistence
 

@@ -21,14 +21,14 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import multiprocessing
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import SolverFailure, SolverInputError
+from ..parallel import process_pool
 from ..pwa.model import PWAModel
 from .linear import INF, LinearModel
 from .milp import _HIGHS_VERSION, IntegratedMILP, cycle_economics
@@ -68,8 +68,7 @@ def plan_transitions(problem: SchedulingProblem, model: PWAModel, settings: MILP
 
     if settings.workers > 1 and len(pairs) > 1:
         single = dataclasses.replace(settings, threads=1)
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=settings.workers, mp_context=context) as pool:
+        with process_pool(settings.workers) as pool:
             futures = [pool.submit(plan_transition, problem, model, single, a, b) for a, b in pairs]
             for future in as_completed(futures):
                 done(future.result())

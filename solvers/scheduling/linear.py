@@ -57,6 +57,21 @@ class LinearModel:
         self.row_group.append(group)
         return index
 
+    def rows(self, cols, vals, lo=-INF, hi=INF, group="") -> None:
+        """Add many rows of equal length at once: lo[r] <= sum vals[r] * x[cols[r]] <= hi[r].
+
+        `cols` has shape (m, k); `vals`, `lo` and `hi` broadcast to (m, k), (m,) and (m,).
+        """
+        cols = np.asarray(cols, dtype=np.int64)
+        m, k = cols.shape
+        start = len(self.row_lo)
+        self._rows.extend(np.repeat(np.arange(start, start + m), k).tolist())
+        self._cols.extend(cols.ravel().tolist())
+        self._vals.extend(np.broadcast_to(np.asarray(vals, float), (m, k)).ravel().tolist())
+        self.row_lo.extend(np.broadcast_to(np.asarray(lo, float), (m,)).tolist())
+        self.row_hi.extend(np.broadcast_to(np.asarray(hi, float), (m,)).tolist())
+        self.row_group.extend([group] * m)
+
     def fix(self, cols, value) -> None:
         """Fix columns to a value (through their bounds)."""
         lb, ub = self.bounds()

@@ -284,20 +284,20 @@ class IntegratedMILP:
             slot.selection.append((lam, xi, pieces))
             lm.row(lam, 1.0, 1.0, 1.0, "dynamics")
             z = np.concatenate([slot.x[k], slot.u[k]])
+            J = len(pieces)
+            # per piece j, in this order: lam_j lo_j <= xi_j,d (>= 0) and xi_j,d <= lam_j hi_j (<= 0)
+            box_lo = np.tile([0.0, -INF], J)
+            box_hi = np.tile([INF, 0.0], J)
             for d in range(n):
-                lm.row(np.append(xi[:, d], z[d]), np.append(-np.ones(len(pieces)), 1.0), 0.0, 0.0, "dynamics")
-                for j, piece in enumerate(pieces):
-                    lm.row([xi[j, d], lam[j]], [1.0, -lo[piece, d]], 0.0, INF, "dynamics")
-                    lm.row([xi[j, d], lam[j]], [1.0, -hi[piece, d]], -INF, 0.0, "dynamics")
+                lm.row(np.append(xi[:, d], z[d]), np.append(-np.ones(J), 1.0), 0.0, 0.0, "dynamics")
+                cols = np.repeat(np.column_stack([xi[:, d], lam]), 2, axis=0)
+                vals = np.column_stack([np.ones(2 * J), -np.column_stack([lo[pieces, d], hi[pieces, d]]).ravel()])
+                lm.rows(cols, vals, box_lo, box_hi, "dynamics")
+            blocks = np.column_stack([xi, lam])  # per piece j: xi_j (n columns), lam_j
             for i in range(nx):
-                cols, vals = [slot.x[k + 1, i]], [1.0]
-                for j, piece in enumerate(pieces):
-                    row = np.concatenate([disc.A[piece, i], disc.B[piece, i]])
-                    cols.extend(xi[j].tolist())
-                    vals.extend((-row).tolist())
-                    cols.append(lam[j])
-                    vals.append(-disc.C[piece, i])
-                lm.row(cols, vals, 0.0, 0.0, "dynamics")
+                coefficients = np.column_stack([disc.A[pieces, i], disc.B[pieces, i], disc.C[pieces, i]])
+                lm.row(np.append(slot.x[k + 1, i], blocks.ravel()), np.append(1.0, -coefficients.ravel()),
+                       0.0, 0.0, "dynamics")
 
     def _bigm_rows(self, slot):
         lm, m = self.lm, self.model
