@@ -42,6 +42,19 @@ struct Piece {
     Solver relaxed;
 };
 
+// What PIQP reported over the QPs of one step (the screened QP, and the full one when needed).
+struct SolveStats {
+    double solve_time = 0.0, update_time = 0.0;
+    int iterations = 0, qps = 0;
+
+    void add(const piqp::Result<double>& result) {
+        solve_time += result.info.solve_time;
+        update_time += result.info.update_time;
+        iterations += int(result.info.iter);
+        ++qps;
+    }
+};
+
 struct Controller {
     int nx, nu, N, Nc, n_w, n_moves, n_x_rows;
     bool screen;
@@ -272,8 +285,8 @@ int control_step(Controller* m, int ref_rows, int piece_in) {
     m->h_l.segment(m->n_moves + m->n_x_rows, m->n_x_rows) = m->x_min - m->bounded;
     m->variable_bounds(u_prev);
 
-    double solve_time = 0.0, update_time = 0.0, slack = 0.0;
-    int iterations = 0, qps = 0;
+    SolveStats stats;
+    double slack = 0.0;
     piqp::Status status = piqp::Status::PIQP_UNSOLVED;
     const double* solution = nullptr;
     bool accepted = false;
@@ -282,10 +295,7 @@ int control_step(Controller* m, int ref_rows, int piece_in) {
                          piqp::nullopt, piqp::nullopt, CRef(m->x_l.head(n_w)), CRef(m->x_u.head(n_w)));
         status = p.relaxed.solve();
         const auto& r = p.relaxed.result();
-        solve_time += r.info.solve_time;
-        update_time += r.info.update_time;
-        iterations += int(r.info.iter);
-        ++qps;
+        stats.add(r);
         if (status == piqp::Status::PIQP_SOLVED) {
             m->predicted.noalias() = p.S_bounded * r.x;
             m->predicted += m->bounded;
@@ -302,10 +312,7 @@ int control_step(Controller* m, int ref_rows, int piece_in) {
                       CRef(m->h_u), CRef(m->x_l), CRef(m->x_u));
         status = p.full.solve();
         const auto& r = p.full.result();
-        solve_time += r.info.solve_time;
-        update_time += r.info.update_time;
-        iterations += int(r.info.iter);
-        ++qps;
+        stats.add(r);
         solution = r.x.data();
         slack = r.x.tail(nx).maxCoeff();
     }
@@ -325,14 +332,14 @@ int control_step(Controller* m, int ref_rows, int piece_in) {
     m->z_last = m->z;
     m->piece_last = index;
     info[STATUS] = double(int(status));
-    info[SOLVE_TIME] = solve_time;
-    info[ITERATIONS] = iterations;
+    info[SOLVE_TIME] = stats.solve_time;
+    info[ITERATIONS] = stats.iterations;
     info[SLACK] = solved ? slack : 0.0;
     info[OUTSIDE] = outside ? 1.0 : 0.0;
     info[FALLBACK] = solved ? 0.0 : 1.0;
     info[FULL_QP] = accepted ? 0.0 : 1.0;
-    info[QPS] = qps;
-    info[UPDATE_TIME] = update_time;
+    info[QPS] = stats.qps;
+    info[UPDATE_TIME] = stats.update_time;
     info[STEP_TIME] = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
     return 0;
 }
