@@ -192,7 +192,7 @@ def _finer_model_rows(minlp, numbers: dict) -> list[dict]:
         model = identify_plant(scenario, plant).model
     fine = plan_cycle(scenario, model)
     numbers["milp_siso_fine"] = fine.to_dict()
-    note = "siso_fine: 64 PWA cells, transition ends refined (docs/scheduling.md)"
+    note = "siso_fine: 64 PWA cells, transition ends refined, transition MILPs in 2 processes (docs/scheduling.md)"
     return [_row("MILP on the finer model: profit ($/h)", None, fine.profit, note),
             _row("MILP on the finer model: profit below the MINLP's (relative)", None,
                  (minlp.profit - fine.profit) / abs(minlp.profit), "target: within 1 %"),
