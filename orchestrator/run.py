@@ -61,7 +61,7 @@ def inner_controller(kind: str, scenario, model):
               np.column_stack([np.maximum(spec.u_min, lo[nx:]), np.minimum(spec.u_max, hi[nx:])]), spec.du_max)
     if kind == "explicit":
         return ExplicitMPC(*bounds, MPCSettings(horizon=4, control_horizon=2))
-    controller = FastMPC(*bounds, MPCSettings(horizon=scenario.control.horizon))
+    controller = FastMPC(*bounds, MPCSettings(horizon=scenario.control.horizon, backend=scenario.control.backend))
     controller.prepare()
     return controller
 

@@ -19,6 +19,7 @@ __all__ = ["Scenario", "MarketEvent", "SchedulingConfig", "ProductEconomics", "I
 
 SCENARIOS_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 DEFAULT_SCENARIO = "siso_paper"
+MPC_BACKENDS = ("native", "piqp", "qpsolvers")
 
 
 @dataclass(frozen=True)
@@ -32,6 +33,8 @@ class ControlSettings:
     |x_i - x_ref,i| / range_i, times the first state's range (so in the first state's unit)."""
     horizon: int = 20
     """Prediction horizon N of the inner loop."""
+    backend: str = "native"
+    """How FastMPC steps: ``"native"`` (compiled), ``"piqp"`` (from Python) or ``"qpsolvers"``."""
 
 
 @dataclass(frozen=True)
@@ -233,7 +236,11 @@ def load_scenario(argument: str | Path | None = None) -> Scenario:
     control_table = root.table("control")
     control = ControlSettings(sample_time=control_table.number("sample_time", 0.02, positive=True),
                               threshold=control_table.number("threshold", 0.08, positive=True),
-                              horizon=control_table.integer("horizon", 20, minimum=1))
+                              horizon=control_table.integer("horizon", 20, minimum=1),
+                              backend=control_table.string("backend", "native"))
+    if control.backend not in MPC_BACKENDS:
+        raise SpecError(f"{control_table.where}.backend: expected one of {', '.join(MPC_BACKENDS)}, "
+                        f"got '{control.backend}'")
     control_table.finish()
     simulation_table = root.table("simulation")
     initial = simulation_table.string("initial_product")

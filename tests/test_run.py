@@ -100,6 +100,19 @@ def test_interrupted_run_leaves_a_readable_recording(tmp_path, mimo_setup):
     assert any("interrupted" in text for _, _, text in recording.events)
 
 
+def test_the_scenario_chooses_how_fast_mpc_steps(tmp_path, mimo_setup):
+    scenario, model, _ = mimo_setup
+    assert inner_controller("fast", scenario, model).settings.backend == "native"
+    path = tmp_path / "python_mpc.toml"
+    path.write_text('[scenario]\nname = "python_mpc"\nbase = "mimo_paper"\n\n[control]\nbackend = "piqp"\n')
+    python_scenario = load_scenario(path)
+    controller = inner_controller("fast", python_scenario, model)
+    assert controller.settings.backend == "piqp"
+    start, target = (scenario.plant.product(p) for p in ("C", "A"))
+    u, info = controller.control(start.x, start.u, target.x)
+    assert info.status == "solved" and np.all(np.isfinite(u))
+
+
 def test_two_cycles_continue_from_the_plant(tmp_path, mimo_setup):
     scenario, model, nominal = mimo_setup
     spec = scenario.plant
@@ -116,6 +129,8 @@ def test_two_cycles_continue_from_the_plant(tmp_path, mimo_setup):
     (lambda s: s.replace("[control]", "[control]\nthreshold = 0.0"), "control.threshold: expected a number > 0"),
     (lambda s: s.replace('input = "d_C_R"', 'input = "d_T"'), "disturbances[0].input: 'd_T' is not an input"),
     (lambda s: s.replace("[control]", "[control]\nthreshhold = 0.1"), "did you mean 'threshold'"),
+    (lambda s: s.replace("[control]", '[control]\nbackend = "osqp"'),
+     "control.backend: expected one of native, piqp, qpsolvers, got 'osqp'"),
 ])
 def test_bad_run_input(tmp_path, edit, message):
     path = tmp_path / "scenario.toml"

@@ -78,7 +78,8 @@ def _build(out_dir: Path, version: str, library: Path) -> None:
     include = _piqp_headers(out_dir, version)
     cmake = shutil.which("cmake")
     if cmake is None:
-        raise NativeBuildError("native FastMPC: cmake not found (apt-get install cmake), or use backend='piqp'")
+        raise NativeBuildError("native FastMPC: cmake not found (apt-get install cmake), "
+                               "or use backend='piqp' ([control] backend in a scenario)")
     print(f"building the compiled MPC step into {library.parent} (once, about 30 s)", file=sys.stderr)
     with tempfile.TemporaryDirectory(dir=out_dir) as scratch:
         _run([cmake, "-S", str(SOURCE_DIR), "-B", scratch, f"-DPIQP_INCLUDE_DIR={include}",
@@ -121,7 +122,7 @@ def _run(command: list[str], what: str) -> None:
         for missing, package in (("Eigen3", "libeigen3-dev"), ("Python3", "python3-dev")):
             if f"Could NOT find {missing}" in output or f"package configuration file provided by \"{missing}\"" in output:
                 raise NativeBuildError(f"native FastMPC: {missing} not found (apt-get install {package}), "
-                                       "or use backend='piqp'")
+                                       "or use backend='piqp' ([control] backend in a scenario)")
     last = [line for line in output.splitlines() if line.strip()][-1:] or ["(no output)"]
     raise NativeBuildError(f"native FastMPC: {what} failed: {last[0].strip()}")
 
