@@ -1,5 +1,7 @@
 """The compiled FastMPC step: the same moves and reports as PIQP's Python API, input handling, build errors."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -111,5 +113,10 @@ def test_build_errors_name_what_is_missing(tmp_path, monkeypatch):
     monkeypatch.setattr(native.shutil, "which", lambda name: None)
     with pytest.raises(native.NativeBuildError, match="cmake not found .* backend='piqp'"):
         native.library_path(tmp_path)
-    with pytest.raises(native.NativeBuildError, match="^native FastMPC: build failed: no such target"):
+    with pytest.raises(native.NativeBuildError, match="^native FastMPC: build failed: no such target$"):
         native._run(["sh", "-c", "echo; echo 'no such target' >&2; exit 2"], "build")
+    with pytest.raises(native.NativeBuildError, match="^native FastMPC: build failed: fast_step.cpp:3: error: x$"):
+        native._run(["sh", "-c", "echo 'fast_step.cpp:3: error: x'; echo 'make: stop' >&2; exit 2"], "build")
+    for output, package in (("Could NOT find Eigen3", "libeigen3-dev"), ("No CMAKE_CXX_COMPILER could be found.", "g++")):
+        with pytest.raises(native.NativeBuildError, match=re.escape(f"not found (apt-get install {package})")):
+            native._run(["sh", "-c", f"echo '{output}' >&2; exit 1"], "configure")

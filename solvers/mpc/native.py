@@ -119,12 +119,15 @@ def _run(command: list[str], what: str) -> None:
         return
     output = done.stdout + done.stderr
     if what == "configure":
-        for missing, package in (("Eigen3", "libeigen3-dev"), ("Python3", "python3-dev")):
-            if f"Could NOT find {missing}" in output or f"package configuration file provided by \"{missing}\"" in output:
+        for missing, marks, package in (("Eigen3", ("Could NOT find Eigen3", 'provided by "Eigen3"'), "libeigen3-dev"),
+                                        ("Python3", ("Could NOT find Python3",), "python3-dev"),
+                                        ("a C++ compiler", ("CMAKE_CXX_COMPILER",), "g++")):
+            if any(mark in output for mark in marks):
                 raise NativeBuildError(f"native FastMPC: {missing} not found (apt-get install {package}), "
                                        "or use backend='piqp' ([control] backend in a scenario)")
-    last = [line for line in output.splitlines() if line.strip()][-1:] or ["(no output)"]
-    raise NativeBuildError(f"native FastMPC: {what} failed: {last[0].strip()}")
+    lines = [line.strip() for line in output.splitlines() if line.strip()]
+    errors = [line for line in lines if "error" in line.lower()]
+    raise NativeBuildError(f"native FastMPC: {what} failed: {(errors or lines or ['(no output)'])[0]}")
 
 
 def _load():
