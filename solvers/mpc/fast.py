@@ -13,7 +13,9 @@ from u_prev, w_j = (u_j - u_prev) / range (held after Nc), and one slack per sta
 bounds are then bounds on the variables, and the move bounds rows only where they are finite.
 The Hessian and the constraint matrices depend only on the piece, so they are built once per
 piece, with PIQP solvers set up once per piece; each step only the linear term and the bounds
-are updated (``solver.update(c=..., x_l=..., x_u=..., ...)``).
+are updated (``solver.update(c=..., x_l=..., x_u=..., ...)``).  By default (backend
+``"native"``) the whole step runs compiled, with PIQP's C++ solver on the same matrices
+(:mod:`solvers.mpc.native`); the Python path below is the ``"piqp"`` backend and the reference.
 
 State-bound screening: each step first solves the QP without the state-bound rows and slacks;
 if its predicted states satisfy the bounds, that solution is optimal for the full QP (the
