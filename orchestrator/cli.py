@@ -216,7 +216,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     from .identification import identify_plant
     from .planning import milp_settings, plan_cycle, scheduling_problem
-    from .run import inner_controller, run_cycles, schedule_markdown
+    from solvers.scheduling import PlanEconomics
+
+    from .run import inner_controller, realized_text, run_cycles, schedule_markdown
 
     scenario = load_scenario(args.scenario)
     if scenario.scheduling is None:
@@ -242,8 +244,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         problem = scheduling_problem(scenario, model)
         controller = inner_controller(args.controller, scenario, model)
         live = _live_sink(args)
+        economics = PlanEconomics.from_problem(problem, nominal.cycle_time).to_dict()
         with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
-                         product_names=[p.name for p in spec.products], live=live) as recorder:
+                         product_names=[p.name for p in spec.products], live=live, economics=economics) as recorder:
             recorder.log_schedule(schedule_markdown(nominal, "nominal schedule"))
             result = run_cycles(scenario, plant, model, controller, nominal, problem, settings, cycles=args.cycles,
                                 recorder=recorder, known_transitions=nominal.transitions,
@@ -259,11 +262,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if level != "INFO":
             print(f"  {t:9.3f} h  {level:<5} {text}")
     print(f"  reschedules: {len(result.reschedules)}; largest deviation {result.max_deviation:.3g}; recording: {save}")
+    print(realized_text(result.realized, nominal))
     if args.json:
         summary = {"scenario": scenario.name, "cycles": args.cycles, "steps": len(result.time_h), "hours": hours,
                    "nominal": nominal.to_dict(), "identification_s": identified, "first_schedule_s": planned,
                    "loop_s": loop, "replan_s": result.plan_time_s, "reschedules": result.reschedules,
-                   "made": result.made, "max_deviation": result.max_deviation, "interrupted": result.interrupted,
+                   "made": result.made, "realized": result.realized, "max_deviation": result.max_deviation, "interrupted": result.interrupted,
                    "events": [{"time_h": t, "level": level, "text": text} for t, level, text in result.events],
                    "recording": str(save)}
         write_atomically(args.json, lambda handle: json.dump(jsonable(summary), handle, indent=1))

@@ -22,12 +22,12 @@ from plant_models import FmuPlant
 from solvers.errors import SolverFailure, SolverInputError
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 from solvers.pwa import PWAModel
-from solvers.scheduling import MILPSettings, Schedule, SchedulingProblem, replan
+from solvers.scheduling import MILPSettings, PlanEconomics, Schedule, SchedulingProblem, realized_accounting, replan
 
 from .cosim import apply_disturbances
 from .scenario import Scenario
 
-__all__ = ["RunResult", "run_cycles", "schedule_markdown", "inner_controller"]
+__all__ = ["RunResult", "run_cycles", "schedule_markdown", "inner_controller", "realized_text"]
 
 
 @dataclass
@@ -43,7 +43,17 @@ class RunResult:
     reschedules: list[dict] = field(default_factory=list)
     """Each re-plan: time, cause, new sequence, solve time."""
     made: list[dict] = field(default_factory=list)
-    """Per cycle: product -> amount made in its band during production."""
+    """Per cycle: product -> amount the plant made on spec (in the band of its slot's product)."""
+    product: np.ndarray = field(default_factory=lambda: np.empty(0, int))
+    """Index of the slot's product over every step (into the plant spec's products)."""
+    producing: np.ndarray = field(default_factory=lambda: np.empty(0, bool))
+    """Whether the plan in force called every step production."""
+    cycle: np.ndarray = field(default_factory=lambda: np.empty(0, int))
+    """Cycle of every step."""
+    realized: dict = field(default_factory=dict)
+    """What the plant delivered (:func:`solvers.scheduling.realized_accounting`)."""
+    economics: PlanEconomics | None = None
+    """The economics the realized figures use (those in force at the end of the run)."""
     max_deviation: float = 0.0
     interrupted: bool = False
     wall_time_s: float = 0.0
@@ -77,6 +87,20 @@ def schedule_markdown(schedule: Schedule, title: str) -> str:
             f"gap {schedule.solver['mip_gap'] * 100:.2f} %\n\n" + "\n".join(rows))
 
 
+def realized_text(realized: dict, plan: Schedule) -> str:
+    """The realized figures of a run beside the accepted plan's, as the run's text summary prints them."""
+    lines = []
+    for c, cycle in enumerate(realized["cycles"]):
+        difference = (cycle["profit"] - plan.profit) / abs(plan.profit) if plan.profit else 0.0
+        lines.append(f"  realized, cycle {c + 1} ({cycle['hours']:g} h): profit {cycle['profit']:.2f} $/h "
+                     f"(plan {plan.profit:.2f}, {difference:+.2%}), revenue {cycle['revenue']:.2f} $/h")
+        for name, p in cycle["products"].items():
+            lines.append(f"    {name}: on spec {p['on_spec']:.6g} of demand {p['demand']:.6g} ({p['delivered']:.2%}), "
+                         f"off spec {p['off_spec']:.4g}, undelivered {p['undelivered']:.4g}, "
+                         f"in band {p['hours_in_band']:.3f} h of {p['hours_producing']:.3f} h producing")
+    return "\n".join(lines)
+
+
 class _Plan:
     """A schedule placed on the run's step grid: references from step `first` on."""
 
@@ -98,12 +122,14 @@ class _Plan:
 
 def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller, nominal: Schedule,
                problem: SchedulingProblem, settings: MILPSettings, *, cycles: int = 1, recorder=None,
-               progress=None, known_transitions: dict | None = None) -> RunResult:
+               progress=None, known_transitions: dict | None = None, check=None) -> RunResult:
     """Run `cycles` cycles of the two loops against the FMU (see the module docstring).
 
     `plant` is initialized here at the steady state of the nominal schedule's last product
-    (where a cyclic schedule starts).  Ctrl-C ends the run cleanly: the result holds every
-    step until then and ``interrupted`` is set.
+    (where a cyclic schedule starts).  `check` (a :class:`~orchestrator.plant_check.PlantCheck`)
+    checks every re-plan on the plant before it is accepted.  Ctrl-C ends the run cleanly: the
+    result holds every step until then and ``interrupted`` is set.  The realized figures
+    (``result.realized``) are computed from the measured states and applied inputs.
     """
     spec, h = scenario.plant, scenario.control.sample_time
     names = [p.name for p in spec.products]
@@ -114,13 +140,16 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     steps_per_cycle = int(round(T / h))
     horizon = scenario.control.horizon
     last = nominal.slots[-1].product
+    margin = problem.quality_margin
+    targets = np.array([nominal.x_ss[n] for n in names])
     plant.initialize(x0=nominal.x_ss[last], u0=nominal.u_ss[last])
     x, u = plant.x, nominal.u_ss[last].copy()
     result = RunResult(time_h=np.empty(0), x=np.empty(0), u=np.empty(0), x_ref=np.empty(0))
     economics = {p.name: p for p in problem.products}
     market = sorted(scenario.market_events, key=lambda e: e.time)
     feed_steps = {d.input: d for d in scenario.disturbances if d.kind == "step"}
-    xs, us, refs = [], [], []
+    xs, us, refs, labels = [], [], [], []
+    amounts = np.zeros((2, len(names)))  # cumulative on-spec and planned amounts per product
     started = time.perf_counter()
 
     def event(t, level, text):
@@ -137,7 +166,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
         begun = time.perf_counter()
         try:
             new = replan(problem, model, x, u, remaining, cycle_end - t, settings, known=known_transitions,
-                         last_product=last)
+                         last_product=last, realize=None if check is None else check.from_plant_state())
         except (SolverFailure, SolverInputError) as error:
             event(t, "ERROR", f"reschedule failed ({cause}): {error}; keeping the current schedule")
             return
@@ -145,7 +174,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
         result.plan_time_s += spent
         plan = _Plan(new, k, h, names)
         result.reschedules.append({"time_h": t, "cause": cause, "sequence": new.sequence, "solve_s": spent,
-                                   "profit": new.profit})
+                                   "profit": new.profit, "plant_check": new.solver.get("plant_check")})
         event(t, "WARN", f"reschedule ({cause}): remaining sequence {'-'.join(new.sequence)}, "
                          f"profit {new.profit:.2f} $/h, solved in {spent:.2f} s")
         if recorder is not None:
@@ -175,26 +204,37 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                            if value is not None})
                     problem = dataclasses.replace(problem, products=tuple(economics[n] for n in names))
                     event(t, "WARN", f"market event: {change.describe()}")
+                    if recorder is not None:
+                        recorder.log_economics(PlanEconomics.from_problem(problem, T).to_dict(), time_h=t)
                     replace_plan(k, f"market event on {change.product}", t, cycle_end, made)
                 apply_disturbances(plant, scenario.disturbances, feed_steps, t, h, k, event)
                 j, window = plan.at(k, horizon)
                 u, info = controller.control(x, u, window, plan.u_ref[j])
                 x = plant.step(u, h).copy()
+                # the step [t, t + h) belongs to the plan's slot at t; it is on spec when x(t + h) is in that band
+                p_index, producing = int(plan.product_index[j]), bool(plan.producing[j])
+                product = names[p_index]
+                on_spec = bool(np.all(np.abs(x - targets[p_index]) <= margin * (1 + 1e-9)))
+                rate = economics[product].production_rate * h
+                if on_spec:
+                    made[product] = made.get(product, 0.0) + rate
+                    amounts[0, p_index] += rate
+                if producing:
+                    amounts[1, p_index] += rate
                 k += 1
                 j_next = min(k - plan.first, plan.length - 1)
                 x_ref = plan.x_ref[j_next]
                 deviation = float(np.max(np.abs(x - x_ref) / scale))
                 result.max_deviation = max(result.max_deviation, deviation)
-                slot = plan.slot[j_next]
-                product = plan.schedule.slots[slot].product
-                if plan.producing[j_next] and np.all(np.abs(x - x_ref) <= problem.quality_margin):
-                    made[product] = made.get(product, 0.0) + economics[product].production_rate * h
                 xs.append(x)
                 us.append(u)
                 refs.append(x_ref)
+                labels.append((p_index, producing, cycle))
                 if recorder is not None:
-                    recorder.log_step(k, k * h, x, x_ref, u, plan.u_ref[j_next], piece=info.piece, slot=int(slot) + 1,
-                                      product=names.index(product), solve_time_s=info.solve_time_s)
+                    recorder.log_step(k, k * h, x, x_ref, u, plan.u_ref[j_next], piece=info.piece,
+                                      slot=int(plan.slot[j]) + 1, product=p_index, solve_time_s=info.solve_time_s,
+                                      producing=producing, cycle=cycle,
+                                      band=(targets[p_index] - margin, targets[p_index] + margin), amounts=amounts)
                 if deviation > threshold and armed:
                     armed = False
                     event(k * h, "WARN", f"deviation {deviation:.3g} exceeds the threshold {threshold:g}")
@@ -211,4 +251,9 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     n = len(xs)
     result.time_h = h * np.arange(1, n + 1)
     result.x, result.u, result.x_ref = (np.array(v).reshape(n, -1) for v in (xs, us, refs))
+    columns = np.array(labels, dtype=int).reshape(n, 3)
+    result.product, result.producing, result.cycle = columns[:, 0], columns[:, 1].astype(bool), columns[:, 2]
+    result.economics = PlanEconomics.from_problem(problem, T)
+    result.realized = realized_accounting(result.economics, h, result.x, result.u, result.product, result.producing,
+                                          result.cycle)
     return result

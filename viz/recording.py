@@ -10,6 +10,18 @@ Entity layout (every path under the recording root):
 - ``events``: a text log with levels (reschedules, disturbances, market events);
 - ``schedule/plan``: the current schedule as a Markdown document.
 
+With the plan's economics (runs of both loops), also:
+
+- ``states/<name>/band_low`` and ``band_high``: the quality band of the slot's product;
+- ``schedule/producing`` (1 where the plan calls the step production) and ``schedule/cycle``;
+- ``production/<product>/on_spec`` and ``production/<product>/planned``: the cumulative amount
+  the plant made in band against the plan's;
+- ``run/economics``: the economics and bands as a JSON document (``orchestrator inspect``
+  recomputes the realized figures from it and the series).
+
+Every series is logged for the control step that ends at its time: x(t_k), and the slot,
+product and production flag of the step [t_k-1, t_k).
+
 Series are buffered and sent with ``send_columns`` in batches (about 1 us a row instead of
 ~85 us a ``log`` call); a blueprint is sent with the recording so the viewer opens on a useful
 layout.  Viz is a sink: nothing here changes a result.
@@ -44,10 +56,13 @@ class RunRecorder:
         recording as the document ``schedule/products``, one name a line.
     batch : int
         Steps buffered before they are sent.
+    economics : dict, optional
+        The plan's economics (:meth:`solvers.scheduling.PlanEconomics.to_dict`): adds the band,
+        production flag and cumulative amount series (see the module docstring).
     """
 
     def __init__(self, path, *, state_names, input_names, product_names=(), app_id: str = "cstr-orchestrator",
-                 batch: int = 2000, live: str | None = None):
+                 batch: int = 2000, live: str | None = None, economics: dict | None = None):
         import rerun as rr
 
         self.path = Path(path)
@@ -65,16 +80,28 @@ class RunRecorder:
         base = 2 * nx + 2 * nu
         self._scalar_columns = {"pwa/piece": base, "schedule/slot": base + 1, "schedule/product": base + 2,
                                 "controller/solve_time_us": base + 3}
-        self._buffer = np.empty((self.batch, base + 4))
+        self.product_names = list(product_names)
+        self._plan = economics is not None
+        width = base + 4
+        if self._plan:
+            P = len(self.product_names)
+            self._scalar_columns.update({"schedule/producing": width, "schedule/cycle": width + 1})
+            self._columns.update({"band_low": slice(width + 2, width + 2 + nx),
+                                  "band_high": slice(width + 2 + nx, width + 2 + 2 * nx),
+                                  "on_spec": slice(width + 2 + 2 * nx, width + 2 + 2 * nx + P),
+                                  "planned": slice(width + 2 + 2 * nx + P, width + 2 + 2 * nx + 2 * P)})
+            width += 2 + 2 * nx + 2 * P
+        self._buffer = np.empty((self.batch, width))
         self._steps = np.empty(self.batch, dtype=np.int64)
         self._times = np.empty(self.batch)
         self._count = 0
         self._closed = False
-        self.product_names = list(product_names)
         self._last_lane: dict[str, float] = {}
         self._declare_series()
         if product_names:
             self.rec.log("schedule/products", rr.TextDocument("\n".join(product_names)), static=True)
+        if economics is not None:
+            self.log_economics(economics)
         self.rec.send_blueprint(self.blueprint())
 
     def _sinks(self, live: str | None) -> None:
@@ -109,32 +136,60 @@ class RunRecorder:
         for path, label in (("pwa/piece", "PWA piece"), ("schedule/slot", "slot"), ("schedule/product", "product"),
                             ("controller/solve_time_us", "solve time (us)")):
             self.rec.log(path, rr.SeriesLines(names=[label]), static=True)
+        if not self._plan:
+            return
+        grey = [150, 150, 150]
+        for name in self.state_names:
+            for side in ("low", "high"):
+                self.rec.log(f"states/{name}/band_{side}",
+                             rr.SeriesLines(names=[f"{name} band ({side})"], colors=[grey], widths=[1.0]), static=True)
+        for path, label in (("schedule/producing", "producing"), ("schedule/cycle", "cycle")):
+            self.rec.log(path, rr.SeriesLines(names=[label]), static=True)
+        for name in self.product_names:
+            self.rec.log(f"production/{name}/on_spec", rr.SeriesLines(names=[f"{name} on spec (plant)"]), static=True)
+            self.rec.log(f"production/{name}/planned", rr.SeriesLines(names=[f"{name} planned"], colors=[grey]),
+                         static=True)
 
     def blueprint(self):
-        """Viewer layout: states with their references, inputs, piece and slot, events and plan."""
+        """Viewer layout: states with their references and bands, inputs, amounts, piece and slot, events, plan.
+
+        Every time-series view shows the whole run on ``sim_time`` (not a window around the
+        time cursor), and the time panel opens on that timeline.
+        """
         import rerun.blueprint as rrb
 
-        states = [rrb.TimeSeriesView(origin=f"/states/{n}", name=n) for n in self.state_names]
-        inputs = [rrb.TimeSeriesView(origin=f"/inputs/{n}", name=n) for n in self.input_names]
+        whole = rrb.VisibleTimeRange("sim_time", start=rrb.TimeRangeBoundary.infinite(),
+                                     end=rrb.TimeRangeBoundary.infinite())
+
+        def series(origin, name, **kwargs):
+            return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=[whole], **kwargs)
+
+        states = [series(f"/states/{n}", f"{n}: plant, reference, band" if self._plan else n) for n in self.state_names]
+        inputs = [series(f"/inputs/{n}", n) for n in self.input_names]
+        amounts = [series("/production", "amount made on spec against the plan")] if self._plan else []
         return rrb.Blueprint(
             rrb.Horizontal(
                 rrb.Vertical(*states, *inputs, rrb.StateTimelineView(origin="/lanes", name="PWA piece and product"),
-                             rrb.TimeSeriesView(origin="/pwa", name="PWA piece"),
-                             rrb.TimeSeriesView(origin="/schedule", contents=["/schedule/slot", "/schedule/product"],
-                                                name="slot and product")),
-                rrb.Vertical(rrb.TextLogView(origin="/events", name="events"),
+                             series("/schedule", "slot and product", contents=["/schedule/slot", "/schedule/product"])),
+                rrb.Vertical(*amounts, rrb.TextLogView(origin="/events", name="events"),
                              rrb.TextDocumentView(origin="/schedule/plan", name="schedule"),
-                             rrb.TimeSeriesView(origin="/controller", name="controller")),
+                             series("/controller", "controller"), series("/pwa", "PWA piece")),
                 column_shares=[3, 2],
             ),
+            rrb.TimePanel(timeline="sim_time"),
             collapse_panels=True,
         )
 
     # ------------------------------------------------------------------ logging
 
     def log_step(self, step: int, time_h: float, x, x_ref, u, u_ref, *, piece: int, slot: int = 0,
-                 product: int = 0, solve_time_s: float = 0.0) -> None:
-        """Buffer one control step (sent in batches)."""
+                 product: int = 0, solve_time_s: float = 0.0, producing: bool = False, cycle: int = 0,
+                 band=None, amounts=None) -> None:
+        """Buffer one control step (sent in batches).
+
+        With the plan's economics: `band` is (low, high) per state, `amounts` the cumulative
+        (on-spec, planned) amount per product, shape (2, P).
+        """
         i = self._count
         row = self._buffer[i]
         columns = self._columns
@@ -142,7 +197,12 @@ class RunRecorder:
         row[columns["x_ref"]] = x_ref
         row[columns["u"]] = u
         row[columns["u_ref"]] = u_ref
-        row[-4:] = (piece, slot, product, solve_time_s * 1e6)
+        base = columns["u_ref"].stop
+        row[base:base + 4] = (piece, slot, product, solve_time_s * 1e6)
+        if self._plan:
+            row[base + 4:base + 6] = (producing, cycle)
+            row[columns["band_low"]], row[columns["band_high"]] = band
+            row[columns["on_spec"]], row[columns["planned"]] = amounts
         self._steps[i] = step
         self._times[i] = time_h
         self._count = i + 1
@@ -156,6 +216,20 @@ class RunRecorder:
         self.flush()  # keep the series up to the event in the file before it
         self.rec.set_time("sim_time", duration=time_h * SECONDS_PER_HOUR)
         self.rec.log("events", rr.TextLog(text, level=level))
+
+    def log_economics(self, economics: dict, time_h: float | None = None) -> None:
+        """The plan's economics and bands as a JSON document (static, or at a market event's time)."""
+        import json
+
+        import rerun as rr
+
+        document = rr.TextDocument(json.dumps(economics), media_type=rr.MediaType.TEXT)
+        if time_h is None:
+            self.rec.log("run/economics", document, static=True)
+        else:
+            self.flush()
+            self.rec.set_time("sim_time", duration=time_h * SECONDS_PER_HOUR)
+            self.rec.log("run/economics", document)
 
     def log_schedule(self, markdown: str, time_h: float | None = None) -> None:
         """The schedule as a Markdown document (static, or at a time when it is replaced)."""
@@ -185,6 +259,13 @@ class RunRecorder:
             for i, name in enumerate(names):
                 paths.append((f"{group}/{name}/plant", self._columns[plant].start + i))
                 paths.append((f"{group}/{name}/reference", self._columns[reference].start + i))
+        if self._plan:
+            for i, name in enumerate(self.state_names):
+                paths.append((f"states/{name}/band_low", self._columns["band_low"].start + i))
+                paths.append((f"states/{name}/band_high", self._columns["band_high"].start + i))
+            for i, name in enumerate(self.product_names):
+                paths.append((f"production/{name}/on_spec", self._columns["on_spec"].start + i))
+                paths.append((f"production/{name}/planned", self._columns["planned"].start + i))
         paths.extend(self._scalar_columns.items())
         for path, column in paths:
             self.rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=data[:, column].copy()))

@@ -8,7 +8,8 @@ from .decomposition import START, SequencingMILP, plan_transition, plan_transiti
 from .milp import GROUPS, IntegratedMILP, cycle_economics
 from .minlp import IntegratedMINLP, MINLPSettings
 from .problem import InputPrice, MILPSettings, ProductData, SchedulingProblem, TransitionGrid
+from .realized import PlanEconomics, in_band, realized_accounting
 from .schedule import References, Schedule, SlotPlan
 
 __all__ = ["START", "replan", "plan_transition", "SequencingMILP", "plan_transitions", "solve_schedule", "time_value", "GROUPS", "IntegratedMILP", "cycle_economics", "IntegratedMINLP", "MINLPSettings", "InputPrice", "MILPSettings",
-           "ProductData", "SchedulingProblem", "TransitionGrid", "References", "Schedule", "SlotPlan"]
+           "ProductData", "SchedulingProblem", "TransitionGrid", "PlanEconomics", "in_band", "realized_accounting", "References", "Schedule", "SlotPlan"]

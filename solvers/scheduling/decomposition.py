@@ -349,7 +349,7 @@ START = "start"
 
 def replan(problem: SchedulingProblem, model: PWAModel, x0, u0, remaining: dict[str, float], horizon: float,
            settings: MILPSettings | None = None, *, known: dict | None = None, last_product: str | None = None,
-           progress=None) -> Schedule:
+           progress=None, realize=None) -> Schedule:
     """The rest of a cycle from a measured state (the outer loop's re-planning).
 
     Parameters

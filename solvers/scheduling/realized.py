@@ -1,0 +1,218 @@
+"""What the plant made: the plan's economics applied to a measured trajectory.
+
+The plan (:func:`.milp.cycle_economics`) sells every planned hour of production at G_p per
+hour.  Here the same prices, production rates, input prices and inventory term are applied to
+what the plant did, step by step:
+
+- a control step [t_j, t_j + h) belongs to the slot of the plan that was in force over it; the
+  step is **on spec** when every state at its end, x(t_j + h), lies within the quality margin of
+  the slot's product's steady state (|x - x_ss,p| <= x_margin, eqs. 27-29).  An on-spec step
+  makes G_p h of product p (eq. 10), whether the plan called it transition or production;
+- a step the plan called production that is not on spec is **off spec**: G_p h the plan
+  counted as sold and the plant did not make in band;
+- revenue = sum_p P_p W_p with W_p the on-spec amount; input costs are the applied inputs,
+  sum_j c . u_j h (eqs. 41-42); inventory c_p (G_p - W_p / T_c) Theta_p / 2 with
+  Theta_p = W_p / G_p (Table 6's term); profit per hour = (revenue - input costs) / T_c -
+  inventory (eq. 39);
+- undelivered demand max(0, D_p - W_p) with D_p = d_p T_c (eq. 11).
+
+Nothing here knows about FMUs or recordings: the run and ``orchestrator inspect`` (which reads
+the recording back) hand in plain arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .problem import SchedulingProblem
+
+__all__ = ["PlanEconomics", "realized_accounting", "in_band"]
+
+
+@dataclass(frozen=True)
+class PlanEconomics:
+    """The plan's economics and quality bands, as plain arrays (the recording stores this)."""
+
+    products: tuple[str, ...]
+    """Product names p = 0..P-1."""
+    x_ss: np.ndarray
+    """Steady state of every product, shape (P, n_x)."""
+    quality_margin: np.ndarray
+    """x_margin per state, shape (n_x,)."""
+    production_rate: np.ndarray
+    """G_p: amount per hour made in band, shape (P,)."""
+    price: np.ndarray
+    """P_p: price per unit amount, shape (P,)."""
+    demand_rate: np.ndarray
+    """d_p: demand per hour of cycle, shape (P,)."""
+    inventory_cost: np.ndarray
+    """c_p of the inventory term, shape (P,)."""
+    input_price: np.ndarray
+    """Cost per unit input and hour, shape (n_u,) (0: unpriced)."""
+    input_label: tuple[str, ...]
+    """Cost category of every input ('' when unpriced)."""
+    cycle_time: float
+    """T_c (h)."""
+
+    @classmethod
+    def from_problem(cls, problem: SchedulingProblem, cycle_time: float | None = None) -> "PlanEconomics":
+        """The economics of a scheduling problem (`cycle_time` overrides a free or re-planned T_c)."""
+        made = [q for q in problem.products if q.makeable]
+        labels = tuple(problem.input_prices[n].label if n in problem.input_prices and problem.input_prices[n].price > 0
+                       else "" for n in problem.input_names)
+        return cls(products=tuple(q.name for q in made), x_ss=np.array([q.x_ss for q in made], float),
+                   quality_margin=np.asarray(problem.quality_margin, float),
+                   production_rate=np.array([q.production_rate for q in made]), price=np.array([q.price for q in made]),
+                   demand_rate=np.array([q.demand_rate for q in made]),
+                   inventory_cost=np.array([q.inventory_cost for q in made]),
+                   input_price=problem.input_price_vector, input_label=labels,
+                   cycle_time=float(cycle_time if cycle_time is not None else problem.max_cycle_time))
+
+    def to_dict(self) -> dict:
+        return {"format": "plan-economics/1", "products": list(self.products), "x_ss": self.x_ss.tolist(),
+                "quality_margin": self.quality_margin.tolist(), "production_rate": self.production_rate.tolist(),
+                "price": self.price.tolist(), "demand_rate": self.demand_rate.tolist(),
+                "inventory_cost": self.inventory_cost.tolist(), "input_price": self.input_price.tolist(),
+                "input_label": list(self.input_label), "cycle_time": self.cycle_time}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "PlanEconomics":
+        """The inverse of :meth:`to_dict`; raises ValueError naming the field that is wrong."""
+        if data.get("format") != "plan-economics/1":
+            raise ValueError(f"format: expected 'plan-economics/1', got {data.get('format')!r}")
+        try:
+            products = tuple(str(p) for p in data["products"])
+            arrays = {name: np.asarray(data[name], float) for name in
+                      ("x_ss", "quality_margin", "production_rate", "price", "demand_rate", "inventory_cost",
+                       "input_price")}
+            economics = cls(products=products, input_label=tuple(str(v) for v in data["input_label"]),
+                            cycle_time=float(data["cycle_time"]), **arrays)
+        except KeyError as missing:
+            raise ValueError(f"{missing.args[0]}: missing") from None
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"not a plan economics document ({error})") from None
+        P = len(products)
+        for name in ("production_rate", "price", "demand_rate", "inventory_cost"):
+            if arrays[name].shape != (P,):
+                raise ValueError(f"{name}: expected {P} values, got shape {arrays[name].shape}")
+        if arrays["x_ss"].shape != (P, len(arrays["quality_margin"])):
+            raise ValueError(f"x_ss: expected shape ({P}, {len(arrays['quality_margin'])}), got {arrays['x_ss'].shape}")
+        return economics
+
+
+def in_band(economics: PlanEconomics, x: np.ndarray, product: np.ndarray) -> np.ndarray:
+    """Whether each state x[j] lies in the band of product[j] (a negative index: never)."""
+    x = np.asarray(x, float).reshape(len(product), -1)
+    product = np.asarray(product, int)
+    known = (product >= 0) & (product < len(economics.products))
+    target = economics.x_ss[np.where(known, product, 0)]
+    return known & np.all(np.abs(x - target) <= economics.quality_margin * (1 + 1e-9), axis=1)
+
+
+def realized_accounting(economics: PlanEconomics, h: float, x, u, product, producing, cycle=None,
+                        cycle_hours=None) -> dict:
+    """Realized amounts, delivery and profit of a run (see the module docstring).
+
+    Parameters
+    ----------
+    economics : PlanEconomics
+        Prices, rates, demands and bands (the plan's).
+    h : float
+        Control step (h).
+    x : array_like, shape (n, n_x)
+        State at the end of every step.
+    u : array_like, shape (n, n_u)
+        Input applied over every step.
+    product : array_like of int, shape (n,)
+        Index of the slot's product over every step (into ``economics.products``).
+    producing : array_like of bool, shape (n,)
+        Whether the plan called the step production (False: transition).
+    cycle : array_like of int, shape (n,), optional
+        Cycle of every step (default: all in cycle 0).
+    cycle_hours : sequence of float, optional
+        Length T_c of every cycle (default ``economics.cycle_time``; a cycle cut short counts
+        the hours it ran).
+
+    Returns
+    -------
+    dict
+        ``cycles``: per cycle the revenue, costs by category, inventory and profit per hour
+        (and per cycle) and per product the on-spec and off-spec amounts, the demand, the
+        undelivered amount and the hours in band; ``slots``: per run segment of one product
+        (start, end, hours in band, first in-band time, amounts); ``profit``: the mean profit
+        per hour over the cycles; ``worst_delivery``: the smallest share of a product's demand
+        delivered on spec in any cycle.
+    """
+    x = np.asarray(x, float)
+    n = len(x)
+    u = np.asarray(u, float).reshape(n, -1)
+    product = np.asarray(product, int).reshape(n)
+    producing = np.asarray(producing, bool).reshape(n)
+    cycle = np.zeros(n, int) if cycle is None else np.asarray(cycle, int).reshape(n)
+    good = in_band(economics, x, product)
+    cycles = [_cycle(economics, h, u[cycle == c], product[cycle == c], producing[cycle == c], good[cycle == c],
+                     _hours(cycle_hours, c, economics, h, int(np.sum(cycle == c))))
+              for c in range(int(cycle.max()) + 1 if n else 0)]
+    delivered = [v["delivered"] for c in cycles for v in c["products"].values() if v["demand"] > 0]
+    return {"cycles": cycles, "slots": _segments(economics, h, product, producing, good, cycle),
+            "profit": float(np.mean([c["profit"] for c in cycles])) if cycles else 0.0,
+            "worst_delivery": float(min(delivered)) if delivered else 1.0,
+            "steps": n, "steps_on_spec": int(good.sum())}
+
+
+def _hours(cycle_hours, c, economics, h, steps) -> float:
+    if cycle_hours is not None and c < len(cycle_hours):
+        return float(cycle_hours[c])
+    return economics.cycle_time if steps * h >= economics.cycle_time - 1e-9 else steps * h
+
+
+def _cycle(economics: PlanEconomics, h, u, product, producing, good, T) -> dict:
+    P = len(economics.products)
+    on_spec = np.bincount(product[good], minlength=P)[:P] * h * economics.production_rate
+    off = producing & ~good
+    off_spec = np.bincount(product[off], minlength=P)[:P] * h * economics.production_rate
+    revenue = float(economics.price @ on_spec)
+    use = u.sum(axis=0) * h
+    costs: dict[str, float] = {}
+    for i, label in enumerate(economics.input_label):
+        if label:
+            costs[label] = costs.get(label, 0.0) + float(economics.input_price[i] * use[i])
+    theta = on_spec / economics.production_rate
+    inventory = float(np.sum(economics.inventory_cost * (economics.production_rate - on_spec / T) * theta / 2))
+    profit = (revenue - sum(costs.values())) / T - inventory
+    demand = economics.demand_rate * T
+    products = {}
+    for p, name in enumerate(economics.products):
+        products[name] = {"on_spec": float(on_spec[p]), "off_spec": float(off_spec[p]), "demand": float(demand[p]),
+                          "undelivered": float(max(0.0, demand[p] - on_spec[p])),
+                          "delivered": float(min(1.0, on_spec[p] / demand[p])) if demand[p] > 0 else 1.0,
+                          "hours_in_band": float(np.sum(good & (product == p)) * h),
+                          "hours_producing": float(np.sum(producing & (product == p)) * h)}
+    return {"hours": float(T), "revenue": revenue / T, "costs": {k: v / T for k, v in costs.items()},
+            "inventory": inventory, "profit": profit,
+            "per_cycle": {"revenue": revenue, "costs": costs, "inventory": inventory * T, "profit": profit * T},
+            "products": products}
+
+
+def _segments(economics: PlanEconomics, h, product, producing, good, cycle) -> list[dict]:
+    """Maximal runs of steps with one product in one cycle (a slot as the plant lived it)."""
+    n = len(product)
+    if not n:
+        return []
+    cuts = np.flatnonzero((product[1:] != product[:-1]) | (cycle[1:] != cycle[:-1])) + 1
+    out = []
+    for first, last in zip(np.r_[0, cuts], np.r_[cuts, n]):
+        p = int(product[first])
+        inside = good[first:last]
+        rate = economics.production_rate[p] if 0 <= p < len(economics.products) else 0.0
+        entered = int(np.argmax(inside)) if inside.any() else None
+        out.append({"cycle": int(cycle[first]),
+                    "product": economics.products[p] if 0 <= p < len(economics.products) else str(p),
+                    "start_h": float(first * h), "end_h": float(last * h),
+                    "producing_h": float(producing[first:last].sum() * h), "in_band_h": float(inside.sum() * h),
+                    "first_in_band_h": None if entered is None else float((first + entered + 1) * h),
+                    "on_spec": float(inside.sum() * h * rate),
+                    "off_spec": float((producing[first:last] & ~inside).sum() * h * rate)})
+    return out
