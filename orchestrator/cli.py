@@ -218,7 +218,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .planning import milp_settings, plan_cycle, scheduling_problem
     from solvers.scheduling import PlanEconomics
 
-    from .run import inner_controller, realized_text, run_cycles, schedule_markdown
+    from .run import inner_controller, realized_lines, run_cycles, schedule_markdown
 
     scenario = load_scenario(args.scenario)
     if scenario.scheduling is None:
@@ -239,22 +239,24 @@ def _cmd_run(args: argparse.Namespace) -> int:
         identified = time.perf_counter() - started
         settings = milp_settings(scenario)
         started = time.perf_counter()
-        nominal = plan_cycle(scenario, model, settings=settings, progress=progress)
-        planned = time.perf_counter() - started
-        problem = scheduling_problem(scenario, model)
-        controller = inner_controller(args.controller, scenario, model)
-        live = _live_sink(args)
-        economics = PlanEconomics.from_problem(problem, nominal.cycle_time).to_dict()
-        with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
-                         product_names=[p.name for p in spec.products], live=live, economics=economics) as recorder:
-            recorder.log_schedule(schedule_markdown(nominal, "nominal schedule"))
-            result = run_cycles(scenario, plant, model, controller, nominal, problem, settings, cycles=args.cycles,
-                                recorder=recorder, known_transitions=nominal.transitions,
-                                progress=_step_printer(scenario.control.sample_time))
+        with _plant_check(scenario, model, args.controller) as check:
+            nominal = plan_cycle(scenario, model, settings=settings, progress=progress, check=check)
+            planned = time.perf_counter() - started
+            problem = scheduling_problem(scenario, model)
+            controller = inner_controller(args.controller, scenario, model)
+            live = _live_sink(args)
+            economics = PlanEconomics.from_problem(problem, nominal.cycle_time).to_dict()
+            with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
+                             product_names=[p.name for p in spec.products], live=live, economics=economics) as recorder:
+                recorder.log_schedule(schedule_markdown(nominal, "nominal schedule"))
+                result = run_cycles(scenario, plant, model, controller, nominal, problem, settings, cycles=args.cycles,
+                                    recorder=recorder, known_transitions=nominal.transitions, check=check,
+                                    progress=_step_printer(scenario.control.sample_time))
     hours = float(result.time_h[-1]) if len(result.time_h) else 0.0
     loop = result.wall_time_s - result.plan_time_s
     print(f"{scenario.name}: {args.cycles} cycle(s) of {nominal.cycle_time:g} h, nominal sequence "
           f"{'-'.join(nominal.sequence)} (profit {nominal.profit:.2f} $/h, gap {nominal.solver['mip_gap'] * 100:.2f} %)")
+    print(plant_check_text(nominal))
     print(f"  identification {identified:.2f} s, first schedule {planned:.2f} s, loop {loop:.2f} s for {len(result.time_h)} "
           f"steps ({hours / max(loop, 1e-9):.0f} simulated h per s), re-planning {result.plan_time_s:.2f} s"
           + (" - interrupted" if result.interrupted else ""))
@@ -262,7 +264,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if level != "INFO":
             print(f"  {t:9.3f} h  {level:<5} {text}")
     print(f"  reschedules: {len(result.reschedules)}; largest deviation {result.max_deviation:.3g}; recording: {save}")
-    print(realized_text(result.realized, nominal))
+    print("\n".join(realized_lines(result.realized, nominal.profit)))
     if args.json:
         summary = {"scenario": scenario.name, "cycles": args.cycles, "steps": len(result.time_h), "hours": hours,
                    "nominal": nominal.to_dict(), "identification_s": identified, "first_schedule_s": planned,
@@ -272,6 +274,34 @@ def _cmd_run(args: argparse.Namespace) -> int:
                    "recording": str(save)}
         write_atomically(args.json, lambda handle: json.dump(jsonable(summary), handle, indent=1))
     return 130 if result.interrupted else 0
+
+
+def _plant_check(scenario, model, controller_kind: str):
+    """The scenario's plant check as a context manager (a null one when `plant_check = false`)."""
+    import contextlib
+
+    from .plant_check import plant_check
+
+    if not scenario.scheduling.plant_check:
+        return contextlib.nullcontext(None)
+    return plant_check(scenario, model, controller_kind)
+
+
+def plant_check_text(schedule) -> str:
+    """What the plant check did to a plan, in two lines (empty when it was not checked)."""
+    check = schedule.solver.get("plant_check")
+    if check is None:
+        return "  plan not checked on the plant (scheduling.plant_check = false)"
+    change = (schedule.profit - check["planned_profit"]) / abs(check["planned_profit"])
+    status = "confirmed" if check["confirmed"] else "NOT confirmed: " + "; ".join(check["still_late"])
+    lines = [f"  plant check: {check['rounds']} round(s), {status}; {check['check_time_s']:.2f} s on the plant "
+             f"of {check['time_s']:.2f} s",
+             f"  model's plan {'-'.join(check['planned_sequence'])}: profit {check['planned_profit']:.2f} $/h, gap "
+             f"{check['planned_gap'] * 100:.2f} %; accepted plan {change:+.2%} against it (gap {schedule.solver['mip_gap'] * 100:.2f} % "
+             "over the checked transitions)"]
+    if check["not_completed"]:
+        lines.append("  not completed on the plant: " + "; ".join(check["not_completed"]))
+    return "\n".join(lines)
 
 
 def _live_sink(args) -> str | None:
@@ -341,6 +371,8 @@ def _campaign_markdown(scenario) -> str:
 def _cmd_inspect(args: argparse.Namespace) -> int:
     from viz.inspect import export_csv, read_recording, summarize
 
+    from .run import realized_lines
+
     recording = read_recording(args.recording)
     summary = summarize(recording)
     if args.csv:
@@ -355,6 +387,10 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
         print(f"  {event['time_h']:8.3f} h  {event['level']:<5} {event['text']}")
     for name, worst in summary["largest_deviation"].items():
         print(f"  largest |{name} - reference|: {worst['max_abs']:.4g} at {worst['at_h']:.3g} h")
+    if summary["realized"] is not None:
+        print("  read from the recording:")
+        for line in realized_lines(summary["realized"]):
+            print(line)
     timing = summary["controller_time_us"]
     if timing:
         print(f"  controller time: median {timing['median']:.1f} us, p99 {timing['p99']:.1f} us")

@@ -46,7 +46,7 @@ def scheduling_problem(scenario: Scenario, model: PWAModel, *, cycle_time: float
         cycle_time=cycle_time if cycle_time is not None else config.cycle_time,
         cycle_time_bounds=config.cycle_time_bounds,
         input_prices={n: InputPrice(c.price, c.label) for n, c in scenario.input_costs.items()},
-        first_product=config.first_product)
+        first_product=config.first_product, production_step=scenario.control.sample_time)
 
 
 def milp_settings(scenario: Scenario, *, time_limit: float | None = None, gap: float | None = None) -> MILPSettings:
@@ -80,10 +80,14 @@ def plan_cycle_original(scenario: Scenario, model: PWAModel, *, settings: MINLPS
 
 
 def plan_cycle(scenario: Scenario, model: PWAModel, *, settings: MILPSettings | None = None, progress=None,
-               **overrides) -> Schedule:
-    """Solve the scenario's integrated problem on `model` (see :func:`solvers.scheduling.solve_schedule`)."""
+               check=None, **overrides) -> Schedule:
+    """Solve the scenario's integrated problem on `model` (see :func:`solvers.scheduling.solve_schedule`).
+
+    `check` (a :class:`~orchestrator.plant_check.PlantCheck`) checks the plan on the plant
+    before it is accepted; None accepts the model's plan.
+    """
     problem = scheduling_problem(scenario, model, **overrides)
-    return solve_schedule(problem, model, settings or milp_settings(scenario), progress=progress)
+    return solve_schedule(problem, model, settings or milp_settings(scenario), progress=progress, realize=check)
 
 
 @dataclass

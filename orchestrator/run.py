@@ -25,9 +25,10 @@ from solvers.pwa import PWAModel
 from solvers.scheduling import MILPSettings, PlanEconomics, Schedule, SchedulingProblem, realized_accounting, replan
 
 from .cosim import apply_disturbances
+from .reference import PlanReference
 from .scenario import Scenario
 
-__all__ = ["RunResult", "run_cycles", "schedule_markdown", "inner_controller", "realized_text"]
+__all__ = ["RunResult", "run_cycles", "schedule_markdown", "inner_controller", "realized_lines"]
 
 
 @dataclass
@@ -87,37 +88,20 @@ def schedule_markdown(schedule: Schedule, title: str) -> str:
             f"gap {schedule.solver['mip_gap'] * 100:.2f} %\n\n" + "\n".join(rows))
 
 
-def realized_text(realized: dict, plan: Schedule) -> str:
-    """The realized figures of a run beside the accepted plan's, as the run's text summary prints them."""
+def realized_lines(realized: dict, plan_profit: float | None = None) -> list[str]:
+    """The realized figures as text lines: per cycle the profit (beside the plan's), per product the delivery."""
     lines = []
     for c, cycle in enumerate(realized["cycles"]):
-        difference = (cycle["profit"] - plan.profit) / abs(plan.profit) if plan.profit else 0.0
-        lines.append(f"  realized, cycle {c + 1} ({cycle['hours']:g} h): profit {cycle['profit']:.2f} $/h "
-                     f"(plan {plan.profit:.2f}, {difference:+.2%}), revenue {cycle['revenue']:.2f} $/h")
+        against = ""
+        if plan_profit:
+            against = f" (plan {plan_profit:.2f}, {(cycle['profit'] - plan_profit) / abs(plan_profit):+.2%})"
+        lines.append(f"  realized, cycle {c + 1} ({cycle['hours']:g} h): profit {cycle['profit']:.2f} $/h{against}, "
+                     f"revenue {cycle['revenue']:.2f} $/h")
         for name, p in cycle["products"].items():
             lines.append(f"    {name}: on spec {p['on_spec']:.6g} of demand {p['demand']:.6g} ({p['delivered']:.2%}), "
                          f"off spec {p['off_spec']:.4g}, undelivered {p['undelivered']:.4g}, "
-                         f"in band {p['hours_in_band']:.3f} h of {p['hours_producing']:.3f} h producing")
-    return "\n".join(lines)
-
-
-class _Plan:
-    """A schedule placed on the run's step grid: references from step `first` on."""
-
-    def __init__(self, schedule: Schedule, first: int, h: float, product_names: list[str]):
-        self.schedule = schedule
-        self.first = first
-        refs = schedule.references(h)
-        self.x_ref, self.u_ref = refs.x_ref, refs.u_ref
-        self.slot, self.producing = refs.slot, refs.producing
-        self.product_index = np.array([product_names.index(schedule.slots[s].product) for s in refs.slot])
-        self.length = len(refs.time)
-
-    def at(self, step: int, horizon: int):
-        j = min(step - self.first, self.length - 1)
-        end = min(j + 1 + horizon, self.length)
-        window = self.x_ref[j + 1:end] if j + 1 < self.length else self.x_ref[-1:]
-        return j, window
+                         f"in band {p['hours_in_band']:.3f} h, {p['hours_producing']:.3f} h planned production")
+    return lines
 
 
 def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller, nominal: Schedule,
@@ -164,23 +148,29 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
         # a product whose demand is met to 1 % is done (in-band accounting misses the band's edges)
         remaining = {n: a for n, a in remaining.items() if a > 0.01 * demand[n] + 1e-9}
         begun = time.perf_counter()
+        if check is not None:
+            check.follow(plant)
         try:
             new = replan(problem, model, x, u, remaining, cycle_end - t, settings, known=known_transitions,
-                         last_product=last, realize=None if check is None else check.from_plant_state())
+                         last_product=last, realize=check)
         except (SolverFailure, SolverInputError) as error:
             event(t, "ERROR", f"reschedule failed ({cause}): {error}; keeping the current schedule")
             return
         spent = time.perf_counter() - begun
         result.plan_time_s += spent
-        plan = _Plan(new, k, h, names)
+        plan = PlanReference(new, k, h, names)
+        checked = new.solver.get("plant_check")
         result.reschedules.append({"time_h": t, "cause": cause, "sequence": new.sequence, "solve_s": spent,
-                                   "profit": new.profit, "plant_check": new.solver.get("plant_check")})
+                                   "profit": new.profit, "plant_check": checked})
         event(t, "WARN", f"reschedule ({cause}): remaining sequence {'-'.join(new.sequence)}, "
                          f"profit {new.profit:.2f} $/h, solved in {spent:.2f} s")
+        if checked is not None and not checked["confirmed"]:
+            event(t, "WARN", "re-plan not confirmed on the plant after "
+                             f"{checked['rounds']} round(s): {'; '.join(checked['still_late'])}")
         if recorder is not None:
             recorder.log_schedule(schedule_markdown(new, f"re-plan at {t:.3f} h ({cause})"), time_h=t)
 
-    plan = _Plan(nominal, 0, h, names)
+    plan = PlanReference(nominal, 0, h, names)
     k = 0
     armed = True  # a deviation triggers one re-plan; the trigger re-arms once it is back below the threshold
     try:
@@ -190,7 +180,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
             if cycle > 0:
                 at_last = np.all(np.abs(x - nominal.x_ss[last]) <= problem.quality_margin)
                 if at_last:
-                    plan = _Plan(nominal, k, h, names)
+                    plan = PlanReference(nominal, k, h, names)
                     event(k * h, "INFO", f"cycle {cycle + 1}: nominal schedule {'-'.join(nominal.sequence)}")
                 else:
                     replace_plan(k, f"cycle {cycle + 1} starts away from {last}", k * h, cycle_end, made)

@@ -97,6 +97,14 @@ class SchedulingConfig:
     """Bonmin time limit of the original MINLP (``orchestrator schedule --original``), s."""
     minlp_elements: int = 20
     """Finite elements per transition in the original MINLP (the paper: 20 steps)."""
+    plant_check: bool = True
+    """Check every plan on the plant before it is accepted: each transition run closed loop with
+    the inner controller on the FMU, its time corrected to when the plant is in band to stay,
+    then the cycle replayed until its transitions keep their times (docs/scheduling.md)."""
+    check_dwell: float = 0.5
+    """Hours the plant must stay in the band for a checked transition to count as ended."""
+    check_rounds: int = 5
+    """Most sequencing rounds of the plant check (each re-solves the sequencing MILP once)."""
 
 
 @dataclass(frozen=True)
@@ -321,7 +329,9 @@ def _scheduling(table: TomlTable, plant: PlantSpec) -> SchedulingConfig:
         refine_transition_ends=table.boolean("refine_transition_ends", False),
         workers=table.integer("workers", 1, minimum=1),
         minlp_time_limit=table.number("minlp_time_limit", 600.0, positive=True),
-        minlp_elements=table.integer("minlp_elements", 20, minimum=1))
+        minlp_elements=table.integer("minlp_elements", 20, minimum=1),
+        plant_check=table.boolean("plant_check", True), check_dwell=table.number("check_dwell", 0.5, positive=True),
+        check_rounds=table.integer("check_rounds", 5, minimum=1))
     table.finish()
     return config
 

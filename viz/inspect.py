@@ -10,7 +10,7 @@ import numpy as np
 
 from .recording import SECONDS_PER_HOUR
 
-__all__ = ["Recording", "RecordingError", "Series", "read_recording", "summarize", "export_csv"]
+__all__ = ["Recording", "RecordingError", "Series", "read_recording", "summarize", "export_csv", "realized_from_recording"]
 
 
 @dataclass
@@ -115,7 +115,53 @@ def summarize(recording: Recording) -> dict:
         "products_made": _product_names(recording, product),
         "controller_time_us": ({"median": float(np.median(solve.value)), "p99": float(np.percentile(solve.value, 99)),
                                 "max": float(np.max(solve.value))} if solve is not None and len(solve.value) else None),
+        "realized": realized_from_recording(recording),
     }
+
+
+def realized_from_recording(recording: Recording) -> dict | None:
+    """The realized figures recomputed from the recording alone (None for a recording without a plan).
+
+    The plant's states and inputs, the slot's product and the production flag of every step
+    and the economics document ``run/economics`` go through
+    :func:`solvers.scheduling.realized_accounting`: per product the time in band, the on-spec
+    and off-spec amounts and the shortfall against demand, and the realized profit.
+
+    Raises
+    ------
+    RecordingError
+        If the economics document is malformed or the series it needs are missing or of
+        unequal length.
+    """
+    import json
+
+    from solvers.scheduling import PlanEconomics, realized_accounting
+
+    text = recording.documents.get("run/economics")
+    if text is None:
+        return None
+    try:
+        economics = PlanEconomics.from_dict(json.loads(text))
+    except ValueError as error:  # JSONDecodeError is a ValueError
+        raise RecordingError(f"document run/economics: {error}") from None
+    paths = ([f"states/{n}/plant" for n in economics.state_names] + [f"inputs/{n}/plant" for n in economics.input_names]
+             + ["schedule/product", "schedule/producing", "schedule/cycle"])
+    missing = [p for p in paths if p not in recording.series]
+    if missing:
+        raise RecordingError(f"series {missing[0]}: missing (needed for the realized figures)")
+    steps = recording.series[paths[0]].step
+    for path in paths:
+        if not np.array_equal(recording.series[path].step, steps):
+            raise RecordingError(f"series {path}: its steps differ from {paths[0]}'s (a recording cut short?)")
+    if len(steps) < 2:
+        return None
+    value = {p: recording.series[p].value for p in paths}
+    nx = len(economics.state_names)
+    x = np.column_stack([value[p] for p in paths[:nx]])
+    u = np.column_stack([value[p] for p in paths[nx:-3]])
+    h = float(np.median(np.diff(recording.series[paths[0]].time_h)))
+    return realized_accounting(economics, h, x, u, value["schedule/product"].astype(int),
+                               value["schedule/producing"] > 0.5, value["schedule/cycle"].astype(int))
 
 
 def _product_names(recording: Recording, product: Series | None) -> list:

@@ -24,6 +24,7 @@ import itertools
 import time
 from concurrent.futures import as_completed
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -36,7 +37,8 @@ from .problem import MILPSettings, ProductData, SchedulingProblem, TransitionGri
 from .schedule import Schedule, SlotPlan
 from .transitions import TransitionResult, _first_entry, heuristic_transition, simulate
 
-__all__ = ["START", "replan", "plan_transitions", "plan_transition", "SequencingMILP", "solve_schedule", "time_value"]
+__all__ = ["START", "replan", "plan_transitions", "plan_transition", "SequencingMILP", "solve_schedule", "time_value",
+           "sequence_schedule", "realizable_schedule", "TransitionCheck"]
 
 
 def time_value(problem: SchedulingProblem) -> float:
@@ -228,6 +230,9 @@ class SequencingMILP(IntegratedMILP):
         self.T = lm.variables((), p.cycle_time, p.cycle_time) if p.cycle_time is not None else lm.variables((), *p.cycle_time_bounds)
         self.y = lm.binaries((P, S))
         self.Th = lm.variables((P, S), 0.0, T_max)
+        if p.production_step is not None:  # Theta_ps = n_ps h: slots start on the control grid
+            steps = lm.variables((P, S), 0.0, np.floor(T_max / p.production_step + 1e-9), integer=True)
+            lm.rows(np.column_stack([self.Th.ravel(), steps.ravel()]), [1.0, -p.production_step], 0.0, 0.0, "production")
         self.slots = [_SequencedSlot(theta=int(lm.variables((), 0.0, INF)), cost=int(lm.variables((), 0.0, INF)))
                       for _ in range(S)]
         theta = np.full((P, P), np.inf)
@@ -291,29 +296,40 @@ class SequencingMILP(IntegratedMILP):
         for s, prod in enumerate(sequence):
             planned = self.transitions[(sequence[s - 1], prod)]
             production = float(v[self.Th[:, s]].sum())
+            if p.production_step is not None:  # exact multiples (HiGHS's integrality tolerance)
+                production = round(production / p.production_step) * p.production_step
             plans.append(SlotPlan(product=p.products[prod].name, start=start, transition_time=planned.transition_time,
                                   production_time=production, amount=production * p.products[prod].production_rate,
                                   grid_times=planned.grid_times.copy(), x=planned.x[: planned.end_index + 1],
-                                  u=planned.u[: max(planned.end_index, 1)], end_index=planned.end_index))
+                                  u=planned.u[: max(planned.end_index, 1)], end_index=planned.end_index,
+                                  transition_use=planned.input_use))
             start += planned.transition_time + production
         solver = {"name": f"HiGHS {_HIGHS_VERSION}", "status": result["status"], "mip_gap": result["gap"],
                   "objective": result["objective"], "bound": result["bound"], "nodes": result["nodes"],
                   "solve_time": result["time"], "model_size": self.size(), "time_limited": result["status"] != "Optimal"}
         return Schedule(products=p.product_names, state_names=list(p.state_names), input_names=list(p.input_names),
                         slots=plans, cycle_time=T, economics=cycle_economics(p, plans, T), solver=solver,
-                        x_ss={q.name: q.x_ss for q in p.products}, u_ss={q.name: q.u_ss for q in p.products})
+                        x_ss={q.name: q.x_ss for q in p.products}, u_ss={q.name: q.u_ss for q in p.products},
+                        du_max=np.asarray(p.du_max, float))
 
 
 def solve_schedule(problem: SchedulingProblem, model: PWAModel, settings: MILPSettings | None = None, *,
-                   progress=None) -> Schedule:
+                   progress=None, realize=None) -> Schedule:
     """Plan the cycle: transitions per pair, the sequencing MILP, and the bound that certifies the gap.
+
+    Parameters
+    ----------
+    realize : TransitionCheck, optional
+        Checks the transitions on the plant before the plan is accepted (see
+        :func:`realizable_schedule`); None accepts the model's plan.
 
     Returns
     -------
     Schedule
         ``solver["mip_gap"]`` is the certified gap of the integrated problem (bound from the
-        relaxed sequencing MILP), ``solver["sequencing"]`` the sequencing MILP's own report,
-        ``solver["transitions"]`` each pair's status, times and bounds.
+        relaxed sequencing MILP; with `realize`, over the plant-checked pair table),
+        ``solver["sequencing"]`` the sequencing MILP's own report, ``solver["transitions"]``
+        each pair's status, times and bounds, ``solver["plant_check"]`` what the check did.
     """
     settings = (settings or MILPSettings()).check()
     started = time.perf_counter()
@@ -322,25 +338,129 @@ def solve_schedule(problem: SchedulingProblem, model: PWAModel, settings: MILPSe
     if not any(t.x is not None for t in transitions.values()):
         raise SolverFailure("no product-to-product transition reaches its target band on the PWA model "
                             "(check the quality margins and the transition grid's max_time)", "infeasible")
-    schedule = SequencingMILP(problem, transitions, settings).solve(progress=progress)
-    upper = SequencingMILP(problem, transitions, settings, relaxation=True).profit_bound()
-    profit = schedule.profit
+    schedule, transitions = _sequenced(problem, transitions, settings, realize, progress)
     names = problem.product_names
     schedule.transitions = {(names[a], names[b]): result for (a, b), result in transitions.items()}
-    gap = max(0.0, upper - profit) / max(abs(profit), 1e-9)
     schedule.solver.update({
         "method": "decomposition",
-        "sequencing_gap": schedule.solver["mip_gap"],
-        "mip_gap": gap,
-        "profit_bound": upper,
         "transition_time": transition_time,
         "wall_time": time.perf_counter() - started,
         "time_value": time_value(problem),
         "transitions": [{"from": problem.products[t.prev].name, "to": problem.products[t.nxt].name, "status": t.status,
                          "theta": t.transition_time, "theta_bound": t.time_bound, "input_cost": t.input_cost,
-                         "solve_time": t.solve_time} for t in transitions.values()],
+                         "solve_time": t.solve_time, "plant_check": t.check} for t in transitions.values()],
     })
     return schedule
+
+
+def sequence_schedule(problem: SchedulingProblem, transitions: dict, settings: MILPSettings | None = None, *,
+                      progress=None) -> Schedule:
+    """The sequencing MILP over a pair table, with its certified gap.
+
+    The bound is the same sequencing MILP with every transition replaced by its bounds
+    (``time_bound``, ``objective_bound``): for planned transitions, valid for every plan on the
+    model; for plant-checked ones (whose bounds are their measured values), exact.
+    """
+    settings = (settings or MILPSettings()).check()
+    schedule = SequencingMILP(problem, transitions, settings).solve(progress=progress)
+    upper = SequencingMILP(problem, transitions, settings, relaxation=True).profit_bound()
+    gap = max(0.0, upper - schedule.profit) / max(abs(schedule.profit), 1e-9)
+    schedule.solver.update({"sequencing_gap": schedule.solver["mip_gap"], "mip_gap": gap, "profit_bound": upper})
+    return schedule
+
+
+class TransitionCheck(Protocol):
+    """What checks plans on the plant (the orchestrator's closed loop on the FMU implements it).
+
+    Indices are those of the problem's products.
+    """
+
+    rounds: int
+    """Most sequencing rounds."""
+
+    def transition(self, problem: SchedulingProblem, result: TransitionResult) -> TransitionResult:
+        """`result` run on the plant from its first product's steady state, its time and cost measured."""
+
+    def cycle(self, problem: SchedulingProblem, schedule: Schedule, table: dict) -> dict:
+        """The whole schedule (built from `table`) replayed on the plant: (a, b) -> corrected
+        result for every transition that ended later than the schedule says (empty: it keeps
+        its times)."""
+
+
+def _sequenced(problem, transitions, settings, realize, progress) -> tuple[Schedule, dict]:
+    """The sequencing MILP on the model's pair table, then (with `realize`) on the plant-checked one."""
+    schedule = sequence_schedule(problem, transitions, settings, progress=progress)
+    if realize is None:
+        return schedule, transitions
+    return realizable_schedule(problem, transitions, settings, realize, schedule, progress=progress)
+
+
+def realizable_schedule(problem: SchedulingProblem, transitions: dict, settings: MILPSettings, realize: TransitionCheck,
+                        planned: Schedule, *, progress=None) -> tuple[Schedule, dict]:
+    """A plan whose transitions the plant follows in their planned times (the plant check).
+
+    1. Every transition of the table is checked (``realize.transition``): its time becomes the
+       measured one and its bounds its measured values; one the plant cannot complete is
+       removed from the table.
+    2. Rounds of: the sequencing MILP over the table, then the plan replayed on the plant
+       (``realize.cycle``); a transition that ends later in the cycle than in the table gets
+       the time measured there.  The rounds stop when the replay confirms every time (a fixed
+       point) or after ``realize.rounds``; the last plan is returned either way, and
+       ``solver["plant_check"]`` says whether it was confirmed and what is still late.
+
+    `planned` is the model's (unchecked) plan: its profit, gap and bound are reported beside
+    the accepted plan's.  The accepted plan's ``mip_gap`` is certified for the checked table:
+    no plan built from these measured transitions makes more profit (by more than the gap).
+
+    Raises
+    ------
+    SolverFailure
+        When no sequence can be built from the transitions the plant completes (the message
+        names the transitions that failed and how far from their band the plant stayed).
+    """
+    started = time.perf_counter()
+    checking = 0.0
+    table = {}
+    for pair, result in transitions.items():
+        begun = time.perf_counter()
+        table[pair] = result if result.x is None or result.check is not None or result.end_index < 1 else \
+            realize.transition(problem, result)
+        checking += time.perf_counter() - begun
+    names = problem.product_names
+    failed = [_describe(names, r) for r in table.values() if r.check is not None and not r.check["reached"]]
+    rounds, late = [], {}
+    schedule = None
+    for _ in range(realize.rounds):
+        try:
+            schedule = sequence_schedule(problem, table, settings, progress=progress)
+        except SolverFailure as error:
+            raise SolverFailure(f"no plan the plant can follow ({error}); transitions the plant does not complete: "
+                                + ("; ".join(failed) or "none"), error.status) from None
+        begun = time.perf_counter()
+        late = realize.cycle(problem, schedule, table)
+        checking += time.perf_counter() - begun
+        rounds.append({"sequence": schedule.sequence, "profit": schedule.profit,
+                       "late": [_describe(names, r) for r in late.values()]})
+        if not late:
+            break
+        table.update(late)
+    schedule.solver["plant_check"] = {
+        "rounds": len(rounds), "confirmed": not late, "check_time_s": checking,
+        "time_s": time.perf_counter() - started, "planned_profit": planned.profit,
+        "planned_gap": planned.solver["mip_gap"], "planned_bound": planned.solver["profit_bound"],
+        "planned_sequence": planned.sequence, "not_completed": failed, "still_late": rounds[-1]["late"],
+        "history": rounds,
+        "certifies": "profit within mip_gap of the best plan built from the plant-checked transitions "
+                     "(each measured closed loop on the plant); planned_bound bounds every plan on the PWA model"}
+    return schedule, table
+
+
+def _describe(names, result: TransitionResult) -> str:
+    check = result.check or {}
+    text = f"{names[result.prev]} -> {names[result.nxt]}"
+    if not check.get("reached", True):
+        return text + (f" not in its band within {check['limit_h']:.3g} h (still {check['excess']} outside)")
+    return text + f" planned {check.get('planned_h', result.transition_time):.4g} h, measured {result.transition_time:.4g} h"
 
 
 START = "start"
@@ -368,6 +488,9 @@ def replan(problem: SchedulingProblem, model: PWAModel, x0, u0, remaining: dict[
     last_product : str, optional
         The product the plan must end with (where the next cycle starts); it is planned even
         when nothing of it is due.
+    realize : TransitionCheck, optional
+        Checks the re-plan on the plant from the measured state (:func:`realizable_schedule`);
+        `known` transitions already checked are not checked again.
 
     Returns
     -------
@@ -399,12 +522,10 @@ def replan(problem: SchedulingProblem, model: PWAModel, x0, u0, remaining: dict[
             transitions[(a, b)] = dataclasses.replace(known[(names[a], names[b])], prev=a, nxt=b)
         else:
             transitions[(a, b)] = plan_transition(sub, model, settings, a, b)
-    schedule = SequencingMILP(sub, transitions, settings).solve(progress=progress)
-    upper = SequencingMILP(sub, transitions, settings, relaxation=True).profit_bound()
+    schedule, _ = _sequenced(sub, transitions, settings, realize, progress)
     schedule.slots = schedule.slots[1:]
     for name in ("amounts", "demands"):
         schedule.economics[name].pop(START, None)
     schedule.products = [n for n in schedule.products if n != START]
-    gap = max(0.0, upper - schedule.profit) / max(abs(schedule.profit), 1e-9)
-    schedule.solver.update({"method": "re-plan", "mip_gap": gap, "profit_bound": upper, "start_state": x0.tolist()})
+    schedule.solver.update({"method": "re-plan", "start_state": x0.tolist()})
     return schedule

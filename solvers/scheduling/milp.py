@@ -746,7 +746,8 @@ def _subscribe_progress(h, progress, every: float = 0.5) -> None:
 def cycle_economics(problem: SchedulingProblem, plans: list[SlotPlan], T: float) -> dict:
     """Revenue, costs by category, inventory and profit per hour of cycle (and per cycle) of a plan.
 
-    Transition input costs integrate the planned inputs over the transition (eq. 42);
+    Transition input costs integrate the planned inputs over the transition (eq. 42), or use
+    the measured integral of a plant-checked transition (``SlotPlan.transition_use``);
     production costs use the product's steady input; inventory is
     sum_p c_p (G_p - W_p / T_c) Theta_p / 2 evaluated exactly.
     """
@@ -759,8 +760,11 @@ def cycle_economics(problem: SchedulingProblem, plans: list[SlotPlan], T: float)
     for plan in plans:
         q = products[plan.product]
         produced[plan.product] += plan.production_time
-        h = np.diff(plan.grid_times)[: plan.end_index]
-        transition_use = (plan.u[: plan.end_index] * h[:, None]).sum(axis=0)
+        if plan.transition_use is not None:
+            transition_use = plan.transition_use
+        else:
+            h = np.diff(plan.grid_times)[: plan.end_index]
+            transition_use = (plan.u[: plan.end_index] * h[:, None]).sum(axis=0)
         for i, name in enumerate(problem.input_names):
             if prices[i] > 0:
                 label = problem.input_prices[name].label

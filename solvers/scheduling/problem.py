@@ -206,6 +206,10 @@ class SchedulingProblem:
     rotated copies of every solution)."""
     last_product: str | None = None
     """Fix this product in the last slot (a re-plan ends where the next cycle starts)."""
+    production_step: float | None = None
+    """Production times Theta_s are whole multiples of this (the control step), so that with
+    transitions on the same grid (plant-checked ones are) every slot starts on the control
+    grid; None: continuous (sequencing level of the decomposition only)."""
 
     def __post_init__(self):
         self._check()
@@ -258,6 +262,8 @@ class SchedulingProblem:
                                        "(the inventory term is not a linear ratio in T_c); fix the cycle time")
         elif not self.cycle_time > 0:
             raise SolverInputError(f"cycle_time: expected a positive time, got {self.cycle_time}")
+        if self.production_step is not None and not (math.isfinite(self.production_step) and self.production_step > 0):
+            raise SolverInputError(f"production_step: expected a positive time step, got {self.production_step}")
 
     @property
     def product_names(self) -> list[str]:

@@ -55,6 +55,10 @@ class PlanEconomics:
     """Cost category of every input ('' when unpriced)."""
     cycle_time: float
     """T_c (h)."""
+    state_names: tuple[str, ...] = ()
+    """Names of x's components."""
+    input_names: tuple[str, ...] = ()
+    """Names of u's components."""
 
     @classmethod
     def from_problem(cls, problem: SchedulingProblem, cycle_time: float | None = None) -> "PlanEconomics":
@@ -68,14 +72,16 @@ class PlanEconomics:
                    demand_rate=np.array([q.demand_rate for q in made]),
                    inventory_cost=np.array([q.inventory_cost for q in made]),
                    input_price=problem.input_price_vector, input_label=labels,
-                   cycle_time=float(cycle_time if cycle_time is not None else problem.max_cycle_time))
+                   cycle_time=float(cycle_time if cycle_time is not None else problem.max_cycle_time),
+                   state_names=tuple(problem.state_names), input_names=tuple(problem.input_names))
 
     def to_dict(self) -> dict:
         return {"format": "plan-economics/1", "products": list(self.products), "x_ss": self.x_ss.tolist(),
                 "quality_margin": self.quality_margin.tolist(), "production_rate": self.production_rate.tolist(),
                 "price": self.price.tolist(), "demand_rate": self.demand_rate.tolist(),
                 "inventory_cost": self.inventory_cost.tolist(), "input_price": self.input_price.tolist(),
-                "input_label": list(self.input_label), "cycle_time": self.cycle_time}
+                "input_label": list(self.input_label), "cycle_time": self.cycle_time,
+                "state_names": list(self.state_names), "input_names": list(self.input_names)}
 
     @classmethod
     def from_dict(cls, data: dict) -> "PlanEconomics":
@@ -88,7 +94,8 @@ class PlanEconomics:
                       ("x_ss", "quality_margin", "production_rate", "price", "demand_rate", "inventory_cost",
                        "input_price")}
             economics = cls(products=products, input_label=tuple(str(v) for v in data["input_label"]),
-                            cycle_time=float(data["cycle_time"]), **arrays)
+                            cycle_time=float(data["cycle_time"]), state_names=tuple(map(str, data["state_names"])),
+                            input_names=tuple(map(str, data["input_names"])), **arrays)
         except KeyError as missing:
             raise ValueError(f"{missing.args[0]}: missing") from None
         except (TypeError, ValueError) as error:
@@ -97,8 +104,15 @@ class PlanEconomics:
         for name in ("production_rate", "price", "demand_rate", "inventory_cost"):
             if arrays[name].shape != (P,):
                 raise ValueError(f"{name}: expected {P} values, got shape {arrays[name].shape}")
-        if arrays["x_ss"].shape != (P, len(arrays["quality_margin"])):
-            raise ValueError(f"x_ss: expected shape ({P}, {len(arrays['quality_margin'])}), got {arrays['x_ss'].shape}")
+        nx, nu = len(economics.state_names), len(economics.input_names)
+        if arrays["quality_margin"].shape != (nx,):
+            raise ValueError(f"quality_margin: expected {nx} values (one per state), got shape {arrays['quality_margin'].shape}")
+        if arrays["x_ss"].shape != (P, nx):
+            raise ValueError(f"x_ss: expected shape ({P}, {nx}), got {arrays['x_ss'].shape}")
+        if arrays["input_price"].shape != (nu,) or len(economics.input_label) != nu:
+            raise ValueError(f"input_price, input_label: expected {nu} values (one per input)")
+        if not economics.cycle_time > 0 or np.any(arrays["production_rate"] <= 0):
+            raise ValueError("cycle_time, production_rate: expected positive numbers")
         return economics
 
 

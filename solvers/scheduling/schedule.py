@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["SlotPlan", "Schedule", "References"]
+__all__ = ["SlotPlan", "Schedule", "References", "transition_reference", "rate_limited"]
 
 
 @dataclass
@@ -31,7 +31,15 @@ class SlotPlan:
     u: np.ndarray
     """Planned inputs on the transition grid, shape (K, n_u) (u[k] held on [t_k, t_k+1))."""
     end_index: int
-    """k at which the transition ends (theta_s = t_k)."""
+    """k at which the planned trajectory ends (on the model, theta_s = t_k; a plant-checked
+    transition can last longer: the reference then holds the product's steady state)."""
+    transition_use: np.ndarray | None = None
+    """Integral of every input over the transition (None: from `u` on the grid)."""
+
+    @property
+    def reference_end(self) -> float:
+        """When the planned trajectory ends (h from `start`); `transition_time` may differ."""
+        return float(self.grid_times[self.end_index])
 
     @property
     def end(self) -> float:
@@ -76,6 +84,8 @@ class Schedule:
     u_ss: dict = field(default_factory=dict)
     transitions: dict = field(default_factory=dict, repr=False)
     """(from, to) product names -> the planned transition (decomposition only; reused by re-plans)."""
+    du_max: np.ndarray | None = None
+    """Largest input move per control step: the references' inputs are held to it (None: not)."""
 
     @property
     def sequence(self) -> list[str]:
@@ -94,9 +104,10 @@ class Schedule:
     def references(self, h: float) -> References:
         """x_ref, u_ref on the grid j h over one cycle.
 
-        During a transition the states are interpolated linearly between the planned grid
-        points and the input is the planned one held on its grid step; during production both
-        are the product's steady state; idle time at the end of the cycle holds the last one.
+        Each slot's reference is :func:`transition_reference` of its planned transition, then
+        the product's steady state; a step is production from the slot's `transition_time`
+        on.  Idle time at the end of the cycle holds the last product.  With `du_max`, the
+        inputs are held to the move bound (:func:`rate_limited`).
         """
         n = int(round(self.cycle_time / h))
         t = np.arange(n) * h
@@ -107,16 +118,13 @@ class Schedule:
         local = t - starts[slot_index]
         producing = np.ones(n, dtype=bool)
         for s, plan in enumerate(self.slots):
-            mine = slot_index == s
-            moving = np.flatnonzero(mine & (local < plan.transition_time - 1e-9))
-            still = np.flatnonzero(mine & (local >= plan.transition_time - 1e-9))
-            producing[moving] = False
-            for j in range(x_ref.shape[1]):
-                x_ref[moving, j] = np.interp(local[moving], plan.grid_times, plan.x[:, j])
-            step = np.clip(np.searchsorted(plan.grid_times, local[moving], side="right") - 1, 0, len(plan.u) - 1)
-            u_ref[moving] = plan.u[step]
-            x_ref[still] = self.x_ss[plan.product]
-            u_ref[still] = self.u_ss[plan.product]
+            mine = np.flatnonzero(slot_index == s)
+            x_ref[mine], u_ref[mine] = transition_reference(plan.grid_times, plan.x, plan.u, plan.end_index,
+                                                            self.x_ss[plan.product], self.u_ss[plan.product],
+                                                            local[mine], h)
+            producing[mine] = local[mine] >= plan.transition_time - 1e-9
+        if self.du_max is not None:
+            u_ref = rate_limited(u_ref, self.du_max)
         return References(time=t, x_ref=x_ref, u_ref=u_ref, slot=slot_index, producing=producing)
 
     def to_dict(self, h: float | None = None) -> dict:
@@ -147,3 +155,37 @@ class Schedule:
 
     def to_json(self, h: float | None = None) -> str:
         return json.dumps(self.to_dict(h), indent=1)
+
+
+def transition_reference(grid_times, x, u, end_index: int, x_target, u_target, local, h: float):
+    """x_ref and u_ref of one slot at the times `local` (h from the slot's start).
+
+    Until the planned trajectory ends (``grid_times[end_index]``) the states are interpolated
+    linearly between the grid points, and the inputs linearly between the centres of the grid
+    steps, sampled at the centre of every control step [t, t + h): on the geometric grid the
+    move bound between steps k - 1 and k is du_max (h_k-1 + h_k) / (2 h_0) (eq. 26), so this
+    ramp keeps every control step's move within du_max.  Afterwards both are the target's
+    steady state.
+    """
+    local = np.asarray(local, float)
+    x_ref = np.tile(np.asarray(x_target, float), (len(local), 1))
+    u_ref = np.tile(np.asarray(u_target, float), (len(local), 1))
+    if end_index < 1:
+        return x_ref, u_ref
+    times = np.asarray(grid_times, float)[: end_index + 1]
+    moving = local < times[-1] - 1e-9
+    centres = 0.5 * (times[:-1] + times[1:])
+    for j in range(x_ref.shape[1]):
+        x_ref[moving, j] = np.interp(local[moving], times, x[: end_index + 1, j])
+    for i in range(u_ref.shape[1]):
+        u_ref[moving, i] = np.interp(local[moving] + 0.5 * h, centres, u[:end_index, i])
+    return x_ref, u_ref
+
+
+def rate_limited(u, du_max) -> np.ndarray:
+    """u with every move u[j] - u[j-1] clipped to +-du_max (a forward pass from u[0])."""
+    u = np.array(u, float)
+    du = np.asarray(du_max, float)
+    for j in range(1, len(u)):
+        u[j] = np.clip(u[j], u[j - 1] - du, u[j - 1] + du)
+    return u

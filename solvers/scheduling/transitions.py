@@ -154,3 +154,8 @@ class TransitionResult:
     solve_time: float
     grid_times: np.ndarray | None = None
     """t_k of the transition's own grid, k = 0..end_index (the problem's grid, refined near the end)."""
+    input_use: np.ndarray | None = None
+    """Integral of every input over the transition, as measured by a plant check (None: the plan's)."""
+    check: dict | None = None
+    """What the plant check measured (planned and measured time, whether the band was reached
+    and how far outside it the plant stayed); None: not checked."""
