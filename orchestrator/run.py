@@ -133,7 +133,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     market = sorted(scenario.market_events, key=lambda e: e.time)
     feed_steps = {d.input: d for d in scenario.disturbances if d.kind == "step"}
     xs, us, refs, labels = [], [], [], []
-    amounts = np.zeros((2, len(names)))  # cumulative on-spec and planned amounts per product
+    amounts = np.zeros((2, len(names)))  # on-spec and planned amounts per product so far in the cycle
     started = time.perf_counter()
 
     def event(t, level, text):
@@ -176,6 +176,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     try:
         for cycle in range(cycles):
             made: dict[str, float] = {}
+            amounts[:] = 0.0
             cycle_end = (cycle + 1) * T
             if cycle > 0:
                 at_last = np.all(np.abs(x - nominal.x_ss[last]) <= problem.quality_margin)

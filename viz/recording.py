@@ -14,8 +14,10 @@ With the plan's economics (runs of both loops), also:
 
 - ``states/<name>/band_low`` and ``band_high``: the quality band of the slot's product;
 - ``schedule/producing`` (1 where the plan calls the step production) and ``schedule/cycle``;
-- ``production/<product>/on_spec`` and ``production/<product>/planned``: the cumulative amount
-  the plant made in band against the plan's;
+- ``production/<product>/on_spec`` and ``production/<product>/planned``: the amount the plant
+  made in band so far in the cycle against the plan's; ``delivery/<product>/on_spec`` and
+  ``delivery/<product>/planned``: the same as shares of the cycle's demand (products with a
+  demand), the view a person reads first;
 - ``run/economics``: the economics and bands as a JSON document (``orchestrator inspect``
   recomputes the realized figures from it and the series).
 
@@ -38,6 +40,10 @@ import numpy as np
 __all__ = ["RunRecorder", "SECONDS_PER_HOUR"]
 
 SECONDS_PER_HOUR = 3600.0
+
+#: One colour per product (its on-spec line thick, its planned line thin in the same colour).
+PRODUCT_COLORS = ([31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189], [140, 86, 75],
+                  [227, 119, 194], [127, 127, 127], [188, 189, 34], [23, 190, 207])
 
 
 class RunRecorder:
@@ -82,6 +88,8 @@ class RunRecorder:
                                 "controller/solve_time_us": base + 3}
         self.product_names = list(product_names)
         self._plan = economics is not None
+        self._demand = (np.asarray(economics["demand_rate"], float) * economics["cycle_time"] if self._plan
+                        else np.zeros(0))
         width = base + 4
         if self._plan:
             P = len(self.product_names)
@@ -96,6 +104,7 @@ class RunRecorder:
         self._times = np.empty(self.batch)
         self._count = 0
         self._closed = False
+        self._last_time: float | None = None
         self._last_lane: dict[str, float] = {}
         self._declare_series()
         if product_names:
@@ -145,31 +154,42 @@ class RunRecorder:
                              rr.SeriesLines(names=[f"{name} band ({side})"], colors=[grey], widths=[1.0]), static=True)
         for path, label in (("schedule/producing", "producing"), ("schedule/cycle", "cycle")):
             self.rec.log(path, rr.SeriesLines(names=[label]), static=True)
-        for name in self.product_names:
-            self.rec.log(f"production/{name}/on_spec", rr.SeriesLines(names=[f"{name} on spec (plant)"]), static=True)
-            self.rec.log(f"production/{name}/planned", rr.SeriesLines(names=[f"{name} planned"], colors=[grey]),
-                         static=True)
+        for p, name in enumerate(self.product_names):
+            color = PRODUCT_COLORS[p % len(PRODUCT_COLORS)]
+            for group in ("production", "delivery")[: 2 if self._demand[p] > 0 else 1]:
+                self.rec.log(f"{group}/{name}/on_spec", rr.SeriesLines(names=[f"{name} on spec (plant)"], colors=[color],
+                                                                       widths=[2.5]), static=True)
+                self.rec.log(f"{group}/{name}/planned", rr.SeriesLines(names=[f"{name} planned"], colors=[color],
+                                                                       widths=[0.8]), static=True)
 
-    def blueprint(self):
+    def blueprint(self, duration_h: float | None = None):
         """Viewer layout: states with their references and bands, inputs, amounts, piece and slot, events, plan.
 
-        Every time-series view shows the whole run on ``sim_time`` (not a window around the
-        time cursor), and the time panel opens on that timeline.
+        Every time-series view shows all the data on ``sim_time`` (not a window around the
+        time cursor), and with `duration_h` (sent again when the recording closes) its x axis
+        spans the whole run; the time panel opens on ``sim_time``.
         """
         import rerun.blueprint as rrb
 
         whole = rrb.VisibleTimeRange("sim_time", start=rrb.TimeRangeBoundary.infinite(),
                                      end=rrb.TimeRangeBoundary.infinite())
+        axis = None
+        if duration_h is not None:
+            axis = rrb.TimeAxis(view_range=rrb.TimeRange(
+                start=rrb.TimeRangeBoundary.absolute(seconds=0.0),
+                end=rrb.TimeRangeBoundary.absolute(seconds=duration_h * SECONDS_PER_HOUR)))
 
         def series(origin, name, **kwargs):
-            return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=[whole], **kwargs)
+            return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=[whole], axis_x=axis, **kwargs)
 
         states = [series(f"/states/{n}", f"{n}: plant, reference, band" if self._plan else n) for n in self.state_names]
         inputs = [series(f"/inputs/{n}", n) for n in self.input_names]
-        amounts = [series("/production", "amount made on spec against the plan")] if self._plan else []
+        amounts = ([series("/delivery", "share of the cycle's demand made on spec (plant) and planned",
+                           axis_y=rrb.ScalarAxis(range=(0.0, 1.2)))] if self._plan else [])
         return rrb.Blueprint(
             rrb.Horizontal(
-                rrb.Vertical(*states, *inputs, rrb.StateTimelineView(origin="/lanes", name="PWA piece and product"),
+                rrb.Vertical(*states, *inputs, rrb.StateTimelineView(origin="/lanes", name="PWA piece and product",
+                                                                     time_ranges=[whole], time_view=axis),
                              series("/schedule", "slot and product", contents=["/schedule/slot", "/schedule/product"])),
                 rrb.Vertical(*amounts, rrb.TextLogView(origin="/events", name="events"),
                              rrb.TextDocumentView(origin="/schedule/plan", name="schedule"),
@@ -205,6 +225,7 @@ class RunRecorder:
             row[columns["on_spec"]], row[columns["planned"]] = amounts
         self._steps[i] = step
         self._times[i] = time_h
+        self._last_time = time_h
         self._count = i + 1
         if self._count == self.batch:
             self.flush()
@@ -257,18 +278,21 @@ class RunRecorder:
         for group, names, plant, reference in (("states", self.state_names, "x", "x_ref"),
                                                ("inputs", self.input_names, "u", "u_ref")):
             for i, name in enumerate(names):
-                paths.append((f"{group}/{name}/plant", self._columns[plant].start + i))
-                paths.append((f"{group}/{name}/reference", self._columns[reference].start + i))
+                paths.append((f"{group}/{name}/plant", data[:, self._columns[plant].start + i]))
+                paths.append((f"{group}/{name}/reference", data[:, self._columns[reference].start + i]))
+        paths.extend((path, data[:, column]) for path, column in self._scalar_columns.items())
         if self._plan:
             for i, name in enumerate(self.state_names):
-                paths.append((f"states/{name}/band_low", self._columns["band_low"].start + i))
-                paths.append((f"states/{name}/band_high", self._columns["band_high"].start + i))
+                paths.append((f"states/{name}/band_low", data[:, self._columns["band_low"].start + i]))
+                paths.append((f"states/{name}/band_high", data[:, self._columns["band_high"].start + i]))
             for i, name in enumerate(self.product_names):
-                paths.append((f"production/{name}/on_spec", self._columns["on_spec"].start + i))
-                paths.append((f"production/{name}/planned", self._columns["planned"].start + i))
-        paths.extend(self._scalar_columns.items())
-        for path, column in paths:
-            self.rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=data[:, column].copy()))
+                for kind in ("on_spec", "planned"):
+                    amount = data[:, self._columns[kind].start + i]
+                    paths.append((f"production/{name}/{kind}", amount))
+                    if self._demand[i] > 0:
+                        paths.append((f"delivery/{name}/{kind}", amount / self._demand[i]))
+        for path, values in paths:
+            self.rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=values.copy()))
         self._send_lanes(data)
         self._count = 0
 
@@ -300,6 +324,8 @@ class RunRecorder:
         if self._closed:
             return self.path
         self.flush()
+        if self._last_time is not None:
+            self.rec.send_blueprint(self.blueprint(self._last_time))
         self.rec.flush()
         self.rec.disconnect()
         os.replace(self._temporary, self.path)
