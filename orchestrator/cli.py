@@ -195,11 +195,14 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
                 print(file=sys.stderr)  # end the progress line
         else:
             settings = milp_settings(scenario, time_limit=args.time_limit, gap=args.gap)
-            schedule = plan_cycle(scenario, model, settings=settings, progress=_progress_printer())
+            with _plant_check(scenario, model, args.controller) as check:
+                schedule = plan_cycle(scenario, model, settings=settings, progress=_progress_printer(), check=check)
         margin = np.array([scenario.scheduling.quality_margin[n] for n in spec.state_names])
         replay = replay_plan(schedule, plant, scenario.control.sample_time, margin)
     print(f"{scenario.name}: integrated schedule ({schedule.solver['method']}, {schedule.solver['name']})")
     print(schedule_table(schedule, replay))
+    if not args.original:
+        print(plant_check_text(schedule))
     if args.json:
         data = schedule.to_dict(scenario.control.sample_time)
         data["replay"] = [{"product": r.product, "transition_end_state": r.transition_end_state.tolist(),
@@ -450,6 +453,8 @@ def build_parser() -> argparse.ArgumentParser:
     schedule.add_argument("--gap", type=float, default=None, help="relative MIP gap (default: the scenario's)")
     schedule.add_argument("--original", action="store_true",
                           help="solve the original MINLP on the FMU's nonlinear f (CasADi + Bonmin) instead of the PWA MILP")
+    schedule.add_argument("--controller", choices=("fast", "explicit"), default="fast",
+                          help="inner-loop controller of the plant check (default fast)")
     schedule.set_defaults(handler=_cmd_schedule)
 
     run = commands.add_parser("run", help="co-simulate both loops against the FMU: schedule, MPC, rescheduling")

@@ -53,6 +53,9 @@ def test_run_siso_disturbances(tmp_path, scenario, reschedules):
     assert all(_bands_reached(recording, spec, [0.01]).values())
     data = json.loads(summary.read_text())
     assert data["steps"] == 5826 and len(data["reschedules"]) == (1 if reschedules else 0)
+    for replanned in data["reschedules"]:  # the re-plan was checked on the plant from the measured state
+        assert replanned["plant_check"]["confirmed"]
+    assert data["realized"]["worst_delivery"] >= 0.995
 
 
 def test_run_mimo_reaches_every_band_and_replans_on_a_market_event(tmp_path):
@@ -63,6 +66,52 @@ def test_run_mimo_reaches_every_band_and_replans_on_a_market_event(tmp_path):
     assert all(_bands_reached(recording, builtin_spec("mimo_cstr"), [0.05, 2.0]).values())
     causes = [text for _, _, text in recording.events if "reschedule" in text]
     assert causes and "market event" in causes[0]
+
+
+def _independent_books(recording, scenario) -> dict:
+    """On-spec amounts and profit per hour recomputed here from the raw series (not the project's accounting)."""
+    spec, economics = scenario.plant, scenario.products
+    series = recording.series
+    product = series["schedule/product"].value.astype(int)
+    h = float(np.median(np.diff(series["schedule/product"].time_h)))
+    T = scenario.scheduling.cycle_time
+    inside = np.ones(len(product), dtype=bool)
+    for j, name in enumerate(spec.state_names):
+        target = np.array([p.x[j] for p in spec.products])[product]
+        inside &= np.abs(series[f"states/{name}/plant"].value - target) <= scenario.scheduling.quality_margin[name] + 1e-12
+    made = {p.name: economics[p.name].production_rate * h * np.sum(inside & (product == i))
+            for i, p in enumerate(spec.products)}
+    revenue = sum(economics[n].price * a for n, a in made.items())
+    spent = sum(cost.price * series[f"inputs/{n}/plant"].value.sum() * h for n, cost in scenario.input_costs.items())
+    inventory = sum(economics[n].inventory_cost * (economics[n].production_rate - a / T) * a / economics[n].production_rate / 2
+                    for n, a in made.items())
+    return {"made": made, "demand": {n: economics[n].demand_rate * T for n in made},
+            "profit": (revenue - spent) / T - inventory}
+
+
+@pytest.mark.parametrize("name", ["siso_nominal", "mimo_paper"])
+def test_undisturbed_cycle_delivers_the_accepted_plan(tmp_path, name):
+    """Issue 13's bar, read back from the recording: demand on spec, realized profit at the plan's, no re-plan."""
+    save, summary = tmp_path / "run.rrd", tmp_path / "run.json"
+    result = _cli("run", name, "--save", save, "--json", summary)
+    assert result.returncode == 0, result.stderr
+    scenario = load_scenario(name)
+    data = json.loads(summary.read_text())
+    recording = read_recording(save)
+    books = _independent_books(recording, scenario)
+    for product, amount in books["made"].items():
+        assert amount >= 0.995 * books["demand"][product], product
+    plan = data["nominal"]["economics"]["profit"]
+    assert abs(books["profit"] - plan) <= 0.01 * abs(plan)
+    assert data["reschedules"] == [] and summarize(recording)["reschedules"] == []
+    assert data["nominal"]["solver"]["plant_check"]["confirmed"]
+    # the run's own figures and inspect's (from the recording) agree with these
+    assert data["realized"]["profit"] == pytest.approx(books["profit"], rel=1e-9)
+    assert summarize(recording)["realized"]["profit"] == pytest.approx(books["profit"], rel=1e-9)
+    h = scenario.control.sample_time
+    for slot in data["nominal"]["slots"]:  # slots start on the control grid
+        assert slot["start"] / h == pytest.approx(round(slot["start"] / h), abs=1e-6)
+    assert "realized, cycle 1" in result.stdout and "plant check: 1 round(s), confirmed" in result.stdout
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,100 @@
+"""The plant check (orchestrator.plant_check): plans measured on the FMU before they are accepted."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from orchestrator import load_scenario
+from orchestrator.identification import identify_plant
+from orchestrator.plant_check import plant_check
+from orchestrator.planning import milp_settings, plan_cycle, scheduling_problem
+from orchestrator.run import inner_controller, run_cycles
+from plant_models import open_plant
+from solvers.errors import SolverFailure
+from solvers.scheduling import ProductData, realizable_schedule
+from solvers.scheduling.schedule import rate_limited, transition_reference
+from solvers.scheduling.transitions import TransitionResult
+
+
+@pytest.fixture(scope="module")
+def mimo():
+    scenario = load_scenario("mimo_paper")
+    with open_plant(scenario.plant) as plant:
+        model = identify_plant(scenario, plant).model
+    with plant_check(scenario, model) as check:
+        accepted = plan_cycle(scenario, model, check=check)
+    return scenario, model, accepted
+
+
+def test_measured_transitions_replace_the_models(mimo):
+    scenario, _, accepted = mimo
+    h = scenario.control.sample_time
+    checks = {pair: t.check for pair, t in accepted.transitions.items()}
+    assert all(c is not None and c["reached"] for c in checks.values())
+    for result in accepted.transitions.values():  # measured on the control grid, bounds are the measured values
+        assert result.transition_time / h == pytest.approx(round(result.transition_time / h), abs=1e-9)
+        assert result.time_bound == result.transition_time
+    # the model's transitions are faster than the plant's somewhere (the issue: B -> A in one step)
+    assert any(c["measured_h"] > c["planned_h"] + h / 2 for c in checks.values())
+    report = accepted.solver["plant_check"]
+    assert report["confirmed"] and report["rounds"] >= 1 and report["check_time_s"] > 0
+    for slot in accepted.slots:
+        assert slot.transition_time == accepted.transitions[(accepted.slots[accepted.slots.index(slot) - 1].product,
+                                                              slot.product)].transition_time
+
+
+def test_the_run_makes_every_planned_hour_on_spec(mimo):
+    """An independent path (the run's loop, not the check's replay): no production step off spec."""
+    scenario, model, accepted = mimo
+    with open_plant(scenario.plant) as plant:
+        result = run_cycles(scenario, plant, model, inner_controller("fast", scenario, model), accepted,
+                            scheduling_problem(scenario, model), milp_settings(scenario))
+    for slot in result.realized["slots"]:
+        assert slot["off_spec"] == 0.0, slot
+    h = scenario.control.sample_time
+    planned = {s.product: s.start + s.transition_time for s in accepted.slots}
+    for slot in result.realized["slots"]:  # in band at the end of the first planned production step
+        assert slot["first_in_band_h"] <= planned[slot["product"]] + h + 1e-9
+
+
+def test_references_keep_the_move_bound(mimo):
+    scenario, _, accepted = mimo
+    refs = accepted.references(scenario.control.sample_time)
+    moves = np.abs(np.diff(refs.u_ref, axis=0))
+    assert np.all(moves <= scenario.plant.du_max * (1 + 1e-9))
+    siso = load_scenario("siso_paper")
+    h = siso.control.sample_time
+    grid = np.concatenate([[0.0], np.cumsum(h * 1.5 ** np.arange(8))])  # geometric steps as on the MILP's grid
+    u = np.array([[0.0], [200.0], [500.0], [950.0], [1600.0], [2000.0], [2400.0], [2600.0]])
+    _, u_ref = transition_reference(grid, np.zeros((9, 1)), u, 8, [0.5], [2500.0], np.arange(200) * h, h)
+    # within the grid: moves no larger than the MILP's bound scaled by the step (eq. 26 on the geometric grid)
+    assert np.max(np.abs(np.diff(u_ref[: int(grid[-1] / h)], axis=0))) <= 200.0 + 1e-9
+    assert np.max(np.abs(np.diff(rate_limited(u_ref, [200.0]), axis=0))) <= 200.0 + 1e-9
+
+
+def test_a_transition_the_plant_cannot_complete_is_named():
+    """C_R = 0.8 needs Q = 25,600 L/h at steady state, beyond the 3000 L/h bound: never reached."""
+    scenario = load_scenario("siso_paper")
+    with open_plant(scenario.plant) as plant:
+        model = identify_plant(scenario, plant).model
+    problem = scheduling_problem(scenario, model)
+    a = problem.products[0]
+    x = ProductData("X", np.array([0.8]), np.array([3000.0]), production_rate=1.0, demand_rate=1.0, price=1.0)
+    problem = dataclasses.replace(problem, products=(a, x), n_slots=2, first_product="A")
+    h = scenario.control.sample_time
+    grid = np.arange(11) * h
+
+    def planned(prev, nxt, start, end):
+        states = np.linspace(start, end, 11)[:, None]
+        return TransitionResult(prev, nxt, "Optimal", states, np.full((10, 1), 3000.0 if nxt else 10.0), 10, 10 * h,
+                                0.0, 10 * h, 0.0, 0.0, grid)
+
+    table = {(0, 1): planned(0, 1, a.x_ss[0], 0.8), (1, 0): planned(1, 0, 0.8, a.x_ss[0])}
+    with plant_check(scenario, model) as check:
+        failed = check.transition(problem, table[(0, 1)])
+        assert failed.x is None and not failed.check["reached"] and np.isinf(failed.transition_time)
+        assert failed.check["excess"][0] > 0.2  # the plant stays near C_R 0.52 at full flow
+        schedule = plan_cycle(scenario, model, check=None)
+        with pytest.raises(SolverFailure, match=r"A -> X not in its band within .* h \(still \[0\.\d+\] outside\)"):
+            realizable_schedule(problem, table, milp_settings(scenario), check, schedule)
