@@ -3,8 +3,11 @@
 For each case, in one run: the decomposition (transitions per pair + sequencing MILP, the
 default; gap certified by the relaxed sequencing MILP) and, as the baseline, the full problem
 (43) in both encodings with HiGHS, started from the decomposition's plan and given the same
-wall time: its size, status, best profit and gap.  Targets (issue 4): SISO to a 1 % gap in
-30 s or less; MIMO in 3 s or less.  The paper: 334.6 s at 1.19 % (SISO), 14.1 s (MIMO).
+wall time: its size, status, best profit and gap.  Targets (issues 4 and 13): SISO to a 1 %
+gap in 30 s or less; MIMO in 3 s or less, the plant check included (its time reported apart:
+every transition closed loop on the FMU, then the cycle replayed).  The accepted plan is run
+for one undisturbed cycle on the FMU: its realized profit against the plan's (issue 13: within
+1 %, every product delivered to 99.5 %).  The paper: 334.6 s at 1.19 % (SISO), 14.1 s (MIMO).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import numpy as np
 
 from orchestrator import load_scenario
 from orchestrator.identification import identify_plant
+from orchestrator.plant_check import plant_check
 from orchestrator.planning import milp_settings, scheduling_problem
 from plant_models import open_plant
 from solvers.scheduling import IntegratedMILP, MILPSettings, solve_schedule
@@ -49,13 +53,15 @@ def run() -> dict:
             model = identify_plant(scenario, plant).model
         identification = time.perf_counter() - started
         problem = scheduling_problem(scenario, model)
-        started = time.perf_counter()
-        schedule = solve_schedule(problem, model, milp_settings(scenario))
-        wall = time.perf_counter() - started
+        with plant_check(scenario, model) as check:
+            started = time.perf_counter()
+            schedule = solve_schedule(problem, model, milp_settings(scenario), realize=check)
+            wall = time.perf_counter() - started
         gap = float(schedule.solver["mip_gap"])
         target = TARGETS[name]
         entry = {
             "identification_s": identification,
+            "plant_check": _check_figures(scenario, model, schedule, wall),
             "decomposition": {"wall_s": wall, "transitions_s": schedule.solver["transition_time"],
                               "sequencing_s": schedule.solver["solve_time"], "gap": gap,
                               "profit": float(schedule.profit), "profit_bound": float(schedule.solver["profit_bound"]),
@@ -71,6 +77,23 @@ def run() -> dict:
             full["gap_ratio_vs_decomposition"] = full["gap"] / max(gap, 1e-12) if full["gap"] is not None else None
         out[name] = entry
     return out
+
+
+def _check_figures(scenario, model, schedule, wall: float) -> dict:
+    """What the plant check cost (time, profit) and what the plant then made of the accepted plan."""
+    from orchestrator.reproduce import realized_cycle
+
+    check = schedule.solver["plant_check"]
+    realized = realized_cycle(scenario, model, schedule)
+    cycle = realized["cycles"][0]
+    return {"check_s": check["check_time_s"], "check_over_planning_without_it": check["check_time_s"] / (wall - check["check_time_s"]),
+            "rounds": check["rounds"], "confirmed": check["confirmed"],
+            "unchecked": {"profit": check["planned_profit"], "gap": check["planned_gap"], "sequence": check["planned_sequence"]},
+            "accepted_over_unchecked_profit": schedule.profit / check["planned_profit"],
+            "realized_profit": cycle["profit"], "realized_over_planned_profit": cycle["profit"] / schedule.profit,
+            "worst_delivery": realized["worst_delivery"],
+            "met": {"realized_within_1pc": bool(abs(cycle["profit"] / schedule.profit - 1) <= 0.01),
+                    "delivered_99_5pc": bool(realized["worst_delivery"] >= 0.995)}}
 
 
 def run_minlp() -> dict:

@@ -21,6 +21,7 @@ from solvers.pwa import PWAModel, identify
 from .identification import identify_plant
 from .output import jsonable, write_atomically
 from .planning import milp_settings, plan_cycle, plan_cycle_original, scheduling_problem
+from .plant_check import plant_check
 from .run import inner_controller, run_cycles
 from .scenario import Disturbance, load_scenario
 from .transition_study import PAPER_TABLE9, compare_controllers
@@ -165,6 +166,37 @@ def _schedule_rows(schedule, paper: dict) -> list[dict]:
     return rows
 
 
+def realized_cycle(scenario, model, schedule) -> dict:
+    """One undisturbed cycle of `schedule` under both loops on the FMU: the realized figures (no re-plan)."""
+    quiet = dataclasses.replace(scenario, disturbances=(), market_events=(),
+                                control=dataclasses.replace(scenario.control, threshold=1e9))
+    with open_plant(quiet.plant) as plant:
+        result = run_cycles(quiet, plant, model, inner_controller("fast", quiet, model), schedule,
+                            scheduling_problem(quiet, model), milp_settings(quiet))
+    return result.realized
+
+
+def _realized_rows(schedule, realized: dict, label: str) -> list[dict]:
+    """The plan's profit beside what the plant made of it (and, for a checked MILP, the model's unchecked plan)."""
+    rows = []
+    check = schedule.solver.get("plant_check")
+    if check is not None:
+        rows += [_row(f"{label}: profit of the model's plan, unchecked ($/h)", None, check["planned_profit"],
+                      f"sequence {'-'.join(check['planned_sequence'])}, certified gap {check['planned_gap']:.2%} "
+                      "on the PWA model"),
+                 _row(f"{label}: plant check ({check['rounds']} round(s)) time (s)", None, check["check_time_s"],
+                      "every transition closed loop on the FMU, then the cycle replayed; "
+                      + ("confirmed" if check["confirmed"] else "NOT confirmed"))]
+    cycle = realized["cycles"][0]
+    worst = min(cycle["products"].items(), key=lambda item: item[1]["delivered"])
+    rows += [_row(f"{label}: profit planned / realized on the FMU ($/h)", None,
+                  f"{schedule.profit:.2f} / {cycle['profit']:.2f}",
+                  f"one cycle, no disturbance, fast MPC; realized {(cycle['profit'] - schedule.profit) / abs(schedule.profit):+.2%}"),
+             _row(f"{label}: least-delivered product on spec (share of demand)", None, worst[1]["delivered"],
+                  f"{worst[0]}; off spec in all: {sum(p['off_spec'] for p in cycle['products'].values()):.4g}")]
+    return rows
+
+
 def _comparison_rows(milp, minlp, paper_minlp: dict | None) -> list[dict]:
     """The original MINLP's column beside the paper's, and the MILP against it (same data, same run)."""
     rows = [_row("MINLP: " + r["quantity"], r["paper"], r["project"],
@@ -190,7 +222,8 @@ def _finer_model_rows(minlp, numbers: dict) -> list[dict]:
     scenario = load_scenario("siso_fine")
     with open_plant(scenario.plant) as plant:
         model = identify_plant(scenario, plant).model
-    fine = plan_cycle(scenario, model)
+    with plant_check(scenario, model) as check:
+        fine = plan_cycle(scenario, model, check=check)
     numbers["milp_siso_fine"] = fine.to_dict()
     note = "siso_fine: 64 PWA cells, transition ends refined, transition MILPs in 2 processes (docs/scheduling.md)"
     return [_row("MILP on the finer model: profit ($/h)", None, fine.profit, note),
@@ -210,13 +243,17 @@ def schedules(original: bool = True) -> dict:
         scenario = load_scenario(name)
         with open_plant(scenario.plant) as plant:
             model = identify_plant(scenario, plant).model
-        schedule = plan_cycle(scenario, model)
-        section = {"title": title, "rows": _schedule_rows(schedule, paper), "figures": [],
-                   "numbers": {"milp": schedule.to_dict()}}
+        with plant_check(scenario, model) as check:
+            schedule = plan_cycle(scenario, model, check=check)
+        realized = realized_cycle(scenario, model, schedule)
+        section = {"title": title, "rows": _schedule_rows(schedule, paper) + _realized_rows(schedule, realized, "MILP"),
+                   "figures": [], "numbers": {"milp": schedule.to_dict(), "milp_realized": realized}}
         if original:
             minlp = plan_cycle_original(scenario, model)
-            section["rows"] += _comparison_rows(schedule, minlp, paper_minlp)
-            section["numbers"]["minlp"] = minlp.to_dict()
+            minlp_realized = realized_cycle(scenario, model, minlp)
+            section["rows"] += (_comparison_rows(schedule, minlp, paper_minlp)
+                                + _realized_rows(minlp, minlp_realized, "MINLP"))
+            section["numbers"].update(minlp=minlp.to_dict(), minlp_realized=minlp_realized)
             if name == "siso_paper":
                 section["rows"] += _finer_model_rows(minlp, section["numbers"])
         out[name] = (scenario, model, schedule, section)
@@ -267,18 +304,21 @@ def runs(out: Path, planned: dict) -> dict:
     for name, title, paper_outcome, base in cases:
         scenario = load_scenario(name)
         _, model, nominal, _ = planned[base]
-        with open_plant(scenario.plant) as plant:
+        with open_plant(scenario.plant) as plant, plant_check(scenario, model) as check:
             result = run_cycles(scenario, plant, model, inner_controller("fast", scenario, model), nominal,
                                 scheduling_problem(scenario, model), milp_settings(scenario),
-                                known_transitions=nominal.transitions)
+                                known_transitions=nominal.transitions, check=check)
         figure = f"{name}.png"
         hours = 6.0 if name.startswith("siso") else 2.0
         _plot_run(result, nominal, scenario.plant, out / figure, title, hours)
         figures.append(figure)
         outcome = ("rescheduled: " + ", ".join("-".join(r["sequence"]) for r in result.reschedules)) if result.reschedules else "absorbed"
-        numbers[name] = {"reschedules": result.reschedules, "max_deviation": result.max_deviation}
-        if paper_outcome:
-            rows.append(_row(title, paper_outcome, outcome, f"largest deviation {result.max_deviation:.3g}"))
+        numbers[name] = {"reschedules": result.reschedules, "max_deviation": result.max_deviation,
+                         "realized": result.realized}
+        cycle = result.realized["cycles"][0]
+        note = (f"largest deviation {result.max_deviation:.3g}; realized profit {cycle['profit']:.2f} $/h "
+                f"(plan {nominal.profit:.2f}), least delivered on spec {result.realized['worst_delivery']:.2%}")
+        rows.append(_row(title, paper_outcome or None, outcome, note))
     return {"title": "Figs. 10-12: the two loops on the FMU (and the MIMO cycle)", "rows": rows, "figures": figures, "numbers": numbers}
 
 
@@ -360,15 +400,6 @@ def table9(out: Path) -> dict:
 # ---------------------------------------------------------------------- the threshold study
 
 
-def realized_profit(result, problem, hours: float) -> float:
-    """Profit per hour a run actually made: in-band production sold, all input used paid."""
-    prices = {q.name: q.price for q in problem.products}
-    revenue = sum(prices[name] * amount for made in result.made for name, amount in made.items())
-    h = problem.grid.first_step
-    spent = float((result.u * problem.input_price_vector).sum() * h)
-    return (revenue - spent) / hours
-
-
 def _threshold_case(case: tuple) -> dict:
     """One (magnitude, time) of the sweep: the run without and with rescheduling (in a worker process)."""
     size, at, nominal = case
@@ -383,17 +414,14 @@ def _threshold_case(case: tuple) -> dict:
         scenario = dataclasses.replace(
             base, disturbances=(Disturbance(input="d_C_R", time=at, size=size, kind="pulse"),),
             control=dataclasses.replace(base.control, threshold=threshold))
-        with open_plant(scenario.plant) as plant:
+        with open_plant(scenario.plant) as plant, plant_check(scenario, model) as check:
             result = run_cycles(scenario, plant, model, inner_controller("fast", scenario, model), nominal, problem,
-                                single_thread, known_transitions=nominal.transitions)
-        out[label] = realized_profit(result, problem, nominal.cycle_time)
+                                single_thread, known_transitions=nominal.transitions, check=check)
+        cycle = result.realized["cycles"][0]
+        out[label] = cycle["profit"]
         out[label + "_reschedules"] = len(result.reschedules)
-        made = result.made[0] if result.made else {}
-        out[label + "_shortfall"] = {q.name: max(0.0, q.demand_rate * nominal.cycle_time - made.get(q.name, 0.0))
-                                     for q in problem.products}
-    demand = {q.name: q.demand_rate * nominal.cycle_time for q in problem.products}
-    for label in ("mpc_only", "rescheduled"):
-        out[label + "_undelivered"] = max(out[label + "_shortfall"][n] / demand[n] for n in demand if demand[n] > 0)
+        out[label + "_shortfall"] = {n: p["undelivered"] for n, p in cycle["products"].items()}
+        out[label + "_undelivered"] = 1.0 - result.realized["worst_delivery"]
     out["rescheduling_helps"] = rescheduling_helps(out)
     return out
 
@@ -427,9 +455,10 @@ def threshold_study(nominal, quick: bool, workers: int = 2) -> dict:
     """Disturbance magnitudes and times swept on the SISO case (paper: 0.05-0.09, 0.08 chosen).
 
     Each case runs one cycle twice on the FMU: the MPC alone (no rescheduling), and with a
-    re-plan as soon as the disturbance is seen.  Rescheduling helps when the re-planned run
-    delivers more of the cycle's demands, or as much at a higher realized profit (in-band
-    production sold, all input paid; see `rescheduling_helps`).  The suggested threshold is the smallest magnitude at which rescheduling raises the profit in
+    re-plan (checked on the plant) as soon as the disturbance is seen.  Rescheduling helps when
+    the re-planned run delivers more of the cycle's demands on spec, or as much at a higher
+    realized profit (:func:`solvers.scheduling.realized_accounting`: on-spec production sold,
+    every input applied paid; see `rescheduling_helps`).  The suggested threshold is the smallest magnitude at which rescheduling raises the profit in
     at least half of the cases.  The cases run in parallel over local processes.
     """
     sizes = (-0.09, 0.09) if quick else (-0.09, -0.06, -0.03, -0.01, 0.01, 0.03, 0.06, 0.09)

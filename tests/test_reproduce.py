@@ -25,8 +25,12 @@ def test_reproduce_quick_writes_the_report(tmp_path):
     assert fig2["outer slope"] == pytest.approx(7.431, abs=2e-3) and fig2["middle slope"] == pytest.approx(0.757, abs=2e-3)
     runs = sections["Figs. 10-12: the two loops on the FMU (and the MIMO cycle)"]["numbers"]
     assert not runs["siso_fig10"]["reschedules"] and runs["siso_fig11"]["reschedules"]
-    mimo = {r["quantity"]: r["project"] for r in sections["Table 6: MIMO integrated problem"]["rows"]}
-    assert mimo["sequence"] == "C-A-B"
+    table6 = sections["Table 6: MIMO integrated problem"]
+    mimo = {r["quantity"]: r["project"] for r in table6["rows"]}
+    assert sorted(mimo["sequence"].split("-")) == ["A", "B", "C"]
+    assert table6["numbers"]["milp"]["solver"]["plant_check"]["planned_sequence"] == ["C", "A", "B"]  # the model's
+    realized = table6["numbers"]["milp_realized"]["cycles"][0]
+    assert realized["profit"] == pytest.approx(table6["numbers"]["milp"]["economics"]["profit"], rel=0.01)
     cases = sections["Threshold study (SISO)"]["numbers"]["cases"]
     assert len(cases) == 2 and all(c["rescheduled_reschedules"] >= 1 and c["mpc_only_reschedules"] == 0 for c in cases)
 
