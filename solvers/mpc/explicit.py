@@ -89,6 +89,10 @@ class ExplicitMPC:
         self._u_min, self._u_max = self.fast.u_bounds[:, 0].copy(), self.fast.u_bounds[:, 1].copy()
         self.laws: dict[tuple, ExplicitLaw] = {}
 
+    def reset(self) -> None:
+        """Forget the bias estimate and the last prediction (the laws are kept)."""
+        self.fast.reset()
+
     def prepare(self, piece: int, target) -> ExplicitLaw:
         """Solve (offline) the mpQP of `piece` with the fixed `target`; cached."""
         target = np.asarray(target, dtype=float)
