@@ -98,3 +98,43 @@ def test_a_transition_the_plant_cannot_complete_is_named():
         schedule = plan_cycle(scenario, model, check=None)
         with pytest.raises(SolverFailure, match=r"A -> X not in its band within .* h \(still \[0\.\d+\] outside\)"):
             realizable_schedule(problem, table, milp_settings(scenario), check, schedule)
+
+
+class _SlowerEveryReplay:
+    """A TransitionCheck whose replay always finds the plan's first transition one step late.
+
+    It tests the round limit of the fixed point (solvers.scheduling.realizable_schedule), not a
+    plant: every time it reports comes from the table it is given.
+    """
+
+    rounds = 3
+
+    def __init__(self, h):
+        self.h = h
+
+    def transition(self, problem, result):
+        check = {"planned_h": result.transition_time, "measured_h": result.transition_time, "reached": True}
+        return dataclasses.replace(result, check=check)
+
+    def cycle(self, problem, schedule, table):
+        names = problem.product_names
+        pair = (names.index(schedule.slots[-1].product), names.index(schedule.slots[0].product))
+        late = table[pair]
+        theta = late.transition_time + self.h
+        return {pair: dataclasses.replace(late, transition_time=theta, time_bound=theta,
+                                          check={**late.check, "measured_h": theta})}
+
+
+def test_an_unconfirmed_plan_is_returned_with_what_is_still_late(mimo):
+    scenario, model, _ = mimo
+    problem = scheduling_problem(scenario, model)
+    from solvers.scheduling import plan_transitions
+
+    settings = milp_settings(scenario)
+    table = plan_transitions(problem, model, settings)
+    unchecked = plan_cycle(scenario, model)
+    schedule, final = realizable_schedule(problem, table, settings, _SlowerEveryReplay(0.02), unchecked)
+    report = schedule.solver["plant_check"]
+    assert report["rounds"] == 3 and not report["confirmed"]
+    assert report["still_late"] and " -> " in report["still_late"][0] and "measured" in report["still_late"][0]
+    assert len(report["history"]) == 3 and report["planned_profit"] == unchecked.profit

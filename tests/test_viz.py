@@ -112,3 +112,47 @@ def test_recorder_serves_live_and_still_saves(tmp_path):
             lanes[chunk.entity_path] = lanes.get(chunk.entity_path, 0) + chunk.num_rows
     # state lanes hold only the changes: pieces 0, 1, 2 and products P, Q
     assert lanes == {"/lanes/pwa_piece": 3, "/lanes/product": 2}
+
+
+def _planned_recording(path, economics: dict, steps: int = 6):
+    """A recording with the plan's series: product 0 (A) made in band for the last half of the steps."""
+    with RunRecorder(path, state_names=["C_b", "T_l"], input_names=["F_l", "F_c"], product_names=["A", "B"],
+                     economics=economics, batch=4) as recorder:
+        for k in range(steps):
+            x = np.array([1.0, 290.0]) if k >= steps // 2 else np.array([1.5, 300.0])
+            recorder.log_step(k + 1, (k + 1) * 0.02, x, x, np.array([1829.0, 774.0]), np.array([1829.0, 774.0]),
+                              piece=0, slot=1, product=0, producing=k >= 2, cycle=0,
+                              band=(np.array([0.95, 288.0]), np.array([1.05, 292.0])),
+                              amounts=np.zeros((2, 2)))
+
+
+def _economics(**changes) -> dict:
+    data = {"format": "plan-economics/1", "products": ["A", "B"], "x_ss": [[1.0, 290.0], [1.3, 310.0]],
+            "quality_margin": [0.05, 2.0], "production_rate": [1829.0, 1266.0], "price": [17.0, 25.0],
+            "demand_rate": [110.0, 120.0], "inventory_cost": [0.0, 0.0], "input_price": [10.0, 3.0],
+            "input_label": ["raw material", "utility"], "cycle_time": 0.12, "state_names": ["C_b", "T_l"],
+            "input_names": ["F_l", "F_c"]}
+    data.update(changes)
+    return data
+
+
+def test_inspect_recomputes_what_the_plant_made(tmp_path):
+    _planned_recording(tmp_path / "plan.rrd", _economics())
+    recording = read_recording(tmp_path / "plan.rrd")
+    assert "delivery/A/on_spec" in recording.series and "states/C_b/band_low" in recording.series
+    realized = summarize(recording)["realized"]
+    a = realized["cycles"][0]["products"]["A"]
+    assert a["on_spec"] == pytest.approx(3 * 0.02 * 1829.0) and a["off_spec"] == pytest.approx(1 * 0.02 * 1829.0)
+    spent = (10.0 * 1829.0 + 3.0 * 774.0) * 6 * 0.02
+    assert realized["profit"] == pytest.approx((17.0 * a["on_spec"] - spent) / 0.12)
+    result = subprocess.run([sys.executable, "-m", "orchestrator", "inspect", str(tmp_path / "plan.rrd")],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0 and "read from the recording" in result.stdout and "A: on spec 109.74" in result.stdout
+
+
+def test_a_malformed_economics_document_is_one_line(tmp_path):
+    _planned_recording(tmp_path / "bad.rrd", _economics(price=[17.0]))
+    result = subprocess.run([sys.executable, "-m", "orchestrator", "inspect", str(tmp_path / "bad.rrd")],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2 and "run/economics: price: expected 2 values" in result.stderr
+    assert "Traceback" not in result.stderr
