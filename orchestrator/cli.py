@@ -355,6 +355,39 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .sweep import expand, load_sweep, run_sweep
+
+    spec = load_sweep(args.sweep)
+    if args.workers < 1:
+        raise UserError(f"--workers: expected at least 1, got {args.workers}")
+    out = args.out or Path("runs") / "sweeps" / spec.name
+    cases = expand(spec)
+    where = f"scheduler {args.scheduler}" if args.scheduler else f"{args.workers} local worker(s)"
+    print(f"sweep {spec.name}: {len(cases)} cases on {where}, rows in {out / 'rows.csv'}", flush=True)
+    outcome = run_sweep(spec, out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+                        progress=_sweep_printer())
+    print(f"  {outcome.ran} ran, {outcome.skipped} already done, {outcome.failed} failed, {outcome.wall_s:.1f} s"
+          + (" - interrupted (every finished row kept)" if outcome.interrupted else ""))
+    if outcome.rows:
+        print(f"  table {out / 'results.parquet'}, summary {out / 'summary.md'}, figure {out / 'summary.png'}")
+    return 130 if outcome.interrupted else 0
+
+
+def _sweep_printer():
+    """Cases done, failed, rate and time left, on a terminal."""
+    if not sys.stderr.isatty():
+        return None
+
+    def show(done: int, failed: int, total: int, elapsed: float) -> None:
+        rate = done / max(elapsed, 1e-9)
+        left = (total - done) / rate if rate > 0 else float("nan")
+        end = "\n" if done >= total else ""
+        print(f"\r  {done}/{total} cases, {failed} failed, {rate:.2f} cases/s, about {left:.0f} s left   ", end=end,
+              file=sys.stderr, flush=True)
+    return show
+
+
 def _step_printer(h: float):
     """Progress of a co-simulation on a terminal: step count and simulated time."""
     if not sys.stderr.isatty():
@@ -474,6 +507,15 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--out", type=Path, default=Path("results/reproduce"), help="report folder")
     reproduce.add_argument("--quick", action="store_true", help="small variants (about a minute)")
     reproduce.set_defaults(handler=_cmd_reproduce)
+
+    sweep = commands.add_parser("sweep", help="run many cases of a scenario on Dask (local workers or a cluster)")
+    sweep.add_argument("sweep", type=Path, help="the sweep file (TOML)")
+    sweep.add_argument("--workers", type=int, default=2, help="local worker processes (default 2)")
+    sweep.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://10.0.0.5:8786")
+    sweep.add_argument("--out", type=Path, help="results folder (default runs/sweeps/<name>)")
+    sweep.add_argument("--resume", action="store_true",
+                       help="add to a folder holding another definition's rows (its finished cases are skipped)")
+    sweep.set_defaults(handler=_cmd_sweep)
 
     inspect = commands.add_parser("inspect", help="summarize a run's Rerun recording (read from the .rrd itself)")
     inspect.add_argument("recording", type=Path, help="the .rrd file")

@@ -37,8 +37,9 @@ def check_writable(path: str | Path) -> Path:
     return path
 
 
-def write_atomically(path: str | Path, write) -> None:
-    """Call ``write(handle)`` on a temporary file beside `path`, then rename it into place.
+def write_atomically(path: str | Path, write, *, binary: bool = False) -> None:
+    """Call ``write(handle)`` on a temporary file beside `path` (text, or bytes with `binary`), then
+    rename it into place.
 
     Raises
     ------
@@ -48,7 +49,7 @@ def write_atomically(path: str | Path, write) -> None:
     path = check_writable(path)
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".partial")
     try:
-        with os.fdopen(handle, "w", newline="") as stream:
+        with (os.fdopen(handle, "wb") if binary else os.fdopen(handle, "w", newline="")) as stream:
             write(stream)
         os.chmod(temporary, default_file_mode())
         os.replace(temporary, path)

@@ -14,7 +14,7 @@ from plant_models.tomlcheck import TomlTable, read_toml
 
 from .errors import UserError
 
-__all__ = ["Scenario", "MarketEvent", "SchedulingConfig", "ProductEconomics", "InputCost", "ControlSettings", "SimulationSettings", "IdentificationConfig", "CampaignStep", "Disturbance", "load_scenario", "resolve_scenario",
+__all__ = ["Scenario", "MarketEvent", "SchedulingConfig", "ProductEconomics", "InputCost", "ControlSettings", "SimulationSettings", "IdentificationConfig", "CampaignStep", "Disturbance", "load_scenario", "resolve_scenario", "scenario_source", "scenario_from_data",
            "SCENARIOS_DIR", "DEFAULT_SCENARIO"]
 
 SCENARIOS_DIR = Path(__file__).resolve().parent.parent / "scenarios"
@@ -231,8 +231,20 @@ def resolve_scenario(argument: str | None) -> Path:
 
 def load_scenario(argument: str | Path | None = None) -> Scenario:
     """Read and check a scenario; every error names the file and the field."""
+    data, path = scenario_source(argument)
+    return scenario_from_data(data, path)
+
+
+def scenario_source(argument: str | Path | None = None) -> tuple[dict, Path]:
+    """A scenario's TOML data with its base merged in, and its file (see :func:`scenario_from_data`)."""
     path = resolve_scenario(str(argument) if argument is not None else None)
-    root = TomlTable(_with_base(read_toml(path), path), f"{path}:")
+    return _with_base(read_toml(path), path), path
+
+
+def scenario_from_data(data: dict, path: Path) -> Scenario:
+    """Check scenario data (as :func:`scenario_source` gives it, maybe edited); errors name `path` and the field."""
+    path = Path(path)
+    root = TomlTable(data, f"{path}:")
     meta = root.table("scenario")
     name = meta.string("name", path.stem)
     description = meta.string("description", "")

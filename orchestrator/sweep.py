@@ -1,0 +1,646 @@
+"""`orchestrator sweep`: many closed-loop runs on Dask distributed, local by default.
+
+A sweep file names a base scenario, the scenario fields to vary (grids, zipped grids, seeded
+uniform draws) and the controllers; every case is a full `run` on the FMU (plan checked on the
+plant, both loops, realized accounting).  The engine is Dask distributed: an embedded
+``LocalCluster`` by default, or any scheduler (``dask scheduler`` / ``dask worker``,
+dask-jobqueue, dask-kubernetes) through ``--scheduler ADDRESS``.
+
+Data flow: the client reads the FMU (its bytes) and identifies the PWA model (from the cache),
+and scatters both once; one *plan* task per distinct planning configuration solves and checks
+the nominal schedule on a worker; every *case* task runs one scenario with that plan and returns
+a row.  Workers need only the installed package: the FMU is written to the worker's temporary
+folder from the bytes it receives.
+
+Rows are appended to ``OUT/rows.csv`` as cases finish (a case that fails is a row with its
+one-line error; a worker that dies has its tasks retried by Dask); rerunning the same sweep skips
+the finished cases.  At the end (or on Ctrl-C) ``results.parquet``, ``summary.md`` and
+``summary.png`` are written atomically.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import dataclasses
+import hashlib
+import itertools
+import json
+import logging
+import os
+import re
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from plant_models import PlantModelError, SpecError, ensure_fmu
+from plant_models.tomlcheck import TomlTable, read_toml
+from solvers.errors import SolverFailure, SolverInputError
+
+from .errors import UserError
+from .output import write_atomically
+from .scenario import Scenario, resolve_scenario, scenario_from_data, scenario_source
+
+__all__ = ["SweepSpec", "Axis", "RandomField", "Case", "SweepOutcome", "load_sweep", "expand", "assign", "run_sweep",
+           "run_case", "plan_task", "summary_markdown", "ROW_FIELDS"]
+
+#: Columns of every row besides the varied fields.
+ROW_FIELDS = ("index", "key", "controller", "sample", "seed", "status", "error", "realized_profit", "planned_profit",
+              "worst_delivery", "reschedules", "max_deviation", "steps", "case_wall_s", "replan_s", "worker")
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One grid axis: one field, or several fields zipped (every value a tuple of one value per field)."""
+
+    fields: tuple[str, ...]
+    values: tuple[tuple, ...]
+
+
+@dataclass(frozen=True)
+class RandomField:
+    """A field drawn uniformly from [low, high) for every case (seeded per case)."""
+
+    field: str
+    low: float
+    high: float
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A checked sweep file."""
+
+    name: str
+    """Sweep name (default: the file's stem)."""
+    base: str
+    """Base scenario: a name in ``scenarios/`` or a path (relative to the sweep file)."""
+    grid: tuple[Axis, ...] = ()
+    """Grid axes; their product gives the grid points."""
+    random: tuple[RandomField, ...] = ()
+    """Fields drawn per case."""
+    samples: int = 1
+    """Draws per grid point (with random fields)."""
+    controllers: tuple[str, ...] = ("fast",)
+    """Inner controllers, each run on every grid point and draw."""
+    cycles: int = 1
+    """Cycles per run."""
+    seed: int = 0
+    """Sweep seed: every case's seed derives from it and the case's grid point and draw."""
+    seed_field: str | None = None
+    """A field that receives the case's seed (for instance ``disturbances[0].seed``)."""
+    path: Path | None = None
+
+    @property
+    def fields(self) -> list[str]:
+        """Every varied field, in column order."""
+        return [f for axis in self.grid for f in axis.fields] + [r.field for r in self.random] + \
+            ([self.seed_field] if self.seed_field else [])
+
+    def definition(self) -> str:
+        """A hash of what the sweep computes (not where its file is)."""
+        data = {"base": str(self.base_path()), "grid": [[a.fields, a.values] for a in self.grid],
+                "random": [dataclasses.astuple(r) for r in self.random], "samples": self.samples,
+                "controllers": self.controllers, "cycles": self.cycles, "seed": self.seed, "seed_field": self.seed_field}
+        return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+    def base_path(self) -> Path:
+        relative = self.path is not None and Path(self.base).suffix == ".toml" and not Path(self.base).is_absolute()
+        return resolve_scenario(str(self.path.parent / self.base) if relative else self.base)
+
+
+@dataclass
+class Case:
+    """One run of the sweep."""
+
+    index: int
+    key: str
+    """Stable identity (fields, draw, controller, cycles): what resuming matches on."""
+    controller: str
+    sample: int
+    seed: int
+    assignments: dict = field(default_factory=dict)
+    """Field path -> value."""
+
+
+# ---------------------------------------------------------------------- the sweep file
+
+
+def load_sweep(path) -> SweepSpec:
+    """Read and check a sweep file; every error names the file and the field."""
+    path = Path(path)
+    root = TomlTable(read_toml(path), f"{path}:")
+    meta = root.table("sweep", required=True)
+    controllers = tuple(meta.strings("controllers")) or ("fast",)
+    for c in controllers:
+        if c not in ("fast", "explicit"):
+            raise SpecError(f"{meta.where}.controllers: expected 'fast' or 'explicit', got '{c}'")
+    spec = SweepSpec(name=meta.string("name", path.stem), base=meta.string("base", required=True),
+                     samples=meta.integer("samples", 1, minimum=1), controllers=controllers,
+                     cycles=meta.integer("cycles", 1, minimum=1), seed=meta.integer("seed", 0, minimum=0),
+                     seed_field=meta.string("seed_field"), path=path.resolve(),
+                     grid=tuple(_axis(t) for t in root.tables("grid")),
+                     random=tuple(_random(t) for t in root.tables("random")))
+    meta.finish()
+    root.finish()
+    if not spec.grid and not spec.random:
+        raise SpecError(f"{path}: no [[grid]] or [[random]] field to vary")
+    fields = spec.fields
+    repeated = sorted({f for f in fields if fields.count(f) > 1})
+    if repeated:
+        raise SpecError(f"{path}: field '{repeated[0]}' is varied twice")
+    for name in fields:
+        _parse_field(name, f"{path}: field '{name}'")
+    return spec
+
+
+def _axis(table: TomlTable) -> Axis:
+    single = table.string("field")
+    fields = tuple(table.strings("fields"))
+    if bool(single) == bool(fields):
+        raise SpecError(f"{table.where}: expected either field = \"...\" or fields = [...]")
+    values = table.data.get("values")
+    table._used.add("values")
+    table.finish()
+    if not isinstance(values, list) or not values:
+        raise SpecError(f"{table.where}.values: expected a non-empty array of values")
+    if single:
+        return Axis((single,), tuple((v,) for v in values))
+    for i, v in enumerate(values):
+        if not isinstance(v, list) or len(v) != len(fields):
+            raise SpecError(f"{table.where}.values[{i}]: expected {len(fields)} values (one per field), got {v!r}")
+    return Axis(fields, tuple(tuple(v) for v in values))
+
+
+def _random(table: TomlTable) -> RandomField:
+    item = RandomField(field=table.string("field", required=True), low=table.number("low", required=True),
+                       high=table.number("high", required=True))
+    table.finish()
+    if not item.low < item.high:
+        raise SpecError(f"{table.where}: expected low < high, got [{item.low:g}, {item.high:g}]")
+    return item
+
+
+_FIELD_PART = re.compile(r"^([A-Za-z_][A-Za-z0-9_-]*)(?:\[(\d+)\])?$")
+
+
+def _parse_field(name: str, where: str) -> list[tuple[str, int | None]]:
+    parts = []
+    for token in name.split("."):
+        match = _FIELD_PART.match(token)
+        if not match:
+            raise SpecError(f"{where}: expected dotted names with optional [index], e.g. 'disturbances[0].size'")
+        parts.append((match.group(1), None if match.group(2) is None else int(match.group(2))))
+    return parts
+
+
+def assign(data: dict, name: str, value) -> None:
+    """Set the scenario field `name` (``control.threshold``, ``disturbances[0].size``) in `data`."""
+    parts = _parse_field(name, f"field '{name}'")
+    node = data
+    for i, (key, index) in enumerate(parts):
+        last = i == len(parts) - 1
+        if index is None:
+            if last:
+                node[key] = value
+                return
+            node = node.setdefault(key, {})
+            if not isinstance(node, dict):
+                raise UserError(f"field '{name}': '{key}' is not a table in the scenario")
+            continue
+        items = node.get(key)
+        if not isinstance(items, list) or index >= len(items):
+            count = len(items) if isinstance(items, list) else 0
+            raise UserError(f"field '{name}': the scenario has {count} entr{'y' if count == 1 else 'ies'} in '{key}'")
+        if last:
+            items[index] = value
+            return
+        node = items[index]
+
+
+# ---------------------------------------------------------------------- cases
+
+
+def expand(spec: SweepSpec) -> list[Case]:
+    """Every case: grid points x draws x controllers (in that order).
+
+    A case's seed derives from the sweep seed and its grid point and draw number (not from its
+    position in the list): extending a grid keeps every finished case's seed, and every
+    controller of a grid point sees the same draws.
+    """
+    points = list(itertools.product(*(axis.values for axis in spec.grid)))
+    cases = []
+    for point in points:
+        fixed = {f: v for axis, values in zip(spec.grid, point) for f, v in zip(axis.fields, values)}
+        for sample in range(spec.samples if spec.random else 1):
+            identity = json.dumps({"grid": fixed, "sample": sample}, sort_keys=True, default=str)
+            entropy = int(hashlib.sha256(identity.encode()).hexdigest()[:16], 16)
+            seed = int(np.random.SeedSequence([spec.seed, entropy]).generate_state(1)[0])
+            rng = np.random.default_rng(seed)
+            assignments = dict(fixed)
+            assignments.update({r.field: float(rng.uniform(r.low, r.high)) for r in spec.random})
+            if spec.seed_field:
+                assignments[spec.seed_field] = seed
+            for controller in spec.controllers:
+                key = hashlib.sha256(json.dumps({"a": assignments, "c": controller, "n": spec.cycles}, sort_keys=True,
+                                                default=str).encode()).hexdigest()[:16]
+                cases.append(Case(len(cases), key, controller, sample, seed, assignments))
+    return cases
+
+
+def case_scenario(data: dict, path: Path, case: Case) -> Scenario:
+    """The base scenario's data with the case's fields set, checked."""
+    edited = copy.deepcopy(data)
+    for name, value in case.assignments.items():
+        assign(edited, name, value)
+    return scenario_from_data(edited, path)
+
+
+def _planning_key(scenario: Scenario, controller: str) -> str:
+    """What the nominal plan depends on: all but disturbances, market events and the threshold."""
+    parts = dataclasses.replace(scenario, disturbances=(), market_events=(), campaign=(), path=None,
+                                name="", description="", control=dataclasses.replace(scenario.control, threshold=1.0))
+    return hashlib.sha256(f"{parts!r}|{controller}".encode()).hexdigest()[:16]
+
+
+# ---------------------------------------------------------------------- worker side
+
+
+@dataclass(frozen=True)
+class FmuBlob:
+    """An FMU as bytes (travels to the workers once)."""
+
+    name: str
+    sha256: str
+    data: bytes
+
+    def materialize(self) -> Path:
+        """The FMU as a file in this machine's temporary folder (written once per content)."""
+        folder = Path(tempfile.gettempdir()) / "cstr-orchestrator-fmus"
+        folder.mkdir(exist_ok=True)
+        path = folder / f"{self.sha256[:16]}-{self.name}"
+        if not path.is_file():
+            handle, temporary = tempfile.mkstemp(dir=folder, suffix=".partial")
+            with os.fdopen(handle, "wb") as out:
+                out.write(self.data)
+            os.replace(temporary, path)
+        return path
+
+
+def _on_worker(scenario: Scenario, fmu: FmuBlob) -> Scenario:
+    return dataclasses.replace(scenario, plant=dataclasses.replace(scenario.plant, fmu=str(fmu.materialize())))
+
+
+def plan_task(fmu: FmuBlob, scenario: Scenario, model, controller: str):
+    """The nominal schedule of a planning configuration, checked on the plant (a worker task)."""
+    from .planning import milp_settings, plan_cycle
+    from .plant_check import plant_check
+
+    scenario = _on_worker(scenario, fmu)
+    settings = dataclasses.replace(milp_settings(scenario), threads=1)
+    if not scenario.scheduling.plant_check:
+        return plan_cycle(scenario, model, settings=settings)
+    with plant_check(scenario, model, controller) as check:
+        return plan_cycle(scenario, model, settings=settings, check=check)
+
+
+def run_case(fmu: FmuBlob, scenario: Scenario, model, nominal, case: Case, cycles: int) -> dict:
+    """One case: both loops on the FMU with the nominal plan; its row (failures become rows too)."""
+    row = {"index": case.index, "key": case.key, "controller": case.controller, "sample": case.sample, "seed": case.seed,
+           **case.assignments, "worker": f"{os.uname().nodename}:{os.getpid()}"}
+    started = time.perf_counter()
+    try:
+        row.update(_run(_on_worker(scenario, fmu), model, nominal, case.controller, cycles))
+        row.update(status="ok", error="")
+    except (UserError, PlantModelError, SolverInputError, SolverFailure) as error:
+        row.update(status="failed", error=_one_line(error))
+    except Exception as error:  # a case's bug must not stop the sweep: it is recorded
+        row.update(status="failed", error=_one_line(error, type(error).__name__))
+    row["case_wall_s"] = time.perf_counter() - started
+    return row
+
+
+def _run(scenario: Scenario, model, nominal, controller_kind: str, cycles: int) -> dict:
+    import contextlib
+
+    from plant_models import open_plant
+
+    from .planning import milp_settings, scheduling_problem
+    from .plant_check import plant_check
+    from .run import inner_controller, run_cycles
+
+    settings = dataclasses.replace(milp_settings(scenario), threads=1)
+    checking = plant_check(scenario, model, controller_kind) if scenario.scheduling.plant_check else \
+        contextlib.nullcontext(None)
+    with open_plant(scenario.plant) as plant, checking as check:
+        result = run_cycles(scenario, plant, model, inner_controller(controller_kind, scenario, model), nominal,
+                            scheduling_problem(scenario, model), settings, cycles=cycles,
+                            known_transitions=nominal.transitions, check=check)
+    return {"realized_profit": result.realized["profit"], "planned_profit": nominal.profit,
+            "worst_delivery": result.realized["worst_delivery"], "reschedules": len(result.reschedules),
+            "max_deviation": result.max_deviation, "steps": len(result.time_h), "replan_s": result.plan_time_s}
+
+
+def _one_line(error: BaseException, kind: str | None = None) -> str:
+    text = " ".join(str(error).split()) or type(error).__name__
+    return f"{kind}: {text}" if kind else text
+
+
+# ---------------------------------------------------------------------- the client
+
+
+@dataclass
+class SweepOutcome:
+    """What a sweep did (the rows are in its folder)."""
+
+    out: Path
+    cases: int
+    ran: int
+    skipped: int
+    failed: int
+    wall_s: float
+    interrupted: bool = False
+    rows: list = field(default_factory=list)
+
+
+def run_sweep(spec: SweepSpec, out, *, workers: int = 2, scheduler: str | None = None, resume: bool = False,
+              progress=None, cases: list[Case] | None = None) -> SweepOutcome:
+    """Run every case of `spec` not already in `out` (see the module docstring).
+
+    Parameters
+    ----------
+    workers : int
+        Local worker processes (ignored with `scheduler`).
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://host:8786``).
+    resume : bool
+        Accept a folder holding another sweep definition's rows (same varied fields): cases
+        whose key is already there are skipped.
+    progress : callable, optional
+        Called with (done, failed, total, elapsed_s) as cases finish.
+    cases : list of Case, optional
+        A subset of ``expand(spec)`` to run (default: all).
+    """
+    out = Path(out)
+    cases = expand(spec) if cases is None else cases
+    data, base_path = scenario_source(spec.base_path())
+    finished = _prepare_folder(out, spec, resume)
+    todo = [c for c in cases if c.key not in finished]
+    scenarios = [_checked_scenario(data, base_path, c, spec) for c in todo]
+    started = time.perf_counter()
+    outcome = SweepOutcome(out, len(cases), 0, len(cases) - len(todo), 0, 0.0)
+    rows_path = out / "rows.csv"
+    try:
+        if todo:
+            with _client(workers, scheduler) as client:
+                _dispatch(client, spec, todo, scenarios, rows_path, outcome, progress, started)
+    except KeyboardInterrupt:
+        outcome.interrupted = True
+    outcome.wall_s = time.perf_counter() - started
+    outcome.rows = _finish(out, spec, cases)
+    return outcome
+
+
+def _checked_scenario(data, base_path, case: Case, spec: SweepSpec):
+    """The case's scenario; a structural error (an unknown field) stops the sweep, a bad value fails the case."""
+    try:
+        return case_scenario(data, base_path, case)
+    except SpecError as error:
+        text = str(error)
+        if "unknown field" in text or "expected a table" in text:
+            raise UserError(f"{spec.path}: a varied field is not a scenario field: {text}") from None
+        return error
+    except UserError as error:
+        raise UserError(f"{spec.path}: {error}") from None
+
+
+def _dispatch(client, spec, todo, scenarios, rows_path, outcome, progress, started) -> None:
+    from distributed import as_completed
+
+    fmus, models, plans, futures = {}, {}, {}, {}
+    for case, scenario in zip(todo, scenarios):
+        if isinstance(scenario, Exception):
+            _append(rows_path, spec, _failed_row(case, _one_line(scenario)), outcome)
+            continue
+        fmu = fmus.get(scenario.plant.fmu)
+        if fmu is None:
+            fmu = fmus[scenario.plant.fmu] = client.scatter(_fmu_blob(scenario), broadcast=True)
+        model_key = repr((scenario.plant, scenario.identification))
+        if model_key not in models:
+            models[model_key] = client.scatter(_identified(scenario), broadcast=True)
+        model = models[model_key]
+        plan_key = _planning_key(scenario, case.controller)
+        if plan_key not in plans:
+            plans[plan_key] = client.submit(plan_task, fmu, scenario, model, case.controller, pure=False, retries=2)
+        future = client.submit(run_case, fmu, scenario, model, plans[plan_key], case, spec.cycles, pure=False,
+                               retries=2)
+        futures[future] = case
+    for future in as_completed(list(futures)):
+        case = futures[future]
+        try:
+            row = future.result()
+        except Exception as error:  # the plan failed, or the worker died more often than the retries
+            row = _failed_row(case, _one_line(error, type(error).__name__))
+        _append(rows_path, spec, row, outcome)
+        if progress is not None:
+            progress(outcome.ran + outcome.skipped, outcome.failed, outcome.cases, time.perf_counter() - started)
+
+
+def _failed_row(case: Case, error: str) -> dict:
+    return {"index": case.index, "key": case.key, "controller": case.controller, "sample": case.sample,
+            "seed": case.seed, **case.assignments, "status": "failed", "error": error}
+
+
+def _fmu_blob(scenario: Scenario) -> FmuBlob:
+    spec = scenario.plant
+    path = ensure_fmu(spec.fmu) if spec.is_builtin() else spec.fmu_file()
+    data = Path(path).read_bytes()
+    return FmuBlob(Path(path).name, hashlib.sha256(data).hexdigest(), data)
+
+
+def _identified(scenario: Scenario):
+    from plant_models import open_plant
+
+    from .identification import identify_plant
+
+    with open_plant(scenario.plant) as plant:
+        return identify_plant(scenario, plant).model
+
+
+class _client:
+    """A Dask client: on `scheduler`, or on an embedded LocalCluster of `workers` processes."""
+
+    def __init__(self, workers: int, scheduler: str | None):
+        self.workers, self.scheduler = workers, scheduler
+        self.cluster = self.client = None
+
+    def __enter__(self):
+        from distributed import Client, LocalCluster
+
+        from solvers.parallel import THREAD_VARIABLES
+
+        if self.scheduler is not None:
+            try:
+                self.client = Client(self.scheduler, timeout="10s")
+            except (OSError, TimeoutError) as error:
+                raise UserError(f"--scheduler {self.scheduler}: no Dask scheduler answered within 10 s "
+                                f"({_one_line(error)})") from None
+            return self.client
+        # the workers start with one thread per native library (as solvers.parallel's pools do)
+        saved = {name: os.environ.get(name) for name in THREAD_VARIABLES}
+        os.environ.update({name: "1" for name in THREAD_VARIABLES})
+        try:
+            self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                        dashboard_address=None, silence_logs=logging.ERROR)
+        finally:
+            for name, value in saved.items():
+                os.environ.pop(name, None) if value is None else os.environ.__setitem__(name, value)
+        self.client = Client(self.cluster)
+        return self.client
+
+    def __exit__(self, *exc):
+        if self.client is not None:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+# ---------------------------------------------------------------------- the folder
+
+
+def _columns(spec: SweepSpec) -> list[str]:
+    return list(ROW_FIELDS[:5]) + spec.fields + list(ROW_FIELDS[5:])
+
+
+def _prepare_folder(out: Path, spec: SweepSpec, resume: bool) -> set[str]:
+    """Create or check `out`; the keys of the cases already finished there."""
+    manifest = out / "sweep.json"
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out}: exists and is not a folder")
+    if manifest.is_file():
+        try:
+            previous = json.loads(manifest.read_text())
+        except (OSError, ValueError) as error:
+            raise UserError(f"{manifest}: not a sweep manifest ({_one_line(error)})") from None
+        if previous.get("definition") != spec.definition() and not resume:
+            raise UserError(f"--out {out}: holds the results of sweep '{previous.get('name')}' (another definition); "
+                            "choose another folder, or pass --resume to add this sweep's cases to it")
+        if previous.get("columns") != _columns(spec):
+            raise UserError(f"--out {out}: its rows have other columns ({', '.join(previous.get('columns', []))}); "
+                            "choose another folder")
+    elif out.is_dir() and any(out.iterdir()):
+        raise UserError(f"--out {out}: is not empty and holds no sweep")
+    out.mkdir(parents=True, exist_ok=True)
+    write_atomically(manifest, lambda handle: json.dump({"format": "sweep/1", "name": spec.name,
+                                                          "definition": spec.definition(), "columns": _columns(spec),
+                                                          "sweep_file": str(spec.path)}, handle, indent=1))
+    return {row["key"] for row in _read_rows(out / "rows.csv") if row.get("status") == "ok"}
+
+
+def _read_rows(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    with path.open(newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def _append(path: Path, spec: SweepSpec, row: dict, outcome: SweepOutcome) -> None:
+    """One row at the end of rows.csv, flushed (a crash keeps every finished row)."""
+    columns = _columns(spec)
+    new = not path.is_file() or path.stat().st_size == 0
+    with path.open("a", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=columns, extrasaction="ignore")
+        if new:
+            writer.writeheader()
+        writer.writerow({k: _cell(row.get(k)) for k in columns})
+        handle.flush()
+        os.fsync(handle.fileno())
+    outcome.ran += 1
+    outcome.failed += row.get("status") != "ok"
+
+
+def _cell(value):
+    if isinstance(value, (float, np.floating)):
+        return repr(float(value))
+    if isinstance(value, np.integer):
+        return int(value)
+    return "" if value is None else value
+
+
+def _finish(out: Path, spec: SweepSpec, cases: list[Case]) -> list[dict]:
+    """results.parquet, summary.md and summary.png from rows.csv (the last row per case)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    wanted = {c.key for c in cases}
+    latest = {}
+    for row in _read_rows(out / "rows.csv"):
+        latest[row["key"]] = row
+    rows = [_typed(r) for r in sorted(latest.values(), key=lambda r: int(r["index"])) if r["key"] in wanted]
+    if not rows:
+        return rows
+    table = pa.Table.from_pylist(rows)
+    write_atomically(out / "results.parquet", lambda handle: pq.write_table(table, handle), binary=True)
+    write_atomically(out / "summary.md", lambda handle: handle.write(summary_markdown(spec, rows)))
+    _figure(spec, rows, out / "summary.png")
+    return rows
+
+
+def _typed(row: dict) -> dict:
+    out = {}
+    for key, value in row.items():
+        if value in ("", None):
+            out[key] = None
+            continue
+        try:
+            number = float(value)
+            out[key] = int(number) if key in ("index", "sample", "seed", "reschedules", "steps") else number
+        except ValueError:
+            out[key] = value
+    return out
+
+
+def summary_markdown(spec: SweepSpec, rows: list[dict]) -> str:
+    """Per controller: cases, failures, realized profit and delivery; then per value of the first field."""
+    lines = [f"# Sweep {spec.name}", "", f"Base scenario `{spec.base}`, {len(rows)} cases, fields varied: "
+             + ", ".join(f"`{f}`" for f in spec.fields), "",
+             "| controller | cases | failed | realized profit ($/h): mean / min / max | worst delivery (min) | "
+             "reschedules (mean) |", "|---|---|---|---|---|---|"]
+    for controller in spec.controllers:
+        mine = [r for r in rows if r["controller"] == controller]
+        ok = [r for r in mine if r["status"] == "ok"]
+        if ok:
+            profit = np.array([r["realized_profit"] for r in ok])
+            lines.append(f"| {controller} | {len(mine)} | {len(mine) - len(ok)} | {profit.mean():.2f} / {profit.min():.2f} / "
+                         f"{profit.max():.2f} | {min(r['worst_delivery'] for r in ok):.2%} | "
+                         f"{np.mean([r['reschedules'] for r in ok]):.2f} |")
+        else:
+            lines.append(f"| {controller} | {len(mine)} | {len(mine)} | - | - | - |")
+    failed = [r for r in rows if r["status"] != "ok"]
+    if failed:
+        lines += ["", "Failed cases:", ""] + [f"- case {r['index']}: {r['error']}" for r in failed[:20]]
+    return "\n".join(lines) + "\n"
+
+
+def _figure(spec: SweepSpec, rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from viz.figures import save_figure
+
+    first = spec.fields[0]
+    figure, axis = plt.subplots(figsize=(7, 4))
+    for controller in spec.controllers:
+        ok = [r for r in rows if r["controller"] == controller and r["status"] == "ok"
+              and isinstance(r.get(first), (int, float))]
+        axis.plot([r[first] for r in ok], [r["realized_profit"] for r in ok], "o", label=f"{controller} MPC")
+    axis.set_xlabel(first)
+    axis.set_ylabel("realized profit ($/h)")
+    axis.set_title(f"Sweep {spec.name}: realized profit per case")
+    axis.legend()
+    save_figure(figure, path)
+    plt.close(figure)

@@ -1,0 +1,182 @@
+"""`orchestrator sweep` on Dask distributed: a real scheduler and workers on 127.0.0.1, faults, resuming."""
+
+import csv
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from orchestrator.sweep import assign, expand, load_sweep
+
+ROOT = Path(__file__).resolve().parent.parent
+DASK = str(Path(sys.executable).parent / "dask")
+
+SMALL = """
+[sweep]
+name = "small"
+base = "mimo_paper"
+cycles = {cycles}
+
+[[grid]]
+field = "economics.products.A.price"
+values = {prices}
+
+[[grid]]
+field = "control.threshold"
+values = [0.3, 0.5]
+"""
+
+
+def _sweep_file(tmp_path, name="small.toml", cycles=1, prices="[15.0, 17.0, 19.0, 21.0]", **edits):
+    path = tmp_path / name
+    text = SMALL.format(cycles=cycles, prices=prices)
+    for old, new in edits.items():
+        text = text.replace(old, new)
+    path.write_text(text)
+    return path
+
+
+def _cli(*args, timeout=600):
+    return subprocess.run([sys.executable, "-m", "orchestrator", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def _rows(folder):
+    with (folder / "rows.csv").open(newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def cluster():
+    """A Dask scheduler and two single-thread workers started through Dask's own command line."""
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    common = ["--no-dashboard"]
+    scheduler = subprocess.Popen([DASK, "scheduler", "--host", "127.0.0.1", "--port", str(port), *common],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers = [subprocess.Popen([DASK, "worker", address, "--nthreads", "1", "--no-nanny", "--host", "127.0.0.1",
+                                 *common], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for _ in range(2)]
+    from distributed import Client
+
+    with Client(address, timeout="30s") as client:
+        client.wait_for_workers(2, timeout=60)
+    yield address, workers
+    for process in workers + [scheduler]:
+        if process.poll() is None:
+            process.terminate()
+    for process in workers + [scheduler]:
+        try:
+            process.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            process.kill()
+
+
+def test_sweep_on_a_scheduler_and_two_workers(tmp_path, cluster):
+    address, _ = cluster
+    out = tmp_path / "out"
+    result = _cli("sweep", _sweep_file(tmp_path), "--scheduler", address, "--out", out)
+    assert result.returncode == 0, result.stderr
+    rows = _rows(out)
+    assert len(rows) == 8 and all(r["status"] == "ok" for r in rows)
+    assert len({r["worker"] for r in rows}) == 2  # both workers ran cases
+    table = pq.read_table(out / "results.parquet").to_pylist()
+    assert sorted(r["index"] for r in table) == list(range(8))
+    by_price = {(r["economics.products.A.price"], r["control.threshold"]): r for r in table}
+    # a dearer A earns more, delivered in full (the realized figures of each run)
+    assert by_price[(21.0, 0.3)]["realized_profit"] > by_price[(15.0, 0.3)]["realized_profit"]
+    assert all(r["worst_delivery"] >= 0.995 and r["reschedules"] == 0 for r in table)
+    assert (out / "summary.png").stat().st_size > 5000 and "| fast | 8 | 0 |" in (out / "summary.md").read_text()
+
+
+def test_a_worker_killed_mid_sweep_loses_no_case(tmp_path, cluster):
+    address, workers = cluster
+    out = tmp_path / "out"
+    sweep = subprocess.Popen([sys.executable, "-m", "orchestrator", "sweep", str(_sweep_file(tmp_path, cycles=15)),
+                              "--scheduler", address, "--out", str(out)], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and not ((out / "rows.csv").is_file() and len(_rows(out)) >= 1):
+        time.sleep(0.2)
+    assert len(_rows(out)) < 8, "the sweep ended before a worker could be killed"
+    workers[0].send_signal(signal.SIGKILL)
+    stdout, stderr = sweep.communicate(timeout=600)
+    assert sweep.returncode == 0, stderr
+    rows = _rows(out)
+    assert len(rows) == 8 and all(r["status"] == "ok" for r in rows), [r["error"] for r in rows]
+
+
+def test_resume_skips_finished_cases(tmp_path):
+    out = tmp_path / "out"
+    first = _cli("sweep", _sweep_file(tmp_path, prices="[15.0, 17.0]"), "--out", out, "--workers", "1")
+    assert first.returncode == 0 and "4 ran, 0 already done" in first.stdout, first.stderr
+    extended = _sweep_file(tmp_path, prices="[15.0, 17.0, 19.0]")
+    refused = _cli("sweep", extended, "--out", out)
+    assert refused.returncode == 2 and "another definition" in refused.stderr and "--resume" in refused.stderr
+    resumed = _cli("sweep", extended, "--out", out, "--resume", "--workers", "1")
+    assert resumed.returncode == 0 and "2 ran, 4 already done" in resumed.stdout, resumed.stderr
+    again = _cli("sweep", extended, "--out", out)
+    assert again.returncode == 0 and "0 ran, 6 already done" in again.stdout
+    assert len(pq.read_table(out / "results.parquet")) == 6
+
+
+@pytest.mark.parametrize("edits, message", [
+    ({'"control.threshold"': '"control.threshhold"'}, "did you mean 'threshold'"),
+    ({"values = [0.3, 0.5]": "values = []"}, "grid[1].values: expected a non-empty array"),
+    ({'"economics.products.A.price"': '"disturbances[2].size"'}, "the scenario has 0 entries in 'disturbances'"),
+    ({'"economics.products.A.price"': '"economics..price"'}, "expected dotted names"),
+])
+def test_bad_sweep_input_is_one_line(tmp_path, edits, message):
+    result = _cli("sweep", _sweep_file(tmp_path, **edits), "--out", tmp_path / "out")
+    assert result.returncode == 2 and message in result.stderr, result.stderr
+    assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_an_unreachable_scheduler_is_one_line_within_ten_seconds(tmp_path):
+    started = time.monotonic()
+    result = _cli("sweep", _sweep_file(tmp_path), "--scheduler", f"tcp://127.0.0.1:{_free_port()}",
+                  "--out", tmp_path / "out", timeout=120)
+    assert result.returncode == 2 and "no Dask scheduler answered within 10 s" in result.stderr
+    assert "Traceback" not in result.stderr and time.monotonic() - started < 40
+
+
+def test_a_folder_of_other_results_is_refused(tmp_path):
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "notes.txt").write_text("mine")
+    result = _cli("sweep", _sweep_file(tmp_path), "--out", tmp_path / "out")
+    assert result.returncode == 2 and "is not empty and holds no sweep" in result.stderr
+
+
+def test_cases_and_their_seeds_are_deterministic(tmp_path):
+    path = _sweep_file(tmp_path, **{"cycles = 1": "cycles = 1\nsamples = 3\ncontrollers = [\"fast\", \"explicit\"]\n"
+                                                  "seed = 7\n\n[[random]]\nfield = \"economics.products.B.price\"\n"
+                                                  "low = 20.0\nhigh = 30.0"})
+    spec = load_sweep(path)
+    cases, again = expand(spec), expand(spec)
+    assert len(cases) == 4 * 2 * 3 * 2
+    assert [(c.seed, c.assignments) for c in cases] == [(c.seed, c.assignments) for c in again]
+    draws = [c.assignments["economics.products.B.price"] for c in cases]
+    assert all(20.0 <= d < 30.0 for d in draws) and len(set(draws)) == 4 * 2 * 3
+    fast = [c for c in cases if c.controller == "fast"]
+    explicit = [c for c in cases if c.controller == "explicit"]
+    assert [c.seed for c in fast] == [c.seed for c in explicit]  # both controllers see the same draws
+    assert len({c.key for c in cases}) == len(cases)
+
+
+def test_assign_sets_nested_and_listed_fields():
+    data = {"control": {"threshold": 0.1}, "disturbances": [{"size": 1.0}]}
+    assign(data, "control.threshold", 0.2)
+    assign(data, "disturbances[0].size", -0.5)
+    assign(data, "economics.products.A.price", 3.0)
+    assert data == {"control": {"threshold": 0.2}, "disturbances": [{"size": -0.5}],
+                    "economics": {"products": {"A": {"price": 3.0}}}}
