@@ -11,10 +11,11 @@ from pathlib import Path
 
 from orchestrator.output import write_atomically
 
-from . import bench_cosim, bench_fmu, bench_mpc, bench_pwa, bench_schedule
+from . import bench_cosim, bench_fmu, bench_mpc, bench_pwa, bench_schedule, bench_sweep
 
 BENCHMARKS = {"cosim": bench_cosim.run, "fmu": bench_fmu.run, "mpc": bench_mpc.run, "pwa": bench_pwa.run, "pwa_study": bench_pwa.run_study,
-              "schedule": bench_schedule.run, "minlp": bench_schedule.run_minlp, "run": bench_cosim.run_two_loops}
+              "schedule": bench_schedule.run, "minlp": bench_schedule.run_minlp, "run": bench_cosim.run_two_loops,
+              "sweep": bench_sweep.run}
 
 
 def main(argv=None) -> int:

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from plant_models import open_plant
-from solvers.parallel import process_pool
+from solvers.errors import SolverFailure
 from solvers.pwa import PWAModel, identify
 
 from .identification import identify_plant
@@ -400,32 +400,6 @@ def table9(out: Path) -> dict:
 # ---------------------------------------------------------------------- the threshold study
 
 
-def _threshold_case(case: tuple) -> dict:
-    """One (magnitude, time) of the sweep: the run without and with rescheduling (in a worker process)."""
-    size, at, nominal = case
-    base = load_scenario("siso_paper")
-    with open_plant(base.plant) as plant:
-        model = identify_plant(base, plant).model
-    problem = scheduling_problem(base, model)
-    # one HiGHS thread per worker process: the workers share the machine's cores
-    single_thread = dataclasses.replace(milp_settings(base), threads=1)
-    out = {"size": size, "time_h": at}
-    for label, threshold in (("mpc_only", 1e9), ("rescheduled", 0.8 * abs(size))):
-        scenario = dataclasses.replace(
-            base, disturbances=(Disturbance(input="d_C_R", time=at, size=size, kind="pulse"),),
-            control=dataclasses.replace(base.control, threshold=threshold))
-        with open_plant(scenario.plant) as plant, plant_check(scenario, model) as check:
-            result = run_cycles(scenario, plant, model, inner_controller("fast", scenario, model), nominal, problem,
-                                single_thread, known_transitions=nominal.transitions, check=check)
-        cycle = result.realized["cycles"][0]
-        out[label] = cycle["profit"]
-        out[label + "_reschedules"] = len(result.reschedules)
-        out[label + "_shortfall"] = {n: p["undelivered"] for n, p in cycle["products"].items()}
-        out[label + "_undelivered"] = 1.0 - result.realized["worst_delivery"]
-    out["rescheduling_helps"] = rescheduling_helps(out)
-    return out
-
-
 #: Undelivered share of a product's cycle demand below which the demand counts as met (as `run` re-plans).
 DELIVERY_TOLERANCE = 0.01
 
@@ -443,46 +417,67 @@ def rescheduling_helps(outcome: dict) -> bool:
     return outcome["rescheduled"] > outcome["mpc_only"]
 
 
-def _shortfall(outcome: dict) -> str:
-    parts = []
-    for label in ("mpc_only", "rescheduled"):
-        missing = {n: a for n, a in outcome[label + "_shortfall"].items() if a > 1e-6}
-        parts.append(", ".join(f"{n} {a:.3g}" for n, a in missing.items()) or "none")
-    return " / ".join(parts)
-
-
-def threshold_study(nominal, quick: bool, workers: int = 2) -> dict:
+def threshold_study(out: Path, quick: bool, workers: int = 2) -> dict:
     """Disturbance magnitudes and times swept on the SISO case (paper: 0.05-0.09, 0.08 chosen).
 
     Each case runs one cycle twice on the FMU: the MPC alone (no rescheduling), and with a
     re-plan (checked on the plant) as soon as the disturbance is seen.  Rescheduling helps when
     the re-planned run delivers more of the cycle's demands on spec, or as much at a higher
     realized profit (:func:`solvers.scheduling.realized_accounting`: on-spec production sold,
-    every input applied paid; see `rescheduling_helps`).  The suggested threshold is the smallest magnitude at which rescheduling raises the profit in
-    at least half of the cases.  The cases run in parallel over local processes.
+    every input applied paid; see `rescheduling_helps`).  The suggested threshold is the smallest
+    magnitude at which rescheduling helps in at least half of the cases.  The runs are a sweep
+    (:mod:`orchestrator.sweep`, on a local Dask cluster), its rows in ``OUT/threshold_sweep``.
     """
+    import shutil
+
+    from .sweep import Axis, SweepSpec, run_sweep
+
     sizes = (-0.09, 0.09) if quick else (-0.09, -0.06, -0.03, -0.01, 0.01, 0.03, 0.06, 0.09)
     times = (1.2,) if quick else (0.7, 1.2, 2.6)
-    cases = [(size, at, nominal) for size in sizes for at in times]
-    with process_pool(workers) as pool:
-        outcomes = list(pool.map(_threshold_case, cases))
+    modes = tuple((size, threshold) for size in sizes for threshold in (1e9, 0.8 * abs(size)))
+    spec = SweepSpec(name="threshold", base="siso_paper",
+                     grid=(Axis(("disturbances[0].size", "control.threshold"), modes),
+                           Axis(("disturbances[0].time",), tuple((t,) for t in times))))
+    folder = out / "threshold_sweep"
+    shutil.rmtree(folder, ignore_errors=True)  # a report is computed anew
+    rows = run_sweep(spec, folder, workers=workers).rows
+    failed = [r for r in rows if r["status"] != "ok"]
+    if failed:
+        raise SolverFailure(f"threshold study: case {failed[0]['index']} failed: {failed[0]['error']}", "failed")
+    outcomes = [_threshold_outcome(rows, size, at) for size in sizes for at in times]
     share = {}
     for magnitude in sorted({abs(s) for s in sizes}):
         mine = [o for o in outcomes if abs(o["size"]) == magnitude]
         share[magnitude] = sum(o["rescheduling_helps"] for o in mine) / len(mine)
     helping = [m for m, fraction in share.items() if fraction >= 0.5]
     suggested = min(helping) if helping else None
-    rows = [_row(f"disturbance magnitude {m:g} mol/L: share of cases where rescheduling helps", None, f,
-                 "paper: below 0.05 rarely, above 0.09 usually") for m, f in share.items()]
-    rows += [_row(f"{o['size']:+g} mol/L at {o['time_h']:g} h: profit ($/h) MPC only / rescheduled", None,
-                  f"{o['mpc_only']:.0f} / {o['rescheduled']:.0f}",
-                  f"undelivered (MPC only / rescheduled): {_shortfall(o)}; worst product "
-                  f"{o['mpc_only_undelivered']:.1%} / {o['rescheduled_undelivered']:.1%}; "
-                  f"{'rescheduling helps' if o['rescheduling_helps'] else 'MPC alone is better'}")
-             for o in outcomes]
-    rows.append(_row("suggested threshold (mol/L)", 0.08, suggested if suggested is not None else "none",
-                     "smallest magnitude where rescheduling helps (demand first, then profit) in at least half of the cases"))
-    return {"title": "Threshold study (SISO)", "rows": rows, "figures": [], "numbers": {"cases": outcomes, "share": share}}
+    table = [_row(f"disturbance magnitude {m:g} mol/L: share of cases where rescheduling helps", None, f,
+                  "paper: below 0.05 rarely, above 0.09 usually") for m, f in share.items()]
+    table += [_row(f"{o['size']:+g} mol/L at {o['time_h']:g} h: profit ($/h) MPC only / rescheduled", None,
+                   f"{o['mpc_only']:.0f} / {o['rescheduled']:.0f}",
+                   f"undelivered (MPC only / rescheduled): {o['mpc_only_shortfall'] or 'none'} / "
+                   f"{o['rescheduled_shortfall'] or 'none'}; worst product "
+                   f"{o['mpc_only_undelivered']:.1%} / {o['rescheduled_undelivered']:.1%}; "
+                   f"{'rescheduling helps' if o['rescheduling_helps'] else 'MPC alone is better'}")
+              for o in outcomes]
+    table.append(_row("suggested threshold (mol/L)", 0.08, suggested if suggested is not None else "none",
+                      "smallest magnitude where rescheduling helps (demand first, then profit) in at least half of the cases"))
+    return {"title": "Threshold study (SISO)", "rows": table, "figures": [],
+            "numbers": {"cases": outcomes, "share": share, "sweep": str(folder)}}
+
+
+def _threshold_outcome(rows: list[dict], size: float, at: float) -> dict:
+    """The MPC-only and the re-planned run of one (magnitude, time), from the sweep's rows."""
+    out = {"size": size, "time_h": at}
+    for row in rows:
+        if row["disturbances[0].size"] == size and row["disturbances[0].time"] == at:
+            label = "mpc_only" if row["control.threshold"] >= 1e8 else "rescheduled"
+            out[label] = row["realized_profit"]
+            out[label + "_reschedules"] = row["reschedules"]
+            out[label + "_undelivered"] = 1.0 - row["worst_delivery"]
+            out[label + "_shortfall"] = row["shortfall"] or ""
+    out["rescheduling_helps"] = rescheduling_helps(out)
+    return out
 
 
 # ---------------------------------------------------------------------- the report
@@ -512,7 +507,7 @@ def reproduce(out: Path, *, quick: bool = False, progress=None) -> dict:
         done(planned[name][3])
     done(table9(out))
     done(runs(out, planned))
-    done(threshold_study(planned["siso_paper"][2], quick))
+    done(threshold_study(out, quick))
     wall = time.perf_counter() - started
     markdown = ["# Zhuge & Ierapetritou (2015) reproduced", "",
                 f"Generated by `orchestrator reproduce{' --quick' if quick else ''}` in {wall:.0f} s. "

@@ -47,9 +47,13 @@ from .scenario import Scenario, resolve_scenario, scenario_from_data, scenario_s
 __all__ = ["SweepSpec", "Axis", "RandomField", "Case", "SweepOutcome", "load_sweep", "expand", "assign", "run_sweep",
            "run_case", "plan_task", "summary_markdown", "ROW_FIELDS"]
 
+#: Dask settings of the local workers (on a cluster: ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False``
+#: in the workers' environment): Dask's sampling profiler holds the GIL every 10 ms.
+WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
+
 #: Columns of every row besides the varied fields.
 ROW_FIELDS = ("index", "key", "controller", "sample", "seed", "status", "error", "realized_profit", "planned_profit",
-              "worst_delivery", "reschedules", "max_deviation", "steps", "case_wall_s", "replan_s", "worker")
+              "worst_delivery", "shortfall", "reschedules", "max_deviation", "steps", "case_wall_s", "replan_s", "worker")
 
 
 @dataclass(frozen=True)
@@ -338,8 +342,12 @@ def _run(scenario: Scenario, model, nominal, controller_kind: str, cycles: int) 
         result = run_cycles(scenario, plant, model, inner_controller(controller_kind, scenario, model), nominal,
                             scheduling_problem(scenario, model), settings, cycles=cycles,
                             known_transitions=nominal.transitions, check=check)
-    return {"realized_profit": result.realized["profit"], "planned_profit": nominal.profit,
-            "worst_delivery": result.realized["worst_delivery"], "reschedules": len(result.reschedules),
+    short = {name: p["undelivered"] for c in result.realized["cycles"] for name, p in c["products"].items()
+             if p["undelivered"] > 1e-6}
+    return {"realized_profit": result.realized["profit"], "planned_profit": float(nominal.profit),
+            "worst_delivery": result.realized["worst_delivery"],
+            "shortfall": ", ".join(f"{name} {amount:.3g}" for name, amount in short.items()),
+            "reschedules": len(result.reschedules),
             "max_deviation": result.max_deviation, "steps": len(result.time_h), "replan_s": result.plan_time_s}
 
 
@@ -361,6 +369,8 @@ class SweepOutcome:
     skipped: int
     failed: int
     wall_s: float
+    plan_phase_s: float = 0.0
+    """Time from the start until every nominal plan was solved (cluster start-up included)."""
     interrupted: bool = False
     rows: list = field(default_factory=list)
 
@@ -434,6 +444,7 @@ def _dispatch(client, spec, todo, scenarios, rows_path, outcome, progress, start
         plan_key = _planning_key(scenario, case.controller)
         if plan_key not in plans:
             plans[plan_key] = client.submit(plan_task, fmu, scenario, model, case.controller, pure=False, retries=2)
+            plans[plan_key].add_done_callback(lambda _: _planned(outcome, plans, started))
         future = client.submit(run_case, fmu, scenario, model, plans[plan_key], case, spec.cycles, pure=False,
                                retries=2)
         futures[future] = case
@@ -446,6 +457,11 @@ def _dispatch(client, spec, todo, scenarios, rows_path, outcome, progress, start
         _append(rows_path, spec, row, outcome)
         if progress is not None:
             progress(outcome.ran + outcome.skipped, outcome.failed, outcome.cases, time.perf_counter() - started)
+
+
+def _planned(outcome: SweepOutcome, plans: dict, started: float) -> None:
+    if all(future.done() for future in plans.values()):
+        outcome.plan_phase_s = time.perf_counter() - started
 
 
 def _failed_row(case: Case, error: str) -> dict:
@@ -477,6 +493,7 @@ class _client:
         self.cluster = self.client = None
 
     def __enter__(self):
+        import dask
         from distributed import Client, LocalCluster
 
         from solvers.parallel import THREAD_VARIABLES
@@ -488,12 +505,14 @@ class _client:
                 raise UserError(f"--scheduler {self.scheduler}: no Dask scheduler answered within 10 s "
                                 f"({_one_line(error)})") from None
             return self.client
-        # the workers start with one thread per native library (as solvers.parallel's pools do)
+        # the workers start with one thread per native library (as solvers.parallel's pools do) and
+        # without Dask's sampling profiler
         saved = {name: os.environ.get(name) for name in THREAD_VARIABLES}
         os.environ.update({name: "1" for name in THREAD_VARIABLES})
         try:
-            self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                        dashboard_address=None, silence_logs=logging.ERROR)
+            with dask.config.set(WORKER_CONFIG):
+                self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                            dashboard_address=None, silence_logs=logging.ERROR)
         finally:
             for name, value in saved.items():
                 os.environ.pop(name, None) if value is None else os.environ.__setitem__(name, value)
