@@ -180,3 +180,30 @@ def test_assign_sets_nested_and_listed_fields():
     assign(data, "economics.products.A.price", 3.0)
     assert data == {"control": {"threshold": 0.2}, "disturbances": [{"size": -0.5}],
                     "economics": {"products": {"A": {"price": 3.0}}}}
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "sweeps").glob("*.toml")), ids=lambda p: p.stem)
+def test_shipped_sweeps_expand_to_valid_scenarios(path):
+    from orchestrator.scenario import scenario_source
+    from orchestrator.sweep import case_scenario
+
+    spec = load_sweep(path)
+    data, base = scenario_source(spec.base_path())
+    for case in expand(spec)[:: max(1, len(expand(spec)) // 4)]:
+        case_scenario(data, base, case)
+
+
+def test_ctrl_c_keeps_every_finished_row(tmp_path):
+    out = tmp_path / "out"
+    sweep = subprocess.Popen([sys.executable, "-m", "orchestrator", "sweep", str(_sweep_file(tmp_path, cycles=15)),
+                              "--workers", "1", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and not ((out / "rows.csv").is_file() and len(_rows(out)) >= 1):
+        time.sleep(0.2)
+    sweep.send_signal(signal.SIGINT)
+    stdout, stderr = sweep.communicate(timeout=120)
+    assert sweep.returncode == 130, stderr
+    finished = _rows(out)
+    assert 1 <= len(finished) < 8 and "interrupted (every finished row kept)" in stdout
+    assert len(pq.read_table(out / "results.parquet")) == len(finished)
