@@ -155,3 +155,28 @@ def test_co_simulation_only_fmu_is_probed_for_derivatives(mimo_spec, mimo_fmu):
         estimate = probed.derivatives(x, u)
     expected = np.array([mimo_rhs(xi, ui) for xi, ui in zip(x, u)])
     np.testing.assert_allclose(estimate, expected, rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("plant_name, rhs, feed, value, n_steps", [
+    ("siso", siso_rhs, "C_0", 1.1, 150),         # a richer feed: +10 %
+    ("mimo", mimo_rhs, "C_a0", 3.8, 25),         # -5 % reactant
+    ("mimo", mimo_rhs, "T_l0", 288.0, 25),       # +5 K feed temperature
+    ("mimo", mimo_rhs, "T_c0", 268.0, 25),       # -5 K coolant inlet
+])
+def test_feed_steps_match_radau(request, plant_name, rhs, feed, value, n_steps):
+    """A step in every feed input from each product's steady state, against Radau on the reference equations.
+
+    1e-6 relative at every 0.02 h point: the FMU integrates at rtol 1e-8 (README: worst 5e-9 on MIMO).
+    """
+    spec = request.getfixturevalue(f"{plant_name}_spec")
+    fmu = request.getfixturevalue(f"{plant_name}_fmu")
+    with FmuPlant(fmu, spec) as plant:
+        for product in spec.products:
+            plant.initialize(x0=product.x, u0=product.u)
+            plant.set_input(feed, value)
+            x = np.array([plant.x] + [plant.step(product.u, H).copy() for _ in range(n_steps)])
+            t = H * np.arange(n_steps + 1)
+            reference = solve_ivp(lambda _, z: rhs(z, product.u, **{feed: value}), (0, t[-1]), product.x,
+                                  method="Radau", rtol=1e-11, atol=1e-12, t_eval=t).y.T
+            np.testing.assert_allclose(x, reference, rtol=1e-6, err_msg=f"{feed} from {product.name}")
+            assert np.max(np.abs(x[-1] - x[0]) / np.abs(x[0])) > 1e-3  # the feed step moved the plant
