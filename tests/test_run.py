@@ -218,3 +218,29 @@ def test_swapped_plant_runs_through_its_spec_alone(tmp_path):
     spec = load_scenario("mimo_k26").plant
     assert spec.parameters == {"k": 26.0}
     assert all(_bands_reached(recording, spec, [0.05, 2.0]).values())
+
+
+def test_two_disturbances_and_a_market_event_replan_three_times(tmp_path):
+    """The trigger re-arms between disturbances; every cause re-plans once; demands met, read from the recording."""
+    path = tmp_path / "three.toml"
+    path.write_text('[scenario]\nname = "three"\nbase = "siso_paper"\n\n'
+                    '[[disturbances]]\ninput = "d_C_R"\ntime = 1.2\nsize = -0.09\nkind = "pulse"\n\n'
+                    '[[disturbances]]\ninput = "d_C_R"\ntime = 60.0\nsize = 0.09\nkind = "pulse"\n\n'
+                    '[[market_events]]\ntime = 30.0\nproduct = "D"\ndemand_rate = 20.0\n')
+    save, summary = tmp_path / "run.rrd", tmp_path / "run.json"
+    result = _cli("run", path, "--save", save, "--json", summary)
+    assert result.returncode == 0, result.stderr
+    recording = read_recording(save)
+    replans = [(t, text) for t, _, text in recording.events if text.startswith("reschedule")]
+    assert len(replans) == 3
+    assert replans[0][0] == pytest.approx(1.22) and "deviation" in replans[0][1]
+    assert replans[1][0] == pytest.approx(30.0) and "market event on D" in replans[1][1]
+    assert replans[2][0] == pytest.approx(60.02) and "deviation" in replans[2][1]
+    scenario = load_scenario(path)
+    books = _independent_books(recording, scenario)
+    books["demand"]["D"] = 20.0 * scenario.scheduling.cycle_time  # the market event's demand
+    for product, amount in books["made"].items():
+        assert amount >= 0.995 * books["demand"][product], product
+    data = json.loads(summary.read_text())
+    assert all(r["plant_check"]["confirmed"] for r in data["reschedules"])
+    assert summarize(recording)["realized"]["cycles"][0]["products"]["D"]["demand"] == pytest.approx(books["demand"]["D"])
