@@ -248,7 +248,13 @@ def test_mimo_schedule_is_consistent(mimo, mimo_schedule):
 
 def test_full_milp_agrees_with_the_decomposition(mimo, mimo_schedule):
     """The full problem (43) in both encodings, started from the decomposition's plan, lies
-    between the plan's profit and the decomposition's certified bound."""
+    between the plan's profit and the decomposition's certified bound.
+
+    The decomposition's production times here are on the control grid (integer steps), the full
+    MILP's continuous, so the full problem may exceed the plan by the value of one step of
+    production (the bound is for the grid-aligned problem); its incumbent is checked against the
+    bound of the continuous decomposition in `test_decomposition_bound_holds_on_random_instances`.
+    """
     _, model, problem = mimo
     names = problem.product_names
     order = [names.index(n) for n in mimo_schedule.sequence]
@@ -265,9 +271,37 @@ def test_full_milp_agrees_with_the_decomposition(mimo, mimo_schedule):
         profits[encoding] = result["objective"] / problem.cycle_time
         schedule = full._schedule(result)
         assert schedule.profit == pytest.approx(profits[encoding], rel=1e-3)
+    step_value = time_value(problem) * problem.production_step * problem.n_slots / problem.cycle_time
     for profit in profits.values():
-        assert mimo_schedule.profit - 1e-6 <= profit <= mimo_schedule.solver["profit_bound"] * (1 + 1e-6)
+        assert mimo_schedule.profit - 1e-6 <= profit <= mimo_schedule.solver["profit_bound"] + step_value
     assert full.size()["constraints"] > 0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_decomposition_bound_holds_on_random_instances(mimo, seed):
+    """Random demands and prices (x0.7-1.3), continuous production: the full MILP, solved to 0.01 %
+    from the decomposition's plan, never exceeds the decomposition's certified bound, and its own
+    dual bound is never below the decomposition's plan."""
+    _, model, problem = mimo
+    rng = np.random.default_rng(seed)
+    products = tuple(dataclasses.replace(q, demand_rate=q.demand_rate * rng.uniform(0.7, 1.3),
+                                         price=q.price * rng.uniform(0.7, 1.3)) for q in problem.products)
+    instance = dataclasses.replace(problem, products=products, production_step=None)
+    settings = MILPSettings(time_limit=30, mip_gap=1e-4)
+    plan = solve_schedule(instance, model, settings)
+    names = instance.product_names
+    order = [names.index(n) for n in plan.sequence]
+    production = np.zeros((len(names), instance.n_slots))
+    for s, slot in enumerate(plan.slots):
+        production[order[s], s] = slot.production_time
+    full = IntegratedMILP(instance, model, settings)
+    start = full.start_vector([(order[s], slot.x, slot.u, slot.end_index) for s, slot in enumerate(plan.slots)],
+                              production)
+    result = full._run(full.profit_cost, start=start)
+    T = instance.cycle_time
+    incumbent, dual = result["objective"] / T, result["bound"] / T
+    assert plan.profit - 1e-6 <= incumbent <= plan.solver["profit_bound"] * (1 + 1e-9)
+    assert dual >= plan.profit * (1 - 1e-9)
 
 
 def test_free_cycle_time_beats_every_fixed_one(mimo, mimo_transitions):

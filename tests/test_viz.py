@@ -156,3 +156,24 @@ def test_a_malformed_economics_document_is_one_line(tmp_path):
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 2 and "run/economics: price: expected 2 values" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_summary_of_a_synthetic_recording_with_known_answers(tmp_path):
+    """Pieces 0,0,1,1,2,1 (3 switches), products B,B,A,A,C,C, known deviations and solve times."""
+    pieces, products = [0, 0, 1, 1, 2, 1], [1, 1, 0, 0, 2, 2]
+    solve_us = [10.0, 30.0, 20.0, 40.0, 50.0, 60.0]
+    x = [0.5, 0.6, 0.4, 0.45, 0.3, 0.35]
+    x_ref = [0.5, 0.5, 0.5, 0.5, 0.5, 0.5]  # |x - ref| largest (0.2) at the fifth step, 0.10 h
+    with RunRecorder(tmp_path / "s.rrd", state_names=["C"], input_names=["Q"], product_names=["A", "B", "C"],
+                     batch=4) as recorder:
+        for k in range(6):
+            recorder.log_step(k + 1, 0.02 * (k + 1), [x[k]], [x_ref[k]], [1.0], [1.0], piece=pieces[k], slot=1,
+                              product=products[k], solve_time_s=solve_us[k] * 1e-6)
+    summary = summarize(read_recording(tmp_path / "s.rrd"))
+    assert summary["steps"] == 6 and summary["duration_h"] == pytest.approx(0.1)
+    assert summary["piece_switches"] == 3
+    assert summary["products_made"] == ["B", "A", "C"]
+    assert summary["largest_deviation"]["C"] == {"max_abs": pytest.approx(0.2), "at_h": pytest.approx(0.1)}
+    assert summary["controller_time_us"]["median"] == pytest.approx(35.0)
+    assert summary["controller_time_us"]["max"] == pytest.approx(60.0)
+    assert summary["realized"] is None  # no plan economics in this recording
