@@ -3,7 +3,6 @@
 import os
 import subprocess
 import sys
-import time
 import zipfile
 from pathlib import Path
 
@@ -71,7 +70,10 @@ def test_stale_fmu_is_rebuilt(tmp_path):
     os.utime(first, (newer - 10, newer - 10))  # older than its sources
     ensure_fmu("siso_cstr", tmp_path)
     assert first.stat().st_mtime >= newer and first.stat().st_mtime != newer - 10
-    assert built <= time.time()
+    assert first.stat().st_mtime > built - 1e-6  # rebuilt, not merely touched back
+    from fmpy import read_model_description
+
+    assert read_model_description(str(first)).modelName == "siso_cstr"
 
 
 def test_model_exchange_only_variant(tmp_path):

@@ -170,8 +170,10 @@ def test_two_cycles_continue_from_the_plant(tmp_path, mimo_setup):
         result = run_cycles(scenario, plant, model, controller, nominal, scheduling_problem(scenario, model),
                             milp_settings(scenario), cycles=2)
     assert len(result.time_h) == 2 * 500 and len(result.made) == 2
-    for made in result.made:  # every product is made in its band in both cycles
-        assert set(made) == {"A", "B", "C"}
+    assert len(result.realized["cycles"]) == 2
+    for cycle in result.realized["cycles"]:  # every demand is met on spec in both cycles
+        for name, product in cycle["products"].items():
+            assert product["on_spec"] >= 0.995 * product["demand"], (name, product)
 
 
 @pytest.mark.parametrize("edit, message", [

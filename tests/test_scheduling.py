@@ -37,6 +37,19 @@ def mimo_schedule(mimo):
     return solve_schedule(problem, model, milp_settings(scenario))
 
 
+def _full_from_plan(problem, model, plan, settings):
+    """The full MILP (43) and a start vector holding the decomposition's plan."""
+    names = problem.product_names
+    order = [names.index(n) for n in plan.sequence]
+    production = np.zeros((len(names), problem.n_slots))
+    for s, slot in enumerate(plan.slots):
+        production[order[s], s] = slot.production_time
+    full = IntegratedMILP(problem, model, settings)
+    start = full.start_vector([(order[s], slot.x, slot.u, slot.end_index) for s, slot in enumerate(plan.slots)],
+                              production)
+    return full, start
+
+
 # ---------------------------------------------------------------------- data
 
 
@@ -256,16 +269,10 @@ def test_full_milp_agrees_with_the_decomposition(mimo, mimo_schedule):
     bound of the continuous decomposition in `test_decomposition_bound_holds_on_random_instances`.
     """
     _, model, problem = mimo
-    names = problem.product_names
-    order = [names.index(n) for n in mimo_schedule.sequence]
-    production = np.zeros((len(names), problem.n_slots))
-    for s, slot in enumerate(mimo_schedule.slots):
-        production[order[s], s] = slot.production_time
     profits = {}
     for encoding in ("hull", "bigm"):
-        full = IntegratedMILP(problem, model, MILPSettings(encoding=encoding, time_limit=30, mip_gap=0.01))
-        start = full.start_vector([(order[s], slot.x, slot.u, slot.end_index) for s, slot in enumerate(mimo_schedule.slots)],
-                                  production)
+        full, start = _full_from_plan(problem, model, mimo_schedule,
+                                      MILPSettings(encoding=encoding, time_limit=30, mip_gap=0.01))
         result = full._run(full.profit_cost, start=start)
         assert result["values"] is not None
         profits[encoding] = result["objective"] / problem.cycle_time
@@ -289,14 +296,7 @@ def test_decomposition_bound_holds_on_random_instances(mimo, seed):
     instance = dataclasses.replace(problem, products=products, production_step=None)
     settings = MILPSettings(time_limit=30, mip_gap=1e-4)
     plan = solve_schedule(instance, model, settings)
-    names = instance.product_names
-    order = [names.index(n) for n in plan.sequence]
-    production = np.zeros((len(names), instance.n_slots))
-    for s, slot in enumerate(plan.slots):
-        production[order[s], s] = slot.production_time
-    full = IntegratedMILP(instance, model, settings)
-    start = full.start_vector([(order[s], slot.x, slot.u, slot.end_index) for s, slot in enumerate(plan.slots)],
-                              production)
+    full, start = _full_from_plan(instance, model, plan, settings)
     result = full._run(full.profit_cost, start=start)
     T = instance.cycle_time
     incumbent, dual = result["objective"] / T, result["bound"] / T
@@ -322,15 +322,16 @@ def test_infeasible_demand_names_the_groups(mimo, mimo_transitions):
         SequencingMILP(dataclasses.replace(problem, products=greedy), mimo_transitions).solve()
 
 
-def test_time_limit_returns_the_best_schedule_marked(mimo):
+def test_time_limit_returns_the_best_schedule_marked(mimo, mimo_schedule):
+    """Stopped at 0.05 s with a gap of 0 asked for, HiGHS still hands back its incumbent (here at
+    least the plan it started from), with the status and the open gap."""
     _, model, problem = mimo
-    full = IntegratedMILP(problem, model, MILPSettings(time_limit=0.05, mip_gap=0.0))
-    try:
-        schedule = full.solve()
-    except SolverFailure as error:  # no schedule within the limit: a clear error with the status
-        assert "Time limit" in str(error)
-    else:
-        assert schedule.solver["time_limited"] == (schedule.solver["status"] != "Optimal")
+    full, start = _full_from_plan(problem, model, mimo_schedule, MILPSettings(time_limit=0.05, mip_gap=0.0))
+    result = full._run(full.profit_cost, start=start)
+    assert result["status"] == "Time limit reached" and result["gap"] > 0
+    schedule = full._schedule(result)
+    assert schedule.solver["time_limited"] and schedule.solver["status"] == "Time limit reached"
+    assert schedule.profit >= mimo_schedule.profit * (1 - 1e-6)
 
 
 def test_references_cover_the_cycle(mimo, mimo_schedule):
