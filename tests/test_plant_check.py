@@ -138,3 +138,50 @@ def test_an_unconfirmed_plan_is_returned_with_what_is_still_late(mimo):
     assert report["rounds"] == 3 and not report["confirmed"]
     assert report["still_late"] and " -> " in report["still_late"][0] and "measured" in report["still_late"][0]
     assert len(report["history"]) == 3 and report["planned_profit"] == unchecked.profit
+
+
+def test_the_cycle_replay_finds_the_models_too_fast_transitions(mimo):
+    """The model's unchecked plan replayed: its slots into B start production before the plant is in band."""
+    scenario, model, _ = mimo
+    problem = scheduling_problem(scenario, model)
+    unchecked = plan_cycle(scenario, model)
+    names = problem.product_names
+    table = {(names.index(a), names.index(b)): t for (a, b), t in unchecked.transitions.items()}
+    with plant_check(scenario, model) as check:
+        late = check.cycle(problem, unchecked, table)
+    assert late, "the replay found no late slot"
+    h = scenario.control.sample_time
+    for (a, b), corrected in late.items():
+        assert corrected.transition_time > table[(a, b)].transition_time + h / 2
+        assert corrected.check["reached"] and corrected.check["planned_h"] == table[(a, b)].transition_time
+
+
+def test_production_windows_end_with_the_slot(mimo):
+    from orchestrator.reference import PlanReference
+
+    scenario, _, accepted = mimo
+    h = scenario.control.sample_time
+    reference = PlanReference(accepted, 0, h, [p.name for p in scenario.plant.products])
+    first_slot_end = round((accepted.slots[0].start + accepted.slots[0].transition_time
+                            + accepted.slots[0].production_time) / h)
+    j, window = reference.at(first_slot_end - 5, 20)
+    assert reference.producing[j] and len(window) == 5  # up to the next slot's first point, not 20 steps
+    np.testing.assert_allclose(window, np.tile(accepted.x_ss[accepted.slots[0].product], (5, 1)))
+    j, window = reference.at(1, 20)  # in a transition the preview runs on
+    assert not reference.producing[j] and len(window) == 20
+
+
+def test_references_are_held_to_the_move_bound_at_the_transition_end():
+    """A planned transition ending 900 L/h below its target's steady input: the reference ramps there."""
+    from solvers.scheduling import Schedule, SlotPlan
+
+    h = 0.02
+    grid = np.arange(6) * h
+    slot = SlotPlan("E", 0.0, 5 * h, 1.0, 1.0, grid, np.linspace(0.2, 0.49, 6)[:, None],
+                    np.array([[200.0], [400.0], [600.0], [800.0], [1000.0]]), 5)
+    kwargs = dict(products=["E"], state_names=["C_R"], input_names=["Q"], slots=[slot], cycle_time=1.0 + 5 * h,
+                  economics={}, solver={}, x_ss={"E": np.array([0.5])}, u_ss={"E": np.array([1900.0])})
+    raw = Schedule(**kwargs).references(h).u_ref
+    held = Schedule(**kwargs, du_max=np.array([200.0])).references(h).u_ref
+    assert np.max(np.abs(np.diff(raw[:, 0]))) == pytest.approx(900.0)
+    assert np.max(np.abs(np.diff(held[:, 0]))) <= 200.0 + 1e-9 and held[-1, 0] == 1900.0

@@ -245,4 +245,7 @@ def test_two_disturbances_and_a_market_event_replan_three_times(tmp_path):
         assert amount >= 0.995 * books["demand"][product], product
     data = json.loads(summary.read_text())
     assert all(r["plant_check"]["confirmed"] for r in data["reschedules"])
+    for product, amount in books["made"].items():  # the run's own tally and the recorded one agree with the books
+        assert data["made"][0].get(product, 0.0) == pytest.approx(amount, rel=1e-9), product
+        assert recording.series[f"production/{product}/on_spec"].value[-1] == pytest.approx(amount, rel=1e-9)
     assert summarize(recording)["realized"]["cycles"][0]["products"]["D"]["demand"] == pytest.approx(books["demand"]["D"])

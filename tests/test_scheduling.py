@@ -388,3 +388,36 @@ def test_start_vector_resamples_a_plan_on_another_grid(mimo):
     np.testing.assert_allclose(x, simulate(full._discrete, refined.x[0], u))
     start = full.start_vector([(0, refined.x, refined.u, refined.end_index, refined.grid_times)])
     assert start.shape == (full.lm.n_cols,)
+
+
+def test_the_certified_bound_covers_the_transitions_at_their_bounds(mimo, mimo_transitions):
+    """Every transition replaced by its lower bounds (theta = tau, cost = its objective bound less mu tau) is a
+    plan the relaxation admits: the certified bound is at least that plan's profit (a second route to it)."""
+    scenario, _, problem = mimo
+    settings = milp_settings(scenario)
+    mu = time_value(problem)
+    at_bounds = {pair: dataclasses.replace(t, transition_time=t.time_bound,
+                                           input_cost=max(0.0, t.objective_bound - mu * t.time_bound))
+                 for pair, t in mimo_transitions.items()}
+    optimistic = SequencingMILP(problem, at_bounds, MILPSettings(mip_gap=1e-6)).solve().profit
+    schedule = SequencingMILP(problem, mimo_transitions, settings).solve()
+    bound = SequencingMILP(problem, mimo_transitions, settings, relaxation=True).profit_bound()
+    assert optimistic > schedule.profit  # the bounds are looser than the plans here
+    assert bound >= optimistic * (1 - 1e-6)
+
+
+def test_siso_transitions_keep_the_move_bound_of_the_geometric_grid():
+    """Eq. 26 on the grid: |u_k - u_k-1| <= du_max (h_k-1 + h_k) / (2 h_0), and |u_0 - u_ss,p| <= du_max."""
+    scenario = load_scenario("siso_paper")
+    with open_plant(scenario.plant) as plant:
+        model = identify_plant(scenario, plant).model
+    problem = scheduling_problem(scenario, model)
+    settings = milp_settings(scenario)
+    names = problem.product_names
+    h = problem.grid.step_lengths
+    allowed = np.concatenate([[h[0]], 0.5 * (h[:-1] + h[1:])]) / problem.grid.first_step * problem.du_max[0]
+    for a, b in (("B", "E"), ("A", "E"), ("E", "A")):
+        result = plan_transition(problem, model, settings, names.index(a), names.index(b))
+        u = np.concatenate([[problem.products[names.index(a)].u_ss[0]], result.u[: result.end_index, 0]])
+        assert np.all(np.abs(np.diff(u)) <= allowed[: result.end_index] * (1 + 1e-6) + 1e-6), (a, b)
+        assert np.max(np.abs(np.diff(u)) / allowed[: result.end_index]) > 0.99, (a, b)  # the bound is reached

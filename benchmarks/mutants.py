@@ -1,0 +1,125 @@
+"""One-line mutants of the solver and loop modules against the test suite (not in CI).
+
+``python -m benchmarks.mutants [--tests DIR] [--out results/mutants.json]``
+
+Each mutant replaces one line's text in one module (a wrong prediction, weight, bound, rule or
+bookkeeping step), runs the test files that cover that module, and restores the file.  A mutant
+is killed when a test that passes on the unchanged code fails on it.  ``--tests`` points at
+another copy of the tests (for instance an older commit's, extracted with ``git archive``) to
+score it against the same mutants.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from orchestrator.output import write_atomically
+
+ROOT = Path(__file__).resolve().parent.parent
+
+UNDISTURBED = "test_run.py::test_undisturbed_cycle_delivers_the_accepted_plan"
+THREE_REPLANS = "test_run.py::test_two_disturbances_and_a_market_event_replan_three_times"
+
+#: (module, text to replace, replacement, tests that cover it (files or node ids), what the mutant breaks)
+MUTANTS = [
+    ("solvers/mpc/fast.py", "Qbar[-nx:, -nx:] = self._terminal_weight(pieces[-1])", "Qbar[-nx:, -nx:] = self.Q",
+     ["test_mpc_reference.py", "test_mpc_fast.py"], "terminal weight: stage Q instead of the DARE's"),
+    ("solvers/mpc/fast.py", "P_w = K @ S + 2 * difference.T", "P_w = K @ S + 1 * difference.T",
+     ["test_mpc_reference.py", "test_mpc_fast.py"], "move weight halved"),
+    ("solvers/mpc/fast.py", "Gamma[rows, k * nu:(k + 1) * nu] = B", "Gamma[rows, k * nu:(k + 1) * nu] = 0.9 * B",
+     ["test_mpc_reference.py", "test_mpc_fast.py"], "wrong input effect in the prediction"),
+    ("solvers/pwa/model.py", "index += bisect.bisect_right(inner, value) * stride",
+     "index += bisect.bisect_left(inner, value) * stride", ["test_pwa_breakpoints.py", "test_pwa_model.py"],
+     "scalar location: a breakpoint in the cell below"),
+    ("solvers/pwa/model.py", 'np.searchsorted(inner, z[:, d], side="right")', 'np.searchsorted(inner, z[:, d], side="left")',
+     ["test_pwa_breakpoints.py", "test_pwa_model.py"], "vectorized location: a breakpoint in the cell below"),
+    ("solvers/scheduling/realized.py", "theta = on_spec / economics.production_rate", "theta = on_spec",
+     ["test_realized.py"], "inventory on the amount instead of the production time"),
+    ("solvers/scheduling/realized.py", "off = producing & ~good", "off = ~good",
+     ["test_realized.py"], "transition material counted as off spec"),
+    ("solvers/scheduling/milp.py", "inventory += q.inventory_cost * (q.production_rate - amount / T) * theta / 2",
+     "inventory += q.inventory_cost * (q.production_rate - amount / T) * theta / 3",
+     ["test_realized.py", "test_scheduling.py"], "the plan's inventory term"),
+    ("solvers/scheduling/decomposition.py", "theta[a, b], cost[a, b] = result.time_bound, result.objective_bound",
+     "theta[a, b], cost[a, b] = result.transition_time, result.input_cost", ["test_scheduling.py"],
+     "the certified bound from the plan instead of the bounds"),
+    ("solvers/scheduling/transitions.py", "scale = np.concatenate([[h[0]], 0.5 * (h[:-1] + h[1:])]) / h0",
+     "scale = np.concatenate([[h[0]], h[1:]]) / h0", ["test_scheduling.py"], "move bound on the geometric grid"),
+    ("solvers/scheduling/schedule.py", "u[j] = np.clip(u[j], u[j - 1] - du, u[j - 1] + du)", "u[j] = u[j]",
+     ["test_plant_check.py"], "input references not held to the move bound"),
+    ("orchestrator/run.py", "if on_spec:", "if producing:", [THREE_REPLANS],
+     "the run counts planned production as made (the old bookkeeping)"),
+    ("orchestrator/run.py", "                    armed = True", "                    armed = False", [THREE_REPLANS],
+     "the re-planning trigger never re-arms"),
+    ("orchestrator/reference.py", "if self.producing[j]:", "if False:", ["test_plant_check.py"],
+     "production windows preview the next transition"),
+    ("orchestrator/plant_check.py", "if j + 1 >= end_steps and j - last_out >= self.dwell_steps:",
+     "if j + 1 >= end_steps:", ["test_plant_check.py", UNDISTURBED], "a checked transition need not stay in band"),
+    ("orchestrator/plant_check.py", "if measured <= slot.transition_time + 1e-9:", "if True:",
+     ["test_plant_check.py"], "the cycle replay confirms every plan"),
+]
+
+
+def _select(tests_dir: Path, name: str) -> str:
+    """A file or node id in `tests_dir`; a node id that folder's file lacks (older tests) becomes the whole file."""
+    file, _, test = name.partition("::")
+    if test and f"def {test}(" not in (tests_dir / file).read_text():
+        return str(tests_dir / file)
+    return str(tests_dir / name)
+
+
+def _failing(tests: list[str]) -> tuple[set[str], bool]:
+    """Failed test ids of a pytest run over `tests` (and whether it ran at all)."""
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-rf", "-p", "no:cacheprovider", *map(str, tests)],
+                         capture_output=True, text=True, cwd=ROOT, timeout=1800)
+    failed = set(re.findall(r"^FAILED (\S+)", run.stdout, flags=re.M))
+    return failed, "passed" in run.stdout or bool(failed)
+
+
+def run(tests_dir: Path) -> dict:
+    results, killed, baselines = [], 0, {}
+    for module, old, new, files, what in MUTANTS:
+        path = ROOT / module
+        source = path.read_text()
+        if source.count(old) != 1:
+            raise AssertionError(f"{module}: the mutant's text must occur once: {old!r}")
+        tests = sorted({_select(tests_dir, f) for f in files if (tests_dir / f.split("::")[0]).is_file()})
+        started = time.perf_counter()
+        key = tuple(tests)
+        if key not in baselines:
+            baselines[key] = _failing(tests)[0]
+        baseline = baselines[key]
+        path.write_text(source.replace(old, new))
+        try:
+            failed, ran = _failing(tests)
+        finally:
+            path.write_text(source)
+        dead = bool(failed - baseline)
+        killed += dead
+        results.append({"module": module, "mutant": what, "tests": files, "killed": dead,
+                        "killed_by": sorted(failed - baseline)[:3], "ran": ran, "seconds": time.perf_counter() - started})
+        print(f"{'killed  ' if dead else 'SURVIVED'} {module}: {what}", file=sys.stderr, flush=True)
+    return {"tests": str(tests_dir), "mutants": len(MUTANTS), "killed": killed, "score": killed / len(MUTANTS),
+            "results": results}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.mutants", description=__doc__.splitlines()[0])
+    parser.add_argument("--tests", type=Path, default=ROOT / "tests", help="the test folder to score")
+    parser.add_argument("--out", type=Path, default=ROOT / "results" / "mutants.json")
+    args = parser.parse_args(argv)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    data = run(args.tests.resolve())
+    write_atomically(args.out, lambda handle: json.dump(data, handle, indent=1))
+    print(f"{data['killed']} of {data['mutants']} mutants killed ({data['score']:.0%}); {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
