@@ -91,6 +91,11 @@ def run(tests_dir: Path) -> dict:
             raise AssertionError(f"{module}: the mutant's text must occur once: {old!r}")
         tests = sorted({_select(tests_dir, f) for f in files if (tests_dir / f.split("::")[0]).is_file()})
         started = time.perf_counter()
+        if not tests:  # that test folder has nothing covering the module: the mutant survives unseen
+            results.append({"module": module, "mutant": what, "tests": files, "killed": False, "killed_by": [],
+                            "ran": False, "seconds": 0.0})
+            print(f"SURVIVED {module}: {what} (no test covers it)", file=sys.stderr, flush=True)
+            continue
         key = tuple(tests)
         if key not in baselines:
             baselines[key] = _failing(tests)[0]
@@ -98,7 +103,7 @@ def run(tests_dir: Path) -> dict:
         path.write_text(source.replace(old, new))
         try:
             failed, ran = _failing(tests)
-        finally:
+        finally:  # also on Ctrl-C: the module is restored
             path.write_text(source)
         dead = bool(failed - baseline)
         killed += dead

@@ -421,3 +421,38 @@ def test_siso_transitions_keep_the_move_bound_of_the_geometric_grid():
         u = np.concatenate([[problem.products[names.index(a)].u_ss[0]], result.u[: result.end_index, 0]])
         assert np.all(np.abs(np.diff(u)) <= allowed[: result.end_index] * (1 + 1e-6) + 1e-6), (a, b)
         assert np.max(np.abs(np.diff(u)) / allowed[: result.end_index]) > 0.99, (a, b)  # the bound is reached
+
+
+def _two_product_problem():
+    products = (ProductData("P", np.array([0.0]), np.array([1.0]), production_rate=10.0, demand_rate=1.0, price=5.0),
+                ProductData("R", np.array([1.0]), np.array([1.0]), production_rate=10.0, demand_rate=1.0, price=8.0))
+    return SchedulingProblem(products=products, n_slots=2, state_names=("x",), input_names=("u",),
+                             x_min=np.array([-1.0]), x_max=np.array([2.0]), u_min=np.array([0.0]),
+                             u_max=np.array([2.0]), du_max=np.array([np.inf]), quality_margin=np.array([0.1]),
+                             grid=TransitionGrid(0.1, 10, 1.0), cycle_time=10.0)
+
+
+def test_the_relaxation_uses_the_lower_bounds_not_the_plans():
+    """Two products, each transition planned at 1 h with a proven lower bound of 0.5 h: the certified bound is
+    the profit with 0.5 h transitions (written out), not the plan's."""
+    from solvers.scheduling.transitions import TransitionResult
+
+    problem = _two_product_problem()
+    mu = time_value(problem)  # 80 $ per hour of production (R: 8 x 10)
+    table = {(a, b): TransitionResult(a, b, "Optimal", np.zeros((11, 1)), np.zeros((10, 1)), 10, 1.0, 0.0, 0.5,
+                                      mu * 0.5, 0.0, np.linspace(0.0, 1.0, 11)) for a, b in ((0, 1), (1, 0))}
+    plan = SequencingMILP(problem, table, MILPSettings(mip_gap=0.0)).solve()
+    bound = SequencingMILP(problem, table, MILPSettings(mip_gap=0.0), relaxation=True).profit_bound()
+    # P needs 1 h for its demand (10 units), R takes the rest: 10 - 2 theta - 1 hours
+    assert plan.profit == pytest.approx((5 * 10 * 1 + 8 * 10 * (10 - 2 * 1.0 - 1)) / 10)
+    assert bound == pytest.approx((5 * 10 * 1 + 8 * 10 * (10 - 2 * 0.5 - 1)) / 10)
+
+
+def test_move_limits_follow_eq_26_on_the_grid():
+    from solvers.scheduling.transitions import _move_limits
+
+    problem = dataclasses.replace(_two_product_problem(), grid=TransitionGrid(0.1, 5, 2.0), du_max=np.array([3.0]))
+    h = problem.grid.step_lengths
+    expected = [3.0 * h[0] / 0.1] + [3.0 * (h[k - 1] + h[k]) / (2 * 0.1) for k in range(1, 5)]
+    np.testing.assert_allclose(_move_limits(problem)[:, 0], expected, rtol=1e-12)
+    assert h[-1] > 1.5 * h[0]  # a growing grid: the average differs from either step
