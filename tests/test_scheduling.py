@@ -456,3 +456,22 @@ def test_move_limits_follow_eq_26_on_the_grid():
     expected = [3.0 * h[0] / 0.1] + [3.0 * (h[k - 1] + h[k]) / (2 * 0.1) for k in range(1, 5)]
     np.testing.assert_allclose(_move_limits(problem)[:, 0], expected, rtol=1e-12)
     assert h[-1] > 1.5 * h[0]  # a growing grid: the average differs from either step
+
+
+def test_decomposition_bound_holds_on_the_siso_case():
+    """The SISO case with perturbed prices and demands, continuous production: the full MILP (25,000 columns),
+    started from the decomposition's plan and stopped after 10 s, stays at or below the certified bound."""
+    scenario = load_scenario("siso_paper")
+    with open_plant(scenario.plant) as plant:
+        model = identify_plant(scenario, plant).model
+    problem = scheduling_problem(scenario, model)
+    rng = np.random.default_rng(5)
+    products = tuple(dataclasses.replace(q, demand_rate=q.demand_rate * rng.uniform(0.8, 1.2),
+                                         price=q.price * rng.uniform(0.8, 1.2)) for q in problem.products)
+    instance = dataclasses.replace(problem, products=products, production_step=None)
+    plan = solve_schedule(instance, model, milp_settings(scenario))
+    full, start = _full_from_plan(instance, model, plan, MILPSettings(time_limit=10, mip_gap=1e-4))
+    result = full._run(full.profit_cost, start=start)
+    incumbent = result["objective"] / instance.cycle_time
+    # HiGHS repairs the start within its feasibility tolerance (3e-5 of the profit here)
+    assert plan.profit * (1 - 1e-4) <= incumbent <= plan.solver["profit_bound"] * (1 + 1e-9)
