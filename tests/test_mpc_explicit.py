@@ -62,7 +62,8 @@ def test_explicit_closed_loop_on_the_fmu(mimo):
                 u, info = controller.control(x, u, target.x)
                 assert np.all(u >= spec.u_min) and np.all(u <= spec.u_max)
                 x = plant.step(u, h).copy()
-            assert np.all(np.abs(x - target.x) <= 0.01 * np.abs(target.x)), (target.name, x)
+            margin = np.array([scenario.scheduling.quality_margin[n] for n in spec.state_names])
+            assert np.all(np.abs(x - target.x) <= margin), (target.name, x)  # in the product's quality band
     assert sum(law.n_regions for law in controller.laws.values()) >= 2
 
 

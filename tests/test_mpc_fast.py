@@ -27,6 +27,10 @@ def _controller(case, **settings):
                    spec.du_max, MPCSettings(**settings))
 
 
+#: How far the PWA model's own equilibria lie from the products (docs/scheduling.md), with some room.
+MODEL_STEADY_STATE_ERROR = {"siso_paper": np.array([0.005]), "mimo_paper": np.array([0.02, 1.0])}
+
+
 def _band(product):
     """Quality band used by these tests: 1 % of the target (0.001 at least)."""
     return np.maximum(0.01 * np.abs(product.x), 1e-3)
@@ -67,8 +71,10 @@ def test_transitions_on_the_pwa_model_reach_the_band(case):
         for _ in range(150):
             u, _ = mpc.control(x, u, target.x)
             x = discrete.step(x, u)
-        # on its own model the controller converges to the model's equilibrium nearest the target
-        assert np.all(np.abs(x - target.x) <= 5 * _band(target)), (start.name, target.name, x)
+        # on its own model (bias off) the controller converges to the model's equilibrium nearest the
+        # target: within the PWA's steady-state error (docs/scheduling.md: SISO 0.004 mol/L, MIMO
+        # 0.015 mol/L and 0.7 K), with a little room
+        assert np.all(np.abs(x - target.x) <= MODEL_STEADY_STATE_ERROR[scenario.name]), (start.name, target.name, x)
 
 
 def test_moves_equal_an_independent_qp_solver(case):
@@ -102,7 +108,7 @@ def test_ltv_mode_runs_and_tracks(case):
         u, info = mpc.control(x, u, target.x, target.u)
         x = discrete.step(x, u)
     assert info.status == "solved"
-    assert np.all(np.abs(x - target.x) <= 5 * _band(target))
+    assert np.all(np.abs(x - target.x) <= MODEL_STEADY_STATE_ERROR[scenario.name])
 
 
 def test_solver_failure_falls_back_to_the_previous_input(case):
