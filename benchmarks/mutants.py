@@ -1,9 +1,10 @@
 """One-line mutants of the solver and loop modules against the test suite (not in CI).
 
-``python -m benchmarks.mutants [--tests DIR] [--out results/mutants.json]``
+``python -m benchmarks.mutants [--tests DIR] [--only PATH_PART] [--out results/mutants.json]``
 
 Each mutant replaces one line's text in one module (a wrong prediction, weight, bound, rule or
-bookkeeping step), runs the test files that cover that module, and restores the file.  A mutant
+bookkeeping step; one in a plant's C model, whose FMU the tests then rebuild), runs the test files
+that cover that module, and restores the file.  A mutant
 is killed when a test that passes on the unchanged code fails on it.  ``--tests`` points at
 another copy of the tests (for instance an older commit's, extracted with ``git archive``) to
 score it against the same mutants.
@@ -34,6 +35,9 @@ MUTANTS = [
      ["test_mpc_reference.py", "test_mpc_fast.py"], "move weight halved"),
     ("solvers/mpc/fast.py", "Gamma[rows, k * nu:(k + 1) * nu] = B", "Gamma[rows, k * nu:(k + 1) * nu] = 0.9 * B",
      ["test_mpc_reference.py", "test_mpc_fast.py"], "wrong input effect in the prediction"),
+    ("plant_models/mimo_cstr/model.c", "f_l * r[VR_RHO] * r[VR_CP] * (r[VR_T_L0] - t_l)",
+     "f_l * r[VR_RHO] * r[VR_CP] * (283.0 - t_l)", ["test_fmu_plant.py"],
+     "the plant ignores its feed temperature input (rebuilt FMU)"),
     ("solvers/pwa/model.py", "index += bisect.bisect_right(inner, value) * stride",
      "index += bisect.bisect_left(inner, value) * stride", ["test_pwa_breakpoints.py", "test_pwa_model.py"],
      "scalar location: a breakpoint in the cell below"),
@@ -82,9 +86,10 @@ def _failing(tests: list[str]) -> tuple[set[str], bool]:
     return failed, "passed" in run.stdout or bool(failed)
 
 
-def run(tests_dir: Path) -> dict:
+def run(tests_dir: Path, only: str | None = None) -> dict:
     results, killed, baselines = [], 0, {}
-    for module, old, new, files, what in MUTANTS:
+    chosen = [m for m in MUTANTS if only is None or only in m[0]]
+    for module, old, new, files, what in chosen:
         path = ROOT / module
         source = path.read_text()
         if source.count(old) != 1:
@@ -110,7 +115,7 @@ def run(tests_dir: Path) -> dict:
         results.append({"module": module, "mutant": what, "tests": files, "killed": dead,
                         "killed_by": sorted(failed - baseline)[:3], "ran": ran, "seconds": time.perf_counter() - started})
         print(f"{'killed  ' if dead else 'SURVIVED'} {module}: {what}", file=sys.stderr, flush=True)
-    return {"tests": str(tests_dir), "mutants": len(MUTANTS), "killed": killed, "score": killed / len(MUTANTS),
+    return {"tests": str(tests_dir), "mutants": len(chosen), "killed": killed, "score": killed / max(len(chosen), 1),
             "results": results}
 
 
@@ -118,9 +123,10 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.mutants", description=__doc__.splitlines()[0])
     parser.add_argument("--tests", type=Path, default=ROOT / "tests", help="the test folder to score")
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "mutants.json")
+    parser.add_argument("--only", help="only the mutants of modules whose path contains this")
     args = parser.parse_args(argv)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    data = run(args.tests.resolve())
+    data = run(args.tests.resolve(), args.only)
     write_atomically(args.out, lambda handle: json.dump(data, handle, indent=1))
     print(f"{data['killed']} of {data['mutants']} mutants killed ({data['score']:.0%}); {args.out}")
     return 0
