@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import time
 from pathlib import Path
@@ -236,6 +237,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             check_writable(path)
     spec = scenario.plant
     progress = _progress_printer()
+    live = _live_sink(args)  # checked before any work
     with open_plant(spec) as plant:
         started = time.perf_counter()
         model = identify_plant(scenario, plant).model
@@ -247,7 +249,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
             planned = time.perf_counter() - started
             problem = scheduling_problem(scenario, model)
             controller = inner_controller(args.controller, scenario, model)
-            live = _live_sink(args)
             economics = PlanEconomics.from_problem(problem, nominal.cycle_time).to_dict()
             with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
                              product_names=[p.name for p in spec.products], live=live, economics=economics) as recorder:
@@ -272,10 +273,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
         summary = {"scenario": scenario.name, "cycles": args.cycles, "steps": len(result.time_h), "hours": hours,
                    "nominal": nominal.to_dict(), "identification_s": identified, "first_schedule_s": planned,
                    "loop_s": loop, "replan_s": result.plan_time_s, "reschedules": result.reschedules,
-                   "made": result.made, "realized": result.realized, "max_deviation": result.max_deviation, "interrupted": result.interrupted,
+                   "made": result.made, "realized": result.realized, "max_deviation": result.max_deviation,
+                   "error": result.error, "interrupted": result.interrupted,
                    "events": [{"time_h": t, "level": level, "text": text} for t, level, text in result.events],
                    "recording": str(save)}
         write_atomically(args.json, lambda handle: json.dump(jsonable(summary), handle, indent=1))
+    if result.error:
+        print(f"error: {result.error}", file=sys.stderr)
+        return EXIT_USER_ERROR
     return 130 if result.interrupted else 0
 
 
@@ -317,8 +322,14 @@ def _live_sink(args) -> str | None:
             return None
         return "spawn"
     if args.connect:
+        if not re.fullmatch(r"rerun\+https?://[^/\s:]+:\d{1,5}(/proxy)?", args.connect):
+            raise UserError(f"--connect {args.connect!r}: expected a viewer address such as "
+                            "rerun+http://127.0.0.1:9876/proxy")
         return f"connect:{args.connect}"
     if args.serve:
+        host, _, port = args.serve.rpartition(":")
+        if not port.isdigit() or not 1 <= int(port) <= 65535:
+            raise UserError(f"--serve {args.serve!r}: expected HOST:PORT with a port in 1-65535")
         return f"serve:{args.serve}"
     return None
 
@@ -525,14 +536,34 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, delivered like Ctrl-C: runs keep what they did and close their recordings."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run the command line; returns the exit status."""
+    """Run the command line; returns the exit status (130 after Ctrl-C, 143 after SIGTERM)."""
+    import signal
+    import threading
+
     args = build_parser().parse_args(argv)
+    terminated = []
+    if threading.current_thread() is threading.main_thread():
+        def on_sigterm(signum, frame):
+            terminated.append(signum)
+            raise _Terminated()
+
+        signal.signal(signal.SIGTERM, on_sigterm)
     try:
-        return args.handler(args)
+        status = args.handler(args)
     except (UserError, PlantModelError, SolverInputError, SolverFailure, RecordingError) as error:
-        print(f"error: {error}", file=sys.stderr)
+        print(f"error: {' '.join(str(error).split())}", file=sys.stderr)
         return EXIT_USER_ERROR
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+        print("terminated" if terminated else "interrupted", file=sys.stderr)
+        return 143 if terminated else 130
+    except BrokenPipeError:  # the reader of our output went away (for instance `| head`)
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+        return 141
+    return 143 if terminated and status == 130 else status

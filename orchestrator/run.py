@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from plant_models import FmuPlant
+from plant_models import FmuPlant, PlantModelError
 from solvers.errors import SolverFailure, SolverInputError
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 from solvers.pwa import PWAModel
@@ -57,6 +57,8 @@ class RunResult:
     """The economics the realized figures use (those in force at the end of the run)."""
     max_deviation: float = 0.0
     interrupted: bool = False
+    error: str | None = None
+    """Why the run stopped early (a plant fault), None when it ran to its end."""
     wall_time_s: float = 0.0
     plan_time_s: float = 0.0
     """Wall time spent re-planning (the outer loop) inside the run."""
@@ -153,8 +155,8 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
         try:
             new = replan(problem, model, x, u, remaining, cycle_end - t, settings, known=known_transitions,
                          last_product=last, realize=check)
-        except (SolverFailure, SolverInputError) as error:
-            event(t, "ERROR", f"reschedule failed ({cause}): {error}; keeping the current schedule")
+        except (SolverFailure, SolverInputError, PlantModelError) as error:
+            event(t, "ERROR", f"reschedule failed ({cause}): {' '.join(str(error).split())}; keeping the current schedule")
             return
         spent = time.perf_counter() - begun
         result.plan_time_s += spent
@@ -238,6 +240,9 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     except KeyboardInterrupt:
         result.interrupted = True
         event(k * h, "ERROR", "interrupted")
+    except PlantModelError as error:  # the plant failed: stop, keep every step until then
+        result.error = " ".join(str(error).split())
+        event(k * h, "ERROR", f"run stopped: {result.error}")
     result.wall_time_s = time.perf_counter() - started
     n = len(xs)
     result.time_h = h * np.arange(1, n + 1)

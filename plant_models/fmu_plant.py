@@ -253,6 +253,11 @@ class FmuPlant:
         status = self._get_real(self._c, self._x_vr, len(self._x_buf), self._x_buf)
         if status > 1:
             self._fail("GetReal", status)
+        for value in self._x_buf:  # an FMU can return OK with states that are not numbers
+            if not math.isfinite(value):
+                names = [n for n, v in zip(self.spec.state_names, self._x_buf) if not math.isfinite(v)]
+                raise PlantStepError(f"{self.path.name}: state {', '.join(names)} is not finite ({value}) at "
+                                     f"t = {self.t:g} although the FMU reported success")
         return self._x_view
 
     def step(self, u, h: float) -> np.ndarray:

@@ -249,3 +249,62 @@ def test_two_disturbances_and_a_market_event_replan_three_times(tmp_path):
         assert data["made"][0].get(product, 0.0) == pytest.approx(amount, rel=1e-9), product
         assert recording.series[f"production/{product}/on_spec"].value[-1] == pytest.approx(amount, rel=1e-9)
     assert summarize(recording)["realized"]["cycles"][0]["products"]["D"]["demand"] == pytest.approx(books["demand"]["D"])
+
+
+def test_a_plant_fault_stops_the_run_with_its_reason(tmp_path):
+    """An infinite disturbance input at 1 h: the run stops there, says why in one line, exit 2, recording readable."""
+    path = tmp_path / "fault.toml"
+    path.write_text('[scenario]\nname = "fault"\nbase = "mimo_paper"\n\n'
+                    '[[disturbances]]\ninput = "d_C_b"\ntime = 1.0\nsize = 1e307\nkind = "pulse"\n')
+    save, summary = tmp_path / "run.rrd", tmp_path / "run.json"
+    result = _cli("run", path, "--save", save, "--json", summary)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert result.stderr.strip().splitlines()[-1] == "error: mimo_cstr.fmu: input 'd_C_b' = inf is not finite"
+    data = json.loads(summary.read_text())
+    assert data["error"].endswith("is not finite") and data["steps"] == 50
+    recording = read_recording(save)
+    assert any("run stopped" in text for _, level, text in recording.events if level == "ERROR")
+    assert len(recording.series["states/C_b/plant"].value) == 50 and not list(tmp_path.glob(".*partial"))
+
+
+def test_live_sinks_checked_before_work_and_dropped_when_unreachable(tmp_path):
+    for args, message in ((["--connect", "nowhere"], "--connect 'nowhere': expected a viewer address"),
+                          (["--serve", "127.0.0.1:99999"], "expected HOST:PORT with a port in 1-65535")):
+        result = _cli("run", "mimo_paper", "--save", tmp_path / "x.rrd", *args)
+        assert result.returncode == 2 and message in result.stderr and "Traceback" not in result.stderr
+        assert "identification" not in result.stdout  # refused before any work
+    save = tmp_path / "run.rrd"
+    port = _unused_port()
+    result = _cli("run", "mimo_paper", "--save", save, "--connect", f"rerun+http://127.0.0.1:{port}/proxy")
+    assert result.returncode == 0, result.stderr
+    assert "warning: live viewer sink dropped" in result.stderr and "Traceback" not in result.stderr
+    assert len(read_recording(save).series["states/C_b/plant"].value) == 500
+
+
+def test_sigterm_ends_a_run_like_ctrl_c(tmp_path):
+    import signal
+    import time
+
+    save, summary = tmp_path / "run.rrd", tmp_path / "run.json"
+    process = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", "mimo_paper", "--cycles", "400",
+                                "--save", str(save), "--json", str(summary)], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob(".run.rrd.*.partial")) and time.monotonic() < deadline:
+        time.sleep(0.1)  # the recording opens once the plan is made; 400 cycles then take about 20 s
+    time.sleep(1.0)
+    process.send_signal(signal.SIGTERM)
+    stdout, stderr = process.communicate(timeout=120)
+    assert process.returncode == 143, stderr
+    data = json.loads(summary.read_text())
+    assert data["interrupted"] and 0 < data["steps"] < 400 * 500
+    assert len(read_recording(save).series["states/C_b/plant"].value) == data["steps"]
+    assert not list(tmp_path.glob(".*partial"))
+
+
+def _unused_port():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

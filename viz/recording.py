@@ -32,6 +32,7 @@ layout.  Viz is a sink: nothing here changes a result.
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
 from pathlib import Path
 
@@ -104,6 +105,8 @@ class RunRecorder:
         self._times = np.empty(self.batch)
         self._count = 0
         self._closed = False
+        self.live_error: str | None = None
+        """Why the live sink was dropped (None: it was not, or there was none)."""
         self._last_time: float | None = None
         self._last_lane: dict[str, float] = {}
         self._declare_series()
@@ -326,7 +329,12 @@ class RunRecorder:
         self.flush()
         if self._last_time is not None:
             self.rec.send_blueprint(self.blueprint(self._last_time))
-        self.rec.flush()
+        try:
+            self.rec.flush()
+        except RuntimeError as error:  # a live viewer that cannot be reached: the file sink still completes
+            self.live_error = " ".join(str(error).split())
+            print(f"warning: live viewer sink dropped ({self.live_error}); the recording file is complete",
+                  file=sys.stderr)
         self.rec.disconnect()
         os.replace(self._temporary, self.path)
         self._closed = True
