@@ -77,7 +77,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.json:
         summary = {"scenario": scenario.name, "plant": spec.name, "steps": len(trajectory.time) - 1, "step": step,
                    "t_end": float(trajectory.time[-1]), "final": final, "wall_time_s": wall}
-        write_atomically(args.json, lambda handle: json.dump(summary, handle, indent=2))
+        write_atomically(args.json, lambda handle: json.dump(jsonable(summary), handle, indent=2))
     return 0
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from plant_models import FmuPlant, default_build_dir
+from solvers.errors import SolverInputError
 from solvers.pwa import PWAModel, identify, stability_report
 
 from .errors import UserError
@@ -84,7 +85,9 @@ def identify_plant(scenario: Scenario, plant: FmuPlant, *, cache_dir: Path | Non
     cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     cache_file = cache_dir / f"{spec.name}_{key}.json"
     if use_cache and cache_file.is_file():
-        return IdentificationResult(model=PWAModel.load(cache_file), cached=True, cache_file=cache_file)
+        cached = _cached_model(cache_file, names, bounds)
+        if cached is not None:
+            return IdentificationResult(model=cached, cached=True, cache_file=cache_file)
     partitioned = [names.index(n) for n in config.cells]
     nx = plant.n_states
     reference = None
@@ -110,6 +113,25 @@ def identify_plant(scenario: Scenario, plant: FmuPlant, *, cache_dir: Path | Non
     cache_dir.mkdir(parents=True, exist_ok=True)
     model.save(cache_file)
     return IdentificationResult(model=model, cached=False, cache_file=cache_file)
+
+
+def _cached_model(path: Path, names: list[str], bounds: np.ndarray) -> PWAModel | None:
+    """The cached model if it reads back whole and fits this plant; None (with a warning) to fit it again."""
+    import sys
+
+    try:
+        model = PWAModel.load(path)
+        problem = None
+        if list(model.input_names) != list(names):
+            problem = f"its variables {list(model.input_names)} are not {names}"
+        elif not np.allclose(model.bounds, bounds) or not np.all(np.isfinite(model.coefficients)):
+            problem = "its bounds or coefficients do not match the plant's"
+    except (SolverInputError, ValueError, TypeError, IndexError, KeyError) as error:
+        problem = " ".join(str(error).split())
+    if problem is None:
+        return model
+    print(f"warning: cached PWA model {path} is unusable ({problem}); fitting it again", file=sys.stderr)
+    return None
 
 
 def fit_report(model: PWAModel, sample_time: float) -> dict:

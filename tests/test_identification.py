@@ -110,3 +110,22 @@ def test_fit_report_flags_unstable_pieces(capsys):
     _print_fit_report(scenario, model, report, IdentificationResult(model=model, cached=False, cache_file=Path(".")))
     out = capsys.readouterr().out
     assert "warning: 1 piece(s) unstable at this sample step: [1]" in out and "eq. 54" in out
+
+
+@pytest.mark.parametrize("corrupt", [
+    lambda text: text[: len(text) // 2],                                   # cut short
+    lambda text: text.replace('"format": "pwa-model/1"', '"format": "x"'),  # another file
+    lambda text: text.replace('"input_names": ["C_b", "T_l", "F_l", "F_c"]', '"input_names": ["a", "b", "c", "d"]'),
+])
+def test_a_corrupt_cached_model_is_fitted_again(tmp_path, capsys, corrupt):
+    scenario = load_scenario("mimo_paper")
+    with open_plant(scenario.plant) as plant:
+        first = identify_plant(scenario, plant, cache_dir=tmp_path)
+        text = first.cache_file.read_text()
+        assert '"input_names": ["C_b", "T_l", "F_l", "F_c"]' in text
+        first.cache_file.write_text(corrupt(text))
+        again = identify_plant(scenario, plant, cache_dir=tmp_path)
+    assert not again.cached and "is unusable" in capsys.readouterr().err
+    np.testing.assert_allclose(again.model.coefficients, first.model.coefficients, rtol=1e-6, atol=1e-9)
+    with open_plant(scenario.plant) as plant:  # the cache holds a good model again
+        assert identify_plant(scenario, plant, cache_dir=tmp_path).cached
