@@ -58,12 +58,13 @@ def test_non_finite_states_with_an_ok_status_stop_the_plant(tmp_path):
     """A hostile variant (built here): NaN states once d_C_R is set, with the FMU reporting success."""
     from plant_models import PlantStepError
 
-    source = (DATA / "siso_cstr_fmi3.py").read_text().replace(
+    # its own class and module names: pythonfmu3 FMUs import their module by name, once per process
+    source = (DATA / "siso_cstr_fmi3.py").read_text().replace("SisoCstr3", "HostileCstr3").replace(
         "        return True", "        if self.d_C_R != 0.0:\n            self.C_R = float('nan')\n        return True")
-    (tmp_path / "siso_cstr_fmi3.py").write_text(source)
-    subprocess.run([sys.executable, "-m", "pythonfmu3", "build", "-f", str(tmp_path / "siso_cstr_fmi3.py"), "-d",
+    (tmp_path / "hostile_cstr_fmi3.py").write_text(source)
+    subprocess.run([sys.executable, "-m", "pythonfmu3", "build", "-f", str(tmp_path / "hostile_cstr_fmi3.py"), "-d",
                     str(tmp_path)], check=True, capture_output=True, timeout=300)
-    (tmp_path / "plant.toml").write_text(SPEC.read_text().replace('fmu = "siso_cstr"', 'fmu = "SisoCstr3.fmu"'))
+    (tmp_path / "plant.toml").write_text(SPEC.read_text().replace('fmu = "siso_cstr"', 'fmu = "HostileCstr3.fmu"'))
     spec = load_spec(tmp_path / "plant.toml")
     product = spec.product("B")
     with FmuPlant(spec.fmu_file(), spec, x0=product.x, u0=product.u) as plant:
