@@ -21,7 +21,7 @@ from viz.inspect import RecordingError
 
 from .errors import UserError
 from .scenario import DEFAULT_SCENARIO, load_scenario
-from .output import check_writable, jsonable, write_atomically
+from .output import check_writable, confined, jsonable, write_atomically
 from .simulate import read_input_csv, simulate_open_loop
 
 __all__ = ["main", "build_parser"]
@@ -139,7 +139,7 @@ def _cmd_track(args: argparse.Namespace) -> int:
     spec = scenario.plant
     if not scenario.campaign:
         raise UserError(f"{scenario.path}: no [[campaign]] entries to track")
-    save = args.save or Path("runs") / f"{scenario.name}_track.rrd"
+    save = args.save or confined("runs", scenario.name, "_track.rrd")
     if args.save is None:
         save.parent.mkdir(parents=True, exist_ok=True)
     for path in (save, args.json):
@@ -229,7 +229,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise UserError(f"{scenario.path}: no [scheduling] table (the run needs the outer loop)")
     if args.cycles < 1:
         raise UserError(f"--cycles: expected at least 1, got {args.cycles}")
-    save = args.save or Path("runs") / f"{scenario.name}.rrd"
+    save = args.save or confined("runs", scenario.name, ".rrd")
     if args.save is None:
         save.parent.mkdir(parents=True, exist_ok=True)
     for path in (save, args.json):
@@ -372,7 +372,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     spec = load_sweep(args.sweep)
     if args.workers < 1:
         raise UserError(f"--workers: expected at least 1, got {args.workers}")
-    out = args.out or Path("runs") / "sweeps" / spec.name
+    out = args.out or confined(Path("runs") / "sweeps", spec.name)
     cases = expand(spec)
     where = f"scheduler {args.scheduler}" if args.scheduler else f"{args.workers} local worker(s)"
     print(f"sweep {spec.name}: {len(cases)} cases on {where}, rows in {out / 'rows.csv'}", flush=True)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from .errors import UserError
 
-__all__ = ["check_writable", "write_atomically", "default_file_mode", "jsonable"]
+__all__ = ["check_writable", "write_atomically", "default_file_mode", "jsonable", "confined"]
 
 
 def default_file_mode() -> int:
@@ -34,7 +34,25 @@ def check_writable(path: str | Path) -> Path:
         raise UserError(f"{path}: folder {folder} does not exist")
     if not os.access(folder, os.W_OK):
         raise UserError(f"{path}: folder {folder} is not writable")
+    try:  # proven by writing: os.access says yes to root on a read-only or special filesystem
+        handle, probe = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".probe")
+        os.close(handle)
+        os.unlink(probe)
+    except OSError as error:
+        raise UserError(f"{path}: folder {folder} is not writable ({error.strerror})") from None
     return path
+
+
+def confined(folder: str | Path, name: str, suffix: str = "") -> Path:
+    """`folder`/NAME`suffix` for a name read from a file's contents, kept inside `folder`.
+
+    Every character other than letters, digits, ``_``, ``-`` and ``.`` becomes ``_`` and
+    leading dots are dropped, so that no name can climb out (``..``, ``/``) or hide the file.
+    """
+    import re
+
+    safe = re.sub(r"[^A-Za-z0-9_.-]", "_", name).lstrip(".") or "unnamed"
+    return Path(folder) / f"{safe}{suffix}"
 
 
 def write_atomically(path: str | Path, write, *, binary: bool = False) -> None:

@@ -298,6 +298,11 @@ def _product(table: TomlTable, states, inputs) -> Product:
     x = _ordered(table, "x", [s.name for s in states])
     u = _ordered(table, "u", [i.name for i in inputs])
     table.finish()
+    for key, values, items in (("x", x, states), ("u", u, inputs)):
+        for value, item in zip(values, items):
+            if not item.min <= value <= item.max:
+                raise SpecError(f"{table.where}.{key}.{item.name}: {value:g} lies outside its bounds "
+                                f"[{item.min:g}, {item.max:g}]")
     return Product(name=name, x=x, u=u)
 
 

@@ -28,6 +28,8 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise SpecError(f"{path}: is a directory, expected a TOML file") from None
     except tomllib.TOMLDecodeError as error:
         raise SpecError(f"{path}: invalid TOML: {error}") from None
+    except UnicodeDecodeError as error:
+        raise SpecError(f"{path}: not UTF-8 text (byte {error.start}); TOML files are UTF-8") from None
     except OSError as error:
         raise SpecError(f"{path}: cannot read: {error.strerror}") from None
 

@@ -336,6 +336,9 @@ class RunRecorder:
             print(f"warning: live viewer sink dropped ({self.live_error}); the recording file is complete",
                   file=sys.stderr)
         self.rec.disconnect()
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(self._temporary, 0o666 & ~mask)  # an ordinary file's mode, not mkstemp's 0600
         os.replace(self._temporary, self.path)
         self._closed = True
         return self.path
