@@ -47,9 +47,10 @@ from .scenario import Scenario, resolve_scenario, scenario_from_data, scenario_s
 __all__ = ["SweepSpec", "Axis", "RandomField", "Case", "SweepOutcome", "load_sweep", "expand", "assign", "run_sweep",
            "run_case", "plan_task", "summary_markdown", "ROW_FIELDS"]
 
-#: Dask settings of the local workers (on a cluster: ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False``
-#: in the workers' environment): Dask's sampling profiler holds the GIL every 10 ms.
-WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
+#: Dask settings of the local workers (on a cluster, the same through the workers' environment:
+#: ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False``, ``DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL=1s``):
+#: Dask's sampling profiler holds the GIL every 10 ms, its event-loop watchdog wakes every 20 ms.
+WORKER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s"}
 
 #: Columns of every row besides the varied fields.
 ROW_FIELDS = ("index", "key", "controller", "sample", "seed", "status", "error", "realized_profit", "planned_profit",
@@ -430,6 +431,7 @@ def _dispatch(client, spec, todo, scenarios, rows_path, outcome, progress, start
     from distributed import as_completed
 
     fmus, models, plans, futures = {}, {}, {}, {}
+    client.run(_warm_worker)  # every worker imports the stack now, not inside its first case
     for case, scenario in zip(todo, scenarios):
         if isinstance(scenario, Exception):
             _append(rows_path, spec, _failed_row(case, _one_line(scenario)), outcome)
@@ -462,6 +464,15 @@ def _dispatch(client, spec, todo, scenarios, rows_path, outcome, progress, start
 def _planned(outcome: SweepOutcome, plans: dict, started: float) -> None:
     if all(future.done() for future in plans.values()):
         outcome.plan_phase_s = time.perf_counter() - started
+
+
+def _warm_worker() -> None:
+    """Import the run's modules (about 2 s in a fresh process) and load the compiled MPC step."""
+    from solvers.mpc.native import library_path
+
+    from . import plant_check, run  # noqa: F401
+
+    library_path()
 
 
 def _failed_row(case: Case, error: str) -> dict:
