@@ -50,10 +50,16 @@ def _row(quantity, paper, project, note=""):
 
 
 def _table_md(title, rows):
-    lines = [f"### {title}", "", "| quantity | paper | this project | ratio | note |", "|---|---|---|---|---|"]
+    """A section's rows; with a `realized` column when any row has what the plant made of the plan."""
+    realized = any("realized" in r for r in rows)
+    header = "| quantity | paper | this project | ratio | note |"
+    if realized:
+        header = "| quantity | paper | this project (plan) | realized on the FMU | ratio | note |"
+    lines = [f"### {title}", "", header, "|---" * (6 if realized else 5) + "|"]
     for r in rows:
-        show = [f"{v:.4g}" if isinstance(v, float) else "-" if v is None else str(v) for v in (r["paper"], r["project"])]
-        lines.append(f"| {r['quantity']} | {show[0]} | {show[1]} | {r['compare']} | {r['note']} |")
+        values = (r["paper"], r["project"], r.get("realized")) if realized else (r["paper"], r["project"])
+        show = [f"{v:.4g}" if isinstance(v, float) else "-" if v is None else str(v) for v in values]
+        lines.append(f"| {r['quantity']} | " + " | ".join(show) + f" | {r['compare']} | {r['note']} |")
     return "\n".join(lines) + "\n"
 
 
@@ -149,7 +155,8 @@ def table1(quick: bool) -> dict:
 # ---------------------------------------------------------------------- Tables 3 and 6
 
 
-def _schedule_rows(schedule, paper: dict) -> list[dict]:
+def _schedule_rows(schedule, paper: dict, realized: dict | None = None) -> list[dict]:
+    """The schedule against the paper's table; with `realized` (one cycle on the FMU), what the plant made of it."""
     econ = schedule.economics
     rows = [_row("sequence", paper.get("sequence"), "-".join(schedule.sequence), "cyclic: rotations are the same schedule"),
             _row("cycle time (h)", paper.get("cycle_time"), schedule.cycle_time),
@@ -163,6 +170,14 @@ def _schedule_rows(schedule, paper: dict) -> list[dict]:
     rows += [_row("profit ($/h)", paper.get("profit"), econ["profit"]),
              _row("gap", paper.get("gap"), schedule.solver.get("mip_gap"), "this project's gap is certified"),
              _row("solve time (s)", paper.get("time_s"), schedule.solver["wall_time"], "paper: 1.86 GHz PC; here 2 cores")]
+    if realized is not None:
+        cycle = realized["cycles"][0]
+        made = {"total production time (h)": sum(p["hours_in_band"] for p in cycle["products"].values()),
+                "revenue ($/h)": cycle["revenue"], "inventory ($/h)": cycle["inventory"], "profit ($/h)": cycle["profit"],
+                **{f"{label} ($/h)": value for label, value in cycle["costs"].items()}}
+        for r in rows:
+            if r["quantity"] in made:
+                r["realized"] = made[r["quantity"]]
     return rows
 
 
@@ -197,11 +212,11 @@ def _realized_rows(schedule, realized: dict, label: str) -> list[dict]:
     return rows
 
 
-def _comparison_rows(milp, minlp, paper_minlp: dict | None) -> list[dict]:
+def _comparison_rows(milp, minlp, paper_minlp: dict | None, minlp_realized: dict) -> list[dict]:
     """The original MINLP's column beside the paper's, and the MILP against it (same data, same run)."""
-    rows = [_row("MINLP: " + r["quantity"], r["paper"], r["project"],
-                 "Bonmin B-BB on a nonconvex MINLP certifies no gap" if r["quantity"] == "gap" else r["note"])
-            for r in _schedule_rows(minlp, paper_minlp or {})
+    rows = [{**r, "quantity": "MINLP: " + r["quantity"],
+             "note": "Bonmin B-BB on a nonconvex MINLP certifies no gap" if r["quantity"] == "gap" else r["note"]}
+            for r in _schedule_rows(minlp, paper_minlp or {}, minlp_realized)
             if paper_minlp is not None or r["quantity"] in ("sequence", "profit ($/h)", "solve time (s)")]
     difference = (minlp.profit - milp.profit) / abs(minlp.profit)
     paper_difference = ((PAPER_TABLE3_MINLP["profit"] - PAPER_TABLE3["profit"]) / PAPER_TABLE3_MINLP["profit"]
@@ -246,12 +261,12 @@ def schedules(original: bool = True) -> dict:
         with plant_check(scenario, model) as check:
             schedule = plan_cycle(scenario, model, check=check)
         realized = realized_cycle(scenario, model, schedule)
-        section = {"title": title, "rows": _schedule_rows(schedule, paper) + _realized_rows(schedule, realized, "MILP"),
+        section = {"title": title, "rows": _schedule_rows(schedule, paper, realized) + _realized_rows(schedule, realized, "MILP"),
                    "figures": [], "numbers": {"milp": schedule.to_dict(), "milp_realized": realized}}
         if original:
             minlp = plan_cycle_original(scenario, model)
             minlp_realized = realized_cycle(scenario, model, minlp)
-            section["rows"] += (_comparison_rows(schedule, minlp, paper_minlp)
+            section["rows"] += (_comparison_rows(schedule, minlp, paper_minlp, minlp_realized)
                                 + _realized_rows(minlp, minlp_realized, "MINLP"))
             section["numbers"].update(minlp=minlp.to_dict(), minlp_realized=minlp_realized)
             if name == "siso_paper":

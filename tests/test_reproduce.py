@@ -31,6 +31,10 @@ def test_reproduce_quick_writes_the_report(tmp_path):
     assert table6["numbers"]["milp"]["solver"]["plant_check"]["planned_sequence"] == ["C", "A", "B"]  # the model's
     realized = table6["numbers"]["milp_realized"]["cycles"][0]
     assert realized["profit"] == pytest.approx(table6["numbers"]["milp"]["economics"]["profit"], rel=0.01)
+    for table in ("Table 3: SISO integrated problem", "Table 6: MIMO integrated problem"):  # planned beside realized
+        profit = next(r for r in sections[table]["rows"] if r["quantity"] == "profit ($/h)")
+        assert profit["realized"] == pytest.approx(profit["project"], rel=0.01)
+    assert "| quantity | paper | this project (plan) | realized on the FMU | ratio | note |" in markdown
     cases = sections["Threshold study (SISO)"]["numbers"]["cases"]
     assert len(cases) == 2 and all(c["rescheduled_reschedules"] >= 1 and c["mpc_only_reschedules"] == 0 for c in cases)
 
