@@ -212,7 +212,7 @@ def _realized_rows(schedule, realized: dict, label: str) -> list[dict]:
     return rows
 
 
-def _comparison_rows(milp, minlp, paper_minlp: dict | None, minlp_realized: dict) -> list[dict]:
+def _comparison_rows(milp, minlp, paper_minlp: dict | None, minlp_realized: dict | None = None) -> list[dict]:
     """The original MINLP's column beside the paper's, and the MILP against it (same data, same run)."""
     rows = [{**r, "quantity": "MINLP: " + r["quantity"],
              "note": "Bonmin B-BB on a nonconvex MINLP certifies no gap" if r["quantity"] == "gap" else r["note"]}
