@@ -35,6 +35,19 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Most plant steps one command simulates (about an hour of wall time here at 40 us a step).
+MAX_STEPS = 10_000_000
+
+
+def _check_step_count(what: str, hours: float, step: float) -> None:
+    """Refuse a run whose step count would take hours or exhaust memory, before any work."""
+    if not (step > 0 and hours > 0):
+        raise UserError(f"{what}: expected a positive time and step, got {hours:g} and {step:g}")
+    steps = hours / step
+    if steps > MAX_STEPS:
+        raise UserError(f"{what}: {steps:.3g} steps, above the limit {MAX_STEPS:.0e}; run fewer or longer steps")
+
+
 def _parse_assignments(items: list[str]) -> dict[str, float]:
     values = {}
     for item in items:
@@ -56,6 +69,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     constants = _parse_assignments(args.input)
     schedule = read_input_csv(args.input_csv) if args.input_csv else None
     step = args.step if args.step is not None else scenario.control.sample_time
+    _check_step_count("--t-end / --step", args.t_end, step)
     for path in (args.csv, args.json):
         if path:
             check_writable(path)  # fail before the run, not after it
@@ -229,6 +243,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise UserError(f"{scenario.path}: no [scheduling] table (the run needs the outer loop)")
     if args.cycles < 1:
         raise UserError(f"--cycles: expected at least 1, got {args.cycles}")
+    if scenario.scheduling.cycle_time is not None:
+        _check_step_count("--cycles x scheduling.cycle_time / control.sample_time",
+                          args.cycles * scenario.scheduling.cycle_time, scenario.control.sample_time)
     save = args.save or confined("runs", scenario.name, ".rrd")
     if args.save is None:
         save.parent.mkdir(parents=True, exist_ok=True)

@@ -6,6 +6,8 @@ A scenario argument is a path to a TOML file or the name of one in ``scenarios/`
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -18,6 +20,12 @@ __all__ = ["Scenario", "MarketEvent", "SchedulingConfig", "ProductEconomics", "I
            "SCENARIOS_DIR", "DEFAULT_SCENARIO"]
 
 SCENARIOS_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+
+#: Limits on the sizes that scale work or memory (each refused with the limit and a suggestion).
+MAX_HORIZON = 200
+MAX_TRANSITION_STEPS = 400
+MAX_SLOTS = 50
+MAX_PIECES = 5000
 DEFAULT_SCENARIO = "siso_paper"
 MPC_BACKENDS = ("native", "piqp", "qpsolvers")
 
@@ -256,7 +264,8 @@ def scenario_from_data(data: dict, path: Path) -> Scenario:
     control_table = root.table("control")
     control = ControlSettings(sample_time=control_table.number("sample_time", 0.02, positive=True),
                               threshold=control_table.number("threshold", 0.08, positive=True),
-                              horizon=control_table.integer("horizon", 20, minimum=1),
+                              horizon=control_table.integer("horizon", 20, minimum=1, maximum=MAX_HORIZON,
+                                                            why="the condensed QP grows as N^2 (the paper uses 20)"),
                               backend=control_table.string("backend", "native"))
     if control.backend not in MPC_BACKENDS:
         raise SpecError(f"{control_table.where}.backend: expected one of {', '.join(MPC_BACKENDS)}, "
@@ -297,7 +306,8 @@ def _market_event(table: TomlTable, plant: PlantSpec) -> MarketEvent:
 def _scheduling(table: TomlTable, plant: PlantSpec) -> SchedulingConfig:
     table.check_known([f.name for f in fields(SchedulingConfig)])
     names = [p.name for p in plant.products]
-    slots = table.integer("slots", len(names), minimum=1)
+    slots = table.integer("slots", len(names), minimum=1, maximum=MAX_SLOTS,
+                          why="every slot adds a transition block to the sequencing MILP")
     if slots < len(names):
         raise SpecError(f"{table.where}.slots: {slots} slots cannot hold the {len(names)} products of plant {plant.name}")
     raw = table.data.get("cycle_time")
@@ -333,7 +343,8 @@ def _scheduling(table: TomlTable, plant: PlantSpec) -> SchedulingConfig:
         raise SpecError(f"{table.where}.encoding: expected 'hull' or 'bigm', got '{encoding}'")
     config = SchedulingConfig(
         slots=slots, cycle_time=cycle_time, cycle_time_bounds=bounds, first_product=first, quality_margin=margins,
-        transition_steps=table.integer("transition_steps", 40, minimum=1),
+        transition_steps=table.integer("transition_steps", 40, minimum=1, maximum=MAX_TRANSITION_STEPS,
+                                       why="the grid is geometric: 40 steps span hours (docs/scheduling.md)"),
         max_transition_time=table.number("max_transition_time", 1.0, positive=True),
         encoding=encoding, time_limit=table.number("time_limit", 60.0, positive=True),
         transition_time_limit=table.number("transition_time_limit", 1.0, positive=True),
@@ -444,6 +455,11 @@ def _identification(table: TomlTable, plant: PlantSpec) -> IdentificationConfig:
         cells[name] = cells_table.integer(name, required=True, minimum=1)
     if not cells:
         cells = {name: 10 for name in names}
+    pieces = math.prod(cells.values())
+    if pieces > MAX_PIECES:
+        raise SpecError(f"{cells_table.where}: {' x '.join(map(str, cells.values()))} = {pieces} cells, above the limit "
+                        f"{MAX_PIECES} (identification and MPC set-up grow with it); partition fewer variables, for "
+                        f"instance cells = {{ {names[0]} = 20 }}")
     partition = table.string("partition", "rectangular")
     continuity = table.string("continuity", "full")
     for key, value, allowed in (("partition", partition, ("rectangular", "simplicial")),

@@ -87,8 +87,9 @@ class TomlTable:
             return default
         return check_number(value, self._field(key), positive=positive, nonnegative=nonnegative)
 
-    def integer(self, key: str, default: int | None = None, *, required: bool = False, minimum: int | None = None):
-        """An integer field, optionally bounded below."""
+    def integer(self, key: str, default: int | None = None, *, required: bool = False, minimum: int | None = None,
+                maximum: int | None = None, why: str = ""):
+        """An integer field, optionally bounded (`why`: the reason for the upper bound, told with it)."""
         value = self._get(key, required)
         if value is None:
             return default
@@ -96,6 +97,8 @@ class TomlTable:
             raise SpecError(f"{self._field(key)}: expected an integer, got {_show(value)}")
         if minimum is not None and value < minimum:
             raise SpecError(f"{self._field(key)}: expected an integer >= {minimum}, got {value}")
+        if maximum is not None and value > maximum:
+            raise SpecError(f"{self._field(key)}: {value} is above the limit {maximum}{'; ' + why if why else ''}")
         return value
 
     def boolean(self, key: str, default: bool | None = None) -> bool | None:

@@ -58,3 +58,25 @@ def test_an_output_that_cannot_be_written_is_refused_before_any_work(where):
     result = _cli("run", "mimo_paper", "--save", where)
     _one_line_error(result, "is not writable")
     assert "identification" not in result.stdout
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda s: s.replace("sample_time = 0.02        # h, the paper's sample step",
+                         "sample_time = 0.02\nhorizon = 1000"), "control.horizon: 1000 is above the limit 200"),
+    (lambda s: s.replace("cells = { C_R = 40 }", "cells = { C_R = 100, Q = 100 }"), "100 x 100 = 10000 cells, above"),
+    (lambda s: s.replace("transition_steps = 40 ", "transition_steps = 100000 "), "above the limit 400"),
+])
+def test_sizes_that_scale_work_are_limited_with_a_suggestion(tmp_path, edit, message):
+    text = (ROOT / "scenarios" / "siso_paper.toml").read_text()
+    edited = edit(text)
+    assert edited != text
+    (tmp_path / "big.toml").write_text(edited)
+    _one_line_error(_cli("run", tmp_path / "big.toml"), message)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["simulate", "--t-end", "1e9"], "5e+10 steps, above the limit 1e+07"),
+    (["run", "mimo_paper", "--cycles", "100000"], "5e+07 steps, above the limit 1e+07"),
+])
+def test_step_counts_are_limited_before_any_work(args, message):
+    _one_line_error(_cli(*args), message)
