@@ -298,7 +298,9 @@ def test_sigterm_ends_a_run_like_ctrl_c(tmp_path):
     assert process.returncode == 143, stderr
     data = json.loads(summary.read_text())
     assert data["interrupted"] and 0 < data["steps"] < 400 * 500
-    assert len(read_recording(save).series["states/C_b/plant"].value) == data["steps"]
+    steps = read_recording(save).series["states/C_b/plant"].step
+    assert len(np.unique(steps)) == len(steps)  # no batch sent twice
+    assert abs(len(steps) - data["steps"]) <= 1  # the signal may fall between the step's two records
     assert not list(tmp_path.glob(".*partial"))
 
 

@@ -32,6 +32,7 @@ layout.  Viz is a sink: nothing here changes a result.
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import tempfile
 from pathlib import Path
@@ -267,10 +268,18 @@ class RunRecorder:
             self.rec.log("schedule/plan", document)
 
     def flush(self) -> None:
-        """Send the buffered steps as columns."""
-        n = self._count
-        if not n:
+        """Send the buffered steps as columns, as one piece: Ctrl-C or SIGTERM arriving meanwhile is
+        delivered after it (an interrupted batch would be sent again on close, some series twice)."""
+        if not self._count:
             return
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        try:
+            self._send_batch()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+
+    def _send_batch(self) -> None:
+        n = self._count
         import rerun as rr
 
         # copies: Rerun may read the arrays after this returns, and the buffers are reused
