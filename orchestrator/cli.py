@@ -19,7 +19,7 @@ from plant_models import PlantModelError, export_all, open_plant
 from solvers.errors import SolverFailure, SolverInputError
 from viz.inspect import RecordingError
 
-from .errors import UserError
+from .errors import UserError, one_line
 from .scenario import DEFAULT_SCENARIO, load_scenario
 from .output import check_writable, confined, jsonable, write_atomically
 from .simulate import read_input_csv, simulate_open_loop
@@ -189,6 +189,7 @@ def _cmd_track(args: argparse.Namespace) -> int:
 def _cmd_schedule(args: argparse.Namespace) -> int:
     from .identification import identify_plant
     from .planning import milp_settings, minlp_settings, plan_cycle, plan_cycle_original, replay_plan, schedule_table
+    from .plant_check import plant_check
 
     scenario = load_scenario(args.scenario)
     if scenario.scheduling is None:
@@ -210,7 +211,7 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
                 print(file=sys.stderr)  # end the progress line
         else:
             settings = milp_settings(scenario, time_limit=args.time_limit, gap=args.gap)
-            with _plant_check(scenario, model, args.controller) as check:
+            with plant_check(scenario, model, args.controller) as check:
                 schedule = plan_cycle(scenario, model, settings=settings, progress=_progress_printer(), check=check)
         margin = np.array([scenario.scheduling.quality_margin[n] for n in spec.state_names])
         replay = replay_plan(schedule, plant, scenario.control.sample_time, margin)
@@ -230,12 +231,12 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from solvers.scheduling import PlanEconomics
     from viz.recording import RunRecorder
 
     from .identification import identify_plant
     from .planning import milp_settings, plan_cycle, scheduling_problem
-    from solvers.scheduling import PlanEconomics
-
+    from .plant_check import plant_check
     from .run import inner_controller, realized_lines, run_cycles, schedule_markdown
 
     scenario = load_scenario(args.scenario)
@@ -261,7 +262,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         identified = time.perf_counter() - started
         settings = milp_settings(scenario)
         started = time.perf_counter()
-        with _plant_check(scenario, model, args.controller) as check:
+        with plant_check(scenario, model, args.controller) as check:
             nominal = plan_cycle(scenario, model, settings=settings, progress=progress, check=check)
             planned = time.perf_counter() - started
             problem = scheduling_problem(scenario, model)
@@ -299,17 +300,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"error: {result.error}", file=sys.stderr)
         return EXIT_USER_ERROR
     return 130 if result.interrupted else 0
-
-
-def _plant_check(scenario, model, controller_kind: str):
-    """The scenario's plant check as a context manager (a null one when `plant_check = false`)."""
-    import contextlib
-
-    from .plant_check import plant_check
-
-    if not scenario.scheduling.plant_check:
-        return contextlib.nullcontext(None)
-    return plant_check(scenario, model, controller_kind)
 
 
 def plant_check_text(schedule) -> str:
@@ -573,7 +563,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         status = args.handler(args)
     except (UserError, PlantModelError, SolverInputError, SolverFailure, RecordingError) as error:
-        print(f"error: {' '.join(str(error).split())}", file=sys.stderr)
+        print(f"error: {one_line(error)}", file=sys.stderr)
         return EXIT_USER_ERROR
     except KeyboardInterrupt:
         print("terminated" if terminated else "interrupted", file=sys.stderr)

@@ -13,7 +13,7 @@ from plant_models import FmuPlant, default_build_dir
 from solvers.errors import SolverInputError
 from solvers.pwa import PWAModel, identify, stability_report
 
-from .errors import UserError
+from .errors import UserError, one_line
 from .scenario import Scenario
 
 __all__ = ["IdentificationResult", "identify_plant", "plant_bounds", "fit_report", "default_cache_dir"]
@@ -127,7 +127,7 @@ def _cached_model(path: Path, names: list[str], bounds: np.ndarray) -> PWAModel 
         elif not np.allclose(model.bounds, bounds) or not np.all(np.isfinite(model.coefficients)):
             problem = "its bounds or coefficients do not match the plant's"
     except (SolverInputError, ValueError, TypeError, IndexError, KeyError) as error:
-        problem = " ".join(str(error).split())
+        problem = one_line(error)
     if problem is None:
         return model
     print(f"warning: cached PWA model {path} is unusable ({problem}); fitting it again", file=sys.stderr)

@@ -20,6 +20,7 @@ MILP over the corrected table until the replay confirms every time.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 
@@ -180,11 +181,16 @@ class _OwnedCheck(PlantCheck):
         self.plant.close()
 
 
-def plant_check(scenario: Scenario, model, controller_kind: str = "fast") -> _OwnedCheck:
-    """The scenario's plant check: a second FMU instance and inner controller (use it as a context manager)."""
+def plant_check(scenario: Scenario, model, controller_kind: str = "fast"):
+    """The scenario's plant check: a second FMU instance and inner controller (use it as a context manager).
+
+    With ``[scheduling] plant_check = false`` the context gives None (plans are accepted unchecked).
+    """
     from .run import inner_controller
 
     config = scenario.scheduling
+    if not config.plant_check:
+        return contextlib.nullcontext(None)
     plant = open_plant(scenario.plant)
     try:
         controller = inner_controller(controller_kind, scenario, model)

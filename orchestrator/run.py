@@ -25,6 +25,7 @@ from solvers.pwa import PWAModel
 from solvers.scheduling import MILPSettings, PlanEconomics, Schedule, SchedulingProblem, realized_accounting, replan
 
 from .cosim import apply_disturbances
+from .errors import one_line
 from .reference import PlanReference
 from .scenario import Scenario
 
@@ -143,10 +144,10 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
         if recorder is not None:
             recorder.log_event(t, text, level)
 
-    def replace_plan(k, cause, t, cycle_end, made):
+    def replace_plan(k, cause, t, cycle_end):
         nonlocal plan, problem
         demand = {n: economics[n].demand_rate * T for n in names}
-        remaining = {n: max(0.0, demand[n] - made.get(n, 0.0)) for n in names}
+        remaining = {n: max(0.0, demand[n] - amounts[0, i]) for i, n in enumerate(names)}
         # a product whose demand is met to 1 % is done (in-band accounting misses the band's edges)
         remaining = {n: a for n, a in remaining.items() if a > 0.01 * demand[n] + 1e-9}
         begun = time.perf_counter()
@@ -156,7 +157,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
             new = replan(problem, model, x, u, remaining, cycle_end - t, settings, known=known_transitions,
                          last_product=last, realize=check)
         except (SolverFailure, SolverInputError, PlantModelError) as error:
-            event(t, "ERROR", f"reschedule failed ({cause}): {' '.join(str(error).split())}; keeping the current schedule")
+            event(t, "ERROR", f"reschedule failed ({cause}): {one_line(error)}; keeping the current schedule")
             return
         spent = time.perf_counter() - begun
         result.plan_time_s += spent
@@ -177,7 +178,6 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     armed = True  # a deviation triggers one re-plan; the trigger re-arms once it is back below the threshold
     try:
         for cycle in range(cycles):
-            made: dict[str, float] = {}
             amounts[:] = 0.0
             cycle_end = (cycle + 1) * T
             if cycle > 0:
@@ -186,7 +186,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                     plan = PlanReference(nominal, k, h, names)
                     event(k * h, "INFO", f"cycle {cycle + 1}: nominal schedule {'-'.join(nominal.sequence)}")
                 else:
-                    replace_plan(k, f"cycle {cycle + 1} starts away from {last}", k * h, cycle_end, made)
+                    replace_plan(k, f"cycle {cycle + 1} starts away from {last}", k * h, cycle_end)
             for _ in range(steps_per_cycle):
                 t = k * h
                 while market and market[0].time <= t + 1e-9:
@@ -199,7 +199,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                     event(t, "WARN", f"market event: {change.describe()}")
                     if recorder is not None:
                         recorder.log_economics(PlanEconomics.from_problem(problem, T).to_dict(), time_h=t)
-                    replace_plan(k, f"market event on {change.product}", t, cycle_end, made)
+                    replace_plan(k, f"market event on {change.product}", t, cycle_end)
                 apply_disturbances(plant, scenario.disturbances, feed_steps, t, h, k, event)
                 j, window = plan.at(k, horizon)
                 u, info = controller.control(x, u, window, plan.u_ref[j])
@@ -210,7 +210,6 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                 on_spec = bool(np.all(np.abs(x - targets[p_index]) <= margin * (1 + 1e-9)))
                 rate = economics[product].production_rate * h
                 if on_spec:
-                    made[product] = made.get(product, 0.0) + rate
                     amounts[0, p_index] += rate
                 if producing:
                     amounts[1, p_index] += rate
@@ -231,17 +230,17 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                 if deviation > threshold and armed:
                     armed = False
                     event(k * h, "WARN", f"deviation {deviation:.3g} exceeds the threshold {threshold:g}")
-                    replace_plan(k, f"deviation {deviation:.3g} > threshold {threshold:g}", k * h, cycle_end, made)
+                    replace_plan(k, f"deviation {deviation:.3g} > threshold {threshold:g}", k * h, cycle_end)
                 elif deviation <= threshold:
                     armed = True
                 if progress is not None and k % 500 == 0:
                     progress(k, cycles * steps_per_cycle)
-            result.made.append(made)
+            result.made.append({n: float(a) for n, a in zip(names, amounts[0]) if a > 0})
     except KeyboardInterrupt:
         result.interrupted = True
         event(k * h, "ERROR", "interrupted")
     except PlantModelError as error:  # the plant failed: stop, keep every step until then
-        result.error = " ".join(str(error).split())
+        result.error = one_line(error)
         event(k * h, "ERROR", f"run stopped: {result.error}")
     result.wall_time_s = time.perf_counter() - started
     n = len(xs)

@@ -40,7 +40,7 @@ from plant_models import PlantModelError, SpecError, ensure_fmu
 from plant_models.tomlcheck import TomlTable, read_toml
 from solvers.errors import SolverFailure, SolverInputError
 
-from .errors import UserError
+from .errors import UserError, one_line
 from .output import write_atomically
 from .scenario import Scenario, resolve_scenario, scenario_from_data, scenario_source
 
@@ -305,8 +305,6 @@ def plan_task(fmu: FmuBlob, scenario: Scenario, model, controller: str):
 
     scenario = _on_worker(scenario, fmu)
     settings = dataclasses.replace(milp_settings(scenario), threads=1)
-    if not scenario.scheduling.plant_check:
-        return plan_cycle(scenario, model, settings=settings)
     with plant_check(scenario, model, controller) as check:
         return plan_cycle(scenario, model, settings=settings, check=check)
 
@@ -320,16 +318,14 @@ def run_case(fmu: FmuBlob, scenario: Scenario, model, nominal, case: Case, cycle
         row.update(_run(_on_worker(scenario, fmu), model, nominal, case.controller, cycles))
         row.update(status="ok", error="")
     except (UserError, PlantModelError, SolverInputError, SolverFailure) as error:
-        row.update(status="failed", error=_one_line(error))
+        row.update(status="failed", error=one_line(error))
     except Exception as error:  # a case's bug must not stop the sweep: it is recorded
-        row.update(status="failed", error=_one_line(error, type(error).__name__))
+        row.update(status="failed", error=one_line(error, type(error).__name__))
     row["case_wall_s"] = time.perf_counter() - started
     return row
 
 
 def _run(scenario: Scenario, model, nominal, controller_kind: str, cycles: int) -> dict:
-    import contextlib
-
     from plant_models import open_plant
 
     from .planning import milp_settings, scheduling_problem
@@ -337,9 +333,7 @@ def _run(scenario: Scenario, model, nominal, controller_kind: str, cycles: int) 
     from .run import inner_controller, run_cycles
 
     settings = dataclasses.replace(milp_settings(scenario), threads=1)
-    checking = plant_check(scenario, model, controller_kind) if scenario.scheduling.plant_check else \
-        contextlib.nullcontext(None)
-    with open_plant(scenario.plant) as plant, checking as check:
+    with open_plant(scenario.plant) as plant, plant_check(scenario, model, controller_kind) as check:
         result = run_cycles(scenario, plant, model, inner_controller(controller_kind, scenario, model), nominal,
                             scheduling_problem(scenario, model), settings, cycles=cycles,
                             known_transitions=nominal.transitions, check=check)
@@ -350,11 +344,6 @@ def _run(scenario: Scenario, model, nominal, controller_kind: str, cycles: int) 
             "shortfall": ", ".join(f"{name} {amount:.3g}" for name, amount in short.items()),
             "reschedules": len(result.reschedules),
             "max_deviation": result.max_deviation, "steps": len(result.time_h), "replan_s": result.plan_time_s}
-
-
-def _one_line(error: BaseException, kind: str | None = None) -> str:
-    text = " ".join(str(error).split()) or type(error).__name__
-    return f"{kind}: {text}" if kind else text
 
 
 # ---------------------------------------------------------------------- the client
@@ -434,7 +423,7 @@ def _dispatch(client, spec, todo, scenarios, rows_path, outcome, progress, start
     client.run(_warm_worker)  # every worker imports the stack now, not inside its first case
     for case, scenario in zip(todo, scenarios):
         if isinstance(scenario, Exception):
-            _append(rows_path, spec, _failed_row(case, _one_line(scenario)), outcome)
+            _append(rows_path, spec, _failed_row(case, one_line(scenario)), outcome)
             continue
         fmu = fmus.get(scenario.plant.fmu)
         if fmu is None:
@@ -455,7 +444,7 @@ def _dispatch(client, spec, todo, scenarios, rows_path, outcome, progress, start
         try:
             row = future.result()
         except Exception as error:  # the plan failed, or the worker died more often than the retries
-            row = _failed_row(case, _one_line(error, type(error).__name__))
+            row = _failed_row(case, one_line(error, type(error).__name__))
         _append(rows_path, spec, row, outcome)
         if progress is not None:
             progress(outcome.ran + outcome.skipped, outcome.failed, outcome.cases, time.perf_counter() - started)
@@ -514,7 +503,7 @@ class _client:
                 self.client = Client(self.scheduler, timeout="10s")
             except (OSError, TimeoutError) as error:
                 raise UserError(f"--scheduler {self.scheduler}: no Dask scheduler answered within 10 s "
-                                f"({_one_line(error)})") from None
+                                f"({one_line(error)})") from None
             return self.client
         # the workers start with one thread per native library (as solvers.parallel's pools do) and
         # without Dask's sampling profiler
@@ -553,7 +542,7 @@ def _prepare_folder(out: Path, spec: SweepSpec, resume: bool) -> set[str]:
         try:
             previous = json.loads(manifest.read_text())
         except (OSError, ValueError) as error:
-            raise UserError(f"{manifest}: not a sweep manifest ({_one_line(error)})") from None
+            raise UserError(f"{manifest}: not a sweep manifest ({one_line(error)})") from None
         if previous.get("definition") != spec.definition() and not resume:
             raise UserError(f"--out {out}: holds the results of sweep '{previous.get('name')}' (another definition); "
                             "choose another folder, or pass --resume to add this sweep's cases to it")
