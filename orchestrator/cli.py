@@ -337,8 +337,27 @@ def _live_sink(args) -> str | None:
         host, _, port = args.serve.rpartition(":")
         if not port.isdigit() or not 1 <= int(port) <= 65535:
             raise UserError(f"--serve {args.serve!r}: expected HOST:PORT with a port in 1-65535")
+        if not _is_loopback(host):
+            if not args.serve_public:
+                raise UserError(f"--serve {args.serve!r}: {host} is reachable from other machines and the stream has "
+                                "no authentication; serve on 127.0.0.1 (reach it through an SSH tunnel) or add "
+                                "--serve-public")
+            print(f"warning: serving the run on {host}:{port} without authentication: anyone who can reach this "
+                  "port can read the stream", file=sys.stderr)
         return f"serve:{args.serve}"
     return None
+
+
+def _is_loopback(host: str) -> bool:
+    """Whether `host` (a name or an address) is this machine's loopback interface only."""
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:  # another name: it may resolve to any interface
+        return False
 
 
 def _progress_printer():
@@ -427,8 +446,12 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
 
     from .run import realized_lines
 
-    recording = read_recording(args.recording)
+    if args.csv:
+        _check_csv_folder(args.csv)
+    recording = read_recording(args.recording, partial=args.partial)
     summary = summarize(recording)
+    if not recording.complete:
+        print(f"warning: {args.recording} was cut short; what follows is what it holds", file=sys.stderr)
     if args.csv:
         written = export_csv(recording, args.csv)
         summary["csv_files"] = [str(p) for p in written]
@@ -451,6 +474,17 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
     if args.csv:
         print(f"  {len(summary['csv_files'])} CSV files written to {args.csv}")
     return 0
+
+
+def _check_csv_folder(folder: Path) -> None:
+    """The CSV folder exists or can be made, and can be written (before the recording is read)."""
+    if folder.exists() and not folder.is_dir():
+        raise UserError(f"--csv {folder}: is a file, expected a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise UserError(f"--csv {folder}: cannot create the folder ({error.strerror})") from None
+    check_writable(folder / "events.csv")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -517,7 +551,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--spawn", action="store_true", help="also stream to a spawned Rerun viewer (needs a display)")
     run.add_argument("--connect", metavar="URL", help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     run.add_argument("--serve", nargs="?", const="127.0.0.1:9876", metavar="HOST:PORT",
-                     help="also serve the stream over gRPC (default 127.0.0.1:9876)")
+                     help="also serve the stream over gRPC (default 127.0.0.1:9876; loopback only, see --serve-public)")
+    run.add_argument("--serve-public", action="store_true",
+                     help="allow --serve on an address other machines can reach (the stream has no authentication)")
     run.add_argument("--json", type=Path, help="write a JSON summary")
     run.set_defaults(handler=_cmd_run)
 
@@ -539,6 +575,8 @@ def build_parser() -> argparse.ArgumentParser:
     inspect.add_argument("recording", type=Path, help="the .rrd file")
     inspect.add_argument("--json", action="store_true", help="print the summary as JSON")
     inspect.add_argument("--csv", type=Path, metavar="DIR", help="export every series as CSV into DIR")
+    inspect.add_argument("--partial", action="store_true",
+                         help="read a recording that was cut short (no closing record) up to its last complete message")
     inspect.set_defaults(handler=_cmd_inspect)
     return parser
 
@@ -552,7 +590,12 @@ def main(argv: list[str] | None = None) -> int:
     import signal
     import threading
 
+    import os
+
     args = build_parser().parse_args(argv)
+    # Rerun's reader logs a truncated file's last message as a warning line of its own; the
+    # closing-record check reports it instead, in one line (a user's RUST_LOG wins)
+    os.environ.setdefault("RUST_LOG", "warn,re_log_encoding=error")
     terminated = []
     if threading.current_thread() is threading.main_thread():
         def on_sigterm(signum, frame):
@@ -569,8 +612,6 @@ def main(argv: list[str] | None = None) -> int:
         print("terminated" if terminated else "interrupted", file=sys.stderr)
         return 143 if terminated else 130
     except BrokenPipeError:  # the reader of our output went away (for instance `| head`)
-        import os
-
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
         return 141
     return 143 if terminated and status == 130 else status

@@ -105,6 +105,9 @@ def build_fmu(plant: str, out_dir: str | Path | None = None, *, interfaces: str 
         handle, partial = tempfile.mkstemp(dir=out_dir, prefix=f".{target.name}.", suffix=".partial")
         os.close(handle)
         shutil.copyfile(staged_fmu, partial)
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(partial, 0o666 & ~mask)  # an ordinary file's mode, as the JSON and recordings have (not 0600)
         os.replace(partial, target)
     return target
 

@@ -2,19 +2,32 @@
 
 An FMU is native code, so nothing is extracted until the whole archive has been checked:
 entries that are absolute, carry a drive letter or backslashes, or climb out of the
-extraction folder with ``..`` are refused by name.
+extraction folder with ``..`` are refused by name; so are archives with more than
+`MAX_ENTRIES` entries, more than `MAX_EXTRACTED_BYTES` in all, or an entry that expands more
+than `MAX_RATIO` times (a ZIP bomb). Extraction goes entry by entry, so that a corrupt entry
+(bad CRC, broken compressed data) is named. The model identifier, which names the shared
+library to load, must be a plain file name, so that the library loaded is the archive's own.
 """
 
 from __future__ import annotations
 
+import re
 import tempfile
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
 from .errors import FmuError
 
-__all__ = ["OpenedFmu", "open_fmu", "check_archive"]
+__all__ = ["OpenedFmu", "open_fmu", "check_archive", "MAX_ENTRIES", "MAX_EXTRACTED_BYTES", "MAX_RATIO"]
+
+#: Most entries an FMU archive may have (the paper's FMUs have 20).
+MAX_ENTRIES = 10_000
+#: Most bytes an FMU may expand to (the paper's FMUs: about 0.1 MB).
+MAX_EXTRACTED_BYTES = 512 * 2**20
+#: Largest expansion of one entry over 1 MiB (text and binaries compress 3-20 times).
+MAX_RATIO = 200
 
 
 @dataclass
@@ -60,14 +73,48 @@ def check_archive(path: Path) -> list[str]:
         raise FmuError(f"{path}: is not a file (expected an .fmu archive)")
     if not zipfile.is_zipfile(path):
         raise FmuError(f"{path}: not an FMU (not a ZIP archive)")
-    with zipfile.ZipFile(path) as archive:
-        names = archive.namelist()
+    try:
+        with zipfile.ZipFile(path) as archive:
+            entries = archive.infolist()
+    except (zipfile.BadZipFile, OSError, ValueError) as error:
+        raise FmuError(f"{path}: not a readable FMU archive ({error})") from None
+    names = [entry.filename for entry in entries]
     for name in names:
         if not _safe_entry(name):
             raise FmuError(f"{path}: archive entry '{name}' would be extracted outside the FMU folder; refused")
+    _check_sizes(path, entries)
     if "modelDescription.xml" not in names:
         raise FmuError(f"{path}: not an FMU (no modelDescription.xml at the top of the archive)")
     return names
+
+
+def _check_sizes(path: Path, entries: list) -> None:
+    """Refuse archives that would take too many files, bytes or a bomb's expansion to extract."""
+    if len(entries) > MAX_ENTRIES:
+        raise FmuError(f"{path}: {len(entries)} archive entries, above the limit {MAX_ENTRIES}; refused")
+    total = sum(entry.file_size for entry in entries)
+    if total > MAX_EXTRACTED_BYTES:
+        raise FmuError(f"{path}: expands to {total / 2**20:.0f} MiB, above the limit "
+                       f"{MAX_EXTRACTED_BYTES / 2**20:.0f} MiB; refused")
+    for entry in entries:
+        ratio = entry.file_size / max(entry.compress_size, 1)
+        if entry.file_size > 2**20 and ratio > MAX_RATIO:
+            raise FmuError(f"{path}: archive entry '{entry.filename}' expands {ratio:.0f} times, above the limit "
+                           f"{MAX_RATIO} (a ZIP bomb?); refused")
+
+
+def _extract(path: Path, unzipdir: Path) -> None:
+    """Extract entry by entry, naming the entry that is corrupt."""
+    with zipfile.ZipFile(path) as archive:
+        for entry in archive.infolist():
+            try:
+                archive.extract(entry, unzipdir)
+            except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, RuntimeError) as error:
+                raise FmuError(f"{path}: archive entry '{entry.filename}' cannot be extracted ({error})") from None
+
+
+#: A model identifier names a shared library: a C identifier, as FMI requires.
+_MODEL_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
 
 def _safe_entry(name: str) -> bool:
@@ -95,19 +142,17 @@ def open_fmu(path: str | Path) -> OpenedFmu:
         version is not 2.0 or 3.0, or it has no binary for this platform.
     """
     import fmpy
-    from fmpy import read_model_description
 
     path = Path(path)
     check_archive(path)
     tempdir = tempfile.TemporaryDirectory(prefix="fmu-")
     unzipdir = Path(tempdir.name)
-    with zipfile.ZipFile(path) as archive:
-        archive.extractall(unzipdir)
     try:
-        description = read_model_description(str(unzipdir), validate=False)
-    except Exception as error:  # FMPy raises bare Exceptions for malformed descriptions
+        _extract(path, unzipdir)
+        description = _read_description(path, unzipdir)
+    except FmuError:
         tempdir.cleanup()
-        raise FmuError(f"{path}: cannot read modelDescription.xml: {error}") from None
+        raise
     version = description.fmiVersion
     if version not in ("2.0", "3.0"):
         tempdir.cleanup()
@@ -116,6 +161,11 @@ def open_fmu(path: str | Path) -> OpenedFmu:
     if interface is None:
         tempdir.cleanup()
         raise FmuError(f"{path}: declares neither Co-Simulation nor Model Exchange")
+    for declared in (description.coSimulation, description.modelExchange):
+        if declared is not None and not _MODEL_IDENTIFIER.fullmatch(declared.modelIdentifier or ""):
+            tempdir.cleanup()
+            raise FmuError(f"{path}: modelIdentifier {declared.modelIdentifier!r} is not a C identifier "
+                           "(it names the library to load, which must be the archive's own); refused")
     platform = fmpy.platform if version == "2.0" else fmpy.platform_tuple
     binary = unzipdir / "binaries" / platform / (interface.modelIdentifier + fmpy.sharedLibraryExtension)
     if not binary.is_file():
@@ -125,3 +175,12 @@ def open_fmu(path: str | Path) -> OpenedFmu:
             f"{path}: no binary for this platform ({platform}); binaries present: {', '.join(present) or 'none'}"
         )
     return OpenedFmu(path=path, unzipdir=unzipdir, model_description=description, fmi_version=version, tempdir=tempdir)
+
+
+def _read_description(path: Path, unzipdir: Path):
+    from fmpy import read_model_description
+
+    try:
+        return read_model_description(str(unzipdir), validate=False)
+    except Exception as error:  # FMPy raises bare Exceptions (and lxml's) for malformed descriptions
+        raise FmuError(f"{path}: cannot read modelDescription.xml: {error}") from None

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import csv
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .recording import SECONDS_PER_HOUR
+from .recording import APPLICATION_ID, CLOSING_DOCUMENT, SECONDS_PER_HOUR
 
 __all__ = ["Recording", "RecordingError", "Series", "read_recording", "summarize", "export_csv", "realized_from_recording"]
 
@@ -30,32 +31,40 @@ class Recording:
     events: list[tuple[float, str, str]] = field(default_factory=list)
     """(simulated hours, level, text), in time order."""
     documents: dict[str, str] = field(default_factory=dict)
+    complete: bool = True
+    """False for a recording cut short (no closing record), read with ``partial=True``."""
 
 
 class RecordingError(ValueError):
     """The file is not a readable Rerun recording."""
 
 
-def read_recording(path) -> Recording:
+def read_recording(path, *, partial: bool = False) -> Recording:
     """Read the series, events and documents of a recording written by :class:`RunRecorder`.
+
+    Parameters
+    ----------
+    path : path
+        The ``.rrd`` file.
+    partial : bool
+        Read a recording that was cut short (no closing record) up to its last complete
+        message, marked ``complete = False``, instead of refusing it.
 
     Raises
     ------
     RecordingError
-        If the file is missing or not a Rerun recording.
+        If the file is missing or not a Rerun recording, holds another application's
+        recording, was cut short (unless `partial`), or holds fewer or more steps than its
+        closing record says.
     """
     import pyarrow as pa
-    from rerun.chunk import RrdReader
 
     path = Path(path)
     if path.is_dir():
         raise RecordingError(f"{path}: is a directory, expected a .rrd recording")
     if not path.is_file():
         raise RecordingError(f"{path}: recording not found")
-    try:
-        chunks = list(RrdReader(str(path)).stream())
-    except Exception as error:  # the reader raises its own exception types for foreign files
-        raise RecordingError(f"{path}: not a readable Rerun recording ({error})") from None
+    chunks = _chunks(path)
     gathered: dict[str, list] = {}
     events = []
     recording = Recording()
@@ -82,7 +91,52 @@ def read_recording(path) -> Recording:
         recording.series[entity] = Series(step=step[order], time_h=np.concatenate([p[1] for p in parts])[order],
                                           value=np.concatenate([p[2] for p in parts])[order])
     recording.events = sorted(events, key=lambda e: e[0])
+    _check_closed(path, recording, partial)
     return recording
+
+
+def _chunks(path: Path) -> list:
+    """The chunks of the file's run recording, after checking that it is one."""
+    import warnings
+
+    from rerun.chunk import RrdReader
+
+    try:
+        with warnings.catch_warnings():  # a file cut short warns; the closing record decides below
+            warnings.simplefilter("ignore")
+            reader = RrdReader(str(path))
+            stores = reader.recordings()
+            if not stores:
+                raise RecordingError(f"{path}: holds no recording")
+            ours = [store for store in stores if store.application_id == APPLICATION_ID]
+            if not ours:
+                raise RecordingError(f"{path}: a recording of application '{stores[0].application_id}', "
+                                     f"not a run of this project ('{APPLICATION_ID}')")
+            return list(reader.stream(store=ours[0]))
+    except RecordingError:
+        raise
+    except Exception as error:  # the reader raises its own exception types for foreign files
+        raise RecordingError(f"{path}: not a readable Rerun recording ({' '.join(str(error).split())})") from None
+
+
+def _check_closed(path: Path, recording: Recording, partial: bool) -> None:
+    """Refuse a recording cut short or one whose steps disagree with its closing record."""
+    import json
+
+    steps = max((len(s.step) for s in recording.series.values()), default=0)
+    closing = recording.documents.get(CLOSING_DOCUMENT)
+    if closing is None:
+        if not partial:
+            raise RecordingError(f"{path}: cut short (no closing record; {steps} steps readable); "
+                                 "read what it holds with --partial")
+        recording.complete = False
+        return
+    try:
+        declared = int(json.loads(closing)["steps"])
+    except (ValueError, KeyError, TypeError):
+        raise RecordingError(f"{path}: document {CLOSING_DOCUMENT}: expected {{\"steps\": N}}") from None
+    if steps != declared:
+        raise RecordingError(f"{path}: holds {steps} steps, its closing record says {declared} (damaged?)")
 
 
 def _hours(column, pa) -> np.ndarray:
@@ -106,6 +160,7 @@ def summarize(recording: Recording) -> dict:
     product = series.get("schedule/product")
     any_series = next(iter(series.values()), None)
     return {
+        "complete": recording.complete,
         "steps": int(len(any_series.step)) if any_series is not None else 0,
         "duration_h": float(any_series.time_h[-1] - any_series.time_h[0]) if any_series is not None else 0.0,
         "events": [{"time_h": t, "level": level, "text": text} for t, level, text in recording.events],
@@ -174,20 +229,40 @@ def _product_names(recording: Recording, product: Series | None) -> list:
 
 
 def export_csv(recording: Recording, folder) -> list[Path]:
-    """One CSV per series (step, time_h, value) in `folder`; returns the files written."""
+    """One CSV per series (step, time_h, value) and ``events.csv`` in `folder`; returns the files written.
+
+    The files are written in a temporary folder inside `folder` first and moved into place
+    when all are complete, so that a failure (a full disk) leaves none half-written.
+    """
+    import shutil
+    import tempfile
+
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    written = []
-    for entity, series in sorted(recording.series.items()):
-        path = folder / (entity.replace("/", "__") + ".csv")
-        with path.open("w", newline="") as handle:
-            writer = csv.writer(handle)
-            writer.writerow(["step", "time_h", "value"])
-            writer.writerows(zip(series.step.tolist(), series.time_h.tolist(), series.value.tolist()))
-        written.append(path)
-    events = folder / "events.csv"
-    with events.open("w", newline="") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(["time_h", "level", "text"])
-        writer.writerows(recording.events)
-    return written + [events]
+    staging = Path(tempfile.mkdtemp(dir=folder, prefix=".csv-", suffix=".partial"))
+    try:
+        tables = {_file_name(entity) + ".csv": (["step", "time_h", "value"],
+                                                       zip(series.step.tolist(), series.time_h.tolist(),
+                                                           series.value.tolist()))
+                  for entity, series in sorted(recording.series.items())}
+        tables["events.csv"] = (["time_h", "level", "text"], recording.events)
+        for name, (header, rows) in tables.items():
+            with (staging / name).open("w", newline="") as handle:
+                writer = csv.writer(handle)
+                writer.writerow(header)
+                writer.writerows(rows)
+        written = []
+        for name in tables:
+            os.replace(staging / name, folder / name)
+            written.append(folder / name)
+        return written
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+
+def _file_name(entity: str) -> str:
+    """A file name for an entity path read from the recording: ``/`` as ``__``, nothing that climbs or hides."""
+    import re
+
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", entity.replace("/", "__")).lstrip(".") or "unnamed"

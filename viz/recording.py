@@ -21,6 +21,9 @@ With the plan's economics (runs of both loops), also:
 - ``run/economics``: the economics and bands as a JSON document (``orchestrator inspect``
   recomputes the realized figures from it and the series).
 
+Every recording ends with the document ``run/closed`` (JSON: the number of steps sent), written
+by :meth:`RunRecorder.close`; a recording without it was cut short (see :mod:`viz.inspect`).
+
 Every series is logged for the control step that ends at its time: x(t_k), and the slot,
 product and production flag of the step [t_k-1, t_k).
 
@@ -39,9 +42,13 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["RunRecorder", "SECONDS_PER_HOUR"]
+__all__ = ["RunRecorder", "SECONDS_PER_HOUR", "APPLICATION_ID", "CLOSING_DOCUMENT"]
 
 SECONDS_PER_HOUR = 3600.0
+#: The Rerun application id of every run recording.
+APPLICATION_ID = "cstr-orchestrator"
+#: The document a recording ends with: ``{"steps": N}``.
+CLOSING_DOCUMENT = "run/closed"
 
 #: One colour per product (its on-spec line thick, its planned line thin in the same colour).
 PRODUCT_COLORS = ([31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189], [140, 86, 75],
@@ -57,8 +64,6 @@ class RunRecorder:
         The recording to write.
     state_names, input_names : sequence of str
         Names of x and u (entity names).
-    app_id : str
-        Rerun application id.
     product_names : sequence of str
         Names of the products by index (``schedule/product`` holds the index); stored in the
         recording as the document ``schedule/products``, one name a line.
@@ -69,7 +74,7 @@ class RunRecorder:
         production flag and cumulative amount series (see the module docstring).
     """
 
-    def __init__(self, path, *, state_names, input_names, product_names=(), app_id: str = "cstr-orchestrator",
+    def __init__(self, path, *, state_names, input_names, product_names=(),
                  batch: int = 2000, live: str | None = None, economics: dict | None = None):
         import rerun as rr
 
@@ -80,7 +85,7 @@ class RunRecorder:
         handle, temporary = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".partial")
         os.close(handle)
         self._temporary = Path(temporary)
-        self.rec = rr.RecordingStream(app_id)
+        self.rec = rr.RecordingStream(APPLICATION_ID)
         self._sinks(live)
         nx, nu = len(self.state_names), len(self.input_names)
         self._columns = {"x": slice(0, nx), "x_ref": slice(nx, 2 * nx), "u": slice(2 * nx, 2 * nx + nu),
@@ -105,6 +110,7 @@ class RunRecorder:
         self._steps = np.empty(self.batch, dtype=np.int64)
         self._times = np.empty(self.batch)
         self._count = 0
+        self._sent = 0
         self._closed = False
         self.live_error: str | None = None
         """Why the live sink was dropped (None: it was not, or there was none)."""
@@ -132,7 +138,7 @@ class RunRecorder:
             sinks.append(rr.GrpcSink(live.split(":", 1)[1]))
         elif live.startswith("serve:"):
             host, _, port = live.split(":", 1)[1].rpartition(":")
-            sinks.append(rr.GrpcServerSink(bind_ip=host or "127.0.0.1", port=int(port)))
+            sinks.append(rr.GrpcServerSink(bind_ip=host.strip("[]") or "127.0.0.1", port=int(port)))
         else:
             raise ValueError(f"live: expected 'spawn', 'connect:URL' or 'serve:HOST:PORT', got '{live}'")
         self.rec.set_sinks(*sinks)
@@ -306,6 +312,7 @@ class RunRecorder:
         for path, values in paths:
             self.rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=values.copy()))
         self._send_lanes(data)
+        self._sent += n
         self._count = 0
 
     def _send_lanes(self, data: np.ndarray) -> None:
@@ -335,9 +342,14 @@ class RunRecorder:
         """Flush, finish the file and move it into place; returns the recording's path."""
         if self._closed:
             return self.path
+        import json
+
+        import rerun as rr
+
         self.flush()
         if self._last_time is not None:
             self.rec.send_blueprint(self.blueprint(self._last_time))
+        self.rec.log(CLOSING_DOCUMENT, rr.TextDocument(json.dumps({"steps": self._sent})), static=True)
         try:
             self.rec.flush()
         except RuntimeError as error:  # a live viewer that cannot be reached: the file sink still completes
