@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: run test bench tools install clean
+.PHONY: run test bench fuzz tools install clean
 
 run: install
 	$(VENV)/bin/orchestrator export
@@ -19,6 +19,12 @@ test: install
 
 bench: install
 	$(PY) -m benchmarks
+
+# The long random fuzz run of the scenario, plant-spec and FMU loaders (the suite runs a short fixed one)
+FUZZ_EXAMPLES ?= 3000
+fuzz: install
+	FUZZ_PROFILE=long FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) $(PY) -m pytest -q -p no:cacheprovider \
+	  --hypothesis-show-statistics tests/test_fuzz_loaders.py
 
 install: $(STAMP)
 

@@ -27,6 +27,7 @@ class FmiInstance:
 
     def __init__(self, opened: OpenedFmu, kind: str, name: str):
         self.version = opened.fmi_version
+        self.path = opened.path
         self.kind = kind
         self.messages: deque[str] = deque(maxlen=8)
         description = opened.model_description
@@ -109,7 +110,7 @@ class FmiInstance:
             return getattr(self.fmu, name)(*args)
         except Exception as error:
             detail = self.last_message() or str(error)
-            raise PlantStepError(f"{name} failed: {detail}") from None
+            raise PlantStepError(f"{self.path.name}: {name} failed: {detail}") from None
 
     def setup(self, tolerance: float, start_time: float, start: dict[int, float]) -> None:
         """Initialize: experiment, start values (by value reference), then step or continuous-time mode."""

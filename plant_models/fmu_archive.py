@@ -2,7 +2,7 @@
 
 An FMU is native code, so nothing is extracted until the whole archive has been checked:
 entries that are absolute, carry a drive letter or backslashes, or climb out of the
-extraction folder with ``..`` are refused by name; so are archives with more than
+extraction folder with ``..``, or appear twice are refused by name; so are archives with more than
 `MAX_ENTRIES` entries, more than `MAX_EXTRACTED_BYTES` in all, or an entry that expands more
 than `MAX_RATIO` times (a ZIP bomb). Extraction goes entry by entry, so that a corrupt entry
 (bad CRC, broken compressed data) is named. The model identifier, which names the shared
@@ -28,6 +28,10 @@ MAX_ENTRIES = 10_000
 MAX_EXTRACTED_BYTES = 512 * 2**20
 #: Largest expansion of one entry over 1 MiB (text and binaries compress 3-20 times).
 MAX_RATIO = 200
+
+#: What reading a damaged archive raises: broken structure or compressed data, an unknown method or
+#: version, a name that is not UTF-8 (ValueError), entries that clash (a file and a folder: OSError).
+_ARCHIVE_ERRORS = (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, RuntimeError, OSError, ValueError)
 
 
 @dataclass
@@ -76,12 +80,16 @@ def check_archive(path: Path) -> list[str]:
     try:
         with zipfile.ZipFile(path) as archive:
             entries = archive.infolist()
-    except (zipfile.BadZipFile, OSError, ValueError) as error:
+    except _ARCHIVE_ERRORS as error:
         raise FmuError(f"{path}: not a readable FMU archive ({error})") from None
     names = [entry.filename for entry in entries]
+    seen = set()
     for name in names:
         if not _safe_entry(name):
-            raise FmuError(f"{path}: archive entry '{name}' would be extracted outside the FMU folder; refused")
+            raise FmuError(f"{path}: archive entry {name!r} would be extracted outside the FMU folder; refused")
+        if name in seen:  # tools disagree on which copy counts
+            raise FmuError(f"{path}: archive entry {name!r} appears more than once; refused")
+        seen.add(name)
     _check_sizes(path, entries)
     if "modelDescription.xml" not in names:
         raise FmuError(f"{path}: not an FMU (no modelDescription.xml at the top of the archive)")
@@ -99,7 +107,7 @@ def _check_sizes(path: Path, entries: list) -> None:
     for entry in entries:
         ratio = entry.file_size / max(entry.compress_size, 1)
         if entry.file_size > 2**20 and ratio > MAX_RATIO:
-            raise FmuError(f"{path}: archive entry '{entry.filename}' expands {ratio:.0f} times, above the limit "
+            raise FmuError(f"{path}: archive entry {entry.filename!r} expands {ratio:.0f} times, above the limit "
                            f"{MAX_RATIO} (a ZIP bomb?); refused")
 
 
@@ -109,8 +117,9 @@ def _extract(path: Path, unzipdir: Path) -> None:
         for entry in archive.infolist():
             try:
                 archive.extract(entry, unzipdir)
-            except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, RuntimeError) as error:
-                raise FmuError(f"{path}: archive entry '{entry.filename}' cannot be extracted ({error})") from None
+            except _ARCHIVE_ERRORS as error:
+                reason = error.strerror if isinstance(error, OSError) and error.strerror else error
+                raise FmuError(f"{path}: archive entry {entry.filename!r} cannot be extracted ({reason})") from None
 
 
 #: A model identifier names a shared library: a C identifier, as FMI requires.
@@ -183,4 +192,4 @@ def _read_description(path: Path, unzipdir: Path):
     try:
         return read_model_description(str(unzipdir), validate=False)
     except Exception as error:  # FMPy raises bare Exceptions (and lxml's) for malformed descriptions
-        raise FmuError(f"{path}: cannot read modelDescription.xml: {error}") from None
+        raise FmuError(f"{path}: cannot read modelDescription.xml: {' '.join(str(error).split())}") from None

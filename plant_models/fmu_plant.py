@@ -90,15 +90,19 @@ class FmuPlant:
         self.tolerance = float(tolerance)
         self._opened = open_fmu(self.path)
         self.fmi_version = self._opened.fmi_version
-        self._variables = {v.name: v for v in self._opened.model_description.modelVariables}
-        self._check_roles()
-        self._me_index = self._state_indices()
-        self.uses_co_simulation = self._opened.has_co_simulation
         self._instance: FmiInstance | None = None
         self._evaluator: FmiInstance | None = None
         self._fmu_states: list[PlantState] = []
-        self._prepare_buffers()
-        self.initialize(x0=x0, u0=u0, start_time=start_time, instance_name=instance_name)
+        try:
+            self._variables = {v.name: v for v in self._opened.model_description.modelVariables}
+            self._check_roles()
+            self._me_index = self._state_indices()
+            self.uses_co_simulation = self._opened.has_co_simulation
+            self._prepare_buffers()
+            self.initialize(x0=x0, u0=u0, start_time=start_time, instance_name=instance_name)
+        except BaseException:
+            self.close()  # no instance or extraction folder left behind
+            raise
 
     # ------------------------------------------------------------------ set-up
 
@@ -132,7 +136,13 @@ class FmuPlant:
         description = self._opened.model_description
         if description.modelExchange is None or self.fmi_version != "2.0":
             return None
-        continuous = [d.variable.derivative.name for d in description.derivatives]
+        derivatives = [d.variable for d in description.derivatives]
+        broken = next((v for v in derivatives if v is None or v.derivative is None), False)
+        if broken is not False:
+            raise FmuError(f"{self.path}: ModelStructure/Derivatives lists "
+                           f"{'an unknown variable' if broken is None else repr(broken.name)}, "
+                           "which is not the derivative of a state")
+        continuous = [v.derivative.name for v in derivatives]
         missing = [s for s in self.spec.state_names if s not in continuous]
         if missing:
             raise FmuError(

@@ -6,7 +6,9 @@ Used for plant specs here and for scenarios in :mod:`orchestrator.scenario`.
 from __future__ import annotations
 
 import difflib
+import json
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -53,6 +55,8 @@ class TomlTable:
         self._used: set[str] = set()
 
     def _field(self, key: str) -> str:
+        if not re.fullmatch(r"[A-Za-z0-9_-]+", key):  # a quoted key (spaces, dots, newlines) as TOML writes it
+            key = json.dumps(key)
         return f"{self.where}.{key}" if not self.where.endswith(":") else f"{self.where} {key}"
 
     def _get(self, key: str, required: bool) -> Any:

@@ -101,3 +101,12 @@ def test_the_command_line_reports_a_bomb_in_one_line(tmp_path, siso_fmu):
     assert result.returncode == 2 and "Traceback" not in result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "(a ZIP bomb?); refused" in lines[0], result.stderr
+
+
+def test_an_entry_that_appears_twice_is_refused(tmp_path, siso_fmu, refused):
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # zipfile warns when writing the duplicate
+        twice = _copy(siso_fmu, tmp_path / "twice.fmu", extra=[("modelDescription.xml", b"<fmiModelDescription/>")])
+    refused(twice, "archive entry 'modelDescription.xml' appears more than once")
