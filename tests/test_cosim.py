@@ -76,6 +76,7 @@ def test_track_records_a_readable_run(tmp_path):
     (PULSE.format(time=1.0, size=0.1).replace("d_C_R", "d_X"), "disturbances[0].input: 'd_X' is not an input"),
     (PULSE.format(time=1.0, size=0.1) + 'kind = "ramp"\n', "disturbances[0].kind: expected 'pulse', 'step' or 'random'"),
 ])
+@pytest.mark.hostile
 def test_bad_campaign_and_disturbances(tmp_path, extra, message):
     with pytest.raises(SpecError, match=message.replace("[", r"\[").replace("]", r"\]")):
         _scenario(tmp_path, extra)

@@ -11,6 +11,8 @@ import pytest
 
 from plant_models import SpecError, load_spec
 
+pytestmark = pytest.mark.hostile
+
 ROOT = Path(__file__).resolve().parent.parent
 
 

@@ -40,12 +40,14 @@ def test_fmi3_co_simulation_fmu_matches_the_reference(fmi3_plant):
     np.testing.assert_allclose(f, siso_rhs(start.x, target.u), rtol=1e-4)
 
 
+@pytest.mark.hostile
 def test_fmi3_non_finite_input_is_refused(fmi3_plant):
     with FmuPlant(fmi3_plant.fmu_file(), fmi3_plant) as plant:
         with pytest.raises(Exception, match="input 'Q' = nan is not finite"):
             plant.step([np.nan], 0.02)
 
 
+@pytest.mark.hostile
 def test_minlp_refuses_a_co_simulation_only_fmu_by_name(fmi3_plant):
     from plant_models.casadi_dynamics import casadi_dynamics
     from plant_models.errors import FmuError
@@ -54,6 +56,7 @@ def test_minlp_refuses_a_co_simulation_only_fmu_by_name(fmi3_plant):
         casadi_dynamics(fmi3_plant)
 
 
+@pytest.mark.hostile
 def test_non_finite_states_with_an_ok_status_stop_the_plant(tmp_path):
     """A hostile variant (built here): NaN states once d_C_R is set, with the FMU reporting success."""
     from plant_models import PlantStepError

@@ -82,6 +82,7 @@ def _scenario_with(tmp_path, scenario_edit=None, spec_edit=None):
     (None, lambda s: s.replace("min = 0.0            # problem (57): 0 <= x", "min = -0.5  #"),
      "C_R: sample bound min = -0.5 is below the FMU's min 0"),
 ])
+@pytest.mark.hostile
 def test_bad_identification_input(tmp_path, scenario_edit, spec_edit, message):
     scenario = _scenario_with(tmp_path, scenario_edit, spec_edit)
     out = tmp_path / "model.json"
@@ -117,6 +118,7 @@ def test_fit_report_flags_unstable_pieces(capsys):
     lambda text: text.replace('"format": "pwa-model/1"', '"format": "x"'),  # another file
     lambda text: text.replace('"input_names": ["C_b", "T_l", "F_l", "F_c"]', '"input_names": ["a", "b", "c", "d"]'),
 ])
+@pytest.mark.hostile
 def test_a_corrupt_cached_model_is_fitted_again(tmp_path, capsys, corrupt):
     scenario = load_scenario("mimo_paper")
     with open_plant(scenario.plant) as plant:

@@ -98,6 +98,7 @@ def test_mimo_minlp_transitions_hold_on_scipy(mimo, mimo_original):
             previous = slot.product
 
 
+@pytest.mark.hostile
 def test_bad_inputs_name_the_field(mimo):
     scenario, model = mimo
     problem = scheduling_problem(scenario, model)

@@ -150,6 +150,7 @@ def test_state_outside_the_domain_is_clamped_and_reported(case):
     (dict(mode="global"), "mode: expected"),
     (dict(backend="osqp"), "backend: expected"),
 ])
+@pytest.mark.hostile
 def test_bad_settings(case, settings, message):
     scenario, _ = case
     if "weight" in next(iter(settings)):

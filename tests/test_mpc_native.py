@@ -108,6 +108,7 @@ def test_simplicial_models_are_located_in_python():
     assert abs(x[0] - 0.7) < 0.05
 
 
+@pytest.mark.hostile
 def test_build_errors_name_what_is_missing(tmp_path, monkeypatch):
     monkeypatch.setattr(native, "_piqp_headers", lambda out_dir, version: tmp_path / "include")
     monkeypatch.setattr(native.shutil, "which", lambda name: None)

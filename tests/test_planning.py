@@ -69,12 +69,14 @@ def test_schedule_siso_paper_meets_the_demands(tmp_path):
     (lambda s: s.replace("[economics.inputs.F_c]", "[economics.inputs.F_x]"), "economics.inputs.F_x: not an input"),
     (lambda s: s.replace("cycle_time = 10.0", 'cycle_time = "free"'), "cycle_time_bounds: required"),
 ])
+@pytest.mark.hostile
 def test_bad_scheduling_input_names_the_field(tmp_path, edit, message):
     path = _scenario(tmp_path, edit)
     with pytest.raises(SpecError, match=message.replace("(", r"\(").replace(")", r"\)")):
         load_scenario(path)
 
 
+@pytest.mark.hostile
 def test_infeasible_demand_is_a_one_line_error(tmp_path):
     path = _scenario(tmp_path, lambda s: s.replace("demand_rate = 110.0", "demand_rate = 5000.0"))
     out = tmp_path / "schedule.json"
@@ -85,6 +87,7 @@ def test_infeasible_demand_is_a_one_line_error(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.hostile
 def test_bad_command_line_values(tmp_path):
     for args, text in ((["--gap", "2"], "--gap"), (["--time-limit", "0"], "--time-limit"),
                        (["--json", tmp_path / "missing" / "s.json"], "s.json")):

@@ -13,6 +13,8 @@ import pytest
 from plant_models import FmuError, FmuPlant, PlantStepError
 from plant_models.spec import InputSpec, StateSpec
 
+pytestmark = pytest.mark.hostile
+
 SISO_SPEC = Path(__file__).resolve().parent.parent / "plant_models" / "siso_cstr" / "plant.toml"
 
 

@@ -158,6 +158,7 @@ def test_multiple_outputs_share_the_grid():
     (dict(quadrature_pts=3), "unknown setting 'quadrature_pts'"),
     (dict(continuity="half"), "continuity: expected"),
 ])
+@pytest.mark.hostile
 def test_bad_input_names_the_argument(kwargs, message):
     arguments = dict(f=cubic, bounds=[[0.0, 1.0]], cells=2)
     arguments.update(kwargs)

@@ -94,6 +94,7 @@ def test_cycles_are_accounted_apart_and_the_document_round_trips():
     (lambda d: d.update(format="other"), "format: expected 'plan-economics/1'"),
     (lambda d: d.update(x_ss=[[1.0, 2.0]]), "x_ss: expected shape (2, 1)"),
 ])
+@pytest.mark.hostile
 def test_bad_economics_document_names_the_field(edit, field):
     data = PlanEconomics.from_problem(_problem()).to_dict()
     edit(data)

@@ -39,6 +39,7 @@ def test_reproduce_quick_writes_the_report(tmp_path):
     assert len(cases) == 2 and all(c["rescheduled_reschedules"] >= 1 and c["mpc_only_reschedules"] == 0 for c in cases)
 
 
+@pytest.mark.hostile
 def test_reproduce_refuses_a_file_as_folder(tmp_path):
     target = tmp_path / "file"
     target.write_text("x")

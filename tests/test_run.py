@@ -123,6 +123,7 @@ def mimo_setup():
     return scenario, model, nominal
 
 
+@pytest.mark.hostile
 def test_interrupted_run_leaves_a_readable_recording(tmp_path, mimo_setup):
     scenario, model, nominal = mimo_setup
     spec = scenario.plant
@@ -183,6 +184,7 @@ def test_two_cycles_continue_from_the_plant(tmp_path, mimo_setup):
     (lambda s: s.replace("[control]", '[control]\nbackend = "osqp"'),
      "control.backend: expected one of native, piqp, qpsolvers, got 'osqp'"),
 ])
+@pytest.mark.hostile
 def test_bad_run_input(tmp_path, edit, message):
     path = tmp_path / "scenario.toml"
     path.write_text(edit((ROOT / "scenarios" / "siso_paper.toml").read_text()))
@@ -192,6 +194,7 @@ def test_bad_run_input(tmp_path, edit, message):
     assert result.returncode == 2 and message in result.stderr and "Traceback" not in result.stderr
 
 
+@pytest.mark.hostile
 def test_bad_run_outputs(tmp_path):
     (tmp_path / "adir.rrd").mkdir()
     for args, text in ((["--save", tmp_path / "adir.rrd"], "adir.rrd"),
@@ -202,6 +205,7 @@ def test_bad_run_outputs(tmp_path):
         assert text in result.stderr and "Traceback" not in result.stderr
 
 
+@pytest.mark.hostile
 def test_missing_fmu_is_a_one_line_error(tmp_path):
     spec = (ROOT / "plant_models" / "mimo_cstr" / "plant.toml").read_text().replace('fmu = "mimo_cstr"', 'fmu = "nowhere.fmu"')
     (tmp_path / "plant.toml").write_text(spec)
@@ -251,6 +255,7 @@ def test_two_disturbances_and_a_market_event_replan_three_times(tmp_path):
     assert summarize(recording)["realized"]["cycles"][0]["products"]["D"]["demand"] == pytest.approx(books["demand"]["D"])
 
 
+@pytest.mark.hostile
 def test_a_plant_fault_stops_the_run_with_its_reason(tmp_path):
     """An infinite disturbance input at 1 h: the run stops there, says why in one line, exit 2, recording readable."""
     path = tmp_path / "fault.toml"
@@ -267,6 +272,7 @@ def test_a_plant_fault_stops_the_run_with_its_reason(tmp_path):
     assert len(recording.series["states/C_b/plant"].value) == 50 and not list(tmp_path.glob(".*partial"))
 
 
+@pytest.mark.hostile
 def test_live_sinks_checked_before_work_and_dropped_when_unreachable(tmp_path):
     for args, message in ((["--connect", "nowhere"], "--connect 'nowhere': expected a viewer address"),
                           (["--serve", "127.0.0.1:99999"], "expected HOST:PORT with a port in 1-65535")):
@@ -281,6 +287,7 @@ def test_live_sinks_checked_before_work_and_dropped_when_unreachable(tmp_path):
     assert len(read_recording(save).series["states/C_b/plant"].value) == 500
 
 
+@pytest.mark.hostile
 def test_sigterm_ends_a_run_like_ctrl_c(tmp_path):
     import signal
     import time

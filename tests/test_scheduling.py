@@ -98,6 +98,7 @@ def _change(problem, **fields):
     return dataclasses.replace(problem, **fields)
 
 
+@pytest.mark.hostile
 def test_bad_data_names_the_field(mimo):
     _, _, problem = mimo
     first = problem.products[0]
@@ -115,6 +116,7 @@ def test_bad_data_names_the_field(mimo):
             _change(problem, **fields)
 
 
+@pytest.mark.hostile
 def test_bad_settings():
     for fields, text in ((dict(encoding="sos"), "encoding"), (dict(time_limit=0), "time_limit"),
                          (dict(mip_gap=1.5), "mip_gap"), (dict(workers=0), "workers")):

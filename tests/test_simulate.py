@@ -33,6 +33,7 @@ def test_schedule_equals_the_same_steps_by_hand(tmp_path, siso_spec, siso_fmu):
     ("time,Q\n0,1,2\n", "row 2: expected 2 values"),
     ("time,Q\n", "no data rows"),
 ])
+@pytest.mark.hostile
 def test_bad_schedules(tmp_path, text, message):
     path = tmp_path / "u.csv"
     path.write_text(text)
@@ -60,12 +61,14 @@ def test_simulate_command_writes_the_trajectory(tmp_path):
     ("{tmp}", "is a directory"),
     ("{tmp}/missing/run.csv", "does not exist"),
 ])
+@pytest.mark.hostile
 def test_simulate_refuses_unusable_output_paths(tmp_path, target, message):
     result = _cli("simulate", "--csv", target.format(tmp=tmp_path))
     assert result.returncode == 2 and message in result.stderr and "Traceback" not in result.stderr
     assert list(tmp_path.iterdir()) == []  # nothing half-written
 
 
+@pytest.mark.hostile
 def test_unknown_scenario():
     result = _cli("simulate", "nosuch")
     assert result.returncode == 2 and "not a known scenario (" in result.stderr and "siso_paper" in result.stderr

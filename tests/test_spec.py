@@ -50,6 +50,7 @@ def _write(tmp_path, text):
     (lambda s: s.replace("max_move = 200.0", "max_move = -1.0"), "inputs[0].max_move: expected a number > 0"),
     (lambda s: s.replace("[plant]", "[plant"), "invalid TOML"),
 ])
+@pytest.mark.hostile
 def test_bad_specs_name_the_field(tmp_path, edit, message):
     path = _write(tmp_path, edit(SISO.read_text()))
     with pytest.raises(SpecError) as info:
@@ -58,11 +59,13 @@ def test_bad_specs_name_the_field(tmp_path, edit, message):
     assert "\n" not in str(info.value)
 
 
+@pytest.mark.hostile
 def test_missing_spec_file(tmp_path):
     with pytest.raises(SpecError, match="file not found"):
         load_spec(tmp_path / "nope.toml")
 
 
+@pytest.mark.hostile
 def test_unknown_builtin():
     with pytest.raises(SpecError, match="unknown plant 'pfr'"):
         builtin_spec("pfr")

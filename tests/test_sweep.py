@@ -136,12 +136,14 @@ def test_resume_skips_finished_cases(tmp_path):
     ({'"economics.products.A.price"': '"disturbances[2].size"'}, "the scenario has 0 entries in 'disturbances'"),
     ({'"economics.products.A.price"': '"economics..price"'}, "expected dotted names"),
 ])
+@pytest.mark.hostile
 def test_bad_sweep_input_is_one_line(tmp_path, edits, message):
     result = _cli("sweep", _sweep_file(tmp_path, **edits), "--out", tmp_path / "out")
     assert result.returncode == 2 and message in result.stderr, result.stderr
     assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.hostile
 def test_an_unreachable_scheduler_is_one_line_within_ten_seconds(tmp_path):
     started = time.monotonic()
     result = _cli("sweep", _sweep_file(tmp_path), "--scheduler", f"tcp://127.0.0.1:{_free_port()}",
@@ -150,6 +152,7 @@ def test_an_unreachable_scheduler_is_one_line_within_ten_seconds(tmp_path):
     assert "Traceback" not in result.stderr and time.monotonic() - started < 40
 
 
+@pytest.mark.hostile
 def test_a_folder_of_other_results_is_refused(tmp_path):
     (tmp_path / "out").mkdir()
     (tmp_path / "out" / "notes.txt").write_text("mine")

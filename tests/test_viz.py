@@ -83,6 +83,7 @@ def test_inspect_command(recorded, tmp_path):
         assert result.returncode == 2 and message in result.stderr and "Traceback" not in result.stderr
 
 
+@pytest.mark.hostile
 def test_reading_errors(tmp_path):
     with pytest.raises(RecordingError, match="recording not found"):
         read_recording(tmp_path / "absent.rrd")
@@ -150,6 +151,7 @@ def test_inspect_recomputes_what_the_plant_made(tmp_path):
     assert result.returncode == 0 and "read from the recording" in result.stdout and "A: on spec 109.74" in result.stdout
 
 
+@pytest.mark.hostile
 def test_a_malformed_economics_document_is_one_line(tmp_path):
     _planned_recording(tmp_path / "bad.rrd", _economics(price=[17.0]))
     result = subprocess.run([sys.executable, "-m", "orchestrator", "inspect", str(tmp_path / "bad.rrd")],
