@@ -82,3 +82,13 @@ def test_sizes_that_scale_work_are_limited_with_a_suggestion(tmp_path, edit, mes
 ])
 def test_step_counts_are_limited_before_any_work(args, message):
     _one_line_error(_cli(*args), message)
+
+
+def test_built_fmus_have_an_ordinary_file_mode(tmp_path):
+    from plant_models.export import build_fmu
+
+    fmu = build_fmu("siso_cstr", tmp_path)
+    mask = os.umask(0)
+    os.umask(mask)
+    assert stat.S_IMODE(fmu.stat().st_mode) == 0o666 & ~mask  # not mkstemp's 0600
+    assert [p.name for p in tmp_path.iterdir()] == [fmu.name]  # no partial file beside it
