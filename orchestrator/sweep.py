@@ -47,10 +47,15 @@ from .scenario import Scenario, resolve_scenario, scenario_from_data, scenario_s
 __all__ = ["SweepSpec", "Axis", "RandomField", "Case", "SweepOutcome", "load_sweep", "expand", "assign", "run_sweep",
            "run_case", "plan_task", "summary_markdown", "ROW_FIELDS"]
 
-#: Dask settings of the local workers (on a cluster, the same through the workers' environment:
-#: ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False``, ``DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL=1s``):
-#: Dask's sampling profiler holds the GIL every 10 ms, its event-loop watchdog wakes every 20 ms.
-WORKER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s"}
+#: Dask settings of the local cluster (on a cluster, the same through the workers' and the
+#: scheduler's environment: ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False``,
+#: ``DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL=1s``, ``DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=1.0``):
+#: Dask's sampling profiler holds the GIL every 10 ms, its event-loop watchdog wakes every 20 ms;
+#: at a saturation of 1.0 the scheduler hands a worker its next case only when it is free, as a
+#: pool does (cases take seconds and vary several times in length: a case queued early on a busy
+#: worker would leave the other idle at the end).
+WORKER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
+                 "distributed.scheduler.worker-saturation": 1.0}
 
 #: Columns of every row besides the varied fields.
 ROW_FIELDS = ("index", "key", "controller", "sample", "seed", "status", "error", "realized_profit", "planned_profit",
@@ -361,6 +366,10 @@ class SweepOutcome:
     wall_s: float
     plan_phase_s: float = 0.0
     """Time from the start until every nominal plan was solved (cluster start-up included)."""
+    ready_s: float = 0.0
+    """Time from the start until the workers were up and warm."""
+    cases_done_s: float = 0.0
+    """Time from the start until the last case's row was written (before the summary and shutdown)."""
     interrupted: bool = False
     rows: list = field(default_factory=list)
 
@@ -421,6 +430,7 @@ def _dispatch(client, spec, todo, scenarios, rows_path, outcome, progress, start
 
     fmus, models, plans, futures = {}, {}, {}, {}
     client.run(_warm_worker)  # every worker imports the stack now, not inside its first case
+    outcome.ready_s = time.perf_counter() - started
     for case, scenario in zip(todo, scenarios):
         if isinstance(scenario, Exception):
             _append(rows_path, spec, _failed_row(case, one_line(scenario)), outcome)
@@ -448,6 +458,7 @@ def _dispatch(client, spec, todo, scenarios, rows_path, outcome, progress, start
         _append(rows_path, spec, row, outcome)
         if progress is not None:
             progress(outcome.ran + outcome.skipped, outcome.failed, outcome.cases, time.perf_counter() - started)
+    outcome.cases_done_s = time.perf_counter() - started
 
 
 def _planned(outcome: SweepOutcome, plans: dict, started: float) -> None:
