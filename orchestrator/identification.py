@@ -16,7 +16,7 @@ from solvers.pwa import PWAModel, identify, stability_report
 from .errors import UserError, one_line
 from .scenario import Scenario
 
-__all__ = ["IdentificationResult", "identify_plant", "plant_bounds", "fit_report", "default_cache_dir"]
+__all__ = ["IdentificationResult", "identify_plant", "plant_bounds", "fit_report", "default_cache_dir", "check_probes"]
 
 
 def default_cache_dir() -> Path:
@@ -65,6 +65,9 @@ def _cache_key(plant: FmuPlant, scenario: Scenario, bounds: np.ndarray) -> tuple
         "inputs": spec.input_names,
         "format": 1,
     }
+    starts = {s.name: s.start_parameter for s in spec.states if s.start_parameter}
+    if starts:  # only then, so that the built-in plants' cache keys stay as they were
+        settings["start_parameters"] = starts
     digest = hashlib.sha256((fmu_hash + json.dumps(settings, sort_keys=True)).encode()).hexdigest()[:16]
     return fmu_hash, digest
 
@@ -88,6 +91,8 @@ def identify_plant(scenario: Scenario, plant: FmuPlant, *, cache_dir: Path | Non
         cached = _cached_model(cache_file, names, bounds)
         if cached is not None:
             return IdentificationResult(model=cached, cached=True, cache_file=cache_file)
+    if not plant.can_evaluate_derivatives:
+        check_probes(plant, bounds)
     partitioned = [names.index(n) for n in config.cells]
     nx = plant.n_states
     reference = None
@@ -113,6 +118,48 @@ def identify_plant(scenario: Scenario, plant: FmuPlant, *, cache_dir: Path | Non
     cache_dir.mkdir(parents=True, exist_ok=True)
     model.save(cache_file)
     return IdentificationResult(model=model, cached=False, cache_file=cache_file)
+
+
+#: Where in the sampling box the probes are checked (fractions of each range, on the diagonal).
+PROBE_CHECK_POINTS = (0.3, 0.5, 0.7)
+#: Simulated step of the check, in multiples of the probe's response step.
+PROBE_CHECK_STEP = 10.0
+
+
+def check_probes(plant: FmuPlant, bounds: np.ndarray, *, response_step: float = 1e-5) -> None:
+    """Check a Co-Simulation-only FMU's probed derivatives against a fresh simulation.
+
+    A probe re-initializes an instance at (x, u) and takes one short step (see
+    :meth:`FmuPlant.derivatives`). The independent estimate starts a new plant at (x, u)
+    and simulates two consecutive steps of ``PROBE_CHECK_STEP / 2`` response steps, combined
+    as 2 D(H/2) - D(H). Both are f to O(h^2); an FMU whose short-step response is not its
+    dynamics (a minimum internal step, an event at start, states it resets) makes them differ.
+
+    Raises
+    ------
+    UserError
+        Naming the state, the point and both values, when they differ by more than 0.1 % of
+        the larger plus 1e-6 of the state's range per time unit.
+    """
+    spec, nx = plant.spec, plant.n_states
+    span = bounds[:nx, 1] - bounds[:nx, 0]
+    step = PROBE_CHECK_STEP * response_step
+    for fraction in PROBE_CHECK_POINTS:
+        z = bounds[:, 0] + fraction * (bounds[:, 1] - bounds[:, 0])
+        x, u = z[:nx], z[nx:]
+        probed = plant.derivatives(x, u, response_step=response_step)
+        with FmuPlant(plant.path, spec, x0=x, u0=u, tolerance=plant.tolerance, instance_name="probe check") as fresh:
+            half = fresh.step(u, step / 2).copy()
+            whole = fresh.step(u, step / 2).copy()
+        simulated = 2 * (half - x) / (step / 2) - (whole - x) / step
+        wrong = np.flatnonzero(np.abs(probed - simulated) > 1e-3 * np.maximum(np.abs(probed), np.abs(simulated))
+                               + 1e-6 * span)
+        if wrong.size:
+            i = wrong[0]
+            raise UserError(f"{plant.path.name}: probed d{spec.state_names[i]}/dt = {probed[i]:.6g} at "
+                            f"{dict(zip(spec.state_names + spec.input_names, np.round(z, 6).tolist()))}, a fresh "
+                            f"simulation gives {simulated[i]:.6g}: the FMU's response to a short step is not its "
+                            "dynamics (a minimum internal step, an event at the start?); identification stopped")
 
 
 def _cached_model(path: Path, names: list[str], bounds: np.ndarray) -> PWAModel | None:

@@ -123,6 +123,8 @@ class FmuPlant:
         spec = self.spec
         for s in spec.states:
             self._require(s.name, "state", ("output", "local"))
+            if s.start_parameter is not None:
+                self._require(s.start_parameter, f"start_parameter of state '{s.name}'", ("parameter",))
         for role, items in (("input", spec.inputs), ("disturbance input", spec.disturbances), ("feed", spec.feeds)):
             for item in items:
                 self._require(item.name, role, (_INPUT,))
@@ -173,10 +175,13 @@ class FmuPlant:
         self._instance = FmiInstance(self._opened, kind, instance_name)
         start = self._start_values()
         if x0 is not None:
-            start.update(zip(self.spec.state_names, self._vector(x0, len(self.spec.states), "x0")))
+            x0 = self._vector(x0, len(self.spec.states), "x0")
+            start.update(self._state_start(x0))
         if u0 is not None:
             start.update(zip(self.spec.input_names, self._vector(u0, len(self.spec.inputs), "u0")))
         self._instance.setup(self.tolerance, start_time, self._by_reference(start))
+        if x0 is not None:
+            self._check_initialized(self._instance, x0)
         self.t = float(start_time)
         self._c = self._instance.c
         self._set_real = self._instance.set_real
@@ -185,6 +190,24 @@ class FmuPlant:
         if kind == "me":
             self._me_x = np.zeros(len(self._opened.model_description.derivatives))
             self._instance.fmu.getContinuousStates(self._me_x.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), self._me_x.size)
+
+    def _state_start(self, x) -> dict[str, float]:
+        """Start values that put the states at `x`: each state's start parameter, or the state itself."""
+        return {s.start_parameter or s.name: float(value) for s, value in zip(self.spec.states, x)}
+
+    def _check_initialized(self, instance: FmiInstance, x) -> None:
+        """Refuse an instance whose states after initialization are not the `x` that was set."""
+        read = np.array(instance.get_values(self._x_vr))
+        span = np.array([s.max - s.min for s in self.spec.states])
+        wrong = np.flatnonzero(~(np.abs(read - x) <= 1e-9 * np.abs(x) + 1e-12 * span))
+        if wrong.size:
+            i = wrong[0]
+            state = self.spec.states[i]
+            hint = (f"check that the FMU starts it from parameter '{state.start_parameter}'" if state.start_parameter
+                    else "the FMU sets it itself: name the parameter it starts from with start_parameter under "
+                         "[[states]] in the plant spec")
+            raise FmuError(f"{self.path.name}: state '{state.name}' is {read[i]:.10g} after initialization, "
+                           f"{x[i]:.10g} was set; {hint}")
 
     def _by_reference(self, values: dict[str, float]) -> dict[int, float]:
         return {self._vr(name): value for name, value in values.items()}
@@ -455,14 +478,15 @@ class FmuPlant:
         if self._evaluator is None:
             self._evaluator = FmiInstance(self._opened, "cs", "probe")
         probe = self._evaluator
-        names = self.spec.state_names + self.spec.input_names + [s.name for s in self.spec.disturbances]
+        names = self.spec.input_names + [s.name for s in self.spec.disturbances]
         out = np.empty_like(x)
         for k in range(x.shape[0]):
-            start = {**self._start_values(), **dict(zip(names, np.concatenate([x[k], u[k], d[k]])))}
+            start = {**self._start_values(), **self._state_start(x[k]), **dict(zip(names, np.concatenate([u[k], d[k]])))}
             quotients = []
             for step in (h, h / 2):
                 probe.reset()
                 probe.setup(self.tolerance, 0.0, self._by_reference(start))
+                self._check_initialized(probe, x[k])
                 probe.call("doStep", 0.0, step)
                 quotients.append((np.array(probe.get_values(self._x_vr)) - x[k]) / step)
             out[k] = 2 * quotients[1] - quotients[0]

@@ -43,6 +43,10 @@ class StateSpec:
     """Upper bound."""
     unit: str = ""
     """Unit shown on plots and reports (free text, e.g. ``"mol/L"``)."""
+    start_parameter: str | None = None
+    """The FMU parameter the state starts from, for FMUs that set their states from parameters
+    when initialization ends (a common pattern of other tools): initial states and every probe
+    of identification are set through it. None: the state variable itself is set."""
 
 
 @dataclass(frozen=True)
@@ -272,7 +276,8 @@ def _finish_bounded(parsed, table: TomlTable, **extra):
 
 
 def _state(table: TomlTable) -> StateSpec:
-    return _finish_bounded(_bounded(table, StateSpec), table)
+    parsed = _bounded(table, StateSpec)
+    return _finish_bounded(parsed, table, start_parameter=table.string("start_parameter"))
 
 
 def _input(table: TomlTable) -> InputSpec:

@@ -1,0 +1,91 @@
+"""Third-party FMUs whose states start from parameters, built here with pythonfmu3: initial states and
+identification probes are set through ``start_parameter``, read back after initialization, and
+refused in one line when the FMU did not take them; probes are checked against a fresh simulation."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator.errors import UserError
+from orchestrator.identification import check_probes, plant_bounds
+from plant_models import FmuError, FmuPlant, load_spec
+from reference_models import siso_rhs
+
+DATA = Path(__file__).resolve().parent / "data"
+SPEC = Path(__file__).resolve().parent.parent / "plant_models" / "siso_cstr" / "plant.toml"
+
+
+@pytest.fixture(scope="module")
+def third_party(tmp_path_factory):
+    """Builds ResetCstr3 and CoarseCstr3; returns a function writing a plant spec for one of them."""
+    folder = tmp_path_factory.mktemp("third_party")
+    for script in ("reset_cstr_fmi3.py", "coarse_cstr_fmi3.py"):
+        subprocess.run([sys.executable, "-m", "pythonfmu3", "build", "-f", str(DATA / script), "-d", str(folder)],
+                       check=True, capture_output=True, timeout=300)
+
+    def spec(fmu: str, start_parameter: str | None = None, name: str = "plant.toml"):
+        text = SPEC.read_text().replace('fmu = "siso_cstr"', f'fmu = "{fmu}.fmu"')
+        if start_parameter:
+            text = text.replace('name = "C_R"\n', f'name = "C_R"\nstart_parameter = "{start_parameter}"\n', 1)
+        (folder / name).write_text(text)
+        return load_spec(folder / name)
+
+    return spec
+
+
+@pytest.mark.hostile
+def test_a_state_the_fmu_resets_is_refused_in_one_line(third_party):
+    spec = third_party("ResetCstr3")
+    with pytest.raises(FmuError, match=r"state 'C_R' is 0.5 after initialization, 0.2 was set; the FMU sets it itself: "
+                                       r"name the parameter it starts from with start_parameter") as error:
+        FmuPlant(spec.fmu_file(), spec, x0=spec.product("B").x, u0=spec.product("B").u)
+    assert "\n" not in str(error.value)
+
+
+def test_a_start_parameter_sets_the_state_and_every_probe(third_party):
+    spec = third_party("ResetCstr3", start_parameter="C_R0", name="started.toml")
+    start, target = spec.product("B"), spec.product("E")
+    with FmuPlant(spec.fmu_file(), spec, x0=start.x, u0=start.u) as plant:
+        np.testing.assert_array_equal(plant.x, start.x)
+        x = [plant.step(target.u, 0.02)[0] for _ in range(10)]
+        f = plant.derivatives(np.array([[0.3], [0.7]]), np.array([[400.0], [2000.0]]))
+        check_probes(plant, plant_bounds(plant))  # passes: probes and simulation agree
+    from scipy.integrate import solve_ivp
+
+    t = 0.02 * np.arange(1, 11)
+    reference = solve_ivp(lambda _, y: siso_rhs(y, target.u), (0, t[-1]), start.x, method="Radau", rtol=1e-11,
+                          atol=1e-13, t_eval=t).y[0]
+    np.testing.assert_allclose(x, reference, rtol=1e-6)
+    np.testing.assert_allclose(f[:, 0], [siso_rhs([0.3], [400.0])[0], siso_rhs([0.7], [2000.0])[0]], rtol=1e-4)
+
+
+@pytest.mark.hostile
+def test_a_start_parameter_that_is_no_parameter_is_named(third_party):
+    spec = third_party("ResetCstr3", start_parameter="Q", name="wrong.toml")
+    with pytest.raises(FmuError, match=r"start_parameter of state 'C_R' 'Q' has causality 'input', expected parameter"):
+        FmuPlant(spec.fmu_file(), spec)
+
+
+@pytest.mark.hostile
+def test_a_probe_that_disagrees_with_simulation_stops_identification(third_party):
+    spec = third_party("CoarseCstr3", name="coarse.toml")
+    with FmuPlant(spec.fmu_file(), spec) as plant:
+        with pytest.raises(UserError, match=r"CoarseCstr3.fmu: probed dC_R/dt = .* a fresh simulation gives .*: the "
+                                            r"FMU's response to a short step is not its dynamics") as error:
+            check_probes(plant, plant_bounds(plant))
+    assert "\n" not in str(error.value)
+
+
+@pytest.mark.hostile
+def test_the_command_line_refuses_a_reset_state_before_simulating(third_party, tmp_path):
+    spec = third_party("ResetCstr3", name="cli.toml")
+    scenario = tmp_path / "reset.toml"
+    scenario.write_text(f'[scenario]\nname = "reset"\nbase = "siso_paper"\n[plant]\nspec = "{spec.path}"\n')
+    result = subprocess.run([sys.executable, "-m", "orchestrator", "simulate", str(scenario), "--t-end", "0.1"],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "after initialization" in lines[0], result.stderr
