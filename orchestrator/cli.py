@@ -105,7 +105,8 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     with open_plant(scenario.plant) as plant:
         result = identify_plant(scenario, plant, cache_dir=args.cache_dir, use_cache=not args.no_cache)
         model = result.model
-        report = fit_report(model, scenario.control.sample_time)
+        margin = scenario.scheduling.quality_margin if scenario.scheduling else None
+        report = fit_report(model, scenario.control.sample_time, scenario.plant.products, margin)
         if args.plot:
             from viz.figures import plot_pwa_fit
 
@@ -140,6 +141,21 @@ def _print_fit_report(scenario, model, report, result) -> None:
               f"{stability['unstable_pieces'][:10]}")
     if stability["pieces_failing_eq54"]:
         print(f"  warning: {len(stability['pieces_failing_eq54'])} piece(s) fail the necessary condition (eq. 54)")
+    for row in report["steady_states"]:
+        print("  " + _steady_state_line(row, scenario.plant.units()))
+
+
+def _steady_state_line(row: dict, units: dict) -> str:
+    """One product's steady-state error of the PWA model, flagged when it exceeds the quality margin."""
+    if row["error"] is None:
+        return f"product {row['product']}: the model has no steady state there (singular A on piece {row['piece']})"
+    parts = []
+    for name, error in row["error"].items():
+        margin = (row["margin"] or {}).get(name)
+        parts.append(f"{name} {error:+.3g} {units.get(name, '')}".rstrip()
+                     + (f" (margin {margin:g})" if margin is not None else ""))
+    flag = "" if row["within"] is not False else "  <- exceeds the quality margin (refine the partition near it?)"
+    return f"steady state of the model at product {row['product']}: " + ", ".join(parts) + flag
 
 
 def _cmd_track(args: argparse.Namespace) -> int:

@@ -16,7 +16,8 @@ from solvers.pwa import PWAModel, identify, stability_report
 from .errors import UserError, one_line
 from .scenario import Scenario
 
-__all__ = ["IdentificationResult", "identify_plant", "plant_bounds", "fit_report", "default_cache_dir", "check_probes"]
+__all__ = ["IdentificationResult", "identify_plant", "plant_bounds", "fit_report", "default_cache_dir", "check_probes",
+           "steady_state_errors"]
 
 
 def default_cache_dir() -> Path:
@@ -57,7 +58,7 @@ def _cache_key(plant: FmuPlant, scenario: Scenario, bounds: np.ndarray) -> tuple
     fmu_hash = plant.sha256()
     spec = plant.spec
     settings = {
-        "identification": asdict(scenario.identification),
+        "identification": {k: v for k, v in asdict(scenario.identification).items() if k != "max_pieces"},
         "bounds": bounds.tolist(),
         "parameters": spec.parameters,
         "feeds": {f.name: f.value for f in spec.feeds},
@@ -181,8 +182,55 @@ def _cached_model(path: Path, names: list[str], bounds: np.ndarray) -> PWAModel 
     return None
 
 
-def fit_report(model: PWAModel, sample_time: float) -> dict:
-    """Per state equation: pieces, RMS and maximum error, solver status, wall time; stability per piece."""
+def steady_state_errors(model: PWAModel, products, margin: dict[str, float] | None = None) -> list[dict]:
+    """How far the PWA model's steady state is from each product's, against the quality margin.
+
+    For product p with steady state (x_p, u_p) of the plant, the model's steady state at u_p on
+    the piece that holds (x_p, u_p) solves A x + B u_p + c = 0 (the piece's affine f); its
+    distance from x_p, per state, is what the MPC's offset-free target and the scheduling MILP's
+    bands must absorb. A product whose error exceeds the margin is flagged: the steady-state
+    input and the transitions the plan computes there rest on a model that misplaces the steady
+    state by more than the band (feedback may still hold the plant in band: check the run's
+    realized figures, or refine the partition near it).
+
+    Parameters
+    ----------
+    model : PWAModel
+        The continuous-time right-hand side (``n_states`` set).
+    products : sequence
+        Items with ``name``, ``x`` and ``u`` (the plant spec's products).
+    margin : dict, optional
+        Quality margin per state name (the scenario's ``[scheduling] quality_margin``).
+
+    Returns
+    -------
+    list of dict
+        Per product: ``product``, ``piece``, ``error`` (per state; None where the piece's A is
+        singular), ``margin`` and ``within`` (None without a margin).
+    """
+    nx = model.n_states
+    names = model.input_names[:nx]
+    rows = []
+    for product in products:
+        z = np.concatenate([product.x, product.u])
+        piece = int(model.locate(z))
+        W = model.coefficients[piece]
+        A, B, c = W[:, :nx], W[:, nx:-1], W[:, -1]
+        try:
+            x_model = np.linalg.solve(A, -(B @ product.u + c))
+            error = dict(zip(names, (x_model - product.x).tolist()))
+        except np.linalg.LinAlgError:
+            error = None
+        margins = {n: margin[n] for n in names if margin and n in margin} or None
+        within = (None if margins is None or error is None
+                  else all(abs(error[n]) <= m for n, m in margins.items()))
+        rows.append({"product": product.name, "piece": piece, "error": error, "margin": margins, "within": within})
+    return rows
+
+
+def fit_report(model: PWAModel, sample_time: float, products=(), margin: dict[str, float] | None = None) -> dict:
+    """Per state equation: pieces, RMS and maximum error, solver status, wall time; stability per piece;
+    with `products`, each one's steady-state error against `margin` (:func:`steady_state_errors`)."""
     metrics = model.metrics
     equations = []
     for o, name in enumerate(model.output_names):
@@ -212,4 +260,5 @@ def fit_report(model: PWAModel, sample_time: float) -> dict:
             "unstable_pieces": unstable,
             "pieces_failing_eq54": failing_54,
         },
+        "steady_states": steady_state_errors(model, products, margin),
     }

@@ -25,7 +25,9 @@ SCENARIOS_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 MAX_HORIZON = 200
 MAX_TRANSITION_STEPS = 400
 MAX_SLOTS = 50
-MAX_PIECES = 5000
+DEFAULT_MAX_PIECES = 1000
+#: Cells per state of the default partition (states only: inputs usually enter nearly affinely).
+DEFAULT_CELLS_PER_STATE = 4
 DEFAULT_SCENARIO = "siso_paper"
 MPC_BACKENDS = ("native", "piqp", "qpsolvers")
 
@@ -69,6 +71,8 @@ class IdentificationConfig:
     """``"reference"`` continuity: where the unpartitioned variables are held (default: box centre)."""
     bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
     """Sampling box per variable, within the plant spec's bounds (default: the spec's bounds)."""
+    max_pieces: int = DEFAULT_MAX_PIECES
+    """Most pieces the partition may have (identification and the MPC's set-up grow with it)."""
 
 
 @dataclass(frozen=True)
@@ -454,12 +458,13 @@ def _identification(table: TomlTable, plant: PlantSpec) -> IdentificationConfig:
                             f"({', '.join(names)})")
         cells[name] = cells_table.integer(name, required=True, minimum=1)
     if not cells:
-        cells = {name: 10 for name in names}
+        cells = {name: DEFAULT_CELLS_PER_STATE for name in plant.state_names}
+    max_pieces = table.integer("max_pieces", DEFAULT_MAX_PIECES, minimum=1)
     pieces = math.prod(cells.values())
-    if pieces > MAX_PIECES:
+    if pieces > max_pieces:
         raise SpecError(f"{cells_table.where}: {' x '.join(map(str, cells.values()))} = {pieces} cells, above the limit "
-                        f"{MAX_PIECES} (identification and MPC set-up grow with it); partition fewer variables, for "
-                        f"instance cells = {{ {names[0]} = 20 }}")
+                        f"{max_pieces} (identification and MPC set-up grow with it); partition fewer variables, for "
+                        f"instance cells = {{ {names[0]} = 20 }}, or raise {table.where}.max_pieces")
     partition = table.string("partition", "rectangular")
     continuity = table.string("continuity", "full")
     for key, value, allowed in (("partition", partition, ("rectangular", "simplicial")),
@@ -470,7 +475,7 @@ def _identification(table: TomlTable, plant: PlantSpec) -> IdentificationConfig:
     for name in reference:
         if name not in names:
             raise SpecError(f"{table.where}.reference.{name}: not a state or input of plant {plant.name} ({', '.join(names)})")
-    config = IdentificationConfig(cells=cells, partition=partition, continuity=continuity,
+    config = IdentificationConfig(cells=cells, partition=partition, continuity=continuity, max_pieces=max_pieces,
                                   optimize_breakpoints=table.boolean("optimize_breakpoints", True),
                                   reference=reference, bounds=_identification_box(table.table("bounds"), plant))
     table.finish()

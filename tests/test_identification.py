@@ -10,7 +10,7 @@ import pytest
 
 from orchestrator import load_scenario
 from orchestrator.identification import identify_plant
-from plant_models import open_plant
+from plant_models import SpecError, open_plant
 from reference_models import siso_rhs
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -131,3 +131,43 @@ def test_a_corrupt_cached_model_is_fitted_again(tmp_path, capsys, corrupt):
     np.testing.assert_allclose(again.model.coefficients, first.model.coefficients, rtol=1e-6, atol=1e-9)
     with open_plant(scenario.plant) as plant:  # the cache holds a good model again
         assert identify_plant(scenario, plant, cache_dir=tmp_path).cached
+
+
+def test_steady_state_errors_of_the_model_against_the_margin(capsys):
+    """f = -2 (x - 0.3) + 0.5 (u - 1) on x in [0, 1]: at u = 1 the model rests at x = 0.3, so a product
+    at (0.32, 1) is 0.02 off; and at u = 3 it rests at 0.8, so a product at (0.8, 3) is exact."""
+    from types import SimpleNamespace
+
+    from orchestrator.cli import _steady_state_line
+    from orchestrator.identification import steady_state_errors
+    from solvers.pwa import PWAModel
+
+    model = PWAModel(bounds=np.array([[0.0, 1.0], [0.0, 4.0]]), partitioned=(0,), breakpoints=(np.array([0.0, 1.0]),),
+                     coefficients=np.array([[[-2.0, 0.5, 0.1]]]), input_names=("x", "u"), output_names=("der(x)",),
+                     n_states=1)
+    products = [SimpleNamespace(name="P", x=np.array([0.32]), u=np.array([1.0])),
+                SimpleNamespace(name="Q", x=np.array([0.8]), u=np.array([3.0]))]
+    tight, loose = steady_state_errors(model, products, {"x": 0.01}), steady_state_errors(model, products, {"x": 0.05})
+    assert tight[0]["error"]["x"] == pytest.approx(-0.02) and tight[1]["error"]["x"] == pytest.approx(0.0, abs=1e-12)
+    assert [r["within"] for r in tight] == [False, True] and [r["within"] for r in loose] == [True, True]
+    assert steady_state_errors(model, products)[0]["within"] is None
+    line = _steady_state_line(tight[0], {"x": "mol/L"})
+    assert line == ("steady state of the model at product P: x -0.02 mol/L (margin 0.01)  <- exceeds the quality "
+                    "margin (refine the partition near it?)")
+
+
+def test_the_default_partition_is_small_and_the_piece_limit_is_a_setting(tmp_path):
+    from orchestrator.scenario import DEFAULT_CELLS_PER_STATE
+
+    base = (ROOT / "scenarios" / "mimo_paper.toml").read_text()
+    assert "cells = { F_l = 8 }" in base
+    (tmp_path / "default.toml").write_text(base.replace("cells = { F_l = 8 }", ""))
+    default = load_scenario(tmp_path / "default.toml").identification
+    assert default.cells == {"C_b": DEFAULT_CELLS_PER_STATE, "T_l": DEFAULT_CELLS_PER_STATE}
+    (tmp_path / "fine.toml").write_text(base.replace("cells = { F_l = 8 }", "cells = { C_b = 40, T_l = 40 }"))
+    with pytest.raises(SpecError, match=r"40 x 40 = 1600 cells, above the limit 1000 .* or raise "
+                                        r".*identification.max_pieces"):
+        load_scenario(tmp_path / "fine.toml")
+    (tmp_path / "raised.toml").write_text(base.replace("cells = { F_l = 8 }",
+                                                       "cells = { C_b = 40, T_l = 40 }\nmax_pieces = 2000"))
+    assert load_scenario(tmp_path / "raised.toml").identification.max_pieces == 2000
