@@ -535,7 +535,6 @@ def build_parser() -> argparse.ArgumentParser:
     identify.add_argument("--json", type=Path, help="write the fit report and the model as JSON")
     identify.add_argument("--plot", type=Path, help="write the original surface and the PWA as PNG (Fig. 7)")
     identify.add_argument("--no-cache", action="store_true", help="fit again even when a cached model exists")
-    identify.add_argument("--cache-dir", type=Path, default=None, help="folder of cached models (default: build/pwa)")
     identify.set_defaults(handler=_cmd_identify)
 
     track = commands.add_parser("track", help="run the inner loop (MPC) on the FMU along the scenario's campaign")
@@ -587,6 +586,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="add to a folder holding another definition's rows (its finished cases are skipped)")
     sweep.set_defaults(handler=_cmd_sweep)
 
+    for command in (identify, track, schedule, run, reproduce, sweep):
+        command.add_argument("--cache-dir", type=Path, default=None,
+                             help="folder of cached PWA models (default: $ORCHESTRATOR_PWA_CACHE or build/pwa)")
+
     inspect = commands.add_parser("inspect", help="summarize a run's Rerun recording (read from the .rrd itself)")
     inspect.add_argument("recording", type=Path, help="the .rrd file")
     inspect.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -612,6 +615,10 @@ def main(argv: list[str] | None = None) -> int:
     # Rerun's reader logs a truncated file's last message as a warning line of its own; the
     # closing-record check reports it instead, in one line (a user's RUST_LOG wins)
     os.environ.setdefault("RUST_LOG", "warn,re_log_encoding=error")
+    if getattr(args, "cache_dir", None) is not None:  # for every command that identifies (workers inherit it)
+        from .identification import CACHE_DIR_VARIABLE
+
+        os.environ[CACHE_DIR_VARIABLE] = str(args.cache_dir.resolve())
     terminated = []
     if threading.current_thread() is threading.main_thread():
         def on_sigterm(signum, frame):

@@ -20,9 +20,16 @@ __all__ = ["IdentificationResult", "identify_plant", "plant_bounds", "fit_report
            "steady_state_errors"]
 
 
+#: Environment variable naming the folder of cached PWA models (set by every command's --cache-dir).
+CACHE_DIR_VARIABLE = "ORCHESTRATOR_PWA_CACHE"
+
+
 def default_cache_dir() -> Path:
-    """Cached PWA models live beside the built FMUs."""
-    return default_build_dir().parent / "pwa"
+    """``$ORCHESTRATOR_PWA_CACHE``, or beside the built FMUs (``build/pwa``)."""
+    import os
+
+    folder = os.environ.get(CACHE_DIR_VARIABLE)
+    return Path(folder) if folder else default_build_dir().parent / "pwa"
 
 
 @dataclass

@@ -395,7 +395,8 @@ def _economics(table: TomlTable, plant: PlantSpec, *, required: bool):
 
 def _with_base(data: dict, path: Path, seen: tuple = ()) -> dict:
     """A scenario with ``[scenario] base = "other"`` is the other one with this file's tables on top:
-    tables merge key by key, arrays of tables (disturbances, campaign, market events) replace."""
+    tables merge key by key, arrays of tables (disturbances, campaign, market events) replace.
+    A relative ``[plant] spec`` stays relative to the file that declares it."""
     base = data.get("scenario", {}).get("base") if isinstance(data.get("scenario"), dict) else None
     if base is None:
         return data
@@ -406,6 +407,11 @@ def _with_base(data: dict, path: Path, seen: tuple = ()) -> dict:
     if base_path.resolve() in seen:
         raise SpecError(f"{path}: scenario.base: '{base}' includes itself")
     merged = _with_base(read_toml(base_path), base_path, seen + (path.resolve(),))
+    plant = merged.get("plant")
+    if isinstance(plant, dict) and isinstance(plant.get("spec"), str):  # relative to the file that names it
+        spec = plant["spec"]
+        if spec not in builtin_plants() and not Path(spec).is_absolute():
+            merged["plant"] = {**plant, "spec": str(base_path.parent / spec)}
     merged = _merge(merged, data)
     merged["scenario"].pop("base", None)
     merged["scenario"]["base"] = base
