@@ -69,7 +69,7 @@ def run() -> dict:
         "including_setup_with_recording_s": recorded_wall, "including_setup_without_recording_s": plain_wall,
         "simulated_h_per_wall_s": hours / recorded.wall_time_s,
         "logging_overhead_fraction": recorded.wall_time_s / plain.wall_time_s - 1,
-        "recording_bytes": size, "reached_h": recorded.reached_h,
+        "recording_bytes": size, "slots_reached": [slot.reached for slot in recorded.slots],
         "target_cycle_s": 3.0, "meets_target": recorded.wall_time_s <= 3.0,
     }
 

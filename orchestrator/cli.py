@@ -7,6 +7,7 @@ status 2 (no traceback).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import re
 import sys
@@ -187,15 +188,19 @@ def _cmd_track(args: argparse.Namespace) -> int:
     print(f"{scenario.name}: tracked {len(result.time_h)} steps ({hours:g} h) with {args.controller} MPC in "
           f"{result.wall_time_s:.2f} s wall ({hours / max(result.wall_time_s, 1e-9):.0f} simulated h per s)"
           + (" - interrupted" if result.interrupted else ""))
-    for product, reached in result.reached_h.items():
-        print(f"  product {product}: " + (f"band reached at {reached:.3g} h" if reached is not None else "band not reached"))
+    for index, slot in enumerate(result.slots, start=1):
+        held = (f"in band from {slot.reached_h:.3g} h to the slot's end" if slot.reached
+                else "not in band at the slot's end")
+        print(f"  slot {index} ({slot.product}, {slot.start_h:g}-{slot.end_h:g} h): {held}; "
+              f"{slot.in_band_h:.3g} h in band (band +/- {', '.join(f'{b:g}' for b in slot.band)})")
     for t, level, text in result.events:
         if level != "INFO":
             print(f"  {t:8.3f} h  {level:<5} {text}")
     print(f"  controller solve time: median {np.median(result.solve_time_s) * 1e6:.0f} us; recording: {save}")
     if args.json:
         summary = {"scenario": scenario.name, "steps": len(result.time_h), "hours": float(hours),
-                   "wall_time_s": result.wall_time_s, "reached_h": result.reached_h, "interrupted": result.interrupted,
+                   "wall_time_s": result.wall_time_s, "interrupted": result.interrupted,
+                   "slots": [{**dataclasses.asdict(slot), "reached": slot.reached} for slot in result.slots],
                    "events": [{"time_h": t, "level": level, "text": text} for t, level, text in result.events],
                    "recording": str(save)}
         write_atomically(args.json, lambda handle: json.dump(summary, handle, indent=2))

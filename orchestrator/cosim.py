@@ -6,6 +6,11 @@ Disturbances enter through the FMU's inputs: a pulse holds a state-disturbance i
 size / h for one step (the state moves by about `size`), a step changes an input's value from
 its time on.  Once the state has reached the current product's band, a deviation above the
 threshold is reported as an event (the outer loop will act on it; see issue 6).
+
+Results are per campaign slot (a product may come back): the band is the scenario's quality
+margin around the product (``[scheduling] quality_margin``; without one, 1 % of the steady
+state and at least 0.001), and a slot's product counts as reached when the plant is in that
+band at the slot's end; ``reached_h`` is the time from which it stayed in band to the end.
 """
 
 from __future__ import annotations
@@ -19,10 +24,33 @@ from plant_models import FmuPlant
 
 from .scenario import Disturbance, Scenario
 
-__all__ = ["TrackResult", "track_campaign", "apply_disturbances", "BAND_FRACTION"]
+__all__ = ["TrackResult", "SlotTrack", "track_campaign", "apply_disturbances", "BAND_FRACTION"]
 
 BAND_FRACTION = 0.01
-"""A product is reached when every state is within 1 % of its steady state (0.001 at least)."""
+"""Without a quality margin, the band is 1 % of the steady state (0.001 at least)."""
+
+
+@dataclass
+class SlotTrack:
+    """What one campaign slot did."""
+
+    product: str
+    """The slot's product."""
+    start_h: float
+    """Start of the slot."""
+    end_h: float
+    """End of the slot (earlier when the run was interrupted)."""
+    band: list[float]
+    """Half-width of the band around the product, per state."""
+    reached_h: float | None = None
+    """Time from which the plant stayed in band to the slot's end (None: not in band at its end)."""
+    in_band_h: float = 0.0
+    """Hours of the slot the plant spent in band."""
+
+    @property
+    def reached(self) -> bool:
+        """The plant was in band when the slot ended."""
+        return self.reached_h is not None
 
 
 @dataclass
@@ -43,15 +71,18 @@ class TrackResult:
     """Controller solver time of every step."""
     events: list[tuple[float, str, str]] = field(default_factory=list)
     """(time h, level, text)."""
-    reached_h: dict[str, float | None] = field(default_factory=dict)
-    """When each campaign product's band was first reached (None if never)."""
+    slots: list[SlotTrack] = field(default_factory=list)
+    """Per campaign slot, in order."""
     interrupted: bool = False
     """True when Ctrl-C ended the run early (everything up to then is kept)."""
     wall_time_s: float = 0.0
     """Wall time of the loop."""
 
 
-def _band(x_ss: np.ndarray) -> np.ndarray:
+def product_band(scenario: Scenario, x_ss: np.ndarray) -> np.ndarray:
+    """Half-width of a product's band: the quality margin, else 1 % of the steady state (0.001 at least)."""
+    if scenario.scheduling is not None and scenario.scheduling.quality_margin:
+        return np.array([scenario.scheduling.quality_margin[n] for n in scenario.plant.state_names])
     return np.maximum(BAND_FRACTION * np.abs(x_ss), 1e-3)
 
 
@@ -114,7 +145,10 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
     scale = spec.x_max - spec.x_min
     steps = {name: [] for name in ("x", "u", "x_ref", "piece", "solve")}
     result = TrackResult(time_h=np.empty(0), x=np.empty(0), u=np.empty(0), x_ref=np.empty(0), pieces=np.empty(0),
-                         solve_time_s=np.empty(0), reached_h={p.name: None for p in products})
+                         solve_time_s=np.empty(0))
+    result.slots = [SlotTrack(p.name, float(start), float(end), product_band(scenario, p.x).tolist())
+                    for p, start, end in zip(products, np.r_[0.0, ends[:-1]], ends)]
+    bands = [np.array(s.band) for s in result.slots]
     feed_steps = {d.input: d for d in scenario.disturbances if d.kind == "step"}
     x, u = plant.x, products[0].u.copy()
     slot, reached, warned = 0, False, False
@@ -136,10 +170,12 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
             u, info = controller.control(x, u, product.x, product.u)
             x = plant.step(u, h).copy()
             deviation = float(np.max(np.abs(x - product.x) / scale * scale[0]))
-            if not reached and np.all(np.abs(x - product.x) <= _band(product.x)):
+            inside = bool(np.all(np.abs(x - product.x) <= bands[slot]))
+            record = result.slots[slot]
+            record.in_band_h += h if inside else 0.0
+            record.reached_h = (record.reached_h if record.reached_h is not None else t + h) if inside else None
+            if not reached and inside:
                 reached = True
-                if result.reached_h[product.name] is None:
-                    result.reached_h[product.name] = t + h
             elif reached and deviation > scenario.control.threshold and not warned:
                 warned = True
                 event(t + h, "WARN", f"deviation {deviation:.3g} exceeds the threshold "
@@ -153,6 +189,9 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
     except KeyboardInterrupt:
         result.interrupted = True
         event(len(steps["x"]) * h, "ERROR", "interrupted")
+        result.slots = [s for s in result.slots if s.start_h < len(steps["x"]) * h]
+        if result.slots:
+            result.slots[-1].end_h = len(steps["x"]) * h
     result.wall_time_s = time.perf_counter() - started
     count = len(steps["x"])
     result.time_h = h * np.arange(1, count + 1)

@@ -1,5 +1,6 @@
 """The inner loop against the FMU along a campaign: bands, disturbances, threshold events, recording."""
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -49,7 +50,8 @@ def test_disturbance_in_production_and_the_threshold(tmp_path, size, expect_even
     """Paper Figs. 10-12: +0.05 during production stays under the 0.08 threshold, -0.09 exceeds it."""
     scenario = _scenario(tmp_path, PULSE.format(time=2.3, size=size))
     result = _track(scenario, tmp_path)
-    assert all(t is not None for t in result.reached_h.values())
+    assert [slot.product for slot in result.slots] == ["B", "E", "D"]
+    assert result.slots[0].reached and result.slots[2].reached  # B held; D reached after the pulse in E's slot
     warnings = [text for _, level, text in result.events if "threshold" in text]
     assert bool(warnings) == expect_event
     after = (result.time_h > 2.3) & (result.time_h < 2.5)
@@ -86,7 +88,9 @@ def test_track_command(tmp_path):
     result = subprocess.run([sys.executable, "-m", "orchestrator", "track", "mimo_paper", "--save", tmp_path / "m.rrd",
                              "--json", tmp_path / "m.json"], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
-    assert "product A: band reached" in result.stdout and (tmp_path / "m.rrd").is_file()
+    assert "slot 2 (A, 0.2-0.6 h): in band from" in result.stdout and (tmp_path / "m.rrd").is_file()
+    slots = json.loads((tmp_path / "m.json").read_text())["slots"]
+    assert [(s["product"], s["reached"]) for s in slots] == [("C", True), ("A", True), ("B", True)]
     bad = subprocess.run([sys.executable, "-m", "orchestrator", "track", "--save", tmp_path], capture_output=True,
                          text=True, timeout=120)
     assert bad.returncode == 2 and "is a directory" in bad.stderr
@@ -112,3 +116,24 @@ def test_random_disturbance_needs_a_positive_size(tmp_path):
     extra = '\n[[disturbances]]\ninput = "d_C_R"\ntime = 0.0\nsize = -0.01\nkind = "random"\n'
     with pytest.raises(SpecError, match="size: expected a number > 0"):
         _scenario(tmp_path, extra)
+
+
+def test_a_product_made_twice_is_reported_per_slot_and_held_in_its_margin_band(tmp_path):
+    """D -> E -> D: two slots of D, each judged on its own; reached means in the 0.01 mol/L band at the
+    slot's end, from the time it entered the band for good (the in-band time counts every step)."""
+    text = (ROOT / "scenarios" / "siso_paper.toml").read_text().split("[[campaign]]")[0]
+    campaign = "".join(f'[[campaign]]\nproduct = "{p}"\nhours = {h}\n' for p, h in (("D", 0.5), ("E", 2.0), ("D", 2.0)))
+    (tmp_path / "twice.toml").write_text(text + campaign)
+    scenario = load_scenario(tmp_path / "twice.toml")
+    result = _track(scenario, tmp_path)
+    assert [(s.product, s.start_h, s.end_h) for s in result.slots] == [("D", 0.0, 0.5), ("E", 0.5, 2.5), ("D", 2.5, 4.5)]
+    assert all(s.band == [0.01] for s in result.slots)
+    for slot in result.slots:
+        inside = (result.time_h > slot.start_h + 1e-9) & (result.time_h <= slot.end_h + 1e-9)
+        good = np.abs(result.x[inside, 0] - scenario.plant.product(slot.product).x[0]) <= 0.01
+        assert slot.in_band_h == pytest.approx(0.02 * good.sum())
+        assert slot.reached == bool(good[-1])
+        if slot.reached:
+            entered = result.time_h[inside][np.flatnonzero(~good)[-1] + 1] if not good.all() else result.time_h[inside][0]
+            assert slot.reached_h == pytest.approx(entered)
+    assert result.slots[2].reached and result.slots[2].reached_h > 2.5 + 0.02  # the way back took time
