@@ -30,6 +30,93 @@ __all__ = ["main", "build_parser"]
 EXIT_USER_ERROR = 2
 
 
+def _cmd_new_plant(args: argparse.Namespace) -> int:
+    from .plant_setup import new_plant_spec
+
+    out = args.out or args.fmu.parent / "plant.toml"
+    if out.exists() and not args.force:
+        raise UserError(f"--out {out}: exists; choose another path or add --force")
+    check_writable(out)
+    disturbances = dict(_pair(item, "--disturbance", "INPUT=STATE") for item in args.disturbance)
+    text = new_plant_spec(args.fmu, inputs=_names(args.inputs), disturbances=disturbances, name=args.name)
+    write_atomically(out, lambda handle: handle.write(text))
+    print(text)
+    print(f"written to {out}; next: orchestrator steady-states {out} --at NAME:INPUT=VALUE ... --write")
+    return 0
+
+
+def _names(text: str | None) -> list[str] | None:
+    return [n.strip() for n in text.split(",") if n.strip()] if text else None
+
+
+def _pair(item: str, option: str, form: str) -> tuple[str, str]:
+    key, sep, value = item.partition("=")
+    if not sep or not key.strip() or not value.strip():
+        raise UserError(f"{option} {item!r}: expected {form}")
+    return key.strip(), value.strip()
+
+
+def _cmd_steady_states(args: argparse.Namespace) -> int:
+    from plant_models import builtin_plants, builtin_spec, load_spec
+
+    from .plant_setup import find_steady_state, product_offsets, products_toml
+
+    spec = builtin_spec(args.spec) if args.spec in builtin_plants() else load_spec(args.spec)
+    if args.write and spec.is_builtin():
+        raise UserError(f"--write: {args.spec} is a built-in plant; copy its spec to write products")
+    points = [_operating_point(spec, item) for item in args.at]
+    with open_plant(spec) as plant:
+        if not points:
+            return _check_products(spec, product_offsets(plant))
+        found = []
+        for name, u in points:
+            found.append(find_steady_state(plant, name, u))
+    for point in found:
+        print(f"{point.name}: x = {dict(zip(spec.state_names, np.round(point.x, 6).tolist()))} at "
+              f"u = {dict(zip(spec.input_names, point.u.tolist()))}; |f| = {np.max(np.abs(point.residual)):.2g}; "
+              f"{'stable' if point.stable else 'UNSTABLE'} (eigenvalues {np.round(point.eigenvalues, 4).tolist()})")
+    table = products_toml(spec, found)
+    if args.write:
+        existing = {p.name for p in spec.products}
+        clash = [p.name for p in found if p.name in existing]
+        if clash:
+            raise UserError(f"--write: {spec.path} already has product '{clash[0]}'")
+        text = spec.path.read_text()
+        write_atomically(spec.path, lambda handle: handle.write(text.rstrip("\n") + "\n\n" + table))
+        print(f"{len(found)} product(s) added to {spec.path}")
+    else:
+        print(table)
+    return 0
+
+
+def _operating_point(spec, item: str) -> tuple[str, np.ndarray]:
+    """``NAME:INPUT=VALUE[,INPUT=VALUE]`` -> (NAME, u), every manipulated input given."""
+    name, sep, assignments = item.partition(":")
+    if not sep or not name.strip():
+        raise UserError(f"--at {item!r}: expected NAME:INPUT=VALUE[,INPUT=VALUE...]")
+    values = _parse_assignments([a for a in assignments.split(",") if a.strip()])
+    missing = [n for n in spec.input_names if n not in values]
+    unknown = [n for n in values if n not in spec.input_names]
+    if unknown or missing:
+        raise UserError(f"--at {item!r}: " + (f"'{unknown[0]}' is not an input of plant {spec.name}" if unknown
+                                              else f"input '{missing[0]}' has no value")
+                        + f" (inputs: {', '.join(spec.input_names)})")
+    return name.strip(), np.array([values[n] for n in spec.input_names])
+
+
+def _check_products(spec, offsets: list[dict]) -> int:
+    for row in offsets:
+        text = ", ".join(f"{n} {v:+.3g}" for n, v in row["offset"].items())
+        print(f"product {row['product']}: the plant rests at an offset of {text} under its inputs"
+              + ("" if row["steady"] else "  <- not a steady state"))
+    bad = [row for row in offsets if not row["steady"]]
+    if bad:
+        raise UserError(f"{spec.path}: products.{bad[0]['product']}: not a steady state of the plant (it rests "
+                        f"{', '.join(f'{n} {v:+.3g}' for n, v in bad[0]['offset'].items())} away, more than 1 % of "
+                        "the range); find it with steady-states --at")
+    return 0
+
+
 def _cmd_export(args: argparse.Namespace) -> int:
     for path in export_all(args.out):
         print(path)
@@ -515,6 +602,23 @@ def build_parser() -> argparse.ArgumentParser:
         description="Integrated scheduling and control of continuous processes against FMU plants.",
     )
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    new_plant = commands.add_parser("new-plant", help="write a plant spec from an FMU's model description")
+    new_plant.add_argument("fmu", type=Path, help="the .fmu file")
+    new_plant.add_argument("--inputs", metavar="A,B", help="the manipulated inputs (default: every real input)")
+    new_plant.add_argument("--disturbance", action="append", default=[], metavar="INPUT=STATE",
+                           help="an input that adds to a state's derivative (repeatable)")
+    new_plant.add_argument("--name", help="the plant's name (default: the FMU's model name)")
+    new_plant.add_argument("--out", type=Path, help="the spec to write (default: plant.toml beside the FMU)")
+    new_plant.add_argument("--force", action="store_true", help="replace an existing spec")
+    new_plant.set_defaults(handler=_cmd_new_plant)
+
+    steady = commands.add_parser("steady-states", help="find a plant's steady states and write its [[products]]")
+    steady.add_argument("spec", help="a plant spec file or a built-in plant's name")
+    steady.add_argument("--at", action="append", default=[], metavar="NAME:INPUT=VALUE[,...]",
+                        help="a product's inputs (repeatable); without --at the spec's products are checked")
+    steady.add_argument("--write", action="store_true", help="append the products found to the spec file")
+    steady.set_defaults(handler=_cmd_steady_states)
 
     export = commands.add_parser("export", help="build every plant's FMU from its C sources and validate it")
     export.add_argument("--out", type=Path, default=None, help="output folder (default: build/fmus)")

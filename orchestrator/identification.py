@@ -138,9 +138,9 @@ def check_probes(plant: FmuPlant, bounds: np.ndarray, *, response_step: float = 
     """Check a Co-Simulation-only FMU's probed derivatives against a fresh simulation.
 
     A probe re-initializes an instance at (x, u) and takes one short step (see
-    :meth:`FmuPlant.derivatives`). The independent estimate starts a new plant at (x, u)
-    and simulates two consecutive steps of ``PROBE_CHECK_STEP / 2`` response steps, combined
-    as 2 D(H/2) - D(H). Both are f to O(h^2); an FMU whose short-step response is not its
+    :meth:`FmuPlant.derivatives`). The independent estimate starts a new instance at (x, u)
+    (:meth:`FmuPlant.response`) and simulates two consecutive steps of ``PROBE_CHECK_STEP / 2``
+    response steps, combined as 2 D(H/2) - D(H). Both are f to O(h^2); an FMU whose short-step response is not its
     dynamics (a minimum internal step, an event at start, states it resets) makes them differ.
 
     Raises
@@ -156,9 +156,7 @@ def check_probes(plant: FmuPlant, bounds: np.ndarray, *, response_step: float = 
         z = bounds[:, 0] + fraction * (bounds[:, 1] - bounds[:, 0])
         x, u = z[:nx], z[nx:]
         probed = plant.derivatives(x, u, response_step=response_step)
-        with FmuPlant(plant.path, spec, x0=x, u0=u, tolerance=plant.tolerance, instance_name="probe check") as fresh:
-            half = fresh.step(u, step / 2).copy()
-            whole = fresh.step(u, step / 2).copy()
+        half, whole = plant.response(x, u, [step / 2, step / 2])
         simulated = 2 * (half - x) / (step / 2) - (whole - x) / step
         wrong = np.flatnonzero(np.abs(probed - simulated) > 1e-3 * np.maximum(np.abs(probed), np.abs(simulated))
                                + 1e-6 * span)

@@ -492,6 +492,35 @@ class FmuPlant:
             out[k] = 2 * quotients[1] - quotients[0]
         return out
 
+    def response(self, x, u, steps) -> np.ndarray:
+        """The states after each of `steps`, simulated on a fresh instance started at (x, u).
+
+        The instance shares this plant's extracted FMU (no second copy of its library is
+        loaded) and leaves this plant's own instance untouched; the initial state is read back
+        like every other (see :meth:`initialize`).
+
+        Returns
+        -------
+        ndarray, shape (len(steps), n_x)
+        """
+        if not self.uses_co_simulation:
+            raise FmuError(f"{self.path.name}: response() steps Co-Simulation instances only")
+        x = self._vector(x, self.n_states, "x")
+        u = self._vector(u, self.n_inputs, "u")
+        instance = FmiInstance(self._opened, "cs", "response")
+        try:
+            start = {**self._start_values(), **self._state_start(x), **dict(zip(self.spec.input_names, u))}
+            instance.setup(self.tolerance, 0.0, self._by_reference(start))
+            self._check_initialized(instance, x)
+            t, out = 0.0, []
+            for step in steps:
+                instance.call("doStep", t, step)
+                t += step
+                out.append(instance.get_values(self._x_vr))
+            return np.array(out)
+        finally:
+            instance.free()
+
     def _ensure_evaluator(self) -> FmiInstance:
         if self._evaluator is None:
             self._evaluator = FmiInstance(self._opened, "me", "evaluator")
