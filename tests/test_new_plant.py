@@ -1,0 +1,114 @@
+"""A third-party FMU from nothing to a closed loop, as the README's swap section walks through it: a
+Co-Simulation-only FMI 3.0 FMU built with pythonfmu3 whose state starts from a parameter; its plant
+spec written by ``new-plant``, its products by ``steady-states``, then ``identify``, ``track``,
+``schedule`` and ``run``, judged from the recording. Only the scenario (economics, scheduling,
+identification and a campaign) is written by hand."""
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from plant_models import load_spec
+from viz.inspect import read_recording, realized_from_recording
+
+DATA = Path(__file__).resolve().parent / "data"
+
+SCENARIO = """
+[scenario]
+name = "reset_cstr"
+
+[plant]
+spec = "plant.toml"
+
+[identification]
+cells = { C_R = 16 }
+continuity = "reference"
+reference = { Q = 0.0 }
+
+[scheduling]
+slots = 3
+cycle_time = 12.0
+quality_margin = { C_R = 0.01 }
+transition_steps = 30
+max_transition_time = 4.0
+
+[economics.products.C]
+production_rate = 278.0
+demand_rate = 20.0
+price = 130.0
+
+[economics.products.D]
+production_rate = 607.0
+demand_rate = 20.0
+price = 125.0
+
+[economics.products.E]
+production_rate = 1250.0
+demand_rate = 20.0
+price = 120.0
+
+[economics.inputs.Q]
+price = 20.0
+
+[[campaign]]
+product = "C"
+hours = 0.5
+
+[[campaign]]
+product = "E"
+hours = 1.5
+
+[[campaign]]
+product = "C"
+hours = 2.0
+"""
+
+
+def _cli(*args, cwd):
+    result = subprocess.run([sys.executable, "-m", "orchestrator", *map(str, args)], capture_output=True, text=True,
+                            timeout=600, cwd=cwd)
+    assert result.returncode == 0, result.stderr
+    return result.stdout
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("new_plant")
+    subprocess.run([sys.executable, "-m", "pythonfmu3", "build", "-f", str(DATA / "reset_cstr_fmi3.py"), "-d",
+                    str(folder)], check=True, capture_output=True, timeout=300)
+    return folder
+
+
+def test_from_an_fmu_to_a_closed_loop(folder):
+    out = _cli("new-plant", "ResetCstr3.fmu", "--inputs", "Q", "--disturbance", "d_C_R=C_R", "--name", "reset_cstr",
+               cwd=folder)
+    spec = load_spec(folder / "plant.toml")
+    assert spec.state_names == ["C_R"] and spec.input_names == ["Q"] and [f.name for f in spec.feeds] == ["C_0"]
+    assert spec.states[0].start_parameter == "C_R0" and "start_parameter" in out
+    _cli("steady-states", "plant.toml", "--at", "C:Q=400", "--at", "D:Q=1000", "--at", "E:Q=2500", "--write",
+         cwd=folder)
+    spec = load_spec(folder / "plant.toml")
+    steady = {p.name: p.x[0] for p in spec.products}
+    for name, q in (("C", 400.0), ("D", 1000.0), ("E", 2500.0)):  # eq. 55 at rest: Q/V (1 - C) = k C^3
+        assert q / 5000 * (1 - steady[name]) == pytest.approx(2 * steady[name] ** 3, rel=1e-5)
+    _cli("steady-states", "plant.toml", cwd=folder)  # the products written are steady states
+    (folder / "scenario.toml").write_text(SCENARIO)
+    cache = folder / "pwa"
+    report = _cli("identify", "scenario.toml", "--cache-dir", cache, cwd=folder)
+    assert "exceeds the quality margin" not in report, report
+    track = json.loads(_cli("track", "scenario.toml", "--cache-dir", cache, "--save", "track.rrd", "--json",
+                            "track.json", cwd=folder) and (folder / "track.json").read_text())
+    assert [(s["product"], s["reached"]) for s in track["slots"]] == [("C", True), ("E", True), ("C", True)]
+    _cli("schedule", "scenario.toml", "--cache-dir", cache, cwd=folder)
+    _cli("run", "scenario.toml", "--cache-dir", cache, "--save", "run.rrd", "--json", "run.json", cwd=folder)
+    realized = realized_from_recording(read_recording(folder / "run.rrd"))
+    products = realized["cycles"][0]["products"]
+    assert set(products) == {"C", "D", "E"}
+    for name, made in products.items():
+        assert made["on_spec"] >= 0.999 * made["demand"], (name, made)
+    assert realized["worst_delivery"] >= 0.999
