@@ -169,7 +169,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.csv:
         trajectory.write_csv(args.csv)
     final = {name: float(series[-1]) for name, series in trajectory.columns.items()}
-    print(f"{scenario.name}: plant {spec.name}, {len(trajectory.time) - 1} steps of {step:g} {spec.time_unit} "
+    print(f"{scenario.name}: plant {spec.name}, {len(trajectory.time) - 1} steps of {step:g} h "
           f"from {'product ' + product_name if product_name else 'the FMU start values'} ({wall:.3f} s wall)")
     for name in spec.state_names:
         series = trajectory.columns[name]

@@ -147,7 +147,7 @@ def check_probes(plant: FmuPlant, bounds: np.ndarray, *, response_step: float = 
     ------
     UserError
         Naming the state, the point and both values, when they differ by more than 0.1 % of
-        the larger plus 1e-6 of the state's range per time unit.
+        the larger plus 1e-6 of the state's range per hour.
     """
     spec, nx = plant.spec, plant.n_states
     span = bounds[:nx, 1] - bounds[:nx, 0]

@@ -63,12 +63,14 @@ def new_plant_spec(fmu: Path, *, inputs: list[str] | None = None, disturbances: 
         if not manipulated:
             raise UserError(f"{fmu}: no manipulated input (the FMU's real inputs: {', '.join(sorted(names)) or 'none'})")
         starts = _start_parameters(opened, states, variables)
+        time_unit = _time_unit(description)
         lines = [f"# Plant spec written by `orchestrator new-plant` from {Path(fmu).name}; check the bounds marked",
                  "# 'assumed', then add [[products]] with `orchestrator steady-states`.", "[plant]",
                  f'name = "{name or description.modelName}"', f'fmu = "{Path(fmu).name}"']
         if description.description:
             lines.append(f'description = "{description.description.replace(chr(34), chr(39))}"')
-        lines.append("")
+        lines += [f'time_unit = "{time_unit}"' if time_unit else
+                  'time_unit = "h"   # assumed: the FMU does not declare the unit of its time (s, min or h)', ""]
         for v in states:
             lines += ["[[states]]", f'name = "{v.name}"', *_unit(v), *_bounds(v)]
             if starts.get(v.name):
@@ -84,6 +86,20 @@ def new_plant_spec(fmu: Path, *, inputs: list[str] | None = None, disturbances: 
         return "\n".join(lines)
     finally:
         opened.tempdir.cleanup()
+
+
+#: Names of time units in model descriptions, by the unit a plant spec uses.
+_TIME_UNIT_NAMES = {"s": ("s", "sec", "second", "seconds"), "min": ("min", "minute", "minutes"),
+                    "h": ("h", "hr", "hour", "hours")}
+
+
+def _time_unit(description) -> str | None:
+    """The unit of the FMU's independent variable (time), when it declares one of s, min or h."""
+    for variable in description.modelVariables:
+        if variable.causality == "independent":
+            unit = (variable.unit or (variable.declaredType.unit if variable.declaredType is not None else "") or "")
+            return next((key for key, names in _TIME_UNIT_NAMES.items() if unit.strip().lower() in names), None)
+    return None
 
 
 def _state_variables(description, variables) -> list:

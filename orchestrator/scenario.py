@@ -37,7 +37,7 @@ class ControlSettings:
     """Settings of the control loop."""
 
     sample_time: float = 0.02
-    """Control (and co-simulation communication) step h, in the plant's time unit."""
+    """Control (and co-simulation communication) step h, in hours (whatever the FMU's time unit)."""
     threshold: float = 0.08
     """Deviation above which the outer loop is told (paper: 0.08 mol/L): the largest
     |x_i - x_ref,i| / range_i, times the first state's range (so in the first state's unit)."""

@@ -12,7 +12,7 @@ import casadi as ca
 
 from .errors import FmuError
 from .fmu_archive import open_fmu
-from .spec import PlantSpec
+from .spec import TIME_UNITS, PlantSpec
 
 __all__ = ["casadi_dynamics"]
 
@@ -56,5 +56,5 @@ def casadi_dynamics(spec: PlantSpec) -> tuple[ca.Function, object]:
             full_u.append(dae.start(name) if hasattr(dae, "start") else 0.0)
     full_x = ca.vertcat(*[x[spec.state_names.index(n)] for n in states])
     dx = fmu(full_x, ca.vertcat(*full_u))
-    ordered = ca.vertcat(*[dx[states.index(n)] for n in spec.state_names])
+    ordered = ca.vertcat(*[dx[states.index(n)] for n in spec.state_names]) * TIME_UNITS[spec.time_unit]  # per hour
     return ca.Function(f"{spec.name}_f", [x, u], [ordered], ["x", "u"], ["dx"]), opened

@@ -21,7 +21,7 @@ from .errors import FmuError, PlantStepError
 from .fmi_instance import STATUS as _STATUS
 from .fmi_instance import FmiInstance
 from .fmu_archive import open_fmu
-from .spec import PlantSpec
+from .spec import TIME_UNITS, PlantSpec
 
 __all__ = ["FmuPlant", "PlantState"]
 
@@ -64,7 +64,7 @@ class FmuPlant:
         Relative tolerance passed at initialization (the project's FMUs use it for
         their internal integrator) and used by the ME integrator.  Default 1e-8.
     start_time : float
-        Initial time, in the spec's time unit.
+        Initial time, in hours (converted to the FMU's time unit).
     instance_name : str
         FMI instance name (appears in log messages).
 
@@ -88,6 +88,7 @@ class FmuPlant:
         self.spec = spec
         self.path = Path(fmu)
         self.tolerance = float(tolerance)
+        self._scale = TIME_UNITS[spec.time_unit]  # FMU time units per hour: every time here is in hours
         self._opened = open_fmu(self.path)
         self.fmi_version = self._opened.fmi_version
         self._instance: FmiInstance | None = None
@@ -179,7 +180,7 @@ class FmuPlant:
             start.update(self._state_start(x0))
         if u0 is not None:
             start.update(zip(self.spec.input_names, self._vector(u0, len(self.spec.inputs), "u0")))
-        self._instance.setup(self.tolerance, start_time, self._by_reference(start))
+        self._instance.setup(self.tolerance, start_time * self._scale, self._by_reference(start))
         if x0 is not None:
             self._check_initialized(self._instance, x0)
         self.t = float(start_time)
@@ -277,7 +278,7 @@ class FmuPlant:
         copy it to keep it.
         """
         if self._do_step_fn is not None:
-            status = self._do_step_fn(self._c, self.t, h, 1)
+            status = self._do_step_fn(self._c, self.t * self._scale, h * self._scale, 1)
             if status > 1:
                 self._fail("DoStep", status)
         else:
@@ -362,7 +363,8 @@ class FmuPlant:
             return derivative.copy()
 
         try:
-            solution = solve_ivp(rhs, (self.t, self.t + h), x.copy(), method="LSODA", rtol=self.tolerance,
+            solution = solve_ivp(rhs, (self.t * self._scale, (self.t + h) * self._scale), x.copy(), method="LSODA",
+                                 rtol=self.tolerance,
                                  atol=self.tolerance * 1e-2)
         except Exception as error:
             raise PlantStepError(f"{self.path.name}: Model Exchange step failed at t = {self.t:g}: "
@@ -371,7 +373,7 @@ class FmuPlant:
             raise PlantStepError(f"{self.path.name}: Model Exchange integration failed at t = {self.t:g}: "
                                  f"{solution.message}")
         x[:] = solution.y[:, -1]
-        fmu.setTime(self.t + h)
+        fmu.setTime((self.t + h) * self._scale)
         fmu.setContinuousStates(x_ptr, x.size)
         fmu.completedIntegratorStep()
 
@@ -471,7 +473,7 @@ class FmuPlant:
             if status > 1:
                 raise PlantStepError(f"{self.path.name}: evaluating f(x, u) at x = {x[k].tolist()}, "
                                      f"u = {inputs[k].tolist()} failed: {evaluator.last_message() or _STATUS[status]}")
-            out[k] = dx_view[index]
+            out[k] = dx_view[index] * self._scale  # per hour
         return out
 
     def _response_derivatives(self, x, u, d, h: float) -> np.ndarray:
@@ -487,7 +489,7 @@ class FmuPlant:
                 probe.reset()
                 probe.setup(self.tolerance, 0.0, self._by_reference(start))
                 self._check_initialized(probe, x[k])
-                probe.call("doStep", 0.0, step)
+                probe.call("doStep", 0.0, step * self._scale)
                 quotients.append((np.array(probe.get_values(self._x_vr)) - x[k]) / step)
             out[k] = 2 * quotients[1] - quotients[0]
         return out
@@ -514,7 +516,7 @@ class FmuPlant:
             self._check_initialized(instance, x)
             t, out = 0.0, []
             for step in steps:
-                instance.call("doStep", t, step)
+                instance.call("doStep", t * self._scale, step * self._scale)
                 t += step
                 out.append(instance.get_values(self._x_vr))
             return np.array(out)

@@ -26,7 +26,11 @@ __all__ = [
     "load_spec",
     "builtin_spec",
     "builtin_plants",
+    "TIME_UNITS",
 ]
+
+#: FMU time units a plant spec may declare, as FMU time units per hour (the project's unit).
+TIME_UNITS = {"s": 3600.0, "min": 60.0, "h": 1.0}
 
 PLANTS_DIR = Path(__file__).resolve().parent
 
@@ -122,7 +126,8 @@ class PlantSpec:
     description: str = ""
     """Free text."""
     time_unit: str = "h"
-    """Unit of the FMU's time (every time in this project is in this unit)."""
+    """Unit of the FMU's own time: ``"s"``, ``"min"`` or ``"h"``. The plant converts at its
+    boundary: every time, rate and derivative in this project is in hours."""
     path: Path | None = None
     """File the spec was read from (relative FMU paths are resolved against it)."""
 
@@ -133,7 +138,7 @@ class PlantSpec:
     def units(self) -> dict[str, str]:
         """Unit of every state, input and state derivative ``der(x)`` that has one."""
         units = {v.name: v.unit for v in (*self.states, *self.inputs) if v.unit}
-        units.update({f"der({s.name})": f"{s.unit}/{self.time_unit}" for s in self.states if s.unit})
+        units.update({f"der({s.name})": f"{s.unit}/h" for s in self.states if s.unit})
         return units
 
     @property
@@ -225,6 +230,9 @@ def _parse(root: TomlTable, path: Path) -> PlantSpec:
     fmu = plant.string("fmu", required=True)
     description = plant.string("description", "")
     time_unit = plant.string("time_unit", "h")
+    if time_unit not in TIME_UNITS:
+        raise SpecError(f"{plant.where}.time_unit: expected one of {', '.join(TIME_UNITS)} (the FMU's time), "
+                        f"got '{time_unit}'")
     plant.finish()
 
     states = tuple(_state(t) for t in root.tables("states", required=True))

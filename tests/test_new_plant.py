@@ -1,5 +1,6 @@
 """A third-party FMU from nothing to a closed loop, as the README's swap section walks through it: a
-Co-Simulation-only FMI 3.0 FMU built with pythonfmu3 whose state starts from a parameter; its plant
+Co-Simulation-only FMI 3.0 FMU built with pythonfmu3, its time in minutes, its state starting from a
+parameter; its plant
 spec written by ``new-plant``, its products by ``steady-states``, then ``identify``, ``track``,
 ``schedule`` and ``run``, judged from the recording. Only the scenario (economics, scheduling,
 identification and a campaign) is written by hand."""
@@ -90,6 +91,7 @@ def test_from_an_fmu_to_a_closed_loop(folder):
     spec = load_spec(folder / "plant.toml")
     assert spec.state_names == ["C_R"] and spec.input_names == ["Q"] and [f.name for f in spec.feeds] == ["C_0"]
     assert spec.states[0].start_parameter == "C_R0" and "start_parameter" in out
+    assert spec.time_unit == "min"  # read from the FMU's independent variable
     _cli("steady-states", "plant.toml", "--at", "C:Q=400", "--at", "D:Q=1000", "--at", "E:Q=2500", "--write",
          cwd=folder)
     spec = load_spec(folder / "plant.toml")

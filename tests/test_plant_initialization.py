@@ -1,6 +1,8 @@
 """Third-party FMUs whose states start from parameters, built here with pythonfmu3: initial states and
 identification probes are set through ``start_parameter``, read back after initialization, and
-refused in one line when the FMU did not take them; probes are checked against a fresh simulation."""
+refused in one line when the FMU did not take them; probes are checked against a fresh simulation.
+ResetCstr3's time is in minutes: its trajectories and derivatives, converted at the plant's boundary,
+equal the reference's in hours."""
 
 import subprocess
 import sys
@@ -11,7 +13,7 @@ import pytest
 
 from orchestrator.errors import UserError
 from orchestrator.identification import check_probes, plant_bounds
-from plant_models import FmuError, FmuPlant, load_spec
+from plant_models import FmuError, FmuPlant, SpecError, load_spec
 from reference_models import siso_rhs
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -28,6 +30,8 @@ def third_party(tmp_path_factory):
 
     def spec(fmu: str, start_parameter: str | None = None, name: str = "plant.toml"):
         text = SPEC.read_text().replace('fmu = "siso_cstr"', f'fmu = "{fmu}.fmu"')
+        if fmu == "ResetCstr3":  # its time is in minutes
+            text = text.replace('time_unit = "h"', 'time_unit = "min"')
         if start_parameter:
             text = text.replace('name = "C_R"\n', f'name = "C_R"\nstart_parameter = "{start_parameter}"\n', 1)
         (folder / name).write_text(text)
@@ -89,3 +93,25 @@ def test_the_command_line_refuses_a_reset_state_before_simulating(third_party, t
     assert result.returncode == 2 and "Traceback" not in result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "after initialization" in lines[0], result.stderr
+
+
+def test_the_time_unit_is_converted_at_the_plant_boundary(third_party, tmp_path):
+    """The same minute-based FMU declared in hours runs 60 times slower: the unit is not a label."""
+    right = third_party("ResetCstr3", start_parameter="C_R0", name="minutes.toml")
+    wrong_text = right.path.read_text().replace('time_unit = "min"', 'time_unit = "h"')
+    (right.path.parent / "hours.toml").write_text(wrong_text)
+    wrong = load_spec(right.path.parent / "hours.toml")
+    start, target = right.product("B"), right.product("E")
+    with FmuPlant(right.fmu_file(), right, x0=start.x, u0=start.u) as plant:
+        f_right = plant.derivatives(start.x, target.u)
+    with FmuPlant(wrong.fmu_file(), wrong, x0=start.x, u0=start.u) as plant:
+        f_wrong = plant.derivatives(start.x, target.u)
+    np.testing.assert_allclose(f_right, siso_rhs(start.x, target.u), rtol=1e-4)
+    np.testing.assert_allclose(f_wrong * 60, f_right, rtol=1e-4)
+
+
+@pytest.mark.hostile
+def test_a_time_unit_other_than_s_min_h_is_refused(tmp_path):
+    (tmp_path / "plant.toml").write_text(SPEC.read_text().replace('time_unit = "h"', 'time_unit = "days"'))
+    with pytest.raises(SpecError, match=r'plant.time_unit: expected one of s, min, h .*got \'days\''):
+        load_spec(tmp_path / "plant.toml")
