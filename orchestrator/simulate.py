@@ -44,12 +44,12 @@ class Trajectory:
     """Series by variable name (states, then inputs in force over the following step)."""
 
     def write_csv(self, path: str | Path) -> None:
-        """Write ``time`` and every column as CSV (atomically)."""
+        """Write ``time_h`` (hours) and every column as CSV (atomically)."""
         names = list(self.columns)
 
         def write(handle):
             writer = csv.writer(handle)
-            writer.writerow(["time", *names])
+            writer.writerow(["time_h", *names])
             for k, t in enumerate(self.time):
                 writer.writerow([repr(float(t)), *(repr(float(self.columns[n][k])) for n in names)])
 
@@ -57,7 +57,7 @@ class Trajectory:
 
 
 def read_input_csv(path: str | Path) -> InputSchedule:
-    """Read a piecewise-constant input schedule: a ``time`` column, then one column per input."""
+    """Read a piecewise-constant input schedule: a ``time_h`` (or ``time``) column in hours, then one column per input."""
     path = Path(path)
     try:
         with path.open(newline="") as handle:
@@ -67,8 +67,8 @@ def read_input_csv(path: str | Path) -> InputSchedule:
     except (IsADirectoryError, PermissionError, UnicodeDecodeError) as error:
         raise UserError(f"{path}: cannot read the input schedule: {error}") from None
     rows = [r for r in rows if any(cell.strip() for cell in r)]
-    if not rows or rows[0][0].strip() != "time" or len(rows[0]) < 2:
-        raise UserError(f"{path}: the first row must be a header 'time,NAME,...' naming at least one input")
+    if not rows or rows[0][0].strip() not in ("time", "time_h") or len(rows[0]) < 2:
+        raise UserError(f"{path}: the first row must be a header 'time_h,NAME,...' (hours) naming at least one input")
     names = tuple(cell.strip() for cell in rows[0][1:])
     if len(rows) < 2:
         raise UserError(f"{path}: no data rows")

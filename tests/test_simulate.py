@@ -52,7 +52,7 @@ def test_simulate_command_writes_the_trajectory(tmp_path):
                   "--t-end", "0.4", "--csv", out, "--json", tmp_path / "summary.json")
     assert result.returncode == 0, result.stderr
     rows = list(csv.DictReader(out.open()))
-    assert len(rows) == 21 and list(rows[0]) == ["time", "C_b", "T_l", "F_l", "F_c"]
+    assert len(rows) == 21 and list(rows[0]) == ["time_h", "C_b", "T_l", "F_l", "F_c"]
     assert abs(float(rows[-1]["C_b"]) - 1.0) < 5e-3 and abs(float(rows[-1]["T_l"]) - 290.0) < 0.5  # reaches SS1
     assert "C_b: start 2" in result.stdout
 
