@@ -38,7 +38,8 @@ def _cmd_new_plant(args: argparse.Namespace) -> int:
         raise UserError(f"--out {out}: exists; choose another path or add --force")
     check_writable(out)
     disturbances = dict(_pair(item, "--disturbance", "INPUT=STATE") for item in args.disturbance)
-    text = new_plant_spec(args.fmu, inputs=_names(args.inputs), disturbances=disturbances, name=args.name)
+    text = new_plant_spec(args.fmu, inputs=_names(args.inputs), disturbances=disturbances, name=args.name,
+                          time_unit=args.time_unit)
     write_atomically(out, lambda handle: handle.write(text))
     print(text)
     print(f"written to {out}; next: orchestrator steady-states {out} --at NAME:INPUT=VALUE ... --write")
@@ -609,6 +610,8 @@ def build_parser() -> argparse.ArgumentParser:
     new_plant.add_argument("--disturbance", action="append", default=[], metavar="INPUT=STATE",
                            help="an input that adds to a state's derivative (repeatable)")
     new_plant.add_argument("--name", help="the plant's name (default: the FMU's model name)")
+    new_plant.add_argument("--time-unit", choices=("s", "min", "h"),
+                           help="the unit of the FMU's time (default: the one it declares, else h)")
     new_plant.add_argument("--out", type=Path, help="the spec to write (default: plant.toml beside the FMU)")
     new_plant.add_argument("--force", action="store_true", help="replace an existing spec")
     new_plant.set_defaults(handler=_cmd_new_plant)

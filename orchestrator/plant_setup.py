@@ -28,7 +28,7 @@ _REAL = ("Real", "Float64")
 
 
 def new_plant_spec(fmu: Path, *, inputs: list[str] | None = None, disturbances: dict[str, str] | None = None,
-                   name: str | None = None) -> str:
+                   name: str | None = None, time_unit: str | None = None) -> str:
     """A plant spec (TOML text) for `fmu`, to be completed with products (see :func:`find_steady_state`).
 
     Parameters
@@ -43,6 +43,9 @@ def new_plant_spec(fmu: Path, *, inputs: list[str] | None = None, disturbances: 
         Disturbance input -> the state whose derivative it adds to.
     name : str, optional
         The plant's name (default: the FMU's model name).
+    time_unit : str, optional
+        The unit of the FMU's time, ``"s"``, ``"min"`` or ``"h"`` (default: the unit its
+        independent variable declares, else hours, marked 'assumed').
     """
     opened = open_fmu(fmu)
     try:
@@ -63,7 +66,7 @@ def new_plant_spec(fmu: Path, *, inputs: list[str] | None = None, disturbances: 
         if not manipulated:
             raise UserError(f"{fmu}: no manipulated input (the FMU's real inputs: {', '.join(sorted(names)) or 'none'})")
         starts = _start_parameters(opened, states, variables)
-        time_unit = _time_unit(description)
+        time_unit = time_unit or _time_unit(description)
         lines = [f"# Plant spec written by `orchestrator new-plant` from {Path(fmu).name}; check the bounds marked",
                  "# 'assumed', then add [[products]] with `orchestrator steady-states`.", "[plant]",
                  f'name = "{name or description.modelName}"', f'fmu = "{Path(fmu).name}"']

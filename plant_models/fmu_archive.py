@@ -20,7 +20,8 @@ from pathlib import Path, PurePosixPath
 
 from .errors import FmuError
 
-__all__ = ["OpenedFmu", "open_fmu", "check_archive", "MAX_ENTRIES", "MAX_EXTRACTED_BYTES", "MAX_RATIO"]
+__all__ = ["OpenedFmu", "open_fmu", "acquire_fmu", "release_fmu", "check_archive", "MAX_ENTRIES",
+           "MAX_EXTRACTED_BYTES", "MAX_RATIO"]
 
 #: Most entries an FMU archive may have (the paper's FMUs have 20).
 MAX_ENTRIES = 10_000
@@ -193,3 +194,39 @@ def _read_description(path: Path, unzipdir: Path):
         return read_model_description(str(unzipdir), validate=False)
     except Exception as error:  # FMPy raises bare Exceptions (and lxml's) for malformed descriptions
         raise FmuError(f"{path}: cannot read modelDescription.xml: {' '.join(str(error).split())}") from None
+
+
+#: Extractions shared in this process: (resolved path, mtime, size) -> [OpenedFmu, users].
+_SHARED: dict[tuple, list] = {}
+
+
+def acquire_fmu(path: str | Path) -> OpenedFmu:
+    """:func:`open_fmu`, shared by every user of one unchanged file in this process.
+
+    Instances of one FMU then load its library once: FMUs that embed an interpreter (those
+    written with pythonfmu, for instance) corrupt memory when two copies of their library from
+    two extraction folders live in one process. Give it back with :func:`release_fmu`.
+    """
+    path = Path(path)
+    try:
+        status = path.stat()
+    except OSError:
+        return open_fmu(path)  # raises the error that names the problem
+    key = (str(path.resolve()), status.st_mtime_ns, status.st_size)
+    entry = _SHARED.get(key)
+    if entry is None or not entry[0].unzipdir.is_dir():
+        entry = _SHARED[key] = [open_fmu(path), 0]
+    entry[1] += 1
+    return entry[0]
+
+
+def release_fmu(opened: OpenedFmu) -> None:
+    """Give back an FMU from :func:`acquire_fmu`; its folder is deleted with its last user."""
+    for key, entry in list(_SHARED.items()):
+        if entry[0] is opened:
+            entry[1] -= 1
+            if entry[1] > 0:
+                return
+            del _SHARED[key]
+            break
+    opened.tempdir.cleanup()

@@ -20,7 +20,7 @@ import numpy as np
 from .errors import FmuError, PlantStepError
 from .fmi_instance import STATUS as _STATUS
 from .fmi_instance import FmiInstance
-from .fmu_archive import open_fmu
+from .fmu_archive import acquire_fmu, release_fmu
 from .spec import TIME_UNITS, PlantSpec
 
 __all__ = ["FmuPlant", "PlantState"]
@@ -89,7 +89,8 @@ class FmuPlant:
         self.path = Path(fmu)
         self.tolerance = float(tolerance)
         self._scale = TIME_UNITS[spec.time_unit]  # FMU time units per hour: every time here is in hours
-        self._opened = open_fmu(self.path)
+        self._opened = acquire_fmu(self.path)
+        self._released = False
         self.fmi_version = self._opened.fmi_version
         self._instance: FmiInstance | None = None
         self._evaluator: FmiInstance | None = None
@@ -552,7 +553,9 @@ class FmuPlant:
     def close(self) -> None:
         """Free the FMU instances and delete the extraction folder."""
         self.close_instances()
-        self._opened.tempdir.cleanup()
+        if not self._released:
+            self._released = True
+            release_fmu(self._opened)
 
     def __enter__(self) -> "FmuPlant":
         return self

@@ -1,6 +1,6 @@
 """A third-party FMU from nothing to a closed loop, as the README's swap section walks through it: a
-Co-Simulation-only FMI 3.0 FMU built with pythonfmu3, its time in minutes, its state starting from a
-parameter; its plant
+Co-Simulation-only FMU built by another tool (FMI 3.0 with pythonfmu3, its time in minutes; FMI 2.0 with
+pythonfmu, its time in seconds), its state starting from a parameter; its plant
 spec written by ``new-plant``, its products by ``steady-states``, then ``identify``, ``track``,
 ``schedule`` and ``run``, judged from the recording. Only the scenario (economics, scheduling,
 identification and a campaign) is written by hand."""
@@ -77,21 +77,24 @@ def _cli(*args, cwd):
     return result.stdout
 
 
-@pytest.fixture(scope="module")
-def folder(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("new_plant")
-    subprocess.run([sys.executable, "-m", "pythonfmu3", "build", "-f", str(DATA / "reset_cstr_fmi3.py"), "-d",
-                    str(folder)], check=True, capture_output=True, timeout=300)
-    return folder
+#: (tool, script, FMU, new-plant's extra arguments, time unit, start parameter): FMI 3.0 in minutes (the unit
+#: read from the FMU's time variable), FMI 2.0 in seconds (FMI 2.0 declares no time variable: given).
+FMUS = {"fmi3": ("pythonfmu3", "reset_cstr_fmi3.py", "ResetCstr3", [], "min", "C_R0"),
+        "fmi2": ("pythonfmu", "reset_cstr_fmi2.py", "ResetCstr2", ["--time-unit", "s"], "s", "C_R_start")}
 
 
-def test_from_an_fmu_to_a_closed_loop(folder):
-    out = _cli("new-plant", "ResetCstr3.fmu", "--inputs", "Q", "--disturbance", "d_C_R=C_R", "--name", "reset_cstr",
-               cwd=folder)
+@pytest.mark.parametrize("kind", sorted(FMUS))
+def test_from_an_fmu_to_a_closed_loop(tmp_path, kind):
+    tool, script, fmu, extra, time_unit, start_parameter = FMUS[kind]
+    folder = tmp_path
+    subprocess.run([sys.executable, "-m", tool, "build", "-f", str(DATA / script), "-d", str(folder)], check=True,
+                   capture_output=True, timeout=300)
+    out = _cli("new-plant", f"{fmu}.fmu", "--inputs", "Q", "--disturbance", "d_C_R=C_R", "--name", "reset_cstr",
+               *extra, cwd=folder)
     spec = load_spec(folder / "plant.toml")
     assert spec.state_names == ["C_R"] and spec.input_names == ["Q"] and [f.name for f in spec.feeds] == ["C_0"]
-    assert spec.states[0].start_parameter == "C_R0" and "start_parameter" in out
-    assert spec.time_unit == "min"  # read from the FMU's independent variable
+    assert spec.states[0].start_parameter == start_parameter and "start_parameter" in out
+    assert spec.time_unit == time_unit
     _cli("steady-states", "plant.toml", "--at", "C:Q=400", "--at", "D:Q=1000", "--at", "E:Q=2500", "--write",
          cwd=folder)
     spec = load_spec(folder / "plant.toml")
