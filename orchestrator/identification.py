@@ -120,6 +120,7 @@ def identify_plant(scenario: Scenario, plant: FmuPlant, *, cache_dir: Path | Non
         continuity=config.continuity,
         optimize_breakpoints=config.optimize_breakpoints,
         reference=reference,
+        validation_points=config.validation_points,
     )
     model.provenance.update({"plant": spec.name, "fmu": str(plant.path), "fmu_sha256": fmu_hash,
                              "scenario": scenario.name, "cache_key": key})

@@ -73,6 +73,9 @@ class IdentificationConfig:
     """Sampling box per variable, within the plant spec's bounds (default: the spec's bounds)."""
     max_pieces: int = DEFAULT_MAX_PIECES
     """Most pieces the partition may have (identification and the MPC's set-up grow with it)."""
+    validation_points: int = 10000
+    """Random points of the box where the fit's RMS and maximum errors are measured (each one is
+    an FMU evaluation: fewer for a slow Co-Simulation FMU, whose probes cost two steps each)."""
 
 
 @dataclass(frozen=True)
@@ -482,6 +485,7 @@ def _identification(table: TomlTable, plant: PlantSpec) -> IdentificationConfig:
         if name not in names:
             raise SpecError(f"{table.where}.reference.{name}: not a state or input of plant {plant.name} ({', '.join(names)})")
     config = IdentificationConfig(cells=cells, partition=partition, continuity=continuity, max_pieces=max_pieces,
+                                  validation_points=table.integer("validation_points", 10000, minimum=100),
                                   optimize_breakpoints=table.boolean("optimize_breakpoints", True),
                                   reference=reference, bounds=_identification_box(table.table("bounds"), plant))
     table.finish()

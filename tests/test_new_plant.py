@@ -28,6 +28,7 @@ spec = "plant.toml"
 
 [identification]
 cells = { C_R = 16 }
+validation_points = 1000
 continuity = "reference"
 reference = { Q = 0.0 }
 
