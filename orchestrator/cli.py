@@ -717,6 +717,26 @@ class _Terminated(KeyboardInterrupt):
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the command line; returns the exit status (see :func:`_main`).
+
+    A process that loaded an FMU running Python inside it (pythonfmu, pythonfmu3) ends here with
+    ``os._exit`` once its output is flushed: those FMUs' runtimes free Python objects after the
+    interpreter has shut down and corrupt the heap at exit now and then (every file is written
+    and closed by then). The exit status is the same either way.
+    """
+    import os
+
+    from plant_models.fmu_archive import embedded_python_loaded
+
+    status = _main(argv)
+    if embedded_python_loaded() and argv is None:  # only as the program itself, never inside a caller
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    return status
+
+
+def _main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit status (130 after Ctrl-C, 143 after SIGTERM)."""
     import signal
     import threading

@@ -24,7 +24,7 @@ from plant_models import FmuPlant
 
 from .scenario import Disturbance, Scenario
 
-__all__ = ["TrackResult", "SlotTrack", "track_campaign", "apply_disturbances", "BAND_FRACTION"]
+__all__ = ["TrackResult", "SlotTrack", "track_campaign", "apply_disturbances", "pending_steps", "BAND_FRACTION"]
 
 BAND_FRACTION = 0.01
 """Without a quality margin, the band is 1 % of the steady state (0.001 at least)."""
@@ -108,7 +108,8 @@ def apply_disturbances(plant: FmuPlant, disturbances: tuple[Disturbance, ...], p
                        step: int, event) -> None:
     """Set the FMU's disturbance inputs for the step starting at t, reporting each through `event`.
 
-    `pending_steps` maps input names to the step disturbances not applied yet (emptied as they fire).
+    `pending_steps` (from :func:`pending_steps`) holds the step disturbances not applied yet (emptied as
+    they fire).
     """
     for name, value in _disturbance_inputs(disturbances, t, h, step).items():
         plant.set_input(name, value)
@@ -117,11 +118,27 @@ def apply_disturbances(plant: FmuPlant, disturbances: tuple[Disturbance, ...], p
             event(t, "WARN", f"disturbance on {d.input}: {d.size:+g} over one step")
         elif d.kind == "random" and d.time <= t + 1e-9 < d.time + h:
             event(t, "WARN", f"random disturbance on {d.input}: std {d.size:g} per step until {d.end:g} h (seed {d.seed})")
-    for name, d in list(pending_steps.items()):
+    for key, d in list(pending_steps.items()):
         if t + 1e-9 >= d.time:
-            plant.set_input(name, plant.values([name])[0] + d.size)
-            event(t, "WARN", f"step disturbance on {name}: {d.size:+g}")
-            del pending_steps[name]
+            value = plant.values([d.input])[0] + d.size
+            if d.parameter:
+                plant.set_parameter(d.input, value)
+            else:
+                plant.set_input(d.input, value)
+            event(t, "WARN", f"step disturbance on {'parameter ' if d.parameter else ''}{d.input}: {d.size:+g}")
+            del pending_steps[key]
+
+
+def pending_steps(scenario: Scenario, plant: FmuPlant) -> dict:
+    """The scenario's step disturbances, not applied yet, for :func:`apply_disturbances` (parameters checked
+    tunable on the FMU now, before the run)."""
+    steps = {}
+    for index, d in enumerate(scenario.disturbances):
+        if d.kind == "step":
+            if d.parameter:
+                plant.check_tunable(d.input)
+            steps[index] = d
+    return steps
 
 
 def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=None) -> TrackResult:
@@ -149,7 +166,7 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
     result.slots = [SlotTrack(p.name, float(start), float(end), product_band(scenario, p.x).tolist())
                     for p, start, end in zip(products, np.r_[0.0, ends[:-1]], ends)]
     bands = [np.array(s.band) for s in result.slots]
-    feed_steps = {d.input: d for d in scenario.disturbances if d.kind == "step"}
+    feed_steps = pending_steps(scenario, plant)
     x, u = plant.x, products[0].u.copy()
     slot, reached, warned = 0, False, False
     started = time.perf_counter()

@@ -64,18 +64,24 @@ class PlantCheck:
         self.dwell_steps = max(1, math.ceil(dwell / h - 1e-9))
         self.rounds = int(rounds)
         self.feeds: dict[str, float] = {}
+        self.parameters: dict[str, float] = {}
         self.steps = 0
         """Plant steps simulated by the check so far."""
 
     def follow(self, plant: FmuPlant) -> None:
-        """Take the feed inputs (persistent upsets included) of the run's plant for later checks."""
+        """Take the feed inputs and tunable parameters (persistent upsets included) of the run's plant for
+        later checks."""
         names = [f.name for f in plant.spec.feeds]
         self.feeds = dict(zip(names, plant.values(names).tolist())) if names else {}
+        tunable = plant.tunable_parameters()
+        self.parameters = dict(zip(tunable, plant.values(tunable).tolist())) if tunable else {}
 
     def _start(self, x0, u0) -> None:
         self.plant.initialize(x0=x0, u0=u0)
         for name, value in self.feeds.items():
             self.plant.set_input(name, value)
+        for name, value in self.parameters.items():
+            self.plant.set_parameter(name, value)
         self.controller.reset()
 
     # ------------------------------------------------------------------ TransitionCheck

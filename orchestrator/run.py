@@ -24,7 +24,7 @@ from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 from solvers.pwa import PWAModel
 from solvers.scheduling import MILPSettings, PlanEconomics, Schedule, SchedulingProblem, realized_accounting, replan
 
-from .cosim import apply_disturbances
+from .cosim import apply_disturbances, pending_steps
 from .errors import one_line
 from .reference import PlanReference
 from .scenario import Scenario
@@ -134,7 +134,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     result = RunResult(time_h=np.empty(0), x=np.empty(0), u=np.empty(0), x_ref=np.empty(0))
     economics = {p.name: p for p in problem.products}
     market = sorted(scenario.market_events, key=lambda e: e.time)
-    feed_steps = {d.input: d for d in scenario.disturbances if d.kind == "step"}
+    feed_steps = pending_steps(scenario, plant)
     xs, us, refs, labels = [], [], [], []
     amounts = np.zeros((2, len(names)))  # on-spec and planned amounts per product so far in the cycle
     started = time.perf_counter()

@@ -158,10 +158,11 @@ class CampaignStep:
 
 @dataclass(frozen=True)
 class Disturbance:
-    """A disturbance entering through an FMU input."""
+    """A disturbance entering through an FMU input, or a step of a tunable FMU parameter."""
 
     input: str
-    """FMU input (a state-disturbance input, a feed, or any other input)."""
+    """FMU input (a state-disturbance input, a feed, or any other input), or with `parameter`
+    the parameter's name."""
     time: float
     """When it starts (h)."""
     size: float
@@ -174,6 +175,9 @@ class Disturbance:
     """Random: how long the noise lasts (h)."""
     seed: int = 0
     """Random: the seed (the noise of step k is drawn from the generator seeded with (seed, k))."""
+    parameter: bool = False
+    """True for a step of a tunable parameter (``parameter = "k"`` instead of ``input``): a
+    catalyst decay or a fouled heat-transfer coefficient that an input cannot express."""
 
     @property
     def end(self) -> float:
@@ -439,6 +443,9 @@ def _campaign_step(table: TomlTable, plant: PlantSpec) -> CampaignStep:
 
 
 def _disturbance(table: TomlTable, plant: PlantSpec) -> Disturbance:
+    parameter = table.string("parameter")
+    if parameter is not None:
+        return _parameter_step(table, parameter)
     name = table.string("input", required=True)
     inputs = [d.name for d in plant.disturbances] + [f.name for f in plant.feeds] + plant.input_names
     if name not in inputs:
@@ -453,6 +460,19 @@ def _disturbance(table: TomlTable, plant: PlantSpec) -> Disturbance:
                  "seed": table.integer("seed", 0, minimum=0)}
     disturbance = Disturbance(input=name, time=table.number("time", required=True, nonnegative=True),
                               size=size, kind=kind, **extra)
+    table.finish()
+    return disturbance
+
+
+def _parameter_step(table: TomlTable, name: str) -> Disturbance:
+    """``parameter = NAME``: a step of a tunable FMU parameter (checked against the FMU when the run starts)."""
+    if "input" in table.data:
+        raise SpecError(f"{table.where}: give input or parameter, not both")
+    kind = table.string("kind", "step")
+    if kind != "step":
+        raise SpecError(f"{table.where}.kind: a parameter changes in steps only (kind = 'step'), got '{kind}'")
+    disturbance = Disturbance(input=name, time=table.number("time", required=True, nonnegative=True),
+                              size=table.number("size", required=True), kind="step", parameter=True)
     table.finish()
     return disturbance
 

@@ -159,8 +159,4 @@ class FmiInstance:
             self.fmu.terminate()
         except Exception:
             pass  # terminating an instance that already failed is allowed to fail
-        self.fmu.freeInstance()
-        # each instance loaded the library once: unloading it with its last instance runs the FMU's
-        # own clean-up while Python is still alive (an FMU that embeds an interpreter, as pythonfmu's
-        # do, otherwise corrupts the heap at exit)
-        self.fmu.freeLibrary()
+        self.fmu.freeInstance()  # FMPy unloads the library with it

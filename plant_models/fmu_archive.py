@@ -20,7 +20,7 @@ from pathlib import Path, PurePosixPath
 
 from .errors import FmuError
 
-__all__ = ["OpenedFmu", "open_fmu", "acquire_fmu", "release_fmu", "check_archive", "MAX_ENTRIES",
+__all__ = ["OpenedFmu", "open_fmu", "acquire_fmu", "release_fmu", "embedded_python_loaded", "check_archive", "MAX_ENTRIES",
            "MAX_EXTRACTED_BYTES", "MAX_RATIO"]
 
 #: Most entries an FMU archive may have (the paper's FMUs have 20).
@@ -163,6 +163,8 @@ def open_fmu(path: str | Path) -> OpenedFmu:
     except FmuError:
         tempdir.cleanup()
         raise
+    if (description.generationTool or "").lower().startswith("pythonfmu"):
+        _EMBEDDED_PYTHON.append(path)
     version = description.fmiVersion
     if version not in ("2.0", "3.0"):
         tempdir.cleanup()
@@ -194,6 +196,20 @@ def _read_description(path: Path, unzipdir: Path):
         return read_model_description(str(unzipdir), validate=False)
     except Exception as error:  # FMPy raises bare Exceptions (and lxml's) for malformed descriptions
         raise FmuError(f"{path}: cannot read modelDescription.xml: {' '.join(str(error).split())}") from None
+
+
+#: FMUs opened in this process that embed a Python interpreter (written with pythonfmu or pythonfmu3).
+_EMBEDDED_PYTHON: list[Path] = []
+
+
+def embedded_python_loaded() -> bool:
+    """Whether this process opened an FMU that runs Python inside it (pythonfmu, pythonfmu3).
+
+    Such FMUs' native runtimes free Python objects after the interpreter has shut down, which
+    corrupts the heap at exit now and then; a command line that loaded one ends with
+    ``os._exit`` once everything is written (see :func:`orchestrator.cli.main`).
+    """
+    return bool(_EMBEDDED_PYTHON)
 
 
 #: Extractions shared in this process: (resolved path, mtime, size) -> [OpenedFmu, users].

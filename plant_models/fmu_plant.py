@@ -272,6 +272,27 @@ class FmuPlant:
         self._one_vr[0] = variable.valueReference
         self._write(self._one_vr, self._one_value, [name], [value])
 
+    def tunable_parameters(self) -> list[str]:
+        """The FMU's real parameters that may change during a run (variability tunable)."""
+        return [v.name for v in self._variables.values()
+                if v.causality == "parameter" and v.variability == "tunable" and v.type in ("Real", "Float64")]
+
+    def check_tunable(self, name: str) -> None:
+        """Refuse, in one line, a name that is not a tunable parameter of the FMU."""
+        variable = self._variables.get(name)
+        tunable = self.tunable_parameters()
+        if name not in tunable:
+            what = ("is not a variable" if variable is None else
+                    f"has causality '{variable.causality}' and variability '{variable.variability}'")
+            raise FmuError(f"{self.path.name}: parameter '{name}' {what}; only tunable parameters change during a "
+                           f"run (tunable: {', '.join(tunable) or 'none'})")
+
+    def set_parameter(self, name: str, value: float) -> None:
+        """Change a tunable parameter of the FMU during the run (see :meth:`check_tunable`)."""
+        self.check_tunable(name)
+        self._one_vr[0] = self._variables[name].valueReference
+        self._write(self._one_vr, self._one_value, [name], [value])
+
     def do_step(self, h: float) -> np.ndarray:
         """Advance the plant by `h` and return the states x(t + h).
 

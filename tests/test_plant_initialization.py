@@ -5,6 +5,7 @@ ResetCstr3's time is in minutes: its trajectories and derivatives, converted at 
 equal the reference's in hours."""
 
 import subprocess
+from types import SimpleNamespace
 import sys
 from pathlib import Path
 
@@ -115,3 +116,33 @@ def test_a_time_unit_other_than_s_min_h_is_refused(tmp_path):
     (tmp_path / "plant.toml").write_text(SPEC.read_text().replace('time_unit = "h"', 'time_unit = "days"'))
     with pytest.raises(SpecError, match=r'plant.time_unit: expected one of s, min, h .*got \'days\''):
         load_spec(tmp_path / "plant.toml")
+
+
+def test_a_step_of_a_tunable_parameter_is_a_disturbance(third_party, tmp_path):
+    """k: 2 -> 1.5 at 0.5 h (catalyst decay) under constant Q: the plant follows eq. 55 with the new k
+    (Radau on the reference model); a fixed parameter is refused before the run, in one line."""
+    from scipy.integrate import solve_ivp
+
+    from orchestrator.cosim import apply_disturbances, pending_steps
+    from orchestrator.scenario import Disturbance
+
+    spec = third_party("ResetCstr3", start_parameter="C_R0", name="tunable.toml")
+    start = spec.product("C")
+    step = Disturbance(input="k", time=0.5, size=-0.5, kind="step", parameter=True)
+    scenario = SimpleNamespace(disturbances=(step,))
+    events, x = [], []
+    with FmuPlant(spec.fmu_file(), spec, x0=start.x, u0=start.u) as plant:
+        pending = pending_steps(scenario, plant)
+        for k in range(50):
+            apply_disturbances(plant, scenario.disturbances, pending, k * 0.02, 0.02, k, lambda *e: events.append(e))
+            x.append(plant.step(start.u, 0.02)[0])
+        with pytest.raises(FmuError, match=r"parameter 'V' has causality 'parameter' and variability 'fixed'; only "
+                                           r"tunable parameters change during a run \(tunable: k\)"):
+            pending_steps(SimpleNamespace(disturbances=(Disturbance("V", 0.5, 1.0, "step", parameter=True),)), plant)
+    assert events == [(pytest.approx(0.5), "WARN", "step disturbance on parameter k: -0.5")]
+    rhs = lambda k: (lambda _, y: start.u[0] / 5000 * (1 - y) - k * y ** 3)
+    t = 0.02 * np.arange(1, 26)
+    before = solve_ivp(rhs(2.0), (0.0, 0.5), start.x, method="Radau", rtol=1e-11, atol=1e-13, t_eval=t).y[0]
+    after = solve_ivp(rhs(1.5), (0.5, 1.0), [before[-1]], method="Radau", rtol=1e-11, atol=1e-13, t_eval=0.5 + t).y[0]
+    np.testing.assert_allclose(x, np.r_[before, after], rtol=1e-6)
+    assert after[-1] - before[-1] > 0.005  # the step moved the plant (far beyond the tolerance)

@@ -24,9 +24,10 @@ class ResetCstr3(Fmi3Slave):
         for name, start in (("Q", 2500.0), ("C_0", 1.0), ("d_C_R", 0.0)):
             self.register_variable(Float64(name, causality=Fmi3Causality.input, variability=Fmi3Variability.continuous,
                                            start=start))
-        for name, start in (("V", 5000.0), ("k", 2.0)):
-            self.register_variable(Float64(name, causality=Fmi3Causality.parameter, variability=Fmi3Variability.fixed,
-                                           start=start))
+        self.register_variable(Float64("V", causality=Fmi3Causality.parameter, variability=Fmi3Variability.fixed,
+                                       start=5000.0))
+        self.register_variable(Float64("k", causality=Fmi3Causality.parameter, variability=Fmi3Variability.tunable,
+                                       start=2.0))  # the rate constant may change during a run (catalyst decay)
 
     def exit_initialization_mode(self):
         self.C_R = self.C_R0
