@@ -470,7 +470,7 @@ def _parameter_step(table: TomlTable, name: str) -> Disturbance:
         raise SpecError(f"{table.where}: give input or parameter, not both")
     kind = table.string("kind", "step")
     if kind != "step":
-        raise SpecError(f"{table.where}.kind: a parameter changes in steps only (kind = 'step'), got '{kind}'")
+        raise SpecError(f"{table.where}.kind: a parameter changes in steps only: kind = 'step', got '{kind}'")
     disturbance = Disturbance(input=name, time=table.number("time", required=True, nonnegative=True),
                               size=table.number("size", required=True), kind="step", parameter=True)
     table.finish()

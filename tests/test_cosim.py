@@ -78,7 +78,7 @@ def test_track_records_a_readable_run(tmp_path):
     (PULSE.format(time=1.0, size=0.1).replace("d_C_R", "d_X"), "disturbances[0].input: 'd_X' is not an input"),
     (PULSE.format(time=1.0, size=0.1) + 'kind = "ramp"\n', "disturbances[0].kind: expected 'pulse', 'step' or 'random'"),
     ('\n[[disturbances]]\nparameter = "k"\ntime = 1.0\nsize = 0.1\nkind = "pulse"\n',
-     "disturbances[0].kind: a parameter changes in steps only (kind = 'step'), got 'pulse'"),
+     "disturbances[0].kind: a parameter changes in steps only: kind = 'step', got 'pulse'"),
     (PULSE.format(time=1.0, size=0.1) + 'parameter = "k"\n', "disturbances[0]: give input or parameter, not both"),
 ])
 @pytest.mark.hostile
