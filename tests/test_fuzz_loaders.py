@@ -95,22 +95,14 @@ def _mutate_toml(text: str, edits) -> str:
     return "\n".join(lines) + "\n"
 
 
-@pytest.mark.parametrize("source", ["scenarios/siso_paper.toml", "scenarios/mimo_market.toml"])
+@pytest.mark.parametrize("source", ["scenarios/siso_paper.toml", "scenarios/mimo_market.toml",
+                                    "plant_models/siso_cstr/plant.toml", "plant_models/mimo_cstr/plant.toml"])
 @PROFILE
 @given(edits=EDITS)
-def test_mutated_scenarios_load_or_fail_in_one_line(tmp_path, source, edits):
-    path = tmp_path / "fuzzed.toml"
+def test_mutated_scenarios_and_plant_specs_load_or_fail_in_one_line(tmp_path, source, edits):
+    path = tmp_path / Path(source).name
     path.write_text(_mutate_toml((ROOT / source).read_text(), edits))
-    _loads_or_fails_in_one_line(load_scenario, path)
-
-
-@pytest.mark.parametrize("source", ["plant_models/siso_cstr/plant.toml", "plant_models/mimo_cstr/plant.toml"])
-@PROFILE
-@given(edits=EDITS)
-def test_mutated_plant_specs_load_or_fail_in_one_line(tmp_path, source, edits):
-    path = tmp_path / "plant.toml"
-    path.write_text(_mutate_toml((ROOT / source).read_text(), edits))
-    _loads_or_fails_in_one_line(load_spec, path)
+    _loads_or_fails_in_one_line(load_spec if source.startswith("plant_models") else load_scenario, path)
 
 
 # ---------------------------------------------------------------- FMU archives

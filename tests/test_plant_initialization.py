@@ -146,3 +146,15 @@ def test_a_step_of_a_tunable_parameter_is_a_disturbance(third_party, tmp_path):
     after = solve_ivp(rhs(1.5), (0.5, 1.0), [before[-1]], method="Radau", rtol=1e-11, atol=1e-13, t_eval=0.5 + t).y[0]
     np.testing.assert_allclose(x, np.r_[before, after], rtol=1e-6)
     assert after[-1] - before[-1] > 0.005  # the step moved the plant (far beyond the tolerance)
+
+
+@pytest.mark.hostile
+def test_a_product_that_is_not_a_steady_state_is_named(tmp_path):
+    text = SPEC.read_text()
+    assert "x = { C_R = 0.2 }" in text
+    (tmp_path / "plant.toml").write_text(text.replace("x = { C_R = 0.2 }", "x = { C_R = 0.25 }"))
+    result = subprocess.run([sys.executable, "-m", "orchestrator", "steady-states", str(tmp_path / "plant.toml")],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "products.B: not a steady state of the plant (it rests C_R -0.04" in lines[0], lines
