@@ -39,36 +39,11 @@ quality_margin = { C_R = 0.01 }
 transition_steps = 30
 max_transition_time = 4.0
 
-[economics.products.C]
-production_rate = 278.0
-demand_rate = 20.0
-price = 130.0
-
-[economics.products.D]
-production_rate = 607.0
-demand_rate = 20.0
-price = 125.0
-
-[economics.products.E]
-production_rate = 1250.0
-demand_rate = 20.0
-price = 120.0
-
 [economics.inputs.Q]
 price = 20.0
-
-[[campaign]]
-product = "C"
-hours = 0.5
-
-[[campaign]]
-product = "E"
-hours = 1.5
-
-[[campaign]]
-product = "C"
-hours = 2.0
-"""
+""" + "".join(f"\n[economics.products.{name}]\nproduction_rate = {rate}\ndemand_rate = 20.0\nprice = {price}\n"
+              for name, rate, price in (("C", 278.0, 130.0), ("D", 607.0, 125.0), ("E", 1250.0, 120.0))) + "".join(
+    f'\n[[campaign]]\nproduct = "{name}"\nhours = {hours}\n' for name, hours in (("C", 0.5), ("E", 1.5), ("C", 2.0)))
 
 
 def _cli(*args, cwd):
