@@ -243,10 +243,10 @@ class FmuPlant:
         n = len(buf)
         for i in range(n):
             buf[i] = values[i]
-        total = sum(buf)
-        if total != total or total in (math.inf, -math.inf):
-            bad = next(i for i in range(n) if not math.isfinite(buf[i]))
-            raise PlantStepError(f"{self.path.name}: input '{names[bad]}' = {buf[bad]} is not finite")
+        if not math.isfinite(sum(buf)):  # one test for all; the sum of large finite values may overflow
+            bad = [i for i in range(n) if not math.isfinite(buf[i])]
+            if bad:
+                raise PlantStepError(f"{self.path.name}: input '{names[bad[0]]}' = {buf[bad[0]]} is not finite")
         status = self._set_real(self._c, vr, n, buf)
         if status > 1:
             self._fail("SetReal", status)
@@ -309,11 +309,11 @@ class FmuPlant:
         status = self._get_real(self._c, self._x_vr, len(self._x_buf), self._x_buf)
         if status > 1:
             self._fail("GetReal", status)
-        for value in self._x_buf:  # an FMU can return OK with states that are not numbers
-            if not math.isfinite(value):
-                names = [n for n, v in zip(self.spec.state_names, self._x_buf) if not math.isfinite(v)]
-                raise PlantStepError(f"{self.path.name}: state {', '.join(names)} is not finite ({value}) at "
-                                     f"t = {self.t:g} although the FMU reported success")
+        if not math.isfinite(sum(self._x_buf)):  # an FMU can return OK with states that are not numbers
+            bad = [(n, v) for n, v in zip(self.spec.state_names, self._x_buf) if not math.isfinite(v)]
+            if bad:
+                raise PlantStepError(f"{self.path.name}: state {', '.join(n for n, _ in bad)} is not finite "
+                                     f"({bad[0][1]}) at t = {self.t:g} although the FMU reported success")
         return self._x_view
 
     def step(self, u, h: float) -> np.ndarray:

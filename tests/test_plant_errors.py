@@ -141,3 +141,11 @@ def test_cli_failing_step(tmp_path, siso_fmu):
     # from E (C_R = 0.5) the blow-up takes longer than one step; the run must still fail cleanly
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert "fmi2DoStep returned Error" in result.stderr
+
+
+def test_large_finite_inputs_are_not_taken_for_non_finite_ones(mimo_spec, mimo_fmu):
+    """The finiteness check sums the inputs first: 1.5e308 + 1.5e308 overflows, yet both are finite."""
+    with FmuPlant(mimo_fmu, mimo_spec) as plant:
+        plant.set_inputs([1.5e308, 1.5e308])
+        with pytest.raises(PlantStepError, match="input 'F_c' = inf is not finite"):
+            plant.set_inputs([1.0, np.inf])
