@@ -179,3 +179,36 @@ def test_summary_of_a_synthetic_recording_with_known_answers(tmp_path):
     assert summary["controller_time_us"]["median"] == pytest.approx(35.0)
     assert summary["controller_time_us"]["max"] == pytest.approx(60.0)
     assert summary["realized"] is None  # no plan economics in this recording
+
+
+@pytest.mark.hostile
+def test_ctrl_c_taken_by_another_thread_mid_batch_sends_the_batch_once(tmp_path, monkeypatch):
+    """The signal is sent from a helper thread while a batch is being sent (the kernel may hand a
+    process signal to any thread): Python's handler then runs in the main thread mid-batch unless the
+    recorder defers it. The batch must be whole and sent once, the closing record must agree."""
+    import os
+    import signal
+    import threading
+
+    recorder = RunRecorder(tmp_path / "run.rrd", state_names=["c"], input_names=["q"], batch=50)
+    real_send = recorder._send_batch
+    go = threading.Event()
+    # started now, before any batch, so that it does not inherit a signal mask taken during one
+    sender = threading.Thread(target=lambda: go.wait() and os.kill(os.getpid(), signal.SIGINT))
+    sender.start()
+
+    def send_with_a_signal():
+        go.set()
+        sender.join()
+        sum(range(10000))  # bytecodes: where Python would run the handler
+        real_send()
+
+    monkeypatch.setattr(recorder, "_send_batch", send_with_a_signal)
+    with pytest.raises(KeyboardInterrupt):
+        for k in range(120):
+            recorder.log_step(k, (k + 1) * 0.01, np.array([0.5]), np.array([0.5]), np.array([1.0]), np.array([1.0]),
+                              piece=0, slot=0, product=0, solve_time_s=1e-5)
+    monkeypatch.setattr(recorder, "_send_batch", real_send)
+    recorder.close()
+    steps = read_recording(tmp_path / "run.rrd").series["states/c/plant"].step
+    assert steps.tolist() == list(range(50))  # the first batch, whole and once; the interrupt came after it

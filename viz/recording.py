@@ -34,10 +34,12 @@ layout.  Viz is a sink: nothing here changes a result.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import sys
 import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -275,14 +277,16 @@ class RunRecorder:
 
     def flush(self) -> None:
         """Send the buffered steps as columns, as one piece: Ctrl-C or SIGTERM arriving meanwhile is
-        delivered after it (an interrupted batch would be sent again on close, some series twice)."""
+        delivered after it (an interrupted batch would be sent again on close, some series twice).
+
+        The Python handlers are deferred, not the signals masked: a signal sent to the process
+        may be taken by any thread (Rerun's own among them), and Python then runs its handler in
+        the main thread wherever that is, so a mask on the main thread alone does not hold it off.
+        """
         if not self._count:
             return
-        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-        try:
+        with _signals_deferred():
             self._send_batch()
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
 
     def _send_batch(self) -> None:
         n = self._count
@@ -369,3 +373,25 @@ class RunRecorder:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+@contextlib.contextmanager
+def _signals_deferred():
+    """SIGINT and SIGTERM are recorded while the block runs and delivered to their handlers after it
+    (in the main thread; elsewhere Python runs no handler, so there is nothing to defer)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending = []
+    previous = {}
+    for number in (signal.SIGINT, signal.SIGTERM):
+        handler = signal.getsignal(number)
+        if callable(handler) or handler in (signal.SIG_DFL, signal.SIG_IGN):
+            previous[number] = signal.signal(number, lambda signum, frame: pending.append(signum))
+    try:
+        yield
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
+        for number in pending:
+            signal.raise_signal(number)
