@@ -106,15 +106,15 @@ def _operating_point(spec, item: str) -> tuple[str, np.ndarray]:
 
 
 def _check_products(spec, offsets: list[dict]) -> int:
-    for row in offsets:
-        text = ", ".join(f"{n} {v:+.3g}" for n, v in row["offset"].items())
+    texts = [", ".join(f"{n} {v:+.3g}" for n, v in row["offset"].items()) for row in offsets]
+    for row, text in zip(offsets, texts):
         print(f"product {row['product']}: the plant rests at an offset of {text} under its inputs"
               + ("" if row["steady"] else "  <- not a steady state"))
-    bad = [row for row in offsets if not row["steady"]]
+    bad = [(row, text) for row, text in zip(offsets, texts) if not row["steady"]]
     if bad:
-        raise UserError(f"{spec.path}: products.{bad[0]['product']}: not a steady state of the plant (it rests "
-                        f"{', '.join(f'{n} {v:+.3g}' for n, v in bad[0]['offset'].items())} away, more than 1 % of "
-                        "the range); find it with steady-states --at")
+        row, text = bad[0]
+        raise UserError(f"{spec.path}: products.{row['product']}: not a steady state of the plant (it rests "
+                        f"{text} away, more than 1 % of the range); find it with steady-states --at")
     return 0
 
 

@@ -141,8 +141,9 @@ def check_probes(plant: FmuPlant, bounds: np.ndarray, *, response_step: float = 
     A probe re-initializes an instance at (x, u) and takes one short step (see
     :meth:`FmuPlant.derivatives`). The independent estimate starts a new instance at (x, u)
     (:meth:`FmuPlant.response`) and simulates two consecutive steps of ``PROBE_CHECK_STEP / 2``
-    response steps, combined as 2 D(H/2) - D(H). Both are f to O(h^2); an FMU whose short-step response is not its
-    dynamics (a minimum internal step, an event at start, states it resets) makes them differ.
+    response steps, combined as 2 D(H/2) - D(H). Both are f to O(h^2); an FMU whose short-step
+    response is not its dynamics (a minimum internal step, an event at start, states it resets)
+    makes them differ.
 
     Raises
     ------

@@ -151,8 +151,6 @@ def open_fmu(path: str | Path) -> OpenedFmu:
         If the archive is unsafe or not an FMU, its description cannot be read, its FMI
         version is not 2.0 or 3.0, or it has no binary for this platform.
     """
-    import fmpy
-
     path = Path(path)
     check_archive(path)
     tempdir = tempfile.TemporaryDirectory(prefix="fmu-")
@@ -160,33 +158,37 @@ def open_fmu(path: str | Path) -> OpenedFmu:
     try:
         _extract(path, unzipdir)
         description = _read_description(path, unzipdir)
+        _check_description(path, unzipdir, description)
     except FmuError:
         tempdir.cleanup()
         raise
     if (description.generationTool or "").lower().startswith("pythonfmu"):
         _EMBEDDED_PYTHON.append(path)
+    return OpenedFmu(path=path, unzipdir=unzipdir, model_description=description, fmi_version=description.fmiVersion,
+                     tempdir=tempdir)
+
+
+def _check_description(path: Path, unzipdir: Path, description) -> None:
+    """A supported FMI version, an interface, C-identifier model identifiers and a binary for this platform."""
+    import fmpy
+
     version = description.fmiVersion
     if version not in ("2.0", "3.0"):
-        tempdir.cleanup()
         raise FmuError(f"{path}: FMI version {version} is not supported (expected 2.0 or 3.0)")
     interface = description.coSimulation or description.modelExchange
     if interface is None:
-        tempdir.cleanup()
         raise FmuError(f"{path}: declares neither Co-Simulation nor Model Exchange")
     for declared in (description.coSimulation, description.modelExchange):
         if declared is not None and not _MODEL_IDENTIFIER.fullmatch(declared.modelIdentifier or ""):
-            tempdir.cleanup()
             raise FmuError(f"{path}: modelIdentifier {declared.modelIdentifier!r} is not a C identifier "
                            "(it names the library to load, which must be the archive's own); refused")
     platform = fmpy.platform if version == "2.0" else fmpy.platform_tuple
     binary = unzipdir / "binaries" / platform / (interface.modelIdentifier + fmpy.sharedLibraryExtension)
     if not binary.is_file():
         present = sorted(p.name for p in (unzipdir / "binaries").glob("*")) if (unzipdir / "binaries").is_dir() else []
-        tempdir.cleanup()
         raise FmuError(
             f"{path}: no binary for this platform ({platform}); binaries present: {', '.join(present) or 'none'}"
         )
-    return OpenedFmu(path=path, unzipdir=unzipdir, model_description=description, fmi_version=version, tempdir=tempdir)
 
 
 def _read_description(path: Path, unzipdir: Path):

@@ -505,12 +505,11 @@ class FmuPlant:
         names = self.spec.input_names + [s.name for s in self.spec.disturbances]
         out = np.empty_like(x)
         for k in range(x.shape[0]):
-            start = {**self._start_values(), **self._state_start(x[k]), **dict(zip(names, np.concatenate([u[k], d[k]])))}
+            inputs = dict(zip(names, np.concatenate([u[k], d[k]])))
             quotients = []
             for step in (h, h / 2):
                 probe.reset()
-                probe.setup(self.tolerance, 0.0, self._by_reference(start))
-                self._check_initialized(probe, x[k])
+                self._start_at(probe, x[k], inputs)
                 probe.call("doStep", 0.0, step * self._scale)
                 quotients.append((np.array(probe.get_values(self._x_vr)) - x[k]) / step)
             out[k] = 2 * quotients[1] - quotients[0]
@@ -533,9 +532,7 @@ class FmuPlant:
         u = self._vector(u, self.n_inputs, "u")
         instance = FmiInstance(self._opened, "cs", "response")
         try:
-            start = {**self._start_values(), **self._state_start(x), **dict(zip(self.spec.input_names, u))}
-            instance.setup(self.tolerance, 0.0, self._by_reference(start))
-            self._check_initialized(instance, x)
+            self._start_at(instance, x, dict(zip(self.spec.input_names, u)))
             t, out = 0.0, []
             for step in steps:
                 instance.call("doStep", t * self._scale, step * self._scale)
@@ -544,6 +541,12 @@ class FmuPlant:
             return np.array(out)
         finally:
             instance.free()
+
+    def _start_at(self, instance: FmiInstance, x, inputs: dict[str, float]) -> None:
+        """Initialize `instance` at time 0 with the states `x` and the `inputs` (by name), and check it took x."""
+        start = {**self._start_values(), **self._state_start(x), **inputs}
+        instance.setup(self.tolerance, 0.0, self._by_reference(start))
+        self._check_initialized(instance, x)
 
     def _ensure_evaluator(self) -> FmiInstance:
         if self._evaluator is None:

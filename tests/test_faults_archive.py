@@ -79,7 +79,7 @@ def test_a_truncated_archive_is_refused(tmp_path, siso_fmu, refused):
     refused(cut, "not an FMU|not a readable FMU archive")
 
 
-@pytest.mark.parametrize("identifier", ["../../../tmp/evil", "/usr/lib/x86_64-linux-gnu/libm", "a b", ""])
+@pytest.mark.parametrize("identifier", ["../../../outside/evil", "/absolute/libevil", "a b", ""])
 def test_a_model_identifier_that_leaves_the_archive_is_refused(tmp_path, siso_fmu, refused, identifier):
     def edit(text):
         edited = re.sub(r'modelIdentifier="[^"]*"', f'modelIdentifier="{identifier}"', text)
