@@ -250,9 +250,11 @@ def _steady_state_line(row: dict, units: dict) -> str:
 def _cmd_track(args: argparse.Namespace) -> int:
     from viz.recording import RunRecorder
 
+    from solvers.mpc import ExplicitMPC
+
     from .cosim import track_campaign
     from .identification import identify_plant
-    from .run import inner_controller
+    from .run import explicit_summary_line, inner_controller
 
     scenario = load_scenario(args.scenario)
     spec = scenario.plant
@@ -285,12 +287,15 @@ def _cmd_track(args: argparse.Namespace) -> int:
         if level != "INFO":
             print(f"  {t:8.3f} h  {level:<5} {text}")
     print(f"  controller solve time: median {np.median(result.solve_time_s) * 1e6:.0f} us; recording: {save}")
+    inner = controller.summary() if isinstance(controller, ExplicitMPC) else None
+    if inner is not None:
+        print(explicit_summary_line(inner))
     if args.json:
         summary = {"scenario": scenario.name, "steps": len(result.time_h), "hours": float(hours),
                    "wall_time_s": result.wall_time_s, "interrupted": result.interrupted,
                    "slots": [{**dataclasses.asdict(slot), "reached": slot.reached} for slot in result.slots],
                    "events": [{"time_h": t, "level": level, "text": text} for t, level, text in result.events],
-                   "recording": str(save)}
+                   "recording": str(save), "explicit_mpc": inner}
         write_atomically(args.json, lambda handle: json.dump(summary, handle, indent=2))
     return 130 if result.interrupted else 0
 
@@ -346,7 +351,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .identification import identify_plant
     from .planning import milp_settings, plan_cycle, scheduling_problem
     from .plant_check import plant_check
-    from .run import inner_controller, realized_lines, run_cycles, schedule_markdown
+    from solvers.mpc import ExplicitMPC
+
+    from .run import explicit_summary_line, inner_controller, realized_lines, run_cycles, schedule_markdown
 
     scenario = load_scenario(args.scenario)
     if scenario.scheduling is None:
@@ -370,12 +377,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         model = identify_plant(scenario, plant).model
         identified = time.perf_counter() - started
         settings = milp_settings(scenario)
+        controller = inner_controller(args.controller, scenario, model)  # the explicit laws: all offline, here
         started = time.perf_counter()
         with plant_check(scenario, model, args.controller) as check:
             nominal = plan_cycle(scenario, model, settings=settings, progress=progress, check=check)
             planned = time.perf_counter() - started
             problem = scheduling_problem(scenario, model)
-            controller = inner_controller(args.controller, scenario, model)
             economics = PlanEconomics.from_problem(problem, nominal.cycle_time).to_dict()
             with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
                              product_names=[p.name for p in spec.products], live=live, economics=economics) as recorder:
@@ -395,6 +402,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if level != "INFO":
             print(f"  {t:9.3f} h  {level:<5} {text}")
     print(f"  reschedules: {len(result.reschedules)}; largest deviation {result.max_deviation:.3g}; recording: {save}")
+    inner = controller.summary() if isinstance(controller, ExplicitMPC) else None
+    if inner is not None:
+        print(explicit_summary_line(inner))
     print("\n".join(realized_lines(result.realized, nominal.profit)))
     if args.json:
         summary = {"scenario": scenario.name, "cycles": args.cycles, "steps": len(result.time_h), "hours": hours,
@@ -403,7 +413,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                    "made": result.made, "realized": result.realized, "max_deviation": result.max_deviation,
                    "error": result.error, "interrupted": result.interrupted,
                    "events": [{"time_h": t, "level": level, "text": text} for t, level, text in result.events],
-                   "recording": str(save)}
+                   "recording": str(save), "explicit_mpc": inner}
         write_atomically(args.json, lambda handle: json.dump(jsonable(summary), handle, indent=1))
     if result.error:
         print(f"error: {result.error}", file=sys.stderr)

@@ -13,8 +13,10 @@ when the plant is in its last product's band, otherwise re-planned from the meas
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -29,7 +31,8 @@ from .errors import one_line
 from .reference import PlanReference
 from .scenario import Scenario
 
-__all__ = ["RunResult", "run_cycles", "schedule_markdown", "inner_controller", "realized_lines"]
+__all__ = ["RunResult", "run_cycles", "schedule_markdown", "inner_controller", "realized_lines", "EXPLICIT_SETTINGS",
+           "explicit_summary_line"]
 
 
 @dataclass
@@ -65,8 +68,17 @@ class RunResult:
     """Wall time spent re-planning (the outer loop) inside the run."""
 
 
-def inner_controller(kind: str, scenario, model):
-    """The inner loop's MPC (``"fast"`` or ``"explicit"``), the plant's bounds narrowed to the PWA model's domain."""
+#: The explicit MPC's settings (N = 4, Nc = 2: every law of the paper's cases offline within a
+#: minute; on the paper's runs its on-spec amounts are within 0.1 % of FastMPC's at N = 20).
+EXPLICIT_SETTINGS = MPCSettings(horizon=4, control_horizon=2)
+
+
+def inner_controller(kind: str, scenario, model, *, cache_dir=None):
+    """The inner loop's MPC (``"fast"`` or ``"explicit"``), the plant's bounds narrowed to the PWA model's domain.
+
+    The explicit MPC's laws are all solved (or loaded from `cache_dir`, default the PWA
+    cache's ``explicit`` folder) here, before any loop.
+    """
     spec = scenario.plant
     nx = len(spec.state_names)
     lo, hi = model.bounds[:, 0], model.bounds[:, 1]
@@ -74,10 +86,26 @@ def inner_controller(kind: str, scenario, model):
               np.column_stack([np.maximum(spec.x_min, lo[:nx]), np.minimum(spec.x_max, hi[:nx])]),
               np.column_stack([np.maximum(spec.u_min, lo[nx:]), np.minimum(spec.u_max, hi[nx:])]), spec.du_max)
     if kind == "explicit":
-        return ExplicitMPC(*bounds, MPCSettings(horizon=4, control_horizon=2))
+        from .identification import default_cache_dir
+
+        controller = ExplicitMPC(*bounds, EXPLICIT_SETTINGS)
+        controller.prepare(cache_dir=Path(cache_dir or default_cache_dir()) / "explicit", workers=os.cpu_count() or 1)
+        return controller
     controller = FastMPC(*bounds, MPCSettings(horizon=scenario.control.horizon, backend=scenario.control.backend))
     controller.prepare()
     return controller
+
+
+def explicit_summary_line(summary: dict) -> str:
+    """One line of :meth:`ExplicitMPC.summary`: laws, regions, memory, offline time, fallbacks, laws solved in the loop."""
+    offline = summary["offline"]
+    line = (f"  explicit MPC: {summary['laws']} laws, {summary['regions_total']} regions (at most "
+            f"{summary['regions_max']}, {summary['trees']} with a search tree), {summary['memory_bytes'] / 1e6:.2f} MB; "
+            f"offline {offline['wall_s']:.2f} s ({offline['solved']} solved, {offline['loaded']} from the cache); "
+            f"{summary['fallbacks']} nearest-region fallbacks in {summary['steps']} steps")
+    if summary["law_solves_in_loop"]:
+        line += f"; ERROR: {summary['law_solves_in_loop']} law(s) solved inside the loop"
+    return line
 
 
 def schedule_markdown(schedule: Schedule, title: str) -> str:

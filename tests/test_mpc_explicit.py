@@ -1,113 +1,171 @@
-"""ExplicitMPC (PPOPT, open-source sub-solvers): same moves as FastMPC on the same QP, closed loop on the FMU."""
+"""ExplicitMPC: one law per piece for every reference, all offline and cached, FastMPC's moves, honest fallbacks."""
 
 import numpy as np
 import pytest
 
 from orchestrator import load_scenario
-from orchestrator.identification import identify_plant
+from orchestrator.identification import default_cache_dir, identify_plant
+from orchestrator.run import EXPLICIT_SETTINGS, inner_controller
 from plant_models import open_plant
+from solvers.errors import SolverFailure
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 
+#: The tight reference solve: PIQP from Python without the screening, at the tightest tolerance it reaches on
+#: each case within 2000 iterations (MIMO: 1e-11 ends at the iteration limit for half the points).
+TOLERANCE = {"siso_paper": 1e-11, "mimo_paper": 1e-10}
 
-@pytest.fixture(scope="module")
-def mimo(tmp_path_factory):
-    scenario = load_scenario("mimo_paper")
+
+def _tight(scenario, arguments):
+    return FastMPC(*arguments, MPCSettings(horizon=4, control_horizon=2, tolerance=TOLERANCE[scenario.name],
+                                           max_iter=2000, backend="piqp", screen_state_bounds=False))
+
+
+def _controller_arguments(name):
+    scenario = load_scenario(name)
     with open_plant(scenario.plant) as plant:
-        model = identify_plant(scenario, plant, cache_dir=tmp_path_factory.mktemp("pwa")).model
-    return scenario, model.discretize(scenario.control.sample_time)
+        model = identify_plant(scenario, plant).model
+    fast = inner_controller("fast", scenario, model)
+    return scenario, (fast.model, fast.x_bounds, fast.u_bounds, fast.du_max)
 
 
-def _args(mimo):
-    scenario, discrete = mimo
-    spec = scenario.plant
-    return (discrete, np.column_stack([spec.x_min, spec.x_max]), np.column_stack([spec.u_min, spec.u_max]),
-            spec.du_max)
+@pytest.fixture(scope="module", params=["siso_paper", "mimo_paper"])
+def case(request):
+    """(scenario, controller arguments, the explicit MPC of the run with every law prepared from the shared cache)."""
+    scenario, arguments = _controller_arguments(request.param)
+    explicit = ExplicitMPC(*arguments, EXPLICIT_SETTINGS)
+    explicit.prepare(cache_dir=default_cache_dir() / "explicit", workers=2)
+    return scenario, arguments, explicit
 
 
-SETTINGS = MPCSettings(horizon=4, control_horizon=2, state_constraint_stride=1, bias_gain=0.0,
-                       tolerance=3e-11, max_iter=500)
+def _random_point(rng, explicit):
+    box = np.vstack([explicit.fast.x_bounds, explicit.fast.u_bounds])
+    return box[:, 0] + rng.random(len(box)) * (box[:, 1] - box[:, 0])
 
 
-def test_explicit_moves_equal_fast_mpc_moves(mimo):
-    scenario, discrete = mimo
-    spec = scenario.plant
-    explicit = ExplicitMPC(*_args(mimo), SETTINGS)
-    fast = FastMPC(*_args(mimo), SETTINGS)
-    target = spec.product("A").x
-    rng = np.random.default_rng(7)
-    box = np.concatenate([explicit.fast.x_bounds, explicit.fast.u_bounds])
+def _random_reference(rng, explicit, rows):
+    bounds = explicit.fast.x_bounds
+    return bounds[:, 0] + rng.random((rows, len(bounds))) * (bounds[:, 1] - bounds[:, 0])
+
+
+def test_every_law_is_offline_and_one_per_piece(case):
+    _, arguments, explicit = case
+    assert sorted(explicit.laws) == list(range(len(arguments[0].A)))
+    assert all(law.n_regions >= 2 for law in explicit.laws.values())
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        z = _random_point(rng, explicit)
+        explicit.control(z[:explicit.fast.nx], z[explicit.fast.nx:], _random_reference(rng, explicit, 3))
+    assert explicit.counts["law_solves_in_loop"] == 0
+
+
+@pytest.mark.parametrize("rows", [0, 1, 3, 4, 7])
+def test_moves_equal_a_tight_reference_solve(case, rows):
+    """At random (x, u_prev) across the domain and random targets (rows = 0: one row) or previews of `rows` rows."""
+    scenario, arguments, explicit = case
+    tight = _tight(scenario, arguments)
+    nx, scale = explicit.fast.nx, explicit.fast.u_scale
+    rng = np.random.default_rng(rows)
     compared = 0
-    for _ in range(400):
-        theta = box[:, 0] + rng.random(4) * (box[:, 1] - box[:, 0])
-        u_explicit, info = explicit.control(theta[:2], theta[2:], target)
-        u_fast, fast_info = fast.control(theta[:2], theta[2:], target)
-        assert info.region is not None and info.piece == fast_info.piece
-        if info.status == "solved" and fast_info.status == "solved":
-            assert np.all(np.abs(u_explicit - u_fast) <= 1e-6 * explicit.fast.u_scale), (theta, u_explicit, u_fast)
+    for _ in range(150):
+        z = _random_point(rng, explicit)
+        reference = _random_reference(rng, explicit, max(rows, 1))
+        reference = reference[0] if rows == 0 else reference
+        explicit.reset()
+        tight.reset()
+        u, info = explicit.control(z[:nx], z[nx:], reference)
+        u_tight, tight_info = tight.control(z[:nx], z[nx:], reference)
+        assert info.fallback is None and info.piece == tight_info.piece
+        if tight_info.status == "solved":
+            assert np.all(np.abs(u - u_tight) <= 1e-6 * scale), (z, reference, u, u_tight)
             compared += 1
-    assert compared > 300
-    assert all(law.n_regions >= 1 for law in explicit.laws.values())
+    assert compared >= 140
 
 
-def test_explicit_closed_loop_on_the_fmu(mimo):
-    """The paper's MIMO transitions 3 -> 1 and 1 -> 2 (products C -> A, A -> B) reach their band."""
-    scenario, _ = mimo
+def test_moves_along_a_closed_loop_transition_equal_fast_mpc_s(case):
+    """On the FMU, both controllers from the same states along an explicit closed-loop transition, with bias."""
+    scenario, arguments, explicit = case
     spec, h = scenario.plant, scenario.control.sample_time
-    controller = ExplicitMPC(*_args(mimo), MPCSettings(horizon=4, control_horizon=2))
-    with open_plant(spec) as plant:
-        for start, target in ((spec.product("C"), spec.product("A")), (spec.product("A"), spec.product("B"))):
-            plant.initialize(x0=start.x, u0=start.u)
-            x, u = start.x.copy(), start.u.copy()
-            for _ in range(50):
-                u, info = controller.control(x, u, target.x)
-                assert np.all(u >= spec.u_min) and np.all(u <= spec.u_max)
-                x = plant.step(u, h).copy()
-            margin = np.array([scenario.scheduling.quality_margin[n] for n in spec.state_names])
-            assert np.all(np.abs(x - target.x) <= margin), (target.name, x)  # in the product's quality band
-    assert sum(law.n_regions for law in controller.laws.values()) >= 2
-
-
-def test_compiled_point_location_equals_the_vectorized_one(mimo):
-    """The numba kernel that applies a law finds the same region as ExplicitLaw.locate."""
-    from solvers.mpc.explicit import _apply_law
-
-    scenario, _ = mimo
-    spec = scenario.plant
-    explicit = ExplicitMPC(*_args(mimo), MPCSettings(horizon=4, control_horizon=4))
-    fast = explicit.fast
-    law = explicit.prepare(0, spec.product("A").x)
-    assert law.n_regions > 3
-    rng = np.random.default_rng(3)
-    box = np.concatenate([fast.x_bounds, fast.u_bounds, np.column_stack([-explicit.bias_bound, explicit.bias_bound])])
-    for _ in range(300):
-        theta = box[:, 0] + rng.random(len(box)) * (box[:, 1] - box[:, 0])
-        u = np.empty(fast.nu)
-        region, violation = _apply_law(law.E, law.f, law.starts, law.gains, law.offsets, theta, theta[2:4],
-                                       fast.du_max, explicit._u_min, explicit._u_max, u)
-        reference_region, reference_violation = law.locate(theta)
-        assert abs(violation - reference_violation) < 1e-12
-        if violation <= 0:
-            assert region == reference_region
-
-
-@pytest.mark.parametrize("gain", [1.0, 0.5])
-def test_bias_estimate_is_fast_mpc_s_clipped_to_its_bound(mimo, gain):
-    """d_hat, updated inside the compiled step, equals the filtered last prediction error of the PWA model."""
-    scenario, discrete = mimo
-    spec = scenario.plant
-    explicit = ExplicitMPC(*_args(mimo), MPCSettings(horizon=4, control_horizon=2, bias_gain=gain))
-    fast = explicit.fast
-    start, target = spec.product("C"), spec.product("A")
-    x, u = start.x.copy(), start.u.copy()
-    expected = np.zeros(fast.nx)
+    tight = _tight(scenario, arguments)  # its bias estimate too (gain 1)
+    start, target = spec.products[0], spec.products[-1]
+    window = np.linspace(start.x, target.x, 12)[1:]
+    explicit.reset()
     with open_plant(spec, x0=start.x, u0=start.u) as plant:
-        for step in range(8):
-            last = fast._last
-            u, _ = explicit.control(x, u, target.x)
-            if last is not None:
-                z, piece = last
-                error = x - (discrete.A[piece] @ z[:fast.nx] + discrete.B[piece] @ z[fast.nx:] + discrete.C[piece])
-                expected = (1 - gain) * expected + gain * error
-            np.testing.assert_allclose(fast._bias, expected, rtol=1e-12, atol=1e-12)
-            x = plant.step(u, scenario.control.sample_time).copy()
-    assert np.any(expected != 0)
+        x, u = start.x.copy(), start.u.copy()
+        for step in range(30):
+            reference = window[step:step + 4] if step < len(window) else target.x
+            u_next, info = explicit.control(x, u, reference)
+            u_tight, _ = tight.control(x, u, reference)
+            assert np.all(np.abs(explicit.bias - tight.bias) <= 1e-6 * explicit.fast.x_scale)
+            assert info.fallback is None
+            assert np.all(np.abs(u_next - u_tight) <= 1e-6 * explicit.fast.u_scale), step
+            u = u_next
+            x = plant.step(u, h).copy()
+
+
+def test_laws_are_cached_and_a_damaged_file_is_solved_again(tmp_path):
+    _, arguments = _controller_arguments("mimo_paper")
+    settings = MPCSettings(horizon=2, control_horizon=1)
+    first = ExplicitMPC(*arguments, settings)
+    report = first.prepare([0, 1], cache_dir=tmp_path)
+    assert report["solved"] == 2 and report["loaded"] == 0 and report["solve_s"] > 0
+    second = ExplicitMPC(*arguments, settings)
+    report = second.prepare([0, 1], cache_dir=tmp_path)
+    assert report["solved"] == 0 and report["loaded"] == 2
+    np.testing.assert_array_equal(second.laws[1].E, first.laws[1].E)
+    assert second.laws[1].offline_time_s == first.laws[1].offline_time_s  # the time it took, kept with the law
+    (tmp_path / f"explicit_{second.law_key(0)}.npz").write_bytes(b"not a law")
+    other = ExplicitMPC(*arguments, MPCSettings(horizon=2, control_horizon=1, move_weight=(1e-2, 1e-2)))
+    assert other.law_key(0) != second.law_key(0)  # the settings are part of the key
+    third = ExplicitMPC(*arguments, settings)
+    report = third.prepare([0, 1], cache_dir=tmp_path)
+    assert report["solved"] == 1 and report["loaded"] == 1
+
+
+def test_a_law_missing_from_prepare_is_solved_in_the_loop_and_counted():
+    scenario, arguments = _controller_arguments("mimo_paper")
+    explicit = ExplicitMPC(*arguments, MPCSettings(horizon=2, control_horizon=1))
+    product = scenario.plant.products[0]
+    u, info = explicit.control(product.x, product.u, product.x)
+    assert explicit.counts["law_solves_in_loop"] == 1 and info.piece in explicit.laws
+    explicit.control(product.x, u, product.x)
+    assert explicit.counts["law_solves_in_loop"] == 1
+
+
+def test_a_parameter_outside_every_region_gets_the_nearest_region_clipped_and_counted(case):
+    """A bias far beyond its box (a plant far from the model's prediction): flagged, counted, inside the bounds."""
+    scenario, _, explicit = case
+    product = scenario.plant.products[0]
+    fast = explicit.fast
+    explicit.reset()
+    explicit.control(product.x, product.u, product.x)
+    jumped = np.clip(product.x + 0.5 * fast.x_scale, fast.x_bounds[:, 0], fast.x_bounds[:, 1])
+    u, info = explicit.control(jumped, product.u, product.x)
+    assert info.fallback == "nearest region" and info.status == "outside every region"
+    assert explicit.counts["fallbacks"] >= 1
+    assert np.all(u >= fast.u_bounds[:, 0]) and np.all(u <= fast.u_bounds[:, 1])
+    assert np.all(np.abs(u - product.u) <= fast.du_max + 1e-12)
+
+
+def test_an_mpqp_ppopt_cannot_solve_names_the_piece(monkeypatch):
+    """PPOPT's failure (here its singular KKT matrix, as met at N = 20 on MIMO piece 7) becomes a SolverFailure."""
+    import ppopt.mp_solvers.solve_mpqp as ppopt_solve
+
+    def singular(*_args, **_kwargs):
+        raise np.linalg.LinAlgError("Singular matrix")
+
+    monkeypatch.setattr(ppopt_solve, "solve_mpqp", singular)
+    _, arguments = _controller_arguments("mimo_paper")
+    with pytest.raises(SolverFailure, match=r"piece 3 .*Singular matrix.*shorter control horizon"):
+        ExplicitMPC(*arguments, MPCSettings(horizon=2, control_horizon=1)).prepare([3])
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("algorithm", "simplex", "algorithm: expected one of geometric"),
+    ("bias_bound", 0.0, "bias_bound: expected a positive"),
+])
+def test_bad_settings_name_the_field(field, value, message):
+    from solvers.errors import SolverInputError
+
+    _, arguments = _controller_arguments("mimo_paper")
+    with pytest.raises(SolverInputError, match=message):
+        ExplicitMPC(*arguments, EXPLICIT_SETTINGS, **{field: value})

@@ -1,234 +1,403 @@
-"""Explicit (multiparametric) MPC: the FastMPC QP solved offline over the parameters (x, u_prev).
+"""Explicit (multiparametric) MPC: FastMPC's QP solved offline, once per PWA piece, for every reference.
 
-For a piece i and a fixed target x_ref, the condensed QP of :class:`~solvers.mpc.FastMPC`
-(same weights, horizon, bounds, soft state bounds, bias estimate) is a multiparametric QP in
-theta = (x, u_prev, d_hat):
+For piece i, the condensed QP of :class:`~solvers.mpc.FastMPC` (same weights, horizons, bounds,
+soft state bounds, bias estimate) depends on the step's data only through
 
-    min_z 1/2 z' P z + (H theta + c)' z   s.t.  A z <= b + F theta,   theta in the state/input box
+    theta = (x, u_prev, d_hat, g),    g = K_i x_ref  (K_i = 2 S_i' Qbar, shape (Nc n_u, N n_x)),
 
-PPOPT solves it offline (open-source sub-solvers only: daqp for QPs, GLPK through cvxopt for
-LPs) into critical regions {E_r theta <= f_r} with affine laws z = A_r theta + b_r.  Online,
-every region's inequalities are stacked into one matrix, so locating theta is one
-matrix-vector product and a segmented maximum; the region's law gives the move.  The bias
-estimate d_hat (FastMPC's offset-free correction) is a parameter, bounded by `bias_bound`
-times the state ranges.
+because the reference preview x_ref (N rows) enters the QP only in its linear term, as K_i x_ref.
+With g as a parameter, one law per piece is **exactly** FastMPC's problem for every reference:
+constant or dynamic (a transition's trajectory), any product, any re-plan, any scenario on
+the same model.  The cost is Nc n_u parameters instead of n_x for a constant target (SISO at
+Nc = 2: the same 2; MIMO: 4 instead of 2, about twice the regions; see docs/control.md).
+
+    min_z 1/2 z' P z + (H theta + c)' z   s.t.  A z <= b + F theta,   theta in Theta_i
+
+Theta_i is the piece's cell of the PWA grid for (x, u_prev) (a measured point in piece i lies
+there), |d_hat| <= bias_bound x range, and g's interval over references in the state box.
+PPOPT solves every piece's mpQP offline (:meth:`ExplicitMPC.prepare`; open-source sub-solvers:
+DAQP for QPs, GLPK for LPs) into critical regions {E_r theta <= f_r} with affine laws; laws
+are cached on disk keyed by the piece's data and the settings.  Online, the region of theta
+is found by :mod:`~solvers.mpc.point_location` (the last region first, then a scan or a
+bounding-box tree) and its law gives the move; no law is solved in the loop (counted if one
+must be).  A theta in no region (the bias outside its box, say) gets the nearest region's
+law clipped to the move and input bounds, flagged in ``ControlInfo.fallback`` and counted.
 """
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import io
+import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from ..errors import SolverFailure, SolverInputError
 from .fast import ControlInfo, FastMPC, MPCSettings
+from .point_location import TREE_MIN_REGIONS, RegionTree, bounding_boxes, build_tree, locate_region
 
-__all__ = ["ExplicitMPC", "ExplicitLaw"]
+__all__ = ["ExplicitMPC", "ExplicitLaw", "ALGORITHMS"]
+
+#: PPOPT's mpQP algorithms by name ("combinatorial" and "graph" call a Gurobi-based check in PPOPT 1.6).
+ALGORITHMS = ("geometric", "combinatorial", "graph")
+_FORMAT = 2  # of the cached law files; part of their key
 
 
 @dataclass
 class ExplicitLaw:
-    """The explicit solution of one (piece, target) mpQP."""
+    """The explicit solution of one piece's mpQP: critical regions, first-move laws, search tree."""
 
+    piece: int
     E: np.ndarray          # stacked region inequalities E theta <= f, shape (rows, n_theta)
     f: np.ndarray          # shape (rows,)
     starts: np.ndarray     # first row of every region
     gains: np.ndarray      # first move's law per region, in input units: (regions, n_u, n_theta)
     offsets: np.ndarray    # (regions, n_u)
-    offline_time_s: float  # PPOPT's solve time
-    n_regions: int
+    box: np.ndarray        # the parameter box Theta_i, shape (n_theta, 2)
+    reference_map: np.ndarray  # K_i: g = K_i x_ref (x_ref flattened over N rows)
+    tree: RegionTree = field(default_factory=RegionTree.empty)
+    offline_time_s: float = 0.0  # PPOPT's solve and the tree's construction
 
-    def __post_init__(self):
-        self._violation = np.empty(len(self.f))
-
-    def locate(self, theta: np.ndarray) -> tuple[int, float]:
-        """Region containing theta (or the least violated one) and its largest violation."""
-        violation = np.dot(self.E, theta, out=self._violation)
-        violation -= self.f
-        worst = np.maximum.reduceat(violation, self.starts)
-        region = worst.argmin()
-        return int(region), worst[region]
+    @property
+    def n_regions(self) -> int:
+        return len(self.starts)
 
     @property
     def nbytes(self) -> int:
-        return int(self.E.nbytes + self.f.nbytes + self.gains.nbytes + self.offsets.nbytes + self.starts.nbytes)
+        """Memory of everything the online step reads."""
+        arrays = [self.E, self.f, self.starts, self.gains, self.offsets, self.reference_map, *self.tree.arrays().values()]
+        return int(sum(a.nbytes for a in arrays))
+
+    def locate(self, theta: np.ndarray, hint: int = -1) -> tuple[int, float]:
+        """Region containing theta (or the least violated one) and its largest violation."""
+        t = self.tree
+        return locate_region(self.E, self.f, self.starts, np.asarray(theta, dtype=float), hint, 1e-7,
+                             t.dim, t.split, t.left, t.right, t.first, t.last, t.regions)
+
+    def save(self, path: Path) -> None:
+        """Write the law to an ``.npz`` file atomically."""
+        path = Path(path)
+        arrays = {"piece": np.array(self.piece), "E": self.E, "f": self.f, "starts": self.starts, "gains": self.gains,
+                  "offsets": self.offsets, "box": self.box, "reference_map": self.reference_map,
+                  "offline_time_s": np.array(self.offline_time_s)}
+        arrays.update({f"tree_{k}": v for k, v in self.tree.arrays().items()})
+        staging = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        with open(staging, "wb") as handle:
+            np.savez(handle, **arrays)
+        os.replace(staging, path)
+
+    @classmethod
+    def load(cls, path: Path) -> "ExplicitLaw":
+        with np.load(path) as data:
+            tree = RegionTree(**{k: data[f"tree_{k}"] for k in RegionTree.empty().arrays()})
+            return cls(piece=int(data["piece"]), E=data["E"], f=data["f"], starts=data["starts"], gains=data["gains"],
+                       offsets=data["offsets"], box=data["box"], reference_map=data["reference_map"], tree=tree,
+                       offline_time_s=float(data["offline_time_s"]))
 
 
 class ExplicitMPC:
-    """Explicit MPC with the same interface as :class:`FastMPC` (``control(x, u_prev, x_ref, u_ref)``).
+    """Explicit MPC with the interface of :class:`FastMPC` (``control(x, u_prev, x_ref, u_ref)``) and its moves.
 
-    Laws are built per (piece, target) the first time they are needed, or ahead of time with
-    :meth:`prepare`; the target is the last row of the reference (a transition's fixed target).
+    Call :meth:`prepare` before the loop: it solves (or loads) every piece's law.
 
     Parameters
     ----------
     model, x_bounds, u_bounds, du_max, settings
         As for :class:`FastMPC` (``mode`` must be ``"local"``).
     algorithm : str
-        PPOPT's mpQP algorithm: ``"geometric"`` (default), ``"combinatorial"`` or ``"graph"`` (the
-        latter two call a Gurobi-based full-dimensionality check inside PPOPT 1.6).
+        PPOPT's mpQP algorithm, one of :data:`ALGORITHMS` (default ``"geometric"``).
     tolerance : float
         Largest violation of a region's inequalities still taken as inside.
     bias_bound : float
-        Range of the bias parameter, as a fraction of each state's range (per step).
+        Range of the bias parameter d_hat, as a fraction of each state's range (per step).
+    tree_min_regions : int
+        Laws with at least this many regions get a bounding-box tree (fewer: a scan).
     """
 
     def __init__(self, model, x_bounds, u_bounds, du_max, settings: MPCSettings | None = None, *,
-                 algorithm: str = "geometric", tolerance: float = 1e-7, bias_bound: float = 0.1):
+                 algorithm: str = "geometric", tolerance: float = 1e-7, bias_bound: float = 0.1,
+                 tree_min_regions: int = TREE_MIN_REGIONS):
         settings = settings or MPCSettings()
         if settings.mode != "local":
             raise SolverInputError("mode: explicit MPC solves the local-piece problem only ('local')")
+        if algorithm not in ALGORITHMS:
+            raise SolverInputError(f"algorithm: expected one of {', '.join(ALGORITHMS)}, got {algorithm!r}")
+        if not bias_bound > 0:
+            raise SolverInputError(f"bias_bound: expected a positive fraction of the state ranges, got {bias_bound}")
         self.fast = FastMPC(model, x_bounds, u_bounds, du_max, settings)
         self.algorithm = algorithm
-        self.tolerance = tolerance
+        self.tolerance = float(tolerance)
         self.bias_bound = bias_bound * self.fast.x_scale
-        self._move_bounded = bool(np.all(np.isfinite(self.fast.du_max)))
+        self.tree_min_regions = int(tree_min_regions)
         self._u_min, self._u_max = self.fast.u_bounds[:, 0].copy(), self.fast.u_bounds[:, 1].copy()
-        self.laws: dict[tuple, ExplicitLaw] = {}
+        self.n_theta = 2 * self.fast.nx + self.fast.nu + self.fast.Nc * self.fast.nu
+        self.laws: dict[int, ExplicitLaw] = {}
+        self.counts = {"steps": 0, "fallbacks": 0, "law_solves_in_loop": 0}
+        """Steps taken, nearest-region fallbacks, and laws that had to be solved inside :meth:`control`."""
+        self.offline = {"solved": 0, "loaded": 0, "solve_s": 0.0, "wall_s": 0.0}
+        """What :meth:`prepare` did: laws solved and loaded from the cache, PPOPT's time, wall time."""
+        self._hints = np.full(len(model.A), -1, dtype=np.intp)
+        self.reset()
 
     def reset(self) -> None:
         """Forget the bias estimate and the last prediction (the laws are kept)."""
-        self.fast.reset()
+        self._bias = np.zeros(self.fast.nx)
+        self._last = None
+        self._hints[:] = -1
 
-    def prepare(self, piece: int, target) -> ExplicitLaw:
-        """Solve (offline) the mpQP of `piece` with the fixed `target`; cached."""
-        target = np.asarray(target, dtype=float)
-        key = (int(piece), target.tobytes())
-        law = self.laws.get(key)
-        if law is None:
-            law = self._solve_mpqp(int(piece), target)
-            self.laws[key] = law
-        return law
-
-    def control(self, x, u_prev, x_ref, u_ref=None) -> tuple[np.ndarray, ControlInfo]:
-        """One step: locate the region of (x, u_prev) and apply its affine law (see FastMPC.control)."""
-        started = time.perf_counter()
-        fast = self.fast
-        nx, nu = fast.nx, fast.nu
-        theta = np.empty(2 * nx + nu)  # (x, u_prev, d_hat); its head is kept as the last (x, u)
-        theta[:nx] = x
-        theta[nx:nx + nu] = u_prev
-        z = theta[:nx + nu]
-        u_prev = z[nx:].copy()
-        target = np.asarray(x_ref, dtype=float)
-        if target.ndim > 1:
-            target = target[-1]
-        piece, inside = fast.model.model.locate_point(z)
-        law = self.prepare(piece, target)
-        last_z, last_piece = fast._last if fast._last is not None else (z, -1)
-        located = time.perf_counter()
-        u = np.empty(nu)
-        region, violation = _explicit_step(theta, last_z, fast._AB, fast.model.C, last_piece, fast.settings.bias_gain,
-                                           fast._bias, self.bias_bound, law.E, law.f, law.starts, law.gains,
-                                           law.offsets, u_prev, fast.du_max, self._u_min, self._u_max, u)
-        info = ControlInfo(piece, "solved", time.perf_counter() - located, 0.0, region, None, not inside)
-        if violation > self.tolerance:
-            info.status = "outside every region"
-            info.fallback = "nearest region"
-        z[nx:] = u
-        fast._last = (z, piece)
-        info.step_time_s = time.perf_counter() - started
-        return u, info
+    @property
+    def bias(self) -> np.ndarray:
+        """The bias estimate d_hat (as FastMPC's)."""
+        return self._bias
 
     # ------------------------------------------------------------------ offline
 
-    def _solve_mpqp(self, piece: int, target: np.ndarray) -> ExplicitLaw:
-        from ppopt.mp_solvers.solve_mpqp import mpqp_algorithm, solve_mpqp
-        from ppopt.mpqp_program import MPQP_Program
-        from ppopt.solver import Solver
+    def prepare(self, pieces=None, *, cache_dir: Path | None = None, workers: int = 1) -> dict:
+        """Solve or load the law of every piece in `pieces` (default: all) before the loop.
+
+        Parameters
+        ----------
+        pieces : iterable of int, optional
+        cache_dir : Path, optional
+            Folder of cached laws (one ``.npz`` per law, keyed by the piece's data and the
+            settings); None: no cache.
+        workers : int
+            Processes solving laws in parallel (one per piece at a time).
+
+        Returns
+        -------
+        dict
+            :attr:`offline` (laws solved and loaded, PPOPT's time, wall time).
+        """
+        started = time.perf_counter()
+        wanted = [int(p) for p in (range(len(self.fast.model.A)) if pieces is None else pieces) if int(p) not in self.laws]
+        files = {p: Path(cache_dir) / f"explicit_{self.law_key(p)}.npz" for p in wanted} if cache_dir else {}
+        missing = []
+        for piece in wanted:
+            law = _load_cached(files.get(piece))
+            if law is None:
+                missing.append(piece)
+            else:
+                self.laws[piece] = law
+                self.offline["loaded"] += 1
+        for law in self._solve_laws(missing, workers):
+            self.laws[law.piece] = law
+            self.offline["solved"] += 1
+            self.offline["solve_s"] += law.offline_time_s
+            if law.piece in files:
+                files[law.piece].parent.mkdir(parents=True, exist_ok=True)
+                law.save(files[law.piece])
+        self.offline["wall_s"] += time.perf_counter() - started
+        return dict(self.offline)
+
+    def law_key(self, piece: int) -> str:
+        """Digest of everything the law of `piece` depends on (its cache key)."""
+        import ppopt  # noqa: F401  (its version is part of the key)
+        from importlib.metadata import version
 
         fast = self.fast
+        digest = hashlib.sha256()
+        for value in (_FORMAT, version("ppopt"), self.algorithm, repr(fast.settings), self.tolerance, self.tree_min_regions):
+            digest.update(repr(value).encode())
+        for array in (fast.model.A[piece], fast.model.B[piece], fast.model.C[piece], self._piece_box(piece),
+                      fast.x_bounds, fast.u_bounds, fast.du_max, self.bias_bound):
+            digest.update(np.ascontiguousarray(array, dtype=float).tobytes())
+        return digest.hexdigest()[:24]
+
+    def summary(self) -> dict:
+        """Offline and online figures: laws, regions, memory, offline time, fallbacks, laws solved in the loop."""
+        regions = [law.n_regions for law in self.laws.values()]
+        return {"laws": len(self.laws), "regions_total": int(sum(regions)), "regions_max": int(max(regions, default=0)),
+                "trees": sum(len(law.tree.dim) > 0 for law in self.laws.values()),
+                "memory_bytes": int(sum(law.nbytes for law in self.laws.values())),
+                "offline": dict(self.offline), **self.counts}
+
+    def _solve_laws(self, pieces: list[int], workers: int):
+        problems = [(p, self.mpqp(p)) for p in pieces]
+        if workers <= 1 or len(problems) <= 1:
+            return [self._law_of(p, problem) for p, problem in problems]
+        from ..parallel import process_pool
+
+        with process_pool(min(workers, len(problems))) as pool:
+            futures = [pool.submit(_solve_mpqp, p, problem, self.algorithm, self.tree_min_regions, self.tolerance)
+                       for p, problem in problems]
+            solved = [future.result() for future in futures]
+        return [self._finish_law(p, problem, *result) for (p, problem), result in zip(problems, solved)]
+
+    def _law_of(self, piece: int, problem: dict) -> ExplicitLaw:
+        return self._finish_law(piece, problem, *_solve_mpqp(piece, problem, self.algorithm, self.tree_min_regions,
+                                                            self.tolerance))
+
+    def _finish_law(self, piece, problem, E, f, starts, first_moves, tree, elapsed) -> ExplicitLaw:
+        """The law in input units: u_0 - u_prev = range * w_0."""
+        gains, offsets = first_moves
+        scale = self.fast.u_scale
+        return ExplicitLaw(piece=piece, E=E, f=f, starts=starts, gains=gains * scale[None, :, None],
+                           offsets=offsets * scale, box=problem["box"], reference_map=problem["reference_map"],
+                           tree=tree, offline_time_s=elapsed)
+
+    def _piece_box(self, piece: int) -> np.ndarray:
+        """The (x, u_prev) box of the piece: its grid cell within the state and input bounds."""
+        fast = self.fast
+        cell = fast.model.model.piece_box(piece)
+        bounds = np.vstack([fast.x_bounds, fast.u_bounds])
+        return np.column_stack([np.maximum(cell[:, 0], bounds[:, 0]), np.minimum(cell[:, 1], bounds[:, 1])])
+
+    def mpqp(self, piece: int) -> dict:
+        """The mpQP of `piece` as arrays (PPOPT's MPQP_Program arguments, the box Theta_i and K_i)."""
+        fast = self.fast
         data = fast._piece(piece)
-        nx, nu, Nc = fast.nx, fast.nu, fast.Nc
-        n_theta, n_moves = 2 * nx + nu, Nc * nu  # theta = (x, u_prev, d_hat)
+        nx, nu, N, Nc = fast.nx, fast.nu, fast.N, fast.Nc
+        n_v, n_moves = 2 * nx + nu, Nc * nu  # v = (x, u_prev, d_hat); g has n_moves entries
+        n_theta = n_v + n_moves
         offset = fast.model.C[piece]
-        rows = fast._bounded_rows
-        F_bounded = data.F_bounded
+        n_move_rows, n_bounded = fast._n_move_rows, len(fast._bounded_rows)
         nz = data.P.shape[0]
         H = np.zeros((nz, n_theta))
-        H[:n_moves] = data.KF[:, :n_theta]
+        H[:n_moves, :n_v] = data.KF[:, :n_v]  # KF's last columns act on C + d_hat
+        H[:n_moves, n_v:] = -np.eye(n_moves)  # - K x_ref = - g
         c = np.zeros(nz)
-        c[:n_moves] = data.KF[:, n_theta - nx:] @ offset - data.K_constant @ target
+        c[:n_moves] = data.KF[:, n_v - nx:] @ offset
         c[n_moves:] = fast.settings.slack_penalty
-        n_move_rows, n_bounded = fast._n_move_rows, len(rows)
         move_rows = data.G[:n_move_rows]
         upper_rows = data.G[n_move_rows:n_move_rows + n_bounded]
         lower_rows = data.G[n_move_rows + n_bounded:]
-        free_offset = F_bounded[:, n_theta - nx:] @ offset  # F's last columns act on C + d_hat
+        F_bounded = np.hstack([data.F_bounded[:, :n_v], np.zeros((n_bounded, n_moves))])
+        free_offset = data.F_bounded[:, n_v - nx:] @ offset
         hold = np.zeros((n_moves, n_theta))  # w_j's input bounds move with u_prev
         hold[:, nx:nx + nu] = np.tile(np.diag(1.0 / fast.u_scale), (Nc, 1))
         w_rows = np.hstack([np.eye(n_moves), np.zeros((n_moves, nx))])
         first = np.hstack([np.eye(nu), np.zeros((nu, nz - nu))])
         slack_rows = np.hstack([np.zeros((nx, n_moves)), np.eye(nx)])
-        step = fast._step
         bounded_first = fast._move_bounded
         A = np.vstack([move_rows, -move_rows, upper_rows, -lower_rows, w_rows, -w_rows]
                       + ([first, -first] if bounded_first else []) + [slack_rows, -slack_rows])
         b = np.concatenate([fast._h_u[:n_move_rows], -fast._h_l[:n_move_rows],
                             fast._x_max - free_offset, -fast._x_min + free_offset,
-                            np.tile(fast.u_bounds[:, 1] / fast.u_scale, Nc), -np.tile(fast.u_bounds[:, 0] / fast.u_scale, Nc)]
-                           + ([step, step] if bounded_first else []) + [np.full(nx, 1e6), np.zeros(nx)])
-        F = np.vstack([np.zeros((2 * n_move_rows, n_theta)), -F_bounded[:, :n_theta], F_bounded[:, :n_theta],
-                       -hold, hold] + ([np.zeros((2 * nu, n_theta))] if bounded_first else [])
-                      + [np.zeros((2 * nx, n_theta))])
-        box = np.concatenate([fast.x_bounds, fast.u_bounds, np.column_stack([-self.bias_bound, self.bias_bound])])
-        A_t = np.vstack([np.eye(n_theta), -np.eye(n_theta)])
-        b_t = np.concatenate([box[:, 1], -box[:, 0]])
-        solver = Solver({"qp": "daqp", "lp": "glpk"})
-        program = MPQP_Program(A, b[:, None], c[:, None], H, np.asarray(data.P), A_t, b_t[:, None], F, solver=solver)
-        algorithms = {"graph": mpqp_algorithm.graph, "combinatorial": mpqp_algorithm.combinatorial,
-                      "geometric": mpqp_algorithm.geometric}
-        if self.algorithm not in algorithms:
-            raise SolverInputError(f"algorithm: expected one of {', '.join(algorithms)}, got {self.algorithm!r}")
-        began = time.perf_counter()
-        with contextlib.redirect_stdout(io.StringIO()):  # PPOPT prints its progress
-            solution = solve_mpqp(program, algorithms[self.algorithm])
-        elapsed = time.perf_counter() - began
-        regions = solution.critical_regions
-        if not regions:
-            raise SolverFailure(f"explicit MPC: PPOPT found no critical region for piece {piece}", status="empty")
-        return _stack(regions, nu, elapsed, fast.u_scale)
+                            np.tile(fast.u_bounds[:, 1] / fast.u_scale, Nc),
+                            -np.tile(fast.u_bounds[:, 0] / fast.u_scale, Nc)]
+                           + ([fast._step, fast._step] if bounded_first else []) + [np.full(nx, 1e6), np.zeros(nx)])
+        F = np.vstack([np.zeros((2 * n_move_rows, n_theta)), -F_bounded, F_bounded, -hold, hold]
+                      + ([np.zeros((2 * nu, n_theta))] if bounded_first else []) + [np.zeros((2 * nx, n_theta))])
+        K = data.K
+        low, high = np.tile(fast.x_bounds[:, 0], N), np.tile(fast.x_bounds[:, 1], N)
+        g_box = np.column_stack([np.minimum(K * low, K * high).sum(axis=1), np.maximum(K * low, K * high).sum(axis=1)])
+        box = np.vstack([self._piece_box(piece), np.column_stack([-self.bias_bound, self.bias_bound]), g_box])
+        return {"A": A, "b": b, "c": c, "H": H, "Q": np.asarray(data.P), "F": F, "box": box,
+                "reference_map": np.ascontiguousarray(K), "n_u": nu}
+
+    # ------------------------------------------------------------------ online
+
+    def control(self, x, u_prev, x_ref, u_ref=None) -> tuple[np.ndarray, ControlInfo]:
+        """One step: locate the region of theta = (x, u_prev, d_hat, K x_ref) and apply its law.
+
+        Arguments and results as :meth:`FastMPC.control`; ``info.region`` is the critical
+        region, ``info.fallback`` ``"nearest region"`` when theta lay in none.
+        """
+        started = time.perf_counter()
+        fast = self.fast
+        nx, nu = fast.nx, fast.nu
+        theta = np.empty(self.n_theta)  # (x, u_prev, d_hat, g); its head is kept as the last (x, u)
+        theta[:nx] = x
+        theta[nx:nx + nu] = u_prev
+        z = theta[:nx + nu]
+        u_prev = z[nx:].copy()
+        reference = np.asarray(x_ref, dtype=float)
+        if reference.ndim == 1:
+            reference = reference[None, :]
+        if reference.ndim != 2 or reference.shape[1] != nx or not len(reference):
+            raise SolverInputError(f"x_ref: expected rows of {nx} values, got shape {np.shape(x_ref)}")
+        piece, inside = fast.model.model.locate_point(z)
+        law = self.laws.get(piece) or self._law_in_loop(piece)
+        last_z, last_piece = self._last if self._last is not None else (z, -1)
+        located = time.perf_counter()
+        u = np.empty(nu)
+        t = law.tree
+        region, violation = _explicit_step(theta, last_z, fast._AB, fast.model.C, last_piece, fast.settings.bias_gain,
+                                           self._bias, reference, law.reference_map, law.E, law.f, law.starts,
+                                           law.gains, law.offsets, self._hints[piece], self.tolerance, t.dim, t.split,
+                                           t.left, t.right, t.first, t.last, t.regions, u_prev, fast.du_max,
+                                           self._u_min, self._u_max, u)
+        self._hints[piece] = region
+        info = ControlInfo(piece, "solved", time.perf_counter() - located, 0.0, region, None, not inside)
+        self.counts["steps"] += 1
+        if violation > self.tolerance:
+            info.status = "outside every region"
+            info.fallback = "nearest region"
+            self.counts["fallbacks"] += 1
+        z[nx:] = u
+        self._last = (z, piece)
+        info.step_time_s = time.perf_counter() - started
+        return u, info
+
+    def _law_in_loop(self, piece: int) -> ExplicitLaw:
+        """A law :meth:`prepare` did not provide, solved now (an error the summary counts)."""
+        self.counts["law_solves_in_loop"] += 1
+        law = self._law_of(piece, self.mpqp(piece))
+        self.laws[piece] = law
+        return law
 
 
-def _apply_law_python(E, f, starts, gains, offsets, theta, u_prev, du_max, u_min, u_max, u):
-    """Locate theta's region (least violated if none contains it) and write its input to u.
+def _load_cached(path: Path | None) -> ExplicitLaw | None:
+    """The law in `path`, or None when there is none or it cannot be read (it is then solved again)."""
+    if path is None or not path.is_file():
+        return None
+    try:
+        return ExplicitLaw.load(path)
+    except (OSError, ValueError, KeyError, EOFError):
+        return None
 
-    Compiled with numba when available: one pass over the stacked region inequalities, then
-    the region's affine first move, clipped to the move and input bounds (the law meets them to
-    PPOPT's accuracy; clipping makes them exact).
+
+def _solve_mpqp(piece: int, problem: dict, algorithm: str, tree_min_regions: int, tolerance: float):
+    """PPOPT's solution of one piece's mpQP, stacked for point location (runs in a worker process too).
+
+    Returns (E, f, starts, (gains, offsets) of the scaled first move, tree, seconds).
     """
-    n_regions = len(starts)
-    best, best_violation = 0, np.inf
-    for r in range(n_regions):
-        end = starts[r + 1] if r + 1 < n_regions else len(f)
-        worst = -np.inf
-        for row in range(starts[r], end):
-            value = -f[row]
-            for j in range(len(theta)):
-                value += E[row, j] * theta[j]
-            if value > worst:
-                worst = value
-                if worst >= best_violation:
-                    break
-        if worst < best_violation:
-            best, best_violation = r, worst
-    for i in range(len(u)):
-        move = offsets[best, i]
-        for j in range(len(theta)):
-            move += gains[best, i, j] * theta[j]
-        move = min(max(move, -du_max[i]), du_max[i])
-        u[i] = min(max(u_prev[i] + move, u_min[i]), u_max[i])
-    return best, best_violation
+    from ppopt.mp_solvers.solve_mpqp import mpqp_algorithm, solve_mpqp
+    from ppopt.mpqp_program import MPQP_Program
+    from ppopt.solver import Solver
+
+    began = time.perf_counter()
+    box = problem["box"]
+    n_theta = len(box)
+    A_t = np.vstack([np.eye(n_theta), -np.eye(n_theta)])
+    b_t = np.concatenate([box[:, 1], -box[:, 0]])
+    hint = "; a shorter control horizon (or horizon) gives a smaller mpQP"
+    try:
+        program = MPQP_Program(problem["A"], problem["b"][:, None], problem["c"][:, None], problem["H"], problem["Q"],
+                               A_t, b_t[:, None], problem["F"], solver=Solver({"qp": "daqp", "lp": "glpk"}))
+        with contextlib.redirect_stdout(io.StringIO()):  # PPOPT prints its progress
+            solution = solve_mpqp(program, getattr(mpqp_algorithm, algorithm))
+    except (np.linalg.LinAlgError, ValueError, ArithmeticError) as error:
+        raise SolverFailure(f"explicit MPC: PPOPT could not solve the mpQP of piece {piece} "
+                            f"({type(error).__name__}: {error}){hint}", status="mpqp failed") from error
+    regions = solution.critical_regions
+    if not regions:
+        raise SolverFailure(f"explicit MPC: PPOPT found no critical region for piece {piece}{hint}", status="empty")
+    nu = problem["n_u"]
+    E = np.ascontiguousarray(np.vstack([r.E for r in regions]))
+    f = np.concatenate([np.asarray(r.f).ravel() for r in regions])
+    starts = np.concatenate([[0], np.cumsum([r.E.shape[0] for r in regions])[:-1]]).astype(np.intp)
+    first_moves = (np.array([r.A[:nu] for r in regions]), np.array([np.asarray(r.b).ravel()[:nu] for r in regions]))
+    tree = RegionTree.empty()
+    if len(regions) >= tree_min_regions:
+        tree = build_tree(bounding_boxes(E, f, starts, box, pad=tolerance), box)
+    return E, f, starts, first_moves, tree, time.perf_counter() - began
 
 
-def _explicit_step_python(theta, last_z, AB, C, last_piece, gain, bias, bias_bound, E, f, starts, gains, offsets,
-                          u_prev, du_max, u_min, u_max, u):
-    """The bias estimate d_hat (as FastMPC's, updated in place), clipped into theta, then the law.
+def _explicit_step_python(theta, last_z, AB, C, last_piece, gain, bias, reference, K, E, f, starts, gains, offsets,
+                          hint, tolerance, dim, split, left, right, first, last, tree_regions, u_prev, du_max, u_min,
+                          u_max, u):
+    """The bias estimate d_hat (as FastMPC's, updated in place), g = K x_ref, the region and its move.
 
-    theta holds (x, u_prev) on entry; `last_piece` < 0: no last prediction yet.
+    theta holds (x, u_prev) on entry; `last_piece` < 0: no last prediction yet.  The reference
+    rows beyond `reference`'s last are its last row held (FastMPC's padding).  The move is the
+    region's affine law clipped to the move and input bounds (the law meets them to PPOPT's
+    accuracy; clipping makes them exact).
     """
     nx = len(bias)
     n_z = AB.shape[2]
@@ -239,26 +408,30 @@ def _explicit_step_python(theta, last_z, AB, C, last_piece, gain, bias, bias_bou
                 predicted += AB[last_piece, i, j] * last_z[j]
             bias[i] = (1.0 - gain) * bias[i] + gain * (theta[i] - predicted)
     for i in range(nx):
-        theta[n_z + i] = min(max(bias[i], -bias_bound[i]), bias_bound[i])
-    return _apply_law(E, f, starts, gains, offsets, theta, u_prev, du_max, u_min, u_max, u)
+        theta[n_z + i] = bias[i]
+    rows = reference.shape[0]
+    horizon = K.shape[1] // nx
+    for i in range(K.shape[0]):
+        total = 0.0
+        for k in range(horizon):
+            row = min(k, rows - 1)
+            for j in range(nx):
+                total += K[i, k * nx + j] * reference[row, j]
+        theta[n_z + nx + i] = total
+    region, violation = locate_region(E, f, starts, theta, hint, tolerance, dim, split, left, right, first, last,
+                                      tree_regions)
+    for i in range(len(u)):
+        move = offsets[region, i]
+        for j in range(len(theta)):
+            move += gains[region, i, j] * theta[j]
+        move = min(max(move, -du_max[i]), du_max[i])
+        u[i] = min(max(u_prev[i] + move, u_min[i]), u_max[i])
+    return region, violation
 
 
 try:
     import numba
 
-    _apply_law = numba.njit(cache=True)(_apply_law_python)
     _explicit_step = numba.njit(cache=True)(_explicit_step_python)
 except ImportError:  # numba comes with PPOPT; without it the same loops run in Python
-    _apply_law, _explicit_step = _apply_law_python, _explicit_step_python
-
-
-def _stack(regions, nu: int, elapsed: float, u_scale: np.ndarray) -> ExplicitLaw:
-    """Stack the regions for point location; the first move's law in input units (not scaled)."""
-    E = np.vstack([r.E for r in regions])
-    f = np.concatenate([np.asarray(r.f).ravel() for r in regions])
-    sizes = [r.E.shape[0] for r in regions]
-    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
-    gains = np.array([r.A[:nu] for r in regions]) * u_scale[None, :, None]
-    offsets = np.array([np.asarray(r.b).ravel()[:nu] for r in regions]) * u_scale
-    return ExplicitLaw(E=np.ascontiguousarray(E), f=f, starts=starts, gains=gains, offsets=offsets,
-                       offline_time_s=elapsed, n_regions=len(regions))
+    _explicit_step = _explicit_step_python

@@ -187,6 +187,19 @@ class PWAModel:
                 inside = False
         return index, inside
 
+    def piece_box(self, piece: int) -> np.ndarray:
+        """The box of the grid cell holding `piece` over every coordinate of z, shape (n_inputs, 2).
+
+        A simplicial piece lies inside its cell's box.
+        """
+        if not 0 <= piece < self.n_pieces:
+            raise SolverInputError(f"piece: expected an index in [0, {self.n_pieces}), got {piece}")
+        box = self.bounds.astype(float).copy()
+        cell = np.unravel_index(piece // self.pieces_per_cell, self.cells_shape)
+        for index, d, points in zip(cell, self.partitioned, self.breakpoints):
+            box[d] = points[index], points[index + 1]
+        return box
+
     def contains(self, z) -> np.ndarray:
         """Whether each point lies inside the domain box."""
         z, _ = self._as_points(z)
