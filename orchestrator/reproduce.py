@@ -402,12 +402,13 @@ def table9(out: Path) -> dict:
                  _row(f"{label} naive step (fresh qpsolvers.solve_qp) over fast MPC", None, fast["naive_over_fast"]),
                  _row(f"{label} explicit MPC, one step (s, median)", paper.get("mp_step_s"),
                       explicit["step"]["median_us"] * 1e-6,
-                      "N = 4, control horizon 2 (the paper's horizon is not stated); numba point location"),
+                      "N = 4, control horizon 2 (the paper's horizon is not stated); the reference preview is a "
+                      "parameter (one law per piece); numba point location"),
                  _row(f"{label} explicit MPC, whole transition (s, median)", paper.get("mp_transition_s"),
                       explicit["transition"]["median_us"] * 1e-6, f"{explicit['transition']['settle_steps']} steps"),
                  _row(f"{label} explicit MPC regions per law (max)", paper.get("regions_3_to_1"), max(explicit["regions"]),
-                      f"{explicit['laws']} laws (piece, target), {explicit['offline_time_s']:.2g} s offline (PPOPT); "
-                      "paper: 38 regions for 3 -> 1")]
+                      f"{explicit['laws']} laws (one per piece, every reference), {explicit['offline_time_s']:.2g} s "
+                      "offline (PPOPT; cached); paper: 38 regions for 3 -> 1 with a fixed target")]
     return {"title": "Table 9: fast against explicit MPC, and the transition profiles (Figs. 8-9, 14-15)",
             "rows": rows, "figures": figures, "numbers": numbers}
 

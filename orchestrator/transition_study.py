@@ -10,6 +10,7 @@ LTV FastMPC and ExplicitMPC (N = 4) and returns the Table 9 numbers.  Shared by
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 
@@ -18,7 +19,7 @@ import numpy as np
 from plant_models import open_plant
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 
-from .identification import identify_plant
+from .identification import default_cache_dir, identify_plant
 from .scenario import load_scenario
 
 __all__ = ["PAPER_TABLE9", "TRANSITIONS", "TransitionRun", "closed_loop_transition", "compare_controllers", "discrete_setup"]
@@ -195,10 +196,7 @@ def compare_controllers(name: str, *, steps: int = STEPS) -> tuple[dict, dict]:
                                        a, b, steps=steps) for a, b in pairs]
     short = MPCSettings(horizon=4, control_horizon=2)
     explicit = ExplicitMPC(discrete, *bounds, short)
-    offline_started = time.perf_counter()
-    for a, b in pairs:  # offline: build the laws of the pieces the transitions visit
-        closed_loop_transition(scenario, explicit, a, b, steps=steps)
-    explicit_total = time.perf_counter() - offline_started
+    explicit.prepare(cache_dir=default_cache_dir() / "explicit", workers=os.cpu_count() or 1)  # every law, offline
     explicit_runs = [closed_loop_transition(scenario, explicit, a, b, steps=steps) for a, b in pairs]
     short_fast_runs = [closed_loop_transition(scenario, _prepared(discrete, bounds, short), a, b, steps=steps)
                        for a, b in pairs]
@@ -226,7 +224,7 @@ def compare_controllers(name: str, *, steps: int = STEPS) -> tuple[dict, dict]:
                             "laws": len(explicit.laws),
                             "regions": [law.n_regions for law in explicit.laws.values()],
                             "offline_time_s": float(sum(law.offline_time_s for law in explicit.laws.values())),
-                            "offline_run_wall_s": explicit_total},
+                            "summary": explicit.summary()},
         "fast_mpc_N4": {"step": _summary(short_fast_runs, "step_times"),
                         "piqp_solve": _summary(short_fast_runs, "solve_times")},
     }

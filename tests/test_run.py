@@ -39,10 +39,17 @@ def _bands_reached(recording, spec, margins) -> dict:
     return reached
 
 
-@pytest.mark.parametrize("scenario, reschedules", [("siso_fig11", True), ("siso_fig10", False)])
-def test_run_siso_disturbances(tmp_path, scenario, reschedules):
+@pytest.mark.parametrize("controller", ["fast", "explicit"])
+@pytest.mark.parametrize("scenario, reschedules, delivery", [("siso_fig11", True, 0.995), ("siso_fig10", False, 0.995),
+                                                              ("siso_fig12", False, 0.93)])
+def test_run_siso_disturbances(tmp_path, scenario, reschedules, delivery, controller):
+    """Figs. 10-12 under either inner controller: the same outcome (one re-plan at Fig. 11's only), read back.
+
+    Fig. 12's pulse (+0.05 mol/L at 2.6 h, below the 0.08 threshold: no re-plan) costs product A
+    6.6 % of its demand under either controller (A is the slot in production).
+    """
     save, summary = tmp_path / "run.rrd", tmp_path / "run.json"
-    result = _cli("run", scenario, "--save", save, "--json", summary)
+    result = _cli("run", scenario, "--save", save, "--json", summary, "--controller", controller)
     assert result.returncode == 0, result.stderr
     recording = read_recording(save)
     found = summarize(recording)["reschedules"]
@@ -55,7 +62,9 @@ def test_run_siso_disturbances(tmp_path, scenario, reschedules):
     assert data["steps"] == 5826 and len(data["reschedules"]) == (1 if reschedules else 0)
     for replanned in data["reschedules"]:  # the re-plan was checked on the plant from the measured state
         assert replanned["plant_check"]["confirmed"]
-    assert data["realized"]["worst_delivery"] >= 0.995
+    assert data["realized"]["worst_delivery"] >= delivery
+    if controller == "explicit":
+        assert data["explicit_mpc"]["fallbacks"] == 0 and data["explicit_mpc"]["law_solves_in_loop"] == 0
 
 
 def test_run_mimo_reaches_every_band_and_replans_on_a_market_event(tmp_path):
@@ -89,15 +98,28 @@ def _independent_books(recording, scenario) -> dict:
             "profit": (revenue - spent) / T - inventory}
 
 
+@pytest.fixture(scope="module")
+def undisturbed(tmp_path_factory):
+    """run(name, controller) -> (process, JSON summary, recording) of one `orchestrator run`, run once per module."""
+    runs = {}
+
+    def run(name, controller):
+        if (name, controller) not in runs:
+            folder = tmp_path_factory.mktemp(f"{name}_{controller}")
+            save, summary = folder / "run.rrd", folder / "run.json"
+            result = _cli("run", name, "--controller", controller, "--save", save, "--json", summary)
+            assert result.returncode == 0, result.stderr
+            runs[name, controller] = (result, json.loads(summary.read_text()), read_recording(save))
+        return runs[name, controller]
+
+    return run
+
+
 @pytest.mark.parametrize("name", ["siso_nominal", "mimo_paper"])
-def test_undisturbed_cycle_delivers_the_accepted_plan(tmp_path, name):
+def test_undisturbed_cycle_delivers_the_accepted_plan(undisturbed, name):
     """Issue 13's bar, read back from the recording: demand on spec, realized profit at the plan's, no re-plan."""
-    save, summary = tmp_path / "run.rrd", tmp_path / "run.json"
-    result = _cli("run", name, "--save", save, "--json", summary)
-    assert result.returncode == 0, result.stderr
+    result, data, recording = undisturbed(name, "fast")
     scenario = load_scenario(name)
-    data = json.loads(summary.read_text())
-    recording = read_recording(save)
     books = _independent_books(recording, scenario)
     for product, amount in books["made"].items():
         assert amount >= 0.995 * books["demand"][product], product
@@ -112,6 +134,23 @@ def test_undisturbed_cycle_delivers_the_accepted_plan(tmp_path, name):
     for slot in data["nominal"]["slots"]:  # slots start on the control grid
         assert slot["start"] / h == pytest.approx(round(slot["start"] / h), abs=1e-6)
     assert "realized, cycle 1" in result.stdout and "plant check: 1 round(s), confirmed" in result.stdout
+
+
+@pytest.mark.parametrize("name", ["siso_nominal", "mimo_paper"])
+def test_explicit_mpc_delivers_what_fast_mpc_delivers(undisturbed, name):
+    """The explicit comparator in the closed loop (N = 4, every law offline): each product's on-spec amount within
+    0.5 % of FastMPC's run (N = 20), no re-plan, no fallback and no law solved in the loop, from the recordings."""
+    scenario = load_scenario(name)
+    _, _, fast_recording = undisturbed(name, "fast")
+    result, data, recording = undisturbed(name, "explicit")
+    fast_books, books = _independent_books(fast_recording, scenario), _independent_books(recording, scenario)
+    for product, amount in fast_books["made"].items():
+        assert books["made"][product] == pytest.approx(amount, rel=0.005), product
+    assert summarize(recording)["reschedules"] == [] == summarize(fast_recording)["reschedules"]
+    explicit = data["explicit_mpc"]
+    assert explicit["laws"] == {"siso_nominal": 40, "mimo_paper": 8}[name]  # one per piece (the scenarios' cells)
+    assert explicit["steps"] == data["steps"] and explicit["fallbacks"] == 0 and explicit["law_solves_in_loop"] == 0
+    assert "explicit MPC:" in result.stdout and "0 nearest-region fallbacks" in result.stdout
 
 
 @pytest.fixture(scope="module")
