@@ -61,6 +61,17 @@ def test_trajectory_references_are_padded_and_cut_as_in_python(setup):
               compiled.u_scale)
 
 
+@pytest.mark.parametrize("rows", [1, 3])
+def test_a_one_step_horizon_takes_reference_rows(setup, rows):
+    """N = 1 with the reference as rows (as the run hands it): the first row, as in Python (was refused)."""
+    scenario, discrete, bounds = setup
+    start, target = (scenario.plant.product(p) for p in TRANSITIONS[scenario.name][0])
+    compiled, python = _pair(discrete, bounds, horizon=1, control_horizon=1, bias_gain=0.0)
+    reference = np.linspace(target.x, start.x, rows)
+    _same(compiled.control(start.x, start.u, reference), python.control(start.x, start.u, reference),
+          compiled.u_scale)
+
+
 def test_inputs_are_converted_or_named(setup):
     scenario, discrete, bounds = setup
     spec = scenario.plant

@@ -111,11 +111,13 @@ def _pass_region(highs, E: np.ndarray, f: np.ndarray, box: np.ndarray) -> None:
     highs.passModel(lp)
 
 
-def build_tree(boxes: np.ndarray, box: np.ndarray, *, leaf_size: int = 4, max_depth: int = 40) -> RegionTree:
+def build_tree(boxes: np.ndarray, box: np.ndarray, *, leaf_size: int = 8, max_depth: int = 40,
+               shrink: float = 0.8) -> RegionTree:
     """The bounding-box tree of regions with `boxes` (from :func:`bounding_boxes`) over the parameter `box`.
 
     A node becomes a leaf at `leaf_size` regions or fewer, at `max_depth`, or when no split
-    sends fewer regions to each side than the node holds.
+    leaves at most `shrink` times its regions on either side (regions whose boxes straddle the
+    split go to both sides; without that bound the tree duplicates them without end).
     """
     nodes: list[list] = []  # [dim, split, left, right, first, last]
     regions: list[np.ndarray] = []
@@ -126,7 +128,7 @@ def build_tree(boxes: np.ndarray, box: np.ndarray, *, leaf_size: int = 4, max_de
         index = len(nodes)
         if parent >= 0:
             nodes[parent][2 + side] = index
-        split = _best_split(boxes[members]) if len(members) > leaf_size and depth < max_depth else None
+        split = _best_split(boxes[members], shrink) if len(members) > leaf_size and depth < max_depth else None
         if split is None:
             nodes.append([-1, 0.0, -1, -1, count, count + len(members)])
             regions.append(members)
@@ -144,17 +146,18 @@ def build_tree(boxes: np.ndarray, box: np.ndarray, *, leaf_size: int = 4, max_de
                       regions=np.concatenate(regions).astype(np.intp) if regions else np.zeros(0, np.intp))
 
 
-def _best_split(boxes: np.ndarray) -> tuple[int, float] | None:
-    """The (dimension, value) at a median of box centres whose larger side holds the fewest regions."""
+def _best_split(boxes: np.ndarray, shrink: float) -> tuple[int, float] | None:
+    """The (dimension, value) at a median of box centres whose larger side holds the fewest regions (at most
+    `shrink` times the node's), or None."""
     n = len(boxes)
     centres = boxes.mean(axis=2)
-    best, best_cost = None, n
+    best, best_cost = None, shrink * n + 1e-9
     for dim in range(boxes.shape[1]):
         value = float(np.median(centres[:, dim]))
         lower = int(np.count_nonzero(boxes[:, dim, 0] <= value))
         upper = int(np.count_nonzero(boxes[:, dim, 1] > value))
         cost = max(lower, upper)
-        if cost < best_cost and lower < n and upper < n:
+        if cost < best_cost:
             best, best_cost = (dim, value), cost
     return best
 

@@ -344,8 +344,8 @@ int control_step(Controller* m, int ref_rows, int piece_in) {
     return 0;
 }
 
-// Reads a float64 array of shape (n,) or (rows, n) into out (at most max_rows rows, row-major).
-// Returns the rows read, or -1 with a Python exception set.
+// Reads a float64 array of shape (n,), or (rows, n) when max_rows > 0, into out (at most max_rows
+// rows, row-major).  Returns the rows read, or -1 with a Python exception set.
 Py_ssize_t read_rows(PyObject* object, Py_ssize_t n, Py_ssize_t max_rows, double* out, const char* name) {
     Py_buffer view;
     if (PyObject_GetBuffer(object, &view, PyBUF_RECORDS_RO) != 0) return -1;
@@ -353,11 +353,11 @@ Py_ssize_t read_rows(PyObject* object, Py_ssize_t n, Py_ssize_t max_rows, double
     if (*format == '<' || *format == '=' || *format == '@') ++format;
     const bool is_double = format[0] == 'd' && format[1] == 0 && view.itemsize == sizeof(double);
     const bool shape_ok = (view.ndim == 1 && view.shape[0] == n) ||
-                          (view.ndim == 2 && view.shape[0] >= 1 && view.shape[1] == n && max_rows > 1);
+                          (view.ndim == 2 && view.shape[0] >= 1 && view.shape[1] == n && max_rows > 0);
     if (!is_double || !shape_ok) {
         PyBuffer_Release(&view);
         PyErr_Format(PyExc_ValueError, "%s: expected float64 values of shape (%zd,)%s", name, n,
-                     max_rows > 1 ? " or (rows, n)" : "");
+                     max_rows > 0 ? " or (rows, n)" : "");
         return -1;
     }
     const Py_ssize_t rows = view.ndim == 1 ? 1 : std::min(view.shape[0], max_rows);
@@ -384,8 +384,8 @@ PyObject* py_step(PyObject*, PyObject* const* args, Py_ssize_t nargs) {
         PyErr_SetString(PyExc_RuntimeError, "step: output buffers not set (fastmpc_set_outputs)");
         return nullptr;
     }
-    if (read_rows(args[1], m->nx, 1, m->x_in.data(), "x") < 0) return nullptr;
-    if (read_rows(args[2], m->nu, 1, m->u_prev_in.data(), "u_prev") < 0) return nullptr;
+    if (read_rows(args[1], m->nx, 0, m->x_in.data(), "x") < 0) return nullptr;
+    if (read_rows(args[2], m->nu, 0, m->u_prev_in.data(), "u_prev") < 0) return nullptr;
     const Py_ssize_t rows = read_rows(args[3], m->nx, m->N, m->reference_in.data(), "x_ref");
     if (rows < 0) return nullptr;
     int code;
