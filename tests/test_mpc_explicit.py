@@ -146,14 +146,40 @@ def test_a_parameter_outside_every_region_gets_the_nearest_region_clipped_and_co
     assert np.all(np.abs(u - product.u) <= fast.du_max + 1e-12)
 
 
-def test_an_mpqp_ppopt_cannot_solve_names_the_piece(monkeypatch):
-    """PPOPT's failure (here its singular KKT matrix, as met at N = 20 on MIMO piece 7) becomes a SolverFailure."""
+def _stop_ppopt(monkeypatch):
+    """PPOPT's geometric algorithm stopping on a singular KKT system (as it does at N = 16 on MIMO piece 7)."""
     import ppopt.mp_solvers.solve_mpqp as ppopt_solve
 
     def singular(*_args, **_kwargs):
         raise np.linalg.LinAlgError("Singular matrix")
 
     monkeypatch.setattr(ppopt_solve, "solve_mpqp", singular)
+
+
+def test_a_law_ppopt_left_incomplete_is_completed_from_sampled_active_sets(monkeypatch):
+    _, arguments = _controller_arguments("mimo_paper")
+    settings = MPCSettings(horizon=2, control_horizon=1)
+    complete = ExplicitMPC(*arguments, settings)
+    complete.prepare([3])
+    _stop_ppopt(monkeypatch)
+    rebuilt = ExplicitMPC(*arguments, settings)
+    rebuilt.prepare([3])
+    assert rebuilt.laws[3].coverage >= 0.99 and complete.laws[3].coverage >= 0.99
+    rng = np.random.default_rng(5)
+    for _ in range(200):  # the same moves wherever both laws hold the point
+        theta = complete.laws[3].box[:, 0] + rng.random(len(complete.laws[3].box)) * np.ptp(complete.laws[3].box, axis=1)
+        (r1, v1), (r2, v2) = complete.laws[3].locate(theta), rebuilt.laws[3].locate(theta)
+        if max(v1, v2) <= 1e-7:
+            np.testing.assert_allclose(complete.laws[3].gains[r1] @ theta + complete.laws[3].offsets[r1],
+                                       rebuilt.laws[3].gains[r2] @ theta + rebuilt.laws[3].offsets[r2],
+                                       rtol=0, atol=1e-6 * complete.fast.u_scale.max())
+
+
+def test_an_mpqp_that_cannot_be_solved_names_the_piece(monkeypatch):
+    import ppopt.utils.mpqp_utils as ppopt_utils
+
+    _stop_ppopt(monkeypatch)
+    monkeypatch.setattr(ppopt_utils, "gen_cr_from_active_set", lambda *_args, **_kwargs: None)
     _, arguments = _controller_arguments("mimo_paper")
     with pytest.raises(SolverFailure, match=r"piece 3 .*Singular matrix.*shorter control horizon"):
         ExplicitMPC(*arguments, MPCSettings(horizon=2, control_horizon=1)).prepare([3])

@@ -38,13 +38,19 @@ import numpy as np
 
 from ..errors import SolverFailure, SolverInputError
 from .fast import ControlInfo, FastMPC, MPCSettings
-from .point_location import TREE_MIN_REGIONS, RegionTree, bounding_boxes, build_tree, locate_region
+from .point_location import TREE_MIN_REGIONS, RegionTree, bounding_boxes, build_tree, coverage, locate_region
 
 __all__ = ["ExplicitMPC", "ExplicitLaw", "ALGORITHMS"]
 
 #: PPOPT's mpQP algorithms by name ("combinatorial" and "graph" call a Gurobi-based check in PPOPT 1.6).
 ALGORITHMS = ("geometric", "combinatorial", "graph")
-_FORMAT = 2  # of the cached law files; part of their key
+#: Random points of a law's parameter box that check (and complete) its coverage offline.
+COVERAGE_POINTS = 4000
+GAP_POINTS_PER_ROUND = 200
+#: A law covering less of its box than this is refused (SolverFailure naming the piece).
+MIN_COVERAGE = 0.99
+_FORMAT = 3  # of the cached law files; part of their key
+_NO_TREE = tuple(RegionTree.empty().arrays().values())
 
 
 @dataclass
@@ -60,7 +66,8 @@ class ExplicitLaw:
     box: np.ndarray        # the parameter box Theta_i, shape (n_theta, 2)
     reference_map: np.ndarray  # K_i: g = K_i x_ref (x_ref flattened over N rows)
     tree: RegionTree = field(default_factory=RegionTree.empty)
-    offline_time_s: float = 0.0  # PPOPT's solve and the tree's construction
+    offline_time_s: float = 0.0  # PPOPT's solve, the gap filling, the tree's construction
+    coverage: float = 1.0  # fraction of random points of the box that lie in a region (checked offline)
 
     @property
     def n_regions(self) -> int:
@@ -83,7 +90,7 @@ class ExplicitLaw:
         path = Path(path)
         arrays = {"piece": np.array(self.piece), "E": self.E, "f": self.f, "starts": self.starts, "gains": self.gains,
                   "offsets": self.offsets, "box": self.box, "reference_map": self.reference_map,
-                  "offline_time_s": np.array(self.offline_time_s)}
+                  "offline_time_s": np.array(self.offline_time_s), "coverage": np.array(self.coverage)}
         arrays.update({f"tree_{k}": v for k, v in self.tree.arrays().items()})
         staging = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         with open(staging, "wb") as handle:
@@ -96,7 +103,7 @@ class ExplicitLaw:
             tree = RegionTree(**{k: data[f"tree_{k}"] for k in RegionTree.empty().arrays()})
             return cls(piece=int(data["piece"]), E=data["E"], f=data["f"], starts=data["starts"], gains=data["gains"],
                        offsets=data["offsets"], box=data["box"], reference_map=data["reference_map"], tree=tree,
-                       offline_time_s=float(data["offline_time_s"]))
+                       offline_time_s=float(data["offline_time_s"]), coverage=float(data["coverage"]))
 
 
 class ExplicitMPC:
@@ -213,6 +220,7 @@ class ExplicitMPC:
         regions = [law.n_regions for law in self.laws.values()]
         return {"laws": len(self.laws), "regions_total": int(sum(regions)), "regions_max": int(max(regions, default=0)),
                 "trees": sum(len(law.tree.dim) > 0 for law in self.laws.values()),
+                "coverage_min": float(min((law.coverage for law in self.laws.values()), default=1.0)),
                 "memory_bytes": int(sum(law.nbytes for law in self.laws.values())),
                 "offline": dict(self.offline), **self.counts}
 
@@ -232,13 +240,13 @@ class ExplicitMPC:
         return self._finish_law(piece, problem, *_solve_mpqp(piece, problem, self.algorithm, self.tree_min_regions,
                                                             self.tolerance))
 
-    def _finish_law(self, piece, problem, E, f, starts, first_moves, tree, elapsed) -> ExplicitLaw:
+    def _finish_law(self, piece, problem, E, f, starts, first_moves, tree, covered, elapsed) -> ExplicitLaw:
         """The law in input units: u_0 - u_prev = range * w_0."""
         gains, offsets = first_moves
         scale = self.fast.u_scale
         return ExplicitLaw(piece=piece, E=E, f=f, starts=starts, gains=gains * scale[None, :, None],
                            offsets=offsets * scale, box=problem["box"], reference_map=problem["reference_map"],
-                           tree=tree, offline_time_s=elapsed)
+                           tree=tree, offline_time_s=elapsed, coverage=covered)
 
     def _piece_box(self, piece: int) -> np.ndarray:
         """The (x, u_prev) box of the piece: its grid cell within the state and input bounds."""
@@ -355,7 +363,7 @@ def _load_cached(path: Path | None) -> ExplicitLaw | None:
 def _solve_mpqp(piece: int, problem: dict, algorithm: str, tree_min_regions: int, tolerance: float):
     """PPOPT's solution of one piece's mpQP, stacked for point location (runs in a worker process too).
 
-    Returns (E, f, starts, (gains, offsets) of the scaled first move, tree, seconds).
+    Returns (E, f, starts, (gains, offsets) of the scaled first move, tree, coverage, seconds).
     """
     from ppopt.mp_solvers.solve_mpqp import mpqp_algorithm, solve_mpqp
     from ppopt.mpqp_program import MPQP_Program
@@ -370,23 +378,77 @@ def _solve_mpqp(piece: int, problem: dict, algorithm: str, tree_min_regions: int
     try:
         program = MPQP_Program(problem["A"], problem["b"][:, None], problem["c"][:, None], problem["H"], problem["Q"],
                                A_t, b_t[:, None], problem["F"], solver=Solver({"qp": "daqp", "lp": "glpk"}))
-        with contextlib.redirect_stdout(io.StringIO()):  # PPOPT prints its progress
-            solution = solve_mpqp(program, getattr(mpqp_algorithm, algorithm))
     except (np.linalg.LinAlgError, ValueError, ArithmeticError) as error:
-        raise SolverFailure(f"explicit MPC: PPOPT could not solve the mpQP of piece {piece} "
+        raise SolverFailure(f"explicit MPC: PPOPT could not set up the mpQP of piece {piece} "
                             f"({type(error).__name__}: {error}){hint}", status="mpqp failed") from error
-    regions = solution.critical_regions
+    failure = None
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):  # PPOPT prints its progress
+            found = list(solve_mpqp(program, getattr(mpqp_algorithm, algorithm)).critical_regions)
+    except (np.linalg.LinAlgError, ValueError, ArithmeticError) as error:  # e.g. a singular KKT system mid-way
+        found, failure = [], f" (PPOPT's {algorithm} algorithm stopped: {type(error).__name__}: {error})"
+    regions = _fill_gaps(program, found, box, tolerance, np.random.default_rng([piece, 0]))
     if not regions:
-        raise SolverFailure(f"explicit MPC: PPOPT found no critical region for piece {piece}{hint}", status="empty")
+        raise SolverFailure(f"explicit MPC: no critical region for piece {piece}{failure or ''}{hint}", status="empty")
+    E, f, starts = _stack(regions)
+    covered = coverage(E, f, starts, _sample(box, COVERAGE_POINTS, np.random.default_rng([piece, 1])), tolerance)
+    if covered < MIN_COVERAGE:
+        raise SolverFailure(f"explicit MPC: the regions of piece {piece} cover {covered:.1%} of its parameter box "
+                            f"(at least {MIN_COVERAGE:.0%} expected){failure or ''}{hint}", status="incomplete")
     nu = problem["n_u"]
-    E = np.ascontiguousarray(np.vstack([r.E for r in regions]))
-    f = np.concatenate([np.asarray(r.f).ravel() for r in regions])
-    starts = np.concatenate([[0], np.cumsum([r.E.shape[0] for r in regions])[:-1]]).astype(np.intp)
     first_moves = (np.array([r.A[:nu] for r in regions]), np.array([np.asarray(r.b).ravel()[:nu] for r in regions]))
     tree = RegionTree.empty()
     if len(regions) >= tree_min_regions:
         tree = build_tree(bounding_boxes(E, f, starts, box, pad=tolerance), box)
-    return E, f, starts, first_moves, tree, time.perf_counter() - began
+    return E, f, starts, first_moves, tree, covered, time.perf_counter() - began
+
+
+def _stack(regions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The regions' inequalities stacked (E, f) and each region's first row."""
+    E = np.ascontiguousarray(np.vstack([r.E for r in regions]))
+    f = np.concatenate([np.asarray(r.f).ravel() for r in regions])
+    starts = np.concatenate([[0], np.cumsum([r.E.shape[0] for r in regions])[:-1]]).astype(np.intp)
+    return E, f, starts
+
+
+def _sample(box: np.ndarray, count: int, rng) -> np.ndarray:
+    return box[:, 0] + rng.random((count, len(box))) * (box[:, 1] - box[:, 0])
+
+
+def _fill_gaps(program, regions: list, box: np.ndarray, tolerance: float, rng, rounds: int = 12) -> list:
+    """PPOPT's regions completed where random points of the box lie in none.
+
+    PPOPT's geometric algorithm can stop short (measured: a SISO law at N = 4 covered 76 % of
+    its box; a MIMO law at N = 16 had one region, or PPOPT stopped on a singular KKT system).
+    Every QP of the box is feasible (soft state bounds), so a point in no region is a gap: the
+    QP is solved there, and the critical region of its active set (generically unique at a
+    random point) is added.  Rounds go on while they add regions (from none at all if PPOPT
+    stopped).
+    """
+    from ppopt.utils.mpqp_utils import gen_cr_from_active_set
+
+    known = {tuple(int(i) for i in r.active_set) for r in regions}
+    for _ in range(rounds):
+        E, f, starts = _stack(regions) if regions else (np.zeros((0, len(box))), np.zeros(0), np.zeros(0, np.intp))
+        points = _sample(box, COVERAGE_POINTS, rng)
+        gaps = [p for p in points if not regions or locate_region(E, f, starts, p, -1, tolerance, *_NO_TREE)[1] > tolerance]
+        added = 0
+        for point in gaps[:GAP_POINTS_PER_ROUND]:
+            solved = program.solve_theta(point[:, None])
+            active = tuple(int(i) for i in solved.active_set) if solved is not None else None
+            if active is None or active in known:
+                continue
+            known.add(active)
+            try:
+                region = gen_cr_from_active_set(program, list(active), check_full_dim=True)
+            except (np.linalg.LinAlgError, ValueError):
+                region = None
+            if region is not None:
+                regions.append(region)
+                added += 1
+        if not added:
+            break
+    return regions
 
 
 def _explicit_step_python(theta, last_z, AB, C, last_piece, gain, bias, reference, K, E, f, starts, gains, offsets,

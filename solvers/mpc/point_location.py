@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["RegionTree", "bounding_boxes", "build_tree", "locate_region", "TREE_MIN_REGIONS"]
+__all__ = ["RegionTree", "bounding_boxes", "build_tree", "coverage", "locate_region", "TREE_MIN_REGIONS"]
 
 #: Region count from which a law gets a bounding-box tree (the scan is faster below; see
 #: ``python -m benchmarks --only location``).
@@ -209,10 +209,24 @@ def _locate_region_python(E, f, starts, theta, hint, tolerance, dim, split, left
     return best, best_violation
 
 
+def _coverage_python(E, f, starts, points, tolerance):
+    """Fraction of `points` (rows) that lie in a region (to `tolerance`), by a scan."""
+    n_regions, n_rows = len(starts), len(f)
+    inside = 0
+    for p in range(points.shape[0]):
+        for r in range(n_regions):
+            end = starts[r + 1] if r + 1 < n_regions else n_rows
+            if _violation(E, f, starts[r], end, points[p], tolerance) <= tolerance:
+                inside += 1
+                break
+    return inside / max(points.shape[0], 1)
+
+
 try:
     import numba
 
     _violation = numba.njit(cache=True, inline="always")(_violation)
     locate_region = numba.njit(cache=True)(_locate_region_python)
+    coverage = numba.njit(cache=True)(_coverage_python)
 except ImportError:  # numba comes with PPOPT; without it the same loops run in Python
-    locate_region = _locate_region_python
+    locate_region, coverage = _locate_region_python, _coverage_python
