@@ -15,8 +15,6 @@ both controllers, the crossover).
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from orchestrator.identification import default_cache_dir

@@ -38,6 +38,8 @@ import numpy as np
 
 from ..errors import SolverFailure, SolverInputError
 from .fast import ControlInfo, FastMPC, MPCSettings
+from . import explicit_step as explicit_step_module
+from .explicit_step import OUT_INSIDE, OUT_PIECE, OUT_REGION, OUT_VIOLATION, explicit_step, pack
 from .point_location import TREE_MIN_REGIONS, RegionTree, bounding_boxes, build_tree, coverage, locate_region
 
 __all__ = ["ExplicitMPC", "ExplicitLaw", "ALGORITHMS"]
@@ -140,26 +142,25 @@ class ExplicitMPC:
         self.tolerance = float(tolerance)
         self.bias_bound = bias_bound * self.fast.x_scale
         self.tree_min_regions = int(tree_min_regions)
-        self._u_min, self._u_max = self.fast.u_bounds[:, 0].copy(), self.fast.u_bounds[:, 1].copy()
         self.n_theta = 2 * self.fast.nx + self.fast.nu + self.fast.Nc * self.fast.nu
         self.laws: dict[int, ExplicitLaw] = {}
         self.counts = {"steps": 0, "fallbacks": 0, "law_solves_in_loop": 0}
         """Steps taken, nearest-region fallbacks, and laws that had to be solved inside :meth:`control`."""
         self.offline = {"solved": 0, "loaded": 0, "solve_s": 0.0, "wall_s": 0.0}
         """What :meth:`prepare` did: laws solved and loaded from the cache, PPOPT's time, wall time."""
-        self._hints = np.full(len(model.A), -1, dtype=np.intp)
-        self.reset()
+        self._locates = model.model.partition == "rectangular"  # else the piece is located in Python
+        self._out = np.zeros(4)
+        self._F = self._I = None
+        self._repack()
 
     def reset(self) -> None:
         """Forget the bias estimate and the last prediction (the laws are kept)."""
-        self._bias = np.zeros(self.fast.nx)
-        self._last = None
-        self._hints[:] = -1
+        explicit_step_module.reset(self._F, self._I)
 
     @property
     def bias(self) -> np.ndarray:
         """The bias estimate d_hat (as FastMPC's)."""
-        return self._bias
+        return explicit_step_module.bias(self._F, self._I)
 
     # ------------------------------------------------------------------ offline
 
@@ -198,12 +199,12 @@ class ExplicitMPC:
             if law.piece in files:
                 files[law.piece].parent.mkdir(parents=True, exist_ok=True)
                 law.save(files[law.piece])
+        self._repack()
         self.offline["wall_s"] += time.perf_counter() - started
         return dict(self.offline)
 
     def law_key(self, piece: int) -> str:
         """Digest of everything the law of `piece` depends on (its cache key)."""
-        import ppopt  # noqa: F401  (its version is part of the key)
         from importlib.metadata import version
 
         fast = self.fast
@@ -304,50 +305,44 @@ class ExplicitMPC:
         """One step: locate the region of theta = (x, u_prev, d_hat, K x_ref) and apply its law.
 
         Arguments and results as :meth:`FastMPC.control`; ``info.region`` is the critical
-        region, ``info.fallback`` ``"nearest region"`` when theta lay in none.
+        region, ``info.fallback`` ``"nearest region"`` when theta lay in none.  The step is one
+        compiled call (:mod:`~solvers.mpc.explicit_step`).
         """
         started = time.perf_counter()
-        fast = self.fast
-        nx, nu = fast.nx, fast.nu
-        theta = np.empty(self.n_theta)  # (x, u_prev, d_hat, g); its head is kept as the last (x, u)
-        theta[:nx] = x
-        theta[nx:nx + nu] = u_prev
-        z = theta[:nx + nu]
-        u_prev = z[nx:].copy()
+        x = np.asarray(x, dtype=float)
+        u_prev = np.asarray(u_prev, dtype=float)
         reference = np.asarray(x_ref, dtype=float)
         if reference.ndim == 1:
             reference = reference[None, :]
-        if reference.ndim != 2 or reference.shape[1] != nx or not len(reference):
-            raise SolverInputError(f"x_ref: expected rows of {nx} values, got shape {np.shape(x_ref)}")
-        piece, inside = fast.model.model.locate_point(z)
-        law = self.laws.get(piece) or self._law_in_loop(piece)
-        last_z, last_piece = self._last if self._last is not None else (z, -1)
-        located = time.perf_counter()
-        u = np.empty(nu)
-        t = law.tree
-        region, violation = _explicit_step(theta, last_z, fast._AB, fast.model.C, last_piece, fast.settings.bias_gain,
-                                           self._bias, reference, law.reference_map, law.E, law.f, law.starts,
-                                           law.gains, law.offsets, self._hints[piece], self.tolerance, t.dim, t.split,
-                                           t.left, t.right, t.first, t.last, t.regions, u_prev, fast.du_max,
-                                           self._u_min, self._u_max, u)
-        self._hints[piece] = region
-        info = ControlInfo(piece, "solved", time.perf_counter() - located, 0.0, region, None, not inside)
+        nx, nu = self.fast.nx, self.fast.nu
+        if x.shape != (nx,) or u_prev.shape != (nu,) or reference.ndim != 2 or reference.shape[1] != nx \
+                or not len(reference):
+            raise SolverInputError(f"x, u_prev, x_ref: expected {nx}, {nu} values and rows of {nx}, got shapes "
+                                   f"{x.shape}, {u_prev.shape}, {np.shape(x_ref)}")
+        piece = -1 if self._locates else self.fast.model.model.locate_point(np.concatenate([x, u_prev]))[0]
+        u, out = np.empty(nu), self._out
+        if explicit_step(x, u_prev, reference, piece, self._F, self._I, u, out):
+            self._law_in_loop(int(out[OUT_PIECE]))
+            explicit_step(x, u_prev, reference, piece, self._F, self._I, u, out)
+        violation = out[OUT_VIOLATION]
+        info = ControlInfo(int(out[OUT_PIECE]), "solved", 0.0, 0.0, int(out[OUT_REGION]), None, out[OUT_INSIDE] == 0.0)
         self.counts["steps"] += 1
         if violation > self.tolerance:
             info.status = "outside every region"
             info.fallback = "nearest region"
             self.counts["fallbacks"] += 1
-        z[nx:] = u
-        self._last = (z, piece)
-        info.step_time_s = time.perf_counter() - started
+        info.step_time_s = info.solve_time_s = time.perf_counter() - started
         return u, info
 
-    def _law_in_loop(self, piece: int) -> ExplicitLaw:
+    def _law_in_loop(self, piece: int) -> None:
         """A law :meth:`prepare` did not provide, solved now (an error the summary counts)."""
         self.counts["law_solves_in_loop"] += 1
-        law = self._law_of(piece, self.mpqp(piece))
-        self.laws[piece] = law
-        return law
+        self.laws[piece] = self._law_of(piece, self.mpqp(piece))
+        self._repack()
+
+    def _repack(self) -> None:
+        """The laws in the compiled step's arrays, the state (bias estimate, last prediction) kept."""
+        self._F, self._I = pack(self, (self._F, self._I) if self._F is not None else None)
 
 
 def _load_cached(path: Path | None) -> ExplicitLaw | None:
@@ -449,51 +444,3 @@ def _fill_gaps(program, regions: list, box: np.ndarray, tolerance: float, rng, r
         if not added:
             break
     return regions
-
-
-def _explicit_step_python(theta, last_z, AB, C, last_piece, gain, bias, reference, K, E, f, starts, gains, offsets,
-                          hint, tolerance, dim, split, left, right, first, last, tree_regions, u_prev, du_max, u_min,
-                          u_max, u):
-    """The bias estimate d_hat (as FastMPC's, updated in place), g = K x_ref, the region and its move.
-
-    theta holds (x, u_prev) on entry; `last_piece` < 0: no last prediction yet.  The reference
-    rows beyond `reference`'s last are its last row held (FastMPC's padding).  The move is the
-    region's affine law clipped to the move and input bounds (the law meets them to PPOPT's
-    accuracy; clipping makes them exact).
-    """
-    nx = len(bias)
-    n_z = AB.shape[2]
-    if last_piece >= 0 and gain != 0.0:
-        for i in range(nx):
-            predicted = C[last_piece, i]
-            for j in range(n_z):
-                predicted += AB[last_piece, i, j] * last_z[j]
-            bias[i] = (1.0 - gain) * bias[i] + gain * (theta[i] - predicted)
-    for i in range(nx):
-        theta[n_z + i] = bias[i]
-    rows = reference.shape[0]
-    horizon = K.shape[1] // nx
-    for i in range(K.shape[0]):
-        total = 0.0
-        for k in range(horizon):
-            row = min(k, rows - 1)
-            for j in range(nx):
-                total += K[i, k * nx + j] * reference[row, j]
-        theta[n_z + nx + i] = total
-    region, violation = locate_region(E, f, starts, theta, hint, tolerance, dim, split, left, right, first, last,
-                                      tree_regions)
-    for i in range(len(u)):
-        move = offsets[region, i]
-        for j in range(len(theta)):
-            move += gains[region, i, j] * theta[j]
-        move = min(max(move, -du_max[i]), du_max[i])
-        u[i] = min(max(u_prev[i] + move, u_min[i]), u_max[i])
-    return region, violation
-
-
-try:
-    import numba
-
-    _explicit_step = numba.njit(cache=True)(_explicit_step_python)
-except ImportError:  # numba comes with PPOPT; without it the same loops run in Python
-    _explicit_step = _explicit_step_python
