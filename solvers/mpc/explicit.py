@@ -51,7 +51,7 @@ COVERAGE_POINTS = 4000
 GAP_POINTS_PER_ROUND = 200
 #: A law covering less of its box than this is refused (SolverFailure naming the piece).
 MIN_COVERAGE = 0.99
-_FORMAT = 3  # of the cached law files; part of their key
+_FORMAT = 4  # of the cached law files and of the offline algorithm; part of their key
 _NO_TREE = tuple(RegionTree.empty().arrays().values())
 
 
@@ -204,16 +204,15 @@ class ExplicitMPC:
         return dict(self.offline)
 
     def law_key(self, piece: int) -> str:
-        """Digest of everything the law of `piece` depends on (its cache key)."""
+        """Digest of everything the law of `piece` depends on (its cache key): the mpQP's arrays themselves,
+        the algorithm and tolerances, PPOPT's version and the law format."""
         from importlib.metadata import version
 
-        fast = self.fast
         digest = hashlib.sha256()
-        for value in (_FORMAT, version("ppopt"), self.algorithm, repr(fast.settings), self.tolerance, self.tree_min_regions):
+        for value in (_FORMAT, version("ppopt"), self.algorithm, self.tolerance, self.tree_min_regions):
             digest.update(repr(value).encode())
-        for array in (fast.model.A[piece], fast.model.B[piece], fast.model.C[piece], self._piece_box(piece),
-                      fast.x_bounds, fast.u_bounds, fast.du_max, self.bias_bound):
-            digest.update(np.ascontiguousarray(array, dtype=float).tobytes())
+        for name, array in sorted(self.mpqp(piece).items()):
+            digest.update(name.encode() + np.ascontiguousarray(array, dtype=float).tobytes())
         return digest.hexdigest()[:24]
 
     def summary(self) -> dict:
@@ -292,6 +291,7 @@ class ExplicitMPC:
                            + ([fast._step, fast._step] if bounded_first else []) + [np.full(nx, 1e6), np.zeros(nx)])
         F = np.vstack([np.zeros((2 * n_move_rows, n_theta)), -F_bounded, F_bounded, -hold, hold]
                       + ([np.zeros((2 * nu, n_theta))] if bounded_first else []) + [np.zeros((2 * nx, n_theta))])
+        A, b, F = _distinct_rows(A, b, F)
         K = data.K
         low, high = np.tile(fast.x_bounds[:, 0], N), np.tile(fast.x_bounds[:, 1], N)
         g_box = np.column_stack([np.minimum(K * low, K * high).sum(axis=1), np.maximum(K * low, K * high).sum(axis=1)])
@@ -343,6 +343,24 @@ class ExplicitMPC:
     def _repack(self) -> None:
         """The laws in the compiled step's arrays, the state (bias estimate, last prediction) kept."""
         self._F, self._I = pack(self, (self._F, self._I) if self._F is not None else None)
+
+
+def _distinct_rows(A: np.ndarray, b: np.ndarray, F: np.ndarray, tolerance: float = 1e-6):
+    """The constraints A z <= b + F theta without rows that repeat an earlier one to `tolerance` (relative).
+
+    At long horizons on a fast piece the state bounds at steps 7, 11, ..., 19 are nearly the same
+    affine function of (z, theta) (A_i^k vanishes): PPOPT then meets primal degenerate active
+    sets whose critical regions come out empty (MIMO, N = 16-20: 2.2 % of the box in no region;
+    with repeats to 1e-7 dropped 0.2 %, to 1e-6 none).  The moves stay FastMPC's to 1e-6 of the
+    input range (tested).
+    """
+    rows = np.hstack([A, -F, b[:, None]])
+    unit = rows / np.maximum(np.linalg.norm(rows, axis=1, keepdims=True), 1e-300)
+    kept: list[int] = []
+    for i in range(len(rows)):
+        if all(np.max(np.abs(unit[i] - unit[j])) > tolerance for j in kept):
+            kept.append(i)
+    return A[kept], b[kept], F[kept]
 
 
 def _load_cached(path: Path | None) -> ExplicitLaw | None:
