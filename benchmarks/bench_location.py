@@ -21,33 +21,11 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from solvers.mpc.point_location import RegionTree, bounding_boxes, build_tree, locate_region
+from solvers.mpc.point_location import RegionTree, bounding_boxes, build_tree, locate_region, voronoi_partition
 
 DIMENSION = 4
 SIZES = (10, 100, 1000, 10000)
 POINTS = 2000
-
-
-def voronoi_partition(n_cells: int, dimension: int = DIMENSION, seed: int = 0):
-    """(E, f, starts, box, seeds): the Voronoi cells of `n_cells` random seeds in the unit box."""
-    from scipy.spatial import Delaunay
-
-    rng = np.random.default_rng(seed)
-    seeds = rng.random((n_cells, dimension))
-    neighbours = [set() for _ in range(n_cells)]
-    for simplex in Delaunay(seeds).simplices:
-        for i in simplex:
-            neighbours[i].update(int(j) for j in simplex if j != i)
-    box = np.column_stack([np.zeros(dimension), np.ones(dimension)])
-    rows, rhs, starts = [], [], []
-    for i, near in enumerate(neighbours):
-        starts.append(sum(len(r) for r in rows))
-        others = seeds[sorted(near)]
-        E = np.vstack([2 * (others - seeds[i]), np.eye(dimension), -np.eye(dimension)])
-        f = np.concatenate([np.sum(others**2, axis=1) - np.sum(seeds[i] ** 2), box[:, 1], -box[:, 0]])
-        rows.append(E)
-        rhs.append(f)
-    return (np.ascontiguousarray(np.vstack(rows)), np.concatenate(rhs), np.array(starts, dtype=np.intp), box, seeds)
 
 
 def _time(locate, points) -> tuple[float, list[int]]:
@@ -90,7 +68,7 @@ def voronoi_study() -> list[dict]:
     rows = []
     rng = np.random.default_rng(1)
     for size in SIZES:
-        E, f, starts, box, seeds = voronoi_partition(size)
+        E, f, starts, box, seeds = voronoi_partition(size, DIMENSION)
         points = rng.random((POINTS, DIMENSION))
         row = compare(E, f, starts, box, points)
         truth = np.argmin(((points[:, None, :] - seeds[None]) ** 2).sum(axis=2), axis=1)

@@ -25,7 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["RegionTree", "bounding_boxes", "build_tree", "coverage", "locate_region", "TREE_MIN_REGIONS"]
+__all__ = ["RegionTree", "bounding_boxes", "build_tree", "coverage", "locate_region", "voronoi_partition",
+           "TREE_MIN_REGIONS"]
 
 #: Region count from which a law gets a bounding-box tree (the scan is faster below; see
 #: ``python -m benchmarks --only location``).
@@ -160,6 +161,33 @@ def _best_split(boxes: np.ndarray, shrink: float) -> tuple[int, float] | None:
         if cost < best_cost:
             best, best_cost = (dim, value), cost
     return best
+
+
+def voronoi_partition(n_cells: int, dimension: int, seed: int = 0):
+    """(E, f, starts, box, seeds): the Voronoi cells of `n_cells` random seeds in the unit box.
+
+    A polyhedral partition whose answer is known independently (a point's region is its
+    nearest seed), for testing and benchmarking point location.  Each cell's facets are its
+    Delaunay neighbours' bisectors (SciPy), plus the box.
+    """
+    from scipy.spatial import Delaunay
+
+    rng = np.random.default_rng(seed)
+    seeds = rng.random((n_cells, dimension))
+    neighbours = [set() for _ in range(n_cells)]
+    for simplex in Delaunay(seeds).simplices:
+        for i in simplex:
+            neighbours[i].update(int(j) for j in simplex if j != i)
+    box = np.column_stack([np.zeros(dimension), np.ones(dimension)])
+    rows, rhs, starts = [], [], []
+    for i, near in enumerate(neighbours):
+        starts.append(sum(len(r) for r in rows))
+        others = seeds[sorted(near)]
+        E = np.vstack([2 * (others - seeds[i]), np.eye(dimension), -np.eye(dimension)])
+        f = np.concatenate([np.sum(others**2, axis=1) - np.sum(seeds[i] ** 2), box[:, 1], -box[:, 0]])
+        rows.append(E)
+        rhs.append(f)
+    return (np.ascontiguousarray(np.vstack(rows)), np.concatenate(rhs), np.array(starts, dtype=np.intp), box, seeds)
 
 
 def _violation(E, f, start, end, theta, bound):
