@@ -17,7 +17,7 @@ import scipy.linalg
 from cvxopt import matrix, solvers
 
 from orchestrator import load_scenario
-from orchestrator.identification import identify_plant
+from orchestrator.identification import default_cache_dir, identify_plant
 from plant_models import open_plant
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 
@@ -129,14 +129,16 @@ def test_explicit_mpc_first_move_equals_the_reference(name):
     targets = [p.x for p in scenario.plant.products]
     settings = MPCSettings(horizon=4, control_horizon=2)  # the run's explicit controller
     explicit = ExplicitMPC(discrete, x_bounds, u_bounds, du_max, settings)
+    explicit.prepare(cache_dir=default_cache_dir() / "explicit", workers=2)
     checked = 0
     for x, u_prev, target in _points(discrete, x_bounds, u_bounds, targets[:2], seed=2, count=12):
         explicit.reset()
         u, info = explicit.control(x, u_prev, target)
         expected, states = reference_move(discrete, info.piece, x, u_prev, target, x_bounds, u_bounds, du_max, 4, 2)
-        if np.any(states < x_bounds[:, 0]) or np.any(states > x_bounds[:, 1]) or info.fallback:
+        assert info.fallback is None
+        if np.any(states < x_bounds[:, 0]) or np.any(states > x_bounds[:, 1]):
             continue
         checked += 1
         scale = np.diff(u_bounds, axis=1)[:, 0]
         assert np.max(np.abs(u - expected) / scale) <= 1e-6, (x, u_prev, target, u, expected)
-    assert checked >= 5
+    assert checked >= 5 and explicit.counts["law_solves_in_loop"] == 0

@@ -249,11 +249,18 @@ class ExplicitMPC:
                            tree=tree, offline_time_s=elapsed, coverage=covered)
 
     def _piece_box(self, piece: int) -> np.ndarray:
-        """The (x, u_prev) box of the piece: its grid cell within the state and input bounds."""
-        fast = self.fast
-        cell = fast.model.model.piece_box(piece)
-        bounds = np.vstack([fast.x_bounds, fast.u_bounds])
-        return np.column_stack([np.maximum(cell[:, 0], bounds[:, 0]), np.minimum(cell[:, 1], bounds[:, 1])])
+        """The (x, u_prev) box of the piece: its grid cell within the state and input bounds, a face on the
+        PWA domain's boundary moved out to the bounds (where the piece is located, and extrapolated, outside
+        the domain; the paper cases' transition study runs inputs up to the spec's bounds, past the domain).
+
+        A cell that the bounds do not meet keeps its own box.
+        """
+        grid = self.fast.model.model
+        cell, domain = grid.piece_box(piece), grid.bounds
+        bounds = np.vstack([self.fast.x_bounds, self.fast.u_bounds])
+        low = np.where(cell[:, 0] <= domain[:, 0], bounds[:, 0], np.maximum(cell[:, 0], bounds[:, 0]))
+        high = np.where(cell[:, 1] >= domain[:, 1], bounds[:, 1], np.minimum(cell[:, 1], bounds[:, 1]))
+        return np.column_stack([low, high]) if np.all(low < high) else cell
 
     def mpqp(self, piece: int) -> dict:
         """The mpQP of `piece` as arrays (PPOPT's MPQP_Program arguments, the box Theta_i and K_i)."""
