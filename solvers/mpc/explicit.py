@@ -200,8 +200,22 @@ class ExplicitMPC:
                 files[law.piece].parent.mkdir(parents=True, exist_ok=True)
                 law.save(files[law.piece])
         self._repack()
+        self._warm_up()
         self.offline["wall_s"] += time.perf_counter() - started
         return dict(self.offline)
+
+    def _warm_up(self) -> None:
+        """One step at a law's centre, then forgotten: numba loads its compiled step (milliseconds) here, not in
+        the loop's first step."""
+        if not self.laws:
+            return
+        law = next(iter(self.laws.values()))
+        nx, nu = self.fast.nx, self.fast.nu
+        centre = law.box[:nx + nu].mean(axis=1)
+        steps = dict(self.counts)
+        self.control(centre[:nx], centre[nx:], centre[:nx][None, :])
+        self.counts.update(steps)
+        self.reset()
 
     def law_key(self, piece: int) -> str:
         """Digest of everything the law of `piece` depends on (its cache key): the mpQP's arrays themselves,
