@@ -102,6 +102,7 @@ def test_moves_along_a_closed_loop_transition_equal_fast_mpc_s(case):
             x = plant.step(u, h).copy()
 
 
+@pytest.mark.hostile
 def test_laws_are_cached_and_a_damaged_file_is_solved_again(tmp_path):
     _, arguments = _controller_arguments("mimo_paper")
     settings = MPCSettings(horizon=2, control_horizon=1)
@@ -131,6 +132,7 @@ def test_a_law_missing_from_prepare_is_solved_in_the_loop_and_counted():
     assert explicit.counts["law_solves_in_loop"] == 1
 
 
+@pytest.mark.hostile
 def test_a_parameter_outside_every_region_gets_the_nearest_region_clipped_and_counted(case):
     """A bias far beyond its box (a plant far from the model's prediction): flagged, counted, inside the bounds."""
     scenario, _, explicit = case
@@ -175,6 +177,7 @@ def test_a_law_ppopt_left_incomplete_is_completed_from_sampled_active_sets(monke
                                        rtol=0, atol=1e-6 * complete.fast.u_scale.max())
 
 
+@pytest.mark.hostile
 def test_an_mpqp_that_cannot_be_solved_names_the_piece(monkeypatch):
     import ppopt.utils.mpqp_utils as ppopt_utils
 
@@ -185,6 +188,7 @@ def test_an_mpqp_that_cannot_be_solved_names_the_piece(monkeypatch):
         ExplicitMPC(*arguments, MPCSettings(horizon=2, control_horizon=1)).prepare([3])
 
 
+@pytest.mark.hostile
 @pytest.mark.parametrize("field, value, message", [
     ("algorithm", "simplex", "algorithm: expected one of geometric"),
     ("bias_bound", 0.0, "bias_bound: expected a positive"),
