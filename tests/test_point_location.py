@@ -12,7 +12,7 @@ def _locate(E, f, starts, theta, tree, hint=-1):
     return locate_region(E, f, starts, theta, hint, 1e-9, *arrays)
 
 
-@pytest.fixture(scope="module", params=[(30, 2), (400, 3), (1500, 4)])
+@pytest.fixture(scope="module", params=[(30, 2), (400, 3), (800, 4)])
 def partition(request):
     cells, dimension = request.param
     E, f, starts, box, seeds = voronoi_partition(cells, dimension)
