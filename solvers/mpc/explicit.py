@@ -51,7 +51,7 @@ COVERAGE_POINTS = 4000
 GAP_POINTS_PER_ROUND = 200
 #: A law covering less of its box than this is refused (SolverFailure naming the piece).
 MIN_COVERAGE = 0.99
-_FORMAT = 4  # of the cached law files and of the offline algorithm; part of their key
+_FORMAT = 5  # of the cached law files and of the offline algorithm; part of their key
 _NO_TREE = tuple(RegionTree.empty().arrays().values())
 
 
@@ -366,6 +366,21 @@ class ExplicitMPC:
         self._F, self._I = pack(self, (self._F, self._I) if self._F is not None else None)
 
 
+def _active_sets(solved) -> list[tuple]:
+    """Active sets to build a point's critical region from: the QP solver's, then its strongly active part.
+
+    At a point where a constraint is active with a zero multiplier (weakly active: primal
+    degenerate), the solver's set gives an empty region; without the weak ones it is the
+    region's (measured on MIMO at N = 20: 30 of 40 such points).
+    """
+    if solved is None:
+        return []
+    active = tuple(int(i) for i in solved.active_set)
+    dual = np.asarray(solved.dual, dtype=float).ravel()
+    strong = tuple(i for i in active if i < len(dual) and abs(dual[i]) > 1e-9)
+    return [active] + ([strong] if strong != active else [])
+
+
 def _distinct_rows(A: np.ndarray, b: np.ndarray, F: np.ndarray, tolerance: float = 1e-6):
     """The constraints A z <= b + F theta without rows that repeat an earlier one to `tolerance` (relative).
 
@@ -469,17 +484,18 @@ def _fill_gaps(program, regions: list, box: np.ndarray, tolerance: float, rng, r
         added = 0
         for point in gaps[:GAP_POINTS_PER_ROUND]:
             solved = program.solve_theta(point[:, None])
-            active = tuple(int(i) for i in solved.active_set) if solved is not None else None
-            if active is None or active in known:
-                continue
-            known.add(active)
-            try:
-                region = gen_cr_from_active_set(program, list(active), check_full_dim=True)
-            except (np.linalg.LinAlgError, ValueError):
-                region = None
-            if region is not None:
-                regions.append(region)
-                added += 1
+            for active in _active_sets(solved):
+                if active in known:
+                    continue
+                known.add(active)
+                try:
+                    region = gen_cr_from_active_set(program, list(active), check_full_dim=True)
+                except (np.linalg.LinAlgError, ValueError):
+                    region = None
+                if region is not None:
+                    regions.append(region)
+                    added += 1
+                    break
         if not added:
             break
     return regions
