@@ -36,7 +36,7 @@ def _time(locate, points) -> tuple[float, list[int]]:
 
 
 def compare(E, f, starts, box, points) -> dict:
-    """Median-free mean microseconds per point of each method, the tree's size and cost, and their answers."""
+    """Mean microseconds per point of each method, the tree's size and cost, and their answers."""
     from ppopt.upop.point_location import PointLocation
 
     started = time.perf_counter()

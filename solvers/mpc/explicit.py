@@ -183,7 +183,9 @@ class ExplicitMPC:
         """
         started = time.perf_counter()
         wanted = [int(p) for p in (range(len(self.fast.model.A)) if pieces is None else pieces) if int(p) not in self.laws]
-        files = {p: Path(cache_dir) / f"explicit_{self.law_key(p)}.npz" for p in wanted} if cache_dir else {}
+        problems = {p: self.mpqp(p) for p in wanted}  # built once: the cache key and the solve both use it
+        files = ({p: Path(cache_dir) / f"explicit_{self.law_key(p, problems[p])}.npz" for p in wanted}
+                 if cache_dir else {})
         missing = []
         for piece in wanted:
             law = _load_cached(files.get(piece))
@@ -192,7 +194,7 @@ class ExplicitMPC:
             else:
                 self.laws[piece] = law
                 self.offline["loaded"] += 1
-        for law in self._solve_laws(missing, workers):
+        for law in self._solve_laws([(p, problems[p]) for p in missing], workers):
             self.laws[law.piece] = law
             self.offline["solved"] += 1
             self.offline["solve_s"] += law.offline_time_s
@@ -217,15 +219,15 @@ class ExplicitMPC:
         self.counts.update(steps)
         self.reset()
 
-    def law_key(self, piece: int) -> str:
-        """Digest of everything the law of `piece` depends on (its cache key): the mpQP's arrays themselves,
-        the algorithm and tolerances, PPOPT's version and the law format."""
+    def law_key(self, piece: int, problem: dict | None = None) -> str:
+        """Digest of everything the law of `piece` depends on (its cache key): the mpQP's arrays themselves
+        (`problem`, default :meth:`mpqp`), the algorithm and tolerances, PPOPT's version and the law format."""
         from importlib.metadata import version
 
         digest = hashlib.sha256()
         for value in (_FORMAT, version("ppopt"), self.algorithm, self.tolerance, self.tree_min_regions):
             digest.update(repr(value).encode())
-        for name, array in sorted(self.mpqp(piece).items()):
+        for name, array in sorted((problem if problem is not None else self.mpqp(piece)).items()):
             digest.update(name.encode() + np.ascontiguousarray(array, dtype=float).tobytes())
         return digest.hexdigest()[:24]
 
@@ -238,8 +240,7 @@ class ExplicitMPC:
                 "memory_bytes": int(sum(law.nbytes for law in self.laws.values())),
                 "offline": dict(self.offline), **self.counts}
 
-    def _solve_laws(self, pieces: list[int], workers: int):
-        problems = [(p, self.mpqp(p)) for p in pieces]
+    def _solve_laws(self, problems: list[tuple[int, dict]], workers: int):
         if workers <= 1 or len(problems) <= 1:
             return [self._law_of(p, problem) for p, problem in problems]
         from ..parallel import process_pool
