@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from plant_models import open_plant
-from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
+from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings, StepQP
 
 from .identification import default_cache_dir, identify_plant
 from .scenario import load_scenario
@@ -97,10 +97,8 @@ def _naive(controller, x, u_prev, target):
     data = controller._condense([piece] * controller.N)
     built = time.perf_counter() - started
     c, h_l, h_u = (v.copy() for v in controller.qp_vectors(data, x, u_prev, target, [piece] * controller.N))
-    lower, upper = np.isfinite(h_l), np.isfinite(h_u)
-    G = np.vstack([data.G[upper], -data.G[lower]])
-    h = np.concatenate([h_u[upper], -h_l[lower]])
     x_l, x_u = (v.copy() for v in controller.variable_bounds(u_prev))
+    G, h = StepQP(piece, data.P, c, data.G, h_l, h_u, x_l, x_u).inequalities(with_bounds=False)
     started = time.perf_counter()
     qpsolvers.solve_qp(np.asarray(data.P), c, G, h, lb=x_l, ub=x_u, solver="piqp")
     solved = time.perf_counter() - started

@@ -115,10 +115,11 @@ def test_solver_failure_falls_back_to_the_previous_input(case):
     scenario, _ = case
     spec = scenario.plant
     start, target = (spec.product(p) for p in TRANSITIONS[scenario.name][0])
-    mpc = _controller(case, max_iter=1)
-    u, info = mpc.control(start.x, start.u, target.x)
-    assert info.fallback == "previous input" and info.status != "solved"
-    np.testing.assert_array_equal(u, start.u)
+    for settings in (dict(qp_solver="piqp"), dict(backend="piqp")):
+        mpc = _controller(case, max_iter=1, **settings)
+        u, info = mpc.control(start.x, start.u, target.x)
+        assert info.fallback == "previous input" and info.status.startswith("Status."), settings
+        np.testing.assert_array_equal(u, start.u)
 
 
 def test_short_reference_is_padded_with_its_last_row(case):
@@ -149,6 +150,9 @@ def test_state_outside_the_domain_is_clamped_and_reported(case):
     (dict(move_weight=(0.0,)), "move_weight: weights must be positive semidefinite"),
     (dict(mode="global"), "mode: expected"),
     (dict(backend="osqp"), "backend: expected"),
+    (dict(qp_solver="osqp"), "qp_solver: expected 'daqp' or 'piqp', got 'osqp'"),
+    (dict(daqp_tolerance=0.0), "daqp_tolerance: expected a number in"),
+    (dict(daqp_max_iter=0), "daqp_max_iter: expected an integer >= 1"),
 ])
 @pytest.mark.hostile
 def test_bad_settings(case, settings, message):

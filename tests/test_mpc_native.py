@@ -1,4 +1,5 @@
-"""The compiled FastMPC step: the same moves and reports as PIQP's Python API, input handling, build errors."""
+"""The compiled FastMPC step: on PIQP the same moves and reports as PIQP's Python API; on DAQP (the default)
+the moves of an exact active-set solve (quadprog) and PIQP's closed loops; input handling, build errors."""
 
 import re
 
@@ -19,7 +20,8 @@ def setup(request):
 
 
 def _pair(discrete, bounds, **settings):
-    return (FastMPC(discrete, *bounds, MPCSettings(backend="native", **settings)),
+    """(the compiled step on PIQP, PIQP's Python API) with the same settings."""
+    return (FastMPC(discrete, *bounds, MPCSettings(backend="native", qp_solver="piqp", **settings)),
             FastMPC(discrete, *bounds, MPCSettings(backend="piqp", **settings)))
 
 
@@ -100,6 +102,71 @@ def test_solver_failure_and_outside_domain_as_in_python(setup):
     assert step[1].outside_domain
 
 
+def _exact_input(controller, x, u_prev, reference):
+    """The input of the step's QP solved by quadprog (Goldfarb-Idnani: exact, an independent implementation)."""
+    import quadprog
+
+    qp = controller.step_qp(x, u_prev, reference)
+    A, b = qp.inequalities()
+    return controller.input_from(quadprog.solve_qp(qp.P, -qp.c, -A.T, -b)[0], u_prev)
+
+
+def _random_steps(spec, count, seed):
+    """(x, u_prev, reference) at random points of the spec's box, with random previews of 1-7 rows."""
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        x = spec.x_min + rng.random(len(spec.states)) * (spec.x_max - spec.x_min)
+        u = spec.u_min + rng.random(len(spec.inputs)) * (spec.u_max - spec.u_min)
+        rows = rng.random((rng.integers(1, 8), len(spec.states)))
+        yield x, u, spec.x_min + rows * (spec.x_max - spec.x_min)
+
+
+@pytest.mark.parametrize("qp_solver", ["daqp", "piqp"])
+def test_moves_equal_an_exact_active_set_solve(setup, qp_solver):
+    """At random points and previews, with the default tolerances: within 1e-6 of the input range."""
+    scenario, discrete, bounds = setup
+    controller = FastMPC(discrete, *bounds, MPCSettings(qp_solver=qp_solver, bias_gain=0.0))
+    exact = FastMPC(discrete, *bounds, MPCSettings(backend="piqp", bias_gain=0.0))  # builds the QPs
+    for x, u, reference in _random_steps(scenario.plant, 120, seed=3):
+        moved, info = controller.control(x, u, reference)
+        assert info.status == "solved" and info.qp_fallbacks == 0
+        assert np.all(np.abs(moved - _exact_input(exact, x, u, reference)) <= 1e-6 * controller.u_scale), (x, u)
+
+
+def test_daqp_closed_loop_on_the_fmu_equals_piqp_s(setup):
+    """The paper's transitions, bias estimate on: the plant's states within 1e-6 of their range of PIQP's loop."""
+    scenario, discrete, bounds = setup
+    spec, h = scenario.plant, scenario.control.sample_time
+    for pair in TRANSITIONS[scenario.name]:
+        start, target = (spec.product(p) for p in pair)
+        states = []
+        for qp_solver in ("daqp", "piqp"):
+            controller = FastMPC(discrete, *bounds, MPCSettings(qp_solver=qp_solver))
+            with open_plant(spec, x0=start.x, u0=start.u) as plant:
+                x, u, visited = start.x.copy(), start.u.copy(), []
+                for _ in range(120):
+                    u, info = controller.control(x, u, target.x)
+                    assert info.fallback is None and info.qp_fallbacks == 0
+                    x = plant.step(u, h).copy()
+                    visited.append(x)
+            states.append(np.array(visited))
+        assert np.all(np.abs(states[0] - states[1]) <= 1e-6 * (spec.x_max - spec.x_min)), pair
+
+
+@pytest.mark.hostile
+def test_a_daqp_failure_is_solved_by_piqp_and_counted(setup):
+    """DAQP held to one iteration fails on a cold far step: PIQP solves the same QP, and the info says so."""
+    scenario, discrete, bounds = setup
+    spec = scenario.plant
+    start, target = spec.products[0], spec.products[-1]
+    failing = FastMPC(discrete, *bounds, MPCSettings(daqp_max_iter=1, bias_gain=0.0))
+    piqp = FastMPC(discrete, *bounds, MPCSettings(qp_solver="piqp", bias_gain=0.0))
+    u, info = failing.control(start.x, start.u, target.x)
+    assert info.qp_fallbacks >= 1 and info.status == "solved" and info.fallback is None
+    u_piqp, _ = piqp.control(start.x, start.u, target.x)
+    np.testing.assert_allclose(u, u_piqp, rtol=0, atol=1e-9 * failing.u_scale.max())
+
+
 def test_simplicial_models_are_located_in_python():
     """A non-separable toy system on a simplicial partition (pieces located by PWAModel)."""
     def f(z):
@@ -121,7 +188,7 @@ def test_simplicial_models_are_located_in_python():
 
 @pytest.mark.hostile
 def test_build_errors_name_what_is_missing(tmp_path, monkeypatch):
-    monkeypatch.setattr(native, "_piqp_headers", lambda out_dir, version: tmp_path / "include")
+    monkeypatch.setattr(native, "_sdist_folder", lambda out_dir, name, version, folder, marker: tmp_path / folder)
     monkeypatch.setattr(native.shutil, "which", lambda name: None)
     with pytest.raises(native.NativeBuildError, match="cmake not found .* backend='piqp'"):
         native.library_path(tmp_path)

@@ -35,7 +35,7 @@ import numpy as np
 from ..errors import SolverInputError
 from ..pwa.model import DiscretePWA
 
-__all__ = ["MPCSettings", "ControlInfo", "FastMPC"]
+__all__ = ["MPCSettings", "ControlInfo", "FastMPC", "StepQP"]
 
 
 @dataclass(frozen=True)
@@ -60,10 +60,21 @@ class MPCSettings:
     """Filter gain of the bias estimate d_hat in [0, 1] (0 switches it off)."""
     mode: str = "local"
     """``"local"``: one piece over the horizon (the paper); ``"ltv"``: the pieces along the reference."""
-    max_iter: int = 100
+    max_iter: int = 200
     """PIQP iteration limit."""
-    tolerance: float = 1e-8
-    """PIQP's absolute and relative tolerances (eps_abs, eps_rel)."""
+    tolerance: float = 1e-11
+    """PIQP's absolute and relative tolerances (eps_abs, eps_rel, and the duality gap's).  At 1e-11 its
+    moves agree with an exact active-set solve to 1e-6 of the input range at random points of both
+    cases; at PIQP's own 1e-8 they were up to 2.5e-4 off (docs/mpc.md)."""
+    qp_solver: str = "daqp"
+    """The compiled step's QP solver: ``"daqp"`` (DAQP's dual active-set C solver, warm-started from
+    the last step's working set; a QP it reports failed is solved again by PIQP and counted in
+    ``ControlInfo.qp_fallbacks``) or ``"piqp"`` (PIQP's C++ interior-point solver).  The Python
+    backends below run PIQP."""
+    daqp_tolerance: float = 1e-9
+    """DAQP's primal feasibility tolerance (the largest accepted violation of a scaled constraint)."""
+    daqp_max_iter: int = 1000
+    """DAQP's iteration limit (each iteration adds or removes one constraint of the working set)."""
     screen_state_bounds: bool = True
     """Solve the QP without state bounds first and keep its solution when it respects them."""
     backend: str = "native"
@@ -88,6 +99,9 @@ class MPCSettings:
             if np.any(array < 0) or (name == "move_weight" and np.any(array <= 0)):
                 raise SolverInputError(f"{name}: weights must be positive semidefinite"
                                        f"{' (R positive definite)' if name == 'move_weight' else ''}, got {array.tolist()}")
+        for name in ("max_iter", "daqp_max_iter"):
+            if int(getattr(self, name)) < 1:
+                raise SolverInputError(f"{name}: expected an integer >= 1, got {getattr(self, name)}")
         if int(self.state_constraint_stride) < 1:
             raise SolverInputError(f"state_constraint_stride: expected an integer >= 1, got {self.state_constraint_stride}")
         if self.terminal not in ("dare", "stage"):
@@ -96,8 +110,11 @@ class MPCSettings:
             raise SolverInputError(f"backend: expected 'native', 'piqp' or 'qpsolvers', got {self.backend!r}")
         if self.mode not in ("local", "ltv"):
             raise SolverInputError(f"mode: expected 'local' or 'ltv', got {self.mode!r}")
-        if not 0 < self.tolerance < 1:
-            raise SolverInputError(f"tolerance: expected a number in (0, 1), got {self.tolerance}")
+        for name in ("tolerance", "daqp_tolerance"):
+            if not 0 < getattr(self, name) < 1:
+                raise SolverInputError(f"{name}: expected a number in (0, 1), got {getattr(self, name)}")
+        if self.qp_solver not in ("daqp", "piqp"):
+            raise SolverInputError(f"qp_solver: expected 'daqp' or 'piqp', got {self.qp_solver!r}")
         if not self.slack_penalty > 0:
             raise SolverInputError(f"slack_penalty: expected a positive number, got {self.slack_penalty}")
         if not 0 <= self.bias_gain <= 1:
@@ -128,6 +145,38 @@ class ControlInfo:
     """Solver iterations."""
     full_qp: bool = False
     """The QP with the state bounds was solved (the screened QP's predicted states left them)."""
+    qp_fallbacks: int = 0
+    """QPs of this step that DAQP reported failed and PIQP solved instead (compiled step on DAQP)."""
+
+
+@dataclass(frozen=True)
+class StepQP:
+    """The full condensed QP (49) of one control step, over z = [w, s] (scaled input offsets, slacks):
+
+        min 1/2 z' P z + c' z   s.t.   h_l <= G z <= h_u,   x_l <= z <= x_u
+
+    (infinite entries of h_l, h_u: no bound).  What :meth:`FastMPC.step_qp` gives, for checks
+    against other solvers; :meth:`FastMPC.input_from` turns a solution into the applied input.
+    """
+
+    piece: int
+    """The PWA piece of the step's (x, u_prev)."""
+    P: np.ndarray
+    c: np.ndarray
+    G: np.ndarray
+    h_l: np.ndarray
+    h_u: np.ndarray
+    x_l: np.ndarray
+    x_u: np.ndarray
+
+    def inequalities(self, with_bounds: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Rows A z <= b: the finite rows of G both ways, then (`with_bounds`) the variable bounds."""
+        upper, lower = np.isfinite(self.h_u), np.isfinite(self.h_l)
+        blocks, limits = [self.G[upper], -self.G[lower]], [self.h_u[upper], -self.h_l[lower]]
+        if with_bounds:
+            eye = np.eye(len(self.c))
+            blocks, limits = blocks + [eye, -eye], limits + [self.x_u, -self.x_l]
+        return np.vstack(blocks), np.concatenate(limits)
 
 
 @dataclass
@@ -211,7 +260,7 @@ class FastMPC:
         self._h_l = np.concatenate([np.tile(-step, self.Nc - 1)[:n_moves], np.full(n_x_rows, -np.inf), np.zeros(n_x_rows)])
         self._h_u = np.concatenate([np.tile(step, self.Nc - 1)[:n_moves], np.zeros(n_x_rows), np.full(n_x_rows, np.inf)])
         self._x_l = np.concatenate([np.zeros(n_w), np.zeros(nx)])
-        self._x_u = np.concatenate([np.zeros(n_w), np.full(nx, 1e6)])  # a million ranges: no bound in practice
+        self._x_u = np.concatenate([np.zeros(n_w), np.full(nx, np.inf)])  # the slacks have no upper bound
         self._step = step
         self._inverse_scale = 1.0 / self.u_scale
         self._scaled_lo = self.u_bounds[:, 0] * self._inverse_scale
@@ -300,10 +349,11 @@ class FastMPC:
             u, values = native.step(x, u_prev, x_ref, piece)
         except (TypeError, ValueError):  # not float64 arrays of the right shapes: convert, or say which
             u, values = native.step(*self._native_arguments(x, u_prev, x_ref), piece)
-        piece, status, solve_time, iterations, slack, outside, fallback, full_qp = values.tolist()[:8]
-        info = ControlInfo(int(piece), "solved" if status == 1 else str(_piqp_status(status)), solve_time, 0.0,
-                           None, "previous input" if fallback else None, outside == 1 or not inside, slack,
-                           int(iterations), full_qp == 1)
+        (piece, status, solve_time, iterations, slack, outside, fallback, full_qp, _, _, _, solver,
+         qp_fallbacks) = values.tolist()
+        info = ControlInfo(int(piece), _native_status(fallback, solver, status), solve_time, 0.0, None,
+                           "previous input" if fallback else None, outside == 1 or not inside, slack,
+                           int(iterations), full_qp == 1, int(qp_fallbacks))
         u = u.copy()
         info.step_time_s = _clock() - started
         return u, info
@@ -477,7 +527,7 @@ class FastMPC:
         """Bounds of [w, slacks] for this u_prev (views of buffers reused every step).
 
         w_j lies in [(u_min - u_prev), (u_max - u_prev)] / range, and the first move also within
-        the move bound; the slacks in [0, 1e6].
+        the move bound; the slacks in [0, inf).
         """
         offset = u_prev * self._inverse_scale
         self._x_l_rows[...] = self._scaled_lo - offset
@@ -486,6 +536,25 @@ class FastMPC:
             np.maximum(self._x_l_rows[0], -self._step, out=self._x_l_rows[0])
             np.minimum(self._x_u_rows[0], self._step, out=self._x_u_rows[0])
         return self._x_l, self._x_u
+
+    def step_qp(self, x, u_prev, x_ref) -> StepQP:
+        """The full QP the local-mode controller solves at (x, u_prev) towards `x_ref` (copies).
+
+        It uses the current bias estimate, and changes nothing.
+        """
+        x, u_prev = np.asarray(x, dtype=float), np.asarray(u_prev, dtype=float)
+        piece, _ = self.model.model.locate_point(np.concatenate([x, u_prev]))
+        data = self._piece(piece)
+        c, h_l, h_u = (v.copy() for v in self.qp_vectors(data, x, u_prev, self._reference(x_ref), [piece] * self.N))
+        x_l, x_u = (v.copy() for v in self.variable_bounds(u_prev))
+        return StepQP(piece, np.asarray(data.P), c, np.asarray(data.G), h_l, h_u, x_l, x_u)
+
+    def input_from(self, solution, u_prev) -> np.ndarray:
+        """The input a QP solution z gives: u_prev plus the first move (within the move bound), within the input bounds."""
+        move = np.asarray(solution, dtype=float)[: self.nu] * self.u_scale
+        if self._move_bounded:  # guard the solver's tolerance on the move bounds
+            move = np.clip(move, -self.du_max, self.du_max)
+        return np.clip(np.asarray(u_prev, dtype=float) + move, self._u_lo, self._u_hi)
 
     # ------------------------------------------------------------------ solving
 
@@ -562,9 +631,7 @@ class FastMPC:
         """The full QP through ``qpsolvers.solve_qp`` (one-sided rows G z <= h), built every step."""
         import qpsolvers
 
-        upper, lower = np.isfinite(h_u), np.isfinite(h_l)
-        G = np.vstack([data.G[upper], -data.G[lower]])
-        h = np.concatenate([h_u[upper], -h_l[lower]])
+        G, h = StepQP(pieces[0], data.P, c, data.G, h_l, h_u, x_l, x_u).inequalities(with_bounds=False)
         started = time.perf_counter()
         solution = qpsolvers.solve_qp(np.asarray(data.P), c, G, h, lb=x_l, ub=x_u, solver="piqp",
                                       eps_abs=self.settings.tolerance, eps_rel=self.settings.tolerance,
@@ -606,11 +673,7 @@ class FastMPC:
             info.fallback = "previous input"
             return np.minimum(np.maximum(u_prev, self._u_lo), self._u_hi), info
         info.slack = slack
-        u = solution[: self.nu] * self.u_scale
-        if self._move_bounded:  # guard the solver's tolerance on the move bounds
-            np.minimum(np.maximum(u, -self.du_max, out=u), self.du_max, out=u)
-        u += u_prev
-        return np.minimum(np.maximum(u, self._u_lo, out=u), self._u_hi, out=u), info
+        return self.input_from(solution, u_prev), info
 
 
 @dataclass
@@ -624,10 +687,21 @@ class _QpsolversInfo:
 _clock = time.perf_counter
 
 
-def _piqp_status(code: float):
+#: DAQP's exit flags (its constants.h) by value.
+DAQP_EXIT_FLAGS = {5: "feasible", 4: "optimal (inexact)", 3: "constrained point", 2: "soft optimal", 1: "optimal",
+                   -1: "infeasible", -2: "cycling", -3: "unbounded", -4: "iteration limit", -5: "nonconvex",
+                   -6: "overdetermined initial active set", -7: "time limit", -8: "unsupported"}
+
+
+def _native_status(fallback: float, solver: float, status: float) -> str:
+    """The compiled step's status word: "solved", or the last solver's name and status."""
+    if not fallback:
+        return "solved"
+    if solver == 1:
+        return f"daqp: {DAQP_EXIT_FLAGS.get(int(status), int(status))}"
     import piqp
 
-    return piqp.Status(int(code))
+    return str(piqp.Status(int(status)))
 
 
 def _fill_vectors_python(W, w, n_w, x_min, x_max, c, h_u, h_l, upper_start, lower_start, y):

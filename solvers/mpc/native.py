@@ -2,12 +2,13 @@
 
 The C++ step does in one call what :meth:`FastMPC.control` does on the ``"piqp"`` backend
 (bias update, piece location, QP vectors, the screened QP, the full QP when needed, the clipped
-input) with PIQP's own C++ dense solver, so that the time of a step is PIQP's solve plus a few
-microseconds.  PIQP is used header-only, from the source distribution of the *installed* piqp
-version (downloaded from PyPI with pip once), on the system's Eigen 3 (Debian: libeigen3-dev).
-The library is built with CMake into ``build/native`` beside the packages (or
-``$ORCHESTRATOR_NATIVE_DIR``), named by a hash of its sources and the PIQP version, and moved into
-place only when complete.
+input), with the QPs on DAQP's C solver (dual active set, warm-started) or PIQP's C++ dense solver
+(``MPCSettings.qp_solver``), so that the time of a step is the solver's plus about a microsecond.
+PIQP is used header-only and DAQP compiled from its C sources, both from the source distributions
+of the *installed* piqp and daqp versions (downloaded with pip once), on the system's Eigen 3
+(Debian: libeigen3-dev).  The library is built with CMake into ``build/native`` beside the
+packages (or ``$ORCHESTRATOR_NATIVE_DIR``), named by a hash of its sources and both versions, and
+moved into place only when complete.
 """
 
 from __future__ import annotations
@@ -36,7 +37,9 @@ __all__ = ["NativeBuildError", "NativeStep", "library_path"]
 SOURCE_DIR = Path(__file__).with_name("native")
 SOURCES = ("fast_step.cpp", "CMakeLists.txt")
 INFO_FIELDS = ("piece", "status", "solve_time", "iterations", "slack", "outside", "fallback", "full_qp", "qps",
-               "update_time", "step_time")
+               "update_time", "step_time", "solver", "qp_fallbacks")
+#: The compiled step's QP solvers, by their codes in the info vector's "solver" field.
+QP_SOLVERS = ("piqp", "daqp")
 _library = None
 
 
@@ -59,8 +62,8 @@ def library_path(out_dir: str | Path | None = None) -> Path:
         When a tool or header is missing, naming it (and the way to install it).
     """
     out_dir = Path(out_dir) if out_dir is not None else default_native_dir()
-    version = metadata.version("piqp")
-    digest = hashlib.sha256(f"{version} {sys.version}".encode())
+    versions = {name: metadata.version(name) for name in ("piqp", "daqp")}
+    digest = hashlib.sha256(f"{versions} {sys.version}".encode())
     for name in SOURCES:
         digest.update((SOURCE_DIR / name).read_bytes())
     library = out_dir / digest.hexdigest()[:12] / f"_fastmpc{sysconfig.get_config_var('EXT_SUFFIX')}"
@@ -70,12 +73,13 @@ def library_path(out_dir: str | Path | None = None) -> Path:
     with open(out_dir / ".lock", "w") as lock:  # one build at a time (parallel workers wait for it)
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not library.is_file():
-            _build(out_dir, version, library)
+            _build(out_dir, versions, library)
     return library
 
 
-def _build(out_dir: Path, version: str, library: Path) -> None:
-    include = _piqp_headers(out_dir, version)
+def _build(out_dir: Path, versions: dict[str, str], library: Path) -> None:
+    include = _sdist_folder(out_dir, "piqp", versions["piqp"], "include", "piqp/piqp.hpp")
+    daqp = _sdist_folder(out_dir, "daqp", versions["daqp"], "csrc", "include/api.h")
     cmake = shutil.which("cmake")
     if cmake is None:
         raise NativeBuildError("native FastMPC: cmake not found (apt-get install cmake), "
@@ -83,7 +87,7 @@ def _build(out_dir: Path, version: str, library: Path) -> None:
     print(f"building the compiled MPC step into {library.parent} (once, about 30 s)", file=sys.stderr)
     with tempfile.TemporaryDirectory(dir=out_dir) as scratch:
         _run([cmake, "-S", str(SOURCE_DIR), "-B", scratch, f"-DPIQP_INCLUDE_DIR={include}",
-              f"-DPython3_EXECUTABLE={sys.executable}"], "configure")
+              f"-DDAQP_SOURCE_DIR={daqp}", f"-DPython3_EXECUTABLE={sys.executable}"], "configure")
         _run([cmake, "--build", scratch], "build")
         (built,) = Path(scratch).glob("_fastmpc*.so")
         library.parent.mkdir(exist_ok=True)
@@ -92,25 +96,31 @@ def _build(out_dir: Path, version: str, library: Path) -> None:
         os.replace(staged, library)
 
 
-def _piqp_headers(out_dir: Path, version: str) -> Path:
-    """``include/`` of PIQP `version`, unpacked from its sdist (downloaded with pip) when missing."""
-    include = out_dir / f"piqp-{version}" / "include"
-    if (include / "piqp" / "piqp.hpp").is_file():
-        return include
+def _sdist_folder(out_dir: Path, name: str, version: str, folder: str, marker: str) -> Path:
+    """`folder` of the sdist of package `name` `version` (downloaded with pip, unpacked once).
+
+    Only that package is taken from source (its build requirements come as wheels), so the
+    download prepares its metadata in seconds.  `marker` is a file the folder must hold.
+    """
+    target = out_dir / f"{name}-{version}" / folder
+    if (target / marker).is_file():
+        return target
     with tempfile.TemporaryDirectory(dir=out_dir) as scratch:
-        _run([sys.executable, "-m", "pip", "download", "--quiet", "--no-deps", "--no-binary", ":all:",
-              f"piqp=={version}", "-d", scratch], f"download of the piqp {version} sources")
-        archives = list(Path(scratch).glob("piqp-*.tar.gz"))
+        _run([sys.executable, "-m", "pip", "download", "--quiet", "--no-deps", "--no-binary", name,
+              f"{name}=={version}", "-d", scratch], f"download of the {name} {version} sources")
+        archives = list(Path(scratch).glob(f"{name}-*.tar.gz"))
         if not archives:
-            raise NativeBuildError(f"native FastMPC: pip gave no piqp {version} source archive")
+            raise NativeBuildError(f"native FastMPC: pip gave no {name} {version} source archive")
         staged = Path(scratch) / "unpacked"
         with tarfile.open(archives[0]) as archive:
-            members = [m for m in archive.getmembers() if "/include/" in m.name and m.isfile()]
+            members = [m for m in archive.getmembers() if f"/{folder}/" in m.name and m.isfile()]
             archive.extractall(staged, members=members, filter="data")
         (top,) = list(staged.iterdir())
-        include.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(top / "include", include)
-    return include
+        if not (top / folder / marker).is_file():
+            raise NativeBuildError(f"native FastMPC: the {name} {version} source archive has no {folder}/{marker}")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(top / folder, target)
+    return target
 
 
 def _run(command: list[str], what: str) -> None:
@@ -174,8 +184,11 @@ class NativeStep:
         self._mpc = mpc
         n_pieces = len(mpc.model.A)
         sizes = np.array([mpc.nx, mpc.nu, mpc.N, mpc.Nc, mpc._n_move_rows, len(mpc._x_min), n_pieces,
-                          int(mpc.settings.screen_state_bounds)], dtype=np.intc)
-        reals = np.array([mpc.settings.tolerance, mpc.settings.bias_gain, mpc._x_scale_max])
+                          int(mpc.settings.screen_state_bounds), QP_SOLVERS.index(mpc.settings.qp_solver),
+                          int(mpc.settings.daqp_max_iter)],
+                         dtype=np.intc)
+        reals = np.array([mpc.settings.tolerance, mpc.settings.bias_gain, mpc._x_scale_max,
+                          mpc.settings.daqp_tolerance])
         arrays = [sizes, reals, mpc._u_lo, mpc._u_hi, mpc.du_max, mpc._x_min, mpc._x_max]
         self._handle = lib.fastmpc_create(*(_pointer(np.ascontiguousarray(a)) for a in arrays))
         lib.fastmpc_set_slack_penalty(self._handle, float(mpc.settings.slack_penalty))

@@ -1,15 +1,24 @@
-# The compiled FastMPC step, a Python extension module (_fastmpc): PIQP header-only (its sources
-# from the sdist of the installed piqp version) on Eigen 3.  Built by solvers/mpc/native.py.
+# The compiled FastMPC step, a Python extension module (_fastmpc): PIQP header-only on Eigen 3, and
+# DAQP's C sources, both from the source distributions of the installed piqp and daqp versions.
+# Built by solvers/mpc/native.py.
 cmake_minimum_required(VERSION 3.18)
-project(fastmpc CXX)
+project(fastmpc C CXX)
 set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
 if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE Release)
 endif()
 find_package(Python3 REQUIRED COMPONENTS Interpreter Development.Module)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+file(GLOB DAQP_SOURCES "${DAQP_SOURCE_DIR}/src/*.c")
+add_library(daqp_static STATIC ${DAQP_SOURCES})
+target_include_directories(daqp_static PUBLIC "${DAQP_SOURCE_DIR}/include")
+# PROFILING: DAQP times its solves (reported as the solver's time)
+target_compile_definitions(daqp_static PUBLIC PROFILING)
+target_compile_options(daqp_static PRIVATE -O3)
+target_link_libraries(daqp_static PRIVATE m)
 Python3_add_library(_fastmpc MODULE WITH_SOABI fast_step.cpp)
 target_include_directories(_fastmpc PRIVATE ${PIQP_INCLUDE_DIR})
-target_link_libraries(_fastmpc PRIVATE Eigen3::Eigen)
+target_link_libraries(_fastmpc PRIVATE Eigen3::Eigen daqp_static)
 target_compile_options(_fastmpc PRIVATE -march=native)

@@ -1,8 +1,10 @@
 // The whole FastMPC control step in one compiled call (see solvers/mpc/native.py).
 //
 // Python condenses the tracking QP (49) of each PWA piece once (solvers/mpc/fast.py) and hands
-// the matrices over with fastmpc_set_piece (through ctypes); PIQP's dense solvers are set up
-// once per piece.  The Python-callable `step` of the extension module _fastmpc then does what
+// the matrices over with fastmpc_set_piece (through ctypes); the QP solvers are set up once per
+// piece: DAQP's dual active-set workspaces (warm-started from the last step's working set) or
+// PIQP's dense interior-point solvers.  On DAQP a QP that DAQP reports failed is solved again by
+// PIQP (counted in the info).  The Python-callable `step` of the extension module _fastmpc then does what
 // FastMPC.control does on the "piqp" backend without leaving C++: bias update, piece location
 // (rectangular grids), the step's QP vectors, the QP without state bounds, the exact screening
 // of its predicted states, the full QP when needed, and the clipped input.  Every matrix is
@@ -12,6 +14,12 @@
 #include <Python.h>
 
 #include <piqp/piqp.hpp>
+
+extern "C" {
+#include <api.h>
+#include <auxiliary.h>
+#include <utils.h>
+}
 
 #include <algorithm>
 #include <chrono>
@@ -31,6 +39,87 @@ using CRef = piqp::CVecRef<double>;
 
 Mat from_rows(const double* data, int rows, int cols) { return RowMajorMap(data, rows, cols); }
 
+// One QP  min 1/2 w'Hw + f'w  s.t.  lower <= [w; G w] <= upper  on DAQP's workspace API: H and
+// G are factored once (setup on the first solve), then each solve updates f and the bounds and
+// starts from the last working set.
+class DaqpQP {
+  public:
+    DaqpQP(const Mat& H, const Mat& G, double primal_tolerance, int max_iter)
+        : n_(int(H.rows())), rows_(int(G.rows())), tolerance_(primal_tolerance), max_iter_(max_iter),
+          H_(std::size_t(n_) * n_), A_(std::size_t(rows_) * n_), f_(n_), upper_(n_ + rows_), lower_(n_ + rows_),
+          x_(n_), lam_(n_ + rows_), sense_(n_ + rows_, 0) {
+        for (int i = 0; i < n_; ++i)
+            for (int j = 0; j < n_; ++j) H_[i * n_ + j] = H(i, j);
+        for (int i = 0; i < rows_; ++i)
+            for (int j = 0; j < n_; ++j) A_[i * n_ + j] = G(i, j);
+    }
+    DaqpQP(const DaqpQP&) = delete;
+    DaqpQP& operator=(const DaqpQP&) = delete;
+    ~DaqpQP() {
+        if (work_ == nullptr) return;
+        free_daqp_ldp(work_);
+        free_daqp_workspace(work_);
+        std::free(work_);
+    }
+
+    // Solve with linear term f and bounds [w_lo, w_hi] on w, [g_lo, g_hi] on G w (infinite
+    // entries allowed).  Returns DAQP's exit flag (> 0 solved; setup and update errors < 0).
+    int solve(const double* f, const double* w_lo, const double* w_hi, const double* g_lo, const double* g_hi) {
+        std::copy(f, f + n_, f_.begin());
+        for (int i = 0; i < n_ + rows_; ++i) {
+            lower_[i] = clip(i < n_ ? w_lo[i] : g_lo[i - n_]);
+            upper_[i] = clip(i < n_ ? w_hi[i] : g_hi[i - n_]);
+        }
+        int flag = work_ == nullptr ? setup() : daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d, work_, &problem_);
+        if (flag < 0) return flag;
+        DAQPResult result{x_.data(), lam_.data(), 0, 0, 0, 0, 0, 0, 0};
+        daqp_solve(&result, work_);
+        iterations = result.iter;
+        solve_time = result.solve_time;
+        if (result.exitflag <= 0) daqp_deactivate_constraints(work_);  // the next solve starts cold
+        return result.exitflag;
+    }
+    const double* x() const { return x_.data(); }
+    int iterations = 0;
+    double solve_time = 0.0;
+
+  private:
+    static double clip(double value) { return std::min(std::max(value, -DAQP_INF), DAQP_INF); }
+
+    int setup() {
+        problem_ = DAQPProblem{};
+        problem_.n = n_;
+        problem_.m = n_ + rows_;
+        problem_.ms = n_;
+        problem_.H = H_.data();
+        problem_.f = f_.data();
+        problem_.A = A_.data();
+        problem_.bupper = upper_.data();
+        problem_.blower = lower_.data();
+        problem_.sense = sense_.data();
+        work_ = static_cast<DAQPWorkspace*>(std::calloc(1, sizeof(DAQPWorkspace)));
+        allocate_daqp_settings(work_);
+        DAQPSettings* settings = work_->settings;
+        settings->primal_tol = tolerance_;
+        settings->iter_limit = max_iter_;
+        const int flag = setup_daqp(&problem_, work_, nullptr);
+        if (flag < 0) {  // setup_daqp freed the rest of the workspace
+            std::free(settings);
+            std::free(work_);
+            work_ = nullptr;
+        }
+        return flag;
+    }
+
+    int n_, rows_;
+    double tolerance_;
+    int max_iter_;
+    std::vector<double> H_, A_, f_, upper_, lower_, x_, lam_;
+    std::vector<int> sense_;
+    DAQPProblem problem_{};
+    DAQPWorkspace* work_ = nullptr;
+};
+
 struct Piece {
     Mat KF;         // (n_w, 2 nx + nu): linear term from v = [x, u_prev, C + d_hat]
     Mat K;          // (n_w, N nx): linear term from the reference
@@ -38,14 +127,15 @@ struct Piece {
     Mat S_bounded;  // (n_x_rows, n_w): effect of w at the bounded steps
     Mat AB;         // (nx, nx + nu) and C (nx): the piece's dynamics, for the bias estimate
     Vec C;
-    Solver full;
+    Solver full;     // PIQP: the QP with the state bounds, and the screened QP without them
     Solver relaxed;
+    std::unique_ptr<DaqpQP> daqp_full, daqp_relaxed;  // DAQP's (qp_solver DAQP only)
 };
 
 // What PIQP reported over the QPs of one step (the screened QP, and the full one when needed).
 struct SolveStats {
     double solve_time = 0.0, update_time = 0.0;
-    int iterations = 0, qps = 0;
+    int iterations = 0, qps = 0, qp_fallbacks = 0;
 
     void add(const piqp::Result<double>& result) {
         solve_time += result.info.solve_time;
@@ -55,10 +145,13 @@ struct SolveStats {
     }
 };
 
+enum QPSolver { PIQP = 0, DAQP = 1 };
+
 struct Controller {
     int nx, nu, N, Nc, n_w, n_moves, n_x_rows;
     bool screen;
-    double tolerance, bias_gain, x_scale_max;
+    int qp_solver, daqp_max_iter;
+    double tolerance, bias_gain, x_scale_max, daqp_tolerance;
     Vec u_lo, u_hi, u_scale, du_max, step, x_min, x_max;
     bool move_bounded;
     // rectangular location: per partitioned dimension its input index, stride and inner breakpoints
@@ -115,7 +208,8 @@ struct Controller {
 };
 
 // info layout shared with native.py
-enum Info { PIECE, STATUS, SOLVE_TIME, ITERATIONS, SLACK, OUTSIDE, FALLBACK, FULL_QP, QPS, UPDATE_TIME, STEP_TIME, INFO_SIZE };
+enum Info { PIECE, STATUS, SOLVE_TIME, ITERATIONS, SLACK, OUTSIDE, FALLBACK, FULL_QP, QPS, UPDATE_TIME, STEP_TIME,
+            SOLVER, QP_FALLBACKS, INFO_SIZE };
 
 }  // namespace
 
@@ -123,8 +217,8 @@ extern "C" {
 
 int fastmpc_info_size() { return INFO_SIZE; }
 
-// sizes: nx, nu, N, Nc, n_moves, n_x_rows, n_pieces, screen (0/1)
-// reals: tolerance, bias_gain, x_scale_max
+// sizes: nx, nu, N, Nc, n_moves, n_x_rows, n_pieces, screen (0/1), qp_solver (QPSolver), DAQP's iteration limit
+// reals: tolerance (PIQP's eps), bias_gain, x_scale_max, DAQP's primal tolerance
 void* fastmpc_create(const int* sizes, const double* reals, const double* u_lo, const double* u_hi,
                      const double* du_max, const double* x_min, const double* x_max) {
     auto* m = new Controller();
@@ -132,8 +226,10 @@ void* fastmpc_create(const int* sizes, const double* reals, const double* u_lo, 
     m->n_moves = sizes[4]; m->n_x_rows = sizes[5];
     m->pieces.resize(sizes[6]);
     m->screen = sizes[7] != 0;
+    m->qp_solver = sizes[8];
+    m->daqp_max_iter = sizes[9];
     m->n_w = m->Nc * m->nu;
-    m->tolerance = reals[0]; m->bias_gain = reals[1]; m->x_scale_max = reals[2];
+    m->tolerance = reals[0]; m->bias_gain = reals[1]; m->x_scale_max = reals[2]; m->daqp_tolerance = reals[3];
     const int nx = m->nx, nu = m->nu;
     m->u_lo = VecMap(u_lo, nu); m->u_hi = VecMap(u_hi, nu);
     m->u_scale = m->u_hi - m->u_lo;
@@ -164,7 +260,7 @@ void* fastmpc_create(const int* sizes, const double* reals, const double* u_lo, 
     m->h_u.segment(m->n_moves + m->n_x_rows, m->n_x_rows).setConstant(inf);
     m->x_l = Vec::Zero(m->n_w + nx);
     m->x_u = Vec::Zero(m->n_w + nx);
-    m->x_u.tail(nx).setConstant(1e6);  // a million ranges: no bound in practice
+    m->x_u.tail(nx).setConstant(inf);  // the slacks have no upper bound
     return m;
 }
 
@@ -208,10 +304,14 @@ int fastmpc_set_piece(void* handle, int index, int max_iter, const double* KF, c
     m->configure(piece->full, max_iter);
     piece->full.setup(P_full, m->c, piqp::nullopt, piqp::nullopt, G_full, m->h_l, m->h_u, m->x_l, m->x_u);
     const Mat P_w = from_rows(P_relaxed, n_w, n_w);
+    const Mat G_w = from_rows(G_relaxed, m->n_moves, n_w);
+    if (m->qp_solver == DAQP) {
+        piece->daqp_full = std::make_unique<DaqpQP>(P_full, G_full, m->daqp_tolerance, m->daqp_max_iter);
+        piece->daqp_relaxed = std::make_unique<DaqpQP>(P_w, G_w, m->daqp_tolerance, m->daqp_max_iter);
+    }
     m->configure(piece->relaxed, max_iter);
     const Vec c_w = m->c.head(n_w), x_l = m->x_l.head(n_w), x_u = m->x_u.head(n_w);
     if (m->n_moves > 0) {
-        const Mat G_w = from_rows(G_relaxed, m->n_moves, n_w);
         const Vec h_l = m->h_l.head(m->n_moves), h_u = m->h_u.head(m->n_moves);
         piece->relaxed.setup(P_w, c_w, piqp::nullopt, piqp::nullopt, G_w, h_l, h_u, x_l, x_u);
     } else {
@@ -243,6 +343,36 @@ void fastmpc_bias(void* handle, double* out) {
 }  // extern "C"
 
 namespace {
+
+// What solving one QP gave: whether it is solved, the solver's status, which solver, its solution.
+struct QPOutcome {
+    bool solved = false;
+    int status = 0;
+    int solver = PIQP;
+    const double* x = nullptr;
+};
+
+QPOutcome piqp_outcome(Solver& solver, SolveStats& stats) {
+    const piqp::Status status = solver.solve();
+    stats.add(solver.result());
+    return {status == piqp::Status::PIQP_SOLVED, int(status), PIQP, solver.result().x.data()};
+}
+
+// The QP on DAQP when it is the chosen solver (`daqp` set), else, or when DAQP reports failure,
+// on PIQP (`piqp_solve`).  The step's vectors m->c, m->x_l, m->x_u, m->h_l and m->h_u start with
+// the entries of either QP (the screened QP's are the heads of the full QP's).
+template <class PiqpSolve>
+QPOutcome solve_qp(DaqpQP* daqp, Controller* m, SolveStats& stats, PiqpSolve piqp_solve) {
+    if (daqp != nullptr) {
+        const int flag = daqp->solve(m->c.data(), m->x_l.data(), m->x_u.data(), m->h_l.data(), m->h_u.data());
+        stats.solve_time += daqp->solve_time;
+        stats.iterations += daqp->iterations;
+        ++stats.qps;
+        if (flag == DAQP_EXIT_OPTIMAL || flag == DAQP_EXIT_SOFT_OPTIMAL) return {true, flag, DAQP, daqp->x()};
+        ++stats.qp_fallbacks;
+    }
+    return piqp_solve();
+}
 
 // One control step on the inputs in m->x_in, m->u_prev_in and the first ref_rows rows of
 // m->reference_in (1 row: constant; fewer than N: the last row is held).  piece_in < 0: locate
@@ -287,36 +417,32 @@ int control_step(Controller* m, int ref_rows, int piece_in) {
 
     SolveStats stats;
     double slack = 0.0;
-    piqp::Status status = piqp::Status::PIQP_UNSOLVED;
-    const double* solution = nullptr;
+    QPOutcome outcome;
     bool accepted = false;
     if (m->screen) {
-        p.relaxed.update(piqp::nullopt, CRef(m->c.head(n_w)), piqp::nullopt, piqp::nullopt, piqp::nullopt,
-                         piqp::nullopt, piqp::nullopt, CRef(m->x_l.head(n_w)), CRef(m->x_u.head(n_w)));
-        status = p.relaxed.solve();
-        const auto& r = p.relaxed.result();
-        stats.add(r);
-        if (status == piqp::Status::PIQP_SOLVED) {
-            m->predicted.noalias() = p.S_bounded * r.x;
+        outcome = solve_qp(p.daqp_relaxed.get(), m, stats, [&] {
+            p.relaxed.update(piqp::nullopt, CRef(m->c.head(n_w)), piqp::nullopt, piqp::nullopt, piqp::nullopt,
+                             piqp::nullopt, piqp::nullopt, CRef(m->x_l.head(n_w)), CRef(m->x_u.head(n_w)));
+            return piqp_outcome(p.relaxed, stats);
+        });
+        if (outcome.solved) {
+            m->predicted.noalias() = p.S_bounded * VecMap(outcome.x, n_w);
             m->predicted += m->bounded;
             const double excess =
                 std::max((m->predicted - m->x_max).maxCoeff(), (m->x_min - m->predicted).maxCoeff());
-            if (excess <= m->tolerance * 10 * m->x_scale_max) {
-                accepted = true;
-                solution = r.x.data();
-            }
+            accepted = excess <= m->tolerance * 10 * m->x_scale_max;
         }
     }
     if (!accepted) {
-        p.full.update(piqp::nullopt, CRef(m->c), piqp::nullopt, piqp::nullopt, piqp::nullopt, CRef(m->h_l),
-                      CRef(m->h_u), CRef(m->x_l), CRef(m->x_u));
-        status = p.full.solve();
-        const auto& r = p.full.result();
-        stats.add(r);
-        solution = r.x.data();
-        slack = r.x.tail(nx).maxCoeff();
+        outcome = solve_qp(p.daqp_full.get(), m, stats, [&] {
+            p.full.update(piqp::nullopt, CRef(m->c), piqp::nullopt, piqp::nullopt, piqp::nullopt, CRef(m->h_l),
+                          CRef(m->h_u), CRef(m->x_l), CRef(m->x_u));
+            return piqp_outcome(p.full, stats);
+        });
+        slack = VecMap(outcome.x + n_w, nx).maxCoeff();
     }
-    bool solved = status == piqp::Status::PIQP_SOLVED;
+    const double* solution = outcome.x;
+    bool solved = outcome.solved;
     for (int i = 0; solved && i < n_w + (accepted ? 0 : nx); ++i)
         if (!std::isfinite(solution[i])) solved = false;
     for (int i = 0; i < nu; ++i) {
@@ -331,7 +457,9 @@ int control_step(Controller* m, int ref_rows, int piece_in) {
     }
     m->z_last = m->z;
     m->piece_last = index;
-    info[STATUS] = double(int(status));
+    info[STATUS] = outcome.status;
+    info[SOLVER] = outcome.solver;
+    info[QP_FALLBACKS] = stats.qp_fallbacks;
     info[SOLVE_TIME] = stats.solve_time;
     info[ITERATIONS] = stats.iterations;
     info[SLACK] = solved ? slack : 0.0;
