@@ -8,7 +8,7 @@ Per case (SISO and MIMO, the paper's transitions, on the FMU plant), in one run:
 - ExplicitMPC (PPOPT) with a short horizon, offline time and regions, and FastMPC with that
   same horizon for a like-for-like online comparison;
 - local-piece against LTV fast MPC in closed loop (tracking cost and settling time).
-Then every law of each case offline (into an empty cache, then loaded from it) and Table 9
+Then every peer QP solver on the same QPs (:mod:`benchmarks.bench_qp`, also ``--only qp``), every law of each case offline (into an empty cache, then loaded from it) and Table 9
 against the horizon N = 1..20 on each case (regions, offline time, memory, online step of
 both controllers, the crossover).
 """
@@ -20,6 +20,8 @@ import numpy as np
 from orchestrator.identification import default_cache_dir
 from orchestrator.transition_study import PAPER_TABLE9, TRANSITIONS, compare_controllers, discrete_setup
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
+
+from .bench_qp import peer_study
 
 
 def bench_case(name: str) -> dict:
@@ -104,5 +106,5 @@ def offline_study(case: str) -> dict:
 
 def run() -> dict:
     cases = ("siso_paper", "mimo_paper")
-    return {"cases": [bench_case(c) for c in cases], "offline": [offline_study(c) for c in cases],
-            "scaling": [scaling_study(c) for c in cases]}
+    return {"cases": [bench_case(c) for c in cases], "peers": [peer_study(c) for c in cases],
+            "offline": [offline_study(c) for c in cases], "scaling": [scaling_study(c) for c in cases]}
