@@ -27,8 +27,8 @@ by :meth:`RunRecorder.close`; a recording without it was cut short (see :mod:`vi
 Every series is logged for the control step that ends at its time: x(t_k), and the slot,
 product and production flag of the step [t_k-1, t_k).
 
-Series are buffered and sent with ``send_columns`` in batches (about 1 us a row instead of
-~85 us a ``log`` call); a blueprint is sent with the recording so the viewer opens on a useful
+Series are buffered and sent with ``send_columns`` in batches (about 0.4 us a row at the default
+batch instead of ~85 us a ``log`` call); a blueprint is sent with the recording so the viewer opens on a useful
 layout.  Viz is a sink: nothing here changes a result.
 """
 
@@ -70,14 +70,15 @@ class RunRecorder:
         Names of the products by index (``schedule/product`` holds the index); stored in the
         recording as the document ``schedule/products``, one name a line.
     batch : int
-        Steps buffered before they are sent.
+        Steps buffered before they are sent.  Rerun's cost per ``send_columns`` call is mostly
+        fixed: measured 3.3, 1.0 and 0.4 us a step at batches of 500, 2,000 and 8,000 (SISO).
     economics : dict, optional
         The plan's economics (:meth:`solvers.scheduling.PlanEconomics.to_dict`): adds the band,
         production flag and cumulative amount series (see the module docstring).
     """
 
     def __init__(self, path, *, state_names, input_names, product_names=(),
-                 batch: int = 2000, live: str | None = None, economics: dict | None = None):
+                 batch: int = 8192, live: str | None = None, economics: dict | None = None):
         import rerun as rr
 
         self.path = Path(path)
@@ -93,6 +94,7 @@ class RunRecorder:
         self._columns = {"x": slice(0, nx), "x_ref": slice(nx, 2 * nx), "u": slice(2 * nx, 2 * nx + nu),
                          "u_ref": slice(2 * nx + nu, 2 * nx + 2 * nu)}
         base = 2 * nx + 2 * nu
+        self._row_parts = (*(self._columns[key] for key in ("x", "x_ref", "u", "u_ref")), base)
         self._scalar_columns = {"pwa/piece": base, "schedule/slot": base + 1, "schedule/product": base + 2,
                                 "controller/solve_time_us": base + 3}
         self.product_names = list(product_names)
@@ -225,12 +227,15 @@ class RunRecorder:
         i = self._count
         row = self._buffer[i]
         columns = self._columns
-        row[columns["x"]] = x
-        row[columns["x_ref"]] = x_ref
-        row[columns["u"]] = u
-        row[columns["u_ref"]] = u_ref
-        base = columns["u_ref"].stop
-        row[base:base + 4] = (piece, slot, product, solve_time_s * 1e6)
+        x_part, x_ref_part, u_part, u_ref_part, base = self._row_parts
+        row[x_part] = x
+        row[x_ref_part] = x_ref
+        row[u_part] = u
+        row[u_ref_part] = u_ref
+        row[base] = piece
+        row[base + 1] = slot
+        row[base + 2] = product
+        row[base + 3] = solve_time_s * 1e6
         if self._plan:
             row[base + 4:base + 6] = (producing, cycle)
             row[columns["band_low"]], row[columns["band_high"]] = band

@@ -311,13 +311,41 @@ class FastMPC:
         Returns
         -------
         u : ndarray
-            Input for the next step; never raises on a solver failure (the previous input,
-            clipped to the bounds, is applied and ``info.fallback`` says so).
+            Input for the next step (a new array); never raises on a solver failure (the previous
+            input, clipped to the bounds, is applied and ``info.fallback`` says so).
         info : ControlInfo
+            With ``step_time_s`` the whole call's wall time.
         """
         started = _clock()
+        u, info = self.step(x, u_prev, x_ref, u_ref)
+        if self._native is not None:
+            u, info = u.copy(), info.snapshot()
+        info.step_time_s = _clock() - started
+        return u, info
+
+    def step(self, x, u_prev, x_ref, u_ref=None):
+        """The lean control step: as :meth:`control`, without copies on the compiled step.
+
+        Returns
+        -------
+        u : ndarray
+            The input; on the compiled step a buffer that the next step overwrites (copy it to
+            keep it).
+        info : ControlInfo or StepInfo
+            On the compiled step a :class:`~solvers.mpc.native.StepInfo` view of its info buffer
+            (the same attributes; ``snapshot()`` copies them), with ``step_time_s`` the compiled
+            step's own time; else a ControlInfo.
+        """
+        native = self._native
+        if native is not None:
+            return native.control(x, u_prev, x_ref)
         if self._compiled:
-            return self._control_native(x, u_prev, x_ref, started)
+            return self._start_native().control(x, u_prev, x_ref)
+        return self._control_python(x, u_prev, x_ref, u_ref)
+
+    def _control_python(self, x, u_prev, x_ref, u_ref):
+        """The "piqp" and "qpsolvers" backends, and the LTV mode."""
+        started = _clock()
         x = np.asarray(x, dtype=float)
         u_prev = np.asarray(u_prev, dtype=float)
         reference = self._reference(x_ref)
@@ -336,29 +364,10 @@ class FastMPC:
         info.piece, info.outside_domain = piece, outside
         z[self.nx:] = u
         self._last = (z, piece)
-        info.step_time_s = time.perf_counter() - started
-        return u, info
-
-    def _control_native(self, x, u_prev, x_ref, started: float):
-        """The compiled step: the same QP and logic as the "piqp" backend, in one C++ call."""
-        native = self._native or self._start_native()
-        piece, inside = -1, True
-        if not native.locates:
-            piece, inside = self.model.model.locate_point(np.concatenate([x, u_prev]).astype(float))
-        try:
-            u, values = native.step(x, u_prev, x_ref, piece)
-        except (TypeError, ValueError):  # not float64 arrays of the right shapes: convert, or say which
-            u, values = native.step(*self._native_arguments(x, u_prev, x_ref), piece)
-        (piece, status, solve_time, iterations, slack, outside, fallback, full_qp, _, _, _, solver,
-         qp_fallbacks) = values.tolist()
-        info = ControlInfo(int(piece), _native_status(fallback, solver, status), solve_time, 0.0, None,
-                           "previous input" if fallback else None, outside == 1 or not inside, slack,
-                           int(iterations), full_qp == 1, int(qp_fallbacks))
-        u = u.copy()
         info.step_time_s = _clock() - started
         return u, info
 
-    def _native_arguments(self, x, u_prev, x_ref):
+    def native_arguments(self, x, u_prev, x_ref):
         """x, u_prev and x_ref as float64 arrays of the expected shapes (SolverInputError otherwise)."""
         arrays = []
         for name, value, size in (("x", x, self.nx), ("u_prev", u_prev, self.nu)):
@@ -685,23 +694,6 @@ class _QpsolversInfo:
 
 
 _clock = time.perf_counter
-
-
-#: DAQP's exit flags (its constants.h) by value.
-DAQP_EXIT_FLAGS = {5: "feasible", 4: "optimal (inexact)", 3: "constrained point", 2: "soft optimal", 1: "optimal",
-                   -1: "infeasible", -2: "cycling", -3: "unbounded", -4: "iteration limit", -5: "nonconvex",
-                   -6: "overdetermined initial active set", -7: "time limit", -8: "unsupported"}
-
-
-def _native_status(fallback: float, solver: float, status: float) -> str:
-    """The compiled step's status word: "solved", or the last solver's name and status."""
-    if not fallback:
-        return "solved"
-    if solver == 1:
-        return f"daqp: {DAQP_EXIT_FLAGS.get(int(status), int(status))}"
-    import piqp
-
-    return str(piqp.Status(int(status)))
 
 
 def _fill_vectors_python(W, w, n_w, x_min, x_max, c, h_u, h_l, upper_start, lower_start, y):

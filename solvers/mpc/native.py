@@ -31,8 +31,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SolverFailure, SolverInputError
+from .fast import ControlInfo
 
-__all__ = ["NativeBuildError", "NativeStep", "library_path"]
+__all__ = ["NativeBuildError", "NativeStep", "StepInfo", "library_path"]
 
 SOURCE_DIR = Path(__file__).with_name("native")
 SOURCES = ("fast_step.cpp", "CMakeLists.txt")
@@ -40,6 +41,10 @@ INFO_FIELDS = ("piece", "status", "solve_time", "iterations", "slack", "outside"
                "update_time", "step_time", "solver", "qp_fallbacks")
 #: The compiled step's QP solvers, by their codes in the info vector's "solver" field.
 QP_SOLVERS = ("piqp", "daqp")
+#: DAQP's exit flags (its constants.h) by value.
+DAQP_EXIT_FLAGS = {5: "feasible", 4: "optimal (inexact)", 3: "constrained point", 2: "soft optimal", 1: "optimal",
+                   -1: "infeasible", -2: "cycling", -3: "unbounded", -4: "iteration limit", -5: "nonconvex",
+                   -6: "overdetermined initial active set", -7: "time limit", -8: "unsupported"}
 _library = None
 
 
@@ -169,6 +174,51 @@ def _pointer(array: np.ndarray) -> int:
     return array.ctypes.data
 
 
+class StepInfo:
+    """What the compiled step's last call did, read from its info buffer (the next call overwrites it).
+
+    It has the attributes of :class:`~solvers.mpc.fast.ControlInfo` (``step_time_s`` is the
+    compiled step's own time); :meth:`snapshot` copies them into a ControlInfo.
+    """
+
+    __slots__ = ("_values", "inside")
+
+    def __init__(self, values: np.ndarray):
+        self._values = values
+        self.inside = True  # set by the caller that located the piece itself
+
+    piece = property(lambda self: int(self._values[0]), doc="PWA piece of the measured (x, u_prev).")
+    solve_time_s = property(lambda self: float(self._values[2]), doc="The QP solvers' own time.")
+    iterations = property(lambda self: int(self._values[3]), doc="Solver iterations.")
+    slack = property(lambda self: float(self._values[4]), doc="Largest scaled state-bound violation accepted.")
+    outside_domain = property(lambda self: self._values[5] == 1 or not self.inside, doc="Outside the PWA domain.")
+    fallback = property(lambda self: "previous input" if self._values[6] else None, doc="The law used instead.")
+    full_qp = property(lambda self: self._values[7] == 1, doc="The QP with the state bounds was solved.")
+    step_time_s = property(lambda self: float(self._values[10]), doc="The compiled step's own time.")
+    qp_fallbacks = property(lambda self: int(self._values[12]), doc="QPs DAQP failed and PIQP solved.")
+    region = None
+
+    @property
+    def status(self) -> str:
+        """ "solved", or the last solver's name and status word."""
+        values = self._values
+        if not values[6]:
+            return "solved"
+        if values[11] == 1:
+            return f"daqp: {DAQP_EXIT_FLAGS.get(int(values[1]), int(values[1]))}"
+        import piqp
+
+        return str(piqp.Status(int(values[1])))
+
+    def snapshot(self):
+        """A :class:`~solvers.mpc.fast.ControlInfo` with these values."""
+        (piece, _, solve_time, iterations, slack, outside, fallback, full_qp, _, _, step_time, _,
+         qp_fallbacks) = self._values.tolist()
+        return ControlInfo(int(piece), self.status if fallback else "solved", solve_time, step_time, None,
+                           "previous input" if fallback else None, outside == 1 or not self.inside, slack,
+                           int(iterations), full_qp == 1, int(qp_fallbacks))
+
+
 class NativeStep:
     """One compiled controller: the C++ twin of a local-mode :class:`FastMPC`.
 
@@ -200,6 +250,7 @@ class NativeStep:
         lib.fastmpc_set_outputs(self._handle, _pointer(self._u), _pointer(self._info))
         self._step = functools.partial(module.step, self._handle)
         self._ready: set[int] = set()
+        self.info = StepInfo(self._info)
 
     def _set_locator(self, grid) -> None:
         tables = grid._locate_tables  # (inner breakpoints, input index, stride) per partitioned dimension
@@ -225,18 +276,31 @@ class NativeStep:
             raise SolverInputError(f"piece: expected an index below {len(mpc.model.A)}, got {piece}")
         self._ready.add(piece)
 
-    def step(self, x, u_prev, reference: np.ndarray, piece: int = -1) -> tuple[np.ndarray, np.ndarray]:
-        """u and the info vector (fields `INFO_FIELDS`) of one step (buffers reused every step).
+    def control(self, x, u_prev, reference) -> tuple[np.ndarray, StepInfo]:
+        """u and the info of one step (both buffers the next step overwrites).
 
-        `x`, `u_prev` and `reference` are float64 arrays; `reference` is one row of n_x values
+        `x`, `u_prev` and `reference` as :meth:`FastMPC.control` takes them (float64 arrays of
+        the right shapes go straight to the compiled code; anything else is converted first, or
+        refused with a SolverInputError naming it).  `reference` is one row of n_x values
         (constant) or rows for steps 1..N (fewer are padded with the last, more are cut).
-        `piece` < 0 locates (x, u_prev) in the compiled code (rectangular grids: `locates`),
-        else it is the caller's piece.
         """
-        step = self._step
-        while step(x, u_prev, reference, piece):
+        if self.locates:
+            try:
+                if self._step(x, u_prev, reference, -1) == 0:
+                    return self._u, self.info
+            except (TypeError, ValueError):
+                pass
+        return self._control_checked(*self._mpc.native_arguments(x, u_prev, reference))
+
+    def _control_checked(self, x, u_prev, reference):
+        """The step on checked arrays: the piece located here where the compiled code cannot, handed over when missing."""
+        piece = -1
+        self.info.inside = True
+        if not self.locates:
+            piece, self.info.inside = self._mpc.model.model.locate_point(np.concatenate([x, u_prev]))
+        while self._step(x, u_prev, reference, piece):
             self.add_piece(int(self._info[0]))
-        return self._u, self._info
+        return self._u, self.info
 
     def reset(self) -> None:
         """Forget the bias estimate and the last prediction."""

@@ -516,11 +516,8 @@ PyObject* py_step(PyObject*, PyObject* const* args, Py_ssize_t nargs) {
     if (read_rows(args[2], m->nu, 0, m->u_prev_in.data(), "u_prev") < 0) return nullptr;
     const Py_ssize_t rows = read_rows(args[3], m->nx, m->N, m->reference_in.data(), "x_ref");
     if (rows < 0) return nullptr;
-    int code;
-    Py_BEGIN_ALLOW_THREADS
-    code = control_step(m, int(rows), int(piece));
-    Py_END_ALLOW_THREADS
-    return PyLong_FromLong(code);
+    // The GIL is kept: releasing and taking it again would cost a fifth of a step.
+    return PyLong_FromLong(control_step(m, int(rows), int(piece)));
 }
 
 PyMethodDef methods[] = {
