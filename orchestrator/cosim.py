@@ -151,68 +151,146 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
     plant : FmuPlant
         Initialized at the first campaign product's steady state.
     controller : FastMPC or ExplicitMPC
-        Anything with ``control(x, u_prev, x_ref, u_ref) -> (u, info)``.
+        Anything with ``step(x, u_prev, x_ref, u_ref) -> (u, info)`` (the lean step: `u` and
+        `info` may be buffers the next step overwrites).
     recorder : viz.recording.RunRecorder, optional
-        Where the run is streamed (a sink: it changes nothing).
+        Where the run is streamed (a sink: it changes nothing): the trajectory goes in blocks of
+        the recorder's batch, and up to the present before every event.
+
+    Notes
+    -----
+    The loop does only what must happen every step (the controller, the plant, the trajectory,
+    the threshold check); the per-slot bookkeeping is done on the trajectory afterwards.
     """
     spec, h = scenario.plant, scenario.control.sample_time
     products = [spec.product(step.product) for step in scenario.campaign]
     ends = np.cumsum([step.hours for step in scenario.campaign])
     n_steps = int(round(ends[-1] / h))
+    slot_of = np.searchsorted(ends[:-1] - 1e-9, np.arange(n_steps) * h, side="right")  # the slot of step [t_k, t_k+1)
+    bands = np.array([product_band(scenario, p.x) for p in products])
+    x_refs, u_refs = np.array([p.x for p in products]), np.array([p.u for p in products])
+    product_index = np.array([spec.products.index(p) for p in products])
     scale = spec.x_max - spec.x_min
-    steps = {name: [] for name in ("x", "u", "x_ref", "piece", "solve")}
+    weight = scale[0] / scale  # the deviation is measured in units of the first state's range
+    nx, nu = len(scale), len(u_refs[0])
+    trajectory = np.zeros((n_steps, nx + nu + 3))  # per step: x(t_k+1), u over the step, in band (1/0), piece, solve time
+    X, U = trajectory[:, :nx], trajectory[:, nx:nx + nu]
+    pieces, solve_times = trajectory[:, -2], trajectory[:, -1]
     result = TrackResult(time_h=np.empty(0), x=np.empty(0), u=np.empty(0), x_ref=np.empty(0), pieces=np.empty(0),
                          solve_time_s=np.empty(0))
-    result.slots = [SlotTrack(p.name, float(start), float(end), product_band(scenario, p.x).tolist())
-                    for p, start, end in zip(products, np.r_[0.0, ends[:-1]], ends)]
-    bands = [np.array(s.band) for s in result.slots]
     feed_steps = pending_steps(scenario, plant)
-    x, u = plant.x, products[0].u.copy()
-    slot, reached, warned = 0, False, False
-    started = time.perf_counter()
+    disturbed = bool(scenario.disturbances)
+    sent = 0  # trajectory rows already handed to the recorder
 
-    def event(t, level, text):
+    def send(upto: int) -> None:
+        nonlocal sent
+        if recorder is not None and upto > sent:
+            rows, slots = slice(sent, upto), slot_of[sent:upto]
+            recorder.log_steps(np.arange(sent + 1, upto + 1), h * np.arange(sent + 1, upto + 1), X[rows],
+                               x_refs[slots], U[rows], u_refs[slots], piece=pieces[rows], slot=slots + 1,
+                               product=product_index[slots], solve_time_s=solve_times[rows])
+            sent = upto
+
+    def event(k: int, t: float, level: str, text: str) -> None:
         result.events.append((t, level, text))
         if recorder is not None:
+            send(k)
             recorder.log_event(t, text, level)
 
+    step, plant_step, threshold = controller.step, plant.step, scenario.control.threshold
+    batch = recorder.batch if recorder is not None else n_steps + 1
+    x, u = plant.x, products[0].u.copy()
+    slot, done = -1, 0
+    started = time.perf_counter()
     try:
         for k in range(n_steps):
-            t = k * h
-            while slot < len(products) - 1 and t >= ends[slot] - 1e-9:
-                slot, reached, warned = slot + 1, False, False
-                event(t, "INFO", f"slot {slot + 1}: reference is now product {products[slot].name}")
-            product = products[slot]
-            apply_disturbances(plant, scenario.disturbances, feed_steps, t, h, k, event)
-            u, info = controller.control(x, u, product.x, product.u)
-            x = plant.step(u, h).copy()
-            deviation = float(np.max(np.abs(x - product.x) / scale * scale[0]))
-            inside = bool(np.all(np.abs(x - product.x) <= bands[slot]))
-            record = result.slots[slot]
-            record.in_band_h += h if inside else 0.0
-            record.reached_h = (record.reached_h if record.reached_h is not None else t + h) if inside else None
-            if not reached and inside:
-                reached = True
-            elif reached and deviation > scenario.control.threshold and not warned:
-                warned = True
-                event(t + h, "WARN", f"deviation {deviation:.3g} exceeds the threshold "
-                                     f"{scenario.control.threshold:g} while making {product.name}")
-            for name, value in (("x", x), ("u", u), ("x_ref", product.x), ("piece", info.piece),
-                                ("solve", info.solve_time_s)):
-                steps[name].append(value)
-            if recorder is not None:
-                recorder.log_step(k + 1, t + h, x, product.x, u, product.u, piece=info.piece, slot=slot + 1,
-                                  product=spec.products.index(product), solve_time_s=info.solve_time_s)
+            if slot_of[k] != slot:
+                slot = slot_of[k]
+                x_ref, u_ref = x_refs[slot], u_refs[slot]
+                reference = np.vstack([x_ref, bands[slot], weight])
+                watch = np.array([0.0, 0.0, 0.0, threshold])
+                if k:
+                    event(k, k * h, "INFO", f"slot {slot + 1}: reference is now product {products[slot].name}")
+            if disturbed:
+                apply_disturbances(plant, scenario.disturbances, feed_steps, k * h, h, k,
+                                   lambda t, level, text: event(k, t, level, text))
+            u, info = step(x, u, x_ref, u_ref)
+            x = plant_step(u, h)
+            if _account(k, x, u, info.values, reference, trajectory, watch):
+                event(k + 1, (k + 1) * h, "WARN", f"deviation {watch[2]:.3g} exceeds the threshold "
+                                                  f"{threshold:g} while making {products[slot].name}")
+            done = k + 1
+            if done - sent >= batch:
+                send(done)
     except KeyboardInterrupt:
         result.interrupted = True
-        event(len(steps["x"]) * h, "ERROR", "interrupted")
-        result.slots = [s for s in result.slots if s.start_h < len(steps["x"]) * h]
-        if result.slots:
-            result.slots[-1].end_h = len(steps["x"]) * h
+        event(done, done * h, "ERROR", "interrupted")
     result.wall_time_s = time.perf_counter() - started
-    count = len(steps["x"])
-    result.time_h = h * np.arange(1, count + 1)
-    result.x, result.u, result.x_ref = (np.array(steps[n]).reshape(count, -1) for n in ("x", "u", "x_ref"))
-    result.pieces = np.array(steps["piece"], dtype=int)
-    result.solve_time_s = np.array(steps["solve"])
+    send(done)
+    result.time_h = h * np.arange(1, done + 1)
+    result.x, result.u, result.x_ref = X[:done].copy(), U[:done].copy(), x_refs[slot_of[:done]]
+    result.pieces, result.solve_time_s = pieces[:done].astype(int), solve_times[:done].copy()
+    inside = trajectory[:done, nx + nu] == 1.0
+    result.slots = _slot_records(products, ends, bands, slot_of[:done], inside, h, result.interrupted)
     return result
+
+
+def _slot_records(products, ends, bands, slot_of, inside, h, interrupted) -> list[SlotTrack]:
+    """Per slot: hours in band, and the time from which the plant stayed in band to the slot's end.
+
+    An interrupted run keeps the slots begun before it stopped, the last one ending then.
+    """
+    elapsed = len(slot_of) * h
+    records = []
+    for slot, (product, start, end) in enumerate(zip(products, np.r_[0.0, ends[:-1]], ends)):
+        if interrupted and start >= elapsed:
+            break
+        record = SlotTrack(product.name, float(start), float(min(end, elapsed) if interrupted else end),
+                           bands[slot].tolist())
+        steps = np.flatnonzero(slot_of == slot)
+        record.in_band_h = h * float(np.count_nonzero(inside[steps]))
+        if steps.size and inside[steps[-1]]:  # in band at the end: since the first step of the last run in band
+            outside = steps[~inside[steps]]
+            record.reached_h = float((outside[-1] + 2 if outside.size else steps[0] + 1) * h)
+        records.append(record)
+    return records
+
+
+def _account_python(k, x, u, info, reference, trajectory, watch) -> bool:
+    """Row k of the trajectory: x, u, whether x is in the band, the piece and the solve time (`info`
+    holds them at 0 and 2: ``info.values`` of the step); True once per slot when, after the plant
+    reached the band, the deviation max_i |x_i - x_ref,i| weight_i exceeds the threshold.
+
+    `reference` holds the slot's x_ref, band and weight as rows; `watch` its (reached, warned,
+    the deviation when warned, the threshold).  Few arguments: a compiled call costs about 0.1 us
+    for each.
+    """
+    nx = x.shape[0]
+    deviation = 0.0
+    inside = True
+    for i in range(nx):
+        trajectory[k, i] = x[i]
+        error = abs(x[i] - reference[0, i])
+        deviation = max(deviation, error * reference[2, i])
+        inside = inside and error <= reference[1, i]
+    for j in range(u.shape[0]):
+        trajectory[k, nx + j] = u[j]
+    trajectory[k, nx + u.shape[0]] = 1.0 if inside else 0.0
+    trajectory[k, nx + u.shape[0] + 1] = info[0]
+    trajectory[k, nx + u.shape[0] + 2] = info[2]
+    if watch[0] == 0.0:
+        watch[0] = 1.0 if inside else 0.0
+        return False
+    if watch[1] == 0.0 and deviation > watch[3]:
+        watch[1] = 1.0
+        watch[2] = deviation
+        return True
+    return False
+
+
+try:
+    import numba
+
+    _account = numba.njit(cache=True)(_account_python)
+except ImportError:  # numba comes with PPOPT; without it the same loop runs in Python
+    _account = _account_python

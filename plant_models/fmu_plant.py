@@ -167,6 +167,7 @@ class FmuPlant:
         self._y_buf = _buffer([0.0] * len(spec.outputs))
         self._x_view = np.ctypeslib.as_array(self._x_buf)
         self._u_view = np.ctypeslib.as_array(self._u_buf)
+        self._input_names = tuple(spec.input_names)
         self._one_vr = (ctypes.c_uint * 1)()
         self._one_value = (ctypes.c_double * 1)()
 
@@ -241,19 +242,21 @@ class FmuPlant:
 
     def _write(self, vr: ctypes.Array, buf: ctypes.Array, names, values) -> None:
         n = len(buf)
-        for i in range(n):
-            buf[i] = values[i]
-        if not math.isfinite(sum(buf)):  # one test for all; the sum of large finite values may overflow
-            bad = [i for i in range(n) if not math.isfinite(buf[i])]
+        values = values.tolist() if type(values) is np.ndarray else [float(v) for v in values]  # one conversion
+        if len(values) != n:
+            raise PlantStepError(f"{self.path.name}: expected {n} value(s) for {', '.join(names)}, got {len(values)}")
+        if not math.isfinite(sum(values)):  # one test for all; the sum of large finite values may overflow
+            bad = [i for i in range(n) if not math.isfinite(values[i])]
             if bad:
-                raise PlantStepError(f"{self.path.name}: input '{names[bad[0]]}' = {buf[bad[0]]} is not finite")
+                raise PlantStepError(f"{self.path.name}: input '{names[bad[0]]}' = {values[bad[0]]} is not finite")
+        buf[:] = values
         status = self._set_real(self._c, vr, n, buf)
         if status > 1:
             self._fail("SetReal", status)
 
     def set_inputs(self, u) -> None:
         """Set the manipulated inputs u (ordered as the spec's inputs)."""
-        self._write(self._u_vr, self._u_buf, self.spec.input_names, u)
+        self._write(self._u_vr, self._u_buf, self._input_names, u)
 
     def set_disturbances(self, d) -> None:
         """Set the state-disturbance inputs (ordered as the spec's disturbances).
@@ -318,7 +321,7 @@ class FmuPlant:
 
     def step(self, u, h: float) -> np.ndarray:
         """Set the inputs `u`, advance by `h`, and return x(t + h) (see :meth:`do_step`)."""
-        self.set_inputs(u)
+        self._write(self._u_vr, self._u_buf, self._input_names, u)
         return self.do_step(h)
 
     @property

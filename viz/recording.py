@@ -247,11 +247,40 @@ class RunRecorder:
         if self._count == self.batch:
             self.flush()
 
+    def log_steps(self, steps, time_h, x, x_ref, u, u_ref, *, piece, slot, product, solve_time_s) -> None:
+        """Buffer a block of control steps: what :meth:`log_step` takes, one row (or entry) per step.
+
+        For recordings without the plan's economics (``track``); sent in batches as the steps
+        of :meth:`log_step` are.
+        """
+        if self._plan:
+            raise ValueError("log_steps: a recording with the plan's economics takes its steps with log_step")
+        x_part, x_ref_part, u_part, u_ref_part, base = self._row_parts
+        columns = ((x_part, x), (x_ref_part, x_ref), (u_part, u), (u_ref_part, u_ref), (base, piece),
+                   (base + 1, slot), (base + 2, product), (base + 3, np.asarray(solve_time_s) * 1e6))
+        done, total = 0, len(steps)
+        while done < total:
+            i = self._count
+            take = min(self.batch - i, total - done)
+            rows, block = slice(i, i + take), slice(done, done + take)
+            for column, values in columns:
+                self._buffer[rows, column] = values[block]
+            self._steps[rows] = steps[block]
+            self._times[rows] = time_h[block]
+            self._last_time = float(time_h[done + take - 1])
+            self._count = i + take
+            done += take
+            if self._count == self.batch:
+                self.flush()
+
     def log_event(self, time_h: float, text: str, level: str = "INFO") -> None:
-        """An event (reschedule, disturbance, market event) on the sim_time timeline."""
+        """An event (reschedule, disturbance, market event) on the sim_time timeline.
+
+        The buffered steps are not sent first: Rerun orders by the timeline, not by the file
+        (a send costs about 2 ms, a tenth of a cycle's loop when every event forced one).
+        """
         import rerun as rr
 
-        self.flush()  # keep the series up to the event in the file before it
         self.rec.set_time("sim_time", duration=time_h * SECONDS_PER_HOUR)
         self.rec.log("events", rr.TextLog(text, level=level))
 

@@ -356,6 +356,10 @@ class ExplicitMPC:
         info.step_time_s = info.solve_time_s = time.perf_counter() - started
         return u, info
 
+    def step(self, x, u_prev, x_ref, u_ref=None) -> tuple[np.ndarray, ControlInfo]:
+        """The loop's call, as :meth:`FastMPC.step` (here the same as :meth:`control`: new arrays each step)."""
+        return self.control(x, u_prev, x_ref, u_ref)
+
     def _law_in_loop(self, piece: int) -> None:
         """A law :meth:`prepare` did not provide, solved now (an error the summary counts)."""
         self.counts["law_solves_in_loop"] += 1

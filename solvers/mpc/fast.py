@@ -148,6 +148,11 @@ class ControlInfo:
     qp_fallbacks: int = 0
     """QPs of this step that DAQP reported failed and PIQP solved instead (compiled step on DAQP)."""
 
+    @property
+    def values(self) -> np.ndarray:
+        """piece, status (1: solved) and solve_time_s at the places the compiled step's info vector has them."""
+        return np.array([self.piece, 1.0 if self.status == "solved" else 0.0, self.solve_time_s])
+
 
 @dataclass(frozen=True)
 class StepQP:
@@ -386,6 +391,7 @@ class FastMPC:
         self._native = NativeStep(self)
         for piece in self._pieces:
             self._native.add_piece(piece)
+        self.step = self._native.control  # the lean call goes straight to the compiled step from now on
         return self._native
 
     def _reference(self, x_ref) -> np.ndarray:

@@ -187,6 +187,8 @@ class StepInfo:
         self._values = values
         self.inside = True  # set by the caller that located the piece itself
 
+    values = property(lambda self: self._values, doc="The info vector itself (fields `INFO_FIELDS`).")
+
     piece = property(lambda self: int(self._values[0]), doc="PWA piece of the measured (x, u_prev).")
     solve_time_s = property(lambda self: float(self._values[2]), doc="The QP solvers' own time.")
     iterations = property(lambda self: int(self._values[3]), doc="Solver iterations.")
@@ -276,8 +278,8 @@ class NativeStep:
             raise SolverInputError(f"piece: expected an index below {len(mpc.model.A)}, got {piece}")
         self._ready.add(piece)
 
-    def control(self, x, u_prev, reference) -> tuple[np.ndarray, StepInfo]:
-        """u and the info of one step (both buffers the next step overwrites).
+    def control(self, x, u_prev, reference, u_ref=None) -> tuple[np.ndarray, StepInfo]:
+        """u and the info of one step (both buffers the next step overwrites); `u_ref` is not used.
 
         `x`, `u_prev` and `reference` as :meth:`FastMPC.control` takes them (float64 arrays of
         the right shapes go straight to the compiled code; anything else is converted first, or
