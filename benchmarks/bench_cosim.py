@@ -1,9 +1,12 @@
 """The inner loop over one SISO cycle's length (116 h, about 5,800 control steps) on the FMU.
 
 Identification and set-up are timed apart from the loop; after a warm-up run the loop runs
-with the recording on and off in the same run, so the logging overhead is a ratio (issue 6's targets: one full
-cycle in 3 s or less; logging 10 % of the loop or less).  The campaign follows the paper's
-sequence D-E-A-B-C with the hold times of its Table 3 (transition + production per slot).
+with the recording on and off, alternating over rounds (medians), so the logging overhead is a
+ratio.  Targets: one full cycle in 3 s or less (issue 6), 10 us or less per step with the
+recording (issue 17).  The same rounds time the plant alone on the loop's inputs (FmuPlant,
+the floor of a step) and the controller alone on the loop's states, so that a step's time
+splits into plant, controller and the loop with its recording.  The campaign follows the
+paper's sequence D-E-A-B-C with the hold times of its Table 3 (transition + production per slot).
 """
 
 from __future__ import annotations
@@ -45,6 +48,25 @@ def _loop(scenario, model, recorder_path=None):
     return result
 
 
+def _parts(scenario, model, result) -> tuple[float, float]:
+    """Seconds of the plant alone on the loop's inputs, and of the controller alone on its states."""
+    spec, h = scenario.plant, scenario.control.sample_time
+    first = spec.product(scenario.campaign[0].product)
+    with open_plant(spec, x0=first.x, u0=first.u) as plant:
+        started = time.perf_counter()
+        for u in result.u:
+            plant.step(u, h)
+        plant_s = time.perf_counter() - started
+    controller = FastMPC(model.discretize(h), np.column_stack([spec.x_min, spec.x_max]),
+                         np.column_stack([spec.u_min, spec.u_max]), spec.du_max, MPCSettings())
+    controller.prepare()
+    states, inputs = np.vstack([first.x, result.x[:-1]]), np.vstack([first.u, result.u[:-1]])
+    started = time.perf_counter()
+    for x, u_prev, x_ref in zip(states, inputs, result.x_ref):
+        controller.step(x, u_prev, x_ref)
+    return plant_s, time.perf_counter() - started
+
+
 def run() -> dict:
     scenario = load_scenario("siso_paper")
     scenario = dataclasses.replace(scenario, campaign=tuple(CampaignStep(p, h) for p, h in CAMPAIGN))
@@ -53,24 +75,38 @@ def run() -> dict:
         model = identify_plant(scenario, plant).model
     identification = time.perf_counter() - started
     _loop(scenario, model)  # warm-up: compiled kernels, solver set-ups, imports
+    recorded_s, plain_s, plant_s, controller_s, setup_s = [], [], [], [], []
     with tempfile.TemporaryDirectory() as folder:
-        recorded_started = time.perf_counter()
-        recorded = _loop(scenario, model, Path(folder) / "cycle.rrd")
-        recorded_wall = time.perf_counter() - recorded_started
-        size = (Path(folder) / "cycle.rrd").stat().st_size
-    plain_started = time.perf_counter()
-    plain = _loop(scenario, model)
-    plain_wall = time.perf_counter() - plain_started
+        for round_ in range(ROUNDS):
+            started = time.perf_counter()
+            recorded = _loop(scenario, model, Path(folder) / f"cycle{round_}.rrd")
+            setup_s.append(time.perf_counter() - started - recorded.wall_time_s)
+            recorded_s.append(recorded.wall_time_s)
+            plain_s.append(_loop(scenario, model).wall_time_s)
+            plant_alone, controller_alone = _parts(scenario, model, recorded)
+            plant_s.append(plant_alone)
+            controller_s.append(controller_alone)
+        size = (Path(folder) / "cycle0.rrd").stat().st_size
+    steps = len(recorded.time_h)
+    loop, bare = float(np.median(recorded_s)), float(np.median(plain_s))
+    per_step = {name: float(np.median(values)) / steps * 1e6 for name, values in
+                (("loop_with_recording", recorded_s), ("loop_without_recording", plain_s), ("plant_alone", plant_s),
+                 ("controller_alone", controller_s))}
     hours = float(recorded.time_h[-1])
     return {
-        "steps": int(len(recorded.time_h)), "simulated_h": hours,
+        "steps": steps, "simulated_h": hours, "rounds": ROUNDS,
         "identification_s": identification,
-        "loop_with_recording_s": recorded.wall_time_s, "loop_without_recording_s": plain.wall_time_s,
-        "including_setup_with_recording_s": recorded_wall, "including_setup_without_recording_s": plain_wall,
-        "simulated_h_per_wall_s": hours / recorded.wall_time_s,
-        "logging_overhead_fraction": recorded.wall_time_s / plain.wall_time_s - 1,
+        "loop_with_recording_s": loop, "loop_without_recording_s": bare,
+        "loop_with_recording_all_s": recorded_s, "loop_without_recording_all_s": plain_s,
+        "setup_and_close_with_recording_s": float(np.median(setup_s)),
+        "us_per_step": per_step,
+        "loop_rest_us_per_step": per_step["loop_with_recording"] - per_step["plant_alone"]
+        - per_step["controller_alone"],
+        "simulated_h_per_wall_s": hours / loop,
+        "logging_overhead_fraction": loop / bare - 1,
         "recording_bytes": size, "slots_reached": [slot.reached for slot in recorded.slots],
-        "target_cycle_s": 3.0, "meets_target": recorded.wall_time_s <= 3.0,
+        "target_cycle_s": 3.0, "meets_target": loop <= 3.0,
+        "target_us_per_step": 10.0, "meets_step_target": per_step["loop_with_recording"] <= 10.0,
     }
 
 

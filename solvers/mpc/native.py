@@ -67,7 +67,7 @@ def library_path(out_dir: str | Path | None = None) -> Path:
         When a tool or header is missing, naming it (and the way to install it).
     """
     out_dir = Path(out_dir) if out_dir is not None else default_native_dir()
-    versions = {name: metadata.version(name) for name in ("piqp", "daqp")}
+    versions = {name: metadata.version(name) for name in ("piqp", "daqp", "numpy")}
     digest = hashlib.sha256(f"{versions} {sys.version}".encode())
     for name in SOURCES:
         digest.update((SOURCE_DIR / name).read_bytes())
@@ -92,7 +92,8 @@ def _build(out_dir: Path, versions: dict[str, str], library: Path) -> None:
     print(f"building the compiled MPC step into {library.parent} (once, about 30 s)", file=sys.stderr)
     with tempfile.TemporaryDirectory(dir=out_dir) as scratch:
         _run([cmake, "-S", str(SOURCE_DIR), "-B", scratch, f"-DPIQP_INCLUDE_DIR={include}",
-              f"-DDAQP_SOURCE_DIR={daqp}", f"-DPython3_EXECUTABLE={sys.executable}"], "configure")
+              f"-DDAQP_SOURCE_DIR={daqp}", f"-DNUMPY_INCLUDE_DIR={np.get_include()}",
+              f"-DPython3_EXECUTABLE={sys.executable}"], "configure")
         _run([cmake, "--build", scratch], "build")
         (built,) = Path(scratch).glob("_fastmpc*.so")
         library.parent.mkdir(exist_ok=True)

@@ -1,5 +1,6 @@
 # The compiled FastMPC step, a Python extension module (_fastmpc): PIQP header-only on Eigen 3, and
-# DAQP's C sources, both from the source distributions of the installed piqp and daqp versions.
+# DAQP's C sources, both from the source distributions of the installed piqp and daqp versions;
+# NumPy's C API for reading the step's arrays.
 # Built by solvers/mpc/native.py.
 cmake_minimum_required(VERSION 3.18)
 project(fastmpc C CXX)
@@ -19,6 +20,6 @@ target_compile_definitions(daqp_static PUBLIC PROFILING)
 target_compile_options(daqp_static PRIVATE -O3)
 target_link_libraries(daqp_static PRIVATE m)
 Python3_add_library(_fastmpc MODULE WITH_SOABI fast_step.cpp)
-target_include_directories(_fastmpc PRIVATE ${PIQP_INCLUDE_DIR})
+target_include_directories(_fastmpc PRIVATE ${PIQP_INCLUDE_DIR} ${NUMPY_INCLUDE_DIR})
 target_link_libraries(_fastmpc PRIVATE Eigen3::Eigen daqp_static)
 target_compile_options(_fastmpc PRIVATE -march=native)

@@ -12,6 +12,8 @@
 
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
+#include <numpy/arrayobject.h>
 
 #include <piqp/piqp.hpp>
 
@@ -473,8 +475,21 @@ int control_step(Controller* m, int ref_rows, int piece_in) {
 }
 
 // Reads a float64 array of shape (n,), or (rows, n) when max_rows > 0, into out (at most max_rows
-// rows, row-major).  Returns the rows read, or -1 with a Python exception set.
+// rows, row-major).  Returns the rows read, or -1 with a Python exception set.  A C-contiguous
+// float64 NumPy array is read directly (a tenth of the buffer protocol's cost); anything else
+// through the buffer protocol.
 Py_ssize_t read_rows(PyObject* object, Py_ssize_t n, Py_ssize_t max_rows, double* out, const char* name) {
+    if (PyArray_Check(object)) {
+        auto* array = reinterpret_cast<PyArrayObject*>(object);
+        const int ndim = PyArray_NDIM(array);
+        const npy_intp* shape = PyArray_DIMS(array);
+        if (PyArray_TYPE(array) == NPY_DOUBLE && PyArray_IS_C_CONTIGUOUS(array) &&
+            ((ndim == 1 && shape[0] == n) || (ndim == 2 && shape[0] >= 1 && shape[1] == n && max_rows > 0))) {
+            const Py_ssize_t rows = ndim == 1 ? 1 : std::min(Py_ssize_t(shape[0]), max_rows);
+            std::copy_n(static_cast<const double*>(PyArray_DATA(array)), rows * n, out);
+            return rows;
+        }
+    }
     Py_buffer view;
     if (PyObject_GetBuffer(object, &view, PyBUF_RECORDS_RO) != 0) return -1;
     const char* format = view.format ? view.format : "B";
@@ -535,4 +550,7 @@ void fastmpc_destroy(void* handle) { delete static_cast<Controller*>(handle); }
 
 }  // extern "C"
 
-PyMODINIT_FUNC PyInit__fastmpc(void) { return PyModule_Create(&module); }
+PyMODINIT_FUNC PyInit__fastmpc(void) {
+    import_array();  // NumPy's C API (returns NULL with the error set when it cannot be loaded)
+    return PyModule_Create(&module);
+}
