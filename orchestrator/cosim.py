@@ -200,15 +200,17 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
     step, plant_step, threshold = controller.step, plant.step, scenario.control.threshold
     batch = recorder.batch if recorder is not None else n_steps + 1
     x, u = plant.x, products[0].u.copy()
-    slot, done = -1, 0
+    changes = [int(k) for k in np.flatnonzero(np.diff(slot_of)) + 1] + [n_steps]  # steps where a new slot starts
+    slot, next_change, done = 0, 0, 0
     started = time.perf_counter()
     try:
         for k in range(n_steps):
-            if slot_of[k] != slot:
-                slot = slot_of[k]
+            if k == next_change:
+                slot, next_change = int(slot_of[k]), changes.pop(0)
                 x_ref, u_ref = x_refs[slot], u_refs[slot]
-                reference = np.vstack([x_ref, bands[slot], weight])
-                watch = np.array([0.0, 0.0, 0.0, threshold])
+                reference = np.zeros((4, max(len(x_ref), 4)))  # x_ref, band, weight; the watch (see _account)
+                reference[:3, :len(x_ref)] = x_ref, bands[slot], weight
+                reference[3, 3] = threshold
                 if k:
                     event(k, k * h, "INFO", f"slot {slot + 1}: reference is now product {products[slot].name}")
             if disturbed:
@@ -216,8 +218,8 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
                                    lambda t, level, text: event(k, t, level, text))
             u, info = step(x, u, x_ref, u_ref)
             x = plant_step(u, h)
-            if _account(k, x, u, info.values, reference, trajectory, watch):
-                event(k + 1, (k + 1) * h, "WARN", f"deviation {watch[2]:.3g} exceeds the threshold "
+            if _account(k, x, u, info.values, reference, trajectory):
+                event(k + 1, (k + 1) * h, "WARN", f"deviation {reference[3, 2]:.3g} exceeds the threshold "
                                                   f"{threshold:g} while making {products[slot].name}")
             done = k + 1
             if done - sent >= batch:
@@ -256,15 +258,16 @@ def _slot_records(products, ends, bands, slot_of, inside, h, interrupted) -> lis
     return records
 
 
-def _account_python(k, x, u, info, reference, trajectory, watch) -> bool:
+def _account_python(k, x, u, info, reference, trajectory) -> bool:
     """Row k of the trajectory: x, u, whether x is in the band, the piece and the solve time (`info`
     holds them at 0 and 2: ``info.values`` of the step); True once per slot when, after the plant
     reached the band, the deviation max_i |x_i - x_ref,i| weight_i exceeds the threshold.
 
-    `reference` holds the slot's x_ref, band and weight as rows; `watch` its (reached, warned,
-    the deviation when warned, the threshold).  Few arguments: a compiled call costs about 0.1 us
-    for each.
+    `reference` holds the slot's x_ref, band and weight as rows, and in its fourth row the watch:
+    (reached, warned, the deviation when warned, the threshold).  Few arguments: a compiled call
+    costs about 0.1 us for each.
     """
+    watch = reference[3]
     nx = x.shape[0]
     deviation = 0.0
     inside = True
