@@ -91,7 +91,8 @@ def inner_controller(kind: str, scenario, model, *, cache_dir=None):
         controller = ExplicitMPC(*bounds, EXPLICIT_SETTINGS)
         controller.prepare(cache_dir=Path(cache_dir or default_cache_dir()) / "explicit", workers=os.cpu_count() or 1)
         return controller
-    controller = FastMPC(*bounds, MPCSettings(horizon=scenario.control.horizon, backend=scenario.control.backend))
+    controller = FastMPC(*bounds, MPCSettings(horizon=scenario.control.horizon, backend=scenario.control.backend,
+                                              qp_solver=scenario.control.qp_solver))
     controller.prepare()
     return controller
 

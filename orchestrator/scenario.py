@@ -13,6 +13,8 @@ from pathlib import Path
 
 from plant_models import PlantSpec, SpecError, builtin_plants, builtin_spec, load_spec
 from plant_models.tomlcheck import TomlTable, read_toml
+from solvers.mpc.fast import BACKENDS as MPC_BACKENDS
+from solvers.mpc.fast import QP_SOLVERS
 
 from .errors import UserError
 
@@ -29,7 +31,6 @@ DEFAULT_MAX_PIECES = 1000
 #: Cells per state of the default partition (states only: inputs usually enter nearly affinely).
 DEFAULT_CELLS_PER_STATE = 4
 DEFAULT_SCENARIO = "siso_paper"
-MPC_BACKENDS = ("native", "piqp", "qpsolvers")
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,8 @@ class ControlSettings:
     """Prediction horizon N of the inner loop."""
     backend: str = "native"
     """How FastMPC steps: ``"native"`` (compiled), ``"piqp"`` (from Python) or ``"qpsolvers"``."""
+    qp_solver: str = "daqp"
+    """The compiled step's QP solver: ``"daqp"`` (PIQP when DAQP reports failure) or ``"piqp"``."""
 
 
 @dataclass(frozen=True)
@@ -277,10 +280,12 @@ def scenario_from_data(data: dict, path: Path) -> Scenario:
                               threshold=control_table.number("threshold", 0.08, positive=True),
                               horizon=control_table.integer("horizon", 20, minimum=1, maximum=MAX_HORIZON,
                                                             why="the condensed QP grows as N^2 (the paper uses 20)"),
-                              backend=control_table.string("backend", "native"))
-    if control.backend not in MPC_BACKENDS:
-        raise SpecError(f"{control_table.where}.backend: expected one of {', '.join(MPC_BACKENDS)}, "
-                        f"got '{control.backend}'")
+                              backend=control_table.string("backend", "native"),
+                              qp_solver=control_table.string("qp_solver", "daqp"))
+    for name, allowed in (("backend", MPC_BACKENDS), ("qp_solver", sorted(QP_SOLVERS))):
+        if getattr(control, name) not in allowed:
+            raise SpecError(f"{control_table.where}.{name}: expected one of {', '.join(allowed)}, "
+                            f"got '{getattr(control, name)}'")
     control_table.finish()
     simulation_table = root.table("simulation")
     initial = simulation_table.string("initial_product")

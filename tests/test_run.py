@@ -193,15 +193,16 @@ def test_interrupted_run_leaves_a_readable_recording(tmp_path, mimo_setup):
 
 def test_the_scenario_chooses_how_fast_mpc_steps(tmp_path, mimo_setup):
     scenario, model, _ = mimo_setup
-    assert inner_controller("fast", scenario, model).settings.backend == "native"
-    path = tmp_path / "python_mpc.toml"
-    path.write_text('[scenario]\nname = "python_mpc"\nbase = "mimo_paper"\n\n[control]\nbackend = "piqp"\n')
-    python_scenario = load_scenario(path)
-    controller = inner_controller("fast", python_scenario, model)
-    assert controller.settings.backend == "piqp"
+    default = inner_controller("fast", scenario, model).settings
+    assert (default.backend, default.qp_solver) == ("native", "daqp")
     start, target = (scenario.plant.product(p) for p in ("C", "A"))
-    u, info = controller.control(start.x, start.u, target.x)
-    assert info.status == "solved" and np.all(np.isfinite(u))
+    for table, chosen in (('backend = "piqp"', ("piqp", "daqp")), ('qp_solver = "piqp"', ("native", "piqp"))):
+        path = tmp_path / "chosen.toml"
+        path.write_text(f'[scenario]\nname = "chosen"\nbase = "mimo_paper"\n\n[control]\n{table}\n')
+        controller = inner_controller("fast", load_scenario(path), model)
+        assert (controller.settings.backend, controller.settings.qp_solver) == chosen
+        u, info = controller.control(start.x, start.u, target.x)
+        assert info.status == "solved" and np.all(np.isfinite(u))
 
 
 def test_two_cycles_continue_from_the_plant(tmp_path, mimo_setup):
@@ -224,6 +225,8 @@ def test_two_cycles_continue_from_the_plant(tmp_path, mimo_setup):
     (lambda s: s.replace("[control]", "[control]\nthreshhold = 0.1"), "did you mean 'threshold'"),
     (lambda s: s.replace("[control]", '[control]\nbackend = "osqp"'),
      "control.backend: expected one of native, piqp, qpsolvers, got 'osqp'"),
+    (lambda s: s.replace("[control]", '[control]\nqp_solver = "osqp"'),
+     "control.qp_solver: expected one of daqp, piqp, got 'osqp'"),
 ])
 @pytest.mark.hostile
 def test_bad_run_input(tmp_path, edit, message):

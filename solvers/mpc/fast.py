@@ -35,7 +35,12 @@ import numpy as np
 from ..errors import SolverInputError
 from ..pwa.model import DiscretePWA
 
-__all__ = ["MPCSettings", "ControlInfo", "FastMPC", "StepQP"]
+__all__ = ["BACKENDS", "QP_SOLVERS", "MPCSettings", "ControlInfo", "FastMPC", "StepQP"]
+
+#: How FastMPC steps (``MPCSettings.backend``).
+BACKENDS = ("native", "piqp", "qpsolvers")
+#: The compiled step's QP solvers (``MPCSettings.qp_solver``), in the order of their codes there.
+QP_SOLVERS = ("piqp", "daqp")
 
 
 @dataclass(frozen=True)
@@ -106,14 +111,14 @@ class MPCSettings:
             raise SolverInputError(f"state_constraint_stride: expected an integer >= 1, got {self.state_constraint_stride}")
         if self.terminal not in ("dare", "stage"):
             raise SolverInputError(f"terminal: expected 'dare' or 'stage', got {self.terminal!r}")
-        if self.backend not in ("native", "piqp", "qpsolvers"):
+        if self.backend not in BACKENDS:
             raise SolverInputError(f"backend: expected 'native', 'piqp' or 'qpsolvers', got {self.backend!r}")
         if self.mode not in ("local", "ltv"):
             raise SolverInputError(f"mode: expected 'local' or 'ltv', got {self.mode!r}")
         for name in ("tolerance", "daqp_tolerance"):
             if not 0 < getattr(self, name) < 1:
                 raise SolverInputError(f"{name}: expected a number in (0, 1), got {getattr(self, name)}")
-        if self.qp_solver not in ("daqp", "piqp"):
+        if self.qp_solver not in QP_SOLVERS:
             raise SolverInputError(f"qp_solver: expected 'daqp' or 'piqp', got {self.qp_solver!r}")
         if not self.slack_penalty > 0:
             raise SolverInputError(f"slack_penalty: expected a positive number, got {self.slack_penalty}")
