@@ -254,7 +254,7 @@ def _cmd_track(args: argparse.Namespace) -> int:
 
     from .cosim import track_campaign
     from .identification import identify_plant
-    from .run import explicit_summary_line, inner_controller
+    from .run import controller_line, explicit_summary_line, inner_controller
 
     scenario = load_scenario(args.scenario)
     spec = scenario.plant
@@ -286,7 +286,8 @@ def _cmd_track(args: argparse.Namespace) -> int:
     for t, level, text in result.events:
         if level != "INFO":
             print(f"  {t:8.3f} h  {level:<5} {text}")
-    print(f"  controller solve time: median {np.median(result.solve_time_s) * 1e6:.0f} us; recording: {save}")
+    print(f"  controller solve time: median {np.median(result.solve_time_s) * 1e6:.3g} us; recording: {save}")
+    print(controller_line(result.controller))
     inner = controller.summary() if isinstance(controller, ExplicitMPC) else None
     if inner is not None:
         print(explicit_summary_line(inner))
@@ -295,7 +296,7 @@ def _cmd_track(args: argparse.Namespace) -> int:
                    "wall_time_s": result.wall_time_s, "interrupted": result.interrupted,
                    "slots": [{**dataclasses.asdict(slot), "reached": slot.reached} for slot in result.slots],
                    "events": [{"time_h": t, "level": level, "text": text} for t, level, text in result.events],
-                   "recording": str(save), "explicit_mpc": inner}
+                   "recording": str(save), "controller": result.controller, "explicit_mpc": inner}
         write_atomically(args.json, lambda handle: json.dump(summary, handle, indent=2))
     return 130 if result.interrupted else 0
 
@@ -353,7 +354,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .plant_check import plant_check
     from solvers.mpc import ExplicitMPC
 
-    from .run import explicit_summary_line, inner_controller, realized_lines, run_cycles, schedule_markdown
+    from .run import controller_line, explicit_summary_line, inner_controller, realized_lines, run_cycles, schedule_markdown
 
     scenario = load_scenario(args.scenario)
     if scenario.scheduling is None:
@@ -402,6 +403,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if level != "INFO":
             print(f"  {t:9.3f} h  {level:<5} {text}")
     print(f"  reschedules: {len(result.reschedules)}; largest deviation {result.max_deviation:.3g}; recording: {save}")
+    print(controller_line(result.controller))
     inner = controller.summary() if isinstance(controller, ExplicitMPC) else None
     if inner is not None:
         print(explicit_summary_line(inner))
@@ -413,7 +415,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                    "made": result.made, "realized": result.realized, "max_deviation": result.max_deviation,
                    "error": result.error, "interrupted": result.interrupted,
                    "events": [{"time_h": t, "level": level, "text": text} for t, level, text in result.events],
-                   "recording": str(save), "explicit_mpc": inner}
+                   "recording": str(save), "controller": result.controller, "explicit_mpc": inner}
         write_atomically(args.json, lambda handle: json.dump(jsonable(summary), handle, indent=1))
     if result.error:
         print(f"error: {result.error}", file=sys.stderr)

@@ -77,6 +77,8 @@ class TrackResult:
     """True when Ctrl-C ended the run early (everything up to then is kept)."""
     wall_time_s: float = 0.0
     """Wall time of the loop."""
+    controller: dict = field(default_factory=dict)
+    """The controller's steps, fallbacks (the previous input applied) and QP fallbacks (DAQP failed, PIQP solved)."""
 
 
 def product_band(scenario: Scenario, x_ss: np.ndarray) -> np.ndarray:
@@ -173,9 +175,10 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
     scale = spec.x_max - spec.x_min
     weight = scale[0] / scale  # the deviation is measured in units of the first state's range
     nx, nu = len(scale), len(u_refs[0])
-    trajectory = np.zeros((n_steps, nx + nu + 3))  # per step: x(t_k+1), u over the step, in band (1/0), piece, solve time
+    # per step: x(t_k+1), u over the step, in band (1/0), piece, solve time, fallback (1/0), QP fallbacks
+    trajectory = np.zeros((n_steps, nx + nu + 5))
     X, U = trajectory[:, :nx], trajectory[:, nx:nx + nu]
-    pieces, solve_times = trajectory[:, -2], trajectory[:, -1]
+    pieces, solve_times = trajectory[:, nx + nu + 1], trajectory[:, nx + nu + 2]
     result = TrackResult(time_h=np.empty(0), x=np.empty(0), u=np.empty(0), x_ref=np.empty(0), pieces=np.empty(0),
                          solve_time_s=np.empty(0))
     feed_steps = pending_steps(scenario, plant)
@@ -233,6 +236,7 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
     result.x, result.u, result.x_ref = X[:done].copy(), U[:done].copy(), x_refs[slot_of[:done]]
     result.pieces, result.solve_time_s = pieces[:done].astype(int), solve_times[:done].copy()
     inside = trajectory[:done, nx + nu] == 1.0
+    result.controller = controller_counts(trajectory[:done, nx + nu + 3], trajectory[:done, nx + nu + 4])
     result.slots = _slot_records(products, ends, bands, slot_of[:done], inside, h, result.interrupted)
     return result
 
@@ -258,10 +262,17 @@ def _slot_records(products, ends, bands, slot_of, inside, h, interrupted) -> lis
     return records
 
 
+def controller_counts(fallbacks, qp_fallbacks) -> dict:
+    """Steps, fallbacks (the previous input applied) and QP fallbacks (DAQP failed, PIQP solved) of a run."""
+    return {"steps": int(len(fallbacks)), "fallbacks": int(np.count_nonzero(fallbacks)),
+            "qp_fallbacks": int(np.sum(qp_fallbacks))}
+
+
 def _account_python(k, x, u, info, reference, trajectory) -> bool:
-    """Row k of the trajectory: x, u, whether x is in the band, the piece and the solve time (`info`
-    holds them at 0 and 2: ``info.values`` of the step); True once per slot when, after the plant
-    reached the band, the deviation max_i |x_i - x_ref,i| weight_i exceeds the threshold.
+    """Row k of the trajectory: x, u, whether x is in the band, and from the step's info vector
+    (``info.values``, fields ``INFO_FIELDS``) the piece, solve time, fallback and QP fallbacks;
+    True once per slot when, after the plant reached the band, the deviation
+    max_i |x_i - x_ref,i| weight_i exceeds the threshold.
 
     `reference` holds the slot's x_ref, band and weight as rows, and in its fourth row the watch:
     (reached, warned, the deviation when warned, the threshold).  Few arguments: a compiled call
@@ -281,6 +292,8 @@ def _account_python(k, x, u, info, reference, trajectory) -> bool:
     trajectory[k, nx + u.shape[0]] = 1.0 if inside else 0.0
     trajectory[k, nx + u.shape[0] + 1] = info[0]
     trajectory[k, nx + u.shape[0] + 2] = info[2]
+    trajectory[k, nx + u.shape[0] + 3] = info[6]
+    trajectory[k, nx + u.shape[0] + 4] = info[12]
     if watch[0] == 0.0:
         watch[0] = 1.0 if inside else 0.0
         return False

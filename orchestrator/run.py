@@ -26,13 +26,13 @@ from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 from solvers.pwa import PWAModel
 from solvers.scheduling import MILPSettings, PlanEconomics, Schedule, SchedulingProblem, realized_accounting, replan
 
-from .cosim import apply_disturbances, pending_steps
+from .cosim import apply_disturbances, controller_counts, pending_steps
 from .errors import one_line
 from .reference import PlanReference
 from .scenario import Scenario
 
 __all__ = ["RunResult", "run_cycles", "schedule_markdown", "inner_controller", "realized_lines", "EXPLICIT_SETTINGS",
-           "explicit_summary_line"]
+           "explicit_summary_line", "controller_line"]
 
 
 @dataclass
@@ -66,6 +66,8 @@ class RunResult:
     wall_time_s: float = 0.0
     plan_time_s: float = 0.0
     """Wall time spent re-planning (the outer loop) inside the run."""
+    controller: dict = field(default_factory=dict)
+    """The controller's steps, fallbacks (the previous input applied) and QP fallbacks (DAQP failed, PIQP solved)."""
 
 
 #: The explicit MPC's settings (N = 4, Nc = 2: every law of the paper's cases offline within a
@@ -95,6 +97,13 @@ def inner_controller(kind: str, scenario, model, *, cache_dir=None):
                                               qp_solver=scenario.control.qp_solver))
     controller.prepare()
     return controller
+
+
+def controller_line(counts: dict) -> str:
+    """One line of a run's controller counts (``RunResult.controller``, ``TrackResult.controller``)."""
+    level = "  ERROR" if counts["fallbacks"] else " "
+    return (f"{level} controller: {counts['steps']} steps, {counts['fallbacks']} with the previous input (no QP "
+            f"solution), {counts['qp_fallbacks']} QPs solved by PIQP after DAQP reported failure")
 
 
 def explicit_summary_line(summary: dict) -> str:
@@ -164,7 +173,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     economics = {p.name: p for p in problem.products}
     market = sorted(scenario.market_events, key=lambda e: e.time)
     feed_steps = pending_steps(scenario, plant)
-    xs, us, refs, labels = [], [], [], []
+    xs, us, refs, labels, fallbacks = [], [], [], [], []
     amounts = np.zeros((2, len(names)))  # on-spec and planned amounts per product so far in the cycle
     started = time.perf_counter()
 
@@ -232,6 +241,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                 apply_disturbances(plant, scenario.disturbances, feed_steps, t, h, k, event)
                 j, window = plan.at(k, horizon)
                 u, info = controller.control(x, u, window, plan.u_ref[j])
+                fallbacks.append((info.fallback is not None, info.qp_fallbacks))
                 x = plant.step(u, h).copy()
                 # the step [t, t + h) belongs to the plan's slot at t; it is on spec when x(t + h) is in that band
                 p_index, producing = int(plan.product_index[j]), bool(plan.producing[j])
@@ -272,6 +282,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
         result.error = one_line(error)
         event(k * h, "ERROR", f"run stopped: {result.error}")
     result.wall_time_s = time.perf_counter() - started
+    result.controller = controller_counts(*np.array(fallbacks, dtype=float).reshape(-1, 2).T)
     n = len(xs)
     result.time_h = h * np.arange(1, n + 1)
     result.x, result.u, result.x_ref = (np.array(v).reshape(n, -1) for v in (xs, us, refs))

@@ -282,10 +282,10 @@ def scenario_from_data(data: dict, path: Path) -> Scenario:
                                                             why="the condensed QP grows as N^2 (the paper uses 20)"),
                               backend=control_table.string("backend", "native"),
                               qp_solver=control_table.string("qp_solver", "daqp"))
-    for name, allowed in (("backend", MPC_BACKENDS), ("qp_solver", sorted(QP_SOLVERS))):
-        if getattr(control, name) not in allowed:
-            raise SpecError(f"{control_table.where}.{name}: expected one of {', '.join(allowed)}, "
-                            f"got '{getattr(control, name)}'")
+    for key, allowed in (("backend", MPC_BACKENDS), ("qp_solver", sorted(QP_SOLVERS))):
+        if getattr(control, key) not in allowed:
+            raise SpecError(f"{control_table.where}.{key}: expected one of {', '.join(allowed)}, "
+                            f"got '{getattr(control, key)}'")
     control_table.finish()
     simulation_table = root.table("simulation")
     initial = simulation_table.string("initial_product")

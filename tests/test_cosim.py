@@ -27,14 +27,24 @@ def _scenario(tmp_path, extra=""):
     return load_scenario(path)
 
 
-def _track(scenario, tmp_path, recorder=None):
+def _track(scenario, tmp_path, recorder=None, settings=MPCSettings()):
     spec = scenario.plant
     first = spec.product(scenario.campaign[0].product)
     with open_plant(spec, x0=first.x, u0=first.u) as plant:
         model = identify_plant(scenario, plant, cache_dir=tmp_path / "pwa").model
         controller = FastMPC(model.discretize(scenario.control.sample_time), np.column_stack([spec.x_min, spec.x_max]),
-                             np.column_stack([spec.u_min, spec.u_max]), spec.du_max, MPCSettings())
+                             np.column_stack([spec.u_min, spec.u_max]), spec.du_max, settings)
         return track_campaign(scenario, plant, controller, recorder=recorder)
+
+
+def test_the_controller_s_fallbacks_are_counted(tmp_path):
+    """DAQP held to 3 iterations fails on the transitions (PIQP solves those QPs); PIQP held to one fails outright."""
+    scenario = _scenario(tmp_path)
+    rescued = _track(scenario, tmp_path, settings=MPCSettings(daqp_max_iter=3))
+    assert rescued.controller["qp_fallbacks"] > 0 and rescued.controller["fallbacks"] == 0
+    assert [slot.reached for slot in rescued.slots] == [slot.reached for slot in _track(scenario, tmp_path).slots]
+    failing = _track(scenario, tmp_path, settings=MPCSettings(qp_solver="piqp", max_iter=1))
+    assert failing.controller["fallbacks"] == failing.controller["steps"] == len(failing.time_h)
 
 
 PULSE = '''
@@ -92,8 +102,10 @@ def test_track_command(tmp_path):
                              "--json", tmp_path / "m.json"], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert "slot 2 (A, 0.2-0.6 h): in band from" in result.stdout and (tmp_path / "m.rrd").is_file()
-    slots = json.loads((tmp_path / "m.json").read_text())["slots"]
-    assert [(s["product"], s["reached"]) for s in slots] == [("C", True), ("A", True), ("B", True)]
+    data = json.loads((tmp_path / "m.json").read_text())
+    assert [(s["product"], s["reached"]) for s in data["slots"]] == [("C", True), ("A", True), ("B", True)]
+    assert data["controller"]["fallbacks"] == 0 and data["controller"]["qp_fallbacks"] == 0
+    assert data["controller"]["steps"] == data["steps"]
     bad = subprocess.run([sys.executable, "-m", "orchestrator", "track", "--save", tmp_path], capture_output=True,
                          text=True, timeout=120)
     assert bad.returncode == 2 and "is a directory" in bad.stderr

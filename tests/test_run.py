@@ -65,6 +65,7 @@ def test_run_siso_disturbances(tmp_path, scenario, reschedules, delivery, contro
     for replanned in data["reschedules"]:  # the re-plan was checked on the plant from the measured state
         assert replanned["plant_check"]["confirmed"]
     assert data["realized"]["worst_delivery"] >= delivery
+    assert data["controller"] == {"steps": 5826, "fallbacks": 0, "qp_fallbacks": 0}
     if controller == "explicit":
         assert data["explicit_mpc"]["fallbacks"] == 0 and data["explicit_mpc"]["law_solves_in_loop"] == 0
 

@@ -35,12 +35,15 @@ import numpy as np
 from ..errors import SolverInputError
 from ..pwa.model import DiscretePWA
 
-__all__ = ["BACKENDS", "QP_SOLVERS", "MPCSettings", "ControlInfo", "FastMPC", "StepQP"]
+__all__ = ["BACKENDS", "INFO_FIELDS", "QP_SOLVERS", "MPCSettings", "ControlInfo", "FastMPC", "StepQP"]
 
 #: How FastMPC steps (``MPCSettings.backend``).
 BACKENDS = ("native", "piqp", "qpsolvers")
 #: The compiled step's QP solvers (``MPCSettings.qp_solver``), in the order of their codes there.
 QP_SOLVERS = ("piqp", "daqp")
+#: The fields of a step's info vector (the compiled step's layout; ``ControlInfo.values``).
+INFO_FIELDS = ("piece", "status", "solve_time", "iterations", "slack", "outside", "fallback", "full_qp", "qps",
+               "update_time", "step_time", "solver", "qp_fallbacks")
 
 
 @dataclass(frozen=True)
@@ -155,8 +158,11 @@ class ControlInfo:
 
     @property
     def values(self) -> np.ndarray:
-        """piece, status (1: solved) and solve_time_s at the places the compiled step's info vector has them."""
-        return np.array([self.piece, 1.0 if self.status == "solved" else 0.0, self.solve_time_s])
+        """These values as an info vector (fields `INFO_FIELDS`; status 1: solved, else 0; qps, update
+        time and solver 0)."""
+        return np.array([self.piece, 1.0 if self.status == "solved" else 0.0, self.solve_time_s, self.iterations,
+                         self.slack, float(self.outside_domain), float(self.fallback is not None), float(self.full_qp),
+                         0.0, 0.0, self.step_time_s, 0.0, self.qp_fallbacks])
 
 
 @dataclass(frozen=True)

@@ -31,14 +31,12 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SolverFailure, SolverInputError
-from .fast import QP_SOLVERS, ControlInfo
+from .fast import INFO_FIELDS, QP_SOLVERS, ControlInfo
 
 __all__ = ["NativeBuildError", "NativeStep", "StepInfo", "library_path"]
 
 SOURCE_DIR = Path(__file__).with_name("native")
 SOURCES = ("fast_step.cpp", "CMakeLists.txt")
-INFO_FIELDS = ("piece", "status", "solve_time", "iterations", "slack", "outside", "fallback", "full_qp", "qps",
-               "update_time", "step_time", "solver", "qp_fallbacks")
 #: DAQP's exit flags (its constants.h) by value.
 DAQP_EXIT_FLAGS = {5: "feasible", 4: "optimal (inexact)", 3: "constrained point", 2: "soft optimal", 1: "optimal",
                    -1: "infeasible", -2: "cycling", -3: "unbounded", -4: "iteration limit", -5: "nonconvex",
