@@ -4,8 +4,9 @@ Per case, the QPs are those of the paper's two transitions under FastMPC (N = 20
 settings, bias estimate on), taken from the closed loop on the FMU (``FastMPC.step_qp``).  In
 one run, in interleaved rounds, every contender solves every step's QP:
 
-- FastMPC's compiled step on DAQP (the default) and on PIQP: the whole control step (bias
-  update, piece location, QP vectors, screening, solve, input), called as a user calls it;
+- FastMPC's compiled step on DAQP (the default; also without the state-bound screening) and on
+  PIQP: the whole control step (bias update, piece location, QP vectors, screening, solve,
+  input), through ``control()`` as a user calls it;
 - from Python, each set up once per piece and warm-started, given the step's vectors ready-made
   (so only their update and solve is timed): DAQP (``daqp.Model``), ProxSuite's dense ProxQP,
   PIQP's own API (``piqp.DenseSolver``) and OSQP (tight tolerances, polishing);
@@ -206,6 +207,8 @@ def peer_study(name: str, rounds: int = ROUNDS) -> dict:
     reference = FastMPC(discrete, *bounds, MPCSettings(backend="piqp"))
     exact = [reference.input_from(z, step[1]) for z, step in zip(_exact_solutions(qps), steps)]
     controllers = {"FastMPC compiled step, DAQP (default)": FastMPC(discrete, *bounds, MPCSettings()),
+                   "FastMPC compiled step, DAQP, no state-bound screening":
+                       FastMPC(discrete, *bounds, MPCSettings(screen_state_bounds=False)),
                    "FastMPC compiled step, PIQP": FastMPC(discrete, *bounds, MPCSettings(qp_solver="piqp"))}
     for controller in controllers.values():
         controller.prepare()
