@@ -1,8 +1,8 @@
-"""Table 9 analogue: fast MPC (PIQP set up once per piece) against explicit MPC and a naive baseline.
+"""Table 9 analogue: fast MPC (the compiled step on DAQP) against explicit MPC and a naive baseline.
 
 Per case (SISO and MIMO, the paper's transitions, on the FMU plant), in one run:
 - FastMPC: median and 99th-percentile microseconds per control step and per whole transition
-  (the steps until the state stays in a 1 % band), with PIQP's own solve time;
+  (the steps until the state stays in a 1 % band), with the QP solver's own time;
 - the naive baseline: the same QP handed to a fresh ``qpsolvers.solve_qp(..., solver="piqp")``
   every step (timed on the same step data, not applied);
 - ExplicitMPC (PPOPT) with a short horizon, offline time and regions, and FastMPC with that

@@ -390,15 +390,15 @@ def table9(out: Path) -> dict:
         label = case.split("_")[0].upper()
         python = result["fast_mpc_N20_python"]
         rows += [_row(f"{label} fast MPC, one step (s, median)", paper["fast_step_s"], fast["step"]["median_us"] * 1e-6,
-                      "N = 20, compiled step, PIQP set up once per piece; paper: 1.86 GHz PC"),
+                      "N = 20, compiled step, DAQP warm-started, set up once per piece; paper: 1.86 GHz PC"),
                  _row(f"{label} fast MPC, whole transition (s, median)", paper["fast_transition_s"],
                       fast["transition"]["median_us"] * 1e-6,
                       f"until the state stays in a 1 % band: {fast['transition']['settle_steps']} steps"),
-                 _row(f"{label} fast MPC step over PIQP's own solve", None, fast["step_over_piqp_solve"],
+                 _row(f"{label} fast MPC step over its QP solver's own time", None, fast["step_over_qp_solve"],
                       "the rest: vectors, screening, the Python call (docs/mpc.md)"),
                  _row(f"{label} fast MPC stepped from Python, over the compiled step", None,
                       python["step_over_compiled_step"],
-                      f"backend 'piqp'; same moves: {'yes' if python['same_moves'] else 'NO'}"),
+                      f"backend 'piqp'; same moves (to 1e-6 of the range): {'yes' if python['same_moves'] else 'NO'}"),
                  _row(f"{label} naive step (fresh qpsolvers.solve_qp) over fast MPC", None, fast["naive_over_fast"]),
                  _row(f"{label} explicit MPC, one step (s, median)", paper.get("mp_step_s"),
                       explicit["step"]["median_us"] * 1e-6,

@@ -3,7 +3,7 @@
 One closed loop per transition: the plant starts at one product's steady state and the
 controller drives it to the next one's (a fixed target, as in the paper's figures).  Each run
 records the trajectory and the time every control step took; ``compare_controllers`` runs the
-paper's transitions for FastMPC (N = 20, PIQP set up once per piece), the naive baselines,
+paper's transitions for FastMPC (N = 20, the compiled step on DAQP), the naive baselines,
 LTV FastMPC and ExplicitMPC (N = 4) and returns the Table 9 numbers.  Shared by
 ``python -m benchmarks --only mpc`` and ``orchestrator reproduce``.
 """
@@ -158,9 +158,10 @@ def _transition_summary(runs):
             "settle_steps": [r.settle_steps for r in runs]}
 
 
-def _same_moves(runs, other_runs) -> bool:
-    """Whether two controllers applied the same inputs (to 1e-9 of the input range) on the same transitions."""
-    return all(np.allclose(a.u, b.u, rtol=0, atol=1e-9 * float(np.max(np.abs(a.u)) + 1)) for a, b in zip(runs, other_runs))
+def _same_moves(runs, other_runs, u_bounds) -> bool:
+    """Whether two controllers applied the same inputs (to 1e-6 of the input range) on the same transitions."""
+    span = u_bounds[:, 1] - u_bounds[:, 0]
+    return all(np.all(np.abs(a.u - b.u) <= 1e-6 * span) for a, b in zip(runs, other_runs))
 
 
 def _prepared(discrete, bounds, settings):
@@ -176,8 +177,8 @@ def compare_controllers(name: str, *, steps: int = STEPS) -> tuple[dict, dict]:
     -------
     numbers : dict
         Median and 99th-percentile us per step and per transition for FastMPC (N = 20, the
-        compiled step) with PIQP's own solve time, the same controller stepped from Python
-        (backend ``"piqp"``, with its moves checked equal), the naive baselines (a fresh ``qpsolvers.solve_qp`` per step on
+        compiled step on DAQP) with the QP solver's own time, the same controller stepped from
+        Python (backend ``"piqp"``, with its moves checked equal to 1e-6 of the input range), the naive baselines (a fresh ``qpsolvers.solve_qp`` per step on
         prebuilt matrices, and with the QP also built), LTV FastMPC, ExplicitMPC (N = 4, with
         its offline time and region counts) and FastMPC with that same horizon.
     runs : dict
@@ -204,14 +205,14 @@ def compare_controllers(name: str, *, steps: int = STEPS) -> tuple[dict, dict]:
     numbers = {
         "case": name,
         "transitions": TRANSITIONS[name],
-        "fast_mpc_N20": {"step": fast_step, "piqp_solve": piqp, "transition": _transition_summary(fast_runs),
-                         "step_over_piqp_solve": fast_step["median_us"] / piqp["median_us"],
+        "fast_mpc_N20": {"step": fast_step, "qp_solve": piqp, "transition": _transition_summary(fast_runs),
+                         "step_over_qp_solve": fast_step["median_us"] / piqp["median_us"],
                          "naive_over_fast": naive_step["median_us"] / fast_step["median_us"],
                          "naive_rebuild_over_fast": rebuild_step["median_us"] / fast_step["median_us"]},
         "fast_mpc_N20_python": {"step": python_step, "piqp_solve": python_piqp,
                                 "step_over_piqp_solve": python_step["median_us"] / python_piqp["median_us"],
                                 "step_over_compiled_step": python_step["median_us"] / fast_step["median_us"],
-                                "same_moves": _same_moves(fast_runs, python_runs)},
+                                "same_moves": _same_moves(fast_runs, python_runs, bounds[1])},
         "naive_solve_qp_N20": {"step": naive_step},
         "naive_build_and_solve_qp_N20": {"step": rebuild_step},
         "ltv_fast_mpc_N20": {"step": _summary(ltv_runs, "step_times"), "transition": _transition_summary(ltv_runs),
@@ -224,6 +225,6 @@ def compare_controllers(name: str, *, steps: int = STEPS) -> tuple[dict, dict]:
                             "offline_time_s": float(sum(law.offline_time_s for law in explicit.laws.values())),
                             "summary": explicit.summary()},
         "fast_mpc_N4": {"step": _summary(short_fast_runs, "step_times"),
-                        "piqp_solve": _summary(short_fast_runs, "solve_times")},
+                        "qp_solve": _summary(short_fast_runs, "solve_times")},
     }
     return numbers, {pair: run for pair, run in zip(TRANSITIONS[name], fast_runs)}

@@ -17,3 +17,13 @@ def mimo_rhs(x, u, k=25.4, C_a0=4.0, T_l0=283.0, T_c0=273.0):
     dC = k * (C_a0 - C_b) - F_l / V * C_b
     dT = (F_l * rho * Cp * (T_l0 - T) + F_c * rho_c * Cp_c * (T_c0 - T_c) + V * k * (C_a0 - C_b) * H) / (V * rho * Cp)
     return np.array([dC, dT])
+
+
+def exact_input(controller, x, u_prev, reference):
+    """The input of the controller's step QP (``FastMPC.step_qp``) solved by quadprog: Goldfarb-Idnani's dual
+    active-set method, exact, and an implementation independent of DAQP and PIQP."""
+    import quadprog
+
+    qp = controller.step_qp(x, u_prev, reference)
+    A, b = qp.inequalities()
+    return controller.input_from(quadprog.solve_qp(qp.P, -qp.c, -A.T, -b)[0], u_prev)

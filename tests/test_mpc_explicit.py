@@ -10,6 +10,8 @@ from plant_models import open_plant
 from solvers.errors import SolverFailure
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 
+from reference_models import exact_input
+
 #: The tight reference solve: PIQP from Python without the screening, at the tightest tolerance it reaches on
 #: each case within 2000 iterations (MIMO: 1e-11 ends at the iteration limit for half the points).
 TOLERANCE = {"siso_paper": 1e-11, "mimo_paper": 1e-10}
@@ -59,26 +61,22 @@ def test_every_law_is_offline_and_one_per_piece(case):
 
 
 @pytest.mark.parametrize("rows", [0, 1, 3, 4, 7])
-def test_moves_equal_a_tight_reference_solve(case, rows):
-    """At random (x, u_prev) across the domain and random targets (rows = 0: one row) or previews of `rows` rows."""
+def test_moves_equal_an_exact_solve(case, rows):
+    """At random (x, u_prev) across the domain and random targets (rows = 0: one row) or previews of `rows` rows,
+    against the same QP solved exactly (quadprog)."""
     scenario, arguments, explicit = case
-    tight = _tight(scenario, arguments)
+    exact = FastMPC(*arguments, MPCSettings(horizon=4, control_horizon=2, backend="piqp"))  # builds the QPs
     nx, scale = explicit.fast.nx, explicit.fast.u_scale
     rng = np.random.default_rng(rows)
-    compared = 0
     for _ in range(150):
         z = _random_point(rng, explicit)
         reference = _random_reference(rng, explicit, max(rows, 1))
         reference = reference[0] if rows == 0 else reference
         explicit.reset()
-        tight.reset()
         u, info = explicit.control(z[:nx], z[nx:], reference)
-        u_tight, tight_info = tight.control(z[:nx], z[nx:], reference)
-        assert info.fallback is None and info.piece == tight_info.piece
-        if tight_info.status == "solved":
-            assert np.all(np.abs(u - u_tight) <= 1e-6 * scale), (z, reference, u, u_tight)
-            compared += 1
-    assert compared >= 140
+        assert info.fallback is None
+        u_exact = exact_input(exact, z[:nx], z[nx:], reference)
+        assert np.all(np.abs(u - u_exact) <= 1e-6 * scale), (z, reference, u, u_exact)
 
 
 def test_moves_along_a_closed_loop_transition_equal_fast_mpc_s(case):

@@ -13,6 +13,8 @@ from solvers.mpc import FastMPC, MPCSettings
 from solvers.mpc import native
 from solvers.pwa import identify
 
+from reference_models import exact_input
+
 
 @pytest.fixture(scope="module", params=list(TRANSITIONS))
 def setup(request):
@@ -102,15 +104,6 @@ def test_solver_failure_and_outside_domain_as_in_python(setup):
     assert step[1].outside_domain
 
 
-def _exact_input(controller, x, u_prev, reference):
-    """The input of the step's QP solved by quadprog (Goldfarb-Idnani: exact, an independent implementation)."""
-    import quadprog
-
-    qp = controller.step_qp(x, u_prev, reference)
-    A, b = qp.inequalities()
-    return controller.input_from(quadprog.solve_qp(qp.P, -qp.c, -A.T, -b)[0], u_prev)
-
-
 def _random_steps(spec, count, seed):
     """(x, u_prev, reference) at random points of the spec's box, with random previews of 1-7 rows."""
     rng = np.random.default_rng(seed)
@@ -130,7 +123,7 @@ def test_moves_equal_an_exact_active_set_solve(setup, qp_solver):
     for x, u, reference in _random_steps(scenario.plant, 120, seed=3):
         moved, info = controller.control(x, u, reference)
         assert info.status == "solved" and info.qp_fallbacks == 0
-        assert np.all(np.abs(moved - _exact_input(exact, x, u, reference)) <= 1e-6 * controller.u_scale), (x, u)
+        assert np.all(np.abs(moved - exact_input(exact, x, u, reference)) <= 1e-6 * controller.u_scale), (x, u)
 
 
 def test_daqp_closed_loop_on_the_fmu_equals_piqp_s(setup):
