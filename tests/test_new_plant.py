@@ -85,7 +85,6 @@ def test_from_an_fmu_to_a_closed_loop(tmp_path, kind):
     track = json.loads(_cli("track", "scenario.toml", "--cache-dir", cache, "--save", "track.rrd", "--json",
                             "track.json", cwd=folder) and (folder / "track.json").read_text())
     assert [(s["product"], s["reached"]) for s in track["slots"]] == [("C", True), ("E", True), ("C", True)]
-    _cli("schedule", "scenario.toml", "--cache-dir", cache, cwd=folder)
     _cli("run", "scenario.toml", "--cache-dir", cache, "--save", "run.rrd", "--json", "run.json", cwd=folder)
     realized = realized_from_recording(read_recording(folder / "run.rrd"))
     products = realized["cycles"][0]["products"]

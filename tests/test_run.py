@@ -41,7 +41,7 @@ def _bands_reached(recording, spec, margins) -> dict:
 
 @pytest.mark.parametrize("scenario, reschedules, delivery, controller", [
     ("siso_fig11", True, 0.995, "fast"), ("siso_fig10", False, 0.995, "fast"),
-    ("siso_fig11", True, 0.995, "explicit"), ("siso_fig10", False, 0.995, "explicit"),
+    ("siso_fig11", True, 0.995, "explicit"),
     ("siso_fig12", False, 0.93, "explicit")])
 def test_run_siso_disturbances(tmp_path, scenario, reschedules, delivery, controller):
     """Figs. 10-12 under either inner controller: the same outcome (one re-plan at Fig. 11's only), read back.

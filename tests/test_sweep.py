@@ -77,7 +77,7 @@ def cluster():
             process.terminate()
     for process in workers + [scheduler]:
         try:
-            process.wait(timeout=20)
+            process.wait(timeout=5)  # a worker that lost its scheduler may linger: it is killed then
         except subprocess.TimeoutExpired:
             process.kill()
 

@@ -659,7 +659,8 @@ class FastMPC:
 
         G, h = StepQP(pieces[0], data.P, c, data.G, h_l, h_u, x_l, x_u).inequalities(with_bounds=False)
         started = time.perf_counter()
-        solution = qpsolvers.solve_qp(np.asarray(data.P), c, G, h, lb=x_l, ub=x_u, solver="piqp",
+        # a million ranges on the slacks: cold through qpsolvers, PIQP missed 1e-11 (MIMO) with them unbounded
+        solution = qpsolvers.solve_qp(np.asarray(data.P), c, G, h, lb=x_l, ub=np.minimum(x_u, 1e6), solver="piqp",
                                       eps_abs=self.settings.tolerance, eps_rel=self.settings.tolerance,
                                       max_iter=self.settings.max_iter)
         elapsed = time.perf_counter() - started
