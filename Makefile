@@ -14,8 +14,10 @@ run: install
 	$(VENV)/bin/orchestrator run siso_paper
 	$(VENV)/bin/orchestrator inspect runs/siso_paper.rrd
 
+# Two pytest workers, one test file each at a time (a file's module fixtures are built once): 7.5
+# minutes on the 2 cores against 11.6 in one process.
 test: install
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadfile
 
 bench: install
 	$(PY) -m benchmarks
