@@ -18,6 +18,13 @@ __all__ = ["FmiInstance", "STATUS"]
 STATUS = ["OK", "Warning", "Discard", "Error", "Fatal", "Pending"]
 
 
+def _lean(function, *argtypes):
+    """The C function `function` (loaded by FMPy) through a prototype that keeps the GIL and takes its
+    pointers as ``void *``: FMPy's prototypes convert every argument to a typed pointer and
+    release the GIL on each call, which cost a third of a microsecond per call on the hot path."""
+    return ctypes.PYFUNCTYPE(ctypes.c_int, *argtypes)(ctypes.cast(function, ctypes.c_void_p).value)
+
+
 def _status_name(status: int) -> str:
     return STATUS[status] if 0 <= status < len(STATUS) else str(status)
 
@@ -79,10 +86,12 @@ class FmiInstance:
         self.callbacks = callbacks
         self.fmu.instantiate(callbacks=callbacks)
         lib = self.fmu.dll
-        self.set_real = lib.fmi2SetReal
-        self.get_real = lib.fmi2GetReal
-        self.do_step = lib.fmi2DoStep if self.kind == "cs" else None
-        self.lib = lib
+        pointer, size = ctypes.c_void_p, ctypes.c_size_t
+        self.set_real = _lean(lib.fmi2SetReal, pointer, pointer, size, pointer)
+        self.get_real = _lean(lib.fmi2GetReal, pointer, pointer, size, pointer)
+        self.do_step = (_lean(lib.fmi2DoStep, pointer, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+                        if self.kind == "cs" else None)
+        self.lib = lib  # keeps the library loaded for the prototypes above
 
     def _instantiate_fmi3(self, arguments: dict) -> None:
         from fmpy.fmi3 import FMU3Slave
