@@ -12,10 +12,11 @@ is solved in condensed form.  The decision variables are the first Nc inputs as 
 from u_prev, w_j = (u_j - u_prev) / range (held after Nc), and one slack per state: input
 bounds are then bounds on the variables, and the move bounds rows only where they are finite.
 The Hessian and the constraint matrices depend only on the piece, so they are built once per
-piece, with PIQP solvers set up once per piece; each step only the linear term and the bounds
+piece, with the QP solvers set up once per piece; each step only the linear term and the bounds
 are updated (``solver.update(c=..., x_l=..., x_u=..., ...)``).  By default (backend
-``"native"``) the whole step runs compiled, with PIQP's C++ solver on the same matrices
-(:mod:`solvers.mpc.native`); the Python path below is the ``"piqp"`` backend and the reference.
+``"native"``) the whole step runs compiled, with DAQP's C solver (or PIQP's C++ solver) on the
+same matrices (:mod:`solvers.mpc.native`); the Python path below is the ``"piqp"`` backend and
+the reference.
 
 State-bound screening: each step first solves the QP without the state-bound rows and slacks;
 if its predicted states satisfy the bounds, that solution is optimal for the full QP (the
@@ -86,7 +87,7 @@ class MPCSettings:
     screen_state_bounds: bool = True
     """Solve the QP without state bounds first and keep its solution when it respects them."""
     backend: str = "native"
-    """``"native"``: the whole step compiled (C++ with PIQP's own C++ solver, built once; see
+    """``"native"``: the whole step compiled (C++ with DAQP or PIQP, ``qp_solver``, built once; see
     :mod:`solvers.mpc.native`); the LTV mode, whose QP changes every step, then runs as
     ``"piqp"``; ``"piqp"``: PIQP's set-up-once/update API from Python; ``"qpsolvers"``: the full
     QP handed to ``qpsolvers.solve_qp(..., solver="piqp")`` every step (a reference path)."""
@@ -216,7 +217,7 @@ class _Piece:
 
 
 class FastMPC:
-    """Tracking MPC on a discretized PWA model, solved with PIQP's set-up-once API.
+    """Tracking MPC on a discretized PWA model, its QP set up once per piece (DAQP or PIQP).
 
     Parameters
     ----------
