@@ -175,6 +175,23 @@ def test_a_law_ppopt_left_incomplete_is_completed_from_sampled_active_sets(monke
                                        rtol=0, atol=1e-6 * complete.fast.u_scale.max())
 
 
+def test_a_law_ppopt_stopped_short_is_solved_again(monkeypatch):
+    """A solve whose gap filling had to add regions (PPOPT stopped short) is repeated; the better law is kept."""
+    import solvers.mpc.explicit as explicit_module
+
+    real, calls = explicit_module._solve_mpqp, []
+
+    def stopped_short_once(piece, *args):
+        calls.append(piece)
+        return (*real(piece, *args)[:-1], 5 if len(calls) == 1 else 0)
+
+    monkeypatch.setattr(explicit_module, "_solve_mpqp", stopped_short_once)
+    _, arguments = _controller_arguments("mimo_paper")
+    explicit = ExplicitMPC(*arguments, MPCSettings(horizon=2, control_horizon=1))
+    explicit.prepare([3, 4])
+    assert calls == [3, 4, 3] and sorted(explicit.laws) == [3, 4]
+
+
 @pytest.mark.hostile
 def test_an_mpqp_that_cannot_be_solved_names_the_piece(monkeypatch):
     import ppopt.utils.mpqp_utils as ppopt_utils

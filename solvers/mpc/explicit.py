@@ -51,7 +51,11 @@ COVERAGE_POINTS = 4000
 GAP_POINTS_PER_ROUND = 200
 #: A law covering less of its box than this is refused (SolverFailure naming the piece).
 MIN_COVERAGE = 0.99
-_FORMAT = 5  # of the cached law files and of the offline algorithm; part of their key
+_FORMAT = 6  # of the cached law files and of the offline algorithm; part of their key
+#: Solves of a law whose PPOPT solution stopped short (its gap filling had to add regions): PPOPT's
+#: geometric algorithm does not stop at the same place every time (in four solves of the 40 SISO
+#: laws, two left one law at 22 of its 32-33 regions, a different law each time, and two none).
+ATTEMPTS = 3
 _NO_TREE = tuple(RegionTree.empty().arrays().values())
 
 
@@ -241,19 +245,33 @@ class ExplicitMPC:
                 "offline": dict(self.offline), **self.counts}
 
     def _solve_laws(self, problems: list[tuple[int, dict]], workers: int):
+        """The laws of `problems` (in `workers` processes); a law whose PPOPT solution stopped short (the
+        gap filling had to add regions) is solved again, up to `ATTEMPTS` times, and the one with the
+        fewest added regions is kept."""
+        best: dict[int, tuple] = {}
+        pending = list(problems)
+        for _ in range(ATTEMPTS):
+            for (piece, _problem), result in zip(pending, self._solve_all(pending, workers)):
+                if piece not in best or result[-1] < best[piece][-1]:
+                    best[piece] = result
+            pending = [(p, problem) for p, problem in pending if best[p][-1] > 0]
+            if not pending:
+                break
+        return [self._finish_law(p, problem, *best[p][:-1]) for p, problem in problems]
+
+    def _solve_all(self, problems: list[tuple[int, dict]], workers: int) -> list[tuple]:
+        arguments = (self.algorithm, self.tree_min_regions, self.tolerance)
         if workers <= 1 or len(problems) <= 1:
-            return [self._law_of(p, problem) for p, problem in problems]
+            return [_solve_mpqp(p, problem, *arguments) for p, problem in problems]
         from ..parallel import process_pool
 
         with process_pool(min(workers, len(problems))) as pool:
-            futures = [pool.submit(_solve_mpqp, p, problem, self.algorithm, self.tree_min_regions, self.tolerance)
-                       for p, problem in problems]
-            solved = [future.result() for future in futures]
-        return [self._finish_law(p, problem, *result) for (p, problem), result in zip(problems, solved)]
+            futures = [pool.submit(_solve_mpqp, p, problem, *arguments) for p, problem in problems]
+            return [future.result() for future in futures]
 
     def _law_of(self, piece: int, problem: dict) -> ExplicitLaw:
         return self._finish_law(piece, problem, *_solve_mpqp(piece, problem, self.algorithm, self.tree_min_regions,
-                                                            self.tolerance))
+                                                            self.tolerance)[:-1])
 
     def _finish_law(self, piece, problem, E, f, starts, first_moves, tree, covered, elapsed) -> ExplicitLaw:
         """The law in input units: u_0 - u_prev = range * w_0."""
@@ -417,7 +435,8 @@ def _load_cached(path: Path | None) -> ExplicitLaw | None:
 def _solve_mpqp(piece: int, problem: dict, algorithm: str, tree_min_regions: int, tolerance: float):
     """PPOPT's solution of one piece's mpQP, stacked for point location (runs in a worker process too).
 
-    Returns (E, f, starts, (gains, offsets) of the scaled first move, tree, coverage, seconds).
+    Returns (E, f, starts, (gains, offsets) of the scaled first move, tree, coverage, seconds, the
+    number of regions the gap filling added to PPOPT's).
     """
     from ppopt.mp_solvers.solve_mpqp import mpqp_algorithm, solve_mpqp
     from ppopt.mpqp_program import MPQP_Program
@@ -454,7 +473,7 @@ def _solve_mpqp(piece: int, problem: dict, algorithm: str, tree_min_regions: int
     tree = RegionTree.empty()
     if len(regions) >= tree_min_regions:
         tree = build_tree(bounding_boxes(E, f, starts, box, pad=tolerance), box)
-    return E, f, starts, first_moves, tree, covered, time.perf_counter() - began
+    return E, f, starts, first_moves, tree, covered, time.perf_counter() - began, len(regions) - len(found)
 
 
 def _stack(regions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
