@@ -1,9 +1,26 @@
-"""Shared fixtures: the built-in plants' specs and FMUs (built once, when missing or stale)."""
+"""Shared fixtures: the built-in plants' specs and FMUs (built once, when missing or stale).
+
+Under pytest-xdist each worker gets its own temporary folder (this process's and its
+subprocesses'): the fault tests check that a refused FMU leaves no extraction folder in the
+temporary folder, which the other worker's FMUs would otherwise share.
+"""
+
+import atexit
+import os
+import shutil
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from plant_models import builtin_spec, ensure_fmu
+
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    _WORKER_TEMP = Path(tempfile.mkdtemp(prefix=f"xdist-{os.environ['PYTEST_XDIST_WORKER']}-"))
+    tempfile.tempdir = str(_WORKER_TEMP)
+    os.environ["TMPDIR"] = str(_WORKER_TEMP)
+    atexit.register(shutil.rmtree, _WORKER_TEMP, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")
