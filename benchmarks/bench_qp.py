@@ -76,20 +76,17 @@ class _Daqp(_PerPiece):
     name = "DAQP from Python (daqp.Model, warm)"
 
     @staticmethod
-    def vectors(qp):
+    def prepared(qp):
         return qp.c, np.minimum(np.concatenate([qp.x_u, qp.h_u]), BIG), np.maximum(np.concatenate([qp.x_l, qp.h_l]), -BIG)
 
     def setup(self, qp):
         import daqp
 
         model = daqp.Model()
-        f, upper, lower = self.vectors(qp)
+        f, upper, lower = self.prepared(qp)
         kept = np.ascontiguousarray(qp.P), np.ascontiguousarray(qp.G)  # the model points into them
         model.setup(kept[0], f, kept[1], upper, lower)
         return model, kept
-
-    def prepared(self, qp):
-        return self.vectors(qp)
 
     @staticmethod
     def step(solver, vectors):
