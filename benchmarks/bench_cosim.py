@@ -3,9 +3,11 @@
 Identification and set-up are timed apart from the loop; after a warm-up run the loop runs
 with the recording on and off, alternating over rounds (medians), so the logging overhead is a
 ratio.  Targets: one full cycle in 3 s or less (issue 6), 10 us or less per step with the
-recording (issue 17).  The same rounds time the plant alone on the loop's inputs (FmuPlant,
-the floor of a step) and the controller alone on the loop's states, so that a step's time
-splits into plant, controller and the loop with its recording.  The campaign follows the
+recording (issue 17).  The loop steps the controller and the FMU in one compiled call per step
+(FastMPC.link); the same rounds run the loop with the two calls from Python instead (checked to
+give the same states, bit for bit), the plant alone on the loop's inputs (FmuPlant.step) and
+the controller alone on the loop's states, so that the two calls' step splits into plant,
+controller and the loop with its recording.  The campaign follows the
 paper's sequence D-E-A-B-C with the hold times of its Table 3 (transition + production per slot).
 """
 
@@ -33,7 +35,7 @@ CAMPAIGN = (("D", 0.600 + 0.198), ("E", 1.000 + 0.880), ("A", 52.200 + 44.282), 
             ("C", 0.600 + 2.511))
 
 
-def _loop(scenario, model, recorder_path=None):
+def _loop(scenario, model, recorder_path=None, compiled_cycle=True):
     spec = scenario.plant
     first = spec.product(scenario.campaign[0].product)
     with open_plant(spec, x0=first.x, u0=first.u) as plant:
@@ -41,10 +43,10 @@ def _loop(scenario, model, recorder_path=None):
                              np.column_stack([spec.u_min, spec.u_max]), spec.du_max, MPCSettings())
         controller.prepare()
         if recorder_path is None:
-            result = track_campaign(scenario, plant, controller)
+            result = track_campaign(scenario, plant, controller, compiled_cycle=compiled_cycle)
         else:
             with RunRecorder(recorder_path, state_names=spec.state_names, input_names=spec.input_names) as recorder:
-                result = track_campaign(scenario, plant, controller, recorder=recorder)
+                result = track_campaign(scenario, plant, controller, recorder=recorder, compiled_cycle=compiled_cycle)
     return result
 
 
@@ -75,7 +77,7 @@ def run() -> dict:
         model = identify_plant(scenario, plant).model
     identification = time.perf_counter() - started
     _loop(scenario, model)  # warm-up: compiled kernels, solver set-ups, imports
-    recorded_s, plain_s, plant_s, controller_s, setup_s = [], [], [], [], []
+    recorded_s, plain_s, unlinked_s, plant_s, controller_s, setup_s = [], [], [], [], [], []
     with tempfile.TemporaryDirectory() as folder:
         for round_ in range(ROUNDS):
             started = time.perf_counter()
@@ -83,6 +85,10 @@ def run() -> dict:
             setup_s.append(time.perf_counter() - started - recorded.wall_time_s)
             recorded_s.append(recorded.wall_time_s)
             plain_s.append(_loop(scenario, model).wall_time_s)
+            unlinked = _loop(scenario, model, Path(folder) / f"unlinked{round_}.rrd", compiled_cycle=False)
+            unlinked_s.append(unlinked.wall_time_s)
+            if not np.array_equal(unlinked.x, recorded.x):
+                raise AssertionError("the compiled cycle's states differ from the two calls'")
             plant_alone, controller_alone = _parts(scenario, model, recorded)
             plant_s.append(plant_alone)
             controller_s.append(controller_alone)
@@ -90,8 +96,8 @@ def run() -> dict:
     steps = len(recorded.time_h)
     loop, bare = float(np.median(recorded_s)), float(np.median(plain_s))
     per_step = {name: float(np.median(values)) / steps * 1e6 for name, values in
-                (("loop_with_recording", recorded_s), ("loop_without_recording", plain_s), ("plant_alone", plant_s),
-                 ("controller_alone", controller_s))}
+                (("loop_with_recording", recorded_s), ("loop_without_recording", plain_s),
+                 ("two_calls_with_recording", unlinked_s), ("plant_alone", plant_s), ("controller_alone", controller_s))}
     hours = float(recorded.time_h[-1])
     return {
         "steps": steps, "simulated_h": hours, "rounds": ROUNDS,
@@ -100,8 +106,10 @@ def run() -> dict:
         "loop_with_recording_all_s": recorded_s, "loop_without_recording_all_s": plain_s,
         "setup_and_close_with_recording_s": float(np.median(setup_s)),
         "us_per_step": per_step,
-        "loop_rest_us_per_step": per_step["loop_with_recording"] - per_step["plant_alone"]
+        "two_calls_rest_us_per_step": per_step["two_calls_with_recording"] - per_step["plant_alone"]
         - per_step["controller_alone"],
+        "loop_over_two_calls": per_step["loop_with_recording"] / per_step["two_calls_with_recording"],
+        "loop_over_plant_alone": per_step["loop_with_recording"] / per_step["plant_alone"],
         "simulated_h_per_wall_s": hours / loop,
         "logging_overhead_fraction": loop / bare - 1,
         "recording_bytes": size, "slots_reached": [slot.reached for slot in recorded.slots],

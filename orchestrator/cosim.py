@@ -143,7 +143,8 @@ def pending_steps(scenario: Scenario, plant: FmuPlant) -> dict:
     return steps
 
 
-def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=None) -> TrackResult:
+def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=None,
+                   compiled_cycle: bool = True) -> TrackResult:
     """Run the inner loop against the FMU along the scenario's campaign.
 
     Parameters
@@ -154,10 +155,15 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
         Initialized at the first campaign product's steady state.
     controller : FastMPC or ExplicitMPC
         Anything with ``step(x, u_prev, x_ref, u_ref) -> (u, info)`` (the lean step: `u` and
-        `info` may be buffers the next step overwrites).
+        `info` may be buffers the next step overwrites).  Where its ``link(plant, h)`` gives a
+        compiled cycle (FastMPC's compiled step on an FMI 2.0 Co-Simulation plant), each step is
+        that one call instead.
     recorder : viz.recording.RunRecorder, optional
         Where the run is streamed (a sink: it changes nothing): the trajectory goes in blocks of
         the recorder's batch, and up to the present before every event.
+    compiled_cycle : bool
+        Step the controller and the plant in one compiled call where ``controller.link`` allows
+        (the same trajectory, bit for bit; False: always the two calls).
 
     Notes
     -----
@@ -203,6 +209,10 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
     step, plant_step, threshold = controller.step, plant.step, scenario.control.threshold
     batch = recorder.batch if recorder is not None else n_steps + 1
     x, u = plant.x, products[0].u.copy()
+    cycle = controller.link(plant, h) if compiled_cycle and hasattr(controller, "link") else None
+    if cycle is not None:
+        plant.set_inputs(u)  # u_prev of the first step
+        x, u, values = cycle.x, cycle.u, cycle.info.values
     changes = [int(k) for k in np.flatnonzero(np.diff(slot_of)) + 1] + [n_steps]  # steps where a new slot starts
     slot, next_change, done = 0, 0, 0
     started = time.perf_counter()
@@ -219,9 +229,12 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
             if disturbed:
                 apply_disturbances(plant, scenario.disturbances, feed_steps, k * h, h, k,
                                    lambda t, level, text: event(k, t, level, text))
-            u, info = step(x, u, x_ref, u_ref)
-            x = plant_step(u, h)
-            if _account(k, x, u, info.values, reference, trajectory):
+            if cycle is None:
+                u, info = step(x, u, x_ref, u_ref)
+                x, values = plant_step(u, h), info.values
+            else:
+                cycle(x_ref)
+            if _account(k, x, u, values, reference, trajectory):
                 event(k + 1, (k + 1) * h, "WARN", f"deviation {reference[3, 2]:.3g} exceeds the threshold "
                                                   f"{threshold:g} while making {products[slot].name}")
             done = k + 1

@@ -2,7 +2,7 @@
 
 from .errors import ExportError, FmuError, PlantModelError, PlantStepError, SpecError
 from .export import build_fmu, default_build_dir, ensure_fmu, export_all
-from .fmu_plant import FmuPlant, PlantState
+from .fmu_plant import LINK_FAILURES, FmuPlant, PlantLink, PlantState
 from .spec import PlantSpec, Product, builtin_plants, builtin_spec, load_spec
 
 __all__ = [
@@ -17,6 +17,8 @@ __all__ = [
     "export_all",
     "FmuPlant",
     "PlantState",
+    "PlantLink",
+    "LINK_FAILURES",
     "PlantSpec",
     "Product",
     "builtin_plants",

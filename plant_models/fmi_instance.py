@@ -91,6 +91,10 @@ class FmiInstance:
         self.get_real = _lean(lib.fmi2GetReal, pointer, pointer, size, pointer)
         self.do_step = (_lean(lib.fmi2DoStep, pointer, ctypes.c_double, ctypes.c_double, ctypes.c_int)
                         if self.kind == "cs" else None)
+        address = lambda function: ctypes.cast(function, ctypes.c_void_p).value
+        #: The raw fmi2SetReal, fmi2DoStep and fmi2GetReal (Co-Simulation), for a compiled caller.
+        self.addresses = ((address(lib.fmi2SetReal), address(lib.fmi2DoStep), address(lib.fmi2GetReal))
+                          if self.kind == "cs" else None)
         self.lib = lib  # keeps the library loaded for the prototypes above
 
     def _instantiate_fmi3(self, arguments: dict) -> None:
@@ -106,6 +110,7 @@ class FmiInstance:
         self.set_real = lambda c, vr, n, values: set_float(c, vr, n, values, n)
         self.get_real = lambda c, vr, n, values: get_float(c, vr, n, values, n)
         self.do_step = lambda c, t, h, no_set_prior: do_step(c, t, h, no_set_prior, *references)
+        self.addresses = None  # a compiled caller links FMI 2.0 only
         self.lib = lib
 
     # ------------------------------------------------------------------ calls

@@ -23,7 +23,7 @@ from .fmi_instance import FmiInstance
 from .fmu_archive import acquire_fmu, release_fmu
 from .spec import TIME_UNITS, PlantSpec
 
-__all__ = ["FmuPlant", "PlantState"]
+__all__ = ["FmuPlant", "PlantState", "PlantLink", "LINK_FAILURES"]
 
 _INPUT = "input"
 
@@ -35,6 +35,42 @@ class PlantState:
     handle: ctypes.c_void_p
     time: float
     owner: int
+
+
+#: What a compiled loop stepping a :class:`PlantLink` reports, by code (0: done), to
+#: :meth:`FmuPlant.raise_link_failure`.
+LINK_FAILURES = {2: "input not finite", 3: "SetReal", 4: "DoStep", 5: "GetReal", 6: "state not finite"}
+
+
+@dataclass(frozen=True)
+class PlantLink:
+    """The raw FMI 2.0 Co-Simulation calls of a plant and its buffers, for a compiled loop.
+
+    Addresses (ints) of fmi2SetReal, fmi2DoStep, fmi2GetReal, the component, the value
+    references of u and x, and the plant's own buffers of u (the inputs last set) and x (the
+    states last read), so that the plant sees what the compiled loop did.  Valid until the plant
+    is initialized again or closed.
+    """
+
+    set_real: int
+    do_step: int
+    get_real: int
+    component: int
+    u_vr: int
+    x_vr: int
+    u_buffer: int
+    x_buffer: int
+    time_scale: float
+    """FMU time units per hour."""
+    u: np.ndarray
+    """View of the u buffer."""
+    x: np.ndarray
+    """View of the x buffer."""
+
+    def pointers(self) -> tuple[int, ...]:
+        """The eight addresses, in field order."""
+        return (self.set_real, self.do_step, self.get_real, self.component, self.u_vr, self.x_vr, self.u_buffer,
+                self.x_buffer)
 
 
 def _buffer(values) -> ctypes.Array:
@@ -185,6 +221,8 @@ class FmuPlant:
         self._instance.setup(self.tolerance, start_time * self._scale, self._by_reference(start))
         if x0 is not None:
             self._check_initialized(self._instance, x0)
+        declared = [self._variables[n].start for n in self.spec.input_names]
+        self._u_view[:] = [float(start.get(n, 0.0 if d is None else d)) for n, d in zip(self.spec.input_names, declared)]
         self.t = float(start_time)
         self._c = self._instance.c
         self._set_real = self._instance.set_real
@@ -246,13 +284,16 @@ class FmuPlant:
         if len(values) != n:
             raise PlantStepError(f"{self.path.name}: expected {n} value(s) for {', '.join(names)}, got {len(values)}")
         if not math.isfinite(sum(values)):  # one test for all; the sum of large finite values may overflow
-            bad = [i for i in range(n) if not math.isfinite(values[i])]
-            if bad:
-                raise PlantStepError(f"{self.path.name}: input '{names[bad[0]]}' = {values[bad[0]]} is not finite")
+            self._check_finite_inputs(names, values)
         buf[:] = values
         status = self._set_real(self._c, vr, n, buf)
         if status > 1:
             self._fail("SetReal", status)
+
+    def _check_finite_inputs(self, names, values) -> None:
+        bad = [i for i in range(len(values)) if not math.isfinite(values[i])]
+        if bad:
+            raise PlantStepError(f"{self.path.name}: input '{names[bad[0]]}' = {values[bad[0]]} is not finite")
 
     def set_inputs(self, u) -> None:
         """Set the manipulated inputs u (ordered as the spec's inputs)."""
@@ -313,11 +354,52 @@ class FmuPlant:
         if status > 1:
             self._fail("GetReal", status)
         if not math.isfinite(sum(self._x_buf)):  # an FMU can return OK with states that are not numbers
-            bad = [(n, v) for n, v in zip(self.spec.state_names, self._x_buf) if not math.isfinite(v)]
-            if bad:
-                raise PlantStepError(f"{self.path.name}: state {', '.join(n for n, _ in bad)} is not finite "
-                                     f"({bad[0][1]}) at t = {self.t:g} although the FMU reported success")
+            self._check_finite_states()
         return self._x_view
+
+    def _check_finite_states(self) -> None:
+        bad = [(n, v) for n, v in zip(self.spec.state_names, self._x_buf) if not math.isfinite(v)]
+        if bad:
+            raise PlantStepError(f"{self.path.name}: state {', '.join(n for n, _ in bad)} is not finite "
+                                 f"({bad[0][1]}) at t = {self.t:g} although the FMU reported success")
+
+    def link(self) -> PlantLink | None:
+        """The plant's raw FMI 2.0 Co-Simulation calls and buffers for a compiled loop (None for Model
+        Exchange or FMI 3.0, which step only through :meth:`step`).
+
+        The buffers hold the current states and the inputs last set (or started from).  A loop
+        stepping through the link does what :meth:`step` does, in the same order: the
+        inputs checked finite and written, fmi2DoStep from `t`, the states read and checked finite;
+        it advances :attr:`t` after each step and reports a failure through
+        :meth:`raise_link_failure`.
+        """
+        addresses = self._instance.addresses if self._instance is not None else None
+        if addresses is None:
+            return None
+        self._read_states()
+        address = ctypes.addressof
+        return PlantLink(*addresses, self._c, address(self._u_vr), address(self._x_vr), address(self._u_buf),
+                         address(self._x_buf), float(self._scale), self._u_view, self._x_view)
+
+    def raise_link_failure(self, code: int, status: int, u, h: float) -> None:
+        """Raise the error :meth:`step` raises for what a loop stepping the :meth:`link` reported.
+
+        `code` is a key of :data:`LINK_FAILURES`, `status` the FMI status of the failed call, `u`
+        the input of the step (refused with code 2), `h` its length, and :attr:`t` its start (the
+        states' failures, codes 5 and 6, are reported at t + h, as :meth:`step` reports them).
+        """
+        what = LINK_FAILURES.get(code)
+        if what is None:
+            raise ValueError(f"code: expected one of {sorted(LINK_FAILURES)}, got {code}")
+        if code >= 5:
+            self.t += h
+        if code == 2:
+            self._check_finite_inputs(self._input_names, [float(v) for v in u])
+        elif code == 6:
+            self._check_finite_states()
+        else:
+            self._fail(what, status)
+        raise PlantStepError(f"{self.path.name}: {what} at t = {self.t:g}")  # the check above found nothing
 
     def step(self, u, h: float) -> np.ndarray:
         """Set the inputs `u`, advance by `h`, and return x(t + h) (see :meth:`do_step`)."""
@@ -327,10 +409,13 @@ class FmuPlant:
     @property
     def x(self) -> np.ndarray:
         """Current states (a copy)."""
+        self._read_states()
+        return self._x_view.copy()
+
+    def _read_states(self) -> None:
         status = self._get_real(self._c, self._x_vr, len(self._x_buf), self._x_buf)
         if status > 1:
             self._fail("GetReal", status)
-        return self._x_view.copy()
 
     @property
     def u(self) -> np.ndarray:

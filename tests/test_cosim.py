@@ -27,14 +27,14 @@ def _scenario(tmp_path, extra=""):
     return load_scenario(path)
 
 
-def _track(scenario, tmp_path, recorder=None, settings=MPCSettings()):
+def _track(scenario, tmp_path, recorder=None, settings=MPCSettings(), compiled_cycle=True):
     spec = scenario.plant
     first = spec.product(scenario.campaign[0].product)
     with open_plant(spec, x0=first.x, u0=first.u) as plant:
         model = identify_plant(scenario, plant, cache_dir=tmp_path / "pwa").model
         controller = FastMPC(model.discretize(scenario.control.sample_time), np.column_stack([spec.x_min, spec.x_max]),
                              np.column_stack([spec.u_min, spec.u_max]), spec.du_max, settings)
-        return track_campaign(scenario, plant, controller, recorder=recorder)
+        return track_campaign(scenario, plant, controller, recorder=recorder, compiled_cycle=compiled_cycle)
 
 
 def test_the_controller_s_fallbacks_are_counted(tmp_path):
@@ -67,6 +67,16 @@ def test_disturbance_in_production_and_the_threshold(tmp_path, size, expect_even
     after = (result.time_h > 2.3) & (result.time_h < 2.5)
     assert abs(np.max(np.abs(result.x[after, 0] - 0.5)) - abs(size)) < 0.02  # the pulse moved C_R by ~size
     assert np.all(np.abs(result.x[-5:, 0] - 0.393) <= 0.004)  # D reached at the end
+
+
+def test_the_compiled_cycle_tracks_as_the_two_calls_do(tmp_path):
+    """Controller and FMU in one compiled call per step: the same trajectory, events and counts, bit for bit."""
+    scenario = _scenario(tmp_path, PULSE.format(time=2.3, size=-0.09))
+    linked, separate = (_track(scenario, tmp_path, compiled_cycle=flag) for flag in (True, False))
+    for name in ("time_h", "x", "u", "x_ref", "pieces"):
+        np.testing.assert_array_equal(getattr(linked, name), getattr(separate, name), err_msg=name)
+    assert linked.events == separate.events and any("threshold" in text for _, _, text in linked.events)
+    assert linked.controller == separate.controller and linked.slots == separate.slots
 
 
 def test_track_records_a_readable_run(tmp_path):

@@ -1,13 +1,14 @@
 """The compiled FastMPC step: on PIQP the same moves and reports as PIQP's Python API; on DAQP (the default)
 the moves of an exact active-set solve (quadprog) and PIQP's closed loops; input handling, build errors."""
 
+import dataclasses
 import re
 
 import numpy as np
 import pytest
 
 from orchestrator.transition_study import TRANSITIONS, discrete_setup
-from plant_models import open_plant
+from plant_models import PlantStepError, open_plant
 from solvers.errors import SolverInputError
 from solvers.mpc import FastMPC, MPCSettings
 from solvers.mpc import native
@@ -158,6 +159,53 @@ def test_a_daqp_failure_is_solved_by_piqp_and_counted(setup):
     assert info.qp_fallbacks >= 1 and info.status == "solved" and info.fallback is None
     u_piqp, _ = piqp.control(start.x, start.u, target.x)
     np.testing.assert_allclose(u, u_piqp, rtol=0, atol=1e-9 * failing.u_scale.max())
+
+
+def test_the_linked_cycle_is_the_step_then_the_plant_bit_for_bit(setup):
+    """FastMPC.link: one compiled call per sample step does what control() then FmuPlant.step do, exactly."""
+    scenario, discrete, bounds = setup
+    spec, h = scenario.plant, scenario.control.sample_time
+    start, target = (spec.product(p) for p in TRANSITIONS[scenario.name][0])
+    separate, linked = (FastMPC(discrete, *bounds, MPCSettings()) for _ in range(2))
+    with open_plant(spec, x0=start.x, u0=start.u) as plant, open_plant(spec, x0=start.x, u0=start.u) as twin:
+        cycle = linked.link(twin, h)
+        assert cycle is not None and cycle.x.base is not None  # the plant's own buffer
+        x, u = start.x.copy(), start.u.copy()
+        for _ in range(60):
+            u, info = separate.control(x, u, target.x)
+            x = plant.step(u, h).copy()
+            cycle(target.x)
+            np.testing.assert_array_equal(cycle.u, u)
+            np.testing.assert_array_equal(cycle.x, x)
+            np.testing.assert_array_equal(twin.u, u)
+            assert cycle.info.piece == info.piece and cycle.info.qp_fallbacks == info.qp_fallbacks
+        assert twin.t == pytest.approx(plant.t, abs=1e-12) and twin.x.tolist() == x.tolist()
+    assert FastMPC(discrete, *bounds, MPCSettings(backend="piqp")).link(plant, h) is None
+
+
+@pytest.mark.hostile
+def test_the_linked_cycle_raises_the_plant_s_own_errors(setup):
+    """A non-finite input is refused before the FMU sees it, a failed fmi2DoStep reported with its message."""
+    scenario, discrete, bounds = setup
+    spec, h = scenario.plant, scenario.control.sample_time
+    start = spec.products[0]
+    controller = FastMPC(discrete, *bounds, MPCSettings())
+    with open_plant(spec, x0=start.x, u0=start.u) as plant:
+        cycle = controller.link(plant, h)
+        plant.link().u[0] = np.nan  # the last input, as a broken loop might leave it
+        with pytest.raises(PlantStepError, match=f"input '{spec.input_names[0]}' = nan is not finite"):
+            cycle(start.x)
+        assert plant.t == 0.0
+        plant.set_inputs(start.u)
+        cycle(start.x)
+        assert plant.t == pytest.approx(h)
+        with pytest.raises(ValueError, match="code: expected one of"):
+            plant.raise_link_failure(7, 0, start.u, h)
+    if scenario.name.startswith("siso"):  # k < 0 makes the SISO FMU's integrator give up within the step
+        failing = dataclasses.replace(spec, parameters={**spec.parameters, "k": -1.0e4})
+        with open_plant(failing, x0=[1.0], u0=start.u) as plant:
+            with pytest.raises(PlantStepError, match=r"fmi2DoStep returned Error at t = 0: .*integration failed"):
+                FastMPC(discrete, *bounds, MPCSettings()).link(plant, h)(start.x)
 
 
 def test_simplicial_models_are_located_in_python():

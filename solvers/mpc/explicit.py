@@ -378,6 +378,10 @@ class ExplicitMPC:
         """The loop's call, as :meth:`FastMPC.step` (here the same as :meth:`control`: new arrays each step)."""
         return self.control(x, u_prev, x_ref, u_ref)
 
+    def link(self, plant, h: float) -> None:
+        """None: the explicit law has no compiled plant cycle (the loop calls :meth:`step`, then the plant)."""
+        return None
+
     def _law_in_loop(self, piece: int) -> None:
         """A law :meth:`prepare` did not provide, solved now (an error the summary counts)."""
         self.counts["law_solves_in_loop"] += 1

@@ -384,6 +384,29 @@ class FastMPC:
         info.step_time_s = _clock() - started
         return u, info
 
+    def link(self, plant, h: float):
+        """One compiled call per sample step for the controller and `plant` together, when both allow it.
+
+        Parameters
+        ----------
+        plant : FmuPlant
+            The plant (an FMI 2.0 Co-Simulation FMU), at its current state and input.
+        h : float
+            The sample step, hours.
+
+        Returns
+        -------
+        LinkedCycle or None
+            Called with the reference, it does ``plant.step(self.step(plant.x, plant.u, x_ref)[0], h)``
+            with the plant's checks, in one compiled call (see :class:`~solvers.mpc.native.LinkedCycle`);
+            None where the step is not compiled (backends "piqp" and "qpsolvers", the LTV mode, a
+            simplicial grid) or the plant cannot be linked (Model Exchange, FMI 3.0).
+        """
+        if not self._compiled or plant.link() is None:
+            return None
+        native = self._native or self._start_native()
+        return native.link(plant, h) if native.locates else None
+
     def native_arguments(self, x, u_prev, x_ref):
         """x, u_prev and x_ref as float64 arrays of the expected shapes (SolverInputError otherwise)."""
         arrays = []

@@ -33,7 +33,7 @@ import numpy as np
 from ..errors import SolverFailure, SolverInputError
 from .fast import INFO_FIELDS, QP_SOLVERS, ControlInfo
 
-__all__ = ["NativeBuildError", "NativeStep", "StepInfo", "library_path"]
+__all__ = ["NativeBuildError", "NativeStep", "StepInfo", "LinkedCycle", "library_path"]
 
 SOURCE_DIR = Path(__file__).with_name("native")
 SOURCES = ("fast_step.cpp", "CMakeLists.txt")
@@ -161,6 +161,8 @@ def _load():
         lib.fastmpc_reset.argtypes = [p]
         lib.fastmpc_bias.argtypes = [p, p]
         lib.fastmpc_destroy.argtypes = [p]
+        lib.fastmpc_link_plant.argtypes = [p, p, ctypes.c_double, ctypes.c_double]
+        lib.fastmpc_plant_status.argtypes = [p]
         if lib.fastmpc_info_size() != len(INFO_FIELDS):
             raise SolverFailure("native FastMPC: the library's info layout differs from native.py", "mismatch")
         _library = module, lib
@@ -248,6 +250,10 @@ class NativeStep:
         self._info = np.zeros(len(INFO_FIELDS))
         lib.fastmpc_set_outputs(self._handle, _pointer(self._u), _pointer(self._info))
         self._step = functools.partial(module.step, self._handle)
+        self.cycle = functools.partial(module.cycle, self._handle)
+        """cycle(x_ref, t) -> code: one step of the linked plant (see :meth:`link`, :class:`LinkedCycle`)."""
+        self.u = self._u
+        """The output buffer of the input (overwritten by every step)."""
         self._ready: set[int] = set()
         self.info = StepInfo(self._info)
 
@@ -301,6 +307,25 @@ class NativeStep:
             self.add_piece(int(self._info[0]))
         return self._u, self.info
 
+    def link(self, plant, h: float) -> LinkedCycle:
+        """A :class:`LinkedCycle` stepping `plant` (an FmuPlant with a link) by `h` hours under this controller."""
+        link = plant.link()
+        if link is None or not self.locates:
+            raise SolverInputError("link: the compiled cycle needs an FMI 2.0 Co-Simulation plant and a rectangular grid")
+        if (link.u.size, link.x.size) != (self._mpc.nu, self._mpc.nx):
+            raise SolverInputError(f"link: the plant has {link.u.size} input(s) and {link.x.size} state(s), the "
+                                   f"controller {self._mpc.nu} and {self._mpc.nx}")
+        self._lib.fastmpc_link_plant(self._handle, (ctypes.c_void_p * 8)(*link.pointers()), link.time_scale, float(h))
+        return LinkedCycle(self, plant, link, float(h))
+
+    def complete_cycle(self, code: int, reference, plant, h: float) -> None:
+        """Finish a cycle that returned `code`: hand missing pieces over and cycle again, or raise the plant's error."""
+        while code == 1:
+            self.add_piece(int(self._info[0]))
+            code = self.cycle(reference, plant.t)
+        if code:
+            plant.raise_link_failure(code, self._lib.fastmpc_plant_status(self._handle), self._u, h)
+
     def reset(self) -> None:
         """Forget the bias estimate and the last prediction."""
         self._lib.fastmpc_reset(self._handle)
@@ -315,3 +340,33 @@ class NativeStep:
         handle, self._handle = getattr(self, "_handle", None), None
         if handle:
             self._lib.fastmpc_destroy(handle)
+
+
+class LinkedCycle:
+    """One sample step of an FMU plant under a compiled controller, in one compiled call.
+
+    Calling it with the reference does what ``u, info = controller.step(x, plant.u, x_ref)``
+    then ``plant.step(u, h)`` do, the plant's checks included, without Python in between: the
+    control step on the plant's states and last input, that input checked and written, fmi2DoStep,
+    the states read and checked.  A failure raises the plant's own error.  :attr:`x`, :attr:`u`
+    and :attr:`info` are the buffers the next call overwrites.
+    """
+
+    __slots__ = ("_native", "_plant", "_link", "_h", "_cycle", "x", "u", "info")
+
+    def __init__(self, native: NativeStep, plant, link, h: float):
+        self._native, self._plant, self._link, self._h = native, plant, link, h
+        self._cycle = native.cycle
+        self.x = link.x
+        """The plant's states after the last step (its own buffer)."""
+        self.u = native.u
+        """The input applied over the last step."""
+        self.info = native.info
+        """What the last control step did (a StepInfo)."""
+
+    def __call__(self, reference) -> None:
+        plant = self._plant
+        code = self._cycle(reference, plant.t)
+        if code:
+            self._native.complete_cycle(code, reference, plant, self._h)
+        plant.t += self._h

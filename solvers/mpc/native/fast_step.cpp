@@ -149,6 +149,31 @@ struct SolveStats {
 
 enum QPSolver { PIQP = 0, DAQP = 1 };
 
+// A plant stepped inside `cycle` (fastmpc_link_plant): an FMI 2.0 Co-Simulation instance's
+// fmi2SetReal, fmi2DoStep and fmi2GetReal, its component, the value references of the inputs u
+// and states x, and the plant's own buffers of u and x (FmuPlant's, so that it reads what was done).
+using SetReal = int (*)(void*, const unsigned*, size_t, const double*);
+using GetReal = int (*)(void*, const unsigned*, size_t, double*);
+using DoStep = int (*)(void*, double, double, int);
+
+struct PlantLink {
+    SetReal set_real = nullptr;
+    DoStep do_step = nullptr;
+    GetReal get_real = nullptr;
+    void* component = nullptr;
+    const unsigned* u_vr = nullptr;
+    const unsigned* x_vr = nullptr;
+    double* u = nullptr;
+    double* x = nullptr;
+    double time_scale = 1.0;  // FMU time units per hour
+    double h = 0.0;           // the sample step, hours
+    int status = 0;           // the FMI status of the call that failed
+};
+
+// What `cycle` returns (FmuPlant.LINK_FAILURES names the failures)
+enum CycleCode { CYCLE_DONE = 0, CYCLE_PIECE_MISSING = 1, CYCLE_INPUT_NOT_FINITE = 2, CYCLE_SET_REAL = 3,
+                 CYCLE_DO_STEP = 4, CYCLE_GET_REAL = 5, CYCLE_STATE_NOT_FINITE = 6 };
+
 struct Controller {
     int nx, nu, N, Nc, n_w, n_moves, n_x_rows;
     bool screen;
@@ -170,6 +195,7 @@ struct Controller {
     Vec x_in, u_prev_in, reference_in;
     double* u_out = nullptr;
     double* info_out = nullptr;
+    PlantLink plant;
 
     void configure(Solver& solver, int max_iter) const {
         auto& s = solver.settings();
@@ -330,6 +356,25 @@ void fastmpc_set_outputs(void* handle, double* u_out, double* info) {
     m->u_out = u_out;
     m->info_out = info;
 }
+
+// pointers: fmi2SetReal, fmi2DoStep, fmi2GetReal, the component, the value references of u and x,
+// the plant's u and x buffers (see PlantLink).
+void fastmpc_link_plant(void* handle, void* const* pointers, double time_scale, double h) {
+    auto& link = static_cast<Controller*>(handle)->plant;
+    link.set_real = reinterpret_cast<SetReal>(pointers[0]);
+    link.do_step = reinterpret_cast<DoStep>(pointers[1]);
+    link.get_real = reinterpret_cast<GetReal>(pointers[2]);
+    link.component = pointers[3];
+    link.u_vr = static_cast<const unsigned*>(pointers[4]);
+    link.x_vr = static_cast<const unsigned*>(pointers[5]);
+    link.u = static_cast<double*>(pointers[6]);
+    link.x = static_cast<double*>(pointers[7]);
+    link.time_scale = time_scale;
+    link.h = h;
+    link.status = 0;
+}
+
+int fastmpc_plant_status(void* handle) { return static_cast<Controller*>(handle)->plant.status; }
 
 void fastmpc_reset(void* handle) {
     auto* m = static_cast<Controller*>(handle);
@@ -535,9 +580,53 @@ PyObject* py_step(PyObject*, PyObject* const* args, Py_ssize_t nargs) {
     return PyLong_FromLong(control_step(m, int(rows), int(piece)));
 }
 
+// One sample step of the linked plant under this controller, from t (hours): the control step on
+// the plant's x and last input, that input checked finite and written, fmi2DoStep over h, the
+// states read back and checked finite.  Returns a CycleCode; on CYCLE_PIECE_MISSING nothing was
+// done, on a failure the FMI status is kept (fastmpc_plant_status).
+int plant_cycle(Controller* m, int ref_rows, double t) {
+    PlantLink& link = m->plant;
+    for (int i = 0; i < m->nx; ++i) m->x_in[i] = link.x[i];
+    for (int i = 0; i < m->nu; ++i) m->u_prev_in[i] = link.u[i];
+    if (control_step(m, ref_rows, -1) != 0) return CYCLE_PIECE_MISSING;
+    for (int i = 0; i < m->nu; ++i) {
+        if (!std::isfinite(m->u_out[i])) return CYCLE_INPUT_NOT_FINITE;
+        link.u[i] = m->u_out[i];
+    }
+    link.status = link.set_real(link.component, link.u_vr, size_t(m->nu), link.u);
+    if (link.status > 1) return CYCLE_SET_REAL;
+    link.status = link.do_step(link.component, t * link.time_scale, link.h * link.time_scale, 1);
+    if (link.status > 1) return CYCLE_DO_STEP;
+    link.status = link.get_real(link.component, link.x_vr, size_t(m->nx), link.x);
+    if (link.status > 1) return CYCLE_GET_REAL;
+    for (int i = 0; i < m->nx; ++i)
+        if (!std::isfinite(link.x[i])) return CYCLE_STATE_NOT_FINITE;
+    return CYCLE_DONE;
+}
+
+// cycle(handle, x_ref, t) -> CycleCode
+PyObject* py_cycle(PyObject*, PyObject* const* args, Py_ssize_t nargs) {
+    if (nargs != 3) {
+        PyErr_SetString(PyExc_TypeError, "cycle(handle, x_ref, t) takes 3 arguments");
+        return nullptr;
+    }
+    auto* m = static_cast<Controller*>(PyLong_AsVoidPtr(args[0]));
+    const double t = PyFloat_AsDouble(args[2]);
+    if (!m || PyErr_Occurred()) return nullptr;
+    if (!m->u_out || !m->info_out || !m->plant.do_step) {
+        PyErr_SetString(PyExc_RuntimeError, "cycle: output buffers or plant not set");
+        return nullptr;
+    }
+    const Py_ssize_t rows = read_rows(args[1], m->nx, m->N, m->reference_in.data(), "x_ref");
+    if (rows < 0) return nullptr;
+    return PyLong_FromLong(plant_cycle(m, int(rows), t));
+}
+
 PyMethodDef methods[] = {
     {"step", reinterpret_cast<PyCFunction>(reinterpret_cast<void (*)(void)>(py_step)), METH_FASTCALL,
      "step(handle, x, u_prev, x_ref, piece) -> 0, or 1 when the located piece is missing"},
+    {"cycle", reinterpret_cast<PyCFunction>(reinterpret_cast<void (*)(void)>(py_cycle)), METH_FASTCALL,
+     "cycle(handle, x_ref, t) -> 0, 1 when the located piece is missing, else the plant's failure code"},
     {nullptr, nullptr, 0, nullptr}};
 
 PyModuleDef module = {PyModuleDef_HEAD_INIT, "_fastmpc", "The compiled FastMPC step.", -1, methods};
