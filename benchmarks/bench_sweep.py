@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.sweep import Axis, SweepSpec, _fmu_blob, _identified, case_scenario, expand, plan_task, run_case, run_sweep
+from orchestrator.sweep import Axis, SweepSpec, fmu_blob, identified_model, case_scenario, expand, plan_task, run_case, run_sweep
 from orchestrator.scenario import scenario_source
 
 ROUNDS = 3
@@ -43,7 +43,7 @@ def run() -> dict:
     cases = expand(SPEC)
     data, path = scenario_source(SPEC.base_path())
     scenario = case_scenario(data, path, cases[0])
-    fmu, model = _fmu_blob(scenario), _identified(scenario)
+    fmu, model = fmu_blob(scenario), identified_model(scenario)
     started = time.perf_counter()
     nominal = plan_task(fmu, scenario, model, "fast")
     plan_s = time.perf_counter() - started

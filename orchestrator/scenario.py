@@ -328,14 +328,14 @@ def _scheduling(table: TomlTable, plant: PlantSpec) -> SchedulingConfig:
         raise SpecError(f"{table.where}.slots: {slots} slots cannot hold the {len(names)} products of plant {plant.name}")
     raw = table.data.get("cycle_time")
     if raw == "free":
-        table._used.add("cycle_time")
+        table.mark_used("cycle_time")
         cycle_time = None
     else:
         cycle_time = table.number("cycle_time", required=True, positive=True)
     bounds = None
     if "cycle_time_bounds" in table.data:
         value = table.data["cycle_time_bounds"]
-        table._used.add("cycle_time_bounds")
+        table.mark_used("cycle_time_bounds")
         if not (isinstance(value, list) and len(value) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
                 and 0 < value[0] < value[1]):
             raise SpecError(f"{table.where}.cycle_time_bounds: expected [min, max] with 0 < min < max, got {value!r}")
@@ -531,7 +531,7 @@ def _identification_box(table: TomlTable, plant: PlantSpec) -> dict[str, tuple[f
         if not limits[name][0] <= lo < hi <= limits[name][1]:
             raise SpecError(f"{where}: expected min < max within the plant's bounds {list(limits[name])}, got {value}")
         box[name] = (lo, hi)
-    table._used.update(table.data)
+    table.mark_used(*table.data)
     return box
 
 

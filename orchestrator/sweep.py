@@ -45,7 +45,7 @@ from .output import write_atomically
 from .scenario import Scenario, resolve_scenario, scenario_from_data, scenario_source
 
 __all__ = ["SweepSpec", "Axis", "RandomField", "Case", "SweepOutcome", "load_sweep", "expand", "assign", "run_sweep",
-           "run_case", "plan_task", "summary_markdown", "ROW_FIELDS"]
+           "run_case", "plan_task", "summary_markdown", "fmu_blob", "identified_model", "ROW_FIELDS"]
 
 #: Dask settings of the local cluster (on a cluster, the same through the workers' and the
 #: scheduler's environment: ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False``,
@@ -176,7 +176,7 @@ def _axis(table: TomlTable) -> Axis:
     if bool(single) == bool(fields):
         raise SpecError(f"{table.where}: expected either field = \"...\" or fields = [...]")
     values = table.data.get("values")
-    table._used.add("values")
+    table.mark_used("values")
     table.finish()
     if not isinstance(values, list) or not values:
         raise SpecError(f"{table.where}.values: expected a non-empty array of values")
@@ -441,10 +441,10 @@ def _dispatch(client, spec, todo, scenarios, rows_path, outcome, progress, start
             continue
         fmu = fmus.get(scenario.plant.fmu)
         if fmu is None:
-            fmu = fmus[scenario.plant.fmu] = client.scatter(_fmu_blob(scenario), broadcast=True)
+            fmu = fmus[scenario.plant.fmu] = client.scatter(fmu_blob(scenario), broadcast=True)
         model_key = repr((scenario.plant, scenario.identification))
         if model_key not in models:
-            models[model_key] = client.scatter(_identified(scenario), broadcast=True)
+            models[model_key] = client.scatter(identified_model(scenario), broadcast=True)
         model = models[model_key]
         plan_key = _planning_key(scenario, case.controller)
         if plan_key not in plans:
@@ -484,14 +484,16 @@ def _failed_row(case: Case, error: str) -> dict:
             "seed": case.seed, **case.assignments, "status": "failed", "error": error}
 
 
-def _fmu_blob(scenario: Scenario) -> FmuBlob:
+def fmu_blob(scenario: Scenario) -> FmuBlob:
+    """The scenario's FMU file as bytes with its name and SHA-256 (scattered once to every worker)."""
     spec = scenario.plant
     path = ensure_fmu(spec.fmu) if spec.is_builtin() else spec.fmu_file()
     data = Path(path).read_bytes()
     return FmuBlob(Path(path).name, hashlib.sha256(data).hexdigest(), data)
 
 
-def _identified(scenario: Scenario):
+def identified_model(scenario: Scenario):
+    """The scenario's PWA model, identified on its FMU (or read from the cache)."""
     from plant_models import open_plant
 
     from .identification import identify_plant

@@ -94,7 +94,7 @@ def _naive(controller, x, u_prev, target):
 
     piece, _ = controller.model.model.locate_point(np.concatenate([x, u_prev]))
     started = time.perf_counter()
-    data = controller._condense([piece] * controller.N)
+    data = controller.condense([piece] * controller.N)
     built = time.perf_counter() - started
     c, h_l, h_u = (v.copy() for v in controller.qp_vectors(data, x, u_prev, target, [piece] * controller.N))
     x_l, x_u = (v.copy() for v in controller.variable_bounds(u_prev))

@@ -59,6 +59,10 @@ class TomlTable:
             key = json.dumps(key)
         return f"{self.where}.{key}" if not self.where.endswith(":") else f"{self.where} {key}"
 
+    def mark_used(self, *keys: str) -> None:
+        """Count `keys` as read (fields the caller checks itself), so that :meth:`finish` accepts them."""
+        self._used.update(keys)
+
     def _get(self, key: str, required: bool) -> Any:
         self._used.add(key)
         if key not in self.data:

@@ -86,7 +86,7 @@ def test_moves_equal_an_independent_qp_solver(case):
     start, target = (spec.product(p) for p in TRANSITIONS[scenario.name][0])
     mpc = _controller(case, tolerance=3e-11, max_iter=500)
     u, info = mpc.control(start.x, start.u, target.x)
-    data = mpc._piece(info.piece)
+    data = mpc.piece_qp(info.piece)
     c, h_l, h_u = (v.copy() for v in mpc.qp_vectors(data, start.x, start.u, target.x, [info.piece] * mpc.N))
     x_l, x_u = (v.copy() for v in mpc.variable_bounds(start.u))
     big = 1e20
@@ -203,3 +203,24 @@ def test_qpsolvers_backend_gives_the_same_moves(case):
         assert info.status == "solved"
         assert np.all(np.abs(u_direct - u_through) <= 1e-5 * direct.u_scale)
         x, u = case[1].step(x, u_direct), u_direct
+
+
+def test_the_qp_layout_is_where_the_step_s_qp_has_its_rows(case):
+    """FastMPC.layout (what the compiled step and the explicit law read): the move rows' bounds and the state rows."""
+    spec = case[0].plant
+    mpc = _controller(case)
+    layout, start, target = mpc.layout, spec.products[0], spec.products[-1]
+    qp = mpc.step_qp(start.x, start.u, target.x)
+    lower, upper = layout.move_row_bounds()
+    assert layout.move_bounded == bool(np.all(np.isfinite(spec.du_max)))  # SISO bounded, MIMO not
+    assert layout.n_move_rows == ((mpc.Nc - 1) * mpc.nu if layout.move_bounded else 0)
+    assert layout.n_moves == mpc.Nc * mpc.nu
+    np.testing.assert_array_equal(qp.h_l[:layout.n_move_rows], lower)
+    np.testing.assert_array_equal(qp.h_u[:layout.n_move_rows], upper)
+    n_bounded = len(layout.bounded_rows)
+    assert qp.G.shape[0] == layout.n_move_rows + 2 * n_bounded
+    assert np.all(np.isinf(qp.h_l[layout.n_move_rows:layout.n_move_rows + n_bounded]))
+    np.testing.assert_array_equal(layout.x_max, np.tile(spec.x_max, n_bounded // mpc.nx))
+    data = mpc.piece_qp(qp.piece)
+    np.testing.assert_array_equal(qp.G[layout.n_move_rows:layout.n_move_rows + n_bounded, :layout.n_moves],
+                                  data.S[layout.bounded_rows])

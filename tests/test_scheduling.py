@@ -131,7 +131,7 @@ def test_reachable_boxes_contain_simulated_trajectories(mimo):
     _, model, problem = mimo
     milp = IntegratedMILP(problem, model, pair=(0, 1), time_value=1.0)
     start = problem.products[2]
-    L, U, uL, uU = reachable_boxes(problem, milp._discrete, milp.piece_lo, milp.piece_hi, start.x_ss, start.u_ss)
+    L, U, uL, uU = reachable_boxes(problem, milp.discrete, milp.piece_lo, milp.piece_hi, start.x_ss, start.u_ss)
     rng = np.random.default_rng(0)
     for _ in range(20):
         u = np.empty((problem.grid.steps, 2))
@@ -140,7 +140,7 @@ def test_reachable_boxes_contain_simulated_trajectories(mimo):
             move = rng.uniform(-1, 1, 2) * problem.du_max
             current = np.clip(current + move, np.maximum(problem.u_min, uL[k]), np.minimum(problem.u_max, uU[k]))
             u[k] = current
-        x = simulate(milp._discrete, start.x_ss, u)
+        x = simulate(milp.discrete, start.x_ss, u)
         inside = np.all((x >= problem.x_min) & (x <= problem.x_max), axis=1)
         n = len(x) if inside.all() else int(np.argmin(inside))  # the boxes hold the trajectory within the bounds
         assert n > 1
@@ -152,10 +152,10 @@ def test_batched_simulation_equals_one_trajectory_at_a_time(mimo):
     milp = IntegratedMILP(problem, model, pair=(0, 1), time_value=1.0, build=False)
     rng = np.random.default_rng(3)
     u = problem.u_min + rng.random((5, problem.grid.steps, 2)) * (problem.u_max - problem.u_min)
-    batch = simulate(milp._discrete, problem.products[2].x_ss, u)
+    batch = simulate(milp.discrete, problem.products[2].x_ss, u)
     for j in range(len(u)):
         single = problem.products[2].x_ss.copy()
-        for k, disc in enumerate(milp._discrete):
+        for k, disc in enumerate(milp.discrete):
             single = disc.step(single, u[j, k])
             np.testing.assert_allclose(batch[j, k + 1], single, rtol=1e-12, atol=1e-12)
 
@@ -163,8 +163,8 @@ def test_batched_simulation_equals_one_trajectory_at_a_time(mimo):
 def test_heuristic_transition_enters_the_band_first_time_at_its_end(mimo):
     _, model, problem = mimo
     milp = IntegratedMILP(problem, model, pair=(2, 0), time_value=1.0, build=False)
-    x, u, end = heuristic_transition(problem, milp._discrete, 2, 0)
-    np.testing.assert_allclose(simulate(milp._discrete, problem.products[2].x_ss, u), x)
+    x, u, end = heuristic_transition(problem, milp.discrete, 2, 0)
+    np.testing.assert_allclose(simulate(milp.discrete, problem.products[2].x_ss, u), x)
     band = np.abs(x - problem.products[0].x_ss) <= problem.quality_margin
     assert band[end].all() and not band[end - 1].all()
     assert np.all(np.abs(np.diff(np.vstack([problem.products[2].u_ss, u]), axis=0)) <= problem.du_max * 1.000001
@@ -229,7 +229,7 @@ def test_planned_transitions_follow_the_pwa_model(mimo, mimo_transitions):
     for (a, b), result in mimo_transitions.items():
         assert result.x is not None, (a, b, result.status)
         # the MILP's states are the PWA model's response to its inputs (independent simulation)
-        replayed = simulate(milp._discrete, problem.products[a].x_ss, result.u)
+        replayed = simulate(milp.discrete, problem.products[a].x_ss, result.u)
         assert np.allclose(replayed[: result.end_index + 1], result.x[: result.end_index + 1], atol=1e-5, rtol=1e-6)
         target, margin = problem.products[b].x_ss, problem.quality_margin
         assert np.all(np.abs(result.x[result.end_index] - target) <= margin + 1e-6)
@@ -237,7 +237,7 @@ def test_planned_transitions_follow_the_pwa_model(mimo, mimo_transitions):
         assert result.time_bound <= result.transition_time + 1e-9
         moves = np.abs(np.diff(np.vstack([problem.products[a].u_ss, result.u]), axis=0))
         assert np.all(moves <= problem.du_max * 1.0 + 1e-6)
-        heuristic = heuristic_transition(problem, milp._discrete, a, b)
+        heuristic = heuristic_transition(problem, milp.discrete, a, b)
         if heuristic is not None:  # the MILP is never worse in time than the simulated first guess
             assert result.transition_time <= problem.grid.times[heuristic[2]] + 1e-9
 
@@ -275,7 +275,7 @@ def test_full_milp_agrees_with_the_decomposition(mimo, mimo_schedule):
     for encoding in ("hull", "bigm"):
         full, start = _full_from_plan(problem, model, mimo_schedule,
                                       MILPSettings(encoding=encoding, time_limit=30, mip_gap=0.01))
-        result = full._run(full.profit_cost, start=start)
+        result = full.optimize(full.profit_cost, start=start)
         assert result["values"] is not None
         profits[encoding] = result["objective"] / problem.cycle_time
         schedule = full._schedule(result)
@@ -299,7 +299,7 @@ def test_decomposition_bound_holds_on_random_instances(mimo, seed):
     settings = MILPSettings(time_limit=30, mip_gap=1e-4)
     plan = solve_schedule(instance, model, settings)
     full, start = _full_from_plan(instance, model, plan, settings)
-    result = full._run(full.profit_cost, start=start)
+    result = full.optimize(full.profit_cost, start=start)
     T = instance.cycle_time
     incumbent, dual = result["objective"] / T, result["bound"] / T
     assert plan.profit - 1e-6 <= incumbent <= plan.solver["profit_bound"] * (1 + 1e-9)
@@ -329,7 +329,7 @@ def test_time_limit_returns_the_best_schedule_marked(mimo, mimo_schedule):
     least the plan it started from), with the status and the open gap."""
     _, model, problem = mimo
     full, start = _full_from_plan(problem, model, mimo_schedule, MILPSettings(time_limit=0.05, mip_gap=0.0))
-    result = full._run(full.profit_cost, start=start)
+    result = full.optimize(full.profit_cost, start=start)
     assert result["status"] == "Time limit reached" and result["gap"] > 0
     schedule = full._schedule(result)
     assert schedule.solver["time_limited"] and schedule.solver["status"] == "Time limit reached"
@@ -387,7 +387,7 @@ def test_start_vector_resamples_a_plan_on_another_grid(mimo):
     x, u, end = full._on_this_grid(refined.x, refined.u, refined.end_index, refined.grid_times, problem.products[0].x_ss)
     assert u.shape == (4, 2) and x.shape == (5, 2) and 1 <= end <= 4
     np.testing.assert_allclose(u[0], refined.u[0])  # held from the plan's step that covers t = 0
-    np.testing.assert_allclose(x, simulate(full._discrete, refined.x[0], u))
+    np.testing.assert_allclose(x, simulate(full.discrete, refined.x[0], u))
     start = full.start_vector([(0, refined.x, refined.u, refined.end_index, refined.grid_times)])
     assert start.shape == (full.lm.n_cols,)
 
@@ -473,7 +473,7 @@ def test_decomposition_bound_holds_on_the_siso_case():
     instance = dataclasses.replace(problem, products=products, production_step=None)
     plan = solve_schedule(instance, model, milp_settings(scenario))
     full, start = _full_from_plan(instance, model, plan, MILPSettings(time_limit=10, mip_gap=1e-4))
-    result = full._run(full.profit_cost, start=start)
+    result = full.optimize(full.profit_cost, start=start)
     incumbent = result["objective"] / instance.cycle_time
     # HiGHS repairs the start within its feasibility tolerance (3e-5 of the profit here)
     assert plan.profit * (1 - 1e-4) <= incumbent <= plan.solver["profit_bound"] * (1 + 1e-9)

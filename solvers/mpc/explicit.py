@@ -298,12 +298,12 @@ class ExplicitMPC:
     def mpqp(self, piece: int) -> dict:
         """The mpQP of `piece` as arrays (PPOPT's MPQP_Program arguments, the box Theta_i and K_i)."""
         fast = self.fast
-        data = fast._piece(piece)
+        layout, data = fast.layout, fast.piece_qp(piece)
         nx, nu, N, Nc = fast.nx, fast.nu, fast.N, fast.Nc
         n_v, n_moves = 2 * nx + nu, Nc * nu  # v = (x, u_prev, d_hat); g has n_moves entries
         n_theta = n_v + n_moves
         offset = fast.model.C[piece]
-        n_move_rows, n_bounded = fast._n_move_rows, len(fast._bounded_rows)
+        n_move_rows, n_bounded = layout.n_move_rows, len(layout.bounded_rows)
         nz = data.P.shape[0]
         H = np.zeros((nz, n_theta))
         H[:n_moves, :n_v] = data.KF[:, :n_v]  # KF's last columns act on C + d_hat
@@ -321,14 +321,15 @@ class ExplicitMPC:
         w_rows = np.hstack([np.eye(n_moves), np.zeros((n_moves, nx))])
         first = np.hstack([np.eye(nu), np.zeros((nu, nz - nu))])
         slack_rows = np.hstack([np.zeros((nx, n_moves)), np.eye(nx)])
-        bounded_first = fast._move_bounded
+        bounded_first = layout.move_bounded
+        move_lower, move_upper = layout.move_row_bounds()
         A = np.vstack([move_rows, -move_rows, upper_rows, -lower_rows, w_rows, -w_rows]
                       + ([first, -first] if bounded_first else []) + [slack_rows, -slack_rows])
-        b = np.concatenate([fast._h_u[:n_move_rows], -fast._h_l[:n_move_rows],
-                            fast._x_max - free_offset, -fast._x_min + free_offset,
+        b = np.concatenate([move_upper, -move_lower,
+                            layout.x_max - free_offset, -layout.x_min + free_offset,
                             np.tile(fast.u_bounds[:, 1] / fast.u_scale, Nc),
                             -np.tile(fast.u_bounds[:, 0] / fast.u_scale, Nc)]
-                           + ([fast._step, fast._step] if bounded_first else []) + [np.full(nx, 1e6), np.zeros(nx)])
+                           + ([layout.move_step, layout.move_step] if bounded_first else []) + [np.full(nx, 1e6), np.zeros(nx)])
         F = np.vstack([np.zeros((2 * n_move_rows, n_theta)), -F_bounded, F_bounded, -hold, hold]
                       + ([np.zeros((2 * nu, n_theta))] if bounded_first else []) + [np.zeros((2 * nx, n_theta))])
         A, b, F = _distinct_rows(A, b, F)

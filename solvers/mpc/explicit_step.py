@@ -67,7 +67,7 @@ def pack(controller, previous: tuple[np.ndarray, np.ndarray] | None = None) -> t
     header = np.zeros(_HEADER, dtype=np.int64)
     header[[_NX, _NU, _N_THETA, _HORIZON, _N_PIECES]] = nx, nu, controller.n_theta, fast.N, n_pieces
     b = _Builder()
-    header[_AB] = b.float(fast._AB)
+    header[_AB] = b.float(fast.AB)
     header[_C] = b.float(fast.model.C)
     header[_DU_MAX] = b.float(fast.du_max)
     header[_U_MIN] = b.float(fast.u_bounds[:, 0])

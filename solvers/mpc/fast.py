@@ -36,7 +36,8 @@ import numpy as np
 from ..errors import SolverInputError
 from ..pwa.model import DiscretePWA
 
-__all__ = ["BACKENDS", "INFO_FIELDS", "QP_SOLVERS", "MPCSettings", "ControlInfo", "FastMPC", "StepQP"]
+__all__ = ["BACKENDS", "INFO_FIELDS", "QP_SOLVERS", "MPCSettings", "ControlInfo", "FastMPC", "StepQP", "CondensedQP",
+           "QPLayout"]
 
 #: How FastMPC steps (``MPCSettings.backend``).
 BACKENDS = ("native", "piqp", "qpsolvers")
@@ -196,9 +197,41 @@ class StepQP:
         return np.vstack(blocks), np.concatenate(limits)
 
 
+@dataclass(frozen=True)
+class QPLayout:
+    """Where the rows and bounds of FastMPC's condensed QP (49) sit: the same for every piece.
+
+    Over z = [w, s] (w: the Nc n_u scaled input offsets from u_prev, s: the n_x slacks), the rows
+    of G are the move rows, then x <= x_max + s, then x >= x_min - s at the bounded steps.
+    """
+
+    n_moves: int
+    """Nc n_u: the size of w."""
+    n_move_rows: int
+    """Rows bounding the moves w_j - w_j-1, j >= 1 ((Nc - 1) n_u with a move bound, else 0)."""
+    bounded_rows: np.ndarray
+    """Indices into the N n_x predicted states of the rows with (soft) state bounds."""
+    x_min: np.ndarray
+    """The lower state bound of every bounded row."""
+    x_max: np.ndarray
+    """The upper state bound of every bounded row."""
+    move_step: np.ndarray
+    """The move bound per input, scaled: min(du_max, range) / range."""
+    move_bounded: bool
+    """Whether the moves are bounded (every du_max finite)."""
+    x_scale_max: float
+    """The largest state range (the screening's tolerance scale)."""
+
+    def move_row_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) of the move rows: -/+ move_step per input and row."""
+        step = np.tile(self.move_step, self.n_move_rows // len(self.move_step))
+        return -step, step
+
+
 @dataclass
-class _Piece:
-    """Condensed prediction matrices of one piece, and its solver (set up on first use)."""
+class CondensedQP:
+    """Condensed prediction matrices of one piece (or one sequence of pieces, LTV), and its solvers
+    (set up on first use); the layout of its rows is the controller's :class:`QPLayout`."""
 
     F: np.ndarray        # (N nx, 2 nx + nu): free response to v = [x0, u_prev, C + d_hat]
     F_bounded: np.ndarray  # rows of F at the steps with state bounds
@@ -249,9 +282,10 @@ class FastMPC:
         r = np.full(nu, 1e-3) if self.settings.move_weight is None else np.asarray(self.settings.move_weight, float)
         self.Q = np.diag(q / self.x_scale**2)
         self.R = np.diag(r)
-        self._pieces: dict[int, _Piece] = {}
+        self._pieces: dict[int, CondensedQP] = {}
         self._ltv_solver = None
-        self._AB = np.concatenate([model.A, model.B], axis=2)
+        self.AB = np.concatenate([model.A, model.B], axis=2)
+        """[A_i B_i] of every piece, shape (pieces, n_x, n_x + n_u)."""
         import piqp
 
         self._solved = piqp.PIQP_SOLVED
@@ -263,6 +297,9 @@ class FastMPC:
                                  self.settings.state_constraint_stride)) | {self.N - 1})
         self._bounded_rows = np.array([k * nx + i for k in steps for i in range(nx)])
         self._allocate_vectors(len(steps))
+        self.layout = QPLayout(self.Nc * nu, self._n_move_rows, self._bounded_rows, self._x_min, self._x_max,
+                               self._step, self._move_bounded, self._x_scale_max)
+        """Where the QP's rows and bounds sit (:class:`QPLayout`)."""
         self._native = None  # the compiled step, created on first use (backend "native")
         self._compiled = self.settings.backend == "native" and self.settings.mode == "local"
         self.reset()
@@ -375,7 +412,7 @@ class FastMPC:
             data, solver = self._ltv_problem(pieces)
         else:
             pieces = [piece] * self.N
-            data = self._piece(piece)
+            data = self.piece_qp(piece)
             solver = data.solver
         u, info = self._solve(data, solver, x, u_prev, reference, pieces)
         info.piece, info.outside_domain = piece, outside
@@ -445,7 +482,7 @@ class FastMPC:
         if self._last is None or self.settings.bias_gain == 0:
             return
         z_prev, piece = self._last
-        error = x - (self._AB[piece] @ z_prev + self.model.C[piece])
+        error = x - (self.AB[piece] @ z_prev + self.model.C[piece])
         gain = self.settings.bias_gain
         self._bias = error if gain == 1 else (1 - gain) * self._bias + gain * error
 
@@ -465,7 +502,7 @@ class FastMPC:
     def prepare(self, pieces=None) -> None:
         """Build the QP matrices of `pieces` (default: every piece) now instead of at first use."""
         for piece in range(len(self.model.A)) if pieces is None else pieces:
-            self._piece(int(piece))
+            self.piece_qp(int(piece))
         if self._compiled:
             self._native or self._start_native()
         else:
@@ -485,19 +522,21 @@ class FastMPC:
             solution.flags.writeable = False  # as PIQP's result.x
             _bound_excess(data.S_bounded, solution, self._y[n_moves:], self._x_min, self._x_max)
 
-    def _piece(self, piece: int) -> _Piece:
+    def piece_qp(self, piece: int) -> CondensedQP:
+        """The condensed QP of `piece` (its matrices built on first use, then kept)."""
         data = self._pieces.get(piece)
         if data is None:
-            data = self._condense([piece] * self.N)
+            data = self.condense([piece] * self.N)
             self._pieces[piece] = data
         return data
 
     def _ltv_problem(self, pieces):
-        data = self._condense(pieces)
+        data = self.condense(pieces)
         data.solver = self._ltv_solver
         return data, self._ltv_solver
 
-    def _condense(self, pieces) -> _Piece:
+    def condense(self, pieces) -> CondensedQP:
+        """The condensed QP along `pieces` (N piece indices, one per prediction step), built now (not kept)."""
         nx, nu, N, Nc = self.nx, self.nu, self.N, self.Nc
         m = self.model
         Phi = np.zeros((N * nx, nx))
@@ -538,7 +577,7 @@ class FastMPC:
         ])
         KF, K_constant, F_bounded = K @ F, K @ np.tile(np.eye(nx), (N, 1)), np.ascontiguousarray(F[rows])
         W = np.block([[KF, -K_constant], [F_bounded, np.zeros((len(rows), nx))]])
-        return _Piece(F=F, F_bounded=F_bounded, S=S, K=K, KF=KF, K_constant=K_constant, W=W, S_bounded=S_bounded,
+        return CondensedQP(F=F, F_bounded=F_bounded, S=S, K=K, KF=KF, K_constant=K_constant, W=W, S_bounded=S_bounded,
                       P=np.asfortranarray(P), G=np.asfortranarray(G), P_relaxed=np.asfortranarray(P_w),
                       G_relaxed=np.asfortranarray(move_rows) if len(move_rows) else None)
 
@@ -594,7 +633,7 @@ class FastMPC:
         """
         x, u_prev = np.asarray(x, dtype=float), np.asarray(u_prev, dtype=float)
         piece, _ = self.model.model.locate_point(np.concatenate([x, u_prev]))
-        data = self._piece(piece)
+        data = self.piece_qp(piece)
         c, h_l, h_u = (v.copy() for v in self.qp_vectors(data, x, u_prev, self._reference(x_ref), [piece] * self.N))
         x_l, x_u = (v.copy() for v in self.variable_bounds(u_prev))
         return StepQP(piece, np.asarray(data.P), c, np.asarray(data.G), h_l, h_u, x_l, x_u)
@@ -608,7 +647,7 @@ class FastMPC:
 
     # ------------------------------------------------------------------ solving
 
-    def qp_vectors(self, data: _Piece, x, u_prev, reference, pieces):
+    def qp_vectors(self, data: CondensedQP, x, u_prev, reference, pieces):
         """Linear term and constraint bounds of the step's QP (views of buffers reused every step)."""
         nx, nu = self.nx, self.nu
         w = self._w  # [x, u_prev, C + d_hat, x_ref]

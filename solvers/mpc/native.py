@@ -234,14 +234,16 @@ class NativeStep:
         lib = self._lib
         self._mpc = mpc
         n_pieces = len(mpc.model.A)
-        sizes = np.array([mpc.nx, mpc.nu, mpc.N, mpc.Nc, mpc._n_move_rows, len(mpc._x_min), n_pieces,
+        layout = mpc.layout
+        sizes = np.array([mpc.nx, mpc.nu, mpc.N, mpc.Nc, layout.n_move_rows, len(layout.x_min), n_pieces,
                           int(mpc.settings.screen_state_bounds), QP_SOLVERS.index(mpc.settings.qp_solver),
                           int(mpc.settings.daqp_max_iter)],
                          dtype=np.intc)
-        reals = np.array([mpc.settings.tolerance, mpc.settings.bias_gain, mpc._x_scale_max,
+        reals = np.array([mpc.settings.tolerance, mpc.settings.bias_gain, layout.x_scale_max,
                           mpc.settings.daqp_tolerance])
-        arrays = [sizes, reals, mpc._u_lo, mpc._u_hi, mpc.du_max, mpc._x_min, mpc._x_max]
-        self._handle = lib.fastmpc_create(*(_pointer(np.ascontiguousarray(a)) for a in arrays))
+        arrays = [np.ascontiguousarray(a, dtype=a.dtype) for a in  # alive (and contiguous) while C copies them
+                  (sizes, reals, mpc.u_bounds[:, 0], mpc.u_bounds[:, 1], mpc.du_max, layout.x_min, layout.x_max)]
+        self._handle = lib.fastmpc_create(*(_pointer(a) for a in arrays))
         lib.fastmpc_set_slack_penalty(self._handle, float(mpc.settings.slack_penalty))
         self.locates = mpc.model.model.partition == "rectangular"
         if self.locates:
@@ -258,7 +260,7 @@ class NativeStep:
         self.info = StepInfo(self._info)
 
     def _set_locator(self, grid) -> None:
-        tables = grid._locate_tables  # (inner breakpoints, input index, stride) per partitioned dimension
+        tables = grid.locate_tables  # (inner breakpoints, input index, stride) per partitioned dimension
         dims = np.array([d for _, d, _ in tables], dtype=np.intc)
         strides = np.array([s for _, _, s in tables], dtype=np.intc)
         counts = np.array([len(inner) for inner, _, _ in tables], dtype=np.intc)
@@ -269,10 +271,10 @@ class NativeStep:
     def add_piece(self, piece: int) -> None:
         """Hand the condensed matrices of `piece` over (PIQP's solvers are set up there)."""
         mpc = self._mpc
-        data = mpc._piece(piece)
+        data = mpc.piece_qp(piece)
         n_w = mpc.Nc * mpc.nu
         G_relaxed = data.G_relaxed if data.G_relaxed is not None else np.zeros((0, n_w))
-        AB = mpc._AB[piece]
+        AB = mpc.AB[piece]
         C = mpc.model.C[piece]
         arrays = [np.ascontiguousarray(a, dtype=float) for a in
                   (data.KF, data.K, data.F_bounded, data.S_bounded, data.P, data.G, data.P_relaxed, G_relaxed, AB, C)]

@@ -636,7 +636,7 @@ def _kuhn_weights(model: PWAModel, points: np.ndarray):
     """Grid-vertex indices (m, n+1) and barycentric weights (m, n+1) of each point's simplex."""
     n = model.n_inputs
     intervals = model.interval_indices(points)
-    local = model._local_coordinates(points, intervals)
+    local = model.local_coordinates(points, intervals)
     order = np.argsort(-local, axis=1, kind="stable")
     sorted_local = np.take_along_axis(local, order, axis=1)
     padded = np.column_stack([np.ones(len(points)), sorted_local, np.zeros(len(points))])

@@ -93,8 +93,10 @@ class PWAModel:
                                    f"got {self.coefficients.shape}")
         self._inner = [b[1:-1] for b in self.breakpoints]
         strides = np.cumprod((self.cells_shape[1:] + (1,))[::-1])[::-1] if self.breakpoints else []
-        self._locate_tables = [(inner.tolist(), d, int(stride))
-                               for inner, d, stride in zip(self._inner, self.partitioned, strides)]
+        self.locate_tables = [(inner.tolist(), d, int(stride))
+                              for inner, d, stride in zip(self._inner, self.partitioned, strides)]
+        """Per partitioned dimension: its inner breakpoints, its input index and its stride in the piece
+        index (a rectangular piece is the sum of stride times the interval index; for compiled locators)."""
         self._bounds_list = [(d, float(lo), float(hi)) for d, (lo, hi) in enumerate(self.bounds)]
         self._discretized: dict[float, DiscretePWA] = {}
         if self.partition == "simplicial":
@@ -163,7 +165,7 @@ class PWAModel:
         if self.partition == "rectangular":
             pieces = cells
         else:
-            local = self._local_coordinates(z, intervals)
+            local = self.local_coordinates(z, intervals)
             pieces = cells * self.pieces_per_cell + self._simplex_rank(local)
         return int(pieces[0]) if single else pieces
 
@@ -178,7 +180,7 @@ class PWAModel:
             return int(self.locate(point)[0]), bool(self.contains(point)[0])
         index = 0
         inside = True
-        for inner, d, stride in self._locate_tables:
+        for inner, d, stride in self.locate_tables:
             value = z[d]
             index += bisect.bisect_right(inner, value) * stride
         for d, lo, hi in self._bounds_list:
@@ -213,7 +215,8 @@ class PWAModel:
         values = np.einsum("mon,mn->mo", W[:, :, :-1], z) + W[:, :, -1]
         return values[0] if single else values
 
-    def _local_coordinates(self, z, intervals) -> np.ndarray:
+    def local_coordinates(self, z, intervals) -> np.ndarray:
+        """Coordinates of the points `z` (m, n) in their grid cells (`intervals`, from :meth:`interval_indices`), in [0, 1]."""
         lo = np.column_stack([b[intervals[:, j]] for j, b in enumerate(self.breakpoints)])
         hi = np.column_stack([b[intervals[:, j] + 1] for j, b in enumerate(self.breakpoints)])
         return np.clip((z[:, list(self.partitioned)] - lo) / (hi - lo), 0.0, 1.0)

@@ -32,10 +32,10 @@ from ..errors import SolverFailure, SolverInputError
 from ..parallel import process_pool
 from ..pwa.model import PWAModel
 from .linear import INF, LinearModel
-from .milp import _HIGHS_VERSION, IntegratedMILP, cycle_economics
+from .milp import HIGHS_VERSION, IntegratedMILP, cycle_economics
 from .problem import MILPSettings, ProductData, SchedulingProblem, TransitionGrid
 from .schedule import Schedule, SlotPlan
-from .transitions import TransitionResult, _first_entry, heuristic_transition, simulate
+from .transitions import TransitionResult, first_entry, heuristic_transition, simulate
 
 __all__ = ["START", "replan", "plan_transitions", "plan_transition", "SequencingMILP", "solve_schedule", "time_value",
            "sequence_schedule", "realizable_schedule", "TransitionCheck"]
@@ -99,7 +99,7 @@ def plan_transition(problem: SchedulingProblem, model: PWAModel, settings: MILPS
     if not np.isfinite(probe.time_bound):
         return TransitionResult(a, b, "Unreachable", None, None, None, np.inf, np.inf, np.inf, np.inf,
                                 time.perf_counter() - started)
-    guess = heuristic_transition(problem, probe._discrete, a, b)
+    guess = heuristic_transition(problem, probe.discrete, a, b)
     first = _solve_pair(problem, model, settings, (a, b), mu, guess)
     if first.x is None:
         return TransitionResult(a, b, first.status, None, None, None, np.inf, np.inf, first.tau, first.bound,
@@ -137,7 +137,7 @@ def _solve_pair(problem, model, settings, pair, mu, guess) -> _PairSolution:
     if guess is not None:
         guess = (guess[0][: grid.steps + 1], guess[1][: grid.steps], guess[2])
     start = milp.start_vector([(pair[1], *guess)]) if guess is not None else None
-    run = milp._run(milp.profit_cost, start=start, gap=settings.mip_gap / 10, abs_gap=1e-4 * mu * problem.max_cycle_time,
+    run = milp.optimize(milp.profit_cost, start=start, gap=settings.mip_gap / 10, abs_gap=1e-4 * mu * problem.max_cycle_time,
                     time_limit=settings.transition_time_limit)
     # mu theta + cost >= mu tau (cost >= 0) and >= HiGHS's dual bound: both valid
     dual = -run["bound"] if run["bound"] is not None and np.isfinite(run["bound"]) else -np.inf
@@ -175,8 +175,8 @@ def _refine_end(problem, model, settings, pair, mu, first: _PairSolution) -> _Pa
     probe = IntegratedMILP(fine, model, settings, pair=pair, time_value=mu, transition_bounds=None, build=False)
     steps = np.concatenate([np.arange(k - 1), np.full(parts, k - 1), np.arange(k, first.grid.steps)])
     u = first.u[np.minimum(steps, len(first.u) - 1)]
-    x = simulate(probe._discrete, problem.products[pair[0]].x_ss, u)
-    end = int(_first_entry(problem, x[None], problem.products[pair[1]].x_ss)[0])
+    x = simulate(probe.discrete, problem.products[pair[0]].x_ss, u)
+    end = int(first_entry(problem, x[None], problem.products[pair[1]].x_ss)[0])
     return _solve_pair(fine, model, settings, pair, mu, (x, u, end) if end > 0 else None)
 
 
@@ -273,13 +273,13 @@ class SequencingMILP(IntegratedMILP):
         """
         p = self.problem
         if p.cycle_time is not None:
-            result = self._checked(self._run(self.profit_cost))
+            result = self._checked(self.optimize(self.profit_cost))
             return float(result["bound"]) / p.cycle_time
         ratio = 0.0
         for _ in range(20):
             cost = self.profit_cost.copy()
             cost[self.T] -= ratio
-            result = self._checked(self._run(cost))
+            result = self._checked(self.optimize(cost))
             values = result["values"]
             numerator, T = float(self.profit_cost @ values), float(values[self.T])
             if numerator - ratio * T <= 1e-6 * max(1.0, abs(numerator)):
@@ -304,7 +304,7 @@ class SequencingMILP(IntegratedMILP):
                                   u=planned.u[: max(planned.end_index, 1)], end_index=planned.end_index,
                                   transition_use=planned.input_use))
             start += planned.transition_time + production
-        solver = {"name": f"HiGHS {_HIGHS_VERSION}", "status": result["status"], "mip_gap": result["gap"],
+        solver = {"name": f"HiGHS {HIGHS_VERSION}", "status": result["status"], "mip_gap": result["gap"],
                   "objective": result["objective"], "bound": result["bound"], "nodes": result["nodes"],
                   "solve_time": result["time"], "model_size": self.size(), "time_limited": result["status"] != "Optimal"}
         return Schedule(products=p.product_names, state_names=list(p.state_names), input_names=list(p.input_names),

@@ -33,14 +33,14 @@ from ..quiet import native_stdout_silenced
 from .linear import INF, LinearModel
 from .problem import MILPSettings, SchedulingProblem
 from .schedule import Schedule, SlotPlan
-from .transitions import _first_entry, earliest_entry, reachable_boxes, simulate
+from .transitions import first_entry, earliest_entry, reachable_boxes, simulate
 
-__all__ = ["IntegratedMILP", "cycle_economics", "GROUPS"]
+__all__ = ["IntegratedMILP", "cycle_economics", "GROUPS", "HIGHS_VERSION"]
 
 try:
-    _HIGHS_VERSION = importlib.metadata.version("highspy")
+    HIGHS_VERSION = importlib.metadata.version("highspy")
 except importlib.metadata.PackageNotFoundError:  # pragma: no cover
-    _HIGHS_VERSION = "?"
+    HIGHS_VERSION = "?"
 
 GROUPS = {
     "assignment": "product assignment (eqs. 8-9)",
@@ -98,17 +98,18 @@ class IntegratedMILP:
         self.pair = pair
         self.time_value = time_value
         started = time.perf_counter()
-        self._discrete = self._discretize()
+        self.discrete = self._discretize()
+        """The PWA model discretized at every step length of the transition grid."""
         self.piece_lo, self.piece_hi = self._piece_boxes()
         if pair is None and self.settings.transition_cuts and transition_bounds is None:
             transition_bounds = self.minimum_transition_times()
         self.transition_bounds = transition_bounds
         if pair is not None:
-            self._pair_boxes = reachable_boxes(problem, self._discrete, self.piece_lo, self.piece_hi,
+            self._pair_boxes = reachable_boxes(problem, self.discrete, self.piece_lo, self.piece_hi,
                                                problem.products[pair[0]].x_ss, problem.products[pair[0]].u_ss)
             L, U, _, _ = self._pair_boxes
-            self._first_entry = earliest_entry(problem, L, U, problem.products[pair[1]].x_ss)
-            self.time_bound = np.inf if self._first_entry is None else float(problem.grid.times[self._first_entry])
+            self.first_entry = earliest_entry(problem, L, U, problem.products[pair[1]].x_ss)
+            self.time_bound = np.inf if self.first_entry is None else float(problem.grid.times[self.first_entry])
         if build:
             self._build()
         self.build_time = time.perf_counter() - started
@@ -119,7 +120,7 @@ class IntegratedMILP:
         P = len(p.products)
         tau = np.zeros((P, P))
         for a, b in itertools.permutations(range(P), 2):
-            L, U, _, _ = reachable_boxes(p, self._discrete, self.piece_lo, self.piece_hi, p.products[a].x_ss,
+            L, U, _, _ = reachable_boxes(p, self.discrete, self.piece_lo, self.piece_hi, p.products[a].x_ss,
                                          p.products[a].u_ss)
             k = earliest_entry(p, L, U, p.products[b].x_ss)
             tau[a, b] = np.inf if k is None else p.grid.times[k]
@@ -222,7 +223,7 @@ class IntegratedMILP:
         L, U, uL, uU = self._pair_boxes
         lm.tighten(slot.x, L, U)
         lm.tighten(slot.u, uL, uU)
-        first = self._first_entry
+        first = self.first_entry
         if first is not None and first > 1:
             lm.fix(slot.y4[: first - 1], 0.0)
 
@@ -278,7 +279,7 @@ class IntegratedMILP:
         valid = np.all(lo <= hi, axis=1)
         pieces = np.flatnonzero(valid)
         n = self.model.n_inputs
-        for k, disc in enumerate(self._discrete):
+        for k, disc in enumerate(self.discrete):
             lam = lm.binaries(len(pieces))
             xi = lm.variables((len(pieces), n), np.minimum(lo[pieces], 0.0), np.maximum(hi[pieces], 0.0))
             slot.selection.append((lam, xi, pieces))
@@ -305,7 +306,7 @@ class IntegratedMILP:
         nx = len(p.state_names)
         n_part = len(m.partitioned)
         z_lo, z_hi = self.z_lo, self.z_hi
-        for k, disc in enumerate(self._discrete):
+        for k, disc in enumerate(self.discrete):
             z = np.concatenate([slot.x[k], slot.u[k]])
             intervals = []
             for axis, d in enumerate(m.partitioned):
@@ -517,8 +518,8 @@ class IntegratedMILP:
         K = self.problem.grid.steps
         index = np.clip(np.searchsorted(grid_times, times[:K], side="right") - 1, 0, max(end, 1) - 1)
         u = u[index]
-        x = simulate(self._discrete, x[0], u)
-        entry = int(_first_entry(self.problem, x[None], target)[0])
+        x = simulate(self.discrete, x[0], u)
+        entry = int(first_entry(self.problem, x[None], target)[0])
         return x, u, entry if entry > 0 else min(end, K)
 
     def _slot_start(self, values, slot, x, u, end, target):
@@ -526,7 +527,7 @@ class IntegratedMILP:
         K = p.grid.steps
         if len(u) < K:  # a plan on a shorter grid: hold its last input, follow the PWA model
             u = np.vstack([u, np.repeat(u[-1:], K - len(u), axis=0)])
-            x = simulate(self._discrete, x[0], u)
+            x = simulate(self.discrete, x[0], u)
         values[slot.x] = x
         values[slot.u] = u
         values[slot.y4] = 0.0
@@ -599,7 +600,10 @@ class IntegratedMILP:
             _subscribe_progress(h, progress)
         return h
 
-    def _run(self, cost, start: np.ndarray | None = None, **options):
+    def optimize(self, cost, start: np.ndarray | None = None, **options):
+        """Solve the built model with the objective `cost` (from `start`, a full column vector, if given) on
+        HiGHS with `options` over the settings: a dict of status, values (the columns), time, gap, objective
+        (the profit), bound and nodes."""
         h = self._highs(cost, **options)
         if start is not None:
             solution = highspy.HighsSolution()
@@ -646,7 +650,7 @@ class IntegratedMILP:
             for _ in range(20):
                 cost = self.profit_cost.copy()
                 cost[self.T] -= ratio
-                result = self._checked(self._run(cost, progress=progress))
+                result = self._checked(self.optimize(cost, progress=progress))
                 values = result["values"]
                 numerator = float(self.profit_cost @ values)
                 T = float(values[self.T])
@@ -656,7 +660,7 @@ class IntegratedMILP:
                     break
                 ratio = numerator / T
         else:
-            result = self._checked(self._run(self.profit_cost, progress=progress))
+            result = self._checked(self.optimize(self.profit_cost, progress=progress))
         schedule = self._schedule(result)
         schedule.solver.update({"wall_time": time.perf_counter() - started, "build_time": self.build_time,
                                 "dinkelbach": iterations})
@@ -675,7 +679,7 @@ class IntegratedMILP:
         culprits = []
         present = sorted(set(self.lm.row_group))
         for group in present:
-            result = self._run(np.zeros(self.lm.n_cols), relaxed_groups=(group,), time_limit=10.0, gap=1.0)
+            result = self.optimize(np.zeros(self.lm.n_cols), relaxed_groups=(group,), time_limit=10.0, gap=1.0)
             if result["values"] is not None:
                 culprits.append(GROUPS.get(group, group))
         if not culprits:
@@ -703,7 +707,7 @@ class IntegratedMILP:
                                   u=np.clip(v[slot.u], p.u_min, p.u_max), end_index=end_index))
             start += theta + production
         economics = self._economics(plans, T) if self.pair is None else {}
-        solver = {"name": f"HiGHS {_HIGHS_VERSION}",
+        solver = {"name": f"HiGHS {HIGHS_VERSION}",
                   "status": result["status"], "mip_gap": result["gap"], "objective": result["objective"],
                   "bound": result["bound"], "nodes": result["nodes"], "solve_time": result["time"],
                   "encoding": self.settings.encoding, "model_size": self.size(),

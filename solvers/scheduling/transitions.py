@@ -20,7 +20,7 @@ import numpy as np
 
 from .problem import SchedulingProblem
 
-__all__ = ["reachable_boxes", "earliest_entry", "simulate", "heuristic_transition", "TransitionResult"]
+__all__ = ["reachable_boxes", "earliest_entry", "first_entry", "simulate", "heuristic_transition", "TransitionResult"]
 
 
 def _move_limits(problem: SchedulingProblem) -> np.ndarray:
@@ -86,7 +86,7 @@ def simulate(discrete: list, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
     return x[0] if u.ndim == 2 else x
 
 
-def _first_entry(problem, x: np.ndarray, target: np.ndarray) -> np.ndarray:
+def first_entry(problem, x: np.ndarray, target: np.ndarray) -> np.ndarray:
     """First k >= 1 with x_k in the band and x_k-1 outside, per trajectory of x (m, K + 1, nx); -1: none."""
     inside = np.all(np.abs(x - target) <= problem.quality_margin * (1 - 1e-6), axis=2)
     entering = inside[:, 1:] & ~inside[:, :-1]
@@ -121,7 +121,7 @@ def heuristic_transition(problem: SchedulingProblem, discrete: list, prev: int, 
     goals = goals.reshape(-1, K, len(q.u_ss))
     u = _ramp(p.u_ss, goals, _move_limits(problem), problem.u_min, problem.u_max)
     x = simulate(discrete, p.x_ss, u)
-    end = _first_entry(problem, x, q.x_ss)
+    end = first_entry(problem, x, q.x_ss)
     found = np.flatnonzero(end > 0)
     if not found.size:
         return None
