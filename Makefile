@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: run test bench fuzz tools install clean
+.PHONY: run test bench fuzz tools install clean wheel-check lint
 
 run: install
 	$(VENV)/bin/orchestrator export
@@ -18,6 +18,9 @@ run: install
 # minutes on the 2 cores against 11.6 in one process.
 test: install
 	$(PY) -m pytest -q -n 2 --dist loadfile
+
+lint: install
+	$(VENV)/bin/ruff check .
 
 bench: install
 	$(PY) -m benchmarks
@@ -30,12 +33,19 @@ fuzz: install
 
 install: $(STAMP)
 
-$(STAMP): pyproject.toml | tools
+# The install builds the compiled MPC step (CMakeLists.txt, scikit-build-core: about a minute the
+# first time); constraints.txt pins the tested versions of every dependency.
+$(STAMP): pyproject.toml constraints.txt CMakeLists.txt solvers/mpc/native/CMakeLists.txt \
+          solvers/mpc/native/fast_step.cpp solvers/mpc/native/fetch_sources.py | tools
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e ".[test]"
-	$(PY) -c "from solvers.mpc.native import library_path; library_path()"
+	$(PY) -m pip install --quiet -c constraints.txt -e ".[test]"
 	touch $(STAMP)
+
+# A wheel of the checkout, installed into a fresh virtual environment outside it, runs the MIMO case
+# and the quick reproduction there (no checkout on its path; the FMUs and caches in its own folder).
+wheel-check: install
+	bash .ci/wheel-check
 
 tools:
 	@command -v cmake >/dev/null 2>&1 && command -v cc >/dev/null 2>&1 && command -v c++ >/dev/null 2>&1 \

@@ -228,7 +228,7 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
                     event(k, k * h, "INFO", f"slot {slot + 1}: reference is now product {products[slot].name}")
             if disturbed:
                 apply_disturbances(plant, scenario.disturbances, feed_steps, k * h, h, k,
-                                   lambda t, level, text: event(k, t, level, text))
+                                   lambda t, level, text, k=k: event(k, t, level, text))
             if cycle is None:
                 u, info = step(x, u, x_ref, u_ref)
                 x, values = plant_step(u, h), info.values

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from plant_models import FmuPlant, default_build_dir
+from plant_models import FmuPlant, work_dir
 from solvers.errors import SolverInputError
 from solvers.pwa import PWAModel, identify, stability_report
 
@@ -25,11 +25,11 @@ CACHE_DIR_VARIABLE = "ORCHESTRATOR_PWA_CACHE"
 
 
 def default_cache_dir() -> Path:
-    """``$ORCHESTRATOR_PWA_CACHE``, or beside the built FMUs (``build/pwa``)."""
+    """``$ORCHESTRATOR_PWA_CACHE``, or ``pwa`` in the project's work folder (``build/pwa`` in a checkout)."""
     import os
 
     folder = os.environ.get(CACHE_DIR_VARIABLE)
-    return Path(folder) if folder else default_build_dir().parent / "pwa"
+    return Path(folder) if folder else work_dir() / "pwa"
 
 
 @dataclass

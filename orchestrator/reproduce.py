@@ -23,7 +23,7 @@ from .output import jsonable, write_atomically
 from .planning import milp_settings, plan_cycle, plan_cycle_original, scheduling_problem
 from .plant_check import plant_check
 from .run import inner_controller, run_cycles
-from .scenario import Disturbance, load_scenario
+from .scenario import load_scenario
 from .transition_study import PAPER_TABLE9, compare_controllers
 
 __all__ = ["reproduce", "locate_study"]
@@ -301,7 +301,7 @@ def _plot_run(result, schedule, spec, path: Path, title: str, hours: float) -> N
         axis.legend(loc="best", fontsize=8)
     axes[-1].set_xlabel("time (h)")
     axes[0].set_title(title)
-    for t, level, text in result.events:
+    for t, level, _ in result.events:
         if t <= hours and level != "INFO":
             for axis in axes:
                 axis.axvline(t, color="red", lw=0.6)

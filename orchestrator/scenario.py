@@ -21,7 +21,10 @@ from .errors import UserError
 __all__ = ["Scenario", "MarketEvent", "SchedulingConfig", "ProductEconomics", "InputCost", "ControlSettings", "SimulationSettings", "IdentificationConfig", "CampaignStep", "Disturbance", "load_scenario", "resolve_scenario", "scenario_source", "scenario_from_data",
            "SCENARIOS_DIR", "DEFAULT_SCENARIO"]
 
-SCENARIOS_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+#: The project's scenarios: ``scenarios/`` of the checkout, or the copy an installed wheel carries.
+SCENARIOS_DIR = next((folder for folder in (Path(__file__).resolve().parent.parent / "scenarios",
+                                            Path(__file__).resolve().parent / "scenarios") if folder.is_dir()),
+                     Path(__file__).resolve().parent / "scenarios")
 
 #: Limits on the sizes that scale work or memory (each refused with the limit and a suggestion).
 MAX_HORIZON = 200

@@ -472,11 +472,11 @@ def _planned(outcome: SweepOutcome, plans: dict, started: float) -> None:
 
 def _warm_worker() -> None:
     """Import the run's modules (about 2 s in a fresh process) and load the compiled MPC step."""
-    from solvers.mpc.native import library_path
+    from solvers.mpc.native import load
 
     from . import plant_check, run  # noqa: F401
 
-    library_path()
+    load()
 
 
 def _failed_row(case: Case, error: str) -> dict:

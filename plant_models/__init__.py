@@ -1,7 +1,7 @@
 """Plants as FMUs: the project's CSTRs built from C, plant specs, and `FmuPlant` for any FMI 2.0 FMU."""
 
 from .errors import ExportError, FmuError, PlantModelError, PlantStepError, SpecError
-from .export import build_fmu, default_build_dir, ensure_fmu, export_all
+from .export import build_fmu, default_build_dir, ensure_fmu, export_all, work_dir
 from .fmu_plant import LINK_FAILURES, FmuPlant, PlantLink, PlantState
 from .spec import PlantSpec, Product, builtin_plants, builtin_spec, load_spec
 
@@ -15,6 +15,7 @@ __all__ = [
     "default_build_dir",
     "ensure_fmu",
     "export_all",
+    "work_dir",
     "FmuPlant",
     "PlantState",
     "PlantLink",

@@ -20,15 +20,25 @@ from pathlib import Path
 from .errors import ExportError
 from .spec import PLANTS_DIR, builtin_plants
 
-__all__ = ["default_build_dir", "plant_sources", "build_fmu", "ensure_fmu", "export_all"]
+__all__ = ["work_dir", "default_build_dir", "plant_sources", "build_fmu", "ensure_fmu", "export_all"]
 
 GLUE_DIR = PLANTS_DIR / "fmi_glue"
 
 
+def work_dir() -> Path:
+    """Where the project keeps what it builds and caches: ``build/`` of the checkout it runs from, or,
+    installed from a wheel (no ``pyproject.toml`` beside the packages), ``$XDG_CACHE_HOME/cstr-orchestrator``
+    (``~/.cache/cstr-orchestrator``): never inside site-packages."""
+    checkout = PLANTS_DIR.parent
+    if (checkout / "pyproject.toml").is_file():
+        return checkout / "build"
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "cstr-orchestrator"
+
+
 def default_build_dir() -> Path:
-    """Where built FMUs go: ``$ORCHESTRATOR_BUILD_DIR`` or ``build/fmus`` beside the packages."""
+    """Where built FMUs go: ``$ORCHESTRATOR_BUILD_DIR`` or ``fmus`` in :func:`work_dir`."""
     env = os.environ.get("ORCHESTRATOR_BUILD_DIR")
-    return Path(env) if env else PLANTS_DIR.parent / "build" / "fmus"
+    return Path(env) if env else work_dir() / "fmus"
 
 
 def plant_sources(plant: str) -> list[Path]:

@@ -27,13 +27,13 @@ def _scenario(tmp_path, extra=""):
     return load_scenario(path)
 
 
-def _track(scenario, tmp_path, recorder=None, settings=MPCSettings(), compiled_cycle=True):
+def _track(scenario, tmp_path, recorder=None, settings=None, compiled_cycle=True):
     spec = scenario.plant
     first = spec.product(scenario.campaign[0].product)
     with open_plant(spec, x0=first.x, u0=first.u) as plant:
         model = identify_plant(scenario, plant, cache_dir=tmp_path / "pwa").model
         controller = FastMPC(model.discretize(scenario.control.sample_time), np.column_stack([spec.x_min, spec.x_max]),
-                             np.column_stack([spec.u_min, spec.u_max]), spec.du_max, settings)
+                             np.column_stack([spec.u_min, spec.u_max]), spec.du_max, settings or MPCSettings())
         return track_campaign(scenario, plant, controller, recorder=recorder, compiled_cycle=compiled_cycle)
 
 

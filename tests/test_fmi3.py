@@ -19,7 +19,6 @@ def fmi3_plant(tmp_path_factory):
     folder = tmp_path_factory.mktemp("fmi3")
     subprocess.run([sys.executable, "-m", "pythonfmu3", "build", "-f", str(DATA / "siso_cstr_fmi3.py"), "-d",
                     str(folder)], check=True, capture_output=True, timeout=300)
-    fmu = folder / "SisoCstr3.fmu"
     spec_file = folder / "plant.toml"
     spec_file.write_text(SPEC.read_text().replace('fmu = "siso_cstr"', 'fmu = "SisoCstr3.fmu"'))
     return load_spec(spec_file)

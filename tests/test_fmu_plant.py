@@ -42,7 +42,7 @@ def test_siso_steady_states_are_equilibria(siso_spec, siso_fmu):
     with FmuPlant(siso_fmu, siso_spec) as plant:
         for product in siso_spec.products:
             Q = product.u[0]
-            exact = brentq(lambda c: siso_rhs([c], [Q])[0], 0.0, 1.0, xtol=1e-14)
+            exact = brentq(lambda c, Q=Q: siso_rhs([c], [Q])[0], 0.0, 1.0, xtol=1e-14)
             assert abs(exact - product.x[0]) < 5e-4, (product.name, exact)  # Table 2 prints 4 digits
             assert abs(plant.derivatives([exact], [Q])[0]) < 1e-12
             plant.initialize(x0=[exact], u0=[Q])
@@ -176,7 +176,7 @@ def test_feed_steps_match_radau(request, plant_name, rhs, feed, value, n_steps):
             plant.set_input(feed, value)
             x = np.array([plant.x] + [plant.step(product.u, H).copy() for _ in range(n_steps)])
             t = H * np.arange(n_steps + 1)
-            reference = solve_ivp(lambda _, z: rhs(z, product.u, **{feed: value}), (0, t[-1]), product.x,
+            reference = solve_ivp(lambda _, z, u=product.u: rhs(z, u, **{feed: value}), (0, t[-1]), product.x,
                                   method="Radau", rtol=1e-11, atol=1e-12, t_eval=t).y.T
             np.testing.assert_allclose(x, reference, rtol=1e-6, err_msg=f"{feed} from {product.name}")
             assert np.max(np.abs(x[-1] - x[0]) / np.abs(x[0])) > 1e-3  # the feed step moved the plant

@@ -90,7 +90,7 @@ def test_mimo_minlp_transitions_hold_on_scipy(mimo, mimo_original):
             for k in range(slot.end_index):
                 t0, t1 = slot.grid_times[k], slot.grid_times[k + 1]
                 u = slot.u[k]
-                x = solve_ivp(lambda t, z: plant.derivatives(z, u), (t0, t1), x, method="Radau", rtol=1e-10,
+                x = solve_ivp(lambda t, z, u=u: plant.derivatives(z, u), (t0, t1), x, method="Radau", rtol=1e-10,
                               atol=1e-10).y[:, -1]
             excess = np.abs(x - mimo_original.x_ss[slot.product]) - margin
             assert np.all(excess <= 0.02 * margin), (slot.product, x)

@@ -6,12 +6,10 @@ spec written by ``new-plant``, its products by ``steady-states``, then ``identif
 identification and a campaign) is written by hand."""
 
 import json
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from plant_models import load_spec

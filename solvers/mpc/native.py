@@ -1,156 +1,57 @@
-"""The compiled FastMPC step: build, load and call ``native/fast_step.cpp``.
+"""The compiled FastMPC step: load and call ``native/fast_step.cpp``.
 
 The C++ step does in one call what :meth:`FastMPC.control` does on the ``"piqp"`` backend
 (bias update, piece location, QP vectors, the screened QP, the full QP when needed, the clipped
-input), with the QPs on DAQP's C solver (dual active set, warm-started) or PIQP's C++ dense solver
-(``MPCSettings.qp_solver``), so that the time of a step is the solver's plus about a microsecond.
-PIQP is used header-only and DAQP compiled from its C sources, both from the source distributions
-of the *installed* piqp and daqp versions (downloaded with pip once), on the system's Eigen 3
-(Debian: libeigen3-dev).  The library is built with CMake into ``build/native`` beside the
-packages (or ``$ORCHESTRATOR_NATIVE_DIR``), named by a hash of its sources and both versions, and
-moved into place only when complete.
+input), with the QPs on DAQP's C solver (dual active set, warm-started) or PIQP's C++ solver
+(``MPCSettings.qp_solver``), so that the time of a step is the solver's plus about a microsecond;
+:class:`LinkedCycle` also steps an FMU in the same call.  It is the extension module
+``solvers.mpc._fastmpc``, built when the package is installed (CMakeLists.txt, with PIQP's
+headers and DAQP's C sources of the pinned piqp and daqp versions: ``native/fetch_sources.py``);
+nothing is built or downloaded at run time.
 """
 
 from __future__ import annotations
 
 import ctypes
-import fcntl
 import functools
-import hashlib
-import importlib.util
-import os
-import shutil
-import subprocess
-import sys
-import sysconfig
-import tarfile
-import tempfile
-from importlib import metadata
-from pathlib import Path
+import importlib
 
 import numpy as np
 
 from ..errors import SolverFailure, SolverInputError
 from .fast import INFO_FIELDS, QP_SOLVERS, ControlInfo
 
-__all__ = ["NativeBuildError", "NativeStep", "StepInfo", "LinkedCycle", "library_path"]
+__all__ = ["NativeBuildError", "NativeStep", "StepInfo", "LinkedCycle", "load"]
 
-SOURCE_DIR = Path(__file__).with_name("native")
-SOURCES = ("fast_step.cpp", "CMakeLists.txt")
 #: DAQP's exit flags (its constants.h) by value.
 DAQP_EXIT_FLAGS = {5: "feasible", 4: "optimal (inexact)", 3: "constrained point", 2: "soft optimal", 1: "optimal",
                    -1: "infeasible", -2: "cycling", -3: "unbounded", -4: "iteration limit", -5: "nonconvex",
                    -6: "overdetermined initial active set", -7: "time limit", -8: "unsupported"}
+MODULE = "solvers.mpc._fastmpc"
 _library = None
 
 
 class NativeBuildError(SolverInputError):
-    """The compiled step cannot be built here; the message says what is missing."""
+    """The compiled step is not there (the package was installed without it); the message says what to do."""
 
 
-def default_native_dir() -> Path:
-    """``$ORCHESTRATOR_NATIVE_DIR`` or ``build/native`` beside the packages."""
-    env = os.environ.get("ORCHESTRATOR_NATIVE_DIR")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / "build" / "native"
-
-
-def library_path(out_dir: str | Path | None = None) -> Path:
-    """The compiled step's extension module, built first when missing (about 30 s).
+def load():
+    """(the extension module, the same library through ctypes for the set-up calls), loaded once.
 
     Raises
     ------
     NativeBuildError
-        When a tool or header is missing, naming it (and the way to install it).
+        When the package was installed without its compiled step.
     """
-    out_dir = Path(out_dir) if out_dir is not None else default_native_dir()
-    versions = {name: metadata.version(name) for name in ("piqp", "daqp", "numpy")}
-    digest = hashlib.sha256(f"{versions} {sys.version}".encode())
-    for name in SOURCES:
-        digest.update((SOURCE_DIR / name).read_bytes())
-    library = out_dir / digest.hexdigest()[:12] / f"_fastmpc{sysconfig.get_config_var('EXT_SUFFIX')}"
-    if library.is_file():
-        return library
-    out_dir.mkdir(parents=True, exist_ok=True)
-    with open(out_dir / ".lock", "w") as lock:  # one build at a time (parallel workers wait for it)
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        if not library.is_file():
-            _build(out_dir, versions, library)
-    return library
-
-
-def _build(out_dir: Path, versions: dict[str, str], library: Path) -> None:
-    include = _sdist_folder(out_dir, "piqp", versions["piqp"], "include", "piqp/piqp.hpp")
-    daqp = _sdist_folder(out_dir, "daqp", versions["daqp"], "csrc", "include/api.h")
-    cmake = shutil.which("cmake")
-    if cmake is None:
-        raise NativeBuildError("native FastMPC: cmake not found (apt-get install cmake), "
-                               "or use backend='piqp' ([control] backend in a scenario)")
-    print(f"building the compiled MPC step into {library.parent} (once, about 30 s)", file=sys.stderr)
-    with tempfile.TemporaryDirectory(dir=out_dir) as scratch:
-        _run([cmake, "-S", str(SOURCE_DIR), "-B", scratch, f"-DPIQP_INCLUDE_DIR={include}",
-              f"-DDAQP_SOURCE_DIR={daqp}", f"-DNUMPY_INCLUDE_DIR={np.get_include()}",
-              f"-DPython3_EXECUTABLE={sys.executable}"], "configure")
-        _run([cmake, "--build", scratch], "build")
-        (built,) = Path(scratch).glob("_fastmpc*.so")
-        library.parent.mkdir(exist_ok=True)
-        staged = library.with_suffix(".part")
-        shutil.copyfile(built, staged)
-        os.replace(staged, library)
-
-
-def _sdist_folder(out_dir: Path, name: str, version: str, folder: str, marker: str) -> Path:
-    """`folder` of the sdist of package `name` `version` (downloaded with pip, unpacked once).
-
-    Only that package is taken from source (its build requirements come as wheels), so the
-    download prepares its metadata in seconds.  `marker` is a file the folder must hold.
-    """
-    target = out_dir / f"{name}-{version}" / folder
-    if (target / marker).is_file():
-        return target
-    with tempfile.TemporaryDirectory(dir=out_dir) as scratch:
-        _run([sys.executable, "-m", "pip", "download", "--quiet", "--no-deps", "--no-binary", name,
-              f"{name}=={version}", "-d", scratch], f"download of the {name} {version} sources")
-        archives = list(Path(scratch).glob(f"{name}-*.tar.gz"))
-        if not archives:
-            raise NativeBuildError(f"native FastMPC: pip gave no {name} {version} source archive")
-        staged = Path(scratch) / "unpacked"
-        with tarfile.open(archives[0]) as archive:
-            members = [m for m in archive.getmembers() if f"/{folder}/" in m.name and m.isfile()]
-            archive.extractall(staged, members=members, filter="data")
-        (top,) = list(staged.iterdir())
-        if not (top / folder / marker).is_file():
-            raise NativeBuildError(f"native FastMPC: the {name} {version} source archive has no {folder}/{marker}")
-        target.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(top / folder, target)
-    return target
-
-
-def _run(command: list[str], what: str) -> None:
-    done = subprocess.run(command, capture_output=True, text=True)
-    if done.returncode == 0:
-        return
-    output = done.stdout + done.stderr
-    if what == "configure":
-        for missing, marks, package in (("Eigen3", ("Could NOT find Eigen3", 'provided by "Eigen3"'), "libeigen3-dev"),
-                                        ("Python3", ("Could NOT find Python3",), "python3-dev"),
-                                        ("a C++ compiler", ("CMAKE_CXX_COMPILER",), "g++")):
-            if any(mark in output for mark in marks):
-                raise NativeBuildError(f"native FastMPC: {missing} not found (apt-get install {package}), "
-                                       "or use backend='piqp' ([control] backend in a scenario)")
-    lines = [line.strip() for line in output.splitlines() if line.strip()]
-    errors = [line for line in lines if "error" in line.lower()]
-    raise NativeBuildError(f"native FastMPC: {what} failed: {(errors or lines or ['(no output)'])[0]}")
-
-
-def _load():
-    """(the extension module, the same library through ctypes for the set-up calls)."""
     global _library
     if _library is None:
-        path = library_path()
-        spec = importlib.util.spec_from_file_location("_fastmpc", path)
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        lib = ctypes.CDLL(str(path))
+        try:
+            module = importlib.import_module(MODULE)
+        except ImportError as error:
+            raise NativeBuildError(f"native FastMPC: the compiled step {MODULE} is not installed ({error}); reinstall "
+                                   "the package (pip install .) where cmake, a C++ compiler and Eigen 3 are, or use "
+                                   "backend='piqp' ([control] backend in a scenario)") from None
+        lib = ctypes.CDLL(module.__file__)
         p, i = ctypes.c_void_p, ctypes.c_int
         lib.fastmpc_create.restype = p
         lib.fastmpc_create.argtypes = [p] * 7
@@ -230,7 +131,7 @@ class NativeStep:
     """
 
     def __init__(self, mpc):
-        module, self._lib = _load()
+        module, self._lib = load()
         lib = self._lib
         self._mpc = mpc
         n_pieces = len(mpc.model.A)

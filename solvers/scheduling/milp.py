@@ -215,7 +215,7 @@ class IntegratedMILP:
 
     def _fix_pair(self):
         """One transition p -> q: fixed assignment, the reachable boxes as state bounds."""
-        lm, p = self.lm, self.problem
+        lm = self.lm
         prev, nxt = self.pair
         lm.fix(self.y, 0.0)
         lm.fix(self.y[nxt, 0], 1.0)
