@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from orchestrator.identification import default_cache_dir
-from orchestrator.transition_study import PAPER_TABLE9, TRANSITIONS, compare_controllers, discrete_setup
+from studies.transition_study import PAPER_TABLE9, TRANSITIONS, compare_controllers, discrete_setup
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 
 from .bench_qp import peer_study

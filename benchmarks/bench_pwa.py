@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from orchestrator.reproduce import PAPER_TABLE1, locate_study
+from studies.reproduce import PAPER_TABLE1, locate_study
 from plant_models import builtin_spec, open_plant
 from solvers.pwa import identify
 
@@ -59,7 +59,7 @@ def fit_3d() -> dict:
 
 
 def table1() -> list[dict]:
-    """Table 1 through :func:`orchestrator.reproduce.locate_study` (100,000 points per grid)."""
+    """Table 1 through :func:`studies.reproduce.locate_study` (100,000 points per grid)."""
     rows = []
     for points_per_axis in (10, 100, 200):
         row = locate_study(points_per_axis)

@@ -620,7 +620,9 @@ def _finish(out: Path, spec: SweepSpec, cases: list[Case]) -> list[dict]:
     table = pa.Table.from_pylist(rows)
     write_atomically(out / "results.parquet", lambda handle: pq.write_table(table, handle), binary=True)
     write_atomically(out / "summary.md", lambda handle: handle.write(summary_markdown(spec, rows)))
-    _figure(spec, rows, out / "summary.png")
+    from viz.figures import plot_sweep_profit
+
+    plot_sweep_profit(spec, rows, out / "summary.png")
     return rows
 
 
@@ -660,23 +662,3 @@ def summary_markdown(spec: SweepSpec, rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _figure(spec: SweepSpec, rows: list[dict], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from viz.figures import save_figure
-
-    first = spec.fields[0]
-    figure, axis = plt.subplots(figsize=(7, 4))
-    for controller in spec.controllers:
-        ok = [r for r in rows if r["controller"] == controller and r["status"] == "ok"
-              and isinstance(r.get(first), (int, float))]
-        axis.plot([r[first] for r in ok], [r["realized_profit"] for r in ok], "o", label=f"{controller} MPC")
-    axis.set_xlabel(first)
-    axis.set_ylabel("realized profit ($/h)")
-    axis.set_title(f"Sweep {spec.name}: realized profit per case")
-    axis.legend()
-    save_figure(figure, path)
-    plt.close(figure)

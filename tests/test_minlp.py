@@ -135,11 +135,11 @@ def test_minlp_started_from_the_milp_plan(mimo):
 
 
 def test_reproduce_rows_compare_the_milp_with_the_minlp(mimo, mimo_original):
-    from orchestrator.reproduce import _comparison_rows
+    from studies.reproduce import comparison_rows
 
     scenario, model = mimo
     milp = plan_cycle(scenario, model)
-    rows = {r["quantity"]: r for r in _comparison_rows(milp, mimo_original, None)}
+    rows = {r["quantity"]: r for r in comparison_rows(milp, mimo_original, None)}
     below = rows["MILP profit below the MINLP's (relative)"]["project"]
     assert below == pytest.approx((mimo_original.profit - milp.profit) / mimo_original.profit) and 0 <= below < 0.02
     assert rows["MINLP: sequence"]["project"] == "-".join(mimo_original.sequence)

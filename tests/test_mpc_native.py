@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.transition_study import TRANSITIONS, discrete_setup
+from studies.transition_study import TRANSITIONS, discrete_setup
 from plant_models import PlantStepError, open_plant
 from solvers.errors import SolverInputError
 from solvers.mpc import FastMPC, MPCSettings

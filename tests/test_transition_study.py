@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from orchestrator.transition_study import TRANSITIONS, closed_loop_transition, discrete_setup
+from studies.transition_study import TRANSITIONS, closed_loop_transition, discrete_setup
 from solvers.mpc import FastMPC, MPCSettings
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_pwa_fit", "save_figure"]
+__all__ = ["plot_pwa_fit", "plot_cubic_fit", "plot_run", "plot_transition", "plot_sweep_profit", "save_figure"]
 
 
 def save_figure(figure, path: str | Path) -> None:
@@ -105,3 +105,97 @@ def _slice_panel(axis, model, f, o):
     axis.plot(line, model.evaluate(points)[:, o], "--", label="PWA")
     for b in model.breakpoints[0][1:-1]:
         axis.axvline(b, color="0.7", linewidth=0.8)
+
+
+def _pyplot():
+    """matplotlib's pyplot on the Agg backend (no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_cubic_fit(model, path: str | Path) -> None:
+    """Fig. 2: x^3 on [-2, 2] and its continuous PWA approximation, the inner breakpoints marked."""
+    plt = _pyplot()
+    x = np.linspace(-2, 2, 401)
+    figure, axis = plt.subplots(figsize=(6, 4))
+    axis.plot(x, x**3, label="f(x) = x^3")
+    axis.plot(x, model.evaluate(x[:, None])[:, 0], "--", label="continuous PWA, 3 pieces")
+    for b in model.breakpoints[0][1:-1]:
+        axis.axvline(b, color="grey", lw=0.6)
+    axis.set_xlabel("x")
+    axis.set_ylabel("f(x)")
+    axis.set_title("Fig. 2: PWA approximation of a cubic (breakpoints optimized)")
+    axis.legend()
+    save_figure(figure, path)
+    plt.close(figure)
+
+
+def plot_run(result, spec, path: str | Path, title: str, hours: float) -> None:
+    """A run's states against their references and its inputs over the first `hours`, its warnings and
+    re-plans as red lines (Figs. 10-12)."""
+    plt = _pyplot()
+    n = int(np.searchsorted(result.time_h, hours))
+    rows = len(spec.state_names) + len(spec.input_names)
+    figure, axes = plt.subplots(rows, 1, figsize=(7, 2.2 * rows), sharex=True)
+    for j, state in enumerate(spec.states):
+        axes[j].plot(result.time_h[:n], result.x[:n, j], label=f"{state.name} (plant)")
+        axes[j].plot(result.time_h[:n], result.x_ref[:n, j], "--", label=f"{state.name} reference")
+        axes[j].set_ylabel(f"{state.name} ({state.unit})" if state.unit else state.name)
+        axes[j].legend(loc="best", fontsize=8)
+    for i, item in enumerate(spec.inputs):
+        axis = axes[len(spec.state_names) + i]
+        axis.step(result.time_h[:n], result.u[:n, i], where="pre", label=f"{item.name} (MPC)")
+        axis.set_ylabel(f"{item.name} ({item.unit})" if item.unit else item.name)
+        axis.legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel("time (h)")
+    axes[0].set_title(title)
+    for t, level, _ in result.events:
+        if t <= hours and level != "INFO":
+            for axis in axes:
+                axis.axvline(t, color="red", lw=0.6)
+    save_figure(figure, path)
+    plt.close(figure)
+
+
+def plot_transition(run, spec, path: str | Path, title: str) -> None:
+    """One closed-loop transition: states and inputs against the target steady state (Figs. 8-9, 14-15)."""
+    plt = _pyplot()
+    n_states = len(spec.states)
+    n = min(len(run.u), max(25, 4 * run.settle_steps))  # the transition and some settled time after it
+    figure, axes = plt.subplots(n_states + len(spec.inputs), 1, figsize=(7, 2.2 * (n_states + len(spec.inputs))),
+                                sharex=True)
+    for j, state in enumerate(spec.states):
+        axes[j].plot(run.time_h[:n + 1], run.x[:n + 1, j], label=f"{state.name} (plant)")
+        axes[j].axhline(run.x_target[j], color="k", ls="--", lw=0.8, label=f"{state.name} target steady state")
+    for i, item in enumerate(spec.inputs):
+        axis = axes[n_states + i]
+        axis.step(run.time_h[:n], run.u[:n, i], where="post", label=f"{item.name} (fast MPC)")
+        axis.axhline(run.u_target[i], color="k", ls="--", lw=0.8, label=f"{item.name} target steady state")
+    for axis, item in zip(axes, (*spec.states, *spec.inputs)):
+        axis.set_ylabel(f"{item.name} ({item.unit})" if item.unit else item.name)
+        axis.legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel("time (h)")
+    axes[0].set_title(title)
+    save_figure(figure, path)
+    plt.close(figure)
+
+
+def plot_sweep_profit(spec, rows: list[dict], path: str | Path) -> None:
+    """A sweep's realized profit per case against its first field, one series per controller."""
+    plt = _pyplot()
+    first = spec.fields[0]
+    figure, axis = plt.subplots(figsize=(7, 4))
+    for controller in spec.controllers:
+        ok = [r for r in rows if r["controller"] == controller and r["status"] == "ok"
+              and isinstance(r.get(first), (int, float))]
+        axis.plot([r[first] for r in ok], [r["realized_profit"] for r in ok], "o", label=f"{controller} MPC")
+    axis.set_xlabel(first)
+    axis.set_ylabel("realized profit ($/h)")
+    axis.set_title(f"Sweep {spec.name}: realized profit per case")
+    axis.legend()
+    save_figure(figure, path)
+    plt.close(figure)

@@ -19,8 +19,8 @@ import numpy as np
 from plant_models import open_plant
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings, StepQP
 
-from .identification import default_cache_dir, identify_plant
-from .scenario import load_scenario
+from orchestrator.identification import default_cache_dir, identify_plant
+from orchestrator.scenario import load_scenario
 
 __all__ = ["PAPER_TABLE9", "TRANSITIONS", "TransitionRun", "closed_loop_transition", "compare_controllers", "discrete_setup"]
 

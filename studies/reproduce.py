@@ -15,15 +15,18 @@ from pathlib import Path
 import numpy as np
 
 from plant_models import open_plant
-from solvers.errors import SolverFailure
 from solvers.pwa import PWAModel, identify
 
-from .identification import identify_plant
-from .output import jsonable, write_atomically
-from .planning import milp_settings, plan_cycle, plan_cycle_original, scheduling_problem
-from .plant_check import plant_check
-from .run import inner_controller, run_cycles
-from .scenario import load_scenario
+from orchestrator.identification import identify_plant
+from orchestrator.output import jsonable, write_atomically
+from orchestrator.planning import milp_settings, plan_cycle, plan_cycle_original, scheduling_problem
+from orchestrator.plant_check import plant_check
+from orchestrator.run import inner_controller, run_cycles
+from orchestrator.scenario import load_scenario
+from viz.figures import plot_cubic_fit, plot_run, plot_transition
+
+from .tables import row, table_markdown
+from .threshold_study import threshold_study
 from .transition_study import PAPER_TABLE9, compare_controllers
 
 __all__ = ["reproduce", "locate_study"]
@@ -39,30 +42,6 @@ PAPER_TABLE3_MINLP = {"sequence": "D-E-C-A-B", "cycle_time": 116.02, "transition
 PAPER_TABLE1 = {10: (0.016, 0.016), 100: (0.036, 1.922), 200: (0.047, 14.266)}
 
 
-def _row(quantity, paper, project, note=""):
-    if isinstance(paper, (int, float)) and isinstance(project, (int, float)) and paper:
-        compare = f"{project / paper:.3g}x"
-    elif paper is None:
-        compare = "-"
-    else:
-        compare = "same" if paper == project else "differs"
-    return {"quantity": quantity, "paper": paper, "project": project, "compare": compare, "note": note}
-
-
-def _table_md(title, rows):
-    """A section's rows; with a `realized` column when any row has what the plant made of the plan."""
-    realized = any("realized" in r for r in rows)
-    header = "| quantity | paper | this project | ratio | note |"
-    if realized:
-        header = "| quantity | paper | this project (plan) | realized on the FMU | ratio | note |"
-    lines = [f"### {title}", "", header, "|---" * (6 if realized else 5) + "|"]
-    for r in rows:
-        values = (r["paper"], r["project"], r.get("realized")) if realized else (r["paper"], r["project"])
-        show = [f"{v:.4g}" if isinstance(v, float) else "-" if v is None else str(v) for v in values]
-        lines.append(f"| {r['quantity']} | " + " | ".join(show) + f" | {r['compare']} | {r['note']} |")
-    return "\n".join(lines) + "\n"
-
-
 # ---------------------------------------------------------------------- Fig. 2
 
 
@@ -72,29 +51,11 @@ def fig2(out: Path) -> dict:
     inner = model.breakpoints[0][1:-1]
     slopes = model.coefficients[:, 0, 0]
     intercepts = model.coefficients[:, 0, 1]
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from viz.figures import save_figure
-
-    x = np.linspace(-2, 2, 401)
-    figure, axis = plt.subplots(figsize=(6, 4))
-    axis.plot(x, x**3, label="f(x) = x^3")
-    axis.plot(x, model.evaluate(x[:, None])[:, 0], "--", label="continuous PWA, 3 pieces")
-    for b in inner:
-        axis.axvline(b, color="grey", lw=0.6)
-    axis.set_xlabel("x")
-    axis.set_ylabel("f(x)")
-    axis.set_title("Fig. 2: PWA approximation of a cubic (breakpoints optimized)")
-    axis.legend()
-    save_figure(figure, out / "fig2_cubic_pwa.png")
-    plt.close(figure)
-    rows = [_row("inner breakpoints", "-1.123, 1.123", f"{inner[0]:.4f}, {inner[1]:.4f}"),
-            _row("outer slope", 7.431, float(slopes[0])), _row("middle slope", 0.757, float(slopes[1])),
-            _row("left intercept", 7.495, float(intercepts[0])),
-            _row("right intercept", -7.459, float(intercepts[2]),
+    plot_cubic_fit(model, out / "fig2_cubic_pwa.png")
+    rows = [row("inner breakpoints", "-1.123, 1.123", f"{inner[0]:.4f}, {inner[1]:.4f}"),
+            row("outer slope", 7.431, float(slopes[0])), row("middle slope", 0.757, float(slopes[1])),
+            row("left intercept", 7.495, float(intercepts[0])),
+            row("right intercept", -7.459, float(intercepts[2]),
                  "the paper's -7.459 is a slip: continuity at 1.123 needs -7.495")]
     return {"title": "Fig. 2 / formula 2", "rows": rows, "figures": ["fig2_cubic_pwa.png"]}
 
@@ -112,8 +73,8 @@ def fig7(out: Path, scenario_name: str = "siso_paper") -> dict:
         nx = plant.n_states
         plot_pwa_fit(model, lambda z: plant.derivatives(z[:, :nx], z[:, nx:]), out / "fig7_siso_pwa.png",
                      title="Fig. 7: SISO right-hand side and its PWA", units=scenario.plant.units())
-    rows = [_row("pieces", 100, model.n_pieces, "40 cells on C_R, affine in Q (docs/scheduling.md)"),
-            _row("RMS error of dC_R/dt", None, float(model.metrics["rms"][0]), "the paper gives none")]
+    rows = [row("pieces", 100, model.n_pieces, "40 cells on C_R, affine in Q (docs/scheduling.md)"),
+            row("RMS error of dC_R/dt", None, float(model.metrics["rms"][0]), "the paper gives none")]
     return {"title": "Fig. 7", "rows": rows, "figures": ["fig7_siso_pwa.png"]}
 
 
@@ -147,7 +108,7 @@ def table1(quick: bool) -> dict:
         numbers.append(result)
         paper = PAPER_TABLE1.get(n)
         note = "paper: seconds for an unstated number of points; here us per point" if paper else "(quick grid)"
-        rows.append(_row(f"{n} points per axis: enumeration / binary search",
+        rows.append(row(f"{n} points per axis: enumeration / binary search",
                          paper[1] / paper[0] if paper else None, result["speedup"], note))
     return {"title": "Table 1: locating the LTI of a 3-D PWA", "rows": rows, "numbers": numbers, "figures": []}
 
@@ -158,18 +119,18 @@ def table1(quick: bool) -> dict:
 def _schedule_rows(schedule, paper: dict, realized: dict | None = None) -> list[dict]:
     """The schedule against the paper's table; with `realized` (one cycle on the FMU), what the plant made of it."""
     econ = schedule.economics
-    rows = [_row("sequence", paper.get("sequence"), "-".join(schedule.sequence), "cyclic: rotations are the same schedule"),
-            _row("cycle time (h)", paper.get("cycle_time"), schedule.cycle_time),
-            _row("total transition time (h)", paper.get("transition_total"), sum(s.transition_time for s in schedule.slots)),
-            _row("total production time (h)", paper.get("production_total"), sum(s.production_time for s in schedule.slots)),
-            _row("revenue ($/h)", paper.get("revenue"), econ["revenue"], "economics: docs/scheduling.md")]
+    rows = [row("sequence", paper.get("sequence"), "-".join(schedule.sequence), "cyclic: rotations are the same schedule"),
+            row("cycle time (h)", paper.get("cycle_time"), schedule.cycle_time),
+            row("total transition time (h)", paper.get("transition_total"), sum(s.transition_time for s in schedule.slots)),
+            row("total production time (h)", paper.get("production_total"), sum(s.production_time for s in schedule.slots)),
+            row("revenue ($/h)", paper.get("revenue"), econ["revenue"], "economics: docs/scheduling.md")]
     for label, value in econ["costs"].items():
-        rows.append(_row(f"{label} ($/h)", paper.get(label), value))
+        rows.append(row(f"{label} ($/h)", paper.get(label), value))
     if "inventory" in paper:
-        rows.append(_row("inventory ($/h)", paper.get("inventory"), econ["inventory"]))
-    rows += [_row("profit ($/h)", paper.get("profit"), econ["profit"]),
-             _row("gap", paper.get("gap"), schedule.solver.get("mip_gap"), "this project's gap is certified"),
-             _row("solve time (s)", paper.get("time_s"), schedule.solver["wall_time"], "paper: 1.86 GHz PC; here 2 cores")]
+        rows.append(row("inventory ($/h)", paper.get("inventory"), econ["inventory"]))
+    rows += [row("profit ($/h)", paper.get("profit"), econ["profit"]),
+             row("gap", paper.get("gap"), schedule.solver.get("mip_gap"), "this project's gap is certified"),
+             row("solve time (s)", paper.get("time_s"), schedule.solver["wall_time"], "paper: 1.86 GHz PC; here 2 cores")]
     if realized is not None:
         cycle = realized["cycles"][0]
         made = {"total production time (h)": sum(p["hours_in_band"] for p in cycle["products"].values()),
@@ -196,23 +157,23 @@ def _realized_rows(schedule, realized: dict, label: str) -> list[dict]:
     rows = []
     check = schedule.solver.get("plant_check")
     if check is not None:
-        rows += [_row(f"{label}: profit of the model's plan, unchecked ($/h)", None, check["planned_profit"],
+        rows += [row(f"{label}: profit of the model's plan, unchecked ($/h)", None, check["planned_profit"],
                       f"sequence {'-'.join(check['planned_sequence'])}, certified gap {check['planned_gap']:.2%} "
                       "on the PWA model"),
-                 _row(f"{label}: plant check ({check['rounds']} round(s)) time (s)", None, check["check_time_s"],
+                 row(f"{label}: plant check ({check['rounds']} round(s)) time (s)", None, check["check_time_s"],
                       "every transition closed loop on the FMU, then the cycle replayed; "
                       + ("confirmed" if check["confirmed"] else "NOT confirmed"))]
     cycle = realized["cycles"][0]
     worst = min(cycle["products"].items(), key=lambda item: item[1]["delivered"])
-    rows += [_row(f"{label}: profit planned / realized on the FMU ($/h)", None,
+    rows += [row(f"{label}: profit planned / realized on the FMU ($/h)", None,
                   f"{schedule.profit:.2f} / {cycle['profit']:.2f}",
                   f"one cycle, no disturbance, fast MPC; realized {(cycle['profit'] - schedule.profit) / abs(schedule.profit):+.2%}"),
-             _row(f"{label}: least-delivered product on spec (share of demand)", None, worst[1]["delivered"],
+             row(f"{label}: least-delivered product on spec (share of demand)", None, worst[1]["delivered"],
                   f"{worst[0]}; off spec in all: {sum(p['off_spec'] for p in cycle['products'].values()):.4g}")]
     return rows
 
 
-def _comparison_rows(milp, minlp, paper_minlp: dict | None, minlp_realized: dict | None = None) -> list[dict]:
+def comparison_rows(milp, minlp, paper_minlp: dict | None, minlp_realized: dict | None = None) -> list[dict]:
     """The original MINLP's column beside the paper's, and the MILP against it (same data, same run)."""
     rows = [{**r, "quantity": "MINLP: " + r["quantity"],
              "note": "Bonmin B-BB on a nonconvex MINLP certifies no gap" if r["quantity"] == "gap" else r["note"]}
@@ -223,12 +184,12 @@ def _comparison_rows(milp, minlp, paper_minlp: dict | None, minlp_realized: dict
                         if paper_minlp is not None else None)
     speed = minlp.solver["wall_time"] / milp.solver["wall_time"]
     return rows + [
-        _row("MILP profit below the MINLP's (relative)", paper_difference, difference,
+        row("MILP profit below the MINLP's (relative)", paper_difference, difference,
              ("the MILP's long transitions end on its geometric grid (steps of about 2 h near 16 h) and its PWA "
               "model differs from f; the MINLP's transition times are free (docs/scheduling.md)")
              if paper_minlp is not None else
              "the MINLP's elements (0.001 h) are shorter than the control step that the MILP's grid starts at"),
-        _row("MINLP time over MILP time", 785.72 / 334.64 if paper_minlp is not None else None, speed,
+        row("MINLP time over MILP time", 785.72 / 334.64 if paper_minlp is not None else None, speed,
              "target: 10 or more; the MINLP's f is the FMU through CasADi, derivatives by finite differences")]
 
 
@@ -241,11 +202,11 @@ def _finer_model_rows(minlp, numbers: dict) -> list[dict]:
         fine = plan_cycle(scenario, model, check=check)
     numbers["milp_siso_fine"] = fine.to_dict()
     note = "siso_fine: 64 PWA cells, transition ends refined, transition MILPs in 2 processes (docs/scheduling.md)"
-    return [_row("MILP on the finer model: profit ($/h)", None, fine.profit, note),
-            _row("MILP on the finer model: profit below the MINLP's (relative)", None,
+    return [row("MILP on the finer model: profit ($/h)", None, fine.profit, note),
+            row("MILP on the finer model: profit below the MINLP's (relative)", None,
                  (minlp.profit - fine.profit) / abs(minlp.profit), "target: within 1 %"),
-            _row("MILP on the finer model: certified gap", None, fine.solver["mip_gap"]),
-            _row("MINLP time over the finer MILP's", None, minlp.solver["wall_time"] / fine.solver["wall_time"],
+            row("MILP on the finer model: certified gap", None, fine.solver["mip_gap"]),
+            row("MINLP time over the finer MILP's", None, minlp.solver["wall_time"] / fine.solver["wall_time"],
                  "target: 10 or more")]
 
 
@@ -266,7 +227,7 @@ def schedules(original: bool = True) -> dict:
         if original:
             minlp = plan_cycle_original(scenario, model)
             minlp_realized = realized_cycle(scenario, model, minlp)
-            section["rows"] += (_comparison_rows(schedule, minlp, paper_minlp, minlp_realized)
+            section["rows"] += (comparison_rows(schedule, minlp, paper_minlp, minlp_realized)
                                 + _realized_rows(minlp, minlp_realized, "MINLP"))
             section["numbers"].update(minlp=minlp.to_dict(), minlp_realized=minlp_realized)
             if name == "siso_paper":
@@ -276,37 +237,6 @@ def schedules(original: bool = True) -> dict:
 
 
 # ---------------------------------------------------------------------- Figs. 10-12: runs of both loops
-
-
-def _plot_run(result, schedule, spec, path: Path, title: str, hours: float) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from viz.figures import save_figure
-
-    n = int(np.searchsorted(result.time_h, hours))
-    rows = len(spec.state_names) + len(spec.input_names)
-    figure, axes = plt.subplots(rows, 1, figsize=(7, 2.2 * rows), sharex=True)
-    for j, state in enumerate(spec.states):
-        axes[j].plot(result.time_h[:n], result.x[:n, j], label=f"{state.name} (plant)")
-        axes[j].plot(result.time_h[:n], result.x_ref[:n, j], "--", label=f"{state.name} reference")
-        axes[j].set_ylabel(f"{state.name} ({state.unit})" if state.unit else state.name)
-        axes[j].legend(loc="best", fontsize=8)
-    for i, item in enumerate(spec.inputs):
-        axis = axes[len(spec.state_names) + i]
-        axis.step(result.time_h[:n], result.u[:n, i], where="pre", label=f"{item.name} (MPC)")
-        axis.set_ylabel(f"{item.name} ({item.unit})" if item.unit else item.name)
-        axis.legend(loc="best", fontsize=8)
-    axes[-1].set_xlabel("time (h)")
-    axes[0].set_title(title)
-    for t, level, _ in result.events:
-        if t <= hours and level != "INFO":
-            for axis in axes:
-                axis.axvline(t, color="red", lw=0.6)
-    save_figure(figure, path)
-    plt.close(figure)
 
 
 def runs(out: Path, planned: dict) -> dict:
@@ -325,7 +255,7 @@ def runs(out: Path, planned: dict) -> dict:
                                 known_transitions=nominal.transitions, check=check)
         figure = f"{name}.png"
         hours = 6.0 if name.startswith("siso") else 2.0
-        _plot_run(result, nominal, scenario.plant, out / figure, title, hours)
+        plot_run(result, scenario.plant, out / figure, title, hours)
         figures.append(figure)
         outcome = ("rescheduled: " + ", ".join("-".join(r["sequence"]) for r in result.reschedules)) if result.reschedules else "absorbed"
         numbers[name] = {"reschedules": result.reschedules, "max_deviation": result.max_deviation,
@@ -333,46 +263,18 @@ def runs(out: Path, planned: dict) -> dict:
         cycle = result.realized["cycles"][0]
         note = (f"largest deviation {result.max_deviation:.3g}; realized profit {cycle['profit']:.2f} $/h "
                 f"(plan {nominal.profit:.2f}), least delivered on spec {result.realized['worst_delivery']:.2%}")
-        rows.append(_row(title, paper_outcome or None, outcome, note))
+        rows.append(row(title, paper_outcome or None, outcome, note))
     return {"title": "Figs. 10-12: the two loops on the FMU (and the MIMO cycle)", "rows": rows, "figures": figures, "numbers": numbers}
 
 
 # ---------------------------------------------------------------------- Table 9, Figs. 8-9 and 14-15
 
 
-def _plot_transition(run, spec, path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from viz.figures import save_figure
-
-    n_states = len(spec.states)
-    n = min(len(run.u), max(25, 4 * run.settle_steps))  # the transition and some settled time after it
-    figure, axes = plt.subplots(n_states + len(spec.inputs), 1, figsize=(7, 2.2 * (n_states + len(spec.inputs))),
-                                sharex=True)
-    for j, state in enumerate(spec.states):
-        axes[j].plot(run.time_h[:n + 1], run.x[:n + 1, j], label=f"{state.name} (plant)")
-        axes[j].axhline(run.x_target[j], color="k", ls="--", lw=0.8, label=f"{state.name} target steady state")
-    for i, item in enumerate(spec.inputs):
-        axis = axes[n_states + i]
-        axis.step(run.time_h[:n], run.u[:n, i], where="post", label=f"{item.name} (fast MPC)")
-        axis.axhline(run.u_target[i], color="k", ls="--", lw=0.8, label=f"{item.name} target steady state")
-    for axis, item in zip(axes, (*spec.states, *spec.inputs)):
-        axis.set_ylabel(f"{item.name} ({item.unit})" if item.unit else item.name)
-        axis.legend(loc="best", fontsize=8)
-    axes[-1].set_xlabel("time (h)")
-    axes[0].set_title(title)
-    save_figure(figure, path)
-    plt.close(figure)
-
-
 def table9(out: Path) -> dict:
     """Fast against explicit MPC per step and per transition (Table 9), and the transition figures.
 
     Both cases run the paper's transitions on the FMU under each controller (see
-    `orchestrator.transition_study`); FastMPC's trajectories are Figs. 8-9 (SISO 2 -> 5,
+    `studies.transition_study`); FastMPC's trajectories are Figs. 8-9 (SISO 2 -> 5,
     5 -> 4) and 14-15 (MIMO 3 -> 1, 1 -> 2).
     """
     figures, numbers, rows = [], {}, []
@@ -383,30 +285,30 @@ def table9(out: Path) -> dict:
         numbers[case] = result
         for (a, b), run in trajectories.items():
             figure = f"{names[a, b].lower().replace('. ', '')}_{case.split('_')[0]}_{a}_to_{b}.png"
-            _plot_transition(run, scenario.plant, out / figure,
+            plot_transition(run, scenario.plant, out / figure,
                              f"{names[a, b]}: {case.split('_')[0].upper()} transition {a} -> {b}, fast MPC on the FMU")
             figures.append(figure)
         paper, fast, explicit = PAPER_TABLE9[case], result["fast_mpc_N20"], result["explicit_mpc_N4"]
         label = case.split("_")[0].upper()
         python = result["fast_mpc_N20_python"]
-        rows += [_row(f"{label} fast MPC, one step (s, median)", paper["fast_step_s"], fast["step"]["median_us"] * 1e-6,
+        rows += [row(f"{label} fast MPC, one step (s, median)", paper["fast_step_s"], fast["step"]["median_us"] * 1e-6,
                       "N = 20, compiled step, DAQP warm-started, set up once per piece; paper: 1.86 GHz PC"),
-                 _row(f"{label} fast MPC, whole transition (s, median)", paper["fast_transition_s"],
+                 row(f"{label} fast MPC, whole transition (s, median)", paper["fast_transition_s"],
                       fast["transition"]["median_us"] * 1e-6,
                       f"until the state stays in a 1 % band: {fast['transition']['settle_steps']} steps"),
-                 _row(f"{label} fast MPC step over its QP solver's own time", None, fast["step_over_qp_solve"],
+                 row(f"{label} fast MPC step over its QP solver's own time", None, fast["step_over_qp_solve"],
                       "the rest: vectors, screening, the Python call (docs/mpc.md)"),
-                 _row(f"{label} fast MPC stepped from Python, over the compiled step", None,
+                 row(f"{label} fast MPC stepped from Python, over the compiled step", None,
                       python["step_over_compiled_step"],
                       f"backend 'piqp'; same moves (to 1e-6 of the range): {'yes' if python['same_moves'] else 'NO'}"),
-                 _row(f"{label} naive step (fresh qpsolvers.solve_qp) over fast MPC", None, fast["naive_over_fast"]),
-                 _row(f"{label} explicit MPC, one step (s, median)", paper.get("mp_step_s"),
+                 row(f"{label} naive step (fresh qpsolvers.solve_qp) over fast MPC", None, fast["naive_over_fast"]),
+                 row(f"{label} explicit MPC, one step (s, median)", paper.get("mp_step_s"),
                       explicit["step"]["median_us"] * 1e-6,
                       "N = 4, control horizon 2 (the paper's horizon is not stated); the reference preview is a "
                       "parameter (one law per piece); numba point location"),
-                 _row(f"{label} explicit MPC, whole transition (s, median)", paper.get("mp_transition_s"),
+                 row(f"{label} explicit MPC, whole transition (s, median)", paper.get("mp_transition_s"),
                       explicit["transition"]["median_us"] * 1e-6, f"{explicit['transition']['settle_steps']} steps"),
-                 _row(f"{label} explicit MPC regions per law (max)", paper.get("regions_3_to_1"), max(explicit["regions"]),
+                 row(f"{label} explicit MPC regions per law (max)", paper.get("regions_3_to_1"), max(explicit["regions"]),
                       f"{explicit['laws']} laws (one per piece, every reference), {explicit['offline_time_s']:.2g} s "
                       "offline (PPOPT; cached); paper: 38 regions for 3 -> 1 with a fixed target")]
     return {"title": "Table 9: fast against explicit MPC, and the transition profiles (Figs. 8-9, 14-15)",
@@ -414,86 +316,6 @@ def table9(out: Path) -> dict:
 
 
 # ---------------------------------------------------------------------- the threshold study
-
-
-#: Undelivered share of a product's cycle demand below which the demand counts as met (as `run` re-plans).
-DELIVERY_TOLERANCE = 0.01
-
-
-def rescheduling_helps(outcome: dict) -> bool:
-    """Whether the re-planned run did better: demand first (constraint 11 is hard), then realized profit.
-
-    A run delivers its cycle when no product misses more than `DELIVERY_TOLERANCE` of its demand.
-    The re-planned run wins when it delivers more of the worst-served product's demand (by more
-    than the tolerance), or delivers as much and makes more profit.
-    """
-    mpc, replanned = outcome["mpc_only_undelivered"], outcome["rescheduled_undelivered"]
-    if max(mpc, replanned) > DELIVERY_TOLERANCE and abs(mpc - replanned) > DELIVERY_TOLERANCE:
-        return replanned < mpc
-    return outcome["rescheduled"] > outcome["mpc_only"]
-
-
-def threshold_study(out: Path, quick: bool, workers: int = 2) -> dict:
-    """Disturbance magnitudes and times swept on the SISO case (paper: 0.05-0.09, 0.08 chosen).
-
-    Each case runs one cycle twice on the FMU: the MPC alone (no rescheduling), and with a
-    re-plan (checked on the plant) as soon as the disturbance is seen.  Rescheduling helps when
-    the re-planned run delivers more of the cycle's demands on spec, or as much at a higher
-    realized profit (:func:`solvers.scheduling.realized_accounting`: on-spec production sold,
-    every input applied paid; see `rescheduling_helps`).  The suggested threshold is the smallest
-    magnitude at which rescheduling helps in at least half of the cases.  The runs are a sweep
-    (:mod:`orchestrator.sweep`, on a local Dask cluster), its rows in ``OUT/threshold_sweep``.
-    """
-    import shutil
-
-    from .sweep import Axis, SweepSpec, run_sweep
-
-    sizes = (-0.09, 0.09) if quick else (-0.09, -0.06, -0.03, -0.01, 0.01, 0.03, 0.06, 0.09)
-    times = (1.2,) if quick else (0.7, 1.2, 2.6)
-    modes = tuple((size, threshold) for size in sizes for threshold in (1e9, 0.8 * abs(size)))
-    spec = SweepSpec(name="threshold", base="siso_paper",
-                     grid=(Axis(("disturbances[0].size", "control.threshold"), modes),
-                           Axis(("disturbances[0].time",), tuple((t,) for t in times))))
-    folder = out / "threshold_sweep"
-    shutil.rmtree(folder, ignore_errors=True)  # a report is computed anew
-    rows = run_sweep(spec, folder, workers=workers).rows
-    failed = [r for r in rows if r["status"] != "ok"]
-    if failed:
-        raise SolverFailure(f"threshold study: case {failed[0]['index']} failed: {failed[0]['error']}", "failed")
-    outcomes = [_threshold_outcome(rows, size, at) for size in sizes for at in times]
-    share = {}
-    for magnitude in sorted({abs(s) for s in sizes}):
-        mine = [o for o in outcomes if abs(o["size"]) == magnitude]
-        share[magnitude] = sum(o["rescheduling_helps"] for o in mine) / len(mine)
-    helping = [m for m, fraction in share.items() if fraction >= 0.5]
-    suggested = min(helping) if helping else None
-    table = [_row(f"disturbance magnitude {m:g} mol/L: share of cases where rescheduling helps", None, f,
-                  "paper: below 0.05 rarely, above 0.09 usually") for m, f in share.items()]
-    table += [_row(f"{o['size']:+g} mol/L at {o['time_h']:g} h: profit ($/h) MPC only / rescheduled", None,
-                   f"{o['mpc_only']:.0f} / {o['rescheduled']:.0f}",
-                   f"undelivered (MPC only / rescheduled): {o['mpc_only_shortfall'] or 'none'} / "
-                   f"{o['rescheduled_shortfall'] or 'none'}; worst product "
-                   f"{o['mpc_only_undelivered']:.1%} / {o['rescheduled_undelivered']:.1%}; "
-                   f"{'rescheduling helps' if o['rescheduling_helps'] else 'MPC alone is better'}")
-              for o in outcomes]
-    table.append(_row("suggested threshold (mol/L)", 0.08, suggested if suggested is not None else "none",
-                      "smallest magnitude where rescheduling helps (demand first, then profit) in at least half of the cases"))
-    return {"title": "Threshold study (SISO)", "rows": table, "figures": [],
-            "numbers": {"cases": outcomes, "share": share, "sweep": str(folder)}}
-
-
-def _threshold_outcome(rows: list[dict], size: float, at: float) -> dict:
-    """The MPC-only and the re-planned run of one (magnitude, time), from the sweep's rows."""
-    out = {"size": size, "time_h": at}
-    for row in rows:
-        if row["disturbances[0].size"] == size and row["disturbances[0].time"] == at:
-            label = "mpc_only" if row["control.threshold"] >= 1e8 else "rescheduled"
-            out[label] = row["realized_profit"]
-            out[label + "_reschedules"] = row["reschedules"]
-            out[label + "_undelivered"] = 1.0 - row["worst_delivery"]
-            out[label + "_shortfall"] = row["shortfall"] or ""
-    out["rescheduling_helps"] = rescheduling_helps(out)
-    return out
 
 
 # ---------------------------------------------------------------------- the report
@@ -529,7 +351,7 @@ def reproduce(out: Path, *, quick: bool = False, progress=None) -> dict:
                 f"Generated by `orchestrator reproduce{' --quick' if quick else ''}` in {wall:.0f} s. "
                 "Ratios are this project over the paper; every assumption is in docs/scheduling.md.", ""]
     for section in sections:
-        markdown.append(_table_md(section["title"], section["rows"]))
+        markdown.append(table_markdown(section["title"], section["rows"]))
         markdown.extend(f"![{f}]({f})\n" for f in section["figures"])
     if quick:
         markdown += ["### Left out of --quick", "", QUICK_LEAVES_OUT, ""]
