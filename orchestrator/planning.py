@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,18 +53,16 @@ def scheduling_problem(scenario: Scenario, model: PWAModel, *, cycle_time: float
 
 def milp_settings(scenario: Scenario, *, time_limit: float | None = None, gap: float | None = None) -> MILPSettings:
     """HiGHS settings from the scenario, with command-line overrides."""
-    config = scenario.scheduling
-    return MILPSettings(encoding=config.encoding, time_limit=time_limit or config.time_limit,
-                        mip_gap=config.mip_gap if gap is None else gap,
-                        transition_time_limit=config.transition_time_limit,
-                        refine_transition_ends=config.refine_transition_ends, workers=config.workers).check()
+    milp = scenario.scheduling.milp
+    return dataclasses.replace(milp, time_limit=time_limit or milp.time_limit,
+                               mip_gap=milp.mip_gap if gap is None else gap).check()
 
 
 def minlp_settings(scenario: Scenario, *, time_limit: float | None = None, gap: float | None = None) -> MINLPSettings:
     """Bonmin settings for the original MINLP: the scenario's gap, a time limit of its own."""
     config = scenario.scheduling
     return MINLPSettings(elements=config.minlp_elements, time_limit=time_limit or config.minlp_time_limit,
-                         mip_gap=config.mip_gap if gap is None else gap).check()
+                         mip_gap=config.milp.mip_gap if gap is None else gap).check()
 
 
 def plan_cycle_original(scenario: Scenario, model: PWAModel, *, settings: MINLPSettings | None = None,

@@ -203,5 +203,5 @@ def plant_check(scenario: Scenario, model, controller_kind: str = "fast"):
     except BaseException:
         plant.close()
         raise
-    return _OwnedCheck(plant, controller, scenario.control.sample_time, scenario.control.horizon,
+    return _OwnedCheck(plant, controller, scenario.control.sample_time, scenario.control.mpc.horizon,
                        dwell=config.check_dwell, rounds=config.check_rounds)

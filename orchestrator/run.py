@@ -93,8 +93,7 @@ def inner_controller(kind: str, scenario, model, *, cache_dir=None):
         controller = ExplicitMPC(*bounds, EXPLICIT_SETTINGS)
         controller.prepare(cache_dir=Path(cache_dir or default_cache_dir()) / "explicit", workers=os.cpu_count() or 1)
         return controller
-    controller = FastMPC(*bounds, MPCSettings(horizon=scenario.control.horizon, backend=scenario.control.backend,
-                                              qp_solver=scenario.control.qp_solver))
+    controller = FastMPC(*bounds, scenario.control.mpc)
     controller.prepare()
     return controller
 
@@ -163,7 +162,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     threshold = scenario.control.threshold
     T = nominal.cycle_time
     steps_per_cycle = int(round(T / h))
-    horizon = scenario.control.horizon
+    horizon = scenario.control.mpc.horizon
     last = nominal.slots[-1].product
     margin = problem.quality_margin
     targets = np.array([nominal.x_ss[n] for n in names])

@@ -13,8 +13,8 @@ from pathlib import Path
 
 from plant_models import PlantSpec, SpecError, builtin_plants, builtin_spec, load_spec
 from plant_models.tomlcheck import TomlTable, read_toml
-from solvers.mpc.fast import BACKENDS as MPC_BACKENDS
-from solvers.mpc.fast import QP_SOLVERS
+from solvers.mpc import MPCSettings
+from solvers.scheduling import MILPSettings
 
 from .errors import UserError
 
@@ -45,12 +45,9 @@ class ControlSettings:
     threshold: float = 0.08
     """Deviation above which the outer loop is told (paper: 0.08 mol/L): the largest
     |x_i - x_ref,i| / range_i, times the first state's range (so in the first state's unit)."""
-    horizon: int = 20
-    """Prediction horizon N of the inner loop."""
-    backend: str = "native"
-    """How FastMPC steps: ``"native"`` (compiled), ``"piqp"`` (from Python) or ``"qpsolvers"``."""
-    qp_solver: str = "daqp"
-    """The compiled step's QP solver: ``"daqp"`` (PIQP when DAQP reports failure) or ``"piqp"``."""
+    mpc: MPCSettings = field(default_factory=MPCSettings)
+    """The inner loop's FastMPC: every field of :class:`~solvers.mpc.MPCSettings` (``horizon``,
+    ``qp_solver``, ``backend``, ``bias_gain``, ...) is a key of ``[control]``, read and checked there."""
 
 
 @dataclass(frozen=True)
@@ -102,18 +99,11 @@ class SchedulingConfig:
     """K: steps of every transition's grid."""
     max_transition_time: float = 1.0
     """Span of the K steps (h): the longest transition the plan can hold."""
-    encoding: str = "hull"
-    """Piece selection in the MILP: ``"hull"`` or ``"bigm"``."""
-    time_limit: float = 60.0
-    """HiGHS time limit of the sequencing MILP, s."""
-    transition_time_limit: float = 1.0
-    """HiGHS time limit of each transition MILP, s."""
-    mip_gap: float = 0.01
-    """Relative gap at which HiGHS (and Bonmin, for the MINLP comparator) stops."""
-    refine_transition_ends: bool = False
-    """Second pass of every transition MILP on a grid refined around its end (slower, better plans)."""
-    workers: int = 1
-    """Processes solving the transition MILPs of a full plan in parallel (one HiGHS thread each)."""
+    milp: MILPSettings = field(default_factory=MILPSettings)
+    """HiGHS and the decomposition: every field of :class:`~solvers.scheduling.MILPSettings`
+    (``encoding``, ``time_limit``, ``mip_gap`` (Bonmin's gap too), ``transition_time_limit``,
+    ``workers``, ``threads``, ``refine_transition_ends``, ``transition_cuts``, ...) is a key of
+    ``[scheduling]``, read and checked there."""
     minlp_time_limit: float = 600.0
     """Bonmin time limit of the original MINLP (``orchestrator schedule --original``), s."""
     minlp_elements: int = 20
@@ -279,16 +269,11 @@ def scenario_from_data(data: dict, path: Path) -> Scenario:
     plant = _plant_spec(plant_table.string("spec", required=True), path, plant_table)
     plant_table.finish()
     control_table = root.table("control")
+    control_table.integer("horizon", maximum=MAX_HORIZON, why="the condensed QP grows as N^2 (the paper uses 20)")
     control = ControlSettings(sample_time=control_table.number("sample_time", 0.02, positive=True),
                               threshold=control_table.number("threshold", 0.08, positive=True),
-                              horizon=control_table.integer("horizon", 20, minimum=1, maximum=MAX_HORIZON,
-                                                            why="the condensed QP grows as N^2 (the paper uses 20)"),
-                              backend=control_table.string("backend", "native"),
-                              qp_solver=control_table.string("qp_solver", "daqp"))
-    for key, allowed in (("backend", MPC_BACKENDS), ("qp_solver", sorted(QP_SOLVERS))):
-        if getattr(control, key) not in allowed:
-            raise SpecError(f"{control_table.where}.{key}: expected one of {', '.join(allowed)}, "
-                            f"got '{getattr(control, key)}'")
+                              mpc=control_table.settings(MPCSettings, check=lambda mpc: mpc.check(len(plant.states),
+                                                                                                len(plant.inputs))))
     control_table.finish()
     simulation_table = root.table("simulation")
     initial = simulation_table.string("initial_product")
@@ -323,7 +308,7 @@ def _market_event(table: TomlTable, plant: PlantSpec) -> MarketEvent:
 
 
 def _scheduling(table: TomlTable, plant: PlantSpec) -> SchedulingConfig:
-    table.check_known([f.name for f in fields(SchedulingConfig)])
+    table.check_known([f.name for f in fields(SchedulingConfig) if f.name != "milp"] + [f.name for f in fields(MILPSettings)])
     names = [p.name for p in plant.products]
     slots = table.integer("slots", len(names), minimum=1, maximum=MAX_SLOTS,
                           why="every slot adds a transition block to the sequencing MILP")
@@ -357,19 +342,12 @@ def _scheduling(table: TomlTable, plant: PlantSpec) -> SchedulingConfig:
             raise SpecError(f"{table.where}.quality_margin.{state}: not a state of plant {plant.name} ({', '.join(plant.state_names)})")
         if value <= 0:
             raise SpecError(f"{table.where}.quality_margin.{state}: expected a number > 0, got {value:g}")
-    encoding = table.string("encoding", "hull")
-    if encoding not in ("hull", "bigm"):
-        raise SpecError(f"{table.where}.encoding: expected 'hull' or 'bigm', got '{encoding}'")
     config = SchedulingConfig(
         slots=slots, cycle_time=cycle_time, cycle_time_bounds=bounds, first_product=first, quality_margin=margins,
         transition_steps=table.integer("transition_steps", 40, minimum=1, maximum=MAX_TRANSITION_STEPS,
                                        why="the grid is geometric: 40 steps span hours (docs/scheduling.md)"),
         max_transition_time=table.number("max_transition_time", 1.0, positive=True),
-        encoding=encoding, time_limit=table.number("time_limit", 60.0, positive=True),
-        transition_time_limit=table.number("transition_time_limit", 1.0, positive=True),
-        mip_gap=table.number("mip_gap", 0.01, nonnegative=True),
-        refine_transition_ends=table.boolean("refine_transition_ends", False),
-        workers=table.integer("workers", 1, minimum=1),
+        milp=table.settings(MILPSettings),
         minlp_time_limit=table.number("minlp_time_limit", 600.0, positive=True),
         minlp_elements=table.integer("minlp_elements", 20, minimum=1),
         plant_check=table.boolean("plant_check", True), check_dwell=table.number("check_dwell", 0.5, positive=True),

@@ -5,11 +5,14 @@ Used for plant specs here and for scenarios in :mod:`orchestrator.scenario`.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import json
 import math
 import re
 import tomllib
+import types
+import typing
 from pathlib import Path
 from typing import Any
 
@@ -145,6 +148,56 @@ class TomlTable:
         """A table mapping names to finite numbers, e.g. ``{ Q = 10.0 }``."""
         sub = self.table(key, required=required)
         return {name: sub.number(name, required=True) for name in list(sub.data)}
+
+    def settings(self, cls, *, base=None, check=None, fields=None):
+        """An instance of the frozen dataclass `cls`: its fields this table names, the rest from `base`.
+
+        Each field is read by its annotation (``int``, ``float``, ``bool``, ``str``,
+        ``tuple[float, ...]``, each maybe ``| None``: TOML has no null, so None stays a default
+        only), so that defaults and allowed values live in one place, the dataclass; then
+        `check(instance)` (default: the dataclass's own ``check()``) runs, and the ValueError it
+        raises, naming the field, is reported against this table.  `fields` limits the fields read
+        (default: all).
+
+        Raises
+        ------
+        SpecError
+            Naming the table's field.
+        """
+        hints = typing.get_type_hints(cls)
+        names = [f.name for f in dataclasses.fields(cls) if fields is None or f.name in fields]
+        values = {name: self._typed(name, hints[name]) for name in names if name in self.data}
+        self.mark_used(*names)  # known fields, so that finish() suggests them
+        instance = dataclasses.replace(base if base is not None else cls(), **values)
+        try:
+            (check or (lambda settings: settings.check()))(instance)
+        except SpecError:
+            raise
+        except ValueError as error:
+            where = self.where if self.where.endswith(":") else self.where + "."
+            raise SpecError(f"{where}{'' if where.endswith('.') else ' '}{error}") from None
+        return instance
+
+    def _typed(self, key: str, annotation) -> Any:
+        """The field `key` read as `annotation` says (see :meth:`settings`)."""
+        options = typing.get_args(annotation) if isinstance(annotation, types.UnionType) else (annotation,)
+        kind = next(option for option in options if option is not type(None))
+        if kind is bool:
+            return self.boolean(key)
+        if kind is int:
+            return self.integer(key)
+        if kind is float:
+            return self.number(key)
+        if kind is str:
+            return self.string(key)
+        if typing.get_origin(kind) is tuple and all(a in (float, Ellipsis) for a in typing.get_args(kind)):
+            value = self._get(key, True)
+            arity = None if Ellipsis in typing.get_args(kind) else len(typing.get_args(kind))
+            if not isinstance(value, list) or (arity is not None and len(value) != arity):
+                expected = "an array of numbers" if arity is None else f"an array of {arity} numbers"
+                raise SpecError(f"{self._field(key)}: expected {expected}, got {_show(value)}")
+            return tuple(check_number(v, f"{self._field(key)}[{i}]") for i, v in enumerate(value))
+        raise TypeError(f"{key}: a field of type {annotation} cannot be read from TOML")
 
     def check_known(self, keys) -> None:
         """Refuse unknown fields before reading any (so a misspelt required field gets a suggestion)."""

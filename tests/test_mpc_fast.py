@@ -150,7 +150,7 @@ def test_state_outside_the_domain_is_clamped_and_reported(case):
     (dict(move_weight=(0.0,)), "move_weight: weights must be positive semidefinite"),
     (dict(mode="global"), "mode: expected"),
     (dict(backend="osqp"), "backend: expected"),
-    (dict(qp_solver="osqp"), "qp_solver: expected 'daqp' or 'piqp', got 'osqp'"),
+    (dict(qp_solver="osqp"), "qp_solver: expected one of piqp, daqp, got 'osqp'"),
     (dict(daqp_tolerance=0.0), "daqp_tolerance: expected a number in"),
     (dict(daqp_max_iter=0), "daqp_max_iter: expected an integer >= 1"),
 ])

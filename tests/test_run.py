@@ -206,6 +206,37 @@ def test_the_scenario_chooses_how_fast_mpc_steps(tmp_path, mimo_setup):
         assert info.status == "solved" and np.all(np.isfinite(u))
 
 
+def test_every_mpc_setting_is_a_key_of_control(tmp_path, mimo_setup):
+    """[control] reads every MPCSettings field by its type; the defaults are MPCSettings' own."""
+    from solvers.mpc import MPCSettings
+
+    scenario, model, _ = mimo_setup
+    assert scenario.control.mpc == MPCSettings()
+    path = tmp_path / "tuned.toml"
+    path.write_text('[scenario]\nbase = "mimo_paper"\n\n[control]\nhorizon = 12\ncontrol_horizon = 3\n'
+                    'bias_gain = 0.5\nstate_weight = [1.0, 2]\nterminal = "stage"\nscreen_state_bounds = false\n')
+    settings = inner_controller("fast", load_scenario(path), model).settings
+    assert (settings.horizon, settings.control_horizon, settings.bias_gain, settings.state_weight, settings.terminal,
+            settings.screen_state_bounds) == (12, 3, 0.5, (1.0, 2.0), "stage", False)
+
+
+@pytest.mark.parametrize("line, message", [
+    ("bias_gain = 2", "control.bias_gain: expected a number in [0, 1], got 2.0"),
+    ("state_weight = 1.0", "control.state_weight: expected an array of numbers, got float 1.0"),
+    ("state_weight = [1.0]", "control.state_weight: expected 2 finite value(s), got [1.0]"),
+    ('control_horizon = "all"', "control.control_horizon: expected an integer, got a string 'all'"),
+    ("screen_state_bounds = 1", "control.screen_state_bounds: expected true or false, got int 1"),
+    ("horizon = 4\ncontrol_horizon = 5", "control.control_horizon: expected 1 <= Nc <= N = 4, got 5"),
+    ("bias_gian = 0.5", "control.bias_gian: unknown field (did you mean 'bias_gain'?)"),
+])
+@pytest.mark.hostile
+def test_bad_mpc_settings_in_a_scenario_name_the_field(tmp_path, line, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(f'[scenario]\nbase = "mimo_paper"\n\n[control]\n{line}\n')
+    with pytest.raises(SpecError, match=re.escape(message)):
+        load_scenario(path)
+
+
 def test_two_cycles_continue_from_the_plant(tmp_path, mimo_setup):
     scenario, model, nominal = mimo_setup
     spec = scenario.plant
@@ -227,7 +258,7 @@ def test_two_cycles_continue_from_the_plant(tmp_path, mimo_setup):
     (lambda s: s.replace("[control]", '[control]\nbackend = "osqp"'),
      "control.backend: expected one of native, piqp, qpsolvers, got 'osqp'"),
     (lambda s: s.replace("[control]", '[control]\nqp_solver = "osqp"'),
-     "control.qp_solver: expected one of daqp, piqp, got 'osqp'"),
+     "control.qp_solver: expected one of piqp, daqp, got 'osqp'"),
 ])
 @pytest.mark.hostile
 def test_bad_run_input(tmp_path, edit, message):

@@ -32,3 +32,28 @@ def test_every_command_that_identifies_takes_a_cache_folder(tmp_path):
     again = subprocess.run([sys.executable, "-m", "orchestrator", "identify", "mimo_paper", "--cache-dir", str(cache)],
                            capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert again.returncode == 0 and "read from the cache" in again.stdout, again.stderr
+
+
+def test_every_milp_setting_is_a_key_of_scheduling(tmp_path):
+    """[scheduling] reads every MILPSettings field by its type; the defaults are MILPSettings' own."""
+    import re
+
+    import pytest
+
+    from orchestrator.planning import milp_settings
+    from plant_models import SpecError
+    from solvers.scheduling import MILPSettings
+
+    assert load_scenario("mimo_paper").scheduling.milp == MILPSettings(time_limit=30.0)  # the file sets time_limit
+    path = tmp_path / "tuned.toml"
+    path.write_text('[scenario]\nbase = "mimo_paper"\n\n[scheduling]\nthreads = 1\ntransition_cuts = false\n'
+                    'inventory_segments = 8\nencoding = "bigm"\n')
+    settings = milp_settings(load_scenario(path), gap=0.02)
+    assert (settings.threads, settings.transition_cuts, settings.inventory_segments, settings.encoding,
+            settings.mip_gap) == (1, False, 8, "bigm", 0.02)
+    for line, message in (("inventory_segments = 0", "scheduling.inventory_segments: expected at least 1, got 0"),
+                          ('encoding = "sos"', "scheduling.encoding: expected 'hull' or 'bigm', got 'sos'"),
+                          ("threads = 0.5", "scheduling.threads: expected an integer, got float 0.5")):
+        path.write_text(f'[scenario]\nbase = "mimo_paper"\n\n[scheduling]\n{line}\n')
+        with pytest.raises(SpecError, match=re.escape(message)):
+            load_scenario(path)

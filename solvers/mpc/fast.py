@@ -41,6 +41,8 @@ __all__ = ["BACKENDS", "INFO_FIELDS", "QP_SOLVERS", "MPCSettings", "ControlInfo"
 
 #: How FastMPC steps (``MPCSettings.backend``).
 BACKENDS = ("native", "piqp", "qpsolvers")
+TERMINALS = ("dare", "stage")
+MODES = ("local", "ltv")
 #: The compiled step's QP solvers (``MPCSettings.qp_solver``), in the order of their codes there.
 QP_SOLVERS = ("piqp", "daqp")
 #: The fields of a step's info vector (the compiled step's layout; ``ControlInfo.values``).
@@ -105,7 +107,7 @@ class MPCSettings:
                 continue
             array = np.asarray(value, dtype=float)
             if array.shape != (size,) or not np.all(np.isfinite(array)):
-                raise SolverInputError(f"{name}: expected {size} finite value(s), got {list(np.atleast_1d(array))}")
+                raise SolverInputError(f"{name}: expected {size} finite value(s), got {np.atleast_1d(array).tolist()}")
             if np.any(array < 0) or (name == "move_weight" and np.any(array <= 0)):
                 raise SolverInputError(f"{name}: weights must be positive semidefinite"
                                        f"{' (R positive definite)' if name == 'move_weight' else ''}, got {array.tolist()}")
@@ -114,17 +116,12 @@ class MPCSettings:
                 raise SolverInputError(f"{name}: expected an integer >= 1, got {getattr(self, name)}")
         if int(self.state_constraint_stride) < 1:
             raise SolverInputError(f"state_constraint_stride: expected an integer >= 1, got {self.state_constraint_stride}")
-        if self.terminal not in ("dare", "stage"):
-            raise SolverInputError(f"terminal: expected 'dare' or 'stage', got {self.terminal!r}")
-        if self.backend not in BACKENDS:
-            raise SolverInputError(f"backend: expected 'native', 'piqp' or 'qpsolvers', got {self.backend!r}")
-        if self.mode not in ("local", "ltv"):
-            raise SolverInputError(f"mode: expected 'local' or 'ltv', got {self.mode!r}")
+        for name, allowed in (("terminal", TERMINALS), ("backend", BACKENDS), ("mode", MODES), ("qp_solver", QP_SOLVERS)):
+            if getattr(self, name) not in allowed:
+                raise SolverInputError(f"{name}: expected one of {', '.join(allowed)}, got {getattr(self, name)!r}")
         for name in ("tolerance", "daqp_tolerance"):
             if not 0 < getattr(self, name) < 1:
                 raise SolverInputError(f"{name}: expected a number in (0, 1), got {getattr(self, name)}")
-        if self.qp_solver not in QP_SOLVERS:
-            raise SolverInputError(f"qp_solver: expected 'daqp' or 'piqp', got {self.qp_solver!r}")
         if not self.slack_penalty > 0:
             raise SolverInputError(f"slack_penalty: expected a positive number, got {self.slack_penalty}")
         if not 0 <= self.bias_gain <= 1:

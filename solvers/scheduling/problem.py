@@ -157,8 +157,9 @@ class MILPSettings:
             raise SolverInputError(f"time_limit: expected a positive number of seconds, got {self.time_limit}")
         if not self.transition_time_limit > 0:
             raise SolverInputError(f"transition_time_limit: expected a positive number of seconds, got {self.transition_time_limit}")
-        if self.workers < 1:
-            raise SolverInputError(f"workers: expected at least 1, got {self.workers}")
+        for name in ("workers", "threads"):
+            if getattr(self, name) < 1:
+                raise SolverInputError(f"{name}: expected at least 1, got {getattr(self, name)}")
         if not 0 <= self.mip_gap < 1:
             raise SolverInputError(f"mip_gap: expected a gap in [0, 1), got {self.mip_gap}")
         if self.inventory_segments < 1:
