@@ -116,11 +116,8 @@ def identify_plant(scenario: Scenario, plant: FmuPlant, *, cache_dir: Path | Non
         input_names=names,
         output_names=tuple(f"der({n})" for n in spec.state_names),
         n_states=nx,
-        partition=config.partition,
-        continuity=config.continuity,
-        optimize_breakpoints=config.optimize_breakpoints,
         reference=reference,
-        validation_points=config.validation_points,
+        settings=config.settings,
     )
     model.provenance.update({"plant": spec.name, "fmu": str(plant.path), "fmu_sha256": fmu_hash,
                              "scenario": scenario.name, "cache_key": key})

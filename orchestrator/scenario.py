@@ -14,6 +14,7 @@ from pathlib import Path
 from plant_models import PlantSpec, SpecError, builtin_plants, builtin_spec, load_spec
 from plant_models.tomlcheck import TomlTable, read_toml
 from solvers.mpc import MPCSettings
+from solvers.pwa import IdentificationSettings
 from solvers.scheduling import MILPSettings
 
 from .errors import UserError
@@ -64,21 +65,17 @@ class IdentificationConfig:
 
     cells: dict[str, int] = field(default_factory=dict)
     """Cells per partitioned variable (a state or input name); unnamed variables are not split."""
-    partition: str = "rectangular"
-    """``"rectangular"`` (the paper) or ``"simplicial"``."""
-    continuity: str = "full"
-    """``"full"`` or ``"reference"`` (continuity at the centre of the unpartitioned inputs)."""
-    optimize_breakpoints: bool = True
-    """Optimize the breakpoints (problem 7) or keep them uniform."""
     reference: dict[str, float] = field(default_factory=dict)
     """``"reference"`` continuity: where the unpartitioned variables are held (default: box centre)."""
     bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
     """Sampling box per variable, within the plant spec's bounds (default: the spec's bounds)."""
     max_pieces: int = DEFAULT_MAX_PIECES
     """Most pieces the partition may have (identification and the MPC's set-up grow with it)."""
-    validation_points: int = 10000
-    """Random points of the box where the fit's RMS and maximum errors are measured (each one is
-    an FMU evaluation: fewer for a slow Co-Simulation FMU, whose probes cost two steps each)."""
+    settings: IdentificationSettings = field(default_factory=IdentificationSettings)
+    """The fit: every field of :class:`~solvers.pwa.IdentificationSettings` (``partition``,
+    ``continuity``, ``optimize_breakpoints``, ``validation_points`` (each an FMU evaluation: fewer
+    for a slow Co-Simulation FMU), ``samples_per_axis``, ``max_iter``, ``hessian``, ``seed``, ...)
+    is a key of ``[identification]``, read and checked there."""
 
 
 @dataclass(frozen=True)
@@ -480,20 +477,13 @@ def _identification(table: TomlTable, plant: PlantSpec) -> IdentificationConfig:
         raise SpecError(f"{cells_table.where}: {' x '.join(map(str, cells.values()))} = {pieces} cells, above the limit "
                         f"{max_pieces} (identification and MPC set-up grow with it); partition fewer variables, for "
                         f"instance cells = {{ {names[0]} = 20 }}, or raise {table.where}.max_pieces")
-    partition = table.string("partition", "rectangular")
-    continuity = table.string("continuity", "full")
-    for key, value, allowed in (("partition", partition, ("rectangular", "simplicial")),
-                                ("continuity", continuity, ("full", "reference"))):
-        if value not in allowed:
-            raise SpecError(f"{table.where}.{key}: expected one of {', '.join(allowed)}, got '{value}'")
     reference = table.numbers_by_name("reference")
     for name in reference:
         if name not in names:
             raise SpecError(f"{table.where}.reference.{name}: not a state or input of plant {plant.name} ({', '.join(names)})")
-    config = IdentificationConfig(cells=cells, partition=partition, continuity=continuity, max_pieces=max_pieces,
-                                  validation_points=table.integer("validation_points", 10000, minimum=100),
-                                  optimize_breakpoints=table.boolean("optimize_breakpoints", True),
-                                  reference=reference, bounds=_identification_box(table.table("bounds"), plant))
+    config = IdentificationConfig(cells=cells, max_pieces=max_pieces, reference=reference,
+                                  bounds=_identification_box(table.table("bounds"), plant),
+                                  settings=table.settings(IdentificationSettings))
     table.finish()
     return config
 

@@ -57,3 +57,24 @@ def test_every_milp_setting_is_a_key_of_scheduling(tmp_path):
         path.write_text(f'[scenario]\nbase = "mimo_paper"\n\n[scheduling]\n{line}\n')
         with pytest.raises(SpecError, match=re.escape(message)):
             load_scenario(path)
+
+
+def test_every_identification_setting_is_a_key_of_identification(tmp_path):
+    """[identification] reads every IdentificationSettings field by its type (cells, bounds and reference by name)."""
+    import re
+
+    import pytest
+
+    from plant_models import SpecError
+    from solvers.pwa import IdentificationSettings
+
+    assert load_scenario("siso_paper").identification.settings == IdentificationSettings(continuity="reference")
+    path = tmp_path / "tuned.toml"
+    path.write_text('[scenario]\nbase = "siso_paper"\n\n[identification]\nmax_iter = 50\nhessian = "gauss-newton"\n'
+                    'seed = 3\noptimize_breakpoints = false\n')
+    settings = load_scenario(path).identification.settings
+    assert (settings.max_iter, settings.hessian, settings.seed, settings.optimize_breakpoints) == (50, "gauss-newton", 3,
+                                                                                                    False)
+    path.write_text('[scenario]\nbase = "siso_paper"\n\n[identification]\nhessian = "bfgs"\n')
+    with pytest.raises(SpecError, match=re.escape("identification.hessian: expected 'exact' or 'gauss-newton', got 'bfgs'")):
+        load_scenario(path)
