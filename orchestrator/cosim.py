@@ -24,7 +24,8 @@ from plant_models import FmuPlant
 
 from .scenario import Disturbance, Scenario
 
-__all__ = ["TrackResult", "SlotTrack", "track_campaign", "apply_disturbances", "pending_steps", "BAND_FRACTION"]
+__all__ = ["TrackResult", "SlotTrack", "InnerLoop", "track_campaign", "apply_disturbances", "pending_steps",
+           "deviation_weights", "BAND_FRACTION"]
 
 BAND_FRACTION = 0.01
 """Without a quality margin, the band is 1 % of the steady state (0.001 at least)."""
@@ -79,6 +80,57 @@ class TrackResult:
     """Wall time of the loop."""
     controller: dict = field(default_factory=dict)
     """The controller's steps, fallbacks (the previous input applied) and QP fallbacks (DAQP failed, PIQP solved)."""
+
+
+def deviation_weights(spec) -> np.ndarray:
+    """Weights w_i of the deviation max_i |x_i - x_ref,i| w_i that the threshold is compared with: the
+    first state's range over each state's (the deviation is in units of the first state's range)."""
+    scale = spec.x_max - spec.x_min
+    return scale[0] / scale
+
+
+class InnerLoop:
+    """The inner loop's sample step on the FMU: the controller's move from the plant's state, then the plant's step.
+
+    Where the controller offers a compiled cycle for this plant (``controller.link(plant, h)``:
+    FastMPC's compiled step on an FMI 2.0 Co-Simulation FMU), one compiled call does both;
+    otherwise ``controller.step`` and ``plant.step`` are called in turn.  The trajectory is the
+    same, bit for bit.  After :meth:`step`, :attr:`x`, :attr:`u` and :attr:`info` are the plant's
+    states, the input applied over the step and the controller's report (buffers that the next
+    step may overwrite: copy them to keep them).  Both ``run`` and ``track`` step through it.
+
+    Parameters
+    ----------
+    controller : FastMPC or ExplicitMPC
+        Anything with ``step(x, u_prev, x_ref, u_ref)`` (and, optionally, ``link``).
+    plant : FmuPlant
+        At its initial state (link after any ``initialize``).
+    h : float
+        The sample step, hours.
+    u0 : array_like
+        The input before the first step (the first move is from it).
+    compiled_cycle : bool
+        Use the compiled cycle where offered (False: always the two calls).
+    """
+
+    def __init__(self, controller, plant: FmuPlant, h: float, u0, *, compiled_cycle: bool = True):
+        self.h = float(h)
+        self._controller_step, self._plant_step = controller.step, plant.step
+        self.cycle = controller.link(plant, h) if compiled_cycle and hasattr(controller, "link") else None
+        u0 = np.array(u0, dtype=float)
+        if self.cycle is not None:
+            plant.set_inputs(u0)
+            self.x, self.u, self.info = self.cycle.x, self.cycle.u, self.cycle.info
+        else:
+            self.x, self.u, self.info = plant.x, u0, None
+
+    def step(self, reference, u_ref=None) -> None:
+        """One sample step towards `reference` (one row of x_ref, or rows for the prediction steps)."""
+        if self.cycle is not None:
+            self.cycle(reference)
+        else:
+            self.u, self.info = self._controller_step(self.x, self.u, reference, u_ref)
+            self.x = self._plant_step(self.u, self.h)
 
 
 def product_band(scenario: Scenario, x_ss: np.ndarray) -> np.ndarray:
@@ -155,9 +207,8 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
         Initialized at the first campaign product's steady state.
     controller : FastMPC or ExplicitMPC
         Anything with ``step(x, u_prev, x_ref, u_ref) -> (u, info)`` (the lean step: `u` and
-        `info` may be buffers the next step overwrites).  Where its ``link(plant, h)`` gives a
-        compiled cycle (FastMPC's compiled step on an FMI 2.0 Co-Simulation plant), each step is
-        that one call instead.
+        `info` may be buffers the next step overwrites), stepped with the plant through
+        :class:`InnerLoop` (one compiled call where the controller offers it).
     recorder : viz.recording.RunRecorder, optional
         Where the run is streamed (a sink: it changes nothing): the trajectory goes in blocks of
         the recorder's batch, and up to the present before every event.
@@ -178,9 +229,8 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
     bands = np.array([product_band(scenario, p.x) for p in products])
     x_refs, u_refs = np.array([p.x for p in products]), np.array([p.u for p in products])
     product_index = np.array([spec.products.index(p) for p in products])
-    scale = spec.x_max - spec.x_min
-    weight = scale[0] / scale  # the deviation is measured in units of the first state's range
-    nx, nu = len(scale), len(u_refs[0])
+    weight = deviation_weights(spec)
+    nx, nu = len(weight), len(u_refs[0])
     # per step: x(t_k+1), u over the step, in band (1/0), piece, solve time, fallback (1/0), QP fallbacks
     trajectory = np.zeros((n_steps, nx + nu + 5))
     X, U = trajectory[:, :nx], trajectory[:, nx:nx + nu]
@@ -206,13 +256,10 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
             send(k)
             recorder.log_event(t, text, level)
 
-    step, plant_step, threshold = controller.step, plant.step, scenario.control.threshold
+    threshold = scenario.control.threshold
     batch = recorder.batch if recorder is not None else n_steps + 1
-    x, u = plant.x, products[0].u.copy()
-    cycle = controller.link(plant, h) if compiled_cycle and hasattr(controller, "link") else None
-    if cycle is not None:
-        plant.set_inputs(u)  # u_prev of the first step
-        x, u, values = cycle.x, cycle.u, cycle.info.values
+    loop = InnerLoop(controller, plant, h, products[0].u, compiled_cycle=compiled_cycle)
+    step = loop.step
     changes = [int(k) for k in np.flatnonzero(np.diff(slot_of)) + 1] + [n_steps]  # steps where a new slot starts
     slot, next_change, done = 0, 0, 0
     started = time.perf_counter()
@@ -229,12 +276,8 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
             if disturbed:
                 apply_disturbances(plant, scenario.disturbances, feed_steps, k * h, h, k,
                                    lambda t, level, text, k=k: event(k, t, level, text))
-            if cycle is None:
-                u, info = step(x, u, x_ref, u_ref)
-                x, values = plant_step(u, h), info.values
-            else:
-                cycle(x_ref)
-            if _account(k, x, u, values, reference, trajectory):
+            step(x_ref, u_ref)
+            if _account(k, loop.x, loop.u, loop.info.values, reference, trajectory):
                 event(k + 1, (k + 1) * h, "WARN", f"deviation {reference[3, 2]:.3g} exceeds the threshold "
                                                   f"{threshold:g} while making {products[slot].name}")
             done = k + 1

@@ -26,7 +26,7 @@ from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 from solvers.pwa import PWAModel
 from solvers.scheduling import MILPSettings, PlanEconomics, Schedule, SchedulingProblem, realized_accounting, replan
 
-from .cosim import apply_disturbances, controller_counts, pending_steps
+from .cosim import InnerLoop, apply_disturbances, controller_counts, deviation_weights, pending_steps
 from .errors import one_line
 from .reference import PlanReference
 from .scenario import Scenario
@@ -146,19 +146,21 @@ def realized_lines(realized: dict, plan_profit: float | None = None) -> list[str
 
 def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller, nominal: Schedule,
                problem: SchedulingProblem, settings: MILPSettings, *, cycles: int = 1, recorder=None,
-               progress=None, known_transitions: dict | None = None, check=None) -> RunResult:
+               progress=None, known_transitions: dict | None = None, check=None,
+               compiled_cycle: bool = True) -> RunResult:
     """Run `cycles` cycles of the two loops against the FMU (see the module docstring).
 
     `plant` is initialized here at the steady state of the nominal schedule's last product
     (where a cyclic schedule starts).  `check` (a :class:`~orchestrator.plant_check.PlantCheck`)
     checks every re-plan on the plant before it is accepted.  Ctrl-C ends the run cleanly: the
     result holds every step until then and ``interrupted`` is set.  The realized figures
-    (``result.realized``) are computed from the measured states and applied inputs.
+    (``result.realized``) are computed from the measured states and applied inputs.  The controller
+    and the plant step through :class:`~orchestrator.cosim.InnerLoop` (one compiled call per step
+    where the controller offers it; `compiled_cycle` False: always the two calls).
     """
     spec, h = scenario.plant, scenario.control.sample_time
     names = [p.name for p in spec.products]
-    scale = (spec.x_max - spec.x_min)
-    scale = scale / scale[0]
+    weights = deviation_weights(spec)
     threshold = scenario.control.threshold
     T = nominal.cycle_time
     steps_per_cycle = int(round(T / h))
@@ -167,6 +169,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     margin = problem.quality_margin
     targets = np.array([nominal.x_ss[n] for n in names])
     plant.initialize(x0=nominal.x_ss[last], u0=nominal.u_ss[last])
+    loop = InnerLoop(controller, plant, h, nominal.u_ss[last], compiled_cycle=compiled_cycle)
     x, u = plant.x, nominal.u_ss[last].copy()
     result = RunResult(time_h=np.empty(0), x=np.empty(0), u=np.empty(0), x_ref=np.empty(0))
     economics = {p.name: p for p in problem.products}
@@ -239,9 +242,9 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                     replace_plan(k, f"market event on {change.product}", t, cycle_end)
                 apply_disturbances(plant, scenario.disturbances, feed_steps, t, h, k, event)
                 j, window = plan.at(k, horizon)
-                u, info = controller.control(x, u, window, plan.u_ref[j])
+                loop.step(window, plan.u_ref[j])
+                x, u, info = loop.x.copy(), loop.u.copy(), loop.info
                 fallbacks.append((info.fallback is not None, info.qp_fallbacks))
-                x = plant.step(u, h).copy()
                 # the step [t, t + h) belongs to the plan's slot at t; it is on spec when x(t + h) is in that band
                 p_index, producing = int(plan.product_index[j]), bool(plan.producing[j])
                 product = names[p_index]
@@ -254,7 +257,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                 k += 1
                 j_next = min(k - plan.first, plan.length - 1)
                 x_ref = plan.x_ref[j_next]
-                deviation = float(np.max(np.abs(x - x_ref) / scale))
+                deviation = float(np.max(np.abs(x - x_ref) * weights))
                 result.max_deviation = max(result.max_deviation, deviation)
                 xs.append(x)
                 us.append(u)

@@ -175,11 +175,11 @@ def test_interrupted_run_leaves_a_readable_recording(tmp_path, mimo_setup):
     class Interrupting:
         calls = 0
 
-        def control(self, *args, **kwargs):  # Ctrl-C after 50 steps
+        def step(self, *args, **kwargs):  # Ctrl-C after 50 steps (no link: the loop calls step, then the plant)
             Interrupting.calls += 1
             if Interrupting.calls > 50:
                 raise KeyboardInterrupt
-            return inner.control(*args, **kwargs)
+            return inner.step(*args, **kwargs)
 
     controller = Interrupting()
     save = tmp_path / "cut.rrd"
@@ -235,6 +235,22 @@ def test_bad_mpc_settings_in_a_scenario_name_the_field(tmp_path, line, message):
     path.write_text(f'[scenario]\nbase = "mimo_paper"\n\n[control]\n{line}\n')
     with pytest.raises(SpecError, match=re.escape(message)):
         load_scenario(path)
+
+
+def test_the_run_s_compiled_cycle_runs_as_the_two_calls_do(mimo_setup):
+    """run_cycles through InnerLoop: one compiled call per step or the controller and the FMU in turn, bit for bit."""
+    scenario, model, nominal = mimo_setup
+    results = []
+    for compiled in (True, False):
+        with open_plant(scenario.plant) as plant:
+            results.append(run_cycles(scenario, plant, model, inner_controller("fast", scenario, model), nominal,
+                                      scheduling_problem(scenario, model), milp_settings(scenario),
+                                      compiled_cycle=compiled))
+    linked, separate = results
+    np.testing.assert_array_equal(linked.x, separate.x)
+    np.testing.assert_array_equal(linked.u, separate.u)
+    assert linked.max_deviation == separate.max_deviation and linked.controller == separate.controller
+    assert linked.realized == separate.realized
 
 
 def test_two_cycles_continue_from_the_plant(tmp_path, mimo_setup):
