@@ -275,16 +275,7 @@ class SequencingMILP(IntegratedMILP):
         if p.cycle_time is not None:
             result = self._checked(self.optimize(self.profit_cost))
             return float(result["bound"]) / p.cycle_time
-        ratio = 0.0
-        for _ in range(20):
-            cost = self.profit_cost.copy()
-            cost[self.T] -= ratio
-            result = self._checked(self.optimize(cost))
-            values = result["values"]
-            numerator, T = float(self.profit_cost @ values), float(values[self.T])
-            if numerator - ratio * T <= 1e-6 * max(1.0, abs(numerator)):
-                break
-            ratio = numerator / T
+        result, ratio, _ = self.dinkelbach()
         return ratio + max(float(result["bound"]), 0.0) / p.cycle_time_bounds[0]
 
     def _schedule(self, result: dict) -> Schedule:

@@ -646,25 +646,39 @@ class IntegratedMILP:
         started = time.perf_counter()
         iterations = []
         if self.problem.cycle_time is None and self.pair is None:
-            ratio = 0.0
-            for _ in range(20):
-                cost = self.profit_cost.copy()
-                cost[self.T] -= ratio
-                result = self._checked(self.optimize(cost, progress=progress))
-                values = result["values"]
-                numerator = float(self.profit_cost @ values)
-                T = float(values[self.T])
-                iterations.append({"lambda": ratio, "cycle_time": T, "profit_rate": numerator / T,
-                                   "status": result["status"], "time": result["time"]})
-                if numerator - ratio * T <= 1e-6 * max(1.0, abs(numerator)):
-                    break
-                ratio = numerator / T
+            result, _, iterations = self.dinkelbach(progress=progress)
         else:
             result = self._checked(self.optimize(self.profit_cost, progress=progress))
         schedule = self._schedule(result)
         schedule.solver.update({"wall_time": time.perf_counter() - started, "build_time": self.build_time,
                                 "dinkelbach": iterations})
         return schedule
+
+    def dinkelbach(self, *, progress=None, max_iterations: int = 20, tolerance: float = 1e-6):
+        """Dinkelbach's iterations for the largest profit per hour N / T_c with T_c free.
+
+        Each iteration solves max N - lambda T_c (a MILP) and sets lambda to the N / T_c it found,
+        until N - lambda T_c <= `tolerance` max(1, |N|): lambda is then the optimal ratio.
+
+        Returns
+        -------
+        (result, ratio, iterations)
+            The last solve (``optimize``'s dict), the lambda it was solved with, and per iteration
+            lambda, T_c, N / T_c, status and time.
+        """
+        ratio, iterations = 0.0, []
+        for _ in range(max_iterations):
+            cost = self.profit_cost.copy()
+            cost[self.T] -= ratio
+            result = self._checked(self.optimize(cost, progress=progress))
+            values = result["values"]
+            numerator, T = float(self.profit_cost @ values), float(values[self.T])
+            iterations.append({"lambda": ratio, "cycle_time": T, "profit_rate": numerator / T,
+                               "status": result["status"], "time": result["time"]})
+            if numerator - ratio * T <= tolerance * max(1.0, abs(numerator)):
+                break
+            ratio = numerator / T
+        return result, ratio, iterations
 
     def _checked(self, result: dict) -> dict:
         if result["values"] is not None:
