@@ -27,7 +27,6 @@ from orchestrator.planning import milp_settings, plan_cycle, scheduling_problem
 from orchestrator.run import inner_controller, run_cycles
 from orchestrator.scenario import CampaignStep
 from plant_models import open_plant
-from solvers.mpc import FastMPC, MPCSettings
 from viz.recording import RunRecorder
 
 # Table 3 (PWA column): transition + production hours per slot, sequence D-E-A-B-C
@@ -39,9 +38,7 @@ def _loop(scenario, model, recorder_path=None, compiled_cycle=True):
     spec = scenario.plant
     first = spec.product(scenario.campaign[0].product)
     with open_plant(spec, x0=first.x, u0=first.u) as plant:
-        controller = FastMPC(model.discretize(scenario.control.sample_time), np.column_stack([spec.x_min, spec.x_max]),
-                             np.column_stack([spec.u_min, spec.u_max]), spec.du_max, MPCSettings())
-        controller.prepare()
+        controller = inner_controller("fast", scenario, model)
         if recorder_path is None:
             result = track_campaign(scenario, plant, controller, compiled_cycle=compiled_cycle)
         else:
@@ -59,9 +56,7 @@ def _parts(scenario, model, result) -> tuple[float, float]:
         for u in result.u:
             plant.step(u, h)
         plant_s = time.perf_counter() - started
-    controller = FastMPC(model.discretize(h), np.column_stack([spec.x_min, spec.x_max]),
-                         np.column_stack([spec.u_min, spec.u_max]), spec.du_max, MPCSettings())
-    controller.prepare()
+    controller = inner_controller("fast", scenario, model)
     states, inputs = np.vstack([first.x, result.x[:-1]]), np.vstack([first.u, result.u[:-1]])
     started = time.perf_counter()
     for x, u_prev, x_ref in zip(states, inputs, result.x_ref):

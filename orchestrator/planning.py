@@ -17,7 +17,7 @@ from solvers.scheduling import (InputPrice, IntegratedMINLP, MILPSettings, MINLP
 from .errors import UserError
 from .scenario import Scenario
 
-__all__ = ["scheduling_problem", "milp_settings", "minlp_settings", "plan_cycle", "plan_cycle_original", "replay_plan",
+__all__ = ["scheduling_problem", "plant_bounds", "milp_settings", "minlp_settings", "plan_cycle", "plan_cycle_original", "replay_plan",
            "ReplaySlot", "schedule_table"]
 
 
@@ -34,21 +34,27 @@ def scheduling_problem(scenario: Scenario, model: PWAModel, *, cycle_time: float
         raise UserError(f"{scenario.path}: no [scheduling] table (needed by the outer loop)")
     spec = scenario.plant
     economics = products or scenario.products
-    nx = len(spec.state_names)
-    lo, hi = model.bounds[:, 0], model.bounds[:, 1]
+    (x_min, x_max), (u_min, u_max) = (bounds.T for bounds in plant_bounds(spec, model)[:2])
     data = tuple(ProductData(name=p.name, x_ss=p.x, u_ss=p.u, production_rate=economics[p.name].production_rate,
                              demand_rate=economics[p.name].demand_rate, price=economics[p.name].price,
                              inventory_cost=economics[p.name].inventory_cost) for p in spec.products)
     return SchedulingProblem(
         products=data, n_slots=config.slots, state_names=tuple(spec.state_names), input_names=tuple(spec.input_names),
-        x_min=np.maximum(spec.x_min, lo[:nx]), x_max=np.minimum(spec.x_max, hi[:nx]),
-        u_min=np.maximum(spec.u_min, lo[nx:]), u_max=np.minimum(spec.u_max, hi[nx:]), du_max=spec.du_max,
+        x_min=x_min, x_max=x_max, u_min=u_min, u_max=u_max, du_max=spec.du_max,
         quality_margin=np.array([config.quality_margin[n] for n in spec.state_names]),
         grid=TransitionGrid(scenario.control.sample_time, config.transition_steps, config.max_transition_time),
         cycle_time=cycle_time if cycle_time is not None else config.cycle_time,
         cycle_time_bounds=config.cycle_time_bounds,
         input_prices={n: InputPrice(c.price, c.label) for n, c in scenario.input_costs.items()},
         first_product=config.first_product, production_step=scenario.control.sample_time)
+
+
+def plant_bounds(spec, model: PWAModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x bounds, u bounds, move bounds): the plant spec's, the state and input boxes (n, 2) narrowed
+    to the PWA model's domain (:meth:`PWAModel.within_domain`), for the MPC and the scheduling problem."""
+    nx = len(spec.state_names)
+    lo, hi = model.within_domain(np.concatenate([spec.x_min, spec.u_min]), np.concatenate([spec.x_max, spec.u_max]))
+    return np.column_stack([lo[:nx], hi[:nx]]), np.column_stack([lo[nx:], hi[nx:]]), spec.du_max
 
 
 def milp_settings(scenario: Scenario, *, time_limit: float | None = None, gap: float | None = None) -> MILPSettings:

@@ -28,6 +28,7 @@ from solvers.scheduling import MILPSettings, PlanEconomics, Schedule, Scheduling
 
 from .cosim import InnerLoop, apply_disturbances, controller_counts, deviation_weights, pending_steps
 from .errors import one_line
+from .planning import plant_bounds
 from .reference import PlanReference
 from .scenario import Scenario
 
@@ -81,12 +82,7 @@ def inner_controller(kind: str, scenario, model, *, cache_dir=None):
     The explicit MPC's laws are all solved (or loaded from `cache_dir`, default the PWA
     cache's ``explicit`` folder) here, before any loop.
     """
-    spec = scenario.plant
-    nx = len(spec.state_names)
-    lo, hi = model.bounds[:, 0], model.bounds[:, 1]
-    bounds = (model.discretize(scenario.control.sample_time),
-              np.column_stack([np.maximum(spec.x_min, lo[:nx]), np.minimum(spec.x_max, hi[:nx])]),
-              np.column_stack([np.maximum(spec.u_min, lo[nx:]), np.minimum(spec.u_max, hi[nx:])]), spec.du_max)
+    bounds = (model.discretize(scenario.control.sample_time), *plant_bounds(scenario.plant, model))
     if kind == "explicit":
         from .identification import default_cache_dir
 

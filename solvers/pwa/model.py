@@ -189,6 +189,15 @@ class PWAModel:
                 inside = False
         return index, inside
 
+    def within_domain(self, lo, hi) -> tuple[np.ndarray, np.ndarray]:
+        """The box [lo, hi] over the model's inputs (the states, then the inputs) narrowed to its domain.
+
+        The one place where a plant's (or a problem's) bounds meet the PWA model's box: the MPC's
+        and the scheduling problem's bounds, and the MILP's check, come from it.
+        """
+        return (np.maximum(np.asarray(lo, dtype=float), self.bounds[:, 0]),
+                np.minimum(np.asarray(hi, dtype=float), self.bounds[:, 1]))
+
     def piece_box(self, piece: int) -> np.ndarray:
         """The box of the grid cell holding `piece` over every coordinate of z, shape (n_inputs, 2).
 

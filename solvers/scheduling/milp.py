@@ -136,8 +136,7 @@ class IntegratedMILP:
         if m.n_states != nx or m.n_inputs != nx + nu:
             raise SolverInputError(f"model: expected a right-hand side of {nx} states and {nu} inputs, "
                                    f"got {m.n_states} states and {m.n_inputs} inputs")
-        lo = np.maximum(np.concatenate([p.x_min, p.u_min]), m.bounds[:, 0])
-        hi = np.minimum(np.concatenate([p.x_max, p.u_max]), m.bounds[:, 1])
+        lo, hi = m.within_domain(np.concatenate([p.x_min, p.u_min]), np.concatenate([p.x_max, p.u_max]))
         if np.any(lo > hi):
             raise SolverInputError("model: its domain does not overlap the problem's bounds")
         self.z_lo, self.z_hi = lo, hi
