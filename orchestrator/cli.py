@@ -7,7 +7,6 @@ status 2 (no traceback).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import re
 import sys
@@ -292,11 +291,8 @@ def _cmd_track(args: argparse.Namespace) -> int:
     if inner is not None:
         print(explicit_summary_line(inner))
     if args.json:
-        summary = {"scenario": scenario.name, "steps": len(result.time_h), "hours": float(hours),
-                   "wall_time_s": result.wall_time_s, "interrupted": result.interrupted,
-                   "slots": [{**dataclasses.asdict(slot), "reached": slot.reached} for slot in result.slots],
-                   "events": [{"time_h": t, "level": level, "text": text} for t, level, text in result.events],
-                   "recording": str(save), "controller": result.controller, "explicit_mpc": inner}
+        summary = {"scenario": scenario.name, **result.to_dict(), "hours": float(hours), "recording": str(save),
+                   "explicit_mpc": inner}
         write_atomically(args.json, lambda handle: json.dump(summary, handle, indent=2))
     return 130 if result.interrupted else 0
 
@@ -409,13 +405,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(explicit_summary_line(inner))
     print("\n".join(realized_lines(result.realized, nominal.profit)))
     if args.json:
-        summary = {"scenario": scenario.name, "cycles": args.cycles, "steps": len(result.time_h), "hours": hours,
+        summary = {"scenario": scenario.name, "cycles": args.cycles, **result.to_dict(), "hours": hours,
                    "nominal": nominal.to_dict(), "identification_s": identified, "first_schedule_s": planned,
-                   "loop_s": loop, "replan_s": result.plan_time_s, "reschedules": result.reschedules,
-                   "made": result.made, "realized": result.realized, "max_deviation": result.max_deviation,
-                   "error": result.error, "interrupted": result.interrupted,
-                   "events": [{"time_h": t, "level": level, "text": text} for t, level, text in result.events],
-                   "recording": str(save), "controller": result.controller, "explicit_mpc": inner}
+                   "loop_s": loop, "recording": str(save), "explicit_mpc": inner}
         write_atomically(args.json, lambda handle: json.dump(jsonable(summary), handle, indent=1))
     if result.error:
         print(f"error: {result.error}", file=sys.stderr)

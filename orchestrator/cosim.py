@@ -15,6 +15,7 @@ band at the slot's end; ``reached_h`` is the time from which it stayed in band t
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -25,7 +26,7 @@ from plant_models import FmuPlant
 from .scenario import Disturbance, Scenario
 
 __all__ = ["TrackResult", "SlotTrack", "InnerLoop", "track_campaign", "apply_disturbances", "pending_steps",
-           "deviation_weights", "BAND_FRACTION"]
+           "deviation_weights", "event_dicts", "BAND_FRACTION"]
 
 BAND_FRACTION = 0.01
 """Without a quality margin, the band is 1 % of the steady state (0.001 at least)."""
@@ -80,6 +81,19 @@ class TrackResult:
     """Wall time of the loop."""
     controller: dict = field(default_factory=dict)
     """The controller's steps, fallbacks (the previous input applied) and QP fallbacks (DAQP failed, PIQP solved)."""
+
+    def to_dict(self) -> dict:
+        """The summary for JSON (the trajectory itself is in the recording): steps, hours, wall time,
+        interruption, the slots, the events and the controller's counts."""
+        return {"steps": len(self.time_h), "hours": float(self.time_h[-1]) if len(self.time_h) else 0.0,
+                "wall_time_s": self.wall_time_s, "interrupted": self.interrupted,
+                "slots": [{**dataclasses.asdict(slot), "reached": slot.reached} for slot in self.slots],
+                "events": event_dicts(self.events), "controller": self.controller}
+
+
+def event_dicts(events) -> list[dict]:
+    """(time h, level, text) events as JSON objects."""
+    return [{"time_h": t, "level": level, "text": text} for t, level, text in events]
 
 
 def deviation_weights(spec) -> np.ndarray:

@@ -26,7 +26,7 @@ from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 from solvers.pwa import PWAModel
 from solvers.scheduling import MILPSettings, PlanEconomics, Schedule, SchedulingProblem, realized_accounting, replan
 
-from .cosim import InnerLoop, apply_disturbances, controller_counts, deviation_weights, pending_steps
+from .cosim import InnerLoop, apply_disturbances, controller_counts, deviation_weights, event_dicts, pending_steps
 from .errors import one_line
 from .planning import plant_bounds
 from .reference import PlanReference
@@ -69,6 +69,15 @@ class RunResult:
     """Wall time spent re-planning (the outer loop) inside the run."""
     controller: dict = field(default_factory=dict)
     """The controller's steps, fallbacks (the previous input applied) and QP fallbacks (DAQP failed, PIQP solved)."""
+
+    def to_dict(self) -> dict:
+        """The summary for JSON (the trajectory itself is in the recording): steps, hours, re-plans, what
+        was made, the realized figures, the largest deviation, error, interruption, events, controller."""
+        return {"steps": len(self.time_h), "hours": float(self.time_h[-1]) if len(self.time_h) else 0.0,
+                "replan_s": self.plan_time_s, "reschedules": self.reschedules, "made": self.made,
+                "realized": self.realized, "max_deviation": self.max_deviation, "error": self.error,
+                "interrupted": self.interrupted, "events": event_dicts(self.events), "controller": self.controller,
+                "wall_time_s": self.wall_time_s}
 
 
 #: The explicit MPC's settings (N = 4, Nc = 2: every law of the paper's cases offline within a

@@ -116,6 +116,7 @@ def test_track_command(tmp_path):
     assert [(s["product"], s["reached"]) for s in data["slots"]] == [("C", True), ("A", True), ("B", True)]
     assert data["controller"]["fallbacks"] == 0 and data["controller"]["qp_fallbacks"] == 0
     assert data["controller"]["steps"] == data["steps"]
+    assert data["hours"] == pytest.approx(data["steps"] * 0.02) and data["events"][0]["level"] == "INFO"
     bad = subprocess.run([sys.executable, "-m", "orchestrator", "track", "--save", tmp_path], capture_output=True,
                          text=True, timeout=120)
     assert bad.returncode == 2 and "is a directory" in bad.stderr

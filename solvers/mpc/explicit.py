@@ -366,7 +366,8 @@ class ExplicitMPC:
             self._law_in_loop(int(out[OUT_PIECE]))
             explicit_step(x, u_prev, reference, piece, self._F, self._I, u, out)
         violation = out[OUT_VIOLATION]
-        info = ControlInfo(int(out[OUT_PIECE]), "solved", 0.0, 0.0, int(out[OUT_REGION]), None, out[OUT_INSIDE] == 0.0)
+        info = ControlInfo(piece=int(out[OUT_PIECE]), status="solved", solve_time_s=0.0, step_time_s=0.0,
+                           region=int(out[OUT_REGION]), outside_domain=out[OUT_INSIDE] == 0.0)
         self.counts["steps"] += 1
         if violation > self.tolerance:
             info.status = "outside every region"

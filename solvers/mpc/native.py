@@ -116,9 +116,10 @@ class StepInfo:
         """A :class:`~solvers.mpc.fast.ControlInfo` with these values."""
         (piece, _, solve_time, iterations, slack, outside, fallback, full_qp, _, _, step_time, _,
          qp_fallbacks) = self._values.tolist()
-        return ControlInfo(int(piece), self.status if fallback else "solved", solve_time, step_time, None,
-                           "previous input" if fallback else None, outside == 1 or not self.inside, slack,
-                           int(iterations), full_qp == 1, int(qp_fallbacks))
+        return ControlInfo(piece=int(piece), status=self.status if fallback else "solved", solve_time_s=solve_time,
+                           step_time_s=step_time, fallback="previous input" if fallback else None,
+                           outside_domain=outside == 1 or not self.inside, slack=slack, iterations=int(iterations),
+                           full_qp=full_qp == 1, qp_fallbacks=int(qp_fallbacks))
 
 
 class NativeStep:

@@ -97,19 +97,27 @@ def plan_transition(problem: SchedulingProblem, model: PWAModel, settings: MILPS
     mu = time_value(problem)
     probe = IntegratedMILP(problem, model, settings, pair=(a, b), time_value=mu, transition_bounds=None, build=False)
     if not np.isfinite(probe.time_bound):
-        return TransitionResult(a, b, "Unreachable", None, None, None, np.inf, np.inf, np.inf, np.inf,
-                                time.perf_counter() - started)
+        return _no_transition(a, b, "Unreachable", np.inf, np.inf, started)
     guess = heuristic_transition(problem, probe.discrete, a, b)
     first = _solve_pair(problem, model, settings, (a, b), mu, guess)
     if first.x is None:
-        return TransitionResult(a, b, first.status, None, None, None, np.inf, np.inf, first.tau, first.bound,
-                                time.perf_counter() - started)
+        return _no_transition(a, b, first.status, first.tau, first.bound, started)
     second = _refine_end(problem, model, settings, (a, b), mu, first) if settings.refine_transition_ends else None
     best = second if second is not None and second.x is not None and second.objective <= first.objective else first
     tau = first.tau if second is None else min(first.tau, second.tau)
     bound = first.bound if second is None else min(first.bound, second.bound)
-    return TransitionResult(a, b, best.status, best.x, best.u, best.end, best.theta, best.cost, tau,
-                            min(bound, best.objective), time.perf_counter() - started, best.grid.times[: best.end + 1])
+    return TransitionResult(prev=a, nxt=b, status=best.status, x=best.x, u=best.u, end_index=best.end,
+                            transition_time=best.theta, input_cost=best.cost, time_bound=tau,
+                            objective_bound=min(bound, best.objective), solve_time=time.perf_counter() - started,
+                            grid_times=best.grid.times[: best.end + 1])
+
+
+def _no_transition(a: int, b: int, status: str, time_bound: float, objective_bound: float,
+                   started: float) -> TransitionResult:
+    """A transition a -> b without a plan (unreachable, or no solution found), with its bounds."""
+    return TransitionResult(prev=a, nxt=b, status=status, x=None, u=None, end_index=None, transition_time=np.inf,
+                            input_cost=np.inf, time_bound=time_bound, objective_bound=objective_bound,
+                            solve_time=time.perf_counter() - started)
 
 
 @dataclass
@@ -507,8 +515,10 @@ def replan(problem: SchedulingProblem, model: PWAModel, x0, u0, remaining: dict[
     for a, b in itertools.permutations(range(len(names)), 2):
         if b == 0:  # back to the start: the cycle's end, no transition
             last = sub.products[a]
-            transitions[(a, b)] = TransitionResult(a, b, "virtual", last.x_ss[None, :], np.zeros((0, len(u0))), 0, 0.0,
-                                                   0.0, 0.0, 0.0, 0.0, np.zeros(1))
+            transitions[(a, b)] = TransitionResult(prev=a, nxt=b, status="virtual", x=last.x_ss[None, :],
+                                                   u=np.zeros((0, len(u0))), end_index=0, transition_time=0.0,
+                                                   input_cost=0.0, time_bound=0.0, objective_bound=0.0,
+                                                   solve_time=0.0, grid_times=np.zeros(1))
         elif known and a > 0 and (names[a], names[b]) in known:
             transitions[(a, b)] = dataclasses.replace(known[(names[a], names[b])], prev=a, nxt=b)
         else:
