@@ -32,7 +32,7 @@ from ..errors import SolverFailure, SolverInputError
 from ..parallel import process_pool
 from ..pwa.model import PWAModel
 from .linear import INF, LinearModel
-from .milp import HIGHS_VERSION, IntegratedMILP, cycle_economics
+from .milp import HIGHS_VERSION, IntegratedMILP, SchedulingLevel, cycle_economics
 from .problem import MILPSettings, ProductData, SchedulingProblem, TransitionGrid
 from .schedule import Schedule, SlotPlan
 from .transitions import TransitionResult, first_entry, heuristic_transition, simulate
@@ -214,14 +214,12 @@ class _SequencedSlot:
     cost: int
 
 
-class SequencingMILP(IntegratedMILP):
+class SequencingMILP(SchedulingLevel):
     """The scheduling level of (43) over planned transitions (``relaxation``: over their bounds)."""
 
     def __init__(self, problem: SchedulingProblem, transitions: dict, settings: MILPSettings | None = None, *,
                  relaxation: bool = False):
-        self.problem = problem
-        self.settings = (settings or MILPSettings()).check()
-        self.pair = None
+        super().__init__(problem, settings)
         self.transitions = transitions
         self.relaxation = relaxation
         self.time_value = time_value(problem)

@@ -35,7 +35,7 @@ from .problem import MILPSettings, SchedulingProblem
 from .schedule import Schedule, SlotPlan
 from .transitions import first_entry, earliest_entry, reachable_boxes, simulate
 
-__all__ = ["IntegratedMILP", "cycle_economics", "GROUPS", "HIGHS_VERSION"]
+__all__ = ["IntegratedMILP", "SchedulingLevel", "cycle_economics", "GROUPS", "HIGHS_VERSION"]
 
 try:
     HIGHS_VERSION = importlib.metadata.version("highspy")
@@ -68,169 +68,25 @@ class _SlotVariables:
     selection: list = None  # per step: (lam, xi) for "hull", list of interval binaries for "bigm"
 
 
-class IntegratedMILP:
-    """Problem (43) with the PWA dynamics, built once; :meth:`solve` runs HiGHS.
+class SchedulingLevel:
+    """The scheduling level of problem (43), shared by :class:`IntegratedMILP` (with the PWA
+    transition dynamics) and the decomposition's sequencing MILP (over planned transitions): the
+    assignment, production, pair-flow and inventory rows, the objective's production and
+    inventory terms, and the HiGHS solve (Dinkelbach's iterations for a free cycle time).
 
-    Parameters
-    ----------
-    problem : SchedulingProblem
-        Products, economics, bounds, grid.
-    model : PWAModel
-        Rectangular PWA right-hand side dx/dt = f(x, u) (``n_states`` set).
-    settings : MILPSettings, optional
-    transition_bounds : ndarray, shape (P, P), optional
-        tau_pq, lower bounds on the transition times (see :func:`minimum_transition_times`);
-        computed when ``settings.transition_cuts`` and not given.
-    pair : tuple of int, optional
-        Internal: build a single transition p -> q (one slot) minimizing its time.
-    build : bool
-        False: only the grid's discretization, the piece boxes and (with `pair`) the
-        reachable-set bound ``time_bound``; no rows, nothing to solve.
+    A subclass builds ``lm`` (the :class:`LinearModel`), the variables ``T``, ``y``, ``Th`` and
+    ``slots`` (each with a ``theta``), ``profit_cost`` and ``_inventory``, and reads a solution
+    with ``_schedule(result)``.
     """
 
-    def __init__(self, problem: SchedulingProblem, model: PWAModel, settings: MILPSettings | None = None, *,
-                 transition_bounds: np.ndarray | None = None, pair: tuple[int, int] | None = None,
-                 time_value: float = 0.0, build: bool = True):
+    def __init__(self, problem: SchedulingProblem, settings: MILPSettings | None = None, *,
+                 pair: tuple[int, int] | None = None):
         self.problem = problem
-        self.model = model
         self.settings = (settings or MILPSettings()).check()
-        self._check_model()
         self.pair = pair
-        self.time_value = time_value
-        started = time.perf_counter()
-        self.discrete = self._discretize()
-        """The PWA model discretized at every step length of the transition grid."""
-        self.piece_lo, self.piece_hi = self._piece_boxes()
-        if pair is None and self.settings.transition_cuts and transition_bounds is None:
-            transition_bounds = self.minimum_transition_times()
-        self.transition_bounds = transition_bounds
-        if pair is not None:
-            self._pair_boxes = reachable_boxes(problem, self.discrete, self.piece_lo, self.piece_hi,
-                                               problem.products[pair[0]].x_ss, problem.products[pair[0]].u_ss)
-            L, U, _, _ = self._pair_boxes
-            self.first_entry = earliest_entry(problem, L, U, problem.products[pair[1]].x_ss)
-            self.time_bound = np.inf if self.first_entry is None else float(problem.grid.times[self.first_entry])
-        if build:
-            self._build()
-        self.build_time = time.perf_counter() - started
 
-    def minimum_transition_times(self) -> np.ndarray:
-        """tau_pq from the reachable boxes (+inf where q's band is out of reach from p)."""
-        p = self.problem
-        P = len(p.products)
-        tau = np.zeros((P, P))
-        for a, b in itertools.permutations(range(P), 2):
-            L, U, _, _ = reachable_boxes(p, self.discrete, self.piece_lo, self.piece_hi, p.products[a].x_ss,
-                                         p.products[a].u_ss)
-            k = earliest_entry(p, L, U, p.products[b].x_ss)
-            tau[a, b] = np.inf if k is None else p.grid.times[k]
-        return tau
-
-    # ------------------------------------------------------------------ model checks
-
-    def _check_model(self):
-        m, p = self.model, self.problem
-        nx, nu = len(p.state_names), len(p.input_names)
-        if m.partition != "rectangular":
-            raise SolverInputError(f"model: the MILP encodes rectangular partitions, got '{m.partition}'")
-        if m.n_states != nx or m.n_inputs != nx + nu:
-            raise SolverInputError(f"model: expected a right-hand side of {nx} states and {nu} inputs, "
-                                   f"got {m.n_states} states and {m.n_inputs} inputs")
-        lo, hi = m.within_domain(np.concatenate([p.x_min, p.u_min]), np.concatenate([p.x_max, p.u_max]))
-        if np.any(lo > hi):
-            raise SolverInputError("model: its domain does not overlap the problem's bounds")
-        self.z_lo, self.z_hi = lo, hi
-        for prod in p.products:
-            z = np.concatenate([prod.x_ss, prod.u_ss])
-            if np.any(z < lo - 1e-9) or np.any(z > hi + 1e-9):
-                raise SolverInputError(f"products.{prod.name}: its steady state lies outside the PWA model's domain "
-                                       f"{m.bounds.tolist()}")
-
-    def _discretize(self) -> list:
-        steps = self.problem.grid.step_lengths
-        cache = {}
-        for h in steps:
-            key = round(float(h), 12)
-            if key not in cache:
-                cache[key] = self.model.discretize(float(h))
-        return [cache[round(float(h), 12)] for h in steps]
-
-    def _piece_boxes(self) -> tuple[np.ndarray, np.ndarray]:
-        """[lo, hi] of every piece in every dimension of z, intersected with the problem's bounds."""
-        m = self.model
-        lo = np.tile(self.z_lo, (m.n_pieces, 1))
-        hi = np.tile(self.z_hi, (m.n_pieces, 1))
-        for piece, cell in enumerate(np.ndindex(*m.cells_shape)):
-            for axis, d in enumerate(m.partitioned):
-                lo[piece, d] = max(lo[piece, d], m.breakpoints[axis][cell[axis]])
-                hi[piece, d] = min(hi[piece, d], m.breakpoints[axis][cell[axis] + 1])
-        return lo, hi
-
-    # ------------------------------------------------------------------ building
-
-    def _build(self):
-        p = self.problem
-        lm = self.lm = LinearModel()
-        P = len(p.products)
-        S = 1 if self.pair is not None else p.n_slots
-        self.n_slots = S
-        K = p.grid.steps
-        nx, nu = len(p.state_names), len(p.input_names)
-        T_max = p.max_cycle_time
-        t_grid = p.grid.times
-        if self.pair is not None:
-            self.T = lm.variables((), 0.0, 0.0)
-        elif p.cycle_time is not None:
-            self.T = lm.variables((), p.cycle_time, p.cycle_time)
-        else:
-            self.T = lm.variables((), *p.cycle_time_bounds)
-        self.y = lm.binaries((P, S))
-        self.Th = lm.variables((P, S), 0.0, T_max)
-        self.slots = []
-        prices = p.input_price_vector
-        for _ in range(S):
-            x = lm.variables((K + 1, nx), p.x_min, p.x_max)
-            u = lm.variables((K, nu), p.u_min, p.u_max)
-            y4 = lm.binaries(K)
-            y5 = lm.binaries((nx, 2))
-            theta = int(lm.variables((), 0.0, t_grid[-1]))
-            w = lm.variables((K, nu), 0.0, p.u_max) if np.any(prices > 0) else np.empty((K, 0), int)
-            self.slots.append(_SlotVariables(x=x, u=u, y4=y4, y5=y5, theta=theta, w=w, selection=[]))
-        if self.pair is not None:
-            self._fix_pair()
-        self._assignment_rows(P, S)
-        self._production_rows(P, S, T_max)
-        for index, slot in enumerate(self.slots):
-            self._dynamics_rows(slot)
-            self._move_rows(slot)
-            self._end_rows(index, slot)
-            self._linking_rows(index, slot)
-            self._cost_rows(slot)
-        self._cuts = None
-        if self.transition_bounds is not None and self.pair is None:
-            self._cuts = self._cut_rows(P, S)
-        self._inventory = self._inventory_rows(P, S) if self.pair is None else None
-        self._objective()
-
-    def _fix_pair(self):
-        """One transition p -> q: fixed assignment, the reachable boxes as state bounds."""
-        lm = self.lm
-        prev, nxt = self.pair
-        lm.fix(self.y, 0.0)
-        lm.fix(self.y[nxt, 0], 1.0)
-        slot = self.slots[0]
-        L, U, uL, uU = self._pair_boxes
-        lm.tighten(slot.x, L, U)
-        lm.tighten(slot.u, uL, uU)
-        first = self.first_entry
-        if first is not None and first > 1:
-            lm.fix(slot.y4[: first - 1], 0.0)
-
-    def _previous(self, slot_index: int) -> np.ndarray:
-        """y_p,s-1 columns (the last slot for slot 1); for a pair problem, the fixed product."""
-        if self.pair is not None:
-            return None
-        return self.y[:, (slot_index - 1) % self.n_slots]
+    def _schedule(self, result: dict) -> Schedule:
+        raise NotImplementedError
 
     def _assignment_rows(self, P, S):
         lm, p = self.lm, self.problem
@@ -266,140 +122,6 @@ class IntegratedMILP:
         vals = np.concatenate([np.ones(S), np.ones(P * S), [-1.0]])
         lm.row(cols, vals, -INF, 0.0, "timing")
 
-    def _dynamics_rows(self, slot: _SlotVariables):
-        if self.settings.encoding == "hull":
-            self._hull_rows(slot)
-        else:
-            self._bigm_rows(slot)
-
-    def _hull_rows(self, slot):
-        lm, nx = self.lm, len(self.problem.state_names)
-        lo, hi = self.piece_lo, self.piece_hi
-        valid = np.all(lo <= hi, axis=1)
-        pieces = np.flatnonzero(valid)
-        n = self.model.n_inputs
-        for k, disc in enumerate(self.discrete):
-            lam = lm.binaries(len(pieces))
-            xi = lm.variables((len(pieces), n), np.minimum(lo[pieces], 0.0), np.maximum(hi[pieces], 0.0))
-            slot.selection.append((lam, xi, pieces))
-            lm.row(lam, 1.0, 1.0, 1.0, "dynamics")
-            z = np.concatenate([slot.x[k], slot.u[k]])
-            J = len(pieces)
-            # per piece j, in this order: lam_j lo_j <= xi_j,d (>= 0) and xi_j,d <= lam_j hi_j (<= 0)
-            box_lo = np.tile([0.0, -INF], J)
-            box_hi = np.tile([INF, 0.0], J)
-            for d in range(n):
-                lm.row(np.append(xi[:, d], z[d]), np.append(-np.ones(J), 1.0), 0.0, 0.0, "dynamics")
-                cols = np.repeat(np.column_stack([xi[:, d], lam]), 2, axis=0)
-                vals = np.column_stack([np.ones(2 * J), -np.column_stack([lo[pieces, d], hi[pieces, d]]).ravel()])
-                lm.rows(cols, vals, box_lo, box_hi, "dynamics")
-            blocks = np.column_stack([xi, lam])  # per piece j: xi_j (n columns), lam_j
-            for i in range(nx):
-                coefficients = np.column_stack([disc.A[pieces, i], disc.B[pieces, i], disc.C[pieces, i]])
-                lm.row(np.append(slot.x[k + 1, i], blocks.ravel()), np.append(1.0, -coefficients.ravel()),
-                       0.0, 0.0, "dynamics")
-
-    def _bigm_rows(self, slot):
-        lm, m = self.lm, self.model
-        p = self.problem
-        nx = len(p.state_names)
-        n_part = len(m.partitioned)
-        z_lo, z_hi = self.z_lo, self.z_hi
-        for k, disc in enumerate(self.discrete):
-            z = np.concatenate([slot.x[k], slot.u[k]])
-            intervals = []
-            for axis, d in enumerate(m.partitioned):
-                bp = m.breakpoints[axis]
-                b = lm.binaries(len(bp) - 1)
-                intervals.append(b)
-                lm.row(b, 1.0, 1.0, 1.0, "dynamics")
-                lm.row(np.append(b, z[d]), np.append(-bp[:-1], 1.0), 0.0, INF, "dynamics")
-                lm.row(np.append(b, z[d]), np.append(-bp[1:], 1.0), -INF, 0.0, "dynamics")
-            slot.selection.append(intervals)
-            for piece, cell in enumerate(np.ndindex(*m.cells_shape)):
-                if np.any(self.piece_lo[piece] > self.piece_hi[piece]):
-                    lm.row([intervals[a][cell[a]] for a in range(n_part)], 1.0, -INF, n_part - 1, "dynamics")
-                    continue
-                selectors = [intervals[a][cell[a]] for a in range(n_part)]
-                for i in range(nx):
-                    a = np.concatenate([disc.A[piece, i], disc.B[piece, i]])
-                    c = disc.C[piece, i]
-                    low = c + np.minimum(a * z_lo, a * z_hi).sum()
-                    high = c + np.maximum(a * z_lo, a * z_hi).sum()
-                    m_up = p.x_max[i] - low      # max of x' - a z - c
-                    m_down = high - p.x_min[i]   # max of a z + c - x'
-                    cols = np.concatenate([[slot.x[k + 1, i]], z, selectors])
-                    lm.row(cols, np.concatenate([[1.0], -a, np.full(n_part, m_up)]), -INF, c + n_part * m_up, "dynamics")
-                    lm.row(cols, np.concatenate([[1.0], -a, np.full(n_part, -m_down)]), c - n_part * m_down, INF, "dynamics")
-
-    def _move_rows(self, slot):
-        lm, p = self.lm, self.problem
-        h = p.grid.step_lengths
-        h0 = p.grid.first_step
-        for k in range(len(h) - 1):
-            limit = p.du_max * (h[k] + h[k + 1]) / (2 * h0)
-            for i in range(len(p.input_names)):
-                if np.isfinite(limit[i]):
-                    lm.row([slot.u[k + 1, i], slot.u[k, i]], [1.0, -1.0], -limit[i], limit[i], "moves")
-
-    def _end_rows(self, index, slot):
-        lm, p = self.lm, self.problem
-        K = p.grid.steps
-        t = p.grid.times
-        lm.row(slot.y4, 1.0, 1.0, 1.0, "end")
-        lm.row(np.append(slot.y4, slot.theta), np.append(-t[1:], 1.0), 0.0, 0.0, "end")
-        lm.row(slot.y5.ravel(), 1.0, 1.0, 1.0, "end")
-        y = self.y[:, index]
-        margin = p.quality_margin
-        x_ss = np.array([prod.x_ss for prod in p.products])  # (P, nx)
-        for j in range(len(p.state_names)):
-            M = p.x_max[j] - p.x_min[j] + margin[j]
-            for k in range(1, K + 1):
-                e = slot.y4[k - 1]
-                # (27): x_k within the band of the slot's product when the transition ends at k
-                lm.row(np.concatenate([[slot.x[k, j]], y, [e]]), np.concatenate([[1.0], -(x_ss[:, j] - margin[j]), [-M]]),
-                       -M, INF, "end")
-                lm.row(np.concatenate([[slot.x[k, j]], y, [e]]), np.concatenate([[1.0], -(x_ss[:, j] + margin[j]), [M]]),
-                       -INF, M, "end")
-                # (29): x_k-1 above (y5 = 1) or below (y5 = 0) the band
-                lm.row(np.concatenate([[slot.x[k - 1, j]], y, [e, slot.y5[j, 1]]]),
-                       np.concatenate([[1.0], -(x_ss[:, j] + margin[j]), [-M, -M]]), -2 * M, INF, "end")
-                lm.row(np.concatenate([[slot.x[k - 1, j]], y, [e, slot.y5[j, 0]]]),
-                       np.concatenate([[1.0], -(x_ss[:, j] - margin[j]), [M, M]]), -INF, 2 * M, "end")
-
-    def _linking_rows(self, index, slot):
-        lm, p = self.lm, self.problem
-        prev = self._previous(index)
-        x_ss = np.array([prod.x_ss for prod in p.products])
-        u_ss = np.array([prod.u_ss for prod in p.products])
-        move0 = p.du_max * p.grid.step_lengths[0] / p.grid.first_step
-        for j in range(len(p.state_names)):
-            if prev is None:
-                lm.fix(slot.x[0, j], x_ss[self.pair[0], j])
-            else:
-                lm.row(np.append(slot.x[0, j], prev), np.append(1.0, -x_ss[:, j]), 0.0, 0.0, "linking")
-        for i in range(len(p.input_names)):
-            limit = move0[i] if np.isfinite(move0[i]) else INF
-            if prev is None:
-                u0 = u_ss[self.pair[0], i]
-                lm.row([slot.u[0, i]], 1.0, u0 - limit, u0 + limit, "linking")
-            else:
-                lm.row(np.append(slot.u[0, i], prev), np.append(1.0, -u_ss[:, i]), -limit, limit, "linking")
-
-    def _cost_rows(self, slot):
-        lm, p = self.lm, self.problem
-        K = p.grid.steps
-        if slot.w.shape[1] == 0:
-            return
-        prices = p.input_price_vector
-        _, u_upper = self.lm.bounds()
-        for k in range(K):
-            later = slot.y4[k:]  # the transition still runs on step k when it ends at point k + 1 or later
-            for i in np.flatnonzero(prices > 0):
-                U = u_upper[slot.u[k, i]]
-                lm.row(np.concatenate([[slot.w[k, i], slot.u[k, i]], later]),
-                       np.concatenate([[1.0, -1.0], np.full(len(later), -U)]), -U, INF, "cost")
-
     def _pair_flow(self, P, S, possible: np.ndarray) -> np.ndarray:
         """z_pqs = y_p,s-1 y_q,s (exact for binary y through the two flow rows); impossible pairs fixed to 0."""
         lm = self.lm
@@ -409,15 +131,6 @@ class IntegratedMILP:
             for prod in range(P):
                 lm.row(np.append(z[prod, :, s], self.y[prod, s - 1]), np.append(np.ones(P), -1.0), 0.0, 0.0, "assignment")
                 lm.row(np.append(z[:, prod, s], self.y[prod, s]), np.append(np.ones(P), -1.0), 0.0, 0.0, "assignment")
-        return z
-
-    def _cut_rows(self, P, S):
-        tau = np.asarray(self.transition_bounds, float)
-        possible = np.isfinite(tau)
-        z = self._pair_flow(P, S, possible)
-        tau = np.where(possible, tau, 0.0)
-        for s in range(S):
-            self.lm.row(np.append(self.slots[s].theta, z[:, :, s].ravel()), np.append(1.0, -tau.ravel()), 0.0, INF, "cuts")
         return z
 
     def _inventory_rows(self, P, S):
@@ -440,25 +153,6 @@ class IntegratedMILP:
             sq[prod] = (delta, width**2 * (2 * np.arange(n) + 1), order)
         return sq
 
-    def _objective(self):
-        """Cost vector of the cycle's profit N (to be maximized); the Dinkelbach term is added in solve."""
-        lm, p = self.lm, self.problem
-        cost = np.zeros(lm.n_cols)
-        prices = p.input_price_vector
-        if self.pair is not None:
-            cost[self.slots[0].theta] = -self.time_value
-            for i in np.flatnonzero(prices > 0):
-                cost[self.slots[0].w[:, i]] -= prices[i] * p.grid.step_lengths
-            self.profit_cost = cost
-            return
-        self._production_objective(cost)
-        h = p.grid.step_lengths
-        for slot in self.slots:
-            for i in np.flatnonzero(prices > 0):
-                cost[slot.w[:, i]] -= prices[i] * h
-        self._inventory_objective(cost)
-        self.profit_cost = cost
-
     def _production_objective(self, cost: np.ndarray) -> None:
         """Revenue minus the steady input cost of every hour of production (eqs. 40-41)."""
         p = self.problem
@@ -474,89 +168,6 @@ class IntegratedMILP:
             factor = prod.inventory_cost * prod.production_rate / 2
             cost[self.Th[prod_index]] -= factor * p.cycle_time
             cost[delta] += factor * slopes
-
-    # ------------------------------------------------------------------ starting solutions
-
-    def start_vector(self, transitions: list, production: np.ndarray | None = None) -> np.ndarray:
-        """Column values of a complete solution from one (product, x, u, end_index) per slot.
-
-        A fifth element, the plan's grid times, marks a plan on another grid (a refined one):
-        its inputs are then sampled at this grid's steps and the states simulated on it.
-        `production` (P, S) gives the production times (full model only).  Binaries are exact;
-        HiGHS checks the vector and uses it as its first incumbent when it is feasible.
-        """
-        lower, upper = self.lm.bounds()
-        values = np.clip(np.zeros(self.lm.n_cols), lower, upper)
-        products = [t[0] for t in transitions]
-        for s, (prod, x, u, end, *grid_times) in enumerate(transitions):
-            target = self.problem.products[prod].x_ss
-            if grid_times:
-                x, u, end = self._on_this_grid(x, u, end, np.asarray(grid_times[0]), target)
-            self._slot_start(values, self.slots[s], x, u, end, target)
-        if self.pair is None:
-            values[self.y] = 0.0
-            values[self.y[products, np.arange(self.n_slots)]] = 1.0
-            values[self.Th] = production
-            if self._cuts is not None:
-                values[self._cuts] = 0.0
-                for s, prod in enumerate(products):
-                    values[self._cuts[products[s - 1], prod, s]] = 1.0
-            if self._inventory:
-                width = self.problem.cycle_time / self.settings.inventory_segments
-                for prod, (delta, _slopes, order) in self._inventory.items():
-                    filled = np.clip(production[prod].sum() / width - np.arange(len(delta)), 0.0, 1.0)
-                    values[delta] = filled
-                    values[order] = (filled[1:] > 0).astype(float)
-        return values
-
-    def _on_this_grid(self, x, u, end, grid_times, target):
-        """A plan on `grid_times` resampled to this problem's grid (inputs held, states simulated)."""
-        times = self.problem.grid.times
-        if len(grid_times) <= len(times) and np.allclose(grid_times, times[: len(grid_times)]):
-            return x, u, end
-        K = self.problem.grid.steps
-        index = np.clip(np.searchsorted(grid_times, times[:K], side="right") - 1, 0, max(end, 1) - 1)
-        u = u[index]
-        x = simulate(self.discrete, x[0], u)
-        entry = int(first_entry(self.problem, x[None], target)[0])
-        return x, u, entry if entry > 0 else min(end, K)
-
-    def _slot_start(self, values, slot, x, u, end, target):
-        p, m = self.problem, self.model
-        K = p.grid.steps
-        if len(u) < K:  # a plan on a shorter grid: hold its last input, follow the PWA model
-            u = np.vstack([u, np.repeat(u[-1:], K - len(u), axis=0)])
-            x = simulate(self.discrete, x[0], u)
-        values[slot.x] = x
-        values[slot.u] = u
-        values[slot.y4] = 0.0
-        values[slot.y4[end - 1]] = 1.0
-        values[slot.theta] = p.grid.times[end]
-        values[slot.y5] = 0.0
-        before = x[end - 1]
-        outside = np.flatnonzero(np.abs(before - target) > p.quality_margin)
-        j = int(outside[0]) if outside.size else 0
-        values[slot.y5[j, 1 if before[j] > target[j] else 0]] = 1.0
-        if slot.w.size:
-            w = u.copy()
-            w[end:] = 0.0
-            values[slot.w] = w
-        for k, selection in enumerate(slot.selection):
-            z = np.concatenate([x[k], u[k]])
-            if self.settings.encoding == "hull":
-                lam, xi, pieces = selection
-                values[lam] = 0.0
-                values[xi] = 0.0
-                j = int(np.searchsorted(pieces, m.locate(z)))
-                values[lam[j]] = 1.0
-                values[xi[j]] = z
-            else:
-                index = m.interval_indices(z)[0]
-                for axis, binaries in enumerate(selection):
-                    values[binaries] = 0.0
-                    values[binaries[index[axis]]] = 1.0
-
-    # ------------------------------------------------------------------ solving
 
     def size(self) -> dict:
         """Variables, binaries, constraints and nonzeros of the model."""
@@ -698,6 +309,412 @@ class IntegratedMILP:
         if not culprits:
             return "no single constraint group explains it (bounds or several groups together)"
         return "relaxing any one of these makes it feasible: " + "; ".join(culprits)
+
+
+class IntegratedMILP(SchedulingLevel):
+    """Problem (43) with the PWA dynamics, built once; :meth:`solve` runs HiGHS.
+
+    Parameters
+    ----------
+    problem : SchedulingProblem
+        Products, economics, bounds, grid.
+    model : PWAModel
+        Rectangular PWA right-hand side dx/dt = f(x, u) (``n_states`` set).
+    settings : MILPSettings, optional
+    transition_bounds : ndarray, shape (P, P), optional
+        tau_pq, lower bounds on the transition times (see :func:`minimum_transition_times`);
+        computed when ``settings.transition_cuts`` and not given.
+    pair : tuple of int, optional
+        Internal: build a single transition p -> q (one slot) minimizing its time.
+    build : bool
+        False: only the grid's discretization, the piece boxes and (with `pair`) the
+        reachable-set bound ``time_bound``; no rows, nothing to solve.
+    """
+
+    def __init__(self, problem: SchedulingProblem, model: PWAModel, settings: MILPSettings | None = None, *,
+                 transition_bounds: np.ndarray | None = None, pair: tuple[int, int] | None = None,
+                 time_value: float = 0.0, build: bool = True):
+        super().__init__(problem, settings, pair=pair)
+        self.model = model
+        self._check_model()
+        self.time_value = time_value
+        started = time.perf_counter()
+        self.discrete = self._discretize()
+        """The PWA model discretized at every step length of the transition grid."""
+        self.piece_lo, self.piece_hi = self._piece_boxes()
+        if pair is None and self.settings.transition_cuts and transition_bounds is None:
+            transition_bounds = self.minimum_transition_times()
+        self.transition_bounds = transition_bounds
+        if pair is not None:
+            self._pair_boxes = reachable_boxes(problem, self.discrete, self.piece_lo, self.piece_hi,
+                                               problem.products[pair[0]].x_ss, problem.products[pair[0]].u_ss)
+            L, U, _, _ = self._pair_boxes
+            self.first_entry = earliest_entry(problem, L, U, problem.products[pair[1]].x_ss)
+            self.time_bound = np.inf if self.first_entry is None else float(problem.grid.times[self.first_entry])
+        if build:
+            self._build()
+        self.build_time = time.perf_counter() - started
+
+    def minimum_transition_times(self) -> np.ndarray:
+        """tau_pq from the reachable boxes (+inf where q's band is out of reach from p)."""
+        p = self.problem
+        P = len(p.products)
+        tau = np.zeros((P, P))
+        for a, b in itertools.permutations(range(P), 2):
+            L, U, _, _ = reachable_boxes(p, self.discrete, self.piece_lo, self.piece_hi, p.products[a].x_ss,
+                                         p.products[a].u_ss)
+            k = earliest_entry(p, L, U, p.products[b].x_ss)
+            tau[a, b] = np.inf if k is None else p.grid.times[k]
+        return tau
+
+    # ------------------------------------------------------------------ model checks
+
+    def _check_model(self):
+        m, p = self.model, self.problem
+        nx, nu = len(p.state_names), len(p.input_names)
+        if m.partition != "rectangular":
+            raise SolverInputError(f"model: the MILP encodes rectangular partitions, got '{m.partition}'")
+        if m.n_states != nx or m.n_inputs != nx + nu:
+            raise SolverInputError(f"model: expected a right-hand side of {nx} states and {nu} inputs, "
+                                   f"got {m.n_states} states and {m.n_inputs} inputs")
+        lo, hi = m.within_domain(np.concatenate([p.x_min, p.u_min]), np.concatenate([p.x_max, p.u_max]))
+        if np.any(lo > hi):
+            raise SolverInputError("model: its domain does not overlap the problem's bounds")
+        self.z_lo, self.z_hi = lo, hi
+        for prod in p.products:
+            z = np.concatenate([prod.x_ss, prod.u_ss])
+            if np.any(z < lo - 1e-9) or np.any(z > hi + 1e-9):
+                raise SolverInputError(f"products.{prod.name}: its steady state lies outside the PWA model's domain "
+                                       f"{m.bounds.tolist()}")
+
+    def _discretize(self) -> list:
+        steps = self.problem.grid.step_lengths
+        cache = {}
+        for h in steps:
+            key = round(float(h), 12)
+            if key not in cache:
+                cache[key] = self.model.discretize(float(h))
+        return [cache[round(float(h), 12)] for h in steps]
+
+    def _piece_boxes(self) -> tuple[np.ndarray, np.ndarray]:
+        """[lo, hi] of every piece in every dimension of z, intersected with the problem's bounds."""
+        m = self.model
+        lo = np.tile(self.z_lo, (m.n_pieces, 1))
+        hi = np.tile(self.z_hi, (m.n_pieces, 1))
+        for piece, cell in enumerate(np.ndindex(*m.cells_shape)):
+            for axis, d in enumerate(m.partitioned):
+                lo[piece, d] = max(lo[piece, d], m.breakpoints[axis][cell[axis]])
+                hi[piece, d] = min(hi[piece, d], m.breakpoints[axis][cell[axis] + 1])
+        return lo, hi
+
+    # ------------------------------------------------------------------ building
+
+    def _build(self):
+        p = self.problem
+        lm = self.lm = LinearModel()
+        P = len(p.products)
+        S = 1 if self.pair is not None else p.n_slots
+        self.n_slots = S
+        K = p.grid.steps
+        nx, nu = len(p.state_names), len(p.input_names)
+        T_max = p.max_cycle_time
+        t_grid = p.grid.times
+        if self.pair is not None:
+            self.T = lm.variables((), 0.0, 0.0)
+        elif p.cycle_time is not None:
+            self.T = lm.variables((), p.cycle_time, p.cycle_time)
+        else:
+            self.T = lm.variables((), *p.cycle_time_bounds)
+        self.y = lm.binaries((P, S))
+        self.Th = lm.variables((P, S), 0.0, T_max)
+        self.slots = []
+        prices = p.input_price_vector
+        for _ in range(S):
+            x = lm.variables((K + 1, nx), p.x_min, p.x_max)
+            u = lm.variables((K, nu), p.u_min, p.u_max)
+            y4 = lm.binaries(K)
+            y5 = lm.binaries((nx, 2))
+            theta = int(lm.variables((), 0.0, t_grid[-1]))
+            w = lm.variables((K, nu), 0.0, p.u_max) if np.any(prices > 0) else np.empty((K, 0), int)
+            self.slots.append(_SlotVariables(x=x, u=u, y4=y4, y5=y5, theta=theta, w=w, selection=[]))
+        if self.pair is not None:
+            self._fix_pair()
+        self._assignment_rows(P, S)
+        self._production_rows(P, S, T_max)
+        for index, slot in enumerate(self.slots):
+            self._dynamics_rows(slot)
+            self._move_rows(slot)
+            self._end_rows(index, slot)
+            self._linking_rows(index, slot)
+            self._cost_rows(slot)
+        self._cuts = None
+        if self.transition_bounds is not None and self.pair is None:
+            self._cuts = self._cut_rows(P, S)
+        self._inventory = self._inventory_rows(P, S) if self.pair is None else None
+        self._objective()
+
+    def _fix_pair(self):
+        """One transition p -> q: fixed assignment, the reachable boxes as state bounds."""
+        lm = self.lm
+        prev, nxt = self.pair
+        lm.fix(self.y, 0.0)
+        lm.fix(self.y[nxt, 0], 1.0)
+        slot = self.slots[0]
+        L, U, uL, uU = self._pair_boxes
+        lm.tighten(slot.x, L, U)
+        lm.tighten(slot.u, uL, uU)
+        first = self.first_entry
+        if first is not None and first > 1:
+            lm.fix(slot.y4[: first - 1], 0.0)
+
+    def _previous(self, slot_index: int) -> np.ndarray:
+        """y_p,s-1 columns (the last slot for slot 1); for a pair problem, the fixed product."""
+        if self.pair is not None:
+            return None
+        return self.y[:, (slot_index - 1) % self.n_slots]
+
+    def _dynamics_rows(self, slot: _SlotVariables):
+        if self.settings.encoding == "hull":
+            self._hull_rows(slot)
+        else:
+            self._bigm_rows(slot)
+
+    def _hull_rows(self, slot):
+        lm, nx = self.lm, len(self.problem.state_names)
+        lo, hi = self.piece_lo, self.piece_hi
+        valid = np.all(lo <= hi, axis=1)
+        pieces = np.flatnonzero(valid)
+        n = self.model.n_inputs
+        for k, disc in enumerate(self.discrete):
+            lam = lm.binaries(len(pieces))
+            xi = lm.variables((len(pieces), n), np.minimum(lo[pieces], 0.0), np.maximum(hi[pieces], 0.0))
+            slot.selection.append((lam, xi, pieces))
+            lm.row(lam, 1.0, 1.0, 1.0, "dynamics")
+            z = np.concatenate([slot.x[k], slot.u[k]])
+            J = len(pieces)
+            # per piece j, in this order: lam_j lo_j <= xi_j,d (>= 0) and xi_j,d <= lam_j hi_j (<= 0)
+            box_lo = np.tile([0.0, -INF], J)
+            box_hi = np.tile([INF, 0.0], J)
+            for d in range(n):
+                lm.row(np.append(xi[:, d], z[d]), np.append(-np.ones(J), 1.0), 0.0, 0.0, "dynamics")
+                cols = np.repeat(np.column_stack([xi[:, d], lam]), 2, axis=0)
+                vals = np.column_stack([np.ones(2 * J), -np.column_stack([lo[pieces, d], hi[pieces, d]]).ravel()])
+                lm.rows(cols, vals, box_lo, box_hi, "dynamics")
+            blocks = np.column_stack([xi, lam])  # per piece j: xi_j (n columns), lam_j
+            for i in range(nx):
+                coefficients = np.column_stack([disc.A[pieces, i], disc.B[pieces, i], disc.C[pieces, i]])
+                lm.row(np.append(slot.x[k + 1, i], blocks.ravel()), np.append(1.0, -coefficients.ravel()),
+                       0.0, 0.0, "dynamics")
+
+    def _bigm_rows(self, slot):
+        lm, m = self.lm, self.model
+        p = self.problem
+        nx = len(p.state_names)
+        n_part = len(m.partitioned)
+        z_lo, z_hi = self.z_lo, self.z_hi
+        for k, disc in enumerate(self.discrete):
+            z = np.concatenate([slot.x[k], slot.u[k]])
+            intervals = []
+            for axis, d in enumerate(m.partitioned):
+                bp = m.breakpoints[axis]
+                b = lm.binaries(len(bp) - 1)
+                intervals.append(b)
+                lm.row(b, 1.0, 1.0, 1.0, "dynamics")
+                lm.row(np.append(b, z[d]), np.append(-bp[:-1], 1.0), 0.0, INF, "dynamics")
+                lm.row(np.append(b, z[d]), np.append(-bp[1:], 1.0), -INF, 0.0, "dynamics")
+            slot.selection.append(intervals)
+            for piece, cell in enumerate(np.ndindex(*m.cells_shape)):
+                if np.any(self.piece_lo[piece] > self.piece_hi[piece]):
+                    lm.row([intervals[a][cell[a]] for a in range(n_part)], 1.0, -INF, n_part - 1, "dynamics")
+                    continue
+                selectors = [intervals[a][cell[a]] for a in range(n_part)]
+                for i in range(nx):
+                    a = np.concatenate([disc.A[piece, i], disc.B[piece, i]])
+                    c = disc.C[piece, i]
+                    low = c + np.minimum(a * z_lo, a * z_hi).sum()
+                    high = c + np.maximum(a * z_lo, a * z_hi).sum()
+                    m_up = p.x_max[i] - low      # max of x' - a z - c
+                    m_down = high - p.x_min[i]   # max of a z + c - x'
+                    cols = np.concatenate([[slot.x[k + 1, i]], z, selectors])
+                    lm.row(cols, np.concatenate([[1.0], -a, np.full(n_part, m_up)]), -INF, c + n_part * m_up, "dynamics")
+                    lm.row(cols, np.concatenate([[1.0], -a, np.full(n_part, -m_down)]), c - n_part * m_down, INF, "dynamics")
+
+    def _move_rows(self, slot):
+        lm, p = self.lm, self.problem
+        h = p.grid.step_lengths
+        h0 = p.grid.first_step
+        for k in range(len(h) - 1):
+            limit = p.du_max * (h[k] + h[k + 1]) / (2 * h0)
+            for i in range(len(p.input_names)):
+                if np.isfinite(limit[i]):
+                    lm.row([slot.u[k + 1, i], slot.u[k, i]], [1.0, -1.0], -limit[i], limit[i], "moves")
+
+    def _end_rows(self, index, slot):
+        lm, p = self.lm, self.problem
+        K = p.grid.steps
+        t = p.grid.times
+        lm.row(slot.y4, 1.0, 1.0, 1.0, "end")
+        lm.row(np.append(slot.y4, slot.theta), np.append(-t[1:], 1.0), 0.0, 0.0, "end")
+        lm.row(slot.y5.ravel(), 1.0, 1.0, 1.0, "end")
+        y = self.y[:, index]
+        margin = p.quality_margin
+        x_ss = np.array([prod.x_ss for prod in p.products])  # (P, nx)
+        for j in range(len(p.state_names)):
+            M = p.x_max[j] - p.x_min[j] + margin[j]
+            for k in range(1, K + 1):
+                e = slot.y4[k - 1]
+                # (27): x_k within the band of the slot's product when the transition ends at k
+                lm.row(np.concatenate([[slot.x[k, j]], y, [e]]), np.concatenate([[1.0], -(x_ss[:, j] - margin[j]), [-M]]),
+                       -M, INF, "end")
+                lm.row(np.concatenate([[slot.x[k, j]], y, [e]]), np.concatenate([[1.0], -(x_ss[:, j] + margin[j]), [M]]),
+                       -INF, M, "end")
+                # (29): x_k-1 above (y5 = 1) or below (y5 = 0) the band
+                lm.row(np.concatenate([[slot.x[k - 1, j]], y, [e, slot.y5[j, 1]]]),
+                       np.concatenate([[1.0], -(x_ss[:, j] + margin[j]), [-M, -M]]), -2 * M, INF, "end")
+                lm.row(np.concatenate([[slot.x[k - 1, j]], y, [e, slot.y5[j, 0]]]),
+                       np.concatenate([[1.0], -(x_ss[:, j] - margin[j]), [M, M]]), -INF, 2 * M, "end")
+
+    def _linking_rows(self, index, slot):
+        lm, p = self.lm, self.problem
+        prev = self._previous(index)
+        x_ss = np.array([prod.x_ss for prod in p.products])
+        u_ss = np.array([prod.u_ss for prod in p.products])
+        move0 = p.du_max * p.grid.step_lengths[0] / p.grid.first_step
+        for j in range(len(p.state_names)):
+            if prev is None:
+                lm.fix(slot.x[0, j], x_ss[self.pair[0], j])
+            else:
+                lm.row(np.append(slot.x[0, j], prev), np.append(1.0, -x_ss[:, j]), 0.0, 0.0, "linking")
+        for i in range(len(p.input_names)):
+            limit = move0[i] if np.isfinite(move0[i]) else INF
+            if prev is None:
+                u0 = u_ss[self.pair[0], i]
+                lm.row([slot.u[0, i]], 1.0, u0 - limit, u0 + limit, "linking")
+            else:
+                lm.row(np.append(slot.u[0, i], prev), np.append(1.0, -u_ss[:, i]), -limit, limit, "linking")
+
+    def _cost_rows(self, slot):
+        lm, p = self.lm, self.problem
+        K = p.grid.steps
+        if slot.w.shape[1] == 0:
+            return
+        prices = p.input_price_vector
+        _, u_upper = self.lm.bounds()
+        for k in range(K):
+            later = slot.y4[k:]  # the transition still runs on step k when it ends at point k + 1 or later
+            for i in np.flatnonzero(prices > 0):
+                U = u_upper[slot.u[k, i]]
+                lm.row(np.concatenate([[slot.w[k, i], slot.u[k, i]], later]),
+                       np.concatenate([[1.0, -1.0], np.full(len(later), -U)]), -U, INF, "cost")
+
+    def _cut_rows(self, P, S):
+        tau = np.asarray(self.transition_bounds, float)
+        possible = np.isfinite(tau)
+        z = self._pair_flow(P, S, possible)
+        tau = np.where(possible, tau, 0.0)
+        for s in range(S):
+            self.lm.row(np.append(self.slots[s].theta, z[:, :, s].ravel()), np.append(1.0, -tau.ravel()), 0.0, INF, "cuts")
+        return z
+
+    def _objective(self):
+        """Cost vector of the cycle's profit N (to be maximized); the Dinkelbach term is added in solve."""
+        lm, p = self.lm, self.problem
+        cost = np.zeros(lm.n_cols)
+        prices = p.input_price_vector
+        if self.pair is not None:
+            cost[self.slots[0].theta] = -self.time_value
+            for i in np.flatnonzero(prices > 0):
+                cost[self.slots[0].w[:, i]] -= prices[i] * p.grid.step_lengths
+            self.profit_cost = cost
+            return
+        self._production_objective(cost)
+        h = p.grid.step_lengths
+        for slot in self.slots:
+            for i in np.flatnonzero(prices > 0):
+                cost[slot.w[:, i]] -= prices[i] * h
+        self._inventory_objective(cost)
+        self.profit_cost = cost
+
+    # ------------------------------------------------------------------ starting solutions
+
+    def start_vector(self, transitions: list, production: np.ndarray | None = None) -> np.ndarray:
+        """Column values of a complete solution from one (product, x, u, end_index) per slot.
+
+        A fifth element, the plan's grid times, marks a plan on another grid (a refined one):
+        its inputs are then sampled at this grid's steps and the states simulated on it.
+        `production` (P, S) gives the production times (full model only).  Binaries are exact;
+        HiGHS checks the vector and uses it as its first incumbent when it is feasible.
+        """
+        lower, upper = self.lm.bounds()
+        values = np.clip(np.zeros(self.lm.n_cols), lower, upper)
+        products = [t[0] for t in transitions]
+        for s, (prod, x, u, end, *grid_times) in enumerate(transitions):
+            target = self.problem.products[prod].x_ss
+            if grid_times:
+                x, u, end = self._on_this_grid(x, u, end, np.asarray(grid_times[0]), target)
+            self._slot_start(values, self.slots[s], x, u, end, target)
+        if self.pair is None:
+            values[self.y] = 0.0
+            values[self.y[products, np.arange(self.n_slots)]] = 1.0
+            values[self.Th] = production
+            if self._cuts is not None:
+                values[self._cuts] = 0.0
+                for s, prod in enumerate(products):
+                    values[self._cuts[products[s - 1], prod, s]] = 1.0
+            if self._inventory:
+                width = self.problem.cycle_time / self.settings.inventory_segments
+                for prod, (delta, _slopes, order) in self._inventory.items():
+                    filled = np.clip(production[prod].sum() / width - np.arange(len(delta)), 0.0, 1.0)
+                    values[delta] = filled
+                    values[order] = (filled[1:] > 0).astype(float)
+        return values
+
+    def _on_this_grid(self, x, u, end, grid_times, target):
+        """A plan on `grid_times` resampled to this problem's grid (inputs held, states simulated)."""
+        times = self.problem.grid.times
+        if len(grid_times) <= len(times) and np.allclose(grid_times, times[: len(grid_times)]):
+            return x, u, end
+        K = self.problem.grid.steps
+        index = np.clip(np.searchsorted(grid_times, times[:K], side="right") - 1, 0, max(end, 1) - 1)
+        u = u[index]
+        x = simulate(self.discrete, x[0], u)
+        entry = int(first_entry(self.problem, x[None], target)[0])
+        return x, u, entry if entry > 0 else min(end, K)
+
+    def _slot_start(self, values, slot, x, u, end, target):
+        p, m = self.problem, self.model
+        K = p.grid.steps
+        if len(u) < K:  # a plan on a shorter grid: hold its last input, follow the PWA model
+            u = np.vstack([u, np.repeat(u[-1:], K - len(u), axis=0)])
+            x = simulate(self.discrete, x[0], u)
+        values[slot.x] = x
+        values[slot.u] = u
+        values[slot.y4] = 0.0
+        values[slot.y4[end - 1]] = 1.0
+        values[slot.theta] = p.grid.times[end]
+        values[slot.y5] = 0.0
+        before = x[end - 1]
+        outside = np.flatnonzero(np.abs(before - target) > p.quality_margin)
+        j = int(outside[0]) if outside.size else 0
+        values[slot.y5[j, 1 if before[j] > target[j] else 0]] = 1.0
+        if slot.w.size:
+            w = u.copy()
+            w[end:] = 0.0
+            values[slot.w] = w
+        for k, selection in enumerate(slot.selection):
+            z = np.concatenate([x[k], u[k]])
+            if self.settings.encoding == "hull":
+                lam, xi, pieces = selection
+                values[lam] = 0.0
+                values[xi] = 0.0
+                j = int(np.searchsorted(pieces, m.locate(z)))
+                values[lam[j]] = 1.0
+                values[xi[j]] = z
+            else:
+                index = m.interval_indices(z)[0]
+                for axis, binaries in enumerate(selection):
+                    values[binaries] = 0.0
+                    values[binaries[index[axis]]] = 1.0
 
     # ------------------------------------------------------------------ reading the solution
 
