@@ -23,7 +23,7 @@ import numpy as np
 from orchestrator import load_scenario
 from orchestrator.cosim import track_campaign
 from orchestrator.identification import identify_plant
-from orchestrator.planning import milp_settings, plan_cycle, scheduling_problem
+from orchestrator.pipeline import Pipeline
 from orchestrator.run import inner_controller, run_cycles
 from orchestrator.scenario import CampaignStep
 from plant_models import open_plant
@@ -133,16 +133,11 @@ def run_two_loops() -> dict:
     Identification and the first schedule are timed apart; after a warm-up the cycle runs with
     the recording on and off in the same run (logging overhead as a ratio).
     """
-    scenario = load_scenario("siso_paper")
-    started = time.perf_counter()
-    with open_plant(scenario.plant) as plant:
-        model = identify_plant(scenario, plant).model
-    identification = time.perf_counter() - started
-    settings = milp_settings(scenario)
-    started = time.perf_counter()
-    nominal = plan_cycle(scenario, model, settings=settings)
-    first_schedule = time.perf_counter() - started
-    problem = scheduling_problem(scenario, model)
+    pipeline = Pipeline("siso_paper")
+    scenario, model = pipeline.scenario, pipeline.model
+    nominal = pipeline.plan()
+    identification, first_schedule = pipeline.timings["identification"], pipeline.timings["first_schedule"]
+    problem, settings = pipeline.problem, pipeline.milp_settings
     _two_loop(scenario, model, nominal, problem, settings)  # warm-up
     with_recording, without = [], []
     with tempfile.TemporaryDirectory() as folder:

@@ -252,8 +252,8 @@ def _cmd_track(args: argparse.Namespace) -> int:
     from solvers.mpc import ExplicitMPC
 
     from .cosim import track_campaign
-    from .identification import identify_plant
-    from .run import controller_line, explicit_summary_line, inner_controller
+    from .pipeline import Pipeline
+    from .run import controller_line, explicit_summary_line
 
     scenario = load_scenario(args.scenario)
     spec = scenario.plant
@@ -266,9 +266,10 @@ def _cmd_track(args: argparse.Namespace) -> int:
         if path:
             check_writable(path)
     first = spec.product(scenario.campaign[0].product)
-    with open_plant(spec, x0=first.x, u0=first.u) as plant:
-        model = identify_plant(scenario, plant).model
-        controller = inner_controller(args.controller, scenario, model)
+    pipeline = Pipeline(scenario)
+    with pipeline.open_plant(x0=first.x, u0=first.u) as plant:
+        pipeline.identify(plant)
+        controller = pipeline.controller(args.controller)
         with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
                          product_names=[p.name for p in spec.products]) as recorder:
             recorder.log_schedule(_campaign_markdown(scenario))
@@ -298,8 +299,8 @@ def _cmd_track(args: argparse.Namespace) -> int:
 
 
 def _cmd_schedule(args: argparse.Namespace) -> int:
-    from .identification import identify_plant
-    from .planning import milp_settings, minlp_settings, plan_cycle, plan_cycle_original, replay_plan, schedule_table
+    from .pipeline import Pipeline
+    from .planning import minlp_settings, plan_cycle_original, replay_plan, schedule_table
     from .plant_check import plant_check
 
     scenario = load_scenario(args.scenario)
@@ -312,8 +313,9 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
     if args.gap is not None and not 0 <= args.gap < 1:
         raise UserError(f"--gap: expected a relative gap in [0, 1), got {args.gap}")
     spec = scenario.plant
-    with open_plant(spec) as plant:
-        model = identify_plant(scenario, plant).model
+    pipeline = Pipeline(scenario, time_limit=args.time_limit, gap=args.gap)
+    with pipeline.open_plant() as plant:
+        model = pipeline.identify(plant)
         if args.original:
             print(f"{scenario.name}: solving the original MINLP (CasADi + Bonmin on the FMU's f) ...", flush=True)
             schedule = plan_cycle_original(scenario, model, progress=_progress_printer(),
@@ -321,9 +323,8 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
             if sys.stderr.isatty():
                 print(file=sys.stderr)  # end the progress line
         else:
-            settings = milp_settings(scenario, time_limit=args.time_limit, gap=args.gap)
             with plant_check(scenario, model, args.controller) as check:
-                schedule = plan_cycle(scenario, model, settings=settings, progress=_progress_printer(), check=check)
+                schedule = pipeline.plan(progress=_progress_printer(), check=check)
         margin = np.array([scenario.scheduling.quality_margin[n] for n in spec.state_names])
         replay = replay_plan(schedule, plant, scenario.control.sample_time, margin)
     print(f"{scenario.name}: integrated schedule ({schedule.solver['method']}, {schedule.solver['name']})")
@@ -345,12 +346,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from solvers.scheduling import PlanEconomics
     from viz.recording import RunRecorder
 
-    from .identification import identify_plant
-    from .planning import milp_settings, plan_cycle, scheduling_problem
-    from .plant_check import plant_check
     from solvers.mpc import ExplicitMPC
 
-    from .run import controller_line, explicit_summary_line, inner_controller, realized_lines, run_cycles, schedule_markdown
+    from .pipeline import Pipeline
+    from .plant_check import plant_check
+    from .run import controller_line, explicit_summary_line, realized_lines, run_cycles, schedule_markdown
 
     scenario = load_scenario(args.scenario)
     if scenario.scheduling is None:
@@ -369,24 +369,21 @@ def _cmd_run(args: argparse.Namespace) -> int:
     spec = scenario.plant
     progress = _progress_printer()
     live = _live_sink(args)  # checked before any work
-    with open_plant(spec) as plant:
-        started = time.perf_counter()
-        model = identify_plant(scenario, plant).model
-        identified = time.perf_counter() - started
-        settings = milp_settings(scenario)
-        controller = inner_controller(args.controller, scenario, model)  # the explicit laws: all offline, here
-        started = time.perf_counter()
+    pipeline = Pipeline(scenario)
+    with pipeline.open_plant() as plant:
+        model = pipeline.identify(plant)
+        controller = pipeline.controller(args.controller)  # the explicit laws: all offline, here
         with plant_check(scenario, model, args.controller) as check:
-            nominal = plan_cycle(scenario, model, settings=settings, progress=progress, check=check)
-            planned = time.perf_counter() - started
-            problem = scheduling_problem(scenario, model)
-            economics = PlanEconomics.from_problem(problem, nominal.cycle_time).to_dict()
+            nominal = pipeline.plan(progress=progress, check=check)
+            economics = PlanEconomics.from_problem(pipeline.problem, nominal.cycle_time).to_dict()
             with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
                              product_names=[p.name for p in spec.products], live=live, economics=economics) as recorder:
                 recorder.log_schedule(schedule_markdown(nominal, "nominal schedule"))
-                result = run_cycles(scenario, plant, model, controller, nominal, problem, settings, cycles=args.cycles,
-                                    recorder=recorder, known_transitions=nominal.transitions, check=check,
+                result = run_cycles(scenario, plant, model, controller, nominal, pipeline.problem,
+                                    pipeline.milp_settings, cycles=args.cycles, recorder=recorder,
+                                    known_transitions=nominal.transitions, check=check,
                                     progress=_step_printer(scenario.control.sample_time))
+    identified, planned = pipeline.timings["identification"], pipeline.timings["first_schedule"]
     hours = float(result.time_h[-1]) if len(result.time_h) else 0.0
     loop = result.wall_time_s - result.plan_time_s
     print(f"{scenario.name}: {args.cycles} cycle(s) of {nominal.cycle_time:g} h, nominal sequence "

@@ -19,6 +19,7 @@ from solvers.pwa import PWAModel, identify
 
 from orchestrator.identification import identify_plant
 from orchestrator.output import jsonable, write_atomically
+from orchestrator.pipeline import Pipeline
 from orchestrator.planning import milp_settings, plan_cycle, plan_cycle_original, scheduling_problem
 from orchestrator.plant_check import plant_check
 from orchestrator.run import inner_controller, run_cycles
@@ -216,11 +217,10 @@ def schedules(original: bool = True) -> dict:
     for name, paper, paper_minlp, title in (
             ("siso_paper", PAPER_TABLE3, PAPER_TABLE3_MINLP, "Table 3: SISO integrated problem"),
             ("mimo_paper", PAPER_TABLE6, None, "Table 6: MIMO integrated problem")):
-        scenario = load_scenario(name)
-        with open_plant(scenario.plant) as plant:
-            model = identify_plant(scenario, plant).model
+        pipeline = Pipeline(name)
+        scenario, model = pipeline.scenario, pipeline.model
         with plant_check(scenario, model) as check:
-            schedule = plan_cycle(scenario, model, check=check)
+            schedule = pipeline.plan(check=check)
         realized = realized_cycle(scenario, model, schedule)
         section = {"title": title, "rows": _schedule_rows(schedule, paper, realized) + _realized_rows(schedule, realized, "MILP"),
                    "figures": [], "numbers": {"milp": schedule.to_dict(), "milp_realized": realized}}

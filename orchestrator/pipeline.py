@@ -1,0 +1,101 @@
+"""One object that builds the chain scenario -> plant -> PWA model -> scheduling problem -> controllers.
+
+Each part is built once, on first use, from the parts before it: the commands (`run`, `track`,
+`schedule`), the studies and the benchmarks take their model, problem, settings and controllers
+from a :class:`Pipeline` instead of assembling them by hand.
+"""
+
+from __future__ import annotations
+
+import time
+from functools import cached_property
+from pathlib import Path
+
+from plant_models import FmuPlant, open_plant
+from solvers.pwa import PWAModel
+from solvers.scheduling import MILPSettings, Schedule, SchedulingProblem
+
+from .errors import UserError
+from .scenario import Scenario, load_scenario
+
+__all__ = ["Pipeline"]
+
+
+class Pipeline:
+    """The parts of one scenario, each built once.
+
+    Parameters
+    ----------
+    scenario : Scenario or str or Path
+        The scenario (or its name or file, loaded and checked here).
+    cache_dir : Path, optional
+        The PWA models' cache (default: :func:`~orchestrator.identification.default_cache_dir`).
+    time_limit, gap : float, optional
+        Command-line overrides of the MILP's time limit and gap.
+    """
+
+    def __init__(self, scenario: Scenario | str | Path, *, cache_dir: Path | None = None,
+                 time_limit: float | None = None, gap: float | None = None):
+        self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        self.cache_dir = cache_dir
+        self._overrides = {"time_limit": time_limit, "gap": gap}
+        self._model: PWAModel | None = None
+        self._controllers: dict[str, object] = {}
+        self.timings: dict[str, float] = {}
+        """Seconds spent building each part (``identification``, ``first_schedule``)."""
+
+    def open_plant(self, **kwargs) -> FmuPlant:
+        """A new instance of the scenario's plant (``open_plant`` keyword arguments: x0, u0, ...)."""
+        return open_plant(self.scenario.plant, **kwargs)
+
+    def identify(self, plant: FmuPlant | None = None) -> PWAModel:
+        """The PWA model, identified on `plant` (default: an instance opened for it) or read from the cache."""
+        if self._model is None:
+            from .identification import identify_plant
+
+            started = time.perf_counter()
+            if plant is None:
+                with self.open_plant() as own:
+                    self._model = identify_plant(self.scenario, own, cache_dir=self.cache_dir).model
+            else:
+                self._model = identify_plant(self.scenario, plant, cache_dir=self.cache_dir).model
+            self.timings["identification"] = time.perf_counter() - started
+        return self._model
+
+    @property
+    def model(self) -> PWAModel:
+        """The PWA model of the plant (:meth:`identify`)."""
+        return self.identify()
+
+    @cached_property
+    def problem(self) -> SchedulingProblem:
+        """The integrated problem (43) on the model (the plant's bounds within its domain)."""
+        from .planning import scheduling_problem
+
+        if self.scenario.scheduling is None:
+            raise UserError(f"{self.scenario.path}: no [scheduling] table (needed by the outer loop)")
+        return scheduling_problem(self.scenario, self.model)
+
+    @cached_property
+    def milp_settings(self) -> MILPSettings:
+        """The scenario's MILP settings with the command-line overrides."""
+        from .planning import milp_settings
+
+        return milp_settings(self.scenario, **self._overrides)
+
+    def controller(self, kind: str = "fast"):
+        """The inner loop's MPC of `kind` (``"fast"`` or ``"explicit"``), built once per kind."""
+        if kind not in self._controllers:
+            from .run import inner_controller
+
+            self._controllers[kind] = inner_controller(kind, self.scenario, self.model, cache_dir=self.cache_dir)
+        return self._controllers[kind]
+
+    def plan(self, *, check=None, progress=None) -> Schedule:
+        """The cycle's plan on :attr:`problem` (checked on the plant with `check`, a PlantCheck)."""
+        from solvers.scheduling import solve_schedule
+
+        started = time.perf_counter()
+        schedule = solve_schedule(self.problem, self.model, self.milp_settings, progress=progress, realize=check)
+        self.timings["first_schedule"] = time.perf_counter() - started
+        return schedule
