@@ -494,12 +494,9 @@ def fmu_blob(scenario: Scenario) -> FmuBlob:
 
 def identified_model(scenario: Scenario):
     """The scenario's PWA model, identified on its FMU (or read from the cache)."""
-    from plant_models import open_plant
+    from .pipeline import Pipeline
 
-    from .identification import identify_plant
-
-    with open_plant(scenario.plant) as plant:
-        return identify_plant(scenario, plant).model
+    return Pipeline(scenario).model
 
 
 class _client:

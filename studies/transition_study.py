@@ -19,8 +19,8 @@ import numpy as np
 from plant_models import open_plant
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings, StepQP
 
-from orchestrator.identification import default_cache_dir, identify_plant
-from orchestrator.scenario import load_scenario
+from orchestrator.identification import default_cache_dir
+from orchestrator.pipeline import Pipeline
 
 __all__ = ["PAPER_TABLE9", "TRANSITIONS", "TransitionRun", "closed_loop_transition", "compare_controllers", "discrete_setup"]
 
@@ -75,10 +75,13 @@ class TransitionRun:
 
 
 def discrete_setup(name: str):
-    """The scenario, its PWA model discretized at the control step, and (x bounds, u bounds, move bounds)."""
-    scenario = load_scenario(name)
-    with open_plant(scenario.plant) as plant:
-        model = identify_plant(scenario, plant).model
+    """The scenario, its PWA model discretized at the control step, and (x bounds, u bounds, move bounds).
+
+    The bounds are the plant spec's, not narrowed to the model's domain (as ``inner_controller``
+    narrows them): the paper's transition study runs inputs up to the spec's bounds.
+    """
+    pipeline = Pipeline(name)
+    scenario, model = pipeline.scenario, pipeline.model
     spec = scenario.plant
     bounds = (np.column_stack([spec.x_min, spec.x_max]), np.column_stack([spec.u_min, spec.u_max]), spec.du_max)
     return scenario, model.discretize(scenario.control.sample_time), bounds

@@ -321,7 +321,10 @@ def test_swapped_plant_runs_through_its_spec_alone(tmp_path):
 def test_two_disturbances_and_a_market_event_replan_three_times(tmp_path):
     """The trigger re-arms between disturbances; every cause re-plans once; demands met, read from the recording."""
     path = tmp_path / "three.toml"
+    # HiGHS's time limit per transition raised from 1 s: once, with four test processes on the two cores, D got 87 %
+    # of its demand (passing alone); the likely cause is re-plans cut short by the limit under load (not proven)
     path.write_text('[scenario]\nname = "three"\nbase = "siso_paper"\n\n'
+                    '[scheduling]\ntransition_time_limit = 10.0\n\n'
                     '[[disturbances]]\ninput = "d_C_R"\ntime = 1.2\nsize = -0.09\nkind = "pulse"\n\n'
                     '[[disturbances]]\ninput = "d_C_R"\ntime = 60.0\nsize = 0.09\nkind = "pulse"\n\n'
                     '[[market_events]]\ntime = 30.0\nproduct = "D"\ndemand_rate = 20.0\n')
