@@ -185,6 +185,20 @@ def test_the_linked_cycle_is_the_step_then_the_plant_bit_for_bit(setup):
     assert FastMPC(discrete, *bounds, MPCSettings(backend="piqp")).link(plant, h) is None
 
 
+def test_a_controller_linked_to_two_plants_steps_the_one_called(setup):
+    scenario, discrete, bounds = setup
+    spec, h = scenario.plant, scenario.control.sample_time
+    start, target = (spec.product(p) for p in TRANSITIONS[scenario.name][0])
+    controller = FastMPC(discrete, *bounds, MPCSettings())
+    with open_plant(spec, x0=start.x, u0=start.u) as first, open_plant(spec, x0=start.x, u0=start.u) as second:
+        first_cycle, second_cycle = controller.link(first, h), controller.link(second, h)
+        first_cycle(target.x)
+        assert (first.t, second.t) == (pytest.approx(h), 0.0)
+        assert not np.array_equal(first.x, start.x) and np.array_equal(second.x, start.x)
+        second_cycle(target.x)
+        assert second.t == pytest.approx(h) and not np.array_equal(second.x, start.x)
+
+
 @pytest.mark.hostile
 def test_the_linked_cycle_raises_the_plant_s_own_errors(setup):
     """A non-finite input is refused before the FMU sees it, a failed fmi2DoStep reported with its message."""

@@ -158,6 +158,8 @@ class NativeStep:
         """cycle(x_ref, t) -> code: one step of the linked plant (see :meth:`link`, :class:`LinkedCycle`)."""
         self.u = self._u
         """The output buffer of the input (overwritten by every step)."""
+        self.attached = None
+        """The LinkedCycle whose plant the compiled step steps now (see :meth:`link`)."""
         self._ready: set[int] = set()
         self.info = StepInfo(self._info)
 
@@ -219,8 +221,15 @@ class NativeStep:
         if (link.u.size, link.x.size) != (self._mpc.nu, self._mpc.nx):
             raise SolverInputError(f"link: the plant has {link.u.size} input(s) and {link.x.size} state(s), the "
                                    f"controller {self._mpc.nu} and {self._mpc.nx}")
-        self._lib.fastmpc_link_plant(self._handle, (ctypes.c_void_p * 8)(*link.pointers()), link.time_scale, float(h))
-        return LinkedCycle(self, plant, link, float(h))
+        cycle = LinkedCycle(self, plant, link, float(h))
+        self.attach(cycle)
+        return cycle
+
+    def attach(self, cycle: LinkedCycle) -> None:
+        """Make `cycle`'s plant the one the compiled step steps (one at a time per controller)."""
+        link = cycle.link
+        self._lib.fastmpc_link_plant(self._handle, (ctypes.c_void_p * 8)(*link.pointers()), link.time_scale, cycle.h)
+        self.attached = cycle
 
     def complete_cycle(self, code: int, reference, plant, h: float) -> None:
         """Finish a cycle that returned `code`: hand missing pieces over and cycle again, or raise the plant's error."""
@@ -253,14 +262,16 @@ class LinkedCycle:
     then ``plant.step(u, h)`` do, the plant's checks included, without Python in between: the
     control step on the plant's states and last input, that input checked and written, fmi2DoStep,
     the states read and checked.  A failure raises the plant's own error.  :attr:`x`, :attr:`u`
-    and :attr:`info` are the buffers the next call overwrites.
+    and :attr:`info` are the buffers the next call overwrites.  A controller steps one plant at
+    a time: a cycle whose controller was linked to another plant since attaches its own again.
     """
 
-    __slots__ = ("_native", "_plant", "_link", "_h", "_cycle", "x", "u", "info")
+    __slots__ = ("_native", "_plant", "link", "h", "_cycle", "x", "u", "info")
 
     def __init__(self, native: NativeStep, plant, link, h: float):
-        self._native, self._plant, self._link, self._h = native, plant, link, h
-        self._cycle = native.cycle
+        self._native, self._plant, self._cycle = native, plant, native.cycle
+        self.link, self.h = link, h
+        """The plant's :class:`~plant_models.fmu_plant.PlantLink`, and the sample step in hours."""
         self.x = link.x
         """The plant's states after the last step (its own buffer)."""
         self.u = native.u
@@ -269,8 +280,10 @@ class LinkedCycle:
         """What the last control step did (a StepInfo)."""
 
     def __call__(self, reference) -> None:
-        plant = self._plant
+        plant, native = self._plant, self._native
+        if native.attached is not self:
+            native.attach(self)
         code = self._cycle(reference, plant.t)
         if code:
-            self._native.complete_cycle(code, reference, plant, self._h)
-        plant.t += self._h
+            native.complete_cycle(code, reference, plant, self.h)
+        plant.t += self.h
