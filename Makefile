@@ -15,9 +15,9 @@ run: install
 	$(VENV)/bin/orchestrator inspect runs/siso_paper.rrd
 
 # Two pytest workers, one test file each at a time (a file's module fixtures are built once): 7.5
-# minutes on the 2 cores against 11.6 in one process.
+# minutes on the 2 cores against 11.6 in one process; the 15 slowest tests are listed at the end (what to trim).
 test: install
-	$(PY) -m pytest -q -n 2 --dist loadfile
+	$(PY) -m pytest -q -n 2 --dist loadfile --durations=15
 
 lint: install
 	$(VENV)/bin/ruff check .
