@@ -93,9 +93,10 @@ class Pipeline:
 
     def plan(self, *, check=None, progress=None) -> Schedule:
         """The cycle's plan on :attr:`problem` (checked on the plant with `check`, a PlantCheck)."""
-        from solvers.scheduling import solve_schedule
+        from .planning import plan_cycle
 
         started = time.perf_counter()
-        schedule = solve_schedule(self.problem, self.model, self.milp_settings, progress=progress, realize=check)
+        schedule = plan_cycle(self.scenario, self.model, settings=self.milp_settings, progress=progress, check=check,
+                              problem=self.problem)
         self.timings["first_schedule"] = time.perf_counter() - started
         return schedule

@@ -86,13 +86,14 @@ def plan_cycle_original(scenario: Scenario, model: PWAModel, *, settings: MINLPS
 
 
 def plan_cycle(scenario: Scenario, model: PWAModel, *, settings: MILPSettings | None = None, progress=None,
-               check=None, **overrides) -> Schedule:
+               check=None, problem: SchedulingProblem | None = None, **overrides) -> Schedule:
     """Solve the scenario's integrated problem on `model` (see :func:`solvers.scheduling.solve_schedule`).
 
     `check` (a :class:`~orchestrator.plant_check.PlantCheck`) checks the plan on the plant
-    before it is accepted; None accepts the model's plan.
+    before it is accepted; None accepts the model's plan.  `problem`: the scenario's problem on
+    `model`, already built (default: built here, with `overrides` of :func:`scheduling_problem`).
     """
-    problem = scheduling_problem(scenario, model, **overrides)
+    problem = problem if problem is not None else scheduling_problem(scenario, model, **overrides)
     return solve_schedule(problem, model, settings or milp_settings(scenario), progress=progress, realize=check)
 
 

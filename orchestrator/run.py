@@ -175,7 +175,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     targets = np.array([nominal.x_ss[n] for n in names])
     plant.initialize(x0=nominal.x_ss[last], u0=nominal.u_ss[last])
     loop = InnerLoop(controller, plant, h, nominal.u_ss[last], compiled_cycle=compiled_cycle)
-    x, u = plant.x, nominal.u_ss[last].copy()
+    x, u = loop.x.copy(), loop.u.copy()
     result = RunResult(time_h=np.empty(0), x=np.empty(0), u=np.empty(0), x_ref=np.empty(0))
     economics = {p.name: p for p in problem.products}
     market = sorted(scenario.market_events, key=lambda e: e.time)

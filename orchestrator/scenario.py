@@ -23,9 +23,9 @@ __all__ = ["Scenario", "MarketEvent", "SchedulingConfig", "ProductEconomics", "I
            "SCENARIOS_DIR", "DEFAULT_SCENARIO"]
 
 #: The project's scenarios: ``scenarios/`` of the checkout, or the copy an installed wheel carries.
-SCENARIOS_DIR = next((folder for folder in (Path(__file__).resolve().parent.parent / "scenarios",
-                                            Path(__file__).resolve().parent / "scenarios") if folder.is_dir()),
-                     Path(__file__).resolve().parent / "scenarios")
+_PACKAGE_DIR = Path(__file__).resolve().parent
+SCENARIOS_DIR = next((folder for folder in (_PACKAGE_DIR.parent / "scenarios", _PACKAGE_DIR / "scenarios")
+                      if folder.is_dir()), _PACKAGE_DIR / "scenarios")
 
 #: Limits on the sizes that scale work or memory (each refused with the limit and a suggestion).
 MAX_HORIZON = 200
