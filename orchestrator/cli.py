@@ -662,7 +662,7 @@ def build_parser() -> argparse.ArgumentParser:
     schedule.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
                           help=f"scenario file or name (default: {DEFAULT_SCENARIO})")
     schedule.add_argument("--json", type=Path, help="write the schedule (with x_ref, u_ref on the control grid) as JSON")
-    schedule.add_argument("--time-limit", type=float, default=None, help="solver time limit, s (default: the scenario's time_limit, or minlp_time_limit with --original)")
+    schedule.add_argument("--time-limit", type=float, default=None, help="solver time limit, s (default: the scenario's time_limit, or [scheduling.minlp] time_limit with --original)")
     schedule.add_argument("--gap", type=float, default=None, help="relative MIP gap (default: the scenario's)")
     schedule.add_argument("--original", action="store_true",
                           help="solve the original MINLP on the FMU's nonlinear f (CasADi + Bonmin) instead of the PWA MILP")

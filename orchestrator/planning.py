@@ -11,7 +11,7 @@ import numpy as np
 from plant_models import FmuPlant
 from plant_models.casadi_dynamics import casadi_dynamics
 from solvers.pwa import PWAModel
-from solvers.scheduling import (InputPrice, IntegratedMINLP, MILPSettings, MINLPSettings, ProductData, Schedule,
+from solvers.scheduling import (IntegratedMINLP, MILPSettings, MINLPSettings, ProductData, Schedule,
                                 SchedulingProblem, TransitionGrid, solve_schedule)
 
 from .errors import UserError
@@ -21,31 +21,28 @@ __all__ = ["scheduling_problem", "plant_bounds", "milp_settings", "minlp_setting
            "ReplaySlot", "schedule_table"]
 
 
-def scheduling_problem(scenario: Scenario, model: PWAModel, *, cycle_time: float | None = None,
-                       products: dict | None = None) -> SchedulingProblem:
+def scheduling_problem(scenario: Scenario, model: PWAModel) -> SchedulingProblem:
     """The integrated problem's data: the plant spec's steady states and bounds, the scenario's economics.
 
     State and input bounds are the plant spec's, narrowed to the PWA model's domain (the
-    model is not valid outside it).  `cycle_time` and `products` (economics by name) override
-    the scenario's, for re-planning after a market event.
+    model is not valid outside it).
     """
     config = scenario.scheduling
     if config is None:
         raise UserError(f"{scenario.path}: no [scheduling] table (needed by the outer loop)")
     spec = scenario.plant
-    economics = products or scenario.products
+    economics = scenario.products
     (x_min, x_max), (u_min, u_max) = (bounds.T for bounds in plant_bounds(spec, model)[:2])
-    data = tuple(ProductData(name=p.name, x_ss=p.x, u_ss=p.u, production_rate=economics[p.name].production_rate,
-                             demand_rate=economics[p.name].demand_rate, price=economics[p.name].price,
-                             inventory_cost=economics[p.name].inventory_cost) for p in spec.products)
+    data = tuple(ProductData(name=p.name, x_ss=p.x, u_ss=p.u, **dataclasses.asdict(economics[p.name]))
+                 for p in spec.products)
     return SchedulingProblem(
         products=data, n_slots=config.slots, state_names=tuple(spec.state_names), input_names=tuple(spec.input_names),
         x_min=x_min, x_max=x_max, u_min=u_min, u_max=u_max, du_max=spec.du_max,
         quality_margin=np.array([config.quality_margin[n] for n in spec.state_names]),
         grid=TransitionGrid(scenario.control.sample_time, config.transition_steps, config.max_transition_time),
-        cycle_time=cycle_time if cycle_time is not None else config.cycle_time,
+        cycle_time=config.cycle_time,
         cycle_time_bounds=config.cycle_time_bounds,
-        input_prices={n: InputPrice(c.price, c.label) for n, c in scenario.input_costs.items()},
+        input_prices=dict(scenario.input_costs),
         first_product=config.first_product, production_step=scenario.control.sample_time)
 
 
@@ -65,10 +62,10 @@ def milp_settings(scenario: Scenario, *, time_limit: float | None = None, gap: f
 
 
 def minlp_settings(scenario: Scenario, *, time_limit: float | None = None, gap: float | None = None) -> MINLPSettings:
-    """Bonmin settings for the original MINLP: the scenario's gap, a time limit of its own."""
-    config = scenario.scheduling
-    return MINLPSettings(elements=config.minlp_elements, time_limit=time_limit or config.minlp_time_limit,
-                         mip_gap=config.milp.mip_gap if gap is None else gap).check()
+    """Bonmin settings for the original MINLP (``[scheduling.minlp]``), with command-line overrides."""
+    minlp = scenario.scheduling.minlp
+    return dataclasses.replace(minlp, time_limit=time_limit or minlp.time_limit,
+                               mip_gap=minlp.mip_gap if gap is None else gap).check()
 
 
 def plan_cycle_original(scenario: Scenario, model: PWAModel, *, settings: MINLPSettings | None = None,
@@ -86,14 +83,14 @@ def plan_cycle_original(scenario: Scenario, model: PWAModel, *, settings: MINLPS
 
 
 def plan_cycle(scenario: Scenario, model: PWAModel, *, settings: MILPSettings | None = None, progress=None,
-               check=None, problem: SchedulingProblem | None = None, **overrides) -> Schedule:
+               check=None, problem: SchedulingProblem | None = None) -> Schedule:
     """Solve the scenario's integrated problem on `model` (see :func:`solvers.scheduling.solve_schedule`).
 
     `check` (a :class:`~orchestrator.plant_check.PlantCheck`) checks the plan on the plant
     before it is accepted; None accepts the model's plan.  `problem`: the scenario's problem on
-    `model`, already built (default: built here, with `overrides` of :func:`scheduling_problem`).
+    `model`, already built (default: :func:`scheduling_problem`).
     """
-    problem = problem if problem is not None else scheduling_problem(scenario, model, **overrides)
+    problem = problem if problem is not None else scheduling_problem(scenario, model)
     return solve_schedule(problem, model, settings or milp_settings(scenario), progress=progress, realize=check)
 
 

@@ -15,11 +15,11 @@ from plant_models import PlantSpec, SpecError, builtin_plants, builtin_spec, loa
 from plant_models.tomlcheck import TomlTable, read_toml
 from solvers.mpc import MPCSettings
 from solvers.pwa import IdentificationSettings
-from solvers.scheduling import MILPSettings
+from solvers.scheduling import InputPrice, MILPSettings, MINLPSettings, ProductEconomics
 
 from .errors import UserError
 
-__all__ = ["Scenario", "MarketEvent", "SchedulingConfig", "ProductEconomics", "InputCost", "ControlSettings", "SimulationSettings", "IdentificationConfig", "CampaignStep", "Disturbance", "load_scenario", "resolve_scenario", "scenario_source", "scenario_from_data",
+__all__ = ["Scenario", "MarketEvent", "SchedulingConfig", "ControlSettings", "SimulationSettings", "IdentificationConfig", "CampaignStep", "Disturbance", "load_scenario", "resolve_scenario", "scenario_source", "scenario_from_data",
            "SCENARIOS_DIR", "DEFAULT_SCENARIO"]
 
 #: The project's scenarios: ``scenarios/`` of the checkout, or the copy an installed wheel carries.
@@ -101,10 +101,11 @@ class SchedulingConfig:
     (``encoding``, ``time_limit``, ``mip_gap`` (Bonmin's gap too), ``transition_time_limit``,
     ``workers``, ``threads``, ``refine_transition_ends``, ``transition_cuts``, ...) is a key of
     ``[scheduling]``, read and checked there."""
-    minlp_time_limit: float = 600.0
-    """Bonmin time limit of the original MINLP (``orchestrator schedule --original``), s."""
-    minlp_elements: int = 20
-    """Finite elements per transition in the original MINLP (the paper: 20 steps)."""
+    minlp: MINLPSettings = field(default_factory=MINLPSettings)
+    """The original MINLP (``orchestrator schedule --original``, CasADi + Bonmin): every field of
+    :class:`~solvers.scheduling.MINLPSettings` (``elements``, ``degree``, ``time_limit``,
+    ``mip_gap`` (default: the MILP's), ``node_limit``, ``algorithm``, ``verbose``) is a key of
+    ``[scheduling.minlp]``."""
     plant_check: bool = True
     """Check every plan on the plant before it is accepted: each transition run closed loop with
     the inner controller on the FMU, its time corrected to when the plant is in band to stay,
@@ -113,30 +114,6 @@ class SchedulingConfig:
     """Hours the plant must stay in the band for a checked transition to count as ended."""
     check_rounds: int = 5
     """Most sequencing rounds of the plant check (each re-solves the sequencing MILP once)."""
-
-
-@dataclass(frozen=True)
-class ProductEconomics:
-    """A product's economics (eqs. 10-11, 40; Table 6's inventory)."""
-
-    production_rate: float
-    """G_p, amount per hour of production."""
-    demand_rate: float
-    """d_p, demand per hour of cycle (D_p = d_p T_c)."""
-    price: float
-    """P_p per unit amount."""
-    inventory_cost: float = 0.0
-    """c_p of c_p (G_p - W_p / T_c) Theta_p / 2."""
-
-
-@dataclass(frozen=True)
-class InputCost:
-    """The price of an input flow (eq. 41)."""
-
-    price: float
-    """Cost per unit flow and hour."""
-    label: str = "raw material"
-    """Category it is reported under."""
 
 
 @dataclass(frozen=True)
@@ -218,7 +195,7 @@ class Scenario:
     """Outer-loop settings (None: the scenario has no [scheduling] table)."""
     products: dict[str, ProductEconomics] = field(default_factory=dict)
     """Economics per product ([economics.products.NAME])."""
-    input_costs: dict[str, InputCost] = field(default_factory=dict)
+    input_costs: dict[str, InputPrice] = field(default_factory=dict)
     """Priced inputs ([economics.inputs.NAME])."""
     market_events: tuple[MarketEvent, ...] = ()
     """Price or demand changes during a run ([[market_events]])."""
@@ -339,18 +316,24 @@ def _scheduling(table: TomlTable, plant: PlantSpec) -> SchedulingConfig:
             raise SpecError(f"{table.where}.quality_margin.{state}: not a state of plant {plant.name} ({', '.join(plant.state_names)})")
         if value <= 0:
             raise SpecError(f"{table.where}.quality_margin.{state}: expected a number > 0, got {value:g}")
+    milp = table.settings(MILPSettings)
     config = SchedulingConfig(
         slots=slots, cycle_time=cycle_time, cycle_time_bounds=bounds, first_product=first, quality_margin=margins,
         transition_steps=table.integer("transition_steps", 40, minimum=1, maximum=MAX_TRANSITION_STEPS,
                                        why="the grid is geometric: 40 steps span hours (docs/scheduling.md)"),
         max_transition_time=table.number("max_transition_time", 1.0, positive=True),
-        milp=table.settings(MILPSettings),
-        minlp_time_limit=table.number("minlp_time_limit", 600.0, positive=True),
-        minlp_elements=table.integer("minlp_elements", 20, minimum=1),
+        milp=milp, minlp=_minlp(table.table("minlp"), milp),
         plant_check=table.boolean("plant_check", True), check_dwell=table.number("check_dwell", 0.5, positive=True),
         check_rounds=table.integer("check_rounds", 5, minimum=1))
     table.finish()
     return config
+
+
+def _minlp(table: TomlTable, milp: MILPSettings) -> MINLPSettings:
+    """``[scheduling.minlp]``: Bonmin's gap defaults to the MILP's, so that both stop at the same gap."""
+    minlp = table.settings(MINLPSettings, base=MINLPSettings(mip_gap=milp.mip_gap))
+    table.finish()
+    return minlp
 
 
 def _economics(table: TomlTable, plant: PlantSpec, *, required: bool):
@@ -376,8 +359,8 @@ def _economics(table: TomlTable, plant: PlantSpec, *, required: bool):
         if name not in plant.input_names:
             raise SpecError(f"{inputs_table.where}.{name}: not an input of plant {plant.name} ({', '.join(plant.input_names)})")
         item = inputs_table.table(name)
-        input_costs[name] = InputCost(price=item.number("price", required=True, nonnegative=True),
-                                      label=item.string("label", "raw material"))
+        input_costs[name] = InputPrice(price=item.number("price", required=True, nonnegative=True),
+                                       label=item.string("label", "raw material"))
         item.finish()
     table.finish()
     return products, input_costs

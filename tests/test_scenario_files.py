@@ -59,6 +59,31 @@ def test_every_milp_setting_is_a_key_of_scheduling(tmp_path):
             load_scenario(path)
 
 
+def test_every_minlp_setting_is_a_key_of_scheduling_minlp(tmp_path):
+    """[scheduling.minlp] reads every MINLPSettings field; Bonmin's gap defaults to the MILP's."""
+    import re
+
+    import pytest
+
+    from orchestrator.planning import minlp_settings
+    from plant_models import SpecError
+    from solvers.scheduling import MINLPSettings
+
+    assert load_scenario("mimo_paper").scheduling.minlp == MINLPSettings(mip_gap=0.01)
+    path = tmp_path / "tuned.toml"
+    path.write_text('[scenario]\nbase = "mimo_paper"\n\n[scheduling]\nmip_gap = 0.05\n\n[scheduling.minlp]\n'
+                    'elements = 12\ndegree = 2\nnode_limit = 50\nalgorithm = "B-Hyb"\n')
+    minlp = load_scenario(path).scheduling.minlp
+    assert (minlp.elements, minlp.degree, minlp.node_limit, minlp.algorithm, minlp.mip_gap) == (12, 2, 50, "B-Hyb", 0.05)
+    assert minlp_settings(load_scenario(path), time_limit=9.0, gap=0.02) == MINLPSettings(
+        elements=12, degree=2, node_limit=50, algorithm="B-Hyb", mip_gap=0.02, time_limit=9.0)
+    for line, message in (("degree = 12", "scheduling.minlp.degree: expected 1 to 9 collocation points, got 12"),
+                          ("elemnts = 3", "scheduling.minlp.elemnts: unknown field (did you mean 'elements'?)")):
+        path.write_text(f'[scenario]\nbase = "mimo_paper"\n\n[scheduling.minlp]\n{line}\n')
+        with pytest.raises(SpecError, match=re.escape(message)):
+            load_scenario(path)
+
+
 def test_every_identification_setting_is_a_key_of_identification(tmp_path):
     """[identification] reads every IdentificationSettings field by its type (cells, bounds and reference by name)."""
     import re

@@ -364,8 +364,9 @@ def test_cycle_economics_matches_table_6_arithmetic():
     """With Table 6's own times the economics reproduce its revenue and inventory (docs/scheduling.md)."""
     scenario = load_scenario("mimo_paper")
     spec = scenario.plant
-    data = tuple(ProductData(p.name, p.x, p.u, scenario.products[p.name].production_rate, scenario.products[p.name].demand_rate,
-                             scenario.products[p.name].price, scenario.products[p.name].inventory_cost) for p in spec.products)
+    data = tuple(ProductData(p.name, p.x, p.u, production_rate=scenario.products[p.name].production_rate,
+                             demand_rate=scenario.products[p.name].demand_rate, price=scenario.products[p.name].price,
+                             inventory_cost=scenario.products[p.name].inventory_cost) for p in spec.products)
     problem = SchedulingProblem(products=data, n_slots=3, state_names=tuple(spec.state_names),
                                 input_names=tuple(spec.input_names), x_min=spec.x_min, x_max=spec.x_max, u_min=spec.u_min,
                                 u_max=spec.u_max, du_max=spec.du_max, quality_margin=np.array([0.05, 2.0]),

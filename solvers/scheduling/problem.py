@@ -13,19 +13,13 @@ import numpy as np
 
 from ..errors import SolverInputError
 
-__all__ = ["ProductData", "InputPrice", "TransitionGrid", "SchedulingProblem", "MILPSettings"]
+__all__ = ["ProductEconomics", "ProductData", "InputPrice", "TransitionGrid", "SchedulingProblem", "MILPSettings"]
 
 
-@dataclass(frozen=True)
-class ProductData:
-    """One product p: its steady state and its economics."""
+@dataclass(frozen=True, kw_only=True)
+class ProductEconomics:
+    """A product's economics (eqs. 10-11, 40; Table 6's inventory): what a scenario sets per product."""
 
-    name: str
-    """Product name."""
-    x_ss: np.ndarray
-    """Steady state x_ss,p (eq. 31)."""
-    u_ss: np.ndarray
-    """Steady input u_ss,p (eq. 34)."""
     production_rate: float
     """G_p: amount made per hour of production (eq. 10, W_p = G_p Theta_p)."""
     demand_rate: float
@@ -34,6 +28,18 @@ class ProductData:
     """P_p: price per unit amount (eq. 40)."""
     inventory_cost: float = 0.0
     """c_p of the inventory cost rate c_p (G_p - W_p / T_c) Theta_p / 2 (Table 6); 0: none."""
+
+
+@dataclass(frozen=True)
+class ProductData(ProductEconomics):
+    """One product p: its steady state and its economics (the economics' fields are keywords)."""
+
+    name: str
+    """Product name."""
+    x_ss: np.ndarray
+    """Steady state x_ss,p (eq. 31)."""
+    u_ss: np.ndarray
+    """Steady input u_ss,p (eq. 34)."""
     makeable: bool = True
     """False for the starting point of a re-plan (a measured state, not a product: never produced)."""
 
