@@ -57,18 +57,18 @@ def run() -> dict:
             started = time.perf_counter()
             schedule = solve_schedule(problem, model, milp_settings(scenario), realize=check)
             wall = time.perf_counter() - started
-        gap = float(schedule.solver["mip_gap"])
+        gap = float(schedule.solver.mip_gap)
         target = TARGETS[name]
         entry = {
             "identification_s": identification,
             "plant_check": _check_figures(scenario, model, schedule, wall),
-            "decomposition": {"wall_s": wall, "transitions_s": schedule.solver["transition_time"],
-                              "sequencing_s": schedule.solver["solve_time"], "gap": gap,
-                              "profit": float(schedule.profit), "profit_bound": float(schedule.solver["profit_bound"]),
+            "decomposition": {"wall_s": wall, "transitions_s": schedule.solver.transition_time,
+                              "sequencing_s": schedule.solver.solve_time, "gap": gap,
+                              "profit": float(schedule.profit), "profit_bound": float(schedule.solver.profit_bound),
                               "sequence": schedule.sequence,
                               "transition_times": [s.transition_time for s in schedule.slots],
                               "production_times": [s.production_time for s in schedule.slots],
-                              "sequencing_model_size": schedule.solver["model_size"]},
+                              "sequencing_model_size": schedule.solver.model_size},
             "targets": target,
             "met": {"wall": bool(wall <= target["wall_s"]), "gap": bool(gap <= target["gap"])},
             "full": [_full(problem, model, schedule, encoding, max(wall, 5.0)) for encoding in ("hull", "bigm")],
@@ -83,13 +83,13 @@ def _check_figures(scenario, model, schedule, wall: float) -> dict:
     """What the plant check cost (time, profit) and what the plant then made of the accepted plan."""
     from studies.reproduce import realized_cycle
 
-    check = schedule.solver["plant_check"]
+    check = schedule.solver.plant_check
     realized = realized_cycle(scenario, model, schedule)
     cycle = realized["cycles"][0]
-    return {"check_s": check["check_time_s"], "check_over_planning_without_it": check["check_time_s"] / (wall - check["check_time_s"]),
-            "rounds": check["rounds"], "confirmed": check["confirmed"],
-            "unchecked": {"profit": check["planned_profit"], "gap": check["planned_gap"], "sequence": check["planned_sequence"]},
-            "accepted_over_unchecked_profit": schedule.profit / check["planned_profit"],
+    return {"check_s": check.check_time_s, "check_over_planning_without_it": check.check_time_s / (wall - check.check_time_s),
+            "rounds": check.rounds, "confirmed": check.confirmed,
+            "unchecked": {"profit": check.planned_profit, "gap": check.planned_gap, "sequence": check.planned_sequence},
+            "accepted_over_unchecked_profit": schedule.profit / check.planned_profit,
             "realized_profit": cycle["profit"], "realized_over_planned_profit": cycle["profit"] / schedule.profit,
             "worst_delivery": realized["worst_delivery"],
             "met": {"realized_within_1pc": bool(abs(cycle["profit"] / schedule.profit - 1) <= 0.01),
@@ -141,8 +141,8 @@ def _timed_plan(scenario, model, solve) -> dict:
     return {"wall_s": wall, "profit": float(schedule.profit), "sequence": schedule.sequence,
             "transition_times": [s.transition_time for s in schedule.slots],
             "production_times": [s.production_time for s in schedule.slots],
-            "status": schedule.solver.get("status"), "gap": schedule.solver.get("mip_gap"),
-            "model_size": schedule.solver.get("model_size"),
+            "status": schedule.solver.status, "gap": schedule.solver.mip_gap,
+            "model_size": schedule.solver.model_size,
             "replay_transition_end_excess": [r.transition_end_excess.tolist() for r in replay]}
 
 

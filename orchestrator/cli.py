@@ -209,19 +209,19 @@ def _cmd_identify(args: argparse.Namespace) -> int:
 
 
 def _print_fit_report(scenario, model, report, result) -> None:
-    source = f"read from the cache {result.cache_file}" if result.cached else f"fitted in {report['wall_time_s']:.2f} s"
+    source = f"read from the cache {result.cache_file}" if result.cached else f"fitted in {report.wall_time_s:.2f} s"
     cells = " x ".join(str(c) for c in model.cells_shape)
     print(f"{scenario.name}: PWA of plant {scenario.plant.name} ({source})")
-    print(f"  {model.partition} partition, {cells} cells on {', '.join(report['partitioned'])} "
-          f"({model.n_pieces} pieces, continuity {model.continuity}, max vertex jump {report['continuity_error']:.1e})")
-    if report["ipopt_status"]:
-        kept = "" if report["optimized_breakpoints_accepted"] else " (uniform breakpoints kept: optimizing did not help)"
-        print(f"  IPOPT: {report['ipopt_status']}, {report['ipopt_iterations']} iterations{kept}")
+    print(f"  {model.partition} partition, {cells} cells on {', '.join(report.partitioned)} "
+          f"({model.n_pieces} pieces, continuity {model.continuity}, max vertex jump {report.continuity_error:.1e})")
+    if report.ipopt_status:
+        kept = "" if report.optimized_breakpoints_accepted else " (uniform breakpoints kept: optimizing did not help)"
+        print(f"  IPOPT: {report.ipopt_status}, {report.ipopt_iterations} iterations{kept}")
     print(f"  {'equation':<12} {'pieces':>6} {'RMS error':>11} {'max |error|':>12} {'uniform RMS':>12}")
-    for row in report["equations"]:
+    for row in report.equations:
         uniform = f"{row['uniform_rms']:.4g}" if row["uniform_rms"] is not None else "-"
         print(f"  {row['equation']:<12} {row['pieces']:>6} {row['rms']:>11.4g} {row['max_abs']:>12.4g} {uniform:>12}")
-    stability = report["stability"]
+    stability = report.stability
     print(f"  discrete pieces at h = {stability['sample_time']:g}: max spectral radius "
           f"{stability['max_spectral_radius']:.4f}")
     if stability["unstable_pieces"]:
@@ -229,7 +229,7 @@ def _print_fit_report(scenario, model, report, result) -> None:
               f"{stability['unstable_pieces'][:10]}")
     if stability["pieces_failing_eq54"]:
         print(f"  warning: {len(stability['pieces_failing_eq54'])} piece(s) fail the necessary condition (eq. 54)")
-    for row in report["steady_states"]:
+    for row in report.steady_states:
         print("  " + _steady_state_line(row, scenario.plant.units()))
 
 
@@ -327,7 +327,7 @@ def _cmd_schedule(args: argparse.Namespace) -> int:
                 schedule = pipeline.plan(progress=_progress_printer(), check=check)
         margin = np.array([scenario.scheduling.quality_margin[n] for n in spec.state_names])
         replay = replay_plan(schedule, plant, scenario.control.sample_time, margin)
-    print(f"{scenario.name}: integrated schedule ({schedule.solver['method']}, {schedule.solver['name']})")
+    print(f"{scenario.name}: integrated schedule ({schedule.solver.method}, {schedule.solver.name})")
     print(schedule_table(schedule, replay))
     if not args.original:
         print(plant_check_text(schedule))
@@ -387,7 +387,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     hours = float(result.time_h[-1]) if len(result.time_h) else 0.0
     loop = result.wall_time_s - result.plan_time_s
     print(f"{scenario.name}: {args.cycles} cycle(s) of {nominal.cycle_time:g} h, nominal sequence "
-          f"{'-'.join(nominal.sequence)} (profit {nominal.profit:.2f} $/h, gap {nominal.solver['mip_gap'] * 100:.2f} %)")
+          f"{'-'.join(nominal.sequence)} (profit {nominal.profit:.2f} $/h, gap {nominal.solver.mip_gap * 100:.2f} %)")
     print(plant_check_text(nominal))
     print(f"  identification {identified:.2f} s, first schedule {planned:.2f} s, loop {loop:.2f} s for {len(result.time_h)} "
           f"steps ({hours / max(loop, 1e-9):.0f} simulated h per s), re-planning {result.plan_time_s:.2f} s"
@@ -414,18 +414,18 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def plant_check_text(schedule) -> str:
     """What the plant check did to a plan, in two lines (empty when it was not checked)."""
-    check = schedule.solver.get("plant_check")
+    check = schedule.solver.plant_check
     if check is None:
         return "  plan not checked on the plant (scheduling.plant_check = false)"
-    change = (schedule.profit - check["planned_profit"]) / abs(check["planned_profit"])
-    status = "confirmed" if check["confirmed"] else "NOT confirmed: " + "; ".join(check["still_late"])
-    lines = [f"  plant check: {check['rounds']} round(s), {status}; {check['check_time_s']:.2f} s on the plant "
-             f"of {check['time_s']:.2f} s",
-             f"  model's plan {'-'.join(check['planned_sequence'])}: profit {check['planned_profit']:.2f} $/h, gap "
-             f"{check['planned_gap'] * 100:.2f} %; accepted plan {change:+.2%} against it (gap {schedule.solver['mip_gap'] * 100:.2f} % "
+    change = (schedule.profit - check.planned_profit) / abs(check.planned_profit)
+    status = "confirmed" if check.confirmed else "NOT confirmed: " + "; ".join(check.still_late)
+    lines = [f"  plant check: {check.rounds} round(s), {status}; {check.check_time_s:.2f} s on the plant "
+             f"of {check.time_s:.2f} s",
+             f"  model's plan {'-'.join(check.planned_sequence)}: profit {check.planned_profit:.2f} $/h, gap "
+             f"{check.planned_gap * 100:.2f} %; accepted plan {change:+.2%} against it (gap {schedule.solver.mip_gap * 100:.2f} % "
              "over the checked transitions)"]
-    if check["not_completed"]:
-        lines.append("  not completed on the plant: " + "; ".join(check["not_completed"]))
+    if check.not_completed:
+        lines.append("  not completed on the plant: " + "; ".join(check.not_completed))
     return "\n".join(lines)
 
 

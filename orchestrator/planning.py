@@ -136,27 +136,27 @@ def replay_plan(schedule: Schedule, plant: FmuPlant, h: float, margin: np.ndarra
 def schedule_table(schedule: Schedule, replay: list[ReplaySlot] | None = None) -> str:
     """The schedule in the form of the paper's Tables 3 and 6."""
     solver = schedule.solver
-    size = solver.get("model_size", {})
+    size = solver.model_size
     econ = schedule.economics
     lines = [
         f"sequence            {'-'.join(schedule.sequence)}",
         f"cycle time (h)      {schedule.cycle_time:.3f}" + (f"   (idle {schedule.idle_time:.3f})" if schedule.idle_time > 1e-6 else ""),
         "transition times    " + ", ".join(f"{s.transition_time:.3f}" for s in schedule.slots),
         "production times    " + ", ".join(f"{s.production_time:.3f}" for s in schedule.slots),
-        f"revenue ($/h)       {econ['revenue']:.2f}",
+        f"revenue ($/h)       {econ.revenue:.2f}",
     ]
-    for label, value in econ["costs"].items():
+    for label, value in econ.costs.items():
         lines.append(f"{label + ' ($/h)':<20}{value:.2f}")
-    if econ.get("inventory"):
-        lines.append(f"{'inventory ($/h)':<20}{econ['inventory']:.2f}")
+    if econ.inventory:
+        lines.append(f"{'inventory ($/h)':<20}{econ.inventory:.2f}")
     lines += [
-        f"profit ($/h)        {econ['profit']:.2f}",
-        (f"gap                 {solver['mip_gap'] * 100:.2f} % (bound {solver.get('profit_bound', float('nan')):.2f} $/h)"
-         if solver.get("mip_gap") is not None else "gap                 none certified (a local optimum of a nonconvex MINLP)")
-        + ("   [time limit: best schedule found]" if solver.get("time_limited") else ""),
-        f"solve time (s)      {solver.get('wall_time', solver.get('solve_time', 0.0)):.2f}"
-        + (f" (transitions {solver.get('transition_time', 0.0):.2f}, sequencing {solver.get('solve_time', 0.0):.3f})"
-           if "transition_time" in solver else ""),
+        f"profit ($/h)        {econ.profit:.2f}",
+        (f"gap                 {solver.mip_gap * 100:.2f} % (bound {solver.profit_bound or float('nan'):.2f} $/h)"
+         if solver.mip_gap is not None else "gap                 none certified (a local optimum of a nonconvex MINLP)")
+        + ("   [time limit: best schedule found]" if solver.time_limited else ""),
+        f"solve time (s)      {solver.wall_time:.2f}"
+        + (f" (transitions {solver.transition_time:.2f}, sequencing {solver.solve_time:.3f})"
+           if solver.transition_time is not None else ""),
         f"model size          {size.get('variables', 0)} variables ({size.get('binaries', 0)} binary), "
         f"{size.get('constraints', 0)} constraints",
     ]

@@ -129,8 +129,8 @@ def schedule_markdown(schedule: Schedule, title: str) -> str:
         rows.append(f"| {s + 1} | {slot.product} | {slot.start:.3f} | {slot.transition_time:.3f} | "
                     f"{slot.production_time:.3f} | {slot.amount:.4g} |")
     econ = schedule.economics
-    return (f"## {title}\n\nsequence {'-'.join(schedule.sequence)}, profit {econ['profit']:.2f} $/h, "
-            f"gap {schedule.solver['mip_gap'] * 100:.2f} %\n\n" + "\n".join(rows))
+    return (f"## {title}\n\nsequence {'-'.join(schedule.sequence)}, profit {econ.profit:.2f} $/h, "
+            f"gap {schedule.solver.mip_gap * 100:.2f} %\n\n" + "\n".join(rows))
 
 
 def realized_lines(realized: dict, plan_profit: float | None = None) -> list[str]:
@@ -207,14 +207,15 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
         spent = time.perf_counter() - begun
         result.plan_time_s += spent
         plan = PlanReference(new, k, h, names)
-        checked = new.solver.get("plant_check")
+        checked = new.solver.plant_check
         result.reschedules.append({"time_h": t, "cause": cause, "sequence": new.sequence, "solve_s": spent,
-                                   "profit": new.profit, "plant_check": checked})
+                                   "profit": new.profit,
+                                   "plant_check": checked.to_dict() if checked is not None else None})
         event(t, "WARN", f"reschedule ({cause}): remaining sequence {'-'.join(new.sequence)}, "
                          f"profit {new.profit:.2f} $/h, solved in {spent:.2f} s")
-        if checked is not None and not checked["confirmed"]:
+        if checked is not None and not checked.confirmed:
             event(t, "WARN", "re-plan not confirmed on the plant after "
-                             f"{checked['rounds']} round(s): {'; '.join(checked['still_late'])}")
+                             f"{checked.rounds} round(s): {'; '.join(checked.still_late)}")
         if recorder is not None:
             recorder.log_schedule(schedule_markdown(new, f"re-plan at {t:.3f} h ({cause})"), time_h=t)
 

@@ -124,14 +124,14 @@ def _schedule_rows(schedule, paper: dict, realized: dict | None = None) -> list[
             row("cycle time (h)", paper.get("cycle_time"), schedule.cycle_time),
             row("total transition time (h)", paper.get("transition_total"), sum(s.transition_time for s in schedule.slots)),
             row("total production time (h)", paper.get("production_total"), sum(s.production_time for s in schedule.slots)),
-            row("revenue ($/h)", paper.get("revenue"), econ["revenue"], "economics: docs/scheduling.md")]
-    for label, value in econ["costs"].items():
+            row("revenue ($/h)", paper.get("revenue"), econ.revenue, "economics: docs/scheduling.md")]
+    for label, value in econ.costs.items():
         rows.append(row(f"{label} ($/h)", paper.get(label), value))
     if "inventory" in paper:
-        rows.append(row("inventory ($/h)", paper.get("inventory"), econ["inventory"]))
-    rows += [row("profit ($/h)", paper.get("profit"), econ["profit"]),
-             row("gap", paper.get("gap"), schedule.solver.get("mip_gap"), "this project's gap is certified"),
-             row("solve time (s)", paper.get("time_s"), schedule.solver["wall_time"], "paper: 1.86 GHz PC; here 2 cores")]
+        rows.append(row("inventory ($/h)", paper.get("inventory"), econ.inventory))
+    rows += [row("profit ($/h)", paper.get("profit"), econ.profit),
+             row("gap", paper.get("gap"), schedule.solver.mip_gap, "this project's gap is certified"),
+             row("solve time (s)", paper.get("time_s"), schedule.solver.wall_time, "paper: 1.86 GHz PC; here 2 cores")]
     if realized is not None:
         cycle = realized["cycles"][0]
         made = {"total production time (h)": sum(p["hours_in_band"] for p in cycle["products"].values()),
@@ -156,14 +156,14 @@ def realized_cycle(scenario, model, schedule) -> dict:
 def _realized_rows(schedule, realized: dict, label: str) -> list[dict]:
     """The plan's profit beside what the plant made of it (and, for a checked MILP, the model's unchecked plan)."""
     rows = []
-    check = schedule.solver.get("plant_check")
+    check = schedule.solver.plant_check
     if check is not None:
-        rows += [row(f"{label}: profit of the model's plan, unchecked ($/h)", None, check["planned_profit"],
-                      f"sequence {'-'.join(check['planned_sequence'])}, certified gap {check['planned_gap']:.2%} "
+        rows += [row(f"{label}: profit of the model's plan, unchecked ($/h)", None, check.planned_profit,
+                      f"sequence {'-'.join(check.planned_sequence)}, certified gap {check.planned_gap:.2%} "
                       "on the PWA model"),
-                 row(f"{label}: plant check ({check['rounds']} round(s)) time (s)", None, check["check_time_s"],
+                 row(f"{label}: plant check ({check.rounds} round(s)) time (s)", None, check.check_time_s,
                       "every transition closed loop on the FMU, then the cycle replayed; "
-                      + ("confirmed" if check["confirmed"] else "NOT confirmed"))]
+                      + ("confirmed" if check.confirmed else "NOT confirmed"))]
     cycle = realized["cycles"][0]
     worst = min(cycle["products"].items(), key=lambda item: item[1]["delivered"])
     rows += [row(f"{label}: profit planned / realized on the FMU ($/h)", None,
@@ -183,7 +183,7 @@ def comparison_rows(milp, minlp, paper_minlp: dict | None, minlp_realized: dict 
     difference = (minlp.profit - milp.profit) / abs(minlp.profit)
     paper_difference = ((PAPER_TABLE3_MINLP["profit"] - PAPER_TABLE3["profit"]) / PAPER_TABLE3_MINLP["profit"]
                         if paper_minlp is not None else None)
-    speed = minlp.solver["wall_time"] / milp.solver["wall_time"]
+    speed = minlp.solver.wall_time / milp.solver.wall_time
     return rows + [
         row("MILP profit below the MINLP's (relative)", paper_difference, difference,
              ("the MILP's long transitions end on its geometric grid (steps of about 2 h near 16 h) and its PWA "
@@ -206,8 +206,8 @@ def _finer_model_rows(minlp, numbers: dict) -> list[dict]:
     return [row("MILP on the finer model: profit ($/h)", None, fine.profit, note),
             row("MILP on the finer model: profit below the MINLP's (relative)", None,
                  (minlp.profit - fine.profit) / abs(minlp.profit), "target: within 1 %"),
-            row("MILP on the finer model: certified gap", None, fine.solver["mip_gap"]),
-            row("MINLP time over the finer MILP's", None, minlp.solver["wall_time"] / fine.solver["wall_time"],
+            row("MILP on the finer model: certified gap", None, fine.solver.mip_gap),
+            row("MINLP time over the finer MILP's", None, minlp.solver.wall_time / fine.solver.wall_time,
                  "target: 10 or more")]
 
 

@@ -62,17 +62,17 @@ def mimo_original(mimo, mimo_progress):
 def test_minlp_reports_progress_while_bonmin_works(mimo_original, mimo_progress):
     assert mimo_progress and all(p["stage"] == "bonmin" for p in mimo_progress)
     times = [p["time"] for p in mimo_progress]
-    assert times == sorted(times) and times[-1] <= mimo_original.solver["wall_time"] + 1.0
+    assert times == sorted(times) and times[-1] <= mimo_original.solver.wall_time + 1.0
 
 
 def test_mimo_minlp_agrees_with_the_milp(mimo, mimo_original):
     scenario, model = mimo
     milp = plan_cycle(scenario, model)
-    assert mimo_original.solver["method"] == "original MINLP"
+    assert mimo_original.solver.method == "original MINLP"
     assert sorted(mimo_original.sequence) == ["A", "B", "C"]
     assert mimo_original.cycle_time == pytest.approx(10.0)
-    demands = mimo_original.economics["demands"]
-    for name, amount in mimo_original.economics["amounts"].items():
+    demands = mimo_original.economics.demands
+    for name, amount in mimo_original.economics.amounts.items():
         assert amount >= demands[name] * (1 - 1e-6)
     # the same data on two models: the MINLP (exact f, free transition times) is no worse, and close
     assert mimo_original.profit == pytest.approx(milp.profit, rel=0.02)

@@ -38,7 +38,11 @@ def test_schedule_mimo_paper_prints_table_6_form_and_writes_json(tmp_path):
     assert sorted(document["sequence"]) == ["A", "B", "C"]
     refs = document["references"]
     assert len(refs["t"]) == 500 and len(refs["x_ref"][0]) == 2 and len(refs["u_ref"][0]) == 2
-    assert document["solver"]["mip_gap"] <= 0.01
+    assert document["solver"]["mip_gap"] <= 0.01 and document["solver"]["method"] == "decomposition"
+    pairs = {(t["source"], t["target"]) for t in document["solver"]["transitions"]}
+    assert pairs == {(a, b) for a in "ABC" for b in "ABC" if a != b}
+    economics = document["economics"]
+    assert economics["per_cycle"]["profit"] == pytest.approx(economics["profit"] * document["cycle_time"])
     assert len(document["replay"]) == 3
 
 

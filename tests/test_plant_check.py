@@ -37,8 +37,8 @@ def test_measured_transitions_replace_the_models(mimo):
         assert result.time_bound == result.transition_time
     # the model's transitions are faster than the plant's somewhere (the issue: B -> A in one step)
     assert any(c["measured_h"] > c["planned_h"] + h / 2 for c in checks.values())
-    report = accepted.solver["plant_check"]
-    assert report["confirmed"] and report["rounds"] >= 1 and report["check_time_s"] > 0
+    report = accepted.solver.plant_check
+    assert report.confirmed and report.rounds >= 1 and report.check_time_s > 0
     for slot in accepted.slots:
         assert slot.transition_time == accepted.transitions[(accepted.slots[accepted.slots.index(slot) - 1].product,
                                                               slot.product)].transition_time
@@ -134,10 +134,10 @@ def test_an_unconfirmed_plan_is_returned_with_what_is_still_late(mimo):
     table = plan_transitions(problem, model, settings)
     unchecked = plan_cycle(scenario, model)
     schedule, final = realizable_schedule(problem, table, settings, _SlowerEveryReplay(0.02), unchecked)
-    report = schedule.solver["plant_check"]
-    assert report["rounds"] == 3 and not report["confirmed"]
-    assert report["still_late"] and " -> " in report["still_late"][0] and "measured" in report["still_late"][0]
-    assert len(report["history"]) == 3 and report["planned_profit"] == unchecked.profit
+    report = schedule.solver.plant_check
+    assert report.rounds == 3 and not report.confirmed
+    assert report.still_late and " -> " in report.still_late[0] and "measured" in report.still_late[0]
+    assert len(report.history) == 3 and report.planned_profit == unchecked.profit
 
 
 def test_the_cycle_replay_finds_the_models_too_fast_transitions(mimo):

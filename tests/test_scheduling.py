@@ -252,13 +252,13 @@ def test_mimo_schedule_is_consistent(mimo, mimo_schedule):
     assert schedule.slots[-1].end <= problem.cycle_time + 1e-6
     econ = schedule.economics
     for q in problem.products:
-        assert econ["amounts"][q.name] >= q.demand_rate * problem.cycle_time - 1e-6
+        assert econ.amounts[q.name] >= q.demand_rate * problem.cycle_time - 1e-6
     # independent arithmetic of the objective (eqs. 39-41 and Table 6's inventory)
-    revenue = sum(q.price * econ["amounts"][q.name] for q in problem.products) / problem.cycle_time
-    assert econ["revenue"] == pytest.approx(revenue)
-    assert econ["profit"] == pytest.approx(econ["revenue"] - sum(econ["costs"].values()) - econ["inventory"])
-    assert schedule.solver["mip_gap"] <= 0.01
-    assert schedule.profit <= schedule.solver["profit_bound"] + 1e-6
+    revenue = sum(q.price * econ.amounts[q.name] for q in problem.products) / problem.cycle_time
+    assert econ.revenue == pytest.approx(revenue)
+    assert econ.profit == pytest.approx(econ.revenue - sum(econ.costs.values()) - econ.inventory)
+    assert schedule.solver.mip_gap <= 0.01
+    assert schedule.profit <= schedule.solver.profit_bound + 1e-6
 
 
 def test_full_milp_agrees_with_the_decomposition(mimo, mimo_schedule):
@@ -282,7 +282,7 @@ def test_full_milp_agrees_with_the_decomposition(mimo, mimo_schedule):
         assert schedule.profit == pytest.approx(profits[encoding], rel=1e-3)
     step_value = time_value(problem) * problem.production_step * problem.n_slots / problem.cycle_time
     for profit in profits.values():
-        assert mimo_schedule.profit - 1e-6 <= profit <= mimo_schedule.solver["profit_bound"] + step_value
+        assert mimo_schedule.profit - 1e-6 <= profit <= mimo_schedule.solver.profit_bound + step_value
     assert full.size()["constraints"] > 0
 
 
@@ -302,7 +302,7 @@ def test_decomposition_bound_holds_on_random_instances(mimo, seed):
     result = full.optimize(full.profit_cost, start=start)
     T = instance.cycle_time
     incumbent, dual = result["objective"] / T, result["bound"] / T
-    assert plan.profit - 1e-6 <= incumbent <= plan.solver["profit_bound"] * (1 + 1e-9)
+    assert plan.profit - 1e-6 <= incumbent <= plan.solver.profit_bound * (1 + 1e-9)
     assert dual >= plan.profit * (1 - 1e-9)
 
 
@@ -311,7 +311,7 @@ def test_free_cycle_time_beats_every_fixed_one(mimo, mimo_transitions):
     products = tuple(dataclasses.replace(q, inventory_cost=0.0) for q in problem.products)
     free = dataclasses.replace(problem, products=products, cycle_time=None, cycle_time_bounds=(2.0, 20.0))
     best = SequencingMILP(free, mimo_transitions, MILPSettings(mip_gap=0.0)).solve()
-    assert best.solver["dinkelbach"], "Dinkelbach iterations ran"
+    assert best.solver.dinkelbach, "Dinkelbach iterations ran"
     for T in (2.0, 5.0, 10.0, 20.0):
         fixed = dataclasses.replace(free, cycle_time=T)
         assert SequencingMILP(fixed, mimo_transitions, MILPSettings(mip_gap=0.0)).solve().profit <= best.profit + 1e-6
@@ -332,7 +332,7 @@ def test_time_limit_returns_the_best_schedule_marked(mimo, mimo_schedule):
     result = full.optimize(full.profit_cost, start=start)
     assert result["status"] == "Time limit reached" and result["gap"] > 0
     schedule = full._schedule(result)
-    assert schedule.solver["time_limited"] and schedule.solver["status"] == "Time limit reached"
+    assert schedule.solver.time_limited and schedule.solver.status == "Time limit reached"
     assert schedule.profit >= mimo_schedule.profit * (1 - 1e-6)
 
 
@@ -375,8 +375,8 @@ def test_cycle_economics_matches_table_6_arithmetic():
     plans = [SlotPlan(name, 0.0, 0.0, theta, 0.0, np.array([0.0, 0.02]), np.zeros((2, 2)), np.zeros((1, 2)), 0)
              for name, theta in (("C", 1.15), ("A", 0.60), ("B", 7.93))]
     econ = cycle_economics(problem, plans, 10.0)
-    assert econ["revenue"] == pytest.approx(29211.73, rel=2e-3)
-    assert econ["inventory"] == pytest.approx(3513.85, rel=2e-3)
+    assert econ.revenue == pytest.approx(29211.73, rel=2e-3)
+    assert econ.inventory == pytest.approx(3513.85, rel=2e-3)
 
 
 def test_start_vector_resamples_a_plan_on_another_grid(mimo):
@@ -477,4 +477,4 @@ def test_decomposition_bound_holds_on_the_siso_case():
     result = full.optimize(full.profit_cost, start=start)
     incumbent = result["objective"] / instance.cycle_time
     # HiGHS repairs the start within its feasibility tolerance (3e-5 of the profit here)
-    assert plan.profit * (1 - 1e-4) <= incumbent <= plan.solver["profit_bound"] * (1 + 1e-9)
+    assert plan.profit * (1 - 1e-4) <= incumbent <= plan.solver.profit_bound * (1 + 1e-9)

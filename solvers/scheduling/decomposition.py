@@ -32,8 +32,9 @@ from ..errors import SolverFailure, SolverInputError
 from ..parallel import process_pool
 from ..pwa.model import PWAModel
 from .linear import INF, LinearModel
-from .milp import HIGHS_VERSION, IntegratedMILP, SchedulingLevel, cycle_economics
+from .milp import IntegratedMILP, SchedulingLevel, cycle_economics
 from .problem import MILPSettings, ProductData, SchedulingProblem, TransitionGrid
+from .report import PairReport, PlantCheckReport
 from .schedule import Schedule, SlotPlan
 from .transitions import TransitionResult, first_entry, heuristic_transition, simulate
 
@@ -301,9 +302,7 @@ class SequencingMILP(SchedulingLevel):
                                   u=planned.u[: max(planned.end_index, 1)], end_index=planned.end_index,
                                   transition_use=planned.input_use))
             start += planned.transition_time + production
-        solver = {"name": f"HiGHS {HIGHS_VERSION}", "status": result["status"], "mip_gap": result["gap"],
-                  "objective": result["objective"], "bound": result["bound"], "nodes": result["nodes"],
-                  "solve_time": result["time"], "model_size": self.size(), "time_limited": result["status"] != "Optimal"}
+        solver = self.report(result, "sequencing MILP")
         return Schedule(products=p.product_names, state_names=list(p.state_names), input_names=list(p.input_names),
                         slots=plans, cycle_time=T, economics=cycle_economics(p, plans, T), solver=solver,
                         x_ss={q.name: q.x_ss for q in p.products}, u_ss={q.name: q.u_ss for q in p.products},
@@ -323,10 +322,10 @@ def solve_schedule(problem: SchedulingProblem, model: PWAModel, settings: MILPSe
     Returns
     -------
     Schedule
-        ``solver["mip_gap"]`` is the certified gap of the integrated problem (bound from the
+        ``solver.mip_gap`` is the certified gap of the integrated problem (bound from the
         relaxed sequencing MILP; with `realize`, over the plant-checked pair table),
-        ``solver["sequencing"]`` the sequencing MILP's own report, ``solver["transitions"]``
-        each pair's status, times and bounds, ``solver["plant_check"]`` what the check did.
+        ``solver.sequencing_gap`` the sequencing MILP's own gap, ``solver.transitions`` each
+        pair's status, times and bounds, ``solver.plant_check`` what the check did.
     """
     settings = (settings or MILPSettings()).check()
     started = time.perf_counter()
@@ -338,15 +337,12 @@ def solve_schedule(problem: SchedulingProblem, model: PWAModel, settings: MILPSe
     schedule, transitions = _sequenced(problem, transitions, settings, realize, progress)
     names = problem.product_names
     schedule.transitions = {(names[a], names[b]): result for (a, b), result in transitions.items()}
-    schedule.solver.update({
-        "method": "decomposition",
-        "transition_time": transition_time,
-        "wall_time": time.perf_counter() - started,
-        "time_value": time_value(problem),
-        "transitions": [{"from": problem.products[t.prev].name, "to": problem.products[t.nxt].name, "status": t.status,
-                         "theta": t.transition_time, "theta_bound": t.time_bound, "input_cost": t.input_cost,
-                         "solve_time": t.solve_time, "plant_check": t.check} for t in transitions.values()],
-    })
+    report = schedule.solver
+    report.method, report.transition_time, report.time_value = "decomposition", transition_time, time_value(problem)
+    report.wall_time = time.perf_counter() - started
+    report.transitions = [PairReport(source=names[t.prev], target=names[t.nxt], status=t.status, theta=t.transition_time,
+                                     theta_bound=t.time_bound, input_cost=t.input_cost, solve_time=t.solve_time,
+                                     plant_check=t.check) for t in transitions.values()]
     return schedule
 
 
@@ -362,7 +358,8 @@ def sequence_schedule(problem: SchedulingProblem, transitions: dict, settings: M
     schedule = SequencingMILP(problem, transitions, settings).solve(progress=progress)
     upper = SequencingMILP(problem, transitions, settings, relaxation=True).profit_bound()
     gap = max(0.0, upper - schedule.profit) / max(abs(schedule.profit), 1e-9)
-    schedule.solver.update({"sequencing_gap": schedule.solver["mip_gap"], "mip_gap": gap, "profit_bound": upper})
+    report = schedule.solver
+    report.sequencing_gap, report.mip_gap, report.profit_bound = report.mip_gap, gap, upper
     return schedule
 
 
@@ -403,7 +400,7 @@ def realizable_schedule(problem: SchedulingProblem, transitions: dict, settings:
        (``realize.cycle``); a transition that ends later in the cycle than in the table gets
        the time measured there.  The rounds stop when the replay confirms every time (a fixed
        point) or after ``realize.rounds``; the last plan is returned either way, and
-       ``solver["plant_check"]`` says whether it was confirmed and what is still late.
+       ``solver.plant_check`` says whether it was confirmed and what is still late.
 
     `planned` is the model's (unchecked) plan: its profit, gap and bound are reported beside
     the accepted plan's.  The accepted plan's ``mip_gap`` is certified for the checked table:
@@ -441,14 +438,12 @@ def realizable_schedule(problem: SchedulingProblem, transitions: dict, settings:
         if not late:
             break
         table.update(late)
-    schedule.solver["plant_check"] = {
-        "rounds": len(rounds), "confirmed": not late, "check_time_s": checking,
-        "time_s": time.perf_counter() - started, "planned_profit": planned.profit,
-        "planned_gap": planned.solver["mip_gap"], "planned_bound": planned.solver["profit_bound"],
-        "planned_sequence": planned.sequence, "not_completed": failed, "still_late": rounds[-1]["late"],
-        "history": rounds,
-        "certifies": "profit within mip_gap of the best plan built from the plant-checked transitions "
-                     "(each measured closed loop on the plant); planned_bound bounds every plan on the PWA model"}
+    schedule.solver.plant_check = PlantCheckReport(
+        rounds=len(rounds), confirmed=not late, check_time_s=checking, time_s=time.perf_counter() - started,
+        planned_profit=planned.profit, planned_gap=planned.solver.mip_gap, planned_bound=planned.solver.profit_bound,
+        planned_sequence=planned.sequence, not_completed=failed, still_late=rounds[-1]["late"], history=rounds,
+        certifies="profit within mip_gap of the best plan built from the plant-checked transitions "
+                  "(each measured closed loop on the plant); planned_bound bounds every plan on the PWA model")
     return schedule, table
 
 
@@ -523,8 +518,7 @@ def replan(problem: SchedulingProblem, model: PWAModel, x0, u0, remaining: dict[
             transitions[(a, b)] = plan_transition(sub, model, settings, a, b)
     schedule, _ = _sequenced(sub, transitions, settings, realize, progress)
     schedule.slots = schedule.slots[1:]
-    for name in ("amounts", "demands"):
-        schedule.economics[name].pop(START, None)
+    schedule.economics = schedule.economics.without(START)
     schedule.products = [n for n in schedule.products if n != START]
-    schedule.solver.update({"method": "re-plan", "start_state": x0.tolist()})
+    schedule.solver.method, schedule.solver.start_state = "re-plan", x0.tolist()
     return schedule

@@ -32,6 +32,7 @@ from ..pwa.model import PWAModel
 from ..quiet import native_stdout_silenced
 from .linear import INF, LinearModel
 from .problem import MILPSettings, SchedulingProblem
+from .report import CycleEconomics, SolverReport
 from .schedule import Schedule, SlotPlan
 from .transitions import first_entry, earliest_entry, reachable_boxes, simulate
 
@@ -87,6 +88,13 @@ class SchedulingLevel:
 
     def _schedule(self, result: dict) -> Schedule:
         raise NotImplementedError
+
+    def report(self, result: dict, method: str, **extra) -> SolverReport:
+        """The typed report of a HiGHS `result` (as :meth:`optimize` returns it)."""
+        return SolverReport(name=f"HiGHS {HIGHS_VERSION}", status=result["status"], method=method,
+                            objective=result["objective"], solve_time=result["time"], model_size=self.size(),
+                            time_limited=result["status"] != "Optimal", mip_gap=result["gap"], bound=result["bound"],
+                            nodes=result["nodes"], **extra)
 
     def _assignment_rows(self, P, S):
         lm, p = self.lm, self.problem
@@ -244,7 +252,7 @@ class SchedulingLevel:
         Returns
         -------
         Schedule
-            With ``solver["status"]`` HiGHS's model status (``"Optimal"``, or ``"Time limit
+            With ``solver.status`` HiGHS's model status (``"Optimal"``, or ``"Time limit
             reached"`` for a best-found schedule with its gap).
 
         Raises
@@ -260,8 +268,8 @@ class SchedulingLevel:
         else:
             result = self._checked(self.optimize(self.profit_cost, progress=progress))
         schedule = self._schedule(result)
-        schedule.solver.update({"wall_time": time.perf_counter() - started, "build_time": self.build_time,
-                                "dinkelbach": iterations})
+        schedule.solver.wall_time = time.perf_counter() - started
+        schedule.solver.build_time, schedule.solver.dinkelbach = self.build_time, iterations
         return schedule
 
     def dinkelbach(self, *, progress=None, max_iterations: int = 20, tolerance: float = 1e-6):
@@ -736,17 +744,13 @@ class IntegratedMILP(SchedulingLevel):
                                   grid_times=grid_t.copy(), x=np.clip(v[slot.x], p.x_min, p.x_max),
                                   u=np.clip(v[slot.u], p.u_min, p.u_max), end_index=end_index))
             start += theta + production
-        economics = self._economics(plans, T) if self.pair is None else {}
-        solver = {"name": f"HiGHS {HIGHS_VERSION}",
-                  "status": result["status"], "mip_gap": result["gap"], "objective": result["objective"],
-                  "bound": result["bound"], "nodes": result["nodes"], "solve_time": result["time"],
-                  "encoding": self.settings.encoding, "model_size": self.size(),
-                  "time_limited": result["status"] != "Optimal"}
+        economics = self._economics(plans, T) if self.pair is None else None
+        solver = self.report(result, "integrated MILP", encoding=self.settings.encoding)
         return Schedule(products=p.product_names, state_names=list(p.state_names), input_names=list(p.input_names),
                         slots=plans, cycle_time=T, economics=economics, solver=solver,
                         x_ss={q.name: q.x_ss for q in p.products}, u_ss={q.name: q.u_ss for q in p.products})
 
-    def _economics(self, plans, T) -> dict:
+    def _economics(self, plans, T) -> CycleEconomics:
         return cycle_economics(self.problem, plans, T)
 
 
@@ -777,7 +781,7 @@ def _subscribe_progress(h, progress, every: float = 0.5) -> None:
     h.cbMipInterrupt.subscribe(lambda event: report(event.data_out))
 
 
-def cycle_economics(problem: SchedulingProblem, plans: list[SlotPlan], T: float) -> dict:
+def cycle_economics(problem: SchedulingProblem, plans: list[SlotPlan], T: float) -> CycleEconomics:
     """Revenue, costs by category, inventory and profit per hour of cycle (and per cycle) of a plan.
 
     Transition input costs integrate the planned inputs over the transition (eq. 42), or use
@@ -810,12 +814,6 @@ def cycle_economics(problem: SchedulingProblem, plans: list[SlotPlan], T: float)
         inventory += q.inventory_cost * (q.production_rate - amount / T) * theta / 2
     per_hour = {label: value / T for label, value in costs.items()}
     profit = (revenue - sum(costs.values())) / T - inventory
-    return {
-        "revenue": revenue / T,
-        "costs": per_hour,
-        "inventory": inventory,
-        "profit": profit,
-        "per_cycle": {"revenue": revenue, "costs": costs, "inventory": inventory * T, "profit": profit * T},
-        "amounts": {name: products[name].production_rate * theta for name, theta in produced.items()},
-        "demands": {name: q.demand_rate * T for name, q in products.items()},
-    }
+    return CycleEconomics(revenue=revenue / T, costs=per_hour, inventory=inventory, profit=profit, cycle_time=T,
+                          amounts={name: products[name].production_rate * theta for name, theta in produced.items()},
+                          demands={name: q.demand_rate * T for name, q in products.items()})

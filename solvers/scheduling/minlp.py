@@ -38,6 +38,7 @@ from ..errors import SolverFailure, SolverInputError
 from ..quiet import native_stdout_silenced
 from .milp import cycle_economics
 from .problem import SchedulingProblem
+from .report import SolverReport
 from .schedule import Schedule, SlotPlan
 
 __all__ = ["MINLPSettings", "IntegratedMINLP"]
@@ -350,10 +351,10 @@ class IntegratedMINLP:
                                   amount=production * q.production_rate, grid_times=np.linspace(0.0, theta, E + 1),
                                   x=np.clip(x, p.x_min, p.x_max), u=np.clip(u, p.u_min, p.u_max), end_index=E))
             start += theta + production
-        solver = {"name": f"Bonmin {self.settings.algorithm} (CasADi {ca.__version__})", "status": status,
-                  "objective": -objective * self._objective_scale, "solve_time": wall, "wall_time": wall,
-                  "model_size": self.size(), "time_limited": status == "LIMIT_EXCEEDED",
-                  "method": "original MINLP", "elements": E, "degree": d}
+        solver = SolverReport(name=f"Bonmin {self.settings.algorithm} (CasADi {ca.__version__})", status=status,
+                              method="original MINLP", objective=-objective * self._objective_scale, solve_time=wall,
+                              wall_time=wall, model_size=self.size(), time_limited=status == "LIMIT_EXCEEDED",
+                              elements=E, degree=d)
         return Schedule(products=p.product_names, state_names=list(p.state_names), input_names=list(p.input_names),
                         slots=plans, cycle_time=T, economics=cycle_economics(p, plans, T), solver=solver,
                         x_ss={q.name: q.x_ss for q in p.products}, u_ss={q.name: q.u_ss for q in p.products})

@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .report import CycleEconomics, SolverReport
+
 __all__ = ["SlotPlan", "Schedule", "References", "transition_reference", "rate_limited"]
 
 
@@ -75,10 +77,11 @@ class Schedule:
     """The slots in order; slot 1 starts at t = 0 from the last slot's product (cyclic)."""
     cycle_time: float
     """T_c (h)."""
-    economics: dict
-    """Per hour of cycle: revenue, each cost category, inventory, profit; plus per-cycle totals."""
-    solver: dict
-    """Solver name, status, MIP gap, objective bound, solve time, iterations, model size."""
+    economics: CycleEconomics | None
+    """Per hour of cycle: revenue, each cost category, inventory, profit (None: a pair MILP's
+    one-slot schedule, which has no cycle economics)."""
+    solver: SolverReport
+    """Solver name, status, MIP gap, objective bound, times, model size."""
     x_ss: dict = field(default_factory=dict)
     """Product name -> steady state (for the references' production phases)."""
     u_ss: dict = field(default_factory=dict)
@@ -94,7 +97,7 @@ class Schedule:
     @property
     def profit(self) -> float:
         """Profit per unit time (eq. 39)."""
-        return self.economics["profit"]
+        return self.economics.profit
 
     @property
     def idle_time(self) -> float:
@@ -143,8 +146,8 @@ class Schedule:
                 "transition": {"t": p.grid_times[: p.end_index + 1].tolist(), "x": p.x[: p.end_index + 1].tolist(),
                                "u": p.u[: max(p.end_index, 1)].tolist()},
             } for p in self.slots],
-            "economics": self.economics,
-            "solver": self.solver,
+            "economics": self.economics.to_dict() if self.economics is not None else None,
+            "solver": self.solver.to_dict(),
         }
         if h is not None:
             refs = self.references(h)
