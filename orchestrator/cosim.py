@@ -25,7 +25,7 @@ from plant_models import FmuPlant
 
 from .scenario import Disturbance, Scenario
 
-__all__ = ["TrackResult", "SlotTrack", "InnerLoop", "track_campaign", "apply_disturbances", "pending_steps",
+__all__ = ["TrackResult", "SlotTrack", "InnerLoop", "StepLog", "track_campaign", "apply_disturbances", "pending_steps",
            "deviation_weights", "event_dicts", "BAND_FRACTION"]
 
 BAND_FRACTION = 0.01
@@ -147,6 +147,63 @@ class InnerLoop:
             self.x = self._plant_step(self.u, self.h)
 
 
+class StepLog:
+    """A loop's trajectory, one row per sample step in named columns, handed to the recorder in blocks.
+
+    The rows go to the recorder through `emit` (a slice of rows: the loop turns its columns into
+    :meth:`viz.recording.RunRecorder.log_steps`'s) when a batch of them is waiting (:meth:`advance`),
+    up to the present before every event (:meth:`event`), and at the end (:meth:`send`).  Both
+    ``run`` and ``track`` keep their trajectories in one.
+
+    Parameters
+    ----------
+    n_steps : int
+        Rows (the most steps the loop takes).
+    vectors : dict
+        Name -> width of the vector columns (each a 2-D view), in row order.
+    scalars : sequence of str
+        Names of the scalar columns (each a 1-D view), after the vectors.
+    recorder : viz.recording.RunRecorder or None
+        Where the rows and events go (None: kept here only).
+    emit : callable
+        ``emit(rows)`` hands the rows `rows` (a slice) to the recorder.
+    """
+
+    def __init__(self, n_steps: int, vectors: dict[str, int], scalars, recorder, emit):
+        start = sum(vectors.values())
+        self.rows = np.zeros((n_steps, start + len(scalars)))
+        self.columns = {name: self.rows[:, start + i] for i, name in enumerate(scalars)}
+        start = 0
+        for name, width in vectors.items():
+            self.columns[name] = self.rows[:, start:start + width]
+            start += width
+        self.recorder, self._emit = recorder, emit
+        self.batch = recorder.batch if recorder is not None else n_steps + 1
+        self.events: list[tuple[float, str, str]] = []
+        self.sent = 0
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+    def send(self, upto: int) -> None:
+        """Hand rows up to `upto` (exclusive) to the recorder."""
+        if self.recorder is not None and upto > self.sent:
+            self._emit(slice(self.sent, upto))
+            self.sent = upto
+
+    def advance(self, done: int) -> None:
+        """`done` rows are filled: send them when a batch is waiting."""
+        if done - self.sent >= self.batch:
+            self.send(done)
+
+    def event(self, done: int, t: float, level: str, text: str) -> None:
+        """An event at time `t` (h) after `done` rows: kept, and recorded after those rows."""
+        self.events.append((t, level, text))
+        if self.recorder is not None:
+            self.send(done)
+            self.recorder.log_event(t, text, level)
+
+
 def product_band(scenario: Scenario, x_ss: np.ndarray) -> np.ndarray:
     """Half-width of a product's band: the quality margin, else 1 % of the steady state (0.001 at least)."""
     if scenario.scheduling is not None and scenario.scheduling.quality_margin:
@@ -245,33 +302,23 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
     product_index = np.array([spec.products.index(p) for p in products])
     weight = deviation_weights(spec)
     nx, nu = len(weight), len(u_refs[0])
-    # per step: x(t_k+1), u over the step, in band (1/0), piece, solve time, fallback (1/0), QP fallbacks
-    trajectory = np.zeros((n_steps, nx + nu + 5))
-    X, U = trajectory[:, :nx], trajectory[:, nx:nx + nu]
-    pieces, solve_times = trajectory[:, nx + nu + 1], trajectory[:, nx + nu + 2]
+
+    def emit(rows: slice) -> None:
+        slots, k = slot_of[rows], np.arange(rows.start + 1, rows.stop + 1)
+        recorder.log_steps(k, h * k, X[rows], x_refs[slots], U[rows], u_refs[slots], piece=log["piece"][rows],
+                           slot=slots + 1, product=product_index[slots], solve_time_s=log["solve_time"][rows])
+
+    # per step: x(t_k+1), u over the step, in band (1/0), piece, solve time, fallback (1/0), QP fallbacks (the
+    # order _account writes them in)
+    log = StepLog(n_steps, {"x": nx, "u": nu}, ("in_band", "piece", "solve_time", "fallback", "qp_fallbacks"),
+                  recorder, emit)
+    X, U, trajectory = log["x"], log["u"], log.rows
     result = TrackResult(time_h=np.empty(0), x=np.empty(0), u=np.empty(0), x_ref=np.empty(0), pieces=np.empty(0),
                          solve_time_s=np.empty(0))
     feed_steps = pending_steps(scenario, plant)
     disturbed = bool(scenario.disturbances)
-    sent = 0  # trajectory rows already handed to the recorder
-
-    def send(upto: int) -> None:
-        nonlocal sent
-        if recorder is not None and upto > sent:
-            rows, slots = slice(sent, upto), slot_of[sent:upto]
-            recorder.log_steps(np.arange(sent + 1, upto + 1), h * np.arange(sent + 1, upto + 1), X[rows],
-                               x_refs[slots], U[rows], u_refs[slots], piece=pieces[rows], slot=slots + 1,
-                               product=product_index[slots], solve_time_s=solve_times[rows])
-            sent = upto
-
-    def event(k: int, t: float, level: str, text: str) -> None:
-        result.events.append((t, level, text))
-        if recorder is not None:
-            send(k)
-            recorder.log_event(t, text, level)
-
+    event = log.event
     threshold = scenario.control.threshold
-    batch = recorder.batch if recorder is not None else n_steps + 1
     loop = InnerLoop(controller, plant, h, products[0].u, compiled_cycle=compiled_cycle)
     step = loop.step
     changes = [int(k) for k in np.flatnonzero(np.diff(slot_of)) + 1] + [n_steps]  # steps where a new slot starts
@@ -295,18 +342,18 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
                 event(k + 1, (k + 1) * h, "WARN", f"deviation {reference[3, 2]:.3g} exceeds the threshold "
                                                   f"{threshold:g} while making {products[slot].name}")
             done = k + 1
-            if done - sent >= batch:
-                send(done)
+            log.advance(done)
     except KeyboardInterrupt:
         result.interrupted = True
         event(done, done * h, "ERROR", "interrupted")
     result.wall_time_s = time.perf_counter() - started
-    send(done)
+    log.send(done)
+    result.events = log.events
     result.time_h = h * np.arange(1, done + 1)
     result.x, result.u, result.x_ref = X[:done].copy(), U[:done].copy(), x_refs[slot_of[:done]]
-    result.pieces, result.solve_time_s = pieces[:done].astype(int), solve_times[:done].copy()
-    inside = trajectory[:done, nx + nu] == 1.0
-    result.controller = controller_counts(trajectory[:done, nx + nu + 3], trajectory[:done, nx + nu + 4])
+    result.pieces, result.solve_time_s = log["piece"][:done].astype(int), log["solve_time"][:done].copy()
+    inside = log["in_band"][:done] == 1.0
+    result.controller = controller_counts(log["fallback"][:done], log["qp_fallbacks"][:done])
     result.slots = _slot_records(products, ends, bands, slot_of[:done], inside, h, result.interrupted)
     return result
 

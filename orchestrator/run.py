@@ -26,7 +26,7 @@ from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 from solvers.pwa import PWAModel
 from solvers.scheduling import MILPSettings, PlanEconomics, Schedule, SchedulingProblem, realized_accounting, replan
 
-from .cosim import InnerLoop, apply_disturbances, controller_counts, deviation_weights, event_dicts, pending_steps
+from .cosim import InnerLoop, StepLog, apply_disturbances, controller_counts, deviation_weights, event_dicts, pending_steps
 from .errors import one_line
 from .planning import plant_bounds
 from .reference import PlanReference
@@ -149,6 +149,29 @@ def realized_lines(realized: dict, plan_profit: float | None = None) -> list[str
     return lines
 
 
+RUN_COLUMNS = ("x", "u", "x_ref", "u_ref", "on_spec", "planned", "piece", "solve_time", "fallback", "qp_fallbacks",
+               "product", "producing", "cycle", "slot")
+"""The run's step log: x(t_k+1), u over the step, x_ref and u_ref at t_k+1, the cycle's cumulative on-spec and
+planned amounts per product; then the piece, solve time, fallback, QP fallbacks, the slot's product, whether the
+plan calls the step production, the cycle and the slot (1-based)."""
+
+
+def _run_log(n_steps, nx, nu, P, recorder, h, targets, margin) -> StepLog:
+    """The run's :class:`~orchestrator.cosim.StepLog` (columns `RUN_COLUMNS`), sent to `recorder` with the bands."""
+    def emit(rows: slice) -> None:
+        k = np.arange(rows.start + 1, rows.stop + 1)
+        product = log["product"][rows].astype(int)
+        recorder.log_steps(k, h * k, log["x"][rows], log["x_ref"][rows], log["u"][rows], log["u_ref"][rows],
+                           piece=log["piece"][rows], slot=log["slot"][rows], product=product,
+                           solve_time_s=log["solve_time"][rows], producing=log["producing"][rows],
+                           cycle=log["cycle"][rows], band=(targets[product] - margin, targets[product] + margin),
+                           amounts=np.stack([log["on_spec"][rows], log["planned"][rows]], axis=1))
+
+    widths = {"x": nx, "u": nu, "x_ref": nx, "u_ref": nu, "on_spec": P, "planned": P}
+    log = StepLog(n_steps, widths, RUN_COLUMNS[len(widths):], recorder, emit)
+    return log
+
+
 def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller, nominal: Schedule,
                problem: SchedulingProblem, settings: MILPSettings, *, cycles: int = 1, recorder=None,
                progress=None, known_transitions: dict | None = None, check=None,
@@ -180,14 +203,14 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     economics = {p.name: p for p in problem.products}
     market = sorted(scenario.market_events, key=lambda e: e.time)
     feed_steps = pending_steps(scenario, plant)
-    xs, us, refs, labels, fallbacks = [], [], [], [], []
     amounts = np.zeros((2, len(names)))  # on-spec and planned amounts per product so far in the cycle
+    log = _run_log(cycles * steps_per_cycle, len(x), len(u), len(names), recorder, h, targets, margin)
+    X, U, XR, UR, ON, PL, piece, solve_time, fallback, qp_fallbacks, product_of, producing_of, cycle_of, slot_of = (
+        log[name] for name in RUN_COLUMNS)
     started = time.perf_counter()
 
     def event(t, level, text):
-        result.events.append((t, level, text))
-        if recorder is not None:
-            recorder.log_event(t, text, level)
+        log.event(k, t, level, text)
 
     def replace_plan(k, cause, t, cycle_end):
         nonlocal plan, problem
@@ -249,31 +272,24 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                 apply_disturbances(plant, scenario.disturbances, feed_steps, t, h, k, event)
                 j, window = plan.at(k, horizon)
                 loop.step(window, plan.u_ref[j])
-                x, u, info = loop.x.copy(), loop.u.copy(), loop.info
-                fallbacks.append((info.fallback is not None, info.qp_fallbacks))
+                X[k], U[k] = loop.x, loop.u
+                x, u, info = X[k], U[k], loop.info.values
+                piece[k], solve_time[k], fallback[k], qp_fallbacks[k] = info[0], info[2], info[6], info[12]
                 # the step [t, t + h) belongs to the plan's slot at t; it is on spec when x(t + h) is in that band
                 p_index, producing = int(plan.product_index[j]), bool(plan.producing[j])
-                product = names[p_index]
-                on_spec = bool(np.all(np.abs(x - targets[p_index]) <= margin * (1 + 1e-9)))
-                rate = economics[product].production_rate * h
-                if on_spec:
+                rate = economics[names[p_index]].production_rate * h
+                if np.all(np.abs(x - targets[p_index]) <= margin * (1 + 1e-9)):
                     amounts[0, p_index] += rate
                 if producing:
                     amounts[1, p_index] += rate
-                k += 1
-                j_next = min(k - plan.first, plan.length - 1)
-                x_ref = plan.x_ref[j_next]
-                deviation = float(np.max(np.abs(x - x_ref) * weights))
+                ON[k], PL[k] = amounts
+                product_of[k], producing_of[k], cycle_of[k], slot_of[k] = p_index, producing, cycle, plan.slot[j] + 1
+                j_next = min(k + 1 - plan.first, plan.length - 1)
+                XR[k], UR[k] = plan.x_ref[j_next], plan.u_ref[j_next]
+                deviation = float(np.max(np.abs(x - XR[k]) * weights))
                 result.max_deviation = max(result.max_deviation, deviation)
-                xs.append(x)
-                us.append(u)
-                refs.append(x_ref)
-                labels.append((p_index, producing, cycle))
-                if recorder is not None:
-                    recorder.log_step(k, k * h, x, x_ref, u, plan.u_ref[j_next], piece=info.piece,
-                                      slot=int(plan.slot[j]) + 1, product=p_index, solve_time_s=info.solve_time_s,
-                                      producing=producing, cycle=cycle,
-                                      band=(targets[p_index] - margin, targets[p_index] + margin), amounts=amounts)
+                k += 1
+                log.advance(k)
                 if deviation > threshold and armed:
                     armed = False
                     event(k * h, "WARN", f"deviation {deviation:.3g} exceeds the threshold {threshold:g}")
@@ -290,12 +306,14 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
         result.error = one_line(error)
         event(k * h, "ERROR", f"run stopped: {result.error}")
     result.wall_time_s = time.perf_counter() - started
-    result.controller = controller_counts(*np.array(fallbacks, dtype=float).reshape(-1, 2).T)
-    n = len(xs)
+    n = k
+    log.send(n)
+    result.events = log.events
+    result.controller = controller_counts(fallback[:n], qp_fallbacks[:n])
     result.time_h = h * np.arange(1, n + 1)
-    result.x, result.u, result.x_ref = (np.array(v).reshape(n, -1) for v in (xs, us, refs))
-    columns = np.array(labels, dtype=int).reshape(n, 3)
-    result.product, result.producing, result.cycle = columns[:, 0], columns[:, 1].astype(bool), columns[:, 2]
+    result.x, result.u, result.x_ref = X[:n].copy(), U[:n].copy(), XR[:n].copy()
+    result.product, result.producing = product_of[:n].astype(int), producing_of[:n].astype(bool)
+    result.cycle = cycle_of[:n].astype(int)
     result.economics = PlanEconomics.from_problem(problem, T)
     result.realized = realized_accounting(result.economics, h, result.x, result.u, result.product, result.producing,
                                           result.cycle)

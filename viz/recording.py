@@ -219,45 +219,50 @@ class RunRecorder:
     def log_step(self, step: int, time_h: float, x, x_ref, u, u_ref, *, piece: int, slot: int = 0,
                  product: int = 0, solve_time_s: float = 0.0, producing: bool = False, cycle: int = 0,
                  band=None, amounts=None) -> None:
-        """Buffer one control step (sent in batches).
+        """Buffer one control step: :meth:`log_steps` with one row.
 
         With the plan's economics: `band` is (low, high) per state, `amounts` the cumulative
         (on-spec, planned) amount per product, shape (2, P).
         """
-        i = self._count
-        row = self._buffer[i]
-        columns = self._columns
-        x_part, x_ref_part, u_part, u_ref_part, base = self._row_parts
-        row[x_part] = x
-        row[x_ref_part] = x_ref
-        row[u_part] = u
-        row[u_ref_part] = u_ref
-        row[base] = piece
-        row[base + 1] = slot
-        row[base + 2] = product
-        row[base + 3] = solve_time_s * 1e6
+        plan = {}
         if self._plan:
-            row[base + 4:base + 6] = (producing, cycle)
-            row[columns["band_low"]], row[columns["band_high"]] = band
-            row[columns["on_spec"]], row[columns["planned"]] = amounts
-        self._steps[i] = step
-        self._times[i] = time_h
-        self._last_time = time_h
-        self._count = i + 1
-        if self._count == self.batch:
-            self.flush()
+            low, high = band
+            plan = {"producing": [producing], "cycle": [cycle], "band": (np.atleast_2d(low), np.atleast_2d(high)),
+                    "amounts": np.asarray(amounts, float)[None]}
+        self.log_steps(np.array([step]), np.array([time_h], float), np.atleast_2d(x), np.atleast_2d(x_ref),
+                       np.atleast_2d(u), np.atleast_2d(u_ref), piece=[piece], slot=[slot], product=[product],
+                       solve_time_s=[solve_time_s], **plan)
 
-    def log_steps(self, steps, time_h, x, x_ref, u, u_ref, *, piece, slot, product, solve_time_s) -> None:
-        """Buffer a block of control steps: what :meth:`log_step` takes, one row (or entry) per step.
+    def log_steps(self, steps, time_h, x, x_ref, u, u_ref, *, piece, slot, product, solve_time_s,
+                  producing=None, cycle=None, band=None, amounts=None) -> None:
+        """Buffer a block of control steps, one row (or entry) per step (sent in batches).
 
-        For recordings without the plan's economics (``track``); sent in batches as the steps
-        of :meth:`log_step` are.
+        Parameters
+        ----------
+        steps, time_h : array_like
+            Step numbers and times (h), shape (n,).
+        x, x_ref, u, u_ref : array_like
+            States, their references, inputs and theirs, shape (n, n_x) or (n, n_u).
+        piece, slot, product, solve_time_s : array_like
+            Per step: the PWA piece, the schedule's slot (1-based), the product index, the
+            controller's solve time (s).
+        producing, cycle, band, amounts : array_like, optional
+            With the plan's economics (required then): whether the plan calls the step
+            production, the cycle, the band (low, high), each (n, n_x), and the cumulative
+            (on-spec, planned) amounts per product, shape (n, 2, P).
         """
-        if self._plan:
-            raise ValueError("log_steps: a recording with the plan's economics takes its steps with log_step")
         x_part, x_ref_part, u_part, u_ref_part, base = self._row_parts
-        columns = ((x_part, x), (x_ref_part, x_ref), (u_part, u), (u_ref_part, u_ref), (base, piece),
-                   (base + 1, slot), (base + 2, product), (base + 3, np.asarray(solve_time_s) * 1e6))
+        columns = [(x_part, x), (x_ref_part, x_ref), (u_part, u), (u_ref_part, u_ref), (base, piece),
+                   (base + 1, slot), (base + 2, product), (base + 3, np.asarray(solve_time_s, float) * 1e6)]
+        if self._plan:
+            if amounts is None or band is None or producing is None or cycle is None:
+                raise ValueError("log_steps: a recording with the plan's economics needs producing, cycle, band "
+                                 "and amounts")
+            amounts = np.asarray(amounts, float)
+            columns += [(base + 4, producing), (base + 5, cycle), (self._columns["band_low"], band[0]),
+                        (self._columns["band_high"], band[1]), (self._columns["on_spec"], amounts[:, 0]),
+                        (self._columns["planned"], amounts[:, 1])]
+        columns = [(column, np.asarray(values)) for column, values in columns]
         done, total = 0, len(steps)
         while done < total:
             i = self._count
