@@ -22,11 +22,8 @@ import numpy as np
 
 from orchestrator import load_scenario
 from orchestrator.cosim import track_campaign
-from orchestrator.identification import identify_plant
 from orchestrator.pipeline import Pipeline
-from orchestrator.run import inner_controller, run_cycles
 from orchestrator.scenario import CampaignStep
-from plant_models import open_plant
 from viz.recording import RunRecorder
 
 # Table 3 (PWA column): transition + production hours per slot, sequence D-E-A-B-C
@@ -34,11 +31,11 @@ CAMPAIGN = (("D", 0.600 + 0.198), ("E", 1.000 + 0.880), ("A", 52.200 + 44.282), 
             ("C", 0.600 + 2.511))
 
 
-def _loop(scenario, model, recorder_path=None, compiled_cycle=True):
-    spec = scenario.plant
+def _loop(pipeline, recorder_path=None, compiled_cycle=True):
+    scenario, spec = pipeline.scenario, pipeline.scenario.plant
     first = spec.product(scenario.campaign[0].product)
-    with open_plant(spec, x0=first.x, u0=first.u) as plant:
-        controller = inner_controller("fast", scenario, model)
+    with pipeline.open_plant(x0=first.x, u0=first.u) as plant:
+        controller = pipeline.controller("fast")
         if recorder_path is None:
             result = track_campaign(scenario, plant, controller, compiled_cycle=compiled_cycle)
         else:
@@ -47,16 +44,18 @@ def _loop(scenario, model, recorder_path=None, compiled_cycle=True):
     return result
 
 
-def _parts(scenario, model, result) -> tuple[float, float]:
+def _parts(pipeline, result) -> tuple[float, float]:
     """Seconds of the plant alone on the loop's inputs, and of the controller alone on its states."""
+    scenario = pipeline.scenario
     spec, h = scenario.plant, scenario.control.sample_time
     first = spec.product(scenario.campaign[0].product)
-    with open_plant(spec, x0=first.x, u0=first.u) as plant:
+    with pipeline.open_plant(x0=first.x, u0=first.u) as plant:
         started = time.perf_counter()
         for u in result.u:
             plant.step(u, h)
         plant_s = time.perf_counter() - started
-    controller = inner_controller("fast", scenario, model)
+    controller = pipeline.controller("fast")
+    controller.reset()
     states, inputs = np.vstack([first.x, result.x[:-1]]), np.vstack([first.u, result.u[:-1]])
     started = time.perf_counter()
     for x, u_prev, x_ref in zip(states, inputs, result.x_ref):
@@ -67,24 +66,23 @@ def _parts(scenario, model, result) -> tuple[float, float]:
 def run() -> dict:
     scenario = load_scenario("siso_paper")
     scenario = dataclasses.replace(scenario, campaign=tuple(CampaignStep(p, h) for p, h in CAMPAIGN))
-    started = time.perf_counter()
-    with open_plant(scenario.plant) as plant:
-        model = identify_plant(scenario, plant).model
-    identification = time.perf_counter() - started
-    _loop(scenario, model)  # warm-up: compiled kernels, solver set-ups, imports
+    pipeline = Pipeline(scenario)
+    pipeline.identify()
+    identification = pipeline.timings["identification"]
+    _loop(pipeline)  # warm-up: compiled kernels, solver set-ups, imports
     recorded_s, plain_s, unlinked_s, plant_s, controller_s, setup_s = [], [], [], [], [], []
     with tempfile.TemporaryDirectory() as folder:
         for round_ in range(ROUNDS):
             started = time.perf_counter()
-            recorded = _loop(scenario, model, Path(folder) / f"cycle{round_}.rrd")
+            recorded = _loop(pipeline, Path(folder) / f"cycle{round_}.rrd")
             setup_s.append(time.perf_counter() - started - recorded.wall_time_s)
             recorded_s.append(recorded.wall_time_s)
-            plain_s.append(_loop(scenario, model).wall_time_s)
-            unlinked = _loop(scenario, model, Path(folder) / f"unlinked{round_}.rrd", compiled_cycle=False)
+            plain_s.append(_loop(pipeline).wall_time_s)
+            unlinked = _loop(pipeline, Path(folder) / f"unlinked{round_}.rrd", compiled_cycle=False)
             unlinked_s.append(unlinked.wall_time_s)
             if not np.array_equal(unlinked.x, recorded.x):
                 raise AssertionError("the compiled cycle's states differ from the two calls'")
-            plant_alone, controller_alone = _parts(scenario, model, recorded)
+            plant_alone, controller_alone = _parts(pipeline, recorded)
             plant_s.append(plant_alone)
             controller_s.append(controller_alone)
         size = (Path(folder) / "cycle0.rrd").stat().st_size
@@ -116,15 +114,14 @@ def run() -> dict:
 ROUNDS = 5
 
 
-def _two_loop(scenario, model, nominal, problem, settings, recorder_path=None):
-    spec = scenario.plant
-    with open_plant(spec) as plant:
-        controller = inner_controller("fast", scenario, model)
+def _two_loop(pipeline, nominal, recorder_path=None):
+    spec = pipeline.scenario.plant
+    with pipeline.open_plant() as plant:
         if recorder_path is None:
-            return run_cycles(scenario, plant, model, controller, nominal, problem, settings)
+            return pipeline.run(plant, nominal)
         with RunRecorder(recorder_path, state_names=spec.state_names, input_names=spec.input_names,
                          product_names=[p.name for p in spec.products]) as recorder:
-            return run_cycles(scenario, plant, model, controller, nominal, problem, settings, recorder=recorder)
+            return pipeline.run(plant, nominal, recorder=recorder)
 
 
 def run_two_loops() -> dict:
@@ -134,17 +131,15 @@ def run_two_loops() -> dict:
     the recording on and off in the same run (logging overhead as a ratio).
     """
     pipeline = Pipeline("siso_paper")
-    scenario, model = pipeline.scenario, pipeline.model
     nominal = pipeline.plan()
     identification, first_schedule = pipeline.timings["identification"], pipeline.timings["first_schedule"]
-    problem, settings = pipeline.problem, pipeline.milp_settings
-    _two_loop(scenario, model, nominal, problem, settings)  # warm-up
+    _two_loop(pipeline, nominal)  # warm-up
     with_recording, without = [], []
     with tempfile.TemporaryDirectory() as folder:
         for round_ in range(ROUNDS):  # alternate, then take medians: single runs differ by +-15 % here
-            recorded = _two_loop(scenario, model, nominal, problem, settings, Path(folder) / f"cycle{round_}.rrd")
+            recorded = _two_loop(pipeline, nominal, Path(folder) / f"cycle{round_}.rrd")
             with_recording.append(recorded.wall_time_s - recorded.plan_time_s)
-            plain = _two_loop(scenario, model, nominal, problem, settings)
+            plain = _two_loop(pipeline, nominal)
             without.append(plain.wall_time_s - plain.plan_time_s)
         size = (Path(folder) / "cycle0.rrd").stat().st_size
     hours = float(recorded.time_h[-1])

@@ -162,8 +162,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         if path:
             check_writable(path)  # fail before the run, not after it
     started = time.perf_counter()
-    with open_plant(spec, x0=None if product is None else product.x,
-                    u0=None if product is None else product.u) as plant:
+    from .pipeline import Pipeline
+
+    with Pipeline(scenario).open_plant(x0=None if product is None else product.x,
+                                       u0=None if product is None else product.u) as plant:
         trajectory = simulate_open_loop(plant, t_end=args.t_end, step=step, constants=constants, schedule=schedule)
     wall = time.perf_counter() - started
     if args.csv:
@@ -184,15 +186,17 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_identify(args: argparse.Namespace) -> int:
-    from .identification import fit_report, identify_plant
+    from .identification import fit_report
+    from .pipeline import Pipeline
 
     scenario = load_scenario(args.scenario)
     for path in (args.json, args.plot):
         if path:
             check_writable(path)
-    with open_plant(scenario.plant) as plant:
-        result = identify_plant(scenario, plant, cache_dir=args.cache_dir, use_cache=not args.no_cache)
-        model = result.model
+    pipeline = Pipeline(scenario, cache_dir=args.cache_dir, use_cache=not args.no_cache)
+    with pipeline.open_plant() as plant:
+        model = pipeline.identify(plant)
+        result = pipeline.identification
         margin = scenario.scheduling.quality_margin if scenario.scheduling else None
         report = fit_report(model, scenario.control.sample_time, scenario.plant.products, margin)
         if args.plot:
@@ -209,19 +213,19 @@ def _cmd_identify(args: argparse.Namespace) -> int:
 
 
 def _print_fit_report(scenario, model, report, result) -> None:
-    source = f"read from the cache {result.cache_file}" if result.cached else f"fitted in {report.wall_time_s:.2f} s"
+    source = f"read from the cache {result.cache_file}" if result.cached else f"fitted in {report['wall_time_s']:.2f} s"
     cells = " x ".join(str(c) for c in model.cells_shape)
     print(f"{scenario.name}: PWA of plant {scenario.plant.name} ({source})")
-    print(f"  {model.partition} partition, {cells} cells on {', '.join(report.partitioned)} "
-          f"({model.n_pieces} pieces, continuity {model.continuity}, max vertex jump {report.continuity_error:.1e})")
-    if report.ipopt_status:
-        kept = "" if report.optimized_breakpoints_accepted else " (uniform breakpoints kept: optimizing did not help)"
-        print(f"  IPOPT: {report.ipopt_status}, {report.ipopt_iterations} iterations{kept}")
+    print(f"  {model.partition} partition, {cells} cells on {', '.join(report['partitioned'])} "
+          f"({model.n_pieces} pieces, continuity {model.continuity}, max vertex jump {report['continuity_error']:.1e})")
+    if report["ipopt_status"]:
+        kept = "" if report["optimized_breakpoints_accepted"] else " (uniform breakpoints kept: optimizing did not help)"
+        print(f"  IPOPT: {report['ipopt_status']}, {report['ipopt_iterations']} iterations{kept}")
     print(f"  {'equation':<12} {'pieces':>6} {'RMS error':>11} {'max |error|':>12} {'uniform RMS':>12}")
-    for row in report.equations:
+    for row in report["equations"]:
         uniform = f"{row['uniform_rms']:.4g}" if row["uniform_rms"] is not None else "-"
         print(f"  {row['equation']:<12} {row['pieces']:>6} {row['rms']:>11.4g} {row['max_abs']:>12.4g} {uniform:>12}")
-    stability = report.stability
+    stability = report["stability"]
     print(f"  discrete pieces at h = {stability['sample_time']:g}: max spectral radius "
           f"{stability['max_spectral_radius']:.4f}")
     if stability["unstable_pieces"]:
@@ -229,7 +233,7 @@ def _print_fit_report(scenario, model, report, result) -> None:
               f"{stability['unstable_pieces'][:10]}")
     if stability["pieces_failing_eq54"]:
         print(f"  warning: {len(stability['pieces_failing_eq54'])} piece(s) fail the necessary condition (eq. 54)")
-    for row in report.steady_states:
+    for row in report["steady_states"]:
         print("  " + _steady_state_line(row, scenario.plant.units()))
 
 
@@ -350,7 +354,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     from .pipeline import Pipeline
     from .plant_check import plant_check
-    from .run import controller_line, explicit_summary_line, realized_lines, run_cycles, schedule_markdown
+    from .run import controller_line, explicit_summary_line, realized_lines, schedule_markdown
 
     scenario = load_scenario(args.scenario)
     if scenario.scheduling is None:
@@ -379,10 +383,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
             with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
                              product_names=[p.name for p in spec.products], live=live, economics=economics) as recorder:
                 recorder.log_schedule(schedule_markdown(nominal, "nominal schedule"))
-                result = run_cycles(scenario, plant, model, controller, nominal, pipeline.problem,
-                                    pipeline.milp_settings, cycles=args.cycles, recorder=recorder,
-                                    known_transitions=nominal.transitions, check=check,
-                                    progress=_step_printer(scenario.control.sample_time))
+                result = pipeline.run(plant, nominal, controller=args.controller, check=check, cycles=args.cycles,
+                                      recorder=recorder, progress=_step_printer(scenario.control.sample_time))
     identified, planned = pipeline.timings["identification"], pipeline.timings["first_schedule"]
     hours = float(result.time_h[-1]) if len(result.time_h) else 0.0
     loop = result.wall_time_s - result.plan_time_s

@@ -116,7 +116,8 @@ class InnerLoop:
     Parameters
     ----------
     controller : FastMPC or ExplicitMPC
-        Anything with ``step(x, u_prev, x_ref, u_ref)`` (and, optionally, ``link``).
+        Anything with ``step(x, u_prev, x_ref, u_ref)`` and ``reset()`` (and, optionally, ``link``);
+        reset here, so that a controller can serve one loop after another.
     plant : FmuPlant
         At its initial state (link after any ``initialize``).
     h : float
@@ -128,6 +129,7 @@ class InnerLoop:
     """
 
     def __init__(self, controller, plant: FmuPlant, h: float, u0, *, compiled_cycle: bool = True):
+        controller.reset()  # a new closed loop: no bias estimate or prediction from an earlier one
         self.h = float(h)
         self._controller_step, self._plant_step = controller.step, plant.step
         self.cycle = controller.link(plant, h) if compiled_cycle and hasattr(controller, "link") else None

@@ -1,8 +1,9 @@
 """One object that builds the chain scenario -> plant -> PWA model -> scheduling problem -> controllers.
 
-Each part is built once, on first use, from the parts before it: the commands (`run`, `track`,
-`schedule`), the studies and the benchmarks take their model, problem, settings and controllers
-from a :class:`Pipeline` instead of assembling them by hand.
+Each part is built once, on first use, from the parts before it: the commands (`identify`,
+`simulate`, `track`, `schedule`, `run`), the sweep's workers, the studies and the benchmarks take
+their plant, model, problem, settings, controllers and runs from a :class:`Pipeline` instead of
+assembling them by hand.
 """
 
 from __future__ import annotations
@@ -30,16 +31,26 @@ class Pipeline:
         The scenario (or its name or file, loaded and checked here).
     cache_dir : Path, optional
         The PWA models' cache (default: :func:`~orchestrator.identification.default_cache_dir`).
+    use_cache : bool
+        Read the PWA model from the cache when it holds it (False: identify it again).
+    model : PWAModel, optional
+        The scenario's PWA model, already identified (a sweep's worker receives it).
     time_limit, gap : float, optional
         Command-line overrides of the MILP's time limit and gap.
+    threads : int, optional
+        HiGHS's threads (a sweep's worker uses 1: its processes share the cores).
     """
 
-    def __init__(self, scenario: Scenario | str | Path, *, cache_dir: Path | None = None,
-                 time_limit: float | None = None, gap: float | None = None):
+    def __init__(self, scenario: Scenario | str | Path, *, cache_dir: Path | None = None, use_cache: bool = True,
+                 model: PWAModel | None = None, time_limit: float | None = None, gap: float | None = None,
+                 threads: int | None = None):
         self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
         self.cache_dir = cache_dir
-        self._overrides = {"time_limit": time_limit, "gap": gap}
-        self._model: PWAModel | None = None
+        self.use_cache = use_cache
+        self._overrides = {"time_limit": time_limit, "gap": gap, "threads": threads}
+        self._model: PWAModel | None = model
+        self.identification = None
+        """The :class:`~orchestrator.identification.IdentificationResult` (None: not identified here)."""
         self._controllers: dict[str, object] = {}
         self.timings: dict[str, float] = {}
         """Seconds spent building each part (``identification``, ``first_schedule``)."""
@@ -56,9 +67,12 @@ class Pipeline:
             started = time.perf_counter()
             if plant is None:
                 with self.open_plant() as own:
-                    self._model = identify_plant(self.scenario, own, cache_dir=self.cache_dir).model
+                    self.identification = identify_plant(self.scenario, own, cache_dir=self.cache_dir,
+                                                         use_cache=self.use_cache)
             else:
-                self._model = identify_plant(self.scenario, plant, cache_dir=self.cache_dir).model
+                self.identification = identify_plant(self.scenario, plant, cache_dir=self.cache_dir,
+                                                     use_cache=self.use_cache)
+            self._model = self.identification.model
             self.timings["identification"] = time.perf_counter() - started
         return self._model
 
@@ -100,3 +114,12 @@ class Pipeline:
                               problem=self.problem)
         self.timings["first_schedule"] = time.perf_counter() - started
         return schedule
+
+    def run(self, plant: FmuPlant, nominal: Schedule, *, controller: str = "fast", check=None, **options):
+        """Both loops on `plant` from the plan `nominal` (:func:`~orchestrator.run.run_cycles`), with the
+        controller of kind `controller`, the problem and the MILP settings of this pipeline; the re-plans
+        reuse the nominal plan's transitions.  `options`: run_cycles' (cycles, recorder, progress, ...)."""
+        from .run import run_cycles
+
+        return run_cycles(self.scenario, plant, self.model, self.controller(controller), nominal, self.problem,
+                          self.milp_settings, known_transitions=nominal.transitions, check=check, **options)

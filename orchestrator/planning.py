@@ -54,11 +54,13 @@ def plant_bounds(spec, model: PWAModel) -> tuple[np.ndarray, np.ndarray, np.ndar
     return np.column_stack([lo[:nx], hi[:nx]]), np.column_stack([lo[nx:], hi[nx:]]), spec.du_max
 
 
-def milp_settings(scenario: Scenario, *, time_limit: float | None = None, gap: float | None = None) -> MILPSettings:
-    """HiGHS settings from the scenario, with command-line overrides."""
+def milp_settings(scenario: Scenario, *, time_limit: float | None = None, gap: float | None = None,
+                  threads: int | None = None) -> MILPSettings:
+    """HiGHS settings from the scenario, with command-line overrides (None: the scenario's)."""
     milp = scenario.scheduling.milp
     return dataclasses.replace(milp, time_limit=time_limit or milp.time_limit,
-                               mip_gap=milp.mip_gap if gap is None else gap).check()
+                               mip_gap=milp.mip_gap if gap is None else gap,
+                               threads=milp.threads if threads is None else threads).check()
 
 
 def minlp_settings(scenario: Scenario, *, time_limit: float | None = None, gap: float | None = None) -> MINLPSettings:

@@ -309,13 +309,12 @@ def _on_worker(scenario: Scenario, fmu: FmuBlob) -> Scenario:
 
 def plan_task(fmu: FmuBlob, scenario: Scenario, model, controller: str):
     """The nominal schedule of a planning configuration, checked on the plant (a worker task)."""
-    from .planning import milp_settings, plan_cycle
+    from .pipeline import Pipeline
     from .plant_check import plant_check
 
-    scenario = _on_worker(scenario, fmu)
-    settings = dataclasses.replace(milp_settings(scenario), threads=1)
-    with plant_check(scenario, model, controller) as check:
-        return plan_cycle(scenario, model, settings=settings, check=check)
+    pipeline = Pipeline(_on_worker(scenario, fmu), model=model, threads=1)
+    with plant_check(pipeline.scenario, model, controller) as check:
+        return pipeline.plan(check=check)
 
 
 def run_case(fmu: FmuBlob, scenario: Scenario, model, nominal, case: Case, cycles: int) -> dict:
@@ -335,17 +334,12 @@ def run_case(fmu: FmuBlob, scenario: Scenario, model, nominal, case: Case, cycle
 
 
 def _run(scenario: Scenario, model, nominal, controller_kind: str, cycles: int) -> dict:
-    from plant_models import open_plant
-
-    from .planning import milp_settings, scheduling_problem
+    from .pipeline import Pipeline
     from .plant_check import plant_check
-    from .run import inner_controller, run_cycles
 
-    settings = dataclasses.replace(milp_settings(scenario), threads=1)
-    with open_plant(scenario.plant) as plant, plant_check(scenario, model, controller_kind) as check:
-        result = run_cycles(scenario, plant, model, inner_controller(controller_kind, scenario, model), nominal,
-                            scheduling_problem(scenario, model), settings, cycles=cycles,
-                            known_transitions=nominal.transitions, check=check)
+    pipeline = Pipeline(scenario, model=model, threads=1)
+    with pipeline.open_plant() as plant, plant_check(scenario, model, controller_kind) as check:
+        result = pipeline.run(plant, nominal, controller=controller_kind, check=check, cycles=cycles)
     short = {name: p["undelivered"] for c in result.realized["cycles"] for name, p in c["products"].items()
              if p["undelivered"] > 1e-6}
     return {"realized_profit": result.realized["profit"], "planned_profit": float(nominal.profit),

@@ -33,3 +33,41 @@ def test_a_scenario_without_scheduling_has_no_problem(tmp_path):
     pipeline = Pipeline(path, cache_dir=tmp_path / "pwa")
     with pytest.raises(UserError, match=r"no \[scheduling\] table"):
         _ = pipeline.problem
+
+
+def test_a_given_model_is_used_and_runs_reuse_one_controller(tmp_path):
+    """A worker's pipeline takes the model it is handed (no identification) and HiGHS's thread override; two runs
+    through one pipeline share its controller, which each loop resets (bias, prediction, DAQP's workspaces): the
+    same trajectory twice, bit for bit, and the same as run_cycles with a fresh controller."""
+    from orchestrator.run import inner_controller, run_cycles
+
+    first = Pipeline("mimo_paper", cache_dir=tmp_path / "pwa")
+    model = first.model
+    pipeline = Pipeline(first.scenario, model=model)
+    assert pipeline.model is model and pipeline.identification is None and "identification" not in pipeline.timings
+    assert Pipeline(first.scenario, model=model, threads=1).milp_settings.threads == 1  # not solved with: one pool
+    assert first.milp_settings.threads == first.scenario.scheduling.milp.threads
+    nominal = pipeline.plan()
+    runs = []
+    for _ in range(2):
+        with pipeline.open_plant() as plant:
+            runs.append(pipeline.run(plant, nominal))
+    with pipeline.open_plant() as plant:
+        fresh = run_cycles(pipeline.scenario, plant, model, inner_controller("fast", pipeline.scenario, model), nominal,
+                           pipeline.problem, pipeline.milp_settings, known_transitions=nominal.transitions)
+    for run in runs[1:] + [fresh]:
+        np.testing.assert_array_equal(run.x, runs[0].x)
+        np.testing.assert_array_equal(run.u, runs[0].u)
+    assert runs[0].realized["profit"] == fresh.realized["profit"]
+
+
+def test_identify_reports_the_cache(tmp_path):
+    pipeline = Pipeline("siso_paper", cache_dir=tmp_path / "pwa")
+    pipeline.identify()
+    again = Pipeline("siso_paper", cache_dir=tmp_path / "pwa")
+    again.identify()
+    assert not pipeline.identification.cached and again.identification.cached
+    assert again.identification.cache_file == pipeline.identification.cache_file
+    fresh = Pipeline("siso_paper", cache_dir=tmp_path / "pwa", use_cache=False)
+    fresh.identify()
+    assert not fresh.identification.cached

@@ -240,7 +240,7 @@ class NativeStep:
             plant.raise_link_failure(code, self._lib.fastmpc_plant_status(self._handle), self._u, h)
 
     def reset(self) -> None:
-        """Forget the bias estimate and the last prediction."""
+        """Forget the bias estimate, the last prediction and DAQP's workspaces (set up again when next used)."""
         self._lib.fastmpc_reset(self._handle)
 
     def bias(self) -> np.ndarray:

@@ -57,12 +57,7 @@ class DaqpQP {
     }
     DaqpQP(const DaqpQP&) = delete;
     DaqpQP& operator=(const DaqpQP&) = delete;
-    ~DaqpQP() {
-        if (work_ == nullptr) return;
-        free_daqp_ldp(work_);
-        free_daqp_workspace(work_);
-        std::free(work_);
-    }
+    ~DaqpQP() { release(); }
 
     // Solve with linear term f and bounds [w_lo, w_hi] on w, [g_lo, g_hi] on G w (infinite
     // entries allowed).  Returns DAQP's exit flag (> 0 solved; setup and update errors < 0).
@@ -82,6 +77,14 @@ class DaqpQP {
         return result.exitflag;
     }
     const double* x() const { return x_.data(); }
+    // Forget the workspace: the next solve sets DAQP up again, exactly as a new controller's first does.
+    void release() {
+        if (work_ == nullptr) return;
+        free_daqp_ldp(work_);
+        free_daqp_workspace(work_);
+        std::free(work_);
+        work_ = nullptr;
+    }
     int iterations = 0;
     double solve_time = 0.0;
 
@@ -380,6 +383,11 @@ void fastmpc_reset(void* handle) {
     auto* m = static_cast<Controller*>(handle);
     m->bias.setZero();
     m->piece_last = -1;
+    for (auto& piece : m->pieces)
+        if (piece && piece->daqp_full) {
+            piece->daqp_full->release();
+            piece->daqp_relaxed->release();
+        }
 }
 
 void fastmpc_bias(void* handle, double* out) {
