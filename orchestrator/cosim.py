@@ -106,7 +106,7 @@ def deviation_weights(spec) -> np.ndarray:
 class InnerLoop:
     """The inner loop's sample step on the FMU: the controller's move from the plant's state, then the plant's step.
 
-    Where the controller offers a compiled cycle for this plant (``controller.link(plant, h)``:
+    Where the controller offers a compiled cycle for this plant (``controller.link(plant, sample_time)``:
     FastMPC's compiled step on an FMI 2.0 Co-Simulation FMU), one compiled call does both;
     otherwise ``controller.step`` and ``plant.step`` are called in turn.  The trajectory is the
     same, bit for bit.  After :meth:`step`, :attr:`x`, :attr:`u` and :attr:`info` are the plant's
@@ -120,7 +120,7 @@ class InnerLoop:
         reset here, so that a controller can serve one loop after another.
     plant : FmuPlant
         At its initial state (link after any ``initialize``).
-    h : float
+    sample_time : float
         The sample step, hours.
     u0 : array_like
         The input before the first step (the first move is from it).
@@ -128,11 +128,11 @@ class InnerLoop:
         Use the compiled cycle where offered (False: always the two calls).
     """
 
-    def __init__(self, controller, plant: FmuPlant, h: float, u0, *, compiled_cycle: bool = True):
+    def __init__(self, controller, plant: FmuPlant, sample_time: float, u0, *, compiled_cycle: bool = True):
         controller.reset()  # a new closed loop: no bias estimate or prediction from an earlier one
-        self.h = float(h)
+        self.sample_time = float(sample_time)
         self._controller_step, self._plant_step = controller.step, plant.step
-        self.cycle = controller.link(plant, h) if compiled_cycle and hasattr(controller, "link") else None
+        self.cycle = controller.link(plant, sample_time) if compiled_cycle and hasattr(controller, "link") else None
         u0 = np.array(u0, dtype=float)
         if self.cycle is not None:
             plant.set_inputs(u0)
@@ -146,7 +146,7 @@ class InnerLoop:
             self.cycle(reference)
         else:
             self.u, self.info = self._controller_step(self.x, self.u, reference, u_ref)
-            self.x = self._plant_step(self.u, self.h)
+            self.x = self._plant_step(self.u, self.sample_time)
 
 
 class StepLog:
@@ -231,19 +231,19 @@ def _disturbance_inputs(disturbances: tuple[Disturbance, ...], t: float, h: floa
     return values
 
 
-def apply_disturbances(plant: FmuPlant, disturbances: tuple[Disturbance, ...], pending_steps: dict, t: float, h: float,
+def apply_disturbances(plant: FmuPlant, disturbances: tuple[Disturbance, ...], pending_steps: dict, t: float, sample_time: float,
                        step: int, event) -> None:
     """Set the FMU's disturbance inputs for the step starting at t, reporting each through `event`.
 
     `pending_steps` (from :func:`pending_steps`) holds the step disturbances not applied yet (emptied as
     they fire).
     """
-    for name, value in _disturbance_inputs(disturbances, t, h, step).items():
+    for name, value in _disturbance_inputs(disturbances, t, sample_time, step).items():
         plant.set_input(name, value)
     for d in disturbances:
-        if d.kind == "pulse" and d.time <= t + 1e-9 < d.time + h:
+        if d.kind == "pulse" and d.time <= t + 1e-9 < d.time + sample_time:
             event(t, "WARN", f"disturbance on {d.input}: {d.size:+g} over one step")
-        elif d.kind == "random" and d.time <= t + 1e-9 < d.time + h:
+        elif d.kind == "random" and d.time <= t + 1e-9 < d.time + sample_time:
             event(t, "WARN", f"random disturbance on {d.input}: std {d.size:g} per step until {d.end:g} h (seed {d.seed})")
     for key, d in list(pending_steps.items()):
         if t + 1e-9 >= d.time:

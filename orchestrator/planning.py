@@ -110,21 +110,21 @@ class ReplaySlot:
     production_end_excess: np.ndarray
 
 
-def replay_plan(schedule: Schedule, plant: FmuPlant, h: float, margin: np.ndarray) -> list[ReplaySlot]:
+def replay_plan(schedule: Schedule, plant: FmuPlant, sample_time: float, margin: np.ndarray) -> list[ReplaySlot]:
     """Apply u_ref open loop on the FMU over one cycle from the last product's steady state.
 
     The plant is initialized at the steady state of the last slot's product; the states at
     each planned transition end and slot end are compared with the product's band, so the PWA
     model's mismatch is visible (no feedback corrects it here).
     """
-    refs = schedule.references(h)
+    refs = schedule.references(sample_time)
     last = schedule.slots[-1].product
     plant.initialize(x0=schedule.x_ss[last], u0=schedule.u_ss[last])
     states = np.empty_like(refs.x_ref)
     for j, u in enumerate(refs.u_ref):
-        states[j] = plant.step(u, h)
+        states[j] = plant.step(u, sample_time)
     report = []
-    times = refs.time + h  # states[j] is the state at t_j + h
+    times = refs.time + sample_time  # states[j] is the state at t_j + h
     for slot in schedule.slots:
         target = schedule.x_ss[slot.product]
         marks = []

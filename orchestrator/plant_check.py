@@ -46,7 +46,7 @@ class PlantCheck:
         An instance used only by the check (it is re-initialized for every transition).
     controller : FastMPC or ExplicitMPC
         The inner controller, a separate instance from the run's (it is reset per check).
-    h : float
+    sample_time : float
         Control step (h).
     horizon : int
         Steps of state reference handed to the controller.
@@ -56,12 +56,12 @@ class PlantCheck:
         Most sequencing rounds (:class:`solvers.scheduling.TransitionCheck`).
     """
 
-    def __init__(self, plant: FmuPlant, controller, h: float, horizon: int, *, dwell: float = 0.5, rounds: int = 5):
+    def __init__(self, plant: FmuPlant, controller, sample_time: float, horizon: int, *, dwell: float = 0.5, rounds: int = 5):
         self.plant = plant
         self.controller = controller
-        self.h = float(h)
+        self.sample_time = float(sample_time)
         self.horizon = int(horizon)
-        self.dwell_steps = max(1, math.ceil(dwell / h - 1e-9))
+        self.dwell_steps = max(1, math.ceil(dwell / sample_time - 1e-9))
         self.rounds = int(rounds)
         self.feeds: dict[str, float] = {}
         self.parameters: dict[str, float] = {}
@@ -94,7 +94,7 @@ class PlantCheck:
 
     def cycle(self, problem: SchedulingProblem, schedule: Schedule, table: dict) -> dict:
         """Replay `schedule` on the plant; (a, b) -> the re-measured transition of every late slot."""
-        h, names = self.h, problem.product_names
+        h, names = self.sample_time, problem.product_names
         reference = PlanReference(schedule, 0, h, names)
         lengths = [s.transition_time + s.production_time for s in schedule.slots]
         first = next((s for s, length in enumerate(lengths) if length > 1e-9), 0)
@@ -136,7 +136,7 @@ class PlantCheck:
 
     def _measure(self, problem: SchedulingProblem, result: TransitionResult, u0) -> TransitionResult:
         """Run `result`'s reference from the plant's current state until it stays in the target's band."""
-        h, target = self.h, problem.products[result.nxt]
+        h, target = self.sample_time, problem.products[result.nxt]
         reference_end = float(result.grid_times[result.end_index])
         limit = max(problem.grid.max_time, 2 * reference_end) + self.dwell_steps * h
         n = math.ceil(limit / h)

@@ -19,19 +19,19 @@ class PlanReference:
     Parameters
     ----------
     schedule : Schedule
-        The plan (its :meth:`~solvers.scheduling.Schedule.references` on the grid `h`).
+        The plan (its :meth:`~solvers.scheduling.Schedule.references` on the grid `sample_time`).
     first : int
         Run step at which the plan starts.
-    h : float
+    sample_time : float
         Control step.
     product_names : list of str
         The plant's products (``product_index`` indexes them).
     """
 
-    def __init__(self, schedule: Schedule, first: int, h: float, product_names: list[str]):
+    def __init__(self, schedule: Schedule, first: int, sample_time: float, product_names: list[str]):
         self.schedule = schedule
         self.first = first
-        refs = schedule.references(h)
+        refs = schedule.references(sample_time)
         self.x_ref, self.u_ref = refs.x_ref, refs.u_ref
         self.slot, self.producing = refs.slot, refs.producing
         self.product_index = np.array([product_names.index(schedule.slots[s].product) for s in refs.slot], dtype=int)

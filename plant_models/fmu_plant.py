@@ -337,19 +337,19 @@ class FmuPlant:
         self._one_vr[0] = self._variables[name].valueReference
         self._write(self._one_vr, self._one_value, [name], [value])
 
-    def do_step(self, h: float) -> np.ndarray:
-        """Advance the plant by `h` and return the states x(t + h).
+    def do_step(self, sample_time: float) -> np.ndarray:
+        """Advance the plant by `sample_time` (h) and return the states x(t + h).
 
         The returned array is a view of an internal buffer, overwritten by the next step:
         copy it to keep it.
         """
         if self._do_step_fn is not None:
-            status = self._do_step_fn(self._c, self.t * self._scale, h * self._scale, 1)
+            status = self._do_step_fn(self._c, self.t * self._scale, sample_time * self._scale, 1)
             if status > 1:
                 self._fail("DoStep", status)
         else:
-            self._me_step(h)
-        self.t += h
+            self._me_step(sample_time)
+        self.t += sample_time
         status = self._get_real(self._c, self._x_vr, len(self._x_buf), self._x_buf)
         if status > 1:
             self._fail("GetReal", status)
@@ -381,18 +381,18 @@ class FmuPlant:
         return PlantLink(*addresses, self._c, address(self._u_vr), address(self._x_vr), address(self._u_buf),
                          address(self._x_buf), float(self._scale), self._u_view, self._x_view)
 
-    def raise_link_failure(self, code: int, status: int, u, h: float) -> None:
+    def raise_link_failure(self, code: int, status: int, u, sample_time: float) -> None:
         """Raise the error :meth:`step` raises for what a loop stepping the :meth:`link` reported.
 
         `code` is a key of :data:`LINK_FAILURES`, `status` the FMI status of the failed call, `u`
-        the input of the step (refused with code 2), `h` its length, and :attr:`t` its start (the
+        the input of the step (refused with code 2), `sample_time` its length, and :attr:`t` its start (the
         states' failures, codes 5 and 6, are reported at t + h, as :meth:`step` reports them).
         """
         what = LINK_FAILURES.get(code)
         if what is None:
             raise ValueError(f"code: expected one of {sorted(LINK_FAILURES)}, got {code}")
         if code >= 5:
-            self.t += h
+            self.t += sample_time
         if code == 2:
             self._check_finite_inputs(self._input_names, [float(v) for v in u])
         elif code == 6:
@@ -401,10 +401,10 @@ class FmuPlant:
             self._fail(what, status)
         raise PlantStepError(f"{self.path.name}: {what} at t = {self.t:g}")  # the check above found nothing
 
-    def step(self, u, h: float) -> np.ndarray:
-        """Set the inputs `u`, advance by `h`, and return x(t + h) (see :meth:`do_step`)."""
+    def step(self, u, sample_time: float) -> np.ndarray:
+        """Set the inputs `u`, advance by `sample_time` (h), and return x(t + h) (see :meth:`do_step`)."""
         self._write(self._u_vr, self._u_buf, self._input_names, u)
-        return self.do_step(h)
+        return self.do_step(sample_time)
 
     @property
     def x(self) -> np.ndarray:

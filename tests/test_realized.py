@@ -67,10 +67,10 @@ def test_the_plans_own_trajectory_reproduces_its_books():
     realized = realized_accounting(PlanEconomics.from_problem(problem), h, np.array(x), np.array(u), product, producing)
     cycle = realized["cycles"][0]
     for key in ("revenue", "inventory", "profit"):
-        assert cycle[key] == pytest.approx(plan[key], rel=1e-9), key
-    assert cycle["costs"]["raw material"] == pytest.approx(plan["costs"]["raw material"], rel=1e-9)
+        assert cycle[key] == pytest.approx(getattr(plan, key), rel=1e-9), key
+    assert cycle["costs"]["raw material"] == pytest.approx(plan.costs["raw material"], rel=1e-9)
     for name in ("A", "B"):
-        assert cycle["products"][name]["on_spec"] == pytest.approx(plan["amounts"][name])
+        assert cycle["products"][name]["on_spec"] == pytest.approx(plan.amounts[name])
         assert cycle["products"][name]["off_spec"] == 0.0
 
 

@@ -66,7 +66,7 @@ def test_grid_spans_max_time_geometrically():
 def test_grid_split_keeps_the_points_and_adds_parts():
     grid = TransitionGrid(0.02, 10, 4.0)
     fine = grid.split(6, 4, last=8)
-    assert fine.steps == 8 - 1 + 4 and fine.first_step == 0.02
+    assert fine.steps == 8 - 1 + 4 and fine.sample_time == 0.02
     assert np.allclose(fine.times[:7], grid.times[:7]) and fine.times[-1] == pytest.approx(grid.times[8])
     assert np.allclose(np.diff(fine.times[6:11]), grid.step_lengths[6] / 4)
     with pytest.raises(SolverInputError, match="lengths"):
@@ -168,7 +168,7 @@ def test_heuristic_transition_enters_the_band_first_time_at_its_end(mimo):
     band = np.abs(x - problem.products[0].x_ss) <= problem.quality_margin
     assert band[end].all() and not band[end - 1].all()
     assert np.all(np.abs(np.diff(np.vstack([problem.products[2].u_ss, u]), axis=0)) <= problem.du_max * 1.000001
-                  * np.concatenate([[1.0], problem.grid.step_lengths[1:]])[:, None] / problem.grid.first_step + 1e-9)
+                  * np.concatenate([[1.0], problem.grid.step_lengths[1:]])[:, None] / problem.grid.sample_time + 1e-9)
 
 
 def test_linear_model_rows_in_bulk_equal_rows_one_by_one():
@@ -418,7 +418,7 @@ def test_siso_transitions_keep_the_move_bound_of_the_geometric_grid():
     settings = milp_settings(scenario)
     names = problem.product_names
     h = problem.grid.step_lengths
-    allowed = np.concatenate([[h[0]], 0.5 * (h[:-1] + h[1:])]) / problem.grid.first_step * problem.du_max[0]
+    allowed = np.concatenate([[h[0]], 0.5 * (h[:-1] + h[1:])]) / problem.grid.sample_time * problem.du_max[0]
     for a, b in (("B", "E"), ("A", "E"), ("E", "A")):
         result = plan_transition(problem, model, settings, names.index(a), names.index(b))
         u = np.concatenate([[problem.products[names.index(a)].u_ss[0]], result.u[: result.end_index, 0]])

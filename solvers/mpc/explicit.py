@@ -380,7 +380,7 @@ class ExplicitMPC:
         """The loop's call, as :meth:`FastMPC.step` (here the same as :meth:`control`: new arrays each step)."""
         return self.control(x, u_prev, x_ref, u_ref)
 
-    def link(self, plant, h: float) -> None:
+    def link(self, plant, sample_time: float) -> None:
         """None: the explicit law has no compiled plant cycle (the loop calls :meth:`step`, then the plant)."""
         return None
 

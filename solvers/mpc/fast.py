@@ -418,14 +418,14 @@ class FastMPC:
         info.step_time_s = _clock() - started
         return u, info
 
-    def link(self, plant, h: float):
+    def link(self, plant, sample_time: float):
         """One compiled call per sample step for the controller and `plant` together, when both allow it.
 
         Parameters
         ----------
         plant : FmuPlant
             The plant (an FMI 2.0 Co-Simulation FMU), at its current state and input.
-        h : float
+        sample_time : float
             The sample step, hours.
 
         Returns
@@ -439,7 +439,7 @@ class FastMPC:
         if not self._compiled or plant.link() is None:
             return None
         native = self._native or self._start_native()
-        return native.link(plant, h) if native.locates else None
+        return native.link(plant, sample_time) if native.locates else None
 
     def native_arguments(self, x, u_prev, x_ref):
         """x, u_prev and x_ref as float64 arrays of the expected shapes (SolverInputError otherwise)."""

@@ -213,31 +213,31 @@ class NativeStep:
             self.add_piece(int(self._info[0]))
         return self._u, self.info
 
-    def link(self, plant, h: float) -> LinkedCycle:
-        """A :class:`LinkedCycle` stepping `plant` (an FmuPlant with a link) by `h` hours under this controller."""
+    def link(self, plant, sample_time: float) -> LinkedCycle:
+        """A :class:`LinkedCycle` stepping `plant` (an FmuPlant with a link) by `sample_time` (h) under this controller."""
         link = plant.link()
         if link is None or not self.locates:
             raise SolverInputError("link: the compiled cycle needs an FMI 2.0 Co-Simulation plant and a rectangular grid")
         if (link.u.size, link.x.size) != (self._mpc.nu, self._mpc.nx):
             raise SolverInputError(f"link: the plant has {link.u.size} input(s) and {link.x.size} state(s), the "
                                    f"controller {self._mpc.nu} and {self._mpc.nx}")
-        cycle = LinkedCycle(self, plant, link, float(h))
+        cycle = LinkedCycle(self, plant, link, float(sample_time))
         self.attach(cycle)
         return cycle
 
     def attach(self, cycle: LinkedCycle) -> None:
         """Make `cycle`'s plant the one the compiled step steps (one at a time per controller)."""
         link = cycle.link
-        self._lib.fastmpc_link_plant(self._handle, (ctypes.c_void_p * 8)(*link.pointers()), link.time_scale, cycle.h)
+        self._lib.fastmpc_link_plant(self._handle, (ctypes.c_void_p * 8)(*link.pointers()), link.time_scale, cycle.sample_time)
         self.attached = cycle
 
-    def complete_cycle(self, code: int, reference, plant, h: float) -> None:
+    def complete_cycle(self, code: int, reference, plant, sample_time: float) -> None:
         """Finish a cycle that returned `code`: hand missing pieces over and cycle again, or raise the plant's error."""
         while code == 1:
             self.add_piece(int(self._info[0]))
             code = self.cycle(reference, plant.t)
         if code:
-            plant.raise_link_failure(code, self._lib.fastmpc_plant_status(self._handle), self._u, h)
+            plant.raise_link_failure(code, self._lib.fastmpc_plant_status(self._handle), self._u, sample_time)
 
     def reset(self) -> None:
         """Forget the bias estimate, the last prediction and DAQP's workspaces (set up again when next used)."""
@@ -259,18 +259,18 @@ class LinkedCycle:
     """One sample step of an FMU plant under a compiled controller, in one compiled call.
 
     Calling it with the reference does what ``u, info = controller.step(x, plant.u, x_ref)``
-    then ``plant.step(u, h)`` do, the plant's checks included, without Python in between: the
+    then ``plant.step(u, sample_time)`` do, the plant's checks included, without Python in between: the
     control step on the plant's states and last input, that input checked and written, fmi2DoStep,
     the states read and checked.  A failure raises the plant's own error.  :attr:`x`, :attr:`u`
     and :attr:`info` are the buffers the next call overwrites.  A controller steps one plant at
     a time: a cycle whose controller was linked to another plant since attaches its own again.
     """
 
-    __slots__ = ("_native", "_plant", "link", "h", "_cycle", "x", "u", "info")
+    __slots__ = ("_native", "_plant", "link", "sample_time", "_cycle", "x", "u", "info")
 
-    def __init__(self, native: NativeStep, plant, link, h: float):
+    def __init__(self, native: NativeStep, plant, link, sample_time: float):
         self._native, self._plant, self._cycle = native, plant, native.cycle
-        self.link, self.h = link, h
+        self.link, self.sample_time = link, sample_time
         """The plant's :class:`~plant_models.fmu_plant.PlantLink`, and the sample step in hours."""
         self.x = link.x
         """The plant's states after the last step (its own buffer)."""
@@ -285,5 +285,5 @@ class LinkedCycle:
             native.attach(self)
         code = self._cycle(reference, plant.t)
         if code:
-            native.complete_cycle(code, reference, plant, self.h)
-        plant.t += self.h
+            native.complete_cycle(code, reference, plant, self.sample_time)
+        plant.t += self.sample_time

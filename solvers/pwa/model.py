@@ -287,12 +287,12 @@ class PWAModel:
 
     # ------------------------------------------------------------------ dynamics
 
-    def discretize(self, h: float) -> "DiscretePWA":
+    def discretize(self, sample_time: float) -> "DiscretePWA":
         """Exact zero-order-hold discretization of every piece of dx/dt = A_i x + B_i u + c_i.
 
         Parameters
         ----------
-        h : float
+        sample_time : float
             Sample step.
 
         Returns
@@ -305,18 +305,18 @@ class PWAModel:
         """
         if self.n_states is None or self.n_outputs != self.n_states:
             raise SolverInputError("discretize: the model is not a state-space right-hand side (n_states unset)")
-        if not h > 0:
-            raise SolverInputError(f"h: expected a positive sample step, got {h}")
-        key = float(h)
+        if not sample_time > 0:
+            raise SolverInputError(f"sample_time: expected a positive sample step, got {sample_time}")
+        key = float(sample_time)
         cached = self._discretized.get(key)
         if cached is not None:
             return cached
         nx, n = self.n_states, self.n_inputs
         augmented = np.zeros((self.n_pieces, n + 1, n + 1))
         augmented[:, :nx, :] = self.coefficients
-        Phi = expm(augmented * h)  # every piece in one batched call
+        Phi = expm(augmented * sample_time)  # every piece in one batched call
         discrete = DiscretePWA(A=Phi[:, :nx, :nx].copy(), B=Phi[:, :nx, nx:n].copy(), C=Phi[:, :nx, n].copy(),
-                               h=key, model=self)
+                               sample_time=key, model=self)
         self._discretized[key] = discrete
         return discrete
 
@@ -387,8 +387,8 @@ class DiscretePWA:
     """Input matrices, shape (n_pieces, n_x, n_u)."""
     C: np.ndarray
     """Offsets, shape (n_pieces, n_x)."""
-    h: float
-    """Sample step."""
+    sample_time: float
+    """h: the sample step it was discretized at."""
     model: PWAModel
     """The continuous-time model it came from (its partition locates the pieces)."""
 

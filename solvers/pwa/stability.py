@@ -38,7 +38,7 @@ def stability_report(discrete: DiscretePWA) -> list[PieceStability]:
     report = []
     nx = discrete.A.shape[1]
     for i, A in enumerate(discrete.A):
-        system = ct.ss(A, discrete.B[i], np.eye(nx), 0, dt=discrete.h)
+        system = ct.ss(A, discrete.B[i], np.eye(nx), 0, dt=discrete.sample_time)
         radius = float(np.max(np.abs(ct.poles(system))))
         report.append(PieceStability(piece=i, max_abs_diagonal=float(np.max(np.abs(np.diag(A)))),
                                      spectral_radius=radius))

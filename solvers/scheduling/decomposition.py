@@ -177,7 +177,7 @@ def _refine_end(problem, model, settings, pair, mu, first: _PairSolution) -> _Pa
     """
     k = first.end
     h = first.grid.step_lengths[k - 1]
-    parts = min(END_REFINEMENT_PARTS, int(h / problem.grid.first_step + 1e-9))
+    parts = min(END_REFINEMENT_PARTS, int(h / problem.grid.sample_time + 1e-9))
     if parts < 2:
         return None
     fine = dataclasses.replace(problem, grid=first.grid.split(k - 1, parts))
@@ -199,7 +199,7 @@ def _truncated(problem, model, settings, guess, pair, mu) -> IntegratedMILP:
         last = max(int(np.searchsorted(grid.times, value / mu * (1 + 1e-9), side="right")) - 1, end)
         if last < grid.steps:
             lengths = tuple(float(h) for h in grid.step_lengths[:last])
-            problem = dataclasses.replace(problem, grid=TransitionGrid(grid.first_step, last, float(sum(lengths)), lengths))
+            problem = dataclasses.replace(problem, grid=TransitionGrid(grid.sample_time, last, float(sum(lengths)), lengths))
     return IntegratedMILP(problem, model, settings, pair=pair, time_value=mu, transition_bounds=None)
 
 

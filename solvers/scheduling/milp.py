@@ -550,7 +550,7 @@ class IntegratedMILP(SchedulingLevel):
     def _move_rows(self, slot):
         lm, p = self.lm, self.problem
         h = p.grid.step_lengths
-        h0 = p.grid.first_step
+        h0 = p.grid.sample_time
         for k in range(len(h) - 1):
             limit = p.du_max * (h[k] + h[k + 1]) / (2 * h0)
             for i in range(len(p.input_names)):
@@ -587,7 +587,7 @@ class IntegratedMILP(SchedulingLevel):
         prev = self._previous(index)
         x_ss = np.array([prod.x_ss for prod in p.products])
         u_ss = np.array([prod.u_ss for prod in p.products])
-        move0 = p.du_max * p.grid.step_lengths[0] / p.grid.first_step
+        move0 = p.du_max * p.grid.step_lengths[0] / p.grid.sample_time
         for j in range(len(p.state_names)):
             if prev is None:
                 lm.fix(slot.x[0, j], x_ss[self.pair[0], j])

@@ -173,7 +173,7 @@ class IntegratedMINLP:
         nx, nu = len(p.state_names), len(p.input_names)
         x_range = np.asarray(p.x_max, float) - np.asarray(p.x_min, float)
         u_range = np.asarray(p.u_max, float) - np.asarray(p.u_min, float)
-        theta_lo, theta_hi = p.grid.first_step, p.grid.max_time
+        theta_lo, theta_hi = p.grid.sample_time, p.grid.max_time
         T_lo, T_hi = (p.cycle_time, p.cycle_time) if p.cycle_time is not None else p.cycle_time_bounds
         x_ss = ca.DM(np.array([q.x_ss for q in p.products]))
         u_ss = ca.DM(np.array([q.u_ss for q in p.products]))
@@ -208,7 +208,7 @@ class IntegratedMINLP:
         x_of = [ca.repmat(x_lo, 1, E * d + 1) + ca.repmat(x_span, 1, E * d + 1) * X[k] for k in range(S)]
         u_of = [ca.repmat(u_lo, 1, E) + ca.repmat(u_span, 1, E) * U[k] for k in range(S)]
         f_map = self.rhs.map(E * d)
-        h0 = p.grid.first_step
+        h0 = p.grid.sample_time
         move = np.asarray(p.du_max, float) / u_range  # scaled move per control step
         transition_use = []
         for k in range(S):

@@ -65,9 +65,9 @@ class TransitionGrid:
     decomposition refines one transition's grid around the end it found.
     """
 
-    first_step: float
-    """h_0: the first (and shortest) step, normally the control sample step (move bounds
-    scale with h_k / h_0)."""
+    sample_time: float
+    """h_0: the control sample time, the grid's first (and shortest) step; move bounds scale
+    with h_k / h_0 (eq. 26), and a split grid keeps it as their reference."""
     steps: int
     """K: number of steps of every transition."""
     max_time: float
@@ -76,12 +76,12 @@ class TransitionGrid:
     """Explicit step lengths (None: the geometric grid)."""
 
     def __post_init__(self):
-        if not self.first_step > 0:
-            raise SolverInputError(f"first_step: expected a positive step, got {self.first_step}")
+        if not self.sample_time > 0:
+            raise SolverInputError(f"sample_time: expected a positive step, got {self.sample_time}")
         if self.steps < 1:
             raise SolverInputError(f"steps: expected at least 1 step, got {self.steps}")
-        if not self.max_time >= self.first_step:
-            raise SolverInputError(f"max_time: expected at least the first step {self.first_step:g}, got {self.max_time}")
+        if not self.max_time >= self.sample_time:
+            raise SolverInputError(f"max_time: expected at least the first step {self.sample_time:g}, got {self.max_time}")
         if self.lengths is not None and (len(self.lengths) != self.steps or min(self.lengths) <= 0
                                          or not math.isclose(sum(self.lengths), self.max_time, rel_tol=1e-9)):
             raise SolverInputError(f"lengths: expected {self.steps} positive steps spanning {self.max_time:g}")
@@ -90,12 +90,12 @@ class TransitionGrid:
         """This grid's first `last` steps (default all) with step `step` cut into `parts` equal steps."""
         h = list(self.step_lengths[: self.steps if last is None else last])
         lengths = tuple(h[:step] + [h[step] / parts] * parts + h[step + 1:])
-        return TransitionGrid(self.first_step, len(lengths), float(sum(lengths)), lengths)
+        return TransitionGrid(self.sample_time, len(lengths), float(sum(lengths)), lengths)
 
     @property
     def ratio(self) -> float:
         """The growth ratio r of consecutive steps."""
-        K, h0, span = self.steps, self.first_step, self.max_time
+        K, h0, span = self.steps, self.sample_time, self.max_time
         if K * h0 >= span:
             return 1.0
         lo, hi = 1.0, 2.0
@@ -116,8 +116,8 @@ class TransitionGrid:
             return np.array(self.lengths)
         r = self.ratio
         if r == 1.0:
-            return np.full(self.steps, self.first_step)
-        return self.first_step * r ** np.arange(self.steps)
+            return np.full(self.steps, self.sample_time)
+        return self.sample_time * r ** np.arange(self.steps)
 
     @property
     def times(self) -> np.ndarray:

@@ -125,7 +125,7 @@ def in_band(economics: PlanEconomics, x: np.ndarray, product: np.ndarray) -> np.
     return known & np.all(np.abs(x - target) <= economics.quality_margin * (1 + 1e-9), axis=1)
 
 
-def realized_accounting(economics: PlanEconomics, h: float, x, u, product, producing, cycle=None,
+def realized_accounting(economics: PlanEconomics, sample_time: float, x, u, product, producing, cycle=None,
                         cycle_hours=None) -> dict:
     """Realized amounts, delivery and profit of a run (see the module docstring).
 
@@ -133,7 +133,7 @@ def realized_accounting(economics: PlanEconomics, h: float, x, u, product, produ
     ----------
     economics : PlanEconomics
         Prices, rates, demands and bands (the plan's).
-    h : float
+    sample_time : float
         Control step (h).
     x : array_like, shape (n, n_x)
         State at the end of every step.
@@ -166,11 +166,11 @@ def realized_accounting(economics: PlanEconomics, h: float, x, u, product, produ
     producing = np.asarray(producing, bool).reshape(n)
     cycle = np.zeros(n, int) if cycle is None else np.asarray(cycle, int).reshape(n)
     good = in_band(economics, x, product)
-    cycles = [_cycle(economics, h, u[cycle == c], product[cycle == c], producing[cycle == c], good[cycle == c],
-                     _hours(cycle_hours, c, economics, h, int(np.sum(cycle == c))))
+    cycles = [_cycle(economics, sample_time, u[cycle == c], product[cycle == c], producing[cycle == c], good[cycle == c],
+                     _hours(cycle_hours, c, economics, sample_time, int(np.sum(cycle == c))))
               for c in range(int(cycle.max()) + 1 if n else 0)]
     delivered = [v["delivered"] for c in cycles for v in c["products"].values() if v["demand"] > 0]
-    return {"cycles": cycles, "slots": _segments(economics, h, product, producing, good, cycle),
+    return {"cycles": cycles, "slots": _segments(economics, sample_time, product, producing, good, cycle),
             "profit": float(np.mean([c["profit"] for c in cycles])) if cycles else 0.0,
             "worst_delivery": float(min(delivered)) if delivered else 1.0,
             "steps": n, "steps_on_spec": int(good.sum())}

@@ -104,7 +104,7 @@ class Schedule:
         """T_c minus the end of the last slot (eq. 18 allows slack)."""
         return self.cycle_time - self.slots[-1].end
 
-    def references(self, h: float) -> References:
+    def references(self, sample_time: float) -> References:
         """x_ref, u_ref on the grid j h over one cycle.
 
         Each slot's reference is :func:`transition_reference` of its planned transition, then
@@ -112,8 +112,8 @@ class Schedule:
         on.  Idle time at the end of the cycle holds the last product.  With `du_max`, the
         inputs are held to the move bound (:func:`rate_limited`).
         """
-        n = int(round(self.cycle_time / h))
-        t = np.arange(n) * h
+        n = int(round(self.cycle_time / sample_time))
+        t = np.arange(n) * sample_time
         x_ref = np.empty((n, len(self.state_names)))
         u_ref = np.empty((n, len(self.input_names)))
         starts = np.array([plan.start for plan in self.slots])
@@ -124,14 +124,14 @@ class Schedule:
             mine = np.flatnonzero(slot_index == s)
             x_ref[mine], u_ref[mine] = transition_reference(plan.grid_times, plan.x, plan.u, plan.end_index,
                                                             self.x_ss[plan.product], self.u_ss[plan.product],
-                                                            local[mine], h)
+                                                            local[mine], sample_time)
             producing[mine] = local[mine] >= plan.transition_time - 1e-9
         if self.du_max is not None:
             u_ref = rate_limited(u_ref, self.du_max)
         return References(time=t, x_ref=x_ref, u_ref=u_ref, slot=slot_index, producing=producing)
 
-    def to_dict(self, h: float | None = None) -> dict:
-        """JSON-ready form; with `h`, the references on that grid are included."""
+    def to_dict(self, sample_time: float | None = None) -> dict:
+        """JSON-ready form; with `sample_time`, the references on that grid are included."""
         data = {
             "format": "schedule/1",
             "products": self.products,
@@ -149,18 +149,18 @@ class Schedule:
             "economics": self.economics.to_dict() if self.economics is not None else None,
             "solver": self.solver.to_dict(),
         }
-        if h is not None:
-            refs = self.references(h)
-            data["references"] = {"h": h, "t": refs.time.tolist(), "x_ref": refs.x_ref.tolist(),
+        if sample_time is not None:
+            refs = self.references(sample_time)
+            data["references"] = {"h": sample_time, "t": refs.time.tolist(), "x_ref": refs.x_ref.tolist(),
                                   "u_ref": refs.u_ref.tolist(), "slot": refs.slot.tolist(),
                                   "producing": refs.producing.tolist()}
         return data
 
-    def to_json(self, h: float | None = None) -> str:
-        return json.dumps(self.to_dict(h), indent=1)
+    def to_json(self, sample_time: float | None = None) -> str:
+        return json.dumps(self.to_dict(sample_time), indent=1)
 
 
-def transition_reference(grid_times, x, u, end_index: int, x_target, u_target, local, h: float):
+def transition_reference(grid_times, x, u, end_index: int, x_target, u_target, local, sample_time: float):
     """x_ref and u_ref of one slot at the times `local` (h from the slot's start).
 
     Until the planned trajectory ends (``grid_times[end_index]``) the states are interpolated
@@ -181,7 +181,7 @@ def transition_reference(grid_times, x, u, end_index: int, x_target, u_target, l
     for j in range(x_ref.shape[1]):
         x_ref[moving, j] = np.interp(local[moving], times, x[: end_index + 1, j])
     for i in range(u_ref.shape[1]):
-        u_ref[moving, i] = np.interp(local[moving] + 0.5 * h, centres, u[:end_index, i])
+        u_ref[moving, i] = np.interp(local[moving] + 0.5 * sample_time, centres, u[:end_index, i])
     return x_ref, u_ref
 
 

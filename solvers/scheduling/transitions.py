@@ -26,7 +26,7 @@ __all__ = ["reachable_boxes", "earliest_entry", "first_entry", "simulate", "heur
 def _move_limits(problem: SchedulingProblem) -> np.ndarray:
     """Largest move into each grid step k (k = 0: from the previous steady input), shape (K, nu)."""
     h = problem.grid.step_lengths
-    h0 = problem.grid.first_step
+    h0 = problem.grid.sample_time
     scale = np.concatenate([[h[0]], 0.5 * (h[:-1] + h[1:])]) / h0
     return scale[:, None] * problem.du_max[None, :]
 
