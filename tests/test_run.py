@@ -181,6 +181,9 @@ def test_interrupted_run_leaves_a_readable_recording(tmp_path, mimo_setup):
                 raise KeyboardInterrupt
             return inner.step(*args, **kwargs)
 
+        def reset(self):
+            inner.reset()
+
     controller = Interrupting()
     save = tmp_path / "cut.rrd"
     with open_plant(spec) as plant, RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names) as rec:
