@@ -286,39 +286,43 @@ class FastMPC:
         import piqp
 
         self._solved = piqp.PIQP_SOLVED
-        self._move_bounded = bool(np.all(np.isfinite(self.du_max)))
         self._u_lo, self._u_hi = self.u_bounds[:, 0].copy(), self.u_bounds[:, 1].copy()
         self._M = _hold_matrix(self.N, self.Nc, self.u_scale)
-        self._n_move_rows = (self.Nc - 1) * nu if self._move_bounded else 0
-        steps = sorted(set(range(self.settings.state_constraint_stride - 1, self.N,
-                                 self.settings.state_constraint_stride)) | {self.N - 1})
-        self._bounded_rows = np.array([k * nx + i for k in steps for i in range(nx)])
-        self._allocate_vectors(len(steps))
-        self.layout = QPLayout(self.Nc * nu, self._n_move_rows, self._bounded_rows, self._x_min, self._x_max,
-                               self._step, self._move_bounded, self._x_scale_max)
-        """Where the QP's rows and bounds sit (:class:`QPLayout`)."""
+        self.layout = self._qp_layout()
+        """Where the QP's rows and bounds sit (:class:`QPLayout`): the one place every backend reads them."""
+        self._allocate_vectors()
         self._native = None  # the compiled step, created on first use (backend "native")
         self._compiled = self.settings.backend == "native" and self.settings.mode == "local"
         self.reset()
 
-    def _allocate_vectors(self, n_bounded_steps: int) -> None:
+    def _qp_layout(self) -> QPLayout:
+        """The rows and bounds of the condensed QP: moves, then the state bounds at every
+        `state_constraint_stride`-th step and the last."""
+        nx, nu = self.nx, self.nu
+        move_bounded = bool(np.all(np.isfinite(self.du_max)))
+        stride = self.settings.state_constraint_stride
+        steps = sorted(set(range(stride - 1, self.N, stride)) | {self.N - 1})
+        return QPLayout(n_moves=self.Nc * nu, n_move_rows=(self.Nc - 1) * nu if move_bounded else 0,
+                        bounded_rows=np.array([k * nx + i for k in steps for i in range(nx)]),
+                        x_min=np.tile(self.x_bounds[:, 0], len(steps)), x_max=np.tile(self.x_bounds[:, 1], len(steps)),
+                        move_step=np.minimum(self.du_max, self.u_scale) / self.u_scale, move_bounded=move_bounded,
+                        x_scale_max=float(self.x_scale.max()))
+
+    def _allocate_vectors(self) -> None:
         """Buffers of the per-step QP vectors (the same sizes for every piece)."""
-        n_w, nx, nu, n_moves = self.Nc * self.nu, self.nx, self.nu, self._n_move_rows
-        n_x_rows = n_bounded_steps * nx
+        layout = self.layout
+        n_w, nx, nu, n_moves = self.Nc * self.nu, self.nx, self.nu, layout.n_move_rows
+        n_x_rows = len(layout.bounded_rows)
         self._c = np.empty(n_w + nx)
         self._c[n_w:] = self.settings.slack_penalty
-        step = np.minimum(self.du_max, self.u_scale) / self.u_scale
+        step = layout.move_step
         self._h_l = np.concatenate([np.tile(-step, self.Nc - 1)[:n_moves], np.full(n_x_rows, -np.inf), np.zeros(n_x_rows)])
         self._h_u = np.concatenate([np.tile(step, self.Nc - 1)[:n_moves], np.zeros(n_x_rows), np.full(n_x_rows, np.inf)])
         self._x_l = np.concatenate([np.zeros(n_w), np.zeros(nx)])
         self._x_u = np.concatenate([np.zeros(n_w), np.full(nx, np.inf)])  # the slacks have no upper bound
-        self._step = step
         self._inverse_scale = 1.0 / self.u_scale
         self._scaled_lo = self.u_bounds[:, 0] * self._inverse_scale
         self._scaled_hi = self.u_bounds[:, 1] * self._inverse_scale
-        self._x_scale_max = float(self.x_scale.max())
-        self._x_min = np.tile(self.x_bounds[:, 0], n_bounded_steps)
-        self._x_max = np.tile(self.x_bounds[:, 1], n_bounded_steps)
         self._w = np.empty(3 * nx + nu)
         self._y = np.empty(n_w + n_x_rows)
         self._slices = (slice(0, n_w), slice(n_moves, n_moves + n_x_rows), slice(n_moves + n_x_rows, None))
@@ -512,12 +516,12 @@ class FastMPC:
         data = next(iter(self._pieces.values()))
         moves, upper, lower = self._slices
         n_moves = self.Nc * self.nu
-        _fill_vectors(data.W, self._w, n_moves, self._x_min, self._x_max, self._c, self._h_u, self._h_l,
+        _fill_vectors(data.W, self._w, n_moves, self.layout.x_min, self.layout.x_max, self._c, self._h_u, self._h_l,
                       upper.start, lower.start, self._y)
         if getattr(data, "S_bounded", None) is not None:
             solution = np.zeros(data.S_bounded.shape[1])
             solution.flags.writeable = False  # as PIQP's result.x
-            _bound_excess(data.S_bounded, solution, self._y[n_moves:], self._x_min, self._x_max)
+            _bound_excess(data.S_bounded, solution, self._y[n_moves:], self.layout.x_min, self.layout.x_max)
 
     def piece_qp(self, piece: int) -> CondensedQP:
         """The condensed QP of `piece` (its matrices built on first use, then kept)."""
@@ -563,9 +567,9 @@ class FastMPC:
         P = np.zeros((n_w + nx, n_w + nx))
         P[:n_w, :n_w] = P_w
         P[n_w:, n_w:] = 2e-6 * np.eye(nx)  # keeps the Hessian positive definite
-        rows = self._bounded_rows
+        rows = self.layout.bounded_rows
         slack = np.tile(np.diag(self.x_scale), (len(rows) // nx, 1))
-        move_rows = difference[nu:] if self._n_move_rows else np.zeros((0, n_w))
+        move_rows = difference[nu:] if self.layout.n_move_rows else np.zeros((0, n_w))
         S_bounded = np.ascontiguousarray(S[rows])
         G = np.vstack([
             np.hstack([move_rows, np.zeros((len(move_rows), nx))]),  # |u_j - u_j-1| <= du_max
@@ -618,9 +622,9 @@ class FastMPC:
         offset = u_prev * self._inverse_scale
         self._x_l_rows[...] = self._scaled_lo - offset
         self._x_u_rows[...] = self._scaled_hi - offset
-        if self._move_bounded:
-            np.maximum(self._x_l_rows[0], -self._step, out=self._x_l_rows[0])
-            np.minimum(self._x_u_rows[0], self._step, out=self._x_u_rows[0])
+        if self.layout.move_bounded:
+            np.maximum(self._x_l_rows[0], -self.layout.move_step, out=self._x_l_rows[0])
+            np.minimum(self._x_u_rows[0], self.layout.move_step, out=self._x_u_rows[0])
         return self._x_l, self._x_u
 
     def step_qp(self, x, u_prev, x_ref) -> StepQP:
@@ -638,7 +642,7 @@ class FastMPC:
     def input_from(self, solution, u_prev) -> np.ndarray:
         """The input a QP solution z gives: u_prev plus the first move (within the move bound), within the input bounds."""
         move = np.asarray(solution, dtype=float)[: self.nu] * self.u_scale
-        if self._move_bounded:  # guard the solver's tolerance on the move bounds
+        if self.layout.move_bounded:  # guard the solver's tolerance on the move bounds
             move = np.clip(move, -self.du_max, self.du_max)
         return np.clip(np.asarray(u_prev, dtype=float) + move, self._u_lo, self._u_hi)
 
@@ -657,18 +661,18 @@ class FastMPC:
         if self.settings.mode == "ltv":
             free = data.F @ v + self._ltv_offsets(pieces)
             self._c[moves] = data.K @ (free - self._full_reference(reference))
-            bounded = free[self._bounded_rows]
+            bounded = free[self.layout.bounded_rows]
         elif reference.shape == (nx,):  # the hot path: one compiled pass gives every vector
             w[2 * nx + nu:] = reference
-            _fill_vectors(data.W, w, n_moves, self._x_min, self._x_max, self._c, self._h_u, self._h_l,
+            _fill_vectors(data.W, w, n_moves, self.layout.x_min, self.layout.x_max, self._c, self._h_u, self._h_l,
                           upper.start, lower.start, self._y)
             self._bounded = self._y[n_moves:]
             return self._c, self._h_l, self._h_u
         else:
             self._c[moves] = data.KF @ v - data.K @ reference
             bounded = data.F_bounded @ v
-        np.subtract(self._x_max, bounded, out=self._h_u[upper])
-        np.subtract(self._x_min, bounded, out=self._h_l[lower])
+        np.subtract(self.layout.x_max, bounded, out=self._h_u[upper])
+        np.subtract(self.layout.x_min, bounded, out=self._h_l[lower])
         self._bounded = bounded
         return self._c, self._h_l, self._h_u
 
@@ -731,7 +735,7 @@ class FastMPC:
 
     def _solve_relaxed(self, data, c, h_l, h_u, x_l, x_u):
         """The QP without state bounds; its solution if that keeps the predicted states in bounds."""
-        n_w, n_moves = self.Nc * self.nu, self._n_move_rows
+        n_w, n_moves = self.Nc * self.nu, self.layout.n_move_rows
         rows = slice(0, n_moves)
         solver = data.relaxed_solver
         if solver is None:
@@ -746,8 +750,8 @@ class FastMPC:
         w = result.x
         if status != self._solved:
             return None, status, result.info
-        excess = _bound_excess(data.S_bounded, w, self._bounded, self._x_min, self._x_max)
-        if excess <= self.settings.tolerance * 10 * self._x_scale_max:
+        excess = _bound_excess(data.S_bounded, w, self._bounded, self.layout.x_min, self.layout.x_max)
+        if excess <= self.settings.tolerance * 10 * self.layout.x_scale_max:
             return w, status, result.info
         return None, status, result.info
 
