@@ -253,11 +253,8 @@ def _steady_state_line(row: dict, units: dict) -> str:
 def _cmd_track(args: argparse.Namespace) -> int:
     from viz.recording import RunRecorder
 
-    from solvers.mpc import ExplicitMPC
-
     from .cosim import track_campaign
     from .pipeline import Pipeline
-    from .run import controller_line, explicit_summary_line
 
     scenario = load_scenario(args.scenario)
     spec = scenario.plant
@@ -278,7 +275,7 @@ def _cmd_track(args: argparse.Namespace) -> int:
                          product_names=[p.name for p in spec.products]) as recorder:
             recorder.log_schedule(_campaign_markdown(scenario))
             result = track_campaign(scenario, plant, controller, recorder=recorder)
-    hours = result.time_h[-1] if len(result.time_h) else 0.0
+    hours = result.hours
     print(f"{scenario.name}: tracked {len(result.time_h)} steps ({hours:g} h) with {args.controller} MPC in "
           f"{result.wall_time_s:.2f} s wall ({hours / max(result.wall_time_s, 1e-9):.0f} simulated h per s)"
           + (" - interrupted" if result.interrupted else ""))
@@ -287,17 +284,10 @@ def _cmd_track(args: argparse.Namespace) -> int:
                 else "not in band at the slot's end")
         print(f"  slot {index} ({slot.product}, {slot.start_h:g}-{slot.end_h:g} h): {held}; "
               f"{slot.in_band_h:.3g} h in band (band +/- {', '.join(f'{b:g}' for b in slot.band)})")
-    for t, level, text in result.events:
-        if level != "INFO":
-            print(f"  {t:8.3f} h  {level:<5} {text}")
-    print(f"  controller solve time: median {np.median(result.solve_time_s) * 1e6:.3g} us; recording: {save}")
-    print(controller_line(result.controller))
-    inner = controller.summary() if isinstance(controller, ExplicitMPC) else None
-    if inner is not None:
-        print(explicit_summary_line(inner))
+    inner = _print_loop(result, controller,
+                        f"controller solve time: median {np.median(result.solve_time_s) * 1e6:.3g} us; recording: {save}")
     if args.json:
-        summary = {"scenario": scenario.name, **result.to_dict(), "hours": float(hours), "recording": str(save),
-                   "explicit_mpc": inner}
+        summary = {"scenario": scenario.name, **result.to_dict(), "recording": str(save), "explicit_mpc": inner}
         write_atomically(args.json, lambda handle: json.dump(summary, handle, indent=2))
     return 130 if result.interrupted else 0
 
@@ -350,11 +340,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from solvers.scheduling import PlanEconomics
     from viz.recording import RunRecorder
 
-    from solvers.mpc import ExplicitMPC
-
     from .pipeline import Pipeline
     from .plant_check import plant_check
-    from .run import controller_line, explicit_summary_line, realized_lines, schedule_markdown
+    from .run import realized_lines, schedule_markdown
 
     scenario = load_scenario(args.scenario)
     if scenario.scheduling is None:
@@ -386,7 +374,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 result = pipeline.run(plant, nominal, controller=args.controller, check=check, cycles=args.cycles,
                                       recorder=recorder, progress=_step_printer(scenario.control.sample_time))
     identified, planned = pipeline.timings["identification"], pipeline.timings["first_schedule"]
-    hours = float(result.time_h[-1]) if len(result.time_h) else 0.0
+    hours = result.hours
     loop = result.wall_time_s - result.plan_time_s
     print(f"{scenario.name}: {args.cycles} cycle(s) of {nominal.cycle_time:g} h, nominal sequence "
           f"{'-'.join(nominal.sequence)} (profit {nominal.profit:.2f} $/h, gap {nominal.solver.mip_gap * 100:.2f} %)")
@@ -394,17 +382,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     print(f"  identification {identified:.2f} s, first schedule {planned:.2f} s, loop {loop:.2f} s for {len(result.time_h)} "
           f"steps ({hours / max(loop, 1e-9):.0f} simulated h per s), re-planning {result.plan_time_s:.2f} s"
           + (" - interrupted" if result.interrupted else ""))
-    for t, level, text in result.events:
-        if level != "INFO":
-            print(f"  {t:9.3f} h  {level:<5} {text}")
-    print(f"  reschedules: {len(result.reschedules)}; largest deviation {result.max_deviation:.3g}; recording: {save}")
-    print(controller_line(result.controller))
-    inner = controller.summary() if isinstance(controller, ExplicitMPC) else None
-    if inner is not None:
-        print(explicit_summary_line(inner))
+    inner = _print_loop(result, controller, f"reschedules: {len(result.reschedules)}; largest deviation "
+                                            f"{result.max_deviation:.3g}; recording: {save}")
     print("\n".join(realized_lines(result.realized, nominal.profit)))
     if args.json:
-        summary = {"scenario": scenario.name, "cycles": args.cycles, **result.to_dict(), "hours": hours,
+        summary = {"scenario": scenario.name, "cycles": args.cycles, **result.to_dict(),
                    "nominal": nominal.to_dict(), "identification_s": identified, "first_schedule_s": planned,
                    "loop_s": loop, "recording": str(save), "explicit_mpc": inner}
         write_atomically(args.json, lambda handle: json.dump(jsonable(summary), handle, indent=1))
@@ -412,6 +394,24 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"error: {result.error}", file=sys.stderr)
         return EXIT_USER_ERROR
     return 130 if result.interrupted else 0
+
+
+def _print_loop(result, controller, line: str) -> dict | None:
+    """A loop's warnings and errors, `line`, the controller's counts and the explicit law's summary
+    (returned: None for the fast MPC)."""
+    from solvers.mpc import ExplicitMPC
+
+    from .run import controller_line, explicit_summary_line
+
+    for t, level, text in result.events:
+        if level != "INFO":
+            print(f"  {t:9.3f} h  {level:<5} {text}")
+    print(f"  {line}")
+    print(controller_line(result.controller))
+    inner = controller.summary() if isinstance(controller, ExplicitMPC) else None
+    if inner is not None:
+        print(explicit_summary_line(inner))
+    return inner
 
 
 def plant_check_text(schedule) -> str:

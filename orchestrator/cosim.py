@@ -25,7 +25,7 @@ from plant_models import FmuPlant
 
 from .scenario import Disturbance, Scenario
 
-__all__ = ["TrackResult", "SlotTrack", "InnerLoop", "StepLog", "track_campaign", "apply_disturbances", "pending_steps",
+__all__ = ["LoopResult", "TrackResult", "SlotTrack", "InnerLoop", "StepLog", "track_campaign", "apply_disturbances", "pending_steps",
            "deviation_weights", "event_dicts", "BAND_FRACTION"]
 
 BAND_FRACTION = 0.01
@@ -55,26 +55,24 @@ class SlotTrack:
         return self.reached_h is not None
 
 
-@dataclass
-class TrackResult:
-    """What a tracked campaign did."""
+def _empty() -> np.ndarray:
+    return np.empty(0)
 
-    time_h: np.ndarray
+
+@dataclass(kw_only=True)
+class LoopResult:
+    """What a closed loop on the plant did (``track`` and ``run``): the trajectory, the events, the controller."""
+
+    time_h: np.ndarray = field(default_factory=_empty)
     """Times of the states, t_1 ... t_K."""
-    x: np.ndarray
+    x: np.ndarray = field(default_factory=_empty)
     """States after every step, shape (K, n_x)."""
-    u: np.ndarray
+    u: np.ndarray = field(default_factory=_empty)
     """Inputs applied over every step, shape (K, n_u)."""
-    x_ref: np.ndarray
-    """References, shape (K, n_x)."""
-    pieces: np.ndarray
-    """PWA piece of every step."""
-    solve_time_s: np.ndarray
-    """Controller solver time of every step."""
+    x_ref: np.ndarray = field(default_factory=_empty)
+    """References at the step's end, shape (K, n_x)."""
     events: list[tuple[float, str, str]] = field(default_factory=list)
     """(time h, level, text)."""
-    slots: list[SlotTrack] = field(default_factory=list)
-    """Per campaign slot, in order."""
     interrupted: bool = False
     """True when Ctrl-C ended the run early (everything up to then is kept)."""
     wall_time_s: float = 0.0
@@ -82,13 +80,33 @@ class TrackResult:
     controller: dict = field(default_factory=dict)
     """The controller's steps, fallbacks (the previous input applied) and QP fallbacks (DAQP failed, PIQP solved)."""
 
+    @property
+    def hours(self) -> float:
+        """Simulated hours (0 before the first step)."""
+        return float(self.time_h[-1]) if len(self.time_h) else 0.0
+
     def to_dict(self) -> dict:
         """The summary for JSON (the trajectory itself is in the recording): steps, hours, wall time,
-        interruption, the slots, the events and the controller's counts."""
-        return {"steps": len(self.time_h), "hours": float(self.time_h[-1]) if len(self.time_h) else 0.0,
-                "wall_time_s": self.wall_time_s, "interrupted": self.interrupted,
-                "slots": [{**dataclasses.asdict(slot), "reached": slot.reached} for slot in self.slots],
-                "events": event_dicts(self.events), "controller": self.controller}
+        interruption, the events and the controller's counts."""
+        return {"steps": len(self.time_h), "hours": self.hours, "wall_time_s": self.wall_time_s,
+                "interrupted": self.interrupted, "events": event_dicts(self.events), "controller": self.controller}
+
+
+@dataclass(kw_only=True)
+class TrackResult(LoopResult):
+    """What a tracked campaign did."""
+
+    pieces: np.ndarray = field(default_factory=_empty)
+    """PWA piece of every step."""
+    solve_time_s: np.ndarray = field(default_factory=_empty)
+    """Controller solver time of every step."""
+    slots: list[SlotTrack] = field(default_factory=list)
+    """Per campaign slot, in order."""
+
+    def to_dict(self) -> dict:
+        """:meth:`LoopResult.to_dict` and the slots."""
+        return {**super().to_dict(), "slots": [{**dataclasses.asdict(slot), "reached": slot.reached}
+                                                for slot in self.slots]}
 
 
 def event_dicts(events) -> list[dict]:
@@ -315,8 +333,7 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
     log = StepLog(n_steps, {"x": nx, "u": nu}, ("in_band", "piece", "solve_time", "fallback", "qp_fallbacks"),
                   recorder, emit)
     X, U, trajectory = log["x"], log["u"], log.rows
-    result = TrackResult(time_h=np.empty(0), x=np.empty(0), u=np.empty(0), x_ref=np.empty(0), pieces=np.empty(0),
-                         solve_time_s=np.empty(0))
+    result = TrackResult()
     feed_steps = pending_steps(scenario, plant)
     disturbed = bool(scenario.disturbances)
     event = log.event

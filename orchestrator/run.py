@@ -26,7 +26,7 @@ from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 from solvers.pwa import PWAModel
 from solvers.scheduling import MILPSettings, PlanEconomics, Schedule, SchedulingProblem, realized_accounting, replan
 
-from .cosim import InnerLoop, StepLog, apply_disturbances, controller_counts, deviation_weights, event_dicts, pending_steps
+from .cosim import InnerLoop, LoopResult, StepLog, apply_disturbances, controller_counts, deviation_weights, pending_steps
 from .errors import one_line
 from .planning import plant_bounds
 from .reference import PlanReference
@@ -36,16 +36,10 @@ __all__ = ["RunResult", "run_cycles", "schedule_markdown", "inner_controller", "
            "explicit_summary_line", "controller_line"]
 
 
-@dataclass
-class RunResult:
+@dataclass(kw_only=True)
+class RunResult(LoopResult):
     """What a two-loop run did."""
 
-    time_h: np.ndarray
-    x: np.ndarray
-    u: np.ndarray
-    x_ref: np.ndarray
-    events: list[tuple[float, str, str]] = field(default_factory=list)
-    """(time h, level, text)."""
     reschedules: list[dict] = field(default_factory=list)
     """Each re-plan: time, cause, new sequence, solve time."""
     made: list[dict] = field(default_factory=list)
@@ -61,23 +55,17 @@ class RunResult:
     economics: PlanEconomics | None = None
     """The economics the realized figures use (those in force at the end of the run)."""
     max_deviation: float = 0.0
-    interrupted: bool = False
+    """Largest deviation max_i |x_i - x_ref,i| w_i of the run."""
     error: str | None = None
     """Why the run stopped early (a plant fault), None when it ran to its end."""
-    wall_time_s: float = 0.0
     plan_time_s: float = 0.0
     """Wall time spent re-planning (the outer loop) inside the run."""
-    controller: dict = field(default_factory=dict)
-    """The controller's steps, fallbacks (the previous input applied) and QP fallbacks (DAQP failed, PIQP solved)."""
 
     def to_dict(self) -> dict:
-        """The summary for JSON (the trajectory itself is in the recording): steps, hours, re-plans, what
-        was made, the realized figures, the largest deviation, error, interruption, events, controller."""
-        return {"steps": len(self.time_h), "hours": float(self.time_h[-1]) if len(self.time_h) else 0.0,
-                "replan_s": self.plan_time_s, "reschedules": self.reschedules, "made": self.made,
-                "realized": self.realized, "max_deviation": self.max_deviation, "error": self.error,
-                "interrupted": self.interrupted, "events": event_dicts(self.events), "controller": self.controller,
-                "wall_time_s": self.wall_time_s}
+        """:meth:`~orchestrator.cosim.LoopResult.to_dict` and the re-plans, what was made, the realized
+        figures, the largest deviation and the error."""
+        return {**super().to_dict(), "replan_s": self.plan_time_s, "reschedules": self.reschedules, "made": self.made,
+                "realized": self.realized, "max_deviation": self.max_deviation, "error": self.error}
 
 
 #: The explicit MPC's settings (N = 4, Nc = 2: every law of the paper's cases offline within a
@@ -199,7 +187,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     plant.initialize(x0=nominal.x_ss[last], u0=nominal.u_ss[last])
     loop = InnerLoop(controller, plant, h, nominal.u_ss[last], compiled_cycle=compiled_cycle)
     x, u = loop.x.copy(), loop.u.copy()
-    result = RunResult(time_h=np.empty(0), x=np.empty(0), u=np.empty(0), x_ref=np.empty(0))
+    result = RunResult()
     economics = {p.name: p for p in problem.products}
     market = sorted(scenario.market_events, key=lambda e: e.time)
     feed_steps = pending_steps(scenario, plant)
