@@ -37,9 +37,9 @@ def _full(problem, model, schedule, encoding: str, time_limit: float) -> dict:
     build = time.perf_counter() - started
     start = full.start_vector([(order[s], slot.x, slot.u, slot.end_index, slot.grid_times)
                                for s, slot in enumerate(schedule.slots)], production)
-    result = full.optimize(full.profit_cost, start=start)
+    result = full.level.optimize(full.profit_cost, start=start)
     T = problem.cycle_time
-    return {"encoding": encoding, "model_size": full.size(), "build_s": build, "solve_s": result["time"],
+    return {"encoding": encoding, "model_size": full.level.size(), "build_s": build, "solve_s": result["time"],
             "status": result["status"], "profit": None if result["objective"] is None else float(result["objective"]) / T,
             "bound": float(result["bound"]) / T, "gap": float(result["gap"])}
 

@@ -36,13 +36,18 @@ from pathlib import Path
 
 import numpy as np
 
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX: every law is solved where it is needed
+    fcntl = None
+
 from ..errors import SolverFailure, SolverInputError
 from .fast import ControlInfo, FastMPC, MPCSettings
 from . import explicit_step as explicit_step_module
 from .explicit_step import OUT_INSIDE, OUT_PIECE, OUT_REGION, OUT_VIOLATION, explicit_step, pack
 from .point_location import TREE_MIN_REGIONS, RegionTree, bounding_boxes, build_tree, coverage, locate_region
 
-__all__ = ["ExplicitMPC", "ExplicitLaw", "ALGORITHMS"]
+__all__ = ["ExplicitMPC", "ExplicitLaw", "LawClaims", "ALGORITHMS"]
 
 #: PPOPT's mpQP algorithms by name ("combinatorial" and "graph" call a Gurobi-based check in PPOPT 1.6).
 ALGORITHMS = ("geometric", "combinatorial", "graph")
@@ -190,25 +195,37 @@ class ExplicitMPC:
         problems = {p: self.mpqp(p) for p in wanted}  # built once: the cache key and the solve both use it
         files = ({p: Path(cache_dir) / f"explicit_{self.law_key(p, problems[p])}.npz" for p in wanted}
                  if cache_dir else {})
-        missing = []
-        for piece in wanted:
-            law = _load_cached(files.get(piece))
-            if law is None:
-                missing.append(piece)
-            else:
-                self.laws[piece] = law
-                self.offline["loaded"] += 1
-        for law in self._solve_laws([(p, problems[p]) for p in missing], workers):
+        missing = [piece for piece in wanted if not self._loaded(piece, files.get(piece))]
+        with LawClaims(files) as claims:
+            mine, theirs = claims.split(missing)  # a law another process is solving is waited for, not solved
+            mine = [piece for piece in mine if not self._loaded(piece, files.get(piece))]  # finished meanwhile
+            self._store(self._solve_laws([(p, problems[p]) for p in mine], workers), files)
+            for piece in theirs:
+                claims.wait(piece)
+                if not self._loaded(piece, files[piece]):  # the other process did not finish it: solve it here
+                    self._store(self._solve_laws([(piece, problems[piece])], 1), files)
+        self._repack()
+        self._warm_up()
+        self.offline["wall_s"] += time.perf_counter() - started
+        return dict(self.offline)
+
+    def _loaded(self, piece: int, path: Path | None) -> bool:
+        """Whether the law of `piece` was read from the cache file `path` (into :attr:`laws`)."""
+        law = _load_cached(path)
+        if law is not None:
+            self.laws[piece] = law
+            self.offline["loaded"] += 1
+        return law is not None
+
+    def _store(self, laws, files: dict) -> None:
+        """Solved `laws` into :attr:`laws`, and each into its cache file (atomically)."""
+        for law in laws:
             self.laws[law.piece] = law
             self.offline["solved"] += 1
             self.offline["solve_s"] += law.offline_time_s
             if law.piece in files:
                 files[law.piece].parent.mkdir(parents=True, exist_ok=True)
                 law.save(files[law.piece])
-        self._repack()
-        self._warm_up()
-        self.offline["wall_s"] += time.perf_counter() - started
-        return dict(self.offline)
 
     def _warm_up(self) -> None:
         """One step at a law's centre, then forgotten: numba loads its compiled step (milliseconds) here, not in
@@ -426,6 +443,56 @@ def _distinct_rows(A: np.ndarray, b: np.ndarray, F: np.ndarray, tolerance: float
         if all(np.max(np.abs(unit[i] - unit[j])) > tolerance for j in kept):
             kept.append(i)
     return A[kept], b[kept], F[kept]
+
+
+class LawClaims:
+    """Claims on laws to solve, shared by every process using one law cache: each law is solved once.
+
+    A claim is an exclusive ``fcntl`` lock on the law's ``.lock`` file beside its cache file, held
+    until the law is saved (or the process ends: the system releases its locks).  Laws
+    without a cache file, or without ``fcntl`` (not POSIX), are always this process's.
+
+    Parameters
+    ----------
+    files : dict
+        Piece -> its law's cache file.
+    """
+
+    def __init__(self, files: dict[int, Path]):
+        self.files = files
+        self._held: list = []
+
+    def __enter__(self) -> "LawClaims":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for handle in self._held:
+            handle.close()  # closing releases the lock
+        self._held.clear()
+
+    def _lock(self, piece: int, blocking: bool) -> bool:
+        path = self.files[piece]
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handle = open(path.with_name(f".{path.name}.lock"), "a")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+        except BlockingIOError:
+            handle.close()
+            return False
+        self._held.append(handle)
+        return True
+
+    def split(self, pieces) -> tuple[list[int], list[int]]:
+        """(claimed here, being solved by another process) of `pieces`."""
+        mine, theirs = [], []
+        for piece in pieces:
+            claimed = fcntl is None or piece not in self.files or self._lock(piece, blocking=False)
+            (mine if claimed else theirs).append(piece)
+        return mine, theirs
+
+    def wait(self, piece: int) -> None:
+        """Until the process solving `piece`'s law has released it; the claim is then this process's."""
+        self._lock(piece, blocking=True)
 
 
 def _load_cached(path: Path | None) -> ExplicitLaw | None:

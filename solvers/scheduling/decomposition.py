@@ -146,7 +146,7 @@ def _solve_pair(problem, model, settings, pair, mu, guess) -> _PairSolution:
     if guess is not None:
         guess = (guess[0][: grid.steps + 1], guess[1][: grid.steps], guess[2])
     start = milp.start_vector([(pair[1], *guess)]) if guess is not None else None
-    run = milp.optimize(milp.profit_cost, start=start, gap=settings.mip_gap / 10, abs_gap=1e-4 * mu * problem.max_cycle_time,
+    run = milp.level.optimize(milp.profit_cost, start=start, gap=settings.mip_gap / 10, abs_gap=1e-4 * mu * problem.max_cycle_time,
                     time_limit=settings.transition_time_limit)
     # mu theta + cost >= mu tau (cost >= 0) and >= HiGHS's dual bound: both valid
     dual = -run["bound"] if run["bound"] is not None and np.isfinite(run["bound"]) else -np.inf
@@ -215,12 +215,17 @@ class _SequencedSlot:
     cost: int
 
 
-class SequencingMILP(SchedulingLevel):
-    """The scheduling level of (43) over planned transitions (``relaxation``: over their bounds)."""
+class SequencingMILP:
+    """The scheduling level of (43) over planned transitions (``relaxation``: over their bounds).
+
+    Its scheduling level is a :class:`~.milp.SchedulingLevel` (``level``); this class adds each
+    slot's transition time and cost from the pair table.
+    """
 
     def __init__(self, problem: SchedulingProblem, transitions: dict, settings: MILPSettings | None = None, *,
                  relaxation: bool = False):
-        super().__init__(problem, settings)
+        self.problem = problem
+        self.settings = (settings or MILPSettings()).check()
         self.transitions = transitions
         self.relaxation = relaxation
         self.time_value = time_value(problem)
@@ -231,12 +236,10 @@ class SequencingMILP(SchedulingLevel):
     def _build(self):
         p = self.problem
         lm = self.lm = LinearModel()
-        P, S = len(p.products), p.n_slots
-        self.n_slots = S
+        level = self.level = SchedulingLevel(p, self.settings, lm)
+        P, S = len(p.products), level.n_slots
+        self.n_slots, self.T, self.y, self.Th = S, level.T, level.y, level.Th
         T_max = p.max_cycle_time
-        self.T = lm.variables((), p.cycle_time, p.cycle_time) if p.cycle_time is not None else lm.variables((), *p.cycle_time_bounds)
-        self.y = lm.binaries((P, S))
-        self.Th = lm.variables((P, S), 0.0, T_max)
         if p.production_step is not None:  # Theta_ps = n_ps h: slots start on the control grid
             steps = lm.variables((P, S), 0.0, np.floor(T_max / p.production_step + 1e-9), integer=True)
             lm.rows(np.column_stack([self.Th.ravel(), steps.ravel()]), [1.0, -p.production_step], 0.0, 0.0, "production")
@@ -251,9 +254,9 @@ class SequencingMILP(SchedulingLevel):
                 theta[a, b], cost[a, b] = result.transition_time, result.input_cost
         possible = np.isfinite(theta) & np.isfinite(cost)
         theta, cost = np.where(possible, theta, 0.0), np.where(possible, cost, 0.0)
-        self._assignment_rows(P, S)
-        self._production_rows(P, S, T_max)
-        self.z = self._pair_flow(P, S, possible)
+        level.assignment_rows()
+        level.production_rows([slot.theta for slot in self.slots])
+        self.z = level.pair_flow(possible)
         mu = self.time_value
         for s, slot in enumerate(self.slots):
             z = self.z[:, :, s].ravel()
@@ -264,13 +267,17 @@ class SequencingMILP(SchedulingLevel):
             else:
                 lm.row(np.append(slot.theta, z), np.append(1.0, -theta.ravel()), 0.0, 0.0, "end")
                 lm.row(np.append(slot.cost, z), np.append(1.0, -cost.ravel()), 0.0, 0.0, "cost")
-        self._inventory = self._inventory_rows(P, S)
+        level.inventory_rows()
         objective = np.zeros(lm.n_cols)
-        self._production_objective(objective)
+        level.production_objective(objective)
         for slot in self.slots:
             objective[slot.cost] -= 1.0
-        self._inventory_objective(objective)
+        level.inventory_objective(objective)
         self.profit_cost = objective
+
+    def solve(self, *, progress=None) -> Schedule:
+        """Solve on HiGHS (:meth:`~.milp.SchedulingLevel.solve`)."""
+        return self.level.solve(self.profit_cost, self._schedule, self.build_time, progress=progress)
 
     def profit_bound(self) -> float:
         """An upper bound on the profit per hour (valid when the model is the relaxation).
@@ -280,9 +287,9 @@ class SequencingMILP(SchedulingLevel):
         """
         p = self.problem
         if p.cycle_time is not None:
-            result = self._checked(self.optimize(self.profit_cost))
+            result = self.level.checked(self.level.optimize(self.profit_cost))
             return float(result["bound"]) / p.cycle_time
-        result, ratio, _ = self.dinkelbach()
+        result, ratio, _ = self.level.dinkelbach(self.profit_cost)
         return ratio + max(float(result["bound"]), 0.0) / p.cycle_time_bounds[0]
 
     def _schedule(self, result: dict) -> Schedule:
@@ -302,7 +309,7 @@ class SequencingMILP(SchedulingLevel):
                                   u=planned.u[: max(planned.end_index, 1)], end_index=planned.end_index,
                                   transition_use=planned.input_use))
             start += planned.transition_time + production
-        solver = self.report(result, "sequencing MILP")
+        solver = self.level.report(result, "sequencing MILP")
         return Schedule(products=p.product_names, state_names=list(p.state_names), input_names=list(p.input_names),
                         slots=plans, cycle_time=T, economics=cycle_economics(p, plans, T), solver=solver,
                         x_ss={q.name: q.x_ss for q in p.products}, u_ss={q.name: q.u_ss for q in p.products},

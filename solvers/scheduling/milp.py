@@ -70,34 +70,48 @@ class _SlotVariables:
 
 
 class SchedulingLevel:
-    """The scheduling level of problem (43), shared by :class:`IntegratedMILP` (with the PWA
-    transition dynamics) and the decomposition's sequencing MILP (over planned transitions): the
-    assignment, production, pair-flow and inventory rows, the objective's production and
-    inventory terms, and the HiGHS solve (Dinkelbach's iterations for a free cycle time).
+    """The scheduling level of problem (43) on a :class:`LinearModel`, and its HiGHS solve.
 
-    A subclass builds ``lm`` (the :class:`LinearModel`), the variables ``T``, ``y``, ``Th`` and
-    ``slots`` (each with a ``theta``), ``profit_cost`` and ``_inventory``, and reads a solution
-    with ``_schedule(result)``.
+    :class:`IntegratedMILP` (with the PWA transition dynamics) and the decomposition's
+    sequencing MILP (over planned transitions) each hold one (``level``, composition): it owns
+    the cycle time T, the assignment binaries y and the production times Theta, and builds the
+    assignment, production, pair-flow and inventory rows and the objective's production and
+    inventory terms; it solves the built model on HiGHS (Dinkelbach's iterations for a free
+    cycle time), reports the result and names the infeasible constraint groups.
+
+    Parameters
+    ----------
+    problem : SchedulingProblem
+    settings : MILPSettings
+    lm : LinearModel
+        The model it adds its variables (first) and rows to.
+    pair : tuple of int, optional
+        A single transition p -> q (one slot, T = 0, no production, no assignment rows).
     """
 
-    def __init__(self, problem: SchedulingProblem, settings: MILPSettings | None = None, *,
+    def __init__(self, problem: SchedulingProblem, settings: MILPSettings, lm: LinearModel, *,
                  pair: tuple[int, int] | None = None):
-        self.problem = problem
-        self.settings = (settings or MILPSettings()).check()
-        self.pair = pair
+        self.problem, self.settings, self.lm, self.pair = problem, settings, lm, pair
+        P = len(problem.products)
+        self.n_slots = S = 1 if pair is not None else problem.n_slots
+        if pair is not None:
+            self.T = lm.variables((), 0.0, 0.0)
+        elif problem.cycle_time is not None:
+            self.T = lm.variables((), problem.cycle_time, problem.cycle_time)
+        else:
+            self.T = lm.variables((), *problem.cycle_time_bounds)
+        self.y = lm.binaries((P, S))
+        self.Th = lm.variables((P, S), 0.0, problem.max_cycle_time)
+        self.inventory = None
+        """Per product with an inventory cost: the PWL of Theta_p^2 (delta, slopes, order), from
+        :meth:`inventory_rows`."""
+        self._csc = None
 
-    def _schedule(self, result: dict) -> Schedule:
-        raise NotImplementedError
+    # ------------------------------------------------------------------ rows and objective terms
 
-    def report(self, result: dict, method: str, **extra) -> SolverReport:
-        """The typed report of a HiGHS `result` (as :meth:`optimize` returns it)."""
-        return SolverReport(name=f"HiGHS {HIGHS_VERSION}", status=result["status"], method=method,
-                            objective=result["objective"], solve_time=result["time"], model_size=self.size(),
-                            time_limited=result["status"] != "Optimal", mip_gap=result["gap"], bound=result["bound"],
-                            nodes=result["nodes"], **extra)
-
-    def _assignment_rows(self, P, S):
-        lm, p = self.lm, self.problem
+    def assignment_rows(self) -> None:
+        """Every product in a slot at least once, one product per slot (eqs. 8-9), the fixed first and last."""
+        lm, p, P, S = self.lm, self.problem, len(self.problem.products), self.n_slots
         if self.pair is not None:
             return
         for prod in range(P):
@@ -114,11 +128,14 @@ class SchedulingLevel:
         if p.last_product is not None:
             lm.fix(self.y[p.product_names.index(p.last_product), S - 1], 1.0)
 
-    def _production_rows(self, P, S, T_max):
-        lm, p = self.lm, self.problem
+    def production_rows(self, thetas) -> None:
+        """Production only in assigned slots, the demands (eqs. 10-11), and the cycle's timing over the
+        slots' transition times `thetas` (columns)."""
+        lm, p, P, S = self.lm, self.problem, len(self.problem.products), self.n_slots
         if self.pair is not None:
             lm.fix(self.Th, 0.0)
             return
+        T_max = p.max_cycle_time
         for prod in range(P):
             if not p.products[prod].makeable:
                 lm.fix(self.Th[prod], 0.0)
@@ -126,13 +143,13 @@ class SchedulingLevel:
                 lm.row([self.Th[prod, s], self.y[prod, s]], [1.0, -T_max], -INF, 0.0, "production")
             G, d = p.products[prod].production_rate, p.products[prod].demand_rate
             lm.row(np.append(self.Th[prod], self.T), np.append(np.full(S, G), -d), 0.0, INF, "demand")
-        cols = np.concatenate([[sl.theta for sl in self.slots], self.Th.ravel(), [self.T]])
+        cols = np.concatenate([list(thetas), self.Th.ravel(), [self.T]])
         vals = np.concatenate([np.ones(S), np.ones(P * S), [-1.0]])
         lm.row(cols, vals, -INF, 0.0, "timing")
 
-    def _pair_flow(self, P, S, possible: np.ndarray) -> np.ndarray:
+    def pair_flow(self, possible: np.ndarray) -> np.ndarray:
         """z_pqs = y_p,s-1 y_q,s (exact for binary y through the two flow rows); impossible pairs fixed to 0."""
-        lm = self.lm
+        lm, P, S = self.lm, len(self.problem.products), self.n_slots
         z = lm.variables((P, P, S), 0.0, 1.0)
         lm.fix(z[~possible | np.eye(P, dtype=bool)], 0.0)
         for s in range(S):
@@ -141,15 +158,15 @@ class SchedulingLevel:
                 lm.row(np.append(z[:, prod, s], self.y[prod, s]), np.append(np.ones(P), -1.0), 0.0, 0.0, "assignment")
         return z
 
-    def _inventory_rows(self, P, S):
+    def inventory_rows(self) -> None:
         """sq_p <= PWL of Theta_p^2 on [0, T_c] (incremental form) for products with an inventory cost."""
-        lm, p = self.lm, self.problem
-        if not any(prod.inventory_cost > 0 for prod in p.products):
-            return None
+        lm, p, S = self.lm, self.problem, self.n_slots
+        if self.pair is not None or not any(prod.inventory_cost > 0 for prod in p.products):
+            return
         n = self.settings.inventory_segments
         width = p.cycle_time / n
-        sq = {}
-        for prod in range(P):
+        self.inventory = {}
+        for prod in range(len(p.products)):
             if p.products[prod].inventory_cost <= 0:
                 continue
             delta = lm.variables(n, 0.0, 1.0)
@@ -158,28 +175,36 @@ class SchedulingLevel:
                 lm.row([delta[j + 1], order[j]], [1.0, -1.0], -INF, 0.0, "inventory")
                 lm.row([order[j], delta[j]], [1.0, -1.0], -INF, 0.0, "inventory")
             lm.row(np.append(self.Th[prod], delta), np.append(np.ones(S), -width * np.ones(n)), 0.0, 0.0, "inventory")
-            sq[prod] = (delta, width**2 * (2 * np.arange(n) + 1), order)
-        return sq
+            self.inventory[prod] = (delta, width**2 * (2 * np.arange(n) + 1), order)
 
-    def _production_objective(self, cost: np.ndarray) -> None:
+    def production_objective(self, cost: np.ndarray) -> None:
         """Revenue minus the steady input cost of every hour of production (eqs. 40-41)."""
         p = self.problem
         prices = p.input_price_vector
         for prod_index, prod in enumerate(p.products):
             cost[self.Th[prod_index]] += prod.price * prod.production_rate - prices @ prod.u_ss
 
-    def _inventory_objective(self, cost: np.ndarray) -> None:
+    def inventory_objective(self, cost: np.ndarray) -> None:
         """- sum_p c_p G_p (Theta_p T_c - Theta_p^2) / 2 per cycle, Theta_p^2 through its PWL."""
         p = self.problem
-        for prod_index, (delta, slopes, _order) in (self._inventory or {}).items():
+        for prod_index, (delta, slopes, _order) in (self.inventory or {}).items():
             prod = p.products[prod_index]
             factor = prod.inventory_cost * prod.production_rate / 2
             cost[self.Th[prod_index]] -= factor * p.cycle_time
             cost[delta] += factor * slopes
 
+    # ------------------------------------------------------------------ solving
+
     def size(self) -> dict:
         """Variables, binaries, constraints and nonzeros of the model."""
         return self.lm.size()
+
+    def report(self, result: dict, method: str, **extra) -> SolverReport:
+        """The typed report of a HiGHS `result` (as :meth:`optimize` returns it)."""
+        return SolverReport(name=f"HiGHS {HIGHS_VERSION}", status=result["status"], method=method,
+                            objective=result["objective"], solve_time=result["time"], model_size=self.size(),
+                            time_limited=result["status"] != "Optimal", mip_gap=result["gap"], bound=result["bound"],
+                            nodes=result["nodes"], **extra)
 
     def _highs(self, cost: np.ndarray, relaxed_groups=(), time_limit=None, gap=None, abs_gap=None, progress=None):
         lm = self.lm
@@ -205,8 +230,9 @@ class SchedulingLevel:
             row_lo[mask], row_hi[mask] = -INF, INF
         lp.row_lower_ = row_lo
         lp.row_upper_ = row_hi
-        A = self._csc if hasattr(self, "_csc") else lm.matrix()
-        self._csc = A
+        if self._csc is None:
+            self._csc = lm.matrix()
+        A = self._csc
         lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
         lp.a_matrix_.start_ = A.indptr
         lp.a_matrix_.index_ = A.indices
@@ -241,11 +267,17 @@ class SchedulingLevel:
                 "objective": -info.objective_function_value if has_solution else None,
                 "bound": -info.mip_dual_bound, "nodes": info.mip_node_count}
 
-    def solve(self, *, progress=None) -> Schedule:
+    def solve(self, profit_cost: np.ndarray, read, build_time: float, *, progress=None) -> Schedule:
         """Solve with HiGHS; a free cycle time runs Dinkelbach's iterations (each a MILP).
 
         Parameters
         ----------
+        profit_cost : ndarray
+            The cycle's profit N per column (maximized; over T_c with a free cycle time).
+        read : callable
+            ``read(result) -> Schedule``: the owner's reading of a solution.
+        build_time : float
+            Seconds the owner took to build the model (reported).
         progress : callable, optional
             Called with a dict (time, objective, bound, gap[, nodes]) while HiGHS works.
 
@@ -264,16 +296,16 @@ class SchedulingLevel:
         started = time.perf_counter()
         iterations = []
         if self.problem.cycle_time is None and self.pair is None:
-            result, _, iterations = self.dinkelbach(progress=progress)
+            result, _, iterations = self.dinkelbach(profit_cost, progress=progress)
         else:
-            result = self._checked(self.optimize(self.profit_cost, progress=progress))
-        schedule = self._schedule(result)
+            result = self.checked(self.optimize(profit_cost, progress=progress))
+        schedule = read(result)
         schedule.solver.wall_time = time.perf_counter() - started
-        schedule.solver.build_time, schedule.solver.dinkelbach = self.build_time, iterations
+        schedule.solver.build_time, schedule.solver.dinkelbach = build_time, iterations
         return schedule
 
-    def dinkelbach(self, *, progress=None, max_iterations: int = 20, tolerance: float = 1e-6):
-        """Dinkelbach's iterations for the largest profit per hour N / T_c with T_c free.
+    def dinkelbach(self, profit_cost: np.ndarray, *, progress=None, max_iterations: int = 20, tolerance: float = 1e-6):
+        """Dinkelbach's iterations for the largest profit per hour N / T_c with T_c free (N: `profit_cost`).
 
         Each iteration solves max N - lambda T_c (a MILP) and sets lambda to the N / T_c it found,
         until N - lambda T_c <= `tolerance` max(1, |N|): lambda is then the optimal ratio.
@@ -286,11 +318,11 @@ class SchedulingLevel:
         """
         ratio, iterations = 0.0, []
         for _ in range(max_iterations):
-            cost = self.profit_cost.copy()
+            cost = profit_cost.copy()
             cost[self.T] -= ratio
-            result = self._checked(self.optimize(cost, progress=progress))
+            result = self.checked(self.optimize(cost, progress=progress))
             values = result["values"]
-            numerator, T = float(self.profit_cost @ values), float(values[self.T])
+            numerator, T = float(profit_cost @ values), float(values[self.T])
             iterations.append({"lambda": ratio, "cycle_time": T, "profit_rate": numerator / T,
                                "status": result["status"], "time": result["time"]})
             if numerator - ratio * T <= tolerance * max(1.0, abs(numerator)):
@@ -298,7 +330,9 @@ class SchedulingLevel:
             ratio = numerator / T
         return result, ratio, iterations
 
-    def _checked(self, result: dict) -> dict:
+    def checked(self, result: dict) -> dict:
+        """`result` when it holds a solution; else SolverFailure with HiGHS's status (and, infeasible,
+        the constraint groups whose relaxation makes the model feasible)."""
         if result["values"] is not None:
             return result
         status = result["status"]
@@ -319,7 +353,7 @@ class SchedulingLevel:
         return "relaxing any one of these makes it feasible: " + "; ".join(culprits)
 
 
-class IntegratedMILP(SchedulingLevel):
+class IntegratedMILP:
     """Problem (43) with the PWA dynamics, built once; :meth:`solve` runs HiGHS.
 
     Parameters
@@ -337,12 +371,17 @@ class IntegratedMILP(SchedulingLevel):
     build : bool
         False: only the grid's discretization, the piece boxes and (with `pair`) the
         reachable-set bound ``time_bound``; no rows, nothing to solve.
+
+    Its scheduling level (T, y, Theta, their rows, the HiGHS solve) is a :class:`SchedulingLevel`
+    (``level``); this class adds the slots' transition dynamics and their costs.
     """
 
     def __init__(self, problem: SchedulingProblem, model: PWAModel, settings: MILPSettings | None = None, *,
                  transition_bounds: np.ndarray | None = None, pair: tuple[int, int] | None = None,
                  time_value: float = 0.0, build: bool = True):
-        super().__init__(problem, settings, pair=pair)
+        self.problem = problem
+        self.settings = (settings or MILPSettings()).check()
+        self.pair = pair
         self.model = model
         self._check_model()
         self.time_value = time_value
@@ -362,6 +401,17 @@ class IntegratedMILP(SchedulingLevel):
         if build:
             self._build()
         self.build_time = time.perf_counter() - started
+
+    def solve(self, *, progress=None) -> Schedule:
+        """Solve on HiGHS (:meth:`SchedulingLevel.solve`; `progress` gets HiGHS's reports).
+
+        Raises
+        ------
+        SolverFailure
+            No schedule was found (the message names HiGHS's status, and for infeasible data the
+            constraint groups whose relaxation makes the model feasible).
+        """
+        return self.level.solve(self.profit_cost, self._schedule, self.build_time, progress=progress)
 
     def minimum_transition_times(self) -> np.ndarray:
         """tau_pq from the reachable boxes (+inf where q's band is out of reach from p)."""
@@ -420,21 +470,12 @@ class IntegratedMILP(SchedulingLevel):
     def _build(self):
         p = self.problem
         lm = self.lm = LinearModel()
-        P = len(p.products)
-        S = 1 if self.pair is not None else p.n_slots
-        self.n_slots = S
+        level = self.level = SchedulingLevel(p, self.settings, lm, pair=self.pair)
+        P, S = len(p.products), level.n_slots
+        self.n_slots, self.T, self.y, self.Th = S, level.T, level.y, level.Th
         K = p.grid.steps
         nx, nu = len(p.state_names), len(p.input_names)
-        T_max = p.max_cycle_time
         t_grid = p.grid.times
-        if self.pair is not None:
-            self.T = lm.variables((), 0.0, 0.0)
-        elif p.cycle_time is not None:
-            self.T = lm.variables((), p.cycle_time, p.cycle_time)
-        else:
-            self.T = lm.variables((), *p.cycle_time_bounds)
-        self.y = lm.binaries((P, S))
-        self.Th = lm.variables((P, S), 0.0, T_max)
         self.slots = []
         prices = p.input_price_vector
         for _ in range(S):
@@ -447,8 +488,8 @@ class IntegratedMILP(SchedulingLevel):
             self.slots.append(_SlotVariables(x=x, u=u, y4=y4, y5=y5, theta=theta, w=w, selection=[]))
         if self.pair is not None:
             self._fix_pair()
-        self._assignment_rows(P, S)
-        self._production_rows(P, S, T_max)
+        level.assignment_rows()
+        level.production_rows([slot.theta for slot in self.slots])
         for index, slot in enumerate(self.slots):
             self._dynamics_rows(slot)
             self._move_rows(slot)
@@ -458,7 +499,7 @@ class IntegratedMILP(SchedulingLevel):
         self._cuts = None
         if self.transition_bounds is not None and self.pair is None:
             self._cuts = self._cut_rows(P, S)
-        self._inventory = self._inventory_rows(P, S) if self.pair is None else None
+        level.inventory_rows()
         self._objective()
 
     def _fix_pair(self):
@@ -618,7 +659,7 @@ class IntegratedMILP(SchedulingLevel):
     def _cut_rows(self, P, S):
         tau = np.asarray(self.transition_bounds, float)
         possible = np.isfinite(tau)
-        z = self._pair_flow(P, S, possible)
+        z = self.level.pair_flow(possible)
         tau = np.where(possible, tau, 0.0)
         for s in range(S):
             self.lm.row(np.append(self.slots[s].theta, z[:, :, s].ravel()), np.append(1.0, -tau.ravel()), 0.0, INF, "cuts")
@@ -635,12 +676,12 @@ class IntegratedMILP(SchedulingLevel):
                 cost[self.slots[0].w[:, i]] -= prices[i] * p.grid.step_lengths
             self.profit_cost = cost
             return
-        self._production_objective(cost)
+        self.level.production_objective(cost)
         h = p.grid.step_lengths
         for slot in self.slots:
             for i in np.flatnonzero(prices > 0):
                 cost[slot.w[:, i]] -= prices[i] * h
-        self._inventory_objective(cost)
+        self.level.inventory_objective(cost)
         self.profit_cost = cost
 
     # ------------------------------------------------------------------ starting solutions
@@ -669,9 +710,9 @@ class IntegratedMILP(SchedulingLevel):
                 values[self._cuts] = 0.0
                 for s, prod in enumerate(products):
                     values[self._cuts[products[s - 1], prod, s]] = 1.0
-            if self._inventory:
+            if self.level.inventory:
                 width = self.problem.cycle_time / self.settings.inventory_segments
-                for prod, (delta, _slopes, order) in self._inventory.items():
+                for prod, (delta, _slopes, order) in self.level.inventory.items():
                     filled = np.clip(production[prod].sum() / width - np.arange(len(delta)), 0.0, 1.0)
                     values[delta] = filled
                     values[order] = (filled[1:] > 0).astype(float)
@@ -745,7 +786,7 @@ class IntegratedMILP(SchedulingLevel):
                                   u=np.clip(v[slot.u], p.u_min, p.u_max), end_index=end_index))
             start += theta + production
         economics = self._economics(plans, T) if self.pair is None else None
-        solver = self.report(result, "integrated MILP", encoding=self.settings.encoding)
+        solver = self.level.report(result, "integrated MILP", encoding=self.settings.encoding)
         return Schedule(products=p.product_names, state_names=list(p.state_names), input_names=list(p.input_names),
                         slots=plans, cycle_time=T, economics=economics, solver=solver,
                         x_ss={q.name: q.x_ss for q in p.products}, u_ss={q.name: q.u_ss for q in p.products})
