@@ -16,11 +16,8 @@ import time
 
 import numpy as np
 
-from orchestrator import load_scenario
-from orchestrator.identification import identify_plant
+from orchestrator.pipeline import Pipeline
 from orchestrator.plant_check import plant_check
-from orchestrator.planning import milp_settings, scheduling_problem
-from plant_models import open_plant
 from solvers.scheduling import IntegratedMILP, MILPSettings, solve_schedule
 
 TARGETS = {"siso_paper": {"wall_s": 30.0, "gap": 0.01}, "mimo_paper": {"wall_s": 3.0, "gap": 0.01}}
@@ -47,15 +44,12 @@ def _full(problem, model, schedule, encoding: str, time_limit: float) -> dict:
 def run() -> dict:
     out = {}
     for name in ("siso_paper", "mimo_paper"):
-        scenario = load_scenario(name)
-        started = time.perf_counter()
-        with open_plant(scenario.plant) as plant:
-            model = identify_plant(scenario, plant).model
-        identification = time.perf_counter() - started
-        problem = scheduling_problem(scenario, model)
+        pipeline = Pipeline(name)
+        scenario, model, problem = pipeline.scenario, pipeline.model, pipeline.problem
+        identification = pipeline.timings["identification"]
         with plant_check(scenario, model) as check:
             started = time.perf_counter()
-            schedule = solve_schedule(problem, model, milp_settings(scenario), realize=check)
+            schedule = solve_schedule(problem, model, pipeline.milp_settings, realize=check)
             wall = time.perf_counter() - started
         gap = float(schedule.solver.mip_gap)
         target = TARGETS[name]
@@ -109,15 +103,14 @@ def run_minlp() -> dict:
 
     out, originals = {}, {}
     for name, original in (("siso_paper", "siso_paper"), ("mimo_paper", "mimo_paper"), ("siso_fine", "siso_paper")):
-        scenario = load_scenario(name)
-        with open_plant(scenario.plant) as plant:
-            model = identify_plant(scenario, plant).model
+        pipeline = Pipeline(name)
+        scenario, model = pipeline.scenario, pipeline.model
         entry = {"milp": _timed_plan(scenario, model, plan_cycle)}
         if original not in originals:
             originals[original] = _timed_plan(scenario, model, plan_cycle_original)
-            originals[original]["problem"] = scheduling_problem(scenario, model)
+            originals[original]["problem"] = pipeline.problem
         minlp = originals[original]
-        _check_same_data(scheduling_problem(scenario, model), minlp["problem"], name)
+        _check_same_data(pipeline.problem, minlp["problem"], name)
         entry["minlp"] = {k: v for k, v in minlp.items() if k != "problem"}
         entry["minlp_from"] = original
         milp = entry["milp"]
@@ -136,7 +129,7 @@ def _timed_plan(scenario, model, solve) -> dict:
     schedule = solve(scenario, model)
     wall = time.perf_counter() - started
     margin = np.array([scenario.scheduling.quality_margin[n] for n in scenario.plant.state_names])
-    with open_plant(scenario.plant) as plant:
+    with Pipeline(scenario, model=model).open_plant() as plant:
         replay = replay_plan(schedule, plant, scenario.control.sample_time, margin)
     return {"wall_s": wall, "profit": float(schedule.profit), "sequence": schedule.sequence,
             "transition_times": [s.transition_time for s in schedule.slots],

@@ -14,15 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
-from plant_models import open_plant
 from solvers.pwa import PWAModel, identify
 
-from orchestrator.identification import identify_plant
 from orchestrator.output import jsonable, write_atomically
 from orchestrator.pipeline import Pipeline
-from orchestrator.planning import milp_settings, plan_cycle, plan_cycle_original, scheduling_problem
+from orchestrator.planning import plan_cycle_original
 from orchestrator.plant_check import plant_check
-from orchestrator.run import inner_controller, run_cycles
 from orchestrator.scenario import load_scenario
 from viz.figures import plot_cubic_fit, plot_run, plot_transition
 
@@ -68,9 +65,10 @@ def fig7(out: Path, scenario_name: str = "siso_paper") -> dict:
     """The SISO right-hand side (from the FMU) and the scenario's PWA."""
     from viz.figures import plot_pwa_fit
 
-    scenario = load_scenario(scenario_name)
-    with open_plant(scenario.plant) as plant:
-        model = identify_plant(scenario, plant).model
+    pipeline = Pipeline(scenario_name)
+    scenario = pipeline.scenario
+    with pipeline.open_plant() as plant:
+        model = pipeline.identify(plant)
         nx = plant.n_states
         plot_pwa_fit(model, lambda z: plant.derivatives(z[:, :nx], z[:, nx:]), out / "fig7_siso_pwa.png",
                      title="Fig. 7: SISO right-hand side and its PWA", units=scenario.plant.units())
@@ -147,10 +145,9 @@ def realized_cycle(scenario, model, schedule) -> dict:
     """One undisturbed cycle of `schedule` under both loops on the FMU: the realized figures (no re-plan)."""
     quiet = dataclasses.replace(scenario, disturbances=(), market_events=(),
                                 control=dataclasses.replace(scenario.control, threshold=1e9))
-    with open_plant(quiet.plant) as plant:
-        result = run_cycles(quiet, plant, model, inner_controller("fast", quiet, model), schedule,
-                            scheduling_problem(quiet, model), milp_settings(quiet))
-    return result.realized
+    pipeline = Pipeline(quiet, model=model)
+    with pipeline.open_plant() as plant:
+        return pipeline.run(plant, schedule).realized
 
 
 def _realized_rows(schedule, realized: dict, label: str) -> list[dict]:
@@ -196,11 +193,9 @@ def comparison_rows(milp, minlp, paper_minlp: dict | None, minlp_realized: dict 
 
 def _finer_model_rows(minlp, numbers: dict) -> list[dict]:
     """The SISO MILP planned on the finer model (scenario siso_fine) against the same MINLP."""
-    scenario = load_scenario("siso_fine")
-    with open_plant(scenario.plant) as plant:
-        model = identify_plant(scenario, plant).model
-    with plant_check(scenario, model) as check:
-        fine = plan_cycle(scenario, model, check=check)
+    pipeline = Pipeline("siso_fine")
+    with plant_check(pipeline.scenario, pipeline.model) as check:
+        fine = pipeline.plan(check=check)
     numbers["milp_siso_fine"] = fine.to_dict()
     note = "siso_fine: 64 PWA cells, transition ends refined, transition MILPs in 2 processes (docs/scheduling.md)"
     return [row("MILP on the finer model: profit ($/h)", None, fine.profit, note),
@@ -247,12 +242,11 @@ def runs(out: Path, planned: dict) -> dict:
              ("siso_fig12", "Fig. 12: +0.05 mol/L at 2.6 h", "absorbed", "siso_paper"),
              ("mimo_paper", "The MIMO cycle C -> A -> B under both loops", "", "mimo_paper"))
     for name, title, paper_outcome, base in cases:
-        scenario = load_scenario(name)
         _, model, nominal, _ = planned[base]
-        with open_plant(scenario.plant) as plant, plant_check(scenario, model) as check:
-            result = run_cycles(scenario, plant, model, inner_controller("fast", scenario, model), nominal,
-                                scheduling_problem(scenario, model), milp_settings(scenario),
-                                known_transitions=nominal.transitions, check=check)
+        pipeline = Pipeline(name, model=model)
+        scenario = pipeline.scenario
+        with pipeline.open_plant() as plant, plant_check(scenario, model) as check:
+            result = pipeline.run(plant, nominal, check=check)
         figure = f"{name}.png"
         hours = 6.0 if name.startswith("siso") else 2.0
         plot_run(result, scenario.plant, out / figure, title, hours)
