@@ -79,15 +79,15 @@ def _check_figures(scenario, model, schedule, wall: float) -> dict:
 
     check = schedule.solver.plant_check
     realized = realized_cycle(scenario, model, schedule)
-    cycle = realized["cycles"][0]
+    cycle = realized.cycles[0]
     return {"check_s": check.check_time_s, "check_over_planning_without_it": check.check_time_s / (wall - check.check_time_s),
             "rounds": check.rounds, "confirmed": check.confirmed,
             "unchecked": {"profit": check.planned_profit, "gap": check.planned_gap, "sequence": check.planned_sequence},
             "accepted_over_unchecked_profit": schedule.profit / check.planned_profit,
-            "realized_profit": cycle["profit"], "realized_over_planned_profit": cycle["profit"] / schedule.profit,
-            "worst_delivery": realized["worst_delivery"],
-            "met": {"realized_within_1pc": bool(abs(cycle["profit"] / schedule.profit - 1) <= 0.01),
-                    "delivered_99_5pc": bool(realized["worst_delivery"] >= 0.995)}}
+            "realized_profit": cycle.profit, "realized_over_planned_profit": cycle.profit / schedule.profit,
+            "worst_delivery": realized.worst_delivery,
+            "met": {"realized_within_1pc": bool(abs(cycle.profit / schedule.profit - 1) <= 0.01),
+                    "delivered_99_5pc": bool(realized.worst_delivery >= 0.995)}}
 
 
 def run_minlp() -> dict:

@@ -568,7 +568,7 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
         written = export_csv(recording, args.csv)
         summary["csv_files"] = [str(p) for p in written]
     if args.json:
-        print(json.dumps(summary, indent=2))
+        print(json.dumps(jsonable(summary), indent=2))
         return 0
     print(f"{args.recording}: {summary['steps']} steps over {summary['duration_h']:.3g} h")
     print(f"  products made, in order: {summary['products_made']}; PWA piece switches: {summary['piece_switches']}")

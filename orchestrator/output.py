@@ -77,11 +77,13 @@ def write_atomically(path: str | Path, write, *, binary: bool = False) -> None:
 
 
 def jsonable(value):
-    """NumPy scalars and arrays to plain JSON types; non-finite floats to null."""
+    """NumPy scalars and arrays to plain JSON types, typed results by their ``to_dict()``; non-finite floats to null."""
     import math
 
     import numpy as np
 
+    if hasattr(value, "to_dict"):
+        return jsonable(value.to_dict())
     if isinstance(value, dict):
         return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):

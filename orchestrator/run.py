@@ -24,7 +24,8 @@ from plant_models import FmuPlant, PlantModelError
 from solvers.errors import SolverFailure, SolverInputError
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 from solvers.pwa import PWAModel
-from solvers.scheduling import MILPSettings, PlanEconomics, Schedule, SchedulingProblem, realized_accounting, replan
+from solvers.scheduling import (MILPSettings, PlanEconomics, Realized, Schedule, SchedulingProblem, realized_accounting,
+                                replan)
 
 from .cosim import InnerLoop, LoopResult, StepLog, apply_disturbances, controller_counts, deviation_weights, pending_steps
 from .errors import one_line
@@ -50,8 +51,8 @@ class RunResult(LoopResult):
     """Whether the plan in force called every step production."""
     cycle: np.ndarray = field(default_factory=lambda: np.empty(0, int))
     """Cycle of every step."""
-    realized: dict = field(default_factory=dict)
-    """What the plant delivered (:func:`solvers.scheduling.realized_accounting`)."""
+    realized: Realized | None = None
+    """What the plant delivered (:func:`solvers.scheduling.realized_accounting`; None before the run ends)."""
     economics: PlanEconomics | None = None
     """The economics the realized figures use (those in force at the end of the run)."""
     max_deviation: float = 0.0
@@ -65,7 +66,7 @@ class RunResult(LoopResult):
         """:meth:`~orchestrator.cosim.LoopResult.to_dict` and the re-plans, what was made, the realized
         figures, the largest deviation and the error."""
         return {**super().to_dict(), "replan_s": self.plan_time_s, "reschedules": self.reschedules, "made": self.made,
-                "realized": self.realized, "max_deviation": self.max_deviation, "error": self.error}
+                "realized": self.realized.to_dict() if self.realized is not None else None, "max_deviation": self.max_deviation, "error": self.error}
 
 
 #: The explicit MPC's settings (N = 4, Nc = 2: every law of the paper's cases offline within a
@@ -121,19 +122,19 @@ def schedule_markdown(schedule: Schedule, title: str) -> str:
             f"gap {schedule.solver.mip_gap * 100:.2f} %\n\n" + "\n".join(rows))
 
 
-def realized_lines(realized: dict, plan_profit: float | None = None) -> list[str]:
+def realized_lines(realized: Realized, plan_profit: float | None = None) -> list[str]:
     """The realized figures as text lines: per cycle the profit (beside the plan's), per product the delivery."""
     lines = []
-    for c, cycle in enumerate(realized["cycles"]):
+    for c, cycle in enumerate(realized.cycles):
         against = ""
         if plan_profit:
-            against = f" (plan {plan_profit:.2f}, {(cycle['profit'] - plan_profit) / abs(plan_profit):+.2%})"
-        lines.append(f"  realized, cycle {c + 1} ({cycle['hours']:g} h): profit {cycle['profit']:.2f} $/h{against}, "
-                     f"revenue {cycle['revenue']:.2f} $/h")
-        for name, p in cycle["products"].items():
-            lines.append(f"    {name}: on spec {p['on_spec']:.6g} of demand {p['demand']:.6g} ({p['delivered']:.2%}), "
-                         f"off spec {p['off_spec']:.4g}, undelivered {p['undelivered']:.4g}, "
-                         f"in band {p['hours_in_band']:.3f} h, {p['hours_producing']:.3f} h planned production")
+            against = f" (plan {plan_profit:.2f}, {(cycle.profit - plan_profit) / abs(plan_profit):+.2%})"
+        lines.append(f"  realized, cycle {c + 1} ({cycle.hours:g} h): profit {cycle.profit:.2f} $/h{against}, "
+                     f"revenue {cycle.revenue:.2f} $/h")
+        for name, p in cycle.products.items():
+            lines.append(f"    {name}: on spec {p.on_spec:.6g} of demand {p.demand:.6g} ({p.delivered:.2%}), "
+                         f"off spec {p.off_spec:.4g}, undelivered {p.undelivered:.4g}, "
+                         f"in band {p.hours_in_band:.3f} h, {p.hours_producing:.3f} h planned production")
     return lines
 
 

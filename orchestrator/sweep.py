@@ -340,10 +340,10 @@ def _run(scenario: Scenario, model, nominal, controller_kind: str, cycles: int) 
     pipeline = Pipeline(scenario, model=model, threads=1)
     with pipeline.open_plant() as plant, plant_check(scenario, model, controller_kind) as check:
         result = pipeline.run(plant, nominal, controller=controller_kind, check=check, cycles=cycles)
-    short = {name: p["undelivered"] for c in result.realized["cycles"] for name, p in c["products"].items()
-             if p["undelivered"] > 1e-6}
-    return {"realized_profit": result.realized["profit"], "planned_profit": float(nominal.profit),
-            "worst_delivery": result.realized["worst_delivery"],
+    short = {name: p.undelivered for c in result.realized.cycles for name, p in c.products.items()
+             if p.undelivered > 1e-6}
+    return {"realized_profit": result.realized.profit, "planned_profit": float(nominal.profit),
+            "worst_delivery": result.realized.worst_delivery,
             "shortfall": ", ".join(f"{name} {amount:.3g}" for name, amount in short.items()),
             "reschedules": len(result.reschedules),
             "max_deviation": result.max_deviation, "steps": len(result.time_h), "replan_s": result.plan_time_s}

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from solvers.pwa import PWAModel, identify
+from solvers.scheduling import Realized
 
 from orchestrator.output import jsonable, write_atomically
 from orchestrator.pipeline import Pipeline
@@ -131,17 +132,17 @@ def _schedule_rows(schedule, paper: dict, realized: dict | None = None) -> list[
              row("gap", paper.get("gap"), schedule.solver.mip_gap, "this project's gap is certified"),
              row("solve time (s)", paper.get("time_s"), schedule.solver.wall_time, "paper: 1.86 GHz PC; here 2 cores")]
     if realized is not None:
-        cycle = realized["cycles"][0]
-        made = {"total production time (h)": sum(p["hours_in_band"] for p in cycle["products"].values()),
-                "revenue ($/h)": cycle["revenue"], "inventory ($/h)": cycle["inventory"], "profit ($/h)": cycle["profit"],
-                **{f"{label} ($/h)": value for label, value in cycle["costs"].items()}}
+        cycle = realized.cycles[0]
+        made = {"total production time (h)": sum(p.hours_in_band for p in cycle.products.values()),
+                "revenue ($/h)": cycle.revenue, "inventory ($/h)": cycle.inventory, "profit ($/h)": cycle.profit,
+                **{f"{label} ($/h)": value for label, value in cycle.costs.items()}}
         for r in rows:
             if r["quantity"] in made:
                 r["realized"] = made[r["quantity"]]
     return rows
 
 
-def realized_cycle(scenario, model, schedule) -> dict:
+def realized_cycle(scenario, model, schedule) -> Realized:
     """One undisturbed cycle of `schedule` under both loops on the FMU: the realized figures (no re-plan)."""
     quiet = dataclasses.replace(scenario, disturbances=(), market_events=(),
                                 control=dataclasses.replace(scenario.control, threshold=1e9))
@@ -150,7 +151,7 @@ def realized_cycle(scenario, model, schedule) -> dict:
         return pipeline.run(plant, schedule).realized
 
 
-def _realized_rows(schedule, realized: dict, label: str) -> list[dict]:
+def _realized_rows(schedule, realized: Realized, label: str) -> list[dict]:
     """The plan's profit beside what the plant made of it (and, for a checked MILP, the model's unchecked plan)."""
     rows = []
     check = schedule.solver.plant_check
@@ -161,17 +162,17 @@ def _realized_rows(schedule, realized: dict, label: str) -> list[dict]:
                  row(f"{label}: plant check ({check.rounds} round(s)) time (s)", None, check.check_time_s,
                       "every transition closed loop on the FMU, then the cycle replayed; "
                       + ("confirmed" if check.confirmed else "NOT confirmed"))]
-    cycle = realized["cycles"][0]
-    worst = min(cycle["products"].items(), key=lambda item: item[1]["delivered"])
+    cycle = realized.cycles[0]
+    worst = min(cycle.products.items(), key=lambda item: item[1].delivered)
     rows += [row(f"{label}: profit planned / realized on the FMU ($/h)", None,
-                  f"{schedule.profit:.2f} / {cycle['profit']:.2f}",
-                  f"one cycle, no disturbance, fast MPC; realized {(cycle['profit'] - schedule.profit) / abs(schedule.profit):+.2%}"),
-             row(f"{label}: least-delivered product on spec (share of demand)", None, worst[1]["delivered"],
-                  f"{worst[0]}; off spec in all: {sum(p['off_spec'] for p in cycle['products'].values()):.4g}")]
+                  f"{schedule.profit:.2f} / {cycle.profit:.2f}",
+                  f"one cycle, no disturbance, fast MPC; realized {(cycle.profit - schedule.profit) / abs(schedule.profit):+.2%}"),
+             row(f"{label}: least-delivered product on spec (share of demand)", None, worst[1].delivered,
+                  f"{worst[0]}; off spec in all: {sum(p.off_spec for p in cycle.products.values()):.4g}")]
     return rows
 
 
-def comparison_rows(milp, minlp, paper_minlp: dict | None, minlp_realized: dict | None = None) -> list[dict]:
+def comparison_rows(milp, minlp, paper_minlp: dict | None, minlp_realized: Realized | None = None) -> list[dict]:
     """The original MINLP's column beside the paper's, and the MILP against it (same data, same run)."""
     rows = [{**r, "quantity": "MINLP: " + r["quantity"],
              "note": "Bonmin B-BB on a nonconvex MINLP certifies no gap" if r["quantity"] == "gap" else r["note"]}
@@ -218,13 +219,13 @@ def schedules(original: bool = True) -> dict:
             schedule = pipeline.plan(check=check)
         realized = realized_cycle(scenario, model, schedule)
         section = {"title": title, "rows": _schedule_rows(schedule, paper, realized) + _realized_rows(schedule, realized, "MILP"),
-                   "figures": [], "numbers": {"milp": schedule.to_dict(), "milp_realized": realized}}
+                   "figures": [], "numbers": {"milp": schedule.to_dict(), "milp_realized": realized.to_dict()}}
         if original:
             minlp = plan_cycle_original(scenario, model)
             minlp_realized = realized_cycle(scenario, model, minlp)
             section["rows"] += (comparison_rows(schedule, minlp, paper_minlp, minlp_realized)
                                 + _realized_rows(minlp, minlp_realized, "MINLP"))
-            section["numbers"].update(minlp=minlp.to_dict(), minlp_realized=minlp_realized)
+            section["numbers"].update(minlp=minlp.to_dict(), minlp_realized=minlp_realized.to_dict())
             if name == "siso_paper":
                 section["rows"] += _finer_model_rows(minlp, section["numbers"])
         out[name] = (scenario, model, schedule, section)
@@ -253,10 +254,10 @@ def runs(out: Path, planned: dict) -> dict:
         figures.append(figure)
         outcome = ("rescheduled: " + ", ".join("-".join(r["sequence"]) for r in result.reschedules)) if result.reschedules else "absorbed"
         numbers[name] = {"reschedules": result.reschedules, "max_deviation": result.max_deviation,
-                         "realized": result.realized}
-        cycle = result.realized["cycles"][0]
-        note = (f"largest deviation {result.max_deviation:.3g}; realized profit {cycle['profit']:.2f} $/h "
-                f"(plan {nominal.profit:.2f}), least delivered on spec {result.realized['worst_delivery']:.2%}")
+                         "realized": result.realized.to_dict()}
+        cycle = result.realized.cycles[0]
+        note = (f"largest deviation {result.max_deviation:.3g}; realized profit {cycle.profit:.2f} $/h "
+                f"(plan {nominal.profit:.2f}), least delivered on spec {result.realized.worst_delivery:.2%}")
         rows.append(row(title, paper_outcome or None, outcome, note))
     return {"title": "Figs. 10-12: the two loops on the FMU (and the MIMO cycle)", "rows": rows, "figures": figures, "numbers": numbers}
 

@@ -85,8 +85,8 @@ def test_from_an_fmu_to_a_closed_loop(tmp_path, kind):
     assert [(s["product"], s["reached"]) for s in track["slots"]] == [("C", True), ("E", True), ("C", True)]
     _cli("run", "scenario.toml", "--cache-dir", cache, "--save", "run.rrd", "--json", "run.json", cwd=folder)
     realized = realized_from_recording(read_recording(folder / "run.rrd"))
-    products = realized["cycles"][0]["products"]
+    products = realized.cycles[0].products
     assert set(products) == {"C", "D", "E"}
     for name, made in products.items():
-        assert made["on_spec"] >= 0.999 * made["demand"], (name, made)
-    assert realized["worst_delivery"] >= 0.999
+        assert made.on_spec >= 0.999 * made.demand, (name, made)
+    assert realized.worst_delivery >= 0.999

@@ -58,7 +58,7 @@ def test_a_given_model_is_used_and_runs_reuse_one_controller(tmp_path):
     for run in runs[1:] + [fresh]:
         np.testing.assert_array_equal(run.x, runs[0].x)
         np.testing.assert_array_equal(run.u, runs[0].u)
-    assert runs[0].realized["profit"] == fresh.realized["profit"]
+    assert runs[0].realized.profit == fresh.realized.profit
 
 
 def test_identify_reports_the_cache(tmp_path):

@@ -50,12 +50,12 @@ def test_the_run_makes_every_planned_hour_on_spec(mimo):
     with open_plant(scenario.plant) as plant:
         result = run_cycles(scenario, plant, model, inner_controller("fast", scenario, model), accepted,
                             scheduling_problem(scenario, model), milp_settings(scenario))
-    for slot in result.realized["slots"]:
-        assert slot["off_spec"] == 0.0, slot
+    for slot in result.realized.slots:
+        assert slot.off_spec == 0.0, slot
     h = scenario.control.sample_time
     planned = {s.product: s.start + s.transition_time for s in accepted.slots}
-    for slot in result.realized["slots"]:  # in band at the end of the first planned production step
-        assert slot["first_in_band_h"] <= planned[slot["product"]] + h + 1e-9
+    for slot in result.realized.slots:  # in band at the end of the first planned production step
+        assert slot.first_in_band_h <= planned[slot.product] + h + 1e-9
 
 
 def test_references_keep_the_move_bound(mimo):

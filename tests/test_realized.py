@@ -1,5 +1,7 @@
 """Realized accounting (solvers.scheduling.realized): hand-counted cases and the plan's own books."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -28,22 +30,26 @@ def test_hand_counted_cycle():
     producing = np.array([False, False, True, True, True, False, True, True, True, True])
     u = np.full((10, 1), 10.0)
     result = realized_accounting(economics, 0.1, x, u, product, producing)
-    a, b = result["cycles"][0]["products"]["A"], result["cycles"][0]["products"]["B"]
+    a, b = result.cycles[0].products["A"], result.cycles[0].products["B"]
     # A: in band at steps 1, 2, 4 (step 1 is a transition step that ended in band: counted)
-    assert a["on_spec"] == pytest.approx(3 * 0.1 * 5.0) and a["off_spec"] == pytest.approx(1 * 0.1 * 5.0)
-    assert a["hours_in_band"] == pytest.approx(0.3) and a["hours_producing"] == pytest.approx(0.3)
+    assert a.on_spec == pytest.approx(3 * 0.1 * 5.0) and a.off_spec == pytest.approx(1 * 0.1 * 5.0)
+    assert a.hours_in_band == pytest.approx(0.3) and a.hours_producing == pytest.approx(0.3)
     # B: in band at steps 6, 7, 8; step 9 (production) is off spec
-    assert b["on_spec"] == pytest.approx(3 * 0.1 * 4.0) and b["off_spec"] == pytest.approx(0.1 * 4.0)
-    assert a["undelivered"] == pytest.approx(2.0 - 1.5) and b["undelivered"] == 0.0
-    assert b["delivered"] == 1.0 and a["delivered"] == pytest.approx(0.75)
-    cycle = result["cycles"][0]
-    assert cycle["revenue"] == pytest.approx(3.0 * 1.5 + 7.0 * 1.2)
-    assert cycle["costs"] == {"raw material": pytest.approx(0.5 * 10.0 * 1.0)}
-    assert cycle["profit"] == pytest.approx(3.0 * 1.5 + 7.0 * 1.2 - 5.0)
-    assert result["worst_delivery"] == pytest.approx(0.75)
-    slots = result["slots"]
-    assert [s["product"] for s in slots] == ["A", "B"]
-    assert slots[0]["first_in_band_h"] == pytest.approx(0.2) and slots[1]["start_h"] == pytest.approx(0.5)
+    assert b.on_spec == pytest.approx(3 * 0.1 * 4.0) and b.off_spec == pytest.approx(0.1 * 4.0)
+    assert a.undelivered == pytest.approx(2.0 - 1.5) and b.undelivered == 0.0
+    assert b.delivered == 1.0 and a.delivered == pytest.approx(0.75)
+    cycle = result.cycles[0]
+    assert cycle.revenue == pytest.approx(3.0 * 1.5 + 7.0 * 1.2)
+    assert cycle.costs == {"raw material": pytest.approx(0.5 * 10.0 * 1.0)}
+    assert cycle.profit == pytest.approx(3.0 * 1.5 + 7.0 * 1.2 - 5.0)
+    assert result.worst_delivery == pytest.approx(0.75)
+    slots = result.slots
+    assert [s.product for s in slots] == ["A", "B"]
+    assert slots[0].first_in_band_h == pytest.approx(0.2) and slots[1].start_h == pytest.approx(0.5)
+    document = json.loads(json.dumps(result.to_dict()))  # the JSON form: the same figures, per-cycle totals added
+    assert document["cycles"][0]["products"]["A"]["on_spec"] == pytest.approx(a.on_spec)
+    assert document["cycles"][0]["per_cycle"]["profit"] == pytest.approx(cycle.profit * cycle.hours)
+    assert document["slots"][1]["product"] == "B" and document["worst_delivery"] == pytest.approx(0.75)
 
 
 def test_the_plans_own_trajectory_reproduces_its_books():
@@ -65,13 +71,13 @@ def test_the_plans_own_trajectory_reproduces_its_books():
         for _ in range(round(slot.production_time / h)):
             product.append(index), producing.append(True), u.append(q.u_ss), x.append(q.x_ss)
     realized = realized_accounting(PlanEconomics.from_problem(problem), h, np.array(x), np.array(u), product, producing)
-    cycle = realized["cycles"][0]
+    cycle = realized.cycles[0]
     for key in ("revenue", "inventory", "profit"):
-        assert cycle[key] == pytest.approx(getattr(plan, key), rel=1e-9), key
-    assert cycle["costs"]["raw material"] == pytest.approx(plan.costs["raw material"], rel=1e-9)
+        assert getattr(cycle, key) == pytest.approx(getattr(plan, key), rel=1e-9), key
+    assert cycle.costs["raw material"] == pytest.approx(plan.costs["raw material"], rel=1e-9)
     for name in ("A", "B"):
-        assert cycle["products"][name]["on_spec"] == pytest.approx(plan.amounts[name])
-        assert cycle["products"][name]["off_spec"] == 0.0
+        assert cycle.products[name].on_spec == pytest.approx(plan.amounts[name])
+        assert cycle.products[name].off_spec == 0.0
 
 
 def test_cycles_are_accounted_apart_and_the_document_round_trips():
@@ -81,10 +87,10 @@ def test_cycles_are_accounted_apart_and_the_document_round_trips():
     x = np.array([[1.0], [1.0], [1.0], [5.0], [2.0], [2.0]])
     result = realized_accounting(again, 0.1, x, np.zeros((6, 1)), [0, 0, 0, 0, 1, 1], [True] * 6,
                                  cycle=[0, 0, 0, 1, 1, 1])
-    first, second = result["cycles"]
-    assert first["products"]["A"]["on_spec"] == pytest.approx(1.5) and first["products"]["B"]["on_spec"] == 0.0
-    assert second["products"]["A"]["off_spec"] == pytest.approx(0.5)
-    assert second["products"]["B"]["on_spec"] == pytest.approx(0.8)
+    first, second = result.cycles
+    assert first.products["A"].on_spec == pytest.approx(1.5) and first.products["B"].on_spec == 0.0
+    assert second.products["A"].off_spec == pytest.approx(0.5)
+    assert second.products["B"].on_spec == pytest.approx(0.8)
     assert in_band(again, np.array([[1.09], [1.11]]), np.array([0, 0])).tolist() == [True, False]
 
 

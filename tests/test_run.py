@@ -132,7 +132,7 @@ def test_undisturbed_cycle_delivers_the_accepted_plan(undisturbed, name):
     assert data["nominal"]["solver"]["plant_check"]["confirmed"]
     # the run's own figures and inspect's (from the recording) agree with these
     assert data["realized"]["profit"] == pytest.approx(books["profit"], rel=1e-9)
-    assert summarize(recording)["realized"]["profit"] == pytest.approx(books["profit"], rel=1e-9)
+    assert summarize(recording)["realized"].profit == pytest.approx(books["profit"], rel=1e-9)
     h = scenario.control.sample_time
     for slot in data["nominal"]["slots"]:  # slots start on the control grid
         assert slot["start"] / h == pytest.approx(round(slot["start"] / h), abs=1e-6)
@@ -264,10 +264,10 @@ def test_two_cycles_continue_from_the_plant(tmp_path, mimo_setup):
         result = run_cycles(scenario, plant, model, controller, nominal, scheduling_problem(scenario, model),
                             milp_settings(scenario), cycles=2)
     assert len(result.time_h) == 2 * 500 and len(result.made) == 2
-    assert len(result.realized["cycles"]) == 2
-    for cycle in result.realized["cycles"]:  # every demand is met on spec in both cycles
-        for name, product in cycle["products"].items():
-            assert product["on_spec"] >= 0.995 * product["demand"], (name, product)
+    assert len(result.realized.cycles) == 2
+    for cycle in result.realized.cycles:  # every demand is met on spec in both cycles
+        for name, product in cycle.products.items():
+            assert product.on_spec >= 0.995 * product.demand, (name, product)
 
 
 @pytest.mark.parametrize("edit, message", [
@@ -350,7 +350,7 @@ def test_two_disturbances_and_a_market_event_replan_three_times(tmp_path):
     for product, amount in books["made"].items():  # the run's own tally and the recorded one agree with the books
         assert data["made"][0].get(product, 0.0) == pytest.approx(amount, rel=1e-9), product
         assert recording.series[f"production/{product}/on_spec"].value[-1] == pytest.approx(amount, rel=1e-9)
-    assert summarize(recording)["realized"]["cycles"][0]["products"]["D"]["demand"] == pytest.approx(books["demand"]["D"])
+    assert summarize(recording)["realized"].cycles[0].products["D"].demand == pytest.approx(books["demand"]["D"])
 
 
 @pytest.mark.hostile

@@ -145,7 +145,9 @@ def _hours(column, pa) -> np.ndarray:
 
 
 def summarize(recording: Recording) -> dict:
-    """Duration, events, largest deviation per state, piece switches, controller time statistics."""
+    """Duration, events, largest deviation per state, piece switches, controller time statistics, and the
+    realized figures (a :class:`solvers.scheduling.Realized`, or None; :func:`orchestrator.output.jsonable`
+    turns the summary into JSON)."""
     series = recording.series
     states = sorted({k.split("/")[1] for k in series if k.startswith("states/")})
     deviations = {}
@@ -174,8 +176,9 @@ def summarize(recording: Recording) -> dict:
     }
 
 
-def realized_from_recording(recording: Recording) -> dict | None:
-    """The realized figures recomputed from the recording alone (None for a recording without a plan).
+def realized_from_recording(recording: Recording):
+    """The realized figures (a :class:`solvers.scheduling.Realized`) recomputed from the recording alone (None
+    for a recording without a plan).
 
     The plant's states and inputs, the slot's product and the production flag of every step
     and the economics document ``run/economics`` go through

@@ -9,10 +9,10 @@ from .decomposition import (START, SequencingMILP, TransitionCheck, plan_transit
 from .milp import GROUPS, IntegratedMILP, cycle_economics
 from .minlp import IntegratedMINLP, MINLPSettings
 from .problem import InputPrice, MILPSettings, ProductData, ProductEconomics, SchedulingProblem, TransitionGrid
-from .realized import PlanEconomics, in_band, realized_accounting
+from .realized import PlanEconomics, ProductDelivery, Realized, RealizedCycle, RealizedSegment, in_band, realized_accounting
 from .report import CycleEconomics, PairReport, PlantCheckReport, SolverReport
 from .schedule import References, Schedule, SlotPlan
 
 __all__ = ["START", "TransitionCheck", "realizable_schedule", "sequence_schedule", "replan", "plan_transition", "SequencingMILP", "plan_transitions", "solve_schedule", "time_value", "GROUPS", "IntegratedMILP", "cycle_economics", "IntegratedMINLP", "MINLPSettings", "InputPrice", "ProductEconomics", "MILPSettings",
-           "ProductData", "SchedulingProblem", "TransitionGrid", "PlanEconomics", "in_band", "realized_accounting", "References", "Schedule", "SlotPlan",
+           "ProductData", "SchedulingProblem", "TransitionGrid", "PlanEconomics", "Realized", "RealizedCycle", "RealizedSegment", "ProductDelivery", "in_band", "realized_accounting", "References", "Schedule", "SlotPlan",
            "CycleEconomics", "PairReport", "PlantCheckReport", "SolverReport"]

@@ -22,13 +22,15 @@ the recording back) hand in plain arrays.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from .problem import SchedulingProblem
 
-__all__ = ["PlanEconomics", "realized_accounting", "in_band"]
+__all__ = ["PlanEconomics", "realized_accounting", "in_band", "Realized", "RealizedCycle", "ProductDelivery",
+           "RealizedSegment"]
 
 
 @dataclass(frozen=True)
@@ -116,6 +118,95 @@ class PlanEconomics:
         return economics
 
 
+@dataclass
+class ProductDelivery:
+    """What the plant made of one product in one cycle."""
+
+    on_spec: float
+    """W_p: amount made in the band of the slot's product."""
+    off_spec: float
+    """Amount the plan called production that the plant made outside the band."""
+    demand: float
+    """D_p = d_p T_c."""
+    undelivered: float
+    """max(0, D_p - W_p)."""
+    delivered: float
+    """min(1, W_p / D_p) (1 without a demand)."""
+    hours_in_band: float
+    """Hours in the product's band."""
+    hours_producing: float
+    """Hours the plan called production."""
+
+
+@dataclass
+class RealizedCycle:
+    """A cycle's realized economics per hour (eq. 39) and its deliveries."""
+
+    hours: float
+    """T_c: the cycle's length (the hours it ran, when cut short)."""
+    revenue: float
+    """sum_p P_p W_p / T_c ($/h)."""
+    costs: dict[str, float]
+    """The applied inputs' costs per category ($/h)."""
+    inventory: float
+    """The inventory cost rate ($/h)."""
+    profit: float
+    """(revenue - costs) - inventory ($/h)."""
+    products: dict[str, ProductDelivery]
+    """Per product."""
+
+    @property
+    def per_cycle(self) -> dict:
+        """Revenue, costs, inventory and profit of the whole cycle (the rates times T_c)."""
+        T = self.hours
+        return {"revenue": self.revenue * T, "costs": {k: v * T for k, v in self.costs.items()},
+                "inventory": self.inventory * T, "profit": self.profit * T}
+
+    def to_dict(self) -> dict:
+        return {**dataclasses.asdict(self), "per_cycle": self.per_cycle}
+
+
+@dataclass
+class RealizedSegment:
+    """A maximal run of steps with one product in one cycle (a slot as the plant lived it)."""
+
+    cycle: int
+    product: str
+    start_h: float
+    end_h: float
+    producing_h: float
+    """Hours of it the plan called production."""
+    in_band_h: float
+    first_in_band_h: float | None
+    """End of its first step in band (None: never in band)."""
+    on_spec: float
+    off_spec: float
+
+
+@dataclass
+class Realized:
+    """What the plant delivered over a run (:func:`realized_accounting`)."""
+
+    cycles: list[RealizedCycle]
+    """Per cycle."""
+    slots: list[RealizedSegment]
+    """Per run segment of one product."""
+    profit: float
+    """The mean realized profit per hour over the cycles."""
+    worst_delivery: float
+    """The smallest share of a product's demand delivered on spec in any cycle."""
+    steps: int
+    """Steps accounted."""
+    steps_on_spec: int
+    """Steps whose end state was in the band of the slot's product."""
+
+    def to_dict(self) -> dict:
+        """The JSON form (each cycle with its ``per_cycle`` totals)."""
+        return {"cycles": [c.to_dict() for c in self.cycles], "slots": [dataclasses.asdict(s) for s in self.slots],
+                "profit": self.profit, "worst_delivery": self.worst_delivery, "steps": self.steps,
+                "steps_on_spec": self.steps_on_spec}
+
+
 def in_band(economics: PlanEconomics, x: np.ndarray, product: np.ndarray) -> np.ndarray:
     """Whether each state x[j] lies in the band of product[j] (a negative index: never)."""
     x = np.asarray(x, float).reshape(len(product), -1)
@@ -126,7 +217,7 @@ def in_band(economics: PlanEconomics, x: np.ndarray, product: np.ndarray) -> np.
 
 
 def realized_accounting(economics: PlanEconomics, sample_time: float, x, u, product, producing, cycle=None,
-                        cycle_hours=None) -> dict:
+                        cycle_hours=None) -> Realized:
     """Realized amounts, delivery and profit of a run (see the module docstring).
 
     Parameters
@@ -151,7 +242,7 @@ def realized_accounting(economics: PlanEconomics, sample_time: float, x, u, prod
 
     Returns
     -------
-    dict
+    Realized
         ``cycles``: per cycle the revenue, costs by category, inventory and profit per hour
         (and per cycle) and per product the on-spec and off-spec amounts, the demand, the
         undelivered amount and the hours in band; ``slots``: per run segment of one product
@@ -169,11 +260,10 @@ def realized_accounting(economics: PlanEconomics, sample_time: float, x, u, prod
     cycles = [_cycle(economics, sample_time, u[cycle == c], product[cycle == c], producing[cycle == c], good[cycle == c],
                      _hours(cycle_hours, c, economics, sample_time, int(np.sum(cycle == c))))
               for c in range(int(cycle.max()) + 1 if n else 0)]
-    delivered = [v["delivered"] for c in cycles for v in c["products"].values() if v["demand"] > 0]
-    return {"cycles": cycles, "slots": _segments(economics, sample_time, product, producing, good, cycle),
-            "profit": float(np.mean([c["profit"] for c in cycles])) if cycles else 0.0,
-            "worst_delivery": float(min(delivered)) if delivered else 1.0,
-            "steps": n, "steps_on_spec": int(good.sum())}
+    delivered = [v.delivered for c in cycles for v in c.products.values() if v.demand > 0]
+    return Realized(cycles=cycles, slots=_segments(economics, sample_time, product, producing, good, cycle),
+                    profit=float(np.mean([c.profit for c in cycles])) if cycles else 0.0,
+                    worst_delivery=float(min(delivered)) if delivered else 1.0, steps=n, steps_on_spec=int(good.sum()))
 
 
 def _hours(cycle_hours, c, economics, h, steps) -> float:
@@ -182,7 +272,7 @@ def _hours(cycle_hours, c, economics, h, steps) -> float:
     return economics.cycle_time if steps * h >= economics.cycle_time - 1e-9 else steps * h
 
 
-def _cycle(economics: PlanEconomics, h, u, product, producing, good, T) -> dict:
+def _cycle(economics: PlanEconomics, h, u, product, producing, good, T) -> RealizedCycle:
     P = len(economics.products)
     on_spec = np.bincount(product[good], minlength=P)[:P] * h * economics.production_rate
     off = producing & ~good
@@ -199,18 +289,17 @@ def _cycle(economics: PlanEconomics, h, u, product, producing, good, T) -> dict:
     demand = economics.demand_rate * T
     products = {}
     for p, name in enumerate(economics.products):
-        products[name] = {"on_spec": float(on_spec[p]), "off_spec": float(off_spec[p]), "demand": float(demand[p]),
-                          "undelivered": float(max(0.0, demand[p] - on_spec[p])),
-                          "delivered": float(min(1.0, on_spec[p] / demand[p])) if demand[p] > 0 else 1.0,
-                          "hours_in_band": float(np.sum(good & (product == p)) * h),
-                          "hours_producing": float(np.sum(producing & (product == p)) * h)}
-    return {"hours": float(T), "revenue": revenue / T, "costs": {k: v / T for k, v in costs.items()},
-            "inventory": inventory, "profit": profit,
-            "per_cycle": {"revenue": revenue, "costs": costs, "inventory": inventory * T, "profit": profit * T},
-            "products": products}
+        products[name] = ProductDelivery(
+            on_spec=float(on_spec[p]), off_spec=float(off_spec[p]), demand=float(demand[p]),
+            undelivered=float(max(0.0, demand[p] - on_spec[p])),
+            delivered=float(min(1.0, on_spec[p] / demand[p])) if demand[p] > 0 else 1.0,
+            hours_in_band=float(np.sum(good & (product == p)) * h),
+            hours_producing=float(np.sum(producing & (product == p)) * h))
+    return RealizedCycle(hours=float(T), revenue=revenue / T, costs={k: v / T for k, v in costs.items()},
+                         inventory=inventory, profit=profit, products=products)
 
 
-def _segments(economics: PlanEconomics, h, product, producing, good, cycle) -> list[dict]:
+def _segments(economics: PlanEconomics, h, product, producing, good, cycle) -> list[RealizedSegment]:
     """Maximal runs of steps with one product in one cycle (a slot as the plant lived it)."""
     n = len(product)
     if not n:
@@ -222,11 +311,10 @@ def _segments(economics: PlanEconomics, h, product, producing, good, cycle) -> l
         inside = good[first:last]
         rate = economics.production_rate[p] if 0 <= p < len(economics.products) else 0.0
         entered = int(np.argmax(inside)) if inside.any() else None
-        out.append({"cycle": int(cycle[first]),
-                    "product": economics.products[p] if 0 <= p < len(economics.products) else str(p),
-                    "start_h": float(first * h), "end_h": float(last * h),
-                    "producing_h": float(producing[first:last].sum() * h), "in_band_h": float(inside.sum() * h),
-                    "first_in_band_h": None if entered is None else float((first + entered + 1) * h),
-                    "on_spec": float(inside.sum() * h * rate),
-                    "off_spec": float((producing[first:last] & ~inside).sum() * h * rate)})
+        out.append(RealizedSegment(
+            cycle=int(cycle[first]), product=economics.products[p] if 0 <= p < len(economics.products) else str(p),
+            start_h=float(first * h), end_h=float(last * h), producing_h=float(producing[first:last].sum() * h),
+            in_band_h=float(inside.sum() * h),
+            first_in_band_h=None if entered is None else float((first + entered + 1) * h),
+            on_spec=float(inside.sum() * h * rate), off_spec=float((producing[first:last] & ~inside).sum() * h * rate)))
     return out
