@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .problem import SchedulingProblem
+from .report import cycle_totals
 
 __all__ = ["PlanEconomics", "realized_accounting", "in_band", "Realized", "RealizedCycle", "ProductDelivery",
            "RealizedSegment"]
@@ -157,10 +158,8 @@ class RealizedCycle:
 
     @property
     def per_cycle(self) -> dict:
-        """Revenue, costs, inventory and profit of the whole cycle (the rates times T_c)."""
-        T = self.hours
-        return {"revenue": self.revenue * T, "costs": {k: v * T for k, v in self.costs.items()},
-                "inventory": self.inventory * T, "profit": self.profit * T}
+        """Revenue, costs, inventory and profit of the whole cycle (:func:`~.report.cycle_totals`)."""
+        return cycle_totals(self.revenue, self.costs, self.inventory, self.profit, self.hours)
 
     def to_dict(self) -> dict:
         return {**dataclasses.asdict(self), "per_cycle": self.per_cycle}

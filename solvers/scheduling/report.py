@@ -8,7 +8,13 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-__all__ = ["CycleEconomics", "SolverReport", "PairReport", "PlantCheckReport"]
+__all__ = ["CycleEconomics", "SolverReport", "PairReport", "PlantCheckReport", "cycle_totals"]
+
+
+def cycle_totals(revenue: float, costs: dict, inventory: float, profit: float, cycle_time: float) -> dict:
+    """Revenue, costs, inventory and profit of one whole cycle from their rates per hour (times T_c)."""
+    return {"revenue": revenue * cycle_time, "costs": {k: v * cycle_time for k, v in costs.items()},
+            "inventory": inventory * cycle_time, "profit": profit * cycle_time}
 
 
 @dataclass
@@ -32,10 +38,8 @@ class CycleEconomics:
 
     @property
     def per_cycle(self) -> dict:
-        """Revenue, costs, inventory and profit of one whole cycle (the rates times T_c)."""
-        T = self.cycle_time
-        return {"revenue": self.revenue * T, "costs": {k: v * T for k, v in self.costs.items()},
-                "inventory": self.inventory * T, "profit": self.profit * T}
+        """Revenue, costs, inventory and profit of one whole cycle (:func:`cycle_totals`)."""
+        return cycle_totals(self.revenue, self.costs, self.inventory, self.profit, self.cycle_time)
 
     def without(self, product: str) -> "CycleEconomics":
         """The same economics with `product` left out of the amounts and demands (a re-plan's start)."""
