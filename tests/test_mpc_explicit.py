@@ -157,6 +157,25 @@ def test_a_law_another_process_is_solving_is_waited_for_not_solved_again(tmp_pat
     assert report["solved"] == 1 and report["loaded"] == 0 and law_file.is_file()
 
 
+def test_a_law_that_misses_part_of_its_box_is_solved_again(monkeypatch):
+    """PPOPT can stop short with no gap the gap filling samples: a solution covering 99.925 % of the coverage
+    check's points is solved again, and the complete one is kept (also when it came second)."""
+    _, arguments = _controller_arguments("mimo_paper")
+    explicit = ExplicitMPC(*arguments, MPCSettings(horizon=2, control_horizon=1))
+    problem = explicit.mpqp(0)
+    complete = explicit._solve_all([(0, problem)], 1)[0]  # the real solve, as the retry loop gets it
+    short = complete[:5] + (0.99925,) + complete[6:]
+    calls = []
+
+    def solve_all(problems, workers):
+        calls.append(len(problems))
+        return [short if len(calls) == 1 else complete for _ in problems]
+
+    monkeypatch.setattr(explicit, "_solve_all", solve_all)
+    law = explicit._solve_laws([(0, problem)], 1)[0]
+    assert calls == [1, 1] and law.coverage == complete[5] == 1.0
+
+
 def test_a_law_missing_from_prepare_is_solved_in_the_loop_and_counted():
     scenario, arguments = _controller_arguments("mimo_paper")
     explicit = ExplicitMPC(*arguments, MPCSettings(horizon=2, control_horizon=1))

@@ -56,10 +56,13 @@ COVERAGE_POINTS = 4000
 GAP_POINTS_PER_ROUND = 200
 #: A law covering less of its box than this is refused (SolverFailure naming the piece).
 MIN_COVERAGE = 0.99
-_FORMAT = 6  # of the cached law files and of the offline algorithm; part of their key
-#: Solves of a law whose PPOPT solution stopped short (its gap filling had to add regions): PPOPT's
-#: geometric algorithm does not stop at the same place every time (in four solves of the 40 SISO
-#: laws, two left one law at 22 of its 32-33 regions, a different law each time, and two none).
+_FORMAT = 7  # of the cached law files and of the offline algorithm; part of their key
+#: Solves of a law whose PPOPT solution stopped short (its gap filling had to add regions, or its
+#: regions miss some of the coverage check's points): PPOPT's geometric algorithm does not stop at
+#: the same place every time (in four solves of the 40 SISO laws, two left one law at 22 of its
+#: 32-33 regions, a different law each time, and two none; a fresh clone's suite once kept a law of
+#: 22 regions covering 99.925 % of its box, whose gap the gap filling's sample missed: 44
+#: nearest-region fallbacks in a SISO cycle).
 ATTEMPTS = 3
 _NO_TREE = tuple(RegionTree.empty().arrays().values())
 
@@ -263,15 +266,15 @@ class ExplicitMPC:
 
     def _solve_laws(self, problems: list[tuple[int, dict]], workers: int):
         """The laws of `problems` (in `workers` processes); a law whose PPOPT solution stopped short (the
-        gap filling had to add regions) is solved again, up to `ATTEMPTS` times, and the one with the
-        fewest added regions is kept."""
+        gap filling had to add regions, or the regions miss some of the coverage check's points) is
+        solved again, up to `ATTEMPTS` times, and the one with the smallest :func:`_shortfall` is kept."""
         best: dict[int, tuple] = {}
         pending = list(problems)
         for _ in range(ATTEMPTS):
             for (piece, _problem), result in zip(pending, self._solve_all(pending, workers)):
-                if piece not in best or result[-1] < best[piece][-1]:
+                if piece not in best or _shortfall(result) < _shortfall(best[piece]):
                     best[piece] = result
-            pending = [(p, problem) for p, problem in pending if best[p][-1] > 0]
+            pending = [(p, problem) for p, problem in pending if _shortfall(best[p]) > (0.0, 0)]
             if not pending:
                 break
         return [self._finish_law(p, problem, *best[p][:-1]) for p, problem in problems]
@@ -547,6 +550,12 @@ def _solve_mpqp(piece: int, problem: dict, algorithm: str, tree_min_regions: int
     if len(regions) >= tree_min_regions:
         tree = build_tree(bounding_boxes(E, f, starts, box, pad=tolerance), box)
     return E, f, starts, first_moves, tree, covered, time.perf_counter() - began, len(regions) - len(found)
+
+
+def _shortfall(result: tuple) -> tuple[float, int]:
+    """How far a :func:`_solve_mpqp` result stopped short: (the share of the coverage check's points in no
+    region, the regions the gap filling added); (0, 0) for a complete PPOPT solution."""
+    return 1.0 - result[5], result[-1]
 
 
 def _stack(regions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
