@@ -8,6 +8,7 @@ assembling them by hand.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from functools import cached_property
 from pathlib import Path
@@ -65,12 +66,8 @@ class Pipeline:
             from .identification import identify_plant
 
             started = time.perf_counter()
-            if plant is None:
-                with self.open_plant() as own:
-                    self.identification = identify_plant(self.scenario, own, cache_dir=self.cache_dir,
-                                                         use_cache=self.use_cache)
-            else:
-                self.identification = identify_plant(self.scenario, plant, cache_dir=self.cache_dir,
+            with self.open_plant() if plant is None else contextlib.nullcontext(plant) as sampled:
+                self.identification = identify_plant(self.scenario, sampled, cache_dir=self.cache_dir,
                                                      use_cache=self.use_cache)
             self._model = self.identification.model
             self.timings["identification"] = time.perf_counter() - started
