@@ -221,6 +221,13 @@ def _print_fit_report(scenario, model, report, result) -> None:
     if report["ipopt_status"]:
         kept = "" if report["optimized_breakpoints_accepted"] else " (uniform breakpoints kept: optimizing did not help)"
         print(f"  IPOPT: {report['ipopt_status']}, {report['ipopt_iterations']} iterations{kept}")
+    if report["method"] == "adaptive":
+        print(f"  structure found on the plant ({report['evaluations']} evaluations of f, peak memory "
+              f"{report['peak_rss_mb']:.0f} MB): split {', '.join(report['partitioned'])}")
+        for line in report["structure"]:
+            print(f"    {line}")
+        print(f"  refinement: {report['stopped']}; model steady states along the product paths within "
+              f"{report['path_defect_margins']:.2f} margins of the plant's")
     print(f"  {'equation':<12} {'pieces':>6} {'RMS error':>11} {'max |error|':>12} {'uniform RMS':>12}")
     for row in report["equations"]:
         uniform = f"{row['uniform_rms']:.4g}" if row["uniform_rms"] is not None else "-"

@@ -11,13 +11,13 @@ import numpy as np
 
 from plant_models import FmuPlant, work_dir
 from solvers.errors import SolverInputError
-from solvers.pwa import PWAModel, identify, stability_report
+from solvers.pwa import PWAModel, identify, identify_adaptive, stability_report
 
 from .errors import UserError, one_line
 from .scenario import Scenario
 
-__all__ = ["IdentificationResult", "identify_plant", "plant_bounds", "fit_report", "default_cache_dir", "check_probes",
-           "steady_state_errors"]
+__all__ = ["IdentificationResult", "identify_plant", "plant_bounds", "operating_box", "fit_report", "default_cache_dir",
+           "check_probes", "steady_state_errors"]
 
 
 #: Environment variable naming the folder of cached PWA models (set by every command's --cache-dir).
@@ -92,6 +92,8 @@ def identify_plant(scenario: Scenario, plant: FmuPlant, *, cache_dir: Path | Non
     config = scenario.identification
     names = spec.state_names + spec.input_names
     bounds = plant_bounds(plant, config.bounds)
+    if config.method == "adaptive" and not config.bounds:
+        bounds = operating_box(spec, bounds, config.operating_box)
     fmu_hash, key = _cache_key(plant, scenario, bounds)
     cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     cache_file = cache_dir / f"{spec.name}_{key}.json"
@@ -101,8 +103,15 @@ def identify_plant(scenario: Scenario, plant: FmuPlant, *, cache_dir: Path | Non
             return IdentificationResult(model=cached, cached=True, cache_file=cache_file)
     if not plant.can_evaluate_derivatives:
         check_probes(plant, bounds)
-    partitioned = [names.index(n) for n in config.cells]
     nx = plant.n_states
+    if config.method == "adaptive":
+        model = identify_adaptive(lambda z: np.reshape(plant.derivatives(z[:, :nx], z[:, nx:]), (len(z), nx)), bounds,
+                                  anchors=[np.concatenate([p.x, p.u]) for p in spec.products],
+                                  state_tolerance=_margins(scenario, spec), input_names=names,
+                                  output_names=tuple(f"der({n})" for n in spec.state_names), n_states=nx,
+                                  settings=config.adaptive)
+        return _store(model, plant, scenario, fmu_hash, key, cache_dir, cache_file)
+    partitioned = [names.index(n) for n in config.cells]
     reference = None
     if config.reference:
         reference = bounds.mean(axis=1)
@@ -119,11 +128,32 @@ def identify_plant(scenario: Scenario, plant: FmuPlant, *, cache_dir: Path | Non
         reference=reference,
         settings=config.settings,
     )
-    model.provenance.update({"plant": spec.name, "fmu": str(plant.path), "fmu_sha256": fmu_hash,
+    return _store(model, plant, scenario, fmu_hash, key, cache_dir, cache_file)
+
+
+def _store(model, plant, scenario, fmu_hash, key, cache_dir, cache_file) -> IdentificationResult:
+    model.provenance.update({"plant": plant.spec.name, "fmu": str(plant.path), "fmu_sha256": fmu_hash,
                              "scenario": scenario.name, "cache_key": key})
     cache_dir.mkdir(parents=True, exist_ok=True)
     model.save(cache_file)
     return IdentificationResult(model=model, cached=False, cache_file=cache_file)
+
+
+def _margins(scenario: Scenario, spec) -> np.ndarray | None:
+    """The quality margin per state (``[scheduling] quality_margin``), or None (1 % of the products)."""
+    margin = scenario.scheduling.quality_margin if scenario.scheduling else {}
+    if not all(n in margin for n in spec.state_names):
+        return None
+    return np.array([margin[n] for n in spec.state_names])
+
+
+def operating_box(spec, bounds: np.ndarray, widen: float) -> np.ndarray:
+    """The products' bounding box over (x, u), widened by `widen` times its span on each side (at
+    least 5 % of the spec's range), within the spec's `bounds`: where the plan and the MPC run."""
+    points = np.array([np.concatenate([p.x, p.u]) for p in spec.products])
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    pad = np.maximum(widen * (hi - lo), 0.05 * (bounds[:, 1] - bounds[:, 0]))
+    return np.column_stack([np.maximum(lo - pad, bounds[:, 0]), np.minimum(hi + pad, bounds[:, 1])])
 
 
 #: Where in the sampling box the probes are checked (fractions of each range, on the diagonal).
@@ -265,4 +295,10 @@ def fit_report(model: PWAModel, sample_time: float, products=(), margin: dict[st
             "pieces_failing_eq54": failing_54,
         },
         "steady_states": steady_state_errors(model, products, margin),
+        "method": model.provenance.get("method", "grid"),
+        "structure": metrics.get("structure_lines"),
+        "stopped": metrics.get("stopped"),
+        "path_defect_margins": metrics.get("path_defect_margins"),
+        "evaluations": metrics.get("evaluations"),
+        "peak_rss_mb": metrics.get("peak_rss_mb"),
     }

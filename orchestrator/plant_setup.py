@@ -75,7 +75,9 @@ def new_plant_spec(fmu: Path, *, inputs: list[str] | None = None, disturbances: 
         lines += [f'time_unit = "{time_unit}"' if time_unit else
                   'time_unit = "h"   # assumed: the FMU does not declare the unit of its time (s, min or h)', ""]
         for v in states:
-            lines += ["[[states]]", f'name = "{v.name}"', *_unit(v), *_bounds(v)]
+            by_name = {w.name: w for w in variables}
+            start = by_name[starts[v.name]].start if v.name in starts else v.start
+            lines += ["[[states]]", f'name = "{v.name}"', *_unit(v), *_bounds(v, start)]
             if starts.get(v.name):
                 lines.append(f'start_parameter = "{starts[v.name]}"   # the FMU starts {v.name} from it')
             lines.append("")
@@ -149,12 +151,17 @@ def _unit(variable) -> list[str]:
     return [f'unit = "{unit}"'] if unit else []
 
 
-def _bounds(variable) -> list[str]:
-    """min/max from the description, else around the start value (marked 'assumed')."""
-    start = _number(variable.start, 0.0)
+def _bounds(variable, start=None) -> list[str]:
+    """min/max from the description, else around the start value (marked 'assumed').
+
+    The start value is the variable's, or for a state the FMU starts from a parameter, that
+    parameter's. Without min/max: [s/2, 3 s/2] around a start s (mirrored for s < 0), [0, 1] for 0.
+    """
+    start = _number(variable.start if start is None else start, 0.0)
     lo, hi = _number(variable.min, math.nan), _number(variable.max, math.nan)
+    around = sorted((0.5 * start, 1.5 * start)) if start else [0.0, 1.0]
     lines = []
-    for key, value, guess in (("min", lo, min(0.0, 2 * start)), ("max", hi, max(2 * abs(start), 1.0))):
+    for key, value, guess in (("min", lo, around[0]), ("max", hi, around[1])):
         lines.append(f"{key} = {value!r}" if math.isfinite(value) else f"{key} = {guess!r}   # assumed: not in the FMU")
     return lines
 

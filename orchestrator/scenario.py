@@ -14,7 +14,7 @@ from pathlib import Path
 from plant_models import PlantSpec, SpecError, builtin_plants, builtin_spec, load_spec
 from plant_models.tomlcheck import TomlTable, read_toml
 from solvers.mpc import MPCSettings
-from solvers.pwa import IdentificationSettings
+from solvers.pwa import AdaptiveSettings, IdentificationSettings
 from solvers.scheduling import InputPrice, MILPSettings, MINLPSettings, ProductEconomics
 
 from .errors import UserError
@@ -63,8 +63,18 @@ class SimulationSettings:
 class IdentificationConfig:
     """How the plant's right-hand side is approximated (see :func:`solvers.pwa.identify`)."""
 
+    method: str = "adaptive"
+    """``"adaptive"`` (the default without `cells`: structure probed from the plant, per-cell fits,
+    refined where the products and their paths need it; :func:`solvers.pwa.identify_adaptive`)
+    or ``"grid"`` (the paper's grid on `cells`, the default when `cells` is given)."""
     cells: dict[str, int] = field(default_factory=dict)
-    """Cells per partitioned variable (a state or input name); unnamed variables are not split."""
+    """``"grid"``: cells per partitioned variable (a state or input name); unnamed variables are not split."""
+    operating_box: float = 0.25
+    """``"adaptive"`` without `bounds`: the box is the products' bounding box widened by this
+    fraction of its span on each side (at least 5 % of the spec's range), within the spec's bounds."""
+    adaptive: AdaptiveSettings = field(default_factory=AdaptiveSettings)
+    """``[identification.adaptive]``: every field of :class:`~solvers.pwa.AdaptiveSettings`
+    (``piece_budget``, ``target``, ``jacobian_target``, ``validation_points``, ...)."""
     reference: dict[str, float] = field(default_factory=dict)
     """``"reference"`` continuity: where the unpartitioned variables are held (default: box centre)."""
     bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
@@ -452,7 +462,16 @@ def _identification(table: TomlTable, plant: PlantSpec) -> IdentificationConfig:
             raise SpecError(f"{cells_table.where}.{name}: not a state or input of plant {plant.name} "
                             f"({', '.join(names)})")
         cells[name] = cells_table.integer(name, required=True, minimum=1)
-    if not cells:
+    method = table.string("method", "grid" if cells else "adaptive")
+    if method not in ("grid", "adaptive"):
+        raise SpecError(f"{table.where}.method: expected 'grid' or 'adaptive', got '{method}'")
+    if method == "adaptive" and cells:
+        raise SpecError(f"{cells_table.where}: method 'adaptive' chooses its own cells; remove cells or set "
+                        "method = 'grid'")
+    if method == "adaptive" and not plant.products:
+        raise SpecError(f"{table.where}.method: 'adaptive' refines around the products, and plant {plant.name} "
+                        "has none: add [[products]] (orchestrator steady-states --write) or give cells")
+    if method == "grid" and not cells:
         cells = {name: DEFAULT_CELLS_PER_STATE for name in plant.state_names}
     max_pieces = table.integer("max_pieces", DEFAULT_MAX_PIECES, minimum=1)
     pieces = math.prod(cells.values())
@@ -464,11 +483,20 @@ def _identification(table: TomlTable, plant: PlantSpec) -> IdentificationConfig:
     for name in reference:
         if name not in names:
             raise SpecError(f"{table.where}.reference.{name}: not a state or input of plant {plant.name} ({', '.join(names)})")
-    config = IdentificationConfig(cells=cells, max_pieces=max_pieces, reference=reference,
+    config = IdentificationConfig(method=method, cells=cells, max_pieces=max_pieces, reference=reference,
                                   bounds=_identification_box(table.table("bounds"), plant),
+                                  operating_box=table.number("operating_box", 0.25, nonnegative=True),
+                                  adaptive=_adaptive(table.table("adaptive")),
                                   settings=table.settings(IdentificationSettings))
     table.finish()
     return config
+
+
+def _adaptive(table: TomlTable) -> AdaptiveSettings:
+    """``[identification.adaptive]``: every field of AdaptiveSettings."""
+    settings = table.settings(AdaptiveSettings)
+    table.finish()
+    return settings
 
 
 def _identification_box(table: TomlTable, plant: PlantSpec) -> dict[str, tuple[float, float]]:

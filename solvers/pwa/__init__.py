@@ -1,16 +1,27 @@
-"""PWA identification (paper problems 1, 7, A5) and the piecewise-affine model the loops run on."""
+"""PWA identification (paper problems 1, 7, A5; the adaptive, structure-probing fit) and the
+piecewise-affine model the loops run on."""
 
+from .adaptive import AdaptiveSettings, fit_cells, identify_adaptive, model_steady_state
 from .identification import IdentificationSettings, identify, sample_function, validation_metrics
-from .model import DiscretePWA, PWAModel
+from .model import DiscretePWA, PWAModel, check_model_dict
 from .stability import PieceStability, stability_report
+from .structure import Structure, probe_structure, sobol_points
 
 __all__ = [
+    "AdaptiveSettings",
+    "identify_adaptive",
+    "fit_cells",
+    "model_steady_state",
     "IdentificationSettings",
     "identify",
     "sample_function",
     "validation_metrics",
     "DiscretePWA",
     "PWAModel",
+    "check_model_dict",
     "PieceStability",
     "stability_report",
+    "Structure",
+    "probe_structure",
+    "sobol_points",
 ]

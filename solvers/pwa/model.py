@@ -25,9 +25,11 @@ from scipy.linalg import expm
 
 from ..errors import SolverInputError
 
-__all__ = ["PWAModel", "DiscretePWA"]
+__all__ = ["PWAModel", "DiscretePWA", "check_model_dict"]
 
 PARTITIONS = ("rectangular", "simplicial")
+#: ``"none"``: every piece its own affine fit (the adaptive per-cell fit); the others as below.
+CONTINUITIES = ("full", "reference", "none")
 
 
 @dataclass
@@ -323,9 +325,9 @@ class PWAModel:
     # ------------------------------------------------------------------ persistence
 
     def to_dict(self) -> dict:
-        """A JSON-ready description of the model."""
-        return {
-            "format": "pwa-model/1",
+        """A JSON-ready description of the model (the schema :func:`check_model_dict` reads)."""
+        data = {
+            "format": FORMAT,
             "partition": self.partition,
             "continuity": self.continuity,
             "bounds": self.bounds.tolist(),
@@ -339,20 +341,20 @@ class PWAModel:
             "metrics": self.metrics,
             "provenance": self.provenance,
         }
+        return data
 
     @classmethod
     def from_dict(cls, data: dict) -> "PWAModel":
-        """The inverse of :meth:`to_dict`."""
-        if data.get("format") != "pwa-model/1":
-            raise SolverInputError(f"not a PWA model file (format {data.get('format')!r})")
+        """The inverse of :meth:`to_dict`, after :func:`check_model_dict`."""
+        check_model_dict(data)
         return cls(
-            bounds=np.array(data["bounds"]),
+            bounds=np.array(data["bounds"], dtype=float),
             partitioned=tuple(data["partitioned"]),
-            breakpoints=tuple(np.array(b) for b in data["breakpoints"]),
-            coefficients=np.array(data["coefficients"]),
+            breakpoints=tuple(np.array(b, dtype=float) for b in data["breakpoints"]),
+            coefficients=np.array(data["coefficients"], dtype=float),
             partition=data["partition"],
             continuity=data["continuity"],
-            reference=np.array(data["reference"]),
+            reference=np.array(data["reference"], dtype=float),
             input_names=tuple(data["input_names"]),
             output_names=tuple(data["output_names"]),
             n_states=data["n_states"],
@@ -373,7 +375,7 @@ class PWAModel:
         path = Path(path)
         try:
             return cls.from_dict(json.loads(path.read_text()))
-        except (OSError, json.JSONDecodeError, KeyError) as error:
+        except (OSError, json.JSONDecodeError, SolverInputError) as error:
             raise SolverInputError(f"{path}: cannot read PWA model: {error}") from None
 
 
@@ -401,6 +403,84 @@ class DiscretePWA:
         """One step of the PWA dynamics from (x, u)."""
         i = self.locate(x, u)
         return self.A[i] @ x + self.B[i] @ u + self.C[i]
+
+
+#: The model file's format tag (``to_dict``); files of the earlier tag read the same way.
+FORMAT = "pwa-model/1"
+
+
+def _is_number_array(value, ndim: int) -> bool:
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return False
+    return array.ndim == ndim and bool(np.all(np.isfinite(array)))
+
+
+def check_model_dict(data) -> None:
+    """Check a model file's content against the schema of :meth:`PWAModel.to_dict`.
+
+    Checked: the top-level shape and format tag, the partition and continuity names, bounds
+    (n, 2) with lo < hi, partitioned dimensions distinct and in range, breakpoints strictly
+    increasing from lo to hi of their dimension, finite coefficients of shape
+    (pieces, p, n + 1) with as many pieces as the grid has, the names' counts and n_states.
+
+    Raises
+    ------
+    SolverInputError
+        Naming the first field that does not match.
+    """
+    if not isinstance(data, dict):
+        raise SolverInputError(f"expected a JSON object, got {type(data).__name__}")
+    if data.get("format") != FORMAT:
+        raise SolverInputError(f"not a PWA model file (format {data.get('format')!r})")
+    required = ("partition", "continuity", "bounds", "partitioned", "breakpoints", "coefficients", "reference",
+                "input_names", "output_names", "n_states", "metrics", "provenance")
+    missing = [key for key in required if key not in data]
+    if missing:
+        raise SolverInputError(f"{missing[0]}: missing")
+    if data["partition"] not in PARTITIONS:
+        raise SolverInputError(f"partition: expected one of {PARTITIONS}, got {data['partition']!r}")
+    if data["continuity"] not in CONTINUITIES:
+        raise SolverInputError(f"continuity: expected one of {CONTINUITIES}, got {data['continuity']!r}")
+    if not _is_number_array(data["bounds"], 2) or np.shape(data["bounds"])[1:] != (2,):
+        raise SolverInputError("bounds: expected an (n, 2) array of finite numbers")
+    bounds = np.asarray(data["bounds"], dtype=float)
+    n = len(bounds)
+    if not np.all(bounds[:, 0] < bounds[:, 1]):
+        raise SolverInputError("bounds: expected lo < hi in every dimension")
+    partitioned = data["partitioned"]
+    if (not isinstance(partitioned, list) or not all(isinstance(d, int) and 0 <= d < n for d in partitioned)
+            or len(set(partitioned)) != len(partitioned)):
+        raise SolverInputError(f"partitioned: expected distinct dimensions among 0..{n - 1}")
+    breakpoints = data["breakpoints"]
+    expected = len(partitioned)
+    if not isinstance(breakpoints, list) or len(breakpoints) != expected:
+        raise SolverInputError(f"breakpoints: expected {expected} arrays")
+    for j, (b, d) in enumerate(zip(breakpoints, partitioned)):
+        if not _is_number_array(b, 1) or len(b) < 2 or not np.all(np.diff(b) > 0):
+            raise SolverInputError(f"breakpoints[{j}]: expected at least two strictly increasing finite values")
+        if not np.allclose([b[0], b[-1]], bounds[d]):
+            raise SolverInputError(f"breakpoints[{j}]: expected to run from {bounds[d, 0]:g} to {bounds[d, 1]:g}")
+    if not _is_number_array(data["coefficients"], 3) or np.shape(data["coefficients"])[2] != n + 1:
+        raise SolverInputError(f"coefficients: expected a (pieces, p, {n + 1}) array of finite numbers")
+    cells = int(np.prod([len(b) - 1 for b in breakpoints]))
+    per_cell = math.factorial(n) if data["partition"] == "simplicial" else 1
+    if np.shape(data["coefficients"])[0] != cells * per_cell:
+        raise SolverInputError(f"coefficients: expected {cells * per_cell} pieces for the grid, "
+                               f"got {np.shape(data['coefficients'])[0]}")
+    if not _is_number_array(data["reference"], 1) or len(data["reference"]) != n:
+        raise SolverInputError(f"reference: expected {n} finite numbers")
+    p = np.shape(data["coefficients"])[1]
+    for key, count in (("input_names", n), ("output_names", p)):
+        names = data[key]
+        if not isinstance(names, list) or not all(isinstance(x, str) for x in names) or len(names) not in (0, count):
+            raise SolverInputError(f"{key}: expected {count} names")
+    n_states = data["n_states"]
+    if n_states is not None and not (isinstance(n_states, int) and 0 < n_states <= n):
+        raise SolverInputError(f"n_states: expected an integer in 1..{n} or null")
+    if not isinstance(data["metrics"], dict) or not isinstance(data["provenance"], dict):
+        raise SolverInputError("metrics, provenance: expected JSON objects")
 
 
 def _permutation_rank_table(n: int) -> np.ndarray:
