@@ -27,3 +27,23 @@ def exact_input(controller, x, u_prev, reference):
     qp = controller.step_qp(x, u_prev, reference)
     A, b = qp.inequalities()
     return controller.input_from(quadprog.solve_qp(qp.P, -qp.c, -A.T, -b)[0], u_prev)
+
+
+#: Van de Vusse CSTR with jacket (Klatt & Engell 1998), as tests/data/vdv_cstr_fmi2.py writes it.
+VDV = dict(k10=1.287e12, k20=1.287e12, k30=9.043e9, E1=9758.3, E2=9758.3, E3=8560.0, H_AB=4.2, H_BC=-11.0,
+           H_AD=-41.85, rho=0.9342, Cp=3.01, k_w=4032.0, A_R=0.215, V_R=10.0, m_K=5.0, Cp_K=2.0, C_a0=5.1, T_in=104.9)
+
+
+def vdv_rhs(z):
+    """dx/dt of the Van de Vusse CSTR at rows z = (C_a, C_b, T_R, T_K, F, Q_dot), written out independently."""
+    p = VDV
+    C_a, C_b, T_R, T_K, F, Q = np.asarray(z, dtype=float).T
+    kelvin = T_R + 273.15
+    k1, k2, k3 = (p["k10"] * np.exp(-p["E1"] / kelvin), p["k20"] * np.exp(-p["E2"] / kelvin),
+                  p["k30"] * np.exp(-p["E3"] / kelvin))
+    return np.column_stack([
+        F * (p["C_a0"] - C_a) - k1 * C_a - k3 * C_a ** 2,
+        -F * C_b + k1 * C_a - k2 * C_b,
+        F * (p["T_in"] - T_R) + p["k_w"] * p["A_R"] / (p["rho"] * p["Cp"] * p["V_R"]) * (T_K - T_R)
+        - (k1 * C_a * p["H_AB"] + k2 * C_b * p["H_BC"] + k3 * C_a ** 2 * p["H_AD"]) / (p["rho"] * p["Cp"]),
+        (Q + p["k_w"] * p["A_R"] * (T_R - T_K)) / (p["m_K"] * p["Cp_K"])])

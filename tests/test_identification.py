@@ -117,7 +117,11 @@ def test_fit_report_flags_unstable_pieces(capsys):
     lambda text: text[: len(text) // 2],                                   # cut short
     lambda text: text.replace('"format": "pwa-model/1"', '"format": "x"'),  # another file
     lambda text: text.replace('"input_names": ["C_b", "T_l", "F_l", "F_c"]', '"input_names": ["a", "b", "c", "d"]'),
-])
+    lambda text: "[1, 2, 3]",                                               # JSON of another shape
+    lambda text: json.dumps({**json.loads(text), "breakpoints": [b[::-1] for b in json.loads(text)["breakpoints"]]}),
+    lambda text: json.dumps({**json.loads(text), "coefficients": json.loads(text)["coefficients"][:-1]}),  # a piece short
+    lambda text: json.dumps({**json.loads(text), "partitioned": [7]}),      # a dimension the plant lacks
+], ids=["cut", "format", "names", "shape", "reversed", "pieces", "dimension"])
 @pytest.mark.hostile
 def test_a_corrupt_cached_model_is_fitted_again(tmp_path, capsys, corrupt):
     scenario = load_scenario("mimo_paper")

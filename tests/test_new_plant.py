@@ -6,13 +6,17 @@ spec written by ``new-plant``, its products by ``steady-states``, then ``identif
 identification and a campaign) is written by hand."""
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+from scipy.optimize import fsolve
 
 from plant_models import load_spec
+from reference_models import vdv_rhs
 from viz.inspect import read_recording, realized_from_recording
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -90,3 +94,67 @@ def test_from_an_fmu_to_a_closed_loop(tmp_path, kind):
     for name, made in products.items():
         assert made.on_spec >= 0.999 * made.demand, (name, made)
     assert realized.worst_delivery >= 0.999
+
+
+VDV_SCENARIO = """
+[scenario]
+name = "vdv_cstr"
+
+[plant]
+spec = "plant.toml"
+
+[control]
+sample_time = 0.005
+
+[scheduling]
+slots = 3
+cycle_time = 8.0
+quality_margin = { C_a = 0.1, C_b = 0.02, T_R = 1.0, T_K = 1.5 }
+transition_steps = 30
+max_transition_time = 1.0
+""" + "".join(f"\n[economics.products.{name}]\nproduction_rate = {rate}\ndemand_rate = {demand}\nprice = {price}\n"
+              for name, rate, demand, price in (("A", 80.0, 20.0, 10.0), ("B", 140.0, 30.0, 9.0),
+                                                ("C", 220.0, 40.0, 8.0))) + "".join(
+    f'\n[[campaign]]\nproduct = "{name}"\nhours = 1.0\n' for name in ("A", "C", "B"))
+
+
+def test_a_four_state_two_input_plant_with_no_cells_from_the_fmu_to_a_closed_loop(tmp_path):
+    """The issue's plant of ordinary size: a jacketed Van de Vusse CSTR (4 states, F multiplying every state,
+    Arrhenius rates), FMI 2.0 Co-Simulation by pythonfmu, states started from parameters, time in hours; the
+    scenario names no cells, so identification probes the plant's structure and refines by itself."""
+    folder = tmp_path
+    subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(DATA / "vdv_cstr_fmi2.py"), "-d",
+                    str(folder)], check=True, capture_output=True, timeout=300)
+    _cli("new-plant", "VdvCstr2.fmu", "--inputs", "F,Q_dot", "--disturbance", "d_C_b=C_b", "--name", "vdv_cstr",
+         "--time-unit", "h", cwd=folder)
+    spec = load_spec(folder / "plant.toml")
+    assert spec.state_names == ["C_a", "C_b", "T_R", "T_K"] and spec.input_names == ["F", "Q_dot"]
+    t_r = next(s for s in spec.states if s.name == "T_R")
+    assert t_r.start_parameter == "T_R_start" and t_r.min <= 114.2 <= t_r.max and t_r.min > 1.0  # from the start
+    text = (folder / "plant.toml").read_text()  # the user widens the assumed input bounds, as the spec asks
+    text = re.sub(r'(name = "F"\n)min = .*\nmax = .*\n', r"\1min = 2.0\nmax = 30.0\n", text)
+    text = re.sub(r'(name = "Q_dot"\n)min = .*\nmax = .*\n', r"\1min = -3000.0\nmax = 0.0\n", text)
+    (folder / "plant.toml").write_text(text)
+    _cli("steady-states", "plant.toml", "--at", "A:F=8,Q_dot=-1500", "--at", "B:F=14,Q_dot=-1100", "--at",
+         "C:F=22,Q_dot=-2000", "--write", cwd=folder)
+    spec = load_spec(folder / "plant.toml")
+    for product, u in zip(spec.products, ((8.0, -1500.0), (14.0, -1100.0), (22.0, -2000.0))):
+        at_rest = fsolve(lambda x: vdv_rhs([[*x, *u]])[0], product.x, xtol=1e-13)  # the equations written out
+        np.testing.assert_allclose(product.x, at_rest, rtol=1e-5)
+    (folder / "scenario.toml").write_text(VDV_SCENARIO)
+    cache = folder / "pwa"
+    report = json.loads(_cli("identify", "scenario.toml", "--cache-dir", cache, "--json", "fit.json", cwd=folder)
+                        and (folder / "fit.json").read_text())["report"]
+    assert report["method"] == "adaptive" and report["partitioned"] == ["C_a", "C_b", "T_R", "F"]
+    assert report["stopped"].startswith("targets reached") and all(row["within"] for row in report["steady_states"])
+    _cli("schedule", "scenario.toml", "--cache-dir", cache, cwd=folder)
+    track = json.loads(_cli("track", "scenario.toml", "--cache-dir", cache, "--save", "track.rrd", "--json",
+                            "track.json", cwd=folder) and (folder / "track.json").read_text())
+    assert [(s["product"], s["reached"]) for s in track["slots"]] == [("A", True), ("C", True), ("B", True)]
+    _cli("run", "scenario.toml", "--cache-dir", cache, "--save", "run.rrd", "--json", "run.json", cwd=folder)
+    realized = realized_from_recording(read_recording(folder / "run.rrd"))
+    products = realized.cycles[0].products
+    assert set(products) == {"A", "B", "C"}
+    for name, made in products.items():
+        assert made.on_spec >= 0.999 * made.demand, (name, made)
+        assert made.hours_in_band >= 0.99 * made.hours_producing, (name, made)

@@ -88,3 +88,26 @@ def test_discretize_needs_a_state_space_model():
     model = identify(lambda z: z[:, 0] ** 2, [[0.0, 1.0]], 2)
     with pytest.raises(ValueError, match="n_states"):
         model.discretize(0.02)
+
+
+@pytest.mark.parametrize("edit, field", [
+    (lambda d: d.update(breakpoints=[b[::-1] for b in d["breakpoints"]]), "breakpoints[0]"),
+    (lambda d: d.update(coefficients=[[[float("nan")] * 3]] * 2), "coefficients"),
+    (lambda d: d.update(bounds=[[1.0, 0.0], [0.0, 1.0]]), "bounds"),
+    (lambda d: d.pop("provenance"), "provenance"),
+    (lambda d: d.update(output_names=["a", "b"]), "output_names"),
+    (lambda d: d.update(partition="hexagonal"), "partition"),
+])
+@pytest.mark.hostile
+def test_a_model_file_is_checked_against_its_schema(edit, field):
+    """Every field of a model file is checked on read; the error names the field."""
+    from solvers.errors import SolverInputError
+    from solvers.pwa import PWAModel
+
+    model = PWAModel(bounds=np.array([[0.0, 1.0], [0.0, 2.0]]), partitioned=(0,), breakpoints=(np.array([0.0, 0.5, 1.0]),),
+                     coefficients=np.zeros((2, 1, 3)), n_states=1, input_names=("x", "u"), output_names=("der(x)",))
+    data = model.to_dict()
+    assert PWAModel.from_dict(data).n_pieces == 2
+    edit(data)
+    with pytest.raises(SolverInputError, match=field.replace("[", r"\[").replace("]", r"\]")):
+        PWAModel.from_dict(data)

@@ -198,11 +198,11 @@ def identify_adaptive(f: Callable[[np.ndarray], np.ndarray], bounds, *, anchors,
     SolverInputError
         Malformed bounds, anchors, tolerances or settings, or f returning non-finite values.
     """
-    from .identification import _check_bounds, validation_metrics
+    from .identification import check_bounds, validation_metrics
 
     settings = (settings or AdaptiveSettings()).check()
     started = time.perf_counter()
-    bounds = _check_bounds(bounds)
+    bounds = check_bounds(bounds)
     anchors = _check_anchors(anchors, bounds)
     evaluate = Evaluator(f, progress=progress)
     structure = probe_structure(f, bounds, points=settings.probe_points, step=settings.probe_step,

@@ -156,7 +156,7 @@ def identify(
     """
     settings = _settings(settings, overrides)
     started = time.perf_counter()
-    bounds = _check_bounds(bounds)
+    bounds = check_bounds(bounds)
     n = bounds.shape[0]
     partitioned = _check_partitioned(partitioned, n, settings)
     cells = _check_cells(cells, len(partitioned))
@@ -212,7 +212,8 @@ def _settings(settings, overrides) -> IdentificationSettings:
 # ---------------------------------------------------------------------- argument checks
 
 
-def _check_bounds(bounds) -> np.ndarray:
+def check_bounds(bounds) -> np.ndarray:
+    """`bounds` as an (n, 2) array with finite lo < hi in every row; `SolverInputError` naming the row otherwise."""
     try:
         bounds = np.asarray(bounds, dtype=float)
     except (TypeError, ValueError):

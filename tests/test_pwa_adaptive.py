@@ -1,0 +1,109 @@
+"""The structure probe and the adaptive per-cell fit (solvers.pwa.structure, solvers.pwa.adaptive), against
+analytic functions and the Van de Vusse equations written out in tests/reference_models.py."""
+
+import numpy as np
+import pytest
+from scipy.optimize import fsolve
+
+from reference_models import vdv_rhs
+from solvers.errors import SolverInputError
+from solvers.pwa import (AdaptiveSettings, PWAModel, fit_cells, identify, identify_adaptive, model_steady_state,
+                         probe_structure)
+
+NAMES = ("C_a", "C_b", "T_R", "T_K", "F", "Q_dot")
+MARGIN = np.array([0.1, 0.02, 1.0, 1.5])
+
+
+def test_the_probe_finds_which_variables_are_nonlinear_and_which_interact():
+    """f0 = z0 z1 + z2 (a product), f1 = z0^2 + 3 z3 (a curve), f2 = 2 z1 - z3 (affine)."""
+    f = lambda z: np.column_stack([z[:, 0] * z[:, 1] + z[:, 2], z[:, 0] ** 2 + 3 * z[:, 3], 2 * z[:, 1] - z[:, 3]])
+    s = probe_structure(f, [[0, 1], [1, 2], [-1, 1], [0, 5]], points=8)
+    assert s.nonlinear == (0, 1) and s.affine == (2, 3)
+    assert s.nonlinear_in(0) == (0, 1) and s.interacting(0) == [(0, 1)]
+    assert s.nonlinear_in(1) == (0,) and s.interacting(1) == []
+    assert s.nonlinear_in(2) == () and s.describe()[2] == "f2: affine"
+    np.testing.assert_allclose(s.slope[:, [2, 3]], [[1, 0], [0, 3], [0, -1]], atol=1e-9)
+    # z0^2 on [0, 1]: the chord's largest error is f'' L^2 / 8 = 1/4, against the spread 2 * 1 + 3 * 5 = 17 of f1
+    assert s.curvature[1, 0] == pytest.approx(0.25 / 17, rel=0.05)
+    assert s.evaluations == 8 * (1 + 2 * 4 + 6)
+
+
+def test_per_cell_fit_recovers_a_piecewise_affine_function_and_holds_its_anchors():
+    """A discontinuous PWA function on the same grid is recovered exactly; an anchor is met exactly."""
+    bounds = np.array([[0.0, 2.0], [0.0, 1.0]])
+    breakpoints = [np.array([0.0, 1.0, 2.0])]
+    f = lambda z: np.where(z[:, :1] < 1.0, 3 * z[:, :1] - z[:, 1:] + 1, -z[:, :1] + 2 * z[:, 1:])
+    points = np.random.default_rng(0).random((400, 2)) * [2.0, 1.0]
+    coefficients = fit_cells(bounds, (0,), breakpoints, points, f(points), ridge=0.0)
+    np.testing.assert_allclose(coefficients[:, 0], [[3, -1, 1], [-1, 2, 0]], atol=1e-9)
+    g = lambda z: np.sin(3 * z[:, :1]) + z[:, 1:] ** 2
+    anchor = np.array([[0.4, 0.7]])
+    fitted = fit_cells(bounds, (0,), breakpoints, points, g(points), anchors=anchor, f_anchors=g(anchor))
+    model = PWAModel(bounds=bounds, partitioned=(0,), breakpoints=tuple(breakpoints), coefficients=fitted,
+                     continuity="none")
+    assert model.evaluate(anchor[0])[0] == pytest.approx(g(anchor)[0, 0], abs=1e-10)
+
+
+def _vdv_products():
+    products = []
+    for u in ((8.0, -1500.0), (14.0, -1100.0), (22.0, -2000.0)):
+        x = fsolve(lambda x: vdv_rhs([[*x, *u]])[0], [2.1, 1.1, 114.0, 113.0], xtol=1e-12)
+        products.append([*x, *u])
+    return np.array(products)
+
+
+@pytest.fixture(scope="module")
+def vdv():
+    products = _vdv_products()
+    lo, hi = products.min(axis=0), products.max(axis=0)
+    bounds = np.column_stack([lo - 0.25 * (hi - lo), hi + 0.25 * (hi - lo)])
+    model = identify_adaptive(vdv_rhs, bounds, anchors=products, state_tolerance=MARGIN, input_names=NAMES,
+                              output_names=[f"der({n})" for n in NAMES[:4]], n_states=4, progress=False)
+    return products, bounds, model
+
+
+def test_adaptive_fit_of_the_van_de_vusse_reactor_splits_what_the_physics_says(vdv):
+    products, bounds, model = vdv
+    metrics = model.metrics
+    assert metrics["split"] == ["C_a", "C_b", "T_R", "F"]          # F x C_a, F x T_R, k(T_R) C_a, C_a^2
+    assert [d for d in range(6) if d not in model.partitioned] == [3, 5]  # T_K and Q_dot enter affinely
+    assert model.n_pieces <= AdaptiveSettings().piece_budget and metrics["stopped"].startswith("targets reached")
+    assert metrics["path_defect_margins"] < 1.0
+    # T_K's equation is affine: held to rounding
+    assert metrics["rms"][3] < 1e-6
+
+
+def test_adaptive_model_rests_at_every_product(vdv):
+    """The model's steady state at each product's input equals the plant's, solved independently."""
+    products, _, model = vdv
+    for z in products:
+        x, piece = model_steady_state(model, z[:4] + 0.01 * MARGIN, z[4:])
+        assert piece is not None
+        np.testing.assert_allclose(x, z[:4], atol=1e-6 * np.abs(z[:4]).max())
+
+
+def test_adaptive_fit_beats_the_separable_grid_on_the_same_cells(vdv):
+    """The paper's continuous rectangular grid on the same cells cannot hold the products F x T_R and
+    k(T_R) x C_a: its error in der(T_R) is several times the adaptive fit's."""
+    products, bounds, model = vdv
+    separable = identify(vdv_rhs, bounds, list(model.cells_shape), partitioned=model.partitioned, n_states=4,
+                         optimize_breakpoints=False, validation_points=2000)
+    assert model.metrics["rms"][2] < 0.5 * separable.metrics["rms"][2]
+    assert model.metrics["rms"][0] < 0.5 * separable.metrics["rms"][0]
+
+
+@pytest.mark.parametrize("settings, message", [
+    (dict(piece_budget=1), "piece_budget"), (dict(target=0.0), "target"), (dict(probe_step=0.5), "probe_step"),
+    (dict(validation_points=True), "validation_points"),
+])
+@pytest.mark.hostile
+def test_bad_settings_are_named(settings, message):
+    with pytest.raises(SolverInputError, match=message):
+        identify_adaptive(vdv_rhs, [[1, 3]] * 6, anchors=[[2] * 6], n_states=4,
+                          settings=AdaptiveSettings(**settings), progress=False)
+
+
+@pytest.mark.hostile
+def test_an_anchor_outside_the_box_is_named():
+    with pytest.raises(SolverInputError, match=r"anchors\[1\]"):
+        identify_adaptive(vdv_rhs, [[1, 3]] * 6, anchors=[[2] * 6, [2, 2, 2, 2, 9, 2]], n_states=4, progress=False)
