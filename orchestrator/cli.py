@@ -186,10 +186,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_identify(args: argparse.Namespace) -> int:
-    from .identification import fit_report
+    from .identification import fit_report, with_trajectory_data
     from .pipeline import Pipeline
 
     scenario = load_scenario(args.scenario)
+    if args.from_data:
+        scenario = with_trajectory_data(scenario, args.from_data)
     for path in (args.json, args.plot):
         if path:
             check_writable(path)
@@ -222,12 +224,24 @@ def _print_fit_report(scenario, model, report, result) -> None:
         kept = "" if report["optimized_breakpoints_accepted"] else " (uniform breakpoints kept: optimizing did not help)"
         print(f"  IPOPT: {report['ipopt_status']}, {report['ipopt_iterations']} iterations{kept}")
     if report["method"] == "adaptive":
-        print(f"  structure found on the plant ({report['evaluations']} evaluations of f, peak memory "
-              f"{report['peak_rss_mb']:.0f} MB): split {', '.join(report['partitioned'])}")
+        print(f"  structure found on the {'data' if report['source'] == 'data' else 'plant'} "
+              f"({report['evaluations']} evaluations of f, peak memory {report['peak_rss_mb']:.0f} MB): "
+              f"split {', '.join(report['partitioned'])}")
         for line in report["structure"]:
             print(f"    {line}")
-        print(f"  refinement: {report['stopped']}; model steady states along the product paths within "
-              f"{report['path_defect_margins']:.2f} margins of the plant's")
+        if report["path_defect_margins"] is not None:
+            print(f"  refinement: {report['stopped']}; model steady states along the product paths within "
+                  f"{report['path_defect_margins']:.2f} margins of the plant's")
+        else:
+            print(f"  refinement: {report['stopped']}")
+    if report.get("data"):
+        data = report["data"]
+        print(f"  from data: {data['samples']} derivative samples of {data['runs']} run(s) in {data['file']}")
+    if report.get("prediction"):
+        prediction = report["prediction"]
+        print(f"  held-out run(s) {', '.join(prediction['runs'])} predicted {prediction['steps']} steps from their "
+              f"first state: RMS error {', '.join(f'{e:.3g}' for e in prediction['rms_margins'])} margins per state, "
+              f"worst {prediction['worst_margins']:.3g}")
     print(f"  {'equation':<12} {'pieces':>6} {'RMS error':>11} {'max |error|':>12} {'uniform RMS':>12}")
     for row in report["equations"]:
         uniform = f"{row['uniform_rms']:.4g}" if row["uniform_rms"] is not None else "-"
@@ -255,6 +269,18 @@ def _steady_state_line(row: dict, units: dict) -> str:
                      + (f" (margin {margin:g})" if margin is not None else ""))
     flag = "" if row["within"] is not False else "  <- exceeds the quality margin (refine the partition near it?)"
     return f"steady state of the model at product {row['product']}: " + ", ".join(parts) + flag
+
+
+def _cmd_experiment(args: argparse.Namespace) -> int:
+    from .experiment import record_step_tests
+
+    scenario = load_scenario(args.scenario)
+    check_writable(args.out)
+    summary = record_step_tests(scenario, args.out, levels=args.levels, hold=args.hold, amplitude=args.amplitude,
+                                step=args.step, seed=args.seed)
+    print(f"{scenario.name}: {len(summary['runs'])} step-test runs, {summary['hours']:.3g} h, {summary['rows']} rows "
+          f"written to {summary['file']} (the last, {summary['held_out']}, is the one identify holds out)")
+    return 0
 
 
 def _cmd_track(args: argparse.Namespace) -> int:
@@ -657,7 +683,23 @@ def build_parser() -> argparse.ArgumentParser:
     identify.add_argument("--json", type=Path, help="write the fit report and the model as JSON")
     identify.add_argument("--plot", type=Path, help="write the original surface and the PWA as PNG (Fig. 7)")
     identify.add_argument("--no-cache", action="store_true", help="fit again even when a cached model exists")
+    identify.add_argument("--from-data", type=Path, metavar="RUNS.csv",
+                          help="fit from recorded runs (run,time_h,states,inputs; the last run held out) instead of "
+                               "probing the FMU")
     identify.set_defaults(handler=_cmd_identify)
+
+    experiment = commands.add_parser("experiment", help="run multi-level step tests around the products on the FMU "
+                                                        "and write them as trajectory data")
+    experiment.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
+                            help=f"scenario file or name (default: {DEFAULT_SCENARIO})")
+    experiment.add_argument("--out", type=Path, required=True, help="CSV file to write (run,time_h,states,inputs)")
+    experiment.add_argument("--levels", type=int, default=6, help="input levels per product (default 6)")
+    experiment.add_argument("--hold", type=float, default=0.25, help="hours each level is held (default 0.25)")
+    experiment.add_argument("--amplitude", type=float, default=0.3,
+                            help="level spread, as a fraction of the span of the products' inputs (default 0.3)")
+    experiment.add_argument("--step", type=float, default=0.002, help="recording step in hours (default 0.002)")
+    experiment.add_argument("--seed", type=int, default=0, help="seed of the levels (default 0)")
+    experiment.set_defaults(handler=_cmd_experiment)
 
     track = commands.add_parser("track", help="run the inner loop (MPC) on the FMU along the scenario's campaign")
     track.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,

@@ -12,11 +12,14 @@ import numpy as np
 from plant_models import FmuPlant, work_dir
 from solvers.errors import SolverInputError
 from solvers.pwa import PWAModel, identify, identify_adaptive, stability_report
+from solvers.pwa.adaptive import ALGORITHM_VERSION, identify_from_data
+from solvers.pwa.data import derivative_samples, prediction_error
 
 from .errors import UserError, one_line
+from .experiment import read_runs
 from .scenario import Scenario
 
-__all__ = ["IdentificationResult", "identify_plant", "plant_bounds", "operating_box", "fit_report", "default_cache_dir",
+__all__ = ["IdentificationResult", "identify_plant", "with_trajectory_data", "plant_bounds", "operating_box", "fit_report", "default_cache_dir",
            "check_probes", "steady_state_errors"]
 
 
@@ -64,8 +67,13 @@ def plant_bounds(plant: FmuPlant, box: dict | None = None) -> np.ndarray:
 def _cache_key(plant: FmuPlant, scenario: Scenario, bounds: np.ndarray) -> tuple[str, str]:
     fmu_hash = plant.sha256()
     spec = plant.spec
+    identification = {k: v for k, v in asdict(scenario.identification).items() if k != "max_pieces"}
+    if identification.get("data") is not None:  # the file's content, not its place
+        identification["data"] = hashlib.sha256(Path(identification["data"]).read_bytes()).hexdigest()
+    elif "data" in identification:
+        del identification["data"]
     settings = {
-        "identification": {k: v for k, v in asdict(scenario.identification).items() if k != "max_pieces"},
+        "identification": identification,
         "bounds": bounds.tolist(),
         "parameters": spec.parameters,
         "feeds": {f.name: f.value for f in spec.feeds},
@@ -73,6 +81,8 @@ def _cache_key(plant: FmuPlant, scenario: Scenario, bounds: np.ndarray) -> tuple
         "inputs": spec.input_names,
         "format": 1,
     }
+    if scenario.identification.method == "adaptive":
+        settings["adaptive_version"] = ALGORITHM_VERSION
     starts = {s.name: s.start_parameter for s in spec.states if s.start_parameter}
     if starts:  # only then, so that the built-in plants' cache keys stay as they were
         settings["start_parameters"] = starts
@@ -101,9 +111,12 @@ def identify_plant(scenario: Scenario, plant: FmuPlant, *, cache_dir: Path | Non
         cached = _cached_model(cache_file, names, bounds)
         if cached is not None:
             return IdentificationResult(model=cached, cached=True, cache_file=cache_file)
+    nx = plant.n_states
+    if config.data is not None:
+        model = _identify_from_data(config, spec, bounds, _margins(scenario, spec))
+        return _store(model, plant, scenario, fmu_hash, key, cache_dir, cache_file)
     if not plant.can_evaluate_derivatives:
         check_probes(plant, bounds)
-    nx = plant.n_states
     if config.method == "adaptive":
         model = identify_adaptive(lambda z: np.reshape(plant.derivatives(z[:, :nx], z[:, nx:]), (len(z), nx)), bounds,
                                   anchors=[np.concatenate([p.x, p.u]) for p in spec.products],
@@ -137,6 +150,40 @@ def _store(model, plant, scenario, fmu_hash, key, cache_dir, cache_file) -> Iden
     cache_dir.mkdir(parents=True, exist_ok=True)
     model.save(cache_file)
     return IdentificationResult(model=model, cached=False, cache_file=cache_file)
+
+
+def with_trajectory_data(scenario: Scenario, path: Path) -> Scenario:
+    """The scenario identified from the runs in `path` (``identify --from-data``) instead of probes."""
+    import dataclasses
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"--from-data: no trajectory file {path}")
+    if scenario.identification.method != "adaptive":
+        raise UserError(f"--from-data: scenario {scenario.name} identifies on a grid (cells); data feeds the "
+                        "adaptive method: remove [identification] cells")
+    return dataclasses.replace(scenario, identification=dataclasses.replace(scenario.identification, data=path))
+
+
+def _identify_from_data(config, spec, bounds: np.ndarray, margins) -> PWAModel:
+    """The adaptive model from the runs of `config.data`; the last run (of two or more) held out and predicted."""
+    runs = read_runs(config.data, spec.state_names, spec.input_names)
+    fitted, held_out = (runs[:-1], runs[-1:]) if len(runs) > 1 else (runs, [])
+    points, derivatives = derivative_samples(fitted)
+    names = spec.state_names + spec.input_names
+    try:
+        model = identify_from_data(points, derivatives, bounds, anchors=[np.concatenate([p.x, p.u]) for p in spec.products],
+                                   state_tolerance=margins, input_names=names,
+                                   output_names=tuple(f"der({n})" for n in spec.state_names),
+                                   n_states=len(spec.state_names), settings=config.adaptive, runs=fitted)
+    except SolverInputError as error:
+        raise UserError(f"{config.data}: {one_line(error)}") from None
+    if held_out:
+        tolerance = margins if margins is not None else 0.01 * np.abs(np.array([p.x for p in spec.products])).mean(axis=0)
+        model.metrics["prediction"] = {"runs": [r.name for r in held_out],
+                                       **prediction_error(model, held_out, tolerance)}
+    model.metrics["data"] = {"file": str(config.data), "runs": len(runs), "samples": int(len(points))}
+    return model
 
 
 def _margins(scenario: Scenario, spec) -> np.ndarray | None:
@@ -299,6 +346,9 @@ def fit_report(model: PWAModel, sample_time: float, products=(), margin: dict[st
         "structure": metrics.get("structure_lines"),
         "stopped": metrics.get("stopped"),
         "path_defect_margins": metrics.get("path_defect_margins"),
+        "source": model.provenance.get("source", "probes"),
+        "prediction": metrics.get("prediction"),
+        "data": metrics.get("data"),
         "evaluations": metrics.get("evaluations"),
         "peak_rss_mb": metrics.get("peak_rss_mb"),
     }

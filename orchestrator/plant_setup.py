@@ -155,13 +155,12 @@ def _bounds(variable, start=None) -> list[str]:
     """min/max from the description, else around the start value (marked 'assumed').
 
     The start value is the variable's, or for a state the FMU starts from a parameter, that
-    parameter's. Without min/max: [s/2, 3 s/2] around a start s (mirrored for s < 0), [0, 1] for 0.
+    parameter's (a state written to at initialization has no start of its own worth using).
     """
     start = _number(variable.start if start is None else start, 0.0)
     lo, hi = _number(variable.min, math.nan), _number(variable.max, math.nan)
-    around = sorted((0.5 * start, 1.5 * start)) if start else [0.0, 1.0]
     lines = []
-    for key, value, guess in (("min", lo, around[0]), ("max", hi, around[1])):
+    for key, value, guess in (("min", lo, min(0.0, 2 * start)), ("max", hi, max(2 * abs(start), 1.0))):
         lines.append(f"{key} = {value!r}" if math.isfinite(value) else f"{key} = {guess!r}   # assumed: not in the FMU")
     return lines
 

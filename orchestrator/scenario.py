@@ -69,6 +69,9 @@ class IdentificationConfig:
     or ``"grid"`` (the paper's grid on `cells`, the default when `cells` is given)."""
     cells: dict[str, int] = field(default_factory=dict)
     """``"grid"``: cells per partitioned variable (a state or input name); unnamed variables are not split."""
+    data: Path | None = None
+    """``"adaptive"`` from trajectory data instead of probes: a CSV file (``run,time_h,<states>,<inputs>``,
+    relative to the scenario file) of recorded runs; its last run is held out for validation."""
     operating_box: float = 0.25
     """``"adaptive"`` without `bounds`: the box is the products' bounding box widened by this
     fraction of its span on each side (at least 5 % of the spec's range), within the spec's bounds."""
@@ -265,7 +268,7 @@ def scenario_from_data(data: dict, path: Path) -> Scenario:
         plant.product(initial)  # raises with the known products
     simulation = SimulationSettings(initial_product=initial)
     simulation_table.finish()
-    identification = _identification(root.table("identification"), plant)
+    identification = _identification(root.table("identification"), plant, path)
     campaign = tuple(_campaign_step(t, plant) for t in root.tables("campaign"))
     disturbances = tuple(_disturbance(t, plant) for t in root.tables("disturbances"))
     scheduling = _scheduling(root.table("scheduling"), plant) if "scheduling" in root.data else None
@@ -453,7 +456,7 @@ def _parameter_step(table: TomlTable, name: str) -> Disturbance:
     return disturbance
 
 
-def _identification(table: TomlTable, plant: PlantSpec) -> IdentificationConfig:
+def _identification(table: TomlTable, plant: PlantSpec, scenario_path: Path) -> IdentificationConfig:
     cells_table = table.table("cells")
     names = plant.state_names + plant.input_names
     cells = {}
@@ -468,6 +471,11 @@ def _identification(table: TomlTable, plant: PlantSpec) -> IdentificationConfig:
     if method == "adaptive" and cells:
         raise SpecError(f"{cells_table.where}: method 'adaptive' chooses its own cells; remove cells or set "
                         "method = 'grid'")
+    data = table.string("data")
+    if data is not None:
+        data = Path(data) if Path(data).is_absolute() else scenario_path.parent / data
+        if method != "adaptive":
+            raise SpecError(f"{table.where}.data: identification from data is adaptive; remove cells or data")
     if method == "adaptive" and not plant.products:
         raise SpecError(f"{table.where}.method: 'adaptive' refines around the products, and plant {plant.name} "
                         "has none: add [[products]] (orchestrator steady-states --write) or give cells")
@@ -483,7 +491,7 @@ def _identification(table: TomlTable, plant: PlantSpec) -> IdentificationConfig:
     for name in reference:
         if name not in names:
             raise SpecError(f"{table.where}.reference.{name}: not a state or input of plant {plant.name} ({', '.join(names)})")
-    config = IdentificationConfig(method=method, cells=cells, max_pieces=max_pieces, reference=reference,
+    config = IdentificationConfig(method=method, cells=cells, data=data, max_pieces=max_pieces, reference=reference,
                                   bounds=_identification_box(table.table("bounds"), plant),
                                   operating_box=table.number("operating_box", 0.25, nonnegative=True),
                                   adaptive=_adaptive(table.table("adaptive")),

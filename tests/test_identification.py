@@ -160,14 +160,26 @@ def test_steady_state_errors_of_the_model_against_the_margin(capsys):
                     "margin (refine the partition near it?)")
 
 
-def test_the_default_partition_is_small_and_the_piece_limit_is_a_setting(tmp_path):
+def test_the_default_is_adaptive_and_the_piece_limit_is_a_setting(tmp_path):
     from orchestrator.scenario import DEFAULT_CELLS_PER_STATE
 
     base = (ROOT / "scenarios" / "mimo_paper.toml").read_text()
     assert "cells = { F_l = 8 }" in base
     (tmp_path / "default.toml").write_text(base.replace("cells = { F_l = 8 }", ""))
     default = load_scenario(tmp_path / "default.toml").identification
-    assert default.cells == {"C_b": DEFAULT_CELLS_PER_STATE, "T_l": DEFAULT_CELLS_PER_STATE}
+    assert default.method == "adaptive" and default.cells == {}
+    (tmp_path / "grid.toml").write_text(base.replace("cells = { F_l = 8 }", 'method = "grid"'))
+    grid = load_scenario(tmp_path / "grid.toml").identification
+    assert grid.cells == {"C_b": DEFAULT_CELLS_PER_STATE, "T_l": DEFAULT_CELLS_PER_STATE}
+    (tmp_path / "both.toml").write_text(base.replace("cells = { F_l = 8 }", 'cells = { F_l = 8 }\nmethod = "adaptive"'))
+    with pytest.raises(SpecError, match=r"identification.cells: method 'adaptive' chooses its own cells"):
+        load_scenario(tmp_path / "both.toml")
+    (tmp_path / "typo.toml").write_text(base.replace("cells = { F_l = 8 }", "[identification.adaptive]\npiece_budgett = 9"))
+    with pytest.raises(SpecError, match=r"piece_budgett: unknown field \(did you mean 'piece_budget'\?\)"):
+        load_scenario(tmp_path / "typo.toml")
+    (tmp_path / "budget.toml").write_text(base.replace("cells = { F_l = 8 }", "[identification.adaptive]\npiece_budget = 1"))
+    with pytest.raises(SpecError, match=r"piece_budget: expected an integer >= 2"):
+        load_scenario(tmp_path / "budget.toml")
     (tmp_path / "fine.toml").write_text(base.replace("cells = { F_l = 8 }", "cells = { C_b = 40, T_l = 40 }"))
     with pytest.raises(SpecError, match=r"40 x 40 = 1600 cells, above the limit 1000 .* or raise "
                                         r".*identification.max_pieces"):

@@ -130,7 +130,7 @@ def test_a_four_state_two_input_plant_with_no_cells_from_the_fmu_to_a_closed_loo
     spec = load_spec(folder / "plant.toml")
     assert spec.state_names == ["C_a", "C_b", "T_R", "T_K"] and spec.input_names == ["F", "Q_dot"]
     t_r = next(s for s in spec.states if s.name == "T_R")
-    assert t_r.start_parameter == "T_R_start" and t_r.min <= 114.2 <= t_r.max and t_r.min > 1.0  # from the start
+    assert t_r.start_parameter == "T_R_start" and (t_r.min, t_r.max) == (0.0, 2 * 114.2)  # from the start
     text = (folder / "plant.toml").read_text()  # the user widens the assumed input bounds, as the spec asks
     text = re.sub(r'(name = "F"\n)min = .*\nmax = .*\n', r"\1min = 2.0\nmax = 30.0\n", text)
     text = re.sub(r'(name = "Q_dot"\n)min = .*\nmax = .*\n', r"\1min = -3000.0\nmax = 0.0\n", text)
@@ -139,7 +139,7 @@ def test_a_four_state_two_input_plant_with_no_cells_from_the_fmu_to_a_closed_loo
          "C:F=22,Q_dot=-2000", "--write", cwd=folder)
     spec = load_spec(folder / "plant.toml")
     for product, u in zip(spec.products, ((8.0, -1500.0), (14.0, -1100.0), (22.0, -2000.0))):
-        at_rest = fsolve(lambda x: vdv_rhs([[*x, *u]])[0], product.x, xtol=1e-13)  # the equations written out
+        at_rest = fsolve(lambda x, u=u: vdv_rhs([[*x, *u]])[0], product.x, xtol=1e-13)  # the equations written out
         np.testing.assert_allclose(product.x, at_rest, rtol=1e-5)
     (folder / "scenario.toml").write_text(VDV_SCENARIO)
     cache = folder / "pwa"

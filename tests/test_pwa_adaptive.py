@@ -47,7 +47,7 @@ def test_per_cell_fit_recovers_a_piecewise_affine_function_and_holds_its_anchors
 def _vdv_products():
     products = []
     for u in ((8.0, -1500.0), (14.0, -1100.0), (22.0, -2000.0)):
-        x = fsolve(lambda x: vdv_rhs([[*x, *u]])[0], [2.1, 1.1, 114.0, 113.0], xtol=1e-12)
+        x = fsolve(lambda x, u=u: vdv_rhs([[*x, *u]])[0], [2.1, 1.1, 114.0, 113.0], xtol=1e-12)
         products.append([*x, *u])
     return np.array(products)
 

@@ -320,8 +320,11 @@ def test_free_cycle_time_beats_every_fixed_one(mimo, mimo_transitions):
 def test_infeasible_demand_names_the_groups(mimo, mimo_transitions):
     _, _, problem = mimo
     greedy = (dataclasses.replace(problem.products[0], demand_rate=5000.0),) + problem.products[1:]
-    with pytest.raises(SolverFailure, match="production and demand"):
+    with pytest.raises(SolverFailure, match="production and demand") as failure:
         SequencingMILP(dataclasses.replace(problem, products=greedy), mimo_transitions).solve()
+    rate = problem.products[0].production_rate  # the product, and the hours its demand needs, are named
+    hours = 5000.0 * problem.cycle_time / rate
+    assert "the demands need" in str(failure.value) and f"{problem.products[0].name} {hours:.3g} h" in str(failure.value)
 
 
 def test_time_limit_returns_the_best_schedule_marked(mimo, mimo_schedule):

@@ -39,9 +39,14 @@ import numpy as np
 
 from ..errors import SolverInputError
 from .model import PWAModel
-from .structure import Structure, probe_structure, sobol_points
+from .structure import Structure, probe_structure, sobol_points, structure_from_samples
 
-__all__ = ["AdaptiveSettings", "identify_adaptive", "Evaluator", "fit_cells", "model_steady_state"]
+__all__ = ["AdaptiveSettings", "identify_adaptive", "identify_from_data", "Evaluator", "fit_cells",
+           "model_steady_state", "peak_rss_mb"]
+
+
+#: Changes with every change of the fit's results (cached models of another version are fitted again).
+ALGORITHM_VERSION = 1
 
 
 @dataclass(frozen=True)
@@ -198,7 +203,7 @@ def identify_adaptive(f: Callable[[np.ndarray], np.ndarray], bounds, *, anchors,
     SolverInputError
         Malformed bounds, anchors, tolerances or settings, or f returning non-finite values.
     """
-    from .identification import check_bounds, validation_metrics
+    from .identification import check_bounds
 
     settings = (settings or AdaptiveSettings()).check()
     started = time.perf_counter()
@@ -209,38 +214,144 @@ def identify_adaptive(f: Callable[[np.ndarray], np.ndarray], bounds, *, anchors,
                                 tolerance=settings.nonlinearity_tolerance, seed=settings.seed,
                                 input_names=input_names, output_names=output_names, evaluate=evaluate.probe)
     probe_time = time.perf_counter() - started
-    tolerance = _tolerance(state_tolerance, anchors, n_states)
-    fit = _Refinement(evaluate, bounds, structure, anchors, tolerance, settings)
+    fit = _Refinement(bounds, structure, anchors, _tolerance(state_tolerance, anchors, n_states), settings)
     began = time.perf_counter()
-    fit.refine()
-    sample_time = time.perf_counter() - began
-    meta = dict(input_names=tuple(input_names), output_names=tuple(output_names), n_states=n_states)
-    model = PWAModel(bounds=bounds, partitioned=fit.split, breakpoints=tuple(fit.breakpoints),
-                     coefficients=fit.coefficients(fit.breakpoints), continuity="none", **meta)
-    names = model.input_names or tuple(f"z{d}" for d in range(bounds.shape[0]))
+    *samples, report = _probe_samples(fit, evaluate)
+    fit.refine(*samples, **report)
+    model = _model(fit, input_names, output_names, n_states)
+    model.metrics.update({"path_defect_margins": _path_defect(fit, model, evaluate), "evaluations": evaluate.count,
+                          "probe_time_s": probe_time, "sample_time_s": time.perf_counter() - began,
+                          "wall_time_s": time.perf_counter() - started, "peak_rss_mb": peak_rss_mb()})
+    model.provenance = {"settings": settings.__dict__.copy(), "partitioned": list(fit.split), "method": "adaptive",
+                        "source": "probes"}
+    return model
+
+
+def identify_from_data(points, derivatives, bounds, *, anchors, state_tolerance=None,
+                       input_names: Sequence[str] = (), output_names: Sequence[str] = (), n_states: int,
+                       settings: AdaptiveSettings | None = None, held_out: int = 4, runs=()) -> PWAModel:
+    """The model of :func:`identify_adaptive` from samples of f, such as derivatives of recorded trajectories.
+
+    The structure is read from a quadratic least-squares fit of the samples
+    (:func:`~solvers.pwa.structure.structure_from_samples`), the plant's Jacobians at the products
+    from its gradient there; every product is a steady state, so the model passes through 0 there.
+    Every `held_out`-th sample is kept out of the fit and reports the errors.  With `runs` (the
+    recorded runs the samples come from), refinement is judged on the model's simulation of those
+    runs from their first states (RMS error in margins, the worst state) instead of the products'
+    Jacobians and the steady-state shift: data excite only some directions, so the local Jacobians
+    they give are poor in the others, while the simulation error is what the data do determine.
+
+    Parameters
+    ----------
+    points : array_like, shape (m, n)
+        z = (x, u) of every sample.
+    derivatives : array_like, shape (m, n_states)
+        dx/dt at every sample.
+    bounds : array_like, shape (n, 2)
+        The box (samples outside it are dropped).
+    anchors, state_tolerance, input_names, output_names, n_states, settings
+        As :func:`identify_adaptive`.
+    runs : sequence of Run, optional
+        The runs the samples come from (:mod:`solvers.pwa.data`).
+
+    Raises
+    ------
+    SolverInputError
+        Malformed samples, fewer samples than a quadratic fit needs, or the arguments of
+        :func:`identify_adaptive`.
+    """
+    from .identification import check_bounds
+
+    settings = (settings or AdaptiveSettings()).check()
+    started = time.perf_counter()
+    bounds = check_bounds(bounds)
+    anchors = _check_anchors(anchors, bounds)
+    points, derivatives = _check_samples(points, derivatives, bounds, n_states)
+    structure, _ = structure_from_samples(points, derivatives, bounds,
+                                                 tolerance=settings.nonlinearity_tolerance,
+                                                 input_names=input_names, output_names=output_names)
+    tolerance = _tolerance(state_tolerance, anchors, n_states)
+    fit = _Refinement(bounds, structure, anchors, tolerance, settings)
+    fitting = np.arange(len(points)) % held_out != held_out - 1
+    local = _near_products(fit, points)
+    weights = np.where(local, settings.weight, 1.0)
+    jacobians = np.array([_local_jacobian(fit, points, derivatives, a) for a in range(len(anchors))])
+    simulation = None
+    if runs:
+        from .data import prediction_error
+
+        simulation = lambda model: prediction_error(model, runs, tolerance)["rms_margins"]
+    fit.refine(points[fitting], derivatives[fitting], weights[fitting], (fitting & local)[fitting],
+               np.zeros((len(anchors), n_states)), jacobians, report=(points[~fitting], derivatives[~fitting]),
+               simulation=simulation)
+    model = _model(fit, input_names, output_names, n_states)
+    model.metrics.update({"path_defect_margins": None, "evaluations": 0, "samples": int(len(points)),
+                          "wall_time_s": time.perf_counter() - started, "peak_rss_mb": peak_rss_mb()})
+    model.provenance = {"settings": settings.__dict__.copy(), "partitioned": list(fit.split), "method": "adaptive",
+                        "source": "data"}
+    return model
+
+
+def _local_jacobian(fit, points, derivatives, anchor: int) -> np.ndarray:
+    """df/dz at a product from the samples around it: a linear least-squares fit through f = 0 there
+    (a steady state), on the samples within twice `local_radius` (box-scaled) of it."""
+    span = np.ptp(fit.bounds, axis=1)
+    offset = (points - fit.anchors[anchor]) / span
+    near = np.all(np.abs(offset) <= 2 * fit.settings.local_radius, axis=1)
+    if near.sum() < 2 * points.shape[1]:
+        raise SolverInputError(f"samples: {int(near.sum())} near product {anchor + 1}, a local Jacobian needs "
+                               f"{2 * points.shape[1]}: record step tests around it")
+    slope = np.linalg.lstsq(offset[near], derivatives[near], rcond=None)[0]   # (n, p) in scaled variables
+    return slope.T / span
+
+
+def peak_rss_mb() -> float:
+    """The process's peak resident memory so far, in MB (getrusage)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _model(fit, input_names, output_names, n_states) -> PWAModel:
+    from .identification import validation_metrics
+
+    model = PWAModel(bounds=fit.bounds, partitioned=fit.split, breakpoints=tuple(fit.breakpoints),
+                     coefficients=fit.coefficients(fit.breakpoints), continuity="none", input_names=tuple(input_names),
+                     output_names=tuple(output_names), n_states=n_states)
+    names = model.input_names or tuple(f"z{d}" for d in range(fit.bounds.shape[0]))
     model.metrics = {
         "pieces": model.n_pieces,
         "cells": list(model.cells_shape),
         **validation_metrics(model, *fit.report),
         "uniform": None,
         "continuity_error": model.continuity_error(),
-        "structure": structure.to_dict(),
-        "structure_lines": structure.describe(),
+        "structure": fit.structure.to_dict(),
+        "structure_lines": fit.structure.describe(),
         "split": [names[d] for d in fit.split],
         "refinement": fit.steps,
         "stopped": fit.stopped,
         "steady_state_shift_margins": fit.error[0],
-        "jacobian_error": fit.error[1],
-        "path_defect_margins": fit.path_defect(model),
-        "evaluations": evaluate.count,
-        "probe_time_s": probe_time,
-        "sample_time_s": sample_time,
-        "wall_time_s": time.perf_counter() - started,
-        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "simulation_margins" if fit.simulation else "jacobian_error": fit.error[1],
         "solver": "per-cell weighted least squares (numpy), breakpoints by greedy refinement",
     }
-    model.provenance = {"settings": settings.__dict__.copy(), "partitioned": list(fit.split), "method": "adaptive"}
     return model
+
+
+def _check_samples(points, derivatives, bounds, n_states):
+    try:
+        points, derivatives = np.asarray(points, dtype=float), np.asarray(derivatives, dtype=float)
+    except (TypeError, ValueError):
+        raise SolverInputError("samples: expected arrays of numbers") from None
+    n = bounds.shape[0]
+    if points.ndim != 2 or points.shape[1] != n or derivatives.shape != (len(points), n_states):
+        raise SolverInputError(f"samples: expected points (m, {n}) and derivatives (m, {n_states}), got "
+                               f"{points.shape} and {derivatives.shape}")
+    finite = np.all(np.isfinite(points), axis=1) & np.all(np.isfinite(derivatives), axis=1)
+    inside = np.all((points >= bounds[:, 0]) & (points <= bounds[:, 1]), axis=1)
+    keep = finite & inside
+    needed = 2 * (n + 1) * (n + 2) // 2
+    if keep.sum() < needed:
+        raise SolverInputError(f"samples: {int(keep.sum())} finite samples inside the box, a quadratic fit of "
+                               f"{n} variables needs at least {needed}")
+    return points[keep], derivatives[keep]
 
 
 def _check_anchors(anchors, bounds) -> np.ndarray:
@@ -266,31 +377,42 @@ def _tolerance(state_tolerance, anchors, n_states) -> np.ndarray:
 
 
 class _Refinement:
-    """The samples, the grid and the greedy refinement of :func:`identify_adaptive`."""
+    """The grid and the greedy refinement of :func:`identify_adaptive` on given samples of f."""
 
-    def __init__(self, evaluate: Evaluator, bounds, structure: Structure, anchors, tolerance, settings):
-        self.evaluate, self.bounds, self.settings = evaluate, bounds, settings
+    def __init__(self, bounds, structure: Structure, anchors, tolerance, settings):
+        self.bounds, self.settings = bounds, settings
+        self.simulation = None
         self.anchors, self.tolerance = anchors, tolerance
         self.structure = structure
         self.split = structure.nonlinear or (int(np.argmax(structure.curvature.max(axis=0))),)
         self.breakpoints = [bounds[d].copy() for d in self.split]
         self.steps, self.stopped, self.error = [], "", np.inf
 
-    def refine(self) -> None:
-        """Sample f, then add breakpoints greedily (see the module's docstring)."""
+    def refine(self, points, values, weights, near, f_anchors, jacobians, *, report, simulation=None) -> None:
+        """Add breakpoints greedily (see the module's docstring).
+
+        Parameters
+        ----------
+        points, values, weights : ndarray
+            The samples of f the cells are fitted on, and their weights.
+        near : ndarray of bool
+            The samples near the products and their paths, on which the error is measured.
+        f_anchors : ndarray
+            f at the anchors (each anchor's cell passes through it).
+        jacobians : ndarray, shape (anchors, n_states, n)
+            The plant's df/dz at every anchor.
+        report : tuple of ndarray
+            Held-out points and values of f for the reported errors.
+        simulation : callable, optional
+            model -> its simulation error per state, in margins: the criterion instead of the
+            Jacobians (see :func:`identify_from_data`).
+        """
         s = self.settings
-        box = sobol_points(self.bounds, s.validation_points, s.seed + 1)
-        f_box = self.evaluate(box, "box sample")
-        near = np.vstack([self._local_samples(), self._path_samples()])
-        f_near = self.evaluate(near, "samples around the products and their paths")
-        self.f_anchors = self.evaluate(self.anchors, "products")
-        fit_box, self.report = (box[0::2], f_box[0::2]), (box[1::2], f_box[1::2])
-        self.points = np.vstack([fit_box[0], near])
-        self.values = np.vstack([fit_box[1], f_near])
-        self.weights = np.concatenate([np.ones(len(fit_box[0])), np.full(len(near), s.weight)])
-        self.jacobians = self._plant_jacobians()
-        self.shift = self._steady_state_shift(near)
-        self.near = (near, f_near)
+        self.simulation = simulation
+        self.points, self.values, self.weights = points, values, weights
+        self.f_anchors, self.jacobians, self.report = f_anchors, jacobians, report
+        self.near = (points[near], values[near])
+        self.shift = self._steady_state_shift(self.near[0])
         self.error = self._error(self.breakpoints)
         while True:
             if self._score(self.error) <= 1.0:
@@ -303,13 +425,19 @@ class _Refinement:
             axis, value, breakpoints, error = best
             self.steps.append({"split": self.structure.input_names[self.split[axis]], "at": float(value),
                                "pieces": int(np.prod([len(b) - 1 for b in breakpoints])),
-                               "steady_state_margins": error[0], "jacobian_error": error[1]})
+                               "steady_state_margins": error[0],
+                               "simulation_margins" if self.simulation else "jacobian_error": error[1]})
             self.breakpoints, self.error = breakpoints, error
 
     def _score(self, error) -> float:
+        if self.simulation is not None:
+            return max(error[0], error[1]) / self.settings.target
         return max(error[0] / self.settings.target, error[1] / self.settings.jacobian_target)
 
     def _describe(self, error) -> str:
+        if self.simulation is not None:
+            return (f"steady-state shift {error[0]:.3g} margins, simulation of the runs within {error[1]:.3g} "
+                    f"margins RMS (target {self.settings.target})")
         return (f"steady-state shift {error[0]:.3g} margins (target {self.settings.target}), product Jacobians "
                 f"within {error[1]:.3g} (target {self.settings.jacobian_target})")
 
@@ -322,23 +450,16 @@ class _Refinement:
         products and paths, and the largest relative error of a product's piece against the plant's Jacobian."""
         coefficients = self.coefficients(breakpoints)
         grid = PWAModel(bounds=self.bounds, partitioned=self.split, breakpoints=tuple(breakpoints),
-                        coefficients=coefficients, continuity="none")
+                        coefficients=coefficients, continuity="none", n_states=len(self.tolerance))
         points, values = self.near
         shift = np.einsum("mij,mj->mi", self.shift, grid.evaluate(points) - values)
         steady = float(np.sqrt(np.mean(np.max(np.abs(shift) / self.tolerance, axis=1) ** 2)))
+        if self.simulation is not None:
+            return steady, float(np.max(self.simulation(grid)))
         pieces = coefficients[grid.locate(self.anchors), :, :-1]
         column = np.linalg.norm(self.jacobians, axis=1)
         relative = np.linalg.norm(pieces - self.jacobians, axis=1) / np.maximum(column, 1e-12 * column.max())
         return steady, float(np.sqrt(np.mean(relative ** 2, axis=1)).max())
-
-    def _plant_jacobians(self) -> np.ndarray:
-        """df/dz of the plant at every product, by central differences of f (2 n evaluations per product)."""
-        n = self.bounds.shape[0]
-        h = 1e-4 * np.ptp(self.bounds, axis=1)
-        stencil = np.concatenate([np.diag(h), -np.diag(h)])
-        shifted = np.repeat(self.anchors, 2 * n, axis=0) + np.tile(stencil, (len(self.anchors), 1))
-        values = self.evaluate(shifted, "plant Jacobians at the products").reshape(len(self.anchors), 2, n, -1)
-        return np.transpose((values[:, 0] - values[:, 1]) / (2 * h[None, :, None]), (0, 2, 1))
 
     def _steady_state_shift(self, points) -> np.ndarray:
         """Per point, -A^-1 of the plant at the nearest product: the steady-state shift an error of f causes."""
@@ -375,40 +496,80 @@ class _Refinement:
         width = self.settings.min_width * np.ptp(self.bounds[d])
         return [float(v) for v in np.unique(values) if np.min(np.abs(current - v)) >= width]
 
-    def _local_samples(self) -> np.ndarray:
-        radius = self.settings.local_radius * np.ptp(self.bounds, axis=1)
-        points = []
-        for a, anchor in enumerate(self.anchors):
-            box = np.column_stack([np.maximum(anchor - radius, self.bounds[:, 0]),
-                                   np.minimum(anchor + radius, self.bounds[:, 1])])
-            points.append(sobol_points(box, self.settings.local_points, self.settings.seed + 2 + a))
-        return np.vstack(points)
 
-    def _path_samples(self) -> np.ndarray:
-        t = np.linspace(0.0, 1.0, self.settings.path_points + 2)[1:-1, None]
-        segments = [(1 - t) * self.anchors[a] + t * self.anchors[b]
-                    for a, b in itertools.combinations(range(len(self.anchors)), 2)]
-        return np.vstack(segments) if segments else np.empty((0, self.bounds.shape[0]))
+def _probe_samples(fit: _Refinement, evaluate: Evaluator) -> tuple:
+    """The samples :meth:`_Refinement.refine` takes, from f: a Sobol sample of the box (half held out),
+    samples around the products and along their paths, f at the products, the Jacobians there."""
+    s = fit.settings
+    box = sobol_points(fit.bounds, s.validation_points, s.seed + 1)
+    f_box = evaluate(box, "box sample")
+    near = np.vstack([_local_samples(fit), _path_samples(fit)])
+    f_near = evaluate(near, "samples around the products and their paths")
+    points, values = np.vstack([box[0::2], near]), np.vstack([f_box[0::2], f_near])
+    weights = np.concatenate([np.ones(len(box[0::2])), np.full(len(near), s.weight)])
+    is_near = np.concatenate([np.zeros(len(box[0::2]), bool), np.ones(len(near), bool)])
+    return (points, values, weights, is_near, evaluate(fit.anchors, "products"), _plant_jacobians(fit, evaluate),
+            {"report": (box[1::2], f_box[1::2])})
 
-    def path_defect(self, model: PWAModel, steps: int = 7) -> float:
-        """Largest distance, in margins, between the model's steady state and the plant's (one Newton
-        step on f with the piece's A) at inputs along the paths between the products."""
-        nx = len(self.tolerance)
-        t = np.linspace(0.0, 1.0, steps)
-        points, pieces = [], []
-        for a, b in itertools.combinations(range(len(self.anchors)), 2):
-            for s in t:
-                z = (1 - s) * self.anchors[a] + s * self.anchors[b]
-                x, piece = model_steady_state(model, z[:nx], z[nx:])
-                if piece is not None:
-                    points.append(np.concatenate([x, z[nx:]]))
-                    pieces.append(piece)
-        if not points:
-            return float("nan")
-        points = np.array(points)
-        residual = self.evaluate(points, "steady states along the product paths")
-        step = -np.linalg.solve(model.coefficients[pieces][:, :, :nx], residual[:, :, None])[:, :, 0]
-        return float(np.max(np.abs(step) / self.tolerance))
+
+def _plant_jacobians(fit: _Refinement, evaluate: Evaluator) -> np.ndarray:
+    """df/dz of the plant at every product, by central differences of f (2 n evaluations per product)."""
+    n = fit.bounds.shape[0]
+    h = 1e-4 * np.ptp(fit.bounds, axis=1)
+    stencil = np.concatenate([np.diag(h), -np.diag(h)])
+    shifted = np.repeat(fit.anchors, 2 * n, axis=0) + np.tile(stencil, (len(fit.anchors), 1))
+    values = evaluate(shifted, "plant Jacobians at the products").reshape(len(fit.anchors), 2, n, -1)
+    return np.transpose((values[:, 0] - values[:, 1]) / (2 * h[None, :, None]), (0, 2, 1))
+
+
+def _local_samples(fit: _Refinement) -> np.ndarray:
+    radius = fit.settings.local_radius * np.ptp(fit.bounds, axis=1)
+    points = []
+    for a, anchor in enumerate(fit.anchors):
+        box = np.column_stack([np.maximum(anchor - radius, fit.bounds[:, 0]), np.minimum(anchor + radius, fit.bounds[:, 1])])
+        points.append(sobol_points(box, fit.settings.local_points, fit.settings.seed + 2 + a))
+    return np.vstack(points)
+
+
+def _path_samples(fit: _Refinement) -> np.ndarray:
+    t = np.linspace(0.0, 1.0, fit.settings.path_points + 2)[1:-1, None]
+    segments = [(1 - t) * fit.anchors[a] + t * fit.anchors[b] for a, b in itertools.combinations(range(len(fit.anchors)), 2)]
+    return np.vstack(segments) if segments else np.empty((0, fit.bounds.shape[0]))
+
+
+def _near_products(fit: _Refinement, points) -> np.ndarray:
+    """Which points lie within `local_radius` (box-scaled, every coordinate) of a product or of a path between two."""
+    span = np.ptp(fit.bounds, axis=1)
+    radius = fit.settings.local_radius
+    scaled = (points - fit.bounds[:, 0]) / span
+    anchors = (fit.anchors - fit.bounds[:, 0]) / span
+    near = np.zeros(len(points), bool)
+    for a in range(len(anchors)):
+        near |= np.all(np.abs(scaled - anchors[a]) <= radius, axis=1)
+    for a, b in itertools.combinations(range(len(anchors)), 2):
+        direction = anchors[b] - anchors[a]
+        t = np.clip((scaled - anchors[a]) @ direction / max(direction @ direction, 1e-300), 0.0, 1.0)
+        near |= np.all(np.abs(scaled - (anchors[a] + t[:, None] * direction)) <= radius, axis=1)
+    return near
+
+
+def _path_defect(fit: _Refinement, model: PWAModel, evaluate: Evaluator, steps: int = 7) -> float:
+    """Largest distance, in margins, between the model's steady state and the plant's (one Newton
+    step on f with the piece's A) at inputs along the paths between the products."""
+    nx = len(fit.tolerance)
+    points, pieces = [], []
+    for a, b in itertools.combinations(range(len(fit.anchors)), 2):
+        for s in np.linspace(0.0, 1.0, steps):
+            z = (1 - s) * fit.anchors[a] + s * fit.anchors[b]
+            x, piece = model_steady_state(model, z[:nx], z[nx:])
+            if piece is not None:
+                points.append(np.concatenate([x, z[nx:]]))
+                pieces.append(piece)
+    if not points:
+        return float("nan")
+    residual = evaluate(np.array(points), "steady states along the product paths")
+    step = -np.linalg.solve(model.coefficients[pieces][:, :, :nx], residual[:, :, None])[:, :, 0]
+    return float(np.max(np.abs(step) / fit.tolerance))
 
 
 def model_steady_state(model: PWAModel, x, u, iterations: int = 12):

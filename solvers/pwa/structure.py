@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import SolverInputError
 
-__all__ = ["Structure", "probe_structure", "sobol_points"]
+__all__ = ["Structure", "probe_structure", "sobol_points", "structure_from_samples"]
 
 
 @dataclass(frozen=True)
@@ -168,3 +168,49 @@ def probe_structure(f: Callable[[np.ndarray], np.ndarray], bounds, *, points: in
     return Structure(input_names=names, output_names=outputs, curvature=(second / spread).T,
                      interaction=interaction, slope=slope.mean(axis=0).T, tolerance=float(tolerance),
                      evaluations=int(batch.shape[0]))
+
+
+def structure_from_samples(points, values, bounds, *, tolerance: float = 1e-3, input_names: Sequence[str] = (),
+                           output_names: Sequence[str] = ()):
+    """The structure of f read from samples (trajectory data): a quadratic least-squares fit.
+
+    In box-scaled variables y in [0, 1]^n, f_o ~ c + b . y + sum_{i <= j} a_ij y_i y_j; the chord error
+    along d is a_dd / 4 and the bilinear term of a pair a_ij / 4 (as the probe's), against the spread
+    max sum_d |df_o/dy_d| over the samples.
+
+    Returns
+    -------
+    structure : Structure
+    gradient : callable
+        z -> df/dz (p, n) of the quadratic fit, in the original variables.
+    """
+    bounds = np.asarray(bounds, dtype=float)
+    lo, span = bounds[:, 0], np.ptp(bounds, axis=1)
+    points, values = np.asarray(points, dtype=float), np.asarray(values, dtype=float)
+    n, p = bounds.shape[0], values.shape[1]
+    pairs = [(i, j) for i in range(n) for j in range(i, n)]
+
+    def features(y):
+        return np.column_stack([np.ones(len(y)), y] + [y[:, i] * y[:, j] for i, j in pairs])
+
+    y = (points - lo) / span
+    theta = np.linalg.lstsq(features(y), values, rcond=None)[0]       # (1 + n + pairs, p)
+    b, quadratic = theta[1:n + 1], theta[n + 1:]
+    a = np.zeros((p, n, n))
+    for k, (i, j) in enumerate(pairs):
+        a[:, i, j] = a[:, j, i] = quadratic[k] / (1.0 if i != j else 0.5)  # a[., d, d] = f_dd
+
+    def scaled_gradient(y):
+        return b.T[None] + np.einsum("pij,mj->mpi", a, y)           # (m, p, n): df/dy
+
+    gradients = scaled_gradient(y)
+    spread = np.maximum(np.max(np.sum(np.abs(gradients), axis=2), axis=0), 1e-300)
+    curvature = np.abs(np.einsum("pdd->pd", a)) / 8 / spread[:, None]
+    interaction = np.abs(a) / 4 / spread[:, None, None]
+    for d in range(n):
+        interaction[:, d, d] = 0.0
+    structure = Structure(input_names=tuple(input_names) or tuple(f"z{d}" for d in range(n)),
+                          output_names=tuple(output_names) or tuple(f"f{o}" for o in range(p)),
+                          curvature=curvature, interaction=interaction,
+                          slope=gradients.mean(axis=0) / span, tolerance=float(tolerance), evaluations=0)
+    return structure, lambda z: scaled_gradient(((np.asarray(z, dtype=float) - lo) / span)[None])[0] / span

@@ -362,7 +362,15 @@ def sequence_schedule(problem: SchedulingProblem, transitions: dict, settings: M
     model; for plant-checked ones (whose bounds are their measured values), exact.
     """
     settings = (settings or MILPSettings()).check()
-    schedule = SequencingMILP(problem, transitions, settings).solve(progress=progress)
+    try:
+        schedule = SequencingMILP(problem, transitions, settings).solve(progress=progress)
+    except SolverFailure as error:
+        unplanned = [f"{problem.product_names[a]} -> {problem.product_names[b]} ({result.status})"
+                     for (a, b), result in transitions.items() if result.x is None]
+        if not unplanned:
+            raise
+        raise SolverFailure(f"{error}; transitions without a plan on the PWA model within the transition grid's "
+                            f"{problem.grid.max_time:g} h: {', '.join(unplanned)}", error.status) from None
     upper = SequencingMILP(problem, transitions, settings, relaxation=True).profit_bound()
     gap = max(0.0, upper - schedule.profit) / max(abs(schedule.profit), 1e-9)
     report = schedule.solver

@@ -349,8 +349,32 @@ class SchedulingLevel:
             if result["values"] is not None:
                 culprits.append(GROUPS.get(group, group))
         if not culprits:
-            return "no single constraint group explains it (bounds or several groups together)"
-        return "relaxing any one of these makes it feasible: " + "; ".join(culprits)
+            return "no single constraint group explains it (bounds or several groups together)" + self.data_causes()
+        return "relaxing any one of these makes it feasible: " + "; ".join(culprits) + self.data_causes()
+
+    def data_causes(self) -> str:
+        """What in the data makes it infeasible, by product: the production hours the demands need
+        against the cycle, and products whose steady state lies outside the problem's bounds."""
+        p = self.problem
+        causes = []
+        for prod in p.products:
+            z = np.concatenate([prod.x_ss, prod.u_ss])
+            lo, hi = np.concatenate([p.x_min, p.u_min]), np.concatenate([p.x_max, p.u_max])
+            outside = np.flatnonzero((z < lo - 1e-9) | (z > hi + 1e-9))
+            if outside.size:
+                names = list(p.state_names) + list(p.input_names)
+                d = outside[0]
+                causes.append(f"product {prod.name}: its steady state {names[d]} = {z[d]:g} lies outside "
+                              f"[{lo[d]:g}, {hi[d]:g}]")
+        longest = p.cycle_time if p.cycle_time is not None else (p.cycle_time_bounds or (0.0, np.inf))[1]
+        if np.isfinite(longest) and self.pair is None:
+            hours = {prod.name: prod.demand_rate * longest / prod.production_rate for prod in p.products
+                     if prod.production_rate > 0}
+            if sum(hours.values()) > longest:
+                needed = ", ".join(f"{name} {h:.3g} h" for name, h in hours.items())
+                causes.append(f"the demands need {sum(hours.values()):.3g} h of production ({needed}) in a "
+                              f"{longest:.3g} h cycle")
+        return "".join(f"; {cause}" for cause in causes)
 
 
 class IntegratedMILP:

@@ -1,0 +1,74 @@
+"""Step tests on the FMU and identification from trajectory data (orchestrator.experiment, identify --from-data):
+the SISO plant's runs recorded on its FMU, a model fitted from them alone, a full cycle run on it."""
+
+import subprocess
+import sys
+
+import pytest
+
+from orchestrator.errors import UserError
+from orchestrator.experiment import read_runs
+from viz.inspect import read_recording, realized_from_recording
+from test_identification import ROOT
+
+
+def _cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "orchestrator", *map(str, args)], capture_output=True, text=True,
+                          timeout=900, cwd=cwd)
+
+
+def _scenario(folder, identification: str):
+    import re
+
+    text = re.sub(r"\n\[identification\][^\[]*", "\n", (ROOT / "scenarios" / "siso_paper.toml").read_text())
+    path = folder / "siso_data.toml"
+    path.write_text(text.replace('name = "siso_paper"', 'name = "siso_data"') + f"\n[identification]\n{identification}\n")
+    return path
+
+
+def test_from_step_tests_to_a_delivered_cycle(tmp_path):
+    """The runs: multi-level steps held 8 h (the slowest product's time scale) around every product;
+    identified from them alone, the model predicts the held-out run within a fifth of the margin, and one
+    cycle on it delivers every demand on spec, judged from the recording."""
+    scenario = _scenario(tmp_path, 'data = "runs.csv"')
+    done = _cli("experiment", scenario, "--out", tmp_path / "runs.csv", "--hold", 8, "--step", 0.05, "--levels", 3,
+                cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    runs = read_runs(tmp_path / "runs.csv", ["C_R"], ["Q"])
+    assert len(runs) == 6 and runs[0].t[-1] == pytest.approx(8 * (3 + 4))
+    fit = _cli("identify", scenario, "--cache-dir", tmp_path / "pwa", "--json", tmp_path / "fit.json", cwd=tmp_path)
+    assert fit.returncode == 0, fit.stderr
+    import json
+
+    report = json.loads((tmp_path / "fit.json").read_text())["report"]
+    assert report["source"] == "data" and report["prediction"]["rms_margins"][0] < 0.25
+    run = _cli("run", scenario, "--cache-dir", tmp_path / "pwa", "--save", tmp_path / "run.rrd", cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    realized = realized_from_recording(read_recording(tmp_path / "run.rrd"))
+    assert realized.worst_delivery >= 0.999
+
+
+@pytest.mark.parametrize("text, message", [
+    ("", "empty"),
+    ("run,time_h,C_R\n1,0,0.5\n", "column 'Q' missing"),
+    ("run,time_h,C_R,Q\n1,0,0.5,x\n", "row 2: expected numbers"),
+    ("run,time_h,C_R,Q\n1,0,0.5,1\n1,0,0.5,1\n1,1,0.5,1\n", "run '1': expected at least 3 rows with strictly increasing"),
+    ("run,time_h,C_R,Q\n1,0,0.5\n", "row 2: 3 fields, the header has 4"),
+    ("run,time_h,C_R,Q\n1,0,nan,1\n", "row 2: a value is not finite"),
+])
+@pytest.mark.hostile
+def test_a_malformed_trajectory_file_is_one_line(tmp_path, text, message):
+    (tmp_path / "runs.csv").write_text(text)
+    with pytest.raises(UserError, match=message):
+        read_runs(tmp_path / "runs.csv", ["C_R"], ["Q"])
+
+
+@pytest.mark.hostile
+def test_from_data_refuses_a_missing_file_and_a_grid_scenario(tmp_path):
+    missing = _cli("identify", "siso_paper", "--from-data", tmp_path / "none.csv", cwd=tmp_path)
+    assert missing.returncode == 2 and "--from-data: no trajectory file" in missing.stderr
+    (tmp_path / "runs.csv").write_text("run,time_h,C_R,Q\n")
+    grid = _cli("identify", "siso_paper", "--from-data", tmp_path / "runs.csv", cwd=tmp_path)
+    assert grid.returncode == 2 and "identifies on a grid (cells)" in grid.stderr
+    bad = _cli("experiment", "siso_paper", "--out", tmp_path / "x.csv", "--hold", 0.01, "--step", 0.02, cwd=tmp_path)
+    assert bad.returncode == 2 and "--step: 0.02 h is longer than --hold 0.01 h" in bad.stderr
