@@ -1,7 +1,7 @@
 """Identification at the plants' own size (``python -m benchmarks --only identify``): the adaptive fit
-(structure probed on the FMU, per-cell pieces refined around the products) on the paper's SISO and MIMO FMUs
-and on the four-state Van de Vusse FMU of tests/data (pythonfmu), each beside the paper's separable grid on
-the same cells and box; time, peak memory, pieces, RMS error per equation and the products' steady-state
+(structure probed on the FMU, per-cell pieces refined around the products) on the paper's SISO and MIMO FMUs,
+the four-state Van de Vusse FMU and the six-state pair of Van de Vusse CSTRs in series of tests/data
+(pythonfmu), each beside the paper's separable grid (IPOPT breakpoints) on the same cells and box; time, peak memory, pieces, RMS error per equation and the products' steady-state
 error against the margin. Each case runs ``orchestrator identify`` in its own process, so that the
 reported peak memory is the case's."""
 
@@ -29,7 +29,8 @@ def _orchestrator(*args, cwd) -> str:
     return result.stdout
 
 
-def _identify(scenario: Path, folder: Path) -> dict:
+def _identify(scenario: Path) -> dict:
+    folder = scenario.parent
     started = time.perf_counter()
     _orchestrator("identify", scenario, "--json", folder / f"{scenario.stem}.json", "--no-cache", "--cache-dir",
                   folder / "pwa", cwd=folder)
@@ -44,36 +45,85 @@ def _identify(scenario: Path, folder: Path) -> dict:
             "worst_steady_state_error_margins": worst, "stopped": report.get("stopped")}
 
 
-def _vdv_folder(folder: Path) -> Path:
-    """The Van de Vusse FMU, its spec and products as the walk-through makes them; returns its scenario."""
-    subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(DATA / "vdv_cstr_fmi2.py"), "-d",
-                    str(folder)], check=True, capture_output=True, timeout=300)
-    _orchestrator("new-plant", "VdvCstr2.fmu", "--inputs", "F,Q_dot", "--disturbance", "d_C_b=C_b", "--name",
-                  "vdv_cstr", "--time-unit", "h", cwd=folder)
+#: The pythonfmu plants of tests/data: script, model name, input bounds, products (--at), quality margins.
+PYTHONFMU = {
+    "vdv_cstr": ("vdv_cstr_fmi2.py", "VdvCstr2", {"F": (2.0, 30.0), "Q_dot": (-3000.0, 0.0)},
+                 ("A:F=8,Q_dot=-1500", "B:F=14,Q_dot=-1100", "C:F=22,Q_dot=-2000"),
+                 "C_a = 0.1, C_b = 0.02, T_R = 1.0, T_K = 1.5"),
+    "vdv_series": ("vdv_series_fmi2.py", "VdvSeries2", {"F": (2.0, 40.0), "Q_dot": (-3000.0, 3000.0)},
+                   ("A:F=10,Q_dot=-500", "B:F=15,Q_dot=0", "C:F=22,Q_dot=500"),
+                   "C_a1 = 0.1, C_b1 = 0.03, T_1 = 1.0, C_a2 = 0.1, C_b2 = 0.02, T_2 = 1.0"),
+}
+
+
+def _pythonfmu_folder(name: str, folder: Path) -> Path:
+    """The FMU, its spec and products as the README's walk-through makes them; returns its scenario."""
+    script, model, inputs, products, margins = PYTHONFMU[name]
+    folder = folder / name
+    folder.mkdir()
+    subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(DATA / script), "-d", str(folder)],
+                   check=True, capture_output=True, timeout=300)
+    _orchestrator("new-plant", f"{model}.fmu", "--inputs", ",".join(inputs), "--name", name, "--time-unit", "h",
+                  cwd=folder)
     text = (folder / "plant.toml").read_text()
-    text = re.sub(r'(name = "F"\n)min = .*\nmax = .*\n', r"\1min = 2.0\nmax = 30.0\n", text)
-    text = re.sub(r'(name = "Q_dot"\n)min = .*\nmax = .*\n', r"\1min = -3000.0\nmax = 0.0\n", text)
+    for variable, (lo, hi) in inputs.items():
+        text = re.sub(rf'(name = "{variable}"\n)min = .*\nmax = .*\n', rf"\g<1>min = {lo}\nmax = {hi}\n", text)
     (folder / "plant.toml").write_text(text)
-    _orchestrator("steady-states", "plant.toml", "--at", "A:F=8,Q_dot=-1500", "--at", "B:F=14,Q_dot=-1100",
-                  "--at", "C:F=22,Q_dot=-2000", "--write", cwd=folder)
-    scenario = folder / "vdv_adaptive.toml"
-    scenario.write_text('[scenario]\nname = "vdv_adaptive"\n[plant]\nspec = "plant.toml"\n[control]\n'
-                        'sample_time = 0.005\n[scheduling]\nslots = 3\ncycle_time = 8.0\nquality_margin = '
-                        '{ C_a = 0.1, C_b = 0.02, T_R = 1.0, T_K = 1.5 }\n')
+    _orchestrator("steady-states", "plant.toml", *[arg for at in products for arg in ("--at", at)], "--write",
+                  cwd=folder)
+    scenario = folder / f"{name}_adaptive.toml"
+    scenario.write_text(f'[scenario]\nname = "{name}_adaptive"\n[plant]\nspec = "plant.toml"\n[control]\n'
+                        f'sample_time = 0.005\n[scheduling]\ncycle_time = 8.0\nquality_margin = {{ {margins} }}\n')
     return scenario
 
 
-def _grid_twin(adaptive: Path, result: dict, document: dict, folder: Path) -> Path:
-    """The paper's separable grid (IPOPT breakpoints) on the adaptive fit's cells and box."""
+#: The paper's grid fits quadrature points on every cell of every split variable (at least 3 per axis): above
+#: this many split variables it samples the FMU more than 10^4 times per cell and is left out.
+GRID_MAX_SPLIT = 3
+
+
+def _grid_twin(adaptive: Path, result: dict, document: dict) -> Path:
+    """The paper's separable grid on the adaptive fit's cells and box (least squares, uniform breakpoints kept
+    where the adaptive fit put its own: the comparison is of the pieces' form, not of the breakpoints)."""
     names = document["model"]["input_names"]
     bounds = document["model"]["bounds"]
     cells = ", ".join(f"{n} = {c}" for n, c in zip(result["split"], result["cells"]))
     box = ", ".join(f"{n} = [{lo!r}, {hi!r}]" for n, (lo, hi) in zip(names, bounds))
     text = adaptive.read_text().replace('name = "', 'name = "grid_', 1)
-    text += f"[identification]\nmethod = \"grid\"\ncells = {{ {cells} }}\nbounds = {{ {box} }}\n"
-    twin = folder / f"grid_{adaptive.stem}.toml"
+    text += (f"[identification]\nmethod = \"grid\"\ncells = {{ {cells} }}\nbounds = {{ {box} }}\n"
+             "optimize_breakpoints = false\nvalidation_points = 2000\n")
+    twin = adaptive.parent / f"grid_{adaptive.stem}.toml"
     twin.write_text(text)
     return twin
+
+
+def _independent_cells(scenario: Path, document: dict, points: int = 4000) -> dict:
+    """An independent per-cell affine least-squares fit on the adaptive model's cells: plain numpy lstsq per
+    cell on a fresh uniform random sample of the FMU's f (no anchors, no weights), RMS on a held-out half."""
+    import numpy as np
+
+    from orchestrator import load_scenario
+    from plant_models import open_plant
+    from solvers.pwa import PWAModel
+
+    model = PWAModel.from_dict(document["model"])
+    rng = np.random.default_rng(7)
+    z = model.bounds[:, 0] + rng.random((points, model.n_inputs)) * np.ptp(model.bounds, axis=1)
+    with open_plant(load_scenario(scenario).plant) as plant:
+        nx = plant.n_states
+        f = np.reshape(plant.derivatives(z[:, :nx], z[:, nx:]), (points, nx))
+    cells = model.locate(z)
+    fit, held = np.arange(points) % 2 == 0, np.arange(points) % 2 == 1
+    design = np.column_stack([z, np.ones(points)])
+    error = np.zeros((held.sum(), nx))
+    for cell in range(model.n_pieces):
+        rows = fit & (cells == cell)
+        theta = np.linalg.lstsq(design[rows], f[rows], rcond=None)[0]
+        out = (cells[held] == cell)
+        error[out] = design[held][out] @ theta - f[held][out]
+    own = model.evaluate(z[held]) - f[held]
+    return {"rms": np.sqrt((error ** 2).mean(axis=0)).tolist(),
+            "adaptive_rms_same_points": np.sqrt((own ** 2).mean(axis=0)).tolist()}
 
 
 def run() -> dict:
@@ -82,17 +132,21 @@ def run() -> dict:
         folder = Path(tmp)
         scenarios = {}
         for name, margin in BUILTIN.items():
-            path = folder / f"{name}_adaptive.toml"
+            (folder / name).mkdir()
+            path = folder / name / f"{name}_adaptive.toml"
             path.write_text(f'[scenario]\nname = "{name}_adaptive"\n[plant]\nspec = "{name}"\n'
                             f'[scheduling]\ncycle_time = 10.0\nquality_margin = {{ {margin} }}\n')
             scenarios[name] = path
-        scenarios["vdv_cstr"] = _vdv_folder(folder)
+        for name in PYTHONFMU:
+            scenarios[name] = _pythonfmu_folder(name, folder)
         for name, path in scenarios.items():
-            adaptive = _identify(path, folder)
-            document = json.loads((folder / f"{path.stem}.json").read_text())
-            grid = _identify(_grid_twin(path, adaptive, document, folder), folder)
-            rows[name] = {"adaptive": adaptive, "paper_grid_same_cells": grid,
-                          "states": len(document["model"]["output_names"])}
+            adaptive = _identify(path)
+            document = json.loads((path.parent / f"{path.stem}.json").read_text())
+            row = {"states": len(document["model"]["output_names"]), "adaptive": adaptive,
+                   "independent_per_cell_lstsq": _independent_cells(path, document)}
+            if len(adaptive["split"]) <= GRID_MAX_SPLIT:
+                row["paper_grid_same_cells"] = _identify(_grid_twin(path, adaptive, document))
+            rows[name] = row
     return rows
 
 

@@ -270,3 +270,20 @@ def test_bad_settings_name_the_field(field, value, message):
     _, arguments = _controller_arguments("mimo_paper")
     with pytest.raises(SolverInputError, match=message):
         ExplicitMPC(*arguments, EXPLICIT_SETTINGS, **{field: value})
+
+
+@pytest.mark.hostile
+def test_a_law_with_too_many_parameters_is_refused_before_any_work():
+    """Four states and two inputs (the Van de Vusse plant): 14 parameters, refused in one line naming the
+    dimensions and the remedy."""
+    from solvers.errors import SolverInputError
+    from solvers.pwa import PWAModel
+
+    coefficients = np.zeros((1, 4, 7))
+    coefficients[0, :, :4] = -np.eye(4)
+    coefficients[0, :, 4:6] = 1.0
+    model = PWAModel(bounds=np.array([[0.0, 1.0]] * 6), partitioned=(0,), breakpoints=(np.array([0.0, 1.0]),),
+                     coefficients=coefficients, n_states=4).discretize(0.01)
+    with pytest.raises(SolverInputError, match=r"4 states and 2 inputs has 14 parameters .* use the fast controller"):
+        ExplicitMPC(model, np.array([[0.0, 1.0]] * 4), np.array([[0.0, 1.0]] * 2), np.ones(2),
+                    MPCSettings(horizon=5, control_horizon=2))

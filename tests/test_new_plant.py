@@ -105,13 +105,14 @@ spec = "plant.toml"
 
 [control]
 sample_time = 0.005
+threshold = 0.3      # the MPC lags its reference by up to 0.18 in the 0.1-0.2 h transitions: no re-plan for that
 
 [scheduling]
 slots = 3
 cycle_time = 8.0
 quality_margin = { C_a = 0.1, C_b = 0.02, T_R = 1.0, T_K = 1.5 }
-transition_steps = 30
-max_transition_time = 1.0
+transition_steps = 20
+max_transition_time = 0.6
 """ + "".join(f"\n[economics.products.{name}]\nproduction_rate = {rate}\ndemand_rate = {demand}\nprice = {price}\n"
               for name, rate, demand, price in (("A", 80.0, 20.0, 10.0), ("B", 140.0, 30.0, 9.0),
                                                 ("C", 220.0, 40.0, 8.0))) + "".join(
@@ -158,3 +159,5 @@ def test_a_four_state_two_input_plant_with_no_cells_from_the_fmu_to_a_closed_loo
     for name, made in products.items():
         assert made.on_spec >= 0.999 * made.demand, (name, made)
         assert made.hours_in_band >= 0.99 * made.hours_producing, (name, made)
+    planned = json.loads((folder / "run.json").read_text())["nominal"]["economics"]["profit"]
+    assert realized.cycles[0].profit == pytest.approx(planned, rel=0.01)  # realized within 1 % of the plan

@@ -22,7 +22,8 @@ def test_derivative_samples_match_the_equation_and_skip_input_changes():
     run = _linear_run()
     points, derivatives = derivative_samples([run])
     assert len(points) == len(run.t) - 2 - 2  # a stencil across each of the two input changes is dropped
-    np.testing.assert_allclose(derivatives[:, 0], -2 * points[:, 0] + points[:, 1], atol=2e-4)
+    # the three-point formula errs by h^2 x''' / 3 = 1e-4 * 8 * |x - u / 2| / 3: below 4e-4 here
+    np.testing.assert_allclose(derivatives[:, 0], -2 * points[:, 0] + points[:, 1], atol=4e-4)
 
 
 def test_an_exact_model_predicts_a_run_exactly():

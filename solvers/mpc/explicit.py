@@ -47,10 +47,13 @@ from . import explicit_step as explicit_step_module
 from .explicit_step import OUT_INSIDE, OUT_PIECE, OUT_REGION, OUT_VIOLATION, explicit_step, pack
 from .point_location import TREE_MIN_REGIONS, RegionTree, bounding_boxes, build_tree, coverage, locate_region
 
-__all__ = ["ExplicitMPC", "ExplicitLaw", "LawClaims", "ALGORITHMS"]
+__all__ = ["ExplicitMPC", "ExplicitLaw", "LawClaims", "ALGORITHMS", "MAX_PARAMETERS"]
 
 #: PPOPT's mpQP algorithms by name ("combinatorial" and "graph" call a Gurobi-based check in PPOPT 1.6).
 ALGORITHMS = ("geometric", "combinatorial", "graph")
+#: Most parameters of one law: PPOPT's geometric mpQP solves the MIMO laws (10 parameters) in about a minute
+#: each here; its regions grow exponentially with the parameters, so larger laws are refused before any work.
+MAX_PARAMETERS = 10
 #: Random points of a law's parameter box that check (and complete) its coverage offline.
 COVERAGE_POINTS = 4000
 GAP_POINTS_PER_ROUND = 200
@@ -155,6 +158,14 @@ class ExplicitMPC:
         self.bias_bound = bias_bound * self.fast.x_scale
         self.tree_min_regions = int(tree_min_regions)
         self.n_theta = 2 * self.fast.nx + self.fast.nu + self.fast.Nc * self.fast.nu
+        if self.n_theta > MAX_PARAMETERS:
+            nx, nu, Nc = self.fast.nx, self.fast.nu, self.fast.Nc
+            raise SolverInputError(
+                f"explicit MPC: a law of {nx} states and {nu} inputs has {self.n_theta} parameters (2 n_x + n_u + "
+                f"N_c n_u at control horizon N_c = {Nc}), above the {MAX_PARAMETERS} whose laws PPOPT solves within "
+                f"minutes; use the fast controller (--controller fast)"
+                + (f", or control_horizon = {max(1, (MAX_PARAMETERS - 2 * nx - nu) // nu)}"
+                   if MAX_PARAMETERS - 2 * nx - nu >= nu else ""))
         self.laws: dict[int, ExplicitLaw] = {}
         self.counts = {"steps": 0, "fallbacks": 0, "law_solves_in_loop": 0}
         """Steps taken, nearest-region fallbacks, and laws that had to be solved inside :meth:`control`."""

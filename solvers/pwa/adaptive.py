@@ -115,7 +115,7 @@ class Evaluator:
         block = max(1, min(256, len(points) // 20))
         out = []
         with tqdm(total=len(points), desc=what, unit="pt", file=sys.stderr, delay=self.delay,
-                  disable=not self.progress, leave=False) as bar:
+                  mininterval=0.5 if sys.stderr.isatty() else 10.0, disable=not self.progress, leave=False) as bar:
             for start in range(0, len(points), block):
                 out.append(sample_function(self.f, points[start:start + block], "f"))
                 bar.update(len(out[-1]))
