@@ -17,8 +17,9 @@ from pathlib import Path
 
 DATA = Path(__file__).resolve().parent.parent / "tests" / "data"
 
-#: The built-in scenarios, identified by the adaptive method on their own plants (the paper's grid kept).
-BUILTIN = {"siso_cstr": "C_R = 0.01", "mimo_cstr": "C_b = 0.02, T_l = 1.0"}
+#: The paper's scenarios, identified by the adaptive method instead of their grid (everything else kept).
+BUILTIN = ("siso_paper", "mimo_paper")
+SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 
 
 def _orchestrator(*args, cwd) -> str:
@@ -49,16 +50,16 @@ def _identify(scenario: Path) -> dict:
 PYTHONFMU = {
     "vdv_cstr": ("vdv_cstr_fmi2.py", "VdvCstr2", {"F": (2.0, 30.0), "Q_dot": (-3000.0, 0.0)},
                  ("A:F=8,Q_dot=-1500", "B:F=14,Q_dot=-1100", "C:F=22,Q_dot=-2000"),
-                 "C_a = 0.1, C_b = 0.02, T_R = 1.0, T_K = 1.5"),
+                 "C_a = 0.1, C_b = 0.02, T_R = 1.0, T_K = 1.5", (80.0, 140.0, 220.0)),
     "vdv_series": ("vdv_series_fmi2.py", "VdvSeries2", {"F": (2.0, 40.0), "Q_dot": (-3000.0, 3000.0)},
                    ("A:F=10,Q_dot=-500", "B:F=15,Q_dot=0", "C:F=22,Q_dot=500"),
-                   "C_a1 = 0.1, C_b1 = 0.03, T_1 = 1.0, C_a2 = 0.1, C_b2 = 0.02, T_2 = 1.0"),
+                   "C_a1 = 0.1, C_b1 = 0.03, T_1 = 1.0, C_a2 = 0.1, C_b2 = 0.02, T_2 = 1.0", (100.0, 150.0, 220.0)),
 }
 
 
 def _pythonfmu_folder(name: str, folder: Path) -> Path:
     """The FMU, its spec and products as the README's walk-through makes them; returns its scenario."""
-    script, model, inputs, products, margins = PYTHONFMU[name]
+    script, model, inputs, products, margins, rates = PYTHONFMU[name]
     folder = folder / name
     folder.mkdir()
     subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(DATA / script), "-d", str(folder)],
@@ -72,9 +73,25 @@ def _pythonfmu_folder(name: str, folder: Path) -> Path:
     _orchestrator("steady-states", "plant.toml", *[arg for at in products for arg in ("--at", at)], "--write",
                   cwd=folder)
     scenario = folder / f"{name}_adaptive.toml"
+    economics = "".join(f"[economics.products.{p}]\nproduction_rate = {rate}\ndemand_rate = {demand}\nprice = {price}\n"
+                        for p, rate, demand, price in zip("ABC", rates, (20.0, 30.0, 40.0), (10.0, 9.0, 8.0)))
     scenario.write_text(f'[scenario]\nname = "{name}_adaptive"\n[plant]\nspec = "plant.toml"\n[control]\n'
-                        f'sample_time = 0.005\n[scheduling]\ncycle_time = 8.0\nquality_margin = {{ {margins} }}\n')
+                        f'sample_time = 0.005\nthreshold = 0.3\n[scheduling]\nslots = 3\ncycle_time = 8.0\n'
+                        f'quality_margin = {{ {margins} }}\ntransition_steps = 20\nmax_transition_time = 0.6\n'
+                        + economics)
     return scenario
+
+
+def _schedule(scenario: Path) -> dict:
+    """`orchestrator schedule` on the cached adaptive model: its process's wall time and the plan."""
+    folder = scenario.parent
+    started = time.perf_counter()
+    out = _orchestrator("schedule", scenario, "--cache-dir", folder / "pwa", "--json", folder / "schedule.json",
+                        cwd=folder)
+    wall = time.perf_counter() - started
+    document = json.loads((folder / "schedule.json").read_text())
+    return {"process_wall_s": wall, "sequence": document.get("sequence"), "confirmed": "confirmed" in out,
+            "solve_time_s": document.get("solver", {}).get("wall_time")}
 
 
 #: The paper's grid fits quadrature points on every cell of every split variable (at least 3 per axis): above
@@ -131,11 +148,11 @@ def run() -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         scenarios = {}
-        for name, margin in BUILTIN.items():
+        for name in BUILTIN:
             (folder / name).mkdir()
             path = folder / name / f"{name}_adaptive.toml"
-            path.write_text(f'[scenario]\nname = "{name}_adaptive"\n[plant]\nspec = "{name}"\n'
-                            f'[scheduling]\ncycle_time = 10.0\nquality_margin = {{ {margin} }}\n')
+            text = re.sub(r"\n\[identification\][^\[]*", "\n", (SCENARIOS / f"{name}.toml").read_text())
+            path.write_text(text.replace(f'name = "{name}"', f'name = "{name}_adaptive"'))
             scenarios[name] = path
         for name in PYTHONFMU:
             scenarios[name] = _pythonfmu_folder(name, folder)
@@ -143,7 +160,7 @@ def run() -> dict:
             adaptive = _identify(path)
             document = json.loads((path.parent / f"{path.stem}.json").read_text())
             row = {"states": len(document["model"]["output_names"]), "adaptive": adaptive,
-                   "independent_per_cell_lstsq": _independent_cells(path, document)}
+                   "independent_per_cell_lstsq": _independent_cells(path, document), "schedule": _schedule(path)}
             if len(adaptive["split"]) <= GRID_MAX_SPLIT:
                 row["paper_grid_same_cells"] = _identify(_grid_twin(path, adaptive, document))
             rows[name] = row

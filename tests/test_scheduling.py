@@ -2,6 +2,7 @@
 against the full MILP (two encodings), Dinkelbach, infeasibility diagnosis and time limits."""
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -481,3 +482,16 @@ def test_decomposition_bound_holds_on_the_siso_case():
     incumbent = result["objective"] / instance.cycle_time
     # HiGHS repairs the start within its feasibility tolerance (3e-5 of the profit here)
     assert plan.profit * (1 - 1e-4) <= incumbent <= plan.solver.profit_bound * (1 + 1e-9)
+
+
+def test_an_unreachable_transition_says_which_state_stays_how_far_from_the_band(mimo):
+    """On a grid of one 0.02 h step no transition of the MIMO plant (35 s to hours) reaches its band: the pair's status
+    names the state and its distance, and the schedule's failure names every pair."""
+    from solvers.scheduling import TransitionGrid
+    from solvers.scheduling.decomposition import plan_transition
+
+    _, model, problem = mimo
+    short = dataclasses.replace(problem, grid=TransitionGrid(0.02, 1, 0.02))
+    result = plan_transition(short, model, MILPSettings(), 0, 2)
+    assert result.x is None and result.status.startswith("Unreachable: ")
+    assert re.search(r"(C_b|T_l) stays at least [0-9.e+-]+ outside C's band after 0.02 h on the model", result.status)

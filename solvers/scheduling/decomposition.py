@@ -98,7 +98,7 @@ def plan_transition(problem: SchedulingProblem, model: PWAModel, settings: MILPS
     mu = time_value(problem)
     probe = IntegratedMILP(problem, model, settings, pair=(a, b), time_value=mu, transition_bounds=None, build=False)
     if not np.isfinite(probe.time_bound):
-        return _no_transition(a, b, "Unreachable", np.inf, np.inf, started)
+        return _no_transition(a, b, f"Unreachable: {probe.unreachable_reason()}", np.inf, np.inf, started)
     guess = heuristic_transition(problem, probe.discrete, a, b)
     first = _solve_pair(problem, model, settings, (a, b), mu, guess)
     if first.x is None:

@@ -437,6 +437,32 @@ class IntegratedMILP:
         """
         return self.level.solve(self.profit_cost, self._schedule, self.build_time, progress=progress)
 
+    def unreachable_reason(self) -> str:
+        """Why a pair problem's target band is out of reach: the state whose reachable interval stays
+        farthest from the band at the grid's last point, and whether the model's own steady state at the
+        target's inputs lies outside the band (by how much)."""
+        p = self.problem
+        a, b = self.pair
+        target = p.products[b]
+        L, U, _, _ = self._pair_boxes
+        below, above = target.x_ss - p.quality_margin - U[-1], L[-1] - (target.x_ss + p.quality_margin)
+        gap = np.maximum(np.maximum(below, above), 0.0)
+        i = int(np.argmax(gap))
+        reason = (f"{p.state_names[i]} stays at least {gap[i]:.3g} outside {target.name}'s band after "
+                  f"{p.grid.times[-1]:g} h on the model")
+        nx = len(p.state_names)
+        W = self.model.coefficients[int(self.model.locate(np.concatenate([target.x_ss, target.u_ss])))]
+        try:
+            x_model = np.linalg.solve(W[:, :nx], -(W[:, nx:-1] @ target.u_ss + W[:, -1]))
+        except np.linalg.LinAlgError:
+            return reason
+        off = np.abs(x_model - target.x_ss) - p.quality_margin
+        if np.any(off > 0):
+            j = int(np.argmax(off))
+            reason += (f"; the model's steady state at {target.name}'s inputs has {p.state_names[j]} = "
+                       f"{x_model[j]:.4g}, {off[j]:.3g} outside the band")
+        return reason
+
     def minimum_transition_times(self) -> np.ndarray:
         """tau_pq from the reachable boxes (+inf where q's band is out of reach from p)."""
         p = self.problem

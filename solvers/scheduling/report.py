@@ -59,7 +59,7 @@ class PairReport:
     target: str
     """The product it enters (q)."""
     status: str
-    """HiGHS's status of the pair MILP (or ``"Heuristic"``, ``"Unreachable"``, ``"virtual"``)."""
+    """HiGHS's status of the pair MILP (or ``"Heuristic"``, ``"Unreachable: <why>"``, ``"virtual"``)."""
     theta: float
     """theta: the transition time (h; inf when unreachable)."""
     theta_bound: float
