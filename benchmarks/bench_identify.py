@@ -38,8 +38,7 @@ def _identify(scenario: Path) -> dict:
     wall = time.perf_counter() - started
     document = json.loads((folder / f"{scenario.stem}.json").read_text())
     report, metrics = document["report"], document["model"]["metrics"]
-    worst = max((max(abs(e) / row["margin"][n] for n, e in row["error"].items() if n in (row["margin"] or {}))
-                 for row in report["steady_states"] if row["error"] and row["margin"]), default=None)
+    worst = _worst(report["steady_states"])
     return {"method": report["method"], "pieces": metrics["pieces"], "cells": metrics["cells"],
             "split": report["partitioned"], "rms": metrics["rms"], "fit_time_s": report["wall_time_s"],
             "process_wall_s": wall, "peak_rss_mb": metrics.get("peak_rss_mb"),
@@ -55,6 +54,12 @@ PYTHONFMU = {
                    ("A:F=10,Q_dot=-500", "B:F=15,Q_dot=0", "C:F=22,Q_dot=500"),
                    "C_a1 = 0.1, C_b1 = 0.03, T_1 = 1.0, C_a2 = 0.1, C_b2 = 0.02, T_2 = 1.0", (100.0, 150.0, 220.0)),
 }
+
+
+def _worst(rows) -> float | None:
+    """The largest steady-state error over the margin of steady_state_errors' rows."""
+    return max((max(abs(e) / row["margin"][n] for n, e in row["error"].items() if n in (row["margin"] or {}))
+                for row in rows if row["error"] and row["margin"]), default=None)
 
 
 def _pythonfmu_folder(name: str, folder: Path) -> Path:
@@ -120,6 +125,7 @@ def _independent_cells(scenario: Path, document: dict, points: int = 4000) -> di
     import numpy as np
 
     from orchestrator import load_scenario
+    from orchestrator.identification import steady_state_errors
     from plant_models import open_plant
     from solvers.pwa import PWAModel
 
@@ -132,15 +138,21 @@ def _independent_cells(scenario: Path, document: dict, points: int = 4000) -> di
     cells = model.locate(z)
     fit, held = np.arange(points) % 2 == 0, np.arange(points) % 2 == 1
     design = np.column_stack([z, np.ones(points)])
-    error = np.zeros((held.sum(), nx))
+    coefficients = np.zeros_like(model.coefficients)
     for cell in range(model.n_pieces):
         rows = fit & (cells == cell)
-        theta = np.linalg.lstsq(design[rows], f[rows], rcond=None)[0]
-        out = (cells[held] == cell)
-        error[out] = design[held][out] @ theta - f[held][out]
+        coefficients[cell] = np.linalg.lstsq(design[rows], f[rows], rcond=None)[0].T
+    independent = PWAModel(bounds=model.bounds, partitioned=model.partitioned, breakpoints=model.breakpoints,
+                           coefficients=coefficients, continuity="none", n_states=nx,
+                           input_names=model.input_names)
+    error = independent.evaluate(z[held]) - f[held]
     own = model.evaluate(z[held]) - f[held]
+    scenario_data = load_scenario(scenario)
+    margin = scenario_data.scheduling.quality_margin
     return {"rms": np.sqrt((error ** 2).mean(axis=0)).tolist(),
-            "adaptive_rms_same_points": np.sqrt((own ** 2).mean(axis=0)).tolist()}
+            "adaptive_rms_same_points": np.sqrt((own ** 2).mean(axis=0)).tolist(),
+            "worst_steady_state_error_margins": _worst(steady_state_errors(independent, scenario_data.plant.products,
+                                                                           margin))}
 
 
 def run() -> dict:
@@ -151,7 +163,7 @@ def run() -> dict:
         for name in BUILTIN:
             (folder / name).mkdir()
             path = folder / name / f"{name}_adaptive.toml"
-            text = re.sub(r"\n\[identification\][^\[]*", "\n", (SCENARIOS / f"{name}.toml").read_text())
+            text = re.sub(r"\n\[identification\]\n(?:(?!\[).*\n)*", "\n", (SCENARIOS / f"{name}.toml").read_text())
             path.write_text(text.replace(f'name = "{name}"', f'name = "{name}_adaptive"'))
             scenarios[name] = path
         for name in PYTHONFMU:

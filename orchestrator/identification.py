@@ -17,6 +17,7 @@ from solvers.pwa.data import derivative_samples, prediction_error
 
 from .errors import UserError, one_line
 from .experiment import read_runs
+from .probes import PlantDerivatives
 from .scenario import Scenario
 
 __all__ = ["IdentificationResult", "identify_plant", "with_trajectory_data", "plant_bounds", "operating_box", "fit_report", "default_cache_dir",
@@ -67,7 +68,7 @@ def plant_bounds(plant: FmuPlant, box: dict | None = None) -> np.ndarray:
 def _cache_key(plant: FmuPlant, scenario: Scenario, bounds: np.ndarray) -> tuple[str, str]:
     fmu_hash = plant.sha256()
     spec = plant.spec
-    identification = {k: v for k, v in asdict(scenario.identification).items() if k != "max_pieces"}
+    identification = {k: v for k, v in asdict(scenario.identification).items() if k not in ("max_pieces", "workers")}
     if identification.get("data") is not None:  # the file's content, not its place
         identification["data"] = hashlib.sha256(Path(identification["data"]).read_bytes()).hexdigest()
     elif "data" in identification:
@@ -118,11 +119,12 @@ def identify_plant(scenario: Scenario, plant: FmuPlant, *, cache_dir: Path | Non
     if not plant.can_evaluate_derivatives:
         check_probes(plant, bounds)
     if config.method == "adaptive":
-        model = identify_adaptive(lambda z: np.reshape(plant.derivatives(z[:, :nx], z[:, nx:]), (len(z), nx)), bounds,
-                                  anchors=[np.concatenate([p.x, p.u]) for p in spec.products],
-                                  state_tolerance=_margins(scenario, spec), input_names=names,
-                                  output_names=tuple(f"der({n})" for n in spec.state_names), n_states=nx,
-                                  settings=config.adaptive)
+        with PlantDerivatives(plant, workers=config.workers) as f:
+            model = identify_adaptive(f, bounds, anchors=[np.concatenate([p.x, p.u]) for p in spec.products],
+                                      state_tolerance=_margins(scenario, spec), input_names=names,
+                                      output_names=tuple(f"der({n})" for n in spec.state_names), n_states=nx,
+                                      settings=config.adaptive)
+            model.metrics["probe_workers"] = f.workers if f.pool is not None else 1
         return _store(model, plant, scenario, fmu_hash, key, cache_dir, cache_file)
     partitioned = [names.index(n) for n in config.cells]
     reference = None

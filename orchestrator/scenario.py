@@ -75,6 +75,9 @@ class IdentificationConfig:
     operating_box: float = 0.25
     """``"adaptive"`` without `bounds`: the box is the products' bounding box widened by this
     fraction of its span on each side (at least 5 % of the spec's range), within the spec's bounds."""
+    workers: int = 2
+    """``"adaptive"``: processes that probe a slow FMU (each its own instance), once a block of probes
+    would take more than 2 s on one core (orchestrator.probes)."""
     adaptive: AdaptiveSettings = field(default_factory=AdaptiveSettings)
     """``[identification.adaptive]``: every field of :class:`~solvers.pwa.AdaptiveSettings`
     (``piece_budget``, ``target``, ``jacobian_target``, ``validation_points``, ...)."""
@@ -494,6 +497,7 @@ def _identification(table: TomlTable, plant: PlantSpec, scenario_path: Path) -> 
     config = IdentificationConfig(method=method, cells=cells, data=data, max_pieces=max_pieces, reference=reference,
                                   bounds=_identification_box(table.table("bounds"), plant),
                                   operating_box=table.number("operating_box", 0.25, nonnegative=True),
+                                  workers=table.integer("workers", 2, minimum=1),
                                   adaptive=_adaptive(table.table("adaptive")),
                                   settings=table.settings(IdentificationSettings))
     table.finish()

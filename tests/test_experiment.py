@@ -20,7 +20,7 @@ def _cli(*args, cwd):
 def _scenario(folder, identification: str):
     import re
 
-    text = re.sub(r"\n\[identification\][^\[]*", "\n", (ROOT / "scenarios" / "siso_paper.toml").read_text())
+    text = re.sub(r"\n\[identification\]\n(?:(?!\[).*\n)*", "\n", (ROOT / "scenarios" / "siso_paper.toml").read_text())
     path = folder / "siso_data.toml"
     path.write_text(text.replace('name = "siso_paper"', 'name = "siso_data"') + f"\n[identification]\n{identification}\n")
     return path
