@@ -39,7 +39,8 @@ def step_test(plant: FmuPlant, *, levels: int = 6, hold: float = 0.25, amplitude
     per_level = max(1, int(round(hold / step)))
     runs = []
     for index, product in enumerate(products):
-        levels_u = [np.clip(product.u + amplitude * span * rng.uniform(-1, 1, len(span)), lo, hi) for _ in range(levels)]
+        levels_u = [np.clip(product.u + amplitude * span * rng.uniform(-1, 1, len(span)), lo, hi)
+                    for _ in range(levels)]
         levels_u += [other.u for other in products if other is not product]
         plant.initialize(x0=product.x, u0=product.u)
         t, xs, us = [0.0], [plant.x.copy()], []
@@ -85,7 +86,8 @@ def read_runs(path: Path, state_names, input_names) -> list[Run]:
     needed = ["time_h", *state_names, *input_names]
     missing = [name for name in needed if name not in header]
     if missing:
-        raise UserError(f"{path}: column '{missing[0]}' missing (needed: {', '.join(needed)}; header: {', '.join(header)})")
+        raise UserError(f"{path}: column '{missing[0]}' missing (needed: {', '.join(needed)}; "
+                        f"header: {', '.join(header)})")
     columns = [header.index(name) for name in needed]
     labels, values = [], []
     for number, row in enumerate(rows[1:], start=2):

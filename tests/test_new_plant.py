@@ -55,6 +55,15 @@ def _cli(*args, cwd):
     return result.stdout
 
 
+def _track_and_run(folder, cache, campaign):
+    """`track` reaches every campaign slot's band; `run` one cycle; what the plant made, read from the recording."""
+    track = json.loads(_cli("track", "scenario.toml", "--cache-dir", cache, "--save", "track.rrd", "--json",
+                            "track.json", cwd=folder) and (folder / "track.json").read_text())
+    assert [(s["product"], s["reached"]) for s in track["slots"]] == [(name, True) for name in campaign]
+    _cli("run", "scenario.toml", "--cache-dir", cache, "--save", "run.rrd", "--json", "run.json", cwd=folder)
+    return realized_from_recording(read_recording(folder / "run.rrd"))
+
+
 #: (tool, script, FMU, new-plant's extra arguments, time unit, start parameter): FMI 3.0 in minutes (the unit
 #: read from the FMU's time variable), FMI 2.0 in seconds (FMI 2.0 declares no time variable: given).
 FMUS = {"fmi3": ("pythonfmu3", "reset_cstr_fmi3.py", "ResetCstr3", [], "min", "C_R0"),
@@ -84,11 +93,7 @@ def test_from_an_fmu_to_a_closed_loop(tmp_path, kind):
     cache = folder / "pwa"
     report = _cli("identify", "scenario.toml", "--cache-dir", cache, cwd=folder)
     assert "exceeds the quality margin" not in report, report
-    track = json.loads(_cli("track", "scenario.toml", "--cache-dir", cache, "--save", "track.rrd", "--json",
-                            "track.json", cwd=folder) and (folder / "track.json").read_text())
-    assert [(s["product"], s["reached"]) for s in track["slots"]] == [("C", True), ("E", True), ("C", True)]
-    _cli("run", "scenario.toml", "--cache-dir", cache, "--save", "run.rrd", "--json", "run.json", cwd=folder)
-    realized = realized_from_recording(read_recording(folder / "run.rrd"))
+    realized = _track_and_run(folder, cache, ["C", "E", "C"])
     products = realized.cycles[0].products
     assert set(products) == {"C", "D", "E"}
     for name, made in products.items():
@@ -149,11 +154,7 @@ def test_a_four_state_two_input_plant_with_no_cells_from_the_fmu_to_a_closed_loo
     assert report["method"] == "adaptive" and report["partitioned"] == ["C_a", "C_b", "T_R", "F"]
     assert report["stopped"].startswith("targets reached") and all(row["within"] for row in report["steady_states"])
     _cli("schedule", "scenario.toml", "--cache-dir", cache, cwd=folder)
-    track = json.loads(_cli("track", "scenario.toml", "--cache-dir", cache, "--save", "track.rrd", "--json",
-                            "track.json", cwd=folder) and (folder / "track.json").read_text())
-    assert [(s["product"], s["reached"]) for s in track["slots"]] == [("A", True), ("C", True), ("B", True)]
-    _cli("run", "scenario.toml", "--cache-dir", cache, "--save", "run.rrd", "--json", "run.json", cwd=folder)
-    realized = realized_from_recording(read_recording(folder / "run.rrd"))
+    realized = _track_and_run(folder, cache, ["A", "C", "B"])
     products = realized.cycles[0].products
     assert set(products) == {"A", "B", "C"}
     for name, made in products.items():

@@ -13,17 +13,19 @@
    wherever the cell's A is regular.  The pieces are not separable (each has its own slopes in
    every variable: F x T or k(T) x C_a are held) and not forced to meet at the cell faces: the
    fit report gives the largest jump between neighbours, in the same units as the error.
-3. **Refinement**: greedily, the breakpoint that lowers the weighted error (in quality margins,
-   see below) most per added piece is added, from the midpoints between the products'
-   coordinates and the midpoints of the current cells, until the error along the products and
-   their paths is below `target` margins, the pieces would exceed `piece_budget`, or no split
-   helps; the report says which.
+3. **Refinement**: greedily, the breakpoint that lowers the score most per added piece is added,
+   from the midpoints between the products' coordinates and the midpoints of the current cells,
+   until the score is 1, the pieces would exceed `piece_budget`, or no split helps; the report
+   says which.  The score is the larger of the RMS steady-state shift near the products and their
+   paths over `target` margins, and the products' pieces' relative Jacobian error over
+   `jacobian_target` (from data: the runs' simulation error over `target`, see
+   :func:`identify_from_data`).
 4. Errors are measured on f itself at held-out Sobol points.
 
 An error e of f is measured in margins as max_i |(A^-1 e)_i| / margin_i, A = df/dx of the plant at
-the nearest product: the shift of the steady state that the error would cause.  Cost: f is evaluated at the probe's stencils and at
-the fixed samples once; refinement refits least squares only.  It grows with the samples and the
-pieces, not with 2^dimensions.
+the nearest product: the shift of the steady state that the error would cause.  Cost: f is
+evaluated at the probe's stencils and at the fixed samples once; refinement refits least squares
+only.  It grows with the samples and the pieces, not with 2^dimensions.
 """
 
 from __future__ import annotations
@@ -51,7 +53,7 @@ ALGORITHM_VERSION = 1
 
 @dataclass(frozen=True)
 class AdaptiveSettings:
-    """Settings of :func:`identify_adaptive`."""
+    """Settings of :func:`identify_adaptive` and :func:`identify_from_data` (``[identification.adaptive]``)."""
 
     probe_points: int = 12
     """Sobol points of the structure probe (each 1 + 2 n + n (n - 1) / 2 evaluations of f)."""
@@ -420,7 +422,8 @@ class _Refinement:
                 return
             best = self._best_split()
             if best is None:
-                self.stopped = f"piece_budget ({s.piece_budget}) reached or no split helps: {self._describe(self.error)}"
+                self.stopped = (f"piece_budget ({s.piece_budget}) reached or no split helps: "
+                                f"{self._describe(self.error)}")
                 return
             axis, value, breakpoints, error = best
             self.steps.append({"split": self.structure.input_names[self.split[axis]], "at": float(value),
@@ -526,14 +529,16 @@ def _local_samples(fit: _Refinement) -> np.ndarray:
     radius = fit.settings.local_radius * np.ptp(fit.bounds, axis=1)
     points = []
     for a, anchor in enumerate(fit.anchors):
-        box = np.column_stack([np.maximum(anchor - radius, fit.bounds[:, 0]), np.minimum(anchor + radius, fit.bounds[:, 1])])
+        box = np.column_stack([np.maximum(anchor - radius, fit.bounds[:, 0]),
+                               np.minimum(anchor + radius, fit.bounds[:, 1])])
         points.append(sobol_points(box, fit.settings.local_points, fit.settings.seed + 2 + a))
     return np.vstack(points)
 
 
 def _path_samples(fit: _Refinement) -> np.ndarray:
     t = np.linspace(0.0, 1.0, fit.settings.path_points + 2)[1:-1, None]
-    segments = [(1 - t) * fit.anchors[a] + t * fit.anchors[b] for a, b in itertools.combinations(range(len(fit.anchors)), 2)]
+    pairs = itertools.combinations(range(len(fit.anchors)), 2)
+    segments = [(1 - t) * fit.anchors[a] + t * fit.anchors[b] for a, b in pairs]
     return np.vstack(segments) if segments else np.empty((0, fit.bounds.shape[0]))
 
 

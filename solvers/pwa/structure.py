@@ -61,7 +61,8 @@ class Structure:
     def interacting(self, output: int) -> list[tuple[int, int]]:
         """Pairs of variables whose mixed term in equation `output` is significant."""
         n = len(self.input_names)
-        return [(i, j) for i, j in itertools.combinations(range(n), 2) if self.interaction[output, i, j] > self.tolerance]
+        return [(i, j) for i, j in itertools.combinations(range(n), 2)
+                if self.interaction[output, i, j] > self.tolerance]
 
     def describe(self) -> list[str]:
         """One line per equation: what it is nonlinear in and which pairs interact, with the sizes."""
@@ -74,7 +75,8 @@ class Structure:
             if not curved and not pairs:
                 lines.append(f"{equation}: affine")
                 continue
-            lines.append(f"{equation}: curved in {', '.join(curved) or 'none'}; interacting {', '.join(pairs) or 'none'}")
+            lines.append(f"{equation}: curved in {', '.join(curved) or 'none'}; "
+                         f"interacting {', '.join(pairs) or 'none'}")
         return lines
 
     def to_dict(self) -> dict:
@@ -145,7 +147,8 @@ def probe_structure(f: Callable[[np.ndarray], np.ndarray], bounds, *, points: in
     centres = sobol_points(inner, int(points), seed)
     pairs = list(itertools.combinations(range(n), 2))
     eye = np.diag(h)
-    stencil = [np.zeros(n)] + [eye[d] for d in range(n)] + [-eye[d] for d in range(n)] + [eye[i] + eye[j] for i, j in pairs]
+    stencil = ([np.zeros(n)] + [eye[d] for d in range(n)] + [-eye[d] for d in range(n)]
+               + [eye[i] + eye[j] for i, j in pairs])
     offsets = np.array(stencil)
     batch = (centres[:, None, :] + offsets[None, :, :]).reshape(-1, n)
     call = evaluate or (lambda g, z, what: np.asarray(g(z), dtype=float))
