@@ -694,10 +694,13 @@ def build_parser() -> argparse.ArgumentParser:
                             help=f"scenario file or name (default: {DEFAULT_SCENARIO})")
     experiment.add_argument("--out", type=Path, required=True, help="CSV file to write (run,time_h,states,inputs)")
     experiment.add_argument("--levels", type=int, default=6, help="input levels per product (default 6)")
-    experiment.add_argument("--hold", type=float, default=0.25, help="hours each level is held (default 0.25)")
+    experiment.add_argument("--hold", type=float,
+                            help="hours each level is held (default: from two fastest to three slowest time "
+                                 "constants at the products)")
     experiment.add_argument("--amplitude", type=float, default=0.3,
                             help="level spread, as a fraction of the span of the products' inputs (default 0.3)")
-    experiment.add_argument("--step", type=float, default=0.002, help="recording step in hours (default 0.002)")
+    experiment.add_argument("--step", type=float,
+                            help="recording step in hours (default: a fifth of the fastest time constant)")
     experiment.add_argument("--seed", type=int, default=0, help="seed of the levels (default 0)")
     experiment.set_defaults(handler=_cmd_experiment)
 

@@ -1,9 +1,12 @@
 """Step-test data: an experiment design run on the FMU, and trajectory files (CSV) read for identification.
 
 `step_test` starts the plant at each product's steady state and holds a seeded sequence of input
-levels around the product's inputs (multi-level steps, `amplitude` of the span of the products' inputs,
-each held `hold` hours), then a step to every other product's inputs, recording every `step` hours:
-the data a plant engineer takes around the operating points.  The file has a header
+levels around the product's inputs (multi-level steps, `amplitude` of the span of the products' inputs),
+then a step to every other product's inputs, recording every `step` hours: the data a plant engineer
+takes around the operating points.  By default the times follow the plant (`time_scales`): the
+record step is a fifth of the fastest time constant at the products, and the holds grow
+geometrically from two fastest to three slowest time constants, so that both the fast modes (a
+jacket, say) and the slow ones are excited; a fixed `hold` holds every level as long.  The file has a header
 ``run,time_h,<states>,<inputs>`` and one row per recorded point; the inputs of a row hold until the next.
 """
 
@@ -20,32 +23,48 @@ from solvers.pwa.data import Run
 
 from .errors import UserError
 from .output import write_atomically
+from .plant_setup import state_jacobian
 
-__all__ = ["step_test", "write_runs", "read_runs"]
+__all__ = ["step_test", "time_scales", "write_runs", "read_runs", "record_step_tests"]
 
 
-def step_test(plant: FmuPlant, *, levels: int = 6, hold: float = 0.25, amplitude: float = 0.3, step: float = 0.002,
-              seed: int = 0) -> list[Run]:
+def time_scales(plant: FmuPlant) -> tuple[float, float]:
+    """The fastest and the slowest time constant (h) of the plant at its products: 1 / |Re lambda| of df/dx."""
+    spec = plant.spec
+    span = np.array([s.max - s.min for s in spec.states])
+    rates = np.concatenate([np.abs(np.linalg.eigvals(state_jacobian(plant, p.x, p.u, span)).real) for p in spec.products])
+    rates = rates[rates > 0]
+    if not rates.size:
+        raise UserError(f"{spec.path}: the plant has no decaying mode at its products: give --hold and --step")
+    return float(1.0 / rates.max()), float(1.0 / rates.min())
+
+
+def step_test(plant: FmuPlant, *, levels: int = 6, hold: float | None = None, amplitude: float = 0.3,
+              step: float | None = None, seed: int = 0) -> list[Run]:
     """Multi-level step tests around every product of the plant's spec (see the module's docstring)."""
     spec = plant.spec
     products = spec.products
     if not products:
         raise UserError(f"{spec.path}: the step test starts from the products; the spec has none")
+    if hold is None or step is None:
+        fast, slow = time_scales(plant)
+        step = fast / 5 if step is None else step
+    holds = (np.geomspace(2 * fast, 3 * slow, levels) if hold is None else np.full(levels, hold))
     inputs = np.array([p.u for p in products])
     lo = np.array([i.min for i in spec.inputs])
     hi = np.array([i.max for i in spec.inputs])
     span = np.maximum(np.ptp(inputs, axis=0), 0.1 * (hi - lo))
     rng = np.random.default_rng(seed)
-    per_level = max(1, int(round(hold / step)))
     runs = []
     for index, product in enumerate(products):
         levels_u = [np.clip(product.u + amplitude * span * rng.uniform(-1, 1, len(span)), lo, hi)
                     for _ in range(levels)]
         levels_u += [other.u for other in products if other is not product]
+        level_holds = list(rng.permutation(holds)) + [holds.max()] * (len(levels_u) - levels)
         plant.initialize(x0=product.x, u0=product.u)
         t, xs, us = [0.0], [plant.x.copy()], []
-        for u in levels_u:
-            for _ in range(per_level):
+        for u, held in zip(levels_u, level_holds):
+            for _ in range(max(1, int(round(held / step)))):
                 us.append(u)
                 xs.append(plant.step(u, step).copy())
                 t.append(t[-1] + step)
@@ -114,16 +133,16 @@ def read_runs(path: Path, state_names, input_names) -> list[Run]:
     return runs
 
 
-def record_step_tests(scenario, out: Path, *, levels: int = 6, hold: float = 0.25, amplitude: float = 0.3,
-                      step: float = 0.002, seed: int = 0) -> dict:
+def record_step_tests(scenario, out: Path, *, levels: int = 6, hold: float | None = None, amplitude: float = 0.3,
+                      step: float | None = None, seed: int = 0) -> dict:
     """Run :func:`step_test` on the scenario's plant (one run per product, then one more from the first
     product with the next seed, for validation) and write the runs to `out`; a summary."""
     from .pipeline import Pipeline
 
     for name, value, low in (("levels", levels, 1), ("hold", hold, 0), ("step", step, 0), ("amplitude", amplitude, 0)):
-        if not value > low or (name == "levels" and int(value) != value):
+        if value is not None and (not value > low or (name == "levels" and int(value) != value)):
             raise UserError(f"--{name}: expected a {'whole ' if name == 'levels' else ''}number above {low}, got {value}")
-    if step > hold:
+    if step is not None and hold is not None and step > hold:
         raise UserError(f"--step: {step} h is longer than --hold {hold} h")
     with Pipeline(scenario).open_plant() as plant:
         settings = dict(levels=int(levels), hold=hold, amplitude=amplitude, step=step)

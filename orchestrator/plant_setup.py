@@ -22,7 +22,7 @@ from plant_models.fmu_archive import open_fmu
 
 from .errors import UserError
 
-__all__ = ["new_plant_spec", "SteadyState", "find_steady_state", "products_toml", "product_offsets"]
+__all__ = ["new_plant_spec", "SteadyState", "find_steady_state", "products_toml", "product_offsets", "state_jacobian"]
 
 _REAL = ("Real", "Float64")
 
@@ -213,11 +213,11 @@ def find_steady_state(plant: FmuPlant, name: str, u: np.ndarray, *, rest_hours: 
     if not converged or np.any(x < spec.x_min) or np.any(x > spec.x_max):
         raise UserError(f"steady state {name} at {dict(zip(spec.input_names, u.tolist()))}: not found within the "
                         f"state bounds ({solution.message.strip()}; x = {x.tolist()})")
-    jacobian = _jacobian(plant, x, u, span)
+    jacobian = state_jacobian(plant, x, u, span)
     return SteadyState(name, x, np.asarray(u, float), plant.derivatives(x, u), np.linalg.eigvals(jacobian))
 
 
-def _jacobian(plant: FmuPlant, x: np.ndarray, u: np.ndarray, span: np.ndarray) -> np.ndarray:
+def state_jacobian(plant: FmuPlant, x: np.ndarray, u: np.ndarray, span: np.ndarray) -> np.ndarray:
     """df/dx by central differences of 1e-6 of each state's range."""
     columns = []
     for i in range(len(x)):
@@ -253,7 +253,7 @@ def product_offsets(plant: FmuPlant, margin: dict[str, float] | None = None) -> 
     for product in spec.products:
         f = plant.derivatives(product.x, product.u)
         try:
-            dx = -np.linalg.solve(_jacobian(plant, product.x, product.u, span), f)
+            dx = -np.linalg.solve(state_jacobian(plant, product.x, product.u, span), f)
         except np.linalg.LinAlgError:
             dx = np.full(len(f), np.nan)
         rows.append({"product": product.name, "offset": dict(zip(spec.state_names, dx.tolist())),

@@ -72,3 +72,25 @@ def test_from_data_refuses_a_missing_file_and_a_grid_scenario(tmp_path):
     assert grid.returncode == 2 and "identifies on a grid (cells)" in grid.stderr
     bad = _cli("experiment", "siso_paper", "--out", tmp_path / "x.csv", "--hold", 0.01, "--step", 0.02, cwd=tmp_path)
     assert bad.returncode == 2 and "--step: 0.02 h is longer than --hold 0.01 h" in bad.stderr
+
+
+def test_the_default_design_follows_the_plants_time_scales():
+    """Record step: a fifth of the fastest time constant at the products; holds from two fastest to three
+    slowest: eq. 55's df/dC_R = -Q/V - 3 k C_R^2 at Table 2's products, written out."""
+    import numpy as np
+
+    from orchestrator import load_scenario
+    from orchestrator.experiment import step_test, time_scales
+    from plant_models import open_plant
+
+    scenario = load_scenario("siso_paper")
+    rates = [q / 5000.0 + 6.0 * p.x[0] ** 2 for p in scenario.plant.products for q in p.u]
+    with open_plant(scenario.plant) as plant:
+        fast, slow = time_scales(plant)
+        assert fast == pytest.approx(1 / max(rates), rel=1e-5) and slow == pytest.approx(1 / min(rates), rel=1e-5)
+        run = step_test(plant, levels=2, seed=1)[0]
+    steps = np.diff(run.t)
+    assert steps == pytest.approx(np.full(len(steps), fast / 5))
+    changes = np.flatnonzero(np.any(np.diff(run.u, axis=0) != 0, axis=1))
+    assert (changes[0] + 1) * fast / 5 == pytest.approx(2 * fast, abs=fast / 5) or \
+        (changes[0] + 1) * fast / 5 == pytest.approx(3 * slow, abs=fast / 5)  # the first level holds one of the two

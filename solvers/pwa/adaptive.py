@@ -280,9 +280,10 @@ def identify_from_data(points, derivatives, bounds, *, anchors, state_tolerance=
     jacobians = np.array([_local_jacobian(fit, points, derivatives, a) for a in range(len(anchors))])
     simulation = None
     if runs:
-        from .data import prediction_error
+        from .data import decimated, prediction_error
 
-        simulation = lambda model: prediction_error(model, runs, tolerance)["rms_margins"]
+        coarse = [decimated(run, SIMULATION_POINTS) for run in runs]
+        simulation = lambda model: prediction_error(model, coarse, tolerance)["rms_margins"]
     fit.refine(points[fitting], derivatives[fitting], weights[fitting], (fitting & local)[fitting],
                np.zeros((len(anchors), n_states)), jacobians, report=(points[~fitting], derivatives[~fitting]),
                simulation=simulation)
@@ -292,6 +293,10 @@ def identify_from_data(points, derivatives, bounds, *, anchors, state_tolerance=
     model.provenance = {"settings": settings.__dict__.copy(), "partitioned": list(fit.split), "method": "adaptive",
                         "source": "data"}
     return model
+
+
+#: Most points of a run that refinement simulates (longer runs are decimated for the criterion only).
+SIMULATION_POINTS = 1500
 
 
 def _local_jacobian(fit, points, derivatives, anchor: int) -> np.ndarray:

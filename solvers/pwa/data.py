@@ -16,7 +16,7 @@ import numpy as np
 from ..errors import SolverInputError
 from .model import PWAModel
 
-__all__ = ["Run", "derivative_samples", "prediction_error"]
+__all__ = ["Run", "derivative_samples", "prediction_error", "decimated"]
 
 
 @dataclass(frozen=True)
@@ -82,3 +82,10 @@ def prediction_error(model: PWAModel, runs: list[Run], tolerance) -> dict:
     rms = np.sqrt(np.mean(error ** 2, axis=0))
     return {"rms": rms.tolist(), "rms_margins": (rms / tolerance).tolist(),
             "worst_margins": float(np.max(np.abs(error) / tolerance)), "steps": int(len(error))}
+
+
+def decimated(run: Run, points: int) -> Run:
+    """Every m-th row of `run` (m the smallest that leaves at most `points`): a coarser record of the same run,
+    each kept row's input held until the next kept row (exact where the input did not change in between)."""
+    m = max(1, -(-len(run.t) // points))
+    return run if m == 1 else Run(name=run.name, t=run.t[::m], x=run.x[::m], u=run.u[::m])
