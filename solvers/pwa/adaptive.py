@@ -48,7 +48,7 @@ __all__ = ["AdaptiveSettings", "identify_adaptive", "identify_from_data", "Evalu
 
 
 #: Changes with every change of the fit's results (cached models of another version are fitted again).
-ALGORITHM_VERSION = 1
+ALGORITHM_VERSION = 2
 
 
 @dataclass(frozen=True)
