@@ -13,7 +13,7 @@ from plant_models import FmuPlant, work_dir
 from solvers.errors import SolverInputError
 from solvers.pwa import PWAModel, identify, identify_adaptive, stability_report
 from solvers.pwa.adaptive import ALGORITHM_VERSION, identify_from_data
-from solvers.pwa.data import derivative_samples, prediction_error
+from solvers.pwa.data import prediction_error
 
 from .errors import UserError, one_line
 from .experiment import read_runs
@@ -171,20 +171,19 @@ def _identify_from_data(config, spec, bounds: np.ndarray, margins) -> PWAModel:
     """The adaptive model from the runs of `config.data`; the last run (of two or more) held out and predicted."""
     runs = read_runs(config.data, spec.state_names, spec.input_names)
     fitted, held_out = (runs[:-1], runs[-1:]) if len(runs) > 1 else (runs, [])
-    points, derivatives = derivative_samples(fitted)
     names = spec.state_names + spec.input_names
     try:
-        model = identify_from_data(points, derivatives, bounds, anchors=[np.concatenate([p.x, p.u]) for p in spec.products],
+        model = identify_from_data(fitted, bounds, anchors=[np.concatenate([p.x, p.u]) for p in spec.products],
                                    state_tolerance=margins, input_names=names,
                                    output_names=tuple(f"der({n})" for n in spec.state_names),
-                                   n_states=len(spec.state_names), settings=config.adaptive, runs=fitted)
+                                   n_states=len(spec.state_names), settings=config.adaptive)
     except SolverInputError as error:
         raise UserError(f"{config.data}: {one_line(error)}") from None
     if held_out:
         tolerance = margins if margins is not None else 0.01 * np.abs(np.array([p.x for p in spec.products])).mean(axis=0)
         model.metrics["prediction"] = {"runs": [r.name for r in held_out],
                                        **prediction_error(model, held_out, tolerance)}
-    model.metrics["data"] = {"file": str(config.data), "runs": len(runs), "samples": int(len(points))}
+    model.metrics["data"] = {"file": str(config.data), "runs": len(runs), "samples": model.metrics["samples"]}
     return model
 
 

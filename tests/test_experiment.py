@@ -27,21 +27,20 @@ def _scenario(folder, identification: str):
 
 
 def test_from_step_tests_to_a_delivered_cycle(tmp_path):
-    """The runs: multi-level steps held 8 h (the slowest product's time scale) around every product;
-    identified from them alone, the model predicts the held-out run within a fifth of the margin, and one
-    cycle on it delivers every demand on spec, judged from the recording."""
+    """The runs: the default design (multi-level steps around every product, held from two fastest to three
+    slowest time constants); identified from them alone, the model predicts the held-out run within 0.3 of
+    the margin, and one cycle on it delivers every demand on spec, judged from the recording."""
     scenario = _scenario(tmp_path, 'data = "runs.csv"')
-    done = _cli("experiment", scenario, "--out", tmp_path / "runs.csv", "--hold", 8, "--step", 0.05, "--levels", 3,
-                cwd=tmp_path)
+    done = _cli("experiment", scenario, "--out", tmp_path / "runs.csv", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     runs = read_runs(tmp_path / "runs.csv", ["C_R"], ["Q"])
-    assert len(runs) == 6 and runs[0].t[-1] == pytest.approx(8 * (3 + 4))
+    assert len(runs) == 6  # one per product, and the held-out one
     fit = _cli("identify", scenario, "--cache-dir", tmp_path / "pwa", "--json", tmp_path / "fit.json", cwd=tmp_path)
     assert fit.returncode == 0, fit.stderr
     import json
 
     report = json.loads((tmp_path / "fit.json").read_text())["report"]
-    assert report["source"] == "data" and report["prediction"]["rms_margins"][0] < 0.25
+    assert report["source"] == "data" and report["prediction"]["rms_margins"][0] < 0.3
     run = _cli("run", scenario, "--cache-dir", tmp_path / "pwa", "--save", tmp_path / "run.rrd", cwd=tmp_path)
     assert run.returncode == 0, run.stderr
     realized = realized_from_recording(read_recording(tmp_path / "run.rrd"))

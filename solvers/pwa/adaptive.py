@@ -48,7 +48,7 @@ __all__ = ["AdaptiveSettings", "identify_adaptive", "identify_from_data", "Evalu
 
 
 #: Changes with every change of the fit's results (cached models of another version are fitted again).
-ALGORITHM_VERSION = 2
+ALGORITHM_VERSION = 4
 
 
 @dataclass(frozen=True)
@@ -229,64 +229,66 @@ def identify_adaptive(f: Callable[[np.ndarray], np.ndarray], bounds, *, anchors,
     return model
 
 
-def identify_from_data(points, derivatives, bounds, *, anchors, state_tolerance=None,
-                       input_names: Sequence[str] = (), output_names: Sequence[str] = (), n_states: int,
-                       settings: AdaptiveSettings | None = None, held_out: int = 4, runs=()) -> PWAModel:
-    """The model of :func:`identify_adaptive` from samples of f, such as derivatives of recorded trajectories.
+def identify_from_data(runs, bounds, *, anchors, state_tolerance=None, input_names: Sequence[str] = (),
+                       output_names: Sequence[str] = (), n_states: int, settings: AdaptiveSettings | None = None,
+                       held_out: int = 4) -> PWAModel:
+    """The model of :func:`identify_adaptive` from recorded runs (step tests, historian data) instead of probes.
 
-    The structure is read from a quadratic least-squares fit of the samples
-    (:func:`~solvers.pwa.structure.structure_from_samples`), the plant's Jacobians at the products
-    from its gradient there; every product is a steady state, so the model passes through 0 there.
-    Every `held_out`-th sample is kept out of the fit and reports the errors.  With `runs` (the
-    recorded runs the samples come from), refinement is judged on the model's simulation of those
-    runs from their first states (RMS error in margins, the worst state) instead of the products'
-    Jacobians and the steady-state shift: data excite only some directions, so the local Jacobians
-    they give are poor in the others, while the simulation error is what the data do determine.
+    Derivative samples come from the runs (:func:`~solvers.pwa.data.derivative_samples`); the structure
+    is read from a quadratic least-squares fit of them
+    (:func:`~solvers.pwa.structure.structure_from_samples`); every product is a steady state, so the
+    model passes through 0 there.  Refinement is judged on the runs' own simulation, cross-validated
+    in time: the cells are fitted on the first two thirds of every run, and a split is scored by how
+    well the model simulates the last third from its recorded first state (RMS error in margins,
+    the worst state).  Data excite only some directions, so the local Jacobians they give are poor
+    in the others, while the simulation of unseen stretches is what they do determine.  The final
+    cells are then fitted on all samples; every `held_out`-th sample is kept out and reports the errors.
 
     Parameters
     ----------
-    points : array_like, shape (m, n)
-        z = (x, u) of every sample.
-    derivatives : array_like, shape (m, n_states)
-        dx/dt at every sample.
+    runs : sequence of Run
+        The recorded runs (:mod:`solvers.pwa.data`).
     bounds : array_like, shape (n, 2)
         The box (samples outside it are dropped).
     anchors, state_tolerance, input_names, output_names, n_states, settings
         As :func:`identify_adaptive`.
-    runs : sequence of Run, optional
-        The runs the samples come from (:mod:`solvers.pwa.data`).
 
     Raises
     ------
     SolverInputError
-        Malformed samples, fewer samples than a quadratic fit needs, or the arguments of
+        Malformed runs, fewer samples than a quadratic fit needs, or the arguments of
         :func:`identify_adaptive`.
     """
+    from .data import Run, decimated, derivative_samples, prediction_error
     from .identification import check_bounds
 
     settings = (settings or AdaptiveSettings()).check()
     started = time.perf_counter()
     bounds = check_bounds(bounds)
     anchors = _check_anchors(anchors, bounds)
-    points, derivatives = _check_samples(points, derivatives, bounds, n_states)
-    structure, _ = structure_from_samples(points, derivatives, bounds,
-                                                 tolerance=settings.nonlinearity_tolerance,
-                                                 input_names=input_names, output_names=output_names)
+    heads, tails = [], []
+    for run in runs:
+        cut = max(3, (2 * len(run.t)) // 3)
+        heads.append(Run(name=run.name, t=run.t[:cut], x=run.x[:cut], u=run.u[:cut]))
+        if len(run.t) - cut >= 3:
+            tails.append(decimated(Run(name=run.name, t=run.t[cut:], x=run.x[cut:], u=run.u[cut:]), SIMULATION_POINTS))
+    head_points, head_derivatives = _check_samples(*derivative_samples(heads), bounds, n_states)
+    points, derivatives = _check_samples(*derivative_samples(runs), bounds, n_states)
+    structure, _ = structure_from_samples(points, derivatives, bounds, tolerance=settings.nonlinearity_tolerance,
+                                          input_names=input_names, output_names=output_names)
     tolerance = _tolerance(state_tolerance, anchors, n_states)
     fit = _Refinement(bounds, structure, anchors, tolerance, settings)
-    fitting = np.arange(len(points)) % held_out != held_out - 1
-    local = _near_products(fit, points)
-    weights = np.where(local, settings.weight, 1.0)
+    f_anchors = np.zeros((len(anchors), n_states))
     jacobians = np.array([_local_jacobian(fit, points, derivatives, a) for a in range(len(anchors))])
-    simulation = None
-    if runs:
-        from .data import decimated, prediction_error
-
-        coarse = [decimated(run, SIMULATION_POINTS) for run in runs]
-        simulation = lambda model: prediction_error(model, coarse, tolerance)["rms_margins"]
-    fit.refine(points[fitting], derivatives[fitting], weights[fitting], (fitting & local)[fitting],
-               np.zeros((len(anchors), n_states)), jacobians, report=(points[~fitting], derivatives[~fitting]),
-               simulation=simulation)
+    near = _near_products(fit, head_points)
+    simulation = (lambda model: prediction_error(model, tails, tolerance)["rms_margins"]) if tails else None
+    fit.refine(head_points, head_derivatives, np.where(near, settings.weight, 1.0), near, f_anchors, jacobians,
+               report=(points, derivatives), simulation=simulation)
+    fitting = np.arange(len(points)) % held_out != held_out - 1
+    near = _near_products(fit, points)
+    fit.points, fit.values = points[fitting], derivatives[fitting]
+    fit.weights = np.where(near, settings.weight, 1.0)[fitting]
+    fit.report = (points[~fitting], derivatives[~fitting])
     model = _model(fit, input_names, output_names, n_states)
     model.metrics.update({"path_defect_margins": None, "evaluations": 0, "samples": int(len(points)),
                           "wall_time_s": time.perf_counter() - started, "peak_rss_mb": peak_rss_mb()})
