@@ -50,8 +50,10 @@ class PWAModel:
     partition : str
         ``"rectangular"`` or ``"simplicial"``.
     continuity : str
-        ``"full"`` (continuous everywhere) or ``"reference"`` (continuous at the grid vertices
-        with the unpartitioned inputs at `reference`, as the paper's MIMO model).
+        ``"full"`` (continuous everywhere), ``"reference"`` (continuous at the grid vertices
+        with the unpartitioned inputs at `reference`, as the paper's MIMO model) or ``"none"``
+        (every cell its own affine fit: the adaptive identification's, see
+        :func:`solvers.pwa.identify_adaptive`).
     reference : ndarray, shape (n,)
         Point of the unpartitioned inputs used by ``"reference"`` continuity.
     input_names, output_names : tuple of str
