@@ -13,15 +13,14 @@ from plant_models import FmuPlant, work_dir
 from solvers.errors import SolverInputError
 from solvers.pwa import PWAModel, identify, identify_adaptive, stability_report
 from solvers.pwa.adaptive import ALGORITHM_VERSION, identify_from_data
-from solvers.pwa.data import prediction_error
 
 from .errors import UserError, one_line
 from .experiment import read_runs
 from .probes import PlantDerivatives
 from .scenario import Scenario
 
-__all__ = ["IdentificationResult", "identify_plant", "with_trajectory_data", "plant_bounds", "operating_box", "fit_report", "default_cache_dir",
-           "check_probes", "steady_state_errors"]
+__all__ = ["IdentificationResult", "identify_plant", "with_trajectory_data", "plant_bounds", "operating_box",
+           "fit_report", "default_cache_dir", "check_probes", "steady_state_errors"]
 
 
 #: Environment variable naming the folder of cached PWA models (set by every command's --cache-dir).
@@ -120,9 +119,8 @@ def identify_plant(scenario: Scenario, plant: FmuPlant, *, cache_dir: Path | Non
         check_probes(plant, bounds)
     if config.method == "adaptive":
         with PlantDerivatives(plant, workers=config.workers) as f:
-            model = identify_adaptive(f, bounds, anchors=[np.concatenate([p.x, p.u]) for p in spec.products],
-                                      state_tolerance=_margins(scenario, spec), input_names=names,
-                                      output_names=tuple(f"der({n})" for n in spec.state_names), n_states=nx,
+            model = identify_adaptive(f, bounds, anchors=_product_points(spec), state_tolerance=_margins(scenario, spec),
+                                      input_names=names, output_names=_equation_names(spec), n_states=nx,
                                       settings=config.adaptive)
             model.metrics["probe_workers"] = f.workers if f.pool is not None else 1
         return _store(model, plant, scenario, fmu_hash, key, cache_dir, cache_file)
@@ -138,7 +136,7 @@ def identify_plant(scenario: Scenario, plant: FmuPlant, *, cache_dir: Path | Non
         [config.cells[names[d]] for d in sorted(partitioned)],
         partitioned=partitioned,
         input_names=names,
-        output_names=tuple(f"der({n})" for n in spec.state_names),
+        output_names=_equation_names(spec),
         n_states=nx,
         reference=reference,
         settings=config.settings,
@@ -173,18 +171,22 @@ def _identify_from_data(config, spec, bounds: np.ndarray, margins) -> PWAModel:
     fitted, held_out = (runs[:-1], runs[-1:]) if len(runs) > 1 else (runs, [])
     names = spec.state_names + spec.input_names
     try:
-        model = identify_from_data(fitted, bounds, anchors=[np.concatenate([p.x, p.u]) for p in spec.products],
-                                   state_tolerance=margins, input_names=names,
-                                   output_names=tuple(f"der({n})" for n in spec.state_names),
-                                   n_states=len(spec.state_names), settings=config.adaptive)
+        model = identify_from_data(fitted, bounds, anchors=_product_points(spec), state_tolerance=margins,
+                                   input_names=names, output_names=_equation_names(spec),
+                                   n_states=len(spec.state_names), settings=config.adaptive, validation=held_out)
     except SolverInputError as error:
         raise UserError(f"{config.data}: {one_line(error)}") from None
-    if held_out:
-        tolerance = margins if margins is not None else 0.01 * np.abs(np.array([p.x for p in spec.products])).mean(axis=0)
-        model.metrics["prediction"] = {"runs": [r.name for r in held_out],
-                                       **prediction_error(model, held_out, tolerance)}
     model.metrics["data"] = {"file": str(config.data), "runs": len(runs), "samples": model.metrics["samples"]}
     return model
+
+
+def _product_points(spec) -> np.ndarray:
+    """z = (x, u) of every product of the spec, one row each."""
+    return np.array([np.concatenate([p.x, p.u]) for p in spec.products])
+
+
+def _equation_names(spec) -> tuple[str, ...]:
+    return tuple(f"der({n})" for n in spec.state_names)
 
 
 def _margins(scenario: Scenario, spec) -> np.ndarray | None:
@@ -198,7 +200,7 @@ def _margins(scenario: Scenario, spec) -> np.ndarray | None:
 def operating_box(spec, bounds: np.ndarray, widen: float) -> np.ndarray:
     """The products' bounding box over (x, u), widened by `widen` times its span on each side (at
     least 5 % of the spec's range), within the spec's `bounds`: where the plan and the MPC run."""
-    points = np.array([np.concatenate([p.x, p.u]) for p in spec.products])
+    points = _product_points(spec)
     lo, hi = points.min(axis=0), points.max(axis=0)
     pad = np.maximum(widen * (hi - lo), 0.05 * (bounds[:, 1] - bounds[:, 0]))
     return np.column_stack([np.maximum(lo - pad, bounds[:, 0]), np.minimum(hi + pad, bounds[:, 1])])

@@ -124,10 +124,6 @@ class Evaluator:
         self.count += len(points)
         return np.vstack(out)
 
-    def probe(self, f, points, what):
-        """The interface of :func:`probe_structure`'s `evaluate`."""
-        return self(points, what)
-
 
 def fit_cells(bounds, split, breakpoints, points, values, weights=None, anchors=None, f_anchors=None,
               ridge: float = 1e-6) -> np.ndarray:
@@ -214,24 +210,22 @@ def identify_adaptive(f: Callable[[np.ndarray], np.ndarray], bounds, *, anchors,
     evaluate = Evaluator(f, progress=progress)
     structure = probe_structure(f, bounds, points=settings.probe_points, step=settings.probe_step,
                                 tolerance=settings.nonlinearity_tolerance, seed=settings.seed,
-                                input_names=input_names, output_names=output_names, evaluate=evaluate.probe)
+                                input_names=input_names, output_names=output_names, evaluate=evaluate)
     probe_time = time.perf_counter() - started
     fit = _Refinement(bounds, structure, anchors, _tolerance(state_tolerance, anchors, n_states), settings)
     began = time.perf_counter()
     *samples, report = _probe_samples(fit, evaluate)
     fit.refine(*samples, **report)
-    model = _model(fit, input_names, output_names, n_states)
+    model = _model(fit, input_names, output_names, n_states, "probes")
     model.metrics.update({"path_defect_margins": _path_defect(fit, model, evaluate), "evaluations": evaluate.count,
                           "probe_time_s": probe_time, "sample_time_s": time.perf_counter() - began,
-                          "wall_time_s": time.perf_counter() - started, "peak_rss_mb": peak_rss_mb()})
-    model.provenance = {"settings": settings.__dict__.copy(), "partitioned": list(fit.split), "method": "adaptive",
-                        "source": "probes"}
+                          "wall_time_s": time.perf_counter() - started})
     return model
 
 
 def identify_from_data(runs, bounds, *, anchors, state_tolerance=None, input_names: Sequence[str] = (),
                        output_names: Sequence[str] = (), n_states: int, settings: AdaptiveSettings | None = None,
-                       held_out: int = 4) -> PWAModel:
+                       held_out: int = 4, validation=()) -> PWAModel:
     """The model of :func:`identify_adaptive` from recorded runs (step tests, historian data) instead of probes.
 
     Derivative samples come from the runs (:func:`~solvers.pwa.data.derivative_samples`); the structure
@@ -248,6 +242,8 @@ def identify_from_data(runs, bounds, *, anchors, state_tolerance=None, input_nam
     ----------
     runs : sequence of Run
         The recorded runs (:mod:`solvers.pwa.data`).
+    validation : sequence of Run, optional
+        Held-out runs, predicted from their first states into ``metrics["prediction"]``.
     bounds : array_like, shape (n, 2)
         The box (samples outside it are dropped).
     anchors, state_tolerance, input_names, output_names, n_states, settings
@@ -285,15 +281,15 @@ def identify_from_data(runs, bounds, *, anchors, state_tolerance=None, input_nam
     fit.refine(head_points, head_derivatives, np.where(near, settings.weight, 1.0), near, f_anchors, jacobians,
                report=(points, derivatives), simulation=simulation)
     fitting = np.arange(len(points)) % held_out != held_out - 1
-    near = _near_products(fit, points)
-    fit.points, fit.values = points[fitting], derivatives[fitting]
-    fit.weights = np.where(near, settings.weight, 1.0)[fitting]
-    fit.report = (points[~fitting], derivatives[~fitting])
-    model = _model(fit, input_names, output_names, n_states)
+    weights = np.where(_near_products(fit, points), settings.weight, 1.0)
+    fit.use_samples(points[fitting], derivatives[fitting], weights[fitting], report=(points[~fitting],
+                                                                                      derivatives[~fitting]))
+    model = _model(fit, input_names, output_names, n_states, "data")
     model.metrics.update({"path_defect_margins": None, "evaluations": 0, "samples": int(len(points)),
-                          "wall_time_s": time.perf_counter() - started, "peak_rss_mb": peak_rss_mb()})
-    model.provenance = {"settings": settings.__dict__.copy(), "partitioned": list(fit.split), "method": "adaptive",
-                        "source": "data"}
+                          "wall_time_s": time.perf_counter() - started})
+    if validation:
+        model.metrics["prediction"] = {"runs": [r.name for r in validation],
+                                       **prediction_error(model, validation, tolerance)}
     return model
 
 
@@ -319,7 +315,8 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def _model(fit, input_names, output_names, n_states) -> PWAModel:
+def _model(fit, input_names, output_names, n_states, source: str) -> PWAModel:
+    """The model on the refinement's grid, with the metrics and provenance both sources share."""
     from .identification import validation_metrics
 
     model = PWAModel(bounds=fit.bounds, partitioned=fit.split, breakpoints=tuple(fit.breakpoints),
@@ -340,7 +337,10 @@ def _model(fit, input_names, output_names, n_states) -> PWAModel:
         "steady_state_shift_margins": fit.error[0],
         "simulation_margins" if fit.simulation else "jacobian_error": fit.error[1],
         "solver": "per-cell weighted least squares (numpy), breakpoints by greedy refinement",
+        "peak_rss_mb": peak_rss_mb(),
     }
+    model.provenance = {"settings": fit.settings.__dict__.copy(), "partitioned": list(fit.split),
+                        "method": "adaptive", "source": source}
     return model
 
 
@@ -418,8 +418,8 @@ class _Refinement:
         """
         s = self.settings
         self.simulation = simulation
-        self.points, self.values, self.weights = points, values, weights
-        self.f_anchors, self.jacobians, self.report = f_anchors, jacobians, report
+        self.use_samples(points, values, weights, report=report)
+        self.f_anchors, self.jacobians = f_anchors, jacobians
         self.near = (points[near], values[near])
         self.shift = self._steady_state_shift(self.near[0])
         self.error = self._error(self.breakpoints)
@@ -438,6 +438,10 @@ class _Refinement:
                                "steady_state_margins": error[0],
                                "simulation_margins" if self.simulation else "jacobian_error": error[1]})
             self.breakpoints, self.error = breakpoints, error
+
+    def use_samples(self, points, values, weights, *, report) -> None:
+        """Fit the cells on these samples from now on (`report`: held-out points and values for the errors)."""
+        self.points, self.values, self.weights, self.report = points, values, weights, report
 
     def _score(self, error) -> float:
         if self.simulation is not None:

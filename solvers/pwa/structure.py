@@ -129,7 +129,7 @@ def probe_structure(f: Callable[[np.ndarray], np.ndarray], bounds, *, points: in
     input_names, output_names : sequence of str
         Names for the report (default z0.., f0..).
     evaluate : callable, optional
-        ``evaluate(f, points, what)``: how f is called (default: directly); a progress reporter.
+        ``evaluate(points, what)``: how f is called (default: f(points)); a progress reporter.
 
     Returns
     -------
@@ -151,8 +151,8 @@ def probe_structure(f: Callable[[np.ndarray], np.ndarray], bounds, *, points: in
                + [eye[i] + eye[j] for i, j in pairs])
     offsets = np.array(stencil)
     batch = (centres[:, None, :] + offsets[None, :, :]).reshape(-1, n)
-    call = evaluate or (lambda g, z, what: np.asarray(g(z), dtype=float))
-    values = np.asarray(call(f, batch, "structure probe"), dtype=float)
+    call = evaluate or (lambda z, what: f(z))
+    values = np.asarray(call(batch, "structure probe"), dtype=float)
     if values.ndim == 1:
         values = values[:, None]
     values = values.reshape(len(centres), len(offsets), -1)  # (m, stencil, p)
