@@ -25,6 +25,7 @@ from orchestrator.scenario import load_scenario
 from viz.figures import plot_cubic_fit, plot_run, plot_transition
 
 from .tables import row, table_markdown
+from .cycle_study import free_cycle_study
 from .threshold_study import threshold_study
 from .transition_study import PAPER_TABLE9, compare_controllers
 
@@ -340,6 +341,7 @@ def reproduce(out: Path, *, quick: bool = False, progress=None) -> dict:
         done(planned[name][3])
     done(table9(out))
     done(runs(out, planned))
+    done(free_cycle_study(out, planned, quick))
     done(threshold_study(out, quick))
     wall = time.perf_counter() - started
     markdown = ["# Zhuge & Ierapetritou (2015) reproduced", "",

@@ -35,6 +35,15 @@ def test_reproduce_quick_writes_the_report(tmp_path):
         profit = next(r for r in sections[table]["rows"] if r["quantity"] == "profit ($/h)")
         assert profit["realized"] == pytest.approx(profit["project"], rel=0.01)
     assert "| quantity | paper | this project (plan) | realized on the FMU | ratio | note |" in markdown
+    free = sections["Free cycle time: profit per hour against T_c (MIMO)"]  # the free optimum, planned and realized
+    assert (out / "free_cycle_time.png").stat().st_size > 10000 and "](free_cycle_time.png)" in markdown
+    curve = free["numbers"]["curve"]
+    assert 2.0 < curve["free"]["cycle_time"] < 20.0 and len(curve["free"]["dinkelbach"]) > 1
+    assert curve["free"]["profit"] >= max(p for p in curve["profit"] if p is not None) - 1e-6
+    plan, made = free["numbers"]["mimo_free_cycle"]["plan"], free["numbers"]["mimo_free_cycle"]["realized"]
+    assert made["cycles"][0]["profit"] == pytest.approx(plan["economics"]["profit"], rel=0.01)
+    assert made["worst_delivery"] >= 0.999
+    assert plan["economics"]["profit"] > free["numbers"]["mimo_paper"]["plan"]["economics"]["profit"]
     cases = sections["Threshold study (SISO)"]["numbers"]["cases"]
     assert len(cases) == 2 and all(c["rescheduled_reschedules"] >= 1 and c["mpc_only_reschedules"] == 0 for c in cases)
 

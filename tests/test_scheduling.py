@@ -109,7 +109,8 @@ def test_bad_data_names_the_field(mimo):
         (dict(n_slots=2), "slots"),
         (dict(first_product="Z"), "first_product"),
         (dict(quality_margin=np.array([0.0, 1.0])), "quality_margin"),
-        (dict(cycle_time=None, cycle_time_bounds=(5.0, 20.0)), "inventory"),
+        (dict(cycle_time=None, cycle_time_bounds=None), "cycle_time_bounds: needed"),
+        (dict(cycle_time=None, cycle_time_bounds=(5.0, 5.0)), "cycle_time_bounds: expected 0 < min < max"),
         (dict(cycle_time=-1.0), "cycle_time"),
     ]
     for fields, text in cases:
@@ -307,15 +308,57 @@ def test_decomposition_bound_holds_on_random_instances(mimo, seed):
     assert dual >= plan.profit * (1 - 1e-9)
 
 
-def test_free_cycle_time_beats_every_fixed_one(mimo, mimo_transitions):
+@pytest.fixture(scope="module")
+def free_cycle(mimo, mimo_transitions):
+    """The MIMO case with the paper's inventory costs and T_c free in [2, 8] h (continuous production):
+    inventory grows with T_c and the transitions' cost shrinks with it, so the optimum is interior."""
     _, _, problem = mimo
-    products = tuple(dataclasses.replace(q, inventory_cost=0.0) for q in problem.products)
-    free = dataclasses.replace(problem, products=products, cycle_time=None, cycle_time_bounds=(2.0, 20.0))
-    best = SequencingMILP(free, mimo_transitions, MILPSettings(mip_gap=0.0)).solve()
-    assert best.solver.dinkelbach, "Dinkelbach iterations ran"
-    for T in (2.0, 5.0, 10.0, 20.0):
-        fixed = dataclasses.replace(free, cycle_time=T)
-        assert SequencingMILP(fixed, mimo_transitions, MILPSettings(mip_gap=0.0)).solve().profit <= best.profit + 1e-6
+    free = dataclasses.replace(problem, cycle_time=None, cycle_time_bounds=(2.0, 8.0), production_step=None)
+    settings = MILPSettings(mip_gap=0.0, inventory_segments=32)
+    return free, settings, SequencingMILP(free, mimo_transitions, settings).solve()
+
+
+def _fixed_profit(free, transitions, settings, T):
+    return SequencingMILP(dataclasses.replace(free, cycle_time=float(T)), transitions, settings).solve().profit
+
+
+def test_free_cycle_time_is_the_best_of_a_fine_sweep_and_interior(free_cycle, mimo_transitions):
+    """The free optimum against a sweep of fixed cycle times (0.5 h, then 0.05 h around the best): no fixed
+    T_c does better beyond the PWL's resolution of the inventory term, and the optimum lies strictly inside
+    the bounds, so the first iteration (lambda = 0: the longest cycle) is not the answer."""
+    free, settings, best = free_cycle
+    coarse = {T: _fixed_profit(free, mimo_transitions, settings, T) for T in np.arange(2.0, 8.01, 0.5)}
+    top = max(coarse, key=coarse.get)
+    fine = {T: _fixed_profit(free, mimo_transitions, settings, T) for T in np.arange(top - 0.45, top + 0.451, 0.05)
+            if 2.0 <= T <= 8.0}
+    swept = max({**coarse, **fine}.values())
+    # the inventory's squares are secants: per cycle at most c G / 8 (w_v^2 + w_T^2) / 4 from exact
+    T_max, n = 8.0, settings.inventory_segments
+    resolution = sum(q.inventory_cost * q.production_rate / 8 for q in free.products) * (
+        (2 * T_max / (2 * n)) ** 2 + (T_max / (4 * n)) ** 2) / 4 / best.cycle_time
+    assert swept - resolution <= best.profit
+    assert best.profit >= max(coarse.values())
+    assert 2.0 + 0.1 < best.cycle_time < 8.0 - 0.1
+    assert best.profit > coarse[2.0] and best.profit > coarse[8.0]
+
+
+def test_dinkelbach_ratios_rise_to_the_optimum_and_stop_by_the_rule(free_cycle, mimo_transitions):
+    """More than one iteration; lambda_k+1 is iteration k's N / T_c, strictly rising; the last iteration
+    is the first with N - lambda T_c <= tol max(1, |N|); too few iterations fail with the status."""
+    free, settings, best = free_cycle
+    iterations = best.solver.dinkelbach
+    assert len(iterations) > 1 and iterations[0]["lambda"] == 0.0
+    rates = [it["profit_rate"] for it in iterations]
+    assert all(later > earlier for earlier, later in zip(rates[:-2], rates[1:-1]))
+    for it, following in zip(iterations, iterations[1:]):
+        assert following["lambda"] == it["profit_rate"]
+        assert (it["profit_rate"] - it["lambda"]) * it["cycle_time"] > 1e-6 * abs(it["profit_rate"] * it["cycle_time"])
+    last = iterations[-1]
+    assert (last["profit_rate"] - last["lambda"]) * last["cycle_time"] <= 1e-6 * max(1.0, abs(last["profit_rate"]) * last["cycle_time"])
+    sequencing = SequencingMILP(free, mimo_transitions, settings)
+    with pytest.raises(SolverFailure, match="Dinkelbach: not converged in 2 iterations") as failure:
+        sequencing.level.dinkelbach(sequencing.profit_cost, max_iterations=2)
+    assert failure.value.status == "not converged"
 
 
 def test_infeasible_demand_names_the_groups(mimo, mimo_transitions):

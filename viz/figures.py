@@ -199,3 +199,23 @@ def plot_sweep_profit(spec, rows: list[dict], path: str | Path) -> None:
     axis.legend()
     save_figure(figure, path)
     plt.close(figure)
+
+
+def plot_cycle_time_profit(curve: dict, path: str | Path, *, paper_cycle_time: float | None = None) -> None:
+    """Profit per hour against the cycle time: the fixed-T_c curve, the free optimum and the paper's T_c marked
+    (`curve` as :func:`studies.cycle_study.cycle_time_curve` returns it)."""
+    plt = _pyplot()
+    figure, axis = plt.subplots(figsize=(7, 4))
+    points = [(T, p) for T, p in zip(curve["cycle_times"], curve["profit"]) if p is not None]
+    axis.plot(*zip(*points), "-o", markersize=3, label="fixed cycle time")
+    free = curve["free"]
+    axis.plot([free["cycle_time"]], [free["profit"]], "r*", markersize=14,
+              label=f"free optimum (Dinkelbach, {len(free['dinkelbach'])} iterations): {free['cycle_time']:.3g} h")
+    if paper_cycle_time is not None:
+        axis.axvline(paper_cycle_time, color="0.5", linestyle="--", label=f"the paper's {paper_cycle_time:g} h")
+    axis.set_xlabel("cycle time T_c (h)")
+    axis.set_ylabel("profit ($/h)")
+    axis.set_title("MIMO: profit per hour against the cycle time (sequencing MILP, the model's transitions)")
+    axis.legend()
+    save_figure(figure, path)
+    plt.close(figure)

@@ -69,6 +69,38 @@ class _SlotVariables:
     selection: list = None  # per step: (lam, xi) for "hull", list of interval binaries for "bigm"
 
 
+@dataclass
+class _SquarePWL:
+    """v^2 ~ start^2 + slopes @ delta for v = start + width sum(delta) = cols @ vals, delta in [0, 1]
+    (incremental form; `order` binaries fill the segments in order, needed where v^2 is rewarded)."""
+
+    cols: np.ndarray
+    vals: np.ndarray
+    start: float
+    width: float
+    delta: np.ndarray
+    slopes: np.ndarray
+    order: np.ndarray
+
+    @classmethod
+    def build(cls, lm: LinearModel, cols, vals, lo: float, hi: float, segments: int, *, ordered: bool = True):
+        width = (hi - lo) / segments
+        delta = lm.variables(segments, 0.0, 1.0)
+        order = lm.binaries(segments - 1) if ordered else np.empty(0, int)
+        for j in range(len(order)):
+            lm.row([delta[j + 1], order[j]], [1.0, -1.0], -INF, 0.0, "inventory")
+            lm.row([order[j], delta[j]], [1.0, -1.0], -INF, 0.0, "inventory")
+        cols, vals = np.asarray(cols), np.asarray(vals, float)
+        lm.row(np.append(cols, delta), np.append(vals, -width * np.ones(segments)), lo, lo, "inventory")
+        points = lo + width * np.arange(segments + 1)
+        return cls(cols=cols, vals=vals, start=lo, width=width, delta=delta, slopes=np.diff(points ** 2), order=order)
+
+    def fill(self, values: np.ndarray) -> None:
+        filled = np.clip((values[self.cols] @ self.vals - self.start) / self.width - np.arange(len(self.delta)), 0, 1)
+        values[self.delta] = filled
+        values[self.order] = (filled[1:] > 0).astype(float)
+
+
 class SchedulingLevel:
     """The scheduling level of problem (43) on a :class:`LinearModel`, and its HiGHS solve.
 
@@ -103,8 +135,8 @@ class SchedulingLevel:
         self.y = lm.binaries((P, S))
         self.Th = lm.variables((P, S), 0.0, problem.max_cycle_time)
         self.inventory = None
-        """Per product with an inventory cost: the PWL of Theta_p^2 (delta, slopes, order), from
-        :meth:`inventory_rows`."""
+        """Per product with an inventory cost its square's :class:`_SquarePWL` (free T_c: also ``"cycle"``,
+        T_c^2, and ``"one"``, a column fixed at 1 for the constant), from :meth:`inventory_rows`."""
         self._csc = None
 
     # ------------------------------------------------------------------ rows and objective terms
@@ -159,23 +191,31 @@ class SchedulingLevel:
         return z
 
     def inventory_rows(self) -> None:
-        """sq_p <= PWL of Theta_p^2 on [0, T_c] (incremental form) for products with an inventory cost."""
+        """The inventory term's squares as PWLs, for products with an inventory cost.
+
+        Fixed T_c: Theta_p^2 on [0, T_c].  Free T_c: the cycle's inventory c_p G_p (Theta_p T_c - Theta_p^2) / 2
+        holds the product Theta_p T_c; written as c_p G_p (T_c^2 - (2 Theta_p - T_c)^2) / 8 (the difference of
+        squares), it needs T_c^2 on [0, T_max] (convex in a cost: no binaries) and (2 Theta_p - T_c)^2 on
+        [-T_max, T_max] (ordered segments, twice as many), so that Dinkelbach's iterations stay MILPs.
+        """
         lm, p, S = self.lm, self.problem, self.n_slots
         if self.pair is not None or not any(prod.inventory_cost > 0 for prod in p.products):
             return
         n = self.settings.inventory_segments
-        width = p.cycle_time / n
         self.inventory = {}
-        for prod in range(len(p.products)):
-            if p.products[prod].inventory_cost <= 0:
-                continue
-            delta = lm.variables(n, 0.0, 1.0)
-            order = lm.binaries(n - 1)
-            for j in range(n - 1):
-                lm.row([delta[j + 1], order[j]], [1.0, -1.0], -INF, 0.0, "inventory")
-                lm.row([order[j], delta[j]], [1.0, -1.0], -INF, 0.0, "inventory")
-            lm.row(np.append(self.Th[prod], delta), np.append(np.ones(S), -width * np.ones(n)), 0.0, 0.0, "inventory")
-            self.inventory[prod] = (delta, width**2 * (2 * np.arange(n) + 1), order)
+        if p.cycle_time is not None:
+            for prod in self._stocked():
+                self.inventory[prod] = _SquarePWL.build(lm, self.Th[prod], np.ones(S), 0.0, p.cycle_time, n)
+            return
+        T_max = p.max_cycle_time
+        self.inventory["cycle"] = _SquarePWL.build(lm, [self.T], [1.0], 0.0, T_max, 4 * n, ordered=False)
+        self.inventory["one"] = lm.variables((), 1.0, 1.0)
+        for prod in self._stocked():
+            self.inventory[prod] = _SquarePWL.build(lm, np.append(self.Th[prod], self.T),
+                                                    np.append(np.full(S, 2.0), -1.0), -T_max, T_max, 2 * n)
+
+    def _stocked(self) -> list[int]:
+        return [prod for prod, q in enumerate(self.problem.products) if q.inventory_cost > 0]
 
     def production_objective(self, cost: np.ndarray) -> None:
         """Revenue minus the steady input cost of every hour of production (eqs. 40-41)."""
@@ -185,13 +225,27 @@ class SchedulingLevel:
             cost[self.Th[prod_index]] += prod.price * prod.production_rate - prices @ prod.u_ss
 
     def inventory_objective(self, cost: np.ndarray) -> None:
-        """- sum_p c_p G_p (Theta_p T_c - Theta_p^2) / 2 per cycle, Theta_p^2 through its PWL."""
+        """- sum_p c_p G_p (Theta_p T_c - Theta_p^2) / 2 per cycle through the PWLs of :meth:`inventory_rows`."""
         p = self.problem
-        for prod_index, (delta, slopes, _order) in (self.inventory or {}).items():
-            prod = p.products[prod_index]
-            factor = prod.inventory_cost * prod.production_rate / 2
-            cost[self.Th[prod_index]] -= factor * p.cycle_time
-            cost[delta] += factor * slopes
+        if not self.inventory:
+            return
+        for prod in self._stocked():
+            q, square = p.products[prod], self.inventory[prod]
+            factor = q.inventory_cost * q.production_rate / 2
+            if p.cycle_time is not None:
+                cost[self.Th[prod]] -= factor * p.cycle_time
+                cost[square.delta] += factor * square.slopes
+            else:
+                cycle = self.inventory["cycle"]
+                cost[cycle.delta] -= factor / 4 * cycle.slopes
+                cost[square.delta] += factor / 4 * square.slopes
+                cost[self.inventory["one"]] += factor / 4 * square.start ** 2
+
+    def inventory_start(self, values: np.ndarray) -> None:
+        """The PWL columns of `values` (a complete solution's) from its T_c and Theta (exact filling)."""
+        for square in (self.inventory or {}).values():
+            if isinstance(square, _SquarePWL):
+                square.fill(values)
 
     # ------------------------------------------------------------------ solving
 
@@ -308,13 +362,19 @@ class SchedulingLevel:
         """Dinkelbach's iterations for the largest profit per hour N / T_c with T_c free (N: `profit_cost`).
 
         Each iteration solves max N - lambda T_c (a MILP) and sets lambda to the N / T_c it found,
-        until N - lambda T_c <= `tolerance` max(1, |N|): lambda is then the optimal ratio.
+        until N - lambda T_c <= `tolerance` max(1, |N|): lambda is then the optimal ratio (to the
+        MILP's gap).  The ratios increase strictly until then.
 
         Returns
         -------
         (result, ratio, iterations)
             The last solve (``optimize``'s dict), the lambda it was solved with, and per iteration
             lambda, T_c, N / T_c, status and time.
+
+        Raises
+        ------
+        SolverFailure
+            Not converged in `max_iterations` (status ``"not converged"``), or a MILP without a solution.
         """
         ratio, iterations = 0.0, []
         for _ in range(max_iterations):
@@ -326,9 +386,10 @@ class SchedulingLevel:
             iterations.append({"lambda": ratio, "cycle_time": T, "profit_rate": numerator / T,
                                "status": result["status"], "time": result["time"]})
             if numerator - ratio * T <= tolerance * max(1.0, abs(numerator)):
-                break
+                return result, ratio, iterations
             ratio = numerator / T
-        return result, ratio, iterations
+        raise SolverFailure(f"Dinkelbach: not converged in {max_iterations} iterations (profit per hour "
+                            f"{ratio:.6g}, still rising)", "not converged")
 
     def checked(self, result: dict) -> dict:
         """`result` when it holds a solution; else SolverFailure with HiGHS's status (and, infeasible,
@@ -760,12 +821,7 @@ class IntegratedMILP:
                 values[self._cuts] = 0.0
                 for s, prod in enumerate(products):
                     values[self._cuts[products[s - 1], prod, s]] = 1.0
-            if self.level.inventory:
-                width = self.problem.cycle_time / self.settings.inventory_segments
-                for prod, (delta, _slopes, order) in self.level.inventory.items():
-                    filled = np.clip(production[prod].sum() / width - np.arange(len(delta)), 0.0, 1.0)
-                    values[delta] = filled
-                    values[order] = (filled[1:] > 0).astype(float)
+            self.level.inventory_start(values)
         return values
 
     def _on_this_grid(self, x, u, end, grid_times, target):

@@ -264,9 +264,6 @@ class SchedulingProblem:
             lo, hi = self.cycle_time_bounds
             if not 0 < lo < hi:
                 raise SolverInputError(f"cycle_time_bounds: expected 0 < min < max, got {self.cycle_time_bounds}")
-            if any(p.inventory_cost > 0 for p in self.products):
-                raise SolverInputError("cycle_time: a free cycle time with inventory costs is not supported "
-                                       "(the inventory term is not a linear ratio in T_c); fix the cycle time")
         elif not self.cycle_time > 0:
             raise SolverInputError(f"cycle_time: expected a positive time, got {self.cycle_time}")
         if self.production_step is not None and not (math.isfinite(self.production_step) and self.production_step > 0):
