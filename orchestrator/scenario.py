@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 from plant_models import PlantSpec, SpecError, builtin_plants, builtin_spec, load_spec
@@ -31,6 +31,10 @@ SCENARIOS_DIR = next((folder for folder in (_PACKAGE_DIR.parent / "scenarios", _
 MAX_HORIZON = 200
 MAX_TRANSITION_STEPS = 400
 MAX_SLOTS = 50
+#: ``[control] bias_gain`` when the model is identified from data and the scenario sets none.  Data determine
+#: a model's dynamics only in the directions they excite; fed back at full gain, the last prediction error
+#: then drives the loop away from a product (docs/pwa.md, "From trajectory data").
+DATA_BIAS_GAIN = 0.2
 DEFAULT_MAX_PIECES = 1000
 #: Cells per state of the default partition (states only: inputs usually enter nearly affinely).
 DEFAULT_CELLS_PER_STATE = 4
@@ -272,6 +276,8 @@ def scenario_from_data(data: dict, path: Path) -> Scenario:
     simulation = SimulationSettings(initial_product=initial)
     simulation_table.finish()
     identification = _identification(root.table("identification"), plant, path)
+    if identification.data is not None and "bias_gain" not in control_table.data:
+        control = replace(control, mpc=replace(control.mpc, bias_gain=DATA_BIAS_GAIN))
     campaign = tuple(_campaign_step(t, plant) for t in root.tables("campaign"))
     disturbances = tuple(_disturbance(t, plant) for t in root.tables("disturbances"))
     scheduling = _scheduling(root.table("scheduling"), plant) if "scheduling" in root.data else None

@@ -93,3 +93,16 @@ def test_the_default_design_follows_the_plants_time_scales():
     changes = np.flatnonzero(np.any(np.diff(run.u, axis=0) != 0, axis=1))
     assert (changes[0] + 1) * fast / 5 == pytest.approx(2 * fast, abs=fast / 5) or \
         (changes[0] + 1) * fast / 5 == pytest.approx(3 * slow, abs=fast / 5)  # the first level holds one of the two
+
+
+def test_a_data_model_gets_the_filtered_bias_estimate_unless_the_scenario_sets_one(tmp_path):
+    """`[identification] data` without `[control] bias_gain`: DATA_BIAS_GAIN; a given bias_gain is kept; probes: 1."""
+    from orchestrator import load_scenario
+    from orchestrator.scenario import DATA_BIAS_GAIN
+
+    (tmp_path / "runs.csv").write_text("run,time_h,C_R,Q\n")
+    assert load_scenario(_scenario(tmp_path, 'data = "runs.csv"')).control.mpc.bias_gain == DATA_BIAS_GAIN < 1.0
+    given = _scenario(tmp_path, 'data = "runs.csv"')
+    given.write_text(given.read_text().replace("[control]\n", "[control]\nbias_gain = 0.7\n", 1))
+    assert load_scenario(given).control.mpc.bias_gain == 0.7
+    assert load_scenario("siso_paper").control.mpc.bias_gain == 1.0

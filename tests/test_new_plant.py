@@ -55,12 +55,12 @@ def _cli(*args, cwd):
     return result.stdout
 
 
-def _track_and_run(folder, cache, campaign):
+def _track_and_run(folder, cache, campaign, scenario="scenario.toml"):
     """`track` reaches every campaign slot's band; `run` one cycle; what the plant made, read from the recording."""
-    track = json.loads(_cli("track", "scenario.toml", "--cache-dir", cache, "--save", "track.rrd", "--json",
+    track = json.loads(_cli("track", scenario, "--cache-dir", cache, "--save", "track.rrd", "--json",
                             "track.json", cwd=folder) and (folder / "track.json").read_text())
     assert [(s["product"], s["reached"]) for s in track["slots"]] == [(name, True) for name in campaign]
-    _cli("run", "scenario.toml", "--cache-dir", cache, "--save", "run.rrd", "--json", "run.json", cwd=folder)
+    _cli("run", scenario, "--cache-dir", cache, "--save", "run.rrd", "--json", "run.json", cwd=folder)
     return realized_from_recording(read_recording(folder / "run.rrd"))
 
 
@@ -124,11 +124,12 @@ max_transition_time = 0.6
     f'\n[[campaign]]\nproduct = "{name}"\nhours = 1.0\n' for name in ("A", "C", "B"))
 
 
-def test_a_four_state_two_input_plant_with_no_cells_from_the_fmu_to_a_closed_loop(tmp_path):
+@pytest.fixture(scope="module")
+def vdv_folder(tmp_path_factory):
     """The issue's plant of ordinary size: a jacketed Van de Vusse CSTR (4 states, F multiplying every state,
-    Arrhenius rates), FMI 2.0 Co-Simulation by pythonfmu, states started from parameters, time in hours; the
-    scenario names no cells, so identification probes the plant's structure and refines by itself."""
-    folder = tmp_path
+    Arrhenius rates), FMI 2.0 Co-Simulation by pythonfmu, states started from parameters, time in hours,
+    walked through new-plant and steady-states as the README says; the scenario names no cells."""
+    folder = tmp_path_factory.mktemp("vdv")
     subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(DATA / "vdv_cstr_fmi2.py"), "-d",
                     str(folder)], check=True, capture_output=True, timeout=300)
     _cli("new-plant", "VdvCstr2.fmu", "--inputs", "F,Q_dot", "--disturbance", "d_C_b=C_b", "--name", "vdv_cstr",
@@ -148,13 +149,10 @@ def test_a_four_state_two_input_plant_with_no_cells_from_the_fmu_to_a_closed_loo
         at_rest = fsolve(lambda x, u=u: vdv_rhs([[*x, *u]])[0], product.x, xtol=1e-13)  # the equations written out
         np.testing.assert_allclose(product.x, at_rest, rtol=1e-5)
     (folder / "scenario.toml").write_text(VDV_SCENARIO)
-    cache = folder / "pwa"
-    report = json.loads(_cli("identify", "scenario.toml", "--cache-dir", cache, "--json", "fit.json", cwd=folder)
-                        and (folder / "fit.json").read_text())["report"]
-    assert report["method"] == "adaptive" and report["partitioned"] == ["C_a", "C_b", "T_R", "F"]
-    assert report["stopped"].startswith("targets reached") and all(row["within"] for row in report["steady_states"])
-    _cli("schedule", "scenario.toml", "--cache-dir", cache, cwd=folder)
-    realized = _track_and_run(folder, cache, ["A", "C", "B"])
+    return folder
+
+
+def _realized_on_spec(realized, folder):
     products = realized.cycles[0].products
     assert set(products) == {"A", "B", "C"}
     for name, made in products.items():
@@ -162,3 +160,40 @@ def test_a_four_state_two_input_plant_with_no_cells_from_the_fmu_to_a_closed_loo
         assert made.hours_in_band >= 0.99 * made.hours_producing, (name, made)
     planned = json.loads((folder / "run.json").read_text())["nominal"]["economics"]["profit"]
     assert realized.cycles[0].profit == pytest.approx(planned, rel=0.01)  # realized within 1 % of the plan
+
+
+def test_a_four_state_two_input_plant_with_no_cells_from_the_fmu_to_a_closed_loop(vdv_folder):
+    """Identification probes the plant's structure and refines by itself; the plan is followed on the plant."""
+    folder = vdv_folder
+    cache = folder / "pwa"
+    report = json.loads(_cli("identify", "scenario.toml", "--cache-dir", cache, "--json", "fit.json", cwd=folder)
+                        and (folder / "fit.json").read_text())["report"]
+    assert report["method"] == "adaptive" and report["partitioned"] == ["C_a", "C_b", "T_R", "F"]
+    assert report["stopped"].startswith("targets reached") and all(row["within"] for row in report["steady_states"])
+    _cli("schedule", "scenario.toml", "--cache-dir", cache, cwd=folder)
+    _realized_on_spec(_track_and_run(folder, cache, ["A", "C", "B"]), folder)
+
+
+def test_the_four_state_plant_from_step_test_data_to_a_delivered_cycle(vdv_folder):
+    """`experiment` records the default step tests on the FMU; identified from them alone, the model predicts the
+    held-out run about as well as the probe model does (within twice its worst state, under one margin), and the
+    plan on it is followed on the plant: every demand on spec, judged from the recording."""
+    from orchestrator.experiment import read_runs
+    from orchestrator.pipeline import Pipeline
+    from solvers.pwa.data import prediction_error
+
+    folder = vdv_folder
+    _cli("experiment", "scenario.toml", "--out", "runs.csv", cwd=folder)
+    (folder / "scenario_data.toml").write_text(
+        VDV_SCENARIO.replace("[scheduling]", '[identification]\ndata = "runs.csv"\n\n[scheduling]', 1))
+    cache = folder / "pwa_data"
+    report = json.loads(_cli("identify", "scenario_data.toml", "--cache-dir", cache, "--json", "fit_data.json",
+                             cwd=folder) and (folder / "fit_data.json").read_text())["report"]
+    assert report["source"] == "data"
+    data_margins = report["prediction"]["rms_margins"]
+    probes = Pipeline(folder / "scenario.toml", cache_dir=folder / "pwa")
+    held_out = read_runs(folder / "runs.csv", probes.scenario.plant.state_names, probes.scenario.plant.input_names)[-1]
+    probe_margins = prediction_error(probes.model, [held_out], probes.problem.quality_margin)["rms_margins"]
+    assert max(data_margins) < 1.0 and max(data_margins) <= 2 * max(probe_margins), (data_margins, probe_margins)
+    _cli("schedule", "scenario_data.toml", "--cache-dir", cache, cwd=folder)
+    _realized_on_spec(_track_and_run(folder, cache, ["A", "C", "B"], scenario="scenario_data.toml"), folder)
