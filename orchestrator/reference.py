@@ -40,6 +40,14 @@ class PlanReference:
         starts = np.flatnonzero(np.r_[True, refs.slot[1:] != refs.slot[:-1]])
         following = np.r_[starts[1:], self.length]
         self._slot_end = following[np.searchsorted(starts, np.arange(self.length), side="right") - 1]
+        # per product, the plan's production steps after step j (a suffix count)
+        producing_of = np.zeros((len(product_names), self.length + 1))
+        producing_of[self.product_index[self.producing], np.flatnonzero(self.producing)] = 1.0
+        self._production_after = np.cumsum(producing_of[:, ::-1], axis=1)[:, ::-1][:, 1:]
+
+    def production_after(self, j: int) -> np.ndarray:
+        """Per product, the steps the plan calls production after plan step `j` (to the plan's end)."""
+        return self._production_after[:, min(j, self.length - 1)]
 
     def at(self, step: int, horizon: int) -> tuple[int, np.ndarray]:
         """Plan step j of run step `step` and the state reference over the next `horizon` steps.

@@ -130,12 +130,20 @@ def realized_lines(realized: Realized, plan_profit: float | None = None) -> list
         if plan_profit:
             against = f" (plan {plan_profit:.2f}, {(cycle.profit - plan_profit) / abs(plan_profit):+.2%})"
         lines.append(f"  realized, cycle {c + 1} ({cycle.hours:g} h): profit {cycle.profit:.2f} $/h{against}, "
-                     f"revenue {cycle.revenue:.2f} $/h")
+                     f"revenue {cycle.revenue:.2f} $/h, shortfall {cycle.shortfall:.2f} $/h")
         for name, p in cycle.products.items():
             lines.append(f"    {name}: on spec {p.on_spec:.6g} of demand {p.demand:.6g} ({p.delivered:.2%}), "
-                         f"off spec {p.off_spec:.4g}, undelivered {p.undelivered:.4g}, "
+                         f"off spec {p.off_spec:.4g}, undelivered {p.undelivered:.4g} ({p.shortfall_cost:.6g} $), "
                          f"in band {p.hours_in_band:.3f} h, {p.hours_producing:.3f} h planned production")
+        lines += [f"  short in cycle {c + 1}: {name} {p.undelivered:.4g} of its demand {p.demand:.6g} "
+                  f"({1 - p.delivered:.2%}, {p.shortfall_cost:.6g} $): in its band {p.hours_in_band:.3f} h, the plan "
+                  f"called {p.hours_producing:.3f} h production" for name, p in cycle.products.items()
+                  if p.undelivered > SHORT_SHARE * p.demand]
     return lines
+
+
+#: A product delivered below (1 - SHORT_SHARE) of its demand gets its own line in the run's summary.
+SHORT_SHARE = 0.005
 
 
 RUN_COLUMNS = ("x", "u", "x_ref", "u_ref", "on_spec", "planned", "piece", "solve_time", "fallback", "qp_fallbacks",
@@ -159,6 +167,20 @@ def _run_log(n_steps, nx, nu, P, recorder, h, targets, margin) -> StepLog:
     widths = {"x": nx, "u": nu, "x_ref": nx, "u_ref": nu, "on_spec": P, "planned": P}
     log = StepLog(n_steps, widths, RUN_COLUMNS[len(widths):], recorder, emit)
     return log
+
+
+def delivery_shortfall(made, planned_ahead, demand, tolerance: float):
+    """The product whose projected on-spec amount falls furthest short of its demand, beyond `tolerance`.
+
+    The projection of product p is what was made on spec so far in the cycle plus what the plan
+    still calls production of p (G_p h per step): a band entered later than planned has cost
+    the steps lost.  Returns (p, projected, demand) for the worst share short, or None when every
+    product's shortfall is at most `tolerance` times its demand.
+    """
+    projected = np.asarray(made) + np.asarray(planned_ahead)
+    short = (demand - projected) / np.maximum(demand, 1e-12)
+    p = int(np.argmax(short))
+    return (p, float(projected[p]), float(demand[p])) if short[p] > tolerance else None
 
 
 def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller, nominal: Schedule,
@@ -205,8 +227,9 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
         nonlocal plan, problem
         demand = {n: economics[n].demand_rate * T for n in names}
         remaining = {n: max(0.0, demand[n] - amounts[0, i]) for i, n in enumerate(names)}
-        # a product whose demand is met to 1 % is done (in-band accounting misses the band's edges)
-        remaining = {n: a for n, a in remaining.items() if a > 0.01 * demand[n] + 1e-9}
+        # a product whose demand is met to 1 % (the delivery trigger: to its tolerance) is done (in-band
+        # accounting misses the band's edges)
+        remaining = {n: a for n, a in remaining.items() if a > done_share * demand[n] + 1e-9}
         begun = time.perf_counter()
         if check is not None:
             check.follow(plant)
@@ -231,9 +254,15 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
         if recorder is not None:
             recorder.log_schedule(schedule_markdown(new, f"re-plan at {t:.3f} h ({cause})"), time_h=t)
 
+    policy = scenario.scheduling.replan if scenario.scheduling is not None else "threshold"
+    on_deviation, on_delivery = policy in ("threshold", "both"), policy in ("delivery", "both")
+    tolerance = scenario.scheduling.delivery_tolerance if scenario.scheduling is not None else 0.0
+    rates = np.array([economics[n].production_rate for n in names])
+    done_share = tolerance if on_delivery else 0.01
     plan = PlanReference(nominal, 0, h, names)
     k = 0
     armed = True  # a deviation triggers one re-plan; the trigger re-arms once it is back below the threshold
+    delivery_armed = True  # likewise a projected shortfall, re-armed once every projection meets its demand
     try:
         for cycle in range(cycles):
             amounts[:] = 0.0
@@ -279,12 +308,24 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                 result.max_deviation = max(result.max_deviation, deviation)
                 k += 1
                 log.advance(k)
-                if deviation > threshold and armed:
+                replanned = on_deviation and deviation > threshold and armed
+                if replanned:
                     armed = False
                     event(k * h, "WARN", f"deviation {deviation:.3g} exceeds the threshold {threshold:g}")
                     replace_plan(k, f"deviation {deviation:.3g} > threshold {threshold:g}", k * h, cycle_end)
                 elif deviation <= threshold:
                     armed = True
+                if on_delivery and not replanned:  # a re-plan this step is judged on the next
+                    shortfall = delivery_shortfall(amounts[0], rates * h * plan.production_after(j),
+                                                   np.array([economics[n].demand_rate * T for n in names]), tolerance)
+                    if shortfall is None:
+                        delivery_armed = True
+                    elif delivery_armed:
+                        delivery_armed = False
+                        p, projected, due = shortfall
+                        cause = f"delivery: {names[p]} projected {projected:.4g} of its demand {due:.4g} on spec"
+                        event(k * h, "WARN", cause)
+                        replace_plan(k, cause, k * h, cycle_end)
                 if progress is not None and k % 500 == 0:
                     progress(k, cycles * steps_per_cycle)
             result.made.append({n: float(a) for n, a in zip(names, amounts[0]) if a > 0})

@@ -35,6 +35,8 @@ MAX_SLOTS = 50
 #: a model's dynamics only in the directions they excite; fed back at full gain, the last prediction error
 #: then drives the loop away from a product (docs/pwa.md, "From trajectory data").
 DATA_BIAS_GAIN = 0.2
+#: ``[scheduling] replan``: what re-plans inside `run` (:class:`SchedulingConfig`).
+REPLAN_POLICIES = ("threshold", "delivery", "both", "none")
 DEFAULT_MAX_PIECES = 1000
 #: Cells per state of the default partition (states only: inputs usually enter nearly affinely).
 DEFAULT_CELLS_PER_STATE = 4
@@ -132,6 +134,12 @@ class SchedulingConfig:
     then the cycle replayed until its transitions keep their times (docs/scheduling.md)."""
     check_dwell: float = 0.5
     """Hours the plant must stay in the band for a checked transition to count as ended."""
+    replan: str = "both"
+    """What re-plans inside `run`: ``"threshold"`` (the paper's: the deviation from the reference
+    exceeds ``[control] threshold``), ``"delivery"`` (a product's projected on-spec amount falls short
+    of its demand by more than `delivery_tolerance`), ``"both"`` or ``"none"``."""
+    delivery_tolerance: float = 0.002
+    """The shortfall, as a share of the product's demand, that makes the delivery trigger re-plan."""
     check_rounds: int = 5
     """Most sequencing rounds of the plant check (each re-solves the sequencing MILP once)."""
 
@@ -346,9 +354,20 @@ def _scheduling(table: TomlTable, plant: PlantSpec) -> SchedulingConfig:
         max_transition_time=table.number("max_transition_time", 1.0, positive=True),
         milp=milp, minlp=_minlp(table.table("minlp"), milp),
         plant_check=table.boolean("plant_check", True), check_dwell=table.number("check_dwell", 0.5, positive=True),
-        check_rounds=table.integer("check_rounds", 5, minimum=1))
+        check_rounds=table.integer("check_rounds", 5, minimum=1), replan=_choice(table, "replan", "both", REPLAN_POLICIES),
+        delivery_tolerance=table.number("delivery_tolerance", 0.002, positive=True))
+    if config.delivery_tolerance >= 1:
+        raise SpecError(f"{table.where}.delivery_tolerance: expected a share of the demand below 1, got "
+                        f"{config.delivery_tolerance:g}")
     table.finish()
     return config
+
+
+def _choice(table: TomlTable, key: str, default: str, choices: tuple[str, ...]) -> str:
+    value = table.string(key, default)
+    if value not in choices:
+        raise SpecError(f"{table.where}.{key}: expected one of {', '.join(repr(c) for c in choices)}, got {value!r}")
+    return value
 
 
 def _minlp(table: TomlTable, milp: MILPSettings) -> MINLPSettings:
@@ -370,7 +389,8 @@ def _economics(table: TomlTable, plant: PlantSpec, *, required: bool):
             production_rate=item.number("production_rate", required=True, positive=True),
             demand_rate=item.number("demand_rate", required=True, nonnegative=True),
             price=item.number("price", required=True, nonnegative=True),
-            inventory_cost=item.number("inventory_cost", 0.0, nonnegative=True))
+            inventory_cost=item.number("inventory_cost", 0.0, nonnegative=True),
+            shortfall_price=item.number("shortfall_price", nonnegative=True))
         item.finish()
     missing = [n for n in names if n not in products]
     if required and missing:

@@ -45,9 +45,10 @@ def threshold_study(out: Path, quick: bool, workers: int = 2) -> dict:
 
     sizes = (-0.09, 0.09) if quick else (-0.09, -0.06, -0.03, -0.01, 0.01, 0.03, 0.06, 0.09)
     times = (1.2,) if quick else (0.7, 1.2, 2.6)
-    modes = tuple((size, threshold) for size in sizes for threshold in (1e9, 0.8 * abs(size)))
+    modes = tuple((size, threshold, policy) for size in sizes
+                  for threshold, policy in ((1e9, "none"), (0.8 * abs(size), "threshold")))
     spec = SweepSpec(name="threshold", base="siso_paper",
-                     grid=(Axis(("disturbances[0].size", "control.threshold"), modes),
+                     grid=(Axis(("disturbances[0].size", "control.threshold", "scheduling.replan"), modes),
                            Axis(("disturbances[0].time",), tuple((t,) for t in times))))
     folder = out / "threshold_sweep"
     shutil.rmtree(folder, ignore_errors=True)  # a report is computed anew

@@ -72,6 +72,12 @@ def test_schedule_siso_paper_meets_the_demands(tmp_path):
     (lambda s: s.replace('first_product = "C"', 'first_product = "Q"'), "first_product: 'Q' is not a product"),
     (lambda s: s.replace("[economics.inputs.F_c]", "[economics.inputs.F_x]"), "economics.inputs.F_x: not an input"),
     (lambda s: s.replace("cycle_time = 10.0", 'cycle_time = "free"'), "cycle_time_bounds: required"),
+    (lambda s: s.replace("slots = 3", 'slots = 3\nreplan = "sometimes"'),
+     "scheduling.replan: expected one of 'threshold', 'delivery', 'both', 'none', got 'sometimes'"),
+    (lambda s: s.replace("slots = 3", "slots = 3\ndelivery_tolerance = 1.5"),
+     "scheduling.delivery_tolerance: expected a share of the demand below 1"),
+    (lambda s: s.replace("inventory_cost = 1.7", "inventory_cost = 1.7\nshortfall_price = -1"),
+     "products.A.shortfall_price: expected a number >= 0"),
 ])
 @pytest.mark.hostile
 def test_bad_scheduling_input_names_the_field(tmp_path, edit, message):

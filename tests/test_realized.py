@@ -41,7 +41,8 @@ def test_hand_counted_cycle():
     cycle = result.cycles[0]
     assert cycle.revenue == pytest.approx(3.0 * 1.5 + 7.0 * 1.2)
     assert cycle.costs == {"raw material": pytest.approx(0.5 * 10.0 * 1.0)}
-    assert cycle.profit == pytest.approx(3.0 * 1.5 + 7.0 * 1.2 - 5.0)
+    assert cycle.shortfall == pytest.approx(3.0 * 0.5) and a.shortfall_cost == pytest.approx(3.0 * 0.5)  # at A's price
+    assert cycle.profit == pytest.approx(3.0 * 1.5 + 7.0 * 1.2 - 5.0 - 3.0 * 0.5)
     assert result.worst_delivery == pytest.approx(0.75)
     slots = result.slots
     assert [s.product for s in slots] == ["A", "B"]
@@ -106,3 +107,25 @@ def test_bad_economics_document_names_the_field(edit, field):
     edit(data)
     with pytest.raises(ValueError, match=field.replace("(", r"\(").replace(")", r"\)")):
         PlanEconomics.from_dict(data)
+
+
+def test_undelivered_demand_costs_its_shortfall_price_and_older_recordings_read_at_the_price():
+    """Two products, one short by 4 units: shortfall = s_p x 4 / T_c in the profit; without shortfall_price in
+    the document (recordings before it), s_p is the price."""
+    economics = PlanEconomics(products=("A", "B"), x_ss=np.array([[0.0], [1.0]]), quality_margin=np.array([0.1]),
+                              production_rate=np.array([10.0, 10.0]), price=np.array([2.0, 3.0]),
+                              demand_rate=np.array([10.0, 5.0]), inventory_cost=np.zeros(2), input_price=np.zeros(1),
+                              input_label=("",), cycle_time=1.0, state_names=("x",), input_names=("u",),
+                              shortfall_price=np.array([7.0, 0.0]))
+    # 0.6 h in A's band (6 of its demand 10), then 0.4 h in B's (4 of 5: B short by 1, priced 0)
+    x = np.r_[np.zeros(60), np.ones(40)][:, None]
+    product = np.r_[np.zeros(60, int), np.ones(40, int)]
+    realized = realized_accounting(economics, 0.01, x, np.zeros((100, 1)), product, np.ones(100, bool))
+    cycle = realized.cycles[0]
+    assert cycle.products["A"].undelivered == pytest.approx(4.0) and cycle.products["A"].shortfall_cost == pytest.approx(28.0)
+    assert cycle.shortfall == pytest.approx(28.0)
+    assert cycle.profit == pytest.approx(cycle.revenue - 28.0)
+    document = economics.to_dict()
+    assert PlanEconomics.from_dict(document).shortfall_price.tolist() == [7.0, 0.0]
+    del document["shortfall_price"]
+    assert PlanEconomics.from_dict(document).shortfall_price.tolist() == [2.0, 3.0]

@@ -14,7 +14,7 @@ from orchestrator.identification import identify_plant
 from orchestrator.planning import milp_settings, plan_cycle, scheduling_problem
 from orchestrator.run import inner_controller, run_cycles
 from plant_models import SpecError, builtin_spec, open_plant
-from viz.inspect import read_recording, summarize
+from viz.inspect import read_recording, realized_from_recording, summarize
 from viz.recording import RunRecorder
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -39,35 +39,59 @@ def _bands_reached(recording, spec, margins) -> dict:
     return reached
 
 
-@pytest.mark.parametrize("scenario, reschedules, delivery, controller", [
-    ("siso_fig11", True, 0.995, "fast"), ("siso_fig10", False, 0.995, "fast"),
-    ("siso_fig11", True, 0.995, "explicit"),
-    ("siso_fig12", False, 0.93, "explicit")])
-def test_run_siso_disturbances(tmp_path, scenario, reschedules, delivery, controller):
-    """Figs. 10-12 under either inner controller: the same outcome (one re-plan at Fig. 11's only), read back.
-
-    Fig. 12's pulse (+0.05 mol/L at 2.6 h, below the 0.08 threshold: no re-plan) costs product A
-    6.6 % of its demand under either controller (A is the slot in production; FastMPC's run
-    delivers 93.3 %, the explicit one 93.4 %: docs/mpc.md).
-    """
+@pytest.mark.parametrize("scenario, cause, delivery, controller", [
+    ("siso_fig11", "threshold", 0.995, "fast"), ("siso_fig10", None, 0.995, "fast"),
+    ("siso_fig11", "threshold", 0.995, "explicit"),
+    ("siso_fig12", "delivery", 0.995, "explicit")])
+def test_run_siso_disturbances(tmp_path, scenario, cause, delivery, controller):
+    """Figs. 10-12 under either inner controller, read back: Fig. 11 re-plans on the deviation threshold at
+    1.2 h; Fig. 12's pulse (+0.05 mol/L at 2.6 h, below the threshold) delays A's band, and the delivery
+    trigger re-plans once A's projected on-spec amount falls short of its demand (without it A gets 93.3 %:
+    test_the_papers_trigger_alone_leaves_fig12_short_and_prices_it)."""
     save, summary = tmp_path / "run.rrd", tmp_path / "run.json"
     result = _cli("run", scenario, "--save", save, "--json", summary, "--controller", controller)
     assert result.returncode == 0, result.stderr
     recording = read_recording(save)
     found = summarize(recording)["reschedules"]
-    assert bool(found) == reschedules
-    if reschedules:
-        assert "threshold" in found[0]["text"] and 1.2 <= found[0]["time_h"] <= 1.3
+    assert len(found) == (1 if cause else 0) and all(cause in r["text"] for r in found)
+    if cause == "threshold":
+        assert 1.2 <= found[0]["time_h"] <= 1.3
+    if cause == "delivery":  # in A's planned production window, after the band was due
+        assert "A projected" in found[0]["text"] and 14.0 <= found[0]["time_h"] <= 20.0
     spec = builtin_spec("siso_cstr")
     assert all(_bands_reached(recording, spec, [0.01]).values())
     data = json.loads(summary.read_text())
-    assert data["steps"] == 5826 and len(data["reschedules"]) == (1 if reschedules else 0)
+    assert data["steps"] == 5826 and len(data["reschedules"]) == (1 if cause else 0)
     for replanned in data["reschedules"]:  # the re-plan was checked on the plant from the measured state
         assert replanned["plant_check"]["confirmed"]
     assert data["realized"]["worst_delivery"] >= delivery
+    assert realized_from_recording(recording).worst_delivery >= delivery
     assert data["controller"] == {"steps": 5826, "fallbacks": 0, "qp_fallbacks": 0}
     if controller == "explicit":
         assert data["explicit_mpc"]["fallbacks"] == 0 and data["explicit_mpc"]["law_solves_in_loop"] == 0
+
+
+def test_the_papers_trigger_alone_leaves_fig12_short_and_prices_it(tmp_path):
+    """`replan = "threshold"` (the paper's rule): no re-plan, A 93.3 % on spec; the shortfall is priced at A's
+    price (no shortfall_price set) in the realized profit, and the run names the product, the amount and the
+    hours lost in one line."""
+    scenario = tmp_path / "fig12_threshold.toml"
+    scenario.write_text('[scenario]\nname = "fig12_threshold"\nbase = "siso_fig12"\n\n[scheduling]\nreplan = "threshold"\n')
+    save, summary = tmp_path / "run.rrd", tmp_path / "run.json"
+    result = _cli("run", scenario, "--save", save, "--json", summary)
+    assert result.returncode == 0, result.stderr
+    cycle = json.loads(summary.read_text())["realized"]["cycles"][0]
+    a = cycle["products"]["A"]
+    assert 0.92 <= a["delivered"] <= 0.94 and a["undelivered"] > 20
+    price = load_scenario("siso_fig12").products["A"].price
+    assert a["shortfall_cost"] == pytest.approx(price * a["undelivered"])
+    assert cycle["shortfall"] == pytest.approx(a["shortfall_cost"] / cycle["hours"])
+    assert cycle["profit"] == pytest.approx((cycle["revenue"] - sum(cycle["costs"].values())) - cycle["inventory"]
+                                            - cycle["shortfall"])
+    short = [line for line in result.stdout.splitlines() if line.startswith("  short in cycle 1: A ")]
+    assert len(short) == 1 and f"{a['undelivered']:.4g} of its demand" in short[0]
+    read_back = realized_from_recording(read_recording(save)).cycles[0]  # inspect reads the same shortfall
+    assert read_back.shortfall == pytest.approx(cycle["shortfall"])
 
 
 def test_run_mimo_reaches_every_band_and_replans_on_a_market_event(tmp_path):
@@ -415,3 +439,20 @@ def _unused_port():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def test_the_delivery_projection_counts_what_was_made_and_what_the_plan_still_produces(mimo_setup):
+    """production_after against a brute-force count of the plan's steps; delivery_shortfall picks the product
+    furthest short as a share of its demand, and none within the tolerance."""
+    from orchestrator.reference import PlanReference
+    from orchestrator.run import delivery_shortfall
+
+    scenario, _, schedule = mimo_setup
+    names = [p.name for p in scenario.plant.products]
+    plan = PlanReference(schedule, 0, scenario.control.sample_time, names)
+    for j in (0, 7, plan.length // 2, plan.length - 1):
+        counted = [int(np.sum(plan.producing[j + 1:] & (plan.product_index[j + 1:] == p))) for p in range(len(names))]
+        assert plan.production_after(j).tolist() == counted
+    demand = np.array([100.0, 10.0, 50.0])
+    assert delivery_shortfall([20.0, 9.0, 0.0], [80.0, 0.5, 50.0], demand, 0.01) == (1, 9.5, 10.0)
+    assert delivery_shortfall([20.0, 9.95, 0.0], [80.0, 0.0, 50.0], demand, 0.01) is None

@@ -145,7 +145,9 @@ def test_inspect_recomputes_what_the_plant_made(tmp_path):
     a = realized.cycles[0].products["A"]
     assert a.on_spec == pytest.approx(3 * 0.02 * 1829.0) and a.off_spec == pytest.approx(1 * 0.02 * 1829.0)
     spent = (10.0 * 1829.0 + 3.0 * 774.0) * 6 * 0.02
-    assert realized.profit == pytest.approx((17.0 * a.on_spec - spent) / 0.12)
+    b = realized.cycles[0].products["B"]  # never made: its demand 120 x 0.12 undelivered, at B's price (the default)
+    assert b.undelivered == pytest.approx(120.0 * 0.12) and b.shortfall_cost == pytest.approx(25.0 * b.undelivered)
+    assert realized.profit == pytest.approx((17.0 * a.on_spec - spent - 25.0 * b.undelivered) / 0.12)
     result = subprocess.run([sys.executable, "-m", "orchestrator", "inspect", str(tmp_path / "plan.rrd")],
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 0 and "read from the recording" in result.stdout and "A: on spec 109.74" in result.stdout

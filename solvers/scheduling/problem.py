@@ -28,6 +28,13 @@ class ProductEconomics:
     """P_p: price per unit amount (eq. 40)."""
     inventory_cost: float = 0.0
     """c_p of the inventory cost rate c_p (G_p - W_p / T_c) Theta_p / 2 (Table 6); 0: none."""
+    shortfall_price: float | None = None
+    """What a unit of demand not delivered in the cycle costs (beyond the paper); None: the price P_p."""
+
+    @property
+    def shortfall_cost(self) -> float:
+        """The shortfall price in force: `shortfall_price`, or the price P_p when none is set."""
+        return self.price if self.shortfall_price is None else self.shortfall_price
 
 
 @dataclass(frozen=True)
@@ -240,7 +247,7 @@ class SchedulingProblem:
         if np.any(np.asarray(self.quality_margin) <= 0):
             raise SolverInputError(f"quality_margin: expected positive margins, got {list(self.quality_margin)}")
         for p in self.products:
-            for label in ("production_rate", "demand_rate", "price", "inventory_cost"):
+            for label in ("production_rate", "demand_rate", "price", "inventory_cost", "shortfall_cost"):
                 value = getattr(p, label)
                 if not math.isfinite(value) or value < 0:
                     raise SolverInputError(f"products.{p.name}.{label}: expected a number >= 0, got {value}")

@@ -13,8 +13,9 @@ what the plant did, step by step:
 - revenue = sum_p P_p W_p with W_p the on-spec amount; input costs are the applied inputs,
   sum_j c . u_j h (eqs. 41-42); inventory c_p (G_p - W_p / T_c) Theta_p / 2 with
   Theta_p = W_p / G_p (Table 6's term); profit per hour = (revenue - input costs) / T_c -
-  inventory (eq. 39);
-- undelivered demand max(0, D_p - W_p) with D_p = d_p T_c (eq. 11).
+  inventory - shortfall (eq. 39, with the shortfall priced);
+- undelivered demand max(0, D_p - W_p) with D_p = d_p T_c (eq. 11), at the product's shortfall price
+  s_p per unit (default its price P_p): shortfall = sum_p s_p max(0, D_p - W_p) / T_c.
 
 Nothing here knows about FMUs or recordings: the run and ``orchestrator inspect`` (which reads
 the recording back) hand in plain arrays.
@@ -62,6 +63,12 @@ class PlanEconomics:
     """Names of x's components."""
     input_names: tuple[str, ...] = ()
     """Names of u's components."""
+    shortfall_price: np.ndarray | None = None
+    """s_p: cost per unit of demand undelivered in a cycle, shape (P,) (None: the price)."""
+
+    def __post_init__(self):
+        if self.shortfall_price is None:
+            object.__setattr__(self, "shortfall_price", np.asarray(self.price, float).copy())
 
     @classmethod
     def from_problem(cls, problem: SchedulingProblem, cycle_time: float | None = None) -> "PlanEconomics":
@@ -74,6 +81,7 @@ class PlanEconomics:
                    production_rate=np.array([q.production_rate for q in made]), price=np.array([q.price for q in made]),
                    demand_rate=np.array([q.demand_rate for q in made]),
                    inventory_cost=np.array([q.inventory_cost for q in made]),
+                   shortfall_price=np.array([q.shortfall_cost for q in made]),
                    input_price=problem.input_price_vector, input_label=labels,
                    cycle_time=float(cycle_time if cycle_time is not None else problem.max_cycle_time),
                    state_names=tuple(problem.state_names), input_names=tuple(problem.input_names))
@@ -82,7 +90,8 @@ class PlanEconomics:
         return {"format": "plan-economics/1", "products": list(self.products), "x_ss": self.x_ss.tolist(),
                 "quality_margin": self.quality_margin.tolist(), "production_rate": self.production_rate.tolist(),
                 "price": self.price.tolist(), "demand_rate": self.demand_rate.tolist(),
-                "inventory_cost": self.inventory_cost.tolist(), "input_price": self.input_price.tolist(),
+                "inventory_cost": self.inventory_cost.tolist(), "shortfall_price": self.shortfall_price.tolist(),
+                "input_price": self.input_price.tolist(),
                 "input_label": list(self.input_label), "cycle_time": self.cycle_time,
                 "state_names": list(self.state_names), "input_names": list(self.input_names)}
 
@@ -96,6 +105,8 @@ class PlanEconomics:
             arrays = {name: np.asarray(data[name], float) for name in
                       ("x_ss", "quality_margin", "production_rate", "price", "demand_rate", "inventory_cost",
                        "input_price")}
+            if "shortfall_price" in data:  # recordings before the shortfall was priced: the price
+                arrays["shortfall_price"] = np.asarray(data["shortfall_price"], float)
             economics = cls(products=products, input_label=tuple(str(v) for v in data["input_label"]),
                             cycle_time=float(data["cycle_time"]), state_names=tuple(map(str, data["state_names"])),
                             input_names=tuple(map(str, data["input_names"])), **arrays)
@@ -104,9 +115,9 @@ class PlanEconomics:
         except (TypeError, ValueError) as error:
             raise ValueError(f"not a plan economics document ({error})") from None
         P = len(products)
-        for name in ("production_rate", "price", "demand_rate", "inventory_cost"):
-            if arrays[name].shape != (P,):
-                raise ValueError(f"{name}: expected {P} values, got shape {arrays[name].shape}")
+        for name in ("production_rate", "price", "demand_rate", "inventory_cost", "shortfall_price"):
+            if np.shape(getattr(economics, name)) != (P,):
+                raise ValueError(f"{name}: expected {P} values, got shape {np.shape(getattr(economics, name))}")
         nx, nu = len(economics.state_names), len(economics.input_names)
         if arrays["quality_margin"].shape != (nx,):
             raise ValueError(f"quality_margin: expected {nx} values (one per state), got shape {arrays['quality_margin'].shape}")
@@ -137,6 +148,8 @@ class ProductDelivery:
     """Hours in the product's band."""
     hours_producing: float
     """Hours the plan called production."""
+    shortfall_cost: float = 0.0
+    """s_p max(0, D_p - W_p): what the undelivered amount costs in the cycle."""
 
 
 @dataclass
@@ -152,14 +165,16 @@ class RealizedCycle:
     inventory: float
     """The inventory cost rate ($/h)."""
     profit: float
-    """(revenue - costs) - inventory ($/h)."""
+    """(revenue - costs) - inventory - shortfall ($/h)."""
     products: dict[str, ProductDelivery]
     """Per product."""
+    shortfall: float = 0.0
+    """sum_p s_p max(0, D_p - W_p) / T_c ($/h): the undelivered demand at its shortfall price."""
 
     @property
     def per_cycle(self) -> dict:
-        """Revenue, costs, inventory and profit of the whole cycle (:func:`~.report.cycle_totals`)."""
-        return cycle_totals(self.revenue, self.costs, self.inventory, self.profit, self.hours)
+        """Revenue, costs, inventory, shortfall and profit of the whole cycle (:func:`~.report.cycle_totals`)."""
+        return cycle_totals(self.revenue, self.costs, self.inventory, self.profit, self.hours, self.shortfall)
 
     def to_dict(self) -> dict:
         return {**dataclasses.asdict(self), "per_cycle": self.per_cycle}
@@ -284,18 +299,20 @@ def _cycle(economics: PlanEconomics, h, u, product, producing, good, T) -> Reali
             costs[label] = costs.get(label, 0.0) + float(economics.input_price[i] * use[i])
     theta = on_spec / economics.production_rate
     inventory = float(np.sum(economics.inventory_cost * (economics.production_rate - on_spec / T) * theta / 2))
-    profit = (revenue - sum(costs.values())) / T - inventory
     demand = economics.demand_rate * T
+    undelivered = np.maximum(0.0, demand - on_spec)
+    shortfall = float(economics.shortfall_price @ undelivered) / T
+    profit = (revenue - sum(costs.values())) / T - inventory - shortfall
     products = {}
     for p, name in enumerate(economics.products):
         products[name] = ProductDelivery(
             on_spec=float(on_spec[p]), off_spec=float(off_spec[p]), demand=float(demand[p]),
-            undelivered=float(max(0.0, demand[p] - on_spec[p])),
+            undelivered=float(undelivered[p]), shortfall_cost=float(economics.shortfall_price[p] * undelivered[p]),
             delivered=float(min(1.0, on_spec[p] / demand[p])) if demand[p] > 0 else 1.0,
             hours_in_band=float(np.sum(good & (product == p)) * h),
             hours_producing=float(np.sum(producing & (product == p)) * h))
     return RealizedCycle(hours=float(T), revenue=revenue / T, costs={k: v / T for k, v in costs.items()},
-                         inventory=inventory, profit=profit, products=products)
+                         inventory=inventory, profit=profit, products=products, shortfall=shortfall)
 
 
 def _segments(economics: PlanEconomics, h, product, producing, good, cycle) -> list[RealizedSegment]:

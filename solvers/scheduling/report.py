@@ -11,10 +11,11 @@ from dataclasses import dataclass, field
 __all__ = ["CycleEconomics", "SolverReport", "PairReport", "PlantCheckReport", "cycle_totals"]
 
 
-def cycle_totals(revenue: float, costs: dict, inventory: float, profit: float, cycle_time: float) -> dict:
-    """Revenue, costs, inventory and profit of one whole cycle from their rates per hour (times T_c)."""
+def cycle_totals(revenue: float, costs: dict, inventory: float, profit: float, cycle_time: float,
+                 shortfall: float = 0.0) -> dict:
+    """Revenue, costs, inventory, shortfall and profit of one whole cycle from their rates per hour (times T_c)."""
     return {"revenue": revenue * cycle_time, "costs": {k: v * cycle_time for k, v in costs.items()},
-            "inventory": inventory * cycle_time, "profit": profit * cycle_time}
+            "inventory": inventory * cycle_time, "shortfall": shortfall * cycle_time, "profit": profit * cycle_time}
 
 
 @dataclass
@@ -28,18 +29,20 @@ class CycleEconomics:
     inventory: float
     """Inventory cost rate sum_p c_p (G_p - W_p / T_c) Theta_p / 2 ($/h)."""
     profit: float
-    """(revenue - costs) - inventory ($/h, eq. 39)."""
+    """(revenue - costs) - inventory - shortfall ($/h, eq. 39 with the shortfall priced)."""
     amounts: dict[str, float]
     """W_p: amount planned per product in a cycle."""
     demands: dict[str, float]
     """D_p = d_p T_c: demand per product in a cycle."""
     cycle_time: float
     """T_c (h) the rates are per hour of."""
+    shortfall: float = 0.0
+    """sum_p s_p max(0, D_p - W_p) / T_c ($/h): the demand the plan leaves undelivered, at its shortfall price."""
 
     @property
     def per_cycle(self) -> dict:
-        """Revenue, costs, inventory and profit of one whole cycle (:func:`cycle_totals`)."""
-        return cycle_totals(self.revenue, self.costs, self.inventory, self.profit, self.cycle_time)
+        """Revenue, costs, inventory, shortfall and profit of one whole cycle (:func:`cycle_totals`)."""
+        return cycle_totals(self.revenue, self.costs, self.inventory, self.profit, self.cycle_time, self.shortfall)
 
     def without(self, product: str) -> "CycleEconomics":
         """The same economics with `product` left out of the amounts and demands (a re-plan's start)."""
