@@ -262,7 +262,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     plan = PlanReference(nominal, 0, h, names)
     k = 0
     armed = True  # a deviation triggers one re-plan; the trigger re-arms once it is back below the threshold
-    delivery_armed = True  # likewise a projected shortfall, re-armed once every projection meets its demand
+    delivery_armed, fired = True, 0.0  # likewise a projected shortfall (re-armed as below; `fired`: its share then)
     try:
         for cycle in range(cycles):
             amounts[:] = 0.0
@@ -296,7 +296,8 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                 # the step [t, t + h) belongs to the plan's slot at t; it is on spec when x(t + h) is in that band
                 p_index, producing = int(plan.product_index[j]), bool(plan.producing[j])
                 rate = economics[names[p_index]].production_rate * h
-                if np.all(np.abs(x - targets[p_index]) <= margin * (1 + 1e-9)):
+                in_band_now = bool(np.all(np.abs(x - targets[p_index]) <= margin * (1 + 1e-9)))
+                if in_band_now:
                     amounts[0, p_index] += rate
                 if producing:
                     amounts[1, p_index] += rate
@@ -318,10 +319,12 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                 if on_delivery and not replanned:  # a re-plan this step is judged on the next
                     shortfall = delivery_shortfall(amounts[0], rates * h * plan.production_after(j),
                                                    np.array([economics[n].demand_rate * T for n in names]), tolerance)
-                    if shortfall is None:
-                        delivery_armed = True
-                    elif delivery_armed:
-                        delivery_armed = False
+                    short = 0.0 if shortfall is None else 1.0 - shortfall[1] / shortfall[2]
+                    # re-armed once the plant is back in its slot's band and the shortfall is gone or has grown
+                    # since the last re-plan (the steps the plant lags a re-plan's transition are no new loss)
+                    delivery_armed = delivery_armed or (in_band_now and (short == 0.0 or short > fired + tolerance))
+                    if shortfall is not None and delivery_armed:
+                        delivery_armed, fired = False, short
                         p, projected, due = shortfall
                         cause = f"delivery: {names[p]} projected {projected:.4g} of its demand {due:.4g} on spec"
                         event(k * h, "WARN", cause)

@@ -105,19 +105,23 @@ class SweepSpec:
     """Sweep seed: every case's seed derives from it and the case's grid point and draw."""
     seed_field: str | None = None
     """A field that receives the case's seed (for instance ``disturbances[0].seed``)."""
+    paired: tuple[Axis, ...] = ()
+    """Axes run on the same draws, as the controllers are (``[[paired]]``: for instance the re-planning
+    policy, so that every policy meets the same disturbances)."""
     path: Path | None = None
 
     @property
     def fields(self) -> list[str]:
         """Every varied field, in column order."""
         return [f for axis in self.grid for f in axis.fields] + [r.field for r in self.random] + \
-            ([self.seed_field] if self.seed_field else [])
+            ([self.seed_field] if self.seed_field else []) + [f for axis in self.paired for f in axis.fields]
 
     def definition(self) -> str:
         """A hash of what the sweep computes (not where its file is)."""
         data = {"base": str(self.base_path()), "grid": [[a.fields, a.values] for a in self.grid],
                 "random": [dataclasses.astuple(r) for r in self.random], "samples": self.samples,
-                "controllers": self.controllers, "cycles": self.cycles, "seed": self.seed, "seed_field": self.seed_field}
+                "controllers": self.controllers, "cycles": self.cycles, "seed": self.seed, "seed_field": self.seed_field,
+                **({"paired": [[a.fields, a.values] for a in self.paired]} if self.paired else {})}
         return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
     def base_path(self) -> Path:
@@ -156,7 +160,8 @@ def load_sweep(path) -> SweepSpec:
                      cycles=meta.integer("cycles", 1, minimum=1), seed=meta.integer("seed", 0, minimum=0),
                      seed_field=meta.string("seed_field"), path=path.resolve(),
                      grid=tuple(_axis(t) for t in root.tables("grid")),
-                     random=tuple(_random(t) for t in root.tables("random")))
+                     random=tuple(_random(t) for t in root.tables("random")),
+                     paired=tuple(_axis(t) for t in root.tables("paired")))
     meta.finish()
     root.finish()
     if not spec.grid and not spec.random:
@@ -238,11 +243,11 @@ def assign(data: dict, name: str, value) -> None:
 
 
 def expand(spec: SweepSpec) -> list[Case]:
-    """Every case: grid points x draws x controllers (in that order).
+    """Every case: grid points x draws x paired points x controllers (in that order).
 
     A case's seed derives from the sweep seed and its grid point and draw number (not from its
     position in the list): extending a grid keeps every finished case's seed, and every
-    controller of a grid point sees the same draws.
+    controller and every paired point of a grid point sees the same draws.
     """
     points = list(itertools.product(*(axis.values for axis in spec.grid)))
     cases = []
@@ -257,10 +262,13 @@ def expand(spec: SweepSpec) -> list[Case]:
             assignments.update({r.field: float(rng.uniform(r.low, r.high)) for r in spec.random})
             if spec.seed_field:
                 assignments[spec.seed_field] = seed
-            for controller in spec.controllers:
-                key = hashlib.sha256(json.dumps({"a": assignments, "c": controller, "n": spec.cycles}, sort_keys=True,
-                                                default=str).encode()).hexdigest()[:16]
-                cases.append(Case(len(cases), key, controller, sample, seed, assignments))
+            for pair in itertools.product(*(axis.values for axis in spec.paired)):
+                paired = {**assignments, **{f: v for axis, values in zip(spec.paired, pair)
+                                            for f, v in zip(axis.fields, values)}}
+                for controller in spec.controllers:
+                    key = hashlib.sha256(json.dumps({"a": paired, "c": controller, "n": spec.cycles}, sort_keys=True,
+                                                    default=str).encode()).hexdigest()[:16]
+                    cases.append(Case(len(cases), key, controller, sample, seed, paired))
     return cases
 
 

@@ -102,6 +102,7 @@ def test_run_mimo_reaches_every_band_and_replans_on_a_market_event(tmp_path):
     assert all(_bands_reached(recording, builtin_spec("mimo_cstr"), [0.05, 2.0]).values())
     causes = [text for _, _, text in recording.events if "reschedule" in text]
     assert causes and "market event" in causes[0]
+    assert realized_from_recording(recording).worst_delivery >= 0.995  # the doubled demand met on spec
 
 
 def _independent_books(recording, scenario) -> dict:

@@ -210,3 +210,37 @@ def test_ctrl_c_keeps_every_finished_row(tmp_path):
     finished = _rows(out)
     assert 1 <= len(finished) < 8 and "interrupted (every finished row kept)" in stdout
     assert len(pq.read_table(out / "results.parquet")) == len(finished)
+
+
+def test_paired_axes_run_on_the_same_draws(tmp_path):
+    """[[paired]]: every value of a paired axis meets the draws of the others, as the controllers do; the
+    definition (what resuming matches on) changes with it, and a sweep without one keeps its definition."""
+    path = _sweep_file(tmp_path, **{"cycles = 1": "cycles = 1\nsamples = 2\n\n[[random]]\nfield = "
+                                                  "\"disturbances[0].size\"\nlow = -0.1\nhigh = 0.1\n\n[[paired]]\n"
+                                                  "field = \"scheduling.replan\"\nvalues = [\"threshold\", \"delivery\"]"})
+    spec = load_sweep(path)
+    cases = expand(spec)
+    assert len(cases) == 4 * 2 * 2 * 2 and len({c.key for c in cases}) == len(cases)
+    by_policy = {p: [(c.seed, c.assignments["disturbances[0].size"]) for c in cases
+                     if c.assignments["scheduling.replan"] == p] for p in ("threshold", "delivery")}
+    assert by_policy["threshold"] == by_policy["delivery"]
+    assert "scheduling.replan" in spec.fields
+    import dataclasses
+
+    assert dataclasses.replace(spec, paired=()).definition() != spec.definition()
+    plain = load_sweep(_sweep_file(tmp_path, name="plain.toml"))
+    assert [c.key for c in expand(plain)] == [c.key for c in expand(dataclasses.replace(plain, paired=()))]
+
+
+def test_the_policy_table_counts_delivery_profit_and_replans():
+    from studies.policy_study import policy_table
+
+    rows = [{"scheduling.replan": policy, "family": family, "worst_delivery": delivered, "realized_profit": profit,
+             "reschedules": replans, "replan_s": 0.5 * replans}
+            for policy, family, delivered, profit, replans in (
+                ("threshold", "siso", 0.93, 100.0, 0), ("threshold", "mimo", 1.0, 50.0, 1),
+                ("delivery", "siso", 1.0, 90.0, 1), ("delivery", "mimo", 0.996, 40.0, 2))]
+    table = {(t["policy"], t["family"]): t for t in policy_table(rows)}
+    assert table["threshold", "all"]["delivered_share"] == 0.5 and table["delivery", "all"]["delivered_share"] == 1.0
+    assert table["delivery", "all"]["realized_profit"] == 65.0 and table["delivery", "all"]["replans"] == 1.5
+    assert table["threshold", "siso"]["worst_delivery"] == 0.93 and ("both", "all") not in table

@@ -219,3 +219,27 @@ def plot_cycle_time_profit(curve: dict, path: str | Path, *, paper_cycle_time: f
     axis.legend()
     save_figure(figure, path)
     plt.close(figure)
+
+
+def plot_policy_pareto(table: list[dict], path: str | Path) -> None:
+    """The re-planning policies, per family of draws: mean realized profit against the share of cases that
+    delivered every demand (each family its panel; `table` as :func:`studies.policy_study.policy_table`)."""
+    plt = _pyplot()
+    families = [f for f in dict.fromkeys(t["family"] for t in table) if f != "all"]
+    figure, axes = plt.subplots(1, len(families), figsize=(4 * len(families), 3.6), squeeze=False)
+    for axis, family in zip(axes[0], families):
+        points: dict[tuple, list[str]] = {}  # policies that did the same share one label
+        for t in (t for t in table if t["family"] == family):
+            points.setdefault((round(t["delivered_share"] * 100, 6), round(t["realized_profit"], 3)), []).append(t["policy"])
+        for (share, profit), policies in points.items():
+            axis.plot(share, profit, "o", markersize=8)
+            axis.annotate(" = ".join(policies), (share, profit), textcoords="offset points", xytext=(5, 5))
+        axis.ticklabel_format(useOffset=False, axis="y")
+        axis.margins(0.25)
+        axis.set_title(family)
+        axis.set_xlabel("cases with every demand >= 99.5 % (%)")
+    axes[0][0].set_ylabel("mean realized profit, shortfall priced ($/h)")
+    figure.suptitle("Re-planning policies: delivery against profit (one cycle on the FMU per case)")
+    figure.tight_layout()
+    save_figure(figure, path)
+    plt.close(figure)

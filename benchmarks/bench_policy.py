@@ -1,0 +1,26 @@
+"""The re-planning policy study at scale (:mod:`studies.policy_study`): 63 draws in each of its four families
+under the four policies, 1,008 one-cycle cases on the FMU on 2 local workers (target: 20 minutes).
+
+Reported: the wall time (and per case), the per-policy table, and the same table per family; the rows stay
+in ``results/policy_study/`` (resumable: a second run reuses the finished cases, so delete the folder to
+time it again).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from studies.policy_study import policy_study
+
+DRAWS = 63
+OUT = Path("results") / "policy_study"
+
+
+def run() -> dict:
+    started = time.perf_counter()
+    study = policy_study(OUT, {family: DRAWS for family in ("siso", "mimo_c_b", "mimo_t_l", "mimo_market")})
+    wall = time.perf_counter() - started
+    return {"cases": len(study["rows"]), "wall_s": wall, "sweeps_wall_s": study["wall_s"],
+            "per_case_s": wall / len(study["rows"]), "target_s": 1200.0, "table": study["table"],
+            "figure": study["figure"]}
