@@ -7,6 +7,7 @@ status 2 (no traceback).
 from __future__ import annotations
 
 import argparse
+from contextlib import nullcontext
 import json
 import re
 import sys
@@ -20,6 +21,7 @@ from solvers.errors import SolverFailure, SolverInputError
 from viz.inspect import RecordingError
 
 from .errors import UserError, one_line
+from .live import DEFAULT_LINGER, DEFAULT_SPEED, LiveSession, is_loopback
 from .scenario import DEFAULT_SCENARIO, load_scenario
 from .output import check_writable, confined, jsonable, write_atomically
 from .simulate import read_input_csv, simulate_open_loop
@@ -300,14 +302,24 @@ def _cmd_track(args: argparse.Namespace) -> int:
         if path:
             check_writable(path)
     first = spec.product(scenario.campaign[0].product)
-    pipeline = Pipeline(scenario)
-    with pipeline.open_plant(x0=first.x, u0=first.u) as plant:
-        pipeline.identify(plant)
-        controller = pipeline.controller(args.controller)
-        with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
-                         product_names=[p.name for p in spec.products]) as recorder:
-            recorder.log_schedule(_campaign_markdown(scenario))
-            result = track_campaign(scenario, plant, controller, recorder=recorder)
+    session = _live_session(args, scenario.control.sample_time)
+    with session or nullcontext():
+        pipeline = Pipeline(scenario)
+        with pipeline.open_plant(x0=first.x, u0=first.u) as plant:
+            pipeline.identify(plant)
+            controller = pipeline.controller(args.controller)
+            with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
+                             product_names=[p.name for p in spec.products], live=session and session.sink) as recorder:
+                recorder.log_schedule(_campaign_markdown(scenario))
+                result = track_campaign(scenario, plant, controller, recorder=recorder, pacer=session and session.pacer)
+        code = _track_summary(args, scenario, result, controller, save)
+        if session and not result.interrupted and not session.linger():
+            return 130
+    return code
+
+
+def _track_summary(args, scenario, result, controller, save) -> int:
+    """`track`'s text, its JSON and its exit status."""
     hours = result.hours
     print(f"{scenario.name}: tracked {len(result.time_h)} steps ({hours:g} h) with {args.controller} MPC in "
           f"{result.wall_time_s:.2f} s wall ({hours / max(result.wall_time_s, 1e-9):.0f} simulated h per s)"
@@ -375,7 +387,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     from .pipeline import Pipeline
     from .plant_check import plant_check
-    from .run import realized_lines, schedule_markdown
+    from .run import schedule_markdown
 
     scenario = load_scenario(args.scenario)
     if scenario.scheduling is None:
@@ -393,19 +405,33 @@ def _cmd_run(args: argparse.Namespace) -> int:
             check_writable(path)
     spec = scenario.plant
     progress = _progress_printer()
-    live = _live_sink(args)  # checked before any work
-    pipeline = Pipeline(scenario)
-    with pipeline.open_plant() as plant:
-        model = pipeline.identify(plant)
-        controller = pipeline.controller(args.controller)  # the explicit laws: all offline, here
-        with plant_check(scenario, model, args.controller) as check:
-            nominal = pipeline.plan(progress=progress, check=check)
-            economics = PlanEconomics.from_problem(pipeline.problem, nominal.cycle_time).to_dict()
-            with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
-                             product_names=[p.name for p in spec.products], live=live, economics=economics) as recorder:
-                recorder.log_schedule(schedule_markdown(nominal, "nominal schedule"))
-                result = pipeline.run(plant, nominal, controller=args.controller, check=check, cycles=args.cycles,
-                                      recorder=recorder, progress=_step_printer(scenario.control.sample_time))
+    session = _live_session(args, scenario.control.sample_time)  # checked before any work
+    with session or nullcontext():
+        live = session.sink if session else _live_sink(args)
+        pipeline = Pipeline(scenario)
+        with pipeline.open_plant() as plant:
+            model = pipeline.identify(plant)
+            controller = pipeline.controller(args.controller)  # the explicit laws: all offline, here
+            with plant_check(scenario, model, args.controller) as check:
+                nominal = pipeline.plan(progress=progress, check=check)
+                economics = PlanEconomics.from_problem(pipeline.problem, nominal.cycle_time).to_dict()
+                with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
+                                 product_names=[p.name for p in spec.products], live=live,
+                                 economics=economics) as recorder:
+                    recorder.log_schedule(schedule_markdown(nominal, "nominal schedule"))
+                    result = pipeline.run(plant, nominal, controller=args.controller, check=check, cycles=args.cycles,
+                                          recorder=recorder, progress=_step_printer(scenario.control.sample_time),
+                                          pacer=session and session.pacer)
+        code = _run_summary(args, scenario, pipeline, nominal, result, controller, save)
+        if session and not result.interrupted and not session.linger():
+            return 130
+    return code
+
+
+def _run_summary(args, scenario, pipeline, nominal, result, controller, save) -> int:
+    """`run`'s text, its JSON and its exit status."""
+    from .run import realized_lines
+
     identified, planned = pipeline.timings["identification"], pipeline.timings["first_schedule"]
     hours = result.hours
     loop = result.wall_time_s - result.plan_time_s
@@ -464,6 +490,18 @@ def plant_check_text(schedule) -> str:
     return "\n".join(lines)
 
 
+def _live_session(args, sample_time: float) -> LiveSession | None:
+    """`--live`'s session (None without it), its options checked before any work."""
+    if args.live is None:
+        if args.speed is not None or args.linger is not None:
+            raise UserError("--speed and --linger pace and keep a --live run: add --live")
+        return None
+    if getattr(args, "spawn", False) or getattr(args, "connect", None) or getattr(args, "serve", None):
+        raise UserError("--live serves its own viewer: leave out --spawn, --connect and --serve")
+    return LiveSession(args.live, args.speed or str(DEFAULT_SPEED), DEFAULT_LINGER if args.linger is None else args.linger,
+                       args.serve_public, sample_time)
+
+
 def _live_sink(args) -> str | None:
     """The live viewer sink asked for: spawn (only with a display), connect URL, or serve."""
     import os
@@ -482,7 +520,7 @@ def _live_sink(args) -> str | None:
         host, _, port = args.serve.rpartition(":")
         if not port.isdigit() or not 1 <= int(port) <= 65535:
             raise UserError(f"--serve {args.serve!r}: expected HOST:PORT with a port in 1-65535")
-        if not _is_loopback(host):
+        if not is_loopback(host):
             if not args.serve_public:
                 raise UserError(f"--serve {args.serve!r}: {host} is reachable from other machines and the stream has "
                                 "no authentication; serve on 127.0.0.1 (reach it through an SSH tunnel) or add "
@@ -491,18 +529,6 @@ def _live_sink(args) -> str | None:
                   "port can read the stream", file=sys.stderr)
         return f"serve:{args.serve}"
     return None
-
-
-def _is_loopback(host: str) -> bool:
-    """Whether `host` (a name or an address) is this machine's loopback interface only."""
-    import ipaddress
-
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:  # another name: it may resolve to any interface
-        return False
 
 
 def _progress_printer():
@@ -632,6 +658,16 @@ def _check_csv_folder(folder: Path) -> None:
     check_writable(folder / "events.csv")
 
 
+def _live_arguments(command) -> None:
+    command.add_argument("--live", nargs="?", const="127.0.0.1:9090", metavar="HOST:PORT",
+                         help="serve Rerun's web viewer (page on PORT, the stream on PORT + 1; default 127.0.0.1:9090) "
+                              "and pace the loop; prints the URL to open")
+    command.add_argument("--speed", metavar="X", help=f"with --live: simulated hours per wall second (default "
+                                                      f"{DEFAULT_SPEED:g}: a SISO cycle in about two minutes) or 'max'")
+    command.add_argument("--linger", type=float, metavar="S", help=f"with --live: keep serving S seconds after the "
+                                                                   f"loop (default {DEFAULT_LINGER:g}; Ctrl-C stops)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``orchestrator`` command."""
     parser = argparse.ArgumentParser(
@@ -710,6 +746,9 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--controller", choices=("fast", "explicit"), default="fast", help="inner-loop controller")
     track.add_argument("--save", type=Path, help="recording to write (default: runs/<scenario>_track.rrd)")
     track.add_argument("--json", type=Path, help="write a JSON summary")
+    _live_arguments(track)
+    track.add_argument("--serve-public", action="store_true",
+                       help="allow --live on an address other machines can reach (the stream has no authentication)")
     track.set_defaults(handler=_cmd_track)
 
     schedule = commands.add_parser("schedule", help="solve the integrated scheduling and control problem (outer loop)")
@@ -737,6 +776,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--serve-public", action="store_true",
                      help="allow --serve on an address other machines can reach (the stream has no authentication)")
     run.add_argument("--json", type=Path, help="write a JSON summary")
+    _live_arguments(run)
     run.set_defaults(handler=_cmd_run)
 
     reproduce = commands.add_parser("reproduce", help="regenerate the paper's tables and figures beside its numbers")

@@ -187,9 +187,12 @@ class StepLog:
         Where the rows and events go (None: kept here only).
     emit : callable
         ``emit(rows)`` hands the rows `rows` (a slice) to the recorder.
+    pacer : orchestrator.live.Pacer, optional
+        Holds the loop to its pace (:meth:`advance` sleeps) and sends the rows, flushed to the viewer,
+        every few tenths of a second instead of in batches.
     """
 
-    def __init__(self, n_steps: int, vectors: dict[str, int], scalars, recorder, emit):
+    def __init__(self, n_steps: int, vectors: dict[str, int], scalars, recorder, emit, pacer=None):
         start = sum(vectors.values())
         self.rows = np.zeros((n_steps, start + len(scalars)))
         self.columns = {name: self.rows[:, start + i] for i, name in enumerate(scalars)}
@@ -197,7 +200,7 @@ class StepLog:
         for name, width in vectors.items():
             self.columns[name] = self.rows[:, start:start + width]
             start += width
-        self.recorder, self._emit = recorder, emit
+        self.recorder, self._emit, self.pacer = recorder, emit, pacer
         self.batch = recorder.batch if recorder is not None else n_steps + 1
         self.events: list[tuple[float, str, str]] = []
         self.sent = 0
@@ -212,8 +215,12 @@ class StepLog:
             self.sent = upto
 
     def advance(self, done: int) -> None:
-        """`done` rows are filled: send them when a batch is waiting."""
-        if done - self.sent >= self.batch:
+        """`done` rows are filled: send them when a batch is waiting (paced: when the pacer says so)."""
+        if self.pacer is not None:
+            if self.pacer.wait(done) and self.recorder is not None:
+                self.send(done)
+                self.recorder.flush()
+        elif done - self.sent >= self.batch:
             self.send(done)
 
     def event(self, done: int, t: float, level: str, text: str) -> None:
@@ -287,7 +294,7 @@ def pending_steps(scenario: Scenario, plant: FmuPlant) -> dict:
 
 
 def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=None,
-                   compiled_cycle: bool = True) -> TrackResult:
+                   compiled_cycle: bool = True, pacer=None) -> TrackResult:
     """Run the inner loop against the FMU along the scenario's campaign.
 
     Parameters
@@ -306,6 +313,8 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
     compiled_cycle : bool
         Step the controller and the plant in one compiled call where ``controller.link`` allows
         (the same trajectory, bit for bit; False: always the two calls).
+    pacer : orchestrator.live.Pacer, optional
+        Simulated time paced for a live viewer (:class:`StepLog`).
 
     Notes
     -----
@@ -331,7 +340,7 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
     # per step: x(t_k+1), u over the step, in band (1/0), piece, solve time, fallback (1/0), QP fallbacks (the
     # order _account writes them in)
     log = StepLog(n_steps, {"x": nx, "u": nu}, ("in_band", "piece", "solve_time", "fallback", "qp_fallbacks"),
-                  recorder, emit)
+                  recorder, emit, pacer)
     X, U, trajectory = log["x"], log["u"], log.rows
     result = TrackResult()
     feed_steps = pending_steps(scenario, plant)

@@ -153,7 +153,7 @@ planned amounts per product; then the piece, solve time, fallback, QP fallbacks,
 plan calls the step production, the cycle and the slot (1-based)."""
 
 
-def _run_log(n_steps, nx, nu, P, recorder, h, targets, margin) -> StepLog:
+def _run_log(n_steps, nx, nu, P, recorder, h, targets, margin, pacer=None) -> StepLog:
     """The run's :class:`~orchestrator.cosim.StepLog` (columns `RUN_COLUMNS`), sent to `recorder` with the bands."""
     def emit(rows: slice) -> None:
         k = np.arange(rows.start + 1, rows.stop + 1)
@@ -165,7 +165,7 @@ def _run_log(n_steps, nx, nu, P, recorder, h, targets, margin) -> StepLog:
                            amounts=np.stack([log["on_spec"][rows], log["planned"][rows]], axis=1))
 
     widths = {"x": nx, "u": nu, "x_ref": nx, "u_ref": nu, "on_spec": P, "planned": P}
-    log = StepLog(n_steps, widths, RUN_COLUMNS[len(widths):], recorder, emit)
+    log = StepLog(n_steps, widths, RUN_COLUMNS[len(widths):], recorder, emit, pacer)
     return log
 
 
@@ -186,7 +186,7 @@ def delivery_shortfall(made, planned_ahead, demand, tolerance: float):
 def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller, nominal: Schedule,
                problem: SchedulingProblem, settings: MILPSettings, *, cycles: int = 1, recorder=None,
                progress=None, known_transitions: dict | None = None, check=None,
-               compiled_cycle: bool = True) -> RunResult:
+               compiled_cycle: bool = True, pacer=None) -> RunResult:
     """Run `cycles` cycles of the two loops against the FMU (see the module docstring).
 
     `plant` is initialized here at the steady state of the nominal schedule's last product
@@ -195,7 +195,8 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     result holds every step until then and ``interrupted`` is set.  The realized figures
     (``result.realized``) are computed from the measured states and applied inputs.  The controller
     and the plant step through :class:`~orchestrator.cosim.InnerLoop` (one compiled call per step
-    where the controller offers it; `compiled_cycle` False: always the two calls).
+    where the controller offers it; `compiled_cycle` False: always the two calls).  `pacer` (an
+    :class:`orchestrator.live.Pacer`) paces simulated time for a live viewer.
     """
     spec, h = scenario.plant, scenario.control.sample_time
     names = [p.name for p in spec.products]
@@ -215,7 +216,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     market = sorted(scenario.market_events, key=lambda e: e.time)
     feed_steps = pending_steps(scenario, plant)
     amounts = np.zeros((2, len(names)))  # on-spec and planned amounts per product so far in the cycle
-    log = _run_log(cycles * steps_per_cycle, len(x), len(u), len(names), recorder, h, targets, margin)
+    log = _run_log(cycles * steps_per_cycle, len(x), len(u), len(names), recorder, h, targets, margin, pacer)
     X, U, XR, UR, ON, PL, piece, solve_time, fallback, qp_fallbacks, product_of, producing_of, cycle_of, slot_of = (
         log[name] for name in RUN_COLUMNS)
     started = time.perf_counter()

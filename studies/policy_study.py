@@ -15,17 +15,22 @@ the least-delivered product's share of its demand on spec, the realized profit w
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 
-from orchestrator.sweep import Axis, RandomField, SweepSpec, run_sweep
+from orchestrator.pipeline import Pipeline
+from orchestrator.planning import plan_cycle_original
+from orchestrator.plant_check import plant_check
+from orchestrator.scenario import scenario_source
+from orchestrator.sweep import Axis, RandomField, SweepSpec, case_scenario, expand, run_sweep
 from solvers.errors import SolverFailure
 from viz.figures import plot_policy_pareto
 
 from .tables import row
 
-__all__ = ["POLICIES", "policy_sweeps", "policy_study", "policy_table", "policy_section"]
+__all__ = ["POLICIES", "policy_sweeps", "policy_study", "policy_table", "policy_section", "optimum_share"]
 
 POLICIES = ("threshold", "delivery", "both", "none")
 #: A case delivers when its least-delivered product has at least this share of its demand on spec.
@@ -112,3 +117,30 @@ def policy_section(out: Path, quick: bool) -> dict:
     return {"title": "Re-planning policies (both cases, drawn disturbances and market events)",
             "rows": policy_rows_markdown(study["table"]), "figures": [figure],
             "numbers": {"table": study["table"], "cases": len(study["rows"]), "wall_s": study["wall_s"]}}
+
+
+def optimum_share(draws: int = 8, families=("siso", "mimo_c_b"), seed: int = 0) -> list[dict]:
+    """The share of the optimum captured: per family, the MILP's plan (plant-checked) and the original MINLP's
+    plan (CasADi + Bonmin on the FMU's own f) each run on the plant with the default policy, undisturbed and
+    on `draws` of the family's disturbances; a row per case with both realized profits and their ratio."""
+    rows = []
+    for family in families:
+        spec = dataclasses.replace(policy_sweeps({family: draws}, seed)[0], paired=())
+        data, path = scenario_source(spec.base_path())
+        base = Pipeline(spec.base)
+        model = base.model
+        with plant_check(base.scenario, model) as check:
+            plans = {"milp": base.plan(check=check), "minlp": plan_cycle_original(base.scenario, model)}
+        quiet = dataclasses.replace(base.scenario, disturbances=(), market_events=())
+        for case, scenario in [(None, quiet)] + [(c, case_scenario(data, path, c)) for c in expand(spec)]:
+            row = {"family": family, "case": "undisturbed" if case is None else case.index,
+                   **({} if case is None else case.assignments)}
+            for label, plan in plans.items():
+                pipeline = Pipeline(scenario, model=model)
+                with pipeline.open_plant() as plant, plant_check(scenario, model) as check:
+                    realized = pipeline.run(plant, plan, check=check).realized
+                row.update({f"{label}_planned": plan.profit, f"{label}_realized": realized.profit,
+                            f"{label}_worst_delivery": realized.worst_delivery})
+            row["share"] = row["milp_realized"] / row["minlp_realized"]
+            rows.append(row)
+    return rows

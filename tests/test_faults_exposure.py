@@ -6,7 +6,8 @@ import sys
 
 import pytest
 
-from orchestrator.cli import _is_loopback, _live_sink, build_parser
+from orchestrator.cli import _live_sink, build_parser
+from orchestrator.live import is_loopback
 from orchestrator.errors import UserError
 
 pytestmark = pytest.mark.hostile
@@ -17,7 +18,7 @@ pytestmark = pytest.mark.hostile
     ("0.0.0.0", False), ("::", False), ("192.168.1.20", False), ("plant-gateway.example", False), ("", False),
 ])
 def test_only_loopback_addresses_count_as_loopback(host, loopback):
-    assert _is_loopback(host) is loopback
+    assert is_loopback(host) is loopback
 
 
 def test_serving_every_interface_is_refused_before_any_work():

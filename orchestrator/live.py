@@ -1,0 +1,230 @@
+"""A live run a person can watch: Rerun's own web viewer served on loopback, and simulated time paced.
+
+`WebViewer` starts the ``rerun`` executable shipped in rerun-sdk as ``rerun --serve-web --bind HOST
+--web-viewer-port W --port G``: it serves the viewer's page on W and a gRPC proxy on G that keeps what the
+run logs (up to its memory limit) for viewers that open late, as long as it lives.  The run streams to it
+(``connect:rerun+http://HOST:G/proxy``); Rerun's Python ``serve_grpc`` / ``serve_web_viewer`` would listen
+on every interface, the executable binds where it is told.  `Pacer` holds the loop to `speed` simulated
+hours per wall second and says when the rows should go out, so that the viewer moves smoothly.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from urllib.parse import quote
+
+from .errors import UserError
+
+__all__ = ["WebViewer", "Pacer", "LiveSession", "is_loopback", "DEFAULT_SPEED", "DEFAULT_LINGER"]
+
+#: Simulated hours per wall second by default: a SISO cycle (116.5 h) in about two minutes.
+DEFAULT_SPEED = 1.0
+#: Seconds a live run keeps serving after its loop (Ctrl-C ends it sooner).
+DEFAULT_LINGER = 600.0
+
+
+def is_loopback(host: str) -> bool:
+    """Whether `host` (a name or an address) is this machine's loopback interface only."""
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:  # another name: it may resolve to any interface
+        return False
+
+
+class LiveSession:
+    """``run --live`` / ``track --live``: the checked options, the web viewer while the command lives, the pace.
+
+    Parameters
+    ----------
+    address : str
+        ``HOST:PORT`` of the viewer's page (the gRPC proxy takes PORT + 1).
+    speed : str
+        Simulated hours per wall second, or ``"max"`` (unpaced).
+    linger : float
+        Seconds to keep serving after the loop.
+    public : bool
+        Allow an address other machines can reach (the stream has no authentication).
+    sample_time : float
+        The loop's step (h).
+
+    Raises
+    ------
+    UserError
+        A malformed address, a non-loopback one without `public`, a bad speed or linger.
+    """
+
+    def __init__(self, address: str, speed: str, linger: float, public: bool, sample_time: float):
+        host, _, port = address.rpartition(":")
+        host = host.strip("[]") or "127.0.0.1"
+        if not port.isdigit() or not 1 <= int(port) <= 65534:
+            raise UserError(f"--live {address!r}: expected HOST:PORT with a port in 1-65534 (the viewer takes PORT "
+                            "and PORT + 1)")
+        if not is_loopback(host) and not public:
+            raise UserError(f"--live {address!r}: {host} is reachable from other machines and the stream has no "
+                            "authentication; serve on 127.0.0.1 (reach it through an SSH tunnel) or add --serve-public")
+        self.pacer = None if speed == "max" else Pacer(_speed(speed), sample_time)
+        if not (linger >= 0 and linger < float("inf")):
+            raise UserError(f"--linger: expected seconds >= 0, got {linger:g}")
+        self.linger_s = linger
+        self.viewer = WebViewer(host, int(port))
+
+    @property
+    def sink(self) -> str:
+        """The recorder's live sink."""
+        return f"connect:{self.viewer.stream_url}"
+
+    def __enter__(self) -> "LiveSession":
+        self.viewer.__enter__()
+        pace = "unpaced" if self.pacer is None else f"{self.pacer.speed:g} simulated h per s"
+        print(f"live: open {self.viewer.page_url} ({pace}; the stream: {self.viewer.stream_url})", flush=True)
+        return self
+
+    def linger(self) -> bool:
+        """Serve `linger` more seconds after the loop; False when Ctrl-C ended it."""
+        if self.linger_s > 0:
+            print(f"live: the run is over; serving it for {self.linger_s:g} s more (Ctrl-C to stop)", flush=True)
+        return self.viewer.linger(self.linger_s)
+
+    def __exit__(self, *exc) -> None:
+        self.viewer.close()
+
+
+def _speed(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (value > 0 and value < float("inf")):
+        raise UserError(f"--speed {text!r}: expected simulated hours per wall second (> 0) or 'max'")
+    return value
+
+
+@dataclass
+class Pacer:
+    """Simulated time at `speed` h per wall second over steps of `sample_time` h; rows out every `flush_s` s."""
+
+    speed: float
+    """Simulated hours per wall second (> 0)."""
+    sample_time: float
+    """The loop's step (h)."""
+    flush_s: float = 0.25
+    """Wall seconds between two sends of the rows to the viewer."""
+    _start: float = field(default=0.0, repr=False)
+    _flushed: float = field(default=0.0, repr=False)
+
+    def start(self) -> None:
+        self._start = self._flushed = time.monotonic()
+
+    def wait(self, done: int) -> bool:
+        """Sleep until `done` steps are due; whether the rows should be sent now."""
+        if not self._start:
+            self.start()
+        delay = self._start + done * self.sample_time / self.speed - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        now = time.monotonic()
+        if now - self._flushed >= self.flush_s:
+            self._flushed = now
+            return True
+        return False
+
+    def elapsed(self) -> float:
+        """Wall seconds since the first step."""
+        return time.monotonic() - self._start if self._start else 0.0
+
+
+class WebViewer:
+    """Rerun's web viewer and its gRPC proxy as a child process on `host` (see the module docstring).
+
+    Parameters
+    ----------
+    host : str
+        Address to bind (loopback unless the caller allowed more).
+    web_port : int
+        The page's port; the gRPC proxy takes ``web_port + 1``.
+    """
+
+    def __init__(self, host: str, web_port: int):
+        self.host, self.web_port, self.grpc_port = host, web_port, web_port + 1
+        self.process: subprocess.Popen | None = None
+
+    @property
+    def stream_url(self) -> str:
+        """Where the run streams (and where a client such as ``rerun URL --save`` reads it)."""
+        return f"rerun+http://{self._host()}:{self.grpc_port}/proxy"
+
+    @property
+    def page_url(self) -> str:
+        """The page a person opens."""
+        return f"http://{self._host()}:{self.web_port}/?url={quote(self.stream_url, safe='')}"
+
+    def _host(self) -> str:
+        return f"[{self.host}]" if ":" in self.host else self.host
+
+    def __enter__(self) -> "WebViewer":
+        for port in (self.web_port, self.grpc_port):
+            if not _free(self.host, port):
+                raise UserError(f"--live {self.host}:{self.web_port}: port {port} is in use (the viewer takes "
+                                f"{self.web_port} and {self.grpc_port}); give another, e.g. --live {self.host}:"
+                                f"{self.web_port + 10}")
+        rerun = Path(sys.executable).with_name("rerun")
+        self.process = subprocess.Popen([str(rerun), "--serve-web", "--bind", self.host, "--web-viewer-port",
+                                         str(self.web_port), "--port", str(self.grpc_port)],
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        deadline = time.monotonic() + 30.0
+        while _free(self.host, self.grpc_port) or _free(self.host, self.web_port):
+            if self.process.poll() is not None or time.monotonic() > deadline:
+                status = self.process.returncode
+                self.close()
+                raise UserError(f"--live: Rerun's web viewer did not start on {self.host}:{self.web_port} "
+                                f"(exit status {status})")
+            time.sleep(0.1)
+        return self
+
+    def linger(self, seconds: float) -> bool:
+        """Keep serving for `seconds` (or until Ctrl-C: then False), so that a viewer that opens late gets it all."""
+        try:
+            deadline = time.monotonic() + seconds
+            while time.monotonic() < deadline and self.process.poll() is None:
+                time.sleep(0.2)
+            return True
+        except KeyboardInterrupt:
+            return False
+
+    def close(self) -> None:
+        """Stop the viewer: its whole process group (the ``rerun`` script runs the viewer binary as a child)."""
+        if self.process is None:
+            return
+        for signal_number in (signal.SIGTERM, signal.SIGKILL):
+            try:
+                os.killpg(self.process.pid, signal_number)
+            except ProcessLookupError:
+                break
+            try:
+                self.process.wait(timeout=10)
+                break
+            except subprocess.TimeoutExpired:
+                continue
+        self.process = None
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _free(host: str, port: int) -> bool:
+    """Whether nothing listens on host:port."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        probe.settimeout(0.5)
+        return probe.connect_ex((host, port)) != 0
