@@ -309,7 +309,8 @@ def _cmd_track(args: argparse.Namespace) -> int:
             pipeline.identify(plant)
             controller = pipeline.controller(args.controller)
             with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
-                             product_names=[p.name for p in spec.products], live=session and session.sink) as recorder:
+                             product_names=[p.name for p in spec.products], live=session and session.sink,
+                             duration_h=sum(step.hours for step in scenario.campaign)) as recorder:
                 recorder.log_schedule(_campaign_markdown(scenario))
                 result = track_campaign(scenario, plant, controller, recorder=recorder, pacer=session and session.pacer)
         code = _track_summary(args, scenario, result, controller, save)
@@ -416,8 +417,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 nominal = pipeline.plan(progress=progress, check=check)
                 economics = PlanEconomics.from_problem(pipeline.problem, nominal.cycle_time).to_dict()
                 with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
-                                 product_names=[p.name for p in spec.products], live=live,
-                                 economics=economics) as recorder:
+                                 product_names=[p.name for p in spec.products], live=live, economics=economics,
+                                 duration_h=args.cycles * nominal.cycle_time) as recorder:
                     recorder.log_schedule(schedule_markdown(nominal, "nominal schedule"))
                     result = pipeline.run(plant, nominal, controller=args.controller, check=check, cycles=args.cycles,
                                           recorder=recorder, progress=_step_printer(scenario.control.sample_time),

@@ -75,10 +75,14 @@ class RunRecorder:
     economics : dict, optional
         The plan's economics (:meth:`solvers.scheduling.PlanEconomics.to_dict`): adds the band,
         production flag and cumulative amount series (see the module docstring).
+    duration_h : float, optional
+        The hours the run will last, when known: the views' time axis spans them from the first
+        message (a live viewer sees the whole cycle's axis fill in).
     """
 
     def __init__(self, path, *, state_names, input_names, product_names=(),
-                 batch: int = 8192, live: str | None = None, economics: dict | None = None):
+                 batch: int = 8192, live: str | None = None, economics: dict | None = None,
+                 duration_h: float | None = None):
         import rerun as rr
 
         self.path = Path(path)
@@ -125,7 +129,7 @@ class RunRecorder:
             self.rec.log("schedule/products", rr.TextDocument("\n".join(product_names)), static=True)
         if economics is not None:
             self.log_economics(economics)
-        self.rec.send_blueprint(self.blueprint())
+        self.rec.send_blueprint(self.blueprint(duration_h))  # a live viewer sees the whole run's axis from the start
 
     def _sinks(self, live: str | None) -> None:
         """The file, plus a live viewer: ``"spawn"``, ``"connect:URL"`` or ``"serve:HOST:PORT"``."""
