@@ -105,12 +105,12 @@ def policy_rows_markdown(table: list[dict]) -> list[dict]:
 
 
 def policy_section(out: Path, quick: bool) -> dict:
-    """The report's section: 8 draws per family (quick: 1 draw of SISO and of MIMO C_b), every policy."""
+    """The report's section: 8 draws per family (quick: 1 draw of SISO), every policy."""
     import shutil
 
     folder = out / "policy_study"
     shutil.rmtree(folder, ignore_errors=True)  # a report is computed anew
-    draws = {"siso": 1, "mimo_c_b": 1} if quick else {f: 8 for f in ("siso", "mimo_c_b", "mimo_t_l", "mimo_market")}
+    draws = {"siso": 1} if quick else {f: 8 for f in ("siso", "mimo_c_b", "mimo_t_l", "mimo_market")}
     study = policy_study(folder, draws, resume=False)
     figure = Path(study["figure"]).name
     Path(study["figure"]).replace(out / figure)

@@ -44,6 +44,9 @@ def test_reproduce_quick_writes_the_report(tmp_path):
     assert made["cycles"][0]["profit"] == pytest.approx(plan["economics"]["profit"], rel=0.01)
     assert made["worst_delivery"] >= 0.999
     assert plan["economics"]["profit"] > free["numbers"]["mimo_paper"]["plan"]["economics"]["profit"]
+    policies = sections["Re-planning policies (both cases, drawn disturbances and market events)"]  # one SISO draw
+    assert policies["numbers"]["cases"] == 4 and (out / "policy_pareto.png").stat().st_size > 10000
+    assert {t["policy"] for t in policies["numbers"]["table"]} == {"threshold", "delivery", "both", "none"}
     cases = sections["Threshold study (SISO)"]["numbers"]["cases"]
     assert len(cases) == 2 and all(c["rescheduled_reschedules"] >= 1 and c["mpc_only_reschedules"] == 0 for c in cases)
 
