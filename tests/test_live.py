@@ -13,7 +13,7 @@ import pytest
 
 from orchestrator.errors import UserError
 from orchestrator.live import LiveSession, Pacer
-from viz.inspect import read_recording
+from viz.inspect import RecordingError, read_recording
 
 RERUN = str(Path(sys.executable).with_name("rerun"))
 
@@ -31,15 +31,36 @@ def _free_port_pair() -> int:
     raise RuntimeError("no free pair of ports")
 
 
-def _client(url: str, save: Path, seconds: float) -> subprocess.CompletedProcess:
-    """A real Rerun client saving the served stream for `seconds`, then stopped like Ctrl-C."""
+def _client(url: str, save: Path, *, seconds: float = 0.0, until_steps: int = 0) -> subprocess.CompletedProcess:
+    """A real Rerun client saving the served stream for `seconds`, or until the file holds `until_steps`
+    steps (at most 120 s), then stopped like Ctrl-C."""
     port = _free_port_pair()
     process = subprocess.Popen([RERUN, url, "--bind", "127.0.0.1", "--port", str(port), "--save", str(save)],
                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
-    time.sleep(seconds)
+    deadline = time.monotonic() + (seconds or 120.0)
+    while time.monotonic() < deadline and not (until_steps and _steps_so_far(save) >= until_steps):
+        time.sleep(0.25)
     os.killpg(process.pid, signal.SIGINT)
     process.wait(timeout=30)
     return process
+
+
+def _steps_so_far(path: Path) -> int:
+    try:
+        return _steps(path, partial=True)
+    except (RecordingError, KeyError):  # not written yet, or no step in it yet
+        return 0
+
+
+def _listening(port: int) -> set[str]:
+    """The IPv4 addresses listening on `port` (Linux's /proc/net/tcp: state 0A is LISTEN)."""
+    found = set()
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        local, state = line.split()[1], line.split()[3]
+        address, hex_port = local.split(":")
+        if state == "0A" and int(hex_port, 16) == port:
+            found.add(".".join(str(int(address[i:i + 2], 16)) for i in (6, 4, 2, 0)))
+    return found
 
 
 def _steps(path: Path, partial: bool = False) -> int:
@@ -58,26 +79,24 @@ def test_a_live_run_serves_late_viewers_the_whole_run_and_ctrl_c_keeps_the_recor
     first = run.stdout.readline()
     url = f"rerun+http://127.0.0.1:{port + 1}/proxy"
     assert first.startswith("live: open http://127.0.0.1:") and url in first
-    listening = subprocess.run(["ss", "-ltn"], capture_output=True, text=True).stdout
-    assert f"127.0.0.1:{port} " in listening and f"0.0.0.0:{port} " not in listening
+    assert _listening(port) == {"127.0.0.1"} and _listening(port + 1) == {"127.0.0.1"}  # loopback only
     started = time.monotonic()
-    time.sleep(2.5)  # planning (cached model): under a second; the loop then takes 12.5 s
-    part = _client(url, tmp_path / "part.rrd", 3.0)
+    part = _client(url, tmp_path / "part.rrd", until_steps=50)  # the loop has begun: 50 of its 500 steps are in
     assert part.returncode in (0, -signal.SIGINT, 130), part.stderr.read()
     lines = []
     while not any(line.startswith("live: the run is over") for line in lines):
         lines.append(run.stdout.readline())
         assert lines[-1], run.stderr.read()
-    loop_wall = time.monotonic() - started
-    whole = _client(url, tmp_path / "whole.rrd", 4.0)
+    loop_wall = time.monotonic() - started  # from before the loop's 50th step to after its end
+    whole = _client(url, tmp_path / "whole.rrd", until_steps=500)
     assert whole.returncode in (0, -signal.SIGINT, 130)
     run.send_signal(signal.SIGINT)
     assert run.wait(timeout=30) == 130
     # a served stream is saved without the run's closing record: read as far as it goes
     assert 0 < _steps(tmp_path / "part.rrd", partial=True) < 500 and _steps(tmp_path / "whole.rrd", partial=True) == 500
     assert _steps(save) == 500  # the saved recording, complete
-    assert loop_wall >= 0.9 * 10 / 0.8  # paced (the benchmark measures how closely)
-    assert subprocess.run(["ss", "-ltn"], capture_output=True, text=True).stdout.count(f":{port + 1} ") == 0
+    assert loop_wall >= 0.8 * 10 / 0.8  # paced (the benchmark measures how closely)
+    assert not _listening(port) and not _listening(port + 1)  # the viewer stopped with the run
 
 
 @pytest.mark.hostile
