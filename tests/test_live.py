@@ -68,13 +68,13 @@ def _steps(path: Path, partial: bool = False) -> int:
 
 
 def test_a_live_run_serves_late_viewers_the_whole_run_and_ctrl_c_keeps_the_recording(tmp_path):
-    """The MIMO cycle (500 steps, 10 h) at 0.8 h per s: a client that reads the stream in the middle of the
+    """The MIMO cycle (500 steps, 10 h) at 2 h per s: a client that reads the stream in the middle of the
     loop gets a part of it; one that connects after the loop, while the run lingers, gets all of it; Ctrl-C
     in the linger exits 130 with the recording complete; the viewer listens on loopback only."""
     port = _free_port_pair()
     save = tmp_path / "run.rrd"
     run = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", "mimo_paper", "--live", f"127.0.0.1:{port}",
-                            "--speed", "0.8", "--linger", "60", "--save", str(save)], stdout=subprocess.PIPE,
+                            "--speed", "2", "--linger", "60", "--save", str(save)], stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True, cwd=tmp_path)
     first = run.stdout.readline()
     url = f"rerun+http://127.0.0.1:{port + 1}/proxy"
@@ -95,7 +95,7 @@ def test_a_live_run_serves_late_viewers_the_whole_run_and_ctrl_c_keeps_the_recor
     # a served stream is saved without the run's closing record: read as far as it goes
     assert 0 < _steps(tmp_path / "part.rrd", partial=True) < 500 and _steps(tmp_path / "whole.rrd", partial=True) == 500
     assert _steps(save) == 500  # the saved recording, complete
-    assert loop_wall >= 0.8 * 10 / 0.8  # paced (the benchmark measures how closely)
+    assert loop_wall >= 0.8 * 10 / 2  # paced (the benchmark measures how closely)
     assert not _listening(port) and not _listening(port + 1)  # the viewer stopped with the run
 
 
