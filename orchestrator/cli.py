@@ -7,11 +7,11 @@ status 2 (no traceback).
 from __future__ import annotations
 
 import argparse
-from contextlib import nullcontext
 import json
 import re
 import sys
 import time
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +21,7 @@ from solvers.errors import SolverFailure, SolverInputError
 from viz.inspect import RecordingError
 
 from .errors import UserError, one_line
-from .live import DEFAULT_LINGER, DEFAULT_SPEED, LiveSession, is_loopback
+from .live import DEFAULT_LINGER, DEFAULT_SPEED, LiveSession, check_exposure
 from .scenario import DEFAULT_SCENARIO, load_scenario
 from .output import check_writable, confined, jsonable, write_atomically
 from .simulate import read_input_csv, simulate_open_loop
@@ -521,13 +521,7 @@ def _live_sink(args) -> str | None:
         host, _, port = args.serve.rpartition(":")
         if not port.isdigit() or not 1 <= int(port) <= 65535:
             raise UserError(f"--serve {args.serve!r}: expected HOST:PORT with a port in 1-65535")
-        if not is_loopback(host):
-            if not args.serve_public:
-                raise UserError(f"--serve {args.serve!r}: {host} is reachable from other machines and the stream has "
-                                "no authentication; serve on 127.0.0.1 (reach it through an SSH tunnel) or add "
-                                "--serve-public")
-            print(f"warning: serving the run on {host}:{port} without authentication: anyone who can reach this "
-                  "port can read the stream", file=sys.stderr)
+        check_exposure(f"--serve {args.serve!r}", host, args.serve_public)
         return f"serve:{args.serve}"
     return None
 

@@ -22,7 +22,7 @@ from urllib.parse import quote
 
 from .errors import UserError
 
-__all__ = ["WebViewer", "Pacer", "LiveSession", "is_loopback", "DEFAULT_SPEED", "DEFAULT_LINGER"]
+__all__ = ["WebViewer", "Pacer", "LiveSession", "is_loopback", "check_exposure", "DEFAULT_SPEED", "DEFAULT_LINGER"]
 
 #: Simulated hours per wall second by default: a SISO cycle (116.5 h) in about two minutes.
 DEFAULT_SPEED = 1.0
@@ -40,6 +40,18 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host.strip("[]")).is_loopback
     except ValueError:  # another name: it may resolve to any interface
         return False
+
+
+def check_exposure(option: str, host: str, public: bool) -> None:
+    """Refuse a stream served on `host` other machines can reach unless `public` (then warn): it has no
+    authentication."""
+    if is_loopback(host):
+        return
+    if not public:
+        raise UserError(f"{option}: {host} is reachable from other machines and the stream has no authentication; "
+                        "serve on 127.0.0.1 (reach it through an SSH tunnel) or add --serve-public")
+    print(f"warning: serving the run on {host} without authentication: anyone who can reach it can read the stream",
+          file=sys.stderr)
 
 
 class LiveSession:
@@ -70,9 +82,7 @@ class LiveSession:
         if not port.isdigit() or not 1 <= int(port) <= 65534:
             raise UserError(f"--live {address!r}: expected HOST:PORT with a port in 1-65534 (the viewer takes PORT "
                             "and PORT + 1)")
-        if not is_loopback(host) and not public:
-            raise UserError(f"--live {address!r}: {host} is reachable from other machines and the stream has no "
-                            "authentication; serve on 127.0.0.1 (reach it through an SSH tunnel) or add --serve-public")
+        check_exposure(f"--live {address!r}", host, public)
         self.pacer = None if speed == "max" else Pacer(_speed(speed), sample_time)
         if not (linger >= 0 and linger < float("inf")):
             raise UserError(f"--linger: expected seconds >= 0, got {linger:g}")

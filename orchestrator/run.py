@@ -259,6 +259,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     on_deviation, on_delivery = policy in ("threshold", "both"), policy in ("delivery", "both")
     tolerance = scenario.scheduling.delivery_tolerance if scenario.scheduling is not None else 0.0
     rates = np.array([economics[n].production_rate for n in names])
+    due = np.array([economics[n].demand_rate * T for n in names])  # D_p of the cycle (market events change it)
     done_share = tolerance if on_delivery else 0.01
     plan = PlanReference(nominal, 0, h, names)
     k = 0
@@ -284,6 +285,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                         **{key: value for key, value in (("price", change.price), ("demand_rate", change.demand_rate))
                            if value is not None})
                     problem = dataclasses.replace(problem, products=tuple(economics[n] for n in names))
+                    due = np.array([economics[n].demand_rate * T for n in names])
                     event(t, "WARN", f"market event: {change.describe()}")
                     if recorder is not None:
                         recorder.log_economics(PlanEconomics.from_problem(problem, T).to_dict(), time_h=t)
@@ -318,16 +320,15 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                 elif deviation <= threshold:
                     armed = True
                 if on_delivery and not replanned:  # a re-plan this step is judged on the next
-                    shortfall = delivery_shortfall(amounts[0], rates * h * plan.production_after(j),
-                                                   np.array([economics[n].demand_rate * T for n in names]), tolerance)
+                    shortfall = delivery_shortfall(amounts[0], rates * h * plan.production_after(j), due, tolerance)
                     short = 0.0 if shortfall is None else 1.0 - shortfall[1] / shortfall[2]
                     # re-armed once the plant is back in its slot's band and the shortfall is gone or has grown
                     # since the last re-plan (the steps the plant lags a re-plan's transition are no new loss)
                     delivery_armed = delivery_armed or (in_band_now and (short == 0.0 or short > fired + tolerance))
                     if shortfall is not None and delivery_armed:
                         delivery_armed, fired = False, short
-                        p, projected, due = shortfall
-                        cause = f"delivery: {names[p]} projected {projected:.4g} of its demand {due:.4g} on spec"
+                        p, projected, demand = shortfall
+                        cause = f"delivery: {names[p]} projected {projected:.4g} of its demand {demand:.4g} on spec"
                         event(k * h, "WARN", cause)
                         replace_plan(k, cause, k * h, cycle_end)
                 if progress is not None and k % 500 == 0:
