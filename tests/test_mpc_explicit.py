@@ -80,7 +80,8 @@ def test_moves_equal_an_exact_solve(case, rows):
 
 
 def test_moves_along_a_closed_loop_transition_equal_fast_mpc_s(case):
-    """On the FMU, both controllers from the same states along an explicit closed-loop transition, with bias."""
+    """On the FMU, both controllers from the same states along an explicit closed-loop transition, with bias: the
+    moves, and the predictions over the horizon (the region's whole input sequence against the tight QP's)."""
     scenario, arguments, explicit = case
     spec, h = scenario.plant, scenario.control.sample_time
     tight = _tight(scenario, arguments)  # its bias estimate too (gain 1)
@@ -96,6 +97,10 @@ def test_moves_along_a_closed_loop_transition_equal_fast_mpc_s(case):
             assert np.all(np.abs(explicit.bias - tight.bias) <= 1e-6 * explicit.fast.x_scale)
             assert info.fallback is None
             assert np.all(np.abs(u_next - u_tight) <= 1e-6 * explicit.fast.u_scale), step
+            predicted, reference_prediction = explicit.prediction(), tight.prediction()
+            assert predicted.piece == reference_prediction.piece == info.piece
+            assert np.all(np.abs(predicted.u - reference_prediction.u) <= 1e-6 * explicit.fast.u_scale), step
+            assert np.all(np.abs(predicted.x - reference_prediction.x) <= 1e-6 * explicit.fast.x_scale), step
             u = u_next
             x = plant.step(u, h).copy()
 

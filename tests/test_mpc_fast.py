@@ -224,3 +224,52 @@ def test_the_qp_layout_is_where_the_step_s_qp_has_its_rows(case):
     data = mpc.piece_qp(qp.piece)
     np.testing.assert_array_equal(qp.G[layout.n_move_rows:layout.n_move_rows + n_bounded, :layout.n_moves],
                                   data.S[layout.bounded_rows])
+
+
+def test_the_prediction_is_the_qp_solution_rolled_out_on_the_piece(case):
+    """After steps on the FMU (a bias estimate), the prediction is the piece's model run from x with the
+    planned inputs, the planned inputs are qpOASES's solution of the same QP, and the compiled step's
+    prediction is the Python backend's."""
+    import casadi as ca
+
+    scenario, discrete = case
+    spec, h = scenario.plant, scenario.control.sample_time
+    start, target = (spec.product(p) for p in TRANSITIONS[scenario.name][0])
+    native, python = _controller(case, tolerance=3e-11, max_iter=500), _controller(case, backend="piqp", tolerance=3e-11,
+                                                                                    max_iter=500)
+    assert native.prediction() is None
+    with open_plant(spec) as plant:
+        plant.initialize(x0=start.x, u0=start.u)
+        x, u_prev = start.x.copy(), start.u.copy()
+        for _ in range(6):
+            u, info = native.control(x, u_prev, target.x)
+            python.control(x, u_prev, target.x)
+            predicted = native.prediction()
+            x_now, u_before = x.copy(), u_prev.copy()
+            x, u_prev = plant.step(u, h).copy(), u
+    bias = native.bias
+    assert np.any(bias != 0.0)
+    i = predicted.piece
+    assert i == info.piece and predicted.x.shape == (native.N, native.nx) and predicted.u.shape == (native.N, native.nu)
+    state, rolled = x_now, []
+    for k in range(native.N):
+        state = discrete.A[i] @ state + discrete.B[i] @ predicted.u[k] + discrete.C[i] + bias
+        rolled.append(state)
+    assert np.allclose(predicted.x, rolled, rtol=0, atol=1e-9 * native.x_scale.max())
+    assert np.allclose(predicted.u[0], u, rtol=0, atol=1e-9 * native.u_scale.max())
+    data = native.piece_qp(i)
+    c, h_l, h_u = (v.copy() for v in native.qp_vectors(data, x_now, u_before, target.x, [i] * native.N))
+    x_l, x_u = (v.copy() for v in native.variable_bounds(u_before))
+    big = 1e20
+    solver = ca.conic("check", "qpoases", {"h": ca.Sparsity.dense(*data.P.shape), "a": ca.Sparsity.dense(*data.G.shape)},
+                      {"printLevel": "none"})
+    z = np.asarray(solver(h=data.P, g=c, a=data.G, lba=np.maximum(h_l, -big), uba=np.minimum(h_u, big), lbx=x_l,
+                          ubx=np.minimum(x_u, big))["x"]).ravel()
+    held = [min(k, native.Nc - 1) for k in range(native.N)]
+    assert np.allclose(predicted.u, u_before + z[: native.Nc * native.nu].reshape(native.Nc, native.nu)[held]
+                       * native.u_scale, rtol=0, atol=1e-6 * native.u_scale.max())
+    reference = python.prediction()
+    assert np.allclose(reference.x, predicted.x, rtol=0, atol=1e-6 * native.x_scale.max())
+    assert np.allclose(reference.u, predicted.u, rtol=0, atol=1e-6 * native.u_scale.max())
+    native.reset()
+    assert native.prediction() is None

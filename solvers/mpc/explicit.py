@@ -42,7 +42,7 @@ except ImportError:  # pragma: no cover - not POSIX: every law is solved where i
     fcntl = None
 
 from ..errors import SolverFailure, SolverInputError
-from .fast import ControlInfo, FastMPC, MPCSettings
+from .fast import ControlInfo, FastMPC, MPCSettings, Prediction
 from . import explicit_step as explicit_step_module
 from .explicit_step import OUT_INSIDE, OUT_PIECE, OUT_REGION, OUT_VIOLATION, explicit_step, pack
 from .point_location import TREE_MIN_REGIONS, RegionTree, bounding_boxes, build_tree, coverage, locate_region
@@ -59,7 +59,7 @@ COVERAGE_POINTS = 4000
 GAP_POINTS_PER_ROUND = 200
 #: A law covering less of its box than this is refused (SolverFailure naming the piece).
 MIN_COVERAGE = 0.99
-_FORMAT = 7  # of the cached law files and of the offline algorithm; part of their key
+_FORMAT = 8  # of the cached law files and of the offline algorithm; part of their key
 #: Solves of a law whose PPOPT solution stopped short (its gap filling had to add regions, or its
 #: regions miss some of the coverage check's points): PPOPT's geometric algorithm does not stop at
 #: the same place every time (in four solves of the 40 SISO laws, two left one law at 22 of its
@@ -82,6 +82,8 @@ class ExplicitLaw:
     offsets: np.ndarray    # (regions, n_u)
     box: np.ndarray        # the parameter box Theta_i, shape (n_theta, 2)
     reference_map: np.ndarray  # K_i: g = K_i x_ref (x_ref flattened over N rows)
+    sequences: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0)))  # w's law per region (predictions)
+    sequence_offsets: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # (regions, Nc n_u), scaled
     tree: RegionTree = field(default_factory=RegionTree.empty)
     offline_time_s: float = 0.0  # PPOPT's solve, the gap filling, the tree's construction
     coverage: float = 1.0  # fraction of random points of the box that lie in a region (checked offline)
@@ -107,6 +109,7 @@ class ExplicitLaw:
         path = Path(path)
         arrays = {"piece": np.array(self.piece), "E": self.E, "f": self.f, "starts": self.starts, "gains": self.gains,
                   "offsets": self.offsets, "box": self.box, "reference_map": self.reference_map,
+                  "sequences": self.sequences, "sequence_offsets": self.sequence_offsets,
                   "offline_time_s": np.array(self.offline_time_s), "coverage": np.array(self.coverage)}
         arrays.update({f"tree_{k}": v for k, v in self.tree.arrays().items()})
         staging = path.with_name(f".{path.name}.{os.getpid()}.tmp")
@@ -120,6 +123,7 @@ class ExplicitLaw:
             tree = RegionTree(**{k: data[f"tree_{k}"] for k in RegionTree.empty().arrays()})
             return cls(piece=int(data["piece"]), E=data["E"], f=data["f"], starts=data["starts"], gains=data["gains"],
                        offsets=data["offsets"], box=data["box"], reference_map=data["reference_map"], tree=tree,
+                       sequences=data["sequences"], sequence_offsets=data["sequence_offsets"],
                        offline_time_s=float(data["offline_time_s"]), coverage=float(data["coverage"]))
 
 
@@ -173,12 +177,14 @@ class ExplicitMPC:
         """What :meth:`prepare` did: laws solved and loaded from the cache, PPOPT's time, wall time."""
         self._locates = model.model.partition == "rectangular"  # else the piece is located in Python
         self._out = np.zeros(4)
+        self._out[OUT_PIECE] = -1  # no step yet
         self._F = self._I = None
         self._repack()
 
     def reset(self) -> None:
         """Forget the bias estimate and the last prediction (the laws are kept)."""
         explicit_step_module.reset(self._F, self._I)
+        self._out[OUT_PIECE] = -1  # no step since: no prediction
 
     @property
     def bias(self) -> np.ndarray:
@@ -304,13 +310,14 @@ class ExplicitMPC:
         return self._finish_law(piece, problem, *_solve_mpqp(piece, problem, self.algorithm, self.tree_min_regions,
                                                             self.tolerance)[:-1])
 
-    def _finish_law(self, piece, problem, E, f, starts, first_moves, tree, covered, elapsed) -> ExplicitLaw:
-        """The law in input units: u_0 - u_prev = range * w_0."""
-        gains, offsets = first_moves
-        scale = self.fast.u_scale
-        return ExplicitLaw(piece=piece, E=E, f=f, starts=starts, gains=gains * scale[None, :, None],
-                           offsets=offsets * scale, box=problem["box"], reference_map=problem["reference_map"],
-                           tree=tree, offline_time_s=elapsed, coverage=covered)
+    def _finish_law(self, piece, problem, E, f, starts, moves, tree, covered, elapsed) -> ExplicitLaw:
+        """The law: the first move in input units (u_0 - u_prev = range * w_0), and w's whole sequence scaled."""
+        gains, offsets = moves
+        nu, scale = self.fast.nu, self.fast.u_scale
+        return ExplicitLaw(piece=piece, E=E, f=f, starts=starts, gains=gains[:, :nu] * scale[None, :, None],
+                           offsets=offsets[:, :nu] * scale, box=problem["box"], reference_map=problem["reference_map"],
+                           sequences=gains, sequence_offsets=offsets, tree=tree, offline_time_s=elapsed,
+                           coverage=covered)
 
     def _piece_box(self, piece: int) -> np.ndarray:
         """The (x, u_prev) box of the piece: its grid cell within the state and input bounds, a face on the
@@ -369,7 +376,7 @@ class ExplicitMPC:
         g_box = np.column_stack([np.minimum(K * low, K * high).sum(axis=1), np.maximum(K * low, K * high).sum(axis=1)])
         box = np.vstack([self._piece_box(piece), np.column_stack([-self.bias_bound, self.bias_bound]), g_box])
         return {"A": A, "b": b, "c": c, "H": H, "Q": np.asarray(data.P), "F": F, "box": box,
-                "reference_map": np.ascontiguousarray(K), "n_u": nu}
+                "reference_map": np.ascontiguousarray(K)}
 
     # ------------------------------------------------------------------ online
 
@@ -406,6 +413,23 @@ class ExplicitMPC:
             self.counts["fallbacks"] += 1
         info.step_time_s = info.solve_time_s = time.perf_counter() - started
         return u, info
+
+    def prediction(self) -> Prediction | None:
+        """The states and inputs the last step's region predicts over the horizon (None before a step).
+
+        The region's law gives the whole sequence w(theta) of the QP (not only the first move), and
+        the prediction is FastMPC's F v + S w on the piece (:meth:`FastMPC.predict`).  After a
+        nearest-region fallback it is that region's sequence, not clipped.
+        """
+        piece, region = int(self._out[OUT_PIECE]), int(self._out[OUT_REGION])
+        if piece < 0 or piece not in self.laws:
+            return None
+        law, fast, theta = self.laws[piece], self.fast, explicit_step_module.theta(self._F, self._I)
+        w = law.sequences[region] @ theta + law.sequence_offsets[region]
+        n_v = 2 * fast.nx + fast.nu
+        v = theta[:n_v].copy()
+        v[fast.nx + fast.nu:] += fast.model.C[piece]  # theta holds d_hat, v holds C_i + d_hat
+        return fast.predict(fast.piece_qp(piece), piece, v, w)
 
     def step(self, x, u_prev, x_ref, u_ref=None) -> tuple[np.ndarray, ControlInfo]:
         """The loop's call, as :meth:`FastMPC.step` (here the same as :meth:`control`: new arrays each step)."""
@@ -522,7 +546,7 @@ def _load_cached(path: Path | None) -> ExplicitLaw | None:
 def _solve_mpqp(piece: int, problem: dict, algorithm: str, tree_min_regions: int, tolerance: float):
     """PPOPT's solution of one piece's mpQP, stacked for point location (runs in a worker process too).
 
-    Returns (E, f, starts, (gains, offsets) of the scaled first move, tree, coverage, seconds, the
+    Returns (E, f, starts, (gains, offsets) of the scaled moves w, tree, coverage, seconds, the
     number of regions the gap filling added to PPOPT's).
     """
     from ppopt.mp_solvers.solve_mpqp import mpqp_algorithm, solve_mpqp
@@ -555,12 +579,12 @@ def _solve_mpqp(piece: int, problem: dict, algorithm: str, tree_min_regions: int
     if covered < MIN_COVERAGE:
         raise SolverFailure(f"explicit MPC: the regions of piece {piece} cover {covered:.1%} of its parameter box "
                             f"(at least {MIN_COVERAGE:.0%} expected){failure or ''}{hint}", status="incomplete")
-    nu = problem["n_u"]
-    first_moves = (np.array([r.A[:nu] for r in regions]), np.array([np.asarray(r.b).ravel()[:nu] for r in regions]))
+    n_w = problem["reference_map"].shape[0]  # K_i: (Nc n_u, N n_x); z = [w, slacks]
+    moves = (np.array([r.A[:n_w] for r in regions]), np.array([np.asarray(r.b).ravel()[:n_w] for r in regions]))
     tree = RegionTree.empty()
     if len(regions) >= tree_min_regions:
         tree = build_tree(bounding_boxes(E, f, starts, box, pad=tolerance), box)
-    return E, f, starts, first_moves, tree, covered, time.perf_counter() - began, len(regions) - len(found)
+    return E, f, starts, moves, tree, covered, time.perf_counter() - began, len(regions) - len(found)
 
 
 def _shortfall(result: tuple) -> tuple[float, int]:

@@ -123,6 +123,11 @@ def bias(F: np.ndarray, I: np.ndarray) -> np.ndarray:
     return F[I[_BIAS]:I[_BIAS] + I[_NX]].copy()
 
 
+def theta(F: np.ndarray, I: np.ndarray) -> np.ndarray:
+    """The last step's parameter theta = (x, u_prev, d_hat, g) (a copy)."""
+    return F[I[_THETA]:I[_THETA] + I[_N_THETA]].copy()
+
+
 def _explicit_step_python(x, u_prev, reference, piece, F, I, u, out):
     """One step (see the module docstring); returns 0, or 1 when `piece`'s law is missing (nothing changed)."""
     nx, nu, n_theta = I[_NX], I[_NU], I[_N_THETA]

@@ -37,7 +37,7 @@ from ..errors import SolverInputError
 from ..pwa.model import DiscretePWA
 
 __all__ = ["BACKENDS", "INFO_FIELDS", "QP_SOLVERS", "MPCSettings", "ControlInfo", "FastMPC", "StepQP", "CondensedQP",
-           "QPLayout"]
+           "QPLayout", "Prediction"]
 
 #: How FastMPC steps (``MPCSettings.backend``).
 BACKENDS = ("native", "piqp", "qpsolvers")
@@ -162,6 +162,23 @@ class ControlInfo:
         return np.array([self.piece, 1.0 if self.status == "solved" else 0.0, self.solve_time_s, self.iterations,
                          self.slack, float(self.outside_domain), float(self.fallback is not None), float(self.full_qp),
                          0.0, 0.0, self.step_time_s, 0.0, self.qp_fallbacks])
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """What the MPC planned at one control step: the states and inputs over its horizon.
+
+    x_k = A_i x_k-1 + B_i u_k-1 + C_i + d_hat on the step's piece i from the measured x_0, with
+    u_k = u_prev + range w_min(k, Nc-1) from the QP's solution w (w = 0 after a fallback: the
+    previous input held).
+    """
+
+    piece: int
+    """The piece the prediction runs on (local mode: the measured point's)."""
+    x: np.ndarray
+    """Predicted states x_1 ... x_N, shape (N, n_x)."""
+    u: np.ndarray
+    """Planned inputs u_0 ... u_N-1, shape (N, n_u) (u_0 before the move and input bounds' clip)."""
 
 
 @dataclass(frozen=True)
@@ -335,6 +352,7 @@ class FastMPC:
         """Forget the bias estimate and the last prediction."""
         self._bias = np.zeros(self.nx)
         self._last = None
+        self._plan = None  # (condensed QP, v, w, LTV offsets) of the last step: see prediction()
         if self._native is not None:
             self._native.reset()
 
@@ -346,6 +364,38 @@ class FastMPC:
     @bias.setter
     def bias(self, value) -> None:
         self._bias = np.asarray(value, dtype=float)
+
+    def prediction(self) -> Prediction | None:
+        """The states and inputs the last control step predicted over the horizon (None before a step).
+
+        Read from the last QP's solution (copies); the compiled step keeps it too.
+        """
+        if self._native is not None:
+            piece, v, w = self._native.last_plan()
+            return None if piece < 0 else self.predict(self.piece_qp(piece), piece, v, w)
+        if self._plan is None:
+            return None
+        data, piece, v, w, extra = self._plan
+        return self.predict(data, piece, v, w, extra)
+
+    def predict(self, data: CondensedQP, piece: int, v, w, extra=None) -> Prediction:
+        """The prediction F v + S w (+ the LTV offsets `extra`) of a condensed QP, with its inputs.
+
+        Parameters
+        ----------
+        data : CondensedQP
+            The step's condensed QP (:meth:`piece_qp` in local mode).
+        piece : int
+            Its (first) piece.
+        v : array_like
+            [x, u_prev, C_i + d_hat], shape (2 n_x + n_u,).
+        w : array_like
+            The QP's scaled input offsets, shape (Nc n_u,).
+        """
+        v, w = np.asarray(v, dtype=float), np.asarray(w, dtype=float)
+        x = data.F @ v + data.S @ w + (0.0 if extra is None else extra)
+        u = np.tile(v[self.nx:self.nx + self.nu], self.N) + self._M @ w
+        return Prediction(piece=int(piece), x=x.reshape(self.N, self.nx), u=u.reshape(self.N, self.nu))
 
     # ------------------------------------------------------------------ control law
 
@@ -417,6 +467,9 @@ class FastMPC:
             solver = data.solver
         u, info = self._solve(data, solver, x, u_prev, reference, pieces)
         info.piece, info.outside_domain = piece, outside
+        w = np.zeros(self.Nc * self.nu) if info.fallback else self._solution[:self.Nc * self.nu].copy()
+        extra = self._ltv_offsets(pieces) if self.settings.mode == "ltv" else None
+        self._plan = (data, piece, self._w[:2 * self.nx + self.nu].copy(), w, extra)
         z[self.nx:] = u
         self._last = (z, piece)
         info.step_time_s = _clock() - started
@@ -756,6 +809,7 @@ class FastMPC:
         return None, status, result.info
 
     def _finish(self, solution, status, result_info, pieces, u_prev, slack, full_qp=True):
+        self._solution = solution
         solved = status == self._solved and math.isfinite(solution.sum())
         info = ControlInfo(piece=pieces[0], status="solved" if solved else str(status),
                            solve_time_s=result_info.solve_time, step_time_s=0.0, iterations=result_info.iter,

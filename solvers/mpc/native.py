@@ -61,6 +61,7 @@ def load():
         lib.fastmpc_set_outputs.argtypes = [p, p, p]
         lib.fastmpc_reset.argtypes = [p]
         lib.fastmpc_bias.argtypes = [p, p]
+        lib.fastmpc_last_plan.argtypes = [p, p, p]
         lib.fastmpc_destroy.argtypes = [p]
         lib.fastmpc_link_plant.argtypes = [p, p, ctypes.c_double, ctypes.c_double]
         lib.fastmpc_plant_status.argtypes = [p]
@@ -248,6 +249,14 @@ class NativeStep:
         out = np.zeros(self._mpc.nx)
         self._lib.fastmpc_bias(self._handle, _pointer(out))
         return out
+
+    def last_plan(self) -> tuple[int, np.ndarray, np.ndarray]:
+        """(piece, v, w) of the last step: v = [x, u_prev, C + d_hat], w the QP's solution (0 after a fallback);
+        piece -1 before the first step."""
+        mpc = self._mpc
+        v, w = np.zeros(2 * mpc.nx + mpc.nu), np.zeros(mpc.Nc * mpc.nu)
+        piece = self._lib.fastmpc_last_plan(self._handle, _pointer(v), _pointer(w))
+        return int(piece), v, w
 
     def __del__(self):
         handle, self._handle = getattr(self, "_handle", None), None

@@ -190,7 +190,7 @@ struct Controller {
     Vec domain_lo, domain_hi;
     std::vector<std::unique_ptr<Piece>> pieces;
     // state
-    Vec bias, z_last;
+    Vec bias, z_last, w_last;  // w_last: the last step's QP solution w (0 after a fallback)
     int piece_last = -1;
     // per-step buffers
     Vec v, reference, c, h_l, h_u, x_l, x_u, bounded, predicted, error, z;
@@ -270,6 +270,7 @@ void* fastmpc_create(const int* sizes, const double* reals, const double* u_lo, 
     m->x_min = VecMap(x_min, m->n_x_rows); m->x_max = VecMap(x_max, m->n_x_rows);
     m->bias = Vec::Zero(nx);
     m->z_last = Vec::Zero(nx + nu);
+    m->w_last = Vec::Zero(m->n_w);
     m->z = Vec::Zero(nx + nu);
     m->v = Vec::Zero(2 * nx + nu);
     m->reference = Vec::Zero(m->N * nx);
@@ -395,6 +396,15 @@ void fastmpc_bias(void* handle, double* out) {
     Eigen::Map<Vec>(out, m->nx) = m->bias;
 }
 
+// The last step's prediction data: v = [x, u_prev, C + d_hat] (2 nx + nu values) and the QP's w
+// (n_w values); returns its piece (-1 before the first step).
+int fastmpc_last_plan(void* handle, double* v_out, double* w_out) {
+    auto* m = static_cast<Controller*>(handle);
+    Eigen::Map<Vec>(v_out, m->v.size()) = m->v;
+    Eigen::Map<Vec>(w_out, m->n_w) = m->w_last;
+    return m->piece_last;
+}
+
 }  // extern "C"
 
 namespace {
@@ -510,6 +520,8 @@ int control_step(Controller* m, int ref_rows, int piece_in) {
         u_out[i] = std::min(std::max(u, m->u_lo[i]), m->u_hi[i]);
         m->z[nx + i] = u_out[i];
     }
+    if (solved) m->w_last = VecMap(solution, n_w);
+    else m->w_last.setZero();
     m->z_last = m->z;
     m->piece_last = index;
     info[STATUS] = outcome.status;
