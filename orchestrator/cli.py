@@ -634,6 +634,12 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
         print("  read from the recording:")
         for line in realized_lines(summary["realized"]):
             print(line)
+    predictions = summary["predictions"]
+    if predictions:
+        errors = ", ".join(f"{name} max {e['max_abs']:.3g} (mean {e['mean_abs']:.3g})"
+                           for name, e in predictions["horizon_error"].items())
+        print(f"  MPC predictions: {predictions['windows']} of {predictions['horizon_steps']} steps, every "
+              f"{predictions['every_steps']} steps; error at the horizon's end against the plant: {errors}")
     timing = summary["controller_time_us"]
     if timing:
         print(f"  controller time: median {timing['median']:.1f} us, p99 {timing['p99']:.1f} us")

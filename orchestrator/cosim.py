@@ -25,7 +25,7 @@ from plant_models import FmuPlant
 
 from .scenario import Disturbance, Scenario
 
-__all__ = ["LoopResult", "TrackResult", "SlotTrack", "InnerLoop", "StepLog", "track_campaign", "apply_disturbances", "pending_steps",
+__all__ = ["LoopResult", "TrackResult", "SlotTrack", "InnerLoop", "StepLog", "PredictionLog", "track_campaign", "apply_disturbances", "pending_steps",
            "deviation_weights", "event_dicts", "BAND_FRACTION"]
 
 BAND_FRACTION = 0.01
@@ -165,6 +165,33 @@ class InnerLoop:
         else:
             self.u, self.info = self._controller_step(self.x, self.u, reference, u_ref)
             self.x = self._plant_step(self.u, self.sample_time)
+
+
+class PredictionLog:
+    """The MPC's prediction at every N-th step (N its horizon: the windows tile the time axis), to the recorder.
+
+    Parameters
+    ----------
+    controller : FastMPC or ExplicitMPC
+        Anything with ``horizon`` and ``prediction()`` (a :class:`~solvers.mpc.Prediction` or None).
+    recorder : viz.recording.RunRecorder
+        Where the predictions go (:meth:`~viz.recording.RunRecorder.log_prediction`).
+    sample_time : float
+        h (hours).
+    """
+
+    def __init__(self, controller, recorder, sample_time: float):
+        self.every = int(controller.horizon)
+        """Steps between two predictions logged (the horizon)."""
+        self._prediction, self._recorder, self._h = controller.prediction, recorder, float(sample_time)
+        self.ahead = np.arange(1, self.every + 1)
+        """Offsets 1..N of the steps a prediction is for."""
+
+    def log(self, step: int, x_ref) -> None:
+        """The prediction of the step made at `step` with the reference `x_ref` (N rows) it ran towards."""
+        prediction = self._prediction()
+        if prediction is not None:
+            self._recorder.log_prediction(step, self._h, prediction.x, prediction.u, x_ref)
 
 
 class StepLog:
@@ -351,6 +378,8 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
     step = loop.step
     changes = [int(k) for k in np.flatnonzero(np.diff(slot_of)) + 1] + [n_steps]  # steps where a new slot starts
     slot, next_change, done = 0, 0, 0
+    predictions = PredictionLog(controller, recorder, h) if recorder is not None else None
+    every = predictions.every if predictions is not None else 0
     started = time.perf_counter()
     try:
         for k in range(n_steps):
@@ -366,6 +395,8 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
                 apply_disturbances(plant, scenario.disturbances, feed_steps, k * h, h, k,
                                    lambda t, level, text, k=k: event(k, t, level, text))
             step(x_ref, u_ref)
+            if every and k % every == 0:
+                predictions.log(k, x_refs[slot_of[np.minimum(k + predictions.ahead, n_steps - 1)]])
             if _account(k, loop.x, loop.u, loop.info.values, reference, trajectory):
                 event(k + 1, (k + 1) * h, "WARN", f"deviation {reference[3, 2]:.3g} exceeds the threshold "
                                                   f"{threshold:g} while making {products[slot].name}")

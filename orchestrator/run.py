@@ -27,7 +27,7 @@ from solvers.pwa import PWAModel
 from solvers.scheduling import (MILPSettings, PlanEconomics, Realized, Schedule, SchedulingProblem, realized_accounting,
                                 replan)
 
-from .cosim import InnerLoop, LoopResult, StepLog, apply_disturbances, controller_counts, deviation_weights, pending_steps
+from .cosim import InnerLoop, LoopResult, PredictionLog, StepLog, apply_disturbances, controller_counts, deviation_weights, pending_steps
 from .errors import one_line
 from .planning import plant_bounds
 from .reference import PlanReference
@@ -262,6 +262,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     due = np.array([economics[n].demand_rate * T for n in names])  # D_p of the cycle (market events change it)
     done_share = tolerance if on_delivery else 0.01
     plan = PlanReference(nominal, 0, h, names)
+    predictions = PredictionLog(controller, recorder, h) if recorder is not None else None
     k = 0
     armed = True  # a deviation triggers one re-plan; the trigger re-arms once it is back below the threshold
     delivery_armed, fired = True, 0.0  # likewise a projected shortfall (re-armed as below; `fired`: its share then)
@@ -293,6 +294,8 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                 apply_disturbances(plant, scenario.disturbances, feed_steps, t, h, k, event)
                 j, window = plan.at(k, horizon)
                 loop.step(window, plan.u_ref[j])
+                if predictions is not None and k % predictions.every == 0:
+                    predictions.log(k, plan.x_ref[np.minimum(j + predictions.ahead, plan.length - 1)])
                 X[k], U[k] = loop.x, loop.u
                 x, u, info = X[k], U[k], loop.info.values
                 piece[k], solve_time[k], fallback[k], qp_fallbacks[k] = info[0], info[2], info[6], info[12]

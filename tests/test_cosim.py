@@ -163,3 +163,43 @@ def test_a_product_made_twice_is_reported_per_slot_and_held_in_its_margin_band(t
             entered = result.time_h[inside][np.flatnonzero(~good)[-1] + 1] if not good.all() else result.time_h[inside][0]
             assert slot.reached_h == pytest.approx(entered)
     assert result.slots[2].reached and result.slots[2].reached_h > 2.5 + 0.02  # the way back took time
+
+
+@pytest.mark.parametrize("kind", ["fast", "explicit"])
+def test_the_mpc_s_predictions_are_recorded_ahead_as_the_controller_made_them(tmp_path, kind):
+    """Every N-th step a window of N points at the future steps it is for; the window of a checked step is, bit for
+    bit, what the controller's own ``prediction()`` gives at that step of the same loop, and ``inspect`` reads it."""
+    from orchestrator.cosim import InnerLoop
+    from orchestrator.run import inner_controller
+    from viz.inspect import prediction_summary
+
+    scenario = _scenario(tmp_path)
+    spec, h = scenario.plant, scenario.control.sample_time
+    first = spec.product(scenario.campaign[0].product)
+    with open_plant(spec, x0=first.x, u0=first.u) as plant:
+        model = identify_plant(scenario, plant, cache_dir=tmp_path / "pwa").model
+        controller = inner_controller(kind, scenario, model)
+        with RunRecorder(tmp_path / "run.rrd", state_names=spec.state_names, input_names=spec.input_names) as recorder:
+            result = track_campaign(scenario, plant, controller, recorder=recorder)
+    N = controller.horizon
+    recording = read_recording(tmp_path / "run.rrd")
+    made, predicted = recording.series["prediction/made_at"], recording.series["prediction/states/C_R/x"]
+    steps = len(result.time_h)
+    np.testing.assert_array_equal(np.unique(made.value), np.arange(0, steps, N))
+    np.testing.assert_array_equal(predicted.step, made.value.astype(int) + 1 + np.arange(len(made.step)) % N)
+    np.testing.assert_allclose(predicted.time_h, predicted.step * h, rtol=1e-12)
+    checked = 3 * N  # inside the first transition
+    references = np.array([spec.product(step.product).x for step in scenario.campaign])
+    ends = np.cumsum([step.hours for step in scenario.campaign])
+    with open_plant(spec, x0=first.x, u0=first.u) as plant:
+        loop = InnerLoop(controller, plant, h, first.u)
+        for k in range(checked + 1):
+            loop.step(references[np.searchsorted(ends[:-1] - 1e-9, k * h, side="right")], None)
+        own = controller.prediction()
+    window = made.value == checked
+    np.testing.assert_array_equal(predicted.value[window], own.x[:, 0])
+    np.testing.assert_array_equal(recording.series["prediction/inputs/Q/u"].value[window], own.u[:, 0])
+    assert abs(own.x[0, 0] - result.x[checked, 0]) <= 0.01 * (spec.x_max[0] - spec.x_min[0])  # one step ahead
+    summary = prediction_summary(recording)
+    assert summary["every_steps"] == summary["horizon_steps"] == N
+    assert summary["windows"] == len(np.arange(0, steps, N)) and summary["horizon_error"]["C_R"]["windows"] >= 1

@@ -11,7 +11,11 @@ import numpy as np
 
 from .recording import APPLICATION_ID, CLOSING_DOCUMENT, SECONDS_PER_HOUR
 
-__all__ = ["Recording", "RecordingError", "Series", "read_recording", "summarize", "export_csv", "realized_from_recording"]
+__all__ = ["Recording", "RecordingError", "Series", "read_recording", "summarize", "export_csv", "realized_from_recording",
+           "prediction_summary", "PREDICTION"]
+
+#: The prefix of the MPC's prediction series (logged at future steps: not rows of the run).
+PREDICTION = "prediction/"
 
 
 @dataclass
@@ -123,7 +127,7 @@ def _check_closed(path: Path, recording: Recording, partial: bool) -> None:
     """Refuse a recording cut short or one whose steps disagree with its closing record."""
     import json
 
-    steps = max((len(s.step) for s in recording.series.values()), default=0)
+    steps = max((len(s.step) for entity, s in recording.series.items() if not entity.startswith(PREDICTION)), default=0)
     closing = recording.documents.get(CLOSING_DOCUMENT)
     if closing is None:
         if not partial:
@@ -144,9 +148,35 @@ def _hours(column, pa) -> np.ndarray:
     return nanoseconds * 1e-9 / SECONDS_PER_HOUR
 
 
+def prediction_summary(recording: Recording) -> dict | None:
+    """The MPC's predictions in the recording (None without any): how many, every how many steps, and per
+    state the error at the horizon's end, |x predicted at t_k+N - x(t_k+N)|, against the plant's state there.
+
+    Only windows whose last step the plant reached count for the error.
+    """
+    made = recording.series.get(f"{PREDICTION}made_at")
+    if made is None or not len(made.step):
+        return None
+    origins = np.unique(made.value.astype(np.int64))
+    every = int(np.median(np.diff(origins))) if len(origins) > 1 else int(len(made.step))
+    last = np.r_[made.value[1:] != made.value[:-1], True]  # the last point of every window
+    errors = {}
+    for name in sorted({k.split("/")[2] for k in recording.series if k.startswith(f"{PREDICTION}states/")}):
+        predicted, plant = recording.series.get(f"{PREDICTION}states/{name}/x"), recording.series.get(f"states/{name}/plant")
+        if predicted is None or plant is None:
+            continue
+        ends = predicted.step[last]
+        reached = np.isin(ends, plant.step)
+        error = np.abs(predicted.value[last][reached] - plant.value[np.searchsorted(plant.step, ends[reached])])
+        if error.size:
+            errors[name] = {"max_abs": float(error.max()), "mean_abs": float(error.mean()), "windows": int(error.size)}
+    return {"windows": int(len(origins)), "every_steps": every, "horizon_steps": int(np.count_nonzero(made.value == made.value[0])),
+            "horizon_error": errors}
+
+
 def summarize(recording: Recording) -> dict:
-    """Duration, events, largest deviation per state, piece switches, controller time statistics, and the
-    realized figures (a :class:`solvers.scheduling.Realized`, or None; :func:`orchestrator.output.jsonable`
+    """Duration, events, largest deviation per state, piece switches, controller time statistics, the MPC's
+    predictions (:func:`prediction_summary`) and the realized figures (a :class:`solvers.scheduling.Realized`, or None; :func:`orchestrator.output.jsonable`
     turns the summary into JSON)."""
     series = recording.series
     states = sorted({k.split("/")[1] for k in series if k.startswith("states/")})
@@ -160,7 +190,7 @@ def summarize(recording: Recording) -> dict:
     piece = series.get("pwa/piece")
     solve = series.get("controller/solve_time_us")
     product = series.get("schedule/product")
-    any_series = next(iter(series.values()), None)
+    any_series = next((s for entity, s in series.items() if not entity.startswith(PREDICTION)), None)
     return {
         "complete": recording.complete,
         "steps": int(len(any_series.step)) if any_series is not None else 0,
@@ -172,6 +202,7 @@ def summarize(recording: Recording) -> dict:
         "products_made": _product_names(recording, product),
         "controller_time_us": ({"median": float(np.median(solve.value)), "p99": float(np.percentile(solve.value, 99)),
                                 "max": float(np.max(solve.value))} if solve is not None and len(solve.value) else None),
+        "predictions": prediction_summary(recording),
         "realized": realized_from_recording(recording),
     }
 

@@ -7,8 +7,13 @@ Entity layout (every path under the recording root):
 - ``pwa/piece``: the active PWA piece; ``schedule/slot`` and ``schedule/product``: the slot and
   the product index being made (both as step-interpolated scalars);
 - ``controller/solve_time_us``: the inner loop's solver time;
-- ``events``: a text log with levels (reschedules, disturbances, market events);
-- ``schedule/plan``: the current schedule as a Markdown document.
+- ``events``: a text log with levels (reschedules, disturbances, market events, operator commands);
+- ``schedule/plan``: the current schedule as a Markdown document;
+- ``prediction/states/<name>/x``, ``prediction/states/<name>/reference`` and
+  ``prediction/inputs/<name>/u``: at every N-th control step (N the MPC's horizon) the MPC's
+  predicted states and planned inputs over its horizon and the plan's reference there, logged at
+  the future times they are for, so that the windows tile the time axis and a live viewer draws
+  them ahead of the cursor; ``prediction/made_at`` holds, for every point, the step it was made at.
 
 With the plan's economics (runs of both loops), also:
 
@@ -124,6 +129,7 @@ class RunRecorder:
         """Why the live sink was dropped (None: it was not, or there was none)."""
         self._last_time: float | None = None
         self._last_lane: dict[str, float] = {}
+        self._predictions: list[tuple] = []  # (step, h, x, u, x_ref) waiting to be sent with the rows
         self._declare_series()
         if product_names:
             self.rec.log("schedule/products", rr.TextDocument("\n".join(product_names)), static=True)
@@ -163,6 +169,14 @@ class RunRecorder:
         for path, label in (("pwa/piece", "PWA piece"), ("schedule/slot", "slot"), ("schedule/product", "product"),
                             ("controller/solve_time_us", "solve time (us)")):
             self.rec.log(path, rr.SeriesLines(names=[label]), static=True)
+        ahead = [230, 120, 0]
+        for group, names, kind in (("states", self.state_names, "x"), ("inputs", self.input_names, "u")):
+            for name in names:
+                self.rec.log(f"prediction/{group}/{name}/{kind}", rr.SeriesLines(
+                    names=[f"{name} predicted by the MPC"], colors=[ahead], widths=[1.2]), static=True)
+        for name in self.state_names:
+            self.rec.log(f"prediction/states/{name}/reference", rr.SeriesLines(
+                names=[f"{name} reference ahead"], colors=[[245, 190, 120]], widths=[0.8]), static=True)
         if not self._plan:
             return
         grey = [150, 150, 150]
@@ -200,8 +214,10 @@ class RunRecorder:
         def series(origin, name, **kwargs):
             return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=[whole], axis_x=axis, **kwargs)
 
-        states = [series(f"/states/{n}", f"{n}: plant, reference, band" if self._plan else n) for n in self.state_names]
-        inputs = [series(f"/inputs/{n}", n) for n in self.input_names]
+        states = [series(f"/states/{n}", f"{n}: plant, reference{', band' if self._plan else ''}, MPC prediction",
+                         contents=["$origin/**", f"/prediction/states/{n}/**"]) for n in self.state_names]
+        inputs = [series(f"/inputs/{n}", f"{n}: plant, reference, MPC plan", contents=["$origin/**", f"/prediction/inputs/{n}/**"])
+                  for n in self.input_names]
         amounts = ([series("/delivery", "share of the cycle's demand made on spec (plant) and planned",
                            axis_y=rrb.ScalarAxis(range=(0.0, 1.2)))] if self._plan else [])
         return rrb.Blueprint(
@@ -282,6 +298,22 @@ class RunRecorder:
             if self._count == self.batch:
                 self.flush()
 
+    def log_prediction(self, step: int, sample_time: float, x, u, x_ref) -> None:
+        """Buffer the MPC's prediction made at control step `step` (sent with the rows).
+
+        Parameters
+        ----------
+        step : int
+            The step it was made at (at t_k = step h): its points are for steps step + 1 ... step + N.
+        sample_time : float
+            h (hours).
+        x, u, x_ref : array_like
+            Predicted states x_1..x_N, planned inputs u_0..u_N-1 (each logged, as every input is,
+            at the end of its step) and the reference there, shape (N, n_x) or (N, n_u).
+        """
+        self._predictions.append((int(step), float(sample_time), np.array(x, float), np.array(u, float),
+                                  np.array(x_ref, float)))
+
     def log_event(self, time_h: float, text: str, level: str = "INFO") -> None:
         """An event (reschedule, disturbance, market event) on the sim_time timeline.
 
@@ -326,10 +358,12 @@ class RunRecorder:
         may be taken by any thread (Rerun's own among them), and Python then runs its handler in
         the main thread wherever that is, so a mask on the main thread alone does not hold it off.
         """
-        if not self._count:
+        if not self._count and not self._predictions:
             return
         with _signals_deferred():
-            self._send_batch()
+            if self._count:
+                self._send_batch()
+            self._send_predictions()
 
     def _send_batch(self) -> None:
         n = self._count
@@ -361,6 +395,25 @@ class RunRecorder:
         self._send_lanes(data)
         self._sent += n
         self._count = 0
+
+    def _send_predictions(self) -> None:
+        """The buffered predictions as columns on `step` and `sim_time` (their future steps)."""
+        if not self._predictions:
+            return
+        import rerun as rr
+
+        made = np.concatenate([np.full(len(x), step) for step, _, x, _, _ in self._predictions])
+        steps = np.concatenate([step + 1 + np.arange(len(x)) for step, _, x, _, _ in self._predictions])
+        hours = np.concatenate([(step + 1 + np.arange(len(x))) * h for step, h, x, _, _ in self._predictions])
+        x, u, x_ref = (np.vstack([entry[i] for entry in self._predictions]) for i in (2, 3, 4))
+        self._predictions = []
+        indexes = [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=hours * SECONDS_PER_HOUR)]
+        paths = [("prediction/made_at", made.astype(float))]
+        paths += [(f"prediction/states/{n}/x", x[:, i]) for i, n in enumerate(self.state_names)]
+        paths += [(f"prediction/states/{n}/reference", x_ref[:, i]) for i, n in enumerate(self.state_names)]
+        paths += [(f"prediction/inputs/{n}/u", u[:, i]) for i, n in enumerate(self.input_names)]
+        for path, values in paths:
+            self.rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values)))
 
     def _send_lanes(self, data: np.ndarray) -> None:
         """The active PWA piece and the product as state lanes, sent only where they change."""

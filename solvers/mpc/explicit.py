@@ -414,6 +414,11 @@ class ExplicitMPC:
         info.step_time_s = info.solve_time_s = time.perf_counter() - started
         return u, info
 
+    @property
+    def horizon(self) -> int:
+        """The prediction horizon N (steps)."""
+        return self.fast.N
+
     def prediction(self) -> Prediction | None:
         """The states and inputs the last step's region predicts over the horizon (None before a step).
 

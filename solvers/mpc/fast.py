@@ -365,6 +365,11 @@ class FastMPC:
     def bias(self, value) -> None:
         self._bias = np.asarray(value, dtype=float)
 
+    @property
+    def horizon(self) -> int:
+        """The prediction horizon N (steps)."""
+        return self.N
+
     def prediction(self) -> Prediction | None:
         """The states and inputs the last control step predicted over the horizon (None before a step).
 
