@@ -22,6 +22,7 @@ from viz.inspect import RecordingError
 
 from .errors import UserError, one_line
 from .live import DEFAULT_LINGER, DEFAULT_SPEED, LiveSession, check_exposure
+from .steering import Steering
 from .scenario import DEFAULT_SCENARIO, load_scenario
 from .output import check_writable, confined, jsonable, write_atomically
 from .simulate import read_input_csv, simulate_open_loop
@@ -390,9 +391,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .plant_check import plant_check
     from .run import schedule_markdown
 
+    from .scenario import RunEvents, load_run_events, with_events
+
     scenario = load_scenario(args.scenario)
     if scenario.scheduling is None:
         raise UserError(f"{scenario.path}: no [scheduling] table (the run needs the outer loop)")
+    replayed = load_run_events(args.events, scenario.plant) if args.events else RunEvents()
+    scenario = with_events(scenario, replayed)
     if args.cycles < 1:
         raise UserError(f"--cycles: expected at least 1, got {args.cycles}")
     if scenario.scheduling.cycle_time is not None:
@@ -401,12 +406,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     save = args.save or confined("runs", scenario.name, ".rrd")
     if args.save is None:
         save.parent.mkdir(parents=True, exist_ok=True)
-    for path in (save, args.json):
+    events_file = save.with_name(save.stem + ".events.toml")
+    for path in (save, args.json) + ((events_file,) if args.live is not None else ()):
         if path:
             check_writable(path)
     spec = scenario.plant
     progress = _progress_printer()
     session = _live_session(args, scenario.control.sample_time)  # checked before any work
+    steering = Steering(spec, session.pacer) if session else None
     with session or nullcontext():
         live = session.sink if session else _live_sink(args)
         pipeline = Pipeline(scenario)
@@ -420,13 +427,28 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                  product_names=[p.name for p in spec.products], live=live, economics=economics,
                                  duration_h=args.cycles * nominal.cycle_time) as recorder:
                     recorder.log_schedule(schedule_markdown(nominal, "nominal schedule"))
+                    if steering is not None:
+                        steering.start()
                     result = pipeline.run(plant, nominal, controller=args.controller, check=check, cycles=args.cycles,
                                           recorder=recorder, progress=_step_printer(scenario.control.sample_time),
-                                          pacer=session and session.pacer)
+                                          pacer=session and session.pacer, steering=steering)
+                    if steering is not None:
+                        steering.closed = True
         code = _run_summary(args, scenario, pipeline, nominal, result, controller, save)
+        if result.operator_events:
+            _write_events(events_file, replayed + result.operator_events, scenario.name, len(result.commands))
         if session and not result.interrupted and not session.linger():
             return 130
     return code
+
+
+def _write_events(path: Path, events, scenario_name: str, commands: int) -> None:
+    """The run's events file (what ``run SCENARIO --events PATH`` replays), written atomically."""
+    header = (f"Events of a live run of {scenario_name}: the events it replayed and {commands} operator command(s).\n"
+              f"Replay: orchestrator run {scenario_name} --events {path}")
+    write_atomically(path, lambda handle: handle.write(events.to_toml(header)))
+    print(f"  operator commands: {commands}, saved as events to {path} (replay: orchestrator run {scenario_name} "
+          f"--events {path})")
 
 
 def _run_summary(args, scenario, pipeline, nominal, result, controller, save) -> int:
@@ -777,6 +799,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--serve-public", action="store_true",
                      help="allow --serve on an address other machines can reach (the stream has no authentication)")
     run.add_argument("--json", type=Path, help="write a JSON summary")
+    run.add_argument("--events", type=Path, metavar="RUN.events.toml",
+                     help="add the events of this file (a live run's operator commands, or any [[disturbances]], "
+                          "[[market_events]] and [[replans]]) to the scenario's")
     _live_arguments(run)
     run.set_defaults(handler=_cmd_run)
 

@@ -15,6 +15,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -122,7 +123,11 @@ def _speed(text: str) -> float:
 
 @dataclass
 class Pacer:
-    """Simulated time at `speed` h per wall second over steps of `sample_time` h; rows out every `flush_s` s."""
+    """Simulated time at `speed` h per wall second over steps of `sample_time` h; rows out every `flush_s` s.
+
+    :meth:`pause`, :meth:`resume` and :meth:`set_speed` may be called from another thread (the
+    steering's): the loop, in :meth:`wait`, sees them within a twentieth of a second.
+    """
 
     speed: float
     """Simulated hours per wall second (> 0)."""
@@ -132,22 +137,58 @@ class Pacer:
     """Wall seconds between two sends of the rows to the viewer."""
     _start: float = field(default=0.0, repr=False)
     _flushed: float = field(default=0.0, repr=False)
+    _done: int = field(default=0, repr=False)
+    _paused_at: float | None = field(default=None, repr=False)
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     def start(self) -> None:
-        self._start = self._flushed = time.monotonic()
+        with self._lock:
+            self._start = self._flushed = time.monotonic()
 
     def wait(self, done: int) -> bool:
-        """Sleep until `done` steps are due; whether the rows should be sent now."""
+        """Sleep until `done` steps are due (and while paused); whether the rows should be sent now."""
         if not self._start:
             self.start()
-        delay = self._start + done * self.sample_time / self.speed - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
+        self._done = done
+        while True:
+            with self._lock:
+                paused = self._paused_at is not None
+                due = self._start + done * self.sample_time / self.speed
+            delay = 0.05 if paused else due - time.monotonic()
+            if delay <= 0:
+                break
+            time.sleep(min(delay, 0.05))
         now = time.monotonic()
         if now - self._flushed >= self.flush_s:
             self._flushed = now
             return True
         return False
+
+    @property
+    def paused(self) -> bool:
+        """Whether the simulated time is held (:meth:`pause`)."""
+        return self._paused_at is not None
+
+    def pause(self) -> None:
+        """Hold the simulated time from now (until :meth:`resume`)."""
+        with self._lock:
+            if self._paused_at is None:
+                self._paused_at = time.monotonic()
+
+    def resume(self) -> None:
+        """Go on after :meth:`pause`, the time paused not counted."""
+        with self._lock:
+            if self._paused_at is not None:
+                self._start += time.monotonic() - self._paused_at
+                self._paused_at = None
+
+    def set_speed(self, speed: float) -> None:
+        """`speed` simulated hours per wall second from the step the loop is at."""
+        with self._lock:
+            now = self._paused_at if self._paused_at is not None else time.monotonic()
+            if self._start:
+                self._start = now - self._done * self.sample_time / speed
+            self.speed = float(speed)
 
     def elapsed(self) -> float:
         """Wall seconds since the first step."""

@@ -12,6 +12,7 @@ when the plant is in its last product's band, otherwise re-planned from the meas
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import os
 import time
@@ -31,7 +32,7 @@ from .cosim import InnerLoop, LoopResult, PredictionLog, StepLog, apply_disturba
 from .errors import one_line
 from .planning import plant_bounds
 from .reference import PlanReference
-from .scenario import Scenario
+from .scenario import RunEvents, Scenario
 
 __all__ = ["RunResult", "run_cycles", "schedule_markdown", "inner_controller", "realized_lines", "EXPLICIT_SETTINGS",
            "explicit_summary_line", "controller_line"]
@@ -61,11 +62,16 @@ class RunResult(LoopResult):
     """Why the run stopped early (a plant fault), None when it ran to its end."""
     plan_time_s: float = 0.0
     """Wall time spent re-planning (the outer loop) inside the run."""
+    commands: list[dict] = field(default_factory=list)
+    """Each operator command taken (a live run's steering): time, step, the command."""
+    operator_events: RunEvents = field(default_factory=RunEvents)
+    """The scenario events those commands were (an events file replays them: :meth:`RunEvents.to_toml`)."""
 
     def to_dict(self) -> dict:
         """:meth:`~orchestrator.cosim.LoopResult.to_dict` and the re-plans, what was made, the realized
         figures, the largest deviation and the error."""
         return {**super().to_dict(), "replan_s": self.plan_time_s, "reschedules": self.reschedules, "made": self.made,
+                "operator_commands": self.commands,
                 "realized": self.realized.to_dict() if self.realized is not None else None, "max_deviation": self.max_deviation, "error": self.error}
 
 
@@ -186,7 +192,7 @@ def delivery_shortfall(made, planned_ahead, demand, tolerance: float):
 def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller, nominal: Schedule,
                problem: SchedulingProblem, settings: MILPSettings, *, cycles: int = 1, recorder=None,
                progress=None, known_transitions: dict | None = None, check=None,
-               compiled_cycle: bool = True, pacer=None) -> RunResult:
+               compiled_cycle: bool = True, pacer=None, steering=None) -> RunResult:
     """Run `cycles` cycles of the two loops against the FMU (see the module docstring).
 
     `plant` is initialized here at the steady state of the nominal schedule's last product
@@ -196,7 +202,9 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     (``result.realized``) are computed from the measured states and applied inputs.  The controller
     and the plant step through :class:`~orchestrator.cosim.InnerLoop` (one compiled call per step
     where the controller offers it; `compiled_cycle` False: always the two calls).  `pacer` (an
-    :class:`orchestrator.live.Pacer`) paces simulated time for a live viewer.
+    :class:`orchestrator.live.Pacer`) paces simulated time for a live viewer; `steering` (an
+    :class:`orchestrator.steering.Steering`) hands over an operator's commands, each applied at the
+    start of the next step as the scenario event it is (disturbance, market event, re-plan request).
     """
     spec, h = scenario.plant, scenario.control.sample_time
     names = [p.name for p in spec.products]
@@ -214,6 +222,8 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     result = RunResult()
     economics = {p.name: p for p in problem.products}
     market = sorted(scenario.market_events, key=lambda e: e.time)
+    requests = sorted(scenario.replans)  # re-plans on request
+    disturbances = list(scenario.disturbances)  # an operator's pulses and steps are added
     feed_steps = pending_steps(scenario, plant)
     amounts = np.zeros((2, len(names)))  # on-spec and planned amounts per product so far in the cycle
     log = _run_log(cycles * steps_per_cycle, len(x), len(u), len(names), recorder, h, targets, margin, pacer)
@@ -279,6 +289,18 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                     replace_plan(k, f"cycle {cycle + 1} starts away from {last}", k * h, cycle_end)
             for _ in range(steps_per_cycle):
                 t = k * h
+                if steering is not None and steering.waiting:
+                    for command in steering.take():
+                        event(t, "INFO", f"operator: {command.text}")
+                        result.commands.append({"time_h": t, "step": k, "command": command.text})
+                        added = command.events(t)
+                        result.operator_events += added
+                        disturbances += added.disturbances
+                        feed_steps.update({len(disturbances) - len(added.disturbances) + i: d
+                                           for i, d in enumerate(added.disturbances) if d.kind == "step"})
+                        for change in added.market_events:
+                            bisect.insort(market, change, key=lambda e: e.time)
+                        requests = sorted(requests + list(added.replans))
                 while market and market[0].time <= t + 1e-9:
                     change = market.pop(0)
                     economics[change.product] = dataclasses.replace(
@@ -291,7 +313,10 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                     if recorder is not None:
                         recorder.log_economics(PlanEconomics.from_problem(problem, T).to_dict(), time_h=t)
                     replace_plan(k, f"market event on {change.product}", t, cycle_end)
-                apply_disturbances(plant, scenario.disturbances, feed_steps, t, h, k, event)
+                while requests and requests[0] <= t + 1e-9:
+                    requests.pop(0)
+                    replace_plan(k, "re-plan on request", t, cycle_end)
+                apply_disturbances(plant, disturbances, feed_steps, t, h, k, event)
                 j, window = plan.at(k, horizon)
                 loop.step(window, plan.u_ref[j])
                 if predictions is not None and k % predictions.every == 0:

@@ -19,8 +19,9 @@ from solvers.scheduling import InputPrice, MILPSettings, MINLPSettings, ProductE
 
 from .errors import UserError
 
-__all__ = ["Scenario", "MarketEvent", "SchedulingConfig", "ControlSettings", "SimulationSettings", "IdentificationConfig", "CampaignStep", "Disturbance", "load_scenario", "resolve_scenario", "scenario_source", "scenario_from_data",
-           "SCENARIOS_DIR", "DEFAULT_SCENARIO"]
+__all__ = ["Scenario", "MarketEvent", "SchedulingConfig", "ControlSettings", "SimulationSettings", "IdentificationConfig",
+           "CampaignStep", "Disturbance", "RunEvents", "load_scenario", "resolve_scenario", "scenario_source",
+           "scenario_from_data", "load_run_events", "with_events", "SCENARIOS_DIR", "DEFAULT_SCENARIO"]
 
 #: The project's scenarios: ``scenarios/`` of the checkout, or the copy an installed wheel carries.
 _PACKAGE_DIR = Path(__file__).resolve().parent
@@ -227,6 +228,8 @@ class Scenario:
     """Priced inputs ([economics.inputs.NAME])."""
     market_events: tuple[MarketEvent, ...] = ()
     """Price or demand changes during a run ([[market_events]])."""
+    replans: tuple[float, ...] = ()
+    """Times (h) at which the outer loop re-plans on request ([[replans]] time = ...: an operator's ``replan``)."""
     description: str = ""
     """Free text."""
     path: Path | None = None
@@ -291,10 +294,78 @@ def scenario_from_data(data: dict, path: Path) -> Scenario:
     scheduling = _scheduling(root.table("scheduling"), plant) if "scheduling" in root.data else None
     products, input_costs = _economics(root.table("economics"), plant, required=scheduling is not None)
     market_events = tuple(_market_event(t, plant) for t in root.tables("market_events"))
+    replans = tuple(_replan(t) for t in root.tables("replans"))
     root.finish()
     return Scenario(name=name, plant=plant, control=control, simulation=simulation, identification=identification,
                     campaign=campaign, disturbances=disturbances, description=description, path=path.resolve(),
-                    scheduling=scheduling, products=products, input_costs=input_costs, market_events=market_events)
+                    scheduling=scheduling, products=products, input_costs=input_costs, market_events=market_events,
+                    replans=replans)
+
+
+@dataclass(frozen=True)
+class RunEvents:
+    """Events added to a scenario's run (an events file, or an operator's commands during a live run)."""
+
+    disturbances: tuple[Disturbance, ...] = ()
+    """As the scenario's [[disturbances]]."""
+    market_events: tuple[MarketEvent, ...] = ()
+    """As the scenario's [[market_events]]."""
+    replans: tuple[float, ...] = ()
+    """As the scenario's [[replans]]: times of re-plans on request."""
+
+    def __bool__(self) -> bool:
+        return bool(self.disturbances or self.market_events or self.replans)
+
+    def __add__(self, other: "RunEvents") -> "RunEvents":
+        return RunEvents(self.disturbances + other.disturbances, self.market_events + other.market_events,
+                         self.replans + other.replans)
+
+    def to_toml(self, header: str = "") -> str:
+        """The events as an events file (:func:`load_run_events` reads it back, every number exactly)."""
+        lines = [f"# {line}" for line in header.splitlines()]
+        for d in self.disturbances:
+            lines += ["", "[[disturbances]]", f"{'parameter' if d.parameter else 'input'} = {_quoted(d.input)}",
+                      f"kind = {_quoted(d.kind)}", f"time = {d.time!r}", f"size = {d.size!r}"]
+            if d.kind == "random":
+                lines += ([f"duration = {d.duration!r}"] if math.isfinite(d.duration) else []) + [f"seed = {d.seed}"]
+        for m in self.market_events:
+            lines += ["", "[[market_events]]", f"product = {_quoted(m.product)}", f"time = {m.time!r}"]
+            lines += [f"{key} = {value!r}" for key, value in (("price", m.price), ("demand_rate", m.demand_rate))
+                      if value is not None]
+        for t in self.replans:
+            lines += ["", "[[replans]]", f"time = {t!r}"]
+        return "\n".join(lines) + "\n"
+
+
+def load_run_events(path: str | Path, plant: PlantSpec) -> RunEvents:
+    """Read and check an events file ([[disturbances]], [[market_events]], [[replans]], as in a scenario);
+    every error names the file and the field."""
+    path = Path(path)
+    root = TomlTable(read_toml(path), f"{path}:")
+    events = RunEvents(disturbances=tuple(_disturbance(t, plant) for t in root.tables("disturbances")),
+                       market_events=tuple(_market_event(t, plant) for t in root.tables("market_events")),
+                       replans=tuple(_replan(t) for t in root.tables("replans")))
+    root.finish()
+    return events
+
+
+def with_events(scenario: Scenario, events: RunEvents) -> Scenario:
+    """`scenario` with `events` after its own disturbances, market events and re-plans."""
+    return replace(scenario, disturbances=scenario.disturbances + events.disturbances,
+                   market_events=scenario.market_events + events.market_events,
+                   replans=scenario.replans + events.replans)
+
+
+def _quoted(text: str) -> str:
+    import json
+
+    return json.dumps(text)  # a TOML basic string for any name
+
+
+def _replan(table: TomlTable) -> float:
+    time = table.number("time", required=True, nonnegative=True)
+    table.finish()
+    return time
 
 
 def _market_event(table: TomlTable, plant: PlantSpec) -> MarketEvent:

@@ -281,10 +281,10 @@ def case_scenario(data: dict, path: Path, case: Case) -> Scenario:
 
 
 def _planning_key(scenario: Scenario, controller: str) -> str:
-    """What the nominal plan depends on: all but disturbances, market events and what re-plans (the threshold,
+    """What the nominal plan depends on: all but disturbances, market events, re-plan requests and what re-plans (the threshold,
     the re-planning policy and its tolerance)."""
     scheduling = scenario.scheduling and dataclasses.replace(scenario.scheduling, replan="", delivery_tolerance=0.0)
-    parts = dataclasses.replace(scenario, disturbances=(), market_events=(), campaign=(), path=None,
+    parts = dataclasses.replace(scenario, disturbances=(), market_events=(), replans=(), campaign=(), path=None,
                                 name="", description="", control=dataclasses.replace(scenario.control, threshold=1.0),
                                 scheduling=scheduling)
     return hashlib.sha256(f"{parts!r}|{controller}".encode()).hexdigest()[:16]

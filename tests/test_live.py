@@ -1,18 +1,25 @@
 """`run --live`: Rerun's web viewer served on loopback, the loop paced, the run kept for late viewers
 (orchestrator.live)."""
 
+import io
+import json
 import os
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from orchestrator.errors import UserError
 from orchestrator.live import LiveSession, Pacer
+from orchestrator.scenario import Disturbance, MarketEvent, RunEvents, load_run_events
+from orchestrator.steering import Steering, parse_command
+from plant_models import SpecError
 from viz.inspect import RecordingError, read_recording
 
 RERUN = str(Path(sys.executable).with_name("rerun"))
@@ -74,7 +81,7 @@ def test_a_live_run_serves_late_viewers_the_whole_run_and_ctrl_c_keeps_the_recor
     port = _free_port_pair()
     save = tmp_path / "run.rrd"
     run = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", "mimo_paper", "--live", f"127.0.0.1:{port}",
-                            "--speed", "2", "--linger", "60", "--save", str(save)], stdout=subprocess.PIPE,
+                            "--speed", "2", "--linger", "60", "--save", str(save)], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True, cwd=tmp_path)
     first = run.stdout.readline()
     url = f"rerun+http://127.0.0.1:{port + 1}/proxy"
@@ -135,3 +142,119 @@ def test_the_pacer_holds_the_loop_to_its_speed():
     assert 1 / 36 * 0.95 <= time.monotonic() - started <= 1 / 36 + 0.2 and flushes == 0
     with pytest.raises(UserError, match="--speed '0'"):
         LiveSession("127.0.0.1:9090", "0", 1.0, False, 0.02)
+
+
+def _series(path: Path, names=("states/C_b/plant", "states/T_l/plant", "inputs/F_l/plant", "inputs/F_c/plant")):
+    recording = read_recording(path)
+    return np.column_stack([recording.series[name].value for name in names]), recording
+
+
+def test_a_command_typed_mid_run_is_the_event_a_scenario_would_hold_and_replays_bit_for_bit(tmp_path):
+    """A pulse typed on standard input in the middle of a live MIMO cycle: taken at its simulated time, echoed
+    in the events with the disturbance it is, saved in the JSON and in an events file; a bad command gets one
+    line and the run goes on; `run --events` of that file gives the same trajectory bit for bit, and a run
+    without it the same trajectory up to the command only."""
+    port = _free_port_pair()
+    run = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", "mimo_paper", "--live", f"127.0.0.1:{port}",
+                            "--speed", "2", "--linger", "0", "--save", "live.rrd", "--json", "live.json"],
+                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    while not (line := run.stdout.readline()).startswith("steering: type commands"):
+        assert line, run.stderr.read()
+    time.sleep(1.5)  # about 3 h into the 10 h cycle
+    run.stdin.write("pulse d_C_b\nwobble 3\npulse d_C_b 0.05\n")
+    run.stdin.flush()
+    out, err = run.communicate(timeout=120)
+    assert run.returncode == 0, err
+    errors = [line for line in err.splitlines() if line.startswith("error:")]
+    assert errors == ["error: pulse: expected 'pulse INPUT SIZE', got 1 argument(s); the run goes on",
+                      "error: command 'wobble': unknown; expected one of pulse, step, demand, price, replan, pause, "
+                      "resume, speed, help; the run goes on"]
+    (command,) = json.loads((tmp_path / "live.json").read_text())["operator_commands"]
+    assert command["command"] == "pulse d_C_b 0.05" and 1.0 < command["time_h"] < 9.0
+    t, k = command["time_h"], command["step"]
+    assert t == k * 0.02
+    live, recording = _series(tmp_path / "live.rrd")
+    assert (t, "INFO", "operator: pulse d_C_b 0.05") in recording.events
+    assert (t, "WARN", "disturbance on d_C_b: +0.05 over one step") in recording.events
+    events_file = tmp_path / "live.events.toml"
+    assert f"--events {events_file.name}" in out or f"--events {events_file}" in out
+    for name, extra in (("replay", ["--events", str(events_file)]), ("plain", [])):
+        replay = subprocess.run([sys.executable, "-m", "orchestrator", "run", "mimo_paper", "--save", f"{name}.rrd",
+                                 *extra], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+        assert replay.returncode == 0, replay.stderr
+    replayed, _ = _series(tmp_path / "replay.rrd")
+    plain, _ = _series(tmp_path / "plain.rrd")
+    assert np.array_equal(replayed, live)  # bit for bit
+    assert np.array_equal(plain[:k], live[:k]) and not np.array_equal(plain[k:], live[k:])
+    assert np.max(np.abs(plain[k:, 0] - live[k:, 0])) >= 0.02  # the pulse moved C_b (half its size within the step)
+
+
+@pytest.mark.hostile
+@pytest.mark.parametrize("line, message", [
+    ("", "empty command; type help"),
+    ("pulse d_X 0.1", "pulse: 'd_X' is not a disturbance or feed input of plant mimo_cstr (d_C_b, d_T_l, C_a0, T_l0, T_c0)"),
+    ("pulse F 0.1", "pulse: 'F' is not a disturbance or feed input"),
+    ("pulse d_C_b 0", "pulse: expected a number other than 0, got '0'"),
+    ("step T_l0 nan", "step: expected a number other than 0, got 'nan'"),
+    ("demand Z 3", "demand: 'Z' is not a product of plant mimo_cstr (A, B, C)"),
+    ("demand B -1", "demand: expected a number >= 0, got '-1'"),
+    ("price B 2 3", "price: expected 'price PRODUCT PRICE', got 3 argument(s)"),
+    ("speed 0", "speed: expected a positive number, got '0'"),
+    ("replan now", "replan: expected 'replan', got 1 argument(s)"),
+])
+def test_bad_commands_are_one_line(mimo_spec, line, message):
+    with pytest.raises(UserError) as error:
+        parse_command(line, mimo_spec)
+    assert str(error.value) == message or str(error.value).startswith(message), str(error.value)
+
+
+def test_commands_are_the_scenario_events_and_pace_commands_act_at_once(mimo_spec):
+    pacer = Pacer(speed=2.0, sample_time=0.02)
+    out, err = io.StringIO(), io.StringIO()
+    lines = ["pulse d_C_b 0.05\n", "speed 4\n", "bad\n", "demand B 130\n", "price A 7.5\n", "step T_l0 -2\n", "replan\n",
+             "pause\n", "help\n", "resume\n"]
+    steering = Steering(mimo_spec, pacer, stream=lines, out=out, err=err).start()
+    steering.join(timeout=10)
+    taken = steering.take()
+    assert [c.text for c in taken] == ["pulse d_C_b 0.05", "speed 4", "demand B 130", "price A 7.5", "step T_l0 -2",
+                                       "replan", "pause", "resume"]
+    assert pacer.speed == 4.0 and not pacer.paused and not steering.waiting
+    assert err.getvalue().count("\n") == 1 and "command 'bad': unknown" in err.getvalue()
+    assert "pulse INPUT SIZE" in out.getvalue()
+    events = sum((c.events(1.5) for c in taken), RunEvents())
+    assert events.disturbances == (Disturbance("d_C_b", 1.5, 0.05, kind="pulse"), Disturbance("T_l0", 1.5, -2.0, kind="step"))
+    assert events.market_events == (MarketEvent(1.5, "B", demand_rate=130.0), MarketEvent(1.5, "A", price=7.5))
+    assert events.replans == (1.5,)
+    unpaced = io.StringIO()
+    Steering(mimo_spec, None, stream=["pause\n"], out=io.StringIO(), err=unpaced).start().join(timeout=10)
+    assert "pause: the run is unpaced (--speed max)" in unpaced.getvalue()
+
+
+def test_an_events_file_reads_back_exactly_and_a_bad_one_names_the_field(tmp_path, mimo_spec):
+    events = RunEvents(disturbances=(Disturbance("d_C_b", 0.1 + 0.2, -1 / 3), Disturbance("k", 2.0, 0.1, kind="step",
+                                                                                           parameter=True),
+                                     Disturbance("d_T_l", 1.0, 0.5, kind="random", duration=2.0, seed=4)),
+                       market_events=(MarketEvent(3.14, "C", price=1e-7, demand_rate=2.5),), replans=(7.77,))
+    path = tmp_path / "run.events.toml"
+    path.write_text(events.to_toml("a header\nof two lines"))
+    assert load_run_events(path, mimo_spec) == events
+    path.write_text("[[replans]]\ntime = -1.0\n")
+    with pytest.raises(SpecError, match=r"run.events.toml: replans\[0\].time"):
+        load_run_events(path, mimo_spec)
+    path.write_text("[[replan]]\ntime = 1.0\n")
+    with pytest.raises(SpecError, match="replan"):
+        load_run_events(path, mimo_spec)
+
+
+def test_the_pacer_pauses_resumes_and_changes_speed():
+    pacer = Pacer(speed=36.0, sample_time=0.01)
+    pacer.wait(1)
+    pacer.pause()
+    threading.Timer(0.3, pacer.resume).start()
+    started = time.monotonic()
+    pacer.wait(2)
+    assert time.monotonic() - started >= 0.28  # held while paused
+    pacer.set_speed(0.36)  # from step 2: step 3 is due 0.1 s later
+    started = time.monotonic()
+    pacer.wait(3)
+    assert 0.08 <= time.monotonic() - started <= 0.5

@@ -146,8 +146,11 @@ class MILPSettings:
     """Relative MIP gap at which HiGHS stops."""
     threads: int = 2
     """HiGHS threads."""
-    transition_time_limit: float = 1.0
-    """Wall-time limit of each p -> q transition MILP, s."""
+    transition_time_limit: float = 20.0
+    """Wall-time limit of each p -> q transition MILP, s: a safety net.  The pair MILPs stop at their gap
+    (under a second each on the paper's cases), and HiGHS is deterministic, so the plan does not depend on
+    the machine's load; a limit that binds would make it do (at 1 s, SISO's slowest pair, 0.9 s, crossed it
+    under load: plans a few $/h apart from run to run)."""
     workers: int = 1
     """Processes that solve the p -> q transition MILPs side by side."""
     transition_cuts: bool = True
