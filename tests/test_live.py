@@ -254,7 +254,7 @@ def test_the_pacer_pauses_resumes_and_changes_speed():
     started = time.monotonic()
     pacer.wait(2)
     assert time.monotonic() - started >= 0.28  # held while paused
-    pacer.set_speed(0.36)  # from step 2: step 3 is due 0.1 s later
+    pacer.set_speed(0.36)  # from step 2: step 3 (0.01 h on) is due 1/36 s later
     started = time.monotonic()
     pacer.wait(3)
-    assert 0.08 <= time.monotonic() - started <= 0.5
+    assert 0.025 <= time.monotonic() - started <= 0.5
