@@ -187,6 +187,13 @@ class PredictionLog:
         self.ahead = np.arange(1, self.every + 1)
         """Offsets 1..N of the steps a prediction is for."""
 
+    @classmethod
+    def of(cls, controller, recorder, sample_time: float) -> "PredictionLog | None":
+        """The log for a loop (None without a recorder, or for a controller without predictions)."""
+        if recorder is None or not hasattr(controller, "prediction"):
+            return None
+        return cls(controller, recorder, sample_time)
+
     def log(self, step: int, x_ref) -> None:
         """The prediction of the step made at `step` with the reference `x_ref` (N rows) it ran towards."""
         prediction = self._prediction()
@@ -378,7 +385,7 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
     step = loop.step
     changes = [int(k) for k in np.flatnonzero(np.diff(slot_of)) + 1] + [n_steps]  # steps where a new slot starts
     slot, next_change, done = 0, 0, 0
-    predictions = PredictionLog(controller, recorder, h) if recorder is not None else None
+    predictions = PredictionLog.of(controller, recorder, h)
     every = predictions.every if predictions is not None else 0
     started = time.perf_counter()
     try:

@@ -272,7 +272,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     due = np.array([economics[n].demand_rate * T for n in names])  # D_p of the cycle (market events change it)
     done_share = tolerance if on_delivery else 0.01
     plan = PlanReference(nominal, 0, h, names)
-    predictions = PredictionLog(controller, recorder, h) if recorder is not None else None
+    predictions = PredictionLog.of(controller, recorder, h)
     k = 0
     armed = True  # a deviation triggers one re-plan; the trigger re-arms once it is back below the threshold
     delivery_armed, fired = True, 0.0  # likewise a projected shortfall (re-armed as below; `fired`: its share then)

@@ -147,7 +147,7 @@ def _solve_pair(problem, model, settings, pair, mu, guess) -> _PairSolution:
         guess = (guess[0][: grid.steps + 1], guess[1][: grid.steps], guess[2])
     start = milp.start_vector([(pair[1], *guess)]) if guess is not None else None
     run = milp.level.optimize(milp.profit_cost, start=start, gap=settings.mip_gap / 10, abs_gap=1e-4 * mu * problem.max_cycle_time,
-                    time_limit=settings.transition_time_limit)
+                    time_limit=settings.transition_time_limit, node_limit=settings.transition_node_limit)
     # mu theta + cost >= mu tau (cost >= 0) and >= HiGHS's dual bound: both valid
     dual = -run["bound"] if run["bound"] is not None and np.isfinite(run["bound"]) else -np.inf
     tau = milp.time_bound

@@ -260,11 +260,14 @@ class SchedulingLevel:
                             time_limited=result["status"] != "Optimal", mip_gap=result["gap"], bound=result["bound"],
                             nodes=result["nodes"], **extra)
 
-    def _highs(self, cost: np.ndarray, relaxed_groups=(), time_limit=None, gap=None, abs_gap=None, progress=None):
+    def _highs(self, cost: np.ndarray, relaxed_groups=(), time_limit=None, gap=None, abs_gap=None, progress=None,
+               node_limit=None):
         lm = self.lm
         h = _new_highs()
         h.setOptionValue("output_flag", bool(self.settings.verbose))
         h.setOptionValue("time_limit", float(time_limit if time_limit is not None else self.settings.time_limit))
+        if node_limit is not None:
+            h.setOptionValue("mip_max_nodes", int(node_limit))
         h.setOptionValue("mip_rel_gap", float(gap if gap is not None else self.settings.mip_gap))
         h.setOptionValue("threads", int(self.settings.threads))
         if abs_gap is not None:

@@ -147,10 +147,11 @@ class MILPSettings:
     threads: int = 2
     """HiGHS threads."""
     transition_time_limit: float = 20.0
-    """Wall-time limit of each p -> q transition MILP, s: a safety net.  The pair MILPs stop at their gap
-    (under a second each on the paper's cases), and HiGHS is deterministic, so the plan does not depend on
-    the machine's load; a limit that binds would make it do (at 1 s, SISO's slowest pair, 0.9 s, crossed it
-    under load: plans a few $/h apart from run to run)."""
+    """Wall-time limit of each p -> q transition MILP, s: a safety net behind `transition_node_limit` (a
+    wall-time limit that binds makes the plan depend on the machine's load)."""
+    transition_node_limit: int = 20
+    """Branch-and-bound nodes of each p -> q transition MILP: the limit that makes plans reproducible (HiGHS
+    is deterministic; the paper's pairs stop at their gap within a node, see docs/scheduling.md)."""
     workers: int = 1
     """Processes that solve the p -> q transition MILPs side by side."""
     transition_cuts: bool = True
@@ -173,7 +174,7 @@ class MILPSettings:
             raise SolverInputError(f"time_limit: expected a positive number of seconds, got {self.time_limit}")
         if not self.transition_time_limit > 0:
             raise SolverInputError(f"transition_time_limit: expected a positive number of seconds, got {self.transition_time_limit}")
-        for name in ("workers", "threads"):
+        for name in ("workers", "threads", "transition_node_limit"):
             if getattr(self, name) < 1:
                 raise SolverInputError(f"{name}: expected at least 1, got {getattr(self, name)}")
         if not 0 <= self.mip_gap < 1:
