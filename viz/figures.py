@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_pwa_fit", "plot_cubic_fit", "plot_run", "plot_transition", "plot_sweep_profit", "save_figure"]
+__all__ = ["plot_pwa_fit", "plot_cubic_fit", "plot_run", "plot_transition", "plot_sweep_profit", "plot_predictions",
+           "save_figure"]
 
 
 def save_figure(figure, path: str | Path) -> None:
@@ -241,5 +242,53 @@ def plot_policy_pareto(table: list[dict], path: str | Path) -> None:
     axes[0][0].set_ylabel("mean realized profit, shortfall priced ($/h)")
     figure.suptitle("Re-planning policies: delivery against profit (one cycle on the FMU per case)")
     figure.tight_layout()
+    save_figure(figure, path)
+    plt.close(figure)
+
+
+def plot_predictions(recording, state: str, path: str | Path, *, start_h: float, end_h: float, title: str = "") -> None:
+    """A state of a recording between `start_h` and `end_h`: the plant, the reference and band, and each of the
+    MPC's prediction windows (``prediction/...``) drawn from the state it started at.
+
+    Parameters
+    ----------
+    recording : viz.inspect.Recording
+        A run's recording (:func:`viz.inspect.read_recording`).
+    state : str
+        The state's name.
+    path : path
+        The PNG to write.
+    start_h, end_h : float
+        The time window (h).
+    title : str
+    """
+    plt = _pyplot()
+    series = recording.series
+    plant, reference = series[f"states/{state}/plant"], series[f"states/{state}/reference"]
+    predicted, made = series[f"prediction/states/{state}/x"], series["prediction/made_at"]
+    figure, axis = plt.subplots(figsize=(9, 3.6))
+    shown = (plant.time_h >= start_h) & (plant.time_h <= end_h)
+    for side, style in (("band_low", ":"), ("band_high", ":")):
+        band = series.get(f"states/{state}/{side}")
+        if band is not None:
+            axis.plot(band.time_h[shown], band.value[shown], style, color="grey", lw=0.8)
+    axis.plot(reference.time_h[shown], reference.value[shown], color="tab:green", lw=1.0, label="reference")
+    axis.plot(plant.time_h[shown], plant.value[shown], color="tab:blue", lw=1.8, label="plant")
+    h = float(np.median(np.diff(plant.time_h)))
+    labelled = False
+    for origin in np.unique(made.value):
+        window = made.value == origin
+        times = predicted.time_h[window]
+        if times[0] < start_h or times[-1] > end_h:
+            continue
+        at = np.searchsorted(plant.step, int(origin))  # the plant's state the window starts from (x(t_k))
+        start = plant.value[at - 1] if at > 0 else predicted.value[window][0]
+        axis.plot(np.r_[origin * h, times], np.r_[start, predicted.value[window]], color="tab:orange", lw=1.0,
+                  label=None if labelled else "MPC prediction (every N-th step)")
+        labelled = True
+    axis.set_xlabel("time (h)")
+    axis.set_ylabel(state)
+    axis.set_title(title)
+    axis.legend(loc="best", fontsize=8)
     save_figure(figure, path)
     plt.close(figure)
