@@ -309,10 +309,9 @@ class RunRecorder:
             h (hours).
         x, u, x_ref : array_like
             Predicted states x_1..x_N, planned inputs u_0..u_N-1 (each logged, as every input is,
-            at the end of its step) and the reference there, shape (N, n_x) or (N, n_u).
+            at the end of its step) and the reference there, shape (N, n_x) or (N, n_u), the same N every call.
         """
-        self._predictions.append((int(step), float(sample_time), np.array(x, float), np.array(u, float),
-                                  np.array(x_ref, float)))
+        self._predictions.append((step, sample_time, x, u, x_ref))  # sent (copied into columns) at the flush
 
     def log_event(self, time_h: float, text: str, level: str = "INFO") -> None:
         """An event (reschedule, disturbance, market event) on the sim_time timeline.
@@ -402,11 +401,13 @@ class RunRecorder:
             return
         import rerun as rr
 
-        made = np.concatenate([np.full(len(x), step) for step, _, x, _, _ in self._predictions])
-        steps = np.concatenate([step + 1 + np.arange(len(x)) for step, _, x, _, _ in self._predictions])
-        hours = np.concatenate([(step + 1 + np.arange(len(x))) * h for step, h, x, _, _ in self._predictions])
-        x, u, x_ref = (np.vstack([entry[i] for entry in self._predictions]) for i in (2, 3, 4))
+        step, h, x, u, x_ref = zip(*self._predictions)
         self._predictions = []
+        x, u, x_ref = np.vstack(x), np.vstack(u), np.vstack(x_ref)
+        N = len(x) // len(step)  # every window has the horizon's N points
+        made = np.repeat(np.asarray(step, dtype=np.int64), N)
+        steps = made + 1 + np.tile(np.arange(N), len(step))
+        hours = steps * np.repeat(np.asarray(h, dtype=float), N)
         indexes = [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=hours * SECONDS_PER_HOUR)]
         paths = [("prediction/made_at", made.astype(float))]
         paths += [(f"prediction/states/{n}/x", x[:, i]) for i, n in enumerate(self.state_names)]

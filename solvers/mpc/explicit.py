@@ -434,7 +434,7 @@ class ExplicitMPC:
         n_v = 2 * fast.nx + fast.nu
         v = theta[:n_v].copy()
         v[fast.nx + fast.nu:] += fast.model.C[piece]  # theta holds d_hat, v holds C_i + d_hat
-        return fast.predict(fast.piece_qp(piece), piece, v, w)
+        return fast.predict(piece, v, w)
 
     def step(self, x, u_prev, x_ref, u_ref=None) -> tuple[np.ndarray, ControlInfo]:
         """The loop's call, as :meth:`FastMPC.step` (here the same as :meth:`control`: new arrays each step)."""

@@ -164,7 +164,7 @@ class ControlInfo:
                          0.0, 0.0, self.step_time_s, 0.0, self.qp_fallbacks])
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Prediction:
     """What the MPC planned at one control step: the states and inputs over its horizon.
 
@@ -297,6 +297,7 @@ class FastMPC:
         self.Q = np.diag(q / self.x_scale**2)
         self.R = np.diag(r)
         self._pieces: dict[int, CondensedQP] = {}
+        self._predictors: dict[int, np.ndarray] = {}  # per piece: [v, w] -> the prediction (see predict)
         self._ltv_solver = None
         self.AB = np.concatenate([model.A, model.B], axis=2)
         """[A_i B_i] of every piece, shape (pieces, n_x, n_x + n_u)."""
@@ -352,7 +353,7 @@ class FastMPC:
         """Forget the bias estimate and the last prediction."""
         self._bias = np.zeros(self.nx)
         self._last = None
-        self._plan = None  # (condensed QP, v, w, LTV offsets) of the last step: see prediction()
+        self._plan = None  # (condensed QP, piece, v, w, LTV offsets) of the last step: see prediction()
         if self._native is not None:
             self._native.reset()
 
@@ -373,34 +374,53 @@ class FastMPC:
     def prediction(self) -> Prediction | None:
         """The states and inputs the last control step predicted over the horizon (None before a step).
 
-        Read from the last QP's solution (copies); the compiled step keeps it too.
+        Read from the last QP's solution; the compiled step keeps it too.
         """
         if self._native is not None:
-            piece, v, w = self._native.last_plan()
-            return None if piece < 0 else self.predict(self.piece_qp(piece), piece, v, w)
+            piece, vw = self._native.last_plan_stacked()
+            return None if piece < 0 else self._stacked_prediction(piece, self._predictor_of(piece) @ vw)
         if self._plan is None:
             return None
         data, piece, v, w, extra = self._plan
-        return self.predict(data, piece, v, w, extra)
+        return self.predict(piece, v, w, data=data if extra is not None else None, extra=extra)
 
-    def predict(self, data: CondensedQP, piece: int, v, w, extra=None) -> Prediction:
-        """The prediction F v + S w (+ the LTV offsets `extra`) of a condensed QP, with its inputs.
+    def predict(self, piece: int, v, w, *, data: CondensedQP | None = None, extra=None) -> Prediction:
+        """The prediction F v + S w of piece `piece`'s condensed QP, with its inputs u_prev + M w.
 
         Parameters
         ----------
-        data : CondensedQP
-            The step's condensed QP (:meth:`piece_qp` in local mode).
         piece : int
-            Its (first) piece.
+            The step's (first) piece.
         v : array_like
             [x, u_prev, C_i + d_hat], shape (2 n_x + n_u,).
         w : array_like
             The QP's scaled input offsets, shape (Nc n_u,).
+        data : CondensedQP, optional
+            Another condensed QP than the piece's (the LTV mode's), with `extra` its offsets.
         """
-        v, w = np.asarray(v, dtype=float), np.asarray(w, dtype=float)
-        x = data.F @ v + data.S @ w + (0.0 if extra is None else extra)
-        u = np.tile(v[self.nx:self.nx + self.nu], self.N) + self._M @ w
-        return Prediction(piece=int(piece), x=x.reshape(self.N, self.nx), u=u.reshape(self.N, self.nu))
+        vw = np.concatenate([v, w])
+        if data is None:
+            return self._stacked_prediction(piece, self._predictor_of(piece) @ vw)
+        stacked = self._predictor(data) @ vw
+        stacked[: self.N * self.nx] += extra
+        return self._stacked_prediction(piece, stacked)
+
+    def _predictor_of(self, piece: int) -> np.ndarray:
+        predictor = self._predictors.get(piece)
+        if predictor is None:
+            predictor = self._predictors[piece] = self._predictor(self.piece_qp(piece))
+        return predictor
+
+    def _stacked_prediction(self, piece: int, stacked: np.ndarray) -> Prediction:
+        split = self.N * self.nx
+        return Prediction(int(piece), stacked[:split].reshape(self.N, self.nx), stacked[split:].reshape(self.N, self.nu))
+
+    def _predictor(self, data: CondensedQP) -> np.ndarray:
+        """[[F, S], [H, M]] with H v = 1_N (x) u_prev: the states and inputs over the horizon from [v, w]."""
+        nx, nu = self.nx, self.nu
+        hold = np.zeros((self.N * nu, 2 * nx + nu))
+        hold[:, nx:nx + nu] = np.tile(np.eye(nu), (self.N, 1))
+        return np.block([[data.F, data.S], [hold, self._M]])
 
     # ------------------------------------------------------------------ control law
 

@@ -163,6 +163,11 @@ class NativeStep:
         """The LinkedCycle whose plant the compiled step steps now (see :meth:`link`)."""
         self._ready: set[int] = set()
         self.info = StepInfo(self._info)
+        n_v = 2 * mpc.nx + mpc.nu
+        self._plan_vw = np.zeros(n_v + mpc.Nc * mpc.nu)  # [v, w] in one buffer: FastMPC.predict takes it whole
+        self._plan_v, self._plan_w = self._plan_vw[:n_v], self._plan_vw[n_v:]
+        self._plan_pointers = (_pointer(self._plan_v), _pointer(self._plan_w))
+        self._last_plan = lib.fastmpc_last_plan
 
     def _set_locator(self, grid) -> None:
         tables = grid.locate_tables  # (inner breakpoints, input index, stride) per partitioned dimension
@@ -252,11 +257,13 @@ class NativeStep:
 
     def last_plan(self) -> tuple[int, np.ndarray, np.ndarray]:
         """(piece, v, w) of the last step: v = [x, u_prev, C + d_hat], w the QP's solution (0 after a fallback);
-        piece -1 before the first step."""
-        mpc = self._mpc
-        v, w = np.zeros(2 * mpc.nx + mpc.nu), np.zeros(mpc.Nc * mpc.nu)
-        piece = self._lib.fastmpc_last_plan(self._handle, _pointer(v), _pointer(w))
-        return int(piece), v, w
+        piece -1 before the first step.  v and w are buffers the next call overwrites."""
+        piece = self._last_plan(self._handle, *self._plan_pointers)
+        return piece, self._plan_v, self._plan_w
+
+    def last_plan_stacked(self) -> tuple[int, np.ndarray]:
+        """(piece, [v, w]) of the last step, as :meth:`last_plan` (one buffer the next call overwrites)."""
+        return self._last_plan(self._handle, *self._plan_pointers), self._plan_vw
 
     def __del__(self):
         handle, self._handle = getattr(self, "_handle", None), None
