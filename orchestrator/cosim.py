@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from plant_models import FmuPlant
+from solvers.mpc.fast import INFO_FALLBACK, INFO_PIECE, INFO_QP_FALLBACKS, INFO_SOLVE_TIME
 
 from .scenario import Disturbance, Scenario
 
@@ -473,10 +474,10 @@ def _account_python(k, x, u, info, reference, trajectory) -> bool:
     for j in range(u.shape[0]):
         trajectory[k, nx + j] = u[j]
     trajectory[k, nx + u.shape[0]] = 1.0 if inside else 0.0
-    trajectory[k, nx + u.shape[0] + 1] = info[0]
-    trajectory[k, nx + u.shape[0] + 2] = info[2]
-    trajectory[k, nx + u.shape[0] + 3] = info[6]
-    trajectory[k, nx + u.shape[0] + 4] = info[12]
+    trajectory[k, nx + u.shape[0] + 1] = info[INFO_PIECE]
+    trajectory[k, nx + u.shape[0] + 2] = info[INFO_SOLVE_TIME]
+    trajectory[k, nx + u.shape[0] + 3] = info[INFO_FALLBACK]
+    trajectory[k, nx + u.shape[0] + 4] = info[INFO_QP_FALLBACKS]
     if watch[0] == 0.0:
         watch[0] = 1.0 if inside else 0.0
         return False

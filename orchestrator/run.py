@@ -24,6 +24,7 @@ import numpy as np
 from plant_models import FmuPlant, PlantModelError
 from solvers.errors import SolverFailure, SolverInputError
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
+from solvers.mpc.fast import INFO_FALLBACK, INFO_PIECE, INFO_QP_FALLBACKS, INFO_SOLVE_TIME
 from solvers.pwa import PWAModel
 from solvers.scheduling import (MILPSettings, PlanEconomics, Realized, Schedule, SchedulingProblem, realized_accounting,
                                 replan)
@@ -323,7 +324,8 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                     predictions.log(k, plan.x_ref[np.minimum(j + predictions.ahead, plan.length - 1)])
                 X[k], U[k] = loop.x, loop.u
                 x, u, info = X[k], U[k], loop.info.values
-                piece[k], solve_time[k], fallback[k], qp_fallbacks[k] = info[0], info[2], info[6], info[12]
+                piece[k], solve_time[k], fallback[k], qp_fallbacks[k] = (info[INFO_PIECE], info[INFO_SOLVE_TIME],
+                                                                   info[INFO_FALLBACK], info[INFO_QP_FALLBACKS])
                 # the step [t, t + h) belongs to the plan's slot at t; it is on spec when x(t + h) is in that band
                 p_index, producing = int(plan.product_index[j]), bool(plan.producing[j])
                 rate = economics[names[p_index]].production_rate * h

@@ -1,5 +1,7 @@
 """ExplicitMPC: one law per piece for every reference, all offline and cached, FastMPC's moves, honest fallbacks."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -169,7 +171,7 @@ def test_a_law_that_misses_part_of_its_box_is_solved_again(monkeypatch):
     explicit = ExplicitMPC(*arguments, MPCSettings(horizon=2, control_horizon=1))
     problem = explicit.mpqp(0)
     complete = explicit._solve_all([(0, problem)], 1)[0]  # the real solve, as the retry loop gets it
-    short = complete[:5] + (0.99925,) + complete[6:]
+    short = dataclasses.replace(complete, coverage=0.99925)
     calls = []
 
     def solve_all(problems, workers):
@@ -178,7 +180,7 @@ def test_a_law_that_misses_part_of_its_box_is_solved_again(monkeypatch):
 
     monkeypatch.setattr(explicit, "_solve_all", solve_all)
     law = explicit._solve_laws([(0, problem)], 1)[0]
-    assert calls == [1, 1] and law.coverage == complete[5] == 1.0
+    assert calls == [1, 1] and law.coverage == complete.coverage == 1.0
 
 
 def test_a_law_missing_from_prepare_is_solved_in_the_loop_and_counted():
@@ -244,7 +246,7 @@ def test_a_law_ppopt_stopped_short_is_solved_again(monkeypatch):
 
     def stopped_short_once(piece, *args):
         calls.append(piece)
-        return (*real(piece, *args)[:-1], 5 if len(calls) == 1 else 0)
+        return dataclasses.replace(real(piece, *args), added=5 if len(calls) == 1 else 0)
 
     monkeypatch.setattr(explicit_module, "_solve_mpqp", stopped_short_once)
     _, arguments = _controller_arguments("mimo_paper")

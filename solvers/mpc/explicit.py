@@ -47,7 +47,7 @@ from . import explicit_step as explicit_step_module
 from .explicit_step import OUT_INSIDE, OUT_PIECE, OUT_REGION, OUT_VIOLATION, explicit_step, pack
 from .point_location import TREE_MIN_REGIONS, RegionTree, bounding_boxes, build_tree, coverage, locate_region
 
-__all__ = ["ExplicitMPC", "ExplicitLaw", "LawClaims", "ALGORITHMS", "MAX_PARAMETERS"]
+__all__ = ["ExplicitMPC", "ExplicitLaw", "MpqpSolution", "LawClaims", "ALGORITHMS", "MAX_PARAMETERS"]
 
 #: PPOPT's mpQP algorithms by name ("combinatorial" and "graph" call a Gurobi-based check in PPOPT 1.6).
 ALGORITHMS = ("geometric", "combinatorial", "graph")
@@ -68,6 +68,34 @@ _FORMAT = 8  # of the cached law files and of the offline algorithm; part of the
 #: nearest-region fallbacks in a SISO cycle).
 ATTEMPTS = 3
 _NO_TREE = tuple(RegionTree.empty().arrays().values())
+
+
+@dataclass
+class MpqpSolution:
+    """PPOPT's solution of one piece's mpQP, stacked for point location (what :func:`_solve_mpqp` returns)."""
+
+    E: np.ndarray
+    """The regions' inequalities E theta <= f, stacked."""
+    f: np.ndarray
+    starts: np.ndarray
+    """The first row of every region."""
+    gains: np.ndarray
+    """The scaled moves w's law per region, shape (regions, Nc n_u, n_theta)."""
+    offsets: np.ndarray
+    """Its offsets, shape (regions, Nc n_u)."""
+    tree: RegionTree
+    coverage: float
+    """Share of the coverage check's random points of the box that lie in a region."""
+    seconds: float
+    """PPOPT's solve, the gap filling and the tree."""
+    added: int
+    """Regions the gap filling added to PPOPT's (0: PPOPT's solution was complete)."""
+
+    @property
+    def shortfall(self) -> tuple[float, int]:
+        """How far the solution stopped short: (the share of the coverage points in no region, the regions
+        added); (0, 0) for a complete one."""
+        return 1.0 - self.coverage, self.added
 
 
 @dataclass
@@ -284,19 +312,19 @@ class ExplicitMPC:
     def _solve_laws(self, problems: list[tuple[int, dict]], workers: int):
         """The laws of `problems` (in `workers` processes); a law whose PPOPT solution stopped short (the
         gap filling had to add regions, or the regions miss some of the coverage check's points) is
-        solved again, up to `ATTEMPTS` times, and the one with the smallest :func:`_shortfall` is kept."""
+        solved again, up to `ATTEMPTS` times, and the one with the smallest ``shortfall`` is kept."""
         best: dict[int, tuple] = {}
         pending = list(problems)
         for _ in range(ATTEMPTS):
             for (piece, _problem), result in zip(pending, self._solve_all(pending, workers)):
-                if piece not in best or _shortfall(result) < _shortfall(best[piece]):
+                if piece not in best or result.shortfall < best[piece].shortfall:
                     best[piece] = result
-            pending = [(p, problem) for p, problem in pending if _shortfall(best[p]) > (0.0, 0)]
+            pending = [(p, problem) for p, problem in pending if best[p].shortfall > (0.0, 0)]
             if not pending:
                 break
-        return [self._finish_law(p, problem, *best[p][:-1]) for p, problem in problems]
+        return [self._finish_law(p, problem, best[p]) for p, problem in problems]
 
-    def _solve_all(self, problems: list[tuple[int, dict]], workers: int) -> list[tuple]:
+    def _solve_all(self, problems: list[tuple[int, dict]], workers: int) -> list[MpqpSolution]:
         arguments = (self.algorithm, self.tree_min_regions, self.tolerance)
         if workers <= 1 or len(problems) <= 1:
             return [_solve_mpqp(p, problem, *arguments) for p, problem in problems]
@@ -307,17 +335,17 @@ class ExplicitMPC:
             return [future.result() for future in futures]
 
     def _law_of(self, piece: int, problem: dict) -> ExplicitLaw:
-        return self._finish_law(piece, problem, *_solve_mpqp(piece, problem, self.algorithm, self.tree_min_regions,
-                                                            self.tolerance)[:-1])
+        return self._finish_law(piece, problem, _solve_mpqp(piece, problem, self.algorithm, self.tree_min_regions,
+                                                           self.tolerance))
 
-    def _finish_law(self, piece, problem, E, f, starts, moves, tree, covered, elapsed) -> ExplicitLaw:
+    def _finish_law(self, piece, problem, solution: MpqpSolution) -> ExplicitLaw:
         """The law: the first move in input units (u_0 - u_prev = range * w_0), and w's whole sequence scaled."""
-        gains, offsets = moves
         nu, scale = self.fast.nu, self.fast.u_scale
-        return ExplicitLaw(piece=piece, E=E, f=f, starts=starts, gains=gains[:, :nu] * scale[None, :, None],
-                           offsets=offsets[:, :nu] * scale, box=problem["box"], reference_map=problem["reference_map"],
-                           sequences=gains, sequence_offsets=offsets, tree=tree, offline_time_s=elapsed,
-                           coverage=covered)
+        return ExplicitLaw(piece=piece, E=solution.E, f=solution.f, starts=solution.starts,
+                           gains=solution.gains[:, :nu] * scale[None, :, None], offsets=solution.offsets[:, :nu] * scale,
+                           box=problem["box"], reference_map=problem["reference_map"], sequences=solution.gains,
+                           sequence_offsets=solution.offsets, tree=solution.tree, offline_time_s=solution.seconds,
+                           coverage=solution.coverage)
 
     def _piece_box(self, piece: int) -> np.ndarray:
         """The (x, u_prev) box of the piece: its grid cell within the state and input bounds, a face on the
@@ -551,8 +579,9 @@ def _load_cached(path: Path | None) -> ExplicitLaw | None:
 def _solve_mpqp(piece: int, problem: dict, algorithm: str, tree_min_regions: int, tolerance: float):
     """PPOPT's solution of one piece's mpQP, stacked for point location (runs in a worker process too).
 
-    Returns (E, f, starts, (gains, offsets) of the scaled moves w, tree, coverage, seconds, the
-    number of regions the gap filling added to PPOPT's).
+    Returns
+    -------
+    MpqpSolution
     """
     from ppopt.mp_solvers.solve_mpqp import mpqp_algorithm, solve_mpqp
     from ppopt.mpqp_program import MPQP_Program
@@ -585,17 +614,12 @@ def _solve_mpqp(piece: int, problem: dict, algorithm: str, tree_min_regions: int
         raise SolverFailure(f"explicit MPC: the regions of piece {piece} cover {covered:.1%} of its parameter box "
                             f"(at least {MIN_COVERAGE:.0%} expected){failure or ''}{hint}", status="incomplete")
     n_w = problem["reference_map"].shape[0]  # K_i: (Nc n_u, N n_x); z = [w, slacks]
-    moves = (np.array([r.A[:n_w] for r in regions]), np.array([np.asarray(r.b).ravel()[:n_w] for r in regions]))
+    gains, offsets = np.array([r.A[:n_w] for r in regions]), np.array([np.asarray(r.b).ravel()[:n_w] for r in regions])
     tree = RegionTree.empty()
     if len(regions) >= tree_min_regions:
         tree = build_tree(bounding_boxes(E, f, starts, box, pad=tolerance), box)
-    return E, f, starts, moves, tree, covered, time.perf_counter() - began, len(regions) - len(found)
-
-
-def _shortfall(result: tuple) -> tuple[float, int]:
-    """How far a :func:`_solve_mpqp` result stopped short: (the share of the coverage check's points in no
-    region, the regions the gap filling added); (0, 0) for a complete PPOPT solution."""
-    return 1.0 - result[5], result[-1]
+    return MpqpSolution(E=E, f=f, starts=starts, gains=gains, offsets=offsets, tree=tree, coverage=covered,
+                        seconds=time.perf_counter() - began, added=len(regions) - len(found))
 
 
 def _stack(regions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -36,7 +36,7 @@ import numpy as np
 from ..errors import SolverInputError
 from ..pwa.model import DiscretePWA
 
-__all__ = ["BACKENDS", "INFO_FIELDS", "QP_SOLVERS", "MPCSettings", "ControlInfo", "FastMPC", "StepQP", "CondensedQP",
+__all__ = ["BACKENDS", "INFO_FIELDS", "INFO_PIECE", "INFO_SOLVE_TIME", "INFO_FALLBACK", "INFO_QP_FALLBACKS", "QP_SOLVERS", "MPCSettings", "ControlInfo", "FastMPC", "StepQP", "CondensedQP",
            "QPLayout", "Prediction"]
 
 #: How FastMPC steps (``MPCSettings.backend``).
@@ -48,6 +48,9 @@ QP_SOLVERS = ("piqp", "daqp")
 #: The fields of a step's info vector (the compiled step's layout; ``ControlInfo.values``).
 INFO_FIELDS = ("piece", "status", "solve_time", "iterations", "slack", "outside", "fallback", "full_qp", "qps",
                "update_time", "step_time", "solver", "qp_fallbacks")
+#: The index of every field of the info vector (``info[INFO_PIECE]``), in the order of `INFO_FIELDS`.
+(INFO_PIECE, INFO_STATUS, INFO_SOLVE_TIME, INFO_ITERATIONS, INFO_SLACK, INFO_OUTSIDE, INFO_FALLBACK, INFO_FULL_QP,
+ INFO_QPS, INFO_UPDATE_TIME, INFO_STEP_TIME, INFO_SOLVER, INFO_QP_FALLBACKS) = range(len(INFO_FIELDS))
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,8 @@ import importlib
 import numpy as np
 
 from ..errors import SolverFailure, SolverInputError
-from .fast import INFO_FIELDS, QP_SOLVERS, ControlInfo
+from .fast import (INFO_FALLBACK, INFO_FIELDS, INFO_FULL_QP, INFO_ITERATIONS, INFO_OUTSIDE, INFO_PIECE, INFO_QP_FALLBACKS,
+                   INFO_SLACK, INFO_SOLVE_TIME, INFO_SOLVER, INFO_STATUS, INFO_STEP_TIME, QP_SOLVERS, ControlInfo)
 
 __all__ = ["NativeBuildError", "NativeStep", "StepInfo", "LinkedCycle", "load"]
 
@@ -90,28 +91,28 @@ class StepInfo:
 
     values = property(lambda self: self._values, doc="The info vector itself (fields `INFO_FIELDS`).")
 
-    piece = property(lambda self: int(self._values[0]), doc="PWA piece of the measured (x, u_prev).")
-    solve_time_s = property(lambda self: float(self._values[2]), doc="The QP solvers' own time.")
-    iterations = property(lambda self: int(self._values[3]), doc="Solver iterations.")
-    slack = property(lambda self: float(self._values[4]), doc="Largest scaled state-bound violation accepted.")
-    outside_domain = property(lambda self: self._values[5] == 1 or not self.inside, doc="Outside the PWA domain.")
-    fallback = property(lambda self: "previous input" if self._values[6] else None, doc="The law used instead.")
-    full_qp = property(lambda self: self._values[7] == 1, doc="The QP with the state bounds was solved.")
-    step_time_s = property(lambda self: float(self._values[10]), doc="The compiled step's own time.")
-    qp_fallbacks = property(lambda self: int(self._values[12]), doc="QPs DAQP failed and PIQP solved.")
+    piece = property(lambda self: int(self._values[INFO_PIECE]), doc="PWA piece of the measured (x, u_prev).")
+    solve_time_s = property(lambda self: float(self._values[INFO_SOLVE_TIME]), doc="The QP solvers' own time.")
+    iterations = property(lambda self: int(self._values[INFO_ITERATIONS]), doc="Solver iterations.")
+    slack = property(lambda self: float(self._values[INFO_SLACK]), doc="Largest scaled state-bound violation accepted.")
+    outside_domain = property(lambda self: self._values[INFO_OUTSIDE] == 1 or not self.inside, doc="Outside the PWA domain.")
+    fallback = property(lambda self: "previous input" if self._values[INFO_FALLBACK] else None, doc="The law used instead.")
+    full_qp = property(lambda self: self._values[INFO_FULL_QP] == 1, doc="The QP with the state bounds was solved.")
+    step_time_s = property(lambda self: float(self._values[INFO_STEP_TIME]), doc="The compiled step's own time.")
+    qp_fallbacks = property(lambda self: int(self._values[INFO_QP_FALLBACKS]), doc="QPs DAQP failed and PIQP solved.")
     region = None
 
     @property
     def status(self) -> str:
         """ "solved", or the last solver's name and status word."""
         values = self._values
-        if not values[6]:
+        if not values[INFO_FALLBACK]:
             return "solved"
-        if values[11] == 1:
-            return f"daqp: {DAQP_EXIT_FLAGS.get(int(values[1]), int(values[1]))}"
+        if values[INFO_SOLVER] == 1:
+            return f"daqp: {DAQP_EXIT_FLAGS.get(int(values[INFO_STATUS]), int(values[INFO_STATUS]))}"
         import piqp
 
-        return str(piqp.Status(int(values[1])))
+        return str(piqp.Status(int(values[INFO_STATUS])))
 
     def snapshot(self):
         """A :class:`~solvers.mpc.fast.ControlInfo` with these values."""
@@ -216,7 +217,7 @@ class NativeStep:
         if not self.locates:
             piece, self.info.inside = self._mpc.model.model.locate_point(np.concatenate([x, u_prev]))
         while self._step(x, u_prev, reference, piece):
-            self.add_piece(int(self._info[0]))
+            self.add_piece(int(self._info[INFO_PIECE]))
         return self._u, self.info
 
     def link(self, plant, sample_time: float) -> LinkedCycle:
@@ -240,7 +241,7 @@ class NativeStep:
     def complete_cycle(self, code: int, reference, plant, sample_time: float) -> None:
         """Finish a cycle that returned `code`: hand missing pieces over and cycle again, or raise the plant's error."""
         while code == 1:
-            self.add_piece(int(self._info[0]))
+            self.add_piece(int(self._info[INFO_PIECE]))
             code = self.cycle(reference, plant.t)
         if code:
             plant.raise_link_failure(code, self._lib.fastmpc_plant_status(self._handle), self._u, sample_time)
