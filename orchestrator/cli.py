@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 import time
 from contextlib import nullcontext
@@ -21,7 +20,7 @@ from solvers.errors import SolverFailure, SolverInputError
 from viz.inspect import RecordingError
 
 from .errors import UserError, one_line
-from .live import DEFAULT_LINGER, DEFAULT_SPEED, LiveSession, check_exposure
+from .live import DEFAULT_LINGER, DEFAULT_SPEED, live_session, viewer_sink
 from .steering import Steering
 from .scenario import DEFAULT_SCENARIO, load_scenario
 from .output import check_writable, confined, jsonable, write_atomically
@@ -415,7 +414,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     session = _live_session(args, scenario.control.sample_time)  # checked before any work
     steering = Steering(spec, session.pacer) if session else None
     with session or nullcontext():
-        live = session.sink if session else _live_sink(args)
+        live = session.sink if session else viewer_sink(spawn=args.spawn, connect=args.connect, serve=args.serve,
+                                                        public=args.serve_public)
         pipeline = Pipeline(scenario)
         with pipeline.open_plant() as plant:
             model = pipeline.identify(plant)
@@ -513,39 +513,10 @@ def plant_check_text(schedule) -> str:
     return "\n".join(lines)
 
 
-def _live_session(args, sample_time: float) -> LiveSession | None:
+def _live_session(args, sample_time: float):
     """`--live`'s session (None without it), its options checked before any work."""
-    if args.live is None:
-        if args.speed is not None or args.linger is not None:
-            raise UserError("--speed and --linger pace and keep a --live run: add --live")
-        return None
-    if getattr(args, "spawn", False) or getattr(args, "connect", None) or getattr(args, "serve", None):
-        raise UserError("--live serves its own viewer: leave out --spawn, --connect and --serve")
-    return LiveSession(args.live, args.speed or str(DEFAULT_SPEED), DEFAULT_LINGER if args.linger is None else args.linger,
-                       args.serve_public, sample_time)
-
-
-def _live_sink(args) -> str | None:
-    """The live viewer sink asked for: spawn (only with a display), connect URL, or serve."""
-    import os
-
-    if args.spawn:
-        if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-            print("note: --spawn needs a display and none is available; the recording is saved only", file=sys.stderr)
-            return None
-        return "spawn"
-    if args.connect:
-        if not re.fullmatch(r"rerun\+https?://[^/\s:]+:\d{1,5}(/proxy)?", args.connect):
-            raise UserError(f"--connect {args.connect!r}: expected a viewer address such as "
-                            "rerun+http://127.0.0.1:9876/proxy")
-        return f"connect:{args.connect}"
-    if args.serve:
-        host, _, port = args.serve.rpartition(":")
-        if not port.isdigit() or not 1 <= int(port) <= 65535:
-            raise UserError(f"--serve {args.serve!r}: expected HOST:PORT with a port in 1-65535")
-        check_exposure(f"--serve {args.serve!r}", host, args.serve_public)
-        return f"serve:{args.serve}"
-    return None
+    others = bool(getattr(args, "spawn", False) or getattr(args, "connect", None) or getattr(args, "serve", None))
+    return live_session(args.live, args.speed, args.linger, args.serve_public, sample_time, other_sinks=others)
 
 
 def _progress_printer():

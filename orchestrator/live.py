@@ -11,6 +11,7 @@ hours per wall second and says when the rows should go out, so that the viewer m
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -21,9 +22,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import quote
 
+from viz.recording import LiveSink
+
 from .errors import UserError
 
-__all__ = ["WebViewer", "Pacer", "LiveSession", "is_loopback", "check_exposure", "DEFAULT_SPEED", "DEFAULT_LINGER"]
+__all__ = ["WebViewer", "Pacer", "LiveSession", "live_session", "viewer_sink", "is_loopback", "check_exposure",
+           "DEFAULT_SPEED", "DEFAULT_LINGER"]
 
 #: Simulated hours per wall second by default: a SISO cycle (116.5 h) in about two minutes.
 DEFAULT_SPEED = 1.0
@@ -91,9 +95,9 @@ class LiveSession:
         self.viewer = WebViewer(host, int(port))
 
     @property
-    def sink(self) -> str:
+    def sink(self) -> LiveSink:
         """The recorder's live sink."""
-        return f"connect:{self.viewer.stream_url}"
+        return LiveSink("connect", url=self.viewer.stream_url)
 
     def __enter__(self) -> "LiveSession":
         self.viewer.__enter__()
@@ -109,6 +113,53 @@ class LiveSession:
 
     def __exit__(self, *exc) -> None:
         self.viewer.close()
+
+
+def live_session(address: str | None, speed: str | None, linger: float | None, public: bool, sample_time: float, *,
+                 other_sinks: bool = False) -> LiveSession | None:
+    """``--live``'s session (None without `address`), its options checked before any work.
+
+    Raises
+    ------
+    UserError
+        `speed` or `linger` without `address`, `address` with another live sink (`other_sinks`), or a
+        bad option (see :class:`LiveSession`).
+    """
+    if address is None:
+        if speed is not None or linger is not None:
+            raise UserError("--speed and --linger pace and keep a --live run: add --live")
+        return None
+    if other_sinks:
+        raise UserError("--live serves its own viewer: leave out --spawn, --connect and --serve")
+    return LiveSession(address, speed or str(DEFAULT_SPEED), DEFAULT_LINGER if linger is None else linger, public,
+                       sample_time)
+
+
+def viewer_sink(*, spawn: bool = False, connect: str | None = None, serve: str | None = None,
+                public: bool = False) -> LiveSink | None:
+    """The live viewer sink of ``--spawn`` (only with a display), ``--connect URL`` or ``--serve HOST:PORT``.
+
+    Raises
+    ------
+    UserError
+        A malformed address, or one other machines can reach without `public`.
+    """
+    if spawn:
+        if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            print("note: --spawn needs a display and none is available; the recording is saved only", file=sys.stderr)
+            return None
+        return LiveSink("spawn")
+    if connect:
+        if not re.fullmatch(r"rerun\+https?://[^/\s:]+:\d{1,5}(/proxy)?", connect):
+            raise UserError(f"--connect {connect!r}: expected a viewer address such as rerun+http://127.0.0.1:9876/proxy")
+        return LiveSink("connect", url=connect)
+    if serve:
+        host, _, port = serve.rpartition(":")
+        if not port.isdigit() or not 1 <= int(port) <= 65535:
+            raise UserError(f"--serve {serve!r}: expected HOST:PORT with a port in 1-65535")
+        check_exposure(f"--serve {serve!r}", host, public)
+        return LiveSink("serve", host=host, port=int(port))
+    return None
 
 
 def _speed(text: str) -> float:

@@ -6,9 +6,9 @@ import sys
 
 import pytest
 
-from orchestrator.cli import _live_sink, build_parser
-from orchestrator.live import is_loopback
 from orchestrator.errors import UserError
+from orchestrator.live import is_loopback, viewer_sink
+from viz.recording import LiveSink
 
 pytestmark = pytest.mark.hostile
 
@@ -30,15 +30,14 @@ def test_serving_every_interface_is_refused_before_any_work():
 
 
 def test_serving_publicly_when_asked_warns(capsys):
-    args = build_parser().parse_args(["run", "mimo_paper", "--serve", "0.0.0.0:9876", "--serve-public"])
-    assert _live_sink(args) == "serve:0.0.0.0:9876"
+    assert viewer_sink(serve="0.0.0.0:9876", public=True) == LiveSink("serve", host="0.0.0.0", port=9876)
     warning = capsys.readouterr().err.strip().splitlines()
     assert len(warning) == 1 and "without authentication" in warning[0]
 
 
 def test_serving_on_loopback_needs_no_flag(capsys):
-    assert _live_sink(build_parser().parse_args(["run", "mimo_paper", "--serve"])) == "serve:127.0.0.1:9876"
-    assert _live_sink(build_parser().parse_args(["run", "mimo_paper", "--serve", "[::1]:9000"])) == "serve:[::1]:9000"
+    assert viewer_sink(serve="127.0.0.1:9876") == LiveSink("serve", host="127.0.0.1", port=9876)
+    assert viewer_sink(serve="[::1]:9000") == LiveSink("serve", host="[::1]", port=9000)
     assert capsys.readouterr().err == ""
     with pytest.raises(UserError, match="port in 1-65535"):
-        _live_sink(build_parser().parse_args(["run", "mimo_paper", "--serve", "127.0.0.1:99999"]))
+        viewer_sink(serve="127.0.0.1:99999")

@@ -94,14 +94,14 @@ def test_recorder_serves_live_and_still_saves(tmp_path):
     import socket
 
     from viz.inspect import read_recording
-    from viz.recording import RunRecorder
+    from viz.recording import LiveSink, RunRecorder
 
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
     path = tmp_path / "live.rrd"
     with RunRecorder(path, state_names=["x"], input_names=["u"], product_names=["P", "Q"],
-                     live=f"serve:127.0.0.1:{port}") as recorder:
+                     live=LiveSink("serve", port=port)) as recorder:
         for k in range(10):
             recorder.log_step(k + 1, 0.02 * (k + 1), [0.1 * k], [0.0], [1.0], [1.0], piece=k // 4, product=k // 5)
     assert len(read_recording(path).series["states/x/plant"].value) == 10

@@ -45,11 +45,12 @@ import signal
 import sys
 import tempfile
 import threading
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["RunRecorder", "SECONDS_PER_HOUR", "APPLICATION_ID", "CLOSING_DOCUMENT"]
+__all__ = ["RunRecorder", "LiveSink", "SECONDS_PER_HOUR", "APPLICATION_ID", "CLOSING_DOCUMENT"]
 
 SECONDS_PER_HOUR = 3600.0
 #: The Rerun application id of every run recording.
@@ -60,6 +61,24 @@ CLOSING_DOCUMENT = "run/closed"
 #: One colour per product (its on-spec line thick, its planned line thin in the same colour).
 PRODUCT_COLORS = ([31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189], [140, 86, 75],
                   [227, 119, 194], [127, 127, 127], [188, 189, 34], [23, 190, 207])
+
+
+@dataclass(frozen=True)
+class LiveSink:
+    """Where a recording streams besides its file: a spawned viewer, a running one, or a gRPC server of its own."""
+
+    kind: str
+    """``"spawn"``, ``"connect"`` or ``"serve"``."""
+    url: str = ""
+    """connect: the viewer's address, e.g. ``rerun+http://127.0.0.1:9876/proxy``."""
+    host: str = "127.0.0.1"
+    """serve: the address to bind."""
+    port: int = 0
+    """serve: the port."""
+
+    def __post_init__(self):
+        if self.kind not in ("spawn", "connect", "serve"):
+            raise ValueError(f"LiveSink.kind: expected 'spawn', 'connect' or 'serve', got {self.kind!r}")
 
 
 class RunRecorder:
@@ -80,13 +99,15 @@ class RunRecorder:
     economics : dict, optional
         The plan's economics (:meth:`solvers.scheduling.PlanEconomics.to_dict`): adds the band,
         production flag and cumulative amount series (see the module docstring).
+    live : LiveSink, optional
+        Where the run streams besides the file.
     duration_h : float, optional
         The hours the run will last, when known: the views' time axis spans them from the first
         message (a live viewer sees the whole cycle's axis fill in).
     """
 
     def __init__(self, path, *, state_names, input_names, product_names=(),
-                 batch: int = 8192, live: str | None = None, economics: dict | None = None,
+                 batch: int = 8192, live: LiveSink | None = None, economics: dict | None = None,
                  duration_h: float | None = None):
         import rerun as rr
 
@@ -137,24 +158,21 @@ class RunRecorder:
             self.log_economics(economics)
         self.rec.send_blueprint(self.blueprint(duration_h))  # a live viewer sees the whole run's axis from the start
 
-    def _sinks(self, live: str | None) -> None:
-        """The file, plus a live viewer: ``"spawn"``, ``"connect:URL"`` or ``"serve:HOST:PORT"``."""
+    def _sinks(self, live: LiveSink | None) -> None:
+        """The file, plus the live sink."""
         import rerun as rr
 
         if live is None:
             self.rec.save(str(self._temporary))
             return
         sinks = [rr.FileSink(str(self._temporary))]
-        if live == "spawn":
+        if live.kind == "spawn":
             rr.spawn(connect=False, recording=self.rec)
             sinks.append(rr.GrpcSink())
-        elif live.startswith("connect:"):
-            sinks.append(rr.GrpcSink(live.split(":", 1)[1]))
-        elif live.startswith("serve:"):
-            host, _, port = live.split(":", 1)[1].rpartition(":")
-            sinks.append(rr.GrpcServerSink(bind_ip=host.strip("[]") or "127.0.0.1", port=int(port)))
+        elif live.kind == "connect":
+            sinks.append(rr.GrpcSink(live.url))
         else:
-            raise ValueError(f"live: expected 'spawn', 'connect:URL' or 'serve:HOST:PORT', got '{live}'")
+            sinks.append(rr.GrpcServerSink(bind_ip=live.host.strip("[]") or "127.0.0.1", port=live.port))
         self.rec.set_sinks(*sinks)
 
     # ------------------------------------------------------------------ layout
