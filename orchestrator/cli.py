@@ -24,6 +24,7 @@ from .live import DEFAULT_LINGER, DEFAULT_SPEED, live_session, viewer_sink
 from .steering import Steering
 from .scenario import DEFAULT_SCENARIO, load_scenario
 from .output import check_writable, confined, jsonable, write_atomically
+from .render import (fit_report_lines, loop_lines, plant_check_text, realized_lines, schedule_markdown)
 from .simulate import read_input_csv, simulate_open_loop
 
 __all__ = ["main", "build_parser"]
@@ -209,68 +210,11 @@ def _cmd_identify(args: argparse.Namespace) -> int:
             nx = plant.n_states
             plot_pwa_fit(model, lambda z: plant.derivatives(z[:, :nx], z[:, nx:]), args.plot,
                          title=f"{scenario.name}: right-hand side and its PWA", units=scenario.plant.units())
-    _print_fit_report(scenario, model, report, result)
+    print("\n".join(fit_report_lines(scenario, model, report, result)))
     if args.json:
         document = {"scenario": scenario.name, "report": report, "cached": result.cached, "model": model.to_dict()}
         write_atomically(args.json, lambda handle: json.dump(document, handle, indent=1))
     return 0
-
-
-def _print_fit_report(scenario, model, report, result) -> None:
-    source = f"read from the cache {result.cache_file}" if result.cached else f"fitted in {report['wall_time_s']:.2f} s"
-    cells = " x ".join(str(c) for c in model.cells_shape)
-    print(f"{scenario.name}: PWA of plant {scenario.plant.name} ({source})")
-    print(f"  {model.partition} partition, {cells} cells on {', '.join(report['partitioned'])} "
-          f"({model.n_pieces} pieces, continuity {model.continuity}, max vertex jump {report['continuity_error']:.1e})")
-    if report["ipopt_status"]:
-        kept = "" if report["optimized_breakpoints_accepted"] else " (uniform breakpoints kept: optimizing did not help)"
-        print(f"  IPOPT: {report['ipopt_status']}, {report['ipopt_iterations']} iterations{kept}")
-    if report["method"] == "adaptive":
-        print(f"  structure found on the {'data' if report['source'] == 'data' else 'plant'} "
-              f"({report['evaluations']} evaluations of f, peak memory {report['peak_rss_mb']:.0f} MB): "
-              f"split {', '.join(report['partitioned'])}")
-        for line in report["structure"]:
-            print(f"    {line}")
-        if report["path_defect_margins"] is not None:
-            print(f"  refinement: {report['stopped']}; model steady states along the product paths within "
-                  f"{report['path_defect_margins']:.2f} margins of the plant's")
-        else:
-            print(f"  refinement: {report['stopped']}")
-    if report.get("data"):
-        data = report["data"]
-        print(f"  from data: {data['samples']} derivative samples of {data['runs']} run(s) in {data['file']}")
-    if report.get("prediction"):
-        prediction = report["prediction"]
-        print(f"  held-out run(s) {', '.join(prediction['runs'])} predicted {prediction['steps']} steps from their "
-              f"first state: RMS error {', '.join(f'{e:.3g}' for e in prediction['rms_margins'])} margins per state, "
-              f"worst {prediction['worst_margins']:.3g}")
-    print(f"  {'equation':<12} {'pieces':>6} {'RMS error':>11} {'max |error|':>12} {'uniform RMS':>12}")
-    for row in report["equations"]:
-        uniform = f"{row['uniform_rms']:.4g}" if row["uniform_rms"] is not None else "-"
-        print(f"  {row['equation']:<12} {row['pieces']:>6} {row['rms']:>11.4g} {row['max_abs']:>12.4g} {uniform:>12}")
-    stability = report["stability"]
-    print(f"  discrete pieces at h = {stability['sample_time']:g}: max spectral radius "
-          f"{stability['max_spectral_radius']:.4f}")
-    if stability["unstable_pieces"]:
-        print(f"  warning: {len(stability['unstable_pieces'])} piece(s) unstable at this sample step: "
-              f"{stability['unstable_pieces'][:10]}")
-    if stability["pieces_failing_eq54"]:
-        print(f"  warning: {len(stability['pieces_failing_eq54'])} piece(s) fail the necessary condition (eq. 54)")
-    for row in report["steady_states"]:
-        print("  " + _steady_state_line(row, scenario.plant.units()))
-
-
-def _steady_state_line(row: dict, units: dict) -> str:
-    """One product's steady-state error of the PWA model, flagged when it exceeds the quality margin."""
-    if row["error"] is None:
-        return f"product {row['product']}: the model has no steady state there (singular A on piece {row['piece']})"
-    parts = []
-    for name, error in row["error"].items():
-        margin = (row["margin"] or {}).get(name)
-        parts.append(f"{name} {error:+.3g} {units.get(name, '')}".rstrip()
-                     + (f" (margin {margin:g})" if margin is not None else ""))
-    flag = "" if row["within"] is not False else "  <- exceeds the quality margin (refine the partition near it?)"
-    return f"steady state of the model at product {row['product']}: " + ", ".join(parts) + flag
 
 
 def _cmd_experiment(args: argparse.Namespace) -> int:
@@ -330,8 +274,9 @@ def _track_summary(args, scenario, result, controller, save) -> int:
                 else "not in band at the slot's end")
         print(f"  slot {index} ({slot.product}, {slot.start_h:g}-{slot.end_h:g} h): {held}; "
               f"{slot.in_band_h:.3g} h in band (band +/- {', '.join(f'{b:g}' for b in slot.band)})")
-    inner = _print_loop(result, controller,
-                        f"controller solve time: median {np.median(result.solve_time_s) * 1e6:.3g} us; recording: {save}")
+    inner = _explicit_summary(controller)
+    print("\n".join(loop_lines(result, inner, f"controller solve time: median {np.median(result.solve_time_s) * 1e6:.3g} "
+                                             f"us; recording: {save}")))
     if args.json:
         summary = {"scenario": scenario.name, **result.to_dict(), "recording": str(save), "explicit_mpc": inner}
         write_atomically(args.json, lambda handle: json.dump(summary, handle, indent=2))
@@ -388,7 +333,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     from .pipeline import Pipeline
     from .plant_check import plant_check
-    from .run import schedule_markdown
 
     from .scenario import RunEvents, load_run_events, with_events
 
@@ -453,8 +397,6 @@ def _write_events(path: Path, events, scenario_name: str, commands: int) -> None
 
 def _run_summary(args, scenario, pipeline, nominal, result, controller, save) -> int:
     """`run`'s text, its JSON and its exit status."""
-    from .run import realized_lines
-
     identified, planned = pipeline.timings["identification"], pipeline.timings["first_schedule"]
     hours = result.hours
     loop = result.wall_time_s - result.plan_time_s
@@ -464,8 +406,9 @@ def _run_summary(args, scenario, pipeline, nominal, result, controller, save) ->
     print(f"  identification {identified:.2f} s, first schedule {planned:.2f} s, loop {loop:.2f} s for {len(result.time_h)} "
           f"steps ({hours / max(loop, 1e-9):.0f} simulated h per s), re-planning {result.plan_time_s:.2f} s"
           + (" - interrupted" if result.interrupted else ""))
-    inner = _print_loop(result, controller, f"reschedules: {len(result.reschedules)}; largest deviation "
-                                            f"{result.max_deviation:.3g}; recording: {save}")
+    inner = _explicit_summary(controller)
+    print("\n".join(loop_lines(result, inner, f"reschedules: {len(result.reschedules)}; largest deviation "
+                                             f"{result.max_deviation:.3g}; recording: {save}")))
     print("\n".join(realized_lines(result.realized, nominal.profit)))
     if args.json:
         summary = {"scenario": scenario.name, "cycles": args.cycles, **result.to_dict(),
@@ -478,39 +421,11 @@ def _run_summary(args, scenario, pipeline, nominal, result, controller, save) ->
     return 130 if result.interrupted else 0
 
 
-def _print_loop(result, controller, line: str) -> dict | None:
-    """A loop's warnings and errors, `line`, the controller's counts and the explicit law's summary
-    (returned: None for the fast MPC)."""
+def _explicit_summary(controller) -> dict | None:
+    """The explicit MPC's summary (None for the fast MPC)."""
     from solvers.mpc import ExplicitMPC
 
-    from .run import controller_line, explicit_summary_line
-
-    for t, level, text in result.events:
-        if level != "INFO":
-            print(f"  {t:9.3f} h  {level:<5} {text}")
-    print(f"  {line}")
-    print(controller_line(result.controller))
-    inner = controller.summary() if isinstance(controller, ExplicitMPC) else None
-    if inner is not None:
-        print(explicit_summary_line(inner))
-    return inner
-
-
-def plant_check_text(schedule) -> str:
-    """What the plant check did to a plan, in two lines (empty when it was not checked)."""
-    check = schedule.solver.plant_check
-    if check is None:
-        return "  plan not checked on the plant (scheduling.plant_check = false)"
-    change = (schedule.profit - check.planned_profit) / abs(check.planned_profit)
-    status = "confirmed" if check.confirmed else "NOT confirmed: " + "; ".join(check.still_late)
-    lines = [f"  plant check: {check.rounds} round(s), {status}; {check.check_time_s:.2f} s on the plant "
-             f"of {check.time_s:.2f} s",
-             f"  model's plan {'-'.join(check.planned_sequence)}: profit {check.planned_profit:.2f} $/h, gap "
-             f"{check.planned_gap * 100:.2f} %; accepted plan {change:+.2%} against it (gap {schedule.solver.mip_gap * 100:.2f} % "
-             "over the checked transitions)"]
-    if check.not_completed:
-        lines.append("  not completed on the plant: " + "; ".join(check.not_completed))
-    return "\n".join(lines)
+    return controller.summary() if isinstance(controller, ExplicitMPC) else None
 
 
 def _live_session(args, sample_time: float):
@@ -602,8 +517,6 @@ def _campaign_markdown(scenario) -> str:
 
 def _cmd_inspect(args: argparse.Namespace) -> int:
     from viz.inspect import export_csv, read_recording, summarize
-
-    from .run import realized_lines
 
     if args.csv:
         _check_csv_folder(args.csv)

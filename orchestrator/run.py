@@ -33,10 +33,10 @@ from .cosim import InnerLoop, LoopResult, PredictionLog, StepLog, apply_disturba
 from .errors import one_line
 from .planning import plant_bounds
 from .reference import PlanReference
+from .render import schedule_markdown
 from .scenario import RunEvents, Scenario
 
-__all__ = ["RunResult", "run_cycles", "schedule_markdown", "inner_controller", "realized_lines", "EXPLICIT_SETTINGS",
-           "explicit_summary_line", "controller_line"]
+__all__ = ["RunResult", "run_cycles", "inner_controller", "EXPLICIT_SETTINGS"]
 
 
 @dataclass(kw_only=True)
@@ -97,60 +97,6 @@ def inner_controller(kind: str, scenario, model, *, cache_dir=None):
     controller = FastMPC(*bounds, scenario.control.mpc)
     controller.prepare()
     return controller
-
-
-def controller_line(counts: dict) -> str:
-    """One line of a run's controller counts (``RunResult.controller``, ``TrackResult.controller``)."""
-    level = "  ERROR" if counts["fallbacks"] else " "
-    return (f"{level} controller: {counts['steps']} steps, {counts['fallbacks']} with the previous input (no QP "
-            f"solution), {counts['qp_fallbacks']} QPs solved by PIQP after DAQP reported failure")
-
-
-def explicit_summary_line(summary: dict) -> str:
-    """One line of :meth:`ExplicitMPC.summary`: laws, regions, memory, offline time, fallbacks, laws solved in the loop."""
-    offline = summary["offline"]
-    line = (f"  explicit MPC: {summary['laws']} laws, {summary['regions_total']} regions (at most "
-            f"{summary['regions_max']}, {summary['trees']} with a search tree), {summary['memory_bytes'] / 1e6:.2f} MB; "
-            f"offline {offline['wall_s']:.2f} s ({offline['solved']} solved, {offline['loaded']} from the cache); "
-            f"{summary['fallbacks']} nearest-region fallbacks in {summary['steps']} steps")
-    if summary["law_solves_in_loop"]:
-        line += f"; ERROR: {summary['law_solves_in_loop']} law(s) solved inside the loop"
-    return line
-
-
-def schedule_markdown(schedule: Schedule, title: str) -> str:
-    """The schedule as a Markdown table (Rerun's schedule document)."""
-    rows = ["| slot | product | start (h) | transition (h) | production (h) | amount |", "|---|---|---|---|---|---|"]
-    for s, slot in enumerate(schedule.slots):
-        rows.append(f"| {s + 1} | {slot.product} | {slot.start:.3f} | {slot.transition_time:.3f} | "
-                    f"{slot.production_time:.3f} | {slot.amount:.4g} |")
-    econ = schedule.economics
-    return (f"## {title}\n\nsequence {'-'.join(schedule.sequence)}, profit {econ.profit:.2f} $/h, "
-            f"gap {schedule.solver.mip_gap * 100:.2f} %\n\n" + "\n".join(rows))
-
-
-def realized_lines(realized: Realized, plan_profit: float | None = None) -> list[str]:
-    """The realized figures as text lines: per cycle the profit (beside the plan's), per product the delivery."""
-    lines = []
-    for c, cycle in enumerate(realized.cycles):
-        against = ""
-        if plan_profit:
-            against = f" (plan {plan_profit:.2f}, {(cycle.profit - plan_profit) / abs(plan_profit):+.2%})"
-        lines.append(f"  realized, cycle {c + 1} ({cycle.hours:g} h): profit {cycle.profit:.2f} $/h{against}, "
-                     f"revenue {cycle.revenue:.2f} $/h, shortfall {cycle.shortfall:.2f} $/h")
-        for name, p in cycle.products.items():
-            lines.append(f"    {name}: on spec {p.on_spec:.6g} of demand {p.demand:.6g} ({p.delivered:.2%}), "
-                         f"off spec {p.off_spec:.4g}, undelivered {p.undelivered:.4g} ({p.shortfall_cost:.6g} $), "
-                         f"in band {p.hours_in_band:.3f} h, {p.hours_producing:.3f} h planned production")
-        lines += [f"  short in cycle {c + 1}: {name} {p.undelivered:.4g} of its demand {p.demand:.6g} "
-                  f"({1 - p.delivered:.2%}, {p.shortfall_cost:.6g} $): in its band {p.hours_in_band:.3f} h, the plan "
-                  f"called {p.hours_producing:.3f} h production" for name, p in cycle.products.items()
-                  if p.undelivered > SHORT_SHARE * p.demand]
-    return lines
-
-
-#: A product delivered below (1 - SHORT_SHARE) of its demand gets its own line in the run's summary.
-SHORT_SHARE = 0.005
 
 
 RUN_COLUMNS = ("x", "u", "x_ref", "u_ref", "on_spec", "planned", "piece", "solve_time", "fallback", "qp_fallbacks",

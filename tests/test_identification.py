@@ -93,9 +93,9 @@ def test_bad_identification_input(tmp_path, scenario_edit, spec_edit, message):
     assert not out.exists() and not (tmp_path / "cache").exists()  # no model file written
 
 
-def test_fit_report_flags_unstable_pieces(capsys):
+def test_fit_report_flags_unstable_pieces():
     """A piece with dx/dt = +2 x is unstable at any step: the report lists it and identify warns."""
-    from orchestrator.cli import _print_fit_report
+    from orchestrator.render import fit_report_lines
     from orchestrator.identification import IdentificationResult, fit_report
     from solvers.pwa import PWAModel
 
@@ -108,8 +108,8 @@ def test_fit_report_flags_unstable_pieces(capsys):
     report = fit_report(model, 0.02)
     assert report["stability"]["unstable_pieces"] == [1] and report["stability"]["pieces_failing_eq54"] == [1]
     scenario = load_scenario("siso_paper")
-    _print_fit_report(scenario, model, report, IdentificationResult(model=model, cached=False, cache_file=Path(".")))
-    out = capsys.readouterr().out
+    out = "\n".join(fit_report_lines(scenario, model, report, IdentificationResult(model=model, cached=False,
+                                                                                  cache_file=Path("."))))
     assert "warning: 1 piece(s) unstable at this sample step: [1]" in out and "eq. 54" in out
 
 
@@ -142,7 +142,7 @@ def test_steady_state_errors_of_the_model_against_the_margin(capsys):
     at (0.32, 1) is 0.02 off; and at u = 3 it rests at 0.8, so a product at (0.8, 3) is exact."""
     from types import SimpleNamespace
 
-    from orchestrator.cli import _steady_state_line
+    from orchestrator.render import steady_state_line
     from orchestrator.identification import steady_state_errors
     from solvers.pwa import PWAModel
 
@@ -155,7 +155,7 @@ def test_steady_state_errors_of_the_model_against_the_margin(capsys):
     assert tight[0]["error"]["x"] == pytest.approx(-0.02) and tight[1]["error"]["x"] == pytest.approx(0.0, abs=1e-12)
     assert [r["within"] for r in tight] == [False, True] and [r["within"] for r in loose] == [True, True]
     assert steady_state_errors(model, products)[0]["within"] is None
-    line = _steady_state_line(tight[0], {"x": "mol/L"})
+    line = steady_state_line(tight[0], {"x": "mol/L"})
     assert line == ("steady state of the model at product P: x -0.02 mol/L (margin 0.01)  <- exceeds the quality "
                     "margin (refine the partition near it?)")
 
