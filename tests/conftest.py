@@ -40,3 +40,12 @@ def siso_fmu():
 @pytest.fixture(scope="session")
 def mimo_fmu():
     return ensure_fmu("mimo_cstr")
+
+
+#: Files whose tests take a minute or more: collected first, so that the two workers (``--dist loadfile``)
+#: run them beside the short files instead of one worker finishing them alone at the end.
+SLOW_FILES = ("test_reproduce.py", "test_new_plant.py", "test_experiment.py", "test_run.py", "test_sweep.py")
+
+
+def pytest_collection_modifyitems(items):
+    items.sort(key=lambda item: SLOW_FILES.index(item.path.name) if item.path.name in SLOW_FILES else len(SLOW_FILES))
