@@ -14,10 +14,12 @@ run: install
 	$(VENV)/bin/orchestrator run siso_paper
 	$(VENV)/bin/orchestrator inspect runs/siso_paper.rrd
 
-# Two pytest workers, one test file each at a time (a file's module fixtures are built once): 7.5
-# minutes on the 2 cores against 11.6 in one process; the 15 slowest tests are listed at the end (what to trim).
+# Two pytest workers, one test file each at a time (a file's module fixtures are built once), in the
+# order tests/conftest.py collects them (the slow files first; xdist would otherwise send the files
+# with the most tests first and leave `reproduce --quick` to one worker at the end); the 15 slowest
+# tests are listed at the end (what to trim).
 test: install
-	$(PY) -m pytest -q -n 2 --dist loadfile --durations=15
+	$(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder --durations=15
 
 lint: install
 	$(VENV)/bin/ruff check .

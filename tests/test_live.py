@@ -178,6 +178,10 @@ def test_a_command_typed_mid_run_is_the_event_a_scenario_would_hold_and_replays_
     assert (t, "WARN", "disturbance on d_C_b: +0.05 over one step") in recording.events
     events_file = tmp_path / "live.events.toml"
     assert f"--events {events_file.name}" in out or f"--events {events_file}" in out
+    inspected = subprocess.run([sys.executable, "-m", "orchestrator", "inspect", "live.rrd"], capture_output=True,
+                               text=True, timeout=120, cwd=tmp_path)
+    assert "operator: pulse d_C_b 0.05" in inspected.stdout
+    assert "MPC predictions: 25 of 20 steps, every 20 steps; error at the horizon's end" in inspected.stdout
     for name, extra in (("replay", ["--events", str(events_file)]), ("plain", [])):
         replay = subprocess.run([sys.executable, "-m", "orchestrator", "run", "mimo_paper", "--save", f"{name}.rrd",
                                  *extra], capture_output=True, text=True, timeout=300, cwd=tmp_path)
