@@ -2,8 +2,8 @@
 
 Identification and set-up are timed apart from the loop; after a warm-up run the loop runs
 with the recording on and off, alternating over rounds (medians), so the logging overhead is a
-ratio.  Targets: one full cycle in 3 s or less (issue 6), 10 us or less per step with the
-recording (issue 17).  The loop steps the controller and the FMU in one compiled call per step
+ratio.  Targets: one full cycle in 3 s or less, 10 us or less per step with the
+recording.  The loop steps the controller and the FMU in one compiled call per step
 (FastMPC.link); the same rounds run the loop with the two calls from Python instead (checked to
 give the same states, bit for bit), the plant alone on the loop's inputs (FmuPlant.step) and
 the controller alone on the loop's states, so that the two calls' step splits into plant,
@@ -125,7 +125,7 @@ def _two_loop(pipeline, nominal, recorder_path=None):
 
 
 def run_two_loops() -> dict:
-    """`orchestrator run` on siso_paper: one full cycle of both loops against the FMU (issue 6).
+    """`orchestrator run` on siso_paper: one full cycle of both loops against the FMU.
 
     Identification and the first schedule are timed apart; after a warm-up the cycle runs with
     the recording on and off in the same run (logging overhead as a ratio).

@@ -6,7 +6,7 @@ default; gap certified by the relaxed sequencing MILP) and, as the baseline, the
 wall time: its size, status, best profit and gap.  Targets (issues 4 and 13): SISO to a 1 %
 gap in 30 s or less; MIMO in 3 s or less, the plant check included (its time reported apart:
 every transition closed loop on the FMU, then the cycle replayed).  The accepted plan is run
-for one undisturbed cycle on the FMU: its realized profit against the plan's (issue 13: within
+for one undisturbed cycle on the FMU: its realized profit against the plan's (target: within
 1 %, every product delivered to 99.5 %).  The paper: 334.6 s at 1.19 % (SISO), 14.1 s (MIMO).
 """
 
@@ -95,7 +95,7 @@ def run_minlp() -> dict:
 
     Cases: siso_paper, mimo_paper, and siso_fine (the SISO case planned on a finer PWA model
     with refined transition ends, compared with the same MINLP: both problems hold the same
-    data, checked).  Targets (issue 4): profits within 1 % of each other, the MILP 10 times
+    data, checked).  Targets: profits within 1 % of each other, the MILP 10 times
     faster or more (the paper: 2.3 times, 334.6 s against 785.7 s).  Every plan is also replayed
     open loop on the FMU (how far each transition ends from its band).
     """

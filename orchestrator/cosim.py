@@ -5,7 +5,7 @@ Every sample step h: measure x from the FMU, take the reference of the current c
 Disturbances enter through the FMU's inputs: a pulse holds a state-disturbance input at
 size / h for one step (the state moves by about `size`), a step changes an input's value from
 its time on.  Once the state has reached the current product's band, a deviation above the
-threshold is reported as an event (the outer loop will act on it; see issue 6).
+threshold is reported as an event (in ``run`` the outer loop re-plans on it).
 
 Results are per campaign slot (a product may come back): the band is the scenario's quality
 margin around the product (``[scheduling] quality_margin``; without one, 1 % of the steady

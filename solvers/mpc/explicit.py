@@ -9,7 +9,7 @@ because the reference preview x_ref (N rows) enters the QP only in its linear te
 With g as a parameter, one law per piece is **exactly** FastMPC's problem for every reference:
 constant or dynamic (a transition's trajectory), any product, any re-plan, any scenario on
 the same model.  The cost is Nc n_u parameters instead of n_x for a constant target (SISO at
-Nc = 2: the same 2; MIMO: 4 instead of 2, about twice the regions; see docs/control.md).
+Nc = 2: the same 2; MIMO: 4 instead of 2, about twice the regions; see docs/mpc.md).
 
     min_z 1/2 z' P z + (H theta + c)' z   s.t.  A z <= b + F theta,   theta in Theta_i
 

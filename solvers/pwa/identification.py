@@ -8,7 +8,7 @@ the mean squared error over dense sample points in every cell (the integral of p
 computed by Gauss-Legendre quadrature in each cell).
 
 A continuous function that is affine on every cell of a rectangular grid is separable
-(``../shared/reference/cases.md`` section 5): f(z) = c + g_1(z_1) + ... + g_k(z_k) + a . z_U
+(see docs/pwa.md): f(z) = c + g_1(z_1) + ... + g_k(z_k) + a . z_U
 with every g_d continuous piecewise linear on its breakpoints.  The per-cell coefficients
 a_ij, b_ij, c_ij of the paper with the vertex equalities (6) describe exactly this set, so the
 NLP is written over it directly: the values of every g_d at its breakpoints, the slopes a of
