@@ -29,7 +29,7 @@ import numpy as np
 from plant_models import FmuPlant, open_plant
 from solvers.scheduling import Schedule, SchedulingProblem, time_value
 from solvers.scheduling.schedule import rate_limited, transition_reference
-from solvers.scheduling.transitions import TransitionResult
+from solvers.scheduling.transitions import TransitionMeasurement, TransitionResult
 
 from .reference import PlanReference
 from .scenario import Scenario
@@ -126,7 +126,7 @@ class PlantCheck:
             self.plant.set_state(state)
             self.controller.reset()
             again = self._measure(problem, table[pair], u_start)
-            if again.check["reached"] and again.transition_time < measured:  # the slot showed it takes longer
+            if again.check.reached and again.transition_time < measured:  # the slot showed it takes longer
                 use = again.input_use + problem.products[pair[1]].u_ss * (measured - again.transition_time)
                 again = self._corrected(problem, again, measured, use, table[pair])
             late[pair] = again
@@ -158,10 +158,10 @@ class PlantCheck:
             if j + 1 >= end_steps and j - last_out >= self.dwell_steps:
                 break
         self.steps += j + 1
-        planned = (result.check or {}).get("planned_h", result.transition_time)
+        planned = result.check.planned_h if result.check is not None else result.transition_time
         if j - last_out < self.dwell_steps:
-            check = {"planned_h": planned, "reached": False, "limit_h": n * h,
-                     "excess": [float(f"{e:.4g}") for e in excess]}
+            check = TransitionMeasurement(planned_h=planned, reached=False, limit_h=n * h,
+                                          excess=tuple(float(f"{e:.4g}") for e in excess))
             return dataclasses.replace(result, status="not completed on the plant", x=None, transition_time=np.inf,
                                        input_cost=np.inf, time_bound=np.inf, objective_bound=np.inf, check=check)
         steps = max(last_out + 1, 1)
@@ -170,8 +170,8 @@ class PlantCheck:
     def _corrected(self, problem, result, theta: float, use, original) -> TransitionResult:
         """`result` with the measured time and input use; its bounds are these values (the table's data)."""
         cost = float(problem.input_price_vector @ use)
-        planned = (original.check or {}).get("planned_h", original.transition_time)
-        check = {"planned_h": planned, "measured_h": theta, "reached": True}
+        planned = original.check.planned_h if original.check is not None else original.transition_time
+        check = TransitionMeasurement(planned_h=planned, reached=True, measured_h=theta)
         return dataclasses.replace(result, status=f"{original.status.split(';')[0]}; plant-checked",
                                    transition_time=theta, input_cost=cost, input_use=np.asarray(use, float),
                                    time_bound=theta, objective_bound=time_value(problem) * theta + cost, check=check)

@@ -14,7 +14,7 @@ from plant_models import open_plant
 from solvers.errors import SolverFailure
 from solvers.scheduling import ProductData, realizable_schedule
 from solvers.scheduling.schedule import rate_limited, transition_reference
-from solvers.scheduling.transitions import TransitionResult
+from solvers.scheduling.transitions import TransitionMeasurement, TransitionResult
 
 
 @pytest.fixture(scope="module")
@@ -31,12 +31,12 @@ def test_measured_transitions_replace_the_models(mimo):
     scenario, _, accepted = mimo
     h = scenario.control.sample_time
     checks = {pair: t.check for pair, t in accepted.transitions.items()}
-    assert all(c is not None and c["reached"] for c in checks.values())
+    assert all(c is not None and c.reached for c in checks.values())
     for result in accepted.transitions.values():  # measured on the control grid, bounds are the measured values
         assert result.transition_time / h == pytest.approx(round(result.transition_time / h), abs=1e-9)
         assert result.time_bound == result.transition_time
     # the model's transitions are faster than the plant's somewhere (the issue: B -> A in one step)
-    assert any(c["measured_h"] > c["planned_h"] + h / 2 for c in checks.values())
+    assert any(c.measured_h > c.planned_h + h / 2 for c in checks.values())
     report = accepted.solver.plant_check
     assert report.confirmed and report.rounds >= 1 and report.check_time_s > 0
     for slot in accepted.slots:
@@ -93,8 +93,8 @@ def test_a_transition_the_plant_cannot_complete_is_named():
     table = {(0, 1): planned(0, 1, a.x_ss[0], 0.8), (1, 0): planned(1, 0, 0.8, a.x_ss[0])}
     with plant_check(scenario, model) as check:
         failed = check.transition(problem, table[(0, 1)])
-        assert failed.x is None and not failed.check["reached"] and np.isinf(failed.transition_time)
-        assert failed.check["excess"][0] > 0.2  # the plant stays near C_R 0.52 at full flow
+        assert failed.x is None and not failed.check.reached and np.isinf(failed.transition_time)
+        assert failed.check.excess[0] > 0.2  # the plant stays near C_R 0.52 at full flow
         schedule = plan_cycle(scenario, model, check=None)
         with pytest.raises(SolverFailure, match=r"A -> X not in its band within .* h \(still \[0\.\d+\] outside\)"):
             realizable_schedule(problem, table, milp_settings(scenario), check, schedule)
@@ -113,7 +113,7 @@ class _SlowerEveryReplay:
         self.h = h
 
     def transition(self, problem, result):
-        check = {"planned_h": result.transition_time, "measured_h": result.transition_time, "reached": True}
+        check = TransitionMeasurement(planned_h=result.transition_time, reached=True, measured_h=result.transition_time)
         return dataclasses.replace(result, check=check)
 
     def cycle(self, problem, schedule, table):
@@ -122,7 +122,7 @@ class _SlowerEveryReplay:
         late = table[pair]
         theta = late.transition_time + self.h
         return {pair: dataclasses.replace(late, transition_time=theta, time_bound=theta,
-                                          check={**late.check, "measured_h": theta})}
+                                          check=dataclasses.replace(late.check, measured_h=theta))}
 
 
 def test_an_unconfirmed_plan_is_returned_with_what_is_still_late(mimo):
@@ -153,7 +153,7 @@ def test_the_cycle_replay_finds_the_models_too_fast_transitions(mimo):
     h = scenario.control.sample_time
     for (a, b), corrected in late.items():
         assert corrected.transition_time > table[(a, b)].transition_time + h / 2
-        assert corrected.check["reached"] and corrected.check["planned_h"] == table[(a, b)].transition_time
+        assert corrected.check.reached and corrected.check.planned_h == table[(a, b)].transition_time
 
 
 def test_production_windows_end_with_the_slot(mimo):

@@ -349,7 +349,8 @@ def solve_schedule(problem: SchedulingProblem, model: PWAModel, settings: MILPSe
     report.wall_time = time.perf_counter() - started
     report.transitions = [PairReport(source=names[t.prev], target=names[t.nxt], status=t.status, theta=t.transition_time,
                                      theta_bound=t.time_bound, input_cost=t.input_cost, solve_time=t.solve_time,
-                                     plant_check=t.check) for t in transitions.values()]
+                                     plant_check=t.check.to_dict() if t.check is not None else None)
+                          for t in transitions.values()]
     return schedule
 
 
@@ -436,7 +437,7 @@ def realizable_schedule(problem: SchedulingProblem, transitions: dict, settings:
             realize.transition(problem, result)
         checking += time.perf_counter() - begun
     names = problem.product_names
-    failed = [_describe(names, r) for r in table.values() if r.check is not None and not r.check["reached"]]
+    failed = [_describe(names, r) for r in table.values() if r.check is not None and not r.check.reached]
     rounds, late = [], {}
     schedule = None
     for _ in range(realize.rounds):
@@ -463,11 +464,12 @@ def realizable_schedule(problem: SchedulingProblem, transitions: dict, settings:
 
 
 def _describe(names, result: TransitionResult) -> str:
-    check = result.check or {}
+    check = result.check
     text = f"{names[result.prev]} -> {names[result.nxt]}"
-    if not check.get("reached", True):
-        return text + (f" not in its band within {check['limit_h']:.3g} h (still {check['excess']} outside)")
-    return text + f" planned {check.get('planned_h', result.transition_time):.4g} h, measured {result.transition_time:.4g} h"
+    if check is not None and not check.reached:
+        return text + f" not in its band within {check.limit_h:.3g} h (still {list(check.excess)} outside)"
+    planned = check.planned_h if check is not None else result.transition_time
+    return text + f" planned {planned:.4g} h, measured {result.transition_time:.4g} h"
 
 
 START = "start"

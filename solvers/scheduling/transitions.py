@@ -20,7 +20,8 @@ import numpy as np
 
 from .problem import SchedulingProblem
 
-__all__ = ["reachable_boxes", "earliest_entry", "first_entry", "simulate", "heuristic_transition", "TransitionResult"]
+__all__ = ["reachable_boxes", "earliest_entry", "first_entry", "simulate", "heuristic_transition", "TransitionResult",
+           "TransitionMeasurement"]
 
 
 def _move_limits(problem: SchedulingProblem) -> np.ndarray:
@@ -132,6 +133,28 @@ def heuristic_transition(problem: SchedulingProblem, discrete: list, prev: int, 
     return x[best], u[best], int(end[best])
 
 
+@dataclass(frozen=True)
+class TransitionMeasurement:
+    """What a plant check measured of one transition (:attr:`TransitionResult.check`)."""
+
+    planned_h: float
+    """The transition time the model planned (h)."""
+    reached: bool
+    """Whether the plant came into the target's band to stay."""
+    measured_h: float | None = None
+    """The measured transition time (h), when reached."""
+    limit_h: float | None = None
+    """How long the transition was run (h), when not reached."""
+    excess: tuple[float, ...] = ()
+    """Per state, how far outside the band the plant was the last time it left it (when not reached)."""
+
+    def to_dict(self) -> dict:
+        """The fields that apply, for JSON: planned, measured and reached; or planned, reached, limit, excess."""
+        if self.reached:
+            return {"planned_h": self.planned_h, "measured_h": self.measured_h, "reached": True}
+        return {"planned_h": self.planned_h, "reached": False, "limit_h": self.limit_h, "excess": list(self.excess)}
+
+
 @dataclass
 class TransitionResult:
     """A p -> q transition planned on the PWA model."""
@@ -156,6 +179,5 @@ class TransitionResult:
     """t_k of the transition's own grid, k = 0..end_index (the problem's grid, refined near the end)."""
     input_use: np.ndarray | None = None
     """Integral of every input over the transition, as measured by a plant check (None: the plan's)."""
-    check: dict | None = None
-    """What the plant check measured (planned and measured time, whether the band was reached
-    and how far outside it the plant stayed); None: not checked."""
+    check: "TransitionMeasurement | None" = None
+    """What the plant check measured; None: not checked."""
