@@ -545,7 +545,6 @@ class FastMPC:
         self._native = NativeStep(self)
         for piece in self._pieces:
             self._native.add_piece(piece)
-        self.step = self._native.control  # the lean call goes straight to the compiled step from now on
         return self._native
 
     def _reference(self, x_ref) -> np.ndarray:
