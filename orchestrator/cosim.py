@@ -23,6 +23,7 @@ import numpy as np
 
 from plant_models import FmuPlant
 from solvers.mpc.fast import INFO_FALLBACK, INFO_PIECE, INFO_QP_FALLBACKS, INFO_SOLVE_TIME
+from solvers.scheduling.realized import BAND_TOLERANCE
 
 from .scenario import Disturbance, Scenario
 
@@ -470,7 +471,7 @@ def _account_python(k, x, u, info, reference, trajectory) -> bool:
         trajectory[k, i] = x[i]
         error = abs(x[i] - reference[0, i])
         deviation = max(deviation, error * reference[2, i])
-        inside = inside and error <= reference[1, i]
+        inside = inside and error <= reference[1, i] * (1 + BAND_TOLERANCE)  # realized.within_band's test
     for j in range(u.shape[0]):
         trajectory[k, nx + j] = u[j]
     trajectory[k, nx + u.shape[0]] = 1.0 if inside else 0.0

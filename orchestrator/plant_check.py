@@ -28,6 +28,7 @@ import numpy as np
 
 from plant_models import FmuPlant, open_plant
 from solvers.scheduling import Schedule, SchedulingProblem, time_value
+from solvers.scheduling.realized import within_band
 from solvers.scheduling.schedule import rate_limited, transition_reference
 from solvers.scheduling.transitions import TransitionMeasurement, TransitionResult
 
@@ -110,7 +111,7 @@ class PlantCheck:
             _, window = reference.at(j, self.horizon)
             u, _ = self.controller.control(x, u, window, reference.u_ref[j])
             x = self.plant.step(u, h).copy()
-            inside[j] = np.all(np.abs(x - targets[reference.product_index[j]]) <= problem.quality_margin * (1 + 1e-9))
+            inside[j] = within_band(x, targets[reference.product_index[j]], problem.quality_margin)
         self.steps += reference.length
         late = {}
         for s, slot in enumerate(schedule.slots):

@@ -28,6 +28,7 @@ from solvers.mpc.fast import INFO_FALLBACK, INFO_PIECE, INFO_QP_FALLBACKS, INFO_
 from solvers.pwa import PWAModel
 from solvers.scheduling import (MILPSettings, PlanEconomics, Realized, Schedule, SchedulingProblem, realized_accounting,
                                 replan)
+from solvers.scheduling.realized import within_band
 
 from .cosim import InnerLoop, LoopResult, PredictionLog, StepLog, apply_disturbances, controller_counts, deviation_weights, pending_steps
 from .errors import one_line
@@ -228,7 +229,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
             amounts[:] = 0.0
             cycle_end = (cycle + 1) * T
             if cycle > 0:
-                at_last = np.all(np.abs(x - nominal.x_ss[last]) <= problem.quality_margin)
+                at_last = within_band(x, nominal.x_ss[last], problem.quality_margin)
                 if at_last:
                     plan = PlanReference(nominal, k, h, names)
                     event(k * h, "INFO", f"cycle {cycle + 1}: nominal schedule {'-'.join(nominal.sequence)}")
@@ -275,7 +276,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                 # the step [t, t + h) belongs to the plan's slot at t; it is on spec when x(t + h) is in that band
                 p_index, producing = int(plan.product_index[j]), bool(plan.producing[j])
                 rate = economics[names[p_index]].production_rate * h
-                in_band_now = bool(np.all(np.abs(x - targets[p_index]) <= margin * (1 + 1e-9)))
+                in_band_now = bool(within_band(x, targets[p_index], margin))
                 if in_band_now:
                     amounts[0, p_index] += rate
                 if producing:

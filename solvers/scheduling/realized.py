@@ -31,7 +31,7 @@ import numpy as np
 from .problem import SchedulingProblem
 from .report import cycle_totals
 
-__all__ = ["PlanEconomics", "realized_accounting", "in_band", "Realized", "RealizedCycle", "ProductDelivery",
+__all__ = ["PlanEconomics", "realized_accounting", "in_band", "within_band", "BAND_TOLERANCE", "Realized", "RealizedCycle", "ProductDelivery",
            "RealizedSegment"]
 
 
@@ -221,13 +221,23 @@ class Realized:
                 "steps_on_spec": self.steps_on_spec}
 
 
+#: Relative tolerance of a band's edges: a state on the edge, up to rounding, is in band.
+BAND_TOLERANCE = 1e-9
+
+
+def within_band(x, target, margin):
+    """Whether x (a state, or rows of states) lies in the band target +/- margin, edges included (to
+    `BAND_TOLERANCE`): the one in-band test of the runs, the plant check and the realized figures."""
+    return np.all(np.abs(np.asarray(x) - target) <= margin * (1 + BAND_TOLERANCE), axis=-1)
+
+
 def in_band(economics: PlanEconomics, x: np.ndarray, product: np.ndarray) -> np.ndarray:
     """Whether each state x[j] lies in the band of product[j] (a negative index: never)."""
     x = np.asarray(x, float).reshape(len(product), -1)
     product = np.asarray(product, int)
     known = (product >= 0) & (product < len(economics.products))
     target = economics.x_ss[np.where(known, product, 0)]
-    return known & np.all(np.abs(x - target) <= economics.quality_margin * (1 + 1e-9), axis=1)
+    return known & within_band(x, target, economics.quality_margin)
 
 
 def realized_accounting(economics: PlanEconomics, sample_time: float, x, u, product, producing, cycle=None,
