@@ -137,6 +137,21 @@ def delivery_shortfall(made, planned_ahead, demand, tolerance: float):
     return (p, float(projected[p]), float(demand[p])) if short[p] > tolerance else None
 
 
+def _add_events(added: RunEvents, disturbances: list, feed_steps: dict, market: list, requests: list) -> None:
+    """Put `added` where the run's own events wait: after the scenario's disturbances (a step also among the
+    pending steps, keyed by its index, as :func:`~orchestrator.cosim.pending_steps` keys them), the market
+    events and the re-plan requests in time order (after those of the same time, as a stable sort puts an
+    events file's)."""
+    for d in added.disturbances:
+        disturbances.append(d)
+        if d.kind == "step":
+            feed_steps[len(disturbances) - 1] = d
+    for change in added.market_events:
+        bisect.insort(market, change, key=lambda e: e.time)
+    for time_h in added.replans:
+        bisect.insort(requests, time_h)
+
+
 def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller, nominal: Schedule,
                problem: SchedulingProblem, settings: MILPSettings, *, cycles: int = 1, recorder=None,
                progress=None, known_transitions: dict | None = None, check=None,
@@ -243,12 +258,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                         result.commands.append({"time_h": t, "step": k, "command": command.text})
                         added = command.events(t)
                         result.operator_events += added
-                        disturbances += added.disturbances
-                        feed_steps.update({len(disturbances) - len(added.disturbances) + i: d
-                                           for i, d in enumerate(added.disturbances) if d.kind == "step"})
-                        for change in added.market_events:
-                            bisect.insort(market, change, key=lambda e: e.time)
-                        requests = sorted(requests + list(added.replans))
+                        _add_events(added, disturbances, feed_steps, market, requests)
                 while market and market[0].time <= t + 1e-9:
                     change = market.pop(0)
                     economics[change.product] = dataclasses.replace(
