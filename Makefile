@@ -25,6 +25,7 @@ lint: install
 	$(VENV)/bin/ruff check .
 
 bench: install
+	$(PY) -m pip install --quiet -c constraints.txt -e ".[test,bench]"
 	$(PY) -m benchmarks
 
 # The long random fuzz run of the scenario, plant-spec and FMU loaders (the suite runs a short fixed one)
