@@ -356,7 +356,7 @@ class FastMPC:
         """Forget the bias estimate and the last prediction."""
         self._bias = np.zeros(self.nx)
         self._last = None
-        self._plan = None  # (condensed QP, piece, v, w, LTV offsets) of the last step: see prediction()
+        self._plan = None  # (piece, v, w, the LTV mode's condensed QP and pieces) of the last step: see prediction()
         if self._native is not None:
             self._native.reset()
 
@@ -384,8 +384,11 @@ class FastMPC:
             return None if piece < 0 else self._stacked_prediction(piece, self._predictor_of(piece) @ vw)
         if self._plan is None:
             return None
-        data, piece, v, w, extra = self._plan
-        return self.predict(piece, v, w, data=data if extra is not None else None, extra=extra)
+        piece, v, w, ltv = self._plan
+        if ltv is None:
+            return self.predict(piece, v, w)
+        data, pieces = ltv
+        return self.predict(piece, v, w, data=data, extra=self._ltv_offsets(pieces))
 
     def predict(self, piece: int, v, w, *, data: CondensedQP | None = None, extra=None) -> Prediction:
         """The prediction F v + S w of piece `piece`'s condensed QP, with its inputs u_prev + M w.
@@ -496,8 +499,8 @@ class FastMPC:
         u, info = self._solve(data, solver, x, u_prev, reference, pieces)
         info.piece, info.outside_domain = piece, outside
         w = np.zeros(self.Nc * self.nu) if info.fallback else self._solution[:self.Nc * self.nu].copy()
-        extra = self._ltv_offsets(pieces) if self.settings.mode == "ltv" else None
-        self._plan = (data, piece, self._w[:2 * self.nx + self.nu].copy(), w, extra)
+        ltv = (data, pieces) if self.settings.mode == "ltv" else None  # its offsets are derived when asked for
+        self._plan = (piece, self._w[:2 * self.nx + self.nu].copy(), w, ltv)
         z[self.nx:] = u
         self._last = (z, piece)
         info.step_time_s = _clock() - started
