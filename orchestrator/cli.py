@@ -258,9 +258,7 @@ def _cmd_track(args: argparse.Namespace) -> int:
                 recorder.log_schedule(_campaign_markdown(scenario))
                 result = track_campaign(scenario, plant, controller, recorder=recorder, pacer=session and session.pacer)
         code = _track_summary(args, scenario, result, controller, save)
-        if session and not result.interrupted and not session.linger():
-            return 130
-    return code
+        return session.exit_status(code, result.interrupted) if session else code
 
 
 def _track_summary(args, scenario, result, controller, save) -> int:
@@ -381,9 +379,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         code = _run_summary(args, scenario, pipeline, nominal, result, controller, save)
         if result.operator_events:
             _write_events(events_file, replayed + result.operator_events, scenario.name, len(result.commands))
-        if session and not result.interrupted and not session.linger():
-            return 130
-    return code
+        return session.exit_status(code, result.interrupted) if session else code
 
 
 def _write_events(path: Path, events, scenario_name: str, commands: int) -> None:

@@ -111,6 +111,11 @@ class LiveSession:
             print(f"live: the run is over; serving it for {self.linger_s:g} s more (Ctrl-C to stop)", flush=True)
         return self.viewer.linger(self.linger_s)
 
+    def exit_status(self, status: int, interrupted: bool) -> int:
+        """The command's exit status after the loop: `status`, after the linger unless the loop was interrupted
+        (130 when Ctrl-C ends the linger)."""
+        return status if interrupted or self.linger() else 130
+
     def __exit__(self, *exc) -> None:
         self.viewer.close()
 
