@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from orchestrator import load_scenario
-from orchestrator.cosim import track_campaign
+from orchestrator.loops.track import track_campaign
 from orchestrator.pipeline import Pipeline
-from orchestrator.scenario import CampaignStep
+from orchestrator.config.scenario import CampaignStep
 from viz.recording import RunRecorder
 
 # Table 3 (PWA column): transition + production hours per slot, sequence D-E-A-B-C

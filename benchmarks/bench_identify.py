@@ -125,7 +125,7 @@ def _independent_cells(scenario: Path, document: dict, points: int = 4000) -> di
     import numpy as np
 
     from orchestrator import load_scenario
-    from orchestrator.identification import steady_state_errors
+    from orchestrator.pipeline.identification import steady_state_errors
     from plant_models import open_plant
     from solvers.pwa import PWAModel
 

@@ -79,8 +79,8 @@ def voronoi_study() -> list[dict]:
 
 def law_study() -> list[dict]:
     """The largest law of each paper case at the run's settings, on random points of its parameter box."""
-    from orchestrator.identification import default_cache_dir
-    from orchestrator.run import EXPLICIT_SETTINGS
+    from orchestrator.pipeline.identification import default_cache_dir
+    from orchestrator.pipeline.controllers import EXPLICIT_SETTINGS
     from studies.transition_study import discrete_setup
     from solvers.mpc import ExplicitMPC
 

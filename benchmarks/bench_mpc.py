@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from orchestrator.identification import default_cache_dir
+from orchestrator.pipeline.identification import default_cache_dir
 from studies.transition_study import PAPER_TABLE9, TRANSITIONS, compare_controllers, discrete_setup
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 
@@ -90,7 +90,7 @@ def offline_study(case: str) -> dict:
     import tempfile
     from pathlib import Path
 
-    from orchestrator.run import EXPLICIT_SETTINGS
+    from orchestrator.pipeline.controllers import EXPLICIT_SETTINGS
 
     _, discrete, bounds = discrete_setup(case)
     with tempfile.TemporaryDirectory() as folder:

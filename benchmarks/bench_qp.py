@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from orchestrator.identification import default_cache_dir
+from orchestrator.pipeline.identification import default_cache_dir
 from studies.transition_study import TRANSITIONS, closed_loop_transition, discrete_setup
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 

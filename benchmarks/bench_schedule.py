@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from orchestrator.pipeline import Pipeline
-from orchestrator.plant_check import plant_check
+from orchestrator.pipeline.plant_check import plant_check
 from solvers.scheduling import IntegratedMILP, MILPSettings, solve_schedule
 
 TARGETS = {"siso_paper": {"wall_s": 30.0, "gap": 0.01}, "mimo_paper": {"wall_s": 3.0, "gap": 0.01}}
@@ -99,7 +99,7 @@ def run_minlp() -> dict:
     faster or more (the paper: 2.3 times, 334.6 s against 785.7 s).  Every plan is also replayed
     open loop on the FMU (how far each transition ends from its band).
     """
-    from orchestrator.planning import plan_cycle, plan_cycle_original
+    from orchestrator.pipeline.planning import plan_cycle, plan_cycle_original
 
     out, originals = {}, {}
     for name, original in (("siso_paper", "siso_paper"), ("mimo_paper", "mimo_paper"), ("siso_fine", "siso_paper")):
@@ -123,7 +123,7 @@ def run_minlp() -> dict:
 
 
 def _timed_plan(scenario, model, solve) -> dict:
-    from orchestrator.planning import replay_plan
+    from orchestrator.pipeline.planning import replay_plan
 
     started = time.perf_counter()
     schedule = solve(scenario, model)

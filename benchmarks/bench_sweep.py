@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.sweep import Axis, SweepSpec, fmu_blob, identified_model, case_scenario, expand, plan_task, run_case, run_sweep
-from orchestrator.scenario import scenario_source
+from orchestrator.app.sweep import Axis, SweepSpec, fmu_blob, identified_model, case_scenario, expand, plan_task, run_case, run_sweep
+from orchestrator.config.scenario import scenario_source
 
 ROUNDS = 3
 """Sweeps per worker count (medians reported): one 16-case sweep varies by 0.2x between runs here."""

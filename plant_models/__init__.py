@@ -3,9 +3,11 @@
 from .errors import ExportError, FmuError, PlantModelError, PlantStepError, SpecError
 from .export import build_fmu, default_build_dir, ensure_fmu, export_all, work_dir
 from .fmu_plant import LINK_FAILURES, FmuPlant, PlantLink, PlantState
-from .spec import PlantSpec, Product, builtin_plants, builtin_spec, load_spec
+from .spec import PlantSpec, Product, SpecTable, builtin_plants, builtin_spec, load_spec, read_spec_toml
 
 __all__ = [
+    "SpecTable",
+    "read_spec_toml",
     "ExportError",
     "FmuError",
     "PlantModelError",

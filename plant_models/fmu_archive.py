@@ -209,7 +209,7 @@ def embedded_python_loaded() -> bool:
 
     Such FMUs' native runtimes free Python objects after the interpreter has shut down, which
     corrupts the heap at exit now and then; a command line that loaded one ends with
-    ``os._exit`` once everything is written (see :func:`orchestrator.cli.main`).
+    ``os._exit`` once everything is written (see :func:`orchestrator.app.cli.main`).
     """
     return bool(_EMBEDDED_PYTHON)
 

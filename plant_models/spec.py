@@ -13,8 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from tomlcheck import TomlTable, read_toml
+
 from .errors import SpecError
-from .tomlcheck import TomlTable, read_toml
 
 __all__ = [
     "StateSpec",
@@ -24,6 +25,8 @@ __all__ = [
     "Product",
     "PlantSpec",
     "load_spec",
+    "read_spec_toml",
+    "SpecTable",
     "builtin_spec",
     "builtin_plants",
     "TIME_UNITS",
@@ -33,6 +36,17 @@ __all__ = [
 TIME_UNITS = {"s": 3600.0, "min": 60.0, "h": 1.0}
 
 PLANTS_DIR = Path(__file__).resolve().parent
+
+
+class SpecTable(TomlTable):
+    """A TOML table of a plant spec, scenario or sweep file: its errors are :class:`SpecError`."""
+
+    error = SpecError
+
+
+def read_spec_toml(path: str | Path) -> SpecTable:
+    """The root table of a spec, scenario or sweep file (:class:`SpecError` on an unreadable or invalid file)."""
+    return SpecTable(read_toml(path, SpecError), f"{path}:")
 
 
 @dataclass(frozen=True)
@@ -218,13 +232,13 @@ def load_spec(path: str | Path) -> PlantSpec:
         On any malformed field; the message names the file and the field.
     """
     path = Path(path)
-    root = TomlTable(read_toml(path), f"{path}:")
+    root = read_spec_toml(path)
     spec = _parse(root, path)
     root.finish()
     return spec
 
 
-def _parse(root: TomlTable, path: Path) -> PlantSpec:
+def _parse(root: SpecTable, path: Path) -> PlantSpec:
     plant = root.table("plant", required=True)
     name = plant.string("name", required=True)
     fmu = plant.string("fmu", required=True)
@@ -267,7 +281,7 @@ def _parse(root: TomlTable, path: Path) -> PlantSpec:
     )
 
 
-def _bounded(table: TomlTable, cls):
+def _bounded(table: SpecTable, cls):
     name = table.string("name", required=True)
     lo = table.number("min", required=True)
     hi = table.number("max", required=True)
@@ -276,37 +290,37 @@ def _bounded(table: TomlTable, cls):
     return name, lo, hi, cls
 
 
-def _finish_bounded(parsed, table: TomlTable, **extra):
+def _finish_bounded(parsed, table: SpecTable, **extra):
     name, lo, hi, cls = parsed
     unit = table.string("unit", "")
     table.finish()
     return cls(name=name, min=lo, max=hi, unit=unit, **extra)
 
 
-def _state(table: TomlTable) -> StateSpec:
+def _state(table: SpecTable) -> StateSpec:
     parsed = _bounded(table, StateSpec)
     return _finish_bounded(parsed, table, start_parameter=table.string("start_parameter"))
 
 
-def _input(table: TomlTable) -> InputSpec:
+def _input(table: SpecTable) -> InputSpec:
     parsed = _bounded(table, InputSpec)
     max_move = table.number("max_move", positive=True)
     return _finish_bounded(parsed, table, max_move=max_move)
 
 
-def _disturbance(table: TomlTable) -> DisturbanceSpec:
+def _disturbance(table: SpecTable) -> DisturbanceSpec:
     result = DisturbanceSpec(name=table.string("name", required=True), state=table.string("state", required=True))
     table.finish()
     return result
 
 
-def _feed(table: TomlTable) -> FeedSpec:
+def _feed(table: SpecTable) -> FeedSpec:
     result = FeedSpec(name=table.string("name", required=True), value=table.number("value", required=True))
     table.finish()
     return result
 
 
-def _product(table: TomlTable, states, inputs) -> Product:
+def _product(table: SpecTable, states, inputs) -> Product:
     name = table.string("name", required=True)
     x = _ordered(table, "x", [s.name for s in states])
     u = _ordered(table, "u", [i.name for i in inputs])
@@ -319,7 +333,7 @@ def _product(table: TomlTable, states, inputs) -> Product:
     return Product(name=name, x=x, u=u)
 
 
-def _ordered(table: TomlTable, key: str, names: list[str]) -> np.ndarray:
+def _ordered(table: SpecTable, key: str, names: list[str]) -> np.ndarray:
     values = table.numbers_by_name(key, required=True)
     if set(values) != set(names):
         raise SpecError(f"{table.where}.{key}: expected values for exactly {', '.join(names)}, got {', '.join(values)}")

@@ -17,7 +17,7 @@ from solvers.errors import SolverFailure
 from solvers.scheduling import SequencingMILP, plan_transitions
 
 from orchestrator.pipeline import Pipeline
-from orchestrator.plant_check import plant_check
+from orchestrator.pipeline.plant_check import plant_check
 from viz.figures import plot_cycle_time_profit
 
 from .tables import row

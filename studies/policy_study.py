@@ -1,5 +1,5 @@
 """The re-planning policy study: drawn disturbances and market events on both paper cases, every draw run
-under each ``[scheduling] replan`` policy on the FMU (the sweep engine, :mod:`orchestrator.sweep`).
+under each ``[scheduling] replan`` policy on the FMU (the sweep engine, :mod:`orchestrator.app.sweep`).
 
 Four families of draws, each a sweep whose policy axis is paired (every policy meets the same draws):
 
@@ -21,10 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from orchestrator.pipeline import Pipeline
-from orchestrator.planning import plan_cycle_original
-from orchestrator.plant_check import plant_check
-from orchestrator.scenario import scenario_source
-from orchestrator.sweep import Axis, RandomField, SweepSpec, case_scenario, expand, run_sweep
+from orchestrator.pipeline.planning import plan_cycle_original
+from orchestrator.pipeline.plant_check import plant_check
+from orchestrator.config.scenario import scenario_source
+from orchestrator.app.sweep import Axis, RandomField, SweepSpec, case_scenario, expand, run_sweep
 from solvers.errors import SolverFailure
 from viz.figures import plot_policy_pareto
 

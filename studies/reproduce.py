@@ -19,9 +19,9 @@ from solvers.scheduling import Realized
 
 from orchestrator.output import jsonable, write_atomically
 from orchestrator.pipeline import Pipeline
-from orchestrator.planning import plan_cycle_original
-from orchestrator.plant_check import plant_check
-from orchestrator.scenario import load_scenario
+from orchestrator.pipeline.planning import plan_cycle_original
+from orchestrator.pipeline.plant_check import plant_check
+from orchestrator.config.scenario import load_scenario
 from viz.figures import plot_cubic_fit, plot_run, plot_transition
 
 from .tables import row, table_markdown

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from orchestrator.sweep import Axis, SweepSpec, run_sweep
+from orchestrator.app.sweep import Axis, SweepSpec, run_sweep
 from solvers.errors import SolverFailure
 
 from .tables import row
@@ -39,7 +39,7 @@ def threshold_study(out: Path, quick: bool, workers: int = 2) -> dict:
     realized profit (:func:`solvers.scheduling.realized_accounting`: on-spec production sold,
     every input applied paid; see `rescheduling_helps`).  The suggested threshold is the smallest
     magnitude at which rescheduling helps in at least half of the cases.  The runs are a sweep
-    (:mod:`orchestrator.sweep`, on a local Dask cluster), its rows in ``OUT/threshold_sweep``.
+    (:mod:`orchestrator.app.sweep`, on a local Dask cluster), its rows in ``OUT/threshold_sweep``.
     """
     import shutil
 

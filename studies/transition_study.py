@@ -19,7 +19,7 @@ import numpy as np
 from plant_models import open_plant
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings, StepQP
 
-from orchestrator.identification import default_cache_dir
+from orchestrator.pipeline.identification import default_cache_dir
 from orchestrator.pipeline import Pipeline
 
 __all__ = ["PAPER_TABLE9", "TRANSITIONS", "TransitionRun", "closed_loop_transition", "compare_controllers", "discrete_setup"]

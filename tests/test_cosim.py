@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from orchestrator import load_scenario
-from orchestrator.cosim import track_campaign
-from orchestrator.identification import identify_plant
+from orchestrator.loops.track import track_campaign
+from orchestrator.pipeline.identification import identify_plant
 from plant_models import SpecError, open_plant
 from solvers.mpc import FastMPC, MPCSettings
 from viz.inspect import read_recording
@@ -123,8 +123,8 @@ def test_track_command(tmp_path):
 
 
 def test_random_disturbance_is_reproducible_and_bounded_in_time():
-    from orchestrator.cosim import _disturbance_inputs
-    from orchestrator.scenario import Disturbance
+    from orchestrator.loops.track import _disturbance_inputs
+    from orchestrator.config.scenario import Disturbance
 
     noise = (Disturbance(input="d_C_R", time=1.0, size=0.01, kind="random", duration=2.0, seed=3),)
     h = 0.02
@@ -169,8 +169,8 @@ def test_a_product_made_twice_is_reported_per_slot_and_held_in_its_margin_band(t
 def test_the_mpc_s_predictions_are_recorded_ahead_as_the_controller_made_them(tmp_path, kind):
     """Every N-th step a window of N points at the future steps it is for; the window of a checked step is, bit for
     bit, what the controller's own ``prediction()`` gives at that step of the same loop, and ``inspect`` reads it."""
-    from orchestrator.cosim import InnerLoop
-    from orchestrator.run import inner_controller
+    from orchestrator.loops.track import InnerLoop
+    from orchestrator.pipeline.controllers import inner_controller
     from viz.inspect import prediction_summary
 
     scenario = _scenario(tmp_path)

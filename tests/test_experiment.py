@@ -1,4 +1,4 @@
-"""Step tests on the FMU and identification from trajectory data (orchestrator.experiment, identify --from-data):
+"""Step tests on the FMU and identification from trajectory data (orchestrator.pipeline.experiment, identify --from-data):
 the SISO plant's runs recorded on its FMU, a model fitted from them alone, a full cycle run on it."""
 
 import subprocess
@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from orchestrator.errors import UserError
-from orchestrator.experiment import read_runs
+from orchestrator.pipeline.experiment import read_runs
 from viz.inspect import read_recording, realized_from_recording
 from test_identification import ROOT
 
@@ -79,7 +79,7 @@ def test_the_default_design_follows_the_plants_time_scales():
     import numpy as np
 
     from orchestrator import load_scenario
-    from orchestrator.experiment import step_test, time_scales
+    from orchestrator.pipeline.experiment import step_test, time_scales
     from plant_models import open_plant
 
     scenario = load_scenario("siso_paper")
@@ -98,7 +98,7 @@ def test_the_default_design_follows_the_plants_time_scales():
 def test_a_data_model_gets_the_filtered_bias_estimate_unless_the_scenario_sets_one(tmp_path):
     """`[identification] data` without `[control] bias_gain`: DATA_BIAS_GAIN; a given bias_gain is kept; probes: 1."""
     from orchestrator import load_scenario
-    from orchestrator.scenario import DATA_BIAS_GAIN
+    from orchestrator.config.scenario import DATA_BIAS_GAIN
 
     (tmp_path / "runs.csv").write_text("run,time_h,C_R,Q\n")
     assert load_scenario(_scenario(tmp_path, 'data = "runs.csv"')).control.mpc.bias_gain == DATA_BIAS_GAIN < 1.0

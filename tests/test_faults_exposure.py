@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from orchestrator.errors import UserError
-from orchestrator.live import is_loopback, viewer_sink
+from orchestrator.app.live import is_loopback, viewer_sink
 from viz.recording import LiveSink
 
 pytestmark = pytest.mark.hostile

@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from orchestrator.errors import UserError
-from orchestrator.scenario import load_scenario
+from orchestrator.config.scenario import load_scenario
 from plant_models import FmuPlant, PlantModelError, load_spec
 
 pytestmark = pytest.mark.hostile

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from orchestrator import load_scenario
-from orchestrator.identification import identify_plant
+from orchestrator.pipeline.identification import identify_plant
 from plant_models import SpecError, open_plant
 from reference_models import siso_rhs
 
@@ -95,8 +95,8 @@ def test_bad_identification_input(tmp_path, scenario_edit, spec_edit, message):
 
 def test_fit_report_flags_unstable_pieces():
     """A piece with dx/dt = +2 x is unstable at any step: the report lists it and identify warns."""
-    from orchestrator.render import fit_report_lines
-    from orchestrator.identification import IdentificationResult, fit_report
+    from orchestrator.app.render import fit_report_lines
+    from orchestrator.pipeline.identification import IdentificationResult, fit_report
     from solvers.pwa import PWAModel
 
     coefficients = np.array([[[-1.0, 0.5, 0.0]], [[2.0, 0.5, 0.0]]])  # pieces over x in [0, 1] and [1, 2]
@@ -142,8 +142,8 @@ def test_steady_state_errors_of_the_model_against_the_margin(capsys):
     at (0.32, 1) is 0.02 off; and at u = 3 it rests at 0.8, so a product at (0.8, 3) is exact."""
     from types import SimpleNamespace
 
-    from orchestrator.render import steady_state_line
-    from orchestrator.identification import steady_state_errors
+    from orchestrator.app.render import steady_state_line
+    from orchestrator.pipeline.identification import steady_state_errors
     from solvers.pwa import PWAModel
 
     model = PWAModel(bounds=np.array([[0.0, 1.0], [0.0, 4.0]]), partitioned=(0,), breakpoints=(np.array([0.0, 1.0]),),
@@ -161,7 +161,7 @@ def test_steady_state_errors_of_the_model_against_the_margin(capsys):
 
 
 def test_the_default_is_adaptive_and_the_piece_limit_is_a_setting(tmp_path):
-    from orchestrator.scenario import DEFAULT_CELLS_PER_STATE
+    from orchestrator.config.scenario import DEFAULT_CELLS_PER_STATE
 
     base = (ROOT / "scenarios" / "mimo_paper.toml").read_text()
     assert "cells = { F_l = 8 }" in base

@@ -1,5 +1,5 @@
 """`run --live`: Rerun's web viewer served on loopback, the loop paced, the run kept for late viewers
-(orchestrator.live)."""
+(orchestrator.app.live)."""
 
 import io
 import json
@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from orchestrator.errors import UserError
-from orchestrator.live import LiveSession, Pacer
-from orchestrator.scenario import Disturbance, MarketEvent, RunEvents, load_run_events
-from orchestrator.steering import Steering, parse_command
+from orchestrator.app.live import LiveSession, Pacer
+from orchestrator.config.scenario import Disturbance, MarketEvent, RunEvents, load_run_events
+from orchestrator.app.steering import Steering, parse_command
 from plant_models import SpecError
 from viz.inspect import RecordingError, read_recording
 

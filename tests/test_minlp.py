@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from orchestrator.identification import identify_plant
-from orchestrator.planning import plan_cycle, plan_cycle_original, scheduling_problem
-from orchestrator.scenario import load_scenario
+from orchestrator.pipeline.identification import identify_plant
+from orchestrator.pipeline.planning import plan_cycle, plan_cycle_original, scheduling_problem
+from orchestrator.config.scenario import load_scenario
 from plant_models import open_plant
 from plant_models.casadi_dynamics import casadi_dynamics
 from plant_models.spec import builtin_spec, load_spec

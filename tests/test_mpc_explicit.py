@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from orchestrator import load_scenario
-from orchestrator.identification import default_cache_dir, identify_plant
-from orchestrator.run import EXPLICIT_SETTINGS, inner_controller
+from orchestrator.pipeline.identification import default_cache_dir, identify_plant
+from orchestrator.pipeline.controllers import EXPLICIT_SETTINGS, inner_controller
 from plant_models import open_plant
 from solvers.errors import SolverFailure
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings

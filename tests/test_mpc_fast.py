@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from orchestrator import load_scenario
-from orchestrator.identification import identify_plant
+from orchestrator.pipeline.identification import identify_plant
 from plant_models import open_plant
 from solvers.errors import SolverInputError
 from solvers.mpc import FastMPC, MPCSettings

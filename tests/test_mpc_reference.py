@@ -17,7 +17,7 @@ import scipy.linalg
 from cvxopt import matrix, solvers
 
 from orchestrator import load_scenario
-from orchestrator.identification import default_cache_dir, identify_plant
+from orchestrator.pipeline.identification import default_cache_dir, identify_plant
 from plant_models import open_plant
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 

@@ -178,7 +178,7 @@ def test_the_four_state_plant_from_step_test_data_to_a_delivered_cycle(vdv_folde
     """`experiment` records the default step tests on the FMU; identified from them alone, the model predicts the
     held-out run about as well as the probe model does (within twice its worst state, under one margin), and the
     plan on it is followed on the plant: every demand on spec, judged from the recording."""
-    from orchestrator.experiment import read_runs
+    from orchestrator.pipeline.experiment import read_runs
     from orchestrator.pipeline import Pipeline
     from solvers.pwa.data import prediction_error
 

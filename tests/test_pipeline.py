@@ -6,7 +6,7 @@ import pytest
 from orchestrator import load_scenario
 from orchestrator.errors import UserError
 from orchestrator.pipeline import Pipeline
-from orchestrator.planning import plant_bounds, scheduling_problem
+from orchestrator.pipeline.planning import plant_bounds, scheduling_problem
 
 
 def test_each_part_is_built_once_from_the_parts_before_it(tmp_path):
@@ -39,7 +39,8 @@ def test_a_given_model_is_used_and_runs_reuse_one_controller(tmp_path):
     """A worker's pipeline takes the model it is handed (no identification) and HiGHS's thread override; two runs
     through one pipeline share its controller, which each loop resets (bias, prediction, DAQP's workspaces): the
     same trajectory twice, bit for bit, and the same as run_cycles with a fresh controller."""
-    from orchestrator.run import inner_controller, run_cycles
+    from orchestrator.loops.run import run_cycles
+    from orchestrator.pipeline.controllers import inner_controller
 
     first = Pipeline("mimo_paper", cache_dir=tmp_path / "pwa")
     model = first.model

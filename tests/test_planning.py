@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from orchestrator import load_scenario
-from orchestrator.planning import milp_settings
+from orchestrator.pipeline.planning import milp_settings
 from plant_models import SpecError
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -1,4 +1,4 @@
-"""The plant check (orchestrator.plant_check): plans measured on the FMU before they are accepted."""
+"""The plant check (orchestrator.pipeline.plant_check): plans measured on the FMU before they are accepted."""
 
 import dataclasses
 
@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 
 from orchestrator import load_scenario
-from orchestrator.identification import identify_plant
-from orchestrator.plant_check import plant_check
-from orchestrator.planning import milp_settings, plan_cycle, scheduling_problem
-from orchestrator.run import inner_controller, run_cycles
+from orchestrator.pipeline.identification import identify_plant
+from orchestrator.pipeline.plant_check import plant_check
+from orchestrator.pipeline.planning import milp_settings, plan_cycle, scheduling_problem
+from orchestrator.loops.run import run_cycles
+from orchestrator.pipeline.controllers import inner_controller
 from plant_models import open_plant
 from solvers.errors import SolverFailure
 from solvers.scheduling import ProductData, realizable_schedule
@@ -157,7 +158,7 @@ def test_the_cycle_replay_finds_the_models_too_fast_transitions(mimo):
 
 
 def test_production_windows_end_with_the_slot(mimo):
-    from orchestrator.reference import PlanReference
+    from orchestrator.loops.reference import PlanReference
 
     scenario, _, accepted = mimo
     h = scenario.control.sample_time

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from orchestrator.errors import UserError
-from orchestrator.identification import check_probes, plant_bounds
+from orchestrator.pipeline.identification import check_probes, plant_bounds
 from plant_models import FmuError, FmuPlant, SpecError, load_spec
 from reference_models import siso_rhs
 
@@ -123,8 +123,8 @@ def test_a_step_of_a_tunable_parameter_is_a_disturbance(third_party, tmp_path):
     (Radau on the reference model); a fixed parameter is refused before the run, in one line."""
     from scipy.integrate import solve_ivp
 
-    from orchestrator.cosim import apply_disturbances, pending_steps
-    from orchestrator.scenario import Disturbance
+    from orchestrator.loops.track import apply_disturbances, pending_steps
+    from orchestrator.config.scenario import Disturbance
 
     spec = third_party("ResetCstr3", start_parameter="C_R0", name="tunable.toml")
     start = spec.product("C")

@@ -1,9 +1,9 @@
-"""orchestrator.probes: f of the plant on worker processes gives the plant's own numbers."""
+"""orchestrator.pipeline.probes: f of the plant on worker processes gives the plant's own numbers."""
 
 import numpy as np
 
 from orchestrator import load_scenario
-from orchestrator.probes import PlantDerivatives
+from orchestrator.pipeline.probes import PlantDerivatives
 from plant_models import open_plant
 
 

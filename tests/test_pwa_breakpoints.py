@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from orchestrator import load_scenario
-from orchestrator.identification import identify_plant
+from orchestrator.pipeline.identification import identify_plant
 from plant_models import open_plant
 from solvers.mpc import FastMPC, MPCSettings
 from solvers.pwa import PWAModel

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from orchestrator import load_scenario
-from orchestrator.identification import identify_plant
-from orchestrator.planning import milp_settings, plan_cycle, scheduling_problem
-from orchestrator.run import inner_controller, run_cycles
+from orchestrator.pipeline.identification import identify_plant
+from orchestrator.pipeline.planning import milp_settings, plan_cycle, scheduling_problem
+from orchestrator.loops.run import run_cycles
+from orchestrator.pipeline.controllers import inner_controller
 from plant_models import SpecError, builtin_spec, open_plant
 from viz.inspect import read_recording, realized_from_recording, summarize
 from viz.recording import RunRecorder
@@ -445,8 +446,8 @@ def _unused_port():
 def test_the_delivery_projection_counts_what_was_made_and_what_the_plan_still_produces(mimo_setup):
     """production_after against a brute-force count of the plan's steps; delivery_shortfall picks the product
     furthest short as a share of its demand, and none within the tolerance."""
-    from orchestrator.reference import PlanReference
-    from orchestrator.run import delivery_shortfall
+    from orchestrator.loops.reference import PlanReference
+    from orchestrator.loops.run import delivery_shortfall
 
     scenario, _, schedule = mimo_setup
     names = [p.name for p in scenario.plant.products]

@@ -40,7 +40,7 @@ def test_every_milp_setting_is_a_key_of_scheduling(tmp_path):
 
     import pytest
 
-    from orchestrator.planning import milp_settings
+    from orchestrator.pipeline.planning import milp_settings
     from plant_models import SpecError
     from solvers.scheduling import MILPSettings
 
@@ -65,7 +65,7 @@ def test_every_minlp_setting_is_a_key_of_scheduling_minlp(tmp_path):
 
     import pytest
 
-    from orchestrator.planning import minlp_settings
+    from orchestrator.pipeline.planning import minlp_settings
     from plant_models import SpecError
     from solvers.scheduling import MINLPSettings
 

@@ -7,9 +7,9 @@ import re
 import numpy as np
 import pytest
 
-from orchestrator.identification import identify_plant
-from orchestrator.planning import milp_settings, replay_plan, scheduling_problem
-from orchestrator.scenario import load_scenario
+from orchestrator.pipeline.identification import identify_plant
+from orchestrator.pipeline.planning import milp_settings, replay_plan, scheduling_problem
+from orchestrator.config.scenario import load_scenario
 from plant_models import open_plant
 from solvers.errors import SolverFailure, SolverInputError
 from solvers.scheduling import (IntegratedMILP, plan_transition, time_value, MILPSettings, ProductData, SchedulingProblem, SequencingMILP,
@@ -205,9 +205,9 @@ def test_highs_thread_pool_conflict_is_reported_not_swallowed(tmp_path):
     script = tmp_path / "threads.py"
     script.write_text(
         "import dataclasses\n"
-        "from orchestrator.identification import identify_plant\n"
-        "from orchestrator.planning import milp_settings, plan_cycle\n"
-        "from orchestrator.scenario import load_scenario\n"
+        "from orchestrator.pipeline.identification import identify_plant\n"
+        "from orchestrator.pipeline.planning import milp_settings, plan_cycle\n"
+        "from orchestrator.config.scenario import load_scenario\n"
         "from plant_models import open_plant\n"
         "from solvers.errors import SolverFailure\n"
         "scenario = load_scenario('mimo_paper')\n"

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from orchestrator import UserError
-from orchestrator.simulate import read_input_csv, simulate_open_loop
+from orchestrator.loops.simulate import read_input_csv, simulate_open_loop
 from plant_models import FmuPlant
 
 

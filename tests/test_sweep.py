@@ -11,7 +11,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from orchestrator.sweep import assign, expand, load_sweep
+from orchestrator.app.sweep import assign, expand, load_sweep
 
 ROOT = Path(__file__).resolve().parent.parent
 DASK = str(Path(sys.executable).parent / "dask")
@@ -187,8 +187,8 @@ def test_assign_sets_nested_and_listed_fields():
 
 @pytest.mark.parametrize("path", sorted((ROOT / "sweeps").glob("*.toml")), ids=lambda p: p.stem)
 def test_shipped_sweeps_expand_to_valid_scenarios(path):
-    from orchestrator.scenario import scenario_source
-    from orchestrator.sweep import case_scenario
+    from orchestrator.config.scenario import scenario_source
+    from orchestrator.app.sweep import case_scenario
 
     spec = load_sweep(path)
     data, base = scenario_source(spec.base_path())

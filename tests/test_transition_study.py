@@ -26,7 +26,7 @@ def test_mimo_transition_run_settles_and_records_its_steps():
 def test_explicit_transitions_past_the_pwa_domain_match_fast_mpc():
     """Table 9's explicit runs use the spec's input bounds (MIMO F_l up to 2500 L/h, past the PWA domain's 2000):
     the boundary pieces' laws cover them, as FastMPC extrapolates the boundary piece; no fallback, same moves."""
-    from orchestrator.identification import default_cache_dir
+    from orchestrator.pipeline.identification import default_cache_dir
     from solvers.mpc import ExplicitMPC
 
     scenario, discrete, bounds = discrete_setup("mimo_paper")

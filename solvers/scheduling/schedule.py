@@ -130,6 +130,15 @@ class Schedule:
             u_ref = rate_limited(u_ref, self.du_max)
         return References(time=t, x_ref=x_ref, u_ref=u_ref, slot=slot_index, producing=producing)
 
+    def to_markdown(self, title: str) -> str:
+        """The schedule as a Markdown table under `title` (the recording's schedule document)."""
+        rows = ["| slot | product | start (h) | transition (h) | production (h) | amount |", "|---|---|---|---|---|---|"]
+        for s, slot in enumerate(self.slots):
+            rows.append(f"| {s + 1} | {slot.product} | {slot.start:.3f} | {slot.transition_time:.3f} | "
+                        f"{slot.production_time:.3f} | {slot.amount:.4g} |")
+        return (f"## {title}\n\nsequence {'-'.join(self.sequence)}, profit {self.economics.profit:.2f} $/h, "
+                f"gap {self.solver.mip_gap * 100:.2f} %\n\n" + "\n".join(rows))
+
     def to_dict(self, sample_time: float | None = None) -> dict:
         """JSON-ready form; with `sample_time`, the references on that grid are included."""
         data = {

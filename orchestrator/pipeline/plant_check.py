@@ -10,7 +10,7 @@ is in the target's band to stay (for `check_dwell` hours).  It implements
   is the planned trajectory, then q's steady state; its time becomes the measured one (on the
   control grid) and its input cost the inputs actually applied;
 - :meth:`PlantCheck.cycle`: the whole schedule replayed as the run will track it
-  (:class:`~orchestrator.reference.PlanReference`); a slot whose plant is not in band from its
+  (:class:`~orchestrator.loops.reference.PlanReference`); a slot whose plant is not in band from its
   planned transition time to its end gets the transition measured again from the state the
   replay reached at the slot's start.
 
@@ -32,8 +32,8 @@ from solvers.scheduling.realized import within_band
 from solvers.scheduling.schedule import rate_limited, transition_reference
 from solvers.scheduling.transitions import TransitionMeasurement, TransitionResult
 
-from .reference import PlanReference
-from .scenario import Scenario
+from ..loops.reference import PlanReference
+from ..config.scenario import Scenario
 
 __all__ = ["PlantCheck", "plant_check"]
 
@@ -193,7 +193,7 @@ def plant_check(scenario: Scenario, model, controller_kind: str = "fast"):
 
     With ``[scheduling] plant_check = false`` the context gives None (plans are accepted unchecked).
     """
-    from .run import inner_controller
+    from .controllers import inner_controller
 
     config = scenario.scheduling
     if not config.plant_check:

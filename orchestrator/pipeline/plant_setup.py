@@ -20,7 +20,7 @@ from plant_models import FmuPlant, PlantSpec
 from plant_models.fmi_instance import FmiInstance
 from plant_models.fmu_archive import open_fmu
 
-from .errors import UserError
+from ..errors import UserError
 
 __all__ = ["new_plant_spec", "SteadyState", "find_steady_state", "products_toml", "product_offsets", "state_jacobian"]
 

@@ -25,7 +25,7 @@ from plant_models import FmuPlant
 from solvers.mpc.fast import INFO_FALLBACK, INFO_PIECE, INFO_QP_FALLBACKS, INFO_SOLVE_TIME
 from solvers.scheduling.realized import BAND_TOLERANCE
 
-from .scenario import Disturbance, Scenario
+from ..config.scenario import Disturbance, Scenario
 
 __all__ = ["LoopResult", "TrackResult", "SlotTrack", "InnerLoop", "StepLog", "PredictionLog", "track_campaign", "apply_disturbances", "pending_steps",
            "deviation_weights", "event_dicts", "BAND_FRACTION"]
@@ -223,7 +223,7 @@ class StepLog:
         Where the rows and events go (None: kept here only).
     emit : callable
         ``emit(rows)`` hands the rows `rows` (a slice) to the recorder.
-    pacer : orchestrator.live.Pacer, optional
+    pacer : orchestrator.app.live.Pacer, optional
         Holds the loop to its pace (:meth:`advance` sleeps) and sends the rows, flushed to the viewer,
         every few tenths of a second instead of in batches.
     """
@@ -349,7 +349,7 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
     compiled_cycle : bool
         Step the controller and the plant in one compiled call where ``controller.link`` allows
         (the same trajectory, bit for bit; False: always the two calls).
-    pacer : orchestrator.live.Pacer, optional
+    pacer : orchestrator.app.live.Pacer, optional
         Simulated time paced for a live viewer (:class:`StepLog`).
 
     Notes

@@ -11,6 +11,7 @@ import json
 import sys
 import time
 from contextlib import nullcontext
+from importlib.metadata import entry_points
 from pathlib import Path
 
 import numpy as np
@@ -19,21 +20,21 @@ from plant_models import PlantModelError, export_all, open_plant
 from solvers.errors import SolverFailure, SolverInputError
 from viz.inspect import RecordingError
 
-from .errors import UserError, one_line
+from ..errors import UserError, one_line
 from .live import DEFAULT_LINGER, DEFAULT_SPEED, live_session, viewer_sink
 from .steering import Steering
-from .scenario import DEFAULT_SCENARIO, load_scenario
-from .output import check_writable, confined, jsonable, write_atomically
-from .render import (fit_report_lines, loop_lines, plant_check_text, realized_lines, schedule_markdown)
-from .simulate import read_input_csv, simulate_open_loop
+from ..config.scenario import DEFAULT_SCENARIO, load_scenario
+from ..output import check_writable, confined, jsonable, write_atomically
+from .render import (fit_report_lines, loop_lines, plant_check_text, realized_lines)
+from ..loops.simulate import read_input_csv, simulate_open_loop
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "cache_dir_argument", "COMMANDS_GROUP"]
 
 EXIT_USER_ERROR = 2
 
 
 def _cmd_new_plant(args: argparse.Namespace) -> int:
-    from .plant_setup import new_plant_spec
+    from ..pipeline.plant_setup import new_plant_spec
 
     out = args.out or args.fmu.parent / "plant.toml"
     if out.exists() and not args.force:
@@ -62,7 +63,7 @@ def _pair(item: str, option: str, form: str) -> tuple[str, str]:
 def _cmd_steady_states(args: argparse.Namespace) -> int:
     from plant_models import builtin_plants, builtin_spec, load_spec
 
-    from .plant_setup import find_steady_state, product_offsets, products_toml
+    from ..pipeline.plant_setup import find_steady_state, product_offsets, products_toml
 
     spec = builtin_spec(args.spec) if args.spec in builtin_plants() else load_spec(args.spec)
     if args.write and spec.is_builtin():
@@ -165,7 +166,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         if path:
             check_writable(path)  # fail before the run, not after it
     started = time.perf_counter()
-    from .pipeline import Pipeline
+    from ..pipeline import Pipeline
 
     with Pipeline(scenario).open_plant(x0=None if product is None else product.x,
                                        u0=None if product is None else product.u) as plant:
@@ -189,8 +190,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_identify(args: argparse.Namespace) -> int:
-    from .identification import fit_report, with_trajectory_data
-    from .pipeline import Pipeline
+    from ..pipeline.identification import fit_report, with_trajectory_data
+    from ..pipeline import Pipeline
 
     scenario = load_scenario(args.scenario)
     if args.from_data:
@@ -218,7 +219,7 @@ def _cmd_identify(args: argparse.Namespace) -> int:
 
 
 def _cmd_experiment(args: argparse.Namespace) -> int:
-    from .experiment import record_step_tests
+    from ..pipeline.experiment import record_step_tests
 
     scenario = load_scenario(args.scenario)
     check_writable(args.out)
@@ -232,8 +233,8 @@ def _cmd_experiment(args: argparse.Namespace) -> int:
 def _cmd_track(args: argparse.Namespace) -> int:
     from viz.recording import RunRecorder
 
-    from .cosim import track_campaign
-    from .pipeline import Pipeline
+    from ..loops.track import track_campaign
+    from ..pipeline import Pipeline
 
     scenario = load_scenario(args.scenario)
     spec = scenario.plant
@@ -282,9 +283,9 @@ def _track_summary(args, scenario, result, controller, save) -> int:
 
 
 def _cmd_schedule(args: argparse.Namespace) -> int:
-    from .pipeline import Pipeline
-    from .planning import minlp_settings, plan_cycle_original, replay_plan, schedule_table
-    from .plant_check import plant_check
+    from ..pipeline import Pipeline
+    from ..pipeline.planning import minlp_settings, plan_cycle_original, replay_plan, schedule_table
+    from ..pipeline.plant_check import plant_check
 
     scenario = load_scenario(args.scenario)
     if scenario.scheduling is None:
@@ -329,10 +330,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from solvers.scheduling import PlanEconomics
     from viz.recording import RunRecorder
 
-    from .pipeline import Pipeline
-    from .plant_check import plant_check
+    from ..pipeline import Pipeline
+    from ..pipeline.plant_check import plant_check
 
-    from .scenario import RunEvents, load_run_events, with_events
+    from ..config.scenario import RunEvents, load_run_events, with_events
 
     scenario = load_scenario(args.scenario)
     if scenario.scheduling is None:
@@ -368,7 +369,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
                                  product_names=[p.name for p in spec.products], live=live, economics=economics,
                                  duration_h=args.cycles * nominal.cycle_time) as recorder:
-                    recorder.log_schedule(schedule_markdown(nominal, "nominal schedule"))
+                    recorder.log_schedule(nominal.to_markdown("nominal schedule"))
                     if steering is not None:
                         steering.start()
                     result = pipeline.run(plant, nominal, controller=args.controller, check=check, cycles=args.cycles,
@@ -447,19 +448,6 @@ def _progress_printer():
         if info.get("stage") == "transitions" and info["done"] == info["total"]:
             print(file=sys.stderr)
     return show
-
-
-def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from studies.reproduce import reproduce
-
-    if args.out.exists() and not args.out.is_dir():
-        raise UserError(f"--out {args.out}: exists and is not a folder")
-    if not args.out.exists():
-        check_writable(args.out)  # its parent must exist and be writable; the folder itself is created
-    data = reproduce(args.out, quick=args.quick, progress=lambda text: print(f"  {text}", file=sys.stderr))
-    print(f"report written to {args.out / 'report.md'} ({len(data['sections'])} sections, "
-          f"{data['wall_time_s']:.0f} s); numbers in {args.out / 'report.json'}")
-    return 0
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
@@ -569,6 +557,17 @@ def _live_arguments(command) -> None:
                                                       f"{DEFAULT_SPEED:g}: a SISO cycle in about two minutes) or 'max'")
     command.add_argument("--linger", type=float, metavar="S", help=f"with --live: keep serving S seconds after the "
                                                                    f"loop (default {DEFAULT_LINGER:g}; Ctrl-C stops)")
+
+
+COMMANDS_GROUP = "orchestrator.commands"
+"""The entry-point group of commands other packages add: each entry is ``add(commands)``, given the
+sub-parsers, which adds its parser and sets its ``handler`` (the studies own ``reproduce`` this way)."""
+
+
+def cache_dir_argument(command) -> None:
+    """The ``--cache-dir`` option of a command that identifies (``main`` exports it to the environment)."""
+    command.add_argument("--cache-dir", type=Path, default=None,
+                         help="folder of cached PWA models (default: $ORCHESTRATOR_PWA_CACHE or build/pwa)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -685,11 +684,6 @@ def build_parser() -> argparse.ArgumentParser:
     _live_arguments(run)
     run.set_defaults(handler=_cmd_run)
 
-    reproduce = commands.add_parser("reproduce", help="regenerate the paper's tables and figures beside its numbers")
-    reproduce.add_argument("--out", type=Path, default=Path("results/reproduce"), help="report folder")
-    reproduce.add_argument("--quick", action="store_true", help="small variants (about a minute)")
-    reproduce.set_defaults(handler=_cmd_reproduce)
-
     sweep = commands.add_parser("sweep", help="run many cases of a scenario on Dask (local workers or a cluster)")
     sweep.add_argument("sweep", type=Path, help="the sweep file (TOML)")
     sweep.add_argument("--workers", type=int, default=2, help="local worker processes (default 2)")
@@ -699,9 +693,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="add to a folder holding another definition's rows (its finished cases are skipped)")
     sweep.set_defaults(handler=_cmd_sweep)
 
-    for command in (identify, track, schedule, run, reproduce, sweep):
-        command.add_argument("--cache-dir", type=Path, default=None,
-                             help="folder of cached PWA models (default: $ORCHESTRATOR_PWA_CACHE or build/pwa)")
+    for command in (identify, track, schedule, run, sweep):
+        cache_dir_argument(command)
+    for entry in entry_points(group=COMMANDS_GROUP):  # the studies' commands (``reproduce``)
+        entry.load()(commands)
 
     inspect = commands.add_parser("inspect", help="summarize a run's Rerun recording (read from the .rrd itself)")
     inspect.add_argument("recording", type=Path, help="the .rrd file")
@@ -749,7 +744,7 @@ def _main(argv: list[str] | None = None) -> int:
     # closing-record check reports it instead, in one line (a user's RUST_LOG wins)
     os.environ.setdefault("RUST_LOG", "warn,re_log_encoding=error")
     if getattr(args, "cache_dir", None) is not None:  # for every command that identifies (workers inherit it)
-        from .identification import CACHE_DIR_VARIABLE
+        from ..pipeline.identification import CACHE_DIR_VARIABLE
 
         os.environ[CACHE_DIR_VARIABLE] = str(args.cache_dir.resolve())
     terminated = []

@@ -24,7 +24,7 @@ from urllib.parse import quote
 
 from viz.recording import LiveSink
 
-from .errors import UserError
+from ..errors import UserError
 
 __all__ = ["WebViewer", "Pacer", "LiveSession", "live_session", "viewer_sink", "is_loopback", "check_exposure",
            "DEFAULT_SPEED", "DEFAULT_LINGER"]

@@ -5,10 +5,10 @@ Every function returns text; the CLI prints it.  One topic: nothing here compute
 
 from __future__ import annotations
 
-from solvers.scheduling import Realized, Schedule
+from solvers.scheduling import Realized
 
 __all__ = ["fit_report_lines", "steady_state_line", "loop_lines", "plant_check_text", "controller_line",
-           "explicit_summary_line", "schedule_markdown", "realized_lines", "SHORT_SHARE"]
+           "explicit_summary_line", "realized_lines", "SHORT_SHARE"]
 
 
 def fit_report_lines(scenario, model, report, result) -> list[str]:
@@ -116,17 +116,6 @@ def explicit_summary_line(summary: dict) -> str:
     if summary["law_solves_in_loop"]:
         line += f"; ERROR: {summary['law_solves_in_loop']} law(s) solved inside the loop"
     return line
-
-
-def schedule_markdown(schedule: Schedule, title: str) -> str:
-    """The schedule as a Markdown table (Rerun's schedule document)."""
-    rows = ["| slot | product | start (h) | transition (h) | production (h) | amount |", "|---|---|---|---|---|---|"]
-    for s, slot in enumerate(schedule.slots):
-        rows.append(f"| {s + 1} | {slot.product} | {slot.start:.3f} | {slot.transition_time:.3f} | "
-                    f"{slot.production_time:.3f} | {slot.amount:.4g} |")
-    econ = schedule.economics
-    return (f"## {title}\n\nsequence {'-'.join(schedule.sequence)}, profit {econ.profit:.2f} $/h, "
-            f"gap {schedule.solver.mip_gap * 100:.2f} %\n\n" + "\n".join(rows))
 
 
 def realized_lines(realized: Realized, plan_profit: float | None = None) -> list[str]:

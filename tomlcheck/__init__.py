@@ -1,6 +1,8 @@
 """Checked reading of TOML tables: every error names the file and the field.
 
-Used for plant specs here and for scenarios in :mod:`orchestrator.scenario`.
+Used for plant specs (:mod:`plant_models.spec`), scenarios (:mod:`orchestrator.config.scenario`) and sweeps.
+It raises :class:`TomlError`; a user of it raises its own error type instead by subclassing
+:class:`TomlTable` with another ``error`` (``plant_models.SpecTable`` raises ``SpecError``).
 """
 
 from __future__ import annotations
@@ -16,27 +18,29 @@ import typing
 from pathlib import Path
 from typing import Any
 
-from .errors import SpecError
-
-__all__ = ["TomlTable", "read_toml"]
+__all__ = ["TomlTable", "TomlError", "read_toml", "check_number"]
 
 
-def read_toml(path: str | Path) -> dict[str, Any]:
-    """Parse a TOML file, turning every I/O or syntax problem into a one-line `SpecError`."""
+class TomlError(ValueError):
+    """A TOML file or table does not hold what is expected (the message names the file and the field)."""
+
+
+def read_toml(path: str | Path, error: type[Exception] = TomlError) -> dict[str, Any]:
+    """Parse a TOML file, turning every I/O or syntax problem into a one-line `error`."""
     path = Path(path)
     try:
         with path.open("rb") as handle:
             return tomllib.load(handle)
     except FileNotFoundError:
-        raise SpecError(f"{path}: file not found") from None
+        raise error(f"{path}: file not found") from None
     except IsADirectoryError:
-        raise SpecError(f"{path}: is a directory, expected a TOML file") from None
+        raise error(f"{path}: is a directory, expected a TOML file") from None
     except tomllib.TOMLDecodeError as error:
-        raise SpecError(f"{path}: invalid TOML: {error}") from None
+        raise error(f"{path}: invalid TOML: {error}") from None
     except UnicodeDecodeError as error:
-        raise SpecError(f"{path}: not UTF-8 text (byte {error.start}); TOML files are UTF-8") from None
+        raise error(f"{path}: not UTF-8 text (byte {error.start}); TOML files are UTF-8") from None
     except OSError as error:
-        raise SpecError(f"{path}: cannot read: {error.strerror}") from None
+        raise error(f"{path}: cannot read: {error.strerror}") from None
 
 
 class TomlTable:
@@ -50,9 +54,12 @@ class TomlTable:
         Location prefix for messages, e.g. ``"plant.toml: states[0]"``.
     """
 
+    error: type[Exception] = TomlError
+    """The error raised (a subclass sets its own)."""
+
     def __init__(self, data: Any, where: str):
         if not isinstance(data, dict):
-            raise SpecError(f"{where}: expected a table, got {_type_name(data)}")
+            raise self.error(f"{where}: expected a table, got {_type_name(data)}")
         self.data = data
         self.where = where
         self._used: set[str] = set()
@@ -70,7 +77,7 @@ class TomlTable:
         self._used.add(key)
         if key not in self.data:
             if required:
-                raise SpecError(f"{self._field(key)}: missing required field")
+                raise self.error(f"{self._field(key)}: missing required field")
             return None
         return self.data[key]
 
@@ -80,7 +87,7 @@ class TomlTable:
         if value is None:
             return default
         if not isinstance(value, str) or not value:
-            raise SpecError(f"{self._field(key)}: expected a non-empty string, got {_show(value)}")
+            raise self.error(f"{self._field(key)}: expected a non-empty string, got {_show(value)}")
         return value
 
     def number(
@@ -96,7 +103,7 @@ class TomlTable:
         value = self._get(key, required)
         if value is None:
             return default
-        return check_number(value, self._field(key), positive=positive, nonnegative=nonnegative)
+        return check_number(value, self._field(key), positive=positive, nonnegative=nonnegative, error=self.error)
 
     def integer(self, key: str, default: int | None = None, *, required: bool = False, minimum: int | None = None,
                 maximum: int | None = None, why: str = ""):
@@ -105,11 +112,11 @@ class TomlTable:
         if value is None:
             return default
         if isinstance(value, bool) or not isinstance(value, int):
-            raise SpecError(f"{self._field(key)}: expected an integer, got {_show(value)}")
+            raise self.error(f"{self._field(key)}: expected an integer, got {_show(value)}")
         if minimum is not None and value < minimum:
-            raise SpecError(f"{self._field(key)}: expected an integer >= {minimum}, got {value}")
+            raise self.error(f"{self._field(key)}: expected an integer >= {minimum}, got {value}")
         if maximum is not None and value > maximum:
-            raise SpecError(f"{self._field(key)}: {value} is above the limit {maximum}{'; ' + why if why else ''}")
+            raise self.error(f"{self._field(key)}: {value} is above the limit {maximum}{'; ' + why if why else ''}")
         return value
 
     def boolean(self, key: str, default: bool | None = None) -> bool | None:
@@ -118,7 +125,7 @@ class TomlTable:
         if value is None:
             return default
         if not isinstance(value, bool):
-            raise SpecError(f"{self._field(key)}: expected true or false, got {_show(value)}")
+            raise self.error(f"{self._field(key)}: expected true or false, got {_show(value)}")
         return value
 
     def strings(self, key: str, *, required: bool = False) -> list[str]:
@@ -127,13 +134,13 @@ class TomlTable:
         if value is None:
             return []
         if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
-            raise SpecError(f"{self._field(key)}: expected an array of strings, got {_show(value)}")
+            raise self.error(f"{self._field(key)}: expected an array of strings, got {_show(value)}")
         return list(value)
 
     def table(self, key: str, *, required: bool = False) -> "TomlTable":
         """A sub-table (an empty one when absent and not required)."""
         value = self._get(key, required)
-        return TomlTable({} if value is None else value, self._field(key))
+        return type(self)({} if value is None else value, self._field(key))
 
     def tables(self, key: str, *, required: bool = False) -> list["TomlTable"]:
         """An array of tables (``[[key]]``)."""
@@ -141,8 +148,8 @@ class TomlTable:
         if value is None:
             return []
         if not isinstance(value, list):
-            raise SpecError(f"{self._field(key)}: expected an array of tables, got {_type_name(value)}")
-        return [TomlTable(item, f"{self._field(key)}[{i}]") for i, item in enumerate(value)]
+            raise self.error(f"{self._field(key)}: expected an array of tables, got {_type_name(value)}")
+        return [type(self)(item, f"{self._field(key)}[{i}]") for i, item in enumerate(value)]
 
     def numbers_by_name(self, key: str, *, required: bool = False) -> dict[str, float]:
         """A table mapping names to finite numbers, e.g. ``{ Q = 10.0 }``."""
@@ -161,8 +168,8 @@ class TomlTable:
 
         Raises
         ------
-        SpecError
-            Naming the table's field.
+        TomlError
+            (:attr:`error`) Naming the table's field.
         """
         hints = typing.get_type_hints(cls)
         names = [f.name for f in dataclasses.fields(cls) if fields is None or f.name in fields]
@@ -171,11 +178,11 @@ class TomlTable:
         instance = dataclasses.replace(base if base is not None else cls(), **values)
         try:
             (check or (lambda settings: settings.check()))(instance)
-        except SpecError:
+        except self.error:
             raise
         except ValueError as error:
             where = self.where if self.where.endswith(":") else self.where + "."
-            raise SpecError(f"{where}{'' if where.endswith('.') else ' '}{error}") from None
+            raise self.error(f"{where}{'' if where.endswith('.') else ' '}{error}") from None
         return instance
 
     def _typed(self, key: str, annotation) -> Any:
@@ -195,8 +202,8 @@ class TomlTable:
             arity = None if Ellipsis in typing.get_args(kind) else len(typing.get_args(kind))
             if not isinstance(value, list) or (arity is not None and len(value) != arity):
                 expected = "an array of numbers" if arity is None else f"an array of {arity} numbers"
-                raise SpecError(f"{self._field(key)}: expected {expected}, got {_show(value)}")
-            return tuple(check_number(v, f"{self._field(key)}[{i}]") for i, v in enumerate(value))
+                raise self.error(f"{self._field(key)}: expected {expected}, got {_show(value)}")
+            return tuple(check_number(v, f"{self._field(key)}[{i}]", error=self.error) for i, v in enumerate(value))
         raise TypeError(f"{key}: a field of type {annotation} cannot be read from TOML")
 
     def check_known(self, keys) -> None:
@@ -205,7 +212,7 @@ class TomlTable:
             if key not in keys:
                 close = difflib.get_close_matches(key, sorted(keys), n=1)
                 hint = f" (did you mean '{close[0]}'?)" if close else ""
-                raise SpecError(f"{self._field(key)}: unknown field{hint}; known fields: {', '.join(sorted(keys))}")
+                raise self.error(f"{self._field(key)}: unknown field{hint}; known fields: {', '.join(sorted(keys))}")
 
     def finish(self) -> None:
         """Refuse any field that was not read, suggesting the closest known one."""
@@ -214,20 +221,21 @@ class TomlTable:
                 close = difflib.get_close_matches(key, sorted(self._used), n=1)
                 hint = f" (did you mean '{close[0]}'?)" if close else ""
                 known = ", ".join(sorted(self._used)) or "none"
-                raise SpecError(f"{self._field(key)}: unknown field{hint}; known fields: {known}")
+                raise self.error(f"{self._field(key)}: unknown field{hint}; known fields: {known}")
 
 
-def check_number(value: Any, field: str, *, positive: bool = False, nonnegative: bool = False) -> float:
+def check_number(value: Any, field: str, *, positive: bool = False, nonnegative: bool = False,
+                 error: type[Exception] = TomlError) -> float:
     """Check that `value` is a finite real number (with optional sign) and return it as float."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise SpecError(f"{field}: expected a number, got {_show(value)}")
+        raise error(f"{field}: expected a number, got {_show(value)}")
     value = float(value)
     if not math.isfinite(value):
-        raise SpecError(f"{field}: expected a finite number, got {value}")
+        raise error(f"{field}: expected a finite number, got {value}")
     if positive and value <= 0:
-        raise SpecError(f"{field}: expected a number > 0, got {value:g}")
+        raise error(f"{field}: expected a number > 0, got {value:g}")
     if nonnegative and value < 0:
-        raise SpecError(f"{field}: expected a number >= 0, got {value:g}")
+        raise error(f"{field}: expected a number >= 0, got {value:g}")
     return value
 
 

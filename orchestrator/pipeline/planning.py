@@ -14,8 +14,8 @@ from solvers.pwa import PWAModel
 from solvers.scheduling import (IntegratedMINLP, MILPSettings, MINLPSettings, ProductData, Schedule,
                                 SchedulingProblem, TransitionGrid, solve_schedule)
 
-from .errors import UserError
-from .scenario import Scenario
+from ..errors import UserError
+from ..config.scenario import Scenario
 
 __all__ = ["scheduling_problem", "plant_bounds", "milp_settings", "minlp_settings", "plan_cycle", "plan_cycle_original", "replay_plan",
            "ReplaySlot", "schedule_table"]
@@ -88,7 +88,7 @@ def plan_cycle(scenario: Scenario, model: PWAModel, *, settings: MILPSettings | 
                check=None, problem: SchedulingProblem | None = None) -> Schedule:
     """Solve the scenario's integrated problem on `model` (see :func:`solvers.scheduling.solve_schedule`).
 
-    `check` (a :class:`~orchestrator.plant_check.PlantCheck`) checks the plan on the plant
+    `check` (a :class:`~orchestrator.pipeline.plant_check.PlantCheck`) checks the plan on the plant
     before it is accepted; None accepts the model's plan.  `problem`: the scenario's problem on
     `model`, already built (default: :func:`scheduling_problem`).
     """

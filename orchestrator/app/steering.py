@@ -1,9 +1,9 @@
 """Steering a live run from standard input: an operator's commands, each an event the run answers.
 
 A command that changes the plant or the plan (``pulse``, ``step``, ``demand``, ``price``,
-``replan``) becomes the event a scenario would hold (a :class:`~orchestrator.scenario.Disturbance`,
-a :class:`~orchestrator.scenario.MarketEvent` or a re-plan time) at the simulated time the loop
-takes it, so that the run's events file (:class:`~orchestrator.scenario.RunEvents`) replays the
+``replan``) becomes the event a scenario would hold (a :class:`~orchestrator.config.scenario.Disturbance`,
+a :class:`~orchestrator.config.scenario.MarketEvent` or a re-plan time) at the simulated time the loop
+takes it, so that the run's events file (:class:`~orchestrator.config.scenario.RunEvents`) replays the
 session bit for bit (``run SCENARIO --events FILE``).  ``pause``, ``resume`` and ``speed`` act on
 the pace at once, from the reading thread; ``help`` lists the commands.  A command that does
 not parse gets one line on standard error and the run goes on.
@@ -16,8 +16,8 @@ import sys
 import threading
 from dataclasses import dataclass
 
-from .errors import UserError
-from .scenario import Disturbance, MarketEvent, RunEvents
+from ..errors import UserError
+from ..config.scenario import Disturbance, MarketEvent, RunEvents
 
 __all__ = ["Command", "Steering", "parse_command", "COMMANDS"]
 
@@ -154,7 +154,7 @@ class Steering:
     ----------
     plant : PlantSpec
         What the commands are checked against.
-    pacer : orchestrator.live.Pacer or None
+    pacer : orchestrator.app.live.Pacer or None
         The run's pace (None: unpaced; pause, resume and speed are refused).
     stream : iterable of str, optional
         Where commands come from, a line each (default: standard input, read from its file

@@ -36,13 +36,12 @@ from pathlib import Path
 
 import numpy as np
 
-from plant_models import PlantModelError, SpecError, ensure_fmu
-from plant_models.tomlcheck import TomlTable, read_toml
+from plant_models import PlantModelError, SpecError, SpecTable, ensure_fmu, read_spec_toml
 from solvers.errors import SolverFailure, SolverInputError
 
-from .errors import UserError, one_line
-from .output import write_atomically
-from .scenario import Scenario, resolve_scenario, scenario_from_data, scenario_source
+from ..errors import UserError, one_line
+from ..output import write_atomically
+from ..config.scenario import Scenario, resolve_scenario, scenario_from_data, scenario_source
 
 __all__ = ["SweepSpec", "Axis", "RandomField", "Case", "SweepOutcome", "load_sweep", "expand", "assign", "run_sweep",
            "run_case", "plan_task", "summary_markdown", "fmu_blob", "identified_model", "ROW_FIELDS"]
@@ -149,7 +148,7 @@ class Case:
 def load_sweep(path) -> SweepSpec:
     """Read and check a sweep file; every error names the file and the field."""
     path = Path(path)
-    root = TomlTable(read_toml(path), f"{path}:")
+    root = read_spec_toml(path)
     meta = root.table("sweep", required=True)
     controllers = tuple(meta.strings("controllers")) or ("fast",)
     for c in controllers:
@@ -175,7 +174,7 @@ def load_sweep(path) -> SweepSpec:
     return spec
 
 
-def _axis(table: TomlTable) -> Axis:
+def _axis(table: SpecTable) -> Axis:
     single = table.string("field")
     fields = tuple(table.strings("fields"))
     if bool(single) == bool(fields):
@@ -193,7 +192,7 @@ def _axis(table: TomlTable) -> Axis:
     return Axis(fields, tuple(tuple(v) for v in values))
 
 
-def _random(table: TomlTable) -> RandomField:
+def _random(table: SpecTable) -> RandomField:
     item = RandomField(field=table.string("field", required=True), low=table.number("low", required=True),
                        high=table.number("high", required=True))
     table.finish()
@@ -320,8 +319,8 @@ def _on_worker(scenario: Scenario, fmu: FmuBlob) -> Scenario:
 
 def plan_task(fmu: FmuBlob, scenario: Scenario, model, controller: str):
     """The nominal schedule of a planning configuration, checked on the plant (a worker task)."""
-    from .pipeline import Pipeline
-    from .plant_check import plant_check
+    from ..pipeline import Pipeline
+    from ..pipeline.plant_check import plant_check
 
     pipeline = Pipeline(_on_worker(scenario, fmu), model=model, threads=1)
     with plant_check(pipeline.scenario, model, controller) as check:
@@ -345,8 +344,8 @@ def run_case(fmu: FmuBlob, scenario: Scenario, model, nominal, case: Case, cycle
 
 
 def _run(scenario: Scenario, model, nominal, controller_kind: str, cycles: int) -> dict:
-    from .pipeline import Pipeline
-    from .plant_check import plant_check
+    from ..pipeline import Pipeline
+    from ..pipeline.plant_check import plant_check
 
     pipeline = Pipeline(scenario, model=model, threads=1)
     with pipeline.open_plant() as plant, plant_check(scenario, model, controller_kind) as check:
@@ -479,7 +478,8 @@ def _warm_worker() -> None:
     """Import the run's modules (about 2 s in a fresh process) and load the compiled MPC step."""
     from solvers.mpc.native import load
 
-    from . import plant_check, run  # noqa: F401
+    from ..loops import run  # noqa: F401
+    from ..pipeline import plant_check  # noqa: F401
 
     load()
 
@@ -499,7 +499,7 @@ def fmu_blob(scenario: Scenario) -> FmuBlob:
 
 def identified_model(scenario: Scenario):
     """The scenario's PWA model, identified on its FMU (or read from the cache)."""
-    from .pipeline import Pipeline
+    from ..pipeline import Pipeline
 
     return Pipeline(scenario).model
 

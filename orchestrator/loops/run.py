@@ -14,30 +14,26 @@ from __future__ import annotations
 
 import bisect
 import dataclasses
-import os
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from plant_models import FmuPlant, PlantModelError
 from solvers.errors import SolverFailure, SolverInputError
-from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 from solvers.mpc.fast import INFO_FALLBACK, INFO_PIECE, INFO_QP_FALLBACKS, INFO_SOLVE_TIME
 from solvers.pwa import PWAModel
 from solvers.scheduling import (MILPSettings, PlanEconomics, Realized, Schedule, SchedulingProblem, realized_accounting,
                                 replan)
 from solvers.scheduling.realized import within_band
 
-from .cosim import InnerLoop, LoopResult, PredictionLog, StepLog, apply_disturbances, controller_counts, deviation_weights, pending_steps
-from .errors import one_line
-from .planning import plant_bounds
+from ..config.scenario import RunEvents, Scenario
+from ..errors import one_line
 from .reference import PlanReference
-from .render import schedule_markdown
-from .scenario import RunEvents, Scenario
+from .track import (InnerLoop, LoopResult, PredictionLog, StepLog, apply_disturbances, controller_counts,
+                    deviation_weights, pending_steps)
 
-__all__ = ["RunResult", "run_cycles", "inner_controller", "EXPLICIT_SETTINGS"]
+__all__ = ["RunResult", "run_cycles", "delivery_shortfall"]
 
 
 @dataclass(kw_only=True)
@@ -70,34 +66,11 @@ class RunResult(LoopResult):
     """The scenario events those commands were (an events file replays them: :meth:`RunEvents.to_toml`)."""
 
     def to_dict(self) -> dict:
-        """:meth:`~orchestrator.cosim.LoopResult.to_dict` and the re-plans, what was made, the realized
+        """:meth:`~orchestrator.loops.track.LoopResult.to_dict` and the re-plans, what was made, the realized
         figures, the largest deviation and the error."""
         return {**super().to_dict(), "replan_s": self.plan_time_s, "reschedules": self.reschedules, "made": self.made,
                 "operator_commands": self.commands,
                 "realized": self.realized.to_dict() if self.realized is not None else None, "max_deviation": self.max_deviation, "error": self.error}
-
-
-#: The explicit MPC's settings (N = 4, Nc = 2: every law of the paper's cases offline within a
-#: minute; on the paper's runs its on-spec amounts are within 0.1 % of FastMPC's at N = 20).
-EXPLICIT_SETTINGS = MPCSettings(horizon=4, control_horizon=2)
-
-
-def inner_controller(kind: str, scenario, model, *, cache_dir=None):
-    """The inner loop's MPC (``"fast"`` or ``"explicit"``), the plant's bounds narrowed to the PWA model's domain.
-
-    The explicit MPC's laws are all solved (or loaded from `cache_dir`, default the PWA
-    cache's ``explicit`` folder) here, before any loop.
-    """
-    bounds = (model.discretize(scenario.control.sample_time), *plant_bounds(scenario.plant, model))
-    if kind == "explicit":
-        from .identification import default_cache_dir
-
-        controller = ExplicitMPC(*bounds, EXPLICIT_SETTINGS)
-        controller.prepare(cache_dir=Path(cache_dir or default_cache_dir()) / "explicit", workers=os.cpu_count() or 1)
-        return controller
-    controller = FastMPC(*bounds, scenario.control.mpc)
-    controller.prepare()
-    return controller
 
 
 RUN_COLUMNS = ("x", "u", "x_ref", "u_ref", "on_spec", "planned", "piece", "solve_time", "fallback", "qp_fallbacks",
@@ -108,7 +81,7 @@ plan calls the step production, the cycle and the slot (1-based)."""
 
 
 def _run_log(n_steps, nx, nu, P, recorder, h, targets, margin, pacer=None) -> StepLog:
-    """The run's :class:`~orchestrator.cosim.StepLog` (columns `RUN_COLUMNS`), sent to `recorder` with the bands."""
+    """The run's :class:`~orchestrator.loops.track.StepLog` (columns `RUN_COLUMNS`), sent to `recorder` with the bands."""
     def emit(rows: slice) -> None:
         k = np.arange(rows.start + 1, rows.stop + 1)
         product = log["product"][rows].astype(int)
@@ -139,7 +112,7 @@ def delivery_shortfall(made, planned_ahead, demand, tolerance: float):
 
 def _add_events(added: RunEvents, disturbances: list, feed_steps: dict, market: list, requests: list) -> None:
     """Put `added` where the run's own events wait: after the scenario's disturbances (a step also among the
-    pending steps, keyed by its index, as :func:`~orchestrator.cosim.pending_steps` keys them), the market
+    pending steps, keyed by its index, as :func:`~orchestrator.loops.track.pending_steps` keys them), the market
     events and the re-plan requests in time order (after those of the same time, as a stable sort puts an
     events file's)."""
     for d in added.disturbances:
@@ -159,14 +132,14 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     """Run `cycles` cycles of the two loops against the FMU (see the module docstring).
 
     `plant` is initialized here at the steady state of the nominal schedule's last product
-    (where a cyclic schedule starts).  `check` (a :class:`~orchestrator.plant_check.PlantCheck`)
+    (where a cyclic schedule starts).  `check` (a :class:`~orchestrator.pipeline.plant_check.PlantCheck`)
     checks every re-plan on the plant before it is accepted.  Ctrl-C ends the run cleanly: the
     result holds every step until then and ``interrupted`` is set.  The realized figures
     (``result.realized``) are computed from the measured states and applied inputs.  The controller
-    and the plant step through :class:`~orchestrator.cosim.InnerLoop` (one compiled call per step
+    and the plant step through :class:`~orchestrator.loops.track.InnerLoop` (one compiled call per step
     where the controller offers it; `compiled_cycle` False: always the two calls).  `pacer` (an
-    :class:`orchestrator.live.Pacer`) paces simulated time for a live viewer; `steering` (an
-    :class:`orchestrator.steering.Steering`) hands over an operator's commands, each applied at the
+    :class:`orchestrator.app.live.Pacer`) paces simulated time for a live viewer; `steering` (an
+    :class:`orchestrator.app.steering.Steering`) hands over an operator's commands, each applied at the
     start of the next step as the scenario event it is (disturbance, market event, re-plan request).
     """
     spec, h = scenario.plant, scenario.control.sample_time
@@ -226,7 +199,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
             event(t, "WARN", "re-plan not confirmed on the plant after "
                              f"{checked.rounds} round(s): {'; '.join(checked.still_late)}")
         if recorder is not None:
-            recorder.log_schedule(schedule_markdown(new, f"re-plan at {t:.3f} h ({cause})"), time_h=t)
+            recorder.log_schedule(new.to_markdown(f"re-plan at {t:.3f} h ({cause})"), time_h=t)
 
     policy = scenario.scheduling.replan if scenario.scheduling is not None else "threshold"
     on_deviation, on_delivery = policy in ("threshold", "both"), policy in ("delivery", "both")

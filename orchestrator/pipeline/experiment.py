@@ -21,8 +21,8 @@ import numpy as np
 from plant_models import FmuPlant
 from solvers.pwa.data import Run
 
-from .errors import UserError
-from .output import write_atomically
+from ..errors import UserError
+from ..output import write_atomically
 from .plant_setup import state_jacobian
 
 __all__ = ["step_test", "time_scales", "write_runs", "read_runs", "record_step_tests"]
@@ -137,7 +137,7 @@ def record_step_tests(scenario, out: Path, *, levels: int = 6, hold: float | Non
                       step: float | None = None, seed: int = 0) -> dict:
     """Run :func:`step_test` on the scenario's plant (one run per product, then one more from the first
     product with the next seed, for validation) and write the runs to `out`; a summary."""
-    from .pipeline import Pipeline
+    from .chain import Pipeline
 
     for name, value, low in (("levels", levels, 1), ("hold", hold, 0), ("step", step, 0), ("amplitude", amplitude, 0)):
         if value is not None and (not value > low or (name == "levels" and int(value) != value)):

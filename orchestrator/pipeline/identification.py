@@ -14,10 +14,10 @@ from solvers.errors import SolverInputError
 from solvers.pwa import PWAModel, identify, identify_adaptive, stability_report
 from solvers.pwa.adaptive import ALGORITHM_VERSION, identify_from_data
 
-from .errors import UserError, one_line
+from ..errors import UserError, one_line
 from .experiment import read_runs
 from .probes import PlantDerivatives
-from .scenario import Scenario
+from ..config.scenario import Scenario
 
 __all__ = ["IdentificationResult", "identify_plant", "with_trajectory_data", "plant_bounds", "operating_box",
            "fit_report", "default_cache_dir", "check_probes", "steady_state_errors"]

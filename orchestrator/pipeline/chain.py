@@ -17,8 +17,8 @@ from plant_models import FmuPlant, open_plant
 from solvers.pwa import PWAModel
 from solvers.scheduling import MILPSettings, Schedule, SchedulingProblem
 
-from .errors import UserError
-from .scenario import Scenario, load_scenario
+from ..errors import UserError
+from ..config.scenario import Scenario, load_scenario
 
 __all__ = ["Pipeline"]
 
@@ -31,7 +31,7 @@ class Pipeline:
     scenario : Scenario or str or Path
         The scenario (or its name or file, loaded and checked here).
     cache_dir : Path, optional
-        The PWA models' cache (default: :func:`~orchestrator.identification.default_cache_dir`).
+        The PWA models' cache (default: :func:`~orchestrator.pipeline.identification.default_cache_dir`).
     use_cache : bool
         Read the PWA model from the cache when it holds it (False: identify it again).
     model : PWAModel, optional
@@ -51,7 +51,7 @@ class Pipeline:
         self._overrides = {"time_limit": time_limit, "gap": gap, "threads": threads}
         self._model: PWAModel | None = model
         self.identification = None
-        """The :class:`~orchestrator.identification.IdentificationResult` (None: not identified here)."""
+        """The :class:`~orchestrator.pipeline.identification.IdentificationResult` (None: not identified here)."""
         self._controllers: dict[str, object] = {}
         self.timings: dict[str, float] = {}
         """Seconds spent building each part (``identification``, ``first_schedule``)."""
@@ -97,7 +97,7 @@ class Pipeline:
     def controller(self, kind: str = "fast"):
         """The inner loop's MPC of `kind` (``"fast"`` or ``"explicit"``), built once per kind."""
         if kind not in self._controllers:
-            from .run import inner_controller
+            from .controllers import inner_controller
 
             self._controllers[kind] = inner_controller(kind, self.scenario, self.model, cache_dir=self.cache_dir)
         return self._controllers[kind]
@@ -113,10 +113,10 @@ class Pipeline:
         return schedule
 
     def run(self, plant: FmuPlant, nominal: Schedule, *, controller: str = "fast", check=None, **options):
-        """Both loops on `plant` from the plan `nominal` (:func:`~orchestrator.run.run_cycles`), with the
+        """Both loops on `plant` from the plan `nominal` (:func:`~orchestrator.loops.run.run_cycles`), with the
         controller of kind `controller`, the problem and the MILP settings of this pipeline; the re-plans
         reuse the nominal plan's transitions.  `options`: run_cycles' (cycles, recorder, progress, ...)."""
-        from .run import run_cycles
+        from ..loops.run import run_cycles
 
         return run_cycles(self.scenario, plant, self.model, self.controller(controller), nominal, self.problem,
                           self.milp_settings, known_transitions=nominal.transitions, check=check, **options)

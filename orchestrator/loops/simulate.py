@@ -11,8 +11,8 @@ import numpy as np
 
 from plant_models import FmuPlant
 
-from .errors import UserError
-from .output import write_atomically
+from ..errors import UserError
+from ..output import write_atomically
 
 __all__ = ["InputSchedule", "Trajectory", "read_input_csv", "simulate_open_loop"]
 

@@ -11,20 +11,20 @@ import math
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
-from plant_models import PlantSpec, SpecError, builtin_plants, builtin_spec, load_spec
-from plant_models.tomlcheck import TomlTable, read_toml
+from plant_models import PlantSpec, SpecError, SpecTable, builtin_plants, builtin_spec, load_spec, read_spec_toml
+from tomlcheck import read_toml
 from solvers.mpc import MPCSettings
 from solvers.pwa import AdaptiveSettings, IdentificationSettings
 from solvers.scheduling import InputPrice, MILPSettings, MINLPSettings, ProductEconomics
 
-from .errors import UserError
+from ..errors import UserError
 
 __all__ = ["Scenario", "MarketEvent", "SchedulingConfig", "ControlSettings", "SimulationSettings", "IdentificationConfig",
            "CampaignStep", "Disturbance", "RunEvents", "load_scenario", "resolve_scenario", "scenario_source",
            "scenario_from_data", "load_run_events", "with_events", "SCENARIOS_DIR", "DEFAULT_SCENARIO"]
 
 #: The project's scenarios: ``scenarios/`` of the checkout, or the copy an installed wheel carries.
-_PACKAGE_DIR = Path(__file__).resolve().parent
+_PACKAGE_DIR = Path(__file__).resolve().parent.parent  # the orchestrator package
 SCENARIOS_DIR = next((folder for folder in (_PACKAGE_DIR.parent / "scenarios", _PACKAGE_DIR / "scenarios")
                       if folder.is_dir()), _PACKAGE_DIR / "scenarios")
 
@@ -84,7 +84,7 @@ class IdentificationConfig:
     fraction of its span on each side (at least 5 % of the spec's range), within the spec's bounds."""
     workers: int = 2
     """``"adaptive"``: processes that probe a slow FMU (each its own instance), once a block of probes
-    would take more than 2 s on one core (orchestrator.probes)."""
+    would take more than 2 s on one core (orchestrator.pipeline.probes)."""
     adaptive: AdaptiveSettings = field(default_factory=AdaptiveSettings)
     """``[identification.adaptive]``: every field of :class:`~solvers.pwa.AdaptiveSettings`
     (``piece_budget``, ``target``, ``jacobian_target``, ``validation_points``, ...)."""
@@ -258,13 +258,13 @@ def load_scenario(argument: str | Path | None = None) -> Scenario:
 def scenario_source(argument: str | Path | None = None) -> tuple[dict, Path]:
     """A scenario's TOML data with its base merged in, and its file (see :func:`scenario_from_data`)."""
     path = resolve_scenario(str(argument) if argument is not None else None)
-    return _with_base(read_toml(path), path), path
+    return _with_base(read_toml(path, SpecError), path), path
 
 
 def scenario_from_data(data: dict, path: Path) -> Scenario:
     """Check scenario data (as :func:`scenario_source` gives it, maybe edited); errors name `path` and the field."""
     path = Path(path)
-    root = TomlTable(data, f"{path}:")
+    root = SpecTable(data, f"{path}:")
     meta = root.table("scenario")
     name = meta.string("name", path.stem)
     description = meta.string("description", "")
@@ -341,7 +341,7 @@ def load_run_events(path: str | Path, plant: PlantSpec) -> RunEvents:
     """Read and check an events file ([[disturbances]], [[market_events]], [[replans]], as in a scenario);
     every error names the file and the field."""
     path = Path(path)
-    root = TomlTable(read_toml(path), f"{path}:")
+    root = read_spec_toml(path)
     events = RunEvents(disturbances=tuple(_disturbance(t, plant) for t in root.tables("disturbances")),
                        market_events=tuple(_market_event(t, plant) for t in root.tables("market_events")),
                        replans=tuple(_replan(t) for t in root.tables("replans")))
@@ -362,13 +362,13 @@ def _quoted(text: str) -> str:
     return json.dumps(text)  # a TOML basic string for any name
 
 
-def _replan(table: TomlTable) -> float:
+def _replan(table: SpecTable) -> float:
     time = table.number("time", required=True, nonnegative=True)
     table.finish()
     return time
 
 
-def _market_event(table: TomlTable, plant: PlantSpec) -> MarketEvent:
+def _market_event(table: SpecTable, plant: PlantSpec) -> MarketEvent:
     names = [p.name for p in plant.products]
     product = table.string("product", required=True)
     if product not in names:
@@ -382,7 +382,7 @@ def _market_event(table: TomlTable, plant: PlantSpec) -> MarketEvent:
     return event
 
 
-def _scheduling(table: TomlTable, plant: PlantSpec) -> SchedulingConfig:
+def _scheduling(table: SpecTable, plant: PlantSpec) -> SchedulingConfig:
     table.check_known([f.name for f in fields(SchedulingConfig) if f.name != "milp"] + [f.name for f in fields(MILPSettings)])
     names = [p.name for p in plant.products]
     slots = table.integer("slots", len(names), minimum=1, maximum=MAX_SLOTS,
@@ -434,21 +434,21 @@ def _scheduling(table: TomlTable, plant: PlantSpec) -> SchedulingConfig:
     return config
 
 
-def _choice(table: TomlTable, key: str, default: str, choices: tuple[str, ...]) -> str:
+def _choice(table: SpecTable, key: str, default: str, choices: tuple[str, ...]) -> str:
     value = table.string(key, default)
     if value not in choices:
         raise SpecError(f"{table.where}.{key}: expected one of {', '.join(repr(c) for c in choices)}, got {value!r}")
     return value
 
 
-def _minlp(table: TomlTable, milp: MILPSettings) -> MINLPSettings:
+def _minlp(table: SpecTable, milp: MILPSettings) -> MINLPSettings:
     """``[scheduling.minlp]``: Bonmin's gap defaults to the MILP's, so that both stop at the same gap."""
     minlp = table.settings(MINLPSettings, base=MINLPSettings(mip_gap=milp.mip_gap))
     table.finish()
     return minlp
 
 
-def _economics(table: TomlTable, plant: PlantSpec, *, required: bool):
+def _economics(table: SpecTable, plant: PlantSpec, *, required: bool):
     names = [p.name for p in plant.products]
     products_table = table.table("products", required=required)
     products = {}
@@ -492,7 +492,7 @@ def _with_base(data: dict, path: Path, seen: tuple = ()) -> dict:
                                  else str(path.parent / base))
     if base_path.resolve() in seen:
         raise SpecError(f"{path}: scenario.base: '{base}' includes itself")
-    merged = _with_base(read_toml(base_path), base_path, seen + (path.resolve(),))
+    merged = _with_base(read_toml(base_path, SpecError), base_path, seen + (path.resolve(),))
     plant = merged.get("plant")
     if isinstance(plant, dict) and isinstance(plant.get("spec"), str):  # relative to the file that names it
         spec = plant["spec"]
@@ -511,7 +511,7 @@ def _merge(base: dict, top: dict) -> dict:
     return out
 
 
-def _campaign_step(table: TomlTable, plant: PlantSpec) -> CampaignStep:
+def _campaign_step(table: SpecTable, plant: PlantSpec) -> CampaignStep:
     product = table.string("product", required=True)
     if product not in [p.name for p in plant.products]:
         raise SpecError(f"{table.where}.product: '{product}' is not a product of plant {plant.name} "
@@ -521,7 +521,7 @@ def _campaign_step(table: TomlTable, plant: PlantSpec) -> CampaignStep:
     return step
 
 
-def _disturbance(table: TomlTable, plant: PlantSpec) -> Disturbance:
+def _disturbance(table: SpecTable, plant: PlantSpec) -> Disturbance:
     parameter = table.string("parameter")
     if parameter is not None:
         return _parameter_step(table, parameter)
@@ -543,7 +543,7 @@ def _disturbance(table: TomlTable, plant: PlantSpec) -> Disturbance:
     return disturbance
 
 
-def _parameter_step(table: TomlTable, name: str) -> Disturbance:
+def _parameter_step(table: SpecTable, name: str) -> Disturbance:
     """``parameter = NAME``: a step of a tunable FMU parameter (checked against the FMU when the run starts)."""
     if "input" in table.data:
         raise SpecError(f"{table.where}: give input or parameter, not both")
@@ -556,7 +556,7 @@ def _parameter_step(table: TomlTable, name: str) -> Disturbance:
     return disturbance
 
 
-def _identification(table: TomlTable, plant: PlantSpec, scenario_path: Path) -> IdentificationConfig:
+def _identification(table: SpecTable, plant: PlantSpec, scenario_path: Path) -> IdentificationConfig:
     cells_table = table.table("cells")
     names = plant.state_names + plant.input_names
     cells = {}
@@ -601,14 +601,14 @@ def _identification(table: TomlTable, plant: PlantSpec, scenario_path: Path) -> 
     return config
 
 
-def _adaptive(table: TomlTable) -> AdaptiveSettings:
+def _adaptive(table: SpecTable) -> AdaptiveSettings:
     """``[identification.adaptive]``: every field of AdaptiveSettings."""
     settings = table.settings(AdaptiveSettings)
     table.finish()
     return settings
 
 
-def _identification_box(table: TomlTable, plant: PlantSpec) -> dict[str, tuple[float, float]]:
+def _identification_box(table: SpecTable, plant: PlantSpec) -> dict[str, tuple[float, float]]:
     limits = {v.name: (v.min, v.max) for v in list(plant.states) + list(plant.inputs)}
     box = {}
     for name in list(table.data):
@@ -626,7 +626,7 @@ def _identification_box(table: TomlTable, plant: PlantSpec) -> dict[str, tuple[f
     return box
 
 
-def _plant_spec(value: str, scenario_path: Path, table: TomlTable) -> PlantSpec:
+def _plant_spec(value: str, scenario_path: Path, table: SpecTable) -> PlantSpec:
     if value in builtin_plants():
         return builtin_spec(value)
     spec_path = Path(value)

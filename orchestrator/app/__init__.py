@@ -1,0 +1,1 @@
+"""The application: the command line, its text, live sessions and steering, sweeps."""

@@ -1,0 +1,82 @@
+"""The import arrows point down the layers (read from the source with Python's own parser).
+
+Top-level packages, lowest first: ``tomlcheck``; ``plant_models`` and ``solvers``; ``viz``;
+``orchestrator``; ``studies``.  Inside ``orchestrator`` the rooms, lowest first: the shared
+modules (``errors``, ``output``), ``config``, ``loops``, ``pipeline``, ``app``.  A module may import
+its own room or a lower one, never a higher one (imports inside functions included).
+"""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+PACKAGES = {"tomlcheck": 0, "plant_models": 1, "solvers": 1, "viz": 2, "orchestrator": 3, "studies": 4}
+ROOMS = {"errors": 0, "output": 0, "config": 1, "loops": 2, "pipeline": 3, "app": 4, "__init__": 5, "__main__": 5}
+"""Ranks inside ``orchestrator`` (its ``__init__`` and ``__main__`` may import any room)."""
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def imported_modules(path: Path) -> list[str]:
+    """Every module `path` imports, as absolute dotted names (relative imports resolved)."""
+    name = module_name(path)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found += [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                found.append(".".join(base + ([node.module] if node.module else [])))
+            else:
+                found.append(node.module)
+    return found
+
+
+def rank(module: str) -> tuple[int, int] | None:
+    """(package rank, room rank) of a project module, None for a module from elsewhere."""
+    parts = module.split(".")
+    if parts[0] not in PACKAGES:
+        return None
+    room = ROOMS.get(parts[1], 0) if parts[0] == "orchestrator" and len(parts) > 1 else 5
+    return PACKAGES[parts[0]], room
+
+
+def upward_imports(path: Path) -> list[str]:
+    """The imports of `path` that point up the layers."""
+    own = rank(module_name(path))
+    if path.name == "__init__.py" and module_name(path) == "orchestrator":
+        own = (own[0], 5)
+    return sorted(m for m in imported_modules(path) if (r := rank(m)) is not None
+                  and (r[0] > own[0] or (r[0] == own[0] == PACKAGES["orchestrator"] and r[1] > own[1])))
+
+
+def _modules():
+    return sorted(path for package in PACKAGES for path in (ROOT / package).rglob("*.py"))
+
+
+@pytest.mark.parametrize("path", _modules(), ids=lambda p: str(p.relative_to(ROOT)))
+def test_no_import_points_up_the_layers(path):
+    assert upward_imports(path) == []
+
+
+def test_the_check_finds_what_it_must(tmp_path, monkeypatch):
+    """An arrow up inside orchestrator (loops -> app), one out of it (-> studies) and one from a solver are found;
+    relative imports resolve."""
+    assert rank("orchestrator.loops.run") == (3, 2) and rank("orchestrator.app.cli") == (3, 4)
+    assert rank("numpy") is None and rank("orchestrator.errors") == (3, 0)
+    monkeypatch.setattr(f"{__name__}.ROOT", tmp_path)
+    for relative, source in {"orchestrator/loops/run.py": "from ..app.render import x\nfrom .track import y\n",
+                             "orchestrator/app/cli.py": "def f():\n    from studies.reproduce import reproduce\n",
+                             "solvers/mpc/fast.py": "import orchestrator\nfrom ..errors import E\n"}.items():
+        (tmp_path / relative).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / relative).write_text(source)
+    assert upward_imports(tmp_path / "orchestrator/loops/run.py") == ["orchestrator.app.render"]
+    assert upward_imports(tmp_path / "orchestrator/app/cli.py") == ["studies.reproduce"]
+    assert upward_imports(tmp_path / "solvers/mpc/fast.py") == ["orchestrator"]
