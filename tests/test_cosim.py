@@ -123,15 +123,15 @@ def test_track_command(tmp_path):
 
 
 def test_random_disturbance_is_reproducible_and_bounded_in_time():
-    from orchestrator.loops.track import _disturbance_inputs
     from orchestrator.config.scenario import Disturbance
+    from orchestrator.loops.engine import Disturbances
 
-    noise = (Disturbance(input="d_C_R", time=1.0, size=0.01, kind="random", duration=2.0, seed=3),)
+    noise = Disturbances((Disturbance(input="d_C_R", time=1.0, size=0.01, kind="random", duration=2.0, seed=3),), None)
+    reseeded = Disturbances((Disturbance("d_C_R", 1.0, 0.01, "random", 2.0, 4),), None)
     h = 0.02
-    first = [_disturbance_inputs(noise, k * h, h, k).get("d_C_R") for k in range(200)]
-    again = [_disturbance_inputs(noise, k * h, h, k).get("d_C_R") for k in range(200)]
-    other = [_disturbance_inputs(noise[:0] + (Disturbance("d_C_R", 1.0, 0.01, "random", 2.0, 4),), k * h, h, k).get("d_C_R")
-             for k in range(200)]
+    first = [noise.inputs(k * h, h, k).get("d_C_R") for k in range(200)]
+    again = [noise.inputs(k * h, h, k).get("d_C_R") for k in range(200)]
+    other = [reseeded.inputs(k * h, h, k).get("d_C_R") for k in range(200)]
     assert first == again and first != other
     active = np.array([v for v in first[50:150]]) * h  # the state change of every step, for 2 h from 1 h
     assert first[49] is None and first[150] == 0.0 and first[151] is None
@@ -169,7 +169,7 @@ def test_a_product_made_twice_is_reported_per_slot_and_held_in_its_margin_band(t
 def test_the_mpc_s_predictions_are_recorded_ahead_as_the_controller_made_them(tmp_path, kind):
     """Every N-th step a window of N points at the future steps it is for; the window of a checked step is, bit for
     bit, what the controller's own ``prediction()`` gives at that step of the same loop, and ``inspect`` reads it."""
-    from orchestrator.loops.track import InnerLoop
+    from orchestrator.loops.engine import InnerLoop
     from orchestrator.pipeline.controllers import inner_controller
     from viz.inspect import prediction_summary
 

@@ -123,7 +123,7 @@ def test_a_step_of_a_tunable_parameter_is_a_disturbance(third_party, tmp_path):
     (Radau on the reference model); a fixed parameter is refused before the run, in one line."""
     from scipy.integrate import solve_ivp
 
-    from orchestrator.loops.track import apply_disturbances, pending_steps
+    from orchestrator.loops.engine import Disturbances
     from orchestrator.config.scenario import Disturbance
 
     spec = third_party("ResetCstr3", start_parameter="C_R0", name="tunable.toml")
@@ -132,13 +132,13 @@ def test_a_step_of_a_tunable_parameter_is_a_disturbance(third_party, tmp_path):
     scenario = SimpleNamespace(disturbances=(step,))
     events, x = [], []
     with FmuPlant(spec.fmu_file(), spec, x0=start.x, u0=start.u) as plant:
-        pending = pending_steps(scenario, plant)
+        disturbances = Disturbances(scenario.disturbances, plant)
         for k in range(50):
-            apply_disturbances(plant, scenario.disturbances, pending, k * 0.02, 0.02, k, lambda *e: events.append(e))
+            disturbances.apply(k * 0.02, 0.02, k, lambda *e: events.append(e))
             x.append(plant.step(start.u, 0.02)[0])
         with pytest.raises(FmuError, match=r"parameter 'V' has causality 'parameter' and variability 'fixed'; only "
                                            r"tunable parameters change during a run \(tunable: k\)"):
-            pending_steps(SimpleNamespace(disturbances=(Disturbance("V", 0.5, 1.0, "step", parameter=True),)), plant)
+            Disturbances((Disturbance("V", 0.5, 1.0, "step", parameter=True),), plant)
     assert events == [(pytest.approx(0.5), "WARN", "step disturbance on parameter k: -0.5")]
     rhs = lambda k: (lambda _, y: start.u[0] / 5000 * (1 - y) - k * y ** 3)
     t = 0.02 * np.arange(1, 26)

@@ -29,11 +29,10 @@ from solvers.scheduling.realized import within_band
 
 from ..config.scenario import RunEvents, Scenario
 from ..errors import one_line
+from .engine import ClosedLoop, LoopResult, PredictionLog, StepLog, StepRecord, controller_counts, deviation_weights
 from .reference import PlanReference
-from .track import (InnerLoop, LoopResult, PredictionLog, StepLog, apply_disturbances, controller_counts,
-                    deviation_weights, pending_steps)
 
-__all__ = ["RunResult", "run_cycles", "delivery_shortfall"]
+__all__ = ["RunResult", "run_cycles", "Replanning", "TwoLoopDriver", "delivery_shortfall", "RUN_COLUMNS"]
 
 
 @dataclass(kw_only=True)
@@ -80,22 +79,6 @@ planned amounts per product; then the piece, solve time, fallback, QP fallbacks,
 plan calls the step production, the cycle and the slot (1-based)."""
 
 
-def _run_log(n_steps, nx, nu, P, recorder, h, targets, margin, pacer=None) -> StepLog:
-    """The run's :class:`~orchestrator.loops.track.StepLog` (columns `RUN_COLUMNS`), sent to `recorder` with the bands."""
-    def emit(rows: slice) -> None:
-        k = np.arange(rows.start + 1, rows.stop + 1)
-        product = log["product"][rows].astype(int)
-        recorder.log_steps(k, h * k, log["x"][rows], log["x_ref"][rows], log["u"][rows], log["u_ref"][rows],
-                           piece=log["piece"][rows], slot=log["slot"][rows], product=product,
-                           solve_time_s=log["solve_time"][rows], producing=log["producing"][rows],
-                           cycle=log["cycle"][rows], band=(targets[product] - margin, targets[product] + margin),
-                           amounts=np.stack([log["on_spec"][rows], log["planned"][rows]], axis=1))
-
-    widths = {"x": nx, "u": nu, "x_ref": nx, "u_ref": nu, "on_spec": P, "planned": P}
-    log = StepLog(n_steps, widths, RUN_COLUMNS[len(widths):], recorder, emit, pacer)
-    return log
-
-
 def delivery_shortfall(made, planned_ahead, demand, tolerance: float):
     """The product whose projected on-spec amount falls furthest short of its demand, beyond `tolerance`.
 
@@ -110,19 +93,274 @@ def delivery_shortfall(made, planned_ahead, demand, tolerance: float):
     return (p, float(projected[p]), float(demand[p])) if short[p] > tolerance else None
 
 
-def _add_events(added: RunEvents, disturbances: list, feed_steps: dict, market: list, requests: list) -> None:
-    """Put `added` where the run's own events wait: after the scenario's disturbances (a step also among the
-    pending steps, keyed by its index, as :func:`~orchestrator.loops.track.pending_steps` keys them), the market
-    events and the re-plan requests in time order (after those of the same time, as a stable sort puts an
-    events file's)."""
-    for d in added.disturbances:
-        disturbances.append(d)
-        if d.kind == "step":
-            feed_steps[len(disturbances) - 1] = d
-    for change in added.market_events:
-        bisect.insort(market, change, key=lambda e: e.time)
-    for time_h in added.replans:
-        bisect.insort(requests, time_h)
+class Replanning:
+    """The outer loop inside a run (framework step 5): the plan in force, the economics, and re-planning.
+
+    :meth:`replace` re-plans the rest of the cycle from the measured state (the demands left, the
+    time left) and puts the new plan in force from the present step; :meth:`market` applies a
+    market event to the economics.  Every re-plan is checked on the plant first when the run has a
+    plant check.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The run's scenario (sample time, products, re-planning policy).
+    model : PWAModel
+        The model the re-plans use.
+    nominal : Schedule
+        The cycle's plan (in force from step 0).
+    problem : SchedulingProblem
+        Its problem (a market event replaces it).
+    settings : MILPSettings
+        The re-plans' MILP settings.
+    check : PlantCheck, optional
+        Checks every re-plan on the plant.
+    known_transitions : dict, optional
+        Transitions solved before (the nominal plan's), reused by the re-plans.
+    recorder : viz.recording.RunRecorder, optional
+        Gets every new plan's table and the economics after a market event.
+    result : RunResult
+        Where the re-plans and their wall time are written.
+    """
+
+    def __init__(self, scenario: Scenario, model: PWAModel, nominal: Schedule, problem: SchedulingProblem,
+                 settings: MILPSettings, *, check, known_transitions, recorder, result: RunResult):
+        self.model, self.nominal, self.problem, self.settings = model, nominal, problem, settings
+        self.check, self.known, self.recorder, self.result = check, known_transitions, recorder, result
+        self.h = scenario.control.sample_time
+        self.names = [p.name for p in scenario.plant.products]
+        self.cycle_time = nominal.cycle_time
+        self.last = nominal.slots[-1].product
+        self.economics = {p.name: p for p in problem.products}
+        config = scenario.scheduling
+        self.delivery_tolerance = config.delivery_tolerance if config is not None else 0.0
+        on_delivery = (config.replan if config is not None else "threshold") in ("delivery", "both")
+        # a product whose demand is met to this share is done (in-band accounting misses the band's edges)
+        self.done_share = self.delivery_tolerance if on_delivery else 0.01
+        self.plan = PlanReference(nominal, 0, self.h, self.names)
+        """The plan in force (its references from the step it was made)."""
+
+    @property
+    def due(self) -> np.ndarray:
+        """D_p of the cycle per product (a market event changes it)."""
+        return np.array([self.economics[n].demand_rate * self.cycle_time for n in self.names])
+
+    def restart(self, k: int) -> None:
+        """The nominal plan again, from step `k` (a new cycle that starts in its last product's band)."""
+        self.plan = PlanReference(self.nominal, k, self.h, self.names)
+
+    def market(self, loop: ClosedLoop, change, t: float) -> None:
+        """A market event at `t`: the product's price or demand rate changed (the re-plan is the caller's)."""
+        self.economics[change.product] = dataclasses.replace(
+            self.economics[change.product],
+            **{key: value for key, value in (("price", change.price), ("demand_rate", change.demand_rate))
+               if value is not None})
+        self.problem = dataclasses.replace(self.problem, products=tuple(self.economics[n] for n in self.names))
+        loop.event(t, "WARN", f"market event: {change.describe()}")
+        if self.recorder is not None:
+            self.recorder.log_economics(PlanEconomics.from_problem(self.problem, self.cycle_time).to_dict(), time_h=t)
+
+    def replace(self, loop: ClosedLoop, plant: FmuPlant, made: np.ndarray, cause: str, t: float,
+                cycle_end: float) -> None:
+        """Re-plan the rest of the cycle from the plant's state now (`made`: on spec so far per product).
+
+        A failed re-plan is an event; the plan in force stays."""
+        due = self.due
+        remaining = {n: max(0.0, due[i] - made[i]) for i, n in enumerate(self.names)}
+        remaining = {n: a for i, (n, a) in enumerate(remaining.items()) if a > self.done_share * due[i] + 1e-9}
+        begun = time.perf_counter()
+        if self.check is not None:
+            self.check.follow(plant)
+        try:
+            new = replan(self.problem, self.model, loop.x.copy(), loop.u.copy(), remaining, cycle_end - t,
+                         self.settings, known=self.known, last_product=self.last, realize=self.check)
+        except (SolverFailure, SolverInputError, PlantModelError) as error:
+            loop.event(t, "ERROR", f"reschedule failed ({cause}): {one_line(error)}; keeping the current schedule")
+            return
+        spent = time.perf_counter() - begun
+        self.result.plan_time_s += spent
+        self.plan = PlanReference(new, loop.k, self.h, self.names)
+        checked = new.solver.plant_check
+        self.result.reschedules.append({"time_h": t, "cause": cause, "sequence": new.sequence, "solve_s": spent,
+                                        "profit": new.profit,
+                                        "plant_check": checked.to_dict() if checked is not None else None})
+        loop.event(t, "WARN", f"reschedule ({cause}): remaining sequence {'-'.join(new.sequence)}, "
+                              f"profit {new.profit:.2f} $/h, solved in {spent:.2f} s")
+        if checked is not None and not checked.confirmed:
+            loop.event(t, "WARN", "re-plan not confirmed on the plant after "
+                                  f"{checked.rounds} round(s): {'; '.join(checked.still_late)}")
+        if self.recorder is not None:
+            self.recorder.log_schedule(new.to_markdown(f"re-plan at {t:.3f} h ({cause})"), time_h=t)
+
+
+class TwoLoopDriver:
+    """``run``'s side of the :class:`~orchestrator.loops.engine.ClosedLoop`: the schedule's references, the
+    events that re-plan, the on-spec accounting and the re-planning triggers (see the module docstring).
+
+    At a step's start: a new cycle (the nominal plan, or a re-plan away from its last product), an
+    operator's commands, the market events and re-plan requests due.  At its end: the step's row, the
+    amounts on spec and planned, and the triggers: a deviation above the threshold (once, re-armed
+    below it) and a projected shortfall (re-armed once back in band with the shortfall gone or grown).
+    """
+
+    def __init__(self, scenario: Scenario, plant: FmuPlant, replanning: Replanning, result: RunResult, *,
+                 cycles: int, recorder=None, progress=None, steering=None, pacer=None):
+        spec, h = scenario.plant, scenario.control.sample_time
+        self.scenario, self.plant, self.replanning, self.result = scenario, plant, replanning, result
+        self.h, self.names = h, replanning.names
+        self.steps_per_cycle = int(round(replanning.cycle_time / h))
+        self.n_steps = cycles * self.steps_per_cycle
+        self.horizon = scenario.control.mpc.horizon
+        self.weights = deviation_weights(spec)
+        self.threshold = scenario.control.threshold
+        problem = replanning.problem
+        self.margin = problem.quality_margin
+        self.targets = np.array([replanning.nominal.x_ss[n] for n in self.names])
+        self.market_events = sorted(scenario.market_events, key=lambda e: e.time)
+        self.requests = sorted(scenario.replans)  # re-plans on request
+        self.amounts = np.zeros((2, len(self.names)))  # on-spec and planned amounts per product so far in the cycle
+        self.recorder, self.progress, self.steering = recorder, progress, steering
+        self.log = StepLog(self.n_steps, {"x": len(spec.state_names), "u": len(spec.input_names),
+                                          "x_ref": len(spec.state_names), "u_ref": len(spec.input_names),
+                                          "on_spec": len(self.names), "planned": len(self.names)},
+                           RUN_COLUMNS[6:], recorder, self._emit, pacer)
+        policy = scenario.scheduling.replan if scenario.scheduling is not None else "threshold"
+        self.on_deviation, self.on_delivery = policy in ("threshold", "both"), policy in ("delivery", "both")
+        self.rates = np.array([replanning.economics[n].production_rate for n in self.names])
+        self.cycle, self.cycle_end = 0, replanning.cycle_time
+        self.j = 0  # the plan step of the present step
+        self.armed = True  # a deviation triggers one re-plan; the trigger re-arms once it is back below the threshold
+        self.delivery_armed, self.fired = True, 0.0  # likewise a projected shortfall (`fired`: its share then)
+
+    def _emit(self, rows: slice) -> None:
+        log, k = self.log, np.arange(rows.start + 1, rows.stop + 1)
+        product = log["product"][rows].astype(int)
+        self.recorder.log_steps(k, self.h * k, log["x"][rows], log["x_ref"][rows], log["u"][rows], log["u_ref"][rows],
+                                piece=log["piece"][rows], slot=log["slot"][rows], product=product,
+                                solve_time_s=log["solve_time"][rows], producing=log["producing"][rows],
+                                cycle=log["cycle"][rows],
+                                band=(self.targets[product] - self.margin, self.targets[product] + self.margin),
+                                amounts=np.stack([log["on_spec"][rows], log["planned"][rows]], axis=1))
+
+    def start(self, k: int, loop: ClosedLoop):
+        t, replanning = k * self.h, self.replanning
+        if k % self.steps_per_cycle == 0:
+            self._new_cycle(k, loop)
+        if self.steering is not None and self.steering.waiting:
+            for command in self.steering.take():
+                loop.event(t, "INFO", f"operator: {command.text}")
+                self.result.commands.append({"time_h": t, "step": k, "command": command.text})
+                added = command.events(t)
+                self.result.operator_events += added
+                self._add_events(added, loop)
+        while self.market_events and self.market_events[0].time <= t + 1e-9:
+            change = self.market_events.pop(0)
+            replanning.market(loop, change, t)
+            self._replace(loop, f"market event on {change.product}", t)
+        while self.requests and self.requests[0] <= t + 1e-9:
+            self.requests.pop(0)
+            self._replace(loop, "re-plan on request", t)
+        plan = replanning.plan
+        self.j, window = plan.at(k, self.horizon)
+        return window, plan.u_ref[self.j]
+
+    def _new_cycle(self, k: int, loop: ClosedLoop) -> None:
+        self.cycle = k // self.steps_per_cycle
+        self.amounts[:] = 0.0
+        self.cycle_end = (self.cycle + 1) * self.replanning.cycle_time
+        if self.cycle == 0:
+            return
+        nominal, last = self.replanning.nominal, self.replanning.last
+        if within_band(loop.x, nominal.x_ss[last], self.margin):
+            self.replanning.restart(k)
+            loop.event(k * self.h, "INFO", f"cycle {self.cycle + 1}: nominal schedule {'-'.join(nominal.sequence)}")
+        else:
+            self._replace(loop, f"cycle {self.cycle + 1} starts away from {last}", k * self.h)
+
+    def _replace(self, loop: ClosedLoop, cause: str, t: float) -> None:
+        self.replanning.replace(loop, self.plant, self.amounts[0], cause, t, self.cycle_end)
+
+    def _add_events(self, added: RunEvents, loop: ClosedLoop) -> None:
+        """Put an operator's events where the run's own wait: the disturbances after the scenario's, the market
+        events and re-plan requests in time order (after those of the same time, as a stable sort puts an
+        events file's)."""
+        for d in added.disturbances:
+            loop.disturbances.add(d)
+        for change in added.market_events:
+            bisect.insort(self.market_events, change, key=lambda e: e.time)
+        for time_h in added.replans:
+            bisect.insort(self.requests, time_h)
+
+    def x_ref_at(self, steps: np.ndarray) -> np.ndarray:
+        plan = self.replanning.plan
+        return plan.x_ref[np.minimum(steps - plan.first, plan.length - 1)]
+
+    def end(self, record: StepRecord, loop: ClosedLoop) -> bool:
+        k, log, plan, j, amounts = record.step, self.log, self.replanning.plan, self.j, self.amounts
+        x, info = record.x, record.info
+        log["x"][k], log["u"][k] = x, record.u
+        log["piece"][k], log["solve_time"][k], log["fallback"][k], log["qp_fallbacks"][k] = (
+            info[INFO_PIECE], info[INFO_SOLVE_TIME], info[INFO_FALLBACK], info[INFO_QP_FALLBACKS])
+        # the step [t, t + h) belongs to the plan's slot at t; it is on spec when x(t + h) is in that band
+        p_index, producing = int(plan.product_index[j]), bool(plan.producing[j])
+        rate = self.replanning.economics[self.names[p_index]].production_rate * self.h
+        in_band_now = bool(within_band(x, self.targets[p_index], self.margin))
+        if in_band_now:
+            amounts[0, p_index] += rate
+        if producing:
+            amounts[1, p_index] += rate
+        log["on_spec"][k], log["planned"][k] = amounts
+        log["product"][k], log["producing"][k], log["cycle"][k], log["slot"][k] = (p_index, producing, self.cycle,
+                                                                                   plan.slot[j] + 1)
+        j_next = min(k + 1 - plan.first, plan.length - 1)
+        log["x_ref"][k], log["u_ref"][k] = plan.x_ref[j_next], plan.u_ref[j_next]
+        deviation = float(np.max(np.abs(log["x"][k] - log["x_ref"][k]) * self.weights))
+        self.result.max_deviation = max(self.result.max_deviation, deviation)
+        t = loop.k * self.h
+        replanned = self.on_deviation and deviation > self.threshold and self.armed
+        if replanned:
+            self.armed = False
+            loop.event(t, "WARN", f"deviation {deviation:.3g} exceeds the threshold {self.threshold:g}")
+            self._replace(loop, f"deviation {deviation:.3g} > threshold {self.threshold:g}", t)
+        elif deviation <= self.threshold:
+            self.armed = True
+        if self.on_delivery and not replanned:  # a re-plan this step is judged on the next
+            self._delivery_trigger(loop, j, in_band_now, t)
+        if self.progress is not None and loop.k % 500 == 0:
+            self.progress(loop.k, self.n_steps)
+        if loop.k % self.steps_per_cycle == 0:
+            self.result.made.append({n: float(a) for n, a in zip(self.names, amounts[0]) if a > 0})
+        return False
+
+    def _delivery_trigger(self, loop: ClosedLoop, j: int, in_band_now: bool, t: float) -> None:
+        """Re-plan when the projected on-spec amount of a product falls short of its demand (policy "delivery")."""
+        tolerance, plan = self.replanning.delivery_tolerance, self.replanning.plan
+        shortfall = delivery_shortfall(self.amounts[0], self.rates * self.h * plan.production_after(j),
+                                       self.replanning.due, tolerance)
+        short = 0.0 if shortfall is None else 1.0 - shortfall[1] / shortfall[2]
+        # re-armed once the plant is back in its slot's band and the shortfall is gone or has grown since the last
+        # re-plan (the steps the plant lags a re-plan's transition are no new loss)
+        self.delivery_armed = self.delivery_armed or (in_band_now and (short == 0.0 or short > self.fired + tolerance))
+        if shortfall is not None and self.delivery_armed:
+            self.delivery_armed, self.fired = False, short
+            p, projected, demand = shortfall
+            cause = f"delivery: {self.names[p]} projected {projected:.4g} of its demand {demand:.4g} on spec"
+            loop.event(t, "WARN", cause)
+            self._replace(loop, cause, t)
+
+    def finish(self, loop: ClosedLoop) -> RunResult:
+        """The result, from the rows of the `loop` it drove (the realized figures from the measured trajectory)."""
+        result, log, n, h = self.result, self.log, loop.k, self.h
+        result.wall_time_s, result.interrupted, result.events = loop.wall_time_s, loop.interrupted, log.events
+        result.controller = controller_counts(log["fallback"][:n], log["qp_fallbacks"][:n])
+        result.time_h = h * np.arange(1, n + 1)
+        result.x, result.u, result.x_ref = log["x"][:n].copy(), log["u"][:n].copy(), log["x_ref"][:n].copy()
+        result.product, result.producing = log["product"][:n].astype(int), log["producing"][:n].astype(bool)
+        result.cycle = log["cycle"][:n].astype(int)
+        result.economics = PlanEconomics.from_problem(self.replanning.problem, self.replanning.cycle_time)
+        result.realized = realized_accounting(result.economics, h, result.x, result.u, result.product,
+                                              result.producing, result.cycle)
+        return result
 
 
 def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller, nominal: Schedule,
@@ -134,182 +372,27 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     `plant` is initialized here at the steady state of the nominal schedule's last product
     (where a cyclic schedule starts).  `check` (a :class:`~orchestrator.pipeline.plant_check.PlantCheck`)
     checks every re-plan on the plant before it is accepted.  Ctrl-C ends the run cleanly: the
-    result holds every step until then and ``interrupted`` is set.  The realized figures
-    (``result.realized``) are computed from the measured states and applied inputs.  The controller
-    and the plant step through :class:`~orchestrator.loops.track.InnerLoop` (one compiled call per step
-    where the controller offers it; `compiled_cycle` False: always the two calls).  `pacer` (an
-    :class:`orchestrator.app.live.Pacer`) paces simulated time for a live viewer; `steering` (an
-    :class:`orchestrator.app.steering.Steering`) hands over an operator's commands, each applied at the
-    start of the next step as the scenario event it is (disturbance, market event, re-plan request).
+    result holds every step until then and ``interrupted`` is set; a plant fault ends it too
+    (``error``).  The realized figures (``result.realized``) are computed from the measured states
+    and applied inputs.  The loop is a :class:`~orchestrator.loops.engine.ClosedLoop` driven by a
+    :class:`TwoLoopDriver` (`compiled_cycle` False: the controller and the plant always in two calls).
+    `pacer` (an :class:`orchestrator.app.live.Pacer`) paces simulated time for a live viewer; `steering`
+    (an :class:`orchestrator.app.steering.Steering`) hands over an operator's commands, each applied at
+    the start of the next step as the scenario event it is (disturbance, market event, re-plan request).
     """
-    spec, h = scenario.plant, scenario.control.sample_time
-    names = [p.name for p in spec.products]
-    weights = deviation_weights(spec)
-    threshold = scenario.control.threshold
-    T = nominal.cycle_time
-    steps_per_cycle = int(round(T / h))
-    horizon = scenario.control.mpc.horizon
-    last = nominal.slots[-1].product
-    margin = problem.quality_margin
-    targets = np.array([nominal.x_ss[n] for n in names])
+    h, last = scenario.control.sample_time, nominal.slots[-1].product
     plant.initialize(x0=nominal.x_ss[last], u0=nominal.u_ss[last])
-    loop = InnerLoop(controller, plant, h, nominal.u_ss[last], compiled_cycle=compiled_cycle)
-    x, u = loop.x.copy(), loop.u.copy()
     result = RunResult()
-    economics = {p.name: p for p in problem.products}
-    market = sorted(scenario.market_events, key=lambda e: e.time)
-    requests = sorted(scenario.replans)  # re-plans on request
-    disturbances = list(scenario.disturbances)  # an operator's pulses and steps are added
-    feed_steps = pending_steps(scenario, plant)
-    amounts = np.zeros((2, len(names)))  # on-spec and planned amounts per product so far in the cycle
-    log = _run_log(cycles * steps_per_cycle, len(x), len(u), len(names), recorder, h, targets, margin, pacer)
-    X, U, XR, UR, ON, PL, piece, solve_time, fallback, qp_fallbacks, product_of, producing_of, cycle_of, slot_of = (
-        log[name] for name in RUN_COLUMNS)
-    started = time.perf_counter()
-
-    def event(t, level, text):
-        log.event(k, t, level, text)
-
-    def replace_plan(k, cause, t, cycle_end):
-        nonlocal plan, problem
-        demand = {n: economics[n].demand_rate * T for n in names}
-        remaining = {n: max(0.0, demand[n] - amounts[0, i]) for i, n in enumerate(names)}
-        # a product whose demand is met to 1 % (the delivery trigger: to its tolerance) is done (in-band
-        # accounting misses the band's edges)
-        remaining = {n: a for n, a in remaining.items() if a > done_share * demand[n] + 1e-9}
-        begun = time.perf_counter()
-        if check is not None:
-            check.follow(plant)
-        try:
-            new = replan(problem, model, x, u, remaining, cycle_end - t, settings, known=known_transitions,
-                         last_product=last, realize=check)
-        except (SolverFailure, SolverInputError, PlantModelError) as error:
-            event(t, "ERROR", f"reschedule failed ({cause}): {one_line(error)}; keeping the current schedule")
-            return
-        spent = time.perf_counter() - begun
-        result.plan_time_s += spent
-        plan = PlanReference(new, k, h, names)
-        checked = new.solver.plant_check
-        result.reschedules.append({"time_h": t, "cause": cause, "sequence": new.sequence, "solve_s": spent,
-                                   "profit": new.profit,
-                                   "plant_check": checked.to_dict() if checked is not None else None})
-        event(t, "WARN", f"reschedule ({cause}): remaining sequence {'-'.join(new.sequence)}, "
-                         f"profit {new.profit:.2f} $/h, solved in {spent:.2f} s")
-        if checked is not None and not checked.confirmed:
-            event(t, "WARN", "re-plan not confirmed on the plant after "
-                             f"{checked.rounds} round(s): {'; '.join(checked.still_late)}")
-        if recorder is not None:
-            recorder.log_schedule(new.to_markdown(f"re-plan at {t:.3f} h ({cause})"), time_h=t)
-
-    policy = scenario.scheduling.replan if scenario.scheduling is not None else "threshold"
-    on_deviation, on_delivery = policy in ("threshold", "both"), policy in ("delivery", "both")
-    tolerance = scenario.scheduling.delivery_tolerance if scenario.scheduling is not None else 0.0
-    rates = np.array([economics[n].production_rate for n in names])
-    due = np.array([economics[n].demand_rate * T for n in names])  # D_p of the cycle (market events change it)
-    done_share = tolerance if on_delivery else 0.01
-    plan = PlanReference(nominal, 0, h, names)
-    predictions = PredictionLog.of(controller, recorder, h)
-    k = 0
-    armed = True  # a deviation triggers one re-plan; the trigger re-arms once it is back below the threshold
-    delivery_armed, fired = True, 0.0  # likewise a projected shortfall (re-armed as below; `fired`: its share then)
-    try:
-        for cycle in range(cycles):
-            amounts[:] = 0.0
-            cycle_end = (cycle + 1) * T
-            if cycle > 0:
-                at_last = within_band(x, nominal.x_ss[last], problem.quality_margin)
-                if at_last:
-                    plan = PlanReference(nominal, k, h, names)
-                    event(k * h, "INFO", f"cycle {cycle + 1}: nominal schedule {'-'.join(nominal.sequence)}")
-                else:
-                    replace_plan(k, f"cycle {cycle + 1} starts away from {last}", k * h, cycle_end)
-            for _ in range(steps_per_cycle):
-                t = k * h
-                if steering is not None and steering.waiting:
-                    for command in steering.take():
-                        event(t, "INFO", f"operator: {command.text}")
-                        result.commands.append({"time_h": t, "step": k, "command": command.text})
-                        added = command.events(t)
-                        result.operator_events += added
-                        _add_events(added, disturbances, feed_steps, market, requests)
-                while market and market[0].time <= t + 1e-9:
-                    change = market.pop(0)
-                    economics[change.product] = dataclasses.replace(
-                        economics[change.product],
-                        **{key: value for key, value in (("price", change.price), ("demand_rate", change.demand_rate))
-                           if value is not None})
-                    problem = dataclasses.replace(problem, products=tuple(economics[n] for n in names))
-                    due = np.array([economics[n].demand_rate * T for n in names])
-                    event(t, "WARN", f"market event: {change.describe()}")
-                    if recorder is not None:
-                        recorder.log_economics(PlanEconomics.from_problem(problem, T).to_dict(), time_h=t)
-                    replace_plan(k, f"market event on {change.product}", t, cycle_end)
-                while requests and requests[0] <= t + 1e-9:
-                    requests.pop(0)
-                    replace_plan(k, "re-plan on request", t, cycle_end)
-                apply_disturbances(plant, disturbances, feed_steps, t, h, k, event)
-                j, window = plan.at(k, horizon)
-                loop.step(window, plan.u_ref[j])
-                if predictions is not None and k % predictions.every == 0:
-                    predictions.log(k, plan.x_ref[np.minimum(j + predictions.ahead, plan.length - 1)])
-                X[k], U[k] = loop.x, loop.u
-                x, u, info = X[k], U[k], loop.info.values
-                piece[k], solve_time[k], fallback[k], qp_fallbacks[k] = (info[INFO_PIECE], info[INFO_SOLVE_TIME],
-                                                                   info[INFO_FALLBACK], info[INFO_QP_FALLBACKS])
-                # the step [t, t + h) belongs to the plan's slot at t; it is on spec when x(t + h) is in that band
-                p_index, producing = int(plan.product_index[j]), bool(plan.producing[j])
-                rate = economics[names[p_index]].production_rate * h
-                in_band_now = bool(within_band(x, targets[p_index], margin))
-                if in_band_now:
-                    amounts[0, p_index] += rate
-                if producing:
-                    amounts[1, p_index] += rate
-                ON[k], PL[k] = amounts
-                product_of[k], producing_of[k], cycle_of[k], slot_of[k] = p_index, producing, cycle, plan.slot[j] + 1
-                j_next = min(k + 1 - plan.first, plan.length - 1)
-                XR[k], UR[k] = plan.x_ref[j_next], plan.u_ref[j_next]
-                deviation = float(np.max(np.abs(x - XR[k]) * weights))
-                result.max_deviation = max(result.max_deviation, deviation)
-                k += 1
-                log.advance(k)
-                replanned = on_deviation and deviation > threshold and armed
-                if replanned:
-                    armed = False
-                    event(k * h, "WARN", f"deviation {deviation:.3g} exceeds the threshold {threshold:g}")
-                    replace_plan(k, f"deviation {deviation:.3g} > threshold {threshold:g}", k * h, cycle_end)
-                elif deviation <= threshold:
-                    armed = True
-                if on_delivery and not replanned:  # a re-plan this step is judged on the next
-                    shortfall = delivery_shortfall(amounts[0], rates * h * plan.production_after(j), due, tolerance)
-                    short = 0.0 if shortfall is None else 1.0 - shortfall[1] / shortfall[2]
-                    # re-armed once the plant is back in its slot's band and the shortfall is gone or has grown
-                    # since the last re-plan (the steps the plant lags a re-plan's transition are no new loss)
-                    delivery_armed = delivery_armed or (in_band_now and (short == 0.0 or short > fired + tolerance))
-                    if shortfall is not None and delivery_armed:
-                        delivery_armed, fired = False, short
-                        p, projected, demand = shortfall
-                        cause = f"delivery: {names[p]} projected {projected:.4g} of its demand {demand:.4g} on spec"
-                        event(k * h, "WARN", cause)
-                        replace_plan(k, cause, k * h, cycle_end)
-                if progress is not None and k % 500 == 0:
-                    progress(k, cycles * steps_per_cycle)
-            result.made.append({n: float(a) for n, a in zip(names, amounts[0]) if a > 0})
-    except KeyboardInterrupt:
-        result.interrupted = True
-        event(k * h, "ERROR", "interrupted")
-    except PlantModelError as error:  # the plant failed: stop, keep every step until then
-        result.error = one_line(error)
-        event(k * h, "ERROR", f"run stopped: {result.error}")
-    result.wall_time_s = time.perf_counter() - started
-    n = k
-    log.send(n)
-    result.events = log.events
-    result.controller = controller_counts(fallback[:n], qp_fallbacks[:n])
-    result.time_h = h * np.arange(1, n + 1)
-    result.x, result.u, result.x_ref = X[:n].copy(), U[:n].copy(), XR[:n].copy()
-    result.product, result.producing = product_of[:n].astype(int), producing_of[:n].astype(bool)
-    result.cycle = cycle_of[:n].astype(int)
-    result.economics = PlanEconomics.from_problem(problem, T)
-    result.realized = realized_accounting(result.economics, h, result.x, result.u, result.product, result.producing,
-                                          result.cycle)
-    return result
+    replanning = Replanning(scenario, model, nominal, problem, settings, check=check,
+                            known_transitions=known_transitions, recorder=recorder, result=result)
+    driver = TwoLoopDriver(scenario, plant, replanning, result, cycles=cycles, recorder=recorder, progress=progress,
+                           steering=steering, pacer=pacer)
+    loop = ClosedLoop(controller, plant, h, nominal.u_ss[last], disturbances=scenario.disturbances, log=driver.log,
+                      predictions=PredictionLog.of(controller, recorder, h), compiled_cycle=compiled_cycle)
+    loop.run(driver, driver.n_steps, stop_on=(KeyboardInterrupt, PlantModelError))
+    if loop.interrupted:
+        loop.event(loop.k * h, "ERROR", "interrupted")
+    elif loop.stopped_by is not None:  # the plant failed: stop, keep every step until then
+        result.error = one_line(loop.stopped_by)
+        loop.event(loop.k * h, "ERROR", f"run stopped: {result.error}")
+    return driver.finish(loop)

@@ -32,6 +32,7 @@ from solvers.scheduling.realized import within_band
 from solvers.scheduling.schedule import rate_limited, transition_reference
 from solvers.scheduling.transitions import TransitionMeasurement, TransitionResult
 
+from ..loops.engine import ClosedLoop
 from ..loops.reference import PlanReference
 from ..config.scenario import Scenario
 
@@ -102,16 +103,10 @@ class PlantCheck:
         begin = schedule.slots[first - 1].product
         start = problem.products[names.index(begin)]
         self._start(start.x_ss, start.u_ss)
-        x, u = self.plant.x, np.asarray(start.u_ss, float)
-        states, inside = {}, np.zeros(reference.length, bool)
-        targets = np.array([q.x_ss for q in problem.products])
-        for j in range(reference.length):
-            if j == 0 or reference.slot[j] != reference.slot[j - 1]:
-                states[int(reference.slot[j])] = (self.plant.get_state(), u.copy())
-            _, window = reference.at(j, self.horizon)
-            u, _ = self.controller.control(x, u, window, reference.u_ref[j])
-            x = self.plant.step(u, h).copy()
-            inside[j] = within_band(x, targets[reference.product_index[j]], problem.quality_margin)
+        replay = _Replay(self.plant, reference, self.horizon, np.array([q.x_ss for q in problem.products]),
+                         problem.quality_margin)
+        ClosedLoop(self.controller, self.plant, h, start.u_ss).run(replay, reference.length)
+        states, inside = replay.states, replay.inside
         self.steps += reference.length
         late = {}
         for s, slot in enumerate(schedule.slots):
@@ -146,19 +141,12 @@ class PlantCheck:
                                             target.u_ss, local, h)
         u_ref = rate_limited(u_ref, problem.du_max)
         end_steps = math.ceil(reference_end / h - 1e-9)
-        x, u = self.plant.x, np.asarray(u0, float)
-        used = np.empty((n, len(u)))
-        last_out, excess, j = -1, np.zeros(len(x)), 0
-        for j in range(n):
-            u, _ = self.controller.control(x, u, x_ref[j + 1:j + 1 + self.horizon], u_ref[j])
-            x = self.plant.step(u, h)
-            used[j] = u
-            outside = np.maximum(np.abs(x - target.x_ss) - problem.quality_margin, 0.0)
-            if np.any(outside > 0):
-                last_out, excess = j, outside
-            if j + 1 >= end_steps and j - last_out >= self.dwell_steps:
-                break
-        self.steps += j + 1
+        settling = _Settling(x_ref, u_ref, self.horizon, target.x_ss, problem.quality_margin, end_steps,
+                             self.dwell_steps, n, len(u0))
+        loop = ClosedLoop(self.controller, self.plant, h, u0)
+        loop.run(settling, n)
+        self.steps += loop.k
+        j, last_out, excess, used = loop.k - 1, settling.last_out, settling.excess, settling.used
         planned = result.check.planned_h if result.check is not None else result.transition_time
         if j - last_out < self.dwell_steps:
             check = TransitionMeasurement(planned_h=planned, reached=False, limit_h=n * h,
@@ -176,6 +164,52 @@ class PlantCheck:
         return dataclasses.replace(result, status=f"{original.status.split(';')[0]}; plant-checked",
                                    transition_time=theta, input_cost=cost, input_use=np.asarray(use, float),
                                    time_bound=theta, objective_bound=time_value(problem) * theta + cost, check=check)
+
+
+class _Replay:
+    """The plant check's replay of a schedule (a driver of the closed loop): the plan's references, the plant's
+    state saved at every slot's start, and whether each step ended in its product's band."""
+
+    def __init__(self, plant: FmuPlant, reference: PlanReference, horizon: int, targets, margin):
+        self.plant, self.reference, self.horizon, self.targets, self.margin = plant, reference, horizon, targets, margin
+        self.states: dict[int, tuple] = {}
+        """Slot -> (the plant's state, the input before) at the slot's first step."""
+        self.inside = np.zeros(reference.length, bool)
+
+    def start(self, j: int, loop: ClosedLoop):
+        reference = self.reference
+        if j == 0 or reference.slot[j] != reference.slot[j - 1]:
+            self.states[int(reference.slot[j])] = (self.plant.get_state(), loop.u.copy())
+        _, window = reference.at(j, self.horizon)
+        return window, reference.u_ref[j]
+
+    def end(self, record, loop: ClosedLoop) -> bool:
+        j = record.step
+        self.inside[j] = within_band(record.x, self.targets[self.reference.product_index[j]], self.margin)
+        return False
+
+
+class _Settling:
+    """One transition on the plant (a driver of the closed loop): its reference, until the plant has stayed in the
+    target's band for the dwell after the reference's end."""
+
+    def __init__(self, x_ref, u_ref, horizon: int, target, margin, end_steps: int, dwell_steps: int, n: int, nu: int):
+        self.x_ref, self.u_ref, self.horizon, self.target, self.margin = x_ref, u_ref, horizon, target, margin
+        self.end_steps, self.dwell_steps = end_steps, dwell_steps
+        self.used = np.empty((n, nu))
+        """The inputs applied."""
+        self.last_out, self.excess = -1, np.zeros(len(target))
+        """The last step that ended out of band, and by how much per state."""
+
+    def start(self, j: int, loop: ClosedLoop):
+        return self.x_ref[j + 1:j + 1 + self.horizon], self.u_ref[j]
+
+    def end(self, record, loop: ClosedLoop) -> bool:
+        j, x = record.step, record.x
+        self.used[j] = record.u
+        if not within_band(x, self.target, self.margin):
+            self.last_out, self.excess = j, np.maximum(np.abs(x - self.target) - self.margin, 0.0)
+        return j + 1 >= self.end_steps and j - self.last_out >= self.dwell_steps
 
 
 class _OwnedCheck(PlantCheck):
