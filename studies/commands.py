@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -22,14 +21,14 @@ def add_reproduce(commands) -> None:
     reproduce.set_defaults(handler=_reproduce)
 
 
-def _reproduce(args: argparse.Namespace) -> int:
+def _reproduce(*, out: Path, quick: bool) -> int:
     from .reproduce import reproduce
 
-    if args.out.exists() and not args.out.is_dir():
-        raise UserError(f"--out {args.out}: exists and is not a folder")
-    if not args.out.exists():
-        check_writable(args.out)  # its parent must exist and be writable; the folder itself is created
-    data = reproduce(args.out, quick=args.quick, progress=lambda text: print(f"  {text}", file=sys.stderr))
-    print(f"report written to {args.out / 'report.md'} ({len(data['sections'])} sections, "
-          f"{data['wall_time_s']:.0f} s); numbers in {args.out / 'report.json'}")
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out}: exists and is not a folder")
+    if not out.exists():
+        check_writable(out)  # its parent must exist and be writable; the folder itself is created
+    data = reproduce(out, quick=quick, progress=lambda text: print(f"  {text}", file=sys.stderr))
+    print(f"report written to {out / 'report.md'} ({len(data['sections'])} sections, "
+          f"{data['wall_time_s']:.0f} s); numbers in {out / 'report.json'}")
     return 0

@@ -1,14 +1,21 @@
 """Text rendering of what the commands did: the lines ``orchestrator`` prints (and the schedule's Markdown).
 
-Every function returns text; the CLI prints it.  One topic: nothing here computes a result.
+Every function returns text (the commands print it), or shows progress on a terminal.  One topic:
+nothing here computes a result.
 """
 
 from __future__ import annotations
 
+import sys
+
+import numpy as np
+
 from solvers.scheduling import Realized
 
 __all__ = ["fit_report_lines", "steady_state_line", "loop_lines", "plant_check_text", "controller_line",
-           "explicit_summary_line", "realized_lines", "SHORT_SHARE"]
+           "explicit_summary_line", "realized_lines", "steady_state_lines", "product_offset_lines", "simulation_lines",
+           "campaign_markdown", "track_lines", "run_lines", "sweep_lines", "inspect_lines", "progress_printer",
+           "end_progress_line", "step_printer", "sweep_printer", "SHORT_SHARE"]
 
 
 def fit_report_lines(scenario, model, report, result) -> list[str]:
@@ -142,3 +149,154 @@ def realized_lines(realized: Realized, plan_profit: float | None = None) -> list
 SHORT_SHARE = 0.005
 
 
+
+
+def steady_state_lines(spec, found) -> list[str]:
+    """``steady-states --at``'s text: each point found, its residual and stability."""
+    return [f"{point.name}: x = {dict(zip(spec.state_names, np.round(point.x, 6).tolist()))} at "
+            f"u = {dict(zip(spec.input_names, point.u.tolist()))}; |f| = {np.max(np.abs(point.residual)):.2g}; "
+            f"{'stable' if point.stable else 'UNSTABLE'} (eigenvalues {np.round(point.eigenvalues, 4).tolist()})"
+            for point in found]
+
+
+def product_offset_lines(offsets: list[dict]) -> tuple[list[str], tuple[dict, str] | None]:
+    """``steady-states``'s check of the products: a line each, and the first one not at rest (with its offset)."""
+    texts = [", ".join(f"{n} {v:+.3g}" for n, v in row["offset"].items()) for row in offsets]
+    lines = [f"product {row['product']}: the plant rests at an offset of {text} under its inputs"
+             + ("" if row["steady"] else "  <- not a steady state") for row, text in zip(offsets, texts)]
+    bad = next(((row, text) for row, text in zip(offsets, texts) if not row["steady"]), None)
+    return lines, bad
+
+
+def simulation_lines(scenario, trajectory, step: float, product: str | None, wall: float, csv) -> list[str]:
+    """``simulate``'s text: the steps, and every state's start, end and range."""
+    lines = [f"{scenario.name}: plant {scenario.plant.name}, {len(trajectory.time) - 1} steps of {step:g} h from "
+             f"{'product ' + product if product else 'the FMU start values'} ({wall:.3f} s wall)"]
+    for name in scenario.plant.state_names:
+        series = trajectory.columns[name]
+        lines.append(f"  {name}: start {series[0]:.6g}, end {series[-1]:.6g}, min {np.min(series):.6g}, "
+                     f"max {np.max(series):.6g}")
+    if csv:
+        lines.append(f"  trajectory written to {csv}")
+    return lines
+
+
+def campaign_markdown(scenario) -> str:
+    """The tracked campaign as a Markdown table (the recording's schedule document)."""
+    rows = [f"| {i + 1} | {step.product} | {step.hours:g} |" for i, step in enumerate(scenario.campaign)]
+    return "\n".join([f"## {scenario.name}: tracked campaign", "", "| slot | product | hours |", "|---|---|---|", *rows])
+
+
+def track_lines(scenario, result, controller: str, explicit: dict | None, save) -> list[str]:
+    """``track``'s text: the loop's speed, every slot's band, the warnings and the controller."""
+    hours = result.hours
+    lines = [f"{scenario.name}: tracked {len(result.time_h)} steps ({hours:g} h) with {controller} MPC in "
+             f"{result.wall_time_s:.2f} s wall ({hours / max(result.wall_time_s, 1e-9):.0f} simulated h per s)"
+             + (" - interrupted" if result.interrupted else "")]
+    for index, slot in enumerate(result.slots, start=1):
+        held = (f"in band from {slot.reached_h:.3g} h to the slot's end" if slot.reached
+                else "not in band at the slot's end")
+        lines.append(f"  slot {index} ({slot.product}, {slot.start_h:g}-{slot.end_h:g} h): {held}; "
+                     f"{slot.in_band_h:.3g} h in band (band +/- {', '.join(f'{b:g}' for b in slot.band)})")
+    return lines + loop_lines(result, explicit, f"controller solve time: median "
+                                                f"{np.median(result.solve_time_s) * 1e6:.3g} us; recording: {save}")
+
+
+def run_lines(scenario, cycles: int, timings: dict, nominal, result, explicit: dict | None, save) -> list[str]:
+    """``run``'s text: the nominal plan, its plant check, the timings, the warnings and what the plant made."""
+    identified, planned = timings["identification"], timings["first_schedule"]
+    loop = result.wall_time_s - result.plan_time_s
+    lines = [f"{scenario.name}: {cycles} cycle(s) of {nominal.cycle_time:g} h, nominal sequence "
+             f"{'-'.join(nominal.sequence)} (profit {nominal.profit:.2f} $/h, gap {nominal.solver.mip_gap * 100:.2f} %)",
+             plant_check_text(nominal),
+             f"  identification {identified:.2f} s, first schedule {planned:.2f} s, loop {loop:.2f} s for "
+             f"{len(result.time_h)} steps ({result.hours / max(loop, 1e-9):.0f} simulated h per s), re-planning "
+             f"{result.plan_time_s:.2f} s" + (" - interrupted" if result.interrupted else "")]
+    lines += loop_lines(result, explicit, f"reschedules: {len(result.reschedules)}; largest deviation "
+                                          f"{result.max_deviation:.3g}; recording: {save}")
+    return lines + realized_lines(result.realized, nominal.profit)
+
+
+def sweep_lines(outcome, out) -> list[str]:
+    """``sweep``'s closing text: cases ran, skipped and failed, and the files."""
+    lines = [f"  {outcome.ran} ran, {outcome.skipped} already done, {outcome.failed} failed, {outcome.wall_s:.1f} s"
+             + (" - interrupted (every finished row kept)" if outcome.interrupted else "")]
+    if outcome.rows:
+        lines.append(f"  table {out / 'results.parquet'}, summary {out / 'summary.md'}, figure {out / 'summary.png'}")
+    return lines
+
+
+def inspect_lines(path, summary: dict, csv) -> list[str]:
+    """``inspect``'s text: steps, products, events, deviations, realized figures, predictions, controller time."""
+    lines = [f"{path}: {summary['steps']} steps over {summary['duration_h']:.3g} h",
+             f"  products made, in order: {summary['products_made']}; PWA piece switches: {summary['piece_switches']}"]
+    lines += [f"  {event['time_h']:8.3f} h  {event['level']:<5} {event['text']}" for event in summary["events"]]
+    lines += [f"  largest |{name} - reference|: {worst['max_abs']:.4g} at {worst['at_h']:.3g} h"
+              for name, worst in summary["largest_deviation"].items()]
+    if summary["realized"] is not None:
+        lines += ["  read from the recording:", *realized_lines(summary["realized"])]
+    predictions = summary["predictions"]
+    if predictions:
+        errors = ", ".join(f"{name} max {e['max_abs']:.3g} (mean {e['mean_abs']:.3g})"
+                           for name, e in predictions["horizon_error"].items())
+        lines.append(f"  MPC predictions: {predictions['windows']} of {predictions['horizon_steps']} steps, every "
+                     f"{predictions['every_steps']} steps; error at the horizon's end against the plant: {errors}")
+    timing = summary["controller_time_us"]
+    if timing:
+        lines.append(f"  controller time: median {timing['median']:.1f} us, p99 {timing['p99']:.1f} us")
+    if csv:
+        lines.append(f"  {len(summary['csv_files'])} CSV files written to {csv}")
+    return lines
+
+
+# ------------------------------------------------------------------ progress on a terminal (stderr)
+
+def progress_printer():
+    """A one-line progress display for long solves (transitions, then HiGHS's bound and gap), on a terminal only."""
+    if not sys.stderr.isatty():
+        return None
+
+    def show(info: dict) -> None:
+        if info.get("stage") == "transitions":
+            a, b = info["pair"]
+            text = f"transitions {info['done']}/{info['total']} ({a} -> {b}), {info['time']:.1f} s"
+        elif info.get("stage") == "bonmin":
+            text = f"Bonmin branch and bound, {info['time']:.0f} s"
+        else:
+            text = (f"HiGHS {info['time']:.1f} s: profit {info['objective']:.6g}, bound {info['bound']:.6g}, "
+                    f"gap {info['gap'] * 100:.2f} %")
+        print(f"\r  {text:<78}", end="", file=sys.stderr, flush=True)
+        if info.get("stage") == "transitions" and info["done"] == info["total"]:
+            print(file=sys.stderr)
+    return show
+
+
+def end_progress_line() -> None:
+    """End the progress line (on a terminal)."""
+    if sys.stderr.isatty():
+        print(file=sys.stderr)
+
+
+def step_printer(h: float):
+    """Progress of a co-simulation on a terminal: step count and simulated time."""
+    if not sys.stderr.isatty():
+        return None
+
+    def show(step: int, total: int) -> None:
+        end = "\n" if step >= total else ""
+        print(f"\r  co-simulation: step {step}/{total} ({step * h:.1f} h)", end=end, file=sys.stderr, flush=True)
+    return show
+
+
+def sweep_printer():
+    """Cases done, failed, rate and time left, on a terminal."""
+    if not sys.stderr.isatty():
+        return None
+
+    def show(done: int, failed: int, total: int, elapsed: float) -> None:
+        rate = done / max(elapsed, 1e-9)
+        left = (total - done) / rate if rate > 0 else float("nan")
+        end = "\n" if done >= total else ""
+        print(f"\r  {done}/{total} cases, {failed} failed, {rate:.2f} cases/s, about {left:.0f} s left   ", end=end,
+              file=sys.stderr, flush=True)
+    return show

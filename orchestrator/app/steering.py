@@ -185,6 +185,12 @@ class Steering:
         self._thread.start()
         return self
 
+    def __enter__(self) -> "Steering":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.closed = True
+
     def join(self, timeout: float | None = None) -> None:
         """Wait until the stream has ended (or `timeout` seconds)."""
         if self._thread.is_alive():

@@ -109,6 +109,13 @@ class ReplaySlot:
     """Plant state at the end of the slot."""
     production_end_excess: np.ndarray
 
+    def to_dict(self) -> dict:
+        """For JSON (``schedule --json``'s ``replay``)."""
+        return {"product": self.product, "transition_end_state": self.transition_end_state.tolist(),
+                "transition_end_excess": self.transition_end_excess.tolist(),
+                "slot_end_state": self.production_end_state.tolist(),
+                "slot_end_excess": self.production_end_excess.tolist()}
+
 
 def replay_plan(schedule: Schedule, plant: FmuPlant, sample_time: float, margin: np.ndarray) -> list[ReplaySlot]:
     """Apply u_ref open loop on the FMU over one cycle from the last product's steady state.
