@@ -499,12 +499,12 @@ def test_the_relaxation_uses_the_lower_bounds_not_the_plans():
 
 
 def test_move_limits_follow_eq_26_on_the_grid():
-    from solvers.scheduling.transitions import _move_limits
+    from solvers.scheduling.transitions import move_limits
 
     problem = dataclasses.replace(_two_product_problem(), grid=TransitionGrid(0.1, 5, 2.0), du_max=np.array([3.0]))
     h = problem.grid.step_lengths
     expected = [3.0 * h[0] / 0.1] + [3.0 * (h[k - 1] + h[k]) / (2 * 0.1) for k in range(1, 5)]
-    np.testing.assert_allclose(_move_limits(problem)[:, 0], expected, rtol=1e-12)
+    np.testing.assert_allclose(move_limits(problem)[:, 0], expected, rtol=1e-12)
     assert h[-1] > 1.5 * h[0]  # a growing grid: the average differs from either step
 
 

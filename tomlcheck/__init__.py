@@ -25,22 +25,22 @@ class TomlError(ValueError):
     """A TOML file or table does not hold what is expected (the message names the file and the field)."""
 
 
-def read_toml(path: str | Path, error: type[Exception] = TomlError) -> dict[str, Any]:
-    """Parse a TOML file, turning every I/O or syntax problem into a one-line `error`."""
+def read_toml(path: str | Path, error_type: type[Exception] = TomlError) -> dict[str, Any]:
+    """Parse a TOML file, turning every I/O or syntax problem into a one-line `error_type`."""
     path = Path(path)
     try:
         with path.open("rb") as handle:
             return tomllib.load(handle)
     except FileNotFoundError:
-        raise error(f"{path}: file not found") from None
+        raise error_type(f"{path}: file not found") from None
     except IsADirectoryError:
-        raise error(f"{path}: is a directory, expected a TOML file") from None
+        raise error_type(f"{path}: is a directory, expected a TOML file") from None
     except tomllib.TOMLDecodeError as error:
-        raise error(f"{path}: invalid TOML: {error}") from None
+        raise error_type(f"{path}: invalid TOML: {error}") from None
     except UnicodeDecodeError as error:
-        raise error(f"{path}: not UTF-8 text (byte {error.start}); TOML files are UTF-8") from None
+        raise error_type(f"{path}: not UTF-8 text (byte {error.start}); TOML files are UTF-8") from None
     except OSError as error:
-        raise error(f"{path}: cannot read: {error.strerror}") from None
+        raise error_type(f"{path}: cannot read: {error.strerror}") from None
 
 
 class TomlTable:

@@ -65,7 +65,7 @@ class RunResult(LoopResult):
     """The scenario events those commands were (an events file replays them: :meth:`RunEvents.to_toml`)."""
 
     def to_dict(self) -> dict:
-        """:meth:`~orchestrator.loops.track.LoopResult.to_dict` and the re-plans, what was made, the realized
+        """:meth:`~orchestrator.loops.engine.LoopResult.to_dict` and the re-plans, what was made, the realized
         figures, the largest deviation and the error."""
         return {**super().to_dict(), "replan_s": self.plan_time_s, "reschedules": self.reschedules, "made": self.made,
                 "operator_commands": self.commands,

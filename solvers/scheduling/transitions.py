@@ -21,10 +21,10 @@ import numpy as np
 from .problem import SchedulingProblem
 
 __all__ = ["reachable_boxes", "earliest_entry", "first_entry", "simulate", "heuristic_transition", "TransitionResult",
-           "TransitionMeasurement"]
+           "TransitionMeasurement", "move_limits"]
 
 
-def _move_limits(problem: SchedulingProblem) -> np.ndarray:
+def move_limits(problem: SchedulingProblem) -> np.ndarray:
     """Largest move into each grid step k (k = 0: from the previous steady input), shape (K, nu)."""
     h = problem.grid.step_lengths
     h0 = problem.grid.sample_time
@@ -41,7 +41,7 @@ def reachable_boxes(problem: SchedulingProblem, discrete: list, piece_lo: np.nda
     uL, uU = np.empty((K, len(u0))), np.empty((K, len(u0)))
     L[0] = U[0] = x0
     u_lo, u_hi = np.array(u0, float), np.array(u0, float)
-    moves = _move_limits(problem)
+    moves = move_limits(problem)
     for k, disc in enumerate(discrete):
         u_lo = np.maximum(problem.u_min, u_lo - moves[k])
         u_hi = np.minimum(problem.u_max, u_hi + moves[k])
@@ -120,7 +120,7 @@ def heuristic_transition(problem: SchedulingProblem, discrete: list, prev: int, 
     held = np.arange(K)[None, :] < holds[:, None]  # (hold, step)
     goals[:, held] = np.repeat(corners[:, None, :], held.sum(), axis=1)
     goals = goals.reshape(-1, K, len(q.u_ss))
-    u = _ramp(p.u_ss, goals, _move_limits(problem), problem.u_min, problem.u_max)
+    u = _ramp(p.u_ss, goals, move_limits(problem), problem.u_min, problem.u_max)
     x = simulate(discrete, p.x_ss, u)
     end = first_entry(problem, x, q.x_ss)
     found = np.flatnonzero(end > 0)
