@@ -90,7 +90,8 @@ def run() -> dict:
     loop, bare = float(np.median(recorded_s)), float(np.median(plain_s))
     per_step = {name: float(np.median(values)) / steps * 1e6 for name, values in
                 (("loop_with_recording", recorded_s), ("loop_without_recording", plain_s),
-                 ("two_calls_with_recording", unlinked_s), ("plant_alone", plant_s), ("controller_alone", controller_s))}
+                 ("two_calls_with_recording", unlinked_s), ("plant_alone", plant_s),
+                 ("controller_alone", controller_s))}
     hours = float(recorded.time_h[-1])
     return {
         "steps": steps, "simulated_h": hours, "rounds": ROUNDS,

@@ -1,7 +1,8 @@
 """Identification at the plants' own size (``python -m benchmarks --only identify``): the adaptive fit
 (structure probed on the FMU, per-cell pieces refined around the products) on the paper's SISO and MIMO FMUs,
 the four-state Van de Vusse FMU and the six-state pair of Van de Vusse CSTRs in series of tests/data
-(pythonfmu), each beside the paper's separable grid (IPOPT breakpoints) on the same cells and box; time, peak memory, pieces, RMS error per equation and the products' steady-state
+(pythonfmu), each beside the paper's separable grid (IPOPT breakpoints) on the same cells and box; time, peak memory,
+pieces, RMS error per equation and the products' steady-state
 error against the margin. Each case runs ``orchestrator identify`` in its own process, so that the
 reported peak memory is the case's."""
 

@@ -8,7 +8,8 @@ Per case (SISO and MIMO, the paper's transitions, on the FMU plant), in one run:
 - ExplicitMPC (PPOPT) with a short horizon, offline time and regions, and FastMPC with that
   same horizon for a like-for-like online comparison;
 - local-piece against LTV fast MPC in closed loop (tracking cost and settling time).
-Then every peer QP solver on the same QPs (:mod:`benchmarks.bench_qp`, also ``--only qp``), every law of each case offline (into an empty cache, then loaded from it) and Table 9
+Then every peer QP solver on the same QPs (:mod:`benchmarks.bench_qp`, also ``--only qp``), every law of each case
+offline (into an empty cache, then loaded from it) and Table 9
 against the horizon N = 1..20 on each case (regions, offline time, memory, online step of
 both controllers, the crossover).
 """

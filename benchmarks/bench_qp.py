@@ -77,7 +77,8 @@ class _Daqp(_PerPiece):
 
     @staticmethod
     def prepared(qp):
-        return qp.c, np.minimum(np.concatenate([qp.x_u, qp.h_u]), BIG), np.maximum(np.concatenate([qp.x_l, qp.h_l]), -BIG)
+        return qp.c, np.minimum(np.concatenate([qp.x_u, qp.h_u]), BIG), np.maximum(np.concatenate([qp.x_l, qp.h_l]),
+                                                                                   -BIG)
 
     def setup(self, qp):
         import daqp
@@ -164,7 +165,8 @@ class _Osqp(_PerPiece):
 
     @staticmethod
     def prepared(qp):
-        return qp.c, np.maximum(np.concatenate([qp.h_l, qp.x_l]), -BIG), np.minimum(np.concatenate([qp.h_u, qp.x_u]), BIG)
+        return qp.c, np.maximum(np.concatenate([qp.h_l, qp.x_l]), -BIG), np.minimum(np.concatenate([qp.h_u, qp.x_u]),
+                                                                                    BIG)
 
     @staticmethod
     def step(solver, vectors):

@@ -37,7 +37,8 @@ def _full(problem, model, schedule, encoding: str, time_limit: float) -> dict:
     result = full.level.optimize(full.profit_cost, start=start)
     T = problem.cycle_time
     return {"encoding": encoding, "model_size": full.level.size(), "build_s": build, "solve_s": result["time"],
-            "status": result["status"], "profit": None if result["objective"] is None else float(result["objective"]) / T,
+            "status": result["status"],
+            "profit": None if result["objective"] is None else float(result["objective"]) / T,
             "bound": float(result["bound"]) / T, "gap": float(result["gap"])}
 
 
@@ -80,7 +81,8 @@ def _check_figures(scenario, model, schedule, wall: float) -> dict:
     check = schedule.solver.plant_check
     realized = realized_cycle(scenario, model, schedule)
     cycle = realized.cycles[0]
-    return {"check_s": check.check_time_s, "check_over_planning_without_it": check.check_time_s / (wall - check.check_time_s),
+    return {"check_s": check.check_time_s,
+            "check_over_planning_without_it": check.check_time_s / (wall - check.check_time_s),
             "rounds": check.rounds, "confirmed": check.confirmed,
             "unchecked": {"profit": check.planned_profit, "gap": check.planned_gap, "sequence": check.planned_sequence},
             "accepted_over_unchecked_profit": schedule.profit / check.planned_profit,
@@ -141,6 +143,7 @@ def _timed_plan(scenario, model, solve) -> dict:
 
 def _check_same_data(a, b, name: str) -> None:
     same = (a.product_names == b.product_names and a.cycle_time == b.cycle_time
-            and all(np.allclose(getattr(a, f), getattr(b, f)) for f in ("x_min", "x_max", "u_min", "u_max", "quality_margin")))
+            and all(np.allclose(getattr(a, f), getattr(b, f)) for f in ("x_min", "x_max", "u_min", "u_max",
+                                                                        "quality_margin")))
     if not same:
         raise AssertionError(f"{name}: its scheduling data differ from the MINLP's; the comparison would not be fair")

@@ -27,7 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.app.sweep import Axis, SweepSpec, fmu_blob, identified_model, case_scenario, expand, plan_task, run_case, run_sweep
+from orchestrator.app.sweep import (Axis, SweepSpec, case_scenario, expand, fmu_blob, identified_model, plan_task,
+                                    run_case, run_sweep)
 from orchestrator.config.scenario import scenario_source
 
 ROUNDS = 3

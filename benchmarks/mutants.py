@@ -41,7 +41,8 @@ MUTANTS = [
     ("solvers/pwa/model.py", "index += bisect.bisect_right(inner, value) * stride",
      "index += bisect.bisect_left(inner, value) * stride", ["test_pwa_breakpoints.py", "test_pwa_model.py"],
      "scalar location: a breakpoint in the cell below"),
-    ("solvers/pwa/model.py", 'np.searchsorted(inner, z[:, d], side="right")', 'np.searchsorted(inner, z[:, d], side="left")',
+    ("solvers/pwa/model.py", 'np.searchsorted(inner, z[:, d], side="right")',
+     'np.searchsorted(inner, z[:, d], side="left")',
      ["test_pwa_breakpoints.py", "test_pwa_model.py"], "vectorized location: a breakpoint in the cell below"),
     ("solvers/scheduling/realized.py", "theta = on_spec / economics.production_rate", "theta = on_spec",
      ["test_realized.py"], "inventory on the amount instead of the production time"),
@@ -113,7 +114,8 @@ def run(tests_dir: Path, only: str | None = None) -> dict:
         dead = bool(failed - baseline)
         killed += dead
         results.append({"module": module, "mutant": what, "tests": files, "killed": dead,
-                        "killed_by": sorted(failed - baseline)[:3], "ran": ran, "seconds": time.perf_counter() - started})
+                        "killed_by": sorted(failed - baseline)[:3], "ran": ran,
+                        "seconds": time.perf_counter() - started})
         print(f"{'killed  ' if dead else 'SURVIVED'} {module}: {what}", file=sys.stderr, flush=True)
     return {"tests": str(tests_dir), "mutants": len(chosen), "killed": killed, "score": killed / max(len(chosen), 1),
             "results": results}

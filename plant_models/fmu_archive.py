@@ -20,7 +20,8 @@ from pathlib import Path, PurePosixPath
 
 from .errors import FmuError
 
-__all__ = ["OpenedFmu", "open_fmu", "acquire_fmu", "release_fmu", "embedded_python_loaded", "check_archive", "MAX_ENTRIES",
+__all__ = ["OpenedFmu", "open_fmu", "acquire_fmu", "release_fmu", "embedded_python_loaded", "check_archive",
+           "MAX_ENTRIES",
            "MAX_EXTRACTED_BYTES", "MAX_RATIO"]
 
 #: Most entries an FMU archive may have (the paper's FMUs have 20).

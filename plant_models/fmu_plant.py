@@ -222,7 +222,8 @@ class FmuPlant:
         if x0 is not None:
             self._check_initialized(self._instance, x0)
         declared = [self._variables[n].start for n in self.spec.input_names]
-        self._u_view[:] = [float(start.get(n, 0.0 if d is None else d)) for n, d in zip(self.spec.input_names, declared)]
+        self._u_view[:] = [float(start.get(n, 0.0 if d is None else d)) for n,
+                           d in zip(self.spec.input_names, declared)]
         self.t = float(start_time)
         self._c = self._instance.c
         self._set_real = self._instance.set_real
@@ -230,7 +231,8 @@ class FmuPlant:
         self._do_step_fn = self._instance.do_step
         if kind == "me":
             self._me_x = np.zeros(len(self._opened.model_description.derivatives))
-            self._instance.fmu.getContinuousStates(self._me_x.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), self._me_x.size)
+            self._instance.fmu.getContinuousStates(self._me_x.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
+                                                   self._me_x.size)
 
     def _state_start(self, x) -> dict[str, float]:
         """Start values that put the states at `x`: each state's start parameter, or the state itself."""
@@ -276,7 +278,8 @@ class FmuPlant:
         detail = self._instance.last_message() if self._instance else ""
         label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
         function = f"fmi{self.fmi_version[0]}{what}"
-        raise PlantStepError(f"{self.path.name}: {function} returned {label} at t = {self.t:g}: {detail or 'no message'}")
+        raise PlantStepError(f"{self.path.name}: {function} returned {label} at t = {self.t:g}: "
+                             f"{detail or 'no message'}")
 
     def _write(self, vr: ctypes.Array, buf: ctypes.Array, names, values) -> None:
         n = len(buf)

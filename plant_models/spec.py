@@ -262,7 +262,8 @@ def _parse(root: SpecTable, path: Path) -> PlantSpec:
     state_names = [s.name for s in states]
     for i, d in enumerate(disturbances):
         if d.state not in state_names:
-            raise SpecError(f"{path}: disturbances[{i}].state: '{d.state}' is not a state (states: {', '.join(state_names)})")
+            raise SpecError(f"{path}: disturbances[{i}].state: '{d.state}' is not a state (states: "
+                            f"{', '.join(state_names)})")
     products = tuple(_product(t, states, inputs) for t in root.tables("products"))
     _check_unique(path, [p.name for p in products], what="product")
     return PlantSpec(

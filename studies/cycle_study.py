@@ -66,12 +66,14 @@ def free_cycle_study(out: Path, planned: dict, quick: bool) -> dict:
     with plant_check(scenario, model) as check:
         free_plan = pipeline.plan(check=check)
     rows, numbers = [], {"curve": curve}
-    for label, plan, case in (("paper's fixed 10 h", fixed_plan, "mimo_paper"), ("free optimum", free_plan, FREE_SCENARIO)):
+    for label, plan, case in (("paper's fixed 10 h", fixed_plan, "mimo_paper"),
+                              ("free optimum", free_plan, FREE_SCENARIO)):
         realized = realized_cycle(Pipeline(case, model=model).scenario, model, plan)
         cycle = realized.cycles[0]
         rows.append(row(f"MIMO, {label}: cycle time (h), sequence", None,
                         f"{plan.cycle_time:.3g}, {'-'.join(plan.sequence)}",
-                        f"{len(plan.solver.dinkelbach)} Dinkelbach iteration(s)" if plan.solver.dinkelbach else "fixed"))
+                        f"{len(plan.solver.dinkelbach)} Dinkelbach iteration(s)" if plan.solver.dinkelbach
+                        else "fixed"))
         rows.append(row(f"MIMO, {label}: profit planned / realized on the FMU ($/h)", None,
                         f"{plan.profit:.2f} / {cycle.profit:.2f}",
                         f"realized {(cycle.profit - plan.profit) / abs(plan.profit):+.2%}; least delivered on spec "

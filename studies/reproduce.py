@@ -38,7 +38,8 @@ PAPER_TABLE3 = {"sequence": "D-E-A-B-C", "cycle_time": 116.52, "transition_total
 PAPER_TABLE6 = {"sequence": "C-A-B", "cycle_time": 10.0, "transition_total": 0.32, "production_total": 9.68,
                 "revenue": 29211.73, "raw material": 12222.46, "utility": 829.03, "inventory": 3513.85,
                 "profit": 12646.39, "gap": 0.0, "time_s": 14.1}
-PAPER_TABLE3_MINLP = {"sequence": "D-E-C-A-B", "cycle_time": 116.02, "transition_total": 60.54, "production_total": 55.46,
+PAPER_TABLE3_MINLP = {"sequence": "D-E-C-A-B", "cycle_time": 116.02, "transition_total": 60.54,
+                      "production_total": 55.46,
                       "revenue": 4458.95, "raw material": 993.12, "profit": 3465.83, "gap": 0.0116, "time_s": 785.72}
 PAPER_TABLE1 = {10: (0.016, 0.016), 100: (0.036, 1.922), 200: (0.047, 14.266)}
 
@@ -84,7 +85,8 @@ def locate_study(points_per_axis: int, n_points: int = 100000, n_enumerated: int
     """Table 1: locating points in a 3-D grid by binary search against testing every cell."""
     rng = np.random.default_rng(seed)
     bounds = np.array([[0.0, 1.0]] * 3)
-    breakpoints = tuple(np.sort(np.concatenate([[0.0, 1.0], rng.uniform(0.0, 1.0, points_per_axis - 2)])) for _ in range(3))
+    breakpoints = tuple(np.sort(np.concatenate([[0.0, 1.0],
+                                                rng.uniform(0.0, 1.0, points_per_axis - 2)])) for _ in range(3))
     model = PWAModel(bounds=bounds, partitioned=(0, 1, 2), breakpoints=breakpoints,
                      coefficients=np.zeros(((points_per_axis - 1) ** 3, 1, 4)))
     points = rng.random((n_points, 3)) * 0.999999
@@ -121,10 +123,13 @@ def table1(quick: bool) -> dict:
 def _schedule_rows(schedule, paper: dict, realized: dict | None = None) -> list[dict]:
     """The schedule against the paper's table; with `realized` (one cycle on the FMU), what the plant made of it."""
     econ = schedule.economics
-    rows = [row("sequence", paper.get("sequence"), "-".join(schedule.sequence), "cyclic: rotations are the same schedule"),
+    rows = [row("sequence", paper.get("sequence"), "-".join(schedule.sequence),
+                "cyclic: rotations are the same schedule"),
             row("cycle time (h)", paper.get("cycle_time"), schedule.cycle_time),
-            row("total transition time (h)", paper.get("transition_total"), sum(s.transition_time for s in schedule.slots)),
-            row("total production time (h)", paper.get("production_total"), sum(s.production_time for s in schedule.slots)),
+            row("total transition time (h)", paper.get("transition_total"),
+                sum(s.transition_time for s in schedule.slots)),
+            row("total production time (h)", paper.get("production_total"),
+                sum(s.production_time for s in schedule.slots)),
             row("revenue ($/h)", paper.get("revenue"), econ.revenue, "economics: docs/scheduling.md")]
     for label, value in econ.costs.items():
         rows.append(row(f"{label} ($/h)", paper.get(label), value))
@@ -168,7 +173,8 @@ def _realized_rows(schedule, realized: Realized, label: str) -> list[dict]:
     worst = min(cycle.products.items(), key=lambda item: item[1].delivered)
     rows += [row(f"{label}: profit planned / realized on the FMU ($/h)", None,
                   f"{schedule.profit:.2f} / {cycle.profit:.2f}",
-                  f"one cycle, no disturbance, fast MPC; realized {(cycle.profit - schedule.profit) / abs(schedule.profit):+.2%}"),
+                  f"one cycle, no disturbance, fast MPC; realized "
+                  f"{(cycle.profit - schedule.profit) / abs(schedule.profit):+.2%}"),
              row(f"{label}: least-delivered product on spec (share of demand)", None, worst[1].delivered,
                   f"{worst[0]}; off spec in all: {sum(p.off_spec for p in cycle.products.values()):.4g}")]
     return rows
@@ -220,7 +226,8 @@ def schedules(original: bool = True) -> dict:
         with plant_check(scenario, model) as check:
             schedule = pipeline.plan(check=check)
         realized = realized_cycle(scenario, model, schedule)
-        section = {"title": title, "rows": _schedule_rows(schedule, paper, realized) + _realized_rows(schedule, realized, "MILP"),
+        section = {"title": title,
+                   "rows": _schedule_rows(schedule, paper, realized) + _realized_rows(schedule, realized, "MILP"),
                    "figures": [], "numbers": {"milp": schedule.to_dict(), "milp_realized": realized.to_dict()}}
         if original:
             minlp = plan_cycle_original(scenario, model)
@@ -254,14 +261,16 @@ def runs(out: Path, planned: dict) -> dict:
         hours = 6.0 if name.startswith("siso") else 2.0
         plot_run(result, scenario.plant, out / figure, title, hours)
         figures.append(figure)
-        outcome = ("rescheduled: " + ", ".join("-".join(r["sequence"]) for r in result.reschedules)) if result.reschedules else "absorbed"
+        outcome = ("rescheduled: " + ", ".join("-".join(r["sequence"]) for r in result.reschedules)
+                   if result.reschedules else "absorbed")
         numbers[name] = {"reschedules": result.reschedules, "max_deviation": result.max_deviation,
                          "realized": result.realized.to_dict()}
         cycle = result.realized.cycles[0]
         note = (f"largest deviation {result.max_deviation:.3g}; realized profit {cycle.profit:.2f} $/h "
                 f"(plan {nominal.profit:.2f}), least delivered on spec {result.realized.worst_delivery:.2%}")
         rows.append(row(title, paper_outcome or None, outcome, note))
-    return {"title": "Figs. 10-12: the two loops on the FMU (and the MIMO cycle)", "rows": rows, "figures": figures, "numbers": numbers}
+    return {"title": "Figs. 10-12: the two loops on the FMU (and the MIMO cycle)", "rows": rows, "figures": figures,
+            "numbers": numbers}
 
 
 # ---------------------------------------------------------------------- Table 9, Figs. 8-9 and 14-15
@@ -305,7 +314,8 @@ def table9(out: Path) -> dict:
                       "parameter (one law per piece); numba point location"),
                  row(f"{label} explicit MPC, whole transition (s, median)", paper.get("mp_transition_s"),
                       explicit["transition"]["median_us"] * 1e-6, f"{explicit['transition']['settle_steps']} steps"),
-                 row(f"{label} explicit MPC regions per law (max)", paper.get("regions_3_to_1"), max(explicit["regions"]),
+                 row(f"{label} explicit MPC regions per law (max)", paper.get("regions_3_to_1"),
+                     max(explicit["regions"]),
                       f"{explicit['laws']} laws (one per piece, every reference), {explicit['offline_time_s']:.2g} s "
                       "offline (PPOPT; cached); paper: 38 regions for 3 -> 1 with a fixed target")]
     return {"title": "Table 9: fast against explicit MPC, and the transition profiles (Figs. 8-9, 14-15)",

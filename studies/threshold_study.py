@@ -73,7 +73,8 @@ def threshold_study(out: Path, quick: bool, workers: int = 2) -> dict:
                    f"{'rescheduling helps' if o['rescheduling_helps'] else 'MPC alone is better'}")
               for o in outcomes]
     table.append(row("suggested threshold (mol/L)", 0.08, suggested if suggested is not None else "none",
-                      "smallest magnitude where rescheduling helps (demand first, then profit) in at least half of the cases"))
+                      "smallest magnitude where rescheduling helps (demand first, then profit) in at least half of "
+                      "the cases"))
     return {"title": "Threshold study (SISO)", "rows": table, "figures": [],
             "numbers": {"cases": outcomes, "share": share, "sweep": str(folder)}}
 

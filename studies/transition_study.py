@@ -22,7 +22,8 @@ from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings, StepQP
 from orchestrator.pipeline.identification import default_cache_dir
 from orchestrator.pipeline import Pipeline
 
-__all__ = ["PAPER_TABLE9", "TRANSITIONS", "TransitionRun", "closed_loop_transition", "compare_controllers", "discrete_setup"]
+__all__ = ["PAPER_TABLE9", "TRANSITIONS", "TransitionRun", "closed_loop_transition", "compare_controllers",
+           "discrete_setup"]
 
 #: The paper's transition figures: SISO 2 -> 5 and 5 -> 4 (Figs. 8-9), MIMO 3 -> 1 and 1 -> 2 (Figs. 14-15).
 TRANSITIONS = {"siso_paper": [("B", "E"), ("E", "D")], "mimo_paper": [("C", "A"), ("A", "B")]}
@@ -181,7 +182,8 @@ def compare_controllers(name: str, *, steps: int = STEPS) -> tuple[dict, dict]:
     numbers : dict
         Median and 99th-percentile us per step and per transition for FastMPC (N = 20, the
         compiled step on DAQP) with the QP solver's own time, the same controller stepped from
-        Python (backend ``"piqp"``, with its moves checked equal to 1e-6 of the input range), the naive baselines (a fresh ``qpsolvers.solve_qp`` per step on
+        Python (backend ``"piqp"``, with its moves checked equal to 1e-6 of the input range), the naive baselines (a
+        fresh ``qpsolvers.solve_qp`` per step on
         prebuilt matrices, and with the QP also built), LTV FastMPC, ExplicitMPC (N = 4, with
         its offline time and region counts) and FastMPC with that same horizon.
     runs : dict
@@ -192,7 +194,8 @@ def compare_controllers(name: str, *, steps: int = STEPS) -> tuple[dict, dict]:
     pairs = [(spec.product(a), spec.product(b)) for a, b in TRANSITIONS[name]]
     fast_runs = [closed_loop_transition(scenario, _prepared(discrete, bounds, MPCSettings(horizon=20)), a, b,
                                         steps=steps, naive=True) for a, b in pairs]
-    python_runs = [closed_loop_transition(scenario, _prepared(discrete, bounds, MPCSettings(horizon=20, backend="piqp")),
+    python_runs = [closed_loop_transition(scenario,
+                                          _prepared(discrete, bounds, MPCSettings(horizon=20, backend="piqp")),
                                           a, b, steps=steps) for a, b in pairs]
     ltv_runs = [closed_loop_transition(scenario, FastMPC(discrete, *bounds, MPCSettings(horizon=20, mode="ltv")),
                                        a, b, steps=steps) for a, b in pairs]

@@ -96,7 +96,8 @@ def test_track_records_a_readable_run(tmp_path):
 @pytest.mark.parametrize("extra, message", [
     ('\n[[campaign]]\nproduct = "Z"\nhours = 1.0\n', "campaign[3].product: 'Z' is not a product"),
     (PULSE.format(time=1.0, size=0.1).replace("d_C_R", "d_X"), "disturbances[0].input: 'd_X' is not an input"),
-    (PULSE.format(time=1.0, size=0.1) + 'kind = "ramp"\n', "disturbances[0].kind: expected 'pulse', 'step' or 'random'"),
+    (PULSE.format(time=1.0, size=0.1) + 'kind = "ramp"\n',
+     "disturbances[0].kind: expected 'pulse', 'step' or 'random'"),
     ('\n[[disturbances]]\nparameter = "k"\ntime = 1.0\nsize = 0.1\nkind = "pulse"\n',
      "disturbances[0].kind: a parameter changes in steps only: kind = 'step', got 'pulse'"),
     (PULSE.format(time=1.0, size=0.1) + 'parameter = "k"\n', "disturbances[0]: give input or parameter, not both"),
@@ -152,7 +153,8 @@ def test_a_product_made_twice_is_reported_per_slot_and_held_in_its_margin_band(t
     (tmp_path / "twice.toml").write_text(text + campaign)
     scenario = load_scenario(tmp_path / "twice.toml")
     result = _track(scenario, tmp_path)
-    assert [(s.product, s.start_h, s.end_h) for s in result.slots] == [("D", 0.0, 0.5), ("E", 0.5, 2.5), ("D", 2.5, 4.5)]
+    assert [(s.product, s.start_h, s.end_h) for s in result.slots] == [("D", 0.0, 0.5), ("E", 0.5, 2.5),
+                                                                       ("D", 2.5, 4.5)]
     assert all(s.band == [0.01] for s in result.slots)
     for slot in result.slots:
         inside = (result.time_h > slot.start_h + 1e-9) & (result.time_h <= slot.end_h + 1e-9)
@@ -160,7 +162,8 @@ def test_a_product_made_twice_is_reported_per_slot_and_held_in_its_margin_band(t
         assert slot.in_band_h == pytest.approx(0.02 * good.sum())
         assert slot.reached == bool(good[-1])
         if slot.reached:
-            entered = result.time_h[inside][np.flatnonzero(~good)[-1] + 1] if not good.all() else result.time_h[inside][0]
+            times = result.time_h[inside]
+            entered = times[np.flatnonzero(~good)[-1] + 1] if not good.all() else times[0]
             assert slot.reached_h == pytest.approx(entered)
     assert result.slots[2].reached and result.slots[2].reached_h > 2.5 + 0.02  # the way back took time
 

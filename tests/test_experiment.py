@@ -1,4 +1,5 @@
-"""Step tests on the FMU and identification from trajectory data (orchestrator.pipeline.experiment, identify --from-data):
+"""Step tests on the FMU and identification from trajectory data (orchestrator.pipeline.experiment, identify
+--from-data):
 the SISO plant's runs recorded on its FMU, a model fitted from them alone, a full cycle run on it."""
 
 import subprocess
@@ -22,7 +23,8 @@ def _scenario(folder, identification: str):
 
     text = re.sub(r"\n\[identification\]\n(?:(?!\[).*\n)*", "\n", (ROOT / "scenarios" / "siso_paper.toml").read_text())
     path = folder / "siso_data.toml"
-    path.write_text(text.replace('name = "siso_paper"', 'name = "siso_data"') + f"\n[identification]\n{identification}\n")
+    path.write_text(text.replace('name = "siso_paper"',
+                                 'name = "siso_data"') + f"\n[identification]\n{identification}\n")
     return path
 
 
@@ -51,7 +53,8 @@ def test_from_step_tests_to_a_delivered_cycle(tmp_path):
     ("", "empty"),
     ("run,time_h,C_R\n1,0,0.5\n", "column 'Q' missing"),
     ("run,time_h,C_R,Q\n1,0,0.5,x\n", "row 2: expected numbers"),
-    ("run,time_h,C_R,Q\n1,0,0.5,1\n1,0,0.5,1\n1,1,0.5,1\n", "run '1': expected at least 3 rows with strictly increasing"),
+    ("run,time_h,C_R,Q\n1,0,0.5,1\n1,0,0.5,1\n1,1,0.5,1\n",
+     "run '1': expected at least 3 rows with strictly increasing"),
     ("run,time_h,C_R,Q\n1,0,0.5\n", "row 2: 3 fields, the header has 4"),
     ("run,time_h,C_R,Q\n1,0,nan,1\n", "row 2: a value is not finite"),
 ])

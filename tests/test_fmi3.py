@@ -62,7 +62,8 @@ def test_non_finite_states_with_an_ok_status_stop_the_plant(tmp_path):
 
     # its own class and module names: pythonfmu3 FMUs import their module by name, once per process
     source = (DATA / "siso_cstr_fmi3.py").read_text().replace("SisoCstr3", "HostileCstr3").replace(
-        "        return True", "        if self.d_C_R != 0.0:\n            self.C_R = float('nan')\n        return True")
+        "        return True",
+        "        if self.d_C_R != 0.0:\n            self.C_R = float('nan')\n        return True")
     (tmp_path / "hostile_cstr_fmi3.py").write_text(source)
     subprocess.run([sys.executable, "-m", "pythonfmu3", "build", "-f", str(tmp_path / "hostile_cstr_fmi3.py"), "-d",
                     str(tmp_path)], check=True, capture_output=True, timeout=300)

@@ -136,7 +136,8 @@ def _mutate_archive(source: Path, target: Path, edits) -> None:
         if kind in ("attribute", "drop_element"):
             at = next((j for j, (name, _) in enumerate(entries) if name == "modelDescription.xml"), None)
             if at is not None:
-                entries[at] = (entries[at][0], _mutate_description(entries[at][1].decode(), kind, where, value).encode())
+                entries[at] = (entries[at][0],
+                               _mutate_description(entries[at][1].decode(), kind, where, value).encode())
         elif kind == "drop_entry":
             del entries[i]
         elif kind == "rename_entry":

@@ -75,7 +75,8 @@ def _scenario_with(tmp_path, scenario_edit=None, spec_edit=None):
 
 
 @pytest.mark.parametrize("scenario_edit, spec_edit, message", [
-    (lambda s: s.replace("cells = { C_R = 40 }", "cells = { C_X = 10 }"), None, "identification.cells.C_X: not a state or input"),
+    (lambda s: s.replace("cells = { C_R = 40 }", "cells = { C_X = 10 }"), None,
+     "identification.cells.C_X: not a state or input"),
     (lambda s: s.replace("C_R = 40", "C_R = 0"), None, "identification.cells.C_R: expected an integer >= 1"),
     (lambda s: s.replace('continuity = "reference"', 'continuity = "some"'), None, "identification.continuity"),
     (lambda s: s.replace("reference = { Q = 0.0 }", "reference = { Z = 0.0 }"), None, "identification.reference.Z"),
@@ -119,7 +120,8 @@ def test_fit_report_flags_unstable_pieces():
     lambda text: text.replace('"input_names": ["C_b", "T_l", "F_l", "F_c"]', '"input_names": ["a", "b", "c", "d"]'),
     lambda text: "[1, 2, 3]",                                               # JSON of another shape
     lambda text: json.dumps({**json.loads(text), "breakpoints": [b[::-1] for b in json.loads(text)["breakpoints"]]}),
-    lambda text: json.dumps({**json.loads(text), "coefficients": json.loads(text)["coefficients"][:-1]}),  # a piece short
+    # a piece short
+    lambda text: json.dumps({**json.loads(text), "coefficients": json.loads(text)["coefficients"][:-1]}),
     lambda text: json.dumps({**json.loads(text), "partitioned": [7]}),      # a dimension the plant lacks
 ], ids=["cut", "format", "names", "shape", "reversed", "pieces", "dimension"])
 @pytest.mark.hostile
@@ -174,10 +176,12 @@ def test_the_default_is_adaptive_and_the_piece_limit_is_a_setting(tmp_path):
     (tmp_path / "both.toml").write_text(base.replace("cells = { F_l = 8 }", 'cells = { F_l = 8 }\nmethod = "adaptive"'))
     with pytest.raises(SpecError, match=r"identification.cells: method 'adaptive' chooses its own cells"):
         load_scenario(tmp_path / "both.toml")
-    (tmp_path / "typo.toml").write_text(base.replace("cells = { F_l = 8 }", "[identification.adaptive]\npiece_budgett = 9"))
+    (tmp_path / "typo.toml").write_text(base.replace("cells = { F_l = 8 }",
+                                                     "[identification.adaptive]\npiece_budgett = 9"))
     with pytest.raises(SpecError, match=r"piece_budgett: unknown field \(did you mean 'piece_budget'\?\)"):
         load_scenario(tmp_path / "typo.toml")
-    (tmp_path / "budget.toml").write_text(base.replace("cells = { F_l = 8 }", "[identification.adaptive]\npiece_budget = 1"))
+    (tmp_path / "budget.toml").write_text(base.replace("cells = { F_l = 8 }",
+                                                       "[identification.adaptive]\npiece_budget = 1"))
     with pytest.raises(SpecError, match=r"piece_budget: expected an integer >= 2"):
         load_scenario(tmp_path / "budget.toml")
     (tmp_path / "fine.toml").write_text(base.replace("cells = { F_l = 8 }", "cells = { C_b = 40, T_l = 40 }"))

@@ -81,7 +81,8 @@ def test_a_live_run_serves_late_viewers_the_whole_run_and_ctrl_c_keeps_the_recor
     port = _free_port_pair()
     save = tmp_path / "run.rrd"
     run = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", "mimo_paper", "--live", f"127.0.0.1:{port}",
-                            "--speed", "2", "--linger", "60", "--save", str(save)], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            "--speed", "2", "--linger", "60", "--save", str(save)], stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True, cwd=tmp_path)
     first = run.stdout.readline()
     url = f"rerun+http://127.0.0.1:{port + 1}/proxy"
@@ -157,7 +158,8 @@ def test_a_command_typed_mid_run_is_the_event_a_scenario_would_hold_and_replays_
     port = _free_port_pair()
     run = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", "mimo_paper", "--live", f"127.0.0.1:{port}",
                             "--speed", "2", "--linger", "0", "--save", "live.rrd", "--json", "live.json"],
-                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           cwd=tmp_path)
     while not (line := run.stdout.readline()).startswith("steering: type commands"):
         assert line, run.stderr.read()
     time.sleep(1.5)  # about 3 h into the 10 h cycle
@@ -196,7 +198,8 @@ def test_a_command_typed_mid_run_is_the_event_a_scenario_would_hold_and_replays_
 @pytest.mark.hostile
 @pytest.mark.parametrize("line, message", [
     ("", "empty command; type help"),
-    ("pulse d_X 0.1", "pulse: 'd_X' is not a disturbance or feed input of plant mimo_cstr (d_C_b, d_T_l, C_a0, T_l0, T_c0)"),
+    ("pulse d_X 0.1",
+     "pulse: 'd_X' is not a disturbance or feed input of plant mimo_cstr (d_C_b, d_T_l, C_a0, T_l0, T_c0)"),
     ("pulse F 0.1", "pulse: 'F' is not a disturbance or feed input"),
     ("pulse d_C_b 0", "pulse: expected a number other than 0, got '0'"),
     ("step T_l0 nan", "step: expected a number other than 0, got 'nan'"),
@@ -215,7 +218,8 @@ def test_bad_commands_are_one_line(mimo_spec, line, message):
 def test_commands_are_the_scenario_events_and_pace_commands_act_at_once(mimo_spec):
     pacer = Pacer(speed=2.0, sample_time=0.02)
     out, err = io.StringIO(), io.StringIO()
-    lines = ["pulse d_C_b 0.05\n", "speed 4\n", "bad\n", "demand B 130\n", "price A 7.5\n", "step T_l0 -2\n", "replan\n",
+    lines = ["pulse d_C_b 0.05\n", "speed 4\n", "bad\n", "demand B 130\n", "price A 7.5\n", "step T_l0 -2\n",
+             "replan\n",
              "pause\n", "help\n", "resume\n"]
     steering = Steering(mimo_spec, pacer, stream=lines, out=out, err=err).start()
     steering.join(timeout=10)
@@ -226,7 +230,8 @@ def test_commands_are_the_scenario_events_and_pace_commands_act_at_once(mimo_spe
     assert err.getvalue().count("\n") == 1 and "command 'bad': unknown" in err.getvalue()
     assert "pulse INPUT SIZE" in out.getvalue()
     events = sum((c.events(1.5) for c in taken), RunEvents())
-    assert events.disturbances == (Disturbance("d_C_b", 1.5, 0.05, kind="pulse"), Disturbance("T_l0", 1.5, -2.0, kind="step"))
+    assert events.disturbances == (Disturbance("d_C_b", 1.5, 0.05, kind="pulse"),
+                                   Disturbance("T_l0", 1.5, -2.0, kind="step"))
     assert events.market_events == (MarketEvent(1.5, "B", demand_rate=130.0), MarketEvent(1.5, "A", price=7.5))
     assert events.replans == (1.5,)
     unpaced = io.StringIO()

@@ -112,7 +112,8 @@ def test_bad_inputs_name_the_field(mimo):
 
 def test_cli_schedule_original_writes_json(tmp_path):
     out = tmp_path / "original.json"
-    result = subprocess.run([sys.executable, "-m", "orchestrator", "schedule", "mimo_paper", "--original", "--json", str(out)],
+    result = subprocess.run([sys.executable, "-m", "orchestrator", "schedule", "mimo_paper", "--original", "--json",
+                             str(out)],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert "original MINLP" in result.stdout and "plan replayed open loop" in result.stdout

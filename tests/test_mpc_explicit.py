@@ -230,7 +230,8 @@ def test_a_law_ppopt_left_incomplete_is_completed_from_sampled_active_sets(monke
     assert rebuilt.laws[3].coverage >= 0.99 and complete.laws[3].coverage >= 0.99
     rng = np.random.default_rng(5)
     for _ in range(200):  # the same moves wherever both laws hold the point
-        theta = complete.laws[3].box[:, 0] + rng.random(len(complete.laws[3].box)) * np.ptp(complete.laws[3].box, axis=1)
+        theta = complete.laws[3].box[:, 0] + rng.random(len(complete.laws[3].box)) * np.ptp(complete.laws[3].box,
+                                                                                            axis=1)
         (r1, v1), (r2, v2) = complete.laws[3].locate(theta), rebuilt.laws[3].locate(theta)
         if max(v1, v2) <= 1e-7:
             np.testing.assert_allclose(complete.laws[3].gains[r1] @ theta + complete.laws[3].offsets[r1],

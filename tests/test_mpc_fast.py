@@ -90,7 +90,8 @@ def test_moves_equal_an_independent_qp_solver(case):
     c, h_l, h_u = (v.copy() for v in mpc.qp_vectors(data, start.x, start.u, target.x, [info.piece] * mpc.N))
     x_l, x_u = (v.copy() for v in mpc.variable_bounds(start.u))
     big = 1e20
-    solver = ca.conic("check", "qpoases", {"h": ca.Sparsity.dense(*data.P.shape), "a": ca.Sparsity.dense(*data.G.shape)},
+    solver = ca.conic("check", "qpoases",
+                      {"h": ca.Sparsity.dense(*data.P.shape), "a": ca.Sparsity.dense(*data.G.shape)},
                       {"printLevel": "none"})
     solution = solver(h=data.P, g=c, a=data.G, lba=np.maximum(h_l, -big), uba=np.minimum(h_u, big),
                       lbx=x_l, ubx=np.minimum(x_u, big))
@@ -235,7 +236,8 @@ def test_the_prediction_is_the_qp_solution_rolled_out_on_the_piece(case):
     scenario, discrete = case
     spec, h = scenario.plant, scenario.control.sample_time
     start, target = (spec.product(p) for p in TRANSITIONS[scenario.name][0])
-    native, python = _controller(case, tolerance=3e-11, max_iter=500), _controller(case, backend="piqp", tolerance=3e-11,
+    native, python = _controller(case, tolerance=3e-11, max_iter=500), _controller(case, backend="piqp",
+                                                                                   tolerance=3e-11,
                                                                                     max_iter=500)
     assert native.prediction() is None
     with open_plant(spec) as plant:
@@ -261,7 +263,8 @@ def test_the_prediction_is_the_qp_solution_rolled_out_on_the_piece(case):
     c, h_l, h_u = (v.copy() for v in native.qp_vectors(data, x_now, u_before, target.x, [i] * native.N))
     x_l, x_u = (v.copy() for v in native.variable_bounds(u_before))
     big = 1e20
-    solver = ca.conic("check", "qpoases", {"h": ca.Sparsity.dense(*data.P.shape), "a": ca.Sparsity.dense(*data.G.shape)},
+    solver = ca.conic("check", "qpoases",
+                      {"h": ca.Sparsity.dense(*data.P.shape), "a": ca.Sparsity.dense(*data.G.shape)},
                       {"printLevel": "none"})
     z = np.asarray(solver(h=data.P, g=c, a=data.G, lba=np.maximum(h_l, -big), uba=np.minimum(h_u, big), lbx=x_l,
                           ubx=np.minimum(x_u, big))["x"]).ravel()

@@ -86,7 +86,8 @@ def test_inputs_are_converted_or_named(setup):
     compiled, python = _pair(discrete, bounds, bias_gain=0.0)
     as_lists = compiled.control(list(start.x), list(start.u), list(target.x))
     _same(as_lists, python.control(start.x, start.u, target.x), compiled.u_scale)
-    for arguments, name in (((start.x[:-1], start.u, target.x), "x"), ((start.x, np.append(start.u, 1.0), target.x), "u_prev"),
+    for arguments, name in (((start.x[:-1], start.u, target.x), "x"),
+                            ((start.x, np.append(start.u, 1.0), target.x), "u_prev"),
                             ((start.x, start.u, np.ones((2, compiled.nx + 1))), "x_ref")):
         with pytest.raises(SolverInputError, match=f"^{name}: expected"):
             compiled.control(*arguments)

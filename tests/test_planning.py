@@ -64,7 +64,8 @@ def test_schedule_siso_paper_meets_the_demands(tmp_path):
 @pytest.mark.parametrize("edit, message", [
     (lambda s: s.replace("cycle_time = 10.0", "cycle_tme = 10.0"), "did you mean 'cycle_time'"),
     (lambda s: s.replace("slots = 3", "slots = 2"), "scheduling.slots: 2 slots cannot hold the 3 products"),
-    (lambda s: s.replace("demand_rate = 110.0", "demand_rate = -110.0"), "products.A.demand_rate: expected a number >= 0"),
+    (lambda s: s.replace("demand_rate = 110.0", "demand_rate = -110.0"),
+     "products.A.demand_rate: expected a number >= 0"),
     (lambda s: s.replace("price = 17.0", "price = -17.0"), "products.A.price: expected a number >= 0"),
     (lambda s: s.replace("[economics.products.C]", "[economics.products.Z]"), "economics.products.Z: unknown product"),
     (lambda s: s.replace("quality_margin = { C_b = 0.05, T_l = 2.0 }", "quality_margin = { C_b = 0.05 }"),

@@ -61,8 +61,10 @@ def test_the_paper_models_on_every_breakpoint(name):
         model = identify_plant(scenario, plant).model
     discrete = model.discretize(scenario.control.sample_time)
     nx = len(spec.state_names)
-    x_bounds = np.column_stack([np.maximum(spec.x_min, model.bounds[:nx, 0]), np.minimum(spec.x_max, model.bounds[:nx, 1])])
-    u_bounds = np.column_stack([np.maximum(spec.u_min, model.bounds[nx:, 0]), np.minimum(spec.u_max, model.bounds[nx:, 1])])
+    x_bounds = np.column_stack([np.maximum(spec.x_min, model.bounds[:nx, 0]),
+                                np.minimum(spec.x_max, model.bounds[:nx, 1])])
+    u_bounds = np.column_stack([np.maximum(spec.u_min, model.bounds[nx:, 0]),
+                                np.minimum(spec.u_max, model.bounds[nx:, 1])])
     native = FastMPC(discrete, x_bounds, u_bounds, spec.du_max, MPCSettings(backend="native"))
     rng = np.random.default_rng(1)
     points = np.array(list(_edge_points(model, rng)))

@@ -101,7 +101,8 @@ def test_evaluate_is_the_located_affine_piece(fitted):
     _, f, model = fitted
     points = _random_points(model, 200, 2)
     pieces = model.locate(points)
-    expected = np.array([model.coefficients[i, 0, :-1] @ z + model.coefficients[i, 0, -1] for z, i in zip(points, pieces)])
+    expected = np.array([model.coefficients[i, 0, :-1] @ z + model.coefficients[i, 0, -1] for z,
+                         i in zip(points, pieces)])
     np.testing.assert_allclose(model.evaluate(points)[:, 0], expected, rtol=1e-12)
     assert np.sqrt(np.mean((model.evaluate(points)[:, 0] - f(points)) ** 2)) < 0.2
 

@@ -104,7 +104,8 @@ def test_a_model_file_is_checked_against_its_schema(edit, field):
     from solvers.errors import SolverInputError
     from solvers.pwa import PWAModel
 
-    model = PWAModel(bounds=np.array([[0.0, 1.0], [0.0, 2.0]]), partitioned=(0,), breakpoints=(np.array([0.0, 0.5, 1.0]),),
+    model = PWAModel(bounds=np.array([[0.0, 1.0], [0.0, 2.0]]), partitioned=(0,),
+                     breakpoints=(np.array([0.0, 0.5, 1.0]),),
                      coefficients=np.zeros((2, 1, 3)), n_states=1, input_names=("x", "u"), output_names=("der(x)",))
     data = model.to_dict()
     assert PWAModel.from_dict(data).n_pieces == 2

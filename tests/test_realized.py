@@ -122,7 +122,8 @@ def test_undelivered_demand_costs_its_shortfall_price_and_older_recordings_read_
     product = np.r_[np.zeros(60, int), np.ones(40, int)]
     realized = realized_accounting(economics, 0.01, x, np.zeros((100, 1)), product, np.ones(100, bool))
     cycle = realized.cycles[0]
-    assert cycle.products["A"].undelivered == pytest.approx(4.0) and cycle.products["A"].shortfall_cost == pytest.approx(28.0)
+    assert cycle.products["A"].undelivered == pytest.approx(4.0)
+    assert cycle.products["A"].shortfall_cost == pytest.approx(28.0)
     assert cycle.shortfall == pytest.approx(28.0)
     assert cycle.profit == pytest.approx(cycle.revenue - 28.0)
     document = economics.to_dict()

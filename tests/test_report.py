@@ -24,7 +24,8 @@ def _table(problem, theta=1.0, bound=0.5):
 def test_cycle_economics_per_cycle_and_without_a_product():
     economics = CycleEconomics(revenue=120.0, costs={"raw material": 20.0}, inventory=5.0, profit=95.0,
                                amounts={"P": 10.0, "start": 0.0}, demands={"P": 10.0, "start": 0.0}, cycle_time=4.0)
-    assert economics.per_cycle == {"revenue": 480.0, "costs": {"raw material": 80.0}, "inventory": 20.0, "shortfall": 0.0,
+    assert economics.per_cycle == {"revenue": 480.0, "costs": {"raw material": 80.0}, "inventory": 20.0,
+                                   "shortfall": 0.0,
                                    "profit": 380.0}
     trimmed = economics.without("start")
     assert trimmed.amounts == {"P": 10.0} and trimmed.demands == {"P": 10.0} and economics.amounts["start"] == 0.0

@@ -22,7 +22,8 @@ def test_reproduce_quick_writes_the_report(tmp_path):
     data = json.loads((out / "report.json").read_text())
     sections = {s["title"]: s for s in data["sections"]}
     fig2 = {r["quantity"]: r["project"] for r in sections["Fig. 2 / formula 2"]["rows"]}
-    assert fig2["outer slope"] == pytest.approx(7.431, abs=2e-3) and fig2["middle slope"] == pytest.approx(0.757, abs=2e-3)
+    assert fig2["outer slope"] == pytest.approx(7.431, abs=2e-3) and fig2["middle slope"] == pytest.approx(0.757,
+                                                                                                           abs=2e-3)
     runs = sections["Figs. 10-12: the two loops on the FMU (and the MIMO cycle)"]["numbers"]
     assert not runs["siso_fig10"]["reschedules"] and runs["siso_fig11"]["reschedules"]
     table6 = sections["Table 6: MIMO integrated problem"]

@@ -77,7 +77,8 @@ def test_the_papers_trigger_alone_leaves_fig12_short_and_prices_it(tmp_path):
     price (no shortfall_price set) in the realized profit, and the run names the product, the amount and the
     hours lost in one line."""
     scenario = tmp_path / "fig12_threshold.toml"
-    scenario.write_text('[scenario]\nname = "fig12_threshold"\nbase = "siso_fig12"\n\n[scheduling]\nreplan = "threshold"\n')
+    scenario.write_text('[scenario]\nname = "fig12_threshold"\nbase = "siso_fig12"\n\n[scheduling]\nreplan = '
+                        '"threshold"\n')
     save, summary = tmp_path / "run.rrd", tmp_path / "run.json"
     result = _cli("run", scenario, "--save", save, "--json", summary)
     assert result.returncode == 0, result.stderr
@@ -116,13 +117,14 @@ def _independent_books(recording, scenario) -> dict:
     inside = np.ones(len(product), dtype=bool)
     for j, name in enumerate(spec.state_names):
         target = np.array([p.x[j] for p in spec.products])[product]
-        inside &= np.abs(series[f"states/{name}/plant"].value - target) <= scenario.scheduling.quality_margin[name] + 1e-12
+        margin = scenario.scheduling.quality_margin[name]
+        inside &= np.abs(series[f"states/{name}/plant"].value - target) <= margin + 1e-12
     made = {p.name: economics[p.name].production_rate * h * np.sum(inside & (product == i))
             for i, p in enumerate(spec.products)}
     revenue = sum(economics[n].price * a for n, a in made.items())
     spent = sum(cost.price * series[f"inputs/{n}/plant"].value.sum() * h for n, cost in scenario.input_costs.items())
-    inventory = sum(economics[n].inventory_cost * (economics[n].production_rate - a / T) * a / economics[n].production_rate / 2
-                    for n, a in made.items())
+    inventory = sum(economics[n].inventory_cost * (economics[n].production_rate - a / T) * a
+                    / economics[n].production_rate / 2 for n, a in made.items())
     return {"made": made, "demand": {n: economics[n].demand_rate * T for n in made},
             "profit": (revenue - spent) / T - inventory}
 
@@ -212,7 +214,8 @@ def test_interrupted_run_leaves_a_readable_recording(tmp_path, mimo_setup):
 
     controller = Interrupting()
     save = tmp_path / "cut.rrd"
-    with open_plant(spec) as plant, RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names) as rec:
+    with open_plant(spec) as plant, RunRecorder(save, state_names=spec.state_names,
+                                                input_names=spec.input_names) as rec:
         result = run_cycles(scenario, plant, model, controller, nominal, scheduling_problem(scenario, model),
                             milp_settings(scenario), recorder=rec)
     assert result.interrupted and len(result.time_h) == 50
@@ -328,7 +331,8 @@ def test_bad_run_outputs(tmp_path):
 
 @pytest.mark.hostile
 def test_missing_fmu_is_a_one_line_error(tmp_path):
-    spec = (ROOT / "plant_models" / "mimo_cstr" / "plant.toml").read_text().replace('fmu = "mimo_cstr"', 'fmu = "nowhere.fmu"')
+    spec = (ROOT / "plant_models" / "mimo_cstr" / "plant.toml").read_text().replace('fmu = "mimo_cstr"',
+                                                                                    'fmu = "nowhere.fmu"')
     (tmp_path / "plant.toml").write_text(spec)
     scenario = (ROOT / "scenarios" / "mimo_paper.toml").read_text().replace('spec = "mimo_cstr"', 'spec = "plant.toml"')
     (tmp_path / "scenario.toml").write_text(scenario)

@@ -74,7 +74,8 @@ def test_every_minlp_setting_is_a_key_of_scheduling_minlp(tmp_path):
     path.write_text('[scenario]\nbase = "mimo_paper"\n\n[scheduling]\nmip_gap = 0.05\n\n[scheduling.minlp]\n'
                     'elements = 12\ndegree = 2\nnode_limit = 50\nalgorithm = "B-Hyb"\n')
     minlp = load_scenario(path).scheduling.minlp
-    assert (minlp.elements, minlp.degree, minlp.node_limit, minlp.algorithm, minlp.mip_gap) == (12, 2, 50, "B-Hyb", 0.05)
+    assert (minlp.elements, minlp.degree, minlp.node_limit, minlp.algorithm, minlp.mip_gap) == (12, 2, 50, "B-Hyb",
+                                                                                                0.05)
     assert minlp_settings(load_scenario(path), time_limit=9.0, gap=0.02) == MINLPSettings(
         elements=12, degree=2, node_limit=50, algorithm="B-Hyb", mip_gap=0.02, time_limit=9.0)
     for line, message in (("degree = 12", "scheduling.minlp.degree: expected 1 to 9 collocation points, got 12"),
@@ -98,8 +99,10 @@ def test_every_identification_setting_is_a_key_of_identification(tmp_path):
     path.write_text('[scenario]\nbase = "siso_paper"\n\n[identification]\nmax_iter = 50\nhessian = "gauss-newton"\n'
                     'seed = 3\noptimize_breakpoints = false\n')
     settings = load_scenario(path).identification.settings
-    assert (settings.max_iter, settings.hessian, settings.seed, settings.optimize_breakpoints) == (50, "gauss-newton", 3,
+    assert (settings.max_iter, settings.hessian, settings.seed, settings.optimize_breakpoints) == (50, "gauss-newton",
+                                                                                                   3,
                                                                                                     False)
     path.write_text('[scenario]\nbase = "siso_paper"\n\n[identification]\nhessian = "bfgs"\n')
-    with pytest.raises(SpecError, match=re.escape("identification.hessian: expected 'exact' or 'gauss-newton', got 'bfgs'")):
+    with pytest.raises(SpecError,
+                       match=re.escape("identification.hessian: expected 'exact' or 'gauss-newton', got 'bfgs'")):
         load_scenario(path)

@@ -12,7 +12,8 @@ from orchestrator.pipeline.planning import milp_settings, replay_plan, schedulin
 from orchestrator.config.scenario import load_scenario
 from plant_models import open_plant
 from solvers.errors import SolverFailure, SolverInputError
-from solvers.scheduling import (IntegratedMILP, plan_transition, time_value, MILPSettings, ProductData, SchedulingProblem, SequencingMILP,
+from solvers.scheduling import (IntegratedMILP, plan_transition, time_value, MILPSettings, ProductData,
+                                SchedulingProblem, SequencingMILP,
                                 TransitionGrid, cycle_economics, plan_transitions, solve_schedule)
 from solvers.scheduling.transitions import heuristic_transition, reachable_boxes, simulate
 
@@ -81,7 +82,8 @@ def test_refined_transition_ends_no_later_and_keeps_valid_bounds(mimo):
     mu = time_value(coarse)
     results = {}
     for refine in (False, True):
-        settings = dataclasses.replace(milp_settings(scenario), refine_transition_ends=refine, transition_time_limit=5.0)
+        settings = dataclasses.replace(milp_settings(scenario), refine_transition_ends=refine,
+                                       transition_time_limit=5.0)
         results[refine] = plan_transition(coarse, model, settings, 2, 0)
     plain, refined = results[False], results[True]
     assert refined.transition_time <= plain.transition_time + 1e-9
@@ -105,7 +107,8 @@ def test_bad_data_names_the_field(mimo):
     first = problem.products[0]
     cases = [
         (dict(products=(dataclasses.replace(first, price=-1.0),) + problem.products[1:]), "products.A.price"),
-        (dict(products=(dataclasses.replace(first, demand_rate=-5.0),) + problem.products[1:]), "products.A.demand_rate"),
+        (dict(products=(dataclasses.replace(first, demand_rate=-5.0),) + problem.products[1:]),
+         "products.A.demand_rate"),
         (dict(n_slots=2), "slots"),
         (dict(first_product="Z"), "first_product"),
         (dict(quality_margin=np.array([0.0, 1.0])), "quality_margin"),
@@ -354,7 +357,8 @@ def test_dinkelbach_ratios_rise_to_the_optimum_and_stop_by_the_rule(free_cycle, 
         assert following["lambda"] == it["profit_rate"]
         assert (it["profit_rate"] - it["lambda"]) * it["cycle_time"] > 1e-6 * abs(it["profit_rate"] * it["cycle_time"])
     last = iterations[-1]
-    assert (last["profit_rate"] - last["lambda"]) * last["cycle_time"] <= 1e-6 * max(1.0, abs(last["profit_rate"]) * last["cycle_time"])
+    scale = max(1.0, abs(last["profit_rate"]) * last["cycle_time"])
+    assert (last["profit_rate"] - last["lambda"]) * last["cycle_time"] <= 1e-6 * scale
     sequencing = SequencingMILP(free, mimo_transitions, settings)
     with pytest.raises(SolverFailure, match="Dinkelbach: not converged in 2 iterations") as failure:
         sequencing.level.dinkelbach(sequencing.profit_cost, max_iterations=2)
@@ -368,7 +372,8 @@ def test_infeasible_demand_names_the_groups(mimo, mimo_transitions):
         SequencingMILP(dataclasses.replace(problem, products=greedy), mimo_transitions).solve()
     rate = problem.products[0].production_rate  # the product, and the hours its demand needs, are named
     hours = 5000.0 * problem.cycle_time / rate
-    assert "the demands need" in str(failure.value) and f"{problem.products[0].name} {hours:.3g} h" in str(failure.value)
+    message = str(failure.value)
+    assert "the demands need" in message and f"{problem.products[0].name} {hours:.3g} h" in message
 
 
 def test_time_limit_returns_the_best_schedule_marked(mimo, mimo_schedule):
@@ -415,7 +420,8 @@ def test_cycle_economics_matches_table_6_arithmetic():
                              demand_rate=scenario.products[p.name].demand_rate, price=scenario.products[p.name].price,
                              inventory_cost=scenario.products[p.name].inventory_cost) for p in spec.products)
     problem = SchedulingProblem(products=data, n_slots=3, state_names=tuple(spec.state_names),
-                                input_names=tuple(spec.input_names), x_min=spec.x_min, x_max=spec.x_max, u_min=spec.u_min,
+                                input_names=tuple(spec.input_names), x_min=spec.x_min, x_max=spec.x_max,
+                                u_min=spec.u_min,
                                 u_max=spec.u_max, du_max=spec.du_max, quality_margin=np.array([0.05, 2.0]),
                                 grid=TransitionGrid(0.02, 1, 0.02), cycle_time=10.0)
     from solvers.scheduling import SlotPlan
@@ -432,7 +438,8 @@ def test_start_vector_resamples_a_plan_on_another_grid(mimo):
     settings = dataclasses.replace(milp_settings(scenario), refine_transition_ends=True, transition_time_limit=5.0)
     refined = plan_transition(coarse, model, settings, 2, 0)
     full = IntegratedMILP(coarse, model, settings, pair=(2, 0), time_value=time_value(coarse))
-    x, u, end = full._on_this_grid(refined.x, refined.u, refined.end_index, refined.grid_times, problem.products[0].x_ss)
+    x, u, end = full._on_this_grid(refined.x, refined.u, refined.end_index, refined.grid_times,
+                                   problem.products[0].x_ss)
     assert u.shape == (4, 2) and x.shape == (5, 2) and 1 <= end <= 4
     np.testing.assert_allclose(u[0], refined.u[0])  # held from the plan's step that covers t = 0
     np.testing.assert_allclose(x, simulate(full.discrete, refined.x[0], u))

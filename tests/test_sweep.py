@@ -217,7 +217,8 @@ def test_paired_axes_run_on_the_same_draws(tmp_path):
     definition (what resuming matches on) changes with it, and a sweep without one keeps its definition."""
     path = _sweep_file(tmp_path, **{"cycles = 1": "cycles = 1\nsamples = 2\n\n[[random]]\nfield = "
                                                   "\"disturbances[0].size\"\nlow = -0.1\nhigh = 0.1\n\n[[paired]]\n"
-                                                  "field = \"scheduling.replan\"\nvalues = [\"threshold\", \"delivery\"]"})
+                                                  "field = \"scheduling.replan\"\n"
+                                                  "values = [\"threshold\", \"delivery\"]"})
     spec = load_sweep(path)
     cases = expand(spec)
     assert len(cases) == 4 * 2 * 2 * 2 and len({c.key for c in cases}) == len(cases)

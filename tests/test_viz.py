@@ -150,7 +150,8 @@ def test_inspect_recomputes_what_the_plant_made(tmp_path):
     assert realized.profit == pytest.approx((17.0 * a.on_spec - spent - 25.0 * b.undelivered) / 0.12)
     result = subprocess.run([sys.executable, "-m", "orchestrator", "inspect", str(tmp_path / "plan.rrd")],
                             capture_output=True, text=True, timeout=120)
-    assert result.returncode == 0 and "read from the recording" in result.stdout and "A: on spec 109.74" in result.stdout
+    assert result.returncode == 0
+    assert "read from the recording" in result.stdout and "A: on spec 109.74" in result.stdout
 
 
 @pytest.mark.hostile

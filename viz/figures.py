@@ -231,7 +231,8 @@ def plot_policy_pareto(table: list[dict], path: str | Path) -> None:
     for axis, family in zip(axes[0], families):
         points: dict[tuple, list[str]] = {}  # policies that did the same share one label
         for t in (t for t in table if t["family"] == family):
-            points.setdefault((round(t["delivered_share"] * 100, 6), round(t["realized_profit"], 3)), []).append(t["policy"])
+            points.setdefault((round(t["delivered_share"] * 100, 6), round(t["realized_profit"], 3)),
+                              []).append(t["policy"])
         for (share, profit), policies in points.items():
             axis.plot(share, profit, "o", markersize=8)
             axis.annotate(" = ".join(policies), (share, profit), textcoords="offset points", xytext=(5, 5))

@@ -11,7 +11,8 @@ import numpy as np
 
 from .recording import APPLICATION_ID, CLOSING_DOCUMENT, SECONDS_PER_HOUR
 
-__all__ = ["Recording", "RecordingError", "Series", "read_recording", "summarize", "export_csv", "realized_from_recording",
+__all__ = ["Recording", "RecordingError", "Series", "read_recording", "summarize", "export_csv",
+           "realized_from_recording",
            "prediction_summary", "PREDICTION"]
 
 #: The prefix of the MPC's prediction series (logged at future steps: not rows of the run).
@@ -88,7 +89,8 @@ def read_recording(path, *, partial: bool = False) -> Recording:
         if "Scalars:scalars" in names and "step" in names:
             values = np.array([v[0] for v in batch.column("Scalars:scalars").to_pylist()])
             gathered.setdefault(entity, []).append(
-                (np.asarray(batch.column("step").to_pylist(), dtype=np.int64), _hours(batch.column("sim_time"), pa), values))
+                (np.asarray(batch.column("step").to_pylist(), dtype=np.int64), _hours(batch.column("sim_time"), pa),
+                 values))
     for entity, parts in gathered.items():
         step = np.concatenate([p[0] for p in parts])
         order = np.argsort(step, kind="stable")
@@ -162,7 +164,8 @@ def prediction_summary(recording: Recording) -> dict | None:
     last = np.r_[made.value[1:] != made.value[:-1], True]  # the last point of every window
     errors = {}
     for name in sorted({k.split("/")[2] for k in recording.series if k.startswith(f"{PREDICTION}states/")}):
-        predicted, plant = recording.series.get(f"{PREDICTION}states/{name}/x"), recording.series.get(f"states/{name}/plant")
+        predicted = recording.series.get(f"{PREDICTION}states/{name}/x")
+        plant = recording.series.get(f"states/{name}/plant")
         if predicted is None or plant is None:
             continue
         ends = predicted.step[last]
@@ -170,13 +173,15 @@ def prediction_summary(recording: Recording) -> dict | None:
         error = np.abs(predicted.value[last][reached] - plant.value[np.searchsorted(plant.step, ends[reached])])
         if error.size:
             errors[name] = {"max_abs": float(error.max()), "mean_abs": float(error.mean()), "windows": int(error.size)}
-    return {"windows": int(len(origins)), "every_steps": every, "horizon_steps": int(np.count_nonzero(made.value == made.value[0])),
+    return {"windows": int(len(origins)), "every_steps": every,
+            "horizon_steps": int(np.count_nonzero(made.value == made.value[0])),
             "horizon_error": errors}
 
 
 def summarize(recording: Recording) -> dict:
     """Duration, events, largest deviation per state, piece switches, controller time statistics, the MPC's
-    predictions (:func:`prediction_summary`) and the realized figures (a :class:`solvers.scheduling.Realized`, or None; :func:`orchestrator.output.jsonable`
+    predictions (:func:`prediction_summary`) and the realized figures (a :class:`solvers.scheduling.Realized`, or None;
+    :func:`orchestrator.output.jsonable`
     turns the summary into JSON)."""
     series = recording.series
     states = sorted({k.split("/")[1] for k in series if k.startswith("states/")})

@@ -207,7 +207,8 @@ class RunRecorder:
         for p, name in enumerate(self.product_names):
             color = PRODUCT_COLORS[p % len(PRODUCT_COLORS)]
             for group in ("production", "delivery")[: 2 if self._demand[p] > 0 else 1]:
-                self.rec.log(f"{group}/{name}/on_spec", rr.SeriesLines(names=[f"{name} on spec (plant)"], colors=[color],
+                self.rec.log(f"{group}/{name}/on_spec",
+                             rr.SeriesLines(names=[f"{name} on spec (plant)"], colors=[color],
                                                                        widths=[2.5]), static=True)
                 self.rec.log(f"{group}/{name}/planned", rr.SeriesLines(names=[f"{name} planned"], colors=[color],
                                                                        widths=[0.8]), static=True)
@@ -234,7 +235,8 @@ class RunRecorder:
 
         states = [series(f"/states/{n}", f"{n}: plant, reference{', band' if self._plan else ''}, MPC prediction",
                          contents=["$origin/**", f"/prediction/states/{n}/**"]) for n in self.state_names]
-        inputs = [series(f"/inputs/{n}", f"{n}: plant, reference, MPC plan", contents=["$origin/**", f"/prediction/inputs/{n}/**"])
+        inputs = [series(f"/inputs/{n}", f"{n}: plant, reference, MPC plan",
+                         contents=["$origin/**", f"/prediction/inputs/{n}/**"])
                   for n in self.input_names]
         amounts = ([series("/delivery", "share of the cycle's demand made on spec (plant) and planned",
                            axis_y=rrb.ScalarAxis(range=(0.0, 1.2)))] if self._plan else [])
@@ -432,7 +434,8 @@ class RunRecorder:
         paths += [(f"prediction/states/{n}/reference", x_ref[:, i]) for i, n in enumerate(self.state_names)]
         paths += [(f"prediction/inputs/{n}/u", u[:, i]) for i, n in enumerate(self.input_names)]
         for path, values in paths:
-            self.rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values)))
+            self.rec.send_columns(path, indexes=indexes,
+                                  columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values)))
 
     def _send_lanes(self, data: np.ndarray) -> None:
         """The active PWA piece and the product as state lanes, sent only where they change."""

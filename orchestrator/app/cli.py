@@ -126,14 +126,19 @@ def build_parser() -> argparse.ArgumentParser:
                        help="allow --live on an address other machines can reach (the stream has no authentication)")
     track.set_defaults(handler=commands.track)
 
-    schedule = subparsers.add_parser("schedule", help="solve the integrated scheduling and control problem (outer loop)")
+    schedule = subparsers.add_parser("schedule",
+                                     help="solve the integrated scheduling and control problem (outer loop)")
     schedule.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
                           help=f"scenario file or name (default: {DEFAULT_SCENARIO})")
-    schedule.add_argument("--json", type=Path, help="write the schedule (with x_ref, u_ref on the control grid) as JSON")
-    schedule.add_argument("--time-limit", type=float, default=None, help="solver time limit, s (default: the scenario's time_limit, or [scheduling.minlp] time_limit with --original)")
+    schedule.add_argument("--json", type=Path,
+                          help="write the schedule (with x_ref, u_ref on the control grid) as JSON")
+    schedule.add_argument("--time-limit", type=float, default=None,
+                          help="solver time limit, s (default: the scenario's time_limit, or [scheduling.minlp] "
+                               "time_limit with --original)")
     schedule.add_argument("--gap", type=float, default=None, help="relative MIP gap (default: the scenario's)")
     schedule.add_argument("--original", action="store_true",
-                          help="solve the original MINLP on the FMU's nonlinear f (CasADi + Bonmin) instead of the PWA MILP")
+                          help="solve the original MINLP on the FMU's nonlinear f (CasADi + Bonmin) instead of the "
+                               "PWA MILP")
     schedule.add_argument("--controller", choices=("fast", "explicit"), default="fast",
                           help="inner-loop controller of the plant check (default fast)")
     schedule.set_defaults(handler=commands.schedule)
@@ -145,7 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--controller", choices=("fast", "explicit"), default="fast", help="inner-loop controller")
     run.add_argument("--save", type=Path, help="recording to write (default: runs/<scenario>.rrd)")
     run.add_argument("--spawn", action="store_true", help="also stream to a spawned Rerun viewer (needs a display)")
-    run.add_argument("--connect", metavar="URL", help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    run.add_argument("--connect", metavar="URL",
+                     help="also stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     run.add_argument("--serve", nargs="?", const="127.0.0.1:9876", metavar="HOST:PORT",
                      help="also serve the stream over gRPC (default 127.0.0.1:9876; loopback only, see --serve-public)")
     run.add_argument("--serve-public", action="store_true",

@@ -158,7 +158,8 @@ def simulate(*, scenario: str, input: list[str], input_csv: Path | None, product
         if path:
             check_writable(path)  # fail before the run, not after it
     started = time.perf_counter()
-    with Pipeline(loaded).open_plant(x0=None if start is None else start.x, u0=None if start is None else start.u) as plant:
+    with Pipeline(loaded).open_plant(x0=None if start is None else start.x,
+                                     u0=None if start is None else start.u) as plant:
         trajectory = simulate_open_loop(plant, t_end=t_end, step=step, constants=constants, schedule=schedule)
     wall = time.perf_counter() - started
     if csv:

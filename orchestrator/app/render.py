@@ -27,7 +27,8 @@ def fit_report_lines(scenario, model, report, result) -> list[str]:
     lines.append(f"  {model.partition} partition, {cells} cells on {', '.join(report['partitioned'])} "
           f"({model.n_pieces} pieces, continuity {model.continuity}, max vertex jump {report['continuity_error']:.1e})")
     if report["ipopt_status"]:
-        kept = "" if report["optimized_breakpoints_accepted"] else " (uniform breakpoints kept: optimizing did not help)"
+        kept = ("" if report["optimized_breakpoints_accepted"]
+                else " (uniform breakpoints kept: optimizing did not help)")
         lines.append(f"  IPOPT: {report['ipopt_status']}, {report['ipopt_iterations']} iterations{kept}")
     if report["method"] == "adaptive":
         lines.append(f"  structure found on the {'data' if report['source'] == 'data' else 'plant'} "
@@ -45,13 +46,15 @@ def fit_report_lines(scenario, model, report, result) -> list[str]:
         lines.append(f"  from data: {data['samples']} derivative samples of {data['runs']} run(s) in {data['file']}")
     if report.get("prediction"):
         prediction = report["prediction"]
-        lines.append(f"  held-out run(s) {', '.join(prediction['runs'])} predicted {prediction['steps']} steps from their "
+        lines.append(f"  held-out run(s) {', '.join(prediction['runs'])} predicted {prediction['steps']} steps from "
+                     f"their "
               f"first state: RMS error {', '.join(f'{e:.3g}' for e in prediction['rms_margins'])} margins per state, "
               f"worst {prediction['worst_margins']:.3g}")
     lines.append(f"  {'equation':<12} {'pieces':>6} {'RMS error':>11} {'max |error|':>12} {'uniform RMS':>12}")
     for row in report["equations"]:
         uniform = f"{row['uniform_rms']:.4g}" if row["uniform_rms"] is not None else "-"
-        lines.append(f"  {row['equation']:<12} {row['pieces']:>6} {row['rms']:>11.4g} {row['max_abs']:>12.4g} {uniform:>12}")
+        lines.append(f"  {row['equation']:<12} {row['pieces']:>6} {row['rms']:>11.4g} {row['max_abs']:>12.4g} "
+                     f"{uniform:>12}")
     stability = report["stability"]
     lines.append(f"  discrete pieces at h = {stability['sample_time']:g}: max spectral radius "
           f"{stability['max_spectral_radius']:.4f}")
@@ -59,7 +62,8 @@ def fit_report_lines(scenario, model, report, result) -> list[str]:
         lines.append(f"  warning: {len(stability['unstable_pieces'])} piece(s) unstable at this sample step: "
               f"{stability['unstable_pieces'][:10]}")
     if stability["pieces_failing_eq54"]:
-        lines.append(f"  warning: {len(stability['pieces_failing_eq54'])} piece(s) fail the necessary condition (eq. 54)")
+        lines.append(f"  warning: {len(stability['pieces_failing_eq54'])} piece(s) fail the necessary condition (eq. "
+                     f"54)")
     for row in report["steady_states"]:
         lines.append("  " + steady_state_line(row, scenario.plant.units()))
     return lines
@@ -99,7 +103,8 @@ def plant_check_text(schedule) -> str:
     lines = [f"  plant check: {check.rounds} round(s), {status}; {check.check_time_s:.2f} s on the plant "
              f"of {check.time_s:.2f} s",
              f"  model's plan {'-'.join(check.planned_sequence)}: profit {check.planned_profit:.2f} $/h, gap "
-             f"{check.planned_gap * 100:.2f} %; accepted plan {change:+.2%} against it (gap {schedule.solver.mip_gap * 100:.2f} % "
+             f"{check.planned_gap * 100:.2f} %; accepted plan {change:+.2%} against it (gap "
+             f"{schedule.solver.mip_gap * 100:.2f} % "
              "over the checked transitions)"]
     if check.not_completed:
         lines.append("  not completed on the plant: " + "; ".join(check.not_completed))
@@ -114,10 +119,12 @@ def controller_line(counts: dict) -> str:
 
 
 def explicit_summary_line(summary: dict) -> str:
-    """One line of :meth:`ExplicitMPC.summary`: laws, regions, memory, offline time, fallbacks, laws solved in the loop."""
+    """One line of :meth:`ExplicitMPC.summary`: laws, regions, memory, offline time, fallbacks, laws solved in
+    the loop."""
     offline = summary["offline"]
     line = (f"  explicit MPC: {summary['laws']} laws, {summary['regions_total']} regions (at most "
-            f"{summary['regions_max']}, {summary['trees']} with a search tree), {summary['memory_bytes'] / 1e6:.2f} MB; "
+            f"{summary['regions_max']}, {summary['trees']} with a search tree), {summary['memory_bytes'] / 1e6:.2f} "
+            f"MB; "
             f"offline {offline['wall_s']:.2f} s ({offline['solved']} solved, {offline['loaded']} from the cache); "
             f"{summary['fallbacks']} nearest-region fallbacks in {summary['steps']} steps")
     if summary["law_solves_in_loop"]:
@@ -184,7 +191,8 @@ def simulation_lines(scenario, trajectory, step: float, product: str | None, wal
 def campaign_markdown(scenario) -> str:
     """The tracked campaign as a Markdown table (the recording's schedule document)."""
     rows = [f"| {i + 1} | {step.product} | {step.hours:g} |" for i, step in enumerate(scenario.campaign)]
-    return "\n".join([f"## {scenario.name}: tracked campaign", "", "| slot | product | hours |", "|---|---|---|", *rows])
+    return "\n".join([f"## {scenario.name}: tracked campaign", "", "| slot | product | hours |", "|---|---|---|",
+                      *rows])
 
 
 def track_lines(scenario, result, controller: str, explicit: dict | None, save) -> list[str]:
@@ -207,7 +215,8 @@ def run_lines(scenario, cycles: int, timings: dict, nominal, result, explicit: d
     identified, planned = timings["identification"], timings["first_schedule"]
     loop = result.wall_time_s - result.plan_time_s
     lines = [f"{scenario.name}: {cycles} cycle(s) of {nominal.cycle_time:g} h, nominal sequence "
-             f"{'-'.join(nominal.sequence)} (profit {nominal.profit:.2f} $/h, gap {nominal.solver.mip_gap * 100:.2f} %)",
+             f"{'-'.join(nominal.sequence)} (profit {nominal.profit:.2f} $/h, "
+             f"gap {nominal.solver.mip_gap * 100:.2f} %)",
              plant_check_text(nominal),
              f"  identification {identified:.2f} s, first schedule {planned:.2f} s, loop {loop:.2f} s for "
              f"{len(result.time_h)} steps ({result.hours / max(loop, 1e-9):.0f} simulated h per s), re-planning "

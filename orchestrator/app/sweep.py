@@ -62,7 +62,8 @@ WORKER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin
 
 #: Columns of every row besides the varied fields.
 ROW_FIELDS = ("index", "key", "controller", "sample", "seed", "status", "error", "realized_profit", "planned_profit",
-              "worst_delivery", "shortfall", "reschedules", "max_deviation", "steps", "case_wall_s", "replan_s", "worker")
+              "worst_delivery", "shortfall", "reschedules", "max_deviation", "steps", "case_wall_s", "replan_s",
+              "worker")
 
 
 @dataclass(frozen=True)
@@ -119,7 +120,8 @@ class SweepSpec:
         """A hash of what the sweep computes (not where its file is)."""
         data = {"base": str(self.base_path()), "grid": [[a.fields, a.values] for a in self.grid],
                 "random": [dataclasses.astuple(r) for r in self.random], "samples": self.samples,
-                "controllers": self.controllers, "cycles": self.cycles, "seed": self.seed, "seed_field": self.seed_field,
+                "controllers": self.controllers, "cycles": self.cycles, "seed": self.seed,
+                "seed_field": self.seed_field,
                 **({"paired": [[a.fields, a.values] for a in self.paired]} if self.paired else {})}
         return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -280,7 +282,8 @@ def case_scenario(data: dict, path: Path, case: Case) -> Scenario:
 
 
 def _planning_key(scenario: Scenario, controller: str) -> str:
-    """What the nominal plan depends on: all but disturbances, market events, re-plan requests and what re-plans (the threshold,
+    """What the nominal plan depends on: all but disturbances, market events, re-plan requests and what re-plans (the
+    threshold,
     the re-planning policy and its tolerance)."""
     scheduling = scenario.scheduling and dataclasses.replace(scenario.scheduling, replan="", delivery_tolerance=0.0)
     parts = dataclasses.replace(scenario, disturbances=(), market_events=(), replans=(), campaign=(), path=None,
@@ -329,7 +332,8 @@ def plan_task(fmu: FmuBlob, scenario: Scenario, model, controller: str):
 
 def run_case(fmu: FmuBlob, scenario: Scenario, model, nominal, case: Case, cycles: int) -> dict:
     """One case: both loops on the FMU with the nominal plan; its row (failures become rows too)."""
-    row = {"index": case.index, "key": case.key, "controller": case.controller, "sample": case.sample, "seed": case.seed,
+    row = {"index": case.index, "key": case.key, "controller": case.controller, "sample": case.sample,
+           "seed": case.seed,
            **case.assignments, "worker": f"{os.uname().nodename}:{os.getpid()}"}
     started = time.perf_counter()
     try:
@@ -653,7 +657,8 @@ def summary_markdown(spec: SweepSpec, rows: list[dict]) -> str:
         ok = [r for r in mine if r["status"] == "ok"]
         if ok:
             profit = np.array([r["realized_profit"] for r in ok])
-            lines.append(f"| {controller} | {len(mine)} | {len(mine) - len(ok)} | {profit.mean():.2f} / {profit.min():.2f} / "
+            lines.append(f"| {controller} | {len(mine)} | {len(mine) - len(ok)} | {profit.mean():.2f} / "
+                         f"{profit.min():.2f} / "
                          f"{profit.max():.2f} | {min(r['worst_delivery'] for r in ok):.2%} | "
                          f"{np.mean([r['reschedules'] for r in ok]):.2f} |")
         else:

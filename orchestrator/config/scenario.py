@@ -19,7 +19,8 @@ from solvers.scheduling import InputPrice, MILPSettings, MINLPSettings, ProductE
 
 from ..errors import UserError
 
-__all__ = ["Scenario", "MarketEvent", "SchedulingConfig", "ControlSettings", "SimulationSettings", "IdentificationConfig",
+__all__ = ["Scenario", "MarketEvent", "SchedulingConfig", "ControlSettings", "SimulationSettings",
+           "IdentificationConfig",
            "CampaignStep", "Disturbance", "RunEvents", "load_scenario", "resolve_scenario", "scenario_source",
            "scenario_from_data", "load_run_events", "with_events", "SCENARIOS_DIR", "DEFAULT_SCENARIO"]
 
@@ -368,11 +369,17 @@ def _replan(table: SpecTable) -> float:
     return time
 
 
+def _is_number(value) -> bool:
+    """An int or float that is not a bool."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 def _market_event(table: SpecTable, plant: PlantSpec) -> MarketEvent:
     names = [p.name for p in plant.products]
     product = table.string("product", required=True)
     if product not in names:
-        raise SpecError(f"{table.where}.product: '{product}' is not a product of plant {plant.name} ({', '.join(names)})")
+        raise SpecError(f"{table.where}.product: '{product}' is not a product of plant {plant.name} "
+                        f"({', '.join(names)})")
     event = MarketEvent(time=table.number("time", required=True, nonnegative=True), product=product,
                         price=table.number("price", nonnegative=True),
                         demand_rate=table.number("demand_rate", nonnegative=True))
@@ -383,12 +390,14 @@ def _market_event(table: SpecTable, plant: PlantSpec) -> MarketEvent:
 
 
 def _scheduling(table: SpecTable, plant: PlantSpec) -> SchedulingConfig:
-    table.check_known([f.name for f in fields(SchedulingConfig) if f.name != "milp"] + [f.name for f in fields(MILPSettings)])
+    table.check_known([f.name for f in fields(SchedulingConfig) if f.name != "milp"]
+                      + [f.name for f in fields(MILPSettings)])
     names = [p.name for p in plant.products]
     slots = table.integer("slots", len(names), minimum=1, maximum=MAX_SLOTS,
                           why="every slot adds a transition block to the sequencing MILP")
     if slots < len(names):
-        raise SpecError(f"{table.where}.slots: {slots} slots cannot hold the {len(names)} products of plant {plant.name}")
+        raise SpecError(f"{table.where}.slots: {slots} slots cannot hold the {len(names)} products of plant "
+                        f"{plant.name}")
     raw = table.data.get("cycle_time")
     if raw == "free":
         table.mark_used("cycle_time")
@@ -399,22 +408,25 @@ def _scheduling(table: SpecTable, plant: PlantSpec) -> SchedulingConfig:
     if "cycle_time_bounds" in table.data:
         value = table.data["cycle_time_bounds"]
         table.mark_used("cycle_time_bounds")
-        if not (isinstance(value, list) and len(value) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
-                and 0 < value[0] < value[1]):
+        numbers = isinstance(value, list) and all(_is_number(v) for v in value)
+        if not (numbers and len(value) == 2 and 0 < value[0] < value[1]):
             raise SpecError(f"{table.where}.cycle_time_bounds: expected [min, max] with 0 < min < max, got {value!r}")
         bounds = (float(value[0]), float(value[1]))
     if cycle_time is None and bounds is None:
         raise SpecError(f"{table.where}.cycle_time_bounds: required when cycle_time = \"free\"")
     first = table.string("first_product")
     if first is not None and first not in names:
-        raise SpecError(f"{table.where}.first_product: '{first}' is not a product of plant {plant.name} ({', '.join(names)})")
+        raise SpecError(f"{table.where}.first_product: '{first}' is not a product of plant {plant.name} "
+                        f"({', '.join(names)})")
     margins = table.numbers_by_name("quality_margin", required=True)
     for state in plant.state_names:
         if state not in margins:
-            raise SpecError(f"{table.where}.quality_margin.{state}: missing (one margin per state: {', '.join(plant.state_names)})")
+            raise SpecError(f"{table.where}.quality_margin.{state}: missing (one margin per state: "
+                            f"{', '.join(plant.state_names)})")
     for state, value in margins.items():
         if state not in plant.state_names:
-            raise SpecError(f"{table.where}.quality_margin.{state}: not a state of plant {plant.name} ({', '.join(plant.state_names)})")
+            raise SpecError(f"{table.where}.quality_margin.{state}: not a state of plant {plant.name} "
+                            f"({', '.join(plant.state_names)})")
         if value <= 0:
             raise SpecError(f"{table.where}.quality_margin.{state}: expected a number > 0, got {value:g}")
     milp = table.settings(MILPSettings)
@@ -425,7 +437,8 @@ def _scheduling(table: SpecTable, plant: PlantSpec) -> SchedulingConfig:
         max_transition_time=table.number("max_transition_time", 1.0, positive=True),
         milp=milp, minlp=_minlp(table.table("minlp"), milp),
         plant_check=table.boolean("plant_check", True), check_dwell=table.number("check_dwell", 0.5, positive=True),
-        check_rounds=table.integer("check_rounds", 5, minimum=1), replan=_choice(table, "replan", "both", REPLAN_POLICIES),
+        check_rounds=table.integer("check_rounds", 5, minimum=1),
+        replan=_choice(table, "replan", "both", REPLAN_POLICIES),
         delivery_tolerance=table.number("delivery_tolerance", 0.002, positive=True))
     if config.delivery_tolerance >= 1:
         raise SpecError(f"{table.where}.delivery_tolerance: expected a share of the demand below 1, got "
@@ -454,7 +467,8 @@ def _economics(table: SpecTable, plant: PlantSpec, *, required: bool):
     products = {}
     for name in list(products_table.data):
         if name not in names:
-            raise SpecError(f"{products_table.where}.{name}: unknown product (plant {plant.name} has {', '.join(names)})")
+            raise SpecError(f"{products_table.where}.{name}: unknown product (plant {plant.name} has "
+                            f"{', '.join(names)})")
         item = products_table.table(name)
         products[name] = ProductEconomics(
             production_rate=item.number("production_rate", required=True, positive=True),
@@ -470,7 +484,8 @@ def _economics(table: SpecTable, plant: PlantSpec, *, required: bool):
     input_costs = {}
     for name in list(inputs_table.data):
         if name not in plant.input_names:
-            raise SpecError(f"{inputs_table.where}.{name}: not an input of plant {plant.name} ({', '.join(plant.input_names)})")
+            raise SpecError(f"{inputs_table.where}.{name}: not an input of plant {plant.name} "
+                            f"({', '.join(plant.input_names)})")
         item = inputs_table.table(name)
         input_costs[name] = InputPrice(price=item.number("price", required=True, nonnegative=True),
                                        label=item.string("label", "raw material"))
@@ -584,13 +599,15 @@ def _identification(table: SpecTable, plant: PlantSpec, scenario_path: Path) -> 
     max_pieces = table.integer("max_pieces", DEFAULT_MAX_PIECES, minimum=1)
     pieces = math.prod(cells.values())
     if pieces > max_pieces:
-        raise SpecError(f"{cells_table.where}: {' x '.join(map(str, cells.values()))} = {pieces} cells, above the limit "
+        raise SpecError(f"{cells_table.where}: {' x '.join(map(str, cells.values()))} = {pieces} cells, above the "
+                        f"limit "
                         f"{max_pieces} (identification and MPC set-up grow with it); partition fewer variables, for "
                         f"instance cells = {{ {names[0]} = 20 }}, or raise {table.where}.max_pieces")
     reference = table.numbers_by_name("reference")
     for name in reference:
         if name not in names:
-            raise SpecError(f"{table.where}.reference.{name}: not a state or input of plant {plant.name} ({', '.join(names)})")
+            raise SpecError(f"{table.where}.reference.{name}: not a state or input of plant {plant.name} "
+                            f"({', '.join(names)})")
     config = IdentificationConfig(method=method, cells=cells, data=data, max_pieces=max_pieces, reference=reference,
                                   bounds=_identification_box(table.table("bounds"), plant),
                                   operating_box=table.number("operating_box", 0.25, nonnegative=True),
@@ -616,7 +633,8 @@ def _identification_box(table: SpecTable, plant: PlantSpec) -> dict[str, tuple[f
         if name not in limits:
             raise SpecError(f"{where}: not a state or input of plant {plant.name} ({', '.join(limits)})")
         value = table.data[name]
-        if not (isinstance(value, list) and len(value) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
+        numbers = isinstance(value, list) and all(_is_number(v) for v in value)
+        if not (numbers and len(value) == 2):
             raise SpecError(f"{where}: expected [min, max], got {value!r}")
         lo, hi = float(value[0]), float(value[1])
         if not limits[name][0] <= lo < hi <= limits[name][1]:

@@ -136,28 +136,14 @@ class StepRecord:
     """The step a :class:`ClosedLoop` just took, read from its buffers (valid until the next step: copy to keep).
 
     ``step`` is its index k (the step [t_k, t_k + h)), ``x`` the state x(t_k + h), ``u`` the input
-    applied over it, and ``piece``, ``solve_time_s``, ``fallback`` and ``qp_fallbacks`` the
-    controller's report (its info vector, fields ``INFO_FIELDS``).
+    applied over it, ``info`` the controller's info vector (fields ``INFO_FIELDS``), and ``piece``,
+    ``solve_time_s``, ``fallback`` and ``qp_fallbacks`` read from it.
     """
 
-    __slots__ = ("step", "inner")
+    __slots__ = ("step", "x", "u", "info")
 
-    def __init__(self, inner: InnerLoop):
-        self.step = -1
-        self.inner = inner
-
-    @property
-    def x(self) -> np.ndarray:
-        return self.inner.x
-
-    @property
-    def u(self) -> np.ndarray:
-        return self.inner.u
-
-    @property
-    def info(self) -> np.ndarray:
-        """The controller's info vector of the step (``INFO_FIELDS``)."""
-        return self.inner.info.values
+    def __init__(self):
+        self.step, self.x, self.u, self.info = -1, None, None, None
 
     @property
     def piece(self) -> int:
@@ -383,7 +369,7 @@ class ClosedLoop:
         self.disturbances = Disturbances(disturbances, plant)
         self.inner = InnerLoop(controller, plant, sample_time, u0, compiled_cycle=compiled_cycle)
         self.log, self.predictions = log, predictions
-        self.record = StepRecord(self.inner)
+        self.record = StepRecord()
         self.k = 0
         """Steps done."""
         self.events: list[tuple[float, str, str]] = log.events if log is not None else []
@@ -428,7 +414,7 @@ class ClosedLoop:
                 inner.step(reference, u_ref)
                 if every and k % every == 0:
                     predictions.log(k, driver.x_ref_at(k + predictions.ahead))
-                record.step = k
+                record.step, record.x, record.u, record.info = k, inner.x, inner.u, inner.info.values
                 self.k = k + 1
                 stop = driver.end(record, self)
                 if advance is not None:

@@ -21,7 +21,6 @@ import numpy as np
 
 from plant_models import FmuPlant, PlantModelError
 from solvers.errors import SolverFailure, SolverInputError
-from solvers.mpc.fast import INFO_FALLBACK, INFO_PIECE, INFO_QP_FALLBACKS, INFO_SOLVE_TIME
 from solvers.pwa import PWAModel
 from solvers.scheduling import (MILPSettings, PlanEconomics, Realized, Schedule, SchedulingProblem, realized_accounting,
                                 replan)
@@ -69,7 +68,8 @@ class RunResult(LoopResult):
         figures, the largest deviation and the error."""
         return {**super().to_dict(), "replan_s": self.plan_time_s, "reschedules": self.reschedules, "made": self.made,
                 "operator_commands": self.commands,
-                "realized": self.realized.to_dict() if self.realized is not None else None, "max_deviation": self.max_deviation, "error": self.error}
+                "realized": self.realized.to_dict() if self.realized is not None else None,
+                "max_deviation": self.max_deviation, "error": self.error}
 
 
 RUN_COLUMNS = ("x", "u", "x_ref", "u_ref", "on_spec", "planned", "piece", "solve_time", "fallback", "qp_fallbacks",
@@ -297,10 +297,10 @@ class TwoLoopDriver:
 
     def end(self, record: StepRecord, loop: ClosedLoop) -> bool:
         k, log, plan, j, amounts = record.step, self.log, self.replanning.plan, self.j, self.amounts
-        x, info = record.x, record.info
+        x = record.x
         log["x"][k], log["u"][k] = x, record.u
         log["piece"][k], log["solve_time"][k], log["fallback"][k], log["qp_fallbacks"][k] = (
-            info[INFO_PIECE], info[INFO_SOLVE_TIME], info[INFO_FALLBACK], info[INFO_QP_FALLBACKS])
+            record.piece, record.solve_time_s, record.fallback, record.qp_fallbacks)
         # the step [t, t + h) belongs to the plan's slot at t; it is on spec when x(t + h) is in that band
         p_index, producing = int(plan.product_index[j]), bool(plan.producing[j])
         rate = self.replanning.economics[self.names[p_index]].production_rate * self.h

@@ -57,7 +57,8 @@ class Trajectory:
 
 
 def read_input_csv(path: str | Path) -> InputSchedule:
-    """Read a piecewise-constant input schedule: a ``time_h`` (or ``time``) column in hours, then one column per input."""
+    """Read a piecewise-constant input schedule: a ``time_h`` (or ``time``) column in hours, then one column per
+    input."""
     path = Path(path)
     try:
         with path.open(newline="") as handle:

@@ -143,7 +143,8 @@ class CampaignDriver:
         done, log, h = loop.k, self.log, self.h
         result = TrackResult(interrupted=loop.interrupted, wall_time_s=loop.wall_time_s, events=log.events)
         result.time_h = h * np.arange(1, done + 1)
-        result.x, result.u, result.x_ref = log["x"][:done].copy(), log["u"][:done].copy(), self.x_refs[self.slot_of[:done]]
+        result.x, result.u = log["x"][:done].copy(), log["u"][:done].copy()
+        result.x_ref = self.x_refs[self.slot_of[:done]]
         result.pieces, result.solve_time_s = log["piece"][:done].astype(int), log["solve_time"][:done].copy()
         inside = log["in_band"][:done] == 1.0
         result.controller = controller_counts(log["fallback"][:done], log["qp_fallbacks"][:done])

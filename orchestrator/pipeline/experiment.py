@@ -32,7 +32,8 @@ def time_scales(plant: FmuPlant) -> tuple[float, float]:
     """The fastest and the slowest time constant (h) of the plant at its products: 1 / |Re lambda| of df/dx."""
     spec = plant.spec
     span = np.array([s.max - s.min for s in spec.states])
-    rates = np.concatenate([np.abs(np.linalg.eigvals(state_jacobian(plant, p.x, p.u, span)).real) for p in spec.products])
+    rates = np.concatenate([np.abs(np.linalg.eigvals(state_jacobian(plant, p.x, p.u,
+                                                                    span)).real) for p in spec.products])
     rates = rates[rates > 0]
     if not rates.size:
         raise UserError(f"{spec.path}: the plant has no decaying mode at its products: give --hold and --step")
@@ -141,7 +142,8 @@ def record_step_tests(scenario, out: Path, *, levels: int = 6, hold: float | Non
 
     for name, value, low in (("levels", levels, 1), ("hold", hold, 0), ("step", step, 0), ("amplitude", amplitude, 0)):
         if value is not None and (not value > low or (name == "levels" and int(value) != value)):
-            raise UserError(f"--{name}: expected a {'whole ' if name == 'levels' else ''}number above {low}, got {value}")
+            raise UserError(f"--{name}: expected a {'whole ' if name == 'levels' else ''}number above {low}, got "
+                            f"{value}")
     if step is not None and hold is not None and step > hold:
         raise UserError(f"--step: {step} h is longer than --hold {hold} h")
     with Pipeline(scenario).open_plant() as plant:

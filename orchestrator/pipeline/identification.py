@@ -119,7 +119,8 @@ def identify_plant(scenario: Scenario, plant: FmuPlant, *, cache_dir: Path | Non
         check_probes(plant, bounds)
     if config.method == "adaptive":
         with PlantDerivatives(plant, workers=config.workers) as f:
-            model = identify_adaptive(f, bounds, anchors=_product_points(spec), state_tolerance=_margins(scenario, spec),
+            model = identify_adaptive(f, bounds, anchors=_product_points(spec),
+                                      state_tolerance=_margins(scenario, spec),
                                       input_names=names, output_names=_equation_names(spec), n_states=nx,
                                       settings=config.adaptive)
             model.metrics["probe_workers"] = f.workers if f.pool is not None else 1

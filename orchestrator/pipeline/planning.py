@@ -17,7 +17,8 @@ from solvers.scheduling import (IntegratedMINLP, MILPSettings, MINLPSettings, Pr
 from ..errors import UserError
 from ..config.scenario import Scenario
 
-__all__ = ["scheduling_problem", "plant_bounds", "milp_settings", "minlp_settings", "plan_cycle", "plan_cycle_original", "replay_plan",
+__all__ = ["scheduling_problem", "plant_bounds", "milp_settings", "minlp_settings", "plan_cycle",
+           "plan_cycle_original", "replay_plan",
            "ReplaySlot", "schedule_table"]
 
 
@@ -149,7 +150,8 @@ def schedule_table(schedule: Schedule, replay: list[ReplaySlot] | None = None) -
     econ = schedule.economics
     lines = [
         f"sequence            {'-'.join(schedule.sequence)}",
-        f"cycle time (h)      {schedule.cycle_time:.3f}" + (f"   (idle {schedule.idle_time:.3f})" if schedule.idle_time > 1e-6 else ""),
+        f"cycle time (h)      {schedule.cycle_time:.3f}"
+        + (f"   (idle {schedule.idle_time:.3f})" if schedule.idle_time > 1e-6 else ""),
         "transition times    " + ", ".join(f"{s.transition_time:.3f}" for s in schedule.slots),
         "production times    " + ", ".join(f"{s.production_time:.3f}" for s in schedule.slots),
         f"revenue ($/h)       {econ.revenue:.2f}",

@@ -58,7 +58,8 @@ class PlantCheck:
         Most sequencing rounds (:class:`solvers.scheduling.TransitionCheck`).
     """
 
-    def __init__(self, plant: FmuPlant, controller, sample_time: float, horizon: int, *, dwell: float = 0.5, rounds: int = 5):
+    def __init__(self, plant: FmuPlant, controller, sample_time: float, horizon: int, *, dwell: float = 0.5,
+                 rounds: int = 5):
         self.plant = plant
         self.controller = controller
         self.sample_time = float(sample_time)

@@ -64,7 +64,8 @@ def new_plant_spec(fmu: Path, *, inputs: list[str] | None = None, disturbances: 
                                 f"({', '.join(v.name for v in states)})")
         manipulated = [v for v in real_inputs if (v.name in inputs if inputs else v.name not in disturbances)]
         if not manipulated:
-            raise UserError(f"{fmu}: no manipulated input (the FMU's real inputs: {', '.join(sorted(names)) or 'none'})")
+            raise UserError(f"{fmu}: no manipulated input "
+                            f"(the FMU's real inputs: {', '.join(sorted(names)) or 'none'})")
         starts = _start_parameters(opened, states, variables)
         time_unit = time_unit or _time_unit(description)
         lines = [f"# Plant spec written by `orchestrator new-plant` from {Path(fmu).name}; check the bounds marked",

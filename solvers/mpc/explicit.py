@@ -123,7 +123,8 @@ class ExplicitLaw:
     @property
     def nbytes(self) -> int:
         """Memory of everything the online step reads."""
-        arrays = [self.E, self.f, self.starts, self.gains, self.offsets, self.reference_map, *self.tree.arrays().values()]
+        arrays = [self.E, self.f, self.starts, self.gains, self.offsets, self.reference_map,
+                  *self.tree.arrays().values()]
         return int(sum(a.nbytes for a in arrays))
 
     def locate(self, theta: np.ndarray, hint: int = -1) -> tuple[int, float]:
@@ -239,7 +240,8 @@ class ExplicitMPC:
             :attr:`offline` (laws solved and loaded, PPOPT's time, wall time).
         """
         started = time.perf_counter()
-        wanted = [int(p) for p in (range(len(self.fast.model.A)) if pieces is None else pieces) if int(p) not in self.laws]
+        every = range(len(self.fast.model.A)) if pieces is None else pieces
+        wanted = [int(p) for p in every if int(p) not in self.laws]
         problems = {p: self.mpqp(p) for p in wanted}  # built once: the cache key and the solve both use it
         files = ({p: Path(cache_dir) / f"explicit_{self.law_key(p, problems[p])}.npz" for p in wanted}
                  if cache_dir else {})
@@ -342,7 +344,8 @@ class ExplicitMPC:
         """The law: the first move in input units (u_0 - u_prev = range * w_0), and w's whole sequence scaled."""
         nu, scale = self.fast.nu, self.fast.u_scale
         return ExplicitLaw(piece=piece, E=solution.E, f=solution.f, starts=solution.starts,
-                           gains=solution.gains[:, :nu] * scale[None, :, None], offsets=solution.offsets[:, :nu] * scale,
+                           gains=solution.gains[:, :nu] * scale[None, :, None],
+                           offsets=solution.offsets[:, :nu] * scale,
                            box=problem["box"], reference_map=problem["reference_map"], sequences=solution.gains,
                            sequence_offsets=solution.offsets, tree=solution.tree, offline_time_s=solution.seconds,
                            coverage=solution.coverage)
@@ -395,7 +398,8 @@ class ExplicitMPC:
                             layout.x_max - free_offset, -layout.x_min + free_offset,
                             np.tile(fast.u_bounds[:, 1] / fast.u_scale, Nc),
                             -np.tile(fast.u_bounds[:, 0] / fast.u_scale, Nc)]
-                           + ([layout.move_step, layout.move_step] if bounded_first else []) + [np.full(nx, 1e6), np.zeros(nx)])
+                           + ([layout.move_step, layout.move_step] if bounded_first else []) + [np.full(nx, 1e6),
+                                                                                                np.zeros(nx)])
         F = np.vstack([np.zeros((2 * n_move_rows, n_theta)), -F_bounded, F_bounded, -hold, hold]
                       + ([np.zeros((2 * nu, n_theta))] if bounded_first else []) + [np.zeros((2 * nx, n_theta))])
         A, b, F = _distinct_rows(A, b, F)
@@ -650,7 +654,8 @@ def _fill_gaps(program, regions: list, box: np.ndarray, tolerance: float, rng, r
     for _ in range(rounds):
         E, f, starts = _stack(regions) if regions else (np.zeros((0, len(box))), np.zeros(0), np.zeros(0, np.intp))
         points = _sample(box, COVERAGE_POINTS, rng)
-        gaps = [p for p in points if not regions or locate_region(E, f, starts, p, -1, tolerance, *_NO_TREE)[1] > tolerance]
+        gaps = [p for p in points if not regions or locate_region(E, f, starts, p, -1, tolerance,
+                                                                  *_NO_TREE)[1] > tolerance]
         added = 0
         for point in gaps[:GAP_POINTS_PER_ROUND]:
             solved = program.solve_theta(point[:, None])

@@ -191,7 +191,8 @@ def _explicit_step_python(x, u_prev, reference, piece, F, I, u, out):
     theta_view = F[theta:theta + n_theta]
     hint_slot = I[_HINTS] + piece
     region, violation = locate_region(E, f, starts, theta_view, I[hint_slot], F[I[_TOLERANCE]],
-                                      I[I[row + _DIM]:I[row + _DIM] + n_nodes], F[I[row + _SPLIT]:I[row + _SPLIT] + n_nodes],
+                                      I[I[row + _DIM]:I[row + _DIM] + n_nodes],
+                                      F[I[row + _SPLIT]:I[row + _SPLIT] + n_nodes],
                                       I[I[row + _LEFT]:I[row + _LEFT] + n_nodes],
                                       I[I[row + _RIGHT]:I[row + _RIGHT] + n_nodes],
                                       I[I[row + _FIRST]:I[row + _FIRST] + n_nodes],

@@ -36,7 +36,8 @@ import numpy as np
 from ..errors import SolverInputError
 from ..pwa.model import DiscretePWA
 
-__all__ = ["BACKENDS", "INFO_FIELDS", "INFO_PIECE", "INFO_SOLVE_TIME", "INFO_FALLBACK", "INFO_QP_FALLBACKS", "QP_SOLVERS", "MPCSettings", "ControlInfo", "FastMPC", "StepQP", "CondensedQP",
+__all__ = ["BACKENDS", "INFO_FIELDS", "INFO_PIECE", "INFO_SOLVE_TIME", "INFO_FALLBACK", "INFO_QP_FALLBACKS",
+           "QP_SOLVERS", "MPCSettings", "ControlInfo", "FastMPC", "StepQP", "CondensedQP",
            "QPLayout", "Prediction"]
 
 #: How FastMPC steps (``MPCSettings.backend``).
@@ -103,7 +104,8 @@ class MPCSettings:
         if int(self.horizon) < 1:
             raise SolverInputError(f"horizon: expected N >= 1, got {self.horizon}")
         if self.control_horizon is not None and not 1 <= self.control_horizon <= self.horizon:
-            raise SolverInputError(f"control_horizon: expected 1 <= Nc <= N = {self.horizon}, got {self.control_horizon}")
+            raise SolverInputError(f"control_horizon: expected 1 <= Nc <= N = {self.horizon}, got "
+                                   f"{self.control_horizon}")
         for name, size in (("state_weight", n_states), ("move_weight", n_inputs)):
             value = getattr(self, name)
             if value is None:
@@ -113,13 +115,16 @@ class MPCSettings:
                 raise SolverInputError(f"{name}: expected {size} finite value(s), got {np.atleast_1d(array).tolist()}")
             if np.any(array < 0) or (name == "move_weight" and np.any(array <= 0)):
                 raise SolverInputError(f"{name}: weights must be positive semidefinite"
-                                       f"{' (R positive definite)' if name == 'move_weight' else ''}, got {array.tolist()}")
+                                       f"{' (R positive definite)' if name == 'move_weight' else ''}, got "
+                                       f"{array.tolist()}")
         for name in ("max_iter", "daqp_max_iter"):
             if int(getattr(self, name)) < 1:
                 raise SolverInputError(f"{name}: expected an integer >= 1, got {getattr(self, name)}")
         if int(self.state_constraint_stride) < 1:
-            raise SolverInputError(f"state_constraint_stride: expected an integer >= 1, got {self.state_constraint_stride}")
-        for name, allowed in (("terminal", TERMINALS), ("backend", BACKENDS), ("mode", MODES), ("qp_solver", QP_SOLVERS)):
+            raise SolverInputError(f"state_constraint_stride: expected an integer >= 1, got "
+                                   f"{self.state_constraint_stride}")
+        for name, allowed in (("terminal", TERMINALS), ("backend", BACKENDS), ("mode", MODES),
+                              ("qp_solver", QP_SOLVERS)):
             if getattr(self, name) not in allowed:
                 raise SolverInputError(f"{name}: expected one of {', '.join(allowed)}, got {getattr(self, name)!r}")
         for name in ("tolerance", "daqp_tolerance"):
@@ -337,8 +342,10 @@ class FastMPC:
         self._c = np.empty(n_w + nx)
         self._c[n_w:] = self.settings.slack_penalty
         step = layout.move_step
-        self._h_l = np.concatenate([np.tile(-step, self.Nc - 1)[:n_moves], np.full(n_x_rows, -np.inf), np.zeros(n_x_rows)])
-        self._h_u = np.concatenate([np.tile(step, self.Nc - 1)[:n_moves], np.zeros(n_x_rows), np.full(n_x_rows, np.inf)])
+        self._h_l = np.concatenate([np.tile(-step, self.Nc - 1)[:n_moves], np.full(n_x_rows, -np.inf),
+                                    np.zeros(n_x_rows)])
+        self._h_u = np.concatenate([np.tile(step, self.Nc - 1)[:n_moves], np.zeros(n_x_rows),
+                                    np.full(n_x_rows, np.inf)])
         self._x_l = np.concatenate([np.zeros(n_w), np.zeros(nx)])
         self._x_u = np.concatenate([np.zeros(n_w), np.full(nx, np.inf)])  # the slacks have no upper bound
         self._inverse_scale = 1.0 / self.u_scale
@@ -419,7 +426,8 @@ class FastMPC:
 
     def _stacked_prediction(self, piece: int, stacked: np.ndarray) -> Prediction:
         split = self.N * self.nx
-        return Prediction(int(piece), stacked[:split].reshape(self.N, self.nx), stacked[split:].reshape(self.N, self.nu))
+        return Prediction(int(piece), stacked[:split].reshape(self.N, self.nx),
+                          stacked[split:].reshape(self.N, self.nu))
 
     def _predictor(self, data: CondensedQP) -> np.ndarray:
         """[[F, S], [H, M]] with H v = 1_N (x) u_prev: the states and inputs over the horizon from [v, w]."""
@@ -538,7 +546,8 @@ class FastMPC:
                 raise SolverInputError(f"{name}: expected {size} value(s), got shape {array.shape}")
             arrays.append(array)
         reference = np.ascontiguousarray(x_ref, dtype=float)
-        if reference.shape != (self.nx,) and (reference.ndim != 2 or reference.shape[1] != self.nx or not len(reference)):
+        if reference.shape != (self.nx,
+                               ) and (reference.ndim != 2 or reference.shape[1] != self.nx or not len(reference)):
             raise SolverInputError(f"x_ref: expected rows of {self.nx} values, got shape {reference.shape}")
         return arrays[0], arrays[1], reference
 
@@ -723,7 +732,8 @@ class FastMPC:
         return StepQP(piece, np.asarray(data.P), c, np.asarray(data.G), h_l, h_u, x_l, x_u)
 
     def input_from(self, solution, u_prev) -> np.ndarray:
-        """The input a QP solution z gives: u_prev plus the first move (within the move bound), within the input bounds."""
+        """The input a QP solution z gives: u_prev plus the first move (within the move bound), within the input
+        bounds."""
         move = np.asarray(solution, dtype=float)[: self.nu] * self.u_scale
         if self.layout.move_bounded:  # guard the solver's tolerance on the move bounds
             move = np.clip(move, -self.du_max, self.du_max)
@@ -814,7 +824,8 @@ class FastMPC:
         result_info = _QpsolversInfo(solve_time=elapsed, iter=0)
         if solution is None:
             return self._finish(np.full(len(c), np.nan), "qpsolvers: no solution", result_info, pieces, u_prev, 0.0)
-        return self._finish(solution, self._solved, result_info, pieces, u_prev, slack=max(solution[self.Nc * self.nu:]))
+        return self._finish(solution, self._solved, result_info, pieces, u_prev,
+                            slack=max(solution[self.Nc * self.nu:]))
 
     def _solve_relaxed(self, data, c, h_l, h_u, x_l, x_u):
         """The QP without state bounds; its solution if that keeps the predicted states in bounds."""

@@ -19,7 +19,8 @@ import importlib
 import numpy as np
 
 from ..errors import SolverFailure, SolverInputError
-from .fast import (INFO_FALLBACK, INFO_FIELDS, INFO_FULL_QP, INFO_ITERATIONS, INFO_OUTSIDE, INFO_PIECE, INFO_QP_FALLBACKS,
+from .fast import (INFO_FALLBACK, INFO_FIELDS, INFO_FULL_QP, INFO_ITERATIONS, INFO_OUTSIDE, INFO_PIECE,
+                   INFO_QP_FALLBACKS,
                    INFO_SLACK, INFO_SOLVE_TIME, INFO_SOLVER, INFO_STATUS, INFO_STEP_TIME, QP_SOLVERS, ControlInfo)
 
 __all__ = ["NativeBuildError", "NativeStep", "StepInfo", "LinkedCycle", "load"]
@@ -95,8 +96,10 @@ class StepInfo:
     solve_time_s = property(lambda self: float(self._values[INFO_SOLVE_TIME]), doc="The QP solvers' own time.")
     iterations = property(lambda self: int(self._values[INFO_ITERATIONS]), doc="Solver iterations.")
     slack = property(lambda self: float(self._values[INFO_SLACK]), doc="Largest scaled state-bound violation accepted.")
-    outside_domain = property(lambda self: self._values[INFO_OUTSIDE] == 1 or not self.inside, doc="Outside the PWA domain.")
-    fallback = property(lambda self: "previous input" if self._values[INFO_FALLBACK] else None, doc="The law used instead.")
+    outside_domain = property(lambda self: self._values[INFO_OUTSIDE] == 1 or not self.inside,
+                              doc="Outside the PWA domain.")
+    fallback = property(lambda self: "previous input" if self._values[INFO_FALLBACK] else None,
+                        doc="The law used instead.")
     full_qp = property(lambda self: self._values[INFO_FULL_QP] == 1, doc="The QP with the state bounds was solved.")
     step_time_s = property(lambda self: float(self._values[INFO_STEP_TIME]), doc="The compiled step's own time.")
     qp_fallbacks = property(lambda self: int(self._values[INFO_QP_FALLBACKS]), doc="QPs DAQP failed and PIQP solved.")
@@ -177,7 +180,8 @@ class NativeStep:
         counts = np.array([len(inner) for inner, _, _ in tables], dtype=np.intc)
         inner = np.concatenate([np.asarray(b, float) for b, _, _ in tables] + [np.zeros(1)])
         lo, hi = np.ascontiguousarray(grid.bounds[:, 0]), np.ascontiguousarray(grid.bounds[:, 1])
-        self._lib.fastmpc_set_locator(self._handle, len(dims), *(_pointer(a) for a in (dims, strides, counts, inner, lo, hi)))
+        self._lib.fastmpc_set_locator(self._handle, len(dims),
+                                      *(_pointer(a) for a in (dims, strides, counts, inner, lo, hi)))
 
     def add_piece(self, piece: int) -> None:
         """Hand the condensed matrices of `piece` over (PIQP's solvers are set up there)."""
@@ -189,7 +193,8 @@ class NativeStep:
         C = mpc.model.C[piece]
         arrays = [np.ascontiguousarray(a, dtype=float) for a in
                   (data.KF, data.K, data.F_bounded, data.S_bounded, data.P, data.G, data.P_relaxed, G_relaxed, AB, C)]
-        code = self._lib.fastmpc_set_piece(self._handle, piece, int(mpc.settings.max_iter), *(_pointer(a) for a in arrays))
+        code = self._lib.fastmpc_set_piece(self._handle, piece, int(mpc.settings.max_iter),
+                                           *(_pointer(a) for a in arrays))
         if code != 0:
             raise SolverInputError(f"piece: expected an index below {len(mpc.model.A)}, got {piece}")
         self._ready.add(piece)
@@ -211,7 +216,8 @@ class NativeStep:
         return self._control_checked(*self._mpc.native_arguments(x, u_prev, reference))
 
     def _control_checked(self, x, u_prev, reference):
-        """The step on checked arrays: the piece located here where the compiled code cannot, handed over when missing."""
+        """The step on checked arrays: the piece located here where the compiled code cannot, handed over when
+        missing."""
         piece = -1
         self.info.inside = True
         if not self.locates:
@@ -221,10 +227,12 @@ class NativeStep:
         return self._u, self.info
 
     def link(self, plant, sample_time: float) -> LinkedCycle:
-        """A :class:`LinkedCycle` stepping `plant` (an FmuPlant with a link) by `sample_time` (h) under this controller."""
+        """A :class:`LinkedCycle` stepping `plant` (an FmuPlant with a link) by `sample_time` (h) under this
+        controller."""
         link = plant.link()
         if link is None or not self.locates:
-            raise SolverInputError("link: the compiled cycle needs an FMI 2.0 Co-Simulation plant and a rectangular grid")
+            raise SolverInputError("link: the compiled cycle needs an FMI 2.0 Co-Simulation plant and a rectangular "
+                                   "grid")
         if (link.u.size, link.x.size) != (self._mpc.nu, self._mpc.nx):
             raise SolverInputError(f"link: the plant has {link.u.size} input(s) and {link.x.size} state(s), the "
                                    f"controller {self._mpc.nu} and {self._mpc.nx}")
@@ -235,7 +243,8 @@ class NativeStep:
     def attach(self, cycle: LinkedCycle) -> None:
         """Make `cycle`'s plant the one the compiled step steps (one at a time per controller)."""
         link = cycle.link
-        self._lib.fastmpc_link_plant(self._handle, (ctypes.c_void_p * 8)(*link.pointers()), link.time_scale, cycle.sample_time)
+        self._lib.fastmpc_link_plant(self._handle, (ctypes.c_void_p * 8)(*link.pointers()), link.time_scale,
+                                     cycle.sample_time)
         self.attached = cycle
 
     def complete_cycle(self, code: int, reference, plant, sample_time: float) -> None:

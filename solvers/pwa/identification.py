@@ -459,7 +459,8 @@ def _optimize_breakpoints(surrogates, layout, design, initial, theta0, structure
         rows = np.flatnonzero(layout.u_group == g).tolist()
         Zg = Z[:, rows]
         for o, surrogate in enumerate(group_interpolants):
-            residuals.append((surrogate.map(len(rows), "thread", 2)(Zg).T - fit[rows, o]) * (scale[o] * root_weight[rows]))
+            residuals.append((surrogate.map(len(rows), "thread", 2)(Zg).T - fit[rows,
+                                                                                o]) * (scale[o] * root_weight[rows]))
     residual = ca.vertcat(*residuals)
     M = len(layout.weights)
     x = ca.vertcat(*inner, ca.vec(theta))

@@ -229,7 +229,8 @@ class PWAModel:
         return values[0] if single else values
 
     def local_coordinates(self, z, intervals) -> np.ndarray:
-        """Coordinates of the points `z` (m, n) in their grid cells (`intervals`, from :meth:`interval_indices`), in [0, 1]."""
+        """Coordinates of the points `z` (m, n) in their grid cells (`intervals`, from :meth:`interval_indices`),
+        in [0, 1]."""
         lo = np.column_stack([b[intervals[:, j]] for j, b in enumerate(self.breakpoints)])
         hi = np.column_stack([b[intervals[:, j] + 1] for j, b in enumerate(self.breakpoints)])
         return np.clip((z[:, list(self.partitioned)] - lo) / (hi - lo), 0.0, 1.0)

@@ -86,7 +86,8 @@ def plan_transitions(problem: SchedulingProblem, model: PWAModel, settings: MILP
 END_REFINEMENT_PARTS = 8
 
 
-def plan_transition(problem: SchedulingProblem, model: PWAModel, settings: MILPSettings, a: int, b: int) -> TransitionResult:
+def plan_transition(problem: SchedulingProblem, model: PWAModel, settings: MILPSettings, a: int,
+                    b: int) -> TransitionResult:
     """The a -> b transition minimizing mu theta + input cost (see :func:`plan_transitions`).
 
     The pair MILP on the problem's grid; with ``settings.refine_transition_ends`` (and where
@@ -146,7 +147,8 @@ def _solve_pair(problem, model, settings, pair, mu, guess) -> _PairSolution:
     if guess is not None:
         guess = (guess[0][: grid.steps + 1], guess[1][: grid.steps], guess[2])
     start = milp.start_vector([(pair[1], *guess)]) if guess is not None else None
-    run = milp.level.optimize(milp.profit_cost, start=start, gap=settings.mip_gap / 10, abs_gap=1e-4 * mu * problem.max_cycle_time,
+    run = milp.level.optimize(milp.profit_cost, start=start, gap=settings.mip_gap / 10,
+                              abs_gap=1e-4 * mu * problem.max_cycle_time,
                     time_limit=settings.transition_time_limit, node_limit=settings.transition_node_limit)
     # mu theta + cost >= mu tau (cost >= 0) and >= HiGHS's dual bound: both valid
     dual = -run["bound"] if run["bound"] is not None and np.isfinite(run["bound"]) else -np.inf
@@ -199,7 +201,8 @@ def _truncated(problem, model, settings, guess, pair, mu) -> IntegratedMILP:
         last = max(int(np.searchsorted(grid.times, value / mu * (1 + 1e-9), side="right")) - 1, end)
         if last < grid.steps:
             lengths = tuple(float(h) for h in grid.step_lengths[:last])
-            problem = dataclasses.replace(problem, grid=TransitionGrid(grid.sample_time, last, float(sum(lengths)), lengths))
+            problem = dataclasses.replace(problem,
+                                          grid=TransitionGrid(grid.sample_time, last, float(sum(lengths)), lengths))
     return IntegratedMILP(problem, model, settings, pair=pair, time_value=mu, transition_bounds=None)
 
 
@@ -242,7 +245,8 @@ class SequencingMILP:
         T_max = p.max_cycle_time
         if p.production_step is not None:  # Theta_ps = n_ps h: slots start on the control grid
             steps = lm.variables((P, S), 0.0, np.floor(T_max / p.production_step + 1e-9), integer=True)
-            lm.rows(np.column_stack([self.Th.ravel(), steps.ravel()]), [1.0, -p.production_step], 0.0, 0.0, "production")
+            lm.rows(np.column_stack([self.Th.ravel(), steps.ravel()]), [1.0, -p.production_step], 0.0, 0.0,
+                    "production")
         self.slots = [_SequencedSlot(theta=int(lm.variables((), 0.0, INF)), cost=int(lm.variables((), 0.0, INF)))
                       for _ in range(S)]
         theta = np.full((P, P), np.inf)
@@ -347,7 +351,8 @@ def solve_schedule(problem: SchedulingProblem, model: PWAModel, settings: MILPSe
     report = schedule.solver
     report.method, report.transition_time, report.time_value = "decomposition", transition_time, time_value(problem)
     report.wall_time = time.perf_counter() - started
-    report.transitions = [PairReport(source=names[t.prev], target=names[t.nxt], status=t.status, theta=t.transition_time,
+    report.transitions = [PairReport(source=names[t.prev], target=names[t.nxt], status=t.status,
+                                     theta=t.transition_time,
                                      theta_bound=t.time_bound, input_cost=t.input_cost, solve_time=t.solve_time,
                                      plant_check=t.check.to_dict() if t.check is not None else None)
                           for t in transitions.values()]
@@ -516,7 +521,8 @@ def replan(problem: SchedulingProblem, model: PWAModel, x0, u0, remaining: dict[
     x0 = np.clip(np.asarray(x0, float), problem.x_min, problem.x_max)
     u0 = np.clip(np.asarray(u0, float), problem.u_min, problem.u_max)
     start = ProductData(START, x0, u0, production_rate=1.0, demand_rate=0.0, price=0.0, makeable=False)
-    chosen = [dataclasses.replace(q, demand_rate=remaining[q.name] / horizon) for q in problem.products if q.name in remaining]
+    chosen = [dataclasses.replace(q, demand_rate=remaining[q.name] / horizon)
+              for q in problem.products if q.name in remaining]
     sub = dataclasses.replace(problem, products=(start, *chosen), n_slots=len(chosen) + 1, cycle_time=horizon,
                               cycle_time_bounds=None, first_product=START,
                               last_product=last_product if len(chosen) > 1 else None)

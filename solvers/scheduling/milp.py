@@ -186,7 +186,8 @@ class SchedulingLevel:
         lm.fix(z[~possible | np.eye(P, dtype=bool)], 0.0)
         for s in range(S):
             for prod in range(P):
-                lm.row(np.append(z[prod, :, s], self.y[prod, s - 1]), np.append(np.ones(P), -1.0), 0.0, 0.0, "assignment")
+                lm.row(np.append(z[prod, :, s], self.y[prod, s - 1]), np.append(np.ones(P), -1.0), 0.0, 0.0,
+                       "assignment")
                 lm.row(np.append(z[:, prod, s], self.y[prod, s]), np.append(np.ones(P), -1.0), 0.0, 0.0, "assignment")
         return z
 
@@ -699,8 +700,10 @@ class IntegratedMILP:
                     m_up = p.x_max[i] - low      # max of x' - a z - c
                     m_down = high - p.x_min[i]   # max of a z + c - x'
                     cols = np.concatenate([[slot.x[k + 1, i]], z, selectors])
-                    lm.row(cols, np.concatenate([[1.0], -a, np.full(n_part, m_up)]), -INF, c + n_part * m_up, "dynamics")
-                    lm.row(cols, np.concatenate([[1.0], -a, np.full(n_part, -m_down)]), c - n_part * m_down, INF, "dynamics")
+                    lm.row(cols, np.concatenate([[1.0], -a, np.full(n_part, m_up)]), -INF, c + n_part * m_up,
+                           "dynamics")
+                    lm.row(cols, np.concatenate([[1.0], -a, np.full(n_part, -m_down)]), c - n_part * m_down, INF,
+                           "dynamics")
 
     def _move_rows(self, slot):
         lm, p = self.lm, self.problem
@@ -727,9 +730,11 @@ class IntegratedMILP:
             for k in range(1, K + 1):
                 e = slot.y4[k - 1]
                 # (27): x_k within the band of the slot's product when the transition ends at k
-                lm.row(np.concatenate([[slot.x[k, j]], y, [e]]), np.concatenate([[1.0], -(x_ss[:, j] - margin[j]), [-M]]),
+                lm.row(np.concatenate([[slot.x[k, j]], y, [e]]),
+                       np.concatenate([[1.0], -(x_ss[:, j] - margin[j]), [-M]]),
                        -M, INF, "end")
-                lm.row(np.concatenate([[slot.x[k, j]], y, [e]]), np.concatenate([[1.0], -(x_ss[:, j] + margin[j]), [M]]),
+                lm.row(np.concatenate([[slot.x[k, j]], y, [e]]),
+                       np.concatenate([[1.0], -(x_ss[:, j] + margin[j]), [M]]),
                        -INF, M, "end")
                 # (29): x_k-1 above (y5 = 1) or below (y5 = 0) the band
                 lm.row(np.concatenate([[slot.x[k - 1, j]], y, [e, slot.y5[j, 1]]]),
@@ -776,7 +781,8 @@ class IntegratedMILP:
         z = self.level.pair_flow(possible)
         tau = np.where(possible, tau, 0.0)
         for s in range(S):
-            self.lm.row(np.append(self.slots[s].theta, z[:, :, s].ravel()), np.append(1.0, -tau.ravel()), 0.0, INF, "cuts")
+            self.lm.row(np.append(self.slots[s].theta, z[:, :, s].ravel()), np.append(1.0, -tau.ravel()), 0.0, INF,
+                        "cuts")
         return z
 
     def _objective(self):
@@ -957,7 +963,8 @@ def cycle_economics(problem: SchedulingProblem, plans: list[SlotPlan], T: float)
         for i, name in enumerate(problem.input_names):
             if prices[i] > 0:
                 label = problem.input_prices[name].label
-                costs[label] = costs.get(label, 0.0) + prices[i] * (transition_use[i] + q.u_ss[i] * plan.production_time)
+                costs[label] = costs.get(label,
+                                         0.0) + prices[i] * (transition_use[i] + q.u_ss[i] * plan.production_time)
     for name, theta in produced.items():
         q = products[name]
         revenue += q.price * q.production_rate * theta

@@ -285,7 +285,8 @@ class IntegratedMINLP:
             theta[k] = slot.transition_time / L["theta_hi"]
             t = np.linspace(0.0, slot.transition_time, L["E"] * L["d"] + 1)
             grid = slot.grid_times[: slot.end_index + 1]
-            states = np.column_stack([np.interp(t, grid, slot.x[: slot.end_index + 1, j]) for j in range(slot.x.shape[1])])
+            states = np.column_stack([np.interp(t, grid,
+                                                slot.x[: slot.end_index + 1, j]) for j in range(slot.x.shape[1])])
             start[f"x{k}"] = ((states - L["x_lo"]) / L["x_span"]).T.ravel(order="F")
             mid = (np.arange(L["E"]) + 0.5) * slot.transition_time / L["E"]
             step = np.clip(np.searchsorted(grid, mid, side="right") - 1, 0, max(slot.end_index - 1, 0))
@@ -332,7 +333,8 @@ class IntegratedMINLP:
         g = np.asarray(ca.Function("g", [self._nlp["x"]], [self._nlp["g"]])(solution)).ravel()
         lo, hi = self._g_bounds
         y = self._vars.values(solution)["y"]
-        return bool(np.all(g >= lo - tolerance) and np.all(g <= hi + tolerance) and np.all(np.abs(y - np.round(y)) < 1e-4))
+        integral = np.all(np.abs(y - np.round(y)) < 1e-4)
+        return bool(np.all(g >= lo - tolerance) and np.all(g <= hi + tolerance) and integral)
 
     def _schedule(self, solution: np.ndarray, status: str, wall: float, objective: float) -> Schedule:
         p, L = self.problem, self._layout

@@ -88,7 +88,8 @@ class TransitionGrid:
         if self.steps < 1:
             raise SolverInputError(f"steps: expected at least 1 step, got {self.steps}")
         if not self.max_time >= self.sample_time:
-            raise SolverInputError(f"max_time: expected at least the first step {self.sample_time:g}, got {self.max_time}")
+            raise SolverInputError(f"max_time: expected at least the first step {self.sample_time:g}, got "
+                                   f"{self.max_time}")
         if self.lengths is not None and (len(self.lengths) != self.steps or min(self.lengths) <= 0
                                          or not math.isclose(sum(self.lengths), self.max_time, rel_tol=1e-9)):
             raise SolverInputError(f"lengths: expected {self.steps} positive steps spanning {self.max_time:g}")
@@ -173,7 +174,8 @@ class MILPSettings:
         if not self.time_limit > 0:
             raise SolverInputError(f"time_limit: expected a positive number of seconds, got {self.time_limit}")
         if not self.transition_time_limit > 0:
-            raise SolverInputError(f"transition_time_limit: expected a positive number of seconds, got {self.transition_time_limit}")
+            raise SolverInputError(f"transition_time_limit: expected a positive number of seconds, got "
+                                   f"{self.transition_time_limit}")
         for name in ("workers", "threads", "transition_node_limit"):
             if getattr(self, name) < 1:
                 raise SolverInputError(f"{name}: expected at least 1, got {getattr(self, name)}")
@@ -239,7 +241,8 @@ class SchedulingProblem:
         if len(set(names)) != len(names):
             raise SolverInputError(f"products: duplicate names in {names}")
         if self.n_slots < len(names):
-            raise SolverInputError(f"slots: {self.n_slots} slots cannot hold {len(names)} products (each is made once per cycle)")
+            raise SolverInputError(f"slots: {self.n_slots} slots cannot hold {len(names)} products (each is made once "
+                                   f"per cycle)")
         if len(names) < 2:
             raise SolverInputError("products: a cyclic schedule needs at least two products")
         nx, nu = len(self.state_names), len(self.input_names)
@@ -256,10 +259,13 @@ class SchedulingProblem:
                 if not math.isfinite(value) or value < 0:
                     raise SolverInputError(f"products.{p.name}.{label}: expected a number >= 0, got {value}")
             if not p.production_rate > 0:
-                raise SolverInputError(f"products.{p.name}.production_rate: expected a number > 0, got {p.production_rate}")
-            for label, value, lo, hi in (("x_ss", p.x_ss, self.x_min, self.x_max), ("u_ss", p.u_ss, self.u_min, self.u_max)):
+                raise SolverInputError(f"products.{p.name}.production_rate: expected a number > 0, got "
+                                       f"{p.production_rate}")
+            for label, value, lo, hi in (("x_ss", p.x_ss, self.x_min, self.x_max),
+                                         ("u_ss", p.u_ss, self.u_min, self.u_max)):
                 if np.any(value < lo) or np.any(value > hi):
-                    raise SolverInputError(f"products.{p.name}.{label}: {list(value)} lies outside the bounds [{list(lo)}, {list(hi)}]")
+                    raise SolverInputError(f"products.{p.name}.{label}: {list(value)} lies outside the bounds "
+                                           f"[{list(lo)}, {list(hi)}]")
         for name, cost in self.input_prices.items():
             if name not in self.input_names:
                 raise SolverInputError(f"input_prices.{name}: not an input ({', '.join(self.input_names)})")

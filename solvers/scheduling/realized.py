@@ -31,7 +31,8 @@ import numpy as np
 from .problem import SchedulingProblem
 from .report import cycle_totals
 
-__all__ = ["PlanEconomics", "realized_accounting", "in_band", "within_band", "BAND_TOLERANCE", "Realized", "RealizedCycle", "ProductDelivery",
+__all__ = ["PlanEconomics", "realized_accounting", "in_band", "within_band", "BAND_TOLERANCE", "Realized",
+           "RealizedCycle", "ProductDelivery",
            "RealizedSegment"]
 
 
@@ -120,7 +121,8 @@ class PlanEconomics:
                 raise ValueError(f"{name}: expected {P} values, got shape {np.shape(getattr(economics, name))}")
         nx, nu = len(economics.state_names), len(economics.input_names)
         if arrays["quality_margin"].shape != (nx,):
-            raise ValueError(f"quality_margin: expected {nx} values (one per state), got shape {arrays['quality_margin'].shape}")
+            raise ValueError(f"quality_margin: expected {nx} values (one per state), got shape "
+                             f"{arrays['quality_margin'].shape}")
         if arrays["x_ss"].shape != (P, nx):
             raise ValueError(f"x_ss: expected shape ({P}, {nx}), got {arrays['x_ss'].shape}")
         if arrays["input_price"].shape != (nu,) or len(economics.input_label) != nu:
@@ -281,7 +283,8 @@ def realized_accounting(economics: PlanEconomics, sample_time: float, x, u, prod
     producing = np.asarray(producing, bool).reshape(n)
     cycle = np.zeros(n, int) if cycle is None else np.asarray(cycle, int).reshape(n)
     good = in_band(economics, x, product)
-    cycles = [_cycle(economics, sample_time, u[cycle == c], product[cycle == c], producing[cycle == c], good[cycle == c],
+    cycles = [_cycle(economics, sample_time, u[cycle == c], product[cycle == c], producing[cycle == c],
+                     good[cycle == c],
                      _hours(cycle_hours, c, economics, sample_time, int(np.sum(cycle == c))))
               for c in range(int(cycle.max()) + 1 if n else 0)]
     delivered = [v.delivered for c in cycles for v in c.products.values() if v.demand > 0]

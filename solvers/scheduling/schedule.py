@@ -132,7 +132,8 @@ class Schedule:
 
     def to_markdown(self, title: str) -> str:
         """The schedule as a Markdown table under `title` (the recording's schedule document)."""
-        rows = ["| slot | product | start (h) | transition (h) | production (h) | amount |", "|---|---|---|---|---|---|"]
+        rows = ["| slot | product | start (h) | transition (h) | production (h) | amount |",
+                "|---|---|---|---|---|---|"]
         for s, slot in enumerate(self.slots):
             rows.append(f"| {s + 1} | {slot.product} | {slot.start:.3f} | {slot.transition_time:.3f} | "
                         f"{slot.production_time:.3f} | {slot.amount:.4g} |")

@@ -12,7 +12,8 @@ class CoarseCstr3(Fmi3Slave):
         super().__init__(**kwargs)
         self.C_R, self.Q, self.C_0, self.d_C_R, self.V, self.k = 0.5, 2500.0, 1.0, 0.0, 5000.0, 2.0
         self.time = 0.0
-        self.register_variable(Float64("time", causality=Fmi3Causality.independent, variability=Fmi3Variability.continuous))
+        self.register_variable(Float64("time", causality=Fmi3Causality.independent,
+                                       variability=Fmi3Variability.continuous))
         self.register_variable(Float64("C_R", causality=Fmi3Causality.output, variability=Fmi3Variability.continuous,
                                        initial="exact", start=0.5))
         for name, start in (("Q", 2500.0), ("C_0", 1.0), ("d_C_R", 0.0)):

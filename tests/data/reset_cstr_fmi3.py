@@ -15,7 +15,8 @@ class ResetCstr3(Fmi3Slave):
         self.C_R, self.C_R0, self.Q, self.C_0, self.d_C_R, self.V, self.k = 0.5, 0.5, 2500.0, 1.0, 0.0, 5000.0, 2.0
         self.time = 0.0
         self.register_units([Unit("min")])
-        self.register_variable(Float64("time", causality=Fmi3Causality.independent, variability=Fmi3Variability.continuous,
+        self.register_variable(Float64("time", causality=Fmi3Causality.independent,
+                                       variability=Fmi3Variability.continuous,
                                        unit="min"))
         self.register_variable(Float64("C_R", causality=Fmi3Causality.output, variability=Fmi3Variability.continuous,
                                        initial="exact", start=0.5))

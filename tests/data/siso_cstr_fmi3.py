@@ -16,13 +16,20 @@ class SisoCstr3(Fmi3Slave):
         self.V = 5000.0
         self.k = 2.0
         self.time = 0.0
-        self.register_variable(Float64("time", causality=Fmi3Causality.independent, variability=Fmi3Variability.continuous))
-        self.register_variable(Float64("C_R", causality=Fmi3Causality.output, variability=Fmi3Variability.continuous, initial="exact", start=0.5))
-        self.register_variable(Float64("Q", causality=Fmi3Causality.input, variability=Fmi3Variability.continuous, start=2500.0))
-        self.register_variable(Float64("C_0", causality=Fmi3Causality.input, variability=Fmi3Variability.continuous, start=1.0))
-        self.register_variable(Float64("d_C_R", causality=Fmi3Causality.input, variability=Fmi3Variability.continuous, start=0.0))
-        self.register_variable(Float64("V", causality=Fmi3Causality.parameter, variability=Fmi3Variability.fixed, start=5000.0))
-        self.register_variable(Float64("k", causality=Fmi3Causality.parameter, variability=Fmi3Variability.fixed, start=2.0))
+        self.register_variable(Float64("time", causality=Fmi3Causality.independent,
+                                       variability=Fmi3Variability.continuous))
+        self.register_variable(Float64("C_R", causality=Fmi3Causality.output, variability=Fmi3Variability.continuous,
+                                       initial="exact", start=0.5))
+        self.register_variable(Float64("Q", causality=Fmi3Causality.input, variability=Fmi3Variability.continuous,
+                                       start=2500.0))
+        self.register_variable(Float64("C_0", causality=Fmi3Causality.input, variability=Fmi3Variability.continuous,
+                                       start=1.0))
+        self.register_variable(Float64("d_C_R", causality=Fmi3Causality.input, variability=Fmi3Variability.continuous,
+                                       start=0.0))
+        self.register_variable(Float64("V", causality=Fmi3Causality.parameter, variability=Fmi3Variability.fixed,
+                                       start=5000.0))
+        self.register_variable(Float64("k", causality=Fmi3Causality.parameter, variability=Fmi3Variability.fixed,
+                                       start=2.0))
 
     def do_step(self, current_time, step_size):
         from scipy.integrate import solve_ivp

@@ -39,7 +39,8 @@ class VdvCstr2(Fmi2Slave):
         from math import exp
         C_a, C_b, T_R, T_K = x
         kelvin = T_R + 273.15
-        k1, k2, k3 = self.k10 * exp(-self.E1 / kelvin), self.k20 * exp(-self.E2 / kelvin), self.k30 * exp(-self.E3 / kelvin)
+        k1, k2 = self.k10 * exp(-self.E1 / kelvin), self.k20 * exp(-self.E2 / kelvin)
+        k3 = self.k30 * exp(-self.E3 / kelvin)
         heat = (k1 * C_a * self.H_AB + k2 * C_b * self.H_BC + k3 * C_a ** 2 * self.H_AD) / (self.rho * self.Cp)
         return [self.F * (self.C_a0 - C_a) - k1 * C_a - k3 * C_a ** 2,
                 -self.F * C_b + k1 * C_a - k2 * C_b + self.d_C_b,

@@ -38,7 +38,8 @@ class VdvSeries2(Fmi2Slave):
     def reactor(self, C_a, C_b, T, C_a_in, C_b_in, T_in, heat_in):
         from math import exp
         kelvin = T + 273.15
-        k1, k2, k3 = self.k10 * exp(-self.E1 / kelvin), self.k20 * exp(-self.E2 / kelvin), self.k30 * exp(-self.E3 / kelvin)
+        k1, k2 = self.k10 * exp(-self.E1 / kelvin), self.k20 * exp(-self.E2 / kelvin)
+        k3 = self.k30 * exp(-self.E3 / kelvin)
         heat = (k1 * C_a * self.H_AB + k2 * C_b * self.H_BC + k3 * C_a ** 2 * self.H_AD) / (self.rho * self.Cp)
         return [self.F * (C_a_in - C_a) - k1 * C_a - k3 * C_a ** 2, self.F * (C_b_in - C_b) + k1 * C_a - k2 * C_b,
                 self.F * (T_in - T) - heat + heat_in / (self.rho * self.Cp * self.V_R)]
