@@ -12,7 +12,7 @@ from orchestrator.pipeline.planning import milp_settings, replay_plan, schedulin
 from orchestrator.config.scenario import load_scenario
 from plant_models import open_plant
 from solvers.errors import SolverFailure, SolverInputError
-from solvers.scheduling import (IntegratedMILP, plan_transition, time_value, MILPSettings, ProductData,
+from solvers.scheduling import (IntegratedMILP, MILPSettings, ProductData, TransitionMILP, plan_transition, time_value,
                                 SchedulingProblem, SequencingMILP,
                                 TransitionGrid, cycle_economics, plan_transitions, solve_schedule)
 from solvers.scheduling.transitions import heuristic_transition, reachable_boxes, simulate
@@ -134,7 +134,7 @@ def test_bad_settings():
 
 def test_reachable_boxes_contain_simulated_trajectories(mimo):
     _, model, problem = mimo
-    milp = IntegratedMILP(problem, model, pair=(0, 1), time_value=1.0)
+    milp = TransitionMILP(problem, model, (0, 1), time_value=1.0)
     start = problem.products[2]
     L, U, uL, uU = reachable_boxes(problem, milp.discrete, milp.piece_lo, milp.piece_hi, start.x_ss, start.u_ss)
     rng = np.random.default_rng(0)
@@ -154,7 +154,7 @@ def test_reachable_boxes_contain_simulated_trajectories(mimo):
 
 def test_batched_simulation_equals_one_trajectory_at_a_time(mimo):
     _, model, problem = mimo
-    milp = IntegratedMILP(problem, model, pair=(0, 1), time_value=1.0, build=False)
+    milp = TransitionMILP(problem, model, (0, 1), time_value=1.0, build=False)
     rng = np.random.default_rng(3)
     u = problem.u_min + rng.random((5, problem.grid.steps, 2)) * (problem.u_max - problem.u_min)
     batch = simulate(milp.discrete, problem.products[2].x_ss, u)
@@ -167,7 +167,7 @@ def test_batched_simulation_equals_one_trajectory_at_a_time(mimo):
 
 def test_heuristic_transition_enters_the_band_first_time_at_its_end(mimo):
     _, model, problem = mimo
-    milp = IntegratedMILP(problem, model, pair=(2, 0), time_value=1.0, build=False)
+    milp = TransitionMILP(problem, model, (2, 0), time_value=1.0, build=False)
     x, u, end = heuristic_transition(problem, milp.discrete, 2, 0)
     np.testing.assert_allclose(simulate(milp.discrete, problem.products[2].x_ss, u), x)
     band = np.abs(x - problem.products[0].x_ss) <= problem.quality_margin
@@ -230,7 +230,7 @@ def test_highs_thread_pool_conflict_is_reported_not_swallowed(tmp_path):
 
 def test_planned_transitions_follow_the_pwa_model(mimo, mimo_transitions):
     _, model, problem = mimo
-    milp = IntegratedMILP(problem, model, pair=(0, 1), time_value=1.0)
+    milp = TransitionMILP(problem, model, (0, 1), time_value=1.0)
     for (a, b), result in mimo_transitions.items():
         assert result.x is not None, (a, b, result.status)
         # the MILP's states are the PWA model's response to its inputs (independent simulation)
@@ -437,7 +437,7 @@ def test_start_vector_resamples_a_plan_on_another_grid(mimo):
     coarse = dataclasses.replace(problem, grid=TransitionGrid(0.02, 4, 0.6))
     settings = dataclasses.replace(milp_settings(scenario), refine_transition_ends=True, transition_time_limit=5.0)
     refined = plan_transition(coarse, model, settings, 2, 0)
-    full = IntegratedMILP(coarse, model, settings, pair=(2, 0), time_value=time_value(coarse))
+    full = TransitionMILP(coarse, model, (2, 0), settings, time_value=time_value(coarse))
     x, u, end = full._on_this_grid(refined.x, refined.u, refined.end_index, refined.grid_times,
                                    problem.products[0].x_ss)
     assert u.shape == (4, 2) and x.shape == (5, 2) and 1 <= end <= 4

@@ -7,7 +7,7 @@ nonlinear dynamics (CasADi + Bonmin), take the same `SchedulingProblem` and retu
 from .decomposition import (START, SequencingMILP, TransitionCheck, plan_transition, plan_transitions,
                             realizable_schedule,
                             replan, sequence_schedule, solve_schedule, time_value)
-from .milp import GROUPS, IntegratedMILP, cycle_economics
+from .milp import GROUPS, IntegratedMILP, TransitionMILP, cycle_economics
 from .minlp import IntegratedMINLP, MINLPSettings
 from .problem import InputPrice, MILPSettings, ProductData, ProductEconomics, SchedulingProblem, TransitionGrid
 from .realized import (PlanEconomics, ProductDelivery, Realized, RealizedCycle, RealizedSegment, in_band,
@@ -17,7 +17,8 @@ from .schedule import References, Schedule, SlotPlan
 
 __all__ = ["START", "TransitionCheck", "realizable_schedule", "sequence_schedule", "replan", "plan_transition",
            "SequencingMILP", "plan_transitions", "solve_schedule", "time_value", "GROUPS", "IntegratedMILP",
-           "cycle_economics", "IntegratedMINLP", "MINLPSettings", "InputPrice", "ProductEconomics", "MILPSettings",
+           "TransitionMILP", "cycle_economics", "IntegratedMINLP", "MINLPSettings", "InputPrice", "ProductEconomics",
+           "MILPSettings",
            "ProductData", "SchedulingProblem", "TransitionGrid", "PlanEconomics", "Realized", "RealizedCycle",
            "RealizedSegment", "ProductDelivery", "in_band", "realized_accounting", "References", "Schedule", "SlotPlan",
            "CycleEconomics", "PairReport", "PlantCheckReport", "SolverReport"]

@@ -32,7 +32,7 @@ from ..errors import SolverFailure, SolverInputError
 from ..parallel import process_pool
 from ..pwa.model import PWAModel
 from .linear import INF, LinearModel
-from .milp import IntegratedMILP, SchedulingLevel, cycle_economics
+from .milp import SchedulingLevel, TransitionMILP, cycle_economics
 from .problem import MILPSettings, ProductData, SchedulingProblem, TransitionGrid
 from .report import PairReport, PlantCheckReport
 from .schedule import Schedule, SlotPlan
@@ -97,7 +97,7 @@ def plan_transition(problem: SchedulingProblem, model: PWAModel, settings: MILPS
     """
     started = time.perf_counter()
     mu = time_value(problem)
-    probe = IntegratedMILP(problem, model, settings, pair=(a, b), time_value=mu, transition_bounds=None, build=False)
+    probe = TransitionMILP(problem, model, (a, b), settings, time_value=mu, build=False)
     if not np.isfinite(probe.time_bound):
         return _no_transition(a, b, f"Unreachable: {probe.unreachable_reason()}", np.inf, np.inf, started)
     guess = heuristic_transition(problem, probe.discrete, a, b)
@@ -183,7 +183,7 @@ def _refine_end(problem, model, settings, pair, mu, first: _PairSolution) -> _Pa
     if parts < 2:
         return None
     fine = dataclasses.replace(problem, grid=first.grid.split(k - 1, parts))
-    probe = IntegratedMILP(fine, model, settings, pair=pair, time_value=mu, transition_bounds=None, build=False)
+    probe = TransitionMILP(fine, model, pair, settings, time_value=mu, build=False)
     steps = np.concatenate([np.arange(k - 1), np.full(parts, k - 1), np.arange(k, first.grid.steps)])
     u = first.u[np.minimum(steps, len(first.u) - 1)]
     x = simulate(probe.discrete, problem.products[pair[0]].x_ss, u)
@@ -191,7 +191,7 @@ def _refine_end(problem, model, settings, pair, mu, first: _PairSolution) -> _Pa
     return _solve_pair(fine, model, settings, pair, mu, (x, u, end) if end > 0 else None)
 
 
-def _truncated(problem, model, settings, guess, pair, mu) -> IntegratedMILP:
+def _truncated(problem, model, settings, guess, pair, mu) -> TransitionMILP:
     """The pair's MILP on the grid points a better plan than the guess could end at (mu theta <= its
     objective); on the whole grid without a guess."""
     grid = problem.grid
@@ -203,7 +203,7 @@ def _truncated(problem, model, settings, guess, pair, mu) -> IntegratedMILP:
             lengths = tuple(float(h) for h in grid.step_lengths[:last])
             problem = dataclasses.replace(problem,
                                           grid=TransitionGrid(grid.sample_time, last, float(sum(lengths)), lengths))
-    return IntegratedMILP(problem, model, settings, pair=pair, time_value=mu, transition_bounds=None)
+    return TransitionMILP(problem, model, pair, settings, time_value=mu)
 
 
 def _input_cost(grid: TransitionGrid, prices: np.ndarray, u: np.ndarray, end: int) -> float:

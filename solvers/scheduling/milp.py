@@ -117,21 +117,16 @@ class SchedulingLevel:
     settings : MILPSettings
     lm : LinearModel
         The model it adds its variables (first) and rows to.
-    pair : tuple of int, optional
-        A single transition p -> q (one slot, T = 0, no production, no assignment rows).
     """
 
-    def __init__(self, problem: SchedulingProblem, settings: MILPSettings, lm: LinearModel, *,
-                 pair: tuple[int, int] | None = None):
-        self.problem, self.settings, self.lm, self.pair = problem, settings, lm, pair
+    schedules_cycle = True
+    """A whole cycle (assignment, production, inventory, Dinkelbach for a free T_c); False: one transition."""
+
+    def __init__(self, problem: SchedulingProblem, settings: MILPSettings, lm: LinearModel):
+        self.problem, self.settings, self.lm = problem, settings, lm
         P = len(problem.products)
-        self.n_slots = S = 1 if pair is not None else problem.n_slots
-        if pair is not None:
-            self.T = lm.variables((), 0.0, 0.0)
-        elif problem.cycle_time is not None:
-            self.T = lm.variables((), problem.cycle_time, problem.cycle_time)
-        else:
-            self.T = lm.variables((), *problem.cycle_time_bounds)
+        self.n_slots = S = self.slot_count()
+        self.T = self.cycle_time_column()
         self.y = lm.binaries((P, S))
         self.Th = lm.variables((P, S), 0.0, problem.max_cycle_time)
         self.inventory = None
@@ -139,13 +134,22 @@ class SchedulingLevel:
         T_c^2, and ``"one"``, a column fixed at 1 for the constant), from :meth:`inventory_rows`."""
         self._csc = None
 
+    def slot_count(self) -> int:
+        """S, the slots of the cycle."""
+        return self.problem.n_slots
+
+    def cycle_time_column(self) -> int:
+        """T_c's column: fixed to the problem's cycle time, or free within its bounds."""
+        p = self.problem
+        if p.cycle_time is not None:
+            return self.lm.variables((), p.cycle_time, p.cycle_time)
+        return self.lm.variables((), *p.cycle_time_bounds)
+
     # ------------------------------------------------------------------ rows and objective terms
 
     def assignment_rows(self) -> None:
         """Every product in a slot at least once, one product per slot (eqs. 8-9), the fixed first and last."""
         lm, p, P, S = self.lm, self.problem, len(self.problem.products), self.n_slots
-        if self.pair is not None:
-            return
         for prod in range(P):
             if S == P:
                 lm.row(self.y[prod], 1.0, 1.0, 1.0, "assignment")
@@ -164,9 +168,6 @@ class SchedulingLevel:
         """Production only in assigned slots, the demands (eqs. 10-11), and the cycle's timing over the
         slots' transition times `thetas` (columns)."""
         lm, p, P, S = self.lm, self.problem, len(self.problem.products), self.n_slots
-        if self.pair is not None:
-            lm.fix(self.Th, 0.0)
-            return
         T_max = p.max_cycle_time
         for prod in range(P):
             if not p.products[prod].makeable:
@@ -200,7 +201,7 @@ class SchedulingLevel:
         [-T_max, T_max] (ordered segments, twice as many), so that Dinkelbach's iterations stay MILPs.
         """
         lm, p, S = self.lm, self.problem, self.n_slots
-        if self.pair is not None or not any(prod.inventory_cost > 0 for prod in p.products):
+        if not any(prod.inventory_cost > 0 for prod in p.products):
             return
         n = self.settings.inventory_segments
         self.inventory = {}
@@ -353,7 +354,7 @@ class SchedulingLevel:
         """
         started = time.perf_counter()
         iterations = []
-        if self.problem.cycle_time is None and self.pair is None:
+        if self.problem.cycle_time is None and self.schedules_cycle:
             result, _, iterations = self.dinkelbach(profit_cost, progress=progress)
         else:
             result = self.checked(self.optimize(profit_cost, progress=progress))
@@ -432,7 +433,7 @@ class SchedulingLevel:
                 causes.append(f"product {prod.name}: its steady state {names[d]} = {z[d]:g} lies outside "
                               f"[{lo[d]:g}, {hi[d]:g}]")
         longest = p.cycle_time if p.cycle_time is not None else (p.cycle_time_bounds or (0.0, np.inf))[1]
-        if np.isfinite(longest) and self.pair is None:
+        if np.isfinite(longest) and self.schedules_cycle:
             hours = {prod.name: prod.demand_rate * longest / prod.production_rate for prod in p.products
                      if prod.production_rate > 0}
             if sum(hours.values()) > longest:
@@ -440,6 +441,29 @@ class SchedulingLevel:
                 causes.append(f"the demands need {sum(hours.values()):.3g} h of production ({needed}) in a "
                               f"{longest:.3g} h cycle")
         return "".join(f"; {cause}" for cause in causes)
+
+
+class TransitionLevel(SchedulingLevel):
+    """The scheduling level of one transition p -> q (:class:`TransitionMILP`): one slot, T = 0, no production,
+    no assignment rows (the transition MILP fixes the products)."""
+
+    schedules_cycle = False
+
+    def slot_count(self) -> int:
+        return 1
+
+    def cycle_time_column(self) -> int:
+        return self.lm.variables((), 0.0, 0.0)
+
+    def assignment_rows(self) -> None:
+        """None: the products are fixed."""
+
+    def production_rows(self, thetas) -> None:
+        """No production: every Theta fixed to 0."""
+        self.lm.fix(self.Th, 0.0)
+
+    def inventory_rows(self) -> None:
+        """None: nothing is produced."""
 
 
 class IntegratedMILP:
@@ -455,41 +479,37 @@ class IntegratedMILP:
     transition_bounds : ndarray, shape (P, P), optional
         tau_pq, lower bounds on the transition times (see :func:`minimum_transition_times`);
         computed when ``settings.transition_cuts`` and not given.
-    pair : tuple of int, optional
-        Internal: build a single transition p -> q (one slot) minimizing its time.
     build : bool
-        False: only the grid's discretization, the piece boxes and (with `pair`) the
-        reachable-set bound ``time_bound``; no rows, nothing to solve.
+        False: only the grid's discretization and the piece boxes; no rows, nothing to solve.
 
     Its scheduling level (T, y, Theta, their rows, the HiGHS solve) is a :class:`SchedulingLevel`
-    (``level``); this class adds the slots' transition dynamics and their costs.
+    (``level``); this class adds the slots' transition dynamics and their costs.  One transition
+    alone is a :class:`TransitionMILP`, built by the same slot builder.
     """
 
+    level_type = SchedulingLevel
+    """The scheduling level this MILP builds."""
+
     def __init__(self, problem: SchedulingProblem, model: PWAModel, settings: MILPSettings | None = None, *,
-                 transition_bounds: np.ndarray | None = None, pair: tuple[int, int] | None = None,
-                 time_value: float = 0.0, build: bool = True):
+                 transition_bounds: np.ndarray | None = None, build: bool = True):
         self.problem = problem
         self.settings = (settings or MILPSettings()).check()
-        self.pair = pair
         self.model = model
         self._check_model()
-        self.time_value = time_value
         started = time.perf_counter()
         self.discrete = self._discretize()
         """The PWA model discretized at every step length of the transition grid."""
         self.piece_lo, self.piece_hi = self._piece_boxes()
-        if pair is None and self.settings.transition_cuts and transition_bounds is None:
-            transition_bounds = self.minimum_transition_times()
-        self.transition_bounds = transition_bounds
-        if pair is not None:
-            self._pair_boxes = reachable_boxes(problem, self.discrete, self.piece_lo, self.piece_hi,
-                                               problem.products[pair[0]].x_ss, problem.products[pair[0]].u_ss)
-            L, U, _, _ = self._pair_boxes
-            self.first_entry = earliest_entry(problem, L, U, problem.products[pair[1]].x_ss)
-            self.time_bound = np.inf if self.first_entry is None else float(problem.grid.times[self.first_entry])
+        self.transition_bounds = self._transition_bounds(transition_bounds)
         if build:
             self._build()
         self.build_time = time.perf_counter() - started
+
+    def _transition_bounds(self, given: np.ndarray | None) -> np.ndarray | None:
+        """The cuts' tau_pq: `given`, else computed when ``settings.transition_cuts``."""
+        if given is None and self.settings.transition_cuts:
+            return self.minimum_transition_times()
+        return given
 
     def solve(self, *, progress=None) -> Schedule:
         """Solve on HiGHS (:meth:`SchedulingLevel.solve`; `progress` gets HiGHS's reports).
@@ -501,32 +521,6 @@ class IntegratedMILP:
             constraint groups whose relaxation makes the model feasible).
         """
         return self.level.solve(self.profit_cost, self._schedule, self.build_time, progress=progress)
-
-    def unreachable_reason(self) -> str:
-        """Why a pair problem's target band is out of reach: the state whose reachable interval stays
-        farthest from the band at the grid's last point, and whether the model's own steady state at the
-        target's inputs lies outside the band (by how much)."""
-        p = self.problem
-        a, b = self.pair
-        target = p.products[b]
-        L, U, _, _ = self._pair_boxes
-        below, above = target.x_ss - p.quality_margin - U[-1], L[-1] - (target.x_ss + p.quality_margin)
-        gap = np.maximum(np.maximum(below, above), 0.0)
-        i = int(np.argmax(gap))
-        reason = (f"{p.state_names[i]} stays at least {gap[i]:.3g} outside {target.name}'s band after "
-                  f"{p.grid.times[-1]:g} h on the model")
-        nx = len(p.state_names)
-        W = self.model.coefficients[int(self.model.locate(np.concatenate([target.x_ss, target.u_ss])))]
-        try:
-            x_model = np.linalg.solve(W[:, :nx], -(W[:, nx:-1] @ target.u_ss + W[:, -1]))
-        except np.linalg.LinAlgError:
-            return reason
-        off = np.abs(x_model - target.x_ss) - p.quality_margin
-        if np.any(off > 0):
-            j = int(np.argmax(off))
-            reason += (f"; the model's steady state at {target.name}'s inputs has {p.state_names[j]} = "
-                       f"{x_model[j]:.4g}, {off[j]:.3g} outside the band")
-        return reason
 
     def minimum_transition_times(self) -> np.ndarray:
         """tau_pq from the reachable boxes (+inf where q's band is out of reach from p)."""
@@ -585,7 +579,7 @@ class IntegratedMILP:
     def _build(self):
         p = self.problem
         lm = self.lm = LinearModel()
-        level = self.level = SchedulingLevel(p, self.settings, lm, pair=self.pair)
+        level = self.level = self.level_type(p, self.settings, lm)
         P, S = len(p.products), level.n_slots
         self.n_slots, self.T, self.y, self.Th = S, level.T, level.y, level.Th
         K = p.grid.steps
@@ -601,8 +595,7 @@ class IntegratedMILP:
             theta = int(lm.variables((), 0.0, t_grid[-1]))
             w = lm.variables((K, nu), 0.0, p.u_max) if np.any(prices > 0) else np.empty((K, 0), int)
             self.slots.append(_SlotVariables(x=x, u=u, y4=y4, y5=y5, theta=theta, w=w, selection=[]))
-        if self.pair is not None:
-            self._fix_pair()
+        self._fix_slots()
         level.assignment_rows()
         level.production_rows([slot.theta for slot in self.slots])
         for index, slot in enumerate(self.slots):
@@ -612,29 +605,16 @@ class IntegratedMILP:
             self._linking_rows(index, slot)
             self._cost_rows(slot)
         self._cuts = None
-        if self.transition_bounds is not None and self.pair is None:
+        if self.transition_bounds is not None:
             self._cuts = self._cut_rows(P, S)
         level.inventory_rows()
         self._objective()
 
-    def _fix_pair(self):
-        """One transition p -> q: fixed assignment, the reachable boxes as state bounds."""
-        lm = self.lm
-        prev, nxt = self.pair
-        lm.fix(self.y, 0.0)
-        lm.fix(self.y[nxt, 0], 1.0)
-        slot = self.slots[0]
-        L, U, uL, uU = self._pair_boxes
-        lm.tighten(slot.x, L, U)
-        lm.tighten(slot.u, uL, uU)
-        first = self.first_entry
-        if first is not None and first > 1:
-            lm.fix(slot.y4[: first - 1], 0.0)
+    def _fix_slots(self) -> None:
+        """Bounds or fixings of the slots' columns before the rows (none for a cycle)."""
 
     def _previous(self, slot_index: int) -> np.ndarray:
-        """y_p,s-1 columns (the last slot for slot 1); for a pair problem, the fixed product."""
-        if self.pair is not None:
-            return None
+        """y_p,s-1 columns (the last slot for slot 1)."""
         return self.y[:, (slot_index - 1) % self.n_slots]
 
     def _dynamics_rows(self, slot: _SlotVariables):
@@ -743,23 +723,21 @@ class IntegratedMILP:
                        np.concatenate([[1.0], -(x_ss[:, j] - margin[j]), [M, M]]), -INF, 2 * M, "end")
 
     def _linking_rows(self, index, slot):
+        """The slot starts at the previous slot's product's steady state, its first move within the bound."""
         lm, p = self.lm, self.problem
         prev = self._previous(index)
         x_ss = np.array([prod.x_ss for prod in p.products])
         u_ss = np.array([prod.u_ss for prod in p.products])
-        move0 = p.du_max * p.grid.step_lengths[0] / p.grid.sample_time
         for j in range(len(p.state_names)):
-            if prev is None:
-                lm.fix(slot.x[0, j], x_ss[self.pair[0], j])
-            else:
-                lm.row(np.append(slot.x[0, j], prev), np.append(1.0, -x_ss[:, j]), 0.0, 0.0, "linking")
-        for i in range(len(p.input_names)):
-            limit = move0[i] if np.isfinite(move0[i]) else INF
-            if prev is None:
-                u0 = u_ss[self.pair[0], i]
-                lm.row([slot.u[0, i]], 1.0, u0 - limit, u0 + limit, "linking")
-            else:
-                lm.row(np.append(slot.u[0, i], prev), np.append(1.0, -u_ss[:, i]), -limit, limit, "linking")
+            lm.row(np.append(slot.x[0, j], prev), np.append(1.0, -x_ss[:, j]), 0.0, 0.0, "linking")
+        for i, limit in enumerate(self._first_moves()):
+            lm.row(np.append(slot.u[0, i], prev), np.append(1.0, -u_ss[:, i]), -limit, limit, "linking")
+
+    def _first_moves(self) -> np.ndarray:
+        """The largest first move of every input (eq. 26 over the grid's first step; INF without a bound)."""
+        p = self.problem
+        move0 = p.du_max * p.grid.step_lengths[0] / p.grid.sample_time
+        return np.where(np.isfinite(move0), move0, INF)
 
     def _cost_rows(self, slot):
         lm, p = self.lm, self.problem
@@ -790,12 +768,6 @@ class IntegratedMILP:
         lm, p = self.lm, self.problem
         cost = np.zeros(lm.n_cols)
         prices = p.input_price_vector
-        if self.pair is not None:
-            cost[self.slots[0].theta] = -self.time_value
-            for i in np.flatnonzero(prices > 0):
-                cost[self.slots[0].w[:, i]] -= prices[i] * p.grid.step_lengths
-            self.profit_cost = cost
-            return
         self.level.production_objective(cost)
         h = p.grid.step_lengths
         for slot in self.slots:
@@ -822,16 +794,19 @@ class IntegratedMILP:
             if grid_times:
                 x, u, end = self._on_this_grid(x, u, end, np.asarray(grid_times[0]), target)
             self._slot_start(values, self.slots[s], x, u, end, target)
-        if self.pair is None:
-            values[self.y] = 0.0
-            values[self.y[products, np.arange(self.n_slots)]] = 1.0
-            values[self.Th] = production
-            if self._cuts is not None:
-                values[self._cuts] = 0.0
-                for s, prod in enumerate(products):
-                    values[self._cuts[products[s - 1], prod, s]] = 1.0
-            self.level.inventory_start(values)
+        self._start_assignment(values, products, production)
         return values
+
+    def _start_assignment(self, values: np.ndarray, products: list, production) -> None:
+        """The start vector's assignment, production times, cut flows and inventory squares."""
+        values[self.y] = 0.0
+        values[self.y[products, np.arange(self.n_slots)]] = 1.0
+        values[self.Th] = production
+        if self._cuts is not None:
+            values[self._cuts] = 0.0
+            for s, prod in enumerate(products):
+                values[self._cuts[products[s - 1], prod, s]] = 1.0
+        self.level.inventory_start(values)
 
     def _on_this_grid(self, x, u, end, grid_times, target):
         """A plan on `grid_times` resampled to this problem's grid (inputs held, states simulated)."""
@@ -900,14 +875,117 @@ class IntegratedMILP:
                                   grid_times=grid_t.copy(), x=np.clip(v[slot.x], p.x_min, p.x_max),
                                   u=np.clip(v[slot.u], p.u_min, p.u_max), end_index=end_index))
             start += theta + production
-        economics = self._economics(plans, T) if self.pair is None else None
+        economics = self._economics(plans, T)
         solver = self.level.report(result, "integrated MILP", encoding=self.settings.encoding)
         return Schedule(products=p.product_names, state_names=list(p.state_names), input_names=list(p.input_names),
                         slots=plans, cycle_time=T, economics=economics, solver=solver,
                         x_ss={q.name: q.x_ss for q in p.products}, u_ss={q.name: q.u_ss for q in p.products})
 
-    def _economics(self, plans, T) -> CycleEconomics:
+    def _economics(self, plans, T) -> CycleEconomics | None:
         return cycle_economics(self.problem, plans, T)
+
+
+class TransitionMILP(IntegratedMILP):
+    """One transition p -> q on the PWA dynamics, minimizing its time's value and its input cost.
+
+    The slot builder of :class:`IntegratedMILP` with one slot, its start fixed at p's steady state,
+    its states within the reachable boxes from there (:func:`~.transitions.reachable_boxes`) and q's
+    band not entered before the boxes allow (``time_bound``, ``first_entry``).
+
+    Parameters
+    ----------
+    problem : SchedulingProblem
+    model : PWAModel
+    pair : tuple of int
+        (p, q), indices into the problem's products.
+    settings : MILPSettings, optional
+    time_value : float
+        mu, the value of an hour of transition (:func:`~.decomposition.time_value`).
+    build : bool
+        False: only the reachable-set bound ``time_bound``; no rows, nothing to solve.
+    """
+
+    level_type = TransitionLevel
+
+    def __init__(self, problem: SchedulingProblem, model: PWAModel, pair: tuple[int, int],
+                 settings: MILPSettings | None = None, *, time_value: float = 0.0, build: bool = True):
+        self.pair, self.time_value = pair, time_value
+        super().__init__(problem, model, settings, build=build)
+
+    def _transition_bounds(self, given) -> None:
+        """No cuts; instead the reachable boxes from p and the earliest entry into q's band."""
+        problem, (a, b) = self.problem, self.pair
+        self._pair_boxes = reachable_boxes(problem, self.discrete, self.piece_lo, self.piece_hi,
+                                           problem.products[a].x_ss, problem.products[a].u_ss)
+        L, U, _, _ = self._pair_boxes
+        self.first_entry = earliest_entry(problem, L, U, problem.products[b].x_ss)
+        self.time_bound = np.inf if self.first_entry is None else float(problem.grid.times[self.first_entry])
+        return None
+
+    def unreachable_reason(self) -> str:
+        """Why a pair problem's target band is out of reach: the state whose reachable interval stays
+        farthest from the band at the grid's last point, and whether the model's own steady state at the
+        target's inputs lies outside the band (by how much)."""
+        p = self.problem
+        a, b = self.pair
+        target = p.products[b]
+        L, U, _, _ = self._pair_boxes
+        below, above = target.x_ss - p.quality_margin - U[-1], L[-1] - (target.x_ss + p.quality_margin)
+        gap = np.maximum(np.maximum(below, above), 0.0)
+        i = int(np.argmax(gap))
+        reason = (f"{p.state_names[i]} stays at least {gap[i]:.3g} outside {target.name}'s band after "
+                  f"{p.grid.times[-1]:g} h on the model")
+        nx = len(p.state_names)
+        W = self.model.coefficients[int(self.model.locate(np.concatenate([target.x_ss, target.u_ss])))]
+        try:
+            x_model = np.linalg.solve(W[:, :nx], -(W[:, nx:-1] @ target.u_ss + W[:, -1]))
+        except np.linalg.LinAlgError:
+            return reason
+        off = np.abs(x_model - target.x_ss) - p.quality_margin
+        if np.any(off > 0):
+            j = int(np.argmax(off))
+            reason += (f"; the model's steady state at {target.name}'s inputs has {p.state_names[j]} = "
+                       f"{x_model[j]:.4g}, {off[j]:.3g} outside the band")
+        return reason
+
+    def _fix_slots(self):
+        """One transition p -> q: fixed assignment, the reachable boxes as state bounds."""
+        lm = self.lm
+        prev, nxt = self.pair
+        lm.fix(self.y, 0.0)
+        lm.fix(self.y[nxt, 0], 1.0)
+        slot = self.slots[0]
+        L, U, uL, uU = self._pair_boxes
+        lm.tighten(slot.x, L, U)
+        lm.tighten(slot.u, uL, uU)
+        first = self.first_entry
+        if first is not None and first > 1:
+            lm.fix(slot.y4[: first - 1], 0.0)
+
+    def _linking_rows(self, index, slot):
+        """The slot starts at p's steady state, its first move within the bound."""
+        lm, p = self.lm, self.problem
+        start = p.products[self.pair[0]]
+        for j in range(len(p.state_names)):
+            lm.fix(slot.x[0, j], start.x_ss[j])
+        for i, limit in enumerate(self._first_moves()):
+            lm.row([slot.u[0, i]], 1.0, start.u_ss[i] - limit, start.u_ss[i] + limit, "linking")
+
+    def _objective(self):
+        """The transition's time at mu per hour and its input cost (minimized: their negative maximized)."""
+        p = self.problem
+        cost = np.zeros(self.lm.n_cols)
+        cost[self.slots[0].theta] = -self.time_value
+        prices = p.input_price_vector
+        for i in np.flatnonzero(prices > 0):
+            cost[self.slots[0].w[:, i]] -= prices[i] * p.grid.step_lengths
+        self.profit_cost = cost
+
+    def _start_assignment(self, values, products, production) -> None:
+        """Nothing: the product is fixed."""
+
+    def _economics(self, plans, T) -> None:
+        return None
 
 
 _BANNER_SHOWN = [False]
@@ -963,8 +1041,8 @@ def cycle_economics(problem: SchedulingProblem, plans: list[SlotPlan], T: float)
         for i, name in enumerate(problem.input_names):
             if prices[i] > 0:
                 label = problem.input_prices[name].label
-                costs[label] = costs.get(label,
-                                         0.0) + prices[i] * (transition_use[i] + q.u_ss[i] * plan.production_time)
+                spent = prices[i] * (transition_use[i] + q.u_ss[i] * plan.production_time)
+                costs[label] = costs.get(label, 0.0) + spent
     for name, theta in produced.items():
         q = products[name]
         revenue += q.price * q.production_rate * theta
