@@ -18,9 +18,11 @@ import numpy as np
 
 from plant_models import open_plant
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings, StepQP
+from solvers.mpc.fast import INFO_STEP_TIME
 
-from orchestrator.pipeline.identification import default_cache_dir
+from orchestrator.loops.engine import ClosedLoop
 from orchestrator.pipeline import Pipeline
+from orchestrator.pipeline.identification import default_cache_dir
 
 __all__ = ["PAPER_TABLE9", "TRANSITIONS", "TransitionRun", "closed_loop_transition", "compare_controllers",
            "discrete_setup"]
@@ -118,7 +120,8 @@ def closed_loop_transition(scenario, controller, start, target, *, steps: int = 
     scenario : Scenario
         Gives the plant spec and the control step.
     controller : FastMPC or ExplicitMPC
-        Any inner controller with ``control(x, u_prev, x_ref, u_ref)``.
+        Any inner controller with ``step(x, u_prev, x_ref, u_ref)`` and ``reset()`` (reset here: each transition
+        is a new closed loop, stepped by :class:`~orchestrator.loops.engine.ClosedLoop`).
     start, target : Product
         Steady states of the two products (``spec.product(name)``).
     steps : int
@@ -129,17 +132,11 @@ def closed_loop_transition(scenario, controller, start, target, *, steps: int = 
     """
     spec, h = scenario.plant, scenario.control.sample_time
     band = np.maximum(0.01 * np.abs(target.x), 1e-3)
-    step_times, solve_times, states, inputs = [], [], [start.x.copy()], []
+    recorded = _Recorded(target, steps)
     with open_plant(spec, x0=start.x, u0=start.u) as plant:
-        x, u = start.x.copy(), start.u.copy()
-        for _ in range(steps):
-            u, info = controller.control(x, u, target.x, target.u)
-            step_times.append(info.step_time_s)
-            solve_times.append(info.solve_time_s)
-            inputs.append(u.copy())
-            x = plant.step(u, h).copy()
-            states.append(x)
-    states, inputs = np.array(states), np.array(inputs)
+        ClosedLoop(controller, plant, h, start.u, compiled_cycle=False).run(recorded, steps)
+    step_times, solve_times = recorded.step_times, recorded.solve_times
+    states, inputs = np.vstack([start.x, recorded.x]), recorded.u
     baselines = np.array([_naive(controller, x, u, target.x) for x, u in zip(states[:-1], [start.u, *inputs[:-1]])]
                          if naive else np.empty((0, 2)))
     outside = np.flatnonzero(np.any(np.abs(states[1:] - target.x) > band, axis=1))
@@ -149,6 +146,24 @@ def closed_loop_transition(scenario, controller, start, target, *, steps: int = 
                          naive_times=baselines[:, 0], naive_rebuild_times=baselines[:, 1],
                          settle_steps=int(outside[-1]) + 1 if len(outside) else 0,
                          tracking_cost=float(np.sum(((states[1:] - target.x) / scale) ** 2)))
+
+
+class _Recorded:
+    """A fixed target's closed loop (a driver of the engine): every step's state, input and times kept."""
+
+    def __init__(self, target, steps: int):
+        self.target = target
+        self.x, self.u = np.empty((steps, len(target.x))), np.empty((steps, len(target.u)))
+        self.step_times, self.solve_times = np.empty(steps), np.empty(steps)
+
+    def start(self, k: int, loop: ClosedLoop):
+        return self.target.x, self.target.u
+
+    def end(self, record, loop: ClosedLoop) -> bool:
+        k = record.step
+        self.x[k], self.u[k] = record.x, record.u
+        self.step_times[k], self.solve_times[k] = record.info[INFO_STEP_TIME], record.solve_time_s
+        return False
 
 
 def _summary(runs, key):
