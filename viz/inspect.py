@@ -299,7 +299,6 @@ def export_csv(recording: Recording, folder) -> list[Path]:
         shutil.rmtree(staging, ignore_errors=True)
 
 
-
 def _file_name(entity: str) -> str:
     """A file name for an entity path read from the recording: ``/`` as ``__``, nothing that climbs or hides."""
     import re

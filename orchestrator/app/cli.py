@@ -22,6 +22,7 @@ from .live import DEFAULT_LINGER, DEFAULT_SPEED
 
 __all__ = ["main", "build_parser", "cache_dir_argument", "COMMANDS_GROUP"]
 
+
 def _live_arguments(command) -> None:
     command.add_argument("--live", nargs="?", const="127.0.0.1:9090", metavar="HOST:PORT",
                          help="serve Rerun's web viewer (page on PORT, the stream on PORT + 1; default 127.0.0.1:9090) "

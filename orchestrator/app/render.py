@@ -92,7 +92,6 @@ def loop_lines(result, explicit_summary: dict | None, line: str) -> list[str]:
     return lines
 
 
-
 def plant_check_text(schedule) -> str:
     """What the plant check did to a plan, in two lines (empty when it was not checked)."""
     check = schedule.solver.plant_check
@@ -154,8 +153,6 @@ def realized_lines(realized: Realized, plan_profit: float | None = None) -> list
 
 #: A product delivered below (1 - SHORT_SHARE) of its demand gets its own line in the run's summary.
 SHORT_SHARE = 0.005
-
-
 
 
 def steady_state_lines(spec, found) -> list[str]:
