@@ -134,9 +134,11 @@ class Replanning:
         self.economics = {p.name: p for p in problem.products}
         config = scenario.scheduling
         self.delivery_tolerance = config.delivery_tolerance if config is not None else 0.0
-        on_delivery = (config.replan if config is not None else "threshold") in ("delivery", "both")
+        policy = config.replan if config is not None else "threshold"
+        self.on_deviation, self.on_delivery = policy in ("threshold", "both"), policy in ("delivery", "both")
+        """Whether a deviation above the threshold, and a projected shortfall, re-plan (``scheduling.replan``)."""
         # a product whose demand is met to this share is done (in-band accounting misses the band's edges)
-        self.done_share = self.delivery_tolerance if on_delivery else 0.01
+        self.done_share = self.delivery_tolerance if self.on_delivery else 0.01
         self.plan = PlanReference(nominal, 0, self.h, self.names)
         """The plan in force (its references from the step it was made)."""
 
@@ -206,7 +208,7 @@ class TwoLoopDriver:
     def __init__(self, scenario: Scenario, plant: FmuPlant, replanning: Replanning, result: RunResult, *,
                  cycles: int, recorder=None, progress=None, steering=None, pacer=None):
         spec, h = scenario.plant, scenario.control.sample_time
-        self.scenario, self.plant, self.replanning, self.result = scenario, plant, replanning, result
+        self.plant, self.replanning, self.result = plant, replanning, result
         self.h, self.names = h, replanning.names
         self.steps_per_cycle = int(round(replanning.cycle_time / h))
         self.n_steps = cycles * self.steps_per_cycle
@@ -224,8 +226,6 @@ class TwoLoopDriver:
                                           "x_ref": len(spec.state_names), "u_ref": len(spec.input_names),
                                           "on_spec": len(self.names), "planned": len(self.names)},
                            RUN_COLUMNS[6:], recorder, self._emit, pacer)
-        policy = scenario.scheduling.replan if scenario.scheduling is not None else "threshold"
-        self.on_deviation, self.on_delivery = policy in ("threshold", "both"), policy in ("delivery", "both")
         self.rates = np.array([replanning.economics[n].production_rate for n in self.names])
         self.cycle, self.cycle_end = 0, replanning.cycle_time
         self.j = 0  # the plan step of the present step
@@ -317,14 +317,14 @@ class TwoLoopDriver:
         deviation = float(np.max(np.abs(log["x"][k] - log["x_ref"][k]) * self.weights))
         self.result.max_deviation = max(self.result.max_deviation, deviation)
         t = loop.k * self.h
-        replanned = self.on_deviation and deviation > self.threshold and self.armed
+        replanned = self.replanning.on_deviation and deviation > self.threshold and self.armed
         if replanned:
             self.armed = False
             loop.event(t, "WARN", f"deviation {deviation:.3g} exceeds the threshold {self.threshold:g}")
             self._replace(loop, f"deviation {deviation:.3g} > threshold {self.threshold:g}", t)
         elif deviation <= self.threshold:
             self.armed = True
-        if self.on_delivery and not replanned:  # a re-plan this step is judged on the next
+        if self.replanning.on_delivery and not replanned:  # a re-plan this step is judged on the next
             self._delivery_trigger(loop, j, in_band_now, t)
         if self.progress is not None and loop.k % 500 == 0:
             self.progress(loop.k, self.n_steps)
