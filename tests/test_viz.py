@@ -189,29 +189,31 @@ def test_ctrl_c_taken_by_another_thread_mid_batch_sends_the_batch_once(tmp_path,
     """The signal is sent from a helper thread while a batch is being sent (the kernel may hand a
     process signal to any thread): Python's handler then runs in the main thread mid-batch unless the
     recorder defers it. The batch must be whole and sent once, the closing record must agree."""
-    import os
     import signal
     import threading
 
     recorder = RunRecorder(tmp_path / "run.rrd", state_names=["c"], input_names=["q"], batch=50)
-    real_send = recorder._send_batch
+    real_send = recorder.rec.send_columns
     go = threading.Event()
-    # started now, before any batch, so that it does not inherit a signal mask taken during one
-    sender = threading.Thread(target=lambda: go.wait() and os.kill(os.getpid(), signal.SIGINT))
+    # started now, before any batch, so that it does not inherit a signal mask taken during one; the signal is
+    # sent to the helper thread itself, so that it has been taken (by that thread) when pthread_kill returns,
+    # however loaded the machine is (os.kill would leave the kernel to deliver it to some thread later)
+    sender = threading.Thread(target=lambda: go.wait() and signal.pthread_kill(threading.get_ident(), signal.SIGINT))
     sender.start()
 
-    def send_with_a_signal():
-        go.set()
-        sender.join()
-        sum(range(10000))  # bytecodes: where Python would run the handler
-        real_send()
+    def send_with_a_signal(*args, **kwargs):  # the batch's first series sent, then the signal taken
+        real_send(*args, **kwargs)
+        if not go.is_set():
+            go.set()
+            sender.join()
+        sum(range(10000))  # bytecodes: where Python would run the handler, between two series of the batch
 
-    monkeypatch.setattr(recorder, "_send_batch", send_with_a_signal)
+    monkeypatch.setattr(recorder.rec, "send_columns", send_with_a_signal)
     with pytest.raises(KeyboardInterrupt):
         for k in range(120):
             recorder.log_step(k, (k + 1) * 0.01, np.array([0.5]), np.array([0.5]), np.array([1.0]), np.array([1.0]),
                               piece=0, slot=0, product=0, solve_time_s=1e-5)
-    monkeypatch.setattr(recorder, "_send_batch", real_send)
+    monkeypatch.setattr(recorder.rec, "send_columns", real_send)
     recorder.close()
     steps = read_recording(tmp_path / "run.rrd").series["states/c/plant"].step
     assert steps.tolist() == list(range(50))  # the first batch, whole and once; the interrupt came after it
