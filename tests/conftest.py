@@ -3,11 +3,16 @@
 Under pytest-xdist each worker gets its own temporary folder (this process's and its
 subprocesses'): the fault tests check that a refused FMU leaves no extraction folder in the
 temporary folder, which the other worker's FMUs would otherwise share.
+
+The tests of Ctrl-C send SIGINT to the processes they start: a suite started in the background of a
+non-interactive shell inherits SIGINT ignored, and so would those processes (Python keeps an ignored
+SIGINT ignored, and so does exec), so Python's own handler is put back here first.
 """
 
 import atexit
 import os
 import shutil
+import signal
 import tempfile
 from pathlib import Path
 
@@ -15,6 +20,8 @@ import pytest
 
 from plant_models import builtin_spec, ensure_fmu
 
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 if os.environ.get("PYTEST_XDIST_WORKER"):
     _WORKER_TEMP = Path(tempfile.mkdtemp(prefix=f"xdist-{os.environ['PYTEST_XDIST_WORKER']}-"))
     tempfile.tempdir = str(_WORKER_TEMP)
