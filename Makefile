@@ -15,11 +15,11 @@ run: install
 	$(VENV)/bin/orchestrator inspect runs/siso_paper.rrd
 
 # Two pytest workers, one test file each at a time (a file's module fixtures are built once), in the
-# order tests/conftest.py collects them (the slow files first; xdist would otherwise send the files
-# with the most tests first and leave `reproduce --quick` to one worker at the end); the 15 slowest
-# tests are listed at the end (what to trim).
+# order tests/conftest.py collects them (the slow files first, so that no long file is left to one
+# worker at the end); the 15 slowest tests are listed at the end (what to trim). The studies' tests
+# (`-m study`: `reproduce --quick`'s report) run in the wheel check, on the report the wheel writes.
 test: install
-	$(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder --durations=15
+	$(PY) -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder --durations=15 -m "not study"
 
 lint: install
 	$(VENV)/bin/ruff check .
@@ -46,7 +46,8 @@ $(STAMP): pyproject.toml constraints.txt CMakeLists.txt solvers/mpc/native/CMake
 	touch $(STAMP)
 
 # A wheel of the checkout, installed into a fresh virtual environment outside it, runs the MIMO case
-# and the quick reproduction there (no checkout on its path; the FMUs and caches in its own folder).
+# and the quick reproduction there (no checkout on its path; the FMUs and caches in its own folder);
+# the studies' tests then check that report.
 wheel-check: install
 	bash .ci/wheel-check
 

@@ -51,7 +51,7 @@ def mimo_fmu():
 
 #: Files whose tests take a minute or more: collected first, so that the two workers (``--dist loadfile``)
 #: run them beside the short files instead of one worker finishing them alone at the end.
-SLOW_FILES = ("test_reproduce.py", "test_new_plant.py", "test_experiment.py", "test_run.py", "test_sweep.py")
+SLOW_FILES = ("test_new_plant.py", "test_experiment.py", "test_run.py", "test_sweep.py")
 
 
 def pytest_collection_modifyitems(items):

@@ -1,17 +1,30 @@
-"""`orchestrator reproduce --quick`: the report, its figures and its numbers."""
+"""`orchestrator reproduce --quick`: the report, its figures and its numbers.
+
+The report's test is a study (about two minutes on two cores, the suite's longest test by far): `make
+test` leaves it out (``-m "not study"``) and the wheel check runs it, on the report the installed
+wheel wrote (``$QUICK_REPORT``), so CI reproduces once and checks every number. Without
+``$QUICK_REPORT`` it runs the command itself (``pytest -m study``).
+"""
 
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
+#: A folder holding `reproduce --quick`'s report (the wheel check's); unset: the test writes one.
+QUICK_REPORT = "QUICK_REPORT"
 
+
+@pytest.mark.study
 def test_reproduce_quick_writes_the_report(tmp_path):
-    out = tmp_path / "report"
-    result = subprocess.run([sys.executable, "-m", "orchestrator", "reproduce", "--quick", "--out", str(out)],
-                            capture_output=True, text=True, timeout=600)
-    assert result.returncode == 0, result.stderr
+    out = Path(os.environ[QUICK_REPORT]) if os.environ.get(QUICK_REPORT) else tmp_path / "report"
+    if not os.environ.get(QUICK_REPORT):
+        result = subprocess.run([sys.executable, "-m", "orchestrator", "reproduce", "--quick", "--out", str(out)],
+                                capture_output=True, text=True, timeout=600)
+        assert result.returncode == 0, result.stderr
     markdown = (out / "report.md").read_text()
     for title in ("Fig. 2", "Fig. 7", "Table 1", "Table 3", "Table 6", "Figs. 10-12", "Threshold study",
                   "Left out of --quick", "Table 9", "fig8_siso_B_to_E.png"):
