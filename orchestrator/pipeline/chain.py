@@ -103,12 +103,14 @@ class Pipeline:
         return self._controllers[kind]
 
     def plan(self, *, check=None, progress=None) -> Schedule:
-        """The cycle's plan on :attr:`problem` (checked on the plant with `check`, a PlantCheck)."""
+        """The cycle's plan on :attr:`problem` (checked on the plant with `check`, a PlantCheck); the pair table is
+        kept in the cache folder's ``transitions`` (planned once per problem, model and settings)."""
+        from .identification import default_cache_dir
         from .planning import plan_cycle
 
         started = time.perf_counter()
         schedule = plan_cycle(self.scenario, self.model, settings=self.milp_settings, progress=progress, check=check,
-                              problem=self.problem)
+                              problem=self.problem, cache_dir=self.cache_dir or default_cache_dir())
         self.timings["first_schedule"] = time.perf_counter() - started
         return schedule
 

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
-
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -86,15 +86,17 @@ def plan_cycle_original(scenario: Scenario, model: PWAModel, *, settings: MINLPS
 
 
 def plan_cycle(scenario: Scenario, model: PWAModel, *, settings: MILPSettings | None = None, progress=None,
-               check=None, problem: SchedulingProblem | None = None) -> Schedule:
+               check=None, problem: SchedulingProblem | None = None, cache_dir: Path | None = None) -> Schedule:
     """Solve the scenario's integrated problem on `model` (see :func:`solvers.scheduling.solve_schedule`).
 
     `check` (a :class:`~orchestrator.pipeline.plant_check.PlantCheck`) checks the plan on the plant
     before it is accepted; None accepts the model's plan.  `problem`: the scenario's problem on
-    `model`, already built (default: :func:`scheduling_problem`).
+    `model`, already built (default: :func:`scheduling_problem`).  `cache_dir`: the PWA cache
+    folder, whose ``transitions`` folder keeps planned pair tables (None: planned here).
     """
     problem = problem if problem is not None else scheduling_problem(scenario, model)
-    return solve_schedule(problem, model, settings or milp_settings(scenario), progress=progress, realize=check)
+    return solve_schedule(problem, model, settings or milp_settings(scenario), progress=progress, realize=check,
+                          cache_dir=Path(cache_dir) / "transitions" if cache_dir is not None else None)
 
 
 @dataclass
@@ -166,8 +168,8 @@ def schedule_table(schedule: Schedule, replay: list[ReplaySlot] | None = None) -
          if solver.mip_gap is not None else "gap                 none certified (a local optimum of a nonconvex MINLP)")
         + ("   [time limit: best schedule found]" if solver.time_limited else ""),
         f"solve time (s)      {solver.wall_time:.2f}"
-        + (f" (transitions {solver.transition_time:.2f}, sequencing {solver.solve_time:.3f})"
-           if solver.transition_time is not None else ""),
+        + (f" (transitions {solver.transition_time:.2f}{', read from the cache' if solver.transition_cache else ''}, "
+           f"sequencing {solver.solve_time:.3f})" if solver.transition_time is not None else ""),
         f"model size          {size.get('variables', 0)} variables ({size.get('binaries', 0)} binary), "
         f"{size.get('constraints', 0)} constraints",
     ]

@@ -24,6 +24,7 @@ import itertools
 import time
 from concurrent.futures import as_completed
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -36,6 +37,7 @@ from .milp import SchedulingLevel, TransitionMILP, cycle_economics
 from .problem import MILPSettings, ProductData, SchedulingProblem, TransitionGrid
 from .report import PairReport, PlantCheckReport
 from .schedule import Schedule, SlotPlan
+from .transition_cache import load_table, save_table, table_file
 from .transitions import TransitionResult, first_entry, heuristic_transition, simulate
 
 __all__ = ["START", "replan", "plan_transitions", "plan_transition", "SequencingMILP", "solve_schedule", "time_value",
@@ -57,8 +59,26 @@ def plan_transitions(problem: SchedulingProblem, model: PWAModel, settings: MILP
     ``settings.workers > 1`` the pairs are solved in that many processes (one HiGHS thread each).
     """
     settings = (settings or MILPSettings()).check()
-    P = len(problem.products)
-    pairs = list(itertools.permutations(range(P), 2))
+    pairs = list(itertools.permutations(range(len(problem.products)), 2))
+    return _planned_table(problem, model, settings, pairs, progress)
+
+
+def _pair_table(problem, model, settings, progress, cache_dir) -> tuple[dict, Path | None]:
+    """(the pair table, the cache file it was read from or None): read from `cache_dir` when it holds the
+    table of this problem, model, settings and code (:mod:`.transition_cache`), else planned and written there."""
+    cache_file = table_file(cache_dir, problem, model, settings) if cache_dir is not None else None
+    cached = load_table(cache_file) if cache_file is not None else None
+    pairs = list(itertools.permutations(range(len(problem.products)), 2))
+    if cached is not None and set(cached) == set(pairs):
+        return {pair: cached[pair] for pair in pairs}, cache_file
+    table = _planned_table(problem, model, settings, pairs, progress)
+    if cache_file is not None:
+        save_table(cache_file, table)
+    return table, None
+
+
+def _planned_table(problem, model, settings, pairs, progress) -> dict[tuple[int, int], TransitionResult]:
+    """Every pair of `pairs` planned here (in `settings.workers` processes), in their order."""
     results = {}
     started = time.perf_counter()
 
@@ -321,7 +341,7 @@ class SequencingMILP:
 
 
 def solve_schedule(problem: SchedulingProblem, model: PWAModel, settings: MILPSettings | None = None, *,
-                   progress=None, realize=None) -> Schedule:
+                   progress=None, realize=None, cache_dir: Path | None = None) -> Schedule:
     """Plan the cycle: transitions per pair, the sequencing MILP, and the bound that certifies the gap.
 
     Parameters
@@ -329,6 +349,9 @@ def solve_schedule(problem: SchedulingProblem, model: PWAModel, settings: MILPSe
     realize : TransitionCheck, optional
         Checks the transitions on the plant before the plan is accepted (see
         :func:`realizable_schedule`); None accepts the model's plan.
+    cache_dir : Path, optional
+        Folder of planned pair tables (:mod:`.transition_cache`): the table is read from there when
+        it holds it, and written there when planned; None: planned here.
 
     Returns
     -------
@@ -340,7 +363,7 @@ def solve_schedule(problem: SchedulingProblem, model: PWAModel, settings: MILPSe
     """
     settings = (settings or MILPSettings()).check()
     started = time.perf_counter()
-    transitions = plan_transitions(problem, model, settings, progress=progress)
+    transitions, read_from = _pair_table(problem, model, settings, progress, cache_dir)
     transition_time = time.perf_counter() - started
     if not any(t.x is not None for t in transitions.values()):
         raise SolverFailure("no product-to-product transition reaches its target band on the PWA model "
@@ -350,6 +373,7 @@ def solve_schedule(problem: SchedulingProblem, model: PWAModel, settings: MILPSe
     schedule.transitions = {(names[a], names[b]): result for (a, b), result in transitions.items()}
     report = schedule.solver
     report.method, report.transition_time, report.time_value = "decomposition", transition_time, time_value(problem)
+    report.transition_cache = str(read_from) if read_from is not None else None
     report.wall_time = time.perf_counter() - started
     report.transitions = [PairReport(source=names[t.prev], target=names[t.nxt], status=t.status,
                                      theta=t.transition_time,

@@ -146,6 +146,8 @@ class SolverReport:
     """The sequencing MILP's own gap (decomposition)."""
     transition_time: float | None = None
     """Seconds spent planning the pair table (decomposition)."""
+    transition_cache: str | None = None
+    """The cache file the pair table was read from (None: planned in this solve)."""
     time_value: float | None = None
     """mu: the value of an hour of transition that the pair MILPs weigh (decomposition)."""
     transitions: list[PairReport] = field(default_factory=list)
