@@ -25,19 +25,25 @@ def test_mimo_transition_run_settles_and_records_its_steps():
 
 def test_explicit_transitions_past_the_pwa_domain_match_fast_mpc():
     """Table 9's explicit runs use the spec's input bounds (MIMO F_l up to 2500 L/h, past the PWA domain's 2000):
-    the boundary pieces' laws cover them, as FastMPC extrapolates the boundary piece; no fallback, same moves."""
+    the boundary pieces' laws cover them, as FastMPC extrapolates the boundary piece; no fallback, same moves.
+    Laws are solved for the pieces FastMPC's runs visit (4 of 8); none is missing in the explicit runs."""
     from orchestrator.pipeline.identification import default_cache_dir
     from solvers.mpc import ExplicitMPC
 
     scenario, discrete, bounds = discrete_setup("mimo_paper")
-    settings = MPCSettings(horizon=4, control_horizon=2)
-    explicit = ExplicitMPC(discrete, *bounds, settings)
-    explicit.prepare(cache_dir=default_cache_dir() / "explicit", workers=2)
     tight = FastMPC(discrete, *bounds, MPCSettings(horizon=4, control_horizon=2, tolerance=1e-10, max_iter=2000,
                                                    backend="piqp", screen_state_bounds=False))
+    pairs = [tuple(scenario.plant.product(n) for n in pair) for pair in TRANSITIONS["mimo_paper"]]
+    visited = set()
+    for start, target in pairs:
+        tight.reset()
+        run = closed_loop_transition(scenario, tight, start, target, steps=30)
+        visited |= {discrete.model.locate_point(np.concatenate([x, u]))[0]
+                    for x, u in zip(run.x[:-1], [start.u, *run.u[:-1]])}
+    explicit = ExplicitMPC(discrete, *bounds, MPCSettings(horizon=4, control_horizon=2))
+    explicit.prepare(sorted(visited), cache_dir=default_cache_dir() / "explicit", workers=2)
     largest_flow = 0.0
-    for pair in TRANSITIONS["mimo_paper"]:
-        start, target = (scenario.plant.product(n) for n in pair)
+    for start, target in pairs:
         explicit.reset()
         run = closed_loop_transition(scenario, explicit, start, target, steps=30)
         tight.reset()
@@ -46,5 +52,5 @@ def test_explicit_transitions_past_the_pwa_domain_match_fast_mpc():
             assert np.all(np.abs(u - expected) <= 1e-6 * explicit.fast.u_scale)
         assert run.settle_steps < 20
         largest_flow = max(largest_flow, float(np.max(run.u[:, 0])))
-    assert explicit.counts["fallbacks"] == 0
+    assert explicit.counts["fallbacks"] == 0 and explicit.counts["law_solves_in_loop"] == 0
     assert largest_flow > discrete.model.bounds[2, 1]  # the runs did leave the PWA domain
