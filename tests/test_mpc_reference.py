@@ -2,8 +2,8 @@
 
 The reference is written here from docs/mpc.md alone: the raw (A, B, C) of the measured piece,
 the states x_1..x_N as variables with the dynamics as equalities (no condensing), the inputs held
-after the control horizon, the stage weight on x - x_ref, the terminal weight from scipy's DARE
-(python-control's in the project) on the incremental system, the move weight on the scaled
+after the control horizon, the stage weight on x - x_ref, the terminal weight from the DARE on the
+incremental system solved by the doubling algorithm (scipy's Schur method in the project), the move weight on the scaled
 moves, the input and move bounds; solved by CVXOPT's interior point method (PIQP in the project,
 PPOPT's mpQP for the explicit law).  At points where the reference's predicted states respect the
 state bounds (so that the soft state bounds are inactive in both), every controller's first move
@@ -34,6 +34,29 @@ def _setup(name):
     return scenario, model.discretize(scenario.control.sample_time), x_bounds, u_bounds, spec.du_max
 
 
+def doubling_dare(A, B, Q, R, tol=1e-13, max_iter=100):
+    """X = A'XA - A'XB (R + B'XB)^-1 B'XA + Q by the structure-preserving doubling algorithm (quadratic
+    convergence): A_k+1 = A_k W A_k, G_k+1 = G_k + A_k W G_k A_k', H_k+1 = H_k + A_k' H_k W A_k with
+    W = (I + G_k H_k)^-1, from A_0 = A, G_0 = B R^-1 B', H_0 = Q; H_k tends to X."""
+    A_k, G_k, H_k = A, B @ np.linalg.solve(R, B.T), Q
+    for _ in range(max_iter):
+        W = np.linalg.inv(np.eye(len(A)) + G_k @ H_k)
+        A_k, G_k, H_next = A_k @ W @ A_k, G_k + A_k @ W @ G_k @ A_k.T, H_k + A_k.T @ H_k @ W @ A_k
+        if np.max(np.abs(H_next - H_k)) <= tol * np.max(np.abs(H_next)):
+            return H_next
+        H_k = H_next
+    raise AssertionError(f"the doubling algorithm did not converge in {max_iter} iterations")
+
+
+def test_the_doubling_dare_solves_the_riccati_equation():
+    """The reference's DARE satisfies its equation on a lightly damped two-state system."""
+    A, B = np.array([[1.0, 0.1], [-0.05, 0.98]]), np.array([[0.0], [0.1]])
+    Q, R = np.diag([1.0, 0.1]), np.array([[0.01]])
+    X = doubling_dare(A, B, Q, R)
+    residual = A.T @ X @ A - A.T @ X @ B @ np.linalg.solve(R + B.T @ X @ B, B.T @ X @ A) + Q - X
+    assert np.max(np.abs(residual)) <= 1e-10 * np.max(np.abs(X))
+
+
 def reference_move(discrete, piece, x, u_prev, target, x_bounds, u_bounds, du_max, N, Nc, q=1.0, r=1e-3):
     """First input of the tracking QP written from its definition, and the predicted states."""
     A, B, C = discrete.A[piece], discrete.B[piece], discrete.C[piece]
@@ -45,7 +68,7 @@ def reference_move(discrete, piece, x, u_prev, target, x_bounds, u_bounds, du_ma
     A_aug = np.block([[A, Bs], [np.zeros((nu, nx)), np.eye(nu)]])
     B_aug = np.vstack([Bs, np.eye(nu)])
     Q_aug = scipy.linalg.block_diag(Q, 1e-6 * np.eye(nu))
-    Q_N = scipy.linalg.solve_discrete_are(A_aug, B_aug, Q_aug, R)[:nx, :nx]
+    Q_N = doubling_dare(A_aug, B_aug, Q_aug, R)[:nx, :nx]
     # variables z = (w_0 .. w_Nc-1, x_1 .. x_N), u_k = u_prev + range * w_min(k, Nc-1)
     n_w, n = Nc * nu, Nc * nu + N * nx
     w = lambda j: slice(j * nu, (j + 1) * nu)  # noqa: E731

@@ -69,7 +69,7 @@ class MPCSettings:
     move_weight: tuple[float, ...] | None = None
     """Diagonal of R on the moves in scaled units (du / range); None: 1e-3."""
     terminal: str = "dare"
-    """Terminal weight: ``"dare"`` (python-control's DARE on the incremental system) or ``"stage"`` (Q)."""
+    """Terminal weight: ``"dare"`` (scipy's DARE on the incremental system) or ``"stage"`` (Q)."""
     slack_penalty: float = 1e3
     """rho: linear (exact) penalty on the scaled state-bound violation."""
     bias_gain: float = 1.0
@@ -677,7 +677,7 @@ class FastMPC:
     def _terminal_weight(self, piece: int) -> np.ndarray:
         if self.settings.terminal == "stage":
             return self.Q
-        import control as ct
+        from scipy.linalg import solve_discrete_are
 
         A, B = self.model.A[piece], self.model.B[piece] * self.u_scale
         nx, nu = self.nx, self.nu
@@ -687,8 +687,8 @@ class FastMPC:
         Q_aug[:nx, :nx] = self.Q
         Q_aug[nx:, nx:] = 1e-6 * np.eye(nu)
         try:
-            X, _, _ = ct.dare(A_aug, B_aug, Q_aug, self.R)
-        except Exception:  # not stabilizable: the stage weight is the documented fallback
+            X = solve_discrete_are(A_aug, B_aug, Q_aug, self.R)
+        except (np.linalg.LinAlgError, ValueError):  # not stabilizable: the stage weight is the documented fallback
             return self.Q
         return X[:nx, :nx]
 
