@@ -49,9 +49,11 @@ def mimo_fmu():
     return ensure_fmu("mimo_cstr")
 
 
-#: Files whose tests take a minute or more: collected first, so that the two workers (``--dist loadfile``)
-#: run them beside the short files instead of one worker finishing them alone at the end.
-SLOW_FILES = ("test_new_plant.py", "test_experiment.py", "test_run.py", "test_sweep.py")
+#: Files whose tests take half a minute or more, longest first (worker-seconds on a fresh clone: 150, 95, 63,
+#: 63, 28, 28, 27): collected first, so that the two workers (``--dist loadfile``) run them beside the short
+#: files instead of one worker finishing one alone at the end.
+SLOW_FILES = ("test_run.py", "test_new_plant.py", "test_scheduling.py", "test_sweep.py", "test_live.py",
+              "test_experiment.py", "test_transition_study.py")
 
 
 def pytest_collection_modifyitems(items):
