@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from orchestrator.pipeline import Pipeline
+from solvers.pwa import PWAModel
 from solvers.scheduling import plan_transitions, solve_schedule
 from solvers.scheduling import transition_cache
 from solvers.scheduling.transition_cache import load_table, save_table, table_file
@@ -54,6 +55,11 @@ def test_the_key_follows_what_plans_the_table(tmp_path, mimo, monkeypatch):
                                                      *problem.products[1:]))
     assert table_file(tmp_path, pricier, model, settings) != path  # mu, the pair MILPs' time value, moves
     assert table_file(tmp_path, problem, model, dataclasses.replace(settings, transition_node_limit=21)) != path
+    refit = PWAModel.from_dict({**model.to_dict(), "metrics": {"wall_time_s": 1.0}, "provenance": {"fmu": "/else"}})
+    assert table_file(tmp_path, problem, refit, settings) == path  # the same model fitted again elsewhere
+    nudged = model.to_dict()
+    nudged["coefficients"][0][0][0] += 1e-9
+    assert table_file(tmp_path, problem, PWAModel.from_dict(nudged), settings) != path
     monkeypatch.setattr(transition_cache, "PLANNING_MODULES", transition_cache.PLANNING_MODULES[:-1])
     assert table_file(tmp_path, problem, model, settings) != path  # other code: planned afresh
 

@@ -30,6 +30,9 @@ __all__ = ["table_file", "load_table", "save_table"]
 #: The modules whose code plans a pair table (their text is part of the cache key).
 PLANNING_MODULES = ("decomposition.py", "milp.py", "transitions.py", "linear.py", "problem.py", "../pwa/model.py")
 
+#: Parts of a model's file that describe how it was made, not what it is (fit timings, the FMU's path).
+_MODEL_RECORDS = ("metrics", "provenance")
+
 #: MILPSettings fields that do not change a pair table (the cycle MILP's limits, the log, the pool's size:
 #: the pairs' HiGHS threads enter the key as they are used).
 _NOT_IN_KEY = ("time_limit", "mip_gap", "verbose", "workers", "threads", "inventory_segments")
@@ -62,7 +65,8 @@ def table_file(folder: Path, problem: SchedulingProblem, model: PWAModel, settin
     """The cache file of the pair table of (`problem`, `model`, `settings`) in `folder`."""
     pair_settings = {k: v for k, v in _plain(settings).items() if k not in _NOT_IN_KEY}
     pair_settings["pair_threads"] = 1 if settings.workers > 1 else settings.threads
-    key = {"problem": _plain(problem), "model": model.to_dict(), "settings": pair_settings, "highs": HIGHS_VERSION,
+    numbers = {k: v for k, v in model.to_dict().items() if k not in _MODEL_RECORDS}
+    key = {"problem": _plain(problem), "model": numbers, "settings": pair_settings, "highs": HIGHS_VERSION,
            "code": _code_digest(), "format": 1}
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:20]
     return Path(folder) / f"transitions_{digest}.json"
