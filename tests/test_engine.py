@@ -1,5 +1,8 @@
 """The closed-loop engine on the SISO FMU: the driver's protocol, the record, stopping, disturbances, both paths."""
 
+import signal
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -116,3 +119,20 @@ def test_a_pulse_moves_the_state_as_the_fmu_input_says(siso):
     assert loop.events == [(pytest.approx(2 * h), "WARN", "disturbance on d_C_R: +0.05 over one step")]
     assert abs(x[1] - x[0]) < 1e-6 and x[2] - x[1] == pytest.approx(0.05, rel=0.01)  # about `size`, in one step
     assert x[3] < x[2]  # the pulse is over: the plant relaxes back
+
+
+def test_a_ctrl_c_while_rows_go_to_the_recorder_sends_each_row_once():
+    """SIGINT taken while a block of rows is handed over (as SIGTERM once did at a batch's end, step 16,500): the
+    block counts as sent, so the run's last send hands over only the rest (no step recorded twice)."""
+    blocks = []
+
+    def emit(rows):
+        blocks.append((rows.start, rows.stop))
+        if len(blocks) == 1:
+            signal.raise_signal(signal.SIGINT)
+
+    log = StepLog(10, {"x": 1}, (), SimpleNamespace(batch=4), emit)
+    with pytest.raises(KeyboardInterrupt):
+        log.advance(4)
+    log.send(6)
+    assert blocks == [(0, 4), (4, 6)] and log.sent == 6

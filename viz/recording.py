@@ -50,7 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["RunRecorder", "LiveSink", "SECONDS_PER_HOUR", "APPLICATION_ID", "CLOSING_DOCUMENT"]
+__all__ = ["RunRecorder", "LiveSink", "SECONDS_PER_HOUR", "APPLICATION_ID", "CLOSING_DOCUMENT", "signals_deferred"]
 
 SECONDS_PER_HOUR = 3600.0
 #: The Rerun application id of every run recording.
@@ -379,7 +379,7 @@ class RunRecorder:
         """
         if not self._count and not self._predictions:
             return
-        with _signals_deferred():
+        with signals_deferred():
             if self._count:
                 self._send_batch()
             self._send_predictions()
@@ -494,9 +494,10 @@ class RunRecorder:
 
 
 @contextlib.contextmanager
-def _signals_deferred():
-    """SIGINT and SIGTERM are recorded while the block runs and delivered to their handlers after it
-    (in the main thread; elsewhere Python runs no handler, so there is nothing to defer)."""
+def signals_deferred():
+    """A block that Ctrl-C or SIGTERM cannot cut in two: the signals are recorded while it runs and
+    delivered to their handlers after it (in the main thread; elsewhere Python runs no handler, so
+    there is nothing to defer). Blocks nest."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return

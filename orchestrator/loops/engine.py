@@ -23,6 +23,7 @@ import numpy as np
 
 from plant_models import FmuPlant
 from solvers.mpc.fast import INFO_FALLBACK, INFO_PIECE, INFO_QP_FALLBACKS, INFO_SOLVE_TIME
+from viz.recording import signals_deferred
 
 from ..config.scenario import Disturbance
 
@@ -318,10 +319,12 @@ class StepLog:
         return self.columns[name]
 
     def send(self, upto: int) -> None:
-        """Hand rows up to `upto` (exclusive) to the recorder."""
+        """Hand rows up to `upto` (exclusive) to the recorder, as one piece: a Ctrl-C or SIGTERM meanwhile
+        is taken after the rows are counted as sent (else the run's last send would hand them over again)."""
         if self.recorder is not None and upto > self.sent:
-            self._emit(slice(self.sent, upto))
-            self.sent = upto
+            with signals_deferred():
+                self._emit(slice(self.sent, upto))
+                self.sent = upto
 
     def advance(self, done: int) -> None:
         """`done` rows are filled: send them when a batch is waiting (paced: when the pacer says so)."""
