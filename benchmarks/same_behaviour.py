@@ -20,8 +20,9 @@ COMMANDS = {"run_siso_paper": ["run", "siso_paper"], "run_mimo_paper": ["run", "
 """File stem -> the orchestrator command whose JSON it holds."""
 
 TIMING_KEYS = ("solve_s", "replan_s", "identification_s", "first_schedule_s", "loop_s", "build_time", "solve_time",
-               "wall_time", "recording")
-"""Keys whose values are wall times (or the recording's path), not behaviour (and every key ending in ``_s``)."""
+               "wall_time", "recording", "transition_cache")
+"""Keys whose values are wall times (or a file's path: the recording, the pair table's cache file), not behaviour
+(and every key ending in ``_s``)."""
 
 SOLVER_TIMING_KEYS = ("transition_time",)
 """Keys that are wall times inside a solver report only (elsewhere ``transition_time`` is a slot's)."""
