@@ -59,26 +59,8 @@ def plan_transitions(problem: SchedulingProblem, model: PWAModel, settings: MILP
     ``settings.workers > 1`` the pairs are solved in that many processes (one HiGHS thread each).
     """
     settings = (settings or MILPSettings()).check()
-    pairs = list(itertools.permutations(range(len(problem.products)), 2))
-    return _planned_table(problem, model, settings, pairs, progress)
-
-
-def _pair_table(problem, model, settings, progress, cache_dir) -> tuple[dict, Path | None]:
-    """(the pair table, the cache file it was read from or None): read from `cache_dir` when it holds the
-    table of this problem, model, settings and code (:mod:`.transition_cache`), else planned and written there."""
-    cache_file = table_file(cache_dir, problem, model, settings) if cache_dir is not None else None
-    cached = load_table(cache_file) if cache_file is not None else None
-    pairs = list(itertools.permutations(range(len(problem.products)), 2))
-    if cached is not None and set(cached) == set(pairs):
-        return {pair: cached[pair] for pair in pairs}, cache_file
-    table = _planned_table(problem, model, settings, pairs, progress)
-    if cache_file is not None:
-        save_table(cache_file, table)
-    return table, None
-
-
-def _planned_table(problem, model, settings, pairs, progress) -> dict[tuple[int, int], TransitionResult]:
-    """Every pair of `pairs` planned here (in `settings.workers` processes), in their order."""
+    P = len(problem.products)
+    pairs = list(itertools.permutations(range(P), 2))
     results = {}
     started = time.perf_counter()
 
@@ -99,6 +81,20 @@ def _planned_table(problem, model, settings, pairs, progress) -> dict[tuple[int,
         for a, b in pairs:
             done(plan_transition(problem, model, settings, a, b))
     return {pair: results[pair] for pair in pairs}
+
+
+def _pair_table(problem, model, settings, progress, cache_dir) -> tuple[dict, Path | None]:
+    """(the pair table, the cache file it was read from or None): read from `cache_dir` when it holds the
+    table of this problem, model, settings and code (:mod:`.transition_cache`), else planned and written there."""
+    cache_file = table_file(cache_dir, problem, model, settings) if cache_dir is not None else None
+    cached = load_table(cache_file) if cache_file is not None else None
+    pairs = list(itertools.permutations(range(len(problem.products)), 2))
+    if cached is not None and set(cached) == set(pairs):
+        return {pair: cached[pair] for pair in pairs}, cache_file
+    table = plan_transitions(problem, model, settings, progress=progress)
+    if cache_file is not None:
+        save_table(cache_file, table)
+    return table, None
 
 
 #: Parts the last step of a planned transition is cut into for the second pass (at most; each
