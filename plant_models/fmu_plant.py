@@ -166,7 +166,7 @@ class FmuPlant:
         for role, items in (("input", spec.inputs), ("disturbance input", spec.disturbances), ("feed", spec.feeds)):
             for item in items:
                 self._require(item.name, role, (_INPUT,))
-        for name in spec.outputs:
+        for name in spec.output_names:
             self._require(name, "output", ("output", "local"))
         for name in spec.parameters:
             self._require(name, "parameter", ("parameter",))
@@ -196,11 +196,12 @@ class FmuPlant:
         self._x_vr = _vr_buffer(self._vr(n) for n in spec.state_names)
         self._u_vr = _vr_buffer(self._vr(n) for n in spec.input_names)
         self._d_vr = _vr_buffer(self._vr(d.name) for d in spec.disturbances)
-        self._y_vr = _vr_buffer(self._vr(n) for n in spec.outputs)
+        self._y_vr = _vr_buffer(self._vr(n) for n in spec.output_names)
         self._x_buf = _buffer([0.0] * len(spec.states))
         self._u_buf = _buffer([0.0] * len(spec.inputs))
         self._d_buf = _buffer([0.0] * len(spec.disturbances))
         self._y_buf = _buffer([0.0] * len(spec.outputs))
+        self._y_view = np.ctypeslib.as_array(self._y_buf) if spec.outputs else np.empty(0)
         self._x_view = np.ctypeslib.as_array(self._x_buf)
         self._u_view = np.ctypeslib.as_array(self._u_buf)
         self._input_names = tuple(spec.input_names)
@@ -453,11 +454,55 @@ class FmuPlant:
         return np.array(out[:])
 
     def outputs(self) -> np.ndarray:
-        """Current values of the spec's outputs."""
+        """The quality outputs y = g(x) the FMU computes now, ordered as the spec's outputs (a buffer the next call
+        overwrites: copy it to keep it; empty without outputs)."""
+        if not len(self._y_buf):
+            return self._y_view
         status = self._get_real(self._c, self._y_vr, len(self._y_buf), self._y_buf)
         if status > 1:
             self._fail("GetReal", status)
-        return np.ctypeslib.as_array(self._y_buf).copy()
+        return self._y_view
+
+    def quality(self) -> np.ndarray:
+        """q = (x, y): the states and the quality outputs now, what a product's band is judged on (x alone
+        without outputs)."""
+        return np.concatenate([self._x_view, self.outputs()]) if len(self._y_buf) else self._x_view
+
+    def output_values(self, x, u) -> np.ndarray:
+        """The outputs g(x) at states `x` (rows), from an instance started there with inputs `u` (the plant's own
+        instance untouched).
+
+        Returns
+        -------
+        ndarray, shape (m, n_y)
+        """
+        x = np.atleast_2d(np.asarray(x, float))
+        u = np.broadcast_to(np.asarray(u, float), (len(x), self.n_inputs))
+        out = np.empty((len(x), len(self._y_buf)))
+        if self.can_evaluate_derivatives:
+            evaluator = self._ensure_evaluator()
+            for k in range(len(x)):
+                self._me_set_states(evaluator, x[k], u[k])
+                out[k] = evaluator.get_values(self._y_vr)
+            return out
+        if self._evaluator is None:
+            self._evaluator = FmiInstance(self._opened, "cs", "probe")
+        for k in range(len(x)):
+            self._evaluator.reset()
+            self._start_at(self._evaluator, x[k], dict(zip(self.spec.input_names, u[k])))
+            out[k] = self._evaluator.get_values(self._y_vr)
+        return out
+
+    def _me_set_states(self, evaluator: FmiInstance, x, u) -> None:
+        n_me = len(self._opened.model_description.derivatives)
+        full_x = _buffer([0.0] * n_me)
+        evaluator.lib.fmi2GetContinuousStates(evaluator.c, full_x, n_me)
+        view = np.ctypeslib.as_array(full_x)
+        view[np.array(self._me_index)] = x
+        status = max(evaluator.lib.fmi2SetReal(evaluator.c, self._u_vr, len(self._u_vr), _buffer(u)),
+                     evaluator.lib.fmi2SetContinuousStates(evaluator.c, full_x, n_me))
+        if status > 1:
+            raise PlantStepError(f"{self.path.name}: setting x = {list(x)} failed: {evaluator.last_message()}")
 
     def _me_step(self, h: float) -> None:
         from scipy.integrate import solve_ivp

@@ -19,6 +19,7 @@ from .errors import SpecError
 
 __all__ = [
     "StateSpec",
+    "OutputSpec",
     "InputSpec",
     "DisturbanceSpec",
     "FeedSpec",
@@ -68,6 +69,21 @@ class StateSpec:
 
 
 @dataclass(frozen=True)
+class OutputSpec:
+    """A quality output y_j = g_j(x) the FMU computes from its state (molecular weight, purity): no state of
+    its own; the grades may be defined on it."""
+
+    name: str
+    """FMU variable holding the output (readable after every step)."""
+    min: float
+    """Lower end of its range (scales its errors and plots)."""
+    max: float
+    """Upper end."""
+    unit: str = ""
+    """Unit shown on plots and reports."""
+
+
+@dataclass(frozen=True)
 class InputSpec:
     """A manipulated input u_j."""
 
@@ -105,14 +121,22 @@ class FeedSpec:
 
 @dataclass(frozen=True)
 class Product:
-    """A product: a steady operating point (x_p, u_p) of the plant (Tables 2 and 4)."""
+    """A product: a steady operating point (x_p, u_p) of the plant (Tables 2 and 4), and the quality outputs
+    y_p there that define it."""
 
     name: str
     """Product label, e.g. ``"A"``."""
-    x: np.ndarray
-    """Steady state, ordered as the spec's states."""
-    u: np.ndarray
-    """Steady input, ordered as the spec's inputs."""
+    x: np.ndarray | None
+    """Steady state, ordered as the spec's states (None: given by its outputs only, not solved yet)."""
+    u: np.ndarray | None
+    """Steady input, ordered as the spec's inputs (None with `x`)."""
+    y: np.ndarray = field(default_factory=lambda: np.empty(0))
+    """Output targets y_p, ordered as the spec's outputs (NaN where the product names none)."""
+
+    @property
+    def solved(self) -> bool:
+        """Whether its steady state (x_p, u_p) is known (else ``orchestrator steady-states --write`` finds it)."""
+        return self.x is not None
 
 
 @dataclass(frozen=True)
@@ -131,8 +155,8 @@ class PlantSpec:
     """State-disturbance inputs."""
     feeds: tuple[FeedSpec, ...] = ()
     """Feed-condition inputs and their nominal values."""
-    outputs: tuple[str, ...] = ()
-    """Measured outputs (defaults to the states)."""
+    outputs: tuple[OutputSpec, ...] = ()
+    """Quality outputs computed from the state (``[[outputs]]``)."""
     parameters: dict[str, float] = field(default_factory=dict)
     """FMU parameter values that override the FMU's start values."""
     products: tuple[Product, ...] = ()
@@ -151,13 +175,17 @@ class PlantSpec:
 
     def units(self) -> dict[str, str]:
         """Unit of every state, input and state derivative ``der(x)`` that has one."""
-        units = {v.name: v.unit for v in (*self.states, *self.inputs) if v.unit}
+        units = {v.name: v.unit for v in (*self.states, *self.inputs, *self.outputs) if v.unit}
         units.update({f"der({s.name})": f"{s.unit}/h" for s in self.states if s.unit})
         return units
 
     @property
     def input_names(self) -> list[str]:
         return [u.name for u in self.inputs]
+
+    @property
+    def output_names(self) -> list[str]:
+        return [y.name for y in self.outputs]
 
     @property
     def x_min(self) -> np.ndarray:
@@ -254,17 +282,17 @@ def _parse(root: SpecTable, path: Path) -> PlantSpec:
     disturbances = tuple(_disturbance(t) for t in root.tables("disturbances"))
     feeds = tuple(_feed(t) for t in root.tables("feeds"))
     parameters = root.numbers_by_name("parameters")
-    outputs = tuple(root.strings("outputs") or (s.name for s in states))
+    outputs = tuple(_output(t) for t in root.tables("outputs"))
     if not states or not inputs:
         raise SpecError(f"{path}: a plant needs at least one [[states]] and one [[inputs]] entry")
     _check_unique(path, [s.name for s in states] + [u.name for u in inputs] + [d.name for d in disturbances]
-                  + [f.name for f in feeds])
+                  + [f.name for f in feeds] + [y.name for y in outputs])
     state_names = [s.name for s in states]
     for i, d in enumerate(disturbances):
         if d.state not in state_names:
             raise SpecError(f"{path}: disturbances[{i}].state: '{d.state}' is not a state (states: "
                             f"{', '.join(state_names)})")
-    products = tuple(_product(t, states, inputs) for t in root.tables("products"))
+    products = tuple(_product(t, states, inputs, outputs) for t in root.tables("products"))
     _check_unique(path, [p.name for p in products], what="product")
     return PlantSpec(
         name=name,
@@ -303,6 +331,10 @@ def _state(table: SpecTable) -> StateSpec:
     return _finish_bounded(parsed, table, start_parameter=table.string("start_parameter"))
 
 
+def _output(table: SpecTable) -> OutputSpec:
+    return _finish_bounded(_bounded(table, OutputSpec), table)
+
+
 def _input(table: SpecTable) -> InputSpec:
     parsed = _bounded(table, InputSpec)
     max_move = table.number("max_move", positive=True)
@@ -321,17 +353,36 @@ def _feed(table: SpecTable) -> FeedSpec:
     return result
 
 
-def _product(table: SpecTable, states, inputs) -> Product:
+def _product(table: SpecTable, states, inputs, outputs) -> Product:
     name = table.string("name", required=True)
-    x = _ordered(table, "x", [s.name for s in states])
-    u = _ordered(table, "u", [i.name for i in inputs])
+    given = [key for key in ("x", "y") if key in table.data]
+    if not given:
+        raise SpecError(f"{table.where}: product '{name}' needs its steady state x (with u), its output targets y "
+                        f"(a [[outputs]] name = target), or both")
+    y = _targets(table, outputs)
+    if "x" in given or "u" in table.data:
+        x = _ordered(table, "x", [s.name for s in states])
+        u = _ordered(table, "u", [i.name for i in inputs])
+    else:
+        x = u = None
     table.finish()
     for key, values, items in (("x", x, states), ("u", u, inputs)):
-        for value, item in zip(values, items):
+        for value, item in zip(() if values is None else values, items):
             if not item.min <= value <= item.max:
                 raise SpecError(f"{table.where}.{key}.{item.name}: {value:g} lies outside its bounds "
                                 f"[{item.min:g}, {item.max:g}]")
-    return Product(name=name, x=x, u=u)
+    return Product(name=name, x=x, u=u, y=y)
+
+
+def _targets(table: SpecTable, outputs) -> np.ndarray:
+    """The product's output targets y_p by output (NaN where it names none)."""
+    values = table.numbers_by_name("y")
+    names = [o.name for o in outputs]
+    for key in values:
+        if key not in names:
+            raise SpecError(f"{table.where}.y.{key}: not an output of the plant (outputs: "
+                            f"{', '.join(names) or 'none: declare it under [[outputs]]'})")
+    return np.array([values.get(n, np.nan) for n in names], float)
 
 
 def _ordered(table: SpecTable, key: str, names: list[str]) -> np.ndarray:

@@ -8,6 +8,7 @@ any work), does the command's work through the pipeline and the loops, prints th
 from __future__ import annotations
 
 import json as jsonlib
+import math
 import sys
 import time
 from contextlib import nullcontext
@@ -62,8 +63,9 @@ def _pair(item: str, option: str, form: str) -> tuple[str, str]:
 
 
 def steady_states(*, spec: str, at: list[str], write: bool) -> int:
-    """Find a plant's steady states at given inputs (and append them as products), or check its products."""
-    from ..pipeline.plant_setup import find_steady_state, product_offsets, products_toml
+    """Find a plant's steady states at given inputs or output targets (and append them as products), or check
+    its products."""
+    from ..pipeline.plant_setup import product_offsets, products_toml, steady_state_at
 
     plant_spec = builtin_spec(spec) if spec in builtin_plants() else load_spec(spec)
     if write and plant_spec.is_builtin():
@@ -72,7 +74,7 @@ def steady_states(*, spec: str, at: list[str], write: bool) -> int:
     with open_plant(plant_spec) as plant:
         if not points:
             return _check_products(plant_spec, product_offsets(plant))
-        found = [find_steady_state(plant, name, u) for name, u in points]
+        found = [steady_state_at(plant, point) for point in points]
     print("\n".join(render.steady_state_lines(plant_spec, found)))
     table = products_toml(plant_spec, found)
     if not write:
@@ -87,19 +89,34 @@ def steady_states(*, spec: str, at: list[str], write: bool) -> int:
     return 0
 
 
-def _operating_point(spec, item: str) -> tuple[str, np.ndarray]:
-    """``NAME:INPUT=VALUE[,INPUT=VALUE]`` -> (NAME, u), every manipulated input given."""
+def _operating_point(spec, item: str):
+    """``NAME:INPUT=VALUE,...`` (every input given), or with output targets ``NAME:OUTPUT=TARGET,...`` (the inputs
+    not given are free; ``INPUT~VALUE`` is a free input's guess) -> an OperatingPoint."""
+    from ..pipeline.plant_setup import OperatingPoint
+
     name, sep, assignments = item.partition(":")
+    form = "NAME:INPUT=VALUE[,...] or NAME:OUTPUT=TARGET[,INPUT=VALUE,INPUT~GUESS...]"
     if not sep or not name.strip():
-        raise UserError(f"--at {item!r}: expected NAME:INPUT=VALUE[,INPUT=VALUE...]")
-    values = _parse_assignments([a for a in assignments.split(",") if a.strip()])
-    missing = [n for n in spec.input_names if n not in values]
-    unknown = [n for n in values if n not in spec.input_names]
-    if unknown or missing:
-        raise UserError(f"--at {item!r}: " + (f"'{unknown[0]}' is not an input of plant {spec.name}" if unknown
-                                              else f"input '{missing[0]}' has no value")
-                        + f" (inputs: {', '.join(spec.input_names)})")
-    return name.strip(), np.array([values[n] for n in spec.input_names])
+        raise UserError(f"--at {item!r}: expected {form}")
+    parts = [a for a in assignments.split(",") if a.strip()]
+    guesses = _parse_assignments([a.replace("~", "=", 1) for a in parts if "~" in a], option="--at")
+    values = _parse_assignments([a for a in parts if "~" not in a], option="--at")
+    known = spec.input_names + spec.output_names
+    unknown = [n for n in [*values, *guesses] if n not in known]
+    if unknown:
+        raise UserError(f"--at {item!r}: '{unknown[0]}' is not an input or output of plant {spec.name} (inputs: "
+                        f"{', '.join(spec.input_names)}; outputs: {', '.join(spec.output_names) or 'none'})")
+    targets = {n: v for n, v in values.items() if n in spec.output_names}
+    fixed = {n: v for n, v in values.items() if n in spec.input_names}
+    missing = [n for n in spec.input_names if n not in fixed]
+    if missing and not targets:
+        raise UserError(f"--at {item!r}: input '{missing[0]}' has no value (inputs: {', '.join(spec.input_names)}; "
+                        f"or give an output target)")
+    bad_guess = [n for n in guesses if n not in missing]
+    if bad_guess:
+        raise UserError(f"--at {item!r}: '{bad_guess[0]}~': a guess is for a free input ("
+                        f"{', '.join(missing) or 'none is free'})")
+    return OperatingPoint(name.strip(), fixed, targets, guesses)
 
 
 def _check_products(spec, offsets: list[dict]) -> int:
@@ -128,16 +145,18 @@ def _check_step_count(what: str, hours: float, step: float) -> None:
         raise UserError(f"{what}: {steps:.3g} steps, above the limit {MAX_STEPS:.0e}; run fewer or longer steps")
 
 
-def _parse_assignments(items: list[str]) -> dict[str, float]:
+def _parse_assignments(items: list[str], option: str = "--input") -> dict[str, float]:
     values = {}
     for item in items:
         name, sep, text = item.partition("=")
         if not sep or not name:
-            raise UserError(f"--input {item!r}: expected NAME=VALUE")
+            raise UserError(f"{option} {item!r}: expected NAME=VALUE")
         try:
             values[name.strip()] = float(text)
         except ValueError:
-            raise UserError(f"--input {item!r}: '{text}' is not a number") from None
+            raise UserError(f"{option} {item!r}: '{text}' is not a number") from None
+        if not math.isfinite(values[name.strip()]):
+            raise UserError(f"{option} {item!r}: expected a finite number")
     return values
 
 

@@ -157,10 +157,13 @@ SHORT_SHARE = 0.005
 
 def steady_state_lines(spec, found) -> list[str]:
     """``steady-states --at``'s text: each point found, its residual and stability."""
-    return [f"{point.name}: x = {dict(zip(spec.state_names, np.round(point.x, 6).tolist()))} at "
-            f"u = {dict(zip(spec.input_names, point.u.tolist()))}; |f| = {np.max(np.abs(point.residual)):.2g}; "
-            f"{'stable' if point.stable else 'UNSTABLE'} (eigenvalues {np.round(point.eigenvalues, 4).tolist()})"
-            for point in found]
+    def values(names, array):
+        return "{" + ", ".join(f"{n}: {v:.6g}" for n, v in zip(names, array)) + "}"
+
+    return [f"{point.name}: x = {values(spec.state_names, point.x)} at u = {values(spec.input_names, point.u)}"
+            + (f", y = {values(spec.output_names, point.y)}" if spec.outputs else "")
+            + f"; |f| = {np.max(np.abs(point.residual)):.2g}; {'stable' if point.stable else 'UNSTABLE'} "
+            f"(eigenvalues {np.round(point.eigenvalues, 4).tolist()})" for point in found]
 
 
 def product_offset_lines(offsets: list[dict]) -> tuple[list[str], tuple[dict, str] | None]:

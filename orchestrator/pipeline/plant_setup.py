@@ -3,26 +3,32 @@
 ``orchestrator new-plant FMU.fmu`` reads the description (states, inputs by causality, units,
 bounds from min/max, start values) and finds out, by initializing the FMU, which parameter each
 state starts from when the FMU sets its states itself (``start_parameter``).
-``orchestrator steady-states SPEC`` finds the plant's steady states at given inputs (simulation to
-rest, then Newton on f, the Model Exchange derivatives or the probed ones), checks their stability
-(eigenvalues of the Jacobian) and writes the ``[[products]]`` table.
+Co-Simulation outputs are told apart: an output that keeps a value written to it, or that a parameter
+starts, is a state; one that does neither is a quality output the FMU computes from its state
+(``[[outputs]]``).
+``orchestrator steady-states SPEC`` finds the plant's steady states at given inputs, or at given output
+targets with the other inputs free (simulation to rest, then Newton on f and g, the Model Exchange
+derivatives or the probed ones), checks their stability (eigenvalues of the Jacobian) and writes the
+``[[products]]`` table, every value as the shortest decimal that reads back to the same double.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from plant_models import FmuPlant, PlantSpec
+from plant_models import FmuPlant, PlantModelError, PlantSpec
 from plant_models.fmi_instance import FmiInstance
 from plant_models.fmu_archive import open_fmu
 
 from ..errors import UserError
 
-__all__ = ["new_plant_spec", "SteadyState", "find_steady_state", "products_toml", "product_offsets", "state_jacobian"]
+__all__ = ["new_plant_spec", "SteadyState", "OperatingPoint", "find_steady_state", "steady_state_at",
+           "products_toml", "product_offsets", "state_jacobian"]
 
 _REAL = ("Real", "Float64")
 
@@ -67,6 +73,7 @@ def new_plant_spec(fmu: Path, *, inputs: list[str] | None = None, disturbances: 
             raise UserError(f"{fmu}: no manipulated input "
                             f"(the FMU's real inputs: {', '.join(sorted(names)) or 'none'})")
         starts = _start_parameters(opened, states, variables)
+        states, computed = _split_computed(description, states, starts, opened)
         time_unit = time_unit or _time_unit(description)
         lines = [f"# Plant spec written by `orchestrator new-plant` from {Path(fmu).name}; check the bounds marked",
                  "# 'assumed', then add [[products]] with `orchestrator steady-states`.", "[plant]",
@@ -77,11 +84,14 @@ def new_plant_spec(fmu: Path, *, inputs: list[str] | None = None, disturbances: 
                   'time_unit = "h"   # assumed: the FMU does not declare the unit of its time (s, min or h)', ""]
         for v in states:
             by_name = {w.name: w for w in variables}
-            start = by_name[starts[v.name]].start if v.name in starts else v.start
+            start = by_name[starts[v.name]].start if starts.get(v.name) else v.start
             lines += ["[[states]]", f'name = "{v.name}"', *_unit(v), *_bounds(v, start)]
             if starts.get(v.name):
                 lines.append(f'start_parameter = "{starts[v.name]}"   # the FMU starts {v.name} from it')
             lines.append("")
+        for v in computed:
+            lines += ["[[outputs]]", f'name = "{v.name}"   # computed by the FMU from its state', *_unit(v),
+                      *_bounds(v, _initial_value(opened, v), fmu=fmu), ""]
         for v in manipulated:
             lines += ["[[inputs]]", f'name = "{v.name}"', *_unit(v), *_bounds(v), ""]
         for input_name, state in disturbances.items():
@@ -115,13 +125,15 @@ def _state_variables(description, variables) -> list:
     return [v for v in variables if v.causality == "output" and v.variability == "continuous"]
 
 
-def _start_parameters(opened, states, variables) -> dict[str, str]:
-    """For each state the FMU does not keep when it is set, the parameter it starts from (found by trying)."""
+def _start_parameters(opened, states, variables) -> dict[str, str | None]:
+    """For each state, the parameter the FMU starts it from (found by trying), None when it keeps a value written
+    to it; a Co-Simulation output that does neither is not in the result (it is computed)."""
     parameters = [v for v in variables if v.causality == "parameter"]
     found = {}
     for state in states:
         marker = _number(state.start, 0.0) * 1.37 + 0.113
         if math.isclose(_after_initialization(opened, {state.valueReference: marker}, state), marker, rel_tol=1e-9):
+            found[state.name] = None
             continue
         for parameter in parameters:
             if math.isclose(_after_initialization(opened, {parameter.valueReference: marker}, state), marker,
@@ -131,11 +143,27 @@ def _start_parameters(opened, states, variables) -> dict[str, str]:
     return found
 
 
+def _split_computed(description, states, starts, opened) -> tuple[list, list]:
+    """(states, computed outputs): with Model Exchange every derivative's variable is a state; a Co-Simulation
+    output is a state when it keeps a value written to it or a parameter starts it, else computed."""
+    if description.modelExchange is not None and description.derivatives:
+        return states, []
+    return [v for v in states if v.name in starts], [v for v in states if v.name not in starts]
+
+
+def _initial_value(opened, variable) -> float:
+    """The variable's value after initialization at the FMU's start values (NaN when it cannot be read)."""
+    return _after_initialization(opened, {}, variable)
+
+
 def _after_initialization(opened, start: dict[int, float], state) -> float:
+    """The value of `state` after initializing the FMU with `start` (NaN when the FMU refuses the start values)."""
     instance = FmiInstance(opened, "cs" if opened.has_co_simulation else "me", "new-plant")
     try:
         instance.setup(1e-8, 0.0, start)
         return instance.get_values([state.valueReference])[0]
+    except PlantModelError:  # a computed output refuses to be set
+        return math.nan
     finally:
         instance.free()
 
@@ -152,18 +180,38 @@ def _unit(variable) -> list[str]:
     return [f'unit = "{unit}"'] if unit else []
 
 
-def _bounds(variable, start=None) -> list[str]:
-    """min/max from the description, else around the start value (marked 'assumed').
+def _bounds(variable, start=None, *, fmu=None) -> list[str]:
+    """min/max from the description, else around the start value (marked 'assumed'): [min(0, 2 s), 2 |s|] for a
+    start s (1 for s = 0), which always holds it and keeps its scale.
 
     The start value is the variable's, or for a state the FMU starts from a parameter, that
-    parameter's (a state written to at initialization has no start of its own worth using).
+    parameter's (a state written to at initialization has no start of its own worth using), or for a
+    computed output its value after initialization.  A computed output with neither a declared range
+    nor a finite value there is refused (`fmu` names the file).
     """
-    start = _number(variable.start if start is None else start, 0.0)
     lo, hi = _number(variable.min, math.nan), _number(variable.max, math.nan)
+    start = _number(variable.start if start is None else start, math.nan if fmu is not None else 0.0)
+    if fmu is not None and not (math.isfinite(start) or (math.isfinite(lo) and math.isfinite(hi))):
+        raise UserError(f"{fmu}: output '{variable.name}' declares no min/max and has no finite value after "
+                        f"initialization; give its range in the spec by hand")
     lines = []
-    for key, value, guess in (("min", lo, min(0.0, 2 * start)), ("max", hi, max(2 * abs(start), 1.0))):
+    for key, value, guess in (("min", lo, min(0.0, 2 * start)), ("max", hi, 2 * abs(start) or 1.0)):
         lines.append(f"{key} = {value!r}" if math.isfinite(value) else f"{key} = {guess!r}   # assumed: not in the FMU")
     return lines
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """What ``steady-states --at NAME:...`` asks for: inputs held at values, output targets, guesses for the
+    inputs left free (as many free inputs as targets at least)."""
+
+    name: str
+    fixed: dict[str, float]
+    """Manipulated inputs held at these values."""
+    targets: dict[str, float]
+    """Quality outputs y_j = target at the steady state."""
+    guesses: dict[str, float]
+    """Free inputs: the point nearest these values (range-scaled) when more inputs than targets are free."""
 
 
 @dataclass
@@ -177,6 +225,8 @@ class SteadyState:
     """f(x, u) at the point found (per time unit)."""
     eigenvalues: np.ndarray
     """Of the Jacobian df/dx at the point (continuous time)."""
+    y: np.ndarray = field(default_factory=lambda: np.empty(0))
+    """The quality outputs g(x) there, ordered as the spec's outputs."""
 
     @property
     def stable(self) -> bool:
@@ -184,7 +234,7 @@ class SteadyState:
 
 
 def find_steady_state(plant: FmuPlant, name: str, u: np.ndarray, *, rest_hours: float = 50.0,
-                      step: float = 0.05) -> SteadyState:
+                      step: float = 0.05, bounded: bool = True) -> SteadyState:
     """The steady state the plant comes to rest at under inputs `u`, polished by Newton on f.
 
     The plant is simulated from its current state for up to `rest_hours` (until a step moves
@@ -195,7 +245,7 @@ def find_steady_state(plant: FmuPlant, name: str, u: np.ndarray, *, rest_hours: 
     Raises
     ------
     UserError
-        If the root finder fails or the point leaves the spec's state bounds.
+        If the root finder fails or (`bounded`) the point leaves the spec's state bounds.
     """
     from scipy.optimize import root
 
@@ -211,11 +261,99 @@ def find_steady_state(plant: FmuPlant, name: str, u: np.ndarray, *, rest_hours: 
     solution = root(lambda z: plant.derivatives(z, u) / span, x, method="hybr", options={"xtol": 1e-12})
     x = solution.x
     converged = solution.success or np.max(np.abs(solution.fun)) <= 1e-8  # probed f is exact to about 1e-10
-    if not converged or np.any(x < spec.x_min) or np.any(x > spec.x_max):
+    if not converged or (bounded and (np.any(x < spec.x_min) or np.any(x > spec.x_max))):
         raise UserError(f"steady state {name} at {dict(zip(spec.input_names, u.tolist()))}: not found within the "
                         f"state bounds ({solution.message.strip()}; x = {x.tolist()})")
     jacobian = state_jacobian(plant, x, u, span)
-    return SteadyState(name, x, np.asarray(u, float), plant.derivatives(x, u), np.linalg.eigvals(jacobian))
+    return SteadyState(name, x, np.asarray(u, float), plant.derivatives(x, u), np.linalg.eigvals(jacobian),
+                       _outputs_at(plant, x, u))
+
+
+def _outputs_at(plant: FmuPlant, x, u) -> np.ndarray:
+    return plant.output_values(x, u)[0] if plant.spec.outputs else np.empty(0)
+
+
+def steady_state_at(plant: FmuPlant, point: OperatingPoint) -> SteadyState:
+    """The steady state at which the quality outputs meet `point`'s targets, with its fixed inputs held.
+
+    With no target every input is fixed (:func:`find_steady_state`).  Otherwise the free inputs and the
+    state solve f(x, u) = 0, g(x) = y* together (``scipy.optimize.root`` on the range-scaled residuals when
+    as many inputs are free as there are targets), or, with more free inputs than targets, the solution
+    nearest the guesses in range-scaled inputs (SLSQP); both start from the plant at rest under the guesses
+    (free inputs without a guess: the middle of their bounds).
+
+    Raises
+    ------
+    UserError
+        A target no input in its bounds reaches (named, with the range the steady states at the free inputs'
+        bounds span), or no solution within the spec's bounds.
+    """
+    spec = plant.spec
+    if not point.targets:
+        return find_steady_state(plant, point.name, np.array([point.fixed[n] for n in spec.input_names]))
+    free = [i for i, n in enumerate(spec.input_names) if n not in point.fixed]
+    outputs = [spec.output_names.index(n) for n in point.targets]
+    target = np.array(list(point.targets.values()))
+    u0 = np.array([point.fixed.get(n, point.guesses.get(n, 0.5 * (lo + hi)))
+                   for n, lo, hi in zip(spec.input_names, spec.u_min, spec.u_max)])
+    _check_reachable(plant, point, free, outputs, u0)
+    nx = len(spec.states)
+    x_span, u_span = spec.x_max - spec.x_min, (spec.u_max - spec.u_min)[free]
+    y_scale = np.maximum(np.abs(target), 1e-300)
+
+    def unpack(z):
+        u = u0.copy()
+        u[free] = z[nx:] * u_span
+        return z[:nx] * x_span, u
+
+    def residual(z):
+        x, u = unpack(z)
+        return np.concatenate([plant.derivatives(x, u) / x_span,
+                               (plant.output_values(x, u)[0][outputs] - target) / y_scale])
+
+    start = find_steady_state(plant, point.name, u0)
+    z0 = np.concatenate([start.x / x_span, u0[free] / u_span])
+    x, u = unpack(_solve_targets(residual, z0, nx))
+    where = f"steady state {point.name} at {point.targets}"
+    if np.any(x < spec.x_min) or np.any(x > spec.x_max) or np.any(u < spec.u_min) or np.any(u > spec.u_max):
+        raise UserError(f"{where}: the solution x = {x.tolist()}, u = {u.tolist()} leaves the spec's bounds")
+    if np.max(np.abs(residual(np.concatenate([x / x_span, u[free] / u_span])))) > 1e-8:
+        raise UserError(f"{where}: not found (the solver stopped with a residual above 1e-8 of the ranges; give "
+                        f"the free inputs a guess, INPUT~VALUE)")
+    jacobian = state_jacobian(plant, x, u, x_span)
+    return SteadyState(point.name, x, u, plant.derivatives(x, u), np.linalg.eigvals(jacobian),
+                       _outputs_at(plant, x, u))
+
+
+def _solve_targets(residual, z0, nx: int) -> np.ndarray:
+    """The root of the residual (a square system), else the root nearest z0's inputs (z[nx:])."""
+    from scipy.optimize import minimize, root
+
+    if len(residual(z0)) == len(z0):
+        return root(residual, z0, method="hybr", options={"xtol": 1e-14}).x
+    result = minimize(lambda z: float(np.sum((z[nx:] - z0[nx:]) ** 2)), z0, method="SLSQP",
+                      constraints=[{"type": "eq", "fun": residual}], options={"ftol": 1e-15, "maxiter": 300})
+    return result.x
+
+
+def _check_reachable(plant: FmuPlant, point: OperatingPoint, free: list[int], outputs: list[int], u0) -> None:
+    """Refuse a target outside the range of the outputs' steady values at the free inputs' bounds (every corner)."""
+    spec = plant.spec
+    if len(free) < len(outputs):
+        raise UserError(f"--at {point.name}: {len(outputs)} output target(s) need as many free inputs, "
+                        f"{len(free)} free ({', '.join(spec.input_names[i] for i in free) or 'none'}): leave out "
+                        f"the value of an input")
+    values = []
+    for corner in itertools.product(*[(spec.u_min[i], spec.u_max[i]) for i in free]):
+        u = u0.copy()
+        u[free] = corner
+        values.append(find_steady_state(plant, point.name, u, bounded=False).y[outputs])
+    lo, hi = np.min(values, axis=0), np.max(values, axis=0)
+    for j, name in enumerate(point.targets):
+        if not lo[j] <= point.targets[name] <= hi[j]:
+            inputs = ", ".join(f"{spec.input_names[i]} in [{spec.u_min[i]:g}, {spec.u_max[i]:g}]" for i in free)
+            raise UserError(f"--at {point.name}: {name} = {point.targets[name]:g} is not reached with {inputs}: "
+                            f"the steady states there span {name} {lo[j]:.6g} to {hi[j]:.6g}")
 
 
 def state_jacobian(plant: FmuPlant, x: np.ndarray, u: np.ndarray, span: np.ndarray) -> np.ndarray:
@@ -229,14 +367,18 @@ def state_jacobian(plant: FmuPlant, x: np.ndarray, u: np.ndarray, span: np.ndarr
 
 
 def products_toml(spec: PlantSpec, points: list[SteadyState]) -> str:
-    """The ``[[products]]`` tables of `points` (values to 6 significant digits)."""
+    """The ``[[products]]`` tables of `points`: x, u and the outputs y there, each value the shortest decimal that
+    reads back as the same double (Python's repr), so that a product written is exactly the point found."""
     def table(names, values):
-        return "{ " + ", ".join(f"{n} = {float(f'{v:.6g}')!r}" for n, v in zip(names, values)) + " }"
+        return "{ " + ", ".join(f"{n} = {float(v)!r}" for n, v in zip(names, values)) + " }"
 
     lines = []
     for point in points:
         lines += ["[[products]]", f'name = "{point.name}"', f"x = {table(spec.state_names, point.x)}",
-                  f"u = {table(spec.input_names, point.u)}", ""]
+                  f"u = {table(spec.input_names, point.u)}"]
+        if spec.outputs:
+            lines.append(f"y = {table(spec.output_names, point.y)}")
+        lines.append("")
     return "\n".join(lines)
 
 
