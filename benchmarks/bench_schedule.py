@@ -130,7 +130,8 @@ def _timed_plan(scenario, model, solve) -> dict:
     started = time.perf_counter()
     schedule = solve(scenario, model)
     wall = time.perf_counter() - started
-    margin = np.array([scenario.scheduling.quality_margin[n] for n in scenario.plant.state_names])
+    nx = len(scenario.plant.states)
+    margin = {name: band[:nx] for name, band in scenario.scheduling.quality_margin.items()}
     with Pipeline(scenario, model=model).open_plant() as plant:
         replay = replay_plan(schedule, plant, scenario.control.sample_time, margin)
     return {"wall_s": wall, "profit": float(schedule.profit), "sequence": schedule.sequence,

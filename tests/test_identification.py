@@ -153,7 +153,8 @@ def test_steady_state_errors_of_the_model_against_the_margin(capsys):
                      n_states=1)
     products = [SimpleNamespace(name="P", x=np.array([0.32]), u=np.array([1.0])),
                 SimpleNamespace(name="Q", x=np.array([0.8]), u=np.array([3.0]))]
-    tight, loose = steady_state_errors(model, products, {"x": 0.01}), steady_state_errors(model, products, {"x": 0.05})
+    tight, loose = (steady_state_errors(model, products, {name: np.array([margin]) for name in "PQ"})
+                    for margin in (0.01, 0.05))
     assert tight[0]["error"]["x"] == pytest.approx(-0.02) and tight[1]["error"]["x"] == pytest.approx(0.0, abs=1e-12)
     assert [r["within"] for r in tight] == [False, True] and [r["within"] for r in loose] == [True, True]
     assert steady_state_errors(model, products)[0]["within"] is None

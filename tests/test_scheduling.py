@@ -406,7 +406,8 @@ def test_references_cover_the_cycle(mimo, mimo_schedule):
 def test_plan_replayed_on_the_fmu_ends_every_slot_in_band(mimo, mimo_schedule):
     scenario, _, problem = mimo
     with open_plant(scenario.plant) as plant:
-        replay = replay_plan(mimo_schedule, plant, scenario.control.sample_time, problem.quality_margin)
+        replay = replay_plan(mimo_schedule, plant, scenario.control.sample_time,
+                             {p.name: problem.quality_margin for p in problem.products})
     assert [r.product for r in replay] == mimo_schedule.sequence
     for r in replay:  # open loop: the transition ends may miss the band (PWA mismatch); production settles
         assert np.all(r.production_end_excess <= 1e-3)
@@ -439,7 +440,7 @@ def test_start_vector_resamples_a_plan_on_another_grid(mimo):
     refined = plan_transition(coarse, model, settings, 2, 0)
     full = TransitionMILP(coarse, model, (2, 0), settings, time_value=time_value(coarse))
     x, u, end = full._on_this_grid(refined.x, refined.u, refined.end_index, refined.grid_times,
-                                   problem.products[0].x_ss)
+                                   problem.products[0])
     assert u.shape == (4, 2) and x.shape == (5, 2) and 1 <= end <= 4
     np.testing.assert_allclose(u[0], refined.u[0])  # held from the plan's step that covers t = 0
     np.testing.assert_allclose(x, simulate(full.discrete, refined.x[0], u))

@@ -19,7 +19,7 @@ def test_siso_spec_has_table_2(siso_spec):
     assert siso_spec.product("C").x.tolist() == [0.3032] and siso_spec.product("C").u.tolist() == [400.0]
     assert siso_spec.du_max.tolist() == [200.0]
     assert siso_spec.disturbances[0].state == "C_R"
-    assert siso_spec.outputs == ("C_R",)
+    assert siso_spec.outputs == ()  # no quality output: the grades are on the state
 
 
 def test_mimo_spec_has_table_4(mimo_spec):

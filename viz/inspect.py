@@ -216,8 +216,8 @@ def realized_from_recording(recording: Recording):
     """The realized figures (a :class:`solvers.scheduling.Realized`) recomputed from the recording alone (None
     for a recording without a plan).
 
-    The plant's states and inputs, the slot's product and the production flag of every step
-    and the economics document ``run/economics`` go through
+    The plant's states (and the quality outputs the FMU computed, where the bands bound them) and inputs, the
+    slot's product and the production flag of every step and the economics document ``run/economics`` go through
     :func:`solvers.scheduling.realized_accounting`: per product the time in band, the on-spec
     and off-spec amounts and the shortfall against demand, and the realized profit.
 
@@ -238,7 +238,9 @@ def realized_from_recording(recording: Recording):
         economics = PlanEconomics.from_dict(json.loads(text))
     except ValueError as error:  # JSONDecodeError is a ValueError
         raise RecordingError(f"document run/economics: {error}") from None
-    paths = ([f"states/{n}/plant" for n in economics.state_names] + [f"inputs/{n}/plant" for n in economics.input_names]
+    judged = [f"states/{n}/plant" for n in economics.state_names] + [f"outputs/{n}/plant"
+                                                                       for n in economics.output_names]
+    paths = (judged + [f"inputs/{n}/plant" for n in economics.input_names]
              + ["schedule/product", "schedule/producing", "schedule/cycle"])
     missing = [p for p in paths if p not in recording.series]
     if missing:
@@ -250,11 +252,11 @@ def realized_from_recording(recording: Recording):
     if len(steps) < 2:
         return None
     value = {p: recording.series[p].value for p in paths}
-    nx = len(economics.state_names)
-    x = np.column_stack([value[p] for p in paths[:nx]])
-    u = np.column_stack([value[p] for p in paths[nx:-3]])
+    nq = len(judged)
+    q = np.column_stack([value[p] for p in paths[:nq]])
+    u = np.column_stack([value[p] for p in paths[nq:-3]])
     h = float(np.median(np.diff(recording.series[paths[0]].time_h)))
-    return realized_accounting(economics, h, x, u, value["schedule/product"].astype(int),
+    return realized_accounting(economics, h, q, u, value["schedule/product"].astype(int),
                                value["schedule/producing"] > 0.5, value["schedule/cycle"].astype(int))
 
 

@@ -99,6 +99,9 @@ class RunRecorder:
     economics : dict, optional
         The plan's economics (:meth:`solvers.scheduling.PlanEconomics.to_dict`): adds the band,
         production flag and cumulative amount series (see the module docstring).
+    output_names : sequence of str
+        The quality outputs the grades bound (``outputs/NAME/plant``, ``reference`` and, with the plan,
+        ``band_low``/``band_high``).
     live : LiveSink, optional
         Where the run streams besides the file.
     duration_h : float, optional
@@ -108,12 +111,13 @@ class RunRecorder:
 
     def __init__(self, path, *, state_names, input_names, product_names=(),
                  batch: int = 8192, live: LiveSink | None = None, economics: dict | None = None,
-                 duration_h: float | None = None):
+                 duration_h: float | None = None, output_names=()):
         import rerun as rr
 
         self.path = Path(path)
         self.state_names = list(state_names)
         self.input_names = list(input_names)
+        self.output_names = list(output_names)
         self.batch = int(batch)
         handle, temporary = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".partial")
         os.close(handle)
@@ -140,6 +144,11 @@ class RunRecorder:
                                   "on_spec": slice(width + 2 + 2 * nx, width + 2 + 2 * nx + P),
                                   "planned": slice(width + 2 + 2 * nx + P, width + 2 + 2 * nx + 2 * P)})
             width += 2 + 2 * nx + 2 * P
+        ny = len(self.output_names)
+        if ny:  # the quality outputs the FMU computed, the plan's reference of them and the band, after the rest
+            for key in ("y", "y_ref", "y_band_low", "y_band_high")[: 4 if self._plan else 2]:
+                self._columns[key] = slice(width, width + ny)
+                width += ny
         self._buffer = np.empty((self.batch, width))
         self._steps = np.empty(self.batch, dtype=np.int64)
         self._times = np.empty(self.batch)
@@ -180,7 +189,8 @@ class RunRecorder:
     def _declare_series(self) -> None:
         import rerun as rr
 
-        for group, names in (("states", self.state_names), ("inputs", self.input_names)):
+        for group, names in (("states", self.state_names), ("inputs", self.input_names),
+                             ("outputs", self.output_names)):
             for name in names:
                 self.rec.log(f"{group}/{name}/plant", rr.SeriesLines(names=[f"{name}"]), static=True)
                 self.rec.log(f"{group}/{name}/reference", rr.SeriesLines(names=[f"{name} reference"]), static=True)
@@ -198,10 +208,12 @@ class RunRecorder:
         if not self._plan:
             return
         grey = [150, 150, 150]
-        for name in self.state_names:
-            for side in ("low", "high"):
-                self.rec.log(f"states/{name}/band_{side}",
-                             rr.SeriesLines(names=[f"{name} band ({side})"], colors=[grey], widths=[1.0]), static=True)
+        for group, names in (("states", self.state_names), ("outputs", self.output_names)):
+            for name in names:
+                for side in ("low", "high"):
+                    self.rec.log(f"{group}/{name}/band_{side}", rr.SeriesLines(names=[f"{name} band ({side})"],
+                                                                               colors=[grey], widths=[1.0]),
+                                 static=True)
         for path, label in (("schedule/producing", "producing"), ("schedule/cycle", "cycle")):
             self.rec.log(path, rr.SeriesLines(names=[label]), static=True)
         for p, name in enumerate(self.product_names):
@@ -238,12 +250,15 @@ class RunRecorder:
         inputs = [series(f"/inputs/{n}", f"{n}: plant, reference, MPC plan",
                          contents=["$origin/**", f"/prediction/inputs/{n}/**"])
                   for n in self.input_names]
+        outputs = [series(f"/outputs/{n}", f"{n} (quality output): plant, reference{', band' if self._plan else ''}")
+                   for n in self.output_names]
         amounts = ([series("/delivery", "share of the cycle's demand made on spec (plant) and planned",
                            axis_y=rrb.ScalarAxis(range=(0.0, 1.2)))] if self._plan else [])
         return rrb.Blueprint(
             rrb.Horizontal(
-                rrb.Vertical(*states, *inputs, rrb.StateTimelineView(origin="/lanes", name="PWA piece and product",
-                                                                     time_ranges=[whole], time_view=axis),
+                rrb.Vertical(*outputs, *states, *inputs,
+                             rrb.StateTimelineView(origin="/lanes", name="PWA piece and product", time_ranges=[whole],
+                                                   time_view=axis),
                              series("/schedule", "slot and product", contents=["/schedule/slot", "/schedule/product"])),
                 rrb.Vertical(*amounts, rrb.TextLogView(origin="/events", name="events"),
                              rrb.TextDocumentView(origin="/schedule/plan", name="schedule"),
@@ -274,7 +289,7 @@ class RunRecorder:
                        solve_time_s=[solve_time_s], **plan)
 
     def log_steps(self, steps, time_h, x, x_ref, u, u_ref, *, piece, slot, product, solve_time_s,
-                  producing=None, cycle=None, band=None, amounts=None) -> None:
+                  producing=None, cycle=None, band=None, amounts=None, y=None, y_ref=None, y_band=None) -> None:
         """Buffer a block of control steps, one row (or entry) per step (sent in batches).
 
         Parameters
@@ -290,6 +305,9 @@ class RunRecorder:
             With the plan's economics (required then): whether the plan calls the step
             production, the cycle, the band (low, high), each (n, n_x), and the cumulative
             (on-spec, planned) amounts per product, shape (n, 2, P).
+        y, y_ref, y_band : array_like, optional
+            With quality outputs (required then): the outputs the FMU computed, their reference and (with the
+            plan's economics) their band (low, high), each (n, n_y).
         """
         x_part, x_ref_part, u_part, u_ref_part, base = self._row_parts
         columns = [(x_part, x), (x_ref_part, x_ref), (u_part, u), (u_ref_part, u_ref), (base, piece),
@@ -302,6 +320,12 @@ class RunRecorder:
             columns += [(base + 4, producing), (base + 5, cycle), (self._columns["band_low"], band[0]),
                         (self._columns["band_high"], band[1]), (self._columns["on_spec"], amounts[:, 0]),
                         (self._columns["planned"], amounts[:, 1])]
+        if self.output_names:
+            if y is None or y_ref is None or (self._plan and y_band is None):
+                raise ValueError("log_steps: a recording with quality outputs needs y, y_ref (and y_band)")
+            columns += [(self._columns["y"], y), (self._columns["y_ref"], y_ref)]
+            if self._plan:
+                columns += [(self._columns["y_band_low"], y_band[0]), (self._columns["y_band_high"], y_band[1])]
         columns = [(column, np.asarray(values)) for column, values in columns]
         done, total = 0, len(steps)
         while done < total:
@@ -399,6 +423,10 @@ class RunRecorder:
                 paths.append((f"{group}/{name}/plant", data[:, self._columns[plant].start + i]))
                 paths.append((f"{group}/{name}/reference", data[:, self._columns[reference].start + i]))
         paths.extend((path, data[:, column]) for path, column in self._scalar_columns.items())
+        for i, name in enumerate(self.output_names):
+            for kind, key in (("plant", "y"), ("reference", "y_ref"), ("band_low", "y_band_low"),
+                              ("band_high", "y_band_high"))[: 4 if self._plan else 2]:
+                paths.append((f"outputs/{name}/{kind}", data[:, self._columns[key].start + i]))
         if self._plan:
             for i, name in enumerate(self.state_names):
                 paths.append((f"states/{name}/band_low", data[:, self._columns["band_low"].start + i]))

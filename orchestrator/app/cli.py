@@ -67,8 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
     steady = subparsers.add_parser("steady-states", help="find a plant's steady states and write its [[products]]")
     steady.add_argument("spec", help="a plant spec file or a built-in plant's name")
     steady.add_argument("--at", action="append", default=[], metavar="NAME:INPUT=VALUE[,...]",
-                        help="a product's inputs, or its output targets (OUTPUT=TARGET: the inputs not given are solved "
-                             "for, INPUT~GUESS their guess); repeatable; without --at the spec's products are checked")
+                        help="a product's inputs, or its output targets (OUTPUT=TARGET: the inputs not given are "
+                             "solved for, INPUT~GUESS their guess); repeatable; without --at the spec's products are "
+                             "checked")
     steady.add_argument("--write", action="store_true", help="append the products found to the spec file")
     steady.set_defaults(handler=commands.steady_states)
 

@@ -14,7 +14,6 @@ import time
 from contextlib import nullcontext
 from pathlib import Path
 
-import numpy as np
 
 from plant_models import builtin_plants, builtin_spec, export_all, load_spec, open_plant
 
@@ -210,8 +209,8 @@ def identify(*, scenario: str, json: Path | None, plot: Path | None, no_cache: b
     pipeline = Pipeline(loaded, use_cache=not no_cache)
     with pipeline.open_plant() as plant:
         model = pipeline.identify(plant)
-        margin = loaded.scheduling.quality_margin if loaded.scheduling else None
-        report = fit_report(model, loaded.control.sample_time, loaded.plant.products, margin)
+        bands = loaded.scheduling.quality_margin if loaded.scheduling else None
+        report = fit_report(model, loaded.control.sample_time, loaded.plant.products, bands)
         if plot:
             from viz.figures import plot_pwa_fit
 
@@ -273,7 +272,8 @@ def track(*, scenario: str, controller: str, save: Path | None, json: Path | Non
             inner = pipeline.controller(controller)
             with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
                              product_names=[p.name for p in spec.products], live=session and session.sink,
-                             duration_h=sum(step.hours for step in loaded.campaign)) as recorder:
+                             duration_h=sum(step.hours for step in loaded.campaign),
+                             output_names=spec.output_names) as recorder:
                 recorder.log_schedule(render.campaign_markdown(loaded))
                 result = track_campaign(loaded, plant, inner, recorder=recorder, pacer=session and session.pacer)
         explicit = _explicit_summary(inner)
@@ -312,8 +312,8 @@ def schedule(*, scenario: str, json: Path | None, time_limit: float | None, gap:
         else:
             with plant_check(loaded, model, controller) as check:
                 plan = pipeline.plan(progress=render.progress_printer(), check=check)
-        margin = np.array([loaded.scheduling.quality_margin[n] for n in loaded.plant.state_names])
-        replay = replay_plan(plan, plant, loaded.control.sample_time, margin)
+        margins = {p.name: pipeline.problem.state_margin(p) for p in pipeline.problem.products}
+        replay = replay_plan(plan, plant, loaded.control.sample_time, margins)
     print(f"{loaded.name}: integrated schedule ({plan.solver.method}, {plan.solver.name})")
     print(schedule_table(plan, replay))
     if not original:
@@ -367,7 +367,7 @@ def run(*, scenario: str, cycles: int, controller: str, save: Path | None, spawn
                 economics = PlanEconomics.from_problem(pipeline.problem, nominal.cycle_time).to_dict()
                 with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
                                  product_names=[p.name for p in spec.products], live=sink, economics=economics,
-                                 duration_h=cycles * nominal.cycle_time) as recorder:
+                                 duration_h=cycles * nominal.cycle_time, output_names=spec.output_names) as recorder:
                     recorder.log_schedule(nominal.to_markdown("nominal schedule"))
                     with steering or nullcontext():
                         result = pipeline.run(plant, nominal, controller=controller, check=check, cycles=cycles,

@@ -7,9 +7,10 @@ A scenario argument is a path to a TOML file or the name of one in ``scenarios/`
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
+
+import numpy as np
 
 from plant_models import PlantSpec, SpecError, SpecTable, builtin_plants, builtin_spec, load_spec, read_spec_toml
 from tomlcheck import read_toml
@@ -114,8 +115,9 @@ class SchedulingConfig:
     """[T_min, T_max] for a free cycle time."""
     first_product: str | None = None
     """Product fixed in slot 1 (removes rotations of a cyclic schedule)."""
-    quality_margin: dict[str, float] = field(default_factory=dict)
-    """x_margin per state (eqs. 27-29)."""
+    quality_margin: dict[str, np.ndarray] = field(default_factory=dict)
+    """Per product, the half-width of its band on every state and then every quality output (eqs. 27-29; inf
+    where the grade does not bound it): ``[scheduling.quality_margin]`` (:func:`quality_bands`)."""
     transition_steps: int = 40
     """K: steps of every transition's grid."""
     max_transition_time: float = 1.0
@@ -418,17 +420,7 @@ def _scheduling(table: SpecTable, plant: PlantSpec) -> SchedulingConfig:
     if first is not None and first not in names:
         raise SpecError(f"{table.where}.first_product: '{first}' is not a product of plant {plant.name} "
                         f"({', '.join(names)})")
-    margins = table.numbers_by_name("quality_margin", required=True)
-    for state in plant.state_names:
-        if state not in margins:
-            raise SpecError(f"{table.where}.quality_margin.{state}: missing (one margin per state: "
-                            f"{', '.join(plant.state_names)})")
-    for state, value in margins.items():
-        if state not in plant.state_names:
-            raise SpecError(f"{table.where}.quality_margin.{state}: not a state of plant {plant.name} "
-                            f"({', '.join(plant.state_names)})")
-        if value <= 0:
-            raise SpecError(f"{table.where}.quality_margin.{state}: expected a number > 0, got {value:g}")
+    margins = quality_bands(table, plant)
     milp = table.settings(MILPSettings)
     config = SchedulingConfig(
         slots=slots, cycle_time=cycle_time, cycle_time_bounds=bounds, first_product=first, quality_margin=margins,
@@ -445,6 +437,83 @@ def _scheduling(table: SpecTable, plant: PlantSpec) -> SchedulingConfig:
                         f"{config.delivery_tolerance:g}")
     table.finish()
     return config
+
+
+def quality_bands(table: SpecTable, plant: PlantSpec) -> dict[str, np.ndarray]:
+    """Every product's band from ``[scheduling] quality_margin``: per product, the margins on the states and then
+    the outputs (inf: not bounded by the grade).
+
+    Keys of the table are states or outputs (a margin for every product) or product names (a table of margins for
+    that product, over the common ones).  A margin is a number (absolute, in the variable's unit) or a string
+    ``"3 %"`` (relative to the product's own target of that variable).  Without any output margin every state needs
+    one (the paper's form); with one, the states not named are free.
+    """
+    names = plant.state_names + plant.output_names
+    products = {p.name: p for p in plant.products}
+    where = f"{table.where}.quality_margin"
+    root = table.table("quality_margin", required=True)
+    common, own = {}, {}
+    for key in list(root.data):
+        if key in products:
+            sub = root.table(key)
+            own[key] = {name: _margin_value(sub, name, names) for name in list(sub.data)}
+            sub.finish()
+        else:
+            common[key] = _margin_value(root, key, names)
+    root.finish()
+    banded = set(common) | {n for margins in own.values() for n in margins}
+    on_outputs = any(n in plant.output_names for n in banded)
+    for product in plant.products:
+        if not product.solved:
+            raise SpecError(f"{plant.path}: product '{product.name}' is given by its outputs only; find its steady "
+                            f"state with `orchestrator steady-states {plant.path} --at {product.name}:...` first")
+        named = {**common, **own.get(product.name, {})}
+        missing = [n for n in (plant.state_names if not on_outputs else names) if n not in named]
+        if missing and not on_outputs:
+            raise SpecError(f"{where}.{missing[0]}: missing (one margin per state: {', '.join(plant.state_names)}; "
+                            f"or a margin on a quality output)")
+        if not any(n in named for n in names):
+            raise SpecError(f"{where}: product '{product.name}' has no margin (name a state or output)")
+    return {p.name: _product_margins(p, {**common, **own.get(p.name, {})}, plant, where) for p in plant.products}
+
+
+def _margin_value(table: SpecTable, key: str, names: list[str]):
+    """A margin as written: ("abs", value) or ("rel", fraction)."""
+    field_name = f"{table.where}.{key}"
+    if key not in names:
+        raise SpecError(f"{field_name}: not a state, output or product of the plant (states and outputs: "
+                        f"{', '.join(names)})")
+    value = table.data[key]
+    table.mark_used(key)
+    if isinstance(value, str):
+        text = value.strip()
+        try:
+            number = float(text[:-1]) if text.endswith("%") else math.nan
+        except ValueError:
+            number = math.nan
+        if not (math.isfinite(number) and number > 0):
+            raise SpecError(f"{field_name}: expected a number > 0 or a share like \"3 %\", got {value!r}")
+        return ("rel", number / 100.0)
+    if not _is_number(value) or not math.isfinite(value) or not value > 0:
+        raise SpecError(f"{field_name}: expected a number > 0 or a share like \"3 %\", got {value!r}")
+    return ("abs", float(value))
+
+
+def _product_margins(product, named: dict, plant: PlantSpec, where: str) -> np.ndarray:
+    targets = np.concatenate([product.x, product.y])
+    out = np.full(len(targets), np.inf)
+    for i, name in enumerate(plant.state_names + plant.output_names):
+        if name not in named:
+            continue
+        kind, value = named[name]
+        if not math.isfinite(targets[i]):
+            raise SpecError(f"{where}.{name}: product '{product.name}' has no target for output {name} (y = "
+                            f"{{ {name} = ... }} in {plant.path}; steady-states writes it)")
+        if kind == "rel" and targets[i] == 0:
+            raise SpecError(f"{where}.{name}: a relative margin needs a nonzero target, product '{product.name}' has "
+                            f"{name} = 0")
+        out[i] = value * abs(targets[i]) if kind == "rel" else value
+    return out
 
 
 def _choice(table: SpecTable, key: str, default: str, choices: tuple[str, ...]) -> str:

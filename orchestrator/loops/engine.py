@@ -28,7 +28,7 @@ from viz.recording import signals_deferred
 from ..config.scenario import Disturbance
 
 __all__ = ["ClosedLoop", "Driver", "StepRecord", "LoopResult", "InnerLoop", "StepLog", "PredictionLog",
-           "Disturbances", "deviation_weights", "event_dicts", "controller_counts"]
+           "Disturbances", "deviation_weights", "event_dicts", "controller_counts", "judged"]
 
 
 def _empty() -> np.ndarray:
@@ -78,6 +78,12 @@ def deviation_weights(spec) -> np.ndarray:
     first state's range over each state's (the deviation is in units of the first state's range)."""
     scale = spec.x_max - spec.x_min
     return scale[0] / scale
+
+
+def judged(plant: FmuPlant, x, n: int, y=None) -> np.ndarray:
+    """What a band of `n` entries is judged on: the state x, followed by the quality outputs the FMU computed (`y`,
+    else read from `plant` now) when the band bounds them (n > n_x)."""
+    return x if n == len(x) else np.concatenate([x, plant.outputs() if y is None else y])
 
 
 def controller_counts(fallbacks, qp_fallbacks) -> dict:

@@ -24,11 +24,12 @@ from solvers.errors import SolverFailure, SolverInputError
 from solvers.pwa import PWAModel
 from solvers.scheduling import (MILPSettings, PlanEconomics, Realized, Schedule, SchedulingProblem, realized_accounting,
                                 replan)
-from solvers.scheduling.realized import within_band
+from solvers.scheduling.realized import band_arrays, within_band
 
 from ..config.scenario import RunEvents, Scenario
 from ..errors import one_line
-from .engine import ClosedLoop, LoopResult, PredictionLog, StepLog, StepRecord, controller_counts, deviation_weights
+from .engine import (ClosedLoop, LoopResult, PredictionLog, StepLog, StepRecord, controller_counts, deviation_weights,
+                     judged)
 from .reference import PlanReference
 
 __all__ = ["RunResult", "run_cycles", "Replanning", "TwoLoopDriver", "delivery_shortfall", "RUN_COLUMNS"]
@@ -48,6 +49,8 @@ class RunResult(LoopResult):
     """Whether the plan in force called every step production."""
     cycle: np.ndarray = field(default_factory=lambda: np.empty(0, int))
     """Cycle of every step."""
+    y: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
+    """The quality outputs the FMU computed after every step, shape (K, n_y) (n_y = 0 without outputs)."""
     realized: Realized | None = None
     """What the plant delivered (:func:`solvers.scheduling.realized_accounting`; None before the run ends)."""
     economics: PlanEconomics | None = None
@@ -72,11 +75,17 @@ class RunResult(LoopResult):
                 "max_deviation": self.max_deviation, "error": self.error}
 
 
-RUN_COLUMNS = ("x", "u", "x_ref", "u_ref", "on_spec", "planned", "piece", "solve_time", "fallback", "qp_fallbacks",
-               "product", "producing", "cycle", "slot")
+RUN_COLUMNS = ("x", "u", "x_ref", "u_ref", "on_spec", "planned", "y", "piece", "solve_time", "fallback",
+               "qp_fallbacks", "product", "producing", "cycle", "slot")
 """The run's step log: x(t_k+1), u over the step, x_ref and u_ref at t_k+1, the cycle's cumulative on-spec and
-planned amounts per product; then the piece, solve time, fallback, QP fallbacks, the slot's product, whether the
-plan calls the step production, the cycle and the slot (1-based)."""
+planned amounts per product, the quality outputs the FMU computed at t_k+1; then the piece, solve time, fallback,
+QP fallbacks, the slot's product, whether the plan calls the step production, the cycle and the slot (1-based)."""
+
+
+def _bands(problem: SchedulingProblem, names) -> tuple[np.ndarray, np.ndarray]:
+    """The band centres and half-widths of every product of `names`, on what its grade bounds: q = (x, y) with
+    quality outputs in the bands, else x (:func:`~solvers.scheduling.realized.band_arrays`)."""
+    return band_arrays(problem, [problem.products[problem.product_names.index(n)] for n in names])
 
 
 def delivery_shortfall(made, planned_ahead, demand, tolerance: float):
@@ -215,17 +224,16 @@ class TwoLoopDriver:
         self.horizon = scenario.control.mpc.horizon
         self.weights = deviation_weights(spec)
         self.threshold = scenario.control.threshold
-        problem = replanning.problem
-        self.margin = problem.quality_margin
-        self.targets = np.array([replanning.nominal.x_ss[n] for n in self.names])
+        self.targets, self.margins = _bands(replanning.problem, self.names)
+        self.output_map, self.ny, self.nx = replanning.model.output_map, len(spec.outputs), len(spec.state_names)
         self.market_events = sorted(scenario.market_events, key=lambda e: e.time)
         self.requests = sorted(scenario.replans)  # re-plans on request
         self.amounts = np.zeros((2, len(self.names)))  # on-spec and planned amounts per product so far in the cycle
         self.recorder, self.progress, self.steering = recorder, progress, steering
         self.log = StepLog(self.n_steps, {"x": len(spec.state_names), "u": len(spec.input_names),
                                           "x_ref": len(spec.state_names), "u_ref": len(spec.input_names),
-                                          "on_spec": len(self.names), "planned": len(self.names)},
-                           RUN_COLUMNS[6:], recorder, self._emit, pacer)
+                                          "on_spec": len(self.names), "planned": len(self.names), "y": self.ny},
+                           RUN_COLUMNS[7:], recorder, self._emit, pacer)
         self.rates = np.array([replanning.economics[n].production_rate for n in self.names])
         self.cycle, self.cycle_end = 0, replanning.cycle_time
         self.j = 0  # the plan step of the present step
@@ -235,12 +243,18 @@ class TwoLoopDriver:
     def _emit(self, rows: slice) -> None:
         log, k = self.log, np.arange(rows.start + 1, rows.stop + 1)
         product = log["product"][rows].astype(int)
+        low, high = _band_columns(self.targets[product], self.margins[product], self.nx + self.ny)
+        outputs = {}
+        if self.ny:
+            x_ref = log["x_ref"][rows]
+            outputs = {"y": log["y"][rows], "y_band": (low[:, self.nx:], high[:, self.nx:]),
+                       "y_ref": (self.output_map.evaluate(x_ref) if self.output_map is not None
+                                 else np.full((len(x_ref), self.ny), np.nan))}
         self.recorder.log_steps(k, self.h * k, log["x"][rows], log["x_ref"][rows], log["u"][rows], log["u_ref"][rows],
                                 piece=log["piece"][rows], slot=log["slot"][rows], product=product,
                                 solve_time_s=log["solve_time"][rows], producing=log["producing"][rows],
-                                cycle=log["cycle"][rows],
-                                band=(self.targets[product] - self.margin, self.targets[product] + self.margin),
-                                amounts=np.stack([log["on_spec"][rows], log["planned"][rows]], axis=1))
+                                cycle=log["cycle"][rows], band=(low[:, :self.nx], high[:, :self.nx]),
+                                amounts=np.stack([log["on_spec"][rows], log["planned"][rows]], axis=1), **outputs)
 
     def start(self, k: int, loop: ClosedLoop):
         t, replanning = k * self.h, self.replanning
@@ -271,7 +285,8 @@ class TwoLoopDriver:
         if self.cycle == 0:
             return
         nominal, last = self.replanning.nominal, self.replanning.last
-        if within_band(loop.x, nominal.x_ss[last], self.margin):
+        index = self.names.index(last)
+        if within_band(judged(self.plant, loop.x, self.targets.shape[1]), self.targets[index], self.margins[index]):
             self.replanning.restart(k)
             loop.event(k * self.h, "INFO", f"cycle {self.cycle + 1}: nominal schedule {'-'.join(nominal.sequence)}")
         else:
@@ -299,12 +314,15 @@ class TwoLoopDriver:
         k, log, plan, j, amounts = record.step, self.log, self.replanning.plan, self.j, self.amounts
         x = record.x
         log["x"][k], log["u"][k] = x, record.u
+        if self.ny:
+            log["y"][k] = self.plant.outputs()
         log["piece"][k], log["solve_time"][k], log["fallback"][k], log["qp_fallbacks"][k] = (
             record.piece, record.solve_time_s, record.fallback, record.qp_fallbacks)
         # the step [t, t + h) belongs to the plan's slot at t; it is on spec when x(t + h) is in that band
         p_index, producing = int(plan.product_index[j]), bool(plan.producing[j])
         rate = self.replanning.economics[self.names[p_index]].production_rate * self.h
-        in_band_now = bool(within_band(x, self.targets[p_index], self.margin))
+        q = judged(self.plant, x, self.targets.shape[1], log["y"][k])
+        in_band_now = bool(within_band(q, self.targets[p_index], self.margins[p_index]))
         if in_band_now:
             amounts[0, p_index] += rate
         if producing:
@@ -357,10 +375,23 @@ class TwoLoopDriver:
         result.x, result.u, result.x_ref = log["x"][:n].copy(), log["u"][:n].copy(), log["x_ref"][:n].copy()
         result.product, result.producing = log["product"][:n].astype(int), log["producing"][:n].astype(bool)
         result.cycle = log["cycle"][:n].astype(int)
+        result.y = log["y"][:n].copy()
         result.economics = PlanEconomics.from_problem(self.replanning.problem, self.replanning.cycle_time)
-        result.realized = realized_accounting(result.economics, h, result.x, result.u, result.product,
+        judged = np.hstack([result.x, result.y])[:, :result.economics.targets.shape[1]]
+        result.realized = realized_accounting(result.economics, h, judged, result.u, result.product,
                                               result.producing, result.cycle)
         return result
+
+
+def _band_columns(targets: np.ndarray, margins: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The band's (low, high) per row for the recording, n columns (the states, then the outputs; NaN where the
+    grade does not bound a variable: nothing drawn)."""
+    low, high = np.full((len(targets), n), np.nan), np.full((len(targets), n), np.nan)
+    bounded = np.isfinite(margins)
+    m = targets.shape[1]
+    low[:, :m] = np.where(bounded, targets - margins, np.nan)
+    high[:, :m] = np.where(bounded, targets + margins, np.nan)
+    return low, high
 
 
 def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller, nominal: Schedule,

@@ -20,7 +20,7 @@ import numpy as np
 
 from plant_models import FmuPlant
 from solvers.mpc.fast import INFO_FALLBACK, INFO_PIECE, INFO_QP_FALLBACKS, INFO_SOLVE_TIME
-from solvers.scheduling.realized import BAND_TOLERANCE
+from solvers.scheduling.realized import BAND_TOLERANCE, within_band
 
 from ..config.scenario import Scenario
 from .engine import ClosedLoop, LoopResult, PredictionLog, StepLog, controller_counts, deviation_weights
@@ -71,11 +71,13 @@ class TrackResult(LoopResult):
                                                 for slot in self.slots]}
 
 
-def product_band(scenario: Scenario, x_ss: np.ndarray) -> np.ndarray:
-    """Half-width of a product's band: the quality margin, else 1 % of the steady state (0.001 at least)."""
+def product_band(scenario: Scenario, product) -> np.ndarray:
+    """Half-widths of a product's band on its states and then its quality outputs: the quality margins (inf where
+    its grade does not bound a variable), else 1 % of the steady state (0.001 at least) and the outputs free."""
     if scenario.scheduling is not None and scenario.scheduling.quality_margin:
-        return np.array([scenario.scheduling.quality_margin[n] for n in scenario.plant.state_names])
-    return np.maximum(BAND_FRACTION * np.abs(x_ss), 1e-3)
+        return scenario.scheduling.quality_margin[product.name]
+    return np.concatenate([np.maximum(BAND_FRACTION * np.abs(product.x), 1e-3),
+                           np.full(len(scenario.plant.outputs), np.inf)])
 
 
 class CampaignDriver:
@@ -88,20 +90,23 @@ class CampaignDriver:
     COLUMNS = ("in_band", "piece", "solve_time", "fallback", "qp_fallbacks")
     """The scalar columns after x and u (in the order `_account` writes them)."""
 
-    def __init__(self, scenario: Scenario, recorder=None, pacer=None):
+    def __init__(self, scenario: Scenario, plant: FmuPlant, recorder=None, pacer=None):
         spec, h = scenario.plant, scenario.control.sample_time
+        self.plant, self.nx, self.ny = plant, len(spec.states), len(spec.outputs)
         self.h, self.threshold = h, scenario.control.threshold
         self.products = [spec.product(step.product) for step in scenario.campaign]
         self.ends = np.cumsum([step.hours for step in scenario.campaign])
         self.n_steps = int(round(self.ends[-1] / h))
         # the slot of step [t_k, t_k+1)
         self.slot_of = np.searchsorted(self.ends[:-1] - 1e-9, np.arange(self.n_steps) * h, side="right")
-        self.bands = np.array([product_band(scenario, p.x) for p in self.products])
+        self.bands = np.array([product_band(scenario, p) for p in self.products])
+        self.y_targets = np.array([np.where(np.isfinite(b[self.nx:]), p.y, 0.0) for p, b in zip(self.products,
+                                                                                               self.bands)])
         self.x_refs, self.u_refs = np.array([p.x for p in self.products]), np.array([p.u for p in self.products])
         self.product_index = np.array([spec.products.index(p) for p in self.products])
         self.weight = deviation_weights(spec)
         nx, nu = len(self.weight), len(self.u_refs[0])
-        self.log = StepLog(self.n_steps, {"x": nx, "u": nu}, self.COLUMNS, recorder, self._emit, pacer)
+        self.log = StepLog(self.n_steps, {"x": nx, "u": nu, "y": self.ny}, self.COLUMNS, recorder, self._emit, pacer)
         self.recorder = recorder
         # steps where a new slot starts
         self.changes = [int(k) for k in np.flatnonzero(np.diff(self.slot_of)) + 1] + [self.n_steps]
@@ -110,9 +115,10 @@ class CampaignDriver:
 
     def _emit(self, rows: slice) -> None:
         slots, k, log = self.slot_of[rows], np.arange(rows.start + 1, rows.stop + 1), self.log
+        outputs = {"y": log["y"][rows], "y_ref": self.y_targets[slots]} if self.ny else {}
         self.recorder.log_steps(k, self.h * k, log["x"][rows], self.x_refs[slots], log["u"][rows], self.u_refs[slots],
                                 piece=log["piece"][rows], slot=slots + 1, product=self.product_index[slots],
-                                solve_time_s=log["solve_time"][rows])
+                                solve_time_s=log["solve_time"][rows], **outputs)
 
     def start(self, k: int, loop: ClosedLoop):
         """At a slot's first step: its product's steady state becomes the reference (and the watch starts again)."""
@@ -121,7 +127,7 @@ class CampaignDriver:
             self.x_ref, self.u_ref = self.x_refs[self.slot], self.u_refs[self.slot]
             nx = len(self.x_ref)
             self.reference = np.zeros((4, max(nx, 4)))  # x_ref, band, weight; the watch (see _account)
-            self.reference[:3, :nx] = self.x_ref, self.bands[self.slot], self.weight
+            self.reference[:3, :nx] = self.x_ref, self.bands[self.slot][:nx], self.weight
             self.reference[3, 3] = self.threshold
             if k:
                 loop.event(k * self.h, "INFO", f"slot {self.slot + 1}: reference is now product "
@@ -133,7 +139,13 @@ class CampaignDriver:
 
     def end(self, record, loop: ClosedLoop) -> bool:
         k = record.step
-        if _account(k, record.x, record.u, record.info, self.reference, self.log.rows):
+        warned = _account(k, record.x, record.u, record.info, self.reference, self.log.rows)
+        if self.ny:  # the grade's outputs, as the FMU computed them, in band too
+            y = self.log["y"][k] = self.plant.outputs()
+            band = self.bands[self.slot]
+            if not within_band(y, self.y_targets[self.slot], band[self.nx:]):
+                self.log["in_band"][k] = 0.0
+        if warned:
             loop.event((k + 1) * self.h, "WARN", f"deviation {self.reference[3, 2]:.3g} exceeds the threshold "
                                                  f"{self.threshold:g} while making {self.products[self.slot].name}")
         return False
@@ -182,7 +194,7 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
     the threshold check); the per-slot bookkeeping is done on the trajectory afterwards.  Ctrl-C
     ends it cleanly (``interrupted``, every step until then kept).
     """
-    driver = CampaignDriver(scenario, recorder, pacer)
+    driver = CampaignDriver(scenario, plant, recorder, pacer)
     h = scenario.control.sample_time
     loop = ClosedLoop(controller, plant, h, driver.products[0].u, disturbances=scenario.disturbances, log=driver.log,
                       predictions=PredictionLog.of(controller, recorder, h), compiled_cycle=compiled_cycle)

@@ -11,7 +11,7 @@ import numpy as np
 
 from plant_models import FmuPlant, work_dir
 from solvers.errors import SolverInputError
-from solvers.pwa import PWAModel, identify, identify_adaptive, stability_report
+from solvers.pwa import OutputMap, PWAModel, identify, identify_adaptive, stability_report
 from solvers.pwa.adaptive import ALGORITHM_VERSION, identify_from_data
 
 from ..errors import UserError, one_line
@@ -20,7 +20,7 @@ from .probes import PlantDerivatives
 from ..config.scenario import Scenario
 
 __all__ = ["IdentificationResult", "identify_plant", "with_trajectory_data", "plant_bounds", "operating_box",
-           "fit_report", "default_cache_dir", "check_probes", "steady_state_errors"]
+           "fit_report", "default_cache_dir", "check_probes", "steady_state_errors", "grade_rows"]
 
 
 #: Environment variable naming the folder of cached PWA models (set by every command's --cache-dir).
@@ -81,8 +81,12 @@ def _cache_key(plant: FmuPlant, scenario: Scenario, bounds: np.ndarray) -> tuple
         "inputs": spec.input_names,
         "format": 1,
     }
-    if scenario.identification.method == "adaptive":
+    if scenario.identification.method == "adaptive":  # the fit is anchored at the products and aims at the grades
         settings["adaptive_version"] = ALGORITHM_VERSION
+        settings["products"] = [[p.name, p.x.tolist(), p.u.tolist()] for p in spec.products]
+        settings["grades"] = {name: margin.tolist() for name, margin in _bands(scenario).items()}
+    if spec.outputs:
+        settings["outputs"] = spec.output_names
     starts = {s.name: s.start_parameter for s in spec.states if s.start_parameter}
     if starts:  # only then, so that the built-in plants' cache keys stay as they were
         settings["start_parameters"] = starts
@@ -112,19 +116,21 @@ def identify_plant(scenario: Scenario, plant: FmuPlant, *, cache_dir: Path | Non
         if cached is not None:
             return IdentificationResult(model=cached, cached=True, cache_file=cache_file)
     nx = plant.n_states
+    output_map = _output_map(plant)
+    grades = grade_rows(scenario, spec, output_map)
     if config.data is not None:
-        model = _identify_from_data(config, spec, bounds, _margins(scenario, spec))
-        return _store(model, plant, scenario, fmu_hash, key, cache_dir, cache_file)
+        model = _identify_from_data(config, spec, bounds, _margins(scenario, spec), grades)
+        return _store(model, plant, scenario, fmu_hash, key, cache_dir, cache_file, output_map)
     if not plant.can_evaluate_derivatives:
         check_probes(plant, bounds)
     if config.method == "adaptive":
         with PlantDerivatives(plant, workers=config.workers) as f:
             model = identify_adaptive(f, bounds, anchors=_product_points(spec),
-                                      state_tolerance=_margins(scenario, spec),
+                                      state_tolerance=_margins(scenario, spec), grades=grades,
                                       input_names=names, output_names=_equation_names(spec), n_states=nx,
-                                      settings=config.adaptive)
+                                      settings=config.adaptive, anchor_names=[p.name for p in spec.products])
             model.metrics["probe_workers"] = f.workers if f.pool is not None else 1
-        return _store(model, plant, scenario, fmu_hash, key, cache_dir, cache_file)
+        return _store(model, plant, scenario, fmu_hash, key, cache_dir, cache_file, output_map)
     partitioned = [names.index(n) for n in config.cells]
     reference = None
     if config.reference:
@@ -142,10 +148,38 @@ def identify_plant(scenario: Scenario, plant: FmuPlant, *, cache_dir: Path | Non
         reference=reference,
         settings=config.settings,
     )
-    return _store(model, plant, scenario, fmu_hash, key, cache_dir, cache_file)
+    return _store(model, plant, scenario, fmu_hash, key, cache_dir, cache_file, output_map)
 
 
-def _store(model, plant, scenario, fmu_hash, key, cache_dir, cache_file) -> IdentificationResult:
+def _output_map(plant: FmuPlant) -> OutputMap | None:
+    """The quality outputs' affine pieces around the products, from the FMU (None without outputs)."""
+    spec = plant.spec
+    if not spec.outputs:
+        return None
+    nx = len(spec.states)
+    return OutputMap.at_points(spec.output_names, lambda z: plant.output_values(z[:, :nx], z[:, nx:]),
+                               _product_points(spec), spec.x_max - spec.x_min)
+
+
+def grade_rows(scenario: Scenario, spec, output_map: OutputMap | None) -> np.ndarray | None:
+    """Per product, the rows G_p that define its grade: a state error e is in band when max |G_p e| <= 1 (a state
+    margin m_i gives e_i / m_i, an output margin m_j the row C_p,j / m_j of the output map); None when the grades
+    are the same box on every state for every product (then the margins per state say it all) or there are none."""
+    bands = _bands(scenario)
+    if not bands or _margins(scenario, spec) is not None:
+        return None
+    nx = len(spec.states)
+    rows = []
+    for a, product in enumerate(spec.products):
+        margin = bands[product.name]
+        weights = np.where(np.isfinite(margin), 1.0 / margin, 0.0)
+        output = output_map.C[a] if output_map is not None else np.zeros((0, nx))
+        rows.append(np.vstack([np.diag(weights[:nx]), output * weights[nx:, None]]))
+    return np.array(rows)
+
+
+def _store(model, plant, scenario, fmu_hash, key, cache_dir, cache_file, output_map) -> IdentificationResult:
+    model.output_map = output_map
     model.provenance.update({"plant": plant.spec.name, "fmu": str(plant.path), "fmu_sha256": fmu_hash,
                              "scenario": scenario.name, "cache_key": key})
     cache_dir.mkdir(parents=True, exist_ok=True)
@@ -166,15 +200,16 @@ def with_trajectory_data(scenario: Scenario, path: Path) -> Scenario:
     return dataclasses.replace(scenario, identification=dataclasses.replace(scenario.identification, data=path))
 
 
-def _identify_from_data(config, spec, bounds: np.ndarray, margins) -> PWAModel:
+def _identify_from_data(config, spec, bounds: np.ndarray, margins, grades) -> PWAModel:
     """The adaptive model from the runs of `config.data`; the last run (of two or more) held out and predicted."""
     runs = read_runs(config.data, spec.state_names, spec.input_names)
     fitted, held_out = (runs[:-1], runs[-1:]) if len(runs) > 1 else (runs, [])
     names = spec.state_names + spec.input_names
     try:
         model = identify_from_data(fitted, bounds, anchors=_product_points(spec), state_tolerance=margins,
-                                   input_names=names, output_names=_equation_names(spec),
-                                   n_states=len(spec.state_names), settings=config.adaptive, validation=held_out)
+                                   grades=grades, input_names=names, output_names=_equation_names(spec),
+                                   n_states=len(spec.state_names), settings=config.adaptive, validation=held_out,
+                                   anchor_names=[p.name for p in spec.products])
     except SolverInputError as error:
         raise UserError(f"{config.data}: {one_line(error)}") from None
     model.metrics["data"] = {"file": str(config.data), "runs": len(runs), "samples": model.metrics["samples"]}
@@ -190,12 +225,21 @@ def _equation_names(spec) -> tuple[str, ...]:
     return tuple(f"der({n})" for n in spec.state_names)
 
 
+def _bands(scenario: Scenario) -> dict[str, np.ndarray]:
+    """Every product's band (``[scheduling] quality_margin``: states, then outputs), {} without a [scheduling]."""
+    return scenario.scheduling.quality_margin if scenario.scheduling else {}
+
+
 def _margins(scenario: Scenario, spec) -> np.ndarray | None:
-    """The quality margin per state (``[scheduling] quality_margin``), or None (1 % of the products)."""
-    margin = scenario.scheduling.quality_margin if scenario.scheduling else {}
-    if not all(n in margin for n in spec.state_names):
+    """The quality margin per state when every product has the same finite one on every state and none on an
+    output (the paper's form), else None."""
+    bands = list(_bands(scenario).values())
+    nx = len(spec.states)
+    first = bands[0] if bands else None
+    if first is None or not np.all(np.isfinite(first[:nx])) or np.any(np.isfinite(first[nx:])) \
+            or any(not np.array_equal(b, first) for b in bands):
         return None
-    return np.array([margin[n] for n in spec.state_names])
+    return first[:nx].copy()
 
 
 def operating_box(spec, bounds: np.ndarray, widen: float) -> np.ndarray:
@@ -267,55 +311,60 @@ def _cached_model(path: Path, names: list[str], bounds: np.ndarray) -> PWAModel 
     return None
 
 
-def steady_state_errors(model: PWAModel, products, margin: dict[str, float] | None = None) -> list[dict]:
-    """How far the PWA model's steady state is from each product's, against the quality margin.
+def steady_state_errors(model: PWAModel, products, bands: dict[str, np.ndarray] | None = None) -> list[dict]:
+    """How far the PWA model's steady state is from each product's, against the product's band.
 
     For product p with steady state (x_p, u_p) of the plant, the model's steady state at u_p on
     the piece that holds (x_p, u_p) solves A x + B u_p + c = 0 (the piece's affine f); its
-    distance from x_p, per state, is what the MPC's offset-free target and the scheduling MILP's
-    bands must absorb. A product whose error exceeds the margin is flagged: the steady-state
-    input and the transitions the plan computes there rest on a model that misplaces the steady
-    state by more than the band (feedback may still hold the plant in band: check the run's
+    distance from x_p, per state, and what it moves each quality output (through the output map,
+    C_p (x - x_p)), is what the MPC's offset-free target and the scheduling MILP's bands must absorb.
+    A product whose error exceeds its band (on a state or output its grade bounds) is flagged: the
+    steady-state input and the transitions the plan computes there rest on a model that misplaces the
+    steady state by more than the band (feedback may still hold the plant in band: check the run's
     realized figures, or refine the partition near it).
 
     Parameters
     ----------
     model : PWAModel
-        The continuous-time right-hand side (``n_states`` set).
+        The continuous-time right-hand side (``n_states`` set; its ``output_map`` with quality outputs).
     products : sequence
         Items with ``name``, ``x`` and ``u`` (the plant spec's products).
-    margin : dict, optional
-        Quality margin per state name (the scenario's ``[scheduling] quality_margin``).
+    bands : dict, optional
+        Per product name, the margins on the states and then the outputs (inf: not bounded); the scenario's
+        ``[scheduling] quality_margin``.
 
     Returns
     -------
     list of dict
-        Per product: ``product``, ``piece``, ``error`` (per state; None where the piece's A is
-        singular), ``margin`` and ``within`` (None without a margin).
+        Per product: ``product``, ``piece``, ``error`` (per state and output; None where the piece's A is
+        singular), ``margin`` (per variable its grade bounds) and ``within`` (None without a band).
     """
     nx = model.n_states
-    names = model.input_names[:nx]
+    names = list(model.input_names[:nx]) + (list(model.output_map.names) if model.output_map else [])
     rows = []
-    for product in products:
+    for a, product in enumerate(products):
         z = np.concatenate([product.x, product.u])
         piece = int(model.locate(z))
         W = model.coefficients[piece]
         A, B, c = W[:, :nx], W[:, nx:-1], W[:, -1]
         try:
-            x_model = np.linalg.solve(A, -(B @ product.u + c))
-            error = dict(zip(names, (x_model - product.x).tolist()))
+            offset = np.linalg.solve(A, -(B @ product.u + c)) - product.x
+            if model.output_map is not None:
+                offset = np.concatenate([offset, model.output_map.C[a] @ offset])
+            error = dict(zip(names, offset.tolist()))
         except np.linalg.LinAlgError:
             error = None
-        margins = {n: margin[n] for n in names if margin and n in margin} or None
+        band = (bands or {}).get(product.name)
+        margins = ({n: float(m) for n, m in zip(names, band) if np.isfinite(m)} or None) if band is not None else None
         within = (None if margins is None or error is None
                   else all(abs(error[n]) <= m for n, m in margins.items()))
         rows.append({"product": product.name, "piece": piece, "error": error, "margin": margins, "within": within})
     return rows
 
 
-def fit_report(model: PWAModel, sample_time: float, products=(), margin: dict[str, float] | None = None) -> dict:
+def fit_report(model: PWAModel, sample_time: float, products=(), bands: dict[str, np.ndarray] | None = None) -> dict:
     """Per state equation: pieces, RMS and maximum error, solver status, wall time; stability per piece;
-    with `products`, each one's steady-state error against `margin` (:func:`steady_state_errors`)."""
+    with `products`, each one's steady-state error against its band (:func:`steady_state_errors`)."""
     metrics = model.metrics
     equations = []
     for o, name in enumerate(model.output_names):
@@ -345,7 +394,7 @@ def fit_report(model: PWAModel, sample_time: float, products=(), margin: dict[st
             "unstable_pieces": unstable,
             "pieces_failing_eq54": failing_54,
         },
-        "steady_states": steady_state_errors(model, products, margin),
+        "steady_states": steady_state_errors(model, products, bands),
         "method": model.provenance.get("method", "grid"),
         "structure": metrics.get("structure_lines"),
         "stopped": metrics.get("stopped"),

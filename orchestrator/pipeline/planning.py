@@ -11,7 +11,7 @@ import numpy as np
 from plant_models import FmuPlant
 from plant_models.casadi_dynamics import casadi_dynamics
 from solvers.pwa import PWAModel
-from solvers.scheduling import (IntegratedMINLP, MILPSettings, MINLPSettings, ProductData, Schedule,
+from solvers.scheduling import (IntegratedMINLP, MILPSettings, MINLPSettings, ProductData, QualityBand, Schedule,
                                 SchedulingProblem, TransitionGrid, solve_schedule)
 
 from ..errors import UserError
@@ -34,17 +34,46 @@ def scheduling_problem(scenario: Scenario, model: PWAModel) -> SchedulingProblem
     spec = scenario.plant
     economics = scenario.products
     (x_min, x_max), (u_min, u_max) = (bounds.T for bounds in plant_bounds(spec, model)[:2])
-    data = tuple(ProductData(name=p.name, x_ss=p.x, u_ss=p.u, **dataclasses.asdict(economics[p.name]))
-                 for p in spec.products)
+    common = _common_margin(config.quality_margin, len(spec.states))
+    data = tuple(ProductData(name=p.name, x_ss=p.x, u_ss=p.u, **dataclasses.asdict(economics[p.name]),
+                             band=None if common is not None else _band(p, index, config.quality_margin[p.name],
+                                                                        model, scenario))
+                 for index, p in enumerate(spec.products))
     return SchedulingProblem(
         products=data, n_slots=config.slots, state_names=tuple(spec.state_names), input_names=tuple(spec.input_names),
         x_min=x_min, x_max=x_max, u_min=u_min, u_max=u_max, du_max=spec.du_max,
-        quality_margin=np.array([config.quality_margin[n] for n in spec.state_names]),
+        quality_margin=common if common is not None else np.full(len(spec.states), np.inf),
+        output_names=tuple(spec.output_names) if common is None else (),
         grid=TransitionGrid(scenario.control.sample_time, config.transition_steps, config.max_transition_time),
         cycle_time=config.cycle_time,
         cycle_time_bounds=config.cycle_time_bounds,
         input_prices=dict(scenario.input_costs),
         first_product=config.first_product, production_step=scenario.control.sample_time)
+
+
+def _common_margin(bands: dict[str, np.ndarray], nx: int) -> np.ndarray | None:
+    """The one finite margin per state of every product when no grade bounds an output (the paper's form, the
+    problem's ``quality_margin``), else None (each product has its own band)."""
+    first = next(iter(bands.values()))
+    if not np.all(np.isfinite(first[:nx])) or np.any(np.isfinite(first[nx:])) or \
+            any(not np.array_equal(b, first) for b in bands.values()):
+        return None
+    return first[:nx].copy()
+
+
+def _band(product, index: int, margin: np.ndarray, model: PWAModel, scenario: Scenario) -> QualityBand:
+    """A product's own band: its margins, and on the quality outputs the output map's piece at the product."""
+    nx = len(product.x)
+    y_margin = margin[nx:]
+    if not len(y_margin):
+        return QualityBand(x_margin=margin[:nx])
+    output_map = model.output_map
+    if output_map is None or list(output_map.names) != scenario.plant.output_names:
+        raise UserError(f"{scenario.path}: the PWA model has no output map of {', '.join(scenario.plant.output_names)}"
+                        f" (identify it again: --no-cache)")
+    piece = int(output_map.piece(product.x))
+    return QualityBand(x_margin=margin[:nx], y_target=np.where(np.isfinite(y_margin), product.y, 0.0),
+                       y_margin=y_margin, C=output_map.C[piece], y_at_ss=output_map.evaluate(product.x))
 
 
 def plant_bounds(spec, model: PWAModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -120,12 +149,14 @@ class ReplaySlot:
                 "slot_end_excess": self.production_end_excess.tolist()}
 
 
-def replay_plan(schedule: Schedule, plant: FmuPlant, sample_time: float, margin: np.ndarray) -> list[ReplaySlot]:
+def replay_plan(schedule: Schedule, plant: FmuPlant, sample_time: float,
+                margin: dict[str, np.ndarray]) -> list[ReplaySlot]:
     """Apply u_ref open loop on the FMU over one cycle from the last product's steady state.
 
     The plant is initialized at the steady state of the last slot's product; the states at
-    each planned transition end and slot end are compared with the product's band, so the PWA
-    model's mismatch is visible (no feedback corrects it here).
+    each planned transition end and slot end are compared with the product's band (`margin`: per
+    product, its half-width per state, inf where free), so the PWA model's mismatch is visible (no
+    feedback corrects it here).
     """
     refs = schedule.references(sample_time)
     last = schedule.slots[-1].product
@@ -140,7 +171,7 @@ def replay_plan(schedule: Schedule, plant: FmuPlant, sample_time: float, margin:
         marks = []
         for t in (slot.start + slot.transition_time, slot.end):
             j = int(np.clip(np.searchsorted(times, t - 1e-9), 0, len(times) - 1))
-            marks.append((states[j], np.maximum(np.abs(states[j] - target) - margin, 0.0)))
+            marks.append((states[j], np.maximum(np.abs(states[j] - target) - margin[slot.product], 0.0)))
         report.append(ReplaySlot(slot.product, marks[0][0], marks[0][1], marks[1][0], marks[1][1]))
     return report
 

@@ -28,11 +28,11 @@ import numpy as np
 
 from plant_models import FmuPlant, open_plant
 from solvers.scheduling import Schedule, SchedulingProblem, time_value
-from solvers.scheduling.realized import within_band
+from solvers.scheduling.realized import band_arrays, within_band
 from solvers.scheduling.schedule import rate_limited, transition_reference
 from solvers.scheduling.transitions import TransitionMeasurement, TransitionResult
 
-from ..loops.engine import ClosedLoop
+from ..loops.engine import ClosedLoop, judged
 from ..loops.reference import PlanReference
 from ..config.scenario import Scenario
 
@@ -104,8 +104,7 @@ class PlantCheck:
         begin = schedule.slots[first - 1].product
         start = problem.products[names.index(begin)]
         self._start(start.x_ss, start.u_ss)
-        replay = _Replay(self.plant, reference, self.horizon, np.array([q.x_ss for q in problem.products]),
-                         problem.quality_margin)
+        replay = _Replay(self.plant, reference, self.horizon, *band_arrays(problem))
         ClosedLoop(self.controller, self.plant, h, start.u_ss).run(replay, reference.length)
         states, inside = replay.states, replay.inside
         self.steps += reference.length
@@ -142,7 +141,8 @@ class PlantCheck:
                                             target.u_ss, local, h)
         u_ref = rate_limited(u_ref, problem.du_max)
         end_steps = math.ceil(reference_end / h - 1e-9)
-        settling = _Settling(x_ref, u_ref, self.horizon, target.x_ss, problem.quality_margin, end_steps,
+        targets, margins = band_arrays(problem, [target])
+        settling = _Settling(self.plant, x_ref, u_ref, self.horizon, targets[0], margins[0], end_steps,
                              self.dwell_steps, n, len(u0))
         loop = ClosedLoop(self.controller, self.plant, h, u0)
         loop.run(settling, n)
@@ -171,8 +171,9 @@ class _Replay:
     """The plant check's replay of a schedule (a driver of the closed loop): the plan's references, the plant's
     state saved at every slot's start, and whether each step ended in its product's band."""
 
-    def __init__(self, plant: FmuPlant, reference: PlanReference, horizon: int, targets, margin):
-        self.plant, self.reference, self.horizon, self.targets, self.margin = plant, reference, horizon, targets, margin
+    def __init__(self, plant: FmuPlant, reference: PlanReference, horizon: int, targets, margins):
+        self.plant, self.reference, self.horizon = plant, reference, horizon
+        self.targets, self.margins = targets, margins
         self.states: dict[int, tuple] = {}
         """Slot -> (the plant's state, the input before) at the slot's first step."""
         self.inside = np.zeros(reference.length, bool)
@@ -186,7 +187,9 @@ class _Replay:
 
     def end(self, record, loop: ClosedLoop) -> bool:
         j = record.step
-        self.inside[j] = within_band(record.x, self.targets[self.reference.product_index[j]], self.margin)
+        p = self.reference.product_index[j]
+        self.inside[j] = within_band(judged(self.plant, record.x, self.targets.shape[1]), self.targets[p],
+                                     self.margins[p])
         return False
 
 
@@ -194,19 +197,21 @@ class _Settling:
     """One transition on the plant (a driver of the closed loop): its reference, until the plant has stayed in the
     target's band for the dwell after the reference's end."""
 
-    def __init__(self, x_ref, u_ref, horizon: int, target, margin, end_steps: int, dwell_steps: int, n: int, nu: int):
-        self.x_ref, self.u_ref, self.horizon, self.target, self.margin = x_ref, u_ref, horizon, target, margin
+    def __init__(self, plant: FmuPlant, x_ref, u_ref, horizon: int, target, margin, end_steps: int, dwell_steps: int,
+                 n: int, nu: int):
+        self.plant, self.x_ref, self.u_ref, self.horizon = plant, x_ref, u_ref, horizon
+        self.target, self.margin = target, margin
         self.end_steps, self.dwell_steps = end_steps, dwell_steps
         self.used = np.empty((n, nu))
         """The inputs applied."""
         self.last_out, self.excess = -1, np.zeros(len(target))
-        """The last step that ended out of band, and by how much per state."""
+        """The last step that ended out of band, and by how much per state (and bounded output)."""
 
     def start(self, j: int, loop: ClosedLoop):
         return self.x_ref[j + 1:j + 1 + self.horizon], self.u_ref[j]
 
     def end(self, record, loop: ClosedLoop) -> bool:
-        j, x = record.step, record.x
+        j, x = record.step, judged(self.plant, record.x, len(self.target))
         self.used[j] = record.u
         if not within_band(x, self.target, self.margin):
             self.last_out, self.excess = j, np.maximum(np.abs(x - self.target) - self.margin, 0.0)

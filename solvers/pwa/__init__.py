@@ -4,6 +4,7 @@ piecewise-affine model the loops run on."""
 from .adaptive import AdaptiveSettings, fit_cells, identify_adaptive, model_steady_state
 from .identification import IdentificationSettings, identify, sample_function, validation_metrics
 from .model import DiscretePWA, PWAModel, check_model_dict
+from .output_map import OutputMap
 from .stability import PieceStability, stability_report
 from .structure import Structure, probe_structure, sobol_points
 
@@ -19,6 +20,7 @@ __all__ = [
     "DiscretePWA",
     "PWAModel",
     "check_model_dict",
+    "OutputMap",
     "PieceStability",
     "stability_report",
     "Structure",

@@ -44,11 +44,11 @@ from .model import PWAModel
 from .structure import Structure, probe_structure, sobol_points, structure_from_samples
 
 __all__ = ["AdaptiveSettings", "identify_adaptive", "identify_from_data", "Evaluator", "fit_cells",
-           "model_steady_state", "peak_rss_mb"]
+           "model_steady_state", "peak_rss_mb", "grade_tolerance"]
 
 
 #: Changes with every change of the fit's results (cached models of another version are fitted again).
-ALGORITHM_VERSION = 4
+ALGORITHM_VERSION = 5
 
 
 @dataclass(frozen=True)
@@ -76,9 +76,10 @@ class AdaptiveSettings:
     target: float = 0.5
     """The RMS steady-state shift caused by the model's error near the products and their paths
     that refinement aims at, in quality margins."""
-    jacobian_target: float = 0.15
-    """The relative error of the product's piece [A B] against the plant's Jacobian (RMS over its
-    columns of each column's relative error) that refinement aims at: the MPC predicts with that piece."""
+    jacobian_target: float = 0.05
+    """The relative error of the product's piece [A B] against the plant's Jacobian that refinement aims at
+    (the largest over the equations of each equation's relative error, every variable over its range, so
+    that it does not depend on the states' units): the MPC predicts with that piece."""
     min_width: float = 0.05
     """Smallest cell width, as a fraction of the range."""
     seed: int = 0
@@ -168,9 +169,10 @@ def fit_cells(bounds, split, breakpoints, points, values, weights=None, anchors=
     return coefficients
 
 
-def identify_adaptive(f: Callable[[np.ndarray], np.ndarray], bounds, *, anchors, state_tolerance=None,
+def identify_adaptive(f: Callable[[np.ndarray], np.ndarray], bounds, *, anchors, state_tolerance=None, grades=None,
                       input_names: Sequence[str] = (), output_names: Sequence[str] = (), n_states: int,
-                      settings: AdaptiveSettings | None = None, progress: bool = True) -> PWAModel:
+                      settings: AdaptiveSettings | None = None, progress: bool = True,
+                      anchor_names: Sequence[str] = ()) -> PWAModel:
     """Fit a rectangular PWA model of dx/dt = f(x, u) split only where f is nonlinear, refined adaptively.
 
     Parameters
@@ -183,6 +185,12 @@ def identify_adaptive(f: Callable[[np.ndarray], np.ndarray], bounds, *, anchors,
         Points where the model must equal f: the products' steady states (x_p, u_p).
     state_tolerance : array_like, shape (n_states,), optional
         The quality margin per state (default 1 % of the anchors' mean magnitude).
+    grades : array_like, shape (m, r, n_states), optional
+        What defines each anchor's grade, instead of `state_tolerance`: rows G_a with a state error e within
+        the grade's band when max |G_a e| <= 1 (a state margin m_i is the row e_i / m_i, an output band the
+        row C_j / m_j of the output's Jacobian); errors are measured in these margins.
+    anchor_names : sequence of str
+        The anchors' names (the products), for the report.
     input_names, output_names : sequence of str
     n_states : int
     settings : AdaptiveSettings, optional
@@ -212,7 +220,8 @@ def identify_adaptive(f: Callable[[np.ndarray], np.ndarray], bounds, *, anchors,
                                 tolerance=settings.nonlinearity_tolerance, seed=settings.seed,
                                 input_names=input_names, output_names=output_names, evaluate=evaluate)
     probe_time = time.perf_counter() - started
-    fit = _Refinement(bounds, structure, anchors, _tolerance(state_tolerance, anchors, n_states), settings)
+    fit = _Refinement(bounds, structure, anchors, _tolerance(state_tolerance, anchors, n_states), settings,
+                      grades=_grades(grades, anchors, n_states), anchor_names=anchor_names)
     began = time.perf_counter()
     *samples, report = _probe_samples(fit, evaluate)
     fit.refine(*samples, **report)
@@ -223,9 +232,9 @@ def identify_adaptive(f: Callable[[np.ndarray], np.ndarray], bounds, *, anchors,
     return model
 
 
-def identify_from_data(runs, bounds, *, anchors, state_tolerance=None, input_names: Sequence[str] = (),
+def identify_from_data(runs, bounds, *, anchors, state_tolerance=None, grades=None, input_names: Sequence[str] = (),
                        output_names: Sequence[str] = (), n_states: int, settings: AdaptiveSettings | None = None,
-                       held_out: int = 4, validation=()) -> PWAModel:
+                       held_out: int = 4, validation=(), anchor_names: Sequence[str] = ()) -> PWAModel:
     """The model of :func:`identify_adaptive` from recorded runs (step tests, historian data) instead of probes.
 
     Derivative samples come from the runs (:func:`~solvers.pwa.data.derivative_samples`); the structure
@@ -246,8 +255,8 @@ def identify_from_data(runs, bounds, *, anchors, state_tolerance=None, input_nam
         Held-out runs, predicted from their first states into ``metrics["prediction"]``.
     bounds : array_like, shape (n, 2)
         The box (samples outside it are dropped).
-    anchors, state_tolerance, input_names, output_names, n_states, settings
-        As :func:`identify_adaptive`.
+    anchors, state_tolerance, grades, input_names, output_names, n_states, settings, anchor_names
+        As :func:`identify_adaptive` (the runs' simulation error is in the tightest margin the grades imply).
 
     Raises
     ------
@@ -272,8 +281,11 @@ def identify_from_data(runs, bounds, *, anchors, state_tolerance=None, input_nam
     points, derivatives = _check_samples(*derivative_samples(runs), bounds, n_states)
     structure, _ = structure_from_samples(points, derivatives, bounds, tolerance=settings.nonlinearity_tolerance,
                                           input_names=input_names, output_names=output_names)
+    grades = _grades(grades, anchors, n_states)
     tolerance = _tolerance(state_tolerance, anchors, n_states)
-    fit = _Refinement(bounds, structure, anchors, tolerance, settings)
+    if grades is not None:
+        tolerance = grade_tolerance(grades, tolerance)
+    fit = _Refinement(bounds, structure, anchors, tolerance, settings, grades=grades, anchor_names=anchor_names)
     f_anchors = np.zeros((len(anchors), n_states))
     jacobians = np.array([_local_jacobian(fit, points, derivatives, a) for a in range(len(anchors))])
     near = _near_products(fit, head_points)
@@ -375,6 +387,24 @@ def _check_anchors(anchors, bounds) -> np.ndarray:
     return anchors
 
 
+def _grades(grades, anchors, n_states) -> np.ndarray | None:
+    if grades is None:
+        return None
+    grades = np.asarray(grades, dtype=float)
+    if grades.ndim != 3 or grades.shape[0] != len(anchors) or grades.shape[2] != n_states \
+            or not np.all(np.isfinite(grades)) or not np.all(np.abs(grades).sum(axis=(1, 2)) > 0):
+        raise SolverInputError(f"grades: expected ({len(anchors)}, rows, {n_states}) finite rows, some nonzero for "
+                               f"every anchor, got shape {grades.shape}")
+    return grades
+
+
+def grade_tolerance(grades: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """The margin per state that the grades' rows imply at their tightest, 1 / max_{a,r} |G_a[r, i]| (`fallback`
+    for a state no grade bounds)."""
+    weight = np.abs(grades).max(axis=(0, 1))
+    return np.where(weight > 0, 1.0 / np.where(weight > 0, weight, 1.0), fallback)
+
+
 def _tolerance(state_tolerance, anchors, n_states) -> np.ndarray:
     if state_tolerance is not None:
         tolerance = np.asarray(state_tolerance, dtype=float)
@@ -388,10 +418,12 @@ def _tolerance(state_tolerance, anchors, n_states) -> np.ndarray:
 class _Refinement:
     """The grid and the greedy refinement of :func:`identify_adaptive` on given samples of f."""
 
-    def __init__(self, bounds, structure: Structure, anchors, tolerance, settings):
+    def __init__(self, bounds, structure: Structure, anchors, tolerance, settings, *, grades=None,
+                 anchor_names=()):
         self.bounds, self.settings = bounds, settings
         self.simulation = None
-        self.anchors, self.tolerance = anchors, tolerance
+        self.anchors, self.tolerance, self.grades = anchors, tolerance, grades
+        self.anchor_names = tuple(anchor_names) or tuple(f"product {a + 1}" for a in range(len(anchors)))
         self.structure = structure
         self.split = structure.nonlinear or (int(np.argmax(structure.curvature.max(axis=0))),)
         self.breakpoints = [bounds[d].copy() for d in self.split]
@@ -416,7 +448,6 @@ class _Refinement:
             model -> its simulation error per state, in margins: the criterion instead of the
             Jacobians (see :func:`identify_from_data`).
         """
-        s = self.settings
         self.simulation = simulation
         self.use_samples(points, values, weights, report=report)
         self.f_anchors, self.jacobians = f_anchors, jacobians
@@ -429,8 +460,7 @@ class _Refinement:
                 return
             best = self._best_split()
             if best is None:
-                self.stopped = (f"piece_budget ({s.piece_budget}) reached or no split helps: "
-                                f"{self._describe(self.error)}")
+                self.stopped = self._stop_reason()
                 return
             axis, value, breakpoints, error = best
             self.steps.append({"split": self.structure.input_names[self.split[axis]], "at": float(value),
@@ -459,48 +489,101 @@ class _Refinement:
         return fit_cells(self.bounds, self.split, breakpoints, self.points, self.values, self.weights,
                          self.anchors, self.f_anchors)
 
-    def _error(self, breakpoints) -> tuple[float, float]:
-        """The fit on `breakpoints`: its RMS steady-state shift, in margins, at the samples near the
-        products and paths, and the largest relative error of a product's piece against the plant's Jacobian."""
+    def _error(self, breakpoints) -> tuple:
+        """The fit on `breakpoints`: its RMS steady-state shift, in margins, at the samples near the products and
+        paths; the largest relative error of a product's piece against the plant's Jacobian (RMS over the
+        equations of each equation's relative error, every variable over its range: no state's units weigh
+        more than another's); and both per product."""
         coefficients = self.coefficients(breakpoints)
         grid = PWAModel(bounds=self.bounds, partitioned=self.split, breakpoints=tuple(breakpoints),
                         coefficients=coefficients, continuity="none", n_states=len(self.tolerance))
         points, values = self.near
         shift = np.einsum("mij,mj->mi", self.shift, grid.evaluate(points) - values)
-        steady = float(np.sqrt(np.mean(np.max(np.abs(shift) / self.tolerance, axis=1) ** 2)))
+        margins = self.in_margins(shift, self.nearest)
+        steady = float(np.sqrt(np.mean(margins ** 2)))
+        per_anchor = np.array([np.sqrt(np.mean(margins[self.nearest == a] ** 2)) if np.any(self.nearest == a)
+                               else 0.0 for a in range(len(self.anchors))])
         if self.simulation is not None:
-            return steady, float(np.max(self.simulation(grid)))
-        pieces = coefficients[grid.locate(self.anchors), :, :-1]
-        column = np.linalg.norm(self.jacobians, axis=1)
-        relative = np.linalg.norm(pieces - self.jacobians, axis=1) / np.maximum(column, 1e-12 * column.max())
-        return steady, float(np.sqrt(np.mean(relative ** 2, axis=1)).max())
+            simulated = float(np.max(self.simulation(grid)))
+            return steady, simulated, per_anchor, np.full(len(self.anchors), simulated)
+        columns = np.ptp(self.bounds, axis=1)[None, None, :]  # each variable over its range
+        pieces = coefficients[grid.locate(self.anchors), :, :-1] * columns
+        jacobians = self.jacobians * columns
+        row = np.linalg.norm(jacobians, axis=2)  # per equation: its relative error, whatever its state's unit
+        relative = np.linalg.norm(pieces - jacobians, axis=2) / np.maximum(row, 1e-12 * row.max())
+        per_jacobian = relative.max(axis=1)
+        return steady, float(per_jacobian.max()), per_anchor, per_jacobian
+
+    def in_margins(self, shift: np.ndarray, anchor: np.ndarray) -> np.ndarray:
+        """A state error per row, in the margins of the grade of the row's `anchor`: max_r |G_a e| (or
+        max_i |e_i| / m_i without grades)."""
+        if self.grades is None:
+            return np.max(np.abs(shift) / self.tolerance, axis=1)
+        return np.max(np.abs(np.einsum("mrj,mj->mr", self.grades[anchor], shift)), axis=1)
+
+    def _anchor_scores(self, error) -> np.ndarray:
+        s = self.settings
+        if self.simulation is not None:
+            return np.maximum(error[2], error[3]) / s.target
+        return np.maximum(error[2] / s.target, error[3] / s.jacobian_target)
+
+    def _progress(self, error) -> float:
+        """What a split must lower: the score, plus every product's excess over its targets (a split that helps
+        one product counts even while another sets the score)."""
+        return self._score(error) + float(np.sum(np.maximum(self._anchor_scores(error) - 1.0, 0.0)))
+
+    def worst(self) -> str:
+        """The product furthest from its targets, what is off and by how much."""
+        error, s = self.error, self.settings
+        a = int(np.argmax(self._anchor_scores(error)))
+        second = ("simulation", error[3][a], s.target) if self.simulation else ("Jacobian", error[3][a],
+                                                                             s.jacobian_target)
+        return (f"{self.anchor_names[a]} furthest: steady-state shift {error[2][a]:.3g} margins (target {s.target}), "
+                f"{second[0]} error {second[1]:.3g} (target {second[2]})")
 
     def _steady_state_shift(self, points) -> np.ndarray:
-        """Per point, -A^-1 of the plant at the nearest product: the steady-state shift an error of f causes."""
+        """Per point, -A^-1 of the plant at the nearest product: the steady-state shift an error of f causes
+        (`nearest`: that product's index per point)."""
         nx = len(self.tolerance)
         inverse = -np.linalg.inv(self.jacobians[:, :, :nx])
         scaled = (points - self.bounds[:, 0]) / np.ptp(self.bounds, axis=1)
         anchors = (self.anchors - self.bounds[:, 0]) / np.ptp(self.bounds, axis=1)
-        nearest = np.argmin(np.linalg.norm(scaled[:, None] - anchors[None], axis=2), axis=1)
-        return inverse[nearest]
+        self.nearest = np.argmin(np.linalg.norm(scaled[:, None] - anchors[None], axis=2), axis=1)
+        return inverse[self.nearest]
 
-    def _best_split(self):
-        """The candidate breakpoint that lowers the error most per added piece, within the budget."""
+    def _best_split(self, budget: bool = True):
+        """The candidate breakpoint that lowers the progress measure most per added piece (within the budget
+        unless `budget` is False), or None when none lowers it."""
         pieces = int(np.prod([len(b) - 1 for b in self.breakpoints]))
         best, best_gain = None, 0.0
+        now = self._progress(self.error)
         for axis, d in enumerate(self.split):
             current = self.breakpoints[axis]
             added = pieces // (len(current) - 1)
-            if pieces + added > self.settings.piece_budget:
+            if budget and pieces + added > self.settings.piece_budget:
                 continue
             for value in self._candidates(axis, d):
                 trial = list(self.breakpoints)
                 trial[axis] = np.sort(np.append(current, value))
                 error = self._error(trial)
-                gain = (self._score(self.error) - self._score(error)) / added
+                gain = (now - self._progress(error)) / added
                 if gain > best_gain:
                     best, best_gain = (axis, value, trial, error), gain
         return best
+
+    def _stop_reason(self) -> str:
+        """Why refinement stops short of its targets: the budget (and the split it would make next) or no
+        candidate helping; the product furthest from its targets and by how much."""
+        beyond = self._best_split(budget=False)
+        if beyond is None:
+            why = "no candidate split lowers the error"
+        else:
+            axis, value, breakpoints, error = beyond
+            pieces = int(np.prod([len(b) - 1 for b in breakpoints]))
+            why = (f"piece_budget ({self.settings.piece_budget}) reached; next split "
+                   f"{self.structure.input_names[self.split[axis]]} at {value:.4g} ({pieces} pieces: score "
+                   f"{self._score(error):.3g})")
+        return f"{why}: {self._describe(self.error)}; {self.worst()}"
 
     def _candidates(self, axis: int, d: int) -> list[float]:
         """Midpoints between the products' coordinates and of the current cells, not too close to a breakpoint."""
@@ -570,10 +653,10 @@ def _near_products(fit: _Refinement, points) -> np.ndarray:
 
 
 def _path_defect(fit: _Refinement, model: PWAModel, evaluate: Evaluator, steps: int = 7) -> float:
-    """Largest distance, in margins, between the model's steady state and the plant's (one Newton
-    step on f with the piece's A) at inputs along the paths between the products."""
+    """Largest distance, in margins (of the nearer product's grade), between the model's steady state and the
+    plant's (one Newton step on f with the piece's A) at inputs along the paths between the products."""
     nx = len(fit.tolerance)
-    points, pieces = [], []
+    points, pieces, nearer = [], [], []
     for a, b in itertools.combinations(range(len(fit.anchors)), 2):
         for s in np.linspace(0.0, 1.0, steps):
             z = (1 - s) * fit.anchors[a] + s * fit.anchors[b]
@@ -581,11 +664,12 @@ def _path_defect(fit: _Refinement, model: PWAModel, evaluate: Evaluator, steps: 
             if piece is not None:
                 points.append(np.concatenate([x, z[nx:]]))
                 pieces.append(piece)
+                nearer.append(a if s <= 0.5 else b)
     if not points:
         return float("nan")
     residual = evaluate(np.array(points), "steady states along the product paths")
     step = -np.linalg.solve(model.coefficients[pieces][:, :, :nx], residual[:, :, None])[:, :, 0]
-    return float(np.max(np.abs(step) / fit.tolerance))
+    return float(np.max(fit.in_margins(step, np.array(nearer))))
 
 
 def model_steady_state(model: PWAModel, x, u, iterations: int = 12):

@@ -24,6 +24,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from ..errors import SolverInputError
+from .output_map import OutputMap
 
 __all__ = ["PWAModel", "DiscretePWA", "check_model_dict"]
 
@@ -65,6 +66,8 @@ class PWAModel:
         Fit metrics (RMS and maximum error per output, solver status, wall time).
     provenance : dict
         Where the model came from (e.g. the source FMU's sha256 and the settings).
+    output_map : OutputMap or None
+        The plant's quality outputs y = g(x), identified with the dynamics (None: the plant has none).
     """
 
     bounds: np.ndarray
@@ -79,6 +82,7 @@ class PWAModel:
     n_states: int | None = None
     metrics: dict = field(default_factory=dict)
     provenance: dict = field(default_factory=dict)
+    output_map: OutputMap | None = None
 
     def __post_init__(self):
         self.bounds = np.asarray(self.bounds, dtype=float)
@@ -344,6 +348,8 @@ class PWAModel:
             "metrics": self.metrics,
             "provenance": self.provenance,
         }
+        if self.output_map is not None:  # only then: the files of plants without quality outputs stay as they were
+            data["output_map"] = self.output_map.to_dict()
         return data
 
     @classmethod
@@ -363,6 +369,7 @@ class PWAModel:
             n_states=data["n_states"],
             metrics=data["metrics"],
             provenance=data["provenance"],
+            output_map=OutputMap.from_dict(data["output_map"]) if "output_map" in data else None,
         )
 
     def save(self, path: str | Path) -> None:

@@ -9,7 +9,8 @@ from .decomposition import (START, SequencingMILP, TransitionCheck, plan_transit
                             replan, sequence_schedule, solve_schedule, time_value)
 from .milp import GROUPS, IntegratedMILP, TransitionMILP, cycle_economics
 from .minlp import IntegratedMINLP, MINLPSettings
-from .problem import InputPrice, MILPSettings, ProductData, ProductEconomics, SchedulingProblem, TransitionGrid
+from .problem import (InputPrice, MILPSettings, ProductData, ProductEconomics, QualityBand, SchedulingProblem,
+                      TransitionGrid)
 from .realized import (PlanEconomics, ProductDelivery, Realized, RealizedCycle, RealizedSegment, in_band,
                        realized_accounting)
 from .report import CycleEconomics, PairReport, PlantCheckReport, SolverReport
@@ -19,6 +20,7 @@ __all__ = ["START", "TransitionCheck", "realizable_schedule", "sequence_schedule
            "SequencingMILP", "plan_transitions", "solve_schedule", "time_value", "GROUPS", "IntegratedMILP",
            "TransitionMILP", "cycle_economics", "IntegratedMINLP", "MINLPSettings", "InputPrice", "ProductEconomics",
            "MILPSettings",
-           "ProductData", "SchedulingProblem", "TransitionGrid", "PlanEconomics", "Realized", "RealizedCycle",
+           "ProductData", "QualityBand", "SchedulingProblem", "TransitionGrid", "PlanEconomics", "Realized",
+           "RealizedCycle",
            "RealizedSegment", "ProductDelivery", "in_band", "realized_accounting", "References", "Schedule", "SlotPlan",
            "CycleEconomics", "PairReport", "PlantCheckReport", "SolverReport"]

@@ -203,7 +203,7 @@ def _refine_end(problem, model, settings, pair, mu, first: _PairSolution) -> _Pa
     steps = np.concatenate([np.arange(k - 1), np.full(parts, k - 1), np.arange(k, first.grid.steps)])
     u = first.u[np.minimum(steps, len(first.u) - 1)]
     x = simulate(probe.discrete, problem.products[pair[0]].x_ss, u)
-    end = int(first_entry(problem, x[None], problem.products[pair[1]].x_ss)[0])
+    end = int(first_entry(problem, x[None], problem.products[pair[1]])[0])
     return _solve_pair(fine, model, settings, pair, mu, (x, u, end) if end > 0 else None)
 
 

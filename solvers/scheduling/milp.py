@@ -31,7 +31,7 @@ from ..errors import SolverFailure, SolverInputError
 from ..pwa.model import PWAModel
 from ..quiet import native_stdout_silenced
 from .linear import INF, LinearModel
-from .problem import MILPSettings, SchedulingProblem
+from .problem import MILPSettings, ProductData, SchedulingProblem
 from .report import CycleEconomics, SolverReport
 from .schedule import Schedule, SlotPlan
 from .transitions import first_entry, earliest_entry, reachable_boxes, simulate
@@ -67,6 +67,7 @@ class _SlotVariables:
     theta: int
     w: np.ndarray       # (K, nu) or empty
     selection: list = None  # per step: (lam, xi) for "hull", list of interval binaries for "bigm"
+    y5_out: list = None  # per product, (rows, 2): which of its output rows left which side of its band last
 
 
 @dataclass
@@ -530,7 +531,7 @@ class IntegratedMILP:
         for a, b in itertools.permutations(range(P), 2):
             L, U, _, _ = reachable_boxes(p, self.discrete, self.piece_lo, self.piece_hi, p.products[a].x_ss,
                                          p.products[a].u_ss)
-            k = earliest_entry(p, L, U, p.products[b].x_ss)
+            k = earliest_entry(p, L, U, p.products[b])
             tau[a, b] = np.inf if k is None else p.grid.times[k]
         return tau
 
@@ -594,7 +595,8 @@ class IntegratedMILP:
             y5 = lm.binaries((nx, 2))
             theta = int(lm.variables((), 0.0, t_grid[-1]))
             w = lm.variables((K, nu), 0.0, p.u_max) if np.any(prices > 0) else np.empty((K, 0), int)
-            self.slots.append(_SlotVariables(x=x, u=u, y4=y4, y5=y5, theta=theta, w=w, selection=[]))
+            y5_out = [lm.binaries((len(p.output_rows(prod)[0]), 2)) for prod in p.products]
+            self.slots.append(_SlotVariables(x=x, u=u, y4=y4, y5=y5, theta=theta, w=w, selection=[], y5_out=y5_out))
         self._fix_slots()
         level.assignment_rows()
         level.production_rows([slot.theta for slot in self.slots])
@@ -701,26 +703,54 @@ class IntegratedMILP:
         t = p.grid.times
         lm.row(slot.y4, 1.0, 1.0, 1.0, "end")
         lm.row(np.append(slot.y4, slot.theta), np.append(-t[1:], 1.0), 0.0, 0.0, "end")
-        lm.row(slot.y5.ravel(), 1.0, 1.0, 1.0, "end")
+        lm.row(np.concatenate([slot.y5.ravel(), *[b.ravel() for b in slot.y5_out]]), 1.0, 1.0, 1.0, "end")
         y = self.y[:, index]
-        margin = p.quality_margin
+        span = p.x_max - p.x_min
+        margin = np.minimum(np.array([p.state_margin(prod) for prod in p.products]), span)  # (P, nx); free: the span
         x_ss = np.array([prod.x_ss for prod in p.products])  # (P, nx)
         for j in range(len(p.state_names)):
-            M = p.x_max[j] - p.x_min[j] + margin[j]
+            M = span[j] + margin[:, j].max()
             for k in range(1, K + 1):
                 e = slot.y4[k - 1]
                 # (27): x_k within the band of the slot's product when the transition ends at k
                 lm.row(np.concatenate([[slot.x[k, j]], y, [e]]),
-                       np.concatenate([[1.0], -(x_ss[:, j] - margin[j]), [-M]]),
+                       np.concatenate([[1.0], -(x_ss[:, j] - margin[:, j]), [-M]]),
                        -M, INF, "end")
                 lm.row(np.concatenate([[slot.x[k, j]], y, [e]]),
-                       np.concatenate([[1.0], -(x_ss[:, j] + margin[j]), [M]]),
+                       np.concatenate([[1.0], -(x_ss[:, j] + margin[:, j]), [M]]),
                        -INF, M, "end")
                 # (29): x_k-1 above (y5 = 1) or below (y5 = 0) the band
                 lm.row(np.concatenate([[slot.x[k - 1, j]], y, [e, slot.y5[j, 1]]]),
-                       np.concatenate([[1.0], -(x_ss[:, j] + margin[j]), [-M, -M]]), -2 * M, INF, "end")
+                       np.concatenate([[1.0], -(x_ss[:, j] + margin[:, j]), [-M, -M]]), -2 * M, INF, "end")
                 lm.row(np.concatenate([[slot.x[k - 1, j]], y, [e, slot.y5[j, 0]]]),
-                       np.concatenate([[1.0], -(x_ss[:, j] - margin[j]), [M, M]]), -INF, 2 * M, "end")
+                       np.concatenate([[1.0], -(x_ss[:, j] - margin[:, j]), [M, M]]), -INF, 2 * M, "end")
+        for prod_index, prod in enumerate(p.products):
+            self._output_end_rows(slot, y[prod_index], p.output_rows(prod), slot.y5_out[prod_index])
+
+    def _output_end_rows(self, slot, assigned: int, rows, outside: np.ndarray) -> None:
+        """(27) and (29) on a product's output band lo <= H x <= hi, when the slot makes it (`assigned` = 1):
+        big-M rows in the end binaries, the assignment and the output rows' own y5."""
+        lm, p = self.lm, self.problem
+        H, lo, hi = rows
+        for r in range(len(H)):
+            positive, negative = np.maximum(H[r], 0.0), np.minimum(H[r], 0.0)
+            top = positive @ p.x_max + negative @ p.x_min
+            bottom = positive @ p.x_min + negative @ p.x_max
+            M = max(top - lo[r], hi[r] - bottom, 0.0) + (hi[r] - lo[r])
+            cols = np.flatnonzero(H[r])
+            lm.row([outside[r, 0], assigned], [1.0, -1.0], -INF, 0.0, "end")
+            lm.row([outside[r, 1], assigned], [1.0, -1.0], -INF, 0.0, "end")
+            for k in range(1, p.grid.steps + 1):
+                e = slot.y4[k - 1]
+                x_now, x_before = slot.x[k, cols], slot.x[k - 1, cols]
+                lm.row(np.concatenate([x_now, [e, assigned]]), np.concatenate([H[r, cols], [-M, -M]]),
+                       lo[r] - 2 * M, INF, "end")
+                lm.row(np.concatenate([x_now, [e, assigned]]), np.concatenate([H[r, cols], [M, M]]),
+                       -INF, hi[r] + 2 * M, "end")
+                lm.row(np.concatenate([x_before, [e, outside[r, 1]]]), np.concatenate([H[r, cols], [-M, -M]]),
+                       hi[r] - 2 * M, INF, "end")
+                lm.row(np.concatenate([x_before, [e, outside[r, 0]]]), np.concatenate([H[r, cols], [M, M]]),
+                       -INF, lo[r] + 2 * M, "end")
 
     def _linking_rows(self, index, slot):
         """The slot starts at the previous slot's product's steady state, its first move within the bound."""
@@ -790,7 +820,7 @@ class IntegratedMILP:
         values = np.clip(np.zeros(self.lm.n_cols), lower, upper)
         products = [t[0] for t in transitions]
         for s, (prod, x, u, end, *grid_times) in enumerate(transitions):
-            target = self.problem.products[prod].x_ss
+            target = self.problem.products[prod]
             if grid_times:
                 x, u, end = self._on_this_grid(x, u, end, np.asarray(grid_times[0]), target)
             self._slot_start(values, self.slots[s], x, u, end, target)
@@ -820,6 +850,23 @@ class IntegratedMILP:
         entry = int(first_entry(self.problem, x[None], target)[0])
         return x, u, entry if entry > 0 else min(end, K)
 
+    def _start_outside(self, values, slot, before, target) -> None:
+        """The start's y5: the first state, else output row, of the target's band that `before` lies outside."""
+        p = self.problem
+        values[slot.y5] = 0.0
+        for block in slot.y5_out:
+            values[block] = 0.0
+        outside = np.flatnonzero(np.abs(before - target.x_ss) > p.state_margin(target))
+        H, lo, hi = p.output_rows(target)
+        rows = np.flatnonzero((H @ before > hi) | (H @ before < lo)) if len(H) else np.empty(0, int)
+        if rows.size and not outside.size:
+            r = int(rows[0])
+            index = next(i for i, q in enumerate(p.products) if q is target)
+            values[slot.y5_out[index][r, 1 if H[r] @ before > hi[r] else 0]] = 1.0
+            return
+        j = int(outside[0]) if outside.size else 0
+        values[slot.y5[j, 1 if before[j] > target.x_ss[j] else 0]] = 1.0
+
     def _slot_start(self, values, slot, x, u, end, target):
         p, m = self.problem, self.model
         K = p.grid.steps
@@ -831,11 +878,7 @@ class IntegratedMILP:
         values[slot.y4] = 0.0
         values[slot.y4[end - 1]] = 1.0
         values[slot.theta] = p.grid.times[end]
-        values[slot.y5] = 0.0
-        before = x[end - 1]
-        outside = np.flatnonzero(np.abs(before - target) > p.quality_margin)
-        j = int(outside[0]) if outside.size else 0
-        values[slot.y5[j, 1 if before[j] > target[j] else 0]] = 1.0
+        self._start_outside(values, slot, x[end - 1], target)
         if slot.w.size:
             w = u.copy()
             w[end:] = 0.0
@@ -918,35 +961,52 @@ class TransitionMILP(IntegratedMILP):
         self._pair_boxes = reachable_boxes(problem, self.discrete, self.piece_lo, self.piece_hi,
                                            problem.products[a].x_ss, problem.products[a].u_ss)
         L, U, _, _ = self._pair_boxes
-        self.first_entry = earliest_entry(problem, L, U, problem.products[b].x_ss)
+        self.first_entry = earliest_entry(problem, L, U, problem.products[b])
         self.time_bound = np.inf if self.first_entry is None else float(problem.grid.times[self.first_entry])
         return None
 
     def unreachable_reason(self) -> str:
-        """Why a pair problem's target band is out of reach: the state whose reachable interval stays
-        farthest from the band at the grid's last point, and whether the model's own steady state at the
-        target's inputs lies outside the band (by how much)."""
+        """Why a pair problem's target band is out of reach, with names and numbers: the state or quality output
+        whose reachable interval stays farthest from the band at the grid's last point, and whether the model's
+        own steady state at the target's inputs lies outside the band (by how much, in which variable)."""
         p = self.problem
         a, b = self.pair
         target = p.products[b]
         L, U, _, _ = self._pair_boxes
-        below, above = target.x_ss - p.quality_margin - U[-1], L[-1] - (target.x_ss + p.quality_margin)
-        gap = np.maximum(np.maximum(below, above), 0.0)
-        i = int(np.argmax(gap))
-        reason = (f"{p.state_names[i]} stays at least {gap[i]:.3g} outside {target.name}'s band after "
-                  f"{p.grid.times[-1]:g} h on the model")
+        margin = p.state_margin(target)
+        below, above = target.x_ss - margin - U[-1], L[-1] - (target.x_ss + margin)
+        gaps = list(zip(p.state_names, np.maximum(np.maximum(below, above), 0.0)))
+        H, lo, hi = p.output_rows(target)
+        outputs = [n for n, m in zip(p.output_names, target.band.y_margin) if np.isfinite(m)] if len(H) else []
+        for r, name in enumerate(outputs):
+            positive, negative = np.maximum(H[r], 0.0), np.minimum(H[r], 0.0)
+            low, high = positive @ L[-1] + negative @ U[-1], positive @ U[-1] + negative @ L[-1]
+            gaps.append((name, max(lo[r] - high, low - hi[r], 0.0)))
+        name, gap = max(gaps, key=lambda item: item[1])
+        reason = (f"{name} stays at least {gap:.3g} outside {target.name}'s band after {p.grid.times[-1]:g} h on "
+                  f"the model (max_transition_time)")
+        off = self._model_offset(target)
+        return reason if off is None else f"{reason}; {off}"
+
+    def _model_offset(self, target: ProductData) -> str | None:
+        """Where the model's own steady state at the target's inputs leaves its band (None: inside, or singular)."""
+        p = self.problem
         nx = len(p.state_names)
         W = self.model.coefficients[int(self.model.locate(np.concatenate([target.x_ss, target.u_ss])))]
         try:
             x_model = np.linalg.solve(W[:, :nx], -(W[:, nx:-1] @ target.u_ss + W[:, -1]))
         except np.linalg.LinAlgError:
-            return reason
-        off = np.abs(x_model - target.x_ss) - p.quality_margin
-        if np.any(off > 0):
-            j = int(np.argmax(off))
-            reason += (f"; the model's steady state at {target.name}'s inputs has {p.state_names[j]} = "
-                       f"{x_model[j]:.4g}, {off[j]:.3g} outside the band")
-        return reason
+            return None
+        off = list(zip(p.state_names, np.abs(x_model - target.x_ss) - p.state_margin(target)))
+        H, lo, hi = p.output_rows(target)
+        if len(H):
+            names = [n for n, m in zip(p.output_names, target.band.y_margin) if np.isfinite(m)]
+            off += [(n, max(lo[r] - v, v - hi[r])) for r, (n, v) in enumerate(zip(names, H @ x_model))]
+        name, excess = max(off, key=lambda item: item[1])
+        if excess <= 0:
+            return None
+        return (f"the model's steady state at {target.name}'s inputs has {name} {excess:.3g} outside the band "
+                f"(refine the PWA model near {target.name})")
 
     def _fix_slots(self):
         """One transition p -> q: fixed assignment, the reachable boxes as state bounds."""

@@ -162,6 +162,10 @@ class IntegratedMINLP:
         nx, nu = len(problem.state_names), len(problem.input_names)
         if rhs.n_in() != 2 or rhs.size1_in(0) != nx or rhs.size1_in(1) != nu or rhs.size1_out(0) != nx:
             raise SolverInputError(f"rhs: expected f(x[{nx}], u[{nu}]) -> dx[{nx}], got {rhs}")
+        own = [q.name for q in problem.products if q.band is not None]
+        if own:
+            raise SolverInputError(f"products.{own[0]}: the original MINLP bounds every product by one margin per "
+                                   f"state; bands per product or on quality outputs are the MILP's")
         self.rhs = rhs
         self._build()
 

@@ -13,7 +13,8 @@ import numpy as np
 
 from ..errors import SolverInputError
 
-__all__ = ["ProductEconomics", "ProductData", "InputPrice", "TransitionGrid", "SchedulingProblem", "MILPSettings"]
+__all__ = ["ProductEconomics", "ProductData", "QualityBand", "InputPrice", "TransitionGrid", "SchedulingProblem",
+           "MILPSettings"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -38,6 +39,38 @@ class ProductEconomics:
 
 
 @dataclass(frozen=True)
+class QualityBand:
+    """A product's band, what its grade bounds: states within x_ss +- x_margin and quality outputs within
+    y_target +- y_margin (inf: not bounded).  On the model the outputs are y ~= y_at_ss + C (x - x_ss), the
+    output map's piece at the product, so that the band is linear rows in x."""
+
+    x_margin: np.ndarray
+    """Half-width per state, shape (n_x,) (inf: free)."""
+    y_target: np.ndarray = field(default_factory=lambda: np.empty(0))
+    """y_p: the grade's output targets, shape (n_y,)."""
+    y_margin: np.ndarray = field(default_factory=lambda: np.empty(0))
+    """Half-width per output, shape (n_y,) (inf: free)."""
+    C: np.ndarray | None = None
+    """dg/dx at the product, shape (n_y, n_x) (None without outputs)."""
+    y_at_ss: np.ndarray = field(default_factory=lambda: np.empty(0))
+    """g(x_ss): the outputs at the product's steady state, shape (n_y,)."""
+
+    @property
+    def margin(self) -> np.ndarray:
+        """The half-widths on q = (x, y), shape (n_x + n_y,)."""
+        return np.concatenate([self.x_margin, self.y_margin])
+
+    def output_rows(self, x_ss: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The bounded outputs' rows (H, lo, hi) with lo <= H x <= hi the output band on the model."""
+        bounded = np.flatnonzero(np.isfinite(self.y_margin))
+        if not bounded.size:
+            return np.zeros((0, len(x_ss))), np.zeros(0), np.zeros(0)
+        H = self.C[bounded]
+        centre = self.y_target[bounded] - self.y_at_ss[bounded] + H @ x_ss
+        return H, centre - self.y_margin[bounded], centre + self.y_margin[bounded]
+
+
+@dataclass(frozen=True)
 class ProductData(ProductEconomics):
     """One product p: its steady state and its economics (the economics' fields are keywords)."""
 
@@ -49,6 +82,8 @@ class ProductData(ProductEconomics):
     """Steady input u_ss,p (eq. 34)."""
     makeable: bool = True
     """False for the starting point of a re-plan (a measured state, not a product: never produced)."""
+    band: QualityBand | None = None
+    """Its own band (per-product margins, quality outputs); None: the problem's `quality_margin` on every state."""
 
 
 @dataclass(frozen=True)
@@ -230,6 +265,8 @@ class SchedulingProblem:
     """Production times Theta_s are whole multiples of this (the control step), so that with
     transitions on the same grid (plant-checked ones are) every slot starts on the control
     grid; None: continuous (sequencing level of the decomposition only)."""
+    output_names: tuple[str, ...] = ()
+    """Names of the quality outputs y the products' bands may bound."""
 
     def __post_init__(self):
         self._check()
@@ -253,6 +290,8 @@ class SchedulingProblem:
                 raise SolverInputError(f"{label}: expected {n} values, got shape {np.shape(value)}")
         if np.any(np.asarray(self.quality_margin) <= 0):
             raise SolverInputError(f"quality_margin: expected positive margins, got {list(self.quality_margin)}")
+        for p in self.products:
+            self._check_band(p, nx)
         for p in self.products:
             for label in ("production_rate", "demand_rate", "price", "inventory_cost", "shortfall_cost"):
                 value = getattr(p, label)
@@ -289,6 +328,57 @@ class SchedulingProblem:
     @property
     def product_names(self) -> list[str]:
         return [p.name for p in self.products]
+
+    def state_margin(self, product: ProductData) -> np.ndarray:
+        """The product's half-width per state (inf: free): its band's, else the problem's `quality_margin`."""
+        return self.quality_margin if product.band is None else product.band.x_margin
+
+    def output_rows(self, product: ProductData) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(H, lo, hi): the product's output band on the model, lo <= H x <= hi (no rows without one)."""
+        if product.band is None:
+            return np.zeros((0, len(self.state_names))), np.zeros(0), np.zeros(0)
+        return product.band.output_rows(product.x_ss)
+
+    def in_model_band(self, product: ProductData, x: np.ndarray, shrink: float = 0.0) -> np.ndarray:
+        """Whether model states x (rows, last axis n_x) lie in the product's band, its margins shrunk by the
+        fraction `shrink` (the states' margins, and the output rows on the model)."""
+        x = np.asarray(x, float)
+        inside = np.all(np.abs(x - product.x_ss) <= self.state_margin(product) * (1 - shrink), axis=-1)
+        H, lo, hi = self.output_rows(product)
+        if len(H):
+            y = x @ H.T
+            half = 0.5 * (hi - lo) * shrink
+            inside &= np.all((y >= lo + half) & (y <= hi - half), axis=-1)
+        return inside
+
+    def box_meets_band(self, product: ProductData, L: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Whether the boxes [L_k, U_k] (rows) meet the product's band (states by interval, outputs by the range
+        of H x over the box)."""
+        margin = self.state_margin(product)
+        meets = np.all((U >= product.x_ss - margin) & (L <= product.x_ss + margin), axis=-1)
+        H, lo, hi = self.output_rows(product)
+        if len(H):
+            positive, negative = np.maximum(H, 0.0), np.minimum(H, 0.0)
+            low, high = L @ positive.T + U @ negative.T, U @ positive.T + L @ negative.T
+            meets &= np.all((high >= lo) & (low <= hi), axis=-1)
+        return meets
+
+    def _check_band(self, p: ProductData, nx: int) -> None:
+        if p.band is None:
+            return
+        ny = len(self.output_names)
+        band = p.band
+        for label, value, n in (("x_margin", band.x_margin, nx), ("y_margin", band.y_margin, ny),
+                                ("y_target", band.y_target, ny), ("y_at_ss", band.y_at_ss, ny)):
+            if np.shape(value) != (n,):
+                raise SolverInputError(f"products.{p.name}.band.{label}: expected {n} values, got shape "
+                                       f"{np.shape(value)}")
+        if np.any(~(band.margin > 0)):
+            raise SolverInputError(f"products.{p.name}.band: expected margins > 0, got {band.margin.tolist()}")
+        if np.all(np.isinf(band.margin)):
+            raise SolverInputError(f"products.{p.name}.band: bounds nothing (every margin infinite)")
+        if ny and (band.C is None or np.shape(band.C) != (ny, nx)):
+            raise SolverInputError(f"products.{p.name}.band.C: expected the output map's ({ny}, {nx}) rows")
 
     @property
     def input_price_vector(self) -> np.ndarray:

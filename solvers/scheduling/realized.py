@@ -5,8 +5,10 @@ hour.  Here the same prices, production rates, input prices and inventory term a
 what the plant did, step by step:
 
 - a control step [t_j, t_j + h) belongs to the slot of the plan that was in force over it; the
-  step is **on spec** when every state at its end, x(t_j + h), lies within the quality margin of
-  the slot's product's steady state (|x - x_ss,p| <= x_margin, eqs. 27-29).  An on-spec step
+  step is **on spec** when what the grade bounds at its end lies within the slot's product's band:
+  every state x(t_j + h) within the quality margin of its steady state (|x - x_ss,p| <= x_margin,
+  eqs. 27-29), and every quality output the FMU computed then within its target's margin
+  (|y - y_p| <= y_margin); a free variable (infinite margin) never takes a step off spec.  An on-spec step
   makes G_p h of product p (eq. 10), whether the plan called it transition or production;
 - a step the plan called production that is not on spec is **off spec**: G_p h the plan
   counted as sold and the plant did not make in band;
@@ -31,7 +33,8 @@ import numpy as np
 from .problem import SchedulingProblem
 from .report import cycle_totals
 
-__all__ = ["PlanEconomics", "realized_accounting", "in_band", "within_band", "BAND_TOLERANCE", "Realized",
+__all__ = ["PlanEconomics", "realized_accounting", "in_band", "within_band", "band_arrays", "BAND_TOLERANCE",
+           "Realized",
            "RealizedCycle", "ProductDelivery",
            "RealizedSegment"]
 
@@ -45,7 +48,8 @@ class PlanEconomics:
     x_ss: np.ndarray
     """Steady state of every product, shape (P, n_x)."""
     quality_margin: np.ndarray
-    """x_margin per state, shape (n_x,)."""
+    """x_margin per state, shape (n_x,) (every product alike); or per product the margins on the states and
+    then the outputs, shape (P, n_x + n_y) (inf: not bounded)."""
     production_rate: np.ndarray
     """G_p: amount per hour made in band, shape (P,)."""
     price: np.ndarray
@@ -66,10 +70,27 @@ class PlanEconomics:
     """Names of u's components."""
     shortfall_price: np.ndarray | None = None
     """s_p: cost per unit of demand undelivered in a cycle, shape (P,) (None: the price)."""
+    output_names: tuple[str, ...] = ()
+    """The quality outputs y the bands may bound (judged on the FMU's own values)."""
+    y_target: np.ndarray | None = None
+    """y_p: every product's output targets, shape (P, n_y) (None without outputs)."""
 
     def __post_init__(self):
         if self.shortfall_price is None:
             object.__setattr__(self, "shortfall_price", np.asarray(self.price, float).copy())
+        if self.y_target is None:
+            object.__setattr__(self, "y_target", np.zeros((len(self.products), len(self.output_names))))
+
+    @property
+    def targets(self) -> np.ndarray:
+        """The band centres of q = (x, y) per product, shape (P, n_x + n_y)."""
+        return np.hstack([self.x_ss, self.y_target])
+
+    @property
+    def margins(self) -> np.ndarray:
+        """The band half-widths of q per product, shape (P, n_x + n_y)."""
+        margin = np.asarray(self.quality_margin, float)
+        return margin if margin.ndim == 2 else np.broadcast_to(margin, (len(self.products), len(margin)))
 
     @classmethod
     def from_problem(cls, problem: SchedulingProblem, cycle_time: float | None = None) -> "PlanEconomics":
@@ -77,8 +98,12 @@ class PlanEconomics:
         made = [q for q in problem.products if q.makeable]
         labels = tuple(problem.input_prices[n].label if n in problem.input_prices and problem.input_prices[n].price > 0
                        else "" for n in problem.input_names)
+        own = any(q.band is not None for q in made)
+        targets, margins = band_arrays(problem, made)
+        nx = len(problem.state_names)
         return cls(products=tuple(q.name for q in made), x_ss=np.array([q.x_ss for q in made], float),
-                   quality_margin=np.asarray(problem.quality_margin, float),
+                   quality_margin=margins if own else np.asarray(problem.quality_margin, float),
+                   output_names=tuple(problem.output_names) if own else (), y_target=targets[:, nx:],
                    production_rate=np.array([q.production_rate for q in made]), price=np.array([q.price for q in made]),
                    demand_rate=np.array([q.demand_rate for q in made]),
                    inventory_cost=np.array([q.inventory_cost for q in made]),
@@ -94,7 +119,9 @@ class PlanEconomics:
                 "inventory_cost": self.inventory_cost.tolist(), "shortfall_price": self.shortfall_price.tolist(),
                 "input_price": self.input_price.tolist(),
                 "input_label": list(self.input_label), "cycle_time": self.cycle_time,
-                "state_names": list(self.state_names), "input_names": list(self.input_names)}
+                "state_names": list(self.state_names), "input_names": list(self.input_names),
+                **({"output_names": list(self.output_names), "y_target": self.y_target.tolist()}
+                   if self.output_names else {})}
 
     @classmethod
     def from_dict(cls, data: dict) -> "PlanEconomics":
@@ -108,6 +135,9 @@ class PlanEconomics:
                        "input_price")}
             if "shortfall_price" in data:  # recordings before the shortfall was priced: the price
                 arrays["shortfall_price"] = np.asarray(data["shortfall_price"], float)
+            if "output_names" in data:  # bands on quality outputs
+                arrays["y_target"] = np.asarray(data["y_target"], float)
+                arrays["output_names"] = tuple(map(str, data["output_names"]))
             economics = cls(products=products, input_label=tuple(str(v) for v in data["input_label"]),
                             cycle_time=float(data["cycle_time"]), state_names=tuple(map(str, data["state_names"])),
                             input_names=tuple(map(str, data["input_names"])), **arrays)
@@ -119,10 +149,12 @@ class PlanEconomics:
         for name in ("production_rate", "price", "demand_rate", "inventory_cost", "shortfall_price"):
             if np.shape(getattr(economics, name)) != (P,):
                 raise ValueError(f"{name}: expected {P} values, got shape {np.shape(getattr(economics, name))}")
-        nx, nu = len(economics.state_names), len(economics.input_names)
-        if arrays["quality_margin"].shape != (nx,):
-            raise ValueError(f"quality_margin: expected {nx} values (one per state), got shape "
-                             f"{arrays['quality_margin'].shape}")
+        nx, nu, ny = len(economics.state_names), len(economics.input_names), len(economics.output_names)
+        if arrays["quality_margin"].shape not in ((nx,), (P, nx + ny)):
+            raise ValueError(f"quality_margin: expected {nx} values (one per state) or shape ({P}, {nx + ny}) (per "
+                             f"product, states then outputs), got shape {arrays['quality_margin'].shape}")
+        if economics.y_target.shape != (P, ny):
+            raise ValueError(f"y_target: expected shape ({P}, {ny}), got {economics.y_target.shape}")
         if arrays["x_ss"].shape != (P, nx):
             raise ValueError(f"x_ss: expected shape ({P}, {nx}), got {arrays['x_ss'].shape}")
         if arrays["input_price"].shape != (nu,) or len(economics.input_label) != nu:
@@ -130,6 +162,21 @@ class PlanEconomics:
         if not economics.cycle_time > 0 or np.any(arrays["production_rate"] <= 0):
             raise ValueError("cycle_time, production_rate: expected positive numbers")
         return economics
+
+
+def band_arrays(problem: SchedulingProblem, products=None) -> tuple[np.ndarray, np.ndarray]:
+    """Band centres and half-widths on q = (x, y) of `products` (default all of the problem's), each (P, n_x + n_y):
+    the steady state and the output targets, each product's margins (inf and a centre of 0 where its grade does not
+    bound the variable; n_y = 0 when no product has a band of its own)."""
+    products = problem.products if products is None else products
+    own = any(q.band is not None for q in problem.products)
+    ny = len(problem.output_names) if own else 0
+    free = np.full(ny, np.inf)
+    margins = np.array([np.concatenate([problem.state_margin(q), q.band.y_margin if q.band is not None else free])
+                        for q in products]).reshape(len(products), -1)
+    targets = np.array([np.concatenate([q.x_ss, np.where(np.isfinite(q.band.y_margin), q.band.y_target, 0.0)
+                                        if q.band is not None else np.zeros(ny)]) for q in products])
+    return targets.reshape(len(products), -1), margins
 
 
 @dataclass
@@ -233,13 +280,15 @@ def within_band(x, target, margin):
     return np.all(np.abs(np.asarray(x) - target) <= margin * (1 + BAND_TOLERANCE), axis=-1)
 
 
-def in_band(economics: PlanEconomics, x: np.ndarray, product: np.ndarray) -> np.ndarray:
-    """Whether each state x[j] lies in the band of product[j] (a negative index: never)."""
-    x = np.asarray(x, float).reshape(len(product), -1)
+def in_band(economics: PlanEconomics, q: np.ndarray, product: np.ndarray) -> np.ndarray:
+    """Whether each row q[j] (the state, then the quality outputs the FMU computed) lies in the band of product[j]
+    (a negative index: never)."""
+    q = np.asarray(q, float).reshape(len(product), -1)
     product = np.asarray(product, int)
     known = (product >= 0) & (product < len(economics.products))
-    target = economics.x_ss[np.where(known, product, 0)]
-    return known & within_band(x, target, economics.quality_margin)
+    index = np.where(known, product, 0)
+    margin = np.asarray(economics.quality_margin, float)
+    return known & within_band(q, economics.targets[index], margin[index] if margin.ndim == 2 else margin)
 
 
 def realized_accounting(economics: PlanEconomics, sample_time: float, x, u, product, producing, cycle=None,
@@ -252,8 +301,9 @@ def realized_accounting(economics: PlanEconomics, sample_time: float, x, u, prod
         Prices, rates, demands and bands (the plan's).
     sample_time : float
         Control step (h).
-    x : array_like, shape (n, n_x)
-        State at the end of every step.
+    x : array_like, shape (n, n_x) or (n, n_x + n_y)
+        State at the end of every step, followed by the quality outputs the FMU computed then when the bands
+        bound outputs (``economics.output_names``).
     u : array_like, shape (n, n_u)
         Input applied over every step.
     product : array_like of int, shape (n,)

@@ -6,9 +6,9 @@
   the transition time; the boxes are valid bounds on the planned states.
 - :func:`heuristic_transition`: a feasible transition found by simulation (hold an extreme
   input, then move to the target's steady input), used as HiGHS's starting solution.
-- :func:`solve_transition`: the slot block of problem (43) alone, from p's steady state into
-  q's band, minimizing mu theta + transition input cost (mu: the value of an hour of
-  production), with the reachable boxes as state bounds and the heuristic as a start.
+- the one-slot MILP itself is :class:`~.milp.TransitionMILP`: the slot block of problem (43) alone, from
+  p's steady state into q's band, minimizing mu theta + transition input cost (mu: the value of an
+  hour of production), with the reachable boxes as state bounds and the heuristic as a start.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .problem import SchedulingProblem
+from .problem import ProductData, SchedulingProblem
 
 __all__ = ["reachable_boxes", "earliest_entry", "first_entry", "simulate", "heuristic_transition", "TransitionResult",
            "TransitionMeasurement", "move_limits"]
@@ -61,11 +61,9 @@ def reachable_boxes(problem: SchedulingProblem, discrete: list, piece_lo: np.nda
     return L, U, uL, uU
 
 
-def earliest_entry(problem: SchedulingProblem, L: np.ndarray, U: np.ndarray, target: np.ndarray) -> int | None:
-    """First grid point k >= 1 whose reachable box meets the band target +- margin (None: never)."""
-    lo, hi = target - problem.quality_margin, target + problem.quality_margin
-    meets = np.all((U[1:] >= lo) & (L[1:] <= hi), axis=1)
-    hits = np.flatnonzero(meets)
+def earliest_entry(problem: SchedulingProblem, L: np.ndarray, U: np.ndarray, target: ProductData) -> int | None:
+    """First grid point k >= 1 whose reachable box meets the `target` product's band (None: never)."""
+    hits = np.flatnonzero(problem.box_meets_band(target, L[1:], U[1:]))
     return int(hits[0]) + 1 if hits.size else None
 
 
@@ -87,9 +85,10 @@ def simulate(discrete: list, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
     return x[0] if u.ndim == 2 else x
 
 
-def first_entry(problem, x: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """First k >= 1 with x_k in the band and x_k-1 outside, per trajectory of x (m, K + 1, nx); -1: none."""
-    inside = np.all(np.abs(x - target) <= problem.quality_margin * (1 - 1e-6), axis=2)
+def first_entry(problem, x: np.ndarray, target: ProductData) -> np.ndarray:
+    """First k >= 1 with x_k in the `target` product's band and x_k-1 outside, per trajectory of x (m, K + 1, nx);
+    -1: none."""
+    inside = problem.in_model_band(target, x, shrink=1e-6)
     entering = inside[:, 1:] & ~inside[:, :-1]
     return np.where(entering.any(axis=1), entering.argmax(axis=1) + 1, -1)
 
@@ -122,7 +121,7 @@ def heuristic_transition(problem: SchedulingProblem, discrete: list, prev: int, 
     goals = goals.reshape(-1, K, len(q.u_ss))
     u = _ramp(p.u_ss, goals, move_limits(problem), problem.u_min, problem.u_max)
     x = simulate(discrete, p.x_ss, u)
-    end = first_entry(problem, x, q.x_ss)
+    end = first_entry(problem, x, q)
     found = np.flatnonzero(end > 0)
     if not found.size:
         return None
