@@ -47,3 +47,20 @@ def vdv_rhs(z):
         F * (p["T_in"] - T_R) + p["k_w"] * p["A_R"] / (p["rho"] * p["Cp"] * p["V_R"]) * (T_K - T_R)
         - (k1 * C_a * p["H_AB"] + k2 * C_b * p["H_BC"] + k3 * C_a ** 2 * p["H_AD"]) / (p["rho"] * p["Cp"]),
         (Q + p["k_w"] * p["A_R"] * (T_R - T_K)) / (p["m_K"] * p["Cp_K"])])
+
+
+#: Isothermal MMA polymerization CSTR (Maner et al. 1996), as tests/data/polymer_cstr_fmi2.py writes it.
+POLYMER = dict(k_p=2.4952e6, k_fm=2.4522e3, k_I=1.0225e-1, k_Td=1.0930e11, k_Tc=1.3281e10, f_star=0.58, F=1.0, V=0.1,
+               M_m=100.12, C_m_in=6.0, C_I_in=8.0)
+
+
+def polymer_rhs(x, F_I):
+    """dx/dt of the polymerization CSTR at x = (C_m, C_I, D0, D1) under the initiator flow F_I, written out
+    independently (the live radicals' concentration P0 from the quasi-steady-state assumption)."""
+    p = POLYMER
+    C_m, C_I, D0, D1 = x
+    P0 = np.sqrt(2 * p["f_star"] * C_I * p["k_I"] / (p["k_Td"] + p["k_Tc"]))
+    return np.array([-(p["k_p"] + p["k_fm"]) * C_m * P0 + p["F"] * (p["C_m_in"] - C_m) / p["V"],
+                     -p["k_I"] * C_I + (F_I * p["C_I_in"] - p["F"] * C_I) / p["V"],
+                     (0.5 * p["k_Tc"] + p["k_Td"]) * P0 ** 2 + p["k_fm"] * C_m * P0 - p["F"] * D0 / p["V"],
+                     p["M_m"] * (p["k_p"] + p["k_fm"]) * C_m * P0 - p["F"] * D1 / p["V"]])

@@ -106,7 +106,9 @@ class CampaignDriver:
         self.product_index = np.array([spec.products.index(p) for p in self.products])
         self.weight = deviation_weights(spec)
         nx, nu = len(self.weight), len(self.u_refs[0])
-        self.log = StepLog(self.n_steps, {"x": nx, "u": nu, "y": self.ny}, self.COLUMNS, recorder, self._emit, pacer)
+        self.log = StepLog(self.n_steps, {"x": nx, "u": nu}, self.COLUMNS, recorder, self._emit, pacer)
+        self.y = np.zeros((self.n_steps, self.ny))
+        """The quality outputs the FMU computed after every step (apart from the rows `_account` writes)."""
         self.recorder = recorder
         # steps where a new slot starts
         self.changes = [int(k) for k in np.flatnonzero(np.diff(self.slot_of)) + 1] + [self.n_steps]
@@ -115,7 +117,7 @@ class CampaignDriver:
 
     def _emit(self, rows: slice) -> None:
         slots, k, log = self.slot_of[rows], np.arange(rows.start + 1, rows.stop + 1), self.log
-        outputs = {"y": log["y"][rows], "y_ref": self.y_targets[slots]} if self.ny else {}
+        outputs = {"y": self.y[rows], "y_ref": self.y_targets[slots]} if self.ny else {}
         self.recorder.log_steps(k, self.h * k, log["x"][rows], self.x_refs[slots], log["u"][rows], self.u_refs[slots],
                                 piece=log["piece"][rows], slot=slots + 1, product=self.product_index[slots],
                                 solve_time_s=log["solve_time"][rows], **outputs)
@@ -141,7 +143,7 @@ class CampaignDriver:
         k = record.step
         warned = _account(k, record.x, record.u, record.info, self.reference, self.log.rows)
         if self.ny:  # the grade's outputs, as the FMU computed them, in band too
-            y = self.log["y"][k] = self.plant.outputs()
+            y = self.y[k] = self.plant.outputs()
             band = self.bands[self.slot]
             if not within_band(y, self.y_targets[self.slot], band[self.nx:]):
                 self.log["in_band"][k] = 0.0

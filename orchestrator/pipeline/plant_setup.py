@@ -226,7 +226,8 @@ class SteadyState:
     eigenvalues: np.ndarray
     """Of the Jacobian df/dx at the point (continuous time)."""
     y: np.ndarray = field(default_factory=lambda: np.empty(0))
-    """The quality outputs g(x) there, ordered as the spec's outputs."""
+    """The quality outputs there, ordered as the spec's outputs: g(x) as the FMU computes it, the target where the
+    point was solved for one."""
 
     @property
     def stable(self) -> bool:
@@ -321,8 +322,9 @@ def steady_state_at(plant: FmuPlant, point: OperatingPoint) -> SteadyState:
         raise UserError(f"{where}: not found (the solver stopped with a residual above 1e-8 of the ranges; give "
                         f"the free inputs a guess, INPUT~VALUE)")
     jacobian = state_jacobian(plant, x, u, x_span)
-    return SteadyState(point.name, x, u, plant.derivatives(x, u), np.linalg.eigvals(jacobian),
-                       _outputs_at(plant, x, u))
+    y = _outputs_at(plant, x, u)
+    y[outputs] = target  # the grade is its target (met to 1e-8 relative; the FMU's value is in the residual)
+    return SteadyState(point.name, x, u, plant.derivatives(x, u), np.linalg.eigvals(jacobian), y)
 
 
 def _solve_targets(residual, z0, nx: int) -> np.ndarray:

@@ -78,8 +78,8 @@ class AdaptiveSettings:
     that refinement aims at, in quality margins."""
     jacobian_target: float = 0.05
     """The relative error of the product's piece [A B] against the plant's Jacobian that refinement aims at
-    (the largest over the equations of each equation's relative error, every variable over its range, so
-    that it does not depend on the states' units): the MPC predicts with that piece."""
+    (RMS over the equations of each equation's relative error, every variable over its range, so that it
+    does not depend on the states' units): the MPC predicts with that piece."""
     min_width: float = 0.05
     """Smallest cell width, as a fraction of the range."""
     seed: int = 0
@@ -511,7 +511,7 @@ class _Refinement:
         jacobians = self.jacobians * columns
         row = np.linalg.norm(jacobians, axis=2)  # per equation: its relative error, whatever its state's unit
         relative = np.linalg.norm(pieces - jacobians, axis=2) / np.maximum(row, 1e-12 * row.max())
-        per_jacobian = relative.max(axis=1)
+        per_jacobian = np.sqrt(np.mean(relative ** 2, axis=1))
         return steady, float(per_jacobian.max()), per_anchor, per_jacobian
 
     def in_margins(self, shift: np.ndarray, anchor: np.ndarray) -> np.ndarray:
@@ -620,9 +620,12 @@ def _plant_jacobians(fit: _Refinement, evaluate: Evaluator) -> np.ndarray:
 
 
 def _local_samples(fit: _Refinement) -> np.ndarray:
-    radius = fit.settings.local_radius * np.ptp(fit.bounds, axis=1)
+    """Sobol points in a box around every product: `local_radius` of each range, or of the product's own value
+    where that is smaller (a product at 0.025 of a range of 0.5 is not judged at 0)."""
+    span = np.ptp(fit.bounds, axis=1)
     points = []
     for a, anchor in enumerate(fit.anchors):
+        radius = fit.settings.local_radius * np.minimum(span, np.maximum(np.abs(anchor), 0.01 * span))
         box = np.column_stack([np.maximum(anchor - radius, fit.bounds[:, 0]),
                                np.minimum(anchor + radius, fit.bounds[:, 1])])
         points.append(sobol_points(box, fit.settings.local_points, fit.settings.seed + 2 + a))

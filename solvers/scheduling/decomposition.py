@@ -393,15 +393,39 @@ def sequence_schedule(problem: SchedulingProblem, transitions: dict, settings: M
     except SolverFailure as error:
         unplanned = [f"{problem.product_names[a]} -> {problem.product_names[b]} ({result.status})"
                      for (a, b), result in transitions.items() if result.x is None]
-        if not unplanned:
+        budget = time_budget(problem, transitions)
+        if not unplanned and budget is None:
             raise
-        raise SolverFailure(f"{error}; transitions without a plan on the PWA model within the transition grid's "
-                            f"{problem.grid.max_time:g} h: {', '.join(unplanned)}", error.status) from None
+        causes = ([budget] if budget else []) + ([
+            f"transitions without a plan on the PWA model within the transition grid's {problem.grid.max_time:g} h: "
+            f"{', '.join(unplanned)}"] if unplanned else [])
+        raise SolverFailure(f"{error}; {'; '.join(causes)}", error.status) from None
     upper = SequencingMILP(problem, transitions, settings, relaxation=True).profit_bound()
     gap = max(0.0, upper - schedule.profit) / max(abs(schedule.profit), 1e-9)
     report = schedule.solver
     report.sequencing_gap, report.mip_gap, report.profit_bound = report.mip_gap, gap, upper
     return schedule
+
+
+def time_budget(problem: SchedulingProblem, transitions: dict) -> str | None:
+    """Why a cycle cannot hold its demands, with the numbers: the production hours every product's demand needs
+    (D_p / G_p) and the shortest planned transition into it, against the cycle (None when they fit)."""
+    names, cycle = problem.product_names, problem.max_cycle_time
+    production, entry = {}, {}
+    for b, product in enumerate(problem.products):
+        if not product.makeable:
+            continue
+        production[product.name] = product.demand_rate * cycle / product.production_rate
+        into = [(r.transition_time, names[a]) for (a, c), r in transitions.items() if c == b and r.x is not None]
+        if into:
+            entry[product.name] = min(into)
+    needed = sum(production.values()) + sum(t for t, _ in entry.values())
+    if needed <= cycle * (1 + 1e-9):
+        return None
+    parts = ", ".join(f"{n} {production[n]:.3g} h" + (f" + {entry[n][0]:.3g} h from {entry[n][1]}" if n in entry
+                                                       else "") for n in production)
+    return (f"the demands need {needed:.4g} h of production and shortest transitions ({parts}) in the "
+            f"{cycle:.4g} h of the cycle")
 
 
 class TransitionCheck(Protocol):

@@ -1,0 +1,154 @@
+"""Grades on a quality output, as a plant engineer specifies them: a free-radical polymerization CSTR whose four states
+span five orders of magnitude (D0 about 5e-4, D1 about 80), graded by the number-average molecular weight
+MW = D1 / D0 that the FMU computes (15, 25, 35 and 45 kg/mol, each +-3 %), walked from the FMU to a closed loop with
+its products given by their output targets only and no cells; judged from the recording on the FMU's own output."""
+
+import json
+import re
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.optimize import fsolve
+
+from plant_models import load_spec
+from reference_models import polymer_rhs
+from viz.inspect import read_recording, realized_from_recording
+
+DATA = Path(__file__).resolve().parent / "data"
+GRADES = {"MW15": 15000.0, "MW25": 25000.0, "MW35": 35000.0, "MW45": 45000.0}
+#: The bounds a user gives after new-plant (those it marks 'assumed' hold the start, not every grade).
+BOUNDS = (("C_m", 4.0, 7.0), ("C_I", 0.0, 0.6), ("D0", 0.0, 0.008), ("D1", 10.0, 100.0), ("F_I", 0.002, 0.08),
+          ("MW", 10000.0, 60000.0))
+
+SCENARIO = """
+[scenario]
+name = "polymer"
+
+[plant]
+spec = "plant.toml"
+
+[control]
+sample_time = 0.01
+threshold = 0.3      # the MPC lags its reference by up to 0.24 in the 0.1-0.4 h transitions: no re-plan for that
+
+[scheduling]
+slots = 4
+cycle_time = 10.0
+quality_margin = { MW = "3 %" }
+transition_steps = 20
+max_transition_time = 1.0
+
+[economics.inputs.F_I]
+price = 100.0
+""" + "".join(f"\n[economics.products.{name}]\nproduction_rate = 1.0\ndemand_rate = 0.2\nprice = {price}\n"
+              for name, price in zip(GRADES, (30.0, 32.0, 34.0, 36.0))) + "".join(
+    f'\n[[campaign]]\nproduct = "{name}"\nhours = 1.0\n' for name in ("MW25", "MW45", "MW15"))
+
+
+def _cli(*args, cwd, status=0):
+    result = subprocess.run([sys.executable, "-m", "orchestrator", *map(str, args)], capture_output=True, text=True,
+                            timeout=600, cwd=cwd)
+    assert result.returncode == status, result.stderr
+    return result
+
+
+@pytest.fixture(scope="module")
+def polymer(tmp_path_factory):
+    """The FMU built with pythonfmu, its spec written by new-plant (bounds widened as the spec asks), the grades
+    found by steady-states from their MW targets."""
+    folder = tmp_path_factory.mktemp("polymer")
+    subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(DATA / "polymer_cstr_fmi2.py"), "-d",
+                    str(folder)], check=True, capture_output=True, timeout=300)
+    _cli("new-plant", "PolymerCstr2.fmu", "--inputs", "F_I", "--name", "polymer", "--time-unit", "h", cwd=folder)
+    written = load_spec(folder / "plant.toml")
+    text = (folder / "plant.toml").read_text()
+    for name, lo, hi in BOUNDS:
+        text = re.sub(rf'(name = "{name}"[^\n]*\n)min = .*\nmax = .*\n', rf"\g<1>min = {lo}\nmax = {hi}\n", text)
+    (folder / "plant.toml").write_text(text)
+    _cli("steady-states", "plant.toml", *[a for name, mw in GRADES.items() for a in ("--at", f"{name}:MW={mw}")],
+         "--write", cwd=folder)
+    (folder / "scenario.toml").write_text(SCENARIO)
+    return folder, written
+
+
+def test_new_plant_tells_the_computed_output_from_the_states(polymer):
+    _, spec = polymer
+    assert spec.state_names == ["C_m", "C_I", "D0", "D1"] and spec.output_names == ["MW"]
+    assert [s.start_parameter for s in spec.states] == ["C_m_start", "C_I_start", "D0_start", "D1_start"]
+    mw = spec.outputs[0]  # no declared range: from its value after initialization, which it holds
+    assert mw.min <= 25000.5 <= mw.max and mw.max == pytest.approx(2 * 25000.5, rel=1e-4)
+    d0 = next(s for s in spec.states if s.name == "D0")
+    assert d0.max == pytest.approx(2 * 0.0019752)  # the start's own scale, not [0, 1]
+
+
+def test_steady_states_by_target_solve_for_the_input(polymer):
+    """Every grade's steady state meets its MW target exactly and is the equations' own root (written out)."""
+    folder, _ = polymer
+    spec = load_spec(folder / "plant.toml")
+    assert [p.name for p in spec.products] == list(GRADES)
+    for product in spec.products:
+        assert product.y[0] == GRADES[product.name]
+        at_rest = fsolve(lambda x, u=product.u[0]: polymer_rhs(x, u) / [1, 0.1, 1e-3, 10], product.x, xtol=1e-12)
+        np.testing.assert_allclose(product.x, at_rest, rtol=1e-7)
+        assert product.x[3] / product.x[2] == pytest.approx(GRADES[product.name], rel=1e-9)
+    inputs = [p.u[0] for p in spec.products]
+    assert inputs == sorted(inputs, reverse=True)  # less initiator, longer chains
+    assert spec.product("MW45").x[2] == pytest.approx(4.966e-4, rel=1e-3)  # D0 of order 1e-4, D1 of order 10
+
+
+def test_the_walk_through_on_molecular_weight_grades(polymer):
+    """identify reaches its targets on MW (no cells); schedule and track; one undisturbed cycle makes every grade
+    within +-3 % of its MW, read back from the recording, with no re-plan."""
+    folder, _ = polymer
+    cache = folder / "pwa"
+    _cli("identify", "scenario.toml", "--cache-dir", cache, "--json", "fit.json", cwd=folder)
+    report = json.loads((folder / "fit.json").read_text())["report"]
+    assert report["method"] == "adaptive" and report["stopped"].startswith("targets reached"), report["stopped"]
+    for row in report["steady_states"]:
+        assert row["within"] and row["margin"] == {"MW": pytest.approx(0.03 * GRADES[row["product"]])}
+    _cli("schedule", "scenario.toml", "--cache-dir", cache, "--json", "plan.json", cwd=folder)
+    plan = json.loads((folder / "plan.json").read_text())
+    assert sorted(s["product"] for s in plan["slots"]) == sorted(GRADES)
+    _cli("track", "scenario.toml", "--cache-dir", cache, "--save", "track.rrd", "--json", "track.json", cwd=folder)
+    track = json.loads((folder / "track.json").read_text())
+    assert [(s["product"], s["reached"]) for s in track["slots"]] == [(n, True) for n in ("MW25", "MW45", "MW15")]
+    _cli("run", "scenario.toml", "--cache-dir", cache, "--save", "run.rrd", "--json", "run.json", cwd=folder)
+    recording = read_recording(folder / "run.rrd")
+    realized = realized_from_recording(recording)
+    for name, made in realized.cycles[0].products.items():
+        assert made.on_spec >= 0.995 * made.demand, (name, made)
+    assert not json.loads((folder / "run.json").read_text())["reschedules"]
+    _check_on_the_output(recording, realized)
+
+
+def _check_on_the_output(recording, realized):
+    """The hours in band recounted from the raw series: the FMU's MW against each slot's target +-3 %; the MW recorded
+    is the FMU's D1 / D0 (not a model's)."""
+    series = recording.series
+    mw, d0, d1 = (series[f"{group}/{name}/plant"].value for group, name in
+                  (("outputs", "MW"), ("states", "D0"), ("states", "D1")))
+    np.testing.assert_allclose(mw, d1 / d0, rtol=1e-12)
+    names = recording.documents["schedule/products"].splitlines()
+    product = series["schedule/product"].value.astype(int)
+    h = float(np.median(np.diff(series["outputs/MW/plant"].time_h)))
+    for p, name in enumerate(names):
+        inside = (product == p) & (np.abs(mw - GRADES[name]) <= 0.03 * GRADES[name] * (1 + 1e-9))
+        assert realized.cycles[0].products[name].hours_in_band == pytest.approx(inside.sum() * h)
+
+
+def test_a_written_product_reads_back_to_the_last_digit(tmp_path):
+    """products_toml writes every value so that TOML reads back the same double (6 digits lost 0.08 % of D0 and
+    all of a state of order 1e-7)."""
+    from types import SimpleNamespace
+
+    from orchestrator.pipeline.plant_setup import SteadyState, products_toml
+
+    spec = SimpleNamespace(state_names=["a", "b", "c"], input_names=["u"], output_names=["y"], outputs=[1])
+    x = np.array([0.00049661234567891, np.pi * 1e-7, 82.24283045178311])
+    point = SteadyState("P", x, np.array([0.0031232044347181275]), np.zeros(3), np.zeros(3), np.array([45000.0]))
+    read = tomllib.loads(products_toml(spec, [point]))["products"][0]
+    assert [read["x"][n] for n in "abc"] == x.tolist() and read["u"]["u"] == point.u[0] and read["y"]["y"] == 45000.0
