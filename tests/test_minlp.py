@@ -82,7 +82,7 @@ def test_mimo_minlp_agrees_with_the_milp(mimo, mimo_original):
 def test_mimo_minlp_transitions_hold_on_scipy(mimo, mimo_original):
     """Each planned transition, integrated by scipy's Radau on the FMU's f, ends in the product's band."""
     scenario, _ = mimo
-    margin = np.array([scenario.scheduling.quality_margin[n] for n in scenario.plant.state_names])
+    margin = scenario.scheduling.quality_margin[scenario.plant.products[0].name]  # every product's: the paper's form
     with open_plant(scenario.plant) as plant:
         previous = mimo_original.slots[-1].product
         for slot in mimo_original.slots:

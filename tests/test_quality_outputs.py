@@ -152,3 +152,80 @@ def test_a_written_product_reads_back_to_the_last_digit(tmp_path):
     point = SteadyState("P", x, np.array([0.0031232044347181275]), np.zeros(3), np.zeros(3), np.array([45000.0]))
     read = tomllib.loads(products_toml(spec, [point]))["products"][0]
     assert [read["x"][n] for n in "abc"] == x.tolist() and read["u"]["u"] == point.u[0] and read["y"]["y"] == 45000.0
+
+
+def _refused(folder, *args) -> str:
+    """A command that must fail as a user error: status 2, one line on stderr, no traceback."""
+    result = _cli(*args, cwd=folder, status=2)
+    assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1, result.stderr
+    return result.stderr
+
+
+def _variant(folder, name, spec=None, scenario=None) -> str:
+    """A copy of the spec (and a scenario naming it) with one text replaced."""
+    text = (folder / "plant.toml").read_text()
+    (folder / f"{name}.toml").write_text(text.replace(*spec) if spec else text)
+    scenario_text = SCENARIO.replace('spec = "plant.toml"', f'spec = "{name}.toml"')
+    (folder / f"{name}_scenario.toml").write_text(scenario_text.replace(*scenario) if scenario else scenario_text)
+    return name
+
+
+@pytest.mark.hostile
+@pytest.mark.parametrize("case, message", [
+    ("output", r"output 'Mn' is not a variable of the FMU"),
+    ("unreachable", r"MW = 90000 is not reached with F_I in \[0.002, 0.08\]: the steady states there span MW 1\d+"),
+    ("no_x_or_y", r"products\[4\]: product 'P' needs its steady state x \(with u\), its output targets y"),
+])
+def test_bad_plant_input_is_one_line(polymer, case, message):
+    folder, _ = polymer
+    if case == "output":
+        name = _variant(folder, case, spec=("[[inputs]]", '[[outputs]]\nname = "Mn"\nmin = 0.0\nmax = 1e5\n\n[[inputs]]'))
+        error = _refused(folder, "steady-states", f"{name}.toml")
+    elif case == "unreachable":
+        error = _refused(folder, "steady-states", "plant.toml", "--at", "X:MW=90000")
+    else:
+        name = _variant(folder, case)
+        with (folder / f"{name}.toml").open("a") as spec:  # a fifth product with a name only
+            spec.write('\n[[products]]\nname = "P"\n')
+        error = _refused(folder, "steady-states", f"{name}.toml")
+    assert re.search(message, error), error
+
+
+@pytest.mark.hostile
+@pytest.mark.parametrize("case, scenario, message", [
+    ("zero_band", ('{ MW = "3 %" }', '{ MW = "0 %" }'), r"quality_margin.MW: expected a number > 0 or a share"),
+    ("negative_band", ('{ MW = "3 %" }', "{ MW = -300.0 }"), r"quality_margin.MW: expected a number > 0"),
+    ("not_a_variable", ('{ MW = "3 %" }', '{ Mw = "3 %" }'), r"quality_margin.Mw: not a state, output or product"),
+])
+def test_bad_bands_are_one_line(polymer, case, scenario, message):
+    folder, _ = polymer
+    name = _variant(folder, case, scenario=scenario)
+    assert re.search(message, _refused(folder, "identify", f"{name}_scenario.toml", "--cache-dir", folder / "pwa"))
+
+
+@pytest.mark.hostile
+def test_a_relative_band_on_a_zero_target_is_one_line(polymer):
+    folder, _ = polymer
+    name = _variant(folder, "zero_target", spec=("y = { MW = 15000.0 }", "y = { MW = 0.0 }"))
+    error = _refused(folder, "identify", f"{name}_scenario.toml", "--cache-dir", folder / "pwa")
+    assert "quality_margin.MW: a relative margin needs a nonzero target, product 'MW15' has MW = 0" in error
+
+
+@pytest.mark.hostile
+@pytest.mark.parametrize("case, scenario, message", [
+    # every transition needs more than the grid's 0.04 h: named, with the time the model's reachable sets need
+    ("short_grid", ("max_transition_time = 1.0", "max_transition_time = 0.04"),
+     r"MW15 -> MW45 \(Unreachable: cannot end in MW45's band within max_transition_time 0.04 h \(the model's "
+     r"reachable states first meet it at 0\.\d+ h\)"),
+    # 4 x 2.4 h of production and the shortest transitions into every grade do not fit in 10 h
+    ("demand", ("demand_rate = 0.2", "demand_rate = 0.24"),
+     r"the demands need 10\.\d+ h of production and shortest transitions \(MW15 2.4 h \+ 0\.\d+ h from MW\d+, "),
+])
+def test_an_infeasible_plan_names_the_product_and_the_number(polymer, case, scenario, message):
+    folder, _ = polymer
+    text = SCENARIO.replace(*scenario)
+    if case == "short_grid":
+        text = text.replace("transition_steps = 20", "transition_steps = 4")
+    (folder / f"{case}.toml").write_text(text)
+    error = _refused(folder, "schedule", f"{case}.toml", "--cache-dir", folder / "pwa")
+    assert re.search(message, error), error

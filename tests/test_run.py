@@ -117,7 +117,7 @@ def _independent_books(recording, scenario) -> dict:
     inside = np.ones(len(product), dtype=bool)
     for j, name in enumerate(spec.state_names):
         target = np.array([p.x[j] for p in spec.products])[product]
-        margin = scenario.scheduling.quality_margin[name]
+        margin = np.array([scenario.scheduling.quality_margin[p.name][j] for p in spec.products])[product]
         inside &= np.abs(series[f"states/{name}/plant"].value - target) <= margin + 1e-12
     made = {p.name: economics[p.name].production_rate * h * np.sum(inside & (product == i))
             for i, p in enumerate(spec.products)}

@@ -8,7 +8,6 @@ any work), does the command's work through the pipeline and the loops, prints th
 from __future__ import annotations
 
 import json as jsonlib
-import math
 import sys
 import time
 from contextlib import nullcontext
@@ -123,6 +122,9 @@ def _check_products(spec, offsets: list[dict]) -> int:
     print("\n".join(lines))
     if bad:
         row, text = bad
+        if row.get("unsolved"):
+            raise UserError(f"{spec.path}: products.{row['product']}: given by its output targets only; find its "
+                            f"steady state with steady-states --at {row['product']}:OUTPUT=TARGET")
         raise UserError(f"{spec.path}: products.{row['product']}: not a steady state of the plant (it rests "
                         f"{text} away, more than 1 % of the range); find it with steady-states --at")
     return 0
@@ -154,8 +156,6 @@ def _parse_assignments(items: list[str], option: str = "--input") -> dict[str, f
             values[name.strip()] = float(text)
         except ValueError:
             raise UserError(f"{option} {item!r}: '{text}' is not a number") from None
-        if not math.isfinite(values[name.strip()]):
-            raise UserError(f"{option} {item!r}: expected a finite number")
     return values
 
 

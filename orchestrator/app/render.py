@@ -168,8 +168,10 @@ def steady_state_lines(spec, found) -> list[str]:
 
 def product_offset_lines(offsets: list[dict]) -> tuple[list[str], tuple[dict, str] | None]:
     """``steady-states``'s check of the products: a line each, and the first one not at rest (with its offset)."""
-    texts = [", ".join(f"{n} {v:+.3g}" for n, v in row["offset"].items()) for row in offsets]
-    lines = [f"product {row['product']}: the plant rests at an offset of {text} under its inputs"
+    texts = [", ".join(f"{n} {v:+.3g}" for n, v in row["offset"].items()) if not row.get("unsolved")
+             else "no steady state yet (output targets only)" for row in offsets]
+    lines = [f"product {row['product']}: " + (text if row.get("unsolved") else
+                                              f"the plant rests at an offset of {text} under its inputs")
              + ("" if row["steady"] else "  <- not a steady state") for row, text in zip(offsets, texts)]
     bad = next(((row, text) for row, text in zip(offsets, texts) if not row["steady"]), None)
     return lines, bad

@@ -464,9 +464,6 @@ def quality_bands(table: SpecTable, plant: PlantSpec) -> dict[str, np.ndarray]:
     banded = set(common) | {n for margins in own.values() for n in margins}
     on_outputs = any(n in plant.output_names for n in banded)
     for product in plant.products:
-        if not product.solved:
-            raise SpecError(f"{plant.path}: product '{product.name}' is given by its outputs only; find its steady "
-                            f"state with `orchestrator steady-states {plant.path} --at {product.name}:...` first")
         named = {**common, **own.get(product.name, {})}
         missing = [n for n in (plant.state_names if not on_outputs else names) if n not in named]
         if missing and not on_outputs:
@@ -722,4 +719,11 @@ def _plant_spec(value: str, scenario_path: Path, table: SpecTable) -> PlantSpec:
     if not spec_path.is_file():
         raise SpecError(f"{table.where}.spec: '{value}' is neither a built-in plant "
                         f"({', '.join(builtin_plants())}) nor a plant spec file")
-    return load_spec(spec_path)
+    spec = load_spec(spec_path)
+    unsolved = next((p for p in spec.products if not p.solved), None)
+    if unsolved is not None:
+        targets = ",".join(f"{n}={v!r}" for n, v in zip(spec.output_names, unsolved.y) if np.isfinite(v))
+        raise SpecError(f"{spec_path}: products.{unsolved.name}: given by its output targets only; find its steady "
+                        f"state first: orchestrator steady-states {spec_path} --at {unsolved.name}:{targets} --write "
+                        f"(after removing the entry)")
+    return spec

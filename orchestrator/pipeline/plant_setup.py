@@ -396,6 +396,9 @@ def product_offsets(plant: FmuPlant, margin: dict[str, float] | None = None) -> 
     limit = np.array([margin[n] for n in spec.state_names]) if margin else 0.01 * span
     rows = []
     for product in spec.products:
+        if not product.solved:
+            rows.append({"product": product.name, "offset": {}, "steady": False, "unsolved": True})
+            continue
         f = plant.derivatives(product.x, product.u)
         try:
             dx = -np.linalg.solve(state_jacobian(plant, product.x, product.u, span), f)

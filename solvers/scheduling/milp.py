@@ -19,6 +19,7 @@ With T_c free, Dinkelbach's iterations maximize the ratio exactly.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.metadata
 import itertools
 import time
@@ -31,7 +32,7 @@ from ..errors import SolverFailure, SolverInputError
 from ..pwa.model import PWAModel
 from ..quiet import native_stdout_silenced
 from .linear import INF, LinearModel
-from .problem import MILPSettings, ProductData, SchedulingProblem
+from .problem import MILPSettings, ProductData, SchedulingProblem, TransitionGrid
 from .report import CycleEconomics, SolverReport
 from .schedule import Schedule, SlotPlan
 from .transitions import first_entry, earliest_entry, reachable_boxes, simulate
@@ -983,10 +984,30 @@ class TransitionMILP(IntegratedMILP):
             low, high = positive @ L[-1] + negative @ U[-1], positive @ U[-1] + negative @ L[-1]
             gaps.append((name, max(lo[r] - high, low - hi[r], 0.0)))
         name, gap = max(gaps, key=lambda item: item[1])
-        reason = (f"{name} stays at least {gap:.3g} outside {target.name}'s band after {p.grid.times[-1]:g} h on "
-                  f"the model (max_transition_time)")
+        fastest = self._fastest_entry()
+        reason = (f"cannot end in {target.name}'s band within max_transition_time {p.grid.max_time:g} h ("
+                  + (f"the model's reachable states first meet it at {fastest:.3g} h" if fastest is not None
+                     else f"not within {16 * p.grid.max_time:g} h on the model either")
+                  + (f"; {name} stays {gap:.3g} outside the band" if name in p.state_names else "") + ")")
         off = self._model_offset(target)
         return reason if off is None else f"{reason}; {off}"
+
+    def _fastest_entry(self) -> float | None:
+        """A lower bound on the transition's time when the grid is too short: the first time the reachable boxes
+        from p meet q's band on grids 2, 4, 8 and 16 times as long (None: not even then)."""
+        p, (a, b) = self.problem, self.pair
+        start = p.products[a]
+        for factor in (2, 4, 8, 16):
+            grid = TransitionGrid(p.grid.sample_time, p.grid.steps, p.grid.max_time * factor)
+            longer = dataclasses.replace(p, grid=grid)
+            cache = {}
+            discrete = [cache.setdefault(round(float(h), 12), self.model.discretize(float(h)))
+                        for h in grid.step_lengths]
+            L, U, _, _ = reachable_boxes(longer, discrete, self.piece_lo, self.piece_hi, start.x_ss, start.u_ss)
+            k = earliest_entry(longer, L, U, p.products[b])
+            if k is not None:
+                return float(grid.times[k])
+        return None
 
     def _model_offset(self, target: ProductData) -> str | None:
         """Where the model's own steady state at the target's inputs leaves its band (None: inside, or singular)."""
