@@ -179,7 +179,8 @@ def _variant(folder, name, spec=None, scenario=None) -> str:
 def test_bad_plant_input_is_one_line(polymer, case, message):
     folder, _ = polymer
     if case == "output":
-        name = _variant(folder, case, spec=("[[inputs]]", '[[outputs]]\nname = "Mn"\nmin = 0.0\nmax = 1e5\n\n[[inputs]]'))
+        extra = '[[outputs]]\nname = "Mn"\nmin = 0.0\nmax = 1e5\n\n[[inputs]]'
+        name = _variant(folder, case, spec=("[[inputs]]", extra))
         error = _refused(folder, "steady-states", f"{name}.toml")
     elif case == "unreachable":
         error = _refused(folder, "steady-states", "plant.toml", "--at", "X:MW=90000")
