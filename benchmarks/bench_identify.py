@@ -1,10 +1,10 @@
 """Identification at the plants' own size (``python -m benchmarks --only identify``): the adaptive fit
 (structure probed on the FMU, per-cell pieces refined around the products) on the paper's SISO and MIMO FMUs,
-the four-state Van de Vusse FMU and the six-state pair of Van de Vusse CSTRs in series of tests/data
+the four-state Van de Vusse FMU, the six-state pair of Van de Vusse CSTRs in series and the four-state
+polymerization CSTR graded by its molecular weight (states over five orders of magnitude) of tests/data
 (pythonfmu), each beside the paper's separable grid (IPOPT breakpoints) on the same cells and box; time, peak memory,
-pieces, RMS error per equation and the products' steady-state
-error against the margin. Each case runs ``orchestrator identify`` in its own process, so that the
-reported peak memory is the case's."""
+pieces, RMS error per equation, every product's steady-state error against its band and the schedule's time.
+Each case runs ``orchestrator identify`` in its own process, so that the reported peak memory is the case's."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 DATA = Path(__file__).resolve().parent.parent / "tests" / "data"
@@ -43,48 +44,87 @@ def _identify(scenario: Path) -> dict:
     return {"method": report["method"], "pieces": metrics["pieces"], "cells": metrics["cells"],
             "split": report["partitioned"], "rms": metrics["rms"], "fit_time_s": report["wall_time_s"],
             "process_wall_s": wall, "peak_rss_mb": metrics.get("peak_rss_mb"),
-            "worst_steady_state_error_margins": worst, "stopped": report.get("stopped")}
+            "worst_steady_state_error_margins": worst,
+            "steady_state_error_margins_per_product": _per_product(report["steady_states"]),
+            "stopped": report.get("stopped")}
 
 
-#: The pythonfmu plants of tests/data: script, model name, input bounds, products (--at), quality margins.
+@dataclass(frozen=True)
+class ThirdParty:
+    """A pythonfmu plant of tests/data, walked through as the README does."""
+
+    script: str
+    model: str
+    inputs: tuple[str, ...]
+    """The manipulated inputs (new-plant's --inputs)."""
+    bounds: dict
+    """The bounds a user gives the variables new-plant marks 'assumed' (inputs, and states or outputs)."""
+    products: tuple[str, ...]
+    """steady-states' --at arguments."""
+    margins: str
+    """The scenario's quality_margin table."""
+    rates: tuple[float, ...]
+    demands: tuple[float, ...]
+    prices: tuple[float, ...]
+    sample_time: float = 0.005
+    cycle_time: float = 8.0
+    max_transition_time: float = 0.6
+
+
 PYTHONFMU = {
-    "vdv_cstr": ("vdv_cstr_fmi2.py", "VdvCstr2", {"F": (2.0, 30.0), "Q_dot": (-3000.0, 0.0)},
-                 ("A:F=8,Q_dot=-1500", "B:F=14,Q_dot=-1100", "C:F=22,Q_dot=-2000"),
-                 "C_a = 0.1, C_b = 0.02, T_R = 1.0, T_K = 1.5", (80.0, 140.0, 220.0)),
-    "vdv_series": ("vdv_series_fmi2.py", "VdvSeries2", {"F": (2.0, 40.0), "Q_dot": (-3000.0, 3000.0)},
-                   ("A:F=10,Q_dot=-500", "B:F=15,Q_dot=0", "C:F=22,Q_dot=500"),
-                   "C_a1 = 0.1, C_b1 = 0.03, T_1 = 1.0, C_a2 = 0.1, C_b2 = 0.02, T_2 = 1.0", (100.0, 150.0, 220.0)),
+    "vdv_cstr": ThirdParty("vdv_cstr_fmi2.py", "VdvCstr2", ("F", "Q_dot"), {"F": (2.0, 30.0), "Q_dot": (-3000.0, 0.0)},
+                           ("A:F=8,Q_dot=-1500", "B:F=14,Q_dot=-1100", "C:F=22,Q_dot=-2000"),
+                           "C_a = 0.1, C_b = 0.02, T_R = 1.0, T_K = 1.5", (80.0, 140.0, 220.0), (20.0, 30.0, 40.0),
+                           (10.0, 9.0, 8.0)),
+    "vdv_series": ThirdParty("vdv_series_fmi2.py", "VdvSeries2", ("F", "Q_dot"),
+                             {"F": (2.0, 40.0), "Q_dot": (-3000.0, 3000.0)},
+                             ("A:F=10,Q_dot=-500", "B:F=15,Q_dot=0", "C:F=22,Q_dot=500"),
+                             "C_a1 = 0.1, C_b1 = 0.03, T_1 = 1.0, C_a2 = 0.1, C_b2 = 0.02, T_2 = 1.0",
+                             (100.0, 150.0, 220.0), (20.0, 30.0, 40.0), (10.0, 9.0, 8.0)),
+    "polymer_cstr": ThirdParty("polymer_cstr_fmi2.py", "PolymerCstr2", ("F_I",),
+                               {"C_m": (4.0, 7.0), "C_I": (0.0, 0.6), "D0": (0.0, 0.008), "D1": (10.0, 100.0),
+                                "F_I": (0.002, 0.08), "MW": (10000.0, 60000.0)},
+                               ("MW15:MW=15000", "MW25:MW=25000", "MW35:MW=35000", "MW45:MW=45000"),
+                               'MW = "3 %"', (1.0,) * 4, (0.2,) * 4, (30.0, 32.0, 34.0, 36.0), sample_time=0.01,
+                               cycle_time=10.0, max_transition_time=1.0),
 }
 
 
+def _per_product(rows) -> dict:
+    """Per product, the largest steady-state error over its band of steady_state_errors' rows (on the variables its
+    grade bounds)."""
+    return {row["product"]: max(abs(e) / row["margin"][n] for n, e in row["error"].items() if n in row["margin"])
+            for row in rows if row["error"] and row["margin"]}
+
+
 def _worst(rows) -> float | None:
-    """The largest steady-state error over the margin of steady_state_errors' rows."""
-    return max((max(abs(e) / row["margin"][n] for n, e in row["error"].items() if n in (row["margin"] or {}))
-                for row in rows if row["error"] and row["margin"]), default=None)
+    """The largest steady-state error over the band of steady_state_errors' rows."""
+    return max(_per_product(rows).values(), default=None)
 
 
 def _pythonfmu_folder(name: str, folder: Path) -> Path:
     """The FMU, its spec and products as the README's walk-through makes them; returns its scenario."""
-    script, model, inputs, products, margins, rates = PYTHONFMU[name]
+    plant = PYTHONFMU[name]
     folder = folder / name
     folder.mkdir()
-    subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(DATA / script), "-d", str(folder)],
+    subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(DATA / plant.script), "-d", str(folder)],
                    check=True, capture_output=True, timeout=300)
-    _orchestrator("new-plant", f"{model}.fmu", "--inputs", ",".join(inputs), "--name", name, "--time-unit", "h",
-                  cwd=folder)
+    _orchestrator("new-plant", f"{plant.model}.fmu", "--inputs", ",".join(plant.inputs), "--name", name,
+                  "--time-unit", "h", cwd=folder)
     text = (folder / "plant.toml").read_text()
-    for variable, (lo, hi) in inputs.items():
-        text = re.sub(rf'(name = "{variable}"\n)min = .*\nmax = .*\n', rf"\g<1>min = {lo}\nmax = {hi}\n", text)
+    for variable, (lo, hi) in plant.bounds.items():
+        text = re.sub(rf'(name = "{variable}"[^\n]*\n)min = .*\nmax = .*\n', rf"\g<1>min = {lo}\nmax = {hi}\n", text)
     (folder / "plant.toml").write_text(text)
-    _orchestrator("steady-states", "plant.toml", *[arg for at in products for arg in ("--at", at)], "--write",
+    _orchestrator("steady-states", "plant.toml", *[arg for at in plant.products for arg in ("--at", at)], "--write",
                   cwd=folder)
     scenario = folder / f"{name}_adaptive.toml"
+    names = [at.split(":", 1)[0] for at in plant.products]
     economics = "".join(f"[economics.products.{p}]\nproduction_rate = {rate}\ndemand_rate = {demand}\nprice = {price}\n"
-                        for p, rate, demand, price in zip("ABC", rates, (20.0, 30.0, 40.0), (10.0, 9.0, 8.0)))
+                        for p, rate, demand, price in zip(names, plant.rates, plant.demands, plant.prices))
     scenario.write_text(f'[scenario]\nname = "{name}_adaptive"\n[plant]\nspec = "plant.toml"\n[control]\n'
-                        f'sample_time = 0.005\nthreshold = 0.3\n[scheduling]\nslots = 3\ncycle_time = 8.0\n'
-                        f'quality_margin = {{ {margins} }}\ntransition_steps = 20\nmax_transition_time = 0.6\n'
-                        + economics)
+                        f'sample_time = {plant.sample_time}\nthreshold = 0.3\n[scheduling]\nslots = {len(names)}\n'
+                        f'cycle_time = {plant.cycle_time}\nquality_margin = {{ {plant.margins} }}\n'
+                        f'transition_steps = 20\nmax_transition_time = {plant.max_transition_time}\n' + economics)
     return scenario
 
 

@@ -192,3 +192,31 @@ def test_the_default_is_adaptive_and_the_piece_limit_is_a_setting(tmp_path):
     (tmp_path / "raised.toml").write_text(base.replace("cells = { F_l = 8 }",
                                                        "cells = { C_b = 40, T_l = 40 }\nmax_pieces = 2000"))
     assert load_scenario(tmp_path / "raised.toml").identification.max_pieces == 2000
+
+
+def test_a_changed_margin_product_or_output_refits(tmp_path):
+    """The adaptive fit aims at the grades: its cache entry changes with the margins, the products it is anchored at
+    and the quality outputs; the same inputs read the entry back."""
+    base = (ROOT / "scenarios" / "mimo_paper.toml").read_text().replace("cells = { F_l = 8 }", "")
+    spec_text = (ROOT / "plant_models" / "mimo_cstr" / "plant.toml").read_text()
+    variants = {"same": (base, spec_text),
+                "margin": (base.replace("T_l = 2.0 }", "T_l = 1.0 }"), spec_text),
+                "product": (base, spec_text.replace("x = { C_b = 1.0, T_l", "x = { C_b = 1.01, T_l")),
+                "output": (base, spec_text.replace("[[inputs]]", '[[outputs]]\nname = "der(C_b)"\nmin = -1.0\n'
+                                                                  'max = 1.0\n\n[[inputs]]', 1))}
+    files = {}
+    for name, (scenario_text, spec) in variants.items():
+        folder = tmp_path / name
+        folder.mkdir()
+        (folder / "plant.toml").write_text(spec)
+        (folder / "scenario.toml").write_text(scenario_text.replace('spec = "mimo_cstr"', 'spec = "plant.toml"'))
+        scenario = load_scenario(folder / "scenario.toml")
+        with open_plant(scenario.plant) as plant:
+            files[name] = identify_plant(scenario, plant, cache_dir=tmp_path / "cache")
+    assert files["same"].cached is False
+    for name in ("margin", "product", "output"):
+        assert not files[name].cached and files[name].cache_file != files["same"].cache_file, name
+    scenario = load_scenario(tmp_path / "same" / "scenario.toml")
+    with open_plant(scenario.plant) as plant:
+        assert identify_plant(scenario, plant, cache_dir=tmp_path / "cache").cached
+    assert files["output"].model.output_map.names == ("der(C_b)",) and files["same"].model.output_map is None
