@@ -19,6 +19,7 @@ import numpy as np
 from orchestrator.pipeline import Pipeline
 from orchestrator.pipeline.plant_check import plant_check
 from solvers.scheduling import IntegratedMILP, MILPSettings, solve_schedule
+from solvers.scheduling.realized import band_arrays
 
 TARGETS = {"siso_paper": {"wall_s": 30.0, "gap": 0.01}, "mimo_paper": {"wall_s": 3.0, "gap": 0.01}}
 
@@ -130,10 +131,10 @@ def _timed_plan(scenario, model, solve) -> dict:
     started = time.perf_counter()
     schedule = solve(scenario, model)
     wall = time.perf_counter() - started
-    nx = len(scenario.plant.states)
-    margin = {name: band[:nx] for name, band in scenario.scheduling.quality_margin.items()}
-    with Pipeline(scenario, model=model).open_plant() as plant:
-        replay = replay_plan(schedule, plant, scenario.control.sample_time, margin)
+    pipeline = Pipeline(scenario, model=model)
+    bands = dict(zip(pipeline.problem.product_names, zip(*band_arrays(pipeline.problem))))
+    with pipeline.open_plant() as plant:
+        replay = replay_plan(schedule, plant, scenario.control.sample_time, bands)
     return {"wall_s": wall, "profit": float(schedule.profit), "sequence": schedule.sequence,
             "transition_times": [s.transition_time for s in schedule.slots],
             "production_times": [s.production_time for s in schedule.slots],

@@ -288,6 +288,8 @@ def track(*, scenario: str, controller: str, save: Path | None, json: Path | Non
 def schedule(*, scenario: str, json: Path | None, time_limit: float | None, gap: float | None, original: bool,
              controller: str) -> int:
     """Solve the integrated scheduling and control problem (the outer loop), checked on the plant."""
+    from solvers.scheduling.realized import band_arrays
+
     from ..pipeline import Pipeline
     from ..pipeline.planning import minlp_settings, plan_cycle_original, replay_plan, schedule_table
     from ..pipeline.plant_check import plant_check
@@ -312,8 +314,8 @@ def schedule(*, scenario: str, json: Path | None, time_limit: float | None, gap:
         else:
             with plant_check(loaded, model, controller) as check:
                 plan = pipeline.plan(progress=render.progress_printer(), check=check)
-        margins = {p.name: pipeline.problem.state_margin(p) for p in pipeline.problem.products}
-        replay = replay_plan(plan, plant, loaded.control.sample_time, margins)
+        bands = dict(zip(pipeline.problem.product_names, zip(*band_arrays(pipeline.problem))))
+        replay = replay_plan(plan, plant, loaded.control.sample_time, bands)
     print(f"{loaded.name}: integrated schedule ({plan.solver.method}, {plan.solver.name})")
     print(schedule_table(plan, replay))
     if not original:

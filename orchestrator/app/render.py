@@ -203,11 +203,13 @@ def track_lines(scenario, result, controller: str, explicit: dict | None, save) 
     lines = [f"{scenario.name}: tracked {len(result.time_h)} steps ({hours:g} h) with {controller} MPC in "
              f"{result.wall_time_s:.2f} s wall ({hours / max(result.wall_time_s, 1e-9):.0f} simulated h per s)"
              + (" - interrupted" if result.interrupted else "")]
+    names = scenario.plant.state_names + scenario.plant.output_names
     for index, slot in enumerate(result.slots, start=1):
         held = (f"in band from {slot.reached_h:.3g} h to the slot's end" if slot.reached
                 else "not in band at the slot's end")
+        band = ", ".join(f"{n} +/- {b:g}" for n, b in zip(names, slot.band) if np.isfinite(b))
         lines.append(f"  slot {index} ({slot.product}, {slot.start_h:g}-{slot.end_h:g} h): {held}; "
-                     f"{slot.in_band_h:.3g} h in band (band +/- {', '.join(f'{b:g}' for b in slot.band)})")
+                     f"{slot.in_band_h:.3g} h in band (band {band})")
     return lines + loop_lines(result, explicit, f"controller solve time: median "
                                                 f"{np.median(result.solve_time_s) * 1e6:.3g} us; recording: {save}")
 

@@ -15,6 +15,7 @@ from solvers.scheduling import (IntegratedMINLP, MILPSettings, MINLPSettings, Pr
                                 SchedulingProblem, TransitionGrid, solve_schedule)
 
 from ..errors import UserError
+from ..loops.engine import judged
 from ..config.scenario import Scenario
 
 __all__ = ["scheduling_problem", "plant_bounds", "milp_settings", "minlp_settings", "plan_cycle",
@@ -136,7 +137,8 @@ class ReplaySlot:
     transition_end_state: np.ndarray
     """Plant state at the planned end of the transition."""
     transition_end_excess: np.ndarray
-    """How far each state lies outside the band there (0 inside), in the state's unit."""
+    """How far each state (then each quality output) lies outside the band there (0 inside or free), in its
+    unit."""
     production_end_state: np.ndarray
     """Plant state at the end of the slot."""
     production_end_excess: np.ndarray
@@ -150,28 +152,30 @@ class ReplaySlot:
 
 
 def replay_plan(schedule: Schedule, plant: FmuPlant, sample_time: float,
-                margin: dict[str, np.ndarray]) -> list[ReplaySlot]:
+                bands: dict[str, tuple[np.ndarray, np.ndarray]]) -> list[ReplaySlot]:
     """Apply u_ref open loop on the FMU over one cycle from the last product's steady state.
 
-    The plant is initialized at the steady state of the last slot's product; the states at
-    each planned transition end and slot end are compared with the product's band (`margin`: per
-    product, its half-width per state, inf where free), so the PWA model's mismatch is visible (no
-    feedback corrects it here).
+    The plant is initialized at the steady state of the last slot's product; what each product's grade
+    bounds (`bands`: per product, the band's centre and half-width on the states and then the quality
+    outputs the FMU computes, inf where free) at each planned transition end and slot end is compared
+    with the band, so the PWA model's mismatch is visible (no feedback corrects it here).
     """
     refs = schedule.references(sample_time)
     last = schedule.slots[-1].product
     plant.initialize(x0=schedule.x_ss[last], u0=schedule.u_ss[last])
-    states = np.empty_like(refs.x_ref)
+    n = len(next(iter(bands.values()))[0])
+    judged_rows = np.empty((len(refs.u_ref), n))
     for j, u in enumerate(refs.u_ref):
-        states[j] = plant.step(u, sample_time)
+        judged_rows[j] = judged(plant, plant.step(u, sample_time), n)
     report = []
-    times = refs.time + sample_time  # states[j] is the state at t_j + h
+    times = refs.time + sample_time  # row j is the plant at t_j + h
+    nx = len(schedule.state_names)
     for slot in schedule.slots:
-        target = schedule.x_ss[slot.product]
+        target, margin = bands[slot.product]
         marks = []
         for t in (slot.start + slot.transition_time, slot.end):
             j = int(np.clip(np.searchsorted(times, t - 1e-9), 0, len(times) - 1))
-            marks.append((states[j], np.maximum(np.abs(states[j] - target) - margin[slot.product], 0.0)))
+            marks.append((judged_rows[j, :nx], np.maximum(np.abs(judged_rows[j] - target) - margin, 0.0)))
         report.append(ReplaySlot(slot.product, marks[0][0], marks[0][1], marks[1][0], marks[1][1]))
     return report
 
