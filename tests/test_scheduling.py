@@ -537,7 +537,8 @@ def test_decomposition_bound_holds_on_the_siso_case():
 
 def test_an_unreachable_transition_says_which_state_stays_how_far_from_the_band(mimo):
     """On a grid of one 0.02 h step no transition of the MIMO plant (35 s to hours) reaches its band: the pair's status
-    names the state and its distance, and the schedule's failure names every pair."""
+    names the time the model's reachable sets need (a lower bound on the planned transition), the state and its
+    distance, and the schedule's failure names every pair."""
     from solvers.scheduling import TransitionGrid
     from solvers.scheduling.decomposition import plan_transition
 
@@ -545,4 +546,8 @@ def test_an_unreachable_transition_says_which_state_stays_how_far_from_the_band(
     short = dataclasses.replace(problem, grid=TransitionGrid(0.02, 1, 0.02))
     result = plan_transition(short, model, MILPSettings(), 0, 2)
     assert result.x is None and result.status.startswith("Unreachable: ")
-    assert re.search(r"(C_b|T_l) stays at least [0-9.e+-]+ outside C's band after 0.02 h on the model", result.status)
+    found = re.search(r"cannot end in C's band within max_transition_time 0.02 h \(the model's reachable states first "
+                      r"meet it at ([0-9.]+) h; (C_b|T_l) stays [0-9.e+-]+ outside the band\)", result.status)
+    assert found, result.status
+    planned = plan_transition(problem, model, MILPSettings(), 0, 2)  # on the scenario's own grid
+    assert float(found.group(1)) <= planned.transition_time + 1e-9  # a lower bound, as the message says

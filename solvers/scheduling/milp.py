@@ -994,11 +994,11 @@ class TransitionMILP(IntegratedMILP):
 
     def _fastest_entry(self) -> float | None:
         """A lower bound on the transition's time when the grid is too short: the first time the reachable boxes
-        from p meet q's band on grids 2, 4, 8 and 16 times as long (None: not even then)."""
+        from p meet q's band on grids 2, 4, 8 and 16 times as long (of 40 steps at least; None: not even then)."""
         p, (a, b) = self.problem, self.pair
         start = p.products[a]
         for factor in (2, 4, 8, 16):
-            grid = TransitionGrid(p.grid.sample_time, p.grid.steps, p.grid.max_time * factor)
+            grid = TransitionGrid(p.grid.sample_time, max(p.grid.steps, 40), p.grid.max_time * factor)
             longer = dataclasses.replace(p, grid=grid)
             cache = {}
             discrete = [cache.setdefault(round(float(h), 12), self.model.discretize(float(h)))

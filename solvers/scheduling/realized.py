@@ -287,8 +287,7 @@ def in_band(economics: PlanEconomics, q: np.ndarray, product: np.ndarray) -> np.
     product = np.asarray(product, int)
     known = (product >= 0) & (product < len(economics.products))
     index = np.where(known, product, 0)
-    margin = np.asarray(economics.quality_margin, float)
-    return known & within_band(q, economics.targets[index], margin[index] if margin.ndim == 2 else margin)
+    return known & within_band(q, economics.targets[index], economics.margins[index])
 
 
 def realized_accounting(economics: PlanEconomics, sample_time: float, x, u, product, producing, cycle=None,
