@@ -179,15 +179,14 @@ def prediction_summary(recording: Recording) -> dict | None:
 
 
 def summarize(recording: Recording) -> dict:
-    """Duration, events, largest deviation per state, piece switches, controller time statistics, the MPC's
+    """Duration, events, largest deviation per state and quality output, piece switches, controller time statistics, the MPC's
     predictions (:func:`prediction_summary`) and the realized figures (a :class:`solvers.scheduling.Realized`, or None;
     :func:`orchestrator.output.jsonable`
     turns the summary into JSON)."""
     series = recording.series
-    states = sorted({k.split("/")[1] for k in series if k.startswith("states/")})
     deviations = {}
-    for name in states:
-        plant, reference = series.get(f"states/{name}/plant"), series.get(f"states/{name}/reference")
+    for group, name in sorted({tuple(k.split("/")[:2]) for k in series if k.startswith(("states/", "outputs/"))}):
+        plant, reference = series.get(f"{group}/{name}/plant"), series.get(f"{group}/{name}/reference")
         if plant is not None and reference is not None:
             deviation = np.abs(plant.value - reference.value)
             worst = int(np.argmax(deviation))

@@ -225,7 +225,11 @@ class TwoLoopDriver:
         self.weights = deviation_weights(spec)
         self.threshold = scenario.control.threshold
         self.targets, self.margins = _bands(replanning.problem, self.names)
-        self.output_map, self.ny, self.nx = replanning.model.output_map, len(spec.outputs), len(spec.state_names)
+        self.ny, self.nx = len(spec.outputs), len(spec.state_names)
+        output_map = replanning.model.output_map
+        self.y_refs = (output_map.evaluate(self.targets[:, :self.nx]) if output_map is not None
+                       else np.full((len(self.names), self.ny), np.nan))
+        """The outputs' reference per product: their values at its steady state (the grade it makes)."""
         self.market_events = sorted(scenario.market_events, key=lambda e: e.time)
         self.requests = sorted(scenario.replans)  # re-plans on request
         self.amounts = np.zeros((2, len(self.names)))  # on-spec and planned amounts per product so far in the cycle
@@ -246,10 +250,8 @@ class TwoLoopDriver:
         low, high = _band_columns(self.targets[product], self.margins[product], self.nx + self.ny)
         outputs = {}
         if self.ny:
-            x_ref = log["x_ref"][rows]
             outputs = {"y": log["y"][rows], "y_band": (low[:, self.nx:], high[:, self.nx:]),
-                       "y_ref": (self.output_map.evaluate(x_ref) if self.output_map is not None
-                                 else np.full((len(x_ref), self.ny), np.nan))}
+                       "y_ref": self.y_refs[product]}
         self.recorder.log_steps(k, self.h * k, log["x"][rows], log["x_ref"][rows], log["u"][rows], log["u_ref"][rows],
                                 piece=log["piece"][rows], slot=log["slot"][rows], product=product,
                                 solve_time_s=log["solve_time"][rows], producing=log["producing"][rows],
