@@ -179,10 +179,10 @@ def prediction_summary(recording: Recording) -> dict | None:
 
 
 def summarize(recording: Recording) -> dict:
-    """Duration, events, largest deviation per state and quality output, piece switches, controller time statistics, the MPC's
-    predictions (:func:`prediction_summary`) and the realized figures (a :class:`solvers.scheduling.Realized`, or None;
-    :func:`orchestrator.output.jsonable`
-    turns the summary into JSON)."""
+    """Duration, events, largest deviation per state and quality output, piece switches, controller time
+    statistics, the MPC's predictions (:func:`prediction_summary`) and the realized figures (a
+    :class:`solvers.scheduling.Realized`, or None; :func:`orchestrator.output.jsonable` turns the summary into
+    JSON)."""
     series = recording.series
     deviations = {}
     for group, name in sorted({tuple(k.split("/")[:2]) for k in series if k.startswith(("states/", "outputs/"))}):
