@@ -230,3 +230,24 @@ def test_an_infeasible_plan_names_the_product_and_the_number(polymer, case, scen
     (folder / f"{case}.toml").write_text(text)
     error = _refused(folder, "schedule", f"{case}.toml", "--cache-dir", folder / "pwa")
     assert re.search(message, error), error
+
+
+def test_more_free_inputs_than_targets_give_the_point_nearest_the_guesses(polymer):
+    """With the initiator's feed concentration C_I_in a second free input, MW = 25000 holds on the curve
+    F_I C_I_in = c (the initiator's steady state depends on their product only); the point found is the one nearest
+    the guesses in range-scaled inputs (its distance's gradient normal to the curve) and meets the target."""
+    folder, _ = polymer
+    text = (folder / "plant.toml").read_text().split("\n[[products]]")[0]
+    text = text.replace('[[feeds]]\nname = "C_I_in"\nvalue = 8.0', '[[inputs]]\nname = "C_I_in"\nmin = 4.0\nmax = 12.0')
+    (folder / "two_inputs.toml").write_text(text)
+    out = _cli("steady-states", "two_inputs.toml", "--at", "P:MW=25000,F_I~0.03,C_I_in~10", cwd=folder).stdout
+    found = tomllib.loads(out[out.index("[[products]]"):])["products"][0]
+    f_i, c_in = found["u"]["F_I"], found["u"]["C_I_in"]
+    x = [found["x"][n] for n in ("C_m", "C_I", "D0", "D1")]
+    assert x[3] / x[2] == pytest.approx(25000.0, rel=1e-8)
+    single = load_spec(folder / "plant.toml").product("MW25").u[0] * 8.0  # the one-input grade's F_I C_I_in
+    assert f_i * c_in == pytest.approx(single, rel=1e-6)
+    scale = np.array([0.08 - 0.002, 12.0 - 4.0])
+    away = (np.array([f_i, c_in]) - [0.03, 10.0]) / scale ** 2  # gradient of the scaled distance
+    normal = np.array([c_in, f_i])  # gradient of F_I C_I_in
+    assert abs(away[0] * normal[1] - away[1] * normal[0]) <= 1e-6 * np.linalg.norm(away) * np.linalg.norm(normal)
