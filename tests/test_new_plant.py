@@ -109,8 +109,7 @@ name = "vdv_cstr"
 spec = "plant.toml"
 
 [control]
-sample_time = 0.005
-threshold = 0.3      # the MPC lags its reference by up to 0.18 in the 0.1-0.2 h transitions: no re-plan for that
+sample_time = 0.005  # the default threshold (0.08) on the deviation from the plant check's replay of the plan
 
 [scheduling]
 slots = 3
@@ -158,7 +157,9 @@ def _realized_on_spec(realized, folder):
     for name, made in products.items():
         assert made.on_spec >= 0.999 * made.demand, (name, made)
         assert made.hours_in_band >= 0.99 * made.hours_producing, (name, made)
-    planned = json.loads((folder / "run.json").read_text())["nominal"]["economics"]["profit"]
+    run = json.loads((folder / "run.json").read_text())
+    assert not run["reschedules"], run["reschedules"]  # undisturbed: the plant follows what the check replayed
+    planned = run["nominal"]["economics"]["profit"]
     assert realized.cycles[0].profit == pytest.approx(planned, rel=0.01)  # realized within 1 % of the plan
 
 

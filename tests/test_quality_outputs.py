@@ -33,7 +33,6 @@ spec = "plant.toml"
 
 [control]
 sample_time = 0.01
-threshold = 0.3      # the MPC lags its reference by up to 0.24 in the 0.1-0.4 h transitions: no re-plan for that
 
 [scheduling]
 slots = 4

@@ -462,3 +462,23 @@ def test_the_delivery_projection_counts_what_was_made_and_what_the_plan_still_pr
     demand = np.array([100.0, 10.0, 50.0])
     assert delivery_shortfall([20.0, 9.0, 0.0], [80.0, 0.5, 50.0], demand, 0.01) == (1, 9.5, 10.0)
     assert delivery_shortfall([20.0, 9.95, 0.0], [80.0, 0.0, 50.0], demand, 0.01) is None
+
+
+@pytest.mark.parametrize("base, replans", [("siso_nominal", 0), ("siso_fig11", 1)])
+def test_the_deviation_from_the_checked_replay(tmp_path, base, replans):
+    """With ``deviation_reference = "checked"`` the deviation is measured from the plant check's closed-loop replay
+    of the plan in force: undisturbed, the run retraces it step for step (deviation exactly 0, no re-plan, where the
+    model's reference leaves 0.013 mol/L); Fig. 11's pulse still crosses the threshold at 1.22 h."""
+    scenario = tmp_path / f"{base}_checked.toml"
+    scenario.write_text(f'[scenario]\nbase = "{base}"\nname = "{base}_checked"\n\n[control]\n'
+                        'deviation_reference = "checked"\n')
+    checked = _cli("run", scenario, "--json", tmp_path / "checked.json", "--save", tmp_path / "checked.rrd")
+    assert checked.returncode == 0, checked.stderr
+    result = json.loads((tmp_path / "checked.json").read_text())
+    assert len(result["reschedules"]) == replans
+    if replans:
+        assert result["reschedules"][0]["time_h"] == pytest.approx(1.22)
+        return
+    assert result["max_deviation"] == 0.0
+    paper = _cli("run", base, "--json", tmp_path / "paper.json", "--save", tmp_path / "paper.rrd")
+    assert paper.returncode == 0 and json.loads((tmp_path / "paper.json").read_text())["max_deviation"] > 0.01

@@ -40,6 +40,7 @@ MAX_SLOTS = 50
 DATA_BIAS_GAIN = 0.2
 #: ``[scheduling] replan``: what re-plans inside `run` (:class:`SchedulingConfig`).
 REPLAN_POLICIES = ("threshold", "delivery", "both", "none")
+DEVIATION_REFERENCES = ("checked", "plan")
 DEFAULT_MAX_PIECES = 1000
 #: Cells per state of the default partition (states only: inputs usually enter nearly affinely).
 DEFAULT_CELLS_PER_STATE = 4
@@ -55,6 +56,11 @@ class ControlSettings:
     threshold: float = 0.08
     """Deviation above which the outer loop is told (paper: 0.08 mol/L): the largest
     |x_i - x_ref,i| / range_i, times the first state's range (so in the first state's unit)."""
+    deviation_reference: str = "checked"
+    """What the deviation is measured from: ``"checked"``, the states the plant check's closed-loop replay of
+    the plan in force went through (the model's reference where the plan was not replayed), so that an
+    undisturbed run re-plans only when the plant leaves what was checked; ``"plan"``, the model's reference
+    trajectory (the paper's rule)."""
     mpc: MPCSettings = field(default_factory=MPCSettings)
     """The inner loop's FastMPC: every field of :class:`~solvers.mpc.MPCSettings` (``horizon``,
     ``qp_solver``, ``backend``, ``bias_gain``, ...) is a key of ``[control]``, read and checked there."""
@@ -280,6 +286,8 @@ def scenario_from_data(data: dict, path: Path) -> Scenario:
     control_table.integer("horizon", maximum=MAX_HORIZON, why="the condensed QP grows as N^2 (the paper uses 20)")
     control = ControlSettings(sample_time=control_table.number("sample_time", 0.02, positive=True),
                               threshold=control_table.number("threshold", 0.08, positive=True),
+                              deviation_reference=_choice(control_table, "deviation_reference", "checked",
+                                                          DEVIATION_REFERENCES),
                               mpc=control_table.settings(MPCSettings, check=lambda mpc: mpc.check(len(plant.states),
                                                                                                 len(plant.inputs))))
     control_table.finish()

@@ -33,6 +33,9 @@ class PlanReference:
         self.first = first
         refs = schedule.references(sample_time)
         self.x_ref, self.u_ref = refs.x_ref, refs.u_ref
+        checked = schedule.checked_x
+        self.x_checked = checked if checked is not None and len(checked) == len(refs.time) else None
+        """The plant's states after every plan step in the plant check's replay (None: not replayed)."""
         self.slot, self.producing = refs.slot, refs.producing
         self.product_index = np.array([product_names.index(schedule.slots[s].product) for s in refs.slot], dtype=int)
         self.length = len(refs.time)

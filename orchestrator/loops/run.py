@@ -224,6 +224,7 @@ class TwoLoopDriver:
         self.horizon = scenario.control.mpc.horizon
         self.weights = deviation_weights(spec)
         self.threshold = scenario.control.threshold
+        self.checked_reference = scenario.control.deviation_reference == "checked"
         self.targets, self.margins = _bands(replanning.problem, self.names)
         self.ny, self.nx = len(spec.outputs), len(spec.state_names)
         output_map = replanning.model.output_map
@@ -308,6 +309,13 @@ class TwoLoopDriver:
         for time_h in added.replans:
             bisect.insort(self.requests, time_h)
 
+    def _deviation_reference(self, plan: PlanReference, k: int) -> np.ndarray:
+        """What the state after run step k is compared with: the plant check's replay of the plan there
+        (``deviation_reference = "checked"``, where the plan was replayed), else the plan's own reference."""
+        if self.checked_reference and plan.x_checked is not None:
+            return plan.x_checked[min(k - plan.first, plan.length - 1)]
+        return self.log["x_ref"][k]
+
     def x_ref_at(self, steps: np.ndarray) -> np.ndarray:
         plan = self.replanning.plan
         return plan.x_ref[np.minimum(steps - plan.first, plan.length - 1)]
@@ -334,7 +342,7 @@ class TwoLoopDriver:
                                                                                    plan.slot[j] + 1)
         j_next = min(k + 1 - plan.first, plan.length - 1)
         log["x_ref"][k], log["u_ref"][k] = plan.x_ref[j_next], plan.u_ref[j_next]
-        deviation = float(np.max(np.abs(log["x"][k] - log["x_ref"][k]) * self.weights))
+        deviation = float(np.max(np.abs(log["x"][k] - self._deviation_reference(plan, k)) * self.weights))
         self.result.max_deviation = max(self.result.max_deviation, deviation)
         t = loop.k * self.h
         replanned = self.replanning.on_deviation and deviation > self.threshold and self.armed

@@ -106,6 +106,7 @@ class PlantCheck:
         self._start(start.x_ss, start.u_ss)
         replay = _Replay(self.plant, reference, self.horizon, *band_arrays(problem))
         ClosedLoop(self.controller, self.plant, h, start.u_ss).run(replay, reference.length)
+        schedule.checked_x = replay.x
         states, inside = replay.states, replay.inside
         self.steps += reference.length
         late = {}
@@ -177,6 +178,8 @@ class _Replay:
         self.states: dict[int, tuple] = {}
         """Slot -> (the plant's state, the input before) at the slot's first step."""
         self.inside = np.zeros(reference.length, bool)
+        self.x = np.zeros((reference.length, len(plant.spec.states)))
+        """The plant's state after every step."""
 
     def start(self, j: int, loop: ClosedLoop):
         reference = self.reference
@@ -188,6 +191,7 @@ class _Replay:
     def end(self, record, loop: ClosedLoop) -> bool:
         j = record.step
         p = self.reference.product_index[j]
+        self.x[j] = record.x
         self.inside[j] = within_band(judged(self.plant, record.x, self.targets.shape[1]), self.targets[p],
                                      self.margins[p])
         return False

@@ -89,6 +89,9 @@ class Schedule:
     """(from, to) product names -> the planned transition (decomposition only; reused by re-plans)."""
     du_max: np.ndarray | None = None
     """Largest input move per control step: the references' inputs are held to it (None: not)."""
+    checked_x: np.ndarray | None = field(default=None, repr=False)
+    """The plant's states after every control step of the plan as the plant check replayed it closed loop,
+    shape (steps, n_x) on the grid of :meth:`references` (None: not replayed)."""
 
     @property
     def sequence(self) -> list[str]:
