@@ -482,3 +482,30 @@ def test_the_deviation_from_the_checked_replay(tmp_path, base, replans):
     assert result["max_deviation"] == 0.0
     paper = _cli("run", base, "--json", tmp_path / "paper.json", "--save", tmp_path / "paper.rrd")
     assert paper.returncode == 0 and json.loads((tmp_path / "paper.json").read_text())["max_deviation"] > 0.01
+
+
+@pytest.mark.hostile
+@pytest.mark.parametrize("signals, status", [(("SIGINT",) * 3, 130), (("SIGHUP",), 129)])
+def test_ctrl_c_pressed_three_times_or_the_terminal_closed_keeps_the_recording(tmp_path, signals, status):
+    """Three Ctrl-C 20 ms apart, or a SIGHUP, during a run: the first stops the loop, the later ones do not cut the
+    clean exit; a complete recording that inspect reads, the JSON, no .partial."""
+    import signal
+    import time
+
+    save, summary = tmp_path / "rep.rrd", tmp_path / "rep.json"
+    process = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", "siso_nominal", "--cycles", "20", "--save",
+                                str(save), "--json", str(summary)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob(".rep.rrd.*.partial")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.0)
+    for name in signals:
+        process.send_signal(getattr(signal, name))
+        time.sleep(0.02)
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == status, stderr
+    assert "Traceback" not in stderr and not list(tmp_path.glob(".*partial"))
+    data = json.loads(summary.read_text())
+    assert data["interrupted"] and 0 < data["steps"] < 20 * 5826
+    assert abs(summarize(read_recording(save))["steps"] - data["steps"]) <= 1  # as SIGTERM's test says

@@ -190,8 +190,39 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-class _Terminated(KeyboardInterrupt):
-    """SIGTERM, delivered like Ctrl-C: runs keep what they did and close their recordings."""
+#: The signals that stop a command cleanly, with the exit status and the word it ends with.
+STOP_SIGNALS = {"SIGINT": (130, "interrupted"), "SIGTERM": (143, "terminated"), "SIGHUP": (129, "hung up")}
+
+
+class _StopSignals:
+    """Ctrl-C, SIGTERM and SIGHUP (the terminal closed) as one clean stop: the first raises KeyboardInterrupt where
+    the command is (a run ends its loop there and keeps every step, its recording and JSON); the later ones only
+    note themselves, so that pressing Ctrl-C again, or a SIGTERM after a SIGHUP, never cuts the clean exit short
+    (the recording's rename into place, the JSON, the viewer's stop). The handlers are the process's until
+    :meth:`restore`."""
+
+    def __init__(self):
+        import signal
+
+        self.received: list[int] = []
+        self.numbers = {getattr(signal, name): name for name in STOP_SIGNALS if hasattr(signal, name)}
+        self.previous = {number: signal.signal(number, self._on_signal) for number in self.numbers}
+
+    def _on_signal(self, signum, frame) -> None:
+        self.received.append(signum)
+        if len(self.received) == 1:
+            raise KeyboardInterrupt()
+
+    def status(self) -> tuple[int, str]:
+        """The exit status and word of the first stop signal (Ctrl-C's when none came: a KeyboardInterrupt)."""
+        name = self.numbers[self.received[0]] if self.received else "SIGINT"
+        return STOP_SIGNALS[name]
+
+    def restore(self) -> None:
+        import signal
+
+        for number, handler in self.previous.items():
+            signal.signal(number, handler)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -215,8 +246,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str] | None = None) -> int:
-    """Run the command line; returns the exit status (130 after Ctrl-C, 143 after SIGTERM)."""
-    import signal
+    """Run the command line; returns the exit status (130 after Ctrl-C, 143 after SIGTERM, 129 after SIGHUP)."""
     import threading
 
     import os
@@ -229,13 +259,18 @@ def _main(argv: list[str] | None = None) -> int:
         from ..pipeline.identification import CACHE_DIR_VARIABLE
 
         os.environ[CACHE_DIR_VARIABLE] = str(args.cache_dir.resolve())
-    terminated = []
-    if threading.current_thread() is threading.main_thread():
-        def on_sigterm(signum, frame):
-            terminated.append(signum)
-            raise _Terminated()
+    stops = _StopSignals() if threading.current_thread() is threading.main_thread() else None
+    try:
+        return _handled(args, stops)
+    finally:
+        if stops is not None:
+            stops.restore()
 
-        signal.signal(signal.SIGTERM, on_sigterm)
+
+def _handled(args, stops) -> int:
+    """The command's status: its own, a user error's, or the first stop signal's (see :class:`_StopSignals`)."""
+    import os
+
     options = {key: value for key, value in vars(args).items() if key not in ("command", "handler", "cache_dir")}
     try:
         status = args.handler(**options)
@@ -243,9 +278,10 @@ def _main(argv: list[str] | None = None) -> int:
         print(f"error: {one_line(error)}", file=sys.stderr)
         return commands.EXIT_USER_ERROR
     except KeyboardInterrupt:
-        print("terminated" if terminated else "interrupted", file=sys.stderr)
-        return 143 if terminated else 130
+        code, word = stops.status() if stops is not None else STOP_SIGNALS["SIGINT"]
+        print(word, file=sys.stderr)
+        return code
     except BrokenPipeError:  # the reader of our output went away (for instance `| head`)
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
         return 141
-    return 143 if terminated and status == 130 else status
+    return stops.status()[0] if stops is not None and stops.received and status == 130 else status
