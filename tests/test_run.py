@@ -509,3 +509,18 @@ def test_ctrl_c_pressed_three_times_or_the_terminal_closed_keeps_the_recording(t
     data = json.loads(summary.read_text())
     assert data["interrupted"] and 0 < data["steps"] < 20 * 5826
     assert abs(summarize(read_recording(save))["steps"] - data["steps"]) <= 1  # as SIGTERM's test says
+
+
+@pytest.mark.hostile
+def test_a_run_refused_before_its_loop_leaves_the_recording_at_its_path(tmp_path):
+    """An events file stepping a fixed parameter is refused once the plant is open (after the recording is): the
+    good recording already at --save stays, byte for byte, and no .partial is left."""
+    save = tmp_path / "keep.rrd"
+    assert _cli("run", "siso_nominal", "--save", save).returncode == 0
+    before = save.read_bytes()
+    events = tmp_path / "E.toml"
+    events.write_text('[[disturbances]]\nparameter = "k"\nkind = "step"\ntime = 0.5\nsize = 0.1\n')
+    refused = _cli("run", "siso_nominal", "--events", events, "--save", save)
+    assert refused.returncode == 2 and "parameter 'k'" in refused.stderr and "Traceback" not in refused.stderr
+    assert save.read_bytes() == before and not list(tmp_path.glob(".*partial"))
+    assert summarize(read_recording(save))["realized"] is not None

@@ -514,11 +514,25 @@ class RunRecorder:
         self._closed = True
         return self.path
 
+    def discard(self) -> None:
+        """Drop the recording unfinished: the temporary file is removed and whatever was at the path stays."""
+        if self._closed:
+            return
+        self.rec.disconnect()
+        self._temporary.unlink(missing_ok=True)
+        self._closed = True
+
     def __enter__(self) -> "RunRecorder":
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, exc, traceback) -> None:
+        """Close it; a block left by an error before any step was logged (a run refused: its input checked too
+        late to be refused before the recording opened) discards it instead, leaving the file at the path as it
+        was."""
+        if exc_type is not None and not self._sent and not self._count:
+            self.discard()
+        else:
+            self.close()
 
 
 @contextlib.contextmanager
