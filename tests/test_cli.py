@@ -3,6 +3,8 @@
 import argparse
 import inspect
 
+import pytest
+
 from orchestrator.app.cli import build_parser
 
 
@@ -22,3 +24,17 @@ def test_every_command_passes_its_options_to_its_function_by_name():
         parameters = inspect.signature(handler).parameters
         assert options == set(parameters), name
         assert all(p.kind is inspect.Parameter.KEYWORD_ONLY for p in parameters.values()), name
+
+
+@pytest.mark.hostile
+@pytest.mark.parametrize("argv, message", [
+    (["run", "siso_nominal", "--live", "--linger", "abc"],
+     "error: orchestrator run: argument --linger: invalid float value: 'abc' (see orchestrator run --help)"),
+    (["bogus"], "error: orchestrator: argument COMMAND: invalid choice: 'bogus'"),
+    (["run", "--cycles"], "error: orchestrator run: argument --cycles: expected one argument"),
+])
+def test_a_malformed_command_line_is_one_line(capsys, argv, message):
+    with pytest.raises(SystemExit) as stopped:
+        build_parser().parse_args(argv)
+    error = capsys.readouterr().err
+    assert stopped.value.code == 2 and error.startswith(message) and error.count("\n") == 1, error

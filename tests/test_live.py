@@ -111,8 +111,10 @@ def test_a_live_run_serves_late_viewers_the_whole_run_and_ctrl_c_keeps_the_recor
 @pytest.mark.parametrize("args, message", [
     (["--live", "127.0.0.1:70000"], "--live '127.0.0.1:70000': expected HOST:PORT with a port in 1-65534"),
     (["--live", "0.0.0.0:9090"], "0.0.0.0 is reachable from other machines"),
-    (["--live", "--speed", "fast"], "--speed 'fast': expected simulated hours per wall second (> 0) or 'max'"),
+    (["--live", "--speed", "fast"], "--speed 'fast': expected simulated hours per wall second in [0.001, 1e+06] or "
+                                    "'max'"),
     (["--live", "--speed", "-1"], "--speed '-1': expected"),
+    (["--live", "--speed", "1e-320"], "--speed '1e-320': expected simulated hours per wall second in [0.001, 1e+06]"),
     (["--live", "--linger", "-5"], "--linger: expected seconds >= 0"),
     (["--speed", "2"], "--speed and --linger pace and keep a --live run: add --live"),
     (["--live", "--serve"], "--live serves its own viewer"),
@@ -206,7 +208,8 @@ def test_a_command_typed_mid_run_is_the_event_a_scenario_would_hold_and_replays_
     ("demand Z 3", "demand: 'Z' is not a product of plant mimo_cstr (A, B, C)"),
     ("demand B -1", "demand: expected a number >= 0, got '-1'"),
     ("price B 2 3", "price: expected 'price PRODUCT PRICE', got 3 argument(s)"),
-    ("speed 0", "speed: expected a positive number, got '0'"),
+    ("speed 0", "speed '0': expected simulated hours per wall second in [0.001, 1e+06]"),
+    ("speed 1e-308", "speed '1e-308': expected simulated hours per wall second in [0.001, 1e+06]"),
     ("replan now", "replan: expected 'replan', got 1 argument(s)"),
 ])
 def test_bad_commands_are_one_line(mimo_spec, line, message):

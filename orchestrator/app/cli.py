@@ -44,9 +44,17 @@ def cache_dir_argument(command) -> None:
                          help="folder of cached PWA models (default: $ORCHESTRATOR_PWA_CACHE or build/pwa)")
 
 
+class _OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (the command, what was wrong, where the help is) and status 2,
+    as every other user error; its subcommands' parsers are of this class too."""
+
+    def error(self, message: str):
+        self.exit(2, f"error: {self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``orchestrator`` command."""
-    parser = argparse.ArgumentParser(
+    parser = _OneLineParser(
         prog="orchestrator",
         description="Integrated scheduling and control of continuous processes against FMU plants.",
     )

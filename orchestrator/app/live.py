@@ -167,14 +167,27 @@ def viewer_sink(*, spawn: bool = False, connect: str | None = None, serve: str |
     return None
 
 
-def _speed(text: str) -> float:
+#: The pace a run may be held to, simulated hours per wall second: slower than a thousandth (3.6 simulated s per
+#: wall hour) the loop would seem stopped, faster than a million it is unpaced in all but name ('max').
+SPEED_RANGE = (1e-3, 1e6)
+
+
+def checked_speed(text: str, field: str, *, unpaced: bool = False) -> float:
+    """`text` as a pace within :data:`SPEED_RANGE`; a UserError naming `field` and the range otherwise (and 'max',
+    where `unpaced` is an option)."""
     try:
         value = float(text)
     except ValueError:
         value = float("nan")
-    if not (value > 0 and value < float("inf")):
-        raise UserError(f"--speed {text!r}: expected simulated hours per wall second (> 0) or 'max'")
+    low, high = SPEED_RANGE
+    if not low <= value <= high:
+        raise UserError(f"{field} {text!r}: expected simulated hours per wall second in [{low:g}, {high:g}]"
+                        + (" or 'max'" if unpaced else ""))
     return value
+
+
+def _speed(text: str) -> float:
+    return checked_speed(text, "--speed", unpaced=True)
 
 
 @dataclass

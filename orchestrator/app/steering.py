@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 from ..errors import UserError
 from ..config.scenario import Disturbance, MarketEvent, RunEvents
+from .live import checked_speed
 
 __all__ = ["Command", "Steering", "parse_command", "COMMANDS"]
 
@@ -96,20 +97,19 @@ def parse_command(line: str, plant) -> Command:
             raise UserError(f"{kind}: {arguments[0]!r} is not a product of plant {plant.name} ({', '.join(names)})")
         return Command(kind, arguments[0], _number(kind, arguments[1], nonnegative=True))
     if kind == "speed":
-        return Command(kind, None, _number(kind, arguments[0], positive=True))
+        return Command(kind, None, checked_speed(arguments[0], kind))
     return Command(kind)
 
 
-def _number(kind: str, text: str, *, nonzero=False, nonnegative=False, positive=False) -> float:
+def _number(kind: str, text: str, *, nonzero=False, nonnegative=False) -> float:
     import math
 
     try:
         value = float(text)
     except ValueError:
         value = float("nan")
-    wanted = ("a positive number" if positive else "a number >= 0" if nonnegative else "a number other than 0"
-              if nonzero else "a number")
-    if not math.isfinite(value) or (positive and value <= 0) or (nonnegative and value < 0) or (nonzero and value == 0):
+    wanted = "a number >= 0" if nonnegative else "a number other than 0" if nonzero else "a number"
+    if not math.isfinite(value) or (nonnegative and value < 0) or (nonzero and value == 0):
         raise UserError(f"{kind}: expected {wanted}, got {text!r}")
     return value
 
