@@ -96,6 +96,8 @@ def test_track_records_a_readable_run(tmp_path):
 @pytest.mark.parametrize("extra, message", [
     ('\n[[campaign]]\nproduct = "Z"\nhours = 1.0\n', "campaign[3].product: 'Z' is not a product"),
     (PULSE.format(time=1.0, size=0.1).replace("d_C_R", "d_X"), "disturbances[0].input: 'd_X' is not an input"),
+    (PULSE.format(time=1.0, size=0.1).replace('"d_C_R"', '"Q"').replace("pulse", "step"),
+     "disturbances[0].input: 'Q' is a manipulated input, which the controller sets every step"),
     (PULSE.format(time=1.0, size=0.1) + 'kind = "ramp"\n',
      "disturbances[0].kind: expected 'pulse', 'step' or 'random'"),
     ('\n[[disturbances]]\nparameter = "k"\ntime = 1.0\nsize = 0.1\nkind = "pulse"\n',

@@ -1,6 +1,7 @@
 """`orchestrator schedule` end to end, and the scenario's [scheduling] / [economics] checks."""
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -73,6 +74,10 @@ def test_schedule_siso_paper_meets_the_demands(tmp_path):
     (lambda s: s.replace('first_product = "C"', 'first_product = "Q"'), "first_product: 'Q' is not a product"),
     (lambda s: s.replace("[economics.inputs.F_c]", "[economics.inputs.F_x]"), "economics.inputs.F_x: not an input"),
     (lambda s: s.replace("cycle_time = 10.0", 'cycle_time = "free"'), "cycle_time_bounds: required"),
+    (lambda s: s.replace("cycle_time = 10.0", 'cycle_time = "free"\ncycle_time_bounds = [50, inf]'),
+     "cycle_time_bounds: expected [min, max] with 0 < min < max, both finite, got [50, inf]"),
+    (lambda s: s.replace("cycle_time = 10.0", "cycle_time = 10.0\ncycle_time_bounds = [2.0, 20.0]"),
+     'cycle_time_bounds: only with cycle_time = "free" (cycle_time is 10: the bounds would be ignored)'),
     (lambda s: s.replace("slots = 3", 'slots = 3\nreplan = "sometimes"'),
      "scheduling.replan: expected one of 'threshold', 'delivery', 'both', 'none', got 'sometimes'"),
     (lambda s: s.replace("slots = 3", "slots = 3\ndelivery_tolerance = 1.5"),
@@ -83,7 +88,7 @@ def test_schedule_siso_paper_meets_the_demands(tmp_path):
 @pytest.mark.hostile
 def test_bad_scheduling_input_names_the_field(tmp_path, edit, message):
     path = _scenario(tmp_path, edit)
-    with pytest.raises(SpecError, match=message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(SpecError, match=re.escape(message)):
         load_scenario(path)
 
 

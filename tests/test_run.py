@@ -524,3 +524,16 @@ def test_a_run_refused_before_its_loop_leaves_the_recording_at_its_path(tmp_path
     assert refused.returncode == 2 and "parameter 'k'" in refused.stderr and "Traceback" not in refused.stderr
     assert save.read_bytes() == before and not list(tmp_path.glob(".*partial"))
     assert summarize(read_recording(save))["realized"] is not None
+
+
+@pytest.mark.hostile
+def test_an_event_after_the_run_s_end_is_named_not_dropped(tmp_path):
+    """A pulse at 500 h in a 116.5 h run: the run goes on and says, in its events, that the pulse does not act."""
+    events = tmp_path / "late.toml"
+    events.write_text('[[disturbances]]\ninput = "d_C_R"\nkind = "pulse"\ntime = 500.0\nsize = 0.05\n')
+    result = _cli("run", "siso_nominal", "--events", events, "--save", tmp_path / "late.rrd", "--json",
+                  tmp_path / "late.json")
+    assert result.returncode == 0, result.stderr
+    texts = [e["text"] for e in json.loads((tmp_path / "late.json").read_text())["events"] if e["level"] == "WARN"]
+    assert "disturbance on d_C_R at 500 h is at or after the run's end (116.52 h): it does not act" in texts
+    assert any("it does not act" in text for _, _, text in read_recording(tmp_path / "late.rrd").events)

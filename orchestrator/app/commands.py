@@ -349,6 +349,9 @@ def run(*, scenario: str, cycles: int, controller: str, save: Path | None, spawn
     if loaded.scheduling.cycle_time is not None:
         _check_step_count("--cycles x scheduling.cycle_time / control.sample_time",
                           cycles * loaded.scheduling.cycle_time, loaded.control.sample_time)
+    else:  # a free cycle time: its longest
+        _check_step_count("--cycles x scheduling.cycle_time_bounds[1] / control.sample_time",
+                          cycles * loaded.scheduling.cycle_time_bounds[1], loaded.control.sample_time)
     save = _recording_path(save, loaded.name, ".rrd")
     events_file = save.with_name(save.stem + ".events.toml")
     for path in (save, json) + ((events_file,) if live is not None else ()):

@@ -418,10 +418,14 @@ def _scheduling(table: SpecTable, plant: PlantSpec) -> SchedulingConfig:
     if "cycle_time_bounds" in table.data:
         value = table.data["cycle_time_bounds"]
         table.mark_used("cycle_time_bounds")
-        numbers = isinstance(value, list) and all(_is_number(v) for v in value)
+        numbers = isinstance(value, list) and all(_is_number(v) and math.isfinite(v) for v in value)
         if not (numbers and len(value) == 2 and 0 < value[0] < value[1]):
-            raise SpecError(f"{table.where}.cycle_time_bounds: expected [min, max] with 0 < min < max, got {value!r}")
+            raise SpecError(f"{table.where}.cycle_time_bounds: expected [min, max] with 0 < min < max, both finite, "
+                            f"got {value!r}")
         bounds = (float(value[0]), float(value[1]))
+        if cycle_time is not None:
+            raise SpecError(f"{table.where}.cycle_time_bounds: only with cycle_time = \"free\" (cycle_time is "
+                            f"{cycle_time:g}: the bounds would be ignored)")
     if cycle_time is None and bounds is None:
         raise SpecError(f"{table.where}.cycle_time_bounds: required when cycle_time = \"free\"")
     first = table.string("first_product")
@@ -615,7 +619,11 @@ def _disturbance(table: SpecTable, plant: PlantSpec) -> Disturbance:
     if parameter is not None:
         return _parameter_step(table, parameter)
     name = table.string("input", required=True)
-    inputs = [d.name for d in plant.disturbances] + [f.name for f in plant.feeds] + plant.input_names
+    inputs = [d.name for d in plant.disturbances] + [f.name for f in plant.feeds]
+    if name in plant.input_names:
+        raise SpecError(f"{table.where}.input: '{name}' is a manipulated input, which the controller sets every step "
+                        f"(a disturbance there would have no effect); disturb a feed or disturbance input "
+                        f"({', '.join(inputs) or 'none'})")
     if name not in inputs:
         raise SpecError(f"{table.where}.input: '{name}' is not an input of plant {plant.name} ({', '.join(inputs)})")
     kind = table.string("kind", "pulse")

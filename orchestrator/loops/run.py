@@ -32,7 +32,7 @@ from .engine import (ClosedLoop, LoopResult, PredictionLog, StepLog, StepRecord,
                      judged)
 from .reference import PlanReference
 
-__all__ = ["RunResult", "run_cycles", "Replanning", "TwoLoopDriver", "delivery_shortfall", "RUN_COLUMNS"]
+__all__ = ["RunResult", "run_cycles", "Replanning", "TwoLoopDriver", "delivery_shortfall", "late_events", "RUN_COLUMNS"]
 
 
 @dataclass(kw_only=True)
@@ -393,6 +393,15 @@ class TwoLoopDriver:
         return result
 
 
+def late_events(scenario: Scenario, end_h: float) -> list[str]:
+    """A line for every disturbance, market event and re-plan request at or after the run's end (none of them acts)."""
+    timed = ([(f"disturbance on {d.input}", d.time) for d in scenario.disturbances]
+             + [(f"market event on {m.product}", m.time) for m in scenario.market_events]
+             + [("re-plan request", t) for t in scenario.replans])
+    return [f"{what} at {t:g} h is at or after the run's end ({end_h:g} h): it does not act"
+            for what, t in timed if t >= end_h - 1e-9]
+
+
 def _band_columns(targets: np.ndarray, margins: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """The band's (low, high) per row for the recording, n columns (the states, then the outputs; NaN where the
     grade does not bound a variable: nothing drawn)."""
@@ -430,6 +439,8 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
                            steering=steering, pacer=pacer)
     loop = ClosedLoop(controller, plant, h, nominal.u_ss[last], disturbances=scenario.disturbances, log=driver.log,
                       predictions=PredictionLog.of(controller, recorder, h), compiled_cycle=compiled_cycle)
+    for text in late_events(scenario, driver.n_steps * h):
+        loop.event(0.0, "WARN", text)
     loop.run(driver, driver.n_steps, stop_on=(KeyboardInterrupt, PlantModelError))
     if loop.interrupted:
         loop.event(loop.k * h, "ERROR", "interrupted")
