@@ -2,7 +2,7 @@
 
 Top-level packages, lowest first: ``tomlcheck``; ``plant_models`` and ``solvers``; ``viz``;
 ``orchestrator``; ``studies``.  Inside ``orchestrator`` the rooms, lowest first: the shared
-modules (``errors``, ``output``), ``config``, ``loops``, ``pipeline``, ``app``.  A module may import
+modules (``errors``, ``output``, ``inputs``), ``config``, ``loops``, ``pipeline``, ``app``.  A module may import
 its own room or a lower one, never a higher one (imports inside functions included).
 """
 
@@ -13,7 +13,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = {"tomlcheck": 0, "plant_models": 1, "solvers": 1, "viz": 2, "orchestrator": 3, "studies": 4}
-ROOMS = {"errors": 0, "output": 0, "config": 1, "loops": 2, "pipeline": 3, "app": 4, "__init__": 5, "__main__": 5}
+ROOMS = {"errors": 0, "output": 0, "inputs": 0,
+         "config": 1, "loops": 2, "pipeline": 3, "app": 4, "__init__": 5, "__main__": 5}
 """Ranks inside ``orchestrator`` (its ``__init__`` and ``__main__`` may import any room)."""
 
 

@@ -28,6 +28,8 @@ class TomlError(ValueError):
 def read_toml(path: str | Path, error_type: type[Exception] = TomlError) -> dict[str, Any]:
     """Parse a TOML file, turning every I/O or syntax problem into a one-line `error_type`."""
     path = Path(path)
+    if path.exists() and not (path.is_file() or path.is_dir()):  # a FIFO or device: reading would block
+        raise error_type(f"{path}: not a regular file (a FIFO or a device); expected a TOML file")
     try:
         with path.open("rb") as handle:
             return tomllib.load(handle)

@@ -12,6 +12,7 @@ import numpy as np
 from plant_models import FmuPlant
 
 from ..errors import UserError
+from ..inputs import read_csv_rows
 from ..output import write_atomically
 
 __all__ = ["InputSchedule", "Trajectory", "read_input_csv", "simulate_open_loop"]
@@ -60,14 +61,7 @@ def read_input_csv(path: str | Path) -> InputSchedule:
     """Read a piecewise-constant input schedule: a ``time_h`` (or ``time``) column in hours, then one column per
     input."""
     path = Path(path)
-    try:
-        with path.open(newline="") as handle:
-            rows = list(csv.reader(handle))
-    except FileNotFoundError:
-        raise UserError(f"{path}: input schedule not found") from None
-    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as error:
-        raise UserError(f"{path}: cannot read the input schedule: {error}") from None
-    rows = [r for r in rows if any(cell.strip() for cell in r)]
+    rows = [r for r in read_csv_rows(path, "input schedule") if any(cell.strip() for cell in r)]
     if not rows or rows[0][0].strip() not in ("time", "time_h") or len(rows[0]) < 2:
         raise UserError(f"{path}: the first row must be a header 'time_h,NAME,...' (hours) naming at least one input")
     names = tuple(cell.strip() for cell in rows[0][1:])

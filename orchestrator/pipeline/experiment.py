@@ -22,6 +22,7 @@ from plant_models import FmuPlant
 from solvers.pwa.data import Run
 
 from ..errors import UserError
+from ..inputs import read_csv_rows
 from ..output import write_atomically
 from .plant_setup import state_jacobian
 
@@ -95,11 +96,7 @@ def read_runs(path: Path, state_names, input_names) -> list[Run]:
         One line naming the file and the column, row or run that does not fit.
     """
     path = Path(path)
-    try:
-        with open(path, newline="") as handle:
-            rows = list(csv.reader(handle))
-    except (OSError, UnicodeDecodeError) as error:
-        raise UserError(f"{path}: cannot read trajectory data: {error}") from None
+    rows = read_csv_rows(path, "trajectory data")
     if not rows:
         raise UserError(f"{path}: empty; expected a header run,time_h,{','.join([*state_names, *input_names])}")
     header = [name.strip() for name in rows[0]]
