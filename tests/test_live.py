@@ -270,3 +270,14 @@ def test_the_pacer_pauses_resumes_and_changes_speed():
     started = time.monotonic()
     pacer.wait(3)
     assert 0.025 <= time.monotonic() - started <= 0.5
+
+
+@pytest.mark.hostile
+def test_a_pause_then_a_closed_standard_input_resumes_and_says_so(mimo_spec):
+    """No command can come after the stream ends: the pause is lifted, in the output and in the run's events."""
+    pacer = Pacer(speed=2.0, sample_time=0.02)
+    out, err = io.StringIO(), io.StringIO()
+    steering = Steering(mimo_spec, pacer, stream=["pause\n"], out=out, err=err).start()
+    steering.join(timeout=10)
+    assert not pacer.paused and "standard input closed while paused; resumed" in out.getvalue()
+    assert [c.text for c in steering.take()] == ["pause", "resume"]

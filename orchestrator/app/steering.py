@@ -223,6 +223,15 @@ class Steering:
                 continue
             if command.kind != "help":
                 self._queue.append(command)
+        self._stream_ended()
+
+    def _stream_ended(self) -> None:
+        """Standard input closed: no command can come any more, so a pause would hold the run for good; it is
+        resumed, and said so."""
+        if self.pacer is not None and self.pacer.paused and not self.closed:
+            self.pacer.resume()
+            self._queue.append(Command("resume"))
+            print("steering: standard input closed while paused; resumed", file=self._out, flush=True)
 
     def _pace(self, command: Command) -> None:
         """Answer a pace command (UserError when it cannot be)."""
