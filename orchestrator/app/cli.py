@@ -226,11 +226,12 @@ class _StopSignals:
         name = self.numbers[self.received[0]] if self.received else "SIGINT"
         return STOP_SIGNALS[name]
 
-    def restore(self) -> None:
+    def restore(self, *, ignore: bool = False) -> None:
+        """The handlers there were before (`ignore`: none at all, the signals ignored to the process's end)."""
         import signal
 
         for number, handler in self.previous.items():
-            signal.signal(number, handler)
+            signal.signal(number, signal.SIG_IGN if ignore else handler)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -239,7 +240,9 @@ def main(argv: list[str] | None = None) -> int:
     A process that loaded an FMU running Python inside it (pythonfmu, pythonfmu3) ends here with
     ``os._exit`` once its output is flushed: those FMUs' runtimes free Python objects after the
     interpreter has shut down and corrupt the heap at exit now and then (every file is written
-    and closed by then). The exit status is the same either way.
+    and closed by then). The exit status is the same either way. As the program, the stop signals are
+    ignored once the command is done: Python resets its handlers to the default while it shuts down, and
+    a Ctrl-C pressed again then would end the process by the signal instead of with its status.
     """
     import os
 
@@ -271,8 +274,8 @@ def _main(argv: list[str] | None = None) -> int:
     try:
         return _handled(args, stops)
     finally:
-        if stops is not None:
-            stops.restore()
+        if stops is not None:  # a caller's handlers back; the program ignores the stop signals from here on
+            stops.restore(ignore=argv is None)
 
 
 def _handled(args, stops) -> int:

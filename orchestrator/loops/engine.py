@@ -15,6 +15,8 @@ step changes an input's (or a tunable parameter's) value from its time on.
 
 from __future__ import annotations
 
+import bisect
+import heapq
 import time
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -196,8 +198,11 @@ class Disturbances:
     def __init__(self, disturbances, plant: FmuPlant):
         self.plant = plant
         self.items: list[Disturbance] = []
-        self.pending: dict[int, Disturbance] = {}
-        """The step disturbances not applied yet, by index in :attr:`items` (emptied as they fire)."""
+        self._pulses: list[tuple[float, int]] = []
+        """(time, index in :attr:`items`) of every pulse, sorted: a step finds its pulses by bisection."""
+        self._random: list[int] = []
+        self._steps: list[tuple[float, int]] = []
+        """A heap of (time, index) of the step disturbances not applied yet."""
         for d in disturbances:
             self.add(d)
 
@@ -205,37 +210,54 @@ class Disturbances:
         """One more disturbance (an operator's pulse or step), after those there are."""
         if d.kind == "step" and d.parameter:
             self.plant.check_tunable(d.input)
+        index = len(self.items)
         self.items.append(d)
         if d.kind == "step":
-            self.pending[len(self.items) - 1] = d
+            heapq.heappush(self._steps, (d.time, index))
+        elif d.kind == "pulse":
+            bisect.insort(self._pulses, (d.time, index))
+        else:
+            self._random.append(index)
+
+    def _near(self, t: float, h: float) -> list[int]:
+        """The pulses and random sequences that may act on the step from t (every other is before or after it), in
+        the order they were added: O(log n) for the pulses, whatever their number."""
+        lo = bisect.bisect_left(self._pulses, (t + 1e-9 - 2 * h - 1e-6 * h, -1))
+        hi = bisect.bisect_right(self._pulses, (t + 1e-9 + 1e-12, len(self.items)))
+        return sorted([index for _, index in self._pulses[lo:hi]] + self._random)
 
     def __bool__(self) -> bool:
         return bool(self.items)
 
     def apply(self, t: float, sample_time: float, step: int, event) -> None:
         """Set the FMU's disturbance inputs for the step `step` starting at `t`, reporting each through `event`."""
-        for name, value in self.inputs(t, sample_time, step).items():
+        near = self._near(t, sample_time)
+        for name, value in self._inputs(near, t, sample_time, step).items():
             self.plant.set_input(name, value)
-        for d in self.items:
+        for d in (self.items[i] for i in near):
             if d.kind == "pulse" and d.time <= t + 1e-9 < d.time + sample_time:
                 event(t, "WARN", f"disturbance on {d.input}: {d.size:+g} over one step")
             elif d.kind == "random" and d.time <= t + 1e-9 < d.time + sample_time:
                 event(t, "WARN", f"random disturbance on {d.input}: std {d.size:g} per step until {d.end:g} h "
                                  f"(seed {d.seed})")
-        for key, d in list(self.pending.items()):
-            if t + 1e-9 >= d.time:
-                value = self.plant.values([d.input])[0] + d.size
-                if d.parameter:
-                    self.plant.set_parameter(d.input, value)
-                else:
-                    self.plant.set_input(d.input, value)
-                event(t, "WARN", f"step disturbance on {'parameter ' if d.parameter else ''}{d.input}: {d.size:+g}")
-                del self.pending[key]
+        due = []
+        while self._steps and self._steps[0][0] <= t + 1e-9:
+            due.append(heapq.heappop(self._steps)[1])
+        for d in (self.items[i] for i in sorted(due)):
+            value = self.plant.values([d.input])[0] + d.size
+            if d.parameter:
+                self.plant.set_parameter(d.input, value)
+            else:
+                self.plant.set_input(d.input, value)
+            event(t, "WARN", f"step disturbance on {'parameter ' if d.parameter else ''}{d.input}: {d.size:+g}")
 
     def inputs(self, t: float, h: float, step: int) -> dict[str, float]:
         """Values to set on the FMU's inputs over the step starting at t (only the ones that change)."""
+        return self._inputs(self._near(t, h), t, h, step)
+
+    def _inputs(self, near: list[int], t: float, h: float, step: int) -> dict[str, float]:
         values = {}
-        for d in self.items:
+        for d in (self.items[i] for i in near):
             if d.kind == "pulse":
                 if d.time <= t + 1e-9 < d.time + h:
                     values[d.input] = values.get(d.input, 0.0) + d.size / h

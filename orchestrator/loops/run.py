@@ -233,6 +233,7 @@ class TwoLoopDriver:
         """The outputs' reference per product: their values at its steady state (the grade it makes)."""
         self.market_events = sorted(scenario.market_events, key=lambda e: e.time)
         self.requests = sorted(scenario.replans)  # re-plans on request
+        self.taken = {"market": 0, "requests": 0}  # how many of each list have acted (read by index: O(1) a step)
         self.amounts = np.zeros((2, len(self.names)))  # on-spec and planned amounts per product so far in the cycle
         self.recorder, self.progress, self.steering = recorder, progress, steering
         self.log = StepLog(self.n_steps, {"x": len(spec.state_names), "u": len(spec.input_names),
@@ -270,12 +271,11 @@ class TwoLoopDriver:
                 added = command.events(t)
                 self.result.operator_events += added
                 self._add_events(added, loop)
-        while self.market_events and self.market_events[0].time <= t + 1e-9:
-            change = self.market_events.pop(0)
+        while self._due(self.market_events, "market", t, lambda e: e.time):
+            change = self.market_events[self.taken["market"] - 1]
             replanning.market(loop, change, t)
             self._replace(loop, f"market event on {change.product}", t)
-        while self.requests and self.requests[0] <= t + 1e-9:
-            self.requests.pop(0)
+        while self._due(self.requests, "requests", t, float):
             self._replace(loop, "re-plan on request", t)
         plan = replanning.plan
         self.j, window = plan.at(k, self.horizon)
@@ -298,6 +298,14 @@ class TwoLoopDriver:
     def _replace(self, loop: ClosedLoop, cause: str, t: float) -> None:
         self.replanning.replace(loop, self.plant, self.amounts[0], cause, t, self.cycle_end)
 
+    def _due(self, events: list, kind: str, t: float, time_of) -> bool:
+        """Whether the next of `events` not taken yet is due at t (then it counts as taken)."""
+        index = self.taken[kind]
+        if index < len(events) and time_of(events[index]) <= t + 1e-9:
+            self.taken[kind] = index + 1
+            return True
+        return False
+
     def _add_events(self, added: RunEvents, loop: ClosedLoop) -> None:
         """Put an operator's events where the run's own wait: the disturbances after the scenario's, the market
         events and re-plan requests in time order (after those of the same time, as a stable sort puts an
@@ -305,9 +313,9 @@ class TwoLoopDriver:
         for d in added.disturbances:
             loop.disturbances.add(d)
         for change in added.market_events:
-            bisect.insort(self.market_events, change, key=lambda e: e.time)
+            bisect.insort(self.market_events, change, lo=self.taken["market"], key=lambda e: e.time)
         for time_h in added.replans:
-            bisect.insort(self.requests, time_h)
+            bisect.insort(self.requests, time_h, lo=self.taken["requests"])
 
     def _deviation_reference(self, plan: PlanReference, k: int) -> np.ndarray:
         """What the state after run step k is compared with: the plant check's replay of the plan there
