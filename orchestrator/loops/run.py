@@ -402,12 +402,17 @@ class TwoLoopDriver:
 
 
 def late_events(scenario: Scenario, end_h: float) -> list[str]:
-    """A line for every disturbance, market event and re-plan request at or after the run's end (none of them acts)."""
+    """A line for the disturbances, market events and re-plan requests at or after the run's end (none of them acts):
+    each one named, or past three, their number and the first."""
     timed = ([(f"disturbance on {d.input}", d.time) for d in scenario.disturbances]
              + [(f"market event on {m.product}", m.time) for m in scenario.market_events]
              + [("re-plan request", t) for t in scenario.replans])
-    return [f"{what} at {t:g} h is at or after the run's end ({end_h:g} h): it does not act"
-            for what, t in timed if t >= end_h - 1e-9]
+    late = [(what, t) for what, t in timed if t >= end_h - 1e-9]
+    if len(late) > 3:
+        what, t = min(late, key=lambda item: item[1])
+        return [f"{len(late)} events are at or after the run's end ({end_h:g} h), the first a {what} at {t:g} h: "
+                f"they do not act"]
+    return [f"{what} at {t:g} h is at or after the run's end ({end_h:g} h): it does not act" for what, t in late]
 
 
 def _band_columns(targets: np.ndarray, margins: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
