@@ -211,6 +211,8 @@ def test_a_command_typed_mid_run_is_the_event_a_scenario_would_hold_and_replays_
     ("speed 0", "speed '0': expected simulated hours per wall second in [0.001, 1e+06]"),
     ("speed 1e-308", "speed '1e-308': expected simulated hours per wall second in [0.001, 1e+06]"),
     ("replan now", "replan: expected 'replan', got 1 argument(s)"),
+    ("pulse d_C_b 1e308", "pulse: 1e+308 on d_C_b is outside [-"),
+    ("price A 1e308", "price: 1e+308 for A is outside [0, 1e+12]"),
 ])
 def test_bad_commands_are_one_line(mimo_spec, line, message):
     with pytest.raises(UserError) as error:
@@ -281,3 +283,14 @@ def test_a_pause_then_a_closed_standard_input_resumes_and_says_so(mimo_spec):
     steering.join(timeout=10)
     assert not pacer.paused and "standard input closed while paused; resumed" in out.getvalue()
     assert [c.text for c in steering.take()] == ["pause", "resume"]
+
+
+@pytest.mark.hostile
+def test_a_demand_above_what_the_plant_can_make_is_refused_with_its_range(mimo_spec):
+    from orchestrator import load_scenario
+
+    economics = load_scenario("mimo_paper").products
+    with pytest.raises(UserError, match=r"demand_rate: 1e\+308 for A is above what the plant can make of it "
+                                        r"\(\[0, 1829\] per hour: its production rate\)"):
+        parse_command("demand A 1e308", mimo_spec, economics)
+    assert parse_command("demand A 1000", mimo_spec, economics).value == 1000.0

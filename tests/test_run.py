@@ -537,3 +537,23 @@ def test_an_event_after_the_run_s_end_is_named_not_dropped(tmp_path):
     texts = [e["text"] for e in json.loads((tmp_path / "late.json").read_text())["events"] if e["level"] == "WARN"]
     assert "disturbance on d_C_R at 500 h is at or after the run's end (116.52 h): it does not act" in texts
     assert any("it does not act" in text for _, _, text in read_recording(tmp_path / "late.rrd").events)
+
+
+@pytest.mark.hostile
+@pytest.mark.parametrize("event, message", [
+    ('[[disturbances]]\ninput = "d_C_R"\nkind = "pulse"\ntime = 0.0\nsize = 1e308\n',
+     "disturbances[0].size: 1e+308 on d_C_R is outside [-1, 1] (the range of what it disturbs)"),
+    ('[[disturbances]]\ninput = "C_0"\nkind = "step"\ntime = 1.0\nsize = -1e308\n',
+     "disturbances[0].size: -1e+308 on C_0 is outside [-1000, 1000]"),
+    ('[[market_events]]\nproduct = "A"\ntime = 1.0\ndemand_rate = 1e308\n',
+     "market_events[0].demand_rate: 1e+308 for A is above what the plant can make of it ([0, 9.033] per hour"),
+    ('[[market_events]]\nproduct = "A"\ntime = 1.0\nprice = 1e308\n',
+     "market_events[0].price: 1e+308 for A is outside [0, 1e+12]"),
+])
+def test_an_event_out_of_range_is_one_line_before_any_work(tmp_path, event, message):
+    events = tmp_path / "E.toml"
+    events.write_text(event)
+    result = _cli("run", "siso_nominal", "--events", events, "--save", tmp_path / "x.rrd")
+    assert result.returncode == 2 and message in result.stderr, result.stderr
+    assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert not list(tmp_path.glob("*.rrd")) and not list(tmp_path.glob(".*partial"))

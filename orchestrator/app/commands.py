@@ -342,7 +342,7 @@ def run(*, scenario: str, cycles: int, controller: str, save: Path | None, spawn
     loaded = load_scenario(scenario)
     if loaded.scheduling is None:
         raise UserError(f"{loaded.path}: no [scheduling] table (the run needs the outer loop)")
-    replayed = load_run_events(events, loaded.plant) if events else RunEvents()
+    replayed = load_run_events(events, loaded.plant, loaded.products) if events else RunEvents()
     loaded = with_events(loaded, replayed)
     if cycles < 1:
         raise UserError(f"--cycles: expected at least 1, got {cycles}")
@@ -360,7 +360,7 @@ def run(*, scenario: str, cycles: int, controller: str, save: Path | None, spawn
     spec = loaded.plant
     session = live_session(live, speed, linger, serve_public, loaded.control.sample_time,
                            other_sinks=bool(spawn or connect or serve))  # checked before any work
-    steering = Steering(spec, session.pacer) if session else None
+    steering = Steering(spec, session.pacer, economics=loaded.products) if session else None
     with session or nullcontext():
         sink = session.sink if session else viewer_sink(spawn=spawn, connect=connect, serve=serve, public=serve_public)
         pipeline = Pipeline(loaded)

@@ -17,7 +17,9 @@ import threading
 from dataclasses import dataclass
 
 from ..errors import UserError
-from ..config.scenario import Disturbance, MarketEvent, RunEvents
+from plant_models import SpecError
+
+from ..config.scenario import Disturbance, MarketEvent, RunEvents, check_disturbance_size, check_market_event
 from .live import checked_speed
 
 __all__ = ["Command", "Steering", "parse_command", "COMMANDS"]
@@ -67,8 +69,9 @@ class Command:
         return RunEvents()
 
 
-def parse_command(line: str, plant) -> Command:
-    """Check one typed command against the plant spec `plant`.
+def parse_command(line: str, plant, economics: dict | None = None) -> Command:
+    """Check one typed command against the plant spec `plant` (and, for demand and price, the scenario's product
+    `economics`: the same ranges as a scenario's, :func:`~orchestrator.config.scenario.check_market_event`).
 
     Raises
     ------
@@ -90,12 +93,16 @@ def parse_command(line: str, plant) -> Command:
         if arguments[0] not in inputs:
             raise UserError(f"{kind}: {arguments[0]!r} is not a disturbance or feed input of plant {plant.name} "
                             f"({', '.join(inputs)})")
-        return Command(kind, arguments[0], _number(kind, arguments[1], nonzero=True))
+        command = Command(kind, arguments[0], _number(kind, arguments[1], nonzero=True))
+        _checked(lambda: check_disturbance_size(plant, command.target, command.value, kind))
+        return command
     if kind in ("demand", "price"):
         names = [p.name for p in plant.products]
         if arguments[0] not in names:
             raise UserError(f"{kind}: {arguments[0]!r} is not a product of plant {plant.name} ({', '.join(names)})")
-        return Command(kind, arguments[0], _number(kind, arguments[1], nonnegative=True))
+        command = Command(kind, arguments[0], _number(kind, arguments[1], nonnegative=True))
+        _checked(lambda: check_market_event(command.events(0.0).market_events[0], economics or {}, ""))
+        return command
     if kind == "speed":
         return Command(kind, None, checked_speed(arguments[0], kind))
     return Command(kind)
@@ -112,6 +119,14 @@ def _number(kind: str, text: str, *, nonzero=False, nonnegative=False) -> float:
     if not math.isfinite(value) or (nonnegative and value < 0) or (nonzero and value == 0):
         raise UserError(f"{kind}: expected {wanted}, got {text!r}")
     return value
+
+
+def _checked(check) -> None:
+    """Run a scenario's range check on a typed command, its SpecError as the UserError a command's fault is."""
+    try:
+        check()
+    except SpecError as error:
+        raise UserError(str(error)) from None
 
 
 def _owns_terminal(fd: int) -> bool:
@@ -162,10 +177,12 @@ class Steering:
         shuts down).
     out, err : file, optional
         Where answers and errors go (default: standard output and error).
+    economics : dict, optional
+        The scenario's product economics, against which demand and price commands are checked.
     """
 
-    def __init__(self, plant, pacer, stream=None, out=None, err=None):
-        self.plant, self.pacer = plant, pacer
+    def __init__(self, plant, pacer, stream=None, out=None, err=None, economics: dict | None = None):
+        self.plant, self.pacer, self.economics = plant, pacer, economics
         self._stream_is_stdin = stream is None
         self._stream = stream if stream is not None else _lines(0)
         self._out, self._err = out or sys.stdout, err or sys.stderr
@@ -216,7 +233,7 @@ class Steering:
                 print("steering: the run is over; commands are not taken any more", file=self._err, flush=True)
                 continue
             try:
-                command = parse_command(line, self.plant)
+                command = parse_command(line, self.plant, self.economics)
                 self._pace(command)
             except UserError as error:
                 print(f"error: {error}; the run goes on", file=self._err, flush=True)

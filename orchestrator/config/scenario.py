@@ -23,7 +23,8 @@ from ..errors import UserError
 __all__ = ["Scenario", "MarketEvent", "SchedulingConfig", "ControlSettings", "SimulationSettings",
            "IdentificationConfig",
            "CampaignStep", "Disturbance", "RunEvents", "load_scenario", "resolve_scenario", "scenario_source",
-           "scenario_from_data", "load_run_events", "with_events", "SCENARIOS_DIR", "DEFAULT_SCENARIO"]
+           "scenario_from_data", "load_run_events", "with_events", "check_disturbance_size", "check_market_event",
+           "size_limit", "SCENARIOS_DIR", "DEFAULT_SCENARIO"]
 
 #: The project's scenarios: ``scenarios/`` of the checkout, or the copy an installed wheel carries.
 _PACKAGE_DIR = Path(__file__).resolve().parent.parent  # the orchestrator package
@@ -305,6 +306,8 @@ def scenario_from_data(data: dict, path: Path) -> Scenario:
     scheduling = _scheduling(root.table("scheduling"), plant) if "scheduling" in root.data else None
     products, input_costs = _economics(root.table("economics"), plant, required=scheduling is not None)
     market_events = tuple(_market_event(t, plant) for t in root.tables("market_events"))
+    for i, event in enumerate(market_events):
+        check_market_event(event, products, f"{path}: market_events[{i}]")
     replans = tuple(_replan(t) for t in root.tables("replans"))
     root.finish()
     return Scenario(name=name, plant=plant, control=control, simulation=simulation, identification=identification,
@@ -348,15 +351,18 @@ class RunEvents:
         return "\n".join(lines) + "\n"
 
 
-def load_run_events(path: str | Path, plant: PlantSpec) -> RunEvents:
-    """Read and check an events file ([[disturbances]], [[market_events]], [[replans]], as in a scenario);
-    every error names the file and the field."""
+def load_run_events(path: str | Path, plant: PlantSpec, economics: dict | None = None) -> RunEvents:
+    """Read and check an events file ([[disturbances]], [[market_events]], [[replans]], as in a scenario; with the
+    scenario's `economics`, the market events against them: :func:`check_market_event`); every error names the file
+    and the field."""
     path = Path(path)
     root = read_spec_toml(path)
     events = RunEvents(disturbances=tuple(_disturbance(t, plant) for t in root.tables("disturbances")),
                        market_events=tuple(_market_event(t, plant) for t in root.tables("market_events")),
                        replans=tuple(_replan(t) for t in root.tables("replans")))
     root.finish()
+    for i, event in enumerate(events.market_events):
+        check_market_event(event, economics or {}, f"{path}: market_events[{i}]")
     return events
 
 
@@ -637,7 +643,45 @@ def _disturbance(table: SpecTable, plant: PlantSpec) -> Disturbance:
     disturbance = Disturbance(input=name, time=table.number("time", required=True, nonnegative=True),
                               size=size, kind=kind, **extra)
     table.finish()
+    check_disturbance_size(plant, name, size, f"{table.where}.size")
     return disturbance
+
+
+#: A feed's disturbance may move it by this many times its nominal value (or 1, for a feed at 0) at most.
+FEED_SIZE_FACTOR = 1e3
+#: The highest price per unit a scenario, events file or command may set.
+MAX_PRICE = 1e12
+
+
+def size_limit(plant: PlantSpec, name: str) -> float:
+    """The largest |size| of a disturbance on input `name`: the range of the state a disturbance input enters (a
+    pulse moves it by about its size), :data:`FEED_SIZE_FACTOR` times a feed's nominal value (at least 1)."""
+    for d in plant.disturbances:
+        if d.name == name:
+            state = next(s for s in plant.states if s.name == d.state)
+            return state.max - state.min
+    feed = next(f for f in plant.feeds if f.name == name)
+    return FEED_SIZE_FACTOR * max(1.0, abs(feed.value))
+
+
+def check_disturbance_size(plant: PlantSpec, name: str, size: float, field: str) -> None:
+    """Refuse, naming `field` and the range, a disturbance larger than :func:`size_limit` allows."""
+    limit = size_limit(plant, name)
+    if not abs(size) <= limit:
+        raise SpecError(f"{field}: {size:g} on {name} is outside [-{limit:g}, {limit:g}] (the range of what it "
+                        f"disturbs)")
+
+
+def check_market_event(event: MarketEvent, economics: dict, field: str) -> None:
+    """Refuse a demand above what the plant can make of the product (its production rate: producing all cycle) or a
+    price above :data:`MAX_PRICE`, naming `field` and the range."""
+    rate = economics[event.product].production_rate if event.product in economics else None
+    prefix = f"{field}." if field else ""
+    if event.demand_rate is not None and rate is not None and event.demand_rate > rate:
+        raise SpecError(f"{prefix}demand_rate: {event.demand_rate:g} for {event.product} is above what the plant can "
+                        f"make of it ([0, {rate:g}] per hour: its production rate)")
+    if event.price is not None and event.price > MAX_PRICE:
+        raise SpecError(f"{prefix}price: {event.price:g} for {event.product} is outside [0, {MAX_PRICE:g}]")
 
 
 def _parameter_step(table: SpecTable, name: str) -> Disturbance:
