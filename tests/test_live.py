@@ -111,6 +111,9 @@ def test_a_live_run_serves_late_viewers_the_whole_run_and_ctrl_c_keeps_the_recor
 @pytest.mark.parametrize("args, message", [
     (["--live", "127.0.0.1:70000"], "--live '127.0.0.1:70000': expected HOST:PORT with a port in 1-65534"),
     (["--live", "0.0.0.0:9090"], "0.0.0.0 is reachable from other machines"),
+    (["--live", "127.0.0.1:9090:9091"], "--live '127.0.0.1:9090:9091': expected HOST:PORT with a port in 1-65534 (an "
+                                        "IPv6 address in brackets: [::1]:PORT)"),
+    (["--live", "::1"], "--live '::1': expected HOST:PORT"),
     (["--live", "--speed", "fast"], "--speed 'fast': expected simulated hours per wall second in [0.001, 1e+06] or "
                                     "'max'"),
     (["--live", "--speed", "-1"], "--speed '-1': expected"),
@@ -294,3 +297,14 @@ def test_a_demand_above_what_the_plant_can_make_is_refused_with_its_range(mimo_s
                                         r"\(\[0, 1829\] per hour: its production rate\)"):
         parse_command("demand A 1e308", mimo_spec, economics)
     assert parse_command("demand A 1000", mimo_spec, economics).value == 1000.0
+
+
+@pytest.mark.parametrize("text, address", [("localhost:19090", ("127.0.0.1", 19090)), ("[::1]:9090", ("::1", 9090)),
+                                           (":9090", ("127.0.0.1", 9090)), ("10.0.0.5:80", ("10.0.0.5", 80))])
+def test_one_address_rule_binds_loopback_names_to_an_address(text, address):
+    """`localhost` binds 127.0.0.1 (the viewer's executable takes addresses, not names) and counts as loopback, as
+    [::1] does; another machine's address is not."""
+    from orchestrator.app.live import is_loopback, parse_address
+
+    assert parse_address(text, "--live", 65534) == address
+    assert is_loopback(address[0]) == (address[0] != "10.0.0.5")

@@ -47,6 +47,29 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+def parse_address(text: str, option: str, max_port: int) -> tuple[str, int]:
+    """``HOST:PORT`` (``[IPv6]:PORT``; an empty host is 127.0.0.1) as the (address to bind, port); ``localhost``
+    binds 127.0.0.1. A UserError naming `option` for anything else (two colons, a bare IPv6 address, a port outside
+    1-`max_port`)."""
+    import ipaddress
+
+    form = (f"{option} {text!r}: expected HOST:PORT with a port in 1-{max_port} (an IPv6 address in brackets: "
+            f"[::1]:PORT)")
+    match = re.fullmatch(r"\[([0-9A-Fa-f:.]+)\]:(\d{1,5})|([^:\[\]]*):(\d{1,5})", text)
+    if match is None:
+        raise UserError(form)
+    host, port = (match.group(1), match.group(2)) if match.group(1) is not None else (match.group(3), match.group(4))
+    if not 1 <= int(port) <= max_port:
+        raise UserError(form)
+    host = "127.0.0.1" if host in ("", "localhost") else host
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        if not re.fullmatch(r"[A-Za-z0-9]([A-Za-z0-9.-]*[A-Za-z0-9])?", host):
+            raise UserError(form) from None
+    return host, int(port)
+
+
 def check_exposure(option: str, host: str, public: bool) -> None:
     """Refuse a stream served on `host` other machines can reach unless `public` (then warn): it has no
     authentication."""
@@ -82,17 +105,13 @@ class LiveSession:
     """
 
     def __init__(self, address: str, speed: str, linger: float, public: bool, sample_time: float):
-        host, _, port = address.rpartition(":")
-        host = host.strip("[]") or "127.0.0.1"
-        if not port.isdigit() or not 1 <= int(port) <= 65534:
-            raise UserError(f"--live {address!r}: expected HOST:PORT with a port in 1-65534 (the viewer takes PORT "
-                            "and PORT + 1)")
+        host, port = parse_address(address, "--live", 65534)  # the viewer takes PORT and PORT + 1
         check_exposure(f"--live {address!r}", host, public)
         self.pacer = None if speed == "max" else Pacer(_speed(speed), sample_time)
         if not (linger >= 0 and linger < float("inf")):
             raise UserError(f"--linger: expected seconds >= 0, got {linger:g}")
         self.linger_s = linger
-        self.viewer = WebViewer(host, int(port))
+        self.viewer = WebViewer(host, port)
 
     @property
     def sink(self) -> LiveSink:
@@ -159,11 +178,9 @@ def viewer_sink(*, spawn: bool = False, connect: str | None = None, serve: str |
             raise UserError(f"--connect {connect!r}: expected a viewer address such as rerun+http://127.0.0.1:9876/proxy")
         return LiveSink("connect", url=connect)
     if serve:
-        host, _, port = serve.rpartition(":")
-        if not port.isdigit() or not 1 <= int(port) <= 65535:
-            raise UserError(f"--serve {serve!r}: expected HOST:PORT with a port in 1-65535")
+        host, port = parse_address(serve, "--serve", 65535)
         check_exposure(f"--serve {serve!r}", host, public)
-        return LiveSink("serve", host=host, port=int(port))
+        return LiveSink("serve", host=host, port=port)
     return None
 
 
