@@ -308,3 +308,19 @@ def test_one_address_rule_binds_loopback_names_to_an_address(text, address):
 
     assert parse_address(text, "--live", 65534) == address
     assert is_loopback(address[0]) == (address[0] != "10.0.0.5")
+
+
+def test_the_replay_line_names_the_scenario_as_it_was_given(tmp_path, capsys):
+    """A scenario given as a path (with a space in it) is printed so that the replay line runs as it is."""
+    import shlex
+
+    from orchestrator.app import commands
+    from orchestrator.config.scenario import RunEvents
+
+    scenario, events = tmp_path / "my runs" / "plant.toml", tmp_path / "my runs" / "live.events.toml"
+    events.parent.mkdir()
+    commands._write_events(events, RunEvents(replans=(1.0,)), str(scenario), 1)
+    line = capsys.readouterr().out
+    replay = line[line.index("replay: ") + len("replay: "):].rstrip(")\n")
+    assert shlex.split(replay) == ["orchestrator", "run", str(scenario), "--events", str(events)]
+    assert f"Replay: {replay}" in events.read_text()

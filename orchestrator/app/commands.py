@@ -393,17 +393,20 @@ def run(*, scenario: str, cycles: int, controller: str, save: Path | None, spawn
         elif result.interrupted:
             code = 130
         if result.operator_events:
-            _write_events(events_file, replayed + result.operator_events, loaded.name, len(result.commands))
+            _write_events(events_file, replayed + result.operator_events, scenario, len(result.commands))
         return session.exit_status(code, result.interrupted) if session else code
 
 
 def _write_events(path: Path, events: RunEvents, scenario_name: str, commands: int) -> None:
-    """The run's events file (what ``run SCENARIO --events PATH`` replays), written atomically."""
+    """The run's events file (what ``run SCENARIO --events PATH`` replays), written atomically; `scenario_name` is the
+    scenario as it was given (a name, or a path, so that the replay line runs as printed)."""
+    import shlex
+
+    replay = f"orchestrator run {shlex.quote(str(scenario_name))} --events {shlex.quote(str(path))}"
     header = (f"Events of a live run of {scenario_name}: the events it replayed and {commands} operator command(s).\n"
-              f"Replay: orchestrator run {scenario_name} --events {path}")
+              f"Replay: {replay}")
     write_atomically(path, lambda handle: handle.write(events.to_toml(header)))
-    print(f"  operator commands: {commands}, saved as events to {path} (replay: orchestrator run {scenario_name} "
-          f"--events {path})")
+    print(f"  operator commands: {commands}, saved as events to {path} (replay: {replay})")
 
 
 def _explicit_summary(controller) -> dict | None:
