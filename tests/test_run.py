@@ -385,16 +385,23 @@ def test_two_disturbances_and_a_market_event_replan_three_times(tmp_path):
 
 @pytest.mark.hostile
 def test_a_plant_fault_stops_the_run_with_its_reason(tmp_path):
-    """An infinite disturbance input at 1 h: the run stops there, says why in one line, exit 2, recording readable."""
-    path = tmp_path / "fault.toml"
-    path.write_text('[scenario]\nname = "fault"\nbase = "mimo_paper"\n\n'
-                    '[[disturbances]]\ninput = "d_C_b"\ntime = 1.0\nsize = 1e307\nkind = "pulse"\n')
-    save, summary = tmp_path / "run.rrd", tmp_path / "run.json"
-    result = _cli("run", path, "--save", save, "--json", summary)
-    assert result.returncode == 2 and "Traceback" not in result.stderr
-    assert result.stderr.strip().splitlines()[-1] == "error: mimo_cstr.fmu: input 'd_C_b' = inf is not finite"
-    data = json.loads(summary.read_text())
-    assert data["error"].endswith("is not finite") and data["steps"] == 50
+    """An infinite disturbance input at 1 h (a pulse no scenario may give any more: built here past the loader's range
+    check): the run stops there with its reason, the recording readable and closed."""
+    from orchestrator.config.scenario import Disturbance, RunEvents, with_events
+    from orchestrator.pipeline import Pipeline
+    from solvers.scheduling import PlanEconomics
+
+    pipeline = Pipeline(with_events(load_scenario("mimo_paper"),
+                                    RunEvents(disturbances=(Disturbance("d_C_b", 1.0, 1e307),))))
+    save = tmp_path / "run.rrd"
+    with pipeline.open_plant() as plant:
+        nominal = pipeline.plan()
+        economics = PlanEconomics.from_problem(pipeline.problem, nominal.cycle_time).to_dict()
+        spec = pipeline.scenario.plant
+        with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names, economics=economics,
+                         product_names=[p.name for p in spec.products]) as recorder:
+            result = pipeline.run(plant, nominal, recorder=recorder)
+    assert result.error == "mimo_cstr.fmu: input 'd_C_b' = inf is not finite" and len(result.time_h) == 50
     recording = read_recording(save)
     assert any("run stopped" in text for _, level, text in recording.events if level == "ERROR")
     assert len(recording.series["states/C_b/plant"].value) == 50 and not list(tmp_path.glob(".*partial"))
