@@ -37,7 +37,7 @@ def test_serving_publicly_when_asked_warns(capsys):
 
 def test_serving_on_loopback_needs_no_flag(capsys):
     assert viewer_sink(serve="127.0.0.1:9876") == LiveSink("serve", host="127.0.0.1", port=9876)
-    assert viewer_sink(serve="[::1]:9000") == LiveSink("serve", host="[::1]", port=9000)
+    assert viewer_sink(serve="[::1]:9000") == LiveSink("serve", host="::1", port=9000)
     assert capsys.readouterr().err == ""
     with pytest.raises(UserError, match="port in 1-65535"):
         viewer_sink(serve="127.0.0.1:99999")
