@@ -28,7 +28,8 @@ bench: install
 	$(PY) -m pip install --quiet -c constraints.txt -e ".[test,bench]"
 	$(PY) -m benchmarks
 
-# The long random fuzz run of the scenario, plant-spec and FMU loaders (the suite runs a short fixed one)
+# The long random fuzz run of the scenario, plant-spec, events-file and FMU loaders and the typed commands (the suite
+# runs a short fixed one)
 FUZZ_EXAMPLES ?= 3000
 fuzz: install
 	FUZZ_PROFILE=long FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) $(PY) -m pytest -q -p no:cacheprovider \

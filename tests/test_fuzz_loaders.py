@@ -1,6 +1,6 @@
-"""Property-based fuzzing (Hypothesis) of the two loaders that take files from outside: scenario and
-plant-spec TOML, and FMU archives. A mutated file either loads or fails with a user error (which the
-command line prints as one line with exit status 2); never another exception, never a hang.
+"""Property-based fuzzing (Hypothesis) of what comes from outside: scenario, plant-spec and events-file TOML, FMU
+archives and the commands typed during a live run. A mutated file either loads or fails with a user error (which
+the command line prints as one line with exit status 2); never another exception, never a hang.
 
 The suite runs a bounded, derandomized profile; ``make fuzz`` runs the long random one
 (``FUZZ_PROFILE=long``, ``FUZZ_EXAMPLES`` examples per loader).
@@ -177,3 +177,65 @@ def test_mutated_fmu_archives_load_or_fail_in_one_line(tmp_path, request, plant,
             plant_instance.step(product.u, 0.01)
 
     _loads_or_fails_in_one_line(load, path)
+
+
+# ---------------------------------------------------------------- events files and typed commands
+
+EVENTS_FILE = """[[disturbances]]
+input = "d_C_b"
+kind = "pulse"
+time = 1.0
+size = 0.05
+
+[[disturbances]]
+input = "T_l0"
+kind = "step"
+time = 2.0
+size = -2.0
+
+[[market_events]]
+product = "B"
+time = 3.0
+demand_rate = 130.0
+
+[[replans]]
+time = 4.0
+"""
+
+
+@PROFILE
+@given(edits=EDITS)
+def test_mutated_events_files_load_or_fail_in_one_line(tmp_path, edits):
+    """An events file (what a live run writes and ``run --events`` replays), mutated, against the MIMO plant and its
+    economics: loads, or a user error in one line naming the file."""
+    from orchestrator.config.scenario import load_run_events
+
+    scenario = load_scenario("mimo_paper")
+    path = tmp_path / "run.events.toml"
+    path.write_text(_mutate_toml(EVENTS_FILE, edits))
+    _loads_or_fails_in_one_line(lambda p: load_run_events(p, scenario.plant, scenario.products), path)
+
+
+COMMAND_WORDS = st.sampled_from(["pulse", "step", "demand", "price", "replan", "pause", "resume", "speed", "help",
+                                 "d_C_b", "T_l0", "A", "B", "F_l", "Z", "PULSE"])
+NUMBERS = st.one_of(st.floats(allow_nan=True, allow_infinity=True).map(repr), st.integers().map(str),
+                    st.sampled_from(["1e308", "-1e308", "1e-320", "0", "-0", "nan", "inf", "0x10", "1_000"]))
+LINES = st.lists(st.one_of(COMMAND_WORDS, NUMBERS, st.text(max_size=6)), max_size=4).map(" ".join)
+
+
+@PROFILE
+@given(line=LINES)
+def test_typed_commands_parse_or_fail_in_one_line(line):
+    """Any line typed during a live run: a checked command whose number is finite and in its range, or a user error
+    in one line; never another exception."""
+    import math
+
+    from orchestrator.app.steering import parse_command
+
+    scenario = load_scenario("mimo_paper")
+    try:
+        command = parse_command(line, scenario.plant, scenario.products)
+    except UserError as error:
+        assert str(error) and "\n" not in str(error).strip(), str(error)
+        return
+    assert command.value is None or math.isfinite(command.value), command
