@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import csv
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -95,6 +96,8 @@ def read_runs(path: Path, state_names, input_names) -> list[Run]:
     UserError
         One line naming the file and the column, row or run that does not fit.
     """
+    from tqdm import tqdm
+
     path = Path(path)
     rows = read_csv_rows(path, "trajectory data")
     if not rows:
@@ -107,7 +110,9 @@ def read_runs(path: Path, state_names, input_names) -> list[Run]:
                         f"header: {', '.join(header)})")
     columns = [header.index(name) for name in needed]
     labels, values = [], []
-    for number, row in enumerate(rows[1:], start=2):
+    rows_read = tqdm(enumerate(rows[1:], start=2), total=len(rows) - 1, desc=f"reading {path.name}", unit="row",
+                     file=sys.stderr, delay=2.0, mininterval=0.5 if sys.stderr.isatty() else 10.0, leave=False)
+    for number, row in rows_read:
         if len(row) != len(header):
             raise UserError(f"{path}: row {number}: {len(row)} fields, the header has {len(header)}")
         try:
@@ -123,8 +128,12 @@ def read_runs(path: Path, state_names, input_names) -> list[Run]:
     data, labels = np.array(values), np.array(labels)
     nx = len(state_names)
     runs = []
-    for label in dict.fromkeys(labels):
-        block = data[labels == label]
+    names, first, inverse = np.unique(labels, return_index=True, return_inverse=True)
+    order = np.argsort(inverse, kind="stable")  # the rows of each run together, in file order (one pass)
+    bounds = np.searchsorted(inverse[order], np.arange(len(names) + 1))
+    for run in np.argsort(first):  # the runs in the order they first appear
+        label = names[run]
+        block = data[order[bounds[run]:bounds[run + 1]]]
         if len(block) < 3 or not np.all(np.diff(block[:, 0]) > 0):
             raise UserError(f"{path}: run '{label}': expected at least 3 rows with strictly increasing time_h")
         runs.append(Run(name=str(label), t=block[:, 0], x=block[:, 1:1 + nx], u=block[:, 1 + nx:]))
