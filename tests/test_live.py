@@ -324,3 +324,39 @@ def test_the_replay_line_names_the_scenario_as_it_was_given(tmp_path, capsys):
     replay = line[line.index("replay: ") + len("replay: "):].rstrip(")\n")
     assert shlex.split(replay) == ["orchestrator", "run", str(scenario), "--events", str(events)]
     assert f"Replay: {replay}" in events.read_text()
+
+
+def _processes_naming(text: str) -> list[int]:
+    """The pids whose command line holds `text` (from /proc)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if text in (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"):
+                    found.append(int(entry.name))
+            except OSError:
+                pass
+    return found
+
+
+@pytest.mark.hostile
+def test_the_terminal_closed_during_a_live_run_with_a_client_keeps_everything_and_stops_the_viewer(tmp_path):
+    """SIGHUP in the middle of a paced live run that a client reads: exit 129, the recording complete, its
+    JSON, and neither the viewer nor its ports left behind."""
+    port = _free_port_pair()
+    save, summary = tmp_path / "run.rrd", tmp_path / "run.json"
+    run = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", "mimo_paper", "--live", f"127.0.0.1:{port}",
+                            "--speed", "2", "--linger", "60", "--save", str(save), "--json", str(summary)],
+                           stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           cwd=tmp_path)
+    assert run.stdout.readline().startswith("live: open http://127.0.0.1:")
+    client = _client(f"rerun+http://127.0.0.1:{port + 1}/proxy", tmp_path / "client.rrd", until_steps=50)
+    assert client.returncode in (0, -signal.SIGINT, 130)
+    assert _processes_naming(f"--web-viewer-port {port} ")  # the viewer runs (what is checked gone below)
+    run.send_signal(signal.SIGHUP)
+    assert run.wait(timeout=60) == 129, run.stderr.read()
+    data = json.loads(summary.read_text())
+    assert data["interrupted"] and 0 < data["steps"] < 500
+    assert abs(_steps(save) - data["steps"]) <= 1 and not list(tmp_path.glob(".*partial"))
+    assert not _listening(port) and not _listening(port + 1)
+    assert not _processes_naming(f"--web-viewer-port {port} ")  # the viewer (rerun --serve-web) is gone
