@@ -44,3 +44,14 @@ def test_a_fifo_or_a_folder_is_refused_not_read(tmp_path):
         read_csv_rows(tmp_path, "input schedule")
     with pytest.raises(SpecError, match=r"pipe: not a regular file \(a FIFO or a device\)"):
         read_toml(fifo, SpecError)
+
+
+@pytest.mark.hostile
+def test_a_toml_file_above_its_size_limit_is_refused_unread(tmp_path, monkeypatch):
+    import tomlcheck
+
+    monkeypatch.setattr(tomlcheck, "MAX_TOML_BYTES", 1024)
+    path = tmp_path / "events.toml"
+    path.write_text("[[replans]]\ntime = 1.0\n" * 100)
+    with pytest.raises(SpecError, match=r"events.toml: 0 MiB, above the limit of 0 MiB for a TOML file"):
+        read_toml(path, SpecError)

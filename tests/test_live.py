@@ -340,9 +340,11 @@ def _processes_naming(text: str) -> list[int]:
 
 
 @pytest.mark.hostile
-def test_the_terminal_closed_during_a_live_run_with_a_client_keeps_everything_and_stops_the_viewer(tmp_path):
-    """SIGHUP in the middle of a paced live run that a client reads: exit 129, the recording complete, its
-    JSON, and neither the viewer nor its ports left behind."""
+@pytest.mark.parametrize("signals, status", [(("SIGHUP",), 129), (("SIGINT",) * 3, 130)])
+def test_the_terminal_closed_during_a_live_run_with_a_client_keeps_everything_and_stops_the_viewer(tmp_path, signals,
+                                                                                                   status):
+    """SIGHUP, or three Ctrl-C 20 ms apart, in the middle of a paced live run that a client reads: the recording
+    complete, its JSON, and neither the viewer nor its ports left behind."""
     port = _free_port_pair()
     save, summary = tmp_path / "run.rrd", tmp_path / "run.json"
     run = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", "mimo_paper", "--live", f"127.0.0.1:{port}",
@@ -353,8 +355,10 @@ def test_the_terminal_closed_during_a_live_run_with_a_client_keeps_everything_an
     client = _client(f"rerun+http://127.0.0.1:{port + 1}/proxy", tmp_path / "client.rrd", until_steps=50)
     assert client.returncode in (0, -signal.SIGINT, 130)
     assert _processes_naming(f"--web-viewer-port {port} ")  # the viewer runs (what is checked gone below)
-    run.send_signal(signal.SIGHUP)
-    assert run.wait(timeout=60) == 129, run.stderr.read()
+    for name in signals:
+        run.send_signal(getattr(signal, name))
+        time.sleep(0.02)
+    assert run.wait(timeout=60) == status, run.stderr.read()
     data = json.loads(summary.read_text())
     assert data["interrupted"] and 0 < data["steps"] < 500
     assert abs(_steps(save) - data["steps"]) <= 1 and not list(tmp_path.glob(".*partial"))

@@ -492,7 +492,7 @@ def test_the_deviation_from_the_checked_replay(tmp_path, base, replans):
 
 
 @pytest.mark.hostile
-@pytest.mark.parametrize("signals, status", [(("SIGINT",) * 3, 130), (("SIGHUP",), 129)])
+@pytest.mark.parametrize("signals, status", [(("SIGINT",) * 3, 130), (("SIGTERM",) * 3, 143), (("SIGHUP",), 129)])
 def test_ctrl_c_pressed_three_times_or_the_terminal_closed_keeps_the_recording(tmp_path, signals, status):
     """Three Ctrl-C 20 ms apart, or a SIGHUP, during a run: the first stops the loop, the later ones do not cut the
     clean exit; a complete recording that inspect reads, the JSON, no .partial."""
@@ -564,3 +564,15 @@ def test_an_event_out_of_range_is_one_line_before_any_work(tmp_path, event, mess
     assert result.returncode == 2 and message in result.stderr, result.stderr
     assert "Traceback" not in result.stderr and len(result.stderr.strip().splitlines()) == 1
     assert not list(tmp_path.glob("*.rrd")) and not list(tmp_path.glob(".*partial"))
+
+
+@pytest.mark.hostile
+@pytest.mark.parametrize("command", ["run", "schedule"])
+def test_a_free_cycle_time_of_years_is_refused_by_the_step_limit(tmp_path, command):
+    """cycle_time_bounds = [1e8, 1e9] h: the longest cycle's steps counted before any work, as a fixed one's are."""
+    scenario = tmp_path / "huge.toml"
+    scenario.write_text('[scenario]\nbase = "mimo_free_cycle"\nname = "huge"\n\n[scheduling]\n'
+                        "cycle_time_bounds = [1e8, 1e9]\n")
+    result = _cli(command, scenario)
+    assert result.returncode == 2 and "cycle_time_bounds[1] / control.sample_time: 5e+10 steps, above the limit " \
+                                      "1e+07" in result.stderr and "identification" not in result.stdout

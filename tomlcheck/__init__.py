@@ -25,11 +25,19 @@ class TomlError(ValueError):
     """A TOML file or table does not hold what is expected (the message names the file and the field)."""
 
 
+#: The largest TOML file read (64 MiB: an events file of 100,000 events is about 8 MiB).
+MAX_TOML_BYTES = 64 * 2**20
+
+
 def read_toml(path: str | Path, error_type: type[Exception] = TomlError) -> dict[str, Any]:
-    """Parse a TOML file, turning every I/O or syntax problem into a one-line `error_type`."""
+    """Parse a TOML file, turning every I/O or syntax problem into a one-line `error_type`; a file that is not a
+    regular one (a FIFO, a device: reading would block) or holds more than :data:`MAX_TOML_BYTES` is refused."""
     path = Path(path)
-    if path.exists() and not (path.is_file() or path.is_dir()):  # a FIFO or device: reading would block
+    if path.exists() and not (path.is_file() or path.is_dir()):
         raise error_type(f"{path}: not a regular file (a FIFO or a device); expected a TOML file")
+    if path.is_file() and path.stat().st_size > MAX_TOML_BYTES:
+        raise error_type(f"{path}: {path.stat().st_size / 2**20:.0f} MiB, above the limit of "
+                         f"{MAX_TOML_BYTES / 2**20:.0f} MiB for a TOML file")
     try:
         with path.open("rb") as handle:
             return tomllib.load(handle)

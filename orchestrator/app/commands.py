@@ -137,6 +137,16 @@ def export(*, out: Path | None) -> int:
     return 0
 
 
+def _check_cycle_steps(loaded, cycles: int | None) -> None:
+    """Refuse `cycles` cycles (None: the one the plant check replays; a free cycle time: its longest) of more steps
+    than :data:`MAX_STEPS`."""
+    config = loaded.scheduling
+    field, hours = (("scheduling.cycle_time", config.cycle_time) if config.cycle_time is not None
+                    else ("scheduling.cycle_time_bounds[1]", config.cycle_time_bounds[1]))
+    _check_step_count(f"{'--cycles x ' if cycles else ''}{field} / control.sample_time", (cycles or 1) * hours,
+                      loaded.control.sample_time)
+
+
 def _check_step_count(what: str, hours: float, step: float) -> None:
     """Refuse a run whose step count would take hours or exhaust memory, before any work."""
     if not (step > 0 and hours > 0):
@@ -303,6 +313,7 @@ def schedule(*, scenario: str, json: Path | None, time_limit: float | None, gap:
         raise UserError(f"--time-limit: expected a positive number of seconds, got {time_limit}")
     if gap is not None and not 0 <= gap < 1:
         raise UserError(f"--gap: expected a relative gap in [0, 1), got {gap}")
+    _check_cycle_steps(loaded, None)  # the plant check replays a cycle
     pipeline = Pipeline(loaded, time_limit=time_limit, gap=gap)
     with pipeline.open_plant() as plant:
         model = pipeline.identify(plant)
@@ -346,12 +357,7 @@ def run(*, scenario: str, cycles: int, controller: str, save: Path | None, spawn
     loaded = with_events(loaded, replayed)
     if cycles < 1:
         raise UserError(f"--cycles: expected at least 1, got {cycles}")
-    if loaded.scheduling.cycle_time is not None:
-        _check_step_count("--cycles x scheduling.cycle_time / control.sample_time",
-                          cycles * loaded.scheduling.cycle_time, loaded.control.sample_time)
-    else:  # a free cycle time: its longest
-        _check_step_count("--cycles x scheduling.cycle_time_bounds[1] / control.sample_time",
-                          cycles * loaded.scheduling.cycle_time_bounds[1], loaded.control.sample_time)
+    _check_cycle_steps(loaded, cycles)
     save = _recording_path(save, loaded.name, ".rrd")
     events_file = save.with_name(save.stem + ".events.toml")
     for path in (save, json) + ((events_file,) if live is not None else ()):
