@@ -443,6 +443,9 @@ def _dispatch(client, spec, todo, scenarios, rows_path, outcome, progress, start
     fmus, models, plans, futures = {}, {}, {}, {}
     client.run(_warm_worker)  # every worker imports the stack now, not inside its first case
     outcome.ready_s = time.perf_counter() - started
+    # the cases spread over the workers in turn (a preference only: a worker that dies leaves its cases to the
+    # others); left to itself the scheduler keeps every case where their plan was made, its result being data
+    workers = sorted(client.scheduler_info()["workers"]) or [None]
     for case, scenario in zip(todo, scenarios):
         if isinstance(scenario, Exception):
             _append(rows_path, spec, _failed_row(case, one_line(scenario)), outcome)
@@ -458,8 +461,9 @@ def _dispatch(client, spec, todo, scenarios, rows_path, outcome, progress, start
         if plan_key not in plans:
             plans[plan_key] = client.submit(plan_task, fmu, scenario, model, case.controller, pure=False, retries=2)
             plans[plan_key].add_done_callback(lambda _: _planned(outcome, plans, started))
+        preferred = workers[len(futures) % len(workers)]
         future = client.submit(run_case, fmu, scenario, model, plans[plan_key], case, spec.cycles, pure=False,
-                               retries=2)
+                               retries=2, workers=preferred and [preferred], allow_other_workers=True)
         futures[future] = case
     for future in as_completed(list(futures)):
         case = futures[future]
