@@ -22,6 +22,8 @@ def test_a_byte_order_mark_is_read_past(tmp_path):
 @pytest.mark.hostile
 @pytest.mark.parametrize("text, message", [
     ("time_h,Q\n0," + "4" * 200_000 + "\n", r"u.csv: line 2: not a valid CSV row \(field larger than field limit"),
+    # an unclosed quote takes the rest of the file into one field
+    ('time_h,Q\n0,"400\n' + "1,500\n" * 30_000, r"u.csv: line \d+: not a valid CSV row \(field larger than"),
     ("time_h,Q\n0,1\n", None),
 ])
 def test_a_malformed_row_is_one_line_with_its_line(tmp_path, text, message):
