@@ -19,7 +19,6 @@ import numpy as np
 from orchestrator.pipeline import Pipeline
 from orchestrator.pipeline.plant_check import plant_check
 from solvers.scheduling import IntegratedMILP, MILPSettings, solve_schedule
-from solvers.scheduling.realized import band_arrays
 
 TARGETS = {"siso_paper": {"wall_s": 30.0, "gap": 0.01}, "mimo_paper": {"wall_s": 3.0, "gap": 0.01}}
 
@@ -132,9 +131,8 @@ def _timed_plan(scenario, model, solve) -> dict:
     schedule = solve(scenario, model)
     wall = time.perf_counter() - started
     pipeline = Pipeline(scenario, model=model)
-    bands = dict(zip(pipeline.problem.product_names, zip(*band_arrays(pipeline.problem))))
     with pipeline.open_plant() as plant:
-        replay = replay_plan(schedule, plant, scenario.control.sample_time, bands)
+        replay = replay_plan(schedule, plant, scenario.control.sample_time, pipeline.problem)
     return {"wall_s": wall, "profit": float(schedule.profit), "sequence": schedule.sequence,
             "transition_times": [s.transition_time for s in schedule.slots],
             "production_times": [s.production_time for s in schedule.slots],

@@ -463,11 +463,6 @@ class FmuPlant:
             self._fail("GetReal", status)
         return self._y_view
 
-    def quality(self) -> np.ndarray:
-        """q = (x, y): the states and the quality outputs now, what a product's band is judged on (x alone
-        without outputs)."""
-        return np.concatenate([self._x_view, self.outputs()]) if len(self._y_buf) else self._x_view
-
     def output_values(self, x, u) -> np.ndarray:
         """The outputs g(x) at states `x` (rows), from an instance started there with inputs `u` (the plant's own
         instance untouched).

@@ -406,8 +406,7 @@ def test_references_cover_the_cycle(mimo, mimo_schedule):
 def test_plan_replayed_on_the_fmu_ends_every_slot_in_band(mimo, mimo_schedule):
     scenario, _, problem = mimo
     with open_plant(scenario.plant) as plant:
-        replay = replay_plan(mimo_schedule, plant, scenario.control.sample_time,
-                             {p.name: (p.x_ss, problem.quality_margin) for p in problem.products})
+        replay = replay_plan(mimo_schedule, plant, scenario.control.sample_time, problem)
     assert [r.product for r in replay] == mimo_schedule.sequence
     for r in replay:  # open loop: the transition ends may miss the band (PWA mismatch); production settles
         assert np.all(r.production_end_excess <= 1e-3)

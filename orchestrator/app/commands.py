@@ -13,7 +13,6 @@ import time
 from contextlib import nullcontext
 from pathlib import Path
 
-
 from plant_models import builtin_plants, builtin_spec, export_all, load_spec, open_plant
 
 from ..config.scenario import RunEvents, load_run_events, load_scenario, with_events
@@ -298,8 +297,6 @@ def track(*, scenario: str, controller: str, save: Path | None, json: Path | Non
 def schedule(*, scenario: str, json: Path | None, time_limit: float | None, gap: float | None, original: bool,
              controller: str) -> int:
     """Solve the integrated scheduling and control problem (the outer loop), checked on the plant."""
-    from solvers.scheduling.realized import band_arrays
-
     from ..pipeline import Pipeline
     from ..pipeline.planning import minlp_settings, plan_cycle_original, replay_plan, schedule_table
     from ..pipeline.plant_check import plant_check
@@ -325,8 +322,7 @@ def schedule(*, scenario: str, json: Path | None, time_limit: float | None, gap:
         else:
             with plant_check(loaded, model, controller) as check:
                 plan = pipeline.plan(progress=render.progress_printer(), check=check)
-        bands = dict(zip(pipeline.problem.product_names, zip(*band_arrays(pipeline.problem))))
-        replay = replay_plan(plan, plant, loaded.control.sample_time, bands)
+        replay = replay_plan(plan, plant, loaded.control.sample_time, pipeline.problem)
     print(f"{loaded.name}: integrated schedule ({plan.solver.method}, {plan.solver.name})")
     print(schedule_table(plan, replay))
     if not original:

@@ -24,7 +24,7 @@ __all__ = ["Scenario", "MarketEvent", "SchedulingConfig", "ControlSettings", "Si
            "IdentificationConfig",
            "CampaignStep", "Disturbance", "RunEvents", "load_scenario", "resolve_scenario", "scenario_source",
            "scenario_from_data", "load_run_events", "with_events", "check_disturbance_size", "check_market_event",
-           "size_limit", "SCENARIOS_DIR", "DEFAULT_SCENARIO"]
+           "SCENARIOS_DIR", "DEFAULT_SCENARIO"]
 
 #: The project's scenarios: ``scenarios/`` of the checkout, or the copy an installed wheel carries.
 _PACKAGE_DIR = Path(__file__).resolve().parent.parent  # the orchestrator package
@@ -153,6 +153,16 @@ class SchedulingConfig:
     """The shortfall, as a share of the product's demand, that makes the delivery trigger re-plan."""
     check_rounds: int = 5
     """Most sequencing rounds of the plant check (each re-solves the sequencing MILP once)."""
+
+    def common_margin(self, nx: int) -> np.ndarray | None:
+        """The one finite margin per state of every product when no grade bounds an output (the paper's form),
+        else None (each product has its own band)."""
+        bands = list(self.quality_margin.values())
+        first = bands[0] if bands else None
+        if first is None or not np.all(np.isfinite(first[:nx])) or np.any(np.isfinite(first[nx:])) \
+                or any(not np.array_equal(b, first) for b in bands):
+            return None
+        return first[:nx].copy()
 
 
 @dataclass(frozen=True)
@@ -483,8 +493,8 @@ def quality_bands(table: SpecTable, plant: PlantSpec) -> dict[str, np.ndarray]:
     on_outputs = any(n in plant.output_names for n in banded)
     for product in plant.products:
         named = {**common, **own.get(product.name, {})}
-        missing = [n for n in (plant.state_names if not on_outputs else names) if n not in named]
-        if missing and not on_outputs:
+        missing = [] if on_outputs else [n for n in plant.state_names if n not in named]
+        if missing:
             raise SpecError(f"{where}.{missing[0]}: missing (one margin per state: {', '.join(plant.state_names)}; "
                             f"or a margin on a quality output)")
         if not any(n in named for n in names):
@@ -653,7 +663,7 @@ FEED_SIZE_FACTOR = 1e3
 MAX_PRICE = 1e12
 
 
-def size_limit(plant: PlantSpec, name: str) -> float:
+def _size_limit(plant: PlantSpec, name: str) -> float:
     """The largest |size| of a disturbance on input `name`: the range of the state a disturbance input enters (a
     pulse moves it by about its size), :data:`FEED_SIZE_FACTOR` times a feed's nominal value (at least 1)."""
     for d in plant.disturbances:
@@ -665,8 +675,8 @@ def size_limit(plant: PlantSpec, name: str) -> float:
 
 
 def check_disturbance_size(plant: PlantSpec, name: str, size: float, field: str) -> None:
-    """Refuse, naming `field` and the range, a disturbance larger than :func:`size_limit` allows."""
-    limit = size_limit(plant, name)
+    """Refuse, naming `field` and the range, a disturbance larger than :func:`_size_limit` allows."""
+    limit = _size_limit(plant, name)
     if not abs(size) <= limit:
         raise SpecError(f"{field}: {size:g} on {name} is outside [-{limit:g}, {limit:g}] (the range of what it "
                         f"disturbs)")

@@ -395,8 +395,8 @@ class TwoLoopDriver:
         result.cycle = log["cycle"][:n].astype(int)
         result.y = log["y"][:n].copy()
         result.economics = PlanEconomics.from_problem(self.replanning.problem, self.replanning.cycle_time)
-        judged = np.hstack([result.x, result.y])[:, :result.economics.targets.shape[1]]
-        result.realized = realized_accounting(result.economics, h, judged, result.u, result.product,
+        q = np.hstack([result.x, result.y])[:, :result.economics.targets.shape[1]]
+        result.realized = realized_accounting(result.economics, h, q, result.u, result.product,
                                               result.producing, result.cycle)
         return result
 

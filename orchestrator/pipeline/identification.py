@@ -231,15 +231,8 @@ def _bands(scenario: Scenario) -> dict[str, np.ndarray]:
 
 
 def _margins(scenario: Scenario, spec) -> np.ndarray | None:
-    """The quality margin per state when every product has the same finite one on every state and none on an
-    output (the paper's form), else None."""
-    bands = list(_bands(scenario).values())
-    nx = len(spec.states)
-    first = bands[0] if bands else None
-    if first is None or not np.all(np.isfinite(first[:nx])) or np.any(np.isfinite(first[nx:])) \
-            or any(not np.array_equal(b, first) for b in bands):
-        return None
-    return first[:nx].copy()
+    """The quality margin per state in the paper's form (:meth:`SchedulingConfig.common_margin`), else None."""
+    return scenario.scheduling.common_margin(len(spec.states)) if scenario.scheduling else None
 
 
 def operating_box(spec, bounds: np.ndarray, widen: float) -> np.ndarray:

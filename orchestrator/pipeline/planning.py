@@ -13,6 +13,7 @@ from plant_models.casadi_dynamics import casadi_dynamics
 from solvers.pwa import PWAModel
 from solvers.scheduling import (IntegratedMINLP, MILPSettings, MINLPSettings, ProductData, QualityBand, Schedule,
                                 SchedulingProblem, TransitionGrid, solve_schedule)
+from solvers.scheduling.realized import band_arrays
 
 from ..errors import UserError
 from ..loops.engine import judged
@@ -35,11 +36,11 @@ def scheduling_problem(scenario: Scenario, model: PWAModel) -> SchedulingProblem
     spec = scenario.plant
     economics = scenario.products
     (x_min, x_max), (u_min, u_max) = (bounds.T for bounds in plant_bounds(spec, model)[:2])
-    common = _common_margin(config.quality_margin, len(spec.states))
+    common = config.common_margin(len(spec.states))
     data = tuple(ProductData(name=p.name, x_ss=p.x, u_ss=p.u, **dataclasses.asdict(economics[p.name]),
-                             band=None if common is not None else _band(p, index, config.quality_margin[p.name],
-                                                                        model, scenario))
-                 for index, p in enumerate(spec.products))
+                             band=None if common is not None else _band(p, config.quality_margin[p.name], model,
+                                                                        scenario))
+                 for p in spec.products)
     return SchedulingProblem(
         products=data, n_slots=config.slots, state_names=tuple(spec.state_names), input_names=tuple(spec.input_names),
         x_min=x_min, x_max=x_max, u_min=u_min, u_max=u_max, du_max=spec.du_max,
@@ -52,17 +53,7 @@ def scheduling_problem(scenario: Scenario, model: PWAModel) -> SchedulingProblem
         first_product=config.first_product, production_step=scenario.control.sample_time)
 
 
-def _common_margin(bands: dict[str, np.ndarray], nx: int) -> np.ndarray | None:
-    """The one finite margin per state of every product when no grade bounds an output (the paper's form, the
-    problem's ``quality_margin``), else None (each product has its own band)."""
-    first = next(iter(bands.values()))
-    if not np.all(np.isfinite(first[:nx])) or np.any(np.isfinite(first[nx:])) or \
-            any(not np.array_equal(b, first) for b in bands.values()):
-        return None
-    return first[:nx].copy()
-
-
-def _band(product, index: int, margin: np.ndarray, model: PWAModel, scenario: Scenario) -> QualityBand:
+def _band(product, margin: np.ndarray, model: PWAModel, scenario: Scenario) -> QualityBand:
     """A product's own band: its margins, and on the quality outputs the output map's piece at the product."""
     nx = len(product.x)
     y_margin = margin[nx:]
@@ -152,17 +143,18 @@ class ReplaySlot:
 
 
 def replay_plan(schedule: Schedule, plant: FmuPlant, sample_time: float,
-                bands: dict[str, tuple[np.ndarray, np.ndarray]]) -> list[ReplaySlot]:
+                problem: SchedulingProblem) -> list[ReplaySlot]:
     """Apply u_ref open loop on the FMU over one cycle from the last product's steady state.
 
     The plant is initialized at the steady state of the last slot's product; what each product's grade
-    bounds (`bands`: per product, the band's centre and half-width on the states and then the quality
-    outputs the FMU computes, inf where free) at each planned transition end and slot end is compared
-    with the band, so the PWA model's mismatch is visible (no feedback corrects it here).
+    bounds in `problem` (its band on the states and then the quality outputs the FMU computes:
+    :func:`~solvers.scheduling.realized.band_arrays`) at each planned transition end and slot end is
+    compared with the band, so the PWA model's mismatch is visible (no feedback corrects it here).
     """
     refs = schedule.references(sample_time)
     last = schedule.slots[-1].product
     plant.initialize(x0=schedule.x_ss[last], u0=schedule.u_ss[last])
+    bands = dict(zip(problem.product_names, zip(*band_arrays(problem))))
     n = len(next(iter(bands.values()))[0])
     judged_rows = np.empty((len(refs.u_ref), n))
     for j, u in enumerate(refs.u_ref):

@@ -73,7 +73,7 @@ def new_plant_spec(fmu: Path, *, inputs: list[str] | None = None, disturbances: 
             raise UserError(f"{fmu}: no manipulated input "
                             f"(the FMU's real inputs: {', '.join(sorted(names)) or 'none'})")
         starts = _start_parameters(opened, states, variables)
-        states, computed = _split_computed(description, states, starts, opened)
+        states, computed = _split_computed(description, states, starts)
         time_unit = time_unit or _time_unit(description)
         lines = [f"# Plant spec written by `orchestrator new-plant` from {Path(fmu).name}; check the bounds marked",
                  "# 'assumed', then add [[products]] with `orchestrator steady-states`.", "[plant]",
@@ -91,7 +91,7 @@ def new_plant_spec(fmu: Path, *, inputs: list[str] | None = None, disturbances: 
             lines.append("")
         for v in computed:
             lines += ["[[outputs]]", f'name = "{v.name}"   # computed by the FMU from its state', *_unit(v),
-                      *_bounds(v, _initial_value(opened, v), fmu=fmu), ""]
+                      *_bounds(v, _after_initialization(opened, {}, v), fmu=fmu), ""]
         for v in manipulated:
             lines += ["[[inputs]]", f'name = "{v.name}"', *_unit(v), *_bounds(v), ""]
         for input_name, state in disturbances.items():
@@ -143,17 +143,12 @@ def _start_parameters(opened, states, variables) -> dict[str, str | None]:
     return found
 
 
-def _split_computed(description, states, starts, opened) -> tuple[list, list]:
+def _split_computed(description, states, starts) -> tuple[list, list]:
     """(states, computed outputs): with Model Exchange every derivative's variable is a state; a Co-Simulation
     output is a state when it keeps a value written to it or a parameter starts it, else computed."""
     if description.modelExchange is not None and description.derivatives:
         return states, []
     return [v for v in states if v.name in starts], [v for v in states if v.name not in starts]
-
-
-def _initial_value(opened, variable) -> float:
-    """The variable's value after initialization at the FMU's start values (NaN when it cannot be read)."""
-    return _after_initialization(opened, {}, variable)
 
 
 def _after_initialization(opened, start: dict[int, float], state) -> float:
@@ -314,7 +309,7 @@ def steady_state_at(plant: FmuPlant, point: OperatingPoint) -> SteadyState:
 
     start = find_steady_state(plant, point.name, u0)
     z0 = np.concatenate([start.x / x_span, u0[free] / u_span])
-    x, u = unpack(_solve_targets(residual, z0, nx))
+    x, u = unpack(_solve_targets(residual, z0, nx, square=len(free) == len(outputs)))
     where = f"steady state {point.name} at {point.targets}"
     if np.any(x < spec.x_min) or np.any(x > spec.x_max) or np.any(u < spec.u_min) or np.any(u > spec.u_max):
         raise UserError(f"{where}: the solution x = {x.tolist()}, u = {u.tolist()} leaves the spec's bounds")
@@ -327,11 +322,12 @@ def steady_state_at(plant: FmuPlant, point: OperatingPoint) -> SteadyState:
     return SteadyState(point.name, x, u, plant.derivatives(x, u), np.linalg.eigvals(jacobian), y)
 
 
-def _solve_targets(residual, z0, nx: int) -> np.ndarray:
-    """The root of the residual (a square system), else the root nearest z0's inputs (z[nx:])."""
+def _solve_targets(residual, z0, nx: int, *, square: bool) -> np.ndarray:
+    """The root of the residual (`square`: as many unknowns as equations), else the root nearest z0's inputs
+    (z[nx:])."""
     from scipy.optimize import minimize, root
 
-    if len(residual(z0)) == len(z0):
+    if square:
         return root(residual, z0, method="hybr", options={"xtol": 1e-14}).x
     result = minimize(lambda z: float(np.sum((z[nx:] - z0[nx:]) ** 2)), z0, method="SLSQP",
                       constraints=[{"type": "eq", "fun": residual}], options={"ftol": 1e-15, "maxiter": 300})

@@ -452,7 +452,8 @@ class _Refinement:
         self.use_samples(points, values, weights, report=report)
         self.f_anchors, self.jacobians = f_anchors, jacobians
         self.near = (points[near], values[near])
-        self.shift = self._steady_state_shift(self.near[0])
+        self.nearest = self._nearest_anchor(self.near[0])
+        self.shift = -np.linalg.inv(self.jacobians[:, :, :len(self.tolerance)])[self.nearest]
         self.error = self._error(self.breakpoints)
         while True:
             if self._score(self.error) <= 1.0:
@@ -536,20 +537,16 @@ class _Refinement:
         """The product furthest from its targets, what is off and by how much."""
         error, s = self.error, self.settings
         a = int(np.argmax(self._anchor_scores(error)))
-        second = ("simulation", error[3][a], s.target) if self.simulation else ("Jacobian", error[3][a],
-                                                                             s.jacobian_target)
+        kind, target = ("simulation", s.target) if self.simulation else ("Jacobian", s.jacobian_target)
         return (f"{self.anchor_names[a]} furthest: steady-state shift {error[2][a]:.3g} margins (target {s.target}), "
-                f"{second[0]} error {second[1]:.3g} (target {second[2]})")
+                f"{kind} error {error[3][a]:.3g} (target {target})")
 
-    def _steady_state_shift(self, points) -> np.ndarray:
-        """Per point, -A^-1 of the plant at the nearest product: the steady-state shift an error of f causes
-        (`nearest`: that product's index per point)."""
-        nx = len(self.tolerance)
-        inverse = -np.linalg.inv(self.jacobians[:, :, :nx])
+    def _nearest_anchor(self, points) -> np.ndarray:
+        """Per point, the nearest product (box-scaled); `shift` holds -A^-1 of the plant there per point, the
+        steady-state shift an error of f causes."""
         scaled = (points - self.bounds[:, 0]) / np.ptp(self.bounds, axis=1)
         anchors = (self.anchors - self.bounds[:, 0]) / np.ptp(self.bounds, axis=1)
-        self.nearest = np.argmin(np.linalg.norm(scaled[:, None] - anchors[None], axis=2), axis=1)
-        return inverse[self.nearest]
+        return np.argmin(np.linalg.norm(scaled[:, None] - anchors[None], axis=2), axis=1)
 
     def _best_split(self, budget: bool = True):
         """The candidate breakpoint that lowers the progress measure most per added piece (within the budget

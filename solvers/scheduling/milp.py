@@ -32,7 +32,7 @@ from ..errors import SolverFailure, SolverInputError
 from ..pwa.model import PWAModel
 from ..quiet import native_stdout_silenced
 from .linear import INF, LinearModel
-from .problem import MILPSettings, ProductData, SchedulingProblem, TransitionGrid
+from .problem import MILPSettings, ProductData, SchedulingProblem, TransitionGrid, row_range
 from .report import CycleEconomics, SolverReport
 from .schedule import Schedule, SlotPlan
 from .transitions import first_entry, earliest_entry, reachable_boxes, simulate
@@ -733,11 +733,9 @@ class IntegratedMILP:
         big-M rows in the end binaries, the assignment and the output rows' own y5."""
         lm, p = self.lm, self.problem
         H, lo, hi = rows
+        bottoms, tops = row_range(H, p.x_min, p.x_max)
         for r in range(len(H)):
-            positive, negative = np.maximum(H[r], 0.0), np.minimum(H[r], 0.0)
-            top = positive @ p.x_max + negative @ p.x_min
-            bottom = positive @ p.x_min + negative @ p.x_max
-            M = max(top - lo[r], hi[r] - bottom, 0.0) + (hi[r] - lo[r])
+            M = max(tops[r] - lo[r], hi[r] - bottoms[r], 0.0) + (hi[r] - lo[r])
             cols = np.flatnonzero(H[r])
             lm.row([outside[r, 0], assigned], [1.0, -1.0], -INF, 0.0, "end")
             lm.row([outside[r, 1], assigned], [1.0, -1.0], -INF, 0.0, "end")
@@ -967,28 +965,22 @@ class TransitionMILP(IntegratedMILP):
         return None
 
     def unreachable_reason(self) -> str:
-        """Why a pair problem's target band is out of reach, with names and numbers: the state or quality output
-        whose reachable interval stays farthest from the band at the grid's last point, and whether the model's
-        own steady state at the target's inputs lies outside the band (by how much, in which variable)."""
+        """Why a pair problem's target band is out of reach, with names and numbers: when the model's reachable
+        states first meet it (:meth:`_fastest_entry`), the state whose reachable interval stays farthest from the
+        band at the grid's last point, and whether the model's own steady state at the target's inputs lies
+        outside the band (by how much, in which variable)."""
         p = self.problem
         a, b = self.pair
         target = p.products[b]
         L, U, _, _ = self._pair_boxes
         margin = p.state_margin(target)
-        below, above = target.x_ss - margin - U[-1], L[-1] - (target.x_ss + margin)
-        gaps = list(zip(p.state_names, np.maximum(np.maximum(below, above), 0.0)))
-        H, lo, hi = p.output_rows(target)
-        outputs = [n for n, m in zip(p.output_names, target.band.y_margin) if np.isfinite(m)] if len(H) else []
-        for r, name in enumerate(outputs):
-            positive, negative = np.maximum(H[r], 0.0), np.minimum(H[r], 0.0)
-            low, high = positive @ L[-1] + negative @ U[-1], positive @ U[-1] + negative @ L[-1]
-            gaps.append((name, max(lo[r] - high, low - hi[r], 0.0)))
-        name, gap = max(gaps, key=lambda item: item[1])
+        gap = np.maximum(np.maximum(target.x_ss - margin - U[-1], L[-1] - (target.x_ss + margin)), 0.0)
+        i = int(np.argmax(gap))
         fastest = self._fastest_entry()
         reason = (f"cannot end in {target.name}'s band within max_transition_time {p.grid.max_time:g} h ("
                   + (f"the model's reachable states first meet it at {fastest:.3g} h" if fastest is not None
                      else f"not within {16 * p.grid.max_time:g} h on the model either")
-                  + (f"; {name} stays {gap:.3g} outside the band" if name in p.state_names else "") + ")")
+                  + (f"; {p.state_names[i]} stays {gap[i]:.3g} outside the band" if gap[i] > 0 else "") + ")")
         off = self._model_offset(target)
         return reason if off is None else f"{reason}; {off}"
 
@@ -999,12 +991,10 @@ class TransitionMILP(IntegratedMILP):
         start = p.products[a]
         for factor in (2, 4, 8, 16):
             grid = TransitionGrid(p.grid.sample_time, max(p.grid.steps, 40), p.grid.max_time * factor)
-            longer = dataclasses.replace(p, grid=grid)
-            cache = {}
-            discrete = [cache.setdefault(round(float(h), 12), self.model.discretize(float(h)))
-                        for h in grid.step_lengths]
-            L, U, _, _ = reachable_boxes(longer, discrete, self.piece_lo, self.piece_hi, start.x_ss, start.u_ss)
-            k = earliest_entry(longer, L, U, p.products[b])
+            discrete = [self.model.discretize(float(h)) for h in grid.step_lengths]  # kept per h by the model
+            L, U, _, _ = reachable_boxes(dataclasses.replace(p, grid=grid), discrete, self.piece_lo, self.piece_hi,
+                                         start.x_ss, start.u_ss)
+            k = earliest_entry(p, L, U, p.products[b])
             if k is not None:
                 return float(grid.times[k])
         return None

@@ -14,7 +14,13 @@ import numpy as np
 from ..errors import SolverInputError
 
 __all__ = ["ProductEconomics", "ProductData", "QualityBand", "InputPrice", "TransitionGrid", "SchedulingProblem",
-           "MILPSettings"]
+           "MILPSettings", "row_range"]
+
+
+def row_range(H: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(min, max) of every row of H x over the box lo <= x <= hi (rows of boxes too: the last axis is x's)."""
+    positive, negative = np.maximum(H, 0.0), np.minimum(H, 0.0)
+    return lo @ positive.T + hi @ negative.T, hi @ positive.T + lo @ negative.T
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -358,8 +364,7 @@ class SchedulingProblem:
         meets = np.all((U >= product.x_ss - margin) & (L <= product.x_ss + margin), axis=-1)
         H, lo, hi = self.output_rows(product)
         if len(H):
-            positive, negative = np.maximum(H, 0.0), np.minimum(H, 0.0)
-            low, high = L @ positive.T + U @ negative.T, U @ positive.T + L @ negative.T
+            low, high = row_range(H, L, U)
             meets &= np.all((high >= lo) & (low <= hi), axis=-1)
         return meets
 
