@@ -198,8 +198,9 @@ class Disturbances:
     def __init__(self, disturbances, plant: FmuPlant):
         self.plant = plant
         self.items: list[Disturbance] = []
-        self._pulses: list[tuple[float, int]] = []
-        """(time, index in :attr:`items`) of every pulse, sorted: a step finds its pulses by bisection."""
+        self._pulse_times: list[float] = []
+        """The pulses' times, sorted (a step finds its pulses by bisection), and their indexes in :attr:`items`."""
+        self._pulse_index: list[int] = []
         self._random: list[int] = []
         self._steps: list[tuple[float, int]] = []
         """A heap of (time, index) of the step disturbances not applied yet."""
@@ -215,16 +216,21 @@ class Disturbances:
         if d.kind == "step":
             heapq.heappush(self._steps, (d.time, index))
         elif d.kind == "pulse":
-            bisect.insort(self._pulses, (d.time, index))
+            at = bisect.bisect_right(self._pulse_times, d.time)  # after those of its time: in the order added
+            self._pulse_times.insert(at, d.time)
+            self._pulse_index.insert(at, index)
         else:
             self._random.append(index)
 
-    def _near(self, t: float, h: float) -> list[int]:
+    def _near(self, t: float, h: float):
         """The pulses and random sequences that may act on the step from t (every other is before or after it), in
         the order they were added: O(log n) for the pulses, whatever their number."""
-        lo = bisect.bisect_left(self._pulses, (t + 1e-9 - 2 * h - 1e-6 * h, -1))
-        hi = bisect.bisect_right(self._pulses, (t + 1e-9 + 1e-12, len(self.items)))
-        return sorted([index for _, index in self._pulses[lo:hi]] + self._random)
+        times = self._pulse_times
+        lo = bisect.bisect_left(times, t + 1e-9 - 2 * h - 1e-6 * h)
+        hi = bisect.bisect_right(times, t + 1e-9 + 1e-12)
+        if lo == hi:
+            return self._random
+        return sorted(self._pulse_index[lo:hi] + self._random)
 
     def __bool__(self) -> bool:
         return bool(self.items)
@@ -232,6 +238,12 @@ class Disturbances:
     def apply(self, t: float, sample_time: float, step: int, event) -> None:
         """Set the FMU's disturbance inputs for the step `step` starting at `t`, reporting each through `event`."""
         near = self._near(t, sample_time)
+        if near:  # most steps have none: nothing more to do for them
+            self._apply_near(near, t, sample_time, step, event)
+        if self._steps and self._steps[0][0] <= t + 1e-9:
+            self._apply_steps(t, event)
+
+    def _apply_near(self, near: list[int], t: float, sample_time: float, step: int, event) -> None:
         for name, value in self._inputs(near, t, sample_time, step).items():
             self.plant.set_input(name, value)
         for d in (self.items[i] for i in near):
@@ -240,6 +252,9 @@ class Disturbances:
             elif d.kind == "random" and d.time <= t + 1e-9 < d.time + sample_time:
                 event(t, "WARN", f"random disturbance on {d.input}: std {d.size:g} per step until {d.end:g} h "
                                  f"(seed {d.seed})")
+
+    def _apply_steps(self, t: float, event) -> None:
+        """The step disturbances due at t, in the order they were added."""
         due = []
         while self._steps and self._steps[0][0] <= t + 1e-9:
             due.append(heapq.heappop(self._steps)[1])
