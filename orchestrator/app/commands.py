@@ -284,7 +284,8 @@ def track(*, scenario: str, controller: str, save: Path | None, json: Path | Non
                              duration_h=sum(step.hours for step in loaded.campaign),
                              output_names=spec.output_names) as recorder:
                 recorder.log_schedule(render.campaign_markdown(loaded))
-                result = track_campaign(loaded, plant, inner, recorder=recorder, pacer=session and session.pacer)
+                result = track_campaign(loaded, plant, inner, recorder=recorder, pacer=session and session.pacer,
+                                        observer=pipeline.observer())
         explicit = _explicit_summary(inner)
         print("\n".join(render.track_lines(loaded, result, controller, explicit, save)))
         if json:

@@ -19,6 +19,7 @@ from solvers.pwa import AdaptiveSettings, IdentificationSettings
 from solvers.scheduling import InputPrice, MILPSettings, MINLPSettings, ProductEconomics
 
 from ..errors import UserError
+from .measurements import MeasurementSettings, read_measurements
 
 __all__ = ["Scenario", "MarketEvent", "SchedulingConfig", "ControlSettings", "SimulationSettings",
            "IdentificationConfig",
@@ -250,6 +251,8 @@ class Scenario:
     """Price or demand changes during a run ([[market_events]])."""
     replans: tuple[float, ...] = ()
     """Times (h) at which the outer loop re-plans on request ([[replans]] time = ...: an operator's ``replan``)."""
+    measurements: MeasurementSettings = field(default_factory=MeasurementSettings)
+    """What the loop measures ([measurements]; none: the whole state, exactly, every step)."""
     description: str = ""
     """Free text."""
     path: Path | None = None
@@ -302,6 +305,7 @@ def scenario_from_data(data: dict, path: Path) -> Scenario:
                               mpc=control_table.settings(MPCSettings, check=lambda mpc: mpc.check(len(plant.states),
                                                                                                 len(plant.inputs))))
     control_table.finish()
+    measurements = read_measurements(root.table("measurements"), plant, control.sample_time)
     simulation_table = root.table("simulation")
     initial = simulation_table.string("initial_product")
     if initial is not None:
@@ -323,7 +327,7 @@ def scenario_from_data(data: dict, path: Path) -> Scenario:
     return Scenario(name=name, plant=plant, control=control, simulation=simulation, identification=identification,
                     campaign=campaign, disturbances=disturbances, description=description, path=path.resolve(),
                     scheduling=scheduling, products=products, input_costs=input_costs, market_events=market_events,
-                    replans=replans)
+                    replans=replans, measurements=measurements)
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,7 @@ from solvers.mpc.fast import INFO_FALLBACK, INFO_PIECE, INFO_QP_FALLBACKS, INFO_
 from viz.recording import signals_deferred
 
 from ..config.scenario import Disturbance
+from .observer import Observer
 
 __all__ = ["ClosedLoop", "Driver", "StepRecord", "LoopResult", "InnerLoop", "StepLog", "PredictionLog",
            "Disturbances", "deviation_weights", "event_dicts", "controller_counts", "judged"]
@@ -119,11 +120,14 @@ class InnerLoop:
         Use the compiled cycle where offered (False: always the two calls).
     """
 
-    def __init__(self, controller, plant: FmuPlant, sample_time: float, u0, *, compiled_cycle: bool = True):
+    def __init__(self, controller, plant: FmuPlant, sample_time: float, u0, *, compiled_cycle: bool = True,
+                 observer: Observer | None = None):
         controller.reset()  # a new closed loop: no bias estimate or prediction from an earlier one
         self.sample_time = float(sample_time)
         self._controller_step, self._plant_step = controller.step, plant.step
-        self.cycle = controller.link(plant, sample_time) if compiled_cycle and hasattr(controller, "link") else None
+        self.observer = observer
+        linkable = compiled_cycle and observer is None and hasattr(controller, "link")
+        self.cycle = controller.link(plant, sample_time) if linkable else None
         u0 = np.array(u0, dtype=float)
         if self.cycle is not None:
             plant.set_inputs(u0)
@@ -131,28 +135,43 @@ class InnerLoop:
             self.u[:] = u0  # the step's output buffer holds u0 until the first step
         else:
             self.x, self.u, self.info = plant.x, u0, None
+        if observer is not None:
+            observer.start(self.x.copy(), u0)
+            self._set_bias = controller.set_bias
+
+    @property
+    def x_hat(self) -> np.ndarray:
+        """What the controller sees: the plant's state, or with an observer its estimate."""
+        return self.x if self.observer is None else self.observer.x
 
     def step(self, reference, u_ref=None) -> None:
         """One sample step towards `reference` (one row of x_ref, or rows for the prediction steps)."""
         if self.cycle is not None:
             self.cycle(reference)
-        else:
+        elif self.observer is None:
             self.u, self.info = self._controller_step(self.x, self.u, reference, u_ref)
             self.x = self._plant_step(self.u, self.sample_time)
+        else:
+            observer = self.observer
+            self._set_bias(observer.bias)
+            self.u, self.info = self._controller_step(observer.x, self.u, reference, u_ref)
+            self.x = self._plant_step(self.u, self.sample_time)
+            observer.after_step(self.u, int(self.info.values[INFO_PIECE]), self.x)
 
 
 class StepRecord:
     """The step a :class:`ClosedLoop` just took, read from its buffers (valid until the next step: copy to keep).
 
-    ``step`` is its index k (the step [t_k, t_k + h)), ``x`` the state x(t_k + h), ``u`` the input
+    ``step`` is its index k (the step [t_k, t_k + h)), ``x`` the plant's true state x(t_k + h), ``x_hat`` what the
+    controller sees of it (x itself, or with an observer its estimate), ``u`` the input
     applied over it, ``info`` the controller's info vector (fields ``INFO_FIELDS``), and ``piece``,
     ``solve_time_s``, ``fallback`` and ``qp_fallbacks`` read from it.
     """
 
-    __slots__ = ("step", "x", "u", "info")
+    __slots__ = ("step", "x", "x_hat", "u", "info")
 
     def __init__(self):
-        self.step, self.x, self.u, self.info = -1, None, None, None
+        self.step, self.x, self.x_hat, self.u, self.info = -1, None, None, None, None
 
     @property
     def piece(self) -> int:
@@ -407,13 +426,18 @@ class ClosedLoop:
         Where the MPC's prediction goes every N-th step.
     compiled_cycle : bool
         One compiled call per step where the controller offers it (:class:`InnerLoop`).
+    observer : Observer, optional
+        The plant's instruments and the state estimator: the controller works from the estimate
+        (None: from the plant's state, exactly).
     """
 
     def __init__(self, controller, plant: FmuPlant, sample_time: float, u0, *, disturbances=(), log=None,
-                 predictions: PredictionLog | None = None, compiled_cycle: bool = True):
+                 predictions: PredictionLog | None = None, compiled_cycle: bool = True,
+                 observer: Observer | None = None):
         self.sample_time = float(sample_time)
         self.disturbances = Disturbances(disturbances, plant)
-        self.inner = InnerLoop(controller, plant, sample_time, u0, compiled_cycle=compiled_cycle)
+        self.inner = InnerLoop(controller, plant, sample_time, u0, compiled_cycle=compiled_cycle, observer=observer)
+        self.observer = observer
         self.log, self.predictions = log, predictions
         self.record = StepRecord()
         self.k = 0
@@ -426,8 +450,13 @@ class ClosedLoop:
 
     @property
     def x(self) -> np.ndarray:
-        """The plant's state now (the loop's buffer)."""
+        """The plant's true state now (the loop's buffer)."""
         return self.inner.x
+
+    @property
+    def x_hat(self) -> np.ndarray:
+        """What the controller sees of the state now: the state itself, or with an observer its estimate."""
+        return self.inner.x_hat
 
     @property
     def u(self) -> np.ndarray:
@@ -461,6 +490,7 @@ class ClosedLoop:
                 if every and k % every == 0:
                     predictions.log(k, driver.x_ref_at(k + predictions.ahead))
                 record.step, record.x, record.u, record.info = k, inner.x, inner.u, inner.info.values
+                record.x_hat = inner.x_hat
                 self.k = k + 1
                 stop = driver.end(record, self)
                 if advance is not None:

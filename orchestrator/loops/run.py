@@ -51,6 +51,8 @@ class RunResult(LoopResult):
     """Cycle of every step."""
     y: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
     """The quality outputs the FMU computed after every step, shape (K, n_y) (n_y = 0 without outputs)."""
+    x_hat: np.ndarray | None = None
+    """With measurements: the estimate of the state after every step, shape (K, n_x) (what the controller saw)."""
     realized: Realized | None = None
     """What the plant delivered (:func:`solvers.scheduling.realized_accounting`; None before the run ends)."""
     economics: PlanEconomics | None = None
@@ -75,10 +77,11 @@ class RunResult(LoopResult):
                 "max_deviation": self.max_deviation, "error": self.error}
 
 
-RUN_COLUMNS = ("x", "u", "x_ref", "u_ref", "on_spec", "planned", "y", "piece", "solve_time", "fallback",
+RUN_COLUMNS = ("x", "u", "x_ref", "u_ref", "on_spec", "planned", "y", "x_hat", "piece", "solve_time", "fallback",
                "qp_fallbacks", "product", "producing", "cycle", "slot")
 """The run's step log: x(t_k+1), u over the step, x_ref and u_ref at t_k+1, the cycle's cumulative on-spec and
-planned amounts per product, the quality outputs the FMU computed at t_k+1; then the piece, solve time, fallback,
+planned amounts per product, the quality outputs the FMU computed at t_k+1, the estimate of x(t_k+1) (with
+measurements: what the controller saw; no columns with state feedback); then the piece, solve time, fallback,
 QP fallbacks, the slot's product, whether the plan calls the step production, the cycle and the slot (1-based)."""
 
 
@@ -183,7 +186,7 @@ class Replanning:
         if self.check is not None:
             self.check.follow(plant)
         try:
-            new = replan(self.problem, self.model, loop.x.copy(), loop.u.copy(), remaining, cycle_end - t,
+            new = replan(self.problem, self.model, loop.x_hat.copy(), loop.u.copy(), remaining, cycle_end - t,
                          self.settings, known=self.known, last_product=self.last, realize=self.check)
         except (SolverFailure, SolverInputError, PlantModelError) as error:
             loop.event(t, "ERROR", f"reschedule failed ({cause}): {one_line(error)}; keeping the current schedule")
@@ -215,7 +218,7 @@ class TwoLoopDriver:
     """
 
     def __init__(self, scenario: Scenario, plant: FmuPlant, replanning: Replanning, result: RunResult, *,
-                 cycles: int, recorder=None, progress=None, steering=None, pacer=None):
+                 cycles: int, recorder=None, progress=None, steering=None, pacer=None, estimated: bool = False):
         spec, h = scenario.plant, scenario.control.sample_time
         self.plant, self.replanning, self.result = plant, replanning, result
         self.h, self.names = h, replanning.names
@@ -235,11 +238,19 @@ class TwoLoopDriver:
         self.requests = sorted(scenario.replans)  # re-plans on request
         self.taken = {"market": 0, "requests": 0}  # how many of each list have acted (read by index: O(1) a step)
         self.amounts = np.zeros((2, len(self.names)))  # on-spec and planned amounts per product so far in the cycle
+        self.seen = self.amounts[0]
+        """The on-spec amounts as the loop sees them (from the estimate: the triggers' and re-plans'; with state
+        feedback the plant's own, the same array)."""
+        self.estimated = estimated
+        if estimated:
+            self.seen = np.zeros(len(self.names))
+        self.output_map = output_map
         self.recorder, self.progress, self.steering = recorder, progress, steering
         self.log = StepLog(self.n_steps, {"x": len(spec.state_names), "u": len(spec.input_names),
                                           "x_ref": len(spec.state_names), "u_ref": len(spec.input_names),
-                                          "on_spec": len(self.names), "planned": len(self.names), "y": self.ny},
-                           RUN_COLUMNS[7:], recorder, self._emit, pacer)
+                                          "on_spec": len(self.names), "planned": len(self.names), "y": self.ny,
+                                          "x_hat": len(spec.state_names) if self.estimated else 0},
+                           RUN_COLUMNS[8:], recorder, self._emit, pacer)
         self.rates = np.array([replanning.economics[n].production_rate for n in self.names])
         self.cycle, self.cycle_end = 0, replanning.cycle_time
         self.j = 0  # the plan step of the present step
@@ -284,19 +295,28 @@ class TwoLoopDriver:
     def _new_cycle(self, k: int, loop: ClosedLoop) -> None:
         self.cycle = k // self.steps_per_cycle
         self.amounts[:] = 0.0
+        self.seen[:] = 0.0
         self.cycle_end = (self.cycle + 1) * self.replanning.cycle_time
         if self.cycle == 0:
             return
         nominal, last = self.replanning.nominal, self.replanning.last
         index = self.names.index(last)
-        if within_band(judged(self.plant, loop.x, self.targets.shape[1]), self.targets[index], self.margins[index]):
+        if within_band(self._seen(loop.x_hat), self.targets[index], self.margins[index]):
             self.replanning.restart(k)
             loop.event(k * self.h, "INFO", f"cycle {self.cycle + 1}: nominal schedule {'-'.join(nominal.sequence)}")
         else:
             self._replace(loop, f"cycle {self.cycle + 1} starts away from {last}", k * self.h)
 
     def _replace(self, loop: ClosedLoop, cause: str, t: float) -> None:
-        self.replanning.replace(loop, self.plant, self.amounts[0], cause, t, self.cycle_end)
+        self.replanning.replace(loop, self.plant, self.seen, cause, t, self.cycle_end)
+
+    def _seen(self, x_hat) -> np.ndarray:
+        """What a band is judged on as the loop sees it: x_hat, and the outputs the model maps it to (with state
+        feedback: the plant's state and the outputs the FMU computed)."""
+        n = self.targets.shape[1]
+        if not self.estimated:
+            return judged(self.plant, x_hat, n)
+        return x_hat if n == self.nx else np.concatenate([x_hat, self.output_map.evaluate(x_hat)])
 
     def _due(self, events: list, kind: str, t: float, time_of) -> bool:
         """Whether the next of `events` not taken yet is due at t (then it counts as taken)."""
@@ -343,6 +363,11 @@ class TwoLoopDriver:
         in_band_now = bool(within_band(q, self.targets[p_index], self.margins[p_index]))
         if in_band_now:
             amounts[0, p_index] += rate
+        if self.estimated:  # the triggers and re-plans judge what the loop sees
+            log["x_hat"][k] = record.x_hat
+            in_band_now = bool(within_band(self._seen(record.x_hat), self.targets[p_index], self.margins[p_index]))
+            if in_band_now:
+                self.seen[p_index] += rate
         if producing:
             amounts[1, p_index] += rate
         log["on_spec"][k], log["planned"][k] = amounts
@@ -350,7 +375,7 @@ class TwoLoopDriver:
                                                                                    plan.slot[j] + 1)
         j_next = min(k + 1 - plan.first, plan.length - 1)
         log["x_ref"][k], log["u_ref"][k] = plan.x_ref[j_next], plan.u_ref[j_next]
-        deviation = float(np.max(np.abs(log["x"][k] - self._deviation_reference(plan, k)) * self.weights))
+        deviation = float(np.max(np.abs(record.x_hat - self._deviation_reference(plan, k)) * self.weights))
         self.result.max_deviation = max(self.result.max_deviation, deviation)
         t = loop.k * self.h
         replanned = self.replanning.on_deviation and deviation > self.threshold and self.armed
@@ -371,7 +396,7 @@ class TwoLoopDriver:
     def _delivery_trigger(self, loop: ClosedLoop, j: int, in_band_now: bool, t: float) -> None:
         """Re-plan when the projected on-spec amount of a product falls short of its demand (policy "delivery")."""
         tolerance, plan = self.replanning.delivery_tolerance, self.replanning.plan
-        shortfall = delivery_shortfall(self.amounts[0], self.rates * self.h * plan.production_after(j),
+        shortfall = delivery_shortfall(self.seen, self.rates * self.h * plan.production_after(j),
                                        self.replanning.due, tolerance)
         short = 0.0 if shortfall is None else 1.0 - shortfall[1] / shortfall[2]
         # re-armed once the plant is back in its slot's band and the shortfall is gone or has grown since the last
@@ -394,6 +419,7 @@ class TwoLoopDriver:
         result.product, result.producing = log["product"][:n].astype(int), log["producing"][:n].astype(bool)
         result.cycle = log["cycle"][:n].astype(int)
         result.y = log["y"][:n].copy()
+        result.x_hat = log["x_hat"][:n].copy() if self.estimated else None
         result.economics = PlanEconomics.from_problem(self.replanning.problem, self.replanning.cycle_time)
         q = np.hstack([result.x, result.y])[:, :result.economics.targets.shape[1]]
         result.realized = realized_accounting(result.economics, h, q, result.u, result.product,
@@ -429,7 +455,7 @@ def _band_columns(targets: np.ndarray, margins: np.ndarray, n: int) -> tuple[np.
 def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller, nominal: Schedule,
                problem: SchedulingProblem, settings: MILPSettings, *, cycles: int = 1, recorder=None,
                progress=None, known_transitions: dict | None = None, check=None,
-               compiled_cycle: bool = True, pacer=None, steering=None) -> RunResult:
+               compiled_cycle: bool = True, pacer=None, steering=None, observer=None) -> RunResult:
     """Run `cycles` cycles of the two loops against the FMU (see the module docstring).
 
     `plant` is initialized here at the steady state of the nominal schedule's last product
@@ -442,6 +468,8 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     `pacer` (an :class:`orchestrator.app.live.Pacer`) paces simulated time for a live viewer; `steering`
     (an :class:`orchestrator.app.steering.Steering`) hands over an operator's commands, each applied at
     the start of the next step as the scenario event it is (disturbance, market event, re-plan request).
+    `observer` (an :class:`~orchestrator.loops.observer.Observer`) measures the plant as its instruments do:
+    the controller, the triggers and the re-plans then work from its estimate, the judge from the plant.
     """
     h, last = scenario.control.sample_time, nominal.slots[-1].product
     plant.initialize(x0=nominal.x_ss[last], u0=nominal.u_ss[last])
@@ -449,9 +477,10 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     replanning = Replanning(scenario, model, nominal, problem, settings, check=check,
                             known_transitions=known_transitions, recorder=recorder, result=result)
     driver = TwoLoopDriver(scenario, plant, replanning, result, cycles=cycles, recorder=recorder, progress=progress,
-                           steering=steering, pacer=pacer)
+                           steering=steering, pacer=pacer, estimated=observer is not None)
     loop = ClosedLoop(controller, plant, h, nominal.u_ss[last], disturbances=scenario.disturbances, log=driver.log,
-                      predictions=PredictionLog.of(controller, recorder, h), compiled_cycle=compiled_cycle)
+                      predictions=PredictionLog.of(controller, recorder, h), compiled_cycle=compiled_cycle,
+                      observer=observer)
     for text in late_events(scenario, driver.n_steps * h):
         loop.event(0.0, "WARN", text)
     loop.run(driver, driver.n_steps, stop_on=(KeyboardInterrupt, PlantModelError))

@@ -168,7 +168,7 @@ class CampaignDriver:
 
 
 def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=None,
-                   compiled_cycle: bool = True, pacer=None) -> TrackResult:
+                   compiled_cycle: bool = True, pacer=None, observer=None) -> TrackResult:
     """Run the inner loop against the FMU along the scenario's campaign (a :class:`CampaignDriver` of the
     :class:`~orchestrator.loops.engine.ClosedLoop`).
 
@@ -189,6 +189,8 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
         (the same trajectory, bit for bit; False: always the two calls).
     pacer : orchestrator.app.live.Pacer, optional
         Simulated time paced for a live viewer (:class:`~orchestrator.loops.engine.StepLog`).
+    observer : orchestrator.loops.observer.Observer, optional
+        The plant's instruments and the state estimator: the controller works from the estimate.
 
     Notes
     -----
@@ -199,7 +201,8 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
     driver = CampaignDriver(scenario, plant, recorder, pacer)
     h = scenario.control.sample_time
     loop = ClosedLoop(controller, plant, h, driver.products[0].u, disturbances=scenario.disturbances, log=driver.log,
-                      predictions=PredictionLog.of(controller, recorder, h), compiled_cycle=compiled_cycle)
+                      predictions=PredictionLog.of(controller, recorder, h), compiled_cycle=compiled_cycle,
+                      observer=observer)
     loop.run(driver, driver.n_steps, stop_on=(KeyboardInterrupt,))
     if loop.interrupted:
         loop.event(loop.k * h, "ERROR", "interrupted")

@@ -99,8 +99,16 @@ class Pipeline:
         if kind not in self._controllers:
             from .controllers import inner_controller
 
-            self._controllers[kind] = inner_controller(kind, self.scenario, self.model, cache_dir=self.cache_dir)
+            self._controllers[kind] = inner_controller(kind, self.scenario, self.model, cache_dir=self.cache_dir,
+                                                       estimator=not self.scenario.measurements.state_feedback)
         return self._controllers[kind]
+
+    def observer(self):
+        """The plant's instruments and the state estimator of the scenario's ``[measurements]`` (None without them:
+        the loops read the plant's state)."""
+        from ..loops.observer import observer_for
+
+        return observer_for(self.scenario, self.model)
 
     def plan(self, *, check=None, progress=None) -> Schedule:
         """The cycle's plan on :attr:`problem` (checked on the plant with `check`, a PlantCheck); the pair table is
@@ -121,4 +129,5 @@ class Pipeline:
         from ..loops.run import run_cycles
 
         return run_cycles(self.scenario, plant, self.model, self.controller(controller), nominal, self.problem,
-                          self.milp_settings, known_transitions=nominal.transitions, check=check, **options)
+                          self.milp_settings, known_transitions=nominal.transitions, check=check,
+                          observer=self.observer(), **options)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
@@ -18,17 +19,19 @@ __all__ = ["inner_controller", "EXPLICIT_SETTINGS"]
 EXPLICIT_SETTINGS = MPCSettings(horizon=4, control_horizon=2)
 
 
-def inner_controller(kind: str, scenario, model, *, cache_dir=None):
+def inner_controller(kind: str, scenario, model, *, cache_dir=None, estimator: bool = False):
     """The inner loop's MPC (``"fast"`` or ``"explicit"``), the plant's bounds narrowed to the PWA model's domain.
 
     The explicit MPC's laws are all solved (or loaded from `cache_dir`, default the PWA
-    cache's ``explicit`` folder) here, before any loop.
+    cache's ``explicit`` folder) here, before any loop.  With `estimator` its d_hat is the state
+    estimator's (``bias_gain`` 0: the controller's own bias estimate is off).
     """
     bounds = (model.discretize(scenario.control.sample_time), *plant_bounds(scenario.plant, model))
+    settings = replace(scenario.control.mpc, bias_gain=0.0) if estimator else scenario.control.mpc
     if kind == "explicit":
-        controller = ExplicitMPC(*bounds, EXPLICIT_SETTINGS)
+        controller = ExplicitMPC(*bounds, replace(EXPLICIT_SETTINGS, bias_gain=settings.bias_gain))
         controller.prepare(cache_dir=Path(cache_dir or default_cache_dir()) / "explicit", workers=os.cpu_count() or 1)
         return controller
-    controller = FastMPC(*bounds, scenario.control.mpc)
+    controller = FastMPC(*bounds, settings)
     controller.prepare()
     return controller

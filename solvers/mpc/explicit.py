@@ -220,6 +220,10 @@ class ExplicitMPC:
         """The bias estimate d_hat (as FastMPC's)."""
         return explicit_step_module.bias(self._F, self._I)
 
+    def set_bias(self, value) -> None:
+        """Set d_hat from outside (a state estimator's, as :meth:`FastMPC.set_bias`)."""
+        explicit_step_module.set_bias(self._F, self._I, value)
+
     # ------------------------------------------------------------------ offline
 
     def prepare(self, pieces=None, *, cache_dir: Path | None = None, workers: int = 1) -> dict:

@@ -123,6 +123,10 @@ def bias(F: np.ndarray, I: np.ndarray) -> np.ndarray:
     return F[I[_BIAS]:I[_BIAS] + I[_NX]].copy()
 
 
+def set_bias(F: np.ndarray, I: np.ndarray, value) -> None:
+    F[I[_BIAS]:I[_BIAS] + I[_NX]] = value
+
+
 def theta(F: np.ndarray, I: np.ndarray) -> np.ndarray:
     """The last step's parameter theta = (x, u_prev, d_hat, g) (a copy)."""
     return F[I[_THETA]:I[_THETA] + I[_N_THETA]].copy()

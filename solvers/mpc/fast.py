@@ -374,7 +374,18 @@ class FastMPC:
 
     @bias.setter
     def bias(self, value) -> None:
-        self._bias = np.asarray(value, dtype=float)
+        self.set_bias(value)
+
+    def set_bias(self, value) -> None:
+        """Set d_hat from outside: a state estimator's disturbance estimate B_d d_hat (kept until set again
+        when ``bias_gain`` is 0; otherwise the next step's update starts from it)."""
+        value = np.asarray(value, dtype=float)
+        if self._native is None and self._compiled:
+            self._start_native()
+        if self._native is not None:
+            self._native.set_bias(value)
+        else:
+            self._bias = value.copy()
 
     @property
     def horizon(self) -> int:

@@ -63,6 +63,7 @@ def load():
         lib.fastmpc_set_outputs.argtypes = [p, p, p]
         lib.fastmpc_reset.argtypes = [p]
         lib.fastmpc_bias.argtypes = [p, p]
+        lib.fastmpc_set_bias.argtypes = [p, p]
         lib.fastmpc_last_plan.argtypes = [p, p, p]
         lib.fastmpc_destroy.argtypes = [p]
         lib.fastmpc_link_plant.argtypes = [p, p, ctypes.c_double, ctypes.c_double]
@@ -156,6 +157,7 @@ class NativeStep:
         if self.locates:
             self._set_locator(mpc.model.model)
         self._u = np.zeros(mpc.nu)
+        self._bias_in = np.zeros(mpc.nx)
         self._info = np.zeros(len(INFO_FIELDS))
         lib.fastmpc_set_outputs(self._handle, _pointer(self._u), _pointer(self._info))
         self._step = functools.partial(module.step, self._handle)
@@ -264,6 +266,11 @@ class NativeStep:
         out = np.zeros(self._mpc.nx)
         self._lib.fastmpc_bias(self._handle, _pointer(out))
         return out
+
+    def set_bias(self, value: np.ndarray) -> None:
+        """Set d_hat from outside (a state estimator's; with ``bias_gain`` 0 it is kept until set again)."""
+        self._bias_in[:] = value
+        self._lib.fastmpc_set_bias(self._handle, _pointer(self._bias_in))
 
     def last_plan(self) -> tuple[int, np.ndarray, np.ndarray]:
         """(piece, v, w) of the last step: v = [x, u_prev, C + d_hat], w the QP's solution (0 after a fallback);

@@ -396,6 +396,12 @@ void fastmpc_bias(void* handle, double* out) {
     Eigen::Map<Vec>(out, m->nx) = m->bias;
 }
 
+// An outside estimate of d_hat (a state estimator's disturbance): kept while bias_gain is 0.
+void fastmpc_set_bias(void* handle, const double* bias) {
+    auto* m = static_cast<Controller*>(handle);
+    m->bias = VecMap(bias, m->nx);
+}
+
 // The last step's prediction data: v = [x, u_prev, C + d_hat] (2 nx + nu values) and the QP's w
 // (n_w values); returns its piece (-1 before the first step).
 int fastmpc_last_plan(void* handle, double* v_out, double* w_out) {

@@ -1,0 +1,193 @@
+"""What the controller sees: the plant's instruments and the Kalman filter on their samples.
+
+:class:`Instruments` samples the FMU's true state as the scenario's ``[measurements]`` say
+(every `period`, with seeded Gaussian noise, each result arriving `dead_time` later);
+:class:`Observer` feeds the results to an offset-free :class:`~solvers.estimation.PiecewiseKalman`
+on the controller's PWA model, so that the loop works from the estimate x_hat and hands the
+disturbance estimate B_d d_hat to the MPC as its d_hat.
+
+Default tuning (:func:`default_tuning`), each from the noise or the model:
+
+- measurement noise R: the instrument's own standard deviation, floored at 1e-6 of the state's
+  range (an exact instrument is trusted, and H P H' + R stays invertible);
+- process noise per state: the PWA model's error over one step, h times its RMS derivative error
+  on the identification's held-out points (what the model gets wrong each step); a scenario may
+  set it (``process_noise``);
+- disturbance noise per measured state j: the random walk whose estimate settles in about
+  `disturbance_time` tau.  A random walk of variance q per step, seen every p steps through an
+  innovation of variance s = R_j + Q_jj, has a Kalman gain of about sqrt(q p / s) per sample,
+  so a time constant of h sqrt(p s / q); hence q = p s (h / tau)^2 for the disturbance's steady
+  effect on x_j, times (1 - a_jj)^2 for its per-step size (a_jj the state's own pole per step,
+  the median over the pieces).  The default tau is twice the slowest instrument's period plus
+  dead time, and at least 20 control steps: faster than that, the estimate would chase the
+  noise and the samples not yet in hand.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from plant_models import PlantSpec
+from solvers.errors import SolverInputError
+from solvers.estimation import KalmanTuning, PiecewiseKalman, Sensor
+from solvers.pwa.model import DiscretePWA, PWAModel
+
+from ..config.measurements import MeasurementSettings
+
+__all__ = ["Instruments", "Observer", "default_tuning", "observer_for", "MARGIN_FRACTION"]
+
+#: Without the model's error, the process noise per step is this fraction of the state's range times the step (h).
+MARGIN_FRACTION = 0.01
+NOISE_BLOCK = 1024
+#: The default disturbance time is at least this many control steps.
+MIN_DISTURBANCE_STEPS = 20
+
+
+class Instruments:
+    """The plant's instruments: samples of the true state at their periods, noisy, arriving after their dead times.
+
+    Parameters
+    ----------
+    settings : MeasurementSettings
+    spec : PlantSpec
+    sample_time : float
+        h (hours).
+    """
+
+    def __init__(self, settings: MeasurementSettings, spec: PlantSpec, sample_time: float):
+        self.settings = settings
+        self.names = [i.name for i in settings.instruments]
+        self.states = np.array([spec.state_names.index(n) for n in self.names], int)
+        steps = [i.steps(sample_time) for i in settings.instruments]
+        self.periods = np.array([p for p, _ in steps], int)
+        self.delays = np.array([d for _, d in steps], int)
+        self.noise = np.array([i.noise for i in settings.instruments], float)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to step 0: the noise generators re-seeded, nothing in transit."""
+        self._rngs = [np.random.default_rng([self.settings.seed, j]) for j in range(len(self.names))]
+        self._draws = [np.empty(0) for _ in self.names]
+        self._used = [0] * len(self.names)
+        self._transit: list[tuple[int, int, int, float]] = []
+        """(arrival step, instrument, step taken, value), in arrival order."""
+        self.taken: list[tuple[int, int, float]] = []
+        """Every sample taken so far: (instrument, step, value) (the recording draws them at their times)."""
+
+    def _noise(self, j: int) -> float:
+        if self.noise[j] == 0.0:
+            return 0.0
+        if self._used[j] == len(self._draws[j]):
+            self._draws[j], self._used[j] = self._rngs[j].normal(0.0, self.noise[j], NOISE_BLOCK), 0
+        self._used[j] += 1
+        return float(self._draws[j][self._used[j] - 1])
+
+    def sample(self, k: int, x) -> list[tuple[int, int, float]]:
+        """Take the samples due at step k from the true state x(t_k); return those that arrive at step k, each
+        (instrument, step taken, value)."""
+        for j in np.flatnonzero(k % self.periods == 0):
+            value = float(x[self.states[j]]) + self._noise(j)
+            self.taken.append((int(j), k, value))
+            self._transit.append((k + int(self.delays[j]), int(j), k, value))
+        if not any(at <= k for at, *_ in self._transit):
+            return []
+        arrived = [(j, taken, value) for at, j, taken, value in self._transit if at <= k]
+        self._transit = [item for item in self._transit if item[0] > k]
+        return arrived
+
+
+class Observer:
+    """Instruments and filter together: the estimate the loop works from (module docstring).
+
+    Parameters
+    ----------
+    settings : MeasurementSettings
+    spec : PlantSpec
+    model : DiscretePWA
+        The controller's discrete model.
+    model_error : array_like, optional
+        Per state, the model's RMS derivative error (state unit per hour) on held-out points.
+    """
+
+    def __init__(self, settings: MeasurementSettings, spec: PlantSpec, model: DiscretePWA, *, model_error=None):
+        self.instruments = Instruments(settings, spec, model.sample_time)
+        self.model = model
+        sensors = [Sensor(n, int(s), float(noise), int(p), int(d)) for n, s, noise, p, d in
+                   zip(self.instruments.names, self.instruments.states, self.instruments.noise,
+                       self.instruments.periods, self.instruments.delays)]
+        tuning = default_tuning(settings, spec, model, sensors, model_error=model_error)
+        self.filter = PiecewiseKalman(model, sensors, tuning, state_names=spec.state_names,
+                                      scale=spec.x_max - spec.x_min)
+
+    @property
+    def x(self) -> np.ndarray:
+        """x_hat now (a view)."""
+        return self.filter.x
+
+    @property
+    def bias(self) -> np.ndarray:
+        """B_d d_hat now: the MPC's d_hat."""
+        return self.filter.bias
+
+    def start(self, x0, u0) -> None:
+        """A new loop from the known state x0 (input u0): the step-0 samples taken and corrected for."""
+        self.instruments.reset()
+        self.filter.reset(np.asarray(x0, float), piece=int(self.model.locate(x0, u0)))
+        self.filter.correct(self.instruments.sample(0, x0))
+
+    def after_step(self, u, piece: int, x_true) -> None:
+        """The plant made a step with `u` (the controller on `piece`) and is at `x_true`: predict and correct."""
+        self.filter.advance(u, piece)
+        self.filter.correct(self.instruments.sample(self.filter.k, x_true))
+
+
+def default_tuning(settings: MeasurementSettings, spec: PlantSpec, model: DiscretePWA, sensors, *,
+                   model_error=None) -> KalmanTuning:
+    """The filter's noise model from the instruments' noise and the model (module docstring)."""
+    h = model.sample_time
+    scale = spec.x_max - spec.x_min
+    if settings.process_noise is not None:
+        process = np.asarray(settings.process_noise, float)
+    elif model_error is not None:
+        process = h * np.asarray(model_error, float)
+    else:
+        process = h * MARGIN_FRACTION * scale
+    process = np.maximum(process, 1e-9 * scale)
+    floor = np.array([1e-6 * scale[s.state] for s in sensors])
+    disturbance = ()
+    if settings.disturbance_model == "states":
+        tau = settings.disturbance_time or disturbance_time(sensors, h)
+        pole = np.median(np.abs(np.diagonal(model.A, axis1=1, axis2=2)), axis=0)
+        disturbance = tuple(
+            float(np.sqrt(s.period * (max(s.noise, f) ** 2 + process[s.state] ** 2)) * h / tau
+                  * max(1.0 - pole[s.state], 1e-3)) for s, f in zip(sensors, floor))
+    return KalmanTuning(process_noise=tuple(process.tolist()), disturbance_noise=disturbance,
+                        measurement_floor=tuple(floor.tolist()))
+
+
+def disturbance_time(sensors, sample_time: float) -> float:
+    """The default tau (hours): twice the slowest instrument's period plus dead time, at least 20 control steps."""
+    return max(2 * max((s.period + s.delay) * sample_time for s in sensors), MIN_DISTURBANCE_STEPS * sample_time)
+
+
+def observer_for(scenario, model: PWAModel) -> Observer | None:
+    """The observer of `scenario`'s ``[measurements]`` on `model` (None without them: state feedback), its model
+    error the identification's held-out derivative error.
+
+    Raises
+    ------
+    UserError
+        Naming the scenario when the instruments leave a state or disturbance unobservable.
+    """
+    from ..errors import UserError
+
+    settings = scenario.measurements
+    if settings.state_feedback:
+        return None
+    error = model.metrics.get("rms") if isinstance(model.metrics, dict) else None
+    if error is not None and len(error) != len(scenario.plant.state_names):
+        error = None
+    try:
+        return Observer(settings, scenario.plant, model.discretize(scenario.control.sample_time), model_error=error)
+    except SolverInputError as failure:
+        raise UserError(f"{scenario.path}: {failure}") from None
