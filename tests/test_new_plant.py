@@ -17,7 +17,7 @@ from scipy.optimize import fsolve
 
 from plant_models import load_spec
 from reference_models import vdv_rhs
-from viz.inspect import read_recording, realized_from_recording
+from viz.inspect import estimation_summary, read_recording, realized_from_recording
 
 DATA = Path(__file__).resolve().parent / "data"
 
@@ -198,3 +198,41 @@ def test_the_four_state_plant_from_step_test_data_to_a_delivered_cycle(vdv_folde
     assert max(data_margins) < 1.0 and max(data_margins) <= 2 * max(probe_margins), (data_margins, probe_margins)
     _cli("schedule", "scenario_data.toml", "--cache-dir", cache, cwd=folder)
     _realized_on_spec(_track_and_run(folder, cache, ["A", "C", "B"], scenario="scenario_data.toml"), folder)
+
+
+VDV_INSTRUMENTS = """
+[measurements]
+seed = 3
+[measurements.T_R]
+noise = 0.1
+[measurements.T_K]
+noise = 0.1
+[measurements.C_a]
+period = 0.2
+dead_time = 0.1
+noise = 0.01
+[measurements.C_b]
+period = 0.2
+dead_time = 0.1
+noise = 0.005
+"""
+
+
+def test_the_four_state_data_model_delivers_from_its_instruments_at_the_default_tuning(vdv_folder):
+    """Thermometers on reactor and jacket every step (0.1 K) and an analyzer of C_a and C_b every 0.2 h, 0.1 h late:
+    on the model identified from the step tests, the loop works from the Kalman filter's estimate at its default
+    tuning (no bias_gain: the filter's disturbances replace the controller's bias) and delivers every demand,
+    judged on the FMU's true states in the recording."""
+    folder = vdv_folder
+    if not (folder / "runs.csv").exists():
+        _cli("experiment", "scenario.toml", "--out", "runs.csv", cwd=folder)
+    text = VDV_SCENARIO.replace("[scheduling]", '[identification]\ndata = "runs.csv"\n\n[scheduling]', 1)
+    (folder / "scenario_measured.toml").write_text(text + VDV_INSTRUMENTS)
+    cache = folder / "pwa_data"
+    _cli("run", "scenario_measured.toml", "--cache-dir", cache, "--save", "measured.rrd", cwd=folder)
+    recording = read_recording(folder / "measured.rrd")
+    realized = realized_from_recording(recording)
+    assert realized.worst_delivery >= 0.995, realized
+    errors = estimation_summary(recording)
+    assert set(errors) == {"C_a", "C_b", "T_R", "T_K"} and errors["C_b"]["samples"] == 41
+    assert all(e["rms"] < 0.5 * e["margin"] for e in errors.values()), errors

@@ -11,12 +11,19 @@ import numpy as np
 
 from .recording import APPLICATION_ID, CLOSING_DOCUMENT, SECONDS_PER_HOUR
 
-__all__ = ["Recording", "RecordingError", "Series", "read_recording", "summarize", "export_csv",
+__all__ = ["Recording", "RecordingError", "Series", "read_recording", "summarize", "export_csv", "estimation_summary",
            "realized_from_recording",
            "prediction_summary", "PREDICTION"]
 
 #: The prefix of the MPC's prediction series (logged at future steps: not rows of the run).
 PREDICTION = "prediction/"
+#: The suffix of the instruments' samples (logged at the steps they were taken: not rows of the run).
+MEASURED = "/measured"
+
+
+def _is_row_series(entity: str) -> bool:
+    """Whether a series holds one value per step of the run (not a prediction or an instrument's samples)."""
+    return not entity.startswith(PREDICTION) and not entity.endswith(MEASURED)
 
 
 @dataclass
@@ -129,7 +136,7 @@ def _check_closed(path: Path, recording: Recording, partial: bool) -> None:
     """Refuse a recording cut short or one whose steps disagree with its closing record."""
     import json
 
-    steps = max((len(s.step) for entity, s in recording.series.items() if not entity.startswith(PREDICTION)), default=0)
+    steps = max((len(s.step) for entity, s in recording.series.items() if _is_row_series(entity)), default=0)
     closing = recording.documents.get(CLOSING_DOCUMENT)
     if closing is None:
         if not partial:
@@ -194,7 +201,7 @@ def summarize(recording: Recording) -> dict:
     piece = series.get("pwa/piece")
     solve = series.get("controller/solve_time_us")
     product = series.get("schedule/product")
-    any_series = next((s for entity, s in series.items() if not entity.startswith(PREDICTION)), None)
+    any_series = next((s for entity, s in series.items() if _is_row_series(entity)), None)
     return {
         "complete": recording.complete,
         "steps": int(len(any_series.step)) if any_series is not None else 0,
@@ -207,8 +214,35 @@ def summarize(recording: Recording) -> dict:
         "controller_time_us": ({"median": float(np.median(solve.value)), "p99": float(np.percentile(solve.value, 99)),
                                 "max": float(np.max(solve.value))} if solve is not None and len(solve.value) else None),
         "predictions": prediction_summary(recording),
+        "estimation": estimation_summary(recording),
         "realized": realized_from_recording(recording),
     }
+
+
+def estimation_summary(recording: Recording) -> dict | None:
+    """Per estimated state, the estimate's error against the plant's true state (None for a recording of a loop
+    that read the state): RMS, worst and when, the samples taken, and the worst against the band's half-width
+    (the narrowest of the run; None where no band bounds the state)."""
+    errors = {}
+    for entity in sorted(k for k in recording.series if k.startswith("states/") and k.endswith("/estimate")):
+        name = entity.split("/")[1]
+        estimate, plant = recording.series[entity], recording.series.get(f"states/{name}/plant")
+        if plant is None or not np.array_equal(plant.step, estimate.step) or not len(plant.step):
+            continue
+        error = estimate.value - plant.value
+        worst = int(np.argmax(np.abs(error)))
+        low, high = recording.series.get(f"states/{name}/band_low"), recording.series.get(f"states/{name}/band_high")
+        margin = None
+        if low is not None and high is not None:
+            half = (high.value - low.value) / 2
+            half = half[np.isfinite(half) & (half > 0)]
+            margin = float(half.min()) if half.size else None
+        samples = recording.series.get(f"states/{name}{MEASURED}")
+        errors[name] = {"rms": float(np.sqrt(np.mean(error ** 2))), "max_abs": float(abs(error[worst])),
+                        "at_h": float(plant.time_h[worst]), "margin": margin,
+                        "max_margins": float(abs(error[worst]) / margin) if margin else None,
+                        "samples": int(len(samples.step)) if samples is not None else 0}
+    return errors or None
 
 
 def realized_from_recording(recording: Recording):

@@ -50,9 +50,13 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["RunRecorder", "LiveSink", "SECONDS_PER_HOUR", "APPLICATION_ID", "CLOSING_DOCUMENT", "signals_deferred"]
+__all__ = ["RunRecorder", "LiveSink", "SECONDS_PER_HOUR", "DEFAULT_CLOCK_START", "APPLICATION_ID", "CLOSING_DOCUMENT",
+           "signals_deferred"]
 
 SECONDS_PER_HOUR = 3600.0
+#: The clock time of a run's start when its scenario names none: 2000-01-01 00:00 UTC (seconds since the epoch), so
+#: that the ``clock`` timeline reads the hours of the run as a time of day.
+DEFAULT_CLOCK_START = 946684800.0
 #: The Rerun application id of every run recording.
 APPLICATION_ID = "cstr-orchestrator"
 #: The document a recording ends with: ``{"steps": N}``.
@@ -107,11 +111,17 @@ class RunRecorder:
     duration_h : float, optional
         The hours the run will last, when known: the views' time axis spans them from the first
         message (a live viewer sees the whole cycle's axis fill in).
+    clock_start : float
+        The run's start on the ``clock`` timeline (seconds since the epoch, UTC).
+    estimated : bool
+        The loop worked from a state estimate: ``states/NAME/estimate`` per step (``x_hat`` of
+        :meth:`log_steps`) and the instruments' samples at their times (:meth:`log_samples`).
     """
 
     def __init__(self, path, *, state_names, input_names, product_names=(),
                  batch: int = 8192, live: LiveSink | None = None, economics: dict | None = None,
-                 duration_h: float | None = None, output_names=()):
+                 duration_h: float | None = None, output_names=(), clock_start: float = DEFAULT_CLOCK_START,
+                 estimated: bool = False):
         import rerun as rr
 
         self.path = Path(path)
@@ -119,6 +129,8 @@ class RunRecorder:
         self.input_names = list(input_names)
         self.output_names = list(output_names)
         self.batch = int(batch)
+        self.clock_start = float(clock_start)
+        self.estimated = bool(estimated)
         handle, temporary = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".partial")
         os.close(handle)
         self._temporary = Path(temporary)
@@ -149,6 +161,11 @@ class RunRecorder:
             for key in ("y", "y_ref", "y_band_low", "y_band_high")[: 4 if self._plan else 2]:
                 self._columns[key] = slice(width, width + ny)
                 width += ny
+        if self.estimated:
+            self._columns["x_hat"] = slice(width, width + nx)
+            width += nx
+        self._samples: list[tuple[int, int, float, float]] = []
+        """Instruments' samples waiting to be sent: (state index, step, hours, value)."""
         self._buffer = np.empty((self.batch, width))
         self._steps = np.empty(self.batch, dtype=np.int64)
         self._times = np.empty(self.batch)
@@ -194,6 +211,12 @@ class RunRecorder:
             for name in names:
                 self.rec.log(f"{group}/{name}/plant", rr.SeriesLines(names=[f"{name}"]), static=True)
                 self.rec.log(f"{group}/{name}/reference", rr.SeriesLines(names=[f"{name} reference"]), static=True)
+        if self.estimated:
+            for name in self.state_names:
+                self.rec.log(f"states/{name}/estimate", rr.SeriesLines(
+                    names=[f"{name} estimate"], colors=[[31, 158, 137]], widths=[1.5]), static=True)
+                self.rec.log(f"states/{name}/measured", rr.SeriesPoints(
+                    names=[f"{name} measured"], colors=[[90, 90, 90]], marker_sizes=[1.5]), static=True)
         for path, label in (("pwa/piece", "PWA piece"), ("schedule/slot", "slot"), ("schedule/product", "product"),
                             ("controller/solve_time_us", "solve time (us)")):
             self.rec.log(path, rr.SeriesLines(names=[label]), static=True)
@@ -228,24 +251,26 @@ class RunRecorder:
     def blueprint(self, duration_h: float | None = None):
         """Viewer layout: states with their references and bands, inputs, amounts, piece and slot, events, plan.
 
-        Every time-series view shows all the data on ``sim_time`` (not a window around the
-        time cursor), and with `duration_h` (sent again when the recording closes) its x axis
-        spans the whole run; the time panel opens on ``sim_time``.
+        Every time-series view shows all the data (not a window around the time cursor), and with
+        `duration_h` (sent again when the recording closes) its x axis spans the whole run; the
+        time panel opens on ``clock``, the time of day as a plant's trend display reads it
+        (``sim_time`` and ``step`` are there too).
         """
         import rerun.blueprint as rrb
 
-        whole = rrb.VisibleTimeRange("sim_time", start=rrb.TimeRangeBoundary.infinite(),
-                                     end=rrb.TimeRangeBoundary.infinite())
+        whole = [rrb.VisibleTimeRange(timeline, start=rrb.TimeRangeBoundary.infinite(),
+                                      end=rrb.TimeRangeBoundary.infinite()) for timeline in ("clock", "sim_time")]
         axis = None
         if duration_h is not None:
             axis = rrb.TimeAxis(view_range=rrb.TimeRange(
-                start=rrb.TimeRangeBoundary.absolute(seconds=0.0),
-                end=rrb.TimeRangeBoundary.absolute(seconds=duration_h * SECONDS_PER_HOUR)))
+                start=rrb.TimeRangeBoundary.absolute(seconds=self.clock_start),
+                end=rrb.TimeRangeBoundary.absolute(seconds=self.clock_start + duration_h * SECONDS_PER_HOUR)))
 
         def series(origin, name, **kwargs):
-            return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=[whole], axis_x=axis, **kwargs)
+            return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=whole, axis_x=axis, **kwargs)
 
-        states = [series(f"/states/{n}", f"{n}: plant, reference{', band' if self._plan else ''}, MPC prediction",
+        seen = ", estimate, samples" if self.estimated else ""
+        states = [series(f"/states/{n}", f"{n}: plant{seen}, reference{', band' if self._plan else ''}, MPC prediction",
                          contents=["$origin/**", f"/prediction/states/{n}/**"]) for n in self.state_names]
         inputs = [series(f"/inputs/{n}", f"{n}: plant, reference, MPC plan",
                          contents=["$origin/**", f"/prediction/inputs/{n}/**"])
@@ -257,7 +282,7 @@ class RunRecorder:
         return rrb.Blueprint(
             rrb.Horizontal(
                 rrb.Vertical(*outputs, *states, *inputs,
-                             rrb.StateTimelineView(origin="/lanes", name="PWA piece and product", time_ranges=[whole],
+                             rrb.StateTimelineView(origin="/lanes", name="PWA piece and product", time_ranges=whole,
                                                    time_view=axis),
                              series("/schedule", "slot and product", contents=["/schedule/slot", "/schedule/product"])),
                 rrb.Vertical(*amounts, rrb.TextLogView(origin="/events", name="events"),
@@ -265,7 +290,7 @@ class RunRecorder:
                              series("/controller", "controller"), series("/pwa", "PWA piece")),
                 column_shares=[3, 2],
             ),
-            rrb.TimePanel(timeline="sim_time"),
+            rrb.TimePanel(timeline="clock"),
             collapse_panels=True,
         )
 
@@ -289,7 +314,8 @@ class RunRecorder:
                        solve_time_s=[solve_time_s], **plan)
 
     def log_steps(self, steps, time_h, x, x_ref, u, u_ref, *, piece, slot, product, solve_time_s,
-                  producing=None, cycle=None, band=None, amounts=None, y=None, y_ref=None, y_band=None) -> None:
+                  producing=None, cycle=None, band=None, amounts=None, y=None, y_ref=None, y_band=None,
+                  x_hat=None) -> None:
         """Buffer a block of control steps, one row (or entry) per step (sent in batches).
 
         Parameters
@@ -308,6 +334,8 @@ class RunRecorder:
         y, y_ref, y_band : array_like, optional
             With quality outputs (required then): the outputs the FMU computed, their reference and (with the
             plan's economics) their band (low, high), each (n, n_y).
+        x_hat : array_like, optional
+            With ``estimated`` (required then): the state estimate the controller worked from, (n, n_x).
         """
         x_part, x_ref_part, u_part, u_ref_part, base = self._row_parts
         columns = [(x_part, x), (x_ref_part, x_ref), (u_part, u), (u_ref_part, u_ref), (base, piece),
@@ -326,6 +354,10 @@ class RunRecorder:
             columns += [(self._columns["y"], y), (self._columns["y_ref"], y_ref)]
             if self._plan:
                 columns += [(self._columns["y_band_low"], y_band[0]), (self._columns["y_band_high"], y_band[1])]
+        if self.estimated:
+            if x_hat is None:
+                raise ValueError("log_steps: a recording of an estimated loop needs x_hat")
+            columns.append((self._columns["x_hat"], x_hat))
         columns = [(column, np.asarray(values)) for column, values in columns]
         done, total = 0, len(steps)
         while done < total:
@@ -341,6 +373,11 @@ class RunRecorder:
             done += take
             if self._count == self.batch:
                 self.flush()
+
+    def log_samples(self, samples, sample_time: float) -> None:
+        """Instruments' samples, each (state index, step taken, value), drawn at the time they were taken (sent with
+        the next batch of steps)."""
+        self._samples.extend((int(i), int(k), k * sample_time, float(v)) for i, k, v in samples)
 
     def log_prediction(self, step: int, sample_time: float, x, u, x_ref) -> None:
         """Buffer the MPC's prediction made at control step `step` (sent with the rows).
@@ -365,7 +402,7 @@ class RunRecorder:
         """
         import rerun as rr
 
-        self.rec.set_time("sim_time", duration=time_h * SECONDS_PER_HOUR)
+        self._set_time(time_h)
         self.rec.log("events", rr.TextLog(text, level=level))
 
     def log_economics(self, economics: dict, time_h: float | None = None) -> None:
@@ -379,7 +416,7 @@ class RunRecorder:
             self.rec.log("run/economics", document, static=True)
         else:
             self.flush()
-            self.rec.set_time("sim_time", duration=time_h * SECONDS_PER_HOUR)
+            self._set_time(time_h)
             self.rec.log("run/economics", document)
 
     def log_schedule(self, markdown: str, time_h: float | None = None) -> None:
@@ -390,7 +427,7 @@ class RunRecorder:
         if time_h is None:
             self.rec.log("schedule/plan", document, static=True)
         else:
-            self.rec.set_time("sim_time", duration=time_h * SECONDS_PER_HOUR)
+            self._set_time(time_h)
             self.rec.log("schedule/plan", document)
 
     def flush(self) -> None:
@@ -401,20 +438,20 @@ class RunRecorder:
         may be taken by any thread (Rerun's own among them), and Python then runs its handler in
         the main thread wherever that is, so a mask on the main thread alone does not hold it off.
         """
-        if not self._count and not self._predictions:
+        if not self._count and not self._predictions and not self._samples:
             return
         with signals_deferred():
             if self._count:
                 self._send_batch()
             self._send_predictions()
+            self._send_samples()
 
     def _send_batch(self) -> None:
         n = self._count
         import rerun as rr
 
         # copies: Rerun may read the arrays after this returns, and the buffers are reused
-        indexes = [rr.TimeColumn("step", sequence=self._steps[:n].copy()),
-                   rr.TimeColumn("sim_time", duration=self._times[:n] * SECONDS_PER_HOUR)]
+        indexes = self._indexes(self._steps[:n].copy(), self._times[:n])
         data = self._buffer[:n]
         paths = []
         for group, names, plant, reference in (("states", self.state_names, "x", "x_ref"),
@@ -423,6 +460,9 @@ class RunRecorder:
                 paths.append((f"{group}/{name}/plant", data[:, self._columns[plant].start + i]))
                 paths.append((f"{group}/{name}/reference", data[:, self._columns[reference].start + i]))
         paths.extend((path, data[:, column]) for path, column in self._scalar_columns.items())
+        if self.estimated:
+            paths.extend((f"states/{name}/estimate", data[:, self._columns["x_hat"].start + i])
+                         for i, name in enumerate(self.state_names))
         for i, name in enumerate(self.output_names):
             for kind, key in (("plant", "y"), ("reference", "y_ref"), ("band_low", "y_band_low"),
                               ("band_high", "y_band_high"))[: 4 if self._plan else 2]:
@@ -456,7 +496,7 @@ class RunRecorder:
         made = np.repeat(np.asarray(step, dtype=np.int64), N)
         steps = made + 1 + np.tile(np.arange(N), len(step))
         hours = steps * np.repeat(np.asarray(h, dtype=float), N)
-        indexes = [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=hours * SECONDS_PER_HOUR)]
+        indexes = self._indexes(steps, hours)
         paths = [("prediction/made_at", made.astype(float))]
         paths += [(f"prediction/states/{n}/x", x[:, i]) for i, n in enumerate(self.state_names)]
         paths += [(f"prediction/states/{n}/reference", x_ref[:, i]) for i, n in enumerate(self.state_names)]
@@ -464,6 +504,20 @@ class RunRecorder:
         for path, values in paths:
             self.rec.send_columns(path, indexes=indexes,
                                   columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values)))
+
+    def _send_samples(self) -> None:
+        """The buffered samples, per measured state, at the steps they were taken."""
+        if not self._samples:
+            return
+        import rerun as rr
+
+        state, steps, hours, values = (np.asarray(column) for column in zip(*self._samples))
+        self._samples = []
+        for i in np.unique(state):
+            mine = state == i
+            self.rec.send_columns(f"states/{self.state_names[i]}/measured",
+                                  indexes=self._indexes(steps[mine].astype(np.int64), hours[mine].astype(float)),
+                                  columns=rr.Scalars.columns(scalars=values[mine].astype(float)))
 
     def _send_lanes(self, data: np.ndarray) -> None:
         """The active PWA piece and the product as state lanes, sent only where they change."""
@@ -476,10 +530,20 @@ class RunRecorder:
             changed = np.flatnonzero(np.r_[previous is None or values[0] != previous, values[1:] != values[:-1]])
             if changed.size:
                 self._last_lane[path] = values[-1]
-                self.rec.send_columns(path, indexes=[
-                    rr.TimeColumn("step", sequence=self._steps[changed].copy()),
-                    rr.TimeColumn("sim_time", duration=self._times[changed] * SECONDS_PER_HOUR)],
-                    columns=rr.StateChange.columns(state=[label(v) for v in values[changed]]))
+                self.rec.send_columns(path, indexes=self._indexes(self._steps[changed].copy(), self._times[changed]),
+                                      columns=rr.StateChange.columns(state=[label(v) for v in values[changed]]))
+
+    def _indexes(self, steps: np.ndarray, hours: np.ndarray) -> list:
+        """The three timelines of rows at `steps` and `hours`: the step index, simulated time, and clock time."""
+        import rerun as rr
+
+        return [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("sim_time", duration=hours * SECONDS_PER_HOUR),
+                rr.TimeColumn("clock", timestamp=self.clock_start + hours * SECONDS_PER_HOUR)]
+
+    def _set_time(self, time_h: float) -> None:
+        """The time of the next logged message: simulated hours, and the clock."""
+        self.rec.set_time("sim_time", duration=time_h * SECONDS_PER_HOUR)
+        self.rec.set_time("clock", timestamp=self.clock_start + time_h * SECONDS_PER_HOUR)
 
     def _piece_label(self, value: float) -> str:
         return f"piece {int(value)}"

@@ -282,7 +282,8 @@ def track(*, scenario: str, controller: str, save: Path | None, json: Path | Non
             with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
                              product_names=[p.name for p in spec.products], live=session and session.sink,
                              duration_h=sum(step.hours for step in loaded.campaign),
-                             output_names=spec.output_names) as recorder:
+                             output_names=spec.output_names, clock_start=loaded.simulation.clock_start,
+                             estimated=not loaded.measurements.state_feedback) as recorder:
                 recorder.log_schedule(render.campaign_markdown(loaded))
                 result = track_campaign(loaded, plant, inner, recorder=recorder, pacer=session and session.pacer,
                                         observer=pipeline.observer())
@@ -375,7 +376,9 @@ def run(*, scenario: str, cycles: int, controller: str, save: Path | None, spawn
                 economics = PlanEconomics.from_problem(pipeline.problem, nominal.cycle_time).to_dict()
                 with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
                                  product_names=[p.name for p in spec.products], live=sink, economics=economics,
-                                 duration_h=cycles * nominal.cycle_time, output_names=spec.output_names) as recorder:
+                                 duration_h=cycles * nominal.cycle_time, output_names=spec.output_names,
+                                 clock_start=loaded.simulation.clock_start,
+                                 estimated=not loaded.measurements.state_feedback) as recorder:
                     recorder.log_schedule(nominal.to_markdown("nominal schedule"))
                     with steering or nullcontext():
                         result = pipeline.run(plant, nominal, controller=controller, check=check, cycles=cycles,

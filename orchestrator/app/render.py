@@ -254,6 +254,10 @@ def inspect_lines(path, summary: dict, csv) -> list[str]:
                            for name, e in predictions["horizon_error"].items())
         lines.append(f"  MPC predictions: {predictions['windows']} of {predictions['horizon_steps']} steps, every "
                      f"{predictions['every_steps']} steps; error at the horizon's end against the plant: {errors}")
+    for name, e in (summary["estimation"] or {}).items():
+        against = f" ({e['max_margins']:.2f} of its band's half-width {e['margin']:.4g})" if e["margin"] else ""
+        lines.append(f"  estimate of {name} against the plant ({e['samples']} samples): RMS {e['rms']:.3g}, worst "
+                     f"{e['max_abs']:.3g} at {e['at_h']:.3g} h{against}")
     timing = summary["controller_time_us"]
     if timing:
         lines.append(f"  controller time: median {timing['median']:.1f} us, p99 {timing['p99']:.1f} us")

@@ -14,6 +14,7 @@ import numpy as np
 
 from plant_models import PlantSpec, SpecError, SpecTable, builtin_plants, builtin_spec, load_spec, read_spec_toml
 from tomlcheck import read_toml
+from viz.recording import DEFAULT_CLOCK_START
 from solvers.mpc import MPCSettings
 from solvers.pwa import AdaptiveSettings, IdentificationSettings
 from solvers.scheduling import InputPrice, MILPSettings, MINLPSettings, ProductEconomics
@@ -74,6 +75,9 @@ class SimulationSettings:
 
     initial_product: str | None = None
     """Product whose steady state is the initial state (None: the FMU's start values)."""
+    clock_start: float = DEFAULT_CLOCK_START
+    """The run's start on the recording's ``clock`` timeline, seconds since the epoch (``clock_start`` in the file:
+    a TOML date-time such as 2026-03-02T06:00:00Z; without an offset it is UTC).  Default 2000-01-01 00:00 UTC."""
 
 
 @dataclass(frozen=True)
@@ -310,7 +314,7 @@ def scenario_from_data(data: dict, path: Path) -> Scenario:
     initial = simulation_table.string("initial_product")
     if initial is not None:
         plant.product(initial)  # raises with the known products
-    simulation = SimulationSettings(initial_product=initial)
+    simulation = SimulationSettings(initial_product=initial, clock_start=_clock_start(simulation_table))
     simulation_table.finish()
     identification = _identification(root.table("identification"), plant, path)
     if identification.data is not None and "bias_gain" not in control_table.data:
@@ -391,6 +395,27 @@ def _quoted(text: str) -> str:
     import json
 
     return json.dumps(text)  # a TOML basic string for any name
+
+
+def _clock_start(table: SpecTable) -> float:
+    """``[simulation] clock_start``: a TOML date-time (or its ISO text), as seconds since the epoch."""
+    import datetime
+
+    table.mark_used("clock_start")
+    value = table.data.get("clock_start")
+    if value is None:
+        return DEFAULT_CLOCK_START
+    if isinstance(value, str):
+        try:
+            value = datetime.datetime.fromisoformat(value)
+        except ValueError:
+            value = None
+    if not isinstance(value, datetime.datetime):
+        raise SpecError(f"{table.where}.clock_start: expected a date and time such as 2026-03-02T06:00:00Z, got "
+                        f"{table.data['clock_start']!r}")
+    if value.tzinfo is None:
+        value = value.replace(tzinfo=datetime.timezone.utc)
+    return value.timestamp()
 
 
 def _replan(table: SpecTable) -> float:

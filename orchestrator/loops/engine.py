@@ -376,6 +376,10 @@ class StepLog:
         self.batch = recorder.batch if recorder is not None else n_steps + 1
         self.events: list[tuple[float, str, str]] = []
         self.sent = 0
+        self.samples = None
+        """With an observer: ``samples()`` gives its instruments' samples taken since the last call, each (state
+        index, step, value), sent with the rows (:meth:`~viz.recording.RunRecorder.log_samples`)."""
+        self.sample_time = 0.0
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.columns[name]
@@ -386,6 +390,8 @@ class StepLog:
         if self.recorder is not None and upto > self.sent:
             with signals_deferred():
                 self._emit(slice(self.sent, upto))
+                if self.samples is not None:
+                    self.recorder.log_samples(self.samples(), self.sample_time)
                 self.sent = upto
 
     def advance(self, done: int) -> None:
@@ -438,6 +444,8 @@ class ClosedLoop:
         self.disturbances = Disturbances(disturbances, plant)
         self.inner = InnerLoop(controller, plant, sample_time, u0, compiled_cycle=compiled_cycle, observer=observer)
         self.observer = observer
+        if observer is not None and log is not None:
+            log.samples, log.sample_time = observer.new_samples, self.sample_time
         self.log, self.predictions = log, predictions
         self.record = StepRecord()
         self.k = 0

@@ -129,9 +129,17 @@ class Observer:
         """B_d d_hat now: the MPC's d_hat."""
         return self.filter.bias
 
+    def new_samples(self) -> list[tuple[int, int, float]]:
+        """The samples taken since the last call: (state index, step taken, value) each."""
+        taken = self.instruments.taken
+        new, self._reported = taken[self._reported:], len(taken)
+        states = self.instruments.states
+        return [(int(states[j]), k, value) for j, k, value in new]
+
     def start(self, x0, u0) -> None:
         """A new loop from the known state x0 (input u0): the step-0 samples taken and corrected for."""
         self.instruments.reset()
+        self._reported = 0
         self.filter.reset(np.asarray(x0, float), piece=int(self.model.locate(x0, u0)))
         self.filter.correct(self.instruments.sample(0, x0))
 

@@ -265,6 +265,8 @@ class TwoLoopDriver:
         if self.ny:
             outputs = {"y": log["y"][rows], "y_band": (low[:, self.nx:], high[:, self.nx:]),
                        "y_ref": self.y_refs[product]}
+        if self.estimated:
+            outputs["x_hat"] = log["x_hat"][rows]
         self.recorder.log_steps(k, self.h * k, log["x"][rows], log["x_ref"][rows], log["u"][rows], log["u_ref"][rows],
                                 piece=log["piece"][rows], slot=log["slot"][rows], product=product,
                                 solve_time_s=log["solve_time"][rows], producing=log["producing"][rows],

@@ -90,7 +90,7 @@ class CampaignDriver:
     COLUMNS = ("in_band", "piece", "solve_time", "fallback", "qp_fallbacks")
     """The scalar columns after x and u (in the order `_account` writes them)."""
 
-    def __init__(self, scenario: Scenario, plant: FmuPlant, recorder=None, pacer=None):
+    def __init__(self, scenario: Scenario, plant: FmuPlant, recorder=None, pacer=None, estimated: bool = False):
         spec, h = scenario.plant, scenario.control.sample_time
         self.plant, self.nx, self.ny = plant, len(spec.states), len(spec.outputs)
         self.h, self.threshold = h, scenario.control.threshold
@@ -109,6 +109,8 @@ class CampaignDriver:
         self.log = StepLog(self.n_steps, {"x": nx, "u": nu}, self.COLUMNS, recorder, self._emit, pacer)
         self.y = np.zeros((self.n_steps, self.ny))
         """The quality outputs the FMU computed after every step (apart from the rows `_account` writes)."""
+        self.x_hat = np.zeros((self.n_steps, nx)) if estimated else None
+        """With measurements: the estimate the controller worked from after every step."""
         self.recorder = recorder
         # steps where a new slot starts
         self.changes = [int(k) for k in np.flatnonzero(np.diff(self.slot_of)) + 1] + [self.n_steps]
@@ -118,6 +120,8 @@ class CampaignDriver:
     def _emit(self, rows: slice) -> None:
         slots, k, log = self.slot_of[rows], np.arange(rows.start + 1, rows.stop + 1), self.log
         outputs = {"y": self.y[rows], "y_ref": self.y_targets[slots]} if self.ny else {}
+        if self.x_hat is not None:
+            outputs["x_hat"] = self.x_hat[rows]
         self.recorder.log_steps(k, self.h * k, log["x"][rows], self.x_refs[slots], log["u"][rows], self.u_refs[slots],
                                 piece=log["piece"][rows], slot=slots + 1, product=self.product_index[slots],
                                 solve_time_s=log["solve_time"][rows], **outputs)
@@ -142,6 +146,8 @@ class CampaignDriver:
     def end(self, record, loop: ClosedLoop) -> bool:
         k = record.step
         warned = _account(k, record.x, record.u, record.info, self.reference, self.log.rows)
+        if self.x_hat is not None:
+            self.x_hat[k] = record.x_hat
         if self.ny:  # the grade's outputs, as the FMU computed them, in band too
             y = self.y[k] = self.plant.outputs()
             band = self.bands[self.slot]
@@ -198,7 +204,7 @@ def track_campaign(scenario: Scenario, plant: FmuPlant, controller, *, recorder=
     the threshold check); the per-slot bookkeeping is done on the trajectory afterwards.  Ctrl-C
     ends it cleanly (``interrupted``, every step until then kept).
     """
-    driver = CampaignDriver(scenario, plant, recorder, pacer)
+    driver = CampaignDriver(scenario, plant, recorder, pacer, estimated=observer is not None)
     h = scenario.control.sample_time
     loop = ClosedLoop(controller, plant, h, driver.products[0].u, disturbances=scenario.disturbances, log=driver.log,
                       predictions=PredictionLog.of(controller, recorder, h), compiled_cycle=compiled_cycle,

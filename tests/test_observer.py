@@ -1,0 +1,116 @@
+"""The plant's instruments and the state estimator in the loop (orchestrator.loops.observer, [measurements]): the
+samples as the instruments take them, the default tuning, bad input, and closed loops judged from the recording."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from orchestrator import load_scenario
+from orchestrator.config.measurements import Instrument, MeasurementSettings
+from orchestrator.loops.observer import Instruments, disturbance_time
+from orchestrator.pipeline import Pipeline
+from viz.inspect import estimation_summary, read_recording, realized_from_recording
+
+
+def _cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "orchestrator", *map(str, args)], capture_output=True, text=True,
+                          timeout=600, cwd=cwd)
+
+
+def test_instruments_sample_at_their_periods_and_deliver_after_their_dead_times(mimo_spec):
+    settings = MeasurementSettings(instruments=(Instrument("T_l", 0.02, 0.2), Instrument("C_b", 0.2, 0.0, 0.4)),
+                                   seed=5)
+    instruments = Instruments(settings, mimo_spec, 0.02)
+    arrived = {k: instruments.sample(k, np.array([1.0 + k, 300.0 + k])) for k in range(41)}
+    assert [k for k, a in arrived.items() if any(j == 1 for j, *_ in a)] == [20, 30, 40]  # taken 0, 10, 20
+    assert (1, 10, 11.0) in arrived[30]  # exact: the state at the step it was taken
+    thermometer = [value - 300.0 - k for k, a in arrived.items() for j, taken, value in a if j == 0]
+    assert len(thermometer) == 41 and 0.1 < np.std(thermometer) < 0.3
+    again = Instruments(settings, mimo_spec, 0.02)
+    assert [again.sample(k, np.array([1.0 + k, 300.0 + k])) for k in range(41)] == list(arrived.values())  # seeded
+
+
+def test_the_default_tuning_follows_the_noise_and_the_model():
+    """R is the instrument's noise; the process noise the model's held-out error times h; the disturbance's random
+    walk settles in the default time (twice the analyzer's period plus dead time)."""
+    scenario = load_scenario("mimo_analyzer")
+    pipeline = Pipeline(scenario)
+    pipeline.identify()
+    kf = pipeline.observer().filter
+    h = scenario.control.sample_time
+    np.testing.assert_allclose(np.sqrt(kf.R), [0.2, 0.01])
+    error = np.asarray(pipeline.model.metrics["rms"])
+    np.testing.assert_allclose(np.sqrt(np.diag(kf.Q))[:2], h * error)
+    tau = disturbance_time(kf.sensors, h)
+    assert tau == pytest.approx(2 * (0.2 + 0.4))
+    pole = np.median(np.abs(np.diagonal(kf.transition[:, :2, :2], axis1=1, axis2=2)), axis=0)
+    s = kf.sensors[1]  # C_b: every 10 steps
+    expected = np.sqrt(s.period * (0.01 ** 2 + (h * error[0]) ** 2)) * h / tau * (1 - pole[0])
+    assert np.sqrt(kf.Q[3, 3]) == pytest.approx(expected)
+
+
+@pytest.mark.parametrize("table, message", [
+    ("[measurements.C_x]\nnoise = 0.1\n", "measurements.C_x: not a state of plant mimo_cstr (states: C_b, T_l)"),
+    ("[measurements.T_l]\nnoise = -0.2\n", "measurements.T_l.noise: expected a number >= 0"),
+    ("[measurements.C_b]\nperiod = 0.15\n", "measurements.C_b.period: 0.15 h is not a whole number of control "
+                                            "steps (sample_time 0.02 h: 0.14 or 0.16 h)"),
+    ("[measurements.C_b]\ndead_time = 0.05\n", "measurements.C_b.dead_time: 0.05 h is not a whole number"),
+    ("[measurements.C_b]\nperiod = 0.2\n", "measurements: no measurement reaches T_l (measure it or a state it "
+                                           "acts on)"),
+    ('[measurements]\ndisturbance_model = "output"\n', "measurements.disturbance_model: expected one of states, none"),
+])
+def test_bad_measurements_are_one_line_naming_the_field(tmp_path, table, message):
+    path = tmp_path / "measured.toml"
+    path.write_text(f'[scenario]\nname = "measured"\nbase = "mimo_paper"\n\n{table}')
+    done = _cli("run", path, "--save", tmp_path / "run.rrd", cwd=tmp_path)
+    assert done.returncode == 2 and message in done.stderr, done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and "Traceback" not in done.stderr
+    assert not (tmp_path / "run.rrd").exists()
+
+
+def _run_recorded(tmp_path, name, text):
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text)
+    done = _cli("run", path, "--save", tmp_path / f"{name}.rrd", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    return read_recording(tmp_path / f"{name}.rrd")
+
+
+def test_the_mimo_case_from_a_thermometer_and_a_late_analyzer_delivers_judged_on_the_plant(tmp_path):
+    """The issue's instruments (T_l every step, 0.2 K; C_b every 0.2 h, 0.4 h late, 0.01 mol/L): every demand made
+    on spec, recomputed from the FMU's true states in the recording; the recording holds the estimate and the
+    samples at their times, and the estimate's error is within the bands."""
+    recording = _run_recorded(tmp_path, "analyzer", '[scenario]\nname = "analyzer"\nbase = "mimo_analyzer"\n')
+    realized = realized_from_recording(recording)
+    assert realized.worst_delivery >= 0.995, realized
+    samples = recording.series["states/C_b/measured"]
+    assert np.array_equal(samples.step, np.arange(0, 501, 10)) and np.allclose(samples.time_h, samples.step * 0.02)
+    assert len(recording.series["states/T_l/measured"].step) == 501
+    errors = estimation_summary(recording)
+    assert errors["C_b"]["rms"] < 0.5 * 0.05 and errors["T_l"]["rms"] < 0.2 * 2.0, errors
+    plant, estimate = recording.series["states/C_b/plant"], recording.series["states/C_b/estimate"]
+    assert not np.array_equal(plant.value, estimate.value)  # the loop worked from the estimate, not the plant
+
+
+OFFSET = ('[scenario]\nname = "{name}"\nbase = "mimo_analyzer"\n\n[measurements]\ndisturbance_model = "{model}"\n\n'
+          '[[disturbances]]\ninput = "C_a0"\nkind = "step"\ntime = 1.0\nsize = -0.2\n')
+
+
+def test_a_persistent_feed_upset_is_removed_with_the_disturbance_model_and_not_without(tmp_path):
+    """C_a0 5 % low from 1 h on: with the integrating disturbances the plant's true C_b is back in B's band for the
+    rest of B's long slot; with the model alone (disturbance_model = "none") it stays out, the estimate in band."""
+    shares = {}
+    for model in ("states", "none"):
+        recording = _run_recorded(tmp_path, model, OFFSET.format(name=model, model=model))
+        product = recording.series["schedule/product"].value
+        time_h = recording.series["states/C_b/plant"].time_h
+        c_b = recording.series["states/C_b/plant"].value
+        settled = (product == 1) & (time_h > 3.0)  # B, from 2 h after the upset
+        assert np.count_nonzero(settled) > 200
+        shares[model] = float(np.mean(np.abs(c_b[settled] - 1.3) <= 0.05))
+        if model == "none":
+            estimate = recording.series["states/C_b/estimate"].value[settled]
+            assert np.all(np.abs(estimate - 1.3) <= 0.05)  # it believes it is in band
+    assert shares["states"] == 1.0 and shares["none"] == 0.0, shares
