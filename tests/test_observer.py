@@ -114,3 +114,16 @@ def test_a_persistent_feed_upset_is_removed_with_the_disturbance_model_and_not_w
             estimate = recording.series["states/C_b/estimate"].value[settled]
             assert np.all(np.abs(estimate - 1.3) <= 0.05)  # it believes it is in band
     assert shares["states"] == 1.0 and shares["none"] == 0.0, shares
+
+
+def test_the_compiled_cycle_controls_from_the_estimate_as_the_two_calls_do():
+    """With an observer the compiled plant cycle reads the estimate in place: the same run, bit for bit."""
+    pipeline = Pipeline(load_scenario("mimo_analyzer"))
+    pipeline.identify()
+    nominal = pipeline.plan()
+    runs = []
+    for compiled in (True, False):
+        with pipeline.open_plant() as plant:
+            runs.append(pipeline.run(plant, nominal, compiled_cycle=compiled))
+    assert np.array_equal(runs[0].x, runs[1].x) and np.array_equal(runs[0].x_hat, runs[1].x_hat)
+    assert np.array_equal(runs[0].u, runs[1].u) and not np.array_equal(runs[0].x, runs[0].x_hat)

@@ -101,9 +101,11 @@ class InnerLoop:
     Where the controller offers a compiled cycle for this plant (``controller.link(plant, sample_time)``:
     FastMPC's compiled step on an FMI 2.0 Co-Simulation FMU), one compiled call does both;
     otherwise ``controller.step`` and ``plant.step`` are called in turn.  The trajectory is the
-    same, bit for bit.  After :meth:`step`, :attr:`x`, :attr:`u` and :attr:`info` are the plant's
-    states, the input applied over the step and the controller's report (buffers that the next
-    step may overwrite: copy them to keep them).
+    same, bit for bit.  With an `observer` the controller works from its estimate (the compiled
+    cycle reads it in place) and the observer takes the plant's samples after every step.  After
+    :meth:`step`, :attr:`x`, :attr:`u` and :attr:`info` are the plant's true states, the input
+    applied over the step and the controller's report (buffers that the next step may overwrite:
+    copy them to keep them).
 
     Parameters
     ----------
@@ -118,6 +120,8 @@ class InnerLoop:
         The input before the first step (the first move is from it).
     compiled_cycle : bool
         Use the compiled cycle where offered (False: always the two calls).
+    observer : Observer, optional
+        The plant's instruments and the state estimator (started here at the plant's state).
     """
 
     def __init__(self, controller, plant: FmuPlant, sample_time: float, u0, *, compiled_cycle: bool = True,
@@ -126,7 +130,13 @@ class InnerLoop:
         self.sample_time = float(sample_time)
         self._controller_step, self._plant_step = controller.step, plant.step
         self.observer = observer
-        linkable = compiled_cycle and observer is None and hasattr(controller, "link")
+        linkable = compiled_cycle and hasattr(controller, "link")
+        if observer is not None:
+            observer.start(plant.x.copy(), u0)
+        if hasattr(controller, "follow_bias"):  # the estimator's d_hat and x_hat, or none (a loop without one)
+            controller.follow_bias(observer.bias if observer is not None else None)
+            if hasattr(controller, "follow_state"):
+                controller.follow_state(observer.x if observer is not None else None)
         self.cycle = controller.link(plant, sample_time) if linkable else None
         u0 = np.array(u0, dtype=float)
         if self.cycle is not None:
@@ -135,28 +145,25 @@ class InnerLoop:
             self.u[:] = u0  # the step's output buffer holds u0 until the first step
         else:
             self.x, self.u, self.info = plant.x, u0, None
+
+    def step(self, reference, u_ref=None) -> None:
+        """One sample step towards `reference` (one row of x_ref, or rows for the prediction steps)."""
+        observer = self.observer
+        if self.cycle is not None:
+            self.cycle(reference)  # with an observer the compiled step controls from its estimate
+        elif observer is None:
+            self.u, self.info = self._controller_step(self.x, self.u, reference, u_ref)
+            self.x = self._plant_step(self.u, self.sample_time)
+        else:
+            self.u, self.info = self._controller_step(observer.x, self.u, reference, u_ref)
+            self.x = self._plant_step(self.u, self.sample_time)
         if observer is not None:
-            observer.start(self.x.copy(), u0)
-            self._set_bias = controller.set_bias
+            observer.after_step(self.u, int(self.info.values[INFO_PIECE]), self.x)
 
     @property
     def x_hat(self) -> np.ndarray:
         """What the controller sees: the plant's state, or with an observer its estimate."""
         return self.x if self.observer is None else self.observer.x
-
-    def step(self, reference, u_ref=None) -> None:
-        """One sample step towards `reference` (one row of x_ref, or rows for the prediction steps)."""
-        if self.cycle is not None:
-            self.cycle(reference)
-        elif self.observer is None:
-            self.u, self.info = self._controller_step(self.x, self.u, reference, u_ref)
-            self.x = self._plant_step(self.u, self.sample_time)
-        else:
-            observer = self.observer
-            self._set_bias(observer.bias)
-            self.u, self.info = self._controller_step(observer.x, self.u, reference, u_ref)
-            self.x = self._plant_step(self.u, self.sample_time)
-            observer.after_step(self.u, int(self.info.values[INFO_PIECE]), self.x)
 
 
 class StepRecord:

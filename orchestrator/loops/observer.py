@@ -25,6 +25,8 @@ Default tuning (:func:`default_tuning`), each from the noise or the model:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from plant_models import PlantSpec
@@ -62,6 +64,10 @@ class Instruments:
         self.periods = np.array([p for p, _ in steps], int)
         self.delays = np.array([d for _, d in steps], int)
         self.noise = np.array([i.noise for i in settings.instruments], float)
+        period = math.lcm(*self.periods.tolist())
+        self._due = [[(j, int(self.states[j]), int(self.delays[j])) for j in range(len(self.names))
+                      if phase % self.periods[j] == 0] for phase in range(period)]
+        """Per phase of the sampling period: (instrument, state, delay) of those that take a sample."""
         self.reset()
 
     def reset(self) -> None:
@@ -70,7 +76,9 @@ class Instruments:
         self._draws = [np.empty(0) for _ in self.names]
         self._used = [0] * len(self.names)
         self._transit: list[tuple[int, int, int, float]] = []
-        """(arrival step, instrument, step taken, value), in arrival order."""
+        """(arrival step, instrument, step taken, value) of the samples on their way."""
+        self._next = math.inf
+        """The first arrival step in transit."""
         self.taken: list[tuple[int, int, float]] = []
         """Every sample taken so far: (instrument, step, value) (the recording draws them at their times)."""
 
@@ -85,14 +93,19 @@ class Instruments:
     def sample(self, k: int, x) -> list[tuple[int, int, float]]:
         """Take the samples due at step k from the true state x(t_k); return those that arrive at step k, each
         (instrument, step taken, value)."""
-        for j in np.flatnonzero(k % self.periods == 0):
-            value = float(x[self.states[j]]) + self._noise(j)
-            self.taken.append((int(j), k, value))
-            self._transit.append((k + int(self.delays[j]), int(j), k, value))
-        if not any(at <= k for at, *_ in self._transit):
-            return []
-        arrived = [(j, taken, value) for at, j, taken, value in self._transit if at <= k]
-        self._transit = [item for item in self._transit if item[0] > k]
+        arrived = []
+        for j, state, delay in self._due[k % len(self._due)]:
+            value = float(x[state]) + self._noise(j)
+            self.taken.append((j, k, value))
+            if delay:
+                self._transit.append((k + delay, j, k, value))
+                self._next = min(self._next, k + delay)
+            else:
+                arrived.append((j, k, value))
+        if self._next <= k:
+            arrived = [(j, taken, value) for at, j, taken, value in self._transit if at <= k] + arrived
+            self._transit = [item for item in self._transit if item[0] > k]
+            self._next = min((item[0] for item in self._transit), default=math.inf)
         return arrived
 
 

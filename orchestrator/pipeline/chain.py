@@ -103,12 +103,16 @@ class Pipeline:
                                                        estimator=not self.scenario.measurements.state_feedback)
         return self._controllers[kind]
 
-    def observer(self):
-        """The plant's instruments and the state estimator of the scenario's ``[measurements]`` (None without them:
-        the loops read the plant's state)."""
+    @cached_property
+    def _observer(self):
         from ..loops.observer import observer_for
 
         return observer_for(self.scenario, self.model)
+
+    def observer(self):
+        """The plant's instruments and the state estimator of the scenario's ``[measurements]``, designed once (None
+        without them: the loops read the plant's state); every loop starts it afresh."""
+        return self._observer
 
     def plan(self, *, check=None, progress=None) -> Schedule:
         """The cycle's plan on :attr:`problem` (checked on the plant with `check`, a PlantCheck); the pair table is

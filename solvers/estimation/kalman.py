@@ -36,6 +36,8 @@ from ..pwa.model import DiscretePWA
 
 __all__ = ["Sensor", "KalmanTuning", "PiecewiseKalman", "unobserved"]
 
+#: A step's correction without samples.
+NO_CORRECTION = (None, None)
 #: The periodic Riccati recursion stops once a period changes P by less than this (relative).
 SETTLED = 1e-13
 MAX_PERIODS = 20000
@@ -136,8 +138,14 @@ class PiecewiseKalman:
         self.prior = np.zeros((n_pieces, self.period, self.n_a, self.n_a))
         """P_phi per piece: the prior covariance at each phase of the period (the periodic Riccati fixed point)."""
         self._gains: list[dict] = [{} for _ in range(n_pieces)]
+        self._now: dict = {}
+        """(piece, phase, sensors) -> (K, sensors, their rows) of the present step's samples (:meth:`_correct_now`)."""
+        self._propagators: dict = {}
+        self._propagator_gains: list = []
         for piece in range(n_pieces):
             self.prior[piece] = self._periodic_prior(self.transition[piece, :, :self.n_a])
+        self._bias = np.zeros(nx)
+        self._d_rows = self.rows[:self.n_d]
         self._z = np.zeros(self.n_a + self.nu + 1)
         self._z[-1] = 1.0
         self.reset(np.zeros(nx))
@@ -191,17 +199,23 @@ class PiecewiseKalman:
         self._piece0 = int(piece)
         self.k = 0
         """The present step (its samples are corrected for once :meth:`correct` ran)."""
-        self.xi = np.zeros(n_a)
-        """[x_hat; d_hat] at the present step: the prior, and after :meth:`correct` the estimate."""
+        if not hasattr(self, "xi"):
+            self.xi = np.zeros(n_a)
+            """[x_hat; d_hat] at the present step: the prior, and after :meth:`correct` the estimate (one buffer for
+            the filter's life: a controller may read it in place)."""
+        self.xi[:] = 0.0
         self.xi[:self.nx] = x0
         if d0 is not None:
             self.xi[self.nx:] = d0
         self._priors = np.zeros((W, n_a))
-        self._posteriors = np.zeros((W, n_a))
         self._inputs = np.zeros((W, self.nu))
         self._pieces = np.zeros(W, int)
         self._samples = np.full((W, len(self.sensors)), np.nan)
+        self._corrections: list[tuple] = [NO_CORRECTION] * W
+        """Per step in the window, its correction: (K, the sensors it used), (None, None) without samples."""
         self._priors[0] = self.xi
+        self._bias[:] = 0.0
+        self._bias[self._d_rows] = self.xi[self.nx:]
 
     @property
     def x(self) -> np.ndarray:
@@ -215,14 +229,23 @@ class PiecewiseKalman:
 
     @property
     def bias(self) -> np.ndarray:
-        """B_d d_hat: the disturbance's effect on one step of the states (the MPC's d_hat)."""
-        return self.B_d @ self.d
+        """B_d d_hat: the disturbance's effect on one step of the states (the MPC's d_hat), a buffer kept up to date
+        by every correction."""
+        return self._bias
 
     def posterior(self, step: int) -> np.ndarray:
         """The estimate [x_hat; d_hat] at `step`, given every sample in hand now (within the last `window` steps)."""
         if not self.k - self.window < step <= self.k:
             raise SolverInputError(f"step: expected one of the last {self.window} steps up to {self.k}, got {step}")
-        return self._posteriors[step % self.window].copy()
+        return self._posterior(step % self.window)
+
+    def _posterior(self, slot: int) -> np.ndarray:
+        """The estimate of the step in `slot`: its prior corrected with the samples its correction used."""
+        xi = self._priors[slot].copy()
+        K, used = self._corrections[slot][:2]
+        if K is not None:
+            xi += K @ (self._samples[slot, used] - xi[self.rows[used]])
+        return xi
 
     def correct(self, samples) -> None:
         """The samples arrived at the present step: ``(sensor index, step taken, value)`` each; correct the estimate
@@ -235,17 +258,79 @@ class PiecewiseKalman:
                                        f"beyond the filter's window of {W} steps")
             self._samples[taken % W, j] = value
             start = min(start, taken)
+        if start == k:  # nothing late: one correction, with the samples of this step
+            self._correct_now(k, samples)
+            self._bias[self._d_rows] = self.xi[self.nx:]
+            return
+        changed = {taken for _, taken, _ in samples}
+        priors, n_a = self._priors, self.n_a
+        change = np.zeros(n_a)  # what the late samples changed in the prior of step t (already in it)
         for t in range(start, k + 1):
             slot = t % W
-            xi = self._priors[slot].copy()
-            here = np.flatnonzero(np.isfinite(self._samples[slot]))
-            if here.size:
-                K = self.gain(self._pieces[(t - 1) % W] if t > 0 else self._piece0, t % self.period, tuple(here))
-                xi += K @ (self._samples[slot, here] - xi[self.rows[here]])
-            self._posteriors[slot] = xi
-            if t < k:
-                self._priors[(t + 1) % W] = self._predict(xi, self._inputs[slot], self._pieces[slot])
-        self.xi[:] = self._posteriors[k % W]
+            if t in changed:  # its correction again, with every sample of step t in hand
+                prior = priors[slot]
+                prior -= change
+                before = self._posterior(slot)
+                prior += change
+                after = self._correct_at(t) - before
+                if t == k:
+                    break
+                change = self.transition[self._pieces[slot], :, :n_a] @ after
+            elif t < k:  # the same gain: the change goes through A_bar (I - K H) to the next prior
+                change = self._propagator(slot) @ change
+            priors[(t + 1) % W] += change
+        self.xi[:] = self._posterior(k % W)
+        self._bias[self._d_rows] = self.xi[self.nx:]
+
+    def _propagator(self, slot: int) -> np.ndarray:
+        """A_bar (I - K H) of the step in `slot`: how a change of its prior reaches the next step's prior (kept with
+        the step's correction)."""
+        correction, piece = self._corrections[slot], int(self._pieces[slot])
+        if len(correction) == 3 and correction[2][0] == piece:
+            return correction[2][1]
+        K, used = correction[:2]
+        A = self.transition[piece, :, :self.n_a]
+        if K is None:
+            M = A
+        else:
+            key = (piece, id(K))
+            M = self._propagators.get(key)
+            if M is None:
+                H = np.zeros((len(used), self.n_a))
+                H[np.arange(len(used)), self.rows[used]] = 1.0
+                M = self._propagators[key] = A @ (np.eye(self.n_a) - K @ H)
+                self._propagator_gains.append(K)  # kept alive: its id stays its own
+        self._corrections[slot] = (K, used, (piece, M))
+        return M
+
+    def _correct_now(self, k: int, samples) -> None:
+        """:meth:`_correct_at` for the present step when every sample in hand is of this step (the usual case)."""
+        slot = k % self.window
+        if not samples:
+            self._corrections[slot] = NO_CORRECTION
+            return
+        piece = self._pieces[(k - 1) % self.window] if k > 0 else self._piece0
+        here = tuple(j for j, _, _ in samples)
+        key = (piece, k % self.period, here)
+        now = self._now.get(key)
+        if now is None:
+            used = np.array(here, int)
+            now = self._now[key] = (self.gain(piece, k % self.period, here), used, self.rows[used])
+        K, used, rows = now
+        xi = self.xi
+        xi += K @ (np.array([value for _, _, value in samples]) - xi[rows])
+        self._corrections[slot] = (K, used)
+
+    def _correct_at(self, t: int) -> np.ndarray:
+        """The estimate of step t from its prior and every sample of step t in hand (kept for the step)."""
+        slot = t % self.window
+        used = np.flatnonzero(np.isfinite(self._samples[slot]))
+        K = None
+        if used.size:
+            piece = self._pieces[(t - 1) % self.window] if t > 0 else self._piece0
+            K = self.gain(piece, t % self.period, tuple(used.tolist()))
+        self._corrections[slot] = (K, used)
+        return self._posterior(slot)
 
     def advance(self, u, piece: int) -> None:
         """Input `u` was applied over the present step with the controller on `piece`: predict the next step."""
@@ -253,8 +338,9 @@ class PiecewiseKalman:
         self._inputs[slot], self._pieces[slot] = u, piece
         self.k += 1
         nxt = self.k % self.window
-        self.xi[:] = self._priors[nxt] = self._predict(self._posteriors[slot], u, piece)
+        self.xi[:] = self._priors[nxt] = self._predict(self.xi, u, piece)
         self._samples[nxt] = np.nan
+        self._corrections[nxt] = NO_CORRECTION
 
     def _predict(self, xi: np.ndarray, u, piece: int) -> np.ndarray:
         z = self._z

@@ -208,6 +208,7 @@ class ExplicitMPC:
         self._out = np.zeros(4)
         self._out[OUT_PIECE] = -1  # no step yet
         self._F = self._I = None
+        self._bias_source: np.ndarray | None = None
         self._repack()
 
     def reset(self) -> None:
@@ -223,6 +224,10 @@ class ExplicitMPC:
     def set_bias(self, value) -> None:
         """Set d_hat from outside (a state estimator's, as :meth:`FastMPC.set_bias`)."""
         explicit_step_module.set_bias(self._F, self._I, value)
+
+    def follow_bias(self, source: np.ndarray | None) -> None:
+        """Take d_hat from `source` at every step (as :meth:`FastMPC.follow_bias`)."""
+        self._bias_source = source
 
     # ------------------------------------------------------------------ offline
 
@@ -474,6 +479,8 @@ class ExplicitMPC:
 
     def step(self, x, u_prev, x_ref, u_ref=None) -> tuple[np.ndarray, ControlInfo]:
         """The loop's call, as :meth:`FastMPC.step` (here the same as :meth:`control`: new arrays each step)."""
+        if self._bias_source is not None:
+            self.set_bias(self._bias_source)
         return self.control(x, u_prev, x_ref, u_ref)
 
     def link(self, plant, sample_time: float) -> None:

@@ -318,6 +318,7 @@ class FastMPC:
         """Where the QP's rows and bounds sit (:class:`QPLayout`): the one place every backend reads them."""
         self._allocate_vectors()
         self._native = None  # the compiled step, created on first use (backend "native")
+        self._bias_source: np.ndarray | None = None
         self._compiled = self.settings.backend == "native" and self.settings.mode == "local"
         self.reset()
 
@@ -375,6 +376,29 @@ class FastMPC:
     @bias.setter
     def bias(self, value) -> None:
         self.set_bias(value)
+
+    def follow_bias(self, source: np.ndarray | None) -> None:
+        """Take d_hat from `source` at every step: a float64 buffer of n_x values that a state estimator keeps up to
+        date (B_d d_hat), read without a call per step (None: stop).  Use with ``bias_gain`` 0."""
+        if source is not None and (source.dtype != np.float64 or source.shape != (self.nx,)):
+            raise SolverInputError(f"follow_bias: expected a float64 buffer of {self.nx} values, got {source.dtype} "
+                                   f"{source.shape}")
+        self._bias_source = source
+        if self._native is None and self._compiled:
+            self._start_native()
+        if self._native is not None:
+            self._native.follow_bias(source)
+
+    def follow_state(self, source: np.ndarray | None) -> None:
+        """The compiled plant cycle (:meth:`link`) controls from `source` instead of the plant's state: n_x float64
+        values that a state estimator keeps up to date (None: from the plant's state)."""
+        if source is not None and (source.dtype != np.float64 or source.shape != (self.nx,)
+                                   or not source.flags.c_contiguous):
+            raise SolverInputError(f"follow_state: expected a contiguous float64 buffer of {self.nx} values")
+        if self._native is None and self._compiled:
+            self._start_native()
+        if self._native is not None:
+            self._native.follow_state(source)
 
     def set_bias(self, value) -> None:
         """Set d_hat from outside: a state estimator's disturbance estimate B_d d_hat (kept until set again
@@ -504,6 +528,8 @@ class FastMPC:
         x = np.asarray(x, dtype=float)
         u_prev = np.asarray(u_prev, dtype=float)
         reference = self._reference(x_ref)
+        if self._bias_source is not None:
+            self._bias = self._bias_source.copy()
         self._update_bias(x)
         z = np.concatenate([x, u_prev])
         piece, inside = self.model.model.locate_point(z)

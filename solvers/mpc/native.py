@@ -64,6 +64,8 @@ def load():
         lib.fastmpc_reset.argtypes = [p]
         lib.fastmpc_bias.argtypes = [p, p]
         lib.fastmpc_set_bias.argtypes = [p, p]
+        lib.fastmpc_follow_bias.argtypes = [p, p]
+        lib.fastmpc_follow_state.argtypes = [p, p]
         lib.fastmpc_last_plan.argtypes = [p, p, p]
         lib.fastmpc_destroy.argtypes = [p]
         lib.fastmpc_link_plant.argtypes = [p, p, ctypes.c_double, ctypes.c_double]
@@ -271,6 +273,18 @@ class NativeStep:
         """Set d_hat from outside (a state estimator's; with ``bias_gain`` 0 it is kept until set again)."""
         self._bias_in[:] = value
         self._lib.fastmpc_set_bias(self._handle, _pointer(self._bias_in))
+
+    def follow_bias(self, source: np.ndarray | None) -> None:
+        """Read d_hat from `source` (a float64 buffer of n_x values its owner keeps alive and up to date) at the start
+        of every step; None: stop."""
+        self._bias_source = source  # kept alive while C++ reads it
+        self._lib.fastmpc_follow_bias(self._handle, None if source is None else _pointer(source))
+
+    def follow_state(self, source: np.ndarray | None) -> None:
+        """A plant cycle controls from `source` (n_x float64 values its owner keeps alive and up to date: a state
+        estimate) instead of the plant's state; None: from the plant's state."""
+        self._state_source = source
+        self._lib.fastmpc_follow_state(self._handle, None if source is None else _pointer(source))
 
     def last_plan(self) -> tuple[int, np.ndarray, np.ndarray]:
         """(piece, v, w) of the last step: v = [x, u_prev, C + d_hat], w the QP's solution (0 after a fallback);

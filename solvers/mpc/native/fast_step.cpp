@@ -198,6 +198,8 @@ struct Controller {
     Vec x_in, u_prev_in, reference_in;
     double* u_out = nullptr;
     double* info_out = nullptr;
+    const double* bias_source = nullptr;  // an estimator's d_hat, read at every step (fastmpc_follow_bias)
+    const double* state_source = nullptr;  // an estimator's x_hat, controlled from in a plant cycle
     PlantLink plant;
 
     void configure(Solver& solver, int max_iter) const {
@@ -402,6 +404,17 @@ void fastmpc_set_bias(void* handle, const double* bias) {
     m->bias = VecMap(bias, m->nx);
 }
 
+// d_hat read from `source` (nx values the caller keeps up to date) at the start of every step; null: not.
+void fastmpc_follow_bias(void* handle, const double* source) {
+    static_cast<Controller*>(handle)->bias_source = source;
+}
+
+// A plant cycle controls from `source` (nx values: an estimate the caller keeps up to date) instead of the
+// plant's state; null: from the plant's state.
+void fastmpc_follow_state(void* handle, const double* source) {
+    static_cast<Controller*>(handle)->state_source = source;
+}
+
 // The last step's prediction data: v = [x, u_prev, C + d_hat] (2 nx + nu values) and the QP's w
 // (n_w values); returns its piece (-1 before the first step).
 int fastmpc_last_plan(void* handle, double* v_out, double* w_out) {
@@ -466,6 +479,7 @@ int control_step(Controller* m, int ref_rows, int piece_in) {
     if (index >= int(m->pieces.size()) || !m->pieces[index]) return 1;
     Piece& p = *m->pieces[index];
 
+    if (m->bias_source) m->bias = VecMap(m->bias_source, nx);
     if (m->piece_last >= 0 && m->bias_gain != 0.0) {  // d_hat: the last prediction error, filtered
         const Piece& last = *m->pieces[m->piece_last];
         m->error.noalias() = last.AB * m->z_last;
@@ -612,7 +626,8 @@ PyObject* py_step(PyObject*, PyObject* const* args, Py_ssize_t nargs) {
 // done, on a failure the FMI status is kept (fastmpc_plant_status).
 int plant_cycle(Controller* m, int ref_rows, double t) {
     PlantLink& link = m->plant;
-    for (int i = 0; i < m->nx; ++i) m->x_in[i] = link.x[i];
+    const double* x = m->state_source ? m->state_source : link.x;
+    for (int i = 0; i < m->nx; ++i) m->x_in[i] = x[i];
     for (int i = 0; i < m->nu; ++i) m->u_prev_in[i] = link.u[i];
     if (control_step(m, ref_rows, -1) != 0) return CYCLE_PIECE_MISSING;
     for (int i = 0; i < m->nu; ++i) {
