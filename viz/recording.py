@@ -1,8 +1,10 @@
-"""Streaming a run to Rerun: batched series on `step` and `sim_time`, events, the schedule.
+"""Streaming a run to Rerun: batched series on `step`, `sim_time` and `clock`, events, the schedule.
 
 Entity layout (every path under the recording root):
 
-- ``states/<name>/plant`` and ``states/<name>/reference``: x and x_ref;
+- ``states/<name>/plant`` and ``states/<name>/reference``: x (the FMU's true state) and x_ref;
+- with measurements (``estimated``): ``states/<name>/estimate``, the state estimate the loop worked
+  from, and ``states/<name>/measured``, the instruments' samples at the steps they were taken;
 - ``inputs/<name>/plant`` and ``inputs/<name>/reference``: u and u_ref;
 - ``pwa/piece``: the active PWA piece; ``schedule/slot`` and ``schedule/product``: the slot and
   the product index being made (both as step-interpolated scalars);
@@ -30,7 +32,8 @@ Every recording ends with the document ``run/closed`` (JSON: the number of steps
 by :meth:`RunRecorder.close`; a recording without it was cut short (see :mod:`viz.inspect`).
 
 Every series is logged for the control step that ends at its time: x(t_k), and the slot,
-product and production flag of the step [t_k-1, t_k).
+product and production flag of the step [t_k-1, t_k); on three timelines: ``step``, ``sim_time``
+(a duration) and ``clock`` (a timestamp from the run's `clock_start`, as a trend display reads it).
 
 Series are buffered and sent with ``send_columns`` in batches (about 0.4 us a row at the default
 batch instead of ~85 us a ``log`` call); a blueprint is sent with the recording so the viewer opens on a useful
