@@ -576,3 +576,21 @@ def test_a_free_cycle_time_of_years_is_refused_by_the_step_limit(tmp_path, comma
     result = _cli(command, scenario)
     assert result.returncode == 2 and "cycle_time_bounds[1] / control.sample_time: 5e+10 steps, above the limit " \
                                       "1e+07" in result.stderr and "identification" not in result.stdout
+
+
+@pytest.mark.parametrize("value", ["2026-03-02T06:00:00Z", "2026-03-02T06:00:00", "2026-03-02T07:00:00+01:00"])
+def test_the_clock_starts_where_the_scenario_says(tmp_path, value):
+    """``[simulation] clock_start``: a TOML date-time (UTC without an offset) as seconds since the epoch."""
+    path = tmp_path / "clock.toml"
+    path.write_text(f'[scenario]\nname = "clock"\nbase = "siso_paper"\n\n[simulation]\nclock_start = {value}\n')
+    expected = 1772431200.0  # 2026-03-02 06:00 UTC
+    assert load_scenario(path).simulation.clock_start == expected
+    path.write_text(f'[scenario]\nname = "clock"\nbase = "siso_paper"\n\n[simulation]\nclock_start = "{value}"\n')
+    assert load_scenario(path).simulation.clock_start == expected
+
+
+def test_a_clock_start_that_is_no_date_is_one_line(tmp_path):
+    path = tmp_path / "clock.toml"
+    path.write_text('[scenario]\nname = "clock"\nbase = "siso_paper"\n\n[simulation]\nclock_start = "at dawn"\n')
+    with pytest.raises(SpecError, match=r"simulation\.clock_start: expected a date and time such as"):
+        load_scenario(path)

@@ -184,6 +184,39 @@ def test_summary_of_a_synthetic_recording_with_known_answers(tmp_path):
     assert summary["realized"] is None  # no plan economics in this recording
 
 
+def test_an_estimated_loop_is_recorded_with_its_samples_on_a_clock_from_its_start(tmp_path):
+    """The estimate every step, the samples at the steps they were taken (not rows: the step count holds), every row
+    on the clock timeline from clock_start; the estimation summary's numbers by hand."""
+    from rerun.chunk import RrdReader
+
+    from viz.inspect import estimation_summary
+
+    start = 1767225600.0  # 2026-01-01 00:00 UTC
+    x, x_hat = [0.5, 0.6, 0.4, 0.45], [0.52, 0.58, 0.41, 0.45]
+    with RunRecorder(tmp_path / "e.rrd", state_names=["C"], input_names=["Q"], clock_start=start,
+                     estimated=True) as recorder:
+        recorder.log_samples([(0, 0, 0.49), (0, 2, 0.61)], 0.5)
+        for k in range(4):
+            recorder.log_steps(np.array([k + 1]), np.array([0.5 * (k + 1)]), [[x[k]]], [[0.5]], [[1.0]], [[1.0]],
+                               piece=[0], slot=[1], product=[0], solve_time_s=[0.0], x_hat=[[x_hat[k]]])
+    recording = read_recording(tmp_path / "e.rrd")
+    assert summarize(recording)["steps"] == 4
+    samples = recording.series["states/C/measured"]
+    assert samples.step.tolist() == [0, 2] and samples.time_h.tolist() == [0.0, 1.0]
+    error = np.array(x_hat) - np.array(x)
+    summary = estimation_summary(recording)["C"]
+    assert summary["rms"] == pytest.approx(np.sqrt(np.mean(error ** 2))) and summary["max_abs"] == pytest.approx(0.02)
+    assert summary["samples"] == 2 and summary["margin"] is None
+    clocks = []
+    reader = RrdReader(str(tmp_path / "e.rrd"))
+    for store in reader.recordings():
+        for chunk in reader.stream(store=store):
+            batch = chunk.to_record_batch()
+            if chunk.entity_path.lstrip("/") == "states/C/plant" and "clock" in batch.schema.names:  # not the static
+                clocks += batch.column(batch.schema.names.index("clock")).cast("int64").to_pylist()
+    assert sorted(clocks) == [int((start + 1800.0 * (k + 1)) * 1e9) for k in range(4)]
+
+
 @pytest.mark.hostile
 def test_ctrl_c_taken_by_another_thread_mid_batch_sends_the_batch_once(tmp_path, monkeypatch):
     """The signal is sent from a helper thread while a batch is being sent (the kernel may hand a
