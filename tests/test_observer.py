@@ -60,6 +60,7 @@ def test_the_default_tuning_follows_the_noise_and_the_model():
     ("[measurements.C_b]\nperiod = 0.2\n", "measurements: no measurement reaches T_l (measure it or a state it "
                                            "acts on)"),
     ('[measurements]\ndisturbance_model = "output"\n', "measurements.disturbance_model: expected one of states, none"),
+    ("[control]\nbias_gain = 0.5\n\n[measurements.T_l]\n", "control.bias_gain: not used with [measurements]"),
 ])
 def test_bad_measurements_are_one_line_naming_the_field(tmp_path, table, message):
     path = tmp_path / "measured.toml"

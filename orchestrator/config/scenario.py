@@ -310,6 +310,9 @@ def scenario_from_data(data: dict, path: Path) -> Scenario:
                                                                                                 len(plant.inputs))))
     control_table.finish()
     measurements = read_measurements(root.table("measurements"), plant, control.sample_time)
+    if not measurements.state_feedback and "bias_gain" in control_table.data:
+        raise SpecError(f"{path}: control.bias_gain: not used with [measurements] (the Kalman filter's disturbance "
+                        "estimate is the MPC's d_hat); remove it, or tune [measurements] disturbance_time")
     simulation_table = root.table("simulation")
     initial = simulation_table.string("initial_product")
     if initial is not None:
