@@ -276,3 +276,22 @@ def test_the_prediction_is_the_qp_solution_rolled_out_on_the_piece(case):
     assert np.allclose(reference.u, predicted.u, rtol=0, atol=1e-6 * native.u_scale.max())
     native.reset()
     assert native.prediction() is None
+
+
+@pytest.mark.parametrize("backend", ["native", "piqp"])
+@pytest.mark.parametrize("gain", [1.0, 0.4])
+def test_the_pending_bias_is_the_one_the_next_step_uses(case, backend, gain):
+    """pending_bias(x) before a step is the d_hat that step computes from x (what a plant check starts a re-plan
+    with); before any step, and with gain 0, d_hat itself."""
+    scenario, discrete = case
+    mpc = _controller(case, backend=backend, bias_gain=gain)
+    product = scenario.plant.products[0]
+    x, u = np.array(product.x, float), np.array(product.u, float)
+    np.testing.assert_array_equal(mpc.pending_bias(x), np.zeros(len(x)))
+    for k in range(4):
+        x_next = x + 0.01 * (k + 1) * (scenario.plant.x_max - scenario.plant.x_min)  # the plant away from the model
+        u, _ = mpc.control(x, u, product.x)
+        pending = mpc.pending_bias(x_next)
+        mpc.control(x_next, u, product.x)
+        np.testing.assert_allclose(mpc.bias, pending, rtol=1e-12, atol=1e-12)
+        x = x_next

@@ -186,3 +186,30 @@ def test_references_are_held_to_the_move_bound_at_the_transition_end():
     held = Schedule(**kwargs, du_max=np.array([200.0])).references(h).u_ref
     assert np.max(np.abs(np.diff(raw[:, 0]))) == pytest.approx(900.0)
     assert np.max(np.abs(np.diff(held[:, 0]))) <= 200.0 + 1e-9 and held[-1, 0] == 1900.0
+
+
+def test_a_delivery_replan_after_a_pulse_delivers_what_it_promised(tmp_path):
+    """mimo_paper, +11.15 K on d_T_l at 0.78 h, default policy: the delivery trigger re-plans at 0.80 h while C is
+    short.  Its plant check now replays the re-plan from the measured state with the run's controller as it will go
+    on (its pending d_hat: the pulse in it), so the transition back into C is measured as the run takes it, and
+    every product is made to at least 99.5 % of its demand, judged from the recording (before: C 99.34 %, its
+    re-plan confirmed by a replay whose controller had forgotten the pulse)."""
+    import subprocess
+    import sys
+
+    from viz.inspect import read_recording, realized_from_recording
+
+    path = tmp_path / "pulse.toml"
+    path.write_text('[scenario]\nname = "pulse"\nbase = "mimo_paper"\n\n[[disturbances]]\ninput = "d_T_l"\n'
+                    'time = 0.78\nsize = 11.15\nkind = "pulse"\n')
+    done = subprocess.run([sys.executable, "-m", "orchestrator", "run", path, "--save", tmp_path / "pulse.rrd",
+                           "--json", tmp_path / "pulse.json"], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    import json
+
+    run = json.loads((tmp_path / "pulse.json").read_text())
+    assert [r["cause"].split(":")[0] for r in run["reschedules"]] == ["delivery"]
+    assert run["reschedules"][0]["plant_check"]["confirmed"]
+    realized = realized_from_recording(read_recording(tmp_path / "pulse.rrd"))
+    shares = {n: p.delivered for n, p in realized.cycles[0].products.items()}
+    assert min(shares.values()) >= 0.995, shares

@@ -594,3 +594,13 @@ def test_a_clock_start_that_is_no_date_is_one_line(tmp_path):
     path.write_text('[scenario]\nname = "clock"\nbase = "siso_paper"\n\n[simulation]\nclock_start = "at dawn"\n')
     with pytest.raises(SpecError, match=r"simulation\.clock_start: expected a date and time such as"):
         load_scenario(path)
+
+
+def test_a_replan_whose_replay_makes_too_little_says_by_how_much():
+    from orchestrator.loops.run import replay_shortfalls
+
+    due = {"A": 1100.0, "C": 700.0}
+    lines = replay_shortfalls({"A": 1100.0, "C": 695.4}, {"A": 300.0, "C": 700.0}, due, 0.001)
+    assert lines == ["re-plan falls short: its replay on the plant makes 695.4 of the 700 of C still due (4.6 short)"]
+    assert replay_shortfalls({"C": 699.5}, {"C": 700.0}, due, 0.001) == []  # within the tolerance
+    assert replay_shortfalls(None, {"C": 700.0}, due, 0.001) == []  # not replayed

@@ -122,11 +122,15 @@ class InnerLoop:
         Use the compiled cycle where offered (False: always the two calls).
     observer : Observer, optional
         The plant's instruments and the state estimator (started here at the plant's state).
+    bias : array_like, optional
+        The controller's d_hat for its first step (default: none, as after ``reset()``).
     """
 
     def __init__(self, controller, plant: FmuPlant, sample_time: float, u0, *, compiled_cycle: bool = True,
-                 observer: Observer | None = None):
+                 observer: Observer | None = None, bias=None):
         controller.reset()  # a new closed loop: no bias estimate or prediction from an earlier one
+        if bias is not None:  # or the one given: a loop that goes on from another's state
+            controller.set_bias(bias)
         self.sample_time = float(sample_time)
         self._controller_step, self._plant_step = controller.step, plant.step
         self.observer = observer
@@ -442,14 +446,18 @@ class ClosedLoop:
     observer : Observer, optional
         The plant's instruments and the state estimator: the controller works from the estimate
         (None: from the plant's state, exactly).
+    bias : array_like, optional
+        The controller's d_hat for its first step (:class:`InnerLoop`).
     """
 
     def __init__(self, controller, plant: FmuPlant, sample_time: float, u0, *, disturbances=(), log=None,
                  predictions: PredictionLog | None = None, compiled_cycle: bool = True,
-                 observer: Observer | None = None):
+                 observer: Observer | None = None, bias=None):
         self.sample_time = float(sample_time)
         self.disturbances = Disturbances(disturbances, plant)
-        self.inner = InnerLoop(controller, plant, sample_time, u0, compiled_cycle=compiled_cycle, observer=observer)
+        self.inner = InnerLoop(controller, plant, sample_time, u0, compiled_cycle=compiled_cycle, observer=observer,
+                               bias=bias)
+        self.controller = controller
         self.observer = observer
         if observer is not None and log is not None:
             log.samples, log.sample_time = observer.new_samples, self.sample_time

@@ -32,7 +32,8 @@ from .engine import (ClosedLoop, LoopResult, PredictionLog, StepLog, StepRecord,
                      judged)
 from .reference import PlanReference
 
-__all__ = ["RunResult", "run_cycles", "Replanning", "TwoLoopDriver", "delivery_shortfall", "late_events", "RUN_COLUMNS"]
+__all__ = ["RunResult", "run_cycles", "Replanning", "TwoLoopDriver", "delivery_shortfall", "replay_shortfalls",
+           "late_events", "RUN_COLUMNS"]
 
 
 @dataclass(kw_only=True)
@@ -89,6 +90,21 @@ def _bands(problem: SchedulingProblem, names) -> tuple[np.ndarray, np.ndarray]:
     """The band centres and half-widths of every product of `names`, on what its grade bounds: q = (x, y) with
     quality outputs in the bands, else x (:func:`~solvers.scheduling.realized.band_arrays`)."""
     return band_arrays(problem, [problem.products[problem.product_names.index(n)] for n in names])
+
+
+def replay_shortfalls(checked_made: dict | None, remaining: dict, due: dict, tolerance: float) -> list[str]:
+    """A line for each product that the plant check's replay of a re-plan (`checked_made`: product -> amount made in
+    band while producing; None: not replayed) makes less of than `remaining` says is still due, beyond `tolerance`
+    times its cycle's demand `due`, with by how much."""
+    if checked_made is None:
+        return []
+    lines = []
+    for name, amount in remaining.items():
+        made = checked_made.get(name, 0.0)
+        if amount - made > max(tolerance, 1e-9) * due[name]:
+            lines.append(f"re-plan falls short: its replay on the plant makes {made:.4g} of the {amount:.4g} of {name} "
+                         f"still due ({amount - made:.4g} short)")
+    return lines
 
 
 def delivery_shortfall(made, planned_ahead, demand, tolerance: float):
@@ -163,6 +179,11 @@ class Replanning:
         """The nominal plan again, from step `k` (a new cycle that starts in its last product's band)."""
         self.plan = PlanReference(self.nominal, k, self.h, self.names)
 
+    def pending_bias(self, loop: ClosedLoop):
+        """The d_hat the run's controller will use at its next step (None for a controller without one)."""
+        pending = getattr(loop.controller, "pending_bias", None)
+        return pending(loop.x_hat) if pending is not None else None
+
     def market(self, loop: ClosedLoop, change, t: float) -> None:
         """A market event at `t`: the product's price or demand rate changed (the re-plan is the caller's)."""
         self.economics[change.product] = dataclasses.replace(
@@ -184,7 +205,7 @@ class Replanning:
         remaining = {n: a for i, (n, a) in enumerate(remaining.items()) if a > self.done_share * due[i] + 1e-9}
         begun = time.perf_counter()
         if self.check is not None:
-            self.check.follow(plant)
+            self.check.follow(plant, bias=self.pending_bias(loop))
         try:
             new = replan(self.problem, self.model, loop.x_hat.copy(), loop.u.copy(), remaining, cycle_end - t,
                          self.settings, known=self.known, last_product=self.last, realize=self.check)
@@ -203,6 +224,9 @@ class Replanning:
         if checked is not None and not checked.confirmed:
             loop.event(t, "WARN", "re-plan not confirmed on the plant after "
                                   f"{checked.rounds} round(s): {'; '.join(checked.still_late)}")
+        for text in replay_shortfalls(new.checked_made, remaining, dict(zip(self.names, due)),
+                                      self.delivery_tolerance):
+            loop.event(t, "WARN", text)
         if self.recorder is not None:
             self.recorder.log_schedule(new.to_markdown(f"re-plan at {t:.3f} h ({cause})"), time_h=t)
 

@@ -27,7 +27,7 @@ import math
 import numpy as np
 
 from plant_models import FmuPlant, open_plant
-from solvers.scheduling import Schedule, SchedulingProblem, time_value
+from solvers.scheduling import START, Schedule, SchedulingProblem, time_value
 from solvers.scheduling.realized import band_arrays, within_band
 from solvers.scheduling.schedule import rate_limited, transition_reference
 from solvers.scheduling.transitions import TransitionMeasurement, TransitionResult
@@ -68,32 +68,40 @@ class PlantCheck:
         self.rounds = int(rounds)
         self.feeds: dict[str, float] = {}
         self.parameters: dict[str, float] = {}
+        self.start_bias: np.ndarray | None = None
+        """The run's controller's d_hat for its next step (:meth:`follow`): a re-plan's replay from the measured state
+        starts with it, as the run will go on."""
         self.steps = 0
         """Plant steps simulated by the check so far."""
 
-    def follow(self, plant: FmuPlant) -> None:
+    def follow(self, plant: FmuPlant, bias=None) -> None:
         """Take the feed inputs and tunable parameters (persistent upsets included) of the run's plant for
-        later checks."""
+        later checks, and `bias`, the d_hat the run's controller will use next (None: none)."""
+        self.start_bias = None if bias is None else np.array(bias, dtype=float)
         names = [f.name for f in plant.spec.feeds]
         self.feeds = dict(zip(names, plant.values(names).tolist())) if names else {}
         tunable = plant.tunable_parameters()
         self.parameters = dict(zip(tunable, plant.values(tunable).tolist())) if tunable else {}
 
-    def _start(self, x0, u0) -> None:
+    def _start(self, x0, u0, *, measured: bool = False):
+        """The check's plant at x0 (input u0) with the run's feeds and parameters, its controller reset; returns the
+        controller's d_hat for the first step: from the `measured` state of a re-plan the run's pending one, else
+        None."""
         self.plant.initialize(x0=x0, u0=u0)
         for name, value in self.feeds.items():
             self.plant.set_input(name, value)
         for name, value in self.parameters.items():
             self.plant.set_parameter(name, value)
         self.controller.reset()
+        return self.start_bias if measured else None
 
     # ------------------------------------------------------------------ TransitionCheck
 
     def transition(self, problem: SchedulingProblem, result: TransitionResult) -> TransitionResult:
         """`result` run on the plant from its first product's steady state (see the module docstring)."""
         start = problem.products[result.prev]
-        self._start(start.x_ss, start.u_ss)
-        return self._measure(problem, result, start.u_ss)
+        bias = self._start(start.x_ss, start.u_ss, measured=start.name == START)
+        return self._measure(problem, result, start.u_ss, bias=bias)
 
     def cycle(self, problem: SchedulingProblem, schedule: Schedule, table: dict) -> dict:
         """Replay `schedule` on the plant; (a, b) -> the re-measured transition of every late slot."""
@@ -103,11 +111,16 @@ class PlantCheck:
         first = next((s for s, length in enumerate(lengths) if length > 1e-9), 0)
         begin = schedule.slots[first - 1].product
         start = problem.products[names.index(begin)]
-        self._start(start.x_ss, start.u_ss)
+        bias = self._start(start.x_ss, start.u_ss, measured=begin == START)
         replay = _Replay(self.plant, reference, self.horizon, *band_arrays(problem))
-        ClosedLoop(self.controller, self.plant, h, start.u_ss).run(replay, reference.length)
+        ClosedLoop(self.controller, self.plant, h, start.u_ss, bias=bias).run(replay, reference.length)
         schedule.checked_x = replay.x
         states, inside = replay.states, replay.inside
+        made = inside & reference.producing
+        rates = np.array([p.production_rate for p in problem.products]) * h
+        amounts = np.bincount(reference.product_index[made], weights=rates[reference.product_index[made]],
+                              minlength=len(names))
+        schedule.checked_made = {n: float(a) for n, a in zip(names, amounts)}
         self.steps += reference.length
         late = {}
         for s, slot in enumerate(schedule.slots):
@@ -131,8 +144,9 @@ class PlantCheck:
 
     # ------------------------------------------------------------------ measurement
 
-    def _measure(self, problem: SchedulingProblem, result: TransitionResult, u0) -> TransitionResult:
-        """Run `result`'s reference from the plant's current state until it stays in the target's band."""
+    def _measure(self, problem: SchedulingProblem, result: TransitionResult, u0, *, bias=None) -> TransitionResult:
+        """Run `result`'s reference from the plant's current state until it stays in the target's band (the
+        controller's first d_hat `bias`, default none)."""
         h, target = self.sample_time, problem.products[result.nxt]
         reference_end = float(result.grid_times[result.end_index])
         limit = max(problem.grid.max_time, 2 * reference_end) + self.dwell_steps * h
@@ -145,7 +159,7 @@ class PlantCheck:
         targets, margins = band_arrays(problem, [target])
         settling = _Settling(self.plant, x_ref, u_ref, self.horizon, targets[0], margins[0], end_steps,
                              self.dwell_steps, n, len(u0))
-        loop = ClosedLoop(self.controller, self.plant, h, u0)
+        loop = ClosedLoop(self.controller, self.plant, h, u0, bias=bias)
         loop.run(settling, n)
         self.steps += loop.k
         j, last_out, excess, used = loop.k - 1, settling.last_out, settling.excess, settling.used

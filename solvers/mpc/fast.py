@@ -389,6 +389,16 @@ class FastMPC:
         if self._native is not None:
             self._native.follow_bias(source)
 
+    def pending_bias(self, x) -> np.ndarray:
+        """The d_hat the next step will use when it measures `x`: the bias update from the last step's prediction
+        (d_hat itself before any step, with ``bias_gain`` 0, or when it follows an estimator's)."""
+        prediction, gain = self.prediction(), self.settings.bias_gain
+        bias = (self._bias_source if self._bias_source is not None else self.bias).copy()
+        if prediction is None or gain == 0 or self._bias_source is not None:
+            return bias
+        error = np.asarray(x, float) - (prediction.x[0] - bias)  # x_1 predicted = A z + C + d_hat
+        return error if gain == 1 else (1 - gain) * bias + gain * error
+
     def follow_state(self, source: np.ndarray | None) -> None:
         """The compiled plant cycle (:meth:`link`) controls from `source` instead of the plant's state: n_x float64
         values that a state estimator keeps up to date (None: from the plant's state)."""

@@ -92,6 +92,9 @@ class Schedule:
     checked_x: np.ndarray | None = field(default=None, repr=False)
     """The plant's states after every control step of the plan as the plant check replayed it closed loop,
     shape (steps, n_x) on the grid of :meth:`references` (None: not replayed)."""
+    checked_made: dict | None = None
+    """Product name -> the amount the plant check's replay made in the product's band during the plan's production
+    of it (None: not replayed)."""
 
     @property
     def sequence(self) -> list[str]:
