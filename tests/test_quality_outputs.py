@@ -217,9 +217,11 @@ def test_a_relative_band_on_a_zero_target_is_one_line(polymer):
     ("short_grid", ("max_transition_time = 1.0", "max_transition_time = 0.04"),
      r"MW15 -> MW45 \(Unreachable: cannot end in MW45's band within max_transition_time 0.04 h \(the model's "
      r"reachable states first meet it at 0\.\d+ h\)"),
-    # 4 x 2.4 h of production and the shortest transitions into every grade do not fit in 10 h
+    # 4 x 2.4 h of production and the transitions of the fastest order through the grades do not fit in 10 h
     ("demand", ("demand_rate = 0.2", "demand_rate = 0.24"),
-     r"the demands need 10\.\d+ h of production and shortest transitions \(MW15 2.4 h \+ 0\.\d+ h from MW\d+, "),
+     r"the demands need 9\.6 h of production \(MW15 2\.4 h, MW25 2\.4 h, MW35 2\.4 h, MW45 2\.4 h\) and the fastest "
+     r"order, MW15 -> (MW\d\d -> ){3}MW15, 0\.\d+ h of transitions \(MW15 -> MW\d\d 0\.\d+ h, .*\): 10\.\d+ h "
+     r"in the 10 h of the cycle"),
 ])
 def test_an_infeasible_plan_names_the_product_and_the_number(polymer, case, scenario, message):
     folder, _ = polymer

@@ -550,3 +550,26 @@ def test_an_unreachable_transition_says_which_state_stays_how_far_from_the_band(
     assert found, result.status
     planned = plan_transition(problem, model, MILPSettings(), 0, 2)  # on the scenario's own grid
     assert float(found.group(1)) <= planned.transition_time + 1e-9  # a lower bound, as the message says
+
+
+def test_the_fastest_order_is_the_least_transition_time_over_every_order():
+    """Four products, first and last fixed: the order fastest_order finds against every order enumerated here."""
+    import itertools
+    from types import SimpleNamespace
+
+    from solvers.scheduling.decomposition import fastest_order
+
+    rng = np.random.default_rng(3)
+    names = ["start", "A", "B", "C"]
+    times = rng.uniform(0.05, 1.0, (4, 4))
+    table = {(a, b): SimpleNamespace(transition_time=0.0 if b == 0 else times[a, b], x=np.zeros(1))
+             for a in range(4) for b in range(4) if a != b}
+    problem = SimpleNamespace(product_names=names, first_product="start", last_product="B")
+    hours, path = fastest_order(problem, table)
+    orders = [(0, *rest, 0) for rest in itertools.permutations((1, 2, 3)) if rest[-1] == 2]
+    cost = {order: sum(table[(a, b)].transition_time for a, b in zip(order, order[1:])) for order in orders}
+    best = min(cost, key=cost.get)
+    assert tuple(path) == best and hours == pytest.approx(cost[best])
+    table[(1, 3)] = SimpleNamespace(transition_time=0.2, x=None)  # unplanned: no order through it
+    _, path = fastest_order(problem, table)
+    assert (1, 3) not in set(zip(path, path[1:]))

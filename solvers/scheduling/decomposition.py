@@ -409,15 +409,29 @@ def sequence_schedule(problem: SchedulingProblem, transitions: dict, settings: M
 
 def time_budget(problem: SchedulingProblem, transitions: dict) -> str | None:
     """Why a cycle cannot hold its demands, with the numbers: the production hours every product's demand needs
-    (D_p / G_p) and the shortest planned transition into it, against the cycle (None when they fit)."""
+    (D_p / G_p) and the transitions, against the cycle (None when they fit).
+
+    With one slot per product (each made once, as in every re-plan) the transitions are those of the fastest order
+    the sequence can take (:func:`fastest_order`, up to 7 products); otherwise the shortest planned transition
+    into every product."""
     names, cycle = problem.product_names, problem.max_cycle_time
-    production, entry = {}, {}
+    production = {p.name: p.demand_rate * cycle / p.production_rate for p in problem.products if p.makeable}
+    order = fastest_order(problem, transitions) if problem.n_slots == len(names) else None
+    if order is not None:
+        hours, path = order
+        needed = sum(production.values()) + hours
+        steps = ", ".join(f"{names[a]} -> {names[b]} {transitions[(a, b)].transition_time:.3g} h"
+                          for a, b in zip(path, path[1:]) if transitions[(a, b)].transition_time > 0)
+        made = ", ".join(f"{n} {h:.3g} h" for n, h in production.items())
+        if needed <= cycle * (1 + 1e-9):
+            return None
+        return (f"the demands need {sum(production.values()):.4g} h of production ({made}) and the fastest order, "
+                f"{' -> '.join(names[i] for i in path)}, {hours:.3g} h of transitions ({steps or 'none'}): "
+                f"{needed:.4g} h in the {cycle:.4g} h of the cycle")
+    entry = {}
     for b, product in enumerate(problem.products):
-        if not product.makeable:
-            continue
-        production[product.name] = product.demand_rate * cycle / product.production_rate
         into = [(r.transition_time, names[a]) for (a, c), r in transitions.items() if c == b and r.x is not None]
-        if into:
+        if product.makeable and into:
             entry[product.name] = min(into)
     needed = sum(production.values()) + sum(t for t, _ in entry.values())
     if needed <= cycle * (1 + 1e-9):
@@ -426,6 +440,37 @@ def time_budget(problem: SchedulingProblem, transitions: dict) -> str | None:
                                                        else "") for n in production)
     return (f"the demands need {needed:.4g} h of production and shortest transitions ({parts}) in the "
             f"{cycle:.4g} h of the cycle")
+
+
+#: :func:`fastest_order` enumerates the orders of up to this many products.
+MAX_ORDERED_PRODUCTS = 7
+
+
+def fastest_order(problem: SchedulingProblem, transitions: dict) -> tuple[float, list[int]] | None:
+    """The order of the products, each once, with the least transition time around the cycle (from the first
+    product, ending with the last one where the problem fixes them; back to the first), and that time: (hours,
+    product indices from the first back to it).  None for more than MAX_ORDERED_PRODUCTS products or no order
+    whose transitions are all planned."""
+    names = problem.product_names
+    n = len(names)
+    if n > MAX_ORDERED_PRODUCTS:
+        return None
+    first = names.index(problem.first_product) if problem.first_product in names else 0
+    last = names.index(problem.last_product) if problem.last_product in names else None
+
+    def time(a, b):
+        result = transitions.get((a, b))
+        return result.transition_time if result is not None and result.x is not None else np.inf
+
+    best = (np.inf, None)
+    for rest in itertools.permutations([i for i in range(n) if i != first]):
+        if last is not None and last != first and rest and rest[-1] != last:
+            continue
+        path = [first, *rest, first]
+        hours = sum(time(a, b) for a, b in zip(path, path[1:]))
+        if hours < best[0]:
+            best = (hours, path)
+    return best if best[1] is not None and np.isfinite(best[0]) else None
 
 
 class TransitionCheck(Protocol):
