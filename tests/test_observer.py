@@ -52,7 +52,8 @@ def test_the_default_tuning_follows_the_noise_and_the_model():
 
 
 @pytest.mark.parametrize("table, message", [
-    ("[measurements.C_x]\nnoise = 0.1\n", "measurements.C_x: not a state of plant mimo_cstr (states: C_b, T_l)"),
+    ("[measurements.C_x]\nnoise = 0.1\n",
+     "measurements.C_x: not a state or quality output of plant mimo_cstr (states: C_b, T_l)"),
     ("[measurements.T_l]\nnoise = -0.2\n", "measurements.T_l.noise: expected a number >= 0"),
     ("[measurements.C_b]\nperiod = 0.15\n", "measurements.C_b.period: 0.15 h is not a whole number of control "
                                             "steps (sample_time 0.02 h: 0.14 or 0.16 h)"),

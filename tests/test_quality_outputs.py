@@ -16,7 +16,7 @@ from scipy.optimize import fsolve
 
 from plant_models import load_spec
 from reference_models import polymer_rhs
-from viz.inspect import read_recording, realized_from_recording
+from viz.inspect import estimation_summary, read_recording, realized_from_recording
 
 DATA = Path(__file__).resolve().parent / "data"
 GRADES = {"MW15": 15000.0, "MW25": 25000.0, "MW35": 35000.0, "MW45": 45000.0}
@@ -252,3 +252,24 @@ def test_more_free_inputs_than_targets_give_the_point_nearest_the_guesses(polyme
     away = (np.array([f_i, c_in]) - [0.03, 10.0]) / scale ** 2  # gradient of the scaled distance
     normal = np.array([c_in, f_i])  # gradient of F_I C_I_in
     assert abs(away[0] * normal[1] - away[1] * normal[0]) <= 1e-6 * np.linalg.norm(away) * np.linalg.norm(normal)
+
+
+def test_a_grade_made_from_a_late_molecular_weight_analyzer(polymer):
+    """MW from a GPC every 0.2 h, 0.1 h late (100 g/mol), and the monomer every step (0.005 mol/L): the filter reads
+    MW through the output map's piece nearest its estimate and keeps D0 and D1, which only MW and the dynamics
+    reveal, within 1 % of their ranges; every grade is made to 99 % of its demand, judged on the FMU's own MW."""
+    folder, _ = polymer
+    text = SCENARIO.replace('name = "polymer"', 'name = "polymer_gpc"') + (
+        "\n[measurements]\nseed = 2\n[measurements.C_m]\nnoise = 0.005\n"
+        "[measurements.MW]\nperiod = 0.2\ndead_time = 0.1\nnoise = 100.0\n")
+    (folder / "gpc.toml").write_text(text)
+    _cli("run", "gpc.toml", "--cache-dir", folder / "pwa", "--save", "gpc.rrd", cwd=folder)
+    recording = read_recording(folder / "gpc.rrd")
+    realized = realized_from_recording(recording)
+    assert realized.worst_delivery >= 0.99, realized
+    samples = recording.series["outputs/MW/measured"]
+    assert len(samples.step) == 51 and np.array_equal(samples.step, np.arange(0, 1001, 20))
+    errors = estimation_summary(recording)
+    spec = load_spec(folder / "plant.toml")
+    ranges = dict(zip(spec.state_names, spec.x_max - spec.x_min))
+    assert errors["D0"]["rms"] < 0.01 * ranges["D0"] and errors["D1"]["rms"] < 0.01 * ranges["D1"], errors

@@ -224,20 +224,21 @@ def estimation_summary(recording: Recording) -> dict | None:
     that read the state): RMS, worst and when, the samples taken, and the worst against the band's half-width
     (the narrowest of the run; None where no band bounds the state)."""
     errors = {}
-    for entity in sorted(k for k in recording.series if k.startswith("states/") and k.endswith("/estimate")):
-        name = entity.split("/")[1]
-        estimate, plant = recording.series[entity], recording.series.get(f"states/{name}/plant")
-        if plant is None or not np.array_equal(plant.step, estimate.step) or not len(plant.step):
+    for entity in sorted(k for k in recording.series if k.startswith(("states/", "outputs/"))
+                         and k.endswith("/estimate")):
+        group, name = entity.split("/")[:2]
+        estimate, plant = recording.series[entity], recording.series.get(f"{group}/{name}/plant")
+        if plant is None or not np.array_equal(plant.step, estimate.step) or not np.isfinite(estimate.value).any():
             continue
-        error = estimate.value - plant.value
+        error = np.nan_to_num(estimate.value - plant.value)
         worst = int(np.argmax(np.abs(error)))
-        low, high = recording.series.get(f"states/{name}/band_low"), recording.series.get(f"states/{name}/band_high")
+        low, high = recording.series.get(f"{group}/{name}/band_low"), recording.series.get(f"{group}/{name}/band_high")
         margin = None
         if low is not None and high is not None:
             half = (high.value - low.value) / 2
             half = half[np.isfinite(half) & (half > 0)]
             margin = float(half.min()) if half.size else None
-        samples = recording.series.get(f"states/{name}{MEASURED}")
+        samples = recording.series.get(f"{group}/{name}{MEASURED}")
         errors[name] = {"rms": float(np.sqrt(np.mean(error ** 2))), "max_abs": float(abs(error[worst])),
                         "at_h": float(plant.time_h[worst]), "margin": margin,
                         "max_margins": float(abs(error[worst]) / margin) if margin else None,

@@ -4,7 +4,8 @@ Entity layout (every path under the recording root):
 
 - ``states/<name>/plant`` and ``states/<name>/reference``: x (the FMU's true state) and x_ref;
 - with measurements (``estimated``): ``states/<name>/estimate``, the state estimate the loop worked
-  from, and ``states/<name>/measured``, the instruments' samples at the steps they were taken;
+  from (``outputs/<name>/estimate``: the output map at it), and ``states/<name>/measured`` and
+  ``outputs/<name>/measured``, the instruments' samples at the steps they were taken;
 - ``inputs/<name>/plant`` and ``inputs/<name>/reference``: u and u_ref;
 - ``pwa/piece``: the active PWA piece; ``schedule/slot`` and ``schedule/product``: the slot and
   the product index being made (both as step-interpolated scalars);
@@ -167,8 +168,11 @@ class RunRecorder:
         if self.estimated:
             self._columns["x_hat"] = slice(width, width + nx)
             width += nx
+            if ny:
+                self._columns["y_hat"] = slice(width, width + ny)
+                width += ny
         self._samples: list[tuple[int, int, float, float]] = []
-        """Instruments' samples waiting to be sent: (state index, step, hours, value)."""
+        """Instruments' samples waiting to be sent: (state or n_x + output index, step, hours, value)."""
         self._buffer = np.empty((self.batch, width))
         self._steps = np.empty(self.batch, dtype=np.int64)
         self._times = np.empty(self.batch)
@@ -215,11 +219,12 @@ class RunRecorder:
                 self.rec.log(f"{group}/{name}/plant", rr.SeriesLines(names=[f"{name}"]), static=True)
                 self.rec.log(f"{group}/{name}/reference", rr.SeriesLines(names=[f"{name} reference"]), static=True)
         if self.estimated:
-            for name in self.state_names:
-                self.rec.log(f"states/{name}/estimate", rr.SeriesLines(
-                    names=[f"{name} estimate"], colors=[[31, 158, 137]], widths=[1.5]), static=True)
-                self.rec.log(f"states/{name}/measured", rr.SeriesPoints(
-                    names=[f"{name} measured"], colors=[[90, 90, 90]], marker_sizes=[1.5]), static=True)
+            for group, names in (("states", self.state_names), ("outputs", self.output_names)):
+                for name in names:
+                    self.rec.log(f"{group}/{name}/estimate", rr.SeriesLines(
+                        names=[f"{name} estimate"], colors=[[31, 158, 137]], widths=[1.5]), static=True)
+                    self.rec.log(f"{group}/{name}/measured", rr.SeriesPoints(
+                        names=[f"{name} measured"], colors=[[90, 90, 90]], marker_sizes=[1.5]), static=True)
         for path, label in (("pwa/piece", "PWA piece"), ("schedule/slot", "slot"), ("schedule/product", "product"),
                             ("controller/solve_time_us", "solve time (us)")):
             self.rec.log(path, rr.SeriesLines(names=[label]), static=True)
@@ -278,8 +283,8 @@ class RunRecorder:
         inputs = [series(f"/inputs/{n}", f"{n}: plant, reference, MPC plan",
                          contents=["$origin/**", f"/prediction/inputs/{n}/**"])
                   for n in self.input_names]
-        outputs = [series(f"/outputs/{n}", f"{n} (quality output): plant, reference{', band' if self._plan else ''}")
-                   for n in self.output_names]
+        outputs = [series(f"/outputs/{n}", f"{n} (quality output): plant{seen}, reference"
+                                           f"{', band' if self._plan else ''}") for n in self.output_names]
         amounts = ([series("/delivery", "share of the cycle's demand made on spec (plant) and planned",
                            axis_y=rrb.ScalarAxis(range=(0.0, 1.2)))] if self._plan else [])
         return rrb.Blueprint(
@@ -318,7 +323,7 @@ class RunRecorder:
 
     def log_steps(self, steps, time_h, x, x_ref, u, u_ref, *, piece, slot, product, solve_time_s,
                   producing=None, cycle=None, band=None, amounts=None, y=None, y_ref=None, y_band=None,
-                  x_hat=None) -> None:
+                  x_hat=None, y_hat=None) -> None:
         """Buffer a block of control steps, one row (or entry) per step (sent in batches).
 
         Parameters
@@ -339,6 +344,8 @@ class RunRecorder:
             plan's economics) their band (low, high), each (n, n_y).
         x_hat : array_like, optional
             With ``estimated`` (required then): the state estimate the controller worked from, (n, n_x).
+        y_hat : array_like, optional
+            With ``estimated`` and quality outputs: the outputs the model maps the estimate to, (n, n_y) (NaN: none).
         """
         x_part, x_ref_part, u_part, u_ref_part, base = self._row_parts
         columns = [(x_part, x), (x_ref_part, x_ref), (u_part, u), (u_ref_part, u_ref), (base, piece),
@@ -361,6 +368,9 @@ class RunRecorder:
             if x_hat is None:
                 raise ValueError("log_steps: a recording of an estimated loop needs x_hat")
             columns.append((self._columns["x_hat"], x_hat))
+            if self.output_names:
+                columns.append((self._columns["y_hat"], np.full((len(steps), len(self.output_names)), np.nan)
+                                if y_hat is None else y_hat))
         columns = [(column, np.asarray(values)) for column, values in columns]
         done, total = 0, len(steps)
         while done < total:
@@ -378,8 +388,8 @@ class RunRecorder:
                 self.flush()
 
     def log_samples(self, samples, sample_time: float) -> None:
-        """Instruments' samples, each (state index, step taken, value), drawn at the time they were taken (sent with
-        the next batch of steps)."""
+        """Instruments' samples, each (what was read: a state's index, or n_x + a quality output's; step taken,
+        value), drawn at the time they were taken (sent with the next batch of steps)."""
         self._samples.extend((int(i), int(k), k * sample_time, float(v)) for i, k, v in samples)
 
     def log_prediction(self, step: int, sample_time: float, x, u, x_ref) -> None:
@@ -466,6 +476,8 @@ class RunRecorder:
         if self.estimated:
             paths.extend((f"states/{name}/estimate", data[:, self._columns["x_hat"].start + i])
                          for i, name in enumerate(self.state_names))
+            paths.extend((f"outputs/{name}/estimate", data[:, self._columns["y_hat"].start + i])
+                         for i, name in enumerate(self.output_names))
         for i, name in enumerate(self.output_names):
             for kind, key in (("plant", "y"), ("reference", "y_ref"), ("band_low", "y_band_low"),
                               ("band_high", "y_band_high"))[: 4 if self._plan else 2]:
@@ -516,9 +528,11 @@ class RunRecorder:
 
         state, steps, hours, values = (np.asarray(column) for column in zip(*self._samples))
         self._samples = []
+        nx = len(self.state_names)
         for i in np.unique(state):
             mine = state == i
-            self.rec.send_columns(f"states/{self.state_names[i]}/measured",
+            entity = f"states/{self.state_names[i]}" if i < nx else f"outputs/{self.output_names[i - nx]}"
+            self.rec.send_columns(f"{entity}/measured",
                                   indexes=self._indexes(steps[mine].astype(np.int64), hours[mine].astype(float)),
                                   columns=rr.Scalars.columns(scalars=values[mine].astype(float)))
 

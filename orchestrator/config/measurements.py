@@ -31,10 +31,10 @@ DISTURBANCE_MODELS = ("states", "none")
 
 @dataclass(frozen=True)
 class Instrument:
-    """One measured state."""
+    """One measured state or quality output."""
 
     name: str
-    """The state it measures."""
+    """The state or quality output it measures."""
     period: float
     """Hours between two samples (a whole number of control steps)."""
     noise: float = 0.0
@@ -52,7 +52,7 @@ class MeasurementSettings:
     """What the loop measures (``[measurements]``) and the estimator's settings."""
 
     instruments: tuple[Instrument, ...] = ()
-    """The measured states; empty: the whole state, exactly, every step (state feedback)."""
+    """The measured states and quality outputs; empty: the whole state, exactly, every step (state feedback)."""
     seed: int = 0
     """Seed of the measurement noise (instrument j's samples are drawn from the generator seeded (seed, j))."""
     disturbance_model: str = "states"
@@ -78,11 +78,10 @@ def read_measurements(table: SpecTable, plant: PlantSpec, sample_time: float) ->
     instruments = []
     settings_keys = ("seed", "disturbance_model", "disturbance_time", "process_noise")
     for name in [key for key in table.data if key not in settings_keys]:
-        if name not in names:
-            outputs = f"; {name} is a quality output, and only states can be measured" if name in plant.output_names \
-                else ""
-            raise SpecError(f"{table.where}.{name}: not a state of plant {plant.name} (states: {', '.join(names)})"
-                            f"{outputs}")
+        if name not in names and name not in plant.output_names:
+            outputs = f"; quality outputs: {', '.join(plant.output_names)}" if plant.output_names else ""
+            raise SpecError(f"{table.where}.{name}: not a state or quality output of plant {plant.name} (states: "
+                            f"{', '.join(names)}{outputs})")
         instruments.append(_instrument(table.table(name), name, sample_time))
     model = table.string("disturbance_model", "states")
     if model not in DISTURBANCE_MODELS:

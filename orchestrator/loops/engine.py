@@ -136,7 +136,8 @@ class InnerLoop:
         self.observer = observer
         linkable = compiled_cycle and hasattr(controller, "link")
         if observer is not None:
-            observer.start(plant.x.copy(), u0)
+            observer.start(plant.x.copy(), u0, plant.outputs() if observer.reads_outputs else None)
+        self._outputs = plant.outputs if observer is not None and observer.reads_outputs else None
         if hasattr(controller, "follow_bias"):  # the estimator's d_hat and x_hat, or none (a loop without one)
             controller.follow_bias(observer.bias if observer is not None else None)
             if hasattr(controller, "follow_state"):
@@ -162,7 +163,8 @@ class InnerLoop:
             self.u, self.info = self._controller_step(observer.x, self.u, reference, u_ref)
             self.x = self._plant_step(self.u, self.sample_time)
         if observer is not None:
-            observer.after_step(self.u, int(self.info.values[INFO_PIECE]), self.x)
+            observer.after_step(self.u, int(self.info.values[INFO_PIECE]), self.x,
+                                self._outputs() if self._outputs is not None else None)
 
     @property
     def x_hat(self) -> np.ndarray:

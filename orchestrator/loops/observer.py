@@ -31,12 +31,13 @@ import numpy as np
 
 from plant_models import PlantSpec
 from solvers.errors import SolverInputError
-from solvers.estimation import KalmanTuning, PiecewiseKalman, Sensor
+from solvers.estimation import KalmanTuning, PiecewiseKalman, Sensor, disturbance_directions
 from solvers.pwa.model import DiscretePWA, PWAModel
 
 from ..config.measurements import MeasurementSettings
 
-__all__ = ["Instruments", "Observer", "default_tuning", "observer_for", "MARGIN_FRACTION"]
+__all__ = ["Instruments", "Observer", "default_tuning", "measurement_rows", "observer_for", "disturbance_time",
+           "MARGIN_FRACTION"]
 
 #: Without the model's error, the process noise per step is this fraction of the state's range times the step (h).
 MARGIN_FRACTION = 0.01
@@ -59,15 +60,20 @@ class Instruments:
     def __init__(self, settings: MeasurementSettings, spec: PlantSpec, sample_time: float):
         self.settings = settings
         self.names = [i.name for i in settings.instruments]
-        self.states = np.array([spec.state_names.index(n) for n in self.names], int)
+        nx = len(spec.state_names)
+        self.sources = np.array([spec.state_names.index(n) if n in spec.state_names else
+                                 nx + spec.output_names.index(n) for n in self.names], int)
+        """Per instrument: the index of what it reads in (x, y): a state, or n_x + a quality output's index."""
+        self.reads_outputs = bool(np.any(self.sources >= nx))
         steps = [i.steps(sample_time) for i in settings.instruments]
         self.periods = np.array([p for p, _ in steps], int)
         self.delays = np.array([d for _, d in steps], int)
         self.noise = np.array([i.noise for i in settings.instruments], float)
         period = math.lcm(*self.periods.tolist())
-        self._due = [[(j, int(self.states[j]), int(self.delays[j])) for j in range(len(self.names))
+        self._due = [[(j, int(self.sources[j]), int(self.delays[j])) for j in range(len(self.names))
                       if phase % self.periods[j] == 0] for phase in range(period)]
-        """Per phase of the sampling period: (instrument, state, delay) of those that take a sample."""
+        """Per phase of the sampling period: (instrument, what it reads, delay) of those that take a sample."""
+        self._nx = nx
         self.reset()
 
     def reset(self) -> None:
@@ -90,12 +96,13 @@ class Instruments:
         self._used[j] += 1
         return float(self._draws[j][self._used[j] - 1])
 
-    def sample(self, k: int, x) -> list[tuple[int, int, float]]:
-        """Take the samples due at step k from the true state x(t_k); return those that arrive at step k, each
-        (instrument, step taken, value)."""
+    def sample(self, k: int, x, y=None) -> list[tuple[int, int, float]]:
+        """Take the samples due at step k from the true state x(t_k) (and the quality outputs y the FMU computed
+        there); return those that arrive at step k, each (instrument, step taken, value)."""
         arrived = []
-        for j, state, delay in self._due[k % len(self._due)]:
-            value = float(x[state]) + self._noise(j)
+        nx = self._nx
+        for j, source, delay in self._due[k % len(self._due)]:
+            value = float(x[source] if source < nx else y[source - nx]) + self._noise(j)
             self.taken.append((j, k, value))
             if delay:
                 self._transit.append((k + delay, j, k, value))
@@ -125,12 +132,16 @@ class Observer:
     def __init__(self, settings: MeasurementSettings, spec: PlantSpec, model: DiscretePWA, *, model_error=None):
         self.instruments = Instruments(settings, spec, model.sample_time)
         self.model = model
-        sensors = [Sensor(n, int(s), float(noise), int(p), int(d)) for n, s, noise, p, d in
-                   zip(self.instruments.names, self.instruments.states, self.instruments.noise,
+        self.reads_outputs = self.instruments.reads_outputs
+        """Whether an instrument reads a quality output (the loop then hands the FMU's outputs over every step)."""
+        nx = len(spec.state_names)
+        sensors = [Sensor(n, int(s) if s < nx else None, float(noise), int(p), int(d)) for n, s, noise, p, d in
+                   zip(self.instruments.names, self.instruments.sources, self.instruments.noise,
                        self.instruments.periods, self.instruments.delays)]
-        tuning = default_tuning(settings, spec, model, sensors, model_error=model_error)
+        measurement = measurement_rows(model, self.instruments.sources, nx)
+        tuning = default_tuning(settings, spec, model, sensors, measurement[0], model_error=model_error)
         self.filter = PiecewiseKalman(model, sensors, tuning, state_names=spec.state_names,
-                                      scale=spec.x_max - spec.x_min)
+                                      scale=spec.x_max - spec.x_min, measurement=measurement)
 
     @property
     def x(self) -> np.ndarray:
@@ -143,28 +154,58 @@ class Observer:
         return self.filter.bias
 
     def new_samples(self) -> list[tuple[int, int, float]]:
-        """The samples taken since the last call: (state index, step taken, value) each."""
+        """The samples taken since the last call: (what was read: a state's index, or n_x + an output's, step taken,
+        value) each."""
         taken = self.instruments.taken
         new, self._reported = taken[self._reported:], len(taken)
-        states = self.instruments.states
-        return [(int(states[j]), k, value) for j, k, value in new]
+        sources = self.instruments.sources
+        return [(int(sources[j]), k, value) for j, k, value in new]
 
-    def start(self, x0, u0) -> None:
-        """A new loop from the known state x0 (input u0): the step-0 samples taken and corrected for."""
+    def start(self, x0, u0, y0=None) -> None:
+        """A new loop from the known state x0 (input u0, quality outputs y0): the step-0 samples taken and corrected
+        for."""
         self.instruments.reset()
         self._reported = 0
         self.filter.reset(np.asarray(x0, float), piece=int(self.model.locate(x0, u0)))
-        self.filter.correct(self.instruments.sample(0, x0))
+        self.filter.correct(self.instruments.sample(0, x0, y0))
 
-    def after_step(self, u, piece: int, x_true) -> None:
-        """The plant made a step with `u` (the controller on `piece`) and is at `x_true`: predict and correct."""
+    def after_step(self, u, piece: int, x_true, y_true=None) -> None:
+        """The plant made a step with `u` (the controller on `piece`) and is at `x_true` (its quality outputs
+        `y_true`, needed when an instrument reads one): predict and correct."""
         self.filter.advance(u, piece)
-        self.filter.correct(self.instruments.sample(self.filter.k, x_true))
+        self.filter.correct(self.instruments.sample(self.filter.k, x_true, y_true))
 
 
-def default_tuning(settings: MeasurementSettings, spec: PlantSpec, model: DiscretePWA, sensors, *,
+def measurement_rows(model: DiscretePWA, sources, nx: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(h, c, anchors) of every instrument in every measurement mode: a state's unit row in every mode; for a
+    quality output the affine pieces of the model's output map, one mode per product (y ~= C_p x + d_p around
+    its steady state, the anchor).  One mode when only states are read.
+
+    Raises
+    ------
+    SolverInputError
+        When an instrument reads an output and the model has no output map.
+    """
+    output_map = model.model.output_map
+    reads_outputs = any(source >= nx for source in sources)
+    if reads_outputs and output_map is None:
+        raise SolverInputError("measurements: the model has no output map to read a quality output through "
+                               "(identify it with the plant spec's [[outputs]])")
+    anchors = output_map.anchors if reads_outputs else np.zeros((1, nx))
+    modes = len(anchors)
+    h, c = np.zeros((modes, len(sources), nx)), np.zeros((modes, len(sources)))
+    for j, source in enumerate(sources):
+        if source < nx:
+            h[:, j, source] = 1.0
+        else:
+            h[:, j], c[:, j] = output_map.C[:, source - nx], output_map.d[:, source - nx]
+    return h, c, anchors
+
+
+def default_tuning(settings: MeasurementSettings, spec: PlantSpec, model: DiscretePWA, sensors, h_rows, *,
                    model_error=None) -> KalmanTuning:
-    """The filter's noise model from the instruments' noise and the model (module docstring)."""
+    """The filter's noise model from the instruments' noise and the model (module docstring); `h_rows` the
+    instruments' rows per piece (:func:`measurement_rows`)."""
     h = model.sample_time
     scale = spec.x_max - spec.x_min
     if settings.process_noise is not None:
@@ -174,16 +215,28 @@ def default_tuning(settings: MeasurementSettings, spec: PlantSpec, model: Discre
     else:
         process = h * MARGIN_FRACTION * scale
     process = np.maximum(process, 1e-9 * scale)
-    floor = np.array([1e-6 * scale[s.state] for s in sensors])
+    floor = np.array([1e-6 * _reading_scale(row, scale) for row in h_rows[0]])
     disturbance = ()
     if settings.disturbance_model == "states":
         tau = settings.disturbance_time or disturbance_time(sensors, h)
-        pole = np.median(np.abs(np.diagonal(model.A, axis1=1, axis2=2)), axis=0)
-        disturbance = tuple(
-            float(np.sqrt(s.period * (max(s.noise, f) ** 2 + process[s.state] ** 2)) * h / tau
-                  * max(1.0 - pole[s.state], 1e-3)) for s, f in zip(sensors, floor))
+        directions = disturbance_directions(h_rows, scale)
+        disturbance = tuple(_disturbance_noise(s, h_rows[:, j], directions[:, j], model.A, process, f, h, tau)
+                            for j, (s, f) in enumerate(zip(sensors, floor)))
     return KalmanTuning(process_noise=tuple(process.tolist()), disturbance_noise=disturbance,
                         measurement_floor=tuple(floor.tolist()))
+
+
+def _reading_scale(row: np.ndarray, scale: np.ndarray) -> float:
+    """The range of what a row reads: a state's range, or an output's change over the states' ranges."""
+    return float(np.sqrt(np.sum((row * scale) ** 2)))
+
+
+def _disturbance_noise(sensor, rows, b, A, process, floor: float, h: float, tau: float) -> float:
+    """sigma_d of one sensor's disturbance (module docstring): `rows` its rows in every mode (modes, n_x), `b` its
+    direction (the filter's); its pole h A b and the process noise it sees, the medians over the modes and pieces."""
+    pole = float(np.median(np.abs(np.einsum("mi,pij,j->pm", rows, A, b))))
+    seen = float(np.median(np.sqrt(np.sum((rows * process) ** 2, axis=1))))  # the process noise the sensor sees
+    return float(np.sqrt(sensor.period * (max(sensor.noise, floor) ** 2 + seen ** 2)) * h / tau * max(1.0 - pole, 1e-3))
 
 
 def disturbance_time(sensors, sample_time: float) -> float:

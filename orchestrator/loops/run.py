@@ -291,6 +291,8 @@ class TwoLoopDriver:
                        "y_ref": self.y_refs[product]}
         if self.estimated:
             outputs["x_hat"] = log["x_hat"][rows]
+            if self.ny:  # what the model maps the estimate to
+                outputs["y_hat"] = self.output_map.evaluate(log["x_hat"][rows])
         self.recorder.log_steps(k, self.h * k, log["x"][rows], log["x_ref"][rows], log["u"][rows], log["u_ref"][rows],
                                 piece=log["piece"][rows], slot=log["slot"][rows], product=product,
                                 solve_time_s=log["solve_time"][rows], producing=log["producing"][rows],

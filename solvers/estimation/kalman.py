@@ -1,14 +1,19 @@
 """Offset-free Kalman filtering on a PWA model, with multi-rate and delayed measurements.
 
 On piece i the model is augmented with integrating disturbances (Muske & Badgwell 2002,
-Pannocchia & Rawlings 2003), one per measured state, entering that state's equation:
+Pannocchia & Rawlings 2003), one per sensor:
 
-    x_{k+1} = A_i x_k + B_i u_k + C_i + B_d d_k + w_k        d_{k+1} = d_k + w_d,k
-    y_j(t_k) = x_{s_j}(t_k) + v_j,k                          (sensor j measures state s_j)
+    x_{k+1} = A_i x_k + B_i u_k + C_i + B_d,i d_k + w_k        d_{k+1} = d_k + w_d,k
+    y_j(t_k) = h_ij x(t_k) + c_ij + v_j,k
 
-so that a persistent upset or model error is estimated as d and handed to the MPC, whose
-prediction then carries C_i + B_d d_hat: the steady state it steers to is offset-free in the
-measured states.
+A sensor of state s has h = e_s (and c = 0); a sensor of a quality output y = g(x) has the
+affine piece m of the output map nearest the estimate (its "mode": y ~= C_m x + d_m around a
+product), so the gains are designed per (PWA piece, mode).  Disturbance j enters along
+b_j = S^2 h_j' / (h_j S^2 h_j') (S the states' ranges, h_j the sensor's row averaged over the
+modes): the state's own equation for a state sensor, and for an output the range-weighted
+direction that moves it by one of its units.  A persistent upset or
+model error is then estimated as d and handed to the MPC, whose prediction carries
+C_i + B_d d_hat: the steady state it steers to is offset-free in what is measured.
 
 Sensor j samples every `period_j` steps (at the steps k with k mod period_j = 0) and its
 sample arrives `delay_j` steps after it was taken.  The measurement pattern then repeats with
@@ -34,10 +39,10 @@ import scipy.linalg
 from ..errors import SolverInputError
 from ..pwa.model import DiscretePWA
 
-__all__ = ["Sensor", "KalmanTuning", "PiecewiseKalman", "unobserved"]
+__all__ = ["Sensor", "KalmanTuning", "PiecewiseKalman", "disturbance_directions", "unobserved"]
 
-#: A step's correction without samples.
-NO_CORRECTION = (None, None)
+#: A step's correction without samples: (K, the sensors it used, the design of its gains).
+NO_CORRECTION = (None, None, 0)
 #: The periodic Riccati recursion stops once a period changes P by less than this (relative).
 SETTLED = 1e-13
 MAX_PERIODS = 20000
@@ -45,12 +50,12 @@ MAX_PERIODS = 20000
 
 @dataclass(frozen=True)
 class Sensor:
-    """One measured state as the filter sees it."""
+    """One measured state or quality output as the filter sees it."""
 
     name: str
-    """The state's name."""
-    state: int
-    """Index of the state it measures."""
+    """What it measures."""
+    state: int | None
+    """Index of the state it measures (None for a quality output: its rows come with the filter's `measurement`)."""
     noise: float
     """Standard deviation of the measurement noise (the state's unit)."""
     period: int = 1
@@ -83,7 +88,12 @@ class PiecewiseKalman:
     state_names : sequence of str
         Names of the states (for the messages).
     scale : array_like
-        Each state's range: the observability test runs in scaled units.
+        Each state's range: the observability test and the disturbances' directions use it.
+    measurement : tuple of array_like, optional
+        (h, c, anchors) of every sensor in every mode, shapes (modes, sensors, n_x), (modes, sensors)
+        and (modes, n_x): y_j = h_mj x + c_mj in mode m, the mode of a state being the anchor
+        nearest it (range-scaled); needed for a sensor without a state, default one mode from the
+        sensors' states.
 
     Raises
     ------
@@ -93,7 +103,7 @@ class PiecewiseKalman:
         unobservable (named).
     """
 
-    def __init__(self, model: DiscretePWA, sensors, tuning: KalmanTuning, *, state_names, scale):
+    def __init__(self, model: DiscretePWA, sensors, tuning: KalmanTuning, *, state_names, scale, measurement=None):
         self.sensors = tuple(sensors)
         if not self.sensors:
             raise SolverInputError("sensors: expected at least one measured state")
@@ -113,15 +123,22 @@ class PiecewiseKalman:
         self.n_a = nx + self.n_d
         self.period = math.lcm(*(int(s.period) for s in self.sensors))
         self.window = max(int(s.delay) for s in self.sensors) + 1
-        self.rows = np.array([s.state for s in self.sensors])
-        self.B_d = np.zeros((nx, self.n_d))
-        if self.n_d:
-            self.B_d[self.rows, np.arange(self.n_d)] = 1.0
+        n_pieces, n_s = len(model.A), len(self.sensors)
+        scale = np.asarray(scale, float)
+        self.scale = scale
+        self.h, self.c, self.anchors = self._rows(measurement, nx)
+        self.n_modes = len(self.h)
+        self.B_d = disturbance_directions(self.h, scale)[:, :self.n_d]
+        """B_d, shape (n_x, n_d): the disturbances' directions (:func:`disturbance_directions`)."""
+        self.H = np.concatenate([self.h, np.zeros((self.n_modes, n_s, self.n_d))], axis=2)
+        """[h_m 0] over the augmented state in every mode, shape (modes, sensors, n_a)."""
+        states = [s.state for s in self.sensors]
+        self._state_rows = None if None in states else np.array(states)
+        """With state sensors only: the states they read (the corrections index instead of multiplying)."""
         floor = np.asarray(tuning.measurement_floor or np.zeros(len(self.sensors)), float)
         self.R = np.maximum(np.array([s.noise for s in self.sensors], float), floor) ** 2
         self.Q = np.diag(np.concatenate([np.asarray(tuning.process_noise, float),
                                          np.asarray(tuning.disturbance_noise, float)]) ** 2)
-        n_pieces = len(model.A)
         self.transition = np.zeros((n_pieces, self.n_a, self.n_a + self.nu + 1))
         """[A_bar B_bar c_bar] of every piece: xi_{k+1} = A_bar xi_k + B_bar u_k + c_bar."""
         self.transition[:, :nx, :nx] = model.A
@@ -132,39 +149,71 @@ class PiecewiseKalman:
         self.sampling = [np.array([j for j, s in enumerate(self.sensors) if phase % s.period == 0], int)
                          for phase in range(self.period)]
         """The sensors that take a sample at each phase of the period."""
-        missing = unobserved(self.transition[:, :, :self.n_a], self.rows, np.asarray(scale, float), self.n_d)
+        designs = [(piece, mode) for piece in range(n_pieces) for mode in range(self.n_modes)]
+        """Every (PWA piece, mode) with gains of its own: design g = piece * modes + mode."""
+        missing = unobserved(np.array([self.transition[p, :, :self.n_a] for p, _ in designs]),
+                             np.array([self.H[m] for _, m in designs]), scale, self.n_d)
         if missing:
             raise SolverInputError(f"measurements: {_describe(missing, self.state_names, self.sensors)}")
-        self.prior = np.zeros((n_pieces, self.period, self.n_a, self.n_a))
-        """P_phi per piece: the prior covariance at each phase of the period (the periodic Riccati fixed point)."""
-        self._gains: list[dict] = [{} for _ in range(n_pieces)]
+        self.prior = np.zeros((len(designs), self.period, self.n_a, self.n_a))
+        """P_phi per design (piece, mode): the prior covariance at each phase of the period (the periodic Riccati
+        fixed point)."""
+        self._gains: list[dict] = [{} for _ in designs]
         self._now: dict = {}
         """(piece, phase, sensors) -> (K, sensors, their rows) of the present step's samples (:meth:`_correct_now`)."""
         self._propagators: dict = {}
         self._propagator_gains: list = []
-        for piece in range(n_pieces):
-            self.prior[piece] = self._periodic_prior(self.transition[piece, :, :self.n_a])
+        for g in range(len(designs)):
+            self.prior[g] = self._periodic_prior(g)
         self._bias = np.zeros(nx)
-        self._d_rows = self.rows[:self.n_d]
         self._z = np.zeros(self.n_a + self.nu + 1)
         self._z[-1] = 1.0
         self.reset(np.zeros(nx))
 
     # ------------------------------------------------------------------ offline design
 
-    def _measurement(self, sensors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        H = np.zeros((len(sensors), self.n_a))
-        H[np.arange(len(sensors)), self.rows[sensors]] = 1.0
-        return H, np.diag(self.R[sensors])
+    def _rows(self, measurement, nx: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(h, c, anchors) of every sensor in every mode: the given `measurement`, or one mode of the unit rows of
+        the sensors' states."""
+        n_s = len(self.sensors)
+        if measurement is not None:
+            h, c, anchors = (np.asarray(a, float) for a in measurement)
+            modes = len(h)
+            if h.shape != (modes, n_s, nx) or c.shape != (modes, n_s) or anchors.shape != (modes, nx):
+                raise SolverInputError(f"measurement: expected h ({modes}, {n_s}, {nx}), c ({modes}, {n_s}) and "
+                                       f"anchors ({modes}, {nx}), got {h.shape}, {c.shape} and {anchors.shape}")
+            return h, c, anchors
+        missing = [s.name for s in self.sensors if s.state is None]
+        if missing:
+            raise SolverInputError(f"measurement: the rows of {', '.join(missing)} (no state) are needed")
+        h = np.zeros((1, n_s, nx))
+        h[0, np.arange(n_s), [s.state for s in self.sensors]] = 1.0
+        return h, np.zeros((1, n_s)), np.zeros((1, nx))
 
-    def _periodic_prior(self, A: np.ndarray) -> np.ndarray:
-        """P_phi, phi = 0..T-1, for the piece's augmented A (module docstring)."""
+    def mode(self, x) -> int:
+        """The measurement mode of state `x`: the anchor nearest it, range-scaled (0 with one mode)."""
+        if self.n_modes == 1:
+            return 0
+        return int(np.argmin(np.sum(((np.asarray(x)[:self.nx] - self.anchors) / self.scale) ** 2, axis=1)))
+
+    def design(self, piece: int, x) -> int:
+        """The gains' design of `piece` at state `x`: piece * modes + mode."""
+        return int(piece) * self.n_modes + self.mode(x)
+
+    def _measurement(self, g: int, sensors) -> tuple[np.ndarray, np.ndarray]:
+        sensors = np.asarray(sensors, int)
+        return self.H[g % self.n_modes][sensors], np.diag(self.R[sensors])
+
+    def _periodic_prior(self, g: int) -> np.ndarray:
+        """P_phi, phi = 0..T-1, for design `g` (module docstring)."""
+        piece = g // self.n_modes
+        A = self.transition[piece, :, :self.n_a]
         if self.period == 1:
-            H, R = self._measurement(self.sampling[0])
+            H, R = self._measurement(g, self.sampling[0])
             return scipy.linalg.solve_discrete_are(A.T, H.T, self.Q, R)[None]
-        H, R = self._measurement(np.arange(len(self.sensors)))  # start: every sensor at every step
+        H, R = self._measurement(g, np.arange(len(self.sensors)))  # start: every sensor at every step
         P = scipy.linalg.solve_discrete_are(A.T, H.T, self.Q, R)
-        parts = [self._measurement(self.sampling[phase]) for phase in range(self.period)]
+        parts = [self._measurement(g, self.sampling[phase]) for phase in range(self.period)]
         priors = np.zeros((self.period, self.n_a, self.n_a))
         for _ in range(MAX_PERIODS):
             start = P
@@ -181,15 +230,22 @@ class PiecewiseKalman:
         raise SolverInputError(f"measurements: the filter's covariance did not settle over {MAX_PERIODS} periods of "
                                f"{self.period} steps (the samples are too sparse for the disturbances to be observed)")
 
-    def gain(self, piece: int, phase: int, sensors: tuple[int, ...]) -> np.ndarray:
-        """K = P H' (H P H' + R)^-1 of `sensors` (indices) at `phase` of `piece`'s period (designed once, kept)."""
+    def gain(self, g: int, phase: int, sensors: tuple[int, ...]) -> np.ndarray:
+        """K = P H' (H P H' + R)^-1 of `sensors` (indices) at `phase` of design `g`'s period (designed once, kept;
+        with one mode the design is the piece)."""
         key = (phase, sensors)
-        K = self._gains[piece].get(key)
+        K = self._gains[g].get(key)
         if K is None:
-            P = self.prior[piece, phase]
-            H, R = self._measurement(np.array(sensors, int))
-            K = self._gains[piece][key] = np.linalg.solve(H @ P @ H.T + R, H @ P).T
+            P = self.prior[g, phase]
+            H, R = self._measurement(g, sensors)
+            K = self._gains[g][key] = np.linalg.solve(H @ P @ H.T + R, H @ P).T
         return K
+
+    def predicted_measurement(self, g: int, sensors, xi) -> np.ndarray:
+        """h x + c of `sensors` in design `g`'s mode at the augmented state `xi`."""
+        sensors = np.asarray(sensors, int)
+        m = g % self.n_modes
+        return self.H[m][sensors] @ xi + self.c[m][sensors]
 
     # ------------------------------------------------------------------ online
 
@@ -212,10 +268,9 @@ class PiecewiseKalman:
         self._pieces = np.zeros(W, int)
         self._samples = np.full((W, len(self.sensors)), np.nan)
         self._corrections: list[tuple] = [NO_CORRECTION] * W
-        """Per step in the window, its correction: (K, the sensors it used), (None, None) without samples."""
+        """Per step in the window, its correction: (K, the sensors it used, the design of its gains)."""
         self._priors[0] = self.xi
-        self._bias[:] = 0.0
-        self._bias[self._d_rows] = self.xi[self.nx:]
+        self._update_bias()
 
     @property
     def x(self) -> np.ndarray:
@@ -233,6 +288,13 @@ class PiecewiseKalman:
         by every correction."""
         return self._bias
 
+    def _update_bias(self) -> None:
+        """B_d d_hat, into the buffer a controller reads."""
+        if self._state_rows is not None:  # unit directions: the disturbances are the states' own
+            self._bias[self._state_rows[:self.n_d]] = self.xi[self.nx:]
+        else:
+            np.dot(self.B_d, self.xi[self.nx:], out=self._bias)
+
     def posterior(self, step: int) -> np.ndarray:
         """The estimate [x_hat; d_hat] at `step`, given every sample in hand now (within the last `window` steps)."""
         if not self.k - self.window < step <= self.k:
@@ -242,9 +304,11 @@ class PiecewiseKalman:
     def _posterior(self, slot: int) -> np.ndarray:
         """The estimate of the step in `slot`: its prior corrected with the samples its correction used."""
         xi = self._priors[slot].copy()
-        K, used = self._corrections[slot][:2]
+        K, used, g = self._corrections[slot][:3]
         if K is not None:
-            xi += K @ (self._samples[slot, used] - xi[self.rows[used]])
+            predicted = (xi[self._state_rows[used]] if self._state_rows is not None
+                         else self.predicted_measurement(g, used, xi))
+            xi += K @ (self._samples[slot, used] - predicted)
         return xi
 
     def correct(self, samples) -> None:
@@ -260,7 +324,7 @@ class PiecewiseKalman:
             start = min(start, taken)
         if start == k:  # nothing late: one correction, with the samples of this step
             self._correct_now(k, samples)
-            self._bias[self._d_rows] = self.xi[self.nx:]
+            self._update_bias()
             return
         changed = {taken for _, taken, _ in samples}
         priors, n_a = self._priors, self.n_a
@@ -280,15 +344,15 @@ class PiecewiseKalman:
                 change = self._propagator(slot) @ change
             priors[(t + 1) % W] += change
         self.xi[:] = self._posterior(k % W)
-        self._bias[self._d_rows] = self.xi[self.nx:]
+        self._update_bias()
 
     def _propagator(self, slot: int) -> np.ndarray:
         """A_bar (I - K H) of the step in `slot`: how a change of its prior reaches the next step's prior (kept with
         the step's correction)."""
         correction, piece = self._corrections[slot], int(self._pieces[slot])
-        if len(correction) == 3 and correction[2][0] == piece:
-            return correction[2][1]
-        K, used = correction[:2]
+        if len(correction) == 4 and correction[3][0] == piece:
+            return correction[3][1]
+        K, used, corrected = correction[:3]
         A = self.transition[piece, :, :self.n_a]
         if K is None:
             M = A
@@ -296,11 +360,10 @@ class PiecewiseKalman:
             key = (piece, id(K))
             M = self._propagators.get(key)
             if M is None:
-                H = np.zeros((len(used), self.n_a))
-                H[np.arange(len(used)), self.rows[used]] = 1.0
+                H, _ = self._measurement(corrected, used)
                 M = self._propagators[key] = A @ (np.eye(self.n_a) - K @ H)
                 self._propagator_gains.append(K)  # kept alive: its id stays its own
-        self._corrections[slot] = (K, used, (piece, M))
+        self._corrections[slot] = (K, used, corrected, (piece, M))
         return M
 
     def _correct_now(self, k: int, samples) -> None:
@@ -310,26 +373,32 @@ class PiecewiseKalman:
             self._corrections[slot] = NO_CORRECTION
             return
         piece = self._pieces[(k - 1) % self.window] if k > 0 else self._piece0
+        g = int(piece) if self.n_modes == 1 else self.design(piece, self.xi)
         here = tuple(j for j, _, _ in samples)
-        key = (piece, k % self.period, here)
+        key = (g, k % self.period, here)
         now = self._now.get(key)
         if now is None:
             used = np.array(here, int)
-            now = self._now[key] = (self.gain(piece, k % self.period, here), used, self.rows[used])
-        K, used, rows = now
+            rows = self._state_rows[used] if self._state_rows is not None else None
+            m = g % self.n_modes
+            now = self._now[key] = (self.gain(g, k % self.period, here), used, rows, self.H[m][used],
+                                    self.c[m][used])
+        K, used, rows, H, c = now
         xi = self.xi
-        xi += K @ (np.array([value for _, _, value in samples]) - xi[rows])
-        self._corrections[slot] = (K, used)
+        predicted = xi[rows] if rows is not None else H @ xi + c
+        xi += K @ (np.array([value for _, _, value in samples]) - predicted)
+        self._corrections[slot] = (K, used, g)
 
     def _correct_at(self, t: int) -> np.ndarray:
         """The estimate of step t from its prior and every sample of step t in hand (kept for the step)."""
         slot = t % self.window
         used = np.flatnonzero(np.isfinite(self._samples[slot]))
         K = None
+        piece = self._pieces[(t - 1) % self.window] if t > 0 else self._piece0
+        g = int(piece) if self.n_modes == 1 else self.design(piece, self._priors[slot])
         if used.size:
-            piece = self._pieces[(t - 1) % self.window] if t > 0 else self._piece0
-            K = self.gain(piece, t % self.period, tuple(used.tolist()))
-        self._corrections[slot] = (K, used)
+            K = self.gain(g, t % self.period, tuple(used.tolist()))
+        self._corrections[slot] = (K, used, g)
         return self._posterior(slot)
 
     def advance(self, u, piece: int) -> None:
@@ -348,17 +417,30 @@ class PiecewiseKalman:
         return self.transition[piece] @ z
 
 
-def unobserved(A: np.ndarray, rows: np.ndarray, scale: np.ndarray, n_d: int) -> dict[int, int]:
-    """Augmented coordinates (states 0..n_x-1, then disturbances) that the measured rows do not observe, with the
-    number of pieces where they do not: the null space of every piece's observability matrix, in scaled units."""
+def disturbance_directions(h: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """b_j = S^2 h_j' / (h_j S^2 h_j') for every sensor j, h_j its row averaged over the modes `h` (modes, sensors,
+    n_x) and S the states' ranges: a unit of disturbance j moves what sensor j reads by one of its units (a state
+    sensor's: its own state).  Shape (n_x, sensors)."""
+    mean = np.mean(np.asarray(h, float), axis=0)
+    weighted = mean * np.asarray(scale, float) ** 2
+    return (weighted / np.sum(weighted * mean, axis=1, keepdims=True)).T
+
+
+def unobserved(A: np.ndarray, H: np.ndarray, scale: np.ndarray, n_d: int) -> dict[int, int]:
+    """Augmented coordinates (states 0..n_x-1, then disturbances) that the measurements H (per piece, over the
+    augmented state) do not observe, with the number of pieces where they do not: the null space of every piece's
+    observability matrix, the states in units of their ranges (a disturbance in those of its direction)."""
     n_a = A.shape[1]
-    scales = np.concatenate([scale, scale[rows][:n_d]])
-    H = np.zeros((len(rows), n_a))
-    H[np.arange(len(rows)), rows] = 1.0
     missing: dict[int, int] = {}
-    for Ai in A:
-        As = Ai * scales[None, :] / scales[:, None]  # D^-1 A D: coordinates in units of their ranges
-        blocks, M = [], H * scales[None, :] / scales[rows][:, None]
+    for Ai, Hi in zip(A, H):
+        nx = n_a - n_d
+        scales = np.concatenate([scale, np.ones(n_d)])
+        if n_d:  # a disturbance's unit: the size whose one-step effect is one range unit
+            scales[nx:] = 1.0 / np.maximum(np.linalg.norm(Ai[:nx, nx:] / scale[:, None], axis=0), 1e-300)
+        As = Ai * scales[None, :] / scales[:, None]  # D^-1 A D
+        M = Hi * scales[None, :]
+        M = M / np.maximum(np.linalg.norm(M, axis=1, keepdims=True), 1e-300)
+        blocks = []
         for _ in range(n_a):
             blocks.append(M)
             M = M @ As
