@@ -236,3 +236,57 @@ def test_the_four_state_data_model_delivers_from_its_instruments_at_the_default_
     errors = estimation_summary(recording)
     assert set(errors) == {"C_a", "C_b", "T_R", "T_K"} and errors["C_b"]["samples"] == 41
     assert all(e["rms"] < 0.5 * e["margin"] for e in errors.values()), errors
+
+
+SERIES_SCENARIO = """
+[scenario]
+name = "vdv_series"
+
+[plant]
+spec = "plant.toml"
+
+[control]
+sample_time = 0.005  # the default threshold
+
+[scheduling]
+slots = 3
+cycle_time = 8.0
+quality_margin = { C_a1 = 0.1, C_b1 = 0.03, T_1 = 1.0, C_a2 = 0.1, C_b2 = 0.02, T_2 = 1.0 }
+transition_steps = 20
+max_transition_time = 0.6
+""" + "".join(f"\n[economics.products.{name}]\nproduction_rate = {rate}\ndemand_rate = {demand}\nprice = {price}\n"
+              for name, rate, demand, price in (("A", 100.0, 20.0, 10.0), ("B", 150.0, 30.0, 9.0),
+                                                ("C", 220.0, 40.0, 8.0)))
+
+
+def test_six_states_are_planned_as_a_large_model_and_the_plant_follows_the_plan(tmp_path):
+    """Two jacketed Van de Vusse CSTRs in series (six states): the adaptive model has more hull copies of (x, u) per
+    step than LARGE_HULL_COLUMNS, so the pairs are planned with big-M in two processes (each pair stops at the node
+    limit: the plan does not depend on the machine's load); the undisturbed cycle does not re-plan and makes every
+    demand on spec, judged from the recording."""
+    from solvers.scheduling.problem import LARGE_HULL_COLUMNS
+
+    folder = tmp_path
+    subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(DATA / "vdv_series_fmi2.py"), "-d",
+                    str(folder)], check=True, capture_output=True, timeout=300)
+    _cli("new-plant", "VdvSeries2.fmu", "--inputs", "F,Q_dot", "--name", "vdv_series", "--time-unit", "h", cwd=folder)
+    text = (folder / "plant.toml").read_text()
+    text = re.sub(r'(name = "F"\n)min = .*\nmax = .*\n', r"\1min = 2.0\nmax = 40.0\n", text)
+    text = re.sub(r'(name = "Q_dot"\n)min = .*\nmax = .*\n', r"\1min = -3000.0\nmax = 3000.0\n", text)
+    (folder / "plant.toml").write_text(text)
+    _cli("steady-states", "plant.toml", "--at", "A:F=10,Q_dot=-500", "--at", "B:F=15,Q_dot=0", "--at",
+         "C:F=22,Q_dot=500", "--write", cwd=folder)
+    (folder / "scenario.toml").write_text(SERIES_SCENARIO)
+    cache = folder / "pwa"
+    _cli("identify", "scenario.toml", "--cache-dir", cache, "--json", "fit.json", cwd=folder)
+    pieces = json.loads((folder / "fit.json").read_text())["model"]["metrics"]["pieces"]
+    assert pieces * (6 + 2) > LARGE_HULL_COLUMNS, pieces
+    _cli("schedule", "scenario.toml", "--cache-dir", cache, "--json", "plan.json", cwd=folder)
+    plan = json.loads((folder / "plan.json").read_text())
+    assert not [t["status"] for t in plan["solver"]["transitions"] if "Time limit" in t["status"]]  # the node limit
+    _cli("run", "scenario.toml", "--cache-dir", cache, "--save", "run.rrd", "--json", "run.json", cwd=folder)
+    run = json.loads((folder / "run.json").read_text())
+    assert not run["reschedules"], run["reschedules"]
+    realized = realized_from_recording(read_recording(folder / "run.rrd"))
+    for name, made in realized.cycles[0].products.items():
+        assert made.on_spec >= 0.999 * made.demand and made.hours_in_band >= 0.99 * made.hours_producing, (name, made)

@@ -121,4 +121,4 @@ def test_siso_fine_refines_the_transition_ends():
     settings = milp_settings(load_scenario("siso_fine"))
     assert settings.refine_transition_ends and not milp_settings(load_scenario("siso_paper")).refine_transition_ends
     assert settings.workers == 2 and settings.transition_time_limit == 0.5
-    assert milp_settings(load_scenario("siso_paper")).workers == 1
+    assert milp_settings(load_scenario("siso_paper")).workers == 0  # automatic: one process for its size

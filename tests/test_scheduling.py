@@ -124,9 +124,29 @@ def test_bad_data_names_the_field(mimo):
 @pytest.mark.hostile
 def test_bad_settings():
     for fields, text in ((dict(encoding="sos"), "encoding"), (dict(time_limit=0), "time_limit"),
-                         (dict(mip_gap=1.5), "mip_gap"), (dict(workers=0), "workers")):
+                         (dict(mip_gap=1.5), "mip_gap"), (dict(workers=-1), "workers")):
         with pytest.raises(SolverInputError, match=text):
             MILPSettings(**fields).check()
+
+
+def test_a_large_model_gets_big_m_and_two_processes_unless_the_settings_say_otherwise():
+    """"auto" and 0 workers: the hull and one process while the hull's copies of (x, u) per step are at most
+    LARGE_HULL_COLUMNS (the paper's cases: SISO 40 pieces x 2, MIMO 8 x 4), big-M and two processes above; given
+    values are kept."""
+    import os
+    from types import SimpleNamespace
+
+    from solvers.scheduling.problem import LARGE_HULL_COLUMNS
+
+    def model(pieces, variables):
+        return SimpleNamespace(n_pieces=pieces, n_inputs=variables)
+
+    small, large = MILPSettings().for_model(model(LARGE_HULL_COLUMNS, 1)), MILPSettings().for_model(model(36, 8))
+    assert (small.encoding, small.workers) == ("hull", 1)
+    assert max(40 * 2, 8 * 4) <= LARGE_HULL_COLUMNS < 36 * 8  # the paper's cases stay hull; two CSTRs in series do not
+    assert (large.encoding, large.workers) == ("bigm", min(2, os.cpu_count() or 1))
+    given = MILPSettings(encoding="hull", workers=1).for_model(model(100, 9))
+    assert (given.encoding, given.workers) == ("hull", 1)
 
 
 # ---------------------------------------------------------------------- transitions

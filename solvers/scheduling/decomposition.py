@@ -58,7 +58,7 @@ def plan_transitions(problem: SchedulingProblem, model: PWAModel, settings: MILP
     gap of ``1e-4 mu T_c`` (negligible against the cycle's value) or its time limit.  With
     ``settings.workers > 1`` the pairs are solved in that many processes (one HiGHS thread each).
     """
-    settings = (settings or MILPSettings()).check()
+    settings = (settings or MILPSettings()).check().for_model(model)
     P = len(problem.products)
     pairs = list(itertools.permutations(range(P), 2))
     results = {}

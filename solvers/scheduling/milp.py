@@ -495,7 +495,7 @@ class IntegratedMILP:
     def __init__(self, problem: SchedulingProblem, model: PWAModel, settings: MILPSettings | None = None, *,
                  transition_bounds: np.ndarray | None = None, build: bool = True):
         self.problem = problem
-        self.settings = (settings or MILPSettings()).check()
+        self.settings = (settings or MILPSettings()).check().for_model(model)
         self.model = model
         self._check_model()
         started = time.perf_counter()

@@ -6,7 +6,9 @@ scenario and the plant spec, and :mod:`.milp` / :mod:`.minlp` solve them.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -174,14 +176,23 @@ class TransitionGrid:
         return np.concatenate([[0.0], np.cumsum(self.step_lengths)])
 
 
+#: A model whose hull copies of (x, u) number more than this per grid step (pieces x (n_x + n_u)) is large: big-M
+#: encoding and the pairs in two processes by default (MILPSettings.for_model).  The paper's cases: 80 (SISO) and 32
+#: (MIMO); the four-state plants 60 and 75; two CSTRs in series (six states, 36 pieces): 288, where the hull took
+#: 111 s with its pairs at their 20 s wall-time limit and big-M 10.3 s within the node limit (docs/scheduling.md).
+LARGE_HULL_COLUMNS = 150
+
+
 @dataclass(frozen=True)
 class MILPSettings:
     """How the integrated MILP is encoded and solved."""
 
-    encoding: str = "hull"
+    encoding: str = "auto"
     """PWA piece selection (eqs. 19-23): ``"hull"``, one binary per piece and disaggregated
     (convex-hull) variables; ``"bigm"``, one binary per interval of each partitioned dimension
-    and big-M rows per piece with M computed from the bounds (the paper's form)."""
+    and big-M rows per piece with M computed from the bounds (the paper's form); ``"auto"``, the
+    hull up to `LARGE_HULL_COLUMNS` copies of (x, u) per grid step and big-M above
+    (:meth:`for_model`: the hull's copies make every node's LP grow as pieces x variables x steps)."""
     time_limit: float = 60.0
     """Wall-time limit of HiGHS, s."""
     mip_gap: float = 0.01
@@ -194,8 +205,10 @@ class MILPSettings:
     transition_node_limit: int = 20
     """Branch-and-bound nodes of each p -> q transition MILP: the limit that makes plans reproducible (HiGHS
     is deterministic; the paper's pairs stop at their gap within a node, see docs/scheduling.md)."""
-    workers: int = 1
-    """Processes that solve the p -> q transition MILPs side by side."""
+    workers: int = 0
+    """Processes that solve the p -> q transition MILPs side by side; 0: two (at most the machine's
+    cores) for a large model (`LARGE_HULL_COLUMNS`), else one (starting the processes costs about a
+    second, more than a small model's pairs take)."""
     transition_cuts: bool = True
     """Add theta_s >= sum_pq tau_pq z_pqs with tau_pq a lower bound on the p -> q transition time
     (each from a one-slot MILP on the same model): valid, and it tightens the relaxation."""
@@ -210,21 +223,32 @@ class MILPSettings:
     """Let HiGHS print its log."""
 
     def check(self) -> "MILPSettings":
-        if self.encoding not in ("hull", "bigm"):
-            raise SolverInputError(f"encoding: expected 'hull' or 'bigm', got '{self.encoding}'")
+        if self.encoding not in ("auto", "hull", "bigm"):
+            raise SolverInputError(f"encoding: expected 'auto', 'hull' or 'bigm', got '{self.encoding}'")
         if not self.time_limit > 0:
             raise SolverInputError(f"time_limit: expected a positive number of seconds, got {self.time_limit}")
         if not self.transition_time_limit > 0:
             raise SolverInputError(f"transition_time_limit: expected a positive number of seconds, got "
                                    f"{self.transition_time_limit}")
-        for name in ("workers", "threads", "transition_node_limit"):
+        for name in ("threads", "transition_node_limit"):
             if getattr(self, name) < 1:
                 raise SolverInputError(f"{name}: expected at least 1, got {getattr(self, name)}")
+        if self.workers < 0:
+            raise SolverInputError(f"workers: expected 0 (automatic) or more, got {self.workers}")
         if not 0 <= self.mip_gap < 1:
             raise SolverInputError(f"mip_gap: expected a gap in [0, 1), got {self.mip_gap}")
         if self.inventory_segments < 1:
             raise SolverInputError(f"inventory_segments: expected at least 1, got {self.inventory_segments}")
         return self
+
+    def for_model(self, model) -> "MILPSettings":
+        """These settings with "auto" encoding and 0 workers decided for `model` (a PWAModel: its pieces and
+        variables, `LARGE_HULL_COLUMNS`)."""
+        large = model.n_pieces * model.n_inputs > LARGE_HULL_COLUMNS
+        encoding = ("bigm" if large else "hull") if self.encoding == "auto" else self.encoding
+        workers = (min(2, os.cpu_count() or 1) if large else 1) if self.workers == 0 else self.workers
+        return self if (encoding, workers) == (self.encoding, self.workers) else dataclasses.replace(
+            self, encoding=encoding, workers=workers)
 
 
 @dataclass(frozen=True)

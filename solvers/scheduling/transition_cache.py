@@ -63,6 +63,7 @@ def _code_digest() -> str:
 
 def table_file(folder: Path, problem: SchedulingProblem, model: PWAModel, settings: MILPSettings) -> Path:
     """The cache file of the pair table of (`problem`, `model`, `settings`) in `folder`."""
+    settings = settings.for_model(model)  # what the pairs are solved with
     pair_settings = {k: v for k, v in _plain(settings).items() if k not in _NOT_IN_KEY}
     pair_settings["pair_threads"] = 1 if settings.workers > 1 else settings.threads
     numbers = {k: v for k, v in model.to_dict().items() if k not in _MODEL_RECORDS}
