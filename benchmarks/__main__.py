@@ -12,7 +12,7 @@ from pathlib import Path
 from orchestrator.output import write_atomically
 
 from . import (bench_cosim, bench_estimation, bench_events, bench_fmu, bench_identify, bench_live, bench_location,
-               bench_mpc, bench_policy, bench_pwa, bench_qp, bench_schedule, bench_sweep)
+               bench_mpc, bench_pieces, bench_policy, bench_pwa, bench_qp, bench_schedule, bench_sweep)
 
 BENCHMARKS = {"cosim": bench_cosim.run, "fmu": bench_fmu.run, "identify": bench_identify.run,
               "location": bench_location.run, "mpc": bench_mpc.run, "pwa": bench_pwa.run,
@@ -20,7 +20,8 @@ BENCHMARKS = {"cosim": bench_cosim.run, "fmu": bench_fmu.run, "identify": bench_
               "qp": bench_qp.run,
               "schedule": bench_schedule.run, "minlp": bench_schedule.run_minlp, "run": bench_cosim.run_two_loops,
               "sweep": bench_sweep.run, "policy": bench_policy.run,
-              "live": bench_live.run, "events": bench_events.run, "estimation": bench_estimation.run}
+              "live": bench_live.run, "events": bench_events.run, "estimation": bench_estimation.run,
+              "pieces": bench_pieces.run}
 
 
 def main(argv=None) -> int:
