@@ -593,3 +593,30 @@ def test_the_fastest_order_is_the_least_transition_time_over_every_order():
     table[(1, 3)] = SimpleNamespace(transition_time=0.2, x=None)  # unplanned: no order through it
     _, path = fastest_order(problem, table)
     assert (1, 3) not in set(zip(path, path[1:]))
+
+
+def test_a_replan_from_mid_transition_without_the_time_is_refused_with_the_order_and_its_hours(mimo):
+    """From a state halfway between A and B, every demand still due and the hours left just short of their
+    production plus the fastest order's transitions: refused, naming the order, every transition's hours and the
+    total against the time left; with the time, planned."""
+    import re
+
+    from solvers.scheduling import replan
+
+    scenario, model, problem = mimo
+    settings = milp_settings(scenario)
+    a, b = problem.products[0], problem.products[1]
+    x0, u0 = (a.x_ss + b.x_ss) / 2, (a.u_ss + b.u_ss) / 2
+    remaining = {p.name: p.demand_rate * problem.cycle_time for p in problem.products}
+    production = sum(p.demand_rate * problem.cycle_time / p.production_rate for p in problem.products)
+    with pytest.raises(SolverFailure) as failure:
+        replan(problem, model, x0, u0, remaining, production + 0.01, settings, last_product="C")
+    message = str(failure.value)
+    found = re.search(r"the fastest order, start -> (\w) -> (\w) -> C -> start, ([0-9.]+) h of transitions \((.*)\): "
+                      r"([0-9.]+) h in the ([0-9.]+) h of the cycle", message)
+    assert found, message
+    hours, total, left = float(found[3]), float(found[5]), float(found[6])
+    assert total == pytest.approx(production + hours, abs=1e-3) and left == pytest.approx(production + 0.01, abs=1e-3)
+    assert total > left
+    planned = replan(problem, model, x0, u0, remaining, production + hours + 0.2, settings, last_product="C")
+    assert planned.sequence[-1] == "C"
