@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from solvers.scheduling.problem import LARGE_HULL_COLUMNS
+from solvers.scheduling.problem import LARGE_HULL_SIZE
 
 from .bench_identify import _orchestrator, _pythonfmu_folder
 
@@ -32,18 +32,23 @@ def _case(scenario: Path, pieces: int) -> dict:
     cache = folder / f"pwa_n{pieces}"
     _orchestrator("identify", sized, "--cache-dir", cache, "--json", folder / f"fit_n{pieces}.json", cwd=folder)
     fit = json.loads((folder / f"fit_n{pieces}.json").read_text())
+    made = fit["model"]["metrics"]["pieces"]
+    size = made * len(fit["model"]["bounds"]) * len(fit["model"]["coefficients"][0])
+    row = {"pieces": made, "asked": pieces, "hull_size_per_step": size,
+           "encoding": "bigm" if size > LARGE_HULL_SIZE else "hull"}
     started = time.perf_counter()
-    out = _orchestrator("schedule", sized, "--cache-dir", cache, "--json", folder / f"plan_n{pieces}.json", cwd=folder)
+    try:
+        out = _orchestrator("schedule", sized, "--cache-dir", cache, "--json", folder / f"plan_n{pieces}.json",
+                            cwd=folder)
+    except RuntimeError as error:  # a model the plant check refuses is a result too
+        return {**row, "process_wall_s": time.perf_counter() - started, "error": str(error).split(": error: ")[-1]}
     wall = time.perf_counter() - started
     plan = json.loads((folder / f"plan_n{pieces}.json").read_text())
     solver = plan["solver"]
     check = solver.get("plant_check") or {}
-    made = fit["model"]["metrics"]["pieces"]
-    columns = made * len(fit["model"]["bounds"])
-    return {"pieces": made, "asked": pieces, "hull_columns_per_step": columns,
-            "encoding": "bigm" if columns > LARGE_HULL_COLUMNS else "hull", "process_wall_s": wall,
-            "transitions_s": solver.get("transition_time"), "plant_check_s": check.get("check_time_s"),
-            "sequence": plan.get("sequence"), "profit": plan["economics"]["profit"], "confirmed": "confirmed" in out}
+    return {**row, "process_wall_s": wall, "transitions_s": solver.get("transition_time"),
+            "plant_check_s": check.get("check_time_s"), "sequence": plan.get("sequence"),
+            "profit": plan["economics"]["profit"], "confirmed": "confirmed" in out}
 
 
 def run() -> dict:

@@ -260,11 +260,11 @@ max_transition_time = 0.6
 
 
 def test_six_states_are_planned_as_a_large_model_and_the_plant_follows_the_plan(tmp_path):
-    """Two jacketed Van de Vusse CSTRs in series (six states): the adaptive model has more hull copies of (x, u) per
-    step than LARGE_HULL_COLUMNS, so the pairs are planned with big-M in two processes (each pair stops at the node
-    limit: the plan does not depend on the machine's load); the undisturbed cycle does not re-plan and makes every
-    demand on spec, judged from the recording."""
-    from solvers.scheduling.problem import LARGE_HULL_COLUMNS
+    """Two jacketed Van de Vusse CSTRs in series (six states): the adaptive model's hull would carry more dynamics
+    coefficients per step than LARGE_HULL_SIZE, so the pairs are planned with big-M in two processes (each pair stops
+    at the node limit: the plan does not depend on the machine's load); the undisturbed cycle does not re-plan and
+    makes every demand on spec, judged from the recording."""
+    from solvers.scheduling.problem import LARGE_HULL_SIZE
 
     folder = tmp_path
     subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(DATA / "vdv_series_fmi2.py"), "-d",
@@ -280,7 +280,7 @@ def test_six_states_are_planned_as_a_large_model_and_the_plant_follows_the_plan(
     cache = folder / "pwa"
     _cli("identify", "scenario.toml", "--cache-dir", cache, "--json", "fit.json", cwd=folder)
     pieces = json.loads((folder / "fit.json").read_text())["model"]["metrics"]["pieces"]
-    assert pieces * (6 + 2) > LARGE_HULL_COLUMNS, pieces
+    assert pieces * 6 * (6 + 2) > LARGE_HULL_SIZE, pieces
     _cli("schedule", "scenario.toml", "--cache-dir", cache, "--json", "plan.json", cwd=folder)
     plan = json.loads((folder / "plan.json").read_text())
     assert not [t["status"] for t in plan["solver"]["transitions"] if "Time limit" in t["status"]]  # the node limit

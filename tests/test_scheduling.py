@@ -130,22 +130,22 @@ def test_bad_settings():
 
 
 def test_a_large_model_gets_big_m_and_two_processes_unless_the_settings_say_otherwise():
-    """"auto" and 0 workers: the hull and one process while the hull's copies of (x, u) per step are at most
-    LARGE_HULL_COLUMNS (the paper's cases: SISO 40 pieces x 2, MIMO 8 x 4), big-M and two processes above; given
-    values are kept."""
+    """"auto" and 0 workers: the hull and one process while the hull's dynamics coefficients per step are at most
+    LARGE_HULL_SIZE (the paper's cases: SISO 40 pieces x 1 x 2, MIMO 8 x 2 x 4; the four-state test plants), big-M
+    and two processes above; given values are kept."""
     import os
     from types import SimpleNamespace
 
-    from solvers.scheduling.problem import LARGE_HULL_COLUMNS
+    from solvers.scheduling.problem import LARGE_HULL_SIZE
 
-    def model(pieces, variables):
-        return SimpleNamespace(n_pieces=pieces, n_inputs=variables)
+    def model(pieces, states, inputs):
+        return SimpleNamespace(n_pieces=pieces, n_outputs=states, n_inputs=states + inputs)
 
-    small, large = MILPSettings().for_model(model(LARGE_HULL_COLUMNS, 1)), MILPSettings().for_model(model(36, 8))
-    assert (small.encoding, small.workers) == ("hull", 1)
-    assert max(40 * 2, 8 * 4) <= LARGE_HULL_COLUMNS < 36 * 8  # the paper's cases stay hull; two CSTRs in series do not
-    assert (large.encoding, large.workers) == ("bigm", min(2, os.cpu_count() or 1))
-    given = MILPSettings(encoding="hull", workers=1).for_model(model(100, 9))
+    for small in (model(40, 1, 1), model(8, 2, 2), model(10, 4, 2), model(15, 4, 1)):
+        assert (MILPSettings().for_model(small).encoding, MILPSettings().for_model(small).workers) == ("hull", 1)
+    large = MILPSettings().for_model(model(36, 6, 2))
+    assert (large.encoding, large.workers) == ("bigm", min(2, os.cpu_count() or 1)) and 36 * 6 * 8 > LARGE_HULL_SIZE
+    given = MILPSettings(encoding="hull", workers=1).for_model(model(100, 6, 3))
     assert (given.encoding, given.workers) == ("hull", 1)
 
 

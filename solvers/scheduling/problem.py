@@ -176,11 +176,18 @@ class TransitionGrid:
         return np.concatenate([[0.0], np.cumsum(self.step_lengths)])
 
 
-#: A model whose hull copies of (x, u) number more than this per grid step (pieces x (n_x + n_u)) is large: big-M
-#: encoding and the pairs in two processes by default (MILPSettings.for_model).  The paper's cases: 80 (SISO) and 32
-#: (MIMO); the four-state plants 60 and 75; two CSTRs in series (six states, 36 pieces): 288, where the hull took
-#: 111 s with its pairs at their 20 s wall-time limit and big-M 10.3 s within the node limit (docs/scheduling.md).
-LARGE_HULL_COLUMNS = 150
+#: A model whose hull encoding carries more than this many dynamics coefficients per grid step (pieces x n_x x
+#: (n_x + n_u): every piece's copy of (x, u) with its n_x rows of dynamics) is large: big-M encoding and the pairs in
+#: two processes by default (MILPSettings.for_model).  The paper's cases: 40 (SISO), 64 (MIMO); the four-state
+#: test plants 240 (Van de Vusse, 10 pieces: hull 12 s, big-M 4 s at 2 % less profit) and 300 (polymer); the hull
+#: took 37 s for the Van de Vusse plant at 24 pieces (576) and 111 s for two CSTRs in series at 36 pieces (1,728),
+#: big-M 5 and 7 s (docs/scheduling.md).
+LARGE_HULL_SIZE = 300
+
+
+def hull_size(model) -> int:
+    """The hull encoding's dynamics coefficients per grid step: pieces x n_x x (n_x + n_u)."""
+    return int(model.n_pieces * model.n_outputs * model.n_inputs)
 
 
 @dataclass(frozen=True)
@@ -191,8 +198,8 @@ class MILPSettings:
     """PWA piece selection (eqs. 19-23): ``"hull"``, one binary per piece and disaggregated
     (convex-hull) variables; ``"bigm"``, one binary per interval of each partitioned dimension
     and big-M rows per piece with M computed from the bounds (the paper's form); ``"auto"``, the
-    hull up to `LARGE_HULL_COLUMNS` copies of (x, u) per grid step and big-M above
-    (:meth:`for_model`: the hull's copies make every node's LP grow as pieces x variables x steps)."""
+    hull up to `LARGE_HULL_SIZE` dynamics coefficients per grid step and big-M above
+    (:meth:`for_model`: the hull's copies make every node's LP grow as pieces x states x variables)."""
     time_limit: float = 60.0
     """Wall-time limit of HiGHS, s."""
     mip_gap: float = 0.01
@@ -207,7 +214,7 @@ class MILPSettings:
     is deterministic; the paper's pairs stop at their gap within a node, see docs/scheduling.md)."""
     workers: int = 0
     """Processes that solve the p -> q transition MILPs side by side; 0: two (at most the machine's
-    cores) for a large model (`LARGE_HULL_COLUMNS`), else one (starting the processes costs about a
+    cores) for a large model (`LARGE_HULL_SIZE`), else one (starting the processes costs about a
     second, more than a small model's pairs take)."""
     transition_cuts: bool = True
     """Add theta_s >= sum_pq tau_pq z_pqs with tau_pq a lower bound on the p -> q transition time
@@ -242,9 +249,9 @@ class MILPSettings:
         return self
 
     def for_model(self, model) -> "MILPSettings":
-        """These settings with "auto" encoding and 0 workers decided for `model` (a PWAModel: its pieces and
-        variables, `LARGE_HULL_COLUMNS`)."""
-        large = model.n_pieces * model.n_inputs > LARGE_HULL_COLUMNS
+        """These settings with "auto" encoding and 0 workers decided for `model` (a PWAModel: its pieces, states
+        and variables, `LARGE_HULL_SIZE`)."""
+        large = hull_size(model) > LARGE_HULL_SIZE
         encoding = ("bigm" if large else "hull") if self.encoding == "auto" else self.encoding
         workers = (min(2, os.cpu_count() or 1) if large else 1) if self.workers == 0 else self.workers
         return self if (encoding, workers) == (self.encoding, self.workers) else dataclasses.replace(
