@@ -2,9 +2,8 @@
 
 Importing it first limits OpenBLAS, OpenMP and MKL to one thread per process (where the variable
 is not set already; numpy reads it when it loads), as ``solvers.parallel`` does for its pools:
-the matrices here are small (a PWA piece, a condensed QP), and on shared cores (two runs, a
-sweep, the test suite's two workers) the libraries' busy-waiting threads made a 40-piece ``expm``
-10 to 300 times slower (docs/architecture.md); idle, one thread measured no slower.
+the matrices here are small (a PWA piece, a condensed QP), and on shared cores the libraries'
+busy-waiting threads slow them down (docs/architecture.md, "Native threads").
 """
 
 import os as _os

@@ -1,9 +1,9 @@
 """Process pools for independent solves, with one thread per worker process.
 
 A spawned worker that imports NumPy starts OpenBLAS (and OpenMP, numba) with one thread per
-core; two such workers on this 2-core machine, each also running HiGHS, oversubscribe the cores
-and their busy-waiting threads made the transition MILPs 3-4 times slower than in one process.
-The pool's workers therefore start with those libraries limited to one thread each.
+core; several such workers, each also running HiGHS, oversubscribe the cores, and the libraries'
+busy-waiting threads slow every solve (docs/architecture.md, "Native threads").  The pool's
+workers therefore start with those libraries limited to one thread each.
 """
 
 from __future__ import annotations

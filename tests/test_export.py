@@ -67,10 +67,11 @@ def test_stale_fmu_is_rebuilt(tmp_path):
     assert ensure_fmu("siso_cstr", tmp_path) == first
     built = first.stat().st_mtime
     newer = max(p.stat().st_mtime for p in plant_sources("siso_cstr"))
+    first.write_bytes(b"not an FMU")  # a stale file that only a rebuild replaces
     os.utime(first, (newer - 10, newer - 10))  # older than its sources
     ensure_fmu("siso_cstr", tmp_path)
-    assert first.stat().st_mtime >= newer and first.stat().st_mtime != newer - 10
-    assert first.stat().st_mtime > built - 1e-6  # rebuilt, not merely touched back
+    assert first.stat().st_mtime >= newer and first.stat().st_mtime >= built - 1e-6
+    assert first.read_bytes()[:2] == b"PK"  # rebuilt: a zip archive again, not the stale bytes touched
     from fmpy import read_model_description
 
     assert read_model_description(str(first)).modelName == "siso_cstr"

@@ -3,6 +3,7 @@
 import csv
 import signal
 import socket
+import re
 import subprocess
 import sys
 import time
@@ -193,7 +194,21 @@ def test_shipped_sweeps_expand_to_valid_scenarios(path):
     spec = load_sweep(path)
     data, base = scenario_source(spec.base_path())
     for case in expand(spec)[:: max(1, len(expand(spec)) // 4)]:
-        case_scenario(data, base, case)
+        scenario = case_scenario(data, base, case)
+        for name, value in case.assignments.items():  # every assigned value is the scenario's, read back typed
+            assert _scenario_field(scenario, name) == pytest.approx(value), (path.stem, name)
+
+
+def _scenario_field(scenario, name: str):
+    """The scenario's value of a sweep field path (economics.products.P.x is scenario.products[P].x)."""
+    parts = re.findall(r"[^.\[\]]+|\[\d+\]", name)
+    if parts[:2] == ["economics", "products"]:
+        value, parts = scenario.products[parts[2]], parts[3:]
+    else:
+        value = scenario
+    for part in parts:
+        value = value[int(part[1:-1])] if part.startswith("[") else getattr(value, part)
+    return value
 
 
 def test_ctrl_c_keeps_every_finished_row(tmp_path):

@@ -102,8 +102,8 @@ class RunRecorder:
         Names of the products by index (``schedule/product`` holds the index); stored in the
         recording as the document ``schedule/products``, one name a line.
     batch : int
-        Steps buffered before they are sent.  Rerun's cost per ``send_columns`` call is mostly
-        fixed: measured 3.3, 1.0 and 0.4 us a step at batches of 500, 2,000 and 8,000 (SISO).
+        Steps buffered before they are sent: Rerun's cost per ``send_columns`` call is mostly
+        fixed, so larger batches cost less a step (docs/architecture.md, "Recording cost").
     economics : dict, optional
         The plan's economics (:meth:`solvers.scheduling.PlanEconomics.to_dict`): adds the band,
         production flag and cumulative amount series (see the module docstring).

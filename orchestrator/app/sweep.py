@@ -47,15 +47,9 @@ __all__ = ["SweepSpec", "Axis", "RandomField", "Case", "SweepOutcome", "load_swe
            "run_case", "plan_task", "summary_markdown", "fmu_blob", "identified_model", "ROW_FIELDS"]
 
 #: Dask settings of the local cluster (on a cluster, the same through the workers' and the
-#: scheduler's environment: ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False``,
-#: ``DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL=1s``, ``DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=1.0``,
-#: ``DASK_DISTRIBUTED__ADMIN__SYSTEM_MONITOR__INTERVAL=5s``,
-#: ``DASK_DISTRIBUTED__WORKER__MEMORY__MONITOR_INTERVAL=5s``): Dask's sampling profiler holds the
-#: GIL every 10 ms, its event-loop watchdog wakes every 20 ms, its system and memory monitors
-#: every 500 and 100 ms in every worker, nanny and the scheduler (processes that, with both cores
-#: running cases, take their time from the cases); at a saturation of 1.0 the scheduler hands a
-#: worker its next case only when it is free, as a pool does (cases take seconds and vary several
-#: times in length: a case queued early on a busy worker would leave the other idle at the end).
+#: scheduler's environment, ``DASK_DISTRIBUTED__...``): Dask's profiler, watchdog and monitors off or
+#: slowed, so that they leave the cores to the cases, and a saturation of 1.0, so that a worker gets
+#: its next case only when it is free (why: docs/architecture.md, "Sweeps on Dask").
 WORKER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
                  "distributed.scheduler.worker-saturation": 1.0, "distributed.admin.system-monitor.interval": "5s",
                  "distributed.worker.memory.monitor-interval": "5s"}

@@ -62,10 +62,7 @@ MIN_COVERAGE = 0.99
 _FORMAT = 8  # of the cached law files and of the offline algorithm; part of their key
 #: Solves of a law whose PPOPT solution stopped short (its gap filling had to add regions, or its
 #: regions miss some of the coverage check's points): PPOPT's geometric algorithm does not stop at
-#: the same place every time (in four solves of the 40 SISO laws, two left one law at 22 of its
-#: 32-33 regions, a different law each time, and two none; a fresh clone's suite once kept a law of
-#: 22 regions covering 99.925 % of its box, whose gap the gap filling's sample missed: 44
-#: nearest-region fallbacks in a SISO cycle).
+#: the same place every time (docs/mpc.md, "Laws that stop short").
 ATTEMPTS = 3
 _NO_TREE = tuple(RegionTree.empty().arrays().values())
 
