@@ -24,7 +24,7 @@ BUILTIN = ("siso_paper", "mimo_paper")
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 
 
-def _orchestrator(*args, cwd) -> str:
+def orchestrator_cli(*args, cwd) -> str:
     result = subprocess.run([sys.executable, "-m", "orchestrator", *map(str, args)], capture_output=True, text=True,
                             cwd=cwd, timeout=1800)
     if result.returncode:
@@ -35,7 +35,7 @@ def _orchestrator(*args, cwd) -> str:
 def _identify(scenario: Path) -> dict:
     folder = scenario.parent
     started = time.perf_counter()
-    _orchestrator("identify", scenario, "--json", folder / f"{scenario.stem}.json", "--no-cache", "--cache-dir",
+    orchestrator_cli("identify", scenario, "--json", folder / f"{scenario.stem}.json", "--no-cache", "--cache-dir",
                   folder / "pwa", cwd=folder)
     wall = time.perf_counter() - started
     document = json.loads((folder / f"{scenario.stem}.json").read_text())
@@ -102,20 +102,20 @@ def _worst(rows) -> float | None:
     return max(_per_product(rows).values(), default=None)
 
 
-def _pythonfmu_folder(name: str, folder: Path) -> Path:
+def pythonfmu_folder(name: str, folder: Path) -> Path:
     """The FMU, its spec and products as the README's walk-through makes them; returns its scenario."""
     plant = PYTHONFMU[name]
     folder = folder / name
     folder.mkdir()
     subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(DATA / plant.script), "-d", str(folder)],
                    check=True, capture_output=True, timeout=300)
-    _orchestrator("new-plant", f"{plant.model}.fmu", "--inputs", ",".join(plant.inputs), "--name", name,
+    orchestrator_cli("new-plant", f"{plant.model}.fmu", "--inputs", ",".join(plant.inputs), "--name", name,
                   "--time-unit", "h", cwd=folder)
     text = (folder / "plant.toml").read_text()
     for variable, (lo, hi) in plant.bounds.items():
         text = re.sub(rf'(name = "{variable}"[^\n]*\n)min = .*\nmax = .*\n', rf"\g<1>min = {lo}\nmax = {hi}\n", text)
     (folder / "plant.toml").write_text(text)
-    _orchestrator("steady-states", "plant.toml", *[arg for at in plant.products for arg in ("--at", at)], "--write",
+    orchestrator_cli("steady-states", "plant.toml", *[arg for at in plant.products for arg in ("--at", at)], "--write",
                   cwd=folder)
     scenario = folder / f"{name}_adaptive.toml"
     names = [at.split(":", 1)[0] for at in plant.products]
@@ -132,7 +132,7 @@ def _schedule(scenario: Path) -> dict:
     """`orchestrator schedule` on the cached adaptive model: its process's wall time and the plan."""
     folder = scenario.parent
     started = time.perf_counter()
-    out = _orchestrator("schedule", scenario, "--cache-dir", folder / "pwa", "--json", folder / "schedule.json",
+    out = orchestrator_cli("schedule", scenario, "--cache-dir", folder / "pwa", "--json", folder / "schedule.json",
                         cwd=folder)
     wall = time.perf_counter() - started
     document = json.loads((folder / "schedule.json").read_text())
@@ -208,7 +208,7 @@ def run() -> dict:
             path.write_text(text.replace(f'name = "{name}"', f'name = "{name}_adaptive"'))
             scenarios[name] = path
         for name in PYTHONFMU:
-            scenarios[name] = _pythonfmu_folder(name, folder)
+            scenarios[name] = pythonfmu_folder(name, folder)
         for name, path in scenarios.items():
             adaptive = _identify(path)
             document = json.loads((path.parent / f"{path.stem}.json").read_text())

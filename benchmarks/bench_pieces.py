@@ -17,7 +17,7 @@ from pathlib import Path
 
 from solvers.scheduling.problem import LARGE_HULL_SIZE
 
-from .bench_identify import _orchestrator, _pythonfmu_folder
+from .bench_identify import orchestrator_cli, pythonfmu_folder
 
 PIECES = (6, 12, 24, 48, 96)
 PLANTS = ("vdv_cstr", "vdv_series")
@@ -30,7 +30,7 @@ def _case(scenario: Path, pieces: int) -> dict:
                      + f"\n[identification.adaptive]\npiece_budget = {pieces}\ntarget = 0.001\n"
                        "jacobian_target = 0.001\n")
     cache = folder / f"pwa_n{pieces}"
-    _orchestrator("identify", sized, "--cache-dir", cache, "--json", folder / f"fit_n{pieces}.json", cwd=folder)
+    orchestrator_cli("identify", sized, "--cache-dir", cache, "--json", folder / f"fit_n{pieces}.json", cwd=folder)
     fit = json.loads((folder / f"fit_n{pieces}.json").read_text())
     made = fit["model"]["metrics"]["pieces"]
     size = made * len(fit["model"]["bounds"]) * len(fit["model"]["coefficients"][0])
@@ -38,7 +38,7 @@ def _case(scenario: Path, pieces: int) -> dict:
            "encoding": "bigm" if size > LARGE_HULL_SIZE else "hull"}
     started = time.perf_counter()
     try:
-        out = _orchestrator("schedule", sized, "--cache-dir", cache, "--json", folder / f"plan_n{pieces}.json",
+        out = orchestrator_cli("schedule", sized, "--cache-dir", cache, "--json", folder / f"plan_n{pieces}.json",
                             cwd=folder)
     except RuntimeError as error:  # a model the plant check refuses is a result too
         return {**row, "process_wall_s": time.perf_counter() - started, "error": str(error).split(": error: ")[-1]}
@@ -55,7 +55,7 @@ def run() -> dict:
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
         for plant in PLANTS:
-            scenario = _pythonfmu_folder(plant, Path(tmp))
+            scenario = pythonfmu_folder(plant, Path(tmp))
             results[plant] = [_case(scenario, n) for n in PIECES]
     return {"plants": results, "target": {"vdv_series_48_pieces_s": 10.0}}
 

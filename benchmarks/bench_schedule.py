@@ -76,7 +76,7 @@ def run() -> dict:
 
 def _check_figures(scenario, model, schedule, wall: float) -> dict:
     """What the plant check cost (time, profit) and what the plant then made of the accepted plan."""
-    from studies.reproduce import realized_cycle
+    from studies.undisturbed import realized_cycle
 
     check = schedule.solver.plant_check
     realized = realized_cycle(scenario, model, schedule)

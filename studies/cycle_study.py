@@ -21,6 +21,7 @@ from orchestrator.pipeline.plant_check import plant_check
 from viz.figures import plot_cycle_time_profit
 
 from .tables import row
+from .undisturbed import realized_cycle
 
 __all__ = ["cycle_time_curve", "free_cycle_study"]
 
@@ -53,8 +54,6 @@ def cycle_time_curve(problem, model, settings, cycle_times) -> dict:
 
 def free_cycle_study(out: Path, planned: dict, quick: bool) -> dict:
     """The report's section: the curve (figure) and the paper's fixed cycle against the free optimum."""
-    from .reproduce import realized_cycle
-
     _, model, fixed_plan, _ = planned["mimo_paper"]
     pipeline = Pipeline(FREE_SCENARIO, model=model)
     scenario, problem = pipeline.scenario, pipeline.problem

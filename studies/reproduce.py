@@ -7,7 +7,6 @@ grid, the length of the disturbance runs) so that it fits in the test suite.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import time
 from pathlib import Path
@@ -26,6 +25,7 @@ from viz.figures import plot_cubic_fit, plot_run, plot_transition
 
 from .tables import row, table_markdown
 from .cycle_study import free_cycle_study
+from .undisturbed import realized_cycle
 from .policy_study import policy_section
 from .threshold_study import threshold_study
 from .transition_study import PAPER_TABLE9, compare_controllers
@@ -147,15 +147,6 @@ def _schedule_rows(schedule, paper: dict, realized: dict | None = None) -> list[
             if r["quantity"] in made:
                 r["realized"] = made[r["quantity"]]
     return rows
-
-
-def realized_cycle(scenario, model, schedule) -> Realized:
-    """One undisturbed cycle of `schedule` under both loops on the FMU: the realized figures (no re-plan)."""
-    quiet = dataclasses.replace(scenario, disturbances=(), market_events=(),
-                                control=dataclasses.replace(scenario.control, threshold=1e9))
-    pipeline = Pipeline(quiet, model=model)
-    with pipeline.open_plant() as plant:
-        return pipeline.run(plant, schedule).realized
 
 
 def _realized_rows(schedule, realized: Realized, label: str) -> list[dict]:

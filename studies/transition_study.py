@@ -18,7 +18,7 @@ import numpy as np
 
 from plant_models import open_plant
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings, StepQP
-from solvers.mpc.fast import INFO_STEP_TIME
+from solvers.mpc.info import INFO_STEP_TIME
 
 from orchestrator.loops.engine import ClosedLoop
 from orchestrator.pipeline import Pipeline

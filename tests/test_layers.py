@@ -81,3 +81,84 @@ def test_the_check_finds_what_it_must(tmp_path, monkeypatch):
     assert upward_imports(tmp_path / "orchestrator/loops/run.py") == ["orchestrator.app.render"]
     assert upward_imports(tmp_path / "orchestrator/app/cli.py") == ["studies.reproduce"]
     assert upward_imports(tmp_path / "solvers/mpc/fast.py") == ["orchestrator"]
+
+
+def imported_project_modules(path: Path, known: set[str]) -> set[str]:
+    """The project modules `path` imports (function-level imports included): ``from . import name`` counts as the
+    submodule ``package.name`` where there is one, and an import of ``a.b.c`` as the nearest of a.b.c, a.b, a that
+    is a module of `known`."""
+    name = module_name(path)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            targets = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = ".".join(package.split(".")[: len(package.split(".")) - node.level + 1])
+                module = f"{base}.{node.module}" if node.module else base
+            else:
+                module = node.module
+            targets = [f"{module}.{alias.name}" if f"{module}.{alias.name}" in known else module
+                       for alias in node.names]
+        else:
+            continue
+        for target in targets:
+            while target and target not in known:
+                target = target.rpartition(".")[0]
+            if target and target != name:
+                found.add(target)
+    return found
+
+
+def import_circles(paths) -> list[list[str]]:
+    """Every circle of imports among `paths` (the strongly connected components of more than one module)."""
+    modules = {module_name(p): p for p in paths}
+    graph = {name: imported_project_modules(path, set(modules)) for name, path in modules.items()}
+    index, low, stack, on_stack, circles = {}, {}, [], set(), []
+
+    def visit(v):  # Tarjan's algorithm
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                circles.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return circles
+
+
+def test_no_import_circles_function_level_imports_included():
+    assert import_circles(_modules()) == []
+
+
+def test_the_circle_check_finds_a_hidden_one(tmp_path, monkeypatch):
+    """A circle closed by an import inside a function is found; ``from . import sub`` is the submodule, not the
+    package (which would make every package that imports its submodules a circle)."""
+    monkeypatch.setattr(f"{__name__}.ROOT", tmp_path)
+    files = {"solvers/__init__.py": "", "solvers/mpc/__init__.py": "from .fast import F\n",
+             "solvers/mpc/fast.py": "from . import helper\ndef f():\n    from .native import N\n",
+             "solvers/mpc/helper.py": "", "solvers/mpc/native.py": "from .fast import F\n"}
+    for relative, source in files.items():
+        (tmp_path / relative).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / relative).write_text(source)
+    paths = sorted(tmp_path.rglob("*.py"))
+    assert import_circles(paths) == [["solvers.mpc.fast", "solvers.mpc.native"]]
+    (tmp_path / "solvers/mpc/native.py").write_text("from .helper import H\n")
+    assert import_circles(paths) == []

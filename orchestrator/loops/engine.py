@@ -24,7 +24,7 @@ from typing import Protocol
 import numpy as np
 
 from plant_models import FmuPlant
-from solvers.mpc.fast import INFO_FALLBACK, INFO_PIECE, INFO_QP_FALLBACKS, INFO_SOLVE_TIME
+from solvers.mpc.info import INFO_FALLBACK, INFO_PIECE, INFO_QP_FALLBACKS, INFO_SOLVE_TIME
 from viz.recording import signals_deferred
 
 from ..config.scenario import Disturbance

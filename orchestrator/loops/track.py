@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from plant_models import FmuPlant
-from solvers.mpc.fast import INFO_FALLBACK, INFO_PIECE, INFO_QP_FALLBACKS, INFO_SOLVE_TIME
+from solvers.mpc.info import INFO_FALLBACK, INFO_PIECE, INFO_QP_FALLBACKS, INFO_SOLVE_TIME
 from solvers.scheduling.realized import BAND_TOLERANCE, within_band
 
 from ..config.scenario import Scenario

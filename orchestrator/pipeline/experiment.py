@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from plant_models import FmuPlant
+from plant_models import FmuPlant, open_plant
 from solvers.pwa.data import Run
 
 from ..errors import UserError
@@ -144,15 +144,13 @@ def record_step_tests(scenario, out: Path, *, levels: int = 6, hold: float | Non
                       step: float | None = None, seed: int = 0) -> dict:
     """Run :func:`step_test` on the scenario's plant (one run per product, then one more from the first
     product with the next seed, for validation) and write the runs to `out`; a summary."""
-    from .chain import Pipeline
-
     for name, value, low in (("levels", levels, 1), ("hold", hold, 0), ("step", step, 0), ("amplitude", amplitude, 0)):
         if value is not None and (not value > low or (name == "levels" and int(value) != value)):
             raise UserError(f"--{name}: expected a {'whole ' if name == 'levels' else ''}number above {low}, got "
                             f"{value}")
     if step is not None and hold is not None and step > hold:
         raise UserError(f"--step: {step} h is longer than --hold {hold} h")
-    with Pipeline(scenario).open_plant() as plant:
+    with open_plant(scenario.plant) as plant:
         settings = dict(levels=int(levels), hold=hold, amplitude=amplitude, step=step)
         runs = step_test(plant, seed=seed, **settings) + step_test(plant, seed=seed + 1, **settings)[:1]
     spec = scenario.plant

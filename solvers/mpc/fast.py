@@ -35,6 +35,8 @@ import numpy as np
 
 from ..errors import SolverInputError
 from ..pwa.model import DiscretePWA
+from .info import (INFO_FALLBACK, INFO_FIELDS, INFO_PIECE, INFO_QP_FALLBACKS, INFO_SOLVE_TIME, QP_SOLVERS,
+                   ControlInfo)
 
 __all__ = ["BACKENDS", "INFO_FIELDS", "INFO_PIECE", "INFO_SOLVE_TIME", "INFO_FALLBACK", "INFO_QP_FALLBACKS",
            "QP_SOLVERS", "MPCSettings", "ControlInfo", "FastMPC", "StepQP", "CondensedQP",
@@ -44,16 +46,6 @@ __all__ = ["BACKENDS", "INFO_FIELDS", "INFO_PIECE", "INFO_SOLVE_TIME", "INFO_FAL
 BACKENDS = ("native", "piqp", "qpsolvers")
 TERMINALS = ("dare", "stage")
 MODES = ("local", "ltv")
-#: The compiled step's QP solvers (``MPCSettings.qp_solver``), in the order of their codes there.
-QP_SOLVERS = ("piqp", "daqp")
-#: The fields of a step's info vector (the compiled step's layout; ``ControlInfo.values``).
-INFO_FIELDS = ("piece", "status", "solve_time", "iterations", "slack", "outside", "fallback", "full_qp", "qps",
-               "update_time", "step_time", "solver", "qp_fallbacks")
-#: The index of every field of the info vector (``info[INFO_PIECE]``), in the order of `INFO_FIELDS`.
-(INFO_PIECE, INFO_STATUS, INFO_SOLVE_TIME, INFO_ITERATIONS, INFO_SLACK, INFO_OUTSIDE, INFO_FALLBACK, INFO_FULL_QP,
- INFO_QPS, INFO_UPDATE_TIME, INFO_STEP_TIME, INFO_SOLVER, INFO_QP_FALLBACKS) = range(len(INFO_FIELDS))
-
-
 @dataclass(frozen=True)
 class MPCSettings:
     """Settings of the tracking MPC (checked by :meth:`check`)."""
@@ -134,42 +126,6 @@ class MPCSettings:
             raise SolverInputError(f"slack_penalty: expected a positive number, got {self.slack_penalty}")
         if not 0 <= self.bias_gain <= 1:
             raise SolverInputError(f"bias_gain: expected a number in [0, 1], got {self.bias_gain}")
-
-
-@dataclass(slots=True)
-class ControlInfo:
-    """What one control step did."""
-
-    piece: int
-    """PWA piece of the measured (x, u_prev)."""
-    status: str
-    """Solver status (``"solved"`` or the solver's word), or the fallback used."""
-    solve_time_s: float
-    """The QP solver's own time."""
-    step_time_s: float
-    """Wall time of the whole control step."""
-    region: int | None = None
-    """Region of the explicit solution (explicit MPC only)."""
-    fallback: str | None = None
-    """None, or the law used instead of the QP solution (``"previous input"``)."""
-    outside_domain: bool = False
-    """The measured point lay outside the PWA domain (it was located in the nearest boundary piece)."""
-    slack: float = 0.0
-    """Largest scaled state-bound violation the QP had to accept."""
-    iterations: int = 0
-    """Solver iterations."""
-    full_qp: bool = False
-    """The QP with the state bounds was solved (the screened QP's predicted states left them)."""
-    qp_fallbacks: int = 0
-    """QPs of this step that DAQP reported failed and PIQP solved instead (compiled step on DAQP)."""
-
-    @property
-    def values(self) -> np.ndarray:
-        """These values as an info vector (fields `INFO_FIELDS`; status 1: solved, else 0; qps, update
-        time and solver 0)."""
-        return np.array([self.piece, 1.0 if self.status == "solved" else 0.0, self.solve_time_s, self.iterations,
-                         self.slack, float(self.outside_domain), float(self.fallback is not None), float(self.full_qp),
-                         0.0, 0.0, self.step_time_s, 0.0, self.qp_fallbacks])
 
 
 @dataclass(slots=True)

@@ -19,9 +19,9 @@ import importlib
 import numpy as np
 
 from ..errors import SolverFailure, SolverInputError
-from .fast import (INFO_FALLBACK, INFO_FIELDS, INFO_FULL_QP, INFO_ITERATIONS, INFO_OUTSIDE, INFO_PIECE,
-                   INFO_QP_FALLBACKS,
-                   INFO_SLACK, INFO_SOLVE_TIME, INFO_SOLVER, INFO_STATUS, INFO_STEP_TIME, QP_SOLVERS, ControlInfo)
+from .info import (INFO_FALLBACK, INFO_FIELDS, INFO_FULL_QP, INFO_ITERATIONS, INFO_OUTSIDE, INFO_PIECE,
+                   INFO_QP_FALLBACKS, INFO_SLACK, INFO_SOLVE_TIME, INFO_SOLVER, INFO_STATUS, INFO_STEP_TIME, QP_SOLVERS,
+                   ControlInfo)
 
 __all__ = ["NativeBuildError", "NativeStep", "StepInfo", "LinkedCycle", "load"]
 
