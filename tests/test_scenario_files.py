@@ -44,7 +44,8 @@ def test_every_milp_setting_is_a_key_of_scheduling(tmp_path):
     from plant_models import SpecError
     from solvers.scheduling import MILPSettings
 
-    assert load_scenario("mimo_paper").scheduling.milp == MILPSettings(time_limit=30.0)  # the file sets time_limit
+    # the file sets time_limit and the encoding
+    assert load_scenario("mimo_paper").scheduling.milp == MILPSettings(time_limit=30.0, encoding="hull")
     path = tmp_path / "tuned.toml"
     path.write_text('[scenario]\nbase = "mimo_paper"\n\n[scheduling]\nthreads = 1\ntransition_cuts = false\n'
                     'inventory_segments = 8\nencoding = "bigm"\n')
@@ -52,7 +53,7 @@ def test_every_milp_setting_is_a_key_of_scheduling(tmp_path):
     assert (settings.threads, settings.transition_cuts, settings.inventory_segments, settings.encoding,
             settings.mip_gap) == (1, False, 8, "bigm", 0.02)
     for line, message in (("inventory_segments = 0", "scheduling.inventory_segments: expected at least 1, got 0"),
-                          ('encoding = "sos"', "scheduling.encoding: expected 'hull' or 'bigm', got 'sos'"),
+                          ('encoding = "sos"', "scheduling.encoding: expected 'auto', 'hull' or 'bigm', got 'sos'"),
                           ("threads = 0.5", "scheduling.threads: expected an integer, got float 0.5")):
         path.write_text(f'[scenario]\nbase = "mimo_paper"\n\n[scheduling]\n{line}\n')
         with pytest.raises(SpecError, match=re.escape(message)):
