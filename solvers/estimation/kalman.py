@@ -162,7 +162,6 @@ class PiecewiseKalman:
         self._now: dict = {}
         """(piece, phase, sensors) -> (K, sensors, their rows) of the present step's samples (:meth:`_correct_now`)."""
         self._propagators: dict = {}
-        self._propagator_gains: list = []
         for g in range(len(designs)):
             self.prior[g] = self._periodic_prior(g)
         self._bias = np.zeros(nx)
@@ -197,8 +196,8 @@ class PiecewiseKalman:
         return int(np.argmin(np.sum(((np.asarray(x)[:self.nx] - self.anchors) / self.scale) ** 2, axis=1)))
 
     def design(self, piece: int, x) -> int:
-        """The gains' design of `piece` at state `x`: piece * modes + mode."""
-        return int(piece) * self.n_modes + self.mode(x)
+        """The gains' design of `piece` at state `x`: piece * modes + mode (the piece itself with one mode)."""
+        return int(piece) if self.n_modes == 1 else int(piece) * self.n_modes + self.mode(x)
 
     def _measurement(self, g: int, sensors) -> tuple[np.ndarray, np.ndarray]:
         sensors = np.asarray(sensors, int)
@@ -304,7 +303,7 @@ class PiecewiseKalman:
     def _posterior(self, slot: int) -> np.ndarray:
         """The estimate of the step in `slot`: its prior corrected with the samples its correction used."""
         xi = self._priors[slot].copy()
-        K, used, g = self._corrections[slot][:3]
+        K, used, g = self._corrections[slot]
         if K is not None:
             predicted = (xi[self._state_rows[used]] if self._state_rows is not None
                          else self.predicted_measurement(g, used, xi))
@@ -347,23 +346,17 @@ class PiecewiseKalman:
         self._update_bias()
 
     def _propagator(self, slot: int) -> np.ndarray:
-        """A_bar (I - K H) of the step in `slot`: how a change of its prior reaches the next step's prior (kept with
-        the step's correction)."""
-        correction, piece = self._corrections[slot], int(self._pieces[slot])
-        if len(correction) == 4 and correction[3][0] == piece:
-            return correction[3][1]
-        K, used, corrected = correction[:3]
+        """A_bar (I - K H) of the step in `slot`: how a change of its prior reaches the next step's prior (designed
+        once per piece and gain: the gains live in :meth:`gain`'s cache, so their ids stay theirs)."""
+        (K, used, corrected), piece = self._corrections[slot], int(self._pieces[slot])
         A = self.transition[piece, :, :self.n_a]
         if K is None:
-            M = A
-        else:
-            key = (piece, id(K))
-            M = self._propagators.get(key)
-            if M is None:
-                H, _ = self._measurement(corrected, used)
-                M = self._propagators[key] = A @ (np.eye(self.n_a) - K @ H)
-                self._propagator_gains.append(K)  # kept alive: its id stays its own
-        self._corrections[slot] = (K, used, corrected, (piece, M))
+            return A
+        key = (piece, id(K))
+        M = self._propagators.get(key)
+        if M is None:
+            H, _ = self._measurement(corrected, used)
+            M = self._propagators[key] = A @ (np.eye(self.n_a) - K @ H)
         return M
 
     def _correct_now(self, k: int, samples) -> None:
@@ -373,7 +366,7 @@ class PiecewiseKalman:
             self._corrections[slot] = NO_CORRECTION
             return
         piece = self._pieces[(k - 1) % self.window] if k > 0 else self._piece0
-        g = int(piece) if self.n_modes == 1 else self.design(piece, self.xi)
+        g = self.design(piece, self.xi)
         here = tuple(j for j, _, _ in samples)
         key = (g, k % self.period, here)
         now = self._now.get(key)
@@ -395,7 +388,7 @@ class PiecewiseKalman:
         used = np.flatnonzero(np.isfinite(self._samples[slot]))
         K = None
         piece = self._pieces[(t - 1) % self.window] if t > 0 else self._piece0
-        g = int(piece) if self.n_modes == 1 else self.design(piece, self._priors[slot])
+        g = self.design(piece, self._priors[slot])
         if used.size:
             K = self.gain(g, t % self.period, tuple(used.tolist()))
         self._corrections[slot] = (K, used, g)
