@@ -39,8 +39,8 @@ install: $(STAMP)
 
 # The install builds the compiled MPC step (CMakeLists.txt, scikit-build-core: about a minute the
 # first time); constraints.txt pins the tested versions of every dependency.
-$(STAMP): pyproject.toml constraints.txt CMakeLists.txt solvers/mpc/native/CMakeLists.txt \
-          solvers/mpc/native/fast_step.cpp solvers/mpc/native/fetch_sources.py | tools
+$(STAMP): pyproject.toml constraints.txt CMakeLists.txt solvers/mpc/cpp/CMakeLists.txt \
+          solvers/mpc/cpp/fast_step.cpp solvers/mpc/cpp/fetch_sources.py | tools
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -c constraints.txt -e ".[test]"

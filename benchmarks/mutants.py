@@ -29,11 +29,11 @@ THREE_REPLANS = "test_run.py::test_two_disturbances_and_a_market_event_replan_th
 
 #: (module, text to replace, replacement, tests that cover it (files or node ids), what the mutant breaks)
 MUTANTS = [
-    ("solvers/mpc/fast.py", "Qbar[-nx:, -nx:] = self._terminal_weight(pieces[-1])", "Qbar[-nx:, -nx:] = self.Q",
+    ("solvers/mpc/qp.py", "Qbar[-nx:, -nx:] = self.terminal_weight(pieces[-1])", "Qbar[-nx:, -nx:] = self.Q",
      ["test_mpc_reference.py", "test_mpc_fast.py"], "terminal weight: stage Q instead of the DARE's"),
-    ("solvers/mpc/fast.py", "P_w = K @ S + 2 * difference.T", "P_w = K @ S + 1 * difference.T",
+    ("solvers/mpc/qp.py", "P_w = K @ S + 2 * difference.T", "P_w = K @ S + 1 * difference.T",
      ["test_mpc_reference.py", "test_mpc_fast.py"], "move weight halved"),
-    ("solvers/mpc/fast.py", "Gamma[rows, k * nu:(k + 1) * nu] = B", "Gamma[rows, k * nu:(k + 1) * nu] = 0.9 * B",
+    ("solvers/mpc/qp.py", "Gamma[rows, k * nu:(k + 1) * nu] = B", "Gamma[rows, k * nu:(k + 1) * nu] = 0.9 * B",
      ["test_mpc_reference.py", "test_mpc_fast.py"], "wrong input effect in the prediction"),
     ("plant_models/mimo_cstr/model.c", "f_l * r[VR_RHO] * r[VR_CP] * (r[VR_T_L0] - t_l)",
      "f_l * r[VR_RHO] * r[VR_CP] * (283.0 - t_l)", ["test_fmu_plant.py"],

@@ -102,8 +102,9 @@ def _naive(controller, x, u_prev, target):
     started = time.perf_counter()
     data = controller.condense([piece] * controller.N)
     built = time.perf_counter() - started
-    c, h_l, h_u = (v.copy() for v in controller.qp_vectors(data, x, u_prev, target, [piece] * controller.N))
-    x_l, x_u = (v.copy() for v in controller.variable_bounds(u_prev))
+    c, h_l, h_u = (v.copy() for v in controller.python_step.qp_vectors(data, x, u_prev, target,
+                                                                       [piece] * controller.N, controller.bias))
+    x_l, x_u = (v.copy() for v in controller.python_step.variable_bounds(u_prev))
     G, h = StepQP(piece, data.P, c, data.G, h_l, h_u, x_l, x_u).inequalities(with_bounds=False)
     started = time.perf_counter()
     qpsolvers.solve_qp(np.asarray(data.P), c, G, h, lb=x_l, ub=x_u, solver="piqp")

@@ -87,8 +87,9 @@ def test_moves_equal_an_independent_qp_solver(case):
     mpc = _controller(case, tolerance=3e-11, max_iter=500)
     u, info = mpc.control(start.x, start.u, target.x)
     data = mpc.piece_qp(info.piece)
-    c, h_l, h_u = (v.copy() for v in mpc.qp_vectors(data, start.x, start.u, target.x, [info.piece] * mpc.N))
-    x_l, x_u = (v.copy() for v in mpc.variable_bounds(start.u))
+    c, h_l, h_u = (v.copy() for v in mpc.python_step.qp_vectors(data, start.x, start.u, target.x, [info.piece] * mpc.N,
+                                                                mpc.bias))
+    x_l, x_u = (v.copy() for v in mpc.python_step.variable_bounds(start.u))
     big = 1e20
     solver = ca.conic("check", "qpoases",
                       {"h": ca.Sparsity.dense(*data.P.shape), "a": ca.Sparsity.dense(*data.G.shape)},
@@ -260,8 +261,9 @@ def test_the_prediction_is_the_qp_solution_rolled_out_on_the_piece(case):
     assert np.allclose(predicted.x, rolled, rtol=0, atol=1e-9 * native.x_scale.max())
     assert np.allclose(predicted.u[0], u, rtol=0, atol=1e-9 * native.u_scale.max())
     data = native.piece_qp(i)
-    c, h_l, h_u = (v.copy() for v in native.qp_vectors(data, x_now, u_before, target.x, [i] * native.N))
-    x_l, x_u = (v.copy() for v in native.variable_bounds(u_before))
+    c, h_l, h_u = (v.copy() for v in native.python_step.qp_vectors(data, x_now, u_before, target.x, [i] * native.N,
+                                                                   native.bias))
+    x_l, x_u = (v.copy() for v in native.python_step.variable_bounds(u_before))
     big = 1e20
     solver = ca.conic("check", "qpoases",
                       {"h": ca.Sparsity.dense(*data.P.shape), "a": ca.Sparsity.dense(*data.G.shape)},

@@ -253,7 +253,7 @@ def test_a_missing_compiled_step_is_named_with_what_to_do(monkeypatch):
 
 
 def _fetch_sources():
-    path = Path(native.__file__).with_name("native") / "fetch_sources.py"
+    path = Path(native.__file__).with_name("cpp") / "fetch_sources.py"
     spec = importlib.util.spec_from_file_location("fetch_sources", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

@@ -1,4 +1,4 @@
-"""The compiled FastMPC step: load and call ``native/fast_step.cpp``.
+"""The compiled FastMPC step: load and call ``cpp/fast_step.cpp``.
 
 The C++ step does in one call what :meth:`FastMPC.control` does on the ``"piqp"`` backend
 (bias update, piece location, QP vectors, the screened QP, the full QP when needed, the clipped
@@ -6,7 +6,7 @@ input), with the QPs on DAQP's C solver (dual active set, warm-started) or PIQP'
 (``MPCSettings.qp_solver``), so that the time of a step is the solver's plus about a microsecond;
 :class:`LinkedCycle` also steps an FMU in the same call.  It is the extension module
 ``solvers.mpc._fastmpc``, built when the package is installed (CMakeLists.txt, with PIQP's
-headers and DAQP's C sources of the pinned piqp and daqp versions: ``native/fetch_sources.py``);
+headers and DAQP's C sources of the pinned piqp and daqp versions: ``cpp/fetch_sources.py``);
 nothing is built or downloaded at run time.
 """
 
