@@ -36,10 +36,10 @@ def _full(problem, model, schedule, encoding: str, time_limit: float) -> dict:
                                for s, slot in enumerate(schedule.slots)], production)
     result = full.level.optimize(full.profit_cost, start=start)
     T = problem.cycle_time
-    return {"encoding": encoding, "model_size": full.level.size(), "build_s": build, "solve_s": result["time"],
-            "status": result["status"],
-            "profit": None if result["objective"] is None else float(result["objective"]) / T,
-            "bound": float(result["bound"]) / T, "gap": float(result["gap"])}
+    return {"encoding": encoding, "model_size": full.level.size(), "build_s": build, "solve_s": result.time,
+            "status": result.status,
+            "profit": None if result.objective is None else float(result.objective) / T,
+            "bound": float(result.bound) / T, "gap": float(result.gap)}
 
 
 def run() -> dict:

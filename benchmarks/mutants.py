@@ -48,7 +48,7 @@ MUTANTS = [
      ["test_realized.py"], "inventory on the amount instead of the production time"),
     ("solvers/scheduling/realized.py", "off = producing & ~good", "off = ~good",
      ["test_realized.py"], "transition material counted as off spec"),
-    ("solvers/scheduling/milp.py", "inventory += q.inventory_cost * (q.production_rate - amount / T) * theta / 2",
+    ("solvers/scheduling/economics.py", "inventory += q.inventory_cost * (q.production_rate - amount / T) * theta / 2",
      "inventory += q.inventory_cost * (q.production_rate - amount / T) * theta / 3",
      ["test_realized.py", "test_scheduling.py"], "the plan's inventory term"),
     ("solvers/scheduling/decomposition.py", "theta[a, b], cost[a, b] = result.time_bound, result.objective_bound",

@@ -301,8 +301,8 @@ def test_full_milp_agrees_with_the_decomposition(mimo, mimo_schedule):
         full, start = _full_from_plan(problem, model, mimo_schedule,
                                       MILPSettings(encoding=encoding, time_limit=30, mip_gap=0.01))
         result = full.level.optimize(full.profit_cost, start=start)
-        assert result["values"] is not None
-        profits[encoding] = result["objective"] / problem.cycle_time
+        assert result.values is not None
+        profits[encoding] = result.objective / problem.cycle_time
         schedule = full._schedule(result)
         assert schedule.profit == pytest.approx(profits[encoding], rel=1e-3)
     step_value = time_value(problem) * problem.production_step * problem.n_slots / problem.cycle_time
@@ -326,7 +326,7 @@ def test_decomposition_bound_holds_on_random_instances(mimo, seed):
     full, start = _full_from_plan(instance, model, plan, settings)
     result = full.level.optimize(full.profit_cost, start=start)
     T = instance.cycle_time
-    incumbent, dual = result["objective"] / T, result["bound"] / T
+    incumbent, dual = result.objective / T, result.bound / T
     assert plan.profit - 1e-6 <= incumbent <= plan.solver.profit_bound * (1 + 1e-9)
     assert dual >= plan.profit * (1 - 1e-9)
 
@@ -402,7 +402,7 @@ def test_time_limit_returns_the_best_schedule_marked(mimo, mimo_schedule):
     _, model, problem = mimo
     full, start = _full_from_plan(problem, model, mimo_schedule, MILPSettings(time_limit=0.05, mip_gap=0.0))
     result = full.level.optimize(full.profit_cost, start=start)
-    assert result["status"] == "Time limit reached" and result["gap"] > 0
+    assert result.status == "Time limit reached" and result.gap > 0
     schedule = full._schedule(result)
     assert schedule.solver.time_limited and schedule.solver.status == "Time limit reached"
     assert schedule.profit >= mimo_schedule.profit * (1 - 1e-6)
@@ -549,7 +549,7 @@ def test_decomposition_bound_holds_on_the_siso_case():
     plan = solve_schedule(instance, model, milp_settings(scenario))
     full, start = _full_from_plan(instance, model, plan, MILPSettings(time_limit=10, mip_gap=1e-4))
     result = full.level.optimize(full.profit_cost, start=start)
-    incumbent = result["objective"] / instance.cycle_time
+    incumbent = result.objective / instance.cycle_time
     # HiGHS repairs the start within its feasibility tolerance (3e-5 of the profit here)
     assert plan.profit * (1 - 1e-4) <= incumbent <= plan.solver.profit_bound * (1 + 1e-9)
 

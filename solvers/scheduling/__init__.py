@@ -7,7 +7,9 @@ nonlinear dynamics (CasADi + Bonmin), take the same `SchedulingProblem` and retu
 from .decomposition import (START, SequencingMILP, TransitionCheck, plan_transition, plan_transitions,
                             realizable_schedule,
                             replan, sequence_schedule, solve_schedule, time_value)
-from .milp import GROUPS, IntegratedMILP, TransitionMILP, cycle_economics
+from .economics import cycle_economics
+from .integrated import IntegratedMILP
+from .level import GROUPS
 from .minlp import IntegratedMINLP, MINLPSettings
 from .problem import (InputPrice, MILPSettings, ProductData, ProductEconomics, QualityBand, SchedulingProblem,
                       TransitionGrid)
@@ -15,6 +17,7 @@ from .realized import (PlanEconomics, ProductDelivery, Realized, RealizedCycle, 
                        realized_accounting)
 from .report import CycleEconomics, PairReport, PlantCheckReport, SolverReport
 from .schedule import References, Schedule, SlotPlan
+from .transition_milp import TransitionMILP
 
 __all__ = ["START", "TransitionCheck", "realizable_schedule", "sequence_schedule", "replan", "plan_transition",
            "SequencingMILP", "plan_transitions", "solve_schedule", "time_value", "GROUPS", "IntegratedMILP",

@@ -33,7 +33,10 @@ from ..errors import SolverFailure, SolverInputError
 from ..parallel import process_pool
 from ..pwa.model import PWAModel
 from .linear import INF, LinearModel
-from .milp import SchedulingLevel, TransitionMILP, cycle_economics
+from .economics import cycle_economics
+from .highs import HighsRun
+from .level import SchedulingLevel
+from .transition_milp import TransitionMILP
 from .problem import MILPSettings, ProductData, SchedulingProblem, TransitionGrid
 from .report import PairReport, PlantCheckReport
 from .schedule import Schedule, SlotPlan
@@ -167,21 +170,21 @@ def _solve_pair(problem, model, settings, pair, mu, guess) -> _PairSolution:
                               abs_gap=1e-4 * mu * problem.max_cycle_time,
                     time_limit=settings.transition_time_limit, node_limit=settings.transition_node_limit)
     # mu theta + cost >= mu tau (cost >= 0) and >= HiGHS's dual bound: both valid
-    dual = -run["bound"] if run["bound"] is not None and np.isfinite(run["bound"]) else -np.inf
+    dual = -run.bound if run.bound is not None and np.isfinite(run.bound) else -np.inf
     tau = milp.time_bound
     bound = max(mu * tau, dual)
-    values = run["values"]
+    values = run.values
     if values is None and guess is None:
-        return _PairSolution(grid, run["status"], None, None, None, np.inf, np.inf, tau, bound, np.inf)
+        return _PairSolution(grid, run.status, None, None, None, np.inf, np.inf, tau, bound, np.inf)
     if values is None:  # HiGHS found nothing better in time: the simulated plan is feasible for the slot block
         x, u, end = guess
-        status = f"{run['status']} (simulated plan)"
+        status = f"{run.status} (simulated plan)"
     else:
         slot = milp.slots[0]
         end = int(np.argmax(values[slot.y4])) + 1
         x = np.clip(values[slot.x], problem.x_min, problem.x_max)  # within HiGHS's feasibility tolerance
         u = np.clip(values[slot.u], problem.u_min, problem.u_max)
-        status = run["status"]
+        status = run.status
     theta = float(grid.times[end])
     cost = _input_cost(grid, problem.input_price_vector, u, end)
     return _PairSolution(grid, status, x, u, end, theta, cost, tau, bound, mu * theta + cost)
@@ -237,7 +240,7 @@ class _SequencedSlot:
 class SequencingMILP:
     """The scheduling level of (43) over planned transitions (``relaxation``: over their bounds).
 
-    Its scheduling level is a :class:`~.milp.SchedulingLevel` (``level``); this class adds each
+    Its scheduling level is a :class:`~.level.SchedulingLevel` (``level``); this class adds each
     slot's transition time and cost from the pair table.
     """
 
@@ -296,7 +299,7 @@ class SequencingMILP:
         self.profit_cost = objective
 
     def solve(self, *, progress=None) -> Schedule:
-        """Solve on HiGHS (:meth:`~.milp.SchedulingLevel.solve`)."""
+        """Solve on HiGHS (:meth:`~.level.SchedulingLevel.solve`)."""
         return self.level.solve(self.profit_cost, self._schedule, self.build_time, progress=progress)
 
     def profit_bound(self) -> float:
@@ -308,13 +311,13 @@ class SequencingMILP:
         p = self.problem
         if p.cycle_time is not None:
             result = self.level.checked(self.level.optimize(self.profit_cost))
-            return float(result["bound"]) / p.cycle_time
+            return float(result.bound) / p.cycle_time
         result, ratio, _ = self.level.dinkelbach(self.profit_cost)
-        return ratio + max(float(result["bound"]), 0.0) / p.cycle_time_bounds[0]
+        return ratio + max(float(result.bound), 0.0) / p.cycle_time_bounds[0]
 
-    def _schedule(self, result: dict) -> Schedule:
+    def _schedule(self, result: HighsRun) -> Schedule:
         p = self.problem
-        v = result["values"]
+        v = result.values
         T = float(v[self.T])
         sequence = [int(np.argmax(v[self.y[:, s]])) for s in range(self.n_slots)]
         plans, start = [], 0.0

@@ -36,7 +36,7 @@ import numpy as np
 
 from ..errors import SolverFailure, SolverInputError
 from ..quiet import native_stdout_silenced
-from .milp import cycle_economics
+from .economics import cycle_economics
 from .problem import SchedulingProblem
 from .report import SolverReport
 from .schedule import Schedule, SlotPlan

@@ -1,7 +1,7 @@
 """Plain data of the integrated scheduling and control problem (paper eqs. 8-43) and its time grid.
 
 Nothing here knows about FMUs or files: the orchestrator fills these dataclasses from a
-scenario and the plant spec, and :mod:`.milp` / :mod:`.minlp` solve them.
+scenario and the plant spec, and :mod:`.integrated`, :mod:`.decomposition` and :mod:`.minlp` solve them.
 """
 
 from __future__ import annotations

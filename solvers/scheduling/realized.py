@@ -1,6 +1,6 @@
 """What the plant made: the plan's economics applied to a measured trajectory.
 
-The plan (:func:`.milp.cycle_economics`) sells every planned hour of production at G_p per
+The plan (:func:`.economics.cycle_economics`) sells every planned hour of production at G_p per
 hour.  Here the same prices, production rates, input prices and inventory term are applied to
 what the plant did, step by step:
 

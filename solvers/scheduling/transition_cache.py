@@ -21,14 +21,15 @@ from pathlib import Path
 import numpy as np
 
 from ..pwa.model import PWAModel
-from .milp import HIGHS_VERSION
+from .highs import HIGHS_VERSION
 from .problem import MILPSettings, SchedulingProblem
 from .transitions import TransitionResult
 
 __all__ = ["table_file", "load_table", "save_table"]
 
 #: The modules whose code plans a pair table (their text is part of the cache key).
-PLANNING_MODULES = ("decomposition.py", "milp.py", "transitions.py", "linear.py", "problem.py", "../pwa/model.py")
+PLANNING_MODULES = ("decomposition.py", "integrated.py", "transition_milp.py", "level.py", "encoding.py",
+                    "highs.py", "transitions.py", "linear.py", "problem.py", "../pwa/model.py")
 
 #: Parts of a model's file that describe how it was made, not what it is (fit timings, the FMU's path).
 _MODEL_RECORDS = ("metrics", "provenance")

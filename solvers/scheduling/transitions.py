@@ -6,7 +6,7 @@
   the transition time; the boxes are valid bounds on the planned states.
 - :func:`heuristic_transition`: a feasible transition found by simulation (hold an extreme
   input, then move to the target's steady input), used as HiGHS's starting solution.
-- the one-slot MILP itself is :class:`~.milp.TransitionMILP`: the slot block of problem (43) alone, from
+- the one-slot MILP itself is :class:`~.transition_milp.TransitionMILP`: the slot block of problem (43) alone, from
   p's steady state into q's band, minimizing mu theta + transition input cost (mu: the value of an
   hour of production), with the reachable boxes as state bounds and the heuristic as a start.
 """
