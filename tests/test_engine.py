@@ -1,6 +1,7 @@
 """The closed-loop engine on the SISO FMU: the driver's protocol, the record, stopping, disturbances, both paths."""
 
 import signal
+from dataclasses import dataclass
 from types import SimpleNamespace
 
 import numpy as np
@@ -12,6 +13,11 @@ from orchestrator.loops.engine import ClosedLoop, StepLog
 from orchestrator.pipeline.identification import identify_plant
 from plant_models import PlantModelError, open_plant
 from solvers.mpc import FastMPC, MPCSettings
+
+
+@dataclass
+class _Columns:
+    x: np.ndarray
 
 
 class Target:
@@ -87,7 +93,7 @@ def test_a_stop_exception_ends_the_loop_where_it_happened_and_others_propagate(s
     a = scenario.plant.product("A")
     h = scenario.control.sample_time
     with open_plant(scenario.plant, x0=a.x, u0=a.u) as plant:
-        log = StepLog(20, {"x": 1}, (), None, lambda rows: None)
+        log = StepLog(20, _Columns, {"x": 1}, None, lambda rows: None)
         loop = ClosedLoop(controller(), plant, h, a.u, log=log)
         assert loop.run(Target(a.x, a.u, fail_at=5), 20, stop_on=(KeyboardInterrupt,)) == 5
         assert loop.interrupted and isinstance(loop.stopped_by, KeyboardInterrupt)
@@ -131,8 +137,27 @@ def test_a_ctrl_c_while_rows_go_to_the_recorder_sends_each_row_once():
         if len(blocks) == 1:
             signal.raise_signal(signal.SIGINT)
 
-    log = StepLog(10, {"x": 1}, (), SimpleNamespace(batch=4), emit)
+    log = StepLog(10, _Columns, {"x": 1}, SimpleNamespace(batch=4), emit)
     with pytest.raises(KeyboardInterrupt):
         log.advance(4)
     log.send(6)
     assert blocks == [(0, 4), (4, 6)] and log.sent == 6
+
+
+def test_a_step_log_names_its_columns_views_of_its_rows_vectors_first():
+    """The columns are views of one row array: the vectors in the dataclass's order, then the scalars; a width for
+    a field the dataclass lacks is refused by name."""
+
+    @dataclass
+    class Columns:
+        x: np.ndarray
+        piece: np.ndarray
+        u: np.ndarray
+
+    log = StepLog(3, Columns, {"x": 2, "u": 1}, None, lambda rows: None)
+    log.columns.x[1] = (1.0, 2.0)
+    log.columns.u[1] = 3.0
+    log.columns.piece[1] = 7.0
+    np.testing.assert_array_equal(log.rows[1], [1.0, 2.0, 3.0, 7.0])
+    with pytest.raises(ValueError, match="y not a column of Columns"):
+        StepLog(3, Columns, {"x": 2, "y": 1}, None, lambda rows: None)

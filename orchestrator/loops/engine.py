@@ -16,6 +16,7 @@ step changes an input's (or a tunable parameter's) value from its time on.
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import heapq
 import time
 from dataclasses import dataclass, field
@@ -364,10 +365,11 @@ class StepLog:
     ----------
     n_steps : int
         Rows (the most steps the loop takes).
-    vectors : dict
-        Name -> width of the vector columns (each a 2-D view), in row order.
-    scalars : sequence of str
-        Names of the scalar columns (each a 1-D view), after the vectors.
+    columns : type
+        A dataclass of the columns (its fields, in row order, get views of the rows).
+    widths : dict
+        Name -> width of the vector columns (each a 2-D view); the other fields are scalars (1-D views),
+        after the vectors.
     recorder : viz.recording.RunRecorder or None
         Where the rows and events go (None: kept here only).
     emit : callable
@@ -377,14 +379,22 @@ class StepLog:
         every few tenths of a second instead of in batches.
     """
 
-    def __init__(self, n_steps: int, vectors: dict[str, int], scalars, recorder, emit, pacer=None):
-        start = sum(vectors.values())
+    def __init__(self, n_steps: int, columns: type, widths: dict[str, int], recorder, emit, pacer=None):
+        names = [f.name for f in dataclasses.fields(columns)]
+        unknown = sorted(set(widths) - set(names))
+        if unknown:
+            raise ValueError(f"widths: {', '.join(unknown)} not a column of {columns.__name__}")
+        vectors, scalars = [n for n in names if n in widths], [n for n in names if n not in widths]
+        start = sum(widths[name] for name in vectors)
         self.rows = np.zeros((n_steps, start + len(scalars)))
-        self.columns = {name: self.rows[:, start + i] for i, name in enumerate(scalars)}
+        """Every column side by side: the vectors (in the columns' order), then the scalars."""
+        views = {name: self.rows[:, start + i] for i, name in enumerate(scalars)}
         start = 0
-        for name, width in vectors.items():
-            self.columns[name] = self.rows[:, start:start + width]
-            start += width
+        for name in vectors:
+            views[name] = self.rows[:, start:start + widths[name]]
+            start += widths[name]
+        self.columns = columns(**views)
+        """The columns by name (an instance of `columns`, its fields views of :attr:`rows`)."""
         self.recorder, self._emit, self.pacer = recorder, emit, pacer
         self.batch = recorder.batch if recorder is not None else n_steps + 1
         self.events: list[tuple[float, str, str]] = []
@@ -393,9 +403,6 @@ class StepLog:
         """With an observer: ``samples()`` gives its instruments' samples taken since the last call, each (state
         index, step, value), sent with the rows (:meth:`~viz.recording.RunRecorder.log_samples`)."""
         self.sample_time = 0.0
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        return self.columns[name]
 
     def send(self, upto: int) -> None:
         """Hand rows up to `upto` (exclusive) to the recorder, as one piece: a Ctrl-C or SIGTERM meanwhile

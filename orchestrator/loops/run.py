@@ -33,7 +33,7 @@ from .engine import (ClosedLoop, LoopResult, PredictionLog, StepLog, StepRecord,
 from .reference import PlanReference
 
 __all__ = ["RunResult", "run_cycles", "Replanning", "TwoLoopDriver", "delivery_shortfall", "replay_shortfalls",
-           "late_events", "RUN_COLUMNS"]
+           "late_events", "RunColumns"]
 
 
 @dataclass(kw_only=True)
@@ -78,12 +78,42 @@ class RunResult(LoopResult):
                 "max_deviation": self.max_deviation, "error": self.error}
 
 
-RUN_COLUMNS = ("x", "u", "x_ref", "u_ref", "on_spec", "planned", "y", "x_hat", "piece", "solve_time", "fallback",
-               "qp_fallbacks", "product", "producing", "cycle", "slot")
-"""The run's step log: x(t_k+1), u over the step, x_ref and u_ref at t_k+1, the cycle's cumulative on-spec and
-planned amounts per product, the quality outputs the FMU computed at t_k+1, the estimate of x(t_k+1) (with
-measurements: what the controller saw; no columns with state feedback); then the piece, solve time, fallback,
-QP fallbacks, the slot's product, whether the plan calls the step production, the cycle and the slot (1-based)."""
+@dataclass
+class RunColumns:
+    """The run's step log (:class:`~.engine.StepLog`), one row per sample step k, every field a view of its rows."""
+
+    x: np.ndarray
+    """x(t_k+1), the plant's true state."""
+    u: np.ndarray
+    """The input over the step."""
+    x_ref: np.ndarray
+    """The plan's state reference at t_k+1."""
+    u_ref: np.ndarray
+    """The plan's input reference at t_k+1."""
+    on_spec: np.ndarray
+    """The cycle's cumulative on-spec amount per product."""
+    planned: np.ndarray
+    """The cycle's cumulative planned amount per product."""
+    y: np.ndarray
+    """The quality outputs the FMU computed at t_k+1."""
+    x_hat: np.ndarray
+    """The estimate of x(t_k+1) (with measurements: what the controller saw; no columns with state feedback)."""
+    piece: np.ndarray
+    """The step's PWA piece."""
+    solve_time: np.ndarray
+    """The QP solver's time, s."""
+    fallback: np.ndarray
+    """1 where the controller fell back to the previous input."""
+    qp_fallbacks: np.ndarray
+    """QPs DAQP failed that PIQP solved again."""
+    product: np.ndarray
+    """The slot's product (index)."""
+    producing: np.ndarray
+    """1 where the plan calls the step production."""
+    cycle: np.ndarray
+    """The cycle (0-based)."""
+    slot: np.ndarray
+    """The slot (1-based)."""
 
 
 def _bands(problem: SchedulingProblem, names) -> tuple[np.ndarray, np.ndarray]:
@@ -270,11 +300,11 @@ class TwoLoopDriver:
             self.seen = np.zeros(len(self.names))
         self.output_map = output_map
         self.recorder, self.progress, self.steering = recorder, progress, steering
-        self.log = StepLog(self.n_steps, {"x": len(spec.state_names), "u": len(spec.input_names),
+        self.log = StepLog(self.n_steps, RunColumns, {"x": len(spec.state_names), "u": len(spec.input_names),
                                           "x_ref": len(spec.state_names), "u_ref": len(spec.input_names),
                                           "on_spec": len(self.names), "planned": len(self.names), "y": self.ny,
                                           "x_hat": len(spec.state_names) if self.estimated else 0},
-                           RUN_COLUMNS[8:], recorder, self._emit, pacer)
+                           recorder, self._emit, pacer)
         self.rates = np.array([replanning.economics[n].production_rate for n in self.names])
         self.cycle, self.cycle_end = 0, replanning.cycle_time
         self.j = 0  # the plan step of the present step
@@ -282,22 +312,22 @@ class TwoLoopDriver:
         self.delivery_armed, self.fired = True, 0.0  # likewise a projected shortfall (`fired`: its share then)
 
     def _emit(self, rows: slice) -> None:
-        log, k = self.log, np.arange(rows.start + 1, rows.stop + 1)
-        product = log["product"][rows].astype(int)
+        steps, k = self.log.columns, np.arange(rows.start + 1, rows.stop + 1)
+        product = steps.product[rows].astype(int)
         low, high = _band_columns(self.targets[product], self.margins[product], self.nx + self.ny)
         outputs = {}
         if self.ny:
-            outputs = {"y": log["y"][rows], "y_band": (low[:, self.nx:], high[:, self.nx:]),
+            outputs = {"y": steps.y[rows], "y_band": (low[:, self.nx:], high[:, self.nx:]),
                        "y_ref": self.y_refs[product]}
         if self.estimated:
-            outputs["x_hat"] = log["x_hat"][rows]
+            outputs["x_hat"] = steps.x_hat[rows]
             if self.ny:  # what the model maps the estimate to
-                outputs["y_hat"] = self.output_map.evaluate(log["x_hat"][rows])
-        self.recorder.log_steps(k, self.h * k, log["x"][rows], log["x_ref"][rows], log["u"][rows], log["u_ref"][rows],
-                                piece=log["piece"][rows], slot=log["slot"][rows], product=product,
-                                solve_time_s=log["solve_time"][rows], producing=log["producing"][rows],
-                                cycle=log["cycle"][rows], band=(low[:, :self.nx], high[:, :self.nx]),
-                                amounts=np.stack([log["on_spec"][rows], log["planned"][rows]], axis=1), **outputs)
+                outputs["y_hat"] = self.output_map.evaluate(steps.x_hat[rows])
+        self.recorder.log_steps(k, self.h * k, steps.x[rows], steps.x_ref[rows], steps.u[rows], steps.u_ref[rows],
+                                piece=steps.piece[rows], slot=steps.slot[rows], product=product,
+                                solve_time_s=steps.solve_time[rows], producing=steps.producing[rows],
+                                cycle=steps.cycle[rows], band=(low[:, :self.nx], high[:, :self.nx]),
+                                amounts=np.stack([steps.on_spec[rows], steps.planned[rows]], axis=1), **outputs)
 
     def start(self, k: int, loop: ClosedLoop):
         t, replanning = k * self.h, self.replanning
@@ -370,39 +400,39 @@ class TwoLoopDriver:
         (``deviation_reference = "checked"``, where the plan was replayed), else the plan's own reference."""
         if self.checked_reference and plan.x_checked is not None:
             return plan.x_checked[min(k - plan.first, plan.length - 1)]
-        return self.log["x_ref"][k]
+        return self.log.columns.x_ref[k]
 
     def x_ref_at(self, steps: np.ndarray) -> np.ndarray:
         plan = self.replanning.plan
         return plan.x_ref[np.minimum(steps - plan.first, plan.length - 1)]
 
     def end(self, record: StepRecord, loop: ClosedLoop) -> bool:
-        k, log, plan, j, amounts = record.step, self.log, self.replanning.plan, self.j, self.amounts
+        k, steps, plan, j, amounts = record.step, self.log.columns, self.replanning.plan, self.j, self.amounts
         x = record.x
-        log["x"][k], log["u"][k] = x, record.u
+        steps.x[k], steps.u[k] = x, record.u
         if self.ny:
-            log["y"][k] = self.plant.outputs()
-        log["piece"][k], log["solve_time"][k], log["fallback"][k], log["qp_fallbacks"][k] = (
+            steps.y[k] = self.plant.outputs()
+        steps.piece[k], steps.solve_time[k], steps.fallback[k], steps.qp_fallbacks[k] = (
             record.piece, record.solve_time_s, record.fallback, record.qp_fallbacks)
         # the step [t, t + h) belongs to the plan's slot at t; it is on spec when x(t + h) is in that band
         p_index, producing = int(plan.product_index[j]), bool(plan.producing[j])
         rate = self.replanning.economics[self.names[p_index]].production_rate * self.h
-        q = judged(self.plant, x, self.targets.shape[1], log["y"][k])
+        q = judged(self.plant, x, self.targets.shape[1], steps.y[k])
         in_band_now = bool(within_band(q, self.targets[p_index], self.margins[p_index]))
         if in_band_now:
             amounts[0, p_index] += rate
         if self.estimated:  # the triggers and re-plans judge what the loop sees
-            log["x_hat"][k] = record.x_hat
+            steps.x_hat[k] = record.x_hat
             in_band_now = bool(within_band(self._seen(record.x_hat), self.targets[p_index], self.margins[p_index]))
             if in_band_now:
                 self.seen[p_index] += rate
         if producing:
             amounts[1, p_index] += rate
-        log["on_spec"][k], log["planned"][k] = amounts
-        log["product"][k], log["producing"][k], log["cycle"][k], log["slot"][k] = (p_index, producing, self.cycle,
+        steps.on_spec[k], steps.planned[k] = amounts
+        steps.product[k], steps.producing[k], steps.cycle[k], steps.slot[k] = (p_index, producing, self.cycle,
                                                                                    plan.slot[j] + 1)
         j_next = min(k + 1 - plan.first, plan.length - 1)
-        log["x_ref"][k], log["u_ref"][k] = plan.x_ref[j_next], plan.u_ref[j_next]
+        steps.x_ref[k], steps.u_ref[k] = plan.x_ref[j_next], plan.u_ref[j_next]
         deviation = float(np.max(np.abs(record.x_hat - self._deviation_reference(plan, k)) * self.weights))
         self.result.max_deviation = max(self.result.max_deviation, deviation)
         t = loop.k * self.h
@@ -439,15 +469,15 @@ class TwoLoopDriver:
 
     def finish(self, loop: ClosedLoop) -> RunResult:
         """The result, from the rows of the `loop` it drove (the realized figures from the measured trajectory)."""
-        result, log, n, h = self.result, self.log, loop.k, self.h
-        result.wall_time_s, result.interrupted, result.events = loop.wall_time_s, loop.interrupted, log.events
-        result.controller = controller_counts(log["fallback"][:n], log["qp_fallbacks"][:n])
+        result, steps, n, h = self.result, self.log.columns, loop.k, self.h
+        result.wall_time_s, result.interrupted, result.events = loop.wall_time_s, loop.interrupted, self.log.events
+        result.controller = controller_counts(steps.fallback[:n], steps.qp_fallbacks[:n])
         result.time_h = h * np.arange(1, n + 1)
-        result.x, result.u, result.x_ref = log["x"][:n].copy(), log["u"][:n].copy(), log["x_ref"][:n].copy()
-        result.product, result.producing = log["product"][:n].astype(int), log["producing"][:n].astype(bool)
-        result.cycle = log["cycle"][:n].astype(int)
-        result.y = log["y"][:n].copy()
-        result.x_hat = log["x_hat"][:n].copy() if self.estimated else None
+        result.x, result.u, result.x_ref = steps.x[:n].copy(), steps.u[:n].copy(), steps.x_ref[:n].copy()
+        result.product, result.producing = steps.product[:n].astype(int), steps.producing[:n].astype(bool)
+        result.cycle = steps.cycle[:n].astype(int)
+        result.y = steps.y[:n].copy()
+        result.x_hat = steps.x_hat[:n].copy() if self.estimated else None
         result.economics = PlanEconomics.from_problem(self.replanning.problem, self.replanning.cycle_time)
         q = np.hstack([result.x, result.y])[:, :result.economics.targets.shape[1]]
         result.realized = realized_accounting(result.economics, h, q, result.u, result.product,

@@ -25,7 +25,8 @@ from solvers.scheduling.realized import BAND_TOLERANCE, within_band
 from ..config.scenario import Scenario
 from .engine import ClosedLoop, LoopResult, PredictionLog, StepLog, controller_counts, deviation_weights
 
-__all__ = ["TrackResult", "SlotTrack", "CampaignDriver", "track_campaign", "product_band", "BAND_FRACTION"]
+__all__ = ["TrackResult", "TrackColumns", "SlotTrack", "CampaignDriver", "track_campaign", "product_band",
+           "BAND_FRACTION"]
 
 BAND_FRACTION = 0.01
 """Without a quality margin, the band is 1 % of the steady state (0.001 at least)."""
@@ -80,15 +81,33 @@ def product_band(scenario: Scenario, product) -> np.ndarray:
                            np.full(len(scenario.plant.outputs), np.inf)])
 
 
+@dataclass
+class TrackColumns:
+    """The campaign's step log (:class:`~.engine.StepLog`), one row per sample step, in the order `_account` writes
+    them: x and u, then the scalars."""
+
+    x: np.ndarray
+    """x(t_k+1), the plant's true state."""
+    u: np.ndarray
+    """The input over the step."""
+    in_band: np.ndarray
+    """1 where x(t_k+1) (and the FMU's quality outputs) lie in the slot's band."""
+    piece: np.ndarray
+    """The step's PWA piece."""
+    solve_time: np.ndarray
+    """The QP solver's time, s."""
+    fallback: np.ndarray
+    """1 where the controller fell back to the previous input."""
+    qp_fallbacks: np.ndarray
+    """QPs DAQP failed that PIQP solved again."""
+
+
 class CampaignDriver:
     """``track``'s side of the loop: the campaign's slots as references, their accounting (see the module docstring).
 
     The step's row (x, u, in band, piece, solve time, fallback, QP fallbacks) is written by one
     compiled call (`_account`), which also watches the deviation once the plant reached the band.
     """
-
-    COLUMNS = ("in_band", "piece", "solve_time", "fallback", "qp_fallbacks")
-    """The scalar columns after x and u (in the order `_account` writes them)."""
 
     def __init__(self, scenario: Scenario, plant: FmuPlant, recorder=None, pacer=None, estimated: bool = False):
         spec, h = scenario.plant, scenario.control.sample_time
@@ -106,7 +125,7 @@ class CampaignDriver:
         self.product_index = np.array([spec.products.index(p) for p in self.products])
         self.weight = deviation_weights(spec)
         nx, nu = len(self.weight), len(self.u_refs[0])
-        self.log = StepLog(self.n_steps, {"x": nx, "u": nu}, self.COLUMNS, recorder, self._emit, pacer)
+        self.log = StepLog(self.n_steps, TrackColumns, {"x": nx, "u": nu}, recorder, self._emit, pacer)
         self.y = np.zeros((self.n_steps, self.ny))
         """The quality outputs the FMU computed after every step (apart from the rows `_account` writes)."""
         self.x_hat = np.zeros((self.n_steps, nx)) if estimated else None
@@ -118,13 +137,13 @@ class CampaignDriver:
         self.x_ref = self.u_ref = self.reference = None
 
     def _emit(self, rows: slice) -> None:
-        slots, k, log = self.slot_of[rows], np.arange(rows.start + 1, rows.stop + 1), self.log
+        slots, k, steps = self.slot_of[rows], np.arange(rows.start + 1, rows.stop + 1), self.log.columns
         outputs = {"y": self.y[rows], "y_ref": self.y_targets[slots]} if self.ny else {}
         if self.x_hat is not None:
             outputs["x_hat"] = self.x_hat[rows]
-        self.recorder.log_steps(k, self.h * k, log["x"][rows], self.x_refs[slots], log["u"][rows], self.u_refs[slots],
-                                piece=log["piece"][rows], slot=slots + 1, product=self.product_index[slots],
-                                solve_time_s=log["solve_time"][rows], **outputs)
+        self.recorder.log_steps(k, self.h * k, steps.x[rows], self.x_refs[slots], steps.u[rows], self.u_refs[slots],
+                                piece=steps.piece[rows], slot=slots + 1, product=self.product_index[slots],
+                                solve_time_s=steps.solve_time[rows], **outputs)
 
     def start(self, k: int, loop: ClosedLoop):
         """At a slot's first step: its product's steady state becomes the reference (and the watch starts again)."""
@@ -152,7 +171,7 @@ class CampaignDriver:
             y = self.y[k] = self.plant.outputs()
             band = self.bands[self.slot]
             if not within_band(y, self.y_targets[self.slot], band[self.nx:]):
-                self.log["in_band"][k] = 0.0
+                self.log.columns.in_band[k] = 0.0
         if warned:
             loop.event((k + 1) * self.h, "WARN", f"deviation {self.reference[3, 2]:.3g} exceeds the threshold "
                                                  f"{self.threshold:g} while making {self.products[self.slot].name}")
@@ -160,14 +179,14 @@ class CampaignDriver:
 
     def result(self, loop: ClosedLoop) -> TrackResult:
         """What the campaign did, from the rows of the `loop` it drove."""
-        done, log, h = loop.k, self.log, self.h
-        result = TrackResult(interrupted=loop.interrupted, wall_time_s=loop.wall_time_s, events=log.events)
+        done, steps, h = loop.k, self.log.columns, self.h
+        result = TrackResult(interrupted=loop.interrupted, wall_time_s=loop.wall_time_s, events=self.log.events)
         result.time_h = h * np.arange(1, done + 1)
-        result.x, result.u = log["x"][:done].copy(), log["u"][:done].copy()
+        result.x, result.u = steps.x[:done].copy(), steps.u[:done].copy()
         result.x_ref = self.x_refs[self.slot_of[:done]]
-        result.pieces, result.solve_time_s = log["piece"][:done].astype(int), log["solve_time"][:done].copy()
-        inside = log["in_band"][:done] == 1.0
-        result.controller = controller_counts(log["fallback"][:done], log["qp_fallbacks"][:done])
+        result.pieces, result.solve_time_s = steps.piece[:done].astype(int), steps.solve_time[:done].copy()
+        inside = steps.in_band[:done] == 1.0
+        result.controller = controller_counts(steps.fallback[:done], steps.qp_fallbacks[:done])
         result.slots = _slot_records(self.products, self.ends, self.bands, self.slot_of[:done], inside, h,
                                      result.interrupted)
         return result
