@@ -62,7 +62,7 @@ def test_disturbance_in_production_and_the_threshold(tmp_path, size, expect_even
     result = _track(scenario, tmp_path)
     assert [slot.product for slot in result.slots] == ["B", "E", "D"]
     assert result.slots[0].reached and result.slots[2].reached  # B held; D reached after the pulse in E's slot
-    warnings = [text for _, level, text in result.events if "threshold" in text]
+    warnings = [e.text for e in result.events if "threshold" in e.text]
     assert bool(warnings) == expect_event
     after = (result.time_h > 2.3) & (result.time_h < 2.5)
     assert abs(np.max(np.abs(result.x[after, 0] - 0.5)) - abs(size)) < 0.02  # the pulse moved C_R by ~size
@@ -75,7 +75,7 @@ def test_the_compiled_cycle_tracks_as_the_two_calls_do(tmp_path):
     linked, separate = (_track(scenario, tmp_path, compiled_cycle=flag) for flag in (True, False))
     for name in ("time_h", "x", "u", "x_ref", "pieces"):
         np.testing.assert_array_equal(getattr(linked, name), getattr(separate, name), err_msg=name)
-    assert linked.events == separate.events and any("threshold" in text for _, _, text in linked.events)
+    assert linked.events == separate.events and any("threshold" in e.text for e in linked.events)
     assert linked.controller == separate.controller and linked.slots == separate.slots
 
 
@@ -86,7 +86,7 @@ def test_track_records_a_readable_run(tmp_path):
         result = _track(scenario, tmp_path, recorder)
     recording = read_recording(tmp_path / "run.rrd")
     np.testing.assert_array_equal(recording.series["states/C_R/plant"].value, result.x[:, 0])
-    texts = [text for _, _, text in recording.events]
+    texts = [e.text for e in recording.events]
     assert any("disturbance on d_C_R: -0.04" in t for t in texts)
     assert any("reference is now product E" in t for t in texts)
     u = result.u[:, 0]

@@ -7,6 +7,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from common import Event
+
 from orchestrator import load_scenario
 from orchestrator.config.scenario import Disturbance
 from orchestrator.loops.engine import ClosedLoop, StepLog
@@ -122,7 +124,7 @@ def test_a_pulse_moves_the_state_as_the_fmu_input_says(siso):
     x = np.array([x[0] for _, _, x, *_ in driver.records])
     u = np.array([u[0] for *_, u, _, _ in driver.records])
     np.testing.assert_allclose(u, a.u[0], atol=1e-8)
-    assert loop.events == [(pytest.approx(2 * h), "WARN", "disturbance on d_C_R: +0.05 over one step")]
+    assert loop.events == [Event(pytest.approx(2 * h), "WARN", "disturbance on d_C_R: +0.05 over one step")]
     assert abs(x[1] - x[0]) < 1e-6 and x[2] - x[1] == pytest.approx(0.05, rel=0.01)  # about `size`, in one step
     assert x[3] < x[2]  # the pulse is over: the plant relaxes back
 

@@ -1,6 +1,6 @@
 """The import arrows point down the layers (read from the source with Python's own parser).
 
-Top-level packages, lowest first: ``tomlcheck``; ``plant_models`` and ``solvers``; ``viz``;
+Top-level packages, lowest first: ``tomlcheck`` and ``common``; ``plant_models`` and ``solvers``; ``viz``;
 ``orchestrator``; ``studies``.  Inside ``orchestrator`` the rooms, lowest first: the shared
 modules (``errors``, ``output``, ``inputs``), ``config``, ``loops``, ``pipeline``, ``app``.  A module may import
 its own room or a lower one, never a higher one (imports inside functions included).
@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = {"tomlcheck": 0, "plant_models": 1, "solvers": 1, "viz": 2, "orchestrator": 3, "studies": 4}
+PACKAGES = {"tomlcheck": 0, "common": 0, "plant_models": 1, "solvers": 1, "viz": 2, "orchestrator": 3, "studies": 4}
 ROOMS = {"errors": 0, "output": 0, "inputs": 0,
          "config": 1, "loops": 2, "pipeline": 3, "app": 4, "__init__": 5, "__main__": 5}
 """Ranks inside ``orchestrator`` (its ``__init__`` and ``__main__`` may import any room)."""

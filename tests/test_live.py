@@ -15,6 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from common import Event
+
 from orchestrator.errors import UserError
 from orchestrator.app.live import LiveSession, Pacer
 from orchestrator.config.scenario import Disturbance, MarketEvent, RunEvents, load_run_events
@@ -181,8 +183,8 @@ def test_a_command_typed_mid_run_is_the_event_a_scenario_would_hold_and_replays_
     t, k = command["time_h"], command["step"]
     assert t == k * 0.02
     live, recording = _series(tmp_path / "live.rrd")
-    assert (t, "INFO", "operator: pulse d_C_b 0.05") in recording.events
-    assert (t, "WARN", "disturbance on d_C_b: +0.05 over one step") in recording.events
+    assert Event(t, "INFO", "operator: pulse d_C_b 0.05") in recording.events
+    assert Event(t, "WARN", "disturbance on d_C_b: +0.05 over one step") in recording.events
     events_file = tmp_path / "live.events.toml"
     assert f"--events {events_file.name}" in out or f"--events {events_file}" in out
     inspected = subprocess.run([sys.executable, "-m", "orchestrator", "inspect", "live.rrd"], capture_output=True,

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("orchestrator", "solvers", "plant_models", "viz", "studies", "benchmarks", "tomlcheck")
+PACKAGES = ("orchestrator", "solvers", "plant_models", "viz", "studies", "benchmarks", "tomlcheck", "common")
 ALLOWED = {"os._exit"}
 
 

@@ -102,7 +102,7 @@ def test_run_mimo_reaches_every_band_and_replans_on_a_market_event(tmp_path):
     assert result.returncode == 0, result.stderr
     recording = read_recording(save)
     assert all(_bands_reached(recording, builtin_spec("mimo_cstr"), [0.05, 2.0]).values())
-    causes = [text for _, _, text in recording.events if "reschedule" in text]
+    causes = [e.text for e in recording.events if "reschedule" in e.text]
     assert causes and "market event" in causes[0]
     assert realized_from_recording(recording).worst_delivery >= 0.995  # the doubled demand met on spec
 
@@ -221,7 +221,7 @@ def test_interrupted_run_leaves_a_readable_recording(tmp_path, mimo_setup):
     assert result.interrupted and len(result.time_h) == 50
     recording = read_recording(save)
     assert len(recording.series["states/C_b/plant"].value) == 50
-    assert any("interrupted" in text for _, _, text in recording.events)
+    assert any("interrupted" in e.text for e in recording.events)
 
 
 def test_the_scenario_chooses_how_fast_mpc_steps(tmp_path, mimo_setup):
@@ -365,7 +365,7 @@ def test_two_disturbances_and_a_market_event_replan_three_times(tmp_path):
     result = _cli("run", path, "--save", save, "--json", summary)
     assert result.returncode == 0, result.stderr
     recording = read_recording(save)
-    replans = [(t, text) for t, _, text in recording.events if text.startswith("reschedule")]
+    replans = [(e.time, e.text) for e in recording.events if e.text.startswith("reschedule")]
     assert len(replans) == 3
     assert replans[0][0] == pytest.approx(1.22) and "deviation" in replans[0][1]
     assert replans[1][0] == pytest.approx(30.0) and "market event on D" in replans[1][1]
@@ -403,7 +403,7 @@ def test_a_plant_fault_stops_the_run_with_its_reason(tmp_path):
             result = pipeline.run(plant, nominal, recorder=recorder)
     assert result.error == "mimo_cstr.fmu: input 'd_C_b' = inf is not finite" and len(result.time_h) == 50
     recording = read_recording(save)
-    assert any("run stopped" in text for _, level, text in recording.events if level == "ERROR")
+    assert any("run stopped" in e.text for e in recording.events if e.level == "ERROR")
     assert len(recording.series["states/C_b/plant"].value) == 50 and not list(tmp_path.glob(".*partial"))
 
 
@@ -543,7 +543,7 @@ def test_an_event_after_the_run_s_end_is_named_not_dropped(tmp_path):
     assert result.returncode == 0, result.stderr
     texts = [e["text"] for e in json.loads((tmp_path / "late.json").read_text())["events"] if e["level"] == "WARN"]
     assert "disturbance on d_C_R at 500 h is at or after the run's end (116.52 h): it does not act" in texts
-    assert any("it does not act" in text for _, _, text in read_recording(tmp_path / "late.rrd").events)
+    assert any("it does not act" in e.text for e in read_recording(tmp_path / "late.rrd").events)
 
 
 @pytest.mark.hostile

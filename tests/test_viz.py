@@ -7,6 +7,8 @@ import sys
 import numpy as np
 import pytest
 
+from common import Event
+
 from orchestrator import load_scenario
 from orchestrator.pipeline.identification import identify_plant
 from plant_models import open_plant
@@ -51,7 +53,7 @@ def test_series_read_back_equal_what_was_logged(recorded):
     np.testing.assert_array_equal(recording.series["inputs/F_c/plant"].value, logged["u"][:, 1])
     np.testing.assert_array_equal(recording.series["pwa/piece"].value, logged["piece"])
     np.testing.assert_allclose(recording.series["states/T_l/plant"].time_h, 0.02 * np.arange(1, 41))
-    assert recording.events == [(pytest.approx(0.42), "WARN", "disturbance: T_l +5 K")]
+    assert recording.events == [Event(pytest.approx(0.42), "WARN", "disturbance: T_l +5 K")]
     assert "| 2 | A |" in recording.documents["schedule/plan"]
     assert not list(folder.glob(".*partial"))
 

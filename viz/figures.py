@@ -154,10 +154,10 @@ def plot_run(result, spec, path: str | Path, title: str, hours: float) -> None:
         axis.legend(loc="best", fontsize=8)
     axes[-1].set_xlabel("time (h)")
     axes[0].set_title(title)
-    for t, level, _ in result.events:
-        if t <= hours and level != "INFO":
+    for event in result.events:
+        if event.time <= hours and event.level != "INFO":
             for axis in axes:
-                axis.axvline(t, color="red", lw=0.6)
+                axis.axvline(event.time, color="red", lw=0.6)
     save_figure(figure, path)
     plt.close(figure)
 

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from common.events import Event, event_dicts
+
 from .recording import APPLICATION_ID, CLOSING_DOCUMENT, SECONDS_PER_HOUR
 
 __all__ = ["Recording", "RecordingError", "Series", "read_recording", "summarize", "export_csv", "estimation_summary",
@@ -40,8 +42,8 @@ class Recording:
     """What a recording holds, by entity path (without the leading slash)."""
 
     series: dict[str, Series] = field(default_factory=dict)
-    events: list[tuple[float, str, str]] = field(default_factory=list)
-    """(simulated hours, level, text), in time order."""
+    events: list[Event] = field(default_factory=list)
+    """The run's events, in time order."""
     documents: dict[str, str] = field(default_factory=dict)
     complete: bool = True
     """False for a recording cut short (no closing record), read with ``partial=True``."""
@@ -92,7 +94,7 @@ def read_recording(path, *, partial: bool = False) -> Recording:
             times = _hours(batch.column("sim_time"), pa)
             levels = [v[0] if v else "INFO" for v in batch.column("TextLog:level").to_pylist()]
             texts = [v[0] for v in batch.column("TextLog:text").to_pylist()]
-            events.extend(zip(times.tolist(), levels, texts))
+            events.extend(Event(t, level, text) for t, level, text in zip(times.tolist(), levels, texts))
         if "Scalars:scalars" in names and "step" in names:
             values = np.array([v[0] for v in batch.column("Scalars:scalars").to_pylist()])
             gathered.setdefault(entity, []).append(
@@ -103,7 +105,7 @@ def read_recording(path, *, partial: bool = False) -> Recording:
         order = np.argsort(step, kind="stable")
         recording.series[entity] = Series(step=step[order], time_h=np.concatenate([p[1] for p in parts])[order],
                                           value=np.concatenate([p[2] for p in parts])[order])
-    recording.events = sorted(events, key=lambda e: e[0])
+    recording.events = sorted(events, key=lambda event: event.time)
     _check_closed(path, recording, partial)
     return recording
 
@@ -206,8 +208,8 @@ def summarize(recording: Recording) -> dict:
         "complete": recording.complete,
         "steps": int(len(any_series.step)) if any_series is not None else 0,
         "duration_h": float(any_series.time_h[-1] - any_series.time_h[0]) if any_series is not None else 0.0,
-        "events": [{"time_h": t, "level": level, "text": text} for t, level, text in recording.events],
-        "reschedules": [{"time_h": t, "text": text} for t, _, text in recording.events if "reschedule" in text.lower()],
+        "events": event_dicts(recording.events),
+        "reschedules": [{"time_h": e.time, "text": e.text} for e in recording.events if "reschedule" in e.text.lower()],
         "largest_deviation": deviations,
         "piece_switches": int(np.count_nonzero(np.diff(piece.value))) if piece is not None else 0,
         "products_made": _product_names(recording, product),
@@ -320,7 +322,7 @@ def export_csv(recording: Recording, folder) -> list[Path]:
                                                        zip(series.step.tolist(), series.time_h.tolist(),
                                                            series.value.tolist()))
                   for entity, series in sorted(recording.series.items())}
-        tables["events.csv"] = (["time_h", "level", "text"], recording.events)
+        tables["events.csv"] = (["time_h", "level", "text"], [(e.time, e.level, e.text) for e in recording.events])
         for name, (header, rows) in tables.items():
             with (staging / name).open("w", newline="") as handle:
                 writer = csv.writer(handle)

@@ -43,19 +43,17 @@ layout.  Viz is a sink: nothing here changes a result.
 
 from __future__ import annotations
 
-import contextlib
 import os
-import signal
 import sys
 import tempfile
-import threading
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["RunRecorder", "LiveSink", "SECONDS_PER_HOUR", "DEFAULT_CLOCK_START", "APPLICATION_ID", "CLOSING_DOCUMENT",
-           "signals_deferred"]
+from common.signals import signals_deferred
+
+__all__ = ["RunRecorder", "LiveSink", "SECONDS_PER_HOUR", "DEFAULT_CLOCK_START", "APPLICATION_ID", "CLOSING_DOCUMENT"]
 
 SECONDS_PER_HOUR = 3600.0
 #: The clock time of a run's start when its scenario names none: 2000-01-01 00:00 UTC (seconds since the epoch), so
@@ -616,24 +614,3 @@ class RunRecorder:
             self.close()
 
 
-@contextlib.contextmanager
-def signals_deferred():
-    """A block that Ctrl-C or SIGTERM cannot cut in two: the signals are recorded while it runs and
-    delivered to their handlers after it (in the main thread; elsewhere Python runs no handler, so
-    there is nothing to defer). Blocks nest."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    pending = []
-    previous = {}
-    for number in (signal.SIGINT, signal.SIGTERM):
-        handler = signal.getsignal(number)
-        if callable(handler) or handler in (signal.SIG_DFL, signal.SIG_IGN):
-            previous[number] = signal.signal(number, lambda signum, frame: pending.append(signum))
-    try:
-        yield
-    finally:
-        for number, handler in previous.items():
-            signal.signal(number, handler)
-        for number in pending:
-            signal.raise_signal(number)

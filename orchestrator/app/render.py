@@ -85,7 +85,7 @@ def steady_state_line(row: dict, units: dict) -> str:
 def loop_lines(result, explicit_summary: dict | None, line: str) -> list[str]:
     """A loop's warnings and errors, `line`, the controller's counts and the explicit law's summary (None for
     the fast MPC)."""
-    lines = [f"  {t:9.3f} h  {level:<5} {text}" for t, level, text in result.events if level != "INFO"]
+    lines = [f"  {e.time:9.3f} h  {e.level:<5} {e.text}" for e in result.events if e.level != "INFO"]
     lines += [f"  {line}", controller_line(result.controller)]
     if explicit_summary is not None:
         lines.append(explicit_summary_line(explicit_summary))

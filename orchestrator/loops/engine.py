@@ -24,15 +24,15 @@ from typing import Protocol
 
 import numpy as np
 
+from common import Event, event_dicts, signals_deferred
 from plant_models import FmuPlant
 from solvers.mpc.info import INFO_FALLBACK, INFO_PIECE, INFO_QP_FALLBACKS, INFO_SOLVE_TIME
-from viz.recording import signals_deferred
 
 from ..config.scenario import Disturbance
 from .observer import Observer
 
 __all__ = ["ClosedLoop", "Driver", "StepRecord", "LoopResult", "InnerLoop", "StepLog", "PredictionLog",
-           "Disturbances", "deviation_weights", "event_dicts", "controller_counts", "judged"]
+           "Disturbances", "deviation_weights", "controller_counts", "judged"]
 
 
 def _empty() -> np.ndarray:
@@ -51,8 +51,8 @@ class LoopResult:
     """Inputs applied over every step, shape (K, n_u)."""
     x_ref: np.ndarray = field(default_factory=_empty)
     """References at the step's end, shape (K, n_x)."""
-    events: list[tuple[float, str, str]] = field(default_factory=list)
-    """(time h, level, text)."""
+    events: list[Event] = field(default_factory=list)
+    """What happened during the loop, in time order."""
     interrupted: bool = False
     """True when Ctrl-C ended the run early (everything up to then is kept)."""
     wall_time_s: float = 0.0
@@ -70,11 +70,6 @@ class LoopResult:
         interruption, the events and the controller's counts."""
         return {"steps": len(self.time_h), "hours": self.hours, "wall_time_s": self.wall_time_s,
                 "interrupted": self.interrupted, "events": event_dicts(self.events), "controller": self.controller}
-
-
-def event_dicts(events) -> list[dict]:
-    """(time h, level, text) events as JSON objects."""
-    return [{"time_h": t, "level": level, "text": text} for t, level, text in events]
 
 
 def deviation_weights(spec) -> np.ndarray:
@@ -397,7 +392,7 @@ class StepLog:
         """The columns by name (an instance of `columns`, its fields views of :attr:`rows`)."""
         self.recorder, self._emit, self.pacer = recorder, emit, pacer
         self.batch = recorder.batch if recorder is not None else n_steps + 1
-        self.events: list[tuple[float, str, str]] = []
+        self.events: list[Event] = []
         self.sent = 0
         self.samples = None
         """With an observer: ``samples()`` gives its instruments' samples taken since the last call, each (state
@@ -425,7 +420,7 @@ class StepLog:
 
     def event(self, done: int, t: float, level: str, text: str) -> None:
         """An event at time `t` (h) after `done` rows: kept, and recorded after those rows."""
-        self.events.append((t, level, text))
+        self.events.append(Event(t, level, text))
         if self.recorder is not None:
             self.send(done)
             self.recorder.log_event(t, text, level)
@@ -474,7 +469,7 @@ class ClosedLoop:
         self.record = StepRecord()
         self.k = 0
         """Steps done."""
-        self.events: list[tuple[float, str, str]] = log.events if log is not None else []
+        self.events: list[Event] = log.events if log is not None else []
         self.interrupted = False
         """Whether one of the exceptions :meth:`run` stops on ended it (`stopped_by` holds it)."""
         self.stopped_by: BaseException | None = None
@@ -500,7 +495,7 @@ class ClosedLoop:
         if self.log is not None:
             self.log.event(self.k, t, level, text)
         else:
-            self.events.append((t, level, text))
+            self.events.append(Event(t, level, text))
 
     def run(self, driver: Driver, n_steps: int, *, stop_on: tuple[type[BaseException], ...] = ()) -> int:
         """Up to `n_steps` steps for `driver`; returns the steps done (:attr:`k`).
