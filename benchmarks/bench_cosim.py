@@ -68,7 +68,7 @@ def run() -> dict:
     scenario = dataclasses.replace(scenario, campaign=tuple(CampaignStep(p, h) for p, h in CAMPAIGN))
     pipeline = Pipeline(scenario)
     pipeline.identify()
-    identification = pipeline.timings["identification"]
+    identification = pipeline.timings.identification
     _loop(pipeline)  # warm-up: compiled kernels, solver set-ups, imports
     recorded_s, plain_s, unlinked_s, plant_s, controller_s, setup_s = [], [], [], [], [], []
     with tempfile.TemporaryDirectory() as folder:
@@ -133,7 +133,7 @@ def run_two_loops() -> dict:
     """
     pipeline = Pipeline("siso_paper")
     nominal = pipeline.plan()
-    identification, first_schedule = pipeline.timings["identification"], pipeline.timings["first_schedule"]
+    identification, first_schedule = pipeline.timings.identification, pipeline.timings.first_schedule
     _two_loop(pipeline, nominal)  # warm-up
     with_recording, without = [], []
     with tempfile.TemporaryDirectory() as folder:

@@ -93,8 +93,8 @@ PYTHONFMU = {
 def _per_product(rows) -> dict:
     """Per product, the largest steady-state error over its band of steady_state_errors' rows (on the variables its
     grade bounds)."""
-    return {row["product"]: max(abs(e) / row["margin"][n] for n, e in row["error"].items() if n in row["margin"])
-            for row in rows if row["error"] and row["margin"]}
+    return {row.product: max(abs(e) / row.margin[n] for n, e in row.error.items() if n in row.margin)
+            for row in rows if row.error and row.margin}
 
 
 def _worst(rows) -> float | None:
@@ -166,7 +166,7 @@ def _independent_cells(scenario: Path, document: dict, points: int = 4000) -> di
     import numpy as np
 
     from orchestrator import load_scenario
-    from orchestrator.pipeline.identification import steady_state_errors
+    from orchestrator.pipeline.fit_report import steady_state_errors
     from plant_models import open_plant
     from solvers.pwa import PWAModel
 

@@ -47,7 +47,7 @@ def run() -> dict:
     for name in ("siso_paper", "mimo_paper"):
         pipeline = Pipeline(name)
         scenario, model, problem = pipeline.scenario, pipeline.model, pipeline.problem
-        identification = pipeline.timings["identification"]
+        identification = pipeline.timings.identification
         with plant_check(scenario, model) as check:
             started = time.perf_counter()
             schedule = solve_schedule(problem, model, pipeline.milp_settings, realize=check)

@@ -97,7 +97,8 @@ def test_bad_identification_input(tmp_path, scenario_edit, spec_edit, message):
 def test_fit_report_flags_unstable_pieces():
     """A piece with dx/dt = +2 x is unstable at any step: the report lists it and identify warns."""
     from orchestrator.app.render import fit_report_lines
-    from orchestrator.pipeline.identification import IdentificationResult, fit_report
+    from orchestrator.pipeline.fit_report import fit_report
+    from orchestrator.pipeline.identification import IdentificationResult
     from solvers.pwa import PWAModel
 
     coefficients = np.array([[[-1.0, 0.5, 0.0]], [[2.0, 0.5, 0.0]]])  # pieces over x in [0, 1] and [1, 2]
@@ -107,7 +108,7 @@ def test_fit_report_flags_unstable_pieces():
                      metrics={"rms": [0.0], "max_abs": [0.0], "uniform": None, "continuity_error": 0.0,
                               "wall_time_s": 0.0})
     report = fit_report(model, 0.02)
-    assert report["stability"]["unstable_pieces"] == [1] and report["stability"]["pieces_failing_eq54"] == [1]
+    assert report.stability.unstable_pieces == [1] and report.stability.pieces_failing_eq54 == [1]
     scenario = load_scenario("siso_paper")
     out = "\n".join(fit_report_lines(scenario, model, report, IdentificationResult(model=model, cached=False,
                                                                                   cache_file=Path("."))))
@@ -145,7 +146,7 @@ def test_steady_state_errors_of_the_model_against_the_margin(capsys):
     from types import SimpleNamespace
 
     from orchestrator.app.render import steady_state_line
-    from orchestrator.pipeline.identification import steady_state_errors
+    from orchestrator.pipeline.fit_report import steady_state_errors
     from solvers.pwa import PWAModel
 
     model = PWAModel(bounds=np.array([[0.0, 1.0], [0.0, 4.0]]), partitioned=(0,), breakpoints=(np.array([0.0, 1.0]),),
@@ -155,9 +156,9 @@ def test_steady_state_errors_of_the_model_against_the_margin(capsys):
                 SimpleNamespace(name="Q", x=np.array([0.8]), u=np.array([3.0]))]
     tight, loose = (steady_state_errors(model, products, {name: np.array([margin]) for name in "PQ"})
                     for margin in (0.01, 0.05))
-    assert tight[0]["error"]["x"] == pytest.approx(-0.02) and tight[1]["error"]["x"] == pytest.approx(0.0, abs=1e-12)
-    assert [r["within"] for r in tight] == [False, True] and [r["within"] for r in loose] == [True, True]
-    assert steady_state_errors(model, products)[0]["within"] is None
+    assert tight[0].error["x"] == pytest.approx(-0.02) and tight[1].error["x"] == pytest.approx(0.0, abs=1e-12)
+    assert [r.within for r in tight] == [False, True] and [r.within for r in loose] == [True, True]
+    assert steady_state_errors(model, products)[0].within is None
     line = steady_state_line(tight[0], {"x": "mol/L"})
     assert line == ("steady state of the model at product P: x -0.02 mol/L (margin 0.01)  <- exceeds the quality "
                     "margin (refine the partition near it?)")

@@ -23,7 +23,8 @@ def test_each_part_is_built_once_from_the_parts_before_it(tmp_path):
     reference = scheduling_problem(pipeline.scenario, model)
     np.testing.assert_array_equal(pipeline.problem.u_max, reference.u_max)
     schedule = pipeline.plan()
-    assert set(schedule.sequence) == {"A", "B", "C"} and set(pipeline.timings) == {"identification", "first_schedule"}
+    assert set(schedule.sequence) == {"A", "B", "C"}
+    assert pipeline.timings.identification > 0 and pipeline.timings.first_schedule > 0
 
 
 def test_a_scenario_without_scheduling_has_no_problem(tmp_path):
@@ -45,7 +46,7 @@ def test_a_given_model_is_used_and_runs_reuse_one_controller(tmp_path):
     first = Pipeline("mimo_paper", cache_dir=tmp_path / "pwa")
     model = first.model
     pipeline = Pipeline(first.scenario, model=model)
-    assert pipeline.model is model and pipeline.identification is None and "identification" not in pipeline.timings
+    assert pipeline.model is model and pipeline.identification is None and pipeline.timings.identification is None
     assert Pipeline(first.scenario, model=model, threads=1).milp_settings.threads == 1  # not solved with: one pool
     assert first.milp_settings.threads == first.scenario.scheduling.milp.threads
     nominal = pipeline.plan()

@@ -207,7 +207,8 @@ def _write_json(path: Path, document, indent: int = 1) -> None:
 def identify(*, scenario: str, json: Path | None, plot: Path | None, no_cache: bool, from_data: Path | None) -> int:
     """Fit the PWA model of the plant's right-hand side (or read it from the cache)."""
     from ..pipeline import Pipeline
-    from ..pipeline.identification import fit_report, with_trajectory_data
+    from ..pipeline.fit_report import fit_report
+    from ..pipeline.identification import with_trajectory_data
 
     loaded = load_scenario(scenario)
     if from_data:
@@ -228,7 +229,7 @@ def identify(*, scenario: str, json: Path | None, plot: Path | None, no_cache: b
                          title=f"{loaded.name}: right-hand side and its PWA", units=loaded.plant.units())
     print("\n".join(render.fit_report_lines(loaded, model, report, pipeline.identification)))
     if json:
-        document = {"scenario": loaded.name, "report": report, "cached": pipeline.identification.cached,
+        document = {"scenario": loaded.name, "report": report.to_dict(), "cached": pipeline.identification.cached,
                     "model": model.to_dict()}
         _write_json(json, document)
     return 0
@@ -388,8 +389,8 @@ def run(*, scenario: str, cycles: int, controller: str, save: Path | None, spawn
         print("\n".join(render.run_lines(loaded, cycles, pipeline.timings, nominal, result, explicit, save)))
         if json:
             _write_json(json, {"scenario": loaded.name, "cycles": cycles, **result.to_dict(),
-                               "nominal": nominal.to_dict(), "identification_s": pipeline.timings["identification"],
-                               "first_schedule_s": pipeline.timings["first_schedule"],
+                               "nominal": nominal.to_dict(), "identification_s": pipeline.timings.identification,
+                               "first_schedule_s": pipeline.timings.first_schedule,
                                "loop_s": result.wall_time_s - result.plan_time_s, "recording": str(save),
                                "explicit_mpc": explicit})
         code = 0

@@ -12,74 +12,77 @@ import numpy as np
 
 from solvers.scheduling import Realized
 
+from ..pipeline.chain import PipelineTimings
+from ..pipeline.fit_report import FitReport, SteadyStateError
+
 __all__ = ["fit_report_lines", "steady_state_line", "loop_lines", "plant_check_text", "controller_line",
            "explicit_summary_line", "realized_lines", "steady_state_lines", "product_offset_lines", "simulation_lines",
            "campaign_markdown", "track_lines", "run_lines", "sweep_lines", "inspect_lines", "progress_printer",
            "end_progress_line", "step_printer", "sweep_printer", "SHORT_SHARE"]
 
 
-def fit_report_lines(scenario, model, report, result) -> list[str]:
+def fit_report_lines(scenario, model, report: FitReport, result) -> list[str]:
     """`identify`'s text: the partition, the fit per equation, stability and the model's steady states."""
     lines = []
-    source = f"read from the cache {result.cache_file}" if result.cached else f"fitted in {report['wall_time_s']:.2f} s"
+    source = f"read from the cache {result.cache_file}" if result.cached else f"fitted in {report.wall_time_s:.2f} s"
     cells = " x ".join(str(c) for c in model.cells_shape)
     lines.append(f"{scenario.name}: PWA of plant {scenario.plant.name} ({source})")
-    lines.append(f"  {model.partition} partition, {cells} cells on {', '.join(report['partitioned'])} "
-          f"({model.n_pieces} pieces, continuity {model.continuity}, max vertex jump {report['continuity_error']:.1e})")
-    if report["ipopt_status"]:
-        kept = ("" if report["optimized_breakpoints_accepted"]
+    lines.append(f"  {model.partition} partition, {cells} cells on {', '.join(report.partitioned)} "
+          f"({model.n_pieces} pieces, continuity {model.continuity}, max vertex jump {report.continuity_error:.1e})")
+    if report.ipopt_status:
+        kept = ("" if report.optimized_breakpoints_accepted
                 else " (uniform breakpoints kept: optimizing did not help)")
-        lines.append(f"  IPOPT: {report['ipopt_status']}, {report['ipopt_iterations']} iterations{kept}")
-    if report["method"] == "adaptive":
-        lines.append(f"  structure found on the {'data' if report['source'] == 'data' else 'plant'} "
-              f"({report['evaluations']} evaluations of f, peak memory {report['peak_rss_mb']:.0f} MB): "
-              f"split {', '.join(report['partitioned'])}")
-        for line in report["structure"]:
+        lines.append(f"  IPOPT: {report.ipopt_status}, {report.ipopt_iterations} iterations{kept}")
+    if report.method == "adaptive":
+        lines.append(f"  structure found on the {'data' if report.source == 'data' else 'plant'} "
+              f"({report.evaluations} evaluations of f, peak memory {report.peak_rss_mb:.0f} MB): "
+              f"split {', '.join(report.partitioned)}")
+        for line in report.structure:
             lines.append(f"    {line}")
-        if report["path_defect_margins"] is not None:
-            lines.append(f"  refinement: {report['stopped']}; model steady states along the product paths within "
-                  f"{report['path_defect_margins']:.2f} margins of the plant's")
+        if report.path_defect_margins is not None:
+            lines.append(f"  refinement: {report.stopped}; model steady states along the product paths within "
+                  f"{report.path_defect_margins:.2f} margins of the plant's")
         else:
-            lines.append(f"  refinement: {report['stopped']}")
-    if report.get("data"):
-        data = report["data"]
-        lines.append(f"  from data: {data['samples']} derivative samples of {data['runs']} run(s) in {data['file']}")
-    if report.get("prediction"):
-        prediction = report["prediction"]
-        lines.append(f"  held-out run(s) {', '.join(prediction['runs'])} predicted {prediction['steps']} steps from "
+            lines.append(f"  refinement: {report.stopped}")
+    if report.data:
+        data = report.data
+        lines.append(f"  from data: {data.samples} derivative samples of {data.runs} run(s) in {data.file}")
+    if report.prediction:
+        prediction = report.prediction
+        lines.append(f"  held-out run(s) {', '.join(prediction.runs)} predicted {prediction.steps} steps from "
                      f"their "
-              f"first state: RMS error {', '.join(f'{e:.3g}' for e in prediction['rms_margins'])} margins per state, "
-              f"worst {prediction['worst_margins']:.3g}")
+              f"first state: RMS error {', '.join(f'{e:.3g}' for e in prediction.rms_margins)} margins per state, "
+              f"worst {prediction.worst_margins:.3g}")
     lines.append(f"  {'equation':<12} {'pieces':>6} {'RMS error':>11} {'max |error|':>12} {'uniform RMS':>12}")
-    for row in report["equations"]:
-        uniform = f"{row['uniform_rms']:.4g}" if row["uniform_rms"] is not None else "-"
-        lines.append(f"  {row['equation']:<12} {row['pieces']:>6} {row['rms']:>11.4g} {row['max_abs']:>12.4g} "
+    for row in report.equations:
+        uniform = f"{row.uniform_rms:.4g}" if row.uniform_rms is not None else "-"
+        lines.append(f"  {row.equation:<12} {row.pieces:>6} {row.rms:>11.4g} {row.max_abs:>12.4g} "
                      f"{uniform:>12}")
-    stability = report["stability"]
-    lines.append(f"  discrete pieces at h = {stability['sample_time']:g}: max spectral radius "
-          f"{stability['max_spectral_radius']:.4f}")
-    if stability["unstable_pieces"]:
-        lines.append(f"  warning: {len(stability['unstable_pieces'])} piece(s) unstable at this sample step: "
-              f"{stability['unstable_pieces'][:10]}")
-    if stability["pieces_failing_eq54"]:
-        lines.append(f"  warning: {len(stability['pieces_failing_eq54'])} piece(s) fail the necessary condition (eq. "
+    stability = report.stability
+    lines.append(f"  discrete pieces at h = {stability.sample_time:g}: max spectral radius "
+          f"{stability.max_spectral_radius:.4f}")
+    if stability.unstable_pieces:
+        lines.append(f"  warning: {len(stability.unstable_pieces)} piece(s) unstable at this sample step: "
+              f"{stability.unstable_pieces[:10]}")
+    if stability.pieces_failing_eq54:
+        lines.append(f"  warning: {len(stability.pieces_failing_eq54)} piece(s) fail the necessary condition (eq. "
                      f"54)")
-    for row in report["steady_states"]:
+    for row in report.steady_states:
         lines.append("  " + steady_state_line(row, scenario.plant.units()))
     return lines
 
 
-def steady_state_line(row: dict, units: dict) -> str:
+def steady_state_line(row: SteadyStateError, units: dict) -> str:
     """One product's steady-state error of the PWA model, flagged when it exceeds the quality margin."""
-    if row["error"] is None:
-        return f"product {row['product']}: the model has no steady state there (singular A on piece {row['piece']})"
+    if row.error is None:
+        return f"product {row.product}: the model has no steady state there (singular A on piece {row.piece})"
     parts = []
-    for name, error in row["error"].items():
-        margin = (row["margin"] or {}).get(name)
+    for name, error in row.error.items():
+        margin = (row.margin or {}).get(name)
         parts.append(f"{name} {error:+.3g} {units.get(name, '')}".rstrip()
                      + (f" (margin {margin:g})" if margin is not None else ""))
-    flag = "" if row["within"] is not False else "  <- exceeds the quality margin (refine the partition near it?)"
-    return f"steady state of the model at product {row['product']}: " + ", ".join(parts) + flag
+    flag = "" if row.within is not False else "  <- exceeds the quality margin (refine the partition near it?)"
+    return f"steady state of the model at product {row.product}: " + ", ".join(parts) + flag
 
 
 def loop_lines(result, explicit_summary: dict | None, line: str) -> list[str]:
@@ -214,15 +217,16 @@ def track_lines(scenario, result, controller: str, explicit: dict | None, save) 
                                                 f"{np.median(result.solve_time_s) * 1e6:.3g} us; recording: {save}")
 
 
-def run_lines(scenario, cycles: int, timings: dict, nominal, result, explicit: dict | None, save) -> list[str]:
+def run_lines(scenario, cycles: int, timings: PipelineTimings, nominal, result, explicit: dict | None,
+              save) -> list[str]:
     """``run``'s text: the nominal plan, its plant check, the timings, the warnings and what the plant made."""
-    identified, planned = timings["identification"], timings["first_schedule"]
+    identified = "model given" if timings.identification is None else f"{timings.identification:.2f} s"
     loop = result.wall_time_s - result.plan_time_s
     lines = [f"{scenario.name}: {cycles} cycle(s) of {nominal.cycle_time:g} h, nominal sequence "
              f"{'-'.join(nominal.sequence)} (profit {nominal.profit:.2f} $/h, "
              f"gap {nominal.solver.mip_gap * 100:.2f} %)",
              plant_check_text(nominal),
-             f"  identification {identified:.2f} s, first schedule {planned:.2f} s, loop {loop:.2f} s for "
+             f"  identification {identified}, first schedule {timings.first_schedule:.2f} s, loop {loop:.2f} s for "
              f"{len(result.time_h)} steps ({result.hours / max(loop, 1e-9):.0f} simulated h per s), re-planning "
              f"{result.plan_time_s:.2f} s" + (" - interrupted" if result.interrupted else "")]
     lines += loop_lines(result, explicit, f"reschedules: {len(result.reschedules)}; largest deviation "

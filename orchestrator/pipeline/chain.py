@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import time
+from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
@@ -20,7 +21,17 @@ from solvers.scheduling import MILPSettings, Schedule, SchedulingProblem
 from ..errors import UserError
 from ..config.scenario import Scenario, load_scenario
 
-__all__ = ["Pipeline"]
+__all__ = ["Pipeline", "PipelineTimings"]
+
+
+@dataclass
+class PipelineTimings:
+    """Seconds a :class:`Pipeline` spent on each part (None: it did not do that part)."""
+
+    identification: float | None = None
+    """Identifying the PWA model, or reading it from the cache (None: the model was given)."""
+    first_schedule: float | None = None
+    """Planning the first cycle, with its plant check."""
 
 
 class Pipeline:
@@ -53,8 +64,8 @@ class Pipeline:
         self.identification = None
         """The :class:`~orchestrator.pipeline.identification.IdentificationResult` (None: not identified here)."""
         self._controllers: dict[str, object] = {}
-        self.timings: dict[str, float] = {}
-        """Seconds spent building each part (``identification``, ``first_schedule``)."""
+        self.timings = PipelineTimings()
+        """Seconds spent building each part."""
 
     def open_plant(self, **kwargs) -> FmuPlant:
         """A new instance of the scenario's plant (``open_plant`` keyword arguments: x0, u0, ...)."""
@@ -70,7 +81,7 @@ class Pipeline:
                 self.identification = identify_plant(self.scenario, sampled, cache_dir=self.cache_dir,
                                                      use_cache=self.use_cache)
             self._model = self.identification.model
-            self.timings["identification"] = time.perf_counter() - started
+            self.timings.identification = time.perf_counter() - started
         return self._model
 
     @property
@@ -123,7 +134,7 @@ class Pipeline:
         started = time.perf_counter()
         schedule = plan_cycle(self.scenario, self.model, settings=self.milp_settings, progress=progress, check=check,
                               problem=self.problem, cache_dir=self.cache_dir or default_cache_dir())
-        self.timings["first_schedule"] = time.perf_counter() - started
+        self.timings.first_schedule = time.perf_counter() - started
         return schedule
 
     def run(self, plant: FmuPlant, nominal: Schedule, *, controller: str = "fast", check=None, **options):

@@ -11,7 +11,7 @@ import numpy as np
 
 from plant_models import FmuPlant, work_dir
 from solvers.errors import SolverInputError
-from solvers.pwa import OutputMap, PWAModel, identify, identify_adaptive, stability_report
+from solvers.pwa import OutputMap, PWAModel, identify, identify_adaptive
 from solvers.pwa.adaptive import ALGORITHM_VERSION, identify_from_data
 
 from ..errors import UserError, one_line
@@ -20,7 +20,7 @@ from .probes import PlantDerivatives
 from ..config.scenario import Scenario
 
 __all__ = ["IdentificationResult", "identify_plant", "with_trajectory_data", "plant_bounds", "operating_box",
-           "fit_report", "default_cache_dir", "check_probes", "steady_state_errors", "grade_rows"]
+           "default_cache_dir", "check_probes", "grade_rows"]
 
 
 #: Environment variable naming the folder of cached PWA models (set by every command's --cache-dir).
@@ -304,97 +304,3 @@ def _cached_model(path: Path, names: list[str], bounds: np.ndarray) -> PWAModel 
     return None
 
 
-def steady_state_errors(model: PWAModel, products, bands: dict[str, np.ndarray] | None = None) -> list[dict]:
-    """How far the PWA model's steady state is from each product's, against the product's band.
-
-    For product p with steady state (x_p, u_p) of the plant, the model's steady state at u_p on
-    the piece that holds (x_p, u_p) solves A x + B u_p + c = 0 (the piece's affine f); its
-    distance from x_p, per state, and what it moves each quality output (through the output map,
-    C_p (x - x_p)), is what the MPC's offset-free target and the scheduling MILP's bands must absorb.
-    A product whose error exceeds its band (on a state or output its grade bounds) is flagged: the
-    steady-state input and the transitions the plan computes there rest on a model that misplaces the
-    steady state by more than the band (feedback may still hold the plant in band: check the run's
-    realized figures, or refine the partition near it).
-
-    Parameters
-    ----------
-    model : PWAModel
-        The continuous-time right-hand side (``n_states`` set; its ``output_map`` with quality outputs).
-    products : sequence
-        Items with ``name``, ``x`` and ``u`` (the plant spec's products).
-    bands : dict, optional
-        Per product name, the margins on the states and then the outputs (inf: not bounded); the scenario's
-        ``[scheduling] quality_margin``.
-
-    Returns
-    -------
-    list of dict
-        Per product: ``product``, ``piece``, ``error`` (per state and output; None where the piece's A is
-        singular), ``margin`` (per variable its grade bounds) and ``within`` (None without a band).
-    """
-    nx = model.n_states
-    names = list(model.input_names[:nx]) + (list(model.output_map.names) if model.output_map else [])
-    rows = []
-    for a, product in enumerate(products):
-        z = np.concatenate([product.x, product.u])
-        piece = int(model.locate(z))
-        W = model.coefficients[piece]
-        A, B, c = W[:, :nx], W[:, nx:-1], W[:, -1]
-        try:
-            offset = np.linalg.solve(A, -(B @ product.u + c)) - product.x
-            if model.output_map is not None:
-                offset = np.concatenate([offset, model.output_map.C[a] @ offset])
-            error = dict(zip(names, offset.tolist()))
-        except np.linalg.LinAlgError:
-            error = None
-        band = (bands or {}).get(product.name)
-        margins = ({n: float(m) for n, m in zip(names, band) if np.isfinite(m)} or None) if band is not None else None
-        within = (None if margins is None or error is None
-                  else all(abs(error[n]) <= m for n, m in margins.items()))
-        rows.append({"product": product.name, "piece": piece, "error": error, "margin": margins, "within": within})
-    return rows
-
-
-def fit_report(model: PWAModel, sample_time: float, products=(), bands: dict[str, np.ndarray] | None = None) -> dict:
-    """Per state equation: pieces, RMS and maximum error, solver status, wall time; stability per piece;
-    with `products`, each one's steady-state error against its band (:func:`steady_state_errors`)."""
-    metrics = model.metrics
-    equations = []
-    for o, name in enumerate(model.output_names):
-        equations.append({
-            "equation": name,
-            "pieces": model.n_pieces,
-            "rms": metrics["rms"][o],
-            "max_abs": metrics["max_abs"][o],
-            "uniform_rms": metrics["uniform"]["rms"][o] if metrics.get("uniform") else None,
-        })
-    stability = stability_report(model.discretize(sample_time))
-    unstable = [s.piece for s in stability if not s.stable]
-    failing_54 = [s.piece for s in stability if not s.necessary_condition]
-    return {
-        "equations": equations,
-        "breakpoints": [b.tolist() for b in model.breakpoints],
-        "partitioned": [model.input_names[d] for d in model.partitioned],
-        "solver": metrics.get("solver"),
-        "ipopt_status": metrics.get("ipopt_status"),
-        "ipopt_iterations": metrics.get("ipopt_iterations"),
-        "optimized_breakpoints_accepted": metrics.get("optimized_breakpoints_accepted"),
-        "wall_time_s": metrics.get("wall_time_s"),
-        "continuity_error": metrics.get("continuity_error"),
-        "stability": {
-            "sample_time": sample_time,
-            "max_spectral_radius": max(s.spectral_radius for s in stability),
-            "unstable_pieces": unstable,
-            "pieces_failing_eq54": failing_54,
-        },
-        "steady_states": steady_state_errors(model, products, bands),
-        "method": model.provenance.get("method", "grid"),
-        "structure": metrics.get("structure_lines"),
-        "stopped": metrics.get("stopped"),
-        "path_defect_margins": metrics.get("path_defect_margins"),
-        "source": model.provenance.get("source", "probes"),
-        "prediction": metrics.get("prediction"),
-        "data": metrics.get("data"),
-        "evaluations": metrics.get("evaluations"),
-        "peak_rss_mb": metrics.get("peak_rss_mb"),
-    }
