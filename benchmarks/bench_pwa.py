@@ -32,7 +32,7 @@ def _plant_function(plant):
     return lambda z: plant.derivatives(z[:, :nx], z[:, nx:])
 
 
-def _plant_bounds(spec):
+def _sample_box(spec):
     return np.array([(s.min, s.max) for s in spec.states] + [(u.min, u.max) for u in spec.inputs])
 
 
@@ -41,7 +41,7 @@ def siso_fit() -> dict:
     with open_plant(spec) as plant:
         f = _plant_function(plant)
         started = time.perf_counter()
-        model = identify(f, _plant_bounds(spec), 10, n_states=1)
+        model = identify(f, _sample_box(spec), 10, n_states=1)
         wall = time.perf_counter() - started
     return {"cells": [10, 10], "pieces": model.n_pieces, "wall_time_s": wall, "nlp_time_s": model.metrics["nlp_time_s"],
             "ipopt_iterations": model.metrics["ipopt_iterations"], "rms": model.metrics["rms"][0],
@@ -83,7 +83,7 @@ def error_vs_pieces() -> list[dict]:
         spec = builtin_spec(plant_name)
         with open_plant(spec) as plant:
             f = _plant_function(plant)
-            bounds = _plant_bounds(spec)
+            bounds = _sample_box(spec)
             for method, options, cell_counts in methods:
                 for cells in cell_counts:
                     started = time.perf_counter()

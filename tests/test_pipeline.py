@@ -16,7 +16,8 @@ def test_each_part_is_built_once_from_the_parts_before_it(tmp_path):
     assert pipeline.problem is pipeline.problem and pipeline.milp_settings.mip_gap == 0.02
     fast = pipeline.controller("fast")
     assert pipeline.controller("fast") is fast and fast.model.model is model
-    x_bounds, u_bounds, _ = plant_bounds(pipeline.scenario.plant, model)  # the one domain-bounds function
+    bounds = plant_bounds(pipeline.scenario.plant, model)  # the one domain-bounds function
+    x_bounds, u_bounds = bounds.x, bounds.u
     np.testing.assert_array_equal(fast.x_bounds, x_bounds)
     np.testing.assert_array_equal(fast.u_bounds, u_bounds)
     np.testing.assert_array_equal(pipeline.problem.x_min, x_bounds[:, 0])

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from orchestrator.errors import UserError
-from orchestrator.pipeline.identification import check_probes, plant_bounds
+from orchestrator.pipeline.identification import check_probes, identification_box
 from plant_models import FmuError, FmuPlant, SpecError, load_spec
 from reference_models import siso_rhs
 
@@ -57,7 +57,7 @@ def test_a_start_parameter_sets_the_state_and_every_probe(third_party):
         np.testing.assert_array_equal(plant.x, start.x)
         x = [plant.step(target.u, 0.02)[0] for _ in range(10)]
         f = plant.derivatives(np.array([[0.3], [0.7]]), np.array([[400.0], [2000.0]]))
-        check_probes(plant, plant_bounds(plant))  # passes: probes and simulation agree
+        check_probes(plant, identification_box(plant))  # passes: probes and simulation agree
     from scipy.integrate import solve_ivp
 
     t = 0.02 * np.arange(1, 11)
@@ -80,7 +80,7 @@ def test_a_probe_that_disagrees_with_simulation_stops_identification(third_party
     with FmuPlant(spec.fmu_file(), spec) as plant:
         with pytest.raises(UserError, match=r"CoarseCstr3.fmu: probed dC_R/dt = .* a fresh simulation gives .*: the "
                                             r"FMU's response to a short step is not its dynamics") as error:
-            check_probes(plant, plant_bounds(plant))
+            check_probes(plant, identification_box(plant))
     assert "\n" not in str(error.value)
 
 

@@ -26,7 +26,8 @@ def inner_controller(kind: str, scenario, model, *, cache_dir=None, estimator: b
     cache's ``explicit`` folder) here, before any loop.  With `estimator` its d_hat is the state
     estimator's (``bias_gain`` 0: the controller's own bias estimate is off).
     """
-    bounds = (model.discretize(scenario.control.sample_time), *plant_bounds(scenario.plant, model))
+    limits = plant_bounds(scenario.plant, model)
+    bounds = (model.discretize(scenario.control.sample_time), limits.x, limits.u, limits.du_max)
     settings = replace(scenario.control.mpc, bias_gain=0.0) if estimator else scenario.control.mpc
     if kind == "explicit":
         controller = ExplicitMPC(*bounds, replace(EXPLICIT_SETTINGS, bias_gain=settings.bias_gain))

@@ -19,7 +19,7 @@ from .experiment import read_runs
 from .probes import PlantDerivatives
 from ..config.scenario import Scenario
 
-__all__ = ["IdentificationResult", "identify_plant", "with_trajectory_data", "plant_bounds", "operating_box",
+__all__ = ["IdentificationResult", "identify_plant", "with_trajectory_data", "identification_box", "operating_box",
            "default_cache_dir", "check_probes", "grade_rows"]
 
 
@@ -47,7 +47,7 @@ class IdentificationResult:
     """The cache entry."""
 
 
-def plant_bounds(plant: FmuPlant, box: dict | None = None) -> np.ndarray:
+def identification_box(plant: FmuPlant, box: dict | None = None) -> np.ndarray:
     """Identification box from the plant spec (or the scenario's narrower `box`), checked against the FMU's limits."""
     spec = plant.spec
     bounds = []
@@ -105,7 +105,7 @@ def identify_plant(scenario: Scenario, plant: FmuPlant, *, cache_dir: Path | Non
     spec = plant.spec
     config = scenario.identification
     names = spec.state_names + spec.input_names
-    bounds = plant_bounds(plant, config.bounds)
+    bounds = identification_box(plant, config.bounds)
     if config.method == "adaptive" and not config.bounds:
         bounds = operating_box(spec, bounds, config.operating_box)
     fmu_hash, key = _cache_key(plant, scenario, bounds)

@@ -19,7 +19,7 @@ from ..errors import UserError
 from ..loops.engine import judged
 from ..config.scenario import Scenario
 
-__all__ = ["scheduling_problem", "plant_bounds", "milp_settings", "minlp_settings", "plan_cycle",
+__all__ = ["scheduling_problem", "PlantBounds", "plant_bounds", "milp_settings", "minlp_settings", "plan_cycle",
            "plan_cycle_original", "replay_plan",
            "ReplaySlot", "schedule_table"]
 
@@ -35,7 +35,8 @@ def scheduling_problem(scenario: Scenario, model: PWAModel) -> SchedulingProblem
         raise UserError(f"{scenario.path}: no [scheduling] table (needed by the outer loop)")
     spec = scenario.plant
     economics = scenario.products
-    (x_min, x_max), (u_min, u_max) = (bounds.T for bounds in plant_bounds(spec, model)[:2])
+    bounds = plant_bounds(spec, model)
+    (x_min, x_max), (u_min, u_max) = bounds.x.T, bounds.u.T
     common = config.common_margin(len(spec.states))
     data = tuple(ProductData(name=p.name, x_ss=p.x, u_ss=p.u, **dataclasses.asdict(economics[p.name]),
                              band=None if common is not None else _band(p, config.quality_margin[p.name], model,
@@ -68,12 +69,25 @@ def _band(product, margin: np.ndarray, model: PWAModel, scenario: Scenario) -> Q
                        y_margin=y_margin, C=output_map.C[piece], y_at_ss=output_map.evaluate(product.x))
 
 
-def plant_bounds(spec, model: PWAModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(x bounds, u bounds, move bounds): the plant spec's, the state and input boxes (n, 2) narrowed
-    to the PWA model's domain (:meth:`PWAModel.within_domain`), for the MPC and the scheduling problem."""
+@dataclass(frozen=True)
+class PlantBounds:
+    """The bounds the controllers and the scheduling problem work within (:func:`plant_bounds`)."""
+
+    x: np.ndarray
+    """State bounds, shape (n_x, 2): [min, max] per state."""
+    u: np.ndarray
+    """Input bounds, shape (n_u, 2)."""
+    du_max: np.ndarray
+    """The largest move of each input per control step (inf: none)."""
+
+
+def plant_bounds(spec, model: PWAModel) -> PlantBounds:
+    """The plant spec's bounds, the state and input boxes narrowed to the PWA model's domain
+    (:meth:`PWAModel.within_domain`), for the MPC and the scheduling problem."""
     nx = len(spec.state_names)
     lo, hi = model.within_domain(np.concatenate([spec.x_min, spec.u_min]), np.concatenate([spec.x_max, spec.u_max]))
-    return np.column_stack([lo[:nx], hi[:nx]]), np.column_stack([lo[nx:], hi[nx:]]), spec.du_max
+    return PlantBounds(x=np.column_stack([lo[:nx], hi[:nx]]), u=np.column_stack([lo[nx:], hi[nx:]]),
+                       du_max=spec.du_max)
 
 
 def milp_settings(scenario: Scenario, *, time_limit: float | None = None, gap: float | None = None,
