@@ -31,7 +31,7 @@ from solvers.mpc.info import INFO_FALLBACK, INFO_PIECE, INFO_QP_FALLBACKS, INFO_
 from ..config.scenario import Disturbance
 from .observer import Observer
 
-__all__ = ["ClosedLoop", "Driver", "StepRecord", "LoopResult", "InnerLoop", "StepLog", "PredictionLog",
+__all__ = ["ClosedLoop", "Controller", "Driver", "StepRecord", "LoopResult", "InnerLoop", "StepLog", "PredictionLog",
            "Disturbances", "deviation_weights", "controller_counts", "judged"]
 
 
@@ -105,9 +105,8 @@ class InnerLoop:
 
     Parameters
     ----------
-    controller : FastMPC or ExplicitMPC
-        Anything with ``step(x, u_prev, x_ref, u_ref)`` and ``reset()`` (and, optionally, ``link``);
-        reset here, so that a controller can serve one loop after another.
+    controller : Controller
+        FastMPC or ExplicitMPC; reset here, so that a controller can serve one loop after another.
     plant : FmuPlant
         At its initial state (link after any ``initialize`` or ``set_state``).
     sample_time : float
@@ -122,23 +121,21 @@ class InnerLoop:
         The controller's d_hat for its first step (default: none, as after ``reset()``).
     """
 
-    def __init__(self, controller, plant: FmuPlant, sample_time: float, u0, *, compiled_cycle: bool = True,
-                 observer: Observer | None = None, bias=None):
+    def __init__(self, controller: Controller, plant: FmuPlant, sample_time: float, u0, *,
+                 compiled_cycle: bool = True, observer: Observer | None = None, bias=None):
         controller.reset()  # a new closed loop: no bias estimate or prediction from an earlier one
         if bias is not None:  # or the one given: a loop that goes on from another's state
             controller.set_bias(bias)
         self.sample_time = float(sample_time)
         self._controller_step, self._plant_step = controller.step, plant.step
         self.observer = observer
-        linkable = compiled_cycle and hasattr(controller, "link")
         if observer is not None:
             observer.start(plant.x.copy(), u0, plant.outputs() if observer.reads_outputs else None)
         self._outputs = plant.outputs if observer is not None and observer.reads_outputs else None
-        if hasattr(controller, "follow_bias"):  # the estimator's d_hat and x_hat, or none (a loop without one)
-            controller.follow_bias(observer.bias if observer is not None else None)
-            if hasattr(controller, "follow_state"):
-                controller.follow_state(observer.x if observer is not None else None)
-        self.cycle = controller.link(plant, sample_time) if linkable else None
+        # the estimator's d_hat and x_hat, or none (a loop without one)
+        controller.follow_bias(observer.bias if observer is not None else None)
+        controller.follow_state(observer.x if observer is not None else None)
+        self.cycle = controller.link(plant, sample_time) if compiled_cycle else None
         u0 = np.array(u0, dtype=float)
         if self.cycle is not None:
             plant.set_inputs(u0)
@@ -197,6 +194,35 @@ class StepRecord:
     @property
     def qp_fallbacks(self) -> int:
         return int(self.info[INFO_QP_FALLBACKS])
+
+
+class Controller(Protocol):
+    """What a closed loop asks of its controller (:class:`~solvers.mpc.FastMPC`, :class:`~solvers.mpc.ExplicitMPC`)."""
+
+    @property
+    def horizon(self) -> int:
+        """N, the steps a prediction covers."""
+
+    def reset(self) -> None:
+        """Forget the bias estimate and the last prediction: a new loop starts."""
+
+    def set_bias(self, value) -> None:
+        """The bias estimate d_hat for the next step."""
+
+    def follow_bias(self, source: np.ndarray | None) -> None:
+        """Read d_hat from `source` (an estimator's buffer) at every step (None: the controller's own)."""
+
+    def follow_state(self, source: np.ndarray | None) -> None:
+        """A compiled plant cycle controls from `source` (an estimator's buffer; None: the plant's state)."""
+
+    def step(self, x, u_prev, x_ref, u_ref=None):
+        """One control step: ``(u, info)``, info with the info vector ``values``."""
+
+    def prediction(self):
+        """What the last step predicted over the horizon (None before a step)."""
+
+    def link(self, plant: FmuPlant, sample_time: float):
+        """One compiled call per step for controller and plant together (None: not offered)."""
 
 
 class Driver(Protocol):
@@ -328,7 +354,7 @@ class PredictionLog:
         h (hours).
     """
 
-    def __init__(self, controller, recorder, sample_time: float):
+    def __init__(self, controller: Controller, recorder, sample_time: float):
         self.every = int(controller.horizon)
         """Steps between two predictions logged (the horizon)."""
         self._prediction, self._recorder, self._h = controller.prediction, recorder, float(sample_time)
@@ -336,9 +362,9 @@ class PredictionLog:
         """Offsets 1..N of the steps a prediction is for."""
 
     @classmethod
-    def of(cls, controller, recorder, sample_time: float) -> "PredictionLog | None":
+    def of(cls, controller: Controller, recorder, sample_time: float) -> "PredictionLog | None":
         """The log for a loop (None without a recorder, or for a controller without predictions)."""
-        if recorder is None or not hasattr(controller, "prediction"):
+        if recorder is None:
             return None
         return cls(controller, recorder, sample_time)
 
@@ -454,7 +480,7 @@ class ClosedLoop:
         The controller's d_hat for its first step (:class:`InnerLoop`).
     """
 
-    def __init__(self, controller, plant: FmuPlant, sample_time: float, u0, *, disturbances=(), log=None,
+    def __init__(self, controller: Controller, plant: FmuPlant, sample_time: float, u0, *, disturbances=(), log=None,
                  predictions: PredictionLog | None = None, compiled_cycle: bool = True,
                  observer: Observer | None = None, bias=None):
         self.sample_time = float(sample_time)

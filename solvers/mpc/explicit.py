@@ -226,6 +226,9 @@ class ExplicitMPC:
         """Take d_hat from `source` at every step (as :meth:`FastMPC.follow_bias`)."""
         self._bias_source = source
 
+    def follow_state(self, source: np.ndarray | None) -> None:
+        """Nothing: without a compiled plant cycle the loop hands the estimate to :meth:`step` itself."""
+
     # ------------------------------------------------------------------ offline
 
     def prepare(self, pieces=None, *, cache_dir: Path | None = None, workers: int = 1) -> dict:
