@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.app.sweep import (Axis, SweepSpec, case_scenario, expand, fmu_blob, identified_model, plan_task,
-                                    run_case, run_sweep)
+from orchestrator.app.sweep import fmu_blob, identified_model, plan_task, run_case, run_sweep
 from orchestrator.config.scenario import scenario_source
+from orchestrator.config.sweep import Axis, SweepSpec, case_scenario, expand
 
 ROUNDS = 3
 """Sweeps per worker count (medians reported): one 16-case sweep varies by 0.2x between runs here."""

@@ -24,7 +24,8 @@ from orchestrator.pipeline import Pipeline
 from orchestrator.pipeline.planning import plan_cycle_original
 from orchestrator.pipeline.plant_check import plant_check
 from orchestrator.config.scenario import scenario_source
-from orchestrator.app.sweep import Axis, RandomField, SweepSpec, case_scenario, expand, run_sweep
+from orchestrator.app.sweep import run_sweep
+from orchestrator.config.sweep import Axis, RandomField, SweepSpec, case_scenario, expand
 from solvers.errors import SolverFailure
 from viz.figures import plot_policy_pareto
 

@@ -6,7 +6,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from orchestrator.app.sweep import Axis, SweepSpec, run_sweep
+from orchestrator.app.sweep import run_sweep
+from orchestrator.config.sweep import Axis, SweepSpec
 from solvers.errors import SolverFailure
 
 from .tables import row

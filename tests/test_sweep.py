@@ -12,7 +12,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from orchestrator.app.sweep import assign, expand, load_sweep
+from orchestrator.config.sweep import assign, expand, load_sweep
 
 ROOT = Path(__file__).resolve().parent.parent
 DASK = str(Path(sys.executable).parent / "dask")
@@ -189,7 +189,7 @@ def test_assign_sets_nested_and_listed_fields():
 @pytest.mark.parametrize("path", sorted((ROOT / "sweeps").glob("*.toml")), ids=lambda p: p.stem)
 def test_shipped_sweeps_expand_to_valid_scenarios(path):
     from orchestrator.config.scenario import scenario_source
-    from orchestrator.app.sweep import case_scenario
+    from orchestrator.config.sweep import case_scenario
 
     spec = load_sweep(path)
     data, base = scenario_source(spec.base_path())

@@ -425,7 +425,8 @@ def _explicit_summary(controller) -> dict | None:
 
 def sweep(*, sweep: Path, workers: int, scheduler: str | None, out: Path | None, resume: bool) -> int:
     """Run many cases of a scenario on Dask (local workers or a cluster)."""
-    from .sweep import expand, load_sweep, run_sweep
+    from ..config.sweep import expand, load_sweep
+    from .sweep import run_sweep
 
     spec = load_sweep(sweep)
     if workers < 1:
