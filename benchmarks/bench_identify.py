@@ -17,6 +17,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from orchestrator.pipeline.fit_report import SteadyStateError, steady_state_errors
+
 DATA = Path(__file__).resolve().parent.parent / "tests" / "data"
 
 #: The paper's scenarios, identified by the adaptive method instead of their grid (everything else kept).
@@ -39,14 +41,14 @@ def _identify(scenario: Path) -> dict:
                   folder / "pwa", cwd=folder)
     wall = time.perf_counter() - started
     document = json.loads((folder / f"{scenario.stem}.json").read_text())
-    report, metrics = document["report"], document["model"]["metrics"]
-    worst = _worst(report["steady_states"])
-    return {"method": report["method"], "pieces": metrics["pieces"], "cells": metrics["cells"],
-            "split": report["partitioned"], "rms": metrics["rms"], "fit_time_s": report["wall_time_s"],
+    fit, metrics = document["report"], document["model"]["metrics"]  # identify's JSON (FitReport.to_dict)
+    rows = [SteadyStateError(**row) for row in fit["steady_states"]]
+    return {"method": fit["method"], "pieces": metrics["pieces"], "cells": metrics["cells"],
+            "split": fit["partitioned"], "rms": metrics["rms"], "fit_time_s": fit["wall_time_s"],
             "process_wall_s": wall, "peak_rss_mb": metrics.get("peak_rss_mb"),
-            "worst_steady_state_error_margins": worst,
-            "steady_state_error_margins_per_product": _per_product(report["steady_states"]),
-            "stopped": report.get("stopped")}
+            "worst_steady_state_error_margins": _worst(rows),
+            "steady_state_error_margins_per_product": _per_product(rows),
+            "stopped": fit.get("stopped")}
 
 
 @dataclass(frozen=True)
@@ -166,7 +168,6 @@ def _independent_cells(scenario: Path, document: dict, points: int = 4000) -> di
     import numpy as np
 
     from orchestrator import load_scenario
-    from orchestrator.pipeline.fit_report import steady_state_errors
     from plant_models import open_plant
     from solvers.pwa import PWAModel
 

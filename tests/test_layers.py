@@ -7,6 +7,7 @@ its own room or a lower one, never a higher one (imports inside functions includ
 """
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -162,3 +163,43 @@ def test_the_circle_check_finds_a_hidden_one(tmp_path, monkeypatch):
     assert import_circles(paths) == [["solvers.mpc.fast", "solvers.mpc.native"]]
     (tmp_path / "solvers/mpc/native.py").write_text("from .helper import H\n")
     assert import_circles(paths) == []
+
+
+KEYED_READS = re.compile(r"\b(report|timings|log)\[[\"']")
+"""A dict read by string key under the names the hand-offs once had (``report["..."]``, ``timings[...]``, ``log[...]``):
+a fit report, a pipeline's timings and a step log are typed objects now (FitReport, PipelineTimings, StepLog)."""
+
+
+def keyed_reads(path: Path) -> list[str]:
+    """The lines of `path` that read a hand-off by string key (:data:`KEYED_READS`)."""
+    return [f"{path.name}:{number}: {line.strip()}" for number, line in enumerate(path.read_text().splitlines(), 1)
+            if KEYED_READS.search(line)]
+
+
+def test_no_hand_off_is_read_by_string_key():
+    assert [line for path in _modules() for line in keyed_reads(path)] == []
+
+
+def test_the_keyed_read_check_finds_what_it_must(tmp_path):
+    (tmp_path / "m.py").write_text('a = report["method"]\nb = timings.identification\nc = log[\'x\'][k]\n'
+                                   'd = catalog["x"]\n')
+    assert keyed_reads(tmp_path / "m.py") == ['m.py:1: a = report["method"]', "m.py:3: c = log['x'][k]"]
+
+
+MAX_MODULE_LINES, MAX_CLASS_LINES = 700, 400
+"""The most lines of a module in solvers/ or orchestrator/, and of a class there (one topic each)."""
+
+
+def _sized(path: Path) -> list[str]:
+    """`path`, or its classes, where longer than the limits."""
+    text = path.read_text()
+    found = [f"{path.name}: {text.count(chr(10))} lines"] if text.count("\n") > MAX_MODULE_LINES else []
+    for node in ast.walk(ast.parse(text)):
+        if isinstance(node, ast.ClassDef) and node.end_lineno - node.lineno + 1 > MAX_CLASS_LINES:
+            found.append(f"{path.name}: class {node.name} {node.end_lineno - node.lineno + 1} lines")
+    return found
+
+
+def test_modules_and_classes_stay_within_their_size():
+    assert [item for package in ("solvers", "orchestrator") for path in sorted((ROOT / package).rglob("*.py"))
+            for item in _sized(path)] == []
