@@ -21,14 +21,14 @@ def add_reproduce(commands) -> None:
     reproduce.set_defaults(handler=_reproduce)
 
 
-def _reproduce(*, out: Path, quick: bool) -> int:
+def _reproduce(*, out: Path, quick: bool, cache_dir: Path | None = None) -> int:
     from .reproduce import reproduce
 
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out}: exists and is not a folder")
     if not out.exists():
         check_writable(out)  # its parent must exist and be writable; the folder itself is created
-    data = reproduce(out, quick=quick, progress=lambda text: print(f"  {text}", file=sys.stderr))
+    data = reproduce(out, quick=quick, progress=lambda text: print(f"  {text}", file=sys.stderr), cache_dir=cache_dir)
     print(f"report written to {out / 'report.md'} ({len(data['sections'])} sections, "
           f"{data['wall_time_s']:.0f} s); numbers in {out / 'report.json'}")
     return 0

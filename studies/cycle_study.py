@@ -52,22 +52,22 @@ def cycle_time_curve(problem, model, settings, cycle_times) -> dict:
             "free": {"cycle_time": free.cycle_time, "profit": free.profit, "dinkelbach": free.solver.dinkelbach}}
 
 
-def free_cycle_study(out: Path, planned: dict, quick: bool) -> dict:
+def free_cycle_study(out: Path, planned: dict, quick: bool, cache_dir: Path | None = None) -> dict:
     """The report's section: the curve (figure) and the paper's fixed cycle against the free optimum."""
     _, model, fixed_plan, _ = planned["mimo_paper"]
-    pipeline = Pipeline(FREE_SCENARIO, model=model)
+    pipeline = Pipeline(FREE_SCENARIO, model=model, cache_dir=cache_dir)
     scenario, problem = pipeline.scenario, pipeline.problem
     lo, hi = scenario.scheduling.cycle_time_bounds
     curve = cycle_time_curve(problem, model, pipeline.milp_settings,
                              np.arange(lo, hi + 1e-9, 2.0 if quick else 0.5))
     figure = "free_cycle_time.png"
     plot_cycle_time_profit(curve, out / figure, paper_cycle_time=fixed_plan.cycle_time)
-    with plant_check(scenario, model) as check:
+    with plant_check(scenario, model, cache_dir=cache_dir) as check:
         free_plan = pipeline.plan(check=check)
     rows, numbers = [], {"curve": curve}
     for label, plan, case in (("paper's fixed 10 h", fixed_plan, "mimo_paper"),
                               ("free optimum", free_plan, FREE_SCENARIO)):
-        realized = realized_cycle(Pipeline(case, model=model).scenario, model, plan)
+        realized = realized_cycle(Pipeline(case, model=model).scenario, model, plan, cache_dir)
         cycle = realized.cycles[0]
         rows.append(row(f"MIMO, {label}: cycle time (h), sequence", None,
                         f"{plan.cycle_time:.3g}, {'-'.join(plan.sequence)}",

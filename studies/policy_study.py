@@ -55,7 +55,8 @@ def policy_sweeps(draws: dict[str, int], seed: int = 0) -> list[SweepSpec]:
                       paired=paired) for name, (base, grid, random) in families.items() if draws.get(name)]
 
 
-def policy_study(out: Path, draws: dict[str, int], *, workers: int = 2, resume: bool = True, progress=None) -> dict:
+def policy_study(out: Path, draws: dict[str, int], *, workers: int = 2, resume: bool = True, progress=None,
+                 cache_dir: Path | None = None) -> dict:
     """Run the sweeps of :func:`policy_sweeps` into ``out/<sweep>`` (resumable), then the table and the figure.
 
     Returns
@@ -67,7 +68,8 @@ def policy_study(out: Path, draws: dict[str, int], *, workers: int = 2, resume: 
     out = Path(out)
     rows, wall = [], 0.0
     for spec in policy_sweeps(draws):
-        outcome = run_sweep(spec, out / spec.name, workers=workers, resume=resume, progress=progress)
+        outcome = run_sweep(spec, out / spec.name, workers=workers, resume=resume, progress=progress,
+                            cache_dir=cache_dir)
         wall += outcome.wall_s
         failed = [r for r in outcome.rows if r["status"] != "ok"]
         if failed:
@@ -105,14 +107,14 @@ def policy_rows_markdown(table: list[dict]) -> list[dict]:
                 f"{t['replans']:.2f} re-plans per case, {t['replan_s']:.2f} s planning") for t in table]
 
 
-def policy_section(out: Path, quick: bool) -> dict:
+def policy_section(out: Path, quick: bool, cache_dir: Path | None = None) -> dict:
     """The report's section: 8 draws per family (quick: 1 draw of SISO), every policy."""
     import shutil
 
     folder = out / "policy_study"
     shutil.rmtree(folder, ignore_errors=True)  # a report is computed anew
     draws = {"siso": 1} if quick else {f: 8 for f in ("siso", "mimo_c_b", "mimo_t_l", "mimo_market")}
-    study = policy_study(folder, draws, resume=False)
+    study = policy_study(folder, draws, resume=False, cache_dir=cache_dir)
     figure = Path(study["figure"]).name
     Path(study["figure"]).replace(out / figure)
     return {"title": "Re-planning policies (both cases, drawn disturbances and market events)",
@@ -120,7 +122,8 @@ def policy_section(out: Path, quick: bool) -> dict:
             "numbers": {"table": study["table"], "cases": len(study["rows"]), "wall_s": study["wall_s"]}}
 
 
-def optimum_share(draws: int = 8, families=("siso", "mimo_c_b"), seed: int = 0) -> list[dict]:
+def optimum_share(draws: int = 8, families=("siso", "mimo_c_b"), seed: int = 0,
+                  cache_dir: Path | None = None) -> list[dict]:
     """The share of the optimum captured: per family, the MILP's plan (plant-checked) and the original MINLP's
     plan (CasADi + Bonmin on the FMU's own f) each run on the plant with the default policy, undisturbed and
     on `draws` of the family's disturbances; a row per case with both realized profits and their ratio."""
@@ -128,17 +131,17 @@ def optimum_share(draws: int = 8, families=("siso", "mimo_c_b"), seed: int = 0) 
     for family in families:
         spec = dataclasses.replace(policy_sweeps({family: draws}, seed)[0], paired=())
         data, path = scenario_source(spec.base_path())
-        base = Pipeline(spec.base)
+        base = Pipeline(spec.base, cache_dir=cache_dir)
         model = base.model
-        with plant_check(base.scenario, model) as check:
+        with plant_check(base.scenario, model, cache_dir=cache_dir) as check:
             plans = {"milp": base.plan(check=check), "minlp": plan_cycle_original(base.scenario, model)}
         quiet = dataclasses.replace(base.scenario, disturbances=(), market_events=())
         for case, scenario in [(None, quiet)] + [(c, case_scenario(data, path, c)) for c in expand(spec)]:
             row = {"family": family, "case": "undisturbed" if case is None else case.index,
                    **({} if case is None else case.assignments)}
             for label, plan in plans.items():
-                pipeline = Pipeline(scenario, model=model)
-                with pipeline.open_plant() as plant, plant_check(scenario, model) as check:
+                pipeline = Pipeline(scenario, model=model, cache_dir=cache_dir)
+                with pipeline.open_plant() as plant, plant_check(scenario, model, cache_dir=cache_dir) as check:
                     realized = pipeline.run(plant, plan, check=check).realized
                 row.update({f"{label}_planned": plan.profit, f"{label}_realized": realized.profit,
                             f"{label}_worst_delivery": realized.worst_delivery})

@@ -65,11 +65,11 @@ def fig2(out: Path) -> dict:
 # ---------------------------------------------------------------------- Fig. 7 and Table 1
 
 
-def fig7(out: Path, scenario_name: str = "siso_paper") -> dict:
+def fig7(out: Path, scenario_name: str = "siso_paper", cache_dir: Path | None = None) -> dict:
     """The SISO right-hand side (from the FMU) and the scenario's PWA."""
     from viz.figures import plot_pwa_fit
 
-    pipeline = Pipeline(scenario_name)
+    pipeline = Pipeline(scenario_name, cache_dir=cache_dir)
     scenario = pipeline.scenario
     with pipeline.open_plant() as plant:
         model = pipeline.identify(plant)
@@ -191,10 +191,10 @@ def comparison_rows(milp, minlp, paper_minlp: dict | None, minlp_realized: Reali
              "target: 10 or more; the MINLP's f is the FMU through CasADi, derivatives by finite differences")]
 
 
-def _finer_model_rows(minlp, numbers: dict) -> list[dict]:
+def _finer_model_rows(minlp, numbers: dict, cache_dir: Path | None) -> list[dict]:
     """The SISO MILP planned on the finer model (scenario siso_fine) against the same MINLP."""
-    pipeline = Pipeline("siso_fine")
-    with plant_check(pipeline.scenario, pipeline.model) as check:
+    pipeline = Pipeline("siso_fine", cache_dir=cache_dir)
+    with plant_check(pipeline.scenario, pipeline.model, cache_dir=cache_dir) as check:
         fine = pipeline.plan(check=check)
     numbers["milp_siso_fine"] = fine.to_dict()
     note = "siso_fine: 64 PWA cells, transition ends refined, transition MILPs in 2 processes (docs/scheduling.md)"
@@ -206,28 +206,28 @@ def _finer_model_rows(minlp, numbers: dict) -> list[dict]:
                  "target: 10 or more")]
 
 
-def schedules(original: bool = True) -> dict:
-    """Tables 3 and 6: the MILP (and, with `original`, the original MINLP) on both cases."""
+def schedules(original: bool = True, cache_dir: Path | None = None) -> dict:
+    """Tables 3 and 6: the MILP (and, with `original`, the original MINLP) on both cases (PWA cache: `cache_dir`)."""
     out = {}
     for name, paper, paper_minlp, title in (
             ("siso_paper", PAPER_TABLE3, PAPER_TABLE3_MINLP, "Table 3: SISO integrated problem"),
             ("mimo_paper", PAPER_TABLE6, None, "Table 6: MIMO integrated problem")):
-        pipeline = Pipeline(name)
+        pipeline = Pipeline(name, cache_dir=cache_dir)
         scenario, model = pipeline.scenario, pipeline.model
-        with plant_check(scenario, model) as check:
+        with plant_check(scenario, model, cache_dir=cache_dir) as check:
             schedule = pipeline.plan(check=check)
-        realized = realized_cycle(scenario, model, schedule)
+        realized = realized_cycle(scenario, model, schedule, cache_dir)
         section = {"title": title,
                    "rows": _schedule_rows(schedule, paper, realized) + _realized_rows(schedule, realized, "MILP"),
                    "figures": [], "numbers": {"milp": schedule.to_dict(), "milp_realized": realized.to_dict()}}
         if original:
             minlp = plan_cycle_original(scenario, model)
-            minlp_realized = realized_cycle(scenario, model, minlp)
+            minlp_realized = realized_cycle(scenario, model, minlp, cache_dir)
             section["rows"] += (comparison_rows(schedule, minlp, paper_minlp, minlp_realized)
                                 + _realized_rows(minlp, minlp_realized, "MINLP"))
             section["numbers"].update(minlp=minlp.to_dict(), minlp_realized=minlp_realized.to_dict())
             if name == "siso_paper":
-                section["rows"] += _finer_model_rows(minlp, section["numbers"])
+                section["rows"] += _finer_model_rows(minlp, section["numbers"], cache_dir)
         out[name] = (scenario, model, schedule, section)
     return out
 
@@ -235,7 +235,7 @@ def schedules(original: bool = True) -> dict:
 # ---------------------------------------------------------------------- Figs. 10-12: runs of both loops
 
 
-def runs(out: Path, planned: dict) -> dict:
+def runs(out: Path, planned: dict, cache_dir: Path | None = None) -> dict:
     """Figs. 10-12 (the disturbances) and the MIMO cycle, from `run` on the FMU (both loops)."""
     rows, figures, numbers = [], [], {}
     cases = (("siso_fig10", "Fig. 10: -0.04 mol/L at 0.7 h", "absorbed", "siso_paper"),
@@ -244,9 +244,9 @@ def runs(out: Path, planned: dict) -> dict:
              ("mimo_paper", "The MIMO cycle C -> A -> B under both loops", "", "mimo_paper"))
     for name, title, paper_outcome, base in cases:
         _, model, nominal, _ = planned[base]
-        pipeline = Pipeline(name, model=model)
+        pipeline = Pipeline(name, model=model, cache_dir=cache_dir)
         scenario = pipeline.scenario
-        with pipeline.open_plant() as plant, plant_check(scenario, model) as check:
+        with pipeline.open_plant() as plant, plant_check(scenario, model, cache_dir=cache_dir) as check:
             result = pipeline.run(plant, nominal, check=check)
         figure = f"{name}.png"
         hours = 6.0 if name.startswith("siso") else 2.0
@@ -267,7 +267,7 @@ def runs(out: Path, planned: dict) -> dict:
 # ---------------------------------------------------------------------- Table 9, Figs. 8-9 and 14-15
 
 
-def table9(out: Path) -> dict:
+def table9(out: Path, cache_dir: Path | None = None) -> dict:
     """Fast against explicit MPC per step and per transition (Table 9), and the transition figures.
 
     Both cases run the paper's transitions on the FMU under each controller (see
@@ -278,7 +278,7 @@ def table9(out: Path) -> dict:
     names = {("B", "E"): "Fig. 8", ("E", "D"): "Fig. 9", ("C", "A"): "Fig. 14", ("A", "B"): "Fig. 15"}
     for case in ("siso_paper", "mimo_paper"):
         scenario = load_scenario(case)
-        result, trajectories = compare_controllers(case)
+        result, trajectories = compare_controllers(case, cache_dir=cache_dir)
         numbers[case] = result
         for (a, b), run in trajectories.items():
             figure = f"{names[a, b].lower().replace('. ', '')}_{case.split('_')[0]}_{a}_to_{b}.png"
@@ -323,8 +323,9 @@ QUICK_LEAVES_OUT = ("The original MINLP (Tables 3 and 6, CasADi + Bonmin, about 
                     "grids, most of the threshold sweep and of the policy study; run without --quick for them.")
 
 
-def reproduce(out: Path, *, quick: bool = False, progress=None) -> dict:
-    """Regenerate the paper's tables and figures into `out` (see the module docstring)."""
+def reproduce(out: Path, *, quick: bool = False, progress=None, cache_dir: Path | None = None) -> dict:
+    """Regenerate the paper's tables and figures into `out` (see the module docstring), the PWA models' cache in
+    `cache_dir` (default: the library's)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
@@ -336,16 +337,16 @@ def reproduce(out: Path, *, quick: bool = False, progress=None) -> dict:
             progress(f"{section['title']} ({time.perf_counter() - started:.0f} s)")
 
     done(fig2(out))
-    done(fig7(out))
+    done(fig7(out, cache_dir=cache_dir))
     done(table1(quick))
-    planned = schedules(original=not quick)
+    planned = schedules(original=not quick, cache_dir=cache_dir)
     for name in ("siso_paper", "mimo_paper"):
         done(planned[name][3])
-    done(table9(out))
-    done(runs(out, planned))
-    done(free_cycle_study(out, planned, quick))
-    done(threshold_study(out, quick))
-    done(policy_section(out, quick))
+    done(table9(out, cache_dir))
+    done(runs(out, planned, cache_dir))
+    done(free_cycle_study(out, planned, quick, cache_dir))
+    done(threshold_study(out, quick, cache_dir=cache_dir))
+    done(policy_section(out, quick, cache_dir))
     wall = time.perf_counter() - started
     markdown = ["# Zhuge & Ierapetritou (2015) reproduced", "",
                 f"Generated by `orchestrator reproduce{' --quick' if quick else ''}` in {wall:.0f} s. "

@@ -31,7 +31,7 @@ def rescheduling_helps(outcome: dict) -> bool:
     return outcome["rescheduled"] > outcome["mpc_only"]
 
 
-def threshold_study(out: Path, quick: bool, workers: int = 2) -> dict:
+def threshold_study(out: Path, quick: bool, workers: int = 2, cache_dir: Path | None = None) -> dict:
     """Disturbance magnitudes and times swept on the SISO case (paper: 0.05-0.09, 0.08 chosen).
 
     Each case runs one cycle twice on the FMU: the MPC alone (no rescheduling), and with a
@@ -53,7 +53,7 @@ def threshold_study(out: Path, quick: bool, workers: int = 2) -> dict:
                            Axis(("disturbances[0].time",), tuple((t,) for t in times))))
     folder = out / "threshold_sweep"
     shutil.rmtree(folder, ignore_errors=True)  # a report is computed anew
-    rows = run_sweep(spec, folder, workers=workers).rows
+    rows = run_sweep(spec, folder, workers=workers, cache_dir=cache_dir).rows
     failed = [r for r in rows if r["status"] != "ok"]
     if failed:
         raise SolverFailure(f"threshold study: case {failed[0]['index']} failed: {failed[0]['error']}", "failed")

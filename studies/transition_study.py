@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import time
+from pathlib import Path
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,13 +78,13 @@ class TransitionRun:
         return float(np.sum(self.step_times[:max(self.settle_steps, 1)]))
 
 
-def discrete_setup(name: str):
+def discrete_setup(name: str, cache_dir=None):
     """The scenario, its PWA model discretized at the control step, and (x bounds, u bounds, move bounds).
 
     The bounds are the plant spec's, not narrowed to the model's domain (as ``inner_controller``
     narrows them): the paper's transition study runs inputs up to the spec's bounds.
     """
-    pipeline = Pipeline(name)
+    pipeline = Pipeline(name, cache_dir=cache_dir)
     scenario, model = pipeline.scenario, pipeline.model
     spec = scenario.plant
     bounds = (np.column_stack([spec.x_min, spec.x_max]), np.column_stack([spec.u_min, spec.u_max]), spec.du_max)
@@ -190,7 +191,7 @@ def _prepared(discrete, bounds, settings):
     return controller
 
 
-def compare_controllers(name: str, *, steps: int = STEPS) -> tuple[dict, dict]:
+def compare_controllers(name: str, *, steps: int = STEPS, cache_dir=None) -> tuple[dict, dict]:
     """Table 9 on one case: the paper's transitions under each controller, timed per step and per transition.
 
     Returns
@@ -205,7 +206,7 @@ def compare_controllers(name: str, *, steps: int = STEPS) -> tuple[dict, dict]:
     runs : dict
         ``{(start, target): TransitionRun}`` of FastMPC N = 20, for the transition figures.
     """
-    scenario, discrete, bounds = discrete_setup(name)
+    scenario, discrete, bounds = discrete_setup(name, cache_dir)
     spec = scenario.plant
     pairs = [(spec.product(a), spec.product(b)) for a, b in TRANSITIONS[name]]
     fast_runs = [closed_loop_transition(scenario, _prepared(discrete, bounds, MPCSettings(horizon=20)), a, b,
@@ -217,7 +218,8 @@ def compare_controllers(name: str, *, steps: int = STEPS) -> tuple[dict, dict]:
                                        a, b, steps=steps) for a, b in pairs]
     short = MPCSettings(horizon=4, control_horizon=2)
     explicit = ExplicitMPC(discrete, *bounds, short)
-    explicit.prepare(cache_dir=default_cache_dir() / "explicit", workers=os.cpu_count() or 1)  # every law, offline
+    laws = Path(cache_dir or default_cache_dir()) / "explicit"
+    explicit.prepare(cache_dir=laws, workers=os.cpu_count() or 1)  # every law, offline
     explicit_runs = [closed_loop_transition(scenario, explicit, a, b, steps=steps) for a, b in pairs]
     short_fast_runs = [closed_loop_transition(scenario, _prepared(discrete, bounds, short), a, b, steps=steps)
                        for a, b in pairs]

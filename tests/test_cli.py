@@ -2,10 +2,11 @@
 
 import argparse
 import inspect
+from pathlib import Path
 
 import pytest
 
-from orchestrator.app.cli import build_parser
+from orchestrator.app.cli import CACHE_DIR_VARIABLE, build_parser, cache_dir
 
 
 def _commands() -> dict[str, argparse.ArgumentParser]:
@@ -14,12 +15,12 @@ def _commands() -> dict[str, argparse.ArgumentParser]:
 
 
 def test_every_command_passes_its_options_to_its_function_by_name():
-    """The CLI only parses and calls: a command's options (the cache folder goes to the environment) are exactly
-    the keyword arguments of its function in orchestrator.app.commands (or the study that owns it)."""
+    """The CLI only parses and calls: a command's options (the cache folder too) are exactly the keyword arguments
+    of its function in orchestrator.app.commands (or the study that owns it)."""
     commands = _commands()
     assert {"run", "track", "schedule", "identify", "inspect", "sweep", "reproduce"} <= set(commands)
     for name, parser in commands.items():
-        options = {action.dest for action in parser._actions if action.dest != "help"} - {"cache_dir"}
+        options = {action.dest for action in parser._actions if action.dest != "help"}
         handler = parser.get_default("handler")
         parameters = inspect.signature(handler).parameters
         assert options == set(parameters), name
@@ -38,3 +39,25 @@ def test_a_malformed_command_line_is_one_line(capsys, argv, message):
         build_parser().parse_args(argv)
     error = capsys.readouterr().err
     assert stopped.value.code == 2 and error.startswith(message) and error.count("\n") == 1, error
+
+
+def test_the_cache_folder_is_read_at_the_command_line_and_passed_on(tmp_path, monkeypatch):
+    """--cache-dir wins over $ORCHESTRATOR_PWA_CACHE, which wins over the library's default (None); the folder is
+    made absolute, so that workers started elsewhere find it; nothing is written to the environment."""
+    monkeypatch.delenv(CACHE_DIR_VARIABLE, raising=False)
+    assert cache_dir(None) is None
+    monkeypatch.setenv(CACHE_DIR_VARIABLE, str(tmp_path / "from-env"))
+    assert cache_dir(None) == tmp_path / "from-env"
+    monkeypatch.chdir(tmp_path)
+    assert cache_dir(Path("given")) == tmp_path / "given"
+
+
+def test_identify_caches_its_model_in_the_folder_given(tmp_path, capsys, monkeypatch):
+    """``identify --cache-dir DIR`` writes its model to DIR and reads it back from there the second time."""
+    from orchestrator.app.cli import main
+
+    monkeypatch.delenv(CACHE_DIR_VARIABLE, raising=False)
+    assert main(["identify", "siso_paper", "--cache-dir", str(tmp_path)]) == 0
+    assert list(tmp_path.glob("*.json")) and "read from the cache" not in capsys.readouterr().out
+    assert main(["identify", "siso_paper", "--cache-dir", str(tmp_path)]) == 0
+    assert "read from the cache" in capsys.readouterr().out

@@ -20,7 +20,7 @@ from ..errors import UserError, one_line
 from . import commands
 from .live import DEFAULT_LINGER, DEFAULT_SPEED
 
-__all__ = ["main", "build_parser", "cache_dir_argument", "COMMANDS_GROUP"]
+__all__ = ["main", "build_parser", "cache_dir_argument", "cache_dir", "COMMANDS_GROUP", "CACHE_DIR_VARIABLE"]
 
 
 def _live_arguments(command) -> None:
@@ -38,10 +38,24 @@ COMMANDS_GROUP = "orchestrator.commands"
 sub-parsers, which adds its parser and sets its ``handler`` (the studies own ``reproduce`` this way)."""
 
 
+#: Environment variable naming the folder of cached PWA models (``--cache-dir`` wins; read here only).
+CACHE_DIR_VARIABLE = "ORCHESTRATOR_PWA_CACHE"
+
+
 def cache_dir_argument(command) -> None:
-    """The ``--cache-dir`` option of a command that identifies (``main`` exports it to the environment)."""
+    """The ``--cache-dir`` option of a command that identifies (its handler gets ``cache_dir``: :func:`cache_dir`)."""
     command.add_argument("--cache-dir", type=Path, default=None,
                          help="folder of cached PWA models (default: $ORCHESTRATOR_PWA_CACHE or build/pwa)")
+
+
+def cache_dir(given: Path | None) -> Path | None:
+    """The PWA cache folder of a command: `given` (``--cache-dir``), else ``$ORCHESTRATOR_PWA_CACHE``, else None (the
+    library's :func:`~orchestrator.pipeline.identification.default_cache_dir`); absolute, so that workers started
+    elsewhere find it."""
+    import os
+
+    folder = given if given is not None else os.environ.get(CACHE_DIR_VARIABLE)
+    return Path(folder).resolve() if folder else None
 
 
 class _OneLineParser(argparse.ArgumentParser):
@@ -266,10 +280,8 @@ def _main(argv: list[str] | None = None) -> int:
     # Rerun's reader logs a truncated file's last message as a warning line of its own; the
     # closing-record check reports it instead, in one line (a user's RUST_LOG wins)
     os.environ.setdefault("RUST_LOG", "warn,re_log_encoding=error")
-    if getattr(args, "cache_dir", None) is not None:  # for every command that identifies (workers inherit it)
-        from ..pipeline.identification import CACHE_DIR_VARIABLE
-
-        os.environ[CACHE_DIR_VARIABLE] = str(args.cache_dir.resolve())
+    if hasattr(args, "cache_dir"):  # every command that identifies takes the folder as an argument
+        args.cache_dir = cache_dir(args.cache_dir)
     stops = _StopSignals() if threading.current_thread() is threading.main_thread() else None
     try:
         return _handled(args, stops)
@@ -282,7 +294,7 @@ def _handled(args, stops) -> int:
     """The command's status: its own, a user error's, or the first stop signal's (see :class:`_StopSignals`)."""
     import os
 
-    options = {key: value for key, value in vars(args).items() if key not in ("command", "handler", "cache_dir")}
+    options = {key: value for key, value in vars(args).items() if key not in ("command", "handler")}
     try:
         status = args.handler(**options)
     except (UserError, PlantModelError, SolverInputError, SolverFailure, RecordingError) as error:

@@ -204,7 +204,8 @@ def _write_json(path: Path, document, indent: int = 1) -> None:
     write_atomically(path, lambda handle: handle.write(jsonlib.dumps(jsonable(document), indent=indent)))
 
 
-def identify(*, scenario: str, json: Path | None, plot: Path | None, no_cache: bool, from_data: Path | None) -> int:
+def identify(*, scenario: str, json: Path | None, plot: Path | None, no_cache: bool, from_data: Path | None,
+             cache_dir: Path | None = None) -> int:
     """Fit the PWA model of the plant's right-hand side (or read it from the cache)."""
     from ..pipeline import Pipeline
     from ..pipeline.fit_report import fit_report
@@ -216,7 +217,7 @@ def identify(*, scenario: str, json: Path | None, plot: Path | None, no_cache: b
     for path in (json, plot):
         if path:
             check_writable(path)
-    pipeline = Pipeline(loaded, use_cache=not no_cache)
+    pipeline = Pipeline(loaded, use_cache=not no_cache, cache_dir=cache_dir)
     with pipeline.open_plant() as plant:
         model = pipeline.identify(plant)
         bands = loaded.scheduling.quality_margin if loaded.scheduling else None
@@ -258,7 +259,7 @@ def _recording_path(save: Path | None, name: str, suffix: str) -> Path:
 
 
 def track(*, scenario: str, controller: str, save: Path | None, json: Path | None, live: str | None,
-          speed: str | None, linger: float | None, serve_public: bool) -> int:
+          speed: str | None, linger: float | None, serve_public: bool, cache_dir: Path | None = None) -> int:
     """Run the inner loop (MPC) on the FMU along the scenario's campaign."""
     from viz.recording import RunRecorder
 
@@ -276,7 +277,7 @@ def track(*, scenario: str, controller: str, save: Path | None, json: Path | Non
     first = spec.product(loaded.campaign[0].product)
     session = live_session(live, speed, linger, serve_public, loaded.control.sample_time)
     with session or nullcontext():
-        pipeline = Pipeline(loaded)
+        pipeline = Pipeline(loaded, cache_dir=cache_dir)
         with pipeline.open_plant(x0=first.x, u0=first.u) as plant:
             pipeline.identify(plant)
             inner = pipeline.controller(controller)
@@ -298,7 +299,7 @@ def track(*, scenario: str, controller: str, save: Path | None, json: Path | Non
 
 
 def schedule(*, scenario: str, json: Path | None, time_limit: float | None, gap: float | None, original: bool,
-             controller: str) -> int:
+             controller: str, cache_dir: Path | None = None) -> int:
     """Solve the integrated scheduling and control problem (the outer loop), checked on the plant."""
     from ..pipeline import Pipeline
     from ..pipeline.planning import minlp_settings, plan_cycle_original, replay_plan, schedule_table
@@ -314,7 +315,7 @@ def schedule(*, scenario: str, json: Path | None, time_limit: float | None, gap:
     if gap is not None and not 0 <= gap < 1:
         raise UserError(f"--gap: expected a relative gap in [0, 1), got {gap}")
     _check_cycle_steps(loaded, None)  # the plant check replays a cycle
-    pipeline = Pipeline(loaded, time_limit=time_limit, gap=gap)
+    pipeline = Pipeline(loaded, time_limit=time_limit, gap=gap, cache_dir=cache_dir)
     with pipeline.open_plant() as plant:
         model = pipeline.identify(plant)
         if original:
@@ -323,7 +324,7 @@ def schedule(*, scenario: str, json: Path | None, time_limit: float | None, gap:
                                        settings=minlp_settings(loaded, time_limit=time_limit, gap=gap))
             render.end_progress_line()
         else:
-            with plant_check(loaded, model, controller) as check:
+            with plant_check(loaded, model, controller, cache_dir=cache_dir) as check:
                 plan = pipeline.plan(progress=render.progress_printer(), check=check)
         replay = replay_plan(plan, plant, loaded.control.sample_time, pipeline.problem)
     print(f"{loaded.name}: integrated schedule ({plan.solver.method}, {plan.solver.name})")
@@ -340,7 +341,7 @@ def schedule(*, scenario: str, json: Path | None, time_limit: float | None, gap:
 
 def run(*, scenario: str, cycles: int, controller: str, save: Path | None, spawn: bool, connect: str | None,
         serve: str | None, serve_public: bool, json: Path | None, events: Path | None, live: str | None,
-        speed: str | None, linger: float | None) -> int:
+        speed: str | None, linger: float | None, cache_dir: Path | None = None) -> int:
     """Co-simulate both loops against the FMU: the schedule, the MPC, re-planning; the recording and the summary."""
     from solvers.scheduling import PlanEconomics
     from viz.recording import RunRecorder
@@ -368,11 +369,11 @@ def run(*, scenario: str, cycles: int, controller: str, save: Path | None, spawn
     steering = Steering(spec, session.pacer, economics=loaded.products) if session else None
     with session or nullcontext():
         sink = session.sink if session else viewer_sink(spawn=spawn, connect=connect, serve=serve, public=serve_public)
-        pipeline = Pipeline(loaded)
+        pipeline = Pipeline(loaded, cache_dir=cache_dir)
         with pipeline.open_plant() as plant:
             model = pipeline.identify(plant)
             pipeline.controller(controller)  # the explicit laws: all offline, here
-            with plant_check(loaded, model, controller) as check:
+            with plant_check(loaded, model, controller, cache_dir=cache_dir) as check:
                 nominal = pipeline.plan(progress=render.progress_printer(), check=check)
                 economics = PlanEconomics.from_problem(pipeline.problem, nominal.cycle_time).to_dict()
                 with RunRecorder(save, state_names=spec.state_names, input_names=spec.input_names,
@@ -423,7 +424,8 @@ def _explicit_summary(controller) -> dict | None:
     return controller.summary() if isinstance(controller, ExplicitMPC) else None
 
 
-def sweep(*, sweep: Path, workers: int, scheduler: str | None, out: Path | None, resume: bool) -> int:
+def sweep(*, sweep: Path, workers: int, scheduler: str | None, out: Path | None, resume: bool,
+          cache_dir: Path | None = None) -> int:
     """Run many cases of a scenario on Dask (local workers or a cluster)."""
     from ..config.sweep import expand, load_sweep
     from .sweep import run_sweep
@@ -435,7 +437,7 @@ def sweep(*, sweep: Path, workers: int, scheduler: str | None, out: Path | None,
     cases = expand(spec)
     where = f"scheduler {scheduler}" if scheduler else f"{workers} local worker(s)"
     print(f"sweep {spec.name}: {len(cases)} cases on {where}, rows in {out / 'rows.csv'}", flush=True)
-    outcome = run_sweep(spec, out, workers=workers, scheduler=scheduler, resume=resume,
+    outcome = run_sweep(spec, out, workers=workers, scheduler=scheduler, resume=resume, cache_dir=cache_dir,
                         progress=render.sweep_printer())
     print("\n".join(render.sweep_lines(outcome, out)))
     return 130 if outcome.interrupted else 0

@@ -97,24 +97,26 @@ def _on_worker(scenario: Scenario, fmu: FmuBlob) -> Scenario:
     return dataclasses.replace(scenario, plant=dataclasses.replace(scenario.plant, fmu=str(fmu.materialize())))
 
 
-def plan_task(fmu: FmuBlob, scenario: Scenario, model, controller: str):
-    """The nominal schedule of a planning configuration, checked on the plant (a worker task)."""
+def plan_task(fmu: FmuBlob, scenario: Scenario, model, controller: str, cache_dir: Path | None = None):
+    """The nominal schedule of a planning configuration, checked on the plant (a worker task; the caches in
+    `cache_dir`, default the library's)."""
     from ..pipeline import Pipeline
     from ..pipeline.plant_check import plant_check
 
-    pipeline = Pipeline(_on_worker(scenario, fmu), model=model, threads=1)
-    with plant_check(pipeline.scenario, model, controller) as check:
+    pipeline = Pipeline(_on_worker(scenario, fmu), model=model, threads=1, cache_dir=cache_dir)
+    with plant_check(pipeline.scenario, model, controller, cache_dir=cache_dir) as check:
         return pipeline.plan(check=check)
 
 
-def run_case(fmu: FmuBlob, scenario: Scenario, model, nominal, case: Case, cycles: int) -> dict:
+def run_case(fmu: FmuBlob, scenario: Scenario, model, nominal, case: Case, cycles: int,
+             cache_dir: Path | None = None) -> dict:
     """One case: both loops on the FMU with the nominal plan; its row (failures become rows too)."""
     row = {"index": case.index, "key": case.key, "controller": case.controller, "sample": case.sample,
            "seed": case.seed,
            **case.assignments, "worker": f"{os.uname().nodename}:{os.getpid()}"}
     started = time.perf_counter()
     try:
-        row.update(_run(_on_worker(scenario, fmu), model, nominal, case.controller, cycles))
+        row.update(_run(_on_worker(scenario, fmu), model, nominal, case.controller, cycles, cache_dir))
         row.update(status="ok", error="")
     except (UserError, PlantModelError, SolverInputError, SolverFailure) as error:
         row.update(status="failed", error=one_line(error))
@@ -124,12 +126,12 @@ def run_case(fmu: FmuBlob, scenario: Scenario, model, nominal, case: Case, cycle
     return row
 
 
-def _run(scenario: Scenario, model, nominal, controller_kind: str, cycles: int) -> dict:
+def _run(scenario: Scenario, model, nominal, controller_kind: str, cycles: int, cache_dir: Path | None) -> dict:
     from ..pipeline import Pipeline
     from ..pipeline.plant_check import plant_check
 
-    pipeline = Pipeline(scenario, model=model, threads=1)
-    with pipeline.open_plant() as plant, plant_check(scenario, model, controller_kind) as check:
+    pipeline = Pipeline(scenario, model=model, threads=1, cache_dir=cache_dir)
+    with pipeline.open_plant() as plant, plant_check(scenario, model, controller_kind, cache_dir=cache_dir) as check:
         result = pipeline.run(plant, nominal, controller=controller_kind, check=check, cycles=cycles)
     short = {name: p.undelivered for c in result.realized.cycles for name, p in c.products.items()
              if p.undelivered > 1e-6}
@@ -164,7 +166,7 @@ class SweepOutcome:
 
 
 def run_sweep(spec: SweepSpec, out, *, workers: int = 2, scheduler: str | None = None, resume: bool = False,
-              progress=None, cases: list[Case] | None = None) -> SweepOutcome:
+              progress=None, cases: list[Case] | None = None, cache_dir: Path | None = None) -> SweepOutcome:
     """Run every case of `spec` not already in `out` (see the module docstring).
 
     Parameters
@@ -180,6 +182,8 @@ def run_sweep(spec: SweepSpec, out, *, workers: int = 2, scheduler: str | None =
         Called with (done, failed, total, elapsed_s) as cases finish.
     cases : list of Case, optional
         A subset of ``expand(spec)`` to run (default: all).
+    cache_dir : Path, optional
+        The PWA models' cache, on the client and every worker (default: the library's).
     """
     out = Path(out)
     cases = expand(spec) if cases is None else cases
@@ -193,7 +197,7 @@ def run_sweep(spec: SweepSpec, out, *, workers: int = 2, scheduler: str | None =
     try:
         if todo:
             with _client(workers, scheduler) as client:
-                _dispatch(client, spec, todo, scenarios, rows_path, outcome, progress, started)
+                _dispatch(client, spec, todo, scenarios, rows_path, outcome, progress, started, cache_dir)
     except KeyboardInterrupt:
         outcome.interrupted = True
     outcome.wall_s = time.perf_counter() - started
@@ -214,7 +218,7 @@ def _checked_scenario(data, base_path, case: Case, spec: SweepSpec):
         raise UserError(f"{spec.path}: {error}") from None
 
 
-def _dispatch(client, spec, todo, scenarios, rows_path, outcome, progress, started) -> None:
+def _dispatch(client, spec, todo, scenarios, rows_path, outcome, progress, started, cache_dir) -> None:
     from distributed import as_completed
 
     fmus, models, plans, futures = {}, {}, {}, {}
@@ -232,15 +236,16 @@ def _dispatch(client, spec, todo, scenarios, rows_path, outcome, progress, start
             fmu = fmus[scenario.plant.fmu] = client.scatter(fmu_blob(scenario), broadcast=True)
         model_key = repr((scenario.plant, scenario.identification))
         if model_key not in models:
-            models[model_key] = client.scatter(identified_model(scenario), broadcast=True)
+            models[model_key] = client.scatter(identified_model(scenario, cache_dir), broadcast=True)
         model = models[model_key]
         plan_key = _planning_key(scenario, case.controller)
         if plan_key not in plans:
-            plans[plan_key] = client.submit(plan_task, fmu, scenario, model, case.controller, pure=False, retries=2)
+            plans[plan_key] = client.submit(plan_task, fmu, scenario, model, case.controller, cache_dir, pure=False,
+                                            retries=2)
             plans[plan_key].add_done_callback(lambda _: _planned(outcome, plans, started))
         preferred = workers[len(futures) % len(workers)]
-        future = client.submit(run_case, fmu, scenario, model, plans[plan_key], case, spec.cycles, pure=False,
-                               retries=2, workers=preferred and [preferred], allow_other_workers=True)
+        future = client.submit(run_case, fmu, scenario, model, plans[plan_key], case, spec.cycles, cache_dir,
+                               pure=False, retries=2, workers=preferred and [preferred], allow_other_workers=True)
         futures[future] = case
     for future in as_completed(list(futures)):
         case = futures[future]
@@ -282,11 +287,11 @@ def fmu_blob(scenario: Scenario) -> FmuBlob:
     return FmuBlob(Path(path).name, hashlib.sha256(data).hexdigest(), data)
 
 
-def identified_model(scenario: Scenario):
-    """The scenario's PWA model, identified on its FMU (or read from the cache)."""
+def identified_model(scenario: Scenario, cache_dir: Path | None = None):
+    """The scenario's PWA model, identified on its FMU (or read from the cache in `cache_dir`)."""
     from ..pipeline import Pipeline
 
-    return Pipeline(scenario).model
+    return Pipeline(scenario, cache_dir=cache_dir).model
 
 
 class _client:

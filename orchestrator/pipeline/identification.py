@@ -23,16 +23,10 @@ __all__ = ["IdentificationResult", "identify_plant", "with_trajectory_data", "id
            "default_cache_dir", "check_probes", "grade_rows"]
 
 
-#: Environment variable naming the folder of cached PWA models (set by every command's --cache-dir).
-CACHE_DIR_VARIABLE = "ORCHESTRATOR_PWA_CACHE"
-
-
 def default_cache_dir() -> Path:
-    """``$ORCHESTRATOR_PWA_CACHE``, or ``pwa`` in the project's work folder (``build/pwa`` in a checkout)."""
-    import os
-
-    folder = os.environ.get(CACHE_DIR_VARIABLE)
-    return Path(folder) if folder else work_dir() / "pwa"
+    """The PWA models' cache when none is given: ``pwa`` in the project's work folder (``build/pwa`` in a checkout;
+    the command line reads ``$ORCHESTRATOR_PWA_CACHE`` and ``--cache-dir`` and passes the folder on)."""
+    return work_dir() / "pwa"
 
 
 @dataclass

@@ -246,8 +246,9 @@ class _OwnedCheck(PlantCheck):
         self.plant.close()
 
 
-def plant_check(scenario: Scenario, model, controller_kind: str = "fast"):
-    """The scenario's plant check: a second FMU instance and inner controller (use it as a context manager).
+def plant_check(scenario: Scenario, model, controller_kind: str = "fast", *, cache_dir=None):
+    """The scenario's plant check: a second FMU instance and inner controller (use it as a context manager; the
+    explicit law's cache in `cache_dir`, default the PWA cache's).
 
     With ``[scheduling] plant_check = false`` the context gives None (plans are accepted unchecked).
     """
@@ -258,7 +259,7 @@ def plant_check(scenario: Scenario, model, controller_kind: str = "fast"):
         return contextlib.nullcontext(None)
     plant = open_plant(scenario.plant)
     try:
-        controller = inner_controller(controller_kind, scenario, model)
+        controller = inner_controller(controller_kind, scenario, model, cache_dir=cache_dir)
     except BaseException:
         plant.close()
         raise
