@@ -10,7 +10,7 @@ from solvers.scheduling import (CycleEconomics, MILPSettings, PairReport, Solver
                                 sequence_schedule)
 from solvers.scheduling.transitions import TransitionResult
 
-from test_scheduling import _two_product_problem
+from scheduling_cases import two_product_problem
 
 
 def _table(problem, theta=1.0, bound=0.5):
@@ -35,7 +35,7 @@ def test_cycle_economics_per_cycle_and_without_a_product():
 def test_a_sequencing_schedule_reports_its_solver_typed():
     """Two products, 1 h transitions (bound 0.5 h): the report names HiGHS, the method and the certified gap
     against the bound written out; its JSON form holds the same numbers."""
-    problem = _two_product_problem()
+    problem = two_product_problem()
     schedule = sequence_schedule(problem, _table(problem), MILPSettings(mip_gap=0.0))
     report = schedule.solver
     assert isinstance(report, SolverReport) and report.name.startswith("HiGHS ")

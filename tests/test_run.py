@@ -209,8 +209,11 @@ def test_interrupted_run_leaves_a_readable_recording(tmp_path, mimo_setup):
                 raise KeyboardInterrupt
             return inner.step(*args, **kwargs)
 
-        def reset(self):
-            inner.reset()
+        def link(self, plant, sample_time):  # no compiled cycle: the loop calls step, then the plant
+            return None
+
+        def __getattr__(self, name):  # the rest of the Controller protocol is the inner MPC's
+            return getattr(inner, name)
 
     controller = Interrupting()
     save = tmp_path / "cut.rrd"
