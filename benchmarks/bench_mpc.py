@@ -99,10 +99,10 @@ def offline_study(case: str) -> dict:
         first = solved.prepare(cache_dir=Path(folder), workers=os.cpu_count() or 1)
         loaded = ExplicitMPC(discrete, *bounds, EXPLICIT_SETTINGS).prepare(cache_dir=Path(folder))
     summary = solved.summary()
-    return {"case": case, "laws": summary["laws"], "regions_total": summary["regions_total"],
-            "regions_max": summary["regions_max"], "memory_bytes": summary["memory_bytes"],
-            "offline_wall_s": first["wall_s"], "offline_cpu_s": first["solve_s"], "cached_load_s": loaded["wall_s"],
-            "within_120_s": first["wall_s"] <= 120.0}
+    return {"case": case, "laws": summary.laws, "regions_total": summary.regions_total,
+            "regions_max": summary.regions_max, "memory_bytes": summary.memory_bytes,
+            "offline_wall_s": first.wall_s, "offline_cpu_s": first.solve_s, "cached_load_s": loaded.wall_s,
+            "within_120_s": first.wall_s <= 120.0}
 
 
 def run() -> dict:

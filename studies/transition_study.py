@@ -247,7 +247,7 @@ def compare_controllers(name: str, *, steps: int = STEPS, cache_dir=None) -> tup
                             "laws": len(explicit.laws),
                             "regions": [law.n_regions for law in explicit.laws.values()],
                             "offline_time_s": float(sum(law.offline_time_s for law in explicit.laws.values())),
-                            "summary": explicit.summary()},
+                            "summary": explicit.summary().to_dict()},
         "fast_mpc_N4": {"step": _summary(short_fast_runs, "step_times"),
                         "qp_solve": _summary(short_fast_runs, "solve_times")},
     }

@@ -41,10 +41,10 @@ def test_the_controller_s_fallbacks_are_counted(tmp_path):
     """DAQP held to 3 iterations fails on the transitions (PIQP solves those QPs); PIQP held to one fails outright."""
     scenario = _scenario(tmp_path)
     rescued = _track(scenario, tmp_path, settings=MPCSettings(daqp_max_iter=3))
-    assert rescued.controller["qp_fallbacks"] > 0 and rescued.controller["fallbacks"] == 0
+    assert rescued.controller.qp_fallbacks > 0 and rescued.controller.fallbacks == 0
     assert [slot.reached for slot in rescued.slots] == [slot.reached for slot in _track(scenario, tmp_path).slots]
     failing = _track(scenario, tmp_path, settings=MPCSettings(qp_solver="piqp", max_iter=1))
-    assert failing.controller["fallbacks"] == failing.controller["steps"] == len(failing.time_h)
+    assert failing.controller.fallbacks == failing.controller.steps == len(failing.time_h)
 
 
 PULSE = '''

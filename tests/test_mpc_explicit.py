@@ -59,7 +59,7 @@ def test_every_law_is_offline_and_one_per_piece(case):
     for _ in range(50):
         z = _random_point(rng, explicit)
         explicit.control(z[:explicit.fast.nx], z[explicit.fast.nx:], _random_reference(rng, explicit, 3))
-    assert explicit.counts["law_solves_in_loop"] == 0
+    assert explicit.counts.law_solves_in_loop == 0
 
 
 @pytest.mark.parametrize("rows", [0, 1, 3, 4, 7])
@@ -113,10 +113,10 @@ def test_laws_are_cached_and_a_damaged_file_is_solved_again(tmp_path):
     settings = MPCSettings(horizon=2, control_horizon=1)
     first = ExplicitMPC(*arguments, settings)
     report = first.prepare([0, 1], cache_dir=tmp_path)
-    assert report["solved"] == 2 and report["loaded"] == 0 and report["solve_s"] > 0
+    assert report.solved == 2 and report.loaded == 0 and report.solve_s > 0
     second = ExplicitMPC(*arguments, settings)
     report = second.prepare([0, 1], cache_dir=tmp_path)
-    assert report["solved"] == 0 and report["loaded"] == 2
+    assert report.solved == 0 and report.loaded == 2
     np.testing.assert_array_equal(second.laws[1].E, first.laws[1].E)
     assert second.laws[1].offline_time_s == first.laws[1].offline_time_s  # the time it took, kept with the law
     (tmp_path / f"explicit_{second.law_key(0)}.npz").write_bytes(b"not a law")
@@ -124,7 +124,7 @@ def test_laws_are_cached_and_a_damaged_file_is_solved_again(tmp_path):
     assert other.law_key(0) != second.law_key(0)  # the settings are part of the key
     third = ExplicitMPC(*arguments, settings)
     report = third.prepare([0, 1], cache_dir=tmp_path)
-    assert report["solved"] == 1 and report["loaded"] == 1
+    assert report.solved == 1 and report.loaded == 1
 
 
 def test_a_law_another_process_is_solving_is_waited_for_not_solved_again(tmp_path):
@@ -154,14 +154,14 @@ def test_a_law_another_process_is_solving_is_waited_for_not_solved_again(tmp_pat
     solved_elsewhere.laws[0].save(law_file)
     foreign.close()  # the claim released
     worker.join(timeout=60)
-    assert not worker.is_alive() and reports[0]["loaded"] == 1 and reports[0]["solved"] == 0
+    assert not worker.is_alive() and reports[0].loaded == 1 and reports[0].solved == 0
     np.testing.assert_array_equal(waiting.laws[0].E, solved_elsewhere.laws[0].E)
     law_file.unlink()
     foreign = open(tmp_path / f".{law_file.name}.lock", "a")
     fcntl.flock(foreign, fcntl.LOCK_EX)
     threading.Timer(0.5, foreign.close).start()  # released without a law: this process solves it
     report = ExplicitMPC(*arguments, settings).prepare([0], cache_dir=tmp_path)
-    assert report["solved"] == 1 and report["loaded"] == 0 and law_file.is_file()
+    assert report.solved == 1 and report.loaded == 0 and law_file.is_file()
 
 
 def test_a_law_that_misses_part_of_its_box_is_solved_again(monkeypatch):
@@ -188,9 +188,9 @@ def test_a_law_missing_from_prepare_is_solved_in_the_loop_and_counted():
     explicit = ExplicitMPC(*arguments, MPCSettings(horizon=2, control_horizon=1))
     product = scenario.plant.products[0]
     u, info = explicit.control(product.x, product.u, product.x)
-    assert explicit.counts["law_solves_in_loop"] == 1 and info.piece in explicit.laws
+    assert explicit.counts.law_solves_in_loop == 1 and info.piece in explicit.laws
     explicit.control(product.x, u, product.x)
-    assert explicit.counts["law_solves_in_loop"] == 1
+    assert explicit.counts.law_solves_in_loop == 1
 
 
 @pytest.mark.hostile
@@ -204,7 +204,7 @@ def test_a_parameter_outside_every_region_gets_the_nearest_region_clipped_and_co
     jumped = np.clip(product.x + 0.5 * fast.x_scale, fast.x_bounds[:, 0], fast.x_bounds[:, 1])
     u, info = explicit.control(jumped, product.u, product.x)
     assert info.fallback == "nearest region" and info.status == "outside every region"
-    assert explicit.counts["fallbacks"] >= 1
+    assert explicit.counts.fallbacks >= 1
     assert np.all(u >= fast.u_bounds[:, 0]) and np.all(u <= fast.u_bounds[:, 1])
     assert np.all(np.abs(u - product.u) <= fast.du_max + 1e-12)
 

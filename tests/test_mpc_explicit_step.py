@@ -26,7 +26,7 @@ def test_the_compiled_step_gives_the_exact_qp_s_move_on_both_pieces(tmp_path):
         pieces.add(info.piece)
         expected = exact_input(exact, np.array([x]), np.array([u_prev]), np.array([target]))
         np.testing.assert_allclose(u, expected, atol=1e-6 * 2.0)
-    assert pieces == {0, 1} and explicit.counts["law_solves_in_loop"] == 0
+    assert pieces == {0, 1} and explicit.counts.law_solves_in_loop == 0
 
 
 def test_a_repack_keeps_the_bias_and_a_reset_clears_it(tmp_path):
@@ -40,3 +40,15 @@ def test_a_repack_keeps_the_bias_and_a_reset_clears_it(tmp_path):
     np.testing.assert_array_equal(explicit_step.bias(F, I), [0.03])
     explicit_step.reset(F, I)
     np.testing.assert_array_equal(explicit_step.bias(F, I), [0.0])
+
+
+def test_the_pending_bias_is_the_one_the_next_step_uses(tmp_path):
+    explicit = ExplicitMPC(*_arguments(), MPCSettings(horizon=3, control_horizon=1, bias_gain=1.0))
+    explicit.prepare(cache_dir=tmp_path)
+    x, u = np.array([0.5]), np.array([0.5])
+    u, _ = explicit.control(x, u, np.array([0.9]))
+    measured = explicit.fast.model.step(x, u) + 0.01  # the plant 0.01 above the model's step
+    pending = explicit.pending_bias(measured)
+    explicit.control(measured, u, np.array([0.9]))
+    np.testing.assert_allclose(pending, explicit.bias, atol=1e-12)
+    np.testing.assert_allclose(pending, [0.01], atol=1e-9)

@@ -164,4 +164,4 @@ def test_explicit_mpc_first_move_equals_the_reference(name):
         checked += 1
         scale = np.diff(u_bounds, axis=1)[:, 0]
         assert np.max(np.abs(u - expected) / scale) <= 1e-6, (x, u_prev, target, u, expected)
-    assert checked >= 5 and explicit.counts["law_solves_in_loop"] == 0
+    assert checked >= 5 and explicit.counts.law_solves_in_loop == 0

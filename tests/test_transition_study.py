@@ -52,5 +52,5 @@ def test_explicit_transitions_past_the_pwa_domain_match_fast_mpc():
             assert np.all(np.abs(u - expected) <= 1e-6 * explicit.fast.u_scale)
         assert run.settle_steps < 20
         largest_flow = max(largest_flow, float(np.max(run.u[:, 0])))
-    assert explicit.counts["fallbacks"] == 0 and explicit.counts["law_solves_in_loop"] == 0
+    assert explicit.counts.fallbacks == 0 and explicit.counts.law_solves_in_loop == 0
     assert largest_flow > discrete.model.bounds[2, 1]  # the runs did leave the PWA domain

@@ -293,7 +293,7 @@ def track(*, scenario: str, controller: str, save: Path | None, json: Path | Non
         print("\n".join(render.track_lines(loaded, result, controller, explicit, save)))
         if json:
             _write_json(json, {"scenario": loaded.name, **result.to_dict(), "recording": str(save),
-                               "explicit_mpc": explicit}, indent=2)
+                               "explicit_mpc": explicit.to_dict() if explicit else None}, indent=2)
         code = 130 if result.interrupted else 0
         return session.exit_status(code, result.interrupted) if session else code
 
@@ -393,7 +393,7 @@ def run(*, scenario: str, cycles: int, controller: str, save: Path | None, spawn
                                "nominal": nominal.to_dict(), "identification_s": pipeline.timings.identification,
                                "first_schedule_s": pipeline.timings.first_schedule,
                                "loop_s": result.wall_time_s - result.plan_time_s, "recording": str(save),
-                               "explicit_mpc": explicit})
+                               "explicit_mpc": explicit.to_dict() if explicit else None})
         code = 0
         if result.error:
             print(f"error: {result.error}", file=sys.stderr)
@@ -417,8 +417,8 @@ def _write_events(path: Path, events: RunEvents, scenario_name: str, commands: i
     print(f"  operator commands: {commands}, saved as events to {path} (replay: {replay})")
 
 
-def _explicit_summary(controller) -> dict | None:
-    """The explicit MPC's summary (None for the fast MPC)."""
+def _explicit_summary(controller):
+    """The explicit MPC's :class:`~solvers.mpc.explicit.ExplicitSummary` (None for the fast MPC)."""
     from solvers.mpc import ExplicitMPC
 
     return controller.summary() if isinstance(controller, ExplicitMPC) else None

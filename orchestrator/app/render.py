@@ -10,6 +10,7 @@ import sys
 
 import numpy as np
 
+from solvers.mpc.explicit import ExplicitSummary
 from solvers.scheduling import Realized
 
 from ..pipeline.chain import PipelineTimings
@@ -85,7 +86,7 @@ def steady_state_line(row: SteadyStateError, units: dict) -> str:
     return f"steady state of the model at product {row.product}: " + ", ".join(parts) + flag
 
 
-def loop_lines(result, explicit_summary: dict | None, line: str) -> list[str]:
+def loop_lines(result, explicit_summary: ExplicitSummary | None, line: str) -> list[str]:
     """A loop's warnings and errors, `line`, the controller's counts and the explicit law's summary (None for
     the fast MPC)."""
     lines = [f"  {e.time:9.3f} h  {e.level:<5} {e.text}" for e in result.events if e.level != "INFO"]
@@ -113,24 +114,24 @@ def plant_check_text(schedule) -> str:
     return "\n".join(lines)
 
 
-def controller_line(counts: dict) -> str:
+def controller_line(counts) -> str:
     """One line of a run's controller counts (``RunResult.controller``, ``TrackResult.controller``)."""
-    level = "  ERROR" if counts["fallbacks"] else " "
-    return (f"{level} controller: {counts['steps']} steps, {counts['fallbacks']} with the previous input (no QP "
-            f"solution), {counts['qp_fallbacks']} QPs solved by PIQP after DAQP reported failure")
+    level = "  ERROR" if counts.fallbacks else " "
+    return (f"{level} controller: {counts.steps} steps, {counts.fallbacks} with the previous input (no QP "
+            f"solution), {counts.qp_fallbacks} QPs solved by PIQP after DAQP reported failure")
 
 
-def explicit_summary_line(summary: dict) -> str:
+def explicit_summary_line(summary: ExplicitSummary) -> str:
     """One line of :meth:`ExplicitMPC.summary`: laws, regions, memory, offline time, fallbacks, laws solved in
     the loop."""
-    offline = summary["offline"]
-    line = (f"  explicit MPC: {summary['laws']} laws, {summary['regions_total']} regions (at most "
-            f"{summary['regions_max']}, {summary['trees']} with a search tree), {summary['memory_bytes'] / 1e6:.2f} "
+    offline = summary.offline
+    line = (f"  explicit MPC: {summary.laws} laws, {summary.regions_total} regions (at most "
+            f"{summary.regions_max}, {summary.trees} with a search tree), {summary.memory_bytes / 1e6:.2f} "
             f"MB; "
-            f"offline {offline['wall_s']:.2f} s ({offline['solved']} solved, {offline['loaded']} from the cache); "
-            f"{summary['fallbacks']} nearest-region fallbacks in {summary['steps']} steps")
-    if summary["law_solves_in_loop"]:
-        line += f"; ERROR: {summary['law_solves_in_loop']} law(s) solved inside the loop"
+            f"offline {offline.wall_s:.2f} s ({offline.solved} solved, {offline.loaded} from the cache); "
+            f"{summary.fallbacks} nearest-region fallbacks in {summary.steps} steps")
+    if summary.law_solves_in_loop:
+        line += f"; ERROR: {summary.law_solves_in_loop} law(s) solved inside the loop"
     return line
 
 
@@ -200,7 +201,7 @@ def campaign_markdown(scenario) -> str:
                       *rows])
 
 
-def track_lines(scenario, result, controller: str, explicit: dict | None, save) -> list[str]:
+def track_lines(scenario, result, controller: str, explicit: ExplicitSummary | None, save) -> list[str]:
     """``track``'s text: the loop's speed, every slot's band, the warnings and the controller."""
     hours = result.hours
     lines = [f"{scenario.name}: tracked {len(result.time_h)} steps ({hours:g} h) with {controller} MPC in "
@@ -217,7 +218,7 @@ def track_lines(scenario, result, controller: str, explicit: dict | None, save) 
                                                 f"{np.median(result.solve_time_s) * 1e6:.3g} us; recording: {save}")
 
 
-def run_lines(scenario, cycles: int, timings: PipelineTimings, nominal, result, explicit: dict | None,
+def run_lines(scenario, cycles: int, timings: PipelineTimings, nominal, result, explicit: ExplicitSummary | None,
               save) -> list[str]:
     """``run``'s text: the nominal plan, its plant check, the timings, the warnings and what the plant made."""
     identified = "model given" if timings.identification is None else f"{timings.identification:.2f} s"

@@ -32,7 +32,7 @@ from ..config.scenario import Disturbance
 from .observer import Observer
 
 __all__ = ["ClosedLoop", "Controller", "Driver", "StepRecord", "LoopResult", "InnerLoop", "StepLog", "PredictionLog",
-           "Disturbances", "deviation_weights", "controller_counts", "judged"]
+           "Disturbances", "deviation_weights", "ControllerCounts", "controller_counts", "judged"]
 
 
 def _empty() -> np.ndarray:
@@ -57,7 +57,7 @@ class LoopResult:
     """True when Ctrl-C ended the run early (everything up to then is kept)."""
     wall_time_s: float = 0.0
     """Wall time of the loop."""
-    controller: dict = field(default_factory=dict)
+    controller: "ControllerCounts" = field(default_factory=lambda: ControllerCounts())
     """The controller's steps, fallbacks (the previous input applied) and QP fallbacks (DAQP failed, PIQP solved)."""
 
     @property
@@ -69,7 +69,8 @@ class LoopResult:
         """The summary for JSON (the trajectory itself is in the recording): steps, hours, wall time,
         interruption, the events and the controller's counts."""
         return {"steps": len(self.time_h), "hours": self.hours, "wall_time_s": self.wall_time_s,
-                "interrupted": self.interrupted, "events": event_dicts(self.events), "controller": self.controller}
+                "interrupted": self.interrupted, "events": event_dicts(self.events),
+                "controller": self.controller.to_dict()}
 
 
 def deviation_weights(spec) -> np.ndarray:
@@ -85,10 +86,26 @@ def judged(plant: FmuPlant, x, n: int, y=None) -> np.ndarray:
     return x if n == len(x) else np.concatenate([x, plant.outputs() if y is None else y])
 
 
-def controller_counts(fallbacks, qp_fallbacks) -> dict:
-    """Steps, fallbacks (the previous input applied) and QP fallbacks (DAQP failed, PIQP solved) of a run."""
-    return {"steps": int(len(fallbacks)), "fallbacks": int(np.count_nonzero(fallbacks)),
-            "qp_fallbacks": int(np.sum(qp_fallbacks))}
+@dataclass(frozen=True)
+class ControllerCounts:
+    """What the controller did over a loop."""
+
+    steps: int = 0
+    """Control steps."""
+    fallbacks: int = 0
+    """Steps with the previous input applied (no QP solution)."""
+    qp_fallbacks: int = 0
+    """QPs DAQP reported failed that PIQP solved."""
+
+    def to_dict(self) -> dict:
+        """The counts as JSON-ready data."""
+        return dataclasses.asdict(self)
+
+
+def controller_counts(fallbacks, qp_fallbacks) -> ControllerCounts:
+    """The counts of a loop from its step log's fallback and QP-fallback columns."""
+    return ControllerCounts(steps=int(len(fallbacks)), fallbacks=int(np.count_nonzero(fallbacks)),
+                            qp_fallbacks=int(np.sum(qp_fallbacks)))
 
 
 class InnerLoop:
@@ -220,6 +237,9 @@ class Controller(Protocol):
 
     def prediction(self):
         """What the last step predicted over the horizon (None before a step)."""
+
+    def pending_bias(self, x) -> np.ndarray:
+        """The d_hat the next step will use when it measures `x`."""
 
     def link(self, plant: FmuPlant, sample_time: float):
         """One compiled call per step for controller and plant together (None: not offered)."""

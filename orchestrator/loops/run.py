@@ -209,10 +209,9 @@ class Replanning:
         """The nominal plan again, from step `k` (a new cycle that starts in its last product's band)."""
         self.plan = PlanReference(self.nominal, k, self.h, self.names)
 
-    def pending_bias(self, loop: ClosedLoop):
-        """The d_hat the run's controller will use at its next step (None for a controller without one)."""
-        pending = getattr(loop.controller, "pending_bias", None)
-        return pending(loop.x_hat) if pending is not None else None
+    def pending_bias(self, loop: ClosedLoop) -> np.ndarray:
+        """The d_hat the run's controller will use at its next step."""
+        return loop.controller.pending_bias(loop.x_hat)
 
     def market(self, loop: ClosedLoop, change, t: float) -> None:
         """A market event at `t`: the product's price or demand rate changed (the re-plan is the caller's)."""

@@ -27,6 +27,7 @@ law clipped to the move and input bounds, flagged in ``ControlInfo.fallback`` an
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import io
 import os
@@ -46,8 +47,10 @@ from .fast import ControlInfo, FastMPC, MPCSettings, Prediction
 from . import explicit_step as explicit_step_module
 from .explicit_step import OUT_INSIDE, OUT_PIECE, OUT_REGION, OUT_VIOLATION, explicit_step, pack
 from .point_location import TREE_MIN_REGIONS, RegionTree, bounding_boxes, build_tree, coverage, locate_region
+from .qp import next_bias
 
-__all__ = ["ExplicitMPC", "ExplicitLaw", "MpqpSolution", "LawClaims", "ALGORITHMS", "MAX_PARAMETERS"]
+__all__ = ["ExplicitMPC", "ExplicitLaw", "ExplicitSummary", "LoopCounts", "OfflineFigures", "MpqpSolution", "LawClaims",
+           "ALGORITHMS", "MAX_PARAMETERS"]
 
 #: PPOPT's mpQP algorithms by name ("combinatorial" and "graph" call a Gurobi-based check in PPOPT 1.6).
 ALGORITHMS = ("geometric", "combinatorial", "graph")
@@ -153,6 +156,62 @@ class ExplicitLaw:
                        offline_time_s=float(data["offline_time_s"]), coverage=float(data["coverage"]))
 
 
+@dataclass
+class LoopCounts:
+    """What the explicit MPC's online steps did."""
+
+    steps: int = 0
+    """Control steps."""
+    fallbacks: int = 0
+    """Steps whose parameter lay outside every region (the nearest region's law, clipped)."""
+    law_solves_in_loop: int = 0
+    """Laws solved inside the loop (an error: prepare them offline)."""
+
+
+@dataclass
+class OfflineFigures:
+    """What :meth:`ExplicitMPC.prepare` did offline (its return value: the totals so far)."""
+
+    solved: int = 0
+    """Laws solved (PPOPT)."""
+    loaded: int = 0
+    """Laws read from the cache."""
+    solve_s: float = 0.0
+    """Seconds the solved laws took, summed over the processes."""
+    wall_s: float = 0.0
+    """Wall time of the preparations."""
+
+
+@dataclass(frozen=True)
+class ExplicitSummary:
+    """The explicit MPC's figures (:meth:`ExplicitMPC.summary`; ``to_dict`` for JSON)."""
+
+    laws: int
+    """Laws (one per piece prepared)."""
+    regions_total: int
+    """Critical regions over every law."""
+    regions_max: int
+    """The most regions of one law."""
+    trees: int
+    """Laws with a search tree."""
+    coverage_min: float
+    """The smallest share of a law's box its regions cover."""
+    memory_bytes: int
+    """The laws' memory."""
+    offline: OfflineFigures
+    """What preparing them took."""
+    steps: int
+    """Control steps taken."""
+    fallbacks: int
+    """Steps whose parameter lay outside every region (the nearest region's law, clipped)."""
+    law_solves_in_loop: int
+    """Laws solved inside the loop (an error: prepare them offline)."""
+
+    def to_dict(self) -> dict:
+        """The summary as JSON-ready data."""
+        return dataclasses.asdict(self)
+
+
 class ExplicitMPC:
     """Explicit MPC with the interface of :class:`FastMPC` (``control(x, u_prev, x_ref, u_ref)``) and its moves.
 
@@ -197,9 +256,10 @@ class ExplicitMPC:
                 + (f", or control_horizon = {max(1, (MAX_PARAMETERS - 2 * nx - nu) // nu)}"
                    if MAX_PARAMETERS - 2 * nx - nu >= nu else ""))
         self.laws: dict[int, ExplicitLaw] = {}
-        self.counts = {"steps": 0, "fallbacks": 0, "law_solves_in_loop": 0}
+        self.counts = LoopCounts()
+        """What the online steps did."""
         """Steps taken, nearest-region fallbacks, and laws that had to be solved inside :meth:`control`."""
-        self.offline = {"solved": 0, "loaded": 0, "solve_s": 0.0, "wall_s": 0.0}
+        self.offline = OfflineFigures()
         """What :meth:`prepare` did: laws solved and loaded from the cache, PPOPT's time, wall time."""
         self._locates = model.model.partition == "rectangular"  # else the piece is located in Python
         self._out = np.zeros(4)
@@ -265,23 +325,23 @@ class ExplicitMPC:
                     self._store(self._solve_laws([(piece, problems[piece])], 1), files)
         self._repack()
         self._warm_up()
-        self.offline["wall_s"] += time.perf_counter() - started
-        return dict(self.offline)
+        self.offline.wall_s += time.perf_counter() - started
+        return dataclasses.replace(self.offline)
 
     def _loaded(self, piece: int, path: Path | None) -> bool:
         """Whether the law of `piece` was read from the cache file `path` (into :attr:`laws`)."""
         law = _load_cached(path)
         if law is not None:
             self.laws[piece] = law
-            self.offline["loaded"] += 1
+            self.offline.loaded += 1
         return law is not None
 
     def _store(self, laws, files: dict) -> None:
         """Solved `laws` into :attr:`laws`, and each into its cache file (atomically)."""
         for law in laws:
             self.laws[law.piece] = law
-            self.offline["solved"] += 1
-            self.offline["solve_s"] += law.offline_time_s
+            self.offline.solved += 1
+            self.offline.solve_s += law.offline_time_s
             if law.piece in files:
                 files[law.piece].parent.mkdir(parents=True, exist_ok=True)
                 law.save(files[law.piece])
@@ -294,9 +354,9 @@ class ExplicitMPC:
         law = next(iter(self.laws.values()))
         nx, nu = self.fast.nx, self.fast.nu
         centre = law.box[:nx + nu].mean(axis=1)
-        steps = dict(self.counts)
+        counted = dataclasses.replace(self.counts)
         self.control(centre[:nx], centre[nx:], centre[:nx][None, :])
-        self.counts.update(steps)
+        self.counts = counted  # the warm-up step is not counted
         self.reset()
 
     def law_key(self, piece: int, problem: dict | None = None) -> str:
@@ -311,14 +371,16 @@ class ExplicitMPC:
             digest.update(name.encode() + np.ascontiguousarray(array, dtype=float).tobytes())
         return digest.hexdigest()[:24]
 
-    def summary(self) -> dict:
+    def summary(self) -> "ExplicitSummary":
         """Offline and online figures: laws, regions, memory, offline time, fallbacks, laws solved in the loop."""
         regions = [law.n_regions for law in self.laws.values()]
-        return {"laws": len(self.laws), "regions_total": int(sum(regions)), "regions_max": int(max(regions, default=0)),
-                "trees": sum(len(law.tree.dim) > 0 for law in self.laws.values()),
-                "coverage_min": float(min((law.coverage for law in self.laws.values()), default=1.0)),
-                "memory_bytes": int(sum(law.nbytes for law in self.laws.values())),
-                "offline": dict(self.offline), **self.counts}
+        return ExplicitSummary(laws=len(self.laws), regions_total=int(sum(regions)),
+                               regions_max=int(max(regions, default=0)),
+                               trees=sum(len(law.tree.dim) > 0 for law in self.laws.values()),
+                               coverage_min=float(min((law.coverage for law in self.laws.values()), default=1.0)),
+                               memory_bytes=int(sum(law.nbytes for law in self.laws.values())),
+                               offline=dataclasses.replace(self.offline),
+                               **dataclasses.asdict(self.counts))
 
     def _solve_laws(self, problems: list[tuple[int, dict]], workers: int):
         """The laws of `problems` (in `workers` processes); a law whose PPOPT solution stopped short (the
@@ -447,11 +509,11 @@ class ExplicitMPC:
         violation = out[OUT_VIOLATION]
         info = ControlInfo(piece=int(out[OUT_PIECE]), status="solved", solve_time_s=0.0, step_time_s=0.0,
                            region=int(out[OUT_REGION]), outside_domain=out[OUT_INSIDE] == 0.0)
-        self.counts["steps"] += 1
+        self.counts.steps += 1
         if violation > self.tolerance:
             info.status = "outside every region"
             info.fallback = "nearest region"
-            self.counts["fallbacks"] += 1
+            self.counts.fallbacks += 1
         info.step_time_s = info.solve_time_s = time.perf_counter() - started
         return u, info
 
@@ -459,6 +521,12 @@ class ExplicitMPC:
     def horizon(self) -> int:
         """The prediction horizon N (steps)."""
         return self.fast.N
+
+    def pending_bias(self, x) -> np.ndarray:
+        """The d_hat the next step will use when it measures `x` (as :meth:`FastMPC.pending_bias`)."""
+        if self._bias_source is not None:
+            return self._bias_source.copy()
+        return next_bias(x, self.prediction(), self.bias, self.fast.settings.bias_gain)
 
     def prediction(self) -> Prediction | None:
         """The states and inputs the last step's region predicts over the horizon (None before a step).
@@ -489,7 +557,7 @@ class ExplicitMPC:
 
     def _law_in_loop(self, piece: int) -> None:
         """A law :meth:`prepare` did not provide, solved now (an error the summary counts)."""
-        self.counts["law_solves_in_loop"] += 1
+        self.counts.law_solves_in_loop += 1
         self.laws[piece] = self._law_of(piece, self.mpqp(piece))
         self._repack()
 

@@ -20,7 +20,7 @@ from ..pwa.model import DiscretePWA
 from .info import (INFO_FALLBACK, INFO_FIELDS, INFO_PIECE, INFO_QP_FALLBACKS, INFO_SOLVE_TIME, QP_SOLVERS,
                    ControlInfo)
 from .python_step import PythonStep
-from .qp import CondensedProblem, CondensedQP, Prediction, QPLayout, StepQP
+from .qp import CondensedProblem, CondensedQP, Prediction, QPLayout, StepQP, next_bias
 from .settings import BACKENDS, MPCSettings
 
 __all__ = ["BACKENDS", "INFO_FIELDS", "INFO_PIECE", "INFO_SOLVE_TIME", "INFO_FALLBACK", "INFO_QP_FALLBACKS",
@@ -113,12 +113,9 @@ class FastMPC:
     def pending_bias(self, x) -> np.ndarray:
         """The d_hat the next step will use when it measures `x`: the bias update from the last step's prediction
         (d_hat itself before any step, with ``bias_gain`` 0, or when it follows an estimator's)."""
-        prediction, gain = self.prediction(), self.settings.bias_gain
-        bias = (self._bias_source if self._bias_source is not None else self.bias).copy()
-        if prediction is None or gain == 0 or self._bias_source is not None:
-            return bias
-        error = np.asarray(x, float) - (prediction.x[0] - bias)  # x_1 predicted = A z + C + d_hat
-        return error if gain == 1 else (1 - gain) * bias + gain * error
+        if self._bias_source is not None:
+            return self._bias_source.copy()
+        return next_bias(x, self.prediction(), self.bias, self.settings.bias_gain)
 
     def follow_state(self, source: np.ndarray | None) -> None:
         """The compiled plant cycle (:meth:`link`) controls from `source` instead of the plant's state: n_x float64

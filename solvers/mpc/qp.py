@@ -25,7 +25,7 @@ from ..pwa.model import DiscretePWA
 from .settings import MPCSettings
 
 __all__ = ["CondensedProblem", "CondensedQP", "Prediction", "QPLayout", "StepQP", "bound_excess", "fill_vectors",
-           "reference_vector"]
+           "next_bias", "reference_vector"]
 
 
 @dataclass(slots=True)
@@ -329,6 +329,15 @@ def reference_vector(x_ref, nx: int, N: int) -> np.ndarray:
     if reference.shape[0] < N:  # documented padding: hold the last reference value
         reference = np.vstack([reference, np.repeat(reference[-1:], N - reference.shape[0], axis=0)])
     return reference[:N].ravel()
+
+
+def next_bias(x, prediction: Prediction | None, bias: np.ndarray, gain: float) -> np.ndarray:
+    """The bias estimate d_hat after measuring `x`: the last step's prediction error x - (A z + C), filtered by `gain`
+    (d_hat itself before any step or with gain 0)."""
+    if prediction is None or gain == 0:
+        return bias.copy()
+    error = np.asarray(x, float) - (prediction.x[0] - bias)  # x_1 predicted = A z + C + d_hat
+    return error if gain == 1 else (1 - gain) * bias + gain * error
 
 
 def _fill_vectors_python(W, w, n_w, x_min, x_max, c, h_u, h_l, upper_start, lower_start, y):
