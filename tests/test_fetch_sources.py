@@ -9,7 +9,6 @@ import pytest
 from solvers.mpc import native
 
 
-
 def _fetch_sources():
     path = Path(native.__file__).with_name("cpp") / "fetch_sources.py"
     spec = importlib.util.spec_from_file_location("fetch_sources", path)

@@ -94,8 +94,6 @@ def test_bad_identification_input(tmp_path, scenario_edit, spec_edit, message):
     assert not out.exists() and not (tmp_path / "cache").exists()  # no model file written
 
 
-
-
 @pytest.mark.parametrize("corrupt", [
     lambda text: text[: len(text) // 2],                                   # cut short
     lambda text: text.replace('"format": "pwa-model/1"', '"format": "x"'),  # another file
@@ -119,8 +117,6 @@ def test_a_corrupt_cached_model_is_fitted_again(tmp_path, capsys, corrupt):
     np.testing.assert_allclose(again.model.coefficients, first.model.coefficients, rtol=1e-6, atol=1e-9)
     with open_plant(scenario.plant) as plant:  # the cache holds a good model again
         assert identify_plant(scenario, plant, cache_dir=tmp_path).cached
-
-
 
 
 def test_the_default_is_adaptive_and_the_piece_limit_is_a_setting(tmp_path):

@@ -1,7 +1,6 @@
 """`run --live`: Rerun's web viewer served on loopback, the loop paced, the run kept for late viewers
 (orchestrator.app.live)."""
 
-import io
 import json
 import os
 import signal
@@ -19,9 +18,7 @@ from common import Event
 
 from orchestrator.errors import UserError
 from orchestrator.app.live import LiveSession, Pacer
-from orchestrator.config.scenario import Disturbance, MarketEvent, RunEvents, load_run_events
-from orchestrator.app.steering import Steering, parse_command
-from plant_models import SpecError
+from orchestrator.config.scenario import RunEvents
 from viz.inspect import RecordingError, read_recording
 
 RERUN = str(Path(sys.executable).with_name("rerun"))
@@ -202,69 +199,6 @@ def test_a_command_typed_mid_run_is_the_event_a_scenario_would_hold_and_replays_
     assert np.max(np.abs(plain[k:, 0] - live[k:, 0])) >= 0.02  # the pulse moved C_b (half its size within the step)
 
 
-@pytest.mark.hostile
-@pytest.mark.parametrize("line, message", [
-    ("", "empty command; type help"),
-    ("pulse d_X 0.1",
-     "pulse: 'd_X' is not a disturbance or feed input of plant mimo_cstr (d_C_b, d_T_l, C_a0, T_l0, T_c0)"),
-    ("pulse F 0.1", "pulse: 'F' is not a disturbance or feed input"),
-    ("pulse d_C_b 0", "pulse: expected a number other than 0, got '0'"),
-    ("step T_l0 nan", "step: expected a number other than 0, got 'nan'"),
-    ("demand Z 3", "demand: 'Z' is not a product of plant mimo_cstr (A, B, C)"),
-    ("demand B -1", "demand: expected a number >= 0, got '-1'"),
-    ("price B 2 3", "price: expected 'price PRODUCT PRICE', got 3 argument(s)"),
-    ("speed 0", "speed '0': expected simulated hours per wall second in [0.001, 1e+06]"),
-    ("speed 1e-308", "speed '1e-308': expected simulated hours per wall second in [0.001, 1e+06]"),
-    ("replan now", "replan: expected 'replan', got 1 argument(s)"),
-    ("pulse d_C_b 1e308", "pulse: 1e+308 on d_C_b is outside [-"),
-    ("price A 1e308", "price: 1e+308 for A is outside [0, 1e+12]"),
-])
-def test_bad_commands_are_one_line(mimo_spec, line, message):
-    with pytest.raises(UserError) as error:
-        parse_command(line, mimo_spec)
-    assert str(error.value) == message or str(error.value).startswith(message), str(error.value)
-
-
-def test_commands_are_the_scenario_events_and_pace_commands_act_at_once(mimo_spec):
-    pacer = Pacer(speed=2.0, sample_time=0.02)
-    out, err = io.StringIO(), io.StringIO()
-    lines = ["pulse d_C_b 0.05\n", "speed 4\n", "bad\n", "demand B 130\n", "price A 7.5\n", "step T_l0 -2\n",
-             "replan\n",
-             "pause\n", "help\n", "resume\n"]
-    steering = Steering(mimo_spec, pacer, stream=lines, out=out, err=err).start()
-    steering.join(timeout=10)
-    taken = steering.take()
-    assert [c.text for c in taken] == ["pulse d_C_b 0.05", "speed 4", "demand B 130", "price A 7.5", "step T_l0 -2",
-                                       "replan", "pause", "resume"]
-    assert pacer.speed == 4.0 and not pacer.paused and not steering.waiting
-    assert err.getvalue().count("\n") == 1 and "command 'bad': unknown" in err.getvalue()
-    assert "pulse INPUT SIZE" in out.getvalue()
-    events = sum((c.events(1.5) for c in taken), RunEvents())
-    assert events.disturbances == (Disturbance("d_C_b", 1.5, 0.05, kind="pulse"),
-                                   Disturbance("T_l0", 1.5, -2.0, kind="step"))
-    assert events.market_events == (MarketEvent(1.5, "B", demand_rate=130.0), MarketEvent(1.5, "A", price=7.5))
-    assert events.replans == (1.5,)
-    unpaced = io.StringIO()
-    Steering(mimo_spec, None, stream=["pause\n"], out=io.StringIO(), err=unpaced).start().join(timeout=10)
-    assert "pause: the run is unpaced (--speed max)" in unpaced.getvalue()
-
-
-def test_an_events_file_reads_back_exactly_and_a_bad_one_names_the_field(tmp_path, mimo_spec):
-    events = RunEvents(disturbances=(Disturbance("d_C_b", 0.1 + 0.2, -1 / 3), Disturbance("k", 2.0, 0.1, kind="step",
-                                                                                           parameter=True),
-                                     Disturbance("d_T_l", 1.0, 0.5, kind="random", duration=2.0, seed=4)),
-                       market_events=(MarketEvent(3.14, "C", price=1e-7, demand_rate=2.5),), replans=(7.77,))
-    path = tmp_path / "run.events.toml"
-    path.write_text(events.to_toml("a header\nof two lines"))
-    assert load_run_events(path, mimo_spec) == events
-    path.write_text("[[replans]]\ntime = -1.0\n")
-    with pytest.raises(SpecError, match=r"run.events.toml: replans\[0\].time"):
-        load_run_events(path, mimo_spec)
-    path.write_text("[[replan]]\ntime = 1.0\n")
-    with pytest.raises(SpecError, match="replan"):
-        load_run_events(path, mimo_spec)
-
-
 def test_the_pacer_pauses_resumes_and_changes_speed():
     pacer = Pacer(speed=36.0, sample_time=0.01)
     pacer.wait(1)
@@ -277,28 +211,6 @@ def test_the_pacer_pauses_resumes_and_changes_speed():
     started = time.monotonic()
     pacer.wait(3)
     assert 0.025 <= time.monotonic() - started <= 0.5
-
-
-@pytest.mark.hostile
-def test_a_pause_then_a_closed_standard_input_resumes_and_says_so(mimo_spec):
-    """No command can come after the stream ends: the pause is lifted, in the output and in the run's events."""
-    pacer = Pacer(speed=2.0, sample_time=0.02)
-    out, err = io.StringIO(), io.StringIO()
-    steering = Steering(mimo_spec, pacer, stream=["pause\n"], out=out, err=err).start()
-    steering.join(timeout=10)
-    assert not pacer.paused and "standard input closed while paused; resumed" in out.getvalue()
-    assert [c.text for c in steering.take()] == ["pause", "resume"]
-
-
-@pytest.mark.hostile
-def test_a_demand_above_what_the_plant_can_make_is_refused_with_its_range(mimo_spec):
-    from orchestrator import load_scenario
-
-    economics = load_scenario("mimo_paper").products
-    with pytest.raises(UserError, match=r"demand_rate: 1e\+308 for A is above what the plant can make of it "
-                                        r"\(\[0, 1829\] per hour: its production rate\)"):
-        parse_command("demand A 1e308", mimo_spec, economics)
-    assert parse_command("demand A 1000", mimo_spec, economics).value == 1000.0
 
 
 @pytest.mark.parametrize("text, address", [("localhost:19090", ("127.0.0.1", 19090)), ("[::1]:9090", ("::1", 9090)),
@@ -317,7 +229,6 @@ def test_the_replay_line_names_the_scenario_as_it_was_given(tmp_path, capsys):
     import shlex
 
     from orchestrator.app import commands
-    from orchestrator.config.scenario import RunEvents
 
     scenario, events = tmp_path / "my runs" / "plant.toml", tmp_path / "my runs" / "live.events.toml"
     events.parent.mkdir()

@@ -249,5 +249,3 @@ def test_a_missing_compiled_step_is_named_with_what_to_do(monkeypatch):
         native.load()
 
 
-
-

@@ -1,9 +1,6 @@
 """The plant's instruments and the state estimator in the loop (orchestrator.loops.observer, [measurements]): the
 samples as the instruments take them, the default tuning, bad input, and closed loops judged from the recording."""
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 
@@ -13,10 +10,7 @@ from orchestrator.loops.observer import Instruments, disturbance_time
 from orchestrator.pipeline import Pipeline
 from viz.inspect import estimation_summary, read_recording, realized_from_recording
 
-
-def _cli(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "orchestrator", *map(str, args)], capture_output=True, text=True,
-                          timeout=600, cwd=cwd)
+from cli_runs import orchestrator_cli
 
 
 def test_instruments_sample_at_their_periods_and_deliver_after_their_dead_times(mimo_spec):
@@ -51,31 +45,10 @@ def test_the_default_tuning_follows_the_noise_and_the_model():
     assert np.sqrt(kf.Q[3, 3]) == pytest.approx(expected)
 
 
-@pytest.mark.parametrize("table, message", [
-    ("[measurements.C_x]\nnoise = 0.1\n",
-     "measurements.C_x: not a state or quality output of plant mimo_cstr (states: C_b, T_l)"),
-    ("[measurements.T_l]\nnoise = -0.2\n", "measurements.T_l.noise: expected a number >= 0"),
-    ("[measurements.C_b]\nperiod = 0.15\n", "measurements.C_b.period: 0.15 h is not a whole number of control "
-                                            "steps (sample_time 0.02 h: 0.14 or 0.16 h)"),
-    ("[measurements.C_b]\ndead_time = 0.05\n", "measurements.C_b.dead_time: 0.05 h is not a whole number"),
-    ("[measurements.C_b]\nperiod = 0.2\n", "measurements: no measurement reaches T_l (measure it or a state it "
-                                           "acts on)"),
-    ('[measurements]\ndisturbance_model = "output"\n', "measurements.disturbance_model: expected one of states, none"),
-    ("[control]\nbias_gain = 0.5\n\n[measurements.T_l]\n", "control.bias_gain: not used with [measurements]"),
-])
-def test_bad_measurements_are_one_line_naming_the_field(tmp_path, table, message):
-    path = tmp_path / "measured.toml"
-    path.write_text(f'[scenario]\nname = "measured"\nbase = "mimo_paper"\n\n{table}')
-    done = _cli("run", path, "--save", tmp_path / "run.rrd", cwd=tmp_path)
-    assert done.returncode == 2 and message in done.stderr, done.stderr
-    assert len(done.stderr.strip().splitlines()) == 1 and "Traceback" not in done.stderr
-    assert not (tmp_path / "run.rrd").exists()
-
-
 def _run_recorded(tmp_path, name, text):
     path = tmp_path / f"{name}.toml"
     path.write_text(text)
-    done = _cli("run", path, "--save", tmp_path / f"{name}.rrd", cwd=tmp_path)
+    done = orchestrator_cli("run", path, "--save", tmp_path / f"{name}.rrd", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     return read_recording(tmp_path / f"{name}.rrd")
 

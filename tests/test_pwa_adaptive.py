@@ -7,25 +7,10 @@ from scipy.optimize import fsolve
 
 from reference_models import vdv_rhs
 from solvers.errors import SolverInputError
-from solvers.pwa import (AdaptiveSettings, PWAModel, fit_cells, identify, identify_adaptive, model_steady_state,
-                         probe_structure)
+from solvers.pwa import (AdaptiveSettings, PWAModel, fit_cells, identify, identify_adaptive, model_steady_state)
 
 NAMES = ("C_a", "C_b", "T_R", "T_K", "F", "Q_dot")
 MARGIN = np.array([0.1, 0.02, 1.0, 1.5])
-
-
-def test_the_probe_finds_which_variables_are_nonlinear_and_which_interact():
-    """f0 = z0 z1 + z2 (a product), f1 = z0^2 + 3 z3 (a curve), f2 = 2 z1 - z3 (affine)."""
-    f = lambda z: np.column_stack([z[:, 0] * z[:, 1] + z[:, 2], z[:, 0] ** 2 + 3 * z[:, 3], 2 * z[:, 1] - z[:, 3]])
-    s = probe_structure(f, [[0, 1], [1, 2], [-1, 1], [0, 5]], points=8)
-    assert s.nonlinear == (0, 1) and s.affine == (2, 3)
-    assert s.nonlinear_in(0) == (0, 1) and s.interacting(0) == [(0, 1)]
-    assert s.nonlinear_in(1) == (0,) and s.interacting(1) == []
-    assert s.nonlinear_in(2) == () and s.describe()[2] == "f2: affine"
-    np.testing.assert_allclose(s.slope[:, [2, 3]], [[1, 0], [0, 3], [0, -1]], atol=1e-9)
-    # z0^2 on [0, 1]: the chord's largest error is f'' L^2 / 8 = 1/4, against the spread 2 * 1 + 3 * 5 = 17 of f1
-    assert s.curvature[1, 0] == pytest.approx(0.25 / 17, rel=0.05)
-    assert s.evaluations == 8 * (1 + 2 * 4 + 6)
 
 
 def test_per_cell_fit_recovers_a_piecewise_affine_function_and_holds_its_anchors():

@@ -14,40 +14,10 @@ from solvers.scheduling import (MILPSettings, time_value,
 from scheduling_cases import full_from_plan, two_product_problem
 
 
-
-
-
-
-
-
-
-
 # ---------------------------------------------------------------------- data
 
 
-
-
-
-
-
-
-
-
-
-
-
-
-
-
 # ---------------------------------------------------------------------- transitions
-
-
-
-
-
-
-
-
 
 
 def test_transitions_planned_in_two_processes_equal_one_process(mimo_paper_case, mimo_paper_transitions):
@@ -59,10 +29,6 @@ def test_transitions_planned_in_two_processes_equal_one_process(mimo_paper_case,
         assert result.status == serial.status and result.end_index == serial.end_index
         assert result.transition_time == pytest.approx(serial.transition_time, rel=1e-9)
         assert result.input_cost == pytest.approx(serial.input_cost, rel=1e-6)
-
-
-
-
 
 
 # ---------------------------------------------------------------------- the cycle
@@ -82,8 +48,6 @@ def test_mimo_schedule_is_consistent(mimo_paper_case, mimo_paper_schedule):
     assert econ.profit == pytest.approx(econ.revenue - sum(econ.costs.values()) - econ.inventory)
     assert schedule.solver.mip_gap <= 0.01
     assert schedule.profit <= schedule.solver.profit_bound + 1e-6
-
-
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -106,26 +70,6 @@ def test_decomposition_bound_holds_on_random_instances(mimo_paper_case, seed):
     assert dual >= plan.profit * (1 - 1e-9)
 
 
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
 def test_the_certified_bound_covers_the_transitions_at_their_bounds(mimo_paper_case, mimo_paper_transitions):
     """Every transition replaced by its lower bounds (theta = tau, cost = its objective bound less mu tau) is a
     plan the relaxation admits: the certified bound is at least that plan's profit (a second route to it)."""
@@ -142,10 +86,6 @@ def test_the_certified_bound_covers_the_transitions_at_their_bounds(mimo_paper_c
     assert bound >= optimistic * (1 - 1e-6)
 
 
-
-
-
-
 def test_the_relaxation_uses_the_lower_bounds_not_the_plans():
     """Two products, each transition planned at 1 h with a proven lower bound of 0.5 h: the certified bound is
     the profit with 0.5 h transitions (written out), not the plan's."""
@@ -160,12 +100,6 @@ def test_the_relaxation_uses_the_lower_bounds_not_the_plans():
     # P needs 1 h for its demand (10 units), R takes the rest: 10 - 2 theta - 1 hours
     assert plan.profit == pytest.approx((5 * 10 * 1 + 8 * 10 * (10 - 2 * 1.0 - 1)) / 10)
     assert bound == pytest.approx((5 * 10 * 1 + 8 * 10 * (10 - 2 * 0.5 - 1)) / 10)
-
-
-
-
-
-
 
 
 def test_the_fastest_order_is_the_least_transition_time_over_every_order():

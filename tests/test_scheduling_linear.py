@@ -4,7 +4,6 @@
 import numpy as np
 
 
-
 def test_linear_model_rows_in_bulk_equal_rows_one_by_one():
     from solvers.scheduling.linear import INF, LinearModel
 
