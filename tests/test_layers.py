@@ -203,3 +203,16 @@ def _sized(path: Path) -> list[str]:
 def test_modules_and_classes_stay_within_their_size():
     assert [item for package in ("solvers", "orchestrator") for path in sorted((ROOT / package).rglob("*.py"))
             for item in _sized(path)] == []
+
+
+def module_test_files(path: Path) -> list[str]:
+    """The names a module's test file may have: ``test_<module>.py`` or ``test_<package>_<module>.py``."""
+    return [f"test_{path.stem}.py", f"test_{path.parent.name}_{path.stem}.py"]
+
+
+def test_every_module_of_the_solvers_and_the_orchestrator_has_its_test_file():
+    tests = {path.name for path in (ROOT / "tests").glob("test_*.py")}
+    missing = [str(path.relative_to(ROOT)) for package in ("solvers", "orchestrator")
+               for path in sorted((ROOT / package).rglob("*.py")) if path.name not in ("__init__.py", "__main__.py")
+               and not tests.intersection(module_test_files(path))]
+    assert missing == []

@@ -116,15 +116,15 @@ def _operating_point(spec, item: str):
     return OperatingPoint(name.strip(), fixed, targets, guesses)
 
 
-def _check_products(spec, offsets: list[dict]) -> int:
+def _check_products(spec, offsets) -> int:
     lines, bad = render.product_offset_lines(offsets)
     print("\n".join(lines))
     if bad:
         row, text = bad
-        if row.get("unsolved"):
-            raise UserError(f"{spec.path}: products.{row['product']}: given by its output targets only; find its "
-                            f"steady state with steady-states --at {row['product']}:OUTPUT=TARGET")
-        raise UserError(f"{spec.path}: products.{row['product']}: not a steady state of the plant (it rests "
+        if row.unsolved:
+            raise UserError(f"{spec.path}: products.{row.product}: given by its output targets only; find its "
+                            f"steady state with steady-states --at {row.product}:OUTPUT=TARGET")
+        raise UserError(f"{spec.path}: products.{row.product}: not a steady state of the plant (it rests "
                         f"{text} away, more than 1 % of the range); find it with steady-states --at")
     return 0
 

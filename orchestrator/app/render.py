@@ -170,14 +170,15 @@ def steady_state_lines(spec, found) -> list[str]:
             f"(eigenvalues {np.round(point.eigenvalues, 4).tolist()})" for point in found]
 
 
-def product_offset_lines(offsets: list[dict]) -> tuple[list[str], tuple[dict, str] | None]:
-    """``steady-states``'s check of the products: a line each, and the first one not at rest (with its offset)."""
-    texts = [", ".join(f"{n} {v:+.3g}" for n, v in row["offset"].items()) if not row.get("unsolved")
+def product_offset_lines(offsets) -> tuple[list[str], tuple | None]:
+    """``steady-states``'s check of the products (:class:`~orchestrator.pipeline.plant_setup.ProductOffset` rows): a
+    line each, and the first one not at rest (with its offset's text)."""
+    texts = [", ".join(f"{n} {v:+.3g}" for n, v in row.offset.items()) if not row.unsolved
              else "no steady state yet (output targets only)" for row in offsets]
-    lines = [f"product {row['product']}: " + (text if row.get("unsolved") else
-                                              f"the plant rests at an offset of {text} under its inputs")
-             + ("" if row["steady"] else "  <- not a steady state") for row, text in zip(offsets, texts)]
-    bad = next(((row, text) for row, text in zip(offsets, texts) if not row["steady"]), None)
+    lines = [f"product {row.product}: " + (text if row.unsolved else
+                                           f"the plant rests at an offset of {text} under its inputs")
+             + ("" if row.steady else "  <- not a steady state") for row, text in zip(offsets, texts)]
+    bad = next(((row, text) for row, text in zip(offsets, texts) if not row.steady), None)
     return lines, bad
 
 

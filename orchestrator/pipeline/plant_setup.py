@@ -28,7 +28,7 @@ from plant_models.fmu_archive import open_fmu
 from ..errors import UserError
 
 __all__ = ["new_plant_spec", "SteadyState", "OperatingPoint", "find_steady_state", "steady_state_at",
-           "products_toml", "product_offsets", "state_jacobian"]
+           "products_toml", "ProductOffset", "product_offsets", "state_jacobian"]
 
 _REAL = ("Real", "Float64")
 
@@ -380,7 +380,21 @@ def products_toml(spec: PlantSpec, points: list[SteadyState]) -> str:
     return "\n".join(lines)
 
 
-def product_offsets(plant: FmuPlant, margin: dict[str, float] | None = None) -> list[dict]:
+@dataclass(frozen=True)
+class ProductOffset:
+    """How far a product of the spec lies from where the plant rests under its inputs (:func:`product_offsets`)."""
+
+    product: str
+    """The product."""
+    offset: dict[str, float]
+    """Per state, the Newton estimate of the rest point minus the product's state (empty: not solved yet)."""
+    steady: bool
+    """Every offset within the margin."""
+    unsolved: bool = False
+    """The product is given by its output targets only (no steady state yet)."""
+
+
+def product_offsets(plant: FmuPlant, margin: dict[str, float] | None = None) -> list[ProductOffset]:
     """How far each product of the spec lies from a steady state of the plant.
 
     One Newton step from the product, dx = -J^-1 f(x_p, u_p), estimates where the plant rests
@@ -393,13 +407,13 @@ def product_offsets(plant: FmuPlant, margin: dict[str, float] | None = None) -> 
     rows = []
     for product in spec.products:
         if not product.solved:
-            rows.append({"product": product.name, "offset": {}, "steady": False, "unsolved": True})
+            rows.append(ProductOffset(product.name, {}, steady=False, unsolved=True))
             continue
         f = plant.derivatives(product.x, product.u)
         try:
             dx = -np.linalg.solve(state_jacobian(plant, product.x, product.u, span), f)
         except np.linalg.LinAlgError:
             dx = np.full(len(f), np.nan)
-        rows.append({"product": product.name, "offset": dict(zip(spec.state_names, dx.tolist())),
-                     "steady": bool(np.all(np.abs(dx) <= limit))})
+        rows.append(ProductOffset(product.name, dict(zip(spec.state_names, dx.tolist())),
+                                  steady=bool(np.all(np.abs(dx) <= limit))))
     return rows
