@@ -5,13 +5,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from orchestrator import load_scenario
-from orchestrator.pipeline.identification import default_cache_dir, identify_plant
-from orchestrator.pipeline.controllers import EXPLICIT_SETTINGS, inner_controller
+from orchestrator.pipeline.identification import default_cache_dir
+from orchestrator.pipeline.controllers import EXPLICIT_SETTINGS
 from plant_models import open_plant
 from solvers.errors import SolverFailure
 from solvers.mpc import ExplicitMPC, FastMPC, MPCSettings
 
+from explicit_cases import controller_arguments
 from reference_models import exact_input
 
 #: The tight reference solve: PIQP from Python without the screening, at the tightest tolerance it reaches on
@@ -24,18 +24,10 @@ def _tight(scenario, arguments):
                                            max_iter=2000, backend="piqp", screen_state_bounds=False))
 
 
-def _controller_arguments(name):
-    scenario = load_scenario(name)
-    with open_plant(scenario.plant) as plant:
-        model = identify_plant(scenario, plant).model
-    fast = inner_controller("fast", scenario, model)
-    return scenario, (fast.model, fast.x_bounds, fast.u_bounds, fast.du_max)
-
-
 @pytest.fixture(scope="module", params=["siso_paper", "mimo_paper"])
 def case(request):
     """(scenario, controller arguments, the explicit MPC of the run with every law prepared from the shared cache)."""
-    scenario, arguments = _controller_arguments(request.param)
+    scenario, arguments = controller_arguments(request.param)
     explicit = ExplicitMPC(*arguments, EXPLICIT_SETTINGS)
     explicit.prepare(cache_dir=default_cache_dir() / "explicit", workers=2)
     return scenario, arguments, explicit
@@ -109,7 +101,7 @@ def test_moves_along_a_closed_loop_transition_equal_fast_mpc_s(case):
 
 @pytest.mark.hostile
 def test_laws_are_cached_and_a_damaged_file_is_solved_again(tmp_path):
-    _, arguments = _controller_arguments("mimo_paper")
+    _, arguments = controller_arguments("mimo_paper")
     settings = MPCSettings(horizon=2, control_horizon=1)
     first = ExplicitMPC(*arguments, settings)
     report = first.prepare([0, 1], cache_dir=tmp_path)
@@ -127,47 +119,12 @@ def test_laws_are_cached_and_a_damaged_file_is_solved_again(tmp_path):
     assert report.solved == 1 and report.loaded == 1
 
 
-def test_a_law_another_process_is_solving_is_waited_for_not_solved_again(tmp_path):
-    """Processes sharing a law cache solve each law once: while another holds the claim on a law (its lock),
-    prepare waits, then loads the law that process saved; with the claim released unsaved, it solves it."""
-    import fcntl
-    import threading
-    import time
-
-    from solvers.mpc.explicit import LawClaims
-
-    _, arguments = _controller_arguments("mimo_paper")
-    settings = MPCSettings(horizon=2, control_horizon=1)
-    solved_elsewhere = ExplicitMPC(*arguments, settings)
-    solved_elsewhere.prepare([0])
-    law_file = tmp_path / f"explicit_{solved_elsewhere.law_key(0)}.npz"
-    foreign = open(tmp_path / f".{law_file.name}.lock", "a")  # another open file: a claim as another process's
-    fcntl.flock(foreign, fcntl.LOCK_EX)
-    with LawClaims({0: law_file, 1: tmp_path / "explicit_other.npz"}) as claims:
-        assert claims.split([0, 1]) == ([1], [0])
-    waiting = ExplicitMPC(*arguments, settings)
-    reports = []
-    worker = threading.Thread(target=lambda: reports.append(waiting.prepare([0], cache_dir=tmp_path)))
-    worker.start()
-    time.sleep(1.0)
-    assert worker.is_alive() and not law_file.exists()  # waiting on the claim, not solving
-    solved_elsewhere.laws[0].save(law_file)
-    foreign.close()  # the claim released
-    worker.join(timeout=60)
-    assert not worker.is_alive() and reports[0].loaded == 1 and reports[0].solved == 0
-    np.testing.assert_array_equal(waiting.laws[0].E, solved_elsewhere.laws[0].E)
-    law_file.unlink()
-    foreign = open(tmp_path / f".{law_file.name}.lock", "a")
-    fcntl.flock(foreign, fcntl.LOCK_EX)
-    threading.Timer(0.5, foreign.close).start()  # released without a law: this process solves it
-    report = ExplicitMPC(*arguments, settings).prepare([0], cache_dir=tmp_path)
-    assert report.solved == 1 and report.loaded == 0 and law_file.is_file()
 
 
 def test_a_law_that_misses_part_of_its_box_is_solved_again(monkeypatch):
     """PPOPT can stop short with no gap the gap filling samples: a solution covering 99.925 % of the coverage
     check's points is solved again, and the complete one is kept (also when it came second)."""
-    _, arguments = _controller_arguments("mimo_paper")
+    _, arguments = controller_arguments("mimo_paper")
     explicit = ExplicitMPC(*arguments, MPCSettings(horizon=2, control_horizon=1))
     problem = explicit.mpqp(0)
     complete = explicit._solve_all([(0, problem)], 1)[0]  # the real solve, as the retry loop gets it
@@ -184,7 +141,7 @@ def test_a_law_that_misses_part_of_its_box_is_solved_again(monkeypatch):
 
 
 def test_a_law_missing_from_prepare_is_solved_in_the_loop_and_counted():
-    scenario, arguments = _controller_arguments("mimo_paper")
+    scenario, arguments = controller_arguments("mimo_paper")
     explicit = ExplicitMPC(*arguments, MPCSettings(horizon=2, control_horizon=1))
     product = scenario.plant.products[0]
     u, info = explicit.control(product.x, product.u, product.x)
@@ -220,7 +177,7 @@ def _stop_ppopt(monkeypatch):
 
 
 def test_a_law_ppopt_left_incomplete_is_completed_from_sampled_active_sets(monkeypatch):
-    _, arguments = _controller_arguments("mimo_paper")
+    _, arguments = controller_arguments("mimo_paper")
     settings = MPCSettings(horizon=2, control_horizon=1)
     complete = ExplicitMPC(*arguments, settings)
     complete.prepare([3])
@@ -250,7 +207,7 @@ def test_a_law_ppopt_stopped_short_is_solved_again(monkeypatch):
         return dataclasses.replace(real(piece, *args), added=5 if len(calls) == 1 else 0)
 
     monkeypatch.setattr(explicit_module, "_solve_mpqp", stopped_short_once)
-    _, arguments = _controller_arguments("mimo_paper")
+    _, arguments = controller_arguments("mimo_paper")
     explicit = ExplicitMPC(*arguments, MPCSettings(horizon=2, control_horizon=1))
     explicit.prepare([3, 4])
     assert calls == [3, 4, 3] and sorted(explicit.laws) == [3, 4]
@@ -262,7 +219,7 @@ def test_an_mpqp_that_cannot_be_solved_names_the_piece(monkeypatch):
 
     _stop_ppopt(monkeypatch)
     monkeypatch.setattr(ppopt_utils, "gen_cr_from_active_set", lambda *_args, **_kwargs: None)
-    _, arguments = _controller_arguments("mimo_paper")
+    _, arguments = controller_arguments("mimo_paper")
     with pytest.raises(SolverFailure, match=r"piece 3 .*Singular matrix.*shorter control horizon"):
         ExplicitMPC(*arguments, MPCSettings(horizon=2, control_horizon=1)).prepare([3])
 
@@ -275,7 +232,7 @@ def test_an_mpqp_that_cannot_be_solved_names_the_piece(monkeypatch):
 def test_bad_settings_name_the_field(field, value, message):
     from solvers.errors import SolverInputError
 
-    _, arguments = _controller_arguments("mimo_paper")
+    _, arguments = controller_arguments("mimo_paper")
     with pytest.raises(SolverInputError, match=message):
         ExplicitMPC(*arguments, EXPLICIT_SETTINGS, **{field: value})
 

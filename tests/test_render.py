@@ -4,7 +4,7 @@ summary, a model's steady state with no solution."""
 from orchestrator.app.render import controller_line, explicit_summary_line, loop_lines, steady_state_line
 from orchestrator.loops.engine import ControllerCounts, LoopResult
 from orchestrator.pipeline.fit_report import SteadyStateError
-from solvers.mpc.explicit import ExplicitSummary, OfflineFigures
+from solvers.mpc.info import ExplicitSummary, OfflineFigures
 
 from common import Event
 

@@ -1,6 +1,5 @@
 """The cycle's economics (eqs. 39-42, Table 6's inventory term), written out."""
 
-
 import numpy as np
 import pytest
 

@@ -1,6 +1,5 @@
 """The linear model the MILPs are written on: rows in bulk equal rows one by one."""
 
-
 import numpy as np
 
 

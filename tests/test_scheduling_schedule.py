@@ -1,6 +1,5 @@
 """A schedule's references over the cycle, and its plan replayed on the FMU."""
 
-
 import numpy as np
 
 from orchestrator.pipeline.planning import replay_plan

@@ -418,7 +418,7 @@ def _write_events(path: Path, events: RunEvents, scenario_name: str, commands: i
 
 
 def _explicit_summary(controller):
-    """The explicit MPC's :class:`~solvers.mpc.explicit.ExplicitSummary` (None for the fast MPC)."""
+    """The explicit MPC's :class:`~solvers.mpc.info.ExplicitSummary` (None for the fast MPC)."""
     from solvers.mpc import ExplicitMPC
 
     return controller.summary() if isinstance(controller, ExplicitMPC) else None

@@ -10,7 +10,7 @@ import sys
 
 import numpy as np
 
-from solvers.mpc.explicit import ExplicitSummary
+from solvers.mpc.info import ExplicitSummary
 from solvers.scheduling import Realized
 
 from ..pipeline.chain import PipelineTimings

@@ -37,14 +37,11 @@ from pathlib import Path
 
 import numpy as np
 
-try:
-    import fcntl
-except ImportError:  # pragma: no cover - not POSIX: every law is solved where it is needed
-    fcntl = None
-
 from ..errors import SolverFailure, SolverInputError
 from .fast import ControlInfo, FastMPC, MPCSettings, Prediction
 from . import explicit_step as explicit_step_module
+from .info import ExplicitSummary, LoopCounts, OfflineFigures
+from .law_claims import LawClaims
 from .explicit_step import OUT_INSIDE, OUT_PIECE, OUT_REGION, OUT_VIOLATION, explicit_step, pack
 from .point_location import TREE_MIN_REGIONS, RegionTree, bounding_boxes, build_tree, coverage, locate_region
 from .qp import next_bias
@@ -154,62 +151,6 @@ class ExplicitLaw:
                        offsets=data["offsets"], box=data["box"], reference_map=data["reference_map"], tree=tree,
                        sequences=data["sequences"], sequence_offsets=data["sequence_offsets"],
                        offline_time_s=float(data["offline_time_s"]), coverage=float(data["coverage"]))
-
-
-@dataclass
-class LoopCounts:
-    """What the explicit MPC's online steps did."""
-
-    steps: int = 0
-    """Control steps."""
-    fallbacks: int = 0
-    """Steps whose parameter lay outside every region (the nearest region's law, clipped)."""
-    law_solves_in_loop: int = 0
-    """Laws solved inside the loop (an error: prepare them offline)."""
-
-
-@dataclass
-class OfflineFigures:
-    """What :meth:`ExplicitMPC.prepare` did offline (its return value: the totals so far)."""
-
-    solved: int = 0
-    """Laws solved (PPOPT)."""
-    loaded: int = 0
-    """Laws read from the cache."""
-    solve_s: float = 0.0
-    """Seconds the solved laws took, summed over the processes."""
-    wall_s: float = 0.0
-    """Wall time of the preparations."""
-
-
-@dataclass(frozen=True)
-class ExplicitSummary:
-    """The explicit MPC's figures (:meth:`ExplicitMPC.summary`; ``to_dict`` for JSON)."""
-
-    laws: int
-    """Laws (one per piece prepared)."""
-    regions_total: int
-    """Critical regions over every law."""
-    regions_max: int
-    """The most regions of one law."""
-    trees: int
-    """Laws with a search tree."""
-    coverage_min: float
-    """The smallest share of a law's box its regions cover."""
-    memory_bytes: int
-    """The laws' memory."""
-    offline: OfflineFigures
-    """What preparing them took."""
-    steps: int
-    """Control steps taken."""
-    fallbacks: int
-    """Steps whose parameter lay outside every region (the nearest region's law, clipped)."""
-    law_solves_in_loop: int
-    """Laws solved inside the loop (an error: prepare them offline)."""
-
-    def to_dict(self) -> dict:
-        """The summary as JSON-ready data."""
-        return dataclasses.asdict(self)
 
 
 class ExplicitMPC:
@@ -597,56 +538,6 @@ def _distinct_rows(A: np.ndarray, b: np.ndarray, F: np.ndarray, tolerance: float
         if all(np.max(np.abs(unit[i] - unit[j])) > tolerance for j in kept):
             kept.append(i)
     return A[kept], b[kept], F[kept]
-
-
-class LawClaims:
-    """Claims on laws to solve, shared by every process using one law cache: each law is solved once.
-
-    A claim is an exclusive ``fcntl`` lock on the law's ``.lock`` file beside its cache file, held
-    until the law is saved (or the process ends: the system releases its locks).  Laws
-    without a cache file, or without ``fcntl`` (not POSIX), are always this process's.
-
-    Parameters
-    ----------
-    files : dict
-        Piece -> its law's cache file.
-    """
-
-    def __init__(self, files: dict[int, Path]):
-        self.files = files
-        self._held: list = []
-
-    def __enter__(self) -> "LawClaims":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        for handle in self._held:
-            handle.close()  # closing releases the lock
-        self._held.clear()
-
-    def _lock(self, piece: int, blocking: bool) -> bool:
-        path = self.files[piece]
-        path.parent.mkdir(parents=True, exist_ok=True)
-        handle = open(path.with_name(f".{path.name}.lock"), "a")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
-        except BlockingIOError:
-            handle.close()
-            return False
-        self._held.append(handle)
-        return True
-
-    def split(self, pieces) -> tuple[list[int], list[int]]:
-        """(claimed here, being solved by another process) of `pieces`."""
-        mine, theirs = [], []
-        for piece in pieces:
-            claimed = fcntl is None or piece not in self.files or self._lock(piece, blocking=False)
-            (mine if claimed else theirs).append(piece)
-        return mine, theirs
-
-    def wait(self, piece: int) -> None:
-        """Until the process solving `piece`'s law has released it; the claim is then this process's."""
-        self._lock(piece, blocking=True)
 
 
 def _load_cached(path: Path | None) -> ExplicitLaw | None:

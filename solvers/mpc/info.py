@@ -1,14 +1,17 @@
-"""What a control step reports: the info vector's layout (shared with the compiled step) and :class:`ControlInfo`."""
+"""What a controller reports: a step's info vector (its layout shared with the compiled step) and :class:`ControlInfo`,
+and the explicit MPC's figures (:class:`ExplicitSummary`)."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 __all__ = ["INFO_FIELDS", "INFO_PIECE", "INFO_STATUS", "INFO_SOLVE_TIME", "INFO_ITERATIONS", "INFO_SLACK",
            "INFO_OUTSIDE", "INFO_FALLBACK", "INFO_FULL_QP", "INFO_QPS", "INFO_UPDATE_TIME", "INFO_STEP_TIME",
-           "INFO_SOLVER", "INFO_QP_FALLBACKS", "QP_SOLVERS", "ControlInfo"]
+           "INFO_SOLVER", "INFO_QP_FALLBACKS", "QP_SOLVERS", "ControlInfo", "ExplicitSummary", "LoopCounts",
+           "OfflineFigures"]
 
 #: The compiled step's QP solvers (``MPCSettings.qp_solver``), in the order of their codes there.
 QP_SOLVERS = ("piqp", "daqp")
@@ -54,3 +57,59 @@ class ControlInfo:
         return np.array([self.piece, 1.0 if self.status == "solved" else 0.0, self.solve_time_s, self.iterations,
                          self.slack, float(self.outside_domain), float(self.fallback is not None), float(self.full_qp),
                          0.0, 0.0, self.step_time_s, 0.0, self.qp_fallbacks])
+
+
+@dataclass
+class LoopCounts:
+    """What the explicit MPC's online steps did."""
+
+    steps: int = 0
+    """Control steps."""
+    fallbacks: int = 0
+    """Steps whose parameter lay outside every region (the nearest region's law, clipped)."""
+    law_solves_in_loop: int = 0
+    """Laws solved inside the loop (an error: prepare them offline)."""
+
+
+@dataclass
+class OfflineFigures:
+    """What :meth:`ExplicitMPC.prepare` did offline (its return value: the totals so far)."""
+
+    solved: int = 0
+    """Laws solved (PPOPT)."""
+    loaded: int = 0
+    """Laws read from the cache."""
+    solve_s: float = 0.0
+    """Seconds the solved laws took, summed over the processes."""
+    wall_s: float = 0.0
+    """Wall time of the preparations."""
+
+
+@dataclass(frozen=True)
+class ExplicitSummary:
+    """The explicit MPC's figures (:meth:`ExplicitMPC.summary`; ``to_dict`` for JSON)."""
+
+    laws: int
+    """Laws (one per piece prepared)."""
+    regions_total: int
+    """Critical regions over every law."""
+    regions_max: int
+    """The most regions of one law."""
+    trees: int
+    """Laws with a search tree."""
+    coverage_min: float
+    """The smallest share of a law's box its regions cover."""
+    memory_bytes: int
+    """The laws' memory."""
+    offline: OfflineFigures
+    """What preparing them took."""
+    steps: int
+    """Control steps taken."""
+    fallbacks: int
+    """Steps whose parameter lay outside every region (the nearest region's law, clipped)."""
+    law_solves_in_loop: int
+    """Laws solved inside the loop (an error: prepare them offline)."""
+
+    def to_dict(self) -> dict:
+        """The summary as JSON-ready data."""
+        return dataclasses.asdict(self)
