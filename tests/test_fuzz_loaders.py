@@ -34,6 +34,7 @@ PROFILE = settings(
 class Hang(Exception):
     """A loader took longer than SECONDS_PER_CASE."""
 
+
 def _loads_or_fails_in_one_line(load, path):
     """Call ``load(path)``: success, or a user error whose message is one line naming a file."""
     def on_alarm(signum, frame):

@@ -18,6 +18,7 @@ ROOMS = {"errors": 0, "output": 0, "inputs": 0,
          "config": 1, "loops": 2, "pipeline": 3, "app": 4, "__init__": 5, "__main__": 5}
 """Ranks inside ``orchestrator`` (its ``__init__`` and ``__main__`` may import any room)."""
 
+
 def module_name(path: Path) -> str:
     parts = list(path.relative_to(ROOT).with_suffix("").parts)
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)

@@ -217,6 +217,7 @@ dead_time = 0.1
 noise = 0.005
 """
 
+
 def test_the_four_state_data_model_delivers_from_its_instruments_at_the_default_tuning(vdv_folder):
     """Thermometers on reactor and jacket every step (0.1 K) and an analyzer of C_a and C_b every 0.2 h, 0.1 h late:
     on the model identified from the step tests, the loop works from the Kalman filter's estimate at its default

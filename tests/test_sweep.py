@@ -32,6 +32,7 @@ field = "control.threshold"
 values = [0.3, 0.5]
 """
 
+
 def _sweep_file(tmp_path, name="small.toml", cycles=1, prices="[15.0, 17.0, 19.0, 21.0]", **edits):
     path = tmp_path / name
     text = SMALL.format(cycles=cycles, prices=prices)
