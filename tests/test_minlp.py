@@ -17,6 +17,7 @@ from plant_models.casadi_dynamics import casadi_dynamics
 from plant_models.spec import builtin_spec, load_spec
 from solvers.errors import SolverInputError
 from solvers.scheduling import IntegratedMINLP, MINLPSettings
+from solvers.scheduling.progress import BonminProgress
 
 
 @pytest.mark.parametrize("spec", [builtin_spec("siso_cstr"), builtin_spec("mimo_cstr"),
@@ -60,8 +61,8 @@ def mimo_original(mimo, mimo_progress):
 
 
 def test_minlp_reports_progress_while_bonmin_works(mimo_original, mimo_progress):
-    assert mimo_progress and all(p["stage"] == "bonmin" for p in mimo_progress)
-    times = [p["time"] for p in mimo_progress]
+    assert mimo_progress and all(isinstance(p, BonminProgress) for p in mimo_progress)
+    times = [p.time for p in mimo_progress]
     assert times == sorted(times) and times[-1] <= mimo_original.solver.wall_time + 1.0
 
 

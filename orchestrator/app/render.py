@@ -12,6 +12,7 @@ import numpy as np
 
 from solvers.mpc.info import ExplicitSummary
 from solvers.scheduling import Realized
+from solvers.scheduling.progress import BonminProgress, TransitionProgress
 
 from ..pipeline.chain import PipelineTimings
 from ..pipeline.fit_report import FitReport, SteadyStateError
@@ -279,19 +280,21 @@ def progress_printer():
     if not sys.stderr.isatty():
         return None
 
-    def show(info: dict) -> None:
-        if info.get("stage") == "transitions":
-            a, b = info["pair"]
-            text = f"transitions {info['done']}/{info['total']} ({a} -> {b}), {info['time']:.1f} s"
-        elif info.get("stage") == "bonmin":
-            text = f"Bonmin branch and bound, {info['time']:.0f} s"
-        else:
-            text = (f"HiGHS {info['time']:.1f} s: profit {info['objective']:.6g}, bound {info['bound']:.6g}, "
-                    f"gap {info['gap'] * 100:.2f} %")
-        print(f"\r  {text:<78}", end="", file=sys.stderr, flush=True)
-        if info.get("stage") == "transitions" and info["done"] == info["total"]:
+    def show(info) -> None:
+        print(f"\r  {progress_text(info):<78}", end="", file=sys.stderr, flush=True)
+        if isinstance(info, TransitionProgress) and info.done == info.total:
             print(file=sys.stderr)
     return show
+
+
+def progress_text(info) -> str:
+    """One line of a solve's progress (:mod:`solvers.scheduling.progress`)."""
+    if isinstance(info, TransitionProgress):
+        a, b = info.pair
+        return f"transitions {info.done}/{info.total} ({a} -> {b}), {info.time:.1f} s"
+    if isinstance(info, BonminProgress):
+        return f"Bonmin branch and bound, {info.time:.0f} s"
+    return f"HiGHS {info.time:.1f} s: profit {info.objective:.6g}, bound {info.bound:.6g}, gap {info.gap * 100:.2f} %"
 
 
 def end_progress_line() -> None:

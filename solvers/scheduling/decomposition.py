@@ -38,6 +38,7 @@ from .highs import HighsRun
 from .level import SchedulingLevel
 from .transition_milp import TransitionMILP
 from .problem import MILPSettings, ProductData, SchedulingProblem, TransitionGrid
+from .progress import TransitionProgress
 from .report import PairReport, PlantCheckReport
 from .schedule import Schedule, SlotPlan
 from .transition_cache import load_table, save_table, table_file
@@ -70,9 +71,9 @@ def plan_transitions(problem: SchedulingProblem, model: PWAModel, settings: MILP
     def done(result):
         results[(result.prev, result.nxt)] = result
         if progress is not None:
-            progress({"stage": "transitions", "done": len(results), "total": len(pairs),
-                      "pair": (problem.products[result.prev].name, problem.products[result.nxt].name),
-                      "time": time.perf_counter() - started})
+            progress(TransitionProgress(done=len(results), total=len(pairs),
+                                        pair=(problem.products[result.prev].name, problem.products[result.nxt].name),
+                                        time=time.perf_counter() - started))
 
     if settings.workers > 1 and len(pairs) > 1:
         single = dataclasses.replace(settings, threads=1)

@@ -13,6 +13,7 @@ from ..errors import SolverFailure
 from ..quiet import native_stdout_silenced
 from .linear import INF, LinearModel
 from .problem import MILPSettings
+from .progress import MipProgress
 
 __all__ = ["HIGHS_VERSION", "HighsRun", "run_highs"]
 
@@ -61,7 +62,7 @@ def run_highs(lm: LinearModel, cost: np.ndarray, settings: MILPSettings, *, matr
     relaxed_groups : iterable of str
         Row groups solved without their bounds (the infeasibility diagnosis).
     progress : callable, optional
-        Called with a dict (time, objective, bound, gap, nodes) while HiGHS works.
+        Called with a :class:`~.progress.MipProgress` while HiGHS works.
 
     Raises
     ------
@@ -144,8 +145,8 @@ def _subscribe_progress(h, progress, every: float = 0.5) -> None:
     def report(out, force=False):
         if force or out.running_time - last[0] >= every:
             last[0] = out.running_time
-            progress({"time": out.running_time, "objective": -out.mip_primal_bound, "bound": -out.mip_dual_bound,
-                      "gap": out.mip_gap, "nodes": out.mip_node_count})
+            progress(MipProgress(time=out.running_time, objective=-out.mip_primal_bound, bound=-out.mip_dual_bound,
+                                 gap=out.mip_gap, nodes=out.mip_node_count))
 
     h.cbMipImprovingSolution.subscribe(lambda event: report(event.data_out, force=True))
     h.cbMipInterrupt.subscribe(lambda event: report(event.data_out))

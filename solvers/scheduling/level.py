@@ -219,7 +219,7 @@ class SchedulingLevel:
         build_time : float
             Seconds the owner took to build the model (reported).
         progress : callable, optional
-            Called with a dict (time, objective, bound, gap[, nodes]) while HiGHS works.
+            Called with a :class:`~.progress.MipProgress` while HiGHS works.
 
         Returns
         -------

@@ -38,6 +38,7 @@ from ..errors import SolverFailure, SolverInputError
 from ..quiet import native_stdout_silenced
 from .economics import cycle_economics
 from .problem import SchedulingProblem
+from .progress import BonminProgress
 from .report import SolverReport
 from .schedule import Schedule, SlotPlan
 
@@ -46,7 +47,7 @@ __all__ = ["MINLPSettings", "IntegratedMINLP"]
 
 @contextlib.contextmanager
 def _ticking(progress, started: float, every: float = 0.5):
-    """Call progress({"stage": "bonmin", "time": elapsed}) from a thread while the block runs."""
+    """Call progress(BonminProgress(elapsed)) from a thread while the block runs."""
     if progress is None:
         yield
         return
@@ -54,7 +55,7 @@ def _ticking(progress, started: float, every: float = 0.5):
 
     def tick():
         while not done.wait(every):
-            progress({"stage": "bonmin", "time": time.perf_counter() - started})
+            progress(BonminProgress(time=time.perf_counter() - started))
 
     thread = threading.Thread(target=tick, daemon=True)
     thread.start()
