@@ -131,16 +131,8 @@ class CondensedProblem:
     """The condensed QP (49) of a discrete PWA model: its layout, its matrices per piece (built on first use,
     then kept), and the predictions and inputs its solutions give.
 
-    Parameters
-    ----------
-    model : DiscretePWA
-        The discrete PWA dynamics (``PWAModel.discretize(h)``).
-    x_bounds, u_bounds : array_like, shape (n, 2)
-        State bounds (soft) and input bounds (hard).
-    du_max : array_like, shape (n_u,)
-        Largest move per step (inf for none).
-    settings : MPCSettings
-        Checked against the model's sizes.
+    Its parameters are :class:`~solvers.mpc.fast.FastMPC`'s (the settings required: they are checked against the
+    model's sizes here).
     """
 
     def __init__(self, model: DiscretePWA, x_bounds, u_bounds, du_max, settings: MPCSettings):
