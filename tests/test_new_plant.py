@@ -254,16 +254,21 @@ cycle_time = 8.0
 quality_margin = { C_a1 = 0.1, C_b1 = 0.03, T_1 = 1.0, C_a2 = 0.1, C_b2 = 0.02, T_2 = 1.0 }
 transition_steps = 20
 max_transition_time = 0.6
+
+[identification.adaptive]
+steady_path_points = 9  # the plant's steady states between products sampled: paths within 0.5 margins
 """ + "".join(f"\n[economics.products.{name}]\nproduction_rate = {rate}\ndemand_rate = {demand}\nprice = {price}\n"
               for name, rate, demand, price in (("A", 100.0, 20.0, 10.0), ("B", 150.0, 30.0, 9.0),
                                                 ("C", 220.0, 40.0, 8.0)))
 
 
 def test_six_states_are_planned_as_a_large_model_and_the_plant_follows_the_plan(tmp_path):
-    """Two jacketed Van de Vusse CSTRs in series (six states): the adaptive model's hull would carry more dynamics
-    coefficients per step than LARGE_HULL_SIZE, so the pairs are planned with big-M in two processes (each pair stops
-    at the node limit: the plan does not depend on the machine's load); the undisturbed cycle does not re-plan and
-    makes every demand on spec, judged from the recording."""
+    """Two jacketed Van de Vusse CSTRs in series (six states): the adaptive model, its fit sampled where the plant
+    rests between the products too, has 48 pieces with its steady states along the product paths within 0.5 margins
+    of the plant's; its hull would carry more dynamics coefficients per step than LARGE_HULL_SIZE, so the pairs are
+    planned with big-M in two processes (each pair stops at the node limit: the plan does not depend on the
+    machine's load); the undisturbed cycle does not re-plan and makes every demand on spec, judged from the
+    recording."""
     from solvers.scheduling.problem import LARGE_HULL_SIZE
 
     folder = tmp_path
@@ -279,8 +284,10 @@ def test_six_states_are_planned_as_a_large_model_and_the_plant_follows_the_plan(
     (folder / "scenario.toml").write_text(SERIES_SCENARIO)
     cache = folder / "pwa"
     _cli("identify", "scenario.toml", "--cache-dir", cache, "--json", "fit.json", cwd=folder)
-    pieces = json.loads((folder / "fit.json").read_text())["model"]["metrics"]["pieces"]
+    metrics = json.loads((folder / "fit.json").read_text())["model"]["metrics"]
+    pieces = metrics["pieces"]
     assert pieces * 6 * (6 + 2) > LARGE_HULL_SIZE, pieces
+    assert pieces == 48 and metrics["path_defect_margins"] <= 0.5, metrics["path_defect_margins"]
     _cli("schedule", "scenario.toml", "--cache-dir", cache, "--json", "plan.json", cwd=folder)
     plan = json.loads((folder / "plan.json").read_text())
     assert not [t["status"] for t in plan["solver"]["transitions"] if "Time limit" in t["status"]]  # the node limit

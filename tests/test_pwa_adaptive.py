@@ -93,3 +93,24 @@ def test_bad_settings_are_named(settings, message):
 def test_an_anchor_outside_the_box_is_named():
     with pytest.raises(SolverInputError, match=r"anchors\[1\]"):
         identify_adaptive(vdv_rhs, [[1, 3]] * 6, anchors=[[2] * 6, [2, 2, 2, 2, 9, 2]], n_states=4, progress=False)
+
+
+def _curved(z):
+    """Steady states x1 = u^3, x2 = x1 u: far from the straight line between the products in (x, u)."""
+    z = np.atleast_2d(z)
+    x1, x2, u = z[:, 0], z[:, 1], z[:, 2]
+    return np.column_stack([-(x1 - u ** 3), -(x2 - x1 * u) - 0.5 * (x2 - x1 * u) ** 3])
+
+
+def test_samples_where_the_plant_rests_between_products_bring_the_path_defect_down():
+    """On a plant whose steady states curve between its products, the model's steady states along the input paths
+    are more than halved in their distance from the plant's when the fit also samples the plant's steady states
+    there (steady_path_points): the straight path in (x, u) passes far from them."""
+    anchors = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [8.0, 16.0, 2.0]])
+    bounds = np.array([[-1.0, 9.0], [-1.0, 17.0], [-0.2, 2.2]])
+    defects = [identify_adaptive(_curved, bounds, anchors=anchors, state_tolerance=np.array([0.05, 0.05]), n_states=2,
+                                 settings=AdaptiveSettings(steady_path_points=n), progress=False)
+               .metrics["path_defect_margins"] for n in (0, 9)]
+    assert defects[1] < 0.5 * defects[0], defects
+    with pytest.raises(SolverInputError, match="steady_path_points: expected an integer >= 0, got -1"):
+        AdaptiveSettings(steady_path_points=-1).check()

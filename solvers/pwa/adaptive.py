@@ -84,6 +84,11 @@ class AdaptiveSettings:
     """Smallest cell width, as a fraction of the range."""
     seed: int = 0
     """Seed of the Sobol samples."""
+    steady_path_points: int = 0
+    """Points per pair of products on the plant's own steady states along the straight input path between them
+    (found by root finding on f, continued from the first product), each with `local_points` // 4 samples around
+    it among the near samples: where the plant rests in a transition, which the straight path in (x, u) misses
+    when the steady states curve (0: none; docs/pwa.md has the six-state plant's figures)."""
 
     def check(self) -> "AdaptiveSettings":
         """Raise `SolverInputError` naming the first invalid field; return self."""
@@ -91,6 +96,9 @@ class AdaptiveSettings:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 2:
                 raise SolverInputError(f"{name}: expected an integer >= 2, got {value!r}")
+        points = self.steady_path_points
+        if isinstance(points, bool) or not isinstance(points, int) or points < 0:
+            raise SolverInputError(f"steady_path_points: expected an integer >= 0, got {points!r}")
         for name in ("nonlinearity_tolerance", "target", "jacobian_target", "weight"):
             if not getattr(self, name) > 0:
                 raise SolverInputError(f"{name}: expected a positive number, got {getattr(self, name)!r}")
@@ -597,7 +605,7 @@ def _probe_samples(fit: _Refinement, evaluate: Evaluator) -> tuple:
     s = fit.settings
     box = sobol_points(fit.bounds, s.validation_points, s.seed + 1)
     f_box = evaluate(box, "box sample")
-    near = np.vstack([_local_samples(fit), _path_samples(fit)])
+    near = np.vstack([_local_samples(fit), _path_samples(fit), _steady_path_samples(fit, evaluate)])
     f_near = evaluate(near, "samples around the products and their paths")
     points, values = np.vstack([box[0::2], near]), np.vstack([f_box[0::2], f_near])
     weights = np.concatenate([np.ones(len(box[0::2])), np.full(len(near), s.weight)])
@@ -617,15 +625,20 @@ def _plant_jacobians(fit: _Refinement, evaluate: Evaluator) -> np.ndarray:
 
 
 def _local_samples(fit: _Refinement) -> np.ndarray:
-    """Sobol points in a box around every product: `local_radius` of each range, or of the product's own value
-    where that is smaller (a product at 0.025 of a range of 0.5 is not judged at 0)."""
+    """Sobol points in a box around every product (:func:`_boxes_around`)."""
+    return _boxes_around(fit, fit.anchors, fit.settings.local_points, fit.settings.seed + 2)
+
+
+def _boxes_around(fit: _Refinement, centres: np.ndarray, count: int, seed: int) -> np.ndarray:
+    """`count` Sobol points in a box around every centre: `local_radius` of each range, or of the centre's own
+    value where that is smaller (a product at 0.025 of a range of 0.5 is not judged at 0); seeds from `seed` on."""
     span = np.ptp(fit.bounds, axis=1)
     points = []
-    for a, anchor in enumerate(fit.anchors):
-        radius = fit.settings.local_radius * np.minimum(span, np.maximum(np.abs(anchor), 0.01 * span))
-        box = np.column_stack([np.maximum(anchor - radius, fit.bounds[:, 0]),
-                               np.minimum(anchor + radius, fit.bounds[:, 1])])
-        points.append(sobol_points(box, fit.settings.local_points, fit.settings.seed + 2 + a))
+    for c, centre in enumerate(centres):
+        radius = fit.settings.local_radius * np.minimum(span, np.maximum(np.abs(centre), 0.01 * span))
+        box = np.column_stack([np.maximum(centre - radius, fit.bounds[:, 0]),
+                               np.minimum(centre + radius, fit.bounds[:, 1])])
+        points.append(sobol_points(box, count, seed + c))
     return np.vstack(points)
 
 
@@ -634,6 +647,41 @@ def _path_samples(fit: _Refinement) -> np.ndarray:
     pairs = itertools.combinations(range(len(fit.anchors)), 2)
     segments = [(1 - t) * fit.anchors[a] + t * fit.anchors[b] for a, b in pairs]
     return np.vstack(segments) if segments else np.empty((0, fit.bounds.shape[0]))
+
+
+def _steady_path_samples(fit: _Refinement, evaluate: Evaluator) -> np.ndarray:
+    """Sobol points around the plant's steady states at `steady_path_points` inputs on each product pair's path
+    (each found from the last one's state, the first from the pair's first product)."""
+    count = fit.settings.steady_path_points
+    nx = len(fit.tolerance)
+    rests = []
+    for a, b in itertools.combinations(range(len(fit.anchors)), 2):
+        x = fit.anchors[a][:nx]
+        for s in np.linspace(0.0, 1.0, count + 2)[1:-1]:
+            u = (1 - s) * fit.anchors[a][nx:] + s * fit.anchors[b][nx:]
+            rest = _plant_rest(fit, evaluate, x, u)
+            if rest is not None:
+                x = rest
+                rests.append(np.concatenate([x, u]))
+    if not rests:
+        return np.empty((0, fit.bounds.shape[0]))
+    return _boxes_around(fit, np.array(rests), max(2, fit.settings.local_points // 4), fit.settings.seed + 100)
+
+
+def _plant_rest(fit: _Refinement, evaluate: Evaluator, x0: np.ndarray, u: np.ndarray) -> np.ndarray | None:
+    """The plant's steady state at input `u` near `x0` (SciPy's root on f over the states' ranges), or None when
+    the root finder fails or leaves the box."""
+    from scipy.optimize import root
+
+    nx = len(x0)
+    scale = np.ptp(fit.bounds[:nx], axis=1)
+
+    def scaled_f(x):
+        return evaluate(np.concatenate([x, u])[None], "steady states on the paths")[0] / scale
+
+    solved = root(scaled_f, x0, method="hybr")
+    inside = np.all(solved.x >= fit.bounds[:nx, 0]) and np.all(solved.x <= fit.bounds[:nx, 1])
+    return solved.x if solved.success and inside else None
 
 
 def _near_products(fit: _Refinement, points) -> np.ndarray:
