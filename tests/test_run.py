@@ -607,3 +607,13 @@ def test_a_replan_whose_replay_makes_too_little_says_by_how_much():
     assert lines == ["re-plan falls short: its replay on the plant makes 695.4 of the 700 of C still due (4.6 short)"]
     assert replay_shortfalls({"C": 699.5}, {"C": 700.0}, due, 0.001) == []  # within the tolerance
     assert replay_shortfalls(None, {"C": 700.0}, due, 0.001) == []  # not replayed
+
+
+def test_a_replan_that_cannot_make_every_demand_says_what_it_plans_of_each():
+    from orchestrator.loops.run import planned_shortfalls
+
+    due = {"A": 1100.0, "C": 700.0}
+    lines = planned_shortfalls({"A": 300.0, "C": 658.8}, {"A": 300.0, "C": 700.0}, due, 0.001, 9.2, 10.0)
+    assert lines == ["re-plan cannot make every demand in the 0.8 h left: it plans 658.8 of the 700 of C still due "
+                     "(41.2 short, at its shortfall price)"]
+    assert planned_shortfalls({"A": 300.0, "C": 700.0}, {"A": 300.0, "C": 700.0}, due, 0.001, 9.2, 10.0) == []

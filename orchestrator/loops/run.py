@@ -33,7 +33,7 @@ from .engine import (ClosedLoop, LoopResult, PredictionLog, StepLog, StepRecord,
 from .reference import PlanReference
 
 __all__ = ["RunResult", "run_cycles", "Replanning", "TwoLoopDriver", "delivery_shortfall", "replay_shortfalls",
-           "late_events", "RunColumns"]
+           "planned_shortfalls", "late_events", "RunColumns"]
 
 
 @dataclass(kw_only=True)
@@ -128,13 +128,24 @@ def replay_shortfalls(checked_made: dict | None, remaining: dict, due: dict, tol
     times its cycle's demand `due`, with by how much."""
     if checked_made is None:
         return []
-    lines = []
-    for name, amount in remaining.items():
-        made = checked_made.get(name, 0.0)
-        if amount - made > max(tolerance, 1e-9) * due[name]:
-            lines.append(f"re-plan falls short: its replay on the plant makes {made:.4g} of the {amount:.4g} of {name} "
-                         f"still due ({amount - made:.4g} short)")
-    return lines
+    return [f"re-plan falls short: its replay on the plant makes {made:.4g} of the {amount:.4g} of {name} still due "
+            f"({amount - made:.4g} short)" for name, amount, made in _short(checked_made, remaining, due, tolerance)]
+
+
+def planned_shortfalls(planned: dict, remaining: dict, due: dict, tolerance: float, t: float,
+                       cycle_end: float) -> list[str]:
+    """A line for each product a re-plan at `t` plans less of than is still due (`planned`: product -> amount; a
+    plan that could not make every demand by `cycle_end`, each missing unit at its shortfall cost)."""
+    return [f"re-plan cannot make every demand in the {cycle_end - t:.3g} h left: it plans {made:.4g} of the "
+            f"{amount:.4g} of {name} still due ({amount - made:.4g} short, at its shortfall price)"
+            for name, amount, made in _short(planned, remaining, due, tolerance)]
+
+
+def _short(made: dict, remaining: dict, due: dict, tolerance: float) -> list[tuple[str, float, float]]:
+    """(product, amount still due, amount made) where `made` falls short of `remaining` beyond `tolerance` times the
+    cycle's demand `due`."""
+    return [(name, amount, made.get(name, 0.0)) for name, amount in remaining.items()
+            if amount - made.get(name, 0.0) > max(tolerance, 1e-9) * due[name]]
 
 
 def delivery_shortfall(made, planned_ahead, demand, tolerance: float):
@@ -253,8 +264,11 @@ class Replanning:
         if checked is not None and not checked.confirmed:
             loop.event(t, "WARN", "re-plan not confirmed on the plant after "
                                   f"{checked.rounds} round(s): {'; '.join(checked.still_late)}")
-        for text in replay_shortfalls(new.checked_made, remaining, dict(zip(self.names, due)),
-                                      self.delivery_tolerance):
+        due_by_name = dict(zip(self.names, due))
+        for text in planned_shortfalls(new.economics.amounts, remaining, due_by_name, self.delivery_tolerance, t,
+                                       cycle_end):
+            loop.event(t, "WARN", text)
+        for text in replay_shortfalls(new.checked_made, remaining, due_by_name, self.delivery_tolerance):
             loop.event(t, "WARN", text)
         if self.recorder is not None:
             self.recorder.log_schedule(new.to_markdown(f"re-plan at {t:.3f} h ({cause})"), time_h=t)

@@ -576,8 +576,12 @@ START = "start"
 
 def replan(problem: SchedulingProblem, model: PWAModel, x0, u0, remaining: dict[str, float], horizon: float,
            settings: MILPSettings | None = None, *, known: dict | None = None, last_product: str | None = None,
-           progress=None, realize=None) -> Schedule:
+           progress=None, realize=None, allow_shortfall: bool = True) -> Schedule:
     """The rest of a cycle from a measured state (the outer loop's re-planning).
+
+    Every amount still due is a hard demand first; when no plan makes them all in the hours left (HiGHS:
+    infeasible), and `allow_shortfall`, the plan is the most profitable one with each missing unit at its
+    product's shortfall cost (``SchedulingProblem.soft_demands``): as much as the time allows instead of no plan.
 
     Parameters
     ----------
@@ -598,6 +602,8 @@ def replan(problem: SchedulingProblem, model: PWAModel, x0, u0, remaining: dict[
     realize : TransitionCheck, optional
         Checks the re-plan on the plant from the measured state (:func:`realizable_schedule`);
         `known` transitions already checked are not checked again.
+    allow_shortfall : bool
+        False: no plan unless it makes every demand (the hard demands' failure is raised).
 
     Returns
     -------
@@ -632,7 +638,16 @@ def replan(problem: SchedulingProblem, model: PWAModel, x0, u0, remaining: dict[
             transitions[(a, b)] = dataclasses.replace(known[(names[a], names[b])], prev=a, nxt=b)
         else:
             transitions[(a, b)] = plan_transition(sub, model, settings, a, b)
-    schedule, _ = _sequenced(sub, transitions, settings, realize, progress)
+    try:
+        schedule, _ = _sequenced(sub, transitions, settings, realize, progress)
+    except SolverFailure as error:
+        if not allow_shortfall or error.status != "Infeasible":
+            raise
+        try:
+            schedule, _ = _sequenced(dataclasses.replace(sub, soft_demands=True), transitions, settings, realize,
+                                     progress)
+        except SolverFailure:
+            raise error from None
     schedule.slots = schedule.slots[1:]
     schedule.economics = schedule.economics.without(START)
     schedule.products = [n for n in schedule.products if n != START]

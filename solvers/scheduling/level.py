@@ -67,6 +67,8 @@ class SchedulingLevel:
         self.T = self.cycle_time_column()
         self.y = lm.binaries((P, S))
         self.Th = lm.variables((P, S), 0.0, problem.max_cycle_time)
+        self.shortfall = lm.variables(P, 0.0, INF) if problem.soft_demands else None
+        """sigma_p, the amount of each demand missed (``soft_demands``; None: the demands are hard)."""
         self.inventory = None
         """Per product with an inventory cost its square's :class:`SquarePWL` (free T_c: also ``"cycle"``,
         T_c^2, and ``"one"``, a column fixed at 1 for the constant), from :meth:`inventory_rows`."""
@@ -113,7 +115,10 @@ class SchedulingLevel:
             for s in range(S):
                 lm.row([self.Th[prod, s], self.y[prod, s]], [1.0, -T_max], -INF, 0.0, "production")
             G, d = p.products[prod].production_rate, p.products[prod].demand_rate
-            lm.row(np.append(self.Th[prod], self.T), np.append(np.full(S, G), -d), 0.0, INF, "demand")
+            cols, vals = np.append(self.Th[prod], self.T), np.append(np.full(S, G), -d)
+            if self.shortfall is not None:  # G sum_s Theta_ps + sigma_p >= d_p T_c
+                cols, vals = np.append(cols, self.shortfall[prod]), np.append(vals, 1.0)
+            lm.row(cols, vals, 0.0, INF, "demand")
         cols = np.concatenate([list(thetas), self.Th.ravel(), [self.T]])
         vals = np.concatenate([np.ones(S), np.ones(P * S), [-1.0]])
         lm.row(cols, vals, -INF, 0.0, "timing")
@@ -163,6 +168,8 @@ class SchedulingLevel:
         prices = p.input_price_vector
         for prod_index, prod in enumerate(p.products):
             cost[self.Th[prod_index]] += prod.price * prod.production_rate - prices @ prod.u_ss
+            if self.shortfall is not None:
+                cost[self.shortfall[prod_index]] -= prod.shortfall_cost
 
     def inventory_objective(self, cost: np.ndarray) -> None:
         """- sum_p c_p G_p (Theta_p T_c - Theta_p^2) / 2 per cycle through the PWLs of :meth:`inventory_rows`."""

@@ -298,6 +298,9 @@ class SchedulingProblem:
     rotated copies of every solution)."""
     last_product: str | None = None
     """Fix this product in the last slot (a re-plan ends where the next cycle starts)."""
+    soft_demands: bool = False
+    """Demands may be missed, each missing unit at the product's shortfall cost (the re-plan that cannot make
+    every demand in the time left); False: the demand rows (eqs. 10-11) are hard."""
     production_step: float | None = None
     """Production times Theta_s are whole multiples of this (the control step), so that with
     transitions on the same grid (plant-checked ones are) every slot starts on the control
