@@ -71,8 +71,6 @@ class ThirdParty:
     sample_time: float = 0.005
     cycle_time: float = 8.0
     max_transition_time: float = 0.6
-    adaptive: str = ""
-    """Keys of the scenario's [identification.adaptive] table (none: the defaults)."""
 
 
 PYTHONFMU = {
@@ -84,8 +82,7 @@ PYTHONFMU = {
                              {"F": (2.0, 40.0), "Q_dot": (-3000.0, 3000.0)},
                              ("A:F=10,Q_dot=-500", "B:F=15,Q_dot=0", "C:F=22,Q_dot=500"),
                              "C_a1 = 0.1, C_b1 = 0.03, T_1 = 1.0, C_a2 = 0.1, C_b2 = 0.02, T_2 = 1.0",
-                             (100.0, 150.0, 220.0), (20.0, 30.0, 40.0), (10.0, 9.0, 8.0),
-                             adaptive="steady_path_points = 9\n"),
+                             (100.0, 150.0, 220.0), (20.0, 30.0, 40.0), (10.0, 9.0, 8.0)),
     "polymer_cstr": ThirdParty("polymer_cstr_fmi2.py", "PolymerCstr2", ("F_I",),
                                {"C_m": (4.0, 7.0), "C_I": (0.0, 0.6), "D0": (0.0, 0.008), "D1": (10.0, 100.0),
                                 "F_I": (0.002, 0.08), "MW": (10000.0, 60000.0)},
@@ -129,8 +126,7 @@ def pythonfmu_folder(name: str, folder: Path) -> Path:
     scenario.write_text(f'[scenario]\nname = "{name}_adaptive"\n[plant]\nspec = "plant.toml"\n[control]\n'
                         f'sample_time = {plant.sample_time}\nthreshold = 0.3\n[scheduling]\nslots = {len(names)}\n'
                         f'cycle_time = {plant.cycle_time}\nquality_margin = {{ {plant.margins} }}\n'
-                        f'transition_steps = 20\nmax_transition_time = {plant.max_transition_time}\n' + economics
-                        + (f"[identification.adaptive]\n{plant.adaptive}" if plant.adaptive else ""))
+                        f'transition_steps = 20\nmax_transition_time = {plant.max_transition_time}\n' + economics)
     return scenario
 
 

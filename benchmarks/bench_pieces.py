@@ -26,10 +26,9 @@ PLANTS = ("vdv_cstr", "vdv_series")
 def _case(scenario: Path, pieces: int) -> dict:
     folder = scenario.parent
     sized = folder / f"n{pieces}.toml"
-    keys = f"piece_budget = {pieces}\ntarget = 0.001\njacobian_target = 0.001\n"
-    text = scenario.read_text().replace('_adaptive"', f'_n{pieces}"', 1)
-    header = "[identification.adaptive]\n"
-    sized.write_text(text.replace(header, header + keys) if header in text else text + "\n" + header + keys)
+    sized.write_text(scenario.read_text().replace('_adaptive"', f'_n{pieces}"', 1)
+                     + f"\n[identification.adaptive]\npiece_budget = {pieces}\ntarget = 0.001\n"
+                       "jacobian_target = 0.001\n")
     cache = folder / f"pwa_n{pieces}"
     orchestrator_cli("identify", sized, "--cache-dir", cache, "--json", folder / f"fit_n{pieces}.json", cwd=folder)
     fit = json.loads((folder / f"fit_n{pieces}.json").read_text())

@@ -254,21 +254,18 @@ cycle_time = 8.0
 quality_margin = { C_a1 = 0.1, C_b1 = 0.03, T_1 = 1.0, C_a2 = 0.1, C_b2 = 0.02, T_2 = 1.0 }
 transition_steps = 20
 max_transition_time = 0.6
-
-[identification.adaptive]
-steady_path_points = 9  # the plant's steady states between products sampled: paths within 0.5 margins
 """ + "".join(f"\n[economics.products.{name}]\nproduction_rate = {rate}\ndemand_rate = {demand}\nprice = {price}\n"
               for name, rate, demand, price in (("A", 100.0, 20.0, 10.0), ("B", 150.0, 30.0, 9.0),
                                                 ("C", 220.0, 40.0, 8.0)))
 
 
 def test_six_states_are_planned_as_a_large_model_and_the_plant_follows_the_plan(tmp_path):
-    """Two jacketed Van de Vusse CSTRs in series (six states): the adaptive model, its fit sampled where the plant
-    rests between the products too, has 48 pieces with its steady states along the product paths within 0.5 margins
-    of the plant's; its hull would carry more dynamics coefficients per step than LARGE_HULL_SIZE, so the pairs are
-    planned with big-M in two processes (each pair stops at the node limit: the plan does not depend on the
-    machine's load); the undisturbed cycle does not re-plan and makes every demand on spec, judged from the
-    recording."""
+    """Two jacketed Van de Vusse CSTRs in series (six states): the adaptive model (its first fit's steady states
+    along the product paths miss the plant's, so it is fitted again sampling where the plant rests) has 48 pieces
+    with its steady states along the product paths within 0.5 margins of the plant's; its hull would carry more
+    dynamics coefficients per step than LARGE_HULL_SIZE, so the pairs are planned with big-M in two processes
+    (each pair stops at the node limit: the plan does not depend on the machine's load); the undisturbed cycle does
+    not re-plan and makes every demand on spec, judged from the recording."""
     from solvers.scheduling.problem import LARGE_HULL_SIZE
 
     folder = tmp_path

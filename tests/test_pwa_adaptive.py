@@ -109,8 +109,11 @@ def test_samples_where_the_plant_rests_between_products_bring_the_path_defect_do
     anchors = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [8.0, 16.0, 2.0]])
     bounds = np.array([[-1.0, 9.0], [-1.0, 17.0], [-0.2, 2.2]])
     defects = [identify_adaptive(_curved, bounds, anchors=anchors, state_tolerance=np.array([0.05, 0.05]), n_states=2,
-                                 settings=AdaptiveSettings(steady_path_points=n), progress=False)
+                                 settings=AdaptiveSettings(steady_path_points=n, steady_path_retry=0), progress=False)
                .metrics["path_defect_margins"] for n in (0, 9)]
     assert defects[1] < 0.5 * defects[0], defects
+    retried = identify_adaptive(_curved, bounds, anchors=anchors, state_tolerance=np.array([0.05, 0.05]), n_states=2,
+                                progress=False)  # the default: the paths miss, so it fits again with 9 points
+    assert retried.metrics["path_defect_margins"] == pytest.approx(defects[1])
     with pytest.raises(SolverInputError, match="steady_path_points: expected an integer >= 0, got -1"):
         AdaptiveSettings(steady_path_points=-1).check()

@@ -107,3 +107,19 @@ def test_every_identification_setting_is_a_key_of_identification(tmp_path):
     with pytest.raises(SpecError,
                        match=re.escape("identification.hessian: expected 'exact' or 'gauss-newton', got 'bfgs'")):
         load_scenario(path)
+
+
+def test_a_replan_may_plan_short_only_when_the_scenario_says_so(tmp_path):
+    """``[scheduling] replan_shortfall``: off by default (a re-plan that cannot make every demand fails, the plan in
+    force stays), a boolean when given."""
+    import pytest
+
+    from plant_models import SpecError
+
+    assert load_scenario("mimo_paper").scheduling.replan_shortfall is False
+    path = tmp_path / "short.toml"
+    path.write_text('[scenario]\nbase = "mimo_paper"\n\n[scheduling]\nreplan_shortfall = true\n')
+    assert load_scenario(path).scheduling.replan_shortfall is True
+    path.write_text('[scenario]\nbase = "mimo_paper"\n\n[scheduling]\nreplan_shortfall = "yes"\n')
+    with pytest.raises(SpecError, match="scheduling.replan_shortfall: expected"):
+        load_scenario(path)

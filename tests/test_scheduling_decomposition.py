@@ -127,9 +127,9 @@ def test_the_fastest_order_is_the_least_transition_time_over_every_order():
 
 def test_a_replan_from_mid_transition_without_the_time_makes_what_the_time_allows(mimo_paper_case):
     """From a state halfway between A and B, every demand still due and the hours left just short of their
-    production plus the fastest order's transitions: with hard demands refused, naming the order, every transition's
-    hours and the total against the time left; by default planned, short by just the hours missing (each missing
-    unit at its shortfall price); with the time, planned in full."""
+    production plus the fastest order's transitions: refused, naming the order, every transition's hours and the
+    total against the time left; allowed a shortfall, planned short by just the hours missing (each missing unit at
+    its shortfall price); with the time, planned in full."""
 
     from solvers.scheduling import replan
 
@@ -140,7 +140,7 @@ def test_a_replan_from_mid_transition_without_the_time_makes_what_the_time_allow
     remaining = {p.name: p.demand_rate * problem.cycle_time for p in problem.products}
     production = sum(p.demand_rate * problem.cycle_time / p.production_rate for p in problem.products)
     with pytest.raises(SolverFailure) as failure:
-        replan(problem, model, x0, u0, remaining, production + 0.01, settings, last_product="C", allow_shortfall=False)
+        replan(problem, model, x0, u0, remaining, production + 0.01, settings, last_product="C")
     message = str(failure.value)
     found = re.search(r"the fastest order, start -> (\w) -> (\w) -> C -> start, ([0-9.]+) h of transitions \((.*)\): "
                       r"([0-9.]+) h in the ([0-9.]+) h of the cycle", message)
@@ -150,7 +150,8 @@ def test_a_replan_from_mid_transition_without_the_time_makes_what_the_time_allow
     assert total > left
     planned = replan(problem, model, x0, u0, remaining, production + hours + 0.2, settings, last_product="C")
     assert planned.sequence[-1] == "C"
-    short = replan(problem, model, x0, u0, remaining, production + 0.01, settings, last_product="C")
+    short = replan(problem, model, x0, u0, remaining, production + 0.01, settings, last_product="C",
+                   allow_shortfall=True)
     rates = {p.name: p.production_rate for p in problem.products}
     missing = {n: remaining[n] - short.economics.amounts.get(n, 0.0) for n in remaining}
     hours_short = sum(m / rates[n] for n, m in missing.items())

@@ -158,6 +158,9 @@ class SchedulingConfig:
     of its demand by more than `delivery_tolerance`), ``"both"`` or ``"none"``."""
     delivery_tolerance: float = 0.002
     """The shortfall, as a share of the product's demand, that makes the delivery trigger re-plan."""
+    replan_shortfall: bool = False
+    """A re-plan that cannot make every demand in the time left plans what the time allows, each missing unit at
+    its shortfall price (False: it fails and the plan in force stays; docs/scheduling.md has the numbers)."""
     check_rounds: int = 5
     """Most sequencing rounds of the plant check (each re-solves the sequencing MILP once)."""
 
@@ -359,7 +362,8 @@ def _scheduling(table: SpecTable, plant: PlantSpec) -> SchedulingConfig:
         plant_check=table.boolean("plant_check", True), check_dwell=table.number("check_dwell", 0.5, positive=True),
         check_rounds=table.integer("check_rounds", 5, minimum=1),
         replan=_choice(table, "replan", "both", REPLAN_POLICIES),
-        delivery_tolerance=table.number("delivery_tolerance", 0.002, positive=True))
+        delivery_tolerance=table.number("delivery_tolerance", 0.002, positive=True),
+        replan_shortfall=table.boolean("replan_shortfall", False))
     if config.delivery_tolerance >= 1:
         raise SpecError(f"{table.where}.delivery_tolerance: expected a share of the demand below 1, got "
                         f"{config.delivery_tolerance:g}")

@@ -203,6 +203,8 @@ class Replanning:
         self.economics = {p.name: p for p in problem.products}
         config = scenario.scheduling
         self.delivery_tolerance = config.delivery_tolerance if config is not None else 0.0
+        self.allow_shortfall = config is not None and config.replan_shortfall
+        """Whether a re-plan may plan less than is due (``scheduling.replan_shortfall``)."""
         policy = config.replan if config is not None else "threshold"
         self.on_deviation, self.on_delivery = policy in ("threshold", "both"), policy in ("delivery", "both")
         """Whether a deviation above the threshold, and a projected shortfall, re-plan (``scheduling.replan``)."""
@@ -248,7 +250,8 @@ class Replanning:
             self.check.follow(plant, bias=self.pending_bias(loop))
         try:
             new = replan(self.problem, self.model, loop.x_hat.copy(), loop.u.copy(), remaining, cycle_end - t,
-                         self.settings, known=self.known, last_product=self.last, realize=self.check)
+                         self.settings, known=self.known, last_product=self.last, realize=self.check,
+                         allow_shortfall=self.allow_shortfall)
         except (SolverFailure, SolverInputError, PlantModelError) as error:
             loop.event(t, "ERROR", f"reschedule failed ({cause}): {one_line(error)}; keeping the current schedule")
             return

@@ -35,6 +35,7 @@ import resource
 import sys
 import time
 from collections.abc import Callable, Sequence
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,7 +49,7 @@ __all__ = ["AdaptiveSettings", "identify_adaptive", "identify_from_data", "Evalu
 
 
 #: Changes with every change of the fit's results (cached models of another version are fitted again).
-ALGORITHM_VERSION = 5
+ALGORITHM_VERSION = 6
 
 
 @dataclass(frozen=True)
@@ -89,6 +90,10 @@ class AdaptiveSettings:
     (found by root finding on f, continued from the first product), each with `local_points` // 4 samples around
     it among the near samples: where the plant rests in a transition, which the straight path in (x, u) misses
     when the steady states curve (0: none; docs/pwa.md has the six-state plant's figures)."""
+    steady_path_retry: int = 9
+    """With `steady_path_points` 0: when the fit's steady states along the product paths lie more than `target`
+    margins from the plant's, fit again with this many steady-path points and keep the fit whose paths are
+    closer (0: never)."""
 
     def check(self) -> "AdaptiveSettings":
         """Raise `SolverInputError` naming the first invalid field; return self."""
@@ -96,9 +101,10 @@ class AdaptiveSettings:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 2:
                 raise SolverInputError(f"{name}: expected an integer >= 2, got {value!r}")
-        points = self.steady_path_points
-        if isinstance(points, bool) or not isinstance(points, int) or points < 0:
-            raise SolverInputError(f"steady_path_points: expected an integer >= 0, got {points!r}")
+        for name in ("steady_path_points", "steady_path_retry"):
+            points = getattr(self, name)
+            if isinstance(points, bool) or not isinstance(points, int) or points < 0:
+                raise SolverInputError(f"{name}: expected an integer >= 0, got {points!r}")
         for name in ("nonlinearity_tolerance", "target", "jacobian_target", "weight"):
             if not getattr(self, name) > 0:
                 raise SolverInputError(f"{name}: expected a positive number, got {getattr(self, name)!r}")
@@ -228,15 +234,30 @@ def identify_adaptive(f: Callable[[np.ndarray], np.ndarray], bounds, *, anchors,
                                 tolerance=settings.nonlinearity_tolerance, seed=settings.seed,
                                 input_names=input_names, output_names=output_names, evaluate=evaluate)
     probe_time = time.perf_counter() - started
-    fit = _Refinement(bounds, structure, anchors, _tolerance(state_tolerance, anchors, n_states), settings,
-                      grades=_grades(grades, anchors, n_states), anchor_names=anchor_names)
     began = time.perf_counter()
-    *samples, report = _probe_samples(fit, evaluate)
-    fit.refine(*samples, **report)
-    model = _model(fit, input_names, output_names, n_states, "probes")
-    model.metrics.update({"path_defect_margins": _path_defect(fit, model, evaluate), "evaluations": evaluate.count,
-                          "probe_time_s": probe_time, "sample_time_s": time.perf_counter() - began,
-                          "wall_time_s": time.perf_counter() - started})
+
+    base = None
+
+    def fitted(points: int):
+        nonlocal base
+        fit = _Refinement(bounds, structure, anchors, _tolerance(state_tolerance, anchors, n_states),
+                          dataclasses.replace(settings, steady_path_points=points),
+                          grades=_grades(grades, anchors, n_states), anchor_names=anchor_names)
+        base = base or _probe_samples(fit, evaluate)
+        *samples, report = base
+        fit.refine(*_with_steady_path_samples(samples, fit, evaluate), **report)
+        model = _model(fit, input_names, output_names, n_states, "probes")
+        model.metrics["path_defect_margins"] = _path_defect(fit, model, evaluate)
+        return model
+
+    model = fitted(settings.steady_path_points)
+    retry = settings.steady_path_retry
+    if not settings.steady_path_points and retry and model.metrics["path_defect_margins"] > settings.target:
+        again = fitted(retry)
+        if again.metrics["path_defect_margins"] < model.metrics["path_defect_margins"]:
+            model = again
+    model.metrics.update({"evaluations": evaluate.count, "probe_time_s": probe_time,
+                          "sample_time_s": time.perf_counter() - began, "wall_time_s": time.perf_counter() - started})
     return model
 
 
@@ -605,7 +626,7 @@ def _probe_samples(fit: _Refinement, evaluate: Evaluator) -> tuple:
     s = fit.settings
     box = sobol_points(fit.bounds, s.validation_points, s.seed + 1)
     f_box = evaluate(box, "box sample")
-    near = np.vstack([_local_samples(fit), _path_samples(fit), _steady_path_samples(fit, evaluate)])
+    near = np.vstack([_local_samples(fit), _path_samples(fit)])
     f_near = evaluate(near, "samples around the products and their paths")
     points, values = np.vstack([box[0::2], near]), np.vstack([f_box[0::2], f_near])
     weights = np.concatenate([np.ones(len(box[0::2])), np.full(len(near), s.weight)])
@@ -647,6 +668,18 @@ def _path_samples(fit: _Refinement) -> np.ndarray:
     pairs = itertools.combinations(range(len(fit.anchors)), 2)
     segments = [(1 - t) * fit.anchors[a] + t * fit.anchors[b] for a, b in pairs]
     return np.vstack(segments) if segments else np.empty((0, fit.bounds.shape[0]))
+
+
+def _with_steady_path_samples(samples: tuple, fit: _Refinement, evaluate: Evaluator) -> tuple:
+    """`samples` (points, values, weights, near, f at the anchors, Jacobians) with the samples around the plant's
+    steady states on the paths added as near samples (:func:`_steady_path_samples`; none with 0 points)."""
+    points, values, weights, near, *rest = samples
+    resting = _steady_path_samples(fit, evaluate)
+    if not len(resting):
+        return samples
+    return (np.vstack([points, resting]), np.vstack([values, evaluate(resting, "samples where the plant rests")]),
+            np.concatenate([weights, np.full(len(resting), fit.settings.weight)]),
+            np.concatenate([near, np.ones(len(resting), bool)]), *rest)
 
 
 def _steady_path_samples(fit: _Refinement, evaluate: Evaluator) -> np.ndarray:

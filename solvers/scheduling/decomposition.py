@@ -576,12 +576,12 @@ START = "start"
 
 def replan(problem: SchedulingProblem, model: PWAModel, x0, u0, remaining: dict[str, float], horizon: float,
            settings: MILPSettings | None = None, *, known: dict | None = None, last_product: str | None = None,
-           progress=None, realize=None, allow_shortfall: bool = True) -> Schedule:
+           progress=None, realize=None, allow_shortfall: bool = False) -> Schedule:
     """The rest of a cycle from a measured state (the outer loop's re-planning).
 
-    Every amount still due is a hard demand first; when no plan makes them all in the hours left (HiGHS:
-    infeasible), and `allow_shortfall`, the plan is the most profitable one with each missing unit at its
-    product's shortfall cost (``SchedulingProblem.soft_demands``): as much as the time allows instead of no plan.
+    Every amount still due is a hard demand; when no plan makes them all in the hours left (HiGHS: infeasible)
+    and `allow_shortfall`, the plan is the most profitable one with each missing unit at its product's shortfall
+    cost (``SchedulingProblem.soft_demands``): as much as the time allows instead of no plan.
 
     Parameters
     ----------
@@ -603,7 +603,8 @@ def replan(problem: SchedulingProblem, model: PWAModel, x0, u0, remaining: dict[
         Checks the re-plan on the plant from the measured state (:func:`realizable_schedule`);
         `known` transitions already checked are not checked again.
     allow_shortfall : bool
-        False: no plan unless it makes every demand (the hard demands' failure is raised).
+        Plan what the time allows when the demands cannot all be made (False: the hard demands' failure is
+        raised).
 
     Returns
     -------
