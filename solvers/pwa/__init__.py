@@ -1,7 +1,8 @@
 """PWA identification (paper problems 1, 7, A5; the adaptive, structure-probing fit) and the
 piecewise-affine model the loops run on."""
 
-from .adaptive import AdaptiveSettings, fit_cells, identify_adaptive, model_steady_state
+from .adaptive import AdaptiveSettings, fit_cells, identify_adaptive
+from .resting import model_steady_state
 from .identification import IdentificationSettings, identify, sample_function, validation_metrics
 from .model import DiscretePWA, PWAModel, check_model_dict
 from .output_map import OutputMap

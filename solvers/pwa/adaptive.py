@@ -42,10 +42,11 @@ import numpy as np
 
 from ..errors import SolverInputError
 from .model import PWAModel
+from .resting import boxes_around, path_defect, steady_states_between
 from .structure import Structure, probe_structure, sobol_points, structure_from_samples
 
 __all__ = ["AdaptiveSettings", "identify_adaptive", "identify_from_data", "Evaluator", "fit_cells",
-           "model_steady_state", "peak_rss_mb", "grade_tolerance"]
+           "peak_rss_mb", "grade_tolerance"]
 
 
 #: Changes with every change of the fit's results (cached models of another version are fitted again).
@@ -247,7 +248,8 @@ def identify_adaptive(f: Callable[[np.ndarray], np.ndarray], bounds, *, anchors,
         *samples, report = base
         fit.refine(*_with_steady_path_samples(samples, fit, evaluate), **report)
         model = _model(fit, input_names, output_names, n_states, "probes")
-        model.metrics["path_defect_margins"] = _path_defect(fit, model, evaluate)
+        model.metrics["path_defect_margins"] = path_defect(model, fit.anchors, len(fit.tolerance), fit.in_margins,
+                                                           evaluate)
         return model
 
     model = fitted(settings.steady_path_points)
@@ -646,21 +648,9 @@ def _plant_jacobians(fit: _Refinement, evaluate: Evaluator) -> np.ndarray:
 
 
 def _local_samples(fit: _Refinement) -> np.ndarray:
-    """Sobol points in a box around every product (:func:`_boxes_around`)."""
-    return _boxes_around(fit, fit.anchors, fit.settings.local_points, fit.settings.seed + 2)
-
-
-def _boxes_around(fit: _Refinement, centres: np.ndarray, count: int, seed: int) -> np.ndarray:
-    """`count` Sobol points in a box around every centre: `local_radius` of each range, or of the centre's own
-    value where that is smaller (a product at 0.025 of a range of 0.5 is not judged at 0); seeds from `seed` on."""
-    span = np.ptp(fit.bounds, axis=1)
-    points = []
-    for c, centre in enumerate(centres):
-        radius = fit.settings.local_radius * np.minimum(span, np.maximum(np.abs(centre), 0.01 * span))
-        box = np.column_stack([np.maximum(centre - radius, fit.bounds[:, 0]),
-                               np.minimum(centre + radius, fit.bounds[:, 1])])
-        points.append(sobol_points(box, count, seed + c))
-    return np.vstack(points)
+    """Sobol points in a box around every product (:func:`~.resting.boxes_around`)."""
+    return boxes_around(fit.bounds, fit.anchors, fit.settings.local_points, fit.settings.seed + 2,
+                        fit.settings.local_radius)
 
 
 def _path_samples(fit: _Refinement) -> np.ndarray:
@@ -672,49 +662,18 @@ def _path_samples(fit: _Refinement) -> np.ndarray:
 
 def _with_steady_path_samples(samples: tuple, fit: _Refinement, evaluate: Evaluator) -> tuple:
     """`samples` (points, values, weights, near, f at the anchors, Jacobians) with the samples around the plant's
-    steady states on the paths added as near samples (:func:`_steady_path_samples`; none with 0 points)."""
+    steady states at `steady_path_points` inputs on each pair's path (:func:`~.resting.steady_states_between`)
+    added as near samples, `local_points` // 4 around each (none with 0 points)."""
     points, values, weights, near, *rest = samples
-    resting = _steady_path_samples(fit, evaluate)
-    if not len(resting):
+    count = fit.settings.steady_path_points
+    rests = steady_states_between(fit.bounds, fit.anchors, len(fit.tolerance), count, evaluate) if count else []
+    if not len(rests):
         return samples
+    resting = boxes_around(fit.bounds, rests, max(2, fit.settings.local_points // 4), fit.settings.seed + 100,
+                           fit.settings.local_radius)
     return (np.vstack([points, resting]), np.vstack([values, evaluate(resting, "samples where the plant rests")]),
             np.concatenate([weights, np.full(len(resting), fit.settings.weight)]),
             np.concatenate([near, np.ones(len(resting), bool)]), *rest)
-
-
-def _steady_path_samples(fit: _Refinement, evaluate: Evaluator) -> np.ndarray:
-    """Sobol points around the plant's steady states at `steady_path_points` inputs on each product pair's path
-    (each found from the last one's state, the first from the pair's first product)."""
-    count = fit.settings.steady_path_points
-    nx = len(fit.tolerance)
-    rests = []
-    for a, b in itertools.combinations(range(len(fit.anchors)), 2):
-        x = fit.anchors[a][:nx]
-        for s in np.linspace(0.0, 1.0, count + 2)[1:-1]:
-            u = (1 - s) * fit.anchors[a][nx:] + s * fit.anchors[b][nx:]
-            rest = _plant_rest(fit, evaluate, x, u)
-            if rest is not None:
-                x = rest
-                rests.append(np.concatenate([x, u]))
-    if not rests:
-        return np.empty((0, fit.bounds.shape[0]))
-    return _boxes_around(fit, np.array(rests), max(2, fit.settings.local_points // 4), fit.settings.seed + 100)
-
-
-def _plant_rest(fit: _Refinement, evaluate: Evaluator, x0: np.ndarray, u: np.ndarray) -> np.ndarray | None:
-    """The plant's steady state at input `u` near `x0` (SciPy's root on f over the states' ranges), or None when
-    the root finder fails or leaves the box."""
-    from scipy.optimize import root
-
-    nx = len(x0)
-    scale = np.ptp(fit.bounds[:nx], axis=1)
-
-    def scaled_f(x):
-        return evaluate(np.concatenate([x, u])[None], "steady states on the paths")[0] / scale
-
-    solved = root(scaled_f, x0, method="hybr")
-    inside = np.all(solved.x >= fit.bounds[:nx, 0]) and np.all(solved.x <= fit.bounds[:nx, 1])
-    return solved.x if solved.success and inside else None
 
 
 def _near_products(fit: _Refinement, points) -> np.ndarray:
@@ -731,41 +690,3 @@ def _near_products(fit: _Refinement, points) -> np.ndarray:
         t = np.clip((scaled - anchors[a]) @ direction / max(direction @ direction, 1e-300), 0.0, 1.0)
         near |= np.all(np.abs(scaled - (anchors[a] + t[:, None] * direction)) <= radius, axis=1)
     return near
-
-
-def _path_defect(fit: _Refinement, model: PWAModel, evaluate: Evaluator, steps: int = 7) -> float:
-    """Largest distance, in margins (of the nearer product's grade), between the model's steady state and the
-    plant's (one Newton step on f with the piece's A) at inputs along the paths between the products."""
-    nx = len(fit.tolerance)
-    points, pieces, nearer = [], [], []
-    for a, b in itertools.combinations(range(len(fit.anchors)), 2):
-        for s in np.linspace(0.0, 1.0, steps):
-            z = (1 - s) * fit.anchors[a] + s * fit.anchors[b]
-            x, piece = model_steady_state(model, z[:nx], z[nx:])
-            if piece is not None:
-                points.append(np.concatenate([x, z[nx:]]))
-                pieces.append(piece)
-                nearer.append(a if s <= 0.5 else b)
-    if not points:
-        return float("nan")
-    residual = evaluate(np.array(points), "steady states along the product paths")
-    step = -np.linalg.solve(model.coefficients[pieces][:, :, :nx], residual[:, :, None])[:, :, 0]
-    return float(np.max(fit.in_margins(step, np.array(nearer))))
-
-
-def model_steady_state(model: PWAModel, x, u, iterations: int = 12):
-    """The model's steady state at input u, from x, piece by piece; and its piece (None if singular)."""
-    nx = len(x)
-    piece = None
-    for _ in range(iterations):
-        located = int(model.locate(np.concatenate([x, u])))
-        if located == piece:
-            return x, piece
-        piece = located
-        W = model.coefficients[piece]
-        try:
-            x = np.linalg.solve(W[:, :nx], -(W[:, nx:-1] @ u + W[:, -1]))
-        except np.linalg.LinAlgError:
-            return x, None
-        x = np.clip(x, model.bounds[:nx, 0], model.bounds[:nx, 1])
-    return x, piece
