@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from orchestrator.app.cli import CACHE_DIR_VARIABLE, build_parser, cache_dir
+from orchestrator.errors import UserError
 
 
 def _commands() -> dict[str, argparse.ArgumentParser]:
@@ -50,6 +51,12 @@ def test_the_cache_folder_is_read_at_the_command_line_and_passed_on(tmp_path, mo
     assert cache_dir(None) == tmp_path / "from-env"
     monkeypatch.chdir(tmp_path)
     assert cache_dir(Path("given")) == tmp_path / "given"
+    (tmp_path / "a-file").write_text("")
+    with pytest.raises(UserError, match=r"--cache-dir a-file: exists and is not a folder"):
+        cache_dir(Path("a-file"))
+    monkeypatch.setenv(CACHE_DIR_VARIABLE, str(tmp_path / "a-file"))
+    with pytest.raises(UserError, match=r"\$ORCHESTRATOR_PWA_CACHE .*a-file: exists and is not a folder"):
+        cache_dir(None)
 
 
 def test_identify_caches_its_model_in_the_folder_given(tmp_path, capsys, monkeypatch):

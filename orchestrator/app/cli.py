@@ -51,11 +51,22 @@ def cache_dir_argument(command) -> None:
 def cache_dir(given: Path | None) -> Path | None:
     """The PWA cache folder of a command: `given` (``--cache-dir``), else ``$ORCHESTRATOR_PWA_CACHE``, else None (the
     library's :func:`~orchestrator.pipeline.identification.default_cache_dir`); absolute, so that workers started
-    elsewhere find it."""
+    elsewhere find it.
+
+    Raises
+    ------
+    UserError
+        The folder names an existing file.
+    """
     import os
 
     folder = given if given is not None else os.environ.get(CACHE_DIR_VARIABLE)
-    return Path(folder).resolve() if folder else None
+    if not folder:
+        return None
+    if Path(folder).exists() and not Path(folder).is_dir():
+        where = "--cache-dir" if given is not None else f"${CACHE_DIR_VARIABLE}"
+        raise UserError(f"{where} {folder}: exists and is not a folder (the PWA models' cache)")
+    return Path(folder).resolve()
 
 
 class _OneLineParser(argparse.ArgumentParser):
@@ -280,8 +291,6 @@ def _main(argv: list[str] | None = None) -> int:
     # Rerun's reader logs a truncated file's last message as a warning line of its own; the
     # closing-record check reports it instead, in one line (a user's RUST_LOG wins)
     os.environ.setdefault("RUST_LOG", "warn,re_log_encoding=error")
-    if hasattr(args, "cache_dir"):  # every command that identifies takes the folder as an argument
-        args.cache_dir = cache_dir(args.cache_dir)
     stops = _StopSignals() if threading.current_thread() is threading.main_thread() else None
     try:
         return _handled(args, stops)
@@ -296,6 +305,8 @@ def _handled(args, stops) -> int:
 
     options = {key: value for key, value in vars(args).items() if key not in ("command", "handler")}
     try:
+        if "cache_dir" in options:  # every command that identifies takes the folder as an argument
+            options["cache_dir"] = cache_dir(options["cache_dir"])
         status = args.handler(**options)
     except (UserError, PlantModelError, SolverInputError, SolverFailure, RecordingError) as error:
         print(f"error: {one_line(error)}", file=sys.stderr)

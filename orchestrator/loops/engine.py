@@ -39,6 +39,22 @@ def _empty() -> np.ndarray:
     return np.empty(0)
 
 
+@dataclass(frozen=True)
+class ControllerCounts:
+    """What the controller did over a loop."""
+
+    steps: int = 0
+    """Control steps."""
+    fallbacks: int = 0
+    """Steps with the previous input applied (no QP solution)."""
+    qp_fallbacks: int = 0
+    """QPs DAQP reported failed that PIQP solved."""
+
+    def to_dict(self) -> dict:
+        """The counts as JSON-ready data."""
+        return dataclasses.asdict(self)
+
+
 @dataclass(kw_only=True)
 class LoopResult:
     """What a closed loop on the plant did (``track`` and ``run``): the trajectory, the events, the controller."""
@@ -57,7 +73,7 @@ class LoopResult:
     """True when Ctrl-C ended the run early (everything up to then is kept)."""
     wall_time_s: float = 0.0
     """Wall time of the loop."""
-    controller: "ControllerCounts" = field(default_factory=lambda: ControllerCounts())
+    controller: ControllerCounts = field(default_factory=ControllerCounts)
     """The controller's steps, fallbacks (the previous input applied) and QP fallbacks (DAQP failed, PIQP solved)."""
 
     @property
@@ -84,22 +100,6 @@ def judged(plant: FmuPlant, x, n: int, y=None) -> np.ndarray:
     """What a band of `n` entries is judged on: the state x, followed by the quality outputs the FMU computed (`y`,
     else read from `plant` now) when the band bounds them (n > n_x)."""
     return x if n == len(x) else np.concatenate([x, plant.outputs() if y is None else y])
-
-
-@dataclass(frozen=True)
-class ControllerCounts:
-    """What the controller did over a loop."""
-
-    steps: int = 0
-    """Control steps."""
-    fallbacks: int = 0
-    """Steps with the previous input applied (no QP solution)."""
-    qp_fallbacks: int = 0
-    """QPs DAQP reported failed that PIQP solved."""
-
-    def to_dict(self) -> dict:
-        """The counts as JSON-ready data."""
-        return dataclasses.asdict(self)
 
 
 def controller_counts(fallbacks, qp_fallbacks) -> ControllerCounts:

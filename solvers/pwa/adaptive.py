@@ -237,29 +237,33 @@ def identify_adaptive(f: Callable[[np.ndarray], np.ndarray], bounds, *, anchors,
     probe_time = time.perf_counter() - started
     began = time.perf_counter()
 
-    base = None
+    tolerance, graded = _tolerance(state_tolerance, anchors, n_states), _grades(grades, anchors, n_states)
 
-    def fitted(points: int):
-        nonlocal base
-        fit = _Refinement(bounds, structure, anchors, _tolerance(state_tolerance, anchors, n_states),
-                          dataclasses.replace(settings, steady_path_points=points),
-                          grades=_grades(grades, anchors, n_states), anchor_names=anchor_names)
-        base = base or _probe_samples(fit, evaluate)
-        *samples, report = base
-        fit.refine(*_with_steady_path_samples(samples, fit, evaluate), **report)
-        model = _model(fit, input_names, output_names, n_states, "probes")
-        model.metrics["path_defect_margins"] = path_defect(model, fit.anchors, len(fit.tolerance), fit.in_margins,
-                                                           evaluate)
-        return model
+    def refinement(points: int) -> _Refinement:
+        return _Refinement(bounds, structure, anchors, tolerance,
+                           dataclasses.replace(settings, steady_path_points=points), grades=graded,
+                           anchor_names=anchor_names)
 
-    model = fitted(settings.steady_path_points)
+    first = refinement(settings.steady_path_points)
+    *samples, report = _probe_samples(first, evaluate)
+    names = (input_names, output_names, n_states)
+    model = _refined_model(first, samples, report, evaluate, *names)
     retry = settings.steady_path_retry
     if not settings.steady_path_points and retry and model.metrics["path_defect_margins"] > settings.target:
-        again = fitted(retry)
+        again = _refined_model(refinement(retry), samples, report, evaluate, *names)
         if again.metrics["path_defect_margins"] < model.metrics["path_defect_margins"]:
             model = again
     model.metrics.update({"evaluations": evaluate.count, "probe_time_s": probe_time,
                           "sample_time_s": time.perf_counter() - began, "wall_time_s": time.perf_counter() - started})
+    return model
+
+
+def _refined_model(fit: _Refinement, samples, report: dict, evaluate: Evaluator, input_names, output_names,
+                   n_states) -> PWAModel:
+    """`fit` refined on `samples` (with its steady-path samples), as a model with its path defect."""
+    fit.refine(*_with_steady_path_samples(samples, fit, evaluate), **report)
+    model = _model(fit, input_names, output_names, n_states, "probes")
+    model.metrics["path_defect_margins"] = path_defect(model, fit.anchors, len(fit.tolerance), fit.in_margins, evaluate)
     return model
 
 
