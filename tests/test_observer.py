@@ -6,7 +6,7 @@ import pytest
 
 from orchestrator import load_scenario
 from orchestrator.config.measurements import Instrument, MeasurementSettings
-from orchestrator.loops.observer import Instruments, disturbance_time
+from orchestrator.loops.observer import Instruments, disturbance_times
 from orchestrator.pipeline import Pipeline
 from viz.inspect import estimation_summary, read_recording, realized_from_recording
 
@@ -28,7 +28,8 @@ def test_instruments_sample_at_their_periods_and_deliver_after_their_dead_times(
 
 def test_the_default_tuning_follows_the_noise_and_the_model():
     """R is the instrument's noise; the process noise the model's held-out error times h; the disturbance's random
-    walk settles in the default time (twice the analyzer's period plus dead time)."""
+    walk settles in the default time: 1.5 analyzer periods (0.3 h; its noise, 0.01 against the band's 0.05, allows
+    faster), the thermometer's the floor of 10 steps."""
     scenario = load_scenario("mimo_analyzer")
     pipeline = Pipeline(scenario)
     pipeline.identify()
@@ -37,8 +38,9 @@ def test_the_default_tuning_follows_the_noise_and_the_model():
     np.testing.assert_allclose(np.sqrt(kf.R), [0.2, 0.01])
     error = np.asarray(pipeline.model.metrics["rms"])
     np.testing.assert_allclose(np.sqrt(np.diag(kf.Q))[:2], h * error)
-    tau = disturbance_time(kf.sensors, h)
-    assert tau == pytest.approx(2 * (0.2 + 0.4))
+    taus = disturbance_times(kf.sensors, h, [2.0, 0.05])
+    assert taus == pytest.approx([10 * h, 1.5 * 0.2])
+    tau = taus[1]
     pole = np.median(np.abs(np.diagonal(kf.transition[:, :2, :2], axis1=1, axis2=2)), axis=0)
     s = kf.sensors[1]  # C_b: every 10 steps
     expected = np.sqrt(s.period * (0.01 ** 2 + (h * error[0]) ** 2)) * h / tau * (1 - pole[0])
@@ -74,21 +76,26 @@ OFFSET = ('[scenario]\nname = "{name}"\nbase = "mimo_analyzer"\n\n[measurements]
 
 
 def test_a_persistent_feed_upset_is_removed_with_the_disturbance_model_and_not_without(tmp_path):
-    """C_a0 5 % low from 1 h on: with the integrating disturbances the plant's true C_b is back in B's band for the
-    rest of B's long slot; with the model alone (disturbance_model = "none") it stays out, the estimate in band."""
-    shares = {}
+    """C_a0 5 % low from 1 h on: with the integrating disturbances the plant's true C_b is in B's band for the rest of
+    B's long slot and every demand is made; with the model alone (disturbance_model = "none") the estimate stays in
+    band while the plant does not, the analyzer's late results find it off spec, and no re-plan can make it up."""
+    shares, delivered = {}, {}
     for model in ("states", "none"):
         recording = _run_recorded(tmp_path, model, OFFSET.format(name=model, model=model))
         product = recording.series["schedule/product"].value
         time_h = recording.series["states/C_b/plant"].time_h
         c_b = recording.series["states/C_b/plant"].value
         settled = (product == 1) & (time_h > 3.0)  # B, from 2 h after the upset
-        assert np.count_nonzero(settled) > 200
-        shares[model] = float(np.mean(np.abs(c_b[settled] - 1.3) <= 0.05))
-        if model == "none":
+        shares[model] = float(np.mean(np.abs(c_b[settled] - 1.3) <= 0.05)) if np.any(settled) else 0.0
+        delivered[model] = realized_from_recording(recording).worst_delivery
+        if model == "states":
+            assert np.count_nonzero(settled) > 200
+        else:
             estimate = recording.series["states/C_b/estimate"].value[settled]
             assert np.all(np.abs(estimate - 1.3) <= 0.05)  # it believes it is in band
+            assert sum("found off spec by the C_b result" in e.text for e in recording.events) >= 5
     assert shares["states"] == 1.0 and shares["none"] == 0.0, shares
+    assert delivered["states"] >= 0.995 and delivered["none"] < 0.5, delivered
 
 
 def test_the_compiled_cycle_controls_from_the_estimate_as_the_two_calls_do():

@@ -217,8 +217,25 @@ def summarize(recording: Recording) -> dict:
                                 "max": float(np.max(solve.value))} if solve is not None and len(solve.value) else None),
         "predictions": prediction_summary(recording),
         "estimation": estimation_summary(recording),
+        "account": account_summary(recording),
         "realized": realized_from_recording(recording),
     }
+
+
+def account_summary(recording: Recording) -> dict | None:
+    """Per product, what an estimated loop believed it had made on spec at the run's last step against what the
+    plant made (``production/<product>/believed`` and ``on_spec``, the last cycle's), and how many steps revised the
+    account down (a late result finding material off spec); None for a loop that read the state."""
+    account = {}
+    for entity in sorted(k for k in recording.series if k.startswith("production/") and k.endswith("/believed")):
+        name = entity.split("/")[1]
+        believed, plant = recording.series[entity], recording.series.get(f"production/{name}/on_spec")
+        if plant is None or not len(believed.value):
+            continue
+        drops = int(np.count_nonzero(np.diff(believed.value) < -1e-9 * max(1.0, float(np.max(believed.value)))))
+        account[name] = {"believed": float(believed.value[-1]), "plant": float(plant.value[-1]),
+                         "revised_down": drops}
+    return account or None
 
 
 def estimation_summary(recording: Recording) -> dict | None:

@@ -25,7 +25,9 @@ With the plan's economics (runs of both loops), also:
 - ``production/<product>/on_spec`` and ``production/<product>/planned``: the amount the plant
   made in band so far in the cycle against the plan's; ``delivery/<product>/on_spec`` and
   ``delivery/<product>/planned``: the same as shares of the cycle's demand (products with a
-  demand), the view a person reads first;
+  demand), the view a person reads first; with measurements also ``production/<product>/believed`` and
+  ``delivery/<product>/believed``, the loop's own account (from its estimate, revised when a late
+  result arrives: a drop is material found off spec);
 - ``run/economics``: the economics and bands as a JSON document (``orchestrator inspect``
   recomputes the realized figures from it and the series).
 
@@ -158,6 +160,9 @@ class RunRecorder:
                                   "on_spec": slice(width + 2 + 2 * nx, width + 2 + 2 * nx + P),
                                   "planned": slice(width + 2 + 2 * nx + P, width + 2 + 2 * nx + 2 * P)})
             width += 2 + 2 * nx + 2 * P
+            if self.estimated:  # what the loop believed it made (its account, revised by late results)
+                self._columns["believed"] = slice(width, width + P)
+                width += P
         ny = len(self.output_names)
         if ny:  # the quality outputs the FMU computed, the plan's reference of them and the band, after the rest
             for key in ("y", "y_ref", "y_band_low", "y_band_high")[: 4 if self._plan else 2]:
@@ -253,6 +258,10 @@ class RunRecorder:
                                                                        widths=[2.5]), static=True)
                 self.rec.log(f"{group}/{name}/planned", rr.SeriesLines(names=[f"{name} planned"], colors=[color],
                                                                        widths=[0.8]), static=True)
+                if self.estimated:  # the product's colour, lightened
+                    self.rec.log(f"{group}/{name}/believed", rr.SeriesLines(
+                        names=[f"{name} believed (the loop's account)"], colors=[[(c + 255) // 2 for c in color]],
+                        widths=[1.5]), static=True)
 
     def blueprint(self, duration_h: float | None = None):
         """Viewer layout: states with their references and bands, inputs, amounts, piece and slot, events, plan.
@@ -283,8 +292,17 @@ class RunRecorder:
                   for n in self.input_names]
         outputs = [series(f"/outputs/{n}", f"{n} (quality output): plant{seen}, reference"
                                            f"{', band' if self._plan else ''}") for n in self.output_names]
-        amounts = ([series("/delivery", "share of the cycle's demand made on spec (plant) and planned",
-                           axis_y=rrb.ScalarAxis(range=(0.0, 1.2)))] if self._plan else [])
+        def delivery(name, *kinds):
+            paths = [f"/delivery/{p}/{kind}" for p, d in zip(self.product_names, self._demand) if d > 0
+                     for kind in kinds]
+            return series("/delivery", name, axis_y=rrb.ScalarAxis(range=(0.0, 1.2)),
+                          plot_legend=rrb.Corner2D.RightBottom, contents=paths)
+
+        amounts = [delivery("share of the cycle's demand made on spec (plant) and planned", "on_spec", "planned")]
+        if self.estimated:  # what the loop believed it made beside what the plant made
+            amounts.insert(0, delivery("made on spec: the loop's account (revised by late results) and the plant",
+                                       "on_spec", "believed"))
+        amounts = amounts if self._plan else []
         return rrb.Blueprint(
             rrb.Horizontal(
                 rrb.Vertical(*outputs, *states, *inputs,
@@ -336,7 +354,8 @@ class RunRecorder:
         producing, cycle, band, amounts : array_like, optional
             With the plan's economics (required then): whether the plan calls the step
             production, the cycle, the band (low, high), each (n, n_x), and the cumulative
-            (on-spec, planned) amounts per product, shape (n, 2, P).
+            (on-spec, planned) amounts per product, shape (n, 2, P); with ``estimated`` (on-spec, planned,
+            believed), shape (n, 3, P), the last the loop's own account.
         y, y_ref, y_band : array_like, optional
             With quality outputs (required then): the outputs the FMU computed, their reference and (with the
             plan's economics) their band (low, high), each (n, n_y).
@@ -356,6 +375,10 @@ class RunRecorder:
             columns += [(base + 4, producing), (base + 5, cycle), (self._columns["band_low"], band[0]),
                         (self._columns["band_high"], band[1]), (self._columns["on_spec"], amounts[:, 0]),
                         (self._columns["planned"], amounts[:, 1])]
+            if self.estimated:
+                if amounts.shape[1] != 3:
+                    raise ValueError("log_steps: an estimated loop's amounts are (on-spec, planned, believed)")
+                columns.append((self._columns["believed"], amounts[:, 2]))
         if self.output_names:
             if y is None or y_ref is None or (self._plan and y_band is None):
                 raise ValueError("log_steps: a recording with quality outputs needs y, y_ref (and y_band)")
@@ -485,7 +508,7 @@ class RunRecorder:
                 paths.append((f"states/{name}/band_low", data[:, self._columns["band_low"].start + i]))
                 paths.append((f"states/{name}/band_high", data[:, self._columns["band_high"].start + i]))
             for i, name in enumerate(self.product_names):
-                for kind in ("on_spec", "planned"):
+                for kind in ("on_spec", "planned", "believed")[: 3 if self.estimated else 2]:
                     amount = data[:, self._columns[kind].start + i]
                     paths.append((f"production/{name}/{kind}", amount))
                     if self._demand[i] > 0:

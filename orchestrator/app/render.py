@@ -265,6 +265,11 @@ def inspect_lines(path, summary: dict, csv) -> list[str]:
         against = f" ({e['max_margins']:.2f} of its band's half-width {e['margin']:.4g})" if e["margin"] else ""
         lines.append(f"  estimate of {name} against the plant ({e['samples']} samples): RMS {e['rms']:.3g}, worst "
                      f"{e['max_abs']:.3g} at {e['at_h']:.3g} h{against}")
+    if summary.get("account"):
+        lines.append("  the loop's account at the end (from its estimate, revised by late results) against the plant: "
+                     + ", ".join(f"{name} {a['believed']:.4g} believed, {a['plant']:.4g} made"
+                                 f"{f' ({n} downward revisions)' if (n := a['revised_down']) else ''}"
+                                 for name, a in summary["account"].items()))
     timing = summary["controller_time_us"]
     if timing:
         lines.append(f"  controller time: median {timing['median']:.1f} us, p99 {timing['p99']:.1f} us")

@@ -60,8 +60,8 @@ class MeasurementSettings:
     ``"none"``: the filter on the model alone."""
     disturbance_time: float | None = None
     """Hours the disturbance estimate takes to settle after an upset (about its time constant): sizes the
-    disturbances' random walk (shorter: faster and noisier).  None: twice the slowest instrument's period plus
-    dead time, at least 20 control steps (:func:`orchestrator.loops.observer.disturbance_time`)."""
+    disturbances' random walk (shorter: faster and noisier), every instrument's.  None: per instrument, as fast as its
+    period and its noise against the grades' bands allow (:func:`orchestrator.loops.observer.disturbance_times`)."""
     process_noise: tuple[float, ...] | None = None
     """Standard deviation per state of the model's error over one step (default: the identification's
     derivative error on held-out points times the step)."""

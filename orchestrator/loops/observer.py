@@ -13,19 +13,24 @@ Default tuning (:func:`default_tuning`), each from the noise or the model:
 - process noise per state: the PWA model's error over one step, h times its RMS derivative error
   on the identification's held-out points (what the model gets wrong each step); a scenario may
   set it (``process_noise``);
-- disturbance noise per measured state j: the random walk whose estimate settles in about
-  `disturbance_time` tau.  A random walk of variance q per step, seen every p steps through an
-  innovation of variance s = R_j + Q_jj, has a Kalman gain of about sqrt(q p / s) per sample,
+- disturbance noise per instrument j: the random walk whose estimate settles in about
+  `disturbance_time` tau_j.  A random walk of variance q per step, seen every p steps through an
+  innovation of variance s = R_j + Q_jj, has a Kalman gain of about K = sqrt(q p / s) per sample,
   so a time constant of h sqrt(p s / q); hence q = p s (h / tau)^2 for the disturbance's steady
   effect on x_j, times (1 - a_jj)^2 for its per-step size (a_jj the state's own pole per step,
-  the median over the pieces).  The default tau is twice the slowest instrument's period plus
-  dead time, and at least 20 control steps: faster than that, the estimate would chase the
-  noise and the samples not yet in hand.
+  the median over the pieces).  The default tau_j (:func:`disturbance_times`) is as fast as the
+  instrument and the grades' bands allow: 1.5 of its sampling periods (a persistent upset is
+  in the estimate about two results after the first that shows it), at least 10 control steps,
+  and no faster than the noise allows: a gain K per sample passes about sigma_j sqrt(K / 2) of
+  the noise into the estimate, held to a quarter of the narrowest band half-width m_j on what j
+  reads (K <= 2 (m_j / (4 sigma_j))^2).  Where no grade bounds what j reads, the earlier rule:
+  twice its period plus dead time, at least 20 control steps.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -36,14 +41,21 @@ from solvers.pwa.model import DiscretePWA, PWAModel
 
 from ..config.measurements import MeasurementSettings
 
-__all__ = ["Instruments", "Observer", "default_tuning", "measurement_rows", "observer_for", "disturbance_time",
+__all__ = ["Instruments", "Observer", "Revision", "LateResult", "default_tuning", "measurement_rows", "observer_for",
+           "disturbance_times", "narrowest_band",
            "MARGIN_FRACTION"]
 
 #: Without the model's error, the process noise per step is this fraction of the state's range times the step (h).
 MARGIN_FRACTION = 0.01
 NOISE_BLOCK = 1024
-#: The default disturbance time is at least this many control steps.
+#: Where no grade bounds what an instrument reads, its default disturbance time is at least this many control steps.
 MIN_DISTURBANCE_STEPS = 20
+#: Where the grades bound it: at least this many control steps,
+MIN_BANDED_STEPS = 10
+#: and this many of the instrument's sampling periods,
+SETTLING_PERIODS = 1.5
+#: with the noise the estimate takes in at most this share of the narrowest band half-width.
+NOISE_SHARE_OF_BAND = 0.25
 
 
 class Instruments:
@@ -127,9 +139,13 @@ class Observer:
         The controller's discrete model.
     model_error : array_like, optional
         Per state, the model's RMS derivative error (state unit per hour) on held-out points.
+    bands : array_like, optional
+        The products' band half-widths on (x, y), shape (P, n_q): the default disturbance times follow the narrowest
+        on what each instrument reads (None: as where no grade bounds it).
     """
 
-    def __init__(self, settings: MeasurementSettings, spec: PlantSpec, model: DiscretePWA, *, model_error=None):
+    def __init__(self, settings: MeasurementSettings, spec: PlantSpec, model: DiscretePWA, *, model_error=None,
+                 bands=None):
         self.instruments = Instruments(settings, spec, model.sample_time)
         self.model = model
         self.reads_outputs = self.instruments.reads_outputs
@@ -139,7 +155,8 @@ class Observer:
                    zip(self.instruments.names, self.instruments.sources, self.instruments.noise,
                        self.instruments.periods, self.instruments.delays)]
         measurement = measurement_rows(model, self.instruments.sources, nx)
-        tuning = default_tuning(settings, spec, model, sensors, measurement[0], model_error=model_error)
+        band = None if bands is None else narrowest_band(self.instruments.sources, bands)
+        tuning = default_tuning(settings, spec, model, sensors, measurement[0], model_error=model_error, band=band)
         self.filter = PiecewiseKalman(model, sensors, tuning, state_names=spec.state_names,
                                       scale=spec.x_max - spec.x_min, measurement=measurement)
 
@@ -167,13 +184,65 @@ class Observer:
         self.instruments.reset()
         self._reported = 0
         self.filter.reset(np.asarray(x0, float), piece=int(self.model.locate(x0, u0)))
-        self.filter.correct(self.instruments.sample(0, x0, y0))
+        self._arrived = self.instruments.sample(0, x0, y0)
+        self.filter.correct(self._arrived)
 
     def after_step(self, u, piece: int, x_true, y_true=None) -> None:
         """The plant made a step with `u` (the controller on `piece`) and is at `x_true` (its quality outputs
         `y_true`, needed when an instrument reads one): predict and correct."""
         self.filter.advance(u, piece)
-        self.filter.correct(self.instruments.sample(self.filter.k, x_true, y_true))
+        arrived = self.instruments.sample(self.filter.k, x_true, y_true)
+        self.filter.correct(arrived)
+        self._arrived = arrived
+
+    def revision(self) -> Revision | None:
+        """What the last step's late results revised (None when none arrived): the smoothed estimates of the steps
+        back to the filter's lag (:meth:`~solvers.estimation.PiecewiseKalman.smoothed`), from which the loop's account
+        of those steps is judged again."""
+        kf = self.filter
+        if kf.refiltered_from is None:
+            return None
+        instruments = self.instruments
+        late = tuple(LateResult(instruments.names[j], int(instruments.sources[j]), taken, value,
+                                int(instruments.periods[j]), float(instruments.noise[j]))
+                     for j, taken, value in self._arrived if taken < kf.k)
+        first = max(kf.k - kf.lag, 0)
+        return Revision(first, kf.smoothed(first)[:, :kf.nx], late)
+
+
+@dataclass(frozen=True)
+class Revision:
+    """Late results that arrived at the present step and what they filtered again."""
+
+    first_step: int
+    """The earliest filter step estimated again."""
+    x: np.ndarray
+    """x_hat of the filter steps `first_step`..k given every result in hand now (smoothed), shape (n, n_x)."""
+    results: tuple[LateResult, ...]
+    """The late results that arrived."""
+
+    @property
+    def sensors(self) -> tuple[str, ...]:
+        """The instruments whose results arrived late."""
+        return tuple(sorted({r.sensor for r in self.results}))
+
+
+@dataclass(frozen=True)
+class LateResult:
+    """One sample's result that arrived after its dead time."""
+
+    sensor: str
+    """The instrument."""
+    source: int
+    """What it read: a state's index, or n_x + a quality output's."""
+    taken: int
+    """The filter step the sample was taken at (the state after run step taken - 1)."""
+    value: float
+    """The result."""
+    period: int
+    """Steps between the instrument's samples: the result speaks for the steps since the one before it."""
+    noise: float
+    """The instrument's noise (standard deviation)."""
 
 
 def measurement_rows(model: DiscretePWA, sources, nx: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -203,9 +272,10 @@ def measurement_rows(model: DiscretePWA, sources, nx: int) -> tuple[np.ndarray, 
 
 
 def default_tuning(settings: MeasurementSettings, spec: PlantSpec, model: DiscretePWA, sensors, h_rows, *,
-                   model_error=None) -> KalmanTuning:
+                   model_error=None, band=None) -> KalmanTuning:
     """The filter's noise model from the instruments' noise and the model (module docstring); `h_rows` the
-    instruments' rows per piece (:func:`measurement_rows`)."""
+    instruments' rows per piece (:func:`measurement_rows`), `band` the narrowest band half-width on what each
+    instrument reads (inf, or None for all: no grade bounds it)."""
     h = model.sample_time
     scale = spec.x_max - spec.x_min
     if settings.process_noise is not None:
@@ -218,10 +288,12 @@ def default_tuning(settings: MeasurementSettings, spec: PlantSpec, model: Discre
     floor = np.array([1e-6 * _reading_scale(row, scale) for row in h_rows[0]])
     disturbance = ()
     if settings.disturbance_model == "states":
-        tau = settings.disturbance_time or disturbance_time(sensors, h)
+        band = np.full(len(sensors), np.inf) if band is None else np.asarray(band, float)
+        taus = ([settings.disturbance_time] * len(sensors) if settings.disturbance_time
+                else disturbance_times(sensors, h, band))
         directions = disturbance_directions(h_rows, scale)
         disturbance = tuple(_disturbance_noise(s, h_rows[:, j], directions[:, j], model.A, process, f, h, tau)
-                            for j, (s, f) in enumerate(zip(sensors, floor)))
+                            for j, (s, f, tau) in enumerate(zip(sensors, floor, taus)))
     return KalmanTuning(process_noise=tuple(process.tolist()), disturbance_noise=disturbance,
                         measurement_floor=tuple(floor.tolist()))
 
@@ -239,14 +311,32 @@ def _disturbance_noise(sensor, rows, b, A, process, floor: float, h: float, tau:
     return float(np.sqrt(sensor.period * (max(sensor.noise, floor) ** 2 + seen ** 2)) * h / tau * max(1.0 - pole, 1e-3))
 
 
-def disturbance_time(sensors, sample_time: float) -> float:
-    """The default tau (hours): twice the slowest instrument's period plus dead time, at least 20 control steps."""
-    return max(2 * max((s.period + s.delay) * sample_time for s in sensors), MIN_DISTURBANCE_STEPS * sample_time)
+def disturbance_times(sensors, sample_time: float, band) -> list[float]:
+    """The default tau_j (hours) per instrument (module docstring), `band` the narrowest half-width on what each
+    reads (inf: no grade bounds it)."""
+    h = sample_time
+    taus = []
+    for s, m in zip(sensors, band):
+        if not np.isfinite(m):
+            taus.append(max(2 * (s.period + s.delay) * h, MIN_DISTURBANCE_STEPS * h))
+            continue
+        allowed = NOISE_SHARE_OF_BAND * m  # the noise the estimate may take in
+        gain = 1.0 if s.noise * np.sqrt(0.5) <= allowed else 2.0 * (allowed / s.noise) ** 2
+        taus.append(max(MIN_BANDED_STEPS * h, SETTLING_PERIODS * s.period * h, s.period * h / gain))
+    return taus
 
 
-def observer_for(scenario, model: PWAModel) -> Observer | None:
+def narrowest_band(sources, bands) -> np.ndarray:
+    """Per instrument, the narrowest band half-width over the products on what it reads (`sources`: a state's index
+    or n_x + an output's; `bands` the products' half-widths on (x, y), shape (P, n_q)); inf where none bounds it."""
+    margins = np.asarray(bands, float)
+    return np.array([float(np.min(margins[:, q])) if q < margins.shape[1] else np.inf for q in sources])
+
+
+def observer_for(scenario, model: PWAModel, bands=None) -> Observer | None:
     """The observer of `scenario`'s ``[measurements]`` on `model` (None without them: state feedback), its model
-    error the identification's held-out derivative error.
+    error the identification's held-out derivative error; `bands` the products' band half-widths on (x, y), shape
+    (P, n_q) (:func:`solvers.scheduling.realized.band_arrays`; None: no band known).
 
     Raises
     ------
@@ -262,6 +352,7 @@ def observer_for(scenario, model: PWAModel) -> Observer | None:
     if error is not None and len(error) != len(scenario.plant.state_names):
         error = None
     try:
-        return Observer(settings, scenario.plant, model.discretize(scenario.control.sample_time), model_error=error)
+        return Observer(settings, scenario.plant, model.discretize(scenario.control.sample_time), model_error=error,
+                        bands=bands)
     except SolverInputError as failure:
         raise UserError(f"{scenario.path}: {failure}") from None

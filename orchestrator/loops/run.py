@@ -28,12 +28,22 @@ from solvers.scheduling.realized import band_arrays, within_band
 
 from ..config.scenario import RunEvents, Scenario
 from ..errors import one_line
+from .account import AccountChange, BelievedAccount
 from .engine import (ClosedLoop, LoopResult, PredictionLog, StepLog, StepRecord, controller_counts, deviation_weights,
                      judged)
 from .reference import PlanReference
 
 __all__ = ["RunResult", "run_cycles", "Replanning", "TwoLoopDriver", "delivery_shortfall", "replay_shortfalls",
-           "planned_shortfalls", "late_events", "RunColumns"]
+           "planned_shortfalls", "late_events", "RunColumns", "revision_text", "REVISION_EVENT_SHARE",
+           "CONDEMN_SIGMAS", "ACCOUNT_MARGIN_STEPS"]
+
+#: A late result that moves a product's account by at least this share of its cycle's demand is an event.
+REVISION_EVENT_SHARE = 0.01
+#: A late result condemns the steps it speaks for when it is outside the band by more than this many of the
+#: instrument's standard deviations (a result inside that margin could be an on-spec plant's noise).
+CONDEMN_SIGMAS = 2.0
+#: With an estimated loop a re-plan makes this many steps more of every product still due than the account says.
+ACCOUNT_MARGIN_STEPS = 1
 
 
 @dataclass(kw_only=True)
@@ -94,6 +104,9 @@ class RunColumns:
     """The cycle's cumulative on-spec amount per product."""
     planned: np.ndarray
     """The cycle's cumulative planned amount per product."""
+    believed: np.ndarray
+    """With measurements: the cycle's on-spec amount per product as the loop believed it at the step (its account,
+    revised as late results arrive: :mod:`.account`; no columns with state feedback)."""
     y: np.ndarray
     """The quality outputs the FMU computed at t_k+1."""
     x_hat: np.ndarray
@@ -190,10 +203,14 @@ class Replanning:
         Gets every new plan's table and the economics after a market event.
     result : RunResult
         Where the re-plans and their wall time are written.
+    estimated : bool
+        The loop works from an estimate: a re-plan asks for ACCOUNT_MARGIN_STEPS more steps of every product still
+        due than its account says (the account is judged step by step on an estimate, so it can be a step wrong).
     """
 
     def __init__(self, scenario: Scenario, model: PWAModel, nominal: Schedule, problem: SchedulingProblem,
-                 settings: MILPSettings, *, check, known_transitions, recorder, result: RunResult):
+                 settings: MILPSettings, *, check, known_transitions, recorder, result: RunResult,
+                 estimated: bool = False):
         self.model, self.nominal, self.problem, self.settings = model, nominal, problem, settings
         self.check, self.known, self.recorder, self.result = check, known_transitions, recorder, result
         self.h = scenario.control.sample_time
@@ -212,6 +229,7 @@ class Replanning:
         self.done_share = self.delivery_tolerance if self.on_delivery else 0.01
         self.plan = PlanReference(nominal, 0, self.h, self.names)
         """The plan in force (its references from the step it was made)."""
+        self.margin_steps = ACCOUNT_MARGIN_STEPS if estimated else 0
 
     @property
     def due(self) -> np.ndarray:
@@ -244,7 +262,8 @@ class Replanning:
         A failed re-plan is an event; the plan in force stays."""
         due = self.due
         remaining = {n: max(0.0, due[i] - made[i]) for i, n in enumerate(self.names)}
-        remaining = {n: a for i, (n, a) in enumerate(remaining.items()) if a > self.done_share * due[i] + 1e-9}
+        remaining = {n: a + self.margin_steps * self.economics[n].production_rate * self.h
+                     for i, (n, a) in enumerate(remaining.items()) if a > self.done_share * due[i] + 1e-9}
         begun = time.perf_counter()
         if self.check is not None:
             self.check.follow(plant, bias=self.pending_bias(loop))
@@ -312,13 +331,16 @@ class TwoLoopDriver:
         """The on-spec amounts as the loop sees them (from the estimate: the triggers' and re-plans'; with state
         feedback the plant's own, the same array)."""
         self.estimated = estimated
+        self.account = BelievedAccount(self.n_steps, len(self.names)) if estimated else None
+        """With measurements: the loop's own account, revised as late results arrive."""
         if estimated:
-            self.seen = np.zeros(len(self.names))
+            self.seen = self.account.amounts
         self.output_map = output_map
         self.recorder, self.progress, self.steering = recorder, progress, steering
         self.log = StepLog(self.n_steps, RunColumns, {"x": len(spec.state_names), "u": len(spec.input_names),
                                           "x_ref": len(spec.state_names), "u_ref": len(spec.input_names),
-                                          "on_spec": len(self.names), "planned": len(self.names), "y": self.ny,
+                                          "on_spec": len(self.names), "planned": len(self.names),
+                                          "believed": len(self.names) if estimated else 0, "y": self.ny,
                                           "x_hat": len(spec.state_names) if self.estimated else 0},
                            recorder, self._emit, pacer)
         self.rates = np.array([replanning.economics[n].production_rate for n in self.names])
@@ -343,7 +365,9 @@ class TwoLoopDriver:
                                 piece=steps.piece[rows], slot=steps.slot[rows], product=product,
                                 solve_time_s=steps.solve_time[rows], producing=steps.producing[rows],
                                 cycle=steps.cycle[rows], band=(low[:, :self.nx], high[:, :self.nx]),
-                                amounts=np.stack([steps.on_spec[rows], steps.planned[rows]], axis=1), **outputs)
+                                amounts=np.stack([steps.on_spec[rows], steps.planned[rows]]
+                                                 + ([steps.believed[rows]] if self.estimated else []), axis=1),
+                                **outputs)
 
     def start(self, k: int, loop: ClosedLoop):
         t, replanning = k * self.h, self.replanning
@@ -369,7 +393,8 @@ class TwoLoopDriver:
     def _new_cycle(self, k: int, loop: ClosedLoop) -> None:
         self.cycle = k // self.steps_per_cycle
         self.amounts[:] = 0.0
-        self.seen[:] = 0.0
+        if self.account is not None:
+            self.account.new_cycle(k)
         self.cycle_end = (self.cycle + 1) * self.replanning.cycle_time
         if self.cycle == 0:
             return
@@ -439,9 +464,12 @@ class TwoLoopDriver:
             amounts[0, p_index] += rate
         if self.estimated:  # the triggers and re-plans judge what the loop sees
             steps.x_hat[k] = record.x_hat
-            in_band_now = bool(within_band(self._seen(record.x_hat), self.targets[p_index], self.margins[p_index]))
-            if in_band_now:
-                self.seen[p_index] += rate
+            revision = loop.observer.revision()
+            if revision is not None:
+                self._revise(loop, k, revision)
+            in_band_now = self._believed_in_band(record.x_hat, p_index)
+            self.account.credit(k, p_index, rate, in_band_now)
+            steps.believed[k] = self.seen
         if producing:
             amounts[1, p_index] += rate
         steps.on_spec[k], steps.planned[k] = amounts
@@ -466,6 +494,36 @@ class TwoLoopDriver:
         if loop.k % self.steps_per_cycle == 0:
             self.result.made.append({n: float(a) for n, a in zip(self.names, amounts[0]) if a > 0})
         return False
+
+    def _believed_in_band(self, x_hat, product: int) -> bool:
+        return bool(within_band(self._seen(x_hat), self.targets[product], self.margins[product]))
+
+    def _off_spec(self, source: int, value: float, product: int, noise: float) -> bool:
+        """Whether a result of what `source` reads (a state's index, or n_x + an output's) is outside `product`'s
+        band beyond what the instrument's `noise` explains (CONDEMN_SIGMAS of it; False where the grade does not
+        bound it)."""
+        if source >= self.targets.shape[1]:
+            return False
+        return bool(abs(value - self.targets[product, source]) > self.margins[product, source] + CONDEMN_SIGMAS * noise)
+
+    def _revise(self, loop: ClosedLoop, k: int, revision) -> None:
+        """Late results arrived after step k: judge again the steps they were estimated again for (the filter's step
+        s is the state after row s - 1), and say where a product's account moved."""
+        first, x, account = revision.first_step, revision.x, self.account
+        for result in revision.results:  # a result out of its product's band condemns that product's steps it
+            product = account.product(result.taken - 1)  # speaks for (since the sample before it)
+            if result.taken >= 1 and self._off_spec(result.source, result.value, product, result.noise):
+                for row in range(max(result.taken - result.period, first - 1, 0), result.taken):
+                    if account.product(row) == product:
+                        account.condemn(row)
+        changes = account.revise(range(max(first - 1, 0), k),
+                                      lambda row, p: self._believed_in_band(x[row + 1 - first], p))
+        due = self.replanning.due
+        for change in changes:
+            if abs(change.amount) >= REVISION_EVENT_SHARE * due[change.product]:
+                loop.event(loop.k * self.h, "WARN" if change.amount < 0 else "INFO",
+                           revision_text(change, self.names[change.product], revision.sensors, loop.k * self.h,
+                                         self.h))
 
     def _delivery_trigger(self, loop: ClosedLoop, j: int, in_band_now: bool, t: float) -> None:
         """Re-plan when the projected on-spec amount of a product falls short of its demand (policy "delivery")."""
@@ -499,6 +557,14 @@ class TwoLoopDriver:
         result.realized = realized_accounting(result.economics, h, q, result.u, result.product,
                                               result.producing, result.cycle)
         return result
+
+
+def revision_text(change: AccountChange, product: str, sensors, t: float, h: float) -> str:
+    """The event of a revised account: "C: 114.4 found off spec by the C_b result at 1.5 h (steps of 1.0-1.2 h)"."""
+    found = "off" if change.amount < 0 else "on"
+    return (f"{product}: {abs(change.amount):.4g} found {found} spec by the {', '.join(sensors)} result(s) at "
+            f"{t:.3g} h (made {change.first_row * h:.3g}-{(change.last_row + 1) * h:.3g} h); the loop's account of "
+            f"{product} revised")
 
 
 def late_events(scenario: Scenario, end_h: float) -> list[str]:
@@ -549,7 +615,8 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     plant.initialize(x0=nominal.x_ss[last], u0=nominal.u_ss[last])
     result = RunResult()
     replanning = Replanning(scenario, model, nominal, problem, settings, check=check,
-                            known_transitions=known_transitions, recorder=recorder, result=result)
+                            known_transitions=known_transitions, recorder=recorder, result=result,
+                            estimated=observer is not None)
     driver = TwoLoopDriver(scenario, plant, replanning, result, cycles=cycles, recorder=recorder, progress=progress,
                            steering=steering, pacer=pacer, estimated=observer is not None)
     loop = ClosedLoop(controller, plant, h, nominal.u_ss[last], disturbances=scenario.disturbances, log=driver.log,

@@ -116,9 +116,13 @@ class Pipeline:
 
     @cached_property
     def _observer(self):
+        from solvers.scheduling.realized import band_arrays
+
         from ..loops.observer import observer_for
 
-        return observer_for(self.scenario, self.model)
+        if self.scenario.measurements.state_feedback:
+            return None
+        return observer_for(self.scenario, self.model, band_arrays(self.problem)[1])
 
     def observer(self):
         """The plant's instruments and the state estimator of the scenario's ``[measurements]``, designed once (None

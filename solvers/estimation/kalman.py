@@ -123,6 +123,12 @@ class PiecewiseKalman:
         self.n_a = nx + self.n_d
         self.period = math.lcm(*(int(s.period) for s in self.sensors))
         self.window = max(int(s.delay) for s in self.sensors) + 1
+        """How old a sample may be when it arrives: the longest dead time plus one step."""
+        self.lag = max(int(s.delay) + int(s.period) for s in self.sensors)
+        """How far back :meth:`smoothed` revises: the longest dead time plus its instrument's period (the steps
+        between the sample before a late one and its arrival)."""
+        self._length = max(self.window, self.lag + 1)
+        """The steps kept (priors, inputs, pieces, samples, corrections)."""
         n_pieces, n_s = len(model.A), len(self.sensors)
         scale = np.asarray(scale, float)
         self.scale = scale
@@ -162,6 +168,7 @@ class PiecewiseKalman:
         self._now: dict = {}
         """(piece, phase, sensors) -> (K, sensors, their rows) of the present step's samples (:meth:`_correct_now`)."""
         self._propagators: dict = {}
+        self._smoother_gains: dict = {}
         for g in range(len(designs)):
             self.prior[g] = self._periodic_prior(g)
         self._bias = np.zeros(nx)
@@ -250,7 +257,7 @@ class PiecewiseKalman:
 
     def reset(self, x0, d0=None, piece: int = 0) -> None:
         """Start at state x0 (and disturbance d0, default 0) at step 0 on `piece`, before its samples are taken."""
-        W, n_a = self.window, self.n_a
+        W, n_a = self._length, self.n_a
         self._piece0 = int(piece)
         self.k = 0
         """The present step (its samples are corrected for once :meth:`correct` ran)."""
@@ -269,6 +276,8 @@ class PiecewiseKalman:
         self._corrections: list[tuple] = [NO_CORRECTION] * W
         """Per step in the window, its correction: (K, the sensors it used, the design of its gains)."""
         self._priors[0] = self.xi
+        self.refiltered_from: int | None = None
+        """The earliest step the last :meth:`correct` filtered again (a late sample's step; None: no late sample)."""
         self._update_bias()
 
     @property
@@ -295,10 +304,52 @@ class PiecewiseKalman:
             np.dot(self.B_d, self.xi[self.nx:], out=self._bias)
 
     def posterior(self, step: int) -> np.ndarray:
-        """The estimate [x_hat; d_hat] at `step`, given every sample in hand now (within the last `window` steps)."""
-        if not self.k - self.window < step <= self.k:
-            raise SolverInputError(f"step: expected one of the last {self.window} steps up to {self.k}, got {step}")
-        return self._posterior(step % self.window)
+        """The filtered estimate [x_hat; d_hat] at `step`, given every sample in hand now that was taken at or before
+        it (within the steps kept: the last ``max(window, lag + 1)``)."""
+        self._check_kept(step)
+        return self._posterior(step % self._length)
+
+    def smoothed(self, first: int) -> np.ndarray:
+        """[x_hat; d_hat] of the steps `first`..k given every sample in hand now, shape (k - first + 1, n_a).
+
+        The fixed-interval (Rauch-Tung-Striebel) smoother over the steps kept, on the filter's own designed
+        covariances: x_t|k = x_t|t + G_t (x_t+1|k - x_t+1|t) with G_t = P_t|t A_t' P_t+1|t^-1, P_t|t = (I - K_t H_t)
+        P_phi and P_t+1|t = A_t P_t|t A_t' + Q (A_t the piece used over step t; each G designed once per design,
+        phase, piece and gain, and kept).  A late sample thus revises the steps before it was taken as well (back to
+        the sample before it), which the filter alone does not.
+        """
+        self._check_kept(first)
+        k, L = self.k, self._length
+        out = np.empty((k - first + 1, self.n_a))
+        out[-1] = self._posterior(k % L)
+        for t in range(k - 1, first - 1, -1):
+            slot = t % L
+            out[t - first] = self._posterior(slot) + self._smoother_gain(t) @ (out[t - first + 1]
+                                                                                - self._priors[(t + 1) % L])
+        return out
+
+    def _smoother_gain(self, t: int) -> np.ndarray:
+        """G_t of :meth:`smoothed` for the kept step t."""
+        L, n_a = self._length, self.n_a
+        slot = t % L
+        K, used, g = self._corrections[slot]
+        if K is None:  # no correction: its design was not needed then
+            g = self.design(self._pieces[(t - 1) % L] if t > 0 else self._piece0, self._priors[slot])
+        piece, phase = int(self._pieces[slot]), t % self.period
+        key = (g, phase, piece, 0 if K is None else id(K))
+        G = self._smoother_gains.get(key)
+        if G is None:
+            P = self.prior[g, phase]
+            if K is not None:
+                H, _ = self._measurement(g, used)
+                P = (np.eye(n_a) - K @ H) @ P
+            A = self.transition[piece, :, :n_a]
+            G = self._smoother_gains[key] = np.linalg.solve(A @ P @ A.T + self.Q, A @ P).T
+        return G
+
+    def _check_kept(self, step: int) -> None:
+        if not (self.k - self._length < step <= self.k and step >= 0):
+            raise SolverInputError(f"step: expected one of the last {self._length} steps up to {self.k}, got {step}")
 
     def _posterior(self, slot: int) -> np.ndarray:
         """The estimate of the step in `slot`: its prior corrected with the samples its correction used."""
@@ -313,14 +364,15 @@ class PiecewiseKalman:
     def correct(self, samples) -> None:
         """The samples arrived at the present step: ``(sensor index, step taken, value)`` each; correct the estimate
         (filtering again from the earliest step a delayed sample was taken)."""
-        k, W = self.k, self.window
+        k, W = self.k, self._length
         start = k
         for j, taken, value in samples:
-            if not k - W < taken <= k:
+            if not k - self.window < taken <= k:
                 raise SolverInputError(f"{self.sensors[j].name}: a sample taken at step {taken} arrived at step {k}, "
-                                       f"beyond the filter's window of {W} steps")
+                                       f"beyond the filter's window of {self.window} steps")
             self._samples[taken % W, j] = value
             start = min(start, taken)
+        self.refiltered_from = start if start < k else None
         if start == k:  # nothing late: one correction, with the samples of this step
             self._correct_now(k, samples)
             self._update_bias()
@@ -361,11 +413,11 @@ class PiecewiseKalman:
 
     def _correct_now(self, k: int, samples) -> None:
         """:meth:`_correct_at` for the present step when every sample in hand is of this step (the usual case)."""
-        slot = k % self.window
+        slot = k % self._length
         if not samples:
             self._corrections[slot] = NO_CORRECTION
             return
-        piece = self._pieces[(k - 1) % self.window] if k > 0 else self._piece0
+        piece = self._pieces[(k - 1) % self._length] if k > 0 else self._piece0
         g = self.design(piece, self.xi)
         here = tuple(j for j, _, _ in samples)
         key = (g, k % self.period, here)
@@ -384,10 +436,10 @@ class PiecewiseKalman:
 
     def _correct_at(self, t: int) -> np.ndarray:
         """The estimate of step t from its prior and every sample of step t in hand (kept for the step)."""
-        slot = t % self.window
+        slot = t % self._length
         used = np.flatnonzero(np.isfinite(self._samples[slot]))
         K = None
-        piece = self._pieces[(t - 1) % self.window] if t > 0 else self._piece0
+        piece = self._pieces[(t - 1) % self._length] if t > 0 else self._piece0
         g = self.design(piece, self._priors[slot])
         if used.size:
             K = self.gain(g, t % self.period, tuple(used.tolist()))
@@ -396,10 +448,10 @@ class PiecewiseKalman:
 
     def advance(self, u, piece: int) -> None:
         """Input `u` was applied over the present step with the controller on `piece`: predict the next step."""
-        slot = self.k % self.window
+        slot = self.k % self._length
         self._inputs[slot], self._pieces[slot] = u, piece
         self.k += 1
-        nxt = self.k % self.window
+        nxt = self.k % self._length
         self.xi[:] = self._priors[nxt] = self._predict(self.xi, u, piece)
         self._samples[nxt] = np.nan
         self._corrections[nxt] = NO_CORRECTION
