@@ -11,8 +11,8 @@ from pathlib import Path
 
 from orchestrator.output import write_atomically
 
-from . import (bench_cosim, bench_estimation, bench_events, bench_fmu, bench_identify, bench_live, bench_location,
-               bench_mpc, bench_pieces, bench_policy, bench_pwa, bench_qp, bench_schedule, bench_sweep)
+from . import (bench_cosim, bench_estimation, bench_events, bench_fmu, bench_identify, bench_live, bench_late_results,
+               bench_location, bench_mpc, bench_pieces, bench_policy, bench_pwa, bench_qp, bench_schedule, bench_sweep)
 
 BENCHMARKS = {"cosim": bench_cosim.run, "fmu": bench_fmu.run, "identify": bench_identify.run,
               "location": bench_location.run, "mpc": bench_mpc.run, "pwa": bench_pwa.run,
@@ -21,6 +21,7 @@ BENCHMARKS = {"cosim": bench_cosim.run, "fmu": bench_fmu.run, "identify": bench_
               "schedule": bench_schedule.run, "minlp": bench_schedule.run_minlp, "run": bench_cosim.run_two_loops,
               "sweep": bench_sweep.run, "policy": bench_policy.run,
               "live": bench_live.run, "events": bench_events.run, "estimation": bench_estimation.run,
+              "late_results": bench_late_results.run,
               "pieces": bench_pieces.run}
 
 

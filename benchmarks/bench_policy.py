@@ -1,5 +1,6 @@
-"""The re-planning policy study at scale (:mod:`studies.policy_study`): 63 draws in each of its four families
-under the four policies, 1,008 one-cycle cases on the FMU on 2 local workers (target: 20 minutes).
+"""The re-planning policy study at scale (:mod:`studies.policy_study`): 63 draws in each of its four families on
+the paper's plants read exactly and 16 in each of its two instrumented families, under the four policies, 1,136
+one-cycle cases on the FMU on 2 local workers (target: 20 minutes).
 
 Reported: the wall time (and per case), the per-policy table, and the same table per family, and the share of
 the optimum captured (:func:`studies.policy_study.optimum_share`: the MILP's plan against the original MINLP's,
@@ -18,12 +19,15 @@ import numpy as np
 from studies.policy_study import optimum_share, policy_study
 
 DRAWS = 63
+#: Draws of each instrumented family (the loop works from the estimate; docs/estimation.md, "Late results").
+INSTRUMENTED_DRAWS = 16
 OUT = Path("results") / "policy_study"
 
 
 def run() -> dict:
     started = time.perf_counter()
-    study = policy_study(OUT, {family: DRAWS for family in ("siso", "mimo_c_b", "mimo_t_l", "mimo_market")})
+    study = policy_study(OUT, {**{family: DRAWS for family in ("siso", "mimo_c_b", "mimo_t_l", "mimo_market")},
+                               **{family: INSTRUMENTED_DRAWS for family in ("analyzer_feed", "analyzer_pulse")}})
     wall = time.perf_counter() - started
     share = optimum_share(8)
     return {"cases": len(study["rows"]), "wall_s": wall, "sweeps_wall_s": study["wall_s"],

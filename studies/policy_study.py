@@ -1,12 +1,15 @@
 """The re-planning policy study: drawn disturbances and market events on both paper cases, every draw run
 under each ``[scheduling] replan`` policy on the FMU (the sweep engine, :mod:`orchestrator.app.sweep`).
 
-Four families of draws, each a sweep whose policy axis is paired (every policy meets the same draws):
+Six families of draws, each a sweep whose policy axis is paired (every policy meets the same draws):
 
 - SISO: a pulse on C_R of size U(-0.1, 0.1) mol/L at U(0.5, 40) h (siso_paper's disturbance moved);
 - MIMO, C_b: a pulse of U(-0.3, 0.3) mol/L at U(0.1, 9) h (scenario mimo_pulse);
 - MIMO, T_l: a pulse of U(-15, 15) K at U(0.1, 9) h (mimo_pulse, the input switched to d_T_l);
-- MIMO, market: A's demand rate set to U(55, 330) L/h at U(0.5, 8) h (mimo_market's event moved).
+- MIMO, market: A's demand rate set to U(55, 330) L/h at U(0.5, 8) h (mimo_market's event moved);
+- MIMO through its instruments (T_l every step, C_b from an analyzer 0.4 h late: the loop works from its
+  estimate), unmeasured: a feed upset, C_a0 stepped by U(-0.3, -0.05) mol/L (1.25-7.5 % low) at U(0.5, 8) h
+  (scenario mimo_analyzer_upset), and a pulse on C_b of U(-0.3, 0.3) mol/L at U(0.1, 9) h (mimo_analyzer_pulse).
 
 Every case is one cycle, judged from what the plant did (:func:`solvers.scheduling.realized_accounting`):
 the least-delivered product's share of its demand on spec, the realized profit with the shortfall priced
@@ -39,7 +42,7 @@ DELIVERED = 0.995
 
 
 def policy_sweeps(draws: dict[str, int], seed: int = 0) -> list[SweepSpec]:
-    """The four families of the module docstring with `draws[family]` draws each, the policies paired."""
+    """The families of the module docstring with `draws[family]` draws each, the policies paired."""
     paired = (Axis(("scheduling.replan",), tuple((p,) for p in POLICIES)),)
     pulse = (RandomField("disturbances[0].size", -0.3, 0.3), RandomField("disturbances[0].time", 0.1, 9.0))
     families = {
@@ -50,6 +53,9 @@ def policy_sweeps(draws: dict[str, int], seed: int = 0) -> list[SweepSpec]:
                      (RandomField("disturbances[0].size", -15.0, 15.0), pulse[1])),
         "mimo_market": ("mimo_market", (), (RandomField("market_events[0].demand_rate", 55.0, 330.0),
                                             RandomField("market_events[0].time", 0.5, 8.0))),
+        "analyzer_feed": ("mimo_analyzer_upset", (), (RandomField("disturbances[0].size", -0.3, -0.05),
+                                                      RandomField("disturbances[0].time", 0.5, 8.0))),
+        "analyzer_pulse": ("mimo_analyzer_pulse", (), pulse),
     }
     return [SweepSpec(name=f"policy_{name}", base=base, grid=grid, random=random, samples=draws[name], seed=seed,
                       paired=paired) for name, (base, grid, random) in families.items() if draws.get(name)]

@@ -15,16 +15,16 @@ def test_the_account_credits_revises_and_condemns_step_by_step():
     for row in range(6):
         account.credit(row, row // 3, 2.0, in_band=row != 1)  # product 0 on rows 0-2, product 1 on rows 3-5
     np.testing.assert_allclose(account.amounts, [4.0, 6.0])
-    changes = account.revise(range(0, 6), lambda row, p: row not in (4, 5))  # rows 1 back on, 4 and 5 off
-    assert sorted(changes, key=lambda c: c.product) == [AccountChange(0, 2.0, 1, 1), AccountChange(1, -4.0, 4, 5)]
+    np.testing.assert_array_equal(account.products(slice(2, 5)), [0, 1, 1])
+    changes = account.revise(0, np.array([1, 1, -1, 1, 0, 0]))  # row 1 back on, 2 left as judged, 4 and 5 off
+    assert changes == [AccountChange(0, 2.0, 1, 1), AccountChange(1, -4.0, 4, 5)]
     np.testing.assert_allclose(account.amounts, [6.0, 2.0])
     account.condemn(0)  # found off spec by a result: no estimate puts it back
-    assert account.revise(range(0, 6), lambda row, p: True) == [AccountChange(0, -2.0, 0, 0),
-                                                                 AccountChange(1, 4.0, 4, 5)]
+    assert account.revise(0, np.ones(6)) == [AccountChange(0, -2.0, 0, 0), AccountChange(1, 4.0, 4, 5)]
     np.testing.assert_allclose(account.amounts, [4.0, 6.0])
-    assert account.revise(range(0, 6), lambda row, p: True) == []  # nothing new
+    assert account.revise(2, np.ones(4)) == []  # nothing new
     account.new_cycle(6)
-    assert account.revise(range(0, 7), lambda row, p: False) == []  # the last cycle is closed
+    assert account.revise(0, np.zeros(7)) == []  # the last cycle is closed
     assert np.all(account.amounts == 0.0)
 
 

@@ -141,72 +141,6 @@ def test_a_delayed_sample_filters_again_to_the_estimates_of_the_filter_that_had_
     assert late < 0.05 and not np.allclose(current[40:], reference[40:], atol=1e-9)  # in between it works without it
 
 
-def _reference_smoother(kf: PiecewiseKalman, x0, inputs, samples, first: int, warm_periods=4000):
-    """The textbook Rauch-Tung-Striebel smoother over the written-out filter of :func:`_reference_filter`: its own
-    covariance recursion forward (from the periodic steady state), x_t|N = x_t|t + P_t|t A' P_t+1|t^-1 (x_t+1|N -
-    x_t+1|t) backward to step `first`."""
-    A = kf.transition[0, :, :kf.n_a]
-    B = kf.transition[0, :, kf.n_a:kf.n_a + kf.nu]
-    c = kf.transition[0, :, -1]
-    R = np.array([s.noise for s in kf.sensors]) ** 2
-    rows = [s.state for s in kf.sensors]
-
-    def update(xi, P, k, values):
-        js = [j for j, s in enumerate(kf.sensors) if k % s.period == 0 and (j, k) in values]
-        if not js:
-            return xi, P
-        H = np.zeros((len(js), kf.n_a))
-        H[np.arange(len(js)), [rows[j] for j in js]] = 1.0
-        K = P @ H.T @ np.linalg.inv(H @ P @ H.T + np.diag(R[js]))
-        I_KH = np.eye(kf.n_a) - K @ H
-        return xi + K @ (np.array([values[(j, k)] for j in js]) - H @ xi), I_KH @ P @ I_KH.T + K @ np.diag(R[js]) @ K.T
-
-    P = np.eye(kf.n_a)
-    everything = {(j, k): 0.0 for k in range(warm_periods * kf.period) for j in range(len(kf.sensors))}
-    for k in range(warm_periods * kf.period):
-        P = A @ update(np.zeros(kf.n_a), P, k, everything)[1] @ A.T + kf.Q
-    xi = np.concatenate([x0, np.zeros(kf.n_d)])
-    filtered, covariances, predicted, predicted_cov = [], [], [None], [None]
-    for k in range(len(inputs) + 1):
-        xi, P = update(xi, P, k, samples)
-        filtered.append(xi.copy())
-        covariances.append(P.copy())
-        if k < len(inputs):
-            xi, P = A @ xi + B @ inputs[k] + c, A @ P @ A.T + kf.Q
-            predicted.append(xi.copy())
-            predicted_cov.append(P.copy())
-    smoothed = [filtered[-1]]
-    for t in range(len(inputs) - 1, first - 1, -1):
-        G = covariances[t] @ A.T @ np.linalg.inv(predicted_cov[t + 1])
-        smoothed.append(filtered[t] + G @ (smoothed[-1] - predicted[t + 1]))
-    return np.array(smoothed[::-1])
-
-
-def test_the_smoothed_estimates_equal_the_rts_smoother_written_out():
-    """T every step and C every 5th (on time): :meth:`PiecewiseKalman.smoothed` over its lag gives the textbook RTS
-    smoother's estimates (its own covariance recursion), and on the plant they are closer than the filter's."""
-    kf = _filter([Sensor("T", 1, 0.2), Sensor("C", 0, 0.01, period=5)])
-    assert kf.lag == 5
-    inputs, samples, states = _plant_samples(kf, 200)
-    x0 = np.array([1.3, 310.0])
-    filtered = _run(kf, x0, inputs, samples)
-    first = 200 - kf.lag
-    np.testing.assert_allclose(kf.smoothed(first), _reference_smoother(kf, x0, inputs, samples, first),
-                               rtol=0, atol=1e-9)
-    kf.reset(x0)
-    errors = []
-    for k in range(len(inputs) + 1):
-        kf.correct([(j, k, samples[(j, k)]) for j in range(2) if (j, k) in samples])
-        if k >= 20 and k % 5 == 0:  # a C sample just came: the steps since the last are smoothed with it
-            errors.append(np.abs(kf.smoothed(k - 4)[:, 0] - states[k - 4:k + 1, 0]).mean()
-                          - np.abs(filtered[k - 4:k + 1, 0] - states[k - 4:k + 1, 0]).mean())
-        if k < len(inputs):
-            kf.advance(inputs[k], 0)
-    assert np.mean(errors) < 0, np.mean(errors)
-    with pytest.raises(SolverInputError, match="expected one of the last 6 steps"):
-        kf.smoothed(200 - 6)
-
-
 def test_the_single_rate_prior_is_the_dare_solution_python_control_finds():
     """Every sensor every step: P is the DARE's, and the predictor gain A P H' (H P H' + R)^-1 is dlqe's."""
     control = pytest.importorskip("control")
@@ -234,11 +168,18 @@ def test_the_disturbance_estimate_removes_a_persistent_offset():
     assert np.all(bias_with < 0.3 * bias_without), (bias_with, bias_without)
 
 
-def test_an_unobservable_choice_names_the_state_no_measurement_reaches():
-    """C alone, where C does not see T: T is named; two disturbances on one sensor's state cannot be told apart."""
-    with pytest.raises(SolverInputError, match=r"^measurements: no measurement reaches T \(measure it"):
-        _filter([Sensor("C", 0, 0.01)], coupled=False)
-    _filter([Sensor("T", 1, 0.2)])  # T sees C: observable
+def test_an_undetectable_choice_names_the_state_and_a_detectable_one_is_accepted():
+    """C alone, where C does not see T: T's mode decays (|lambda| = e^(-25 h)), so the pair is detectable and the
+    filter is built, T named as unobserved; with T an integrator nothing sees, it is refused, T named."""
+    kf = _filter([Sensor("C", 0, 0.01)], coupled=False)
+    assert list(kf.unobserved) == [1] and kf.unobserved[1] == pytest.approx(np.exp(-25.0 * 0.02))
+    assert _filter([Sensor("T", 1, 0.2)]).unobserved == {}  # T sees C: observable
+    integrating = _piece(coupled=False)
+    integrating.A[0, 1, 1], integrating.B[0, 1] = 1.0, [0.0002, -0.001]  # dT/dt = B u: T never forgets
+    with pytest.raises(SolverInputError, match=r"^measurements: no measurement reaches T in a mode that does not "
+                                               r"decay \(\|lambda\| 1 per step; measure it"):
+        PiecewiseKalman(integrating, [Sensor("C", 0, 0.01)], KalmanTuning(process_noise=(0.002, 0.3)),
+                        state_names=NAMES, scale=np.array([2.0, 70.0]))
     with pytest.raises(SolverInputError, match="period of at least 1 step"):
         _filter([Sensor("T", 1, 0.2, period=0)])
 

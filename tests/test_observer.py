@@ -28,8 +28,8 @@ def test_instruments_sample_at_their_periods_and_deliver_after_their_dead_times(
 
 def test_the_default_tuning_follows_the_noise_and_the_model():
     """R is the instrument's noise; the process noise the model's held-out error times h; the disturbance's random
-    walk settles in the default time: 1.5 analyzer periods (0.3 h; its noise, 0.01 against the band's 0.05, allows
-    faster), the thermometer's the floor of 10 steps."""
+    walk settles in the default time: 3 analyzer periods (0.6 h; its noise, 0.01 against the band's 0.05, allows
+    faster), the thermometer's the floor of 20 steps."""
     scenario = load_scenario("mimo_analyzer")
     pipeline = Pipeline(scenario)
     pipeline.identify()
@@ -39,7 +39,7 @@ def test_the_default_tuning_follows_the_noise_and_the_model():
     error = np.asarray(pipeline.model.metrics["rms"])
     np.testing.assert_allclose(np.sqrt(np.diag(kf.Q))[:2], h * error)
     taus = disturbance_times(kf.sensors, h, [2.0, 0.05])
-    assert taus == pytest.approx([10 * h, 1.5 * 0.2])
+    assert taus == pytest.approx([20 * h, 3 * 0.2])
     tau = taus[1]
     pole = np.median(np.abs(np.diagonal(kf.transition[:, :2, :2], axis1=1, axis2=2)), axis=0)
     s = kf.sensors[1]  # C_b: every 10 steps

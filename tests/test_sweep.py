@@ -260,3 +260,23 @@ def test_the_policy_table_counts_delivery_profit_and_replans():
     assert table["threshold", "all"]["delivered_share"] == 0.5 and table["delivery", "all"]["delivered_share"] == 1.0
     assert table["delivery", "all"]["realized_profit"] == 65.0 and table["delivery", "all"]["replans"] == 1.5
     assert table["threshold", "siso"]["worst_delivery"] == 0.93 and ("both", "all") not in table
+
+
+def test_the_policy_study_has_families_read_through_the_instruments():
+    """The instrumented families draw an unmeasured feed step and a C_b pulse on mimo_analyzer: every case keeps the
+    analyzer and carries its draw within the family's ranges."""
+    from orchestrator.config.scenario import scenario_source
+    from orchestrator.config.sweep import case_scenario, expand
+    from studies.policy_study import policy_sweeps
+
+    specs = {spec.name: spec for spec in policy_sweeps({"analyzer_feed": 3, "analyzer_pulse": 3})}
+    assert sorted(specs) == ["policy_analyzer_feed", "policy_analyzer_pulse"]
+    for name, (source, low, high) in {"policy_analyzer_feed": ("C_a0", -0.3, -0.05),
+                                      "policy_analyzer_pulse": ("d_C_b", -0.3, 0.3)}.items():
+        data, path = scenario_source(specs[name].base_path())
+        cases = [case_scenario(data, path, case) for case in expand(specs[name])]
+        assert len(cases) == 3 * 4  # three draws, each under the four policies
+        for scenario in cases:
+            assert [i.name for i in scenario.measurements.instruments] == ["T_l", "C_b"]
+            (disturbance,) = scenario.disturbances
+            assert disturbance.input == source and low <= disturbance.size <= high

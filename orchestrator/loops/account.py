@@ -80,19 +80,30 @@ class BelievedAccount:
         """Step `row` was found off spec by a result (no later estimate puts it back; :meth:`revise` applies it)."""
         self._condemned[row] = True
 
-    def revise(self, rows: range, in_band) -> list[AccountChange]:
-        """Judge the steps `rows` again: ``in_band(row, product)`` says whether step `row`'s new estimate is in
-        `product`'s band (a condemned step is off spec whatever it says).  Returns what changed, per product (steps
-        before the cycle's start are left alone)."""
-        changes: dict[int, list] = {}
-        for row in range(max(rows.start, self.cycle_start), rows.stop):
-            p = int(self._product[row])
-            credit = self._rate[row] if not self._condemned[row] and in_band(row, p) else 0.0
-            delta = credit - self._credit[row]
-            if delta:
-                self._credit[row] = credit
-                self.amounts[p] += delta
-                change = changes.setdefault(p, [0.0, row, row])
-                change[0] += delta
-                change[2] = row
-        return [AccountChange(p, amount, first, last) for p, (amount, first, last) in changes.items() if amount]
+    def products(self, rows: slice) -> np.ndarray:
+        """The products steps `rows` belong to (a view)."""
+        return self._product[rows]
+
+    def revise(self, first: int, judged: np.ndarray) -> list[AccountChange]:
+        """Judge the steps `first`, `first` + 1, ... again: `judged` per step 1 (its new estimate is in its product's
+        band), 0 (out of it) or -1 (too near the edge to change the judgement made at the step); a condemned step is
+        off spec whatever it says.  Returns what changed, per product (steps before the cycle's start are left
+        alone)."""
+        skip = max(self.cycle_start - first, 0)
+        rows = slice(first + skip, first + len(judged))
+        judged = np.asarray(judged)[skip:]
+        credit, rate, product = self._credit[rows], self._rate[rows], self._product[rows]
+        new = np.where(self._condemned[rows], 0.0, np.where(judged == 1, rate, np.where(judged == 0, 0.0, credit)))
+        delta = new - credit
+        moved = np.flatnonzero(delta)
+        if not moved.size:
+            return []
+        np.add.at(self.amounts, product[moved], delta[moved])
+        credit[:] = new
+        changes = []
+        for p in np.unique(product[moved]):
+            mine = moved[product[moved] == p]
+            amount = float(delta[mine].sum())
+            if amount:
+                changes.append(AccountChange(int(p), amount, rows.start + int(mine[0]), rows.start + int(mine[-1])))
+        return changes

@@ -19,8 +19,9 @@ Default tuning (:func:`default_tuning`), each from the noise or the model:
   so a time constant of h sqrt(p s / q); hence q = p s (h / tau)^2 for the disturbance's steady
   effect on x_j, times (1 - a_jj)^2 for its per-step size (a_jj the state's own pole per step,
   the median over the pieces).  The default tau_j (:func:`disturbance_times`) is as fast as the
-  instrument and the grades' bands allow: 1.5 of its sampling periods (a persistent upset is
-  in the estimate about two results after the first that shows it), at least 10 control steps,
+  instrument and the grades' bands allow: 3 of its sampling periods (faster, 1.5 periods, took
+  in upsets sooner but carried each grade's model error into the next: over 4 undisturbed cycles
+  4 of 15 noisy runs delivered every demand, against 13 of 15 at 3 periods), at least 20 control steps,
   and no faster than the noise allows: a gain K per sample passes about sigma_j sqrt(K / 2) of
   the noise into the estimate, held to a quarter of the narrowest band half-width m_j on what j
   reads (K <= 2 (m_j / (4 sigma_j))^2).  Where no grade bounds what j reads, the earlier rule:
@@ -36,7 +37,7 @@ import numpy as np
 
 from plant_models import PlantSpec
 from solvers.errors import SolverInputError
-from solvers.estimation import KalmanTuning, PiecewiseKalman, Sensor, disturbance_directions
+from solvers.estimation import FixedLagSmoother, KalmanTuning, PiecewiseKalman, Sensor, disturbance_directions
 from solvers.pwa.model import DiscretePWA, PWAModel
 
 from ..config.measurements import MeasurementSettings
@@ -48,12 +49,10 @@ __all__ = ["Instruments", "Observer", "Revision", "LateResult", "default_tuning"
 #: Without the model's error, the process noise per step is this fraction of the state's range times the step (h).
 MARGIN_FRACTION = 0.01
 NOISE_BLOCK = 1024
-#: Where no grade bounds what an instrument reads, its default disturbance time is at least this many control steps.
+#: The default disturbance time is at least this many control steps,
 MIN_DISTURBANCE_STEPS = 20
-#: Where the grades bound it: at least this many control steps,
-MIN_BANDED_STEPS = 10
-#: and this many of the instrument's sampling periods,
-SETTLING_PERIODS = 1.5
+#: and where the grades bound what the instrument reads, at least this many of its sampling periods,
+SETTLING_PERIODS = 3.0
 #: with the noise the estimate takes in at most this share of the narrowest band half-width.
 NOISE_SHARE_OF_BAND = 0.25
 
@@ -159,11 +158,21 @@ class Observer:
         tuning = default_tuning(settings, spec, model, sensors, measurement[0], model_error=model_error, band=band)
         self.filter = PiecewiseKalman(model, sensors, tuning, state_names=spec.state_names,
                                       scale=spec.x_max - spec.x_min, measurement=measurement)
+        self.smoother = FixedLagSmoother(self.filter)
+        """Revises the kept steps when a late result arrives (:meth:`revision`)."""
 
     @property
     def x(self) -> np.ndarray:
         """x_hat now (a view)."""
         return self.filter.x
+
+    def notes(self) -> list[str]:
+        """A line for every state no instrument sees in some mode (detectable, so accepted: the mode decays and the
+        estimate follows the model there), with how fast it decays."""
+        kf, h = self.filter, self.model.sample_time
+        return [f"measurements: no instrument sees {kf.state_names[i]} in a mode that decays at {-np.log(lam) / h:.3g} "
+                f"per h (|lambda| {lam:.3g} per step): its estimate follows the model there"
+                for i, lam in kf.unobserved.items() if lam > 0]
 
     @property
     def bias(self) -> np.ndarray:
@@ -197,7 +206,7 @@ class Observer:
 
     def revision(self) -> Revision | None:
         """What the last step's late results revised (None when none arrived): the smoothed estimates of the steps
-        back to the filter's lag (:meth:`~solvers.estimation.PiecewiseKalman.smoothed`), from which the loop's account
+        back to the filter's lag (:class:`~solvers.estimation.FixedLagSmoother`), from which the loop's account
         of those steps is judged again."""
         kf = self.filter
         if kf.refiltered_from is None:
@@ -207,7 +216,7 @@ class Observer:
                                 int(instruments.periods[j]), float(instruments.noise[j]))
                      for j, taken, value in self._arrived if taken < kf.k)
         first = max(kf.k - kf.lag, 0)
-        return Revision(first, kf.smoothed(first)[:, :kf.nx], late)
+        return Revision(first, self.smoother.smoothed(first)[:, :kf.nx], late)
 
 
 @dataclass(frozen=True)
@@ -322,7 +331,7 @@ def disturbance_times(sensors, sample_time: float, band) -> list[float]:
             continue
         allowed = NOISE_SHARE_OF_BAND * m  # the noise the estimate may take in
         gain = 1.0 if s.noise * np.sqrt(0.5) <= allowed else 2.0 * (allowed / s.noise) ** 2
-        taus.append(max(MIN_BANDED_STEPS * h, SETTLING_PERIODS * s.period * h, s.period * h / gain))
+        taus.append(max(MIN_DISTURBANCE_STEPS * h, SETTLING_PERIODS * s.period * h, s.period * h / gain))
     return taus
 
 

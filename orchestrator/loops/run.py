@@ -35,13 +35,18 @@ from .reference import PlanReference
 
 __all__ = ["RunResult", "run_cycles", "Replanning", "TwoLoopDriver", "delivery_shortfall", "replay_shortfalls",
            "planned_shortfalls", "late_events", "RunColumns", "revision_text", "REVISION_EVENT_SHARE",
-           "CONDEMN_SIGMAS", "ACCOUNT_MARGIN_STEPS"]
+           "CONDEMN_SIGMAS", "ACCOUNT_MARGIN_STEPS",
+           "REVISION_DEADBAND"]
 
 #: A late result that moves a product's account by at least this share of its cycle's demand is an event.
 REVISION_EVENT_SHARE = 0.01
 #: A late result condemns the steps it speaks for when it is outside the band by more than this many of the
 #: instrument's standard deviations (a result inside that margin could be an on-spec plant's noise).
 CONDEMN_SIGMAS = 2.0
+#: A smoothed estimate overturns a step's judgement only when it is this share of the band's half-width inside (or
+#: outside) the band: the estimate's own noise is held to about a quarter of the half-width
+#: (observer.disturbance_times).
+REVISION_DEADBAND = 0.25
 #: With an estimated loop a re-plan makes this many steps more of every product still due than the account says.
 ACCOUNT_MARGIN_STEPS = 1
 
@@ -415,7 +420,7 @@ class TwoLoopDriver:
         n = self.targets.shape[1]
         if not self.estimated:
             return judged(self.plant, x_hat, n)
-        return x_hat if n == self.nx else np.concatenate([x_hat, self.output_map.evaluate(x_hat)])
+        return x_hat if n == self.nx else np.concatenate([x_hat, self.output_map.evaluate(x_hat)], axis=-1)
 
     def _due(self, events: list, kind: str, t: float, time_of) -> bool:
         """Whether the next of `events` not taken yet is due at t (then it counts as taken)."""
@@ -498,6 +503,14 @@ class TwoLoopDriver:
     def _believed_in_band(self, x_hat, product: int) -> bool:
         return bool(within_band(self._seen(x_hat), self.targets[product], self.margins[product]))
 
+    def _revised_in_band(self, x_hat: np.ndarray, products: np.ndarray) -> np.ndarray:
+        """Smoothed estimates' judgements, one per row of `x_hat` against its product's band: 1 when inside by
+        REVISION_DEADBAND of the band's half-widths, 0 when outside by as much, -1 between (too near the edge to
+        overturn the judgement made at the step)."""
+        q, target, margin = self._seen(x_hat), self.targets[products], self.margins[products]
+        inside = within_band(q, target, margin * (1.0 - REVISION_DEADBAND))
+        return np.where(inside, 1, np.where(within_band(q, target, margin * (1.0 + REVISION_DEADBAND)), -1, 0))
+
     def _off_spec(self, source: int, value: float, product: int, noise: float) -> bool:
         """Whether a result of what `source` reads (a state's index, or n_x + an output's) is outside `product`'s
         band beyond what the instrument's `noise` explains (CONDEMN_SIGMAS of it; False where the grade does not
@@ -516,8 +529,9 @@ class TwoLoopDriver:
                 for row in range(max(result.taken - result.period, first - 1, 0), result.taken):
                     if account.product(row) == product:
                         account.condemn(row)
-        changes = account.revise(range(max(first - 1, 0), k),
-                                      lambda row, p: self._believed_in_band(x[row + 1 - first], p))
+        start = max(first - 1, 0)
+        changes = account.revise(start, self._revised_in_band(x[start + 1 - first:k + 1 - first],
+                                                              account.products(slice(start, k))))
         due = self.replanning.due
         for change in changes:
             if abs(change.amount) >= REVISION_EVENT_SHARE * due[change.product]:
@@ -622,7 +636,7 @@ def run_cycles(scenario: Scenario, plant: FmuPlant, model: PWAModel, controller,
     loop = ClosedLoop(controller, plant, h, nominal.u_ss[last], disturbances=scenario.disturbances, log=driver.log,
                       predictions=PredictionLog.of(controller, recorder, h), compiled_cycle=compiled_cycle,
                       observer=observer)
-    for text in late_events(scenario, driver.n_steps * h):
+    for text in late_events(scenario, driver.n_steps * h) + (observer.notes() if observer is not None else []):
         loop.event(0.0, "WARN", text)
     loop.run(driver, driver.n_steps, stop_on=(KeyboardInterrupt, PlantModelError))
     if loop.interrupted:

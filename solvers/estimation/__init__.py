@@ -1,5 +1,8 @@
 """State estimation for the inner loop: offset-free Kalman filtering on the PWA model."""
 
-from .kalman import KalmanTuning, PiecewiseKalman, Sensor, disturbance_directions, unobserved
+from .kalman import (KalmanTuning, KeptSteps, PiecewiseKalman, Sensor, disturbance_directions, undetectable,
+                     unobserved_states)
+from .smoother import FixedLagSmoother
 
-__all__ = ["KalmanTuning", "PiecewiseKalman", "Sensor", "disturbance_directions", "unobserved"]
+__all__ = ["KalmanTuning", "KeptSteps", "PiecewiseKalman", "Sensor", "FixedLagSmoother", "disturbance_directions",
+           "undetectable", "unobserved_states"]

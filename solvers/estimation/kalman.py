@@ -39,10 +39,13 @@ import scipy.linalg
 from ..errors import SolverInputError
 from ..pwa.model import DiscretePWA
 
-__all__ = ["Sensor", "KalmanTuning", "PiecewiseKalman", "disturbance_directions", "unobserved"]
+__all__ = ["Sensor", "KalmanTuning", "KeptSteps", "PiecewiseKalman", "disturbance_directions", "undetectable",
+           "unobserved_states"]
 
 #: A step's correction without samples: (K, the sensors it used, the design of its gains).
 NO_CORRECTION = (None, None, 0)
+#: A mode is taken as not decaying (it must be seen) when |lambda| per step is at least 1 minus this.
+DETECTABLE_MARGIN = 1e-6
 #: The periodic Riccati recursion stops once a period changes P by less than this (relative).
 SETTLED = 1e-13
 MAX_PERIODS = 20000
@@ -62,6 +65,22 @@ class Sensor:
     """Steps between two samples (a sample at every step k with k mod period = 0)."""
     delay: int = 0
     """Steps from taking a sample to its arrival (the dead time)."""
+
+
+@dataclass(frozen=True)
+class KeptSteps:
+    """The filter's record of consecutive steps (:meth:`PiecewiseKalman.kept`)."""
+
+    steps: np.ndarray
+    """The steps, oldest first."""
+    priors: np.ndarray
+    """x_t|t-1 of each, shape (n, n_a)."""
+    posteriors: np.ndarray
+    """x_t|t of each (its prior corrected with the samples of step t in hand now), shape (n, n_a)."""
+    corrections: list
+    """(K, the sensors it used, the design of its gains) of each (K None: no sample)."""
+    pieces: np.ndarray
+    """The piece each step's prediction used (the last one's: not yet known)."""
 
 
 @dataclass(frozen=True)
@@ -125,8 +144,8 @@ class PiecewiseKalman:
         self.window = max(int(s.delay) for s in self.sensors) + 1
         """How old a sample may be when it arrives: the longest dead time plus one step."""
         self.lag = max(int(s.delay) + int(s.period) for s in self.sensors)
-        """How far back :meth:`smoothed` revises: the longest dead time plus its instrument's period (the steps
-        between the sample before a late one and its arrival)."""
+        """How far back the steps are kept for smoothing (:class:`~.smoother.FixedLagSmoother`): the longest dead time
+        plus its instrument's period (the steps between the sample before a late one and its arrival)."""
         self._length = max(self.window, self.lag + 1)
         """The steps kept (priors, inputs, pieces, samples, corrections)."""
         n_pieces, n_s = len(model.A), len(self.sensors)
@@ -157,10 +176,14 @@ class PiecewiseKalman:
         """The sensors that take a sample at each phase of the period."""
         designs = [(piece, mode) for piece in range(n_pieces) for mode in range(self.n_modes)]
         """Every (PWA piece, mode) with gains of its own: design g = piece * modes + mode."""
-        missing = unobserved(np.array([self.transition[p, :, :self.n_a] for p, _ in designs]),
-                             np.array([self.H[m] for _, m in designs]), scale, self.n_d)
+        missing = undetectable(np.array([self.transition[p, :, :self.n_a] for p, _ in designs]),
+                               np.array([self.H[m] for _, m in designs]), scale, self.n_d)
         if missing:
             raise SolverInputError(f"measurements: {_describe(missing, self.state_names, self.sensors)}")
+        self.unobserved = unobserved_states(np.array([self.transition[p, :, :self.n_a] for p, _ in designs]),
+                                            np.array([self.H[m] for _, m in designs]), scale, self.n_d)
+        """States in a mode no sensor sees, each with its slowest |lambda| per step (< 1: it decays, the estimate
+        follows the model there)."""
         self.prior = np.zeros((len(designs), self.period, self.n_a, self.n_a))
         """P_phi per design (piece, mode): the prior covariance at each phase of the period (the periodic Riccati
         fixed point)."""
@@ -168,7 +191,6 @@ class PiecewiseKalman:
         self._now: dict = {}
         """(piece, phase, sensors) -> (K, sensors, their rows) of the present step's samples (:meth:`_correct_now`)."""
         self._propagators: dict = {}
-        self._smoother_gains: dict = {}
         for g in range(len(designs)):
             self.prior[g] = self._periodic_prior(g)
         self._bias = np.zeros(nx)
@@ -309,43 +331,37 @@ class PiecewiseKalman:
         self._check_kept(step)
         return self._posterior(step % self._length)
 
-    def smoothed(self, first: int) -> np.ndarray:
-        """[x_hat; d_hat] of the steps `first`..k given every sample in hand now, shape (k - first + 1, n_a).
-
-        The fixed-interval (Rauch-Tung-Striebel) smoother over the steps kept, on the filter's own designed
-        covariances: x_t|k = x_t|t + G_t (x_t+1|k - x_t+1|t) with G_t = P_t|t A_t' P_t+1|t^-1, P_t|t = (I - K_t H_t)
-        P_phi and P_t+1|t = A_t P_t|t A_t' + Q (A_t the piece used over step t; each G designed once per design,
-        phase, piece and gain, and kept).  A late sample thus revises the steps before it was taken as well (back to
-        the sample before it), which the filter alone does not.
-        """
+    def kept(self, first: int) -> KeptSteps:
+        """The filter's record of the steps `first`..k (within the steps kept), as every sample in hand now left
+        them: what a smoother over them needs (:class:`~.smoother.FixedLagSmoother`)."""
         self._check_kept(first)
-        k, L = self.k, self._length
-        out = np.empty((k - first + 1, self.n_a))
-        out[-1] = self._posterior(k % L)
-        for t in range(k - 1, first - 1, -1):
-            slot = t % L
-            out[t - first] = self._posterior(slot) + self._smoother_gain(t) @ (out[t - first + 1]
-                                                                                - self._priors[(t + 1) % L])
-        return out
+        L = self._length
+        steps = np.arange(first, self.k + 1)
+        slots = steps % L
+        corrections = []
+        for step, slot in zip(steps, slots):
+            K, used, g = self._corrections[slot]
+            if K is None:  # no correction: its design was not needed then
+                g = self.design(self._pieces[(step - 1) % L] if step > 0 else self._piece0, self._priors[slot])
+            corrections.append((K, used, g))
+        return KeptSteps(steps=steps, priors=self._priors[slots].copy(), posteriors=self._posteriors(slots),
+                         corrections=corrections, pieces=self._pieces[slots].copy())
 
-    def _smoother_gain(self, t: int) -> np.ndarray:
-        """G_t of :meth:`smoothed` for the kept step t."""
-        L, n_a = self._length, self.n_a
-        slot = t % L
-        K, used, g = self._corrections[slot]
-        if K is None:  # no correction: its design was not needed then
-            g = self.design(self._pieces[(t - 1) % L] if t > 0 else self._piece0, self._priors[slot])
-        piece, phase = int(self._pieces[slot]), t % self.period
-        key = (g, phase, piece, 0 if K is None else id(K))
-        G = self._smoother_gains.get(key)
-        if G is None:
-            P = self.prior[g, phase]
+    def _posteriors(self, slots: np.ndarray) -> np.ndarray:
+        """:meth:`_posterior` of many slots at once, grouped by the gain their corrections used."""
+        out = self._priors[slots].copy()
+        groups: dict[int, list] = {}
+        for i, slot in enumerate(slots):
+            K = self._corrections[slot][0]
             if K is not None:
-                H, _ = self._measurement(g, used)
-                P = (np.eye(n_a) - K @ H) @ P
-            A = self.transition[piece, :, :n_a]
-            G = self._smoother_gains[key] = np.linalg.solve(A @ P @ A.T + self.Q, A @ P).T
-        return G
+                groups.setdefault(id(K), []).append(i)
+        for members in groups.values():
+            K, used, g = self._corrections[slots[members[0]]]
+            rows = slots[members]
+            predicted = (self._priors[rows][:, self._state_rows[used]] if self._state_rows is not None
+                         else self._priors[rows] @ self.H[g % self.n_modes][used].T + self.c[g % self.n_modes][used])
+            out[members] += (self._samples[rows][:, used] - predicted) @ K.T
+        return out
 
     def _check_kept(self, step: int) -> None:
         if not (self.k - self._length < step <= self.k and step >= 0):
@@ -471,40 +487,56 @@ def disturbance_directions(h: np.ndarray, scale: np.ndarray) -> np.ndarray:
     return (weighted / np.sum(weighted * mean, axis=1, keepdims=True)).T
 
 
-def unobserved(A: np.ndarray, H: np.ndarray, scale: np.ndarray, n_d: int) -> dict[int, int]:
-    """Augmented coordinates (states 0..n_x-1, then disturbances) that the measurements H (per piece, over the
-    augmented state) do not observe, with the number of pieces where they do not: the null space of every piece's
-    observability matrix, the states in units of their ranges (a disturbance in those of its direction)."""
+def undetectable(A: np.ndarray, H: np.ndarray, scale: np.ndarray, n_d: int) -> dict[int, float]:
+    """Augmented coordinates (states 0..n_x-1, then disturbances) in a mode that the measurements H do not see and
+    that does not decay (|lambda| >= 1 - DETECTABLE_MARGIN per step) on some piece, with the slowest such |lambda|:
+    the Popov-Belevitch-Hautus test of detectability, piece by piece, the states in units of their ranges (a
+    disturbance in those of its direction).  A mode that nothing sees but that decays is left to the model: a Kalman
+    filter needs the pair (A, H) detectable, not observable."""
+    return unseen_modes(A, H, scale, n_d, 1.0 - DETECTABLE_MARGIN)
+
+
+def unobserved_states(A: np.ndarray, H: np.ndarray, scale: np.ndarray, n_d: int) -> dict[int, float]:
+    """The states in a mode the measurements do not see on some piece (decaying or not), with the slowest such
+    |lambda| per step: what the estimate of them follows the model alone in."""
+    nx = A.shape[1] - n_d
+    return {i: v for i, v in unseen_modes(A, H, scale, n_d, 0.0).items() if i < nx}
+
+
+def unseen_modes(A: np.ndarray, H: np.ndarray, scale: np.ndarray, n_d: int, slowest: float) -> dict[int, float]:
+    """Augmented coordinates in an eigenmode with |lambda| >= `slowest` that H does not see on some piece (the PBH
+    test: [lambda I - A; H] v = 0), with the largest such |lambda| (:func:`undetectable`)."""
     n_a = A.shape[1]
-    missing: dict[int, int] = {}
+    nx = n_a - n_d
+    missing: dict[int, float] = {}
     for Ai, Hi in zip(A, H):
-        nx = n_a - n_d
         scales = np.concatenate([scale, np.ones(n_d)])
         if n_d:  # a disturbance's unit: the size whose one-step effect is one range unit
             scales[nx:] = 1.0 / np.maximum(np.linalg.norm(Ai[:nx, nx:] / scale[:, None], axis=0), 1e-300)
         As = Ai * scales[None, :] / scales[:, None]  # D^-1 A D
         M = Hi * scales[None, :]
         M = M / np.maximum(np.linalg.norm(M, axis=1, keepdims=True), 1e-300)
-        blocks = []
-        for _ in range(n_a):
-            blocks.append(M)
-            M = M @ As
-        _, s, vt = np.linalg.svd(np.vstack(blocks))
-        rank = int(np.sum(s > 1e-9 * max(s[0], 1e-300)))
-        for v in vt[rank:]:
-            for i in np.flatnonzero(np.abs(v) > 0.1):
-                missing[int(i)] = missing.get(int(i), 0) + 1
+        eigenvalues = np.linalg.eigvals(As)
+        for value in {complex(round(v.real, 9), round(v.imag, 9)) for v in eigenvalues if abs(v) >= slowest}:
+            pencil = np.vstack([value * np.eye(n_a) - As, M.astype(complex)])
+            _, sv, vt = np.linalg.svd(pencil)
+            for v, sigma in zip(vt.conj()[::-1], sv[::-1]):  # the pencil's null space: unseen modes at lambda
+                if sigma > 1e-9 * max(sv[0], 1e-300):
+                    break
+                for i in np.flatnonzero(np.abs(v) > 0.1):
+                    missing[int(i)] = max(missing.get(int(i), 0.0), abs(value))
     return {i: missing[i] for i in sorted(missing)}
 
 
-def _describe(missing: dict[int, int], names, sensors) -> str:
+def _describe(missing: dict[int, float], names, sensors) -> str:
     nx = len(names)
     states = [names[i] for i in missing if i < nx]
     disturbances = [sensors[i - nx].name for i in missing if i >= nx]
     parts = []
     if states:
-        parts.append(f"no measurement reaches {', '.join(states)} (measure {'it' if len(states) == 1 else 'them'} "
-                     "or a state it acts on)")
+        slowest = max(missing[i] for i in missing if i < nx)
+        parts.append(f"no measurement reaches {', '.join(states)} in a mode that does not decay (|lambda| "
+                     f"{slowest:.4g} per step; measure {'it' if len(states) == 1 else 'them'} or a state it acts on)")
     if disturbances:
         parts.append(f"the disturbances on {', '.join(disturbances)} cannot be told apart from the measurements "
                      "(measure more states, or set disturbance_model = \"none\")")
