@@ -73,7 +73,8 @@ def run() -> dict:
             rows.append({"case": i, "disturbance": data.get("disturbances", [None])[0],
                          "noise": data["measurements"]["C_b"]["noise"], **run_case(data, CYCLES[family])})
         worst = np.array([r["worst_delivery"] for r in rows])
-        families[family] = {"cases": draws, "cycles": CYCLES[family], "delivered_share": float(np.mean(worst >= DELIVERED)),
+        families[family] = {"cases": draws, "cycles": CYCLES[family],
+                            "delivered_share": float(np.mean(worst >= DELIVERED)),
                             "mean_worst_delivery": float(worst.mean()),
                             "mean_realized_profit": float(np.mean([r["realized_profit"] for r in rows])),
                             "replans_per_case": float(np.mean([r["replans"] for r in rows])),
