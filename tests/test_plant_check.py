@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from orchestrator import load_scenario
+from orchestrator.pipeline import Pipeline
 from orchestrator.pipeline.identification import identify_plant
 from orchestrator.pipeline.plant_check import plant_check
 from orchestrator.pipeline.planning import milp_settings, plan_cycle, scheduling_problem
@@ -213,3 +214,20 @@ def test_a_delivery_replan_after_a_pulse_delivers_what_it_promised(tmp_path):
     realized = realized_from_recording(read_recording(tmp_path / "pulse.rrd"))
     shares = {n: p.delivered for n, p in realized.cycles[0].products.items()}
     assert min(shares.values()) >= 0.995, shares
+
+
+def test_with_instruments_the_replay_is_the_estimated_loop_the_run_will_be():
+    """mimo_analyzer: the check replays the nominal plan through instruments and a filter of its own, seeded as the
+    run's, so the checked trajectory (the deviation reference) is what the undisturbed run's loop sees, step for
+    step, and not the plant's true state."""
+    scenario = load_scenario("mimo_analyzer")
+    pipeline = Pipeline(scenario)
+    with pipeline.open_plant() as plant:
+        model = pipeline.identify(plant)
+        with plant_check(scenario, model, "fast") as check:
+            assert check.observer is not None and check.observer is not pipeline.observer()
+            nominal = pipeline.plan(check=check)
+            result = pipeline.run(plant, nominal, check=check)
+    assert not result.reschedules and len(nominal.checked_x) == len(result.x_hat)
+    np.testing.assert_array_equal(nominal.checked_x, result.x_hat)
+    assert np.abs(nominal.checked_x - result.x).max() > 0.1  # the estimate, not the plant's state

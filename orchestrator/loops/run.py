@@ -271,7 +271,8 @@ class Replanning:
                      for i, (n, a) in enumerate(remaining.items()) if a > self.done_share * due[i] + 1e-9}
         begun = time.perf_counter()
         if self.check is not None:
-            self.check.follow(plant, bias=self.pending_bias(loop))
+            self.check.follow(plant, bias=self.pending_bias(loop),
+                              disturbance=loop.observer.filter.d.copy() if loop.observer is not None else None)
         try:
             new = replan(self.problem, self.model, loop.x_hat.copy(), loop.u.copy(), remaining, cycle_end - t,
                          self.settings, known=self.known, last_product=self.last, realize=self.check,

@@ -12,7 +12,11 @@ is in the target's band to stay (for `check_dwell` hours).  It implements
 - :meth:`PlantCheck.cycle`: the whole schedule replayed as the run will track it
   (:class:`~orchestrator.loops.reference.PlanReference`); a slot whose plant is not in band from its
   planned transition time to its end gets the transition measured again from the state the
-  replay reached at the slot's start.
+  replay reached at the slot's start.  With the scenario's ``[measurements]`` the replay is the
+  estimated loop's: instruments and a filter of its own (seeded as the run's), the controller
+  working from the estimate, a re-plan's replay starting from the run's disturbance estimate; its
+  trajectory as the loop sees it (the estimate) is the deviation reference, the plant's true state
+  what is judged in band.  The transitions are still measured with the state read exactly.
 
 The scheduling side (:func:`solvers.scheduling.realizable_schedule`) re-solves the sequencing
 MILP over the corrected table until the replay confirms every time.
@@ -33,8 +37,10 @@ from solvers.scheduling.schedule import rate_limited, transition_reference
 from solvers.scheduling.transitions import TransitionMeasurement, TransitionResult
 
 from ..loops.engine import ClosedLoop, judged
+from ..loops.observer import observer_for
 from ..loops.reference import PlanReference
 from ..config.scenario import Scenario
+from .planning import scheduling_problem
 
 __all__ = ["PlantCheck", "plant_check"]
 
@@ -56,10 +62,14 @@ class PlantCheck:
         Hours the plant must stay in the band for a transition to count as ended.
     rounds : int
         Most sequencing rounds (:class:`solvers.scheduling.TransitionCheck`).
+    observer : Observer, optional
+        With ``[measurements]``: instruments and a filter of the check's own (not the run's), for the cycle's replay.
+    estimated_controller : FastMPC or ExplicitMPC, optional
+        With `observer`: the inner controller built to work from an estimate (the run's kind, ``bias_gain`` 0).
     """
 
     def __init__(self, plant: FmuPlant, controller, sample_time: float, horizon: int, *, dwell: float = 0.5,
-                 rounds: int = 5):
+                 rounds: int = 5, observer=None, estimated_controller=None):
         self.plant = plant
         self.controller = controller
         self.sample_time = float(sample_time)
@@ -73,11 +83,17 @@ class PlantCheck:
         starts with it, as the run will go on."""
         self.steps = 0
         """Plant steps simulated by the check so far."""
+        self.observer, self.estimated_controller = observer, estimated_controller
+        self.start_disturbance: np.ndarray | None = None
+        """The run's filter's disturbance estimate (:meth:`follow`): an estimated replay from a measured state starts
+        with it."""
 
-    def follow(self, plant: FmuPlant, bias=None) -> None:
+    def follow(self, plant: FmuPlant, bias=None, disturbance=None) -> None:
         """Take the feed inputs and tunable parameters (persistent upsets included) of the run's plant for
-        later checks, and `bias`, the d_hat the run's controller will use next (None: none)."""
+        later checks, `bias`, the d_hat the run's controller will use next (None: none), and `disturbance`, the
+        run's filter's d_hat (with measurements)."""
         self.start_bias = None if bias is None else np.array(bias, dtype=float)
+        self.start_disturbance = None if disturbance is None else np.array(disturbance, dtype=float)
         names = [f.name for f in plant.spec.feeds]
         self.feeds = dict(zip(names, plant.values(names).tolist())) if names else {}
         tunable = plant.tunable_parameters()
@@ -113,8 +129,8 @@ class PlantCheck:
         start = problem.products[names.index(begin)]
         bias = self._start(start.x_ss, start.u_ss, measured=begin == START)
         replay = _Replay(self.plant, reference, self.horizon, *band_arrays(problem))
-        ClosedLoop(self.controller, self.plant, h, start.u_ss, bias=bias).run(replay, reference.length)
-        schedule.checked_x = replay.x
+        self._replay_loop(start.u_ss, bias, measured=begin == START).run(replay, reference.length)
+        schedule.checked_x = replay.seen
         states, inside = replay.states, replay.inside
         made = inside & reference.producing
         rates = np.array([p.production_rate for p in problem.products]) * h
@@ -141,6 +157,16 @@ class PlantCheck:
                 again = self._corrected(problem, again, measured, use, table[pair])
             late[pair] = again
         return late
+
+    def _replay_loop(self, u0, bias, *, measured: bool) -> ClosedLoop:
+        """The closed loop a schedule is replayed in: through the check's own instruments and filter where the run
+        has them (from a `measured` state with the run's disturbance estimate), else on the plant's state."""
+        if self.observer is None:
+            return ClosedLoop(self.controller, self.plant, self.sample_time, u0, bias=bias)
+        loop = ClosedLoop(self.estimated_controller, self.plant, self.sample_time, u0, observer=self.observer)
+        if measured and self.start_disturbance is not None:
+            self.observer.filter.set_disturbance(self.start_disturbance)
+        return loop
 
     # ------------------------------------------------------------------ measurement
 
@@ -194,6 +220,8 @@ class _Replay:
         self.inside = np.zeros(reference.length, bool)
         self.x = np.zeros((reference.length, len(plant.spec.states)))
         """The plant's state after every step."""
+        self.seen = np.zeros_like(self.x)
+        """What the loop saw of it: the estimate where the replay is the estimated loop's, else the state."""
 
     def start(self, j: int, loop: ClosedLoop):
         reference = self.reference
@@ -205,7 +233,7 @@ class _Replay:
     def end(self, record, loop: ClosedLoop) -> bool:
         j = record.step
         p = self.reference.product_index[j]
-        self.x[j] = record.x
+        self.x[j], self.seen[j] = record.x, record.x_hat
         self.inside[j] = within_band(judged(self.plant, record.x, self.targets.shape[1]), self.targets[p],
                                      self.margins[p])
         return False
@@ -260,8 +288,13 @@ def plant_check(scenario: Scenario, model, controller_kind: str = "fast", *, cac
     plant = open_plant(scenario.plant)
     try:
         controller = inner_controller(controller_kind, scenario, model, cache_dir=cache_dir)
+        observer, estimated = None, None
+        if not scenario.measurements.state_feedback:  # the run's instruments and filter, an instance of its own
+            observer = observer_for(scenario, model, band_arrays(scheduling_problem(scenario, model))[1])
+            estimated = inner_controller(controller_kind, scenario, model, cache_dir=cache_dir, estimator=True)
     except BaseException:
         plant.close()
         raise
     return _OwnedCheck(plant, controller, scenario.control.sample_time, scenario.control.mpc.horizon,
-                       dwell=config.check_dwell, rounds=config.check_rounds)
+                       dwell=config.check_dwell, rounds=config.check_rounds, observer=observer,
+                       estimated_controller=estimated)

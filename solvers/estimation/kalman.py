@@ -302,6 +302,13 @@ class PiecewiseKalman:
         """The earliest step the last :meth:`correct` filtered again (a late sample's step; None: no late sample)."""
         self._update_bias()
 
+    def set_disturbance(self, d) -> None:
+        """d_hat at the present step set to `d` (a loop that goes on from another filter's estimate), in its prior
+        too, so that a late sample filtered again from here keeps it."""
+        self.xi[self.nx:] = d
+        self._priors[self.k % self._length, self.nx:] = d
+        self._update_bias()
+
     @property
     def x(self) -> np.ndarray:
         """x_hat at the present step (a view)."""
