@@ -2,7 +2,10 @@
 arrive: the account's arithmetic, and the instrumented MIMO case with a feed upset nobody measures, judged from the
 recording (the FMU's true state against each grade's band)."""
 
+import json
+
 import numpy as np
+import pytest
 
 from orchestrator.loops.account import AccountChange, BelievedAccount
 from viz.inspect import read_recording, realized_from_recording
@@ -38,11 +41,14 @@ def test_a_late_result_finds_the_lost_material_and_the_re_plan_makes_it_up(tmp_p
     trigger re-plans from the revised account, and the plant makes every demand on spec (judged on the FMU's true
     state from the recording; before the account was revised, C ended at 83.7 %)."""
     (tmp_path / "upset.toml").write_text(UPSET)
-    done = orchestrator_cli("run", tmp_path / "upset.toml", "--save", tmp_path / "upset.rrd", cwd=tmp_path)
+    done = orchestrator_cli("run", tmp_path / "upset.toml", "--save", tmp_path / "upset.rrd", "--json",
+                            tmp_path / "upset.json", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     recording = read_recording(tmp_path / "upset.rrd")
     realized = realized_from_recording(recording)
     assert realized.worst_delivery >= 0.995, realized
+    # the rows recorded when a revision's event is logged are complete: the recording tells what the run did
+    assert realized.profit == pytest.approx(json.loads((tmp_path / "upset.json").read_text())["realized"]["profit"])
     texts = [(round(e.time, 6), e.text) for e in recording.events]
     found = [(t, text) for t, text in texts if text.startswith("C: ") and "found off spec by the C_b" in text]
     assert found and found[0][0] == 1.6 and "(made 1-1.2 h)" in found[0][1], found

@@ -468,11 +468,12 @@ class TwoLoopDriver:
         in_band_now = bool(within_band(q, self.targets[p_index], self.margins[p_index]))
         if in_band_now:
             amounts[0, p_index] += rate
+        found = []  # what late results found: events once the row is complete (an event sends the rows before it)
         if self.estimated:  # the triggers and re-plans judge what the loop sees
             steps.x_hat[k] = record.x_hat
             revision = loop.observer.revision()
             if revision is not None:
-                self._revise(loop, k, revision)
+                found = self._revise(k, revision)
             in_band_now = self._believed_in_band(record.x_hat, p_index)
             self.account.credit(k, p_index, rate, in_band_now)
             steps.believed[k] = self.seen
@@ -483,9 +484,11 @@ class TwoLoopDriver:
                                                                                    plan.slot[j] + 1)
         j_next = min(k + 1 - plan.first, plan.length - 1)
         steps.x_ref[k], steps.u_ref[k] = plan.x_ref[j_next], plan.u_ref[j_next]
+        t = loop.k * self.h
+        for level, text in found:
+            loop.event(t, level, text)
         deviation = float(np.max(np.abs(record.x_hat - self._deviation_reference(plan, k)) * self.weights))
         self.result.max_deviation = max(self.result.max_deviation, deviation)
-        t = loop.k * self.h
         replanned = self.replanning.on_deviation and deviation > self.threshold and self.armed
         if replanned:
             self.armed = False
@@ -520,9 +523,9 @@ class TwoLoopDriver:
             return False
         return bool(abs(value - self.targets[product, source]) > self.margins[product, source] + CONDEMN_SIGMAS * noise)
 
-    def _revise(self, loop: ClosedLoop, k: int, revision) -> None:
+    def _revise(self, k: int, revision) -> list[tuple[str, str]]:
         """Late results arrived after step k: judge again the steps they were estimated again for (the filter's step
-        s is the state after row s - 1), and say where a product's account moved."""
+        s is the state after row s - 1); returns the events (level, text) saying where a product's account moved."""
         first, x, account = revision.first_step, revision.x, self.account
         for result in revision.results:  # a result out of its product's band condemns that product's steps it
             product = account.product(result.taken - 1)  # speaks for (since the sample before it)
@@ -533,12 +536,10 @@ class TwoLoopDriver:
         start = max(first - 1, 0)
         changes = account.revise(start, self._revised_in_band(x[start + 1 - first:k + 1 - first],
                                                               account.products(slice(start, k))))
-        due = self.replanning.due
-        for change in changes:
-            if abs(change.amount) >= REVISION_EVENT_SHARE * due[change.product]:
-                loop.event(loop.k * self.h, "WARN" if change.amount < 0 else "INFO",
-                           revision_text(change, self.names[change.product], revision.sensors, loop.k * self.h,
-                                         self.h))
+        due, t = self.replanning.due, (k + 1) * self.h
+        return [("WARN" if change.amount < 0 else "INFO",
+                 revision_text(change, self.names[change.product], revision.sensors, t, self.h))
+                for change in changes if abs(change.amount) >= REVISION_EVENT_SHARE * due[change.product]]
 
     def _delivery_trigger(self, loop: ClosedLoop, j: int, in_band_now: bool, t: float) -> None:
         """Re-plan when the projected on-spec amount of a product falls short of its demand (policy "delivery")."""
