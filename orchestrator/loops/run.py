@@ -35,8 +35,7 @@ from .reference import PlanReference
 
 __all__ = ["RunResult", "run_cycles", "Replanning", "TwoLoopDriver", "delivery_shortfall", "replay_shortfalls",
            "planned_shortfalls", "late_events", "RunColumns", "revision_text", "REVISION_EVENT_SHARE",
-           "CONDEMN_SIGMAS", "ACCOUNT_MARGIN_STEPS",
-           "REVISION_DEADBAND"]
+           "CONDEMN_SIGMAS", "ACCOUNT_MARGIN_STEPS", "REVISION_DEADBAND"]
 
 #: A late result that moves a product's account by at least this share of its cycle's demand is an event.
 REVISION_EVENT_SHARE = 0.01

@@ -40,7 +40,7 @@ from ..errors import SolverInputError
 from ..pwa.model import DiscretePWA
 
 __all__ = ["Sensor", "KalmanTuning", "KeptSteps", "PiecewiseKalman", "disturbance_directions", "undetectable",
-           "unobserved_states"]
+           "unseen_modes"]
 
 #: A step's correction without samples: (K, the sensors it used, the design of its gains).
 NO_CORRECTION = (None, None, 0)
@@ -176,12 +176,12 @@ class PiecewiseKalman:
         """The sensors that take a sample at each phase of the period."""
         designs = [(piece, mode) for piece in range(n_pieces) for mode in range(self.n_modes)]
         """Every (PWA piece, mode) with gains of its own: design g = piece * modes + mode."""
-        missing = undetectable(np.array([self.transition[p, :, :self.n_a] for p, _ in designs]),
-                               np.array([self.H[m] for _, m in designs]), scale, self.n_d)
+        unseen = unseen_modes(np.array([self.transition[p, :, :self.n_a] for p, _ in designs]),
+                              np.array([self.H[m] for _, m in designs]), scale, self.n_d)
+        missing = undetected(unseen)
         if missing:
             raise SolverInputError(f"measurements: {_describe(missing, self.state_names, self.sensors)}")
-        self.unobserved = unobserved_states(np.array([self.transition[p, :, :self.n_a] for p, _ in designs]),
-                                            np.array([self.H[m] for _, m in designs]), scale, self.n_d)
+        self.unobserved = {i: value for i, value in unseen.items() if i < nx}
         """States in a mode no sensor sees, each with its slowest |lambda| per step (< 1: it decays, the estimate
         follows the model there)."""
         self.prior = np.zeros((len(designs), self.period, self.n_a, self.n_a))
@@ -500,19 +500,17 @@ def undetectable(A: np.ndarray, H: np.ndarray, scale: np.ndarray, n_d: int) -> d
     the Popov-Belevitch-Hautus test of detectability, piece by piece, the states in units of their ranges (a
     disturbance in those of its direction).  A mode that nothing sees but that decays is left to the model: a Kalman
     filter needs the pair (A, H) detectable, not observable."""
-    return unseen_modes(A, H, scale, n_d, 1.0 - DETECTABLE_MARGIN)
+    return undetected(unseen_modes(A, H, scale, n_d))
 
 
-def unobserved_states(A: np.ndarray, H: np.ndarray, scale: np.ndarray, n_d: int) -> dict[int, float]:
-    """The states in a mode the measurements do not see on some piece (decaying or not), with the slowest such
-    |lambda| per step: what the estimate of them follows the model alone in."""
-    nx = A.shape[1] - n_d
-    return {i: v for i, v in unseen_modes(A, H, scale, n_d, 0.0).items() if i < nx}
+def undetected(unseen: dict[int, float]) -> dict[int, float]:
+    """The coordinates of :func:`unseen_modes`' answer whose slowest unseen mode does not decay."""
+    return {i: value for i, value in unseen.items() if value >= 1.0 - DETECTABLE_MARGIN}
 
 
-def unseen_modes(A: np.ndarray, H: np.ndarray, scale: np.ndarray, n_d: int, slowest: float) -> dict[int, float]:
-    """Augmented coordinates in an eigenmode with |lambda| >= `slowest` that H does not see on some piece (the PBH
-    test: [lambda I - A; H] v = 0), with the largest such |lambda| (:func:`undetectable`)."""
+def unseen_modes(A: np.ndarray, H: np.ndarray, scale: np.ndarray, n_d: int) -> dict[int, float]:
+    """Augmented coordinates in an eigenmode that H does not see on some piece (the PBH test: [lambda I - A; H] v =
+    0), with the largest such |lambda| per step (:func:`undetectable`)."""
     n_a = A.shape[1]
     nx = n_a - n_d
     missing: dict[int, float] = {}
@@ -524,7 +522,7 @@ def unseen_modes(A: np.ndarray, H: np.ndarray, scale: np.ndarray, n_d: int, slow
         M = Hi * scales[None, :]
         M = M / np.maximum(np.linalg.norm(M, axis=1, keepdims=True), 1e-300)
         eigenvalues = np.linalg.eigvals(As)
-        for value in {complex(round(v.real, 9), round(v.imag, 9)) for v in eigenvalues if abs(v) >= slowest}:
+        for value in {complex(round(v.real, 9), round(v.imag, 9)) for v in eigenvalues}:
             pencil = np.vstack([value * np.eye(n_a) - As, M.astype(complex)])
             _, sv, vt = np.linalg.svd(pencil)
             for v, sigma in zip(vt.conj()[::-1], sv[::-1]):  # the pencil's null space: unseen modes at lambda
